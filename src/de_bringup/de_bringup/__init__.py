@@ -1,0 +1,1 @@
+"""de_bringup: see the package.xml description."""

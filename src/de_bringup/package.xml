@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>de_bringup</name>
+  <version>0.1.0</version>
+  <description>Entry scripts, parameter files and named scenarios for the DEA self-sensing stack; the rosbag2 recorder node and the analysis and calibration tools.</description>
+  <maintainer email="maintainers@de-self-sensing.invalid">DE self-sensing maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>de_interfaces</exec_depend>
+  <exec_depend>de_hw_sim</exec_depend>
+  <exec_depend>de_self_sensing</exec_depend>
+  <exec_depend>de_controllers</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,34 @@
+from glob import glob
+
+from setuptools import find_packages
+from setuptools import setup
+
+package_name = 'de_bringup'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='DE self-sensing maintainers',
+    maintainer_email='maintainers@de-self-sensing.invalid',
+    description=(
+        'Entry scripts, parameter files and named scenarios for the DEA self-sensing stack; the rosbag2 recorder node and the analysis and calibration tools.'
+    ),
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [
+            'recorder = de_bringup.recorder_node:main',
+            'de_run = de_bringup.run_graph:main',
+            'de_scenario = de_bringup.scenario:main',
+            'de_bag = de_bringup.bag_tool:main',
+        ],
+    },
+)

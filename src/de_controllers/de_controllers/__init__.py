@@ -1,0 +1,1 @@
+"""de_controllers: see the package.xml description."""

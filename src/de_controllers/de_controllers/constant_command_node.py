@@ -1,0 +1,84 @@
+"""
+The ``constant_command`` node: answers every measured block with one fixed command.
+
+The simplest controller that keeps a lockstep bench running: open-loop constant voltage
+(mode VOLTAGE) or a fixed charge / off / discharge (mode POWER). It subscribes to
+``voltage`` only to learn which block to answer, and stamps each command with the time of
+the last sample it answers, as every event-driven node here does.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import SampleBlock
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from de_self_sensing.node_main import run_node
+
+VOLTAGE_TOPIC = 'voltage'
+COMMAND_TOPIC = 'command'
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def last_sample_stamp(block: SampleBlock) -> Time:
+    """Stamp of the last sample of ``block`` (its header stamps the first)."""
+    ns = (block.header.stamp.sec * 1_000_000_000 + block.header.stamp.nanosec
+          + round((len(block.data) - 1) * 1e9 / block.sample_rate))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class ConstantCommandNode(Node):
+    """Answers each ``voltage`` block with the configured command."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('constant_command', **kwargs)
+        self.declare_parameter('mode', 0, ParameterDescriptor(
+            description='0: VOLTAGE, 1: POWER (ActuatorCommand.mode)',
+            integer_range=[IntegerRange(from_value=0, to_value=1, step=1)]))
+        self.declare_parameter('voltage', 0.0, ParameterDescriptor(
+            description='commanded voltage, V (mode VOLTAGE)',
+            floating_point_range=[FloatingPointRange(from_value=-1e5, to_value=1e5)]))
+        self.declare_parameter('power', 0, ParameterDescriptor(
+            description='+1 charge, 0 off, -1 discharge (mode POWER)',
+            integer_range=[IntegerRange(from_value=-1, to_value=1, step=1)]))
+        self.declare_parameter('peak_current', 0.0, ParameterDescriptor(
+            description='flyback peak magnetizing current I_m,max, A (mode POWER)',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=100.0)]))
+        self._command = ActuatorCommand()
+        self._apply([self.get_parameter(n) for n in ('mode', 'voltage', 'power', 'peak_current')])
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
+        self.create_subscription(SampleBlock, VOLTAGE_TOPIC, self._on_block, DATA_QOS)
+
+    def _apply(self, params) -> None:
+        for p in params:
+            setattr(self._command, p.name, p.value)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == 'voltage' and not math.isfinite(p.value):
+                return SetParametersResult(successful=False, reason='voltage must be finite')
+        self._apply(p for p in params if p.name in ('mode', 'voltage', 'power', 'peak_current'))
+        return SetParametersResult(successful=True)
+
+    def _on_block(self, block: SampleBlock) -> None:
+        if not block.data:
+            self.get_logger().warning('voltage: empty block ignored', throttle_duration_sec=1.0)
+            return
+        self._command.last_index = block.first_index + len(block.data) - 1
+        self._command.header.stamp = last_sample_stamp(block)
+        self._pub.publish(self._command)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(ConstantCommandNode, args))

@@ -1,0 +1,1 @@
+"""de_hw_sim: see the package.xml description."""

@@ -1,0 +1,109 @@
+"""
+The interface between the bench node and the models it simulates (no ROS here).
+
+A bench model is one transducer driven by one power stage and seen through the lab's
+sensors. The bench node calls :meth:`BenchModel.simulate_block` once per block with the
+command that holds for that block (zero-order hold) and publishes what comes back.
+
+Sampling convention, shared by every model: sample ``i`` of the stream is taken at
+``t_i = i / sample_rate``. A block of ``n`` samples starting at index ``k`` covers the
+interval ``[t_k, t_{k+n})``; the command is applied at ``t_k`` and the sample at ``t_k``
+already sees it (the DAC is updated at the start of the sample period and the ADC samples
+right after). The model's state is advanced to ``t_{k+n}``; ``truth`` is the state seen at
+the last sample of the block, ``t_{k+n-1}``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+# ActuatorCommand.mode values, as in de_interfaces/msg/ActuatorCommand.msg.
+MODE_VOLTAGE = 0
+MODE_POWER = 1
+
+
+class BenchModelError(ValueError):
+    """A bench model was configured or driven with a value it cannot take."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """
+    The power stage input that holds for one block (ActuatorCommand without the header).
+
+    :param mode: ``MODE_VOLTAGE`` or ``MODE_POWER``.
+    :param voltage: commanded voltage, V (mode VOLTAGE).
+    :param power: +1 charge, 0 off, -1 discharge (mode POWER).
+    :param peak_current: flyback magnetizing peak current I_m,max, A (mode POWER).
+    """
+
+    mode: int = MODE_VOLTAGE
+    voltage: float = 0.0
+    power: int = 0
+    peak_current: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in (MODE_VOLTAGE, MODE_POWER):
+            msg = f'Command.mode must be {MODE_VOLTAGE} (VOLTAGE) or {MODE_POWER} (POWER), got {self.mode}'
+            raise BenchModelError(msg)
+        if not math.isfinite(self.voltage):
+            msg = f'Command.voltage must be finite, got {self.voltage}'
+            raise BenchModelError(msg)
+        if self.power not in (-1, 0, 1):
+            msg = f'Command.power must be -1, 0 or +1, got {self.power}'
+            raise BenchModelError(msg)
+        if not math.isfinite(self.peak_current) or self.peak_current < 0.0:
+            msg = f'Command.peak_current must be finite and >= 0 A, got {self.peak_current}'
+            raise BenchModelError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """What the lab's external sensors and the model's true state say at a block's end."""
+
+    displacement: float = math.nan  # m, laser sensor (with its noise)
+    strain: float = math.nan  # 1
+    force: float = math.nan  # N, load cell (with its noise)
+    capacitance: float = math.nan  # F, true
+    charge: float = math.nan  # C, true
+    energy: float = math.nan  # J, true
+    voltage_p: float = math.nan  # V, true voltage across C_p
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockOutput:
+    """
+    One simulated block: the measured terminal signals and the truth at its end.
+
+    :param voltage: measured terminal voltage samples, V, shape (n,).
+    :param current: measured terminal current samples, A, shape (n,).
+    :param truth: the external sensors and true values at the block's last sample.
+    """
+
+    voltage: NDArray[np.float64]
+    current: NDArray[np.float64]
+    truth: Truth
+
+
+class BenchModel(Protocol):
+    """A transducer, its power stage and its sensors, simulated block by block."""
+
+    sample_rate: float  # Hz
+
+    def simulate_block(
+        self, command: Command, n_samples: int, load_force: float
+    ) -> BlockOutput:
+        """
+        Advance the model by ``n_samples`` samples under ``command``.
+
+        :param command: the power stage input, held over the whole block.
+        :param n_samples: block length, >= 1.
+        :param load_force: external load force on the transducer, N (tension positive).
+        :returns: the measured samples of the block and the truth at its end.
+        """
+        ...

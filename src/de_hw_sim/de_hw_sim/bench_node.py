@@ -1,0 +1,293 @@
+"""
+The ``bench`` node: a simulated DE transducer, its power stage and its sensors on topics.
+
+Per block it publishes ``/clock`` (lockstep only), ``truth``, ``voltage`` and ``current``;
+it applies the newest ``command`` over the next block (zero-order hold) and the newest
+``load`` force. The lockstep rule and the sampling convention are in ``lockstep.py`` and
+``bench_model.py``; the model is chosen by the ``transducer`` and ``power_stage`` parameters.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+
+from de_hw_sim.bench_model import BenchModel
+from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.bench_model import Command
+from de_hw_sim.lockstep import BlockClock
+from de_hw_sim.lockstep import BlockClockConfig
+from de_hw_sim.lockstep import LockstepError
+from de_hw_sim.node_main import run_node
+from de_hw_sim.rc_load import RcLoadBench
+from de_hw_sim.rc_load import RcLoadConfig
+
+# Topic names (relative, so a namespace moves the whole rig) and their QoS.
+VOLTAGE_TOPIC = 'voltage'
+CURRENT_TOPIC = 'current'
+TRUTH_TOPIC = 'truth'
+COMMAND_TOPIC = 'command'
+LOAD_TOPIC = 'load'
+CLOCK_TOPIC = '/clock'
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+# The (transducer, power_stage) pairs this bench can simulate.
+MODEL_PAIRS = {('rc', 'ideal')}
+
+
+def _float_param(
+    description: str, low: float, high: float, *, read_only: bool = True
+) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=description,
+        read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)],
+    )
+
+
+def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=description,
+        read_only=True,
+        integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
+    )
+
+
+def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:
+    """Time of stream index ``index`` as a ROS stamp (integer nanoseconds)."""
+    ns = offset_ns + round(index * 1e9 / sample_rate)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class BenchNode(Node):
+    """Simulated bench: transducer, power stage and sensors, in lockstep or real time."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('bench', **kwargs)
+        self._declare_parameters()
+        p = self._read_parameters()
+        try:
+            self._clock_cfg = BlockClockConfig(
+                sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration']
+            )
+            self._model = self._make_model(p)
+        except (LockstepError, BenchModelError) as err:
+            self.get_logger().fatal(f'bad parameters: {err}')
+            raise
+        self._blocks = BlockClock(self._clock_cfg)
+        self._lockstep = p['lockstep']
+        self._timeout = p['lockstep_timeout']
+        self._hold_start = p['hold_start']
+        self._command = Command()
+        self._load_force = 0.0
+        self._started = False
+        self._waiting_since = 0.0
+        self._wall_start = 0.0
+        self._offset_ns = 0
+        self.timeouts = 0
+
+        self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE_TOPIC, DATA_QOS)
+        self._pub_current = self.create_publisher(SampleBlock, CURRENT_TOPIC, DATA_QOS)
+        self._pub_truth = self.create_publisher(BenchTruth, TRUTH_TOPIC, DATA_QOS)
+        self._pub_clock = self.create_publisher(ClockMsg, CLOCK_TOPIC, DATA_QOS)
+        self._sub_command = self.create_subscription(
+            ActuatorCommand, COMMAND_TOPIC, self._on_command, DATA_QOS
+        )
+        self.create_subscription(Float64, LOAD_TOPIC, self._on_load, DATA_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._steady = steady
+        self._poll = self.create_timer(0.02, self._on_poll, clock=steady)
+        self._rt_timer = None
+        self.get_logger().info(
+            f'bench {p["transducer"]}/{p["power_stage"]}: {self._clock_cfg.sample_rate:g} Hz, '
+            f'{self._clock_cfg.block_size} samples per block, '
+            f'{"lockstep" if self._lockstep else "real time"}, '
+            f'duration {self._clock_cfg.duration:g} s (0: no end)'
+        )
+
+    # -- parameters --------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        d = self.declare_parameter
+        d('transducer', 'rc', ParameterDescriptor(
+            description='transducer model: rc (series-RC reference load)', read_only=True))
+        d('power_stage', 'ideal', ParameterDescriptor(
+            description='power stage: ideal (voltage source)', read_only=True))
+        d('sample_rate', 1024.0, _float_param('sample rate, Hz', 1.0, 1.0e7))
+        d('block_size', 32, _int_param('samples per block (>= 1)', 1, 1_000_000))
+        d('duration', 0.0, _float_param('sim time to run, s (0: no end)', 0.0, 1.0e9))
+        d('lockstep', True, ParameterDescriptor(
+            description='true: wait for the answering command each block and publish /clock; '
+                        'false: pace to wall-clock time and use the latest command',
+            read_only=True))
+        d('lockstep_timeout', 1.0, _float_param(
+            'wall time to wait for the answering command before holding the last one, s',
+            0.001, 3600.0, read_only=False))
+        d('hold_start', False, ParameterDescriptor(
+            description='true: do not start until this is set to false (a runner sets it once '
+                        'its recorder is connected); false: start once a command publisher and '
+                        'subscribers of voltage, current and truth are present'))
+        d('seed', 0, _int_param('seed of the measurement noise', 0, 2**31 - 1))
+        d('rc_resistance', 1.0e6, _float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
+        d('rc_capacitance', 1.0e-9, _float_param('RC load: capacitance C, F', 1e-18, 1e3))
+
+    def _read_parameters(self) -> dict:
+        names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
+                 'lockstep', 'lockstep_timeout', 'hold_start', 'seed',
+                 'rc_resistance', 'rc_capacitance')
+        return {n: self.get_parameter(n).value for n in names}
+
+    def _make_model(self, p: dict) -> BenchModel:
+        pair = (p['transducer'], p['power_stage'])
+        if pair not in MODEL_PAIRS:
+            known = ', '.join(f'{t}/{s}' for t, s in sorted(MODEL_PAIRS))
+            msg = f'transducer/power_stage {pair[0]}/{pair[1]} is not simulated (known: {known})'
+            raise BenchModelError(msg)
+        return RcLoadBench(RcLoadConfig(
+            resistance=p['rc_resistance'], capacitance=p['rc_capacitance'],
+            sample_rate=p['sample_rate']))
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        for param in params:
+            if param.name == 'hold_start':
+                if self._started and param.value:
+                    return SetParametersResult(
+                        successful=False, reason='hold_start: the bench has started already')
+                self._hold_start = param.value
+            elif param.name == 'lockstep_timeout':
+                self._timeout = param.value
+        return SetParametersResult(successful=True)
+
+    # -- inputs --------------------------------------------------------------------------
+    def _on_load(self, msg: Float64) -> None:
+        if not math.isfinite(msg.data):
+            self.get_logger().warning(
+                f'load: rejected non-finite force {msg.data}; keeping {self._load_force:g} N',
+                throttle_duration_sec=1.0)
+            return
+        self._load_force = msg.data
+
+    def _on_command(self, msg: ActuatorCommand) -> None:
+        try:
+            self._command = Command(
+                mode=msg.mode, voltage=msg.voltage, power=msg.power,
+                peak_current=msg.peak_current)
+        except BenchModelError as err:
+            self.get_logger().warning(
+                f'command: rejected ({err}); holding the last command',
+                throttle_duration_sec=1.0)
+        if self._lockstep and self._started and self._blocks.answers(msg.last_index):
+            self._step()
+
+    # -- the block loop --------------------------------------------------------------------
+    def _graph_ready(self) -> bool:
+        return (self._sub_command.get_publisher_count() > 0
+                and self._pub_voltage.get_subscription_count() > 0
+                and self._pub_current.get_subscription_count() > 0
+                and self._pub_truth.get_subscription_count() > 0)
+
+    def _on_poll(self) -> None:
+        now = time.monotonic()
+        if not self._started:
+            if self._hold_start or not self._graph_ready():
+                self.get_logger().info(
+                    'waiting to start: ' + ('hold_start is true' if self._hold_start else
+                                            'no command publisher or no subscribers yet'),
+                    throttle_duration_sec=5.0)
+                return
+            self._start(now)
+            return
+        if self._lockstep and not self._blocks.finished:
+            if now - self._waiting_since > self._timeout:
+                self.timeouts += 1
+                self.get_logger().warning(
+                    f'no command answered block {self._blocks.block - 1} within '
+                    f'{self._timeout:g} s: holding the last command', throttle_duration_sec=1.0)
+                self._step()
+
+    def _start(self, now: float) -> None:
+        self._started = True
+        self._wall_start = now
+        self.get_logger().info('starting')
+        if self._lockstep:
+            self._step()
+        else:
+            self._offset_ns = self.get_clock().now().nanoseconds
+            self._rt_timer = self.create_timer(
+                self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
+
+    def _on_realtime_tick(self) -> None:
+        due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
+        late = due - self._blocks.block
+        if late > 1:
+            self.get_logger().warning(
+                f'real time: {late - 1} block(s) behind', throttle_duration_sec=1.0)
+        for _ in range(min(late, 10)):
+            if self._blocks.finished:
+                break
+            self._step()
+
+    def _step(self) -> None:
+        if self._blocks.finished:
+            return
+        n = self._clock_cfg.block_size
+        fs = self._clock_cfg.sample_rate
+        out = self._model.simulate_block(self._command, n, self._load_force)
+        first, last = self._blocks.advance()
+        if self._lockstep:
+            self._pub_clock.publish(ClockMsg(clock=stamp_of(first + n, fs)))
+        self._publish_block(out, first, last)
+        self._waiting_since = time.monotonic()
+        if self._blocks.finished:
+            wall = self._waiting_since - self._wall_start
+            sim = self._blocks.time_of(self._blocks.first_index)
+            self.get_logger().info(
+                f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
+                f'(real-time factor {sim / max(wall, 1e-9):.1f}), {self.timeouts} timeout(s)')
+
+    def _publish_block(self, out, first: int, last: int) -> None:
+        fs = self._clock_cfg.sample_rate
+        t = out.truth
+        truth = BenchTruth(
+            last_index=last, displacement=t.displacement, strain=t.strain, force=t.force,
+            capacitance=t.capacitance, charge=t.charge, energy=t.energy, voltage_p=t.voltage_p)
+        truth.header.stamp = stamp_of(last, fs, self._offset_ns)
+        self._pub_truth.publish(truth)
+        for pub, data in ((self._pub_voltage, out.voltage), (self._pub_current, out.current)):
+            block = SampleBlock(first_index=first, sample_rate=fs, data=data.tolist())
+            block.header.stamp = stamp_of(first, fs, self._offset_ns)
+            pub.publish(block)
+
+    @property
+    def finished(self) -> bool:
+        """True once the configured duration has been simulated."""
+        return self._blocks.finished
+
+    @property
+    def end_time(self) -> float | None:
+        """Sim time at the end of the run, s, or None without end."""
+        total = self._clock_cfg.total_blocks
+        return None if total is None else total * self._clock_cfg.block_period
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(BenchNode, args))

@@ -1,0 +1,92 @@
+"""
+The bench's block clock: stream indices, sample times and the lockstep handshake (no ROS here).
+
+The bench owns time. Block ``b`` holds the samples ``[b n, (b + 1) n)`` of the stream, sample
+``i`` is taken at ``i / sample_rate``, and in lockstep the bench simulates block ``b + 1`` only
+once the command answering block ``b`` (its ``last_index`` equal to block ``b``'s last sample)
+has arrived, or ``lockstep_timeout`` has passed (DESIGN.md, "Time and the lockstep rule").
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+class LockstepError(ValueError):
+    """The block clock was configured with a value it cannot take."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockClockConfig:
+    """
+    Block timing of the bench.
+
+    :param sample_rate: sample rate, Hz, > 0.
+    :param block_size: samples per block, >= 1.
+    :param duration: sim time to run, s; 0 runs without end.
+    """
+
+    sample_rate: float = 1024.0
+    block_size: int = 32
+    duration: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
+            msg = f'sample_rate must be finite and > 0 Hz, got {self.sample_rate}'
+            raise LockstepError(msg)
+        if self.block_size < 1:
+            msg = f'block_size must be >= 1 sample, got {self.block_size}'
+            raise LockstepError(msg)
+        if not (math.isfinite(self.duration) and self.duration >= 0.0):
+            msg = f'duration must be finite and >= 0 s (0: no end), got {self.duration}'
+            raise LockstepError(msg)
+
+    @property
+    def block_period(self) -> float:
+        """Duration of one block, s."""
+        return self.block_size / self.sample_rate
+
+    @property
+    def total_blocks(self) -> int | None:
+        """Blocks in ``duration`` (rounded up), or None for an endless run."""
+        if self.duration == 0.0:
+            return None
+        return max(1, math.ceil(self.duration * self.sample_rate / self.block_size - 1e-9))
+
+
+class BlockClock:
+    """Counts blocks and says which command index answers the block just published."""
+
+    def __init__(self, config: BlockClockConfig) -> None:
+        self.config = config
+        self.block = 0  # the next block to simulate
+
+    @property
+    def first_index(self) -> int:
+        """Stream index of the first sample of the next block."""
+        return self.block * self.config.block_size
+
+    @property
+    def finished(self) -> bool:
+        """True once ``duration`` has been simulated."""
+        total = self.config.total_blocks
+        return total is not None and self.block >= total
+
+    def time_of(self, index: int) -> float:
+        """Sample time of stream index ``index``, s."""
+        return index / self.config.sample_rate
+
+    def advance(self) -> tuple[int, int]:
+        """
+        Take the next block.
+
+        :returns: (first_index, last_index) of the block taken.
+        """
+        first = self.first_index
+        self.block += 1
+        return first, first + self.config.block_size - 1
+
+    def answers(self, last_index: int) -> bool:
+        """True if a command computed from ``last_index`` answers the block just taken."""
+        return self.block > 0 and last_index == self.first_index - 1

@@ -1,0 +1,1 @@
+"""de_self_sensing: see the package.xml description."""
