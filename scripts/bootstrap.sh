@@ -79,7 +79,7 @@ de_setup_venv() {
 de_fingerprint() {
   # What a rebuild depends on: every file name under src/ and the content of all but the
   # Python modules (those are symlinked into install/).
-  (cd "$DE_ROOT" && find src -type f ! -path '*/__pycache__/*' ! -name '*.pyc' | LC_ALL=C sort |
+  (cd "$DE_ROOT" && find src -type f ! -path '*/__pycache__/*' ! -path '*.egg-info/*' ! -name '*.pyc' | LC_ALL=C sort |
     while read -r f; do
       case $f in
         *.py) [ "${f##*/}" = setup.py ] && sha256sum "$f" || printf '%s\n' "$f" ;;

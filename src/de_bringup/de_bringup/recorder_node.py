@@ -1,0 +1,187 @@
+"""
+The ``recorder`` node: writes the topics of a rig into a rosbag2 bag with ``rosbags``.
+
+Subscriptions are raw: the CDR bytes that arrive are written as they are (rclpy's
+serialization equals rosbags' CDR, and the type hashes match). Each message is stamped with
+the latest ``/clock`` time once ``/clock`` runs, else with the node's (system) clock. Topics
+of the contract get their types from the table below; any other topic is typed from the
+graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
+destruction and normal end; a failed write is counted and logged, never fatal.
+"""
+
+from __future__ import annotations
+
+import datetime
+import sys
+from pathlib import Path
+
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import CapacitanceEstimate
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+
+from de_bringup.bag_io import BagError
+from de_bringup.bag_io import BagWriter
+from de_bringup.bag_io import make_typestore
+from de_bringup.bag_io import STORAGES
+from de_self_sensing.node_main import run_node
+
+# The contract's topics (DESIGN.md) and their types.
+CONTRACT_TOPICS = {
+    'voltage': SampleBlock,
+    'current': SampleBlock,
+    'capacitance': CapacitanceEstimate,
+    'strain': StrainEstimate,
+    'setpoint': Setpoint,
+    'command': ActuatorCommand,
+    'truth': BenchTruth,
+    'load': Float64,
+    '/clock': ClockMsg,
+}
+# Deep queues: a recorder that falls behind for a moment must not drop (no back-pressure).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def type_name(msg_class) -> str:
+    """``pkg/msg/Name`` of a message class."""
+    module = msg_class.__module__.split('.')[0]
+    return f'{module}/msg/{msg_class.__name__}'
+
+
+def default_bag_path() -> str:
+    return 'bags/' + datetime.datetime.now().strftime('run_%Y%m%d_%H%M%S')
+
+
+class RecorderNode(Node):
+    """Records a list of topics into one bag."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('bag', default_bag_path(), ParameterDescriptor(
+            description='bag directory to create (must not exist)', read_only=True))
+        self.declare_parameter('storage', 'mcap', ParameterDescriptor(
+            description='storage plugin: mcap or sqlite3', read_only=True))
+        self.declare_parameter('topics', list(CONTRACT_TOPICS), ParameterDescriptor(
+            description='topics to record, relative to the namespace unless absolute',
+            read_only=True))
+        self.declare_parameter('stamps', 'auto', ParameterDescriptor(
+            description='receive stamps: sim (latest /clock, 0 before the first), system, or '
+                        'auto (sim once /clock runs, system before)', read_only=True))
+        bag = self.get_parameter('bag').value
+        stamps = self.get_parameter('stamps').value
+        if stamps not in ('auto', 'sim', 'system'):
+            msg = f"stamps must be auto, sim or system, got {stamps!r}"
+            raise ValueError(msg)
+        storage = self.get_parameter('storage').value
+        topics = list(self.get_parameter('topics').value)
+        if storage not in STORAGES:
+            msg = f'storage must be one of {sorted(STORAGES)}, got {storage!r}'
+            raise ValueError(msg)
+        if not topics:
+            msg = 'topics is empty: nothing to record'
+            raise ValueError(msg)
+        try:
+            self._writer = BagWriter(bag, storage, make_typestore())
+        except BagError as err:
+            raise ValueError(str(err)) from None
+        self._sim_time_ns = 0 if stamps == 'sim' else None
+        self._use_clock = stamps != 'system'
+        self._subs = {}
+        self._pending = []
+        # /clock first: the executor serves a node's ready subscriptions in creation order, so
+        # a block's /clock is taken before the block's messages that arrived with it.
+        for topic in sorted(topics, key=lambda name: name != '/clock'):
+            msg_class = CONTRACT_TOPICS.get(topic)
+            if msg_class is None:
+                self._pending.append(self.resolve_topic_name(topic))
+            else:
+                self._subscribe(self.resolve_topic_name(topic), msg_class, type_name(msg_class))
+        self._reported_failures = 0
+        self._timer = self.create_timer(
+            0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'recording {len(topics)} topic(s) into {bag} ({storage})'
+            + (f'; waiting for publishers of {", ".join(self._pending)}' if self._pending else ''))
+
+    @property
+    def bag_path(self) -> Path:
+        return self._writer.path
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per (fully qualified) topic."""
+        return dict(self._writer.counts)
+
+    def _subscribe(self, topic: str, msg_class, msgtype: str) -> None:
+        self._writer.add_topic(topic, msgtype)
+        is_clock = topic == '/clock'
+
+        def on_message(data: bytes) -> None:
+            if is_clock and self._use_clock:
+                clock = deserialize_message(data, ClockMsg).clock
+                self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
+            stamp = self._sim_time_ns
+            if stamp is None:
+                stamp = self.get_clock().now().nanoseconds
+            self._writer.write(topic, stamp, data)
+
+        self._subs[topic] = self.create_subscription(
+            msg_class, topic, on_message, RECORD_QOS, raw=True)
+
+    def _on_timer(self) -> None:
+        if self._writer.failures > self._reported_failures:
+            self.get_logger().error(
+                f'{self._writer.failures - self._reported_failures} message(s) could not be '
+                f'written; last: {self._writer.last_error}')
+            self._reported_failures = self._writer.failures
+        if not self._pending:
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for topic in list(self._pending):
+            types = graph.get(topic)
+            if not types:
+                continue
+            msgtype = types[0]
+            try:
+                pkg, _, name = msgtype.split('/')
+                module = __import__(f'{pkg}.msg', fromlist=[name])
+                self._subscribe(topic, getattr(module, name), msgtype)
+            except (ImportError, AttributeError, ValueError, BagError) as err:
+                self.get_logger().error(f'{topic}: cannot record type {msgtype}: {err}')
+            self._pending.remove(topic)
+
+    def matched(self) -> bool:
+        """True when every recorded topic that has publishers in the graph is connected."""
+        for topic, sub in self._subs.items():
+            if sub.get_publisher_count() < self.count_publishers(topic):
+                return False
+        return True
+
+    def close(self) -> None:
+        """Close the bag and log what it holds (idempotent)."""
+        if self._writer.closed:
+            return
+        self._writer.close()
+        total = sum(self._writer.counts.values())
+        self.get_logger().info(
+            f'closed {self._writer.path}: {total} message(s)'
+            + (f', {self._writer.failures} failed write(s)' if self._writer.failures else ''))
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(RecorderNode, args))

@@ -1,0 +1,403 @@
+"""
+The runner (``de_run``): compose nodes, run them to a sim-time end in lockstep, record a bag.
+
+There is no ``ros2 launch`` here, so this is the launch file. It builds the given nodes with
+their parameters in one process on one ``SingleThreadedExecutor`` (the ``MultiThreadedExecutor``
+of this rclpy build stalls), or starts one process per node (``--separate-processes``); in
+both cases the recorder and a small monitor live in the runner's process. The bench is held
+(``hold_start``) until the recorder is connected to every publisher, then released; the run
+ends when ``/clock`` reaches the bench's ``duration``, after the recorder has drained.
+
+Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
+process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Callable
+
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+import yaml
+
+from de_bringup.recorder_node import RecorderNode
+
+# Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
+NODE_REGISTRY = {
+    'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
+    'constant_command': ('de_controllers', 'de_controllers.constant_command_node:ConstantCommandNode'),
+}
+
+
+class RunError(Exception):
+    """A run could not be set up or did not complete; the message is one line."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeSpec:
+    """
+    One node of a run.
+
+    :param executable: a key of ``NODE_REGISTRY``.
+    :param parameters: parameter overrides, name -> value.
+    """
+
+    executable: str
+    parameters: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.executable not in NODE_REGISTRY:
+            msg = f'unknown node {self.executable!r} (known: {", ".join(sorted(NODE_REGISTRY))})'
+            raise RunError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """
+    What to run.
+
+    :param nodes: the nodes; exactly one must be the ``bench``.
+    :param duration: sim time to run, s (> 0).
+    :param bag: bag directory to write, or None for no recording.
+    :param storage: ``mcap`` or ``sqlite3``.
+    :param topics: topics to record (None: the contract's topics).
+    :param namespace: namespace of every node (``''``: none).
+    :param separate_processes: one process per node instead of one process for all.
+    :param stall_timeout: wall seconds without sim-time progress before the run fails.
+    """
+
+    nodes: tuple[NodeSpec, ...]
+    duration: float
+    bag: Path | None = None
+    storage: str = 'mcap'
+    topics: tuple[str, ...] | None = None
+    namespace: str = ''
+    separate_processes: bool = False
+    stall_timeout: float = 30.0
+
+    def __post_init__(self) -> None:
+        if sum(n.executable == 'bench' for n in self.nodes) != 1:
+            msg = 'a run needs exactly one bench node'
+            raise RunError(msg)
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
+            msg = f'duration must be a finite sim time > 0 s, got {self.duration}'
+            raise RunError(msg)
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What a run did."""
+
+    sim_time: float  # s, the last /clock seen
+    wall_time: float  # s, from the bench's start to the end of the run
+    counts: dict  # topic -> messages recorded
+    bag: Path | None
+    interrupted: bool = False
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+
+class Monitor(Node):
+    """Follows ``/clock`` (raw, without a sim-time TimeSource) for progress and the end."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('run_monitor', **kwargs)
+        self.sim_time = 0.0
+        self.clock_count = 0
+        self.last_progress = time.monotonic()
+        self.create_subscription(
+            ClockMsg, '/clock', self._on_clock,
+            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+        self.clock_count += 1
+        self.last_progress = time.monotonic()
+
+
+def _node_class(executable: str) -> type:
+    module, cls = NODE_REGISTRY[executable][1].split(':')
+    return getattr(importlib.import_module(module), cls)
+
+
+def _bench_parameters(spec: RunSpec, node: NodeSpec) -> dict:
+    params = dict(node.parameters)
+    if node.executable == 'bench':
+        params.update(duration=float(spec.duration), hold_start=True, lockstep=True)
+    return params
+
+
+def _overrides(params: dict) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in params.items()]
+
+
+class _Children:
+    """One process per node: start from the installed executables, stop with SIGINT."""
+
+    def __init__(self, spec: RunSpec, log: Callable[[str], None]) -> None:
+        from ament_index_python.packages import get_package_prefix
+
+        self._procs: list[tuple[str, subprocess.Popen]] = []
+        self._tmp = tempfile.TemporaryDirectory(prefix='de_run_')
+        for i, node in enumerate(spec.nodes):
+            package = NODE_REGISTRY[node.executable][0]
+            exe = Path(get_package_prefix(package)) / 'lib' / package / node.executable
+            params_file = Path(self._tmp.name) / f'{i}_{node.executable}.yaml'
+            params_file.write_text(yaml.safe_dump(
+                {'/**': {'ros__parameters': _bench_parameters(spec, node)}}))
+            cmd = [str(exe), '--ros-args', '--params-file', str(params_file)]
+            if spec.namespace:
+                cmd += ['-r', f'__ns:={spec.namespace}']
+            # The whole environment goes to the child: the ROS wheels re-exec with
+            # LD_LIBRARY_PATH and fail in a child that inherits only part of it.
+            self._procs.append((node.executable, subprocess.Popen(cmd, env=os.environ.copy())))
+            log(f'started {node.executable} (pid {self._procs[-1][1].pid})')
+
+    def check(self) -> None:
+        for name, proc in self._procs:
+            code = proc.poll()
+            if code is not None:
+                msg = f'{name} exited with status {code} before the run ended'
+                raise RunError(msg)
+
+    def stop(self) -> None:
+        for _, proc in self._procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for _, proc in self._procs:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self._tmp.cleanup()
+
+
+def run(spec: RunSpec, *, log: Callable[[str], None] = print,
+        progress_every: float = 2.0) -> RunResult:
+    """
+    Run ``spec`` to its end and return what happened; the bag is closed in every case.
+
+    :raises RunError: the run could not start or did not complete.
+    """
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    kwargs = {'context': context}
+    if spec.namespace:
+        kwargs['namespace'] = spec.namespace
+    nodes: list[Node] = []
+    recorder = None
+    children = None
+    interrupted = False
+    monitor = Monitor(context=context)
+    nodes.append(monitor)
+    t_start = None
+    try:
+        if spec.separate_processes:
+            children = _Children(spec, log)
+        else:
+            for node in spec.nodes:
+                try:
+                    nodes.append(_node_class(node.executable)(
+                        parameter_overrides=_overrides(_bench_parameters(spec, node)), **kwargs))
+                except (ParameterException, ValueError) as err:
+                    raise RunError(f'{node.executable}: refused its parameters: {err}') from None
+        if spec.bag is not None:
+            rec_params = {'bag': str(spec.bag), 'storage': spec.storage, 'stamps': 'sim'}
+            if spec.topics is not None:
+                rec_params['topics'] = list(spec.topics)
+            try:
+                recorder = RecorderNode(parameter_overrides=_overrides(rec_params), **kwargs)
+            except ValueError as err:
+                raise RunError(f'recorder: {err}') from None
+            nodes.append(recorder)
+        for node in nodes:
+            executor.add_node(node)
+
+        bench_name = (spec.namespace.rstrip('/') + '/bench') if spec.namespace else '/bench'
+        _release_bench(executor, monitor, recorder, bench_name, children, log)
+        t_start = time.monotonic()
+        last_report = t_start
+        while monitor.sim_time < spec.duration - 1e-9:
+            executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if children is not None:
+                children.check()
+            if now - monitor.last_progress > spec.stall_timeout:
+                msg = (f'run stalled: no /clock for {spec.stall_timeout:g} s at sim time '
+                       f'{monitor.sim_time:.3f} s')
+                raise RunError(msg)
+            if progress_every and now - last_report >= progress_every:
+                last_report = now
+                log(f'sim {monitor.sim_time:8.3f} / {spec.duration:g} s   '
+                    f'real-time factor {monitor.sim_time / (now - t_start):6.1f}')
+        wall = time.monotonic() - t_start
+        if recorder is not None:
+            _drain(executor, recorder)
+    except KeyboardInterrupt:
+        interrupted = True
+        wall = time.monotonic() - t_start if t_start else 0.0
+        log('interrupted: closing the bag')
+    except ExternalShutdownException:
+        interrupted = True
+        wall = time.monotonic() - t_start if t_start else 0.0
+    finally:
+        if children is not None:
+            children.stop()
+        counts = {}
+        if recorder is not None:
+            recorder.close()
+            counts = recorder.counts
+        for node in reversed(nodes):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    return RunResult(sim_time=monitor.sim_time, wall_time=wall, counts=counts,
+                     bag=spec.bag, interrupted=interrupted)
+
+
+def _release_bench(executor, monitor, recorder, bench_name, children, log,
+                   timeout: float = 20.0) -> None:
+    """Wait until the recorder hears every publisher, then set the bench's hold_start false."""
+    client = AsyncParameterClient(monitor, bench_name)
+    deadline = time.monotonic() + timeout
+    while True:
+        executor.spin_once(timeout_sec=0.05)
+        if children is not None:
+            children.check()
+        if client.services_are_ready() and (recorder is None or (
+                recorder.matched() and monitor.count_publishers('/clock') > 0)):
+            break
+        if time.monotonic() > deadline:
+            msg = f'the graph did not come up within {timeout:g} s (is the bench running?)'
+            raise RunError(msg)
+    # Let discovery settle so that late subscriptions are matched too.
+    settle = time.monotonic() + 0.3
+    while time.monotonic() < settle:
+        executor.spin_once(timeout_sec=0.02)
+    future = client.set_parameters([Parameter('hold_start', value=False)])
+    while not future.done():
+        executor.spin_once(timeout_sec=0.05)
+        if time.monotonic() > deadline + 5.0:
+            msg = 'the bench did not answer the start request'
+            raise RunError(msg)
+    result = future.result()
+    if not result.results[0].successful:
+        msg = f'the bench refused to start: {result.results[0].reason}'
+        raise RunError(msg)
+    log('bench released')
+
+
+def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
+    """Spin until the recorder has received nothing new for ``quiet`` seconds."""
+    last = sum(recorder.counts.values())
+    t_quiet = time.monotonic()
+    deadline = t_quiet + limit
+    while time.monotonic() - t_quiet < quiet and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+        total = sum(recorder.counts.values())
+        if total != last:
+            last = total
+            t_quiet = time.monotonic()
+
+
+def parse_value(text: str):
+    """A parameter value from the command line, read as a YAML scalar or list."""
+    value = yaml.safe_load(text)
+    if isinstance(value, str):
+        try:  # YAML 1.1 reads '1e7' as a string
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='de_run',
+        description='Compose nodes in one process (or one process each), run them in lockstep '
+                    'to a sim-time end and record a rosbag2 bag into bags/.',
+        epilog='example: de_run bench constant_command -p bench:block_size=32 '
+               '-p constant_command:voltage=100.0 --duration 2 --bag bags/try1')
+    parser.add_argument('nodes', nargs='+', metavar='NODE',
+                        help=f'nodes to run: {", ".join(sorted(NODE_REGISTRY))}')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME=VALUE',
+                        help='a parameter of one node (value read as YAML)')
+    parser.add_argument('--params-file', action='append', default=[], metavar='NODE:FILE',
+                        help='a YAML file of name: value parameters for one node')
+    parser.add_argument('--duration', type=float, required=True, help='sim time to run, s')
+    parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
+    parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    parser.add_argument('--topics', nargs='+', help='topics to record (default: the contract)')
+    parser.add_argument('--namespace', default='', help='namespace of every node, e.g. /act1')
+    parser.add_argument('--separate-processes', action='store_true',
+                        help='one process per node instead of one for all')
+    return parser
+
+
+def spec_from_args(args: argparse.Namespace) -> RunSpec:
+    params: dict[str, dict] = {name: {} for name in args.nodes}
+    for item in args.params_file:
+        node, _, path = item.partition(':')
+        if node not in params or not path:
+            raise RunError(f'--params-file {item!r}: expected NODE:FILE with NODE one of the run')
+        try:
+            loaded = yaml.safe_load(Path(path).read_text()) or {}
+        except (OSError, yaml.YAMLError) as err:
+            raise RunError(f'--params-file {path}: {err}') from None
+        if not isinstance(loaded, dict):
+            raise RunError(f'--params-file {path}: expected a mapping of name: value')
+        params[node].update(loaded)
+    for item in args.param:
+        target, _, value = item.partition('=')
+        node, _, name = target.partition(':')
+        if node not in params or not name or not value:
+            raise RunError(f'-p {item!r}: expected NODE:NAME=VALUE with NODE one of the run')
+        params[node][name] = parse_value(value)
+    nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
+    return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
+                   topics=tuple(args.topics) if args.topics else None,
+                   namespace=args.namespace, separate_processes=args.separate_processes)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_arg_parser().parse_args(argv)
+    try:
+        spec = spec_from_args(args)
+        result = run(spec)
+    except RunError as err:
+        print(f'de_run: error: {err}', file=sys.stderr)
+        return 1
+    print(f'de_run: {result.sim_time:g} s sim in {result.wall_time:.2f} s wall '
+          f'(real-time factor {result.real_time_factor:.1f})'
+          + (f'; bag {result.bag}: {sum(result.counts.values())} messages' if result.bag else ''))
+    return 130 if result.interrupted else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
