@@ -88,13 +88,17 @@ class RcLoadBench:
     def __init__(self, config: RcLoadConfig) -> None:
         self.config = config
         self.sample_rate = config.sample_rate
-        self._v_c = config.initial_voltage
+        # The state is kept as the source voltage of the last block and the capacitor's
+        # deficit against it, u - v_c: under a held source the deficit only decays, so the
+        # current keeps its relative precision however far the transient has gone.
+        self._u = 0.0
+        self._deficit = -config.initial_voltage
         self._decay = math.exp(-1.0 / (config.sample_rate * config.time_constant))
 
     @property
     def capacitor_voltage(self) -> float:
         """Voltage across C at the start of the next block, V."""
-        return self._v_c
+        return self._u - self._deficit
 
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
@@ -108,13 +112,12 @@ class RcLoadBench:
             raise BenchModelError(msg)
         u = command.voltage
         # v_c at t_0 + k / fs for k = 0 .. n: the exact solution under a held u.
-        # The current is formed from (u - v_c(t_0)) directly, not as u - v_c, so that it
-        # keeps its relative precision as the transient decays.
         decay = self._decay ** np.arange(n_samples + 1)
-        drive = u - self._v_c
+        drive = (u - self._u) + self._deficit  # u - v_c(t_0)
         v_c = u - drive * decay
         current = drive * decay[:-1] / self.config.resistance
-        self._v_c = float(v_c[-1])
+        self._u = u
+        self._deficit = drive * float(decay[-1])
         voltage = np.full(n_samples, u)
         c = self.config.capacitance
         v_last = float(v_c[-2])

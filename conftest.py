@@ -1,0 +1,59 @@
+"""
+Test setup shared by every package's tests and test/: the ROS environment and helpers.
+
+ROS tests run in-process on a private ``Context`` each, with nodes in a namespace of their
+own, discovery kept on localhost and the ROS logs in a temporary directory.
+"""
+
+import itertools
+import os
+import tempfile
+import time
+
+import pytest
+
+os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='de_ros_log_'))
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+# A distinct DDS domain per test run (./de test sets one; this covers a bare pytest).
+os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
+
+_namespace_counter = itertools.count()
+
+
+def pytest_configure(config):
+    config.addinivalue_line('markers', 'ros: needs rclpy and the DDS middleware')
+
+
+@pytest.fixture
+def ros_context():
+    """A private, initialised rclpy Context, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture
+def namespace():
+    """A namespace no other test of this run uses."""
+    return f'/t{os.getpid()}_{next(_namespace_counter)}'
+
+
+@pytest.fixture
+def spin_until():
+    """spin_until(executor, predicate, timeout) -> bool: spin until predicate() or timeout."""
+
+    def spin(executor, predicate, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            executor.spin_once(timeout_sec=0.01)
+        return predicate()
+
+    return spin
