@@ -1,0 +1,233 @@
+"""
+PI displacement (or strain) controller with limits, rate limit, anti-windup and feed-forward.
+
+Paper: 000_5ecb031110125d4a.txt, Sec. IV and Fig. 8: a single-loop PI controller turns the
+self-sensed displacement error into the high-voltage amplifier's command; "the PI controller
+gains are fine-tuned manually" and not printed. The actuator takes 0-2 kV (Sec. III-C).
+
+Law, per update with sample time dt (s):
+
+    e   = r - y
+    u_p = kp (b r - y)                          # setpoint weight b: 1 classic, 0 bumpless
+    u_c = u_ff(r) + u_p + I                     # candidate
+    u   = rate_limit(clip(u_c, min, max))       # the applied output
+    I  += ki e dt + kaw (u - u_c) dt            # 'back_calculation'
+    I  += ki e dt unless u is limited and e drives it further   # 'clamping'
+
+Choices where the paper is silent:
+
+- Default gains kp = 1e6 V/m and ki = 5e6 V/(m s), for displacement in metres: the tube
+  moves ~0.4 mm per kV around 1.4 kV (0.2-0.6 mm over 0-2 kV, quadratic in V), so the loop
+  gain crosses over near 0.3 Hz, far below the 32 Hz estimate rate (MODEL_NOTES: the
+  estimator caps the bandwidth at a few Hz) and fast enough for the paper's 0.05 Hz
+  references. For strain setpoints multiply the gains by the tube length (0.110 m).
+- The integrator is forward Euler; the anti-windup acts on the applied output (after clip
+  *and* rate limit), so a rate-limited output does not wind up either. kaw defaults to
+  ki / kp (a tracking time constant of the integral time, the textbook choice).
+- Bumpless setpoint changes: with ``setpoint_weight = 0`` the proportional term acts on the
+  measurement only, so a setpoint step moves the output only through the integrator (no
+  jump). With the default b = 1 the output jumps by kp times the step (then the rate limit,
+  if set, spreads it). The static feed-forward u_ff(r), when given, jumps with the setpoint
+  by design. :meth:`PiController.reset` with ``output=`` initialises the integrator so
+  that the next output equals that voltage (bumpless switch from open loop).
+- The first rate-limited step starts from ``initial_output`` (0 V: the amplifier at rest).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, Literal
+
+AntiWindup = Literal['back_calculation', 'clamping', 'none']
+
+
+class PiConfigError(ValueError):
+    """The PI controller was configured with a value it cannot take."""
+
+
+class PiInputError(ValueError):
+    """The PI controller was called with a non-finite input or a non-positive dt."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PiConfig:
+    """
+    PI settings (units for displacement control; scale the gains for strain).
+
+    :param kp: proportional gain, V/m, >= 0.
+    :param ki: integral gain, V/(m s), >= 0.
+    :param output_min: lowest command, V; 0 V.
+    :param output_max: highest command, V; 2000 V (the paper's 0-2 kV).
+    :param rate_limit: largest output slew, V/s, > 0; inf disables.
+    :param anti_windup: 'back_calculation' (default), 'clamping' or 'none'.
+    :param kaw: back-calculation gain, 1/s, >= 0; None means ki / kp (or 1/s when kp = 0).
+    :param setpoint_weight: b in kp (b r - y), in [0, 1]; 0 makes setpoint steps bumpless.
+    :param initial_output: output before the first update and after reset, V, in the limits.
+    """
+
+    kp: float = 1.0e6
+    ki: float = 5.0e6
+    output_min: float = 0.0
+    output_max: float = 2000.0
+    rate_limit: float = math.inf
+    anti_windup: AntiWindup = 'back_calculation'
+    kaw: float | None = None
+    setpoint_weight: float = 1.0
+    initial_output: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ('kp', 'ki'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                msg = f'PiConfig.{name} must be finite and >= 0, got {value}'
+                raise PiConfigError(msg)
+        for name in ('output_min', 'output_max', 'initial_output'):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                msg = f'PiConfig.{name} must be finite, got {value}'
+                raise PiConfigError(msg)
+        if self.output_min >= self.output_max:
+            msg = (f'PiConfig.output_min must be < output_max ({self.output_max}), got '
+                   f'{self.output_min}')
+            raise PiConfigError(msg)
+        if not self.output_min <= self.initial_output <= self.output_max:
+            msg = f'PiConfig.initial_output must be within the output limits, got ' \
+                  f'{self.initial_output}'
+            raise PiConfigError(msg)
+        if math.isnan(self.rate_limit) or self.rate_limit <= 0.0:
+            msg = f'PiConfig.rate_limit must be > 0 V/s (inf disables), got {self.rate_limit}'
+            raise PiConfigError(msg)
+        if self.anti_windup not in ('back_calculation', 'clamping', 'none'):
+            msg = ("PiConfig.anti_windup must be 'back_calculation', 'clamping' or 'none', "
+                   f'got {self.anti_windup!r}')
+            raise PiConfigError(msg)
+        if self.kaw is not None and not (math.isfinite(self.kaw) and self.kaw >= 0.0):
+            msg = f'PiConfig.kaw must be finite and >= 0 1/s (or None), got {self.kaw}'
+            raise PiConfigError(msg)
+        if not 0.0 <= self.setpoint_weight <= 1.0:
+            msg = f'PiConfig.setpoint_weight must be in [0, 1], got {self.setpoint_weight}'
+            raise PiConfigError(msg)
+
+    @property
+    def back_calculation_gain(self) -> float:
+        """kaw in use, 1/s."""
+        if self.kaw is not None:
+            return self.kaw
+        return self.ki / self.kp if self.kp > 0.0 else 1.0
+
+
+class PiController:
+    """
+    Discrete PI controller; one :meth:`update` per estimate.
+
+    :param config: gains and limits.
+    :param feed_forward: optional static u_ff(setpoint) -> V (e.g. an inverse plant map).
+    """
+
+    def __init__(
+        self,
+        config: PiConfig | None = None,
+        *,
+        feed_forward: Callable[[float], float] | None = None,
+    ) -> None:
+        self.config = PiConfig() if config is None else config
+        self._feed_forward = feed_forward
+        self.reset()
+
+    @property
+    def integral(self) -> float:
+        """Integrator state, V."""
+        return self._integral
+
+    @property
+    def output(self) -> float:
+        """The last applied output, V."""
+        return self._output
+
+    def reset(
+        self,
+        *,
+        output: float | None = None,
+        setpoint: float | None = None,
+        measurement: float | None = None,
+    ) -> None:
+        """
+        Clear the state, or initialise it for a bumpless start at ``output``.
+
+        :param output: voltage the next update should continue from, V (None: the config's
+            ``initial_output`` and a zero integrator).
+        :param setpoint: with ``output``: the current setpoint, to back out P and FF terms.
+        :param measurement: with ``output``: the current measurement.
+        """
+        cfg = self.config
+        if output is None:
+            self._integral = 0.0
+            self._output = cfg.initial_output
+            return
+        _check_finite('output', output)
+        out = min(max(float(output), cfg.output_min), cfg.output_max)
+        integral = out
+        if setpoint is not None and measurement is not None:
+            _check_finite('setpoint', setpoint)
+            _check_finite('measurement', measurement)
+            integral -= self._feed(setpoint) + cfg.kp * (
+                cfg.setpoint_weight * setpoint - measurement)
+        self._integral = integral
+        self._output = out
+
+    def _feed(self, setpoint: float) -> float:
+        if self._feed_forward is None:
+            return 0.0
+        value = float(self._feed_forward(setpoint))
+        if not math.isfinite(value):
+            msg = f'feed-forward returned {value} V for setpoint {setpoint}'
+            raise PiInputError(msg)
+        return value
+
+    def update(self, setpoint: float, measurement: float, dt: float) -> float:
+        """
+        One control step.
+
+        :param setpoint: r, m (or the unit the gains are for).
+        :param measurement: y, self-sensed, same unit.
+        :param dt: time since the previous update, s, > 0.
+        :returns: the command voltage, V, within limits and rate limit.
+        :raises PiInputError: on a non-finite input or dt <= 0.
+        """
+        _check_finite('setpoint', setpoint)
+        _check_finite('measurement', measurement)
+        _check_finite('dt', dt)
+        if dt <= 0.0:
+            msg = f'dt must be > 0 s, got {dt}'
+            raise PiInputError(msg)
+        cfg = self.config
+        error = setpoint - measurement
+        candidate = (self._feed(setpoint) + cfg.kp * (cfg.setpoint_weight * setpoint
+                                                       - measurement) + self._integral)
+        limited = min(max(candidate, cfg.output_min), cfg.output_max)
+        step = cfg.rate_limit * dt
+        applied = min(max(limited, self._output - step), self._output + step)
+        self._integrate(error, candidate, applied, dt)
+        self._output = applied
+        return applied
+
+    def _integrate(self, error: float, candidate: float, applied: float, dt: float) -> None:
+        """Advance the integrator with the configured anti-windup."""
+        cfg = self.config
+        increment = cfg.ki * error * dt
+        if cfg.anti_windup == 'back_calculation':
+            increment += cfg.back_calculation_gain * (applied - candidate) * dt
+        elif cfg.anti_windup == 'clamping':
+            held_high = applied < candidate and increment > 0.0
+            held_low = applied > candidate and increment < 0.0
+            if held_high or held_low:
+                increment = 0.0
+        self._integral += increment
+
+
+def _check_finite(name: str, value: float) -> None:
+    """Raise :class:`PiInputError` unless ``value`` is a finite number."""
+    if not math.isfinite(value):
+        msg = f'{name} must be finite, got {value}'
+        raise PiInputError(msg)

@@ -1,0 +1,252 @@
+"""
+Setpoint waveforms as pure, vectorised functions of time (no state, no clock).
+
+Paper: 000_5ecb031110125d4a.txt, Sec. IV. Tracking references (Table III) are sine,
+sawtooth, square and triangle between 0.2 mm and 0.6 mm at 0.05 Hz; the multi-frequency
+reference is Eq. (12), r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi) + 0.3 in mm,
+i.e. components of 0.05 mm at 0.05 Hz and 0.01 Hz around 0.3 mm. Everything here is SI:
+metres (or whatever unit the setpoint has) and seconds.
+
+Choices where the paper is silent:
+
+- Phase convention of the periodic shapes: every shape is at its *minimum* at t = 0 (phase 0),
+  so a run that starts from rest starts without a jump: the sine is
+  ``mid - amp cos(2 pi f t)``, the sawtooth ramps up from the minimum and drops at the end of
+  each period, the square is low for the first half period, the triangle rises for the first
+  half. ``phase`` (in periods, [0, 1)) shifts all of them.
+- Eq. (12) in metres: amplitudes 0.05e-3 m, offset 0.3e-3 m. Its range is 0.2-0.4 mm as the
+  sum of the amplitudes says, but the two peaks never coincide exactly (periods 20 s and
+  100 s, the peak conditions t = 5 + 20 k and t = 75 + 100 k exclude each other), so the
+  extremes reached are slightly inside: see the tests.
+- The sweep starts at ``offset`` (sine phase 0) at t = 0 and holds ``offset`` outside
+  [0, duration]; frequency goes linearly or geometrically from start to end.
+- Step lists hold ``initial`` before the first step; each step holds until the next.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+
+
+class WaveformError(ValueError):
+    """A waveform was configured with a value it cannot take."""
+
+
+class Waveform(Protocol):
+    """Anything with a vectorised ``value(t)``."""
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s)."""
+        ...
+
+
+def _finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        msg = f'{name} must be finite, got {value}'
+        raise WaveformError(msg)
+
+
+def _positive(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        msg = f'{name} must be finite and > 0, got {value}'
+        raise WaveformError(msg)
+
+
+def _out(values: NDArray[np.float64]) -> NDArray[np.float64] | float:
+    return float(values) if np.ndim(values) == 0 else values
+
+
+@dataclasses.dataclass(frozen=True)
+class PeriodicWaveform:
+    """
+    Sine, sawtooth, square or triangle between ``minimum`` and ``maximum``.
+
+    :param shape: 'sine', 'sawtooth', 'square' or 'triangle'.
+    :param minimum: lowest value; 0.2e-3 m (paper).
+    :param maximum: highest value; 0.6e-3 m (paper).
+    :param frequency: Hz, > 0; 0.05 Hz (paper).
+    :param phase: shift in periods, [0, 1); at phase 0 every shape is at its minimum at t = 0.
+    """
+
+    shape: Literal['sine', 'sawtooth', 'square', 'triangle'] = 'sine'
+    minimum: float = 0.2e-3
+    maximum: float = 0.6e-3
+    frequency: float = 0.05
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.shape not in ('sine', 'sawtooth', 'square', 'triangle'):
+            msg = ("PeriodicWaveform.shape must be 'sine', 'sawtooth', 'square' or "
+                   f"'triangle', got {self.shape!r}")
+            raise WaveformError(msg)
+        _finite('PeriodicWaveform.minimum', self.minimum)
+        _finite('PeriodicWaveform.maximum', self.maximum)
+        if self.maximum < self.minimum:
+            msg = f'PeriodicWaveform.maximum must be >= minimum ({self.minimum}), got ' \
+                  f'{self.maximum}'
+            raise WaveformError(msg)
+        _positive('PeriodicWaveform.frequency', self.frequency)
+        if not 0.0 <= self.phase < 1.0:
+            msg = f'PeriodicWaveform.phase must be in [0, 1) periods, got {self.phase}'
+            raise WaveformError(msg)
+
+    @property
+    def period(self) -> float:
+        """s."""
+        return 1.0 / self.frequency
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s)."""
+        cycles = np.asarray(t, dtype=float) * self.frequency + self.phase
+        frac = np.mod(cycles, 1.0)  # position in the period, [0, 1)
+        if self.shape == 'sine':
+            unit = 0.5 - 0.5 * np.cos(2.0 * np.pi * frac)
+        elif self.shape == 'sawtooth':
+            unit = frac
+        elif self.shape == 'square':
+            unit = (frac >= 0.5).astype(float)
+        else:
+            unit = 1.0 - np.abs(2.0 * frac - 1.0)
+        return _out(self.minimum + (self.maximum - self.minimum) * unit)
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiSine:
+    """
+    Sum of sines plus an offset; the defaults are Eq. (12) in metres.
+
+    r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k)
+
+    :param amplitudes: a_k; (0.05e-3, 0.05e-3) m.
+    :param frequencies: f_k, Hz; (0.05, 0.01) (0.1 pi and 0.02 pi rad/s).
+    :param phases: phi_k, rad; (0, pi).
+    :param offset: 0.3e-3 m.
+    """
+
+    amplitudes: tuple[float, ...] = (0.05e-3, 0.05e-3)
+    frequencies: tuple[float, ...] = (0.05, 0.01)
+    phases: tuple[float, ...] = (0.0, math.pi)
+    offset: float = 0.3e-3
+
+    def __post_init__(self) -> None:
+        for name in ('amplitudes', 'frequencies', 'phases'):
+            object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
+        n = len(self.amplitudes)
+        if n == 0 or len(self.frequencies) != n or len(self.phases) != n:
+            msg = (f'MultiSine amplitudes, frequencies and phases must be non-empty and of '
+                   f'equal length, got {len(self.amplitudes)}, {len(self.frequencies)}, '
+                   f'{len(self.phases)}')
+            raise WaveformError(msg)
+        for a, f, p in zip(self.amplitudes, self.frequencies, self.phases):
+            _finite('MultiSine.amplitudes', a)
+            _positive('MultiSine.frequencies', f)
+            _finite('MultiSine.phases', p)
+        _finite('MultiSine.offset', self.offset)
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s), Eq. (12) by default."""
+        t = np.asarray(t, dtype=float)
+        out = np.full(t.shape, self.offset)
+        for a, f, p in zip(self.amplitudes, self.frequencies, self.phases):
+            out = out + a * np.sin(2.0 * np.pi * f * t + p)
+        return _out(out)
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """
+    Frequency sweep (chirp) around an offset.
+
+    :param start_frequency: Hz at t = 0, > 0.
+    :param end_frequency: Hz at t = duration, > 0.
+    :param duration: s, > 0.
+    :param offset: value around which it oscillates (and holds outside [0, duration]).
+    :param amplitude: >= 0.
+    :param method: 'linear' or 'logarithmic' (geometric) frequency progression.
+    """
+
+    start_frequency: float = 0.02
+    end_frequency: float = 2.0
+    duration: float = 200.0
+    offset: float = 0.4e-3
+    amplitude: float = 0.2e-3
+    method: Literal['linear', 'logarithmic'] = 'logarithmic'
+
+    def __post_init__(self) -> None:
+        _positive('Sweep.start_frequency', self.start_frequency)
+        _positive('Sweep.end_frequency', self.end_frequency)
+        _positive('Sweep.duration', self.duration)
+        _finite('Sweep.offset', self.offset)
+        if not (math.isfinite(self.amplitude) and self.amplitude >= 0.0):
+            msg = f'Sweep.amplitude must be finite and >= 0, got {self.amplitude}'
+            raise WaveformError(msg)
+        if self.method not in ('linear', 'logarithmic'):
+            msg = f"Sweep.method must be 'linear' or 'logarithmic', got {self.method!r}"
+            raise WaveformError(msg)
+
+    def frequency(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Instantaneous frequency at ``t`` (clamped to [0, duration]), Hz."""
+        tau = np.clip(np.asarray(t, dtype=float), 0.0, self.duration) / self.duration
+        f0, f1 = self.start_frequency, self.end_frequency
+        if self.method == 'linear':
+            return _out(f0 + (f1 - f0) * tau)
+        return _out(f0 * (f1 / f0) ** tau)
+
+    def _cycles(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Phase in cycles: the integral of the instantaneous frequency from 0 to t."""
+        f0, f1, big_t = self.start_frequency, self.end_frequency, self.duration
+        if self.method == 'linear':
+            return f0 * t + 0.5 * (f1 - f0) / big_t * t * t
+        if math.isclose(f0, f1):
+            return f0 * t
+        k = math.log(f1 / f0) / big_t
+        return f0 * np.expm1(k * t) / k
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s)."""
+        t = np.asarray(t, dtype=float)
+        inside = (t >= 0.0) & (t <= self.duration)
+        tc = np.clip(t, 0.0, self.duration)
+        wave = self.amplitude * np.sin(2.0 * np.pi * self._cycles(tc))
+        return _out(self.offset + np.where(inside, wave, 0.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class StepList:
+    """
+    Piecewise-constant setpoint: ((t_0, v_0), (t_1, v_1), ...), each value from its time on.
+
+    :param steps: (time s, value) pairs with strictly increasing times, non-empty.
+    :param initial: value before the first step.
+    """
+
+    steps: tuple[tuple[float, float], ...] = ((0.0, 0.2e-3),)
+    initial: float = 0.0
+
+    def __post_init__(self) -> None:
+        steps = tuple((float(t), float(v)) for t, v in self.steps)
+        object.__setattr__(self, 'steps', steps)
+        if not steps:
+            msg = 'StepList.steps must hold at least one (time, value) pair'
+            raise WaveformError(msg)
+        times = [t for t, _ in steps]
+        for t, v in steps:
+            _finite('StepList step time', t)
+            _finite('StepList step value', v)
+        if any(b <= a for a, b in zip(times, times[1:])):
+            msg = f'StepList step times must increase strictly, got {times}'
+            raise WaveformError(msg)
+        _finite('StepList.initial', self.initial)
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s)."""
+        t = np.asarray(t, dtype=float)
+        times = np.array([s[0] for s in self.steps])
+        values = np.array([self.initial] + [s[1] for s in self.steps])
+        return _out(values[np.searchsorted(times, t, side='right')])

@@ -1,0 +1,430 @@
+"""
+Windowed impedance estimation at the probing frequency (the tube paper's FFT self-sensing).
+
+Paper: 000_5ecb031110125d4a.txt (self-sensing dielectric tubular actuator). A small probing
+voltage (100 V at 32 Hz) rides on the slow actuation voltage (0-2 kV, 0.02-0.1 Hz). The DE is
+a series RC at the probing frequency (Fig. 1 b, leakage resistor neglected), so from the
+probe-frequency phasors of terminal voltage and current
+
+    Z = V / I = R + 1 / (j omega C)          # Eq. (2)-(3)
+    R = Re Z,  C = -1 / (omega Im Z)         # Eq. (3)-(4): R_c = 1 / (2 pi f C) = -Im Z
+
+Windowing (Sec. III-B): samples at F_s = 1024 Hz, windows of N = 64 samples (62.5 ms) with
+50 % overlap (hop 32, one estimate every 31.25 ms). Eq. (11), F_n = (n - 1) F_s / N, puts the
+32 Hz probe on MATLAB's FFT bin n = 3, i.e. the 0-based bin n - 1 = 2: exactly two probe
+periods per window, so a constant (DC) actuation voltage does not leak into the probe bin.
+
+What the paper does not say, and what this module does:
+
+- *Trend leakage.* A 0-2 kV sine at 0.05 Hz changes by up to ~20 V inside one 62.5 ms window.
+  A ramp is not orthogonal to the probe bin: its leakage is ~100 V against the probe's 100 V
+  amplitude x 32, a 3 % error in the voltage phasor, while the current (the actuation current
+  C dv/dt is nearly constant in a window) barely leaks, so C is biased by ~3 %. The paper's
+  31-33 Hz Simulink band-pass presumably handled this; it gives no details. Here the default
+  ``method='fit'`` estimates the probe phasor by a joint least-squares fit of
+  ``P cos + Q sin + polynomial trend`` of order ``detrend`` (linear by default) to each window,
+  which removes any trend of that order exactly and makes the estimate unbiased for probes
+  off a bin centre too. On a bin centre with ``detrend='none'`` and a rectangular taper it is
+  exactly the FFT bin of the paper.
+- ``method='dft'`` is the textbook alternative for comparison: subtract a least-squares
+  polynomial trend (like ``scipy.signal.detrend``), then take the (tapered) DFT at the probe
+  frequency. The detrend projects part of the probe out as well (a sine is not orthogonal to
+  a ramp), which leaves a small bias that the fit does not have; the tests measure it.
+- A taper (Hann) on both V and I does not cancel leakage in Z = V / I, because the trend
+  leaks into V and I with different weights relative to their probe phasors; it lowers the
+  ramp bias but does not remove it (tests).
+- *Off-bin probes.* The phasor is computed at the configured probe frequency (a single-bin DFT
+  with a non-integer bin when it is off the FFT grid), never the nearest FFT bin. With the
+  rectangular DFT a real sinusoid off the grid leaks its negative-frequency image into the
+  bin; the image term differs between V and I (different phases), so Z is biased (tests:
+  31 Hz in a 64-sample window at 1024 Hz). The fit is exact there.
+- *Transients.* A square actuation step inside a window cannot be detrended. Each window's
+  voltage and current residual after the fit (probe + trend) is compared with the probe
+  amplitude; above ``max_residual_ratio`` the window gives no estimate.
+- *No estimate, never NaN.* A window gives :class:`NoEstimate` with a reason the node can log
+  when the probe voltage or current amplitude is below its threshold (probe off or
+  disconnected), when the residual check fails, when samples are not finite, or when Im Z >= 0
+  (not capacitive). A gap in the sample stream restarts the windowing.
+- The phasor is computed as one complex dot product per window (cheaper than a 64-point FFT
+  for one bin; same number on the grid). The reference time of the phasors is the window
+  start: it cancels in Z.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from numpy.lib.stride_tricks import sliding_window_view
+
+DetrendOrder = Literal['none', 'constant', 'linear', 'quadratic']
+_TREND_ORDER = {'none': -1, 'constant': 0, 'linear': 1, 'quadratic': 2}
+
+
+class EstimatorConfigError(ValueError):
+    """An estimator was configured with a value it cannot take."""
+
+
+class EstimatorInputError(ValueError):
+    """An estimator was fed samples it cannot use (shapes, indices)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImpedanceEstimate:
+    """
+    One impedance estimate at the probing frequency.
+
+    :param last_index: stream index of the last sample used.
+    :param capacitance: C, F (> 0).
+    :param resistance: series resistance R = Re Z, ohm (may come out slightly negative from
+        noise when R is small against the reactance; reported as estimated).
+    :param voltage_amplitude: probe voltage amplitude |V|, V (peak).
+    :param current_amplitude: probe current amplitude |I|, A (peak).
+    """
+
+    last_index: int
+    capacitance: float
+    resistance: float
+    voltage_amplitude: float
+    current_amplitude: float
+
+
+@dataclasses.dataclass(frozen=True)
+class NoEstimate:
+    """
+    A window (or sample) that gave no estimate, and why.
+
+    :param last_index: stream index of the last sample of the window.
+    :param reason: human-readable reason, for the node's (throttled) log.
+    """
+
+    last_index: int
+    reason: str
+
+
+def _check_integer(name: str, field: str, value: object) -> None:
+    """Raise unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        msg = f'{name}.{field} must be an integer >= 1, got {value!r}'
+        raise EstimatorConfigError(msg)
+
+
+def _check_probe_settings(name: str, cfg: object) -> None:
+    """
+    Validate the settings the windowed and the sliding estimators share.
+
+    :param name: the config class name, for messages.
+    :param cfg: a config with sample_rate, window, probe_frequency, detrend,
+        min_probe_voltage, min_probe_current and max_residual_ratio.
+    """
+    if not (math.isfinite(cfg.sample_rate) and cfg.sample_rate > 0.0):
+        msg = f'{name}.sample_rate must be finite and > 0 Hz, got {cfg.sample_rate}'
+        raise EstimatorConfigError(msg)
+    _check_integer(name, 'window', cfg.window)
+    nyquist = cfg.sample_rate / 2.0
+    if not (math.isfinite(cfg.probe_frequency) and 0.0 < cfg.probe_frequency < nyquist):
+        msg = (f'{name}.probe_frequency must be in (0, {nyquist}) Hz (below Nyquist), '
+               f'got {cfg.probe_frequency}')
+        raise EstimatorConfigError(msg)
+    if cfg.window * cfg.probe_frequency / cfg.sample_rate < 1.0:
+        msg = (f'{name}.window must hold at least one probe period '
+               f'({math.ceil(cfg.sample_rate / cfg.probe_frequency)} samples), '
+               f'got {cfg.window}')
+        raise EstimatorConfigError(msg)
+    if cfg.detrend not in _TREND_ORDER:
+        msg = f'{name}.detrend must be one of {tuple(_TREND_ORDER)}, got {cfg.detrend!r}'
+        raise EstimatorConfigError(msg)
+    if cfg.window < 2 + _TREND_ORDER[cfg.detrend] + 2:
+        msg = f'{name}.window {cfg.window} is too short for detrend {cfg.detrend!r}'
+        raise EstimatorConfigError(msg)
+    for field in ('min_probe_voltage', 'min_probe_current'):
+        value = getattr(cfg, field)
+        if not (math.isfinite(value) and value >= 0.0):
+            msg = f'{name}.{field} must be finite and >= 0, got {value}'
+            raise EstimatorConfigError(msg)
+    if math.isnan(cfg.max_residual_ratio) or cfg.max_residual_ratio <= 0.0:
+        msg = (f'{name}.max_residual_ratio must be > 0 (inf disables), got '
+               f'{cfg.max_residual_ratio}')
+        raise EstimatorConfigError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class FftEstimatorConfig:
+    """
+    Windowing and probe settings of :class:`FftImpedanceEstimator`.
+
+    :param sample_rate: F_s, Hz; paper 1024 Hz (Sec. III-B).
+    :param window: N, samples per window; paper 64 (Eq. 11).
+    :param hop: samples between window starts; paper 50 % overlap -> 32.
+    :param probe_frequency: F_n, Hz; paper 32 Hz (Eq. 11, n - 1 = 2).
+    :param detrend: polynomial trend removed with the probe: 'none', 'constant', 'linear'
+        (default: the ramp of a slow actuation sine), 'quadratic'.
+    :param method: 'fit' (joint least squares of probe and trend, default) or 'dft' (detrend,
+        then the tapered single-bin DFT; 'dft' with detrend 'none' is the paper's FFT bin).
+    :param taper: 'rectangular' (default, the paper) or 'hann'; the weights of the fit or DFT.
+    :param min_probe_voltage: probe voltage amplitude below which there is no estimate, V;
+        10 V is 10 % of the paper's 100 V probe and ~500 x the phasor noise of 0.1 V RMS
+        sample noise.
+    :param min_probe_current: probe current amplitude below which there is no estimate, A;
+        10 nA, against 12.4 uA expected and ~1 nA phasor noise from 5 nA RMS sample noise.
+    :param max_residual_ratio: largest RMS residual after the fit, relative to the probe's
+        RMS amplitude, on V or I, before a window is rejected as containing a transient;
+        0.05 (noise gives ~1e-3); ``math.inf`` disables the check.
+    """
+
+    sample_rate: float = 1024.0
+    window: int = 64
+    hop: int = 32
+    probe_frequency: float = 32.0
+    detrend: DetrendOrder = 'linear'
+    method: Literal['fit', 'dft'] = 'fit'
+    taper: Literal['rectangular', 'hann'] = 'rectangular'
+    min_probe_voltage: float = 10.0
+    min_probe_current: float = 1.0e-8
+    max_residual_ratio: float = 0.05
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        _check_integer(name, 'hop', self.hop)
+        _check_probe_settings(name, self)
+        if self.hop > self.window:
+            msg = f'{name}.hop must be <= window ({self.window}), got {self.hop}'
+            raise EstimatorConfigError(msg)
+        if self.method not in ('fit', 'dft'):
+            msg = f"{name}.method must be 'fit' or 'dft', got {self.method!r}"
+            raise EstimatorConfigError(msg)
+        if self.taper not in ('rectangular', 'hann'):
+            msg = f"{name}.taper must be 'rectangular' or 'hann', got {self.taper!r}"
+            raise EstimatorConfigError(msg)
+
+    @property
+    def omega(self) -> float:
+        """Probe angular frequency, rad/s."""
+        return 2.0 * math.pi * self.probe_frequency
+
+    @property
+    def probe_bin(self) -> float:
+        """Probe frequency in FFT bins, F_n N / F_s (Eq. 11: n - 1 = 2 for the paper)."""
+        return self.probe_frequency * self.window / self.sample_rate
+
+
+@dataclasses.dataclass(frozen=True)
+class _WindowOperators:
+    """Precomputed linear maps of one window (length N) for a configuration."""
+
+    phasor: NDArray[np.complex128]  # (N,): P = phasor @ x, x ~ Re(P exp(j w m))
+    residual: NDArray[np.float64]  # (N, N): x - fitted(probe + trend) = residual @ x
+
+
+@functools.lru_cache(maxsize=16)
+def _window_operators(config: FftEstimatorConfig) -> _WindowOperators:
+    """Build (once per configuration) the phasor functional and the residual projector."""
+    n = config.window
+    m = np.arange(n, dtype=float)
+    w_d = config.omega / config.sample_rate  # rad/sample
+    if config.taper == 'hann':
+        # Periodic Hann (the DFT-even form, sum = N/2) keeps an on-bin probe exact.
+        weights = 0.5 - 0.5 * np.cos(2.0 * np.pi * m / n)
+    else:
+        weights = np.ones(n)
+    # Trend basis in t in [-1, 1] for conditioning.
+    t = (m - (n - 1) / 2.0) / ((n - 1) / 2.0)
+    order = _TREND_ORDER[config.detrend]
+    trend = np.stack([t**q for q in range(order + 1)], axis=1) if order >= 0 \
+        else np.zeros((n, 0))
+    probe = np.stack([np.cos(w_d * m), np.sin(w_d * m)], axis=1)
+    design = np.concatenate([probe, trend], axis=1)  # (N, 2 + order + 1)
+    # Weighted least squares via sqrt-weights (Hann weights are 0 at m = 0: lstsq copes).
+    sw = np.sqrt(weights)[:, None]
+    estimator = np.linalg.pinv(sw * design) * sw[:, 0][None, :]  # (p, N)
+    residual = np.eye(n) - design @ np.linalg.pinv(design)
+    if config.method == 'fit':
+        phasor = estimator[0] - 1j * estimator[1]
+    else:
+        detrended = np.eye(n) - trend @ np.linalg.pinv(trend) if order >= 0 else np.eye(n)
+        kernel = weights * np.exp(-1j * w_d * m) * (2.0 / weights.sum())
+        phasor = kernel @ detrended
+    return _WindowOperators(phasor=phasor.astype(np.complex128), residual=residual)
+
+
+def _judge(
+    config: FftEstimatorConfig | Any,
+    last_index: NDArray[np.int64],
+    p_v: NDArray[np.complex128],
+    p_i: NDArray[np.complex128],
+    res_v: NDArray[np.float64],
+    res_i: NDArray[np.float64],
+    finite: NDArray[np.bool_],
+) -> list[ImpedanceEstimate | NoEstimate]:
+    """Turn phasors (and residual RMS values, or NaN when not checked) into results."""
+    out: list[ImpedanceEstimate | NoEstimate] = []
+    amp_v = np.abs(p_v)
+    amp_i = np.abs(p_i)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        z = p_v / p_i  # Eq. (3)
+        cap = -1.0 / (config.omega * z.imag)  # Eq. (4)
+        ratio_v = res_v / (amp_v / math.sqrt(2.0))
+        ratio_i = res_i / (amp_i / math.sqrt(2.0))
+    limit = config.max_residual_ratio
+    for k in range(len(last_index)):
+        idx = int(last_index[k])
+        if not finite[k]:
+            out.append(NoEstimate(idx, 'non-finite voltage or current samples in window'))
+        elif amp_v[k] < config.min_probe_voltage:
+            out.append(NoEstimate(
+                idx, f'probe voltage amplitude {amp_v[k]:.3g} V below min_probe_voltage '
+                f'{config.min_probe_voltage:.3g} V (probe off or missing)'))
+        elif amp_i[k] < config.min_probe_current:
+            out.append(NoEstimate(
+                idx, f'probe current amplitude {amp_i[k]:.3g} A below min_probe_current '
+                f'{config.min_probe_current:.3g} A (open circuit?)'))
+        elif ratio_v[k] > limit or ratio_i[k] > limit:
+            out.append(NoEstimate(
+                idx, f'residual after probe+trend fit {ratio_v[k]:.3g} (V), {ratio_i[k]:.3g}'
+                f' (I) of the probe amplitude exceeds max_residual_ratio {limit:.3g} '
+                '(actuation transient in window)'))
+        elif not (z[k].imag < 0.0 and math.isfinite(cap[k])):
+            out.append(NoEstimate(idx, f'impedance {z[k]:.4g} ohm is not capacitive'))
+        else:
+            out.append(ImpedanceEstimate(
+                last_index=idx, capacitance=float(cap[k]), resistance=float(z[k].real),
+                voltage_amplitude=float(amp_v[k]), current_amplitude=float(amp_i[k])))
+    return out
+
+
+def _estimate_windows(
+    config: FftEstimatorConfig,
+    ops: _WindowOperators,
+    v_win: NDArray[np.float64],
+    i_win: NDArray[np.float64],
+    last_index: NDArray[np.int64],
+) -> list[ImpedanceEstimate | NoEstimate]:
+    """Estimate from stacked windows (M, N) of voltage and current."""
+    finite = np.isfinite(v_win).all(axis=1) & np.isfinite(i_win).all(axis=1)
+    v_win = np.where(finite[:, None], v_win, 0.0)
+    i_win = np.where(finite[:, None], i_win, 0.0)
+    p_v = v_win @ ops.phasor
+    p_i = i_win @ ops.phasor
+    if math.isinf(config.max_residual_ratio):
+        res_v = res_i = np.zeros(len(last_index))
+    else:
+        res_v = np.sqrt(np.mean((v_win @ ops.residual.T) ** 2, axis=1))
+        res_i = np.sqrt(np.mean((i_win @ ops.residual.T) ** 2, axis=1))
+    return _judge(config, last_index, p_v, p_i, res_v, res_i, finite)
+
+
+def estimate_window(
+    voltage: ArrayLike,
+    current: ArrayLike,
+    config: FftEstimatorConfig | None = None,
+    *,
+    last_index: int | None = None,
+) -> ImpedanceEstimate | NoEstimate:
+    """
+    Estimate C and R from one window of terminal voltage and current (offline use).
+
+    :param voltage: terminal voltage samples, V, length ``config.window``.
+    :param current: terminal current samples, A, same length.
+    :param config: settings; the paper's defaults when None.
+    :param last_index: stream index of the last sample; ``len - 1`` when None.
+    :returns: the estimate, or a :class:`NoEstimate` with the reason.
+    :raises EstimatorInputError: on a length other than ``config.window``.
+    """
+    config = FftEstimatorConfig() if config is None else config
+    v = np.asarray(voltage, dtype=float)
+    i = np.asarray(current, dtype=float)
+    if v.shape != (config.window,) or i.shape != (config.window,):
+        msg = (f'estimate_window needs voltage and current of shape ({config.window},), got '
+               f'{v.shape} and {i.shape}')
+        raise EstimatorInputError(msg)
+    idx = config.window - 1 if last_index is None else int(last_index)
+    return _estimate_windows(config, _window_operators(config), v[None, :], i[None, :],
+                             np.array([idx], dtype=np.int64))[0]
+
+
+class FftImpedanceEstimator:
+    """
+    Streaming windowed estimator: one result per completed hop.
+
+    Feed paired voltage/current blocks of any length with their ``first_index``; windows
+    end at ``start + window - 1 + k hop`` counted from the first sample after construction,
+    :meth:`reset` or a stream gap.
+    """
+
+    def __init__(self, config: FftEstimatorConfig | None = None) -> None:
+        self.config = FftEstimatorConfig() if config is None else config
+        self._ops = _window_operators(self.config)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget buffered samples; the next block starts a new window sequence."""
+        self._v = np.zeros(0)
+        self._i = np.zeros(0)
+        self._buf_start: int | None = None  # stream index of self._v[0]
+        self._next_end = 0  # stream index of the next window's last sample
+
+    @property
+    def next_index(self) -> int | None:
+        """Stream index the next block must start at (None before the first block)."""
+        return None if self._buf_start is None else self._buf_start + len(self._v)
+
+    def update(
+        self, voltage: ArrayLike, current: ArrayLike, first_index: int
+    ) -> list[ImpedanceEstimate | NoEstimate]:
+        """
+        Add one block of paired samples; return the results of the windows it completes.
+
+        :param voltage: terminal voltage samples, V, shape (n,), n >= 1.
+        :param current: terminal current samples, A, same shape.
+        :param first_index: stream index of the block's first sample.
+        :returns: results in stream order (possibly empty); a stream gap or jump back adds
+            a :class:`NoEstimate` and restarts the windowing at ``first_index``.
+        :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+        """
+        v = np.asarray(voltage, dtype=float).ravel()
+        i = np.asarray(current, dtype=float).ravel()
+        if v.shape != i.shape or v.size == 0:
+            msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, ' \
+                  f'{i.shape}'
+            raise EstimatorInputError(msg)
+        first_index = int(first_index)
+        if first_index < 0:
+            msg = f'first_index must be >= 0, got {first_index}'
+            raise EstimatorInputError(msg)
+        out: list[ImpedanceEstimate | NoEstimate] = []
+        expected = self.next_index
+        if expected is not None and first_index != expected:
+            out.append(NoEstimate(
+                first_index - 1, f'stream discontinuity: expected index {expected}, got '
+                f'{first_index}; windowing restarted'))
+            self.reset()
+        if self._buf_start is None:
+            self._buf_start = first_index
+            self._next_end = first_index + self.config.window - 1
+        self._v = np.concatenate([self._v, v])
+        self._i = np.concatenate([self._i, i])
+        out.extend(self._drain())
+        return out
+
+    def _drain(self) -> list[ImpedanceEstimate | NoEstimate]:
+        """Estimate every complete window in the buffer and drop samples no longer needed."""
+        n, hop = self.config.window, self.config.hop
+        last = self._buf_start + len(self._v) - 1
+        if last < self._next_end:
+            return []
+        ends = np.arange(self._next_end, last + 1, hop, dtype=np.int64)
+        first_start = int(ends[0]) - n + 1 - self._buf_start
+        v_win = sliding_window_view(self._v[first_start:], n)[::hop][:len(ends)]
+        i_win = sliding_window_view(self._i[first_start:], n)[::hop][:len(ends)]
+        out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
+        self._next_end = int(ends[-1]) + hop
+        keep_from = self._next_end - n + 1 - self._buf_start
+        self._v = self._v[keep_from:].copy()
+        self._i = self._i[keep_from:].copy()
+        self._buf_start += keep_from
+        return out

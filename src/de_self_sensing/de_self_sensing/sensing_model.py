@@ -1,0 +1,209 @@
+"""
+Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
+
+Paper: 000_5ecb031110125d4a.txt, Eq. (6)-(10) and Fig. 6. The tube's capacitance
+C = 2 pi eps_0 eps_r L / ln(R / r) (Eq. 6) changes with length and radii, which all follow the
+membrane thickness (Eq. 7-9), so the displacement is some function of C (Eq. 10); the paper
+fits a third-order polynomial to (C, z) pairs recorded under a 0.05 Hz, 0-2 kV sine
+(Sec. III-C, Fig. 6), and reads strain on the 110 mm tube (Sec. III-A).
+
+Choices where the paper is silent:
+
+- The fit variable is normalised, x = (C - capacitance_ref) / capacitance_scale, with the
+  reference and scale of ``numpy.polynomial.Polynomial.fit`` (mid-point and half-width of the
+  calibration range, so x is in [-1, 1] there). In farads the cubic's coefficients would span
+  ~30 orders of magnitude (C ~ 6e-10 F) and the Vandermonde matrix would be singular to
+  double precision. The coefficients are in ascending powers of x, in metres.
+- The paper's coefficients are not printed (Fig. 6 has no numbers): the model has no default
+  coefficients; it comes from :meth:`CubicSensingModel.fit` on calibration data or from a
+  parameter file (:meth:`CubicSensingModel.to_dict` / :meth:`CubicSensingModel.from_dict`).
+- ``length`` is the tube length strain refers to: 0.110 m, the pre-stretched length of
+  Sec. III-A (Table I's 80 mm is the unstretched height).
+- The inverse (C for a displacement, for feed-forward) is solved on the calibrated range,
+  where the model must be strictly monotonic; outside it, it raises or, on request, clips.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from numpy.polynomial import Polynomial
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+
+_DICT_KEYS = ('coefficients', 'capacitance_ref', 'capacitance_scale', 'length')
+
+
+class SensingModelError(ValueError):
+    """A sensing model was built, fitted or evaluated with a value it cannot take."""
+
+
+@dataclasses.dataclass(frozen=True)
+class CubicSensingModel:
+    """
+    Displacement from capacitance, z = sum_k a_k x^k, x = (C - C_ref) / C_scale (Eq. 10).
+
+    :param coefficients: a_0 .. a_d, m, ascending powers of x (d = 3 in the paper).
+    :param capacitance_ref: C_ref, F, > 0 (mid-point of the calibration range).
+    :param capacitance_scale: C_scale, F, > 0 (half-width of the calibration range: the
+        calibrated range is C_ref +- C_scale).
+    :param length: tube length strain refers to, m; 0.110 m (Sec. III-A).
+    """
+
+    coefficients: tuple[float, ...]
+    capacitance_ref: float
+    capacitance_scale: float
+    length: float = 0.110
+
+    def __post_init__(self) -> None:
+        coefficients = tuple(float(a) for a in self.coefficients)
+        object.__setattr__(self, 'coefficients', coefficients)
+        if not coefficients or not all(math.isfinite(a) for a in coefficients):
+            msg = f'CubicSensingModel.coefficients must be non-empty and finite, got ' \
+                  f'{coefficients}'
+            raise SensingModelError(msg)
+        for name in ('capacitance_ref', 'capacitance_scale', 'length'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                msg = f'CubicSensingModel.{name} must be finite and > 0, got {value}'
+                raise SensingModelError(msg)
+
+    @classmethod
+    def fit(
+        cls,
+        capacitance: ArrayLike,
+        displacement: ArrayLike,
+        degree: int = 3,
+        *,
+        length: float = 0.110,
+    ) -> CubicSensingModel:
+        """
+        Least-squares fit of z = f(C) to calibration pairs (Sec. III-C, Fig. 6).
+
+        :param capacitance: self-sensed capacitances, F.
+        :param displacement: reference (laser) displacements, m, same length.
+        :param degree: polynomial degree; the paper's 3.
+        :param length: tube length for strain, m.
+        :returns: the fitted model, calibrated range = the span of ``capacitance``.
+        :raises SensingModelError: on too few, non-finite or constant data.
+        """
+        c = np.asarray(capacitance, dtype=float).ravel()
+        z = np.asarray(displacement, dtype=float).ravel()
+        if c.shape != z.shape:
+            msg = f'capacitance and displacement must have the same length, got {c.size}, ' \
+                  f'{z.size}'
+            raise SensingModelError(msg)
+        if isinstance(degree, bool) or not isinstance(degree, int) or degree < 1:
+            msg = f'degree must be an integer >= 1, got {degree!r}'
+            raise SensingModelError(msg)
+        if c.size <= degree:
+            msg = f'a degree-{degree} fit needs more than {degree} points, got {c.size}'
+            raise SensingModelError(msg)
+        if not (np.isfinite(c).all() and np.isfinite(z).all()):
+            msg = 'capacitance and displacement must be finite'
+            raise SensingModelError(msg)
+        if np.ptp(c) <= 0.0:
+            msg = f'capacitance must vary to fit a model, got constant {c[0]} F'
+            raise SensingModelError(msg)
+        poly = Polynomial.fit(c, z, degree)  # maps [min C, max C] to x in [-1, 1]
+        c_min, c_max = poly.domain
+        return cls(coefficients=tuple(poly.coef), capacitance_ref=(c_min + c_max) / 2.0,
+                   capacitance_scale=(c_max - c_min) / 2.0, length=length)
+
+    @property
+    def capacitance_range(self) -> tuple[float, float]:
+        """The calibrated range of C, F."""
+        return (self.capacitance_ref - self.capacitance_scale,
+                self.capacitance_ref + self.capacitance_scale)
+
+    @property
+    def _poly(self) -> Polynomial:
+        return Polynomial(self.coefficients)
+
+    def _x(self, capacitance: ArrayLike) -> NDArray[np.float64]:
+        return (np.asarray(capacitance, dtype=float) - self.capacitance_ref) \
+            / self.capacitance_scale
+
+    def displacement(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
+        """
+        Displacement for a capacitance (Eq. 10), m.
+
+        :param capacitance: C, F, scalar or array (extrapolates outside the calibration).
+        """
+        out = self._poly(self._x(capacitance))
+        return float(out) if np.ndim(out) == 0 else out
+
+    def strain(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
+        """Strain z / length, 1."""
+        return self.displacement(capacitance) / self.length
+
+    def sensitivity(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
+        """dz/dC, m/F."""
+        out = self._poly.deriv()(self._x(capacitance)) / self.capacitance_scale
+        return float(out) if np.ndim(out) == 0 else out
+
+    def capacitance(
+        self, displacement: ArrayLike, *, clip: bool = False
+    ) -> NDArray[np.float64] | float:
+        """
+        Inverse model: the capacitance that gives ``displacement`` (for feed-forward), F.
+
+        :param displacement: z, m, scalar or array.
+        :param clip: clip displacements outside the calibrated range to its ends instead of
+            raising.
+        :raises SensingModelError: if the model is not monotonic on the calibrated range, or
+            a displacement is outside its image and ``clip`` is False.
+        """
+        z = np.asarray(displacement, dtype=float)
+        grid = np.linspace(-1.0, 1.0, 2049)
+        z_grid = self._poly(grid)
+        steps = np.diff(z_grid)
+        if not (np.all(steps > 0.0) or np.all(steps < 0.0)):
+            msg = 'the sensing model is not monotonic on its calibrated range: no inverse'
+            raise SensingModelError(msg)
+        if steps[0] < 0.0:
+            grid, z_grid = grid[::-1], z_grid[::-1]
+        lo, hi = z_grid[0], z_grid[-1]
+        if not np.isfinite(z).all():
+            msg = 'displacement must be finite'
+            raise SensingModelError(msg)
+        outside = (z < lo) | (z > hi)
+        if outside.any() and not clip:
+            bad = z[outside].ravel()[0] if z.ndim else float(z)
+            msg = (f'displacement {bad} m is outside the calibrated range [{lo}, {hi}] m '
+                   '(use clip=True to clip)')
+            raise SensingModelError(msg)
+        z = np.clip(z, lo, hi)
+        x = np.interp(z, z_grid, grid)
+        deriv = self._poly.deriv()
+        for _ in range(3):  # Newton polish of the interpolated start, monotonic branch
+            x = np.clip(x - (self._poly(x) - z) / deriv(x), -1.0, 1.0)
+        out = self.capacitance_ref + self.capacitance_scale * x
+        return float(out) if np.ndim(out) == 0 else out
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat parameters for a ROS parameter file: a float list and floats only."""
+        return {'coefficients': [float(a) for a in self.coefficients],
+                'capacitance_ref': float(self.capacitance_ref),
+                'capacitance_scale': float(self.capacitance_scale),
+                'length': float(self.length)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CubicSensingModel:
+        """
+        Rebuild a model from :meth:`to_dict` output.
+
+        :raises SensingModelError: on missing or unknown keys.
+        """
+        keys = set(data)
+        if keys != set(_DICT_KEYS):
+            msg = (f'sensing model parameters need exactly {_DICT_KEYS}; missing '
+                   f'{sorted(set(_DICT_KEYS) - keys)}, unknown {sorted(keys - set(_DICT_KEYS))}')
+            raise SensingModelError(msg)
+        return cls(coefficients=tuple(data['coefficients']),
+                   capacitance_ref=float(data['capacitance_ref']),
+                   capacitance_scale=float(data['capacitance_scale']),
+                   length=float(data['length']))

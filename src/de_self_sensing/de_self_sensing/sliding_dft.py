@@ -1,0 +1,311 @@
+"""
+Sliding single-bin impedance estimator: the windowed fit of :mod:`fft_estimator`, every sample.
+
+Same physics and output as :class:`~de_self_sensing.fft_estimator.FftImpedanceEstimator`
+(series RC at the probe frequency, Z = V / I, R = Re Z, C = -1 / (omega Im Z), Eq. (2)-(4)
+of 000_5ecb031110125d4a.txt), but the N-sample window slides by one sample, so a new estimate
+exists at every sample and a change of C is seen fully N samples after it happened instead
+of N plus up to hop - 1 samples (the windowed estimator's hold).
+
+Recursion (a sliding DFT in its stable, modulated form). With the absolute sample index m and
+phi_m = 2 pi f_p m / F_s, the window ending at n (start n0 = n - N + 1) needs the sums
+
+    S_e = sum x_m exp(-j phi_m),  S_q = sum x_m (m - a)^q  (q <= trend order),  S_xx = sum x_m^2
+
+which are updated by adding the new sample and subtracting the one leaving the window. The
+input is modulated instead of the sum being rotated (the textbook
+``S <- (S + x_n - x_{n-N}) exp(j w)`` has its pole on the unit circle and lets rounding grow
+without bound); rounding then only random-walks, and every ``resync_interval`` samples the
+sums are recomputed exactly from the stored window and the anchor ``a`` of the trend moments is
+moved to the window (re-anchoring keeps (m - a)^q small). From the sums, the normal equations
+of the joint least-squares fit (probe cosine and sine plus a polynomial trend, in the same
+basis as the windowed estimator, referred to the window start) give the probe phasor, and
+``S_xx - b^T theta`` the residual for the transient check: at the windowed estimator's window
+ends the numbers agree to rounding. Only the rectangular taper and the fit method exist here
+(a taper does not slide).
+
+Cost: O(trend order + 3) per sample per signal, vectorised over a block with cumulative sums.
+Estimates before the first N samples (after construction, :meth:`reset` or a stream gap) do
+not exist.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from scipy.special import comb
+
+from de_self_sensing.fft_estimator import _TREND_ORDER
+from de_self_sensing.fft_estimator import _check_integer
+from de_self_sensing.fft_estimator import _check_probe_settings
+from de_self_sensing.fft_estimator import _judge
+from de_self_sensing.fft_estimator import DetrendOrder
+from de_self_sensing.fft_estimator import EstimatorInputError
+from de_self_sensing.fft_estimator import ImpedanceEstimate
+from de_self_sensing.fft_estimator import NoEstimate
+
+_NEVER = -(2**62)  # 'no non-finite sample yet', far from any stream index
+
+
+@dataclasses.dataclass(frozen=True)
+class SlidingDftConfig:
+    """
+    Settings of :class:`SlidingDftEstimator` (same meaning and defaults as the windowed one).
+
+    :param sample_rate: F_s, Hz; paper 1024 Hz.
+    :param window: N, samples in the sliding window; paper 64.
+    :param probe_frequency: Hz; paper 32 Hz.
+    :param detrend: polynomial trend fitted with the probe ('none' ... 'quadratic').
+    :param min_probe_voltage: V amplitude below which there is no estimate (10 V).
+    :param min_probe_current: A amplitude below which there is no estimate (10 nA).
+    :param max_residual_ratio: largest fit residual (RMS) relative to the probe RMS (0.05).
+    :param resync_interval: samples between exact recomputations of the sliding sums; 256
+        (4 windows at the paper's settings: the extra cost is one direct window sum per 256
+        samples, and rounding stays at the 1e-12 level).
+    """
+
+    sample_rate: float = 1024.0
+    window: int = 64
+    probe_frequency: float = 32.0
+    detrend: DetrendOrder = 'linear'
+    min_probe_voltage: float = 10.0
+    min_probe_current: float = 1.0e-8
+    max_residual_ratio: float = 0.05
+    resync_interval: int = 256
+
+    def __post_init__(self) -> None:
+        name = type(self).__name__
+        _check_probe_settings(name, self)
+        _check_integer(name, 'resync_interval', self.resync_interval)
+
+    @property
+    def omega(self) -> float:
+        """Probe angular frequency, rad/s."""
+        return 2.0 * math.pi * self.probe_frequency
+
+
+@dataclasses.dataclass(frozen=True)
+class SlidingDftResult:
+    """
+    The estimates of one block: arrays over the samples that gave an estimate.
+
+    :param last_index: stream index of each estimate's last sample, shape (k,).
+    :param capacitance: F, shape (k,).
+    :param resistance: ohm, shape (k,).
+    :param voltage_amplitude: probe voltage amplitude, V, shape (k,).
+    :param current_amplitude: probe current amplitude, A, shape (k,).
+    :param last: the result at the block's last sample (estimate or reason), for nodes that
+        publish once per block.
+    :param discontinuity: set when this block did not follow the previous one (windowing
+        restarted), with the reason.
+    """
+
+    last_index: NDArray[np.int64]
+    capacitance: NDArray[np.float64]
+    resistance: NDArray[np.float64]
+    voltage_amplitude: NDArray[np.float64]
+    current_amplitude: NDArray[np.float64]
+    last: ImpedanceEstimate | NoEstimate
+    discontinuity: NoEstimate | None = None
+
+
+class _SlidingSums:
+    """Sliding sums of one signal for the windowed probe-plus-trend fit."""
+
+    def __init__(self, window: int, order: int) -> None:
+        self.window = window
+        self.order = order
+        self.e = 0.0 + 0.0j  # sum x exp(-j phi_m)
+        self.q = np.zeros(order + 1)  # sum x (m - a)^q
+        self.xx = 0.0  # sum x^2
+
+    def step(
+        self,
+        ext: NDArray[np.float64],
+        rot: NDArray[np.complex128],
+        u: NDArray[np.float64],
+    ) -> tuple[NDArray[np.complex128], NDArray[np.float64], NDArray[np.float64]]:
+        """
+        Slide over the new samples of ``ext`` (its first N are the previous window).
+
+        :param ext: previous window (N) then L new samples.
+        :param rot: exp(-j phi_m) for every sample of ``ext``.
+        :param u: m - a for every sample of ``ext``.
+        :returns: per new sample, S_e (L,), S_q (L, order + 1), S_xx (L,).
+        """
+        n = self.window
+        new, old = ext[n:], ext[:-n]
+        d_e = new * rot[n:] - old * rot[:-n]
+        s_e = self.e + np.cumsum(d_e)
+        powers = np.arange(self.order + 1)
+        d_q = new[:, None] * u[n:, None] ** powers - old[:, None] * u[:-n, None] ** powers
+        s_q = self.q + np.cumsum(d_q, axis=0)
+        s_xx = self.xx + np.cumsum(new * new - old * old)
+        self.e, self.q, self.xx = s_e[-1], s_q[-1].copy(), float(s_xx[-1])
+        return s_e, s_q, s_xx
+
+    def resync(self, win: NDArray[np.float64], rot: NDArray[np.complex128],
+               u: NDArray[np.float64]) -> None:
+        """Recompute the sums exactly over the current window ``win``."""
+        self.e = complex(np.sum(win * rot))
+        self.q = np.array([np.sum(win * u**p) for p in range(self.order + 1)])
+        self.xx = float(np.sum(win * win))
+
+
+class SlidingDftEstimator:
+    """Per-sample impedance estimates from a sliding window (the stable sliding DFT fit)."""
+
+    def __init__(self, config: SlidingDftConfig | None = None) -> None:
+        self.config = SlidingDftConfig() if config is None else config
+        cfg = self.config
+        self._order = _TREND_ORDER[cfg.detrend]
+        self._cycles_per_sample = cfg.probe_frequency / cfg.sample_rate
+        self._w_d = cfg.omega / cfg.sample_rate
+        # Gram matrix of the window basis [cos, sin, t^0 .. t^p], t = (k - c) / h.
+        n = cfg.window
+        k = np.arange(n, dtype=float)
+        self._c = self._h = (n - 1) / 2.0
+        t = (k - self._c) / self._h
+        cols = [np.cos(self._w_d * k), np.sin(self._w_d * k)] + \
+            [t**p for p in range(self._order + 1)]
+        design = np.stack(cols, axis=1)
+        self._gram_inv = np.linalg.inv(design.T @ design)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window; the next block starts filling a new one."""
+        n = self.config.window
+        self._buf_v = np.zeros(n)  # the last N samples (zeros before the start)
+        self._buf_i = np.zeros(n)
+        self._next: int | None = None  # stream index of the next sample
+        self._count = 0  # samples since the start
+        self._anchor = 0
+        self._since_sync = 0
+        self._last_bad = _NEVER  # stream index of the last non-finite sample
+        self._sums_v = _SlidingSums(n, self._order)
+        self._sums_i = _SlidingSums(n, self._order)
+
+    @property
+    def next_index(self) -> int | None:
+        """Stream index the next block must start at (None before the first block)."""
+        return self._next
+
+    def _rot(self, m: NDArray[np.int64]) -> NDArray[np.complex128]:
+        """exp(-j phi_m), with phi_m reduced to one period first for precision."""
+        cycles = np.mod(m * self._cycles_per_sample, 1.0)
+        return np.exp(-2j * np.pi * cycles)
+
+    def update(self, voltage: ArrayLike, current: ArrayLike, first_index: int) -> SlidingDftResult:
+        """
+        Add one block of paired samples; return an estimate for each of its samples.
+
+        :param voltage: terminal voltage samples, V, shape (n,), n >= 1.
+        :param current: terminal current samples, A, same shape.
+        :param first_index: stream index of the block's first sample.
+        :returns: the block's estimates (only samples with a full, valid window).
+        :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+        """
+        v = np.asarray(voltage, dtype=float).ravel()
+        i = np.asarray(current, dtype=float).ravel()
+        if v.shape != i.shape or v.size == 0:
+            msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, ' \
+                  f'{i.shape}'
+            raise EstimatorInputError(msg)
+        first_index = int(first_index)
+        if first_index < 0:
+            msg = f'first_index must be >= 0, got {first_index}'
+            raise EstimatorInputError(msg)
+        discontinuity = None
+        if self._next is not None and first_index != self._next:
+            discontinuity = NoEstimate(
+                first_index - 1, f'stream discontinuity: expected index {self._next}, got '
+                f'{first_index}; window restarted')
+            self.reset()
+        if self._next is None:
+            self._next = first_index
+            self._anchor = first_index - self.config.window
+        step = self.config.resync_interval
+        parts = [self._chunk(v[k:k + step], i[k:k + step]) for k in range(0, v.size, step)]
+        ends, p_v, p_i, res_v, res_i, ok_win, count = (
+            np.concatenate([part[k] for part in parts]) for k in range(7))
+        cfg = self.config
+        amp_v, amp_i = np.abs(p_v), np.abs(p_i)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            z = p_v / p_i  # Eq. (3)
+            cap = -1.0 / (cfg.omega * z.imag)  # Eq. (4)
+            worst = np.maximum(res_v / amp_v, res_i / amp_i) * math.sqrt(2.0)
+        full = count >= cfg.window
+        valid = (full & ok_win & (amp_v >= cfg.min_probe_voltage)
+                 & (amp_i >= cfg.min_probe_current) & ~(worst > cfg.max_residual_ratio)
+                 & (z.imag < 0.0) & np.isfinite(cap))
+        if not full[-1]:
+            last: ImpedanceEstimate | NoEstimate = NoEstimate(
+                int(ends[-1]), f'window filling: {int(count[-1])} of {cfg.window} samples')
+        else:
+            res = (res_v[-1:], res_i[-1:]) if math.isfinite(cfg.max_residual_ratio) \
+                else (np.zeros(1), np.zeros(1))
+            last = _judge(cfg, ends[-1:], p_v[-1:], p_i[-1:], *res, ok_win[-1:])[0]
+        return SlidingDftResult(
+            last_index=ends[valid], capacitance=cap[valid], resistance=z.real[valid],
+            voltage_amplitude=amp_v[valid], current_amplitude=amp_i[valid], last=last,
+            discontinuity=discontinuity)
+
+    def _chunk(self, v: NDArray[np.float64], i: NDArray[np.float64]) -> tuple:
+        """
+        Slide over at most ``resync_interval`` new samples.
+
+        :returns: per new sample: stream index, V and I phasors, V and I residual RMS, window
+            free of non-finite samples, samples seen since the start.
+        """
+        cfg = self.config
+        n, length = cfg.window, v.size
+        m = np.arange(self._next - n, self._next + length, dtype=np.int64)  # ext indices
+        if self._since_sync >= cfg.resync_interval:
+            self._anchor = self._next - n
+            u_buf = (m[:n] - self._anchor).astype(float)
+            rot_buf = self._rot(m[:n])
+            self._sums_v.resync(self._buf_v, rot_buf, u_buf)
+            self._sums_i.resync(self._buf_i, rot_buf, u_buf)
+            self._since_sync = 0
+        u = (m - self._anchor).astype(float)
+        rot = self._rot(m)
+        ends = m[n:]
+        finite = np.isfinite(v) & np.isfinite(i)
+        # Non-finite samples enter the sums as 0 and invalidate the N windows holding them.
+        ext_v = np.concatenate([self._buf_v, np.where(finite, v, 0.0)])
+        ext_i = np.concatenate([self._buf_i, np.where(finite, i, 0.0)])
+        last_bad = np.maximum.accumulate(
+            np.maximum(np.where(finite, _NEVER, ends), self._last_bad))
+        self._last_bad = int(last_bad[-1])
+        ok_win = ends - last_bad >= n
+        p_v, res_v = self._phasor(self._sums_v.step(ext_v, rot, u), ends)
+        p_i, res_i = self._phasor(self._sums_i.step(ext_i, rot, u), ends)
+        self._buf_v, self._buf_i = ext_v[-n:].copy(), ext_i[-n:].copy()
+        count = self._count + np.arange(1, length + 1)
+        self._count += length
+        self._next += length
+        self._since_sync += length
+        return ends, p_v, p_i, res_v, res_i, ok_win, count
+
+    def _phasor(self, sums: tuple, ends: NDArray[np.int64]) -> tuple:
+        """Probe phasors (window-start reference) and residual RMS from the sliding sums."""
+        s_e, s_q, s_xx = sums
+        n = self.config.window
+        n0 = ends - n + 1
+        big_b = np.exp(2j * np.pi * np.mod(n0 * self._cycles_per_sample, 1.0)) * s_e
+        b = [big_b.real, -big_b.imag]
+        d = (n0 - self._anchor).astype(float) + self._c
+        for p in range(self._order + 1):
+            term = np.zeros_like(d)
+            for k in range(p + 1):
+                term += comb(p, k, exact=True) * (-d) ** (p - k) * s_q[:, k]
+            b.append(term / self._h**p)
+        b_mat = np.stack(b, axis=1)  # (L, p')
+        theta = b_mat @ self._gram_inv  # G symmetric
+        phasor = theta[:, 0] - 1j * theta[:, 1]
+        rss = s_xx - np.sum(b_mat * theta, axis=1)
+        return phasor, np.sqrt(np.maximum(rss, 0.0) / n)
