@@ -1,0 +1,127 @@
+"""The bench node on the real middleware: lockstep handshake, /clock, timeouts, real time."""
+
+import time
+
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
+from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.bench_node import BenchNode
+from de_hw_sim.bench_node import DATA_QOS
+
+pytestmark = pytest.mark.ros
+
+
+class Probe:
+    """A stand-in controller: records what the bench publishes and answers on demand."""
+
+    def __init__(self, context, namespace, answer=True, voltage=50.0):
+        from rclpy.node import Node
+
+        self.node = Node('probe', context=context, namespace=namespace)
+        self.voltage, self.current, self.truth, self.clock = [], [], [], []
+        self.answer = answer
+        self.command_voltage = voltage
+        self.pub = self.node.create_publisher(ActuatorCommand, 'command', DATA_QOS)
+        self.node.create_subscription(SampleBlock, 'voltage', self._on_voltage, DATA_QOS)
+        self.node.create_subscription(SampleBlock, 'current', self.current.append, DATA_QOS)
+        self.node.create_subscription(BenchTruth, 'truth', self.truth.append, DATA_QOS)
+        self.node.create_subscription(Clock, '/clock', self.clock.append, DATA_QOS)
+
+    def _on_voltage(self, block):
+        self.voltage.append(block)
+        if self.answer:
+            self.pub.publish(ActuatorCommand(
+                last_index=block.first_index + len(block.data) - 1, voltage=self.command_voltage))
+
+
+def make_bench(context, namespace, **params):
+    overrides = [Parameter(k, value=v) for k, v in params.items()]
+    return BenchNode(context=context, namespace=namespace, parameter_overrides=overrides)
+
+
+def test_lockstep_publishes_every_block_once_with_its_clock(ros_context, namespace, spin_until):
+    bench = make_bench(ros_context, namespace, block_size=16, duration=0.5, rc_capacitance=1e-7,
+                       rc_resistance=1e7)
+    probe = Probe(ros_context, namespace)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: bench.finished and len(probe.current) == 32)
+        spin_until(executor, lambda: False, timeout=0.2)  # nothing more may come
+        assert [b.first_index for b in probe.voltage] == list(range(0, 512, 16))
+        assert [b.first_index for b in probe.current] == list(range(0, 512, 16))
+        assert [t.last_index for t in probe.truth] == list(range(15, 512, 16))
+        # /clock once per block, at the end of the block's interval
+        assert len(probe.clock) == 32
+        assert probe.clock[0].clock.nanosec == round(16 / 1024 * 1e9)
+        assert probe.clock[-1].clock.sec == 0 and probe.clock[-1].clock.nanosec == 500_000_000
+        # block 0 ran under the initial 0 V, block 1 on under the probe's 50 V
+        assert set(probe.voltage[0].data) == {0.0} and set(probe.voltage[1].data) == {50.0}
+        assert bench.timeouts == 0
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()
+
+
+def test_lockstep_waits_for_the_command_then_times_out_and_holds(
+        ros_context, namespace, spin_until):
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep_timeout=0.3)
+    probe = Probe(ros_context, namespace, answer=False)
+    probe.pub  # a command publisher exists, so the bench starts
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: len(probe.voltage) == 1)
+        t0 = time.monotonic()
+        assert spin_until(executor, lambda: len(probe.voltage) == 2, timeout=5.0)
+        waited = time.monotonic() - t0
+        assert waited >= 0.25  # it did wait for the answering command
+        assert bench.timeouts == 1
+        assert set(probe.voltage[1].data) == {0.0}  # the last (initial) command held
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()
+
+
+def test_real_time_mode_paces_to_wall_clock_without_clock_topic(
+        ros_context, namespace, spin_until):
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
+    probe = Probe(ros_context, namespace)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: len(probe.voltage) >= 1)
+        t0 = time.monotonic()
+        n0 = len(probe.voltage)
+        spin_until(executor, lambda: False, timeout=1.0)
+        blocks_per_s = (len(probe.voltage) - n0) / (time.monotonic() - t0)
+        assert 20 <= blocks_per_s <= 44  # 32 blocks/s nominal
+        assert probe.clock == []
+        indices = [b.first_index for b in probe.voltage]
+        assert indices == list(range(0, 32 * len(indices), 32))
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()
+
+
+def test_unknown_model_pair_is_refused(ros_context, namespace):
+    with pytest.raises(BenchModelError, match='tube/flyback is not simulated'):
+        make_bench(ros_context, namespace, transducer='tube', power_stage='flyback')
+
+
+def test_out_of_range_block_size_is_refused(ros_context, namespace):
+    with pytest.raises(InvalidParameterValueException, match='block_size'):
+        make_bench(ros_context, namespace, block_size=0)
