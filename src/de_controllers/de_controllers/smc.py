@@ -1,0 +1,298 @@
+"""
+Sliding-mode energy controller for a DE stack transducer on a flyback converter (no ROS).
+
+Hoffstadt & Maas (2019), Section 4 and Table 1 (``papers/001_ecc4d4a109eb0710.txt``).
+
+Plant seen by the controller: the reduced system Eq. (23) with state
+``x_U = [d(eps)/dt, eps_E1, U_c,diel]`` and input the converter power ``p'``; strain and
+load tension are disturbances. The setpoint is ``x_U* = [0, 0, U*]`` (Eq. 24).
+
+Switching function, Eq. (26)-(27) with ``c = [omega_g^2, 2 D omega_g, 1]`` (Eq. 30)::
+
+    S = c^T T (x_U - x_U*)
+      = (U - U*) + k (t31 - c2) d(eps)/dt + k (t32 - c1 + c2 E_1 / eta_1) eps_E1,
+    k = -(V / 2) (1 - eps) / gamma_1
+
+(c^T T expanded by hand; the U coefficient is exactly 1). With omega_g and D from Eq. (34)
+both mechanical coefficients vanish at eps = 0, so ``S = U - U*``: this is why the paper
+calls it an energy controller. ``omega_g, D`` are computed from Eq. (34) by default:
+2463 rad/s and 3.04 for Table 1. Table 1 prints "2.430 rad/s" and 3, which MODEL_NOTES.md
+reads as 2430 rad/s (decimal point used as a thousands separator); these are kept as
+:data:`TABLE1_OMEGA_G` and :data:`TABLE1_DAMPING` for a documented override.
+
+Switching laws (``+1`` charge, ``0`` off, ``-1`` discharge, as ActuatorCommand.power):
+
+* two-point, Eq. (35) with rho = -p_max (Eq. 38): ``power = -sgn(S)``.
+* three-point with hysteresis, Eq. (39), threshold ``delta_S = 4 Delta U_max``
+  (Table 1): charge for ``S <= -delta_S`` or (``-delta_S < S < 0`` and ``dS/dt > 0``),
+  discharge for ``S >= delta_S`` or (``0 < S < delta_S`` and ``dS/dt < 0``), off else.
+
+Where the paper is silent or ambiguous, and what is chosen here:
+
+* dS/dt in Eq. (39). By Eq. (32) with Eq. (34), ``dS/dt = -2 Delta U / tau_p + p``; the
+  converter power (watts) dominates the leakage term (about 1 mW at 12 mJ) by orders of
+  magnitude, so the sign of dS/dt is the sign of the power being applied. The default
+  (``switching_rate='applied_power'``) therefore takes sgn(dS/dt) = the previous command:
+  the hysteresis keeps a charge or discharge going until S crosses 0, then switches off.
+  ``switching_rate='difference'`` uses the backward difference of S instead (literal, but
+  it turns the leakage drift and estimator noise into extra switching).
+* Energy increment, Eq. (5): printed as ``L_m I_m,max / 2`` (a character lost in the
+  extraction); the physical law ``Delta U_max = L_m I_m,max^2 / 2`` is used. Default
+  ``L_m = 6 uH``: Section 5.4 says the Table 1 settings give a hysteresis of about 16 V
+  in v_p; at 2 kV on 6 nF that is ``C v dv`` = 192 uJ = delta_S at the steady-state
+  current of 4 A, so ``Delta U_max(4 A) = 48 uJ`` and ``Delta U_max(8 A) = 192 uJ``.
+  (A default of a few uJ would put the 16 V band at 0.5 V; it is one config value.)
+* Adaptive peak current (Fig. 4, "depending on |S|"): a linear ramp from I_min = 4 A at
+  ``|S| <= adapt_low`` to I_max = 8 A at ``|S| >= adapt_high`` (defaults 0.4 mJ and 2 mJ:
+  at steady state the band of 2 delta_S(4 A) = 0.38 mJ stays at 4 A, a step of more than
+  2 mJ starts at 8 A). The hysteresis follows the current: ``delta_S = 4 Delta U_max(I)``.
+* Output limitation (Fig. 4): at or above ``energy_max`` the controller never charges
+  (a charge command becomes off; discharge stays allowed), and the setpoint is clipped to
+  ``[0, energy_max]``. Default 20 mJ (2.5 kV, the converter's limit, is 18.75 mJ at 6 nF).
+* ``S = 0`` exactly gives ``power = 0`` in the two-point law (sgn(0) = 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from de_self_sensing.de_material import StackParameters
+
+TABLE1_OMEGA_G = 2430.0  # rad/s, Table 1 as printed ("2.430 rad/s")
+TABLE1_DAMPING = 3.0  # 1, Table 1
+
+
+class SmcError(ValueError):
+    """The sliding-mode controller was configured or driven with a bad value."""
+
+
+def sliding_parameters(params: StackParameters) -> tuple[float, float]:
+    """
+    omega_g,0 and D_0 of Eq. (34), which cancel the mechanics in dS/dt (Eq. 33a-b).
+
+    :param params: stack parameters.
+    :returns: (omega_g in rad/s, D).
+    """
+    g, e1, eta1, eta_e = params.gamma1, params.e1, params.eta1, params.eta_e
+    omega = math.sqrt(g * e1 * (eta1 + eta_e) / eta1)  # Eq. (34a)
+    damping = 0.5 * (e1 + g * eta1 * eta_e) / math.sqrt(
+        g * e1 * eta1 * (eta1 + eta_e))  # Eq. (34b)
+    return omega, damping
+
+
+def transformation_matrix(strain: float, params: StackParameters) -> NDArray[np.float64]:
+    """
+    T of Eq. (26), to the standard canonical form of the reduced system Eq. (23).
+
+    :param strain: the (estimated) strain at which Eq. (23) is linearised, < 1.
+    :param params: stack parameters.
+    """
+    s = 1.0 - strain
+    g, r, v = params.gamma1, params.e1 / params.eta1, params.volume
+    t31 = r + g * params.eta_e / s
+    t32 = r * (g * params.eta1 / s - r)
+    return -v / 2.0 * s / g * np.array([
+        [0.0, -1.0, 0.0],
+        [-1.0, r, 0.0],
+        [t31, t32, -2.0 / v * g / s],
+    ])  # Eq. (26)
+
+
+class SmcCommand(NamedTuple):
+    """Power stage input: ``power`` in {-1, 0, +1}, ``peak_current`` I_m,max in A."""
+
+    power: int
+    peak_current: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SmcConfig:
+    """
+    Configuration of the sliding-mode energy controller (defaults: Table 1 / Section 4).
+
+    :param law: ``'three_point'`` (Eq. 39) or ``'two_point'`` (Eq. 35).
+    :param omega_g: sliding-mode cut-off frequency, rad/s, > 0; None: Eq. (34a).
+    :param damping: sliding-mode damping D, > 0; None: Eq. (34b).
+    :param peak_current_min: I_min, A, > 0 (Table 1: 4 A).
+    :param peak_current_max: I_max, A, >= I_min (Table 1: 8 A); the fixed current when
+        ``adaptive_current`` is False.
+    :param adaptive_current: vary I_m,max with |S| between I_min and I_max.
+    :param magnetizing_inductance: L_m of the flyback, H, > 0: Delta U_max = L_m I^2 / 2.
+    :param hysteresis_increments: delta_S in units of Delta U_max, > 0 (Table 1: 4).
+    :param adapt_low: |S| at and below which I_min is used, J, >= 0.
+    :param adapt_high: |S| at and above which I_max is used, J, > adapt_low.
+    :param energy_max: U_c,diel,max, J, > 0: no charging at or above it.
+    :param switching_rate: sign of dS/dt in Eq. (39): ``'applied_power'`` or
+        ``'difference'`` (see the module docstring).
+    """
+
+    law: Literal['three_point', 'two_point'] = 'three_point'
+    omega_g: float | None = None
+    damping: float | None = None
+    peak_current_min: float = 4.0
+    peak_current_max: float = 8.0
+    adaptive_current: bool = True
+    magnetizing_inductance: float = 6.0e-6
+    hysteresis_increments: float = 4.0
+    adapt_low: float = 0.4e-3
+    adapt_high: float = 2.0e-3
+    energy_max: float = 20.0e-3
+    switching_rate: Literal['applied_power', 'difference'] = 'applied_power'
+
+    def __post_init__(self) -> None:
+        if self.law not in ('three_point', 'two_point'):
+            msg = f"SmcConfig.law must be 'three_point' or 'two_point', got {self.law!r}"
+            raise SmcError(msg)
+        if self.switching_rate not in ('applied_power', 'difference'):
+            msg = ("SmcConfig.switching_rate must be 'applied_power' or 'difference', got "
+                   f'{self.switching_rate!r}')
+            raise SmcError(msg)
+        for name in ('omega_g', 'damping'):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0.0):
+                msg = f'SmcConfig.{name} must be None or finite and > 0, got {value!r}'
+                raise SmcError(msg)
+        for name in ('peak_current_min', 'peak_current_max', 'magnetizing_inductance',
+                     'hysteresis_increments', 'energy_max'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                msg = f'SmcConfig.{name} must be finite and > 0, got {value!r}'
+                raise SmcError(msg)
+        if self.peak_current_max < self.peak_current_min:
+            msg = (f'SmcConfig.peak_current_max ({self.peak_current_max!r} A) must be >= '
+                   f'peak_current_min ({self.peak_current_min!r} A)')
+            raise SmcError(msg)
+        if not (math.isfinite(self.adapt_low) and self.adapt_low >= 0.0):
+            msg = f'SmcConfig.adapt_low must be finite and >= 0 J, got {self.adapt_low!r}'
+            raise SmcError(msg)
+        if not (math.isfinite(self.adapt_high) and self.adapt_high > self.adapt_low):
+            msg = (f'SmcConfig.adapt_high must be finite and > adapt_low '
+                   f'({self.adapt_low!r} J), got {self.adapt_high!r}')
+            raise SmcError(msg)
+
+
+class SlidingModeController:
+    """
+    Sliding-mode energy controller, Eq. (23)-(39).
+
+    :param config: controller configuration.
+    :param params: the controller's stack parameters (Table 1 by default).
+    """
+
+    def __init__(self, config: SmcConfig | None = None,
+                 params: StackParameters | None = None) -> None:
+        self.config = config if config is not None else SmcConfig()
+        self.params = params if params is not None else StackParameters()
+        omega0, damping0 = sliding_parameters(self.params)
+        self.omega_g = self.config.omega_g if self.config.omega_g is not None else omega0
+        self.damping = self.config.damping if self.config.damping is not None else damping0
+        # Eq. (30) with c_3 = 1.
+        self.c = (self.omega_g ** 2, 2.0 * self.damping * self.omega_g, 1.0)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous command and switching function value."""
+        self.last_power = 0
+        self.last_s = math.nan
+        self.last_s_rate = math.nan
+        self.last_threshold = math.nan
+
+    def energy_increment(self, peak_current: float) -> float:
+        """
+        Delta U_max = L_m I_m,max^2 / 2, J (Eq. 5, physical form).
+
+        :param peak_current: I_m,max, A.
+        """
+        return 0.5 * self.config.magnetizing_inductance * peak_current * peak_current
+
+    def switching_function(self, energy_error: float, strain: float = 0.0,
+                           strain_rate: float = 0.0, maxwell_strain: float = 0.0) -> float:
+        """
+        S = c^T T (x_U - x_U*), J (Eq. 27).
+
+        :param energy_error: U - U*, J.
+        :param strain: estimated strain (the linearisation point of T), < 1.
+        :param strain_rate: estimated strain rate, 1/s.
+        :param maxwell_strain: estimated Maxwell strain, 1.
+        """
+        prm = self.params
+        s = 1.0 - strain
+        g, r = prm.gamma1, prm.e1 / prm.eta1
+        c1, c2, _ = self.c
+        k = -0.5 * prm.volume * s / g
+        t31 = r + g * prm.eta_e / s
+        t32 = r * (g * prm.eta1 / s - r)
+        return (energy_error + k * (t31 - c2) * strain_rate
+                + k * (t32 - c1 + c2 * r) * maxwell_strain)
+
+    def peak_current(self, s: float) -> float:
+        """
+        I_m,max for a switching function value (linear ramp in |S|), A.
+
+        :param s: switching function S, J.
+        """
+        cfg = self.config
+        if not cfg.adaptive_current:
+            return cfg.peak_current_max
+        w = (abs(s) - cfg.adapt_low) / (cfg.adapt_high - cfg.adapt_low)
+        w = min(max(w, 0.0), 1.0)
+        return cfg.peak_current_min + w * (cfg.peak_current_max - cfg.peak_current_min)
+
+    def update(self, energy_setpoint: float, energy: float, dt: float, *,
+               strain: float = 0.0, strain_rate: float = 0.0,
+               maxwell_strain: float = 0.0) -> SmcCommand:
+        """
+        One controller step.
+
+        :param energy_setpoint: U*, J (clipped to [0, energy_max]).
+        :param energy: estimated field energy U_c,diel, J.
+        :param dt: time since the previous step, s, > 0 (used by ``'difference'``).
+        :param strain: estimated strain, < 1 (a disturbance in Eq. 23; it sets T).
+        :param strain_rate: estimated strain rate, 1/s.
+        :param maxwell_strain: estimated Maxwell strain, 1.
+        :returns: power in {-1, 0, +1} and the peak current I_m,max in A.
+        :raises SmcError: on a non-finite input, dt <= 0 or strain >= 1.
+        """
+        values = (energy_setpoint, energy, dt, strain, strain_rate, maxwell_strain)
+        if not all(math.isfinite(v) for v in values):
+            msg = f'SMC inputs must be finite, got {values!r}'
+            raise SmcError(msg)
+        if dt <= 0.0 or strain >= 1.0:
+            msg = f'SMC needs dt > 0 s and strain < 1, got dt={dt!r}, strain={strain!r}'
+            raise SmcError(msg)
+        cfg = self.config
+        target = min(max(energy_setpoint, 0.0), cfg.energy_max)
+        s = self.switching_function(energy - target, strain, strain_rate, maxwell_strain)
+        current = self.peak_current(s)
+        if cfg.switching_rate == 'difference' and math.isfinite(self.last_s):
+            s_rate = (s - self.last_s) / dt
+        else:
+            s_rate = float(self.last_power)  # only its sign is used
+        if cfg.law == 'two_point':
+            power = -1 if s > 0.0 else (1 if s < 0.0 else 0)  # Eq. (35), rho = -p_max
+            threshold = 0.0
+        else:
+            threshold = cfg.hysteresis_increments * self.energy_increment(current)
+            power = self._three_point(s, s_rate, threshold)
+        if power > 0 and energy >= cfg.energy_max:
+            power = 0  # output limitation (Fig. 4)
+        self.last_power = power
+        self.last_s = s
+        self.last_s_rate = s_rate
+        self.last_threshold = threshold
+        return SmcCommand(power, current)
+
+    @staticmethod
+    def _three_point(s: float, s_rate: float, delta: float) -> int:
+        """Three-point law with hysteresis, Eq. (39)."""
+        if s <= -delta or (s < 0.0 and s_rate > 0.0):
+            return 1
+        if s >= delta or (s > 0.0 and s_rate < 0.0):
+            return -1
+        return 0

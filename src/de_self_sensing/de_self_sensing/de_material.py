@@ -1,0 +1,332 @@
+"""
+Material law of the DE stack transducer as the estimator and the controller see it.
+
+Hoffstadt & Maas (2019), "Self-Sensing Control for Soft-Material Actuators Based on
+Dielectric Elastomers", Front. Robot. AI 6:133 (``papers/001_ecc4d4a109eb0710.txt``),
+Section 2 and Table 1. The simulated bench keeps its own, independent copy of this
+physics on purpose (model mismatch can be studied); this module is the estimator's and the
+controller's view, so nothing here imports ``de_hw_sim``.
+
+Sign conventions (the paper's): the strain ``eps`` = Delta z / z_0 is the thickness
+*compression* (positive when the transducer is actuated); tensions act on the transducer
+area in z; ``sigma_load`` is a *tensile* load tension (positive pulls the stack apart, i.e.
+reduces ``eps``), so a load force ``F = A(eps) * sigma_load`` is positive in tension, as on
+the ``load`` topic.
+
+The model:
+
+* neo-Hookean elastic tension, Eq. (3):
+  ``sigma_elast = Y / 3 * (1 / (1 - eps) - (1 - eps)^2)`` [Pa]; its slope at eps = 0 is Y.
+* viscous tension ``eta_E * d(eps)/dt`` and a Maxwell element of stiffness ``E_1`` and
+  viscosity ``eta_1`` whose spring strain obeys ``d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 *
+  eps_E1`` (Eq. 6, row 3); the Maxwell tension is ``E_1 * eps_E1``.
+* electrostatic tension from the field energy, Eq. (4) and (11):
+  ``beta * sigma_el = 2 U / V = q^2 / (V * C_p(eps))`` [Pa]. The area ratio beta never
+  appears on its own: Eq. (4) defines the product, so it is not a parameter here.
+* actuator tension, Eq. (2): ``sigma_act = beta sigma_el - sigma_elast - eta_E d(eps)/dt -
+  E_1 eps_E1``.
+* capacitance, Eq. (7): ``C_p(eps) = C_p,0 / (1 - eps)^kappa``; parallel (leakage)
+  resistance, Eq. (8): ``R_p(eps) = R_p,0 (1 - eps)^kappa``, so that ``tau_p = R_p C_p`` is
+  constant, Eq. (9), and ``R_p,0 = tau_p / C_p,0`` = 4 GOhm.
+* transducer area, Eq. (21): ``A(eps) = A_0 / (1 - eps)`` with ``A_0 = V / z_0`` = 1.46 cm^2
+  (volume conservation; the paper gives V and z_0, not A_0).
+* mechanics, Eq. (13) row 2: ``d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps)``
+  with ``gamma_1 = V / (m_B z_0^2)`` = 30.4 m/kg.
+* static force balance, Eq. (19): ``2 U / V - sigma_elast(eps) = sigma_load``.
+
+Parameter values (:class:`StackParameters` defaults) are Table 1 of the paper, read as
+printed (MODEL_NOTES.md checks them against Eq. 34): Y = 1.08 MPa, eta_E = 490 Pa s,
+E_1 = 155 kPa, eta_1 = 1.7 kPa s, V = 1.4 cm^3, m_B = 0.5 g, z_0 = N d_0 = 9.6 mm,
+tau_p = 24 s, C_p,0 = 6 nF, R_s = 135 kOhm. kappa = 1.85 is from the text after Eq. (7);
+N = 192 layers from Section 5.2 (so d_0 = 50 um, as Section 2 states).
+
+Where the paper is silent: the modulus is used in the tension Eq. (3) exactly as printed
+(``Y / 3``), so that the small-strain modulus is Y; the strain must stay below 1 (the
+functions return inf/nan beyond, they do not clip).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from scipy.optimize import brentq
+
+
+class MaterialError(ValueError):
+    """A stack parameter or a material-law argument is out of its physical range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StackParameters:
+    """
+    Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
+
+    :param youngs_modulus: Y, Pa, > 0 (Table 1: 1.08 MPa).
+    :param eta_e: viscosity eta_E, Pa s, >= 0 (Table 1: 490 Pa s).
+    :param e1: Maxwell stiffness E_1, Pa, > 0 (Table 1: 155 kPa).
+    :param eta1: Maxwell viscosity eta_1, Pa s, > 0 (Table 1: 1.7 kPa s).
+    :param volume: transducer volume V, m^3, > 0 (Table 1: 1.4 cm^3).
+    :param mass: accelerated mass m_B, kg, > 0 (Table 1: 0.5 g).
+    :param z0: initial height z_0 = N d_0, m, > 0 (Table 1: 9.6 mm).
+    :param tau_p: leakage time constant tau_p = R_p C_p, s, > 0 (Table 1: 24 s).
+    :param c_p0: initial capacitance C_p,0, F, > 0 (Table 1: 6 nF).
+    :param r_s: series resistance R_s, ohm, >= 0 (Table 1: 135 kOhm).
+    :param kappa: capacitance exponent of Eq. (7), > 0 (text: 1.85).
+    :param n_layers: number of layers N, >= 1 (Section 5.2: 192).
+    """
+
+    youngs_modulus: float = 1.08e6
+    eta_e: float = 490.0
+    e1: float = 155.0e3
+    eta1: float = 1.7e3
+    volume: float = 1.4e-6
+    mass: float = 0.5e-3
+    z0: float = 9.6e-3
+    tau_p: float = 24.0
+    c_p0: float = 6.0e-9
+    r_s: float = 135.0e3
+    kappa: float = 1.85
+    n_layers: int = 192
+
+    def __post_init__(self) -> None:
+        positive = ('youngs_modulus', 'e1', 'eta1', 'volume', 'mass', 'z0', 'tau_p', 'c_p0',
+                    'kappa')
+        for name in positive:
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                msg = f'StackParameters.{name} must be finite and > 0, got {value!r}'
+                raise MaterialError(msg)
+        for name in ('eta_e', 'r_s'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                msg = f'StackParameters.{name} must be finite and >= 0, got {value!r}'
+                raise MaterialError(msg)
+        if not (isinstance(self.n_layers, int) and self.n_layers >= 1):
+            msg = f'StackParameters.n_layers must be an integer >= 1, got {self.n_layers!r}'
+            raise MaterialError(msg)
+
+    @property
+    def gamma1(self) -> float:
+        """gamma_1 = V / (m_B z_0^2), m/kg (Eq. 13); 30.4 for Table 1."""
+        return self.volume / (self.mass * self.z0 * self.z0)
+
+    @property
+    def area0(self) -> float:
+        """Initial transducer area A_0 = V / z_0, m^2 (1.46 cm^2 for Table 1)."""
+        return self.volume / self.z0
+
+    @property
+    def r_p0(self) -> float:
+        """Initial parallel resistance R_p,0 = tau_p / C_p,0, ohm (Eq. 9)."""
+        return self.tau_p / self.c_p0
+
+    @property
+    def layer_thickness(self) -> float:
+        """Initial layer thickness d_0 = z_0 / N, m."""
+        return self.z0 / self.n_layers
+
+
+def _arr(value: ArrayLike) -> NDArray[np.float64]:
+    return np.asarray(value, dtype=float)
+
+
+def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    Neo-Hookean elastic tension sigma_elast(eps), Pa (Eq. 3).
+
+    :param eps: strain (compression positive), < 1.
+    :param params: stack parameters.
+    """
+    s = 1.0 - _arr(eps)
+    return params.youngs_modulus / 3.0 * (1.0 / s - s * s)  # Eq. (3)
+
+
+def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    d(sigma_elast)/d(eps), Pa; equals Y at eps = 0.
+
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    s = 1.0 - _arr(eps)
+    return params.youngs_modulus / 3.0 * (1.0 / (s * s) + 2.0 * s)
+
+
+def capacitance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (Eq. 7).
+
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return params.c_p0 / (1.0 - _arr(eps)) ** params.kappa  # Eq. (7)
+
+
+def parallel_resistance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    Leakage resistance R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (Eq. 8).
+
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return params.r_p0 * (1.0 - _arr(eps)) ** params.kappa  # Eq. (8)
+
+
+def area(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    Transducer area A(eps) = A_0 / (1 - eps), m^2 (Eq. 21).
+
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return params.area0 / (1.0 - _arr(eps))  # Eq. (21)
+
+
+def energy_from_charge(q: ArrayLike, eps: ArrayLike,
+                       params: StackParameters) -> NDArray[np.float64]:
+    """
+    Field energy U_c,diel = q^2 / (2 C_p(eps)), J (Eq. 11).
+
+    :param q: charge on C_p, C.
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    q = _arr(q)
+    return 0.5 * q * q / capacitance(eps, params)  # Eq. (11)
+
+
+def voltage_from_charge(q: ArrayLike, eps: ArrayLike,
+                        params: StackParameters) -> NDArray[np.float64]:
+    """
+    Voltage across C_p, v_p = q / C_p(eps), V (Eq. 12).
+
+    :param q: charge on C_p, C.
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return _arr(q) / capacitance(eps, params)  # Eq. (12)
+
+
+def electrostatic_tension_from_energy(energy: ArrayLike,
+                                      params: StackParameters) -> NDArray[np.float64]:
+    """
+    beta sigma_el = 2 U / V, Pa (Eq. 4).
+
+    :param energy: field energy U_c,diel, J.
+    :param params: stack parameters.
+    """
+    return 2.0 * _arr(energy) / params.volume  # Eq. (4)
+
+
+def electrostatic_tension_from_charge(q: ArrayLike, eps: ArrayLike,
+                                      params: StackParameters) -> NDArray[np.float64]:
+    """
+    beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0), Pa (Eq. 11).
+
+    :param q: charge on C_p, C.
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    q = _arr(q)
+    return q * q * (1.0 - _arr(eps)) ** params.kappa / (params.volume * params.c_p0)
+
+
+def actuator_tension(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
+                     params: StackParameters) -> NDArray[np.float64]:
+    """
+    Actuator tension sigma_act, Pa (Eq. 2 with Eq. 11).
+
+    :param q: charge on C_p, C.
+    :param eps: strain, < 1.
+    :param eps_rate: strain rate, 1/s.
+    :param eps_e1: Maxwell spring strain, 1.
+    :param params: stack parameters.
+    """
+    return (electrostatic_tension_from_charge(q, eps, params) - elastic_tension(eps, params)
+            - params.eta_e * _arr(eps_rate) - params.e1 * _arr(eps_e1))  # Eq. (2)
+
+
+def strain_acceleration(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
+                        sigma_load: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
+    """
+    d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps), 1/s^2 (Eq. 13, row 2).
+
+    :param q: charge on C_p, C.
+    :param eps: strain, < 1.
+    :param eps_rate: strain rate, 1/s.
+    :param eps_e1: Maxwell spring strain, 1.
+    :param sigma_load: tensile load tension, Pa.
+    :param params: stack parameters.
+    """
+    sigma_act = actuator_tension(q, eps, eps_rate, eps_e1, params)
+    return params.gamma1 * (sigma_act - _arr(sigma_load)) / (1.0 - _arr(eps))
+
+
+def maxwell_strain_rate(eps_rate: ArrayLike, eps_e1: ArrayLike,
+                        params: StackParameters) -> NDArray[np.float64]:
+    """
+    d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 eps_E1, 1/s (Eq. 6 and 13, row 3).
+
+    :param eps_rate: strain rate, 1/s.
+    :param eps_e1: Maxwell spring strain, 1.
+    :param params: stack parameters.
+    """
+    return _arr(eps_rate) - params.e1 / params.eta1 * _arr(eps_e1)
+
+
+def load_tension_from_force(force: ArrayLike, eps: ArrayLike,
+                            params: StackParameters) -> NDArray[np.float64]:
+    """
+    sigma_load = F / A(eps), Pa (Eq. 21).
+
+    :param force: tensile load force, N.
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return _arr(force) / area(eps, params)
+
+
+def static_load_tension(energy: ArrayLike, eps: ArrayLike,
+                        params: StackParameters) -> NDArray[np.float64]:
+    """
+    Load tension that holds ``eps`` statically at field energy ``energy``, Pa (Eq. 19).
+
+    :param energy: field energy U_c,diel, J.
+    :param eps: strain, < 1.
+    :param params: stack parameters.
+    """
+    return electrostatic_tension_from_energy(energy, params) - elastic_tension(eps, params)
+
+
+def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.0) -> float:
+    """
+    Static strain at a given field energy and load tension, solving Eq. (19) for eps.
+
+    The energy is held fixed (not the voltage), so the strain dependence of C_p does not
+    enter: Eq. (4) gives the electrostatic tension from U alone.
+
+    :param energy: field energy U_c,diel, J, >= 0.
+    :param params: stack parameters.
+    :param sigma_load: tensile load tension, Pa.
+    :returns: the strain, 1 (negative under a load larger than the electrostatic tension).
+    :raises MaterialError: if the energy is negative or not finite.
+    """
+    if not (math.isfinite(energy) and energy >= 0.0):
+        msg = f'energy must be finite and >= 0 J, got {energy}'
+        raise MaterialError(msg)
+    target = 2.0 * energy / params.volume - sigma_load  # Eq. (19): sigma_elast(eps) = target
+
+    def residual(eps: float) -> float:
+        return float(elastic_tension(eps, params)) - target
+
+    # sigma_elast rises monotonically from -inf (eps -> -inf) to +inf (eps -> 1).
+    low, high = -0.5, 0.5
+    while residual(low) > 0.0:
+        low = 2.0 * low - 1.0
+    while residual(high) < 0.0:
+        high = 0.5 * (high + 1.0)
+    return float(brentq(residual, low, high, xtol=1e-15, rtol=1e-14))

@@ -1,0 +1,235 @@
+"""Tests of the EKF self-sensing estimator (de_self_sensing.ekf), without de_hw_sim."""
+
+import math
+
+import numpy as np
+import pytest
+
+from de_self_sensing import de_material as mat
+from de_self_sensing import ekf
+from de_self_sensing.de_material import StackParameters
+from de_self_sensing.ekf import EkfConfig
+from de_self_sensing.ekf import EkfError
+
+PRM = StackParameters()
+FS = 20.0e3
+BLOCK = 20
+Q_HOLD = 13e-6  # C: about 2.2 kV at the resulting strain
+
+
+def simulate(current, load_force, *, noise=2.0, seed=0, x0=(0.0, 0.0, 0.0, 0.0)):
+    """
+    RK4 of the stack at 20 kHz driven by an ideal current source held per sample.
+
+    :returns: measured voltage (2 V RMS noise), current, true (eps, deps, eps_E1, q) at
+        each sample.
+    """
+    g, y3, eta_e, e1 = PRM.gamma1, PRM.youngs_modulus / 3, PRM.eta_e, PRM.e1
+    r, inv_vc, a0, tau, kap = PRM.e1 / PRM.eta1, 1 / (PRM.volume * PRM.c_p0), PRM.area0, \
+        PRM.tau_p, PRM.kappa
+
+    def f(x, i, fl):
+        e, ed, ee, q = x
+        s = 1 - e
+        sact = q * q * s ** kap * inv_vc - y3 * (1 / s - s * s) - eta_e * ed - e1 * ee
+        return np.array([ed, g * (sact - fl * s / a0) / s, ed - r * ee, i - q / tau])
+
+    dt = 1 / FS
+    out = np.empty((len(current), 4))
+    x = np.array(x0, dtype=float)
+    for k, (i, fl) in enumerate(zip(current, load_force)):
+        out[k] = x
+        k1 = f(x, i, fl)
+        k2 = f(x + dt / 2 * k1, i, fl)
+        k3 = f(x + dt / 2 * k2, i, fl)
+        k4 = f(x + dt * k3, i, fl)
+        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    rng = np.random.default_rng(seed)
+    current = np.asarray(current, dtype=float)
+    v = out[:, 3] / mat.capacitance(out[:, 0], PRM) + PRM.r_s * current
+    return v + noise * rng.standard_normal(v.size), current, out
+
+
+def charge_then_hold(n, t_charge=5e-3):
+    t = np.arange(n) / FS
+    return np.where(t < t_charge, Q_HOLD / t_charge, Q_HOLD / PRM.tau_p)
+
+
+def run(filt, v, i):
+    ests = [filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK]) for k in range(0, v.size, BLOCK)]
+    return ests
+
+
+@pytest.fixture(scope='module')
+def load_step_run():
+    n = int(0.3 * FS)
+    t = np.arange(n) / FS
+    force = np.where((t >= 0.1) & (t < 0.2), 2.0, 0.0)
+    v, i, truth = simulate(charge_then_hold(n), force)
+    ests = run(ekf.make_ekf(), v, i)
+    return t[BLOCK - 1::BLOCK], force[BLOCK - 1::BLOCK], truth[BLOCK - 1::BLOCK], ests
+
+
+@pytest.mark.parametrize('x', [(0.0, 0.0, 0.0, 0.0), (0.02, 0.3, 0.004, 5e3),
+                               (-0.01, -1.0, -0.002, -2e3)])
+@pytest.mark.parametrize('q', [0.0, 13e-6])
+def test_jacobians_match_finite_differences(x, q):
+    x = np.array(x)
+    a = ekf.state_jacobian(x, q, PRM)
+    c = ekf.output_jacobian(x, q, PRM)
+    steps = np.array([1e-7, 1e-5, 1e-7, 1e-1])
+    for j, h in enumerate(steps):
+        dx = np.zeros(4)
+        dx[j] = h
+        fd = (ekf.state_derivative(x + dx, q, PRM)
+              - ekf.state_derivative(x - dx, q, PRM)) / (2 * h)
+        np.testing.assert_allclose(a[:, j], fd, rtol=1e-6, atol=1e-6 * np.abs(a).max())
+        fd_out = (ekf.output(x + dx, q, PRM) - ekf.output(x - dx, q, PRM)) / (2 * h)
+        assert c[0, j] == pytest.approx(fd_out, rel=1e-7, abs=1e-9)
+
+
+def test_lean_and_filterpy_give_the_same_trajectory():
+    n = 1600
+    t = np.arange(n) / FS
+    v, i, _ = simulate(charge_then_hold(n, 2e-3), np.where(t > 0.05, 2.0, 0.0), seed=3)
+    traj = {}
+    for impl in ('lean', 'filterpy'):
+        filt = ekf.make_ekf(implementation=impl)
+        rows = []
+        for k in range(0, n, BLOCK):
+            filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK])
+            rows.append(np.r_[filt.state, filt.covariance.ravel()])
+        traj[impl] = np.array(rows)
+    lean, ref = traj['lean'], traj['filterpy']
+    scale = np.abs(ref).max(axis=0)
+    assert np.max(np.abs(lean - ref) / scale) < 1e-9
+
+
+def test_charge_integrator_is_exact_for_a_held_current():
+    integ = ekf.ChargeIntegrator(PRM.tau_p, FS, initial_charge=1e-6)
+    i = np.full(4000, 2e-6)
+    q = np.concatenate([integ.integrate(i[:1000]), integ.integrate(i[1000:])])
+    t = np.arange(4000) / FS
+    exact = 2e-6 * PRM.tau_p + (1e-6 - 2e-6 * PRM.tau_p) * np.exp(-t / PRM.tau_p)
+    np.testing.assert_allclose(q, exact, rtol=1e-10)
+
+
+def test_converges_from_a_wrong_initial_strain():
+    # Transducer charged and at rest at about 1.8 %; the filter starts at 0 %.
+    n = int(0.06 * FS)
+    eps0 = mat.static_strain(float(mat.energy_from_charge(Q_HOLD, 0.018, PRM)), PRM)
+    for _ in range(20):
+        eps0 = mat.static_strain(float(mat.energy_from_charge(Q_HOLD, eps0, PRM)), PRM)
+    x0 = (eps0, 0.0, 0.0, Q_HOLD)
+    v, i, truth = simulate(np.full(n, Q_HOLD / PRM.tau_p), np.zeros(n), x0=x0, seed=1)
+    filt = ekf.make_ekf(EkfConfig(initial_charge=Q_HOLD))
+    first = filt.step_block(v[:1], i[:1])
+    # Strongly observable at 13 uAs: one correction removes most of the 1.8 % error.
+    assert abs(first.strain - eps0) < 1e-3
+    ests = run(filt, v[1:], i[1:])
+    ends = np.minimum(np.arange(BLOCK, n - 1 + BLOCK, BLOCK), n - 1)
+    err = np.array([e.strain for e in ests]) - truth[ends, 0]
+    assert abs(err[4]) < 1e-3  # after 5 ms: within 0.1 % strain
+    assert np.max(np.abs(err[20:])) < 1e-3  # after 20 ms: within 0.1 % strain ...
+    assert np.sqrt(np.mean(err[20:] ** 2)) < 3e-4  # ... 0.03 % RMS (2 V noise)
+    load = np.array([e.load_force for e in ests])
+    assert np.max(np.abs(load[20:])) < 0.2  # N: the jolt in the load estimate has gone
+
+
+def test_tracks_a_load_step(load_step_run):
+    t, force, truth, ests = load_step_run
+    strain = np.array([e.strain for e in ests])
+    load = np.array([e.load_force for e in ests])
+    for lo, hi in ((0.06, 0.1), (0.15, 0.2), (0.25, 0.3)):
+        m = (t > lo) & (t < hi)
+        err = strain[m] - truth[m, 0]
+        assert abs(err.mean()) < 1e-4 and err.std() < 5e-4
+        assert abs(np.mean(load[m] - force[m])) < 0.05  # N
+        assert np.std(load[m] - force[m]) < 0.1  # N
+    # The 2 N step is picked up within 20 ms, the release too.
+    for t_step, level in ((0.1, 2.0), (0.2, 0.0)):
+        m = (t > t_step + 0.02) & (t < t_step + 0.05)
+        assert np.all(np.abs(load[m] - level) < 0.4)
+    loaded = (t > 0.15) & (t < 0.2)
+    assert truth[loaded, 0].mean() < 0.5 * truth[(t > 0.06) & (t < 0.1), 0].mean()
+
+
+def test_covariance_stays_positive_definite(load_step_run):
+    # Eq. (40) as printed is indefinite; the filter's P must not become so.
+    for est in load_step_run[3]:
+        p = est.covariance
+        d = np.sqrt(np.diag(p))
+        assert np.linalg.eigvalsh(p / np.outer(d, d)).min() > 0.0
+
+
+def test_reports_charge_energy_and_zeta(load_step_run):
+    t, _, truth, ests = load_step_run
+    est = ests[-1]
+    q_true = truth[-1, 3]
+    assert est.charge == pytest.approx(q_true, rel=1e-6)
+    assert est.energy == pytest.approx(0.5 * est.charge ** 2 / est.capacitance, rel=1e-12)
+    assert est.capacitance == pytest.approx(float(mat.capacitance(est.strain, PRM)))
+    assert est.zeta == 1.0 and est.observable and est.held_samples == 0
+    assert est.covariance.shape == (4, 4)
+    assert ests[0].zeta == pytest.approx(1e-3)  # below 5 uAs at 1 ms
+
+
+def test_holds_below_the_minimum_charge():
+    filt = ekf.make_ekf()
+    zeros = np.zeros(BLOCK)
+    est = filt.step_block(zeros + np.random.default_rng(2).normal(0, 2, BLOCK), zeros)
+    assert not est.observable and est.held_samples == BLOCK
+    np.testing.assert_array_equal(filt.state, np.zeros(4))  # q = 0: prediction stays at rest
+    # 0.1 uAs (below q_min = 0.3 uAs): still held, never a correction on noise.
+    filt = ekf.make_ekf(EkfConfig(initial_charge=0.1e-6))
+    est = filt.step_block(np.full(BLOCK, 500.0), np.zeros(BLOCK))
+    assert not est.observable and est.held_samples == BLOCK
+    assert abs(est.strain) < 1e-6 and np.all(np.isfinite(est.covariance))
+    # Above q_min the same filter corrects again.
+    est = filt.step_block(np.full(BLOCK, 100.0), np.full(BLOCK, 1e-3))
+    assert est.observable and est.held_samples < BLOCK
+
+
+def test_sensor_based_variant_uses_the_measured_strain(load_step_run):
+    n = int(0.3 * FS)
+    t = np.arange(n) / FS
+    force = np.where((t >= 0.1) & (t < 0.2), 2.0, 0.0)
+    _, i, truth = simulate(charge_then_hold(n), force, noise=0.0)
+    sensor = ekf.SensorBasedEstimator(PRM, FS)
+    for k in range(0, n, BLOCK):
+        est = sensor.step_block(i[k:k + BLOCK], float(truth[k + BLOCK - 1, 0]))
+        if k + BLOCK - 1 == int(0.19 * FS) - 1:
+            loaded = est
+    true_energy = float(mat.energy_from_charge(truth[-1, 3], truth[-1, 0], PRM))
+    assert est.energy == pytest.approx(true_energy, rel=1e-6)
+    assert loaded.load_force == pytest.approx(2.0, abs=0.01)  # static balance, Eq. (19)
+    assert math.isnan(est.strain_rate) and est.covariance.size == 0
+    no_load = ekf.SensorBasedEstimator(PRM, FS, static_load=False).step_block(i[:BLOCK], 0.0)
+    assert math.isnan(no_load.load_force)
+
+
+def test_bad_blocks_and_configs_raise():
+    filt = ekf.make_ekf()
+    with pytest.raises(EkfError, match='one length'):
+        filt.step_block(np.zeros(3), np.zeros(4))
+    with pytest.raises(EkfError, match='finite'):
+        filt.step_block(np.array([np.nan]), np.zeros(1))
+    with pytest.raises(EkfError, match='EkfConfig.sample_rate'):
+        EkfConfig(sample_rate=0.0)
+    with pytest.raises(EkfError, match='EkfConfig.min_charge'):
+        EkfConfig(min_charge=-1.0)
+    with pytest.raises(EkfError, match='symmetric 4x4'):
+        EkfConfig(process_noise=((1.0, 2.0), (2.0, 1.0)))
+    with pytest.raises(EkfError, match='initial_covariance'):
+        EkfConfig(initial_covariance=(1.0, 1.0, 0.0, 1.0))
+    with pytest.raises(EkfError, match="'lean' or 'filterpy'"):
+        ekf.make_ekf(implementation='fast')
+    with pytest.raises(EkfError, match='strain must be finite and < 1'):
+        ekf.SensorBasedEstimator().step_block(np.zeros(2), 1.0)
+
+
+def test_nearest_psd_projects_eq40():
+    q = ekf.nearest_psd(ekf.PAPER_PROCESS_NOISE)
+    assert np.linalg.eigvalsh(ekf.PAPER_PROCESS_NOISE).min() < 0.0
+    assert np.linalg.eigvalsh(q).min() > -1e-9
+    assert q[3, 3] == pytest.approx(7.6e4, rel=1e-6)
