@@ -1,0 +1,406 @@
+"""
+DE stack transducer: the electromechanical truth model of Hoffstadt & Maas (2019).
+
+Source: 001_ecc4d4a109eb0710.txt, Section 2, Eq. (2)-(9) and (10)-(12), Table 1. Strain
+``eps`` is the compression strain ``eps_z = dz / z_0`` (positive when the stack gets
+thinner); the load tension ``sigma_load`` is positive in tension (it pulls the stack apart
+and lowers ``eps``). SI units throughout.
+
+State ``x = [eps, eps_dot, eps_1, q_p]``:
+
+- ``eps`` [1] compression strain, ``eps_dot`` [1/s] its rate,
+- ``eps_1`` [1] strain of the Maxwell element's spring ``E_1``,
+- ``q_p`` [C] charge on the capacitance ``C_p``.
+
+Input ``u = [i_p, F_load]``: the current ``i_p`` [A] through ``R_s`` into the ``C_p || R_p``
+node (the terminal current ``i_DE``) and the external load force [N], tension positive.
+
+Equations::
+
+    sigma_elast = Y / 3 (1 / (1 - eps) - (1 - eps)^2)               # Eq. (3), Pa
+    C_p         = C_p0 / (1 - eps)^kappa                            # Eq. (7), F
+    R_p         = R_p0 (1 - eps)^kappa,  R_p C_p = tau_p            # Eq. (8), (9)
+    U           = q_p^2 / (2 C_p),  v_p = q_p / C_p                 # Eq. (11), (12)
+    beta sigma_el = c_el U / V,  c_el = 2                           # Eq. (4), Pa
+    sigma_act   = beta sigma_el - sigma_elast - eta_E eps_dot - E_1 eps_1   # Eq. (2)
+    sigma_load  = F_load / A(eps),  A(eps) = A_0 / (1 - eps),  A_0 = V / z_0  # Eq. (21)
+    d eps / dt      = eps_dot                                       # Eq. (6), row 1
+    d eps_dot / dt  = gamma_1 (sigma_act - sigma_load) / (1 - eps)  # Eq. (6), (13), (23)
+    d eps_1 / dt    = eps_dot - E_1 / eta_1 eps_1                   # Eq. (6), row 3
+    d q_p / dt      = i_p - q_p / tau_p                             # Eq. (10)
+
+with ``gamma_1 = V / (m_B z_0^2)`` (Eq. 13).
+
+Reading of the paper, and what was chosen where it is silent or ambiguous:
+
+- Eq. (6) as extracted lost its first row (``d eps/dt = eps_dot``) and prints the second as
+  ``gamma_1 (eps_dot sigma_act - sigma_load) / (1 - eps)``. The row is derived here from the
+  force balance instead: the mass ``m_B`` moved over ``z_0`` obeys
+  ``m_B z_0 eps_ddot = (sigma_act - sigma_load) A(eps)`` with ``A(eps) = A_0 / (1 - eps)``
+  (Eq. 21), which is ``gamma_1 (sigma_act - sigma_load) / (1 - eps)``, the same as Eq. (13)
+  and Eq. (23) print. The stray ``eps_dot`` factor is an extraction artefact.
+- The electrical state is the charge ``q_p`` (Eq. 10), not the energy of Eq. (6). Eq. (6)'s
+  energy row ``dU/dt = -2 U (eps_dot / (1 - eps) + 1 / tau_p) + p'`` holds for ``kappa = 2``;
+  with Table 1's ``kappa = 1.85`` the charge form gives
+  ``dU/dt = v_p i_p - 2 U / tau_p - kappa U eps_dot / (1 - eps)`` exactly, and keeps the truth
+  consistent with the charge integration the self-sensing estimator does (Eq. 10-12).
+- The electrostatic tension is Eq. (4), ``2 U / V``, as the paper uses it in Eq. (11), (16),
+  (19)-(21). With ``kappa != 2`` this is not the derivative of the field energy at constant
+  charge (that would be ``kappa U / V``), so a stroke cycle at constant charge does not
+  conserve energy exactly (a 7.5 % difference in the electromechanical coupling term).
+  ``StackConfig.electrostatic_factor`` (``c_el``) keeps this choice in one place: 2.0 is the
+  paper's model; set it to ``kappa`` for an energy-conserving plant (model mismatch studies).
+- ``sigma_load = F_load / A(eps)`` uses the deformed area of Eq. (21), as the brief and the
+  paper's Eq. (21) do.
+- ``R_s`` (Table 1, 135 kOhm) is carried in the config for the power stage and the terminal
+  voltage ``v_DE = v_p + R_s i_p`` (Eq. 12); it does not enter the state equations.
+- Valid range: ``-0.5 < eps < 0.9``; outside it the integrator raises (the neo-Hookean law
+  diverges at ``eps -> 1``).
+
+Parameter values (Table 1 unless stated): ``Y = 1.08 MPa``, ``eta_E = 490 Pa s``,
+``E_1 = 155 kPa``, ``eta_1 = 1.7 kPa s``, ``V = 1.4 cm^3``, ``m_B = 0.5 g``,
+``z_0 = N d_0 = 9.6 mm``, ``tau_p = 24 s``, ``C_p0 = 6 nF``, ``R_s = 135 kOhm``,
+``kappa = 1.85`` (Section 2, text after Eq. 7). Derived: ``gamma_1 = 30.4``,
+``A_0 = 1.458 cm^2``, ``R_p0 = tau_p / C_p0 = 4 GOhm``.
+
+Integration: :func:`rk4_step` is a classical fourth-order Runge-Kutta step over one sample with
+the inputs held (zero-order hold of the sample-average current, which moves the exact charge of
+the sample), in plain floats for speed (about 2.5 us per step in CPython). The mechanical poles
+at the paper's parameters are about -11.7e3, -3.2e3 and -79 1/s, so one step of 50 us
+(20 kHz) has ``|lambda h| <= 0.6``. Against ``solve_ivp`` (DOP853, rtol 1e-11) over a 5 ms
+charge injection with a load step the strain error is 6e-4 of its peak with one step per
+sample and 3e-5 with two, so :class:`StackIntegrator` takes ``substeps = 2`` steps per sample
+by default (about 5 us per sample).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from de_hw_sim.bench_model import BenchModelError
+
+# Strain range inside which the model is integrated; beyond it the neo-Hookean law is
+# meaningless for this stack (eps -> 1 diverges).
+STRAIN_MIN = -0.5
+STRAIN_MAX = 0.9
+
+
+class StackModelError(BenchModelError):
+    """The stack model was configured with, or driven into, a value it cannot take."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StackConfig:
+    """
+    Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
+
+    :param youngs_modulus: Y, Pa (Eq. 3).
+    :param viscosity: eta_E, Pa s (Eq. 2).
+    :param maxwell_stiffness: E_1, Pa (Eq. 2).
+    :param maxwell_viscosity: eta_1, Pa s (Eq. 6).
+    :param volume: V, m^3 (Eq. 4, 13).
+    :param moving_mass: m_B, kg (Eq. 13).
+    :param height: z_0 = N d_0, m.
+    :param leakage_time_constant: tau_p = R_p C_p, s (Eq. 9).
+    :param capacitance_0: C_p,0, F (Eq. 7).
+    :param series_resistance: R_s, ohm (Eq. 12).
+    :param kappa: strain exponent of C_p and R_p, 1 (Eq. 7, 8).
+    :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V``, 1; 2 is Eq. (4),
+        ``kappa`` makes the coupling energy-conserving.
+    """
+
+    youngs_modulus: float = 1.08e6
+    viscosity: float = 490.0
+    maxwell_stiffness: float = 155.0e3
+    maxwell_viscosity: float = 1.7e3
+    volume: float = 1.4e-6
+    moving_mass: float = 0.5e-3
+    height: float = 9.6e-3
+    leakage_time_constant: float = 24.0
+    capacitance_0: float = 6.0e-9
+    series_resistance: float = 135.0e3
+    kappa: float = 1.85
+    electrostatic_factor: float = 2.0
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                msg = f'StackConfig.{field.name} must be finite and > 0, got {value!r}'
+                raise StackModelError(msg)
+
+    @property
+    def gamma_1(self) -> float:
+        """gamma_1 = V / (m_B z_0^2), m^3 / (kg m^2) (Eq. 13)."""
+        return self.volume / (self.moving_mass * self.height ** 2)
+
+    @property
+    def area_0(self) -> float:
+        """Undeformed transducer area A_0 = V / z_0, m^2 (Eq. 21)."""
+        return self.volume / self.height
+
+    @property
+    def parallel_resistance_0(self) -> float:
+        """R_p,0 = tau_p / C_p,0, ohm (Eq. 8, 9)."""
+        return self.leakage_time_constant / self.capacitance_0
+
+
+def elastic_tension(strain: float | NDArray[np.float64], config: StackConfig):
+    """
+    Neo-Hookean elastic tension sigma_elast(eps), Pa (Eq. 3).
+
+    :param strain: compression strain eps_z, 1.
+    """
+    s = 1.0 - np.asarray(strain, dtype=float)
+    return config.youngs_modulus / 3.0 * (1.0 / s - s * s)
+
+
+def capacitance(strain: float | NDArray[np.float64], config: StackConfig):
+    """
+    C_p(eps) = C_p,0 / (1 - eps)^kappa, F (Eq. 7).
+
+    :param strain: compression strain eps_z, 1.
+    """
+    return config.capacitance_0 / (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
+
+
+def parallel_resistance(strain: float | NDArray[np.float64], config: StackConfig):
+    """
+    R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (Eq. 8).
+
+    :param strain: compression strain eps_z, 1.
+    """
+    return config.parallel_resistance_0 * (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
+
+
+def field_energy(charge, strain, config: StackConfig):
+    """
+    U_c,diel = q_p^2 / (2 C_p(eps)), J (Eq. 11).
+
+    :param charge: q_p, C.
+    :param strain: eps_z, 1.
+    """
+    q = np.asarray(charge, dtype=float)
+    return 0.5 * q * q / capacitance(strain, config)
+
+
+def load_tension(load_force, strain, config: StackConfig):
+    """
+    sigma_load = F_load / A(eps) with A(eps) = A_0 / (1 - eps), Pa (Eq. 21).
+
+    :param load_force: external load force, N, tension positive.
+    :param strain: eps_z, 1.
+    """
+    return np.asarray(load_force, dtype=float) * (1.0 - np.asarray(strain, dtype=float)) / (
+        config.area_0)
+
+
+def electrostatic_tension(charge, strain, config: StackConfig):
+    """
+    beta sigma_el = c_el U / V, Pa (Eq. 4 with c_el = 2, Eq. 11).
+
+    :param charge: q_p, C.
+    :param strain: eps_z, 1.
+    """
+    return config.electrostatic_factor * field_energy(charge, strain, config) / config.volume
+
+
+class StackCoefficients:
+    """
+    The config flattened into floats for the hot path (no attribute chains per sample).
+
+    :param config: the stack parameters.
+    """
+
+    __slots__ = ('y3', 'eta_e', 'e1', 'e1_over_eta1', 'gamma_1', 'inv_tau', 'kappa',
+                 'inv_c0', 'el_over_v', 'inv_area')
+
+    def __init__(self, config: StackConfig) -> None:
+        self.y3 = config.youngs_modulus / 3.0
+        self.eta_e = config.viscosity
+        self.e1 = config.maxwell_stiffness
+        self.e1_over_eta1 = config.maxwell_stiffness / config.maxwell_viscosity
+        self.gamma_1 = config.gamma_1
+        self.inv_tau = 1.0 / config.leakage_time_constant
+        self.kappa = config.kappa
+        self.inv_c0 = 1.0 / config.capacitance_0
+        # c_el U / V = c_el q^2 (1 - eps)^kappa / (2 C_p0 V)
+        self.el_over_v = 0.5 * config.electrostatic_factor / (config.capacitance_0 * config.volume)
+        self.inv_area = 1.0 / config.area_0
+
+
+def derivatives_scalar(
+    eps: float, eps_dot: float, eps_1: float, q: float, current: float, load_force: float,
+    k: StackCoefficients,
+) -> tuple[float, float, float, float]:
+    """
+    The state equations in plain floats: returns (d eps, d eps_dot, d eps_1, d q) / dt.
+
+    :param eps: compression strain, 1.
+    :param eps_dot: strain rate, 1/s.
+    :param eps_1: Maxwell spring strain, 1.
+    :param q: charge q_p, C.
+    :param current: i_p into the C_p || R_p node, A.
+    :param load_force: external load force, N, tension positive.
+    :param k: flattened parameters.
+    """
+    s = 1.0 - eps
+    sigma_elast = k.y3 * (1.0 / s - s * s)  # Eq. (3), Pa
+    sigma_el = k.el_over_v * q * q * s ** k.kappa  # Eq. (4), (11), Pa
+    sigma_act = sigma_el - sigma_elast - k.eta_e * eps_dot - k.e1 * eps_1  # Eq. (2), Pa
+    sigma_load = load_force * s * k.inv_area  # Eq. (21), Pa
+    eps_ddot = k.gamma_1 * (sigma_act - sigma_load) / s  # Eq. (6)/(13), 1/s^2
+    eps_1_dot = eps_dot - k.e1_over_eta1 * eps_1  # Eq. (6), 1/s
+    q_dot = current - q * k.inv_tau  # Eq. (10), A
+    return eps_dot, eps_ddot, eps_1_dot, q_dot
+
+
+def derivatives(
+    t: float, x: NDArray[np.float64], u: NDArray[np.float64], config: StackConfig
+) -> NDArray[np.float64]:
+    """
+    State derivative f(t, x, u, params) -> x_dot (Eq. 6, 10), for solve_ivp and analysis.
+
+    :param t: time, s (unused: the model is time-invariant).
+    :param x: state [eps, eps_dot, eps_1, q_p] in 1, 1/s, 1, C.
+    :param u: input [i_p (A), F_load (N, tension positive)].
+    :param config: stack parameters.
+    :returns: x_dot in 1/s, 1/s^2, 1/s, A.
+    """
+    k = StackCoefficients(config)
+    return np.array(derivatives_scalar(float(x[0]), float(x[1]), float(x[2]), float(x[3]),
+                                       float(u[0]), float(u[1]), k))
+
+
+def rk4_step(
+    eps: float, eps_dot: float, eps_1: float, q: float, current: float, load_force: float,
+    h: float, k: StackCoefficients,
+) -> tuple[float, float, float, float]:
+    """
+    One classical Runge-Kutta step of length ``h`` (s) with the inputs held.
+
+    :returns: the state after ``h`` as (eps, eps_dot, eps_1, q).
+    """
+    f = derivatives_scalar
+    a0, a1, a2, a3 = f(eps, eps_dot, eps_1, q, current, load_force, k)
+    hh = 0.5 * h
+    b0, b1, b2, b3 = f(eps + hh * a0, eps_dot + hh * a1, eps_1 + hh * a2, q + hh * a3,
+                       current, load_force, k)
+    c0, c1, c2, c3 = f(eps + hh * b0, eps_dot + hh * b1, eps_1 + hh * b2, q + hh * b3,
+                       current, load_force, k)
+    d0, d1, d2, d3 = f(eps + h * c0, eps_dot + h * c1, eps_1 + h * c2, q + h * c3,
+                       current, load_force, k)
+    h6 = h / 6.0
+    return (eps + h6 * (a0 + 2.0 * (b0 + c0) + d0),
+            eps_dot + h6 * (a1 + 2.0 * (b1 + c1) + d1),
+            eps_1 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
+            q + h6 * (a3 + 2.0 * (b3 + c3) + d3))
+
+
+class StackIntegrator:
+    """
+    The stack's state advanced sample by sample with RK4 (``substeps`` steps per sample).
+
+    :param config: stack parameters.
+    :param sample_time: sample period T, s (> 0).
+    :param substeps: RK4 steps per sample, >= 1.
+    :param state: initial state [eps, eps_dot, eps_1, q_p]; zeros (uncharged, at rest) if None.
+    """
+
+    def __init__(
+        self, config: StackConfig, sample_time: float, *, substeps: int = 2,
+        state: NDArray[np.float64] | None = None,
+    ) -> None:
+        if not (math.isfinite(sample_time) and sample_time > 0.0):
+            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
+            raise StackModelError(msg)
+        if not (isinstance(substeps, int) and substeps >= 1):
+            msg = f'substeps must be an int >= 1, got {substeps!r}'
+            raise StackModelError(msg)
+        self.config = config
+        self.coefficients = StackCoefficients(config)
+        self.sample_time = sample_time
+        self.substeps = substeps
+        self._h = sample_time / substeps
+        x = np.zeros(4) if state is None else np.asarray(state, dtype=float)
+        if x.shape != (4,) or not np.all(np.isfinite(x)):
+            msg = f'state must be 4 finite values [eps, eps_dot, eps_1, q_p], got {x!r}'
+            raise StackModelError(msg)
+        self.eps, self.eps_dot, self.eps_1, self.q = (float(v) for v in x)
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """[eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
+        return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
+
+    def capacitance(self) -> float:
+        """C_p at the present strain, F (Eq. 7)."""
+        return self.config.capacitance_0 / (1.0 - self.eps) ** self.config.kappa
+
+    def step(self, current: float, load_force: float) -> None:
+        """
+        Advance one sample with ``current`` (A into C_p || R_p) and ``load_force`` (N) held.
+
+        :raises StackModelError: if the strain leaves (-0.5, 0.9) or the state is not finite.
+        """
+        k = self.coefficients
+        h = self._h
+        x = (self.eps, self.eps_dot, self.eps_1, self.q)
+        try:
+            for _ in range(self.substeps):
+                x = rk4_step(x[0], x[1], x[2], x[3], current, load_force, h, k)
+            ok = STRAIN_MIN < x[0] < STRAIN_MAX  # also False for NaN
+        except (ArithmeticError, TypeError):  # (1 - eps) < 0 in a stage: complex power
+            ok = False
+        if not ok:
+            msg = (f'stack strain left the model range ({STRAIN_MIN}, {STRAIN_MAX}): '
+                   f'eps = {x[0]} (load force {load_force} N, charge {x[3]} C)')
+            raise StackModelError(msg)
+        self.eps, self.eps_dot, self.eps_1, self.q = x
+
+    def run(self, current, load_force) -> NDArray[np.float64]:
+        """
+        Advance one sample per entry of ``current`` and ``load_force`` (arrays, same length).
+
+        :returns: the states after each sample, shape (n, 4).
+        """
+        current = np.asarray(current, dtype=float)
+        load = np.broadcast_to(np.asarray(load_force, dtype=float), current.shape)
+        out = np.empty((current.size, 4))
+        for i in range(current.size):
+            self.step(float(current[i]), float(load[i]))
+            out[i] = (self.eps, self.eps_dot, self.eps_1, self.q)
+        return out
+
+
+def static_strain(
+    voltage: float, load_force: float = 0.0, config: StackConfig | None = None, *,
+    constant_capacitance: bool = False,
+) -> float:
+    """
+    Static compression strain at a held voltage v_p and load (Eq. 19 with Eq. 3, 4, 7, 21).
+
+    Solves ``c_el U / V = sigma_elast(eps) + F / A(eps)`` with ``U = C_p(eps) v_p^2 / 2``.
+
+    :param voltage: v_p, V.
+    :param load_force: external load force, N, tension positive.
+    :param config: stack parameters (paper's defaults if None).
+    :param constant_capacitance: use C_p,0 instead of C_p(eps) (the notes' reading).
+    :returns: eps_z, 1.
+    """
+    from scipy.optimize import brentq
+
+    config = StackConfig() if config is None else config
+    kappa = 0.0 if constant_capacitance else config.kappa
+
+    def residual(eps: float) -> float:
+        u = 0.5 * config.capacitance_0 * voltage ** 2 / (1.0 - eps) ** kappa
+        return (config.electrostatic_factor * u / config.volume
+                - float(elastic_tension(eps, config))
+                - float(load_tension(load_force, eps, config)))
+
+    return float(brentq(residual, STRAIN_MIN, 0.5, xtol=1e-14))

@@ -1,0 +1,214 @@
+"""
+The stack bench: DE stack transducer on the bidirectional flyback converter, with sensors.
+
+Source: 001_ecc4d4a109eb0710.txt, Section 5.1 (test setup) and Table 1. Implements the
+:class:`de_hw_sim.bench_model.BenchModel` protocol: :meth:`StackFlybackBench.simulate_block`
+advances the truth model of :mod:`de_hw_sim.stack` driven by the converter of
+:mod:`de_hw_sim.flyback` sample by sample (20 kHz, the dSPACE rate ``f_DSP``) and returns what
+the sensors measure.
+
+Per sample ``[t_i, t_i+1)``: the converter runs its packets at the charge and capacitance of
+``t_i`` and moves a charge ``dq``; the stack is advanced one sample (RK4) with the
+sample-average current ``i = dq / T`` held, which moves exactly that charge.
+
+Measurements (Section 5.1):
+
+- ``current``: ``i_DE`` through the 1 kOhm shunt, the sample average (an anti-aliased 20 kHz
+  ADC sees the packet pulses averaged), plus white noise ``current_noise`` = 2 uA RMS (the
+  paper gives none: 2 mV on the shunt, a few LSB of a 16-bit +-10 V ADC; it adds
+  ``R_s sigma_i = 0.27 V`` to the EKF output ``v_DE - R_s i_DE`` of Eq. 12, so the voltage
+  probe keeps dominating ``R_qv = 4 V^2``, and integrated over 1 s by Eq. 10 it is a charge
+  error of 14 nC, 0.1 % of 12 uC).
+- ``voltage``: ``v_DE = v_p + R_s i_DE`` (Eq. 12), the sample average of the terminal voltage
+  (``v_p`` at mid-sample), plus white noise ``voltage_noise`` = 2 V RMS: ``R_qv = 4 V^2`` of
+  Section 5.2 is read as the variance of the measured terminal voltage (Testec TT-SI 9010).
+- truth (:class:`de_hw_sim.bench_model.Truth`, the state at the block's last sample
+  ``t_k+n-1``): ``displacement`` from the laser (optoNCDT ILD 2300) with
+  ``displacement_noise`` = 0.5 um RMS (0.005 % strain; the paper gives none), ``strain`` =
+  that displacement / ``z_0`` (compression positive), ``force`` = the load cell (Kistler
+  9217A) reading of the applied load force (N, tension positive) with ``force_noise`` =
+  5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
+  and ``v_p``.
+
+Noise comes from two generators spawned from ``seed``: one for the sampled signals (drawn
+per sample, so the stream does not depend on the block length) and one for the truth sensors
+(drawn per block). Every noise level may be set to 0.
+
+Cost (measured, CPython 3, one core): 0.16 ms per 20-sample block while charging and
+discharging at 8 A, 26 us per 1-sample block: about 6x real time at 20 kHz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.bench_model import BlockOutput
+from de_hw_sim.bench_model import Command
+from de_hw_sim.bench_model import Truth
+from de_hw_sim.flyback import FlybackConfig
+from de_hw_sim.flyback import FlybackConverter
+from de_hw_sim.stack import capacitance as stack_capacitance
+from de_hw_sim.stack import StackConfig
+from de_hw_sim.stack import StackIntegrator
+from de_hw_sim.stack import static_strain
+
+
+@dataclasses.dataclass(frozen=True)
+class StackFlybackBenchConfig:
+    """
+    Parameters of the stack bench.
+
+    :param stack: the transducer (Table 1).
+    :param flyback: the power stage.
+    :param sample_rate: sample rate, Hz (f_DSP = 20 kHz, Section 5.1).
+    :param substeps: RK4 steps per sample, >= 1 (2: strain error 3e-5 of its peak).
+    :param voltage_noise: RMS noise of the measured terminal voltage, V.
+    :param current_noise: RMS noise of the measured terminal current, A.
+    :param displacement_noise: RMS noise of the laser displacement, m.
+    :param force_noise: RMS noise of the load cell, N.
+    :param seed: seed of the noise generators, int >= 0.
+    :param initial_voltage: v_p at t = 0, V; the stack starts at rest at its static strain
+        for it (no load).
+    """
+
+    stack: StackConfig = dataclasses.field(default_factory=StackConfig)
+    flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
+    sample_rate: float = 20000.0
+    substeps: int = 2
+    voltage_noise: float = 2.0
+    current_noise: float = 2.0e-6
+    displacement_noise: float = 0.5e-6
+    force_noise: float = 5.0e-3
+    seed: int = 0
+    initial_voltage: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.stack, StackConfig):
+            msg = f'StackFlybackBenchConfig.stack must be a StackConfig, got {self.stack!r}'
+            raise BenchModelError(msg)
+        if not isinstance(self.flyback, FlybackConfig):
+            msg = f'StackFlybackBenchConfig.flyback must be a FlybackConfig, got {self.flyback!r}'
+            raise BenchModelError(msg)
+        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
+            msg = ('StackFlybackBenchConfig.sample_rate must be finite and > 0, '
+                   f'got {self.sample_rate}')
+            raise BenchModelError(msg)
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            msg = f'StackFlybackBenchConfig.substeps must be an int >= 1, got {self.substeps!r}'
+            raise BenchModelError(msg)
+        for name in ('voltage_noise', 'current_noise', 'displacement_noise', 'force_noise',
+                     'initial_voltage'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                msg = f'StackFlybackBenchConfig.{name} must be finite and >= 0, got {value}'
+                raise BenchModelError(msg)
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            msg = f'StackFlybackBenchConfig.seed must be an int >= 0, got {self.seed!r}'
+            raise BenchModelError(msg)
+        u0 = 0.5 * self.stack.capacitance_0 * self.initial_voltage ** 2
+        if u0 > self.flyback.max_energy:
+            msg = (f'StackFlybackBenchConfig.initial_voltage {self.initial_voltage} V puts '
+                   f'{u0} J above the cut-off max_energy {self.flyback.max_energy} J')
+            raise BenchModelError(msg)
+
+
+class StackFlybackBench:
+    """
+    DE stack transducer + bidirectional flyback converter + sensors, block by block.
+
+    :param config: bench parameters.
+    """
+
+    def __init__(self, config: StackFlybackBenchConfig | None = None) -> None:
+        self.config = StackFlybackBenchConfig() if config is None else config
+        cfg = self.config
+        self.sample_rate = cfg.sample_rate
+        self._dt = 1.0 / cfg.sample_rate
+        eps0 = 0.0
+        if cfg.initial_voltage > 0.0:
+            eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+        q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+        self.stack = StackIntegrator(cfg.stack, self._dt, substeps=cfg.substeps,
+                                     state=np.array([eps0, 0.0, 0.0, q0]))
+        self.converter = FlybackConverter(cfg.flyback, cfg.stack.series_resistance)
+        signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
+        self._signal_rng = np.random.default_rng(signal_seed)
+        self._sensor_rng = np.random.default_rng(sensor_seed)
+        self.sample_index = 0  # stream index of the next sample
+
+    def simulate_block(
+        self, command: Command, n_samples: int, load_force: float
+    ) -> BlockOutput:
+        """
+        Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held.
+
+        :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
+            block's last sample.
+        """
+        if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
+            msg = f'n_samples must be an int >= 1, got {n_samples!r}'
+            raise BenchModelError(msg)
+        if not math.isfinite(load_force):
+            msg = f'load_force must be finite, got {load_force}'
+            raise BenchModelError(msg)
+        cfg = self.config
+        n = int(n_samples)
+        dt = self._dt
+        inv_dt = 1.0 / dt
+        c0 = cfg.stack.capacitance_0
+        kappa = cfg.stack.kappa
+        r_s = cfg.stack.series_resistance
+        mode = command.mode
+        power = command.power
+        v_set = command.voltage
+        peak = command.peak_current
+        force = float(load_force)
+        stack = self.stack
+        run = self.converter.sample
+        step = stack.step
+        v_out = np.empty(n)
+        i_out = np.empty(n)
+        eps_last = q_last = c_last = 0.0
+        for j in range(n):
+            eps = stack.eps
+            q0 = stack.q
+            c_p = c0 / (1.0 - eps) ** kappa  # Eq. (7), F
+            if j == n - 1:
+                eps_last, q_last, c_last = eps, q0, c_p
+            i = run(dt, q0, c_p, mode, power, v_set, peak) * inv_dt  # sample average, A
+            step(i, force)
+            i_out[j] = i
+            v_out[j] = 0.5 * (q0 + stack.q) / c_p + r_s * i  # Eq. (12), sample average
+        self.sample_index += n
+        if cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0:
+            noise = self._signal_rng.standard_normal((n, 2))
+            v_out += cfg.voltage_noise * noise[:, 0]
+            i_out += cfg.current_noise * noise[:, 1]
+        sensor = self._sensor_rng.standard_normal(2)
+        z0 = cfg.stack.height
+        displacement = float(eps_last * z0 + cfg.displacement_noise * sensor[0])
+        truth = Truth(
+            displacement=displacement,
+            strain=displacement / z0,
+            force=float(force + cfg.force_noise * sensor[1]),
+            capacitance=c_last,
+            charge=q_last,
+            energy=0.5 * q_last * q_last / c_last,
+            voltage_p=q_last / c_last,
+        )
+        return BlockOutput(voltage=v_out, current=i_out, truth=truth)
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """Stack state at the next sample: [eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
+        return self.stack.state
+
+    @property
+    def energy(self) -> float:
+        """Field energy U_c,diel at the next sample, J (Eq. 11)."""
+        return 0.5 * self.stack.q ** 2 / self.stack.capacitance()

@@ -1,0 +1,157 @@
+"""Tests of the DE stack transducer truth model (Hoffstadt & Maas 2019, Eq. 2-12)."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+from de_hw_sim.stack import derivatives
+from de_hw_sim.stack import elastic_tension
+from de_hw_sim.stack import field_energy
+from de_hw_sim.stack import load_tension
+from de_hw_sim.stack import StackConfig
+from de_hw_sim.stack import StackIntegrator
+from de_hw_sim.stack import StackModelError
+from de_hw_sim.stack import static_strain
+
+FS = 20000.0
+DT = 1.0 / FS
+
+
+def _reference(config, currents, forces):
+    """solve_ivp (DOP853, rtol 1e-11) over the same zero-order-held inputs, sample by sample."""
+    x = np.zeros(4)
+    out = np.empty((currents.size, 4))
+    for k in range(currents.size):
+        u = np.array([currents[k], forces[k]])
+        sol = solve_ivp(lambda t, y: derivatives(t, y, u, config), (0.0, DT), x,
+                        method='DOP853', rtol=1e-11, atol=[1e-14, 1e-10, 1e-14, 1e-18])
+        x = sol.y[:, -1]
+        out[k] = x
+    return out
+
+
+def _inputs(n, rng):
+    """Charge injection for 4 ms with a ripple, then an idle converter, and a 2 N load step."""
+    t = np.arange(n) * DT
+    current = np.where(t < 4e-3, 3e-3 * (1.0 + 0.3 * rng.standard_normal(n)), 0.0)
+    force = np.where(t >= n * DT / 2, 2.0, 0.0)
+    return current, force
+
+
+@pytest.mark.parametrize(('substeps', 'tolerance'), [(1, 1e-3), (2, 1e-4)])
+def test_rk4_matches_solve_ivp_over_a_few_ms(substeps, tolerance):
+    config = StackConfig()
+    rng = np.random.default_rng(1)
+    current, force = _inputs(100, rng)  # 5 ms, load step at 2.5 ms
+    ref = _reference(config, current, force)
+    ours = StackIntegrator(config, DT, substeps=substeps).run(current, force)
+    # strain to a fraction of its peak (measured: 6e-4 with 1 step, 3e-5 with 2 steps per
+    # sample), charge to 1e-12 relative (the charge row is linear)
+    peak = np.max(ref[:, 0])
+    np.testing.assert_allclose(ours[:, 0], ref[:, 0], rtol=0, atol=tolerance * peak)
+    np.testing.assert_allclose(ours[:, 3], ref[:, 3], rtol=1e-12, atol=1e-20)
+    assert ref[-1, 3] == pytest.approx(np.sum(current) * DT, rel=1e-3)
+
+
+def test_rk4_matches_solve_ivp_over_100_ms_with_two_substeps():
+    config = StackConfig()
+    n = 2000
+    rng = np.random.default_rng(2)
+    current, force = _inputs(n, rng)  # 12 uC injected, 2 N load from 50 ms
+    t = np.arange(n) * DT
+    u_of_t = np.stack([current, force])
+
+    def rhs(tt, y):
+        k = min(int(tt * FS), n - 1)
+        return derivatives(tt, y, u_of_t[:, k], config)
+
+    sol = solve_ivp(rhs, (0.0, n * DT), np.zeros(4), method='DOP853', rtol=1e-10,
+                    atol=[1e-14, 1e-10, 1e-14, 1e-18], t_eval=t + DT, max_step=DT / 2)
+    ours = StackIntegrator(config, DT, substeps=2).run(current, force)
+    peak = np.max(sol.y[0])
+    assert np.max(np.abs(ours[:, 0] - sol.y[0])) < 2e-4 * peak
+    np.testing.assert_allclose(ours[:, 3], sol.y[3], rtol=1e-7, atol=1e-16)
+    assert peak > 0.005  # the run did move the stack
+
+
+@pytest.mark.parametrize(('voltage', 'notes'), [(1500.0, 0.0089), (2000.0, 0.0159),
+                                                (2500.0, 0.0248)])
+def test_static_strain_matches_model_notes(voltage, notes):
+    # The notes neglect C_p(eps): that reading agrees to 1 %; the full model holds the voltage
+    # on a capacitance that grows with the strain, which raises the strain by 1-6 %.
+    assert static_strain(voltage, constant_capacitance=True) == pytest.approx(notes, rel=0.01)
+    full = static_strain(voltage)
+    assert notes * 1.01 < full < notes * 1.06
+
+
+def test_tensile_load_reduces_static_strain():
+    free = static_strain(2500.0, 0.0)
+    loaded = static_strain(2500.0, 2.0)
+    assert static_strain(2500.0, 2.0, constant_capacitance=True) == pytest.approx(0.0123,
+                                                                                rel=0.01)
+    assert loaded == pytest.approx(0.0129, rel=0.02)
+    assert loaded < 0.55 * free
+
+
+def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
+    config = StackConfig()
+    q = 14e-6  # C, about 2.2 kV
+    stack = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
+    for _ in range(4000):  # 200 ms, holding q against the leakage (Eq. 10)
+        stack.step(stack.q / config.leakage_time_constant, 1.0)
+
+    def residual(eps):
+        return (2.0 * float(field_energy(q, eps, config)) / config.volume
+                - float(elastic_tension(eps, config)) - float(load_tension(1.0, eps, config)))
+
+    expected = brentq(residual, 0.0, 0.2)
+    assert stack.eps == pytest.approx(expected, rel=1e-4)
+    assert abs(stack.eps_dot) < 1e-6
+
+
+def test_energy_row_follows_from_charge_state():
+    # dU/dt = v_p i - 2 U / tau_p - kappa U eps_dot / (1 - eps): Eq. (6)'s row with kappa for 2
+    config = StackConfig()
+    x = np.array([0.02, 0.5, 0.001, 12e-6])
+    u = np.array([2e-3, 0.3])
+    xd = derivatives(0.0, x, u, config)
+    h = 1e-9
+    u_now = float(field_energy(x[3], x[0], config))
+    u_next = float(field_energy(x[3] + h * xd[3], x[0] + h * xd[0], config))
+    v_p = x[3] / (config.capacitance_0 / (1 - x[0]) ** config.kappa)
+    expected = (v_p * u[0] - 2 * u_now / config.leakage_time_constant
+                - config.kappa * u_now * x[1] / (1 - x[0]))
+    assert (u_next - u_now) / h == pytest.approx(expected, rel=1e-5)
+
+
+def test_paper_derived_constants():
+    config = StackConfig()
+    assert config.gamma_1 == pytest.approx(30.4, rel=1e-3)
+    assert config.area_0 == pytest.approx(1.458e-4, rel=1e-3)
+    assert config.parallel_resistance_0 == pytest.approx(4e9)
+
+
+@pytest.mark.parametrize(('field', 'value'), [('youngs_modulus', -1.0), ('kappa', 0.0),
+                                              ('volume', math.nan), ('height', math.inf)])
+def test_bad_stack_config_raises_naming_the_field(field, value):
+    with pytest.raises(StackModelError, match=f'StackConfig.{field} must be finite and > 0'):
+        StackConfig(**{field: value})
+
+
+def test_bad_integrator_arguments_raise():
+    with pytest.raises(StackModelError, match='substeps must be an int >= 1, got 0'):
+        StackIntegrator(StackConfig(), DT, substeps=0)
+    with pytest.raises(StackModelError, match='sample_time must be finite and > 0'):
+        StackIntegrator(StackConfig(), 0.0)
+    with pytest.raises(StackModelError, match='state must be 4 finite values'):
+        StackIntegrator(StackConfig(), DT, state=np.zeros(3))
+
+
+def test_leaving_the_model_range_raises():
+    stack = StackIntegrator(StackConfig(), DT, state=np.array([0.0, 0.0, 0.0, 1e-3]))
+    with pytest.raises(StackModelError, match='strain left the model range'):
+        for _ in range(200):
+            stack.step(0.0, 0.0)
