@@ -144,8 +144,8 @@ class BenchNode(Node):
             0.001, 3600.0, read_only=False))
         d('hold_start', False, ParameterDescriptor(
             description='true: do not start until this is set to false (a runner sets it once '
-                        'its recorder is connected); false: start once a command publisher and '
-                        'subscribers of voltage, current and truth are present'))
+                        'its recorder is connected); false: start once a command publisher is '
+                        'present'))
         d('seed', 0, _int_param('seed of the measurement noise', 0, 2**31 - 1))
         d('rc_resistance', 1.0e6, _float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, _float_param('RC load: capacitance C, F', 1e-18, 1e3))
@@ -200,10 +200,9 @@ class BenchNode(Node):
 
     # -- the block loop --------------------------------------------------------------------
     def _graph_ready(self) -> bool:
-        return (self._sub_command.get_publisher_count() > 0
-                and self._pub_voltage.get_subscription_count() > 0
-                and self._pub_current.get_subscription_count() > 0
-                and self._pub_truth.get_subscription_count() > 0)
+        # A controller (any command publisher) is what a lockstep run cannot do without;
+        # recorders are waited for by whoever sets hold_start (the runner does).
+        return self._sub_command.get_publisher_count() > 0
 
     def _on_poll(self) -> None:
         now = time.monotonic()
@@ -211,7 +210,7 @@ class BenchNode(Node):
             if self._hold_start or not self._graph_ready():
                 self.get_logger().info(
                     'waiting to start: ' + ('hold_start is true' if self._hold_start else
-                                            'no command publisher or no subscribers yet'),
+                                            'no command publisher yet'),
                     throttle_duration_sec=5.0)
                 return
             self._start(now)

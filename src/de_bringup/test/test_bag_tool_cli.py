@@ -1,0 +1,76 @@
+"""The de_bag command line: tables, CSV and PNG from a bag; one-line errors, no tracebacks."""
+
+import os
+from pathlib import Path
+import subprocess
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+from rclpy.serialization import serialize_message
+
+from de_interfaces.msg import BenchTruth
+from de_bringup.bag_io import BagWriter
+from de_bringup.bag_io import make_typestore
+
+DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    path = tmp_path_factory.mktemp('bags') / 'truth'
+    writer = BagWriter(path, 'sqlite3', make_typestore())
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    for k in range(10):
+        msg = BenchTruth(last_index=k, strain=0.001 * k)
+        msg.header.stamp.sec = k
+        writer.write('/truth', k, serialize_message(msg))
+    writer.close()
+    return path
+
+
+def de_bag(*args):
+    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
+                          env=os.environ.copy(), timeout=60)
+
+
+def test_info_lists_topics_and_counts(bag):
+    out = de_bag('info', bag)
+    assert out.returncode == 0
+    assert '/truth' in out.stdout and ' 10 ' in out.stdout
+
+
+def test_csv_exports_the_chosen_fields(bag, tmp_path):
+    out = de_bag('csv', bag, 'truth', 'strain', 'last_index', '-o', tmp_path / 'x.csv')
+    assert out.returncode == 0
+    lines = (tmp_path / 'x.csv').read_text().splitlines()
+    assert lines[0] == 't,strain,last_index'
+    assert len(lines) == 11
+    t, strain, index = map(float, lines[4].split(','))
+    assert (t, index) == (3.0, 3.0) and strain == pytest.approx(0.003)
+
+
+def test_plot_writes_a_png(bag, tmp_path):
+    out = de_bag('plot', bag, 'truth', 'strain', '-o', tmp_path / 'x.png')
+    assert out.returncode == 0
+    assert (tmp_path / 'x.png').read_bytes()[:4] == b'\x89PNG'
+
+
+@pytest.mark.parametrize('args, message', [
+    (('info', '/nonexistent/bag'), 'no such bag'),
+    (('csv', '{bag}', 'nope', 'x'), 'no topic /nope'),
+    (('csv', '{bag}', 'truth', 'nofield'), "no field 'nofield'"),
+    (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml'), 'exists already'),
+])
+def test_bad_input_gives_one_line_and_status_1(bag, args, message):
+    out = de_bag(*(a.format(bag=bag) for a in args))
+    assert out.returncode == 1
+    assert message in out.stderr
+    assert 'Traceback' not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_every_tool_has_help():
+    prefix = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup'
+    for tool in ('de_bag', 'de_run', 'de_scenario'):
+        out = subprocess.run([str(prefix / tool), '--help'], capture_output=True, text=True,
+                             env=os.environ.copy(), timeout=60)
+        assert out.returncode == 0 and 'usage:' in out.stdout

@@ -1,0 +1,51 @@
+"""
+The lockstep smoke scenario end to end: real nodes on the real middleware, a real bag.
+
+Checks every block arrived once and in order and that the recorded current is the analytic
+RC response to 1e-9, in one process (MCAP) and in one process per node (SQLite3); the MCAP
+bag is also opened with the independent ``mcap`` + ``mcap-ros2-support`` reader.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from de_bringup.scenario import get_scenario
+from de_bringup.scenario import run_scenario
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize('storage, separate', [('mcap', False), ('sqlite3', True)])
+def test_smoke_scenario_passes_its_checks(tmp_path, storage, separate):
+    scenario = get_scenario('smoke')
+    bag = tmp_path / 'smoke'
+    result, document = run_scenario(scenario, bag=bag, storage=storage,
+                                    separate_processes=separate, log=lambda _: None)
+    assert not result.interrupted
+    failed = {name: document['metrics'][name] for name, ok in document['checks'].items() if not ok}
+    assert failed == {}
+    assert document['metrics']['max_rel_current_error'] <= 1e-9
+    assert document['metrics']['current_blocks'] == 64
+    on_disk = json.loads((bag / 'result.json').read_text())
+    assert on_disk['scenario'] == 'smoke' and set(on_disk) >= {'metrics', 'paper'}
+
+
+def test_independent_mcap_reader_sees_the_same_samples(tmp_path):
+    from mcap_ros2.reader import read_ros2_messages
+
+    from de_bringup.bag_analysis import read_series
+
+    bag = tmp_path / 'smoke'
+    run_scenario(get_scenario('smoke'), bag=bag, log=lambda _: None)
+    mcap_file = next(bag.glob('*.mcap'))
+    counts = {}
+    samples = []
+    for item in read_ros2_messages(str(mcap_file)):
+        counts[item.channel.topic] = counts.get(item.channel.topic, 0) + 1
+        if item.channel.topic == '/current':
+            samples.extend(item.ros_msg.data)
+    assert counts == {'/clock': 64, '/voltage': 64, '/current': 64, '/truth': 64, '/command': 64}
+    ours = read_series(bag, 'current', ['data'])['data']
+    np.testing.assert_array_equal(np.asarray(samples), ours)
