@@ -1,0 +1,339 @@
+"""
+High-voltage amplifier, probing signal and ADC monitors of the tubular-actuator bench.
+
+The paper (000_5ecb031110125d4a.txt, Sec. III.B) drives the tube with a 5HVA24-BP1-F
+high-voltage amplifier (HVA) and samples the HVA's voltage and current monitors with a
+dSPACE DS1104 at 1024 Hz. The actuation voltage (0-2 kV) and a 32 Hz, 100 V probing sine
+are superimposed (Sec. II, Fig. 1 (b)).
+
+Sample-level amplifier model
+----------------------------
+A kHz-class amplifier driving a 0.6 nF load settles within a small fraction of the
+0.98 ms sample period, so the model works at the sample instants (the convention of
+``bench_model.py``: the sample at ``t_k`` already sees the command applied at ``t_k``):
+
+* The held actuation command ``u`` (zero-order hold, one value per block) has settled at
+  every sample: its step transient lasts ~1/(2 pi f_c) = 80 us at 2 kHz.
+* The probe is a continuous sine ``A sin(2 pi f_p t)``; the amplifier passes it through
+  its small-signal response, first order ``H(jw) = 1 / (1 + j f / f_c)``: gain 0.99987 and
+  phase -0.92 deg at 32 Hz, 2 kHz (the probe passes nearly unattenuated). Both the probe
+  and its quadrature (the derivative over omega) are returned, so the electrical port can
+  apply its exact admittance at the probe frequency.
+* Large-signal limits act on the per-sample change of the output: the output can move by
+  at most ``min(slew_rate, current_limit / C_load) / sample_rate`` per sample period
+  (the current limit of a capacitive load is a slew limit ``dv/dt = I_max / C``), and the
+  output is clipped to ``[voltage_min, voltage_max]``. Samples where a limit acts are
+  flagged; there the output is a ramp (or flat when clipped) and the probe is not
+  separable, so the port falls back to its quasi-static form ``i = C dv/dt + v dC/dt``.
+
+Parameter choices (the paper gives only the amplifier's type):
+
+* ``bandwidth`` 2 kHz, first order: "a few kHz small-signal" is typical of 5 kV
+  laboratory amplifiers; only its effect on the probe (-0.92 deg) is visible at 1 kHz.
+* range +-5 kV: the 5HVA24-BP1 is a 5 kV bipolar class amplifier.
+* ``slew_rate`` 5 V/us: a full-power bandwidth of about 160 Hz at 5 kV, typical of the class.
+* ``current_limit`` 1 mA: an assumed value of the class (a few mA at most); with the
+  0.62 nF tube it allows 1.6 V/us, so a 2 kV command step takes 1.24 ms (two samples).
+
+Monitors (``Monitor``): white Gaussian noise plus a uniform ADC quantiser (16 bit, the
+DS1104's multiplexed ADC) and clipping at full scale. Defaults and why:
+
+* current: 5 nA RMS analog noise, +-200 uA full scale (LSB 6.1 nA, quantisation 1.8 nA
+  RMS): total about 5.3 nA RMS per sample. The noise budget of MODEL_NOTES.md asks for
+  5-10 nA so that a 64-sample DFT resolves the 12.4 uA probe current to ~1e-4; a 200 uA
+  range keeps the quantiser below the analog noise (a 1 mA range would put it at 8.8 nA)
+  and saturates during large command steps, as a real sensitive range does.
+* voltage: 0.05 V RMS analog noise (10 ppm of 5 kV), +-5 kV full scale (LSB 0.15 V,
+  quantisation 0.044 V RMS): total 0.067 V RMS, 6.7e-4 of the 100 V probe per sample,
+  about 1.2e-4 per 64-sample DFT bin, the same order as the current channel.
+
+Neither noise can be set to zero through the defaults; a noise-free monitor
+(``noise_rms=0``, ``bits=0``) is accepted for tests that compare sample streams.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from de_hw_sim.bench_model import BenchModelError
+
+
+def _check_positive(owner: str, name: str, value: float) -> None:
+    if not (math.isfinite(value) and value > 0.0):
+        msg = f'{owner}.{name} must be finite and > 0, got {value}'
+        raise BenchModelError(msg)
+
+
+@dataclasses.dataclass(frozen=True)
+class HvaConfig:
+    """
+    Parameters of the high-voltage amplifier.
+
+    :param bandwidth: small-signal -3 dB bandwidth f_c of the first-order response, Hz.
+    :param voltage_min: lowest output voltage, V.
+    :param voltage_max: highest output voltage, V.
+    :param slew_rate: largest output rate of change, V/s.
+    :param current_limit: largest output current, A.
+    """
+
+    bandwidth: float = 2.0e3
+    voltage_min: float = -5.0e3
+    voltage_max: float = 5.0e3
+    slew_rate: float = 5.0e6
+    current_limit: float = 1.0e-3
+
+    def __post_init__(self) -> None:
+        for name in ('bandwidth', 'slew_rate', 'current_limit'):
+            _check_positive('HvaConfig', name, getattr(self, name))
+        for name in ('voltage_min', 'voltage_max'):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                msg = f'HvaConfig.{name} must be finite, got {value}'
+                raise BenchModelError(msg)
+        if not self.voltage_min < self.voltage_max:
+            msg = (
+                f'HvaConfig.voltage_min must be < voltage_max, got {self.voltage_min} '
+                f'and {self.voltage_max}'
+            )
+            raise BenchModelError(msg)
+
+
+def probe_phase(
+    first_index: int, n_samples: int, sample_rate: float, frequency: float
+) -> NDArray[np.float64]:
+    """
+    Phase of the probe at samples ``first_index .. first_index + n_samples - 1``, rad.
+
+    The phase is computed from the stream index, never accumulated, so it is continuous
+    across blocks of any size: ``2 pi ((f_p k) mod f_s) / f_s`` keeps full precision for
+    any index below 2**53 / f_p.
+
+    :param first_index: stream index of the first sample, >= 0.
+    :param n_samples: number of samples, >= 0.
+    :param sample_rate: f_s, Hz.
+    :param frequency: f_p, Hz.
+    :returns: phases in [0, 2 pi), shape (n_samples,).
+    """
+    k = np.arange(first_index, first_index + n_samples, dtype=np.float64)
+    return (2.0 * math.pi / sample_rate) * np.mod(frequency * k, sample_rate)
+
+
+@dataclasses.dataclass(frozen=True)
+class HvaOutput:
+    """
+    The amplifier output at the sample instants of one block, split for the port model.
+
+    :param voltage: terminal voltage, V, shape (n,).
+    :param actuation: the slowly varying part (held command, or the whole output where a
+        limit acts), V.
+    :param probe: the probe part ``|H| A sin(phi + arg H)``, V (0 where a limit acts).
+    :param probe_quadrature: ``|H| A cos(phi + arg H)``, i.e. d(probe)/dt / omega, V.
+    :param slope: dv/dt of the actuation part, V/s (0 while settled, the ramp where a
+        slew or current limit acts).
+    :param limited: True where the slew/current limit or the output range acts.
+    """
+
+    voltage: NDArray[np.float64]
+    actuation: NDArray[np.float64]
+    probe: NDArray[np.float64]
+    probe_quadrature: NDArray[np.float64]
+    slope: NDArray[np.float64]
+    limited: NDArray[np.bool_]
+
+
+class HighVoltageAmplifier:
+    """
+    A voltage amplifier with first-order small-signal response, range, slew and current limits.
+
+    :param config: amplifier parameters.
+    :param sample_rate: sample rate of the bench, Hz.
+    :param initial_voltage: output voltage before the first sample, V.
+    """
+
+    def __init__(
+        self, config: HvaConfig, sample_rate: float, initial_voltage: float = 0.0
+    ) -> None:
+        _check_positive('HighVoltageAmplifier', 'sample_rate', sample_rate)
+        self.config = config
+        self.sample_rate = float(sample_rate)
+        self._last = float(initial_voltage)
+
+    @property
+    def output_voltage(self) -> float:
+        """Output voltage at the last simulated sample, V."""
+        return self._last
+
+    def response(self, frequency: float) -> complex:
+        """
+        Small-signal response ``H(j 2 pi f) = 1 / (1 + j f / f_c)`` (first order).
+
+        :param frequency: f, Hz.
+        :returns: complex gain.
+        """
+        return 1.0 / complex(1.0, frequency / self.config.bandwidth)
+
+    def max_step(self, load_capacitance: float) -> float:
+        """
+        Largest output change in one sample period, V: slew and current limits.
+
+        :param load_capacitance: load capacitance, F (the current limit's dv/dt = I / C).
+        """
+        rate = self.config.slew_rate
+        if load_capacitance > 0.0:
+            rate = min(rate, self.config.current_limit / load_capacitance)
+        return rate / self.sample_rate
+
+    def drive(
+        self,
+        command: float,
+        probe_amplitude: float,
+        phase: NDArray[np.float64],
+        probe_frequency: float,
+        load_capacitance: float,
+    ) -> HvaOutput:
+        """
+        Output voltage for one block: held command plus probe, through the amplifier.
+
+        :param command: actuation voltage command, V, held over the block.
+        :param probe_amplitude: probe amplitude at the amplifier input, V.
+        :param phase: probe phase at each sample, rad, shape (n,) (see :func:`probe_phase`).
+        :param probe_frequency: probe frequency, Hz.
+        :param load_capacitance: load capacitance at the block start, F (current limit).
+        :returns: the sampled output, split into actuation and probe parts.
+        """
+        cfg = self.config
+        h = self.response(probe_frequency)
+        shifted = phase + math.atan2(h.imag, h.real)
+        gain = abs(h) * probe_amplitude
+        probe = gain * np.sin(shifted)
+        quadrature = gain * np.cos(shifted)
+        linear = command + probe
+        n = linear.shape[0]
+        step = self.max_step(load_capacitance)
+        previous = np.empty(n)
+        previous[0] = self._last
+        previous[1:] = linear[:-1]
+        in_range = (linear >= cfg.voltage_min) & (linear <= cfg.voltage_max)
+        if np.all(in_range) and np.all(np.abs(linear - previous) <= step):
+            # Fast path: no limit acts anywhere in the block.
+            self._last = float(linear[-1])
+            return HvaOutput(
+                voltage=linear, actuation=np.full(n, float(command)), probe=probe,
+                probe_quadrature=quadrature, slope=np.zeros(n),
+                limited=np.zeros(n, dtype=bool),
+            )
+        voltage, limited = self._limit(linear, step)
+        actuation = np.where(limited, voltage, command)
+        slope = np.zeros(n)
+        slope[0] = (voltage[0] - self._last) * self.sample_rate
+        slope[1:] = np.diff(voltage) * self.sample_rate
+        slope = np.where(limited, slope, 0.0)
+        self._last = float(voltage[-1])
+        return HvaOutput(
+            voltage=voltage, actuation=actuation, probe=np.where(limited, 0.0, probe),
+            probe_quadrature=np.where(limited, 0.0, quadrature), slope=slope,
+            limited=limited,
+        )
+
+    def _limit(
+        self, linear: NDArray[np.float64], step: float
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """Per-sample slew/current limit, then clipping (the slow path)."""
+        lo = self.config.voltage_min
+        hi = self.config.voltage_max
+        out = np.empty_like(linear)
+        limited = np.zeros(linear.shape[0], dtype=bool)
+        last = self._last
+        for k, target in enumerate(linear.tolist()):
+            delta = target - last
+            if delta > step:
+                value, hit = last + step, True
+            elif delta < -step:
+                value, hit = last - step, True
+            else:
+                value, hit = target, False
+            if value > hi:
+                value, hit = hi, True
+            elif value < lo:
+                value, hit = lo, True
+            out[k] = value
+            limited[k] = hit
+            last = value
+        return out, limited
+
+
+@dataclasses.dataclass(frozen=True)
+class MonitorConfig:
+    """
+    An analog monitor sampled by an ADC: noise, quantisation and full scale.
+
+    :param noise_rms: white Gaussian noise, RMS, in the measured unit (V or A).
+    :param full_scale: the ADC reads ``[-full_scale, full_scale]``, in the measured unit.
+    :param bits: ADC resolution; 0 means no quantisation (tests only).
+    """
+
+    noise_rms: float
+    full_scale: float
+    bits: int = 16
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.noise_rms) and self.noise_rms >= 0.0):
+            msg = f'MonitorConfig.noise_rms must be finite and >= 0, got {self.noise_rms}'
+            raise BenchModelError(msg)
+        _check_positive('MonitorConfig', 'full_scale', self.full_scale)
+        if not (isinstance(self.bits, int) and 0 <= self.bits <= 32):
+            msg = f'MonitorConfig.bits must be an integer in 0..32, got {self.bits!r}'
+            raise BenchModelError(msg)
+
+    @property
+    def lsb(self) -> float:
+        """Quantisation step, in the measured unit (0 without quantisation)."""
+        if self.bits == 0:
+            return 0.0
+        return 2.0 * self.full_scale / 2.0 ** self.bits
+
+    @property
+    def total_noise_rms(self) -> float:
+        """Analog noise and quantisation noise (LSB / sqrt 12) combined, RMS."""
+        return math.hypot(self.noise_rms, self.lsb / math.sqrt(12.0))
+
+
+#: Current monitor default: 5 nA RMS, +-200 uA, 16 bit (see the module docstring).
+CURRENT_MONITOR = MonitorConfig(noise_rms=5.0e-9, full_scale=200.0e-6, bits=16)
+#: Voltage monitor default: 0.05 V RMS, +-5 kV, 16 bit (see the module docstring).
+VOLTAGE_MONITOR = MonitorConfig(noise_rms=0.05, full_scale=5.0e3, bits=16)
+
+
+class Monitor:
+    """
+    A monitor channel: adds noise, clips to full scale and quantises, like the ADC.
+
+    :param config: the channel's noise, range and resolution.
+    """
+
+    def __init__(self, config: MonitorConfig) -> None:
+        self.config = config
+
+    def measure(
+        self, values: NDArray[np.float64], rng: np.random.Generator
+    ) -> NDArray[np.float64]:
+        """
+        Measured samples of ``values``.
+
+        :param values: true values, shape (n,).
+        :param rng: the bench's random generator (one draw per sample when noisy).
+        :returns: noisy, clipped, quantised samples, shape (n,).
+        """
+        cfg = self.config
+        out = np.asarray(values, dtype=np.float64)
+        if cfg.noise_rms > 0.0:
+            out = out + rng.normal(0.0, cfg.noise_rms, out.shape[0])
+        out = np.clip(out, -cfg.full_scale, cfg.full_scale)
+        lsb = cfg.lsb
+        if lsb > 0.0:
+            out = np.round(out / lsb) * lsb
+        return out

@@ -1,0 +1,509 @@
+"""
+Tubular dielectric-elastomer actuator (truth model): capacitance, mechanics, electrical port.
+
+Paper: 000_5ecb031110125d4a.txt ("Self-sensing of Dielectric Tubular Actuator and Its
+Validation in Feedback Control"). A VHB tube, graphite-powder electrodes inside and out,
+hangs between two plastic cylinders with a 20 g load at its lower end (37.5 % axial
+pre-stretch, 110 mm long). A voltage across the wall squeezes it (Maxwell stress), the wall
+thins, the tube lengthens and the load goes down: ``z`` is that elongation.
+
+Geometry and capacitance
+------------------------
+Table I's values are read as the rest state (0 V, 20 g load): mean radius 7.5 mm, wall
+thickness 0.254 mm, electroded ("active") height 80 mm, inside a free tube length of
+110 mm under the load (Sec. III.A). The capacitance is the cylindrical capacitor of
+Eq. (6)-(7), ``C = 2 pi eps_0 eps_r L / ln(R_o / R_i)`` with ``R_o,i = R -+ H / 2``: 0.618 nF
+at rest with eps_r = 4.7 (MODEL_NOTES.md). eps_r = 4.7 is the usual value for acrylic VHB
+(4.5-4.8 at low frequency in the literature), inside Table I's 2-10; it is taken constant
+(the paper assumes so below Eq. (6)).
+
+Paper silent / ambiguous, and the choice made here:
+
+* 80 mm x 1.375 = 110 mm, so Table I's height could also be the unstretched height. The
+  brief and MODEL_NOTES read it as the electroded height at rest; so does this model. The
+  30 mm outside the electrodes (over the taped edges and the supports) is lumped as rigid:
+  it sees no Maxwell stress, and its response to a change of the load is neglected.
+* Radius: the wall is a membrane with zero hoop stress (no pressure inside; the paper's
+  air-tight closure is not used). The end cylinders' local constraint is neglected
+  (length / radius = 15); Table I's 7.5 mm is taken as the mid-tube radius at rest.
+
+Mechanics (reduced order, lumped, quasi-static)
+-----------------------------------------------
+Stretches are measured from the stress-free state of the long-term network, so that the
+rest state is the paper's uniaxial pre-stretch: axial ``l1 = 1.375`` and, with free hoop
+stress, hoop ``l2 = 1.375 ** -0.5``; thickness ``l3 = 1 / (l1 l2)`` (incompressible).
+State ``x = [l1, l2, xi]`` (``xi``: internal stretch of the axial creep branch). Nominal
+stresses (force per reference area), tension positive:
+
+* long-term neo-Hookean network ``mu_eq (l_i^2 - l3^2) / l_i``; ``mu_eq`` is not a free
+  parameter: it is the value for which the 20 g weight holds the tube at 37.5 % (14.1 kPa).
+* "set" neo-Hookean network ``mu_set``, stress-free in the rest state: the part of the
+  VHB network that has relaxed into the pre-stretched shape over the hours since mounting
+  (VHB relaxation times reach 1e3-1e4 s) and is elastic over an experiment. Without it the
+  14 kPa long-term modulus would give ~5 mm at 2 kV, ten times the paper's 0.2-0.6 mm.
+* axial creep branch ``k_c (l1 - xi)``, ``dxi/dt = (l1 - xi) / tau_c`` (linear Maxwell
+  branch, 1-D): the slow creep of the load-bearing direction.
+* parallel dashpots ``eta_1 dl1/dt`` and ``eta_2 dl2/dt``: the fast viscous part of VHB,
+  lumped per mode. The hoop mode is slower than the axial one (eta_2 > eta_1).
+* Maxwell stress ``eps E^2`` (E = v_p / H, ``H = H0 l3``) acts as an equal in-plane
+  tension relief in both directions: nominal ``eps v_p^2 l1 l2^2 / H0^2`` (axial) and
+  ``eps v_p^2 l1^2 l2 / H0^2`` (hoop), exact for an incompressible membrane.
+
+Force balance (inertia of the membrane and of the load neglected: the load on the ~50
+N/m tube would ring near 8 Hz, but the axial dashpot makes the pair overdamped)::
+
+    eta_1 dl1/dt = (m g + F_load) / A0 + p_1(v_p) - s_1(l1, l2, xi)
+    eta_2 dl2/dt =                       p_2(v_p) - s_2(l1, l2)
+    dxi/dt       = (l1 - xi) / tau_c
+
+Two creep time scales (axial creep ``tau_c`` and the slower hoop mode) make the C-z
+relation rate dependent: a cubic ``z = f(C)`` (Eq. (10)) fitted at one frequency is best
+there and worse at others, as in Table II. The parameter values (``mu_set`` 45 kPa,
+``k_c`` 25 kPa, ``tau_c`` 10 s, ``eta_1`` 25 kPa s, ``eta_2`` 60 kPa s) were chosen by
+hand for: static z(2 kV) about 0.6 mm (the paper's 0.2-0.6 mm references are reached
+below 2 kV), a low-pass response over 0.02-8 Hz (Fig. 4 is only described as low-pass),
+and Table II's pattern of fit errors. They are identified values, not measured VHB data.
+Neo-Hookean suffices: the actuation increments are below 1 % and I1 - 3 = 0.35 at rest,
+far below a Gent limit of J_m ~ 100 for VHB.
+
+Integration: exponential Euler with the Jacobian frozen at the rest state,
+``x_{k+1} = x_k + Phi f(x_k, v_k)``, ``Phi = A^-1 (exp(A h) - I)``, one step per sample
+with the voltage held over the sample. It is exact for the linearised model and stable
+for any step; the nonlinear residual enters through ``f`` at every step.
+
+Electrical port (Fig. 1 (a), Eq. (1)-(5))
+-----------------------------------------
+Two electrode resistances R_e in series with C, leakage R_l across C. DC divider
+``v_p = R_l / (2 R_e + R_l) v`` (Eq. (1)). Choices:
+
+* ``R_e`` = 100 kOhm per electrode: graphite powder on VHB has a sheet resistance of tens
+  to hundreds of kOhm/sq; contacted at one ring, the 80 mm x 47 mm electrode gives tens of
+  kOhm to a few hundred. 2 R_e C = 0.12 ms, so the port corner (1.3 kHz) is far above the
+  probe, but 2 R_e is 2.5 % of the 8.1 MOhm probe reactance: Eq. (3)'s R is measurable.
+* ``R_l`` = 1e12 Ohm: VHB volume resistivity ~1.5e13 Ohm m over 3.8e-3 m^2 and 0.254 mm;
+  R_l C = 620 s, 2 nA at 2 kV.
+
+The terminal voltage is a held (or slowly ramping) actuation part plus a sinusoidal probe.
+The port applies its exact admittance ``Y = 1 / (2 R_e + 1 / (1 / R_l + j w C))`` to the
+probe (steady state, C evaluated at each sample: C moves by ~1e-3 per probe period), the
+DC conductance ``1 / (2 R_e + R_l)`` to the actuation part, and adds the charge modulation
+``v dC/dt`` and ``C dv/dt`` of a ramping actuation part. The step transients of the held
+command (0.1 ms) are over before the next sample and are not seen in the samples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from scipy.linalg import expm
+from scipy.optimize import fsolve
+
+from de_hw_sim.bench_model import BenchModelError
+
+EPSILON_0 = 8.8541878128e-12  # F/m, vacuum permittivity (CODATA 2018)
+STANDARD_GRAVITY = 9.80665  # m/s^2
+
+# Indices into the mechanical state vector.
+AXIAL = 0  # l1, axial stretch (1)
+HOOP = 1  # l2, hoop stretch (1)
+CREEP = 2  # xi, internal stretch of the axial creep branch (1)
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeConfig:
+    """
+    Parameters of the tubular actuator (defaults: the paper's values or the choices above).
+
+    :param mean_radius: mean wall radius at rest, m (Table I: 7.5 mm).
+    :param thickness: wall thickness at rest, m (Table I: 0.254 mm).
+    :param active_height: electroded height at rest, m (Table I: 80 mm).
+    :param tube_length: free tube length at rest, m (Sec. III.A: 110 mm); strain = z / it.
+    :param prestretch: axial stretch of the rest state, 1 (Sec. III.A: 37.5 % -> 1.375).
+    :param relative_permittivity: eps_r, 1 (Table I: 2-10; 4.7 for VHB).
+    :param load_mass: the hanging load, kg (Sec. III.A: 20 g).
+    :param electrode_resistance: R_e of each electrode, ohm (Fig. 1, Eq. (1)).
+    :param leakage_resistance: R_l across C, ohm (Fig. 1, Eq. (1)).
+    :param set_modulus: mu_set of the network relaxed in the rest state, Pa.
+    :param creep_modulus: k_c of the axial creep branch, Pa.
+    :param creep_time: tau_c of the axial creep branch, s.
+    :param axial_viscosity: eta_1 of the axial mode, Pa s.
+    :param hoop_viscosity: eta_2 of the hoop mode, Pa s.
+    :param gravity: g, m/s^2.
+    """
+
+    mean_radius: float = 7.5e-3
+    thickness: float = 0.254e-3
+    active_height: float = 80.0e-3
+    tube_length: float = 110.0e-3
+    prestretch: float = 1.375
+    relative_permittivity: float = 4.7
+    load_mass: float = 0.020
+    electrode_resistance: float = 100.0e3
+    leakage_resistance: float = 1.0e12
+    set_modulus: float = 45.0e3
+    creep_modulus: float = 25.0e3
+    creep_time: float = 10.0
+    axial_viscosity: float = 25.0e3
+    hoop_viscosity: float = 60.0e3
+    gravity: float = STANDARD_GRAVITY
+
+    def __post_init__(self) -> None:
+        for field in dataclasses.fields(self):
+            value = getattr(self, field.name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                msg = f'TubeConfig.{field.name} must be finite and > 0, got {value!r}'
+                raise BenchModelError(msg)
+        if not self.thickness < self.mean_radius:
+            msg = (
+                f'TubeConfig.thickness must be < mean_radius, got {self.thickness} m '
+                f'and {self.mean_radius} m'
+            )
+            raise BenchModelError(msg)
+        if not self.prestretch >= 1.0:
+            msg = (
+                'TubeConfig.prestretch must be >= 1 (a hanging load stretches), '
+                f'got {self.prestretch}'
+            )
+            raise BenchModelError(msg)
+        if not self.active_height <= self.tube_length:
+            msg = (
+                f'TubeConfig.active_height must be <= tube_length, got {self.active_height} m '
+                f'and {self.tube_length} m'
+            )
+            raise BenchModelError(msg)
+
+    @property
+    def series_resistance(self) -> float:
+        """2 R_e, ohm (Eq. (1))."""
+        return 2.0 * self.electrode_resistance
+
+    @property
+    def permittivity(self) -> float:
+        """eps_0 eps_r, F/m."""
+        return EPSILON_0 * self.relative_permittivity
+
+    @property
+    def weight(self) -> float:
+        """m g of the load, N."""
+        return self.load_mass * self.gravity
+
+
+@dataclasses.dataclass(frozen=True)
+class MechanicsTrace:
+    """
+    The tube over one block, at the sample instants (state before each step).
+
+    :param capacitance: C at each sample, F.
+    :param capacitance_rate: dC/dt at each sample, F/s.
+    :param displacement: elongation z of the active region from rest, m.
+    """
+
+    capacitance: NDArray[np.float64]
+    capacitance_rate: NDArray[np.float64]
+    displacement: NDArray[np.float64]
+
+
+class TubeModel:
+    """
+    The tube's mechanics and capacitance (state-space form) and its per-sample integrator.
+
+    :param config: the tube's parameters.
+    :param sample_rate: integration rate (one step per sample), Hz.
+    """
+
+    def __init__(self, config: TubeConfig, sample_rate: float) -> None:
+        if not (math.isfinite(sample_rate) and sample_rate > 0.0):
+            msg = f'TubeModel.sample_rate must be finite and > 0, got {sample_rate}'
+            raise BenchModelError(msg)
+        self.config = config
+        self.sample_rate = float(sample_rate)
+        c = config
+        # Rest state: uniaxial pre-stretch with free hoop stress.
+        self.rest_axial = c.prestretch
+        self.rest_hoop = c.prestretch ** -0.5
+        # Reference (stress-free) dimensions of the active region.
+        self.ref_height = c.active_height / self.rest_axial  # L0, m
+        self.ref_radius = c.mean_radius / self.rest_hoop  # R0, m
+        self.ref_thickness = c.thickness * self.rest_axial * self.rest_hoop  # H0, m
+        self.ref_area = 2.0 * math.pi * self.ref_radius * self.ref_thickness  # A0, m^2
+        # mu_eq: the long-term modulus that holds the weight at the rest state.
+        l1, l2 = self.rest_axial, self.rest_hoop
+        self.equilibrium_modulus = (c.weight / self.ref_area) * l1 / (
+            l1 * l1 - 1.0 / (l1 * l2) ** 2
+        )
+        self._maxwell = c.permittivity / self.ref_thickness ** 2  # eps / H0^2, F/m^3
+        self.state = self.rest_state()
+        self._phi = self._discretise(1.0 / self.sample_rate)
+
+    # --- state-space form ---------------------------------------------------------------
+
+    def rest_state(self) -> NDArray[np.float64]:
+        """The rest state (0 V, load weight only, fully relaxed): [l1, l2, xi]."""
+        return np.array([self.rest_axial, self.rest_hoop, self.rest_axial])
+
+    def derivatives(
+        self, state: NDArray[np.float64], voltage: float, load_force: float
+    ) -> NDArray[np.float64]:
+        """
+        dx/dt of the mechanics.
+
+        :param state: [l1, l2, xi], 1.
+        :param voltage: voltage across the elastomer v_p, V.
+        :param load_force: external axial force on top of the weight, N (tension positive).
+        :returns: [dl1/dt, dl2/dt, dxi/dt], 1/s.
+        """
+        c = self.config
+        l1, l2, xi = (float(s) for s in state)
+        s1, s2 = self._elastic_stress(l1, l2)
+        s1 += c.creep_modulus * (l1 - xi)
+        p = self._maxwell * voltage * voltage * l1 * l2  # Maxwell stress eps E^2 l1 l2
+        s_ext = (c.weight + load_force) / self.ref_area
+        return np.array([
+            (s_ext + p * l2 - s1) / c.axial_viscosity,
+            (p * l1 - s2) / c.hoop_viscosity,
+            (l1 - xi) / c.creep_time,
+        ])
+
+    def _elastic_stress(self, l1: float, l2: float) -> tuple[float, float]:
+        """Nominal stresses of the long-term and set neo-Hookean networks, Pa."""
+        c = self.config
+        q = 1.0 / (l1 * l2) ** 2  # l3^2
+        b1 = l1 / self.rest_axial
+        b2 = l2 / self.rest_hoop
+        bq = 1.0 / (b1 * b2) ** 2
+        mu, ms = self.equilibrium_modulus, c.set_modulus
+        s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1
+        s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
+        return s1, s2
+
+    def static_state(self, voltage: float, load_force: float = 0.0) -> NDArray[np.float64]:
+        """
+        Equilibrium under a held voltage and load, after all creep has relaxed.
+
+        :param voltage: v_p, V.
+        :param load_force: external axial force, N.
+        :returns: [l1, l2, xi] with xi = l1.
+        """
+        def residual(y: NDArray[np.float64]) -> list[float]:
+            d = self.derivatives(np.array([y[0], y[1], y[0]]), voltage, load_force)
+            return [d[0] * self.config.axial_viscosity, d[1] * self.config.hoop_viscosity]
+
+        sol, _, ok, message = fsolve(
+            residual, [self.rest_axial, self.rest_hoop], full_output=True, xtol=1e-13
+        )
+        if ok != 1 and np.max(np.abs(residual(sol))) > 1e-6:
+            msg = f'no static equilibrium at {voltage} V, {load_force} N: {message}'
+            raise BenchModelError(msg)
+        return np.array([sol[0], sol[1], sol[0]])
+
+    def capacitance(self, axial: ArrayLike, hoop: ArrayLike) -> NDArray[np.float64]:
+        """
+        Cylindrical capacitance of the active region, Eq. (6)-(7), F.
+
+        :param axial: l1, 1 (scalar or array).
+        :param hoop: l2, 1 (scalar or array).
+        """
+        rho = self._half_thickness_ratio(axial, hoop)
+        # ln(R_o / R_i) = ln((1 + rho) / (1 - rho)) = 2 artanh(rho), rho = H / (2 R).
+        return (math.pi * self.config.permittivity * self.ref_height) * np.asarray(axial) / (
+            np.arctanh(rho)
+        )
+
+    def _half_thickness_ratio(self, axial: ArrayLike, hoop: ArrayLike) -> NDArray[np.float64]:
+        a = np.asarray(axial, dtype=np.float64)
+        h = np.asarray(hoop, dtype=np.float64)
+        return self.ref_thickness / (2.0 * self.ref_radius * a * h * h)
+
+    def capacitance_rate(
+        self, axial: ArrayLike, hoop: ArrayLike, axial_rate: ArrayLike, hoop_rate: ArrayLike
+    ) -> NDArray[np.float64]:
+        """
+        dC/dt from the stretches and their rates (chain rule on Eq. (7)), F/s.
+
+        :param axial: l1.
+        :param hoop: l2.
+        :param axial_rate: dl1/dt, 1/s.
+        :param hoop_rate: dl2/dt, 1/s.
+        """
+        rho = self._half_thickness_ratio(axial, hoop)
+        cap = self.capacitance(axial, hoop)
+        g = rho / ((1.0 - rho * rho) * np.arctanh(rho))  # ~1 for a thin wall
+        return cap * ((1.0 + g) * np.asarray(axial_rate) / np.asarray(axial)
+                      + 2.0 * g * np.asarray(hoop_rate) / np.asarray(hoop))
+
+    def displacement(self, axial: ArrayLike) -> NDArray[np.float64]:
+        """Elongation z of the active region from rest, m (positive: load goes down)."""
+        return self.ref_height * (np.asarray(axial, dtype=np.float64) - self.rest_axial)
+
+    @property
+    def rest_capacitance(self) -> float:
+        """C at rest, F (Eq. (6) with Table I)."""
+        return float(self.capacitance(self.rest_axial, self.rest_hoop))
+
+    # --- integration ----------------------------------------------------------------------
+
+    def _discretise(self, h: float) -> NDArray[np.float64]:
+        """Phi = A^-1 (exp(A h) - I) with A the Jacobian at rest (via an augmented expm)."""
+        x0 = self.rest_state()
+        n = x0.shape[0]
+        jac = np.empty((n, n))
+        for j in range(n):
+            dx = np.zeros(n)
+            dx[j] = 1e-7
+            jac[:, j] = (
+                self.derivatives(x0 + dx, 0.0, 0.0) - self.derivatives(x0 - dx, 0.0, 0.0)
+            ) / 2e-7
+        aug = np.zeros((2 * n, 2 * n))
+        aug[:n, :n] = jac * h
+        aug[:n, n:] = np.eye(n) * h
+        return expm(aug)[:n, n:]
+
+    def step(
+        self, state: NDArray[np.float64], voltage: float, load_force: float
+    ) -> NDArray[np.float64]:
+        """
+        One sample-period step (exponential Euler), the reference for :meth:`advance`.
+
+        :param state: [l1, l2, xi] at t_k.
+        :param voltage: v_p held over the step, V.
+        :param load_force: external axial force, N.
+        :returns: the state at t_{k+1}.
+        """
+        return state + self._phi @ self.derivatives(state, voltage, load_force)
+
+    def advance(
+        self, voltage: NDArray[np.float64], load_force: float
+    ) -> MechanicsTrace:
+        """
+        Integrate one block sample by sample from the held state; update the state.
+
+        :param voltage: v_p at each sample, V, held over its sample period, shape (n,).
+        :param load_force: external axial force over the block, N (tension positive).
+        :returns: C, dC/dt and z at each sample instant (before its step).
+        """
+        c = self.config
+        total = c.weight + load_force
+        if not (math.isfinite(total) and total >= 0.0):
+            msg = (
+                f'load_force {load_force} N leaves the tube slack (weight {c.weight:.4g} N): '
+                'the membrane model needs axial tension'
+            )
+            raise BenchModelError(msg)
+        n = voltage.shape[0]
+        axial = [0.0] * n
+        hoop = [0.0] * n
+        axial_rate = [0.0] * n
+        hoop_rate = [0.0] * n
+        # Lean scalar loop (this runs at the sample rate): locals only, no numpy scalars.
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self._phi.tolist()
+        mu, ms, kc = self.equilibrium_modulus, c.set_modulus, c.creep_modulus
+        r1, r2 = self.rest_axial, self.rest_hoop
+        i1, i2, ic = 1.0 / c.axial_viscosity, 1.0 / c.hoop_viscosity, 1.0 / c.creep_time
+        s_ext = total / self.ref_area
+        maxwell = self._maxwell
+        l1, l2, xi = self.state.tolist()
+        for k, v in enumerate(voltage.tolist()):
+            q = 1.0 / (l1 * l2) ** 2
+            b1 = l1 / r1
+            b2 = l2 / r2
+            bq = 1.0 / (b1 * b2) ** 2
+            p = maxwell * v * v * l1 * l2
+            s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * (l1 - xi)
+            s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
+            f0 = (s_ext + p * l2 - s1) * i1
+            f1 = (p * l1 - s2) * i2
+            f2 = (l1 - xi) * ic
+            axial[k] = l1
+            hoop[k] = l2
+            axial_rate[k] = f0
+            hoop_rate[k] = f1
+            l1 += p00 * f0 + p01 * f1 + p02 * f2
+            l2 += p10 * f0 + p11 * f1 + p12 * f2
+            xi += p20 * f0 + p21 * f1 + p22 * f2
+        self.state = np.array([l1, l2, xi])
+        a = np.array(axial)
+        h = np.array(hoop)
+        return MechanicsTrace(
+            capacitance=self.capacitance(a, h),
+            capacitance_rate=self.capacitance_rate(
+                a, h, np.array(axial_rate), np.array(hoop_rate)
+            ),
+            displacement=self.displacement(a),
+        )
+
+    @property
+    def current_capacitance(self) -> float:
+        """C of the held state, F."""
+        return float(self.capacitance(self.state[AXIAL], self.state[HOOP]))
+
+    @property
+    def current_displacement(self) -> float:
+        """z of the held state, m."""
+        return float(self.displacement(self.state[AXIAL]))
+
+
+class TubePort:
+    """
+    The tube's electrical port: 2 R_e in series with C, R_l across C (Fig. 1 (a)).
+
+    :param config: the tube's parameters (R_e, R_l).
+    """
+
+    def __init__(self, config: TubeConfig) -> None:
+        self.config = config
+
+    def admittance(self, frequency: float, capacitance: ArrayLike) -> NDArray[np.complex128]:
+        """
+        Port admittance at ``frequency``, Eq. (3) with leakage, S.
+
+        :param frequency: f, Hz.
+        :param capacitance: C, F (scalar or array).
+        """
+        c = self.config
+        jw_c = 2j * math.pi * frequency * np.asarray(capacitance, dtype=np.float64)
+        return 1.0 / (c.series_resistance + 1.0 / (1.0 / c.leakage_resistance + jw_c))
+
+    def divider(self) -> float:
+        """DC ratio v_p / v = R_l / (2 R_e + R_l), Eq. (1)."""
+        c = self.config
+        return c.leakage_resistance / (c.series_resistance + c.leakage_resistance)
+
+    def current(
+        self,
+        actuation: NDArray[np.float64],
+        slope: NDArray[np.float64],
+        probe: NDArray[np.float64],
+        probe_quadrature: NDArray[np.float64],
+        probe_frequency: float,
+        capacitance: NDArray[np.float64],
+        capacitance_rate: NDArray[np.float64],
+    ) -> NDArray[np.float64]:
+        """
+        Terminal current at the sample instants, A.
+
+        :param actuation: slowly varying part of the terminal voltage, V.
+        :param slope: its rate of change, V/s.
+        :param probe: probe part ``P sin(theta)``, V.
+        :param probe_quadrature: ``P cos(theta)``, V.
+        :param probe_frequency: f_p, Hz.
+        :param capacitance: C at each sample, F.
+        :param capacitance_rate: dC/dt at each sample, F/s.
+        """
+        c = self.config
+        y = self.admittance(probe_frequency, capacitance)
+        # Probe in steady state: i = Im{Y P e^{j theta}} = Re(Y) P sin + Im(Y) P cos.
+        i_probe = y.real * probe + y.imag * probe_quadrature
+        # DC conductance through R_l (Eq. (1)), the ramp's C dv/dt, the charge modulation.
+        i_slow = actuation / (c.series_resistance + c.leakage_resistance) + capacitance * slope
+        return i_probe + i_slow + capacitance_rate * (actuation + probe) * self.divider()
+
+    def capacitor_voltage(
+        self, voltage: NDArray[np.float64], current: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """v_p = v - 2 R_e i, V (Fig. 1 (a); Eq. (1) at DC)."""
+        return voltage - self.config.series_resistance * current
+

@@ -1,0 +1,216 @@
+"""
+The tubular-actuator bench: HVA + probe + tube + monitors + laser sensor (a BenchModel).
+
+Paper: 000_5ecb031110125d4a.txt, Sec. III (Fig. 3, Fig. 8). Per block of ``n`` samples
+(the convention of ``bench_model.py``):
+
+1. the probe phase is computed from the stream index (:func:`de_hw_sim.hva.probe_phase`),
+   so the probe is continuous across blocks of any size;
+2. the HVA turns the held VOLTAGE command plus the probe into the terminal voltage
+   (:class:`de_hw_sim.hva.HighVoltageAmplifier`; its current limit uses C at block start);
+3. the tube's mechanics is integrated sample by sample, driven by the voltage across the
+   elastomer, taken as the DC divider of Eq. (1) applied to the terminal voltage (the
+   probe current's drop on 2 R_e, <= 2.5 V in quadrature, is neglected for the Maxwell
+   stress);
+4. the port gives the terminal current and ``v_p = v - 2 R_e i``;
+5. the HVA's voltage and current monitors add noise and quantisation; the laser sensor
+   (Baumer OADM class) adds white noise to the true elongation.
+
+Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
+displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true
+``capacitance``, ``charge`` = C v_p, ``energy`` = C v_p^2 / 2, ``voltage_p``.
+
+Laser noise default 3 um RMS: the OADM 20I6441 class resolves a few um at its 16-120 mm
+range; it is 0.5 % of the 0.6 mm range, like the paper's sub-percent errors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.bench_model import BlockOutput
+from de_hw_sim.bench_model import Command
+from de_hw_sim.bench_model import MODE_VOLTAGE
+from de_hw_sim.bench_model import Truth
+from de_hw_sim.hva import CURRENT_MONITOR
+from de_hw_sim.hva import HighVoltageAmplifier
+from de_hw_sim.hva import HvaConfig
+from de_hw_sim.hva import Monitor
+from de_hw_sim.hva import MonitorConfig
+from de_hw_sim.hva import probe_phase
+from de_hw_sim.hva import VOLTAGE_MONITOR
+from de_hw_sim.tube import TubeConfig
+from de_hw_sim.tube import TubeModel
+from de_hw_sim.tube import TubePort
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeHvaBenchConfig:
+    """
+    Parameters of the tube bench.
+
+    :param sample_rate: f_s, Hz (paper: 1024 Hz).
+    :param probe_frequency: f_p, Hz (paper: 32 Hz); must be below f_s / 2.
+    :param probe_amplitude: probe amplitude at the HVA input, V (paper: 100 V), >= 0.
+    :param seed: seed of the bench's random generator.
+    :param tube: the transducer.
+    :param hva: the amplifier.
+    :param voltage_monitor: HVA voltage monitor channel.
+    :param current_monitor: HVA current monitor channel.
+    :param laser_noise: laser displacement sensor noise, m RMS, >= 0.
+    :param noise: False switches every noise source and quantiser off (tests that compare
+        sample streams only; never for results).
+    """
+
+    sample_rate: float = 1024.0
+    probe_frequency: float = 32.0
+    probe_amplitude: float = 100.0
+    seed: int = 0
+    tube: TubeConfig = dataclasses.field(default_factory=TubeConfig)
+    hva: HvaConfig = dataclasses.field(default_factory=HvaConfig)
+    voltage_monitor: MonitorConfig = VOLTAGE_MONITOR
+    current_monitor: MonitorConfig = CURRENT_MONITOR
+    laser_noise: float = 3.0e-6
+    noise: bool = True
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
+            msg = f'TubeHvaBenchConfig.sample_rate must be finite and > 0, got {self.sample_rate}'
+            raise BenchModelError(msg)
+        if not (
+            math.isfinite(self.probe_frequency)
+            and 0.0 < self.probe_frequency < 0.5 * self.sample_rate
+        ):
+            msg = (
+                'TubeHvaBenchConfig.probe_frequency must be in (0, sample_rate / 2) = '
+                f'(0, {0.5 * self.sample_rate}) Hz, got {self.probe_frequency}'
+            )
+            raise BenchModelError(msg)
+        if not (math.isfinite(self.probe_amplitude) and self.probe_amplitude >= 0.0):
+            msg = (
+                'TubeHvaBenchConfig.probe_amplitude must be finite and >= 0 V, '
+                f'got {self.probe_amplitude}'
+            )
+            raise BenchModelError(msg)
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            msg = f'TubeHvaBenchConfig.seed must be an integer >= 0, got {self.seed!r}'
+            raise BenchModelError(msg)
+        if not (math.isfinite(self.laser_noise) and self.laser_noise >= 0.0):
+            msg = (
+                'TubeHvaBenchConfig.laser_noise must be finite and >= 0 m, '
+                f'got {self.laser_noise}'
+            )
+            raise BenchModelError(msg)
+        for name, kind in (
+            ('tube', TubeConfig), ('hva', HvaConfig),
+            ('voltage_monitor', MonitorConfig), ('current_monitor', MonitorConfig),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                msg = (
+                    f'TubeHvaBenchConfig.{name} must be a {kind.__name__}, '
+                    f'got {getattr(self, name)!r}'
+                )
+                raise BenchModelError(msg)
+        if not isinstance(self.noise, bool):
+            msg = f'TubeHvaBenchConfig.noise must be a bool, got {self.noise!r}'
+            raise BenchModelError(msg)
+
+
+_NOISE_OFF = MonitorConfig(noise_rms=0.0, full_scale=1.0e300, bits=0)
+
+
+class TubeHvaBench:
+    """
+    The paper's tube bench as a :class:`de_hw_sim.bench_model.BenchModel` (VOLTAGE only).
+
+    :param config: bench parameters.
+    """
+
+    def __init__(self, config: TubeHvaBenchConfig | None = None) -> None:
+        self.config = config if config is not None else TubeHvaBenchConfig()
+        cfg = self.config
+        self.sample_rate = cfg.sample_rate
+        self.tube = TubeModel(cfg.tube, cfg.sample_rate)
+        self.port = TubePort(cfg.tube)
+        self.hva = HighVoltageAmplifier(cfg.hva, cfg.sample_rate)
+        self.voltage_monitor = Monitor(cfg.voltage_monitor if cfg.noise else _NOISE_OFF)
+        self.current_monitor = Monitor(cfg.current_monitor if cfg.noise else _NOISE_OFF)
+        self._laser_noise = cfg.laser_noise if cfg.noise else 0.0
+        self._rng = np.random.default_rng(cfg.seed)
+        self._index = 0
+        self._divider = self.port.divider()
+        #: True terminal current of the last block, A (before the monitor).
+        self.last_current = np.zeros(0)
+        #: True terminal voltage of the last block, V (before the monitor).
+        self.last_voltage = np.zeros(0)
+        #: True elongation of the last block, m, at each sample.
+        self.last_displacement = np.zeros(0)
+        #: True capacitance of the last block, F, at each sample.
+        self.last_capacitance = np.zeros(0)
+
+    @property
+    def next_index(self) -> int:
+        """Stream index of the next block's first sample."""
+        return self._index
+
+    def simulate_block(
+        self, command: Command, n_samples: int, load_force: float
+    ) -> BlockOutput:
+        """
+        Advance ``n_samples`` samples with ``command.voltage`` held (plus the probe).
+
+        :param command: a VOLTAGE command (a POWER command raises BenchModelError).
+        :param n_samples: block length, >= 1.
+        :param load_force: external axial force on top of the 20 g weight, N (tension +).
+        :returns: measured voltage and current samples and the truth at the last sample.
+        """
+        if command.mode != MODE_VOLTAGE:
+            msg = (
+                'the tube bench is driven by a high-voltage amplifier: '
+                'it takes VOLTAGE commands only'
+            )
+            raise BenchModelError(msg)
+        is_int = isinstance(n_samples, (int, np.integer)) and not isinstance(n_samples, bool)
+        if not is_int or n_samples < 1:
+            msg = f'n_samples must be an integer >= 1, got {n_samples!r}'
+            raise BenchModelError(msg)
+        if not math.isfinite(load_force):
+            msg = f'load_force must be finite, got {load_force}'
+            raise BenchModelError(msg)
+        cfg = self.config
+        phase = probe_phase(self._index, int(n_samples), cfg.sample_rate, cfg.probe_frequency)
+        out = self.hva.drive(
+            command.voltage, cfg.probe_amplitude, phase, cfg.probe_frequency,
+            self.tube.current_capacitance,
+        )
+        trace = self.tube.advance(out.voltage * self._divider, load_force)
+        current = self.port.current(
+            out.actuation, out.slope, out.probe, out.probe_quadrature, cfg.probe_frequency,
+            trace.capacitance, trace.capacitance_rate,
+        )
+        self._index += int(n_samples)
+        self.last_current = current
+        self.last_voltage = out.voltage
+        self.last_displacement = trace.displacement
+        self.last_capacitance = trace.capacitance
+        v_meas = self.voltage_monitor.measure(out.voltage, self._rng)
+        i_meas = self.current_monitor.measure(current, self._rng)
+        z = float(trace.displacement[-1])
+        if self._laser_noise > 0.0:
+            z += float(self._rng.normal(0.0, self._laser_noise))
+        cap = float(trace.capacitance[-1])
+        v_p = float(out.voltage[-1] - cfg.tube.series_resistance * current[-1])
+        truth = Truth(
+            displacement=z,
+            strain=z / cfg.tube.tube_length,
+            force=math.nan,
+            capacitance=cap,
+            charge=cap * v_p,
+            energy=0.5 * cap * v_p * v_p,
+            voltage_p=v_p,
+        )
+        return BlockOutput(voltage=v_meas, current=i_meas, truth=truth)
