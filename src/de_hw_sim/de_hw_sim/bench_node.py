@@ -9,6 +9,7 @@ it applies the newest ``command`` over the next block (zero-order hold) and the 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -37,8 +38,8 @@ from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
 from de_hw_sim.node_main import run_node
-from de_hw_sim.rc_load import RcLoadBench
-from de_hw_sim.rc_load import RcLoadConfig
+from de_hw_sim.models import make_bench_model
+from de_hw_sim.models import ModelOptions
 
 # Topic names (relative, so a namespace moves the whole rig) and their QoS.
 VOLTAGE_TOPIC = 'voltage'
@@ -48,9 +49,6 @@ COMMAND_TOPIC = 'command'
 LOAD_TOPIC = 'load'
 CLOCK_TOPIC = '/clock'
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-# The (transducer, power_stage) pairs this bench can simulate.
-MODEL_PAIRS = {('rc', 'ideal')}
 
 
 def _float_param(
@@ -129,9 +127,11 @@ class BenchNode(Node):
     def _declare_parameters(self) -> None:
         d = self.declare_parameter
         d('transducer', 'rc', ParameterDescriptor(
-            description='transducer model: rc (series-RC reference load)', read_only=True))
+            description='transducer model: rc (series-RC reference load), tube, stack',
+            read_only=True))
         d('power_stage', 'ideal', ParameterDescriptor(
-            description='power stage: ideal (voltage source)', read_only=True))
+            description='power stage: ideal (voltage source, with rc), hva (with tube), '
+                        'flyback (with stack)', read_only=True))
         d('sample_rate', 1024.0, _float_param('sample rate, Hz', 1.0, 1.0e7))
         d('block_size', 32, _int_param('samples per block (>= 1)', 1, 1_000_000))
         d('duration', 0.0, _float_param('sim time to run, s (0: no end)', 0.0, 1.0e9))
@@ -149,22 +149,24 @@ class BenchNode(Node):
         d('seed', 0, _int_param('seed of the measurement noise', 0, 2**31 - 1))
         d('rc_resistance', 1.0e6, _float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, _float_param('RC load: capacitance C, F', 1e-18, 1e3))
+        d('probe_frequency', 32.0, _float_param('tube/hva: probing sine frequency, Hz',
+                                                0.0, 1.0e6))
+        d('probe_amplitude', 100.0, _float_param('tube/hva: probing sine amplitude, V (0: off)',
+                                                 0.0, 1.0e4))
+        d('initial_voltage', 0.0, _float_param('stack/flyback: voltage across C_p at t = 0, V',
+                                               0.0, 1.0e4))
 
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
                  'lockstep', 'lockstep_timeout', 'hold_start', 'seed',
-                 'rc_resistance', 'rc_capacitance')
+                 'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
+                 'initial_voltage')
         return {n: self.get_parameter(n).value for n in names}
 
     def _make_model(self, p: dict) -> BenchModel:
-        pair = (p['transducer'], p['power_stage'])
-        if pair not in MODEL_PAIRS:
-            known = ', '.join(f'{t}/{s}' for t, s in sorted(MODEL_PAIRS))
-            msg = f'transducer/power_stage {pair[0]}/{pair[1]} is not simulated (known: {known})'
-            raise BenchModelError(msg)
-        return RcLoadBench(RcLoadConfig(
-            resistance=p['rc_resistance'], capacitance=p['rc_capacitance'],
-            sample_rate=p['sample_rate']))
+        options = ModelOptions(**{f.name: p[f.name] for f in dataclasses.fields(ModelOptions)})
+        return make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
+                                seed=p['seed'], options=options)
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
@@ -250,7 +252,14 @@ class BenchNode(Node):
             return
         n = self._clock_cfg.block_size
         fs = self._clock_cfg.sample_rate
-        out = self._model.simulate_block(self._command, n, self._load_force)
+        try:
+            out = self._model.simulate_block(self._command, n, self._load_force)
+        except BenchModelError as err:
+            self.get_logger().error(
+                f'block {self._blocks.block}: the model refused the command or load ({err}); '
+                'applying 0 V and no load instead')
+            self._command = Command()
+            out = self._model.simulate_block(self._command, n, 0.0)
         first, last = self._blocks.advance()
         if self._lockstep:
             self._pub_clock.publish(ClockMsg(clock=stamp_of(first + n, fs)))

@@ -125,3 +125,34 @@ def test_unknown_model_pair_is_refused(ros_context, namespace):
 def test_out_of_range_block_size_is_refused(ros_context, namespace):
     with pytest.raises(InvalidParameterValueException, match='block_size'):
         make_bench(ros_context, namespace, block_size=0)
+
+
+@pytest.mark.parametrize('transducer, power_stage, sample_rate, block_size, voltage', [
+    ('tube', 'hva', 1024.0, 32, 1000.0),
+    ('stack', 'flyback', 20000.0, 20, 1500.0),
+])
+def test_paper_benches_run_in_lockstep(ros_context, namespace, spin_until, transducer,
+                                       power_stage, sample_rate, block_size, voltage):
+    bench = make_bench(ros_context, namespace, transducer=transducer, power_stage=power_stage,
+                       sample_rate=sample_rate, block_size=block_size,
+                       duration=40 * block_size / sample_rate)
+    probe = Probe(ros_context, namespace, voltage=voltage)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 40)
+        assert [b.first_index for b in probe.current] == list(range(0, 40 * block_size,
+                                                                    block_size))
+        last = probe.truth[-1]
+        assert 0.0 < last.capacitance < 1e-7 and last.voltage_p > 0.0
+        if transducer == 'tube':
+            # the probing sine rides on the commanded voltage
+            v = probe.voltage[-1].data
+            assert max(v) - min(v) == pytest.approx(200.0, rel=0.05)
+        else:
+            assert last.energy > 0.0 and last.strain > 0.0  # charged, compressed
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()

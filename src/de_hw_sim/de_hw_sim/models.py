@@ -1,0 +1,67 @@
+"""
+Which bench model a (transducer, power_stage) pair means, and how to build it (no ROS here).
+
+| transducer | power_stage | model | paper |
+| --- | --- | --- | --- |
+| ``rc`` | ``ideal`` | :class:`~de_hw_sim.rc_load.RcLoadBench` | reference load of the frame tests |
+| ``tube`` | ``hva`` | :class:`~de_hw_sim.tube_bench.TubeHvaBench` | 000_5ecb031110125d4a.txt |
+| ``stack`` | ``flyback`` | :class:`~de_hw_sim.stack_bench.StackFlybackBench` | 001_ecc4d4a109eb0710.txt |
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from de_hw_sim.bench_model import BenchModel
+from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.rc_load import RcLoadBench
+from de_hw_sim.rc_load import RcLoadConfig
+from de_hw_sim.stack_bench import StackFlybackBench
+from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_hw_sim.tube_bench import TubeHvaBench
+from de_hw_sim.tube_bench import TubeHvaBenchConfig
+
+MODEL_PAIRS = (('rc', 'ideal'), ('tube', 'hva'), ('stack', 'flyback'))
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelOptions:
+    """
+    The model settings the bench node exposes as parameters.
+
+    :param rc_resistance: RC load series resistance, ohm.
+    :param rc_capacitance: RC load capacitance, F.
+    :param probe_frequency: tube/HVA probing sine frequency, Hz.
+    :param probe_amplitude: tube/HVA probing sine amplitude, V (0: no probe).
+    :param initial_voltage: stack/flyback voltage of C_p at t = 0, V (at rest at its strain).
+    """
+
+    rc_resistance: float = 1.0e6
+    rc_capacitance: float = 1.0e-9
+    probe_frequency: float = 32.0
+    probe_amplitude: float = 100.0
+    initial_voltage: float = 0.0
+
+
+def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
+                     options: ModelOptions) -> BenchModel:
+    """
+    Build the model of a (transducer, power_stage) pair.
+
+    :raises BenchModelError: the pair is not simulated or a setting is out of range.
+    """
+    pair = (transducer, power_stage)
+    if pair == ('rc', 'ideal'):
+        return RcLoadBench(RcLoadConfig(resistance=options.rc_resistance,
+                                        capacitance=options.rc_capacitance,
+                                        sample_rate=sample_rate))
+    if pair == ('tube', 'hva'):
+        return TubeHvaBench(TubeHvaBenchConfig(
+            sample_rate=sample_rate, probe_frequency=options.probe_frequency,
+            probe_amplitude=options.probe_amplitude, seed=seed))
+    if pair == ('stack', 'flyback'):
+        return StackFlybackBench(StackFlybackBenchConfig(
+            sample_rate=sample_rate, seed=seed, initial_voltage=options.initial_voltage))
+    known = ', '.join(f'{t}/{s}' for t, s in MODEL_PAIRS)
+    msg = f'transducer/power_stage {transducer}/{power_stage} is not simulated (known: {known})'
+    raise BenchModelError(msg)
