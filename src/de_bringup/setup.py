@@ -19,7 +19,8 @@ setup(
     maintainer='DE self-sensing maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
-        'Entry scripts, parameter files and named scenarios for the DEA self-sensing stack; the rosbag2 recorder node and the analysis and calibration tools.'
+        'Entry scripts, parameter files and named scenarios for the DEA self-sensing '
+        'stack; the rosbag2 recorder node and the analysis and calibration tools.'
     ),
     license='Apache-2.0',
     tests_require=['pytest'],

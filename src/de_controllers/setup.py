@@ -19,7 +19,8 @@ setup(
     maintainer='DE self-sensing maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
-        'DEA controllers (PI displacement control, sliding-mode energy control) and setpoint sources.'
+        'DEA controllers (PI displacement control, sliding-mode energy control) and '
+        'setpoint sources.'
     ),
     license='Apache-2.0',
     tests_require=['pytest'],

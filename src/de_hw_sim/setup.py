@@ -19,7 +19,8 @@ setup(
     maintainer='DE self-sensing maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
-        'Simulated self-sensing DEA bench: transducer truth models, power stages, sensors with noise, the lockstep clock and the bench node.'
+        'Simulated self-sensing DEA bench: transducer truth models, power stages, sensors'
+        ' with noise, the lockstep clock and the bench node.'
     ),
     license='Apache-2.0',
     tests_require=['pytest'],

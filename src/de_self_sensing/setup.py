@@ -19,7 +19,9 @@ setup(
     maintainer='DE self-sensing maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
-        'Self-sensing estimators for DEAs: FFT impedance estimation with a polynomial sensing model, the EKF state and load estimator, and the DE material model they share.'
+        'Self-sensing estimators for DEAs: FFT impedance estimation with a polynomial '
+        'sensing model, the EKF state and load estimator, and the DE material model they '
+        'share.'
     ),
     license='Apache-2.0',
     tests_require=['pytest'],

@@ -36,7 +36,10 @@ def cmd_info(args: argparse.Namespace) -> int:
 def cmd_csv(args: argparse.Namespace) -> int:
     series = read_series(args.bag, args.topic, args.fields)
     columns = ['t', *args.fields]
-    out = sys.stdout if args.output is None else open(_fresh(args.output, args.force), 'w', newline='')
+    if args.output is None:
+        out = sys.stdout
+    else:
+        out = open(_fresh(args.output, args.force), 'w', newline='')
     try:
         writer = csv.writer(out)
         writer.writerow(columns)

@@ -45,7 +45,8 @@ from de_bringup.recorder_node import RecorderNode
 # Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
 NODE_REGISTRY = {
     'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
-    'constant_command': ('de_controllers', 'de_controllers.constant_command_node:ConstantCommandNode'),
+    'constant_command': ('de_controllers',
+                         'de_controllers.constant_command_node:ConstantCommandNode'),
 }
 
 

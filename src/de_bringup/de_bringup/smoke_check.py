@@ -66,8 +66,9 @@ def evaluate_smoke(path: Path | str, *, block_size: int, sample_rate: float, dur
     index = current['index'].astype(np.int64)
     t = index / sample_rate
     t_step = block_size / sample_rate
+    tau = resistance * capacitance
     expected_current = np.where(
-        t >= t_step, voltage / resistance * np.exp(-(t - t_step) / (resistance * capacitance)), 0.0)
+        t >= t_step, voltage / resistance * np.exp(-(t - t_step) / tau), 0.0)
     scale = np.where(expected_current != 0.0, np.abs(expected_current), voltage / resistance)
     rel = np.abs(current['data'] - expected_current) / scale
     metrics['samples'] = float(len(index))

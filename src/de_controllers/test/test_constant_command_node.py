@@ -26,8 +26,9 @@ def test_answers_each_block_with_its_last_index_and_stamp(ros_context, namespace
         executor.add_node(n)
     try:
         assert spin_until(executor, lambda: pub.get_subscription_count() > 0)
-        pub.publish(SampleBlock(first_index=64, sample_rate=1024.0, data=[0.0] * 32,
-                                header=SampleBlock().header.__class__(stamp=Time(sec=0, nanosec=62_500_000))))
+        block = SampleBlock(first_index=64, sample_rate=1024.0, data=[0.0] * 32)
+        block.header.stamp = Time(sec=0, nanosec=62_500_000)
+        pub.publish(block)
         assert spin_until(executor, lambda: len(got) == 1)
         assert got[0].last_index == 95
         assert got[0].voltage == 123.0 and got[0].mode == ActuatorCommand.VOLTAGE

@@ -49,7 +49,8 @@ class Command:
 
     def __post_init__(self) -> None:
         if self.mode not in (MODE_VOLTAGE, MODE_POWER):
-            msg = f'Command.mode must be {MODE_VOLTAGE} (VOLTAGE) or {MODE_POWER} (POWER), got {self.mode}'
+            msg = (f'Command.mode must be {MODE_VOLTAGE} (VOLTAGE) or {MODE_POWER} (POWER), '
+                   f'got {self.mode}')
             raise BenchModelError(msg)
         if not math.isfinite(self.voltage):
             msg = f'Command.voltage must be finite, got {self.voltage}'

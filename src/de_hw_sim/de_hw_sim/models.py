@@ -1,11 +1,10 @@
 """
 Which bench model a (transducer, power_stage) pair means, and how to build it (no ROS here).
 
-| transducer | power_stage | model | paper |
-| --- | --- | --- | --- |
-| ``rc`` | ``ideal`` | :class:`~de_hw_sim.rc_load.RcLoadBench` | reference load of the frame tests |
-| ``tube`` | ``hva`` | :class:`~de_hw_sim.tube_bench.TubeHvaBench` | 000_5ecb031110125d4a.txt |
-| ``stack`` | ``flyback`` | :class:`~de_hw_sim.stack_bench.StackFlybackBench` | 001_ecc4d4a109eb0710.txt |
+- ``rc`` / ``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench`, the frame tests' reference load;
+- ``tube`` / ``hva``: :class:`~de_hw_sim.tube_bench.TubeHvaBench`, 000_5ecb031110125d4a.txt;
+- ``stack`` / ``flyback``: :class:`~de_hw_sim.stack_bench.StackFlybackBench`,
+  001_ecc4d4a109eb0710.txt.
 """
 
 from __future__ import annotations

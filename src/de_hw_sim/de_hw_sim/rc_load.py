@@ -105,7 +105,8 @@ class RcLoadBench:
     ) -> BlockOutput:
         """Advance ``n_samples`` samples with the source held at ``command.voltage``."""
         if command.mode != MODE_VOLTAGE:
-            msg = 'the RC load is driven by an ideal voltage source: it takes VOLTAGE commands only'
+            msg = ('the RC load is driven by an ideal voltage source: '
+                   'it takes VOLTAGE commands only')
             raise BenchModelError(msg)
         if n_samples < 1:
             msg = f'n_samples must be >= 1, got {n_samples}'

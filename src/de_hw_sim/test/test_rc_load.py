@@ -59,8 +59,9 @@ def test_bad_config_is_refused_with_the_field_name(field, value):
         RcLoadConfig(**{field: value})
 
 
-@pytest.mark.parametrize('kwargs, match', [({'mode': 3}, 'mode'), ({'voltage': float('nan')}, 'voltage'),
-                                           ({'power': 2}, 'power'), ({'peak_current': -1.0}, 'peak_current')])
+@pytest.mark.parametrize('kwargs, match', [
+    ({'mode': 3}, 'mode'), ({'voltage': float('nan')}, 'voltage'), ({'power': 2}, 'power'),
+    ({'peak_current': -1.0}, 'peak_current')])
 def test_bad_commands_are_refused(kwargs, match):
     with pytest.raises(BenchModelError, match=match):
         Command(**kwargs)
