@@ -1,4 +1,4 @@
-"""The de_interfaces messages match DESIGN.md's contract field for field (types, names, constants)."""
+"""The de_interfaces messages match DESIGN.md field for field: types, names, constants."""
 
 from pathlib import Path
 import re

@@ -30,17 +30,18 @@ from typing import Callable
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
 from de_bringup.recorder_node import RecorderNode
+from de_self_sensing.node_main import StopSignals
 
 # Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
 NODE_REGISTRY = {
@@ -52,6 +53,10 @@ NODE_REGISTRY = {
 
 class RunError(Exception):
     """A run could not be set up or did not complete; the message is one line."""
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM arrived during a run."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -205,7 +210,10 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     :raises RunError: the run could not start or did not complete.
     """
     context = Context()
-    rclpy.init(context=context)
+    # Signals only set a flag (see de_self_sensing.node_main.StopSignals): the run loop ends
+    # itself, so Ctrl-C never lands inside an rclpy call.
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignals().install()
     executor = SingleThreadedExecutor(context=context)
     kwargs = {'context': context}
     if spec.namespace:
@@ -240,10 +248,12 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             executor.add_node(node)
 
         bench_name = (spec.namespace.rstrip('/') + '/bench') if spec.namespace else '/bench'
-        _release_bench(executor, monitor, recorder, bench_name, children, log)
+        _release_bench(executor, monitor, recorder, bench_name, children, log, stop)
         t_start = time.monotonic()
         last_report = t_start
         while monitor.sim_time < spec.duration - 1e-9:
+            if stop.requested:
+                raise _Interrupted
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             if children is not None:
@@ -259,14 +269,12 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         wall = time.monotonic() - t_start
         if recorder is not None:
             _drain(executor, recorder)
-    except KeyboardInterrupt:
+    except _Interrupted:
         interrupted = True
         wall = time.monotonic() - t_start if t_start else 0.0
         log('interrupted: closing the bag')
-    except ExternalShutdownException:
-        interrupted = True
-        wall = time.monotonic() - t_start if t_start else 0.0
     finally:
+        stop.restore()
         if children is not None:
             children.stop()
         counts = {}
@@ -282,12 +290,14 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                      bag=spec.bag, interrupted=interrupted)
 
 
-def _release_bench(executor, monitor, recorder, bench_name, children, log,
+def _release_bench(executor, monitor, recorder, bench_name, children, log, stop,
                    timeout: float = 20.0) -> None:
     """Wait until the recorder hears every publisher, then set the bench's hold_start false."""
     client = AsyncParameterClient(monitor, bench_name)
     deadline = time.monotonic() + timeout
     while True:
+        if stop.requested:
+            raise _Interrupted
         executor.spin_once(timeout_sec=0.05)
         if children is not None:
             children.check()

@@ -2,41 +2,75 @@
 The ``main()`` of a node executable: init, build, spin, shut down, exit code.
 
 A node whose parameters are refused at construction logs why and exits with status 2,
-without a traceback; Ctrl-C and SIGTERM exit 0 (ros2/demos talker behaviour).
+without a traceback; SIGINT and SIGTERM end the spin and exit 0 (ros2/demos talker
+behaviour). The signals only set a flag that the spin loop reads: rclpy's own handlers, or a
+Python ``KeyboardInterrupt``, can land inside a pybind11 call (``take_message``) and surface as
+a ``RuntimeError`` instead of a clean shutdown.
 """
 
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Callable
 
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+
+class StopSignals:
+    """SIGINT and SIGTERM set ``requested`` (and remember which) instead of raising."""
+
+    def __init__(self) -> None:
+        self.requested = 0  # the signal number, 0 while none came
+        self._previous = {}
+
+    def install(self) -> StopSignals:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _on_signal(self, signum, _frame) -> None:
+        self.requested = signum
 
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
-    Run one node until shutdown.
+    Run one node until SIGINT, SIGTERM or shutdown.
 
     :param make_node: builds the node (after ``rclpy.init``).
     :param args: command-line arguments, ``sys.argv`` when None.
     :returns: the process exit status.
     """
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignals().install()
     node = None
+    executor = SingleThreadedExecutor()
     try:
         try:
             node = make_node()
         except (ParameterException, ValueError) as err:
             print(f'{sys.argv[0]}: refused to start: {err}', file=sys.stderr)
             return 2
-        rclpy.spin(node)
+        executor.add_node(node)
+        while not stop.requested and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
+            executor.remove_node(node)
             node.destroy_node()
+        executor.shutdown()
+        stop.restore()
         rclpy.try_shutdown()
     return 0
