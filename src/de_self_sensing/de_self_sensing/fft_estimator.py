@@ -347,6 +347,25 @@ def estimate_window(
                              np.array([idx], dtype=np.int64))[0]
 
 
+def paired_block(voltage: ArrayLike, current: ArrayLike,
+                 first_index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """
+    Check one block of paired voltage and current samples and return them as arrays.
+
+    :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+    """
+    v = np.asarray(voltage, dtype=float).ravel()
+    i = np.asarray(current, dtype=float).ravel()
+    if v.shape != i.shape or v.size == 0:
+        msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, {i.shape}'
+        raise EstimatorInputError(msg)
+    first_index = int(first_index)
+    if first_index < 0:
+        msg = f'first_index must be >= 0, got {first_index}'
+        raise EstimatorInputError(msg)
+    return v, i, first_index
+
+
 class FftImpedanceEstimator:
     """
     Streaming windowed estimator: one result per completed hop.
@@ -386,16 +405,7 @@ class FftImpedanceEstimator:
             a :class:`NoEstimate` and restarts the windowing at ``first_index``.
         :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
         """
-        v = np.asarray(voltage, dtype=float).ravel()
-        i = np.asarray(current, dtype=float).ravel()
-        if v.shape != i.shape or v.size == 0:
-            msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, ' \
-                  f'{i.shape}'
-            raise EstimatorInputError(msg)
-        first_index = int(first_index)
-        if first_index < 0:
-            msg = f'first_index must be >= 0, got {first_index}'
-            raise EstimatorInputError(msg)
+        v, i, first_index = paired_block(voltage, current, first_index)
         out: list[ImpedanceEstimate | NoEstimate] = []
         expected = self.next_index
         if expected is not None and first_index != expected:

@@ -44,9 +44,9 @@ from de_self_sensing.fft_estimator import _check_integer
 from de_self_sensing.fft_estimator import _check_probe_settings
 from de_self_sensing.fft_estimator import _judge
 from de_self_sensing.fft_estimator import DetrendOrder
-from de_self_sensing.fft_estimator import EstimatorInputError
 from de_self_sensing.fft_estimator import ImpedanceEstimate
 from de_self_sensing.fft_estimator import NoEstimate
+from de_self_sensing.fft_estimator import paired_block
 
 _NEVER = -(2**62)  # 'no non-finite sample yet', far from any stream index
 
@@ -209,16 +209,7 @@ class SlidingDftEstimator:
         :returns: the block's estimates (only samples with a full, valid window).
         :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
         """
-        v = np.asarray(voltage, dtype=float).ravel()
-        i = np.asarray(current, dtype=float).ravel()
-        if v.shape != i.shape or v.size == 0:
-            msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, ' \
-                  f'{i.shape}'
-            raise EstimatorInputError(msg)
-        first_index = int(first_index)
-        if first_index < 0:
-            msg = f'first_index must be >= 0, got {first_index}'
-            raise EstimatorInputError(msg)
+        v, i, first_index = paired_block(voltage, current, first_index)
         discontinuity = None
         if self._next is not None and first_index != self._next:
             discontinuity = NoEstimate(
