@@ -25,12 +25,6 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
     return sorted(rows)
 
 
-def bag_duration(path: Path | str) -> float:
-    """Time between the first and last message of a bag, s."""
-    with closing_bag(path) as reader:
-        return (reader.end_time - reader.start_time) * 1e-9 if reader.message_count else 0.0
-
-
 def _field(msg, dotted: str):
     value = msg
     for part in dotted.split('.'):

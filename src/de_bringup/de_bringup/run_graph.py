@@ -131,7 +131,6 @@ class Monitor(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('run_monitor', **kwargs)
         self.sim_time = 0.0
-        self.clock_count = 0
         self.last_progress = time.monotonic()
         self.create_subscription(
             ClockMsg, '/clock', self._on_clock,
@@ -139,7 +138,6 @@ class Monitor(Node):
 
     def _on_clock(self, msg: ClockMsg) -> None:
         self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
-        self.clock_count += 1
         self.last_progress = time.monotonic()
 
 
@@ -148,7 +146,8 @@ def _node_class(executable: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
-def _bench_parameters(spec: RunSpec, node: NodeSpec) -> dict:
+def _node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
+    """A node's parameters; the bench's get the run's duration and the start gate."""
     params = dict(node.parameters)
     if node.executable == 'bench':
         params.update(duration=float(spec.duration), hold_start=True, lockstep=True)
@@ -172,7 +171,7 @@ class _Children:
             exe = Path(get_package_prefix(package)) / 'lib' / package / node.executable
             params_file = Path(self._tmp.name) / f'{i}_{node.executable}.yaml'
             params_file.write_text(yaml.safe_dump(
-                {'/**': {'ros__parameters': _bench_parameters(spec, node)}}))
+                {'/**': {'ros__parameters': _node_parameters(spec, node)}}))
             cmd = [str(exe), '--ros-args', '--params-file', str(params_file)]
             if spec.namespace:
                 cmd += ['-r', f'__ns:={spec.namespace}']
@@ -232,7 +231,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             for node in spec.nodes:
                 try:
                     nodes.append(_node_class(node.executable)(
-                        parameter_overrides=_overrides(_bench_parameters(spec, node)), **kwargs))
+                        parameter_overrides=_overrides(_node_parameters(spec, node)), **kwargs))
                 except (ParameterException, ValueError) as err:
                     raise RunError(f'{node.executable}: refused its parameters: {err}') from None
         if spec.bag is not None:
@@ -313,6 +312,8 @@ def _release_bench(executor, monitor, recorder, bench_name, children, log, stop,
         executor.spin_once(timeout_sec=0.02)
     future = client.set_parameters([Parameter('hold_start', value=False)])
     while not future.done():
+        if stop.requested:
+            raise _Interrupted
         executor.spin_once(timeout_sec=0.05)
         if time.monotonic() > deadline + 5.0:
             msg = 'the bench did not answer the start request'

@@ -290,12 +290,6 @@ class BenchNode(Node):
         """True once the configured duration has been simulated."""
         return self._blocks.finished
 
-    @property
-    def end_time(self) -> float | None:
-        """Sim time at the end of the run, s, or None without end."""
-        total = self._clock_cfg.total_blocks
-        return None if total is None else total * self._clock_cfg.block_period
-
 
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(BenchNode, args))
