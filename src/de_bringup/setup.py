@@ -30,6 +30,8 @@ setup(
             'de_run = de_bringup.run_graph:main',
             'de_scenario = de_bringup.scenario:main',
             'de_bag = de_bringup.bag_tool:main',
+            'de_calibrate = de_bringup.calibrate_tool:main',
+            'de_setpoint = de_bringup.setpoint_tool:main',
         ],
     },
 )

@@ -27,6 +27,9 @@ setup(
     entry_points={
         'console_scripts': [
             'constant_command = de_controllers.constant_command_node:main',
+            'pi_controller = de_controllers.pi_controller_node:main',
+            'smc_controller = de_controllers.smc_controller_node:main',
+            'setpoint_waveform = de_controllers.setpoint_waveform_node:main',
         ],
     },
 )

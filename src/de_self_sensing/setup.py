@@ -27,7 +27,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-
+            'fft_estimator = de_self_sensing.fft_estimator_node:main',
+            'ekf_estimator = de_self_sensing.ekf_estimator_node:main',
         ],
     },
 )

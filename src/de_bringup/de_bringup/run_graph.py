@@ -48,6 +48,12 @@ NODE_REGISTRY = {
     'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
     'constant_command': ('de_controllers',
                          'de_controllers.constant_command_node:ConstantCommandNode'),
+    'fft_estimator': ('de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
+    'ekf_estimator': ('de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
+    'pi_controller': ('de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
+    'smc_controller': ('de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
+    'setpoint_waveform': ('de_controllers',
+                          'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
 }
 
 

@@ -9,7 +9,6 @@ The exit status is 0 when every check of the scenario passes, 1 otherwise.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import datetime
 import json
 import math
@@ -17,79 +16,24 @@ from pathlib import Path
 import sys
 from typing import Callable
 
-from de_bringup.run_graph import NodeSpec
+from de_bringup import scenarios_frame
+from de_bringup import scenarios_stack
+from de_bringup import scenarios_tube
 from de_bringup.run_graph import run
 from de_bringup.run_graph import RunError
 from de_bringup.run_graph import RunResult
 from de_bringup.run_graph import RunSpec
-from de_bringup.smoke_check import CURRENT_TOLERANCE
-from de_bringup.smoke_check import evaluate_smoke
+from de_bringup.scenario_spec import Check  # noqa: F401 (re-exported for scenario modules)
+from de_bringup.scenario_spec import Scenario
 
 
-@dataclasses.dataclass(frozen=True)
-class Check:
-    """A pass/fail rule on one metric: ``low <= value <= high``."""
-
-    metric: str
-    low: float = -math.inf
-    high: float = math.inf
-
-    def passes(self, value: float) -> bool:
-        return self.low <= value <= self.high
-
-    def describe(self) -> str:
-        if self.low == self.high:
-            return f'= {self.low:g}'
-        if self.low == -math.inf:
-            return f'<= {self.high:g}'
-        if self.high == math.inf:
-            return f'>= {self.low:g}'
-        return f'{self.low:g} .. {self.high:g}'
-
-
-@dataclasses.dataclass(frozen=True)
-class Scenario:
-    """
-    A named run: the nodes, how long, and how to judge the bag.
-
-    :param evaluate: bag path -> metrics.
-    :param paper: the paper's numbers under the same metric names (empty for frame tests).
-    """
-
-    name: str
-    description: str
-    nodes: tuple[NodeSpec, ...]
-    duration: float
-    evaluate: Callable[[Path], dict[str, float]]
-    checks: tuple[Check, ...] = ()
-    paper: dict[str, float] = dataclasses.field(default_factory=dict)
-
-
-def _smoke() -> Scenario:
-    block_size, sample_rate, duration = 32, 1024.0, 2.0
-    voltage, resistance, capacitance = 100.0, 10.0e6, 100.0e-9  # R C = 1 s
-    bench = {'transducer': 'rc', 'power_stage': 'ideal', 'block_size': block_size,
-             'sample_rate': sample_rate, 'rc_resistance': resistance,
-             'rc_capacitance': capacitance}
-    n_blocks = float(math.ceil(duration * sample_rate / block_size))
-
-    def evaluate(bag: Path) -> dict[str, float]:
-        return evaluate_smoke(bag, block_size=block_size, sample_rate=sample_rate,
-                              duration=duration, voltage=voltage, resistance=resistance,
-                              capacitance=capacitance)
-
-    checks = [Check('max_rel_current_error', high=CURRENT_TOLERANCE)]
-    for topic in ('voltage', 'current', 'truth', 'command'):
-        checks += [Check(f'{topic}_blocks', n_blocks, n_blocks), Check(f'{topic}_faults', 0, 0)]
-    return Scenario(
-        name='smoke',
-        description='lockstep frame: series-RC load, constant 100 V command, 2 s; every block '
-                    'once and in order, current = analytic RC response to 1e-9',
-        nodes=(NodeSpec('bench', bench), NodeSpec('constant_command', {'voltage': voltage})),
-        duration=duration, evaluate=evaluate, checks=tuple(checks))
-
-
-SCENARIOS: dict[str, Callable[[], Scenario]] = {'smoke': _smoke}
+# Name -> builder, from every scenario module (each name is defined once).
+SCENARIOS: dict[str, Callable[[], Scenario]] = {}
+for _module in (scenarios_frame, scenarios_tube, scenarios_stack):
+    _clash = set(SCENARIOS) & set(_module.SCENARIOS)
+    if _clash:
+        raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
+    SCENARIOS.update(_module.SCENARIOS)
 # The main job: the flagship run (the lockstep smoke run until the papers' paths land).
 ALIASES = {'main': 'smoke'}
 
