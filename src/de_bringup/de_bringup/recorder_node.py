@@ -25,6 +25,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -51,6 +52,10 @@ CONTRACT_TOPICS = {
 }
 # Deep queues: a recorder that falls behind for a moment must not drop (no back-pressure).
 RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# Setpoints are published transient-local (a source publishes ahead, before the run starts):
+# the recorder asks for the history too, so the bag has the first setpoints.
+SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def type_name(msg_class) -> str:
@@ -137,7 +142,9 @@ class RecorderNode(Node):
             self._writer.write(topic, stamp, data)
 
         self._subs[topic] = self.create_subscription(
-            msg_class, topic, on_message, RECORD_QOS, raw=True)
+            msg_class, topic, on_message,
+            SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == 'setpoint' else RECORD_QOS,
+            raw=True)
 
     def _on_timer(self) -> None:
         if self._writer.failures > self._reported_failures:

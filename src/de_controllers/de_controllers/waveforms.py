@@ -250,3 +250,55 @@ class StepList:
         times = np.array([s[0] for s in self.steps])
         values = np.array([self.initial] + [s[1] for s in self.steps])
         return _out(values[np.searchsorted(times, t, side='right')])
+
+
+@dataclasses.dataclass(frozen=True)
+class Constant:
+    """A setpoint that never changes."""
+
+    level: float = 0.0
+
+    def __post_init__(self) -> None:
+        _finite('Constant.level', self.level)
+
+    def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
+        """Setpoint at times ``t`` (s)."""
+        return _out(np.full(np.shape(t), self.level))
+
+
+SHAPES = ('sine', 'sawtooth', 'square', 'triangle', 'multisine', 'sweep', 'steps', 'constant')
+
+
+def make_waveform(shape: str, s: dict) -> Waveform:
+    """
+    Build the waveform named ``shape`` from flat settings (the setpoint node's parameters).
+
+    :param shape: one of :data:`SHAPES`.
+    :param s: settings by parameter name: ``minimum``, ``maximum``, ``frequency``, ``phase``
+        (periodic); ``amplitudes``, ``frequencies``, ``phases``, ``offset`` (multisine);
+        ``sweep_start``, ``sweep_end``, ``sweep_duration``, ``sweep_method``, ``offset``,
+        ``amplitude`` (sweep); ``step_times``, ``step_values``, ``initial`` (steps);
+        ``value`` (constant). Only the ones the shape needs are read.
+    :raises WaveformError: an unknown shape or a setting the waveform refuses.
+    """
+    if shape in ('sine', 'sawtooth', 'square', 'triangle'):
+        return PeriodicWaveform(shape=shape, minimum=s['minimum'], maximum=s['maximum'],
+                                frequency=s['frequency'], phase=s['phase'])
+    if shape == 'multisine':
+        return MultiSine(amplitudes=tuple(s['amplitudes']), frequencies=tuple(s['frequencies']),
+                         phases=tuple(s['phases']), offset=s['offset'])
+    if shape == 'sweep':
+        return Sweep(start_frequency=s['sweep_start'], end_frequency=s['sweep_end'],
+                     duration=s['sweep_duration'], offset=s['offset'],
+                     amplitude=s['amplitude'], method=s['sweep_method'])
+    if shape == 'steps':
+        times, values = list(s['step_times']), list(s['step_values'])
+        if len(times) != len(values):
+            msg = (f'step_times and step_values must have the same length, got {len(times)} '
+                   f'and {len(values)}')
+            raise WaveformError(msg)
+        return StepList(steps=tuple(zip(times, values)), initial=s['initial'])
+    if shape == 'constant':
+        return Constant(level=s['value'])
+    msg = f'shape must be one of {", ".join(SHAPES)}, got {shape!r}'
+    raise WaveformError(msg)

@@ -175,6 +175,11 @@ class FftEstimatorConfig:
     :param max_residual_ratio: largest RMS residual after the fit, relative to the probe's
         RMS amplitude, on V or I, before a window is rejected as containing a transient;
         0.05 (noise gives ~1e-3); ``math.inf`` disables the check.
+    :param startup: True: before the first full window after a start or restart, also
+        estimate at each hop end from the samples so far when they span at least one probe
+        period (at the paper's settings: one 32-sample window ending at index 31, then the
+        normal 64-sample windows), so a controller has an estimate from the first block on
+        (the node's default). False (default here): full windows only, as in the paper.
     """
 
     sample_rate: float = 1024.0
@@ -187,6 +192,7 @@ class FftEstimatorConfig:
     min_probe_voltage: float = 10.0
     min_probe_current: float = 1.0e-8
     max_residual_ratio: float = 0.05
+    startup: bool = False
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -386,6 +392,8 @@ class FftImpedanceEstimator:
         self._i = np.zeros(0)
         self._buf_start: int | None = None  # stream index of self._v[0]
         self._next_end = 0  # stream index of the next window's last sample
+        self._startup_end = 0  # stream index of the next start-up (short) window's last sample
+        self._first_full_end = 0  # stream index of the first full window's last sample
 
     @property
     def next_index(self) -> int | None:
@@ -416,9 +424,32 @@ class FftImpedanceEstimator:
         if self._buf_start is None:
             self._buf_start = first_index
             self._next_end = first_index + self.config.window - 1
+            self._first_full_end = self._next_end
+            self._startup_end = (first_index + self.config.hop - 1 if self.config.startup
+                                 else self._next_end)
         self._v = np.concatenate([self._v, v])
         self._i = np.concatenate([self._i, i])
+        out.extend(self._startup_windows())
         out.extend(self._drain())
+        return out
+
+    def _startup_windows(self) -> list[ImpedanceEstimate | NoEstimate]:
+        """Short windows from the stream start to each hop end before the first full window."""
+        cfg = self.config
+        out: list[ImpedanceEstimate | NoEstimate] = []
+        last = self._buf_start + len(self._v) - 1
+        # Nothing is dropped from the buffer before the first full window: _v[0] is the start.
+        while self._startup_end < self._first_full_end and self._startup_end <= last:
+            n = self._startup_end - self._buf_start + 1
+            try:
+                short = dataclasses.replace(cfg, window=n, hop=n, startup=False)
+            except EstimatorConfigError:  # less than a probe period, or too short to detrend
+                short = None
+            if short is not None:
+                out.extend(_estimate_windows(
+                    short, _window_operators(short), self._v[None, :n], self._i[None, :n],
+                    np.array([self._startup_end], dtype=np.int64)))
+            self._startup_end += cfg.hop
         return out
 
     def _drain(self) -> list[ImpedanceEstimate | NoEstimate]:

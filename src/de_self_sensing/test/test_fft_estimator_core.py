@@ -224,3 +224,20 @@ def test_input_errors():
         est.update(np.zeros(3), np.zeros(4), 0)
     with pytest.raises(EstimatorInputError, match='shape'):
         estimate_window(np.zeros(10), np.zeros(10))
+
+
+def test_startup_gives_a_short_window_estimate_in_the_first_block():
+    fs, c_true = 1024.0, 620e-12
+    n = np.arange(128)
+    w = 2 * np.pi * 32.0
+    v = 1000.0 + 100.0 * np.sin(w * n / fs)
+    i = 100.0 * w * c_true * np.cos(w * n / fs)  # ideal capacitor, R = 0
+    est = FftImpedanceEstimator(FftEstimatorConfig(startup=True))
+    first = est.update(v[:32], i[:32], 0)
+    assert [r.last_index for r in first] == [31]
+    assert abs(first[0].capacitance / c_true - 1.0) < 1e-9
+    later = est.update(v[32:], i[32:], 32)
+    # Then the paper's 64-sample windows every 32 samples, no more short ones.
+    assert [r.last_index for r in later] == [63, 95, 127]
+    plain = FftImpedanceEstimator(FftEstimatorConfig(startup=False))
+    assert plain.update(v[:32], i[:32], 0) == []

@@ -1,0 +1,232 @@
+"""
+The ``pi_controller`` node: PI displacement (or strain) control of a voltage-driven stage.
+
+Paper: 000_5ecb031110125d4a.txt, Sec. IV (Fig. 8): the self-sensed displacement is fed back
+to a PI controller (:mod:`de_controllers.pi`) whose output is the high-voltage amplifier's
+input. One ``command`` (mode VOLTAGE) answers each measurement, with its ``last_index`` and
+stamp. What is fed back is chosen by ``feedback``:
+
+- ``estimate``: ``strain`` from a self-sensing estimator (the paper's scheme);
+- ``sensor``: ``truth`` from the bench's laser sensor (the sensor-based baseline both
+  papers compare with);
+- ``none``: open loop. Each ``voltage`` block is answered with the VOLTAGE setpoint in force
+  (clipped and rate limited like the PI output): the paper's open-loop runs (Table II) and
+  the calibration run.
+
+Setpoints (``setpoint``) apply from their stamp (DESIGN.md): the newest one not later than
+the measurement being answered. Refused setpoints (not finite, the wrong quantity, out of
+``setpoint_min``..``setpoint_max``) are logged and counted; the one in force stays. Before
+the first setpoint, and for a measurement that is not finite, the output is held and the
+integrator does not move. Gains and limits can be changed live; the change is bumpless.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+from numpy.polynomial import Polynomial
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from de_controllers.pi import PiConfig
+from de_controllers.pi import PiConfigError
+from de_controllers.pi import PiController
+from de_controllers.pi import PiInputError
+from de_controllers.setpoint_queue import SetpointQueue
+from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import check_choice
+from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import last_sample_ns
+from de_self_sensing.node_params import NodeParameterError
+from de_self_sensing.node_params import stamp_ns
+from de_self_sensing.node_params import text_param
+from de_self_sensing.node_params import time_from_ns
+
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_BIG = 1.0e12
+# Parameters that make up the PiConfig (live changes rebuild it).
+_PI_NAMES = ('kp', 'ki', 'output_min', 'output_max', 'rate_limit', 'anti_windup', 'kaw',
+             'setpoint_weight')
+
+
+class PiControllerNode(Node):
+    """PI on the self-sensed (or laser) displacement; open-loop pass-through with ``none``."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('pi_controller', **kwargs)
+        self._declare()
+        p = {n: self.get_parameter(n).value for n in self._names}
+        self._feedback = check_choice('feedback', p['feedback'], ('estimate', 'sensor', 'none'))
+        self._track = check_choice('quantity', p['quantity'], ('displacement', 'strain'))
+        if p['setpoint_min'] >= p['setpoint_max']:
+            msg = (f'parameter setpoint_min ({p["setpoint_min"]:g}) must be < setpoint_max '
+                   f'({p["setpoint_max"]:g})')
+            raise NodeParameterError(msg)
+        self._pi = PiController(self._pi_config(p), feed_forward=self._feed_forward(p))
+        self._sample_time = p['sample_time']
+        if self._feedback == 'none':
+            quantity, limits = Setpoint.VOLTAGE, (p['output_min'], p['output_max'])
+        else:
+            quantity = Setpoint.DISPLACEMENT if self._track == 'displacement' else Setpoint.STRAIN
+            limits = (p['setpoint_min'], p['setpoint_max'])
+        self._setpoints = SetpointQueue({quantity: limits})
+        self._last_stamp: int | None = None
+        self.answered = 0
+        self.held = 0
+        self._pub = self.create_publisher(ActuatorCommand, 'command', DATA_QOS)
+        self.create_subscription(Setpoint, 'setpoint', self._on_setpoint, SETPOINT_QOS)
+        if self._feedback == 'estimate':
+            self.create_subscription(StrainEstimate, 'strain', self._on_estimate, DATA_QOS)
+        elif self._feedback == 'sensor':
+            self.create_subscription(BenchTruth, 'truth', self._on_truth, DATA_QOS)
+        else:
+            self.create_subscription(SampleBlock, 'voltage', self._on_block, DATA_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'feedback {self._feedback}'
+            + ('' if self._feedback == 'none' else f' on {self._track}')
+            + f', kp {p["kp"]:g}, ki {p["ki"]:g}, output {p["output_min"]:g}..'
+            f'{p["output_max"]:g} V')
+
+    _names = ('feedback', 'quantity', *_PI_NAMES, 'setpoint_min', 'setpoint_max',
+              'feed_forward', 'sample_time')
+
+    def _declare(self) -> None:
+        d = self.declare_parameter
+        d('feedback', 'estimate', text_param(
+            'what is fed back: estimate (strain topic), sensor (truth topic, laser), none '
+            '(open loop: VOLTAGE setpoints answer each voltage block)'))
+        d('quantity', 'displacement', text_param(
+            'tracked quantity: displacement (m) or strain (1); the gains are per its unit'))
+        d('kp', 1.0e6, float_param('proportional gain, V per unit tracked (V/m)', 0.0, _BIG,
+                                   read_only=False))
+        d('ki', 5.0e6, float_param('integral gain, V/(unit s) (V/(m s))', 0.0, _BIG,
+                                   read_only=False))
+        d('output_min', 0.0, float_param('lowest command, V', -1e6, 1e6, read_only=False))
+        d('output_max', 2000.0, float_param('highest command, V (the paper: 2 kV)', -1e6, 1e6,
+                                            read_only=False))
+        d('rate_limit', 0.0, float_param('largest command slew, V/s (0: none)', 0.0, _BIG,
+                                         read_only=False))
+        d('anti_windup', 'back_calculation', text_param(
+            'back_calculation, clamping (conditional integration) or none', read_only=False))
+        d('kaw', -1.0, float_param('back-calculation gain, 1/s (-1: ki / kp)', -1.0, _BIG,
+                                   read_only=False))
+        d('setpoint_weight', 1.0, float_param(
+            'b in kp (b r - y), 1; 0 makes setpoint steps bumpless', 0.0, 1.0, read_only=False))
+        d('setpoint_min', 0.0, float_param('lowest accepted setpoint, m (or 1 for strain)',
+                                           -_BIG, _BIG))
+        d('setpoint_max', 0.01, float_param('highest accepted setpoint, m (or 1 for strain)',
+                                            -_BIG, _BIG))
+        d('feed_forward', [0.0], text_param(
+            'static feed-forward V(r) = sum c_k r^k, V with r in the setpoint unit, ascending '
+            'powers ([0.0]: none); de_calibrate fits it'))
+        d('sample_time', 1.0 / 32.0, float_param(
+            'dt of the first update, s (later: the stamp difference)', 1e-9, 3600.0))
+
+    def _pi_config(self, p: dict) -> PiConfig:
+        check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))
+        try:
+            return PiConfig(
+                kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],
+                rate_limit=p['rate_limit'] if p['rate_limit'] > 0.0 else math.inf,
+                anti_windup=p['anti_windup'], kaw=None if p['kaw'] < 0.0 else p['kaw'],
+                setpoint_weight=p['setpoint_weight'],
+                initial_output=min(max(0.0, p['output_min']), p['output_max']))
+        except PiConfigError as err:
+            raise NodeParameterError(f'PI parameters: {err}') from None
+
+    @staticmethod
+    def _feed_forward(p: dict):
+        coefficients = [float(c) for c in p['feed_forward']]
+        if not all(math.isfinite(c) for c in coefficients):
+            raise NodeParameterError(f'parameter feed_forward must be finite, got {coefficients}')
+        if not any(coefficients):
+            return None
+        return Polynomial(coefficients)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changed = {q.name: q.value for q in params if q.name in _PI_NAMES}
+        if not changed:
+            return SetParametersResult(successful=True)
+        p = {n: self.get_parameter(n).value for n in _PI_NAMES} | changed
+        try:
+            config = self._pi_config(p)
+        except NodeParameterError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        output = self._pi.output
+        self._pi.config = config
+        self._pi.reset(output=output)  # bumpless: continue from the applied output
+        self.get_logger().info(f'PI parameters changed: {changed}')
+        return SetParametersResult(successful=True)
+
+    # -- input -------------------------------------------------------------------------
+    def _on_setpoint(self, msg: Setpoint) -> None:
+        reason = self._setpoints.push(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
+        if reason is not None:
+            self.get_logger().warning(
+                f'setpoint refused ({self._setpoints.rejected} so far): {reason}',
+                throttle_duration_sec=1.0)
+
+    def _on_estimate(self, msg: StrainEstimate) -> None:
+        y = msg.displacement if self._track == 'displacement' else msg.strain
+        self._answer(msg.last_index, stamp_ns(msg.header.stamp), y)
+
+    def _on_truth(self, msg: BenchTruth) -> None:
+        y = msg.displacement if self._track == 'displacement' else msg.strain
+        self._answer(msg.last_index, stamp_ns(msg.header.stamp), y)
+
+    def _on_block(self, block: SampleBlock) -> None:
+        if not block.data or not block.sample_rate > 0.0:
+            self.get_logger().warning('voltage: empty block ignored', throttle_duration_sec=1.0)
+            return
+        stamp = last_sample_ns(block.header.stamp, len(block.data), block.sample_rate)
+        self._answer(block.first_index + len(block.data) - 1, stamp, math.nan)
+
+    # -- control -----------------------------------------------------------------------
+    def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
+        target = self._setpoints.at(stamp)
+        dt = self._sample_time if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
+        voltage = self._pi.output
+        log = self.get_logger()
+        if dt <= 0.0:
+            log.warning(f'measurement at index {last_index} is not newer than the previous one: '
+                        'output held', throttle_duration_sec=1.0)
+            dt = None
+        else:
+            self._last_stamp = stamp
+        if dt is not None and target is not None:
+            try:
+                if self._feedback == 'none':
+                    voltage = self._open_loop(target.value, dt)
+                else:
+                    voltage = self._pi.update(target.value, measurement, dt)
+            except PiInputError as err:
+                self.held += 1
+                log.warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
+        cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.VOLTAGE,
+                              voltage=float(voltage))
+        cmd.header.stamp = time_from_ns(stamp)
+        self._pub.publish(cmd)
+        self.answered += 1
+
+    def _open_loop(self, voltage: float, dt: float) -> float:
+        """The VOLTAGE setpoint through the same clip and rate limit as the PI output."""
+        cfg = self._pi.config
+        target = min(max(voltage, cfg.output_min), cfg.output_max)
+        step = cfg.rate_limit * dt
+        out = min(max(target, self._pi.output - step), self._pi.output + step)
+        self._pi.reset(output=out)
+        return out
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(PiControllerNode, args))

@@ -1,0 +1,96 @@
+"""
+Setpoints with a time from which they apply, checked on arrival (no rclpy here).
+
+DESIGN.md: a setpoint carries in its stamp the time from which it applies, and a controller
+applies the newest setpoint whose stamp is not later than the estimate it is answering. A
+waveform source publishes ahead of time, so the queue holds future setpoints until their
+time comes; the one in force is kept until a newer one is due.
+
+Every setpoint is checked before it enters: a finite value, a quantity the controller
+supports, within that quantity's configured range. A refused setpoint changes nothing; the
+reason comes back to the caller (the node logs it) and ``rejected`` counts it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """
+    A setpoint in force: what to track and its value.
+
+    :param quantity: a ``de_interfaces/Setpoint`` quantity constant (0 DISPLACEMENT ... 4 ENERGY).
+    :param value: in the quantity's SI unit.
+    :param stamp_ns: time from which it applies, ns.
+    """
+
+    quantity: int
+    value: float
+    stamp_ns: int
+
+
+class SetpointQueue:
+    """
+    Pending and current setpoints of one controller.
+
+    :param ranges: quantity -> (lowest, highest) accepted value; quantities not listed are
+        refused.
+    :param max_pending: largest number of future setpoints held (the oldest future one is
+        dropped beyond it, and counted as rejected).
+    """
+
+    def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000) -> None:
+        self.ranges = dict(ranges)
+        self.max_pending = max_pending
+        self.rejected = 0
+        self._pending: list[tuple[int, int, Target]] = []  # (stamp, arrival no., target)
+        self._arrivals = 0
+        self.current: Target | None = None
+
+    def push(self, quantity: int, value: float, stamp_ns: int) -> str | None:
+        """
+        Offer a setpoint; returns None when it is accepted, else why it was refused.
+        """
+        reason = self._check(quantity, value)
+        if reason is not None:
+            self.rejected += 1
+            return reason
+        target = Target(int(quantity), float(value), int(stamp_ns))
+        self._arrivals += 1
+        bisect.insort(self._pending, (target.stamp_ns, self._arrivals, target))
+        if len(self._pending) > self.max_pending:
+            self._pending.pop()
+            self.rejected += 1
+            return f'more than {self.max_pending} future setpoints pending: the latest dropped'
+        return None
+
+    def _check(self, quantity: int, value: float) -> str | None:
+        if quantity not in self.ranges:
+            known = ', '.join(str(q) for q in sorted(self.ranges))
+            return f'quantity {quantity} is not supported here (supported: {known})'
+        if not math.isfinite(value):
+            return f'value {value} is not finite'
+        low, high = self.ranges[quantity]
+        if not low <= value <= high:
+            return f'value {value:g} is outside the accepted range [{low:g}, {high:g}]'
+        return None
+
+    def at(self, stamp_ns: int) -> Target | None:
+        """
+        The setpoint in force at ``stamp_ns``: the newest one not later than it.
+
+        Setpoints that became due are consumed; later calls with an earlier stamp keep the
+        current one (time does not run backwards for a controller).
+        """
+        while self._pending and self._pending[0][0] <= stamp_ns:
+            self.current = self._pending.pop(0)[2]
+        return self.current
+
+    @property
+    def pending(self) -> int:
+        """Number of future setpoints held."""
+        return len(self._pending)

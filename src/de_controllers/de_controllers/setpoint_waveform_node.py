@@ -1,0 +1,156 @@
+"""
+The ``setpoint_waveform`` node: a waveform published as time-stamped setpoints, ahead of time.
+
+DESIGN.md: a setpoint's stamp is the time from which it applies, and a source that
+publishes ahead keeps lockstep runs repeatable. The node evaluates its waveform
+(:mod:`de_controllers.waveforms`) on a grid ``t_j = start_time + j period`` and publishes every
+grid point up to ``lead`` seconds beyond the latest time it knows:
+
+- ``clock: sim`` (default): the latest ``/clock`` (raw subscription: the node needs the
+  time only to know how far to publish, not a TimeSource). The first batch, up to ``lead``,
+  goes out at start, before the bench's first ``/clock``;
+- ``clock: system``: the node's ROS clock on a wall timer, for real-time benches.
+
+``period`` should be the bench's block period (1/32 s for the tube paper's 32-sample blocks
+at 1024 Hz), so each block's estimate gets the value of its own start. A value equal to the
+previous one is not published again (step lists and constants publish their changes only);
+controllers hold the setpoint in force. The publisher is transient-local with a depth of
+``SETPOINT_DEPTH``, so a controller or recorder that connects late still gets the first batch.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+from de_interfaces.msg import Setpoint
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from de_controllers.waveforms import make_waveform
+from de_controllers.waveforms import SHAPES
+from de_controllers.waveforms import WaveformError
+from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import check_choice
+from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import int_param
+from de_self_sensing.node_params import NodeParameterError
+from de_self_sensing.node_params import stamp_ns
+from de_self_sensing.node_params import text_param
+from de_self_sensing.node_params import time_from_ns
+
+SETPOINT_TOPIC = 'setpoint'
+SETPOINT_DEPTH = 100
+# Reliable and transient-local: late subscribers get the setpoints published before them.
+SETPOINT_QOS = QoSProfile(depth=SETPOINT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+_BIG = 1.0e12
+
+
+class SetpointWaveformNode(Node):
+    """Publishes ``setpoint`` from a waveform, ``lead`` seconds ahead of the clock."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('setpoint_waveform', **kwargs)
+        self._declare()
+        g = {name: self.get_parameter(name).value for name in self._names}
+        check_choice('shape', g['shape'], SHAPES)
+        check_choice('clock', g['clock'], ('sim', 'system'))
+        check_choice('sweep_method', g['sweep_method'], ('linear', 'logarithmic'))
+        if g['lead'] > (SETPOINT_DEPTH - 10) * g['period']:
+            msg = (f'parameter lead {g["lead"]:g} s must be <= {SETPOINT_DEPTH - 10} periods '
+                   f'({(SETPOINT_DEPTH - 10) * g["period"]:g} s): the transient-local history '
+                   f'holds {SETPOINT_DEPTH} setpoints')
+            raise NodeParameterError(msg)
+        try:
+            self._waveform = make_waveform(g['shape'], g)
+        except (WaveformError, KeyError, TypeError) as err:
+            raise NodeParameterError(f'waveform {g["shape"]!r}: {err}') from None
+        self._quantity = g['quantity']
+        self._period_ns = round(g['period'] * 1e9)
+        self._start_ns = round(g['start_time'] * 1e9)
+        self._lead_ns = round(g['lead'] * 1e9)
+        self._next = 0  # next grid index to publish
+        self._last_value: float | None = None
+        self.published = 0
+        self._pub = self.create_publisher(Setpoint, SETPOINT_TOPIC, SETPOINT_QOS)
+        if g['clock'] == 'sim':
+            self.create_subscription(ClockMsg, '/clock', self._on_clock, CLOCK_QOS)
+            self._publish_until(0)
+        else:
+            self.create_timer(g['period'], self._on_timer)
+        self.get_logger().info(
+            f'{g["shape"]} setpoint (quantity {self._quantity}) every {g["period"]:g} s, '
+            f'{g["lead"]:g} s ahead of the {g["clock"]} clock')
+
+    _names = ('quantity', 'shape', 'minimum', 'maximum', 'frequency', 'phase', 'amplitudes',
+              'frequencies', 'phases', 'offset', 'amplitude', 'sweep_start', 'sweep_end',
+              'sweep_duration', 'sweep_method', 'step_times', 'step_values', 'initial', 'value',
+              'period', 'lead', 'start_time', 'clock')
+
+    def _declare(self) -> None:
+        d = self.declare_parameter
+        d('quantity', 0, int_param(
+            'what the setpoint is: 0 DISPLACEMENT (m), 1 STRAIN (1), 2 VOLTAGE (V), 3 FORCE (N), '
+            '4 ENERGY (J)', 0, 4))
+        d('shape', 'sine', text_param(f'waveform: {", ".join(SHAPES)}'))
+        d('minimum', 0.2e-3, float_param('lowest value (periodic shapes), setpoint unit',
+                                         -_BIG, _BIG))
+        d('maximum', 0.6e-3, float_param('highest value (periodic shapes), setpoint unit',
+                                         -_BIG, _BIG))
+        d('frequency', 0.05, float_param('frequency of the periodic shapes, Hz', 1e-9, 1e6))
+        d('phase', 0.0, float_param('phase, periods in [0, 1); 0: minimum at t = 0', 0.0, 0.999999))
+        d('amplitudes', [0.05e-3, 0.05e-3], text_param(
+            'multisine amplitudes, setpoint unit (default: Eq. 12 in m)'))
+        d('frequencies', [0.05, 0.01], text_param('multisine frequencies, Hz (Eq. 12)'))
+        d('phases', [0.0, math.pi], text_param('multisine phases, rad (Eq. 12)'))
+        d('offset', 0.3e-3, float_param('multisine / sweep offset, setpoint unit', -_BIG, _BIG))
+        d('amplitude', 0.2e-3, float_param('sweep amplitude, setpoint unit', 0.0, _BIG))
+        d('sweep_start', 0.02, float_param('sweep start frequency, Hz', 1e-9, 1e6))
+        d('sweep_end', 2.0, float_param('sweep end frequency, Hz', 1e-9, 1e6))
+        d('sweep_duration', 200.0, float_param('sweep duration, s', 1e-9, 1e9))
+        d('sweep_method', 'logarithmic', text_param('sweep progression: linear, logarithmic'))
+        d('step_times', [0.0], text_param('step list times, s (strictly increasing)'))
+        d('step_values', [0.0], text_param('step list values, setpoint unit'))
+        d('initial', 0.0, float_param('step list value before the first step', -_BIG, _BIG))
+        d('value', 0.0, float_param('constant value, setpoint unit', -_BIG, _BIG))
+        d('period', 1.0 / 32.0, float_param(
+            'setpoint grid, s; the bench block period (1/32 s = 32 samples at 1024 Hz)',
+            1e-7, 3600.0))
+        d('lead', 0.25, float_param('how far ahead of the clock setpoints are published, s',
+                                    0.0, 3600.0))
+        d('start_time', 0.0, float_param('sim time at which the waveform starts (its t = 0), s',
+                                         0.0, 1e9))
+        d('clock', 'sim', text_param('time source: sim (/clock) or system (wall timer)'))
+
+    def _publish_until(self, now_ns: int) -> None:
+        horizon = now_ns + self._lead_ns
+        while self._start_ns + self._next * self._period_ns <= horizon:
+            t_ns = self._start_ns + self._next * self._period_ns
+            value = float(self._waveform.value((t_ns - self._start_ns) * 1e-9))
+            self._next += 1
+            if value == self._last_value:
+                continue
+            self._last_value = value
+            msg = Setpoint(quantity=self._quantity, value=value)
+            msg.header.stamp = time_from_ns(t_ns)
+            self._pub.publish(msg)
+            self.published += 1
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        self._publish_until(stamp_ns(msg.clock))
+
+    def _on_timer(self) -> None:
+        now = self.get_clock().now().nanoseconds
+        if self._next == 0:
+            # Real time: the waveform's t = 0 is the first tick unless a start_time is given.
+            self._start_ns = max(self._start_ns, now)
+        self._publish_until(now)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(SetpointWaveformNode, args))

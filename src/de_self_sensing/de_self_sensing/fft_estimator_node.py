@@ -1,0 +1,264 @@
+"""
+The ``fft_estimator`` node: probe-frequency impedance -> ``capacitance``, sensing model -> ``strain``.
+
+Paper: 000_5ecb031110125d4a.txt, Sec. III-B/C. It pairs each ``voltage`` and ``current``
+block by ``first_index``, feeds the windowed estimator (:mod:`de_self_sensing.fft_estimator`,
+the paper's 64-sample windows every 32 samples) or the sliding single-bin DFT
+(:mod:`de_self_sensing.sliding_dft`, ``estimator: sliding``), and publishes
+
+- ``capacitance``: every valid estimate (C and the series R of Eq. 2-5), stamped with the time
+  of its last sample;
+- ``strain``: once per block when a sensing model is configured (Eq. 10, cubic z = f(C)):
+  displacement, strain and capacitance of the newest valid estimate; strain rate, load, charge
+  and energy are not estimated (NaN, as the message defines).
+
+Lockstep needs one ``strain`` per block. A block without a valid estimate (a transient
+window, a missing probe, bad samples) re-publishes the last valid estimate, at most
+``max_hold`` seconds old, and logs why (throttled). The first block of a run has no full
+window yet: a start-up estimate from the samples so far (one probe period) covers it.
+When there is nothing valid to hold, no ``strain`` goes out (a bench in lockstep then
+waits its timeout and holds its last command; the log says why). Never a NaN displacement.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+
+from de_interfaces.msg import CapacitanceEstimate
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import StrainEstimate
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from de_self_sensing.fft_estimator import EstimatorConfigError
+from de_self_sensing.fft_estimator import EstimatorInputError
+from de_self_sensing.fft_estimator import FftEstimatorConfig
+from de_self_sensing.fft_estimator import FftImpedanceEstimator
+from de_self_sensing.fft_estimator import ImpedanceEstimate
+from de_self_sensing.fft_estimator import NoEstimate
+from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import check_choice
+from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import int_param
+from de_self_sensing.node_params import last_sample_ns
+from de_self_sensing.node_params import NodeParameterError
+from de_self_sensing.node_params import text_param
+from de_self_sensing.node_params import time_from_ns
+from de_self_sensing.sensing_model import CubicSensingModel
+from de_self_sensing.sensing_model import SensingModelError
+from de_self_sensing.sliding_dft import SlidingDftConfig
+from de_self_sensing.sliding_dft import SlidingDftEstimator
+
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+_MAX_UNPAIRED = 64  # blocks kept while waiting for their partner
+
+
+@dataclasses.dataclass
+class _Held:
+    """The newest valid estimate."""
+
+    last_index: int
+    stamp_ns: int
+    capacitance: float
+
+
+class FftEstimatorNode(Node):
+    """Self-sensing by impedance at the probing frequency (tube paper)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('fft_estimator', **kwargs)
+        self._declare()
+        p = {n: self.get_parameter(n).value for n in self._names}
+        check_choice('estimator', p['estimator'], ('windowed', 'sliding'))
+        self._sample_rate = p['sample_rate']
+        self._max_hold_ns = round(p['max_hold'] * 1e9)
+        common = dict(sample_rate=p['sample_rate'], window=p['window'],
+                      probe_frequency=p['probe_frequency'], detrend=p['detrend'],
+                      min_probe_voltage=p['min_probe_voltage'],
+                      min_probe_current=p['min_probe_current'],
+                      max_residual_ratio=p['max_residual_ratio'])
+        try:
+            windowed = FftEstimatorConfig(hop=p['hop'], method=p['method'], taper=p['taper'],
+                                          **common)
+            if p['estimator'] == 'sliding':
+                self._estimator = SlidingDftEstimator(SlidingDftConfig(**common))
+            else:
+                self._estimator = FftImpedanceEstimator(windowed)
+            self._bootstrap = (FftImpedanceEstimator(dataclasses.replace(windowed, startup=True))
+                               if p['startup'] else None)
+        except EstimatorConfigError as err:
+            raise NodeParameterError(f'estimator parameters: {err}') from None
+        self._model = self._sensing_model(p)
+        self._held: _Held | None = None
+        self._unpaired = {'voltage': {}, 'current': {}}
+        self.blocks = 0
+        self.dropped = 0
+        self._pub_cap = self.create_publisher(CapacitanceEstimate, 'capacitance', DATA_QOS)
+        self._pub_strain = (self.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+                            if self._model is not None else None)
+        self.create_subscription(SampleBlock, 'voltage',
+                                 lambda m: self._on_block('voltage', m), DATA_QOS)
+        self.create_subscription(SampleBlock, 'current',
+                                 lambda m: self._on_block('current', m), DATA_QOS)
+        self.get_logger().info(
+            f'{p["estimator"]} estimator at {p["probe_frequency"]:g} Hz probe, window '
+            f'{p["window"]}, hop {p["hop"]}; '
+            + ('sensing model on C in [%.4g, %.4g] F' % self._model.capacitance_range
+               if self._model is not None else 'no sensing model: capacitance only'))
+
+    _names = ('sample_rate', 'window', 'hop', 'probe_frequency', 'detrend', 'method', 'taper',
+              'min_probe_voltage', 'min_probe_current', 'max_residual_ratio', 'estimator',
+              'startup', 'max_hold', 'model_coefficients', 'model_capacitance_ref',
+              'model_capacitance_scale', 'model_length')
+
+    def _declare(self) -> None:
+        d = self.declare_parameter
+        d('sample_rate', 1024.0, float_param('sample rate of the blocks, Hz', 1.0, 1e7))
+        d('window', 64, int_param('samples per window N (Eq. 11)', 4, 1_000_000))
+        d('hop', 32, int_param('samples between windows (windowed estimator)', 1, 1_000_000))
+        d('probe_frequency', 32.0, float_param('probing sine frequency F_n, Hz', 1e-3, 5e6))
+        d('detrend', 'linear', text_param(
+            'trend fitted with the probe: none, constant, linear, quadratic'))
+        d('method', 'fit', text_param('fit (joint least squares) or dft (detrend, then DFT bin)'))
+        d('taper', 'rectangular', text_param('rectangular or hann'))
+        d('min_probe_voltage', 10.0, float_param(
+            'probe voltage amplitude below which there is no estimate, V', 0.0, 1e6))
+        d('min_probe_current', 1e-8, float_param(
+            'probe current amplitude below which there is no estimate, A', 0.0, 1e3))
+        d('max_residual_ratio', 0.05, float_param(
+            'largest fit residual RMS / probe RMS before a window counts as a transient, 1 '
+            '(1e9: no check)', 1e-9, 1e9))
+        d('estimator', 'windowed', text_param(
+            'windowed (the paper: N samples every hop) or sliding (single-bin DFT every sample)'))
+        d('startup', True, text_param(
+            'true: estimate from the first probe period before the first full window'))
+        d('max_hold', 0.5, float_param(
+            'longest time a valid estimate is re-published for blocks without one, s', 0.0, 3600))
+        d('model_coefficients', [0.0], text_param(
+            'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (Eq. 10); '
+            '[0.0] with ref 0: no model (capacitance only)'))
+        d('model_capacitance_ref', 0.0, float_param(
+            'sensing model C_ref (mid calibration range), F; 0: no model', 0.0, 1.0))
+        d('model_capacitance_scale', 1e-12, float_param(
+            'sensing model C_scale (half calibration range), F', 1e-18, 1.0))
+        d('model_length', 0.110, float_param('tube length strain refers to, m', 1e-6, 100.0))
+
+    def _sensing_model(self, p: dict) -> CubicSensingModel | None:
+        if p['model_capacitance_ref'] == 0.0:
+            return None
+        try:
+            return CubicSensingModel(coefficients=tuple(p['model_coefficients']),
+                                     capacitance_ref=p['model_capacitance_ref'],
+                                     capacitance_scale=p['model_capacitance_scale'],
+                                     length=p['model_length'])
+        except (SensingModelError, TypeError) as err:
+            raise NodeParameterError(f'sensing model parameters: {err}') from None
+
+    # -- input -------------------------------------------------------------------------
+    def _on_block(self, kind: str, block: SampleBlock) -> None:
+        log = self.get_logger()
+        if not block.data:
+            self.dropped += 1
+            log.warning(f'{kind}: empty block ignored', throttle_duration_sec=1.0)
+            return
+        if not math.isclose(block.sample_rate, self._sample_rate, rel_tol=1e-9):
+            self.dropped += 1
+            log.error(f'{kind}: block at {block.sample_rate:g} Hz, configured sample_rate is '
+                      f'{self._sample_rate:g} Hz: block dropped', throttle_duration_sec=1.0)
+            return
+        other = 'current' if kind == 'voltage' else 'voltage'
+        partner = self._unpaired[other].pop(block.first_index, None)
+        if partner is None:
+            pending = self._unpaired[kind]
+            pending[block.first_index] = block
+            if len(pending) > _MAX_UNPAIRED:
+                pending.pop(min(pending))
+                self.dropped += 1
+                log.warning(f'{kind}: block without its {other} partner dropped',
+                            throttle_duration_sec=1.0)
+            return
+        v, i = (block, partner) if kind == 'voltage' else (partner, block)
+        self._process(v, i)
+
+    def _process(self, v: SampleBlock, i: SampleBlock) -> None:
+        log = self.get_logger()
+        self.blocks += 1
+        if len(v.data) != len(i.data):
+            self.dropped += 1
+            log.error(f'voltage and current blocks at index {v.first_index} differ in length '
+                      f'({len(v.data)} vs {len(i.data)}): dropped', throttle_duration_sec=1.0)
+            return
+        try:
+            results = self._estimate(v, i)
+        except EstimatorInputError as err:
+            self.dropped += 1
+            log.error(f'block at index {v.first_index} refused: {err}', throttle_duration_sec=1.0)
+            return
+        first_ns = v.header.stamp.sec * 1_000_000_000 + v.header.stamp.nanosec
+        for r in results:
+            if isinstance(r, ImpedanceEstimate):
+                stamp = first_ns + round((r.last_index - v.first_index) * 1e9 / self._sample_rate)
+                self._held = _Held(r.last_index, stamp, r.capacitance)
+                msg = CapacitanceEstimate(last_index=r.last_index, capacitance=r.capacitance,
+                                          resistance=r.resistance)
+                msg.header.stamp = time_from_ns(stamp)
+                self._pub_cap.publish(msg)
+            else:
+                log.warning(f'no estimate at index {r.last_index}: {r.reason}',
+                            throttle_duration_sec=2.0)
+        self._publish_strain(v)
+
+    def _estimate(self, v: SampleBlock, i: SampleBlock) -> list[ImpedanceEstimate | NoEstimate]:
+        results = self._as_list(self._estimator.update(v.data, i.data, v.first_index))
+        if self._bootstrap is not None:
+            if self._held is None and not any(isinstance(r, ImpedanceEstimate) for r in results):
+                boot = self._bootstrap.update(v.data, i.data, v.first_index)
+                results = [r for r in boot if isinstance(r, ImpedanceEstimate)] or results
+            else:
+                self._bootstrap = None  # a valid estimate exists: start-up is over
+        return results
+
+    @staticmethod
+    def _as_list(result) -> list[ImpedanceEstimate | NoEstimate]:
+        if isinstance(result, list):
+            return result
+        out: list[ImpedanceEstimate | NoEstimate] = []
+        if result.discontinuity is not None:
+            out.append(result.discontinuity)
+        if len(result.last_index):
+            k = -1  # a sliding estimate per sample: the block's newest is the one published
+            out.append(ImpedanceEstimate(
+                last_index=int(result.last_index[k]), capacitance=float(result.capacitance[k]),
+                resistance=float(result.resistance[k]),
+                voltage_amplitude=float(result.voltage_amplitude[k]),
+                current_amplitude=float(result.current_amplitude[k])))
+        elif isinstance(result.last, NoEstimate):
+            out.append(result.last)
+        return out
+
+    # -- output ------------------------------------------------------------------------
+    def _publish_strain(self, v: SampleBlock) -> None:
+        if self._pub_strain is None:
+            return
+        last_index = v.first_index + len(v.data) - 1
+        stamp = last_sample_ns(v.header.stamp, len(v.data), self._sample_rate)
+        held = self._held
+        if held is None or stamp - held.stamp_ns > self._max_hold_ns:
+            self.get_logger().error(
+                f'no valid estimate within max_hold {self._max_hold_ns * 1e-9:g} s at index '
+                f'{last_index}: no strain published', throttle_duration_sec=2.0)
+            return
+        z = self._model.displacement(held.capacitance)
+        msg = StrainEstimate(
+            last_index=last_index, displacement=z, strain=z / self._model.length,
+            strain_rate=math.nan, load_force=math.nan, charge=math.nan, energy=math.nan,
+            capacitance=held.capacitance, covariance=[])
+        msg.header.stamp = time_from_ns(stamp)
+        self._pub_strain.publish(msg)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(FftEstimatorNode, args))

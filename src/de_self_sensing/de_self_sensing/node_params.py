@@ -1,0 +1,63 @@
+"""
+Small pieces every estimator and controller node shares: parameter descriptors, stamps.
+
+Descriptors carry the unit in the description and the range rclpy enforces (a value out of
+range is refused at declaration, which ``run_node`` reports as a refusal to start, and on a
+live change with the range in the reason). Choice-valued string parameters are checked by
+:func:`check_choice` because rclpy has no string ranges.
+"""
+
+from __future__ import annotations
+
+from builtin_interfaces.msg import Time
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+
+
+class NodeParameterError(ValueError):
+    """A node parameter has a value the node cannot run with; the message names it."""
+
+
+def float_param(description: str, low: float, high: float, *,
+                read_only: bool = True) -> ParameterDescriptor:
+    """A float parameter in [low, high]; put the unit in ``description``."""
+    return ParameterDescriptor(
+        description=description, read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=float(low), to_value=float(high))])
+
+
+def int_param(description: str, low: int, high: int, *,
+              read_only: bool = True) -> ParameterDescriptor:
+    """An integer parameter in [low, high]."""
+    return ParameterDescriptor(
+        description=description, read_only=read_only,
+        integer_range=[IntegerRange(from_value=int(low), to_value=int(high), step=1)])
+
+
+def text_param(description: str, *, read_only: bool = True) -> ParameterDescriptor:
+    """A string or list parameter (checked by the node)."""
+    return ParameterDescriptor(description=description, read_only=read_only)
+
+
+def check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
+    """Return ``value`` if it is one of ``choices``, else raise naming the parameter."""
+    if value not in choices:
+        msg = f'parameter {name} must be one of {", ".join(choices)}, got {value!r}'
+        raise NodeParameterError(msg)
+    return value
+
+
+def stamp_ns(stamp: Time) -> int:
+    """A ROS stamp in integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def time_from_ns(ns: int) -> Time:
+    """Integer nanoseconds as a ROS stamp."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int:
+    """Time of the last of ``n_samples`` samples whose first is at ``first_stamp``, ns."""
+    return stamp_ns(first_stamp) + round((n_samples - 1) * 1e9 / sample_rate)
