@@ -355,6 +355,31 @@ def parse_value(text: str):
     return value
 
 
+def load_params_file(path: Path, node: str) -> dict:
+    """
+    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2
+    parameter file (``NODE: {ros__parameters: {...}}``, ``/**``, ``/**/NODE``), of which the
+    sections that match ``node`` are merged in file order.
+
+    :raises RunError: unreadable file or not a mapping.
+    """
+    try:
+        loaded = yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise RunError(f'params file {path}: {err}') from None
+    if not isinstance(loaded, dict):
+        raise RunError(f'params file {path}: expected a mapping of name: value')
+    sections = {k: v for k, v in loaded.items()
+                if isinstance(v, dict) and 'ros__parameters' in v}
+    if not sections:
+        return loaded
+    out: dict = {}
+    for key, section in sections.items():
+        if key in ('/**', node, '/' + node) or str(key).endswith('/' + node):
+            out.update(section['ros__parameters'] or {})
+    return out
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_run',
@@ -367,7 +392,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME=VALUE',
                         help='a parameter of one node (value read as YAML)')
     parser.add_argument('--params-file', action='append', default=[], metavar='NODE:FILE',
-                        help='a YAML file of name: value parameters for one node')
+                        help='parameters for one node: a YAML file of name: value, or a ROS 2 '
+                             'parameter file (its sections for NODE are used)')
     parser.add_argument('--duration', type=float, required=True, help='sim time to run, s')
     parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
@@ -384,13 +410,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         node, _, path = item.partition(':')
         if node not in params or not path:
             raise RunError(f'--params-file {item!r}: expected NODE:FILE with NODE one of the run')
-        try:
-            loaded = yaml.safe_load(Path(path).read_text()) or {}
-        except (OSError, yaml.YAMLError) as err:
-            raise RunError(f'--params-file {path}: {err}') from None
-        if not isinstance(loaded, dict):
-            raise RunError(f'--params-file {path}: expected a mapping of name: value')
-        params[node].update(loaded)
+        params[node].update(load_params_file(Path(path), node))
     for item in args.param:
         target, _, value = item.partition('=')
         node, _, name = target.partition(':')

@@ -19,6 +19,8 @@ from typing import Callable
 from de_bringup import scenarios_frame
 from de_bringup import scenarios_stack
 from de_bringup import scenarios_tube
+from de_bringup.run_graph import load_params_file
+from de_bringup.run_graph import NodeSpec
 from de_bringup.run_graph import run
 from de_bringup.run_graph import RunError
 from de_bringup.run_graph import RunResult
@@ -46,11 +48,41 @@ def get_scenario(name: str) -> Scenario:
     return SCENARIOS[name]()
 
 
+def calibrated_nodes(scenario: Scenario, calibration: Path) -> tuple[NodeSpec, ...]:
+    """The scenario's nodes with the calibration's parameters merged into those it names."""
+    nodes = []
+    for node in scenario.nodes:
+        params = dict(node.parameters)
+        if node.executable in scenario.calibrated:
+            params.update(load_params_file(calibration, node.executable))
+        nodes.append(NodeSpec(node.executable, params))
+    return tuple(nodes)
+
+
 def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
-                 separate_processes: bool = False,
+                 separate_processes: bool = False, calibration: Path | None = None,
                  log: Callable[[str], None] = print) -> tuple[RunResult, dict]:
-    """Run, evaluate and write ``result.json``; returns the run and the result document."""
-    result = run(RunSpec(nodes=scenario.nodes, duration=scenario.duration, bag=bag,
+    """
+    Run, evaluate and write ``result.json``; returns the run and the result document.
+
+    :param calibration: parameter file for a calibrated scenario; None runs the scenario's
+        calibration first, into ``<bag>_calibration``.
+    """
+    nodes = scenario.nodes
+    if scenario.calibrated:
+        if calibration is None:
+            cal_bag = Path(f'{bag}_calibration')
+            log(f'{scenario.name}: calibrating first ({scenario.calibration} into {cal_bag})')
+            cal_result, _ = run_scenario(get_scenario(scenario.calibration), bag=cal_bag,
+                                         storage=storage,
+                                         separate_processes=separate_processes, log=log)
+            if cal_result.interrupted:
+                raise RunError('interrupted during the calibration run')
+            calibration = cal_bag / 'calibration.yaml'
+        if not calibration.is_file():
+            raise RunError(f'calibration file {calibration} does not exist')
+        nodes = calibrated_nodes(scenario, calibration)
+    result = run(RunSpec(nodes=nodes, duration=scenario.duration, bag=bag,
                          storage=storage, separate_processes=separate_processes), log=log)
     metrics = scenario.evaluate(bag)
     metrics['real_time_factor'] = result.real_time_factor
@@ -88,6 +120,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--separate-processes', action='store_true',
                         help='one process per node instead of one for all')
+    parser.add_argument('--calibration', type=Path,
+                        help='parameter file of a calibration (de_calibrate) for calibrated '
+                             'scenarios; default: run the calibration scenario first')
     return parser
 
 
@@ -107,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
         bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
         result, document = run_scenario(scenario, bag=bag, storage=args.storage,
-                                        separate_processes=args.separate_processes)
+                                        separate_processes=args.separate_processes,
+                                        calibration=args.calibration)
     except RunError as err:
         print(f'de_scenario: error: {err}', file=sys.stderr)
         return 1

@@ -43,6 +43,9 @@ class Scenario:
 
     :param evaluate: bag path -> metrics.
     :param paper: the paper's numbers under the same metric names (empty for frame tests).
+    :param calibrated: nodes that take parameters from a calibration (a ROS 2 parameter file
+        written by the ``calibration`` scenario beside its bag as ``calibration.yaml``).
+    :param calibration: the scenario that produces that file.
     """
 
     name: str
@@ -52,3 +55,5 @@ class Scenario:
     evaluate: Callable[[Path], dict[str, float]]
     checks: tuple[Check, ...] = ()
     paper: dict[str, float] = dataclasses.field(default_factory=dict)
+    calibrated: tuple[str, ...] = ()
+    calibration: str = ''

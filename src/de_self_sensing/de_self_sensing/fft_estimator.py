@@ -180,6 +180,13 @@ class FftEstimatorConfig:
         period (at the paper's settings: one 32-sample window ending at index 31, then the
         normal 64-sample windows), so a controller has an estimate from the first block on
         (the node's default). False (default here): full windows only, as in the paper.
+    :param block_steps: True: the actuation voltage is a command held per block (the
+        lockstep bench and a block-wise driver both change it only at a block's first
+        sample), so each window's fit also has a unit step at every block start inside the
+        window. A 0.05 Hz, 0-2 kV sine commanded per 32-sample block steps by up to 9.8 V;
+        a linear trend cannot absorb a step in the middle of the window and the estimate of
+        C is then biased by up to ~3 % in proportion to dV/dt (measured on the bench).
+        False (default here): no steps, the paper's continuous actuation signal.
     """
 
     sample_rate: float = 1024.0
@@ -193,6 +200,7 @@ class FftEstimatorConfig:
     min_probe_current: float = 1.0e-8
     max_residual_ratio: float = 0.05
     startup: bool = False
+    block_steps: bool = False
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -227,9 +235,13 @@ class _WindowOperators:
     residual: NDArray[np.float64]  # (N, N): x - fitted(probe + trend) = residual @ x
 
 
-@functools.lru_cache(maxsize=16)
-def _window_operators(config: FftEstimatorConfig) -> _WindowOperators:
-    """Build (once per configuration) the phasor functional and the residual projector."""
+@functools.lru_cache(maxsize=64)
+def _window_operators(config: FftEstimatorConfig, steps: tuple[int, ...] = ()) -> _WindowOperators:
+    """
+    Build (once per configuration) the phasor functional and the residual projector.
+
+    :param steps: positions in the window (1 .. N-1) of unit steps fitted with the trend.
+    """
     n = config.window
     m = np.arange(n, dtype=float)
     w_d = config.omega / config.sample_rate  # rad/sample
@@ -243,6 +255,9 @@ def _window_operators(config: FftEstimatorConfig) -> _WindowOperators:
     order = _TREND_ORDER[config.detrend]
     trend = np.stack([t**q for q in range(order + 1)], axis=1) if order >= 0 \
         else np.zeros((n, 0))
+    if steps:
+        trend = np.concatenate(
+            [trend, np.stack([(m >= k).astype(float) for k in steps], axis=1)], axis=1)
     probe = np.stack([np.cos(w_d * m), np.sin(w_d * m)], axis=1)
     design = np.concatenate([probe, trend], axis=1)  # (N, 2 + order + 1)
     # Weighted least squares via sqrt-weights (Hann weights are 0 at m = 0: lstsq copes).
@@ -252,7 +267,8 @@ def _window_operators(config: FftEstimatorConfig) -> _WindowOperators:
     if config.method == 'fit':
         phasor = estimator[0] - 1j * estimator[1]
     else:
-        detrended = np.eye(n) - trend @ np.linalg.pinv(trend) if order >= 0 else np.eye(n)
+        detrended = (np.eye(n) - trend @ np.linalg.pinv(trend) if trend.shape[1] > 0
+                      else np.eye(n))
         kernel = weights * np.exp(-1j * w_d * m) * (2.0 / weights.sum())
         phasor = kernel @ detrended
     return _WindowOperators(phasor=phasor.astype(np.complex128), residual=residual)
@@ -394,6 +410,7 @@ class FftImpedanceEstimator:
         self._next_end = 0  # stream index of the next window's last sample
         self._startup_end = 0  # stream index of the next start-up (short) window's last sample
         self._first_full_end = 0  # stream index of the first full window's last sample
+        self._block_starts: list[int] = []  # first indices of the buffered blocks
 
     @property
     def next_index(self) -> int | None:
@@ -429,6 +446,7 @@ class FftImpedanceEstimator:
                                  else self._next_end)
         self._v = np.concatenate([self._v, v])
         self._i = np.concatenate([self._i, i])
+        self._block_starts.append(first_index)
         out.extend(self._startup_windows())
         out.extend(self._drain())
         return out
@@ -462,10 +480,33 @@ class FftImpedanceEstimator:
         first_start = int(ends[0]) - n + 1 - self._buf_start
         v_win = sliding_window_view(self._v[first_start:], n)[::hop][:len(ends)]
         i_win = sliding_window_view(self._i[first_start:], n)[::hop][:len(ends)]
-        out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
+        if self.config.block_steps:
+            out = self._estimate_with_steps(v_win, i_win, ends)
+        else:
+            out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
         self._next_end = int(ends[-1]) + hop
         keep_from = self._next_end - n + 1 - self._buf_start
         self._v = self._v[keep_from:].copy()
         self._i = self._i[keep_from:].copy()
         self._buf_start += keep_from
+        self._block_starts = [b for b in self._block_starts if b > self._buf_start]
         return out
+
+    def _estimate_with_steps(self, v_win: NDArray[np.float64], i_win: NDArray[np.float64],
+                             ends: NDArray[np.int64]) -> list[ImpedanceEstimate | NoEstimate]:
+        """Windows grouped by where block starts fall in them, each group with its steps."""
+        n = self.config.window
+        starts = np.asarray(self._block_starts, dtype=np.int64)
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for k, end in enumerate(ends):
+            begin = int(end) - n + 1
+            inside = starts[(starts > begin) & (starts <= end)] - begin
+            groups.setdefault(tuple(int(x) for x in inside), []).append(k)
+        results: list = [None] * len(ends)
+        for steps, rows in groups.items():
+            rows_a = np.asarray(rows)
+            for k, r in zip(rows, _estimate_windows(
+                    self.config, _window_operators(self.config, steps), v_win[rows_a],
+                    i_win[rows_a], ends[rows_a])):
+                results[k] = r
+        return results

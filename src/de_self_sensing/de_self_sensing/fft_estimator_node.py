@@ -82,7 +82,7 @@ class FftEstimatorNode(Node):
                       max_residual_ratio=p['max_residual_ratio'])
         try:
             windowed = FftEstimatorConfig(hop=p['hop'], method=p['method'], taper=p['taper'],
-                                          **common)
+                                          block_steps=p['block_steps'], **common)
             if p['estimator'] == 'sliding':
                 self._estimator = SlidingDftEstimator(SlidingDftConfig(**common))
             else:
@@ -111,7 +111,7 @@ class FftEstimatorNode(Node):
 
     _names = ('sample_rate', 'window', 'hop', 'probe_frequency', 'detrend', 'method', 'taper',
               'min_probe_voltage', 'min_probe_current', 'max_residual_ratio', 'estimator',
-              'startup', 'max_hold', 'model_coefficients', 'model_capacitance_ref',
+              'startup', 'block_steps', 'max_hold', 'model_coefficients', 'model_capacitance_ref',
               'model_capacitance_scale', 'model_length')
 
     def _declare(self) -> None:
@@ -135,6 +135,9 @@ class FftEstimatorNode(Node):
             'windowed (the paper: N samples every hop) or sliding (single-bin DFT every sample)'))
         d('startup', True, text_param(
             'true: estimate from the first probe period before the first full window'))
+        d('block_steps', True, text_param(
+            'true: fit a step at each block start in a window (the command is held per block); '
+            'windowed estimator only'))
         d('max_hold', 0.5, float_param(
             'longest time a valid estimate is re-published for blocks without one, s', 0.0, 3600))
         d('model_coefficients', [0.0], text_param(

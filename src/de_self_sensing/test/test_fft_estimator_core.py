@@ -241,3 +241,24 @@ def test_startup_gives_a_short_window_estimate_in_the_first_block():
     assert [r.last_index for r in later] == [63, 95, 127]
     plain = FftImpedanceEstimator(FftEstimatorConfig(startup=False))
     assert plain.update(v[:32], i[:32], 0) == []
+
+
+def test_block_steps_remove_the_bias_of_a_staircase_command():
+    # A 0.05 Hz 0-2 kV sine commanded per 32-sample block is a staircase of ~10 V steps;
+    # the ideal capacitor's current has the probe only (the step charge falls between samples).
+    fs, c_true, w = 1024.0, 620e-12, 2 * np.pi * 32.0
+    n = np.arange(64 * 40)
+    block_start = (n // 32) * 32
+    actuation = 1000.0 - 1000.0 * np.cos(2 * np.pi * 0.05 * (2.0 + block_start / fs))
+    v = actuation + 100.0 * np.sin(w * n / fs)
+    i = 100.0 * w * c_true * np.cos(w * n / fs)
+
+    def worst_error(block_steps: bool) -> float:
+        est = FftImpedanceEstimator(FftEstimatorConfig(block_steps=block_steps))
+        results = []
+        for k in range(0, n.size, 32):
+            results += est.update(v[k:k + 32], i[k:k + 32], k)
+        return max(abs(r.capacitance / c_true - 1.0) for r in results)
+
+    assert worst_error(False) > 5e-3  # the linear trend alone is biased by the steps
+    assert worst_error(True) < 1e-9

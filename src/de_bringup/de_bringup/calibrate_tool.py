@@ -1,0 +1,92 @@
+"""
+``de_calibrate``: fit the tube's sensing model z = f(C) from a calibration bag.
+
+Paper: 000_5ecb031110125d4a.txt, Sec. III-C and Fig. 6: an open-loop 0.05 Hz sine of
+0-2 kV, the self-sensed capacitance against the laser displacement, a cubic fit. The bag must
+hold ``capacitance`` (an ``fft_estimator``) and ``truth`` (the bench's laser); ``command``
+adds the static feed-forward V(z) for the PI controller.
+
+Output: a ROS 2 parameter file (``ros2 run ... --params-file``, ``de_run --params-file
+NODE:FILE``) with a section for ``fft_estimator`` (``model_*``) and one for ``pi_controller``
+(``feed_forward``), and optionally the Fig. 6 plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+
+import yaml
+
+from de_bringup.bag_io import BagError
+from de_bringup.tube_analysis import Calibration
+from de_bringup.tube_analysis import fit_calibration
+from de_bringup.tube_analysis import load_tube_run
+from de_bringup.tube_analysis import plot_calibration
+from de_self_sensing.sensing_model import SensingModelError
+
+
+def write_parameter_file(calibration: Calibration, path: Path, *, source: str) -> Path:
+    """Write the calibration as a ROS 2 parameter file (sections per node)."""
+    doc = {f'/**/{node}': {'ros__parameters': params}
+           for node, params in calibration.parameters().items()}
+    header = (f'# Sensing model z = f(C) (Eq. 10) and feed-forward V(z), fitted by de_calibrate\n'
+              f'# from {source}: {calibration.n_points} blocks, fit error '
+              f'{calibration.fit_error:.3f} % RMS of the displacement range.\n')
+    path.write_text(header + yaml.safe_dump(doc, sort_keys=True))
+    return path
+
+
+def calibrate(bag: Path, out: Path, *, skip: float, degree: int, length: float,
+              plot: Path | None = None) -> Calibration:
+    """Fit and write; returns the calibration. Raises BagError or SensingModelError."""
+    run = load_tube_run(bag)
+    calibration = fit_calibration(run, skip, degree=degree, length=length)
+    write_parameter_file(calibration, out, source=str(bag))
+    if plot is not None:
+        plot_calibration(run, calibration, skip, plot)
+    return calibration
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='de_calibrate',
+        description='Fit the cubic sensing model z = f(C) (Eq. 10, Fig. 6) and the static '
+                    'feed-forward V(z) from a calibration bag; write a ROS 2 parameter file.',
+        epilog='example: de_calibrate bags/tube_calibration_X --out bags/cal.yaml --plot '
+               'bags/fig6.png')
+    parser.add_argument('bag', type=Path, help='bag of the calibration run')
+    parser.add_argument('--out', type=Path, help='parameter file (default: BAG/calibration.yaml)')
+    parser.add_argument('--skip', type=float, default=20.0,
+                        help='seconds at the start left out (default: 20, one 0.05 Hz period)')
+    parser.add_argument('--degree', type=int, default=3, help='polynomial degree (default: 3)')
+    parser.add_argument('--length', type=float, default=0.110,
+                        help='tube length strain refers to, m (default: 0.110)')
+    parser.add_argument('--plot', type=Path, help='also write the Fig. 6 plot (PNG)')
+    parser.add_argument('--force', action='store_true', help='overwrite an existing output')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_arg_parser().parse_args(argv)
+    out = args.out or args.bag / 'calibration.yaml'
+    try:
+        for target in (out, args.plot):
+            if target is not None and target.exists() and not args.force:
+                raise BagError(f'{target} exists (use --force to overwrite)')
+        if args.skip < 0.0:
+            raise BagError(f'--skip must be >= 0 s, got {args.skip}')
+        cal = calibrate(args.bag, out, skip=args.skip, degree=args.degree, length=args.length,
+                        plot=args.plot)
+    except (BagError, SensingModelError, OSError) as err:
+        print(f'de_calibrate: error: {err}', file=sys.stderr)
+        return 1
+    print(f'de_calibrate: {cal.n_points} blocks, fit error {cal.fit_error:.3f} %; C in '
+          f'[{cal.model.capacitance_range[0]:.5g}, {cal.model.capacitance_range[1]:.5g}] F; '
+          f'wrote {out}' + (f' and {args.plot}' if args.plot else ''))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,226 @@
+"""
+The tube paper's numbers from a bag (no rclpy here): error tables, calibration fit, figures.
+
+Paper: 000_5ecb031110125d4a.txt. A run's per-block series are aligned by ``last_index``
+(the bench's ``truth`` and the estimator's ``strain`` answer the same block):
+
+- Table II (open loop, self-sensing accuracy): ``RMS(z_laser - z_self) / ptp(z_laser)``;
+- Table III and the Eq. 12 run (closed loop, tracking): ``RMS(r - z_laser) / ptp(r)``, with
+  ``r`` the setpoint in force at each block's last sample (the newest one stamped not later);
+
+both in percent and over the blocks after ``skip`` seconds (the first period: the paper's
+plots start from rest, the error tables describe the periodic regime). The laser's own noise
+(3 um RMS in the bench) is part of both, as it was in the paper's measurement.
+
+Calibration (Sec. III-C, Fig. 6): the cubic z = f(C) is fitted to the self-sensed ``capacitance``
+and the laser displacement of the same block; the static feed-forward V(z) for the PI
+controller is fitted to the command in force during each block (the one answering the
+previous block) against the laser displacement at its end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from numpy.polynomial import Polynomial
+
+from de_bringup.bag_analysis import read_series
+from de_bringup.bag_analysis import topic_summary
+from de_bringup.bag_io import BagError
+from de_self_sensing.sensing_model import CubicSensingModel
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeRun:
+    """
+    Per-block series of one run, aligned by the block's last sample.
+
+    :param t: time of each block's last sample, s.
+    :param index: the block's last stream index.
+    :param laser: laser displacement (truth), m.
+    :param true_capacitance: model capacitance at the block end, F.
+    :param self_sensed: self-sensed displacement (``strain``), m; NaN where none was published.
+    :param capacitance: self-sensed capacitance of the window ending there, F (NaN: none).
+    :param reference: setpoint in force, setpoint unit (NaN before the first).
+    :param command: command answering this block (applied during the next one), V.
+    """
+
+    t: np.ndarray
+    index: np.ndarray
+    laser: np.ndarray
+    true_capacitance: np.ndarray
+    self_sensed: np.ndarray
+    capacitance: np.ndarray
+    reference: np.ndarray
+    command: np.ndarray
+
+    def after(self, skip: float) -> np.ndarray:
+        """Mask of the blocks after ``skip`` seconds."""
+        return self.t > skip
+
+
+def _by_index(index: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """values[k] where keys[k] == index, NaN where the index has no value."""
+    out = np.full(index.shape, math.nan)
+    if keys.size == 0:
+        return out
+    order = np.argsort(keys, kind='stable')
+    keys, values = keys[order], values[order]
+    pos = np.clip(np.searchsorted(keys, index), 0, keys.size - 1)
+    hit = keys[pos] == index
+    out[hit] = values[pos[hit]]
+    return out
+
+
+def _topics(path: Path | str) -> set[str]:
+    return {topic for topic, _, count in topic_summary(path) if count > 0}
+
+
+def load_tube_run(path: Path | str) -> TubeRun:
+    """
+    Read a tube run's bag.
+
+    :raises BagError: no ``truth`` in the bag (not a bench run).
+    """
+    topics = _topics(path)
+    if '/truth' not in topics:
+        raise BagError(f'{path}: no truth messages: not a bench run')
+    truth = read_series(path, 'truth', ['last_index', 'displacement', 'capacitance'])
+    index = truth['last_index'].astype(np.int64)
+
+    def aligned(topic: str, field: str) -> np.ndarray:
+        if '/' + topic not in topics:
+            return np.full(index.shape, math.nan)
+        s = read_series(path, topic, ['last_index', field])
+        return _by_index(index, s['last_index'].astype(np.int64), s[field])
+
+    reference = np.full(index.shape, math.nan)
+    if '/setpoint' in topics:
+        sp = read_series(path, 'setpoint', ['value'])
+        order = np.argsort(sp['t'], kind='stable')
+        st, sv = sp['t'][order], sp['value'][order]
+        pos = np.searchsorted(st, truth['t'] + 1e-12, side='right') - 1
+        reference = np.where(pos >= 0, sv[np.clip(pos, 0, None)], math.nan)
+    return TubeRun(t=truth['t'], index=index, laser=truth['displacement'],
+                   true_capacitance=truth['capacitance'],
+                   self_sensed=aligned('strain', 'displacement'),
+                   capacitance=aligned('capacitance', 'capacitance'),
+                   reference=reference, command=aligned('command', 'voltage'))
+
+
+def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
+    """RMS(reference - actual) / peak-to-peak(reference) x 100 (the papers' error measure)."""
+    ok = np.isfinite(reference) & np.isfinite(actual)
+    if ok.sum() < 2 or np.ptp(reference[ok]) <= 0.0:
+        return math.nan
+    e = reference[ok] - actual[ok]
+    return float(np.sqrt(np.mean(e * e)) / np.ptp(reference[ok]) * 100.0)
+
+
+def self_sensing_error(run: TubeRun, skip: float) -> float:
+    """Table II: laser against self-sensed displacement, %, after ``skip`` s."""
+    m = run.after(skip)
+    return error_percent(run.laser[m], run.self_sensed[m])
+
+
+def tracking_error(run: TubeRun, skip: float) -> float:
+    """Table III / Eq. 12: setpoint against laser displacement, %, after ``skip`` s."""
+    m = run.after(skip)
+    return error_percent(run.reference[m], run.laser[m])
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """
+    What a calibration run gives: the sensing model and the static feed-forward.
+
+    :param model: z = f(C), Eq. 10.
+    :param feed_forward: V(z) coefficients, ascending powers of z in m, V.
+    :param fit_error: RMS(z_laser - f(C)) / ptp(z_laser) over the fitted blocks, %.
+    :param n_points: blocks used.
+    """
+
+    model: CubicSensingModel
+    feed_forward: tuple[float, ...]
+    fit_error: float
+    n_points: int
+
+    def parameters(self) -> dict[str, dict]:
+        """Parameters per node: ``fft_estimator`` (model_*), ``pi_controller`` (feed_forward)."""
+        m = self.model.to_dict()
+        return {'fft_estimator': {f'model_{k}': v for k, v in m.items()},
+                'pi_controller': {'feed_forward': [float(c) for c in self.feed_forward]}}
+
+
+def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
+                    length: float = 0.110) -> Calibration:
+    """
+    Fit z = f(C) (and V(z)) to a calibration run after ``skip`` s (Sec. III-C).
+
+    :raises BagError: too few blocks with a capacitance estimate.
+    """
+    m = run.after(skip) & np.isfinite(run.capacitance) & np.isfinite(run.laser)
+    if m.sum() <= 4 * degree:
+        raise BagError(f'calibration needs more than {4 * degree} blocks with a capacitance '
+                       f'estimate after {skip:g} s, the bag has {int(m.sum())}')
+    model = CubicSensingModel.fit(run.capacitance[m], run.laser[m], degree, length=length)
+    # The command answering block k-1 is in force during block k.
+    applied = np.concatenate([[math.nan], run.command[:-1]])
+    ok = m & np.isfinite(applied)
+    ff = Polynomial.fit(run.laser[ok], applied[ok], degree).convert()
+    fit_err = error_percent(run.laser[m], model.displacement(run.capacitance[m]))
+    return Calibration(model=model, feed_forward=tuple(float(c) for c in ff.coef),
+                       fit_error=fit_err, n_points=int(m.sum()))
+
+
+def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool) -> Path:
+    """Voltage, capacitance and displacement against time (Figs. 5, 7, 9), as PNG."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    axes[0].plot(run.t, run.command * 1e-3, lw=0.8, label='command')
+    axes[0].set_ylabel('voltage / kV')
+    axes[1].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
+    axes[1].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
+    axes[1].set_ylabel('capacitance / pF')
+    axes[2].plot(run.t, run.laser * 1e3, lw=0.8, label='laser')
+    axes[2].plot(run.t, run.self_sensed * 1e3, lw=0.6, label='self-sensed')
+    if closed_loop:
+        axes[2].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
+    axes[2].set_ylabel('displacement / mm')
+    axes[2].set_xlabel('time / s')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc='upper right', fontsize=8)
+    axes[0].set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: Path) -> Path:
+    """Laser displacement against self-sensed capacitance with the fitted cubic (Fig. 6)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    m = run.after(skip) & np.isfinite(run.capacitance)
+    c = np.linspace(*calibration.model.capacitance_range, 200)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(run.capacitance[m] * 1e12, run.laser[m] * 1e3, '.', ms=2, label='measured')
+    ax.plot(c * 1e12, calibration.model.displacement(c) * 1e3, 'k-', lw=1.2,
+            label=f'cubic fit ({calibration.fit_error:.2f} % RMS)')
+    ax.set_xlabel('self-sensed capacitance / pF')
+    ax.set_ylabel('laser displacement / mm')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
