@@ -1,0 +1,134 @@
+"""The fft_estimator node: one strain per block, valid capacitance, refusals, held estimates."""
+
+import math
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import CapacitanceEstimate
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import StrainEstimate
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from de_self_sensing.fft_estimator_node import DATA_QOS
+from de_self_sensing.fft_estimator_node import FftEstimatorNode
+from de_self_sensing.node_params import NodeParameterError
+
+pytestmark = pytest.mark.ros
+
+FS, C_TRUE, R_SERIES = 1024.0, 620e-12, 200e3
+# A linear model z = 1e-4 m * (C - 620 pF) / 10 pF: z = 0 at C_TRUE.
+MODEL = [Parameter('model_coefficients', value=[0.0, 1e-4, 0.0, 0.0]),
+         Parameter('model_capacitance_ref', value=C_TRUE),
+         Parameter('model_capacitance_scale', value=10e-12)]
+
+
+def rc_block(k: int, n: int = 32, probe: float = 100.0):
+    """Voltage and current of a series RC under 1 kV + a 32 Hz probe, samples k .. k+n-1."""
+    t = (k + np.arange(n)) / FS
+    w = 2 * np.pi * 32.0
+    z = R_SERIES + 1 / (1j * w * C_TRUE)
+    v = 1000.0 + probe * np.sin(w * t)
+    i = np.imag(probe / z * np.exp(1j * w * t))
+    return v, i
+
+
+class Rig:
+    """The node under test and a probe node that feeds blocks and collects outputs."""
+
+    def __init__(self, ctx, ns, overrides):
+        self.node = FftEstimatorNode(context=ctx, namespace=ns, parameter_overrides=overrides)
+        self.probe = Node('probe', context=ctx, namespace=ns)
+        self.strain, self.cap = [], []
+        self.probe.create_subscription(StrainEstimate, 'strain', self.strain.append, DATA_QOS)
+        self.probe.create_subscription(CapacitanceEstimate, 'capacitance', self.cap.append,
+                                       DATA_QOS)
+        self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
+        self.pub_i = self.probe.create_publisher(SampleBlock, 'current', DATA_QOS)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+
+    def send(self, k, v, i, current_first=False):
+        stamp_ns = round(k * 1e9 / FS)
+        msgs = []
+        for data, pub in ((v, self.pub_v), (i, self.pub_i)):
+            m = SampleBlock(first_index=k, sample_rate=FS, data=list(map(float, data)))
+            m.header.stamp = Time(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+            msgs.append((pub, m))
+        for pub, m in (reversed(msgs) if current_first else msgs):
+            pub.publish(m)
+
+    def close(self):
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def rig(ros_context, namespace):
+    made = []
+
+    def make(overrides=()):
+        made.append(Rig(ros_context, namespace, list(overrides)))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def test_one_strain_per_block_from_the_first_block_on(rig, spin_until):
+    r = rig(MODEL)
+    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
+    for b in range(6):
+        r.send(32 * b, *rc_block(32 * b), current_first=(b % 2 == 1))
+        assert spin_until(r.executor, lambda: len(r.strain) == b + 1)
+    assert [m.last_index for m in r.strain] == [31 + 32 * b for b in range(6)]
+    last = r.strain[-1]
+    assert last.header.stamp.nanosec == round(191 * 1e9 / FS)
+    assert abs(last.capacitance / C_TRUE - 1.0) < 2e-3
+    assert abs(last.displacement) < 1e-4 * 2e-3 * C_TRUE / 10e-12
+    assert math.isclose(last.strain, last.displacement / 0.110)
+    assert math.isnan(last.strain_rate) and last.covariance.tolist() == []
+    assert spin_until(r.executor, lambda: len(r.cap) == 6)
+    assert all(abs(m.resistance / R_SERIES - 1) < 0.05 for m in r.cap)
+
+
+def test_missing_probe_holds_then_stops(rig, spin_until):
+    r = rig(MODEL + [Parameter('max_hold', value=0.1)])
+    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
+    for b in range(3):
+        r.send(32 * b, *rc_block(32 * b))
+    assert spin_until(r.executor, lambda: len(r.strain) == 3)
+    for b in range(3, 10):  # the probe is gone: 7 blocks = 0.22 s > max_hold
+        r.send(32 * b, *rc_block(32 * b, probe=0.0))
+    spin_until(r.executor, lambda: False, timeout=0.5)
+    # Held for 0.1 s (3 blocks of 31.25 ms), then nothing: never a NaN displacement.
+    assert len(r.strain) == 6
+    assert all(m.capacitance == r.strain[2].capacitance for m in r.strain[3:])
+    assert all(math.isfinite(m.displacement) for m in r.strain)
+    assert spin_until(r.executor, lambda: len(r.cap) == 3)
+
+
+def test_without_a_model_only_capacitance(rig, spin_until):
+    r = rig()
+    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
+    r.send(0, *rc_block(0))
+    assert spin_until(r.executor, lambda: len(r.cap) == 1)
+    assert r.probe.count_publishers('strain') == 0
+
+
+@pytest.mark.parametrize('overrides, match', [
+    ([Parameter('window', value=16)], 'window must hold at least one probe period'),
+    ([Parameter('probe_frequency', value=600.0)], 'probe_frequency must be in'),
+    ([Parameter('hop', value=128)], 'hop must be <= window'),
+    ([Parameter('estimator', value='fast')], 'estimator must be one of'),
+    (MODEL[1:] + [Parameter('model_coefficients', value=[math.nan])], 'finite'),
+])
+def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, overrides, match):
+    with pytest.raises(NodeParameterError, match=match):
+        FftEstimatorNode(context=ros_context, namespace=namespace,
+                         parameter_overrides=overrides)
