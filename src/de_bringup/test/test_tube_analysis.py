@@ -1,0 +1,72 @@
+"""Tube analysis: the error measure, the calibration fit, de_calibrate's refusals."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from de_bringup.calibrate_tool import main as calibrate_main
+from de_bringup.run_graph import load_params_file
+from de_bringup.tube_analysis import error_percent
+from de_bringup.tube_analysis import fit_calibration
+from de_bringup.tube_analysis import TubeRun
+from de_bringup.calibrate_tool import write_parameter_file
+
+
+def synthetic_run(n=2000, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 32.0
+    c = 627e-12 + 10e-12 * np.sin(2 * np.pi * 0.05 * t)
+    x = (c - 627e-12) / 10e-12
+    z = 2.8e-4 + 2.5e-4 * x - 2e-6 * x**2 - 1e-6 * x**3  # a known cubic, m
+    volts = 1000.0 + 3e6 * z  # the command that produced z
+    command = np.concatenate([volts[1:], [volts[-1]]])  # answering block k: in force in k+1
+    return TubeRun(t=t, index=np.arange(n) * 32 + 31, laser=z, true_capacitance=c,
+                   self_sensed=z + rng.normal(0, 1e-6, n), capacitance=c,
+                   reference=np.full(n, math.nan), command=command), (c, z)
+
+
+def test_error_percent_is_rms_over_peak_to_peak():
+    ref = np.array([0.0, 1.0, 0.0, 1.0])
+    assert math.isclose(error_percent(ref, ref + 0.1), 10.0)
+    assert math.isnan(error_percent(np.ones(4), np.ones(4)))  # no range: undefined
+
+
+def test_calibration_recovers_a_known_cubic():
+    run, (c, z) = synthetic_run()
+    cal = fit_calibration(run, skip=10.0)
+    assert cal.fit_error < 1e-9
+    assert np.allclose(cal.model.displacement(c), z, rtol=0, atol=1e-12)
+    ff = np.polynomial.Polynomial(cal.feed_forward)
+    assert np.allclose(ff(z), 1000.0 + 3e6 * z, rtol=1e-9)
+    lo, hi = cal.model.capacitance_range
+    assert lo == pytest.approx(617e-12, rel=1e-4) and hi == pytest.approx(637e-12, rel=1e-4)
+
+
+def test_parameter_file_is_read_back_per_node(tmp_path):
+    run, _ = synthetic_run()
+    cal = fit_calibration(run, skip=10.0)
+    path = write_parameter_file(cal, tmp_path / 'cal.yaml', source='synthetic')
+    est = load_params_file(path, 'fft_estimator')
+    assert est['model_coefficients'] == list(cal.model.coefficients)
+    assert set(load_params_file(path, 'pi_controller')) == {'feed_forward'}
+    assert load_params_file(path, 'bench') == {}
+
+
+@pytest.mark.parametrize('make_args, match', [
+    (lambda p: [str(p / 'missing')], 'missing'),
+    (lambda p: [str(p), '--skip', '-1'], '--skip'),
+])
+def test_de_calibrate_refuses_with_one_line(tmp_path, capsys, make_args, match):
+    assert calibrate_main(make_args(tmp_path)) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('de_calibrate: error:') and match in err
+
+
+def test_de_calibrate_does_not_overwrite(tmp_path, capsys):
+    out = tmp_path / 'cal.yaml'
+    out.write_text('keep')
+    assert calibrate_main([str(tmp_path), '--out', str(out)]) == 1
+    assert 'exists' in capsys.readouterr().err and out.read_text() == 'keep'
+    assert Path(out).read_text() == 'keep'
