@@ -36,7 +36,7 @@ CALIBRATION_BENCH = {**BENCH, 'seed': 0}
 SETPOINT_GRID = {'period': BLOCK_SIZE / SAMPLE_RATE}
 CALIBRATION = 'tube_calibration'
 # PI gains on displacement (the paper tuned by hand and gives none): see pi.py.
-PI_GAINS = {'kp': 1.0e6, 'ki': 5.0e6}
+PI_GAINS = {'kp': 3.0e6, 'ki': 2.0e7}
 VOLTAGE, DISPLACEMENT = 2, 0  # de_interfaces/Setpoint quantities
 
 # Paper values: Table II (open loop) and Table III / Sec. IV (closed loop), error %.

@@ -16,11 +16,14 @@ Law, per update with sample time dt (s):
 
 Choices where the paper is silent:
 
-- Default gains kp = 1e6 V/m and ki = 5e6 V/(m s), for displacement in metres: the tube
-  moves ~0.4 mm per kV around 1.4 kV (0.2-0.6 mm over 0-2 kV, quadratic in V), so the loop
-  gain crosses over near 0.3 Hz, far below the 32 Hz estimate rate (MODEL_NOTES: the
-  estimator caps the bandwidth at a few Hz) and fast enough for the paper's 0.05 Hz
-  references. For strain setpoints multiply the gains by the tube length (0.110 m).
+- Default gains kp = 3e6 V/m and ki = 2e7 V/(m s), for displacement in metres: the tube
+  moves ~0.4 mm per kV around 1.4 kV (0.2-0.6 mm over 0-2 kV, quadratic in V), so kp alone
+  gives a loop gain of ~1.2 and ki / kp = 6.7 1/s puts the integral corner near 1 Hz, below
+  the 32 Hz estimate rate (MODEL_NOTES: the estimator caps the bandwidth at a few Hz).
+  A scan over kp 1e6-6e6 and ki 1e7-1e8 on the simulated tube with FFT self-sensing found
+  these best or near best for the Table III shapes; ki 5e7 starts to degrade and 1e8
+  oscillates; 1e6 / 5e6 tracks the 0.05 Hz sine with ~8 % error. For strain setpoints
+  multiply the gains by the tube length (0.110 m).
 - The integrator is forward Euler; the anti-windup acts on the applied output (after clip
   *and* rate limit), so a rate-limited output does not wind up either. kaw defaults to
   ki / kp (a tracking time constant of the integral time, the textbook choice).
@@ -66,8 +69,8 @@ class PiConfig:
     :param initial_output: output before the first update and after reset, V, in the limits.
     """
 
-    kp: float = 1.0e6
-    ki: float = 5.0e6
+    kp: float = 3.0e6
+    ki: float = 2.0e7
     output_min: float = 0.0
     output_max: float = 2000.0
     rate_limit: float = math.inf

@@ -107,9 +107,9 @@ class PiControllerNode(Node):
             '(open loop: VOLTAGE setpoints answer each voltage block)'))
         d('quantity', 'displacement', text_param(
             'tracked quantity: displacement (m) or strain (1); the gains are per its unit'))
-        d('kp', 1.0e6, float_param('proportional gain, V per unit tracked (V/m)', 0.0, _BIG,
+        d('kp', 3.0e6, float_param('proportional gain, V per unit tracked (V/m)', 0.0, _BIG,
                                    read_only=False))
-        d('ki', 5.0e6, float_param('integral gain, V/(unit s) (V/(m s))', 0.0, _BIG,
+        d('ki', 2.0e7, float_param('integral gain, V/(unit s) (V/(m s))', 0.0, _BIG,
                                    read_only=False))
         d('output_min', 0.0, float_param('lowest command, V', -1e6, 1e6, read_only=False))
         d('output_max', 2000.0, float_param('highest command, V (the paper: 2 kV)', -1e6, 1e6,

@@ -65,7 +65,7 @@ def test_anti_windup_reduces_overshoot_after_saturation(mode):
 
 def test_setpoint_weight_zero_is_bumpless():
     for weight, expected_jump in ((1.0, 1.0e6 * 0.1e-3), (0.0, 0.0)):
-        pi = PiController(PiConfig(setpoint_weight=weight))
+        pi = PiController(PiConfig(kp=1.0e6, setpoint_weight=weight))
         pi.reset(output=1000.0, setpoint=0.3e-3, measurement=0.3e-3)
         assert pi.update(0.3e-3, 0.3e-3, DT) == pytest.approx(1000.0)
         # The integrator's own step ki e dt comes one update later.

@@ -58,11 +58,20 @@ N/m tube would ring near 8 Hz, but the axial dashpot makes the pair overdamped):
 
 Two creep time scales (axial creep ``tau_c`` and the slower hoop mode) make the C-z
 relation rate dependent: a cubic ``z = f(C)`` (Eq. (10)) fitted at one frequency is best
-there and worse at others, as in Table II. The parameter values (``mu_set`` 45 kPa,
-``k_c`` 25 kPa, ``tau_c`` 10 s, ``eta_1`` 25 kPa s, ``eta_2`` 60 kPa s) were chosen by
-hand for: static z(2 kV) about 0.6 mm (the paper's 0.2-0.6 mm references are reached
-below 2 kV), a low-pass response over 0.02-8 Hz (Fig. 4 is only described as low-pass),
-and Table II's pattern of fit errors. They are identified values, not measured VHB data.
+there and worse at others, as in Table II. The parameter values (``mu_set`` 38 kPa,
+``k_c`` 7.5 kPa, ``tau_c`` 10 s, ``eta_1`` 25 kPa s, ``eta_2`` 60 kPa s) were chosen by
+hand for: static z(2 kV) of 0.67 mm, so that the paper's 0.6 mm reference peaks are
+reached below 2 kV with ~10 % headroom for the controller (45 kPa gave 0.59 mm: the PI
+sat at 2 kV at every peak); a low-pass response over 0.02-8 Hz (Fig. 4 is only described
+as low-pass; time constants at rest 0.13 s, 0.35 s and 11 s); and Table II's pattern of
+fit errors. Why ``k_c`` is small: axial creep at free hoop stress is uniaxial
+(``l2 ~ l1^-1/2``), so it lengthens the tube with about half the capacitance change per
+millimetre of the Maxwell-stress mode; creep is therefore what a static cubic cannot see.
+With 25 kPa (a third of the short-time stiffness) a held 2 kV plateau (square wave) or a
+closed loop that holds 1.1-2 kV sat 2-8 % of the range off the 0.05 Hz calibration
+curve, against the paper's 0.93 % (square) and 1.19 % (Eq. (12)); 7.5 kPa keeps the
+creep-driven rate dependence at 0.02 Hz without that offset. They are identified values,
+not measured VHB data.
 Neo-Hookean suffices: the actuation increments are below 1 % and I1 - 3 = 0.35 at rest,
 far below a Gent limit of J_m ~ 100 for VHB.
 
@@ -144,8 +153,8 @@ class TubeConfig:
     load_mass: float = 0.020
     electrode_resistance: float = 100.0e3
     leakage_resistance: float = 1.0e12
-    set_modulus: float = 45.0e3
-    creep_modulus: float = 25.0e3
+    set_modulus: float = 38.0e3
+    creep_modulus: float = 7.5e3
     creep_time: float = 10.0
     axial_viscosity: float = 25.0e3
     hoop_viscosity: float = 60.0e3

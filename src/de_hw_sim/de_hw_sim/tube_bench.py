@@ -20,8 +20,11 @@ Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
 displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true
 ``capacitance``, ``charge`` = C v_p, ``energy`` = C v_p^2 / 2, ``voltage_p``.
 
-Laser noise default 3 um RMS: the OADM 20I6441 class resolves a few um at its 16-120 mm
-range; it is 0.5 % of the 0.6 mm range, like the paper's sub-percent errors.
+Laser noise default 1 um RMS: the OADM 20I6441 class resolves 2 um at the near end of its
+16-120 mm range (tens of um at the far end), and the paper bounds it from its own data: the
+Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
+self-sensing and laser together), so the laser alone must be below that. 3 um RMS, the value
+used first, was 1.5 % of that range by itself.
 """
 
 from __future__ import annotations
@@ -74,7 +77,7 @@ class TubeHvaBenchConfig:
     hva: HvaConfig = dataclasses.field(default_factory=HvaConfig)
     voltage_monitor: MonitorConfig = VOLTAGE_MONITOR
     current_monitor: MonitorConfig = CURRENT_MONITOR
-    laser_noise: float = 3.0e-6
+    laser_noise: float = 1.0e-6
     noise: bool = True
 
     def __post_init__(self) -> None:
