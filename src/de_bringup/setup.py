@@ -32,6 +32,7 @@ setup(
             'de_bag = de_bringup.bag_tool:main',
             'de_calibrate = de_bringup.calibrate_tool:main',
             'de_setpoint = de_bringup.setpoint_tool:main',
+            'load_profile = de_bringup.load_profile_node:main',
         ],
     },
 )

@@ -54,6 +54,7 @@ NODE_REGISTRY = {
     'smc_controller': ('de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
     'setpoint_waveform': ('de_controllers',
                           'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
+    'load_profile': ('de_bringup', 'de_bringup.load_profile_node:LoadProfileNode'),
 }
 
 

@@ -36,14 +36,15 @@ for _module in (scenarios_frame, scenarios_tube, scenarios_stack):
     if _clash:
         raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
     SCENARIOS.update(_module.SCENARIOS)
-# The main job: the flagship run (the lockstep smoke run until the papers' paths land).
-ALIASES = {'main': 'smoke'}
+# Named groups run one after the other. The main job: each paper's flagship closed loop.
+SUITES: dict[str, tuple[str, ...]] = {
+    'main': ('tube_closed_eq12', *scenarios_stack.FLAGSHIP),
+}
 
 
 def get_scenario(name: str) -> Scenario:
-    name = ALIASES.get(name, name)
     if name not in SCENARIOS:
-        known = ', '.join(sorted([*SCENARIOS, *ALIASES]))
+        known = ', '.join(sorted([*SCENARIOS, *SUITES]))
         raise RunError(f'unknown scenario {name!r} (known: {known})')
     return SCENARIOS[name]()
 
@@ -131,28 +132,34 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.list:
         for name in sorted(SCENARIOS):
-            print(f'{name:<16}{SCENARIOS[name]().description}')
-        for alias, target in sorted(ALIASES.items()):
-            print(f'{alias:<16}= {target}')
+            print(f'{name:<28}{SCENARIOS[name]().description}')
+        for suite, names in sorted(SUITES.items()):
+            print(f'{suite:<28}= {" + ".join(names)}')
         return 0
     if not args.name:
         parser.error('a scenario name is needed (or --list)')
-    try:
-        scenario = get_scenario(args.name)
-        stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
-        bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
-        result, document = run_scenario(scenario, bag=bag, storage=args.storage,
-                                        separate_processes=args.separate_processes,
-                                        calibration=args.calibration)
-    except RunError as err:
-        print(f'de_scenario: error: {err}', file=sys.stderr)
-        return 1
-    print(format_table(scenario, document))
-    print(f'bag and result.json: {bag}')
-    if result.interrupted:
-        return 130
-    return 0 if all(document['checks'].values()) else 1
-
+    names = SUITES.get(args.name, (args.name,))
+    if args.bag is not None and len(names) > 1:
+        parser.error(f'--bag names one bag; {args.name} runs {len(names)} scenarios')
+    stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
+    status = 0
+    for name in names:
+        try:
+            scenario = get_scenario(name)
+            bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
+            result, document = run_scenario(scenario, bag=bag, storage=args.storage,
+                                            separate_processes=args.separate_processes,
+                                            calibration=args.calibration)
+        except RunError as err:
+            print(f'de_scenario: error: {name}: {err}', file=sys.stderr)
+            return 1
+        print(format_table(scenario, document))
+        print(f'bag, result.json and plots: {bag}')
+        if result.interrupted:
+            return 130
+        if not all(document['checks'].values()):
+            status = 1
+    return status
 
 if __name__ == '__main__':
     sys.exit(main())

@@ -103,7 +103,8 @@ class SetpointWaveformNode(Node):
         d('maximum', 0.6e-3, float_param('highest value (periodic shapes), setpoint unit',
                                          -_BIG, _BIG))
         d('frequency', 0.05, float_param('frequency of the periodic shapes, Hz', 1e-9, 1e6))
-        d('phase', 0.0, float_param('phase, periods in [0, 1); 0: minimum at t = 0', 0.0, 0.999999))
+        d('phase', 0.0, float_param('phase, periods in [0, 1); 0: minimum at t = 0',
+                                    0.0, 0.999999))
         d('amplitudes', [0.05e-3, 0.05e-3], text_param(
             'multisine amplitudes, setpoint unit (default: Eq. 12 in m)'))
         d('frequencies', [0.05, 0.01], text_param('multisine frequencies, Hz (Eq. 12)'))

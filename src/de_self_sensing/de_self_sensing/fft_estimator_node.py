@@ -1,5 +1,5 @@
 """
-The ``fft_estimator`` node: probe-frequency impedance -> ``capacitance``, sensing model -> ``strain``.
+The ``fft_estimator`` node: probe impedance -> ``capacitance``, sensing model -> ``strain``.
 
 Paper: 000_5ecb031110125d4a.txt, Sec. III-B/C. It pairs each ``voltage`` and ``current``
 block by ``first_index``, feeds the windowed estimator (:mod:`de_self_sensing.fft_estimator`,

@@ -1,0 +1,305 @@
+"""
+The ``smc_controller`` node: sliding-mode energy control with feed-forward, on topics.
+
+Hoffstadt & Maas (2019), Section 4 (``papers/001_ecc4d4a109eb0710.txt``). A thin shell around
+:mod:`de_controllers.smc` and :mod:`de_controllers.feedforward`: for every ``strain``
+estimate it computes the energy setpoint U* from the active setpoint (ENERGY direct, VOLTAGE
+Eq. 22, STRAIN / DISPLACEMENT Eq. 20 with the estimated load, FORCE Eq. 21), runs one step of
+the two- or three-point law (Eq. 35 / 39) and publishes one ``command`` (mode POWER, power
++1 / 0 / -1, peak current I_m,max) with the estimate's ``last_index`` and stamp.
+
+Setpoints (``setpoint``, transient-local so a late subscriber still gets the first ones)
+carry in their stamp the time from which they apply: the controller applies the newest one
+whose stamp is not later than the estimate it answers and keeps later ones queued. A setpoint
+with a NaN / inf value, an unknown quantity or a value outside the limits below is refused
+with one throttled log line; the last valid setpoint stays in force. Before the first
+setpoint applies the command is off (power 0).
+
+Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so eps_E1 = 0
+enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 anyway); a NaN
+strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
+with a non-finite energy or strain is answered with power 0.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import IntegerRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from de_controllers.feedforward import EnergyFeedForward
+from de_controllers.feedforward import FeedForwardError
+from de_controllers.feedforward import SetpointQuantity
+from de_controllers.setpoint_queue import SetpointQueue
+from de_controllers.setpoint_queue import Target
+from de_controllers.smc import SlidingModeController
+from de_controllers.smc import SmcConfig
+from de_controllers.smc import SmcError
+from de_self_sensing.de_material import StackParameters
+from de_self_sensing.node_main import run_node
+
+# Topic names (relative) and QoS by role.
+STRAIN_TOPIC = 'strain'
+SETPOINT_TOPIC = 'setpoint'
+COMMAND_TOPIC = 'command'
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+SETPOINT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
+
+# Parameter name -> SmcConfig field (None values of omega_g / damping are given as 0).
+CONFIG_PARAMETERS = {
+    'law': 'law',
+    'peak_current': 'peak_current_max',
+    'peak_current_min': 'peak_current_min',
+    'adaptive': 'adaptive_current',
+    'magnetizing_inductance': 'magnetizing_inductance',
+    'hysteresis_increments': 'hysteresis_increments',
+    'adapt_low': 'adapt_low',
+    'adapt_high': 'adapt_high',
+    'energy_max': 'energy_max',
+    'omega_g': 'omega_g',
+    'damping': 'damping',
+    'switching_rate': 'switching_rate',
+}
+LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
+
+
+def _float(description: str, low: float, high: float) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=description,
+        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+
+
+def stamp_ns(stamp) -> int:
+    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@dataclasses.dataclass(frozen=True)
+class SetpointLimits:
+    """
+    Accepted setpoint ranges (a setpoint outside is refused, not clipped).
+
+    :param energy_max: largest energy setpoint, J (the SMC's U_c,diel,max).
+    :param voltage_max: largest voltage setpoint, V.
+    :param strain_min: smallest strain setpoint, 1.
+    :param strain_max: largest strain setpoint, 1, > strain_min.
+    :param force_max: largest |force| setpoint, N.
+    """
+
+    energy_max: float
+    voltage_max: float
+    strain_min: float
+    strain_max: float
+    force_max: float
+
+    def __post_init__(self) -> None:
+        if not self.strain_max > self.strain_min:
+            msg = (f'strain_max ({self.strain_max:g}) must be larger than strain_min '
+                   f'({self.strain_min:g})')
+            raise ValueError(msg)
+
+    def ranges(self, z0: float) -> dict[int, tuple[float, float]]:
+        """
+        Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
+
+        :param z0: the stack height, m (DISPLACEMENT = strain z_0).
+        """
+        return {
+            SetpointQuantity.ENERGY: (0.0, self.energy_max),
+            SetpointQuantity.VOLTAGE: (0.0, self.voltage_max),
+            SetpointQuantity.STRAIN: (self.strain_min, self.strain_max),
+            SetpointQuantity.DISPLACEMENT: (self.strain_min * z0, self.strain_max * z0),
+            SetpointQuantity.FORCE: (-self.force_max, self.force_max),
+        }
+
+
+class SmcControllerNode(Node):
+    """One POWER command per ``strain`` estimate, from the active setpoint."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('smc_controller', **kwargs)
+        self._declare_parameters()
+        self._params = StackParameters()
+        self._feedforward = EnergyFeedForward(self._params)
+        values = {n: self.get_parameter(n).value
+                  for n in (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)}
+        try:
+            config = self._config_from(values)
+            self._limits = self._limits_from(values, config)
+        except (SmcError, ValueError) as err:
+            self.get_logger().fatal(f'bad parameters: {err}')
+            raise ValueError(str(err)) from None
+        self._smc = SlidingModeController(config, self._params)
+        self._setpoints = SetpointQueue(self._limits.ranges(self._params.z0),
+                                        self.get_parameter('setpoint_queue').value)
+        self.setpoints_received = 0
+        self._last_stamp_ns: int | None = None
+        self.commands = 0
+        self.energy_setpoint = math.nan  # U* of the last command, J
+        self.switching_value = math.nan  # S of the last command, J
+
+        self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
+        self.create_subscription(StrainEstimate, STRAIN_TOPIC, self._on_estimate, DATA_QOS)
+        self.create_subscription(Setpoint, SETPOINT_TOPIC, self._on_setpoint, SETPOINT_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'smc_controller: {config.law}, I_m,max {config.peak_current_max:g} A'
+            + (f' (adaptive from {config.peak_current_min:g} A)' if config.adaptive_current
+               else '')
+            + f', omega_g {self._smc.omega_g:.0f} rad/s, D {self._smc.damping:.3g}')
+
+    # -- parameters --------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        d = self.declare_parameter
+        cfg = SmcConfig()
+        d('law', cfg.law, ParameterDescriptor(
+            description="switching law: 'three_point' (Eq. 39, hysteresis) or 'two_point' "
+                        '(Eq. 35)'))
+        d('peak_current', cfg.peak_current_max, _float(
+            'flyback peak magnetizing current I_m,max, A: the fixed one, or the largest when '
+            'adaptive (Table 1: 8)', 0.1, 10.0))
+        d('peak_current_min', cfg.peak_current_min, _float(
+            'smallest I_m,max when adaptive, A (Table 1: 4)', 0.1, 10.0))
+        d('adaptive', cfg.adaptive_current, ParameterDescriptor(
+            description='true: I_m,max ramps from peak_current_min to peak_current with |S| '
+                        '(Fig. 4); false: always peak_current'))
+        d('magnetizing_inductance', cfg.magnetizing_inductance, _float(
+            'flyback L_m, H: Delta U_max = L_m I_m,max^2 / 2 (Eq. 5)', 1e-9, 1e-1))
+        d('hysteresis_increments', cfg.hysteresis_increments, _float(
+            'three-point threshold delta_S in units of Delta U_max, 1 (Table 1: 4)', 0.0, 1e3))
+        d('adapt_low', cfg.adapt_low, _float(
+            '|S| at and below which peak_current_min is used, J', 0.0, 1.0))
+        d('adapt_high', cfg.adapt_high, _float(
+            '|S| at and above which peak_current is used, J', 1e-9, 1.0))
+        d('energy_max', cfg.energy_max, _float(
+            'output limitation U_c,diel,max, J: never charge at or above it (Fig. 4); also the '
+            'largest energy setpoint accepted', 1e-6, 1.0))
+        d('omega_g', 0.0, _float(
+            'sliding-mode cut-off frequency omega_g, rad/s (0: Eq. 34a, 2463 for Table 1)',
+            0.0, 1e7))
+        d('damping', 0.0, _float(
+            'sliding-mode damping D, 1 (0: Eq. 34b, 3.04 for Table 1)', 0.0, 1e3))
+        d('switching_rate', cfg.switching_rate, ParameterDescriptor(
+            description="sign of dS/dt in Eq. (39): 'applied_power' (the power being applied) "
+                        "or 'difference' (backward difference of S)"))
+        d('voltage_max', 2500.0, _float(
+            'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV)', 0.0, 1e4))
+        d('strain_min', 0.0, _float('smallest STRAIN setpoint accepted, 1', -0.5, 0.5))
+        d('strain_max', 0.05, _float('largest STRAIN setpoint accepted, 1', -0.5, 0.5))
+        d('force_max', 10.0, _float('largest |FORCE| setpoint accepted, N', 0.0, 1e3))
+        d('setpoint_queue', 1000, ParameterDescriptor(
+            description='future setpoints kept (the oldest future one is dropped beyond)',
+            read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1_000_000,
+                                                        step=1)]))
+
+    @staticmethod
+    def _config_from(values: dict) -> SmcConfig:
+        fields = {CONFIG_PARAMETERS[n]: values[n] for n in CONFIG_PARAMETERS}
+        for name in ('omega_g', 'damping'):
+            fields[name] = fields[name] if fields[name] > 0.0 else None  # 0: Eq. (34)
+        return SmcConfig(**fields)
+
+    @staticmethod
+    def _limits_from(values: dict, config: SmcConfig) -> SetpointLimits:
+        return SetpointLimits(energy_max=config.energy_max, voltage_max=values['voltage_max'],
+                              strain_min=values['strain_min'],
+                              strain_max=values['strain_max'], force_max=values['force_max'])
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        names = (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)
+        if not any(p.name in names for p in params):
+            return SetParametersResult(successful=True)
+        values = {n: self.get_parameter(n).value for n in names}
+        values.update({p.name: p.value for p in params if p.name in names})
+        try:
+            config = self._config_from(values)
+            limits = self._limits_from(values, config)
+        except (SmcError, ValueError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        last_power = self._smc.last_power
+        self._smc = SlidingModeController(config, self._params)
+        self._smc.last_power = last_power  # keep an ongoing charge / discharge (Eq. 39)
+        self._limits = limits
+        self._setpoints.ranges = limits.ranges(self._params.z0)
+        return SetParametersResult(successful=True)
+
+    # -- setpoints -----------------------------------------------------------------------
+    def _on_setpoint(self, msg: Setpoint) -> None:
+        self.setpoints_received += 1
+        reason = self._setpoints.push(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
+        if reason is not None:
+            active = self._setpoints.current
+            kept = ('none yet: command off' if active is None else
+                    f'keeping quantity {active.quantity} = {active.value:g}')
+            self.get_logger().warning(
+                f'setpoint (quantity {msg.quantity}, {msg.value!r}) refused: {reason} ({kept})',
+                throttle_duration_sec=LOG_THROTTLE)
+
+    @property
+    def refused_setpoints(self) -> int:
+        """Setpoints refused so far (bad value, quantity, range, or a full queue)."""
+        return self._setpoints.rejected
+
+    # -- control -------------------------------------------------------------------------
+    def _on_estimate(self, est: StrainEstimate) -> None:
+        t_ns = stamp_ns(est.header.stamp)
+        setpoint = self._setpoints.at(t_ns)
+        cfg = self._smc.config
+        power, current = 0, cfg.peak_current_max
+        if setpoint is not None:
+            result = self._control(est, setpoint, t_ns)
+            if result is not None:
+                power, current = result
+        self._last_stamp_ns = t_ns
+        cmd = ActuatorCommand(last_index=est.last_index, mode=ActuatorCommand.POWER,
+                              power=power, peak_current=current)
+        cmd.header.stamp = est.header.stamp
+        self.commands += 1
+        self._pub.publish(cmd)
+
+    def _control(self, est: StrainEstimate, setpoint: Target, t_ns: int
+                 ) -> tuple[int, float] | None:
+        if not (math.isfinite(est.energy) and math.isfinite(est.strain) and est.strain < 1.0):
+            self.get_logger().warning(
+                f'estimate {est.last_index}: energy {est.energy!r} J / strain {est.strain!r} '
+                'not usable: command off', throttle_duration_sec=LOG_THROTTLE)
+            return None
+        strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
+        load_force = est.load_force if math.isfinite(est.load_force) else 0.0
+        try:
+            target = self._feedforward.energy_setpoint(
+                setpoint.quantity, setpoint.value, strain=est.strain, load_force=load_force)
+        except FeedForwardError as err:
+            self.get_logger().warning(f'feed-forward refused ({err}): command off',
+                                      throttle_duration_sec=LOG_THROTTLE)
+            return None
+        prev = self._last_stamp_ns
+        dt = (t_ns - prev) * 1e-9 if prev is not None and t_ns > prev else 1e-3
+        try:
+            command = self._smc.update(target, est.energy, dt, strain=est.strain,
+                                       strain_rate=strain_rate)
+        except SmcError as err:
+            self.get_logger().warning(f'controller refused ({err}): command off',
+                                      throttle_duration_sec=LOG_THROTTLE)
+            return None
+        self.energy_setpoint = target
+        self.switching_value = self._smc.last_s
+        return command.power, command.peak_current
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(SmcControllerNode, args))

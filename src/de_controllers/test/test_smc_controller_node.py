@@ -1,0 +1,187 @@
+"""The smc_controller node: one command per estimate, setpoint timing, refusals, parameters."""
+
+import math
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from de_controllers.smc_controller_node import DATA_QOS
+from de_controllers.smc_controller_node import SETPOINT_QOS
+from de_controllers.smc_controller_node import SmcControllerNode
+
+pytestmark = pytest.mark.ros
+
+FS = 20000.0
+
+
+def stamp(t):
+    ns = round(t * 1e9)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class Rig:
+    def __init__(self, context, namespace, **params):
+        self.node = SmcControllerNode(
+            context=context, namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.probe = Node('probe', context=context, namespace=namespace)
+        self.got = []
+        self.probe.create_subscription(ActuatorCommand, 'command', self.got.append, DATA_QOS)
+        self.pub_est = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+        self.pub_set = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+        self.index = -1
+
+    def connect(self, spin_until):
+        assert spin_until(self.executor, lambda: self.pub_est.get_subscription_count() > 0
+                          and self.pub_set.get_subscription_count() > 0
+                          and self.probe.count_publishers('command') > 0)
+
+    def setpoint(self, spin_until, t, quantity, value):
+        msg = Setpoint(quantity=quantity, value=value)
+        msg.header.stamp = stamp(t)
+        n = self.node.setpoints_received
+        self.pub_set.publish(msg)
+        assert spin_until(self.executor, lambda: self.node.setpoints_received == n + 1)
+
+    def estimate(self, spin_until, energy, strain=0.0, strain_rate=0.0, load_force=0.0):
+        """One estimate, one sample later than the previous one; returns the command."""
+        self.index += 1
+        msg = StrainEstimate(last_index=self.index, strain=strain, strain_rate=strain_rate,
+                             load_force=load_force, energy=energy, displacement=strain * 9.6e-3)
+        msg.header.stamp = stamp(self.index / FS)
+        n = len(self.got)
+        self.pub_est.publish(msg)
+        assert spin_until(self.executor, lambda: len(self.got) == n + 1)
+        return self.got[-1]
+
+    def close(self):
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def rig(ros_context, namespace):
+    made = []
+
+    def make(**params):
+        made.append(Rig(ros_context, namespace, **params))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def test_off_before_any_setpoint_then_two_point_energy_control(rig, spin_until):
+    r = rig(law='two_point', adaptive=False, peak_current=8.0)
+    r.connect(spin_until)
+    cmd = r.estimate(spin_until, energy=1e-3)
+    assert (cmd.mode, cmd.power, cmd.last_index) == (ActuatorCommand.POWER, 0, 0)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    cmd = r.estimate(spin_until, energy=1e-3)
+    assert (cmd.power, cmd.peak_current, cmd.last_index) == (1, 8.0, 1)  # below: charge
+    assert cmd.header.stamp == stamp(1 / FS)
+    cmd = r.estimate(spin_until, energy=13e-3)
+    assert cmd.power == -1  # above: discharge (Eq. 35, rho = -p_max)
+    assert r.node.commands == 3
+
+
+def test_setpoints_apply_from_their_stamp(rig, spin_until):
+    r = rig(law='two_point', adaptive=False)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 5e-3)
+    r.setpoint(spin_until, 3 / FS, Setpoint.ENERGY, 15e-3)  # in the future: queued
+    assert r.estimate(spin_until, energy=10e-3).power == -1  # t = 0: 5 mJ applies
+    assert r.estimate(spin_until, energy=10e-3).power == -1
+    assert r.estimate(spin_until, energy=10e-3).power == -1
+    assert r.estimate(spin_until, energy=10e-3).power == 1  # t = 3 / FS: 15 mJ applies
+    assert r.node.energy_setpoint == pytest.approx(15e-3)
+
+
+def test_bad_setpoints_are_refused_and_the_last_valid_one_kept(rig, spin_until):
+    r = rig(law='two_point', adaptive=False)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    for quantity, value in ((Setpoint.ENERGY, math.nan), (Setpoint.VOLTAGE, math.inf),
+                            (9, 1.0), (Setpoint.ENERGY, 1.0), (Setpoint.VOLTAGE, -5.0),
+                            (Setpoint.STRAIN, 0.5), (Setpoint.FORCE, 50.0)):
+        r.setpoint(spin_until, 0.0, quantity, value)
+    assert r.node.refused_setpoints == 7
+    assert r.estimate(spin_until, energy=11e-3).power == 1
+    assert r.node.energy_setpoint == pytest.approx(12e-3)
+
+
+def test_non_finite_estimate_gets_power_off(rig, spin_until):
+    r = rig(law='two_point')
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    assert r.estimate(spin_until, energy=math.nan).power == 0
+    assert r.estimate(spin_until, energy=1e-3, strain_rate=math.nan).power == 1
+
+
+@pytest.mark.parametrize('quantity, value, strain, load, expected', [
+    # Eq. (22): 1/2 C_p v^2 = 12 mJ at 2 kV, eps = 0
+    (Setpoint.VOLTAGE, 2000.0, 0.0, 0.0, 0.5 * 6e-9 * 2000.0 ** 2),
+    # Eq. (20): V / 2 (sigma_elast(1 %) + F / A(eps)), sigma_elast from Eq. (3)
+    (Setpoint.STRAIN, 0.01, 0.01, 0.5,
+     0.7e-6 * (1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2) + 0.5 * 0.99 / (1.4e-6 / 9.6e-3))),
+    # Eq. (21) blocked: V / 2 F / A_0
+    (Setpoint.FORCE, 2.0, 0.0, 0.0, 0.7e-6 * 2.0 / (1.4e-6 / 9.6e-3)),
+])
+def test_feed_forward_from_each_quantity(rig, spin_until, quantity, value, strain, load,
+                                         expected):
+    r = rig()
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, quantity, value)
+    r.estimate(spin_until, energy=0.0, strain=strain, load_force=load)
+    assert r.node.energy_setpoint == pytest.approx(expected, rel=1e-9)
+
+
+def test_three_point_idles_inside_the_band(rig, spin_until):
+    r = rig(law='three_point', adaptive=False, peak_current=4.0)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    # delta_S = 4 * 6 uH * (4 A)^2 / 2 = 0.192 mJ
+    assert r.estimate(spin_until, energy=12.1e-3).power == 0
+    assert r.estimate(spin_until, energy=11.7e-3).power == 1
+    assert r.estimate(spin_until, energy=11.9e-3).power == 1  # keeps charging to S = 0
+    assert r.estimate(spin_until, energy=12.05e-3).power == 0
+
+
+@pytest.mark.parametrize('params, error, match', [
+    ({'law': 'bang_bang'}, ValueError, 'law'),
+    ({'peak_current': 20.0}, InvalidParameterValueException, 'peak_current'),
+    ({'peak_current': 3.0, 'peak_current_min': 4.0}, ValueError, 'peak_current_max'),
+    ({'strain_min': 0.1, 'strain_max': 0.05}, ValueError, 'strain_max'),
+])
+def test_bad_parameters_are_refused_at_start(ros_context, namespace, params, error, match):
+    with pytest.raises(error, match=match):
+        SmcControllerNode(context=ros_context, namespace=namespace,
+                          parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def test_live_parameter_changes_are_validated(ros_context, namespace):
+    node = SmcControllerNode(context=ros_context, namespace=namespace)
+    try:
+        res = node.set_parameters([Parameter('law', value='two_point')])[0]
+        assert res.successful and node._smc.config.law == 'two_point'
+        res = node.set_parameters([Parameter('peak_current_min', value=9.0)])[0]
+        assert not res.successful and 'peak_current_max' in res.reason
+        res = node.set_parameters([Parameter('switching_rate', value='sometimes')])[0]
+        assert not res.successful and 'switching_rate' in res.reason
+        assert node._smc.config.peak_current_min == 4.0
+        res = node.set_parameters([Parameter('setpoint_queue', value=5)])[0]
+        assert not res.successful and 'read-only' in res.reason
+    finally:
+        node.destroy_node()

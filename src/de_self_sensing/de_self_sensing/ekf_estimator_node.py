@@ -1,0 +1,427 @@
+"""
+The ``ekf_estimator`` node: the EKF self-sensing state and load estimator on topics.
+
+Hoffstadt & Maas (2019), Section 3 and 5.2 (``papers/001_ecc4d4a109eb0710.txt``). A thin
+shell around :mod:`de_self_sensing.ekf`: it pairs the ``voltage`` and ``current`` blocks of
+the same samples by ``first_index`` (either may arrive first), runs the filter over every
+sample of the block and publishes one ``strain`` (``StrainEstimate``) per block, stamped with
+the time of the block's last sample and carrying its stream index, as the lockstep rule asks.
+
+``feedback`` chooses what the estimate is built from:
+
+* ``estimate``: the EKF of Eq. (10)-(18) on the measured voltage and current (self-sensing);
+* ``sensor``: the paper's sensor-based comparison, the charge from the current (Eq. 10) and
+  the strain from the laser (``truth``), paired by the block's last index
+  (:class:`de_self_sensing.ekf.SensorBasedEstimator`). Same output topic, so a controller
+  does not know which one feeds it.
+
+Bad input never stops the node and never puts NaN into displacement, strain or energy:
+
+* below q_p,min the core predicts without correcting (Eq. 15); the estimate is published and
+  a throttled line says so;
+* a block with NaN/inf samples, voltage and current of different lengths, or a sample rate
+  other than the ``sample_rate`` parameter is not fed to the filter; it is answered with the
+  held estimate (the last one published, or the initial state) so that the lockstep bench
+  keeps going, and a throttled line says why;
+* an empty block cannot be answered (it has no last index) and is dropped;
+* a gap in the stream indices (lost blocks) is logged and the filter continues: the current
+  of the lost samples is missing from the charge (Eq. 10), which a restart would not repair
+  (a restart loses the whole charge); a block older than the last one answered is dropped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import StrainEstimate
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+from de_self_sensing import de_material as mat
+from de_self_sensing.de_material import StackParameters
+from de_self_sensing.ekf import EkfConfig
+from de_self_sensing.ekf import EkfError
+from de_self_sensing.ekf import EkfEstimate
+from de_self_sensing.ekf import make_ekf
+from de_self_sensing.ekf import SensorBasedEstimator
+from de_self_sensing.node_main import run_node
+
+# Topic names (relative) and QoS: lockstep needs every hop reliable.
+VOLTAGE_TOPIC = 'voltage'
+CURRENT_TOPIC = 'current'
+TRUTH_TOPIC = 'truth'
+STRAIN_TOPIC = 'strain'
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+FEEDBACKS = ('estimate', 'sensor')
+IMPLEMENTATIONS = ('lean', 'filterpy')
+MAX_PENDING = 64  # unpaired blocks kept per topic before the oldest are dropped
+LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
+
+# Parameters that may change while running (they map onto EkfConfig fields).
+LIVE_CONFIG = {
+    'measurement_noise': 'measurement_noise',
+    'zeta_low': 'zeta_low',
+    'zeta_high': 'zeta_high',
+    'zeta_switch_charge': 'zeta_switch_charge',
+    'min_charge': 'min_charge',
+}
+
+
+def _float(description: str, low: float, high: float, *, read_only: bool = False
+           ) -> ParameterDescriptor:
+    return ParameterDescriptor(
+        description=description, read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
+
+
+def _text(description: str) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, read_only=True)
+
+
+def last_sample_stamp(block: SampleBlock) -> Time:
+    """
+    Stamp of the last sample of ``block`` (its header stamps the first), integer ns.
+
+    :param block: a non-empty block with a positive sample rate.
+    """
+    ns = (block.header.stamp.sec * 1_000_000_000 + block.header.stamp.nanosec
+          + round((len(block.data) - 1) * 1e9 / block.sample_rate))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def initial_rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
+    """
+    Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
+
+    Solves Eq. (19) with sigma_load = 0 and U = C_p(eps) v^2 / 2 (Eq. 22) by fixed-point
+    iteration (C_p moves by a few percent, so it converges in a handful of steps).
+
+    :param voltage: v_p, V, >= 0.
+    :param params: stack parameters.
+    :returns: (strain, charge in C).
+    """
+    eps = 0.0
+    for _ in range(50):
+        energy = 0.5 * float(mat.capacitance(eps, params)) * voltage * voltage
+        new = mat.static_strain(energy, params)
+        if abs(new - eps) < 1e-12:
+            eps = new
+            break
+        eps = new
+    return eps, float(mat.capacitance(eps, params)) * voltage
+
+
+@dataclasses.dataclass
+class _Pending:
+    """Blocks of one stream index waiting for their partner."""
+
+    voltage: SampleBlock | None = None
+    current: SampleBlock | None = None
+    truth: BenchTruth | None = None
+
+
+class EkfEstimatorNode(Node):
+    """EKF (or sensor-based) estimate of the stack's mechanical state, one per block."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('ekf_estimator', **kwargs)
+        self._declare_parameters()
+        p = {name: self.get_parameter(name).value for name in (
+            'sample_rate', 'implementation', 'feedback', 'initial_voltage', *LIVE_CONFIG)}
+        if p['implementation'] not in IMPLEMENTATIONS:
+            msg = (f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, "
+                   f"got {p['implementation']!r}")
+            self.get_logger().fatal(msg)
+            raise ValueError(msg)
+        if p['feedback'] not in FEEDBACKS:
+            msg = f"feedback must be one of {', '.join(FEEDBACKS)}, got {p['feedback']!r}"
+            self.get_logger().fatal(msg)
+            raise ValueError(msg)
+        self._params = StackParameters()
+        self._sample_rate = p['sample_rate']
+        self._feedback = p['feedback']
+        eps0, q0 = initial_rest_state(p['initial_voltage'], self._params)
+        try:
+            self._config = EkfConfig(
+                sample_rate=self._sample_rate, initial_charge=q0,
+                initial_state=(eps0, 0.0, 0.0, 0.0),
+                **{field: p[name] for name, field in LIVE_CONFIG.items()})
+        except EkfError as err:
+            self.get_logger().fatal(f'bad parameters: {err}')
+            raise
+        if self._feedback == 'estimate':
+            self._ekf = make_ekf(self._config, self._params, implementation=p['implementation'])
+            self._sensor = None
+        else:
+            self._ekf = None
+            self._sensor = SensorBasedEstimator(self._params, self._sample_rate, q0)
+        self._held = self._initial_message(eps0, q0)
+        self._pending: dict[int, _Pending] = {}
+        self._next_index = 0  # stream index of the first sample not yet answered
+        self.blocks = 0  # blocks answered
+        self.refused = 0  # blocks answered with the held estimate
+        self.gaps = 0  # stream gaps seen
+        self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
+
+        self._pub = self.create_publisher(StrainEstimate, STRAIN_TOPIC, DATA_QOS)
+        if self._feedback == 'estimate':
+            self.create_subscription(SampleBlock, VOLTAGE_TOPIC, self._on_voltage, DATA_QOS)
+        else:
+            self.create_subscription(BenchTruth, TRUTH_TOPIC, self._on_truth, DATA_QOS)
+        self.create_subscription(SampleBlock, CURRENT_TOPIC, self._on_current, DATA_QOS)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.get_logger().info(
+            f'ekf_estimator: feedback {self._feedback}'
+            + (f' ({p["implementation"]})' if self._feedback == 'estimate' else '')
+            + f', {self._sample_rate:g} Hz, q_p,min {self._config.min_charge:g} C, '
+            f'zeta {self._config.zeta_low:g} -> {self._config.zeta_high:g} above '
+            f'{self._config.zeta_switch_charge:g} C')
+
+    # -- parameters --------------------------------------------------------------------
+    def _declare_parameters(self) -> None:
+        d = self.declare_parameter
+        cfg = EkfConfig()
+        d('sample_rate', cfg.sample_rate, _float(
+            'sample rate f_DSP of voltage and current, Hz; a block with another rate is '
+            'refused', 1.0, 1.0e7, read_only=True))
+        d('implementation', 'lean', _text(
+            "EKF implementation: 'lean' (unrolled, for nodes) or 'filterpy' (reference)"))
+        d('feedback', 'estimate', _text(
+            "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
+            'comparison, strain from the laser (truth topic)'))
+        d('initial_voltage', 0.0, _float(
+            'voltage across C_p at the first sample, V (the stack at rest, unloaded, at its '
+            'static strain; match the bench)', 0.0, 1.0e4, read_only=True))
+        d('measurement_noise', cfg.measurement_noise, _float(
+            'measurement noise R of y = v_DE - R_s i_DE, V^2 (Table 1: 4)', 1e-9, 1e9))
+        d('zeta_low', cfg.zeta_low, _float(
+            'Q scaling zeta up to zeta_switch_charge, 1 (Section 5.2: 1e-3)', 1e-12, 1e6))
+        d('zeta_high', cfg.zeta_high, _float(
+            'Q scaling zeta above zeta_switch_charge, 1 (Section 5.2: 1)', 1e-12, 1e6))
+        d('zeta_switch_charge', cfg.zeta_switch_charge, _float(
+            'charge above which zeta_high applies, C (Section 5.2: 5e-6)', 0.0, 1.0))
+        d('min_charge', cfg.min_charge, _float(
+            'q_p,min, C: below it the filter predicts without correcting (Eq. 15)', 0.0, 1.0))
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changes = {LIVE_CONFIG[p.name]: p.value for p in params if p.name in LIVE_CONFIG}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            config = dataclasses.replace(self._config, **changes)
+        except EkfError as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        if config.zeta_low > config.zeta_high:
+            return SetParametersResult(
+                successful=False,
+                reason=f'zeta_low ({config.zeta_low:g}) must not exceed zeta_high '
+                       f'({config.zeta_high:g})')
+        self._config = config
+        if self._ekf is not None:
+            self._ekf.config = config  # read by every step_block; the state is kept
+        return SetParametersResult(successful=True)
+
+    # -- inputs --------------------------------------------------------------------------
+    def _slot(self, index: int) -> _Pending | None:
+        if index < self._next_index:
+            self.get_logger().warning(
+                f'block at index {index} is older than the last one answered '
+                f'(next expected {self._next_index}): dropped', throttle_duration_sec=LOG_THROTTLE)
+            return None
+        slot = self._pending.get(index)
+        if slot is None:
+            if len(self._pending) >= MAX_PENDING:
+                oldest = min(self._pending)
+                del self._pending[oldest]
+                self.get_logger().warning(
+                    f'no partner for the block at index {oldest}: dropped',
+                    throttle_duration_sec=LOG_THROTTLE)
+            slot = self._pending[index] = _Pending()
+        return slot
+
+    def _on_voltage(self, block: SampleBlock) -> None:
+        if not self._usable(block, VOLTAGE_TOPIC):
+            return
+        slot = self._slot(block.first_index)
+        if slot is not None:
+            slot.voltage = block
+            self._try(block.first_index)
+
+    def _on_current(self, block: SampleBlock) -> None:
+        if not self._usable(block, CURRENT_TOPIC):
+            return
+        if self._feedback == 'sensor':
+            last = block.first_index + len(block.data) - 1
+            slot = self._pending_truth_slot(last)
+            if slot is not None:
+                slot.current = block
+                self._try_sensor(last)
+            return
+        slot = self._slot(block.first_index)
+        if slot is not None:
+            slot.current = block
+            self._try(block.first_index)
+
+    def _on_truth(self, truth: BenchTruth) -> None:
+        # The truth of a block carries its last index; it is matched to the current block
+        # whose samples end there (keyed by last index in sensor mode).
+        slot = self._pending_truth_slot(truth.last_index)
+        if slot is not None:
+            slot.truth = truth
+            self._try_sensor(truth.last_index)
+
+    def _usable(self, block: SampleBlock, topic: str) -> bool:
+        if not block.data:
+            self.get_logger().warning(f'{topic}: empty block at index {block.first_index} '
+                                      'dropped (it has no last sample to answer)',
+                                      throttle_duration_sec=LOG_THROTTLE)
+            return False
+        return True
+
+    def _pending_truth_slot(self, last_index: int) -> _Pending | None:
+        # In sensor mode the pending table is keyed by the block's last index.
+        if last_index < self._next_index:
+            self.get_logger().warning(
+                f'sample {last_index} was answered already: dropped',
+                throttle_duration_sec=LOG_THROTTLE)
+            return None
+        slot = self._pending.get(last_index)
+        if slot is None:
+            if len(self._pending) >= MAX_PENDING:
+                oldest = min(self._pending)
+                del self._pending[oldest]
+                self.get_logger().warning(f'no partner for the block ending at {oldest}: '
+                                          'dropped', throttle_duration_sec=LOG_THROTTLE)
+            slot = self._pending[last_index] = _Pending()
+        return slot
+
+    # -- estimation ------------------------------------------------------------------------
+    def _try(self, index: int) -> None:
+        slot = self._pending[index]
+        if slot.voltage is None or slot.current is None:
+            return
+        del self._pending[index]
+        v_msg, i_msg = slot.voltage, slot.current
+        n = len(i_msg.data)
+        last = index + n - 1
+        reason = self._refusal(v_msg, i_msg)
+        if reason is not None:
+            # Answer with the longer block's end, so the lockstep bench is served.
+            last = index + max(len(v_msg.data), n) - 1
+            self._answer_held(last, last_sample_stamp(
+                v_msg if len(v_msg.data) >= n else i_msg), reason)
+            return
+        v = np.asarray(v_msg.data, dtype=float)
+        i = np.asarray(i_msg.data, dtype=float)
+        if not (np.all(np.isfinite(v)) and np.all(np.isfinite(i))):
+            self._answer_held(last, last_sample_stamp(i_msg),
+                              'non-finite voltage or current samples')
+            return
+        self._check_gap(index)
+        try:
+            est = self._ekf.step_block(v, i)
+        except EkfError as err:  # the checks above should make this unreachable
+            self._answer_held(last, last_sample_stamp(i_msg), str(err))
+            return
+        self._publish(est, last, last_sample_stamp(i_msg))
+
+    def _try_sensor(self, last: int) -> None:
+        slot = self._pending[last]
+        if slot.current is None or slot.truth is None:
+            return
+        del self._pending[last]
+        i_msg, truth = slot.current, slot.truth
+        stamp = last_sample_stamp(i_msg)
+        reason = self._refusal(None, i_msg)
+        if reason is None and not (math.isfinite(truth.strain) and truth.strain < 1.0):
+            reason = f'laser strain {truth.strain!r} is not a finite strain < 1'
+        if reason is None:
+            i = np.asarray(i_msg.data, dtype=float)
+            if not np.all(np.isfinite(i)):
+                reason = 'non-finite current samples'
+        if reason is not None:
+            self._answer_held(last, stamp, reason)
+            return
+        self._check_gap(i_msg.first_index)
+        est = self._sensor.step_block(i, float(truth.strain))
+        self._publish(est, last, stamp)
+
+    def _refusal(self, v_msg: SampleBlock | None, i_msg: SampleBlock) -> str | None:
+        for msg in (v_msg, i_msg):
+            if msg is not None and not math.isclose(msg.sample_rate, self._sample_rate,
+                                                    rel_tol=1e-9):
+                return (f'block sample rate {msg.sample_rate:g} Hz differs from the '
+                        f'sample_rate parameter {self._sample_rate:g} Hz')
+        if v_msg is not None and len(v_msg.data) != len(i_msg.data):
+            return (f'voltage and current blocks at index {i_msg.first_index} differ in length '
+                    f'({len(v_msg.data)} and {len(i_msg.data)} samples)')
+        return None
+
+    def _check_gap(self, first_index: int) -> None:
+        if first_index > self._next_index:
+            self.gaps += 1
+            self.get_logger().warning(
+                f'stream gap: samples {self._next_index}..{first_index - 1} never arrived; '
+                'their current is missing from the charge (Eq. 10)',
+                throttle_duration_sec=LOG_THROTTLE)
+
+    def _publish(self, est: EkfEstimate, last: int, stamp: Time) -> None:
+        if not all(math.isfinite(x) for x in (est.strain, est.displacement, est.energy)):
+            self._answer_held(last, stamp, 'the filter produced a non-finite state')
+            return
+        if not est.observable:
+            self.unobservable += 1
+            self.get_logger().info(
+                f'charge {est.charge:.3g} C below q_p,min {self._config.min_charge:g} C '
+                '(Eq. 15): predicting without correction', throttle_duration_sec=5.0)
+        msg = StrainEstimate(
+            last_index=last, displacement=est.displacement, strain=est.strain,
+            strain_rate=est.strain_rate, load_force=est.load_force, charge=est.charge,
+            energy=est.energy, capacitance=est.capacitance,
+            covariance=est.covariance.ravel().tolist())
+        msg.header.stamp = stamp
+        self._held = msg
+        self._send(msg, last, stamp)
+
+    def _answer_held(self, last: int, stamp: Time, reason: str) -> None:
+        self.refused += 1
+        self.get_logger().warning(f'block ending at {last} not used ({reason}): answered with '
+                                  'the held estimate', throttle_duration_sec=LOG_THROTTLE)
+        self._send(self._held, last, stamp)
+
+    def _send(self, template: StrainEstimate, last: int, stamp: Time) -> None:
+        msg = StrainEstimate(
+            last_index=last, displacement=template.displacement, strain=template.strain,
+            strain_rate=template.strain_rate, load_force=template.load_force,
+            charge=template.charge, energy=template.energy, capacitance=template.capacitance,
+            covariance=template.covariance)
+        msg.header.stamp = stamp
+        self._next_index = max(self._next_index, last + 1)
+        self.blocks += 1
+        self._pub.publish(msg)
+
+    def _initial_message(self, eps0: float, q0: float) -> StrainEstimate:
+        prm = self._params
+        c_p = float(mat.capacitance(eps0, prm))
+        cov = (np.diag(self._config.initial_covariance).ravel().tolist()
+               if self._feedback == 'estimate' else [])
+        return StrainEstimate(
+            displacement=eps0 * prm.z0, strain=eps0,
+            strain_rate=0.0 if self._feedback == 'estimate' else math.nan,
+            load_force=0.0, charge=q0, energy=0.5 * q0 * q0 / c_p, capacitance=c_p,
+            covariance=cov)
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(EkfEstimatorNode, args))

@@ -1,0 +1,217 @@
+"""The ekf_estimator node: pairing, one estimate per block, stamps, parameters, bad input."""
+
+import math
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import StrainEstimate
+import numpy as np
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from de_self_sensing import de_material as mat
+from de_self_sensing.de_material import StackParameters
+from de_self_sensing.ekf_estimator_node import DATA_QOS
+from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
+from de_self_sensing.ekf_estimator_node import initial_rest_state
+
+pytestmark = pytest.mark.ros
+
+FS = 20000.0
+N = 20  # samples per block
+V0 = 2000.0  # V across C_p, the stack charged and at rest
+
+
+class Rig:
+    """The node under test, a probe that feeds it blocks and records its estimates."""
+
+    def __init__(self, context, namespace, **params):
+        self.node = EkfEstimatorNode(
+            context=context, namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+        self.probe = Node('probe', context=context, namespace=namespace)
+        self.got = []
+        self.probe.create_subscription(StrainEstimate, 'strain', self.got.append, DATA_QOS)
+        self.pub = {t: self.probe.create_publisher(SampleBlock, t, DATA_QOS)
+                    for t in ('voltage', 'current')}
+        self.pub_truth = self.probe.create_publisher(BenchTruth, 'truth', DATA_QOS)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+
+    def connect(self, spin_until, topics=('voltage', 'current')):
+        assert spin_until(self.executor, lambda: all(
+            self.pub[t].get_subscription_count() > 0 for t in topics))
+        assert spin_until(self.executor, lambda: self.probe.count_publishers('strain') > 0)
+
+    def send(self, topic, first, data, sample_rate=FS):
+        block = SampleBlock(first_index=first, sample_rate=sample_rate,
+                            data=[float(x) for x in data])
+        ns = round(first * 1e9 / FS)
+        block.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        self.pub[topic].publish(block)
+
+    def close(self):
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def rig(ros_context, namespace):
+    made = []
+
+    def make(**params):
+        made.append(Rig(ros_context, namespace, **params))
+        return made[-1]
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def held_charge_blocks(n_blocks, seed=0):
+    """Voltage and current of the charged stack at rest: leakage current, 2 V noise."""
+    prm = StackParameters()
+    eps0, q0 = initial_rest_state(V0, prm)
+    rng = np.random.default_rng(seed)
+    i = np.full(n_blocks * N, q0 / prm.tau_p)  # replaces the leakage (Eq. 10)
+    v = V0 + prm.r_s * i + 2.0 * rng.standard_normal(i.size)
+    return eps0, v.reshape(n_blocks, N), i.reshape(n_blocks, N)
+
+
+def stamp_s(msg):
+    return msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+
+
+def test_one_estimate_per_block_with_last_index_and_stamp(rig, spin_until):
+    r = rig(initial_voltage=V0)
+    r.connect(spin_until)
+    eps0, v, i = held_charge_blocks(30)
+    for k in range(30):
+        # either partner may come first
+        order = ('voltage', 'current') if k % 2 else ('current', 'voltage')
+        for topic in order:
+            r.send(topic, k * N, v[k] if topic == 'voltage' else i[k])
+        assert spin_until(r.executor, lambda: len(r.got) == k + 1)
+    assert [m.last_index for m in r.got] == [k * N + N - 1 for k in range(30)]
+    for k, m in enumerate(r.got):
+        assert stamp_s(m) == pytest.approx((k * N + N - 1) / FS, abs=1e-9)
+    last = r.got[-1]
+    assert len(last.covariance) == 16
+    np.testing.assert_allclose(np.reshape(last.covariance, (4, 4)),
+                               np.reshape(last.covariance, (4, 4)).T, rtol=1e-9, atol=1e-30)
+    # at rest at 2 kV: the strain stays where it started, energy = q^2 / (2 C_p)
+    assert last.strain == pytest.approx(eps0, abs=1e-3)
+    assert last.displacement == pytest.approx(last.strain * 9.6e-3, rel=1e-12)
+    u = last.charge ** 2 / (2 * float(mat.capacitance(last.strain, StackParameters())))
+    assert last.energy == pytest.approx(u, rel=1e-9)
+    assert r.node.refused == 0 and r.node.gaps == 0
+
+
+def test_bad_blocks_are_answered_with_the_held_estimate(rig, spin_until):
+    r = rig(initial_voltage=V0)
+    r.connect(spin_until)
+    eps0, v, i = held_charge_blocks(6)
+    r.send('voltage', 0, v[0])
+    r.send('current', 0, i[0])
+    assert spin_until(r.executor, lambda: len(r.got) == 1)
+    good = r.got[0]
+    bad = v[1].copy()
+    bad[3] = math.nan
+    cases = [  # (voltage, current, sample rate of the current)
+        (bad, i[1], FS),  # NaN sample
+        (v[2][:-1], i[2], FS),  # mismatched lengths
+        (v[3], i[3], 10000.0),  # not the configured sample rate
+    ]
+    for k, (vk, ik, fs) in enumerate(cases, start=1):
+        r.send('voltage', k * N, vk)
+        r.send('current', k * N, ik, sample_rate=fs)
+        assert spin_until(r.executor, lambda: len(r.got) == k + 1)
+    assert r.node.refused == 3
+    for m in r.got[1:]:
+        assert (m.strain, m.energy, m.charge) == (good.strain, good.energy, good.charge)
+    assert [m.last_index for m in r.got] == [19, 39, 59, 79]
+    # an empty block cannot be answered; the filter goes on with the next good block
+    r.send('voltage', 80, [])
+    r.send('current', 80, [])
+    spin_until(r.executor, lambda: False, timeout=0.3)
+    assert len(r.got) == 4
+    r.send('current', 80, i[4])
+    r.send('voltage', 80, v[4])
+    assert spin_until(r.executor, lambda: len(r.got) == 5)
+    assert r.got[-1].last_index == 99 and math.isfinite(r.got[-1].strain)
+    assert list(r.got[-1].covariance) != list(good.covariance)  # the filter ran again
+    # a gap is counted and the filter continues
+    r.send('current', 200, i[5])
+    r.send('voltage', 200, v[5])
+    assert spin_until(r.executor, lambda: len(r.got) == 6)
+    assert r.node.gaps == 1 and r.got[-1].last_index == 219
+
+
+def test_uncharged_stack_publishes_finite_predictions(rig, spin_until):
+    r = rig()
+    r.connect(spin_until)
+    rng = np.random.default_rng(1)
+    for k in range(5):
+        r.send('voltage', k * N, 2.0 * rng.standard_normal(N))
+        r.send('current', k * N, np.zeros(N))
+    assert spin_until(r.executor, lambda: len(r.got) == 5)
+    assert all(math.isfinite(m.strain) and math.isfinite(m.energy)
+               and math.isfinite(m.displacement) for m in r.got)
+    assert r.node.unobservable == 5  # q_p = 0 < q_p,min: predicted, not corrected (Eq. 15)
+
+
+def test_sensor_feedback_uses_the_laser_strain(rig, spin_until):
+    r = rig(feedback='sensor', initial_voltage=V0)
+    r.connect(spin_until, topics=('current',))
+    assert spin_until(r.executor, lambda: r.pub_truth.get_subscription_count() > 0)
+    _, _, i = held_charge_blocks(3)
+    for k, eps in enumerate((0.010, 0.012, 0.015)):
+        truth = BenchTruth(last_index=k * N + N - 1, strain=eps, displacement=eps * 9.6e-3)
+        if k == 1:  # current before truth once
+            r.send('current', k * N, i[k])
+            r.pub_truth.publish(truth)
+        else:
+            r.pub_truth.publish(truth)
+            r.send('current', k * N, i[k])
+        assert spin_until(r.executor, lambda: len(r.got) == k + 1)
+    assert [m.strain for m in r.got] == [0.010, 0.012, 0.015]
+    assert [m.last_index for m in r.got] == [19, 39, 59]
+    assert all(len(m.covariance) == 0 for m in r.got)
+
+
+@pytest.mark.parametrize('params, match', [
+    ({'implementation': 'fast'}, 'implementation'),
+    ({'feedback': 'laser'}, 'feedback'),
+])
+def test_bad_choices_are_refused_at_start(ros_context, namespace, params, match):
+    with pytest.raises(ValueError, match=match):
+        EkfEstimatorNode(context=ros_context, namespace=namespace,
+                         parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+
+
+def test_out_of_range_parameter_is_refused_at_start(ros_context, namespace):
+    with pytest.raises(InvalidParameterValueException, match='measurement_noise'):
+        EkfEstimatorNode(context=ros_context, namespace=namespace,
+                         parameter_overrides=[Parameter('measurement_noise', value=-1.0)])
+
+
+def test_live_parameter_changes_are_validated(ros_context, namespace):
+    node = EkfEstimatorNode(context=ros_context, namespace=namespace)
+    try:
+        ok = node.set_parameters([Parameter('zeta_high', value=0.5)])[0]
+        assert ok.successful and node._ekf.config.zeta_high == 0.5
+        res = node.set_parameters([Parameter('zeta_low', value=2.0)])[0]
+        assert not res.successful and 'zeta_low' in res.reason
+        res = node.set_parameters([Parameter('sample_rate', value=10000.0)])[0]
+        assert not res.successful and 'read-only' in res.reason
+        res = node.set_parameters([Parameter('min_charge', value=-1e-6)])[0]
+        assert not res.successful
+        assert node._ekf.config.min_charge == 0.3e-6
+    finally:
+        node.destroy_node()

@@ -1,0 +1,79 @@
+"""
+Shortened stack scenarios (001_ecc4d4a109eb0710.txt) through the real graph, against the paper.
+
+Each test runs bench + ekf_estimator + a controller + a setpoint source (+ load_profile) in
+lockstep on the real middleware, records a bag and judges it with the scenario's own
+``evaluate``. Runs are shortened (tens of ms at 1-sample blocks, 0.3 s at 1 ms blocks) so the
+module stays under about a minute; the tolerances against the paper are stated at each
+assertion.
+"""
+
+import json
+
+import pytest
+
+from de_bringup.scenario import run_scenario
+from de_bringup.scenarios_stack import _fig7
+from de_bringup.scenarios_stack import _fig8
+
+pytestmark = pytest.mark.ros
+
+# Fig. 8 shortened: 6.75 mJ (1.5 kV) at 0, 12 mJ (2 kV) from 12 ms, judged over 22-30 ms.
+SHORT8 = {'duration': 0.03, 'window': (0.022, 0.03), 'steps': (0.0, 0.012),
+          'energies': (6.75e-3, 12.0e-3)}
+
+
+def _run(scenario, tmp_path):
+    bag = tmp_path / scenario.name
+    result, document = run_scenario(scenario, bag=bag, log=lambda _: None)
+    assert not result.interrupted
+    on_disk = json.loads((bag / 'result.json').read_text())
+    assert on_disk['scenario'] == scenario.name
+    return bag, document['metrics']
+
+
+@pytest.fixture(scope='module')
+def fig8_runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('fig8')
+    return {c: _run(_fig8(c, 'ekf', **SHORT8), tmp) for c in ('2pc8', '3pc')}
+
+
+def test_fig8_self_sensing_two_point_spread_is_of_the_papers_order(fig8_runs):
+    bag, m = fig8_runs['2pc8']
+    assert m['blocks_unanswered'] == 0  # lockstep: one command per block
+    # Paper (Section 5.3): 0.3 mJ self-sensing at 8 A. Tolerance: the same order, a factor 5
+    # either way (our converter parameters L_m, n are fitted, not the paper's hardware).
+    assert 0.3 / 5 <= m['energy_std'] <= 0.3 * 5
+    # "setpoints adjusted within a few ms": 6.75 -> 12 mJ at 8 A within 5 ms
+    assert m['settling_time_2'] <= 5.0
+    # the estimate the controller used follows the true energy closely
+    assert abs(m['energy_mean_error']) <= 0.2
+    assert (bag / 'fig8_2pc8_ekf.png').stat().st_size > 10_000
+
+
+def test_fig8_three_point_switches_far_less_than_two_point(fig8_runs):
+    _, m2 = fig8_runs['2pc8']
+    _, m3 = fig8_runs['3pc']
+    assert m2['switching_frequency'] > 1000.0  # 2PC chatters at steady state
+    # Paper: the 3PC cuts the switching frequency by 30 % (self-sensing) to > 80 %
+    # (sensor-based); we require at least the self-sensing 30 %.
+    assert m3['switching_frequency'] <= 0.7 * m2['switching_frequency']
+    # and it keeps the energy within its hysteresis band delta_S(4 A) = 0.19 mJ (+ a packet)
+    assert abs(m3['energy_mean_error']) <= 0.19 + 0.2
+    assert m3['settling_time_2'] <= 5.0
+
+
+def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
+    bag, m = _run(_fig7(duration=0.3, load_on=0.1, load_off=0.2), tmp_path)
+    # Paper: about 1.9 % unloaded (our voltage 2.2 kV is chosen for it); +- 0.15 %.
+    assert abs(m['strain_unloaded'] - 1.9) <= 0.15
+    # Paper 1.1 % loaded; Table 1's model gives 0.68 % at 2 N (MODEL_NOTES.md): we check the
+    # model's value, +- 0.1 %.
+    assert abs(m['strain_loaded'] - 0.68) <= 0.1
+    # Paper: |err_F| <= 4 % with zeta = 1 above 5 uAs.
+    assert m['force_error_loaded'] <= 4.0
+    # Paper: |err_eps| <= 1 %; tolerance 2x (the mean absolute error relative to the strain
+    # includes the estimate's noise, 2 V on the probe).
+    assert m['strain_error_unloaded'] <= 2.0
+    assert m['force_estimate_loaded'] == pytest.approx(2.0, abs=0.1)
+    assert (bag / 'fig7_estimation.png').stat().st_size > 10_000
