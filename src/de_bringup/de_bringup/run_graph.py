@@ -2,8 +2,9 @@
 The runner (``de_run``): compose nodes, run them to a sim-time end in lockstep, record a bag.
 
 There is no ``ros2 launch`` here, so this is the launch file. It builds the given nodes with
-their parameters in one process on one ``SingleThreadedExecutor`` (the ``MultiThreadedExecutor``
-of this rclpy build stalls), or starts one process per node (``--separate-processes``); in
+their parameters in one process on one executor (rclpy's ``EventsExecutor``, see
+``de_self_sensing.node_main.make_executor``; the ``MultiThreadedExecutor`` of this rclpy build
+stalls), or starts one process per node (``--separate-processes``); in
 both cases the recorder and a small monitor live in the runner's process. The bench is held
 (``hold_start``) until the recorder is connected to every publisher, then released; the run
 ends when ``/clock`` reaches the bench's ``duration``, after the recorder has drained.
@@ -30,7 +31,6 @@ from typing import Callable
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -41,6 +41,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
 from de_bringup.recorder_node import RecorderNode
+from de_self_sensing.node_main import make_executor
 from de_self_sensing.node_main import StopSignals
 
 # Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
@@ -220,7 +221,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     # itself, so Ctrl-C never lands inside an rclpy call.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals().install()
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     kwargs = {'context': context}
     if spec.namespace:
         kwargs['namespace'] = spec.namespace
