@@ -22,6 +22,7 @@ from de_bringup.calibrate_tool import calibrate
 from de_bringup.run_graph import NodeSpec
 from de_bringup.scenario_spec import Check
 from de_bringup.scenario_spec import Scenario
+from de_bringup.tube_analysis import load_samples
 from de_bringup.tube_analysis import load_tube_run
 from de_bringup.tube_analysis import plot_tube_run
 from de_bringup.tube_analysis import self_sensing_error
@@ -72,7 +73,7 @@ def _calibration() -> Scenario:
                         plot=bag / 'fig6_calibration.png')
         run = load_tube_run(bag)
         plot_tube_run(run, bag / 'calibration.png', 'calibration: 0.05 Hz sine, 0-2 kV',
-                      closed_loop=False)
+                      closed_loop=False, samples=load_samples(bag))
         lo, hi = cal.model.capacitance_range
         return {'fit_error_percent': cal.fit_error, 'blocks_fitted': float(cal.n_points),
                 'capacitance_min_pF': lo * 1e12, 'capacitance_max_pF': hi * 1e12,
@@ -97,7 +98,7 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
             run = load_tube_run(bag)
             plot_tube_run(run, bag / 'signals.png',
                           f'open loop {shape} {frequency:g} Hz, 0-2 kV (Table II)',
-                          closed_loop=False)
+                          closed_loop=False, samples=load_samples(bag))
             return {'error_percent': self_sensing_error(run, skip)}
 
         checks = () if limit is None else (Check('error_percent', high=limit),)
@@ -117,7 +118,8 @@ def _closed_loop(name: str, description: str, waveform: dict, duration: float, s
     def build() -> Scenario:
         def evaluate(bag: Path) -> dict[str, float]:
             run = load_tube_run(bag)
-            plot_tube_run(run, bag / 'signals.png', description, closed_loop=True)
+            plot_tube_run(run, bag / 'signals.png', description, closed_loop=True,
+                          samples=load_samples(bag))
             return {'error_percent': tracking_error(run, skip),
                     'self_sensing_error_percent': self_sensing_error(run, skip)}
 

@@ -176,24 +176,46 @@ def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
                        fit_error=fit_err, n_points=int(m.sum()))
 
 
-def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool) -> Path:
-    """Voltage, capacitance and displacement against time (Figs. 5, 7, 9), as PNG."""
+def load_samples(path: Path | str) -> dict[str, np.ndarray]:
+    """Measured terminal voltage and current per sample: ``t``, ``voltage``, ``current``."""
+    v = read_series(path, 'voltage', ['data'])
+    i = read_series(path, 'current', ['data'])
+    n = min(v['t'].size, i['t'].size)
+    return {'t': v['t'][:n], 'voltage': v['data'][:n], 'current': i['data'][:n]}
+
+
+def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
+                  samples: dict[str, np.ndarray] | None = None) -> Path:
+    """
+    Voltage, current, capacitance and displacement against time (Figs. 5, 7, 9), as PNG.
+
+    :param samples: measured terminal samples (:func:`load_samples`); without them the
+        voltage row shows the command and there is no current row.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    rows = 4 if samples is not None else 3
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.4 * rows + 1), sharex=True)
+    if samples is not None:
+        axes[0].plot(samples['t'], samples['voltage'] * 1e-3, lw=0.3, label='terminal (monitor)')
     axes[0].plot(run.t, run.command * 1e-3, lw=0.8, label='command')
     axes[0].set_ylabel('voltage / kV')
-    axes[1].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
-    axes[1].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
-    axes[1].set_ylabel('capacitance / pF')
-    axes[2].plot(run.t, run.laser * 1e3, lw=0.8, label='laser')
-    axes[2].plot(run.t, run.self_sensed * 1e3, lw=0.6, label='self-sensed')
+    k = 1
+    if samples is not None:
+        axes[1].plot(samples['t'], samples['current'] * 1e6, lw=0.3, label='monitor')
+        axes[1].set_ylabel('current / uA')
+        k = 2
+    axes[k].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
+    axes[k].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
+    axes[k].set_ylabel('capacitance / pF')
+    axes[k + 1].plot(run.t, run.laser * 1e3, lw=0.8, label='laser')
+    axes[k + 1].plot(run.t, run.self_sensed * 1e3, lw=0.6, label='self-sensed')
     if closed_loop:
-        axes[2].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
-    axes[2].set_ylabel('displacement / mm')
-    axes[2].set_xlabel('time / s')
+        axes[k + 1].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
+    axes[k + 1].set_ylabel('displacement / mm')
+    axes[k + 1].set_xlabel('time / s')
     for ax in axes:
         ax.grid(True, alpha=0.3)
         ax.legend(loc='upper right', fontsize=8)
