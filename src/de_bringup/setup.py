@@ -33,6 +33,8 @@ setup(
             'de_calibrate = de_bringup.calibrate_tool:main',
             'de_setpoint = de_bringup.setpoint_tool:main',
             'load_profile = de_bringup.load_profile_node:main',
+            'de_reproduce = de_bringup.reproduce:main',
+            'de_benchmark = de_bringup.benchmark:main',
         ],
     },
 )
