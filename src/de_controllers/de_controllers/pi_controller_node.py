@@ -18,6 +18,11 @@ the measurement being answered. Refused setpoints (not finite, the wrong quantit
 ``setpoint_min``..``setpoint_max``) are logged and counted; the one in force stays. Before
 the first setpoint, and for a measurement that is not finite, the output is held and the
 integrator does not move. Gains and limits can be changed live; the change is bumpless.
+
+Watchdog: with feedback ``estimate`` or ``sensor``, when no measurement has arrived for
+``measurement_timeout`` seconds of wall time, the node commands 0 V (once, and says so), and
+the PI restarts from 0 V when measurements return (bumpless from the safe state). Counters of
+everything refused or held are published on ``~/status`` (``de_self_sensing.node_status``).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 from numpy.polynomial import Polynomial
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -50,6 +57,7 @@ from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
+from de_self_sensing.node_status import NodeStatus
 
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _BIG = 1.0e12
@@ -80,8 +88,16 @@ class PiControllerNode(Node):
             limits = (p['setpoint_min'], p['setpoint_max'])
         self._setpoints = SetpointQueue({quantity: limits})
         self._last_stamp: int | None = None
+        self._last_index = 0
         self.answered = 0
         self.held = 0
+        self.status = NodeStatus(self)
+        self._timeout = p['measurement_timeout']
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_arrival: int | None = None  # steady ns of the last measurement
+        self._timed_out = False
+        if self._feedback != 'none' and self._timeout > 0.0:
+            self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
         self._pub = self.create_publisher(ActuatorCommand, 'command', DATA_QOS)
         self.create_subscription(Setpoint, 'setpoint', self._on_setpoint, SETPOINT_QOS)
         if self._feedback == 'estimate':
@@ -98,7 +114,7 @@ class PiControllerNode(Node):
             f'{p["output_max"]:g} V')
 
     _names = ('feedback', 'quantity', *_PI_NAMES, 'setpoint_min', 'setpoint_max',
-              'feed_forward', 'sample_time')
+              'feed_forward', 'sample_time', 'measurement_timeout')
 
     def _declare(self) -> None:
         d = self.declare_parameter
@@ -131,6 +147,9 @@ class PiControllerNode(Node):
             'powers ([0.0]: none); de_calibrate fits it'))
         d('sample_time', 1.0 / 32.0, float_param(
             'dt of the first update, s (later: the stamp difference)', 1e-9, 3600.0))
+        d('measurement_timeout', 2.0, float_param(
+            'wall time without a measurement after which 0 V is commanded, s (0: never)',
+            0.0, 3600.0))
 
     def _pi_config(self, p: dict) -> PiConfig:
         check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))
@@ -172,6 +191,7 @@ class PiControllerNode(Node):
     def _on_setpoint(self, msg: Setpoint) -> None:
         reason = self._setpoints.push(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
         if reason is not None:
+            self.status.count('setpoint_refused', reason)
             self.get_logger().warning(
                 f'setpoint refused ({self._setpoints.rejected} so far): {reason}',
                 throttle_duration_sec=1.0)
@@ -192,12 +212,34 @@ class PiControllerNode(Node):
         self._answer(block.first_index + len(block.data) - 1, stamp, math.nan)
 
     # -- control -----------------------------------------------------------------------
+    def _watchdog(self) -> None:
+        now = self._steady.now().nanoseconds
+        if self._last_arrival is None or self._timed_out:
+            return
+        if now - self._last_arrival > self._timeout * 1e9:
+            self._timed_out = True
+            self.status.count('measurement_timeout', f'none for {self._timeout:g} s')
+            self.get_logger().error(
+                f'no measurement for {self._timeout:g} s: commanding 0 V until they return')
+            self._pi.reset(output=0.0)
+            cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.VOLTAGE,
+                                  voltage=0.0)
+            if self._last_stamp is not None:
+                cmd.header.stamp = time_from_ns(self._last_stamp)
+            self._pub.publish(cmd)
+
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
+        self._last_arrival = self._steady.now().nanoseconds
+        self._last_index = last_index
+        if self._timed_out:
+            self._timed_out = False
+            self.get_logger().info('measurements are back: control resumes from 0 V')
         target = self._setpoints.at(stamp)
         dt = self._sample_time if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
         voltage = self._pi.output
         log = self.get_logger()
         if dt <= 0.0:
+            self.status.count('stale_measurement', f'index {last_index}')
             log.warning(f'measurement at index {last_index} is not newer than the previous one: '
                         'output held', throttle_duration_sec=1.0)
             dt = None
@@ -211,6 +253,7 @@ class PiControllerNode(Node):
                     voltage = self._pi.update(target.value, measurement, dt)
             except PiInputError as err:
                 self.held += 1
+                self.status.count('output_held', str(err))
                 log.warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
         cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.VOLTAGE,
                               voltage=float(voltage))

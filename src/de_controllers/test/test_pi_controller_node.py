@@ -170,3 +170,24 @@ def test_live_gain_change_is_checked(rig):
     assert ok.successful and r.node._pi.config.ki == 1e6
     bad = r.node.set_parameters([Parameter('output_min', value=5000.0)])[0]
     assert not bad.successful and 'output_min' in bad.reason
+
+
+def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
+    r = rig([Parameter('measurement_timeout', value=0.2)])
+    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
+                      and r.pub_sp.get_subscription_count() > 0)
+    r.setpoint(0, 0.3e-3)
+    spin_until(r.executor, lambda: False, timeout=0.1)
+    r.estimate(0, 0.1e-3)
+    assert spin_until(r.executor, lambda: len(r.commands) == 1)
+    assert r.commands[0].voltage > 100.0
+    # the estimator "dies": within the timeout (+ one watchdog tick) 0 V goes out, once
+    assert spin_until(r.executor, lambda: len(r.commands) == 2, timeout=2.0)
+    assert r.commands[1].voltage == 0.0 and r.commands[1].last_index == 31
+    spin_until(r.executor, lambda: False, timeout=0.5)
+    assert len(r.commands) == 2
+    assert r.node.status.counts['measurement_timeout'] == 1
+    # estimates return: the loop restarts from the safe 0 V (bumpless: only kp e, no windup)
+    r.estimate(1, 0.1e-3)
+    assert spin_until(r.executor, lambda: len(r.commands) == 3)
+    assert r.commands[2].voltage == pytest.approx(3e6 * 0.2e-3, rel=1e-6)

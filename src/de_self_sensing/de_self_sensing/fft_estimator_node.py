@@ -47,6 +47,7 @@ from de_self_sensing.node_params import last_sample_ns
 from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
+from de_self_sensing.node_status import NodeStatus
 from de_self_sensing.sensing_model import CubicSensingModel
 from de_self_sensing.sensing_model import SensingModelError
 from de_self_sensing.sliding_dft import SlidingDftConfig
@@ -96,6 +97,7 @@ class FftEstimatorNode(Node):
         self._unpaired = {'voltage': {}, 'current': {}}
         self.blocks = 0
         self.dropped = 0
+        self.status = NodeStatus(self)
         self._pub_cap = self.create_publisher(CapacitanceEstimate, 'capacitance', DATA_QOS)
         self._pub_strain = (self.create_publisher(StrainEstimate, 'strain', DATA_QOS)
                             if self._model is not None else None)
@@ -165,10 +167,12 @@ class FftEstimatorNode(Node):
         log = self.get_logger()
         if not block.data:
             self.dropped += 1
+            self.status.count('block_dropped', f'{kind}: empty block')
             log.warning(f'{kind}: empty block ignored', throttle_duration_sec=1.0)
             return
         if not math.isclose(block.sample_rate, self._sample_rate, rel_tol=1e-9):
             self.dropped += 1
+            self.status.count('block_dropped', f'{kind}: sample rate {block.sample_rate:g} Hz')
             log.error(f'{kind}: block at {block.sample_rate:g} Hz, configured sample_rate is '
                       f'{self._sample_rate:g} Hz: block dropped', throttle_duration_sec=1.0)
             return
@@ -180,6 +184,7 @@ class FftEstimatorNode(Node):
             if len(pending) > _MAX_UNPAIRED:
                 pending.pop(min(pending))
                 self.dropped += 1
+                self.status.count('block_dropped', f'{kind}: no {other} partner')
                 log.warning(f'{kind}: block without its {other} partner dropped',
                             throttle_duration_sec=1.0)
             return
@@ -191,6 +196,7 @@ class FftEstimatorNode(Node):
         self.blocks += 1
         if len(v.data) != len(i.data):
             self.dropped += 1
+            self.status.count('block_dropped', 'voltage and current lengths differ')
             log.error(f'voltage and current blocks at index {v.first_index} differ in length '
                       f'({len(v.data)} vs {len(i.data)}): dropped', throttle_duration_sec=1.0)
             return
@@ -198,6 +204,7 @@ class FftEstimatorNode(Node):
             results = self._estimate(v, i)
         except EstimatorInputError as err:
             self.dropped += 1
+            self.status.count('block_dropped', str(err))
             log.error(f'block at index {v.first_index} refused: {err}', throttle_duration_sec=1.0)
             return
         first_ns = v.header.stamp.sec * 1_000_000_000 + v.header.stamp.nanosec
@@ -210,6 +217,7 @@ class FftEstimatorNode(Node):
                 msg.header.stamp = time_from_ns(stamp)
                 self._pub_cap.publish(msg)
             else:
+                self.status.count('no_estimate', r.reason)
                 log.warning(f'no estimate at index {r.last_index}: {r.reason}',
                             throttle_duration_sec=2.0)
         self._publish_strain(v)
@@ -250,10 +258,13 @@ class FftEstimatorNode(Node):
         stamp = last_sample_ns(v.header.stamp, len(v.data), self._sample_rate)
         held = self._held
         if held is None or stamp - held.stamp_ns > self._max_hold_ns:
+            self.status.count('strain_not_published', f'index {last_index}')
             self.get_logger().error(
                 f'no valid estimate within max_hold {self._max_hold_ns * 1e-9:g} s at index '
                 f'{last_index}: no strain published', throttle_duration_sec=2.0)
             return
+        if held.last_index != last_index:
+            self.status.count('estimate_held')
         z = self._model.displacement(held.capacitance)
         msg = StrainEstimate(
             last_index=last_index, displacement=z, strain=z / self._model.length,

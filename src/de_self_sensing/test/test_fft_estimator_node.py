@@ -132,3 +132,29 @@ def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, over
     with pytest.raises(NodeParameterError, match=match):
         FftEstimatorNode(context=ros_context, namespace=namespace,
                          parameter_overrides=overrides)
+
+
+@pytest.mark.parametrize('bad, counter', [
+    ('nan', 'no_estimate'), ('rate', 'block_dropped'), ('length', 'block_dropped'),
+    ('empty', 'block_dropped')])
+def test_bad_blocks_are_counted_and_never_give_a_nan(rig, spin_until, bad, counter):
+    r = rig(MODEL)
+    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
+    r.send(0, *rc_block(0))
+    assert spin_until(r.executor, lambda: len(r.strain) == 1)
+    v, i = rc_block(32)
+    if bad == 'nan':
+        v[5] = math.nan
+    elif bad == 'length':
+        i = i[:-1]
+    elif bad == 'empty':
+        v, i = v[:0], i[:0]
+    if bad == 'rate':
+        m = SampleBlock(first_index=32, sample_rate=2048.0, data=list(v))
+        r.pub_v.publish(m)
+    else:
+        r.send(32, v, i)
+    assert spin_until(r.executor, lambda: r.node.status.counts.get(counter, 0) >= 1)
+    r.send(64, *rc_block(64))  # the stream goes on: estimates are finite again
+    assert spin_until(r.executor, lambda: any(m.last_index == 95 for m in r.strain))
+    assert all(math.isfinite(m.displacement) for m in r.strain)
