@@ -7,8 +7,12 @@ waveform source publishes ahead of time, so the queue holds future setpoints unt
 time comes; the one in force is kept until a newer one is due.
 
 Every setpoint is checked before it enters: a finite value, a quantity the controller
-supports, within that quantity's configured range. A refused setpoint changes nothing; the
-reason comes back to the caller (the node logs it) and ``rejected`` counts it.
+supports, within that quantity's configured range, and a stamp no more than ``max_lead``
+ahead of the newest time the controller has answered (a stamp years ahead is a clock error,
+and would sit in the queue for ever). A stamp in the past is accepted and applies at once:
+"from now on" is how a one-shot setpoint says it (``de_setpoint`` stamps 0 by default). A
+refused setpoint changes nothing; the reason comes back to the caller (the node logs it) and
+``rejected`` counts it.
 """
 
 from __future__ import annotations
@@ -41,11 +45,15 @@ class SetpointQueue:
         refused.
     :param max_pending: largest number of future setpoints held (the oldest future one is
         dropped beyond it, and counted as rejected).
+    :param max_lead: largest lead of a setpoint's stamp over the newest answered time, s.
     """
 
-    def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000) -> None:
+    def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,
+                 max_lead: float = 3600.0) -> None:
         self.ranges = dict(ranges)
         self.max_pending = max_pending
+        self.max_lead_ns = round(max_lead * 1e9)
+        self._now_ns = 0  # the newest stamp asked for in at()
         self.rejected = 0
         self._pending: list[tuple[int, int, Target]] = []  # (stamp, arrival no., target)
         self._arrivals = 0
@@ -56,6 +64,9 @@ class SetpointQueue:
         Offer a setpoint; returns None when it is accepted, else why it was refused.
         """
         reason = self._check(quantity, value)
+        if reason is None and stamp_ns - self._now_ns > self.max_lead_ns:
+            reason = (f'stamp {stamp_ns * 1e-9:.6g} s is more than {self.max_lead_ns * 1e-9:g} s '
+                      f'ahead of the controller\'s time {self._now_ns * 1e-9:.6g} s')
         if reason is not None:
             self.rejected += 1
             return reason
@@ -86,6 +97,7 @@ class SetpointQueue:
         Setpoints that became due are consumed; later calls with an earlier stamp keep the
         current one (time does not run backwards for a controller).
         """
+        self._now_ns = max(self._now_ns, stamp_ns)
         while self._pending and self._pending[0][0] <= stamp_ns:
             self.current = self._pending.pop(0)[2]
         return self.current
