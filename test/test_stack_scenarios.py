@@ -13,12 +13,15 @@ import json
 import pytest
 
 from de_bringup.scenario import run_scenario
+from de_bringup.scenarios_stack import _fig13
+from de_bringup.scenarios_stack import _fig14
 from de_bringup.scenarios_stack import _fig7
 from de_bringup.scenarios_stack import _fig8
 
 pytestmark = pytest.mark.ros
 
-# Fig. 8 shortened: 6.75 mJ (1.5 kV) at 0, 12 mJ (2 kV) from 12 ms, judged over 22-30 ms.
+# Fig. 8 shortened (blocked, as the paper): 6.75 mJ (1.5 kV) at 0, 12 mJ (2 kV) from 12 ms,
+# judged over 22-30 ms.
 SHORT8 = {'duration': 0.03, 'window': (0.022, 0.03), 'steps': (0.0, 0.012),
           'energies': (6.75e-3, 12.0e-3)}
 
@@ -76,4 +79,35 @@ def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
     # includes the estimate's noise, 2 V on the probe).
     assert m['strain_error_unloaded'] <= 2.0
     assert m['force_estimate_loaded'] == pytest.approx(2.0, abs=0.1)
+    # zeta = 1 above 5 uAs: the load estimate follows the step (90 %) within 20 ms
+    assert m['force_rise_time'] <= 20.0
     assert (bag / 'fig7_estimation.png').stat().st_size > 10_000
+
+
+def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):
+    # shortened: 1.4 N at 0, 2.5 N from 12 ms, judged over 22-30 ms, 3PC, self-sensing
+    bag, m = _run(_fig13('3pc', 'ekf', duration=0.03, window=(0.022, 0.03),
+                         steps=(0.0, 0.012), forces=(1.4, 2.5)), tmp_path)
+    assert m['blocks_unanswered'] == 0
+    # "comparable to Fig. 8": the step within 0.05 N (0.2 mJ of Fig. 8) within 5 ms
+    assert m['settling_time_2'] <= 5.0
+    # Eq. (21) at eps = 0 holds the load cell's force within 0.1 N (4 %) of the setpoint
+    assert abs(m['force_mean_error']) <= 0.1
+    # the EKF, which does not know the stack is blocked, keeps its strain near 0
+    assert abs(m['strain_estimate_mean']) <= 0.05
+    assert (bag / 'fig13_3pc_ekf.png').stat().st_size > 10_000
+
+
+def test_fig14_force_control_compensates_a_one_percent_strain_step(tmp_path):
+    # shortened: 2 N held, the drive steps the strain to 1 % at 20 ms, 30 ms after it
+    bag, m = _run(_fig14('ekf', duration=0.05, step=(0.02, 0.01)), tmp_path)
+    assert m['blocks_unanswered'] == 0
+    assert m['force_before'] == pytest.approx(2.0, abs=0.1)
+    assert m['strain_after'] == pytest.approx(1.0, abs=0.01)  # the drive arrived (%)
+    # the step relieves the force at first (elastic tension of 1 %: 1.6 N) ...
+    assert m['force_dip'] >= 0.3
+    # ... and Eq. (21) with the estimated strain restores it: back within 0.1 N within
+    # 20 ms (paper: "comparable to" Fig. 12's 15 ms)
+    assert m['recovery_time'] <= 20.0
+    assert abs(m['force_error_after']) <= 0.1
+    assert (bag / 'fig14_3pc_ekf.png').stat().st_size > 10_000

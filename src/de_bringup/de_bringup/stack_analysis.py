@@ -21,6 +21,19 @@ What a metric means where the paper leaves it open:
   the mean measured value (in percent).
 * amplitude ratio (Fig. 9): the least-squares amplitude of the true energy at the setpoint's
   frequency over the setpoint's amplitude, in dB.
+* converter switching frequency (Fig. 10, hysteresis voltage control against the 3PC): the
+  converter's own voltage control does not show in the commands (one VOLTAGE command), so
+  its activity is read from the true charge: per truth interval the converter is charging
+  (+1), discharging (-1) or idle (0) when the charge moved by more than ``threshold``
+  (2 nC: a packet moves 50-100 nC per 50 us sample, the leakage 25 pC); the frequency is the
+  changes of that state per second, the same count as the command-based one for the SMC.
+* settling, recovery and rise times (Fig. 10-14): the first time after a step at which a
+  measured quantity is within a band of its target (settling), the time after a disturbance
+  from which it stays within the band up to the end of the window (recovery), and the first
+  time a quantity covers a fraction of a step (rise). Where the loop limit-cycles (the strain
+  feed-forward runs of Fig. 11-12 oscillate at about 400 Hz), settling and recovery are
+  judged on the centred moving average over one period (:func:`moving_average`) and the
+  oscillation is reported beside them as its own metric (peak-to-peak of the raw signal).
 """
 
 from __future__ import annotations
@@ -152,6 +165,126 @@ def settling_time(run: StackRun, t_step: float, band: float) -> float:
     return float(t[np.argmax(inside)] - t_step)
 
 
+def moving_average(series: dict[str, np.ndarray], field: str, width: float
+                   ) -> dict[str, np.ndarray]:
+    """
+    ``series`` with ``field`` replaced by its centred moving average over ``width``.
+
+    Each sample is the mean over the samples within ``width / 2`` of it (fewer at the ends).
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity to smooth.
+    :param width: s, > 0.
+    """
+    t, x = series['t'], np.asarray(series[field], dtype=float)
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    lo = np.searchsorted(t, t - 0.5 * width - 1e-12, side='left')
+    hi = np.searchsorted(t, t + 0.5 * width + 1e-12, side='right')
+    return {**series, field: (c[hi] - c[lo]) / np.maximum(hi - lo, 1)}
+
+
+def first_within(series: dict[str, np.ndarray], field: str, t_step: float, target: float,
+                 band: float) -> float:
+    """
+    Time from ``t_step`` until ``series[field]`` is first within ``band`` of ``target``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity (SI units).
+    :param t_step: s.
+    :param target: the value to reach (the field's units).
+    :param band: half-width of the band (the field's units).
+    :returns: s (NaN if never).
+    """
+    t = series['t']
+    inside = (t >= t_step - 1e-12) & (np.abs(series[field] - target) <= band)
+    if not np.any(inside):
+        return math.nan
+    return float(t[np.argmax(inside)] - t_step)
+
+
+def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_end: float,
+                  target: float, band: float) -> float:
+    """
+    Time from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity.
+    :param t_step: time of the disturbance, s.
+    :param t_end: end of the judged window, s (> t_step).
+    :param target: the value held (the field's units).
+    :param band: half-width of the band.
+    :returns: s; 0 if it never leaves the band; NaN if it is outside at ``t_end``.
+    """
+    w = _window(series, t_step, t_end)
+    t, x = series['t'][w], series[field][w]
+    if t.size == 0:
+        return math.nan
+    outside = np.abs(x - target) > band
+    if outside[-1]:
+        return math.nan
+    if not np.any(outside):
+        return 0.0
+    last = np.nonzero(outside)[0][-1]
+    return float(t[last + 1] - t_step)
+
+
+def rise_time(series: dict[str, np.ndarray], field: str, t_step: float, start: float,
+              final: float, fraction: float = 0.9) -> float:
+    """
+    Time from ``t_step`` until ``series[field]`` has covered ``fraction`` of ``start -> final``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity.
+    :param t_step: s.
+    :param start: the value before the step.
+    :param final: the value after it (!= start).
+    :param fraction: of the step, in (0, 1].
+    :returns: s (NaN if never).
+    """
+    t = series['t']
+    level = start + fraction * (final - start)
+    sign = 1.0 if final > start else -1.0
+    reached = (t >= t_step - 1e-12) & (sign * (series[field] - level) >= 0.0)
+    if not np.any(reached):
+        return math.nan
+    return float(t[np.argmax(reached)] - t_step)
+
+
+def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
+                 ) -> dict[str, float]:
+    """
+    Mean, standard deviation and peak-to-peak of ``series[field]`` in ``[t0, t1]``.
+
+    :raises ValueError: no sample in the window.
+    """
+    w = _window(series, t0, t1)
+    if not np.any(w):
+        msg = f'no {field} samples in [{t0:g}, {t1:g}] s'
+        raise ValueError(msg)
+    x = series[field][w]
+    return {'mean': float(np.mean(x)), 'std': float(np.std(x)),
+            'p2p': float(np.max(x) - np.min(x))}
+
+
+def converter_switching_frequency(run: StackRun, t0: float, t1: float,
+                                  threshold: float = 2.0e-9) -> float:
+    """
+    Changes per second of the converter's activity read from the true charge, Hz.
+
+    :param run: the run.
+    :param t0: window start, s.
+    :param t1: window end, s (> t0).
+    :param threshold: charge moved per truth interval above which the converter counts as
+        on, C (a packet: 50-100 nC per 50 us sample; the leakage: 25 pC).
+    """
+    w = _window(run.truth, t0, t1)
+    dq = np.diff(run.truth['charge'][w])
+    if dq.size < 2:
+        return math.nan
+    state = np.where(dq > threshold, 1, np.where(dq < -threshold, -1, 0))
+    return float(np.count_nonzero(np.diff(state))) / (t1 - t0)
+
+
 def _on_truth_times(run: StackRun, field: str) -> tuple[np.ndarray, np.ndarray]:
     """The estimate's ``field`` at the truth's times (both are stamped at a block's end)."""
     est_t = run.estimate['t']
@@ -248,6 +381,54 @@ def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
     ax.set_ylabel('strain / %')
     ax.set_xlabel('t / ms')
     ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_feedforward(run: StackRun, path: Path, title: str,
+                     panels: tuple[str, ...]) -> Path:
+    """
+    Fig. 10-14 layout: the panels named in ``panels`` over time, then the power state.
+
+    Panels: ``voltage`` (v_p true, v* when the setpoint is a voltage), ``strain`` (laser,
+    estimate, eps* for a strain setpoint), ``force`` (load cell, EKF load force, F* for a
+    force setpoint), ``energy`` (true, estimate). Written to ``path`` (PNG).
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(panels) + 1, 1, sharex=True,
+                             figsize=(7.0, 2.0 * (len(panels) + 1)))
+    ms = 1e3
+    tr, es, cm = run.truth, run.estimate, run.command
+    quantity = int(run.setpoint['quantity'][0]) if run.setpoint['t'].size else -1
+    target = setpoint_at(run, tr['t'])
+    spec = {  # panel: (truth field, estimate field, scale, label, setpoint quantity)
+        'voltage': ('voltage_p', None, 1e-3, 'v_p / kV', 2),
+        'strain': ('strain', 'strain', 100.0, 'strain / %', 1),
+        'force': ('force', 'load_force', 1.0, 'F / N', 3),
+        'energy': ('energy', 'energy', 1e3, 'U_c,diel / mJ', 4),
+    }
+    for ax, name in zip(axes, panels):
+        field, est_field, scale, label, q = spec[name]
+        ax.plot(tr['t'] * ms, tr[field] * scale, lw=1.0,
+                label='load cell' if name == 'force' else 'laser' if name == 'strain'
+                else 'true')
+        if est_field and es['t'].size:
+            ax.plot(es['t'] * ms, es[est_field] * scale, lw=0.8, alpha=0.8, label='estimate')
+        if quantity == q:
+            ax.step(tr['t'] * ms, target * scale, where='post', color='k', lw=0.8,
+                    label='setpoint')
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, loc='lower right')
+    ax = axes[-1]
+    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6)
+    ax.set_ylabel('p / p_max')
+    ax2 = ax.twinx()
+    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
+    ax2.set_ylabel('I_m,max / A', color='tab:red')
+    ax.set_xlabel('t / ms')
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -5,6 +5,14 @@ Per block it publishes ``/clock`` (lockstep only), ``truth``, ``voltage`` and ``
 it applies the newest ``command`` over the next block (zero-order hold) and the newest
 ``load`` force. The lockstep rule and the sampling convention are in ``lockstep.py`` and
 ``bench_model.py``; the model is chosen by the ``transducer`` and ``power_stage`` parameters.
+
+The stack's ``mechanics`` parameter chooses how the test rig holds it (Section 5.1, Fig. 5):
+``free`` (default; the ``load`` force acts), ``blocked`` (the strain held at
+``blocked_strain``: Fig. 8 and 13) or ``position`` (the position-controlled drive steps the
+strain through ``drive_step_strains`` at ``drive_step_times``: Fig. 14). The drive's steps are
+bench parameters, not a topic: ``load`` carries a force by contract (DESIGN.md), and a
+step list timed by the bench's own sample clock keeps a run repeatable. In the held modes the
+``load`` topic is ignored and ``truth.force`` is the load cell's reaction.
 """
 
 from __future__ import annotations
@@ -75,6 +83,24 @@ def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+class BlockTiming:
+    """
+    Optional diagnostic of a bench (off unless a caller sets ``BenchNode.timing``): wall times.
+
+    All times are ``time.monotonic()``, s, keyed by a block's ``last_index``: ``started`` when
+    the bench began simulating the block, ``published`` just before its ``truth``,
+    ``voltage`` and ``current`` went out, ``answered`` when the first ``command`` with that
+    ``last_index`` arrived. In-process readers (the benchmark, tests) take the loop latency
+    (``answered - published``) and the deadline (the next block's ``started``) from it. It
+    records only; the bench behaves the same with it on or off.
+    """
+
+    def __init__(self) -> None:
+        self.started: dict[int, float] = {}
+        self.published: dict[int, float] = {}
+        self.answered: dict[int, float] = {}
+
+
 class BenchNode(Node):
     """Simulated bench: transducer, power stage and sensors, in lockstep or real time."""
 
@@ -101,6 +127,7 @@ class BenchNode(Node):
         self._wall_start = 0.0
         self._offset_ns = 0
         self.timeouts = 0
+        self.timing: BlockTiming | None = None  # diagnostic, see BlockTiming
 
         self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE_TOPIC, DATA_QOS)
         self._pub_current = self.create_publisher(SampleBlock, CURRENT_TOPIC, DATA_QOS)
@@ -117,7 +144,8 @@ class BenchNode(Node):
         self._poll = self.create_timer(0.02, self._on_poll, clock=steady)
         self._rt_timer = None
         self.get_logger().info(
-            f'bench {p["transducer"]}/{p["power_stage"]}: {self._clock_cfg.sample_rate:g} Hz, '
+            f'bench {p["transducer"]}/{p["power_stage"]} ({p["mechanics"]}): '
+            f'{self._clock_cfg.sample_rate:g} Hz, '
             f'{self._clock_cfg.block_size} samples per block, '
             f'{"lockstep" if self._lockstep else "real time"}, '
             f'duration {self._clock_cfg.duration:g} s (0: no end)'
@@ -155,12 +183,28 @@ class BenchNode(Node):
                                                  0.0, 1.0e4))
         d('initial_voltage', 0.0, _float_param('stack/flyback: voltage across C_p at t = 0, V',
                                                0.0, 1.0e4))
+        d('mechanics', 'free', ParameterDescriptor(
+            description='stack/flyback: free (the load force acts), blocked (strain held at '
+                        'blocked_strain; truth.force = the holding force) or position (the '
+                        'drive steps the strain; load ignored)', read_only=True))
+        d('blocked_strain', 0.0, _float_param(
+            'stack/flyback, mechanics blocked: compression strain held, 1', -0.4, 0.8))
+        d('drive_step_times', [0.0], ParameterDescriptor(
+            description='stack/flyback, mechanics position: times of the drive strain steps, '
+                        's (increasing, the first 0: the initial strain)', read_only=True))
+        d('drive_step_strains', [0.0], ParameterDescriptor(
+            description='stack/flyback, mechanics position: compression strain reference from '
+                        'each step time on, 1', read_only=True))
+        d('drive_time_constant', 1.0e-3, _float_param(
+            'stack/flyback, held mechanics: time constant of the drive\'s critically damped '
+            'response, s', 1.0e-6, 10.0))
 
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
                  'lockstep', 'lockstep_timeout', 'hold_start', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
-                 'initial_voltage')
+                 'initial_voltage', 'mechanics', 'blocked_strain', 'drive_step_times',
+                 'drive_step_strains', 'drive_time_constant')
         return {n: self.get_parameter(n).value for n in names}
 
     def _make_model(self, p: dict) -> BenchModel:
@@ -189,6 +233,8 @@ class BenchNode(Node):
         self._load_force = msg.data
 
     def _on_command(self, msg: ActuatorCommand) -> None:
+        if self.timing is not None:
+            self.timing.answered.setdefault(msg.last_index, time.monotonic())
         try:
             self._command = Command(
                 mode=msg.mode, voltage=msg.voltage, power=msg.power,
@@ -250,6 +296,7 @@ class BenchNode(Node):
     def _step(self) -> None:
         if self._blocks.finished:
             return
+        t_started = time.monotonic()
         n = self._clock_cfg.block_size
         fs = self._clock_cfg.sample_rate
         try:
@@ -263,6 +310,9 @@ class BenchNode(Node):
         first, last = self._blocks.advance()
         if self._lockstep:
             self._pub_clock.publish(ClockMsg(clock=stamp_of(first + n, fs)))
+        if self.timing is not None:
+            self.timing.started[last] = t_started
+            self.timing.published[last] = time.monotonic()
         self._publish_block(out, first, last)
         self._waiting_since = time.monotonic()
         if self._blocks.finished:

@@ -4,7 +4,11 @@ Which bench model a (transducer, power_stage) pair means, and how to build it (n
 - ``rc`` / ``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench`, the frame tests' reference load;
 - ``tube`` / ``hva``: :class:`~de_hw_sim.tube_bench.TubeHvaBench`, 000_5ecb031110125d4a.txt;
 - ``stack`` / ``flyback``: :class:`~de_hw_sim.stack_bench.StackFlybackBench`,
-  001_ecc4d4a109eb0710.txt.
+  001_ecc4d4a109eb0710.txt, with its mechanics: ``free`` (the ``load`` force acts),
+  ``blocked`` (held at ``blocked_strain``, Fig. 8 / 13) or ``position`` (the drive steps
+  through ``drive_step_strains`` at ``drive_step_times``, Fig. 14); the strain held by a
+  critically damped drive of time constant ``drive_time_constant``
+  (:class:`~de_hw_sim.stack.DriveConfig`).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.rc_load import RcLoadBench
 from de_hw_sim.rc_load import RcLoadConfig
+from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_hw_sim.tube_bench import TubeHvaBench
@@ -33,6 +38,13 @@ class ModelOptions:
     :param probe_frequency: tube/HVA probing sine frequency, Hz.
     :param probe_amplitude: tube/HVA probing sine amplitude, V (0: no probe).
     :param initial_voltage: stack/flyback voltage of C_p at t = 0, V (at rest at its strain).
+    :param mechanics: stack/flyback: ``free``, ``blocked`` or ``position`` (the other pairs
+        take only ``free``).
+    :param blocked_strain: stack/flyback, mechanics ``blocked``: the strain held, 1.
+    :param drive_step_times: stack/flyback, mechanics ``position``: times of the strain
+        reference steps, s (the first 0: the initial strain).
+    :param drive_step_strains: the strain reference from each step time on, 1.
+    :param drive_time_constant: time constant of the drive's critically damped response, s.
     """
 
     rc_resistance: float = 1.0e6
@@ -40,6 +52,11 @@ class ModelOptions:
     probe_frequency: float = 32.0
     probe_amplitude: float = 100.0
     initial_voltage: float = 0.0
+    mechanics: str = 'free'
+    blocked_strain: float = 0.0
+    drive_step_times: tuple[float, ...] = (0.0,)
+    drive_step_strains: tuple[float, ...] = (0.0,)
+    drive_time_constant: float = 1.0e-3
 
 
 def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
@@ -50,6 +67,10 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
     :raises BenchModelError: the pair is not simulated or a setting is out of range.
     """
     pair = (transducer, power_stage)
+    if options.mechanics != 'free' and pair != ('stack', 'flyback'):
+        msg = (f'mechanics {options.mechanics!r} is simulated for stack/flyback only, not '
+               f'{transducer}/{power_stage}')
+        raise BenchModelError(msg)
     if pair == ('rc', 'ideal'):
         return RcLoadBench(RcLoadConfig(resistance=options.rc_resistance,
                                         capacitance=options.rc_capacitance,
@@ -59,8 +80,16 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
             sample_rate=sample_rate, probe_frequency=options.probe_frequency,
             probe_amplitude=options.probe_amplitude, seed=seed))
     if pair == ('stack', 'flyback'):
+        if options.mechanics == 'blocked':
+            drive = DriveConfig(step_times=(0.0,), step_strains=(options.blocked_strain,),
+                                time_constant=options.drive_time_constant)
+        else:
+            drive = DriveConfig(step_times=tuple(options.drive_step_times),
+                                step_strains=tuple(options.drive_step_strains),
+                                time_constant=options.drive_time_constant)
         return StackFlybackBench(StackFlybackBenchConfig(
-            sample_rate=sample_rate, seed=seed, initial_voltage=options.initial_voltage))
+            sample_rate=sample_rate, seed=seed, initial_voltage=options.initial_voltage,
+            mechanics=options.mechanics, drive=drive))
     known = ', '.join(f'{t}/{s}' for t, s in MODEL_PAIRS)
     msg = f'transducer/power_stage {transducer}/{power_stage} is not simulated (known: {known})'
     raise BenchModelError(msg)

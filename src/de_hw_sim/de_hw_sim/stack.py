@@ -71,6 +71,28 @@ at the paper's parameters are about -11.7e3, -3.2e3 and -79 1/s, so one step of 
 charge injection with a load step the strain error is 6e-4 of its peak with one step per
 sample and 3e-5 with two, so :class:`StackIntegrator` takes ``substeps = 2`` steps per sample
 by default (about 5 us per sample).
+
+Held strain (:class:`HeldStackIntegrator`): the test rig of Section 5.1 (Fig. 5) can clamp the
+stack between the load cell and the voice-coil drive. Fig. 8 and Fig. 13 are measured
+*blocked* (the drive held still, "so that it cannot deform (eps_z = 0)"), Fig. 14 with the
+drive *position-controlled* (a strain step to 1 %). Then the strain is not a state of the
+transducer any more but the drive's position, and the load cell reads the force that holds
+it there. The drive is modelled as an ideal position servo with a critically damped
+response of time constant ``tau_d`` to a stepwise strain reference ``r`` (the paper gives no
+drive dynamics; :class:`DriveConfig`)::
+
+    eps_ddot = (r - eps) / tau_d^2 - 2 eps_dot / tau_d          # drive, solved exactly
+    d eps_1 / dt = eps_dot - E_1 / eta_1 eps_1                  # Eq. (6), row 3
+    d q_p / dt   = i_p - q_p / tau_p                            # Eq. (10)
+    F_load = A(eps) sigma_act - m_B z_0 eps_ddot                # Eq. (2), (6) solved for it
+
+(tension positive). The transducer's force does not move the drive (it is stiff against the
+stack's few newtons), so the ``load_force`` input is ignored; the last row is the force
+balance of Eq. (6) solved for the load: in a blocked steady state (``eps = eps_dot = 0``,
+``eps_1 -> 0``) it is the blocking force ``F = A_0 2 U / V = 2 U / z_0`` (2.5 N at 12 mJ),
+the ``F_act = A sigma_act`` of Eq. (21). The drive's position and rate are advanced with the
+closed-form solution of its critically damped response over each sub-step (the reference
+held), ``eps_1`` and ``q_p`` with RK4 using the drive's rate at the stage times.
 """
 
 from __future__ import annotations
@@ -404,3 +426,181 @@ def static_strain(
                 - float(load_tension(load_force, eps, config)))
 
     return float(brentq(residual, STRAIN_MIN, 0.5, xtol=1e-14))
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveConfig:
+    """
+    The test rig's voice-coil drive in position control (Fig. 5), holding the stack's strain.
+
+    The strain reference is ``step_strains[k]`` from ``step_times[k]`` on; the first step is
+    at 0 s and gives the initial strain (the stack starts at rest there). A reference change
+    takes effect at the first sample at or after its time.
+
+    :param step_times: s, the first 0, strictly increasing.
+    :param step_strains: compression strain references, 1, each in (-0.5, 0.9).
+    :param time_constant: tau_d of the drive's critically damped step response, s (> 0); the
+        10-90 % rise of a step is 3.36 tau_d.
+    """
+
+    step_times: tuple[float, ...] = (0.0,)
+    step_strains: tuple[float, ...] = (0.0,)
+    time_constant: float = 1.0e-3
+
+    def __post_init__(self) -> None:
+        times, strains = tuple(self.step_times), tuple(self.step_strains)
+        if not times or len(times) != len(strains):
+            msg = (f'DriveConfig: step_times and step_strains must be non-empty and as long '
+                   f'as each other, got {times!r} and {strains!r}')
+            raise StackModelError(msg)
+        if not all(math.isfinite(v) for v in (*times, *strains)):
+            msg = f'DriveConfig: steps must be finite, got {times!r} and {strains!r}'
+            raise StackModelError(msg)
+        if times[0] != 0.0 or any(b <= a for a, b in zip(times, times[1:])):
+            msg = f'DriveConfig.step_times must start at 0 s and increase, got {times!r}'
+            raise StackModelError(msg)
+        if not all(STRAIN_MIN < e < STRAIN_MAX for e in strains):
+            msg = (f'DriveConfig.step_strains must lie in ({STRAIN_MIN}, {STRAIN_MAX}), '
+                   f'got {strains!r}')
+            raise StackModelError(msg)
+        if not (math.isfinite(self.time_constant) and self.time_constant > 0.0):
+            msg = f'DriveConfig.time_constant must be finite and > 0 s, got {self.time_constant}'
+            raise StackModelError(msg)
+
+    def reference(self, t: float) -> float:
+        """
+        The strain reference in force at time ``t``, 1.
+
+        :param t: s.
+        """
+        value = self.step_strains[0]
+        for ts, e in zip(self.step_times, self.step_strains):
+            if t + 1e-12 >= ts:
+                value = e
+        return value
+
+
+def drive_response(e0: float, v0: float, omega: float, t: float) -> tuple[float, float]:
+    """
+    Critically damped servo, closed form: (position error, rate) after ``t``.
+
+    Solves ``e_ddot = -omega^2 e - 2 omega e_dot`` from ``e(0) = e0``, ``e_dot(0) = v0``:
+    ``e(t) = (e0 + (v0 + omega e0) t) exp(-omega t)``,
+    ``e_dot(t) = (v0 - omega (v0 + omega e0) t) exp(-omega t)``.
+
+    :param e0: position error eps - r, 1.
+    :param v0: rate, 1/s.
+    :param omega: 1 / tau_d, 1/s.
+    :param t: s, >= 0.
+    """
+    b = v0 + omega * e0
+    decay = math.exp(-omega * t)
+    return (e0 + b * t) * decay, (v0 - omega * b * t) * decay
+
+
+class HeldStackIntegrator:
+    """
+    The stack with its strain held by the position-controlled drive (blocked or stepped).
+
+    Same sample interface as :class:`StackIntegrator` (``eps``, ``eps_dot``, ``eps_1``,
+    ``q``, :meth:`step`, :attr:`state`, :meth:`capacitance`) plus :meth:`load_force`, the
+    load cell's force. The ``load_force`` argument of :meth:`step` is ignored: the drive, not
+    an applied force, sets the strain.
+
+    :param config: stack parameters.
+    :param drive: the drive's strain reference and dynamics.
+    :param sample_time: sample period T, s (> 0).
+    :param substeps: steps per sample, >= 1.
+    :param charge: q_p at t = 0, C (the stack at rest at the first reference strain).
+    """
+
+    def __init__(
+        self, config: StackConfig, drive: DriveConfig, sample_time: float, *,
+        substeps: int = 2, charge: float = 0.0,
+    ) -> None:
+        if not (math.isfinite(sample_time) and sample_time > 0.0):
+            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
+            raise StackModelError(msg)
+        if not (isinstance(substeps, int) and substeps >= 1):
+            msg = f'substeps must be an int >= 1, got {substeps!r}'
+            raise StackModelError(msg)
+        if not math.isfinite(charge):
+            msg = f'charge must be finite, got {charge}'
+            raise StackModelError(msg)
+        self.config = config
+        self.drive = drive
+        self.coefficients = StackCoefficients(config)
+        self.sample_time = sample_time
+        self.substeps = substeps
+        self._h = sample_time / substeps
+        self._omega = 1.0 / drive.time_constant
+        self._samples = 0  # samples advanced so far: t = samples * T
+        self.reference = drive.reference(0.0)  # the reference over the next sample
+        self.eps = self.reference
+        self.eps_dot = 0.0
+        self.eps_1 = 0.0
+        self.q = float(charge)
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """[eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
+        return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
+
+    def capacitance(self) -> float:
+        """C_p at the present strain, F (Eq. 7)."""
+        return self.config.capacitance_0 / (1.0 - self.eps) ** self.config.kappa
+
+    def strain_acceleration(self) -> float:
+        """eps_ddot of the drive at the present state, 1/s^2."""
+        w = self._omega
+        return w * w * (self.reference - self.eps) - 2.0 * w * self.eps_dot
+
+    def load_force(self) -> float:
+        """
+        Force the drive exerts on the stack (the load cell), N, tension positive.
+
+        ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (Eq. 2, 6, 21) at the present state.
+        """
+        k = self.coefficients
+        s = 1.0 - self.eps
+        sigma_act = (k.el_over_v * self.q * self.q * s ** k.kappa  # Eq. (4), (11)
+                     - k.y3 * (1.0 / s - s * s)  # Eq. (3)
+                     - k.eta_e * self.eps_dot - k.e1 * self.eps_1)  # Eq. (2), Pa
+        cfg = self.config
+        return (sigma_act * cfg.area_0 / s
+                - cfg.moving_mass * cfg.height * self.strain_acceleration())
+
+    def step(self, current: float, load_force: float = 0.0) -> None:
+        """
+        Advance one sample with ``current`` (A into C_p || R_p) held; ``load_force`` unused.
+
+        :raises StackModelError: if the state is not finite.
+        """
+        del load_force  # the drive sets the strain
+        k = self.coefficients
+        h, w, r = self._h, self._omega, self.reference
+        a = k.e1_over_eta1
+        inv_tau = k.inv_tau
+        e, v, e1, q = self.eps - r, self.eps_dot, self.eps_1, self.q
+        for _ in range(self.substeps):
+            _, v_mid = drive_response(e, v, w, 0.5 * h)
+            e_end, v_end = drive_response(e, v, w, h)
+            # RK4 of the linear rows with the drive's rate at the stage times
+            k1 = v - a * e1
+            k2 = v_mid - a * (e1 + 0.5 * h * k1)
+            k3 = v_mid - a * (e1 + 0.5 * h * k2)
+            k4 = v_end - a * (e1 + h * k3)
+            e1 += h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+            g1 = current - q * inv_tau
+            g2 = current - (q + 0.5 * h * g1) * inv_tau
+            g3 = current - (q + 0.5 * h * g2) * inv_tau
+            g4 = current - (q + h * g3) * inv_tau
+            q += h / 6.0 * (g1 + 2.0 * (g2 + g3) + g4)
+            e, v = e_end, v_end
+        if not all(math.isfinite(x) for x in (e, v, e1, q)):
+            msg = f'held stack state is not finite: {(e + r, v, e1, q)!r}'
+            raise StackModelError(msg)
+        self._samples += 1
+        self.eps, self.eps_dot, self.eps_1, self.q = e + r, v, e1, q
+        # the reference that holds over the next sample
+        self.reference = self.drive.reference(self._samples * self.sample_time)

@@ -11,6 +11,16 @@ Per sample ``[t_i, t_i+1)``: the converter runs its packets at the charge and ca
 ``t_i`` and moves a charge ``dq``; the stack is advanced one sample (RK4) with the
 sample-average current ``i = dq / T`` held, which moves exactly that charge.
 
+Mechanics (``mechanics``, Section 5.1 and Fig. 5): ``free`` (default) is the stack on its own
+with the external load force of the ``load`` input (the voice coil force-controlled, Fig. 7
+and 12); ``blocked`` clamps it at a fixed strain between the load cell and the held drive
+(Fig. 8 and 13, "so that it cannot deform"); ``position`` lets the position-controlled drive
+impose a stepwise strain (Fig. 14). Both held modes use :class:`de_hw_sim.stack.
+HeldStackIntegrator` with a :class:`de_hw_sim.stack.DriveConfig` (``blocked``: one step at
+0 s); there the ``load`` input is ignored and ``truth.force`` is the force the load cell
+measures, the force that holds the strain (tension positive; the blocking force
+``2 U / z_0`` at rest at 0 strain).
+
 Measurements (Section 5.1):
 
 - ``current``: ``i_DE`` through the 1 kOhm shunt, the sample average (an anti-aliased 20 kHz
@@ -26,7 +36,8 @@ Measurements (Section 5.1):
   ``t_k+n-1``): ``displacement`` from the laser (optoNCDT ILD 2300) with
   ``displacement_noise`` = 0.5 um RMS (0.005 % strain; the paper gives none), ``strain`` =
   that displacement / ``z_0`` (compression positive), ``force`` = the load cell (Kistler
-  9217A) reading of the applied load force (N, tension positive) with ``force_noise`` =
+  9217A) reading of the applied load force, or in the held modes of the force that holds the
+  strain (N, tension positive), with ``force_noise`` =
   5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
   and ``v_p``.
 
@@ -53,9 +64,13 @@ from de_hw_sim.bench_model import Truth
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.stack import capacitance as stack_capacitance
+from de_hw_sim.stack import DriveConfig
+from de_hw_sim.stack import HeldStackIntegrator
 from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import static_strain
+
+MECHANICS = ('free', 'blocked', 'position')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,7 +88,10 @@ class StackFlybackBenchConfig:
     :param force_noise: RMS noise of the load cell, N.
     :param seed: seed of the noise generators, int >= 0.
     :param initial_voltage: v_p at t = 0, V; the stack starts at rest at its static strain
-        for it (no load).
+        for it (no load), or at the drive's first strain in the held modes.
+    :param mechanics: ``free`` (the load input acts), ``blocked`` (strain held at the drive's
+        single reference) or ``position`` (the drive's stepwise strain reference).
+    :param drive: the drive of the held modes (``blocked``: exactly one step).
     """
 
     stack: StackConfig = dataclasses.field(default_factory=StackConfig)
@@ -86,6 +104,8 @@ class StackFlybackBenchConfig:
     force_noise: float = 5.0e-3
     seed: int = 0
     initial_voltage: float = 0.0
+    mechanics: str = 'free'
+    drive: DriveConfig = dataclasses.field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
         if not isinstance(self.stack, StackConfig):
@@ -110,6 +130,17 @@ class StackFlybackBenchConfig:
         if not (isinstance(self.seed, int) and self.seed >= 0):
             msg = f'StackFlybackBenchConfig.seed must be an int >= 0, got {self.seed!r}'
             raise BenchModelError(msg)
+        if self.mechanics not in MECHANICS:
+            msg = (f'StackFlybackBenchConfig.mechanics must be one of {", ".join(MECHANICS)}, '
+                   f'got {self.mechanics!r}')
+            raise BenchModelError(msg)
+        if not isinstance(self.drive, DriveConfig):
+            msg = f'StackFlybackBenchConfig.drive must be a DriveConfig, got {self.drive!r}'
+            raise BenchModelError(msg)
+        if self.mechanics == 'blocked' and len(self.drive.step_times) != 1:
+            msg = ('StackFlybackBenchConfig: mechanics blocked holds one strain, but the drive '
+                   f'has {len(self.drive.step_times)} steps (use mechanics position)')
+            raise BenchModelError(msg)
         u0 = 0.5 * self.stack.capacitance_0 * self.initial_voltage ** 2
         if u0 > self.flyback.max_energy:
             msg = (f'StackFlybackBenchConfig.initial_voltage {self.initial_voltage} V puts '
@@ -129,12 +160,19 @@ class StackFlybackBench:
         cfg = self.config
         self.sample_rate = cfg.sample_rate
         self._dt = 1.0 / cfg.sample_rate
-        eps0 = 0.0
-        if cfg.initial_voltage > 0.0:
-            eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
-        q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
-        self.stack = StackIntegrator(cfg.stack, self._dt, substeps=cfg.substeps,
-                                     state=np.array([eps0, 0.0, 0.0, q0]))
+        self.held = cfg.mechanics != 'free'
+        if self.held:
+            eps0 = cfg.drive.reference(0.0)
+            q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+            self.stack = HeldStackIntegrator(cfg.stack, cfg.drive, self._dt,
+                                             substeps=cfg.substeps, charge=q0)
+        else:
+            eps0 = 0.0
+            if cfg.initial_voltage > 0.0:
+                eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+            q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+            self.stack = StackIntegrator(cfg.stack, self._dt, substeps=cfg.substeps,
+                                         state=np.array([eps0, 0.0, 0.0, q0]))
         self.converter = FlybackConverter(cfg.flyback, cfg.stack.series_resistance)
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self._signal_rng = np.random.default_rng(signal_seed)
@@ -146,6 +184,9 @@ class StackFlybackBench:
     ) -> BlockOutput:
         """
         Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held.
+
+        In the held mechanics ``load_force`` is checked but has no effect (the drive holds the
+        strain) and the truth's force is the load cell's reaction.
 
         :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
             block's last sample.
@@ -168,18 +209,22 @@ class StackFlybackBench:
         v_set = command.voltage
         peak = command.peak_current
         force = float(load_force)
+        cell = force  # the load cell reads the applied force (free) or the reaction (held)
         stack = self.stack
         run = self.converter.sample
         step = stack.step
         v_out = np.empty(n)
         i_out = np.empty(n)
         eps_last = q_last = c_last = 0.0
+        held = self.held
         for j in range(n):
             eps = stack.eps
             q0 = stack.q
             c_p = c0 / (1.0 - eps) ** kappa  # Eq. (7), F
             if j == n - 1:
                 eps_last, q_last, c_last = eps, q0, c_p
+                if held:
+                    cell = stack.load_force()  # the reaction at the last sample, N
             i = run(dt, q0, c_p, mode, power, v_set, peak) * inv_dt  # sample average, A
             step(i, force)
             i_out[j] = i
@@ -195,7 +240,7 @@ class StackFlybackBench:
         truth = Truth(
             displacement=displacement,
             strain=displacement / z0,
-            force=float(force + cfg.force_noise * sensor[1]),
+            force=float(cell + cfg.force_noise * sensor[1]),
             capacitance=c_last,
             charge=q_last,
             energy=0.5 * q_last * q_last / c_last,

@@ -10,6 +10,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_node import BenchNode
@@ -156,3 +157,38 @@ def test_paper_benches_run_in_lockstep(ros_context, namespace, spin_until, trans
         executor.shutdown()
         probe.node.destroy_node()
         bench.destroy_node()
+
+
+def test_stack_mechanics_parameters_reach_the_model(ros_context, namespace, spin_until):
+    # position drive: at rest at 0.5 % strain, stepped to 1 % at 1 ms; the load topic ignored
+    bench = make_bench(ros_context, namespace, transducer='stack', power_stage='flyback',
+                       sample_rate=20000.0, block_size=20, duration=0.01,
+                       mechanics='position', drive_step_times=[0.0, 0.001],
+                       drive_step_strains=[0.005, 0.01], drive_time_constant=0.5e-3)
+    probe = Probe(ros_context, namespace, voltage=2500.0)
+    load = probe.node.create_publisher(Float64, 'load', DATA_QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        load.publish(Float64(data=-3.0))
+        assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 10)
+        strains = [t.strain for t in probe.truth]
+        assert strains[0] == pytest.approx(0.005, abs=2e-4)  # laser noise 0.5 um = 5e-5
+        assert strains[-1] == pytest.approx(0.01, abs=2e-4)
+        # the load cell reads the holding force (2U/V - sigma_elast) A, Eq. (3), (4), (21):
+        # 2.43 N at 19 mJ and 1 %, less the Maxwell spring still stretched from the step
+        last = probe.truth[-1]
+        static = (2.0 * last.energy / 1.4e-6 - 1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2)) * (
+            1.4e-6 / 9.6e-3 / 0.99)
+        assert static - 0.15 < last.force < static + 0.02
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()
+
+
+def test_mechanics_other_than_free_is_refused_for_the_tube(ros_context, namespace):
+    with pytest.raises(BenchModelError, match='simulated for stack/flyback only'):
+        make_bench(ros_context, namespace, transducer='tube', power_stage='hva',
+                   mechanics='blocked')

@@ -7,6 +7,10 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import MODE_POWER
 from de_hw_sim.bench_model import MODE_VOLTAGE
+from de_hw_sim.models import make_bench_model
+from de_hw_sim.models import ModelOptions
+from de_hw_sim.stack import DriveConfig
+from de_hw_sim.stack import elastic_tension
 from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import static_strain
 from de_hw_sim.stack_bench import StackFlybackBench
@@ -147,3 +151,94 @@ def test_bad_block_arguments_raise():
         bench.simulate_block(Command(), 0, 0.0)
     with pytest.raises(BenchModelError, match='load_force must be finite'):
         bench.simulate_block(Command(), 1, float('nan'))
+
+
+# -- mechanics: blocked (Fig. 8 / 13) and position-controlled drive (Fig. 14) ---------------
+
+def test_default_mechanics_is_free_and_the_load_acts():
+    assert StackFlybackBenchConfig().mechanics == 'free'
+    bench = StackFlybackBench(StackFlybackBenchConfig(**QUIET, initial_voltage=2000.0))
+    assert not bench.held
+    out = bench.simulate_block(Command(mode=MODE_VOLTAGE, voltage=2000.0), 2000, 1.0)
+    assert out.truth.force == 1.0 and out.truth.strain < static_strain(2000.0)
+
+
+def test_blocked_bench_holds_the_strain_and_reads_the_blocking_force():
+    config = StackFlybackBenchConfig(**QUIET, mechanics='blocked')
+    bench = StackFlybackBench(config)
+    command = Command(mode=MODE_VOLTAGE, voltage=2000.0)
+    for _ in range(60):  # 60 ms: charged within 7 ms, the Maxwell spring is never stretched
+        truth = bench.simulate_block(command, 20, 3.0).truth  # the load input has no effect
+    assert truth.strain == 0.0 and truth.capacitance == StackConfig().capacitance_0
+    assert 1970.0 < truth.voltage_p < 2017.0  # the 30 V hysteresis band, one packet above
+    # blocking force F = 2 U / z_0 (Eq. 4, 21 at eps = 0): 2.5 N at 12 mJ
+    assert truth.force == pytest.approx(2.0 * truth.energy / StackConfig().height, rel=1e-9)
+
+
+def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
+    drive = DriveConfig(step_strains=(0.01,))
+    bench = StackFlybackBench(StackFlybackBenchConfig(**QUIET, mechanics='blocked',
+                                                      drive=drive, initial_voltage=2000.0))
+    truth = bench.simulate_block(Command(mode=MODE_POWER, power=0), 20, 0.0).truth
+    stack = StackConfig()
+    area = stack.area_0 / 0.99  # A(eps), Eq. (21)
+    sigma = 2.0 * truth.energy / stack.volume - float(elastic_tension(0.01, stack))
+    assert truth.strain == pytest.approx(0.01, abs=1e-12)
+    assert truth.force == pytest.approx(sigma * area, rel=1e-6)
+    # started at rest there, charged to 2 kV (less 1 ms of leakage, tau_p = 24 s)
+    assert truth.voltage_p == pytest.approx(2000.0, rel=1e-4)
+
+
+def test_position_drive_steps_the_strain_at_its_time_and_the_force_drops():
+    drive = DriveConfig(step_times=(0.0, 0.02), step_strains=(0.0, 0.01), time_constant=1e-3)
+    bench = StackFlybackBench(StackFlybackBenchConfig(
+        **QUIET, mechanics='position', drive=drive, initial_voltage=2000.0))
+    strains, forces = [], []
+    for _ in range(60):  # blocks of 1 ms
+        truth = bench.simulate_block(Command(mode=MODE_POWER, power=0), 20, 0.0).truth
+        strains.append(truth.strain)
+        forces.append(truth.force)
+    assert strains[19] == 0.0 and strains[20] > 0.0  # the block holding t = 20 ms moves
+    assert strains[-1] == pytest.approx(0.01, abs=1e-6)
+    # 1 % compression costs sigma_elast(1 %) A(1 %) = 1.59 N of the 2.5 N (Eq. 3, 21)
+    assert forces[19] == pytest.approx(2.5, rel=2e-3)
+    assert forces[-1] == pytest.approx(forces[19] - 1.59, abs=0.05)
+
+
+def test_blocked_and_one_step_position_benches_are_the_same_model():
+    drive = DriveConfig(step_strains=(0.005,))
+    runs = []
+    for mechanics in ('blocked', 'position'):
+        bench = StackFlybackBench(StackFlybackBenchConfig(mechanics=mechanics, drive=drive,
+                                                          seed=4))
+        runs.append([bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0),
+                                          5, 0.0).truth.force for _ in range(40)])
+    assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize(('kwargs', 'match'), [
+    (dict(mechanics='clamped'), 'mechanics must be one of free, blocked, position'),
+    (dict(mechanics='blocked', drive=DriveConfig(step_times=(0.0, 0.1),
+                                                 step_strains=(0.0, 0.01))),
+     'mechanics blocked holds one strain'),
+    (dict(drive=None), 'drive must be a DriveConfig'),
+])
+def test_bad_mechanics_config_raises_with_a_clear_message(kwargs, match):
+    with pytest.raises(BenchModelError, match=match):
+        StackFlybackBenchConfig(**kwargs)
+
+
+def test_make_bench_model_passes_the_mechanics_options_through():
+    blocked = make_bench_model('stack', 'flyback', sample_rate=20000.0, seed=0,
+                               options=ModelOptions(mechanics='blocked', blocked_strain=0.002))
+    assert blocked.config.mechanics == 'blocked'
+    assert blocked.state[0] == 0.002
+    position = make_bench_model(
+        'stack', 'flyback', sample_rate=20000.0, seed=0,
+        options=ModelOptions(mechanics='position', drive_step_times=[0.0, 0.03],
+                             drive_step_strains=[0.0, 0.01], drive_time_constant=2e-3))
+    assert position.config.drive == DriveConfig(step_times=(0.0, 0.03),
+                                                step_strains=(0.0, 0.01), time_constant=2e-3)
+    with pytest.raises(BenchModelError, match='simulated for stack/flyback only'):
+        make_bench_model('tube', 'hva', sample_rate=1024.0, seed=0,
+                         options=ModelOptions(mechanics='blocked'))

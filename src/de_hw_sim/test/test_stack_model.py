@@ -8,8 +8,10 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
 from de_hw_sim.stack import derivatives
+from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack import elastic_tension
 from de_hw_sim.stack import field_energy
+from de_hw_sim.stack import HeldStackIntegrator
 from de_hw_sim.stack import load_tension
 from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
@@ -155,3 +157,112 @@ def test_leaving_the_model_range_raises():
     with pytest.raises(StackModelError, match='strain left the model range'):
         for _ in range(200):
             stack.step(0.0, 0.0)
+
+
+# -- held strain: the position-controlled drive (blocked, Fig. 8 / 13; stepped, Fig. 14) -----
+
+def _held_reference(config, drive, currents):
+    """solve_ivp of the held system [eps, eps_dot, eps_1, q] with the drive's ODE."""
+    w = 1.0 / drive.time_constant
+    a = config.maxwell_stiffness / config.maxwell_viscosity
+    x = np.array([drive.step_strains[0], 0.0, 0.0, 0.0])
+    out = np.empty((currents.size, 4))
+    for k in range(currents.size):
+        r = drive.reference(k * DT)
+        i = currents[k]
+
+        def rhs(t, y):
+            return [y[1], w * w * (r - y[0]) - 2.0 * w * y[1], y[1] - a * y[2],
+                    i - y[3] / config.leakage_time_constant]
+
+        sol = solve_ivp(rhs, (0.0, DT), x, method='DOP853', rtol=1e-12,
+                        atol=[1e-15, 1e-12, 1e-15, 1e-18])
+        x = sol.y[:, -1]
+        out[k] = x
+    return out
+
+
+def test_held_integrator_matches_solve_ivp_through_a_strain_step():
+    config = StackConfig()
+    drive = DriveConfig(step_times=(0.0, 2.0e-3), step_strains=(0.0, 0.01),
+                        time_constant=0.5e-3)
+    current = np.where(np.arange(200) < 80, 2e-3, 0.0)  # 8 uC in 4 ms, then idle
+    ref = _held_reference(config, drive, current)
+    held = HeldStackIntegrator(config, drive, DT)
+    ours = []
+    for i in current:
+        held.step(float(i), 5.0)  # the load input must have no effect
+        ours.append(held.state)
+    ours = np.array(ours)
+    np.testing.assert_allclose(ours[:, 0], ref[:, 0], rtol=0, atol=1e-12)  # closed form
+    np.testing.assert_allclose(ours[:, 2], ref[:, 2], rtol=0, atol=1e-3 * np.max(ref[:, 2]))
+    np.testing.assert_allclose(ours[:, 3], ref[:, 3], rtol=1e-10, atol=1e-20)
+    assert ours[-1, 0] == pytest.approx(0.01, abs=1e-7)  # the drive arrived
+    assert np.max(ref[:, 2]) > 1e-3  # the Maxwell spring took part of the step
+
+
+def test_blocked_stack_reads_the_blocking_force_of_eq_21():
+    config = StackConfig()
+    q = 12e-6  # C: 2 kV on 6 nF, U = 12 mJ
+    held = HeldStackIntegrator(config, DriveConfig(), DT, charge=q)
+    for _ in range(2000):  # 100 ms holding the charge against the leakage
+        held.step(held.q / config.leakage_time_constant, 0.0)
+    energy = float(field_energy(q, 0.0, config))
+    assert held.eps == 0.0 and held.eps_dot == 0.0
+    # F_act = A_0 sigma_act = A_0 2 U / V = 2 U / z_0 at eps = 0 (Eq. 4, 21): 2.5 N
+    assert held.load_force() == pytest.approx(2.0 * energy / config.height, rel=1e-9)
+    assert held.load_force() == pytest.approx(2.5, rel=1e-3)
+
+
+def test_held_reaction_equals_the_load_that_holds_a_free_stack_there():
+    # A free stack under 1 N at a held charge settles at eps_F; clamped at eps_F with the
+    # same charge, the load cell must read the same 1 N.
+    config = StackConfig()
+    q = 14e-6
+    free = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
+    for _ in range(6000):
+        free.step(free.q / config.leakage_time_constant, 1.0)
+    drive = DriveConfig(step_strains=(free.eps,))
+    held = HeldStackIntegrator(config, drive, DT, charge=q)
+    for _ in range(6000):  # 300 ms: the Maxwell spring (eta_1 / E_1 = 11 ms) relaxed
+        held.step(held.q / config.leakage_time_constant, 0.0)
+    assert held.load_force() == pytest.approx(1.0, abs=1e-5)
+
+
+def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
+    config = StackConfig()
+    tau = 1.0e-3
+    drive = DriveConfig(step_times=(0.0, 10.0e-3), step_strains=(0.0, 0.01),
+                        time_constant=tau)
+    held = HeldStackIntegrator(config, drive, DT, charge=12e-6)
+    strain, force = [], []
+    for _ in range(1200):  # 60 ms
+        strain.append(held.eps)
+        force.append(held.load_force())
+        held.step(held.q / config.leakage_time_constant)
+    strain, force = np.array(strain), np.array(force)
+    t = np.arange(strain.size) * DT
+    assert np.all(strain[t < 10.0e-3] == 0.0)  # held until the step's sample
+    rise = t[np.argmax(strain >= 0.009)] - t[np.argmax(strain >= 0.001)]
+    assert rise == pytest.approx(3.357 * tau, abs=DT)  # 10-90 % of (1 + t/tau) e^(-t/tau)
+    # compressing the stack 1 % costs the elastic tension sigma_elast(1 %) A(1 %) = 1.59 N
+    # (Eq. 3, 21) and, while it moves, viscosity and the Maxwell spring
+    expected = (2.0 * float(field_energy(12e-6, 0.01, config)) / config.volume
+                - float(elastic_tension(0.01, config))) * config.area_0 / 0.99
+    assert force[-1] == pytest.approx(expected, abs=0.01)
+    # the Maxwell spring (E_1 1 % A = 0.23 N if fully stretched) dips it below the relaxed
+    # force while the stack moves
+    assert np.min(force) < force[-1] - 0.1
+
+
+@pytest.mark.parametrize(('kwargs', 'match'), [
+    (dict(step_times=(0.0, 1.0), step_strains=(0.0,)), 'as long as each other'),
+    (dict(step_times=(0.1,), step_strains=(0.0,)), 'must start at 0 s and increase'),
+    (dict(step_times=(0.0, 0.2, 0.1), step_strains=(0.0, 0.01, 0.0)), 'start at 0 s and'),
+    (dict(step_strains=(0.95,)), r'step_strains must lie in \(-0.5, 0.9\)'),
+    (dict(step_strains=(math.nan,)), 'steps must be finite'),
+    (dict(time_constant=0.0), 'time_constant must be finite and > 0'),
+])
+def test_bad_drive_config_raises_with_a_clear_message(kwargs, match):
+    with pytest.raises(StackModelError, match=match):
+        DriveConfig(**kwargs)
