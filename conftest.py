@@ -57,3 +57,22 @@ def spin_until():
         return predicate()
 
     return spin
+
+
+@pytest.fixture(scope='session', autouse=True)
+def recorded_bags_stay_within_limits(tmp_path_factory):
+    """After the session: every bag a test recorded stayed inside the hardware limits."""
+    yield
+    bags = sorted(p.parent for p in tmp_path_factory.getbasetemp().rglob('metadata.yaml'))
+    if not bags:
+        return
+    from de_bringup.bag_io import BagError
+    from de_bringup.limits_check import check_bag
+
+    violations = []
+    for bag in bags:
+        try:
+            violations += check_bag(bag)
+        except BagError:
+            pass  # tests make broken bags on purpose; the bag tools' tests judge those
+    assert not violations, 'limits crossed in recorded bags:\n' + '\n'.join(violations)

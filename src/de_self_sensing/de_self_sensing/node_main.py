@@ -39,6 +39,16 @@ def make_executor(context=None):
         msg = f'DE_EXECUTOR must be events or single, got {kind!r}'
         raise ValueError(msg)
     from rclpy.experimental import EventsExecutor
+    # It calls faulthandler.enable(), which needs a real file descriptor behind sys.stderr;
+    # a replaced stderr (an embedding tool, pytest's capsys) has none: use the process's own.
+    try:
+        sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        saved, sys.stderr = sys.stderr, sys.__stderr__
+        try:
+            return EventsExecutor(context=context)
+        finally:
+            sys.stderr = saved
     return EventsExecutor(context=context)
 
 
