@@ -19,6 +19,15 @@ Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so e
 enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 anyway); a NaN
 strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
 with a non-finite energy or strain is answered with power 0.
+
+Feed-forward inputs (a choice the paper does not discuss): the strain and load the
+feed-forward laws use (Eq. 20-22) pass a first-order low-pass of ``feedforward_time`` (5 ms).
+Unfiltered, the estimated load of a STRAIN setpoint closes an outer loop around the
+three-point law that kept oscillating at ~400 Hz (0.2-0.3 % strain peak-to-peak, Fig. 11-12),
+and the EKF's strain noise moved the Eq. 21 energy of a FORCE setpoint across the hysteresis
+band (the three-point law then switched more than the two-point one, Fig. 13). The paper's
+~15 ms load compensation (Fig. 12) leaves room for a few ms. The switching function itself
+always uses the unfiltered estimate.
 """
 
 from __future__ import annotations
@@ -147,6 +156,8 @@ class SmcControllerNode(Node):
         self._setpoints = SetpointQueue(self._limits.ranges(self._params.z0),
                                         self.get_parameter('setpoint_queue').value)
         self.setpoints_received = 0
+        self._ff_time = self.get_parameter('feedforward_time').value
+        self._ff_inputs: tuple[float, float] | None = None  # filtered (strain, load), 1 and N
         self._last_stamp_ns: int | None = None
         self.commands = 0
         self.energy_setpoint = math.nan  # U* of the last command, J
@@ -201,6 +212,9 @@ class SmcControllerNode(Node):
         d('strain_min', 0.0, _float('smallest STRAIN setpoint accepted, 1', -0.5, 0.5))
         d('strain_max', 0.05, _float('largest STRAIN setpoint accepted, 1', -0.5, 0.5))
         d('force_max', 10.0, _float('largest |FORCE| setpoint accepted, N', 0.0, 1e3))
+        d('feedforward_time', 5.0e-3, _float(
+            'time constant of the low-pass on the strain and load the feed-forward uses, s '
+            '(0: unfiltered)', 0.0, 10.0))
         d('setpoint_queue', 1000, ParameterDescriptor(
             description='future setpoints kept (the oldest future one is dropped beyond)',
             read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1_000_000,
@@ -280,15 +294,16 @@ class SmcControllerNode(Node):
             return None
         strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
         load_force = est.load_force if math.isfinite(est.load_force) else 0.0
+        prev = self._last_stamp_ns
+        dt = (t_ns - prev) * 1e-9 if prev is not None and t_ns > prev else 1e-3
+        ff_strain, ff_load = self._feedforward_inputs(est.strain, load_force, dt)
         try:
             target = self._feedforward.energy_setpoint(
-                setpoint.quantity, setpoint.value, strain=est.strain, load_force=load_force)
+                setpoint.quantity, setpoint.value, strain=ff_strain, load_force=ff_load)
         except FeedForwardError as err:
             self.get_logger().warning(f'feed-forward refused ({err}): command off',
                                       throttle_duration_sec=LOG_THROTTLE)
             return None
-        prev = self._last_stamp_ns
-        dt = (t_ns - prev) * 1e-9 if prev is not None and t_ns > prev else 1e-3
         try:
             command = self._smc.update(target, est.energy, dt, strain=est.strain,
                                        strain_rate=strain_rate)
@@ -299,6 +314,17 @@ class SmcControllerNode(Node):
         self.energy_setpoint = target
         self.switching_value = self._smc.last_s
         return command.power, command.peak_current
+
+
+    def _feedforward_inputs(self, strain: float, load: float, dt: float) -> tuple[float, float]:
+        """Strain and load through the feed-forward low-pass (first order, exact in dt)."""
+        if self._ff_inputs is None or self._ff_time <= 0.0:
+            self._ff_inputs = (strain, load)
+        else:
+            a = 1.0 - math.exp(-dt / self._ff_time)
+            s0, l0 = self._ff_inputs
+            self._ff_inputs = (s0 + a * (strain - s0), l0 + a * (load - l0))
+        return self._ff_inputs
 
 
 def main(args: list[str] | None = None) -> None:
