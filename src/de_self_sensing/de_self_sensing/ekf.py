@@ -360,6 +360,41 @@ class _EkfBase:
         self._set_state(np.array(cfg.initial_state, dtype=float),
                         np.diag(np.array(cfg.initial_covariance, dtype=float)))
 
+    def reset_state(self, strain: float | None = None) -> None:
+        """
+        Restart the filter's state and covariance, keeping the integrated charge (Eq. 10).
+
+        The recovery from a diverged filter: the charge is a measurement, not an estimate,
+        so it stays; the mechanical state restarts from the initial one (or at ``strain``)
+        with the initial covariance.
+
+        :param strain: strain to restart at, 1 (None: the configured initial state).
+        """
+        cfg = self.config
+        x = np.array(cfg.initial_state, dtype=float)
+        if strain is not None:
+            x[0] = x[2] = float(strain)
+        self._set_state(x, np.diag(np.array(cfg.initial_covariance, dtype=float)))
+
+    def diverged(self, max_strain: float = 0.5, max_tension: float = 1.0e8) -> str:
+        """
+        Why the state is not physical, or '' if it is.
+
+        :param max_strain: largest |strain| and |Maxwell strain| accepted, 1 (the stack's
+            compression is a few % at most; 50 % is far outside any rating).
+        :param max_tension: largest |load tension| accepted, Pa (100 MPa: ~15 kN on 1.46 cm^2).
+        """
+        x, p = self._get_state()
+        if not (np.isfinite(x).all() and np.isfinite(p).all()):
+            return 'non-finite state or covariance'
+        if np.any(np.diag(p) < 0.0):
+            return 'negative variance in the covariance'
+        if abs(x[0]) > max_strain or abs(x[2]) > max_strain:
+            return f'strain {x[0]:.3g} / Maxwell strain {x[2]:.3g} beyond +-{max_strain:g}'
+        if abs(x[3]) > max_tension:
+            return f'load tension {x[3]:.3g} Pa beyond +-{max_tension:g} Pa'
+        return ''
+
     def zeta(self, charge: float) -> float:
         """
         The Q scaling at a charge (Section 5.2).

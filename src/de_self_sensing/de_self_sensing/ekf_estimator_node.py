@@ -173,6 +173,7 @@ class EkfEstimatorNode(Node):
         self.refused = 0  # blocks answered with the held estimate
         self.gaps = 0  # stream gaps seen
         self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
+        self.divergences = 0  # filter restarts after a non-physical state
 
         self._pub = self.create_publisher(StrainEstimate, STRAIN_TOPIC, DATA_QOS)
         if self._feedback == 'estimate':
@@ -333,6 +334,16 @@ class EkfEstimatorNode(Node):
             est = self._ekf.step_block(v, i)
         except EkfError as err:  # the checks above should make this unreachable
             self._answer_held(last, last_sample_stamp(i_msg), str(err))
+            return
+        why = self._ekf.diverged()
+        if why:
+            # Divergence: restart the mechanics from the initial state (the charge is measured
+            # and kept), answer with the held estimate, and say so.
+            self.divergences += 1
+            self.get_logger().error(f'filter diverged at index {last} ({why}): state and '
+                                    'covariance restarted, charge kept')
+            self._ekf.reset_state()
+            self._answer_held(last, last_sample_stamp(i_msg), f'filter diverged: {why}')
             return
         self._publish(est, last, last_sample_stamp(i_msg))
 

@@ -233,3 +233,18 @@ def test_nearest_psd_projects_eq40():
     assert np.linalg.eigvalsh(ekf.PAPER_PROCESS_NOISE).min() < 0.0
     assert np.linalg.eigvalsh(q).min() > -1e-9
     assert q[3, 3] == pytest.approx(7.6e4, rel=1e-6)
+
+
+def test_divergence_is_detected_and_reset_keeps_the_charge():
+    from de_self_sensing.ekf import make_ekf
+    ekf = make_ekf(EkfConfig(initial_charge=5e-6))
+    assert ekf.diverged() == ''
+    x, p = ekf._get_state()
+    ekf._set_state(np.array([0.9, 0.0, 0.0, 0.0]), p)
+    assert 'strain' in ekf.diverged()
+    q_before = ekf._charge.charge
+    ekf.reset_state()
+    assert ekf.diverged() == '' and ekf.state[0] == 0.0
+    assert ekf._charge.charge == q_before
+    ekf._set_state(np.array([0.0, 0.0, 0.0, np.nan]), p)
+    assert 'non-finite' in ekf.diverged()
