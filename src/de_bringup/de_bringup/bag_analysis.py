@@ -6,6 +6,10 @@ of a message is its ``header.stamp`` when it has one (the sample time the bench 
 gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
 field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
 ``index``.
+
+A segmented bag (``segment_duration`` of the recorder, see :mod:`de_bringup.bag_io`) reads
+as one bag, its closed segments in order; a segment a killed recorder left is skipped with
+one warning line.
 """
 
 from __future__ import annotations
@@ -49,6 +53,25 @@ def _stamp(msg, bag_time_ns: int) -> float:
     return bag_time_ns * 1e-9
 
 
+def _messages(path, reader, conns):
+    """
+    (receive time, message) of ``conns``; a broken file or message is a :class:`BagError`.
+    """
+    try:
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as err:  # noqa: BLE001 - rosbags' deserialization errors
+                raise BagError(f'{path}: a {conn.topic} message does not decode '
+                               f'({type(err).__name__}: {err})'.replace('\n', ' ')) from None
+            yield bag_time, msg
+    except BagError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags raises many types for broken files
+        raise BagError(f'{path}: cannot read the bag ({type(err).__name__}: {err})'
+                       .replace('\n', ' ')) from None
+
+
 def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
     """
     Read ``fields`` of every message on ``topic``.
@@ -70,8 +93,7 @@ def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np
         is_block = conns[0].msgtype == 'de_interfaces/msg/SampleBlock'
         times: list = []
         columns: dict[str, list] = {f: [] for f in fields}
-        for conn, bag_time, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, conn.msgtype)
+        for bag_time, msg in _messages(path, reader, conns):
             t0 = _stamp(msg, bag_time)
             if is_block and ('data' in fields or 'index' in fields):
                 n = len(msg.data)

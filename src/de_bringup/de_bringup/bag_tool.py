@@ -1,20 +1,26 @@
 """
 ``de_bag``: look into a bag of this project: topics and counts, CSV export, PNG plots.
 
-Reads MCAP and SQLite3 bags. A missing, empty or broken bag, an unknown topic or field, or
-an output file that exists already gives one line on stderr and exit status 1.
+Reads MCAP and SQLite3 bags, segmented ones (recorder ``segment_duration``) as one bag; a
+segment left by a killed recorder is skipped with one warning line, and ``de_bag recover``
+indexes a segment closed during the kill and salvages the complete chunks of a partially
+written MCAP. A missing, empty or broken bag, an unknown topic or field, or an output file
+that exists already gives one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import logging
 from pathlib import Path
 import sys
 
 from de_bringup.bag_analysis import read_series
 from de_bringup.bag_analysis import topic_summary
+from de_bringup.bag_io import bag_segments
 from de_bringup.bag_io import BagError
+from de_bringup.bag_io import recover_bag
 
 
 def _fresh(path: Path, force: bool) -> Path:
@@ -30,6 +36,32 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f'{"topic":<{width}}  {"messages":>9}  type')
     for topic, msgtype, count in rows:
         print(f'{topic:<{width}}  {count:>9}  {msgtype}')
+    segments = bag_segments(args.bag)
+    if len(segments) > 1 or any(s.state != 'closed' for s in segments):
+        closed = [s for s in segments if s.state == 'closed']
+        print(f'\n{len(closed)} closed segment(s)'
+              + (f', {len(segments) - len(closed)} skipped' if len(closed) < len(segments)
+                 else ''))
+        width = max(len(s.name) for s in segments)
+        for s in segments:
+            if s.state == 'closed':
+                span = (f'{s.start_ns * 1e-9:.3f} s + {s.duration_ns * 1e-9:.3f} s'
+                        if s.messages else 'empty')
+                print(f'  {s.name:<{width}}  {s.messages:>9}  {span}')
+            elif s.state == 'unindexed':
+                print(f'  {s.name:<{width}}  {"?":>9}  closed, not indexed (de_bag recover)')
+            else:
+                print(f'  {s.name:<{width}}  {"?":>9}  incomplete: being written when the '
+                      'recording stopped')
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    lines = recover_bag(args.bag)
+    for line in lines:
+        print(f'{args.bag}/{line}')
+    if not lines:
+        print(f'{args.bag}: nothing to recover')
     return 0
 
 
@@ -82,6 +114,10 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('info', help='topics, types and message counts')
     p.add_argument('bag', type=Path, help='bag directory')
     p.set_defaults(func=cmd_info)
+    p = sub.add_parser('recover', help='repair a bag whose recorder was killed: index a closed '
+                                       'segment, salvage complete chunks of a partial MCAP')
+    p.add_argument('bag', type=Path, help='bag directory')
+    p.set_defaults(func=cmd_recover)
     for name, helptext in (('csv', 'export fields of one topic to CSV'),
                            ('plot', 'plot fields of one topic against time to PNG')):
         p = sub.add_parser(name, help=helptext)
@@ -98,6 +134,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
+    logging.basicConfig(format='de_bag: %(message)s', level=logging.WARNING)
     try:
         return args.func(args)
     except BagError as err:

@@ -7,6 +7,12 @@ the latest ``/clock`` time once ``/clock`` runs, else with the node's (system) c
 of the contract get their types from the table below; any other topic is typed from the
 graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
 destruction and normal end; a failed write is counted and logged, never fatal.
+
+SIGKILL cannot be caught: with ``segment_duration`` > 0 (s of receive-stamp time, i.e. sim
+time in lockstep runs) the bag is written in segments, each closed and indexed in the bag's
+``metadata.yaml`` when the next begins, so a SIGKILL loses at most the last
+``segment_duration`` of the recording (layout: :mod:`de_bringup.bag_io`). The default 0
+writes one storage file, which a SIGKILL loses whole.
 """
 
 from __future__ import annotations
@@ -83,7 +89,12 @@ class RecorderNode(Node):
         self.declare_parameter('stamps', 'auto', ParameterDescriptor(
             description='receive stamps: sim (latest /clock, 0 before the first), system, or '
                         'auto (sim once /clock runs, system before)', read_only=True))
+        self.declare_parameter('segment_duration', 0.0, ParameterDescriptor(
+            description='s of receive-stamp time per bag segment, the most a SIGKILL of the '
+                        'recorder loses; 0: one storage file, lost whole by a SIGKILL',
+            read_only=True))
         bag = self.get_parameter('bag').value
+        segment_duration = float(self.get_parameter('segment_duration').value)
         stamps = self.get_parameter('stamps').value
         if stamps not in ('auto', 'sim', 'system'):
             msg = f"stamps must be auto, sim or system, got {stamps!r}"
@@ -97,7 +108,7 @@ class RecorderNode(Node):
             msg = 'topics is empty: nothing to record'
             raise ValueError(msg)
         try:
-            self._writer = BagWriter(bag, storage, make_typestore())
+            self._writer = BagWriter(bag, storage, make_typestore(), segment_duration)
         except BagError as err:
             raise ValueError(str(err)) from None
         self._sim_time_ns = 0 if stamps == 'sim' else None
@@ -116,7 +127,8 @@ class RecorderNode(Node):
         self._timer = self.create_timer(
             0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f'recording {len(topics)} topic(s) into {bag} ({storage})'
+            f'recording {len(topics)} topic(s) into {bag} ({storage}'
+            + (f', {segment_duration:g} s segments)' if segment_duration else ')')
             + (f'; waiting for publishers of {", ".join(self._pending)}' if self._pending else ''))
 
     @property
@@ -181,8 +193,10 @@ class RecorderNode(Node):
             return
         self._writer.close()
         total = sum(self._writer.counts.values())
+        segments = self._writer.segments
         self.get_logger().info(
             f'closed {self._writer.path}: {total} message(s)'
+            + (f' in {segments} segment(s)' if self._writer.segment_duration else '')
             + (f', {self._writer.failures} failed write(s)' if self._writer.failures else ''))
 
     def destroy_node(self) -> None:

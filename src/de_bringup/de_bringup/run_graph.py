@@ -9,6 +9,19 @@ both cases the recorder and a small monitor live in the runner's process. The be
 (``hold_start``) until the recorder is connected to every publisher, then released; the run
 ends when ``/clock`` reaches the bench's ``duration``, after the recorder has drained.
 
+Several rigs in one graph (``RunSpec.rigs``, e.g. ``('/act1', '/act2')``): every node of the
+run is started once per rig, in that rig's namespace, and every node of a rig gets the remap
+rule ``/clock:=<rig>/clock``. Each lockstep bench is its own time base: the rigs advance at
+their own pace (a rig waits only for its own controller), so one absolute ``/clock`` fed by
+several benches would interleave times that jump back and forth, and a rig's sim-time
+consumers (``setpoint_waveform``, the monitor) must follow its own bench. The remap gives each
+rig its clock without a line of node code changing; the contract's absolute ``/clock`` stays
+what a single rig (every ``de_run`` and scenario, unchanged) and real hardware use. (The
+other choice, one bench publishing ``/clock`` for all, would pace every rig's setpoints by
+one rig's progress: not repeatable.) The run ends when the slowest rig reaches the duration;
+``RunResult.sim_time`` is that rig's time. Several rigs do not record yet: the recorder
+stamps by the message on ``/clock`` exactly, which a remapped clock is not.
+
 Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
 process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
 """
@@ -94,8 +107,12 @@ class RunSpec:
     :param duration: sim time to run, s (> 0).
     :param bag: bag directory to write, or None for no recording.
     :param storage: ``mcap`` or ``sqlite3``.
+    :param segment_duration: s of sim time per bag segment, the most a SIGKILL of the
+        recorder loses (0: one storage file; :mod:`de_bringup.bag_io`).
     :param topics: topics to record (None: the contract's topics).
     :param namespace: namespace of every node (``''``: none).
+    :param rigs: namespaces of several rigs that each run all of ``nodes``, with ``/clock``
+        remapped to ``<rig>/clock`` (module docstring); empty: one rig in ``namespace``.
     :param separate_processes: one process per node instead of one process for all.
     :param stall_timeout: wall seconds without sim-time progress before the run fails.
     """
@@ -104,8 +121,10 @@ class RunSpec:
     duration: float
     bag: Path | None = None
     storage: str = 'mcap'
+    segment_duration: float = 0.0
     topics: tuple[str, ...] | None = None
     namespace: str = ''
+    rigs: tuple[str, ...] = ()
     separate_processes: bool = False
     stall_timeout: float = 30.0
 
@@ -116,6 +135,23 @@ class RunSpec:
         if not (math.isfinite(self.duration) and self.duration > 0.0):
             msg = f'duration must be a finite sim time > 0 s, got {self.duration}'
             raise RunError(msg)
+        if self.rigs:
+            if self.namespace:
+                raise RunError('give either namespace or rigs, not both')
+            if len(set(self.rigs)) != len(self.rigs) or not all(
+                    r.startswith('/') and len(r) > 1 and not r.endswith('/') for r in self.rigs):
+                msg = f'rigs must be distinct absolute namespaces such as /act1, got {self.rigs}'
+                raise RunError(msg)
+            if self.bag is not None:
+                raise RunError('several rigs cannot be recorded yet (run_graph docstring)')
+
+    def rig_namespaces(self) -> tuple[str, ...]:
+        """The namespace of each rig (``''``: the root)."""
+        return self.rigs or (self.namespace,)
+
+    def clock_topic(self, rig: str) -> str:
+        """The ``/clock`` a rig's nodes use: remapped per rig when there are several."""
+        return f'{rig}/clock' if self.rigs else '/clock'
 
 
 @dataclasses.dataclass
@@ -134,18 +170,25 @@ class RunResult:
 
 
 class Monitor(Node):
-    """Follows ``/clock`` (raw, without a sim-time TimeSource) for progress and the end."""
+    """
+    Follows ``/clock`` (raw, without a sim-time TimeSource) for progress and the end.
 
-    def __init__(self, **kwargs) -> None:
+    :param clocks: the clock topics to follow, one per rig; ``sim_time`` is the slowest's.
+    """
+
+    def __init__(self, clocks: tuple[str, ...] = ('/clock',), **kwargs) -> None:
         super().__init__('run_monitor', **kwargs)
         self.sim_time = 0.0
         self.last_progress = time.monotonic()
-        self.create_subscription(
-            ClockMsg, '/clock', self._on_clock,
-            QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self._times = dict.fromkeys(clocks, 0.0)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        for topic in clocks:
+            self.create_subscription(
+                ClockMsg, topic, lambda msg, topic=topic: self._on_clock(topic, msg), qos)
 
-    def _on_clock(self, msg: ClockMsg) -> None:
-        self.sim_time = msg.clock.sec + msg.clock.nanosec * 1e-9
+    def _on_clock(self, topic: str, msg: ClockMsg) -> None:
+        self._times[topic] = msg.clock.sec + msg.clock.nanosec * 1e-9
+        self.sim_time = min(self._times.values())
         self.last_progress = time.monotonic()
 
 
@@ -180,13 +223,19 @@ class _Children:
             params_file = Path(self._tmp.name) / f'{i}_{node.executable}.yaml'
             params_file.write_text(yaml.safe_dump(
                 {'/**': {'ros__parameters': _node_parameters(spec, node)}}))
-            cmd = [str(exe), '--ros-args', '--params-file', str(params_file)]
-            if spec.namespace:
-                cmd += ['-r', f'__ns:={spec.namespace}']
-            # The whole environment goes to the child: the ROS wheels re-exec with
-            # LD_LIBRARY_PATH and fail in a child that inherits only part of it.
-            self._procs.append((node.executable, subprocess.Popen(cmd, env=os.environ.copy())))
-            log(f'started {node.executable} (pid {self._procs[-1][1].pid})')
+            for rig in spec.rig_namespaces():
+                cmd = [str(exe), '--ros-args', '--params-file', str(params_file)]
+                if rig:
+                    cmd += ['-r', f'__ns:={rig}']
+                if spec.rigs:
+                    cmd += ['-r', f'/clock:={spec.clock_topic(rig)}']
+                # The whole environment goes to the child: the ROS wheels re-exec with
+                # LD_LIBRARY_PATH and fail in a child that inherits only part of it.
+                self._procs.append(
+                    (node.executable, subprocess.Popen(cmd, env=os.environ.copy())))
+                log(f'started {rig}/{node.executable} (pid {self._procs[-1][1].pid})'
+                    if spec.rigs else
+                    f'started {node.executable} (pid {self._procs[-1][1].pid})')
 
     def check(self) -> None:
         for name, proc in self._procs:
@@ -229,21 +278,31 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     recorder = None
     children = None
     interrupted = False
-    monitor = Monitor(context=context)
+    rigs = spec.rig_namespaces()
+    monitor = Monitor(tuple(spec.clock_topic(rig) for rig in rigs), context=context)
     nodes.append(monitor)
     t_start = None
     try:
         if spec.separate_processes:
             children = _Children(spec, log)
         else:
-            for node in spec.nodes:
-                try:
-                    nodes.append(_node_class(node.executable)(
-                        parameter_overrides=_overrides(_node_parameters(spec, node)), **kwargs))
-                except (ParameterException, ValueError) as err:
-                    raise RunError(f'{node.executable}: refused its parameters: {err}') from None
+            for rig in rigs:
+                rig_kwargs = kwargs
+                if spec.rigs:
+                    rig_kwargs = {**kwargs, 'namespace': rig,
+                                  'cli_args': ['--ros-args', '-r',
+                                               f'/clock:={spec.clock_topic(rig)}']}
+                for node in spec.nodes:
+                    try:
+                        nodes.append(_node_class(node.executable)(
+                            parameter_overrides=_overrides(_node_parameters(spec, node)),
+                            **rig_kwargs))
+                    except (ParameterException, ValueError) as err:
+                        raise RunError(
+                            f'{node.executable}: refused its parameters: {err}') from None
         if spec.bag is not None:
-            rec_params = {'bag': str(spec.bag), 'storage': spec.storage, 'stamps': 'sim'}
+            rec_params = {'bag': str(spec.bag), 'storage': spec.storage, 'stamps': 'sim',
+                          'segment_duration': float(spec.segment_duration)}
             if spec.topics is not None:
                 rec_params['topics'] = list(spec.topics)
             try:
@@ -254,8 +313,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         for node in nodes:
             executor.add_node(node)
 
-        bench_name = (spec.namespace.rstrip('/') + '/bench') if spec.namespace else '/bench'
-        _release_bench(executor, monitor, recorder, bench_name, children, log, stop)
+        bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
+        _release_bench(executor, monitor, recorder, bench_names, children, log, stop)
         t_start = time.monotonic()
         last_report = t_start
         while monitor.sim_time < spec.duration - 1e-9:
@@ -297,10 +356,10 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                      bag=spec.bag, interrupted=interrupted)
 
 
-def _release_bench(executor, monitor, recorder, bench_name, children, log, stop,
+def _release_bench(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
-    """Wait until the recorder hears every publisher, then set the bench's hold_start false."""
-    client = AsyncParameterClient(monitor, bench_name)
+    """Wait until the recorder hears every publisher, then set each bench's hold_start false."""
+    clients = [AsyncParameterClient(monitor, name) for name in bench_names]
     deadline = time.monotonic() + timeout
     while True:
         if stop.requested:
@@ -308,7 +367,7 @@ def _release_bench(executor, monitor, recorder, bench_name, children, log, stop,
         executor.spin_once(timeout_sec=0.05)
         if children is not None:
             children.check()
-        if client.services_are_ready() and (recorder is None or (
+        if all(c.services_are_ready() for c in clients) and (recorder is None or (
                 recorder.matched() and monitor.count_publishers('/clock') > 0)):
             break
         if time.monotonic() > deadline:
@@ -318,19 +377,20 @@ def _release_bench(executor, monitor, recorder, bench_name, children, log, stop,
     settle = time.monotonic() + 0.3
     while time.monotonic() < settle:
         executor.spin_once(timeout_sec=0.02)
-    future = client.set_parameters([Parameter('hold_start', value=False)])
-    while not future.done():
+    futures = [c.set_parameters([Parameter('hold_start', value=False)]) for c in clients]
+    while not all(f.done() for f in futures):
         if stop.requested:
             raise _Interrupted
         executor.spin_once(timeout_sec=0.05)
         if time.monotonic() > deadline + 5.0:
             msg = 'the bench did not answer the start request'
             raise RunError(msg)
-    result = future.result()
-    if not result.results[0].successful:
-        msg = f'the bench refused to start: {result.results[0].reason}'
-        raise RunError(msg)
-    log('bench released')
+    for future in futures:
+        result = future.result()
+        if not result.results[0].successful:
+            msg = f'the bench refused to start: {result.results[0].reason}'
+            raise RunError(msg)
+    log('bench released' if len(futures) == 1 else f'{len(futures)} benches released')
 
 
 def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
@@ -399,6 +459,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--duration', type=float, required=True, help='sim time to run, s')
     parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    parser.add_argument('--segment-duration', type=float, default=0.0, metavar='S',
+                        help='write the bag in segments of S s of sim time: a SIGKILL of the '
+                             'recorder loses at most the last one (default 0: one file)')
     parser.add_argument('--topics', nargs='+', help='topics to record (default: the contract)')
     parser.add_argument('--namespace', default='', help='namespace of every node, e.g. /act1')
     parser.add_argument('--separate-processes', action='store_true',
@@ -421,6 +484,7 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         params[node][name] = parse_value(value)
     nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
     return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
+                   segment_duration=args.segment_duration,
                    topics=tuple(args.topics) if args.topics else None,
                    namespace=args.namespace, separate_processes=args.separate_processes)
 

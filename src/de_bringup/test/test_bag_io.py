@@ -1,13 +1,23 @@
-"""Writing and reading our bags with rosbags: both storages, failures, broken files."""
+"""Writing and reading our bags with rosbags: both storages, failures, broken files, segments."""
 
+import logging
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
 import pytest
+from rosbags.rosbag2 import Reader
 from rclpy.serialization import serialize_message
 
 from de_interfaces.msg import SampleBlock
 from de_bringup.bag_io import BagError
+from de_bringup.bag_io import bag_segments
 from de_bringup.bag_io import BagWriter
 from de_bringup.bag_io import make_typestore
 from de_bringup.bag_io import open_bag
+from de_bringup.bag_io import recover_bag
 from de_bringup.bag_analysis import read_series
 from de_bringup.bag_analysis import topic_summary
 
@@ -87,3 +97,142 @@ def test_unknown_topic_and_field_are_named(tmp_path):
         read_series(bag, 'truth', ['strain'])
     with pytest.raises(BagError, match="no field 'strain'"):
         read_series(bag, 'current', ['strain'])
+
+
+# Segmented bags: 1 s segments, blocks of 4 samples at 1 kHz stamped by their receive time.
+def write_segmented(path, storage='mcap', seconds=3.5, size=4, segment=1.0, close=True,
+                    rate=1000):
+    writer = BagWriter(path, storage, make_typestore(), segment_duration=segment)
+    writer.add_topic('/current', SAMPLE_BLOCK)
+    for b in range(int(seconds * rate / size)):
+        stamp = b * size * 1_000_000_000 // rate
+        msg = SampleBlock(first_index=b * size, sample_rate=float(rate), data=[0.0] * size)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        assert writer.write('/current', stamp, serialize_message(msg))
+    if close:
+        writer.close()
+    return writer
+
+
+def contiguous_indices(bag):
+    indices = read_series(bag, 'current', ['index'])['index'].astype(np.int64)
+    assert indices[0] == 0 and np.all(np.diff(indices) == 1)
+    return indices
+
+
+@pytest.mark.parametrize('storage, suffix', [('mcap', 'mcap'), ('sqlite3', 'db3')])
+def test_a_segmented_bag_is_one_split_rosbag2_bag(tmp_path, storage, suffix):
+    bag = tmp_path / 'run'
+    writer = write_segmented(bag, storage)
+    assert writer.segments == 4
+    assert sorted(p.name for p in bag.iterdir()) == [
+        'metadata.yaml', *(f'run_{k}.{suffix}' for k in range(4))]
+    assert [(s.name, s.state, s.messages) for s in bag_segments(bag)] == [
+        (f'run_{k}.{suffix}', 'closed', 250 if k < 3 else 125) for k in range(4)]
+    assert bag_segments(bag)[1].start_ns == 1_000_000_000
+    assert topic_summary(bag) == [('/current', SAMPLE_BLOCK, 875)]
+    assert len(contiguous_indices(bag)) == 3500
+    # every closed segment is a complete storage file that opens on its own
+    with Reader(bag / f'run_2.{suffix}') as reader:
+        assert reader.message_count == 250
+
+
+def test_default_layout_is_one_file(tmp_path):
+    write_blocks(tmp_path / 'bag', 'mcap')
+    assert sorted(p.name for p in (tmp_path / 'bag').iterdir()) == ['bag.mcap', 'metadata.yaml']
+    assert [s.state for s in bag_segments(tmp_path / 'bag')] == ['closed']
+
+
+def test_topics_added_late_and_stamps_that_jump_back(tmp_path):
+    bag = tmp_path / 'bag'
+    writer = BagWriter(bag, 'mcap', make_typestore(), segment_duration=1.0)
+    writer.add_topic('/current', SAMPLE_BLOCK)
+    raw = serialize_message(SampleBlock(sample_rate=1.0, data=[0.0]))
+    # system-time stamps before /clock runs, then sim time from 0: the segment restarts
+    assert writer.write('/current', 1_700_000_000_000_000_000, raw)
+    for k in range(30):
+        if k == 15:
+            writer.add_topic('/voltage', SAMPLE_BLOCK)
+        assert writer.write('/current', k * 100_000_000, raw)
+        if k >= 15:
+            assert writer.write('/voltage', k * 100_000_000, raw)
+    writer.close()
+    assert [s.messages for s in bag_segments(bag)] == [11, 15, 20]
+    assert topic_summary(bag) == [('/current', SAMPLE_BLOCK, 31), ('/voltage', SAMPLE_BLOCK, 15)]
+
+
+def test_a_bad_segment_duration_is_refused(tmp_path):
+    for value in (-1.0, float('nan'), float('inf')):
+        with pytest.raises(BagError, match='segment_duration must be'):
+            BagWriter(tmp_path / 'bag', 'mcap', make_typestore(), segment_duration=value)
+
+
+def kill_while_writing(bag, seconds, size=4, storage='mcap', segment=1.0, rate=1000):
+    """Write like write_segmented in a child process that dies as from SIGKILL."""
+    code = textwrap.dedent(f"""
+        import os, sys
+        sys.path[:0] = {sys.path!r}
+        from test_bag_io import write_segmented
+        write_segmented({str(bag)!r}, {storage!r}, {seconds}, {size}, {segment}, False,
+                        {rate})
+        os._exit(0)  # no close, no flush of Python's buffers: what SIGKILL leaves
+        """)
+    env = dict(os.environ, PYTHONPATH=os.path.dirname(__file__))
+    subprocess.run([sys.executable, '-c', code], check=True, env=env, timeout=60)
+
+
+def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_path, caplog):
+    bag = tmp_path / 'run'
+    kill_while_writing(bag, 3.5)
+    assert [(s.name, s.state) for s in bag_segments(bag)] == [
+        ('run_0.mcap', 'closed'), ('run_1.mcap', 'closed'), ('run_2.mcap', 'closed'),
+        ('run_3', 'incomplete')]
+    with caplog.at_level(logging.WARNING, logger='de_bringup.bag'):
+        assert len(contiguous_indices(bag)) == 3000  # the last (half) segment lost, no more
+        assert topic_summary(bag) == [('/current', SAMPLE_BLOCK, 750)]
+    warnings = [r.getMessage() for r in caplog.records]
+    assert len(warnings) == 1 and 'skipping run_3 (was being written' in warnings[0]
+    assert recover_bag(bag) == ['run_3: nothing to salvage (no complete chunk in 0 bytes)']
+
+
+def test_a_kill_in_the_first_segment_or_of_a_one_file_bag_is_a_clear_error(tmp_path):
+    kill_while_writing(tmp_path / 'seg', 0.5)
+    kill_while_writing(tmp_path / 'one', 0.5, segment=0.0)
+    for name in ('seg', 'one'):
+        with pytest.raises(BagError, match='no closed segment to read, the recording was '
+                                           'killed: .* try de_bag recover'):
+            open_bag(tmp_path / name)
+
+
+def test_recover_salvages_the_complete_chunks_of_a_killed_mcap(tmp_path):
+    # 2 MiB/s in 2 KiB blocks; rosbags writes a chunk every 1 MiB: two closed 1.75 s
+    # segments, and 2.5 MiB of the third, of which two chunks are on disk at the kill.
+    bag = tmp_path / 'run'
+    kill_while_writing(bag, 4.75, size=256, segment=1.75, rate=256_000)
+    assert [s.state for s in bag_segments(bag)] == ['closed', 'closed', 'incomplete']
+    before = len(contiguous_indices(bag))
+    lines = recover_bag(bag)
+    assert len(lines) == 1 and lines[0].startswith('run_2: salvaged ')
+    assert [s.state for s in bag_segments(bag)] == ['closed'] * 3
+    after = len(contiguous_indices(bag))
+    assert before == 3.5 * 256_000 and before + 0.5 * 256_000 < after < 4.75 * 256_000
+    assert sorted(p.name for p in bag.iterdir()) == [
+        'metadata.yaml', 'run_0.mcap', 'run_1.mcap', 'run_2.mcap']
+
+
+def test_a_kill_during_a_rotation_loses_nothing_after_recover(tmp_path, caplog):
+    bag = tmp_path / 'run'
+    write_segmented(bag, seconds=2.0)
+    # the state between closing segment 2 in its directory and indexing it
+    writer = BagWriter(bag / 'run_2', 'mcap', make_typestore())
+    writer.add_topic('/current', SAMPLE_BLOCK)
+    msg = SampleBlock(first_index=2000, sample_rate=1000.0, data=[0.0] * 4)
+    msg.header.stamp.sec = 2
+    writer.write('/current', 2_000_000_000, serialize_message(msg))
+    writer.close()
+    with caplog.at_level(logging.WARNING, logger='de_bringup.bag'):
+        assert len(contiguous_indices(bag)) == 2000
+    assert 'closed but not indexed' in caplog.records[0].getMessage()
+    assert recover_bag(bag) == ['run_2: closed segment indexed']
+    assert len(contiguous_indices(bag)) == 2004
+    assert recover_bag(bag) == []

@@ -74,3 +74,31 @@ def test_every_tool_has_help():
         out = subprocess.run([str(prefix / tool), '--help'], capture_output=True, text=True,
                              env=os.environ.copy(), timeout=60)
         assert out.returncode == 0 and 'usage:' in out.stdout
+
+
+def test_info_shows_segments_and_recover_repairs_a_killed_bag(tmp_path):
+    from de_bringup.bag_io import bag_segments
+
+    bag = tmp_path / 'seg'
+    writer = BagWriter(bag, 'mcap', make_typestore(), segment_duration=2.0)
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    for k in range(5):
+        writer.write('/truth', k * 1_000_000_000, serialize_message(BenchTruth(last_index=k)))
+    writer.close()
+    # the state a kill between closing a segment and indexing it leaves
+    late = BagWriter(bag / 'seg_3', 'mcap', make_typestore())
+    late.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    late.write('/truth', 6_000_000_000, serialize_message(BenchTruth(last_index=6)))
+    late.close()
+    out = de_bag('info', bag)
+    assert out.returncode == 0
+    assert '3 closed segment(s), 1 skipped' in out.stdout
+    assert 'seg_0.mcap' in out.stdout and 'seg_3' in out.stdout and 'de_bag recover' in out.stdout
+    assert out.stderr.strip().splitlines() == [
+        f'de_bag: warning: {bag}: skipping seg_3 (closed but not indexed: de_bag recover adds '
+        'it)']
+    out = de_bag('recover', bag)
+    assert out.returncode == 0 and out.stdout.strip() == f'{bag}/seg_3: closed segment indexed'
+    assert [s.messages for s in bag_segments(bag)] == [2, 2, 1, 1]
+    out = de_bag('info', bag)
+    assert out.stderr == '' and '4 closed segment(s)\n' in out.stdout
