@@ -1,0 +1,75 @@
+"""
+``de_benchmark`` works: two cheap measurements with ``--quick`` give their rows and finite numbers.
+
+Never a wall-clock threshold: the numbers depend on the machine; only their presence, their
+finiteness and the table's shape are checked.
+"""
+
+import json
+import math
+
+import pytest
+
+from de_bringup import benchmark
+from de_bringup.run_graph import run
+from de_bringup.run_graph import RunError
+from de_bringup.run_graph import RunSpec
+
+pytestmark = pytest.mark.ros
+
+EXPECTED = {
+    'stack_rtf_1ms_blocks', 'stack_rtf_1_sample_blocks',
+    'tube_bench_model_throughput', 'fft_estimator_throughput',
+    'fft_estimator_throughput_batched',
+    'stack_bench_model_throughput_20', 'stack_bench_model_throughput_1',
+    'ekf_lean_throughput', 'ekf_filterpy_throughput',
+}
+
+
+def test_quick_benchmark_prints_and_writes_its_rows(tmp_path, capsys):
+    out = tmp_path / 'bench.json'
+    status = benchmark.main(['--quick', '--only', 'cores', 'stack_rtf', '--json', str(out)])
+    assert status == 0
+    printed = capsys.readouterr().out
+    document = json.loads(out.read_text())
+    rows = {row['name']: row for row in document['rows']}
+    assert set(rows) == EXPECTED
+    for row in rows.values():
+        assert math.isfinite(row['value']) and row['value'] > 0.0, row
+        assert math.isfinite(row['baseline']) and row['baseline'] > 0.0, row
+        assert row['ratio'] == pytest.approx(row['value'] / row['baseline']), row
+        assert row['baseline_name'] and row['unit']
+        assert (row['ok'] is None) == (row['target'] == ''), row
+        assert row['name'] in printed
+    assert rows['fft_estimator_throughput']['target'] == 'ratio >= 1000'
+    assert rows['stack_rtf_1ms_blocks']['target'] == '>= 1'
+    assert document['quick'] is True
+    assert document['machine']['nproc'] >= 1 and document['command'][0] == 'de_benchmark'
+    header = next(line for line in printed.splitlines() if line.startswith('measurement'))
+    assert header.split()[:3] == ['measurement', 'value', 'unit']
+
+
+def test_unknown_measurement_is_refused(capsys):
+    with pytest.raises(SystemExit) as exc:
+        benchmark.main(['--only', 'nonsense'])
+    assert exc.value.code == 2
+    assert 'invalid choice' in capsys.readouterr().err
+
+
+def test_several_rigs_run_in_one_graph_each_on_its_own_clock(namespace):
+    rigs = (f'{namespace}_a', f'{namespace}_b')
+    spec = RunSpec(nodes=benchmark._smoke_nodes(1024.0, 32), duration=0.5, rigs=rigs)
+    assert spec.clock_topic(rigs[1]) == f'{rigs[1]}/clock'
+    result = run(spec, log=lambda _: None)
+    assert not result.interrupted and result.sim_time == pytest.approx(0.5)
+
+
+def test_several_rigs_are_checked():
+    nodes = benchmark._smoke_nodes(1024.0, 32)
+    with pytest.raises(RunError, match='distinct absolute'):
+        RunSpec(nodes=nodes, duration=1.0, rigs=('/a', '/a'))
+    with pytest.raises(RunError, match='cannot be recorded'):
+        RunSpec(nodes=nodes, duration=1.0, rigs=('/a', '/b'), bag='x')
+    with pytest.raises(RunError, match='either namespace or rigs'):
+        RunSpec(nodes=nodes, duration=1.0, rigs=('/a',), namespace='/c')
+    assert RunSpec(nodes=nodes, duration=1.0).clock_topic('') == '/clock'
