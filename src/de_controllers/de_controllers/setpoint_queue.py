@@ -9,7 +9,8 @@ time comes; the one in force is kept until a newer one is due.
 Every setpoint is checked before it enters: a finite value, a quantity the controller
 supports, within that quantity's configured range, and a stamp no more than ``max_lead``
 ahead of the newest time the controller has answered (a stamp years ahead is a clock error,
-and would sit in the queue for ever). A stamp in the past is accepted and applies at once:
+and would sit in the queue for ever; before the first answer there is no time to compare
+with, so nothing is refused for its stamp: a real-time rig's setpoints carry system time). A stamp in the past is accepted and applies at once:
 "from now on" is how a one-shot setpoint says it (``de_setpoint`` stamps 0 by default). A
 refused setpoint changes nothing; the reason comes back to the caller (the node logs it) and
 ``rejected`` counts it.
@@ -53,7 +54,7 @@ class SetpointQueue:
         self.ranges = dict(ranges)
         self.max_pending = max_pending
         self.max_lead_ns = round(max_lead * 1e9)
-        self._now_ns = 0  # the newest stamp asked for in at()
+        self._now_ns: int | None = None  # the newest stamp asked for in at(); None: none yet
         self.rejected = 0
         self._pending: list[tuple[int, int, Target]] = []  # (stamp, arrival no., target)
         self._arrivals = 0
@@ -64,7 +65,8 @@ class SetpointQueue:
         Offer a setpoint; returns None when it is accepted, else why it was refused.
         """
         reason = self._check(quantity, value)
-        if reason is None and stamp_ns - self._now_ns > self.max_lead_ns:
+        if (reason is None and self._now_ns is not None
+                and stamp_ns - self._now_ns > self.max_lead_ns):
             reason = (f'stamp {stamp_ns * 1e-9:.6g} s is more than {self.max_lead_ns * 1e-9:g} s '
                       f'ahead of the controller\'s time {self._now_ns * 1e-9:.6g} s')
         if reason is not None:
@@ -97,7 +99,7 @@ class SetpointQueue:
         Setpoints that became due are consumed; later calls with an earlier stamp keep the
         current one (time does not run backwards for a controller).
         """
-        self._now_ns = max(self._now_ns, stamp_ns)
+        self._now_ns = stamp_ns if self._now_ns is None else max(self._now_ns, stamp_ns)
         while self._pending and self._pending[0][0] <= stamp_ns:
             self.current = self._pending.pop(0)[2]
         return self.current

@@ -36,3 +36,10 @@ def test_refused_setpoints_change_nothing(quantity, value, stamp, match):
     assert q.at(10).value == 0.3e-3
     assert match in q.push(quantity, value, stamp)
     assert q.rejected == 1 and q.at(20).value == 0.3e-3 and q.pending == 0
+
+
+def test_before_the_first_answer_any_stamp_is_accepted():
+    q = SetpointQueue({DISPLACEMENT: (0.0, 1e-3)})
+    system_time = 1_797_000_000 * 10**9  # a real-time rig stamps with system time
+    assert q.push(DISPLACEMENT, 0.3e-3, system_time) is None
+    assert q.at(system_time + 1).value == 0.3e-3

@@ -13,6 +13,14 @@ strain through ``drive_step_strains`` at ``drive_step_times``: Fig. 14). The dri
 bench parameters, not a topic: ``load`` carries a force by contract (DESIGN.md), and a
 step list timed by the bench's own sample clock keeps a run repeatable. In the held modes the
 ``load`` topic is ignored and ``truth.force`` is the load cell's reaction.
+
+Watchdog (real-time mode): when no command has arrived for ``command_timeout`` seconds of wall
+time (0: 1.5 block periods), the bench commands 0 V itself (mode VOLTAGE: the HVA slews to
+0 V within its current limit, 2 kV in ~1.2 ms; the flyback's voltage control discharges C_p),
+says so once, and takes the next command that arrives. A dead estimator or controller thus
+leaves the actuator discharged within two blocks, as a high-voltage supply that loses its
+controller should. In lockstep the bench instead waits ``lockstep_timeout``, says so and holds
+the last command (DESIGN.md): there the controller's own watchdog commands 0 V.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ from std_msgs.msg import Float64
 from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
+from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
@@ -119,6 +128,10 @@ class BenchNode(Node):
         self._blocks = BlockClock(self._clock_cfg)
         self._lockstep = p['lockstep']
         self._timeout = p['lockstep_timeout']
+        self._command_timeout = p['command_timeout'] or 1.5 * self._clock_cfg.block_period
+        self._last_command_at = 0.0  # monotonic time of the last command, s
+        self._safe = False  # the watchdog's 0 V is in force
+        self.watchdog_trips = 0
         self._hold_start = p['hold_start']
         self._command = Command()
         self._load_force = 0.0
@@ -170,6 +183,9 @@ class BenchNode(Node):
         d('lockstep_timeout', 1.0, _float_param(
             'wall time to wait for the answering command before holding the last one, s',
             0.001, 3600.0, read_only=False))
+        d('command_timeout', 0.0, _float_param(
+            'real time: wall time without a command after which the bench commands 0 V, s '
+            '(0: 1.5 block periods)', 0.0, 3600.0))
         d('hold_start', False, ParameterDescriptor(
             description='true: do not start until this is set to false (a runner sets it once '
                         'its recorder is connected); false: start once a command publisher is '
@@ -201,7 +217,7 @@ class BenchNode(Node):
 
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
-                 'lockstep', 'lockstep_timeout', 'hold_start', 'seed',
+                 'lockstep', 'lockstep_timeout', 'command_timeout', 'hold_start', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
                  'initial_voltage', 'mechanics', 'blocked_strain', 'drive_step_times',
                  'drive_step_strains', 'drive_time_constant')
@@ -235,6 +251,10 @@ class BenchNode(Node):
     def _on_command(self, msg: ActuatorCommand) -> None:
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
+        self._last_command_at = time.monotonic()
+        if self._safe:
+            self._safe = False
+            self.get_logger().info('commands are back: the watchdog releases the output')
         try:
             self._command = Command(
                 mode=msg.mode, voltage=msg.voltage, power=msg.power,
@@ -279,10 +299,24 @@ class BenchNode(Node):
             self._step()
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
+            self._last_command_at = now
+            self._step()  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 
+    def _watchdog(self) -> None:
+        """Real time: no command for command_timeout -> command 0 V (module docstring)."""
+        if self._safe or time.monotonic() - self._last_command_at <= self._command_timeout:
+            return
+        self._safe = True
+        self.watchdog_trips += 1
+        self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
+        self.get_logger().error(
+            f'no command for {self._command_timeout * 1e3:.0f} ms: commanding 0 V until a '
+            'command arrives')
+
     def _on_realtime_tick(self) -> None:
+        self._watchdog()
         due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
         late = due - self._blocks.block
         if late > 1:

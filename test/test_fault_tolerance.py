@@ -1,0 +1,76 @@
+"""
+Faults survived: a controller process killed mid-run in real time, two rigs side by side.
+
+Real processes on the real middleware: the bench in this process, the controller started from
+its installed executable and killed with SIGKILL.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+from de_interfaces.msg import BenchTruth
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from de_bringup.bag_analysis import read_series
+from de_bringup.recorder_node import RecorderNode
+from de_hw_sim.bench_node import BenchNode
+from de_hw_sim.bench_node import DATA_QOS
+
+pytestmark = pytest.mark.ros
+
+
+def executable(package, name):
+    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
+
+
+def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(
+        ros_context, namespace, spin_until, tmp_path):
+    bench = BenchNode(context=ros_context, namespace=namespace, parameter_overrides=[
+        Parameter('transducer', value='tube'), Parameter('power_stage', value='hva'),
+        Parameter('lockstep', value=False), Parameter('probe_amplitude', value=0.0),
+        Parameter('duration', value=30.0)])
+    recorder = RecorderNode(context=ros_context, namespace=namespace, parameter_overrides=[
+        Parameter('bag', value=str(tmp_path / 'bag')), Parameter('stamps', value='system')])
+    probe = Node('probe', context=ros_context, namespace=namespace)
+    truth = []
+    probe.create_subscription(BenchTruth, 'truth', truth.append, DATA_QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for n in (bench, recorder, probe):
+        executor.add_node(n)
+    child = subprocess.Popen(
+        [executable('de_controllers', 'constant_command'), '--ros-args', '-r',
+         f'__ns:={namespace}', '-p', 'voltage:=1000.0'], env=os.environ.copy())
+    try:
+        # Running at 1 kV (the tube's v_p reaches the command within a block or two).
+        assert spin_until(executor, lambda: len(truth) > 20 and truth[-1].voltage_p > 990.0,
+                          timeout=30.0)
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=10)
+        at_kill = len(truth)
+        assert spin_until(executor, lambda: len(truth) > at_kill + 10, timeout=10.0)
+        v_p = np.array([m.voltage_p for m in truth[at_kill:]])
+        first_zero = int(np.argmax(np.abs(v_p) < 5.0))
+        assert abs(v_p[first_zero]) < 5.0
+        # the block in flight at the kill, then at most two more at 1 kV
+        assert first_zero <= 3, v_p[:6]
+        assert np.all(np.abs(v_p[first_zero:]) < 5.0)  # and it stays at 0 V
+        assert bench.watchdog_trips >= 1  # (a slow child start-up may trip it once more)
+        n_truth = len(truth)
+    finally:
+        if child.poll() is None:
+            child.kill()
+        executor.shutdown()
+        recorder.close()
+        for n in (probe, recorder, bench):
+            n.destroy_node()
+    # the recorder kept recording through the fault
+    recorded = read_series(tmp_path / 'bag', f'{namespace}/truth', ['voltage_p'])['voltage_p']
+    assert recorded.size >= n_truth - 2 and np.sum(np.abs(recorded) < 5.0) >= 10
