@@ -9,7 +9,6 @@ import os
 from pathlib import Path
 import signal
 import subprocess
-import time
 
 from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import BenchTruth
