@@ -142,7 +142,8 @@ class RecorderNode(Node):
 
     def _subscribe(self, topic: str, msg_class, msgtype: str) -> None:
         self._writer.add_topic(topic, msgtype)
-        is_clock = topic == '/clock'
+        # By type, not name: a rig's clock may be remapped (/clock:=/act1/clock, multi-rig runs).
+        is_clock = msgtype == 'rosgraph_msgs/msg/Clock'
 
         def on_message(data: bytes) -> None:
             if is_clock and self._use_clock:
