@@ -73,3 +73,37 @@ def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(
     # the recorder kept recording through the fault
     recorded = read_series(tmp_path / 'bag', f'{namespace}/truth', ['voltage_p'])['voltage_p']
     assert recorded.size >= n_truth - 2 and np.sum(np.abs(recorded) < 5.0) >= 10
+
+
+def test_two_rigs_in_two_namespaces_do_not_hear_each_other(ros_context, namespace, spin_until):
+    from de_controllers.constant_command_node import ConstantCommandNode
+
+    rigs = {f'{namespace}/a': 100.0, f'{namespace}/b': 300.0}
+    nodes, truth = [], {}
+    probe = Node('probe', context=ros_context, namespace=namespace)
+    for rig, volts in rigs.items():
+        remap = ['--ros-args', '-r', f'/clock:={rig}/clock']
+        nodes.append(BenchNode(context=ros_context, namespace=rig, cli_args=remap,
+                               parameter_overrides=[Parameter('duration', value=1.0),
+                                                    Parameter('rc_resistance', value=1e3)]))
+        nodes.append(ConstantCommandNode(context=ros_context, namespace=rig, cli_args=remap,
+                                         parameter_overrides=[Parameter('voltage', value=volts)]))
+        truth[rig] = []
+        probe.create_subscription(BenchTruth, f'{rig}/truth', truth[rig].append, DATA_QOS)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for n in (*nodes, probe):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: all(len(t) >= 32 for t in truth.values()),
+                          timeout=30.0)
+        for rig, volts in rigs.items():
+            # each bench sees only its own controller, and settles at its own command
+            assert probe.count_publishers(f'{rig}/command') == 1
+            assert probe.count_publishers(f'{rig}/clock') == 1
+            assert truth[rig][-1].voltage_p == pytest.approx(volts, rel=1e-6)
+            assert [m.last_index for m in truth[rig]] == [32 * k + 31 for k in range(32)]
+        assert probe.count_publishers('/clock') == 0  # no rig talks on the shared clock
+    finally:
+        executor.shutdown()
+        for n in (probe, *nodes):
+            n.destroy_node()
