@@ -1,0 +1,41 @@
+"""docs/RESULTS.md and the README's results block agree; de_reproduce writes a page."""
+
+from pathlib import Path
+
+import pytest
+
+from de_bringup.reproduce import BEGIN
+from de_bringup.reproduce import main as reproduce_main
+from de_bringup.reproduce import readme_block
+from de_bringup.reproduce import summary_block
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_readme_results_block_is_the_generated_one():
+    page = readme_block(ROOT / 'docs' / 'RESULTS.md')
+    assert page, 'docs/RESULTS.md has no results block: run ./de reproduce --readme README.md'
+    assert readme_block(ROOT / 'README.md') == page
+    assert '| sine |' in page and 'stack_fig' in page  # both papers are in it
+
+
+def test_summary_block_puts_ours_beside_the_papers():
+    doc = {'metrics': {'error_percent': 2.0}, 'paper': {'error_percent': 3.0},
+           'checks': {'error_percent': True}}
+    block = summary_block({'tube_closed_sine': doc, 'tube_sensor_sine': {
+        'metrics': {'error_percent': 1.0}, 'paper': {'error_percent': 3.0}, 'checks': {}}})
+    assert block.startswith(BEGIN)
+    assert '| sine | 2 | 1 | 3 | -1 | <= 4.5 yes |' in block
+
+
+@pytest.mark.ros
+def test_reproduce_runs_a_subset_and_writes_the_page(tmp_path, capsys):
+    out = tmp_path / 'docs' / 'RESULTS.md'
+    assert reproduce_main(['--only', 'smoke', '--out', str(out),
+                           '--bags', str(tmp_path / 'bags'), '--json']) == 0
+    text = out.read_text()
+    assert text.startswith('# Results') and BEGIN in text
+    assert '"scenario": "smoke"' in capsys.readouterr().out
+    # an existing bag directory is refused, nothing overwritten
+    assert reproduce_main(['--only', 'smoke', '--out', str(out),
+                           '--bags', str(tmp_path / 'bags')]) == 1
