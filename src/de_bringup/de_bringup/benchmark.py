@@ -591,6 +591,56 @@ def measure_scale(b: Bench) -> list[Row]:
             for n in SCALE_RIGS]
 
 
+# -- 7. soak ---------------------------------------------------------------------------------
+
+def rss_mib() -> float:
+    """Resident memory of this process, MiB (Linux /proc)."""
+    with open('/proc/self/statm') as f:
+        pages = int(f.read().split()[1])
+    return pages * os.sysconf('SC_PAGE_SIZE') / 2**20
+
+
+def soak(nodes: tuple[NodeSpec, ...], duration: float, bag: Path | None,
+         every: float = 1.0) -> tuple[RunResult, list[tuple[float, float, float]]]:
+    """Run ``nodes`` for ``duration``; samples (sim s, wall s, RSS MiB) every ``every`` s."""
+    samples: list[tuple[float, float, float]] = []
+    result = run(RunSpec(nodes=nodes, duration=duration, bag=bag), log=lambda _: None,
+                 progress_every=every,
+                 on_progress=lambda sim, wall: samples.append((sim, wall, rss_mib())))
+    return result, samples
+
+
+def soak_summary(samples: list[tuple[float, float, float]]) -> tuple[float, float, float, float]:
+    """
+    RSS at 20 % of the run and at its end (MiB), and the real-time factor of the first and last
+    fifth of the run (the start-up fifth is left out of the memory baseline: allocations
+    settle there).
+    """
+    n = len(samples)
+    if n < 5:
+        raise RunError(f'soak: {n} memory samples, at least 5 needed (run longer)')
+    k = n // 5
+    sim = [s[0] for s in samples]
+    wall = [s[1] for s in samples]
+    rss = [s[2] for s in samples]
+    early = (sim[k] - sim[0]) / (wall[k] - wall[0])
+    late = (sim[-1] - sim[-1 - k]) / (wall[-1] - wall[-1 - k])
+    return rss[k], rss[-1], early, late
+
+
+def measure_soak(b: Bench) -> list[Row]:
+    duration = 300.0 if b.quick else 3600.0
+    b.log(f'soak: tube closed loop, {duration:g} s sim, recorded ...')
+    result, samples = soak(b.tube_loop(), duration, b.bag('soak'))
+    rss0, rss1, early, late = soak_summary(samples)
+    note = (f'{duration:g} s sim in {result.wall_time:.0f} s wall, {len(samples)} samples, '
+            'one process, recorded')
+    return [_row('soak_rss', rss1, 'MiB', rss0, 'RSS at 20 % of the run', high=1.10, on='ratio',
+                 note=note),
+            _row('soak_rtf_late', late, 'x real time', early, 'the first fifth of the run',
+                 low=0.8, on='ratio', note='real-time factor of the last fifth')]
+
+
 MEASUREMENTS: dict[str, Callable[[Bench], list[Row]]] = {
     'tube_rtf': measure_tube_rtf,
     'stack_rtf': measure_stack_rtf,
@@ -598,6 +648,7 @@ MEASUREMENTS: dict[str, Callable[[Bench], list[Row]]] = {
     'realtime': measure_realtime,
     'recorder': measure_recorder,
     'scale': measure_scale,
+    'soak': measure_soak,
 }
 
 

@@ -259,10 +259,14 @@ class _Children:
 
 
 def run(spec: RunSpec, *, log: Callable[[str], None] = print,
-        progress_every: float = 2.0) -> RunResult:
+        progress_every: float = 2.0,
+        on_progress: Callable[[float, float], None] | None = None) -> RunResult:
     """
     Run ``spec`` to its end and return what happened; the bag is closed in every case.
 
+    :param progress_every: wall seconds between progress lines (0: none).
+    :param on_progress: called with (sim time s, wall time s since the start) at each
+        progress line (a soak test samples memory there).
     :raises RunError: the run could not start or did not complete.
     """
     context = Context()
@@ -332,6 +336,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                 last_report = now
                 log(f'sim {monitor.sim_time:8.3f} / {spec.duration:g} s   '
                     f'real-time factor {monitor.sim_time / (now - t_start):6.1f}')
+                if on_progress is not None:
+                    on_progress(monitor.sim_time, now - t_start)
         wall = time.monotonic() - t_start
         if recorder is not None:
             _drain(executor, recorder)
