@@ -328,15 +328,19 @@ def _estimate_windows(
 ) -> list[ImpedanceEstimate | NoEstimate]:
     """Estimate from stacked windows (M, N) of voltage and current."""
     finite = np.isfinite(v_win).all(axis=1) & np.isfinite(i_win).all(axis=1)
-    v_win = np.where(finite[:, None], v_win, 0.0)
-    i_win = np.where(finite[:, None], i_win, 0.0)
+    if not finite.all():
+        v_win = np.where(finite[:, None], v_win, 0.0)
+        i_win = np.where(finite[:, None], i_win, 0.0)
     p_v = v_win @ ops.phasor
     p_i = i_win @ ops.phasor
     if math.isinf(config.max_residual_ratio):
         res_v = res_i = np.zeros(len(last_index))
     else:
-        res_v = np.sqrt(np.mean((v_win @ ops.residual.T) ** 2, axis=1))
-        res_i = np.sqrt(np.mean((i_win @ ops.residual.T) ** 2, axis=1))
+        r_v = v_win @ ops.residual.T
+        r_i = i_win @ ops.residual.T
+        n = v_win.shape[1]
+        res_v = np.sqrt(np.einsum('ij,ij->i', r_v, r_v) / n)
+        res_i = np.sqrt(np.einsum('ij,ij->i', r_i, r_i) / n)
     return _judge(config, last_index, p_v, p_i, res_v, res_i, finite)
 
 
@@ -400,6 +404,7 @@ class FftImpedanceEstimator:
     def __init__(self, config: FftEstimatorConfig | None = None) -> None:
         self.config = FftEstimatorConfig() if config is None else config
         self._ops = _window_operators(self.config)
+        self._ops_by_steps: dict[tuple[int, ...], _WindowOperators] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -478,8 +483,12 @@ class FftImpedanceEstimator:
             return []
         ends = np.arange(self._next_end, last + 1, hop, dtype=np.int64)
         first_start = int(ends[0]) - n + 1 - self._buf_start
-        v_win = sliding_window_view(self._v[first_start:], n)[::hop][:len(ends)]
-        i_win = sliding_window_view(self._i[first_start:], n)[::hop][:len(ends)]
+        if len(ends) == 1:  # the lockstep case (block = hop): no window views to build
+            v_win = self._v[None, first_start:first_start + n]
+            i_win = self._i[None, first_start:first_start + n]
+        else:
+            v_win = sliding_window_view(self._v[first_start:], n)[::hop][:len(ends)]
+            i_win = sliding_window_view(self._i[first_start:], n)[::hop][:len(ends)]
         if self.config.block_steps:
             out = self._estimate_with_steps(v_win, i_win, ends)
         else:
@@ -496,6 +505,13 @@ class FftImpedanceEstimator:
                              ends: NDArray[np.int64]) -> list[ImpedanceEstimate | NoEstimate]:
         """Windows grouped by where block starts fall in them, each group with its steps."""
         n = self.config.window
+        if len(ends) == 1:
+            begin = int(ends[0]) - n + 1
+            steps = tuple(b - begin for b in self._block_starts if begin < b <= ends[0])
+            ops = self._ops_by_steps.get(steps)
+            if ops is None:
+                ops = self._ops_by_steps[steps] = _window_operators(self.config, steps)
+            return _estimate_windows(self.config, ops, v_win, i_win, ends)
         starts = np.asarray(self._block_starts, dtype=np.int64)
         groups: dict[tuple[int, ...], list[int]] = {}
         for k, end in enumerate(ends):
