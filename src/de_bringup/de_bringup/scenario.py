@@ -16,6 +16,7 @@ from pathlib import Path
 import sys
 from typing import Callable
 
+from de_bringup import scenarios_cross
 from de_bringup import scenarios_frame
 from de_bringup import scenarios_stack
 from de_bringup import scenarios_tube
@@ -31,7 +32,7 @@ from de_bringup.scenario_spec import Scenario
 
 # Name -> builder, from every scenario module (each name is defined once).
 SCENARIOS: dict[str, Callable[[], Scenario]] = {}
-for _module in (scenarios_frame, scenarios_tube, scenarios_stack):
+for _module in (scenarios_frame, scenarios_tube, scenarios_stack, scenarios_cross):
     _clash = set(SCENARIOS) & set(_module.SCENARIOS)
     if _clash:
         raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
