@@ -182,7 +182,9 @@ class FftEstimatorNode(Node):
             pending = self._unpaired[kind]
             pending[block.first_index] = block
             if len(pending) > _MAX_UNPAIRED:
-                pending.pop(min(pending))
+                # the oldest arrival goes: orphans that never find a partner age out, and a
+                # burst of them cannot push the live stream's blocks out
+                pending.pop(next(iter(pending)))
                 self.dropped += 1
                 self.status.count('block_dropped', f'{kind}: no {other} partner')
                 log.warning(f'{kind}: block without its {other} partner dropped',

@@ -1,0 +1,238 @@
+"""
+Bad input into a running closed loop is refused, said and counted, and the loop goes on.
+
+The tube loop (bench tube/hva in lockstep, fft_estimator with a sensing model, pi_controller)
+runs in this process; a probe node injects, between blocks, each bad input of the list below on
+the loop's own topics or as a live parameter change. After each one: the refusal is visible
+(a counter, or the parameter service's reason), the loop has answered further blocks, and no
+NaN has reached ``strain`` or ``command``. The constructor-time refusals (bad windows, probe
+frequencies, shapes, ...) are in the node tests; the tools' in their CLI tests.
+"""
+
+import math
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+import numpy as np
+import pytest
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import Float64
+
+from de_controllers.pi_controller_node import PiControllerNode
+from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_hw_sim.bench_node import BenchNode
+from de_hw_sim.bench_node import DATA_QOS
+from de_self_sensing.fft_estimator_node import FftEstimatorNode
+
+pytestmark = pytest.mark.ros
+
+# A linear sensing model around the tube's rest capacitance (0.6 mm per 20 pF).
+MODEL = [Parameter('model_coefficients', value=[2.8e-4, 3.0e-4, 0.0, 0.0]),
+         Parameter('model_capacitance_ref', value=628e-12),
+         Parameter('model_capacitance_scale', value=10e-12)]
+FUTURE = 10**9 * 10**9  # 1e9 s, in ns
+INJECTED = 10**6  # indices of injected measurements start this far beyond the live stream
+
+SETPOINTS = [  # (id, quantity, value, stamp ns or None = now)
+    ('setpoint-nan', Setpoint.DISPLACEMENT, math.nan, None),
+    ('setpoint-plus-inf', Setpoint.DISPLACEMENT, math.inf, None),
+    ('setpoint-minus-inf', Setpoint.DISPLACEMENT, -math.inf, None),
+    ('setpoint-above-range', Setpoint.DISPLACEMENT, 1.0, None),
+    ('setpoint-below-range', Setpoint.DISPLACEMENT, -1e-3, None),
+    ('setpoint-energy-quantity', Setpoint.ENERGY, 1e-3, None),
+    ('setpoint-voltage-quantity', Setpoint.VOLTAGE, 1000.0, None),
+    ('setpoint-force-quantity', Setpoint.FORCE, 1.0, None),
+    ('setpoint-unknown-quantity', 7, 0.3e-3, None),
+    ('setpoint-stamp-far-future', Setpoint.DISPLACEMENT, 0.4e-3, FUTURE),
+]
+BLOCKS = ['block-empty', 'block-wrong-rate', 'block-nan-samples', 'block-inf-samples',
+          'block-length-mismatch', 'block-orphan-voltage', 'block-index-far-ahead',
+          'block-index-repeated']
+PARAMETERS = [  # (id, node, name, value, reason fragment)
+    ('param-kp-negative', 'pi', 'kp', -1.0, 'kp'),
+    ('param-output-min-above-max', 'pi', 'output_min', 5000.0, 'output_min'),
+    ('param-anti-windup-unknown', 'pi', 'anti_windup', 'maybe', 'anti_windup'),
+    ('param-ki-wrong-type', 'pi', 'ki', 'fast', 'ki'),
+    ('param-lockstep-timeout-zero', 'bench', 'lockstep_timeout', 0.0, 'lockstep_timeout'),
+    ('param-bench-sample-rate-live', 'bench', 'sample_rate', 2048.0, 'sample_rate'),
+    ('param-estimator-window-live', 'estimator', 'window', 16, 'window'),
+]
+OTHER = ['measurement-nan-strain', 'load-nan', 'load-inf']
+
+
+class Loop:
+    """The running loop and a probe that injects and watches."""
+
+    def __init__(self, ctx, ns):
+        self.bench = BenchNode(context=ctx, namespace=ns, parameter_overrides=[
+            Parameter('transducer', value='tube'), Parameter('power_stage', value='hva'),
+            Parameter('duration', value=600.0), Parameter('lockstep_timeout', value=0.2)])
+        self.estimator = FftEstimatorNode(context=ctx, namespace=ns, parameter_overrides=MODEL)
+        self.pi = PiControllerNode(context=ctx, namespace=ns)
+        self.probe = Node('probe', context=ctx, namespace=ns)
+        self.strain, self.commands = [], []
+        self.probe.create_subscription(StrainEstimate, 'strain', self.strain.append, DATA_QOS)
+        self.probe.create_subscription(ActuatorCommand, 'command', self.commands.append,
+                                       DATA_QOS)
+        self.pub_sp = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
+        self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
+        self.pub_i = self.probe.create_publisher(SampleBlock, 'current', DATA_QOS)
+        self.pub_strain = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+        self.pub_load = self.probe.create_publisher(Float64, 'load', DATA_QOS)
+        self.executor = SingleThreadedExecutor(context=ctx)
+        for n in (self.bench, self.estimator, self.pi, self.probe):
+            self.executor.add_node(n)
+
+    def nodes(self, key):
+        return {'pi': self.pi, 'bench': self.bench, 'estimator': self.estimator}[key]
+
+    def close(self):
+        self.executor.shutdown()
+        for n in (self.probe, self.pi, self.estimator, self.bench):
+            n.destroy_node()
+
+
+@pytest.fixture(scope='module')
+def loop():
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    rig = Loop(ctx, '/bad_inputs')
+    yield rig
+    rig.close()
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_blocks(loop, n, timeout=20.0):
+    """Spin until the loop has answered ``n`` more blocks; True if it did."""
+    import time
+    target = len(loop.commands) + n
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and len(loop.commands) < target:
+        loop.executor.spin_once(timeout_sec=0.01)
+    return len(loop.commands) >= target
+
+
+def now_ns(loop):
+    s = loop.strain[-1].header.stamp
+    return s.sec * 10**9 + s.nanosec
+
+
+def assert_loop_healthy(loop):
+    assert spin_blocks(loop, 8), 'the loop stopped answering blocks'
+    # (the probe hears its own injected estimates too: those are beyond INJECTED)
+    assert all(math.isfinite(m.displacement) for m in loop.strain if m.last_index < INJECTED)
+    assert all(math.isfinite(m.voltage) and 0.0 <= m.voltage <= 2000.0 for m in loop.commands)
+
+
+@pytest.fixture(scope='module')
+def started(loop):
+    sp = Setpoint(quantity=Setpoint.DISPLACEMENT, value=0.3e-3)
+    loop.pub_sp.publish(sp)
+    assert spin_blocks(loop, 32, timeout=30.0)
+    return loop
+
+
+@pytest.mark.parametrize('case', SETPOINTS, ids=[c[0] for c in SETPOINTS])
+def test_bad_setpoint_is_refused(started, case):
+    loop = started
+    _, quantity, value, stamp = case
+    before = loop.pi._setpoints.rejected
+    msg = Setpoint(quantity=quantity, value=value)
+    ns = now_ns(loop) if stamp is None else stamp
+    msg.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+    loop.pub_sp.publish(msg)
+    assert spin_blocks(loop, 4)
+    assert loop.pi._setpoints.rejected == before + 1
+    assert loop.pi._setpoints.current.value == 0.3e-3  # the valid one stays in force
+    assert loop.pi.status.counts['setpoint_refused'] >= 1
+    assert_loop_healthy(loop)
+
+
+def _block(first, data, rate=1024.0):
+    m = SampleBlock(first_index=first, sample_rate=rate, data=[float(x) for x in data])
+    return m
+
+
+@pytest.mark.parametrize('case', BLOCKS)
+def test_bad_measurement_block_is_dropped_or_repaired(started, case):
+    loop = started
+    status = loop.estimator.status.counts
+    before = sum(status.values())
+    nxt = loop.strain[-1].last_index + 1 + INJECTED  # far from the bench's own stream
+    good = np.full(32, 1000.0)
+    if case == 'block-empty':
+        loop.pub_v.publish(_block(nxt, []))
+    elif case == 'block-wrong-rate':
+        loop.pub_v.publish(_block(nxt, good, rate=2048.0))
+    elif case in ('block-nan-samples', 'block-inf-samples'):
+        bad = good.copy()
+        bad[3] = math.nan if case == 'block-nan-samples' else math.inf
+        loop.pub_v.publish(_block(nxt, bad))
+        loop.pub_i.publish(_block(nxt, np.zeros(32)))
+    elif case == 'block-length-mismatch':
+        loop.pub_v.publish(_block(nxt, good))
+        loop.pub_i.publish(_block(nxt, np.zeros(31)))
+    elif case == 'block-orphan-voltage':
+        for k in range(70):  # more than the estimator keeps waiting for partners
+            loop.pub_v.publish(_block(nxt + 32 * k, good))
+            for _ in range(3):
+                loop.executor.spin_once(timeout_sec=0.005)
+        assert len(loop.estimator._unpaired['voltage']) <= 64  # bounded, oldest dropped
+    elif case == 'block-index-far-ahead':
+        loop.pub_v.publish(_block(nxt, good))
+        loop.pub_i.publish(_block(nxt, np.zeros(32)))
+    else:  # an index the estimator has already had
+        old = loop.strain[-1].last_index - 63
+        loop.pub_v.publish(_block(old, good))
+        loop.pub_i.publish(_block(old, np.zeros(32)))
+    assert spin_blocks(loop, 6)
+    assert sum(status.values()) > before, status
+    assert_loop_healthy(loop)
+
+
+@pytest.mark.parametrize('case', PARAMETERS, ids=[c[0] for c in PARAMETERS])
+def test_bad_live_parameter_is_refused_with_its_name(started, case):
+    loop = started
+    _, key, name, value, fragment = case
+    node = loop.nodes(key)
+    old = node.get_parameter(name).value
+    result = node.set_parameters([Parameter(name, value=value)])[0]
+    assert not result.successful
+    # our validators name the parameter; rclpy's own type check says which types
+    assert fragment in result.reason or 'type' in result.reason, result.reason
+    assert node.get_parameter(name).value == old
+    assert_loop_healthy(loop)
+
+
+@pytest.mark.parametrize('case', OTHER)
+def test_other_bad_input_is_refused(started, case):
+    loop = started
+    if case == 'measurement-nan-strain':
+        held = loop.pi.held
+        last = loop.strain[-1]
+        msg = StrainEstimate(last_index=INJECTED + last.last_index, displacement=math.nan,
+                             strain=math.nan)
+        msg.header.stamp = Time(sec=last.header.stamp.sec + 1000)
+        loop.pub_strain.publish(msg)
+        assert spin_blocks(loop, 4)
+        assert loop.pi.held == held + 1
+    else:
+        before = loop.bench._load_force
+        loop.pub_load.publish(Float64(data=math.nan if case == 'load-nan' else math.inf))
+        assert spin_blocks(loop, 4)
+        assert loop.bench._load_force == before
+    assert_loop_healthy(loop)
+
+
+def test_the_list_is_long_enough():
+    # issue 6: at least 30 bad inputs across setpoints, parameters, measurements and tools
+    # (here 28 in a running loop; the tools' refusals are in the CLI tests)
+    assert len(SETPOINTS) + len(BLOCKS) + len(PARAMETERS) + len(OTHER) >= 28
