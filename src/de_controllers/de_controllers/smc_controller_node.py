@@ -20,14 +20,15 @@ enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 a
 strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
 with a non-finite energy or strain is answered with power 0.
 
-Feed-forward inputs (a choice the paper does not discuss): the strain and load the
-feed-forward laws use (Eq. 20-22) pass a first-order low-pass of ``feedforward_time`` (5 ms).
-Unfiltered, the estimated load of a STRAIN setpoint closes an outer loop around the
-three-point law that kept oscillating at ~400 Hz (0.2-0.3 % strain peak-to-peak, Fig. 11-12),
-and the EKF's strain noise moved the Eq. 21 energy of a FORCE setpoint across the hysteresis
-band (the three-point law then switched more than the two-point one, Fig. 13). The paper's
-~15 ms load compensation (Fig. 12) leaves room for a few ms. The switching function itself
-always uses the unfiltered estimate.
+Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
+feed-forward laws use (Eq. 20-22) pass first-order low-passes of ``feedforward_time`` (5 ms,
+the load) and ``feedforward_strain_time`` (2 ms, the strain). Unfiltered, the estimated load
+of a STRAIN setpoint closes an outer loop around the three-point law that kept oscillating at
+~400 Hz (0.2-0.3 % strain peak-to-peak, Fig. 11-12), and the EKF's strain noise moved the
+Eq. 21 energy of a FORCE setpoint across the hysteresis band (the three-point law then
+switched more than the two-point one, Fig. 13). The paper's ~15 ms load compensation
+(Fig. 12) leaves room for a few ms; the strain's is shorter because a FORCE setpoint must
+follow a strain step (Fig. 14). The switching function always uses the unfiltered estimate.
 """
 
 from __future__ import annotations
@@ -157,6 +158,7 @@ class SmcControllerNode(Node):
                                         self.get_parameter('setpoint_queue').value)
         self.setpoints_received = 0
         self._ff_time = self.get_parameter('feedforward_time').value
+        self._ff_strain_time = self.get_parameter('feedforward_strain_time').value
         self._ff_inputs: tuple[float, float] | None = None  # filtered (strain, load), 1 and N
         self._last_stamp_ns: int | None = None
         self.commands = 0
@@ -213,7 +215,10 @@ class SmcControllerNode(Node):
         d('strain_max', 0.05, _float('largest STRAIN setpoint accepted, 1', -0.5, 0.5))
         d('force_max', 10.0, _float('largest |FORCE| setpoint accepted, N', 0.0, 1e3))
         d('feedforward_time', 5.0e-3, _float(
-            'time constant of the low-pass on the strain and load the feed-forward uses, s '
+            'time constant of the low-pass on the load the feed-forward uses, s '
+            '(0: unfiltered)', 0.0, 10.0))
+        d('feedforward_strain_time', 2.0e-3, _float(
+            'time constant of the low-pass on the strain the feed-forward uses, s '
             '(0: unfiltered)', 0.0, 10.0))
         d('setpoint_queue', 1000, ParameterDescriptor(
             description='future setpoints kept (the oldest future one is dropped beyond)',
@@ -318,12 +323,13 @@ class SmcControllerNode(Node):
 
     def _feedforward_inputs(self, strain: float, load: float, dt: float) -> tuple[float, float]:
         """Strain and load through the feed-forward low-pass (first order, exact in dt)."""
-        if self._ff_inputs is None or self._ff_time <= 0.0:
+        if self._ff_inputs is None:
             self._ff_inputs = (strain, load)
         else:
-            a = 1.0 - math.exp(-dt / self._ff_time)
             s0, l0 = self._ff_inputs
-            self._ff_inputs = (s0 + a * (strain - s0), l0 + a * (load - l0))
+            a_s = 1.0 - math.exp(-dt / self._ff_strain_time) if self._ff_strain_time > 0 else 1.0
+            a_l = 1.0 - math.exp(-dt / self._ff_time) if self._ff_time > 0 else 1.0
+            self._ff_inputs = (s0 + a_s * (strain - s0), l0 + a_l * (load - l0))
         return self._ff_inputs
 
 
