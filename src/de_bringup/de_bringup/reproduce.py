@@ -57,10 +57,10 @@ def select(papers: list[str], only: list[str] | None) -> list[str]:
         names = list(only)
     else:
         names = sorted(n for n in SCENARIOS if paper_of(n) in papers)
-    needs_cal = any(get_scenario(n).calibrated for n in names)
-    if needs_cal and CALIBRATION not in names:
-        names.insert(0, CALIBRATION)
-    return sorted(names, key=lambda n: (n != CALIBRATION, paper_of(n) or '', n))
+    calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
+    names += [c for c in sorted(calibrations) if c not in names]
+    # every calibration run before the runs that use it
+    return sorted(names, key=lambda n: (n not in calibrations, paper_of(n) or '', n))
 
 
 def _fmt(value) -> str:
@@ -119,11 +119,12 @@ def summary_block(results: dict[str, dict]) -> str:
                   '| scenario | metric | ours | check |', '| --- | --- | --- | --- |']
         for name in cross:
             doc, sc = results[name], get_scenario(name)
-            for c in sc.checks:
-                near = doc['paper'].get(c.metric)
-                lines.append(f'| `{name}` | {c.metric} | {_fmt(doc["metrics"].get(c.metric))}'
+            shown = [*doc['paper'], *(c.metric for c in sc.checks if c.metric not in doc['paper'])]
+            for metric in shown:
+                near = doc['paper'].get(metric)
+                lines.append(f'| `{name}` | {metric} | {_fmt(doc["metrics"].get(metric))}'
                              + (f' ({_fmt(near)})' if near is not None else '')
-                             + f' | {_check_text(sc, c.metric, doc)} |')
+                             + f' | {_check_text(sc, metric, doc)} |')
         lines.append('')
     stack = [n for n in results if paper_of(n) == 'stack' and results[n]['paper']]
     if stack:
@@ -254,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         figures.mkdir(parents=True, exist_ok=True)
         results: dict[str, dict] = {}
         runs: dict[str, dict] = {}
-        calibration = None
+        calibrations: dict[str, Path] = {}  # calibration scenario -> its parameter file
         for k, name in enumerate(names, 1):
             scenario = get_scenario(name)
             bag = bags / name
@@ -262,13 +263,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f'[{k}/{len(names)}] {name}: {scenario.duration:g} s sim ...',
                   file=sys.stderr, flush=True)
             result, document = run_scenario(
-                scenario, bag=bag, calibration=calibration if scenario.calibrated else None,
-                log=lambda _: None)
+                scenario, bag=bag,
+                calibration=calibrations.get(scenario.calibration) if scenario.calibrated
+                else None, log=lambda _: None)
             if result.interrupted:
                 print('de_reproduce: interrupted', file=sys.stderr)
                 return 130
-            if name == CALIBRATION:
-                calibration = bag / 'calibration.yaml'
+            if (bag / 'calibration.yaml').is_file():
+                calibrations[name] = bag / 'calibration.yaml'
             wall = time.monotonic() - t0
             results[name] = document
             runs[name] = {'wall': wall, 'bag': str(bag),
@@ -280,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
                                for m, v in shown.items()) or 'no paper numbers')
                   + (f'; checks failed: {", ".join(failed)}' if failed else ''),
                   file=sys.stderr, flush=True)
-        page = results_page(results, runs, command=command, calibration=calibration,
+        page = results_page(results, runs, command=command,
+                            calibration=calibrations.get(CALIBRATION),
                             figures_dir=figures.name)
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(page)

@@ -14,9 +14,23 @@ benches swapped by parameters only.
   driving the flyback converter in VOLTAGE mode (its own 30 V hysteresis control), strain steps
   1 / 2 / 1.5 % as in Fig. 11, at 1 ms blocks, pre-charged to 1 kV like Fig. 11.
 
-Not here: the EKF on the tube without probing. The EKF's model is the stack's (Eq. 13: a
-compressed stack with its own Y, m_B, z_0, C_p(eps)); a tube version needs a tube model in
-the estimator's terms (elongation, hoop stretch, the creep branch) written and identified first.
+* ``cross_tube_ekf_open_0.05``: the stack paper's EKF on the tube without probing (bench
+  ``probe_amplitude`` 0), its StackParameters fitted to the tube
+  (:mod:`de_bringup.tube_ekf_fit`: strain = elongation / 110 mm, z_0 = 110 mm so that the
+  EKF's displacement is the elongation in m, C_p(eps) and the mechanics fitted) by the
+  calibration-like run ``cross_tube_ekf_calibration`` (the same 0.05 Hz sine, seed 0, no
+  probe), which writes the ``ekf_estimator`` section of its ``calibration.yaml``. Open loop,
+  the Table II 0.05 Hz sine 0-2 kV; metric as Table II, the FFT estimator's 0.96 % beside it.
+  It does not work on this bench, and the reason is a finding about the pairing, not a bug:
+  the EKF integrates the charge from the current (Eq. 10), which needs a charge-conserving
+  current measurement (the stack bench reports each sample's mean current, as the paper's
+  shunt does). The tube rig's HVA current monitor is sampled instantaneously at 1024 Hz,
+  after each held command step has settled (``tube.py``: its 0.1 ms transient falls between
+  samples), so the step charges C dv, nearly all of q, never reach the samples; q comes out
+  ~1e-3 of C v, the strain from v / q runs far off and the filter diverges and restarts
+  (error in the thousands of %). Offline, with a mean-current monitor, the same fitted model
+  and filter reach 4.5 % (the FFT estimator: 0.69 %). The tube bench's monitor is left as it
+  is: it is what the paper's dSPACE sampling of the HVA monitor gives.
 """
 
 from __future__ import annotations
@@ -24,12 +38,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from de_bringup import stack_analysis as sa
+from de_bringup import tube_ekf_fit
 from de_bringup.run_graph import NodeSpec
 from de_bringup.scenario_spec import Check
 from de_bringup.scenario_spec import Scenario
 from de_bringup.scenarios_tube import BENCH as TUBE_BENCH
 from de_bringup.scenarios_tube import CALIBRATION
+from de_bringup.scenarios_tube import CALIBRATION_BENCH as TUBE_CALIBRATION_BENCH
 from de_bringup.tube_analysis import load_samples
 from de_bringup.tube_analysis import load_tube_run
 from de_bringup.tube_analysis import plot_tube_run
@@ -120,7 +138,79 @@ def _stack_pi_strain() -> Scenario:
         + (Check('blocks_unanswered', 0, 0),))
 
 
+EKF_CALIBRATION = 'cross_tube_ekf_calibration'
+# The EKF's filter settings on the tube (node parameters; the model comes from the fit):
+# 1024 Hz; R = 0.005 V^2, the voltage monitor's 0.067 V RMS (R_s i adds 1 mV); q_p,min
+# 30 nC (~50 V on 0.62 nF: the stack's 0.3 uAs would be 485 V); the tube's charge stays
+# below the 5 uAs switch, so zeta_low scales Q of Eq. (40) throughout: 1e-12, the lowest the
+# node takes. Of 1e-3 ... 1e-13 tried offline on a simulated run whose current carried the
+# step charges, the smallest were best (4.5 % at 1e-12, 56 % at the stack's 1e-3): Eq. (40)
+# is the stack's Q, scaled for a 20 kHz filter of a stiffer, faster transducer.
+TUBE_EKF = {'sample_rate': TUBE_BENCH['sample_rate'], 'measurement_noise': 0.005,
+            'min_charge': 3.0e-8, 'zeta_low': 1.0e-12, 'zeta_high': 1.0}
+
+
+def _tube_ekf_nodes(bench: dict, frequency: float) -> tuple[NodeSpec, ...]:
+    return (NodeSpec('bench', {**bench, 'probe_amplitude': 0.0}),
+            NodeSpec('ekf_estimator', TUBE_EKF),
+            NodeSpec('pi_controller', {'feedback': 'none'}),
+            NodeSpec('setpoint_waveform', {
+                'quantity': 2, 'shape': 'sine', 'minimum': 0.0, 'maximum': 2000.0,
+                'frequency': frequency, 'period': TUBE_BENCH['block_size']
+                / TUBE_BENCH['sample_rate']}))
+
+
+def _tube_ekf_calibration() -> Scenario:
+    frequency, periods = 0.05, 4
+    skip = 1.0 / frequency
+
+    def evaluate(bag: Path) -> dict[str, float]:
+        fit = tube_ekf_fit.fit_from_bag(bag, skip=skip)
+        tube_ekf_fit.write_parameter_file(fit, bag / 'calibration.yaml', source=str(bag))
+        prm = fit.params
+        return {'model_error_percent': fit.model_error_percent,
+                'capacitance_fit_error_ppm': fit.capacitance_error * 1e6,
+                'c_p0_pF': prm.c_p0 * 1e12, 'kappa': prm.kappa,
+                'youngs_modulus_kPa': prm.youngs_modulus * 1e-3, 'eta_e_kPa_s': prm.eta_e * 1e-3,
+                'e1_kPa': prm.e1 * 1e-3, 'eta1_kPa_s': prm.eta1 * 1e-3,
+                'mass_g': prm.mass * 1e3, 'tau_p_s': prm.tau_p}
+
+    return Scenario(
+        name=EKF_CALIBRATION,
+        description='open loop 0.05 Hz sine 0-2 kV, no probe; the stack EKF\'s model '
+                    '(C_p(eps), Y, eta_E, E_1, eta_1) fitted to the tube, written to '
+                    'calibration.yaml',
+        nodes=_tube_ekf_nodes(TUBE_CALIBRATION_BENCH, frequency),
+        duration=periods / frequency, evaluate=evaluate,
+        checks=(Check('model_error_percent', high=5.0),))
+
+
+def _tube_ekf_open() -> Scenario:
+    frequency, periods = 0.05, 4
+    skip = 1.0 / frequency
+
+    def evaluate(bag: Path) -> dict[str, float]:
+        run = load_tube_run(bag)  # strain.displacement = eps z_0 = the elongation, m
+        plot_tube_run(run, bag / 'signals.png',
+                      'open loop 0.05 Hz, no probe, stack EKF with the tube-fitted model',
+                      closed_loop=False, samples=load_samples(bag))
+        m = run.after(skip)
+        finite = np.isfinite(run.self_sensed[m])
+        return {'error_percent': self_sensing_error(run, skip),
+                'finite_blocks_percent': float(finite.mean() * 100.0)}
+
+    return Scenario(
+        name='cross_tube_ekf_open_0.05',
+        description='Table II 0.05 Hz sine 0-2 kV open loop, no probe, the stack EKF with its '
+                    'model fitted to the tube; RMS(laser - EKF displacement) / range',
+        nodes=_tube_ekf_nodes(TUBE_BENCH, frequency), duration=periods / frequency,
+        evaluate=evaluate, paper={'error_percent': 0.96}, calibrated=('ekf_estimator',),
+        calibration=EKF_CALIBRATION)
+
+
 SCENARIOS: dict[str, Callable[[], Scenario]] = {
     'cross_tube_sliding_open_0.05': _sliding_open,
     'cross_stack_pi_strain': _stack_pi_strain,
+    EKF_CALIBRATION: _tube_ekf_calibration,
+    'cross_tube_ekf_open_0.05': _tube_ekf_open,
 }

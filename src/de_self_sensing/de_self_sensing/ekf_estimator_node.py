@@ -15,6 +15,14 @@ the time of the block's last sample and carrying its stream index, as the lockst
   (:class:`de_self_sensing.ekf.SensorBasedEstimator`). Same output topic, so a controller
   does not know which one feeds it.
 
+The estimator's material model (:class:`de_self_sensing.de_material.StackParameters`) is
+set by read-only parameters of the same names (``youngs_modulus``, ``eta_e``, ``e1``,
+``eta1``, ``volume``, ``mass``, ``z0``, ``tau_p``, ``c_p0``, ``r_s``, ``kappa``,
+``n_layers``); their defaults are Table 1, so a graph that sets none keeps the paper's
+numbers. They let the same filter run on another transducer with a model fitted to it (the
+tube cross pairing, ``de_bringup.tube_ekf_fit``). A value outside its physical range stops
+the node at start with a message that names the parameter.
+
 Bad input never stops the node and never puts NaN into displacement, strain or energy:
 
 * below q_p,min the core predicts without correcting (Eq. 15); the estimate is published and
@@ -67,6 +75,24 @@ FEEDBACKS = ('estimate', 'sensor')
 IMPLEMENTATIONS = ('lean', 'filterpy')
 MAX_PENDING = 64  # unpaired blocks kept per topic before the oldest are dropped
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
+
+# The estimator's material model (StackParameters fields, read-only ROS parameters of the same
+# names; defaults: Table 1, so a stack graph that does not set them keeps the paper's numbers):
+# name -> description with unit and the Table 1 value.
+MATERIAL = {
+    'youngs_modulus': 'Y of the elastic tension Eq. (3), Pa, > 0 (Table 1: 1.08e6)',
+    'eta_e': 'viscosity eta_E, Pa s, >= 0 (Table 1: 490)',
+    'e1': 'Maxwell stiffness E_1, Pa, > 0 (Table 1: 155e3)',
+    'eta1': 'Maxwell viscosity eta_1, Pa s, > 0 (Table 1: 1.7e3)',
+    'volume': 'transducer volume V, m^3, > 0 (Table 1: 1.4e-6)',
+    'mass': 'accelerated mass m_B, kg, > 0 (Table 1: 0.5e-3)',
+    'z0': 'initial height z_0, m, > 0; displacement = strain z_0 (Table 1: 9.6e-3)',
+    'tau_p': 'leakage time constant tau_p of Eq. (9)-(10), s, > 0 (Table 1: 24)',
+    'c_p0': 'initial capacitance C_p,0 of Eq. (7), F, > 0 (Table 1: 6e-9)',
+    'r_s': 'series resistance R_s of Eq. (12), ohm, >= 0 (Table 1: 135e3)',
+    'kappa': 'capacitance exponent kappa of Eq. (7), 1, > 0 (text: 1.85)',
+    'n_layers': 'number of layers N, >= 1 (Section 5.2: 192)',
+}
 
 # Parameters that may change while running (they map onto EkfConfig fields).
 LIVE_CONFIG = {
@@ -148,7 +174,7 @@ class EkfEstimatorNode(Node):
             msg = f"feedback must be one of {', '.join(FEEDBACKS)}, got {p['feedback']!r}"
             self.get_logger().fatal(msg)
             raise ValueError(msg)
-        self._params = StackParameters()
+        self._params = self._material()
         self._sample_rate = p['sample_rate']
         self._feedback = p['feedback']
         eps0, q0 = initial_rest_state(p['initial_voltage'], self._params)
@@ -187,12 +213,33 @@ class EkfEstimatorNode(Node):
             + (f' ({p["implementation"]})' if self._feedback == 'estimate' else '')
             + f', {self._sample_rate:g} Hz, q_p,min {self._config.min_charge:g} C, '
             f'zeta {self._config.zeta_low:g} -> {self._config.zeta_high:g} above '
-            f'{self._config.zeta_switch_charge:g} C')
+            f'{self._config.zeta_switch_charge:g} C; C_p,0 {self._params.c_p0:g} F, kappa '
+            f'{self._params.kappa:g}, Y {self._params.youngs_modulus:g} Pa, z_0 '
+            f'{self._params.z0:g} m')
 
     # -- parameters --------------------------------------------------------------------
+    def _material(self) -> StackParameters:
+        """
+        The estimator's StackParameters from the ``MATERIAL`` parameters (read once).
+
+        :raises ValueError: a value out of its physical range; the message names the parameter.
+        """
+        values = {name: self.get_parameter(name).value for name in MATERIAL}
+        try:
+            return StackParameters(**values)
+        except mat.MaterialError as err:
+            bad = [n for n in MATERIAL if f'StackParameters.{n} ' in str(err)]
+            name = bad[0] if bad else '?'
+            msg = f'bad parameter {name} = {values.get(name)!r}: {err}'
+            self.get_logger().fatal(msg)
+            raise ValueError(msg) from None
+
     def _declare_parameters(self) -> None:
         d = self.declare_parameter
         cfg = EkfConfig()
+        table1 = StackParameters()
+        for name, description in MATERIAL.items():
+            d(name, getattr(table1, name), _text(description))
         d('sample_rate', cfg.sample_rate, _float(
             'sample rate f_DSP of voltage and current, Hz; a block with another rate is '
             'refused', 1.0, 1.0e7, read_only=True))

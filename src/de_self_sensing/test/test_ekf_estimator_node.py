@@ -215,3 +215,51 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
         assert node._ekf.config.min_charge == 0.3e-6
     finally:
         node.destroy_node()
+
+
+def test_material_parameters_default_to_table_1(ros_context, namespace):
+    node = EkfEstimatorNode(context=ros_context, namespace=namespace)
+    try:
+        assert node._params == StackParameters()
+        assert node._ekf.params == StackParameters()
+    finally:
+        node.destroy_node()
+
+
+def test_material_parameters_reach_the_filter(rig, spin_until):
+    # a tube-like model: 0.62 nF, kappa 6.3, z_0 110 mm (displacement = strain z_0)
+    prm = {'c_p0': 0.62e-9, 'kappa': 6.3, 'z0': 0.110, 'youngs_modulus': 4.0e5,
+           'eta_e': 5.0e4, 'e1': 1.0e5, 'eta1': 1.0e6, 'volume': 1.0e-6, 'mass': 2.0,
+           'tau_p': 620.0, 'r_s': 2.0e5, 'n_layers': 1}
+    r = rig(sample_rate=1024.0, min_charge=1.0e-8, **prm)
+    assert r.node._ekf.params == StackParameters(
+        youngs_modulus=4.0e5, eta_e=5.0e4, e1=1.0e5, eta1=1.0e6, volume=1.0e-6, mass=2.0,
+        z0=0.110, tau_p=620.0, c_p0=0.62e-9, r_s=2.0e5, kappa=6.3, n_layers=1)
+    r.connect(spin_until)
+    # leakage current only, uncharged: the estimate is finite, displacement = strain z_0
+    r.send('voltage', 0, np.zeros(32), sample_rate=1024.0)
+    r.send('current', 0, np.zeros(32), sample_rate=1024.0)
+    assert spin_until(r.executor, lambda: len(r.got) == 1)
+    m = r.got[0]
+    assert m.displacement == pytest.approx(m.strain * 0.110, rel=1e-12, abs=1e-18)
+    assert m.capacitance == pytest.approx(float(mat.capacitance(m.strain, r.node._params)))
+
+
+@pytest.mark.parametrize('name, value', [
+    ('youngs_modulus', 0.0), ('c_p0', -6e-9), ('kappa', math.nan), ('r_s', -1.0),
+    ('eta_e', -1.0), ('mass', math.inf), ('n_layers', 0), ('z0', 0.0),
+])
+def test_bad_material_parameter_is_refused_with_its_name(ros_context, namespace, name, value):
+    with pytest.raises(ValueError, match=f'parameter {name} '):
+        EkfEstimatorNode(context=ros_context, namespace=namespace,
+                         parameter_overrides=[Parameter(name, value=value)])
+
+
+def test_material_parameters_are_read_only(ros_context, namespace):
+    node = EkfEstimatorNode(context=ros_context, namespace=namespace)
+    try:
+        res = node.set_parameters([Parameter('kappa', value=2.0)])[0]
+        assert not res.successful and 'read-only' in res.reason
+        assert node._params.kappa == 1.85
+    finally:
+        node.destroy_node()
