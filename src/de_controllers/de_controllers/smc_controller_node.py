@@ -59,6 +59,7 @@ from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
 from de_self_sensing.de_material import StackParameters
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_status import NodeStatus
 
 # Topic names (relative) and QoS by role.
 STRAIN_TOPIC = 'strain'
@@ -157,6 +158,7 @@ class SmcControllerNode(Node):
         self._setpoints = SetpointQueue(self._limits.ranges(self._params.z0),
                                         self.get_parameter('setpoint_queue').value)
         self.setpoints_received = 0
+        self.status = NodeStatus(self)
         self._ff_time = self.get_parameter('feedforward_time').value
         self._ff_strain_time = self.get_parameter('feedforward_strain_time').value
         self._ff_inputs: tuple[float, float] | None = None  # filtered (strain, load), 1 and N
@@ -261,6 +263,7 @@ class SmcControllerNode(Node):
         self.setpoints_received += 1
         reason = self._setpoints.push(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
         if reason is not None:
+            self.status.count('setpoint_refused', reason)
             active = self._setpoints.current
             kept = ('none yet: command off' if active is None else
                     f'keeping quantity {active.quantity} = {active.value:g}')
@@ -296,6 +299,7 @@ class SmcControllerNode(Node):
             self.get_logger().warning(
                 f'estimate {est.last_index}: energy {est.energy!r} J / strain {est.strain!r} '
                 'not usable: command off', throttle_duration_sec=LOG_THROTTLE)
+            self.status.count('estimate_unusable', f'index {est.last_index}')
             return None
         strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
         load_force = est.load_force if math.isfinite(est.load_force) else 0.0
@@ -306,6 +310,7 @@ class SmcControllerNode(Node):
             target = self._feedforward.energy_setpoint(
                 setpoint.quantity, setpoint.value, strain=ff_strain, load_force=ff_load)
         except FeedForwardError as err:
+            self.status.count('feedforward_refused', str(err))
             self.get_logger().warning(f'feed-forward refused ({err}): command off',
                                       throttle_duration_sec=LOG_THROTTLE)
             return None
@@ -313,6 +318,7 @@ class SmcControllerNode(Node):
             command = self._smc.update(target, est.energy, dt, strain=est.strain,
                                        strain_rate=strain_rate)
         except SmcError as err:
+            self.status.count('controller_refused', str(err))
             self.get_logger().warning(f'controller refused ({err}): command off',
                                       throttle_duration_sec=LOG_THROTTLE)
             return None

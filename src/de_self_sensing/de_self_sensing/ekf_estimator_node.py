@@ -63,6 +63,7 @@ from de_self_sensing.ekf import EkfEstimate
 from de_self_sensing.ekf import make_ekf
 from de_self_sensing.ekf import SensorBasedEstimator
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_status import NodeStatus
 
 # Topic names (relative) and QoS: lockstep needs every hop reliable.
 VOLTAGE_TOPIC = 'voltage'
@@ -197,6 +198,7 @@ class EkfEstimatorNode(Node):
         self._next_index = 0  # stream index of the first sample not yet answered
         self.blocks = 0  # blocks answered
         self.refused = 0  # blocks answered with the held estimate
+        self.status = NodeStatus(self)
         self.gaps = 0  # stream gaps seen
         self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
         self.divergences = 0  # filter restarts after a non-physical state
@@ -387,6 +389,7 @@ class EkfEstimatorNode(Node):
             # Divergence: restart the mechanics from the initial state (the charge is measured
             # and kept), answer with the held estimate, and say so.
             self.divergences += 1
+            self.status.count('divergence', why)
             self.get_logger().error(f'filter diverged at index {last} ({why}): state and '
                                     'covariance restarted, charge kept')
             self._ekf.reset_state()
@@ -429,6 +432,7 @@ class EkfEstimatorNode(Node):
     def _check_gap(self, first_index: int) -> None:
         if first_index > self._next_index:
             self.gaps += 1
+            self.status.count('stream_gap')
             self.get_logger().warning(
                 f'stream gap: samples {self._next_index}..{first_index - 1} never arrived; '
                 'their current is missing from the charge (Eq. 10)',
@@ -440,6 +444,7 @@ class EkfEstimatorNode(Node):
             return
         if not est.observable:
             self.unobservable += 1
+            self.status.count('unobservable')
             self.get_logger().info(
                 f'charge {est.charge:.3g} C below q_p,min {self._config.min_charge:g} C '
                 '(Eq. 15): predicting without correction', throttle_duration_sec=5.0)
@@ -454,6 +459,7 @@ class EkfEstimatorNode(Node):
 
     def _answer_held(self, last: int, stamp: Time, reason: str) -> None:
         self.refused += 1
+        self.status.count('block_answered_held', reason)
         self.get_logger().warning(f'block ending at {last} not used ({reason}): answered with '
                                   'the held estimate', throttle_duration_sec=LOG_THROTTLE)
         self._send(self._held, last, stamp)
