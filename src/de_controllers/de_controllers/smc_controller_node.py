@@ -18,7 +18,9 @@ setpoint applies the command is off (power 0).
 Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so eps_E1 = 0
 enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 anyway); a NaN
 strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
-with a non-finite energy or strain is answered with power 0.
+with a non-finite energy or strain is answered with power 0. Watchdog: no estimate for
+``estimate_timeout`` seconds of wall time -> one POWER -1 command (the bench holds it: the
+converter discharges C_p to 0), said once; control resumes with the next estimate.
 
 Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
 feed-forward laws use (Eq. 20-22) pass first-order low-passes of ``feedforward_time`` (5 ms,
@@ -44,6 +46,8 @@ from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
@@ -59,6 +63,8 @@ from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
 from de_self_sensing.de_material import StackParameters
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import stamp_ns
+from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
 
 # Topic names (relative) and QoS by role.
@@ -92,11 +98,6 @@ def _float(description: str, low: float, high: float) -> ParameterDescriptor:
     return ParameterDescriptor(
         description=description,
         floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
-
-
-def stamp_ns(stamp) -> int:
-    """A ``builtin_interfaces/Time`` as integer nanoseconds."""
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,6 +168,14 @@ class SmcControllerNode(Node):
         self.energy_setpoint = math.nan  # U* of the last command, J
         self.switching_value = math.nan  # S of the last command, J
 
+        self._timeout = self.get_parameter('estimate_timeout').value
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_arrival: int | None = None  # steady ns of the last estimate
+        self._last_index = 0
+        self._timed_out = False
+        if self._timeout > 0.0:
+            self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
+
         self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
         self.create_subscription(StrainEstimate, STRAIN_TOPIC, self._on_estimate, DATA_QOS)
         self.create_subscription(Setpoint, SETPOINT_TOPIC, self._on_setpoint, SETPOINT_QOS)
@@ -216,6 +225,9 @@ class SmcControllerNode(Node):
         d('strain_min', 0.0, _float('smallest STRAIN setpoint accepted, 1', -0.5, 0.5))
         d('strain_max', 0.05, _float('largest STRAIN setpoint accepted, 1', -0.5, 0.5))
         d('force_max', 10.0, _float('largest |FORCE| setpoint accepted, N', 0.0, 1e3))
+        d('estimate_timeout', 2.0, _float(
+            'wall time without an estimate after which the stack is discharged (POWER -1), s '
+            '(0: never)', 0.0, 3600.0))
         d('feedforward_time', 5.0e-3, _float(
             'time constant of the low-pass on the load the feed-forward uses, s '
             '(0: unfiltered)', 0.0, 10.0))
@@ -277,7 +289,27 @@ class SmcControllerNode(Node):
         return self._setpoints.rejected
 
     # -- control -------------------------------------------------------------------------
+    def _watchdog(self) -> None:
+        """No estimate for estimate_timeout: discharge (POWER -1), once, and say so."""
+        if self._last_arrival is None or self._timed_out:
+            return
+        if self._steady.now().nanoseconds - self._last_arrival > self._timeout * 1e9:
+            self._timed_out = True
+            self.status.count('estimate_timeout', f'none for {self._timeout:g} s')
+            self.get_logger().error(f'no estimate for {self._timeout:g} s: discharging until '
+                                    'estimates return')
+            cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.POWER,
+                                  power=-1, peak_current=self._smc.config.peak_current_min)
+            if self._last_stamp_ns is not None:
+                cmd.header.stamp = time_from_ns(self._last_stamp_ns)
+            self._pub.publish(cmd)
+
     def _on_estimate(self, est: StrainEstimate) -> None:
+        self._last_arrival = self._steady.now().nanoseconds
+        self._last_index = est.last_index
+        if self._timed_out:
+            self._timed_out = False
+            self.get_logger().info('estimates are back: control resumes')
         t_ns = stamp_ns(est.header.stamp)
         setpoint = self._setpoints.at(t_ns)
         cfg = self._smc.config

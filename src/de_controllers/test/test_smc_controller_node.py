@@ -185,3 +185,23 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
         assert not res.successful and 'read-only' in res.reason
     finally:
         node.destroy_node()
+
+
+def test_watchdog_discharges_when_estimates_stop(ros_context, namespace, spin_until):
+    rig = Rig(ros_context, namespace, estimate_timeout=0.2)
+    try:
+        rig.connect(spin_until)
+        rig.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)
+        rig.estimate(spin_until, 1.0e-3)
+        n = len(rig.got)
+        # the estimator "dies": one discharge command within the timeout and a watchdog tick
+        assert spin_until(rig.executor, lambda: len(rig.got) == n + 1, timeout=2.0)
+        assert rig.got[-1].mode == ActuatorCommand.POWER and rig.got[-1].power == -1
+        spin_until(rig.executor, lambda: False, timeout=0.5)
+        assert len(rig.got) == n + 1 and rig.node.status.counts['estimate_timeout'] == 1
+        rig.estimate(spin_until, 1.0e-3)  # estimates return: control resumes (charging)
+        assert rig.got[-1].power == 1
+    finally:
+        rig.executor.shutdown()
+        rig.probe.destroy_node()
+        rig.node.destroy_node()
