@@ -21,16 +21,16 @@ benches swapped by parameters only.
   calibration-like run ``cross_tube_ekf_calibration`` (the same 0.05 Hz sine, seed 0, no
   probe), which writes the ``ekf_estimator`` section of its ``calibration.yaml``. Open loop,
   the Table II 0.05 Hz sine 0-2 kV; metric as Table II, the FFT estimator's 0.96 % beside it.
-  It does not work on this bench, and the reason is a finding about the pairing, not a bug:
-  the EKF integrates the charge from the current (Eq. 10), which needs a charge-conserving
+  The EKF integrates the charge from the current (Eq. 10), which needs a charge-conserving
   current measurement (the stack bench reports each sample's mean current, as the paper's
-  shunt does). The tube rig's HVA current monitor is sampled instantaneously at 1024 Hz,
-  after each held command step has settled (``tube.py``: its 0.1 ms transient falls between
-  samples), so the step charges C dv, nearly all of q, never reach the samples; q comes out
-  ~1e-3 of C v, the strain from v / q runs far off and the filter diverges and restarts
-  (error in the thousands of %). Offline, with a mean-current monitor, the same fitted model
-  and filter reach 4.5 % (the FFT estimator: 0.69 %). The tube bench's monitor is left as it
-  is: it is what the paper's dSPACE sampling of the HVA monitor gives.
+  shunt does). The tube rig's HVA current monitor, sampled instantaneously at 1024 Hz as the
+  paper's dSPACE does, misses the charge of every held command step (its 0.1 ms transient
+  falls between samples): q came out ~1e-3 of C v and the filter diverged (4264 %). So this
+  pairing runs the bench with ``current_sampling: mean`` (an integrating monitor); the
+  calibration-like fit keeps the instantaneous monitor (its leakage fit needs it). Then the
+  EKF follows the tube (12.3 % of the range against the FFT estimator's 0.69 %): the first
+  period matches the laser, later the estimate sags by up to 0.06 mm at the 0 V troughs,
+  where the charge is below q_p,min and the filter only predicts (Eq. 15).
 """
 
 from __future__ import annotations
@@ -203,7 +203,8 @@ def _tube_ekf_open() -> Scenario:
         name='cross_tube_ekf_open_0.05',
         description='Table II 0.05 Hz sine 0-2 kV open loop, no probe, the stack EKF with its '
                     'model fitted to the tube; RMS(laser - EKF displacement) / range',
-        nodes=_tube_ekf_nodes(TUBE_BENCH, frequency), duration=periods / frequency,
+        nodes=_tube_ekf_nodes({**TUBE_BENCH, 'current_sampling': 'mean'}, frequency),
+        duration=periods / frequency,
         evaluate=evaluate, paper={'error_percent': 0.96}, calibrated=('ekf_estimator',),
         calibration=EKF_CALIBRATION)
 

@@ -199,6 +199,11 @@ class BenchNode(Node):
                                                  0.0, 1.0e4))
         d('initial_voltage', 0.0, _float_param('stack/flyback: voltage across C_p at t = 0, V',
                                                0.0, 1.0e4))
+        d('current_sampling', 'instantaneous', ParameterDescriptor(
+            description='tube/hva current monitor: instantaneous (sampled at the sample '
+                        'instants, the paper\'s dSPACE) or mean (each sample the mean over its '
+                        'interval: charge-conserving, for charge-integrating estimators)',
+            read_only=True))
         d('mechanics', 'free', ParameterDescriptor(
             description='stack/flyback: free (the load force acts), blocked (strain held at '
                         'blocked_strain; truth.force = the holding force) or position (the '
@@ -219,8 +224,8 @@ class BenchNode(Node):
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
                  'lockstep', 'lockstep_timeout', 'command_timeout', 'hold_start', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
-                 'initial_voltage', 'mechanics', 'blocked_strain', 'drive_step_times',
-                 'drive_step_strains', 'drive_time_constant')
+                 'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
+                 'drive_step_times', 'drive_step_strains', 'drive_time_constant')
         return {n: self.get_parameter(n).value for n in names}
 
     def _make_model(self, p: dict) -> BenchModel:

@@ -45,6 +45,9 @@ class ModelOptions:
         reference steps, s (the first 0: the initial strain).
     :param drive_step_strains: the strain reference from each step time on, 1.
     :param drive_time_constant: time constant of the drive's critically damped response, s.
+    :param current_sampling: tube/HVA current monitor: ``instantaneous`` (default, the HVA
+        monitor sampled at the sample instants) or ``mean`` (each sample the mean current over
+        its interval: charge-conserving, as an integrating ADC).
     """
 
     rc_resistance: float = 1.0e6
@@ -57,6 +60,7 @@ class ModelOptions:
     drive_step_times: tuple[float, ...] = (0.0,)
     drive_step_strains: tuple[float, ...] = (0.0,)
     drive_time_constant: float = 1.0e-3
+    current_sampling: str = 'instantaneous'
 
 
 def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
@@ -78,7 +82,8 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
     if pair == ('tube', 'hva'):
         return TubeHvaBench(TubeHvaBenchConfig(
             sample_rate=sample_rate, probe_frequency=options.probe_frequency,
-            probe_amplitude=options.probe_amplitude, seed=seed))
+            probe_amplitude=options.probe_amplitude, seed=seed,
+            current_sampling=options.current_sampling))
     if pair == ('stack', 'flyback'):
         if options.mechanics == 'blocked':
             drive = DriveConfig(step_times=(0.0,), step_strains=(options.blocked_strain,),

@@ -20,6 +20,15 @@ Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
 displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true
 ``capacitance``, ``charge`` = C v_p, ``energy`` = C v_p^2 / 2, ``voltage_p``.
 
+Current sampling (``current_sampling``): ``instantaneous`` (default) samples the HVA's current
+monitor at the sample instants, as the paper's dSPACE board does: a held command's step
+settles in ~0.1 ms, between two samples, so its charge C dv is not in any sample. ``mean``
+makes each sample the mean current over its interval (an integrating, charge-conserving
+measurement): the step's charge C dv (on the elastomer, through the divider) is added to the
+first sample after it. The charge-integrating EKF needs ``mean``; the FFT estimator's
+``block_steps`` fit models a voltage step, not a current impulse, so it expects
+``instantaneous``.
+
 Laser noise default 1 um RMS: the OADM 20I6441 class resolves 2 um at the near end of its
 16-120 mm range (tens of um at the far end), and the paper bounds it from its own data: the
 Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
@@ -67,6 +76,7 @@ class TubeHvaBenchConfig:
     :param laser_noise: laser displacement sensor noise, m RMS, >= 0.
     :param noise: False switches every noise source and quantiser off (tests that compare
         sample streams only; never for results).
+    :param current_sampling: ``instantaneous`` or ``mean`` (module docstring).
     """
 
     sample_rate: float = 1024.0
@@ -79,6 +89,7 @@ class TubeHvaBenchConfig:
     current_monitor: MonitorConfig = CURRENT_MONITOR
     laser_noise: float = 1.0e-6
     noise: bool = True
+    current_sampling: str = 'instantaneous'
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
@@ -121,6 +132,10 @@ class TubeHvaBenchConfig:
         if not isinstance(self.noise, bool):
             msg = f'TubeHvaBenchConfig.noise must be a bool, got {self.noise!r}'
             raise BenchModelError(msg)
+        if self.current_sampling not in ('instantaneous', 'mean'):
+            msg = ("TubeHvaBenchConfig.current_sampling must be 'instantaneous' or 'mean', "
+                   f'got {self.current_sampling!r}')
+            raise BenchModelError(msg)
 
 
 _NOISE_OFF = MonitorConfig(noise_rms=0.0, full_scale=1.0e300, bits=0)
@@ -146,6 +161,7 @@ class TubeHvaBench:
         self._rng = np.random.default_rng(cfg.seed)
         self._index = 0
         self._divider = self.port.divider()
+        self._last_actuation = 0.0  # actuation voltage at the previous sample, V
         #: True terminal current of the last block, A (before the monitor).
         self.last_current = np.zeros(0)
         #: True terminal voltage of the last block, V (before the monitor).
@@ -195,6 +211,13 @@ class TubeHvaBench:
             out.actuation, out.slope, out.probe, out.probe_quadrature, cfg.probe_frequency,
             trace.capacitance, trace.capacitance_rate,
         )
+        if cfg.current_sampling == 'mean':
+            # the charge of each settled actuation step, C dv_p, into the sample after it
+            # (ramps where a limit acts are in the current already, as C dv/dt)
+            previous = np.concatenate([[self._last_actuation], out.actuation[:-1]])
+            step = np.where(out.limited, 0.0, out.actuation - previous)
+            current = current + trace.capacitance * step * self._divider * cfg.sample_rate
+        self._last_actuation = float(out.actuation[-1])
         self._index += int(n_samples)
         self.last_current = current
         self.last_voltage = out.voltage

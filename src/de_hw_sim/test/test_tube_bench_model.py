@@ -139,3 +139,23 @@ def test_config_is_frozen():
     cfg = TubeHvaBenchConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.seed = 3
+
+
+def test_mean_current_sampling_conserves_the_step_charge():
+    from de_hw_sim.bench_model import Command
+
+    def run(sampling):
+        bench = TubeHvaBench(TubeHvaBenchConfig(noise=False, probe_amplitude=0.0,
+                                                current_sampling=sampling))
+        charge, volts = 0.0, 0.0
+        for k in range(40):  # a staircase up to 1 kV, 25 V per 32-sample block
+            volts = min(1000.0, volts + 25.0)
+            out = bench.simulate_block(Command(voltage=volts), 32, 0.0)
+            charge += float(np.sum(bench.last_current)) / bench.sample_rate
+        return charge, out.truth.charge
+
+    q_inst, q_true = run('instantaneous')
+    q_mean, _ = run('mean')
+    # the step charges never reach instantaneous samples; the mean samples carry them
+    assert q_inst < 0.05 * q_true
+    assert q_mean == pytest.approx(q_true, rel=0.02)
