@@ -6,10 +6,22 @@ without a traceback; SIGINT and SIGTERM end the spin and exit 0 (ros2/demos talk
 behaviour). The signals only set a flag that the spin loop reads: rclpy's own handlers, or a
 Python ``KeyboardInterrupt``, can land inside a pybind11 call (``take_message``) and surface as
 a ``RuntimeError`` instead of a clean shutdown.
+
+Two copies of this module exist on purpose, ``de_hw_sim.node_main`` and
+``de_self_sensing.node_main``: the bench package may import only ``de_interfaces`` (DESIGN.md),
+so it cannot share the estimators' copy. ``test/test_node_main_copies.py`` keeps them equal.
+
+Executor: rclpy's ``EventsExecutor`` (``rclpy.experimental``, in this Jazzy build) by default.
+The ``SingleThreadedExecutor`` rebuilds its wait set over every entity of every node each time
+it runs out of ready work, which was ~65 % of the wall time of a lockstep run; the events
+executor dispatches from middleware callbacks instead: the tube closed loop (bench, estimator,
+controller, setpoint source and recorder in one process) went from a real-time factor of 12
+to 34 on the same machine in the same run. ``DE_EXECUTOR=single`` selects the classic one.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from typing import Callable
@@ -20,6 +32,28 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+
+
+def make_executor(context=None):
+    """The executor of every node process and of the runner (see the module docstring)."""
+    kind = os.environ.get('DE_EXECUTOR', 'events')
+    if kind == 'single':
+        return SingleThreadedExecutor(context=context)
+    if kind != 'events':
+        msg = f'DE_EXECUTOR must be events or single, got {kind!r}'
+        raise ValueError(msg)
+    from rclpy.experimental import EventsExecutor
+    # It calls faulthandler.enable(), which needs a real file descriptor behind sys.stderr;
+    # a replaced stderr (an embedding tool, pytest's capsys) has none: use the process's own.
+    try:
+        sys.stderr.fileno()
+    except (AttributeError, OSError, ValueError):
+        saved, sys.stderr = sys.stderr, sys.__stderr__
+        try:
+            return EventsExecutor(context=context)
+        finally:
+            sys.stderr = saved
+    return EventsExecutor(context=context)
 
 
 class StopSignals:
@@ -54,7 +88,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopSignals().install()
     node = None
-    executor = SingleThreadedExecutor()
+    executor = make_executor()
     try:
         try:
             node = make_node()

@@ -7,6 +7,10 @@ behaviour). The signals only set a flag that the spin loop reads: rclpy's own ha
 Python ``KeyboardInterrupt``, can land inside a pybind11 call (``take_message``) and surface as
 a ``RuntimeError`` instead of a clean shutdown.
 
+Two copies of this module exist on purpose, ``de_hw_sim.node_main`` and
+``de_self_sensing.node_main``: the bench package may import only ``de_interfaces`` (DESIGN.md),
+so it cannot share the estimators' copy. ``test/test_node_main_copies.py`` keeps them equal.
+
 Executor: rclpy's ``EventsExecutor`` (``rclpy.experimental``, in this Jazzy build) by default.
 The ``SingleThreadedExecutor`` rebuilds its wait set over every entity of every node each time
 it runs out of ready work, which was ~65 % of the wall time of a lockstep run; the events
