@@ -327,20 +327,20 @@ def _estimate_windows(
     last_index: NDArray[np.int64],
 ) -> list[ImpedanceEstimate | NoEstimate]:
     """Estimate from stacked windows (M, N) of voltage and current."""
-    finite = np.isfinite(v_win).all(axis=1) & np.isfinite(i_win).all(axis=1)
+    m = v_win.shape[0]
+    both = np.concatenate([v_win, i_win])  # (2M, N): one pass of each operator for V and I
+    finite_rows = np.isfinite(both).all(axis=1)
+    finite = finite_rows[:m] & finite_rows[m:]
     if not finite.all():
-        v_win = np.where(finite[:, None], v_win, 0.0)
-        i_win = np.where(finite[:, None], i_win, 0.0)
-    p_v = v_win @ ops.phasor
-    p_i = i_win @ ops.phasor
+        both = np.where(np.concatenate([finite, finite])[:, None], both, 0.0)
+    p = both @ ops.phasor
+    p_v, p_i = p[:m], p[m:]
     if math.isinf(config.max_residual_ratio):
         res_v = res_i = np.zeros(len(last_index))
     else:
-        r_v = v_win @ ops.residual.T
-        r_i = i_win @ ops.residual.T
-        n = v_win.shape[1]
-        res_v = np.sqrt(np.einsum('ij,ij->i', r_v, r_v) / n)
-        res_i = np.sqrt(np.einsum('ij,ij->i', r_i, r_i) / n)
+        r = both @ ops.residual.T
+        res = np.sqrt(np.einsum('ij,ij->i', r, r) / both.shape[1])
+        res_v, res_i = res[:m], res[m:]
     return _judge(config, last_index, p_v, p_i, res_v, res_i, finite)
 
 
