@@ -12,7 +12,6 @@ from __future__ import annotations
 import math
 import sys
 
-from builtin_interfaces.msg import Time
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import SampleBlock
 from rcl_interfaces.msg import FloatingPointRange
@@ -20,21 +19,13 @@ from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import last_sample_stamp
 
 VOLTAGE_TOPIC = 'voltage'
 COMMAND_TOPIC = 'command'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def last_sample_stamp(block: SampleBlock) -> Time:
-    """Stamp of the last sample of ``block`` (its header stamps the first)."""
-    ns = (block.header.stamp.sec * 1_000_000_000 + block.header.stamp.nanosec
-          + round((len(block.data) - 1) * 1e9 / block.sample_rate))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class ConstantCommandNode(Node):

@@ -40,8 +40,6 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_controllers.pi import PiConfig
 from de_controllers.pi import PiConfigError
@@ -51,6 +49,7 @@ from de_controllers.setpoint_queue import SetpointQueue
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import check_choice
+from de_self_sensing.node_params import DATA_QOS
 from de_self_sensing.node_params import float_param
 from de_self_sensing.node_params import last_sample_ns
 from de_self_sensing.node_params import NodeParameterError
@@ -59,7 +58,6 @@ from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
 
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _BIG = 1.0e12
 # Parameters that make up the PiConfig (live changes rebuild it).
 _PI_NAMES = ('kp', 'ki', 'output_min', 'output_max', 'rate_limit', 'anti_windup', 'kaw',

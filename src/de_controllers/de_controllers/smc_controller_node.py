@@ -42,27 +42,26 @@ import sys
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
-from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_controllers.feedforward import EnergyFeedForward
 from de_controllers.feedforward import FeedForwardError
 from de_controllers.feedforward import SetpointQuantity
 from de_controllers.setpoint_queue import SetpointQueue
 from de_controllers.setpoint_queue import Target
+from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
 from de_self_sensing.de_material import StackParameters
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import float_param
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
@@ -71,9 +70,6 @@ from de_self_sensing.node_status import NodeStatus
 STRAIN_TOPIC = 'strain'
 SETPOINT_TOPIC = 'setpoint'
 COMMAND_TOPIC = 'command'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-SETPOINT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 
 # Parameter name -> SmcConfig field (None values of omega_g / damping are given as 0).
@@ -92,12 +88,6 @@ CONFIG_PARAMETERS = {
     'switching_rate': 'switching_rate',
 }
 LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
-
-
-def _float(description: str, low: float, high: float) -> ParameterDescriptor:
-    return ParameterDescriptor(
-        description=description,
-        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -193,47 +183,53 @@ class SmcControllerNode(Node):
         d('law', cfg.law, ParameterDescriptor(
             description="switching law: 'three_point' (Eq. 39, hysteresis) or 'two_point' "
                         '(Eq. 35)'))
-        d('peak_current', cfg.peak_current_max, _float(
+        d('peak_current', cfg.peak_current_max, float_param(
             'flyback peak magnetizing current I_m,max, A: the fixed one, or the largest when '
-            'adaptive (Table 1: 8)', 0.1, 10.0))
-        d('peak_current_min', cfg.peak_current_min, _float(
-            'smallest I_m,max when adaptive, A (Table 1: 4)', 0.1, 10.0))
+            'adaptive (Table 1: 8)', 0.1, 10.0, read_only=False))
+        d('peak_current_min', cfg.peak_current_min, float_param(
+            'smallest I_m,max when adaptive, A (Table 1: 4)', 0.1, 10.0, read_only=False))
         d('adaptive', cfg.adaptive_current, ParameterDescriptor(
             description='true: I_m,max ramps from peak_current_min to peak_current with |S| '
                         '(Fig. 4); false: always peak_current'))
-        d('magnetizing_inductance', cfg.magnetizing_inductance, _float(
-            'flyback L_m, H: Delta U_max = L_m I_m,max^2 / 2 (Eq. 5)', 1e-9, 1e-1))
-        d('hysteresis_increments', cfg.hysteresis_increments, _float(
-            'three-point threshold delta_S in units of Delta U_max, 1 (Table 1: 4)', 0.0, 1e3))
-        d('adapt_low', cfg.adapt_low, _float(
-            '|S| at and below which peak_current_min is used, J', 0.0, 1.0))
-        d('adapt_high', cfg.adapt_high, _float(
-            '|S| at and above which peak_current is used, J', 1e-9, 1.0))
-        d('energy_max', cfg.energy_max, _float(
+        d('magnetizing_inductance', cfg.magnetizing_inductance, float_param(
+            'flyback L_m, H: Delta U_max = L_m I_m,max^2 / 2 (Eq. 5)',
+            1e-9, 1e-1, read_only=False))
+        d('hysteresis_increments', cfg.hysteresis_increments, float_param(
+            'three-point threshold delta_S in units of Delta U_max, 1 (Table 1: 4)',
+            0.0, 1e3, read_only=False))
+        d('adapt_low', cfg.adapt_low, float_param(
+            '|S| at and below which peak_current_min is used, J', 0.0, 1.0, read_only=False))
+        d('adapt_high', cfg.adapt_high, float_param(
+            '|S| at and above which peak_current is used, J', 1e-9, 1.0, read_only=False))
+        d('energy_max', cfg.energy_max, float_param(
             'output limitation U_c,diel,max, J: never charge at or above it (Fig. 4); also the '
-            'largest energy setpoint accepted', 1e-6, 1.0))
-        d('omega_g', 0.0, _float(
+            'largest energy setpoint accepted', 1e-6, 1.0, read_only=False))
+        d('omega_g', 0.0, float_param(
             'sliding-mode cut-off frequency omega_g, rad/s (0: Eq. 34a, 2463 for Table 1)',
-            0.0, 1e7))
-        d('damping', 0.0, _float(
-            'sliding-mode damping D, 1 (0: Eq. 34b, 3.04 for Table 1)', 0.0, 1e3))
+            0.0, 1e7, read_only=False))
+        d('damping', 0.0, float_param(
+            'sliding-mode damping D, 1 (0: Eq. 34b, 3.04 for Table 1)', 0.0, 1e3, read_only=False))
         d('switching_rate', cfg.switching_rate, ParameterDescriptor(
             description="sign of dS/dt in Eq. (39): 'applied_power' (the power being applied) "
                         "or 'difference' (backward difference of S)"))
-        d('voltage_max', 2500.0, _float(
-            'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV)', 0.0, 1e4))
-        d('strain_min', 0.0, _float('smallest STRAIN setpoint accepted, 1', -0.5, 0.5))
-        d('strain_max', 0.05, _float('largest STRAIN setpoint accepted, 1', -0.5, 0.5))
-        d('force_max', 10.0, _float('largest |FORCE| setpoint accepted, N', 0.0, 1e3))
-        d('estimate_timeout', 2.0, _float(
+        d('voltage_max', 2500.0, float_param(
+            'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV)',
+            0.0, 1e4, read_only=False))
+        d('strain_min', 0.0, float_param('smallest STRAIN setpoint accepted, 1',
+                                         -0.5, 0.5, read_only=False))
+        d('strain_max', 0.05, float_param('largest STRAIN setpoint accepted, 1',
+                                          -0.5, 0.5, read_only=False))
+        d('force_max', 10.0, float_param('largest |FORCE| setpoint accepted, N',
+                                         0.0, 1e3, read_only=False))
+        d('estimate_timeout', 2.0, float_param(
             'wall time without an estimate after which the stack is discharged (POWER -1), s '
-            '(0: never)', 0.0, 3600.0))
-        d('feedforward_time', 5.0e-3, _float(
+            '(0: never)', 0.0, 3600.0, read_only=False))
+        d('feedforward_time', 5.0e-3, float_param(
             'time constant of the low-pass on the load the feed-forward uses, s '
-            '(0: unfiltered)', 0.0, 10.0))
-        d('feedforward_strain_time', 2.0e-3, _float(
+            '(0: unfiltered)', 0.0, 10.0, read_only=False))
+        d('feedforward_strain_time', 2.0e-3, float_param(
             'time constant of the low-pass on the strain the feed-forward uses, s '
-            '(0: unfiltered)', 0.0, 10.0))
+            '(0: unfiltered)', 0.0, 10.0, read_only=False))
         d('setpoint_queue', 1000, ParameterDescriptor(
             description='future setpoints kept (the oldest future one is dropped beyond)',
             read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1_000_000,

@@ -48,12 +48,8 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange
-from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_self_sensing import de_material as mat
 from de_self_sensing.de_material import StackParameters
@@ -63,6 +59,10 @@ from de_self_sensing.ekf import EkfEstimate
 from de_self_sensing.ekf import make_ekf
 from de_self_sensing.ekf import SensorBasedEstimator
 from de_self_sensing.node_main import run_node
+from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import last_sample_stamp
+from de_self_sensing.node_params import text_param
 from de_self_sensing.node_status import NodeStatus
 
 # Topic names (relative) and QoS: lockstep needs every hop reliable.
@@ -70,7 +70,6 @@ VOLTAGE_TOPIC = 'voltage'
 CURRENT_TOPIC = 'current'
 TRUTH_TOPIC = 'truth'
 STRAIN_TOPIC = 'strain'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 FEEDBACKS = ('estimate', 'sensor')
 IMPLEMENTATIONS = ('lean', 'filterpy')
@@ -103,28 +102,6 @@ LIVE_CONFIG = {
     'zeta_switch_charge': 'zeta_switch_charge',
     'min_charge': 'min_charge',
 }
-
-
-def _float(description: str, low: float, high: float, *, read_only: bool = False
-           ) -> ParameterDescriptor:
-    return ParameterDescriptor(
-        description=description, read_only=read_only,
-        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)])
-
-
-def _text(description: str) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, read_only=True)
-
-
-def last_sample_stamp(block: SampleBlock) -> Time:
-    """
-    Stamp of the last sample of ``block`` (its header stamps the first), integer ns.
-
-    :param block: a non-empty block with a positive sample rate.
-    """
-    ns = (block.header.stamp.sec * 1_000_000_000 + block.header.stamp.nanosec
-          + round((len(block.data) - 1) * 1e9 / block.sample_rate))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 def initial_rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
@@ -241,28 +218,33 @@ class EkfEstimatorNode(Node):
         cfg = EkfConfig()
         table1 = StackParameters()
         for name, description in MATERIAL.items():
-            d(name, getattr(table1, name), _text(description))
-        d('sample_rate', cfg.sample_rate, _float(
+            d(name, getattr(table1, name), text_param(description))
+        d('sample_rate', cfg.sample_rate, float_param(
             'sample rate f_DSP of voltage and current, Hz; a block with another rate is '
             'refused', 1.0, 1.0e7, read_only=True))
-        d('implementation', 'lean', _text(
+        d('implementation', 'lean', text_param(
             "EKF implementation: 'lean' (unrolled, for nodes) or 'filterpy' (reference)"))
-        d('feedback', 'estimate', _text(
+        d('feedback', 'estimate', text_param(
             "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
             'comparison, strain from the laser (truth topic)'))
-        d('initial_voltage', 0.0, _float(
+        d('initial_voltage', 0.0, float_param(
             'voltage across C_p at the first sample, V (the stack at rest, unloaded, at its '
             'static strain; match the bench)', 0.0, 1.0e4, read_only=True))
-        d('measurement_noise', cfg.measurement_noise, _float(
-            'measurement noise R of y = v_DE - R_s i_DE, V^2 (Table 1: 4)', 1e-9, 1e9))
-        d('zeta_low', cfg.zeta_low, _float(
-            'Q scaling zeta up to zeta_switch_charge, 1 (Section 5.2: 1e-3)', 1e-12, 1e6))
-        d('zeta_high', cfg.zeta_high, _float(
-            'Q scaling zeta above zeta_switch_charge, 1 (Section 5.2: 1)', 1e-12, 1e6))
-        d('zeta_switch_charge', cfg.zeta_switch_charge, _float(
-            'charge above which zeta_high applies, C (Section 5.2: 5e-6)', 0.0, 1.0))
-        d('min_charge', cfg.min_charge, _float(
-            'q_p,min, C: below it the filter predicts without correcting (Eq. 15)', 0.0, 1.0))
+        d('measurement_noise', cfg.measurement_noise, float_param(
+            'measurement noise R of y = v_DE - R_s i_DE, V^2 (Table 1: 4)',
+            1e-9, 1e9, read_only=False))
+        d('zeta_low', cfg.zeta_low, float_param(
+            'Q scaling zeta up to zeta_switch_charge, 1 (Section 5.2: 1e-3)',
+            1e-12, 1e6, read_only=False))
+        d('zeta_high', cfg.zeta_high, float_param(
+            'Q scaling zeta above zeta_switch_charge, 1 (Section 5.2: 1)',
+            1e-12, 1e6, read_only=False))
+        d('zeta_switch_charge', cfg.zeta_switch_charge, float_param(
+            'charge above which zeta_high applies, C (Section 5.2: 5e-6)',
+            0.0, 1.0, read_only=False))
+        d('min_charge', cfg.min_charge, float_param(
+            'q_p,min, C: below it the filter predicts without correcting (Eq. 15)',
+            0.0, 1.0, read_only=False))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {LIVE_CONFIG[p.name]: p.value for p in params if p.name in LIVE_CONFIG}

@@ -30,8 +30,6 @@ from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_self_sensing.fft_estimator import EstimatorConfigError
 from de_self_sensing.fft_estimator import EstimatorInputError
@@ -41,6 +39,7 @@ from de_self_sensing.fft_estimator import ImpedanceEstimate
 from de_self_sensing.fft_estimator import NoEstimate
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import check_choice
+from de_self_sensing.node_params import DATA_QOS
 from de_self_sensing.node_params import float_param
 from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_ns
@@ -53,7 +52,6 @@ from de_self_sensing.sensing_model import SensingModelError
 from de_self_sensing.sliding_dft import SlidingDftConfig
 from de_self_sensing.sliding_dft import SlidingDftEstimator
 
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 _MAX_UNPAIRED = 64  # blocks kept while waiting for their partner
 
 

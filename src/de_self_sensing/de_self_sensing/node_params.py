@@ -1,5 +1,5 @@
 """
-Small pieces every estimator and controller node shares: parameter descriptors, stamps.
+Small pieces every estimator and controller node shares: descriptors, stamps, the data QoS.
 
 Descriptors carry the unit in the description and the range rclpy enforces (a value out of
 range is refused at declaration, which ``run_node`` reports as a refusal to start, and on a
@@ -10,9 +10,15 @@ live change with the range in the reason). Choice-valued string parameters are c
 from __future__ import annotations
 
 from builtin_interfaces.msg import Time
+from de_interfaces.msg import SampleBlock
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import IntegerRange
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+# Measurement, estimate and command topics: lockstep needs every hop reliable.
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class NodeParameterError(ValueError):
@@ -61,3 +67,8 @@ def time_from_ns(ns: int) -> Time:
 def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int:
     """Time of the last of ``n_samples`` samples whose first is at ``first_stamp``, ns."""
     return stamp_ns(first_stamp) + round((n_samples - 1) * 1e9 / sample_rate)
+
+
+def last_sample_stamp(block: SampleBlock) -> Time:
+    """Stamp of the last sample of a non-empty ``block`` (its header stamps the first)."""
+    return time_from_ns(last_sample_ns(block.header.stamp, len(block.data), block.sample_rate))
