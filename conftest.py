@@ -38,6 +38,38 @@ def ros_context():
         rclpy.try_shutdown(context=context)
 
 
+class RosGraph:
+    """Nodes of one test on one executor; the fixture destroys them after the test."""
+
+    def __init__(self, context) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.context = context
+        self.executor = SingleThreadedExecutor(context=context)
+        self.nodes = []
+
+    def add(self, node):
+        """Spin ``node`` with the others; returns it."""
+        self.executor.add_node(node)
+        self.nodes.append(node)
+        return node
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for node in reversed(self.nodes):
+            node.destroy_node()
+
+
+@pytest.fixture
+def ros_graph(ros_context):
+    """A :class:`RosGraph` on the test's private context, torn down after the test."""
+    graph = RosGraph(ros_context)
+    try:
+        yield graph
+    finally:
+        graph.close()
+
+
 @pytest.fixture
 def namespace():
     """A namespace no other test of this run uses."""

@@ -8,7 +8,6 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -27,18 +26,18 @@ def stamp(ns: int) -> Time:
 
 
 class Rig:
-    def __init__(self, ctx, ns, overrides):
-        self.node = PiControllerNode(context=ctx, namespace=ns, parameter_overrides=overrides)
-        self.probe = Node('probe', context=ctx, namespace=ns)
+    def __init__(self, graph, ns, overrides):
+        ctx = graph.context
+        self.node = graph.add(PiControllerNode(context=ctx, namespace=ns,
+                                               parameter_overrides=overrides))
+        self.probe = graph.add(Node('probe', context=ctx, namespace=ns))
         self.commands = []
         self.probe.create_subscription(ActuatorCommand, 'command', self.commands.append,
                                        DATA_QOS)
         self.pub_sp = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
         self.pub_strain = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        self.executor = graph.executor
 
     def setpoint(self, t_ns, value, quantity=Setpoint.DISPLACEMENT):
         m = Setpoint(quantity=quantity, value=value)
@@ -51,23 +50,14 @@ class Rig:
         m.header.stamp = stamp(k * DT_NS + DT_NS - 976_562)
         self.pub_strain.publish(m)
 
-    def close(self):
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
 
 
 @pytest.fixture
-def rig(ros_context, namespace):
-    made = []
-
+def rig(ros_graph, namespace):
     def make(overrides=()):
-        made.append(Rig(ros_context, namespace, list(overrides)))
-        return made[-1]
+        return Rig(ros_graph, namespace, list(overrides))
 
-    yield make
-    for r in made:
-        r.close()
+    return make
 
 
 def test_pi_answers_each_estimate_with_the_setpoint_in_force(rig, spin_until):

@@ -8,7 +8,6 @@ from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -27,18 +26,16 @@ def stamp(t):
 
 
 class Rig:
-    def __init__(self, context, namespace, **params):
-        self.node = SmcControllerNode(
-            context=context, namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.probe = Node('probe', context=context, namespace=namespace)
+    def __init__(self, graph, namespace, **params):
+        self.node = graph.add(SmcControllerNode(
+            context=graph.context, namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
+        self.probe = graph.add(Node('probe', context=graph.context, namespace=namespace))
         self.got = []
         self.probe.create_subscription(ActuatorCommand, 'command', self.got.append, DATA_QOS)
         self.pub_est = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
         self.pub_set = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        self.executor = graph.executor
         self.index = -1
 
     def connect(self, spin_until):
@@ -64,23 +61,14 @@ class Rig:
         assert spin_until(self.executor, lambda: len(self.got) == n + 1)
         return self.got[-1]
 
-    def close(self):
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
 
 
 @pytest.fixture
-def rig(ros_context, namespace):
-    made = []
-
+def rig(ros_graph, namespace):
     def make(**params):
-        made.append(Rig(ros_context, namespace, **params))
-        return made[-1]
+        return Rig(ros_graph, namespace, **params)
 
-    yield make
-    for r in made:
-        r.close()
+    return make
 
 
 def test_off_before_any_setpoint_then_two_point_energy_control(rig, spin_until):
@@ -187,21 +175,16 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
         node.destroy_node()
 
 
-def test_watchdog_discharges_when_estimates_stop(ros_context, namespace, spin_until):
-    rig = Rig(ros_context, namespace, estimate_timeout=0.2)
-    try:
-        rig.connect(spin_until)
-        rig.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)
-        rig.estimate(spin_until, 1.0e-3)
-        n = len(rig.got)
-        # the estimator "dies": one discharge command within the timeout and a watchdog tick
-        assert spin_until(rig.executor, lambda: len(rig.got) == n + 1, timeout=2.0)
-        assert rig.got[-1].mode == ActuatorCommand.POWER and rig.got[-1].power == -1
-        spin_until(rig.executor, lambda: False, timeout=0.5)
-        assert len(rig.got) == n + 1 and rig.node.status.counts['estimate_timeout'] == 1
-        rig.estimate(spin_until, 1.0e-3)  # estimates return: control resumes (charging)
-        assert rig.got[-1].power == 1
-    finally:
-        rig.executor.shutdown()
-        rig.probe.destroy_node()
-        rig.node.destroy_node()
+def test_watchdog_discharges_when_estimates_stop(rig, spin_until):
+    r = rig(estimate_timeout=0.2)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)
+    r.estimate(spin_until, 1.0e-3)
+    n = len(r.got)
+    # the estimator "dies": one discharge command within the timeout and a watchdog tick
+    assert spin_until(r.executor, lambda: len(r.got) == n + 1, timeout=2.0)
+    assert r.got[-1].mode == ActuatorCommand.POWER and r.got[-1].power == -1
+    spin_until(r.executor, lambda: False, timeout=0.5)
+    assert len(r.got) == n + 1 and r.node.status.counts['estimate_timeout'] == 1
+    r.estimate(spin_until, 1.0e-3)  # estimates return: control resumes (charging)
+    assert r.got[-1].power == 1

@@ -9,7 +9,6 @@ from de_interfaces.msg import StrainEstimate
 import numpy as np
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -29,19 +28,17 @@ V0 = 2000.0  # V across C_p, the stack charged and at rest
 class Rig:
     """The node under test, a probe that feeds it blocks and records its estimates."""
 
-    def __init__(self, context, namespace, **params):
-        self.node = EkfEstimatorNode(
-            context=context, namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-        self.probe = Node('probe', context=context, namespace=namespace)
+    def __init__(self, graph, namespace, **params):
+        self.node = graph.add(EkfEstimatorNode(
+            context=graph.context, namespace=namespace,
+            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
+        self.probe = graph.add(Node('probe', context=graph.context, namespace=namespace))
         self.got = []
         self.probe.create_subscription(StrainEstimate, 'strain', self.got.append, DATA_QOS)
         self.pub = {t: self.probe.create_publisher(SampleBlock, t, DATA_QOS)
                     for t in ('voltage', 'current')}
         self.pub_truth = self.probe.create_publisher(BenchTruth, 'truth', DATA_QOS)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        self.executor = graph.executor
 
     def connect(self, spin_until, topics=('voltage', 'current')):
         assert spin_until(self.executor, lambda: all(
@@ -55,23 +52,14 @@ class Rig:
         block.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         self.pub[topic].publish(block)
 
-    def close(self):
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
 
 
 @pytest.fixture
-def rig(ros_context, namespace):
-    made = []
-
+def rig(ros_graph, namespace):
     def make(**params):
-        made.append(Rig(ros_context, namespace, **params))
-        return made[-1]
+        return Rig(ros_graph, namespace, **params)
 
-    yield make
-    for r in made:
-        r.close()
+    return make
 
 
 def held_charge_blocks(n_blocks, seed=0):

@@ -8,7 +8,6 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 import numpy as np
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -38,18 +37,18 @@ def rc_block(k: int, n: int = 32, probe: float = 100.0):
 class Rig:
     """The node under test and a probe node that feeds blocks and collects outputs."""
 
-    def __init__(self, ctx, ns, overrides):
-        self.node = FftEstimatorNode(context=ctx, namespace=ns, parameter_overrides=overrides)
-        self.probe = Node('probe', context=ctx, namespace=ns)
+    def __init__(self, graph, ns, overrides):
+        ctx = graph.context
+        self.node = graph.add(FftEstimatorNode(context=ctx, namespace=ns,
+                                               parameter_overrides=overrides))
+        self.probe = graph.add(Node('probe', context=ctx, namespace=ns))
         self.strain, self.cap = [], []
         self.probe.create_subscription(StrainEstimate, 'strain', self.strain.append, DATA_QOS)
         self.probe.create_subscription(CapacitanceEstimate, 'capacitance', self.cap.append,
                                        DATA_QOS)
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
         self.pub_i = self.probe.create_publisher(SampleBlock, 'current', DATA_QOS)
-        self.executor = SingleThreadedExecutor(context=ctx)
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        self.executor = graph.executor
 
     def send(self, k, v, i, current_first=False):
         stamp_ns = round(k * 1e9 / FS)
@@ -61,23 +60,14 @@ class Rig:
         for pub, m in (reversed(msgs) if current_first else msgs):
             pub.publish(m)
 
-    def close(self):
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
 
 
 @pytest.fixture
-def rig(ros_context, namespace):
-    made = []
-
+def rig(ros_graph, namespace):
     def make(overrides=()):
-        made.append(Rig(ros_context, namespace, list(overrides)))
-        return made[-1]
+        return Rig(ros_graph, namespace, list(overrides))
 
-    yield make
-    for r in made:
-        r.close()
+    return make
 
 
 def test_one_strain_per_block_from_the_first_block_on(rig, spin_until):
