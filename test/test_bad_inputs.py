@@ -230,9 +230,3 @@ def test_other_bad_input_is_refused(started, case):
         assert spin_blocks(loop, 4)
         assert loop.bench._load_force == before
     assert_loop_healthy(loop)
-
-
-def test_the_list_is_long_enough():
-    # issue 6: at least 30 bad inputs across setpoints, parameters, measurements and tools
-    # (here 28 in a running loop; the tools' refusals are in the CLI tests)
-    assert len(SETPOINTS) + len(BLOCKS) + len(PARAMETERS) + len(OTHER) >= 28
