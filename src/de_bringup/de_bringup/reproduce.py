@@ -69,6 +69,11 @@ def _fmt(value) -> str:
     return f'{value:.4g}'
 
 
+def _diff(ours, paper) -> str:
+    """Ours minus the paper's, formatted ('-' when either is missing)."""
+    return _fmt(None if ours is None or paper is None else ours - paper)
+
+
 def _check_text(scenario: Scenario, metric: str, document: dict) -> str:
     rule = next((c for c in scenario.checks if c.metric == metric), None)
     if rule is None:
@@ -88,8 +93,7 @@ def summary_block(results: dict[str, dict]) -> str:
             doc, sc = results[name], get_scenario(name)
             metric = 'fit_error_percent' if name == CALIBRATION else 'error_percent'
             ours, paper = doc['metrics'].get(metric), doc['paper'].get(metric)
-            diff = None if paper is None or ours is None else ours - paper
-            lines.append(f'| `{name}` | {_fmt(ours)} | {_fmt(paper)} | {_fmt(diff)} | '
+            lines.append(f'| `{name}` | {_fmt(ours)} | {_fmt(paper)} | {_diff(ours, paper)} | '
                          f'{_check_text(sc, metric, doc)} |')
         lines.append('')
     closed = [s for s in TUBE_SHAPES if f'tube_closed_{s}' in results
@@ -110,7 +114,7 @@ def summary_block(results: dict[str, dict]) -> str:
             lines.append(
                 f'| {shape} | {_fmt(ours)} | '
                 f'{_fmt(sensor["metrics"]["error_percent"] if sensor else None)} | '
-                f'{_fmt(paper)} | {_fmt(None if ours is None else ours - paper)} | {check} |')
+                f'{_fmt(paper)} | {_diff(ours, paper)} | {check} |')
         lines.append('')
     cross = [n for n in results if paper_of(n) == 'cross']
     if cross:
@@ -136,7 +140,7 @@ def summary_block(results: dict[str, dict]) -> str:
             for metric, paper in doc['paper'].items():
                 ours = doc['metrics'].get(metric)
                 lines.append(f'| `{name}` | {metric} | {_fmt(ours)} | {_fmt(paper)} | '
-                             f'{_fmt(None if ours is None else ours - paper)} | '
+                             f'{_diff(ours, paper)} | '
                              f'{_check_text(sc, metric, doc)} |')
         lines.append('')
     lines.append(END)
@@ -189,7 +193,7 @@ def results_page(results: dict[str, dict], runs: dict[str, dict], *, command: st
             for metric, ours in doc['metrics'].items():
                 paper_v = doc['paper'].get(metric)
                 lines.append(f'| {metric} | {_fmt(ours)} | {_fmt(paper_v)} | '
-                             f'{_fmt(None if paper_v is None else ours - paper_v)} | '
+                             f'{_diff(ours, paper_v)} | '
                              f'{_check_text(sc, metric, doc)} |')
             lines.append('')
             for fig in run['figures']:
