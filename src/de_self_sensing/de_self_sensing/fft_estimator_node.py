@@ -81,13 +81,17 @@ class FftEstimatorNode(Node):
                       max_residual_ratio=p['max_residual_ratio'])
         try:
             windowed = FftEstimatorConfig(hop=p['hop'], method=p['method'], taper=p['taper'],
-                                          block_steps=p['block_steps'], **common)
+                                          block_steps=p['block_steps'], startup=p['startup'],
+                                          **common)
+            # The windowed core has its own start-up windows; the sliding one, which has none,
+            # borrows a windowed estimator's until its first valid estimate.
+            self._bootstrap = None
             if p['estimator'] == 'sliding':
                 self._estimator = SlidingDftEstimator(SlidingDftConfig(**common))
+                if p['startup']:
+                    self._bootstrap = FftImpedanceEstimator(windowed)
             else:
                 self._estimator = FftImpedanceEstimator(windowed)
-            self._bootstrap = (FftImpedanceEstimator(dataclasses.replace(windowed, startup=True))
-                               if p['startup'] else None)
         except EstimatorConfigError as err:
             raise NodeParameterError(f'estimator parameters: {err}') from None
         self._model = self._sensing_model(p)
