@@ -111,7 +111,7 @@ def _stack_pi_strain() -> Scenario:
             end = sa.window_stats(tr, 'strain', t_end - 0.02, t_end)
             metrics[f'strain_error_{k + 1}'] = (end['mean'] - STRAINS[k]) * 100.0
             metrics[f'strain_ripple_{k + 1}'] = end['p2p'] * 100.0
-        metrics['blocks_unanswered'] = float(tr['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         sa.plot_feedforward(run, bag / 'cross_stack_pi_strain.png',
                             'PI on the EKF strain, flyback in VOLTAGE mode',
                             ('strain', 'voltage', 'force'))

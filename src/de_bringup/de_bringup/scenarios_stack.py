@@ -213,7 +213,7 @@ def _fig8(controller: str, feedback: str, duration: float = 0.06,
         metrics['switching_frequency_run'] = sa.switching_frequency(run, 0.0, duration)
         for k, t in enumerate(steps):
             metrics[f'settling_time_{k + 1}'] = sa.settling_time(run, t, 0.2e-3) * 1e3
-        metrics['blocks_unanswered'] = float(run.truth['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         metrics['strain_max'] = float(np.max(np.abs(run.truth['strain']))) * 100.0
         _figure(bag, f'fig8_{controller}_{feedback}', sa.plot_energy_control, run,
                 f'Fig. 8: energy steps, {controller.upper()}, '
@@ -340,7 +340,7 @@ def _fig10(variant: str, feedback: str = 'ekf', duration: float = 1.5,
         metrics['voltage_threshold'] = float(target - np.min(tr['voltage_p'][w]))
         metrics['voltage_overshoot'] = float(np.max(tr['voltage_p'][w]) - target)
         metrics['switching_frequency'] = sa.converter_switching_frequency(run, *window)
-        metrics['blocks_unanswered'] = float(tr['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         _figure(bag, name.removeprefix('stack_'), lambda r, pth, ttl: sa.plot_feedforward(
             r, pth, ttl, ('voltage', 'energy')), run,
             f'Fig. 10: voltage steps 1.5 / 2.5 / 2 kV, blocked: {label}')
@@ -400,7 +400,7 @@ def _fig11(feedback: str, duration: float = 0.09, steps: tuple[float, ...] = FIG
             end = sa.window_stats(tr, 'strain', t_end - 0.01, t_end)
             metrics[f'strain_error_{k + 1}'] = (end['mean'] - strains[k]) * 100.0
             metrics[f'strain_ripple_{k + 1}'] = end['p2p'] * 100.0
-        metrics['blocks_unanswered'] = float(tr['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         _figure(bag, f'fig11_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
             r, pth, ttl, ('strain', 'voltage', 'force')), run,
             f'Fig. 11: strain steps 1 / 2 / 1.5 %, no load, 3PC, {_kind(feedback)}')
@@ -449,7 +449,7 @@ def _fig12(feedback: str, duration: float = 0.13, strain: float = 0.01,
             metrics[f'strain_ripple_{tag}'] = end['p2p'] * 100.0
         loaded = sa.window_stats(run.estimate, 'load_force', t_off - 0.01, t_off)
         metrics['load_estimate'] = loaded['mean']
-        metrics['blocks_unanswered'] = float(tr['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         _figure(bag, f'fig12_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
             r, pth, ttl, ('strain', 'force', 'voltage')), run,
             f'Fig. 12: 1 % strain, 0.5 N load {t_on * 1e3:g}-{t_off * 1e3:g} ms, 3PC, '
@@ -506,7 +506,7 @@ def _fig13(controller: str, feedback: str, duration: float = 0.06,
         for k, t in enumerate(steps):
             metrics[f'settling_time_{k + 1}'] = sa.first_within(
                 tr, 'force', t, forces[k], FIG13_BAND) * 1e3
-        metrics['blocks_unanswered'] = float(tr['t'].size - run.command['t'].size)
+        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
         _figure(bag, f'fig13_{controller}_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
             r, pth, ttl, ('force', 'energy', 'strain')), run,
             f'Fig. 13: force steps 1.4 / 3.9 / 2.5 N, blocked, {controller.upper()}, '
@@ -548,7 +548,7 @@ def _fig14(feedback: str, duration: float = 0.09, force: float = FIG14_FORCE,
                                             duration)['mean'] * 100.0,
             'strain_estimate_after': sa.window_stats(run.estimate, 'strain', duration - 0.01,
                                                      duration)['mean'] * 100.0,
-            'blocks_unanswered': float(tr['t'].size - run.command['t'].size)}
+            'blocks_unanswered': sa.blocks_unanswered(run)}
         _figure(bag, f'fig14_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
             r, pth, ttl, ('force', 'strain', 'voltage')), run,
             f'Fig. 14: {force:g} N held, strain step 0 -> {strain * 100:g} % at '

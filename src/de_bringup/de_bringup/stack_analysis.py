@@ -89,6 +89,11 @@ def read_run(path: Path | str) -> StackRun:
         setpoint=_optional(path, 'setpoint', ['quantity', 'value']))
 
 
+def blocks_unanswered(run: StackRun) -> float:
+    """Blocks the bench measured that no command answered (0 in a healthy lockstep run)."""
+    return float(run.truth['t'].size - run.command['t'].size)
+
+
 def _window(series: dict[str, np.ndarray], t0: float, t1: float) -> np.ndarray:
     t = series['t']
     return (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
