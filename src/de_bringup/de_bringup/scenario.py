@@ -37,9 +37,10 @@ for _module in (scenarios_frame, scenarios_tube, scenarios_stack, scenarios_cros
     if _clash:
         raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
     SCENARIOS.update(_module.SCENARIOS)
-# Named groups run one after the other. The main job: each paper's flagship closed loop.
+# Named groups run one after the other. The main job: each paper's flagship closed loop;
+# the tube's Eq. 12 run twice, by the paper's method and by the improved chain.
 SUITES: dict[str, tuple[str, ...]] = {
-    'main': ('tube_closed_eq12', *scenarios_stack.FLAGSHIP),
+    'main': ('tube_closed_eq12', 'tube_improved_eq12', *scenarios_stack.FLAGSHIP),
 }
 
 

@@ -30,6 +30,8 @@ from numpy.polynomial import Polynomial
 from de_bringup.bag_analysis import read_series
 from de_bringup.bag_analysis import topic_summary
 from de_bringup.bag_io import BagError
+from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
+from de_self_sensing.dynamic_sensing_model import fit_dynamic_model
 from de_self_sensing.sensing_model import CubicSensingModel
 
 
@@ -120,6 +122,44 @@ def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e * e)) / np.ptp(reference[ok]) * 100.0)
 
 
+def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
+    """
+    The paper's sentence read literally: |RMS(laser) - RMS(other)| / RMS(laser) x 100.
+
+    The tube paper does not print its error formula. Under this reading all ten of its
+    numbers (Tables II and III, Eq. 12) are mutually consistent, but it ignores lag and
+    sign (a delayed copy has the same RMS), so it is reported beside
+    :func:`error_percent`, the engineering number, never instead of it.
+    """
+    ok = np.isfinite(laser) & np.isfinite(other)
+    if ok.sum() < 2:
+        return math.nan
+    rms_laser = float(np.sqrt(np.mean(laser[ok] ** 2)))
+    if rms_laser <= 0.0:
+        return math.nan
+    rms_other = float(np.sqrt(np.mean(other[ok] ** 2)))
+    return abs(rms_laser - rms_other) / rms_laser * 100.0
+
+
+def readings(run: TubeRun, skip: float, *, closed_loop: bool) -> dict[str, float]:
+    """
+    Every error reading of a tube run after ``skip`` s, %.
+
+    ``error_percent``: the primary number (open loop: laser vs self-sensed over the laser's
+    range; closed loop: reference vs laser over the reference's range);
+    ``paper_reading_percent``: the literal reading of the paper (:func:`paper_reading_percent`;
+    open loop against the self-sensed, closed loop against the reference);
+    ``self_sensing_error_percent`` (closed loop): laser vs self-sensed on its own.
+    """
+    m = run.after(skip)
+    if not closed_loop:
+        return {'error_percent': self_sensing_error(run, skip),
+                'paper_reading_percent': paper_reading_percent(run.laser[m], run.self_sensed[m])}
+    return {'error_percent': tracking_error(run, skip),
+            'paper_reading_percent': paper_reading_percent(run.laser[m], run.reference[m]),
+            'self_sensing_error_percent': self_sensing_error(run, skip)}
+
+
 def self_sensing_error(run: TubeRun, skip: float) -> float:
     """Table II: laser against self-sensed displacement, %, after ``skip`` s."""
     m = run.after(skip)
@@ -137,43 +177,85 @@ class Calibration:
     """
     What a calibration run gives: the sensing model and the static feed-forward.
 
-    :param model: z = f(C), Eq. 10.
+    :param model: z = f(C), Eq. 10 (cubic), or the rate-aware model (dynamic).
     :param feed_forward: V(z) coefficients, ascending powers of z in m, V.
-    :param fit_error: RMS(z_laser - f(C)) / ptp(z_laser) over the fitted blocks, %.
+    :param fit_error: RMS(z_laser - model) / ptp(z_laser) over the fitted blocks, %.
     :param n_points: blocks used.
+    :param scan: dynamic model only: (time constants s, residual m) of the grid, best first.
     """
 
-    model: CubicSensingModel
+    model: CubicSensingModel | DynamicSensingModel
     feed_forward: tuple[float, ...]
     fit_error: float
     n_points: int
+    scan: tuple = ()
+
+    @property
+    def kind(self) -> str:
+        """'cubic' or 'dynamic' (the ``fft_estimator`` parameter ``sensing_model``)."""
+        return 'dynamic' if isinstance(self.model, DynamicSensingModel) else 'cubic'
+
+    @property
+    def static_model(self) -> CubicSensingModel:
+        """The cubic (for a dynamic model: its steady-state curve)."""
+        return self.model.static if isinstance(self.model, DynamicSensingModel) else self.model
 
     def parameters(self) -> dict[str, dict]:
         """Parameters per node: ``fft_estimator`` (model_*), ``pi_controller`` (feed_forward)."""
         m = self.model.to_dict()
-        return {'fft_estimator': {f'model_{k}': v for k, v in m.items()},
+        return {'fft_estimator': {'sensing_model': self.kind,
+                                  **{f'model_{k}': v for k, v in m.items()}},
                 'pi_controller': {'feed_forward': [float(c) for c in self.feed_forward]}}
 
 
 def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
-                    length: float = 0.110) -> Calibration:
+                    length: float = 0.110, *, model: str = 'cubic',
+                    sample_rate: float = 1024.0) -> Calibration:
     """
     Fit z = f(C) (and V(z)) to a calibration run after ``skip`` s (Sec. III-C).
 
-    :raises BagError: too few blocks with a capacitance estimate.
+    :param model: 'cubic' (the paper's Eq. 10) or 'dynamic' (the rate-aware model; its
+        low-passes run over every valid estimate of the run, the fit uses those after
+        ``skip``; time constants chosen by the fit residual).
+    :param sample_rate: of the run, Hz: an estimate's time is its last index / sample_rate.
+    :raises BagError: too few blocks with a capacitance estimate, or an unknown model.
     """
+    if model not in ('cubic', 'dynamic'):
+        raise BagError(f"sensing model must be 'cubic' or 'dynamic', got {model!r}")
     m = run.after(skip) & np.isfinite(run.capacitance) & np.isfinite(run.laser)
     if m.sum() <= 4 * degree:
         raise BagError(f'calibration needs more than {4 * degree} blocks with a capacitance '
                        f'estimate after {skip:g} s, the bag has {int(m.sum())}')
+    if model == 'dynamic':
+        return _fit_dynamic_calibration(run, skip, degree, length, sample_rate)
     model = CubicSensingModel.fit(run.capacitance[m], run.laser[m], degree, length=length)
+    fit_err = error_percent(run.laser[m], model.displacement(run.capacitance[m]))
+    return Calibration(model=model, feed_forward=_feed_forward(run, m, degree),
+                       fit_error=fit_err, n_points=int(m.sum()))
+
+
+def _feed_forward(run: TubeRun, mask: np.ndarray, degree: int) -> tuple[float, ...]:
+    """Static V(z): the command in force during a block against the laser at its end."""
     # The command answering block k-1 is in force during block k.
     applied = np.concatenate([[math.nan], run.command[:-1]])
-    ok = m & np.isfinite(applied)
-    ff = Polynomial.fit(run.laser[ok], applied[ok], degree).convert()
-    fit_err = error_percent(run.laser[m], model.displacement(run.capacitance[m]))
-    return Calibration(model=model, feed_forward=tuple(float(c) for c in ff.coef),
-                       fit_error=fit_err, n_points=int(m.sum()))
+    ok = mask & np.isfinite(applied)
+    return tuple(float(c) for c in Polynomial.fit(run.laser[ok], applied[ok], degree)
+                 .convert().coef)
+
+
+def _fit_dynamic_calibration(run: TubeRun, skip: float, degree: int, length: float,
+                             sample_rate: float) -> Calibration:
+    valid = np.isfinite(run.capacitance)
+    fit = fit_dynamic_model(run.index[valid] / sample_rate, run.capacitance[valid],
+                            run.laser[valid], fit_mask=run.after(skip)[valid], degree=degree,
+                            length=length)
+    m = run.after(skip) & valid & np.isfinite(run.laser)
+    z = np.full(run.t.shape, math.nan)
+    z[valid] = fit.model.displacement_series(run.index[valid] / sample_rate,
+                                             run.capacitance[valid])
+    return Calibration(model=fit.model, feed_forward=_feed_forward(run, m, degree),
+                       fit_error=error_percent(run.laser[m], z[m]), n_points=int(m.sum()),
+                       scan=fit.scan)
 
 
 def load_samples(path: Path | str) -> dict[str, np.ndarray]:
@@ -233,11 +315,23 @@ def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: 
     import matplotlib.pyplot as plt
 
     m = run.after(skip) & np.isfinite(run.capacitance)
-    c = np.linspace(*calibration.model.capacitance_range, 200)
+    static = calibration.static_model
+    c = np.linspace(*static.capacitance_range, 200)
     fig, ax = plt.subplots(figsize=(6, 4.5))
     ax.plot(run.capacitance[m] * 1e12, run.laser[m] * 1e3, '.', ms=2, label='measured')
-    ax.plot(c * 1e12, calibration.model.displacement(c) * 1e3, 'k-', lw=1.2,
-            label=f'cubic fit ({calibration.fit_error:.2f} % RMS)')
+    if calibration.kind == 'dynamic':
+        model = calibration.model
+        valid = np.isfinite(run.capacitance)
+        z = model.displacement_series(run.index[valid] / 1024.0, run.capacitance[valid])
+        keep = run.after(skip)[valid]
+        ax.plot(run.capacitance[valid][keep] * 1e12, z[keep] * 1e3, '.', ms=1.5, color='C1',
+                label=f'rate-aware model ({calibration.fit_error:.2f} % RMS)')
+        ax.plot(c * 1e12, static.displacement(c) * 1e3, 'k-', lw=1.2,
+                label='its steady-state cubic, tau = ' + ', '.join(
+                    f'{tau:.3g}' for tau in model.time_constants) + ' s')
+    else:
+        ax.plot(c * 1e12, static.displacement(c) * 1e3, 'k-', lw=1.2,
+                label=f'cubic fit ({calibration.fit_error:.2f} % RMS)')
     ax.set_xlabel('self-sensed capacitance / pF')
     ax.set_ylabel('laser displacement / mm')
     ax.grid(True, alpha=0.3)

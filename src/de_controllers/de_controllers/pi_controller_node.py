@@ -14,10 +14,15 @@ stamp. What is fed back is chosen by ``feedback``:
   the calibration run.
 
 Setpoints (``setpoint``) apply from their stamp (DESIGN.md): the newest one not later than
-the measurement being answered. Refused setpoints (not finite, the wrong quantity, out of
-``setpoint_min``..``setpoint_max``) are logged and counted; the one in force stays. Before
-the first setpoint, and for a measurement that is not finite, the output is held and the
-integrator does not move. Gains and limits can be changed live; the change is bumpless.
+the measurement being answered, or, with ``preview`` > 0, not later than that measurement's
+stamp plus ``preview``. A command answering block k acts over block k + 1 (lockstep's one
+block of latency), and setpoint sources publish ahead, so ``preview`` = one block period
+lets the PI answer the setpoint of the block its command acts in (the two-degree-of-freedom
+tube chain: ``preview`` plus the static ``feed_forward`` from the calibration). Refused
+setpoints (not finite, the wrong quantity, out of ``setpoint_min``..``setpoint_max``) are
+logged and counted; the one in force stays. Before the first setpoint, and for a measurement
+that is not finite, the output is held and the integrator does not move. Gains and limits
+can be changed live; the change is bumpless.
 
 Watchdog: with feedback ``estimate`` or ``sensor``, when no measurement has arrived for
 ``measurement_timeout`` seconds of wall time, the node commands 0 V (once, and says so), and
@@ -79,6 +84,7 @@ class PiControllerNode(Node):
             raise NodeParameterError(msg)
         self._pi = PiController(self._pi_config(p), feed_forward=self._feed_forward(p))
         self._sample_time = p['sample_time']
+        self._preview_ns = round(p['preview'] * 1e9)
         if self._feedback == 'none':
             quantity, limits = Setpoint.VOLTAGE, (p['output_min'], p['output_max'])
         else:
@@ -112,7 +118,7 @@ class PiControllerNode(Node):
             f'{p["output_max"]:g} V')
 
     _names = ('feedback', 'quantity', *_PI_NAMES, 'setpoint_min', 'setpoint_max',
-              'feed_forward', 'sample_time', 'measurement_timeout')
+              'feed_forward', 'sample_time', 'measurement_timeout', 'preview')
 
     def _declare(self) -> None:
         d = self.declare_parameter
@@ -145,6 +151,10 @@ class PiControllerNode(Node):
             'powers ([0.0]: none); de_calibrate fits it'))
         d('sample_time', 1.0 / 32.0, float_param(
             'dt of the first update, s (later: the stamp difference)', 1e-9, 3600.0))
+        d('preview', 0.0, float_param(
+            'answer the setpoint in force this long after the measurement, s (one block '
+            'period: the block the command acts in; setpoints must be published that far '
+            'ahead)', 0.0, 10.0))
         d('measurement_timeout', 2.0, float_param(
             'wall time without a measurement after which 0 V is commanded, s (0: never)',
             0.0, 3600.0))
@@ -232,7 +242,7 @@ class PiControllerNode(Node):
         if self._timed_out:
             self._timed_out = False
             self.get_logger().info('measurements are back: control resumes from 0 V')
-        target = self._setpoints.at(stamp)
+        target = self._setpoints.at(stamp + self._preview_ns)
         dt = self._sample_time if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
         voltage = self._pi.output
         log = self.get_logger()

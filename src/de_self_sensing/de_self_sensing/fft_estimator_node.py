@@ -8,9 +8,12 @@ the paper's 64-sample windows every 32 samples) or the sliding single-bin DFT
 
 - ``capacitance``: every valid estimate (C and the series R of Eq. 2-5), stamped with the time
   of its last sample;
-- ``strain``: once per block when a sensing model is configured (Eq. 10, cubic z = f(C)):
-  displacement, strain and capacitance of the newest valid estimate; strain rate, load, charge
-  and energy are not estimated (NaN, as the message defines).
+- ``strain``: once per block when a sensing model is configured: displacement, strain and
+  capacitance of the newest valid estimate; strain rate, load, charge and energy are not
+  estimated (NaN, as the message defines). ``sensing_model: cubic`` is the paper's static
+  z = f(C) (Eq. 10, :mod:`de_self_sensing.sensing_model`); ``dynamic`` adds low-passed terms
+  of C that carry the tube's creep (:mod:`de_self_sensing.dynamic_sensing_model`, beyond
+  the paper): its low-passes advance with every valid estimate, a held block leaves them.
 
 Lockstep needs one ``strain`` per block. A block without a valid estimate (a transient
 window, a missing probe, bad samples) re-publishes the last valid estimate, at most
@@ -47,6 +50,8 @@ from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
+from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
+from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.sensing_model import CubicSensingModel
 from de_self_sensing.sensing_model import SensingModelError
 from de_self_sensing.sliding_dft import SlidingDftConfig
@@ -62,6 +67,7 @@ class _Held:
     last_index: int
     stamp_ns: int
     capacitance: float
+    displacement: float  # m, the sensing model's output for this estimate (NaN: no model)
 
 
 class FftEstimatorNode(Node):
@@ -95,6 +101,7 @@ class FftEstimatorNode(Node):
         except EstimatorConfigError as err:
             raise NodeParameterError(f'estimator parameters: {err}') from None
         self._model = self._sensing_model(p)
+        self._tracker = SensingModelTracker(self._model) if self._model is not None else None
         self._held: _Held | None = None
         self._unpaired = {'voltage': {}, 'current': {}}
         self.blocks = 0
@@ -110,13 +117,17 @@ class FftEstimatorNode(Node):
         self.get_logger().info(
             f'{p["estimator"]} estimator at {p["probe_frequency"]:g} Hz probe, window '
             f'{p["window"]}, hop {p["hop"]}; '
-            + ('sensing model on C in [%.4g, %.4g] F' % self._model.capacitance_range
+            + (f'{p["sensing_model"]} sensing model on C in '
+               + '[%.4g, %.4g] F' % self._model.capacitance_range
+               + (f', low-pass time constants {list(self._model.time_constants)} s'
+                  if p['sensing_model'] == 'dynamic' else '')
                if self._model is not None else 'no sensing model: capacitance only'))
 
     _names = ('sample_rate', 'window', 'hop', 'probe_frequency', 'detrend', 'method', 'taper',
               'min_probe_voltage', 'min_probe_current', 'max_residual_ratio', 'estimator',
-              'startup', 'block_steps', 'max_hold', 'model_coefficients', 'model_capacitance_ref',
-              'model_capacitance_scale', 'model_length')
+              'startup', 'block_steps', 'max_hold', 'sensing_model', 'model_coefficients',
+              'model_capacitance_ref', 'model_capacitance_scale', 'model_length',
+              'model_lowpass_times', 'model_lowpass_gains')
 
     def _declare(self) -> None:
         d = self.declare_parameter
@@ -152,15 +163,34 @@ class FftEstimatorNode(Node):
         d('model_capacitance_scale', 1e-12, float_param(
             'sensing model C_scale (half calibration range), F', 1e-18, 1.0))
         d('model_length', 0.110, float_param('tube length strain refers to, m', 1e-6, 100.0))
+        d('sensing_model', 'cubic', text_param(
+            'cubic (the paper: static z = f(C), Eq. 10) or dynamic (cubic plus low-passed '
+            'terms of C, model_lowpass_*; de_calibrate --model dynamic fits it)'))
+        d('model_lowpass_times', [0.0], text_param(
+            'dynamic sensing model: low-pass time constants tau_j, s, ascending '
+            '([0.0]: none)'))
+        d('model_lowpass_gains', [0.0], text_param(
+            'dynamic sensing model: gains g_j of (x_j - x), m, one per time constant'))
 
-    def _sensing_model(self, p: dict) -> CubicSensingModel | None:
+    def _sensing_model(self, p: dict) -> DynamicSensingModel | None:
+        kind = check_choice('sensing_model', p['sensing_model'], ('cubic', 'dynamic'))
         if p['model_capacitance_ref'] == 0.0:
             return None
+        times = [float(v) for v in p['model_lowpass_times']]
+        gains = [float(v) for v in p['model_lowpass_gains']]
+        if kind == 'cubic':
+            times, gains = [], []
+        elif times == [0.0] or not times:
+            raise NodeParameterError(
+                'sensing_model dynamic needs model_lowpass_times and model_lowpass_gains '
+                '(de_calibrate --model dynamic writes them)')
         try:
-            return CubicSensingModel(coefficients=tuple(p['model_coefficients']),
-                                     capacitance_ref=p['model_capacitance_ref'],
-                                     capacitance_scale=p['model_capacitance_scale'],
-                                     length=p['model_length'])
+            static = CubicSensingModel(coefficients=tuple(p['model_coefficients']),
+                                       capacitance_ref=p['model_capacitance_ref'],
+                                       capacitance_scale=p['model_capacitance_scale'],
+                                       length=p['model_length'])
+            return DynamicSensingModel(static=static, time_constants=tuple(times),
+                                       gains=tuple(gains))
         except (SensingModelError, TypeError) as err:
             raise NodeParameterError(f'sensing model parameters: {err}') from None
 
@@ -215,7 +245,10 @@ class FftEstimatorNode(Node):
         for r in results:
             if isinstance(r, ImpedanceEstimate):
                 stamp = first_ns + round((r.last_index - v.first_index) * 1e9 / self._sample_rate)
-                self._held = _Held(r.last_index, stamp, r.capacitance)
+                z = math.nan
+                if self._tracker is not None:
+                    z = self._tracker.update(r.last_index / self._sample_rate, r.capacitance)
+                self._held = _Held(r.last_index, stamp, r.capacitance, z)
                 msg = CapacitanceEstimate(last_index=r.last_index, capacitance=r.capacitance,
                                           resistance=r.resistance)
                 msg.header.stamp = time_from_ns(stamp)
@@ -269,7 +302,7 @@ class FftEstimatorNode(Node):
             return
         if held.last_index != last_index:
             self.status.count('estimate_held')
-        z = self._model.displacement(held.capacitance)
+        z = held.displacement
         msg = StrainEstimate(
             last_index=last_index, displacement=z, strain=z / self._model.length,
             strain_rate=math.nan, load_force=math.nan, charge=math.nan, energy=math.nan,

@@ -1,0 +1,318 @@
+"""
+Rate-aware sensing model of the tubular actuator: the cubic z = f(C) plus low-passed terms.
+
+Paper: 000_5ecb031110125d4a.txt, Eq. (10) extended (beyond the paper). The static cubic of
+Eq. (10), fitted on the 0.05 Hz, 0-2 kV calibration sine, is exact only along that
+trajectory: VHB creeps, so the same capacitance belongs to different elongations depending
+on how long the tube has been held near it (measured on the bench: held at 1.4-1.6 kV, the
+closed loops' mean voltages, the tube settles 7-14 um off the cubic). The creep state is not
+observable from C at one instant, but it is a low-pass of the past, and so is its trace in
+C. This model adds first-order low-passed copies of the normalised capacitance::
+
+    x     = (C - C_ref) / C_scale                              (as in Eq. (10))
+    x_j  <- x_j + (1 - exp(-dt / tau_j)) (x - x_j)             (one update per estimate)
+    z     = sum_k a_k x^k + sum_j g_j (x_j - x)                 (m)
+
+In steady state every ``x_j`` equals ``x`` and the model is the cubic ``sum_k a_k x^k``: the
+static inverse used for feed-forward stays the cubic's. The gains ``g_j`` and the cubic are
+linear in the data, so for given time constants the fit is one least-squares solve; the time
+constants are chosen by the fit's own residual on the calibration data alone (a log-spaced
+grid, then a Nelder-Mead polish in log tau). Each low-pass starts at the first estimate's x
+(the tube at rest), and ``dt`` is the time between consecutive valid estimates from their
+stream indices, so a bag replay gives the node's values to rounding.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from scipy.optimize import minimize
+
+from de_self_sensing.sensing_model import CubicSensingModel
+from de_self_sensing.sensing_model import SensingModelError
+
+#: Time constants tried by :func:`fit_dynamic_model` before the polish, s.
+DEFAULT_TIME_CONSTANT_GRID = (0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+#: Accepted range of a time constant, s: longer than one 32 Hz estimate, shorter than 1 h.
+TIME_CONSTANT_RANGE = (0.05, 3600.0)
+#: Smallest ratio of neighbouring time constants. Two nearly equal low-passes with large
+#: opposite gains make a derivative of x, which fits noise and is not a creep mode.
+MIN_TIME_CONSTANT_RATIO = 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicSensingModel:
+    """
+    z = cubic(x) + sum_j g_j (x_j - x), x_j first-order low-passes of x (module docstring).
+
+    :param static: the cubic of Eq. (10) (the steady-state curve), and the normalisation.
+    :param time_constants: tau_j, s, each in :data:`TIME_CONSTANT_RANGE`, ascending.
+    :param gains: g_j, m per unit of normalised capacitance, one per time constant.
+    """
+
+    static: CubicSensingModel
+    time_constants: tuple[float, ...]
+    gains: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        taus = tuple(float(t) for t in self.time_constants)
+        gains = tuple(float(g) for g in self.gains)
+        object.__setattr__(self, 'time_constants', taus)
+        object.__setattr__(self, 'gains', gains)
+        if len(taus) != len(gains):
+            msg = (f'DynamicSensingModel needs one gain per time constant, got {len(taus)} '
+                   f'time constants and {len(gains)} gains')
+            raise SensingModelError(msg)
+        lo, hi = TIME_CONSTANT_RANGE
+        for tau in taus:
+            if not (math.isfinite(tau) and lo <= tau <= hi):
+                msg = f'DynamicSensingModel time constant {tau} s is outside [{lo}, {hi}] s'
+                raise SensingModelError(msg)
+        if any(b < MIN_TIME_CONSTANT_RATIO * a * (1.0 - 1e-9) for a, b in zip(taus, taus[1:])):
+            msg = (f'DynamicSensingModel time constants must be ascending, each at least '
+                   f'{MIN_TIME_CONSTANT_RATIO:g} x the one before, got {taus}')
+            raise SensingModelError(msg)
+        if not all(math.isfinite(g) for g in gains):
+            msg = f'DynamicSensingModel gains must be finite, got {gains}'
+            raise SensingModelError(msg)
+
+    @property
+    def length(self) -> float:
+        """Tube length strain refers to, m."""
+        return self.static.length
+
+    @property
+    def capacitance_range(self) -> tuple[float, float]:
+        """The calibrated range of C, F."""
+        return self.static.capacitance_range
+
+    def normalised(self, capacitance: ArrayLike) -> NDArray[np.float64]:
+        """x = (C - C_ref) / C_scale."""
+        s = self.static
+        return (np.asarray(capacitance, dtype=float) - s.capacitance_ref) / s.capacitance_scale
+
+    def displacement_series(self, time: ArrayLike, capacitance: ArrayLike) -> NDArray[np.float64]:
+        """
+        z for a whole sequence of valid estimates (what the streaming tracker gives), m.
+
+        :param time: time of each estimate, s, increasing.
+        :param capacitance: C of each estimate, F, finite.
+        """
+        x = self.normalised(capacitance)
+        lows = lowpass_series(np.asarray(time, dtype=float), x, self.time_constants)
+        z = np.asarray(self.static.displacement(capacitance), dtype=float)
+        for g, xj in zip(self.gains, lows):
+            z = z + g * (xj - x)
+        return z
+
+    def tracker(self) -> SensingModelTracker:
+        """A streaming evaluator, one :meth:`SensingModelTracker.update` per estimate."""
+        return SensingModelTracker(self)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Flat parameters for a ROS parameter file (the cubic's plus two float lists)."""
+        return {**self.static.to_dict(), 'lowpass_times': list(self.time_constants),
+                'lowpass_gains': list(self.gains)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> DynamicSensingModel:
+        """Rebuild from :meth:`to_dict` output; raises SensingModelError on bad keys."""
+        rest = {k: v for k, v in data.items() if k not in ('lowpass_times', 'lowpass_gains')}
+        missing = {'lowpass_times', 'lowpass_gains'} - set(data)
+        if missing:
+            msg = f'dynamic sensing model parameters miss {sorted(missing)}'
+            raise SensingModelError(msg)
+        return cls(static=CubicSensingModel.from_dict(rest),
+                   time_constants=tuple(data['lowpass_times']),
+                   gains=tuple(data['lowpass_gains']))
+
+
+class SensingModelTracker:
+    """
+    The model's state over a stream of estimates: the low-passes of x.
+
+    For a :class:`CubicSensingModel` (no time constants) it is the cubic itself.
+
+    :param model: a :class:`DynamicSensingModel` or a :class:`CubicSensingModel`.
+    """
+
+    def __init__(self, model: DynamicSensingModel | CubicSensingModel) -> None:
+        if isinstance(model, CubicSensingModel):
+            model = DynamicSensingModel(static=model, time_constants=(), gains=())
+        self.model = model
+        self._lows: list[float] | None = None
+        self._time: float | None = None
+        self.displacement = math.nan
+
+    def update(self, time: float, capacitance: float) -> float:
+        """
+        Take one valid estimate; returns (and keeps in ``displacement``) z, m.
+
+        :param time: its time, s (later than the previous one; an earlier or equal time
+            holds the low-passes and only re-evaluates the static part).
+        :param capacitance: C, F, finite.
+        :raises SensingModelError: on a non-finite input.
+        """
+        if not (math.isfinite(time) and math.isfinite(capacitance)):
+            msg = f'sensing model input must be finite, got t {time} s, C {capacitance} F'
+            raise SensingModelError(msg)
+        m = self.model
+        x = float(m.normalised(capacitance))
+        if self._lows is None:
+            self._lows = [x] * len(m.time_constants)
+        elif time > self._time:
+            dt = time - self._time
+            self._lows = [xj + (1.0 - math.exp(-dt / tau)) * (x - xj)
+                          for xj, tau in zip(self._lows, m.time_constants)]
+        if self._time is None or time > self._time:
+            self._time = time
+        z = float(m.static.displacement(capacitance))
+        for g, xj in zip(m.gains, self._lows):
+            z += g * (xj - x)
+        self.displacement = z
+        return z
+
+
+def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
+                   time_constants: tuple[float, ...]) -> list[NDArray[np.float64]]:
+    """
+    First-order low-passes of ``x`` sampled at ``time`` (exact for x held between samples).
+
+    Each starts at x[0]; the same recursion as :class:`SensingModelTracker`.
+    """
+    if time.shape != x.shape:
+        msg = f'time and x must have the same shape, got {time.shape} and {x.shape}'
+        raise SensingModelError(msg)
+    out = []
+    dt = np.diff(time)
+    if (dt <= 0.0).any():
+        msg = 'estimate times must be strictly increasing'
+        raise SensingModelError(msg)
+    for tau in time_constants:
+        alpha = (1.0 - np.exp(-dt / tau)).tolist()
+        xs = x.tolist()
+        y = [0.0] * len(xs)
+        if xs:
+            acc = xs[0]
+            y[0] = acc
+            for k in range(1, len(xs)):
+                acc += alpha[k - 1] * (xs[k] - acc)
+                y[k] = acc
+        out.append(np.asarray(y))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class DynamicFit:
+    """
+    A fitted rate-aware model and how the time constants were chosen.
+
+    :param model: the model.
+    :param residual_rms: RMS fit residual on the fitted estimates, m.
+    :param scan: (time constants, residual RMS m) of every grid point tried, best first.
+    """
+
+    model: DynamicSensingModel
+    residual_rms: float
+    scan: tuple[tuple[tuple[float, ...], float], ...]
+
+
+def _solve(x: NDArray[np.float64], lows: list[NDArray[np.float64]], z: NDArray[np.float64],
+           fit_mask: NDArray[np.bool_], degree: int) -> tuple[NDArray[np.float64], float]:
+    columns = [x ** k for k in range(degree + 1)] + [xj - x for xj in lows]
+    a = np.column_stack(columns)[fit_mask]
+    coef, *_ = np.linalg.lstsq(a, z[fit_mask], rcond=None)
+    r = a @ coef - z[fit_mask]
+    return coef, float(np.sqrt(np.mean(r * r)))
+
+
+def fit_dynamic_model(
+    time: ArrayLike,
+    capacitance: ArrayLike,
+    displacement: ArrayLike,
+    *,
+    fit_mask: ArrayLike | None = None,
+    n_time_constants: int = 2,
+    degree: int = 3,
+    length: float = 0.110,
+    grid: tuple[float, ...] = DEFAULT_TIME_CONSTANT_GRID,
+    polish: bool = True,
+) -> DynamicFit:
+    """
+    Fit the rate-aware model to a calibration run; time constants from the fit residual.
+
+    :param time: time of each valid capacitance estimate, s, strictly increasing.
+    :param capacitance: the self-sensed C of each estimate, F.
+    :param displacement: the reference (laser) displacement at each estimate, m (NaN where
+        there is none: kept for the low-passes, left out of the fit).
+    :param fit_mask: estimates that enter the fit (e.g. after the first period); the
+        low-passes run over all of them. None: all with a finite displacement.
+    :param n_time_constants: number of low-passed terms, >= 1.
+    :param degree: degree of the static polynomial (the paper's 3).
+    :param length: tube length strain refers to, m.
+    :param grid: time constants tried (every ascending combination), s.
+    :param polish: refine the best grid point by Nelder-Mead in log tau.
+    :raises SensingModelError: on too little or non-finite data or a bad setting.
+    """
+    t = np.asarray(time, dtype=float).ravel()
+    c = np.asarray(capacitance, dtype=float).ravel()
+    z = np.asarray(displacement, dtype=float).ravel()
+    if not (t.shape == c.shape == z.shape):
+        msg = f'time, capacitance and displacement differ in length: {t.size}, {c.size}, {z.size}'
+        raise SensingModelError(msg)
+    if not (np.isfinite(t).all() and np.isfinite(c).all()):
+        msg = 'time and capacitance must be finite (pass only valid estimates)'
+        raise SensingModelError(msg)
+    if isinstance(n_time_constants, bool) or not isinstance(n_time_constants, int) \
+            or n_time_constants < 1:
+        msg = f'n_time_constants must be an integer >= 1, got {n_time_constants!r}'
+        raise SensingModelError(msg)
+    mask = np.isfinite(z) if fit_mask is None else (np.asarray(fit_mask, bool) & np.isfinite(z))
+    if mask.sum() <= 4 * (degree + 1 + n_time_constants):
+        msg = f'a rate-aware fit needs more points, got {int(mask.sum())}'
+        raise SensingModelError(msg)
+    lo, hi = TIME_CONSTANT_RANGE
+    if len(grid) < n_time_constants or not all(lo <= g <= hi for g in grid):
+        msg = f'grid needs >= {n_time_constants} time constants in [{lo}, {hi}] s, got {grid}'
+        raise SensingModelError(msg)
+    static = CubicSensingModel.fit(c[mask], z[mask], degree, length=length)
+    x = (c - static.capacitance_ref) / static.capacitance_scale
+
+    def residual(taus: tuple[float, ...]) -> float:
+        return _solve(x, lowpass_series(t, x, taus), z, mask, degree)[1]
+
+    def separated(taus: tuple[float, ...]) -> bool:
+        return all(b >= MIN_TIME_CONSTANT_RATIO * a for a, b in zip(taus, taus[1:]))
+
+    combos = [taus for taus in itertools.combinations(sorted(grid), n_time_constants)
+              if separated(taus)]
+    if not combos:
+        msg = (f'grid {grid} has no {n_time_constants} time constants '
+               f'{MIN_TIME_CONSTANT_RATIO:g} x apart')
+        raise SensingModelError(msg)
+    scan = sorted(((taus, residual(taus)) for taus in combos), key=lambda item: item[1])
+    best = scan[0][0]
+    if polish:
+        def objective(log_taus: NDArray[np.float64]) -> float:
+            taus = tuple(sorted(float(v) for v in np.exp(log_taus)))
+            if not all(lo <= v <= hi for v in taus) or not separated(taus):
+                return math.inf
+            return residual(taus)
+
+        res = minimize(objective, np.log(best), method='Nelder-Mead',
+                       options={'xatol': 0.02, 'fatol': 1e-12, 'maxiter': 200})
+        if math.isfinite(res.fun) and res.fun < scan[0][1]:
+            best = tuple(sorted(float(v) for v in np.exp(res.x)))
+    coef, rms = _solve(x, lowpass_series(t, x, best), z, mask, degree)
+    model = DynamicSensingModel(
+        static=CubicSensingModel(coefficients=tuple(coef[:degree + 1]),
+                                 capacitance_ref=static.capacitance_ref,
+                                 capacitance_scale=static.capacitance_scale, length=length),
+        time_constants=best, gains=tuple(coef[degree + 1:]))
+    return DynamicFit(model=model, residual_rms=rms, scan=tuple(scan))
