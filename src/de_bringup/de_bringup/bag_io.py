@@ -30,22 +30,32 @@ Reading: :func:`open_bag` opens an MCAP or SQLite3 bag with the Jazzy typestore 
 ``de_interfaces`` types, and turns every way a bag can be missing or broken into a
 :class:`BagError` with a one-line message. A segment left over by a killed recorder is
 skipped with one warning line (logger ``de_bringup.bag``); :func:`bag_segments` lists the
-segments and :func:`recover_bag` indexes a segment closed during a kill and salvages the
-complete chunks of a partially written MCAP.
+segments.
+
+Recovery: :func:`recover_bag` takes one bag directory, reads every message that can be read
+from each of its storage files (what metadata.yaml lists, and what a killed recorder left
+beside it; a torn MCAP up to where it is torn) and writes them into a new, complete bag beside
+it (``NAME_recovered``) or where asked. It never writes, moves or deletes anything in the bag:
+a folder of bags, a file or anything else but one bag directory is refused untouched, and a
+healthy bag is left as it is, with nothing written.
 """
 
 from __future__ import annotations
 
+from binascii import crc32
 import contextlib
 import copy
-import io
 import logging
 import math
 import os
 from pathlib import Path
 import shutil
+import sqlite3
+import struct
+import tempfile
 from typing import Iterator
 from typing import NamedTuple
+import urllib.parse
 
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin
@@ -59,7 +69,6 @@ import yaml
 INTERFACE_PACKAGE = 'de_interfaces'
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 STORAGE_SUFFIXES = ('.mcap', '.db3')
-KILLED_SUFFIX = '.killed'
 LOG = logging.getLogger('de_bringup.bag')
 _warned: set[str] = set()
 
@@ -451,120 +460,599 @@ def closing_bag(path: Path | str) -> Iterator[AnyReader]:
         reader.close()
 
 
-def _complete_prefix(data: bytes) -> int:
-    """Length of the part of an MCAP byte string that ends on a complete top-level record."""
-    pos = 8  # magic
-    end = pos
-    while pos + 9 <= len(data):
-        length = int.from_bytes(data[pos + 1:pos + 9], 'little')
-        if pos + 9 + length > len(data):
-            break
-        pos += 9 + length
-        end = pos
-    return end
+# Recovery (de_bag recover): one bag directory in, a new bag out. Nothing here writes, moves or
+# deletes anything in the bag given; the new bag is written in a staging directory of its own
+# beside the output and renamed into place when it is complete.
+
+RECOVERED_SUFFIX = '_recovered'
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+SQLITE_MAGIC = b'SQLite format 3\x00'
+_TORN = 'torn: it ends without its footer (written at a kill, or cut short)'
 
 
-def _salvage_mcap(path: Path) -> tuple[list, int]:
-    """
-    Messages of the complete chunks of a partially written MCAP.
+class RecoveredFile(NamedTuple):
+    """What :func:`recover_bag` could read of one storage file of the bag."""
 
-    :returns: ([(topic, msgtype, timestamp_ns, data), ...], bytes dropped at the torn end).
-    """
-    from mcap.exceptions import EndOfFile
-    from mcap.exceptions import McapError
-    from mcap.records import Channel
-    from mcap.records import Message
-    from mcap.records import Schema
-    from mcap.stream_reader import StreamReader
+    name: str        # relative to the bag directory (in a segment directory: DIR/FILE)
+    state: str       # closed (listed in metadata.yaml), unlisted (a file beside it that it
+    #                  does not list), unindexed (a segment directory with its own
+    #                  metadata.yaml), incomplete (one without: being written at a kill),
+    #                  missing (listed but absent)
+    messages: int    # messages read
+    listed: int      # messages metadata.yaml lists for the file (-1: not listed)
+    unreadable: int  # bytes that could not be read (-1: an unknown part, SQLite3)
+    note: str        # why not all of it could be read ('' if it could)
 
-    data = path.read_bytes()
-    if len(data) < 8 or data[:8] != b'\x89MCAP0\r\n':
-        return [], len(data)
-    end = _complete_prefix(data)
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
-    messages = []
+    @property
+    def complete(self) -> bool:
+        """Read whole, and as many messages as metadata.yaml lists."""
+        return (self.state == 'closed' and not self.note and self.unreadable == 0
+                and self.messages == self.listed)
+
+
+class Recovery(NamedTuple):
+    """The result of :func:`recover_bag`."""
+
+    bag: Path
+    output: Path | None          # None: the bag is complete and readable, nothing written
+    files: list[RecoveredFile]   # in the order read
+    topics: dict[str, int]       # messages recovered (healthy: read) per topic
+    listed: int                  # message_count of metadata.yaml (-1: none readable)
+    note: str                    # about metadata.yaml, or why a complete-looking bag is not
+
+    @property
+    def messages(self) -> int:
+        """Messages recovered (or, of a healthy bag, read)."""
+        return sum(f.messages for f in self.files)
+
+    @property
+    def lost(self) -> int:
+        """Messages the metadata lists (the bag's, a segment's own) that could not be read."""
+        return sum(max(0, f.listed - f.messages) for f in self.files if f.listed >= 0)
+
+    @property
+    def unlisted(self) -> int:
+        """Messages read from storage files the bag's metadata.yaml does not list."""
+        return sum(f.messages for f in self.files if f.state not in ('closed', 'missing'))
+
+
+class _Channel(NamedTuple):
+    topic: str
+    msgtype: str
+    encoding: str    # serialization format, cdr
+    msgdef: str      # '' if the file has none
+    qos: str         # offered_qos_profiles as stored ('' if none)
+    digest: str      # RIHS01 hash ('' if the file does not give it)
+
+
+def _is_storage_file(path: Path) -> bool:
+    return path.suffix in STORAGE_SUFFIXES and path.is_file() and not path.is_symlink()
+
+
+def _bag_like(path: Path) -> bool:
+    """A directory with a storage file or a metadata.yaml directly inside."""
     try:
-        for record in StreamReader(io.BytesIO(data[:end])).records:
-            if isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Channel):
-                channels[record.id] = (record.topic, schemas.get(record.schema_id, ''))
-            elif isinstance(record, Message) and record.channel_id in channels:
-                topic, msgtype = channels[record.channel_id]
-                messages.append((topic, msgtype, record.log_time, record.data))
-    except EndOfFile:
-        pass
-    except (McapError, ValueError, IndexError) as err:
-        raise BagError(f'{path}: cannot salvage ({type(err).__name__}: {err})') from None
-    return messages, len(data) - end
+        return any(_is_storage_file(p) or p.name == 'metadata.yaml' for p in path.iterdir())
+    except OSError:
+        return False
 
 
-def recover_bag(path: Path | str) -> list[str]:
+def _names(names: list[str]) -> str:
+    return ', '.join(names[:4]) + (f' and {len(names) - 4} more' if len(names) > 4 else '')
+
+
+def _recovery_sources(bag: Path) -> tuple[dict | None, str, list[tuple[Path, str, int]]]:
     """
-    Repair a bag whose recorder was killed; one line per segment touched.
+    Check that ``bag`` is one bag directory and list its storage files, reading nothing else.
 
-    A segment closed during the kill but not yet indexed is added to ``metadata.yaml``. The
-    complete chunks of a partially written MCAP are written as a new closed segment (rosbags
-    keeps up to 1 MiB of messages in memory, so a short segment usually has none); a
-    partial SQLite3 file has nothing to salvage (it commits only when closed).
+    A bag directory holds ``metadata.yaml`` and/or storage files (``.mcap``, ``.db3``) directly,
+    or the segment directory a killed recorder leaves (``NAME_K/NAME_K.mcap``, NAME the prefix
+    of the bag's segments; the recorder leaves one at most, so two or more are bags). A
+    sub-directory without storage files or metadata.yaml is the user's and is left alone; one
+    that is a bag itself makes ``bag`` a folder of bags, which is refused.
 
-    :raises BagError: no such bag, or a segment that cannot be read.
+    :returns: (metadata or None, a note on unreadable metadata, [(file, state, listed count)]).
+    :raises BagError: ``bag`` is missing, a file, not a bag directory or holds other bags.
+    """
+    if not bag.exists():
+        raise BagError(f'{bag}: no such directory')
+    if not bag.is_dir():
+        raise BagError(f'{bag} is a file: give the bag directory (the one holding '
+                       'metadata.yaml and the .mcap or .db3 files)')
+    entries = sorted(bag.iterdir(), key=lambda p: _segment_order(p.name))
+    direct = [e for e in entries if _is_storage_file(e)]
+    meta = bag / 'metadata.yaml'
+    info, note = None, ''
+    if meta.is_file():
+        try:
+            info = _load_metadata(meta)
+            listed_names = [Path(n).name for n in info['relative_file_paths']]
+        except (BagError, KeyError, TypeError) as err:
+            info, note = None, f'metadata.yaml unreadable ({type(err).__name__})'
+    if info is None:
+        listed_names = []
+    prefixes = {bag.name} | {_segment_order(n)[0] for n in listed_names + [e.name for e in
+                                                                            direct]}
+    segment_dirs, bags = [], []
+    for entry in entries:
+        if not entry.is_dir() or entry.is_symlink() or not _bag_like(entry):
+            continue
+        head, _, tail = entry.name.rpartition('_')
+        if tail.isdigit() and head in prefixes:
+            segment_dirs.append(entry)
+        else:
+            bags.append(entry.name)
+    if len(segment_dirs) > 1:  # the recorder leaves one at most: these are bags named so
+        bags, segment_dirs = sorted(bags + [e.name for e in segment_dirs]), []
+    if bags:
+        if not (direct or meta.is_file() or segment_dirs):
+            raise BagError(f'{bag} is a folder of bags ({_names(bags)}), not a bag: recover '
+                           f'takes one bag directory, e.g. {bag / bags[0]}; nothing changed')
+        raise BagError(f'{bag} holds other bags ({_names(bags)}): recover takes one bag '
+                       'directory, not one with bags inside; nothing changed')
+    if not (direct or meta.is_file() or segment_dirs):
+        raise BagError(f'{bag}: not a bag directory (no metadata.yaml, no .mcap or .db3 file '
+                       'in it)')
+    counts = {Path(f.get('path', '')).name: f.get('message_count', -1)
+              for f in (info or {}).get('files', []) or []}
+    if not counts and len(listed_names) == 1:  # metadata of a one-file bag without files:
+        counts = {listed_names[0]: info.get('message_count', -1)}
+    sources: list[tuple[Path, str, int]] = []
+    for name in listed_names:
+        sources.append((bag / name, 'closed' if (bag / name).is_file() else 'missing',
+                        counts.get(name, -1)))
+    others: list[tuple[Path, str, int]] = []
+    seen = set(listed_names)
+    for entry in direct:
+        if entry.name not in seen:
+            seen.add(entry.name)
+            others.append((entry, 'unlisted', -1))
+    for entry in segment_dirs:
+        state, inner = 'incomplete', {}
+        if (entry / 'metadata.yaml').is_file():
+            state = 'unindexed'
+            with contextlib.suppress(BagError, KeyError, TypeError):
+                inner = {Path(f['path']).name: f.get('message_count', -1)
+                         for f in _load_metadata(entry / 'metadata.yaml').get('files', [])}
+        for path in sorted(p for p in entry.iterdir() if _is_storage_file(p)):
+            if path.name not in seen:  # moved up at a rotation: read once, from the top
+                seen.add(path.name)
+                others.append((path, state, -1 if state == 'incomplete'
+                               else inner.get(path.name, -1)))
+    others.sort(key=lambda s: _segment_order(s[0].name))
+    return info, note, sources + others
+
+
+def _string(buf, pos: int) -> tuple[str, int]:
+    (size,) = struct.unpack_from('<I', buf, pos)
+    end = pos + 4 + size
+    if end > len(buf):
+        raise ValueError('string past the end of its record')
+    return bytes(buf[pos + 4:end]).decode(), end
+
+
+class _McapScan:
+    """
+    Read the records of an MCAP file one by one, tolerating a torn end and damaged chunks.
+
+    :param sink: called with (channel, log time, data) for every message (None: count only).
+    """
+
+    def __init__(self, sink) -> None:
+        self.sink = sink
+        self.schemas: dict[int, tuple[str, str, str]] = {}
+        self.channels: dict[int, _Channel] = {}
+        self.messages = 0
+        self.orphans = 0  # messages of a channel (or schema) never seen
+        self.notes: list[str] = []
+
+    def record(self, op: int, body) -> None:
+        if op == 0x03:  # Schema
+            (sid,) = struct.unpack_from('<H', body, 0)
+            name, pos = _string(body, 2)
+            encoding, pos = _string(body, pos)
+            (size,) = struct.unpack_from('<I', body, pos)
+            self.schemas[sid] = (name, encoding,
+                                 bytes(body[pos + 4:pos + 4 + size]).decode(errors='replace'))
+        elif op == 0x04:  # Channel
+            cid, sid = struct.unpack_from('<HH', body, 0)
+            topic, pos = _string(body, 4)
+            encoding, pos = _string(body, pos)
+            (size,) = struct.unpack_from('<I', body, pos)
+            pos, end, meta = pos + 4, pos + 4 + size, {}
+            while pos < end:
+                key, pos = _string(body, pos)
+                meta[key], pos = _string(body, pos)
+            schema = self.schemas.get(sid)
+            if schema is not None:
+                self.channels[cid] = _Channel(topic, schema[0], encoding or 'cdr', schema[2],
+                                              meta.get('offered_qos_profiles', ''), '')
+        elif op == 0x05:  # Message
+            cid, _, log_time, _ = struct.unpack_from('<HIQQ', body, 0)
+            channel = self.channels.get(cid)
+            if channel is None:
+                self.orphans += 1
+                return
+            if self.sink is not None:
+                self.sink(channel, log_time, bytes(body[22:]))
+            self.messages += 1
+
+    def records(self, buf) -> int:
+        """Read the complete records at the start of ``buf``; returns the bytes read."""
+        pos = 0
+        while pos + 9 <= len(buf):
+            (size,) = struct.unpack_from('<Q', buf, pos + 1)
+            if pos + 9 + size > len(buf):
+                break
+            try:
+                self.record(buf[pos], buf[pos + 9:pos + 9 + size])
+            except (struct.error, ValueError):
+                self.notes.append('a damaged record')
+                break
+            pos += 9 + size
+        return pos
+
+    def chunk(self, body, torn: bool) -> int:
+        """Read the records of a chunk (``torn``: cut short); returns the bytes of it read."""
+        try:
+            _, _, size, crc = struct.unpack_from('<QQQI', body, 0)
+            compression, pos = _string(body, 28)
+            (length,) = struct.unpack_from('<Q', body, pos)
+        except (struct.error, ValueError):
+            return 0
+        pos += 8
+        records = body[pos:pos + length]
+        whole = len(records) == length
+        if compression:
+            from rosbags.rosbag2.storage_mcap import decompress
+            if not whole:
+                self.notes.append(f'a {compression} chunk cut short cannot be read in part')
+                return 0
+            try:
+                records = decompress(bytes(records), compression, size, crc)
+            except Exception as err:  # noqa: BLE001 - unknown codec, bad data or checksum
+                self.notes.append(f'an unreadable chunk ({type(err).__name__}: {err})')
+                return 0
+            return len(body) if self.records(records) == len(records) else 0
+        if whole and crc and crc32(records) != crc:
+            self.notes.append('a chunk with a wrong checksum')
+            return 0
+        read = self.records(records)
+        return len(body) if whole and read == length else pos + read
+
+
+def _scan_mcap(path: Path, sink) -> tuple[int, int, str]:
+    """
+    Every readable message of an MCAP file, in file order.
+
+    :param sink: called with (channel, log time, data) for every message (None: count only).
+    :returns: (messages, bytes unreadable, '' or why not all could be read).
+    """
+    scan = _McapScan(sink)
+    with open(path, 'rb') as handle:
+        size = os.fstat(handle.fileno()).st_size
+        if not size:
+            return 0, 0, 'empty (0 bytes)'
+        if handle.read(8) != MCAP_MAGIC:
+            return 0, size, 'not an MCAP file (no MCAP magic at its start)'
+        read, pos, torn = 8, 8, True
+        while True:
+            head = handle.read(9)
+            if len(head) < 9:
+                break
+            op = head[0]
+            (length,) = struct.unpack_from('<Q', head, 1)
+            body = handle.read(min(length, max(0, size - pos - 9)))
+            if len(body) < length:
+                got = scan.chunk(body, torn=True) if op == 0x06 else 0
+                read += 9 + got if got else 0
+                break
+            pos += 9 + length
+            if op == 0x06:
+                got = scan.chunk(body, torn=False)
+                read += 9 + got if got else 0
+            elif op == 0x02:  # Footer, then the closing magic
+                read += 9 + length
+                if handle.read(8) == MCAP_MAGIC:
+                    read, torn = read + 8, False
+                break
+            else:
+                try:
+                    scan.record(op, body)
+                    read += 9 + length
+                except (struct.error, ValueError):
+                    scan.notes.append('a damaged record')
+    notes = ([_TORN] if torn else []) + sorted(set(scan.notes))
+    if scan.orphans:
+        notes.append(f'{scan.orphans} message(s) of a channel whose record is lost')
+    return scan.messages, size - read, '; '.join(notes)
+
+
+def _sqlite_rows(conn: sqlite3.Connection, notes: list[str]) -> Iterator[tuple]:
+    """
+    (topic id, timestamp, data) of every message that can be read, by id.
+
+    One scan of the table first; where it breaks (a page missing or damaged), the ids from
+    there on are read in blocks, and a block that fails id by id, until 64 blocks in a row
+    give no message.
+    """
+    last = 0
+    try:
+        for mid, tid, stamp, data in conn.execute(
+                'SELECT id, topic_id, timestamp, data FROM messages ORDER BY id'):
+            last = mid
+            yield tid, stamp, data
+        return
+    except sqlite3.DatabaseError as err:
+        reason = str(err)
+    block, empty, failed = 256, 0, []
+    query = 'SELECT id, topic_id, timestamp, data FROM messages WHERE '
+    while empty < 64:
+        start = last + 1 + empty * block
+        try:
+            rows = conn.execute(query + 'id >= ? AND id < ? ORDER BY id',
+                                (start, start + block)).fetchall()
+        except sqlite3.DatabaseError:
+            rows = []
+            for mid in range(start, start + block):
+                try:
+                    rows += conn.execute(query + 'id = ?', (mid,)).fetchall()
+                except sqlite3.DatabaseError:
+                    failed.append(mid)
+        if rows:
+            empty, last = 0, rows[-1][0]
+            for _, tid, stamp, data in rows:
+                yield tid, stamp, data
+        else:
+            empty += 1
+    inside = sum(1 for mid in failed if mid < last)
+    notes.append(f'damaged ({reason}): '
+                 + (f'{inside} message id(s) unreadable between readable ones, ' if inside
+                    else '') + f'none readable after id {last}')
+
+
+def _scan_sqlite(path: Path, sink) -> tuple[int, int, str]:
+    """
+    Every message of an SQLite3 storage file that can be read, in the order written.
+
+    The file is opened ``immutable`` (SQLite writes nothing, not even a lock). If a journal of
+    a killed writer lies beside it, or the file is shorter than its header says (cut short),
+    a copy in a temporary directory is opened instead: SQLite's rollback of an uncommitted
+    part happens to the copy, and a short copy is padded with zeros to its size, so that the
+    pages that are there can be read.
+
+    :returns: (messages, bytes unreadable (-1: an unknown part), '' or why not all were read).
+    """
+    size = path.stat().st_size
+    if not size:
+        return 0, 0, 'empty (0 bytes)'
+    with open(path, 'rb') as handle:
+        header = handle.read(100)
+    if header[:16] != SQLITE_MAGIC or len(header) < 100:
+        return 0, size, 'not an SQLite3 database'
+    page = struct.unpack_from('>H', header, 16)[0]
+    page = 65536 if page == 1 else page
+    expected = page * struct.unpack_from('>I', header, 28)[0]
+    sidecars = [path.with_name(path.name + s) for s in ('-journal', '-wal')
+                if path.with_name(path.name + s).is_file()]
+    count, orphans, notes = 0, 0, []
+    with tempfile.TemporaryDirectory(prefix='de_bag_recover_') as tmp:
+        if sidecars or size < expected:
+            for src in [path, *sidecars]:
+                shutil.copyfile(src, Path(tmp) / src.name)
+            if size < expected:
+                with open(Path(tmp) / path.name, 'r+b') as handle:
+                    handle.truncate(expected)
+                notes.append(f'cut short: {expected - size} of its {expected} bytes missing')
+            if sidecars:
+                notes.append(f'a killed writer left {sidecars[0].name}: its uncommitted '
+                             'messages are lost')
+            uri = f'file:{urllib.parse.quote(str(Path(tmp) / path.name))}'
+        else:
+            uri = f'file:{urllib.parse.quote(str(path.resolve()))}?immutable=1'
+        try:
+            conn = sqlite3.connect(uri, uri=True)
+        except sqlite3.Error as err:
+            return 0, size, f'cannot open the SQLite3 database ({err})'
+        try:
+            tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = "
+                                                 "'table'")}
+            columns = {r[1] for r in conn.execute('PRAGMA table_info(topics)')}
+            digest = 'type_description_hash' if 'type_description_hash' in columns else "''"
+            qos = 'offered_qos_profiles' if 'offered_qos_profiles' in columns else "''"
+            defs = {}
+            if 'message_definitions' in tables:
+                defs = {t: d for t, d in conn.execute(
+                    'SELECT topic_type, encoded_message_definition FROM message_definitions')}
+            channels = {
+                tid: _Channel(name, msgtype, fmt or 'cdr', defs.get(msgtype, ''), q or '',
+                              h or '')
+                for tid, name, msgtype, fmt, q, h in conn.execute(
+                    f'SELECT id, name, type, serialization_format, {qos}, {digest} '
+                    'FROM topics')}
+        except sqlite3.Error as err:
+            conn.close()
+            return 0, size, '; '.join(notes + [f'its tables cannot be read ({err})'])
+        try:
+            for tid, stamp, data in _sqlite_rows(conn, notes):
+                channel = channels.get(tid)
+                if channel is None:
+                    orphans += 1
+                    continue
+                if sink is not None:
+                    sink(channel, stamp, bytes(data))
+                count += 1
+        finally:
+            conn.close()
+    if orphans:
+        notes.append(f'{orphans} message(s) of an unknown topic id')
+    damaged = any(n.startswith('damaged') for n in notes) or size < expected
+    return count, -1 if damaged else 0, '; '.join(notes)
+
+
+def _scan(path: Path, sink) -> tuple[int, int, str]:
+    try:
+        if path.suffix == '.db3':
+            return _scan_sqlite(path, sink)
+        return _scan_mcap(path, sink)
+    except OSError as err:
+        return 0, -1, f'cannot read it ({type(err).__name__}: {err.strerror or err})'
+
+
+def _scan_bag(bag: Path, sources, sink=None) -> list[RecoveredFile]:
+    files = []
+    for path, state, listed in sources:
+        name = str(path.relative_to(bag))
+        if state == 'missing':
+            files.append(RecoveredFile(name, state, 0, listed, 0,
+                                       'listed in metadata.yaml but not in the directory'))
+            continue
+        messages, unreadable, note = _scan(path, sink)
+        if path.suffix == '.db3' and not messages and state != 'closed':
+            note = ('no committed message (SQLite3 commits only when the recorder closes the '
+                    'bag)' + (f'; {note}' if note else ''))
+        files.append(RecoveredFile(name, state, messages, listed, unreadable, note))
+    return files
+
+
+def _output_dir(bag: Path, output: Path | str | None, force: bool) -> Path:
+    """The directory to write the recovered bag to, checked; nothing is created here."""
+    out = Path(output) if output is not None else bag.parent / f'{bag.name}{RECOVERED_SUFFIX}'
+    real, real_out = bag.resolve(), out.resolve()
+    if real_out == real or real in real_out.parents or real_out in real.parents:
+        raise BagError(f'{out}: the output must lie outside the bag and not contain it (the '
+                       'original is never changed)')
+    if out.exists() or out.is_symlink():
+        if not force:
+            raise BagError(f'{out} exists already (use --force to replace it, or -o DIR)')
+        if out.is_symlink() or not out.is_dir():
+            raise BagError(f'{out} is not a bag directory: --force replaces only a bag; '
+                           'nothing changed')
+        foreign = sorted(p.name for p in out.iterdir()
+                         if not (p.name == 'metadata.yaml' or _is_storage_file(p)))
+        if foreign:
+            raise BagError(f'{out} is not a bag that --force may replace (it holds '
+                           f'{_names(foreign)}); nothing changed')
+    return out
+
+
+class _BagSink:
+    """Writes the messages :func:`_scan_bag` reads into a new bag, opened at the first one."""
+
+    def __init__(self, target: Path, storage: str, digests: dict) -> None:
+        self.target = target
+        self.storage = storage
+        self.digests = digests
+        self.writer: Writer | None = None
+        self.typestore: Typestore | None = None
+        self.conns: dict[tuple, object] = {}
+        self.topics: dict[str, int] = {}
+
+    def _connection(self, channel: _Channel):
+        from rosbags.rosbag2.metadata import parse_qos
+
+        key = (channel.topic, channel.msgtype, channel.encoding)
+        digest = channel.digest or self.digests.get(key[:2], '')
+        if channel.msgdef and digest:
+            kwargs = {'msgdef': channel.msgdef, 'rihs01': digest}
+        else:
+            if self.typestore is None:
+                self.typestore = make_typestore()
+            if channel.msgtype not in self.typestore.types:
+                raise BagError(f'{channel.topic}: type {channel.msgtype} is unknown here and '
+                               'the bag does not give its hash: cannot write it')
+            kwargs = {'typestore': self.typestore}
+        try:
+            qos = parse_qos(channel.qos)
+        except Exception:  # noqa: BLE001 - QoS is kept when it parses, else dropped
+            qos = []
+        conn = self.writer.add_connection(channel.topic, channel.msgtype,
+                                          serialization_format=channel.encoding,
+                                          offered_qos_profiles=qos, **kwargs)
+        self.conns[key] = conn
+        self.topics.setdefault(channel.topic, 0)
+        return conn
+
+    def __call__(self, channel: _Channel, stamp: int, data: bytes) -> None:
+        if self.writer is None:
+            self.writer = Writer(self.target, version=9, storage_plugin=STORAGES[self.storage])
+            self.writer.open()
+        conn = self.conns.get((channel.topic, channel.msgtype, channel.encoding))
+        if conn is None:
+            conn = self._connection(channel)
+        self.writer.write(conn, stamp, data)
+        self.topics[channel.topic] += 1
+
+
+def recover_bag(path: Path | str, output: Path | str | None = None,
+                force: bool = False) -> Recovery:
+    """
+    Write every readable message of one bag into a new, complete bag; never change the bag.
+
+    The bag's storage files are read in order: the ones metadata.yaml lists, then the ones it
+    does not (a file a killed recorder left, the segment directories of a kill during a
+    rotation or while a segment was written). An MCAP file is read record by record up to
+    where it is torn, the readable part of a torn last chunk included; an SQLite3 file gives
+    its committed messages. If every file is whole and holds what metadata.yaml says, the bag
+    is healthy and nothing is written. Otherwise the messages go, in that order, into one
+    storage file (MCAP; SQLite3 if every file read is one) of a new bag at ``output``, with its
+    metadata.yaml.
+
+    :param path: the bag directory.
+    :param output: the new bag's directory (default: ``NAME_recovered`` beside the bag).
+    :param force: replace ``output`` if it exists and is a bag (only its metadata.yaml and
+        storage files inside), never anything else.
+    :raises BagError: ``path`` is not one bag directory (missing, a file, not a bag, or holding
+        other bags); nothing in it can be read; the output is inside the bag, exists (without
+        ``force``) or is not a bag; the new bag cannot be written.
     """
     bag = Path(path)
-    if not bag.is_dir():
-        raise BagError(f'{bag}: no such bag directory')
-    report = []
-    typestore = None
-    for seg in bag_segments(bag):
-        if seg.state == 'closed':
-            continue
-        entry = bag / seg.name
-        if entry.is_dir() and (entry / 'metadata.yaml').is_file():
-            _fold_segment(bag, entry)
-            report.append(f'{seg.name}: closed segment indexed')
-            continue
-        if entry.is_dir():
-            files = sorted(p for p in entry.iterdir() if p.suffix in STORAGE_SUFFIXES)
-            if not files:
-                continue
-            storage_file = files[0]
-        else:
-            storage_file = entry
-        if storage_file.suffix == '.db3':
-            report.append(f'{seg.name}: nothing to salvage (SQLite3 commits only when closed)')
-            continue
-        messages, dropped = _salvage_mcap(storage_file)
-        if not messages:
-            report.append(f'{seg.name}: nothing to salvage (no complete chunk in '
-                          f'{storage_file.stat().st_size} bytes)')
-            continue
-        if typestore is None:
-            typestore = make_typestore()
-        killed = bag / (storage_file.name + KILLED_SUFFIX)
-        storage_file.replace(killed)
-        if storage_file.parent != bag:
-            shutil.rmtree(storage_file.parent)
-        target = bag / storage_file.stem
-        writer = Writer(target, version=9, storage_plugin=StoragePlugin.MCAP)
-        writer.open()
-        conns = {}
+    info, note, sources = _recovery_sources(bag)
+    files = _scan_bag(bag, sources)
+    listed = info.get('message_count', -1) if info else -1
+    if info is not None and all(f.complete for f in files) and listed == sum(
+            f.messages for f in files):
         try:
-            for topic, msgtype, stamp, raw in messages:
-                if topic not in conns:
-                    if msgtype not in typestore.types:
-                        raise BagError(f'{seg.name}: {topic}: type {msgtype} is unknown')
-                    conns[topic] = writer.add_connection(topic, msgtype, typestore=typestore)
-                writer.write(conns[topic], stamp, raw)
-        except BaseException:
-            writer.abort()
-            shutil.rmtree(target, ignore_errors=True)
-            storage_file.parent.mkdir(exist_ok=True)
-            killed.replace(storage_file)
+            with closing_bag(bag) as reader:
+                topics = {c.topic: 0 for c in reader.connections}
+                for c in reader.connections:
+                    topics[c.topic] += c.msgcount
+            return Recovery(bag, None, files, topics, listed, '')
+        except BagError as err:
+            note = f'the readers refuse it: {err}'
+    if not any(f.messages for f in files):
+        reasons = '; '.join(f'{f.name}: {f.note or "no message in it"}' for f in files)
+        head = f' (metadata.yaml lists {listed} message(s))' if listed > 0 else ''
+        raise BagError(f'{bag}: nothing could be recovered{head}: {reasons}; nothing written')
+    out = _output_dir(bag, output, force)
+    storage = ('sqlite3' if all(Path(f.name).suffix == '.db3' for f in files if f.messages)
+               else 'mcap')
+    digests = {}
+    for entry in (info or {}).get('topics_with_message_count', []) or []:
+        meta = entry.get('topic_metadata', {})
+        if meta.get('type_description_hash'):
+            digests[(meta.get('name'), meta.get('type'))] = meta['type_description_hash']
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f'.{out.name}.recovering-', dir=out.parent))
+    sink = _BagSink(staging / out.name, storage, digests)
+    try:
+        written = _scan_bag(bag, sources, sink)
+        sink.writer.close()
+        with closing_bag(staging / out.name) as reader:
+            if reader.message_count != sum(f.messages for f in written):
+                raise BagError(f'{out}: the new bag holds {reader.message_count} of '
+                               f'{sum(f.messages for f in written)} message(s) written')
+        if out.exists():  # checked by _output_dir: a bag, and --force given
+            out.replace(staging / f'{out.name}.old')
+        (staging / out.name).replace(out)
+    except BaseException as err:
+        if sink.writer is not None and sink.writer.storage is not None:
+            with contextlib.suppress(Exception):
+                sink.writer.abort()
+        shutil.rmtree(staging, ignore_errors=True)
+        if isinstance(err, (BagError, KeyboardInterrupt, SystemExit)):
             raise
-        writer.close()
-        _fold_segment(bag, target)
-        killed.unlink()
-        report.append(f'{seg.name}: salvaged {len(messages)} message(s), dropped the torn '
-                      f'last {dropped} bytes')
-    return report
+        raise BagError(f'{out}: cannot write the recovered bag ({type(err).__name__}: '
+                       f'{err})'.replace('\n', ' ')) from None
+    shutil.rmtree(staging, ignore_errors=True)
+    return Recovery(bag, out, written, sink.topics, listed, note)

@@ -2,10 +2,11 @@
 ``de_bag``: look into a bag of this project: topics and counts, CSV export, PNG plots.
 
 Reads MCAP and SQLite3 bags, segmented ones (recorder ``segment_duration``) as one bag; a
-segment left by a killed recorder is skipped with one warning line, and ``de_bag recover``
-indexes a segment closed during the kill and salvages the complete chunks of a partially
-written MCAP. A missing, empty or broken bag, an unknown topic or field, or an output file
-that exists already gives one line on stderr and exit status 1.
+segment left by a killed recorder is skipped with one warning line. ``de_bag recover BAG``
+writes every message it can read from one bag directory (the closed segments, what a killed
+recorder left, a torn MCAP up to the tear) into a new bag ``BAG_recovered`` beside it (or
+``-o DIR``), and never changes the original. A missing, empty or broken bag, an unknown topic
+or field, or an output that exists already gives one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
@@ -56,12 +57,45 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _size(n: int) -> str:
+    return '?' if n < 0 else str(n)
+
+
 def cmd_recover(args: argparse.Namespace) -> int:
-    lines = recover_bag(args.bag)
-    for line in lines:
-        print(f'{args.bag}/{line}')
-    if not lines:
-        print(f'{args.bag}: nothing to recover')
+    result = recover_bag(args.bag, args.output, args.force)
+    if result.output is None:
+        print(f'{args.bag}: complete and readable ({len(result.files)} segment(s), '
+              f'{result.messages} message(s)); nothing written')
+        return 0
+    print(f'{args.bag}: recovered {result.messages} message(s) into {result.output}')
+    width = max([len(t) for t in result.topics] + [5])
+    print(f'  {"topic":<{width}}  {"messages":>9}')
+    for topic, count in sorted(result.topics.items()):
+        print(f'  {topic:<{width}}  {count:>9}')
+    width = max([len(f.name) for f in result.files] + [7])
+    print(f'  {"segment":<{width}}  {"state":<10}  {"messages":>9}  {"listed":>9}  '
+          f'{"unreadable bytes":>16}')
+    for f in result.files:
+        listed = str(f.listed) if f.listed >= 0 else '-'
+        print(f'  {f.name:<{width}}  {f.state:<10}  {f.messages:>9}  {listed:>9}  '
+              f'{_size(f.unreadable):>16}' + (f'  {f.note}' if f.note else ''))
+    bad = [f for f in result.files if f.note or f.unreadable]
+    known = sum(f.unreadable for f in bad if f.unreadable > 0)
+    if bad:
+        line = (f'not read: {len(bad)} of {len(result.files)} segment(s) in part or whole, '
+                f'{known} byte(s)' + (' and an unknown part of an SQLite3 file'
+                                      if any(f.unreadable < 0 for f in bad) else ''))
+    else:
+        line = f'every segment read whole ({len(result.files)})'
+    if result.listed >= 0:
+        line += f'; metadata.yaml lists {result.listed} message(s): {result.lost} lost'
+        if result.unlisted:
+            line += f', {result.unlisted} more from segment(s) it does not list'
+    else:
+        line += '; no readable metadata.yaml, so the number lost is not known'
+    print(line)
+    if result.note:
+        print(f'note: {result.note}')
     return 0
 
 
@@ -107,6 +141,32 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+RECOVER_HELP = """\
+Recover the messages of one bag directory into a new, complete bag.
+
+BAG must be one bag directory: metadata.yaml and/or storage files (.mcap, .db3) directly
+inside, or the segment directory (BAG_K/BAG_K.mcap) a killed recorder leaves. A missing path,
+a file, a directory that is no bag, a folder of bags or a bag with other bags inside is
+refused with one line on stderr and exit status 1, touching nothing.
+
+The original is never changed: nothing in BAG is written, moved or deleted. Every message
+that can be read is read, in segment order: the files metadata.yaml lists, then those it
+does not (a segment closed during a kill, the one being written); an MCAP file up to where it
+is torn, the readable part of a torn last chunk included; an SQLite3 file's committed
+messages (of a file cut short, those on the pages left). They are written into one new bag,
+BAG_recovered beside BAG or -o DIR outside BAG (MCAP, or SQLite3 if the bag was), with a
+proper metadata.yaml; an existing output is refused unless --force is given and it is a bag
+(replaced once the new bag is complete). The report gives the messages recovered per topic,
+the segments and bytes that could not be read and, against metadata.yaml's message counts,
+how many messages were lost.
+
+A healthy bag (every file whole and holding what metadata.yaml lists) is reported as
+"complete and readable"; nothing is written, exit status 0. A bag of which nothing can be
+read (random bytes, an SQLite3 file of a killed recorder, which commits only when closed)
+gives one line saying why, for each file, and exit status 1.
+"""
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_bag', description='Inspect, export and plot a rosbag2 bag (MCAP or SQLite3).')
@@ -114,9 +174,17 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('info', help='topics, types and message counts')
     p.add_argument('bag', type=Path, help='bag directory')
     p.set_defaults(func=cmd_info)
-    p = sub.add_parser('recover', help='repair a bag whose recorder was killed: index a closed '
-                                       'segment, salvage complete chunks of a partial MCAP')
-    p.add_argument('bag', type=Path, help='bag directory')
+    p = sub.add_parser(
+        'recover', help='write what can be read of a broken bag into a new bag beside it',
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=RECOVER_HELP)
+    p.add_argument('bag', type=Path,
+                   help='one bag directory (metadata.yaml and/or .mcap/.db3 files in it)')
+    p.add_argument('-o', '--output', type=Path, metavar='DIR',
+                   help='directory of the recovered bag (default: BAG_recovered beside BAG)')
+    p.add_argument('--force', action='store_true',
+                   help='replace the output if it exists and is a bag (only metadata.yaml and '
+                        '.mcap/.db3 files in it); anything else is never replaced')
     p.set_defaults(func=cmd_recover)
     for name, helptext in (('csv', 'export fields of one topic to CSV'),
                            ('plot', 'plot fields of one topic against time to PNG')):

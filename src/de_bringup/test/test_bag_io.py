@@ -1,5 +1,6 @@
 """Writing and reading our bags with rosbags: both storages, failures, broken files, segments."""
 
+import hashlib
 import logging
 import os
 import subprocess
@@ -18,6 +19,7 @@ from de_bringup.bag_io import BagWriter
 from de_bringup.bag_io import make_typestore
 from de_bringup.bag_io import open_bag
 from de_bringup.bag_io import recover_bag
+from de_bringup.bag_io import RecoveredFile
 from de_bringup.bag_analysis import read_series
 from de_bringup.bag_analysis import topic_summary
 
@@ -167,6 +169,12 @@ def test_a_bad_segment_duration_is_refused(tmp_path):
             BagWriter(tmp_path / 'bag', 'mcap', make_typestore(), segment_duration=value)
 
 
+def tree(root):
+    """sha256 of every file and the name of every directory under ``root``."""
+    return {str(p.relative_to(root)): (hashlib.sha256(p.read_bytes()).hexdigest()
+                                       if p.is_file() else 'dir') for p in root.rglob('*')}
+
+
 def kill_while_writing(bag, seconds, size=4, storage='mcap', segment=1.0, rate=1000):
     """Write like write_segmented in a child process that dies as from SIGKILL."""
     code = textwrap.dedent(f"""
@@ -192,7 +200,13 @@ def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_pat
         assert topic_summary(bag) == [('/current', SAMPLE_BLOCK, 750)]
     warnings = [r.getMessage() for r in caplog.records]
     assert len(warnings) == 1 and 'skipping run_3 (was being written' in warnings[0]
-    assert recover_bag(bag) == ['run_3: nothing to salvage (no complete chunk in 0 bytes)']
+    before = tree(bag)
+    result = recover_bag(bag)
+    assert tree(bag) == before
+    assert result.output == tmp_path / 'run_recovered' and result.lost == 0
+    assert result.files[-1] == RecoveredFile('run_3/run_3.mcap', 'incomplete', 0, -1, 0,
+                                             'empty (0 bytes)')
+    assert len(contiguous_indices(result.output)) == 3000
 
 
 def test_a_kill_in_the_first_segment_or_of_a_one_file_bag_is_a_clear_error(tmp_path):
@@ -204,20 +218,24 @@ def test_a_kill_in_the_first_segment_or_of_a_one_file_bag_is_a_clear_error(tmp_p
             open_bag(tmp_path / name)
 
 
-def test_recover_salvages_the_complete_chunks_of_a_killed_mcap(tmp_path):
+def test_recover_reads_a_killed_mcap_up_to_where_it_is_torn(tmp_path):
     # 2 MiB/s in 2 KiB blocks; rosbags writes a chunk every 1 MiB: two closed 1.75 s
     # segments, and 2.5 MiB of the third, of which two chunks are on disk at the kill.
     bag = tmp_path / 'run'
     kill_while_writing(bag, 4.75, size=256, segment=1.75, rate=256_000)
     assert [s.state for s in bag_segments(bag)] == ['closed', 'closed', 'incomplete']
-    before = len(contiguous_indices(bag))
-    lines = recover_bag(bag)
-    assert len(lines) == 1 and lines[0].startswith('run_2: salvaged ')
-    assert [s.state for s in bag_segments(bag)] == ['closed'] * 3
-    after = len(contiguous_indices(bag))
-    assert before == 3.5 * 256_000 and before + 0.5 * 256_000 < after < 4.75 * 256_000
-    assert sorted(p.name for p in bag.iterdir()) == [
-        'metadata.yaml', 'run_0.mcap', 'run_1.mcap', 'run_2.mcap']
+    before = tree(bag)
+    assert len(contiguous_indices(bag)) == 3.5 * 256_000
+    result = recover_bag(bag)
+    assert tree(bag) == before  # the original is never changed
+    assert [(f.name, f.state) for f in result.files] == [
+        ('run_0.mcap', 'closed'), ('run_1.mcap', 'closed'), ('run_2/run_2.mcap', 'incomplete')]
+    assert result.files[2].note.startswith('torn') and result.lost == 0
+    after = len(contiguous_indices(result.output))
+    assert 4.0 * 256_000 < after < 4.75 * 256_000
+    assert result.topics == {'/current': after // 256} == {'/current': result.messages}
+    assert sorted(p.name for p in result.output.iterdir()) == [
+        'metadata.yaml', 'run_recovered.mcap']
 
 
 def test_a_kill_during_a_rotation_loses_nothing_after_recover(tmp_path, caplog):
@@ -233,6 +251,29 @@ def test_a_kill_during_a_rotation_loses_nothing_after_recover(tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger='de_bringup.bag'):
         assert len(contiguous_indices(bag)) == 2000
     assert 'closed but not indexed' in caplog.records[0].getMessage()
-    assert recover_bag(bag) == ['run_2: closed segment indexed']
-    assert len(contiguous_indices(bag)) == 2004
-    assert recover_bag(bag) == []
+    before = tree(bag)
+    result = recover_bag(bag, tmp_path / 'out')
+    assert tree(bag) == before
+    assert [(f.name, f.state, f.messages) for f in result.files][-1] == (
+        'run_2/run_2.mcap', 'unindexed', 1)
+    assert len(contiguous_indices(tmp_path / 'out')) == 2004
+    assert recover_bag(tmp_path / 'out').output is None  # complete and readable
+    with pytest.raises(BagError, match='out exists already'):
+        recover_bag(bag, tmp_path / 'out')
+
+
+def test_recover_reads_what_is_left_of_a_truncated_sqlite3_file(tmp_path):
+    bag = tmp_path / 'run'
+    write_segmented(bag, 'sqlite3', seconds=10.0, size=16, segment=0.0)  # 625 messages
+    db3 = bag / 'run.db3'
+    data = db3.read_bytes()
+    db3.write_bytes(data[:len(data) // 2])
+    before = tree(bag)
+    with pytest.raises(BagError):
+        open_bag(bag)
+    result = recover_bag(bag)
+    assert tree(bag) == before
+    kept = len(contiguous_indices(result.output)) // 16  # the first messages, none skipped
+    assert 0.3 * 625 < kept < 0.5 * 625 and result.lost == 625 - kept
+    assert result.files[0].unreadable == -1 and 'cut short' in result.files[0].note
+    assert result.output.joinpath('run_recovered.db3').is_file()
