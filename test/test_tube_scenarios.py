@@ -9,10 +9,12 @@ assertion; where our number misses the issue's target the tolerance says by how 
 README's results section explains why.
 """
 
+import dataclasses
 import json
 
 import pytest
 
+from de_bringup.run_graph import NodeSpec
 from de_bringup.scenario import get_scenario
 from de_bringup.scenario import run_scenario
 
@@ -58,10 +60,68 @@ def test_eq12_closed_loop_tracks_the_multisine(calibration):
     _, document = _run('tube_closed_eq12', tmp, cal_file)
     m = document['metrics']
     assert document['paper']['error_percent'] == 1.19
-    # Paper 1.19 %, issue target 1.5 %: measured 2.50 %, a known gap (the self-sensed
-    # displacement sits ~3 um below the laser at the closed loop's 1.1-1.6 kV: creep that the
-    # 0.05 Hz calibration cannot see). Tolerance: 2.5 x the paper, 2.98 %.
+    # The paper's method (static cubic, single-loop PI). Paper 1.19 %: measured 2.50 %, a
+    # known gap (the self-sensed displacement sits ~3 um below the laser at the closed loop's
+    # 1.1-1.6 kV: creep that the 0.05 Hz calibration cannot see). Its stated tolerance: 2.5 x
+    # the paper, 2.98 % (the scenario's own check).
     assert m['error_percent'] <= 2.5 * 1.19
+    assert document['checks']['error_percent']
     # the loop tracks its own estimate closely: the self-sensing error is most of the error
     assert m['self_sensing_error_percent'] <= 2.5 * 1.19
     assert m['real_time_factor'] > 1.0  # lockstep runs faster than real time
+
+
+@pytest.fixture(scope='module')
+def multisine_calibration(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp('tube_improved')
+    bag, document = _run('tube_calibration_multisine', tmp)
+    return tmp, bag / 'calibration.yaml', document['metrics']
+
+
+def test_multisine_calibration_fits_the_rate_aware_model(multisine_calibration):
+    _, cal_file, m = multisine_calibration
+    text = cal_file.read_text()
+    assert 'sensing_model: dynamic' in text and 'model_lowpass_times' in text
+    assert 'feed_forward' in text  # the PI's static inverse comes from the same file
+    # better than the paper's cubic on its own 0.05 Hz sine (0.68 %), on a harder drive
+    assert m['fit_error_percent'] <= 1.0
+    assert 0.2 <= m['time_constant_1_s'] < m['time_constant_2_s'] <= 100.0
+
+
+def test_improved_chain_beats_the_paper_on_eq12(multisine_calibration):
+    tmp, cal_file, _ = multisine_calibration
+    _, document = _run('tube_improved_eq12', tmp, cal_file)
+    m = document['metrics']
+    # The issue's target for the improved chain: <= 1.0 % (paper 1.19 %). Measured 0.81 %
+    # (seeds 1-3 on the replica: 0.80-0.86 %).
+    assert m['error_percent'] <= 1.0
+    assert document['checks']['error_percent']
+    assert m['paper_reading_percent'] <= 1.19  # the literal reading, also below the paper
+
+
+def _short_sine(cal_file, tmp, name, *, preview=True, feed_forward=True):
+    """tube_improved_sine for 40 s, with preview and / or feed-forward switched off."""
+    scenario = get_scenario('tube_improved_sine')
+    nodes = []
+    for node in scenario.nodes:
+        params = dict(node.parameters)
+        if node.executable == 'pi_controller' and not preview:
+            params['preview'] = 0.0
+        nodes.append(NodeSpec(node.executable, params))
+    calibrated = scenario.calibrated if feed_forward else ('fft_estimator',)
+    scenario = dataclasses.replace(scenario, name=name, nodes=tuple(nodes), duration=40.0,
+                                   calibrated=calibrated)
+    bag = tmp / name
+    _, document = run_scenario(scenario, bag=bag, calibration=cal_file, log=lambda _: None)
+    return document['metrics']['error_percent']
+
+
+def test_feed_forward_and_preview_each_lower_the_tracking_error(multisine_calibration):
+    tmp, cal_file, _ = multisine_calibration
+    both = _short_sine(cal_file, tmp, 'both')
+    no_preview = _short_sine(cal_file, tmp, 'no_preview', preview=False)
+    no_feed_forward = _short_sine(cal_file, tmp, 'no_ff', feed_forward=False)
+    # replica: 0.76 % with both, 0.92 % without preview, 4.4 % without feed-forward
+    assert both < no_preview
+    assert both < no_feed_forward
+    assert both <= 3.0  # Table III sine, paper 3.0 %

@@ -35,6 +35,8 @@ setup(
             'load_profile = de_bringup.load_profile_node:main',
             'de_reproduce = de_bringup.reproduce:main',
             'de_benchmark = de_bringup.benchmark:main',
+            'de_identify = de_bringup.identify_tool:main',
+            'de_tune = de_bringup.tune_tool:main',
         ],
     },
 )

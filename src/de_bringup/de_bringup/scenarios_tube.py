@@ -57,7 +57,7 @@ PI_GAINS = {'kp': 3.0e6, 'ki': 2.0e7}
 # The improved chain's PI: gains from `./de tune` (a sweep on a tuning reference that is
 # none of the reported rows, see tube_tune.py), the calibration's feed-forward (merged from
 # the calibration file), and a one-block preview of the setpoint.
-IMPROVED_PI = {'kp': 1.0e6, 'ki': 5.0e6, 'preview': BLOCK_SIZE / SAMPLE_RATE}
+IMPROVED_PI = {'kp': 0.5e6, 'ki': 5.0e6, 'preview': BLOCK_SIZE / SAMPLE_RATE}
 # The calibration drive of the improved chain: 0-2 kV as the sum of a 0.01 and a 0.05 Hz
 # sine, both at their minimum at t = 0 (0 V, the tube at rest): 1 kV - 0.5 kV cos(...) -
 # 0.5 kV cos(...); two 100 s periods after a 20 s start.

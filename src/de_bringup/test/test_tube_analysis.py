@@ -70,3 +70,67 @@ def test_de_calibrate_does_not_overwrite(tmp_path, capsys):
     assert calibrate_main([str(tmp_path), '--out', str(out)]) == 1
     assert 'exists' in capsys.readouterr().err and out.read_text() == 'keep'
     assert Path(out).read_text() == 'keep'
+
+
+def _write_calibration_bag(path, t, c, z, volts):
+    """A bag as a calibration run writes it: truth, capacitance and command per block."""
+    from rclpy.serialization import serialize_message
+
+    from de_bringup.bag_io import BagWriter
+    from de_bringup.bag_io import make_typestore
+    from de_interfaces.msg import ActuatorCommand
+    from de_interfaces.msg import BenchTruth
+    from de_interfaces.msg import CapacitanceEstimate
+
+    writer = BagWriter(path, 'mcap', make_typestore())
+    for topic, kind in (('/truth', 'BenchTruth'), ('/capacitance', 'CapacitanceEstimate'),
+                        ('/command', 'ActuatorCommand')):
+        writer.add_topic(topic, f'de_interfaces/msg/{kind}')
+    for k, (tk, ck, zk, vk) in enumerate(zip(t, c, z, volts)):
+        index = k * 32 + 31
+        ns = round(index / 1024.0 * 1e9)
+        msgs = {'/truth': BenchTruth(last_index=index, displacement=zk, capacitance=ck),
+                '/capacitance': CapacitanceEstimate(last_index=index, capacitance=ck,
+                                                    resistance=math.nan),
+                '/command': ActuatorCommand(last_index=index, voltage=vk)}
+        for topic, msg in msgs.items():
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+            assert writer.write(topic, ns, serialize_message(msg))
+    writer.close()
+
+
+def test_de_calibrate_fits_known_time_constants_from_a_bag(tmp_path, capsys):
+    from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
+    from de_self_sensing.sensing_model import CubicSensingModel
+
+    cubic = CubicSensingModel(coefficients=(3.0e-4, 2.5e-4, -2.0e-6, -1.0e-6),
+                              capacitance_ref=627e-12, capacitance_scale=10e-12)
+    true = DynamicSensingModel(static=cubic, time_constants=(1.5, 12.0), gains=(-3e-5, 4e-5))
+    index = np.arange(220 * 32) * 32 + 31
+    t = index / 1024.0
+    x = -0.5 * np.cos(2 * np.pi * 0.01 * t) - 0.5 * np.cos(2 * np.pi * 0.05 * t)
+    c = 627e-12 + 10e-12 * x
+    z = true.displacement_series(t, c) + np.random.default_rng(0).normal(0, 0.5e-6, t.size)
+    _write_calibration_bag(tmp_path / 'bag', t, c, z, 1000.0 + 1000.0 * x)
+    out = tmp_path / 'cal.yaml'
+    assert calibrate_main([str(tmp_path / 'bag'), '--model', 'dynamic', '--out', str(out)]) == 0
+    assert 'dynamic model' in capsys.readouterr().out
+    params = load_params_file(out, 'fft_estimator')
+    assert params['sensing_model'] == 'dynamic'
+    taus = params['model_lowpass_times']
+    assert taus[0] == pytest.approx(1.5, rel=0.15) and taus[1] == pytest.approx(12.0, rel=0.15)
+    # the static fit of the same bag is the paper's cubic, without rate terms
+    assert calibrate_main([str(tmp_path / 'bag'), '--out', str(tmp_path / 'c.yaml')]) == 0
+    cubic_params = load_params_file(tmp_path / 'c.yaml', 'fft_estimator')
+    assert cubic_params['sensing_model'] == 'cubic'
+    assert 'model_lowpass_times' not in cubic_params
+
+
+def test_paper_reading_is_a_difference_of_rms_values():
+    from de_bringup.tube_analysis import paper_reading_percent
+
+    laser = np.array([1.0, -1.0, 1.0, -1.0])
+    assert paper_reading_percent(laser, 0.9 * laser) == pytest.approx(10.0)
+    # it ignores lag and sign: a shifted copy has the same RMS, so it reads 0 %
+    assert paper_reading_percent(laser, -laser) == 0.0
+    assert error_percent(laser, -laser) == pytest.approx(100.0)

@@ -22,6 +22,7 @@ from de_hw_sim.rc_load import RcLoadConfig
 from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig
 
@@ -48,6 +49,10 @@ class ModelOptions:
     :param current_sampling: tube/HVA current monitor: ``instantaneous`` (default, the HVA
         monitor sampled at the sample instants) or ``mean`` (each sample the mean current over
         its interval: charge-conserving, as an integrating ADC).
+    :param tube_set_modulus: tube mu_set, Pa (:class:`de_hw_sim.tube.TubeConfig`).
+    :param tube_creep_modulus: tube k_c of the axial creep branch, Pa.
+    :param tube_axial_viscosity: tube eta_1, Pa s.
+    :param tube_hoop_viscosity: tube eta_2, Pa s.
     """
 
     rc_resistance: float = 1.0e6
@@ -61,6 +66,10 @@ class ModelOptions:
     drive_step_strains: tuple[float, ...] = (0.0,)
     drive_time_constant: float = 1.0e-3
     current_sampling: str = 'instantaneous'
+    tube_set_modulus: float = TubeConfig.set_modulus
+    tube_creep_modulus: float = TubeConfig.creep_modulus
+    tube_axial_viscosity: float = TubeConfig.axial_viscosity
+    tube_hoop_viscosity: float = TubeConfig.hoop_viscosity
 
 
 def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
@@ -83,7 +92,11 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
         return TubeHvaBench(TubeHvaBenchConfig(
             sample_rate=sample_rate, probe_frequency=options.probe_frequency,
             probe_amplitude=options.probe_amplitude, seed=seed,
-            current_sampling=options.current_sampling))
+            current_sampling=options.current_sampling,
+            tube=TubeConfig(set_modulus=options.tube_set_modulus,
+                            creep_modulus=options.tube_creep_modulus,
+                            axial_viscosity=options.tube_axial_viscosity,
+                            hoop_viscosity=options.tube_hoop_viscosity)))
     if pair == ('stack', 'flyback'):
         if options.mechanics == 'blocked':
             drive = DriveConfig(step_times=(0.0,), step_strains=(options.blocked_strain,),

@@ -182,7 +182,11 @@ class SensingModelTracker:
 def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
                    time_constants: tuple[float, ...]) -> list[NDArray[np.float64]]:
     """
-    First-order low-passes of ``x`` sampled at ``time`` (exact for x held between samples).
+    First-order low-passes of ``x`` sampled at ``time``.
+
+    Exact for an ``x`` that takes each new value right after the previous sample and holds
+    it to its own (a zero-order hold looking back: the estimate describes the window that
+    ends at its time).
 
     Each starts at x[0]; the same recursion as :class:`SensingModelTracker`.
     """
