@@ -97,8 +97,11 @@ def test_info_shows_segments_and_recover_repairs_a_killed_bag(tmp_path):
     assert out.stderr.strip().splitlines() == [
         f'de_bag: warning: {bag}: skipping seg_3 (closed but not indexed: de_bag recover adds '
         'it)']
+    before = {p: p.read_bytes() for p in bag.rglob('*') if p.is_file()}
     out = de_bag('recover', bag)
-    assert out.returncode == 0 and out.stdout.strip() == f'{bag}/seg_3: closed segment indexed'
-    assert [s.messages for s in bag_segments(bag)] == [2, 2, 1, 1]
-    out = de_bag('info', bag)
-    assert out.stderr == '' and '4 closed segment(s)\n' in out.stdout
+    assert out.returncode == 0 and out.stdout.startswith(
+        f'{bag}: recovered 6 message(s) into {bag}_recovered\n')
+    assert {p: p.read_bytes() for p in bag.rglob('*') if p.is_file()} == before
+    assert [s.messages for s in bag_segments(tmp_path / 'seg_recovered')] == [6]
+    out = de_bag('info', tmp_path / 'seg_recovered')
+    assert out.returncode == 0 and out.stderr == '' and ' 6 ' in out.stdout
