@@ -21,6 +21,12 @@ says so once, and takes the next command that arrives. A dead estimator or contr
 leaves the actuator discharged within two blocks, as a high-voltage supply that loses its
 controller should. In lockstep the bench instead waits ``lockstep_timeout``, says so and holds
 the last command (DESIGN.md): there the controller's own watchdog commands 0 V.
+
+Over-voltage protection (stack/flyback, :mod:`de_hw_sim.flyback`): when the field energy or
+``v_p`` passes the converter's cut-off (27 mJ, 3 kV), e.g. as a released stack relaxes, the
+power stage discharges whatever the command. The bench logs it (a warning, at most once a
+second, with the number of trips so far, also in the run-complete line) and counts it in
+``protection_events``; the ``truth`` message is unchanged (DESIGN.md).
 """
 
 from __future__ import annotations
@@ -132,6 +138,7 @@ class BenchNode(Node):
         self._last_command_at = 0.0  # monotonic time of the last command, s
         self._safe = False  # the watchdog's 0 V is in force
         self.watchdog_trips = 0
+        self.protection_events = 0  # over-voltage protection trips of the power stage
         self._hold_start = p['hold_start']
         self._command = Command()
         self._load_force = 0.0
@@ -346,6 +353,13 @@ class BenchNode(Node):
                 'applying 0 V and no load instead')
             self._command = Command()
             out = self._model.simulate_block(self._command, n, 0.0)
+        trips = getattr(self._model, 'protection_events', 0)
+        if trips > self.protection_events:
+            self.protection_events = trips
+            self.get_logger().warning(
+                f'block {self._blocks.block}: over-voltage protection: the field energy or '
+                'v_p is beyond the cut-off, the power stage discharges whatever the command '
+                f'({trips} trip(s) so far)', throttle_duration_sec=1.0)
         first, last = self._blocks.advance()
         if self._lockstep:
             self._pub_clock.publish(ClockMsg(clock=stamp_of(first + n, fs)))
@@ -359,7 +373,9 @@ class BenchNode(Node):
             sim = self._blocks.time_of(self._blocks.first_index)
             self.get_logger().info(
                 f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
-                f'(real-time factor {sim / max(wall, 1e-9):.1f}), {self.timeouts} timeout(s)')
+                f'(real-time factor {sim / max(wall, 1e-9):.1f}), {self.timeouts} timeout(s)'
+                + (f', {self.protection_events} over-voltage protection trip(s)'
+                   if self.protection_events else ''))
 
     def _publish_block(self, out, first: int, last: int) -> None:
         fs = self._clock_cfg.sample_rate

@@ -82,8 +82,30 @@ Command modes (``bench_model.Command``):
 
 Cut-off (Fig. 4, ``U_c,diel,max``): charging stops whenever ``U = q_p^2 / (2 C_p)`` would
 exceed ``max_energy`` (27 mJ = 3 kV at 6 nF; the paper's converter is rated 2.5 kV, Section 5.1,
-so 3 kV sits above every operating point and below breakdown), whatever the command; a packet
-in progress is cut short (overvoltage protection), so the cut-off holds at sample resolution.
+so 3 kV sits above every operating point and below breakdown) or ``v_p`` would exceed
+``max_voltage`` (3 kV; it binds where ``C_p < C_p0``, a stack stretched by a tensile load),
+whatever the command; a charging packet in progress is cut short, so the cut-off holds at
+sample resolution.
+
+Over-voltage protection (issue 11): the cut-off alone only stops charging. When the stack
+relaxes at constant charge (a compressive load released: ``C_p`` falls, ``v_p = q_p / C_p`` and
+``U = q_p^2 / (2 C_p)`` rise), the energy or voltage can pass the cut-off with the converter
+idle. At every packet boundary (and at every sample while idle) the converter therefore
+compares the state it senses (``q_p`` and ``C_p`` of the sample) with the cut-off; beyond it
+(by more than 1e-9 relative, so a packet cut exactly at the cut-off does not trip it) it runs
+discharge packets at ``protection_peak_current``, whatever the command, until ``v_p`` is
+``protection_band`` below the cut-off voltage ``min(max_voltage, sqrt(2 max_energy / C_p))``
+(30 V: 2 % of the energy at 3 kV, about two 10 A packets), and then takes the command again;
+a charging packet in progress when the cut-off has fallen below ``q_p`` is cut at once. The
+energy goes back to the source, as every discharge packet's does. Each trip counts once in
+``protection_events``; ``protection_energy`` sums what the protection took out of ``C_p`` (J).
+
+The protection acts on the measured state and cannot anticipate. At 10 A it takes about 7 W
+out of ``C_p`` at 3 kV (2.4 mA); a stack that relaxes faster than that still overshoots the
+cut-off until the protection catches up. A step release of -50 N from the cut-off (the strain
+settles within about 1 ms) peaks at 34 mJ / 3.1 kV (42 mJ / 3.56 kV without the protection)
+and is back below the cut-off within 2 ms; the same load released over 10 ms stays within one
+packet of it (``test_overvoltage_protection.py``). Below the cut-off nothing changes.
 """
 
 from __future__ import annotations
@@ -96,6 +118,7 @@ from de_hw_sim.bench_model import MODE_POWER
 from de_hw_sim.bench_model import MODE_VOLTAGE
 
 _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase
+_TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this
 
 
 class FlybackError(BenchModelError):
@@ -111,6 +134,11 @@ class FlybackConfig:
     :param input_voltage: primary (low-voltage side) supply V_in, V.
     :param turns_ratio: n = N_s / N_p, 1.
     :param max_energy: cut-off U_c,diel,max, J (Fig. 4); default 1/2 6 nF (3 kV)^2.
+    :param max_voltage: cut-off voltage across C_p, V (3 kV: U_c,diel,max at C_p0 = 6 nF).
+    :param protection_band: the over-voltage protection discharges until v_p is this far
+        below the cut-off voltage, V.
+    :param protection_peak_current: I_m,max of the protection's discharge packets, A (the
+        converter's largest, ``max_peak_current``, by default).
     :param hysteresis_band: voltage-mode threshold Delta v, V (Section 5.4).
     :param voltage_mode_peak_current: I_m,max in VOLTAGE mode when the command gives 0, A.
     :param max_peak_current: largest accepted I_m,max, A.
@@ -120,9 +148,12 @@ class FlybackConfig:
     input_voltage: float = 24.0
     turns_ratio: float = 2000.0
     max_energy: float = 0.5 * 6.0e-9 * 3000.0 ** 2
+    max_voltage: float = 3000.0
     hysteresis_band: float = 30.0
     voltage_mode_peak_current: float = 8.0
     max_peak_current: float = 10.0
+    protection_band: float = 30.0
+    protection_peak_current: float = 10.0
 
     def __post_init__(self) -> None:
         for field in dataclasses.fields(self):
@@ -134,6 +165,15 @@ class FlybackConfig:
             msg = (f'FlybackConfig.voltage_mode_peak_current ({self.voltage_mode_peak_current} A)'
                    f' must not exceed max_peak_current ({self.max_peak_current} A)')
             raise FlybackError(msg)
+        if self.protection_peak_current > self.max_peak_current:
+            msg = (f'FlybackConfig.protection_peak_current ({self.protection_peak_current} A)'
+                   f' must not exceed max_peak_current ({self.max_peak_current} A)')
+            raise FlybackError(msg)
+
+    def cut_off_charge(self, capacitance: float) -> float:
+        """The cut-off as a charge on ``capacitance``: min(sqrt(2 U_max C), v_max C), C."""
+        return min(math.sqrt(2.0 * self.max_energy * capacitance),
+                   self.max_voltage * capacitance)
 
     def packet_energy(self, peak_current: float) -> float:
         """Delta U_max = L_m I_m,max^2 / 2, J (Eq. 5)."""
@@ -177,7 +217,8 @@ class FlybackConverter:
     Counters (since construction or :meth:`reset`): ``packets`` completed, ``winding_energy``
     (J, delivered by the winding to the terminal, negative when discharging),
     ``loss_energy`` (J, dissipated in R_s), ``capacitor_energy`` (J, delivered into C_p,
-    i.e. integral of v_p i dt, before leakage).
+    i.e. integral of v_p i dt, before leakage); ``protection_events`` (over-voltage
+    protection trips, module doc) and ``protection_energy`` (J taken out of C_p by them).
 
     :param config: converter parameters.
     :param series_resistance: the transducer's R_s, ohm (Table 1: 135 kOhm).
@@ -197,7 +238,10 @@ class FlybackConverter:
         self._direction = 0  # sign of the packet in progress
         self._peak = 0.0  # I_m,max of the packet in progress, A
         self._hysteresis = 0  # voltage-mode state: +1 charging, -1 discharging, 0 idle
+        self._protecting = False  # over-voltage protection discharging
         self.packets = 0
+        self.protection_events = 0
+        self.protection_energy = 0.0
         self.winding_energy = 0.0
         self.loss_energy = 0.0
         self.capacitor_energy = 0.0
@@ -206,6 +250,11 @@ class FlybackConverter:
     def busy(self) -> bool:
         """True while a packet is in progress (it completes before the converter idles)."""
         return self._direction != 0
+
+    @property
+    def protecting(self) -> bool:
+        """True while the over-voltage protection discharges C_p (module doc)."""
+        return self._protecting
 
     def average_power(self, voltage_p: float, peak_current: float, direction: int) -> float:
         """
@@ -243,7 +292,8 @@ class FlybackConverter:
         Run the converter over one sample of length ``dt`` and return the charge it moves.
 
         ``C_p`` is taken as constant over the sample (the strain moves little in 50 us); the
-        leakage through R_p is the stack model's business.
+        leakage through R_p is the stack model's business. Beyond the cut-off the over-voltage
+        protection discharges, whatever the command (module doc).
 
         :param dt: sample period, s.
         :param charge: q_p at the start of the sample, C.
@@ -268,23 +318,39 @@ class FlybackConverter:
             raise FlybackError(msg)
         r = self.series_resistance
         inv_c = 1.0 / capacitance
-        q_limit = math.sqrt(2.0 * cfg.max_energy * capacitance)  # cut-off, C
+        q_limit = cfg.cut_off_charge(capacitance)  # cut-off, C
+        q_trip = q_limit * _TRIP  # over-voltage protection trips beyond this charge
+        q_release = q_limit - cfg.protection_band * capacitance  # ... and releases here
         q_set = voltage * capacitance  # voltage-mode target, C
         q = charge
         t = 0.0
         while t < dt:
             remaining = dt - t
             v_now = q * inv_c
+            if self._direction > 0 and q >= q_limit:
+                # A charging packet in progress at or past the cut-off (C_p fell since it
+                # began): cut it here; beyond the cut-off the protection takes over below.
+                self._direction = 0
+                self._phase = 0.0
             if self._direction == 0:
-                d = self._decide(mode, power, voltage, v_now)
-                if d == 0 or peak_current <= 0.0:
-                    break
-                if d > 0 and q >= q_limit:
-                    break  # cut-off: never charge beyond U_c,diel,max
-                if d < 0 and q <= 0.0:
-                    break
+                if self._protecting and q <= q_release:
+                    self._protecting = False
+                elif not self._protecting and q > q_trip:
+                    self._protecting = True
+                    self.protection_events += 1
+                if self._protecting:
+                    d = -1
+                    self._peak = cfg.protection_peak_current
+                else:
+                    d = self._decide(mode, power, voltage, v_now)
+                    if d == 0 or peak_current <= 0.0:
+                        break
+                    if d > 0 and q >= q_limit:
+                        break  # cut-off: never charge beyond U_c,diel,max or v_max
+                    if d < 0 and q <= 0.0:
+                        break
+                    self._peak = peak_current
                 self._direction = d
-                self._peak = peak_current
                 self._phase = 0.0
             d = self._direction
             i, period = packet(v_now, self._peak, d, cfg, r)
@@ -302,9 +368,11 @@ class FlybackConverter:
                 use = min((1.0 - self._phase) * period, remaining)  # one (partial) packet
             else:
                 # Whole packets in one chunk while nothing can change in between: not across
-                # the voltage-mode target, the cut-off or zero charge.
+                # the voltage-mode target, the cut-off, the protection's release or zero.
                 k = math.floor(remaining / period)
-                if mode == MODE_VOLTAGE:
+                if self._protecting:
+                    k = min(k, max(1, math.floor((q_release - q) / (i * period))))
+                elif mode == MODE_VOLTAGE:
                     k = min(k, max(1, math.floor((q_set - q) / (i * period))))
                 if d > 0:
                     k = min(k, max(1, math.floor((q_limit - q) / (i * period))))
@@ -319,6 +387,8 @@ class FlybackConverter:
             dq = i * use
             v_mid = (q + 0.5 * dq) * inv_c
             self.capacitor_energy += v_mid * dq
+            if self._protecting:
+                self.protection_energy -= v_mid * dq
             self.loss_energy += r * i * i * use
             t += use
             q += dq

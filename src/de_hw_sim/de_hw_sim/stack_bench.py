@@ -41,6 +41,17 @@ Measurements (Section 5.1):
   5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
   and ``v_p``.
 
+Over-voltage protection (issue 11, :mod:`de_hw_sim.flyback`): the power stage compares the
+state at each packet boundary with its cut-off (27 mJ, 3 kV) and discharges whenever the
+field energy or ``v_p`` is beyond it, whatever the command, down to 30 V below the cut-off
+voltage. That matters when the stack relaxes at constant charge, e.g. when a compressive load
+is released: ``C_p`` falls and ``v_p``, ``U`` rise with the converter idle. The trips are
+counted (:attr:`StackFlybackBench.protection_events`; the ``bench`` node logs them,
+throttled, with the count); ``truth`` carries the state as before. The converter takes about
+7 W out of C_p at its 10 A limit, so a relaxation faster than that (a step release of a large
+load held at the cut-off) overshoots for a few ms before the protection has it back below the
+cut-off (numbers in :mod:`de_hw_sim.flyback`).
+
 Noise comes from two generators spawned from ``seed``: one for the sampled signals (drawn
 per sample, so the stream does not depend on the block length) and one for the truth sensors
 (drawn per block). Every noise level may be set to 0.
@@ -145,6 +156,10 @@ class StackFlybackBenchConfig:
         if u0 > self.flyback.max_energy:
             msg = (f'StackFlybackBenchConfig.initial_voltage {self.initial_voltage} V puts '
                    f'{u0} J above the cut-off max_energy {self.flyback.max_energy} J')
+            raise BenchModelError(msg)
+        if self.initial_voltage > self.flyback.max_voltage:
+            msg = (f'StackFlybackBenchConfig.initial_voltage {self.initial_voltage} V is above '
+                   f'the cut-off max_voltage {self.flyback.max_voltage} V')
             raise BenchModelError(msg)
 
 
@@ -252,6 +267,11 @@ class StackFlybackBench:
     def state(self) -> NDArray[np.float64]:
         """Stack state at the next sample: [eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
         return self.stack.state
+
+    @property
+    def protection_events(self) -> int:
+        """Over-voltage protection trips of the power stage so far (module doc)."""
+        return self.converter.protection_events
 
     @property
     def energy(self) -> float:

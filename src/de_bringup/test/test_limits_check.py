@@ -1,0 +1,288 @@
+"""
+limits_check: hardware limits and non-finite values, judged from a bag alone.
+
+Small bags written with rosbags (``de_bringup.bag_io.BagWriter``) hold one bench run each;
+every case changes one thing in a clean run and expects exactly the violation it names (or
+none). Two graph runs (bench + constant_command + load_profile) judge the flyback's
+over-voltage protection on a load release end to end.
+
+Bags that break a limit on purpose are written outside pytest's basetemp: the session's own
+check of every recorded bag (root ``conftest.py``) must not see them.
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+import tempfile
+
+import numpy as np
+import pytest
+
+from de_bringup import limits_check as lc
+from de_bringup.bag_analysis import read_series
+from de_bringup.bag_io import BagWriter
+from de_bringup.bag_io import make_typestore
+
+NAN, INF = math.nan, math.inf
+TYPES = {'/voltage': 'SampleBlock', '/current': 'SampleBlock', '/truth': 'BenchTruth',
+         '/command': 'ActuatorCommand', '/strain': 'StrainEstimate'}
+# Messages are built and serialised with rosbags (rclpy's serialize_message of a
+# StrainEstimate with an empty covariance appends 4 bytes that rosbags refuses to read).
+STORE = make_typestore()
+
+
+def serialize(name: str, stamp_ns: int, **fields) -> bytes:
+    """CDR bytes of a de_interfaces message ``name`` stamped ``stamp_ns``."""
+    time_cls = STORE.types['builtin_interfaces/msg/Time']
+    header = STORE.types['std_msgs/msg/Header'](
+        stamp=time_cls(sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9), frame_id='')
+    for key in ('data', 'covariance'):
+        if key in fields:
+            fields[key] = np.asarray(fields[key], dtype=np.float64)
+    msgtype = f'de_interfaces/msg/{name}'
+    return STORE.serialize_cdr(STORE.types[msgtype](header=header, **fields), msgtype)
+
+
+@pytest.fixture
+def scratch():
+    """A directory outside basetemp (module docstring), removed after the test."""
+    with tempfile.TemporaryDirectory(prefix='de_limits_') as path:
+        yield Path(path)
+
+
+@dataclasses.dataclass
+class Run:
+    """One bench run of ``n`` blocks of 4 samples, as lists of messages per topic."""
+
+    rate: float
+    voltage: list
+    current: list
+    truth: list
+    command: list
+    strain: list
+
+
+def stack_run(n=5) -> Run:
+    """A clean stack/flyback run: 2 kV, 1.9 mA, 12 mJ, POWER +1 at 8 A, an EKF estimate."""
+    blocks = [np.full(4, 2000.0) for _ in range(n)]
+    return Run(
+        rate=lc.STACK_RATE,
+        voltage=blocks,
+        current=[np.full(4, 1.9e-3) for _ in range(n)],
+        truth=[dict(displacement=1e-4, strain=0.01, force=2.5, capacitance=6.1e-9,
+                    charge=12.1e-6, energy=12.0e-3, voltage_p=1990.0) for _ in range(n)],
+        command=[dict(mode=1, power=1, peak_current=8.0, voltage=0.0) for _ in range(n)],
+        strain=[dict(displacement=1e-4, strain=0.01, strain_rate=0.1, load_force=0.0,
+                     charge=12.1e-6, energy=12.0e-3, capacitance=6.1e-9,
+                     covariance=[1e-6] * 16) for _ in range(n)])
+
+
+def tube_run(n=5) -> Run:
+    """A clean tube/HVA run: 1 kV commanded, the FFT estimator (no load cell, no charge)."""
+    return Run(
+        rate=lc.TUBE_RATE,
+        voltage=[np.full(4, 1000.0) for _ in range(n)],
+        current=[np.full(4, 1e-6) for _ in range(n)],
+        truth=[dict(displacement=3e-4, strain=3e-4 / 0.11, force=NAN,
+                    capacitance=(1.0 + 0.01 * k) * 1e-9, charge=1e-6, energy=5e-4,
+                    voltage_p=1000.0) for k in range(n)],
+        command=[dict(mode=0, power=0, peak_current=0.0, voltage=1000.0) for _ in range(n)],
+        strain=[dict(displacement=3e-4, strain=3e-4 / 0.11, strain_rate=NAN, load_force=NAN,
+                     charge=NAN, energy=NAN, capacitance=1e-9, covariance=[])
+                for _ in range(n)])
+
+
+def rc_run(n=5) -> Run:
+    """A clean RC reference run at the default 1024 Hz: no mechanics, no estimator."""
+    return Run(
+        rate=1024.0,
+        voltage=[np.full(4, 100.0) for _ in range(n)],
+        current=[np.full(4, 1e-7) for _ in range(n)],
+        truth=[dict(displacement=NAN, strain=NAN, force=NAN, capacitance=1e-9, charge=1e-7,
+                    energy=5e-6, voltage_p=100.0) for _ in range(n)],
+        command=[dict(mode=0, power=0, peak_current=0.0, voltage=100.0) for _ in range(n)],
+        strain=[])
+
+
+def write(path: Path, run: Run) -> Path:
+    writer = BagWriter(path, 'mcap', STORE)
+    for topic, name in TYPES.items():
+        if getattr(run, topic[1:]):
+            writer.add_topic(topic, f'de_interfaces/msg/{name}')
+    for k in range(len(run.voltage)):
+        t = k * 4_000_000
+        for topic in ('/voltage', '/current'):
+            writer.write(topic, t, serialize('SampleBlock', t, first_index=4 * k,
+                                             sample_rate=run.rate,
+                                             data=getattr(run, topic[1:])[k]))
+        for topic in ('/truth', '/command', '/strain'):
+            rows = getattr(run, topic[1:])
+            if rows:
+                writer.write(topic, t, serialize(TYPES[topic], t, last_index=4 * k + 3,
+                                                 **rows[k]))
+    writer.close()
+    return path
+
+
+def _set(rows, k, **values):
+    rows[k] = {**rows[k], **values}
+
+
+# (name, run, change, the violation expected: a fragment of the one line, or None)
+CASES = [
+    ('stack clean', stack_run, None, None),
+    ('tube clean', tube_run, None, None),
+    ('rc clean', rc_run, None, None),
+    # stack limits: 27 mJ / 3 kV within one 10 A packet (0.3 mJ, 16.7 V); 5 mA
+    ('stack energy 27.2 mJ', stack_run, lambda r: _set(r.truth, 2, energy=27.2e-3), None),
+    ('stack energy 27.5 mJ', stack_run, lambda r: _set(r.truth, 2, energy=27.5e-3),
+     'field energy 27.500 mJ beyond the cut-off 27 mJ'),
+    ('stack v_p 3010 V', stack_run, lambda r: _set(r.truth, 1, voltage_p=3010.0), None),
+    ('stack v_p 3020 V', stack_run, lambda r: _set(r.truth, 1, voltage_p=3020.0),
+     'voltage across C_p 3020.0 V beyond 3000 V'),
+    ('stack current 2.5 mA', stack_run, lambda r: r.current.__setitem__(3, np.full(4, -2.5e-3)),
+     None),
+    ('stack current 6 mA', stack_run, lambda r: r.current.__setitem__(3, np.full(4, -6e-3)),
+     'terminal current 6.000 mA beyond the converter\'s 5 mA'),
+    # non-finite samples
+    ('voltage sample NaN', stack_run, lambda r: r.voltage[1].__setitem__(2, NAN),
+     '1 non-finite value in the voltage samples'),
+    ('current sample inf', tube_run, lambda r: r.current[4].__setitem__(0, -INF),
+     '1 non-finite value in the current samples'),
+    # commands: the field the mode uses
+    ('VOLTAGE command NaN', tube_run, lambda r: _set(r.command, 2, voltage=NAN),
+     'in command.voltage (mode VOLTAGE)'),
+    ('POWER command, unused voltage NaN', stack_run, lambda r: _set(r.command, 2, voltage=NAN),
+     None),
+    ('POWER command, peak current inf', stack_run,
+     lambda r: _set(r.command, 0, peak_current=INF), 'in command.peak_current (mode POWER)'),
+    ('POWER command, power 2', stack_run, lambda r: _set(r.command, 0, power=2),
+     'command.power outside -1 / 0 / +1'),
+    ('unknown mode', stack_run, lambda r: _set(r.command, 0, mode=7), 'command mode [7]'),
+    # truth: every field, except what the bench does not measure
+    ('stack load cell NaN', stack_run, lambda r: _set(r.truth, 4, force=NAN),
+     'in truth.force (stack bench)'),
+    ('stack energy NaN', stack_run, lambda r: _set(r.truth, 4, energy=NAN),
+     'in truth.energy (stack bench)'),
+    ('tube laser NaN', tube_run, lambda r: _set(r.truth, 3, displacement=NAN),
+     'in truth.displacement (tube bench)'),
+    ('tube charge inf', tube_run, lambda r: _set(r.truth, 3, charge=INF),
+     'in truth.charge (tube bench)'),
+    ('rc voltage_p NaN', rc_run, lambda r: _set(r.truth, 0, voltage_p=NAN),
+     'in truth.voltage_p (rc bench)'),
+    # estimates
+    ('EKF strain NaN', stack_run, lambda r: _set(r.strain, 1, strain=NAN),
+     'in strain.strain (always estimated)'),
+    ('FFT capacitance inf', tube_run, lambda r: _set(r.strain, 1, capacitance=INF),
+     'in strain.capacitance (always estimated)'),
+    ('EKF load NaN', stack_run, lambda r: _set(r.strain, 3, load_force=NAN),
+     'in strain.load_force'),
+    ('EKF covariance NaN', stack_run, lambda r: _set(r.strain, 3, covariance=[NAN] * 16),
+     'non-finite covariance in 1 strain estimate'),
+    ('FFT strain rate inf', tube_run, lambda r: _set(r.strain, 0, strain_rate=INF),
+     'in strain.strain_rate'),
+    ('sensor-based EKF: no strain rate, no covariance', stack_run,
+     lambda r: [_set(r.strain, k, strain_rate=NAN, load_force=NAN, covariance=[])
+                for k in range(5)], None),
+    ('energy estimated, then NaN', stack_run,
+     lambda r: [_set(r.strain, k, energy=NAN, covariance=[]) for k in (3, 4)],
+     'strain.energy NaN in 2 of 5 estimates'),
+]
+
+
+@pytest.mark.parametrize(('name', 'make', 'change', 'expected'), CASES,
+                         ids=[c[0] for c in CASES])
+def test_one_change_gives_exactly_its_violation(scratch, name, make, change, expected):
+    run = make()
+    if change is not None:
+        change(run)
+    found = lc.check_bag(write(scratch / 'bag', run))
+    if expected is None:
+        assert found == []
+    else:
+        assert len(found) == 1 and expected in found[0], found
+
+
+def test_several_violations_are_all_reported(scratch):
+    run = stack_run()
+    _set(run.truth, 0, energy=40e-3, voltage_p=3500.0, force=NAN)
+    found = lc.check_bag(write(scratch / 'bag', run))
+    assert len(found) == 3 and all(line.startswith(str(scratch)) for line in found)
+
+
+def test_a_bag_without_voltage_is_not_a_bench_run(scratch):
+    run = stack_run()
+    run.truth[0]['energy'] = 1.0
+    writer = BagWriter(scratch / 'bag', 'mcap', STORE)
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    writer.write('/truth', 0, serialize('BenchTruth', 0, last_index=3, **run.truth[0]))
+    writer.close()
+    assert lc.check_bag(scratch / 'bag') == []
+
+
+def test_the_limits_are_the_converters():
+    from de_hw_sim.flyback import FlybackConfig
+    from de_hw_sim.stack import StackConfig
+
+    fly = FlybackConfig()
+    assert lc.STACK_ENERGY_MAX == pytest.approx(fly.max_energy, rel=1e-12)
+    assert lc.STACK_VOLTAGE_MAX == fly.max_voltage
+    assert lc.STACK_PEAK_CURRENT_MAX == fly.max_peak_current == fly.protection_peak_current
+    assert lc.STACK_TURNS_RATIO == fly.turns_ratio
+    assert lc.STACK_PACKET == pytest.approx(fly.packet_energy(fly.max_peak_current))
+    assert lc.STACK_CAPACITANCE_0 == StackConfig().capacitance_0
+    assert lc.STACK_CURRENT_MAX == pytest.approx(5e-3)
+    assert lc.STACK_VOLTAGE_LIMIT == pytest.approx(3016.67, abs=0.01)
+
+
+# -- the protection through the graph ---------------------------------------------------------
+
+RELEASE = 0.03  # s: the load goes from -50 N to 0 from here on
+
+
+def _release_run(bag: Path, step_times: list[float], step_values: list[float]) -> None:
+    from de_bringup.run_graph import NodeSpec
+    from de_bringup.run_graph import run
+    from de_bringup.run_graph import RunSpec
+
+    nodes = (
+        NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',
+                           'sample_rate': 20000.0, 'block_size': 20, 'seed': 0,
+                           'lockstep_timeout': 5.0}),
+        NodeSpec('constant_command', {'mode': 1, 'power': 1, 'peak_current': 8.0}),
+        NodeSpec('load_profile', {'initial': -50.0, 'step_times': step_times,
+                                  'step_values': step_values}))
+    result = run(RunSpec(nodes=nodes, duration=0.06, bag=bag), log=lambda _: None)
+    assert not result.interrupted and result.counts['/truth'] == 60
+
+
+@pytest.mark.ros
+def test_a_load_released_over_20_ms_stays_within_the_limits(tmp_path):
+    # POWER +1 at 8 A under -50 N to the cut-off, the load released in 20 steps of 2.5 N, one
+    # per 1 ms block; without the protection: 41.8 mJ, 3.52 kV
+    times = [RELEASE + 1e-3 * k for k in range(20)]
+    values = [-50.0 * (1.0 - (k + 1) / 20.0) for k in range(20)]
+    bag = tmp_path / 'release_ramp'
+    _release_run(bag, times, values)
+    assert lc.check_bag(bag) == []
+    truth = read_series(bag, 'truth', ['energy'])
+    assert truth['energy'][:30].max() == pytest.approx(27e-3, rel=1e-3)  # at the cut-off
+
+
+@pytest.mark.ros
+def test_a_step_release_overshoots_for_two_ms_and_the_check_says_so(scratch):
+    # The issue's case: -50 N released at once from the cut-off. The stack relaxes within
+    # ~1 ms, faster than the converter's ~7 W at 10 A: the protection cannot stop the
+    # overshoot (measured 33.4 mJ / 3.09 kV at the block ends; 42.1 mJ / 3.54 kV to the end
+    # without it), it brings it back below the cut-off within 2 ms, and the check reports
+    # what crossed the limit.
+    bag = scratch / 'release_step'
+    _release_run(bag, [RELEASE], [0.0])
+    found = lc.check_bag(bag)
+    assert len(found) == 2
+    assert 'field energy' in found[0] and 'voltage across C_p' in found[1]
+    truth = read_series(bag, 'truth', ['energy', 'voltage_p'])
+    assert truth['energy'].max() < 35e-3
+    later = truth["t"] > RELEASE + 5e-3  # the load applies one block late
+    assert truth['energy'][later].max() <= lc.STACK_ENERGY_LIMIT
+    assert truth['voltage_p'][later].max() <= lc.STACK_VOLTAGE_LIMIT
