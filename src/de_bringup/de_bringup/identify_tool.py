@@ -20,6 +20,7 @@ import time
 
 import yaml
 
+from de_bringup.tube_identify import HELD_OUT
 from de_bringup.tube_identify import IdentifyError
 from de_bringup.tube_identify import identify
 from de_bringup.tube_identify import Identification
@@ -40,6 +41,13 @@ def format_identification(result: Identification) -> str:
                      f'{paper:>10.3g}{result.after[key] / paper:>13.2f}')
     lines.append(f'cost (sum of log(ours/paper)^2): {result.cost_before:.4f} -> '
                  f'{result.cost_after:.4f} in {result.evaluations} evaluations')
+    if result.held_out_after:
+        lines.append('')
+        lines.append(f'{"held out (paper method)":<24}{"start %":>9}{"identified %":>14}'
+                     f'{"paper %":>9}')
+        for key, paper in HELD_OUT.items():
+            lines.append(f'{key:<24}{result.held_out_before[key]:>9.3f}'
+                         f'{result.held_out_after[key]:>14.3f}{paper:>9.3g}')
     return '\n'.join(lines)
 
 
@@ -71,6 +79,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
                         help='bench parameter file to write (default: bags/tube_identified.yaml)')
     parser.add_argument('--json', type=Path, help='also write the whole result as JSON')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
+    parser.add_argument('--no-validate', action='store_true',
+                        help='skip the held-out rows (Table III, Eq. 12) on both benches')
     parser.add_argument('--quiet', action='store_true', help='no line per evaluation')
     return parser
 
@@ -86,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.monotonic()
     try:
         result = identify(names, max_evaluations=args.max_evaluations,
+                          validate=not args.no_validate,
                           log=(lambda line: None) if args.quiet else
                           (lambda line: print(line, flush=True)))
     except IdentifyError as err:

@@ -15,7 +15,8 @@ seed 0, the five runs on seed 1, the error RMS(laser - self-sensed) / ptp(laser)
 first period (the project's primary reading). The objective is the sum of squared log
 ratios ours / paper, so each row counts by its relative miss; Nelder-Mead in the logs of
 the parameters, inside :data:`BOUNDS`. Table III and the Eq. (12) run never enter the fit:
-they are the held-out validation, run through the graph by ``./de reproduce``.
+they are the held-out validation (:func:`held_out`, on the replica; the graph's
+``tube_closed_*`` scenarios on the default bench).
 """
 
 from __future__ import annotations
@@ -29,8 +30,10 @@ from scipy.optimize import minimize
 
 from de_bringup.tube_analysis import fit_calibration
 from de_bringup.tube_analysis import self_sensing_error
+from de_bringup.tube_analysis import tracking_error
 from de_bringup.tube_loop import LoopSpec
 from de_bringup.tube_loop import run_loop
+from de_controllers.waveforms import MultiSine
 from de_controllers.waveforms import PeriodicWaveform
 from de_hw_sim.tube import TubeConfig
 
@@ -67,6 +70,35 @@ def table_ii(tube: TubeConfig) -> dict[str, float]:
     return out
 
 
+#: Held-out rows: Table III (0.2-0.6 mm, 0.05 Hz, 80 s) and Eq. 12 (120 s), the paper's error %.
+HELD_OUT = {'closed_sine': 3.0, 'closed_sawtooth': 3.55, 'closed_square': 2.6,
+            'closed_triangle': 1.24, 'closed_eq12': 1.19}
+
+
+def held_out(tube: TubeConfig) -> dict[str, float]:
+    """
+    The closed-loop rows the fit never sees, on the replica, by the paper's method, %.
+
+    Static cubic from the 0.05 Hz calibration (seed 0), the single-loop PI of the paper-method
+    scenarios (kp 3e6 V/m, ki 2e7 V/(m s)), runs on seed 1, RMS(r - laser) / ptp(r) after
+    20 s; the graph's ``tube_closed_*`` scenarios give the same numbers on the same bench.
+    """
+    cal_run = run_loop(LoopSpec(setpoint=PeriodicWaveform('sine', 0.0, 2000.0, 0.05).value,
+                                duration=80.0, seed=CALIBRATION_SEED, tube=tube))
+    model = fit_calibration(cal_run, 20.0).model
+    out = {}
+    for key in HELD_OUT:
+        shape = key.split('_', 1)[1]
+        if shape == 'eq12':
+            reference, duration = MultiSine().value, 120.0
+        else:
+            reference, duration = PeriodicWaveform(shape, 0.2e-3, 0.6e-3, 0.05).value, 80.0
+        run = run_loop(LoopSpec(setpoint=reference, duration=duration, feedback='estimate',
+                                seed=RUN_SEED, model=model, tube=tube))
+        out[key] = tracking_error(run, 20.0)
+    return out
+
+
 def objective(errors: dict[str, float]) -> float:
     """Sum over the rows of log(ours / paper)^2."""
     return float(sum(math.log(errors[k] / TABLE_II[k]) ** 2 for k in TABLE_II))
@@ -84,6 +116,8 @@ class Identification:
     :param cost_before: :func:`objective` at the start.
     :param cost_after: :func:`objective` at the end.
     :param evaluations: number of bench evaluations.
+    :param held_out_before: :func:`held_out` rows of the starting bench, %.
+    :param held_out_after: :func:`held_out` rows of the identified bench, %.
     """
 
     parameters: dict[str, float]
@@ -93,6 +127,8 @@ class Identification:
     cost_before: float
     cost_after: float
     evaluations: int
+    held_out_before: dict[str, float] = dataclasses.field(default_factory=dict)
+    held_out_after: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def tube(self, base: TubeConfig | None = None) -> TubeConfig:
         """The identified tube (the other parameters from ``base``)."""
@@ -100,7 +136,7 @@ class Identification:
 
 
 def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | None = None,
-             max_evaluations: int = 120,
+             max_evaluations: int = 120, validate: bool = True,
              log: Callable[[str], None] = lambda line: None) -> Identification:
     """
     Fit the named tube parameters to Table II (module docstring).
@@ -108,6 +144,7 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
     :param names: parameters to fit, a subset of :data:`PARAMETERS` (at most four).
     :param base: the starting tube (default: today's bench).
     :param max_evaluations: bench evaluations allowed (about 3 s each).
+    :param validate: also run the held-out rows on both benches (:func:`held_out`, ~10 s).
     :param log: progress lines.
     :raises IdentifyError: an unknown parameter or a bad budget.
     """
@@ -149,6 +186,12 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
     best = np.clip(res.x, lo, hi)
     cost_after = evaluate(best)  # cached: the search evaluated it
     after = cache[tuple(np.round(best, 6))][1]
-    return Identification(parameters=dict(zip(names, (float(v) for v in np.exp(best)))),
-                          start=start, before=before, after=after, cost_before=cost_before,
-                          cost_after=cost_after, evaluations=len(cache))
+    parameters = dict(zip(names, (float(v) for v in np.exp(best))))
+    result = Identification(parameters=parameters, start=start, before=before, after=after,
+                            cost_before=cost_before, cost_after=cost_after,
+                            evaluations=len(cache))
+    if not validate:
+        return result
+    log('held-out validation (Table III, Eq. 12; never in the fit): start and identified bench')
+    return dataclasses.replace(result, held_out_before=held_out(base),
+                               held_out_after=held_out(result.tube(base)))

@@ -63,6 +63,7 @@ from de_hw_sim.lockstep import LockstepError
 from de_hw_sim.node_main import run_node
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
+from de_hw_sim.tube import TubeConfig
 
 # Topic names (relative, so a namespace moves the whole rig) and their QoS.
 VOLTAGE_TOPIC = 'voltage'
@@ -226,13 +227,24 @@ class BenchNode(Node):
         d('drive_time_constant', 1.0e-3, _float_param(
             'stack/flyback, held mechanics: time constant of the drive\'s critically damped '
             'response, s', 1.0e-6, 10.0))
+        # The tube's viscoelastic parameters (de_hw_sim.tube; de_identify fits them to Table II).
+        d('tube_set_modulus', TubeConfig.set_modulus, _float_param(
+            'tube/hva: modulus of the set network mu_set, Pa', 1.0e2, 1.0e7))
+        d('tube_creep_modulus', TubeConfig.creep_modulus, _float_param(
+            'tube/hva: modulus of the axial creep branch k_c, Pa', 1.0e2, 1.0e7))
+        d('tube_axial_viscosity', TubeConfig.axial_viscosity, _float_param(
+            'tube/hva: axial dashpot eta_1, Pa s', 1.0e2, 1.0e8))
+        d('tube_hoop_viscosity', TubeConfig.hoop_viscosity, _float_param(
+            'tube/hva: hoop dashpot eta_2, Pa s', 1.0e2, 1.0e8))
 
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
                  'lockstep', 'lockstep_timeout', 'command_timeout', 'hold_start', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
-                 'drive_step_times', 'drive_step_strains', 'drive_time_constant')
+                 'drive_step_times', 'drive_step_strains', 'drive_time_constant',
+                 'tube_set_modulus', 'tube_creep_modulus', 'tube_axial_viscosity',
+                 'tube_hoop_viscosity')
         return {n: self.get_parameter(n).value for n in names}
 
     def _make_model(self, p: dict) -> BenchModel:

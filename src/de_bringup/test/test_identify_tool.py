@@ -1,0 +1,44 @@
+"""de_identify: refusals, and a short real fit whose parameter file the bench takes."""
+
+import dataclasses
+
+import pytest
+
+from de_bringup.identify_tool import main as identify_main
+from de_bringup.run_graph import load_params_file
+from de_bringup.tube_identify import identify
+from de_bringup.tube_identify import IdentifyError
+from de_bringup.tube_identify import objective
+from de_bringup.tube_identify import TABLE_II
+from de_hw_sim.models import ModelOptions
+
+
+def test_objective_is_zero_at_the_paper_and_symmetric_in_log():
+    assert objective(TABLE_II) == 0.0
+    double = {k: 2.0 * v for k, v in TABLE_II.items()}
+    half = {k: 0.5 * v for k, v in TABLE_II.items()}
+    assert objective(double) == pytest.approx(objective(half))
+
+
+@pytest.mark.parametrize('names, budget, match', [
+    (('youngs_modulus',), 5, 'parameters must be'),
+    (('creep_modulus', 'creep_modulus'), 5, 'distinct'),
+    (('creep_modulus',), 0, 'max_evaluations'),
+])
+def test_bad_requests_are_refused(names, budget, match):
+    with pytest.raises(IdentifyError, match=match):
+        identify(names, max_evaluations=budget, validate=False)
+
+
+def test_a_short_fit_writes_a_file_the_bench_takes(tmp_path, capsys):
+    out = tmp_path / 'tube.yaml'
+    assert identify_main(['--parameters', 'creep_modulus', '--max-evaluations', '2',
+                          '--no-validate', '--quiet', '--out', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert 'sine_0.05' in text and 'cost' in text
+    params = load_params_file(out, 'bench')
+    assert set(params) == {'tube_creep_modulus'}
+    options = {f.name for f in dataclasses.fields(ModelOptions)}
+    assert set(params) <= options  # the bench node declares every ModelOptions field
+    assert identify_main(['--parameters', 'creep_modulus', '--out', str(out)]) == 1
+    assert 'exists' in capsys.readouterr().err
