@@ -25,7 +25,21 @@ def test_summary_block_puts_ours_beside_the_papers():
     block = summary_block({'tube_closed_sine': doc, 'tube_sensor_sine': {
         'metrics': {'error_percent': 1.0}, 'paper': {'error_percent': 3.0}, 'checks': {}}})
     assert block.startswith(BEGIN)
-    assert '| sine | 2 | 1 | 3 | -1 | <= 4.5 yes |' in block
+    # paper's method (paper reading; self-sensing error), improved chain, sensor-based, paper
+    assert '| sine | 2 (-; -) | - | 1 | 3 | <= 4.5 yes |' in block
+    assert 'Readings.' in block  # which reading the comparison is judged under
+
+
+def test_summary_block_shows_both_tube_chains_and_readings():
+    def doc(err, reading, ss=None):
+        m = {'error_percent': err, 'paper_reading_percent': reading}
+        if ss is not None:
+            m['self_sensing_error_percent'] = ss
+        return {'metrics': m, 'paper': {'error_percent': 1.19},
+                'checks': {'error_percent': err <= 1.0}}
+    block = summary_block({'tube_closed_eq12': doc(2.5, 0.1, 2.8),
+                           'tube_improved_eq12': doc(0.8, 0.04, 2.0)})
+    assert '| eq12 | 2.5 (0.1; 2.8) | 0.8 (0.04; 2) | - | 1.19 |' in block
 
 
 @pytest.mark.ros

@@ -9,6 +9,7 @@ The exit status is 0 when every check of the scenario passes, 1 otherwise.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import math
@@ -49,6 +50,15 @@ def get_scenario(name: str) -> Scenario:
         known = ', '.join(sorted([*SCENARIOS, *SUITES]))
         raise RunError(f'unknown scenario {name!r} (known: {known})')
     return SCENARIOS[name]()
+
+
+def with_seed(scenario: Scenario, seed: int) -> Scenario:
+    """The scenario with its bench's noise seed replaced (its calibration is not touched)."""
+    if seed < 0:
+        raise RunError(f'--seed must be >= 0, got {seed}')
+    nodes = tuple(NodeSpec(n.executable, {**n.parameters, 'seed': seed})
+                  if n.executable == 'bench' else n for n in scenario.nodes)
+    return dataclasses.replace(scenario, nodes=nodes)
 
 
 def calibrated_nodes(scenario: Scenario, calibration: Path) -> tuple[NodeSpec, ...]:
@@ -123,6 +133,10 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--separate-processes', action='store_true',
                         help='one process per node instead of one for all')
+    parser.add_argument('--seed', type=int,
+                        help='noise seed of the bench for the scenario\'s own run (a '
+                             'calibration run first keeps its seed 0), to check that a result '
+                             'is robust to the noise; default: the scenario\'s')
     parser.add_argument('--calibration', type=Path,
                         help='parameter file of a calibration (de_calibrate) for calibrated '
                              'scenarios; default: run the calibration scenario first')
@@ -148,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         try:
             scenario = get_scenario(name)
+            if args.seed is not None:
+                scenario = with_seed(scenario, args.seed)
             bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
             result, document = run_scenario(scenario, bag=bag, storage=args.storage,
                                             separate_processes=args.separate_processes,
