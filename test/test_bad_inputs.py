@@ -52,7 +52,7 @@ SETPOINTS = [  # (id, quantity, value, stamp ns or None = now)
 ]
 BLOCKS = ['block-empty', 'block-wrong-rate', 'block-nan-samples', 'block-inf-samples',
           'block-length-mismatch', 'block-orphan-voltage', 'block-index-far-ahead',
-          'block-index-repeated']
+          'block-index-repeated', 'block-stamp-far-future']
 PARAMETERS = [  # (id, node, name, value, reason fragment)
     ('param-kp-negative', 'pi', 'kp', -1.0, 'kp'),
     ('param-output-min-above-max', 'pi', 'output_min', 5000.0, 'output_min'),
@@ -62,7 +62,8 @@ PARAMETERS = [  # (id, node, name, value, reason fragment)
     ('param-bench-sample-rate-live', 'bench', 'sample_rate', 2048.0, 'sample_rate'),
     ('param-estimator-window-live', 'estimator', 'window', 16, 'window'),
 ]
-OTHER = ['measurement-nan-strain', 'load-nan', 'load-inf']
+OTHER = ['measurement-nan-strain', 'load-nan', 'load-inf', 'measurement-stamp-far-future']
+BLOCK_NS = 31_250_000  # the loop's block period (32 samples at 1024 Hz), ns
 
 
 class Loop:
@@ -189,12 +190,23 @@ def test_bad_measurement_block_is_dropped_or_repaired(started, case):
     elif case == 'block-index-far-ahead':
         loop.pub_v.publish(_block(nxt, good))
         loop.pub_i.publish(_block(nxt, np.zeros(32)))
+    elif case == 'block-stamp-far-future':  # valid samples, the block's end 1e5 s ahead
+        refused = status.get('stamp_refused', 0)
+        far = now_ns(loop) + 10**14
+        for pub, data in ((loop.pub_v, good), (loop.pub_i, np.zeros(32))):
+            m = _block(nxt, data)
+            m.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
+            pub.publish(m)
     else:  # an index the estimator has already had
         old = loop.strain[-1].last_index - 63
         loop.pub_v.publish(_block(old, good))
         loop.pub_i.publish(_block(old, np.zeros(32)))
     assert spin_blocks(loop, 6)
     assert sum(status.values()) > before, status
+    if case == 'block-stamp-far-future':
+        assert status['stamp_refused'] == refused + 1
+        # nothing downstream got its stamp: the live strain goes on at the loop's time
+        assert all(m.header.stamp.sec < 10**4 for m in loop.strain if m.last_index < INJECTED)
     assert_loop_healthy(loop)
 
 
@@ -220,10 +232,27 @@ def test_other_bad_input_is_refused(started, case):
         last = loop.strain[-1]
         msg = StrainEstimate(last_index=INJECTED + last.last_index, displacement=math.nan,
                              strain=math.nan)
-        msg.header.stamp = Time(sec=last.header.stamp.sec + 1000)
+        # a plausible stamp (2.5 blocks on: newer than any the PI may have answered already)
+        # so that the value, not the stamp, is what gets refused
+        ns = now_ns(loop) + 5 * BLOCK_NS // 2
+        msg.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
         loop.pub_strain.publish(msg)
         assert spin_blocks(loop, 4)
         assert loop.pi.held == held + 1
+    elif case == 'measurement-stamp-far-future':
+        # one estimate stamped 1e5 s ahead must not freeze the PI (issue 11)
+        counts = loop.pi.status.counts
+        refused, accepted = counts.get('stamp_refused', 0), loop.pi._stamps.accepted
+        last = loop.strain[-1]
+        msg = StrainEstimate(last_index=INJECTED + last.last_index,
+                             displacement=last.displacement, strain=last.strain)
+        far = now_ns(loop) + 10**14
+        msg.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
+        loop.pub_strain.publish(msg)
+        assert spin_blocks(loop, 8)  # 8 commands: its answer (held output) and 7 live ones
+        assert counts['stamp_refused'] == refused + 1
+        assert loop.pi._stamps.accepted >= accepted + 7  # the live estimates are controlled
+        assert loop.pi._stamps.last < 10**13
     else:
         before = loop.bench._load_force
         loop.pub_load.publish(Float64(data=math.nan if case == 'load-nan' else math.inf))

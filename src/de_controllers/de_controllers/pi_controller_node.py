@@ -24,10 +24,21 @@ logged and counted; the one in force stays. Before the first setpoint, and for a
 that is not finite, the output is held and the integrator does not move. Gains and limits
 can be changed live; the change is bumpless.
 
-Watchdog: with feedback ``estimate`` or ``sensor``, when no measurement has arrived for
-``measurement_timeout`` seconds of wall time, the node commands 0 V (once, and says so), and
-the PI restarts from 0 V when measurements return (bumpless from the safe state). Counters of
-everything refused or held are published on ``~/status`` (``de_self_sensing.node_status``).
+Stamps: a measurement's stamp is only its sender's claim, and the node has no clock of its
+own (DESIGN.md), so each stamp is judged against the stream accepted so far
+(:class:`de_self_sensing.stamp_guard.StampGuard`): one that advances by at most
+``max_stamp_step`` is accepted; one that jumps further ahead, repeats the last or goes back is
+refused, counted (``stamp_refused``) and answered with the held output, stamped with the
+last accepted stamp: the PI, the setpoint queue and dt do not see it. ``stamp_resync_count``
+refused stamps in a row that are consistent with each other are a new time base (a restarted
+bench), accepted and logged once. dt of the PI comes from accepted stamps only.
+
+Watchdog: with feedback ``estimate`` or ``sensor``, when no measurement has been accepted for
+``measurement_timeout`` seconds of wall time (steady clock; refused ones do not count,
+whatever their stamps say), the node commands 0 V (once, and says so), and the PI restarts
+from 0 V when accepted measurements return (bumpless from the safe state); refused ones are
+answered with that 0 V meanwhile. Counters of everything refused or held are published on
+``~/status`` (``de_self_sensing.node_status``).
 """
 
 from __future__ import annotations
@@ -56,12 +67,14 @@ from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import check_choice
 from de_self_sensing.node_params import DATA_QOS
 from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_ns
 from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
+from de_self_sensing.stamp_guard import StampGuard
 
 _BIG = 1.0e12
 # Parameters that make up the PiConfig (live changes rebuild it).
@@ -91,14 +104,15 @@ class PiControllerNode(Node):
             quantity = Setpoint.DISPLACEMENT if self._track == 'displacement' else Setpoint.STRAIN
             limits = (p['setpoint_min'], p['setpoint_max'])
         self._setpoints = SetpointQueue({quantity: limits})
-        self._last_stamp: int | None = None
-        self._last_index = 0
+        # the measurement stream's time: the last accepted stamp (self._stamps.last), ns
+        self._stamps = StampGuard(round(p['max_stamp_step'] * 1e9), p['stamp_resync_count'])
+        self._last_index = 0  # of the last accepted measurement
         self.answered = 0
         self.held = 0
         self.status = NodeStatus(self)
         self._timeout = p['measurement_timeout']
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_arrival: int | None = None  # steady ns of the last measurement
+        self._last_arrival: int | None = None  # steady ns of the last accepted measurement
         self._timed_out = False
         if self._feedback != 'none' and self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
@@ -118,7 +132,8 @@ class PiControllerNode(Node):
             f'{p["output_max"]:g} V')
 
     _names = ('feedback', 'quantity', *_PI_NAMES, 'setpoint_min', 'setpoint_max',
-              'feed_forward', 'sample_time', 'measurement_timeout', 'preview')
+              'feed_forward', 'sample_time', 'measurement_timeout', 'preview',
+              'max_stamp_step', 'stamp_resync_count')
 
     def _declare(self) -> None:
         d = self.declare_parameter
@@ -156,8 +171,15 @@ class PiControllerNode(Node):
             'period: the block the command acts in; setpoints must be published that far '
             'ahead)', 0.0, 10.0))
         d('measurement_timeout', 2.0, float_param(
-            'wall time without a measurement after which 0 V is commanded, s (0: never)',
-            0.0, 3600.0))
+            'wall time without an accepted measurement after which 0 V is commanded, s '
+            '(0: never)', 0.0, 3600.0))
+        d('max_stamp_step', 1.0, float_param(
+            'largest advance of a measurement stamp over the last accepted one, s; further '
+            'ahead, repeated or back: refused and counted (must exceed the block period plus '
+            'any gap; tube: 31.25 ms blocks)', 1e-6, 3600.0))
+        d('stamp_resync_count', 3, int_param(
+            'refused measurement stamps in a row, consistent with each other, that are '
+            'accepted as a new time base (a restarted bench)', 2, 1000))
 
     def _pi_config(self, p: dict) -> PiConfig:
         check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))
@@ -221,6 +243,7 @@ class PiControllerNode(Node):
 
     # -- control -----------------------------------------------------------------------
     def _watchdog(self) -> None:
+        # wall time since the last accepted measurement: refused ones (any stamp) do not count
         now = self._steady.now().nanoseconds
         if self._last_arrival is None or self._timed_out:
             return
@@ -228,32 +251,39 @@ class PiControllerNode(Node):
             self._timed_out = True
             self.status.count('measurement_timeout', f'none for {self._timeout:g} s')
             self.get_logger().error(
-                f'no measurement for {self._timeout:g} s: commanding 0 V until they return')
+                f'no measurement accepted for {self._timeout:g} s: commanding 0 V until they '
+                'return')
             self._pi.reset(output=0.0)
             cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.VOLTAGE,
                                   voltage=0.0)
-            if self._last_stamp is not None:
-                cmd.header.stamp = time_from_ns(self._last_stamp)
+            if self._stamps.last is not None:
+                cmd.header.stamp = time_from_ns(self._stamps.last)
             self._pub.publish(cmd)
 
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
+        log = self.get_logger()
+        verdict = self._stamps.check(stamp)
+        if not verdict.accepted:
+            # answered (lockstep waits for its last_index) with the held output (0 V after a
+            # timeout), stamped with the stream's time; nothing else moves
+            self.status.count('stamp_refused', f'index {last_index}: {verdict.reason}')
+            log.warning(f'measurement at index {last_index} refused ({self._stamps.refused} so '
+                        f'far): {verdict.reason}; output held at {self._pi.output:g} V',
+                        throttle_duration_sec=1.0)
+            self._publish(last_index, self._stamps.last, self._pi.output)
+            return
+        if verdict.resynced:
+            self.status.count('stamp_resync', verdict.reason)
+            log.warning(f'measurement at index {last_index}: {verdict.reason}')
         self._last_arrival = self._steady.now().nanoseconds
         self._last_index = last_index
         if self._timed_out:
             self._timed_out = False
-            self.get_logger().info('measurements are back: control resumes from 0 V')
+            log.info('measurements are back: control resumes from 0 V')
         target = self._setpoints.at(stamp + self._preview_ns)
-        dt = self._sample_time if self._last_stamp is None else (stamp - self._last_stamp) * 1e-9
+        dt = self._sample_time if verdict.step is None else verdict.step * 1e-9
         voltage = self._pi.output
-        log = self.get_logger()
-        if dt <= 0.0:
-            self.status.count('stale_measurement', f'index {last_index}')
-            log.warning(f'measurement at index {last_index} is not newer than the previous one: '
-                        'output held', throttle_duration_sec=1.0)
-            dt = None
-        else:
-            self._last_stamp = stamp
-        if dt is not None and target is not None:
+        if target is not None:
             try:
                 if self._feedback == 'none':
                     voltage = self._open_loop(target.value, dt)
@@ -263,6 +293,9 @@ class PiControllerNode(Node):
                 self.held += 1
                 self.status.count('output_held', str(err))
                 log.warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
+        self._publish(last_index, stamp, voltage)
+
+    def _publish(self, last_index: int, stamp: int, voltage: float) -> None:
         cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.VOLTAGE,
                               voltage=float(voltage))
         cmd.header.stamp = time_from_ns(stamp)

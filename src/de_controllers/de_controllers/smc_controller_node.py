@@ -18,9 +18,21 @@ setpoint applies the command is off (power 0).
 Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so eps_E1 = 0
 enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 anyway); a NaN
 strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
-with a non-finite energy or strain is answered with power 0. Watchdog: no estimate for
-``estimate_timeout`` seconds of wall time -> one POWER -1 command (the bench holds it: the
-converter discharges C_p to 0), said once; control resumes with the next estimate.
+with a non-finite energy or strain is answered with power 0.
+
+Stamps: the node has no clock of its own (DESIGN.md), so each estimate's stamp is judged
+against the stream accepted so far (:class:`de_self_sensing.stamp_guard.StampGuard`): an
+advance of at most ``max_stamp_step`` is accepted; a stamp further ahead, repeated or back is
+refused, counted (``stamp_refused``) and answered with power 0 (power -1 once the watchdog has
+fired), stamped with the last accepted stamp: the law, its dt, the feed-forward filters and
+the setpoint queue do not see it (one estimate stamped 1e5 s ahead would otherwise pull every
+queued setpoint forward). ``stamp_resync_count`` refused stamps in a row that are consistent
+with each other are a new time base (a restarted bench), accepted and logged once.
+
+Watchdog: no estimate accepted for ``estimate_timeout`` seconds of wall time (steady clock;
+refused ones do not count, whatever their stamps say) -> one POWER -1 command (the bench
+holds it: the converter discharges C_p to 0), said once; control resumes with the next
+accepted estimate.
 
 Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
 feed-forward laws use (Eq. 20-22) pass first-order low-passes of ``feedforward_time`` (5 ms,
@@ -62,9 +74,11 @@ from de_self_sensing.de_material import StackParameters
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import DATA_QOS
 from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
+from de_self_sensing.stamp_guard import StampGuard
 
 # Topic names (relative) and QoS by role.
 STRAIN_TOPIC = 'strain'
@@ -153,15 +167,17 @@ class SmcControllerNode(Node):
         self._ff_time = self.get_parameter('feedforward_time').value
         self._ff_strain_time = self.get_parameter('feedforward_strain_time').value
         self._ff_inputs: tuple[float, float] | None = None  # filtered (strain, load), 1 and N
-        self._last_stamp_ns: int | None = None
+        # the estimate stream's time: the last accepted stamp (self._stamps.last), ns
+        self._stamps = StampGuard(round(self.get_parameter('max_stamp_step').value * 1e9),
+                                  self.get_parameter('stamp_resync_count').value)
         self.commands = 0
         self.energy_setpoint = math.nan  # U* of the last command, J
         self.switching_value = math.nan  # S of the last command, J
 
         self._timeout = self.get_parameter('estimate_timeout').value
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_arrival: int | None = None  # steady ns of the last estimate
-        self._last_index = 0
+        self._last_arrival: int | None = None  # steady ns of the last accepted estimate
+        self._last_index = 0  # of the last accepted estimate
         self._timed_out = False
         if self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
@@ -222,8 +238,15 @@ class SmcControllerNode(Node):
         d('force_max', 10.0, float_param('largest |FORCE| setpoint accepted, N',
                                          0.0, 1e3, read_only=False))
         d('estimate_timeout', 2.0, float_param(
-            'wall time without an estimate after which the stack is discharged (POWER -1), s '
-            '(0: never)', 0.0, 3600.0, read_only=False))
+            'wall time without an accepted estimate after which the stack is discharged '
+            '(POWER -1), s (0: never)', 0.0, 3600.0, read_only=False))
+        d('max_stamp_step', 0.1, float_param(
+            'largest advance of an estimate stamp over the last accepted one, s; further '
+            'ahead, repeated or back: refused and counted (must exceed the block period plus '
+            'any gap; stack: 50 us to 1 ms blocks)', 1e-6, 3600.0))
+        d('stamp_resync_count', 3, int_param(
+            'refused estimate stamps in a row, consistent with each other, that are accepted '
+            'as a new time base (a restarted bench)', 2, 1000))
         d('feedforward_time', 5.0e-3, float_param(
             'time constant of the low-pass on the load the feed-forward uses, s '
             '(0: unfiltered)', 0.0, 10.0, read_only=False))
@@ -286,42 +309,61 @@ class SmcControllerNode(Node):
 
     # -- control -------------------------------------------------------------------------
     def _watchdog(self) -> None:
-        """No estimate for estimate_timeout: discharge (POWER -1), once, and say so."""
+        """No estimate accepted for estimate_timeout: discharge (POWER -1), once, say so."""
         if self._last_arrival is None or self._timed_out:
             return
         if self._steady.now().nanoseconds - self._last_arrival > self._timeout * 1e9:
             self._timed_out = True
             self.status.count('estimate_timeout', f'none for {self._timeout:g} s')
-            self.get_logger().error(f'no estimate for {self._timeout:g} s: discharging until '
-                                    'estimates return')
+            self.get_logger().error(f'no estimate accepted for {self._timeout:g} s: '
+                                    'discharging until estimates return')
             cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.POWER,
                                   power=-1, peak_current=self._smc.config.peak_current_min)
-            if self._last_stamp_ns is not None:
-                cmd.header.stamp = time_from_ns(self._last_stamp_ns)
+            if self._stamps.last is not None:
+                cmd.header.stamp = time_from_ns(self._stamps.last)
             self._pub.publish(cmd)
 
     def _on_estimate(self, est: StrainEstimate) -> None:
+        t_ns = stamp_ns(est.header.stamp)
+        verdict = self._stamps.check(t_ns)
+        cfg = self._smc.config
+        if not verdict.accepted:
+            # answered (lockstep waits for its last_index): off, or the watchdog's discharge
+            # kept; stamped with the stream's time; the law and the setpoints do not see it
+            self.status.count('stamp_refused', f'index {est.last_index}: {verdict.reason}')
+            power = -1 if self._timed_out else 0
+            self.get_logger().warning(
+                f'estimate at index {est.last_index} refused ({self._stamps.refused} so far): '
+                f'{verdict.reason}; power {power}', throttle_duration_sec=LOG_THROTTLE)
+            self._publish(est.last_index, self._stamps.last, power,
+                          cfg.peak_current_min if self._timed_out else cfg.peak_current_max)
+            return
+        if verdict.resynced:
+            self.status.count('stamp_resync', verdict.reason)
+            self.get_logger().warning(f'estimate at index {est.last_index}: {verdict.reason}')
         self._last_arrival = self._steady.now().nanoseconds
         self._last_index = est.last_index
         if self._timed_out:
             self._timed_out = False
             self.get_logger().info('estimates are back: control resumes')
-        t_ns = stamp_ns(est.header.stamp)
         setpoint = self._setpoints.at(t_ns)
-        cfg = self._smc.config
         power, current = 0, cfg.peak_current_max
         if setpoint is not None:
-            result = self._control(est, setpoint, t_ns)
+            # dt from accepted stamps only (1 ms for the first)
+            dt = verdict.step * 1e-9 if verdict.step is not None else 1e-3
+            result = self._control(est, setpoint, dt)
             if result is not None:
                 power, current = result
-        self._last_stamp_ns = t_ns
-        cmd = ActuatorCommand(last_index=est.last_index, mode=ActuatorCommand.POWER,
+        self._publish(est.last_index, t_ns, power, current)
+
+    def _publish(self, last_index: int, t_ns: int, power: int, current: float) -> None:
+        cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.POWER,
                               power=power, peak_current=current)
-        cmd.header.stamp = est.header.stamp
+        cmd.header.stamp = time_from_ns(t_ns)
         self.commands += 1
         self._pub.publish(cmd)
 
-    def _control(self, est: StrainEstimate, setpoint: Target, t_ns: int
+    def _control(self, est: StrainEstimate, setpoint: Target, dt: float
                  ) -> tuple[int, float] | None:
         if not (math.isfinite(est.energy) and math.isfinite(est.strain) and est.strain < 1.0):
             self.get_logger().warning(
@@ -331,8 +373,6 @@ class SmcControllerNode(Node):
             return None
         strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
         load_force = est.load_force if math.isfinite(est.load_force) else 0.0
-        prev = self._last_stamp_ns
-        dt = (t_ns - prev) * 1e-9 if prev is not None and t_ns > prev else 1e-3
         ff_strain, ff_load = self._feedforward_inputs(est.strain, load_force, dt)
         try:
             target = self._feedforward.energy_setpoint(

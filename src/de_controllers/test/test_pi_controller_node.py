@@ -181,3 +181,102 @@ def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
     r.estimate(1, 0.1e-3)
     assert spin_until(r.executor, lambda: len(r.commands) == 3)
     assert r.commands[2].voltage == pytest.approx(3e6 * 0.2e-3, rel=1e-6)
+
+
+def _expected_pi(errors, kp, ki, dt):
+    """u_k = kp e_k + ki dt sum_{j<k} e_j: forward-Euler PI off the limits (test above)."""
+    out, integral = [], 0.0
+    for e in errors:
+        out.append(kp * e + integral)
+        integral += ki * e * dt
+    return out
+
+
+def test_an_estimate_stamped_far_ahead_is_refused_and_control_goes_on(rig, spin_until):
+    r = rig([Parameter('kp', value=1e6), Parameter('ki', value=4e6)])
+    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
+                      and r.pub_sp.get_subscription_count() > 0)
+    r.setpoint(0, 0.3e-3)
+    r.setpoint(8 * DT_NS, 0.6e-3)  # from block 8 on
+    spin_until(r.executor, lambda: False, timeout=0.2)
+    for k in range(4):
+        r.estimate(k, 0.1e-3)
+        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+    bogus = StrainEstimate(last_index=10**6, displacement=0.1e-3, strain=0.1e-3 / 0.11)
+    bogus.header.stamp = stamp(3 * DT_NS + 10**14)  # 1e5 s ahead
+    r.pub_strain.publish(bogus)
+    assert spin_until(r.executor, lambda: len(r.commands) == 5)
+    for k in range(4, 12):
+        r.estimate(k, 0.1e-3)
+        assert spin_until(r.executor, lambda: len(r.commands) == k + 2)
+    c = r.commands
+    # the bogus one is answered (its last_index) with the held output, stamped with the
+    # controller's time (the last accepted stamp), not with the bogus one
+    assert c[4].last_index == 10**6 and c[4].voltage == c[3].voltage
+    assert c[4].header.stamp == c[3].header.stamp
+    # every later estimate is controlled: the same outputs as a clean stream, and the
+    # 0.6 mm setpoint applies at block 8, not when the bogus stamp came
+    live = [m.voltage for m in c[:4] + c[5:]]
+    errors = [0.2e-3] * 8 + [0.5e-3] * 4
+    assert live == pytest.approx(_expected_pi(errors, 1e6, 4e6, DT_NS * 1e-9), rel=1e-9)
+    assert [m.header.stamp for m in c[5:]] == [stamp(k * DT_NS + DT_NS - 976_562)
+                                               for k in range(4, 12)]
+    assert r.node.status.counts['stamp_refused'] == 1
+    assert 'ahead' in r.node.status.last
+
+
+def test_open_loop_refuses_a_huge_block_whose_end_lies_ahead(rig, spin_until):
+    r = rig([Parameter('feedback', value='none'), Parameter('rate_limit', value=1000.0)])
+    assert spin_until(r.executor, lambda: r.pub_v.get_subscription_count() > 0
+                      and r.pub_sp.get_subscription_count() > 0)
+    r.setpoint(0, 1000.0, quantity=Setpoint.VOLTAGE)
+    spin_until(r.executor, lambda: False, timeout=0.1)
+
+    def block(first, n):
+        b = SampleBlock(first_index=first, sample_rate=1024.0, data=[0.0] * n)
+        b.header.stamp = stamp(first * DT_NS // 32)
+        r.pub_v.publish(b)
+
+    for k, (first, n) in enumerate([(0, 32), (32, 32), (64, 100 * 1024), (64, 32), (96, 32)]):
+        block(first, n)  # the third: 100 s of samples, its end 100 s ahead
+        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+    volts = [m.voltage for m in r.commands]
+    # 1000 V/s: 31.25 V per block; the huge block gets the held output, then the slew goes on
+    assert volts == pytest.approx([31.25, 62.5, 62.5, 93.75, 125.0], rel=1e-6)
+    assert r.node.status.counts['stamp_refused'] == 1
+
+
+def test_watchdog_fires_while_only_refused_stamps_arrive(rig, spin_until):
+    import time
+
+    timeout = 0.3
+    r = rig([Parameter('measurement_timeout', value=timeout)])
+    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
+                      and r.pub_sp.get_subscription_count() > 0)
+    r.setpoint(0, 5e-3)  # far above: the output saturates
+    spin_until(r.executor, lambda: False, timeout=0.1)
+    r.estimate(0, 0.0)
+    r.estimate(1, 0.0)
+    assert spin_until(r.executor, lambda: len(r.commands) == 2)
+    assert r.commands[-1].voltage == 2000.0
+    start = time.monotonic()
+    zero_at = None
+    k = 0
+    # from now on only refused stamps: the last one again, or one far ahead (each 10 s past
+    # the one before, so no two are consistent with each other), every 20 ms
+    while time.monotonic() - start < timeout + 0.7:
+        m = StrainEstimate(last_index=95 + k, displacement=0.0, strain=0.0)
+        m.header.stamp = (stamp(2 * DT_NS - 976_562) if k % 2 == 0
+                          else stamp(10**14 + k * 10 * 10**9))
+        r.pub_strain.publish(m)
+        k += 1
+        spin_until(r.executor, lambda: False, timeout=0.02)
+        if zero_at is None and any(c.voltage == 0.0 for c in r.commands):
+            zero_at = time.monotonic() - start
+    assert zero_at is not None, 'no 0 V command'
+    assert r.node.status.counts.get('measurement_timeout') == 1, 'the watchdog never fired'
+    # the timeout plus one watchdog tick (timeout / 4) and spinning
+    assert zero_at <= timeout + timeout / 4 + 0.15, zero_at
+    first_zero = next(i for i, c in enumerate(r.commands) if c.voltage == 0.0)
+    assert all(c.voltage == 0.0 for c in r.commands[first_zero:])  # and stays at 0 V
+    assert r.node.status.counts['stamp_refused'] >= 20

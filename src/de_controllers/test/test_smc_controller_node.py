@@ -188,3 +188,61 @@ def test_watchdog_discharges_when_estimates_stop(rig, spin_until):
     assert len(r.got) == n + 1 and r.node.status.counts['estimate_timeout'] == 1
     r.estimate(spin_until, 1.0e-3)  # estimates return: control resumes (charging)
     assert r.got[-1].power == 1
+
+
+def test_an_estimate_stamped_far_ahead_is_refused_and_the_setpoints_keep_their_time(
+        rig, spin_until):
+    r = rig(law='two_point', adaptive=False)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    r.setpoint(spin_until, 1.0, Setpoint.ENERGY, 0.5e-3)  # from t = 1 s on
+    for _ in range(3):
+        assert r.estimate(spin_until, energy=1e-3).power == 1  # below 12 mJ: charge
+    bogus = StrainEstimate(last_index=10**6, energy=1e-3, strain=0.0, strain_rate=0.0,
+                           load_force=0.0)
+    bogus.header.stamp = stamp(1e5)  # 1e5 s ahead
+    n = len(r.got)
+    r.pub_est.publish(bogus)
+    assert spin_until(r.executor, lambda: len(r.got) == n + 1)
+    off = r.got[-1]
+    # answered (its last_index), power off, stamped with the controller's time
+    assert (off.last_index, off.power) == (10**6, 0)
+    assert off.header.stamp == stamp(r.index / FS)
+    assert r.node.status.counts['stamp_refused'] == 1
+    # the 0.5 mJ setpoint due at 1 s was not pulled forward: 12 mJ is still in force
+    for _ in range(3):
+        assert r.estimate(spin_until, energy=1e-3).power == 1
+    assert r.node.energy_setpoint == 12e-3
+
+
+def test_watchdog_discharges_while_only_refused_stamps_arrive(rig, spin_until):
+    import time
+
+    timeout = 0.3
+    r = rig(estimate_timeout=timeout)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)
+    r.estimate(spin_until, 1.0e-3)
+    assert r.estimate(spin_until, 1.0e-3).power == 1  # charging
+    n = len(r.got)
+    start = time.monotonic()
+    discharge_at = None
+    k = 0
+    # only refused stamps from now on: the last one again, or one far ahead (10 s apart,
+    # so no two are consistent with each other), every 20 ms
+    while time.monotonic() - start < timeout + 0.7:
+        msg = StrainEstimate(last_index=r.index + 1 + k, energy=1.0e-3, strain=0.0,
+                             strain_rate=0.0, load_force=0.0)
+        msg.header.stamp = stamp(r.index / FS) if k % 2 == 0 else stamp(1e5 + 10.0 * k)
+        r.pub_est.publish(msg)
+        k += 1
+        spin_until(r.executor, lambda: False, timeout=0.02)
+        if discharge_at is None and any(c.power == -1 for c in r.got[n:]):
+            discharge_at = time.monotonic() - start
+    assert r.node.status.counts.get('estimate_timeout') == 1, 'the watchdog never fired'
+    assert discharge_at <= timeout + timeout / 4 + 0.15, discharge_at
+    later = r.got[n:]
+    first = next(i for i, c in enumerate(later) if c.power == -1)
+    assert all(c.power == 0 for c in later[:first])  # refused: off, never the law's +1
+    assert all(c.power == -1 for c in later[first:])  # and the discharge is kept
+    assert r.node.status.counts['stamp_refused'] >= 20

@@ -34,7 +34,17 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
 * an empty block cannot be answered (it has no last index) and is dropped;
 * a gap in the stream indices (lost blocks) is logged and the filter continues: the current
   of the lost samples is missing from the charge (Eq. 10), which a restart would not repair
-  (a restart loses the whole charge); a block older than the last one answered is dropped.
+  (a restart loses the whole charge);
+* stamps and indices are only the sender's claims, and they are this node's notion of time:
+  each paired block's end (the stamp of its last sample, and its last stream index) is judged
+  against the blocks accepted so far (:class:`de_self_sensing.stamp_guard.StampGuard`, one
+  for the stamp, one for the index, both must accept). An end more than ``max_stamp_step``
+  ahead (``max_stamp_step`` x ``sample_rate`` samples for the index), repeated or back is
+  refused: counted (``stamp_refused`` / ``index_refused``), logged, not fed to the filter
+  and not answered (a stamp 1e5 s ahead would reach the controller; an index far ahead would
+  make every later block look "already answered", for good). ``stamp_resync_count`` refused
+  blocks in a row, consistent with each other, are a new time base (a restarted bench),
+  accepted and logged once.
 """
 
 from __future__ import annotations
@@ -61,9 +71,12 @@ from de_self_sensing.ekf import SensorBasedEstimator
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import DATA_QOS
 from de_self_sensing.node_params import float_param
+from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_stamp
+from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_status import NodeStatus
+from de_self_sensing.stamp_guard import StampGuard
 
 # Topic names (relative) and QoS: lockstep needs every hop reliable.
 VOLTAGE_TOPIC = 'voltage'
@@ -142,7 +155,8 @@ class EkfEstimatorNode(Node):
         super().__init__('ekf_estimator', **kwargs)
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
-            'sample_rate', 'implementation', 'feedback', 'initial_voltage', *LIVE_CONFIG)}
+            'sample_rate', 'implementation', 'feedback', 'initial_voltage', 'max_stamp_step',
+            'stamp_resync_count', *LIVE_CONFIG)}
         if p['implementation'] not in IMPLEMENTATIONS:
             msg = (f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, "
                    f"got {p['implementation']!r}")
@@ -173,8 +187,15 @@ class EkfEstimatorNode(Node):
         self._held = self._initial_message(eps0, q0)
         self._pending: dict[int, _Pending] = {}
         self._next_index = 0  # stream index of the first sample not yet answered
+        # the block stream's time: the end (stamp, ns; last index, samples) of the last block
+        # accepted; a block is used only when both guards accept it
+        self._stamps = StampGuard(round(p['max_stamp_step'] * 1e9), p['stamp_resync_count'])
+        self._indices = StampGuard(max(1, round(p['max_stamp_step'] * self._sample_rate)),
+                                   p['stamp_resync_count'], unit='samples',
+                                   ticks_per_unit=1.0)
         self.blocks = 0  # blocks answered
         self.refused = 0  # blocks answered with the held estimate
+        self.refused_blocks = 0  # blocks refused for their stamp or index (not answered)
         self.status = NodeStatus(self)
         self.gaps = 0  # stream gaps seen
         self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
@@ -245,6 +266,14 @@ class EkfEstimatorNode(Node):
         d('min_charge', cfg.min_charge, float_param(
             'q_p,min, C: below it the filter predicts without correcting (Eq. 15)',
             0.0, 1.0, read_only=False))
+        d('max_stamp_step', 0.1, float_param(
+            "largest advance of a block's end over the last accepted block's, s (its stream "
+            'index: this times sample_rate samples); further ahead, repeated or back: the '
+            'block is refused and counted (must exceed the block period plus any gap; stack: '
+            '50 us to 1 ms blocks)', 1e-6, 3600.0))
+        d('stamp_resync_count', 3, int_param(
+            'refused blocks in a row, consistent with each other, that are accepted as a new '
+            'time base (a restarted bench)', 2, 1000))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {LIVE_CONFIG[p.name]: p.value for p in params if p.name in LIVE_CONFIG}
@@ -265,12 +294,9 @@ class EkfEstimatorNode(Node):
         return SetParametersResult(successful=True)
 
     # -- inputs --------------------------------------------------------------------------
-    def _slot(self, index: int) -> _Pending | None:
-        if index < self._next_index:
-            self.get_logger().warning(
-                f'block at index {index} is older than the last one answered '
-                f'(next expected {self._next_index}): dropped', throttle_duration_sec=LOG_THROTTLE)
-            return None
+    def _slot(self, index: int) -> _Pending:
+        # an index the stream has passed is judged when the pair is complete (_accept): a
+        # restarted stream must be able to pair its blocks to be recognised
         slot = self._pending.get(index)
         if slot is None:
             if len(self._pending) >= MAX_PENDING:
@@ -285,33 +311,25 @@ class EkfEstimatorNode(Node):
     def _on_voltage(self, block: SampleBlock) -> None:
         if not self._usable(block, VOLTAGE_TOPIC):
             return
-        slot = self._slot(block.first_index)
-        if slot is not None:
-            slot.voltage = block
-            self._try(block.first_index)
+        self._slot(block.first_index).voltage = block
+        self._try(block.first_index)
 
     def _on_current(self, block: SampleBlock) -> None:
         if not self._usable(block, CURRENT_TOPIC):
             return
         if self._feedback == 'sensor':
             last = block.first_index + len(block.data) - 1
-            slot = self._pending_truth_slot(last)
-            if slot is not None:
-                slot.current = block
-                self._try_sensor(last)
+            self._pending_truth_slot(last).current = block
+            self._try_sensor(last)
             return
-        slot = self._slot(block.first_index)
-        if slot is not None:
-            slot.current = block
-            self._try(block.first_index)
+        self._slot(block.first_index).current = block
+        self._try(block.first_index)
 
     def _on_truth(self, truth: BenchTruth) -> None:
         # The truth of a block carries its last index; it is matched to the current block
         # whose samples end there (keyed by last index in sensor mode).
-        slot = self._pending_truth_slot(truth.last_index)
-        if slot is not None:
-            slot.truth = truth
-            self._try_sensor(truth.last_index)
+        self._pending_truth_slot(truth.last_index).truth = truth
+        self._try_sensor(truth.last_index)
 
     def _usable(self, block: SampleBlock, topic: str) -> bool:
         if not block.data:
@@ -321,13 +339,9 @@ class EkfEstimatorNode(Node):
             return False
         return True
 
-    def _pending_truth_slot(self, last_index: int) -> _Pending | None:
-        # In sensor mode the pending table is keyed by the block's last index.
-        if last_index < self._next_index:
-            self.get_logger().warning(
-                f'sample {last_index} was answered already: dropped',
-                throttle_duration_sec=LOG_THROTTLE)
-            return None
+    def _pending_truth_slot(self, last_index: int) -> _Pending:
+        # In sensor mode the pending table is keyed by the block's last index (an index the
+        # stream has passed is judged when the pair is complete, _accept).
         slot = self._pending.get(last_index)
         if slot is None:
             if len(self._pending) >= MAX_PENDING:
@@ -350,9 +364,12 @@ class EkfEstimatorNode(Node):
         reason = self._refusal(v_msg, i_msg)
         if reason is not None:
             # Answer with the longer block's end, so the lockstep bench is served.
-            last = index + max(len(v_msg.data), n) - 1
-            self._answer_held(last, last_sample_stamp(
-                v_msg if len(v_msg.data) >= n else i_msg), reason)
+            longer = v_msg if len(v_msg.data) >= n else i_msg
+            last = index + len(longer.data) - 1
+            if self._accept(last, last_sample_stamp(longer)):
+                self._answer_held(last, last_sample_stamp(longer), reason)
+            return
+        if not self._accept(last, last_sample_stamp(i_msg)):
             return
         v = np.asarray(v_msg.data, dtype=float)
         i = np.asarray(i_msg.data, dtype=float)
@@ -386,6 +403,8 @@ class EkfEstimatorNode(Node):
         del self._pending[last]
         i_msg, truth = slot.current, slot.truth
         stamp = last_sample_stamp(i_msg)
+        if not self._accept(last, stamp):
+            return
         reason = self._refusal(None, i_msg)
         if reason is None and not (math.isfinite(truth.strain) and truth.strain < 1.0):
             reason = f'laser strain {truth.strain!r} is not a finite strain < 1'
@@ -399,6 +418,32 @@ class EkfEstimatorNode(Node):
         self._check_gap(i_msg.first_index)
         est = self._sensor.step_block(i, float(truth.strain))
         self._publish(est, last, stamp)
+
+    def _accept(self, last: int, stamp: Time) -> bool:
+        """Judge a block's end (last index, stamp) against the stream; False: refused."""
+        t_ns = stamp_ns(stamp)
+        by_stamp, by_index = self._stamps.judge(t_ns), self._indices.judge(last)
+        log = self.get_logger()
+        if by_stamp.accepted and by_index.accepted:
+            self._stamps.commit(t_ns, by_stamp)
+            self._indices.commit(last, by_index)
+            for verdict in (by_stamp, by_index):
+                if verdict.resynced:
+                    self.status.count('stamp_resync', verdict.reason)
+                    log.warning(f'block ending at {last}: {verdict.reason}')
+                    break  # one line for both guards
+            return True
+        # only the refusing guard records it: the other's time stays where it was
+        self.refused_blocks += 1
+        for name, guard, value, verdict in (('stamp', self._stamps, t_ns, by_stamp),
+                                            ('index', self._indices, last, by_index)):
+            if not verdict.accepted:
+                guard.commit(value, verdict)
+                self.status.count(f'{name}_refused', f'block ending at {last}: {verdict.reason}')
+                log.warning(f'block ending at {last} refused ({self.refused_blocks} so far), '
+                            f'{name}: {verdict.reason}; not used, not answered',
+                            throttle_duration_sec=LOG_THROTTLE)
+        return False
 
     def _refusal(self, v_msg: SampleBlock | None, i_msg: SampleBlock) -> str | None:
         for msg in (v_msg, i_msg):
@@ -453,7 +498,7 @@ class EkfEstimatorNode(Node):
             charge=template.charge, energy=template.energy, capacitance=template.capacitance,
             covariance=template.covariance)
         msg.header.stamp = stamp
-        self._next_index = max(self._next_index, last + 1)
+        self._next_index = last + 1  # the index guard keeps last increasing (but for a resync)
         self.blocks += 1
         self._pub.publish(msg)
 

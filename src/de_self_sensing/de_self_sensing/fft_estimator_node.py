@@ -21,6 +21,17 @@ window, a missing probe, bad samples) re-publishes the last valid estimate, at m
 window yet: a start-up estimate from the samples so far (one probe period) covers it.
 When there is nothing valid to hold, no ``strain`` goes out (a bench in lockstep then
 waits its timeout and holds its last command; the log says why). Never a NaN displacement.
+
+Stamps: the node's notion of time is the stamps of the blocks it used (the held estimate's
+age, the stamps it publishes), and a stamp is only the sender's claim. Each paired block's
+end (the stamp of its last voltage sample) is judged against the blocks accepted so far
+(:class:`de_self_sensing.stamp_guard.StampGuard`): an advance of at most ``max_stamp_step`` is
+accepted; a block whose end lies further ahead, repeats the last one or goes back is refused
+(counted as ``stamp_refused``, logged, not fed to the estimator, no ``strain``), so it can
+neither move the held estimate into the future (which would hold it for ever) nor stamp an
+estimate downstream. ``stamp_resync_count`` refused blocks in a row, consistent with each
+other, are a new time base (a restarted bench), accepted and logged once; a held estimate
+whose stamp lies after the block being answered (an older time base) counts as expired.
 """
 
 from __future__ import annotations
@@ -50,6 +61,7 @@ from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
+from de_self_sensing.stamp_guard import StampGuard
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.sensing_model import CubicSensingModel
@@ -103,6 +115,8 @@ class FftEstimatorNode(Node):
         self._model = self._sensing_model(p)
         self._tracker = SensingModelTracker(self._model) if self._model is not None else None
         self._held: _Held | None = None
+        # the block stream's time: the end of the last accepted block (self._stamps.last), ns
+        self._stamps = StampGuard(round(p['max_stamp_step'] * 1e9), p['stamp_resync_count'])
         self._unpaired = {'voltage': {}, 'current': {}}
         self.blocks = 0
         self.dropped = 0
@@ -127,7 +141,8 @@ class FftEstimatorNode(Node):
               'min_probe_voltage', 'min_probe_current', 'max_residual_ratio', 'estimator',
               'startup', 'block_steps', 'max_hold', 'sensing_model', 'model_coefficients',
               'model_capacitance_ref', 'model_capacitance_scale', 'model_length',
-              'model_lowpass_times', 'model_lowpass_gains')
+              'model_lowpass_times', 'model_lowpass_gains', 'max_stamp_step',
+              'stamp_resync_count')
 
     def _declare(self) -> None:
         d = self.declare_parameter
@@ -155,6 +170,13 @@ class FftEstimatorNode(Node):
             'windowed estimator only'))
         d('max_hold', 0.5, float_param(
             'longest time a valid estimate is re-published for blocks without one, s', 0.0, 3600))
+        d('max_stamp_step', 1.0, float_param(
+            'largest advance of a block\'s end stamp over the last accepted block\'s, s; '
+            'further ahead, repeated or back: the block is refused and counted (must exceed '
+            'the block period plus any gap; tube: 31.25 ms blocks)', 1e-6, 3600.0))
+        d('stamp_resync_count', 3, int_param(
+            'refused block stamps in a row, consistent with each other, that are accepted as '
+            'a new time base (a restarted bench)', 2, 1000))
         d('model_coefficients', [0.0], text_param(
             'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (Eq. 10); '
             '[0.0] with ref 0: no model (capacitance only)'))
@@ -234,6 +256,17 @@ class FftEstimatorNode(Node):
             log.error(f'voltage and current blocks at index {v.first_index} differ in length '
                       f'({len(v.data)} vs {len(i.data)}): dropped', throttle_duration_sec=1.0)
             return
+        verdict = self._stamps.check(last_sample_ns(v.header.stamp, len(v.data),
+                                                    self._sample_rate))
+        if not verdict.accepted:
+            self.dropped += 1
+            self.status.count('stamp_refused', f'index {v.first_index}: {verdict.reason}')
+            log.error(f'block at index {v.first_index} refused ({self._stamps.refused} so far): '
+                      f'{verdict.reason}', throttle_duration_sec=1.0)
+            return
+        if verdict.resynced:
+            self.status.count('stamp_resync', verdict.reason)
+            log.warning(f'block at index {v.first_index}: {verdict.reason}')
         try:
             results = self._estimate(v, i)
         except EstimatorInputError as err:
@@ -294,7 +327,8 @@ class FftEstimatorNode(Node):
         last_index = v.first_index + len(v.data) - 1
         stamp = last_sample_ns(v.header.stamp, len(v.data), self._sample_rate)
         held = self._held
-        if held is None or stamp - held.stamp_ns > self._max_hold_ns:
+        # too old, or from a time base that lies ahead of this block's (a resynchronisation)
+        if held is None or not 0 <= stamp - held.stamp_ns <= self._max_hold_ns:
             self.status.count('strain_not_published', f'index {last_index}')
             self.get_logger().error(
                 f'no valid estimate within max_hold {self._max_hold_ns * 1e-9:g} s at index '

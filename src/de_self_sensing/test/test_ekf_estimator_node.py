@@ -251,3 +251,63 @@ def test_material_parameters_are_read_only(ros_context, namespace):
         assert node._params.kappa == 1.85
     finally:
         node.destroy_node()
+
+
+def _send_pair(r, first, v, i, stamp_ns=None):
+    """Voltage and current of one block; stamp_ns overrides the stamp of index ``first``."""
+    ns = round(first * 1e9 / FS) if stamp_ns is None else stamp_ns
+    for topic, data in (('voltage', v), ('current', i)):
+        block = SampleBlock(first_index=first, sample_rate=FS, data=[float(x) for x in data])
+        block.header.stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+        r.pub[topic].publish(block)
+
+
+def test_a_block_stamped_far_ahead_is_refused_and_the_stream_goes_on(rig, spin_until):
+    r = rig(initial_voltage=V0)
+    r.connect(spin_until)
+    _, v, i = held_charge_blocks(7)
+    for k in range(7):
+        far = round(k * N * 1e9 / FS) + 10**14 if k == 3 else None  # block 3: 1e5 s ahead
+        _send_pair(r, k * N, v[k], i[k], far)
+        if k != 3:
+            assert spin_until(r.executor, lambda: r.got and r.got[-1].last_index == k * N + 19)
+    spin_until(r.executor, lambda: False, timeout=0.2)
+    # block 3 is not used and not answered: nothing downstream sees its stamp
+    assert [m.last_index for m in r.got] == [19, 39, 59, 99, 119, 139]
+    assert all(stamp_s(m) < 1.0 for m in r.got)
+    assert r.node.status.counts['stamp_refused'] == 1
+    assert r.node.gaps == 1  # its samples are missing from the charge, and that is said
+
+
+def test_a_block_index_far_ahead_does_not_lock_the_stream_out(rig, spin_until):
+    r = rig(initial_voltage=V0)
+    r.connect(spin_until)
+    _, v, i = held_charge_blocks(6)
+    for k in range(3):
+        _send_pair(r, k * N, v[k], i[k])
+    assert spin_until(r.executor, lambda: len(r.got) == 3)
+    # one block whose index lies 1e9 samples ahead, stamped like the next live block
+    _send_pair(r, 10**9, v[3], i[3], stamp_ns=round(3 * N * 1e9 / FS))
+    for k in range(3, 6):
+        _send_pair(r, k * N, v[k], i[k])
+        assert spin_until(r.executor, lambda: r.got[-1].last_index == k * N + 19)
+    assert [m.last_index for m in r.got] == [19, 39, 59, 79, 99, 119]
+    assert r.node.status.counts['index_refused'] == 1 and r.node.gaps == 0
+
+
+def test_a_restarted_stream_is_followed_after_three_blocks(rig, spin_until):
+    r = rig(initial_voltage=V0)
+    r.connect(spin_until)
+    _, v, i = held_charge_blocks(10)
+    base = 10**6  # the old stream at sample 1e6 (50 s)
+    for k in range(5):
+        _send_pair(r, base + k * N, v[k], i[k])
+    assert spin_until(r.executor, lambda: len(r.got) == 5)
+    for k in range(5):  # the bench restarts: indices and stamps from 0 again
+        _send_pair(r, k * N, v[5 + k], i[5 + k])
+    assert spin_until(r.executor, lambda: len(r.got) == 8)
+    spin_until(r.executor, lambda: False, timeout=0.2)
+    # two refused, the third of a consistent run is the new time base
+    assert [m.last_index for m in r.got[5:]] == [59, 79, 99]
+    assert stamp_s(r.got[-1]) == pytest.approx(99 / FS, abs=1e-9)
+    assert r.node.status.counts['stamp_resync'] == 1

@@ -148,3 +148,27 @@ def test_bad_blocks_are_counted_and_never_give_a_nan(rig, spin_until, bad, count
     r.send(64, *rc_block(64))  # the stream goes on: estimates are finite again
     assert spin_until(r.executor, lambda: any(m.last_index == 95 for m in r.strain))
     assert all(math.isfinite(m.displacement) for m in r.strain)
+
+
+def test_a_block_stamped_far_ahead_cannot_stretch_max_hold(rig, spin_until):
+    r = rig(MODEL + [Parameter('max_hold', value=0.1)])
+    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
+    for b in range(3):
+        r.send(32 * b, *rc_block(32 * b))
+    assert spin_until(r.executor, lambda: len(r.strain) == 3)
+
+    far = round(96 * 1e9 / FS) + 10**14  # block 3, valid samples, stamped 1e5 s ahead
+    for topic, data in zip(('voltage', 'current'), rc_block(96)):
+        m = SampleBlock(first_index=96, sample_rate=FS, data=list(map(float, data)))
+        m.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
+        (r.pub_v if topic == 'voltage' else r.pub_i).publish(m)
+    spin_until(r.executor, lambda: False, timeout=0.2)
+    for b in range(4, 12):  # then the probe is gone
+        r.send(32 * b, *rc_block(32 * b, probe=0.0))
+    spin_until(r.executor, lambda: False, timeout=0.5)
+    # refused block 3 is neither published nor held: block 2's estimate is held for max_hold
+    # (blocks 4 and 5: 62.5 and 93.75 ms after it), then nothing
+    assert [m.last_index for m in r.strain] == [31, 63, 95, 159, 191]
+    assert all(m.header.stamp.sec == 0 for m in r.strain)
+    assert all(m.capacitance == r.strain[2].capacitance for m in r.strain[3:])
+    assert r.node.status.counts['stamp_refused'] == 1

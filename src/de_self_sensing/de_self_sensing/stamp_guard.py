@@ -1,0 +1,138 @@
+"""
+Judging each stamp of an input stream against the stream accepted so far (no rclpy here).
+
+DESIGN.md: event-driven nodes (estimators, controllers) have no clock of their own; they
+stamp what they publish with the stamp of the input they answer. Their notion of time is
+therefore the stamps they receive, and a stamp is only the sender's claim: one estimate
+stamped 1e5 s ahead, trusted, moves that notion forward for good (every later input then
+looks stale, and a controller stops controlling). A :class:`StampGuard` keeps the time of the
+stream it has accepted and judges every new stamp against it:
+
+- the first stamp is accepted;
+- a stamp that advances by more than 0 and at most ``max_step`` is accepted;
+- a stamp that jumps further ahead, repeats the last accepted one or goes back is refused
+  (the verdict says why) and changes nothing but the refusal count;
+- ``resync_count`` consecutive refused stamps that are consistent with each other (each
+  advances over the one before by more than 0 and at most ``max_step``) are a new time base
+  (a restarted bench, a stream resuming after a long gap): the last of them is accepted and
+  the verdict says so. A single bogus stamp therefore never locks a node out, and a genuine
+  change of time base costs ``resync_count - 1`` refused inputs.
+
+The guard works in integer ticks of any unit: ns for stamps, samples for stream indices.
+It does not measure time itself; a node's watchdog runs on the wall clock (steady time)
+since the last accepted input, whatever the stamps say.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+
+class StampGuardError(ValueError):
+    """A StampGuard setting out of range."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StampVerdict:
+    """
+    The judgement of one stamp.
+
+    :param accepted: True: the stamp is the stream's new time (and ``step`` is valid).
+    :param step: advance over the stream's previous stamp, ticks (None: the first stamp);
+        for a resynchronisation the advance over the refused stamp before it, i.e. the
+        period in the new time base.
+    :param reason: why it was refused, or for a resynchronisation what changed; '' else.
+    :param resynced: True: accepted as a new time base.
+    :param run: refused stamps in a row that are consistent with each other, this one
+        included (0 when accepted).
+    """
+
+    accepted: bool
+    step: int | None
+    reason: str = ''
+    resynced: bool = False
+    run: int = 0
+
+
+class StampGuard:
+    """
+    The accepted time of one input stream and the judgement of each new stamp.
+
+    :param max_step: largest accepted advance from one stamp to the next, ticks, > 0.
+    :param resync_count: consistent refused stamps in a row that are accepted as a new time
+        base, >= 2.
+    :param unit: unit the reasons are written in (``'s'``, ``'samples'``).
+    :param ticks_per_unit: ticks per ``unit`` (1e9 for ns stamps written in s).
+    """
+
+    def __init__(self, max_step: int, resync_count: int = 3, *, unit: str = 's',
+                 ticks_per_unit: float = 1e9) -> None:
+        if not int(max_step) > 0:
+            msg = f'StampGuard max_step must be > 0 ticks, got {max_step!r}'
+            raise StampGuardError(msg)
+        if not int(resync_count) >= 2:
+            msg = f'StampGuard resync_count must be >= 2, got {resync_count!r}'
+            raise StampGuardError(msg)
+        if not ticks_per_unit > 0.0:
+            msg = f'StampGuard ticks_per_unit must be > 0, got {ticks_per_unit!r}'
+            raise StampGuardError(msg)
+        self.max_step = int(max_step)
+        self.resync_count = int(resync_count)
+        self._unit = unit
+        self._per_unit = float(ticks_per_unit)
+        self.accepted = 0
+        self.refused = 0
+        self.resyncs = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream: the next stamp is accepted as a first one (counts are kept)."""
+        self.last: int | None = None  # the newest accepted stamp, ticks
+        self._run_last: int | None = None  # the newest refused stamp of the current run
+        self._run = 0  # consistent refused stamps in a row
+
+    def _fmt(self, ticks: int) -> str:
+        return f'{ticks / self._per_unit:.6g} {self._unit}'
+
+    def _advances(self, stamp: int, previous: int) -> bool:
+        return 0 < stamp - previous <= self.max_step
+
+    def judge(self, stamp: int) -> StampVerdict:
+        """The verdict on ``stamp``, ticks, without recording it (see :meth:`commit`)."""
+        stamp = int(stamp)
+        if self.last is None:
+            return StampVerdict(True, None)
+        step = stamp - self.last
+        if 0 < step <= self.max_step:
+            return StampVerdict(True, step)
+        consistent = self._run > 0 and self._advances(stamp, self._run_last)
+        run = self._run + 1 if consistent else 1
+        if run >= self.resync_count:
+            reason = (f'time base changed by {self._fmt(step)}: {run} stamps in a row '
+                      f'consistent with each other, resynchronised at {self._fmt(stamp)}')
+            return StampVerdict(True, stamp - self._run_last, reason, resynced=True)
+        if step > 0:
+            why = (f'{self._fmt(step)} ahead of the last accepted {self._fmt(self.last)} '
+                   f'(at most {self._fmt(self.max_step)})')
+        elif step == 0:
+            why = f'repeats the last accepted {self._fmt(self.last)}'
+        else:
+            why = f'{self._fmt(-step)} behind the last accepted {self._fmt(self.last)}'
+        return StampVerdict(False, None, f'stamp {self._fmt(stamp)} {why}', run=run)
+
+    def commit(self, stamp: int, verdict: StampVerdict) -> StampVerdict:
+        """Record ``stamp`` as ``verdict`` (from :meth:`judge` of that stamp) says; returns it."""
+        stamp = int(stamp)
+        if verdict.accepted:
+            self.last = stamp
+            self._run_last, self._run = None, 0
+            self.accepted += 1
+            self.resyncs += verdict.resynced
+        else:
+            self._run_last, self._run = stamp, verdict.run
+            self.refused += 1
+        return verdict
+
+    def check(self, stamp: int) -> StampVerdict:
+        """Judge ``stamp``, ticks, and record it: the usual one-stream call."""
+        return self.commit(stamp, self.judge(stamp))
