@@ -55,9 +55,14 @@ def test_table_ii_at_the_calibration_frequency(calibration):
     assert (bag / 'signals.png').stat().st_size > 10_000
 
 
-def test_eq12_closed_loop_tracks_the_multisine(calibration):
+@pytest.fixture(scope='module')
+def eq12_paper_method(calibration):
     tmp, cal_file, _ = calibration
-    _, document = _run('tube_closed_eq12', tmp, cal_file)
+    return _run('tube_closed_eq12', tmp, cal_file)[1]
+
+
+def test_eq12_closed_loop_tracks_the_multisine(eq12_paper_method):
+    document = eq12_paper_method
     m = document['metrics']
     assert document['paper']['error_percent'] == 1.19
     # The paper's method (static cubic, single-loop PI). Paper 1.19 %: measured 2.50 %, a
@@ -125,3 +130,23 @@ def test_feed_forward_and_preview_each_lower_the_tracking_error(multisine_calibr
     assert both < no_preview
     assert both < no_feed_forward
     assert both <= 3.0  # Table III sine, paper 3.0 %
+
+
+def test_the_ros_free_replica_gives_the_graph_numbers(calibration, eq12_paper_method):
+    """de_identify and de_tune sweep on tube_loop: it must be the graph, to every digit."""
+    from de_bringup.tube_analysis import fit_calibration
+    from de_bringup.tube_analysis import tracking_error
+    from de_bringup.tube_loop import LoopSpec
+    from de_bringup.tube_loop import run_loop
+    from de_controllers.waveforms import MultiSine
+    from de_controllers.waveforms import PeriodicWaveform
+
+    _, _, graph_cal = calibration
+    cal_run = run_loop(LoopSpec(setpoint=PeriodicWaveform('sine', 0.0, 2000.0, 0.05).value,
+                                duration=80.0, seed=0))
+    cal = fit_calibration(cal_run, 20.0)
+    assert cal.fit_error == pytest.approx(graph_cal['fit_error_percent'], rel=1e-9)
+    run = run_loop(LoopSpec(setpoint=MultiSine().value, duration=120.0, feedback='estimate',
+                            seed=1, model=cal.model))
+    assert tracking_error(run, 20.0) == pytest.approx(
+        eq12_paper_method['metrics']['error_percent'], rel=1e-9)
