@@ -253,12 +253,13 @@ def _fig9(controller: str, feedback: str, f0: float = 100.0, f1: float = 1500.0,
 
     def evaluate(bag: Path) -> dict[str, float]:
         run = sa.read_run(bag)
-        freqs, gains = sa.sweep_response(run, start=0.0, f0=f0, f1=f1, duration=sweep,
-                                         amplitude=FIG9_AMPLITUDE, settle=settle)
+        freqs, gains, phases = sa.sweep_bode(run, start=0.0, f0=f0, f1=f1, duration=sweep,
+                                             amplitude=FIG9_AMPLITUDE, settle=settle)
         low = gains[np.isfinite(gains)]
         _figure_bandwidth(bag, f'fig9_{controller}_{feedback}', freqs, gains,
                           f'Fig. 9: 12 +- 2 mJ sweep, {controller.upper()}, '
-                          f'{"sensor-based" if feedback == "sensor" else "self-sensing"}')
+                          f'{"sensor-based" if feedback == "sensor" else "self-sensing"}',
+                          phases=phases, paper_cutoff=FIG9_PAPER_CUTOFF.get(controller))
         return {'cutoff_frequency': sa.cutoff_frequency(freqs, gains),
                 'gain_low_frequency': float(low[0]) if low.size else math.nan,
                 'gain_peak': float(np.max(low)) if low.size else math.nan}
@@ -283,9 +284,9 @@ def _fig9(controller: str, feedback: str, f0: float = 100.0, f1: float = 1500.0,
         paper={'cutoff_frequency': FIG9_PAPER_CUTOFF[controller]})
 
 
-def _figure_bandwidth(bag: Path, name: str, freqs, gains, title: str) -> None:
+def _figure_bandwidth(bag: Path, name: str, freqs, gains, title: str, **kwargs) -> None:
     try:
-        sa.plot_bandwidth(freqs, gains, bag / f'{name}.png', title)
+        sa.plot_bandwidth(freqs, gains, bag / f'{name}.png', title, **kwargs)
     except Exception as err:  # noqa: BLE001 - a figure must never cost the metrics
         print(f'{name}: figure not written ({type(err).__name__}: {err})', file=sys.stderr)
 

@@ -451,7 +451,7 @@ def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
     tr, es = run.truth, run.estimate
     axes[0, 0].plot(tr['t'], tr['charge'] * 1e6, label='true')
     axes[0, 0].plot(es['t'], es['charge'] * 1e6, label='Eq. (10)', lw=0.8)
-    axes[0, 0].set_ylabel('q_p / uAs')
+    axes[0, 0].set_ylabel('q_p / \u00b5C')
     axes[0, 0].legend(fontsize=7)
     axes[1, 0].plot(tr['t'], tr['energy'] * 1e3, label='true')
     axes[1, 0].plot(es['t'], es['energy'] * 1e3, label='estimate', lw=0.8)
@@ -488,13 +488,23 @@ def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np
 def sweep_response(run: StackRun, *, start: float, f0: float, f1: float, duration: float,
                    amplitude: float, settle: float = 0.0, bins: int = 24, width: float = 0.08
                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude part of :func:`sweep_bode`: (centre frequencies in Hz, gains in dB)."""
+    freqs, gains, _ = sweep_bode(run, start=start, f0=f0, f1=f1, duration=duration,
+                                 amplitude=amplitude, settle=settle, bins=bins, width=width)
+    return freqs, gains
+
+
+def sweep_bode(run: StackRun, *, start: float, f0: float, f1: float, duration: float,
+               amplitude: float, settle: float = 0.0, bins: int = 24, width: float = 0.08
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Amplitude response of the true energy to a logarithmic setpoint sweep (Fig. 9).
+    Frequency response of the true energy to a logarithmic setpoint sweep (Fig. 9).
 
     For log-spaced centre frequencies, the true energy over the time in which the sweep's
     instantaneous frequency is within ``1 +- width`` of the centre is fitted by least squares
     with ``a sin(phi) + b cos(phi) + c`` (phi the sweep's phase); the gain is
-    ``hypot(a, b) / amplitude``.
+    ``hypot(a, b) / amplitude`` and the phase ``atan2(b, a)`` (the energy leads the setpoint's
+    ``sin(phi)`` by it; unwrapped over the bins).
 
     :param start: sim time at which the sweep starts, s.
     :param f0: start frequency, Hz.
@@ -503,7 +513,7 @@ def sweep_response(run: StackRun, *, start: float, f0: float, f1: float, duratio
     :param amplitude: setpoint amplitude, J.
     :param settle: time after ``start`` left out (the initial charge-up), s; bins without
         enough samples after it are NaN.
-    :returns: (centre frequencies in Hz, gains in dB).
+    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
     """
     t = run.truth['t'] - start
     u = run.truth['energy']
@@ -512,6 +522,7 @@ def sweep_response(run: StackRun, *, start: float, f0: float, f1: float, duratio
     inside = (t >= settle) & (t <= duration)
     centres = np.geomspace(f0 * (1 + width), f1 / (1 + width), bins)
     gains = np.full(bins, math.nan)
+    phases = np.full(bins, math.nan)
     for j, fc in enumerate(centres):
         w = inside & (inst >= fc / (1 + width)) & (inst <= fc * (1 + width))
         if np.count_nonzero(w) < 8:
@@ -519,7 +530,10 @@ def sweep_response(run: StackRun, *, start: float, f0: float, f1: float, duratio
         basis = np.column_stack([np.sin(phase[w]), np.cos(phase[w]), np.ones(np.count_nonzero(w))])
         coef, *_ = np.linalg.lstsq(basis, u[w], rcond=None)
         gains[j] = 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
-    return centres, gains
+        phases[j] = math.atan2(coef[1], coef[0])
+    ok = np.isfinite(phases)
+    phases[ok] = np.degrees(np.unwrap(phases[ok]))
+    return centres, gains, phases
 
 
 def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) -> float:
@@ -540,15 +554,36 @@ def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) 
     return float(math.exp(math.log(f[k - 1]) + x * (math.log(f[k]) - math.log(f[k - 1]))))
 
 
-def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str) -> Path:
-    """Fig. 9 layout: amplitude response in dB over log frequency, with the -3 dB line."""
+def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str, *,
+                   phases: np.ndarray | None = None, paper_cutoff: float | None = None) -> Path:
+    """
+    Fig. 9 layout: Bode plot of the energy loop, gain in dB (and phase) over log frequency.
+
+    The -3 dB line, our -3 dB point (:func:`cutoff_frequency`) and the paper's cut-off are
+    marked.
+    """
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.0, 3.5))
-    ax.semilogx(freqs, gains, 'o-', ms=3)
-    ax.axhline(-3.0, color='k', lw=0.6, ls='--')
-    ax.set_xlabel('f / Hz')
+    rows = 2 if phases is not None else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(6.0, 2.2 + 1.8 * rows), sharex=True,
+                             squeeze=False)
+    ax = axes[0, 0]
+    ax.semilogx(freqs, gains, 'o-', ms=3, label='ours')
+    ax.axhline(-3.0, color='k', lw=0.6, ls='--', label='-3 dB')
+    cutoff = cutoff_frequency(freqs, gains)
+    if math.isfinite(cutoff):
+        ax.plot([cutoff], [-3.0], 'rv', ms=7, label=f'our -3 dB point: {cutoff:.0f} Hz')
+    if paper_cutoff is not None:
+        for a in axes[:, 0]:
+            a.axvline(paper_cutoff, color='C2', lw=1.0, ls=':')
+        ax.plot([], [], color='C2', lw=1.0, ls=':', label=f'paper: ~{paper_cutoff:g} Hz')
     ax.set_ylabel('|U / U*| / dB')
-    ax.grid(True, which='both', lw=0.3)
+    ax.legend(fontsize=7, loc='lower left')
+    if phases is not None:
+        axes[1, 0].semilogx(freqs, phases, 'o-', ms=3, color='C1')
+        axes[1, 0].set_ylabel('phase / deg')
+    axes[-1, 0].set_xlabel('f / Hz')
+    for a in axes[:, 0]:
+        a.grid(True, which='both', lw=0.3)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -266,28 +266,57 @@ def load_samples(path: Path | str) -> dict[str, np.ndarray]:
     return {'t': v['t'][:n], 'voltage': v['data'][:n], 'current': i['data'][:n]}
 
 
+def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
+              zoom: float = 0.25) -> None:
+    """
+    A per-sample signal as its per-block envelope (min-max band) and mean, with an inset.
+
+    The terminal samples carry the 32 Hz probe on the slow actuation signal: drawn as a line
+    over minutes they are a solid band. The band shows the probe's reach, the mean line the
+    actuation, the inset ``zoom`` seconds of the raw samples in the middle of the run.
+    """
+    n = 32
+    k = (values.size // n) * n
+    if k == 0:
+        return
+    blocks = values[:k].reshape(-1, n) * scale
+    tb = t[:k].reshape(-1, n).mean(axis=1)
+    ax.fill_between(tb, blocks.min(axis=1), blocks.max(axis=1), color='C0', alpha=0.3,
+                    lw=0, label=f'{label}: min-max per block')
+    ax.plot(tb, blocks.mean(axis=1), color='C0', lw=0.8, label=f'{label}: block mean')
+    mid = t[0] + 0.5 * (t[k - 1] - t[0])
+    inside = (t >= mid) & (t <= mid + zoom)
+    if inside.sum() > 2:
+        inset = ax.inset_axes([0.72, 0.08, 0.26, 0.38])
+        inset.plot(t[inside], values[inside] * scale, lw=0.6, color='C0')
+        inset.set_title(f'{zoom:g} s of samples', fontsize=6)
+        inset.tick_params(labelsize=5)
+
+
 def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
                   samples: dict[str, np.ndarray] | None = None) -> Path:
     """
-    Voltage, current, capacitance and displacement against time (Figs. 5, 7, 9), as PNG.
+    Voltage, current, capacitance, displacement and error against time (Figs. 5, 7, 9), PNG.
 
     :param samples: measured terminal samples (:func:`load_samples`); without them the
         voltage row shows the command and there is no current row.
     """
+    import textwrap
+
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    rows = 4 if samples is not None else 3
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.4 * rows + 1), sharex=True)
+    rows = 5 if samples is not None else 4
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 1), sharex=True)
     if samples is not None:
-        axes[0].plot(samples['t'], samples['voltage'] * 1e-3, lw=0.3, label='terminal (monitor)')
-    axes[0].plot(run.t, run.command * 1e-3, lw=0.8, label='command')
+        _envelope(axes[0], samples['t'], samples['voltage'], 1e-3, 'terminal (monitor)')
+    axes[0].plot(run.t, run.command * 1e-3, lw=0.8, color='C1', label='command')
     axes[0].set_ylabel('voltage / kV')
     k = 1
     if samples is not None:
-        axes[1].plot(samples['t'], samples['current'] * 1e6, lw=0.3, label='monitor')
-        axes[1].set_ylabel('current / uA')
+        _envelope(axes[1], samples['t'], samples['current'], 1e6, 'monitor')
+        axes[1].set_ylabel('current / \u00b5A')
         k = 2
     axes[k].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
     axes[k].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
@@ -297,11 +326,28 @@ def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
     if closed_loop:
         axes[k + 1].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
     axes[k + 1].set_ylabel('displacement / mm')
-    axes[k + 1].set_xlabel('time / s')
+    err = axes[k + 2]
+    if closed_loop:
+        err.plot(run.t, (run.reference - run.laser) * 1e6, lw=0.6,
+                 label='reference - laser (tracking)')
+    err.plot(run.t, (run.laser - run.self_sensed) * 1e6, lw=0.6,
+             label='laser - self-sensed (self-sensing)')
+    err.axhline(0.0, color='k', lw=0.5)
+    # scaled to the run after its first tenth (the start from rest would dwarf the rest)
+    late = run.t > run.t[0] + 0.1 * (run.t[-1] - run.t[0]) if run.t.size else run.t
+    shown = np.concatenate([(run.laser - run.self_sensed)[late]]
+                           + ([(run.reference - run.laser)[late]] if closed_loop else []))
+    shown = np.abs(shown[np.isfinite(shown)]) * 1e6
+    if shown.size:
+        top = 1.3 * float(np.percentile(shown, 99.5))
+        err.set_ylim(-top, top)
+    err.set_ylabel('error / \u00b5m')
+    err.set_xlabel('time / s')
     for ax in axes:
         ax.grid(True, alpha=0.3)
-        ax.legend(loc='upper right', fontsize=8)
-    axes[0].set_title(title)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc='upper left', fontsize=7)
+    axes[0].set_title('\n'.join(textwrap.wrap(title, 100)), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
