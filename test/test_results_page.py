@@ -53,3 +53,13 @@ def test_reproduce_runs_a_subset_and_writes_the_page(tmp_path, capsys):
     # an existing bag directory is refused, nothing overwritten
     assert reproduce_main(['--only', 'smoke', '--out', str(out),
                            '--bags', str(tmp_path / 'bags')]) == 1
+
+
+def test_a_failed_check_is_reported_like_de_scenario_does():
+    from de_bringup.reproduce import failed_checks
+
+    ok = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': True}}
+    bad = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': False, 'x': True}}
+    assert failed_checks({'a': ok}) == []
+    assert failed_checks({'a': ok, 'tube_closed_square': bad}) == [
+        'tube_closed_square: error_percent']

@@ -292,6 +292,12 @@ def results_page(results: dict[str, dict], runs: dict[str, dict], *, command: st
     return '\n'.join(lines) + '\n'
 
 
+def failed_checks(results: dict[str, dict]) -> list[str]:
+    """``scenario: metric`` of every check that failed (the exit rule of de_scenario)."""
+    return [f'{name}: {metric}' for name, doc in results.items()
+            for metric, ok in doc['checks'].items() if not ok]
+
+
 def update_readme(readme: Path, block: str) -> None:
     """Replace the README's results block (between the markers) with ``block``."""
     text = readme.read_text()
@@ -314,7 +320,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_reproduce',
         description='Run every scenario of both papers (or a subset) and write docs/RESULTS.md '
-                    'with our numbers beside the papers\', the figures and the parameters.')
+                    'with our numbers beside the papers\', the figures and the parameters. '
+                    'Exit status: 0 when every check passed, 1 when one failed (the page is '
+                    'written either way), as for de_scenario.')
     parser.add_argument('--paper', choices=[*PAPERS, 'all'], default='all',
                         help='one paper (or the cross pairings), or all')
     parser.add_argument('--only', nargs='+', metavar='NAME', help='these scenarios only')
@@ -384,6 +392,12 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(list(results.values()), indent=2, sort_keys=True))
     print(f'de_reproduce: {len(results)} scenarios; wrote {args.out}'
           + (f' and the results block of {args.readme}' if args.readme else ''))
+    failed = failed_checks(results)
+    if failed:
+        # one rule for de_scenario, main and de_reproduce: a failed check exits 1
+        print(f'de_reproduce: {len(failed)} check(s) failed (the page says why): '
+              + ', '.join(failed), file=sys.stderr)
+        return 1
     return 0
 
 
