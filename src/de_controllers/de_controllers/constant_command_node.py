@@ -50,6 +50,17 @@ class ConstantCommandNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
         self.create_subscription(SampleBlock, VOLTAGE_TOPIC, self._on_block, DATA_QOS)
+        self.get_logger().info(self.describe())
+
+    def describe(self) -> str:
+        """The command in force, in words (logged at start and on every change)."""
+        c = self._command
+        if c.mode == ActuatorCommand.VOLTAGE:
+            what = f'VOLTAGE {c.voltage:g} V'
+        else:
+            action = {1: 'charge', 0: 'off', -1: 'discharge'}[c.power]
+            what = f'POWER {c.power:+d} ({action}) at I_m,max {c.peak_current:g} A'
+        return f'answering every {VOLTAGE_TOPIC} block with {what} on {COMMAND_TOPIC}'
 
     def _apply(self, params) -> None:
         for p in params:
@@ -60,6 +71,8 @@ class ConstantCommandNode(Node):
             if p.name == 'voltage' and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason='voltage must be finite')
         self._apply(p for p in params if p.name in ('mode', 'voltage', 'power', 'peak_current'))
+        if hasattr(self, '_pub'):  # a live change, not the start
+            self.get_logger().info(self.describe())
         return SetParametersResult(successful=True)
 
     def _on_block(self, block: SampleBlock) -> None:

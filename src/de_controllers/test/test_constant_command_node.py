@@ -37,3 +37,16 @@ def test_answers_each_block_with_its_last_index_and_stamp(ros_context, namespace
         executor.shutdown()
         probe.destroy_node()
         node.destroy_node()
+
+
+def test_says_at_start_and_on_a_change_what_it_commands(ros_context, namespace):
+    node = ConstantCommandNode(context=ros_context, namespace=namespace, parameter_overrides=[
+        Parameter('mode', value=1), Parameter('power', value=-1),
+        Parameter('peak_current', value=8.0)])
+    try:
+        assert node.describe() == ('answering every voltage block with POWER -1 (discharge) '
+                                   'at I_m,max 8 A on command')
+        node.set_parameters([Parameter('mode', value=0), Parameter('voltage', value=150.0)])
+        assert 'VOLTAGE 150 V' in node.describe()
+    finally:
+        node.destroy_node()
