@@ -63,3 +63,21 @@ def test_a_failed_check_is_reported_like_de_scenario_does():
     assert failed_checks({'a': ok}) == []
     assert failed_checks({'a': ok, 'tube_closed_square': bad}) == [
         'tube_closed_square: error_percent']
+
+
+@pytest.mark.ros
+def test_reproduce_in_parallel_gives_the_serial_numbers(tmp_path, capsys):
+    """--jobs 2: each scenario in a process and a DDS domain of its own, same results."""
+    import json
+
+    out = tmp_path / 'docs' / 'RESULTS.md'
+    code = reproduce_main(['--only', 'smoke', 'tube_open_sine_0.05', '--jobs', '2', '--out',
+                           str(out), '--bags', str(tmp_path / 'bags'), '--json'])
+    assert code == 0
+    docs = {d['scenario']: d for d in json.loads(capsys.readouterr().out.split(
+        'de_reproduce:')[0])}
+    assert set(docs) == {'smoke', 'tube_open_sine_0.05', 'tube_calibration'}  # calibration first
+    # the serial, in-process run of the same scenario (test_tube_scenarios): 0.6931454307 %
+    assert docs['tube_open_sine_0.05']['metrics']['error_percent'] == pytest.approx(
+        0.6931454307430037, rel=1e-9)
+    assert (tmp_path / 'bags' / 'smoke.log').is_file()  # each process's output is kept

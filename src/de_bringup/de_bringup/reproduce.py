@@ -333,7 +333,103 @@ def build_arg_parser() -> argparse.ArgumentParser:
                                                     'README')
     parser.add_argument('--json', action='store_true', help='print the collected result.json '
                                                             'documents')
+    parser.add_argument('--jobs', type=_jobs, default=1,
+                        help='scenarios run at once, each in a process and a DDS domain of its '
+                             'own (default: 1, one after the other in this process); the '
+                             'calibrations run first')
     return parser
+
+
+def _jobs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
+    if not 1 <= value <= 64:
+        raise argparse.ArgumentTypeError(f'--jobs must be in 1 .. 64, got {value}')
+    return value
+
+
+class Interrupted(Exception):
+    """A run was interrupted (Ctrl-C)."""
+
+
+def _stages(names: list[str]) -> list[list[str]]:
+    """The calibrations first, then every run that may need one."""
+    calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
+    first = [n for n in names if n in calibrations]
+    rest = [n for n in names if n not in calibrations]
+    return [stage for stage in (first, rest) if stage]
+
+
+def _calibration_for(name: str, calibrations: dict[str, Path]) -> Path | None:
+    scenario = get_scenario(name)
+    return calibrations.get(scenario.calibration) if scenario.calibrated else None
+
+
+def _run_in_process(name: str, bag: Path, calibration: Path | None) -> tuple[dict, float]:
+    t0 = time.monotonic()
+    result, document = run_scenario(get_scenario(name), bag=bag, calibration=calibration,
+                                    log=lambda _: None)
+    if result.interrupted:
+        raise Interrupted(name)
+    return document, time.monotonic() - t0
+
+
+def _run_in_subprocess(name: str, bag: Path, calibration: Path | None,
+                       domain: int) -> tuple[dict, float]:
+    """``de_scenario NAME`` in a process of its own, on DDS domain ``domain``."""
+    cmd = [sys.executable, '-m', 'de_bringup.scenario', name, '--bag', str(bag)]
+    if calibration is not None:
+        cmd += ['--calibration', str(calibration)]
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain)}
+    t0 = time.monotonic()
+    log = bag.parent / f'{name}.log'
+    with log.open('w') as out:
+        code = subprocess.run(cmd, env=env, stdout=out, stderr=subprocess.STDOUT,
+                              stdin=subprocess.DEVNULL).returncode
+    wall = time.monotonic() - t0
+    if code == 130:
+        raise Interrupted(name)
+    result = bag / 'result.json'
+    if code not in (0, 1) or not result.is_file():
+        tail = log.read_text().strip().splitlines()[-1:] or ['no output']
+        raise RunError(f'{name} failed (exit {code}): {tail[0]} (log: {log})')
+    return json.loads(result.read_text()), wall
+
+
+def _run_stage(stage: list[str], bags: Path, calibrations: dict[str, Path], jobs: int):
+    """Yield (name, result document, wall s) for each scenario of a stage, as they end."""
+    if jobs == 1:
+        for name in stage:
+            print(f'{name}: {get_scenario(name).duration:g} s sim ...', file=sys.stderr,
+                  flush=True)
+            document, wall = _run_in_process(name, bags / name,
+                                             _calibration_for(name, calibrations))
+            yield name, document, wall
+        return
+    import concurrent.futures
+    import queue
+
+    base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    free = [d for d in range(1, 101) if d != base]  # none equal to this process's domain
+    domains: queue.Queue = queue.Queue()
+    for k in range(jobs):  # one DDS domain per slot, reused when its run ends
+        domains.put(free[(base + k) % len(free)])
+
+    def one(name: str) -> tuple[dict, float]:
+        domain = domains.get()
+        try:
+            return _run_in_subprocess(name, bags / name, _calibration_for(name, calibrations),
+                                      domain)
+        finally:
+            domains.put(domain)
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(one, name): name for name in stage}
+        for future in concurrent.futures.as_completed(futures):
+            document, wall = future.result()
+            yield futures[future], document, wall
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -352,32 +448,26 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, dict] = {}
         runs: dict[str, dict] = {}
         calibrations: dict[str, Path] = {}  # calibration scenario -> its parameter file
-        for k, name in enumerate(names, 1):
-            scenario = get_scenario(name)
-            bag = bags / name
-            t0 = time.monotonic()
-            print(f'[{k}/{len(names)}] {name}: {scenario.duration:g} s sim ...',
-                  file=sys.stderr, flush=True)
-            result, document = run_scenario(
-                scenario, bag=bag,
-                calibration=calibrations.get(scenario.calibration) if scenario.calibrated
-                else None, log=lambda _: None)
-            if result.interrupted:
-                print('de_reproduce: interrupted', file=sys.stderr)
-                return 130
-            if (bag / 'calibration.yaml').is_file():
-                calibrations[name] = bag / 'calibration.yaml'
-            wall = time.monotonic() - t0
-            results[name] = document
-            runs[name] = {'wall': wall, 'bag': str(bag),
-                          'figures': _figures(bag, name, figures)}
-            shown = {m: v for m, v in document['metrics'].items() if m in document['paper']}
-            failed = [c for c, ok in document['checks'].items() if not ok]
-            print(f'[{k}/{len(names)}] {name}: {wall:.1f} s wall; '
-                  + (', '.join(f'{m} {_fmt(v)} (paper {_fmt(document["paper"][m])})'
-                               for m, v in shown.items()) or 'no paper numbers')
-                  + (f'; checks failed: {", ".join(failed)}' if failed else ''),
-                  file=sys.stderr, flush=True)
+        stages = _stages(names)
+        done = 0
+        for stage in stages:
+            for name, document, wall in _run_stage(stage, bags, calibrations, args.jobs):
+                done += 1
+                bag = bags / name
+                if (bag / 'calibration.yaml').is_file():
+                    calibrations[name] = bag / 'calibration.yaml'
+                results[name] = document
+                runs[name] = {'wall': wall, 'bag': str(bag),
+                              'figures': _figures(bag, name, figures)}
+                shown = {m: v for m, v in document['metrics'].items()
+                         if m in document['paper']}
+                failed = [c for c, ok in document['checks'].items() if not ok]
+                print(f'[{done}/{len(names)}] {name}: {wall:.1f} s wall; '
+                      + (', '.join(f'{m} {_fmt(v)} (paper {_fmt(document["paper"][m])})'
+                                   for m, v in shown.items()) or 'no paper numbers')
+                      + (f'; checks failed: {", ".join(failed)}' if failed else ''),
+                      file=sys.stderr, flush=True)
+        results = {n: results[n] for n in names}  # the page in the selection's order
         page = results_page(results, runs, command=command,
                             calibrations=calibrations,
                             figures_dir=figures.name)
@@ -385,6 +475,9 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(page)
         if args.readme is not None:
             update_readme(args.readme, summary_block(results))
+    except Interrupted:
+        print('de_reproduce: interrupted', file=sys.stderr)
+        return 130
     except RunError as err:
         print(f'de_reproduce: error: {err}', file=sys.stderr)
         return 1
