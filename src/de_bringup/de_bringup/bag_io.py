@@ -30,7 +30,9 @@ Reading: :func:`open_bag` opens an MCAP or SQLite3 bag with the Jazzy typestore 
 ``de_interfaces`` types, and turns every way a bag can be missing or broken into a
 :class:`BagError` with a one-line message. A segment left over by a killed recorder is
 skipped with one warning line (logger ``de_bringup.bag``); :func:`bag_segments` lists the
-segments.
+segments. A file given for a bag is refused, never read as the bag of its folder, and a
+``metadata.yaml`` whose counts, times or file names have the wrong type
+(``message_count: lots``) is refused naming the field.
 
 Recovery: :func:`recover_bag` takes one bag directory, reads every message that can be read
 from each of its storage files (what metadata.yaml lists, and what a killed recorder left
@@ -115,13 +117,66 @@ _YAML_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 _YAML_DUMPER = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 
 
+def _count(where: str, value) -> int:
+    """A message count of metadata.yaml: an integer >= 0, else the field is named."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f'{where} must be a message count (an integer >= 0), got {value!r}')
+    return value
+
+
+def _nanoseconds(where: str, entry, key: str) -> None:
+    if entry is None:
+        return
+    value = entry.get(key) if isinstance(entry, dict) else entry
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f'{where}.{key} must be an integer number of nanoseconds, '
+                         f'got {value!r}')
+
+
+def _check_metadata(info) -> None:
+    """
+    The fields of ``rosbag2_bagfile_information`` the tools read have the types rosbag2
+    writes (counts and times integers, file paths strings), else :class:`ValueError` naming
+    the first field that has not: rosbags would pass ``message_count: lots`` on as it is.
+    """
+    if not isinstance(info, dict):
+        raise ValueError('rosbag2_bagfile_information is not a mapping')
+    if 'message_count' in info:
+        _count('message_count', info['message_count'])
+    _nanoseconds('starting_time', info.get('starting_time'), 'nanoseconds_since_epoch')
+    _nanoseconds('duration', info.get('duration'), 'nanoseconds')
+    paths = info.get('relative_file_paths', [])
+    if not isinstance(paths, list) or not all(isinstance(n, str) and n for n in paths):
+        raise ValueError(f'relative_file_paths must be a list of file names, got {paths!r}')
+    for key in ('topics_with_message_count', 'files'):
+        entries = info.get(key) or []
+        if not isinstance(entries, list) or not all(isinstance(e, dict) for e in entries):
+            raise ValueError(f'{key} must be a list of mappings')
+        for k, entry in enumerate(entries):
+            if 'message_count' in entry:
+                _count(f'{key}[{k}].message_count', entry['message_count'])
+    for k, entry in enumerate(info.get('files') or []):
+        if not isinstance(entry.get('path', ''), str):
+            raise ValueError(f'files[{k}].path must be a file name, got {entry["path"]!r}')
+        _nanoseconds(f'files[{k}].starting_time', entry.get('starting_time'),
+                     'nanoseconds_since_epoch')
+        _nanoseconds(f'files[{k}].duration', entry.get('duration'), 'nanoseconds')
+
+
 def _load_metadata(path: Path) -> dict:
-    """The ``rosbag2_bagfile_information`` of a ``metadata.yaml``."""
+    """
+    The ``rosbag2_bagfile_information`` of a ``metadata.yaml``, its counts, times and file
+    names checked (:func:`_check_metadata`).
+    """
     try:
         info = yaml.load(path.read_text(), Loader=_YAML_LOADER)['rosbag2_bagfile_information']
     except Exception as err:  # noqa: BLE001 - YAML and key errors alike
         msg = f'{path}: unreadable rosbag2 metadata ({type(err).__name__}: {err})'
         raise BagError(msg.replace('\n', ' ')) from None
+    try:
+        _check_metadata(info)
+    except ValueError as err:
+        raise BagError(f'{path}: unusable rosbag2 metadata: {err}'.replace('\n', ' ')) from None
     return info
 
 
@@ -219,10 +274,9 @@ class BagWriter:
             msg = f'segment_duration must be >= 0 s (0: one file), got {segment_duration!r}'
             raise BagError(msg)
         self.path = Path(path)
-        if self.path.exists():
+        if self.path.exists() or self.path.is_symlink():
             msg = f'{self.path} exists already: choose another bag name or remove it'
             raise BagError(msg)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self._typestore = typestore
         self._storage = storage
         self._segment_ns = int(round(segment_duration * 1e9))
@@ -236,12 +290,26 @@ class BagWriter:
         self.closed = False
         self._writer: Writer | None = None
         self._metadata: dict | None = None  # of the closed segments, as on disk
-        if self._segment_ns:
-            self.path.mkdir()
-            self._open_segment()
-        else:
-            self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
-            self._writer.open()
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            if self._segment_ns:
+                self.path.mkdir()
+                self._open_segment()
+            else:
+                self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+                self._writer.open()
+        except OSError as err:  # read-only, /sys, a file on the way, no permission, disk full
+            self._remove_if_empty()
+            msg = f'{self.path}: cannot create the bag ({err.strerror or err})'
+            raise BagError(msg) from None
+
+    def _remove_if_empty(self) -> None:
+        """Remove what a failed start created: the bag directory, if nothing is in it."""
+        for directory in (self.path / f'{self.path.name}_0', self.path):
+            with contextlib.suppress(OSError):
+                if directory.is_dir() and not directory.is_symlink() and not any(
+                        directory.iterdir()):
+                    directory.rmdir()
 
     @property
     def segment_duration(self) -> float:
@@ -376,11 +444,7 @@ def bag_segments(path: Path | str) -> list[BagSegment]:
 
     :raises BagError: no such bag.
     """
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f'{path}: no such bag')
-    if path.is_file():
-        path = path.parent
+    path = _bag_directory(path)
     listed: list[BagSegment] = []
     if (path / 'metadata.yaml').is_file():
         info = _load_metadata(path / 'metadata.yaml')
@@ -394,6 +458,23 @@ def bag_segments(path: Path | str) -> list[BagSegment]:
                 f.get('starting_time', {}).get('nanoseconds_since_epoch', 0) if count else 0,
                 f.get('duration', {}).get('nanoseconds', 0) if count else 0))
     return listed + _stray_segments(path, {s.name for s in listed})
+
+
+def _bag_directory(path: Path | str) -> Path:
+    """
+    ``path`` as a bag directory to read; a missing path or a file is refused in one line.
+
+    A file is never taken for the directory it lies in: that directory may be another bag,
+    or none (a file path silently read as its folder's bag gave the wrong data).
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f'{path}: no such bag')
+    if not path.is_dir():
+        hint = f': {path.parent}?' if (path.parent / 'metadata.yaml').is_file() else ''
+        raise BagError(f'{path} is a file, not a bag: give the bag directory (the one holding '
+                       f'metadata.yaml and the .mcap or .db3 files){hint}')
+    return path
 
 
 def _warn_once(text: str) -> None:
@@ -421,12 +502,7 @@ def open_bag(path: Path | str) -> AnyReader:
 
     :raises BagError: the bag is missing, empty, truncated or not a rosbag2 recording.
     """
-    path = Path(path)
-    if not path.exists():
-        msg = f'{path}: no such bag'
-        raise BagError(msg)
-    if path.is_file():
-        path = path.parent
+    path = _bag_directory(path)
     if not (path / 'metadata.yaml').is_file():
         strays = _stray_segments(path, set())
         if strays:

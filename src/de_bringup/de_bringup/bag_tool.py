@@ -25,10 +25,23 @@ from de_bringup.bag_io import recover_bag
 
 
 def _fresh(path: Path, force: bool) -> Path:
+    """An output file to write: refused if it exists (without ``force``) or is a directory."""
+    if path.is_dir():
+        raise BagError(f'{path} is a directory: give the output file')
     if path.exists() and not force:
         raise BagError(f'{path} exists already (use --force to overwrite)')
-    path.parent.mkdir(parents=True, exist_ok=True)
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:
+        raise BagError(f'{path}: {blocking} is a file, not a folder')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # no permission, /sys, read-only
+        raise BagError(f'{path}: cannot create its folder ({err.strerror or err})') from None
     return path
+
+
+def _cannot_write(path: Path, err: OSError) -> BagError:
+    return BagError(f'{path}: cannot write it ({err.strerror or err})')
 
 
 def cmd_info(args: argparse.Namespace) -> int:
@@ -99,21 +112,26 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _write_csv(out, columns: list[str], rows) -> None:
+    writer = csv.writer(out)
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([repr(float(v)) for v in row])
+
+
 def cmd_csv(args: argparse.Namespace) -> int:
     series = read_series(args.bag, args.topic, args.fields)
     columns = ['t', *args.fields]
+    rows = zip(*(series[c] for c in columns))
     if args.output is None:
-        out = sys.stdout
+        _write_csv(sys.stdout, columns, rows)
     else:
-        out = open(_fresh(args.output, args.force), 'w', newline='')
-    try:
-        writer = csv.writer(out)
-        writer.writerow(columns)
-        for row in zip(*(series[c] for c in columns)):
-            writer.writerow([repr(float(v)) for v in row])
-    finally:
-        if out is not sys.stdout:
-            out.close()
+        path = _fresh(args.output, args.force)
+        try:
+            with open(path, 'w', newline='') as out:
+                _write_csv(out, columns, rows)
+        except OSError as err:
+            raise _cannot_write(path, err) from None
     if args.output is not None:
         print(f'{args.output}: {len(series["t"])} rows')
     return 0
@@ -135,8 +153,14 @@ def cmd_plot(args: argparse.Namespace) -> int:
     axes[-1, 0].set_xlabel('time (s)')
     axes[0, 0].set_title(f'{args.bag} {args.topic}')
     fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
+    try:
+        fig.savefig(out, dpi=120)
+    except OSError as err:
+        raise _cannot_write(out, err) from None
+    except ValueError as err:  # a suffix matplotlib has no writer for
+        raise BagError(f'{out}: {err}') from None
+    finally:
+        plt.close(fig)
     print(f'{out}: {len(series["t"])} points')
     return 0
 

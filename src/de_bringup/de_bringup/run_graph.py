@@ -24,11 +24,18 @@ stamps by the message on ``/clock`` exactly, which a remapped clock is not.
 
 Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
 process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
+
+Children die with the runner: each child process is started with the Linux parent-death
+signal set to SIGTERM (``prctl(PR_SET_PDEATHSIG)``, kept across the exec), so a SIGKILLed
+runner leaves no bench or controller behind; each stops as on Ctrl-C (``node_main``). The
+runner, like every node, keeps DDS discovery on localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+is set (one log line at start), and warns about a parameter no node of the run declares.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import dataclasses
 import importlib
 import math
@@ -43,19 +50,26 @@ from typing import Callable
 
 import rclpy
 from rclpy.context import Context
+from rclpy.exceptions import NameValidationException
 from rclpy.exceptions import ParameterException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_namespace import validate_namespace
+from rclpy.validate_topic_name import validate_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
 from de_bringup.recorder_node import RecorderNode
+from de_self_sensing.node_main import default_discovery
 from de_self_sensing.node_main import make_executor
+from de_self_sensing.node_main import one_line_error
 from de_self_sensing.node_main import StopSignals
+from de_self_sensing.node_main import unknown_parameter_warnings
 
 # Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
 NODE_REGISTRY = {
@@ -96,6 +110,12 @@ class NodeSpec:
         if self.executable not in NODE_REGISTRY:
             msg = f'unknown node {self.executable!r} (known: {", ".join(sorted(NODE_REGISTRY))})'
             raise RunError(msg)
+        for name, value in self.parameters.items():
+            if not isinstance(name, str) or not name:
+                raise RunError(f'{self.executable}: parameter name {name!r} is not a name')
+            problem = _value_problem(value)
+            if problem:
+                raise RunError(f'{self.executable}: parameter {name}: {problem}')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,9 +152,24 @@ class RunSpec:
         if sum(n.executable == 'bench' for n in self.nodes) != 1:
             msg = 'a run needs exactly one bench node'
             raise RunError(msg)
+        # Every node of an executable has that executable's name: twice is two nodes of one
+        # name in one namespace, e.g. two controllers answering each block (issue 11).
+        twice = sorted({n.executable for n in self.nodes
+                        if sum(m.executable == n.executable for m in self.nodes) > 1})
+        if twice:
+            msg = (f'{", ".join(twice)} given twice: two nodes of one name in one namespace '
+                   '(two controllers would both command the bench); give each node once')
+            raise RunError(msg)
         if not (math.isfinite(self.duration) and self.duration > 0.0):
             msg = f'duration must be a finite sim time > 0 s, got {self.duration}'
             raise RunError(msg)
+        for ns in (self.namespace, *self.rigs):
+            _check_namespace(ns)
+        for topic in self.topics or ():
+            try:
+                validate_topic_name(topic)
+            except NameValidationException as err:
+                raise RunError(f'topics: {one_line_error(err)}') from None
         if self.rigs:
             if self.namespace:
                 raise RunError('give either namespace or rigs, not both')
@@ -209,6 +244,111 @@ def _overrides(params: dict) -> list[Parameter]:
     return [Parameter(name, value=value) for name, value in params.items()]
 
 
+def _check_namespace(namespace: str) -> None:
+    """A namespace as rclpy takes it ('' none, relative made absolute), else RunError."""
+    if not namespace:
+        return
+    try:
+        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
+    except NameValidationException as err:
+        raise RunError(f'namespace: {one_line_error(err)}') from None
+
+
+def _value_problem(value) -> str:
+    """
+    Why ``value`` cannot be a ROS parameter value ('' if it can): a bool, int, float or
+    string, or a list of one of them (numbers mixed with floats count as floats: see
+    :func:`parameter_value`).
+    """
+    if isinstance(value, (bool, int, float, str)):
+        return ''
+    if isinstance(value, (list, tuple)):
+        kinds = {bool if isinstance(v, bool) else float if isinstance(v, (int, float))
+                 else str if isinstance(v, str) else None for v in value}
+        if None in kinds:
+            return f'a list of bool, numbers or strings only, got {list(value)!r}'
+        if len(kinds) > 1:
+            return (f'a list must hold one type (all numbers, all strings or all booleans), '
+                    f'got {list(value)!r}')
+        return ''
+    return f'a bool, number, string or list of one of them, got {value!r}'
+
+
+def _yaml11_float(value):
+    """A string YAML 1.1 reads for a float written without a dot ('1e7', '1.0e9'), as float."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def parameter_value(value):
+    """
+    A parameter value read from YAML as rclpy needs it, or RunError why not.
+
+    YAML 1.1 reads ``1e7`` and ``1.0e9`` as strings: those become floats, in a list too; a list
+    of integers and floats becomes floats (``[0, 2.5]``); anything else mixed is refused.
+    """
+    if isinstance(value, list):
+        value = [_yaml11_float(v) for v in value]
+        if (any(isinstance(v, float) for v in value)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                        for v in value)):
+            value = [float(v) for v in value]
+    else:
+        value = _yaml11_float(value)
+    problem = _value_problem(value)
+    if problem:
+        raise RunError(problem)
+    return value
+
+
+def _check_bag_path(bag: Path) -> None:
+    """
+    Refuse a bag path that cannot be created (/sys, under a file, read-only) before any node
+    starts: its directory is made and removed again (it did not exist, so it is ours).
+    """
+    bag = Path(bag)
+    if bag.exists() or bag.is_symlink():
+        raise RunError(f'bag {bag} exists already: choose another bag name or remove it')
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        bag.mkdir()
+        bag.rmdir()
+    except OSError as err:
+        raise RunError(f'bag {bag}: cannot create the bag ({err.strerror or err})') from None
+
+
+# prctl(2) option: the signal a process gets when the thread that started it dies.
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """
+    A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL.
+
+    prctl is looked up here, in the parent, so the child between fork and exec only makes the
+    one call (and leaves at once if the runner died before it). None where there is no prctl.
+    """
+    if not sys.platform.startswith('linux'):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    sigterm = int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(PR_SET_PDEATHSIG, sigterm, 0, 0, 0)
+        if os.getppid() != parent:  # the runner is gone already: nobody would signal
+            os._exit(1)
+
+    return preexec
+
+
 class _Children:
     """One process per node: start from the installed executables, stop with SIGINT."""
 
@@ -217,6 +357,7 @@ class _Children:
 
         self._procs: list[tuple[str, subprocess.Popen]] = []
         self._tmp = tempfile.TemporaryDirectory(prefix='de_run_')
+        die_with_parent = _die_with_parent()
         for i, node in enumerate(spec.nodes):
             package = NODE_REGISTRY[node.executable][0]
             exe = Path(get_package_prefix(package)) / 'lib' / package / node.executable
@@ -231,8 +372,8 @@ class _Children:
                     cmd += ['-r', f'/clock:={spec.clock_topic(rig)}']
                 # The whole environment goes to the child: the ROS wheels re-exec with
                 # LD_LIBRARY_PATH and fail in a child that inherits only part of it.
-                self._procs.append(
-                    (node.executable, subprocess.Popen(cmd, env=os.environ.copy())))
+                self._procs.append((node.executable, subprocess.Popen(
+                    cmd, env=os.environ.copy(), preexec_fn=die_with_parent)))
                 log(f'started {rig}/{node.executable} (pid {self._procs[-1][1].pid})'
                     if spec.rigs else
                     f'started {node.executable} (pid {self._procs[-1][1].pid})')
@@ -270,6 +411,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     :raises RunError: the run could not start or did not complete.
     """
     context = Context()
+    log(default_discovery())  # before init, and before the children inherit the environment
     # Signals only set a flag (see de_self_sensing.node_main.StopSignals): the run loop ends
     # itself, so Ctrl-C never lands inside an rclpy call.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -287,6 +429,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     nodes.append(monitor)
     t_start = None
     try:
+        if spec.bag is not None:
+            _check_bag_path(spec.bag)  # before any node starts
         if spec.separate_processes:
             children = _Children(spec, log)
         else:
@@ -301,9 +445,13 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                         nodes.append(_node_class(node.executable)(
                             parameter_overrides=_overrides(_node_parameters(spec, node)),
                             **rig_kwargs))
-                    except (ParameterException, ValueError) as err:
-                        raise RunError(
-                            f'{node.executable}: refused its parameters: {err}') from None
+                    except (ParameterException, ValueError, NameValidationException,
+                            _rclpy.RCLError) as err:
+                        raise RunError(f'{node.executable}: refused its parameters: '
+                                       f'{one_line_error(err)}') from None
+                    if rig == rigs[0]:  # (one process per node: each child warns itself)
+                        for line in unknown_parameter_warnings(nodes[-1]):
+                            log(f'warning: {line}')
         if spec.bag is not None:
             rec_params = {'bag': str(spec.bag), 'storage': spec.storage, 'stamps': 'sim',
                           'segment_duration': float(spec.segment_duration)}
@@ -311,8 +459,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                 rec_params['topics'] = list(spec.topics)
             try:
                 recorder = RecorderNode(parameter_overrides=_overrides(rec_params), **kwargs)
-            except ValueError as err:
-                raise RunError(f'recorder: {err}') from None
+            except (ParameterException, ValueError) as err:
+                raise RunError(f'recorder: {one_line_error(err)}') from None
             nodes.append(recorder)
         for node in nodes:
             executor.add_node(node)
@@ -413,14 +561,33 @@ def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
 
 
 def parse_value(text: str):
-    """A parameter value from the command line, read as a YAML scalar or list."""
-    value = yaml.safe_load(text)
-    if isinstance(value, str):
-        try:  # YAML 1.1 reads '1e7' as a string
-            return float(value)
-        except ValueError:
-            return value
-    return value
+    """
+    A parameter value from the command line, read as a YAML scalar or list
+    (:func:`parameter_value`).
+
+    :raises RunError: not YAML, or not a value a ROS parameter can hold.
+    """
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise RunError(f'not a YAML value ({" ".join(str(err).split())})') from None
+    return parameter_value(value)
+
+
+def _flatten(params: dict, prefix: str = '') -> dict:
+    """Nested mappings of a ROS 2 parameter file as dotted names (``a: {b: 1}`` -> ``a.b``)."""
+    out = {}
+    for key, value in params.items():
+        if not isinstance(key, str) or not key:
+            raise RunError(f'parameter name {key!r} is not a name')
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            try:
+                out[prefix + key] = parameter_value(value)
+            except RunError as err:
+                raise RunError(f'{prefix + key}: {err}') from None
+    return out
 
 
 def load_params_file(path: Path, node: str) -> dict:
@@ -429,23 +596,33 @@ def load_params_file(path: Path, node: str) -> dict:
     parameter file (``NODE: {ros__parameters: {...}}``, ``/**``, ``/**/NODE``), of which the
     sections that match ``node`` are merged in file order.
 
-    :raises RunError: unreadable file or not a mapping.
+    :raises RunError: unreadable file (missing, binary, not YAML), not a mapping, or a value
+        no ROS parameter can hold.
     """
     try:
         loaded = yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
-        raise RunError(f'params file {path}: {err}') from None
+        reason = f'{err.strerror} ' if isinstance(err, OSError) and err.strerror else str(err)
+        raise RunError(f'params file {path}: {" ".join(reason.split())}') from None
+    except ValueError:  # UnicodeDecodeError: a binary file
+        raise RunError(f'params file {path}: not a text (YAML) file') from None
     if not isinstance(loaded, dict):
         raise RunError(f'params file {path}: expected a mapping of name: value')
     sections = {k: v for k, v in loaded.items()
                 if isinstance(v, dict) and 'ros__parameters' in v}
-    if not sections:
-        return loaded
-    out: dict = {}
-    for key, section in sections.items():
-        if key in ('/**', node, '/' + node) or str(key).endswith('/' + node):
-            out.update(section['ros__parameters'] or {})
-    return out
+    try:
+        if not sections:
+            return _flatten(loaded)
+        out: dict = {}
+        for key, section in sections.items():
+            if key in ('/**', node, '/' + node) or str(key).endswith('/' + node):
+                params = section['ros__parameters'] or {}
+                if not isinstance(params, dict):
+                    raise RunError(f'{key}: ros__parameters is not a mapping of name: value')
+                out.update(_flatten(params))
+        return out
+    except RunError as err:
+        raise RunError(f'params file {path}: {err}') from None
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
@@ -487,7 +664,10 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         node, _, name = target.partition(':')
         if node not in params or not name or not value:
             raise RunError(f'-p {item!r}: expected NODE:NAME=VALUE with NODE one of the run')
-        params[node][name] = parse_value(value)
+        try:
+            params[node][name] = parse_value(value)
+        except RunError as err:
+            raise RunError(f'-p {item!r}: {err}') from None
     nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
     return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
                    segment_duration=args.segment_duration,

@@ -17,9 +17,12 @@ import time
 from de_interfaces.msg import Setpoint
 import rclpy
 from rclpy.duration import Duration
+from rclpy.exceptions import InvalidNamespaceException
 from rclpy.node import Node
+from rclpy.validate_namespace import validate_namespace
 
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_self_sensing.node_main import one_line_error
 from de_self_sensing.node_params import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
@@ -49,6 +52,13 @@ def main(argv: list[str] | None = None) -> int:
     if not (math.isfinite(args.at) and args.at >= 0.0):
         print(f'de_setpoint: error: --at must be a time >= 0 s, got {args.at}', file=sys.stderr)
         return 1
+    if args.namespace:
+        try:  # as rclpy takes it: a relative namespace is made absolute
+            validate_namespace(args.namespace if args.namespace.startswith('/')
+                               else '/' + args.namespace)
+        except InvalidNamespaceException as err:
+            print(f'de_setpoint: error: --namespace: {one_line_error(err)}', file=sys.stderr)
+            return 1
     rclpy.init()
     node = Node('de_setpoint', namespace=args.namespace or None)
     try:

@@ -1,0 +1,245 @@
+"""
+Hostile command lines and a killed runner (issue 11): one line and a non-zero exit, a warning,
+or nothing left running, never a traceback.
+
+Every executable is run as a user runs it, from its installed path, in its own process.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+
+pytestmark = pytest.mark.ros
+
+NODES = {
+    'bench': 'de_hw_sim', 'fft_estimator': 'de_self_sensing', 'ekf_estimator': 'de_self_sensing',
+    'pi_controller': 'de_controllers', 'smc_controller': 'de_controllers',
+    'setpoint_waveform': 'de_controllers', 'constant_command': 'de_controllers',
+    'load_profile': 'de_bringup', 'recorder': 'de_bringup',
+}
+
+
+def executable(package, name):
+    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
+
+
+def run(cmd, env=None, timeout=60):
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                          env=os.environ.copy() if env is None else env)
+
+
+def assert_one_line(out, prefix, code):
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == code, out.stderr
+    assert 'Traceback' not in out.stderr and len(lines) == 1, out.stderr
+    assert lines[0].startswith(prefix), lines[0]
+
+
+@pytest.fixture(scope='module')
+def files(tmp_path_factory):
+    root = tmp_path_factory.mktemp('cli')
+    (root / 'garbage.yaml').write_text('garbage: [unclosed\n  : :\n')
+    (root / 'binary.yaml').write_bytes(bytes(range(256)) * 2)
+    (root / 'a_file').write_text('not a folder\n')
+    return root
+
+
+def _bad_argument(files, kind):
+    return {'missing': ['--params-file', str(files / 'missing.yaml')],
+            'garbage': ['--params-file', str(files / 'garbage.yaml')],
+            'binary': ['--params-file', str(files / 'binary.yaml')],
+            'no_assignment': ['-p', 'x']}[kind]
+
+
+# Every node, each with one of the two faults (the same run_node code refuses both), to keep
+# the test short: a binary parameter file, or -p without :=.
+NODE_FAULTS = [(node, ('binary', 'no_assignment')[k % 2]) for k, node in enumerate(sorted(NODES))]
+
+
+@pytest.mark.parametrize('node, kind', NODE_FAULTS)
+def test_every_node_refuses_an_unparsable_command_line_in_one_line(files, node, kind):
+    exe = executable(NODES[node], node)
+    out = run([exe, '--ros-args', *_bad_argument(files, kind)])
+    assert_one_line(out, f'{exe}: refused to start: ', 2)
+
+
+@pytest.mark.parametrize('kind', ['missing', 'garbage'])
+def test_a_missing_or_garbage_params_file_is_one_line(files, kind):
+    exe = executable('de_controllers', 'pi_controller')
+    out = run([exe, '--ros-args', *_bad_argument(files, kind)])
+    assert_one_line(out, f'{exe}: refused to start: ', 2)
+    assert 'params file' in out.stderr
+
+
+def test_recorder_refuses_a_bad_topic_name_and_leaves_no_bag(tmp_path):
+    exe = executable('de_bringup', 'recorder')
+    bag = tmp_path / 'bag'
+    out = run([exe, '--ros-args', '-p', "topics:=['a b']", '-p', f'bag:={bag}'])
+    assert_one_line(out, f'{exe}: refused to start: topics: ', 2)
+    assert not bag.exists() and list(tmp_path.iterdir()) == []
+
+
+def _wait_for_line(proc, log, text, timeout=20.0):
+    """The lines ``proc`` wrote to ``log`` once one holds ``text`` (None if none came)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        lines = Path(log).read_text().splitlines()
+        if any(text in line for line in lines):
+            return lines
+        if proc.poll() is not None:
+            return None
+        time.sleep(0.05)
+    return None
+
+
+def _start(cmd, log, env=None):
+    with open(log, 'w') as out:
+        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
+                                env=os.environ.copy() if env is None else env)
+
+
+def _stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def test_a_misspelled_node_parameter_is_a_warning_with_the_nearest_name(namespace, tmp_path):
+    log = tmp_path / 'node.log'
+    proc = _start([executable('de_controllers', 'constant_command'), '--ros-args', '-r',
+                   f'__ns:={namespace}', '-p', 'voltag:=10.0', '-p', 'zzzz:=1'], log)
+    try:
+        lines = _wait_for_line(proc, log, "'zzzz'")
+    finally:
+        _stop(proc)
+    assert lines is not None
+    warnings = [line for line in lines if 'is not declared' in line]
+    assert len(warnings) == 2, lines
+    assert "'voltag'" in warnings[0] and "did you mean 'voltage'?" in warnings[0]
+    assert 'WARN' in warnings[0] and 'did you mean' not in warnings[1]
+
+
+@pytest.mark.parametrize('chosen', [None, 'SUBNET'])
+def test_a_node_says_which_discovery_range_it_uses_and_defaults_to_localhost(
+        namespace, chosen, tmp_path):
+    env = os.environ.copy()
+    env.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+    if chosen:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = chosen
+    log = tmp_path / 'node.log'
+    proc = _start([executable('de_controllers', 'constant_command'), '--ros-args', '-r',
+                   f'__ns:={namespace}'], log, env)
+    try:
+        lines = _wait_for_line(proc, log, 'DDS discovery range')
+    finally:
+        _stop(proc)
+    assert lines is not None
+    said = [line for line in lines if 'DDS discovery range' in line]
+    assert len(said) == 1
+    if chosen:
+        assert 'SUBNET (ROS_AUTOMATIC_DISCOVERY_RANGE from the environment' in said[0]
+    else:
+        assert 'LOCALHOST: this host only by default' in said[0]
+
+
+DE_RUN_BAD = [
+    (['-p', 'bench:seed=[1, a]'], 'a list must hold one type'),
+    (['--bag', '/sys/de_run_x'], 'cannot create the bag'),
+    (['--bag', '{files}/a_file/bag'], 'cannot create the bag'),
+    (['--namespace', 'a b'], "namespace: Invalid namespace '/a b'"),
+    (['--topics', 'a b'], "topics: Invalid topic name 'a b'"),
+    (['--params-file', 'bench:{files}/binary.yaml'], 'not a text (YAML) file'),
+    (['--params-file', 'bench:{files}/garbage.yaml'], 'params file'),
+]
+
+
+@pytest.mark.parametrize('args, message', DE_RUN_BAD, ids=[' '.join(a) for a, _ in DE_RUN_BAD])
+def test_de_run_refuses_bad_input_in_one_line(files, args, message):
+    args = [a.replace('{files}', str(files)) for a in args]
+    out = run([executable('de_bringup', 'de_run'), 'bench', 'constant_command',
+               '--duration', '0.1', *args])
+    assert_one_line(out, 'de_run: error: ', 1)
+    assert message in out.stderr
+
+
+def test_de_run_reads_exponents_in_a_list_as_numbers_and_warns_of_a_misspelled_name(namespace):
+    # YAML 1.1 reads 1e3 and 1.0e9 as strings: the load profile's float lists were refused
+    # as STRING_ARRAY. The misspelled seed is a warning naming the parameter meant.
+    out = run([executable('de_bringup', 'de_run'), 'bench', 'constant_command', 'load_profile',
+               '--namespace', namespace, '--duration', '0.1',
+               '-p', 'load_profile:step_times=[1e3, 1.0e9]',
+               '-p', 'load_profile:step_values=[0, 1.5]', '-p', 'bench:seeed=3'])
+    assert out.returncode == 0, out.stderr
+    assert 'Traceback' not in out.stderr
+    assert ("warning: parameter 'seeed' is not declared by " f'{namespace}/bench'
+            " and has no effect: did you mean 'seed'?") in out.stdout
+
+
+def test_de_setpoint_refuses_a_bad_namespace_in_one_line():
+    out = run([executable('de_bringup', 'de_setpoint'), '0.1', '--namespace', 'a b',
+               '--wait', '0.1'])
+    assert_one_line(out, "de_setpoint: error: --namespace: Invalid namespace '/a b'", 1)
+
+
+def _alive(pid):
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != 'Z'
+
+
+def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
+        tmp_path, ros_context, namespace):
+    from rclpy.node import Node
+
+    log = open(tmp_path / 'run.log', 'w+')
+    runner = subprocess.Popen(
+        [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--separate-processes',
+         '--namespace', namespace, '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
+         '-p', 'constant_command:voltage=1500.0', '--duration', '100000'],
+        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    probe = Node('probe', context=ros_context, namespace=namespace)
+    pids = []
+    try:
+        deadline = time.monotonic() + 30.0
+        while 'bench released' not in Path(log.name).read_text():
+            assert time.monotonic() < deadline and runner.poll() is None, \
+                Path(log.name).read_text()
+            time.sleep(0.1)
+        pids = [int(line.rsplit('pid ', 1)[1].rstrip(')'))
+                for line in Path(log.name).read_text().splitlines()
+                if line.startswith('started ')]
+        assert len(pids) == 2 and all(_alive(p) for p in pids)
+        assert probe.count_publishers(f'{namespace}/command') == 1
+        runner.send_signal(signal.SIGKILL)
+        runner.wait(timeout=10)
+        deadline = time.monotonic() + 10.0
+        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not [p for p in pids if _alive(p)], 'children outlived the runner'
+        # and the graph says so: no bench, no commander left on the rig's topics
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline and (
+                probe.count_publishers(f'{namespace}/command')
+                or probe.count_publishers(f'{namespace}/voltage')):
+            time.sleep(0.1)
+        assert probe.count_publishers(f'{namespace}/command') == 0
+        assert probe.count_publishers(f'{namespace}/voltage') == 0
+    finally:
+        probe.destroy_node()
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+        for pid in pids:  # only the runner's children, by their pid
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
