@@ -30,11 +30,14 @@ from de_interfaces.msg import StrainEstimate
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
+from rclpy.exceptions import NameValidationException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
+from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
@@ -42,6 +45,7 @@ from de_bringup.bag_io import BagError
 from de_bringup.bag_io import BagWriter
 from de_bringup.bag_io import make_typestore
 from de_bringup.bag_io import STORAGES
+from de_self_sensing.node_main import one_line_error
 from de_self_sensing.node_main import run_node
 
 # The contract's topics (DESIGN.md) and their types.
@@ -62,6 +66,7 @@ RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # the recorder asks for the history too, so the bag has the first setpoints.
 SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RCLError = _rclpy.RCLError
 
 
 def type_name(msg_class) -> str:
@@ -107,6 +112,11 @@ class RecorderNode(Node):
         if not topics:
             msg = 'topics is empty: nothing to record'
             raise ValueError(msg)
+        # Every name is checked before the bag directory is created: a refused start leaves
+        # nothing behind. A topic given twice (or as voltage and /voltage) is recorded once.
+        resolved = {}
+        for topic in topics:
+            resolved.setdefault(self._resolve(topic), topic)
         try:
             self._writer = BagWriter(bag, storage, make_typestore(), segment_duration)
         except BagError as err:
@@ -117,19 +127,29 @@ class RecorderNode(Node):
         self._pending = []
         # /clock first: the executor serves a node's ready subscriptions in creation order, so
         # a block's /clock is taken before the block's messages that arrived with it.
-        for topic in sorted(topics, key=lambda name: name != '/clock'):
+        for name, topic in sorted(resolved.items(), key=lambda item: item[1] != '/clock'):
             msg_class = CONTRACT_TOPICS.get(topic)
             if msg_class is None:
-                self._pending.append(self.resolve_topic_name(topic))
+                self._pending.append(name)
             else:
-                self._subscribe(self.resolve_topic_name(topic), msg_class, type_name(msg_class))
+                self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
         self._timer = self.create_timer(
             0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
-            f'recording {len(topics)} topic(s) into {bag} ({storage}'
+            f'recording {len(resolved)} topic(s) into {bag} ({storage}'
             + (f', {segment_duration:g} s segments)' if segment_duration else ')')
             + (f'; waiting for publishers of {", ".join(self._pending)}' if self._pending else ''))
+
+    def _resolve(self, topic: str) -> str:
+        """The fully qualified name of ``topic``; a name rcl refuses is a ValueError."""
+        try:
+            name = self.resolve_topic_name(topic)
+            validate_full_topic_name(name)
+        except (NameValidationException, RCLError) as err:
+            msg = f'topics: {topic!r} is not a valid topic name ({one_line_error(err)})'
+            raise ValueError(msg) from None
+        return name
 
     @property
     def bag_path(self) -> Path:
