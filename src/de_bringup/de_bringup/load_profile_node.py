@@ -41,7 +41,7 @@ class LoadProfileNode(Node):
             description='load force from each step time on, N (tension positive)',
             read_only=True))
         self.declare_parameter('initial', 0.0, ParameterDescriptor(
-            description='load force before the first step, N', read_only=True))
+            description='load force before the first step, N, finite', read_only=True))
         self._times = [float(t) for t in self.get_parameter('step_times').value]
         self._values = [float(v) for v in self.get_parameter('step_values').value]
         if (len(self._times) != len(self._values) or not self._times
@@ -51,6 +51,9 @@ class LoadProfileNode(Node):
                    f'got {self._times} and {self._values}')
             raise ValueError(msg)
         self._initial = float(self.get_parameter('initial').value)
+        if not math.isfinite(self._initial):
+            msg = f'parameter initial must be a finite force, N, got {self._initial!r}'
+            raise ValueError(msg)
         self._last: float | None = None
         self._pub = self.create_publisher(Float64, 'load', LOAD_QOS)
         self.create_subscription(ClockMsg, '/clock', self._on_clock, LOAD_QOS)

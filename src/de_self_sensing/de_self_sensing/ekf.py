@@ -145,6 +145,10 @@ class EkfConfig:
             if not (math.isfinite(value) and value >= 0.0):
                 msg = f'EkfConfig.{name} must be finite and >= 0 C, got {value!r}'
                 raise EkfError(msg)
+        if self.zeta_low > self.zeta_high:
+            msg = (f'EkfConfig.zeta_low ({self.zeta_low!r}) must not exceed zeta_high '
+                   f'({self.zeta_high!r}): Q grows with the charge (Section 5.2)')
+            raise EkfError(msg)
         if not math.isfinite(self.initial_charge):
             msg = f'EkfConfig.initial_charge must be finite, got {self.initial_charge!r}'
             raise EkfError(msg)
@@ -303,7 +307,7 @@ class ChargeIntegrator:
     """
 
     def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
-        self._a = math.exp(-1.0 / (sample_rate * tau_p))
+        self.decay = self._a = math.exp(-1.0 / (sample_rate * tau_p))  # per sample, Eq. (10)
         self._b = tau_p * (1.0 - self._a)
         self._q = float(initial_charge)
 
@@ -326,6 +330,84 @@ class ChargeIntegrator:
         q[1:] = after[:-1]
         self._q = float(after[-1])
         return q
+
+
+def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
+                        params: StackParameters, sample_rate: float) -> float:
+    """
+    Charge on C_p at a block's first sample from its measured voltage, Eq. (10) and (12).
+
+    Each sample k gives ``q_k = C_p(eps) v_p,k`` (Eq. 10) with ``v_p = v_DE - R_s i_DE``
+    (Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
+    ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
+    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
+    2 kV stack: 0.02 % of q_0).
+
+    :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
+    :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
+    :param strain: the strain C_p is taken at, 1, < 1 (held over the block).
+    :param params: stack parameters.
+    :param sample_rate: Hz.
+    :returns: q_p at the block's first sample, C.
+    """
+    v, i = _check_block(voltage, current)
+    integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
+    moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
+    w = integ.decay ** np.arange(v.size, dtype=float)
+    c_p = float(mat.capacitance(strain, params))
+    return float(np.dot(w, c_p * (v - params.r_s * i) - moved) / np.dot(w, w))
+
+
+def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
+                           sample_rate: float, *, strain: float,
+                           load_tension: float) -> tuple[float, float]:
+    """
+    Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
+
+    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
+    Eq. 10): the static force balance of Eq. (19) at the field energy of that charge closes
+    the pair. Fixed-point iteration from ``strain``: ``q = C_p(eps) v_p``
+    (:func:`charge_from_voltage`), then ``eps`` = the static strain at ``U = q^2 / (2 C_p)``
+    (Eq. 11, 19); C_p moves by a few percent, so it converges in a few steps.
+
+    :param voltage: measured terminal voltage, V, shape (n,).
+    :param current: measured terminal current, A, same samples.
+    :param params: stack parameters.
+    :param sample_rate: Hz.
+    :param strain: the starting strain, 1.
+    :param load_tension: the load tension held, Pa (tension positive).
+    :returns: (q_p at the block's first sample, C; strain, 1).
+    """
+    eps = float(strain)
+    for _ in range(50):
+        q = charge_from_voltage(voltage, current, eps, params, sample_rate)
+        new = mat.static_strain(float(mat.energy_from_charge(q, eps, params)), params,
+                                load_tension)
+        if abs(new - eps) < 1e-12:
+            eps = new
+            break
+        eps = new
+    return charge_from_voltage(voltage, current, eps, params, sample_rate), eps
+
+
+@dataclasses.dataclass(frozen=True)
+class GapResume:
+    """
+    How the filter resumed after samples that never arrived (:meth:`_EkfBase.resume_after_gap`).
+
+    :param missing: samples that never arrived.
+    :param integrated: the charge carried across the gap (its leakage applied, its current
+        unknown), C.
+    :param measured: the charge the first block's voltage gives at rest, C
+        (:func:`rest_charge_and_strain`).
+    :param reanchored: True: the two disagreed by more than the tolerance, and the charge (and
+        the mechanical state) were re-anchored at ``measured``; False: the integral was kept.
+    """
+
+    missing: int
+    integrated: float
+    measured: float
+    reanchored: bool
 
 
 def _check_block(voltage: ArrayLike, current: ArrayLike
@@ -375,6 +457,53 @@ class _EkfBase:
         if strain is not None:
             x[0] = x[2] = float(strain)
         self._set_state(x, np.diag(np.array(cfg.initial_covariance, dtype=float)))
+
+    def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
+                         tolerance: float) -> GapResume:
+        """
+        Resume the charge after ``missing`` samples never arrived; call before :meth:`step_block`.
+
+        The charge is the integral of the current (Eq. 10), and the current of the lost
+        samples is lost with them: integrated across the gap, the charge misses whatever the
+        power stage moved meanwhile (a stack charged to 27 mJ during lost blocks reads as
+        uncharged), and no later sample repairs it. The measured voltage gives the charge
+        again, ``q_p = C_p v_p`` (Eq. 10, 12), but only together with a strain, which one
+        voltage cannot separate from the charge: the strain is taken at rest under the load
+        estimated before the gap (:func:`rest_charge_and_strain`). That is exact for a
+        stack at rest and wrong by the strain a load change during the gap caused, so the
+        integral is kept while the two charges agree within ``tolerance`` (the charge a few %
+        of strain explain, Eq. 7: d ln C_p = kappa d eps / (1 - eps)) and replaced when they
+        do not: the charge and the strain are re-anchored at rest, the strain rate and
+        Maxwell strain restart at 0 and the covariance at its initial value (the state after
+        a gap is uncertain).
+
+        :param voltage: the first block after the gap, measured terminal voltage, V.
+        :param current: its measured current, A.
+        :param missing: samples that never arrived, >= 0 (their leakage is applied; 0: a
+            check of the charge only, e.g. after a divergence, which changes nothing when
+            the charges agree).
+        :param tolerance: largest relative difference of the two charges that keeps the
+            integral, >= 0 (0: always re-anchor).
+        """
+        v, i = _check_block(voltage, current)
+        cfg, prm = self.config, self.params
+        decay = self._charge.decay ** max(int(missing), 0)  # Eq. (10) with the current unknown
+        integrated = self._charge.charge * decay
+        x = self._get_state()[0]
+        measured, strain = rest_charge_and_strain(v, i, prm, cfg.sample_rate,
+                                                  strain=float(x[0]),
+                                                  load_tension=float(x[3]))
+        scale = max(abs(measured), abs(integrated), cfg.min_charge)
+        reanchor = abs(measured - integrated) > tolerance * scale
+        if reanchor:
+            self._charge = ChargeIntegrator(prm.tau_p, cfg.sample_rate, measured)
+            self._q_prev = measured
+            self._set_state(np.array([strain, 0.0, 0.0, x[3]]),
+                            np.diag(np.array(cfg.initial_covariance, dtype=float)))
+        elif missing > 0:  # the integral goes on, with the gap's leakage
+            self._charge = ChargeIntegrator(prm.tau_p, cfg.sample_rate, integrated)
+            self._q_prev *= decay
+        return GapResume(int(missing), integrated, measured, reanchor)
 
     def diverged(self, max_strain: float = 0.5, max_tension: float = 1.0e8) -> str:
         """

@@ -31,10 +31,23 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
   other than the ``sample_rate`` parameter is not fed to the filter; it is answered with the
   held estimate (the last one published, or the initial state) so that the lockstep bench
   keeps going, and a throttled line says why;
-* an empty block cannot be answered (it has no last index) and is dropped;
-* a gap in the stream indices (lost blocks) is logged and the filter continues: the current
-  of the lost samples is missing from the charge (Eq. 10), which a restart would not repair
-  (a restart loses the whole charge);
+* an empty block cannot be answered (it has no last index) and is dropped; a block longer
+  than ``max_block_samples`` is refused before it is paired (``block_too_long``), not used
+  and not answered;
+* a gap in the stream indices (lost blocks, or a new index base after a resynchronisation)
+  is counted (``stream_gap``) and the filter continues, but the current of the lost samples
+  is missing from the charge (Eq. 10), and no later sample repairs an integral: the first
+  block after the gap gives the charge again from its voltage, ``q_p = C_p v_p`` with the
+  strain at rest under the estimated load (:meth:`de_self_sensing.ekf.LeanEkf.resume_after_gap`);
+  when that and the integral differ by more than ``gap_charge_tolerance`` the charge and the
+  mechanical state are re-anchored there (``charge_reanchored``), else the integral is kept
+  (a load change during the gap moves the voltage too, and the integral is then the better
+  charge);
+* real time: at start the node measures the filter's cost per block and per sample and says
+  from what block size on it keeps up with ``sample_rate``; after the first 50 blocks it says
+  how long they took against their sample time (a warning, counted as
+  ``slower_than_real_time``, when it cannot keep up);
+* every repeated log line is throttled and carries its count so far;
 * stamps and indices are only the sender's claims, and they are this node's notion of time:
   each paired block's end (the stamp of its last sample, and its last stream index) is judged
   against the blocks accepted so far (:class:`de_self_sensing.stamp_guard.StampGuard`, one
@@ -44,7 +57,8 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
   and not answered (a stamp 1e5 s ahead would reach the controller; an index far ahead would
   make every later block look "already answered", for good). ``stamp_resync_count`` refused
   blocks in a row, consistent with each other, are a new time base (a restarted bench),
-  accepted and logged once.
+  accepted and logged once. A last index beyond the uint64 range (``first_index`` near 2^64)
+  is refused outright (:class:`de_self_sensing.stamp_guard.BlockGuard`).
 """
 
 from __future__ import annotations
@@ -52,6 +66,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 
 from builtin_interfaces.msg import Time
 from de_interfaces.msg import BenchTruth
@@ -66,6 +81,7 @@ from de_self_sensing.de_material import StackParameters
 from de_self_sensing.ekf import EkfConfig
 from de_self_sensing.ekf import EkfError
 from de_self_sensing.ekf import EkfEstimate
+from de_self_sensing.ekf import GapResume
 from de_self_sensing.ekf import make_ekf
 from de_self_sensing.ekf import SensorBasedEstimator
 from de_self_sensing.node_main import run_node
@@ -76,7 +92,7 @@ from de_self_sensing.node_params import last_sample_stamp
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import StampGuard
+from de_self_sensing.stamp_guard import BlockGuard
 
 # Topic names (relative) and QoS: lockstep needs every hop reliable.
 VOLTAGE_TOPIC = 'voltage'
@@ -88,6 +104,7 @@ FEEDBACKS = ('estimate', 'sensor')
 IMPLEMENTATIONS = ('lean', 'filterpy')
 MAX_PENDING = 64  # unpaired blocks kept per topic before the oldest are dropped
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
+TIMED_BLOCKS = 50  # blocks whose processing time is measured against their period
 
 # The estimator's material model (StackParameters fields, read-only ROS parameters of the same
 # names; defaults: Table 1, so a stack graph that does not set them keeps the paper's numbers):
@@ -156,19 +173,20 @@ class EkfEstimatorNode(Node):
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
             'sample_rate', 'implementation', 'feedback', 'initial_voltage', 'max_stamp_step',
-            'stamp_resync_count', *LIVE_CONFIG)}
+            'stamp_resync_count', 'max_block_samples', 'gap_charge_tolerance', *LIVE_CONFIG)}
+        # a refusal at start is one line: node_main.run_node prints the reason (exit 2)
         if p['implementation'] not in IMPLEMENTATIONS:
             msg = (f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, "
                    f"got {p['implementation']!r}")
-            self.get_logger().fatal(msg)
             raise ValueError(msg)
         if p['feedback'] not in FEEDBACKS:
             msg = f"feedback must be one of {', '.join(FEEDBACKS)}, got {p['feedback']!r}"
-            self.get_logger().fatal(msg)
             raise ValueError(msg)
         self._params = self._material()
         self._sample_rate = p['sample_rate']
         self._feedback = p['feedback']
+        self._max_block = p['max_block_samples']
+        self._gap_tolerance = p['gap_charge_tolerance']
         eps0, q0 = initial_rest_state(p['initial_voltage'], self._params)
         try:
             self._config = EkfConfig(
@@ -176,8 +194,9 @@ class EkfEstimatorNode(Node):
                 initial_state=(eps0, 0.0, 0.0, 0.0),
                 **{field: p[name] for name, field in LIVE_CONFIG.items()})
         except EkfError as err:
-            self.get_logger().fatal(f'bad parameters: {err}')
-            raise
+            bad = [n for n in LIVE_CONFIG if f'EkfConfig.{LIVE_CONFIG[n]} ' in str(err)]
+            msg = f'bad parameter {bad[0] if bad else "?"}: {err}'
+            raise EkfError(msg) from None
         if self._feedback == 'estimate':
             self._ekf = make_ekf(self._config, self._params, implementation=p['implementation'])
             self._sensor = None
@@ -189,15 +208,19 @@ class EkfEstimatorNode(Node):
         self._next_index = 0  # stream index of the first sample not yet answered
         # the block stream's time: the end (stamp, ns; last index, samples) of the last block
         # accepted; a block is used only when both guards accept it
-        self._stamps = StampGuard(round(p['max_stamp_step'] * 1e9), p['stamp_resync_count'])
-        self._indices = StampGuard(max(1, round(p['max_stamp_step'] * self._sample_rate)),
-                                   p['stamp_resync_count'], unit='samples',
-                                   ticks_per_unit=1.0)
+        self._guard = BlockGuard(p['max_stamp_step'], p['stamp_resync_count'], self._sample_rate)
+        self._index_resynced = False  # the last accepted block took a new index base
+        self._check_charge = False  # the next block checks the charge against the voltage
         self.blocks = 0  # blocks answered
         self.refused = 0  # blocks answered with the held estimate
         self.refused_blocks = 0  # blocks refused for their stamp or index (not answered)
         self.status = NodeStatus(self)
         self.gaps = 0  # stream gaps seen
+        self.reanchors = 0  # gaps after which the charge was re-anchored from the voltage
+        # real-time capability: filter cost per block (a + b n, s) measured at start, and the
+        # wall time spent on the first TIMED_BLOCKS blocks against their sample time
+        self.cost = self._measure_cost(p['implementation']) if self._ekf is not None else None
+        self._timed = [0, 0.0, 0]  # blocks, wall s spent, samples
         self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
         self.divergences = 0  # filter restarts after a non-physical state
 
@@ -216,6 +239,8 @@ class EkfEstimatorNode(Node):
             f'{self._config.zeta_switch_charge:g} C; C_p,0 {self._params.c_p0:g} F, kappa '
             f'{self._params.kappa:g}, Y {self._params.youngs_modulus:g} Pa, z_0 '
             f'{self._params.z0:g} m')
+        if self.cost is not None:
+            self._say_cost()
 
     # -- parameters --------------------------------------------------------------------
     def _material(self) -> StackParameters:
@@ -231,7 +256,6 @@ class EkfEstimatorNode(Node):
             bad = [n for n in MATERIAL if f'StackParameters.{n} ' in str(err)]
             name = bad[0] if bad else '?'
             msg = f'bad parameter {name} = {values.get(name)!r}: {err}'
-            self.get_logger().fatal(msg)
             raise ValueError(msg) from None
 
     def _declare_parameters(self) -> None:
@@ -274,6 +298,14 @@ class EkfEstimatorNode(Node):
         d('stamp_resync_count', 3, int_param(
             'refused blocks in a row, consistent with each other, that are accepted as a new '
             'time base (a restarted bench)', 2, 1000))
+        d('max_block_samples', 65536, int_param(
+            'longest block accepted, samples; a longer one is refused and counted '
+            '(block_too_long), not used and not answered', 1, 10_000_000))
+        d('gap_charge_tolerance', 0.05, float_param(
+            'after lost samples: largest relative difference between the charge integrated '
+            'across the gap and the charge the voltage gives at rest (Eq. 10, 12, 19) that keeps '
+            'the integral, 1 (0: always re-anchor; 0.05 ~ 2.7 % strain at kappa 1.85)',
+            0.0, 1.0))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {LIVE_CONFIG[p.name]: p.value for p in params if p.name in LIVE_CONFIG}
@@ -302,8 +334,9 @@ class EkfEstimatorNode(Node):
             if len(self._pending) >= MAX_PENDING:
                 oldest = min(self._pending)
                 del self._pending[oldest]
+                n = self.status.count('block_dropped', f'no partner at index {oldest}')
                 self.get_logger().warning(
-                    f'no partner for the block at index {oldest}: dropped',
+                    f'no partner for the block at index {oldest}: dropped ({n} so far)',
                     throttle_duration_sec=LOG_THROTTLE)
             slot = self._pending[index] = _Pending()
         return slot
@@ -333,9 +366,20 @@ class EkfEstimatorNode(Node):
 
     def _usable(self, block: SampleBlock, topic: str) -> bool:
         if not block.data:
+            n = self.status.count('block_dropped', f'{topic}: empty block')
             self.get_logger().warning(f'{topic}: empty block at index {block.first_index} '
-                                      'dropped (it has no last sample to answer)',
+                                      f'dropped (it has no last sample to answer; {n} so far)',
                                       throttle_duration_sec=LOG_THROTTLE)
+            return False
+        if len(block.data) > self._max_block:
+            # refused before it is paired or converted: a 1e6-sample block would hold the
+            # filter for seconds and claim an end far ahead of the stream
+            self.refused_blocks += 1
+            n = self.status.count('block_too_long', f'{topic}: {len(block.data)} samples')
+            self.get_logger().error(
+                f'{topic}: block of {len(block.data)} samples at index {block.first_index} '
+                f'refused: longer than max_block_samples {self._max_block} ({n} so far); not '
+                'used, not answered', throttle_duration_sec=LOG_THROTTLE)
             return False
         return True
 
@@ -347,8 +391,10 @@ class EkfEstimatorNode(Node):
             if len(self._pending) >= MAX_PENDING:
                 oldest = min(self._pending)
                 del self._pending[oldest]
+                n = self.status.count('block_dropped', f'no partner ending at {oldest}')
                 self.get_logger().warning(f'no partner for the block ending at {oldest}: '
-                                          'dropped', throttle_duration_sec=LOG_THROTTLE)
+                                          f'dropped ({n} so far)',
+                                          throttle_duration_sec=LOG_THROTTLE)
             slot = self._pending[last_index] = _Pending()
         return slot
 
@@ -358,7 +404,11 @@ class EkfEstimatorNode(Node):
         if slot.voltage is None or slot.current is None:
             return
         del self._pending[index]
-        v_msg, i_msg = slot.voltage, slot.current
+        started = time.perf_counter()
+        self._estimate_block(index, slot.voltage, slot.current)
+        self._time_block(time.perf_counter() - started, len(slot.current.data))
+
+    def _estimate_block(self, index: int, v_msg: SampleBlock, i_msg: SampleBlock) -> None:
         n = len(i_msg.data)
         last = index + n - 1
         reason = self._refusal(v_msg, i_msg)
@@ -377,7 +427,12 @@ class EkfEstimatorNode(Node):
             self._answer_held(last, last_sample_stamp(i_msg),
                               'non-finite voltage or current samples')
             return
-        self._check_gap(index)
+        missing = self._check_gap(index)
+        if missing is None and self._check_charge:
+            missing = 0  # after a divergence: is the charge still what the voltage says?
+        if missing is not None:
+            self._check_charge = False
+            self._resume(self._ekf.resume_after_gap(v, i, missing, self._gap_tolerance), last)
         try:
             est = self._ekf.step_block(v, i)
         except EkfError as err:  # the checks above should make this unreachable
@@ -386,12 +441,15 @@ class EkfEstimatorNode(Node):
         why = self._ekf.diverged()
         if why:
             # Divergence: restart the mechanics from the initial state (the charge is measured
-            # and kept), answer with the held estimate, and say so.
+            # and kept), answer with the held estimate, and say so. A charge that disagrees
+            # with the voltage (lost samples) would diverge again: the next block checks it.
             self.divergences += 1
-            self.status.count('divergence', why)
+            n = self.status.count('divergence', why)
             self.get_logger().error(f'filter diverged at index {last} ({why}): state and '
-                                    'covariance restarted, charge kept')
+                                    f'covariance restarted, charge kept ({n} so far)',
+                                    throttle_duration_sec=LOG_THROTTLE)
             self._ekf.reset_state()
+            self._check_charge = True
             self._answer_held(last, last_sample_stamp(i_msg), f'filter diverged: {why}')
             return
         self._publish(est, last, last_sample_stamp(i_msg))
@@ -415,34 +473,30 @@ class EkfEstimatorNode(Node):
         if reason is not None:
             self._answer_held(last, stamp, reason)
             return
-        self._check_gap(i_msg.first_index)
+        if self._check_gap(i_msg.first_index) is not None:
+            self.get_logger().warning(
+                f'block ending at {last}: the charge is integrated across the gap (feedback '
+                'sensor has no voltage to re-anchor it from)', throttle_duration_sec=LOG_THROTTLE)
         est = self._sensor.step_block(i, float(truth.strain))
         self._publish(est, last, stamp)
 
     def _accept(self, last: int, stamp: Time) -> bool:
         """Judge a block's end (last index, stamp) against the stream; False: refused."""
-        t_ns = stamp_ns(stamp)
-        by_stamp, by_index = self._stamps.judge(t_ns), self._indices.judge(last)
+        verdict = self._guard.check(stamp_ns(stamp), last)
         log = self.get_logger()
-        if by_stamp.accepted and by_index.accepted:
-            self._stamps.commit(t_ns, by_stamp)
-            self._indices.commit(last, by_index)
-            for verdict in (by_stamp, by_index):
-                if verdict.resynced:
-                    self.status.count('stamp_resync', verdict.reason)
-                    log.warning(f'block ending at {last}: {verdict.reason}')
-                    break  # one line for both guards
+        # kept until an accepted block is fed to the filter (_check_gap)
+        self._index_resynced = self._index_resynced or verdict.index_resynced
+        if verdict.accepted:
+            if verdict.resync:
+                self.status.count('stamp_resync', verdict.resync)
+                log.warning(f'block ending at {last}: {verdict.resync}')
             return True
         # only the refusing guard records it: the other's time stays where it was
         self.refused_blocks += 1
-        for name, guard, value, verdict in (('stamp', self._stamps, t_ns, by_stamp),
-                                            ('index', self._indices, last, by_index)):
-            if not verdict.accepted:
-                guard.commit(value, verdict)
-                self.status.count(f'{name}_refused', f'block ending at {last}: {verdict.reason}')
-                log.warning(f'block ending at {last} refused ({self.refused_blocks} so far), '
-                            f'{name}: {verdict.reason}; not used, not answered',
-                            throttle_duration_sec=LOG_THROTTLE)
+        for name, reason in verdict.refusals:
+            n = self.status.count(f'{name}_refused', f'block ending at {last}: {reason}')
+            log.warning(f'block ending at {last} refused ({n} by {name} so far): {reason}; '
+                        'not used, not answered', throttle_duration_sec=LOG_THROTTLE)
         return False
 
     def _refusal(self, v_msg: SampleBlock | None, i_msg: SampleBlock) -> str | None:
@@ -456,14 +510,45 @@ class EkfEstimatorNode(Node):
                     f'({len(v_msg.data)} and {len(i_msg.data)} samples)')
         return None
 
-    def _check_gap(self, first_index: int) -> None:
+    def _check_gap(self, first_index: int) -> int | None:
+        """
+        Samples lost before ``first_index`` (0 for a new index base), or None: no gap.
+
+        Call for an accepted block, before the filter sees it.
+        """
+        if self._index_resynced:  # a restarted stream: the charge so far is the old one's
+            self._index_resynced = False
+            self.gaps += 1
+            n = self.status.count('stream_gap', f'new index base at {first_index}')
+            self.get_logger().warning(
+                f'stream restarted at index {first_index} ({n} gaps so far)',
+                throttle_duration_sec=LOG_THROTTLE)
+            return 0
         if first_index > self._next_index:
             self.gaps += 1
-            self.status.count('stream_gap')
+            n = self.status.count('stream_gap',
+                                  f'samples {self._next_index}..{first_index - 1} lost')
             self.get_logger().warning(
-                f'stream gap: samples {self._next_index}..{first_index - 1} never arrived; '
-                'their current is missing from the charge (Eq. 10)',
+                f'stream gap: samples {self._next_index}..{first_index - 1} never arrived '
+                f'({n} gaps so far); their current is missing from the charge (Eq. 10)',
                 throttle_duration_sec=LOG_THROTTLE)
+            return first_index - self._next_index
+        return None
+
+    def _resume(self, resume: GapResume, last: int) -> None:
+        """Count and say how the charge resumed after a gap."""
+        if not resume.reanchored:
+            return
+        self.reanchors += 1
+        n = self.status.count('charge_reanchored',
+                              f'{resume.integrated:.4g} C -> {resume.measured:.4g} C')
+        after = (f'after {resume.missing} lost samples' if resume.missing
+                 else 'on a new index base or after a divergence')
+        self.get_logger().warning(
+            f'block ending at {last}: charge re-anchored from the measured voltage {after} '
+            f'({n} so far): the integral gave '
+            f'{resume.integrated:.4g} C, the voltage at rest {resume.measured:.4g} C '
+            '(Eq. 10, 12)', throttle_duration_sec=LOG_THROTTLE)
 
     def _publish(self, est: EkfEstimate, last: int, stamp: Time) -> None:
         if not all(math.isfinite(x) for x in (est.strain, est.displacement, est.energy)):
@@ -471,10 +556,11 @@ class EkfEstimatorNode(Node):
             return
         if not est.observable:
             self.unobservable += 1
-            self.status.count('unobservable')
+            n = self.status.count('unobservable')
             self.get_logger().info(
                 f'charge {est.charge:.3g} C below q_p,min {self._config.min_charge:g} C '
-                '(Eq. 15): predicting without correction', throttle_duration_sec=5.0)
+                f'(Eq. 15): predicting without correction ({n} blocks so far)',
+                throttle_duration_sec=5.0)
         msg = StrainEstimate(
             last_index=last, displacement=est.displacement, strain=est.strain,
             strain_rate=est.strain_rate, load_force=est.load_force, charge=est.charge,
@@ -486,9 +572,10 @@ class EkfEstimatorNode(Node):
 
     def _answer_held(self, last: int, stamp: Time, reason: str) -> None:
         self.refused += 1
-        self.status.count('block_answered_held', reason)
+        n = self.status.count('block_answered_held', reason)
         self.get_logger().warning(f'block ending at {last} not used ({reason}): answered with '
-                                  'the held estimate', throttle_duration_sec=LOG_THROTTLE)
+                                  f'the held estimate ({n} so far)',
+                                  throttle_duration_sec=LOG_THROTTLE)
         self._send(self._held, last, stamp)
 
     def _send(self, template: StrainEstimate, last: int, stamp: Time) -> None:
@@ -512,6 +599,71 @@ class EkfEstimatorNode(Node):
             strain_rate=0.0 if self._feedback == 'estimate' else math.nan,
             load_force=0.0, charge=q0, energy=0.5 * q0 * q0 / c_p, capacitance=c_p,
             covariance=cov)
+
+
+    # -- real-time capability ------------------------------------------------------------
+    def _measure_cost(self, implementation: str) -> tuple[float, float]:
+        """
+        The filter's wall time per block, ``a + b n`` for n samples: (a, b) in s, measured.
+
+        On a scratch filter of this configuration, charged (every sample corrected: the
+        dearer path), over blocks of 1 and 256 samples, the best of a few runs each.
+        """
+        cfg = dataclasses.replace(self._config, initial_charge=1.0e-5)
+        scratch = make_ekf(cfg, self._params, implementation=implementation)
+        volts = 1.0e-5 / float(mat.capacitance(cfg.initial_state[0], self._params))
+        best = {}
+        for n, runs in ((1, 30), (256, 5)):
+            v, i = np.full(n, volts), np.zeros(n)
+            times = []
+            for _ in range(runs):
+                t0 = time.perf_counter()
+                scratch.step_block(v, i)
+                times.append(time.perf_counter() - t0)
+            best[n] = min(times)
+        per_sample = max((best[256] - best[1]) / 255.0, 1e-9)
+        return max(best[1] - per_sample, 0.0), per_sample
+
+    def _say_cost(self) -> None:
+        """One start-up line: can the filter keep up with the sample rate, from what block on."""
+        per_block, per_sample = self.cost
+        period = 1.0 / self._sample_rate
+        head = (f'real-time capability at {self._sample_rate:g} Hz: the filter takes '
+                f'{per_block * 1e6:.0f} us per block + {per_sample * 1e6:.2f} us per sample '
+                f'(sample period {period * 1e6:.3g} us)')
+        if per_sample >= period:
+            self.get_logger().warning(
+                f'{head}: it cannot keep up in real time at any block size (lockstep only: '
+                'in real time blocks are lost, and the charge is re-anchored after each gap)')
+            return
+        smallest = math.ceil(per_block / (period - per_sample))
+        self.get_logger().info(
+            f'{head}: it keeps up with blocks of at least {max(smallest, 1)} samples (the '
+            f'filter alone; the first {TIMED_BLOCKS} blocks measure it with the messages)')
+
+    def _time_block(self, seconds: float, samples: int) -> None:
+        """Add one block's processing time; after TIMED_BLOCKS, one line against real time."""
+        timed = self._timed
+        if timed[0] >= TIMED_BLOCKS:
+            return
+        timed[0] += 1
+        timed[1] += seconds
+        timed[2] += samples
+        if timed[0] < TIMED_BLOCKS:
+            return
+        busy, span = timed[1], timed[2] / self._sample_rate
+        line = (f'the first {TIMED_BLOCKS} blocks ({timed[2] // TIMED_BLOCKS} samples each on '
+                f'average) took {busy / TIMED_BLOCKS * 1e3:.3g} ms each to process against '
+                f'{span / TIMED_BLOCKS * 1e3:.3g} ms of samples ({100.0 * busy / span:.0f} % '
+                'of real time)')
+        if busy > span:
+            self.status.count('slower_than_real_time', line)
+            self.get_logger().warning(
+                f'{line}: this estimator cannot keep up in real time at this rate and block '
+                'size (fine in lockstep; in real time blocks are lost, and the charge is '
+                're-anchored after each gap)')
+        else:
+            self.get_logger().info(line)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -63,6 +63,10 @@ from numpy.typing import NDArray
 from numpy.lib.stride_tricks import sliding_window_view
 
 DetrendOrder = Literal['none', 'constant', 'linear', 'quadratic']
+# Largest stream index the estimators take: their window ends and the sliding DFT's
+# 'no bad sample yet' marker (-2^62) are int64, so indices stay well inside it. A node feeds
+# them the index counted from its stream's start (a uint64 first_index may be near 2^64).
+MAX_STREAM_INDEX = 2**61
 _TREND_ORDER = {'none': -1, 'constant': 0, 'linear': 1, 'quadratic': 2}
 
 
@@ -378,7 +382,8 @@ def paired_block(voltage: ArrayLike, current: ArrayLike,
     """
     Check one block of paired voltage and current samples and return them as arrays.
 
-    :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+    :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
+        beyond ``MAX_STREAM_INDEX``.
     """
     v = np.asarray(voltage, dtype=float).ravel()
     i = np.asarray(current, dtype=float).ravel()
@@ -388,6 +393,10 @@ def paired_block(voltage: ArrayLike, current: ArrayLike,
     first_index = int(first_index)
     if first_index < 0:
         msg = f'first_index must be >= 0, got {first_index}'
+        raise EstimatorInputError(msg)
+    if first_index + v.size > MAX_STREAM_INDEX:
+        msg = (f'block {first_index} .. {first_index + v.size - 1} reaches beyond stream index '
+               f'2^61 (the window arithmetic is int64): count the stream from its start')
         raise EstimatorInputError(msg)
     return v, i, first_index
 
@@ -433,7 +442,8 @@ class FftImpedanceEstimator:
         :param first_index: stream index of the block's first sample.
         :returns: results in stream order (possibly empty); a stream gap or jump back adds
             a :class:`NoEstimate` and restarts the windowing at ``first_index``.
-        :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+        :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
+            beyond ``MAX_STREAM_INDEX``.
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         out: list[ImpedanceEstimate | NoEstimate] = []

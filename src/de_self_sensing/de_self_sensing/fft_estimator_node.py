@@ -22,16 +22,25 @@ window yet: a start-up estimate from the samples so far (one probe period) cover
 When there is nothing valid to hold, no ``strain`` goes out (a bench in lockstep then
 waits its timeout and holds its last command; the log says why). Never a NaN displacement.
 
-Stamps: the node's notion of time is the stamps of the blocks it used (the held estimate's
-age, the stamps it publishes), and a stamp is only the sender's claim. Each paired block's
-end (the stamp of its last voltage sample) is judged against the blocks accepted so far
-(:class:`de_self_sensing.stamp_guard.StampGuard`): an advance of at most ``max_stamp_step`` is
-accepted; a block whose end lies further ahead, repeats the last one or goes back is refused
-(counted as ``stamp_refused``, logged, not fed to the estimator, no ``strain``), so it can
-neither move the held estimate into the future (which would hold it for ever) nor stamp an
-estimate downstream. ``stamp_resync_count`` refused blocks in a row, consistent with each
-other, are a new time base (a restarted bench), accepted and logged once; a held estimate
-whose stamp lies after the block being answered (an older time base) counts as expired.
+Stamps and indices: the node's notion of time is the stamps and stream indices of the blocks
+it used (the held estimate's age, the stamps it publishes, the windowing), and both are only
+the sender's claims. Each paired block's end (the stamp of its last voltage sample, and its
+last stream index) is judged against the blocks accepted so far
+(:class:`de_self_sensing.stamp_guard.BlockGuard`): an advance of at most ``max_stamp_step``
+(``max_stamp_step`` x ``sample_rate`` samples for the index) is accepted; a block whose end
+lies further ahead, repeats the last one or goes back, or whose last index does not fit a
+uint64, is refused (counted as ``stamp_refused`` / ``index_refused``, logged, not fed to the
+estimator, no ``strain``), so it can neither move the held estimate into the future (which
+would hold it for ever), nor stamp an estimate downstream, nor restart the live stream's
+windowing. ``stamp_resync_count`` refused blocks in a row, consistent with each other, are a
+new time base (a restarted bench, a jump of the indices), accepted and logged once; a held
+estimate whose stamp lies after the block being answered (an older time base) counts as
+expired. The estimator counts samples from the stream's first block (and from an index
+resynchronisation): a uint64 index near 2^64 never reaches its int64 window arithmetic. An
+accepted block that does not follow the last one (a gap) restarts the windowing and is
+counted (``stream_discontinuity``). A block longer than ``max_block_samples`` is refused
+before it is paired (``block_too_long``). Every repeated log line is throttled and carries
+its count so far.
 """
 
 from __future__ import annotations
@@ -61,7 +70,7 @@ from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import text_param
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import StampGuard
+from de_self_sensing.stamp_guard import BlockGuard
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.sensing_model import CubicSensingModel
@@ -92,6 +101,15 @@ class FftEstimatorNode(Node):
         check_choice('estimator', p['estimator'], ('windowed', 'sliding'))
         self._sample_rate = p['sample_rate']
         self._max_hold_ns = round(p['max_hold'] * 1e9)
+        self._max_block = p['max_block_samples']
+        if p['max_hold'] > 0.0 and p['window'] / p['sample_rate'] > p['max_hold']:
+            # until the first full window (at start and after every stream discontinuity) a
+            # block may have no estimate for longer than max_hold: a lockstep bench would
+            # then wait its timeout on each block (a crawl at one block per second)
+            raise NodeParameterError(
+                f'parameter window {p["window"]} samples ({p["window"] / p["sample_rate"]:g} s '
+                f'at {p["sample_rate"]:g} Hz) is longer than max_hold {p["max_hold"]:g} s: '
+                'shorten the window or raise max_hold')
         common = dict(sample_rate=p['sample_rate'], window=p['window'],
                       probe_frequency=p['probe_frequency'], detrend=p['detrend'],
                       min_probe_voltage=p['min_probe_voltage'],
@@ -115,8 +133,11 @@ class FftEstimatorNode(Node):
         self._model = self._sensing_model(p)
         self._tracker = SensingModelTracker(self._model) if self._model is not None else None
         self._held: _Held | None = None
-        # the block stream's time: the end of the last accepted block (self._stamps.last), ns
-        self._stamps = StampGuard(round(p['max_stamp_step'] * 1e9), p['stamp_resync_count'])
+        # the block stream's time: the end (stamp and last index) of the last accepted block
+        self._guard = BlockGuard(p['max_stamp_step'], p['stamp_resync_count'], p['sample_rate'])
+        # the stream index the estimator counts from (a uint64 index may be near 2^64, the
+        # estimator's window arithmetic is int64): the first block's, again at an index resync
+        self._origin: int | None = None
         self._unpaired = {'voltage': {}, 'current': {}}
         self.blocks = 0
         self.dropped = 0
@@ -142,13 +163,18 @@ class FftEstimatorNode(Node):
               'startup', 'block_steps', 'max_hold', 'sensing_model', 'model_coefficients',
               'model_capacitance_ref', 'model_capacitance_scale', 'model_length',
               'model_lowpass_times', 'model_lowpass_gains', 'max_stamp_step',
-              'stamp_resync_count')
+              'stamp_resync_count', 'max_block_samples')
 
     def _declare(self) -> None:
         d = self.declare_parameter
         d('sample_rate', 1024.0, float_param('sample rate of the blocks, Hz', 1.0, 1e7))
-        d('window', 64, int_param('samples per window N (Eq. 11)', 4, 1_000_000))
-        d('hop', 32, int_param('samples between windows (windowed estimator)', 1, 1_000_000))
+        # the window's operators are N x N (a 2048-sample window: 32 MB each)
+        d('window', 64, int_param('samples per window N (Eq. 11); at most max_hold long',
+                                  4, 2048))
+        d('hop', 32, int_param('samples between windows (windowed estimator)', 1, 2048))
+        d('max_block_samples', 65536, int_param(
+            'longest block accepted, samples; a longer one is refused and counted '
+            '(block_too_long)', 1, 10_000_000))
         d('probe_frequency', 32.0, float_param('probing sine frequency F_n, Hz', 1e-3, 5e6))
         d('detrend', 'linear', text_param(
             'trend fitted with the probe: none, constant, linear, quadratic'))
@@ -175,8 +201,8 @@ class FftEstimatorNode(Node):
             'further ahead, repeated or back: the block is refused and counted (must exceed '
             'the block period plus any gap; tube: 31.25 ms blocks)', 1e-6, 3600.0))
         d('stamp_resync_count', 3, int_param(
-            'refused block stamps in a row, consistent with each other, that are accepted as '
-            'a new time base (a restarted bench)', 2, 1000))
+            'refused block ends (stamp or stream index) in a row, consistent with each other, '
+            'that are accepted as a new time base (a restarted bench)', 2, 1000))
         d('model_coefficients', [0.0], text_param(
             'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (Eq. 10); '
             '[0.0] with ref 0: no model (capacitance only)'))
@@ -211,24 +237,39 @@ class FftEstimatorNode(Node):
                                        capacitance_ref=p['model_capacitance_ref'],
                                        capacitance_scale=p['model_capacitance_scale'],
                                        length=p['model_length'])
-            return DynamicSensingModel(static=static, time_constants=tuple(times),
-                                       gains=tuple(gains))
+            model = DynamicSensingModel(static=static, time_constants=tuple(times),
+                                        gains=tuple(gains))
         except (SensingModelError, TypeError) as err:
             raise NodeParameterError(f'sensing model parameters: {err}') from None
+        if not any(float(a) != 0.0 for a in static.coefficients[1:]):
+            raise NodeParameterError(
+                f'parameter model_coefficients {list(p["model_coefficients"])} has no non-zero '
+                'a_1 .. a_3: the sensing model would not depend on C (de_calibrate writes them)')
+        return model
 
     # -- input -------------------------------------------------------------------------
     def _on_block(self, kind: str, block: SampleBlock) -> None:
         log = self.get_logger()
         if not block.data:
             self.dropped += 1
-            self.status.count('block_dropped', f'{kind}: empty block')
-            log.warning(f'{kind}: empty block ignored', throttle_duration_sec=1.0)
+            n = self.status.count('block_dropped', f'{kind}: empty block')
+            log.warning(f'{kind}: empty block ignored ({n} dropped so far)',
+                        throttle_duration_sec=1.0)
+            return
+        if len(block.data) > self._max_block:
+            self.dropped += 1
+            n = self.status.count('block_too_long', f'{kind}: {len(block.data)} samples')
+            log.error(f'{kind}: block of {len(block.data)} samples at index {block.first_index} '
+                      f'refused: longer than max_block_samples {self._max_block} ({n} so far)',
+                      throttle_duration_sec=1.0)
             return
         if not math.isclose(block.sample_rate, self._sample_rate, rel_tol=1e-9):
             self.dropped += 1
-            self.status.count('block_dropped', f'{kind}: sample rate {block.sample_rate:g} Hz')
+            n = self.status.count('block_dropped',
+                                  f'{kind}: sample rate {block.sample_rate:g} Hz')
             log.error(f'{kind}: block at {block.sample_rate:g} Hz, configured sample_rate is '
-                      f'{self._sample_rate:g} Hz: block dropped', throttle_duration_sec=1.0)
+                      f'{self._sample_rate:g} Hz: block dropped ({n} dropped so far)',
+                      throttle_duration_sec=1.0)
             return
         other = 'current' if kind == 'voltage' else 'voltage'
         partner = self._unpaired[other].pop(block.first_index, None)
@@ -240,9 +281,9 @@ class FftEstimatorNode(Node):
                 # burst of them cannot push the live stream's blocks out
                 pending.pop(next(iter(pending)))
                 self.dropped += 1
-                self.status.count('block_dropped', f'{kind}: no {other} partner')
-                log.warning(f'{kind}: block without its {other} partner dropped',
-                            throttle_duration_sec=1.0)
+                n = self.status.count('block_dropped', f'{kind}: no {other} partner')
+                log.warning(f'{kind}: block without its {other} partner dropped '
+                            f'({n} dropped so far)', throttle_duration_sec=1.0)
             return
         v, i = (block, partner) if kind == 'voltage' else (partner, block)
         self._process(v, i)
@@ -252,51 +293,66 @@ class FftEstimatorNode(Node):
         self.blocks += 1
         if len(v.data) != len(i.data):
             self.dropped += 1
-            self.status.count('block_dropped', 'voltage and current lengths differ')
+            n = self.status.count('block_dropped', 'voltage and current lengths differ')
             log.error(f'voltage and current blocks at index {v.first_index} differ in length '
-                      f'({len(v.data)} vs {len(i.data)}): dropped', throttle_duration_sec=1.0)
+                      f'({len(v.data)} vs {len(i.data)}): dropped ({n} dropped so far)',
+                      throttle_duration_sec=1.0)
             return
-        verdict = self._stamps.check(last_sample_ns(v.header.stamp, len(v.data),
-                                                    self._sample_rate))
+        verdict = self._guard.check(
+            last_sample_ns(v.header.stamp, len(v.data), self._sample_rate),
+            v.first_index + len(v.data) - 1)
         if not verdict.accepted:
             self.dropped += 1
-            self.status.count('stamp_refused', f'index {v.first_index}: {verdict.reason}')
-            log.error(f'block at index {v.first_index} refused ({self._stamps.refused} so far): '
-                      f'{verdict.reason}', throttle_duration_sec=1.0)
+            for name, reason in verdict.refusals:
+                n = self.status.count(f'{name}_refused', f'index {v.first_index}: {reason}')
+                log.error(f'block at index {v.first_index} refused ({n} by {name} so far): '
+                          f'{reason}', throttle_duration_sec=1.0)
             return
-        if verdict.resynced:
-            self.status.count('stamp_resync', verdict.reason)
-            log.warning(f'block at index {v.first_index}: {verdict.reason}')
+        if verdict.resync:
+            self.status.count('stamp_resync', verdict.resync)
+            log.warning(f'block at index {v.first_index}: {verdict.resync}')
+        if self._origin is None or verdict.index_resynced:
+            self._origin = v.first_index
+        first = v.first_index - self._origin  # the estimator's index: from the stream start
+        expected = self._estimator.next_index
+        if expected is not None and first != expected:
+            n = self.status.count('stream_discontinuity')
+            log.warning(f'stream discontinuity at index {v.first_index}: '
+                        f'{first - expected:+d} samples ({n} so far); windowing restarted',
+                        throttle_duration_sec=1.0)
         try:
-            results = self._estimate(v, i)
+            results = self._estimate(v, i, first)
         except EstimatorInputError as err:
             self.dropped += 1
-            self.status.count('block_dropped', str(err))
-            log.error(f'block at index {v.first_index} refused: {err}', throttle_duration_sec=1.0)
+            n = self.status.count('block_dropped', str(err))
+            log.error(f'block at index {v.first_index} refused ({n} dropped so far): {err}',
+                      throttle_duration_sec=1.0)
             return
         first_ns = v.header.stamp.sec * 1_000_000_000 + v.header.stamp.nanosec
         for r in results:
+            last_index = self._origin + r.last_index  # the stream's index again
             if isinstance(r, ImpedanceEstimate):
-                stamp = first_ns + round((r.last_index - v.first_index) * 1e9 / self._sample_rate)
+                stamp = first_ns + round((r.last_index - first) * 1e9 / self._sample_rate)
                 z = math.nan
                 if self._tracker is not None:
-                    z = self._tracker.update(r.last_index / self._sample_rate, r.capacitance)
-                self._held = _Held(r.last_index, stamp, r.capacitance, z)
-                msg = CapacitanceEstimate(last_index=r.last_index, capacitance=r.capacitance,
+                    z = self._tracker.update(last_index / self._sample_rate, r.capacitance)
+                self._held = _Held(last_index, stamp, r.capacitance, z)
+                msg = CapacitanceEstimate(last_index=last_index, capacitance=r.capacitance,
                                           resistance=r.resistance)
                 msg.header.stamp = time_from_ns(stamp)
                 self._pub_cap.publish(msg)
             else:
-                self.status.count('no_estimate', r.reason)
-                log.warning(f'no estimate at index {r.last_index}: {r.reason}',
+                n = self.status.count('no_estimate', r.reason)
+                log.warning(f'no estimate at index {last_index} ({n} so far): {r.reason}',
                             throttle_duration_sec=2.0)
         self._publish_strain(v)
 
-    def _estimate(self, v: SampleBlock, i: SampleBlock) -> list[ImpedanceEstimate | NoEstimate]:
-        results = self._as_list(self._estimator.update(v.data, i.data, v.first_index))
+    def _estimate(self, v: SampleBlock, i: SampleBlock,
+                  first: int) -> list[ImpedanceEstimate | NoEstimate]:
+        results = self._as_list(self._estimator.update(v.data, i.data, first))
         if self._bootstrap is not None:
             if self._held is None and not any(isinstance(r, ImpedanceEstimate) for r in results):
-                boot = self._bootstrap.update(v.data, i.data, v.first_index)
+                boot = self._bootstrap.update(v.data, i.data, first)
                 results = [r for r in boot if isinstance(r, ImpedanceEstimate)] or results
             else:
                 self._bootstrap = None  # a valid estimate exists: start-up is over
@@ -329,10 +385,11 @@ class FftEstimatorNode(Node):
         held = self._held
         # too old, or from a time base that lies ahead of this block's (a resynchronisation)
         if held is None or not 0 <= stamp - held.stamp_ns <= self._max_hold_ns:
-            self.status.count('strain_not_published', f'index {last_index}')
+            n = self.status.count('strain_not_published', f'index {last_index}')
             self.get_logger().error(
                 f'no valid estimate within max_hold {self._max_hold_ns * 1e-9:g} s at index '
-                f'{last_index}: no strain published', throttle_duration_sec=2.0)
+                f'{last_index}: no strain published ({n} blocks so far)',
+                throttle_duration_sec=2.0)
             return
         if held.last_index != last_index:
             self.status.count('estimate_held')

@@ -207,7 +207,8 @@ class SlidingDftEstimator:
         :param current: terminal current samples, A, same shape.
         :param first_index: stream index of the block's first sample.
         :returns: the block's estimates (only samples with a full, valid window).
-        :raises EstimatorInputError: on mismatched or empty blocks or a negative index.
+        :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
+            beyond ``MAX_STREAM_INDEX``.
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         discontinuity = None

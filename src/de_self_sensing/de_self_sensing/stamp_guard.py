@@ -136,3 +136,77 @@ class StampGuard:
     def check(self, stamp: int) -> StampVerdict:
         """Judge ``stamp``, ticks, and record it: the usual one-stream call."""
         return self.commit(stamp, self.judge(stamp))
+
+
+UINT64_MAX = 2**64 - 1  # the largest stream index a message can carry (uint64 first_index)
+
+
+@dataclasses.dataclass(frozen=True)
+class BlockVerdict:
+    """
+    The judgement of one block's end by a :class:`BlockGuard`.
+
+    :param accepted: True: both the stamp and the last index are accepted.
+    :param refusals: (``'stamp'`` or ``'index'``, reason) of each guard that refused.
+    :param resync: what changed when either guard took a new time base ('' else).
+    :param index_resynced: True: the index guard took a new base (the stream's indices
+        jumped; a windowing or a charge integral over the old ones no longer applies).
+    """
+
+    accepted: bool
+    refusals: tuple[tuple[str, str], ...] = ()
+    resync: str = ''
+    index_resynced: bool = False
+
+
+class BlockGuard:
+    """
+    A block stream's time: each block's end judged by its stamp and by its last stream index.
+
+    Two :class:`StampGuard` s, one on the stamp of the last sample (ns), one on the last stream
+    index (samples, ``max_step`` x ``sample_rate``); a block is used only when both accept it,
+    and only the guard that refuses records the refusal (the other's time stays where it was,
+    so a block far ahead in one of them cannot move the other). A last index beyond what a
+    uint64 field holds (``UINT64_MAX``) is refused outright and enters neither guard: a stream
+    that runs past the end of the index range is never resynchronised to.
+
+    :param max_step: largest accepted advance of a block's end, s.
+    :param resync_count: consistent refused blocks in a row that are a new time base, >= 2.
+    :param sample_rate: samples per second of the stream's indices, Hz, > 0.
+    """
+
+    def __init__(self, max_step: float, resync_count: int, sample_rate: float) -> None:
+        if not (sample_rate > 0.0 and max_step > 0.0):
+            msg = (f'BlockGuard max_step and sample_rate must be > 0, got {max_step!r} s and '
+                   f'{sample_rate!r} Hz')
+            raise StampGuardError(msg)
+        self.stamps = StampGuard(round(max_step * 1e9), resync_count)
+        self.indices = StampGuard(max(1, round(max_step * sample_rate)), resync_count,
+                                  unit='samples', ticks_per_unit=1.0)
+
+    def check(self, stamp_ns: int, last_index: int) -> BlockVerdict:
+        """
+        Judge and record the end of one block.
+
+        :param stamp_ns: stamp of the block's last sample, ns.
+        :param last_index: stream index of the block's last sample (first index + n - 1).
+        """
+        last_index = int(last_index)
+        if not 0 <= last_index <= UINT64_MAX:
+            return BlockVerdict(False, (('index', (
+                f'last index {last_index} lies outside the uint64 stream index range '
+                f'0 .. 2^64 - 1')),))
+        by_stamp, by_index = self.stamps.judge(stamp_ns), self.indices.judge(last_index)
+        if by_stamp.accepted and by_index.accepted:
+            self.stamps.commit(stamp_ns, by_stamp)
+            self.indices.commit(last_index, by_index)
+            # one reason for both guards: a restarted bench resynchronises both at once
+            resync = next((v.reason for v in (by_stamp, by_index) if v.resynced), '')
+            return BlockVerdict(True, resync=resync, index_resynced=by_index.resynced)
+        refusals = []
+        for name, guard, value, verdict in (('stamp', self.stamps, stamp_ns, by_stamp),
+                                            ('index', self.indices, last_index, by_index)):
+            if not verdict.accepted:
+                guard.commit(value, verdict)
+                refusals.append((name, verdict.reason))
+        return BlockVerdict(False, tuple(refusals))

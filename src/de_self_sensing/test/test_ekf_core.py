@@ -248,3 +248,52 @@ def test_divergence_is_detected_and_reset_keeps_the_charge():
     assert ekf._charge.charge == q_before
     ekf._set_state(np.array([0.0, 0.0, 0.0, np.nan]), p)
     assert 'non-finite' in ekf.diverged()
+
+
+def _gap_case(kind):
+    """A simulated run and the block range [start, end) whose samples are lost."""
+    n = int(0.3 * FS)
+    t = np.arange(n) / FS
+    force = np.zeros(n)
+    if kind == 'charged during the gap':  # 20 ms charge, most of it unseen
+        current = np.where(t < 0.02, Q_HOLD / 0.02, Q_HOLD / PRM.tau_p)
+        gap = (0.005, 0.03)
+    elif kind == 'half discharged during the gap':
+        current = np.where(t < 0.005, Q_HOLD / 0.005, Q_HOLD / PRM.tau_p)
+        current = np.where((t > 0.1) & (t < 0.11), -0.5 * Q_HOLD / 0.01, current)
+        gap = (0.095, 0.12)
+    else:  # 'loaded during the gap': the charge is held, a 2 N load moves the strain
+        current = np.where(t < 0.005, Q_HOLD / 0.005, Q_HOLD / PRM.tau_p)
+        force = np.where(t > 0.1, 2.0, 0.0)
+        gap = (0.095, 0.11)
+    v, i, truth = simulate(current, force)
+    return v, i, truth, tuple(round(g * FS) // BLOCK * BLOCK for g in gap)
+
+
+@pytest.mark.parametrize('kind, reanchored', [
+    ('charged during the gap', True), ('half discharged during the gap', True),
+    ('loaded during the gap', False)])
+def test_after_lost_samples_the_charge_comes_from_the_voltage(kind, reanchored):
+    v, i, truth, (lost, back) = _gap_case(kind)
+    filt = ekf.make_ekf()
+    for k in range(0, lost, BLOCK):
+        filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK])
+    resume = filt.resume_after_gap(v[back:back + BLOCK], i[back:back + BLOCK], back - lost,
+                                   tolerance=0.05)
+    assert resume.reanchored == reanchored and resume.missing == back - lost
+    ests = [filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK]) for k in range(back, v.size, BLOCK)]
+    ends = np.arange(back, v.size, BLOCK) + BLOCK - 1
+    energy = mat.energy_from_charge(truth[ends, 3], truth[ends, 0], PRM)
+    est_energy = np.array([e.energy for e in ests])
+    err = np.array([e.strain for e in ests]) - truth[ends, 0]
+    # from the first block after the gap on: the energy within 0.5 %; the strain within
+    # 0.15 % RMS (re-anchored at rest, a stack whose Maxwell element still relaxes after the
+    # discharge keeps a 0.1 % strain bias: one voltage cannot tell charge from strain)
+    assert np.max(np.abs(est_energy / energy - 1.0)) < 5e-3
+    assert np.sqrt(np.mean(err ** 2)) < 1.5e-3
+
+
+def test_zeta_low_above_zeta_high_is_refused():
+    with pytest.raises(EkfError, match='zeta_low .* must not exceed zeta_high'):
+        EkfConfig(zeta_low=0.5, zeta_high=0.1)
+    assert EkfConfig(zeta_low=1e-3, zeta_high=1e-3).zeta_low == 1e-3  # equal: one zeta

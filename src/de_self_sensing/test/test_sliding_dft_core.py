@@ -138,3 +138,15 @@ def test_stream_gap_restarts_the_window():
     assert out.last_index[0] == 200 + 63
     with pytest.raises(EstimatorInputError, match='first_index'):
         est.update(v[:3], i[:3], -1)
+
+
+@pytest.mark.parametrize('make', [
+    lambda: FftImpedanceEstimator(), lambda: SlidingDftEstimator()], ids=['windowed', 'sliding'])
+@pytest.mark.parametrize('first', [2**63 - 8, 2**64 - 64])
+def test_an_index_beyond_the_int64_arithmetic_is_an_input_error(make, first):
+    # a uint64 first_index may be near 2^64: one line (EstimatorInputError), not an
+    # OverflowError out of numpy's int64 window arithmetic
+    est = make()
+    with pytest.raises(EstimatorInputError, match='beyond stream index 2\\^61'):
+        est.update(np.zeros(32), np.zeros(32), first)
+    assert est.next_index is None  # nothing was taken in

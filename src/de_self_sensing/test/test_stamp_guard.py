@@ -125,3 +125,36 @@ def test_reset_forgets_the_stream():
 def test_bad_settings_are_refused_naming_them(kwargs, match):
     with pytest.raises(StampGuardError, match=match):
         StampGuard(**kwargs)
+
+
+def test_block_guard_refuses_a_last_index_beyond_uint64_and_keeps_both_times():
+    from de_self_sensing.stamp_guard import BlockGuard
+    from de_self_sensing.stamp_guard import UINT64_MAX
+
+    g = BlockGuard(max_step=1.0, resync_count=3, sample_rate=1024.0)
+    top = UINT64_MAX - 95  # blocks of 32 up to the last uint64 index
+    for k in range(3):
+        assert g.check(k * DT, top + 32 * k + 31).accepted
+    assert g.indices.last == UINT64_MAX
+    beyond = g.check(3 * DT, UINT64_MAX + 22)
+    assert not beyond.accepted and beyond.refusals[0][0] == 'index'
+    assert 'uint64' in beyond.refusals[0][1]
+    assert (g.stamps.last, g.indices.last) == (2 * DT, UINT64_MAX)
+    assert g.stamps.refused == g.indices.refused == 0  # it entered neither guard
+
+
+def test_block_guard_records_a_refusal_only_in_the_guard_that_refused():
+    from de_self_sensing.stamp_guard import BlockGuard
+
+    g = BlockGuard(max_step=1.0, resync_count=3, sample_rate=1024.0)
+    for k in range(3):
+        g.check(k * DT, 32 * k + 31)
+    far = g.check(3 * DT, 2**62)  # stamp fine, index far ahead
+    assert not far.accepted and [name for name, _ in far.refusals] == ['index']
+    assert g.stamps.last == 2 * DT  # the live block of the same stamp is still next
+    live = g.check(3 * DT, 127)
+    assert live.accepted and not live.index_resynced
+    for k in range(4, 6):  # the indices jump for good, time goes on: the third is the base
+        assert not g.check(k * DT, 10**12 + 32 * k + 31).accepted
+    moved = g.check(6 * DT, 10**12 + 32 * 6 + 31)
+    assert moved.accepted and moved.index_resynced and 'resynchronised' in moved.resync
