@@ -146,9 +146,12 @@ class PiControllerNode(Node):
                                    read_only=False))
         d('ki', 2.0e7, float_param('integral gain, V/(unit s) (V/(m s))', 0.0, _BIG,
                                    read_only=False))
-        d('output_min', 0.0, float_param('lowest command, V', -1e6, 1e6, read_only=False))
-        d('output_max', 2000.0, float_param('highest command, V (the paper: 2 kV)', -1e6, 1e6,
-                                            read_only=False))
+        d('output_min', 0.0, float_param('lowest command, V (|V| <= 3 kV: the papers\' '
+                                         'hardware, the stack converter\'s cut-off)',
+                                         -3000.0, 3000.0, read_only=False))
+        d('output_max', 2000.0, float_param('highest command, V (the tube paper: 2 kV; '
+                                            '|V| <= 3 kV, the stack converter\'s cut-off)',
+                                            -3000.0, 3000.0, read_only=False))
         d('rate_limit', 0.0, float_param('largest command slew, V/s (0: none)', 0.0, _BIG,
                                          read_only=False))
         d('anti_windup', 'back_calculation', text_param(

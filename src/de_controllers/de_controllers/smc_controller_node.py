@@ -219,7 +219,8 @@ class SmcControllerNode(Node):
             '|S| at and above which peak_current is used, J', 1e-9, 1.0, read_only=False))
         d('energy_max', cfg.energy_max, float_param(
             'output limitation U_c,diel,max, J: never charge at or above it (Fig. 4); also the '
-            'largest energy setpoint accepted', 1e-6, 1.0, read_only=False))
+            'largest energy setpoint accepted (at most the converter\'s cut-off, 27 mJ)',
+            1e-6, 0.027, read_only=False))
         d('omega_g', 0.0, float_param(
             'sliding-mode cut-off frequency omega_g, rad/s (0: Eq. 34a, 2463 for Table 1)',
             0.0, 1e7, read_only=False))
@@ -229,8 +230,8 @@ class SmcControllerNode(Node):
             description="sign of dS/dt in Eq. (39): 'applied_power' (the power being applied) "
                         "or 'difference' (backward difference of S)"))
         d('voltage_max', 2500.0, float_param(
-            'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV)',
-            0.0, 1e4, read_only=False))
+            'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV; at most its 3 kV '
+            'cut-off)', 0.0, 3000.0, read_only=False))
         d('strain_min', 0.0, float_param('smallest STRAIN setpoint accepted, 1',
                                          -0.5, 0.5, read_only=False))
         d('strain_max', 0.05, float_param('largest STRAIN setpoint accepted, 1',

@@ -20,7 +20,40 @@ time (0: 1.5 block periods), the bench commands 0 V itself (mode VOLTAGE: the HV
 says so once, and takes the next command that arrives. A dead estimator or controller thus
 leaves the actuator discharged within two blocks, as a high-voltage supply that loses its
 controller should. In lockstep the bench instead waits ``lockstep_timeout``, says so and holds
-the last command (DESIGN.md): there the controller's own watchdog commands 0 V.
+the last command (DESIGN.md), but only ``safe_after_timeouts - 1`` times in a row: at the
+``safe_after_timeouts``-th consecutive timeout without any command (default 3) it commands
+0 V, says so once (``safe_stops``), and the next command releases it, so a SIGKILLed
+controller does not leave its last high command held block after block.
+
+Who may command (issue 11). Any participant of the DDS domain can publish ``command``, and the
+PyPI Fast DDS build has no security plugins (README, "Who may command the rig"). The bench
+therefore applies the commands of one node only: ``commander`` (a node name, relative names
+in the bench's namespace), or by default the first node it hears a command from; it goes by
+the node's name, so a restarted controller is accepted again. Each command is attributed to
+its publisher by the GID the middleware delivers with it (:class:`PublisherTaggedReader`,
+since rclpy does not pass it on) and the GID to a node name by the graph. Every other
+publisher's commands are ignored and counted (``commands_ignored``), with one warning per
+publisher. A publisher the graph cannot name yet is held back up to 5 s, then ignored
+(``commands_unidentified``). Where the GID is not available (another rmw, another struct
+layout) the bench says so at start and takes every publisher's commands, as before.
+
+One answer per block: of several commands answering the same block (``last_index`` that
+block's last sample: two controllers of the same name, a replayed stream) the first applies;
+every later one, and any answer to a block older than the last one answered, is counted
+(``duplicate_answers``, warned once per second with the count) and dropped, in lockstep and
+in real time. Commands whose ``last_index`` answers no block are taken as they come (the
+newest applies).
+
+Ratings (:func:`de_hw_sim.models.rated_limits`): ``rated_voltage`` (tube/hva 2 kV, stack/flyback
+3 kV, rc/ideal 5 kV) and, for the stack, ``rated_energy`` (27 mJ, the converter's cut-off) are
+read-only parameters, which a lab may lower at start but not raise; a controller can read
+them. A VOLTAGE command beyond +-``rated_voltage`` is clipped to it and counted
+(``commands_clipped``, warned once per second with the count); on the stack the ratings are
+the flyback's cut-off and over-voltage protection levels. A ``load`` force outside what the
+model takes (tube: -m g .. 1 N, free stack: -1000 .. 50 N) or not finite is refused, counted
+(``loads_refused``) and the last one kept. A block with a non-finite sample or truth field
+(beyond those a bench does not measure) is never published: the model is run again at 0 V
+and no load, and if that fails too the bench stops publishing and says why.
 
 Over-voltage protection (stack/flyback, :mod:`de_hw_sim.flyback`): when the field energy or
 ``v_p`` passes the converter's cut-off (27 mJ, 3 kV), e.g. as a released stack relaxes, the
@@ -31,6 +64,8 @@ second, with the number of trips so far, also in the run-complete line) and coun
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import dataclasses
 import math
 import sys
@@ -42,6 +77,7 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rcl_interfaces.msg import FloatingPointRange
@@ -50,6 +86,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.type_support import check_for_type_support
+from rclpy.validate_namespace import validate_namespace
+from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
@@ -61,8 +101,12 @@ from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
 from de_hw_sim.node_main import run_node
+from de_hw_sim.models import clip_to_rating
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
+from de_hw_sim.models import non_finite
+from de_hw_sim.models import rated_limits
+from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.tube import TubeConfig
 
 # Topic names (relative, so a namespace moves the whole rig) and their QoS.
@@ -73,6 +117,8 @@ COMMAND_TOPIC = 'command'
 LOAD_TOPIC = 'load'
 CLOCK_TOPIC = '/clock'
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
+PENDING_MAX = 100  # commands held per such publisher
 
 
 def _float_param(
@@ -91,6 +137,198 @@ def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
         read_only=True,
         integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
     )
+
+
+class _RclSubscription(ctypes.Structure):
+    _fields_ = [('impl', ctypes.c_void_p)]
+
+
+class _SubscriptionOptions(ctypes.Structure):
+    # rcl_subscription_options_t: the head of its rmw_qos_profile_t, then the rest as bytes
+    # (Jazzy's struct is 160 bytes, depth at 8, reliability at 16, durability at 20, checked
+    # with the C headers; 512 leave room for a by-value return of a larger one).
+    _fields_ = [('history', ctypes.c_int), ('depth', ctypes.c_size_t),
+                ('reliability', ctypes.c_int), ('durability', ctypes.c_int),
+                ('rest', ctypes.c_uint8 * 488)]
+
+
+class _Allocator(ctypes.Structure):
+    _fields_ = [('functions', ctypes.c_void_p * 4), ('state', ctypes.c_void_p)]
+
+
+class _SerializedMessage(ctypes.Structure):  # rcutils_uint8_array_t
+    _fields_ = [('buffer', ctypes.POINTER(ctypes.c_uint8)), ('buffer_length', ctypes.c_size_t),
+                ('buffer_capacity', ctypes.c_size_t), ('allocator', _Allocator)]
+
+
+class _Gid(ctypes.Structure):  # rmw_gid_t, RMW_GID_STORAGE_SIZE 16 since Iron
+    _fields_ = [('implementation_identifier', ctypes.c_void_p), ('data', ctypes.c_uint8 * 16)]
+
+
+class _MessageInfo(ctypes.Structure):  # rmw_message_info_t
+    _fields_ = [('source_timestamp', ctypes.c_int64), ('received_timestamp', ctypes.c_int64),
+                ('publication_sequence_number', ctypes.c_uint64),
+                ('reception_sequence_number', ctypes.c_uint64),
+                ('publisher_gid', _Gid), ('from_intra_process', ctypes.c_bool)]
+
+
+_RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
+# rmw_qos_profile_default, what rcl_subscription_get_default_options() must read back as
+# (KEEP_LAST, 10, RELIABLE, VOLATILE): the check that the struct layout above is Jazzy's.
+_DEFAULT_QOS = (1, 10, 1, 2)
+
+
+def _loaded_library(name: str) -> ctypes.CDLL:
+    """``lib<name>.so`` as this process loaded it (rclpy's copy), else the linker's choice."""
+    suffix = f'/lib{name}.so'
+    try:
+        with open('/proc/self/maps') as maps:
+            for line in maps:
+                path = line.rstrip('\n').split(maxsplit=5)[-1]
+                if path.endswith(suffix):
+                    return ctypes.CDLL(path)
+    except OSError:
+        pass
+    return ctypes.CDLL(ctypes.util.find_library(name) or f'lib{name}.so')
+
+
+class PublisherTaggedReader:
+    """
+    A second reader of a topic that takes each message with its publisher's GID (rcl, ctypes).
+
+    rclpy 7.1 (Jazzy) gives a subscription callback the message and, on request, its time
+    stamps and sequence numbers, but not ``rmw_message_info_t.publisher_gid``, the one thing
+    that tells two publishers of a topic apart. This reader is an rcl subscription of the
+    node's own rcl node, read with ``rcl_take_serialized_message``, which fills the whole
+    ``rmw_message_info_t``; ``Node.get_publishers_info_by_topic`` names the node behind a GID.
+    It has no callback: the node's ordinary (raw) subscription to the same topic wakes the node
+    on either executor (the events executor takes no guard conditions), and the node then takes
+    from here. Jazzy's struct layouts are checked (the default QoS read back; the GID's
+    implementation identifier against the subscription's), so a mismatch is an ``OSError``
+    and never a wrong GID.
+
+    :param node: the node that owns the reader (its rcl node must outlive :meth:`close`).
+    :param topic: topic name, resolved against the node's namespace by rcl.
+    :param msg_type: the message class (its C type support).
+    :param depth: history depth, messages (keep-last, reliable, volatile).
+    :raises OSError: the rcl library or its struct layout does not fit.
+    """
+
+    def __init__(self, node: Node, topic: str, msg_type, depth: int = 100) -> None:
+        rcl = _loaded_library('rcl')
+        rcutils = _loaded_library('rcutils')
+        rcl.rcl_get_zero_initialized_subscription.restype = _RclSubscription
+        rcl.rcl_subscription_get_default_options.restype = _SubscriptionOptions
+        rcl.rcl_subscription_init.argtypes = [
+            ctypes.POINTER(_RclSubscription), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p,
+            ctypes.POINTER(_SubscriptionOptions)]
+        rcl.rcl_subscription_init.restype = ctypes.c_int
+        rcl.rcl_subscription_fini.argtypes = [ctypes.POINTER(_RclSubscription), ctypes.c_void_p]
+        rcl.rcl_subscription_fini.restype = ctypes.c_int
+        rcl.rcl_subscription_get_rmw_handle.argtypes = [ctypes.POINTER(_RclSubscription)]
+        rcl.rcl_subscription_get_rmw_handle.restype = ctypes.c_void_p
+        rcl.rcl_take_serialized_message.argtypes = [
+            ctypes.POINTER(_RclSubscription), ctypes.POINTER(_SerializedMessage),
+            ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
+        rcl.rcl_take_serialized_message.restype = ctypes.c_int
+        rcutils.rcutils_get_default_allocator.restype = _Allocator
+        rcutils.rcutils_uint8_array_init.argtypes = [
+            ctypes.POINTER(_SerializedMessage), ctypes.c_size_t, ctypes.POINTER(_Allocator)]
+        rcutils.rcutils_uint8_array_init.restype = ctypes.c_int
+        rcutils.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_SerializedMessage)]
+        rcutils.rcutils_uint8_array_fini.restype = ctypes.c_int
+        rcutils.rcutils_reset_error.restype = None
+        self._rcl, self._rcutils = rcl, rcutils
+        options = rcl.rcl_subscription_get_default_options()
+        qos = (options.history, options.depth, options.reliability, options.durability)
+        if qos != _DEFAULT_QOS:
+            msg = f'rcl_subscription_options_t reads back as {qos}, not {_DEFAULT_QOS}'
+            raise OSError(msg)
+        options.depth = depth
+        check_for_type_support(msg_type)
+        capsule = type(msg_type)._TYPE_SUPPORT
+        get_name = ctypes.pythonapi.PyCapsule_GetName
+        get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
+        get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
+        get_pointer.restype = ctypes.c_void_p
+        get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
+        type_support = get_pointer(capsule, get_name(capsule))
+        self._node = node
+        self._info = _MessageInfo()
+        self._message = _SerializedMessage()
+        allocator = rcutils.rcutils_get_default_allocator()
+        if rcutils.rcutils_uint8_array_init(ctypes.byref(self._message), 256,
+                                            ctypes.byref(allocator)) != 0:
+            rcutils.rcutils_reset_error()
+            raise OSError('rcutils_uint8_array_init failed')
+        self._sub = rcl.rcl_get_zero_initialized_subscription()
+        with node.handle:
+            ret = rcl.rcl_subscription_init(ctypes.byref(self._sub), node.handle.pointer,
+                                            type_support, topic.encode(), ctypes.byref(options))
+        if ret != 0:
+            rcutils.rcutils_reset_error()
+            rcutils.rcutils_uint8_array_fini(ctypes.byref(self._message))
+            self._sub = None
+            msg = f'rcl_subscription_init returned {ret}'
+            raise OSError(msg)
+        rmw_handle = rcl.rcl_subscription_get_rmw_handle(ctypes.byref(self._sub))
+        # rmw_subscription_t starts with its implementation identifier (a const char *)
+        self._identifier = ctypes.cast(rmw_handle, ctypes.POINTER(ctypes.c_void_p))[0]
+
+    def take(self) -> list[tuple[bytes, bytes]]:
+        """
+        Every message waiting, oldest first.
+
+        :returns: (publisher GID, 16 bytes; serialized message) pairs.
+        :raises OSError: rcl failed, or the GID's layout is not what this reader expects.
+        """
+        out = []
+        if self._sub is None:
+            return out
+        info = self._info
+        while True:
+            ret = self._rcl.rcl_take_serialized_message(
+                ctypes.byref(self._sub), ctypes.byref(self._message), ctypes.byref(info), None)
+            if ret == _RCL_RET_SUBSCRIPTION_TAKE_FAILED:
+                return out
+            if ret != 0:
+                self._rcutils.rcutils_reset_error()
+                msg = f'rcl_take_serialized_message returned {ret}'
+                raise OSError(msg)
+            if info.publisher_gid.implementation_identifier != self._identifier:
+                msg = 'rmw_message_info_t does not have the layout this reader expects'
+                raise OSError(msg)
+            out.append((bytes(info.publisher_gid.data),
+                        ctypes.string_at(self._message.buffer, self._message.buffer_length)))
+
+    def close(self) -> None:
+        """Finalise the subscription (before the node is destroyed); idempotent."""
+        if self._sub is None:
+            return
+        with self._node.handle:
+            self._rcl.rcl_subscription_fini(ctypes.byref(self._sub), self._node.handle.pointer)
+        self._rcutils.rcutils_uint8_array_fini(ctypes.byref(self._message))
+        self._sub = None
+
+
+def qualified_node_name(name: str, namespace: str) -> str:
+    """
+    ``name`` as a fully qualified node name: relative names in ``namespace``.
+
+    :raises ValueError: not a valid node name.
+    """
+    head, _, base = name.rpartition('/')
+    if name.startswith('/'):
+        space = head or '/'
+    else:
+        space = namespace.rstrip('/') + ('/' + head if head else '') or '/'
+    try:
+        validate_namespace(space)
+        validate_node_name(base)
+    except NameValidationException as err:  # a multi-line message: its first line
+        msg = f'commander {name!r} is not a node name ({str(err).splitlines()[0]})'
+        raise ValueError(msg) from None
+    return space.rstrip('/') + '/' + base
 
 
 def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:
@@ -129,12 +367,20 @@ class BenchNode(Node):
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration']
             )
             self._model = self._make_model(p)
-        except (LockstepError, BenchModelError) as err:
+            commander = p['commander']
+            self._commander = (qualified_node_name(commander, self.get_namespace())
+                               if commander else None)
+        except (LockstepError, BenchModelError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise
+        self._pair = (p['transducer'], p['power_stage'])
+        self._unmeasured = UNMEASURED_TRUTH[self._pair]
+        self._load_range = getattr(self._model, 'load_range', (-math.inf, math.inf))
+        self._rated_voltage = p['rated_voltage']
         self._blocks = BlockClock(self._clock_cfg)
         self._lockstep = p['lockstep']
         self._timeout = p['lockstep_timeout']
+        self._safe_after = p['safe_after_timeouts']
         self._command_timeout = p['command_timeout'] or 1.5 * self._clock_cfg.block_period
         self._last_command_at = 0.0  # monotonic time of the last command, s
         self._safe = False  # the watchdog's 0 V is in force
@@ -144,18 +390,45 @@ class BenchNode(Node):
         self._command = Command()
         self._load_force = 0.0
         self._started = False
+        self.failed = False  # the model could not give a finite block: nothing more published
         self._waiting_since = 0.0
         self._wall_start = 0.0
         self._offset_ns = 0
         self.timeouts = 0
+        self._quiet_timeouts = 0  # lockstep timeouts since the last accepted command
+        self.safe_stops = 0  # lockstep: 0 V after safe_after_timeouts timeouts in a row
+        self.commands_ignored = 0  # from a node other than the commander
+        self.commands_unidentified = 0  # from a publisher the graph did not name in time
+        self.duplicate_answers = 0  # a second answer to a block already answered
+        self.commands_clipped = 0  # VOLTAGE commands beyond rated_voltage
+        self.loads_refused = 0  # load forces outside the model's range or not finite
+        self._last_answer = -1  # last_index of the newest block answer applied
         self.timing: BlockTiming | None = None  # diagnostic, see BlockTiming
 
         self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE_TOPIC, DATA_QOS)
         self._pub_current = self.create_publisher(SampleBlock, CURRENT_TOPIC, DATA_QOS)
         self._pub_truth = self.create_publisher(BenchTruth, TRUTH_TOPIC, DATA_QOS)
         self._pub_clock = self.create_publisher(ClockMsg, CLOCK_TOPIC, DATA_QOS)
+        # Commands: the tagged reader attributes each to its publisher; the raw subscription
+        # on the same topic wakes the bench (and is the data path where there is no reader).
+        self._command_topic = self.resolve_topic_name(COMMAND_TOPIC)
+        self._senders: dict[bytes, str | None] = {}  # GID -> node name (None: not known)
+        self._commander_gid: bytes | None = None
+        self._warned: set[bytes] = set()
+        self._pending: dict[bytes, list[tuple[float, bytes]]] = {}
+        self._doorbells = 0
+        self._taken = 0
+        self._lag_since: float | None = None
+        try:
+            self._reader: PublisherTaggedReader | None = PublisherTaggedReader(
+                self, COMMAND_TOPIC, ActuatorCommand)
+        except (OSError, AttributeError, TypeError) as err:
+            self._reader = None
+            self.get_logger().warning(
+                f'the publisher of a command cannot be identified here ({err}): commands from '
+                'every publisher are taken')
         self._sub_command = self.create_subscription(
-            ActuatorCommand, COMMAND_TOPIC, self._on_command, DATA_QOS
+            ActuatorCommand, COMMAND_TOPIC, self._on_doorbell, DATA_QOS, raw=True
         )
         self.create_subscription(Float64, LOAD_TOPIC, self._on_load, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -163,6 +436,10 @@ class BenchNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._steady = steady
         self._poll = self.create_timer(0.02, self._on_poll, clock=steady)
+        # the tagged reader can lag the doorbell by microseconds (two readers, one sample)
+        self._retry = self.create_timer(0.0005, self._on_retry, clock=steady)
+        self._retry.cancel()
+        self._retry_armed = False
         self._rt_timer = None
         self.get_logger().info(
             f'bench {p["transducer"]}/{p["power_stage"]} ({p["mechanics"]}): '
@@ -171,6 +448,18 @@ class BenchNode(Node):
             f'{"lockstep" if self._lockstep else "real time"}, '
             f'duration {self._clock_cfg.duration:g} s (0: no end)'
         )
+        self.get_logger().info(
+            f'commands from {self._commander or "the first node heard"} only; VOLTAGE '
+            f'commands beyond +-{self._rated_voltage:g} V clipped'
+            + (f'; lockstep: 0 V after {self._safe_after} timeouts in a row'
+               if self._lockstep else ''))
+
+    def destroy_node(self) -> None:
+        """Finalise the tagged command reader (it lives on this node's rcl node), then the node."""
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+        super().destroy_node()
 
     # -- parameters --------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -191,6 +480,13 @@ class BenchNode(Node):
         d('lockstep_timeout', 1.0, _float_param(
             'wall time to wait for the answering command before holding the last one, s',
             0.001, 3600.0, read_only=False))
+        d('safe_after_timeouts', 3, _int_param(
+            'lockstep: consecutive timeouts without any command after which the bench '
+            'commands 0 V (until a command arrives), 1', 1, 1000))
+        d('commander', '', ParameterDescriptor(
+            description='the node whose commands the bench applies (relative names in the '
+                        "bench's namespace); empty: the first node heard. Commands from any "
+                        'other node are ignored and counted', read_only=True))
         d('command_timeout', 0.0, _float_param(
             'real time: wall time without a command after which the bench commands 0 V, s '
             '(0: 1.5 block periods)', 0.0, 3600.0))
@@ -236,16 +532,35 @@ class BenchNode(Node):
             'tube/hva: axial dashpot eta_1, Pa s', 1.0e2, 1.0e8))
         d('tube_hoop_viscosity', TubeConfig.hoop_viscosity, _float_param(
             'tube/hva: hoop dashpot eta_2, Pa s', 1.0e2, 1.0e8))
+        # The actuator's ratings (de_hw_sim.models.rated_limits): at most the pair's own, so a
+        # controller that reads them never sees more than the hardware takes.
+        try:
+            voltage, energy = rated_limits(self.get_parameter('transducer').value,
+                                           self.get_parameter('power_stage').value)
+        except BenchModelError:
+            return  # not a simulated pair: _make_model says so
+        d('rated_voltage', voltage, _float_param(
+            'rated actuation command magnitude, V: VOLTAGE commands beyond it are clipped and '
+            f'counted (at most this pair\'s {voltage:g} V; stack/flyback: also the converter\'s '
+            'cut-off)', 0.0, voltage))
+        if energy is not None:
+            d('rated_energy', energy, _float_param(
+                'stack/flyback: rated field energy U_c,diel,max, J: the converter\'s cut-off '
+                f'and over-voltage protection level (at most {energy:g} J)', 0.0, energy))
 
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
-                 'lockstep', 'lockstep_timeout', 'command_timeout', 'hold_start', 'seed',
+                 'lockstep', 'lockstep_timeout', 'safe_after_timeouts', 'commander',
+                 'command_timeout', 'hold_start', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
                  'drive_step_times', 'drive_step_strains', 'drive_time_constant',
                  'tube_set_modulus', 'tube_creep_modulus', 'tube_axial_viscosity',
                  'tube_hoop_viscosity')
-        return {n: self.get_parameter(n).value for n in names}
+        p = {n: self.get_parameter(n).value for n in names}
+        for name in ('rated_voltage', 'rated_energy'):
+            p[name] = self.get_parameter(name).value if self.has_parameter(name) else None
+        return p
 
     def _make_model(self, p: dict) -> BenchModel:
         options = ModelOptions(**{f.name: p[f.name] for f in dataclasses.fields(ModelOptions)})
@@ -265,54 +580,224 @@ class BenchNode(Node):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_load(self, msg: Float64) -> None:
-        if not math.isfinite(msg.data):
+        low, high = self._load_range
+        if not (math.isfinite(msg.data) and low <= msg.data <= high):
+            self.loads_refused += 1
             self.get_logger().warning(
-                f'load: rejected non-finite force {msg.data}; keeping {self._load_force:g} N',
+                f'load: refused {msg.data:g} N (not finite, or outside the '
+                f'{self._pair[0]} model\'s {low:.4g} .. {high:g} N); keeping '
+                f'{self._load_force:g} N ({self.loads_refused} refused so far)',
                 throttle_duration_sec=1.0)
             return
         self._load_force = msg.data
 
-    def _on_command(self, msg: ActuatorCommand) -> None:
+    def _on_doorbell(self, raw: bytes) -> None:
+        """A command arrived: take it (and any others) from the tagged reader."""
+        if self._reader is None:  # no publisher identity: the message itself, sender unknown
+            self._on_command(deserialize_message(raw, ActuatorCommand), None, None)
+            return
+        self._doorbells += 1
+        self._take_commands()
+
+    def _on_retry(self) -> None:
+        if self._lag_since is not None and time.monotonic() - self._lag_since > 0.05:
+            self._taken = self._doorbells  # it reached the doorbell only (matched earlier)
+        self._take_commands()
+
+    def _take_commands(self) -> None:
+        try:
+            tagged = self._reader.take()
+        except OSError as err:
+            self.get_logger().error(
+                f'the tagged command reader failed ({err}): from now on commands from every '
+                'publisher are taken')
+            self._reader.close()
+            self._reader = None
+            return
+        for gid, raw in tagged:
+            self._taken += 1
+            self._route(gid, raw)
+        if self._taken >= self._doorbells:
+            self._doorbells = self._taken  # the doorbell's shallower history may drop some
+            self._lag_since = None
+            if self._retry_armed:
+                self._retry.cancel()
+                self._retry_armed = False
+        elif not self._retry_armed:
+            self._lag_since = time.monotonic()
+            self._retry.reset()
+            self._retry_armed = True
+
+    def _refresh_publishers(self) -> None:
+        """GID -> node name of every publisher of ``command`` the graph knows."""
+        names = {}
+        for info in self.get_publishers_info_by_topic(self._command_topic):
+            node = info.node_name
+            known = node and node != '_NODE_NAME_UNKNOWN_'
+            names[bytes(info.endpoint_gid[:16])] = (
+                info.node_namespace.rstrip('/') + '/' + node if known else None)
+        self._senders = names
+
+    def _route(self, gid: bytes, raw: bytes) -> None:
+        """Hand a tagged command on with its sender, or hold it until the graph names it."""
+        queue = self._pending.get(gid)
+        if queue is None:
+            sender = self._senders.get(gid)
+            if sender is None:
+                self._refresh_publishers()
+                sender = self._senders.get(gid)
+            if sender is not None:
+                self._on_command(deserialize_message(raw, ActuatorCommand), sender, gid)
+                return
+            queue = self._pending[gid] = []
+        queue.append((time.monotonic(), raw))
+        if len(queue) > PENDING_MAX:
+            queue.pop(0)
+            self.commands_unidentified += 1
+
+    def _flush_pending(self) -> None:
+        """Commands held for their publisher's name: on once named, dropped after 5 s."""
+        self._refresh_publishers()
+        now = time.monotonic()
+        for gid in list(self._pending):
+            queue = self._pending[gid]
+            sender = self._senders.get(gid)
+            if sender is not None:
+                del self._pending[gid]
+                for _, raw in queue:
+                    self._on_command(deserialize_message(raw, ActuatorCommand), sender, gid)
+                continue
+            while queue and now - queue[0][0] > PENDING_TIMEOUT:
+                queue.pop(0)
+                self.commands_unidentified += 1
+                if gid not in self._warned:
+                    self._warned.add(gid)
+                    self.get_logger().warning(
+                        f'command from a publisher the graph has not named within '
+                        f'{PENDING_TIMEOUT:g} s: ignored, and its further ones counted '
+                        f'({self.commands_unidentified} so far)')
+            if not queue:
+                del self._pending[gid]
+
+    def _accept_sender(self, sender: str | None, gid: bytes | None) -> bool:
+        """True if ``sender`` may command this bench (module docstring, "Who may command")."""
+        if sender is None:
+            return True  # no publisher identity here (said at start)
+        if self._commander is None:
+            self._commander = sender
+            self.get_logger().info(
+                f'commander: {sender}, the first node heard (parameter commander); commands '
+                'from any other node are ignored and counted')
+        if sender != self._commander:
+            self.commands_ignored += 1
+            if gid not in self._warned:
+                self._warned.add(gid)
+                self.get_logger().warning(
+                    f'command from {sender} ignored: this bench takes commands from '
+                    f'{self._commander} only (parameter commander); that publisher\'s further '
+                    f'commands are counted, not logged ({self.commands_ignored} ignored so far)')
+            return False
+        if gid != self._commander_gid:
+            previous, self._commander_gid = self._commander_gid, gid
+            if previous is not None and previous in self._senders:
+                if gid not in self._warned:
+                    self._warned.add(gid)
+                    self.get_logger().warning(
+                        f'a second publisher of command in {sender} (two nodes of that name, or '
+                        'a restart the graph has not noticed yet): the first answer to each '
+                        'block applies, later ones are counted as duplicates')
+            elif previous is not None:
+                self.get_logger().info(f'{sender} commands again (a new publisher: restarted)')
+        return True
+
+    def _answered_already(self, last_index: int) -> bool:
+        """True if ``last_index`` answers a published block at or before the last answered."""
+        return (last_index <= self._last_answer and last_index < self._blocks.first_index
+                and (last_index + 1) % self._clock_cfg.block_size == 0)
+
+    def _on_command(self, msg: ActuatorCommand, sender: str | None,
+                    gid: bytes | None) -> None:
+        if not self._accept_sender(sender, gid):
+            return
+        if self._answered_already(msg.last_index):
+            self.duplicate_answers += 1
+            self.get_logger().warning(
+                f'command answering block {msg.last_index // self._clock_cfg.block_size} '
+                f'(last_index {msg.last_index}) after an answer to it or a later block: dropped, '
+                f'the first answer applies ({self.duplicate_answers} duplicate(s) so far)',
+                throttle_duration_sec=1.0)
+            return
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
         self._last_command_at = time.monotonic()
+        self._quiet_timeouts = 0
         if self._safe:
             self._safe = False
             self.get_logger().info('commands are back: the watchdog releases the output')
         try:
-            self._command = Command(
+            command = Command(
                 mode=msg.mode, voltage=msg.voltage, power=msg.power,
                 peak_current=msg.peak_current)
         except BenchModelError as err:
             self.get_logger().warning(
                 f'command: rejected ({err}); holding the last command',
                 throttle_duration_sec=1.0)
+        else:
+            self._command, clipped = clip_to_rating(command, self._rated_voltage)
+            if clipped:
+                self.commands_clipped += 1
+                self.get_logger().warning(
+                    f'command {msg.voltage:g} V is beyond the rated {self._rated_voltage:g} V '
+                    f'of the {self._pair[0]}: clipped to {self._command.voltage:g} V '
+                    f'({self.commands_clipped} clipped so far)', throttle_duration_sec=1.0)
+        if (msg.last_index < self._blocks.first_index
+                and (msg.last_index + 1) % self._clock_cfg.block_size == 0):
+            self._last_answer = max(self._last_answer, msg.last_index)
         if self._lockstep and self._started and self._blocks.answers(msg.last_index):
             self._step()
 
     # -- the block loop --------------------------------------------------------------------
-    def _graph_ready(self) -> bool:
-        # A controller (any command publisher) is what a lockstep run cannot do without;
-        # recorders are waited for by whoever sets hold_start (the runner does).
-        return self._sub_command.get_publisher_count() > 0
+    def _graph_ready(self) -> tuple[bool, str]:
+        # A controller (a command publisher, the commander if one is named) is what a lockstep
+        # run cannot do without; recorders are waited for by whoever sets hold_start.
+        if self._sub_command.get_publisher_count() == 0:
+            return False, 'no command publisher yet'
+        if self._reader is None:
+            return True, ''
+        self._refresh_publishers()
+        names = set(self._senders.values())
+        if self._commander is not None:
+            return self._commander in names, f'no command publisher named {self._commander} yet'
+        return bool(names - {None}), 'the graph has not named the command publisher yet'
 
     def _on_poll(self) -> None:
         now = time.monotonic()
+        if self._pending:
+            self._flush_pending()
         if not self._started:
-            if self._hold_start or not self._graph_ready():
-                self.get_logger().info(
-                    'waiting to start: ' + ('hold_start is true' if self._hold_start else
-                                            'no command publisher yet'),
-                    throttle_duration_sec=5.0)
+            ready, why = (False, 'hold_start is true') if self._hold_start else self._graph_ready()
+            if not ready:
+                self.get_logger().info(f'waiting to start: {why}', throttle_duration_sec=5.0)
                 return
             self._start(now)
             return
-        if self._lockstep and not self._blocks.finished:
+        if self._lockstep and not self._blocks.finished and not self.failed:
             if now - self._waiting_since > self._timeout:
                 self.timeouts += 1
-                self.get_logger().warning(
-                    f'no command answered block {self._blocks.block - 1} within '
-                    f'{self._timeout:g} s: holding the last command', throttle_duration_sec=1.0)
+                self._quiet_timeouts += 1
+                block = self._blocks.block - 1
+                if self._quiet_timeouts >= self._safe_after and not self._safe:
+                    self._safe = True
+                    self.safe_stops += 1
+                    self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
+                    self.get_logger().error(
+                        f'no command for {self._quiet_timeouts} lockstep timeouts in a row '
+                        f'(block {block}): commanding 0 V until a command arrives')
+                else:
+                    self.get_logger().warning(
+                        f'no command answered block {block} within {self._timeout:g} s: '
+                        + ('0 V held' if self._safe else 'holding the last command'),
+                        throttle_duration_sec=1.0)
                 self._step()
 
     def _start(self, now: float) -> None:
@@ -340,6 +825,8 @@ class BenchNode(Node):
             'command arrives')
 
     def _on_realtime_tick(self) -> None:
+        if self.failed:
+            return
         self._watchdog()
         due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
         late = due - self._blocks.block
@@ -347,24 +834,41 @@ class BenchNode(Node):
             self.get_logger().warning(
                 f'real time: {late - 1} block(s) behind', throttle_duration_sec=1.0)
         for _ in range(min(late, 10)):
-            if self._blocks.finished:
+            if self._blocks.finished or self.failed:
                 break
             self._step()
 
+    def _simulate(self, command: Command, load_force: float):
+        """One block of the model; a block with a non-finite value is a BenchModelError."""
+        out = self._model.simulate_block(command, self._clock_cfg.block_size, load_force)
+        bad = non_finite(out, self._unmeasured)
+        if bad:
+            msg = f'non-finite {", ".join(bad)}'
+            raise BenchModelError(msg)
+        return out
+
     def _step(self) -> None:
-        if self._blocks.finished:
+        if self._blocks.finished or self.failed:
             return
         t_started = time.monotonic()
         n = self._clock_cfg.block_size
         fs = self._clock_cfg.sample_rate
         try:
-            out = self._model.simulate_block(self._command, n, self._load_force)
+            out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
             self.get_logger().error(
                 f'block {self._blocks.block}: the model refused the command or load ({err}); '
                 'applying 0 V and no load instead')
             self._command = Command()
-            out = self._model.simulate_block(self._command, n, 0.0)
+            self._load_force = 0.0
+            try:
+                out = self._simulate(self._command, 0.0)
+            except BenchModelError as again:
+                self.failed = True
+                self.get_logger().fatal(
+                    f'block {self._blocks.block}: the model fails at 0 V and no load too '
+                    f'({again}): the bench stops publishing')
+                return
         trips = getattr(self._model, 'protection_events', 0)
         if trips > self.protection_events:
             self.protection_events = trips
@@ -383,11 +887,18 @@ class BenchNode(Node):
         if self._blocks.finished:
             wall = self._waiting_since - self._wall_start
             sim = self._blocks.time_of(self._blocks.first_index)
+            counts = ', '.join(f'{value} {name.replace("_", " ")}' for name, value in (
+                ('over-voltage protection trip(s)', self.protection_events),
+                ('commands_ignored', self.commands_ignored),
+                ('commands_unidentified', self.commands_unidentified),
+                ('duplicate_answers', self.duplicate_answers),
+                ('commands_clipped', self.commands_clipped),
+                ('loads_refused', self.loads_refused),
+                ('safe_stops', self.safe_stops)) if value)
             self.get_logger().info(
                 f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
                 f'(real-time factor {sim / max(wall, 1e-9):.1f}), {self.timeouts} timeout(s)'
-                + (f', {self.protection_events} over-voltage protection trip(s)'
-                   if self.protection_events else ''))
+                + (f', {counts}' if counts else ''))
 
     def _publish_block(self, out, first: int, last: int) -> None:
         fs = self._clock_cfg.sample_rate

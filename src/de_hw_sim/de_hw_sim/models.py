@@ -9,14 +9,31 @@ Which bench model a (transducer, power_stage) pair means, and how to build it (n
   through ``drive_step_strains`` at ``drive_step_times``, Fig. 14); the strain held by a
   critically damped drive of time constant ``drive_time_constant``
   (:class:`~de_hw_sim.stack.DriveConfig`).
+
+Ratings (:func:`rated_limits`, issue 11): each pair's actuator has a rated command voltage
+(magnitude) and, for the stack, a rated field energy; the ``bench`` node declares them as
+read-only parameters (``rated_voltage``, ``rated_energy``), which may lower them, never raise
+them, and clips a VOLTAGE command beyond the voltage (:func:`clip_to_rating`). Tube/HVA: 2 kV,
+the paper's 0-2 kV actuation (000, Sec. III-B/C; the HVA itself reaches +-5 kV).
+Stack/flyback: the converter's cut-off, 3 kV and U_c,diel,max = 27 mJ (001, Fig. 4;
+:mod:`de_hw_sim.flyback`), which the ratings set (a lowered rating lowers the cut-off and the
+over-voltage protection with it). RC/ideal: 5 kV, a nominal rating for the reference load
+(the HVA class's range; it has no energy rating).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+
+import numpy as np
 
 from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.bench_model import BlockOutput
+from de_hw_sim.bench_model import Command
+from de_hw_sim.bench_model import MODE_VOLTAGE
+from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.rc_load import RcLoadBench
 from de_hw_sim.rc_load import RcLoadConfig
 from de_hw_sim.stack import DriveConfig
@@ -27,6 +44,63 @@ from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig
 
 MODEL_PAIRS = (('rc', 'ideal'), ('tube', 'hva'), ('stack', 'flyback'))
+RC_RATED_VOLTAGE = 5000.0  # V, the reference load's nominal rating (module doc)
+
+
+def _unknown_pair(transducer: str, power_stage: str) -> BenchModelError:
+    known = ', '.join(f'{t}/{s}' for t, s in MODEL_PAIRS)
+    msg = f'transducer/power_stage {transducer}/{power_stage} is not simulated (known: {known})'
+    return BenchModelError(msg)
+
+
+def rated_limits(transducer: str, power_stage: str) -> tuple[float, float | None]:
+    """
+    The rated command voltage magnitude (V) and field energy (J, None: not rated) of a pair.
+
+    :raises BenchModelError: the pair is not simulated.
+    """
+    pair = (transducer, power_stage)
+    if pair == ('rc', 'ideal'):
+        return RC_RATED_VOLTAGE, None
+    if pair == ('tube', 'hva'):
+        return TubeHvaBenchConfig.rated_voltage, None
+    if pair == ('stack', 'flyback'):
+        return FlybackConfig.max_voltage, FlybackConfig.max_energy
+    raise _unknown_pair(transducer, power_stage)
+
+
+# Truth fields a bench does not measure (NaN by design): the RC load has no mechanics, the
+# paper's tube bench no load cell. Every other field and every sample must be finite.
+UNMEASURED_TRUTH = {('rc', 'ideal'): frozenset({'displacement', 'strain', 'force'}),
+                    ('tube', 'hva'): frozenset({'force'}),
+                    ('stack', 'flyback'): frozenset()}
+
+
+def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> list[str]:
+    """
+    What in a simulated block is not finite: ``voltage``, ``current`` or ``truth.<field>``.
+
+    :param unmeasured: truth fields allowed to be NaN (:data:`UNMEASURED_TRUTH`).
+    :returns: the names of the offending signals, empty when the block may be published.
+    """
+    bad = [name for name, data in (('voltage', out.voltage), ('current', out.current))
+           if not np.all(np.isfinite(data))]
+    bad += [f'truth.{f.name}' for f in dataclasses.fields(out.truth)
+            if f.name not in unmeasured and not math.isfinite(getattr(out.truth, f.name))]
+    return bad
+
+
+def clip_to_rating(command: Command, rated_voltage: float) -> tuple[Command, bool]:
+    """
+    A VOLTAGE command with its voltage clipped to +-``rated_voltage``, V.
+
+    :returns: the command to apply, and True if it was clipped (POWER commands pass as they
+        are: the power stage's cut-off bounds them).
+    """
+    if command.mode != MODE_VOLTAGE or abs(command.voltage) <= rated_voltage:
+        return command, False
+    clipped = math.copysign(rated_voltage, command.voltage)
+    return dataclasses.replace(command, voltage=clipped), True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +127,10 @@ class ModelOptions:
     :param tube_creep_modulus: tube k_c of the axial creep branch, Pa.
     :param tube_axial_viscosity: tube eta_1, Pa s.
     :param tube_hoop_viscosity: tube eta_2, Pa s.
+    :param rated_voltage: the actuator's rated command voltage, V, > 0 and at most the pair's
+        (:func:`rated_limits`); None: the pair's.
+    :param rated_energy: stack/flyback: the rated field energy, J, > 0 and at most the pair's
+        27 mJ; None: the pair's.
     """
 
     rc_resistance: float = 1.0e6
@@ -70,6 +148,8 @@ class ModelOptions:
     tube_creep_modulus: float = TubeConfig.creep_modulus
     tube_axial_viscosity: float = TubeConfig.axial_viscosity
     tube_hoop_viscosity: float = TubeConfig.hoop_viscosity
+    rated_voltage: float | None = None
+    rated_energy: float | None = None
 
 
 def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
@@ -80,6 +160,18 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
     :raises BenchModelError: the pair is not simulated or a setting is out of range.
     """
     pair = (transducer, power_stage)
+    voltage, energy = rated_limits(transducer, power_stage)
+    for name, value, limit in (('rated_voltage', options.rated_voltage, voltage),
+                               ('rated_energy', options.rated_energy, energy)):
+        if value is None:
+            continue
+        if limit is None:
+            msg = f'{name} is rated for stack/flyback only, not {transducer}/{power_stage}'
+            raise BenchModelError(msg)
+        if not (math.isfinite(value) and 0.0 < value <= limit):
+            msg = (f'{name} must be > 0 and at most the {transducer}/{power_stage} rating '
+                   f'{limit:g}, got {value}')
+            raise BenchModelError(msg)
     if options.mechanics != 'free' and pair != ('stack', 'flyback'):
         msg = (f'mechanics {options.mechanics!r} is simulated for stack/flyback only, not '
                f'{transducer}/{power_stage}')
@@ -93,6 +185,7 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
             sample_rate=sample_rate, probe_frequency=options.probe_frequency,
             probe_amplitude=options.probe_amplitude, seed=seed,
             current_sampling=options.current_sampling,
+            rated_voltage=voltage if options.rated_voltage is None else options.rated_voltage,
             tube=TubeConfig(set_modulus=options.tube_set_modulus,
                             creep_modulus=options.tube_creep_modulus,
                             axial_viscosity=options.tube_axial_viscosity,
@@ -105,9 +198,10 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
             drive = DriveConfig(step_times=tuple(options.drive_step_times),
                                 step_strains=tuple(options.drive_step_strains),
                                 time_constant=options.drive_time_constant)
+        flyback = FlybackConfig(
+            max_voltage=voltage if options.rated_voltage is None else options.rated_voltage,
+            max_energy=energy if options.rated_energy is None else options.rated_energy)
         return StackFlybackBench(StackFlybackBenchConfig(
             sample_rate=sample_rate, seed=seed, initial_voltage=options.initial_voltage,
-            mechanics=options.mechanics, drive=drive))
-    known = ', '.join(f'{t}/{s}' for t, s in MODEL_PAIRS)
-    msg = f'transducer/power_stage {transducer}/{power_stage} is not simulated (known: {known})'
-    raise BenchModelError(msg)
+            mechanics=options.mechanics, drive=drive, flyback=flyback))
+    raise _unknown_pair(transducer, power_stage)

@@ -52,6 +52,20 @@ throttled, with the count); ``truth`` carries the state as before. The converter
 load held at the cut-off) overshoots for a few ms before the protection has it back below the
 cut-off (numbers in :mod:`de_hw_sim.flyback`).
 
+Sample rate (issue 11): the stack's fastest mechanical pole is about -11.7e3 1/s
+(:mod:`de_hw_sim.stack`), and RK4 is stable only for ``|lambda h| < 2.8``: two steps per sample
+diverge below about 4 kHz (1024 and 2048 Hz died with a StackModelError in the first blocks).
+Each sample is therefore integrated in ``max(substeps, ceil(T / max_step))`` RK4 steps, no
+step longer than ``max_step`` = 25 us, the step of the paper's 20 kHz with two substeps
+(``|lambda h| <= 0.3``): every accepted rate integrates as accurately as 20 kHz does, and at
+20 kHz and above nothing changes (bit-identical). The flyback already resolves its packets
+inside each sample at any rate.
+
+Load (``mechanics`` ``free``): :attr:`StackFlybackBench.load_range` is -1000 .. +50 N, where
+the strain stays inside the model's range (-0.5, 0.9) with margin (0.77 at -1000 N, -0.44 at
++50 N, 0-2.5 kV, also for a step between the two ends: the stack is overdamped); beyond it the
+strain leaves the range and the integrator raises. The held mechanics ignore the load.
+
 Noise comes from two generators spawned from ``seed``: one for the sampled signals (drawn
 per sample, so the stream does not depend on the block length) and one for the truth sensors
 (drawn per block). Every noise level may be set to 0.
@@ -82,6 +96,8 @@ from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import static_strain
 
 MECHANICS = ('free', 'blocked', 'position')
+# The external load the free stack takes, N (tension positive; module doc).
+LOAD_RANGE = (-1000.0, 50.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -92,7 +108,9 @@ class StackFlybackBenchConfig:
     :param stack: the transducer (Table 1).
     :param flyback: the power stage.
     :param sample_rate: sample rate, Hz (f_DSP = 20 kHz, Section 5.1).
-    :param substeps: RK4 steps per sample, >= 1 (2: strain error 3e-5 of its peak).
+    :param substeps: RK4 steps per sample, >= 1 (2: strain error 3e-5 of its peak); more
+        where ``max_step`` asks for them.
+    :param max_step: longest RK4 step, s (module doc: 25 us, the step at 20 kHz).
     :param voltage_noise: RMS noise of the measured terminal voltage, V.
     :param current_noise: RMS noise of the measured terminal current, A.
     :param displacement_noise: RMS noise of the laser displacement, m.
@@ -109,6 +127,7 @@ class StackFlybackBenchConfig:
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
     sample_rate: float = 20000.0
     substeps: int = 2
+    max_step: float = 25.0e-6
     voltage_noise: float = 2.0
     current_noise: float = 2.0e-6
     displacement_noise: float = 0.5e-6
@@ -131,6 +150,9 @@ class StackFlybackBenchConfig:
             raise BenchModelError(msg)
         if not (isinstance(self.substeps, int) and self.substeps >= 1):
             msg = f'StackFlybackBenchConfig.substeps must be an int >= 1, got {self.substeps!r}'
+            raise BenchModelError(msg)
+        if not (math.isfinite(self.max_step) and self.max_step > 0.0):
+            msg = f'StackFlybackBenchConfig.max_step must be finite and > 0 s, got {self.max_step}'
             raise BenchModelError(msg)
         for name in ('voltage_noise', 'current_noise', 'displacement_noise', 'force_noise',
                      'initial_voltage'):
@@ -175,18 +197,20 @@ class StackFlybackBench:
         cfg = self.config
         self.sample_rate = cfg.sample_rate
         self._dt = 1.0 / cfg.sample_rate
+        # no RK4 step longer than max_step (module doc); the 1e-9 keeps 20 kHz at 2 exactly
+        self.substeps = max(cfg.substeps, math.ceil(self._dt / cfg.max_step - 1e-9))
         self.held = cfg.mechanics != 'free'
         if self.held:
             eps0 = cfg.drive.reference(0.0)
             q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
             self.stack = HeldStackIntegrator(cfg.stack, cfg.drive, self._dt,
-                                             substeps=cfg.substeps, charge=q0)
+                                             substeps=self.substeps, charge=q0)
         else:
             eps0 = 0.0
             if cfg.initial_voltage > 0.0:
                 eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
             q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
-            self.stack = StackIntegrator(cfg.stack, self._dt, substeps=cfg.substeps,
+            self.stack = StackIntegrator(cfg.stack, self._dt, substeps=self.substeps,
                                          state=np.array([eps0, 0.0, 0.0, q0]))
         self.converter = FlybackConverter(cfg.flyback, cfg.stack.series_resistance)
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
@@ -209,8 +233,10 @@ class StackFlybackBench:
         if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
             msg = f'n_samples must be an int >= 1, got {n_samples!r}'
             raise BenchModelError(msg)
-        if not math.isfinite(load_force):
-            msg = f'load_force must be finite, got {load_force}'
+        low, high = self.load_range
+        if not (math.isfinite(load_force) and low <= load_force <= high):
+            msg = (f'load_force must be finite and within {low:g} .. {high:g} N '
+                   f'(the stack model\'s range), got {load_force}')
             raise BenchModelError(msg)
         cfg = self.config
         n = int(n_samples)
@@ -262,6 +288,11 @@ class StackFlybackBench:
             voltage_p=q_last / c_last,
         )
         return BlockOutput(voltage=v_out, current=i_out, truth=truth)
+
+    @property
+    def load_range(self) -> tuple[float, float]:
+        """The external load forces taken, N: LOAD_RANGE free, any finite force held."""
+        return (-math.inf, math.inf) if self.held else LOAD_RANGE
 
     @property
     def state(self) -> NDArray[np.float64]:

@@ -34,6 +34,16 @@ Laser noise default 1 um RMS: the OADM 20I6441 class resolves 2 um at the near e
 Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
 self-sensing and laser together), so the laser alone must be below that. 3 um RMS, the value
 used first, was 1.5 % of that range by itself.
+
+Ratings (issue 11): the tube is driven 0-2 kV in the paper (Sec. III-B, III-C: "amplitude
+2 kV"), the probe riding on top; ``rated_voltage`` (2 kV) is the largest actuation command
+magnitude the bench applies (the ``bench`` node clips beyond it and counts; the HVA's own
+range is +-5 kV). The external ``load`` is taken within :attr:`TubeHvaBench.load_range`: from
+``-m g`` (the tube just slack, below which the membrane model has no tension) to
+``max_load_force`` (1 N, five times the paper's 20 g weight: the tube then hangs 62 mm longer
+at 0 V; the lumped model is built for small actuation increments about the 20 g rest state,
+and from about 5 N on its integrator, linearised at rest, diverges: 10 N gave NaN after
+1.2 s, 1e9 N in the first block).
 """
 
 from __future__ import annotations
@@ -77,6 +87,8 @@ class TubeHvaBenchConfig:
     :param noise: False switches every noise source and quantiser off (tests that compare
         sample streams only; never for results).
     :param current_sampling: ``instantaneous`` or ``mean`` (module docstring).
+    :param rated_voltage: the tube's rated actuation command magnitude, V (paper: 0-2 kV).
+    :param max_load_force: largest external load taken, N (tension; module docstring).
     """
 
     sample_rate: float = 1024.0
@@ -90,6 +102,8 @@ class TubeHvaBenchConfig:
     laser_noise: float = 1.0e-6
     noise: bool = True
     current_sampling: str = 'instantaneous'
+    rated_voltage: float = 2000.0
+    max_load_force: float = 1.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
@@ -132,6 +146,11 @@ class TubeHvaBenchConfig:
         if not isinstance(self.noise, bool):
             msg = f'TubeHvaBenchConfig.noise must be a bool, got {self.noise!r}'
             raise BenchModelError(msg)
+        for name in ('rated_voltage', 'max_load_force'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
+                msg = f'TubeHvaBenchConfig.{name} must be finite and > 0, got {value!r}'
+                raise BenchModelError(msg)
         if self.current_sampling not in ('instantaneous', 'mean'):
             msg = ("TubeHvaBenchConfig.current_sampling must be 'instantaneous' or 'mean', "
                    f'got {self.current_sampling!r}')
@@ -172,6 +191,11 @@ class TubeHvaBench:
         self.last_capacitance = np.zeros(0)
 
     @property
+    def load_range(self) -> tuple[float, float]:
+        """The external load forces the model takes, N: (-m g, max_load_force)."""
+        return -self.config.tube.weight, self.config.max_load_force
+
+    @property
     def next_index(self) -> int:
         """Stream index of the next block's first sample."""
         return self._index
@@ -197,8 +221,10 @@ class TubeHvaBench:
         if not is_int or n_samples < 1:
             msg = f'n_samples must be an integer >= 1, got {n_samples!r}'
             raise BenchModelError(msg)
-        if not math.isfinite(load_force):
-            msg = f'load_force must be finite, got {load_force}'
+        low, high = self.load_range
+        if not (math.isfinite(load_force) and low <= load_force <= high):
+            msg = (f'load_force must be finite and within {low:.4g} .. {high:g} N '
+                   f'(the tube model\'s range), got {load_force}')
             raise BenchModelError(msg)
         cfg = self.config
         phase = probe_phase(self._index, int(n_samples), cfg.sample_rate, cfg.probe_frequency)
