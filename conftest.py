@@ -22,6 +22,31 @@ _namespace_counter = itertools.count()
 
 def pytest_configure(config):
     config.addinivalue_line('markers', 'ros: needs rclpy and the DDS middleware')
+    config.addinivalue_line(
+        'markers', 'slow: real-time or multi-host runs of tens of seconds; CI runs them, a '
+                   'plain ./de test elsewhere skips them (pytest_collection_modifyitems)')
+
+
+def _truthy(name: str) -> bool:
+    return os.environ.get(name, '').strip().lower() in ('1', 'true', 'yes')
+
+
+def pytest_collection_modifyitems(config, items):
+    """
+    Skip the ``slow`` tests in a plain run over test folders outside CI.
+
+    So that ``./de test`` stays within 3 minutes on 2 cores. CI (``CI=true``: .ci/run runs
+    ``./de test`` with it), ``DE_SLOW=1``, any ``-m`` expression, or a test file or test named
+    on the command line runs them.
+    """
+    if _truthy('CI') or _truthy('DE_SLOW') or config.getoption('markexpr'):
+        return
+    if any(not os.path.isdir(arg.split('::')[0]) for arg in config.args):
+        return
+    skip = pytest.mark.skip(reason='slow: CI runs it; here DE_SLOW=1, -m slow or its file')
+    for item in items:
+        if item.get_closest_marker('slow') is not None:
+            item.add_marker(skip)
 
 
 @pytest.fixture

@@ -1,0 +1,304 @@
+"""
+A rig split over two hosts: the bench on one, estimator, controller and recorder on the other.
+
+Two network namespaces joined by a veth pair stand for the two machines: each has its own
+``lo``, one end of the pair with its address and a multicast route (DDS discovery), and
+nothing else; the processes in them reach each other only over the pair. DDS discovers across
+it with ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``, and Fast DDS is held to UDPv4
+(``FASTDDS_BUILTIN_TRANSPORTS``): two hosts share no memory, so its shared-memory transport
+must not carry what the link should. Each side is one process (``two_hosts.py``) running its
+nodes as ``de_run`` does. The tests create and remove the namespaces themselves and are
+skipped, with the reason, where they cannot (no root, no ``ip``, ``ip netns`` refused).
+
+Marked ``slow`` (about 25 s, 10 s of it in real time): CI runs it, a plain ``./de test``
+elsewhere skips it (root ``conftest.py``); ``DE_SLOW=1``, ``-m slow`` or naming this file
+runs it.
+"""
+
+import json
+import os
+from pathlib import Path
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from de_bringup.bag_io import closing_bag
+from de_bringup.run_graph import load_params_file
+from de_bringup.run_graph import NodeSpec
+from de_bringup.run_graph import run
+from de_bringup.run_graph import RunSpec
+from de_bringup.scenario import get_scenario
+from de_bringup.scenario import run_scenario
+from de_bringup.scenarios_tube import _closed_loop_nodes
+from de_bringup.scenarios_tube import BENCH
+from de_bringup.scenarios_tube import PI_GAINS
+from de_bringup.scenarios_tube import SETPOINT_GRID
+from de_bringup.tube_analysis import load_tube_run
+from de_bringup.tube_analysis import readings
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+DRIVER = Path(__file__).with_name('two_hosts.py')
+ADDRESSES = ('10.231.64.1/24', '10.231.64.2/24')  # only inside the two namespaces
+MULTICAST = '224.0.0.0/4'
+BLOCK = BENCH['block_size'] / BENCH['sample_rate']  # s, 31.25 ms
+
+
+def _require_netns() -> None:
+    if shutil.which('ip') is None:
+        pytest.skip('needs the ip tool (iproute2) to create network namespaces')
+    if os.geteuid() != 0:
+        pytest.skip('needs root to create network namespaces (ip netns add)')
+
+
+class TwoHosts:
+    """
+    Two network namespaces joined by a veth pair: ``0`` the bench's host, ``1`` the other.
+
+    :param tag: makes the namespace and interface names unique to this test run.
+    """
+
+    def __init__(self, tag: str) -> None:
+        self.ns = (f'de{tag}a', f'de{tag}b')
+        self.dev = (f'dv{tag}a', f'dv{tag}b')
+        self._procs: list[subprocess.Popen] = []
+        self.env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
+                    'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+
+    @staticmethod
+    def _ip(*args: str) -> None:
+        subprocess.run(['ip', *args], check=True, capture_output=True, text=True, timeout=10)
+
+    def open(self) -> None:
+        for ns in self.ns:
+            self._ip('netns', 'add', ns)
+        self._ip('link', 'add', self.dev[0], 'type', 'veth', 'peer', 'name', self.dev[1])
+        for ns, dev, address in zip(self.ns, self.dev, ADDRESSES):
+            self._ip('link', 'set', dev, 'netns', ns)
+            self._ip('-n', ns, 'addr', 'add', address, 'dev', dev)
+            self._ip('-n', ns, 'link', 'set', 'lo', 'up')
+        self.restore()
+
+    def cut(self) -> None:
+        """Take the link down at both ends (the kernel drops the routes over it)."""
+        for ns, dev in zip(self.ns, self.dev):
+            self._ip('-n', ns, 'link', 'set', dev, 'down')
+
+    def restore(self) -> None:
+        """Bring the link up with its multicast route, as a host's network setup would."""
+        for ns, dev in zip(self.ns, self.dev):
+            self._ip('-n', ns, 'link', 'set', dev, 'up')
+            self._ip('-n', ns, 'route', 'replace', MULTICAST, 'dev', dev)
+
+    def start(self, host: int, spec: dict, folder: Path, name: str) -> subprocess.Popen:
+        """Run one side (``two_hosts.py``) in host ``host``; its log goes to folder/name.log."""
+        spec = {**spec, 'ready': str(folder / f'{name}.ready'),
+                'result': str(folder / f'{name}.json')}
+        (folder / f'{name}.spec.json').write_text(json.dumps(spec))
+        with open(folder / f'{name}.log', 'w') as log:
+            proc = subprocess.Popen(
+                ['ip', 'netns', 'exec', self.ns[host], sys.executable, str(DRIVER),
+                 str(folder / f'{name}.spec.json')], env=self.env, stdout=log,
+                stderr=subprocess.STDOUT)
+        self._procs.append(proc)
+        return proc
+
+    @staticmethod
+    def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+        """SIGINT (the side closes its bag and writes its result), SIGKILL if it hangs."""
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        try:
+            return proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            return proc.wait()
+
+    def close(self) -> None:
+        for proc in self._procs:
+            self.stop(proc)
+        for ns in self.ns:  # removing a namespace removes its end of the pair, and the pair
+            subprocess.run(['ip', 'netns', 'del', ns], capture_output=True, timeout=10)
+
+
+@pytest.fixture
+def hosts():
+    _require_netns()
+    two = TwoHosts(str(os.getpid() % 100000))
+    try:
+        two.open()
+    except subprocess.CalledProcessError as err:
+        two.close()
+        pytest.skip(f'cannot set up network namespaces: {" ".join(err.cmd)}: '
+                    f'{err.stderr.strip()}')
+    try:
+        yield two
+    finally:
+        two.close()
+
+
+@pytest.fixture(scope='module')
+def calibration(tmp_path_factory):
+    """The fft_estimator's sensing model from the tube calibration scenario (one host)."""
+    _require_netns()
+    bag = tmp_path_factory.mktemp('two_hosts') / 'calibration'
+    run_scenario(get_scenario('tube_calibration'), bag=bag, log=lambda _: None)
+    return load_params_file(bag / 'calibration.yaml', 'fft_estimator')
+
+
+def _wait_for(path: Path, proc: subprocess.Popen, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert proc.poll() is None, f'{path.stem} exited with {proc.returncode}'
+        assert time.monotonic() < deadline, f'{path.stem}: not up within {timeout:g} s'
+        time.sleep(0.05)
+
+
+def _received(bag: Path, topic: str) -> list:
+    """(receive time ns, message) of every message on ``topic``."""
+    with closing_bag(bag) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [(t, reader.deserialize(raw, c.msgtype))
+                for c, t, raw in reader.messages(connections=conns)]
+
+
+# -- lockstep: the same bag numbers over the link as on one host ---------------------------
+
+LOCKSTEP_DURATION = 40.0  # s sim: 20 s settling (the scenarios' skip), 20 s judged
+SKIP = 20.0
+
+
+def test_lockstep_tube_loop_across_the_link_gives_the_one_host_numbers(
+        hosts, calibration, tmp_path):
+    nodes = [(n.executable, {**n.parameters, **calibration}
+              if n.executable == 'fft_estimator' else dict(n.parameters))
+             for n in _closed_loop_nodes({'shape': 'multisine'}, 'estimate')]
+    # One host: the runner's own graph, in this process (what `./de scenario` runs).
+    one_host = tmp_path / 'one_host'
+    one = run(RunSpec(nodes=tuple(NodeSpec(e, p) for e, p in nodes),
+                      duration=LOCKSTEP_DURATION, bag=one_host),
+              log=lambda _: None, progress_every=0.0)
+    # Two hosts: the bench alone on one, the rest and the recorder on the other.
+    bench = [(e, {**p, 'duration': LOCKSTEP_DURATION, 'hold_start': True, 'lockstep': True})
+             for e, p in nodes if e == 'bench']
+    far_bag = tmp_path / 'two_hosts'
+    near = hosts.start(0, {'nodes': bench, 'release': False}, tmp_path, 'bench_host')
+    far = hosts.start(1, {'nodes': [n for n in nodes if n[0] != 'bench'], 'release': True,
+                          'recorder': {'bag': str(far_bag), 'stamps': 'sim'},
+                          'duration': LOCKSTEP_DURATION}, tmp_path, 'far_host')
+    assert far.wait(timeout=120.0) == 0, (tmp_path / 'far_host.log').read_text()[-2000:]
+    hosts.stop(near)
+    far_result = json.loads((tmp_path / 'far_host.json').read_text())
+    assert far_result['sim_time'] >= LOCKSTEP_DURATION - 1e-9
+    assert far_result['counts'] == one.counts  # every message of every topic, as on one host
+
+    ref, split = load_tube_run(one_host), load_tube_run(far_bag)
+    # the same blocks, commands and laser readings, hence the same error readings
+    np.testing.assert_array_equal(split.index, ref.index)
+    np.testing.assert_array_equal(split.command, ref.command)
+    np.testing.assert_array_equal(split.laser, ref.laser)
+    numbers = readings(split, SKIP, closed_loop=True)
+    assert numbers == readings(ref, SKIP, closed_loop=True)
+    assert len(ref.index) == LOCKSTEP_DURATION / BLOCK
+    print(f'\ntwo hosts, lockstep: {numbers} on both; one host {one.real_time_factor:.1f} x '
+          'real time')
+
+
+# -- real time: a cut link ----------------------------------------------------------------
+
+SETPOINT = 0.4e-3  # m
+SETTLE, CUT, RECOVER = 2.5, 2.0, 2.5  # s wall: before the cut, the cut, after it
+MEASUREMENT_TIMEOUT = 1.0  # s, the PI watchdog (default 2 s: it would race a 2 s cut)
+
+
+def _block_means(received: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Receive time (ns), first index and mean of each voltage block (one probe period)."""
+    return (np.array([t for t, _ in received]), np.array([m.first_index for _, m in received]),
+            np.array([np.mean(m.data) for _, m in received]))
+
+
+def test_a_cut_link_leaves_the_bench_at_zero_volts_and_the_loop_resumes_by_itself(
+        hosts, calibration, tmp_path):
+    bench = {**BENCH, 'lockstep': False, 'hold_start': True, 'duration': 60.0}
+    far_nodes = [
+        ('fft_estimator', dict(calibration)),
+        ('pi_controller', {'feedback': 'estimate', 'quantity': 'displacement', **PI_GAINS,
+                           'measurement_timeout': MEASUREMENT_TIMEOUT}),
+        ('setpoint_waveform', {'quantity': 0, 'shape': 'constant', 'value': SETPOINT,
+                               'clock': 'system', **SETPOINT_GRID})]
+    near_bag, far_bag = tmp_path / 'bench_side', tmp_path / 'far_side'
+    near = hosts.start(0, {'nodes': [('bench', bench)], 'release': False,
+                           'recorder': {'bag': str(near_bag), 'stamps': 'system'}},
+                       tmp_path, 'bench_host')
+    far = hosts.start(1, {'nodes': far_nodes, 'release': True,
+                          'recorder': {'bag': str(far_bag), 'stamps': 'system'}},
+                      tmp_path, 'far_host')
+    _wait_for(tmp_path / 'far_host.ready', far, timeout=60.0)
+    time.sleep(SETTLE)
+    t_cut = time.time_ns()  # system time, as the recorders' stamps
+    hosts.cut()
+    time.sleep(CUT)
+    hosts.restore()
+    t_back = time.time_ns()
+    time.sleep(RECOVER)
+    t_end = time.time_ns()
+    # the far side first: stopped after the bench, its watchdog would see that as a cut too
+    assert hosts.stop(far) == 0
+    assert hosts.stop(near) == 0
+    near_log = (tmp_path / 'bench_host.log').read_text()
+    far_log = (tmp_path / 'far_host.log').read_text()
+    near_result = json.loads((tmp_path / 'bench_host.json').read_text())
+    far_result = json.loads((tmp_path / 'far_host.json').read_text())
+
+    # What the bench did, from the recorder on its own host.
+    t, first, mean = _block_means(_received(near_bag, '/voltage'))
+    # The loop ran at ~1.6 kV (0.4 mm) before the cut and again after the return: medians of
+    # one second, which a missed real-time deadline on a busy machine (the bench's 0 V for a
+    # block) does not move.
+    before = (t > t_cut - 1e9) & (t < t_cut)
+    assert np.median(mean[before]) > 500.0, mean[before]
+    assert np.median(mean[(t > t_end - 1e9) & (t < t_end)]) > 500.0
+    down = (t > t_cut) & (t < t_back)  # sent from the start of the cut to the link's return
+    at_zero = np.abs(mean[down]) < 10.0
+    first_zero = int(np.argmax(at_zero))
+    # 0 V within two blocks of the cut (the bench's command_timeout is 1.5 blocks), and it
+    # stays there while the link is down
+    assert at_zero[first_zero] and first_zero <= 2, mean[down][:5]
+    assert np.all(at_zero[first_zero:])
+    assert near_result['watchdog_trips'] >= 1
+    assert 'commanding 0 V until a command arrives' in near_log
+    assert 'commands are back: the watchdog releases the output' in near_log
+
+    # The controller's watchdog fired once, on the far side, and the loop came back by itself.
+    events = '\n'.join(line for line in (near_log + far_log).splitlines()
+                       if 'ERROR' in line or 'back' in line)
+    assert far_result['status']['pi_controller']['measurement_timeout'] == 1, events
+    assert (f'no measurement accepted for {MEASUREMENT_TIMEOUT:g} s: commanding 0 V'
+            in far_log)
+    assert 'measurements are back: control resumes from 0 V' in far_log
+    truth = _received(near_bag, '/truth')
+    t_truth = np.array([tt for tt, _ in truth])
+    laser = np.array([m.displacement for _, m in truth])
+    for z in (laser[(t_truth > t_cut - 1e9) & (t_truth < t_cut)],  # the second before the cut
+              laser[(t_truth > t_end - 1e9) & (t_truth < t_end)]):  # 1.5-2.5 s after the return
+        assert abs(np.median(z) - SETPOINT) < 0.05 * SETPOINT, z
+
+    # The far side's recorder lost only blocks the bench sent while the link was down ...
+    far_first = np.array([m.first_index for _, m in _received(far_bag, '/voltage')])
+    common = (first >= far_first.min()) & (first <= far_first.max())
+    lost = first[common][~np.isin(first[common], far_first)]
+    assert lost.size > 0 and np.all(np.isin(lost, first[down])), lost
+    # ... and not silently: block indices are contiguous by contract, so the loss is one
+    # counted jump in the bag, and the estimator names it (a counted discontinuity)
+    jumps = np.diff(far_first) // BENCH['block_size'] - 1
+    assert np.count_nonzero(jumps) == 1 and jumps.sum() == lost.size
+    assert f'stream discontinuity: expected index {lost[0]}, got' in far_log
+    print(f'\ntwo hosts, cut link: first 0 V block {first_zero} after the cut; '
+          f'{np.count_nonzero(down)} blocks sent while down, {lost.size} lost at the far '
+          f'recorder (indices {lost[0]}..{lost[-1] + BENCH["block_size"] - 1}); far status '
+          f'{far_result["status"]}')
