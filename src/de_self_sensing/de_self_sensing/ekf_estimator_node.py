@@ -232,7 +232,7 @@ class EkfEstimatorNode(Node):
         self.create_subscription(SampleBlock, CURRENT_TOPIC, self._on_current, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
-            f'ekf_estimator: feedback {self._feedback}'
+            f'feedback {self._feedback}'
             + (f' ({p["implementation"]})' if self._feedback == 'estimate' else '')
             + f', {self._sample_rate:g} Hz, q_p,min {self._config.min_charge:g} C, '
             f'zeta {self._config.zeta_low:g} -> {self._config.zeta_high:g} above '
