@@ -3,7 +3,9 @@ Interrupted runs leave complete bags: Ctrl-C to the runner, SIGTERM to a recorde
 SIGKILL to a recorder that writes segments loses at most the segment being written.
 
 All are real processes started from the installed executables, stopped by a signal in the
-middle of a run that would otherwise last for minutes.
+middle of a run that would otherwise last for minutes. Each rig runs in a namespace of its own
+(``/clock`` included): another test run on the same DDS domain, as when several runs share a
+host, cannot feed its blocks or its clock into these bags.
 """
 
 import os
@@ -25,6 +27,7 @@ from de_bringup.bag_io import BagError
 from de_bringup.bag_io import make_typestore
 
 pytestmark = pytest.mark.ros
+TOPICS = ('current', 'voltage', 'truth')  # the bench's sample topics, relative to the rig
 
 
 def executable(package, name):
@@ -40,19 +43,55 @@ def wait_for(predicate, timeout=30.0):
     return False
 
 
-def assert_contiguous_blocks(bag, block_size=32):
-    indices = read_series(bag, 'current', ['index'])['index'].astype(np.int64)
+def connected(log, topics):
+    """True when a recorder's latest ``connected publishers`` line names a publisher per topic."""
+    lines = [line for line in Path(log.name).read_text().splitlines()
+             if 'connected publishers: ' in line]
+    if not lines:
+        return False
+    items = lines[-1].split('connected publishers: ', 1)[1].split(', ')
+    counts = dict(item.rsplit(' ', 1) for item in items)
+    return all(int(counts.get(topic, 0)) >= 1 for topic in topics)
+
+
+def cpu_seconds(pid):
+    """User plus system CPU time of a process so far, s."""
+    fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def wait_until_idle(procs, quiet=0.3, timeout=20.0):
+    """Wait until no process of ``procs`` used 5 % of a core over ``quiet`` s: queues drained."""
+    deadline = time.monotonic() + timeout
+    before = [cpu_seconds(p.pid) for p in procs]
+    while time.monotonic() < deadline:
+        time.sleep(quiet)
+        after = [cpu_seconds(p.pid) for p in procs]
+        if all(a - b <= 0.05 * quiet for a, b in zip(after, before)):
+            return True
+        before = after
+    return False
+
+
+def in_namespace(namespace):
+    """``--ros-args`` remaps that put a node, and the rig's ``/clock``, into ``namespace``."""
+    return ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
+
+
+def assert_contiguous_blocks(bag, topic, block_size=32):
+    indices = read_series(bag, topic, ['index'])['index'].astype(np.int64)
     assert len(indices) >= 10 * block_size
     assert np.all(np.diff(indices) == 1)  # no sample lost or repeated
     assert indices[0] % block_size == 0
 
 
-def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path):
+def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace):
     bag = tmp_path / 'interrupted'
     log = open(tmp_path / 'run.log', 'w+')
     proc = subprocess.Popen(
         [executable('de_bringup', 'de_run'), 'bench', 'constant_command',
-         '-p', 'constant_command:voltage=10.0', '--duration', '100000', '--bag', str(bag)],
+         '-p', 'constant_command:voltage=10.0', '--duration', '100000', '--bag', str(bag),
+         '--namespace', namespace],
         stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
     try:
         assert wait_for(lambda: 'bench released' in Path(log.name).read_text())
@@ -63,31 +102,34 @@ def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path):
         if proc.poll() is None:
             proc.kill()
     counts = dict((t, n) for t, _, n in topic_summary(bag))
-    assert counts['/current'] > 10
+    assert counts[f'{namespace}/current'] > 10
     # the handshake stopped mid-block at worst: topics differ by at most one block
-    assert abs(counts['/voltage'] - counts['/current']) <= 1
-    assert_contiguous_blocks(bag)
+    assert abs(counts[f'{namespace}/voltage'] - counts[f'{namespace}/current']) <= 1
+    assert_contiguous_blocks(bag, f'{namespace}/current')
 
 
-def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path):
+def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace):
     # A real-time rig (as with real hardware) in two processes, the recorder in a third.
     bag = tmp_path / 'terminated'
     env = os.environ.copy()
+    ros_args = ['--ros-args', *in_namespace(namespace)]
     logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec')}
     procs = [
-        subprocess.Popen([executable('de_hw_sim', 'bench'), '--ros-args', '-p', 'lockstep:=false'],
+        subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args, '-p', 'lockstep:=false'],
                          stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
-        subprocess.Popen([executable('de_controllers', 'constant_command'), '--ros-args',
+        subprocess.Popen([executable('de_controllers', 'constant_command'), *ros_args,
                           '-p', 'voltage:=10.0'],
                          stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
     ]
     recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), '--ros-args', '-p', f'bag:={bag}',
+        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}',
          '-p', 'topics:=[current, voltage, truth]', '-p', 'storage:=sqlite3'],
         stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
     try:
+        # Started together, the recorder may be connected seconds after the bench starts (a
+        # discovery round missed): time the run from the connection, not from the start.
         assert wait_for(lambda: 'starting' in Path(logs['bench'].name).read_text()
-                        and 'recording' in Path(logs['rec'].name).read_text())
+                        and connected(logs['rec'], [f'{namespace}/{t}' for t in TOPICS]))
         time.sleep(1.5)  # ~48 blocks at 32 blocks/s
         recorder.send_signal(signal.SIGTERM)
         assert recorder.wait(timeout=20) == 0
@@ -100,58 +142,69 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path):
                 except subprocess.TimeoutExpired:
                     proc.kill()
     assert 'closed' in Path(logs['rec'].name).read_text()
-    assert_contiguous_blocks(bag)
+    assert_contiguous_blocks(bag, f'{namespace}/current')
 
 
-def segment_indices(path):
-    """Sample indices of /current in one storage file, opened on its own."""
+def segment_indices(path, topic):
+    """Sample indices of ``topic`` (SampleBlock) in one storage file, opened on its own."""
     with AnyReader([path], default_typestore=make_typestore()) as reader:
-        conns = [c for c in reader.connections if c.topic == '/current']
+        conns = [c for c in reader.connections if c.topic == topic]
         blocks = [reader.deserialize(raw, c.msgtype)
                   for c, _, raw in reader.messages(connections=conns)]
     return np.concatenate([b.first_index + np.arange(len(b.data)) for b in blocks])
 
 
 def closed_segments(bag):
+    """The closed segments of a bag being written (none while it cannot be read yet)."""
     try:
         return [s for s in bag_segments(bag) if s.state == 'closed']
-    except BagError:
+    except (BagError, OSError):  # OSError: a segment renamed while listed; the next poll sees it
         return []
 
 
-def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path):
+def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path, namespace):
     # A lockstep rig (1 s segments of sim time) and two recorders: the segmented one that is
     # killed, and a reference that is closed normally and tells what the killed one missed.
     bag, ref = tmp_path / 'killed', tmp_path / 'reference'
     env = os.environ.copy()
     logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec', 'ref')}
+    ros_args = ['--ros-args', *in_namespace(namespace)]
     topics = '-p', 'topics:=[/clock, current, voltage, truth]'
     recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), '--ros-args', '-p', f'bag:={bag}', *topics,
+        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}', *topics,
          '-p', 'segment_duration:=1.0'], stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
     reference = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), '--ros-args', '-p', f'bag:={ref}', *topics],
+        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={ref}', *topics],
         stdout=logs['ref'], stderr=subprocess.STDOUT, env=env)
-    assert wait_for(lambda: all('recording' in Path(logs[n].name).read_text()
-                                for n in ('rec', 'ref')))
-    rig = [
-        subprocess.Popen([executable('de_hw_sim', 'bench')],
-                         stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
-        subprocess.Popen([executable('de_controllers', 'constant_command'), '--ros-args',
-                          '-p', 'voltage:=10.0'],
-                         stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
-    ]
+    rig = []
     try:
+        # The bench waits for a command publisher. Both recorders are connected to it before
+        # the controller starts it: a recorder connected late (a discovery round missed, ~3 s)
+        # would miss the start of a run that lasts well under a second of wall time, and the
+        # reference then held nothing to compare with.
+        rig.append(subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args],
+                                    stdout=logs['bench'], stderr=subprocess.STDOUT, env=env))
+        assert wait_for(lambda: all(
+            connected(logs[n], [f'{namespace}/{t}' for t in ('clock', *TOPICS)])
+            for n in ('rec', 'ref')), timeout=60)
+        rig.append(subprocess.Popen([executable('de_controllers', 'constant_command'),
+                                     *ros_args, '-p', 'voltage:=10.0'],
+                                    stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env))
         assert wait_for(lambda: len(closed_segments(bag)) >= 3, timeout=60)
         time.sleep(0.3)  # into a segment
         rig[0].send_signal(signal.SIGSTOP)  # freeze the stream, let both recorders drain
-        time.sleep(1.0)
-        recorder.send_signal(signal.SIGKILL)
-        assert recorder.wait(timeout=10) == -signal.SIGKILL
+        assert wait_until_idle([recorder, reference])
+        # The reference is closed before the kill, not after: with the stream frozen and both
+        # drained the bags are the same either way, and a process that shuts its middleware
+        # down after a peer was SIGKILLed can crash in Fast DDS's shared-memory transport
+        # (SIGSEGV in SharedMemChannelResource::release, seen here: exit -11, bag complete).
         reference.send_signal(signal.SIGINT)
         assert reference.wait(timeout=20) == 0
+        recorder.send_signal(signal.SIGKILL)
+        assert recorder.wait(timeout=10) == -signal.SIGKILL
     finally:
-        rig[0].send_signal(signal.SIGCONT)
+        if rig:
+            rig[0].send_signal(signal.SIGCONT)
         for proc in (recorder, reference, *rig):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
@@ -165,15 +218,17 @@ def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path
     # every closed segment reads back on its own, and they join without a gap
     previous = None
     for seg in closed:
-        indices = segment_indices(bag / seg.name)
+        indices = segment_indices(bag / seg.name, f'{namespace}/current')
         assert np.all(np.diff(indices) == 1)
         assert previous is None or indices[0] == previous + 1
         previous = indices[-1]
     # the bag reads as one: the closed segments, contiguous
-    recorded = read_series(bag, 'current', ['index'])['index'].astype(np.int64)
+    recorded = read_series(bag, f'{namespace}/current', ['index'])['index'].astype(np.int64)
     assert np.all(np.diff(recorded) == 1) and recorded[-1] == previous
     # the loss: what the reference has after the killed recorder's last closed segment
-    stream = read_series(ref, 'current', ['index'])['index'].astype(np.int64)
+    stream = read_series(ref, f'{namespace}/current', ['index'])['index'].astype(np.int64)
+    # connected before the first block, the reference holds the stream from its first sample
+    assert stream.size and stream[0] == 0, stream[:1]
     lost = int(stream[-1] - recorded[-1])
     print(f'SIGKILL lost {lost} samples (one 1 s segment: 1024)')
     assert 0 <= lost <= 1024

@@ -54,7 +54,10 @@ def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=10)
         at_kill = len(truth)
-        assert spin_until(executor, lambda: len(truth) > at_kill + 10, timeout=10.0)
+        # 16 blocks after the kill: at most 3 of them before 0 V (first_zero <= 3), so >= 13
+        # at 0 V here and >= 11 in the recording, which may lack the last two (checked below);
+        # 11 blocks could leave fewer than the 10 asserted (seen: 9)
+        assert spin_until(executor, lambda: len(truth) > at_kill + 15, timeout=10.0)
         v_p = np.array([m.voltage_p for m in truth[at_kill:]])
         first_zero = int(np.argmax(np.abs(v_p) < 5.0))
         assert abs(v_p[first_zero]) < 5.0

@@ -6,7 +6,9 @@ serialization equals rosbags' CDR, and the type hashes match). Each message is s
 the latest ``/clock`` time once ``/clock`` runs, else with the node's (system) clock. Topics
 of the contract get their types from the table below; any other topic is typed from the
 graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
-destruction and normal end; a failed write is counted and logged, never fatal.
+destruction and normal end; a failed write is counted and logged, never fatal. Whenever the
+publishers it is connected to change, the recorder logs them (``connected publishers: /current
+1, ...``): a rig started in another process after that line is recorded from its first message.
 
 SIGKILL cannot be caught: with ``segment_duration`` > 0 (s of receive-stamp time, i.e. sim
 time in lockstep runs) the bag is written in segments, each closed and indexed in the bag's
@@ -134,6 +136,7 @@ class RecorderNode(Node):
             else:
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
+        self._connected = dict.fromkeys(self._subs, 0)  # publishers per topic, as last logged
         self._timer = self.create_timer(
             0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
@@ -185,6 +188,13 @@ class RecorderNode(Node):
                 f'{self._writer.failures - self._reported_failures} message(s) could not be '
                 f'written; last: {self._writer.last_error}')
             self._reported_failures = self._writer.failures
+        # Say when the connections change: what a publisher sends before it is connected is
+        # not in the bag, and another process can only learn from this line when that is.
+        connected = {topic: sub.get_publisher_count() for topic, sub in self._subs.items()}
+        if connected != self._connected:
+            self.get_logger().info('connected publishers: ' + ', '.join(
+                f'{topic} {count}' for topic, count in connected.items()))
+        self._connected = connected
         if not self._pending:
             return
         graph = dict(self.get_topic_names_and_types())
