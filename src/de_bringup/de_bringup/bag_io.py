@@ -416,16 +416,21 @@ def _stray_segments(bag: Path, listed: set[str]) -> list[BagSegment]:
     claimed: set[str] = set()
     entries = sorted(bag.iterdir(), key=lambda p: _segment_order(p.name))
     for entry in entries:
-        if not entry.is_dir():
+        try:
+            if not entry.is_dir():
+                continue
+            if (entry / 'metadata.yaml').is_file():
+                names = {Path(n).name for n in
+                         _load_metadata(entry / 'metadata.yaml')['relative_file_paths']}
+                claimed |= names
+                if not names <= listed:
+                    found.append(BagSegment(entry.name, 'unindexed', -1, 0, 0))
+            elif any(p.suffix in STORAGE_SUFFIXES for p in entry.iterdir()):
+                found.append(BagSegment(entry.name, 'incomplete', -1, 0, 0))
+        except FileNotFoundError:
+            # a live recorder moved it while we looked (a segment is renamed into place
+            # when it closes): it is in the next listing
             continue
-        if (entry / 'metadata.yaml').is_file():
-            names = {Path(n).name for n in
-                     _load_metadata(entry / 'metadata.yaml')['relative_file_paths']}
-            claimed |= names
-            if not names <= listed:
-                found.append(BagSegment(entry.name, 'unindexed', -1, 0, 0))
-        elif any(p.suffix in STORAGE_SUFFIXES for p in entry.iterdir()):
-            found.append(BagSegment(entry.name, 'incomplete', -1, 0, 0))
     if not listed and not (bag / 'metadata.yaml').exists():
         found += [BagSegment(e.name, 'incomplete', -1, 0, 0) for e in entries
                   if e.is_file() and e.suffix in STORAGE_SUFFIXES and e.name not in claimed]

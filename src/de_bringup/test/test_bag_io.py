@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -277,3 +278,25 @@ def test_recover_reads_what_is_left_of_a_truncated_sqlite3_file(tmp_path):
     assert 0.3 * 625 < kept < 0.5 * 625 and result.lost == 625 - kept
     assert result.files[0].unreadable == -1 and 'cut short' in result.files[0].note
     assert result.output.joinpath('run_recovered.db3').is_file()
+
+
+def test_a_segment_moved_while_listing_is_not_a_traceback(tmp_path, monkeypatch):
+    """A live recorder renames a segment into place when it closes; listing must not crash."""
+    import de_bringup.bag_io as bag_io
+
+    bag = tmp_path / 'bag'
+    write_segmented(bag, close=False)
+    gone = bag / 'ghost'
+    real_iterdir = Path.iterdir
+
+    def iterdir(self):
+        entries = list(real_iterdir(self))
+        if self == bag:
+            entries.append(gone)  # listed, then renamed away before it is looked at
+        return iter(entries)
+
+    real_is_dir = Path.is_dir
+    monkeypatch.setattr(Path, 'iterdir', iterdir)
+    monkeypatch.setattr(Path, 'is_dir', lambda self: True if self == gone else real_is_dir(self))
+    segments = bag_io.bag_segments(bag)
+    assert all(s.name != 'ghost' for s in segments)
