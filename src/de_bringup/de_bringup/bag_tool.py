@@ -1,5 +1,10 @@
 """
-``de_bag``: look into a bag of this project: topics and counts, CSV export, PNG plots.
+``de_bag``: look into a bag of this project: what it holds, CSV export, PNG plots.
+
+``de_bag info BAG`` gives what ``ros2 bag info`` gives (files, size, storage, duration, start,
+end, message count) and per topic the type, the message count and the mean rate. ``de_bag
+plot BAG TOPIC:FIELD ...`` draws several series against the time since the bag's start, one
+axis per unit (the units of the ``.msg`` comments), a SampleBlock's data per sample.
 
 Reads MCAP and SQLite3 bags, segmented ones (recorder ``segment_duration``) as one bag; a
 segment left by a killed recorder is skipped with one warning line. ``de_bag recover BAG``
@@ -16,9 +21,15 @@ import csv
 import logging
 from pathlib import Path
 import sys
+import time
 
+import numpy as np
+
+from de_bringup.bag_analysis import bag_info
+from de_bringup.bag_analysis import parse_series_specs
+from de_bringup.bag_analysis import plot_data
+from de_bringup.bag_analysis import PlotData
 from de_bringup.bag_analysis import read_series
-from de_bringup.bag_analysis import topic_summary
 from de_bringup.bag_io import bag_segments
 from de_bringup.bag_io import BagError
 from de_bringup.bag_io import recover_bag
@@ -44,12 +55,39 @@ def _cannot_write(path: Path, err: OSError) -> BagError:
     return BagError(f'{path}: cannot write it ({err.strerror or err})')
 
 
+def _when(ns: int | None) -> str:
+    """A bag time as ``ros2 bag info`` gives it: the date (for wall-clock times) and seconds."""
+    if ns is None:
+        return '-'
+    seconds = f'{ns // 1_000_000_000}.{ns % 1_000_000_000:09d}'
+    if ns < 1_000_000_000 * 1_000_000_000:  # before 2001: sim time, no date to give
+        return f'{seconds} s'
+    day = time.strftime('%b %e %Y %H:%M:%S', time.localtime(ns // 1_000_000_000))
+    return f'{day}.{ns % 1_000_000_000 // 1_000_000:03d} ({seconds})'
+
+
+def _bytes(n: int) -> str:
+    if n < 1024:
+        return f'{n} B'
+    power = min(3, int(np.log2(n) // 10))
+    return f'{n / 1024 ** power:.1f} {("KiB", "MiB", "GiB")[power - 1]}'
+
+
 def cmd_info(args: argparse.Namespace) -> int:
-    rows = topic_summary(args.bag)
-    width = max([len(t) for t, _, _ in rows] + [5])
-    print(f'{"topic":<{width}}  {"messages":>9}  type')
-    for topic, msgtype, count in rows:
-        print(f'{topic:<{width}}  {count:>9}  {msgtype}')
+    info = bag_info(args.bag)
+    print(f'Files:             {", ".join(info.files)}')
+    print(f'Bag size:          {_bytes(info.size)}')
+    print(f'Storage id:        {info.storage}')
+    print(f'Duration:          {info.duration_ns * 1e-9:.9f} s')
+    print(f'Start:             {_when(info.start_ns)}')
+    print(f'End:               {_when(info.end_ns)}')
+    print(f'Messages:          {info.messages}')
+    print('Topic information:')
+    width = max([len(t.topic) for t in info.topics] + [5])
+    print(f'{"topic":<{width}}  {"messages":>9}  {"rate (Hz)":>9}  type')
+    for t in info.topics:
+        rate = '-' if t.rate is None else f'{t.rate:.0f}' if t.rate >= 1e3 else f'{t.rate:.4g}'
+        print(f'{t.topic:<{width}}  {t.count:>9}  {rate:>9}  {t.msgtype}')
     segments = bag_segments(args.bag)
     if len(segments) > 1 or any(s.state != 'closed' for s in segments):
         closed = [s for s in segments if s.state == 'closed']
@@ -137,22 +175,54 @@ def cmd_csv(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_plot(args: argparse.Namespace) -> int:
+def draw_plot(data: PlotData, title: str):
+    """
+    A figure of ``data``: one axis per unit, stacked on a shared time axis.
+
+    Series of one unit share an axis; a series without a known unit gets one of its own.
+    The legend names each series ``topic:field [unit]``; a setpoint is drawn as the step it
+    is, held to the bag's end.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    series = read_series(args.bag, args.topic, args.fields)
-    out = _fresh(args.output, args.force)
-    fig, axes = plt.subplots(len(args.fields), 1, sharex=True, squeeze=False,
-                             figsize=(8, 2.2 * len(args.fields) + 0.6))
-    for ax, field in zip(axes[:, 0], args.fields):
-        ax.plot(series['t'], series[field], lw=0.8)
-        ax.set_ylabel(field)
+    groups: dict[object, list] = {}
+    for k, s in enumerate(data.series):
+        groups.setdefault(s.unit if s.unit is not None else ('no unit', k), []).append(s)
+    fig, axes = plt.subplots(len(groups), 1, sharex=True, squeeze=False,
+                             figsize=(8, 2.2 * len(groups) + 0.8))
+    for ax, (unit, members) in zip(axes[:, 0], groups.items()):
+        for s in members:
+            t, y = s.t, s.y
+            style = {}
+            if len(t) <= 50:  # few points: each message shown
+                style.update(marker='.', markevery=list(range(len(t))))
+            if s.msgtype.endswith('/Setpoint') and len(t):  # a setpoint holds until the next
+                t, y = np.append(t, max(data.end, t[-1])), np.append(y, y[-1])
+                style['drawstyle'] = 'steps-post'
+            ax.plot(t, y, lw=0.8, label=s.label, **style)
+        fields = {s.topic.rsplit('/', 1)[-1] if s.field == 'data' else s.field for s in members}
+        name = fields.pop() if len(fields) == 1 else ''
+        ax.set_ylabel(f'{name} [{unit}]'.strip() if isinstance(unit, str) else name)
         ax.grid(True, alpha=0.3)
-    axes[-1, 0].set_xlabel('time (s)')
-    axes[0, 0].set_title(f'{args.bag} {args.topic}')
+        ax.legend(loc='best', fontsize='small')
+    axes[-1, 0].set_xlabel('time since the bag start (s)' if data.bag_time
+                           else 'time since the first plotted message (s)')
+    axes[0, 0].set_title(title, fontsize='medium')
     fig.tight_layout()
+    return fig
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    import matplotlib.pyplot as plt
+
+    data = plot_data(args.bag, parse_series_specs(args.series))
+    if not data.bag_time:
+        print(f'de_bag: note: {args.bag}: the stamps are not in the time base of the bag\'s '
+              'receive times: time is counted from the first plotted message', file=sys.stderr)
+    out = _fresh(args.output, args.force)
+    fig = draw_plot(data, Path(args.bag).resolve().name)
     try:
         fig.savefig(out, dpi=120)
     except OSError as err:
@@ -161,8 +231,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
         raise BagError(f'{out}: {err}') from None
     finally:
         plt.close(fig)
-    print(f'{out}: {len(series["t"])} points')
+    units = ', '.join(dict.fromkeys(s.unit or '-' for s in data.series))
+    print(f'{out}: {len(data.series)} series on {len(fig.axes)} axes ({units}), '
+          f'{sum(len(s.t) for s in data.series)} points')
     return 0
+
+
+PLOT_HELP = """\
+Plot series of a bag against time, to PNG (or any format matplotlib writes: .svg, .pdf).
+
+Each SERIES is TOPIC:FIELD (truth:displacement strain:displacement voltage:data), or give one
+TOPIC and its FIELDs (truth displacement capacitance). Fields are dotted for nested ones
+(header.stamp); the data of a SampleBlock (voltage, current) gives one point per sample, at
+its own sample time. Series of the same unit share an axis, each other unit has its own
+axis below; the units come from the comments of the de_interfaces .msg files (load: N). Time
+runs from the bag's start (its first message).
+"""
 
 
 RECOVER_HELP = """\
@@ -195,7 +279,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_bag', description='Inspect, export and plot a rosbag2 bag (MCAP or SQLite3).')
     sub = parser.add_subparsers(dest='command', required=True)
-    p = sub.add_parser('info', help='topics, types and message counts')
+    p = sub.add_parser('info', help='files, start, end, duration; per topic: type, '
+                                    'message count and rate')
     p.add_argument('bag', type=Path, help='bag directory')
     p.set_defaults(func=cmd_info)
     p = sub.add_parser(
@@ -210,17 +295,24 @@ def build_arg_parser() -> argparse.ArgumentParser:
                    help='replace the output if it exists and is a bag (only metadata.yaml and '
                         '.mcap/.db3 files in it); anything else is never replaced')
     p.set_defaults(func=cmd_recover)
-    for name, helptext in (('csv', 'export fields of one topic to CSV'),
-                           ('plot', 'plot fields of one topic against time to PNG')):
-        p = sub.add_parser(name, help=helptext)
-        p.add_argument('bag', type=Path, help='bag directory')
-        p.add_argument('topic', help='topic, e.g. truth or /act1/current')
-        p.add_argument('fields', nargs='+',
-                       help='fields (dotted for nested); data of a SampleBlock per sample')
-        p.add_argument('-o', '--output', type=Path, required=(name == 'plot'),
-                       help='output file' + (' (default: stdout)' if name == 'csv' else ''))
-        p.add_argument('--force', action='store_true', help='overwrite an existing output')
-        p.set_defaults(func=cmd_csv if name == 'csv' else cmd_plot)
+    p = sub.add_parser('csv', help='export fields of one topic to CSV')
+    p.add_argument('bag', type=Path, help='bag directory')
+    p.add_argument('topic', help='topic, e.g. truth or /act1/current')
+    p.add_argument('fields', nargs='+',
+                   help='fields (dotted for nested, header.stamp in s); data of a SampleBlock '
+                        'per sample')
+    p.add_argument('-o', '--output', type=Path, help='output file (default: stdout)')
+    p.add_argument('--force', action='store_true', help='overwrite an existing output')
+    p.set_defaults(func=cmd_csv)
+    p = sub.add_parser('plot', help='plot TOPIC:FIELD series against time, to PNG',
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description=PLOT_HELP)
+    p.add_argument('bag', type=Path, help='bag directory')
+    p.add_argument('series', nargs='+', metavar='SERIES',
+                   help='TOPIC:FIELD ..., or TOPIC FIELD ...')
+    p.add_argument('-o', '--output', type=Path, required=True, help='output file (.png)')
+    p.add_argument('--force', action='store_true', help='overwrite an existing output')
+    p.set_defaults(func=cmd_plot)
     return parser
 
 

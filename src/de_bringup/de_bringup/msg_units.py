@@ -1,0 +1,175 @@
+"""
+Units of message fields, read from the comments of the ``.msg`` files (no rclpy here).
+
+The interface files carry the unit of each field as the first word of its comment that is an
+SI unit expression (``float64 displacement        # m, laser sensor`` -> ``m``; ``# series
+resistance, ohm (NaN if not estimated)`` -> ``ohm``; ``# 1`` is a dimensionless field). A
+comment listing one unit per value of the message's enumeration (``Setpoint.value``: ``# m,
+1, V, N or J`` beside ``DISPLACEMENT=0`` ... ``ENERGY=4`` and ``uint8 quantity``) gives a unit
+per message, chosen by that enumeration field. Fields a message declares without a unit take
+the one the topic table of the design gives (``voltage`` and ``current`` samples in V and A,
+``load`` in N); a ``builtin_interfaces/Time`` (``header.stamp``) is in s.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from dataclasses import field
+from pathlib import Path
+import re
+
+# SI symbols (and the ones the interface files use: ohm, the dimensionless 1), with prefixes.
+_SYMBOLS = ('m', 's', 'g', 'A', 'K', 'mol', 'cd', 'Hz', 'N', 'Pa', 'J', 'W', 'C', 'V', 'F',
+            'ohm', 'Ω', 'S', 'Wb', 'T', 'H', 'rad', 'sr', 'min', 'h', '1')
+_PREFIXES = 'yzafpnuµmcdhkMGTPEZY'
+_NAMES = '|'.join(sorted(_SYMBOLS[:-1], key=len, reverse=True))
+_FACTOR = re.compile(rf'(?:[{_PREFIXES}]?(?:{_NAMES})|1)(?:\^?-?[0-9])?')
+_UNIT = re.compile(rf'{_FACTOR.pattern}(?:[/*·.]{_FACTOR.pattern})*')
+_ALTERNATIVES = re.compile(rf'^({_UNIT.pattern})((?:, *{_UNIT.pattern})*) +or +'
+                           rf'({_UNIT.pattern})$')
+_FIELD = re.compile(r'^\s*([A-Za-z][\w/]*(?:\[[0-9<=]*\])?)\s+([A-Za-z]\w*)\s*(?:#(.*))?$')
+_CONSTANT = re.compile(r'^\s*([A-Za-z][\w/]*)\s+([A-Z][A-Z0-9_]*)\s*=\s*([^#]+?)\s*(?:#.*)?$')
+
+# The design's topic table: units of fields whose message type does not carry one.
+TOPIC_UNITS = {('voltage', 'data'): 'V', ('current', 'data'): 'A', ('load', 'data'): 'N'}
+TIME_TYPES = ('builtin_interfaces/Time', 'builtin_interfaces/msg/Time')
+
+
+def is_unit(text: str) -> bool:
+    """Whether ``text`` is one SI unit expression (``m``, ``1/s``, ``ohm``, ``kg*m^2``)."""
+    return _UNIT.fullmatch(text.strip()) is not None
+
+
+def unit_of_comment(comment: str) -> str | tuple[str, ...] | None:
+    """
+    The unit a field comment states: a unit, a tuple of per-enumeration units, or None.
+
+    Parenthesised remarks are dropped; then the comment is read as comma-separated parts, and
+    the first part that is one unit expression is the unit. A list ``a, b, ... or z`` of units
+    is one unit per enumeration value.
+
+    :param comment: the text after ``#``.
+    """
+    text = re.sub(r'\([^)]*\)', ' ', comment).strip()
+    alternatives = _ALTERNATIVES.match(text)
+    if alternatives:
+        middle = [p.strip() for p in alternatives.group(2).split(',') if p.strip()]
+        return (alternatives.group(1), *middle, alternatives.group(3))
+    for part in text.split(','):
+        if is_unit(part):
+            return part.strip()
+    return None
+
+
+@dataclass(frozen=True)
+class MessageUnits:
+    """
+    The units of one message type's fields, as its ``.msg`` file states them.
+
+    :param units: field name -> unit, or a tuple with one unit per enumeration value.
+    :param types: field name -> declared type (``std_msgs/Header``, ``float64[]``).
+    :param enum_field: the field the per-enumeration units are chosen by (``quantity``).
+    :param enum_values: the enumeration's constant values, in declaration order.
+    """
+
+    units: dict[str, str | tuple[str, ...] | None] = field(default_factory=dict)
+    types: dict[str, str] = field(default_factory=dict)
+    enum_field: str | None = None
+    enum_values: tuple[int, ...] = ()
+
+
+def parse_msg(text: str) -> MessageUnits:
+    """
+    The field units of one ``.msg`` definition (its first section, before any ``===``).
+
+    :param text: the ``.msg`` text, comments included.
+    """
+    units: dict[str, str | tuple[str, ...] | None] = {}
+    types: dict[str, str] = {}
+    constants: list[tuple[str, int]] = []
+    for line in text.split('\n=====')[0].splitlines():
+        constant = _CONSTANT.match(line)
+        if constant:
+            try:
+                constants.append((constant.group(1), int(constant.group(3), 0)))
+            except ValueError:
+                pass
+            continue
+        match = _FIELD.match(line)
+        if match is None:
+            continue
+        ftype, name, comment = match.groups()
+        types[name] = ftype
+        units[name] = unit_of_comment(comment) if comment else None
+    enum_field, enum_values = None, ()
+    if constants:
+        ctype = constants[0][0]
+        candidates = [n for n, t in types.items() if t == ctype]
+        if len(candidates) == 1 and all(t == ctype for t, _ in constants):
+            enum_field, enum_values = candidates[0], tuple(v for _, v in constants)
+    for name, unit in units.items():  # alternatives that do not fit the enumeration: unknown
+        if isinstance(unit, tuple) and len(unit) != len(enum_values):
+            units[name] = None
+    return MessageUnits(units, types, enum_field, enum_values)
+
+
+def load_units(msg_dir: Path | str, package: str = 'de_interfaces') -> dict[str, MessageUnits]:
+    """
+    The field units of every ``.msg`` file in ``msg_dir``, keyed by ``package/msg/Name``.
+
+    :param msg_dir: a directory of ``.msg`` files (the installed ``share/PKG/msg``).
+    :param package: the package the files belong to.
+    """
+    return {f'{package}/msg/{path.stem}': parse_msg(path.read_text())
+            for path in sorted(Path(msg_dir).glob('*.msg'))}
+
+
+def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
+               topic: str = '') -> str | tuple[str, ...] | None:
+    """
+    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None if no unit is known).
+
+    A tuple (one unit per enumeration value) is resolved per message with
+    :func:`resolve_unit`.
+
+    :param table: from :func:`load_units`.
+    :param msgtype: ``de_interfaces/msg/BenchTruth``, ``std_msgs/msg/Float64``.
+    :param dotted: a field, dotted for nested ones (``header.stamp``).
+    :param topic: the topic, whose last name part selects the design's topic units.
+    """
+    head, _, rest = dotted.partition('.')
+    info = table.get(msgtype)
+    if head == 'header' and rest in ('stamp', 'stamp.sec', 'stamp.nanosec'):
+        return 's'  # exported as seconds
+    if info is not None and rest and info.types.get(head) in TIME_TYPES:
+        return 's'
+    unit = info.units.get(dotted) if info is not None else None
+    if unit is None:
+        unit = TOPIC_UNITS.get((topic.rstrip('/').rsplit('/', 1)[-1], dotted))
+    return unit
+
+
+def resolve_unit(table: dict[str, MessageUnits], msgtype: str, unit, selectors) -> str | None:
+    """
+    One unit for a series whose unit depends on an enumeration field's values.
+
+    :param unit: what :func:`field_unit` gave (a tuple; a str or None is returned unchanged).
+    :param selectors: the enumeration field's values in the series (``Setpoint.quantity``).
+    :returns: the unit if every value selects the same one, else the units joined by
+        ``' or '`` (a series of mixed quantities), or None without values.
+    """
+    if not isinstance(unit, tuple):
+        return unit
+    by_value = dict(zip(table[msgtype].enum_values, unit))
+    found = []
+    for value in selectors:
+        u = by_value.get(int(value), '?')
+        if u not in found:
+            found.append(u)
+    return ' or '.join(found) if found else None
+
+
+def enum_field(table: dict[str, MessageUnits], msgtype: str) -> str | None:
+    """The enumeration field that selects per-message units of ``msgtype``, if any."""
+    info = table.get(msgtype)
+    return info.enum_field if info is not None else None

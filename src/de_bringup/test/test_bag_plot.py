@@ -1,0 +1,243 @@
+"""
+de_bag for a researcher: multi-series plots with the .msg units, ros2-bag-info style info,
+header.stamp in CSV.
+"""
+
+import os
+from pathlib import Path
+import subprocess
+
+from ament_index_python.packages import get_package_prefix
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Float64
+
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+from de_bringup.bag_io import BagWriter
+from de_bringup.bag_io import interface_msg_dir
+from de_bringup.bag_io import make_typestore
+
+DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
+START_NS = 1_765_831_947_000_000_000  # a wall-clock bag: Dec 15 2026, 20:52:27 UTC
+BLOCK, FS = 8, 1000.0                 # samples per block, Hz: one block every 8 ms
+BLOCKS = 10
+
+
+def _stamp(msg, ns: int) -> None:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+@pytest.fixture(scope='module')
+def bag(tmp_path_factory):
+    """
+    A rig's bag in system time: 10 blocks of 8 samples at 1 kHz, truth and strain per block,
+    two displacement setpoints and one load.
+    """
+    path = tmp_path_factory.mktemp('bags') / 'rig'
+    writer = BagWriter(path, 'mcap', make_typestore())
+    for topic, msgtype in (('/truth', 'BenchTruth'), ('/strain', 'StrainEstimate'),
+                           ('/voltage', 'SampleBlock'), ('/setpoint', 'Setpoint')):
+        writer.add_topic(topic, f'de_interfaces/msg/{msgtype}')
+    writer.add_topic('/load', 'std_msgs/msg/Float64')
+    period_ns = int(BLOCK / FS * 1e9)
+    for topic, value, at in (('/setpoint', 1e-4, 0), ('/setpoint', 3e-4, 5 * period_ns)):
+        sp = Setpoint(quantity=Setpoint.DISPLACEMENT, value=value)
+        _stamp(sp, START_NS + at)
+        writer.write(topic, START_NS + at, serialize_message(sp))
+    for b in range(BLOCKS):
+        first = START_NS + b * period_ns
+        received = first + period_ns  # a block arrives when its last sample is taken
+        block = SampleBlock(first_index=b * BLOCK, sample_rate=FS,
+                            data=[1000.0 + b * BLOCK + k for k in range(BLOCK)])
+        _stamp(block, first)
+        writer.write('/voltage', received, serialize_message(block))
+        truth = BenchTruth(last_index=(b + 1) * BLOCK - 1, displacement=1e-5 * b, strain=1e-3)
+        _stamp(truth, received)
+        writer.write('/truth', received, serialize_message(truth))
+        # a covariance: rclpy pads an empty one with 4 bytes rosbags refuses (test_limits_check)
+        strain = StrainEstimate(last_index=(b + 1) * BLOCK - 1, displacement=1.1e-5 * b,
+                                covariance=[0.0])
+        _stamp(strain, received)
+        writer.write('/strain', received + 1000, serialize_message(strain))
+    writer.write('/load', START_NS + 3 * period_ns, serialize_message(Float64(data=0.2)))
+    writer.close()
+    return path
+
+
+def de_bag(*args):
+    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
+                          env=os.environ.copy(), timeout=60)
+
+
+def test_units_come_from_the_msg_comments_and_the_topic_table():
+    from de_bringup.msg_units import field_unit
+    from de_bringup.msg_units import load_units
+    from de_bringup.msg_units import resolve_unit
+
+    table = load_units(interface_msg_dir())
+    # the units DESIGN.md's message listing and topic table give
+    expected = {
+        ('BenchTruth', 'displacement', 'truth'): 'm', ('BenchTruth', 'strain', 'truth'): '1',
+        ('BenchTruth', 'force', 'truth'): 'N', ('BenchTruth', 'charge', 'truth'): 'C',
+        ('StrainEstimate', 'strain_rate', 'strain'): '1/s',
+        ('StrainEstimate', 'energy', 'strain'): 'J',
+        ('CapacitanceEstimate', 'capacitance', 'capacitance'): 'F',
+        ('CapacitanceEstimate', 'resistance', 'capacitance'): 'ohm',
+        ('ActuatorCommand', 'voltage', 'command'): 'V',
+        ('ActuatorCommand', 'peak_current', 'command'): 'A',
+        ('ActuatorCommand', 'power', 'command'): None,
+        ('SampleBlock', 'sample_rate', 'voltage'): 'Hz',
+        ('SampleBlock', 'data', '/act1/voltage'): 'V',
+        ('SampleBlock', 'data', 'current'): 'A', ('SampleBlock', 'first_index', 'current'): None,
+        ('SampleBlock', 'header.stamp', 'current'): 's',
+    }
+    got = {key: field_unit(table, f'de_interfaces/msg/{key[0]}', key[1], key[2])
+           for key in expected}
+    assert got == expected
+    assert field_unit(table, 'std_msgs/msg/Float64', 'data', 'load') == 'N'
+    value = field_unit(table, 'de_interfaces/msg/Setpoint', 'value', 'setpoint')
+    by_quantity = [resolve_unit(table, 'de_interfaces/msg/Setpoint', value, [q])
+                   for q in (Setpoint.DISPLACEMENT, Setpoint.STRAIN, Setpoint.VOLTAGE,
+                             Setpoint.FORCE, Setpoint.ENERGY)]
+    assert by_quantity == ['m', '1', 'V', 'N', 'J']
+    assert resolve_unit(table, 'de_interfaces/msg/Setpoint', value, [0, 2, 0]) == 'm or V'
+
+
+@pytest.mark.parametrize('comment, unit', [
+    (' m, laser sensor (with its noise)', 'm'),
+    (' series resistance, ohm (NaN if not estimated)', 'ohm'),
+    (' +1 charge, 0 off, -1 discharge, mode POWER', None),
+    (' stream index of data[0], counted from 0', None),
+    (' kHz', 'kHz'),
+    (' true', None),
+])
+def test_a_unit_is_the_first_comment_part_that_is_an_si_unit(comment, unit):
+    from de_bringup.msg_units import unit_of_comment
+
+    assert unit_of_comment(comment) == unit
+
+
+def test_plot_data_times_from_the_bag_start_per_sample_with_units(bag):
+    from de_bringup.bag_analysis import plot_data
+
+    data = plot_data(bag, [('truth', 'displacement'), ('strain', 'displacement'),
+                           ('voltage', 'data'), ('setpoint', 'value'), ('load', 'data')])
+    assert data.bag_time and data.zero == pytest.approx(START_NS * 1e-9)
+    labels = [s.label for s in data.series]
+    assert labels == ['/truth:displacement [m]', '/strain:displacement [m]',
+                      '/voltage:data [V]', '/setpoint:value [m]', '/load:data [N]']
+    volts = data.series[2]
+    assert len(volts.t) == BLOCKS * BLOCK  # one point per sample, at its own time
+    np.testing.assert_allclose(volts.t, np.arange(BLOCKS * BLOCK) / FS, atol=1e-6)
+    np.testing.assert_array_equal(volts.y, 1000.0 + np.arange(BLOCKS * BLOCK))
+    np.testing.assert_allclose(data.series[0].t, (np.arange(BLOCKS) + 1) * BLOCK / FS,
+                               atol=1e-6)
+    np.testing.assert_allclose(data.series[3].t, [0.0, 5 * BLOCK / FS], atol=1e-6)
+
+
+def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, tmp_path):
+    from de_bringup.bag_analysis import parse_series_specs
+    from de_bringup.bag_analysis import plot_data
+    from de_bringup.bag_tool import draw_plot
+
+    specs = parse_series_specs(['truth:displacement', 'voltage:data', 'strain:displacement',
+                                'setpoint:value'])
+    fig = draw_plot(plot_data(bag, specs), 'rig')
+    legends = [[t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes]
+    assert legends == [
+        ['/truth:displacement [m]', '/strain:displacement [m]', '/setpoint:value [m]'],
+        ['/voltage:data [V]']]
+    assert [ax.get_ylabel() for ax in fig.axes] == ['[m]', 'voltage [V]']
+    assert fig.axes[1].get_xlabel() == 'time since the bag start (s)'
+    assert fig.axes[0].get_shared_x_axes().joined(fig.axes[0], fig.axes[1])
+    steps = fig.axes[0].get_lines()[2]
+    assert steps.get_drawstyle() == 'steps-post'  # a setpoint holds until the bag's end
+    assert steps.get_xdata()[-1] == pytest.approx(BLOCKS * BLOCK / FS + 1e-6, abs=1e-5)
+
+    out = de_bag('plot', bag, 'truth:displacement', 'strain:displacement', 'voltage:data',
+                 'load:data', '-o', tmp_path / 'rig.png')
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == f'{tmp_path / "rig.png"}: 4 series on 3 axes (m, V, N), 101 points\n'
+    assert (tmp_path / 'rig.png').read_bytes()[:4] == b'\x89PNG'
+    # the one-topic form of before still works
+    out = de_bag('plot', bag, 'truth', 'displacement', 'strain', '-o', tmp_path / 'old.png')
+    assert out.returncode == 0 and '2 series on 2 axes (m, 1)' in out.stdout
+
+
+@pytest.mark.parametrize('series, message', [
+    (('truth:displacement', 'strain'), 'not both'),
+    (('truth:',), "'truth:' is no TOPIC:FIELD series"),
+    (('truth',), 'give TOPIC:FIELD series'),
+    (('truth:nofield',), "no field 'nofield'"),
+    (('nope:data',), 'no topic /nope'),
+])
+def test_plot_bad_series_are_one_line(bag, tmp_path, series, message):
+    out = de_bag('plot', bag, *series, '-o', tmp_path / 'x.png')
+    assert out.returncode == 1 and message in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / 'x.png').exists()
+
+
+def test_info_gives_start_end_duration_and_rates(bag):
+    out = de_bag('info', bag)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    fields = dict(line.split(':', 1) for line in lines[:7])
+    assert fields['Files'].strip() == 'rig.mcap'
+    assert fields['Storage id'].strip() == 'mcap'
+    # first message: the setpoint at START_NS; last: the strain of block 9 (10 blocks + 1 us)
+    assert fields['Duration'].strip() == '0.080001000 s'
+    assert fields['Start'].strip().endswith('(1765831947.000000000)')
+    assert fields['Start'].strip().startswith('Dec 1')  # 15 or 16, by the local time zone
+    assert fields['End'].strip().endswith('(1765831947.080001000)')
+    assert fields['Messages'].strip() == str(3 * BLOCKS + 2 + 1)
+    rows = {line.split()[0]: line.split()[1:] for line in lines[lines.index(
+        'Topic information:') + 2:]}
+    assert rows['/voltage'] == ['10', '125', 'de_interfaces/msg/SampleBlock']  # 1 / 8 ms
+    assert rows['/setpoint'] == ['2', '25', 'de_interfaces/msg/Setpoint']  # 1 / 40 ms
+    assert rows['/load'] == ['1', '-', 'std_msgs/msg/Float64']
+
+
+@pytest.mark.parametrize('field', ['header.stamp', 'header.stamp.sec', 'header.stamp.nanosec'])
+def test_csv_exports_header_stamp(bag, tmp_path, field):
+    out = de_bag('csv', bag, 'truth', field, 'last_index')
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == f't,{field},last_index' and len(lines) == BLOCKS + 1
+    values = np.array([[float(v) for v in line.split(',')] for line in lines[1:]])
+    stamps_ns = START_NS + (np.arange(BLOCKS) + 1) * int(BLOCK / FS * 1e9)
+    expected = {'header.stamp': stamps_ns * 1e-9, 'header.stamp.sec': stamps_ns // 10**9,
+                'header.stamp.nanosec': stamps_ns % 10**9}[field]
+    np.testing.assert_allclose(values[:, 1], expected, rtol=0, atol=1e-6)
+
+
+def test_a_field_that_is_no_number_names_the_message_type_as_ros_does(bag):
+    out = de_bag('csv', bag, 'truth', 'header')
+    assert out.returncode == 1
+    assert out.stderr == ('de_bag: error: de_interfaces/msg/BenchTruth.header is not a number '
+                          'but a message: give one of its fields (header.stamp)\n')
+    assert '__msg__' not in out.stderr
+
+
+def test_stamps_in_another_time_base_count_from_the_first_plotted_message(tmp_path):
+    # sim-time stamps (from 2 s) in a bag the recorder stamped with system time
+    bag = tmp_path / 'mixed'
+    writer = BagWriter(bag, 'mcap', make_typestore())
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    for k in range(5):
+        truth = BenchTruth(last_index=k, displacement=1e-5 * k)
+        _stamp(truth, 2_000_000_000 + k * 10_000_000)
+        writer.write('/truth', START_NS + k * 10_000_000, serialize_message(truth))
+    writer.close()
+    out = de_bag('plot', bag, 'truth:displacement', '-o', tmp_path / 'x.png')
+    assert out.returncode == 0
+    assert out.stderr.startswith(f'de_bag: note: {bag}: the stamps are not in the time base')
+
+    from de_bringup.bag_analysis import plot_data
+    data = plot_data(bag, [('truth', 'displacement')])
+    assert not data.bag_time and data.zero == pytest.approx(2.0)
+    assert data.end == pytest.approx(0.04)
+    np.testing.assert_allclose(data.series[0].t, np.arange(5) * 0.01, atol=1e-9)
