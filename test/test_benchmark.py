@@ -14,6 +14,7 @@ from de_bringup import benchmark
 from de_bringup.run_graph import run
 from de_bringup.run_graph import RunError
 from de_bringup.run_graph import RunSpec
+from de_self_sensing.ekf import compiled_available
 
 pytestmark = pytest.mark.ros
 
@@ -23,7 +24,7 @@ EXPECTED = {
     'fft_estimator_throughput_batched',
     'stack_bench_model_throughput_20', 'stack_bench_model_throughput_1',
     'ekf_lean_throughput', 'ekf_filterpy_throughput',
-}
+} | ({'ekf_compiled_throughput'} if compiled_available() else set())
 
 
 def test_quick_benchmark_prints_and_writes_its_rows(tmp_path, capsys):

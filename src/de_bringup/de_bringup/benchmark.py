@@ -378,7 +378,15 @@ def measure_cores(b: Bench) -> list[Row]:
                          'input rate 20 kHz', note=f'{block}-sample blocks, VOLTAGE 2 kV'))
     v20 = np.concatenate([o.voltage for o in stack_out])
     i20 = np.concatenate([o.current for o in stack_out])
-    for impl, samples in (('lean', stack_samples), ('filterpy', stack_samples // 4)):
+    from de_self_sensing.ekf import compiled_available
+    # the compiled kernel carries the speed target; lean (its fallback) and filterpy (the
+    # readable reference) are shown against the same baseline, without one
+    implementations = [('lean', stack_samples, None), ('filterpy', stack_samples // 4, None)]
+    if compiled_available():  # numba: the target of the compiled kernel is 50 x
+        implementations.insert(0, ('compiled', stack_samples, 50.0))
+    else:
+        b.log('cores: numba is not installed: no compiled EKF row')
+    for impl, samples, target in implementations:
         def ekf_run(impl=impl, samples=samples) -> None:
             ekf = make_ekf(implementation=impl)
             for k in range(0, samples, 20):
@@ -387,8 +395,10 @@ def measure_cores(b: Bench) -> list[Row]:
         b.log(f'cores: EKF {impl} ...')
         rate = _best_rate(samples, ekf_run)
         rows.append(_row(f'ekf_{impl}_throughput', rate, 'samples/s', STACK_FS,
-                         'input rate 20 kHz', low=10.0, on='ratio',
-                         note='20-sample blocks, charging to 2 kV and holding'))
+                         'input rate 20 kHz', low=target, on='ratio',
+                         note='20-sample blocks, charging to 2 kV and holding'
+                         + ('; numba, compiled once and cached on disk' if impl == 'compiled'
+                            else '')))
     return rows
 
 

@@ -763,7 +763,78 @@ class LeanEkf(_EkfBase):
         self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
 
 
-Implementation = Literal['lean', 'filterpy']
+class CompiledEkf(LeanEkf):
+    """
+    :class:`LeanEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`).
+
+    The state is kept in numpy arrays the kernel updates in place; everything else (gap
+    resume, divergence guard, estimates) is :class:`LeanEkf`'s.
+    """
+
+    def __init__(self, config: EkfConfig | None = None,
+                 params: StackParameters | None = None) -> None:
+        from de_self_sensing import ekf_kernel
+        if not ekf_kernel.AVAILABLE:
+            msg = f'the compiled EKF needs numba: {ekf_kernel.IMPORT_ERROR}'
+            raise EkfError(msg)
+        self._kernel = ekf_kernel.run_block
+        self._block_kernel = ekf_kernel.step_block
+        self._out = np.zeros(6)
+        super().__init__(config, params)
+        prm, cfg = self.params, self.config
+        t = cfg.sample_time
+        r = prm.e1 / prm.eta1
+        self._consts = np.array([t, cfg.measurement_noise, prm.kappa, t * prm.gamma1,
+                                 prm.youngs_modulus / 3.0, prm.eta_e, prm.e1, t * r,
+                                 1.0 - t * r, 1.0 / (prm.volume * prm.c_p0), 1.0 / prm.c_p0])
+        ekf_kernel.warm_up()
+
+    def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
+        self._xa = np.array([float(v) for v in x])
+        self._pa = np.array([float(p[i, j]) for i in range(4) for j in range(i, 4)])
+
+    def _get_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        self._x = self._xa.tolist()
+        self._p = self._pa.tolist()
+        return super()._get_state()
+
+    def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
+        """:meth:`_EkfBase.step_block`, the whole block in one compiled call."""
+        v = np.ascontiguousarray(voltage, dtype=np.float64)
+        i = np.ascontiguousarray(current, dtype=np.float64)
+        if v.ndim != 1 or v.shape != i.shape or v.size == 0:
+            _check_block(v, i)  # raises with the message of the other implementations
+        cfg, charge = self.config, self._charge
+        settings = np.array([charge._a, charge._b, cfg.zeta_switch_charge, cfg.zeta_high,
+                             cfg.zeta_low, cfg.min_charge, self.params.r_s])
+        out = self._out
+        self._block_kernel(v, i, charge._q, self._q_prev, settings, self._xa, self._pa,
+                           self._consts, self._q_noise, out)
+        if out[5] == 0.0:
+            msg = 'voltage and current samples must be finite'
+            raise EkfError(msg)
+        charge._q = float(out[0])
+        self._q_prev = float(out[1])
+        x, p = self._get_state()
+        return self._estimate(x, p, float(out[1]), bool(out[2]), int(out[3]), float(out[4]))
+
+    def _run(self, q_in: NDArray[np.float64], q: NDArray[np.float64], y: NDArray[np.float64],
+             observable: NDArray[np.bool_], zeta: NDArray[np.float64]) -> None:
+        self._kernel(np.ascontiguousarray(q_in, dtype=np.float64),
+                     np.ascontiguousarray(q, dtype=np.float64),
+                     np.ascontiguousarray(y, dtype=np.float64),
+                     np.ascontiguousarray(observable, dtype=np.bool_),
+                     np.ascontiguousarray(zeta, dtype=np.float64),
+                     self._xa, self._pa, self._consts, self._q_noise)
+
+
+Implementation = Literal['auto', 'compiled', 'lean', 'filterpy']
+
+
+def compiled_available() -> bool:
+    """Whether :class:`CompiledEkf` can run here (numba importable)."""
+    from de_self_sensing import ekf_kernel
+    return ekf_kernel.AVAILABLE
 
 
 def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = None, *,
@@ -773,14 +844,21 @@ def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = N
 
     :param config: filter configuration (defaults: the paper's).
     :param params: the estimator's stack parameters (defaults: Table 1).
-    :param implementation: ``'lean'`` (fast, for nodes) or ``'filterpy'`` (reference).
-    :raises EkfError: on an unknown implementation.
+    :param implementation: ``'compiled'`` (numba, fastest), ``'lean'`` (pure Python,
+        unrolled), ``'filterpy'`` (the readable reference) or ``'auto'`` (compiled where
+        numba is available, else lean).
+    :raises EkfError: on an unknown implementation, or 'compiled' without numba.
     """
+    if implementation == 'auto':
+        implementation = 'compiled' if compiled_available() else 'lean'
+    if implementation == 'compiled':
+        return CompiledEkf(config, params)
     if implementation == 'lean':
         return LeanEkf(config, params)
     if implementation == 'filterpy':
         return FilterpyEkf(config, params)
-    msg = f"implementation must be 'lean' or 'filterpy', got {implementation!r}"
+    msg = ("implementation must be 'auto', 'compiled', 'lean' or 'filterpy', got "
+           f'{implementation!r}')
     raise EkfError(msg)
 
 

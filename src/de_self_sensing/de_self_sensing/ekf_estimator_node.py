@@ -101,7 +101,23 @@ TRUTH_TOPIC = 'truth'
 STRAIN_TOPIC = 'strain'
 
 FEEDBACKS = ('estimate', 'sensor')
-IMPLEMENTATIONS = ('lean', 'filterpy')
+IMPLEMENTATIONS = ('auto', 'compiled', 'lean', 'filterpy')
+
+
+def _implementation_name(filt) -> str:
+    """Which EKF runs, for the start-up line (auto resolves to one of the others)."""
+    from de_self_sensing.ekf import CompiledEkf
+    from de_self_sensing.ekf import FilterpyEkf
+    from de_self_sensing import ekf_kernel
+    if isinstance(filt, CompiledEkf):
+        return 'compiled with numba'
+    if isinstance(filt, FilterpyEkf):
+        return 'filterpy'
+    if ekf_kernel.AVAILABLE:
+        return 'lean'
+    return f'lean (numba unavailable: {ekf_kernel.IMPORT_ERROR})'
+
+
 MAX_PENDING = 64  # unpaired blocks kept per topic before the oldest are dropped
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 TIMED_BLOCKS = 50  # blocks whose processing time is measured against their period
@@ -199,6 +215,7 @@ class EkfEstimatorNode(Node):
             raise EkfError(msg) from None
         if self._feedback == 'estimate':
             self._ekf = make_ekf(self._config, self._params, implementation=p['implementation'])
+            p['running'] = _implementation_name(self._ekf)
             self._sensor = None
         else:
             self._ekf = None
@@ -233,7 +250,7 @@ class EkfEstimatorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'feedback {self._feedback}'
-            + (f' ({p["implementation"]})' if self._feedback == 'estimate' else '')
+            + (f' (EKF {p["running"]})' if self._feedback == 'estimate' else '')
             + f', {self._sample_rate:g} Hz, q_p,min {self._config.min_charge:g} C, '
             f'zeta {self._config.zeta_low:g} -> {self._config.zeta_high:g} above '
             f'{self._config.zeta_switch_charge:g} C; C_p,0 {self._params.c_p0:g} F, kappa '
@@ -267,8 +284,10 @@ class EkfEstimatorNode(Node):
         d('sample_rate', cfg.sample_rate, float_param(
             'sample rate f_DSP of voltage and current, Hz; a block with another rate is '
             'refused', 1.0, 1.0e7, read_only=True))
-        d('implementation', 'lean', text_param(
-            "EKF implementation: 'lean' (unrolled, for nodes) or 'filterpy' (reference)"))
+        d('implementation', 'auto', text_param(
+            "EKF implementation: 'auto' (compiled where numba is installed, else lean), "
+            "'compiled' (numba), 'lean' (unrolled Python) or 'filterpy' (the reference); all "
+            'give the same trajectory (compiled and lean bit for bit)'))
         d('feedback', 'estimate', text_param(
             "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
             'comparison, strain from the laser (truth topic)'))

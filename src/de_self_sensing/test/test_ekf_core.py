@@ -88,21 +88,45 @@ def test_jacobians_match_finite_differences(x, q):
         assert c[0, j] == pytest.approx(fd_out, rel=1e-7, abs=1e-9)
 
 
-def test_lean_and_filterpy_give_the_same_trajectory():
+def _trajectories(implementations):
     n = 1600
     t = np.arange(n) / FS
     v, i, _ = simulate(charge_then_hold(n, 2e-3), np.where(t > 0.05, 2.0, 0.0), seed=3)
     traj = {}
-    for impl in ('lean', 'filterpy'):
+    for impl in implementations:
         filt = ekf.make_ekf(implementation=impl)
         rows = []
         for k in range(0, n, BLOCK):
             filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK])
             rows.append(np.r_[filt.state, filt.covariance.ravel()])
         traj[impl] = np.array(rows)
+    return traj
+
+
+def test_lean_and_filterpy_give_the_same_trajectory():
+    traj = _trajectories(('lean', 'filterpy'))
     lean, ref = traj['lean'], traj['filterpy']
     scale = np.abs(ref).max(axis=0)
-    assert np.max(np.abs(lean - ref) / scale) < 1e-9
+    assert np.max(np.abs(lean - ref) / scale) < 1e-12
+
+
+@pytest.mark.skipif(not ekf.compiled_available(), reason='numba is not installed')
+def test_the_compiled_filter_is_the_lean_one_and_the_reference():
+    traj = _trajectories(('compiled', 'lean', 'filterpy'))
+    # the same operations in the same order: the same numbers to the last bit or two
+    np.testing.assert_allclose(traj['compiled'], traj['lean'], rtol=1e-14, atol=0.0)
+    scale = np.abs(traj['filterpy']).max(axis=0)
+    assert np.max(np.abs(traj['compiled'] - traj['filterpy']) / scale) < 1e-12
+    assert isinstance(ekf.make_ekf(implementation='auto'), ekf.CompiledEkf)
+
+
+def test_auto_falls_back_to_the_lean_filter_without_numba(monkeypatch):
+    from de_self_sensing import ekf_kernel
+
+    monkeypatch.setattr(ekf_kernel, 'AVAILABLE', False)
+    assert type(ekf.make_ekf(implementation='auto')) is ekf.LeanEkf
+    with pytest.raises(EkfError, match='needs numba'):
+        ekf.make_ekf(implementation='compiled')
 
 
 def test_charge_integrator_is_exact_for_a_held_current():

@@ -1,0 +1,235 @@
+"""
+The EKF's per-sample recursion compiled with numba (no rclpy here).
+
+Paper: 001_ecc4d4a109eb0710.txt, Eq. (13)-(18). :func:`run_block` is
+:meth:`de_self_sensing.ekf.LeanEkf._run` line for line, as a function over arrays, so numba
+can compile it: the same operations in the same order (no ``fastmath``, so no reassociation
+and no fused multiply-adds are introduced), tested against the filterpy reference to 1e-12.
+The machine code is cached on disk beside this module (``cache=True``): the first run on a
+machine compiles it (about a second), later processes load it.
+
+:data:`AVAILABLE` is False when numba cannot be imported; :class:`de_self_sensing.ekf.CompiledEkf`
+then is not offered and ``implementation: auto`` falls back to the pure-Python
+:class:`de_self_sensing.ekf.LeanEkf` (the node says which runs).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+try:  # numba is an optional accelerator: the filter runs without it
+    from numba import njit
+    AVAILABLE = True
+    IMPORT_ERROR = ''
+except ImportError as err:  # pragma: no cover - exercised where numba is missing
+    AVAILABLE = False
+    IMPORT_ERROR = str(err)
+
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
+        """Stand-in decorator: the function stays plain Python."""
+        def wrap(function):
+            return function
+        return wrap
+
+
+@njit(cache=True, nogil=True)
+def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - one recursion
+    """
+    Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
+
+    :param q_in: charge entering each prediction (the previous sample's), C.
+    :param q: charge at each sample, C.
+    :param y: measured output v_DE,m - R_s i_DE,m at each sample, V.
+    :param observable: whether each sample is corrected (Eq. 15).
+    :param zeta: Q scaling of each prediction.
+    :param x: state (strain, strain rate, Maxwell strain, load tension), updated.
+    :param p: upper triangle of P, row-major (00 01 02 03 11 12 13 22 23 33), updated.
+    :param consts: (T, R, kappa, gamma_1 T, Y / 3, eta_E, E_1, T r, 1 - T r,
+        1 / (V C_p0), 1 / C_p0).
+    :param qn: the process noise Q, (4, 4).
+    """
+    t = consts[0]
+    r_meas = consts[1]
+    kap = consts[2]
+    tgam = consts[3]
+    y3 = consts[4]
+    eta_e = consts[5]
+    e1 = consts[6]
+    tr = consts[7]
+    m = consts[8]
+    inv_vc = consts[9]
+    inv_c0 = consts[10]
+    q00 = qn[0, 0]
+    q01 = qn[0, 1]
+    q02 = qn[0, 2]
+    q03 = qn[0, 3]
+    q11 = qn[1, 1]
+    q12 = qn[1, 2]
+    q13 = qn[1, 3]
+    q22 = qn[2, 2]
+    q23 = qn[2, 3]
+    q33 = qn[3, 3]
+    e = x[0]
+    ed = x[1]
+    ee = x[2]
+    sl = x[3]
+    p00 = p[0]
+    p01 = p[1]
+    p02 = p[2]
+    p03 = p[3]
+    p11 = p[4]
+    p12 = p[5]
+    p13 = p[6]
+    p22 = p[7]
+    p23 = p[8]
+    p33 = p[9]
+    for k in range(q.shape[0]):
+        uk = q_in[k]
+        z = zeta[k]
+        # Prediction, Eq. (13) and (16)-(17), from the previous posterior.
+        s = 1.0 - e
+        inv_s = 1.0 / s
+        el = uk * uk * s ** kap * inv_vc  # beta sigma_el, Eq. (11)
+        sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # Eq. (2), (3)
+        tg = tgam * inv_s
+        dsig = sact - sl
+        a = tg * (dsig * inv_s - y3 * (inv_s * inv_s + 2.0 * s) - kap * el * inv_s)
+        b1 = 1.0 - tg * eta_e
+        c = -tg * e1
+        d = -tg
+        e, ed, ee = e + t * ed, ed + tg * dsig, ee + t * ed - tr * ee
+        m00 = p00 + t * p01
+        m01 = p01 + t * p11
+        m02 = p02 + t * p12
+        m03 = p03 + t * p13
+        m10 = a * p00 + b1 * p01 + c * p02 + d * p03
+        m11 = a * p01 + b1 * p11 + c * p12 + d * p13
+        m12 = a * p02 + b1 * p12 + c * p22 + d * p23
+        m13 = a * p03 + b1 * p13 + c * p23 + d * p33
+        m21 = t * p11 + m * p12
+        m22 = t * p12 + m * p22
+        m23 = t * p13 + m * p23
+        p00 = m00 + t * m01 + z * q00
+        p01 = a * m00 + b1 * m01 + c * m02 + d * m03 + z * q01
+        p02 = t * m01 + m * m02 + z * q02
+        p03 = m03 + z * q03
+        p11 = a * m10 + b1 * m11 + c * m12 + d * m13 + z * q11
+        p12 = t * m11 + m * m12 + z * q12
+        p13 = m13 + z * q13
+        p22 = t * m21 + m * m22 + z * q22
+        p23 = m23 + z * q23
+        p33 = p33 + z * q33
+        if not observable[k]:
+            continue
+        # Correction, Eq. (13) and (18), at the predicted state.
+        s = 1.0 - e
+        sk = s ** kap * inv_c0 * q[k]
+        h = -kap * sk / s
+        innov = y[k] - sk
+        ss = h * h * p00 + r_meas
+        k0 = h * p00 / ss
+        k1 = h * p01 / ss
+        k2 = h * p02 / ss
+        k3 = h * p03 / ss
+        e += k0 * innov
+        ed += k1 * innov
+        ee += k2 * innov
+        sl += k3 * innov
+        hk0 = h * k0
+        hk1 = h * k1
+        hk2 = h * k2
+        hk3 = h * k3
+        n00 = p00 - 2.0 * hk0 * p00 + k0 * k0 * ss
+        n01 = p01 - hk0 * p01 - hk1 * p00 + k0 * k1 * ss
+        n02 = p02 - hk0 * p02 - hk2 * p00 + k0 * k2 * ss
+        n03 = p03 - hk0 * p03 - hk3 * p00 + k0 * k3 * ss
+        p11 = p11 - 2.0 * hk1 * p01 + k1 * k1 * ss
+        p12 = p12 - hk1 * p02 - hk2 * p01 + k1 * k2 * ss
+        p13 = p13 - hk1 * p03 - hk3 * p01 + k1 * k3 * ss
+        p22 = p22 - 2.0 * hk2 * p02 + k2 * k2 * ss
+        p23 = p23 - hk2 * p03 - hk3 * p02 + k2 * k3 * ss
+        p33 = p33 - 2.0 * hk3 * p03 + k3 * k3 * ss
+        p00 = n00
+        p01 = n01
+        p02 = n02
+        p03 = n03
+    x[0] = e
+    x[1] = ed
+    x[2] = ee
+    x[3] = sl
+    p[0] = p00
+    p[1] = p01
+    p[2] = p02
+    p[3] = p03
+    p[4] = p11
+    p[5] = p12
+    p[6] = p13
+    p[7] = p22
+    p[8] = p23
+    p[9] = p33
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) before the first real block."""
+    x = np.zeros(4)
+    p = np.eye(4)[np.triu_indices(4)].copy()
+    one = np.ones(1)
+    consts, qn = np.ones(11) * 0.5, np.eye(4) * 1e-12
+    run_block(one * 1e-6, one * 1e-6, one * 100.0, np.ones(1, dtype=np.bool_), one, x, p,
+              consts, qn)
+    step_block(one * 100.0, one * 1e-6, 1e-6, 1e-6, np.ones(7) * 0.5, x, p, consts, qn,
+               np.zeros(6))
+
+
+@njit(cache=True, nogil=True)
+def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
+    """
+    One block of :meth:`de_self_sensing.ekf._EkfBase.step_block` in one call.
+
+    The charge integration of Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
+    :class:`de_self_sensing.ekf.ChargeIntegrator`), the output y = v - R_s i of Eq. (12), the
+    observability of Eq. (15) and the Q scaling per sample, then :func:`run_block`.
+
+    :param v: measured terminal voltage, V, (n,).
+    :param i: measured terminal current, A, (n,).
+    :param charge: the integrator's charge before ``i[0]`` acts, C.
+    :param q_prev: the charge entering the first prediction, C.
+    :param settings: (a, b, zeta_switch_charge, zeta_high, zeta_low, min_charge, R_s).
+    :param x: state, updated.
+    :param p: covariance upper triangle, updated.
+    :param consts: see :func:`run_block`.
+    :param qn: process noise Q.
+    :param out: (charge after the block, last q, last observable, held samples, last zeta,
+        1 if every sample was finite else 0), written.
+    """
+    n = v.shape[0]
+    out[5] = 1.0
+    for k in range(n):
+        if not (np.isfinite(v[k]) and np.isfinite(i[k])):
+            out[5] = 0.0
+            return
+    a = settings[0]
+    b = settings[1]
+    q = np.empty(n)
+    q_in = np.empty(n)
+    zeta = np.empty(n)
+    y = np.empty(n)
+    observable = np.empty(n, dtype=np.bool_)
+    held = 0
+    acc = charge
+    for k in range(n):
+        q[k] = acc
+        acc = b * i[k] + a * acc
+    for k in range(n):
+        q_in[k] = q_prev if k == 0 else q[k - 1]
+        zeta[k] = settings[3] if abs(q_in[k]) > settings[2] else settings[4]
+        y[k] = v[k] - settings[6] * i[k]
+        observable[k] = abs(q[k]) >= settings[5]
+        if not observable[k]:
+            held += 1
+    run_block(q_in, q, y, observable, zeta, x, p, consts, qn)
+    out[0] = acc
+    out[1] = q[n - 1]
+    out[2] = 1.0 if observable[n - 1] else 0.0
+    out[3] = held
+    out[4] = zeta[n - 1]
