@@ -33,6 +33,7 @@ setup(
             'de_calibrate = de_bringup.calibrate_tool:main',
             'de_setpoint = de_bringup.setpoint_tool:main',
             'load_profile = de_bringup.load_profile_node:main',
+            'sample_stream = de_bringup.sample_stream_node:main',
             'de_reproduce = de_bringup.reproduce:main',
             'de_benchmark = de_bringup.benchmark:main',
             'de_identify = de_bringup.identify_tool:main',

@@ -83,6 +83,7 @@ NODE_REGISTRY = {
     'setpoint_waveform': ('de_controllers',
                           'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
     'load_profile': ('de_bringup', 'de_bringup.load_profile_node:LoadProfileNode'),
+    'sample_stream': ('de_bringup', 'de_bringup.sample_stream_node:SampleStreamNode'),
 }
 
 
