@@ -60,6 +60,13 @@ Over-voltage protection (stack/flyback, :mod:`de_hw_sim.flyback`): when the fiel
 power stage discharges whatever the command. The bench logs it (a warning, at most once a
 second, with the number of trips so far, also in the run-complete line) and counts it in
 ``protection_events``; the ``truth`` message is unchanged (DESIGN.md).
+
+End of a run (issue 12): with a ``duration`` the bench stops simulating once it is reached
+("run complete"). Started as its own process (``run_node``), it then exits 0 once every
+subscriber has acknowledged the last blocks (at most ``DELIVERY_TIMEOUT`` later), unless
+``exit_when_done`` is false. That parameter defaults to false when ``hold_start`` is true at
+start: a runner that gates the start (``de_run --separate-processes``) also ends the run, after
+its recorder has drained, and would see an early exit as a failed child.
 """
 
 from __future__ import annotations
@@ -77,6 +84,7 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
+from rclpy.duration import Duration
 from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -119,6 +127,7 @@ CLOCK_TOPIC = '/clock'
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
+DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
 
 
 def _float_param(
@@ -387,6 +396,9 @@ class BenchNode(Node):
         self.watchdog_trips = 0
         self.protection_events = 0  # over-voltage protection trips of the power stage
         self._hold_start = p['hold_start']
+        self._exit_when_done = p['exit_when_done']
+        self._finished_at: float | None = None  # monotonic time of "run complete"
+        self._exit_said = False
         self._command = Command()
         self._load_force = 0.0
         self._started = False
@@ -494,6 +506,11 @@ class BenchNode(Node):
             description='true: do not start until this is set to false (a runner sets it once '
                         'its recorder is connected); false: start once a command publisher is '
                         'present'))
+        d('exit_when_done', not self.get_parameter('hold_start').value, ParameterDescriptor(
+            description='a bench process with a duration exits 0 once the run is complete and '
+                        'its last blocks are delivered; false: it stays up until stopped '
+                        '(default: true, false when hold_start is true at start: a runner '
+                        'that gates the start also ends the run)'))
         d('seed', 0, _int_param('seed of the measurement noise', 0, 2**31 - 1))
         d('rc_resistance', 1.0e6, _float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, _float_param('RC load: capacitance C, F', 1e-18, 1e3))
@@ -551,7 +568,7 @@ class BenchNode(Node):
     def _read_parameters(self) -> dict:
         names = ('transducer', 'power_stage', 'sample_rate', 'block_size', 'duration',
                  'lockstep', 'lockstep_timeout', 'safe_after_timeouts', 'commander',
-                 'command_timeout', 'hold_start', 'seed',
+                 'command_timeout', 'hold_start', 'exit_when_done', 'seed',
                  'rc_resistance', 'rc_capacitance', 'probe_frequency', 'probe_amplitude',
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
                  'drive_step_times', 'drive_step_strains', 'drive_time_constant',
@@ -576,6 +593,8 @@ class BenchNode(Node):
                 self._hold_start = param.value
             elif param.name == 'lockstep_timeout':
                 self._timeout = param.value
+            elif param.name == 'exit_when_done':
+                self._exit_when_done = param.value
         return SetParametersResult(successful=True)
 
     # -- inputs --------------------------------------------------------------------------
@@ -885,6 +904,7 @@ class BenchNode(Node):
         self._publish_block(out, first, last)
         self._waiting_since = time.monotonic()
         if self._blocks.finished:
+            self._finished_at = self._waiting_since
             wall = self._waiting_since - self._wall_start
             sim = self._blocks.time_of(self._blocks.first_index)
             counts = ', '.join(f'{value} {name.replace("_", " ")}' for name, value in (
@@ -917,6 +937,28 @@ class BenchNode(Node):
     def finished(self) -> bool:
         """True once the configured duration has been simulated."""
         return self._blocks.finished
+
+    @property
+    def exit_requested(self) -> bool:
+        """
+        True once the run is complete, ``exit_when_done`` is true and every subscriber has
+        acknowledged the last blocks (or ``DELIVERY_TIMEOUT`` has passed): ``run_node`` then
+        ends the process with status 0. Says so once when it turns true.
+        """
+        if not (self._exit_when_done and self._finished_at is not None):
+            return False
+        if self._exit_said:
+            return True
+        pubs = (self._pub_clock, self._pub_truth, self._pub_voltage, self._pub_current)
+        delivered = all(pub.wait_for_all_acked(Duration(seconds=0)) for pub in pubs)
+        if not delivered and time.monotonic() - self._finished_at < DELIVERY_TIMEOUT:
+            return False
+        self._exit_said = True
+        self.get_logger().info(
+            ('the last blocks are delivered' if delivered else
+             f'a subscriber has not acknowledged the last blocks within {DELIVERY_TIMEOUT:g} s')
+            + ': exiting (exit_when_done; false keeps the bench up after its run)')
+        return True
 
 
 def main(args: list[str] | None = None) -> None:

@@ -27,6 +27,15 @@ Bad command lines: an argument rcl cannot parse (``-p x`` without ``:=``, a miss
 or binary ``--params-file``) is reported in one line with exit status 2, as a refused
 parameter is; an override for a parameter the node does not declare (rclpy ignores it
 silently) is a warning naming the nearest declared name.
+
+``--help`` / ``-h`` (among the arguments before ``--ros-args``): the node is built with its
+defaults in a private context (no ROS arguments, no parameter services, no rosout, in a
+temporary working directory, its log lines held back) and never spun; its declared parameters
+are printed from their descriptors (type, default, range, read-only, the description with
+the unit) and the process exits 0 (:func:`parameter_help`).
+
+A node may end its own process: when its ``exit_requested`` attribute turns true (the bench
+once its ``duration`` is simulated and delivered), the spin ends and the process exits 0.
 """
 
 from __future__ import annotations
@@ -37,20 +46,32 @@ import re
 import signal
 import sys
 import tempfile
+import textwrap
 from typing import Callable
 
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import NameValidationException
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
 
 DISCOVERY_VARIABLE = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 # rcl's messages end in the C source position of each layer (', at /project/src/x.c:12').
 _SOURCE_POSITION = re.compile(r',? at \S+\.c(?:pp)?:\d+')
+HELP_FLAGS = ('-h', '--help')
+HELP_WIDTH = 99
+# Parameters rclpy declares on every node, with no description of their own.
+ROS_PARAMETERS = {
+    'use_sim_time': 'ROS 2: the node clock follows /clock (sim time) instead of the system '
+                    'clock',
+    'start_type_description_service': "ROS 2: offer the node's type description service",
+}
 
 
 def default_discovery() -> str:
@@ -82,7 +103,7 @@ def one_line_error(err: BaseException) -> str:
     return ' '.join(text.split())
 
 
-def init_quietly(args: list[str] | None) -> None:
+def init_quietly(args: list[str] | None, context: Context | None = None) -> None:
     """
     ``rclpy.init`` without rcl's own log lines when it refuses the command line.
 
@@ -90,18 +111,21 @@ def init_quietly(args: list[str] | None) -> None:
     caller says why in one line instead. Whatever rcl writes during a successful init is
     passed on unchanged.
 
+    :param context: the context to initialise (None: rclpy's default one).
+
     :raises RCLError: the command line was refused.
     """
     try:
         sys.stderr.flush()
         saved = os.dup(2)
     except (AttributeError, OSError, ValueError):  # no usable stderr: nothing to hold back
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=args, context=context, signal_handler_options=SignalHandlerOptions.NO)
         return
     with tempfile.TemporaryFile() as held:
         os.dup2(held.fileno(), 2)
         try:
-            rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+            rclpy.init(args=args, context=context,
+                       signal_handler_options=SignalHandlerOptions.NO)
         finally:
             os.dup2(saved, 2)
             os.close(saved)
@@ -132,6 +156,118 @@ def warn_unknown_parameters(node: Node) -> int:
     for line in lines:
         node.get_logger().warning(line)
     return len(lines)
+
+
+def wants_help(args: list[str] | None) -> bool:
+    """True when ``-h`` or ``--help`` is among the arguments that are not ROS arguments."""
+    argv = list(sys.argv if args is None else args)
+    try:
+        plain = remove_ros_args(argv)
+    except _rclpy.RCLError:  # the ROS part does not parse: the arguments before it count
+        plain = argv[:argv.index('--ros-args')] if '--ros-args' in argv else argv
+    return any(arg in HELP_FLAGS for arg in plain[1:])
+
+
+def _value_text(value) -> str:
+    """A parameter value as it is written after ``-p NAME:=``."""
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, str):
+        return repr(value)
+    if isinstance(value, (bytes, bytearray)) or not hasattr(value, '__iter__'):
+        return repr(value)
+    return '[' + ', '.join(_value_text(v) for v in value) + ']'
+
+
+def _range_text(descriptor) -> str:
+    """``range A .. B`` (``, step S``) of a descriptor, or ``''``."""
+    for ranges, show in ((descriptor.floating_point_range, lambda x: f'{x:g}'),
+                         (descriptor.integer_range, str)):
+        if ranges:
+            r = ranges[0]
+            step = f', step {show(r.step)}' if r.step and r.step != 1 else ''
+            return f'range {show(r.from_value)} .. {show(r.to_value)}{step}'
+    return ''
+
+
+def parameter_help(node: Node, program: str) -> str:
+    """
+    The ``--help`` text of a node: usage, what it is, and every parameter it declares.
+
+    :param node: the node, built and not spun.
+    :param program: the executable's name.
+    """
+    usage = (f'usage: {program} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE] '
+             '[-r FROM:=TO]...]')
+    lines = textwrap.wrap(usage, HELP_WIDTH, subsequent_indent=' ' * (len(program) + 8),
+                          break_on_hyphens=False)
+    doc = (type(node).__doc__ or '').strip().split('\n\n')[0]
+    if doc:
+        lines += [''] + textwrap.wrap(' '.join(doc.split()), HELP_WIDTH)
+    lines += [''] + textwrap.wrap(
+        f'Parameters of node {node.get_name()}, with the defaults it starts with when given '
+        'none (set them with --ros-args -p NAME:=VALUE or --params-file FILE; those not '
+        'read-only also while it runs, with ros2 param set):', HELP_WIDTH,
+        break_on_hyphens=False)
+    names = list(node.list_parameters([], 0).names)
+    names.sort(key=lambda name: name in ROS_PARAMETERS)  # the node's own first
+    for name, param, descriptor in zip(names, node.get_parameters(names),
+                                       node.describe_parameters(names)):
+        kind = Parameter.Type(descriptor.type or param.type_.value).name.lower()
+        facts = [kind.replace('_', ' '), f'default {_value_text(param.value)}']
+        facts += [text for text in (_range_text(descriptor),) if text]
+        if descriptor.read_only:
+            facts.append('read-only')
+        if descriptor.additional_constraints:
+            facts.append(descriptor.additional_constraints)
+        lines.append(f'  {name} ({", ".join(facts)})')
+        about = descriptor.description or ROS_PARAMETERS.get(name, '(no description)')
+        lines += textwrap.wrap(about, HELP_WIDTH, initial_indent=' ' * 6,
+                               subsequent_indent=' ' * 6, break_on_hyphens=False)
+    return '\n'.join(lines) + '\n'
+
+
+def print_help(make_node: Callable[..., Node], program: str) -> int:
+    """
+    Build the node with its defaults in a private context, print :func:`parameter_help`.
+
+    Nothing runs: no spin, no parameter services, no rosout; relative paths it creates while
+    it is built (a recorder's bag) land in a temporary directory that is removed; its log
+    lines are held back. :returns: the exit status (2 when the node cannot be built).
+    """
+    context = Context()
+    init_quietly([program], context=context)
+    here = os.getcwd()
+    try:
+        with tempfile.TemporaryDirectory(prefix='de_help_') as scratch, \
+                tempfile.TemporaryFile() as held:
+            os.chdir(scratch)
+            sys.stderr.flush()
+            saved = os.dup(2)
+            os.dup2(held.fileno(), 2)
+            node = None
+            try:
+                node = make_node(context=context, enable_rosout=False,
+                                 start_parameter_services=False)
+                text = parameter_help(node, program)
+            except (ParameterException, ValueError, NameValidationException,
+                    _rclpy.RCLError) as err:
+                text = None
+                problem = one_line_error(err)
+            finally:
+                if node is not None:
+                    node.destroy_node()
+                os.dup2(saved, 2)
+                os.close(saved)
+                os.chdir(here)
+    finally:
+        rclpy.try_shutdown(context=context)
+    if text is None:
+        print(f'{program}: cannot describe its parameters: {problem}', file=sys.stderr)
+        return 2
+    sys.stdout.write(text)
+    sys.stdout.flush()
+    return 0
 
 
 def make_executor(context=None):
@@ -181,11 +317,14 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
     """
     Run one node until SIGINT, SIGTERM or shutdown.
 
-    :param make_node: builds the node (after ``rclpy.init``).
+    :param make_node: builds the node (after ``rclpy.init``); ``--help`` calls it with
+        ``context=``, ``enable_rosout=`` and ``start_parameter_services=`` keywords.
     :param args: command-line arguments, ``sys.argv`` when None.
     :returns: the process exit status.
     """
     discovery = default_discovery()
+    if wants_help(args):
+        return print_help(make_node, os.path.basename((sys.argv if args is None else args)[0]))
     try:
         init_quietly(args)
     except _rclpy.RCLError as err:  # an argument rcl cannot parse
@@ -207,6 +346,8 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         executor.add_node(node)
         while not stop.requested and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
+            if getattr(node, 'exit_requested', False):
+                break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -1,0 +1,137 @@
+"""
+The ``bench`` started as its own process (issue 12, item 7): with a ``duration`` it exits 0
+once that run is complete and its blocks are delivered, unless ``exit_when_done`` is false;
+a bench whose start a runner gates (``hold_start``) stays up for the runner to stop.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+from de_interfaces.msg import SampleBlock
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+import pytest
+
+pytestmark = pytest.mark.ros
+
+QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+FS, BLOCK, BLOCKS = 1024.0, 32, 16
+DURATION = BLOCKS * BLOCK / FS  # s sim
+
+
+def executable(package, name):
+    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
+
+
+def start(package, name, namespace, log, *params):
+    cmd = [executable(package, name), '--ros-args', '-r', f'__ns:={namespace}']
+    for param in params:
+        cmd += ['-p', param]
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+
+
+def stop(proc):
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(
+        ros_context, namespace, tmp_path):
+    probe = Node('probe', context=ros_context, namespace=namespace)
+    blocks = []
+    probe.create_subscription(SampleBlock, 'voltage', blocks.append, QOS)
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(probe)
+    log = open(tmp_path / 'rig.log', 'w+')
+    bench = start('de_hw_sim', 'bench', namespace, log, f'duration:={DURATION}',
+                  f'block_size:={BLOCK}', f'sample_rate:={FS}')
+    controller = start('de_controllers', 'constant_command', namespace, log, 'voltage:=100.0')
+    try:
+        # the subscriber is in place before the bench can start (it waits for its commander)
+        deadline = time.monotonic() + 60.0
+        while bench.poll() is None and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        code = bench.poll()
+        text = Path(log.name).read_text()
+        assert code == 0, f'bench still running or failed ({code}):\n{text[-3000:]}'
+        assert 'run complete' in text, text[-3000:]
+        end = time.monotonic() + 1.0
+        while len(blocks) < BLOCKS and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        # every block of the run reached this subscriber before the bench exited
+        assert [b.first_index for b in blocks] == [k * BLOCK for k in range(BLOCKS)], text
+    finally:
+        stop(bench)
+        stop(controller)
+        log.close()
+        executor.shutdown()
+        probe.destroy_node()
+
+
+@pytest.mark.parametrize('param', ['exit_when_done:=false', 'hold_start:=true'])
+def test_a_bench_told_to_wait_or_gated_by_a_runner_stays_up_after_its_run(
+        param, namespace, tmp_path):
+    log = open(tmp_path / 'rig.log', 'w+')
+    bench = start('de_hw_sim', 'bench', namespace, log, f'duration:={DURATION}',
+                  'lockstep:=false', param)
+    controller = start('de_controllers', 'constant_command', namespace, log, 'voltage:=100.0')
+    try:
+        if param == 'hold_start:=true':  # the runner's start gate: released by a parameter
+            deadline = time.monotonic() + 30.0
+            while 'waiting to start: hold_start' not in Path(log.name).read_text():
+                assert time.monotonic() < deadline, Path(log.name).read_text()
+                time.sleep(0.1)
+            release = _set_parameter(namespace, 'hold_start', False)
+            assert release, Path(log.name).read_text()
+        deadline = time.monotonic() + 60.0
+        while 'run complete' not in Path(log.name).read_text():
+            assert bench.poll() is None, Path(log.name).read_text()
+            assert time.monotonic() < deadline, Path(log.name).read_text()
+            time.sleep(0.1)
+        time.sleep(2.0)
+        assert bench.poll() is None, Path(log.name).read_text()  # still up
+        assert stop(bench) == 0  # and Ctrl-C ends it cleanly
+    finally:
+        stop(bench)
+        stop(controller)
+        log.close()
+
+
+def _set_parameter(namespace, name, value) -> bool:
+    """Set one parameter of the bench from a node of a private context."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    context = Context()
+    rclpy.init(context=context)
+    node = Node('releaser', context=context, namespace=namespace)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        client = AsyncParameterClient(node, f'{namespace}/bench')
+        deadline = time.monotonic() + 20.0
+        while not client.services_are_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        future = client.set_parameters([Parameter(name, value=value)])
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        return future.done() and future.result().results[0].successful
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

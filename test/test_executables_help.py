@@ -1,0 +1,113 @@
+"""
+``EXE --help`` of every node executable (issue 12, item 7): it prints the node's parameters
+with their types, defaults, units and ranges and exits 0, without starting the node.
+
+Each executable is run from its installed path, as ``ros2 run`` runs it.
+"""
+
+import os
+from pathlib import Path
+import re
+import subprocess
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+
+pytestmark = pytest.mark.ros
+
+# Every node executable of DESIGN.md (and the runner's others): package, node class.
+EXECUTABLES = {
+    'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
+    'fft_estimator': ('de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
+    'ekf_estimator': ('de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
+    'pi_controller': ('de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
+    'smc_controller': ('de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
+    'setpoint_waveform': ('de_controllers',
+                          'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
+    'constant_command': ('de_controllers',
+                         'de_controllers.constant_command_node:ConstantCommandNode'),
+    'recorder': ('de_bringup', 'de_bringup.recorder_node:RecorderNode'),
+    'load_profile': ('de_bringup', 'de_bringup.load_profile_node:LoadProfileNode'),
+    'sample_stream': ('de_bringup', 'de_bringup.sample_stream_node:SampleStreamNode'),
+}
+
+# One parameter of each executable and what its entry must say: the unit, and the range or
+# the default where the node gives one.
+EXPECTED = {
+    'bench': ('sample_rate', ['double', 'default 1024.0', 'range 1 .. 1e+07', 'Hz']),
+    'fft_estimator': ('window', ['integer', 'default 64', 'range 4 .. 2048', 'samples']),
+    'ekf_estimator': ('sample_rate', ['double', 'Hz']),
+    'pi_controller': ('kp', ['double', 'V/m']),
+    'smc_controller': ('peak_current', ['double', 'A']),
+    'setpoint_waveform': ('frequency', ['double', 'Hz']),
+    'constant_command': ('voltage', ['double', 'V']),
+    'recorder': ('segment_duration', ['double', 'default 0.0', ' s ']),
+    'load_profile': ('step_values', ['double array', 'N']),
+    'sample_stream': ('decimation', ['integer', 'default 1', 'range 1 .. ']),
+}
+
+
+def executable(package, name):
+    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
+
+
+def run_help(name, flag='--help', cwd=None, extra=()):
+    package = EXECUTABLES[name][0]
+    return subprocess.run([executable(package, name), flag, *extra], capture_output=True,
+                          text=True, timeout=60, env=os.environ.copy(), cwd=cwd)
+
+
+def entries(text):
+    """Parameter name -> its entry (head line and description) in a help text."""
+    found = {}
+    name = None
+    for line in text.splitlines():
+        head = re.match(r'^  (\w+) \((.*)\)$', line)
+        if head:
+            name = head.group(1)
+            found[name] = line
+        elif name and line.startswith('      '):
+            found[name] += ' ' + line.strip()
+        else:
+            name = None
+    return found
+
+
+def declared(name, context):
+    """The parameters the node declares, built in-process (private context)."""
+    import importlib
+
+    module, cls = EXECUTABLES[name][1].split(':')
+    node = getattr(importlib.import_module(module), cls)(context=context)
+    try:
+        return set(node.list_parameters([], 0).names)
+    finally:
+        node.destroy_node()
+
+
+@pytest.mark.parametrize('name', sorted(EXECUTABLES))
+def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context, tmp_path):
+    out = run_help(name, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.startswith(f'usage: {name} '), out.stdout[:500]
+    assert 'Traceback' not in out.stderr, out.stderr
+    found = entries(out.stdout)
+    # every parameter the node declares, and nothing else
+    assert set(found) == declared(name, ros_context), out.stdout
+    for entry in found.values():
+        assert len(entry) > len(entry.split(')')[0]) + 3, f'no description: {entry}'
+    param, words = EXPECTED[name]
+    for word in words:
+        assert word in found[param], found[param]
+    # the node never ran: nothing written where it was started (a recorder makes a bag)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_short_help_flag_and_read_only_marks():
+    out = run_help('bench', flag='-h')
+    assert out.returncode == 0, out.stderr[-2000:]
+    found = entries(out.stdout)
+    assert 'read-only' in found['transducer'], found['transducer']
+    assert 'read-only' not in found['lockstep_timeout'], found['lockstep_timeout']
+    # the ROS arguments are named in the usage line
+    assert '--ros-args' in out.stdout.splitlines()[0]
