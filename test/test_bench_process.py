@@ -50,16 +50,23 @@ def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(
         ros_context, namespace, tmp_path):
     probe = Node('probe', context=ros_context, namespace=namespace)
     blocks = []
-    probe.create_subscription(SampleBlock, 'voltage', blocks.append, QOS)
+    sub = probe.create_subscription(SampleBlock, 'voltage', blocks.append, QOS)
     from rclpy.executors import SingleThreadedExecutor
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(probe)
     log = open(tmp_path / 'rig.log', 'w+')
     bench = start('de_hw_sim', 'bench', namespace, log, f'duration:={DURATION}',
                   f'block_size:={BLOCK}', f'sample_rate:={FS}')
-    controller = start('de_controllers', 'constant_command', namespace, log, 'voltage:=100.0')
+    controller = None
     try:
-        # the subscriber is in place before the bench can start (it waits for its commander)
+        # the bench starts once it has a commander: the controller comes after this subscriber
+        # is matched to the bench, so the whole run is addressed to it
+        deadline = time.monotonic() + 30.0
+        while sub.get_publisher_count() == 0:
+            assert time.monotonic() < deadline, Path(log.name).read_text()
+            executor.spin_once(timeout_sec=0.05)
+        controller = start('de_controllers', 'constant_command', namespace, log,
+                           'voltage:=100.0')
         deadline = time.monotonic() + 60.0
         while bench.poll() is None and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
@@ -74,7 +81,8 @@ def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(
         assert [b.first_index for b in blocks] == [k * BLOCK for k in range(BLOCKS)], text
     finally:
         stop(bench)
-        stop(controller)
+        if controller is not None:
+            stop(controller)
         log.close()
         executor.shutdown()
         probe.destroy_node()
