@@ -187,7 +187,7 @@ class SmcControllerNode(Node):
         self.create_subscription(Setpoint, SETPOINT_TOPIC, self._on_setpoint, SETPOINT_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
-            f'smc_controller: {config.law}, I_m,max {config.peak_current_max:g} A'
+            f'{config.law}, I_m,max {config.peak_current_max:g} A'
             + (f' (adaptive from {config.peak_current_min:g} A)' if config.adaptive_current
                else '')
             + f', omega_g {self._smc.omega_g:.0f} rad/s, D {self._smc.damping:.3g}')

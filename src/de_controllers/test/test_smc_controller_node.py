@@ -246,3 +246,12 @@ def test_watchdog_discharges_while_only_refused_stamps_arrive(rig, spin_until):
     assert all(c.power == 0 for c in later[:first])  # refused: off, never the law's +1
     assert all(c.power == -1 for c in later[first:])  # and the discharge is kept
     assert r.node.status.counts['stamp_refused'] >= 20
+
+
+def test_start_line_does_not_repeat_the_node_name(ros_context, namespace, capfd):
+    from de_controllers.smc_controller_node import SmcControllerNode
+
+    node = SmcControllerNode(context=ros_context, namespace=namespace)
+    node.destroy_node()
+    start = [line for line in capfd.readouterr().err.splitlines() if 'I_m,max' in line]
+    assert len(start) == 1 and start[0].count('smc_controller') == 1, start
