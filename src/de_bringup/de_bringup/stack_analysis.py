@@ -582,8 +582,12 @@ def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str,
         axes[1, 0].semilogx(freqs, phases, 'o-', ms=3, color='C1')
         axes[1, 0].set_ylabel('phase / deg')
     axes[-1, 0].set_xlabel('f / Hz')
+    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import ScalarFormatter
     for a in axes[:, 0]:
         a.grid(True, which='both', lw=0.3)
+        a.xaxis.set_major_formatter(ScalarFormatter())  # 100, 1000: not 10^2, 10^3
+        a.xaxis.set_minor_formatter(NullFormatter())
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
