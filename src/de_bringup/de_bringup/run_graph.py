@@ -22,6 +22,23 @@ one rig's progress: not repeatable.) The run ends when the slowest rig reaches t
 ``RunResult.sim_time`` is that rig's time. Several rigs do not record yet: the recorder
 stamps by the message on ``/clock`` exactly, which a remapped clock is not.
 
+Real time (``--realtime``, or the bench's ``lockstep: false``): the bench paces itself to the
+wall clock and publishes no ``/clock``, so the runner follows the end of the newest ``voltage``
+block instead, the recorder stamps in system time (and records no ``/clock``), a
+``setpoint_waveform`` runs on the system clock unless told otherwise, and progress is shown
+against the wall clock.
+
+The graph is checked before the bench is released: a topic a node of the run subscribes to
+that nothing publishes (``strain`` from an ``fft_estimator`` without a sensing model, ``/clock``
+from a real-time bench) refuses the run in one line naming the cause; ``setpoint``, ``load``
+and ``command`` may come later (``de_setpoint``, a controller started by hand: the bench waits
+for its commander itself).
+
+Parameters: ``--params-file`` sections are read by rclpy's parser and matched as ROS 2 does (the
+node's full name, ``/**`` and ``/*`` wildcards, later sections win); an integer given for a
+parameter the node declares as a float is given to it as that float (the nodes keep ROS 2's
+strict typing, the runner converts, in one process).
+
 Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
 process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
 
@@ -41,6 +58,7 @@ import importlib
 import math
 import os
 from pathlib import Path
+import re
 import signal
 import subprocess
 import sys
@@ -48,6 +66,7 @@ import tempfile
 import time
 from typing import Callable
 
+from de_interfaces.msg import SampleBlock
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import NameValidationException
@@ -55,6 +74,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.parameter import parameter_dict_from_yaml_file
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -64,6 +84,7 @@ from rclpy.validate_topic_name import validate_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
+from de_bringup.recorder_node import CONTRACT_TOPICS
 from de_bringup.recorder_node import RecorderNode
 from de_self_sensing.node_main import default_discovery
 from de_self_sensing.node_main import make_executor
@@ -136,6 +157,8 @@ class RunSpec:
         remapped to ``<rig>/clock`` (module docstring); empty: one rig in ``namespace``.
     :param separate_processes: one process per node instead of one process for all.
     :param stall_timeout: wall seconds without sim-time progress before the run fails.
+    :param realtime: the bench paces itself to the wall clock (``lockstep: false``); the
+        bench's own ``lockstep: false`` means the same (module docstring).
     """
 
     nodes: tuple[NodeSpec, ...]
@@ -148,10 +171,14 @@ class RunSpec:
     rigs: tuple[str, ...] = ()
     separate_processes: bool = False
     stall_timeout: float = 30.0
+    realtime: bool = False
 
     def __post_init__(self) -> None:
         if sum(n.executable == 'bench' for n in self.nodes) != 1:
             msg = 'a run needs exactly one bench node'
+            raise RunError(msg)
+        if self.realtime and self._bench_lockstep() is True:
+            msg = 'realtime and bench:lockstep=true contradict each other: give one of them'
             raise RunError(msg)
         # Every node of an executable has that executable's name: twice is two nodes of one
         # name in one namespace, e.g. two controllers answering each block (issue 11).
@@ -181,6 +208,14 @@ class RunSpec:
             if self.bag is not None:
                 raise RunError('several rigs cannot be recorded yet (run_graph docstring)')
 
+    def _bench_lockstep(self):
+        return next(n for n in self.nodes if n.executable == 'bench').parameters.get('lockstep')
+
+    @property
+    def lockstep(self) -> bool:
+        """False when the bench runs in real time (``realtime``, or its ``lockstep: false``)."""
+        return not self.realtime and self._bench_lockstep() is not False
+
     def rig_namespaces(self) -> tuple[str, ...]:
         """The namespace of each rig (``''``: the root)."""
         return self.rigs or (self.namespace,)
@@ -205,25 +240,78 @@ class RunResult:
         return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
 
 
+def factor_text(factor: float) -> str:
+    """A real-time factor with at least two significant digits (``0.031``, ``1.5``, ``36``)."""
+    if not math.isfinite(factor):
+        return 'inf'
+    if factor == 0.0:
+        return '0'
+    return f'{factor:.0f}' if factor >= 10.0 else f'{factor:#.2g}'.rstrip('.')
+
+
+def wall_text(seconds: float) -> str:
+    """A wall-time span as a person reads it: ``42 s``, ``3 min 05 s``, ``2 h 10 min``."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f'{s} s'
+    if s < 3600:
+        return f'{s // 60} min {s % 60:02d} s'
+    return f'{s // 3600} h {s % 3600 // 60:02d} min'
+
+
+def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = True) -> str:
+    """
+    One progress line: in lockstep the sim time, the real-time factor and the wall time left
+    at that factor; in real time the wall clock, where the bench is against it, and the time
+    left.
+
+    :param sim: sim time reached, s.
+    :param duration: the run's sim time, s.
+    :param wall: wall time since the bench was released, s.
+    """
+    left = max(duration - sim, 0.0)
+    if not lockstep:
+        return (f'wall {wall:8.1f} / {duration:g} s   bench at {sim:.3f} s '
+                f'({max(wall - sim, 0.0):.2f} s behind)   ETA {wall_text(left)}')
+    factor = sim / wall if wall > 0.0 else math.inf
+    eta = wall_text(left / factor) if 0.0 < factor < math.inf else 'unknown'
+    return (f'sim {sim:8.3f} / {duration:g} s   real-time factor {factor_text(factor)}   '
+            f'ETA {eta}')
+
+
 class Monitor(Node):
     """
-    Follows ``/clock`` (raw, without a sim-time TimeSource) for progress and the end.
+    Follows the bench's time for progress and the end: ``/clock`` in lockstep (raw, without a
+    sim-time TimeSource), or in real time, where the bench publishes no ``/clock``, the end of
+    the newest ``voltage`` block (``first_index`` + its samples, over ``sample_rate``).
 
-    :param clocks: the clock topics to follow, one per rig; ``sim_time`` is the slowest's.
+    :param topics: the topics to follow, one per rig; ``sim_time`` is the slowest rig's.
+    :param blocks: ``topics`` are ``SampleBlock`` topics, not ``/clock`` ones.
     """
 
-    def __init__(self, clocks: tuple[str, ...] = ('/clock',), **kwargs) -> None:
+    def __init__(self, topics: tuple[str, ...] = ('/clock',), *, blocks: bool = False,
+                 **kwargs) -> None:
         super().__init__('run_monitor', **kwargs)
+        self.topics = tuple(topics)
         self.sim_time = 0.0
         self.last_progress = time.monotonic()
-        self._times = dict.fromkeys(clocks, 0.0)
+        self._times = dict.fromkeys(self.topics, 0.0)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        for topic in clocks:
-            self.create_subscription(
-                ClockMsg, topic, lambda msg, topic=topic: self._on_clock(topic, msg), qos)
+        for topic in self.topics:
+            if blocks:
+                self.create_subscription(
+                    SampleBlock, topic, lambda msg, topic=topic: self._advance(
+                        topic, (msg.first_index + len(msg.data)) / msg.sample_rate
+                        if msg.sample_rate > 0.0 else None), qos)
+            else:
+                self.create_subscription(
+                    ClockMsg, topic, lambda msg, topic=topic: self._advance(
+                        topic, msg.clock.sec + msg.clock.nanosec * 1e-9), qos)
 
-    def _on_clock(self, topic: str, msg: ClockMsg) -> None:
-        self._times[topic] = msg.clock.sec + msg.clock.nanosec * 1e-9
+    def _advance(self, topic: str, t: float | None) -> None:
+        if t is None:
+            return
+        self._times[topic] = t
         self.sim_time = min(self._times.values())
         self.last_progress = time.monotonic()
 
@@ -233,12 +321,107 @@ def _node_class(executable: str) -> type:
     return getattr(importlib.import_module(module), cls)
 
 
+def as_declared(default, value):
+    """
+    ``value`` in the type of a parameter declared with ``default``: an integer (or a list of
+    them) given for a float parameter (or list) is that float; anything else is unchanged.
+    rclpy refuses ``100`` for a parameter declared ``0.0``; the runner's user meant ``100.0``.
+    """
+    def is_int(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def is_float(v) -> bool:
+        return isinstance(v, float)
+
+    if default is Parameter.Type.DOUBLE or is_float(default):
+        return float(value) if is_int(value) else value
+    floats = default is Parameter.Type.DOUBLE_ARRAY or (
+        isinstance(default, (list, tuple)) and default and all(map(is_float, default)))
+    if floats and isinstance(value, (list, tuple)) and value and all(map(is_int, value)):
+        return [float(v) for v in value]
+    return value
+
+
+def _converting(cls: type) -> type:
+    """
+    ``cls`` with :func:`as_declared` applied to each override as its parameter is declared.
+
+    Only the runner's copy of the node converts: the node itself (``ros2 run``) keeps ROS 2's
+    strict typing. (rclpy takes an override's type as given; the declared type is known only at
+    ``declare_parameters``, which every ``declare_parameter`` goes through.)
+    """
+    def declare_parameters(self, namespace, parameters, ignore_override=False):
+        overrides = self._parameter_overrides
+        for item in parameters:
+            name = f'{namespace}.{item[0]}' if namespace else item[0]
+            if len(item) > 1 and name in overrides:
+                value = as_declared(item[1], overrides[name].value)
+                if value is not overrides[name].value:
+                    overrides[name] = Parameter(name, value=value)
+        return cls.declare_parameters(self, namespace, parameters, ignore_override)
+
+    return type(cls.__name__, (cls,), {'declare_parameters': declare_parameters,
+                                        '__module__': cls.__module__, '__doc__': cls.__doc__})
+
+
 def _node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
-    """A node's parameters; the bench's get the run's duration and the start gate."""
+    """
+    A node's parameters; the bench's get the run's duration, lockstep or real time and the
+    start gate; in real time a ``setpoint_waveform`` runs on the system clock unless told.
+    """
     params = dict(node.parameters)
     if node.executable == 'bench':
-        params.update(duration=float(spec.duration), hold_start=True, lockstep=True)
+        params.update(duration=float(spec.duration), hold_start=True, lockstep=spec.lockstep)
+    if node.executable == 'setpoint_waveform' and not spec.lockstep:
+        params.setdefault('clock', 'system')
     return params
+
+
+# Topics a node may subscribe to with nothing publishing them yet: setpoints and loads come
+# when someone sends them (de_setpoint, a load_profile started later), and the bench waits for
+# its commander itself (a controller started by hand).
+MAY_COME_LATER = frozenset({'setpoint', 'load', 'command'})
+GRAPH_WAIT = 2.0  # s: how long a publisher outside the run (a node started by hand) may take
+
+
+def why_unpublished(spec: RunSpec, subscriber: str, topic: str) -> str:
+    """Why nothing of ``spec`` publishes ``topic`` that ``subscriber`` needs, and the fix."""
+    names = {n.executable for n in spec.nodes}
+    base = topic.rsplit('/', 1)[-1]
+    if base == 'strain' and 'fft_estimator' in names:
+        return ('fft_estimator publishes no strain (no displacement) without a sensing model: '
+                'give it the calibration, --params-file fft_estimator:CALIBRATION.yaml '
+                "(de_calibrate writes one; a scenario's is in bags/<run>_calibration/)")
+    if base == 'strain':
+        return 'add an estimator that publishes it (ekf_estimator, or fft_estimator with a model)'
+    if base == 'clock' and not spec.lockstep:
+        if subscriber == 'setpoint_waveform':
+            return ('a real-time bench publishes no /clock: set setpoint_waveform:clock=system '
+                    '(its default with --realtime)')
+        return f'a real-time bench publishes no /clock, by which {subscriber} is timed'
+    return 'no node of the run publishes it, and none outside it does yet'
+
+
+def graph_problems(spec: RunSpec, subscriptions, publishers, published_outside) -> list[str]:
+    """
+    What keeps the composed graph from running, one sentence each (empty: nothing).
+
+    :param subscriptions: ``(node, topic)`` of the run's nodes, topics fully qualified.
+    :param publishers: the topics the run's nodes publish.
+    :param published_outside: ``topic -> bool``, a publisher in the ROS graph.
+    """
+    problems = []
+    for node, topic in dict.fromkeys(subscriptions):
+        base = topic.rsplit('/', 1)[-1]
+        # a real-time bench has a /clock publisher, but publishes nothing on it
+        silent_clock = base == 'clock' and not spec.lockstep
+        if base in MAY_COME_LATER or (not silent_clock and (
+                topic in publishers or published_outside(topic))):
+            continue
+        executable = node.rsplit('/', 1)[-1]
+        problems.append(f'{node} subscribes {topic}, which nothing publishes: '
+                        f'{why_unpublished(spec, executable, topic)}')
+    return problems
 
 
 def _overrides(params: dict) -> list[Parameter]:
@@ -426,8 +609,13 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     children = None
     interrupted = False
     rigs = spec.rig_namespaces()
-    monitor = Monitor(tuple(spec.clock_topic(rig) for rig in rigs), context=context)
+    if spec.lockstep:
+        monitor = Monitor(tuple(spec.clock_topic(rig) for rig in rigs), context=context)
+    else:  # a real-time bench publishes no /clock
+        monitor = Monitor(tuple(f'{rig}/voltage' for rig in rigs), blocks=True,
+                          context=context)
     nodes.append(monitor)
+    built: list[Node] = []  # the run's nodes in this process
     t_start = None
     try:
         if spec.bag is not None:
@@ -443,28 +631,35 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                                                f'/clock:={spec.clock_topic(rig)}']}
                 for node in spec.nodes:
                     try:
-                        nodes.append(_node_class(node.executable)(
+                        nodes.append(_converting(_node_class(node.executable))(
                             parameter_overrides=_overrides(_node_parameters(spec, node)),
                             **rig_kwargs))
                     except (ParameterException, ValueError, NameValidationException,
                             _rclpy.RCLError) as err:
                         raise RunError(f'{node.executable}: refused its parameters: '
                                        f'{one_line_error(err)}') from None
+                    built.append(nodes[-1])
                     if rig == rigs[0]:  # (one process per node: each child warns itself)
                         for line in unknown_parameter_warnings(nodes[-1]):
                             log(f'warning: {line}')
+        for node in nodes:
+            executor.add_node(node)
+        _check_graph(executor, monitor, spec, built, children, stop)  # before the bag exists
         if spec.bag is not None:
-            rec_params = {'bag': str(spec.bag), 'storage': spec.storage, 'stamps': 'sim',
+            # In real time the bench publishes no /clock: receive stamps are system time.
+            rec_params = {'bag': str(spec.bag), 'storage': spec.storage,
+                          'stamps': 'sim' if spec.lockstep else 'system',
                           'segment_duration': float(spec.segment_duration)}
             if spec.topics is not None:
                 rec_params['topics'] = list(spec.topics)
+            elif not spec.lockstep:
+                rec_params['topics'] = [t for t in CONTRACT_TOPICS if t != '/clock']
             try:
                 recorder = RecorderNode(parameter_overrides=_overrides(rec_params), **kwargs)
             except (ParameterException, ValueError) as err:
                 raise RunError(f'recorder: {one_line_error(err)}') from None
             nodes.append(recorder)
-        for node in nodes:
-            executor.add_node(node)
+            executor.add_node(recorder)
 
         bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
         _release_bench(executor, monitor, recorder, bench_names, children, log, stop)
@@ -478,13 +673,13 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             if children is not None:
                 children.check()
             if now - monitor.last_progress > spec.stall_timeout:
-                msg = (f'run stalled: no /clock for {spec.stall_timeout:g} s at sim time '
-                       f'{monitor.sim_time:.3f} s')
+                msg = (f'run stalled: no {"/clock" if spec.lockstep else "voltage block"} for '
+                       f'{spec.stall_timeout:g} s at sim time {monitor.sim_time:.3f} s')
                 raise RunError(msg)
             if progress_every and now - last_report >= progress_every:
                 last_report = now
-                log(f'sim {monitor.sim_time:8.3f} / {spec.duration:g} s   '
-                    f'real-time factor {monitor.sim_time / (now - t_start):6.1f}')
+                log(progress_line(monitor.sim_time, spec.duration, now - t_start,
+                                  lockstep=spec.lockstep))
                 if on_progress is not None:
                     on_progress(monitor.sim_time, now - t_start)
         wall = time.monotonic() - t_start
@@ -511,6 +706,61 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                      bag=spec.bag, interrupted=interrupted)
 
 
+def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):
+    """
+    ``(subscriptions, publishers)`` of the run's nodes (:func:`graph_problems`): from the
+    nodes themselves in one process, from the ROS graph for children (None until every child
+    node has been discovered).
+    """
+    subscriptions, publishers = [], set()
+    if built:
+        for node in built:
+            name = node.get_fully_qualified_name()
+            subscriptions += [(name, sub.topic_name) for sub in node.subscriptions]
+            publishers |= {pub.topic_name for pub in node.publishers}
+        return subscriptions, publishers
+    known = set(monitor.get_node_names_and_namespaces())
+    for rig in spec.rig_namespaces():
+        namespace = '/' + rig.strip('/')
+        for node in spec.nodes:
+            if (node.executable, namespace) not in known:
+                return None
+            name = namespace.rstrip('/') + '/' + node.executable
+            subscriptions += [(name, topic) for topic, _ in
+                              monitor.get_subscriber_names_and_types_by_node(
+                                  node.executable, namespace)]
+            publishers |= {topic for topic, _ in monitor.get_publisher_names_and_types_by_node(
+                node.executable, namespace)}
+    return subscriptions, publishers
+
+
+def _check_graph(executor, monitor, spec, built, children, stop, timeout: float = 20.0) -> None:
+    """
+    Refuse, in one line, a graph that cannot run (:func:`graph_problems`) while the bench is
+    still held; a missing publisher may come from outside the run within ``GRAPH_WAIT``.
+    """
+    deadline = time.monotonic() + timeout
+    patience = None
+    while True:
+        if stop.requested:
+            raise _Interrupted
+        if children is not None:
+            children.check()
+        endpoints = _run_endpoints(monitor, spec, built)
+        if endpoints is not None:
+            problems = graph_problems(spec, *endpoints,
+                                      lambda topic: monitor.count_publishers(topic) > 0)
+            if not problems:
+                return
+            patience = patience or time.monotonic() + GRAPH_WAIT
+            if time.monotonic() > patience:
+                raise RunError('the graph cannot run: ' + '; '.join(problems))
+        elif time.monotonic() > deadline:
+            msg = f'the graph did not come up within {timeout:g} s (a node did not start)'
+            raise RunError(msg)
+        executor.spin_once(timeout_sec=0.05)
+
+
 def _release_bench(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
     """Wait until the recorder hears every publisher, then set each bench's hold_start false."""
@@ -523,7 +773,8 @@ def _release_bench(executor, monitor, recorder, bench_names, children, log, stop
         if children is not None:
             children.check()
         if all(c.services_are_ready() for c in clients) and (recorder is None or (
-                recorder.matched() and monitor.count_publishers('/clock') > 0)):
+                recorder.matched()
+                and all(monitor.count_publishers(t) > 0 for t in monitor.topics))):
             break
         if time.monotonic() > deadline:
             msg = f'the graph did not come up within {timeout:g} s (is the bench running?)'
@@ -549,15 +800,21 @@ def _release_bench(executor, monitor, recorder, bench_names, children, log, stop
 
 
 def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
-    """Spin until the recorder has received nothing new for ``quiet`` seconds."""
-    last = sum(recorder.counts.values())
+    """
+    Spin until the recorder has received nothing new for ``quiet`` seconds; setpoints do not
+    count (a waveform on the system clock, in real time, goes on publishing after the end).
+    """
+    def total() -> int:
+        return sum(n for topic, n in recorder.counts.items()
+                   if topic.rsplit('/', 1)[-1] != 'setpoint')
+
+    last = total()
     t_quiet = time.monotonic()
     deadline = t_quiet + limit
     while time.monotonic() - t_quiet < quiet and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.02)
-        total = sum(recorder.counts.values())
-        if total != last:
-            last = total
+        if total() != last:
+            last = total()
             t_quiet = time.monotonic()
 
 
@@ -591,36 +848,80 @@ def _flatten(params: dict, prefix: str = '') -> dict:
     return out
 
 
-def load_params_file(path: Path, node: str) -> dict:
+def section_matches(key: str, node_fqn: str) -> bool:
     """
-    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2
-    parameter file (``NODE: {ros__parameters: {...}}``, ``/**``, ``/**/NODE``), of which the
-    sections that match ``node`` are merged in file order.
+    Whether the section ``key`` of a ROS 2 parameter file applies to the node ``node_fqn``
+    (``/ns/name``), as ROS 2 matches them (rclcpp's ``parameter_map_from``): a leading ``/`` is
+    implied, ``/*`` stands for one name, ``/**`` for any number of them (none too).
+    """
+    key = key if key.startswith('/') else '/' + key
+    pattern = ''.join(r'(/\w+)*' if part == '/**' else r'(/\w+)' if part == '/*'
+                      else re.escape(part) for part in re.split(r'(/\*\*|/\*)', key))
+    return re.fullmatch(pattern, node_fqn) is not None
 
-    :raises RunError: unreadable file (missing, binary, not YAML), not a mapping, or a value
-        no ROS parameter can hold.
-    """
+
+def node_fqn(node: str, namespace: str = '') -> str:
+    """The fully qualified name of node ``node`` in ``namespace`` ('' the root, relative ok)."""
+    namespace = namespace.strip('/')
+    return f'/{namespace}/{node}' if namespace else f'/{node}'
+
+
+def _read_yaml(path: Path):
     try:
-        loaded = yaml.safe_load(path.read_text()) or {}
+        return yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
         reason = f'{err.strerror} ' if isinstance(err, OSError) and err.strerror else str(err)
         raise RunError(f'params file {path}: {" ".join(reason.split())}') from None
     except ValueError:  # UnicodeDecodeError: a binary file
         raise RunError(f'params file {path}: not a text (YAML) file') from None
+
+
+def _sections(loaded) -> list:
+    """The node sections (``NODE: {ros__parameters: ...}``) of a parameter file, in order."""
+    if not isinstance(loaded, dict):
+        return []
+    return [k for k, v in loaded.items() if isinstance(v, dict) and 'ros__parameters' in v]
+
+
+def params_file_sections(path: Path) -> list[str]:
+    """The node sections of the ROS 2 parameter file ``path``, in file order."""
+    return [str(k) for k in _sections(_read_yaml(Path(path)))]
+
+
+def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
+    """
+    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2
+    parameter file, of which the sections that apply to ``node`` in ``namespace``
+    (:func:`section_matches`) are read by rclpy's parser, later sections overriding earlier
+    ones as in ROS 2.
+
+    The names are rclpy's (nested mappings as dotted names); the values are read from the
+    YAML by :func:`parameter_value`, because rclpy's parser guesses each type again from
+    ``str(value)``, which makes ``[0, 2.5]`` and ``1e7`` strings.
+
+    :raises RunError: unreadable file (missing, binary, not YAML), not a mapping, a section
+        that is not one, or a value no ROS parameter can hold.
+    """
+    path = Path(path)
+    loaded = _read_yaml(path)
     if not isinstance(loaded, dict):
         raise RunError(f'params file {path}: expected a mapping of name: value')
-    sections = {k: v for k, v in loaded.items()
-                if isinstance(v, dict) and 'ros__parameters' in v}
+    sections = _sections(loaded)
     try:
         if not sections:
             return _flatten(loaded)
         out: dict = {}
-        for key, section in sections.items():
-            if key in ('/**', node, '/' + node) or str(key).endswith('/' + node):
-                params = section['ros__parameters'] or {}
-                if not isinstance(params, dict):
-                    raise RunError(f'{key}: ros__parameters is not a mapping of name: value')
-                out.update(_flatten(params))
+        fqn = node_fqn(node, namespace)
+        for key in (k for k in sections if section_matches(str(k), fqn)):
+            params = loaded[key]['ros__parameters'] or {}
+            if not isinstance(params, dict):
+                raise RunError(f'{key}: ros__parameters is not a mapping of name: value')
+            values = _flatten(params)
+            try:
+                names = parameter_dict_from_yaml_file(str(path), target_nodes=[key])
+            except (RuntimeError, ValueError, TypeError, yaml.YAMLError) as err:
+                raise RunError(f'{key}: {one_line_error(err)}') from None
+            out.update((name, values[name]) for name in names)
         return out
     except RunError as err:
         raise RunError(f'params file {path}: {err}') from None
@@ -630,7 +931,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_run',
         description='Compose nodes in one process (or one process each), run them in lockstep '
-                    'to a sim-time end and record a rosbag2 bag into bags/.',
+                    '(or in real time) to a sim-time end and record a rosbag2 bag into bags/.',
         epilog='example: de_run bench constant_command -p bench:block_size=32 '
                '-p constant_command:voltage=100.0 --duration 2 --bag bags/try1')
     parser.add_argument('nodes', nargs='+', metavar='NODE',
@@ -639,8 +940,13 @@ def build_arg_parser() -> argparse.ArgumentParser:
                         help='a parameter of one node (value read as YAML)')
     parser.add_argument('--params-file', action='append', default=[], metavar='NODE:FILE',
                         help='parameters for one node: a YAML file of name: value, or a ROS 2 '
-                             'parameter file (its sections for NODE are used)')
-    parser.add_argument('--duration', type=float, required=True, help='sim time to run, s')
+                             'parameter file (its sections that apply to NODE, matched as ROS '
+                             '2 does: full name, /* and /**)')
+    parser.add_argument('--duration', type=float, required=True,
+                        help='sim time to run, s (in real time: wall time)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='the bench paces itself to the wall clock (bench lockstep false, '
+                             'as -p bench:lockstep=false); the bag is stamped in system time')
     parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--segment-duration', type=float, default=0.0, metavar='S',
@@ -659,7 +965,13 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         node, _, path = item.partition(':')
         if node not in params or not path:
             raise RunError(f'--params-file {item!r}: expected NODE:FILE with NODE one of the run')
-        params[node].update(load_params_file(Path(path), node))
+        sections = params_file_sections(Path(path))
+        fqn = node_fqn(node, args.namespace)
+        if sections and not any(section_matches(key, fqn) for key in sections):
+            msg = (f'--params-file {item}: no section of it is for {fqn} (it has '
+                   f'{", ".join(sections)}; ROS 2 matches the full node name, /* and /**)')
+            raise RunError(msg)
+        params[node].update(load_params_file(Path(path), node, args.namespace))
     for item in args.param:
         target, _, value = item.partition('=')
         node, _, name = target.partition(':')
@@ -673,7 +985,8 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
     return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
                    segment_duration=args.segment_duration,
                    topics=tuple(args.topics) if args.topics else None,
-                   namespace=args.namespace, separate_processes=args.separate_processes)
+                   namespace=args.namespace, separate_processes=args.separate_processes,
+                   realtime=args.realtime)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -685,7 +998,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'de_run: error: {err}', file=sys.stderr)
         return 1
     print(f'de_run: {result.sim_time:g} s sim in {result.wall_time:.2f} s wall '
-          f'(real-time factor {result.real_time_factor:.1f})'
+          f'(real-time factor {factor_text(result.real_time_factor)})'
           + (f'; bag {result.bag}: {sum(result.counts.values())} messages' if result.bag else ''))
     return 130 if result.interrupted else 0
 

@@ -128,6 +128,7 @@ DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
+TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each with the count)
 
 
 def _float_param(
@@ -813,10 +814,13 @@ class BenchNode(Node):
                         f'no command for {self._quiet_timeouts} lockstep timeouts in a row '
                         f'(block {block}): commanding 0 V until a command arrives')
                 else:
+                    # One line with the count, not one per block: a graph that never answers
+                    # (no estimate, no controller) times out on every block.
                     self.get_logger().warning(
                         f'no command answered block {block} within {self._timeout:g} s: '
-                        + ('0 V held' if self._safe else 'holding the last command'),
-                        throttle_duration_sec=1.0)
+                        + ('0 V held' if self._safe else 'holding the last command')
+                        + f' ({self.timeouts} lockstep timeout(s) so far, said at most every '
+                        f'{TIMEOUT_LOG_PERIOD:g} s)', throttle_duration_sec=TIMEOUT_LOG_PERIOD)
                 self._step()
 
     def _start(self, now: float) -> None:

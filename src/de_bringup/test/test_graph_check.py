@@ -1,0 +1,83 @@
+"""
+``de_run`` checks the composed graph before it releases the bench (issue 12, item 3).
+
+``bench fft_estimator pi_controller setpoint_waveform`` without a calibration crawled at 0.03x
+real time (the PI waited for a displacement the estimator, with no sensing model, never
+publishes) with a warning per block and nothing naming the cause. Such a graph is refused in
+one line that names the missing ``--params-file``; a publisher outside the run counts.
+"""
+
+import os
+from pathlib import Path
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+import pytest
+
+from de_bringup.run_graph import NodeSpec
+from de_bringup.run_graph import RunSpec
+
+pytestmark = pytest.mark.ros
+
+TUBE = ['-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva']
+
+
+def de_run(*args, timeout=60):
+    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
+                          env=os.environ.copy())
+
+
+def test_an_estimate_feedback_pi_without_a_sensing_model_is_refused_naming_the_params_file(
+        namespace):
+    t0 = time.monotonic()
+    out = de_run('bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
+                 '--namespace', namespace, '--duration', '2', timeout=30)
+    assert out.returncode == 1, out.stderr
+    assert time.monotonic() - t0 < 20.0  # it crawled for 64 lockstep timeouts before
+    errors = [line for line in out.stderr.splitlines() if line.startswith('de_run: error:')]
+    assert len(errors) == 1, out.stderr
+    assert f'{namespace}/pi_controller subscribes {namespace}/strain' in errors[0]
+    assert '--params-file fft_estimator:' in errors[0]
+    assert 'no command answered' not in out.stderr and 'Traceback' not in out.stderr
+
+
+def test_a_clock_timed_node_on_a_real_time_bench_is_refused(namespace):
+    out = de_run('bench', 'constant_command', 'load_profile', '--realtime', '--namespace',
+                 namespace, '--duration', '2')
+    assert out.returncode == 1, out.stderr
+    error = out.stderr.strip().splitlines()[-1]
+    assert error.startswith('de_run: error: the graph cannot run: '
+                            f'{namespace}/load_profile subscribes /clock'), error
+    assert 'real-time bench publishes no /clock' in error
+
+
+def test_a_publisher_outside_the_run_satisfies_the_check(ros_context, namespace):
+    # bench + pi_controller in the run, the estimate from a node started by hand
+    from de_interfaces.msg import StrainEstimate
+    from rclpy.node import Node
+
+    from de_bringup.run_graph import run
+
+    outside = Node('hand_started_estimator', namespace=namespace, context=ros_context)
+    outside.create_publisher(StrainEstimate, 'strain', 10)
+    try:
+        result = run(RunSpec(nodes=(NodeSpec('bench', {'transducer': 'tube',
+                                                       'power_stage': 'hva'}),
+                                    NodeSpec('pi_controller')),
+                             duration=0.03, namespace=namespace), log=lambda _: None)
+    finally:
+        outside.destroy_node()
+    assert result.sim_time >= 0.03
+
+
+def test_setpoints_loads_and_commands_may_come_later():
+    from de_bringup.run_graph import graph_problems
+
+    spec = RunSpec(nodes=(NodeSpec('bench'),), duration=1.0)
+    subscriptions = [('/bench', '/command'), ('/bench', '/load'),
+                     ('/pi_controller', '/setpoint'), ('/pi_controller', '/strain')]
+    problems = graph_problems(spec, subscriptions, set(), lambda topic: False)
+    assert len(problems) == 1 and problems[0].startswith('/pi_controller subscribes /strain')
+    assert graph_problems(spec, subscriptions, {'/strain'}, lambda topic: False) == []
