@@ -848,8 +848,8 @@ class BenchNode(Node):
             'command arrives')
 
     def _on_realtime_tick(self) -> None:
-        if self.failed:
-            return
+        if self.failed or self._blocks.finished:
+            return  # after "run complete" nothing is driven: no watchdog, no lateness
         self._watchdog()
         due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
         late = due - self._blocks.block
@@ -921,7 +921,7 @@ class BenchNode(Node):
                 ('safe_stops', self.safe_stops)) if value)
             self.get_logger().info(
                 f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
-                f'(real-time factor {sim / max(wall, 1e-9):.1f}), {self.timeouts} timeout(s)'
+                f'(real-time factor {sim / max(wall, 1e-9):.2g}), {self.timeouts} timeout(s)'
                 + (f', {counts}' if counts else ''))
 
     def _publish_block(self, out, first: int, last: int) -> None:

@@ -192,3 +192,23 @@ def test_mechanics_other_than_free_is_refused_for_the_tube(ros_context, namespac
     with pytest.raises(BenchModelError, match='simulated for stack/flyback only'):
         make_bench(ros_context, namespace, transducer='tube', power_stage='hva',
                    mechanics='blocked')
+
+
+def test_real_time_bench_goes_quiet_after_its_run(ros_context, namespace, spin_until):
+    """After "run complete" in real time: no watchdog trips and no lateness, nothing driven."""
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False, duration=0.25)
+    probe = Probe(ros_context, namespace, voltage=100.0)
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (bench, probe.node):
+        executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: bench.finished, timeout=10.0)
+        trips = bench.watchdog_trips
+        end = time.monotonic() + 0.5  # ten block periods with no command coming
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.02)
+        assert bench.watchdog_trips == trips
+    finally:
+        executor.shutdown()
+        probe.node.destroy_node()
+        bench.destroy_node()
