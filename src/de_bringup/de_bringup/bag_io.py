@@ -26,6 +26,17 @@ rosbag2 (``ros2 bag``, rosbags, :func:`open_bag`) read it as one bag in segment 
 closed ``.mcap`` also opens on its own. With ``segment_duration`` 0 (the default) a bag is one
 storage file, ``BAG/BAG.mcap``, as always.
 
+What a bag keeps of its topics, as rosbag2 on Jazzy keeps it (metadata version 9): each topic's
+``offered_qos_profiles``, the QoS its publishers offered (:func:`offered_qos`, set with
+:meth:`BagWriter.set_offered_qos` before the topic's first message), in ``metadata.yaml`` as a
+list of mappings and in the MCAP channel metadata (SQLite3: the topics table) as a YAML
+string; a replay offers them again (:func:`replay_qos`, ``de_bag play``). DDS discovery does
+not carry a publisher's history and depth: rmw reports them as ``unknown`` and 0, and so
+does the bag, as rosbag2's. The message definitions are the ``.msg`` files as written, comments
+(the units) included, each dependency after a line of 80 ``=`` and ``MSG: pkg/Name``
+(:func:`message_definition`, rosbag2's ``ros2msg`` encoding); rosbags' own would drop the
+comments.
+
 Reading: :func:`open_bag` opens an MCAP or SQLite3 bag with the Jazzy typestore and our
 ``de_interfaces`` types, and turns every way a bag can be missing or broken into a
 :class:`BagError` with a one-line message. A segment left over by a killed recorder is
@@ -60,6 +71,13 @@ from typing import NamedTuple
 import urllib.parse
 
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import Nodetype
+from rosbags.interfaces import Qos
+from rosbags.interfaces import QosDurability
+from rosbags.interfaces import QosHistory
+from rosbags.interfaces import QosLiveliness
+from rosbags.interfaces import QosReliability
+from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer
 from rosbags.typesys import get_types_from_msg
@@ -110,6 +128,129 @@ def make_typestore() -> Typestore:
         types.update(get_types_from_msg(path.read_text(), name))
     store.register(types)
     return store
+
+
+_DELIMITER = '=' * 80 + '\n'
+
+
+def _msg_file(msgtype: str) -> Path | None:
+    """The installed ``.msg`` file of ``pkg/msg/Name`` (None if there is none)."""
+    pkg, _, name = msgtype.split('/')
+    if pkg == INTERFACE_PACKAGE:
+        path = interface_msg_dir() / f'{name}.msg'
+        return path if path.is_file() else None
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        path = Path(get_package_share_directory(pkg)) / 'msg' / f'{name}.msg'
+    except Exception:  # noqa: BLE001 - no ament index, or no such package: none
+        return None
+    return path if path.is_file() else None
+
+
+def _dependencies(typestore: Typestore, msgtype: str) -> list[str]:
+    """The message types ``msgtype``'s fields name directly, sorted (rosbag2's order)."""
+    found = set()
+    for _, desc in typestore.fielddefs[msgtype][1]:
+        while desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            desc = desc[1][0]
+        if desc[0] == Nodetype.NAME:
+            found.add(desc[1])
+    return sorted(found, key=lambda t: t.replace('/msg/', '/'))
+
+
+def message_definition(typestore: Typestore, msgtype: str) -> str:
+    """
+    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it: the ``.msg`` file as it is
+    (comments, and so the units, kept), then each type it uses, depth first, after a line of 80
+    ``=`` and ``MSG: pkg/Name``. A type whose ``.msg`` file is not installed gets rosbags'
+    text (without comments).
+
+    :raises KeyError: ``msgtype`` is not in ``typestore``.
+    """
+    generated: dict[str, str] = {}
+
+    def text(name: str) -> str:
+        path = _msg_file(name)
+        if path is not None:
+            return path.read_text()
+        if not generated:  # rosbags' sections: the type first, then 'MSG: pkg/Name' ones
+            head, *rest = typestore.generate_msgdef(msgtype, ros_version=2)[0].split(_DELIMITER)
+            generated[msgtype] = head
+            for section in rest:
+                title, _, body = section.partition('\n')
+                pkg, _, short = title.removeprefix('MSG: ').partition('/')
+                generated[f'{pkg}/msg/{short}'] = body
+        return generated.get(name, '')
+
+    seen: set[str] = set()
+
+    def definition(name: str) -> str:
+        result = text(name)
+        for dep in _dependencies(typestore, name):
+            if dep not in seen:
+                seen.add(dep)
+                result += '\n' + _DELIMITER + 'MSG: ' + dep.replace('/msg/', '/') + '\n'
+                result += definition(dep)
+        return result
+
+    return definition(msgtype)
+
+
+def _duration(value) -> QosTime:
+    """A QoS duration (an rclpy Duration, or ns) as rosbag2 writes it: sec and nsec."""
+    ns = int(getattr(value, 'nanoseconds', value))
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def offered_qos(profile) -> Qos:
+    """
+    One offered QoS profile as a bag keeps it.
+
+    :param profile: an object with the attributes of rclpy's ``QoSProfile`` (what
+        ``Node.get_publishers_info_by_topic`` gives in ``TopicEndpointInfo.qos_profile``):
+        ``history``, ``depth``, ``reliability``, ``durability``, ``liveliness`` (enums or
+        their rmw values), ``deadline``, ``lifespan``, ``liveliness_lease_duration``
+        (Durations or ns) and ``avoid_ros_namespace_conventions``.
+    """
+    def policy(enum, value):
+        try:
+            return enum(int(value))
+        except ValueError:
+            return enum['UNKNOWN']
+
+    return Qos(policy(QosHistory, profile.history), int(profile.depth),
+               policy(QosReliability, profile.reliability),
+               policy(QosDurability, profile.durability), _duration(profile.deadline),
+               _duration(profile.lifespan), policy(QosLiveliness, profile.liveliness),
+               _duration(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+def replay_qos(profiles, default_depth: int) -> Qos | None:
+    """
+    The QoS to offer when a topic is replayed, chosen from its recorded offers as ``ros2 bag
+    play`` chooses (rosbag2's ``adapt_offer_to_recorded_offers``).
+
+    :param profiles: the topic's recorded ``offered_qos_profiles`` (rosbags ``Qos``).
+    :param default_depth: the keep-last depth used where the recorded history is not known
+        (discovery gives none: ``unknown``, depth 0).
+    :returns: the one profile all publishers offered (the policies that decide whether a
+        subscription matches: reliability, durability, deadline, liveliness and its lease), with
+        the recorded history and depth where they are known; None (the player's default:
+        reliable, volatile) when nothing was recorded or the publishers differed.
+    """
+    profiles = list(profiles)
+    if not profiles:
+        return None
+    first = profiles[0]
+    if any((p.reliability, p.durability, p.deadline, p.liveliness, p.liveliness_lease_duration)
+           != (first.reliability, first.durability, first.deadline, first.liveliness,
+               first.liveliness_lease_duration) for p in profiles[1:]):
+        return None
+    if first.history == QosHistory.KEEP_ALL or (
+            first.history == QosHistory.KEEP_LAST and first.depth > 0):
+        return first
+    return first._replace(history=QosHistory.KEEP_LAST, depth=default_depth)
 
 
 # libyaml's emitter: metadata.yaml is rewritten at every rotation and lists every segment.
@@ -263,6 +404,10 @@ class BagWriter:
         segment ends at the first message stamped ``segment_duration`` or more after the
         segment's start (boundaries on a grid from the first message; a stamp earlier than
         the segment's start, as when stamps switch from system to sim time, restarts it).
+
+    A topic's connection (MCAP schema and channel, SQLite3 topic row) is written with its first
+    message, or when the storage file is closed if it has none, so that the QoS its publishers
+    offered, known once one is there, goes with it (:meth:`set_offered_qos`).
     """
 
     def __init__(self, path: Path | str, storage: str, typestore: Typestore,
@@ -282,7 +427,9 @@ class BagWriter:
         self._segment_ns = int(round(segment_duration * 1e9))
         self._segment_start: int | None = None
         self._topics: dict[str, str] = {}
-        self._connections: dict[str, object] = {}
+        self._definitions: dict[str, tuple[str, str]] = {}  # msgtype -> (msgdef, RIHS01)
+        self._qos: dict[str, tuple[Qos, ...]] = {}
+        self._connections: dict[str, object] = {}  # of the storage file being written
         self.counts: dict[str, int] = {}
         self.segments = 0  # closed segments
         self.failures = 0
@@ -322,15 +469,34 @@ class BagWriter:
         writer.open()
         self._writer = writer
         self._connections = {}
-        for topic, msgtype in self._topics.items():
-            self._connections[topic] = writer.add_connection(
-                topic, msgtype, typestore=self._typestore)
         self._segment_start = None
 
+    def _connection(self, topic: str):
+        """The topic's connection in the storage file being written, added at first use."""
+        conn = self._connections.get(topic)
+        if conn is None:
+            msgtype = self._topics[topic]
+            msgdef, digest = self._definitions[msgtype]
+            conn = self._writer.add_connection(topic, msgtype, msgdef=msgdef, rihs01=digest,
+                                               offered_qos_profiles=self._qos[topic])
+            self._connections[topic] = conn
+        return conn
+
+    def _finish_connections(self) -> None:
+        """Add the topics that had no message, so that the file lists every topic."""
+        for topic in self._topics:
+            try:
+                self._connection(topic)
+            except Exception as err:  # noqa: BLE001 - the file must be closed whatever this does
+                self.failures += 1
+                self.last_error = f'{topic}: {type(err).__name__}: {err}'
+
     def _close_segment(self) -> None:
-        writer, self._writer = self._writer, None
+        writer = self._writer
         if writer is None:
             return
+        self._finish_connections()
+        self._writer = None
         writer.close()
         self._metadata = _fold_segment(self.path, writer.path, self._metadata)
         self.segments += 1
@@ -344,17 +510,38 @@ class BagWriter:
             self.segments += 1
         self._open_segment()
 
-    def add_topic(self, topic: str, msgtype: str) -> None:
-        """Register ``topic`` with its type (``pkg/msg/Name``) before writing to it."""
+    def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
+        """
+        Register ``topic`` with its type (``pkg/msg/Name``) before writing to it.
+
+        :param offered_qos_profiles: what its publishers offer (rosbags ``Qos``, see
+            :func:`offered_qos`), if known already; else :meth:`set_offered_qos` later.
+        """
         if topic in self._topics:
             return
         if msgtype not in self._typestore.types:
             msg = f'{topic}: type {msgtype} is unknown to the typestore'
             raise BagError(msg)
-        self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=self._typestore)
+        if msgtype not in self._definitions:
+            self._definitions[msgtype] = (message_definition(self._typestore, msgtype),
+                                          self._typestore.hash_rihs01(msgtype))
         self._topics[topic] = msgtype
+        self._qos[topic] = tuple(offered_qos_profiles)
         self.counts[topic] = 0
+
+    def set_offered_qos(self, topic: str, profiles) -> None:
+        """
+        The QoS profiles the publishers of ``topic`` offer (one per publisher, rosbags ``Qos``:
+        :func:`offered_qos`), kept in the bag as rosbag2 keeps them. Give them before the
+        topic's first message: the storage file holds them from then on.
+
+        :raises BagError: ``topic`` is not registered or has messages written already.
+        """
+        if topic not in self._topics:
+            raise BagError(f'{topic}: not a topic of this bag (add_topic first)')
+        if self.counts[topic] or topic in self._connections:
+            raise BagError(f'{topic}: messages are already written: its offered QoS is fixed')
+        self._qos[topic] = tuple(profiles)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
         """
@@ -373,7 +560,7 @@ class BagWriter:
                     self._rotate()
                     steps = (timestamp_ns - start) // self._segment_ns
                     self._segment_start = start + steps * self._segment_ns
-            self._writer.write(self._connections[topic], timestamp_ns, data)
+            self._writer.write(self._connection(topic), timestamp_ns, data)
         except Exception as err:  # noqa: BLE001 - keep the recording whatever one write does
             self.failures += 1
             self.last_error = f'{topic}: {type(err).__name__}: {err}'
@@ -389,6 +576,7 @@ class BagWriter:
         if self._segment_ns:
             self._close_segment()
         else:
+            self._finish_connections()
             self._writer.close()
 
 
@@ -465,16 +653,52 @@ def bag_segments(path: Path | str) -> list[BagSegment]:
     return listed + _stray_segments(path, {s.name for s in listed})
 
 
+ROS1_MAGIC = b'#ROSBAG V2.0'
+
+
+def _is_ros1_bag(path: Path) -> bool:
+    try:
+        with open(path, 'rb') as handle:
+            return handle.read(len(ROS1_MAGIC)) == ROS1_MAGIC
+    except OSError:
+        return False
+
+
+def ros1_bag_error(path: Path | str) -> BagError | None:
+    """
+    The one-line error for a ROS 1 bag given as a bag (the file, or a folder holding such
+    files and no rosbag2 metadata), else None: a ROS 1 bag is neither broken nor a killed
+    recording, it needs converting.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / 'metadata.yaml').exists():
+            return None
+        found = sorted(p for p in path.iterdir() if p.is_file() and _is_ros1_bag(p))
+    else:
+        found = [path] if _is_ros1_bag(path) else []
+    if not found:
+        return None
+    where = f'{path} is a ROS 1 bag' if found == [path] else (
+        f'{path} holds ROS 1 bags ({_names([p.name for p in found])}), no rosbag2 bag')
+    return BagError(f'{where}: the tools read rosbag2 bags (MCAP or SQLite3); convert it '
+                    f'first: rosbags-convert --src {found[0]} --dst {found[0].with_suffix("")}')
+
+
 def _bag_directory(path: Path | str) -> Path:
     """
     ``path`` as a bag directory to read; a missing path or a file is refused in one line.
 
     A file is never taken for the directory it lies in: that directory may be another bag,
-    or none (a file path silently read as its folder's bag gave the wrong data).
+    or none (a file path silently read as its folder's bag gave the wrong data). A ROS 1
+    bag is named as one (:func:`ros1_bag_error`).
     """
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag')
+    ros1 = ros1_bag_error(path)
+    if ros1 is not None:
+        raise ros1
     if not path.is_dir():
         hint = f': {path.parent}?' if (path.parent / 'metadata.yaml').is_file() else ''
         raise BagError(f'{path} is a file, not a bag: give the bag directory (the one holding '
@@ -637,6 +861,9 @@ def _recovery_sources(bag: Path) -> tuple[dict | None, str, list[tuple[Path, str
     """
     if not bag.exists():
         raise BagError(f'{bag}: no such directory')
+    ros1 = ros1_bag_error(bag)
+    if ros1 is not None:
+        raise ros1
     if not bag.is_dir():
         raise BagError(f'{bag} is a file: give the bag directory (the one holding '
                        'metadata.yaml and the .mcap or .db3 files)')

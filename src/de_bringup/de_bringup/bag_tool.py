@@ -249,6 +249,30 @@ runs from the bag's start (its first message).
 """
 
 
+def cmd_play(args: argparse.Namespace) -> int:
+    from de_bringup.bag_play import play
+    from de_bringup.bag_play import PlayOptions
+
+    return play(PlayOptions(
+        bag=args.bag, topics=tuple(args.topics) if args.topics else None, rate=args.rate,
+        clock=args.clock, lockstep=args.lockstep, timeout=args.timeout,
+        namespace=args.namespace, wait=args.wait))
+
+
+PLAY_HELP = """\
+Replay the topics of a bag into a live graph, e.g. a recorded run's voltage and current into
+a fresh fft_estimator, or its setpoints into a controller.
+
+Each topic is published with the QoS its recorded publishers offered (metadata.yaml
+offered_qos_profiles, as ros2 bag play does): setpoint reliable and transient-local, so
+controllers match it; where the bag does not know the history (discovery gives none) the
+player keeps the last 1000 messages. Messages go out at their recorded times, --rate times
+as fast, or, with --lockstep TOPIC, each block after TOPIC has answered the last one (as the
+lockstep bench waits for its command). It first waits up to --wait s for a subscriber on
+every topic, and at the end until every message is acknowledged. Exit status 0 when played,
+1 on a bad bag or argument (one line), 130 when stopped by Ctrl-C.
+"""
+
 RECOVER_HELP = """\
 Recover the messages of one bag directory into a new, complete bag.
 
@@ -295,6 +319,28 @@ def build_arg_parser() -> argparse.ArgumentParser:
                    help='replace the output if it exists and is a bag (only metadata.yaml and '
                         '.mcap/.db3 files in it); anything else is never replaced')
     p.set_defaults(func=cmd_recover)
+    p = sub.add_parser(
+        'play', help='replay topics of a bag with their recorded QoS and timing',
+        formatter_class=argparse.RawDescriptionHelpFormatter, description=PLAY_HELP)
+    p.add_argument('bag', type=Path, help='bag directory')
+    p.add_argument('--topics', nargs='+', metavar='TOPIC',
+                   help='topics to replay, as recorded (voltage is /voltage; default: every '
+                        'topic with messages)')
+    p.add_argument('--rate', type=float, default=1.0,
+                   help='speed factor of the recorded timing (default 1; 2: twice as fast)')
+    p.add_argument('--clock', action='store_true',
+                   help='publish /clock with the bag time of each message, for sim-time nodes '
+                        '(a recorded /clock is then not replayed)')
+    p.add_argument('--lockstep', metavar='TOPIC',
+                   help='pace by answers instead of time: the next block only after TOPIC '
+                        '(capacitance, strain or command) answered the last one')
+    p.add_argument('--timeout', type=float, default=1.0,
+                   help='s to wait for a lockstep answer before going on (default 1)')
+    p.add_argument('--namespace', default='', metavar='NS',
+                   help='replay /voltage as NS/voltage, /clock as NS/clock (default: as recorded)')
+    p.add_argument('--wait', type=float, default=5.0,
+                   help='s to wait for a subscriber on every topic before starting (default 5)')
+    p.set_defaults(func=cmd_play)
     p = sub.add_parser('csv', help='export fields of one topic to CSV')
     p.add_argument('bag', type=Path, help='bag directory')
     p.add_argument('topic', help='topic, e.g. truth or /act1/current')

@@ -46,6 +46,7 @@ from std_msgs.msg import Float64
 from de_bringup.bag_io import BagError
 from de_bringup.bag_io import BagWriter
 from de_bringup.bag_io import make_typestore
+from de_bringup.bag_io import offered_qos
 from de_bringup.bag_io import STORAGES
 from de_self_sensing.node_main import one_line_error
 from de_self_sensing.node_main import run_node
@@ -126,6 +127,7 @@ class RecorderNode(Node):
         self._sim_time_ns = 0 if stamps == 'sim' else None
         self._use_clock = stamps != 'system'
         self._subs = {}
+        self._offers: dict[str, int] = {}  # topic -> publishers whose offered QoS the bag keeps
         self._pending = []
         # /clock first: the executor serves a node's ready subscriptions in creation order, so
         # a block's /clock is taken before the block's messages that arrived with it.
@@ -169,6 +171,8 @@ class RecorderNode(Node):
         is_clock = msgtype == 'rosgraph_msgs/msg/Clock'
 
         def on_message(data: bytes) -> None:
+            if topic not in self._offers:  # learned once, when the first message arrives
+                self._learn_offered_qos(topic)
             if is_clock and self._use_clock:
                 clock = deserialize_message(data, ClockMsg).clock
                 self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
@@ -181,6 +185,17 @@ class RecorderNode(Node):
             msg_class, topic, on_message,
             SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == 'setpoint' else RECORD_QOS,
             raw=True)
+
+    def _learn_offered_qos(self, topic: str) -> None:
+        """
+        Give the writer the QoS each publisher of ``topic`` offers, as rosbag2 records it (the
+        bag keeps them; ``de_bag play`` and ``ros2 bag play`` offer them again: a setpoint
+        replayed transient-local is matched by the controllers).
+        """
+        profiles = [offered_qos(info.qos_profile)
+                    for info in self.get_publishers_info_by_topic(topic)]
+        self._writer.set_offered_qos(topic, profiles)
+        self._offers[topic] = len(profiles)
 
     def _on_timer(self) -> None:
         if self._writer.failures > self._reported_failures:
@@ -222,6 +237,9 @@ class RecorderNode(Node):
         """Close the bag and log what it holds (idempotent)."""
         if self._writer.closed:
             return
+        for topic in self._subs:  # a topic without a message: what its publishers offer
+            if topic not in self._offers:
+                self._learn_offered_qos(topic)
         self._writer.close()
         total = sum(self._writer.counts.values())
         segments = self._writer.segments
