@@ -437,6 +437,7 @@ class BagWriter:
         self.closed = False
         self._writer: Writer | None = None
         self._metadata: dict | None = None  # of the closed segments, as on disk
+        self._custom: dict[str, str] = {}  # metadata.yaml custom_data, of every segment
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             if self._segment_ns:
@@ -467,6 +468,8 @@ class BagWriter:
         writer = Writer(self.path / f'{self.path.name}_{self.segments}', version=9,
                         storage_plugin=STORAGES[self._storage])
         writer.open()
+        for key, value in self._custom.items():
+            writer.set_custom_data(key, value)
         self._writer = writer
         self._connections = {}
         self._segment_start = None
@@ -542,6 +545,12 @@ class BagWriter:
         if self.counts[topic] or topic in self._connections:
             raise BagError(f'{topic}: messages are already written: its offered QoS is fixed')
         self._qos[topic] = tuple(profiles)
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Set ``key: value`` in the bag's ``custom_data`` (metadata.yaml) before it closes."""
+        self._custom[key] = value
+        if self._writer is not None:
+            self._writer.set_custom_data(key, value)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
         """

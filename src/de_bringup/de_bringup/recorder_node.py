@@ -3,7 +3,15 @@ The ``recorder`` node: writes the topics of a rig into a rosbag2 bag with ``rosb
 
 Subscriptions are raw: the CDR bytes that arrive are written as they are (rclpy's
 serialization equals rosbags' CDR, and the type hashes match). Each message is stamped with
-the latest ``/clock`` time once ``/clock`` runs, else with the node's (system) clock. Topics
+the latest ``/clock`` time (``stamps: sim``; 0 before the first) or the node's system clock
+(``stamps: system``). A bag has one time base, named in its ``metadata.yaml``
+(``custom_data: time_base: sim`` or ``system``): with ``stamps: auto`` (the default) what
+arrives before the first ``/clock`` is held, and written with that clock's time when it comes;
+when none has come ``clock_wait`` s (wall) after the first message of the rig's outputs (any
+topic but ``setpoint`` and ``load``, which are sent by hand before a rig starts) the bag is in
+system time, what was held is written with its arrival times, and a ``/clock`` that starts
+later is recorded but does not stamp (issue 12: a setpoint received before the first
+``/clock`` was stamped in wall time, the rest in sim time, and the bag spanned 57 years). Topics
 of the contract get their types from the table below; any other topic is typed from the
 graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
 destruction and normal end; a failed write is counted and logged, never fatal. Whenever the
@@ -29,6 +37,7 @@ from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
+from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
@@ -70,6 +79,8 @@ RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RCLError = _rclpy.RCLError
+# Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
+RIG_INPUTS = ('setpoint', 'load')
 
 
 def type_name(msg_class) -> str:
@@ -96,7 +107,14 @@ class RecorderNode(Node):
             read_only=True))
         self.declare_parameter('stamps', 'auto', ParameterDescriptor(
             description='receive stamps: sim (latest /clock, 0 before the first), system, or '
-                        'auto (sim once /clock runs, system before)', read_only=True))
+                        'auto (sim when a /clock comes, what came before held and stamped with '
+                        'it; system when none came within clock_wait; never both in one bag)',
+            read_only=True))
+        self.declare_parameter('clock_wait', 5.0, ParameterDescriptor(
+            description='stamps auto: s (wall) from the first message other than setpoint and '
+                        'load without a /clock after which the bag is in system time, 0 .. 60',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)],
+            read_only=True))
         self.declare_parameter('segment_duration', 0.0, ParameterDescriptor(
             description='s of receive-stamp time per bag segment, the most a SIGKILL of the '
                         'recorder loses; 0: one storage file, lost whole by a SIGKILL',
@@ -126,6 +144,21 @@ class RecorderNode(Node):
             raise ValueError(str(err)) from None
         self._sim_time_ns = 0 if stamps == 'sim' else None
         self._use_clock = stamps != 'system'
+        # The bag's one time base: sim or system from the start, or (auto) the first /clock
+        # or clock_wait without one decides; until then messages are held (topic, system
+        # ns, data). Without a clock among the topics (a topic typed from the graph later may
+        # be one), auto is system time from the start.
+        has_clock = any(CONTRACT_TOPICS.get(topic, ClockMsg) is ClockMsg
+                        for topic in resolved.values())
+        self._base: str | None = stamps if stamps != 'auto' else (
+            None if has_clock else 'system')
+        self._clock_wait_ns = round(float(self.get_parameter('clock_wait').value) * 1e9)
+        self._held: list[tuple[str, int, bytes]] = []
+        self._hold_since: int | None = None  # steady ns of the first held rig output
+        self._late_clock_warned = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self._base is not None:
+            self._writer.set_custom_data('time_base', self._base)
         self._subs = {}
         self._offers: dict[str, int] = {}  # topic -> publishers whose offered QoS the bag keeps
         self._pending = []
@@ -174,10 +207,18 @@ class RecorderNode(Node):
             if topic not in self._offers:  # learned once, when the first message arrives
                 self._learn_offered_qos(topic)
             if is_clock and self._use_clock:
-                clock = deserialize_message(data, ClockMsg).clock
-                self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
+                if self._base == 'system':  # auto settled on system time before this clock
+                    self._warn_late_clock(topic)
+                else:
+                    clock = deserialize_message(data, ClockMsg).clock
+                    self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
+                    if self._base is None:
+                        self._settle('sim', f'{topic} runs')
+            if self._base is None:
+                self._hold(topic, data)
+                return
             stamp = self._sim_time_ns
-            if stamp is None:
+            if self._base == 'system':
                 stamp = self.get_clock().now().nanoseconds
             self._writer.write(topic, stamp, data)
 
@@ -185,6 +226,41 @@ class RecorderNode(Node):
             msg_class, topic, on_message,
             SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == 'setpoint' else RECORD_QOS,
             raw=True)
+
+    def _hold(self, topic: str, data: bytes) -> None:
+        """stamps auto, no time base yet: keep the message (and when it came) for later."""
+        self._held.append((topic, self.get_clock().now().nanoseconds, data))
+        if self._hold_since is None and topic.rsplit('/', 1)[-1] not in RIG_INPUTS:
+            self._hold_since = self._steady.now().nanoseconds
+        self._check_clock_wait()
+
+    def _check_clock_wait(self) -> None:
+        if (self._base is None and self._hold_since is not None
+                and self._steady.now().nanoseconds - self._hold_since >= self._clock_wait_ns):
+            wait = self._clock_wait_ns * 1e-9
+            self._settle('system', f'no /clock within clock_wait ({wait:g} s) of the first '
+                                   'message of the rig')
+
+    def _settle(self, base: str, why: str) -> None:
+        """Fix the bag's time base and write what was held, stamped in it."""
+        self._base = base
+        self._writer.set_custom_data('time_base', base)
+        held, self._held = self._held, []
+        for topic, system_ns, data in held:
+            self._writer.write(topic, self._sim_time_ns if base == 'sim' else system_ns, data)
+        self.get_logger().info(
+            f'time base: {base} time ({why})' + (
+                f'; {len(held)} message(s) received before it written '
+                + ('at the first clock' if base == 'sim' else 'at their arrival times')
+                if held else ''))
+
+    def _warn_late_clock(self, topic: str) -> None:
+        if not self._late_clock_warned:
+            self._late_clock_warned = True
+            self.get_logger().warning(
+                f'{topic} started after the bag settled on system time: it is recorded, the '
+                'stamps stay system time (one time base per bag; stamps:=sim, or a larger '
+                'clock_wait, stamps a lockstep run in sim time)')
 
     def _learn_offered_qos(self, topic: str) -> None:
         """
@@ -198,6 +274,7 @@ class RecorderNode(Node):
         self._offers[topic] = len(profiles)
 
     def _on_timer(self) -> None:
+        self._check_clock_wait()
         if self._writer.failures > self._reported_failures:
             self.get_logger().error(
                 f'{self._writer.failures - self._reported_failures} message(s) could not be '
@@ -240,6 +317,8 @@ class RecorderNode(Node):
         for topic in self._subs:  # a topic without a message: what its publishers offer
             if topic not in self._offers:
                 self._learn_offered_qos(topic)
+        if self._base is None:
+            self._settle('system', 'no /clock before the recording ended')
         self._writer.close()
         total = sum(self._writer.counts.values())
         segments = self._writer.segments
