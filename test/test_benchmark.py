@@ -74,3 +74,12 @@ def test_several_rigs_are_checked():
     with pytest.raises(RunError, match='either namespace or rigs'):
         RunSpec(nodes=nodes, duration=1.0, rigs=('/a',), namespace='/c')
     assert RunSpec(nodes=nodes, duration=1.0).clock_topic('') == '/clock'
+
+
+def test_the_benchmark_leaves_the_process_logging_as_it_found_it():
+    """It quiets the nodes' INFO lines for its own runs only (a test after it logs INFO)."""
+    from rclpy.logging import get_logger_level
+
+    before = get_logger_level('')
+    benchmark.main(['--quick', '--only', 'cores'])
+    assert get_logger_level('') == before

@@ -726,12 +726,21 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
-    names = args.only or list(MEASUREMENTS)
+    from rclpy.logging import get_logger_level
+    from rclpy.logging import LoggingSeverity
+    from rclpy.logging import set_logger_level
+    level = get_logger_level('')
     if not args.verbose:
         # The nodes' INFO lines (in-process runs) would bury the progress lines.
-        from rclpy.logging import LoggingSeverity
-        from rclpy.logging import set_logger_level
         set_logger_level('', LoggingSeverity.WARN)
+    try:
+        return _main(args, argv)
+    finally:
+        set_logger_level('', level)  # a caller in this process (a test) keeps its logging
+
+
+def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
+    names = args.only or list(MEASUREMENTS)
 
     def log(text: str) -> None:
         print(f'[de_benchmark] {text}', flush=True)
