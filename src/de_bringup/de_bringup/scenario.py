@@ -102,7 +102,8 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
     checks = {c.metric: c.passes(metrics.get(c.metric, math.nan)) for c in scenario.checks}
     document = {'scenario': scenario.name, 'metrics': metrics, 'paper': scenario.paper,
                 'checks': checks, 'interrupted': result.interrupted}
-    (bag / 'result.json').write_text(json.dumps(document, indent=2, sort_keys=True) + '\n')
+    # metrics in the order the scenario gives them (the tables print them so), not sorted
+    (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')
     return result, document
 
 
