@@ -38,6 +38,7 @@ setup(
             'de_benchmark = de_bringup.benchmark:main',
             'de_identify = de_bringup.identify_tool:main',
             'de_tune = de_bringup.tune_tool:main',
+            'de_tube_diagnostics = de_bringup.tube_diagnostics:main',
         ],
     },
 )

@@ -42,3 +42,12 @@ def test_a_short_fit_writes_a_file_the_bench_takes(tmp_path, capsys):
     assert set(params) <= options  # the bench node declares every ModelOptions field
     assert identify_main(['--parameters', 'creep_modulus', '--out', str(out)]) == 1
     assert 'exists' in capsys.readouterr().err
+
+
+def test_the_diagnostics_print_the_numbers_the_readme_quotes(capsys):
+    from de_bringup.tube_diagnostics import main as diagnostics_main
+
+    assert diagnostics_main([]) == 0
+    out = capsys.readouterr().out
+    assert 'estimate-age floor at 0.1 Hz: 0.800 %' in out  # README: 0.80 %
+    assert "today's tube 0.218 s" in out and 'identified tube 3.530 s' in out  # 0.22 / 3.5 s
