@@ -66,8 +66,8 @@ from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import check_choice
 from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import declare_stamp_guard
 from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_ns
 from de_self_sensing.node_params import NodeParameterError
 from de_self_sensing.node_params import stamp_ns
@@ -176,13 +176,7 @@ class PiControllerNode(Node):
         d('measurement_timeout', 2.0, float_param(
             'wall time without an accepted measurement after which 0 V is commanded, s '
             '(0: never)', 0.0, 3600.0))
-        d('max_stamp_step', 1.0, float_param(
-            'largest advance of a measurement stamp over the last accepted one, s; further '
-            'ahead, repeated or back: refused and counted (must exceed the block period plus '
-            'any gap; tube: 31.25 ms blocks)', 1e-6, 3600.0))
-        d('stamp_resync_count', 3, int_param(
-            'refused measurement stamps in a row, consistent with each other, that are '
-            'accepted as a new time base (a restarted bench)', 2, 1000))
+        declare_stamp_guard(self, 1.0, 'measurement', 'tube: 31.25 ms')
 
     def _pi_config(self, p: dict) -> PiConfig:
         check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))

@@ -73,8 +73,8 @@ from de_controllers.smc import SmcError
 from de_self_sensing.de_material import StackParameters
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import declare_stamp_guard
 from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import stamp_ns
 from de_self_sensing.node_params import time_from_ns
 from de_self_sensing.node_status import NodeStatus
@@ -241,13 +241,7 @@ class SmcControllerNode(Node):
         d('estimate_timeout', 2.0, float_param(
             'wall time without an accepted estimate after which the stack is discharged '
             '(POWER -1), s (0: never)', 0.0, 3600.0, read_only=False))
-        d('max_stamp_step', 0.1, float_param(
-            'largest advance of an estimate stamp over the last accepted one, s; further '
-            'ahead, repeated or back: refused and counted (must exceed the block period plus '
-            'any gap; stack: 50 us to 1 ms blocks)', 1e-6, 3600.0))
-        d('stamp_resync_count', 3, int_param(
-            'refused estimate stamps in a row, consistent with each other, that are accepted '
-            'as a new time base (a restarted bench)', 2, 1000))
+        declare_stamp_guard(self, 0.1, 'estimate', 'stack: 50 us to 1 ms')
         d('feedforward_time', 5.0e-3, float_param(
             'time constant of the low-pass on the load the feed-forward uses, s '
             '(0: unfiltered)', 0.0, 10.0, read_only=False))

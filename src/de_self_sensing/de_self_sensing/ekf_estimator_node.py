@@ -86,6 +86,7 @@ from de_self_sensing.ekf import make_ekf
 from de_self_sensing.ekf import SensorBasedEstimator
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import declare_stamp_guard
 from de_self_sensing.node_params import float_param
 from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_stamp
@@ -309,14 +310,8 @@ class EkfEstimatorNode(Node):
         d('min_charge', cfg.min_charge, float_param(
             'q_p,min, C: below it the filter predicts without correcting (Eq. 15)',
             0.0, 1.0, read_only=False))
-        d('max_stamp_step', 0.1, float_param(
-            "largest advance of a block's end over the last accepted block's, s (its stream "
-            'index: this times sample_rate samples); further ahead, repeated or back: the '
-            'block is refused and counted (must exceed the block period plus any gap; stack: '
-            '50 us to 1 ms blocks)', 1e-6, 3600.0))
-        d('stamp_resync_count', 3, int_param(
-            'refused blocks in a row, consistent with each other, that are accepted as a new '
-            'time base (a restarted bench)', 2, 1000))
+        # the block's end: its stamp, and its stream index (max_stamp_step x sample_rate)
+        declare_stamp_guard(self, 0.1, 'block end', 'stack: 50 us to 1 ms')
         d('max_block_samples', 65536, int_param(
             'longest block accepted, samples; a longer one is refused and counted '
             '(block_too_long), not used and not answered', 1, 10_000_000))

@@ -63,6 +63,7 @@ from de_self_sensing.fft_estimator import NoEstimate
 from de_self_sensing.node_main import run_node
 from de_self_sensing.node_params import check_choice
 from de_self_sensing.node_params import DATA_QOS
+from de_self_sensing.node_params import declare_stamp_guard
 from de_self_sensing.node_params import float_param
 from de_self_sensing.node_params import int_param
 from de_self_sensing.node_params import last_sample_ns
@@ -196,13 +197,8 @@ class FftEstimatorNode(Node):
             'windowed estimator only'))
         d('max_hold', 0.5, float_param(
             'longest time a valid estimate is re-published for blocks without one, s', 0.0, 3600))
-        d('max_stamp_step', 1.0, float_param(
-            'largest advance of a block\'s end stamp over the last accepted block\'s, s; '
-            'further ahead, repeated or back: the block is refused and counted (must exceed '
-            'the block period plus any gap; tube: 31.25 ms blocks)', 1e-6, 3600.0))
-        d('stamp_resync_count', 3, int_param(
-            'refused block ends (stamp or stream index) in a row, consistent with each other, '
-            'that are accepted as a new time base (a restarted bench)', 2, 1000))
+        # the block's end: its stamp and its stream index
+        declare_stamp_guard(self, 1.0, 'block end', 'tube: 31.25 ms')
         d('model_coefficients', [0.0], text_param(
             'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (Eq. 10); '
             '[0.0] with ref 0: no model (capacitance only)'))

@@ -72,3 +72,22 @@ def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int
 def last_sample_stamp(block: SampleBlock) -> Time:
     """Stamp of the last sample of a non-empty ``block`` (its header stamps the first)."""
     return time_from_ns(last_sample_ns(block.header.stamp, len(block.data), block.sample_rate))
+
+
+def declare_stamp_guard(node, max_step: float, what: str, blocks: str) -> None:
+    """
+    Declare ``max_stamp_step`` and ``stamp_resync_count``, the settings of a
+    :class:`de_self_sensing.stamp_guard.StampGuard` (or ``BlockGuard``) of an input stream.
+
+    :param node: the node declaring them.
+    :param max_step: default largest accepted advance, s.
+    :param what: the input in words (``'measurement'``, ``'estimate'``, ``'block end'``).
+    :param blocks: the block periods expected, for the description (``'tube: 31.25 ms'``).
+    """
+    node.declare_parameter('max_stamp_step', max_step, float_param(
+        f'largest advance of a {what} stamp over the last accepted one, s; further ahead, '
+        f'repeated or back: refused and counted (must exceed the block period plus any gap; '
+        f'{blocks} blocks)', 1e-6, 3600.0))
+    node.declare_parameter('stamp_resync_count', 3, int_param(
+        f'refused {what} stamps in a row, consistent with each other, that are accepted as a '
+        'new time base (a restarted bench)', 2, 1000))
