@@ -209,8 +209,10 @@ def _table_iii_improved(shape: str) -> Callable[[], Scenario]:
 
 
 # The paper's method on Eq. 12 misses the paper's 1.19 % on this bench (the static cubic's
-# creep bias, see RESULTS.md); its stated tolerance is 2.5 x the paper, as in the tests.
+# creep bias, see RESULTS.md); its stated tolerance is 2.5 x the paper, as in the tests. The
+# sensor-based baseline has no such bias and keeps the 1.5 % target.
 EQ12_PAPER_METHOD_LIMIT = 2.5 * EQ12
+EQ12_SENSOR_LIMIT = 1.5
 EQ12_IMPROVED_LIMIT = 1.0
 
 
@@ -227,7 +229,9 @@ def _eq12(feedback: str, improved: bool = False) -> Callable[[], Scenario]:
         f'{prefix}_eq12',
         f'Eq. 12 multi-sine 0.3 mm +- 0.05 mm at 0.05 and 0.01 Hz, closed loop ({label}, the '
         "paper's method); RMS(ref - laser) / range", {'shape': 'multisine'}, duration=120.0,
-        skip=20.0, paper=EQ12, limit=EQ12_PAPER_METHOD_LIMIT, feedback=feedback)
+        skip=20.0, paper=EQ12,
+        limit=EQ12_PAPER_METHOD_LIMIT if feedback == 'estimate' else EQ12_SENSOR_LIMIT,
+        feedback=feedback)
 
 
 SCENARIOS: dict[str, Callable[[], Scenario]] = {
