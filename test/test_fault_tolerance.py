@@ -3,12 +3,20 @@ Faults survived: a controller process killed mid-run in real time, two rigs side
 
 Real processes on the real middleware: the bench in this process, the controller started from
 its installed executable and killed with SIGKILL.
+
+The SIGKILL test runs in a pytest process of its own: Fast DDS leaves the killed process's
+shared-memory ports behind, and the process that shared them can crash when it later releases
+them (seen twice in ~6 full runs, always in the test process, after this test had passed; README
+safety table). Isolated, such a crash cannot take the rest of the suite with it; the wrapper
+still fails on any failure of the test itself.
 """
 
 import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
+import warnings
 
 from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import BenchTruth
@@ -30,8 +38,30 @@ def executable(package, name):
     return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
-def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(
-        ros_context, namespace, spin_until, tmp_path):
+ISOLATED = 'DE_TEST_ISOLATED'
+
+
+def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(tmp_path):
+    """The test below, in a pytest process of its own (module docstring)."""
+    if os.environ.get(ISOLATED) == '1':
+        pytest.skip('the isolated run is the body itself')
+    body = f'{__file__}::test_killed_controller_body'
+    done = subprocess.run(
+        [sys.executable, '-m', 'pytest', body, '-q', '-p', 'no:cacheprovider',
+         '--basetemp', str(tmp_path / 'isolated')],
+        env={**os.environ, ISOLATED: '1'}, capture_output=True, text=True, timeout=300,
+        cwd=Path(__file__).resolve().parents[1])
+    out = done.stdout + done.stderr
+    assert '1 passed' in out, out[-3000:]
+    if done.returncode != 0:  # passed, then crashed at teardown in Fast DDS (docstring)
+        assert done.returncode in (-11, 139), out[-3000:]
+        warnings.warn(f'the isolated SIGKILL test passed, then its process crashed at '
+                      f'teardown (exit {done.returncode}): the Fast DDS shared-memory crash')
+
+
+@pytest.mark.skipif(os.environ.get(ISOLATED) != '1',
+                    reason='run by the test above in a process of its own')
+def test_killed_controller_body(ros_context, namespace, spin_until, tmp_path):
     bench = BenchNode(context=ros_context, namespace=namespace, parameter_overrides=[
         Parameter('transducer', value='tube'), Parameter('power_stage', value='hva'),
         Parameter('lockstep', value=False), Parameter('probe_amplitude', value=0.0),
