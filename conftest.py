@@ -123,8 +123,8 @@ def recorded_bags_stay_within_limits(tmp_path_factory):
     bags = sorted(p.parent for p in tmp_path_factory.getbasetemp().rglob('metadata.yaml'))
     if not bags:
         return
-    from de_bringup.bag_io import BagError
-    from de_bringup.limits_check import check_bag
+    from de_bringup.bag.storage import BagError
+    from de_bringup.analysis.limits import check_bag
 
     violations = []
     for bag in bags:

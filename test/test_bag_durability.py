@@ -20,11 +20,11 @@ import pytest
 
 from rosbags.highlevel import AnyReader
 
-from de_bringup.bag_analysis import read_series
-from de_bringup.bag_analysis import topic_summary
-from de_bringup.bag_io import bag_segments
-from de_bringup.bag_io import BagError
-from de_bringup.bag_io import make_typestore
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.series import topic_summary
+from de_bringup.bag.storage import bag_segments
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import make_typestore
 
 pytestmark = pytest.mark.ros
 TOPICS = ('current', 'voltage', 'truth')  # the bench's sample topics, relative to the rig

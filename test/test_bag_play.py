@@ -20,11 +20,11 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 import yaml
 
-from de_bringup.bag_analysis import read_series
-from de_bringup.bag_io import closing_bag
-from de_bringup.run_graph import run
-from de_bringup.run_graph import RunSpec
-from de_bringup.scenarios_tube import _open_loop_nodes
+from de_bringup.analysis.series import read_series
+from de_bringup.bag.storage import closing_bag
+from de_bringup.graph.runner import run
+from de_bringup.graph.runner import RunSpec
+from de_bringup.scenarios.tube import _open_loop_nodes
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import Setpoint
@@ -66,7 +66,7 @@ def test_the_recorder_keeps_what_each_publisher_offered(open_loop_bag):
 
 def play(bag, namespace, *args):
     return subprocess.Popen(
-        [sys.executable, '-m', 'de_bringup.bag_tool', 'play', str(bag), '--namespace',
+        [sys.executable, '-m', 'de_bringup.tools.de_bag', 'play', str(bag), '--namespace',
          namespace, '--wait', '20', *args],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
@@ -145,11 +145,11 @@ def test_bad_play_arguments_are_one_line_each(open_loop_bag, tmp_path):
              (['--namespace', 'a b'], 'namespace')]
     for args, expected in cases:
         out = subprocess.run(
-            [sys.executable, '-m', 'de_bringup.bag_tool', 'play', str(open_loop_bag), *args],
+            [sys.executable, '-m', 'de_bringup.tools.de_bag', 'play', str(open_loop_bag), *args],
             capture_output=True, text=True, timeout=60)
         assert out.returncode != 0, args
         lines = out.stderr.strip().splitlines()
         assert len(lines) == 1 and expected in lines[0], (args, out.stderr)
-    out = subprocess.run([sys.executable, '-m', 'de_bringup.bag_tool', 'play',
+    out = subprocess.run([sys.executable, '-m', 'de_bringup.tools.de_bag', 'play',
                           str(tmp_path / 'none')], capture_output=True, text=True, timeout=60)
     assert out.returncode == 1 and 'no such bag' in out.stderr

@@ -10,10 +10,10 @@ import math
 
 import pytest
 
-from de_bringup import benchmark
-from de_bringup.run_graph import run
-from de_bringup.run_graph import RunError
-from de_bringup.run_graph import RunSpec
+from de_bringup.tools import de_benchmark as benchmark
+from de_bringup.graph.runner import run
+from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunSpec
 from de_self_sensing.ekf import compiled_available
 
 pytestmark = pytest.mark.ros

@@ -18,9 +18,9 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_bringup.run_graph import NodeSpec
-from de_bringup.run_graph import RunError
-from de_bringup.run_graph import RunSpec
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_hw_sim.bench_node import DATA_QOS

@@ -26,9 +26,9 @@ EXECUTABLES = {
                           'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
     'constant_command': ('de_controllers',
                          'de_controllers.constant_command_node:ConstantCommandNode'),
-    'recorder': ('de_bringup', 'de_bringup.recorder_node:RecorderNode'),
-    'load_profile': ('de_bringup', 'de_bringup.load_profile_node:LoadProfileNode'),
-    'sample_stream': ('de_bringup', 'de_bringup.sample_stream_node:SampleStreamNode'),
+    'recorder': ('de_bringup', 'de_bringup.nodes.recorder_node:RecorderNode'),
+    'load_profile': ('de_bringup', 'de_bringup.nodes.load_profile_node:LoadProfileNode'),
+    'sample_stream': ('de_bringup', 'de_bringup.nodes.sample_stream_node:SampleStreamNode'),
 }
 
 # One parameter of each executable and what its entry must say: the unit, and the range or

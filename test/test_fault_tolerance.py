@@ -26,8 +26,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_bringup.bag_analysis import read_series
-from de_bringup.recorder_node import RecorderNode
+from de_bringup.analysis.series import read_series
+from de_bringup.nodes.recorder_node import RecorderNode
 from de_hw_sim.bench_node import BenchNode
 from de_hw_sim.bench_node import DATA_QOS
 

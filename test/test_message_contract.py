@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from de_bringup.bag_io import interface_msg_dir
+from de_bringup.bag.storage import interface_msg_dir
 
 DESIGN = Path(__file__).resolve().parents[1].parent / 'shared' / 'DESIGN.md'
 

@@ -4,10 +4,10 @@ from pathlib import Path
 
 import pytest
 
-from de_bringup.reproduce import BEGIN
-from de_bringup.reproduce import main as reproduce_main
-from de_bringup.reproduce import readme_block
-from de_bringup.reproduce import summary_block
+from de_bringup.scenarios.reproduce import BEGIN
+from de_bringup.scenarios.reproduce import main as reproduce_main
+from de_bringup.scenarios.reproduce import readme_block
+from de_bringup.scenarios.reproduce import summary_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -56,7 +56,7 @@ def test_reproduce_runs_a_subset_and_writes_the_page(tmp_path, capsys):
 
 
 def test_a_failed_check_is_reported_like_de_scenario_does():
-    from de_bringup.reproduce import failed_checks
+    from de_bringup.scenarios.reproduce import failed_checks
 
     ok = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': True}}
     bad = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': False, 'x': True}}

@@ -27,7 +27,7 @@ def de_run(*args, timeout=60):
 
 def bag_stamps(bag):
     """topic -> receive stamps (ns) of a bag."""
-    from de_bringup.bag_io import closing_bag
+    from de_bringup.bag.storage import closing_bag
 
     stamps = {}
     with closing_bag(bag) as reader:
@@ -84,9 +84,9 @@ def slow_lockstep_run(tmp_path_factory):
     from rclpy.context import Context
     from rclpy.node import Node
 
-    from de_bringup.run_graph import NodeSpec
-    from de_bringup.run_graph import run
-    from de_bringup.run_graph import RunSpec
+    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.runner import run
+    from de_bringup.graph.runner import RunSpec
     from de_interfaces.msg import ActuatorCommand
 
     namespace = f'/slow{os.getpid()}'

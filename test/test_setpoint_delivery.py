@@ -28,8 +28,8 @@ from rclpy.qos import DurabilityPolicy
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 
-from de_bringup.bag_analysis import read_series
-from de_bringup.recorder_node import RecorderNode
+from de_bringup.analysis.series import read_series
+from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.pi_controller_node import PiControllerNode
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_hw_sim.bench_node import BenchNode

@@ -11,8 +11,8 @@ import json
 import numpy as np
 import pytest
 
-from de_bringup.scenario import get_scenario
-from de_bringup.scenario import run_scenario
+from de_bringup.scenarios.run import get_scenario
+from de_bringup.scenarios.run import run_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -35,7 +35,7 @@ def test_smoke_scenario_passes_its_checks(tmp_path, storage, separate):
 def test_independent_mcap_reader_sees_the_same_samples(tmp_path):
     from mcap_ros2.reader import read_ros2_messages
 
-    from de_bringup.bag_analysis import read_series
+    from de_bringup.analysis.series import read_series
 
     bag = tmp_path / 'smoke'
     run_scenario(get_scenario('smoke'), bag=bag, log=lambda _: None)

@@ -8,13 +8,13 @@ of the run (after start-up allocations settle). Memory only: speed is the benchm
 
 import pytest
 
-from de_bringup.benchmark import soak
-from de_bringup.benchmark import soak_summary
-from de_bringup.run_graph import load_params_file
-from de_bringup.run_graph import NodeSpec
-from de_bringup.scenario import get_scenario
-from de_bringup.scenario import run_scenario
-from de_bringup.scenarios_tube import _closed_loop_nodes
+from de_bringup.tools.de_benchmark import soak
+from de_bringup.tools.de_benchmark import soak_summary
+from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.scenarios.run import get_scenario
+from de_bringup.scenarios.run import run_scenario
+from de_bringup.scenarios.tube import _closed_loop_nodes
 
 pytestmark = pytest.mark.ros
 

@@ -12,11 +12,11 @@ import json
 
 import pytest
 
-from de_bringup.scenario import run_scenario
-from de_bringup.scenarios_stack import _fig13
-from de_bringup.scenarios_stack import _fig14
-from de_bringup.scenarios_stack import _fig7
-from de_bringup.scenarios_stack import _fig8
+from de_bringup.scenarios.run import run_scenario
+from de_bringup.scenarios.stack import _fig13
+from de_bringup.scenarios.stack import _fig14
+from de_bringup.scenarios.stack import _fig7
+from de_bringup.scenarios.stack import _fig8
 
 pytestmark = pytest.mark.ros
 

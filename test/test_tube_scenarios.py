@@ -14,9 +14,9 @@ import json
 
 import pytest
 
-from de_bringup.run_graph import NodeSpec
-from de_bringup.scenario import get_scenario
-from de_bringup.scenario import run_scenario
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.scenarios.run import get_scenario
+from de_bringup.scenarios.run import run_scenario
 
 pytestmark = pytest.mark.ros
 
@@ -134,10 +134,10 @@ def test_feed_forward_and_preview_each_lower_the_tracking_error(multisine_calibr
 
 def test_the_ros_free_replica_gives_the_graph_numbers(calibration, eq12_paper_method):
     """de_identify and de_tune sweep on tube_loop: it must be the graph, to every digit."""
-    from de_bringup.tube_analysis import fit_calibration
-    from de_bringup.tube_analysis import tracking_error
-    from de_bringup.tube_loop import LoopSpec
-    from de_bringup.tube_loop import run_loop
+    from de_bringup.analysis.tube import fit_calibration
+    from de_bringup.analysis.tube import tracking_error
+    from de_bringup.replica.tube_loop import LoopSpec
+    from de_bringup.replica.tube_loop import run_loop
     from de_controllers.waveforms import MultiSine
     from de_controllers.waveforms import PeriodicWaveform
 

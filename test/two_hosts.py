@@ -5,7 +5,7 @@ One side of a rig split over two hosts, all its nodes in one process: run inside
 ``ip netns exec NS python two_hosts.py SPEC.json``. SPEC is a JSON object:
 
 - ``nodes``: ``[[executable, {name: value, ...}], ...]``, executables of ``de_run``
-  (``de_bringup.run_graph.NODE_REGISTRY``), built in this process with those parameters;
+  (``de_bringup.graph.runner.NODE_REGISTRY``), built in this process with those parameters;
 - ``recorder``: the recorder's parameters (``bag``, ``stamps``), or null for none;
 - ``release``: release the bench (``hold_start: false``, a parameter call over the link) once
   this side's recorder is connected to every publisher, the start gate of ``de_run``;
@@ -27,15 +27,15 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from de_bringup.recorder_node import RecorderNode
-from de_bringup.run_graph import _drain
-from de_bringup.run_graph import _Interrupted
-from de_bringup.run_graph import _node_class
-from de_bringup.run_graph import _release_bench
-from de_bringup.run_graph import Monitor
-from de_bringup.run_graph import RunError
-from de_self_sensing.node_main import make_executor
-from de_self_sensing.node_main import StopSignals
+from de_bringup.nodes.recorder_node import RecorderNode
+from de_bringup.graph.runner import _drain
+from de_bringup.graph.runner import _Interrupted
+from de_bringup.graph.runner import _node_class
+from de_bringup.graph.runner import _release_bench
+from de_bringup.graph.runner import Monitor
+from de_bringup.graph.runner import RunError
+from de_node_common.node_main import make_executor
+from de_node_common.node_main import StopSignals
 
 
 def _overrides(params: dict) -> list:

@@ -14,15 +14,15 @@ from rosbags.rosbag2 import Reader
 from rclpy.serialization import serialize_message
 
 from de_interfaces.msg import SampleBlock
-from de_bringup.bag_io import BagError
-from de_bringup.bag_io import bag_segments
-from de_bringup.bag_io import BagWriter
-from de_bringup.bag_io import make_typestore
-from de_bringup.bag_io import open_bag
-from de_bringup.bag_io import recover_bag
-from de_bringup.bag_io import RecoveredFile
-from de_bringup.bag_analysis import read_series
-from de_bringup.bag_analysis import topic_summary
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import bag_segments
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
+from de_bringup.bag.storage import open_bag
+from de_bringup.bag.storage import recover_bag
+from de_bringup.bag.storage import RecoveredFile
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.series import topic_summary
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 
@@ -282,7 +282,7 @@ def test_recover_reads_what_is_left_of_a_truncated_sqlite3_file(tmp_path):
 
 def test_a_segment_moved_while_listing_is_not_a_traceback(tmp_path, monkeypatch):
     """A live recorder renames a segment into place when it closes; listing must not crash."""
-    import de_bringup.bag_io as bag_io
+    import de_bringup.bag.storage as bag_io
 
     bag = tmp_path / 'bag'
     write_segmented(bag, close=False)

@@ -12,12 +12,12 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from de_interfaces.msg import SampleBlock
-from de_bringup.bag_analysis import read_series
-from de_bringup.bag_analysis import topic_summary
-from de_bringup.bag_io import BagError
-from de_bringup.bag_io import bag_segments
-from de_bringup.bag_io import BagWriter
-from de_bringup.bag_io import make_typestore
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.series import topic_summary
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import bag_segments
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
@@ -100,7 +100,7 @@ def test_a_bag_that_cannot_be_created_is_a_bag_error_and_leaves_nothing(tmp_path
 
 
 def test_a_failed_segment_start_removes_only_what_it_made(tmp_path, monkeypatch):
-    import de_bringup.bag_io as bag_io
+    import de_bringup.bag.storage as bag_io
 
     def refuse(self):
         raise PermissionError(13, 'Permission denied')

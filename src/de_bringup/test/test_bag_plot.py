@@ -17,9 +17,9 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
-from de_bringup.bag_io import BagWriter
-from de_bringup.bag_io import interface_msg_dir
-from de_bringup.bag_io import make_typestore
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import interface_msg_dir
+from de_bringup.bag.storage import make_typestore
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 START_NS = 1_765_831_947_000_000_000  # a wall-clock bag: Dec 15 2026, 20:52:27 UTC
@@ -74,9 +74,9 @@ def de_bag(*args):
 
 
 def test_units_come_from_the_msg_comments_and_the_topic_table():
-    from de_bringup.msg_units import field_unit
-    from de_bringup.msg_units import load_units
-    from de_bringup.msg_units import resolve_unit
+    from de_bringup.bag.units import field_unit
+    from de_bringup.bag.units import load_units
+    from de_bringup.bag.units import resolve_unit
 
     table = load_units(interface_msg_dir())
     # the units DESIGN.md's message listing and topic table give
@@ -116,13 +116,13 @@ def test_units_come_from_the_msg_comments_and_the_topic_table():
     (' true', None),
 ])
 def test_a_unit_is_the_first_comment_part_that_is_an_si_unit(comment, unit):
-    from de_bringup.msg_units import unit_of_comment
+    from de_bringup.bag.units import unit_of_comment
 
     assert unit_of_comment(comment) == unit
 
 
 def test_plot_data_times_from_the_bag_start_per_sample_with_units(bag):
-    from de_bringup.bag_analysis import plot_data
+    from de_bringup.analysis.series import plot_data
 
     data = plot_data(bag, [('truth', 'displacement'), ('strain', 'displacement'),
                            ('voltage', 'data'), ('setpoint', 'value'), ('load', 'data')])
@@ -140,9 +140,9 @@ def test_plot_data_times_from_the_bag_start_per_sample_with_units(bag):
 
 
 def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, tmp_path):
-    from de_bringup.bag_analysis import parse_series_specs
-    from de_bringup.bag_analysis import plot_data
-    from de_bringup.bag_tool import draw_plot
+    from de_bringup.analysis.series import parse_series_specs
+    from de_bringup.analysis.series import plot_data
+    from de_bringup.tools.de_bag import draw_plot
 
     specs = parse_series_specs(['truth:displacement', 'voltage:data', 'strain:displacement',
                                 'setpoint:value'])
@@ -236,7 +236,7 @@ def test_stamps_in_another_time_base_count_from_the_first_plotted_message(tmp_pa
     assert out.returncode == 0
     assert out.stderr.startswith(f'de_bag: note: {bag}: the stamps are not in the time base')
 
-    from de_bringup.bag_analysis import plot_data
+    from de_bringup.analysis.series import plot_data
     data = plot_data(bag, [('truth', 'displacement')])
     assert not data.bag_time and data.zero == pytest.approx(2.0)
     assert data.end == pytest.approx(0.04)

@@ -9,8 +9,8 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from de_interfaces.msg import BenchTruth
-from de_bringup.bag_io import BagWriter
-from de_bringup.bag_io import make_typestore
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 
@@ -77,7 +77,7 @@ def test_every_tool_has_help():
 
 
 def test_info_shows_segments_and_recover_repairs_a_killed_bag(tmp_path):
-    from de_bringup.bag_io import bag_segments
+    from de_bringup.bag.storage import bag_segments
 
     bag = tmp_path / 'seg'
     writer = BagWriter(bag, 'mcap', make_typestore(), segment_duration=2.0)

@@ -4,12 +4,12 @@ import dataclasses
 
 import pytest
 
-from de_bringup.identify_tool import main as identify_main
-from de_bringup.run_graph import load_params_file
-from de_bringup.tube_identify import identify
-from de_bringup.tube_identify import IdentifyError
-from de_bringup.tube_identify import objective
-from de_bringup.tube_identify import TABLE_II
+from de_bringup.tools.de_identify import main as identify_main
+from de_bringup.graph.runner import load_params_file
+from de_bringup.replica.tube_identify import identify
+from de_bringup.replica.tube_identify import IdentifyError
+from de_bringup.replica.tube_identify import objective
+from de_bringup.replica.tube_identify import TABLE_II
 from de_hw_sim.models import ModelOptions
 
 
@@ -45,7 +45,7 @@ def test_a_short_fit_writes_a_file_the_bench_takes(tmp_path, capsys):
 
 
 def test_the_diagnostics_print_the_numbers_the_readme_quotes(capsys):
-    from de_bringup.tube_diagnostics import main as diagnostics_main
+    from de_bringup.tools.de_tube_diagnostics import main as diagnostics_main
 
     assert diagnostics_main([]) == 0
     out = capsys.readouterr().out

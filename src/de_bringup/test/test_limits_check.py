@@ -1,7 +1,7 @@
 """
 limits_check: hardware limits and non-finite values, judged from a bag alone.
 
-Small bags written with rosbags (``de_bringup.bag_io.BagWriter``) hold one bench run each;
+Small bags written with rosbags (``de_bringup.bag.storage.BagWriter``) hold one bench run each;
 every case changes one thing in a clean run and expects exactly the violation it names (or
 none). Two graph runs (bench + constant_command + load_profile) judge the flyback's
 over-voltage protection on a load release end to end.
@@ -18,10 +18,10 @@ import tempfile
 import numpy as np
 import pytest
 
-from de_bringup import limits_check as lc
-from de_bringup.bag_analysis import read_series
-from de_bringup.bag_io import BagWriter
-from de_bringup.bag_io import make_typestore
+from de_bringup.analysis import limits as lc
+from de_bringup.analysis.series import read_series
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
 
 NAN, INF = math.nan, math.inf
 TYPES = {'/voltage': 'SampleBlock', '/current': 'SampleBlock', '/truth': 'BenchTruth',
@@ -241,9 +241,9 @@ RELEASE = 0.03  # s: the load goes from -50 N to 0 from here on
 
 
 def _release_run(bag: Path, step_times: list[float], step_values: list[float]) -> None:
-    from de_bringup.run_graph import NodeSpec
-    from de_bringup.run_graph import run
-    from de_bringup.run_graph import RunSpec
+    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.runner import run
+    from de_bringup.graph.runner import RunSpec
 
     nodes = (
         NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',

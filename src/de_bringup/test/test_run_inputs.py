@@ -10,12 +10,12 @@ import sys
 
 import pytest
 
-from de_bringup.run_graph import _die_with_parent
-from de_bringup.run_graph import load_params_file
-from de_bringup.run_graph import NodeSpec
-from de_bringup.run_graph import parse_value
-from de_bringup.run_graph import RunError
-from de_bringup.run_graph import RunSpec
+from de_bringup.graph.runner import _die_with_parent
+from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.runner import parse_value
+from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunSpec
 
 
 @pytest.mark.parametrize('text, value', [
@@ -107,7 +107,7 @@ def test_a_child_started_with_the_runners_preexec_gets_sigterm_when_its_parent_d
     # SIGKILLed; the child must not outlive it.
     code = (
         'import subprocess, sys, time\n'
-        'from de_bringup.run_graph import _die_with_parent\n'
+        'from de_bringup.graph.runner import _die_with_parent\n'
         "child = subprocess.Popen(['sleep', '60'], preexec_fn=_die_with_parent())\n"
         'print(child.pid, flush=True)\n'
         'time.sleep(60)\n')

@@ -10,9 +10,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 import pytest
 
-from de_bringup.sample_stream_node import per_sample
-from de_bringup.sample_stream_node import SampleStreamNode
-from de_bringup.sample_stream_node import STREAM_QOS
+from de_bringup.nodes.sample_stream_node import per_sample
+from de_bringup.nodes.sample_stream_node import SampleStreamNode
+from de_bringup.nodes.sample_stream_node import STREAM_QOS
 
 pytestmark = pytest.mark.ros
 

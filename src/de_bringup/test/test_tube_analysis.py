@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from de_bringup.calibrate_tool import main as calibrate_main
-from de_bringup.run_graph import load_params_file
-from de_bringup.tube_analysis import error_percent
-from de_bringup.tube_analysis import fit_calibration
-from de_bringup.tube_analysis import TubeRun
-from de_bringup.calibrate_tool import write_parameter_file
+from de_bringup.tools.de_calibrate import main as calibrate_main
+from de_bringup.graph.runner import load_params_file
+from de_bringup.analysis.tube import error_percent
+from de_bringup.analysis.tube import fit_calibration
+from de_bringup.analysis.tube import TubeRun
+from de_bringup.tools.de_calibrate import write_parameter_file
 
 
 def synthetic_run(n=2000, seed=0):
@@ -76,8 +76,8 @@ def _write_calibration_bag(path, t, c, z, volts):
     """A bag as a calibration run writes it: truth, capacitance and command per block."""
     from rclpy.serialization import serialize_message
 
-    from de_bringup.bag_io import BagWriter
-    from de_bringup.bag_io import make_typestore
+    from de_bringup.bag.storage import BagWriter
+    from de_bringup.bag.storage import make_typestore
     from de_interfaces.msg import ActuatorCommand
     from de_interfaces.msg import BenchTruth
     from de_interfaces.msg import CapacitanceEstimate
@@ -127,7 +127,7 @@ def test_de_calibrate_fits_known_time_constants_from_a_bag(tmp_path, capsys):
 
 
 def test_paper_reading_is_a_difference_of_rms_values():
-    from de_bringup.tube_analysis import paper_reading_percent
+    from de_bringup.analysis.tube import paper_reading_percent
 
     laser = np.array([1.0, -1.0, 1.0, -1.0])
     assert paper_reading_percent(laser, 0.9 * laser) == pytest.approx(10.0)

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from de_bringup import tube_ekf_fit as tf
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_bringup.analysis import tube_ekf_fit as tf
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 
 FS = 256.0  # Hz: a coarser grid than the bench's 1024 Hz keeps the least squares fast
 
@@ -80,6 +80,6 @@ def test_whole_fit_and_parameter_file(tmp_path):
     assert fit.params.youngs_modulus == pytest.approx(prm.youngs_modulus, rel=0.02)
     assert fit.model_error_percent < 0.2
     path = tf.write_parameter_file(fit, tmp_path / 'cal.yaml', source='test')
-    from de_bringup.run_graph import load_params_file
+    from de_bringup.graph.runner import load_params_file
     loaded = load_params_file(path, 'ekf_estimator')
     assert StackParameters(**loaded) == fit.params

@@ -20,9 +20,9 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import DATA_QOS
-from de_self_sensing.node_params import last_sample_stamp
+from de_node_common.node_main import run_node
+from de_node_common.qos import DATA_QOS
+from de_node_common.stamps import last_sample_stamp
 
 VOLTAGE_TOPIC = 'voltage'
 COMMAND_TOPIC = 'command'

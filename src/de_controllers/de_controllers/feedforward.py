@@ -2,7 +2,7 @@
 Feed-forward from a setpoint quantity to the energy setpoint of the SMC (no ROS here).
 
 Hoffstadt & Maas (2019), Section 4 Eq. (19)-(22) (``papers/001_ecc4d4a109eb0710.txt``),
-with the material law of :mod:`de_self_sensing.de_material`:
+with the material law of :mod:`de_self_sensing.stack_material`:
 
 * ENERGY: ``U* = value`` (direct).
 * VOLTAGE, Eq. (22): ``U* = C_p(eps_hat) v_p*^2 / 2``, with the estimated strain.
@@ -24,8 +24,8 @@ from __future__ import annotations
 import enum
 import math
 
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 
 
 class SetpointQuantity(enum.IntEnum):

@@ -26,7 +26,7 @@ can be changed live; the change is bumpless.
 
 Stamps: a measurement's stamp is only its sender's claim, and the node has no clock of its
 own (DESIGN.md), so each stamp is judged against the stream accepted so far
-(:class:`de_self_sensing.stamp_guard.StampGuard`): one that advances by at most
+(:class:`de_node_common.stamp_guard.StampGuard`): one that advances by at most
 ``max_stamp_step`` is accepted; one that jumps further ahead, repeats the last or goes back is
 refused, counted (``stamp_refused``) and answered with the held output, stamped with the
 last accepted stamp: the PI, the setpoint queue and dt do not see it. ``stamp_resync_count``
@@ -63,18 +63,18 @@ from de_controllers.pi import PiController
 from de_controllers.pi import PiInputError
 from de_controllers.setpoint_queue import SetpointQueue
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import check_choice
-from de_self_sensing.node_params import DATA_QOS
-from de_self_sensing.node_params import declare_stamp_guard
-from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import last_sample_ns
-from de_self_sensing.node_params import NodeParameterError
-from de_self_sensing.node_params import stamp_ns
-from de_self_sensing.node_params import text_param
-from de_self_sensing.node_params import time_from_ns
-from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import StampGuard
+from de_node_common.node_main import run_node
+from de_node_common.params import check_choice
+from de_node_common.qos import DATA_QOS
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.stamps import last_sample_ns
+from de_node_common.params import NodeParameterError
+from de_node_common.stamps import stamp_ns
+from de_node_common.params import text_param
+from de_node_common.stamps import time_from_ns
+from de_node_common.status import NodeStatus
+from de_node_common.stamp_guard import StampGuard
 
 _BIG = 1.0e12
 # Parameters that make up the PiConfig (live changes rebuild it).

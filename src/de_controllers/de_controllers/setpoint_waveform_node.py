@@ -33,14 +33,14 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from de_controllers.waveforms import make_waveform
 from de_controllers.waveforms import SHAPES
 from de_controllers.waveforms import WaveformError
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import check_choice
-from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import int_param
-from de_self_sensing.node_params import NodeParameterError
-from de_self_sensing.node_params import stamp_ns
-from de_self_sensing.node_params import text_param
-from de_self_sensing.node_params import time_from_ns
+from de_node_common.node_main import run_node
+from de_node_common.params import check_choice
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.params import NodeParameterError
+from de_node_common.stamps import stamp_ns
+from de_node_common.params import text_param
+from de_node_common.stamps import time_from_ns
 
 SETPOINT_TOPIC = 'setpoint'
 SETPOINT_DEPTH = 100

@@ -21,7 +21,7 @@ strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. 
 with a non-finite energy or strain is answered with power 0.
 
 Stamps: the node has no clock of its own (DESIGN.md), so each estimate's stamp is judged
-against the stream accepted so far (:class:`de_self_sensing.stamp_guard.StampGuard`): an
+against the stream accepted so far (:class:`de_node_common.stamp_guard.StampGuard`): an
 advance of at most ``max_stamp_step`` is accepted; a stamp further ahead, repeated or back is
 refused, counted (``stamp_refused``) and answered with power 0 (power -1 once the watchdog has
 fired), stamped with the last accepted stamp: the law, its dt, the feed-forward filters and
@@ -70,15 +70,15 @@ from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
-from de_self_sensing.de_material import StackParameters
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import DATA_QOS
-from de_self_sensing.node_params import declare_stamp_guard
-from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import stamp_ns
-from de_self_sensing.node_params import time_from_ns
-from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import StampGuard
+from de_self_sensing.stack_material import StackParameters
+from de_node_common.node_main import run_node
+from de_node_common.qos import DATA_QOS
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.stamps import stamp_ns
+from de_node_common.stamps import time_from_ns
+from de_node_common.status import NodeStatus
+from de_node_common.stamp_guard import StampGuard
 
 # Topic names (relative) and QoS by role.
 STRAIN_TOPIC = 'strain'

@@ -7,8 +7,8 @@ import pytest
 from de_controllers.feedforward import EnergyFeedForward
 from de_controllers.feedforward import FeedForwardError
 from de_controllers.feedforward import SetpointQuantity as Q
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 
 PRM = StackParameters()
 FF = EnergyFeedForward(PRM)

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from de_controllers.pi_controller_node import DATA_QOS
 from de_controllers.pi_controller_node import PiControllerNode
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
-from de_self_sensing.node_params import NodeParameterError
+from de_node_common.params import NodeParameterError
 
 pytestmark = pytest.mark.ros
 

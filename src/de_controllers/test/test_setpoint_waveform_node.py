@@ -13,7 +13,7 @@ from rosgraph_msgs.msg import Clock
 
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_controllers.setpoint_waveform_node import SetpointWaveformNode
-from de_self_sensing.node_params import NodeParameterError
+from de_node_common.params import NodeParameterError
 
 pytestmark = pytest.mark.ros
 

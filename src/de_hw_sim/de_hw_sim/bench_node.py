@@ -108,7 +108,7 @@ from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
-from de_hw_sim.node_main import run_node
+from de_node_common.node_main import run_node
 from de_hw_sim.models import clip_to_rating
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions

@@ -72,8 +72,8 @@ from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 from scipy.signal import lfilter
 
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 
 # Eq. (40) as printed (decimal commas read as points), zeta = 1.
 PAPER_PROCESS_NOISE: tuple[tuple[float, ...], ...] = (

@@ -15,12 +15,12 @@ the time of the block's last sample and carrying its stream index, as the lockst
   (:class:`de_self_sensing.ekf.SensorBasedEstimator`). Same output topic, so a controller
   does not know which one feeds it.
 
-The estimator's material model (:class:`de_self_sensing.de_material.StackParameters`) is
+The estimator's material model (:class:`de_self_sensing.stack_material.StackParameters`) is
 set by read-only parameters of the same names (``youngs_modulus``, ``eta_e``, ``e1``,
 ``eta1``, ``volume``, ``mass``, ``z0``, ``tau_p``, ``c_p0``, ``r_s``, ``kappa``,
 ``n_layers``); their defaults are Table 1, so a graph that sets none keeps the paper's
 numbers. They let the same filter run on another transducer with a model fitted to it (the
-tube cross pairing, ``de_bringup.tube_ekf_fit``). A value outside its physical range stops
+tube cross pairing, ``de_bringup.analysis.tube_ekf_fit``). A value outside its physical range stops
 the node at start with a message that names the parameter.
 
 Bad input never stops the node and never puts NaN into displacement, strain or energy:
@@ -50,7 +50,7 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
 * every repeated log line is throttled and carries its count so far;
 * stamps and indices are only the sender's claims, and they are this node's notion of time:
   each paired block's end (the stamp of its last sample, and its last stream index) is judged
-  against the blocks accepted so far (:class:`de_self_sensing.stamp_guard.StampGuard`, one
+  against the blocks accepted so far (:class:`de_node_common.stamp_guard.StampGuard`, one
   for the stamp, one for the index, both must accept). An end more than ``max_stamp_step``
   ahead (``max_stamp_step`` x ``sample_rate`` samples for the index), repeated or back is
   refused: counted (``stamp_refused`` / ``index_refused``), logged, not fed to the filter
@@ -58,7 +58,7 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
   make every later block look "already answered", for good). ``stamp_resync_count`` refused
   blocks in a row, consistent with each other, are a new time base (a restarted bench),
   accepted and logged once. A last index beyond the uint64 range (``first_index`` near 2^64)
-  is refused outright (:class:`de_self_sensing.stamp_guard.BlockGuard`).
+  is refused outright (:class:`de_node_common.stamp_guard.BlockGuard`).
 """
 
 from __future__ import annotations
@@ -76,24 +76,24 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.ekf import EkfConfig
 from de_self_sensing.ekf import EkfError
 from de_self_sensing.ekf import EkfEstimate
 from de_self_sensing.ekf import GapResume
 from de_self_sensing.ekf import make_ekf
 from de_self_sensing.ekf import SensorBasedEstimator
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import DATA_QOS
-from de_self_sensing.node_params import declare_stamp_guard
-from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import int_param
-from de_self_sensing.node_params import last_sample_stamp
-from de_self_sensing.node_params import stamp_ns
-from de_self_sensing.node_params import text_param
-from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import BlockGuard
+from de_node_common.node_main import run_node
+from de_node_common.qos import DATA_QOS
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.stamps import last_sample_stamp
+from de_node_common.stamps import stamp_ns
+from de_node_common.params import text_param
+from de_node_common.status import NodeStatus
+from de_node_common.stamp_guard import BlockGuard
 
 # Topic names (relative) and QoS: lockstep needs every hop reliable.
 VOLTAGE_TOPIC = 'voltage'

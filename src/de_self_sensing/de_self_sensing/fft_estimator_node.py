@@ -26,7 +26,7 @@ Stamps and indices: the node's notion of time is the stamps and stream indices o
 it used (the held estimate's age, the stamps it publishes, the windowing), and both are only
 the sender's claims. Each paired block's end (the stamp of its last voltage sample, and its
 last stream index) is judged against the blocks accepted so far
-(:class:`de_self_sensing.stamp_guard.BlockGuard`): an advance of at most ``max_stamp_step``
+(:class:`de_node_common.stamp_guard.BlockGuard`): an advance of at most ``max_stamp_step``
 (``max_stamp_step`` x ``sample_rate`` samples for the index) is accepted; a block whose end
 lies further ahead, repeats the last one or goes back, or whose last index does not fit a
 uint64, is refused (counted as ``stamp_refused`` / ``index_refused``, logged, not fed to the
@@ -60,18 +60,18 @@ from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
 from de_self_sensing.fft_estimator import ImpedanceEstimate
 from de_self_sensing.fft_estimator import NoEstimate
-from de_self_sensing.node_main import run_node
-from de_self_sensing.node_params import check_choice
-from de_self_sensing.node_params import DATA_QOS
-from de_self_sensing.node_params import declare_stamp_guard
-from de_self_sensing.node_params import float_param
-from de_self_sensing.node_params import int_param
-from de_self_sensing.node_params import last_sample_ns
-from de_self_sensing.node_params import NodeParameterError
-from de_self_sensing.node_params import text_param
-from de_self_sensing.node_params import time_from_ns
-from de_self_sensing.node_status import NodeStatus
-from de_self_sensing.stamp_guard import BlockGuard
+from de_node_common.node_main import run_node
+from de_node_common.params import check_choice
+from de_node_common.qos import DATA_QOS
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.stamps import last_sample_ns
+from de_node_common.params import NodeParameterError
+from de_node_common.params import text_param
+from de_node_common.stamps import time_from_ns
+from de_node_common.status import NodeStatus
+from de_node_common.stamp_guard import BlockGuard
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.sensing_model import CubicSensingModel

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from de_self_sensing import de_material as mat
+from de_self_sensing import stack_material as mat
 from de_self_sensing import ekf
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.ekf import EkfConfig
 from de_self_sensing.ekf import EkfError
 

@@ -23,12 +23,12 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_self_sensing import de_material as mat
-from de_self_sensing.de_material import StackParameters
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.ekf_estimator_node import initial_rest_state
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
-from de_self_sensing.node_params import DATA_QOS
+from de_node_common.qos import DATA_QOS
 
 pytestmark = pytest.mark.ros
 

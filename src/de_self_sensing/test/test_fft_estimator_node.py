@@ -13,7 +13,7 @@ from rclpy.parameter import Parameter
 
 from de_self_sensing.fft_estimator_node import DATA_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
-from de_self_sensing.node_params import NodeParameterError
+from de_node_common.params import NodeParameterError
 
 pytestmark = pytest.mark.ros
 

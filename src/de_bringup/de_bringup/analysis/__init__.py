@@ -1,0 +1,1 @@
+"""The papers' numbers and figures from a bag (no rclpy here)."""

@@ -1,0 +1,341 @@
+"""
+Turn a bag's messages into time series (no rclpy here): the basis of tables, CSV and plots.
+
+A series is a dict of equal-length numpy arrays: ``t`` (s) and one array per field. The time
+of a message is its ``header.stamp`` when it has one (the sample time the bench or estimator
+gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
+field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
+``index``. A time field (``header.stamp``) reads as seconds.
+
+:func:`bag_info` is what ``de_bag info`` prints (``ros2 bag info`` and the rate of every
+topic); :func:`plot_data` reads ``topic:field`` series for ``de_bag plot``, with the units of
+the ``.msg`` comments (:mod:`de_bringup.bag.units`) and the time since the bag's start.
+
+A segmented bag (``segment_duration`` of the recorder, see :mod:`de_bringup.bag.storage`) reads
+as one bag, its closed segments in order; a segment a killed recorder left is skipped with
+one warning line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import closing_bag
+from de_bringup.bag.storage import interface_msg_dir
+from de_bringup.bag.units import enum_field
+from de_bringup.bag.units import field_unit
+from de_bringup.bag.units import load_units
+from de_bringup.bag.units import resolve_unit
+
+
+def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
+    """(topic, type, message count) of every topic in a bag, sorted by topic."""
+    with closing_bag(path) as reader:
+        rows = [(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+    return sorted(rows)
+
+
+def _short(msgtype: str) -> str:
+    """``de_interfaces/msg/BenchTruth`` for rosbags' ``de_interfaces__msg__BenchTruth``."""
+    parts = msgtype.split('__')
+    return '/'.join(parts) if len(parts) == 3 else msgtype
+
+
+def _field(msg, dotted: str, msgtype: str = ''):
+    """
+    The number at ``dotted`` in ``msg``; a time (``header.stamp``) in seconds.
+
+    :param msgtype: the type name for error messages (``de_interfaces/msg/BenchTruth``).
+    """
+    value = msg
+    name = msgtype or _short(type(msg).__name__)
+    for part in dotted.split('.'):
+        try:
+            value = getattr(value, part)
+        except AttributeError:
+            raise BagError(f'{name} has no field {dotted!r}') from None
+    if hasattr(value, 'sec') and hasattr(value, 'nanosec'):  # builtin_interfaces/Time
+        return value.sec + value.nanosec * 1e-9
+    if hasattr(value, '__dataclass_fields__'):  # a nested message
+        inner = ', '.join(f'{dotted}.{f}' for f in value.__dataclass_fields__
+                          if not f.startswith('__') and not isinstance(getattr(value, f), str))
+        raise BagError(f'{name}.{dotted} is not a number but a message: give one of its '
+                       f'fields ({inner})')
+    if np.ndim(value) > 0 or not isinstance(value, (int, float, np.number)):
+        raise BagError(f'{name}.{dotted} is not a number (arrays: only the data '
+                       'of a SampleBlock can be exported)')
+    return value
+
+
+def _stamp(msg, bag_time_ns: int) -> float:
+    header = getattr(msg, 'header', None)
+    if header is not None:
+        return header.stamp.sec + header.stamp.nanosec * 1e-9
+    clock = getattr(msg, 'clock', None)  # rosgraph_msgs/Clock
+    if clock is not None:
+        return clock.sec + clock.nanosec * 1e-9
+    return bag_time_ns * 1e-9
+
+
+def _messages(path, reader, conns):
+    """
+    (receive time, message) of ``conns``; a broken file or message is a :class:`BagError`.
+    """
+    try:
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as err:  # noqa: BLE001 - rosbags' deserialization errors
+                raise BagError(f'{path}: a {conn.topic} message does not decode '
+                               f'({type(err).__name__}: {err})'.replace('\n', ' ')) from None
+            yield bag_time, msg
+    except BagError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags raises many types for broken files
+        raise BagError(f'{path}: cannot read the bag ({type(err).__name__}: {err})'
+                       .replace('\n', ' ')) from None
+
+
+def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
+    """
+    Read ``fields`` of every message on ``topic``.
+
+    :param topic: the topic as recorded (``/voltage``; a name without ``/`` is made absolute).
+    :param fields: message fields (dotted for nested ones); ``data`` of a SampleBlock is
+        expanded per sample, and ``index`` then gives each sample's stream index.
+    :raises BagError: missing bag, unknown topic or unknown field.
+    """
+    if not topic.startswith('/'):
+        topic = '/' + topic
+    if not fields:
+        raise BagError('no fields given')
+    with closing_bag(path) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            known = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
+            raise BagError(f'{path}: no topic {topic} (topics: {known})')
+        msgtype = conns[0].msgtype
+        is_block = msgtype == 'de_interfaces/msg/SampleBlock'
+        times: list = []
+        columns: dict[str, list] = {f: [] for f in fields}
+        for bag_time, msg in _messages(path, reader, conns):
+            t0 = _stamp(msg, bag_time)
+            if is_block and ('data' in fields or 'index' in fields):
+                n = len(msg.data)
+                times.append(t0 + np.arange(n) / msg.sample_rate)
+                for f in fields:
+                    if f == 'data':
+                        columns[f].append(np.asarray(msg.data, dtype=float))
+                    elif f == 'index':
+                        columns[f].append(msg.first_index + np.arange(n))
+                    else:
+                        columns[f].append(np.full(n, _field(msg, f, msgtype)))
+            else:
+                times.append(np.array([t0]))
+                for f in fields:
+                    columns[f].append(np.array([_field(msg, f, msgtype)]))
+    if not times:
+        return {'t': np.zeros(0), **{f: np.zeros(0) for f in fields}}
+    return {'t': np.concatenate(times), **{f: np.concatenate(v) for f, v in columns.items()}}
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """
+    One topic of a bag: type, message count and the receive times of its first and last.
+
+    :param first_ns: receive time of the first message, ns (None without messages).
+    :param last_ns: receive time of the last message, ns (None without messages).
+    """
+
+    topic: str
+    msgtype: str
+    count: int
+    first_ns: int | None
+    last_ns: int | None
+
+    @property
+    def rate(self) -> float | None:
+        """Mean message rate over the topic's own span, Hz (None below two messages)."""
+        if self.count < 2 or self.first_ns is None or self.last_ns <= self.first_ns:
+            return None
+        return (self.count - 1) / ((self.last_ns - self.first_ns) * 1e-9)
+
+
+@dataclass(frozen=True)
+class BagInfo:
+    """
+    What ``ros2 bag info`` tells of a bag, and the rate of every topic.
+
+    :param files: the storage files metadata.yaml lists, in order.
+    :param size: their total size, bytes.
+    :param start_ns: receive time of the first message, ns (None in an empty bag).
+    :param end_ns: receive time of the last message, ns (None in an empty bag).
+    """
+
+    storage: str
+    files: list[str]
+    size: int
+    start_ns: int | None
+    end_ns: int | None
+    topics: list[TopicInfo]
+
+    @property
+    def messages(self) -> int:
+        """Messages in the bag."""
+        return sum(t.count for t in self.topics)
+
+    @property
+    def duration_ns(self) -> int:
+        """From the first to the last message, ns (0 in an empty bag)."""
+        return 0 if self.start_ns is None else self.end_ns - self.start_ns
+
+
+def bag_info(path: Path | str) -> BagInfo:
+    """
+    Files, size, storage, start, end and per-topic counts and rates of a bag.
+
+    Reads every message's receive time (nothing is deserialized).
+
+    :raises BagError: missing, empty or broken bag.
+    """
+    with closing_bag(path) as reader:
+        meta = yaml.safe_load((Path(path) / 'metadata.yaml').read_text())
+        meta = meta['rosbag2_bagfile_information']
+        types: dict[str, str] = {}
+        counts: dict[str, int] = {}
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        for conn in reader.connections:
+            types.setdefault(conn.topic, conn.msgtype)
+            counts.setdefault(conn.topic, 0)
+        try:
+            for conn, stamp, _ in reader.messages():
+                counts[conn.topic] += 1
+                if conn.topic not in first or stamp < first[conn.topic]:
+                    first[conn.topic] = stamp
+                if conn.topic not in last or stamp > last[conn.topic]:
+                    last[conn.topic] = stamp
+        except Exception as err:  # noqa: BLE001 - rosbags raises many types for broken files
+            raise BagError(f'{path}: cannot read the bag ({type(err).__name__}: {err})'
+                           .replace('\n', ' ')) from None
+    files = [Path(f).name for f in meta.get('relative_file_paths', [])]
+    size = sum(p.stat().st_size for f in meta.get('relative_file_paths', [])
+               if (p := Path(path) / f).is_file())
+    topics = [TopicInfo(t, types[t], counts[t], first.get(t), last.get(t))
+              for t in sorted(types)]
+    return BagInfo(str(meta.get('storage_identifier', '?')), files, size,
+                   min(first.values(), default=None), max(last.values(), default=None), topics)
+
+
+def parse_series_specs(items: list[str]) -> list[tuple[str, str]]:
+    """
+    ``(topic, field)`` pairs from ``TOPIC:FIELD ...`` or from ``TOPIC FIELD ...``.
+
+    :raises BagError: a mix of both forms, an empty topic or field, a topic without fields.
+    """
+    with_colon = [':' in item for item in items]
+    if items and all(with_colon):
+        pairs = [tuple(item.split(':', 1)) for item in items]
+        bad = [item for item, (t, f) in zip(items, pairs) if not t or not f or ':' in f]
+        if bad:
+            raise BagError(f'{bad[0]!r} is no TOPIC:FIELD series (e.g. truth:displacement)')
+        return pairs
+    if any(with_colon):
+        raise BagError('give every series as TOPIC:FIELD, or one TOPIC and its FIELDs, '
+                       f'not both: {" ".join(items)}')
+    if len(items) < 2:
+        raise BagError('give TOPIC:FIELD series (truth:displacement strain:displacement), '
+                       'or TOPIC FIELD...')
+    return [(items[0], f) for f in items[1:]]
+
+
+@dataclass(frozen=True)
+class PlotSeries:
+    """
+    One ``topic:field`` series to plot.
+
+    :param t: time, s, from :attr:`PlotData.zero`.
+    :param unit: the unit from the message definitions (None if none is known).
+    """
+
+    topic: str
+    field: str
+    msgtype: str
+    unit: str | None
+    t: np.ndarray
+    y: np.ndarray
+
+    @property
+    def label(self) -> str:
+        """``/truth:displacement [m]``."""
+        return f'{self.topic}:{self.field}' + (f' [{self.unit}]' if self.unit else '')
+
+
+@dataclass(frozen=True)
+class PlotData:
+    """
+    Series on one time axis.
+
+    :param zero: the time the series count from, s (the bag's start, see ``bag_time``).
+    :param end: the bag's last message (or the last plotted stamp), s from ``zero``.
+    :param bag_time: True if ``zero`` is the bag start; False if the stamps are in another
+        time base than the bag's receive times, and ``zero`` is the first plotted stamp.
+    """
+
+    series: list[PlotSeries]
+    zero: float
+    end: float
+    bag_time: bool
+
+
+def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
+    """
+    Read ``(topic, field)`` series with their units, timed from the bag's start.
+
+    A SampleBlock's ``data`` gives one point per sample. Units come from the ``.msg``
+    comments of ``de_interfaces`` (:mod:`de_bringup.bag.units`); a ``Setpoint.value``
+    takes the unit of the quantities it holds.
+
+    :raises BagError: missing bag, unknown topic or field.
+    """
+    table = load_units(interface_msg_dir())
+    with closing_bag(path) as reader:
+        start, end = reader.start_time * 1e-9, (reader.end_time - 1) * 1e-9
+        types = {c.topic: c.msgtype for c in reader.connections}
+    specs = [(t if t.startswith('/') else '/' + t, f) for t, f in specs]
+    by_topic: dict[str, list[str]] = {}
+    for name, field in specs:
+        by_topic.setdefault(name, [])
+        if field not in by_topic[name]:
+            by_topic[name].append(field)
+    read: dict[str, dict[str, np.ndarray]] = {}
+    for name, fields in by_topic.items():
+        extra = []
+        selector = enum_field(table, types.get(name, ''))
+        if selector and selector not in fields and any(
+                isinstance(field_unit(table, types[name], f, name), tuple) for f in fields):
+            extra = [selector]
+        read[name] = read_series(path, name, fields + extra)
+    series = []
+    for name, field in specs:
+        msgtype = types[name]
+        data = read[name]
+        unit = field_unit(table, msgtype, field, name)
+        if isinstance(unit, tuple):
+            unit = resolve_unit(table, msgtype, unit, data[enum_field(table, msgtype)])
+        series.append(PlotSeries(name, field, msgtype, unit, data['t'], data[field]))
+    stamped = [s.t for s in series if len(s.t)]
+    slack = max(60.0, end - start)
+    bag_time = all(t.min() >= start - slack and t.max() <= end + slack for t in stamped)
+    if not bag_time:  # the bag's receive times say nothing of the stamps' time base
+        start = min(float(t.min()) for t in stamped)
+        end = max(float(t.max()) for t in stamped)
+    series = [PlotSeries(s.topic, s.field, s.msgtype, s.unit, s.t - start, s.y)
+              for s in series]
+    return PlotData(series, start, end - start, bag_time)

@@ -1,0 +1,595 @@
+"""
+Metrics and figures of the stack-transducer runs (001_ecc4d4a109eb0710.txt), from a bag.
+
+No rclpy here: a bag is read with :mod:`de_bringup.analysis.series` into time series, the
+metrics are plain numpy, and the figures are drawn with matplotlib's Agg backend into PNG
+files beside the bag, in the layout of the paper's figures (energy / power / strain panels for
+the control runs of Fig. 8-14, strain / load / charge panels for the estimator runs of
+Fig. 6-7).
+
+What a metric means where the paper leaves it open:
+
+* energy spread (Fig. 8, "standard deviation for the time interval between 50 and 60 ms"):
+  the standard deviation of the *true* field energy (``truth.energy``, what the lab's
+  sensor-based reconstruction sees) in the window; the spread of the estimate the controller
+  used is reported beside it (``*_estimate``).
+* switching frequency (Fig. 8, "switching frequency significantly reduced"): changes of the
+  commanded power state (+1 / 0 / -1) per second in the window. A change is one decision of
+  the controller, not one converter packet.
+* strain and load errors (Fig. 6-7, ``|err_eps| <= 1 %``, ``|err_F| <= 4 %``): the mean
+  absolute difference between estimate and laser / load cell over a steady window, relative to
+  the mean measured value (in percent).
+* amplitude ratio (Fig. 9): the least-squares amplitude of the true energy at the setpoint's
+  frequency over the setpoint's amplitude, in dB.
+* converter switching frequency (Fig. 10, hysteresis voltage control against the 3PC): the
+  converter's own voltage control does not show in the commands (one VOLTAGE command), so
+  its activity is read from the true charge: per truth interval the converter is charging
+  (+1), discharging (-1) or idle (0) when the charge moved by more than ``threshold``
+  (2 nC: a packet moves 50-100 nC per 50 us sample, the leakage 25 pC); the frequency is the
+  changes of that state per second, the same count as the command-based one for the SMC.
+* settling, recovery and rise times (Fig. 10-14): the first time after a step at which a
+  measured quantity is within a band of its target (settling), the time after a disturbance
+  from which it stays within the band up to the end of the window (recovery), and the first
+  time a quantity covers a fraction of a step (rise). Where the loop limit-cycles (the strain
+  feed-forward runs of Fig. 11-12 oscillate at about 400 Hz), settling and recovery are
+  judged on the centred moving average over one period (:func:`moving_average`) and the
+  oscillation is reported beside them as its own metric (peak-to-peak of the raw signal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from de_bringup.analysis.series import read_series
+from de_bringup.bag.storage import BagError
+
+
+@dataclasses.dataclass(frozen=True)
+class StackRun:
+    """
+    The time series of one stack run (SI units; ``t`` in s of sim time).
+
+    :param truth: t, energy (J), strain (1), force (N), voltage_p (V), charge (C).
+    :param estimate: t, energy, strain, load_force, charge.
+    :param command: t, power, peak_current, mode, voltage.
+    :param setpoint: t, quantity, value (empty if none was recorded).
+    """
+
+    truth: dict[str, np.ndarray]
+    estimate: dict[str, np.ndarray]
+    command: dict[str, np.ndarray]
+    setpoint: dict[str, np.ndarray]
+
+
+def _optional(path: Path, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
+    try:
+        return read_series(path, topic, fields)
+    except BagError as err:
+        if 'no topic' not in str(err):
+            raise
+        return {'t': np.zeros(0), **{f: np.zeros(0) for f in fields}}
+
+
+def read_run(path: Path | str) -> StackRun:
+    """
+    Read a stack run's bag.
+
+    :param path: the bag directory.
+    :raises BagError: the bag is missing or has no ``truth`` / ``command``.
+    """
+    path = Path(path)
+    return StackRun(
+        truth=read_series(path, 'truth', ['energy', 'strain', 'force', 'voltage_p', 'charge']),
+        estimate=_optional(path, 'strain', ['energy', 'strain', 'load_force', 'charge']),
+        command=read_series(path, 'command', ['power', 'peak_current', 'mode', 'voltage']),
+        setpoint=_optional(path, 'setpoint', ['quantity', 'value']))
+
+
+def blocks_unanswered(run: StackRun) -> float:
+    """Blocks the bench measured that no command answered (0 in a healthy lockstep run)."""
+    return float(run.truth['t'].size - run.command['t'].size)
+
+
+def _window(series: dict[str, np.ndarray], t0: float, t1: float) -> np.ndarray:
+    t = series['t']
+    return (t >= t0 - 1e-12) & (t <= t1 + 1e-12)
+
+
+def setpoint_at(run: StackRun, t: np.ndarray) -> np.ndarray:
+    """
+    The setpoint value in force at each time (the newest one stamped not later), NaN before.
+
+    :param run: the run.
+    :param t: times, s.
+    """
+    sp = run.setpoint
+    if sp['t'].size == 0:
+        return np.full(np.shape(t), math.nan)
+    order = np.argsort(sp['t'], kind='stable')
+    ts, vs = sp['t'][order], sp['value'][order]
+    k = np.searchsorted(ts, t, side='right') - 1
+    return np.where(k >= 0, vs[np.clip(k, 0, None)], math.nan)
+
+
+def energy_spread(run: StackRun, t0: float, t1: float) -> dict[str, float]:
+    """
+    Standard deviation and mean error of the field energy in ``[t0, t1]``, mJ.
+
+    :returns: ``energy_std`` (true energy), ``energy_std_estimate`` (estimate), and
+        ``energy_mean_error`` (true minus the energy setpoint in force).
+    """
+    w = _window(run.truth, t0, t1)
+    if not np.any(w):
+        msg = f'no truth samples in [{t0:g}, {t1:g}] s'
+        raise ValueError(msg)
+    u = run.truth['energy'][w]
+    we = _window(run.estimate, t0, t1)
+    target = setpoint_at(run, run.truth['t'][w])
+    return {
+        'energy_std': float(np.std(u)) * 1e3,
+        'energy_std_estimate': (float(np.std(run.estimate['energy'][we])) * 1e3
+                                if np.any(we) else math.nan),
+        'energy_mean_error': float(np.nanmean(u - target)) * 1e3,
+    }
+
+
+def switching_frequency(run: StackRun, t0: float, t1: float) -> float:
+    """
+    Changes of the commanded power state per second in ``[t0, t1]``, Hz.
+
+    :param run: the run.
+    :param t0: window start, s.
+    :param t1: window end, s (> t0).
+    """
+    w = _window(run.command, t0, t1)
+    power = run.command['power'][w]
+    if power.size < 2:
+        return math.nan
+    return float(np.count_nonzero(np.diff(power))) / (t1 - t0)
+
+
+def settling_time(run: StackRun, t_step: float, band: float) -> float:
+    """
+    Time from ``t_step`` until the true energy is first within ``band`` of the new setpoint.
+
+    :param run: the run.
+    :param t_step: time of the setpoint step, s.
+    :param band: J.
+    :returns: s (NaN if never).
+    """
+    t = run.truth['t']
+    after = t >= t_step
+    target = setpoint_at(run, np.array([t_step]))[0]
+    inside = after & (np.abs(run.truth['energy'] - target) <= band)
+    if not np.any(inside):
+        return math.nan
+    return float(t[np.argmax(inside)] - t_step)
+
+
+def moving_average(series: dict[str, np.ndarray], field: str, width: float
+                   ) -> dict[str, np.ndarray]:
+    """
+    ``series`` with ``field`` replaced by its centred moving average over ``width``.
+
+    Each sample is the mean over the samples within ``width / 2`` of it (fewer at the ends).
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity to smooth.
+    :param width: s, > 0.
+    """
+    t, x = series['t'], np.asarray(series[field], dtype=float)
+    c = np.concatenate([[0.0], np.cumsum(x)])
+    lo = np.searchsorted(t, t - 0.5 * width - 1e-12, side='left')
+    hi = np.searchsorted(t, t + 0.5 * width + 1e-12, side='right')
+    return {**series, field: (c[hi] - c[lo]) / np.maximum(hi - lo, 1)}
+
+
+def first_within(series: dict[str, np.ndarray], field: str, t_step: float, target: float,
+                 band: float) -> float:
+    """
+    Time from ``t_step`` until ``series[field]`` is first within ``band`` of ``target``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity (SI units).
+    :param t_step: s.
+    :param target: the value to reach (the field's units).
+    :param band: half-width of the band (the field's units).
+    :returns: s (NaN if never).
+    """
+    t = series['t']
+    inside = (t >= t_step - 1e-12) & (np.abs(series[field] - target) <= band)
+    if not np.any(inside):
+        return math.nan
+    return float(t[np.argmax(inside)] - t_step)
+
+
+def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_end: float,
+                  target: float, band: float) -> float:
+    """
+    Time from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity.
+    :param t_step: time of the disturbance, s.
+    :param t_end: end of the judged window, s (> t_step).
+    :param target: the value held (the field's units).
+    :param band: half-width of the band.
+    :returns: s; 0 if it never leaves the band; NaN if it is outside at ``t_end``.
+    """
+    w = _window(series, t_step, t_end)
+    t, x = series['t'][w], series[field][w]
+    if t.size == 0:
+        return math.nan
+    outside = np.abs(x - target) > band
+    if outside[-1]:
+        return math.nan
+    if not np.any(outside):
+        return 0.0
+    last = np.nonzero(outside)[0][-1]
+    return float(t[last + 1] - t_step)
+
+
+def rise_time(series: dict[str, np.ndarray], field: str, t_step: float, start: float,
+              final: float, fraction: float = 0.9) -> float:
+    """
+    Time from ``t_step`` until ``series[field]`` has covered ``fraction`` of ``start -> final``.
+
+    :param series: time series with ``t`` (s) and ``field``.
+    :param field: the quantity.
+    :param t_step: s.
+    :param start: the value before the step.
+    :param final: the value after it (!= start).
+    :param fraction: of the step, in (0, 1].
+    :returns: s (NaN if never).
+    """
+    t = series['t']
+    level = start + fraction * (final - start)
+    sign = 1.0 if final > start else -1.0
+    reached = (t >= t_step - 1e-12) & (sign * (series[field] - level) >= 0.0)
+    if not np.any(reached):
+        return math.nan
+    return float(t[np.argmax(reached)] - t_step)
+
+
+def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
+                 ) -> dict[str, float]:
+    """
+    Mean, standard deviation and peak-to-peak of ``series[field]`` in ``[t0, t1]``.
+
+    :raises ValueError: no sample in the window.
+    """
+    w = _window(series, t0, t1)
+    if not np.any(w):
+        msg = f'no {field} samples in [{t0:g}, {t1:g}] s'
+        raise ValueError(msg)
+    x = series[field][w]
+    return {'mean': float(np.mean(x)), 'std': float(np.std(x)),
+            'p2p': float(np.max(x) - np.min(x))}
+
+
+def converter_switching_frequency(run: StackRun, t0: float, t1: float,
+                                  threshold: float = 2.0e-9) -> float:
+    """
+    Changes per second of the converter's activity read from the true charge, Hz.
+
+    :param run: the run.
+    :param t0: window start, s.
+    :param t1: window end, s (> t0).
+    :param threshold: charge moved per truth interval above which the converter counts as
+        on, C (a packet: 50-100 nC per 50 us sample; the leakage: 25 pC).
+    """
+    w = _window(run.truth, t0, t1)
+    dq = np.diff(run.truth['charge'][w])
+    if dq.size < 2:
+        return math.nan
+    state = np.where(dq > threshold, 1, np.where(dq < -threshold, -1, 0))
+    return float(np.count_nonzero(np.diff(state))) / (t1 - t0)
+
+
+def _on_truth_times(run: StackRun, field: str) -> tuple[np.ndarray, np.ndarray]:
+    """The estimate's ``field`` at the truth's times (both are stamped at a block's end)."""
+    est_t = run.estimate['t']
+    k = np.clip(np.searchsorted(est_t, run.truth['t'] - 1e-9), 0, max(est_t.size - 1, 0))
+    matched = np.abs(est_t[k] - run.truth['t']) < 1e-7 if est_t.size else np.zeros(0, bool)
+    return run.estimate[field][k], matched
+
+
+def estimation_errors(run: StackRun, t0: float, t1: float) -> dict[str, float]:
+    """
+    Strain and load-force errors of the estimate against laser and load cell in ``[t0, t1]``.
+
+    :returns: ``strain`` and ``strain_estimate`` (means, %), ``strain_error`` (mean |error|
+        relative to the mean strain, %), ``force`` and ``force_estimate`` (means, N) and
+        ``force_error`` (mean |error| relative to the mean |force|, %, NaN when the load is
+        below 0.1 N).
+    """
+    w = _window(run.truth, t0, t1)
+    eps_hat, ok = _on_truth_times(run, 'strain')
+    f_hat, _ = _on_truth_times(run, 'load_force')
+    w = w & ok
+    if not np.any(w):
+        msg = f'no matched estimate and truth in [{t0:g}, {t1:g}] s'
+        raise ValueError(msg)
+    eps = run.truth['strain'][w]
+    force = run.truth['force'][w]
+    mean_f = float(np.mean(np.abs(force)))
+    return {
+        'strain': float(np.mean(eps)) * 100.0,
+        'strain_estimate': float(np.mean(eps_hat[w])) * 100.0,
+        'strain_error': float(np.mean(np.abs(eps_hat[w] - eps)) / abs(np.mean(eps))) * 100.0,
+        'force': float(np.mean(force)),
+        'force_estimate': float(np.mean(f_hat[w])),
+        'force_error': (float(np.mean(np.abs(f_hat[w] - force))) / mean_f * 100.0
+                        if mean_f >= 0.1 else math.nan),
+    }
+
+
+def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
+                    amplitude: float) -> float:
+    """
+    Gain of the true energy at ``frequency`` relative to the setpoint amplitude, dB (Fig. 9).
+
+    :param frequency: Hz.
+    :param amplitude: setpoint amplitude, J.
+    """
+    w = _window(run.truth, t0, t1)
+    t, u = run.truth['t'][w], run.truth['energy'][w]
+    basis = np.column_stack([np.cos(2 * np.pi * frequency * t),
+                             np.sin(2 * np.pi * frequency * t), np.ones_like(t)])
+    coef, *_ = np.linalg.lstsq(basis, u, rcond=None)
+    return 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
+
+
+# -- figures -------------------------------------------------------------------------------
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
+    """
+    Fig. 8 / 10-14 layout: energy (true, estimate, setpoint), power state and peak current,
+    strain (laser, estimate). Written to ``path`` (PNG).
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.0))
+    ms = 1e3
+    tr, es, cm = run.truth, run.estimate, run.command
+    ax = axes[0]
+    ax.plot(tr['t'] * ms, tr['energy'] * ms, label='true (sensor-based view)', lw=1.0)
+    if es['t'].size:
+        ax.plot(es['t'] * ms, es['energy'] * ms, label='estimate fed back', lw=0.8, alpha=0.8)
+    target = setpoint_at(run, tr['t'])
+    if run.setpoint['t'].size and np.all(run.setpoint['quantity'] == 4):
+        ax.step(tr['t'] * ms, target * ms, where='post', label='setpoint U*', color='k', lw=0.8)
+    ax.set_ylabel('U_c,diel / mJ')
+    ax.legend(fontsize=7, loc='lower right')
+    ax = axes[1]
+    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6, label='power state')
+    ax.set_ylabel('p / p_max')
+    ax2 = ax.twinx()
+    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
+    ax2.set_ylabel('I_m,max / A', color='tab:red')
+    ax = axes[2]
+    ax.plot(tr['t'] * ms, tr['strain'] * 100, label='laser', lw=1.0)
+    if es['t'].size:
+        ax.plot(es['t'] * ms, es['strain'] * 100, label='estimate', lw=0.8, alpha=0.8)
+    ax.set_ylabel('strain / %')
+    ax.set_xlabel('t / ms')
+    ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_feedforward(run: StackRun, path: Path, title: str,
+                     panels: tuple[str, ...]) -> Path:
+    """
+    Fig. 10-14 layout: the panels named in ``panels`` over time, then the power state.
+
+    Panels: ``voltage`` (v_p true, v* when the setpoint is a voltage), ``strain`` (laser,
+    estimate, eps* for a strain setpoint), ``force`` (load cell, EKF load force, F* for a
+    force setpoint), ``energy`` (true, estimate). Written to ``path`` (PNG).
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(len(panels) + 1, 1, sharex=True,
+                             figsize=(7.0, 2.0 * (len(panels) + 1)))
+    ms = 1e3
+    tr, es, cm = run.truth, run.estimate, run.command
+    quantity = int(run.setpoint['quantity'][0]) if run.setpoint['t'].size else -1
+    target = setpoint_at(run, tr['t'])
+    spec = {  # panel: (truth field, estimate field, scale, label, setpoint quantity)
+        'voltage': ('voltage_p', None, 1e-3, 'v_p / kV', 2),
+        'strain': ('strain', 'strain', 100.0, 'strain / %', 1),
+        'force': ('force', 'load_force', 1.0, 'F / N', 3),
+        'energy': ('energy', 'energy', 1e3, 'U_c,diel / mJ', 4),
+    }
+    for ax, name in zip(axes, panels):
+        field, est_field, scale, label, q = spec[name]
+        ax.plot(tr['t'] * ms, tr[field] * scale, lw=1.0,
+                label='load cell' if name == 'force' else 'laser' if name == 'strain'
+                else 'true')
+        if est_field and es['t'].size:
+            ax.plot(es['t'] * ms, es[est_field] * scale, lw=0.8, alpha=0.8, label='estimate')
+        if quantity == q:
+            ax.step(tr['t'] * ms, target * scale, where='post', color='k', lw=0.8,
+                    label='setpoint')
+        ax.set_ylabel(label)
+        ax.legend(fontsize=7, loc='lower right')
+    ax = axes[-1]
+    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6)
+    ax.set_ylabel('p / p_max')
+    ax2 = ax.twinx()
+    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
+    ax2.set_ylabel('I_m,max / A', color='tab:red')
+    ax.set_xlabel('t / ms')
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
+    """
+    Fig. 6 / 7 layout: charge and energy (left), strain and load force, laser / load cell
+    against the EKF (right). Written to ``path`` (PNG).
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, 2, sharex=True, figsize=(9.0, 5.5))
+    tr, es = run.truth, run.estimate
+    axes[0, 0].plot(tr['t'], tr['charge'] * 1e6, label='true')
+    axes[0, 0].plot(es['t'], es['charge'] * 1e6, label='Eq. (10)', lw=0.8)
+    axes[0, 0].set_ylabel('q_p / \u00b5C')
+    axes[0, 0].legend(fontsize=7)
+    axes[1, 0].plot(tr['t'], tr['energy'] * 1e3, label='true')
+    axes[1, 0].plot(es['t'], es['energy'] * 1e3, label='estimate', lw=0.8)
+    axes[1, 0].set_ylabel('U_c,diel / mJ')
+    axes[1, 0].set_xlabel('t / s')
+    axes[0, 1].plot(tr['t'], tr['strain'] * 100, label='laser')
+    axes[0, 1].plot(es['t'], es['strain'] * 100, label='self-sensing EKF', lw=0.8)
+    axes[0, 1].set_ylabel('strain / %')
+    axes[0, 1].legend(fontsize=7)
+    axes[1, 1].plot(tr['t'], tr['force'], label='load cell')
+    axes[1, 1].plot(es['t'], es['load_force'], label='EKF', lw=0.8)
+    axes[1, 1].set_ylabel('F_load / N')
+    axes[1, 1].set_xlabel('t / s')
+    axes[1, 1].legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
+    """
+    Phase in cycles of a geometric sweep from ``f0`` to ``f1`` over ``duration`` (t in s).
+
+    The integral of ``f0 (f1 / f0)^(t / duration)``; the waveform node's ``sweep`` with
+    ``sweep_method: logarithmic`` is ``offset + amplitude sin(2 pi cycles)``.
+    """
+    k = math.log(f1 / f0)
+    tau = np.clip(t, 0.0, duration)
+    return f0 * duration / k * (np.exp(k * tau / duration) - 1.0)
+
+
+def sweep_response(run: StackRun, *, start: float, f0: float, f1: float, duration: float,
+                   amplitude: float, settle: float = 0.0, bins: int = 24, width: float = 0.08
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Amplitude part of :func:`sweep_bode`: (centre frequencies in Hz, gains in dB)."""
+    freqs, gains, _ = sweep_bode(run, start=start, f0=f0, f1=f1, duration=duration,
+                                 amplitude=amplitude, settle=settle, bins=bins, width=width)
+    return freqs, gains
+
+
+def sweep_bode(run: StackRun, *, start: float, f0: float, f1: float, duration: float,
+               amplitude: float, settle: float = 0.0, bins: int = 24, width: float = 0.08
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Frequency response of the true energy to a logarithmic setpoint sweep (Fig. 9).
+
+    For log-spaced centre frequencies, the true energy over the time in which the sweep's
+    instantaneous frequency is within ``1 +- width`` of the centre is fitted by least squares
+    with ``a sin(phi) + b cos(phi) + c`` (phi the sweep's phase); the gain is
+    ``hypot(a, b) / amplitude`` and the phase ``atan2(b, a)`` (the energy leads the setpoint's
+    ``sin(phi)`` by it; unwrapped over the bins).
+
+    :param start: sim time at which the sweep starts, s.
+    :param f0: start frequency, Hz.
+    :param f1: end frequency, Hz.
+    :param duration: sweep duration, s.
+    :param amplitude: setpoint amplitude, J.
+    :param settle: time after ``start`` left out (the initial charge-up), s; bins without
+        enough samples after it are NaN.
+    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
+    """
+    t = run.truth['t'] - start
+    u = run.truth['energy']
+    phase = 2.0 * np.pi * log_sweep_cycles(t, f0, f1, duration)
+    inst = f0 * (f1 / f0) ** (np.clip(t, 0.0, duration) / duration)
+    inside = (t >= settle) & (t <= duration)
+    centres = np.geomspace(f0 * (1 + width), f1 / (1 + width), bins)
+    gains = np.full(bins, math.nan)
+    phases = np.full(bins, math.nan)
+    for j, fc in enumerate(centres):
+        w = inside & (inst >= fc / (1 + width)) & (inst <= fc * (1 + width))
+        if np.count_nonzero(w) < 8:
+            continue
+        basis = np.column_stack([np.sin(phase[w]), np.cos(phase[w]), np.ones(np.count_nonzero(w))])
+        coef, *_ = np.linalg.lstsq(basis, u[w], rcond=None)
+        gains[j] = 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
+        phases[j] = math.atan2(coef[1], coef[0])
+    ok = np.isfinite(phases)
+    phases[ok] = np.degrees(np.unwrap(phases[ok]))
+    return centres, gains, phases
+
+
+def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) -> float:
+    """
+    First frequency at which the gain falls below ``level`` dB (log-interpolated), Hz.
+
+    :returns: NaN if it never does.
+    """
+    ok = np.isfinite(gains)
+    f, g = freqs[ok], gains[ok]
+    below = np.nonzero(g < level)[0]
+    if below.size == 0:
+        return math.nan
+    k = below[0]
+    if k == 0:
+        return float(f[0])
+    x = (level - g[k - 1]) / (g[k] - g[k - 1])
+    return float(math.exp(math.log(f[k - 1]) + x * (math.log(f[k]) - math.log(f[k - 1]))))
+
+
+def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str, *,
+                   phases: np.ndarray | None = None, paper_cutoff: float | None = None) -> Path:
+    """
+    Fig. 9 layout: Bode plot of the energy loop, gain in dB (and phase) over log frequency.
+
+    The -3 dB line, our -3 dB point (:func:`cutoff_frequency`) and the paper's cut-off are
+    marked.
+    """
+    plt = _pyplot()
+    rows = 2 if phases is not None else 1
+    fig, axes = plt.subplots(rows, 1, figsize=(6.0, 2.2 + 1.8 * rows), sharex=True,
+                             squeeze=False)
+    ax = axes[0, 0]
+    ax.semilogx(freqs, gains, 'o-', ms=3, label='ours')
+    ax.axhline(-3.0, color='k', lw=0.6, ls='--', label='-3 dB')
+    cutoff = cutoff_frequency(freqs, gains)
+    if math.isfinite(cutoff):
+        ax.plot([cutoff], [-3.0], 'rv', ms=7, label=f'our -3 dB point: {cutoff:.0f} Hz')
+    if paper_cutoff is not None:
+        for a in axes[:, 0]:
+            a.axvline(paper_cutoff, color='C2', lw=1.0, ls=':')
+        ax.plot([], [], color='C2', lw=1.0, ls=':', label=f'paper: ~{paper_cutoff:g} Hz')
+    ax.set_ylabel('|U / U*| / dB')
+    ax.legend(fontsize=7, loc='lower left')
+    if phases is not None:
+        axes[1, 0].semilogx(freqs, phases, 'o-', ms=3, color='C1')
+        axes[1, 0].set_ylabel('phase / deg')
+    axes[-1, 0].set_xlabel('f / Hz')
+    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import ScalarFormatter
+    for a in axes[:, 0]:
+        a.grid(True, which='both', lw=0.3)
+        a.xaxis.set_major_formatter(ScalarFormatter())  # 100, 1000: not 10^2, 10^3
+        a.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

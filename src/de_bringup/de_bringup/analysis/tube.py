@@ -1,0 +1,388 @@
+"""
+The tube paper's numbers from a bag (no rclpy here): error tables, calibration fit, figures.
+
+Paper: 000_5ecb031110125d4a.txt. A run's per-block series are aligned by ``last_index``
+(the bench's ``truth`` and the estimator's ``strain`` answer the same block):
+
+- Table II (open loop, self-sensing accuracy): ``RMS(z_laser - z_self) / ptp(z_laser)``;
+- Table III and the Eq. 12 run (closed loop, tracking): ``RMS(r - z_laser) / ptp(r)``, with
+  ``r`` the setpoint in force at each block's last sample (the newest one stamped not later);
+
+both in percent and over the blocks after ``skip`` seconds (the first period: the paper's
+plots start from rest, the error tables describe the periodic regime). The laser's own noise
+(3 um RMS in the bench) is part of both, as it was in the paper's measurement.
+
+Calibration (Sec. III-C, Fig. 6): the cubic z = f(C) is fitted to the self-sensed ``capacitance``
+and the laser displacement of the same block; the static feed-forward V(z) for the PI
+controller is fitted to the command in force during each block (the one answering the
+previous block) against the laser displacement at its end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from numpy.polynomial import Polynomial
+
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.series import topic_summary
+from de_bringup.bag.storage import BagError
+from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
+from de_self_sensing.dynamic_sensing_model import fit_dynamic_model
+from de_self_sensing.sensing_model import CubicSensingModel
+
+
+@dataclasses.dataclass(frozen=True)
+class TubeRun:
+    """
+    Per-block series of one run, aligned by the block's last sample.
+
+    :param t: time of each block's last sample, s.
+    :param index: the block's last stream index.
+    :param laser: laser displacement (truth), m.
+    :param true_capacitance: model capacitance at the block end, F.
+    :param self_sensed: self-sensed displacement (``strain``), m; NaN where none was published.
+    :param capacitance: self-sensed capacitance of the window ending there, F (NaN: none).
+    :param reference: setpoint in force, setpoint unit (NaN before the first).
+    :param command: command answering this block (applied during the next one), V.
+    """
+
+    t: np.ndarray
+    index: np.ndarray
+    laser: np.ndarray
+    true_capacitance: np.ndarray
+    self_sensed: np.ndarray
+    capacitance: np.ndarray
+    reference: np.ndarray
+    command: np.ndarray
+
+    def after(self, skip: float) -> np.ndarray:
+        """Mask of the blocks after ``skip`` seconds."""
+        return self.t > skip
+
+
+def _by_index(index: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """values[k] where keys[k] == index, NaN where the index has no value."""
+    out = np.full(index.shape, math.nan)
+    if keys.size == 0:
+        return out
+    order = np.argsort(keys, kind='stable')
+    keys, values = keys[order], values[order]
+    pos = np.clip(np.searchsorted(keys, index), 0, keys.size - 1)
+    hit = keys[pos] == index
+    out[hit] = values[pos[hit]]
+    return out
+
+
+def _topics(path: Path | str) -> set[str]:
+    return {topic for topic, _, count in topic_summary(path) if count > 0}
+
+
+def load_tube_run(path: Path | str) -> TubeRun:
+    """
+    Read a tube run's bag.
+
+    :raises BagError: no ``truth`` in the bag (not a bench run).
+    """
+    topics = _topics(path)
+    if '/truth' not in topics:
+        raise BagError(f'{path}: no truth messages: not a bench run')
+    truth = read_series(path, 'truth', ['last_index', 'displacement', 'capacitance'])
+    index = truth['last_index'].astype(np.int64)
+
+    def aligned(topic: str, field: str) -> np.ndarray:
+        if '/' + topic not in topics:
+            return np.full(index.shape, math.nan)
+        s = read_series(path, topic, ['last_index', field])
+        return _by_index(index, s['last_index'].astype(np.int64), s[field])
+
+    reference = np.full(index.shape, math.nan)
+    if '/setpoint' in topics:
+        sp = read_series(path, 'setpoint', ['value'])
+        order = np.argsort(sp['t'], kind='stable')
+        st, sv = sp['t'][order], sp['value'][order]
+        pos = np.searchsorted(st, truth['t'] + 1e-12, side='right') - 1
+        reference = np.where(pos >= 0, sv[np.clip(pos, 0, None)], math.nan)
+    return TubeRun(t=truth['t'], index=index, laser=truth['displacement'],
+                   true_capacitance=truth['capacitance'],
+                   self_sensed=aligned('strain', 'displacement'),
+                   capacitance=aligned('capacitance', 'capacitance'),
+                   reference=reference, command=aligned('command', 'voltage'))
+
+
+def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
+    """RMS(reference - actual) / peak-to-peak(reference) x 100 (the papers' error measure)."""
+    ok = np.isfinite(reference) & np.isfinite(actual)
+    if ok.sum() < 2 or np.ptp(reference[ok]) <= 0.0:
+        return math.nan
+    e = reference[ok] - actual[ok]
+    return float(np.sqrt(np.mean(e * e)) / np.ptp(reference[ok]) * 100.0)
+
+
+def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
+    """
+    The paper's sentence read literally: |RMS(laser) - RMS(other)| / RMS(laser) x 100.
+
+    The tube paper does not print its error formula. Under this reading all ten of its
+    numbers (Tables II and III, Eq. 12) are mutually consistent, but it ignores lag and
+    sign (a delayed copy has the same RMS), so it is reported beside
+    :func:`error_percent`, the engineering number, never instead of it.
+    """
+    ok = np.isfinite(laser) & np.isfinite(other)
+    if ok.sum() < 2:
+        return math.nan
+    rms_laser = float(np.sqrt(np.mean(laser[ok] ** 2)))
+    if rms_laser <= 0.0:
+        return math.nan
+    rms_other = float(np.sqrt(np.mean(other[ok] ** 2)))
+    return abs(rms_laser - rms_other) / rms_laser * 100.0
+
+
+def readings(run: TubeRun, skip: float, *, closed_loop: bool) -> dict[str, float]:
+    """
+    Every error reading of a tube run after ``skip`` s, %.
+
+    ``error_percent``: the primary number (open loop: laser vs self-sensed over the laser's
+    range; closed loop: reference vs laser over the reference's range);
+    ``paper_reading_percent``: the literal reading of the paper (:func:`paper_reading_percent`;
+    open loop against the self-sensed, closed loop against the reference);
+    ``self_sensing_error_percent`` (closed loop): laser vs self-sensed on its own.
+    """
+    m = run.after(skip)
+    if not closed_loop:
+        return {'error_percent': self_sensing_error(run, skip),
+                'paper_reading_percent': paper_reading_percent(run.laser[m], run.self_sensed[m])}
+    return {'error_percent': tracking_error(run, skip),
+            'paper_reading_percent': paper_reading_percent(run.laser[m], run.reference[m]),
+            'self_sensing_error_percent': self_sensing_error(run, skip)}
+
+
+def self_sensing_error(run: TubeRun, skip: float) -> float:
+    """Table II: laser against self-sensed displacement, %, after ``skip`` s."""
+    m = run.after(skip)
+    return error_percent(run.laser[m], run.self_sensed[m])
+
+
+def tracking_error(run: TubeRun, skip: float) -> float:
+    """Table III / Eq. 12: setpoint against laser displacement, %, after ``skip`` s."""
+    m = run.after(skip)
+    return error_percent(run.reference[m], run.laser[m])
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """
+    What a calibration run gives: the sensing model and the static feed-forward.
+
+    :param model: z = f(C), Eq. 10 (cubic), or the rate-aware model (dynamic).
+    :param feed_forward: V(z) coefficients, ascending powers of z in m, V.
+    :param fit_error: RMS(z_laser - model) / ptp(z_laser) over the fitted blocks, %.
+    :param n_points: blocks used.
+    :param scan: dynamic model only: (time constants s, residual m) of the grid, best first.
+    """
+
+    model: CubicSensingModel | DynamicSensingModel
+    feed_forward: tuple[float, ...]
+    fit_error: float
+    n_points: int
+    scan: tuple = ()
+
+    @property
+    def kind(self) -> str:
+        """'cubic' or 'dynamic' (the ``fft_estimator`` parameter ``sensing_model``)."""
+        return 'dynamic' if isinstance(self.model, DynamicSensingModel) else 'cubic'
+
+    @property
+    def static_model(self) -> CubicSensingModel:
+        """The cubic (for a dynamic model: its steady-state curve)."""
+        return self.model.static if isinstance(self.model, DynamicSensingModel) else self.model
+
+    def parameters(self) -> dict[str, dict]:
+        """Parameters per node: ``fft_estimator`` (model_*), ``pi_controller`` (feed_forward)."""
+        m = self.model.to_dict()
+        return {'fft_estimator': {'sensing_model': self.kind,
+                                  **{f'model_{k}': v for k, v in m.items()}},
+                'pi_controller': {'feed_forward': [float(c) for c in self.feed_forward]}}
+
+
+def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
+                    length: float = 0.110, *, model: str = 'cubic',
+                    sample_rate: float = 1024.0) -> Calibration:
+    """
+    Fit z = f(C) (and V(z)) to a calibration run after ``skip`` s (Sec. III-C).
+
+    :param model: 'cubic' (the paper's Eq. 10) or 'dynamic' (the rate-aware model; its
+        low-passes run over every valid estimate of the run, the fit uses those after
+        ``skip``; time constants chosen by the fit residual).
+    :param sample_rate: of the run, Hz: an estimate's time is its last index / sample_rate.
+    :raises BagError: too few blocks with a capacitance estimate, or an unknown model.
+    """
+    if model not in ('cubic', 'dynamic'):
+        raise BagError(f"sensing model must be 'cubic' or 'dynamic', got {model!r}")
+    m = run.after(skip) & np.isfinite(run.capacitance) & np.isfinite(run.laser)
+    if m.sum() <= 4 * degree:
+        raise BagError(f'calibration needs more than {4 * degree} blocks with a capacitance '
+                       f'estimate after {skip:g} s, the bag has {int(m.sum())}')
+    if model == 'dynamic':
+        return _fit_dynamic_calibration(run, skip, degree, length, sample_rate)
+    model = CubicSensingModel.fit(run.capacitance[m], run.laser[m], degree, length=length)
+    fit_err = error_percent(run.laser[m], model.displacement(run.capacitance[m]))
+    return Calibration(model=model, feed_forward=_feed_forward(run, m, degree),
+                       fit_error=fit_err, n_points=int(m.sum()))
+
+
+def _feed_forward(run: TubeRun, mask: np.ndarray, degree: int) -> tuple[float, ...]:
+    """Static V(z): the command in force during a block against the laser at its end."""
+    # The command answering block k-1 is in force during block k.
+    applied = np.concatenate([[math.nan], run.command[:-1]])
+    ok = mask & np.isfinite(applied)
+    return tuple(float(c) for c in Polynomial.fit(run.laser[ok], applied[ok], degree)
+                 .convert().coef)
+
+
+def _fit_dynamic_calibration(run: TubeRun, skip: float, degree: int, length: float,
+                             sample_rate: float) -> Calibration:
+    valid = np.isfinite(run.capacitance)
+    fit = fit_dynamic_model(run.index[valid] / sample_rate, run.capacitance[valid],
+                            run.laser[valid], fit_mask=run.after(skip)[valid], degree=degree,
+                            length=length)
+    m = run.after(skip) & valid & np.isfinite(run.laser)
+    z = np.full(run.t.shape, math.nan)
+    z[valid] = fit.model.displacement_series(run.index[valid] / sample_rate,
+                                             run.capacitance[valid])
+    return Calibration(model=fit.model, feed_forward=_feed_forward(run, m, degree),
+                       fit_error=error_percent(run.laser[m], z[m]), n_points=int(m.sum()),
+                       scan=fit.scan)
+
+
+def load_samples(path: Path | str) -> dict[str, np.ndarray]:
+    """Measured terminal voltage and current per sample: ``t``, ``voltage``, ``current``."""
+    v = read_series(path, 'voltage', ['data'])
+    i = read_series(path, 'current', ['data'])
+    n = min(v['t'].size, i['t'].size)
+    return {'t': v['t'][:n], 'voltage': v['data'][:n], 'current': i['data'][:n]}
+
+
+def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
+              zoom: float = 0.25) -> None:
+    """
+    A per-sample signal as its per-block envelope (min-max band) and mean, with an inset.
+
+    The terminal samples carry the 32 Hz probe on the slow actuation signal: drawn as a line
+    over minutes they are a solid band. The band shows the probe's reach, the mean line the
+    actuation, the inset ``zoom`` seconds of the raw samples in the middle of the run.
+    """
+    n = 32
+    k = (values.size // n) * n
+    if k == 0:
+        return
+    blocks = values[:k].reshape(-1, n) * scale
+    tb = t[:k].reshape(-1, n).mean(axis=1)
+    ax.fill_between(tb, blocks.min(axis=1), blocks.max(axis=1), color='C0', alpha=0.3,
+                    lw=0, label=f'{label}: min-max per block')
+    ax.plot(tb, blocks.mean(axis=1), color='C0', lw=0.8, label=f'{label}: block mean')
+    mid = t[0] + 0.5 * (t[k - 1] - t[0])
+    inside = (t >= mid) & (t <= mid + zoom)
+    if inside.sum() > 2:
+        inset = ax.inset_axes([0.72, 0.08, 0.26, 0.38])
+        inset.plot(t[inside], values[inside] * scale, lw=0.6, color='C0')
+        inset.set_title(f'{zoom:g} s of samples', fontsize=6)
+        inset.tick_params(labelsize=5)
+
+
+def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
+                  samples: dict[str, np.ndarray] | None = None) -> Path:
+    """
+    Voltage, current, capacitance, displacement and error against time (Figs. 5, 7, 9), PNG.
+
+    :param samples: measured terminal samples (:func:`load_samples`); without them the
+        voltage row shows the command and there is no current row.
+    """
+    import textwrap
+
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    rows = 5 if samples is not None else 4
+    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 1), sharex=True)
+    if samples is not None:
+        _envelope(axes[0], samples['t'], samples['voltage'], 1e-3, 'terminal (monitor)')
+    axes[0].plot(run.t, run.command * 1e-3, lw=0.8, color='C1', label='command')
+    axes[0].set_ylabel('voltage / kV')
+    k = 1
+    if samples is not None:
+        _envelope(axes[1], samples['t'], samples['current'], 1e6, 'monitor')
+        axes[1].set_ylabel('current / \u00b5A')
+        k = 2
+    axes[k].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
+    axes[k].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
+    axes[k].set_ylabel('capacitance / pF')
+    axes[k + 1].plot(run.t, run.laser * 1e3, lw=0.8, label='laser')
+    axes[k + 1].plot(run.t, run.self_sensed * 1e3, lw=0.6, label='self-sensed')
+    if closed_loop:
+        axes[k + 1].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
+    axes[k + 1].set_ylabel('displacement / mm')
+    err = axes[k + 2]
+    if closed_loop:
+        err.plot(run.t, (run.reference - run.laser) * 1e6, lw=0.6,
+                 label='reference - laser (tracking)')
+    err.plot(run.t, (run.laser - run.self_sensed) * 1e6, lw=0.6,
+             label='laser - self-sensed (self-sensing)')
+    err.axhline(0.0, color='k', lw=0.5)
+    # scaled to the run after its first tenth (the start from rest would dwarf the rest)
+    late = run.t > run.t[0] + 0.1 * (run.t[-1] - run.t[0]) if run.t.size else run.t
+    shown = np.concatenate([(run.laser - run.self_sensed)[late]]
+                           + ([(run.reference - run.laser)[late]] if closed_loop else []))
+    shown = np.abs(shown[np.isfinite(shown)]) * 1e6
+    if shown.size:
+        top = 1.3 * float(np.percentile(shown, 99.5))
+        err.set_ylim(-top, top)
+    err.set_ylabel('error / \u00b5m')
+    err.set_xlabel('time / s')
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc='upper left', fontsize=7)
+    axes[0].set_title('\n'.join(textwrap.wrap(title, 100)), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: Path) -> Path:
+    """Laser displacement against self-sensed capacitance with the fitted cubic (Fig. 6)."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    m = run.after(skip) & np.isfinite(run.capacitance)
+    static = calibration.static_model
+    c = np.linspace(*static.capacitance_range, 200)
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    ax.plot(run.capacitance[m] * 1e12, run.laser[m] * 1e3, '.', ms=2, label='measured')
+    if calibration.kind == 'dynamic':
+        model = calibration.model
+        valid = np.isfinite(run.capacitance)
+        z = model.displacement_series(run.index[valid] / 1024.0, run.capacitance[valid])
+        keep = run.after(skip)[valid]
+        ax.plot(run.capacitance[valid][keep] * 1e12, z[keep] * 1e3, '.', ms=1.5, color='C1',
+                label=f'rate-aware model ({calibration.fit_error:.2f} % RMS)')
+        ax.plot(c * 1e12, static.displacement(c) * 1e3, 'k-', lw=1.2,
+                label='its steady-state cubic, tau = ' + ', '.join(
+                    f'{tau:.3g}' for tau in model.time_constants) + ' s')
+    else:
+        ax.plot(c * 1e12, static.displacement(c) * 1e3, 'k-', lw=1.2,
+                label=f'cubic fit ({calibration.fit_error:.2f} % RMS)')
+    ax.set_xlabel('self-sensed capacitance / pF')
+    ax.set_ylabel('laser displacement / mm')
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

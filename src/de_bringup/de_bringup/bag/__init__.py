@@ -1,0 +1,1 @@
+"""rosbag2 files: writing, reading, recovering, replaying, field units."""

@@ -1,0 +1,1007 @@
+"""
+The runner (``de_run``): compose nodes, run them to a sim-time end in lockstep, record a bag.
+
+There is no ``ros2 launch`` here, so this is the launch file. It builds the given nodes with
+their parameters in one process on one executor (rclpy's ``EventsExecutor``, see
+``de_node_common.node_main.make_executor``; the ``MultiThreadedExecutor`` of this rclpy build
+stalls), or starts one process per node (``--separate-processes``); in
+both cases the recorder and a small monitor live in the runner's process. The bench is held
+(``hold_start``) until the recorder is connected to every publisher, then released; the run
+ends when ``/clock`` reaches the bench's ``duration``, after the recorder has drained.
+
+Several rigs in one graph (``RunSpec.rigs``, e.g. ``('/act1', '/act2')``): every node of the
+run is started once per rig, in that rig's namespace, and every node of a rig gets the remap
+rule ``/clock:=<rig>/clock``. Each lockstep bench is its own time base: the rigs advance at
+their own pace (a rig waits only for its own controller), so one absolute ``/clock`` fed by
+several benches would interleave times that jump back and forth, and a rig's sim-time
+consumers (``setpoint_waveform``, the monitor) must follow its own bench. The remap gives each
+rig its clock without a line of node code changing; the contract's absolute ``/clock`` stays
+what a single rig (every ``de_run`` and scenario, unchanged) and real hardware use. (The
+other choice, one bench publishing ``/clock`` for all, would pace every rig's setpoints by
+one rig's progress: not repeatable.) The run ends when the slowest rig reaches the duration;
+``RunResult.sim_time`` is that rig's time. Several rigs do not record yet: the recorder
+stamps by the message on ``/clock`` exactly, which a remapped clock is not.
+
+Real time (``--realtime``, or the bench's ``lockstep: false``): the bench paces itself to the
+wall clock and publishes no ``/clock``, so the runner follows the end of the newest ``voltage``
+block instead, the recorder stamps in system time (and records no ``/clock``), a
+``setpoint_waveform`` runs on the system clock unless told otherwise, and progress is shown
+against the wall clock.
+
+The graph is checked before the bench is released: a topic a node of the run subscribes to
+that nothing publishes (``strain`` from an ``fft_estimator`` without a sensing model, ``/clock``
+from a real-time bench) refuses the run in one line naming the cause; ``setpoint``, ``load``
+and ``command`` may come later (``de_setpoint``, a controller started by hand: the bench waits
+for its commander itself).
+
+Parameters: ``--params-file`` sections are read by rclpy's parser and matched as ROS 2 does (the
+node's full name, ``/**`` and ``/*`` wildcards, later sections win); an integer given for a
+parameter the node declares as a float is given to it as that float (the nodes keep ROS 2's
+strict typing, the runner converts, in one process).
+
+Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
+process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
+
+Children die with the runner: each child process is started with the Linux parent-death
+signal set to SIGTERM (``prctl(PR_SET_PDEATHSIG)``, kept across the exec), so a SIGKILLed
+runner leaves no bench or controller behind; each stops as on Ctrl-C (``node_main``). The
+runner, like every node, keeps DDS discovery on localhost unless ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+is set (one log line at start), and warns about a parameter no node of the run declares.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import dataclasses
+import importlib
+import math
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Callable
+
+from de_interfaces.msg import SampleBlock
+import rclpy
+from rclpy.context import Context
+from rclpy.exceptions import NameValidationException
+from rclpy.exceptions import ParameterException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter import parameter_dict_from_yaml_file
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rclpy.validate_namespace import validate_namespace
+from rclpy.validate_topic_name import validate_topic_name
+from rosgraph_msgs.msg import Clock as ClockMsg
+import yaml
+
+from de_bringup.nodes.recorder_node import CONTRACT_TOPICS
+from de_bringup.nodes.recorder_node import RecorderNode
+from de_node_common.node_main import default_discovery
+from de_node_common.node_main import make_executor
+from de_node_common.node_main import one_line_error
+from de_node_common.node_main import StopSignals
+from de_node_common.node_main import unknown_parameter_warnings
+
+# Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
+NODE_REGISTRY = {
+    'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
+    'constant_command': ('de_controllers',
+                         'de_controllers.constant_command_node:ConstantCommandNode'),
+    'fft_estimator': ('de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
+    'ekf_estimator': ('de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
+    'pi_controller': ('de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
+    'smc_controller': ('de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
+    'setpoint_waveform': ('de_controllers',
+                          'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
+    'load_profile': ('de_bringup', 'de_bringup.nodes.load_profile_node:LoadProfileNode'),
+    'sample_stream': ('de_bringup', 'de_bringup.nodes.sample_stream_node:SampleStreamNode'),
+}
+
+
+class RunError(Exception):
+    """A run could not be set up or did not complete; the message is one line."""
+
+
+class _Interrupted(Exception):
+    """SIGINT or SIGTERM arrived during a run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeSpec:
+    """
+    One node of a run.
+
+    :param executable: a key of ``NODE_REGISTRY``.
+    :param parameters: parameter overrides, name -> value.
+    """
+
+    executable: str
+    parameters: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.executable not in NODE_REGISTRY:
+            msg = f'unknown node {self.executable!r} (known: {", ".join(sorted(NODE_REGISTRY))})'
+            raise RunError(msg)
+        for name, value in self.parameters.items():
+            if not isinstance(name, str) or not name:
+                raise RunError(f'{self.executable}: parameter name {name!r} is not a name')
+            problem = _value_problem(value)
+            if problem:
+                raise RunError(f'{self.executable}: parameter {name}: {problem}')
+
+
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """
+    What to run.
+
+    :param nodes: the nodes; exactly one must be the ``bench``.
+    :param duration: sim time to run, s (> 0).
+    :param bag: bag directory to write, or None for no recording.
+    :param storage: ``mcap`` or ``sqlite3``.
+    :param segment_duration: s of sim time per bag segment, the most a SIGKILL of the
+        recorder loses (0: one storage file; :mod:`de_bringup.bag.storage`).
+    :param topics: topics to record (None: the contract's topics).
+    :param namespace: namespace of every node (``''``: none).
+    :param rigs: namespaces of several rigs that each run all of ``nodes``, with ``/clock``
+        remapped to ``<rig>/clock`` (module docstring); empty: one rig in ``namespace``.
+    :param separate_processes: one process per node instead of one process for all.
+    :param stall_timeout: wall seconds without sim-time progress before the run fails.
+    :param realtime: the bench paces itself to the wall clock (``lockstep: false``); the
+        bench's own ``lockstep: false`` means the same (module docstring).
+    """
+
+    nodes: tuple[NodeSpec, ...]
+    duration: float
+    bag: Path | None = None
+    storage: str = 'mcap'
+    segment_duration: float = 0.0
+    topics: tuple[str, ...] | None = None
+    namespace: str = ''
+    rigs: tuple[str, ...] = ()
+    separate_processes: bool = False
+    stall_timeout: float = 30.0
+    realtime: bool = False
+
+    def __post_init__(self) -> None:
+        if sum(n.executable == 'bench' for n in self.nodes) != 1:
+            msg = 'a run needs exactly one bench node'
+            raise RunError(msg)
+        if self.realtime and self._bench_lockstep() is True:
+            msg = 'realtime and bench:lockstep=true contradict each other: give one of them'
+            raise RunError(msg)
+        # Every node of an executable has that executable's name: twice is two nodes of one
+        # name in one namespace, e.g. two controllers answering each block (issue 11).
+        twice = sorted({n.executable for n in self.nodes
+                        if sum(m.executable == n.executable for m in self.nodes) > 1})
+        if twice:
+            msg = (f'{", ".join(twice)} given twice: two nodes of one name in one namespace '
+                   '(two controllers would both command the bench); give each node once')
+            raise RunError(msg)
+        if not (math.isfinite(self.duration) and self.duration > 0.0):
+            msg = f'duration must be a finite sim time > 0 s, got {self.duration}'
+            raise RunError(msg)
+        for ns in (self.namespace, *self.rigs):
+            _check_namespace(ns)
+        for topic in self.topics or ():
+            try:
+                validate_topic_name(topic)
+            except NameValidationException as err:
+                raise RunError(f'topics: {one_line_error(err)}') from None
+        if self.rigs:
+            if self.namespace:
+                raise RunError('give either namespace or rigs, not both')
+            if len(set(self.rigs)) != len(self.rigs) or not all(
+                    r.startswith('/') and len(r) > 1 and not r.endswith('/') for r in self.rigs):
+                msg = f'rigs must be distinct absolute namespaces such as /act1, got {self.rigs}'
+                raise RunError(msg)
+            if self.bag is not None:
+                raise RunError('several rigs cannot be recorded yet (run_graph docstring)')
+
+    def _bench_lockstep(self):
+        return next(n for n in self.nodes if n.executable == 'bench').parameters.get('lockstep')
+
+    @property
+    def lockstep(self) -> bool:
+        """False when the bench runs in real time (``realtime``, or its ``lockstep: false``)."""
+        return not self.realtime and self._bench_lockstep() is not False
+
+    def rig_namespaces(self) -> tuple[str, ...]:
+        """The namespace of each rig (``''``: the root)."""
+        return self.rigs or (self.namespace,)
+
+    def clock_topic(self, rig: str) -> str:
+        """The ``/clock`` a rig's nodes use: remapped per rig when there are several."""
+        return f'{rig}/clock' if self.rigs else '/clock'
+
+
+@dataclasses.dataclass
+class RunResult:
+    """What a run did."""
+
+    sim_time: float  # s, the last /clock seen
+    wall_time: float  # s, from the bench's start to the end of the run
+    counts: dict  # topic -> messages recorded
+    bag: Path | None
+    interrupted: bool = False
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.inf
+
+
+def factor_text(factor: float) -> str:
+    """A real-time factor with at least two significant digits (``0.031``, ``1.5``, ``36``)."""
+    if not math.isfinite(factor):
+        return 'inf'
+    if factor == 0.0:
+        return '0'
+    return f'{factor:.0f}' if factor >= 10.0 else f'{factor:#.2g}'.rstrip('.')
+
+
+def wall_text(seconds: float) -> str:
+    """A wall-time span as a person reads it: ``42 s``, ``3 min 05 s``, ``2 h 10 min``."""
+    s = max(0, round(seconds))
+    if s < 60:
+        return f'{s} s'
+    if s < 3600:
+        return f'{s // 60} min {s % 60:02d} s'
+    return f'{s // 3600} h {s % 3600 // 60:02d} min'
+
+
+def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = True) -> str:
+    """
+    One progress line: in lockstep the sim time, the real-time factor and the wall time left
+    at that factor; in real time the wall clock, where the bench is against it, and the time
+    left.
+
+    :param sim: sim time reached, s.
+    :param duration: the run's sim time, s.
+    :param wall: wall time since the bench was released, s.
+    """
+    left = max(duration - sim, 0.0)
+    if not lockstep:
+        return (f'wall {wall:8.1f} / {duration:g} s   bench at {sim:.3f} s '
+                f'({max(wall - sim, 0.0):.2f} s behind)   ETA {wall_text(left)}')
+    factor = sim / wall if wall > 0.0 else math.inf
+    eta = wall_text(left / factor) if 0.0 < factor < math.inf else 'unknown'
+    return (f'sim {sim:8.3f} / {duration:g} s   real-time factor {factor_text(factor)}   '
+            f'ETA {eta}')
+
+
+class Monitor(Node):
+    """
+    Follows the bench's time for progress and the end: ``/clock`` in lockstep (raw, without a
+    sim-time TimeSource), or in real time, where the bench publishes no ``/clock``, the end of
+    the newest ``voltage`` block (``first_index`` + its samples, over ``sample_rate``).
+
+    :param topics: the topics to follow, one per rig; ``sim_time`` is the slowest rig's.
+    :param blocks: ``topics`` are ``SampleBlock`` topics, not ``/clock`` ones.
+    """
+
+    def __init__(self, topics: tuple[str, ...] = ('/clock',), *, blocks: bool = False,
+                 **kwargs) -> None:
+        super().__init__('run_monitor', **kwargs)
+        self.topics = tuple(topics)
+        self.sim_time = 0.0
+        self.last_progress = time.monotonic()
+        self._times = dict.fromkeys(self.topics, 0.0)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        for topic in self.topics:
+            if blocks:
+                self.create_subscription(
+                    SampleBlock, topic, lambda msg, topic=topic: self._advance(
+                        topic, (msg.first_index + len(msg.data)) / msg.sample_rate
+                        if msg.sample_rate > 0.0 else None), qos)
+            else:
+                self.create_subscription(
+                    ClockMsg, topic, lambda msg, topic=topic: self._advance(
+                        topic, msg.clock.sec + msg.clock.nanosec * 1e-9), qos)
+
+    def _advance(self, topic: str, t: float | None) -> None:
+        if t is None:
+            return
+        self._times[topic] = t
+        self.sim_time = min(self._times.values())
+        self.last_progress = time.monotonic()
+
+
+def _node_class(executable: str) -> type:
+    module, cls = NODE_REGISTRY[executable][1].split(':')
+    return getattr(importlib.import_module(module), cls)
+
+
+def as_declared(default, value):
+    """
+    ``value`` in the type of a parameter declared with ``default``: an integer (or a list of
+    them) given for a float parameter (or list) is that float; anything else is unchanged.
+    rclpy refuses ``100`` for a parameter declared ``0.0``; the runner's user meant ``100.0``.
+    """
+    def is_int(v) -> bool:
+        return isinstance(v, int) and not isinstance(v, bool)
+
+    def is_float(v) -> bool:
+        return isinstance(v, float)
+
+    if default is Parameter.Type.DOUBLE or is_float(default):
+        return float(value) if is_int(value) else value
+    floats = default is Parameter.Type.DOUBLE_ARRAY or (
+        isinstance(default, (list, tuple)) and default and all(map(is_float, default)))
+    if floats and isinstance(value, (list, tuple)) and value and all(map(is_int, value)):
+        return [float(v) for v in value]
+    return value
+
+
+def _converting(cls: type) -> type:
+    """
+    ``cls`` with :func:`as_declared` applied to each override as its parameter is declared.
+
+    Only the runner's copy of the node converts: the node itself (``ros2 run``) keeps ROS 2's
+    strict typing. (rclpy takes an override's type as given; the declared type is known only at
+    ``declare_parameters``, which every ``declare_parameter`` goes through.)
+    """
+    def declare_parameters(self, namespace, parameters, ignore_override=False):
+        overrides = self._parameter_overrides
+        for item in parameters:
+            name = f'{namespace}.{item[0]}' if namespace else item[0]
+            if len(item) > 1 and name in overrides:
+                value = as_declared(item[1], overrides[name].value)
+                if value is not overrides[name].value:
+                    overrides[name] = Parameter(name, value=value)
+        return cls.declare_parameters(self, namespace, parameters, ignore_override)
+
+    return type(cls.__name__, (cls,), {'declare_parameters': declare_parameters,
+                                        '__module__': cls.__module__, '__doc__': cls.__doc__})
+
+
+def _node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
+    """
+    A node's parameters; the bench's get the run's duration, lockstep or real time and the
+    start gate; in real time a ``setpoint_waveform`` runs on the system clock unless told.
+    """
+    params = dict(node.parameters)
+    if node.executable == 'bench':
+        params.update(duration=float(spec.duration), hold_start=True, lockstep=spec.lockstep)
+    if node.executable == 'setpoint_waveform' and not spec.lockstep:
+        params.setdefault('clock', 'system')
+    return params
+
+
+# Topics a node may subscribe to with nothing publishing them yet: setpoints and loads come
+# when someone sends them (de_setpoint, a load_profile started later), and the bench waits for
+# its commander itself (a controller started by hand).
+MAY_COME_LATER = frozenset({'setpoint', 'load', 'command'})
+GRAPH_WAIT = 2.0  # s: how long a publisher outside the run (a node started by hand) may take
+
+
+def why_unpublished(spec: RunSpec, subscriber: str, topic: str) -> str:
+    """Why nothing of ``spec`` publishes ``topic`` that ``subscriber`` needs, and the fix."""
+    names = {n.executable for n in spec.nodes}
+    base = topic.rsplit('/', 1)[-1]
+    if base == 'strain' and 'fft_estimator' in names:
+        return ('fft_estimator publishes no strain (no displacement) without a sensing model: '
+                'give it the calibration, --params-file fft_estimator:CALIBRATION.yaml '
+                "(de_calibrate writes one; a scenario's is in bags/<run>_calibration/)")
+    if base == 'strain':
+        return 'add an estimator that publishes it (ekf_estimator, or fft_estimator with a model)'
+    if base == 'clock' and not spec.lockstep:
+        if subscriber == 'setpoint_waveform':
+            return ('a real-time bench publishes no /clock: set setpoint_waveform:clock=system '
+                    '(its default with --realtime)')
+        return f'a real-time bench publishes no /clock, by which {subscriber} is timed'
+    return 'no node of the run publishes it, and none outside it does yet'
+
+
+def graph_problems(spec: RunSpec, subscriptions, publishers, published_outside) -> list[str]:
+    """
+    What keeps the composed graph from running, one sentence each (empty: nothing).
+
+    :param subscriptions: ``(node, topic)`` of the run's nodes, topics fully qualified.
+    :param publishers: the topics the run's nodes publish.
+    :param published_outside: ``topic -> bool``, a publisher in the ROS graph.
+    """
+    problems = []
+    for node, topic in dict.fromkeys(subscriptions):
+        base = topic.rsplit('/', 1)[-1]
+        # a real-time bench has a /clock publisher, but publishes nothing on it
+        silent_clock = base == 'clock' and not spec.lockstep
+        if base in MAY_COME_LATER or (not silent_clock and (
+                topic in publishers or published_outside(topic))):
+            continue
+        executable = node.rsplit('/', 1)[-1]
+        problems.append(f'{node} subscribes {topic}, which nothing publishes: '
+                        f'{why_unpublished(spec, executable, topic)}')
+    return problems
+
+
+def _overrides(params: dict) -> list[Parameter]:
+    return [Parameter(name, value=value) for name, value in params.items()]
+
+
+def _check_namespace(namespace: str) -> None:
+    """A namespace as rclpy takes it ('' none, relative made absolute), else RunError."""
+    if not namespace:
+        return
+    try:
+        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
+    except NameValidationException as err:
+        raise RunError(f'namespace: {one_line_error(err)}') from None
+
+
+def _value_problem(value) -> str:
+    """
+    Why ``value`` cannot be a ROS parameter value ('' if it can): a bool, int, float or
+    string, or a list of one of them (numbers mixed with floats count as floats: see
+    :func:`parameter_value`).
+    """
+    if isinstance(value, (bool, int, float, str)):
+        return ''
+    if isinstance(value, (list, tuple)):
+        kinds = {bool if isinstance(v, bool) else float if isinstance(v, (int, float))
+                 else str if isinstance(v, str) else None for v in value}
+        if None in kinds:
+            return f'a list of bool, numbers or strings only, got {list(value)!r}'
+        if len(kinds) > 1:
+            return (f'a list must hold one type (all numbers, all strings or all booleans), '
+                    f'got {list(value)!r}')
+        return ''
+    return f'a bool, number, string or list of one of them, got {value!r}'
+
+
+def _yaml11_float(value):
+    """A string YAML 1.1 reads for a float written without a dot ('1e7', '1.0e9'), as float."""
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
+
+
+def parameter_value(value):
+    """
+    A parameter value read from YAML as rclpy needs it, or RunError why not.
+
+    YAML 1.1 reads ``1e7`` and ``1.0e9`` as strings: those become floats, in a list too; a list
+    of integers and floats becomes floats (``[0, 2.5]``); anything else mixed is refused.
+    """
+    if isinstance(value, list):
+        value = [_yaml11_float(v) for v in value]
+        if (any(isinstance(v, float) for v in value)
+                and all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                        for v in value)):
+            value = [float(v) for v in value]
+    else:
+        value = _yaml11_float(value)
+    problem = _value_problem(value)
+    if problem:
+        raise RunError(problem)
+    return value
+
+
+def _check_bag_path(bag: Path) -> None:
+    """
+    Refuse a bag path that cannot be created (/sys, under a file, read-only) before any node
+    starts: its directory is made and removed again (it did not exist, so it is ours).
+    """
+    bag = Path(bag)
+    if bag.exists() or bag.is_symlink():
+        raise RunError(f'bag {bag} exists already: choose another bag name or remove it')
+    try:
+        bag.parent.mkdir(parents=True, exist_ok=True)
+        bag.mkdir()
+        bag.rmdir()
+    except OSError as err:
+        raise RunError(f'bag {bag}: cannot create the bag ({err.strerror or err})') from None
+
+
+# prctl(2) option: the signal a process gets when the thread that started it dies.
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """
+    A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL.
+
+    prctl is looked up here, in the parent, so the child between fork and exec only makes the
+    one call (and leaves at once if the runner died before it). None where there is no prctl.
+    """
+    if not sys.platform.startswith('linux'):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    sigterm = int(signal.SIGTERM)
+
+    def preexec() -> None:
+        prctl(PR_SET_PDEATHSIG, sigterm, 0, 0, 0)
+        if os.getppid() != parent:  # the runner is gone already: nobody would signal
+            os._exit(1)
+
+    return preexec
+
+
+class _Children:
+    """One process per node: start from the installed executables, stop with SIGINT."""
+
+    def __init__(self, spec: RunSpec, log: Callable[[str], None]) -> None:
+        from ament_index_python.packages import get_package_prefix
+
+        self._procs: list[tuple[str, subprocess.Popen]] = []
+        self._tmp = tempfile.TemporaryDirectory(prefix='de_run_')
+        die_with_parent = _die_with_parent()
+        for i, node in enumerate(spec.nodes):
+            package = NODE_REGISTRY[node.executable][0]
+            exe = Path(get_package_prefix(package)) / 'lib' / package / node.executable
+            params_file = Path(self._tmp.name) / f'{i}_{node.executable}.yaml'
+            params_file.write_text(yaml.safe_dump(
+                {'/**': {'ros__parameters': _node_parameters(spec, node)}}))
+            for rig in spec.rig_namespaces():
+                cmd = [str(exe), '--ros-args', '--params-file', str(params_file)]
+                if rig:
+                    cmd += ['-r', f'__ns:={rig}']
+                if spec.rigs:
+                    cmd += ['-r', f'/clock:={spec.clock_topic(rig)}']
+                # The whole environment goes to the child: the ROS wheels re-exec with
+                # LD_LIBRARY_PATH and fail in a child that inherits only part of it.
+                self._procs.append((node.executable, subprocess.Popen(
+                    cmd, env=os.environ.copy(), preexec_fn=die_with_parent)))
+                log(f'started {rig}/{node.executable} (pid {self._procs[-1][1].pid})'
+                    if spec.rigs else
+                    f'started {node.executable} (pid {self._procs[-1][1].pid})')
+
+    def check(self) -> None:
+        for name, proc in self._procs:
+            code = proc.poll()
+            if code is not None:
+                msg = f'{name} exited with status {code} before the run ended'
+                raise RunError(msg)
+
+    def stop(self) -> None:
+        for _, proc in self._procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for _, proc in self._procs:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self._tmp.cleanup()
+
+
+def run(spec: RunSpec, *, log: Callable[[str], None] = print,
+        progress_every: float = 2.0,
+        on_progress: Callable[[float, float], None] | None = None) -> RunResult:
+    """
+    Run ``spec`` to its end and return what happened; the bag is closed in every case.
+
+    :param progress_every: wall seconds between progress lines (0: none).
+    :param on_progress: called with (sim time s, wall time s since the start) at each
+        progress line (a soak test samples memory there).
+    :raises RunError: the run could not start or did not complete.
+    """
+    context = Context()
+    log(default_discovery())  # before init, and before the children inherit the environment
+    # Signals only set a flag (see de_node_common.node_main.StopSignals): the run loop ends
+    # itself, so Ctrl-C never lands inside an rclpy call.
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopSignals().install()
+    executor = make_executor(context)
+    kwargs = {'context': context}
+    if spec.namespace:
+        kwargs['namespace'] = spec.namespace
+    nodes: list[Node] = []
+    recorder = None
+    children = None
+    interrupted = False
+    rigs = spec.rig_namespaces()
+    if spec.lockstep:
+        monitor = Monitor(tuple(spec.clock_topic(rig) for rig in rigs), context=context)
+    else:  # a real-time bench publishes no /clock
+        monitor = Monitor(tuple(f'{rig}/voltage' for rig in rigs), blocks=True,
+                          context=context)
+    nodes.append(monitor)
+    built: list[Node] = []  # the run's nodes in this process
+    t_start = None
+    try:
+        if spec.bag is not None:
+            _check_bag_path(spec.bag)  # before any node starts
+        if spec.separate_processes:
+            children = _Children(spec, log)
+        else:
+            for rig in rigs:
+                rig_kwargs = kwargs
+                if spec.rigs:
+                    rig_kwargs = {**kwargs, 'namespace': rig,
+                                  'cli_args': ['--ros-args', '-r',
+                                               f'/clock:={spec.clock_topic(rig)}']}
+                for node in spec.nodes:
+                    try:
+                        nodes.append(_converting(_node_class(node.executable))(
+                            parameter_overrides=_overrides(_node_parameters(spec, node)),
+                            **rig_kwargs))
+                    except (ParameterException, ValueError, NameValidationException,
+                            _rclpy.RCLError) as err:
+                        raise RunError(f'{node.executable}: refused its parameters: '
+                                       f'{one_line_error(err)}') from None
+                    built.append(nodes[-1])
+                    if rig == rigs[0]:  # (one process per node: each child warns itself)
+                        for line in unknown_parameter_warnings(nodes[-1]):
+                            log(f'warning: {line}')
+        for node in nodes:
+            executor.add_node(node)
+        _check_graph(executor, monitor, spec, built, children, stop)  # before the bag exists
+        if spec.bag is not None:
+            # In real time the bench publishes no /clock: receive stamps are system time.
+            rec_params = {'bag': str(spec.bag), 'storage': spec.storage,
+                          'stamps': 'sim' if spec.lockstep else 'system',
+                          'segment_duration': float(spec.segment_duration)}
+            if spec.topics is not None:
+                rec_params['topics'] = list(spec.topics)
+            elif not spec.lockstep:
+                rec_params['topics'] = [t for t in CONTRACT_TOPICS if t != '/clock']
+            try:
+                recorder = RecorderNode(parameter_overrides=_overrides(rec_params), **kwargs)
+            except (ParameterException, ValueError) as err:
+                raise RunError(f'recorder: {one_line_error(err)}') from None
+            nodes.append(recorder)
+            executor.add_node(recorder)
+
+        bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
+        _release_bench(executor, monitor, recorder, bench_names, children, log, stop)
+        t_start = time.monotonic()
+        last_report = t_start
+        while monitor.sim_time < spec.duration - 1e-9:
+            if stop.requested:
+                raise _Interrupted
+            executor.spin_once(timeout_sec=0.05)
+            now = time.monotonic()
+            if children is not None:
+                children.check()
+            if now - monitor.last_progress > spec.stall_timeout:
+                msg = (f'run stalled: no {"/clock" if spec.lockstep else "voltage block"} for '
+                       f'{spec.stall_timeout:g} s at sim time {monitor.sim_time:.3f} s')
+                raise RunError(msg)
+            if progress_every and now - last_report >= progress_every:
+                last_report = now
+                log(progress_line(monitor.sim_time, spec.duration, now - t_start,
+                                  lockstep=spec.lockstep))
+                if on_progress is not None:
+                    on_progress(monitor.sim_time, now - t_start)
+        wall = time.monotonic() - t_start
+        if recorder is not None:
+            _drain(executor, recorder)
+    except _Interrupted:
+        interrupted = True
+        wall = time.monotonic() - t_start if t_start else 0.0
+        log('interrupted: closing the bag')
+    finally:
+        stop.restore()
+        if children is not None:
+            children.stop()
+        counts = {}
+        if recorder is not None:
+            recorder.close()
+            counts = recorder.counts
+        for node in reversed(nodes):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown()
+        rclpy.try_shutdown(context=context)
+    return RunResult(sim_time=monitor.sim_time, wall_time=wall, counts=counts,
+                     bag=spec.bag, interrupted=interrupted)
+
+
+def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):
+    """
+    ``(subscriptions, publishers)`` of the run's nodes (:func:`graph_problems`): from the
+    nodes themselves in one process, from the ROS graph for children (None until every child
+    node has been discovered).
+    """
+    subscriptions, publishers = [], set()
+    if built:
+        for node in built:
+            name = node.get_fully_qualified_name()
+            subscriptions += [(name, sub.topic_name) for sub in node.subscriptions]
+            publishers |= {pub.topic_name for pub in node.publishers}
+        return subscriptions, publishers
+    known = set(monitor.get_node_names_and_namespaces())
+    for rig in spec.rig_namespaces():
+        namespace = '/' + rig.strip('/')
+        for node in spec.nodes:
+            if (node.executable, namespace) not in known:
+                return None
+            name = namespace.rstrip('/') + '/' + node.executable
+            subscriptions += [(name, topic) for topic, _ in
+                              monitor.get_subscriber_names_and_types_by_node(
+                                  node.executable, namespace)]
+            publishers |= {topic for topic, _ in monitor.get_publisher_names_and_types_by_node(
+                node.executable, namespace)}
+    return subscriptions, publishers
+
+
+def _check_graph(executor, monitor, spec, built, children, stop, timeout: float = 20.0) -> None:
+    """
+    Refuse, in one line, a graph that cannot run (:func:`graph_problems`) while the bench is
+    still held; a missing publisher may come from outside the run within ``GRAPH_WAIT``.
+    """
+    deadline = time.monotonic() + timeout
+    patience = None
+    while True:
+        if stop.requested:
+            raise _Interrupted
+        if children is not None:
+            children.check()
+        endpoints = _run_endpoints(monitor, spec, built)
+        if endpoints is not None:
+            problems = graph_problems(spec, *endpoints,
+                                      lambda topic: monitor.count_publishers(topic) > 0)
+            if not problems:
+                return
+            patience = patience or time.monotonic() + GRAPH_WAIT
+            if time.monotonic() > patience:
+                raise RunError('the graph cannot run: ' + '; '.join(problems))
+        elif time.monotonic() > deadline:
+            msg = f'the graph did not come up within {timeout:g} s (a node did not start)'
+            raise RunError(msg)
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _release_bench(executor, monitor, recorder, bench_names, children, log, stop,
+                   timeout: float = 20.0) -> None:
+    """Wait until the recorder hears every publisher, then set each bench's hold_start false."""
+    clients = [AsyncParameterClient(monitor, name) for name in bench_names]
+    deadline = time.monotonic() + timeout
+    while True:
+        if stop.requested:
+            raise _Interrupted
+        executor.spin_once(timeout_sec=0.05)
+        if children is not None:
+            children.check()
+        if all(c.services_are_ready() for c in clients) and (recorder is None or (
+                recorder.matched()
+                and all(monitor.count_publishers(t) > 0 for t in monitor.topics))):
+            break
+        if time.monotonic() > deadline:
+            msg = f'the graph did not come up within {timeout:g} s (is the bench running?)'
+            raise RunError(msg)
+    # Let discovery settle so that late subscriptions are matched too.
+    settle = time.monotonic() + 0.3
+    while time.monotonic() < settle:
+        executor.spin_once(timeout_sec=0.02)
+    futures = [c.set_parameters([Parameter('hold_start', value=False)]) for c in clients]
+    while not all(f.done() for f in futures):
+        if stop.requested:
+            raise _Interrupted
+        executor.spin_once(timeout_sec=0.05)
+        if time.monotonic() > deadline + 5.0:
+            msg = 'the bench did not answer the start request'
+            raise RunError(msg)
+    for future in futures:
+        result = future.result()
+        if not result.results[0].successful:
+            msg = f'the bench refused to start: {result.results[0].reason}'
+            raise RunError(msg)
+    log('bench released' if len(futures) == 1 else f'{len(futures)} benches released')
+
+
+def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
+    """
+    Spin until the recorder has received nothing new for ``quiet`` seconds; setpoints do not
+    count (a waveform on the system clock, in real time, goes on publishing after the end).
+    """
+    def total() -> int:
+        return sum(n for topic, n in recorder.counts.items()
+                   if topic.rsplit('/', 1)[-1] != 'setpoint')
+
+    last = total()
+    t_quiet = time.monotonic()
+    deadline = t_quiet + limit
+    while time.monotonic() - t_quiet < quiet and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+        if total() != last:
+            last = total()
+            t_quiet = time.monotonic()
+
+
+def parse_value(text: str):
+    """
+    A parameter value from the command line, read as a YAML scalar or list
+    (:func:`parameter_value`).
+
+    :raises RunError: not YAML, or not a value a ROS parameter can hold.
+    """
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise RunError(f'not a YAML value ({" ".join(str(err).split())})') from None
+    return parameter_value(value)
+
+
+def _flatten(params: dict, prefix: str = '') -> dict:
+    """Nested mappings of a ROS 2 parameter file as dotted names (``a: {b: 1}`` -> ``a.b``)."""
+    out = {}
+    for key, value in params.items():
+        if not isinstance(key, str) or not key:
+            raise RunError(f'parameter name {key!r} is not a name')
+        if isinstance(value, dict):
+            out.update(_flatten(value, f'{prefix}{key}.'))
+        else:
+            try:
+                out[prefix + key] = parameter_value(value)
+            except RunError as err:
+                raise RunError(f'{prefix + key}: {err}') from None
+    return out
+
+
+def section_matches(key: str, node_fqn: str) -> bool:
+    """
+    Whether the section ``key`` of a ROS 2 parameter file applies to the node ``node_fqn``
+    (``/ns/name``), as ROS 2 matches them (rclcpp's ``parameter_map_from``): a leading ``/`` is
+    implied, ``/*`` stands for one name, ``/**`` for any number of them (none too).
+    """
+    key = key if key.startswith('/') else '/' + key
+    pattern = ''.join(r'(/\w+)*' if part == '/**' else r'(/\w+)' if part == '/*'
+                      else re.escape(part) for part in re.split(r'(/\*\*|/\*)', key))
+    return re.fullmatch(pattern, node_fqn) is not None
+
+
+def node_fqn(node: str, namespace: str = '') -> str:
+    """The fully qualified name of node ``node`` in ``namespace`` ('' the root, relative ok)."""
+    namespace = namespace.strip('/')
+    return f'/{namespace}/{node}' if namespace else f'/{node}'
+
+
+def _read_yaml(path: Path):
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        reason = f'{err.strerror} ' if isinstance(err, OSError) and err.strerror else str(err)
+        raise RunError(f'params file {path}: {" ".join(reason.split())}') from None
+    except ValueError:  # UnicodeDecodeError: a binary file
+        raise RunError(f'params file {path}: not a text (YAML) file') from None
+
+
+def _sections(loaded) -> list:
+    """The node sections (``NODE: {ros__parameters: ...}``) of a parameter file, in order."""
+    if not isinstance(loaded, dict):
+        return []
+    return [k for k, v in loaded.items() if isinstance(v, dict) and 'ros__parameters' in v]
+
+
+def params_file_sections(path: Path) -> list[str]:
+    """The node sections of the ROS 2 parameter file ``path``, in file order."""
+    return [str(k) for k in _sections(_read_yaml(Path(path)))]
+
+
+def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
+    """
+    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2
+    parameter file, of which the sections that apply to ``node`` in ``namespace``
+    (:func:`section_matches`) are read by rclpy's parser, later sections overriding earlier
+    ones as in ROS 2.
+
+    The names are rclpy's (nested mappings as dotted names); the values are read from the
+    YAML by :func:`parameter_value`, because rclpy's parser guesses each type again from
+    ``str(value)``, which makes ``[0, 2.5]`` and ``1e7`` strings.
+
+    :raises RunError: unreadable file (missing, binary, not YAML), not a mapping, a section
+        that is not one, or a value no ROS parameter can hold.
+    """
+    path = Path(path)
+    loaded = _read_yaml(path)
+    if not isinstance(loaded, dict):
+        raise RunError(f'params file {path}: expected a mapping of name: value')
+    sections = _sections(loaded)
+    try:
+        if not sections:
+            return _flatten(loaded)
+        out: dict = {}
+        fqn = node_fqn(node, namespace)
+        for key in (k for k in sections if section_matches(str(k), fqn)):
+            params = loaded[key]['ros__parameters'] or {}
+            if not isinstance(params, dict):
+                raise RunError(f'{key}: ros__parameters is not a mapping of name: value')
+            values = _flatten(params)
+            try:
+                names = parameter_dict_from_yaml_file(str(path), target_nodes=[key])
+            except (RuntimeError, ValueError, TypeError, yaml.YAMLError) as err:
+                raise RunError(f'{key}: {one_line_error(err)}') from None
+            out.update((name, values[name]) for name in names)
+        return out
+    except RunError as err:
+        raise RunError(f'params file {path}: {err}') from None
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='de_run',
+        description='Compose nodes in one process (or one process each), run them in lockstep '
+                    '(or in real time) to a sim-time end and record a rosbag2 bag into bags/.',
+        epilog='example: de_run bench constant_command -p bench:block_size=32 '
+               '-p constant_command:voltage=100.0 --duration 2 --bag bags/try1')
+    parser.add_argument('nodes', nargs='+', metavar='NODE',
+                        help=f'nodes to run: {", ".join(sorted(NODE_REGISTRY))}')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME=VALUE',
+                        help='a parameter of one node (value read as YAML)')
+    parser.add_argument('--params-file', action='append', default=[], metavar='NODE:FILE',
+                        help='parameters for one node: a YAML file of name: value, or a ROS 2 '
+                             'parameter file (its sections that apply to NODE, matched as ROS '
+                             '2 does: full name, /* and /**)')
+    parser.add_argument('--duration', type=float, required=True,
+                        help='sim time to run, s (in real time: wall time)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='the bench paces itself to the wall clock (bench lockstep false, '
+                             'as -p bench:lockstep=false); the bag is stamped in system time')
+    parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
+    parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    parser.add_argument('--segment-duration', type=float, default=0.0, metavar='S',
+                        help='write the bag in segments of S s of sim time: a SIGKILL of the '
+                             'recorder loses at most the last one (default 0: one file)')
+    parser.add_argument('--topics', nargs='+', help='topics to record (default: the contract)')
+    parser.add_argument('--namespace', default='', help='namespace of every node, e.g. /act1')
+    parser.add_argument('--separate-processes', action='store_true',
+                        help='one process per node instead of one for all')
+    return parser
+
+
+def spec_from_args(args: argparse.Namespace) -> RunSpec:
+    params: dict[str, dict] = {name: {} for name in args.nodes}
+    for item in args.params_file:
+        node, _, path = item.partition(':')
+        if node not in params or not path:
+            raise RunError(f'--params-file {item!r}: expected NODE:FILE with NODE one of the run')
+        sections = params_file_sections(Path(path))
+        fqn = node_fqn(node, args.namespace)
+        if sections and not any(section_matches(key, fqn) for key in sections):
+            msg = (f'--params-file {item}: no section of it is for {fqn} (it has '
+                   f'{", ".join(sections)}; ROS 2 matches the full node name, /* and /**)')
+            raise RunError(msg)
+        params[node].update(load_params_file(Path(path), node, args.namespace))
+    for item in args.param:
+        target, _, value = item.partition('=')
+        node, _, name = target.partition(':')
+        if node not in params or not name or not value:
+            raise RunError(f'-p {item!r}: expected NODE:NAME=VALUE with NODE one of the run')
+        try:
+            params[node][name] = parse_value(value)
+        except RunError as err:
+            raise RunError(f'-p {item!r}: {err}') from None
+    nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
+    return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
+                   segment_duration=args.segment_duration,
+                   topics=tuple(args.topics) if args.topics else None,
+                   namespace=args.namespace, separate_processes=args.separate_processes,
+                   realtime=args.realtime)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_arg_parser().parse_args(argv)
+    try:
+        spec = spec_from_args(args)
+        result = run(spec)
+    except RunError as err:
+        print(f'de_run: error: {err}', file=sys.stderr)
+        return 1
+    print(f'de_run: {result.sim_time:g} s sim in {result.wall_time:.2f} s wall '
+          f'(real-time factor {factor_text(result.real_time_factor)})'
+          + (f'; bag {result.bag}: {sum(result.counts.values())} messages' if result.bag else ''))
+    return 130 if result.interrupted else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

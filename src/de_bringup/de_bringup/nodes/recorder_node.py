@@ -1,0 +1,336 @@
+"""
+The ``recorder`` node: writes the topics of a rig into a rosbag2 bag with ``rosbags``.
+
+Subscriptions are raw: the CDR bytes that arrive are written as they are (rclpy's
+serialization equals rosbags' CDR, and the type hashes match). Each message is stamped with
+the latest ``/clock`` time (``stamps: sim``; 0 before the first) or the node's system clock
+(``stamps: system``). A bag has one time base, named in its ``metadata.yaml``
+(``custom_data: time_base: sim`` or ``system``): with ``stamps: auto`` (the default) what
+arrives before the first ``/clock`` is held, and written with that clock's time when it comes;
+when none has come ``clock_wait`` s (wall) after the first message of the rig's outputs (any
+topic but ``setpoint`` and ``load``, which are sent by hand before a rig starts) the bag is in
+system time, what was held is written with its arrival times, and a ``/clock`` that starts
+later is recorded but does not stamp (issue 12: a setpoint received before the first
+``/clock`` was stamped in wall time, the rest in sim time, and the bag spanned 57 years). Topics
+of the contract get their types from the table below; any other topic is typed from the
+graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
+destruction and normal end; a failed write is counted and logged, never fatal. Whenever the
+publishers it is connected to change, the recorder logs them (``connected publishers: /current
+1, ...``): a rig started in another process after that line is recorded from its first message.
+
+SIGKILL cannot be caught: with ``segment_duration`` > 0 (s of receive-stamp time, i.e. sim
+time in lockstep runs) the bag is written in segments, each closed and indexed in the bag's
+``metadata.yaml`` when the next begins, so a SIGKILL loses at most the last
+``segment_duration`` of the recording (layout: :mod:`de_bringup.bag.storage`). The default 0
+writes one storage file, which a SIGKILL loses whole.
+"""
+
+from __future__ import annotations
+
+import datetime
+import sys
+from pathlib import Path
+
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import CapacitanceEstimate
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+from rcl_interfaces.msg import FloatingPointRange
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock
+from rclpy.clock import ClockType
+from rclpy.exceptions import NameValidationException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from rclpy.validate_full_topic_name import validate_full_topic_name
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Float64
+
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
+from de_bringup.bag.storage import offered_qos
+from de_bringup.bag.storage import STORAGES
+from de_node_common.node_main import one_line_error
+from de_node_common.node_main import run_node
+
+# The contract's topics (DESIGN.md) and their types.
+CONTRACT_TOPICS = {
+    'voltage': SampleBlock,
+    'current': SampleBlock,
+    'capacitance': CapacitanceEstimate,
+    'strain': StrainEstimate,
+    'setpoint': Setpoint,
+    'command': ActuatorCommand,
+    'truth': BenchTruth,
+    'load': Float64,
+    '/clock': ClockMsg,
+}
+# Deep queues: a recorder that falls behind for a moment must not drop (no back-pressure).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+# Setpoints are published transient-local (a source publishes ahead, before the run starts):
+# the recorder asks for the history too, so the bag has the first setpoints.
+SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RCLError = _rclpy.RCLError
+# Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
+RIG_INPUTS = ('setpoint', 'load')
+
+
+def type_name(msg_class) -> str:
+    """``pkg/msg/Name`` of a message class."""
+    module = msg_class.__module__.split('.')[0]
+    return f'{module}/msg/{msg_class.__name__}'
+
+
+def default_bag_path() -> str:
+    return 'bags/' + datetime.datetime.now().strftime('run_%Y%m%d_%H%M%S')
+
+
+class RecorderNode(Node):
+    """Records a list of topics into one bag."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('recorder', **kwargs)
+        self.declare_parameter('bag', default_bag_path(), ParameterDescriptor(
+            description='bag directory to create (must not exist)', read_only=True))
+        self.declare_parameter('storage', 'mcap', ParameterDescriptor(
+            description='storage plugin: mcap or sqlite3', read_only=True))
+        self.declare_parameter('topics', list(CONTRACT_TOPICS), ParameterDescriptor(
+            description='topics to record, relative to the namespace unless absolute',
+            read_only=True))
+        self.declare_parameter('stamps', 'auto', ParameterDescriptor(
+            description='receive stamps: sim (latest /clock, 0 before the first), system, or '
+                        'auto (sim when a /clock comes, what came before held and stamped with '
+                        'it; system when none came within clock_wait; never both in one bag)',
+            read_only=True))
+        self.declare_parameter('clock_wait', 5.0, ParameterDescriptor(
+            description='stamps auto: s (wall) from the first message other than setpoint and '
+                        'load without a /clock after which the bag is in system time, 0 .. 60',
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0)],
+            read_only=True))
+        self.declare_parameter('segment_duration', 0.0, ParameterDescriptor(
+            description='s of receive-stamp time per bag segment, the most a SIGKILL of the '
+                        'recorder loses; 0: one storage file, lost whole by a SIGKILL',
+            read_only=True))
+        bag = self.get_parameter('bag').value
+        segment_duration = float(self.get_parameter('segment_duration').value)
+        stamps = self.get_parameter('stamps').value
+        if stamps not in ('auto', 'sim', 'system'):
+            msg = f"stamps must be auto, sim or system, got {stamps!r}"
+            raise ValueError(msg)
+        storage = self.get_parameter('storage').value
+        topics = list(self.get_parameter('topics').value)
+        if storage not in STORAGES:
+            msg = f'storage must be one of {sorted(STORAGES)}, got {storage!r}'
+            raise ValueError(msg)
+        if not topics:
+            msg = 'topics is empty: nothing to record'
+            raise ValueError(msg)
+        # Every name is checked before the bag directory is created: a refused start leaves
+        # nothing behind. A topic given twice (or as voltage and /voltage) is recorded once.
+        resolved = {}
+        for topic in topics:
+            resolved.setdefault(self._resolve(topic), topic)
+        try:
+            self._writer = BagWriter(bag, storage, make_typestore(), segment_duration)
+        except BagError as err:
+            raise ValueError(str(err)) from None
+        self._sim_time_ns = 0 if stamps == 'sim' else None
+        self._use_clock = stamps != 'system'
+        # The bag's one time base: sim or system from the start, or (auto) the first /clock
+        # or clock_wait without one decides; until then messages are held (topic, system
+        # ns, data). Without a clock among the topics (a topic typed from the graph later may
+        # be one), auto is system time from the start.
+        has_clock = any(CONTRACT_TOPICS.get(topic, ClockMsg) is ClockMsg
+                        for topic in resolved.values())
+        self._base: str | None = stamps if stamps != 'auto' else (
+            None if has_clock else 'system')
+        self._clock_wait_ns = round(float(self.get_parameter('clock_wait').value) * 1e9)
+        self._held: list[tuple[str, int, bytes]] = []
+        self._hold_since: int | None = None  # steady ns of the first held rig output
+        self._late_clock_warned = False
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self._base is not None:
+            self._writer.set_custom_data('time_base', self._base)
+        self._subs = {}
+        self._offers: dict[str, int] = {}  # topic -> publishers whose offered QoS the bag keeps
+        self._pending = []
+        # /clock first: the executor serves a node's ready subscriptions in creation order, so
+        # a block's /clock is taken before the block's messages that arrived with it.
+        for name, topic in sorted(resolved.items(), key=lambda item: item[1] != '/clock'):
+            msg_class = CONTRACT_TOPICS.get(topic)
+            if msg_class is None:
+                self._pending.append(name)
+            else:
+                self._subscribe(name, msg_class, type_name(msg_class))
+        self._reported_failures = 0
+        self._connected = dict.fromkeys(self._subs, 0)  # publishers per topic, as last logged
+        self._timer = self.create_timer(
+            0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(
+            f'recording {len(resolved)} topic(s) into {bag} ({storage}'
+            + (f', {segment_duration:g} s segments)' if segment_duration else ')')
+            + (f'; waiting for publishers of {", ".join(self._pending)}' if self._pending else ''))
+
+    def _resolve(self, topic: str) -> str:
+        """The fully qualified name of ``topic``; a name rcl refuses is a ValueError."""
+        try:
+            name = self.resolve_topic_name(topic)
+            validate_full_topic_name(name)
+        except (NameValidationException, RCLError) as err:
+            msg = f'topics: {topic!r} is not a valid topic name ({one_line_error(err)})'
+            raise ValueError(msg) from None
+        return name
+
+    @property
+    def bag_path(self) -> Path:
+        return self._writer.path
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per (fully qualified) topic."""
+        return dict(self._writer.counts)
+
+    def _subscribe(self, topic: str, msg_class, msgtype: str) -> None:
+        self._writer.add_topic(topic, msgtype)
+        # By type, not name: a rig's clock may be remapped (/clock:=/act1/clock, multi-rig runs).
+        is_clock = msgtype == 'rosgraph_msgs/msg/Clock'
+
+        def on_message(data: bytes) -> None:
+            if topic not in self._offers:  # learned once, when the first message arrives
+                self._learn_offered_qos(topic)
+            if is_clock and self._use_clock:
+                if self._base == 'system':  # auto settled on system time before this clock
+                    self._warn_late_clock(topic)
+                else:
+                    clock = deserialize_message(data, ClockMsg).clock
+                    self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
+                    if self._base is None:
+                        self._settle('sim', f'{topic} runs')
+            if self._base is None:
+                self._hold(topic, data)
+                return
+            stamp = self._sim_time_ns
+            if self._base == 'system':
+                stamp = self.get_clock().now().nanoseconds
+            self._writer.write(topic, stamp, data)
+
+        self._subs[topic] = self.create_subscription(
+            msg_class, topic, on_message,
+            SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == 'setpoint' else RECORD_QOS,
+            raw=True)
+
+    def _hold(self, topic: str, data: bytes) -> None:
+        """stamps auto, no time base yet: keep the message (and when it came) for later."""
+        self._held.append((topic, self.get_clock().now().nanoseconds, data))
+        if self._hold_since is None and topic.rsplit('/', 1)[-1] not in RIG_INPUTS:
+            self._hold_since = self._steady.now().nanoseconds
+        self._check_clock_wait()
+
+    def _check_clock_wait(self) -> None:
+        if (self._base is None and self._hold_since is not None
+                and self._steady.now().nanoseconds - self._hold_since >= self._clock_wait_ns):
+            wait = self._clock_wait_ns * 1e-9
+            self._settle('system', f'no /clock within clock_wait ({wait:g} s) of the first '
+                                   'message of the rig')
+
+    def _settle(self, base: str, why: str) -> None:
+        """Fix the bag's time base and write what was held, stamped in it."""
+        self._base = base
+        self._writer.set_custom_data('time_base', base)
+        held, self._held = self._held, []
+        for topic, system_ns, data in held:
+            self._writer.write(topic, self._sim_time_ns if base == 'sim' else system_ns, data)
+        self.get_logger().info(
+            f'time base: {base} time ({why})' + (
+                f'; {len(held)} message(s) received before it written '
+                + ('at the first clock' if base == 'sim' else 'at their arrival times')
+                if held else ''))
+
+    def _warn_late_clock(self, topic: str) -> None:
+        if not self._late_clock_warned:
+            self._late_clock_warned = True
+            self.get_logger().warning(
+                f'{topic} started after the bag settled on system time: it is recorded, the '
+                'stamps stay system time (one time base per bag; stamps:=sim, or a larger '
+                'clock_wait, stamps a lockstep run in sim time)')
+
+    def _learn_offered_qos(self, topic: str) -> None:
+        """
+        Give the writer the QoS each publisher of ``topic`` offers, as rosbag2 records it (the
+        bag keeps them; ``de_bag play`` and ``ros2 bag play`` offer them again: a setpoint
+        replayed transient-local is matched by the controllers).
+        """
+        profiles = [offered_qos(info.qos_profile)
+                    for info in self.get_publishers_info_by_topic(topic)]
+        self._writer.set_offered_qos(topic, profiles)
+        self._offers[topic] = len(profiles)
+
+    def _on_timer(self) -> None:
+        self._check_clock_wait()
+        if self._writer.failures > self._reported_failures:
+            self.get_logger().error(
+                f'{self._writer.failures - self._reported_failures} message(s) could not be '
+                f'written; last: {self._writer.last_error}')
+            self._reported_failures = self._writer.failures
+        # Say when the connections change: what a publisher sends before it is connected is
+        # not in the bag, and another process can only learn from this line when that is.
+        connected = {topic: sub.get_publisher_count() for topic, sub in self._subs.items()}
+        if connected != self._connected:
+            self.get_logger().info('connected publishers: ' + ', '.join(
+                f'{topic} {count}' for topic, count in connected.items()))
+        self._connected = connected
+        if not self._pending:
+            return
+        graph = dict(self.get_topic_names_and_types())
+        for topic in list(self._pending):
+            types = graph.get(topic)
+            if not types:
+                continue
+            msgtype = types[0]
+            try:
+                pkg, _, name = msgtype.split('/')
+                module = __import__(f'{pkg}.msg', fromlist=[name])
+                self._subscribe(topic, getattr(module, name), msgtype)
+            except (ImportError, AttributeError, ValueError, BagError) as err:
+                self.get_logger().error(f'{topic}: cannot record type {msgtype}: {err}')
+            self._pending.remove(topic)
+
+    def matched(self) -> bool:
+        """True when every recorded topic that has publishers in the graph is connected."""
+        for topic, sub in self._subs.items():
+            if sub.get_publisher_count() < self.count_publishers(topic):
+                return False
+        return True
+
+    def close(self) -> None:
+        """Close the bag and log what it holds (idempotent)."""
+        if self._writer.closed:
+            return
+        for topic in self._subs:  # a topic without a message: what its publishers offer
+            if topic not in self._offers:
+                self._learn_offered_qos(topic)
+        if self._base is None:
+            self._settle('system', 'no /clock before the recording ended')
+        self._writer.close()
+        total = sum(self._writer.counts.values())
+        segments = self._writer.segments
+        self.get_logger().info(
+            f'closed {self._writer.path}: {total} message(s)'
+            + (f' in {segments} segment(s)' if self._writer.segment_duration else '')
+            + (f', {self._writer.failures} failed write(s)' if self._writer.failures else ''))
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    sys.exit(run_node(RecorderNode, args))

@@ -1,0 +1,114 @@
+"""
+The tube's lockstep loop without ROS: bench model, FFT estimator, sensing model, PI, waveform.
+
+A fast stand-in for the node graph of ``scenarios_tube`` (no rclpy here), for the one job
+that needs hundreds of runs: identifying the bench from Table II (``de_identify``). It
+follows the graph's rules exactly (DESIGN.md lockstep: the command answering block k is
+applied over block k + 1; the setpoint in force at a block is the newest one stamped not
+later than its last sample, on the waveform's block grid; one estimate per block, the last
+valid one held for ``max_hold``; the PI's first dt is one block). Results come back as a
+:class:`de_bringup.analysis.tube.TubeRun`, so the same error readings apply; a test checks
+that a replica run gives the graph's bag numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+
+from de_bringup.analysis.tube import TubeRun
+from de_controllers.pi import PiConfig
+from de_controllers.pi import PiController
+from de_controllers.pi import PiInputError
+from de_hw_sim.bench_model import Command
+from de_hw_sim.tube import TubeConfig
+from de_hw_sim.tube_bench import TubeHvaBench
+from de_hw_sim.tube_bench import TubeHvaBenchConfig
+from de_self_sensing.dynamic_sensing_model import SensingModelTracker
+from de_self_sensing.fft_estimator import FftEstimatorConfig
+from de_self_sensing.fft_estimator import FftImpedanceEstimator
+from de_self_sensing.fft_estimator import ImpedanceEstimate
+
+SAMPLE_RATE = 1024.0
+BLOCK_SIZE = 32
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopSpec:
+    """
+    One tube run.
+
+    :param setpoint: the waveform, t (s) -> value (V open loop, m closed loop).
+    :param duration: sim time, s.
+    :param feedback: 'none' (open loop, VOLTAGE setpoints) or 'estimate' (self-sensed z).
+    :param tube: the transducer's parameters.
+    :param seed: the bench's noise seed.
+    :param model: sensing model (CubicSensingModel or DynamicSensingModel); None: none.
+    :param pi: PI settings for 'estimate'.
+    :param feed_forward: static V(r) for the PI, or None.
+    :param preview: the PI answers the setpoint this many seconds ahead of the estimate.
+    :param max_hold: how long the estimator holds its last valid estimate, s.
+    """
+
+    setpoint: Callable[[np.ndarray], np.ndarray]
+    duration: float
+    feedback: str = 'none'
+    tube: TubeConfig = dataclasses.field(default_factory=TubeConfig)
+    seed: int = 1
+    model: object | None = None
+    pi: PiConfig = dataclasses.field(default_factory=PiConfig)
+    feed_forward: Callable[[float], float] | None = None
+    preview: float = 0.0
+    max_hold: float = 0.5
+
+
+def run_loop(spec: LoopSpec) -> TubeRun:
+    """Run the loop block by block; the per-block series of the run."""
+    if spec.feedback not in ('none', 'estimate'):
+        raise ValueError(f"feedback must be 'none' or 'estimate', got {spec.feedback!r}")
+    period = BLOCK_SIZE / SAMPLE_RATE
+    n_blocks = int(round(spec.duration / period))
+    bench = TubeHvaBench(TubeHvaBenchConfig(sample_rate=SAMPLE_RATE, seed=spec.seed,
+                                            tube=spec.tube))
+    estimator = FftImpedanceEstimator(FftEstimatorConfig(
+        sample_rate=SAMPLE_RATE, startup=True, block_steps=True))
+    tracker = SensingModelTracker(spec.model) if spec.model is not None else None
+    pi = PiController(spec.pi, feed_forward=spec.feed_forward)
+    grid = np.arange(n_blocks + 2) * period
+    ref_grid = np.asarray(spec.setpoint(grid), dtype=float)
+    preview_blocks = int(math.floor(spec.preview / period + 1e-9))
+    out = {k: np.full(n_blocks, math.nan) for k in
+           ('laser', 'true_capacitance', 'self_sensed', 'capacitance', 'reference', 'command')}
+    voltage = 0.0
+    held: tuple[int, float] | None = None  # (last_index, z) of the last valid estimate
+    lo, hi = spec.pi.output_min, spec.pi.output_max
+    for k in range(n_blocks):
+        first = k * BLOCK_SIZE
+        last = first + BLOCK_SIZE - 1
+        block = bench.simulate_block(Command(voltage=voltage), BLOCK_SIZE, 0.0)
+        out['laser'][k] = block.truth.displacement
+        out['true_capacitance'][k] = block.truth.capacitance
+        out['reference'][k] = ref_grid[k]
+        for r in estimator.update(block.voltage, block.current, first):
+            if isinstance(r, ImpedanceEstimate):
+                if r.last_index == last:
+                    out['capacitance'][k] = r.capacitance
+                if tracker is not None:
+                    held = (r.last_index, tracker.update(r.last_index / SAMPLE_RATE,
+                                                         r.capacitance))
+        fresh = held is not None and (last - held[0]) / SAMPLE_RATE <= spec.max_hold
+        if fresh:
+            out['self_sensed'][k] = held[1]
+        if spec.feedback == 'none':
+            voltage = min(max(ref_grid[k], lo), hi)
+        elif fresh:
+            try:
+                voltage = pi.update(ref_grid[k + preview_blocks], held[1], period)
+            except PiInputError:
+                pass
+        out['command'][k] = voltage
+    t = (np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1) / SAMPLE_RATE
+    return TubeRun(t=t, index=np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1, **out)

@@ -1,0 +1,1 @@
+"""Named scenarios of both papers, their runner and the results page."""

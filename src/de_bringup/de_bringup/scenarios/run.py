@@ -1,0 +1,184 @@
+"""
+``de_scenario``: run a named scenario, record its bag, evaluate it, print its table.
+
+Each run writes ``bags/<scenario>_<date>_<time>/`` (or ``--bag``): the rosbag2 files and,
+beside them, ``result.json`` = ``{"scenario", "metrics", "paper", "checks"}`` (DESIGN.md).
+The exit status is 0 when every check of the scenario passes, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import math
+from pathlib import Path
+import sys
+from typing import Callable
+
+from de_bringup.scenarios import cross as scenarios_cross
+from de_bringup.scenarios import smoke as scenarios_frame
+from de_bringup.scenarios import stack as scenarios_stack
+from de_bringup.scenarios import tube as scenarios_tube
+from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.runner import run
+from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunResult
+from de_bringup.graph.runner import RunSpec
+from de_bringup.scenarios.spec import Check  # noqa: F401 (re-exported for scenario modules)
+from de_bringup.scenarios.spec import Scenario
+
+
+# Name -> builder, from every scenario module (each name is defined once).
+SCENARIOS: dict[str, Callable[[], Scenario]] = {}
+for _module in (scenarios_frame, scenarios_tube, scenarios_stack, scenarios_cross):
+    _clash = set(SCENARIOS) & set(_module.SCENARIOS)
+    if _clash:
+        raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
+    SCENARIOS.update(_module.SCENARIOS)
+# Named groups run one after the other. The main job: each paper's flagship closed loop;
+# the tube's Eq. 12 run twice, by the paper's method and by the improved chain.
+SUITES: dict[str, tuple[str, ...]] = {
+    'main': ('tube_closed_eq12', 'tube_improved_eq12', *scenarios_stack.FLAGSHIP),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        known = ', '.join(sorted([*SCENARIOS, *SUITES]))
+        raise RunError(f'unknown scenario {name!r} (known: {known})')
+    return SCENARIOS[name]()
+
+
+def with_seed(scenario: Scenario, seed: int) -> Scenario:
+    """The scenario with its bench's noise seed replaced (its calibration is not touched)."""
+    if seed < 0:
+        raise RunError(f'--seed must be >= 0, got {seed}')
+    nodes = tuple(NodeSpec(n.executable, {**n.parameters, 'seed': seed})
+                  if n.executable == 'bench' else n for n in scenario.nodes)
+    return dataclasses.replace(scenario, nodes=nodes)
+
+
+def calibrated_nodes(scenario: Scenario, calibration: Path) -> tuple[NodeSpec, ...]:
+    """The scenario's nodes with the calibration's parameters merged into those it names."""
+    nodes = []
+    for node in scenario.nodes:
+        params = dict(node.parameters)
+        if node.executable in scenario.calibrated:
+            params.update(load_params_file(calibration, node.executable))
+        nodes.append(NodeSpec(node.executable, params))
+    return tuple(nodes)
+
+
+def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
+                 separate_processes: bool = False, calibration: Path | None = None,
+                 log: Callable[[str], None] = print) -> tuple[RunResult, dict]:
+    """
+    Run, evaluate and write ``result.json``; returns the run and the result document.
+
+    :param calibration: parameter file for a calibrated scenario; None runs the scenario's
+        calibration first, into ``<bag>_calibration``.
+    """
+    nodes = scenario.nodes
+    if scenario.calibrated:
+        if calibration is None:
+            cal_bag = Path(f'{bag}_calibration')
+            log(f'{scenario.name}: calibrating first ({scenario.calibration} into {cal_bag})')
+            cal_result, _ = run_scenario(get_scenario(scenario.calibration), bag=cal_bag,
+                                         storage=storage,
+                                         separate_processes=separate_processes, log=log)
+            if cal_result.interrupted:
+                raise RunError('interrupted during the calibration run')
+            calibration = cal_bag / 'calibration.yaml'
+        if not calibration.is_file():
+            raise RunError(f'calibration file {calibration} does not exist')
+        nodes = calibrated_nodes(scenario, calibration)
+    result = run(RunSpec(nodes=nodes, duration=scenario.duration, bag=bag,
+                         storage=storage, separate_processes=separate_processes), log=log)
+    metrics = scenario.evaluate(bag)
+    metrics['real_time_factor'] = result.real_time_factor
+    checks = {c.metric: c.passes(metrics.get(c.metric, math.nan)) for c in scenario.checks}
+    document = {'scenario': scenario.name, 'metrics': metrics, 'paper': scenario.paper,
+                'checks': checks, 'interrupted': result.interrupted}
+    # metrics in the order the scenario gives them (the tables print them so), not sorted
+    (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')
+    return result, document
+
+
+def format_table(scenario: Scenario, document: dict) -> str:
+    rules = {c.metric: c for c in scenario.checks}
+    names = list(document['metrics'])
+    width = max(len(n) for n in names) + 2
+    lines = [f'{scenario.name}: {scenario.description}',
+             f'{"metric":<{width}}{"ours":>14}  {"paper":>10}  {"check":<16}ok']
+    for name in names:
+        value = document['metrics'][name]
+        paper = document['paper'].get(name)
+        rule = rules.get(name)
+        ok = '' if rule is None else ('yes' if document['checks'][name] else 'NO')
+        lines.append(f'{name:<{width}}{value:>14.6g}  '
+                     f'{"" if paper is None else f"{paper:.4g}":>10}  '
+                     f'{"" if rule is None else rule.describe():<16}{ok}')
+    return '\n'.join(lines)
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='de_scenario', description='Run a named scenario, record its bag into bags/, '
+                                        'evaluate it and print its table.')
+    parser.add_argument('name', nargs='?', help='scenario name (--list shows them)')
+    parser.add_argument('--list', action='store_true', help='list the scenarios and exit')
+    parser.add_argument('--bag', type=Path, help='bag directory (default: bags/NAME_DATE_TIME)')
+    parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
+    parser.add_argument('--separate-processes', action='store_true',
+                        help='one process per node instead of one for all')
+    parser.add_argument('--seed', type=int,
+                        help='noise seed of the bench for the scenario\'s own run (a '
+                             'calibration run first keeps its seed 0), to check that a result '
+                             'is robust to the noise; default: the scenario\'s')
+    parser.add_argument('--calibration', type=Path,
+                        help='parameter file of a calibration (de_calibrate) for calibrated '
+                             'scenarios; default: run the calibration scenario first')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_arg_parser()
+    args = parser.parse_args(argv)
+    if args.list:
+        for name in sorted(SCENARIOS):
+            print(f'{name:<28}{SCENARIOS[name]().description}')
+        for suite, names in sorted(SUITES.items()):
+            print(f'{suite:<28}= {" + ".join(names)}')
+        return 0
+    if not args.name:
+        parser.error('a scenario name is needed (or --list)')
+    names = SUITES.get(args.name, (args.name,))
+    if args.bag is not None and len(names) > 1:
+        parser.error(f'--bag names one bag; {args.name} runs {len(names)} scenarios')
+    stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
+    status = 0
+    for name in names:
+        try:
+            scenario = get_scenario(name)
+            if args.seed is not None:
+                scenario = with_seed(scenario, args.seed)
+            bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
+            result, document = run_scenario(scenario, bag=bag, storage=args.storage,
+                                            separate_processes=args.separate_processes,
+                                            calibration=args.calibration)
+        except RunError as err:
+            print(f'de_scenario: error: {name}: {err}', file=sys.stderr)
+            return 1
+        print(format_table(scenario, document))
+        print(f'bag, result.json and plots: {bag}')
+        if result.interrupted:
+            return 130
+        if not all(document['checks'].values()):
+            status = 1
+    return status
+
+if __name__ == '__main__':
+    sys.exit(main())

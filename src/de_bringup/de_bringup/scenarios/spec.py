@@ -1,0 +1,59 @@
+"""
+What a named scenario is: its nodes, its duration, how its bag is judged (no rclpy here).
+
+Scenario modules (``scenarios_tube``, ``scenarios_stack``, ...) build :class:`Scenario`
+objects; ``de_scenario`` runs them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Callable
+
+from de_bringup.graph.runner import NodeSpec
+
+
+@dataclasses.dataclass(frozen=True)
+class Check:
+    """A pass/fail rule on one metric: ``low <= value <= high``."""
+
+    metric: str
+    low: float = -math.inf
+    high: float = math.inf
+
+    def passes(self, value: float) -> bool:
+        return self.low <= value <= self.high
+
+    def describe(self) -> str:
+        if self.low == self.high:
+            return f'= {self.low:g}'
+        if self.low == -math.inf:
+            return f'<= {self.high:g}'
+        if self.high == math.inf:
+            return f'>= {self.low:g}'
+        return f'{self.low:g} .. {self.high:g}'
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """
+    A named run: the nodes, how long, and how to judge the bag.
+
+    :param evaluate: bag path -> metrics.
+    :param paper: the paper's numbers under the same metric names (empty for frame tests).
+    :param calibrated: nodes that take parameters from a calibration (a ROS 2 parameter file
+        written by the ``calibration`` scenario beside its bag as ``calibration.yaml``).
+    :param calibration: the scenario that produces that file.
+    """
+
+    name: str
+    description: str
+    nodes: tuple[NodeSpec, ...]
+    duration: float
+    evaluate: Callable[[Path], dict[str, float]]
+    checks: tuple[Check, ...] = ()
+    paper: dict[str, float] = dataclasses.field(default_factory=dict)
+    calibrated: tuple[str, ...] = ()
+    calibration: str = ''

@@ -1,0 +1,105 @@
+"""
+``de_calibrate``: fit the tube's sensing model z = f(C) from a calibration bag.
+
+Paper: 000_5ecb031110125d4a.txt, Sec. III-C and Fig. 6: an open-loop 0.05 Hz sine of
+0-2 kV, the self-sensed capacitance against the laser displacement, a cubic fit
+(``--model cubic``). ``--model dynamic`` fits the rate-aware model instead
+(:mod:`de_self_sensing.dynamic_sensing_model`, beyond the paper), best on a calibration run
+that spans several rates (the ``tube_calibration_multisine`` scenario). The bag must
+hold ``capacitance`` (an ``fft_estimator``) and ``truth`` (the bench's laser); ``command``
+adds the static feed-forward V(z) for the PI controller.
+
+Output: a ROS 2 parameter file (``ros2 run ... --params-file``, ``de_run --params-file
+NODE:FILE``) with a section for ``fft_estimator`` (``model_*``) and one for ``pi_controller``
+(``feed_forward``), and optionally the Fig. 6 plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import sys
+
+import yaml
+
+from de_bringup.bag.storage import BagError
+from de_bringup.analysis.tube import Calibration
+from de_bringup.analysis.tube import fit_calibration
+from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import plot_calibration
+from de_self_sensing.sensing_model import SensingModelError
+
+
+def write_parameter_file(calibration: Calibration, path: Path, *, source: str) -> Path:
+    """Write the calibration as a ROS 2 parameter file (sections per node)."""
+    doc = {f'/**/{node}': {'ros__parameters': params}
+           for node, params in calibration.parameters().items()}
+    kind = ('cubic z = f(C) (Eq. 10)' if calibration.kind == 'cubic' else
+            'rate-aware z = cubic(x) + sum g_j (x_j - x), low-pass time constants '
+            + ', '.join(f'{tau:.4g}' for tau in calibration.model.time_constants) + ' s')
+    header = (f'# Sensing model {kind} and feed-forward V(z), fitted by de_calibrate\n'
+              f'# from {source}: {calibration.n_points} blocks, fit error '
+              f'{calibration.fit_error:.3f} % RMS of the displacement range.\n')
+    path.write_text(header + yaml.safe_dump(doc, sort_keys=True))
+    return path
+
+
+def calibrate(bag: Path, out: Path, *, skip: float, degree: int, length: float,
+              plot: Path | None = None, model: str = 'cubic') -> Calibration:
+    """Fit and write; returns the calibration. Raises BagError or SensingModelError."""
+    run = load_tube_run(bag)
+    calibration = fit_calibration(run, skip, degree=degree, length=length, model=model)
+    write_parameter_file(calibration, out, source=str(bag))
+    if plot is not None:
+        plot_calibration(run, calibration, skip, plot)
+    return calibration
+
+
+def build_arg_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='de_calibrate',
+        description='Fit the cubic sensing model z = f(C) (Eq. 10, Fig. 6) and the static '
+                    'feed-forward V(z) from a calibration bag; write a ROS 2 parameter file.',
+        epilog='example: de_calibrate bags/tube_calibration_X --out bags/cal.yaml --plot '
+               'bags/fig6.png')
+    parser.add_argument('bag', type=Path, help='bag of the calibration run')
+    parser.add_argument('--out', type=Path, help='parameter file (default: BAG/calibration.yaml)')
+    parser.add_argument('--skip', type=float, default=20.0,
+                        help='seconds at the start left out (default: 20, one 0.05 Hz period)')
+    parser.add_argument('--degree', type=int, default=3, help='polynomial degree (default: 3)')
+    parser.add_argument('--length', type=float, default=0.110,
+                        help='tube length strain refers to, m (default: 0.110)')
+    parser.add_argument('--model', choices=['cubic', 'dynamic'], default='cubic',
+                        help='cubic: the paper\'s static z = f(C); dynamic: the cubic plus '
+                             'low-passed terms of C (creep), time constants chosen by the fit '
+                             'error on this bag alone (default: cubic)')
+    parser.add_argument('--plot', type=Path, help='also write the Fig. 6 plot (PNG)')
+    parser.add_argument('--force', action='store_true', help='overwrite an existing output')
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_arg_parser().parse_args(argv)
+    out = args.out or args.bag / 'calibration.yaml'
+    try:
+        for target in (out, args.plot):
+            if target is not None and target.exists() and not args.force:
+                raise BagError(f'{target} exists (use --force to overwrite)')
+        if args.skip < 0.0:
+            raise BagError(f'--skip must be >= 0 s, got {args.skip}')
+        cal = calibrate(args.bag, out, skip=args.skip, degree=args.degree, length=args.length,
+                        plot=args.plot, model=args.model)
+    except (BagError, SensingModelError, OSError) as err:
+        print(f'de_calibrate: error: {err}', file=sys.stderr)
+        return 1
+    taus = ('' if cal.kind == 'cubic' else '; time constants ' + ', '.join(
+        f'{tau:.4g}' for tau in cal.model.time_constants) + ' s')
+    print(f'de_calibrate: {cal.kind} model, {cal.n_points} blocks, fit error '
+          f'{cal.fit_error:.3f} %{taus}; C in [{cal.model.capacitance_range[0]:.5g}, '
+          f'{cal.model.capacitance_range[1]:.5g}] F; wrote {out}'
+          + (f' and {args.plot}' if args.plot else ''))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

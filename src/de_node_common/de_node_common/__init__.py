@@ -1,0 +1,1 @@
+"""de_node_common: the node runtime every node package shares (see package.xml)."""

@@ -1,0 +1,31 @@
+"""
+QoS profiles by role. Lockstep needs every data hop reliable; setpoints and a node's status
+are latched (transient-local) for late joiners; recording and streaming keep deep queues.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
+from rclpy.qos import ReliabilityPolicy
+
+# Measurement, estimate, command and load topics: lockstep needs every hop reliable.
+DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+# /clock: reliable, deep enough for a fast lockstep bench.
+CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
+# setpoint: reliable and transient-local, so a controller or recorder that connects late still
+# gets the setpoints published before it (up to SETPOINT_DEPTH of them).
+SETPOINT_DEPTH = 100
+SETPOINT_QOS = QoSProfile(depth=SETPOINT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# A recorder's or a per-sample stream's subscriptions: reliable, deep (a burst of blocks).
+RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# ~/status: the last counters, for a late reader too.
+STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)

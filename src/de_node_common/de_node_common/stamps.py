@@ -1,0 +1,31 @@
+"""
+ROS stamps as integer nanoseconds, and the stamp of a block's last sample.
+
+A :class:`de_interfaces.msg.SampleBlock` stamps its first sample; sample ``k`` is at
+``stamp + k / sample_rate``. Integer nanoseconds keep a long run's stamps exact.
+"""
+
+from __future__ import annotations
+
+from builtin_interfaces.msg import Time
+from de_interfaces.msg import SampleBlock
+
+
+def stamp_ns(stamp: Time) -> int:
+    """A ROS stamp in integer nanoseconds."""
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def time_from_ns(ns: int) -> Time:
+    """Integer nanoseconds as a ROS stamp."""
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int:
+    """Time of the last of ``n_samples`` samples whose first is at ``first_stamp``, ns."""
+    return stamp_ns(first_stamp) + round((n_samples - 1) * 1e9 / sample_rate)
+
+
+def last_sample_stamp(block: SampleBlock) -> Time:
+    """Stamp of the last sample of a non-empty ``block`` (its header stamps the first)."""
+    return time_from_ns(last_sample_ns(block.header.stamp, len(block.data), block.sample_rate))

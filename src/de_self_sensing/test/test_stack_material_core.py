@@ -1,0 +1,81 @@
+"""Tests of the stack material law (de_self_sensing.stack_material)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import MaterialError
+from de_self_sensing.stack_material import StackParameters
+
+PRM = StackParameters()
+
+
+def energy_at(voltage: float) -> float:
+    return 0.5 * PRM.c_p0 * voltage * voltage
+
+
+def test_derived_parameters_match_the_model_notes():
+    assert PRM.gamma1 == pytest.approx(30.38, rel=1e-3)
+    assert PRM.area0 == pytest.approx(1.458e-4, rel=1e-3)
+    assert PRM.r_p0 == pytest.approx(4.0e9, rel=1e-12)
+    assert PRM.layer_thickness == pytest.approx(50e-6, rel=1e-12)
+
+
+def test_elastic_tension_is_neo_hookean_with_modulus_y():
+    eps = np.linspace(-0.05, 0.1, 7)
+    s = 1.0 - eps
+    np.testing.assert_allclose(mat.elastic_tension(eps, PRM),
+                               PRM.youngs_modulus / 3 * (1 / s - s ** 2), rtol=1e-14)
+    assert float(mat.elastic_tension_slope(0.0, PRM)) == pytest.approx(PRM.youngs_modulus)
+    h = 1e-6
+    fd = (mat.elastic_tension(eps + h, PRM) - mat.elastic_tension(eps - h, PRM)) / (2 * h)
+    np.testing.assert_allclose(mat.elastic_tension_slope(eps, PRM), fd, rtol=1e-7)
+
+
+def test_capacitance_and_leakage_keep_tau_p_constant():
+    eps = np.array([0.0, 0.01, 0.05])
+    c = mat.capacitance(eps, PRM)
+    assert c[0] == pytest.approx(6e-9)
+    assert c[1] == pytest.approx(6e-9 / 0.99 ** 1.85, rel=1e-14)
+    np.testing.assert_allclose(c * mat.parallel_resistance(eps, PRM), PRM.tau_p, rtol=1e-14)
+    np.testing.assert_allclose(mat.area(eps, PRM), PRM.area0 / (1 - eps), rtol=1e-14)
+
+
+def test_electrostatic_tension_from_charge_equals_the_energy_form():
+    q, eps = 13e-6, 0.02
+    u = mat.energy_from_charge(q, eps, PRM)
+    assert float(u) == pytest.approx(0.5 * q * float(mat.voltage_from_charge(q, eps, PRM)))
+    assert float(mat.electrostatic_tension_from_charge(q, eps, PRM)) == pytest.approx(
+        float(mat.electrostatic_tension_from_energy(u, PRM)), rel=1e-13)
+
+
+@pytest.mark.parametrize(('voltage', 'strain'), [(1.5e3, 0.0089), (2.0e3, 0.0159),
+                                                 (2.5e3, 0.0248)])
+def test_static_strain_matches_the_model_notes(voltage, strain):
+    assert mat.static_strain(energy_at(voltage), PRM) == pytest.approx(strain, abs=0.00006)
+
+
+def test_static_strain_under_a_tensile_load():
+    # 2 N at 2.5 kV: about 1.23 % (MODEL_NOTES.md); sigma = F / A(eps), solved jointly.
+    eps = 0.02
+    for _ in range(50):
+        eps = mat.static_strain(energy_at(2.5e3), PRM,
+                                float(mat.load_tension_from_force(2.0, eps, PRM)))
+    assert eps == pytest.approx(0.0123, abs=0.0002)
+    sigma = float(mat.static_load_tension(energy_at(2.5e3), eps, PRM))
+    assert sigma * float(mat.area(eps, PRM)) == pytest.approx(2.0, rel=1e-9)
+
+
+def test_static_strain_rejects_negative_energy():
+    with pytest.raises(MaterialError, match='energy must be finite and >= 0'):
+        mat.static_strain(-1.0, PRM)
+
+
+@pytest.mark.parametrize(('field', 'value'), [('youngs_modulus', 0.0), ('kappa', -1.0),
+                                              ('tau_p', math.inf), ('r_s', -1.0),
+                                              ('n_layers', 0), ('volume', math.nan)])
+def test_bad_parameters_raise_naming_the_field(field, value):
+    with pytest.raises(MaterialError, match=f'StackParameters.{field} must be'):
+        StackParameters(**{field: value})
