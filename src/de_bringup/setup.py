@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages
 from setuptools import setup
 
@@ -12,15 +10,14 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
-    maintainer='DE self-sensing maintainers',
+    maintainer='Dielectric Elastomer Self-Sensing Maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
-        'Entry scripts, parameter files and named scenarios for the DEA self-sensing '
-        'stack; the rosbag2 recorder node and the analysis and calibration tools.'
+        'The runner, the named scenarios, the analysis and bag tools, and the recorder, '
+        'load_profile and sample_stream nodes of the DEA self-sensing stack.'
     ),
     license='Apache-2.0',
     tests_require=['pytest'],

@@ -4,16 +4,19 @@
   <name>de_controllers</name>
   <version>0.1.0</version>
   <description>DEA controllers (PI displacement control, sliding-mode energy control) and setpoint sources.</description>
-  <maintainer email="maintainers@de-self-sensing.invalid">DE self-sensing maintainers</maintainer>
+  <!-- no maintainer address exists yet: the .invalid domain says so rather than invent one -->
+  <maintainer email="maintainers@de-self-sensing.invalid">Dielectric Elastomer Self-Sensing Maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>de_interfaces</exec_depend>
   <exec_depend>de_node_common</exec_depend>
   <exec_depend>de_self_sensing</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 
+  <test_depend>builtin_interfaces</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -4,10 +4,13 @@
   <name>de_hw_sim</name>
   <version>0.1.0</version>
   <description>Simulated self-sensing DEA bench: transducer truth models, power stages, sensors with noise, the lockstep clock and the bench node.</description>
-  <maintainer email="maintainers@de-self-sensing.invalid">DE self-sensing maintainers</maintainer>
+  <!-- no maintainer address exists yet: the .invalid domain says so rather than invent one -->
+  <maintainer email="maintainers@de-self-sensing.invalid">Dielectric Elastomer Self-Sensing Maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>de_interfaces</exec_depend>

@@ -4,7 +4,8 @@
   <name>de_interfaces</name>
   <version>0.1.0</version>
   <description>Messages of the self-sensing dielectric-elastomer actuator stack: sample blocks, capacitance and strain estimates, setpoints, actuator commands and bench truth.</description>
-  <maintainer email="maintainers@de-self-sensing.invalid">DE self-sensing maintainers</maintainer>
+  <!-- no maintainer address exists yet: the .invalid domain says so rather than invent one -->
+  <maintainer email="maintainers@de-self-sensing.invalid">Dielectric Elastomer Self-Sensing Maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <buildtool_depend>ament_cmake</buildtool_depend>

@@ -4,7 +4,8 @@
   <name>de_node_common</name>
   <version>0.1.0</version>
   <description>The node runtime shared by every DEA node package: main() and signal handling, parameter descriptors, ~/status, QoS by role, topic names, stamps and stamp guards.</description>
-  <maintainer email="maintainers@de-self-sensing.invalid">DE self-sensing maintainers</maintainer>
+  <!-- no maintainer address exists yet: the .invalid domain says so rather than invent one -->
+  <maintainer email="maintainers@de-self-sensing.invalid">Dielectric Elastomer Self-Sensing Maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>

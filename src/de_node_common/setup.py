@@ -13,7 +13,7 @@ setup(
     ],
     install_requires=['setuptools'],
     zip_safe=True,
-    maintainer='DE self-sensing maintainers',
+    maintainer='Dielectric Elastomer Self-Sensing Maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
         'The node runtime shared by every DEA node package: main() and signal handling, '

@@ -1,5 +1,3 @@
-from glob import glob
-
 from setuptools import find_packages
 from setuptools import setup
 
@@ -12,11 +10,10 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
-    maintainer='DE self-sensing maintainers',
+    maintainer='Dielectric Elastomer Self-Sensing Maintainers',
     maintainer_email='maintainers@de-self-sensing.invalid',
     description=(
         'Self-sensing estimators for DEAs: FFT impedance estimation with a polynomial '
