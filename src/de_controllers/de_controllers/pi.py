@@ -215,6 +215,31 @@ class PiController:
         self._output = applied
         return applied
 
+    def open_loop(self, command: float, dt: float) -> float:
+        """
+        One open-loop step: ``command`` through the output clip and rate limit, no PI.
+
+        The paper's open-loop runs (tube Table II) and the calibration drive the amplifier
+        directly; the command is limited as the PI output is, and the state is set to it, so
+        a later :meth:`update` continues from it without a bump.
+
+        :param command: the commanded voltage, V.
+        :param dt: time since the previous step, s, > 0.
+        :returns: the applied voltage, V.
+        :raises PiInputError: on a non-finite input or dt <= 0.
+        """
+        _check_finite('command', command)
+        _check_finite('dt', dt)
+        if dt <= 0.0:
+            msg = f'dt must be > 0 s, got {dt}'
+            raise PiInputError(msg)
+        cfg = self.config
+        target = min(max(command, cfg.output_min), cfg.output_max)
+        step = cfg.rate_limit * dt
+        applied = min(max(target, self._output - step), self._output + step)
+        self.reset(output=applied)
+        return applied
+
     def _integrate(self, error: float, candidate: float, applied: float, dt: float) -> None:
         """Advance the integrator with the configured anti-windup."""
         cfg = self.config

@@ -283,7 +283,7 @@ class PiControllerNode(Node):
         if target is not None:
             try:
                 if self._feedback == 'none':
-                    voltage = self._open_loop(target.value, dt)
+                    voltage = self._pi.open_loop(target.value, dt)
                 else:
                     voltage = self._pi.update(target.value, measurement, dt)
             except PiInputError as err:
@@ -298,15 +298,6 @@ class PiControllerNode(Node):
         cmd.header.stamp = time_from_ns(stamp)
         self._pub.publish(cmd)
         self.answered += 1
-
-    def _open_loop(self, voltage: float, dt: float) -> float:
-        """The VOLTAGE setpoint through the same clip and rate limit as the PI output."""
-        cfg = self._pi.config
-        target = min(max(voltage, cfg.output_min), cfg.output_max)
-        step = cfg.rate_limit * dt
-        out = min(max(target, self._pi.output - step), self._pi.output + step)
-        self._pi.reset(output=out)
-        return out
 
 
 def main(args: list[str] | None = None) -> None:

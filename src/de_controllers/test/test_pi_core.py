@@ -79,6 +79,31 @@ def test_feed_forward_alone_inverts_the_static_plant():
     assert ys[-1] == pytest.approx(0.3e-3, rel=1e-6)
 
 
+def test_open_loop_slews_to_the_clipped_command_and_the_pi_continues_from_it():
+    pi = PiController(PiConfig(kp=1.0e6, output_max=2000.0, rate_limit=1000.0))
+    # 2.5 kV asked, 2 kV allowed, reached at 1000 V/s: 31.25 V per 1/32 s step
+    volts = [pi.open_loop(2500.0, DT) for _ in range(70)]
+    np.testing.assert_allclose(volts[:3], [31.25, 62.5, 93.75], rtol=1e-12)
+    assert volts[63] == 2000.0 and volts[-1] == 2000.0 and max(volts) == 2000.0
+    assert pi.open_loop(-100.0, 1.0) == 1000.0  # down at the same slew, 1 s
+    assert pi.open_loop(-100.0, 2.0) == 0.0  # and held at output_min
+    # closing the loop: no bump, only kp e acts on top of the last open-loop voltage
+    pi.open_loop(500.0, 1.0)
+    assert pi.update(0.3e-3, 0.3e-3, DT) == pytest.approx(500.0, abs=1e-9)
+    assert pi.update(0.31e-3, 0.3e-3, DT) == pytest.approx(500.0 + 1.0e6 * 0.01e-3)
+
+
+@pytest.mark.parametrize(('args', 'match'), [
+    ((math.nan, DT), 'command must be finite'),
+    ((100.0, 0.0), 'dt must be > 0'),
+])
+def test_open_loop_rejects_bad_inputs(args, match):
+    pi = PiController()
+    with pytest.raises(PiInputError, match=match):
+        pi.open_loop(*args)
+    assert pi.output == 0.0
+
+
 def test_reset_clears_state():
     pi = PiController()
     simulate(pi, lambda t: 0.4e-3, seconds=2.0)
