@@ -198,12 +198,7 @@ class PiController:
         :returns: the command voltage, V, within limits and rate limit.
         :raises PiInputError: on a non-finite input or dt <= 0.
         """
-        _check_finite('setpoint', setpoint)
-        _check_finite('measurement', measurement)
-        _check_finite('dt', dt)
-        if dt <= 0.0:
-            msg = f'dt must be > 0 s, got {dt}'
-            raise PiInputError(msg)
+        _check_step(dt, setpoint=setpoint, measurement=measurement)
         cfg = self.config
         error = setpoint - measurement
         candidate = (self._feed(setpoint) + cfg.kp * (cfg.setpoint_weight * setpoint
@@ -228,11 +223,7 @@ class PiController:
         :returns: the applied voltage, V.
         :raises PiInputError: on a non-finite input or dt <= 0.
         """
-        _check_finite('command', command)
-        _check_finite('dt', dt)
-        if dt <= 0.0:
-            msg = f'dt must be > 0 s, got {dt}'
-            raise PiInputError(msg)
+        _check_step(dt, command=command)
         cfg = self.config
         target = min(max(command, cfg.output_min), cfg.output_max)
         step = cfg.rate_limit * dt
@@ -258,4 +249,14 @@ def _check_finite(name: str, value: float) -> None:
     """Raise :class:`PiInputError` unless ``value`` is a finite number."""
     if not math.isfinite(value):
         msg = f'{name} must be finite, got {value}'
+        raise PiInputError(msg)
+
+
+def _check_step(dt: float, **inputs: float) -> None:
+    """Raise :class:`PiInputError` unless every input is finite and dt > 0 s."""
+    for name, value in inputs.items():
+        _check_finite(name, value)
+    _check_finite('dt', dt)
+    if dt <= 0.0:
+        msg = f'dt must be > 0 s, got {dt}'
         raise PiInputError(msg)
