@@ -36,6 +36,7 @@ setup(
             'de_identify = de_bringup.tools.de_identify:main',
             'de_tune = de_bringup.tools.de_tune:main',
             'de_tube_diagnostics = de_bringup.tools.de_tube_diagnostics:main',
+            'de_docs = de_bringup.tools.de_docs:main',
         ],
     },
 )

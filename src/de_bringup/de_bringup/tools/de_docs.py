@@ -1,0 +1,209 @@
+"""
+``de_docs``: write ``docs/NODES.md``, every node's parameters from the descriptors it declares.
+
+Each node class of every package is built with its defaults in a private context (never
+spun, no parameter services, no rosout, in a temporary working directory) and its declared
+parameters are read back: name, type, default, range, read-only and the description with the
+unit, the facts ``EXE --help`` prints (:func:`de_node_common.node_main.parameter_help`). The
+bench is built once per model pair, because its ratings depend on the pair. Nothing is typed
+in by hand, so the page cannot drift from the code: ``test/test_nodes_doc.py`` regenerates it
+in memory and fails when the file differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+import importlib
+import os
+from pathlib import Path
+import re
+import sys
+import tempfile
+
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from de_node_common.node_main import _range_text
+from de_node_common.node_main import _value_text
+from de_node_common.node_main import ROS_PARAMETERS
+
+# Every node executable: name, package, 'module:Class'.
+NODES = (
+    ('bench', 'de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
+    ('fft_estimator', 'de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
+    ('ekf_estimator', 'de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
+    ('pi_controller', 'de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
+    ('smc_controller', 'de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
+    ('setpoint_waveform', 'de_controllers',
+     'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
+    ('constant_command', 'de_controllers',
+     'de_controllers.constant_command_node:ConstantCommandNode'),
+    ('recorder', 'de_bringup', 'de_bringup.nodes.recorder_node:RecorderNode'),
+    ('load_profile', 'de_bringup', 'de_bringup.nodes.load_profile_node:LoadProfileNode'),
+    ('sample_stream', 'de_bringup', 'de_bringup.nodes.sample_stream_node:SampleStreamNode'),
+)
+# Nodes whose declared parameters depend on a start parameter: the overrides of each variant,
+# the first one the node's defaults.
+VARIANTS = {
+    'bench': ({'transducer': 'rc', 'power_stage': 'ideal'},
+              {'transducer': 'tube', 'power_stage': 'hva'},
+              {'transducer': 'stack', 'power_stage': 'flyback'}),
+}
+# A default that holds the start time (the recorder's bag name) is shown as its pattern.
+_START_TIME = re.compile(r'\d{8}_\d{6}')
+OUT = Path('docs/NODES.md')
+
+
+@dataclass(frozen=True)
+class ParameterRow:
+    """One declared parameter as its descriptor and default give it."""
+
+    name: str
+    kind: str  # 'double', 'integer', 'string array', ...
+    default: str  # as written after -p NAME:=
+    range: str  # 'range A .. B' or ''
+    read_only: bool
+    description: str
+
+    def cells(self) -> str:
+        """The row of the page's table."""
+        def cell(text: str) -> str:
+            return text.replace('|', '\\|')
+        return (f'| `{self.name}` | {self.kind} | `{cell(self.default)}` | '
+                f'{cell(self.range.removeprefix("range "))} | '
+                f'{"yes" if self.read_only else "no"} | {cell(self.description)} |')
+
+
+def parameter_rows(node: Node) -> list[ParameterRow]:
+    """Every parameter ``node`` declares, its own first, ROS 2's last."""
+    names = list(node.list_parameters([], 0).names)
+    names.sort(key=lambda name: name in ROS_PARAMETERS)
+    rows = []
+    for name, param, descriptor in zip(names, node.get_parameters(names),
+                                       node.describe_parameters(names)):
+        kind = Parameter.Type(descriptor.type or param.type_.value).name.lower()
+        about = descriptor.description or ROS_PARAMETERS.get(name, '(no description)')
+        if descriptor.additional_constraints:
+            about += f' ({descriptor.additional_constraints})'
+        rows.append(ParameterRow(
+            name=name, kind=kind.replace('_', ' '),
+            default=_START_TIME.sub('YYYYMMDD_HHMMSS', _value_text(param.value)),
+            range=_range_text(descriptor), read_only=bool(descriptor.read_only),
+            description=' '.join(about.split())))
+    return rows
+
+
+def build_node(target: str, context: Context, overrides: dict) -> Node:
+    """The node class ``module:Class`` built with ``overrides``, not spun."""
+    module, cls = target.split(':')
+    return getattr(importlib.import_module(module), cls)(
+        context=context, enable_rosout=False, start_parameter_services=False,
+        parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
+
+
+def describe_node(target: str, context: Context,
+                  overrides: dict) -> tuple[str, list[ParameterRow]]:
+    """(first paragraph of the class docstring, its parameter rows)."""
+    node = build_node(target, context, overrides)
+    try:
+        doc = (type(node).__doc__ or '').strip().split('\n\n')[0]
+        return ' '.join(doc.split()), parameter_rows(node)
+    finally:
+        node.destroy_node()
+
+
+HEADER = '| name | type | default | range | read-only | description (unit) |'
+RULE = '| --- | --- | --- | --- | --- | --- |'
+
+
+def _table(rows: list[ParameterRow]) -> list[str]:
+    return [HEADER, RULE, *(row.cells() for row in rows)]
+
+
+def _overrides_text(overrides: dict) -> str:
+    return ', '.join(f'`{k}:={v}`' for k, v in overrides.items())
+
+
+def node_section(name: str, package: str, target: str, context: Context) -> list[str]:
+    """The page's section of one executable (a table per variant where it has several)."""
+    variants = VARIANTS.get(name, ({},))
+    doc, rows = describe_node(target, context, variants[0])
+    own = [row for row in rows if row.name not in ROS_PARAMETERS]
+    lines = [f'## `{name}` ({package})', '', doc, '',
+             f'`install/{package}/lib/{package}/{name} --help` prints the same.', '']
+    if variants[0]:
+        lines += [f'With its defaults ({_overrides_text(variants[0])}):', '']
+    lines += _table(own) + ['']
+    base = {row.name: row for row in own}
+    for overrides in variants[1:]:
+        _, other = describe_node(target, context, overrides)
+        other = [row for row in other if row.name not in ROS_PARAMETERS]
+        changed = [row for row in other
+                   if row.name not in overrides and base.get(row.name) != row]
+        gone = [n for n in base if n not in {row.name for row in other}]
+        lines += [f'With {_overrides_text(overrides)}, these differ'
+                  + (f' (and {", ".join(f"`{n}`" for n in gone)} is not declared)'
+                     if gone else '') + ':', '']
+        lines += _table(changed) + ['']
+    return lines
+
+
+def nodes_page() -> str:
+    """The whole ``docs/NODES.md``."""
+    lines = [
+        '# Node parameters', '',
+        '<!-- generated by ./de docs (de_docs) from the parameter descriptors; do not edit -->',
+        '',
+        'Every parameter every node executable declares, read from the node itself: name, '
+        'type, default, the range rclpy enforces, whether it is read-only (set at start only) '
+        'and the description with the unit. Set them with `--ros-args -p NAME:=VALUE` or '
+        '`--params-file FILE` (with `de_run`: `-p NODE:NAME=VALUE`, `--params-file '
+        'NODE:FILE`); those not read-only also while the node runs (`ros2 param set`). A '
+        'value out of range or an inconsistent combination is refused at start with a '
+        'message that names the parameter (exit status 2 for a node process, 1 and one line '
+        'for `de_run`), and on a live change with the reason. `./de docs` rewrites this page; '
+        '`test/test_nodes_doc.py` fails when it and the nodes differ.', '',
+        'Every node also has the two parameters rclpy declares on each node:', '']
+    lines += [f'- `{name}`: {about}' for name, about in ROS_PARAMETERS.items()]
+    lines.append('')
+    context = Context()
+    rclpy.init(args=[], context=context)
+    here = os.getcwd()
+    try:
+        with tempfile.TemporaryDirectory(prefix='de_docs_') as scratch:
+            os.chdir(scratch)  # a recorder built here names a bag relative to it
+            try:
+                for name, package, target in NODES:
+                    lines += node_section(name, package, target, context)
+            finally:
+                os.chdir(here)
+    finally:
+        rclpy.try_shutdown(context=context)
+    return '\n'.join(lines).rstrip('\n') + '\n'
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='de_docs', description='Write docs/NODES.md: every node\'s parameters from the '
+                                    'descriptors it declares.')
+    parser.add_argument('--out', type=Path, default=OUT, help=f'the page (default {OUT})')
+    parser.add_argument('--check', action='store_true',
+                        help='write nothing; exit 1 when the page differs from the nodes')
+    args = parser.parse_args(argv)
+    page = nodes_page()
+    if args.check:
+        same = args.out.is_file() and args.out.read_text() == page
+        print(f'de_docs: {args.out} ' + ('is up to date' if same else
+                                          'differs from the nodes: run ./de docs'))
+        return 0 if same else 1
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(page)
+    print(f'de_docs: wrote {args.out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
