@@ -13,10 +13,10 @@ import json
 import pytest
 
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.stack import _fig13
-from de_bringup.scenarios.stack import _fig14
-from de_bringup.scenarios.stack import _fig7
-from de_bringup.scenarios.stack import _fig8
+from de_bringup.scenarios.stack import fig13_force_steps
+from de_bringup.scenarios.stack import fig14_force_under_strain_step
+from de_bringup.scenarios.stack import fig7_load_step
+from de_bringup.scenarios.stack import fig8_energy_steps
 
 pytestmark = pytest.mark.ros
 
@@ -38,7 +38,7 @@ def _run(scenario, tmp_path):
 @pytest.fixture(scope='module')
 def fig8_runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp('fig8')
-    return {c: _run(_fig8(c, 'ekf', **SHORT8), tmp) for c in ('2pc8', '3pc')}
+    return {c: _run(fig8_energy_steps(c, 'ekf', **SHORT8), tmp) for c in ('2pc8', '3pc')}
 
 
 def test_fig8_self_sensing_two_point_spread_is_of_the_papers_order(fig8_runs):
@@ -67,7 +67,7 @@ def test_fig8_three_point_switches_far_less_than_two_point(fig8_runs):
 
 
 def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
-    bag, m = _run(_fig7(duration=0.3, load_on=0.1, load_off=0.2), tmp_path)
+    bag, m = _run(fig7_load_step(duration=0.3, load_on=0.1, load_off=0.2), tmp_path)
     # Paper: about 1.9 % unloaded (our voltage 2.2 kV is chosen for it); +- 0.15 %.
     assert abs(m['strain_unloaded'] - 1.9) <= 0.15
     # Paper 1.1 % loaded; Table 1's model gives 0.68 % at 2 N (MODEL_NOTES.md): we check the
@@ -86,7 +86,7 @@ def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
 
 def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):
     # shortened: 1.4 N at 0, 2.5 N from 12 ms, judged over 22-30 ms, 3PC, self-sensing
-    bag, m = _run(_fig13('3pc', 'ekf', duration=0.03, window=(0.022, 0.03),
+    bag, m = _run(fig13_force_steps('3pc', 'ekf', duration=0.03, window=(0.022, 0.03),
                          steps=(0.0, 0.012), forces=(1.4, 2.5)), tmp_path)
     assert m['blocks_unanswered'] == 0
     # "comparable to Fig. 8": the step within 0.05 N (0.2 mJ of Fig. 8) within 5 ms
@@ -100,7 +100,7 @@ def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):
 
 def test_fig14_force_control_compensates_a_one_percent_strain_step(tmp_path):
     # shortened: 2 N held, the drive steps the strain to 1 % at 20 ms, 30 ms after it
-    bag, m = _run(_fig14('ekf', duration=0.05, step=(0.02, 0.01)), tmp_path)
+    bag, m = _run(fig14_force_under_strain_step('ekf', duration=0.05, step=(0.02, 0.01)), tmp_path)
     assert m['blocks_unanswered'] == 0
     assert m['force_before'] == pytest.approx(2.0, abs=0.1)
     assert m['strain_after'] == pytest.approx(1.0, abs=0.01)  # the drive arrived (%)

@@ -34,7 +34,7 @@ from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.tube import _closed_loop_nodes
+from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import BENCH
 from de_bringup.scenarios.tube import PI_GAINS
 from de_bringup.scenarios.tube import SETPOINT_GRID
@@ -177,7 +177,7 @@ def test_lockstep_tube_loop_across_the_link_gives_the_one_host_numbers(
         hosts, calibration, tmp_path):
     nodes = [(n.executable, {**n.parameters, **calibration}
               if n.executable == 'fft_estimator' else dict(n.parameters))
-             for n in _closed_loop_nodes({'shape': 'multisine'}, 'estimate')]
+             for n in closed_loop_nodes({'shape': 'multisine'}, 'estimate')]
     # One host: the runner's own graph, in this process (what `./de scenario` runs).
     one_host = tmp_path / 'one_host'
     one = run(RunSpec(nodes=tuple(NodeSpec(e, p) for e, p in nodes),

@@ -6,7 +6,7 @@ benches swapped by parameters only.
   single-bin DFT in place of the windowed FFT estimator, at 8-sample blocks (the sliding sums
   cannot model the command's per-block steps: with the paper's 32-sample blocks a step sits in
   mid-window and the error was 52 %; at 8-sample blocks the steps are 4 x smaller and spread
-  over the window). Closed loop (Eq. 12) it did not work: the P term's block-to-block steps
+  over the window). Closed loop (tube Eq. 12) it did not work: the P term's block-to-block steps
   (kp x the estimate noise, ~12 V) bias the sliding estimate, and the loop limit-cycled
   (tracking error 80 % unlimited, 66 % and 14 % with the output rate-limited to 500 and
   100 V/s); the windowed estimator, which fits the steps, gets 2.5 %.

@@ -18,7 +18,7 @@ import sys
 from typing import Callable
 
 from de_bringup.scenarios import cross as scenarios_cross
-from de_bringup.scenarios import smoke as scenarios_frame
+from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack
 from de_bringup.scenarios import tube as scenarios_tube
 from de_bringup.graph.runner import load_params_file
@@ -33,13 +33,13 @@ from de_bringup.scenarios.spec import Scenario
 
 # Name -> builder, from every scenario module (each name is defined once).
 SCENARIOS: dict[str, Callable[[], Scenario]] = {}
-for _module in (scenarios_frame, scenarios_tube, scenarios_stack, scenarios_cross):
+for _module in (scenarios_smoke, scenarios_tube, scenarios_stack, scenarios_cross):
     _clash = set(SCENARIOS) & set(_module.SCENARIOS)
     if _clash:
         raise RuntimeError(f'scenario names defined twice: {sorted(_clash)}')
     SCENARIOS.update(_module.SCENARIOS)
 # Named groups run one after the other. The main job: each paper's flagship closed loop;
-# the tube's Eq. 12 run twice, by the paper's method and by the improved chain.
+# the tube's closed loop on tube Eq. 12 twice, by the paper's method and by the improved chain.
 SUITES: dict[str, tuple[str, ...]] = {
     'main': ('tube_closed_eq12', 'tube_improved_eq12', *scenarios_stack.FLAGSHIP),
 }

@@ -1,5 +1,5 @@
 """
-Scenarios of the frame itself (no paper): the lockstep smoke run on the series-RC load.
+The smoke run (no paper): the lockstep graph on the bench's series-RC load.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def _smoke() -> Scenario:
         checks += [Check(f'{topic}_blocks', n_blocks, n_blocks), Check(f'{topic}_faults', 0, 0)]
     return Scenario(
         name='smoke',
-        description='lockstep frame: series-RC load, constant 100 V command, 2 s; every block '
-                    'once and in order, current = analytic RC response to 1e-9',
+        description='smoke run: lockstep, series-RC load, constant 100 V command, 2 s; every '
+                    'block once and in order, current = analytic RC response to 1e-9',
         nodes=(NodeSpec('bench', bench), NodeSpec('constant_command', {'voltage': voltage})),
         duration=duration, evaluate=evaluate, checks=tuple(checks))
 

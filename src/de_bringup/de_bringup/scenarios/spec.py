@@ -42,7 +42,7 @@ class Scenario:
     A named run: the nodes, how long, and how to judge the bag.
 
     :param evaluate: bag path -> metrics.
-    :param paper: the paper's numbers under the same metric names (empty for frame tests).
+    :param paper: the paper's numbers under the same metric names (empty for the smoke run).
     :param calibrated: nodes that take parameters from a calibration (a ROS 2 parameter file
         written by the ``calibration`` scenario beside its bag as ``calibration.yaml``).
     :param calibration: the scenario that produces that file.

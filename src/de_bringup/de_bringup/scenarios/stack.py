@@ -71,9 +71,10 @@ def _steps(quantity: int, times: list[float], values: list[float], block_size: i
         'period': period, 'lead': lead_blocks * period})
 
 
-def _figure(bag: Path, name: str, plot, run: sa.StackRun, title: str) -> None:
+def _figure(bag: Path, name: str, plot, run: sa.StackRun, title: str, *panels) -> None:
+    """``plot(run, BAG/NAME.png, title, *panels)``: a failed figure is said on stderr."""
     try:
-        plot(run, bag / f'{name}.png', title)
+        plot(run, bag / f'{name}.png', title, *panels)
     except Exception as err:  # noqa: BLE001 - a figure must never cost the metrics
         print(f'{name}: figure not written ({type(err).__name__}: {err})', file=sys.stderr)
 
@@ -84,7 +85,15 @@ FIG6_STEPS = (0.0, 0.3, 0.6)
 FIG6_VOLTAGES = (1500.0, 2500.0, 2000.0)
 
 
-def _fig6(duration: float = 0.9, steps: tuple[float, ...] = FIG6_STEPS) -> Scenario:
+def fig6_voltage_steps(duration: float = 0.9,
+                       steps: tuple[float, ...] = FIG6_STEPS) -> Scenario:
+    """
+    The Fig. 6 scenario: the converter's hysteresis control steps the voltage, no load; the
+    EKF's strain is judged against the laser.
+
+    :param duration: sim time, s.
+    :param steps: times of the 1.5 / 2.5 / 2 kV steps, s.
+    """
     block = 20
 
     def evaluate(bag: Path) -> dict[str, float]:
@@ -121,8 +130,18 @@ def _fig6(duration: float = 0.9, steps: tuple[float, ...] = FIG6_STEPS) -> Scena
 
 # -- Fig. 7: 2 N load step at constant voltage ----------------------------------------------
 
-def _fig7(duration: float = 0.9, load_on: float = 0.3, load_off: float = 0.6,
-          voltage: float = 2200.0, zeta_high: float = 1.0) -> Scenario:
+def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float = 0.6,
+                   voltage: float = 2200.0, zeta_high: float = 1.0) -> Scenario:
+    """
+    The Fig. 7 scenario: a 2 N tensile load step at constant voltage; the EKF's strain and
+    load estimate are judged against the laser and the load cell.
+
+    :param duration: sim time, s.
+    :param load_on: when the load is applied, s.
+    :param load_off: when it is released, s.
+    :param voltage: the held voltage, V.
+    :param zeta_high: the EKF's zeta above the charge threshold (1e-3: the low variant).
+    """
     block = 20
 
     def evaluate(bag: Path) -> dict[str, float]:
@@ -199,9 +218,23 @@ FIG8_PAPER_STD = {('2pc8', 'sensor'): 0.05, ('2pc4', 'sensor'): 0.03,
                   ('2pc8', 'ekf'): 0.3, ('2pc4', 'ekf'): 0.1}
 
 
-def _fig8(controller: str, feedback: str, duration: float = 0.06,
-          window: tuple[float, float] = (0.05, 0.06), steps: tuple[float, ...] = FIG8_STEPS,
-          energies: tuple[float, ...] = FIG8_ENERGIES, mechanics: str = 'blocked') -> Scenario:
+def fig8_energy_steps(controller: str, feedback: str, duration: float = 0.06,
+                      window: tuple[float, float] = (0.05, 0.06),
+                      steps: tuple[float, ...] = FIG8_STEPS,
+                      energies: tuple[float, ...] = FIG8_ENERGIES,
+                      mechanics: str = 'blocked') -> Scenario:
+    """
+    The Fig. 8 scenario: energy steps under sliding-mode control; the energy's spread over
+    ``window`` is judged against Section 5.3.
+
+    :param controller: a key of ``CONTROLLERS`` (``2pc8``, ``2pc4``, ``3pc``).
+    :param feedback: ``sensor`` (the paper's sensor-based comparison) or ``ekf``.
+    :param duration: sim time, s.
+    :param window: where the spread is evaluated, s.
+    :param steps: times of the energy steps, s.
+    :param energies: the energy setpoints, J.
+    :param mechanics: ``blocked`` (the paper's rig) or ``free``.
+    """
     block = 1
     rig = BLOCKED if mechanics == 'blocked' else {}
     est = {'feedback': 'sensor'} if feedback == 'sensor' else {}
@@ -245,8 +278,19 @@ FIG9_OFFSET, FIG9_AMPLITUDE = 12.0e-3, 2.0e-3  # J (Section 5.3)
 FIG9_PAPER_CUTOFF = {'2pc8': 400.0, '3pc': 400.0, '2pc4': 200.0}  # Hz, Section 5.3
 
 
-def _fig9(controller: str, feedback: str, f0: float = 100.0, f1: float = 1500.0,
-          sweep: float = 0.2, settle: float = 0.015) -> Scenario:
+def fig9_energy_sweep(controller: str, feedback: str, f0: float = 100.0, f1: float = 1500.0,
+                      sweep: float = 0.2, settle: float = 0.015) -> Scenario:
+    """
+    The Fig. 9 scenario: a logarithmic sweep of the energy setpoint, 12 +- 2 mJ; the -3 dB
+    frequency is judged against Section 5.3.
+
+    :param controller: a key of ``CONTROLLERS``.
+    :param feedback: ``sensor`` or ``ekf``.
+    :param f0: sweep start, Hz.
+    :param f1: sweep end, Hz.
+    :param sweep: sweep duration (the run's sim time), s.
+    :param settle: the first part, the charge-up, not evaluated, s.
+    """
     block = 1
     est = {'feedback': 'sensor'} if feedback == 'sensor' else {}
     duration = sweep
@@ -300,6 +344,17 @@ def _kind(feedback: str) -> str:
     return 'sensor-based' if feedback == 'sensor' else 'self-sensing'
 
 
+def _feedforward_result(bag: Path, name: str, run: sa.StackRun, metrics: dict[str, float],
+                        title: str, panels: tuple[str, ...]) -> dict[str, float]:
+    """
+    The end of a Fig. 10-14 evaluation: ``metrics`` plus the blocks the controller left
+    unanswered (the last metric), after the figure in the feed-forward layout is written.
+    """
+    metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
+    _figure(bag, name, sa.plot_feedforward, run, title, panels)
+    return metrics
+
+
 # -- Fig. 10: voltage feed-forward (3PC, Eq. 22) against the 30 V hysteresis voltage control --
 
 FIG10_STEPS = (0.0, 0.02, 0.04)
@@ -310,10 +365,21 @@ FIG10_BAND = 30.0  # V: settled when within the hysteresis threshold of the setp
 FIG10_PAPER_THRESHOLD = {'hysteresis': 30.0, '3pc': 16.0}
 
 
-def _fig10(variant: str, feedback: str = 'ekf', duration: float = 1.5,
-           window: tuple[float, float] = (0.1, 1.5),
-           steps: tuple[float, ...] = FIG10_STEPS,
-           voltages: tuple[float, ...] = FIG10_VOLTAGES) -> Scenario:
+def fig10_voltage_feedforward(variant: str, feedback: str = 'ekf', duration: float = 1.5,
+                              window: tuple[float, float] = (0.1, 1.5),
+                              steps: tuple[float, ...] = FIG10_STEPS,
+                              voltages: tuple[float, ...] = FIG10_VOLTAGES) -> Scenario:
+    """
+    The Fig. 10 scenario: voltage steps then a long hold, blocked, by the converter's
+    hysteresis voltage control or by the 3PC with voltage feed-forward (Eq. 22).
+
+    :param variant: ``hysteresis`` or ``3pc``.
+    :param feedback: ``sensor`` or ``ekf`` (3PC only).
+    :param duration: sim time, s.
+    :param window: where the held voltage is evaluated, s.
+    :param steps: times of the voltage steps, s.
+    :param voltages: the voltage setpoints, V.
+    """
     block = 1
     if variant == 'hysteresis':
         control = (NodeSpec('pi_controller', {'feedback': 'none', 'output_min': 0.0,
@@ -341,11 +407,9 @@ def _fig10(variant: str, feedback: str = 'ekf', duration: float = 1.5,
         metrics['voltage_threshold'] = float(target - np.min(tr['voltage_p'][w]))
         metrics['voltage_overshoot'] = float(np.max(tr['voltage_p'][w]) - target)
         metrics['switching_frequency'] = sa.converter_switching_frequency(run, *window)
-        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
-        _figure(bag, name.removeprefix('stack_'), lambda r, pth, ttl: sa.plot_feedforward(
-            r, pth, ttl, ('voltage', 'energy')), run,
-            f'Fig. 10: voltage steps 1.5 / 2.5 / 2 kV, blocked: {label}')
-        return metrics
+        return _feedforward_result(
+            bag, name.removeprefix('stack_'), run, metrics,
+            f'Fig. 10: voltage steps 1.5 / 2.5 / 2 kV, blocked: {label}', ('voltage', 'energy'))
 
     key = 'hysteresis' if variant == 'hysteresis' else '3pc'
     return Scenario(
@@ -378,9 +442,20 @@ PRECHARGE = 1000.0
 SMOOTH = 2.5e-3
 
 
-def _fig11(feedback: str, duration: float = 0.09, steps: tuple[float, ...] = FIG11_STEPS,
-           strains: tuple[float, ...] = FIG11_STRAINS, precharge: float = PRECHARGE
-           ) -> Scenario:
+def fig11_strain_steps(feedback: str, duration: float = 0.09,
+                       steps: tuple[float, ...] = FIG11_STEPS,
+                       strains: tuple[float, ...] = FIG11_STRAINS,
+                       precharge: float = PRECHARGE) -> Scenario:
+    """
+    The Fig. 11 scenario: strain setpoint steps (3PC with strain feed-forward, Eq. 20), free,
+    no load, from rest pre-charged.
+
+    :param feedback: ``sensor`` or ``ekf``.
+    :param duration: sim time, s.
+    :param steps: times of the strain steps, s.
+    :param strains: the strain setpoints, 1.
+    :param precharge: the stack's voltage at rest, V.
+    """
     block = 1
 
     def evaluate(bag: Path) -> dict[str, float]:
@@ -401,11 +476,10 @@ def _fig11(feedback: str, duration: float = 0.09, steps: tuple[float, ...] = FIG
             end = sa.window_stats(tr, 'strain', t_end - 0.01, t_end)
             metrics[f'strain_error_{k + 1}'] = (end['mean'] - strains[k]) * 100.0
             metrics[f'strain_ripple_{k + 1}'] = end['p2p'] * 100.0
-        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
-        _figure(bag, f'fig11_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
-            r, pth, ttl, ('strain', 'voltage', 'force')), run,
-            f'Fig. 11: strain steps 1 / 2 / 1.5 %, no load, 3PC, {_kind(feedback)}')
-        return metrics
+        return _feedforward_result(
+            bag, f'fig11_3pc_{feedback}', run, metrics,
+            f'Fig. 11: strain steps 1 / 2 / 1.5 %, no load, 3PC, {_kind(feedback)}',
+            ('strain', 'voltage', 'force'))
 
     n = len(steps)
     return Scenario(
@@ -428,9 +502,19 @@ def _fig11(feedback: str, duration: float = 0.09, steps: tuple[float, ...] = FIG
         paper={})
 
 
-def _fig12(feedback: str, duration: float = 0.13, strain: float = 0.01,
-           load: tuple[float, float, float] = FIG12_LOAD, precharge: float = PRECHARGE
-           ) -> Scenario:
+def fig12_strain_under_load(feedback: str, duration: float = 0.13, strain: float = 0.01,
+                            load: tuple[float, float, float] = FIG12_LOAD,
+                            precharge: float = PRECHARGE) -> Scenario:
+    """
+    The Fig. 12 scenario: a strain setpoint held (Eq. 20 with the estimated load) while a
+    tensile load is applied and released, free, 3PC.
+
+    :param feedback: ``sensor`` or ``ekf``.
+    :param duration: sim time, s.
+    :param strain: the strain setpoint, 1.
+    :param load: on (s), off (s), force (N).
+    :param precharge: the stack's voltage at rest, V.
+    """
     block = 1
     t_on, t_off, force = load
 
@@ -450,12 +534,10 @@ def _fig12(feedback: str, duration: float = 0.13, strain: float = 0.01,
             metrics[f'strain_ripple_{tag}'] = end['p2p'] * 100.0
         loaded = sa.window_stats(run.estimate, 'load_force', t_off - 0.01, t_off)
         metrics['load_estimate'] = loaded['mean']
-        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
-        _figure(bag, f'fig12_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
-            r, pth, ttl, ('strain', 'force', 'voltage')), run,
+        return _feedforward_result(
+            bag, f'fig12_3pc_{feedback}', run, metrics,
             f'Fig. 12: 1 % strain, 0.5 N load {t_on * 1e3:g}-{t_off * 1e3:g} ms, 3PC, '
-            f'{_kind(feedback)}')
-        return metrics
+            f'{_kind(feedback)}', ('strain', 'force', 'voltage'))
 
     return Scenario(
         name=f'stack_fig12_3pc_{feedback}',
@@ -488,9 +570,21 @@ FIG14_FORCE = 2.0  # N, held
 FIG14_BAND = 0.1  # N, 5 % of the force held
 
 
-def _fig13(controller: str, feedback: str, duration: float = 0.06,
-           window: tuple[float, float] = (0.05, 0.06), steps: tuple[float, ...] = FIG13_STEPS,
-           forces: tuple[float, ...] = FIG13_FORCES) -> Scenario:
+def fig13_force_steps(controller: str, feedback: str, duration: float = 0.06,
+                      window: tuple[float, float] = (0.05, 0.06),
+                      steps: tuple[float, ...] = FIG13_STEPS,
+                      forces: tuple[float, ...] = FIG13_FORCES) -> Scenario:
+    """
+    The Fig. 13 scenario: force setpoint steps (force feed-forward, Eq. 21) on the blocked
+    stack.
+
+    :param controller: a key of ``CONTROLLERS``.
+    :param feedback: ``sensor`` or ``ekf``.
+    :param duration: sim time, s.
+    :param window: where the held force is evaluated, s.
+    :param steps: times of the force steps, s.
+    :param forces: the force setpoints, N.
+    """
     block = 1
 
     def evaluate(bag: Path) -> dict[str, float]:
@@ -507,12 +601,10 @@ def _fig13(controller: str, feedback: str, duration: float = 0.06,
         for k, t in enumerate(steps):
             metrics[f'settling_time_{k + 1}'] = sa.first_within(
                 tr, 'force', t, forces[k], FIG13_BAND) * 1e3
-        metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
-        _figure(bag, f'fig13_{controller}_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
-            r, pth, ttl, ('force', 'energy', 'strain')), run,
+        return _feedforward_result(
+            bag, f'fig13_{controller}_{feedback}', run, metrics,
             f'Fig. 13: force steps 1.4 / 3.9 / 2.5 N, blocked, {controller.upper()}, '
-            f'{_kind(feedback)}')
-        return metrics
+            f'{_kind(feedback)}', ('force', 'energy', 'strain'))
 
     return Scenario(
         name=f'stack_fig13_{controller}_{feedback}',
@@ -528,8 +620,20 @@ def _fig13(controller: str, feedback: str, duration: float = 0.06,
         paper={})
 
 
-def _fig14(feedback: str, duration: float = 0.09, force: float = FIG14_FORCE,
-           step: tuple[float, float] = FIG14_STEP, time_constant: float = 1.0e-3) -> Scenario:
+def fig14_force_under_strain_step(feedback: str, duration: float = 0.09,
+                                  force: float = FIG14_FORCE,
+                                  step: tuple[float, float] = FIG14_STEP,
+                                  time_constant: float = 1.0e-3) -> Scenario:
+    """
+    The Fig. 14 scenario: a force setpoint held (Eq. 21, 3PC) while the position drive steps
+    the stack's strain.
+
+    :param feedback: ``sensor`` or ``ekf``.
+    :param duration: sim time, s.
+    :param force: the force setpoint, N.
+    :param step: the drive's step: time (s), strain (1).
+    :param time_constant: the drive's time constant tau_d, s.
+    """
     block = 1
     t_step, strain = step
 
@@ -548,13 +652,12 @@ def _fig14(feedback: str, duration: float = 0.09, force: float = FIG14_FORCE,
             'strain_after': sa.window_stats(tr, 'strain', duration - 0.01,
                                             duration)['mean'] * 100.0,
             'strain_estimate_after': sa.window_stats(run.estimate, 'strain', duration - 0.01,
-                                                     duration)['mean'] * 100.0,
-            'blocks_unanswered': sa.blocks_unanswered(run)}
-        _figure(bag, f'fig14_3pc_{feedback}', lambda r, pth, ttl: sa.plot_feedforward(
-            r, pth, ttl, ('force', 'strain', 'voltage')), run,
+                                                     duration)['mean'] * 100.0}
+        return _feedforward_result(
+            bag, f'fig14_3pc_{feedback}', run, metrics,
             f'Fig. 14: {force:g} N held, strain step 0 -> {strain * 100:g} % at '
-            f'{t_step * 1e3:g} ms (position drive), 3PC, {_kind(feedback)}')
-        return metrics
+            f'{t_step * 1e3:g} ms (position drive), 3PC, {_kind(feedback)}',
+            ('force', 'strain', 'voltage'))
 
     return Scenario(
         name=f'stack_fig14_3pc_{feedback}',
@@ -574,23 +677,23 @@ def _fig14(feedback: str, duration: float = 0.09, force: float = FIG14_FORCE,
 
 
 SCENARIOS: dict[str, Callable[[], Scenario]] = {
-    'stack_fig6': _fig6,
-    'stack_fig7': _fig7,
-    'stack_fig7_zeta_low': lambda: _fig7(zeta_high=1.0e-3),
+    'stack_fig6': fig6_voltage_steps,
+    'stack_fig7': fig7_load_step,
+    'stack_fig7_zeta_low': lambda: fig7_load_step(zeta_high=1.0e-3),
 }
 for _c in CONTROLLERS:
     for _f in ('sensor', 'ekf'):
-        SCENARIOS[f'stack_fig8_{_c}_{_f}'] = (lambda c=_c, f=_f: _fig8(c, f))
-        SCENARIOS[f'stack_fig8_{_c}_{_f}_free'] = (lambda c=_c, f=_f: _fig8(c, f,
+        SCENARIOS[f'stack_fig8_{_c}_{_f}'] = (lambda c=_c, f=_f: fig8_energy_steps(c, f))
+        SCENARIOS[f'stack_fig8_{_c}_{_f}_free'] = (lambda c=_c, f=_f: fig8_energy_steps(c, f,
                                                                            mechanics='free'))
-        SCENARIOS[f'stack_fig9_{_c}_{_f}'] = (lambda c=_c, f=_f: _fig9(c, f))
-        SCENARIOS[f'stack_fig13_{_c}_{_f}'] = (lambda c=_c, f=_f: _fig13(c, f))
-SCENARIOS['stack_fig10_hysteresis'] = lambda: _fig10('hysteresis')
+        SCENARIOS[f'stack_fig9_{_c}_{_f}'] = (lambda c=_c, f=_f: fig9_energy_sweep(c, f))
+        SCENARIOS[f'stack_fig13_{_c}_{_f}'] = (lambda c=_c, f=_f: fig13_force_steps(c, f))
+SCENARIOS['stack_fig10_hysteresis'] = lambda: fig10_voltage_feedforward('hysteresis')
 for _f in ('sensor', 'ekf'):
-    SCENARIOS[f'stack_fig10_3pc_{_f}'] = (lambda f=_f: _fig10('3pc', f))
-    SCENARIOS[f'stack_fig11_3pc_{_f}'] = (lambda f=_f: _fig11(f))
-    SCENARIOS[f'stack_fig12_3pc_{_f}'] = (lambda f=_f: _fig12(f))
-    SCENARIOS[f'stack_fig14_3pc_{_f}'] = (lambda f=_f: _fig14(f))
+    SCENARIOS[f'stack_fig10_3pc_{_f}'] = (lambda f=_f: fig10_voltage_feedforward('3pc', f))
+    SCENARIOS[f'stack_fig11_3pc_{_f}'] = (lambda f=_f: fig11_strain_steps(f))
+    SCENARIOS[f'stack_fig12_3pc_{_f}'] = (lambda f=_f: fig12_strain_under_load(f))
+    SCENARIOS[f'stack_fig14_3pc_{_f}'] = (lambda f=_f: fig14_force_under_strain_step(f))
 # The stack paper's flagship closed loop, for the main job: self-sensing energy control
 # (EKF + three-point SMC with adaptive peak current) on the energy steps of Fig. 8.
 FLAGSHIP = ('stack_fig8_3pc_ekf',)

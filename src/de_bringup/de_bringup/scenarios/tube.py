@@ -4,7 +4,7 @@ Scenarios of 000_5ecb031110125d4a.txt: the tubular DEA on the HVA, FFT self-sens
 Graph: ``bench`` (tube/hva, 1024 Hz, 32-sample blocks, 32 Hz 100 V probe) -> ``fft_estimator``
 -> ``pi_controller`` <- ``setpoint_waveform``. Open-loop runs (calibration, Table II) drive
 the amplifier with a VOLTAGE waveform through ``pi_controller`` with ``feedback: none``;
-closed-loop runs (Table III, Eq. 12) track a displacement waveform on the self-sensed
+closed-loop runs (Table III, tube Eq. 12) track a displacement waveform on the self-sensed
 displacement (``feedback: estimate``) or, as the sensor-based baseline, on the laser
 (``feedback: sensor``). Every run but the calibration uses the sensing model fitted by the
 calibration run (``calibrated``), run first unless a calibration file is given.
@@ -66,28 +66,46 @@ MULTISINE_DRIVE = {'shape': 'multisine', 'amplitudes': [500.0, 500.0],
                    'offset': 1000.0}
 VOLTAGE, DISPLACEMENT = 2, 0  # de_interfaces/Setpoint quantities
 
-# Paper values: Table II (open loop) and Table III / Sec. IV (closed loop), error %.
+# Paper values, error %: Table II (open loop), Table III (closed loop) and Sec. IV on the
+# multi-sine of tube Eq. 12 ("The average tracking error is around 1.19%").
 TABLE_II = {'sine_0.02': 3.16, 'sine_0.05': 0.96, 'sine_0.1': 4.4, 'sawtooth_0.05': 1.93,
             'square_0.05': 0.93}
 TABLE_III = {'sine': 3.0, 'sawtooth': 3.55, 'square': 2.6, 'triangle': 1.24}
 EQ12 = 1.19
 
 
-def _open_loop_nodes(shape: str, frequency: float,
-                     bench: dict = BENCH) -> tuple[NodeSpec, ...]:
+def open_loop_nodes(shape: str, frequency: float,
+                    bench: dict = BENCH) -> tuple[NodeSpec, ...]:
+    """
+    The nodes of an open-loop tube run (Table II): the bench driven by a 0-2 kV voltage
+    waveform through ``pi_controller`` with ``feedback: none``, the fft_estimator sensing.
+
+    :param shape: the waveform's shape (``sine``, ``sawtooth``, ``square``, ...).
+    :param frequency: its frequency, Hz.
+    :param bench: the bench's parameters.
+    """
     waveform = {'shape': shape, 'minimum': 0.0, 'maximum': 2000.0, 'frequency': frequency}
     return _voltage_driven_nodes(waveform, bench)
 
 
 def _voltage_driven_nodes(waveform: dict, bench: dict = BENCH) -> tuple[NodeSpec, ...]:
+    """The nodes of a run whose setpoint is the amplifier's voltage, V (``waveform``)."""
     waveform = {'quantity': VOLTAGE, **waveform, **SETPOINT_GRID}
     return (NodeSpec('bench', bench), NodeSpec('fft_estimator', {}),
             NodeSpec('pi_controller', {'feedback': 'none'}),
             NodeSpec('setpoint_waveform', waveform))
 
 
-def _closed_loop_nodes(waveform: dict, feedback: str,
-                       pi: dict = PI_GAINS) -> tuple[NodeSpec, ...]:
+def closed_loop_nodes(waveform: dict, feedback: str,
+                      pi: dict = PI_GAINS) -> tuple[NodeSpec, ...]:
+    """
+    The nodes of a closed-loop tube run (Table III, tube Eq. 12): ``pi_controller`` tracks a
+    displacement waveform on the self-sensed displacement or on the laser.
+
+    :param waveform: the ``setpoint_waveform`` parameters of the displacement reference, m.
+    :param feedback: ``estimate`` (self-sensing) or ``sensor`` (the laser).
+    :param pi: the PI's parameters (gains, preview).
+    """
     return (NodeSpec('bench', BENCH), NodeSpec('fft_estimator', {}),
             NodeSpec('pi_controller', {'feedback': feedback, 'quantity': 'displacement',
                                        **pi}),
@@ -154,7 +172,7 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
             description=('beyond the paper: ' if improved else '')
             + f'Table II: open loop {shape} {frequency:g} Hz 0-2 kV, {chain}; RMS(laser - '
             'self-sensed) / range',
-            nodes=_open_loop_nodes(shape, frequency), duration=periods / frequency,
+            nodes=open_loop_nodes(shape, frequency), duration=periods / frequency,
             evaluate=evaluate, checks=checks, paper={'error_percent': TABLE_II[key]},
             calibrated=('fft_estimator',),
             calibration=MULTISINE_CALIBRATION if improved else CALIBRATION)
@@ -175,7 +193,7 @@ def _closed_loop(name: str, description: str, waveform: dict, duration: float, s
         checks = () if limit is None else (Check('error_percent', high=limit),)
         return Scenario(
             name=name, description=description,
-            nodes=_closed_loop_nodes(waveform, feedback, IMPROVED_PI if improved else PI_GAINS),
+            nodes=closed_loop_nodes(waveform, feedback, IMPROVED_PI if improved else PI_GAINS),
             duration=duration, evaluate=evaluate, checks=checks,
             paper={'error_percent': paper},
             calibrated=('fft_estimator', 'pi_controller') if improved else ('fft_estimator',),
@@ -208,7 +226,7 @@ def _table_iii_improved(shape: str) -> Callable[[], Scenario]:
         improved=True)
 
 
-# The paper's method on Eq. 12 misses the paper's 1.19 % on this bench (the static cubic's
+# The paper's method on tube Eq. 12 misses the paper's 1.19 % on this bench (the static cubic's
 # creep bias, see RESULTS.md); its stated tolerance is 2.5 x the paper, as in the tests. The
 # sensor-based baseline has no such bias and keeps the 1.5 % target.
 EQ12_PAPER_METHOD_LIMIT = 2.5 * EQ12
@@ -221,13 +239,13 @@ def _eq12(feedback: str, improved: bool = False) -> Callable[[], Scenario]:
     if improved:
         return _closed_loop(
             'tube_improved_eq12',
-            'beyond the paper: Eq. 12 multi-sine closed loop (self-sensing, rate-aware model, '
-            '2-DOF PI); RMS(ref - laser) / range', {'shape': 'multisine'}, duration=120.0,
+            'beyond the paper: tube Eq. 12 multi-sine closed loop (self-sensing, rate-aware '
+            'model, 2-DOF PI); RMS(ref - laser) / range', {'shape': 'multisine'}, duration=120.0,
             skip=20.0, paper=EQ12, limit=EQ12_IMPROVED_LIMIT, feedback=feedback, improved=True)
     prefix = 'tube_closed' if feedback == 'estimate' else 'tube_sensor'
     return _closed_loop(
         f'{prefix}_eq12',
-        f'Eq. 12 multi-sine 0.3 mm +- 0.05 mm at 0.05 and 0.01 Hz, closed loop ({label}, the '
+        f'tube Eq. 12 multi-sine 0.3 mm +- 0.05 mm at 0.05 and 0.01 Hz, closed loop ({label}, the '
         "paper's method); RMS(ref - laser) / range", {'shape': 'multisine'}, duration=120.0,
         skip=20.0, paper=EQ12,
         limit=EQ12_PAPER_METHOD_LIMIT if feedback == 'estimate' else EQ12_SENSOR_LIMIT,
