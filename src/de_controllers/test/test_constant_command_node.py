@@ -4,39 +4,31 @@ from builtin_interfaces.msg import Time
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import SampleBlock
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.constant_command_node import ConstantCommandNode
-from de_controllers.constant_command_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
 
 pytestmark = pytest.mark.ros
 
 
-def test_answers_each_block_with_its_last_index_and_stamp(ros_context, namespace, spin_until):
-    node = ConstantCommandNode(context=ros_context, namespace=namespace,
-                               parameter_overrides=[Parameter('voltage', value=123.0)])
-    probe = Node('probe', context=ros_context, namespace=namespace)
+def test_answers_each_block_with_its_last_index_and_stamp(ros_graph, namespace, spin_until):
+    ctx = ros_graph.context
+    ros_graph.add(ConstantCommandNode(context=ctx, namespace=namespace,
+                                      parameter_overrides=[Parameter('voltage', value=123.0)]))
+    probe = ros_graph.add(Node('probe', context=ctx, namespace=namespace))
     got = []
     probe.create_subscription(ActuatorCommand, 'command', got.append, DATA_QOS)
     pub = probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
-    executor = SingleThreadedExecutor(context=ros_context)
-    for n in (node, probe):
-        executor.add_node(n)
-    try:
-        assert spin_until(executor, lambda: pub.get_subscription_count() > 0)
-        block = SampleBlock(first_index=64, sample_rate=1024.0, data=[0.0] * 32)
-        block.header.stamp = Time(sec=0, nanosec=62_500_000)
-        pub.publish(block)
-        assert spin_until(executor, lambda: len(got) == 1)
-        assert got[0].last_index == 95
-        assert got[0].voltage == 123.0 and got[0].mode == ActuatorCommand.VOLTAGE
-        assert got[0].header.stamp.nanosec == 62_500_000 + round(31 / 1024 * 1e9)
-    finally:
-        executor.shutdown()
-        probe.destroy_node()
-        node.destroy_node()
+    assert spin_until(ros_graph.executor, lambda: pub.get_subscription_count() > 0)
+    block = SampleBlock(first_index=64, sample_rate=1024.0, data=[0.0] * 32)
+    block.header.stamp = Time(sec=0, nanosec=62_500_000)
+    pub.publish(block)
+    assert spin_until(ros_graph.executor, lambda: len(got) == 1)
+    assert got[0].last_index == 95
+    assert got[0].voltage == 123.0 and got[0].mode == ActuatorCommand.VOLTAGE
+    assert got[0].header.stamp.nanosec == 62_500_000 + round(31 / 1024 * 1e9)
 
 
 def test_says_at_start_and_on_a_change_what_it_commands(ros_context, namespace):

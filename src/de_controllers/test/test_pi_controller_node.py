@@ -1,6 +1,7 @@
 """The pi_controller node: one command per measurement, setpoints by stamp, refusals."""
 
 import math
+import time
 
 from builtin_interfaces.msg import Time
 from de_interfaces.msg import ActuatorCommand
@@ -11,10 +12,10 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_controllers.pi_controller_node import DATA_QOS
 from de_controllers.pi_controller_node import PiControllerNode
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_node_common.params import NodeParameterError
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 
 pytestmark = pytest.mark.ros
 
@@ -25,7 +26,14 @@ def stamp(ns: int) -> Time:
     return Time(sec=ns // 10**9, nanosec=ns % 10**9)
 
 
+def estimate_stamp(k: int) -> Time:
+    """The stamp of estimate ``k``: the last sample of block k."""
+    return stamp(k * DT_NS + DT_NS - 976_562)
+
+
 class Rig:
+    """A pi_controller and a probe that feeds it and collects its commands."""
+
     def __init__(self, graph, ns, overrides):
         ctx = graph.context
         self.node = graph.add(PiControllerNode(context=ctx, namespace=ns,
@@ -39,6 +47,16 @@ class Rig:
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
         self.executor = graph.executor
 
+    def connect(self, spin_until, feed='strain'):
+        """Wait until the node hears the probe's ``feed`` topic and its setpoints."""
+        pub = self.pub_v if feed == 'voltage' else self.pub_strain
+        assert spin_until(self.executor, lambda: pub.get_subscription_count() > 0
+                          and self.pub_sp.get_subscription_count() > 0)
+
+    def settle(self, spin_until, seconds=0.1):
+        """Spin for ``seconds``: the setpoints published so far arrive."""
+        spin_until(self.executor, lambda: False, timeout=seconds)
+
     def setpoint(self, t_ns, value, quantity=Setpoint.DISPLACEMENT):
         m = Setpoint(quantity=quantity, value=value)
         m.header.stamp = stamp(t_ns)
@@ -47,9 +65,22 @@ class Rig:
     def estimate(self, k, displacement):
         m = StrainEstimate(last_index=32 * k + 31, displacement=displacement,
                            strain=displacement / 0.11)
-        m.header.stamp = stamp(k * DT_NS + DT_NS - 976_562)
+        m.header.stamp = estimate_stamp(k)
         self.pub_strain.publish(m)
 
+    def answer(self, spin_until, k, displacement):
+        """Estimate ``k``; wait for the command that answers it."""
+        n = len(self.commands)
+        self.estimate(k, displacement)
+        assert spin_until(self.executor, lambda: len(self.commands) == n + 1)
+
+    def block(self, spin_until, first, n=32):
+        """A voltage block of ``n`` samples from index ``first``; wait for its command."""
+        count = len(self.commands)
+        b = SampleBlock(first_index=first, sample_rate=1024.0, data=[0.0] * n)
+        b.header.stamp = stamp(first * DT_NS // 32)
+        self.pub_v.publish(b)
+        assert spin_until(self.executor, lambda: len(self.commands) == count + 1)
 
 
 @pytest.fixture
@@ -60,65 +91,79 @@ def rig(ros_graph, namespace):
     return make
 
 
+def _expected_pi(errors, kp, ki, dts):
+    """u_k = kp e_k + sum_{j<k} ki e_j dt_j: forward-Euler PI off the limits."""
+    out, integral = [], 0.0
+    for e, dt in zip(errors, dts):
+        out.append(kp * e + integral)
+        integral += ki * e * dt
+    return out
+
+
 def test_pi_answers_each_estimate_with_the_setpoint_in_force(rig, spin_until):
     r = rig([Parameter('kp', value=1e6), Parameter('ki', value=4e6)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 0.3e-3)
-    r.setpoint(2 * DT_NS, 0.5e-3)  # a future setpoint: applies from block 2 on
-    spin_until(r.executor, lambda: False, timeout=0.2)
-    for k in range(3):
-        r.estimate(k, 0.1e-3)
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+    r.setpoint(3 * DT_NS, 0.5e-3)  # a future setpoint: applies from block 3 on
+    r.settle(spin_until, 0.2)
+    for k in range(4):
+        r.answer(spin_until, k, 0.1e-3)
     c = r.commands
-    assert [m.last_index for m in c] == [31, 63, 95]
-    assert c[0].mode == ActuatorCommand.VOLTAGE
-    assert c[0].header.stamp == stamp(DT_NS - 976_562)
-    dt = DT_NS * 1e-9
-    # u = kp e + I with I the integral of the previous steps (forward Euler): the first
-    # output is kp e, the second adds ki e dt of the first step (dt = sample_time there).
-    assert math.isclose(c[0].voltage, 1e6 * 0.2e-3, rel_tol=1e-9)
-    assert math.isclose(c[1].voltage, 1e6 * 0.2e-3 + 4e6 * 0.2e-3 / 32, rel_tol=1e-9)
-    assert dt == 1 / 32
-    assert c[2].voltage > c[1].voltage + 1e6 * 0.19e-3  # the 0.5 mm step is in force
+    assert [m.last_index for m in c] == [31, 63, 95, 127]
+    assert all(m.mode == ActuatorCommand.VOLTAGE for m in c)
+    assert [m.header.stamp for m in c] == [estimate_stamp(k) for k in range(4)]
+    assert c[3].voltage > c[2].voltage + 1e6 * 0.19e-3  # the 0.5 mm step is in force
+
+
+def test_the_integrator_advances_by_the_stamp_step_of_the_stream(rig, spin_until):
+    # sample_time is the dt of the first update only; then dt is the step between the
+    # accepted stamps: one block period (31.25 ms), then two when the stream skips a block
+    r = rig([Parameter('kp', value=1e6), Parameter('ki', value=4e6),
+             Parameter('sample_time', value=0.01)])
+    r.connect(spin_until)
+    r.setpoint(0, 0.3e-3)
+    r.settle(spin_until)
+    blocks = (0, 1, 2, 4, 6)
+    for k in blocks:
+        r.answer(spin_until, k, 0.1e-3)
+    # the dt that ends at each update: the first from sample_time, the rest from the stamps
+    dts = [0.01] + [(b - a) * DT_NS * 1e-9 for a, b in zip(blocks, blocks[1:])]
+    assert [m.voltage for m in r.commands] == pytest.approx(
+        _expected_pi([0.2e-3] * len(blocks), 1e6, 4e6, dts), rel=1e-9)
+    assert r.commands[4].voltage - r.commands[3].voltage == pytest.approx(
+        2 * (r.commands[2].voltage - r.commands[1].voltage), rel=1e-9)
 
 
 @pytest.mark.parametrize('bad', [math.nan, math.inf, 0.5])
 def test_bad_setpoints_are_refused_and_the_last_valid_kept(rig, spin_until, bad):
     r = rig([Parameter('setpoint_max', value=0.01)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 0.3e-3)
     r.setpoint(DT_NS // 2, bad)
     r.setpoint(DT_NS // 2, 0.3e-3, quantity=Setpoint.ENERGY)
     assert spin_until(r.executor, lambda: r.node._setpoints.rejected == 2)
-    r.estimate(0, 0.3e-3)
-    assert spin_until(r.executor, lambda: len(r.commands) == 1)
+    r.answer(spin_until, 0, 0.3e-3)
     assert math.isfinite(r.commands[0].voltage)
     assert r.node._setpoints.current.value == 0.3e-3
 
 
 def test_a_nan_measurement_holds_the_output(rig, spin_until):
     r = rig()
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 0.3e-3)
-    spin_until(r.executor, lambda: False, timeout=0.1)
-    r.estimate(0, 0.1e-3)
-    r.estimate(1, math.nan)
-    assert spin_until(r.executor, lambda: len(r.commands) == 2)
+    r.settle(spin_until)
+    r.answer(spin_until, 0, 0.1e-3)
+    r.answer(spin_until, 1, math.nan)
     assert r.commands[1].voltage == r.commands[0].voltage and r.node.held == 1
 
 
 def test_integrator_stays_bounded_at_saturation(rig, spin_until):
     r = rig([Parameter('output_max', value=500.0)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 1e-3)
-    spin_until(r.executor, lambda: False, timeout=0.1)
+    r.settle(spin_until)
     for k in range(200):  # 6 s against an unreachable setpoint
-        r.estimate(k, 0.0)
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+        r.answer(spin_until, k, 0.0)
     assert max(m.voltage for m in r.commands) == 500.0
     # back-calculation: the integrator settles where kp e + I sits just above the limit
     assert r.node._pi.integral < 500.0
@@ -126,15 +171,11 @@ def test_integrator_stays_bounded_at_saturation(rig, spin_until):
 
 def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_until):
     r = rig([Parameter('feedback', value='none'), Parameter('rate_limit', value=1000.0)])
-    assert spin_until(r.executor, lambda: r.pub_v.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until, feed='voltage')
     r.setpoint(0, 100.0, quantity=Setpoint.VOLTAGE)
-    spin_until(r.executor, lambda: False, timeout=0.1)
+    r.settle(spin_until)
     for k in range(2):
-        b = SampleBlock(first_index=32 * k, sample_rate=1024.0, data=[0.0] * 32)
-        b.header.stamp = stamp(k * DT_NS)
-        r.pub_v.publish(b)
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+        r.block(spin_until, 32 * k)
     # 1000 V/s over the first dt (31.25 ms) allows 31.25 V, then up to 62.5 V
     assert math.isclose(r.commands[0].voltage, 31.25, rel_tol=1e-6)
     assert math.isclose(r.commands[1].voltage, 62.5, rel_tol=1e-3)
@@ -164,51 +205,36 @@ def test_live_gain_change_is_checked(rig):
 
 def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
     r = rig([Parameter('measurement_timeout', value=0.2)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 0.3e-3)
-    spin_until(r.executor, lambda: False, timeout=0.1)
-    r.estimate(0, 0.1e-3)
-    assert spin_until(r.executor, lambda: len(r.commands) == 1)
+    r.settle(spin_until)
+    r.answer(spin_until, 0, 0.1e-3)
     assert r.commands[0].voltage > 100.0
     # the estimator "dies": within the timeout (+ one watchdog tick) 0 V goes out, once
     assert spin_until(r.executor, lambda: len(r.commands) == 2, timeout=2.0)
     assert r.commands[1].voltage == 0.0 and r.commands[1].last_index == 31
-    spin_until(r.executor, lambda: False, timeout=0.5)
+    r.settle(spin_until, 0.5)
     assert len(r.commands) == 2
     assert r.node.status.counts['measurement_timeout'] == 1
     # estimates return: the loop restarts from the safe 0 V (bumpless: only kp e, no windup)
-    r.estimate(1, 0.1e-3)
-    assert spin_until(r.executor, lambda: len(r.commands) == 3)
+    r.answer(spin_until, 1, 0.1e-3)
     assert r.commands[2].voltage == pytest.approx(3e6 * 0.2e-3, rel=1e-6)
-
-
-def _expected_pi(errors, kp, ki, dt):
-    """u_k = kp e_k + ki dt sum_{j<k} e_j: forward-Euler PI off the limits (test above)."""
-    out, integral = [], 0.0
-    for e in errors:
-        out.append(kp * e + integral)
-        integral += ki * e * dt
-    return out
 
 
 def test_an_estimate_stamped_far_ahead_is_refused_and_control_goes_on(rig, spin_until):
     r = rig([Parameter('kp', value=1e6), Parameter('ki', value=4e6)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 0.3e-3)
     r.setpoint(8 * DT_NS, 0.6e-3)  # from block 8 on
-    spin_until(r.executor, lambda: False, timeout=0.2)
+    r.settle(spin_until, 0.2)
     for k in range(4):
-        r.estimate(k, 0.1e-3)
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+        r.answer(spin_until, k, 0.1e-3)
     bogus = StrainEstimate(last_index=10**6, displacement=0.1e-3, strain=0.1e-3 / 0.11)
     bogus.header.stamp = stamp(3 * DT_NS + 10**14)  # 1e5 s ahead
     r.pub_strain.publish(bogus)
     assert spin_until(r.executor, lambda: len(r.commands) == 5)
     for k in range(4, 12):
-        r.estimate(k, 0.1e-3)
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 2)
+        r.answer(spin_until, k, 0.1e-3)
     c = r.commands
     # the bogus one is answered (its last_index) with the held output, stamped with the
     # controller's time (the last accepted stamp), not with the bogus one
@@ -218,28 +244,20 @@ def test_an_estimate_stamped_far_ahead_is_refused_and_control_goes_on(rig, spin_
     # 0.6 mm setpoint applies at block 8, not when the bogus stamp came
     live = [m.voltage for m in c[:4] + c[5:]]
     errors = [0.2e-3] * 8 + [0.5e-3] * 4
-    assert live == pytest.approx(_expected_pi(errors, 1e6, 4e6, DT_NS * 1e-9), rel=1e-9)
-    assert [m.header.stamp for m in c[5:]] == [stamp(k * DT_NS + DT_NS - 976_562)
-                                               for k in range(4, 12)]
+    assert live == pytest.approx(_expected_pi(errors, 1e6, 4e6, [DT_NS * 1e-9] * 12),
+                                 rel=1e-9)
+    assert [m.header.stamp for m in c[5:]] == [estimate_stamp(k) for k in range(4, 12)]
     assert r.node.status.counts['stamp_refused'] == 1
     assert 'ahead' in r.node.status.last
 
 
 def test_open_loop_refuses_a_huge_block_whose_end_lies_ahead(rig, spin_until):
     r = rig([Parameter('feedback', value='none'), Parameter('rate_limit', value=1000.0)])
-    assert spin_until(r.executor, lambda: r.pub_v.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until, feed='voltage')
     r.setpoint(0, 1000.0, quantity=Setpoint.VOLTAGE)
-    spin_until(r.executor, lambda: False, timeout=0.1)
-
-    def block(first, n):
-        b = SampleBlock(first_index=first, sample_rate=1024.0, data=[0.0] * n)
-        b.header.stamp = stamp(first * DT_NS // 32)
-        r.pub_v.publish(b)
-
-    for k, (first, n) in enumerate([(0, 32), (32, 32), (64, 100 * 1024), (64, 32), (96, 32)]):
-        block(first, n)  # the third: 100 s of samples, its end 100 s ahead
-        assert spin_until(r.executor, lambda: len(r.commands) == k + 1)
+    r.settle(spin_until)
+    for first, n in [(0, 32), (32, 32), (64, 100 * 1024), (64, 32), (96, 32)]:
+        r.block(spin_until, first, n)  # the third: 100 s of samples, its end 100 s ahead
     volts = [m.voltage for m in r.commands]
     # 1000 V/s: 31.25 V per block; the huge block gets the held output, then the slew goes on
     assert volts == pytest.approx([31.25, 62.5, 62.5, 93.75, 125.0], rel=1e-6)
@@ -247,17 +265,13 @@ def test_open_loop_refuses_a_huge_block_whose_end_lies_ahead(rig, spin_until):
 
 
 def test_watchdog_fires_while_only_refused_stamps_arrive(rig, spin_until):
-    import time
-
     timeout = 0.3
     r = rig([Parameter('measurement_timeout', value=timeout)])
-    assert spin_until(r.executor, lambda: r.pub_strain.get_subscription_count() > 0
-                      and r.pub_sp.get_subscription_count() > 0)
+    r.connect(spin_until)
     r.setpoint(0, 5e-3)  # far above: the output saturates
-    spin_until(r.executor, lambda: False, timeout=0.1)
-    r.estimate(0, 0.0)
-    r.estimate(1, 0.0)
-    assert spin_until(r.executor, lambda: len(r.commands) == 2)
+    r.settle(spin_until)
+    r.answer(spin_until, 0, 0.0)
+    r.answer(spin_until, 1, 0.0)
     assert r.commands[-1].voltage == 2000.0
     start = time.monotonic()
     zero_at = None
@@ -266,11 +280,11 @@ def test_watchdog_fires_while_only_refused_stamps_arrive(rig, spin_until):
     # the one before, so no two are consistent with each other), every 20 ms
     while time.monotonic() - start < timeout + 0.7:
         m = StrainEstimate(last_index=95 + k, displacement=0.0, strain=0.0)
-        m.header.stamp = (stamp(2 * DT_NS - 976_562) if k % 2 == 0
+        m.header.stamp = (estimate_stamp(1) if k % 2 == 0
                           else stamp(10**14 + k * 10 * 10**9))
         r.pub_strain.publish(m)
         k += 1
-        spin_until(r.executor, lambda: False, timeout=0.02)
+        r.settle(spin_until, 0.02)
         if zero_at is None and any(c.voltage == 0.0 for c in r.commands):
             zero_at = time.monotonic() - start
     assert zero_at is not None, 'no 0 V command'

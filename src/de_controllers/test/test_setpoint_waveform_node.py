@@ -5,46 +5,39 @@ import math
 from builtin_interfaces.msg import Time
 from de_interfaces.msg import Setpoint
 import pytest
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_controllers.setpoint_waveform_node import SetpointWaveformNode
 from de_node_common.params import NodeParameterError
+from de_node_common.qos import SETPOINT_QOS
 
 pytestmark = pytest.mark.ros
 
 
-def test_first_batch_before_the_clock_then_lead_ahead(ros_context, namespace, spin_until):
-    node = SetpointWaveformNode(context=ros_context, namespace=namespace, parameter_overrides=[
+def test_first_batch_before_the_clock_then_lead_ahead(ros_graph, namespace, spin_until):
+    ctx = ros_graph.context
+    ros_graph.add(SetpointWaveformNode(context=ctx, namespace=namespace, parameter_overrides=[
         Parameter('shape', value='sine'), Parameter('frequency', value=1.0),
-        Parameter('period', value=0.125), Parameter('lead', value=0.25)])
+        Parameter('period', value=0.125), Parameter('lead', value=0.25)]))
     # A late subscriber still gets the first batch (transient local).
-    probe = Node('probe', context=ros_context, namespace=namespace)
+    probe = ros_graph.add(Node('probe', context=ctx, namespace=namespace))
     got = []
     probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
     clock = probe.create_publisher(Clock, '/clock', QoSProfile(depth=10))
-    executor = SingleThreadedExecutor(context=ros_context)
-    for n in (node, probe):
-        executor.add_node(n)
-    try:
-        assert spin_until(executor, lambda: len(got) == 3)  # t = 0, 0.125, 0.25
-        assert [m.header.stamp.nanosec for m in got] == [0, 125_000_000, 250_000_000]
-        # sine between 0.2 and 0.6 mm, minimum at t = 0
-        assert math.isclose(got[0].value, 0.2e-3)
-        assert math.isclose(got[2].value, 0.4e-3)
-        assert got[0].quantity == Setpoint.DISPLACEMENT
-        assert spin_until(executor, lambda: clock.get_subscription_count() > 0)
-        clock.publish(Clock(clock=Time(sec=0, nanosec=500_000_000)))
-        assert spin_until(executor, lambda: len(got) == 7)  # up to 0.75 s
-        assert got[-1].header.stamp.nanosec == 750_000_000
-    finally:
-        executor.shutdown()
-        probe.destroy_node()
-        node.destroy_node()
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: len(got) == 3)  # t = 0, 0.125, 0.25
+    assert [m.header.stamp.nanosec for m in got] == [0, 125_000_000, 250_000_000]
+    # sine between 0.2 and 0.6 mm, minimum at t = 0
+    assert math.isclose(got[0].value, 0.2e-3)
+    assert math.isclose(got[2].value, 0.4e-3)
+    assert got[0].quantity == Setpoint.DISPLACEMENT
+    assert spin_until(executor, lambda: clock.get_subscription_count() > 0)
+    clock.publish(Clock(clock=Time(sec=0, nanosec=500_000_000)))
+    assert spin_until(executor, lambda: len(got) == 7)  # up to 0.75 s
+    assert got[-1].header.stamp.nanosec == 750_000_000
 
 
 def test_steps_publish_their_changes_only(ros_context, namespace):
