@@ -78,6 +78,7 @@ from rclpy.node import Node
 
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
+from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.ekf import EkfConfig
 from de_self_sensing.ekf import EkfError
 from de_self_sensing.ekf import EkfEstimate
@@ -119,7 +120,6 @@ def _implementation_name(filt) -> str:
     return f'lean (numba unavailable: {ekf_kernel.IMPORT_ERROR})'
 
 
-MAX_PENDING = 64  # unpaired blocks kept per topic before the oldest are dropped
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 TIMED_BLOCKS = 50  # blocks whose processing time is measured against their period
 
@@ -173,15 +173,6 @@ def initial_rest_state(voltage: float, params: StackParameters) -> tuple[float, 
     return eps, float(mat.capacitance(eps, params)) * voltage
 
 
-@dataclasses.dataclass
-class _Pending:
-    """Blocks of one stream index waiting for their partner."""
-
-    voltage: SampleBlock | None = None
-    current: SampleBlock | None = None
-    truth: BenchTruth | None = None
-
-
 class EkfEstimatorNode(Node):
     """EKF (or sensor-based) estimate of the stack's mechanical state, one per block."""
 
@@ -222,7 +213,9 @@ class EkfEstimatorNode(Node):
             self._ekf = None
             self._sensor = SensorBasedEstimator(self._params, self._sample_rate, q0)
         self._held = self._initial_message(eps0, q0)
-        self._pending: dict[int, _Pending] = {}
+        # voltage and current by first index; in sensor mode current and truth by last index
+        self.pairer = BlockPairer(('voltage', 'current') if self._feedback == 'estimate'
+                                  else ('current', 'truth'))
         self._next_index = 0  # stream index of the first sample not yet answered
         # the block stream's time: the end (stamp, ns; last index, samples) of the last block
         # accepted; a block is used only when both guards accept it
@@ -340,43 +333,43 @@ class EkfEstimatorNode(Node):
         return SetParametersResult(successful=True)
 
     # -- inputs --------------------------------------------------------------------------
-    def _slot(self, index: int) -> _Pending:
-        # an index the stream has passed is judged when the pair is complete (_accept): a
-        # restarted stream must be able to pair its blocks to be recognised
-        slot = self._pending.get(index)
-        if slot is None:
-            if len(self._pending) >= MAX_PENDING:
-                oldest = min(self._pending)
-                del self._pending[oldest]
-                n = self.status.count('block_dropped', f'no partner at index {oldest}')
-                self.get_logger().warning(
-                    f'no partner for the block at index {oldest}: dropped ({n} so far)',
-                    throttle_duration_sec=LOG_THROTTLE)
-            slot = self._pending[index] = _Pending()
-        return slot
-
     def _on_voltage(self, block: SampleBlock) -> None:
-        if not self._usable(block, VOLTAGE_TOPIC):
-            return
-        self._slot(block.first_index).voltage = block
-        self._try(block.first_index)
+        if self._usable(block, VOLTAGE_TOPIC):
+            self._offer(VOLTAGE_TOPIC, block.first_index, block, len(block.data))
 
     def _on_current(self, block: SampleBlock) -> None:
         if not self._usable(block, CURRENT_TOPIC):
             return
         if self._feedback == 'sensor':
             last = block.first_index + len(block.data) - 1
-            self._pending_truth_slot(last).current = block
-            self._try_sensor(last)
-            return
-        self._slot(block.first_index).current = block
-        self._try(block.first_index)
+            self._offer(CURRENT_TOPIC, last, block, len(block.data))
+        else:
+            self._offer(CURRENT_TOPIC, block.first_index, block, len(block.data))
 
     def _on_truth(self, truth: BenchTruth) -> None:
         # The truth of a block carries its last index; it is matched to the current block
         # whose samples end there (keyed by last index in sensor mode).
-        self._pending_truth_slot(truth.last_index).truth = truth
-        self._try_sensor(truth.last_index)
+        self._offer(TRUTH_TOPIC, truth.last_index, truth, None)
+
+    def _offer(self, topic: str, key: int, block, samples: int | None) -> None:
+        # an index the stream has passed is judged when the pair is complete (_accept): a
+        # restarted stream must be able to pair its blocks to be recognised
+        got = self.pairer.offer(topic, key, block, samples)
+        if got.dropped is not None:
+            lost = got.dropped
+            where = 'ending at' if self._feedback == 'sensor' else 'at index'
+            n = self.status.count('block_dropped', f'{lost.side}: no partner {where} {lost.key}')
+            self.get_logger().warning(
+                f'{lost.side}: no partner for the block {where} {lost.key}: dropped '
+                f'({n} so far)', throttle_duration_sec=LOG_THROTTLE)
+        if got.pair is None:
+            return
+        if self._feedback == 'sensor':
+            self._sensor_block(key, *got.pair)
+            return
+        started = time.perf_counter()
+        self._estimate_block(key, *got.pair, got.mismatch)
+        self._time_block(time.perf_counter() - started, len(got.pair[1].data))
 
     def _usable(self, block: SampleBlock, topic: str) -> bool:
         if not block.data:
@@ -397,35 +390,12 @@ class EkfEstimatorNode(Node):
             return False
         return True
 
-    def _pending_truth_slot(self, last_index: int) -> _Pending:
-        # In sensor mode the pending table is keyed by the block's last index (an index the
-        # stream has passed is judged when the pair is complete, _accept).
-        slot = self._pending.get(last_index)
-        if slot is None:
-            if len(self._pending) >= MAX_PENDING:
-                oldest = min(self._pending)
-                del self._pending[oldest]
-                n = self.status.count('block_dropped', f'no partner ending at {oldest}')
-                self.get_logger().warning(f'no partner for the block ending at {oldest}: '
-                                          f'dropped ({n} so far)',
-                                          throttle_duration_sec=LOG_THROTTLE)
-            slot = self._pending[last_index] = _Pending()
-        return slot
-
     # -- estimation ------------------------------------------------------------------------
-    def _try(self, index: int) -> None:
-        slot = self._pending[index]
-        if slot.voltage is None or slot.current is None:
-            return
-        del self._pending[index]
-        started = time.perf_counter()
-        self._estimate_block(index, slot.voltage, slot.current)
-        self._time_block(time.perf_counter() - started, len(slot.current.data))
-
-    def _estimate_block(self, index: int, v_msg: SampleBlock, i_msg: SampleBlock) -> None:
+    def _estimate_block(self, index: int, v_msg: SampleBlock, i_msg: SampleBlock,
+                        mismatch: str | None) -> None:
         n = len(i_msg.data)
         last = index + n - 1
-        reason = self._refusal(v_msg, i_msg)
+        reason = self._refusal(v_msg, i_msg) or mismatch
         if reason is not None:
             # Answer with the longer block's end, so the lockstep bench is served.
             longer = v_msg if len(v_msg.data) >= n else i_msg
@@ -468,12 +438,7 @@ class EkfEstimatorNode(Node):
             return
         self._publish(est, last, last_sample_stamp(i_msg))
 
-    def _try_sensor(self, last: int) -> None:
-        slot = self._pending[last]
-        if slot.current is None or slot.truth is None:
-            return
-        del self._pending[last]
-        i_msg, truth = slot.current, slot.truth
+    def _sensor_block(self, last: int, i_msg: SampleBlock, truth: BenchTruth) -> None:
         stamp = last_sample_stamp(i_msg)
         if not self._accept(last, stamp):
             return
@@ -519,9 +484,6 @@ class EkfEstimatorNode(Node):
                                                     rel_tol=1e-9):
                 return (f'block sample rate {msg.sample_rate:g} Hz differs from the '
                         f'sample_rate parameter {self._sample_rate:g} Hz')
-        if v_msg is not None and len(v_msg.data) != len(i_msg.data):
-            return (f'voltage and current blocks at index {i_msg.first_index} differ in length '
-                    f'({len(v_msg.data)} and {len(i_msg.data)} samples)')
         return None
 
     def _check_gap(self, first_index: int) -> int | None:

@@ -54,6 +54,7 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 from rclpy.node import Node
 
+from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.fft_estimator import EstimatorConfigError
 from de_self_sensing.fft_estimator import EstimatorInputError
 from de_self_sensing.fft_estimator import FftEstimatorConfig
@@ -78,8 +79,6 @@ from de_self_sensing.sensing_model import CubicSensingModel
 from de_self_sensing.sensing_model import SensingModelError
 from de_self_sensing.sliding_dft import SlidingDftConfig
 from de_self_sensing.sliding_dft import SlidingDftEstimator
-
-_MAX_UNPAIRED = 64  # blocks kept while waiting for their partner
 
 
 @dataclasses.dataclass
@@ -139,7 +138,7 @@ class FftEstimatorNode(Node):
         # the stream index the estimator counts from (a uint64 index may be near 2^64, the
         # estimator's window arithmetic is int64): the first block's, again at an index resync
         self._origin: int | None = None
-        self._unpaired = {'voltage': {}, 'current': {}}
+        self.pairer = BlockPairer(('voltage', 'current'))
         self.blocks = 0
         self.dropped = 0
         self.status = NodeStatus(self)
@@ -267,32 +266,24 @@ class FftEstimatorNode(Node):
                       f'{self._sample_rate:g} Hz: block dropped ({n} dropped so far)',
                       throttle_duration_sec=1.0)
             return
-        other = 'current' if kind == 'voltage' else 'voltage'
-        partner = self._unpaired[other].pop(block.first_index, None)
-        if partner is None:
-            pending = self._unpaired[kind]
-            pending[block.first_index] = block
-            if len(pending) > _MAX_UNPAIRED:
-                # the oldest arrival goes: orphans that never find a partner age out, and a
-                # burst of them cannot push the live stream's blocks out
-                pending.pop(next(iter(pending)))
-                self.dropped += 1
-                n = self.status.count('block_dropped', f'{kind}: no {other} partner')
-                log.warning(f'{kind}: block without its {other} partner dropped '
-                            f'({n} dropped so far)', throttle_duration_sec=1.0)
-            return
-        v, i = (block, partner) if kind == 'voltage' else (partner, block)
-        self._process(v, i)
+        got = self.pairer.offer(kind, block.first_index, block, len(block.data))
+        if got.dropped is not None:
+            self.dropped += 1
+            lost = got.dropped
+            other = 'current' if lost.side == 'voltage' else 'voltage'
+            n = self.status.count('block_dropped', f'{lost.side}: no {other} partner')
+            log.warning(f'{lost.side}: block at index {lost.key} without its {other} partner '
+                        f'dropped ({n} dropped so far)', throttle_duration_sec=1.0)
+        if got.pair is not None:
+            self._process(*got.pair, got.mismatch)
 
-    def _process(self, v: SampleBlock, i: SampleBlock) -> None:
+    def _process(self, v: SampleBlock, i: SampleBlock, mismatch: str | None) -> None:
         log = self.get_logger()
         self.blocks += 1
-        if len(v.data) != len(i.data):
+        if mismatch is not None:
             self.dropped += 1
-            n = self.status.count('block_dropped', 'voltage and current lengths differ')
-            log.error(f'voltage and current blocks at index {v.first_index} differ in length '
-                      f'({len(v.data)} vs {len(i.data)}): dropped ({n} dropped so far)',
-                      throttle_duration_sec=1.0)
+            n = self.status.count('block_dropped', mismatch)
+            log.error(f'{mismatch}: dropped ({n} dropped so far)', throttle_duration_sec=1.0)
             return
         verdict = self._guard.check(
             last_sample_ns(v.header.stamp, len(v.data), self._sample_rate),

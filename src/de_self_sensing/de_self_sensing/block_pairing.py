@@ -1,0 +1,115 @@
+"""
+Pairing of two block streams that describe the same samples, by stream index (no ROS here).
+
+The estimator nodes receive the ``voltage`` and ``current`` blocks of one set of samples on
+two topics, in either order; the EKF's sensor-based mode pairs the ``current`` block with the
+bench's ``truth`` of the same samples. A :class:`BlockPairer` holds a block until its partner
+with the same key (the ``first_index``, or the last index for ``truth``) arrives and then
+hands both over. A block whose partner never comes (lost, or a stream that restarted) waits
+among at most ``max_unpaired`` blocks of its side; one more, and the oldest arrival of that
+side is dropped, so orphans age out and never grow without bound. Two partners of different
+lengths are handed over with the reason they cannot be used together (the node decides what
+to answer).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+MAX_UNPAIRED = 64  # blocks of one side kept while they wait for their partner
+
+
+@dataclasses.dataclass(frozen=True)
+class Unpaired:
+    """
+    A block dropped without its partner.
+
+    :param side: the stream it came on, e.g. ``'voltage'``.
+    :param key: its pairing key (stream index).
+    """
+
+    side: str
+    key: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Pairing:
+    """
+    What one offered block completed.
+
+    :param pair: the two blocks, in the pairer's side order, when the offer completed a pair;
+        None while the block waits.
+    :param dropped: the block dropped to keep the bound, or None.
+    :param mismatch: why the pair's blocks cannot be used together (lengths differ), or None.
+    """
+
+    pair: tuple[Any, Any] | None = None
+    dropped: Unpaired | None = None
+    mismatch: str | None = None
+
+
+class BlockPairer:
+    """
+    Pairs the blocks of two streams by key; either may arrive first.
+
+    :param sides: the names of the two streams, in the order pairs are returned.
+    :param max_unpaired: largest number of blocks of one side waiting for their partner, >= 1.
+    """
+
+    def __init__(self, sides: tuple[str, str] = ('voltage', 'current'),
+                 max_unpaired: int = MAX_UNPAIRED) -> None:
+        if len(sides) != 2 or sides[0] == sides[1]:
+            msg = f'sides must be two different names, got {sides!r}'
+            raise ValueError(msg)
+        if isinstance(max_unpaired, bool) or not isinstance(max_unpaired, int) \
+                or max_unpaired < 1:
+            msg = f'max_unpaired must be an integer >= 1, got {max_unpaired!r}'
+            raise ValueError(msg)
+        self.sides = tuple(sides)
+        self.max_unpaired = max_unpaired
+        # side -> key -> (block, samples), in arrival order
+        self._waiting: dict[str, dict[int, tuple[Any, int | None]]] = {s: {} for s in sides}
+        self.paired = 0  # pairs handed over (mismatched ones included)
+        self.dropped = 0  # blocks dropped without their partner
+        self.mismatched = 0  # pairs whose lengths differ
+
+    def waiting(self, side: str) -> int:
+        """Blocks of ``side`` waiting for their partner."""
+        return len(self._waiting[side])
+
+    def offer(self, side: str, key: int, block: Any, samples: int | None = None) -> Pairing:
+        """
+        Add one block; hand over the pair it completes.
+
+        :param side: one of :attr:`sides`.
+        :param key: the pairing key (stream index).
+        :param block: the block (kept as it is).
+        :param samples: its number of samples, or None when it has none to compare (truth).
+        :returns: the pair, if complete, and the block dropped to keep the bound, if any.
+        :raises ValueError: on an unknown side.
+        """
+        if side not in self._waiting:
+            msg = f'side must be one of {self.sides}, got {side!r}'
+            raise ValueError(msg)
+        other = self.sides[1] if side == self.sides[0] else self.sides[0]
+        partner = self._waiting[other].pop(key, None)
+        if partner is None:
+            mine = self._waiting[side]
+            mine[key] = (block, samples)  # a repeat of a waiting key replaces it
+            if len(mine) <= self.max_unpaired:
+                return Pairing()
+            oldest = next(iter(mine))
+            del mine[oldest]
+            self.dropped += 1
+            return Pairing(dropped=Unpaired(side, oldest))
+        self.paired += 1
+        mine_n, other_n = samples, partner[1]
+        pair = (block, partner[0]) if side == self.sides[0] else (partner[0], block)
+        if mine_n is None or other_n is None or mine_n == other_n:
+            return Pairing(pair=pair)
+        self.mismatched += 1
+        first_n, second_n = (mine_n, other_n) if side == self.sides[0] else (other_n, mine_n)
+        return Pairing(pair=pair, mismatch=(
+            f'{self.sides[0]} and {self.sides[1]} blocks at index {key} differ in length '
+            f'({first_n} and {second_n} samples)'))
