@@ -45,4 +45,4 @@ def test_last_sample_of_a_block_is_n_minus_one_periods_later():
     block = SampleBlock(first_index=0, sample_rate=20_000.0, data=[0.0] * 20)
     block.header.stamp = Time(sec=1, nanosec=999_999_000)
     stamp = last_sample_stamp(block)
-    assert (stamp.sec, stamp.nanosec) == (2, 949_999_000)  # + 19 * 50 us
+    assert (stamp.sec, stamp.nanosec) == (2, 949_000)  # 1.999999 s + 19 * 50 us = 2.000949 s
