@@ -22,9 +22,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-# ActuatorCommand.mode values, as in de_interfaces/msg/ActuatorCommand.msg.
-MODE_VOLTAGE = 0
-MODE_POWER = 1
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 
 
 class BenchModelError(ValueError):

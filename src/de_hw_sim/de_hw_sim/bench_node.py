@@ -30,7 +30,8 @@ PyPI Fast DDS build has no security plugins (README, "Who may command the rig").
 therefore applies the commands of one node only: ``commander`` (a node name, relative names
 in the bench's namespace), or by default the first node it hears a command from; it goes by
 the node's name, so a restarted controller is accepted again. Each command is attributed to
-its publisher by the GID the middleware delivers with it (:class:`PublisherTaggedReader`,
+its publisher by the GID the middleware delivers with it
+(:class:`de_hw_sim.publisher_tagged_reader.PublisherTaggedReader`,
 since rclpy does not pass it on) and the GID to a node name by the graph. Every other
 publisher's commands are ignored and counted (``commands_ignored``), with one warning per
 publisher. A publisher the graph cannot name yet is held back up to 5 s, then ignored
@@ -71,280 +72,58 @@ its recorder has drained, and would see an early exit as a failed child.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import dataclasses
 import math
 import sys
 import time
 
-from builtin_interfaces.msg import Time
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
+from de_node_common.codes import MODE_VOLTAGE
+from de_node_common.node_main import run_node
+from de_node_common.params import bool_param
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.params import text_param
+from de_node_common.qos import DATA_QOS
+from de_node_common.stamps import stamp_of
+from de_node_common.topics import CLOCK
+from de_node_common.topics import COMMAND
+from de_node_common.topics import CURRENT
+from de_node_common.topics import LOAD
+from de_node_common.topics import TRUTH
+from de_node_common.topics import VOLTAGE
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.duration import Duration
-from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rcl_interfaces.msg import FloatingPointRange
-from rcl_interfaces.msg import IntegerRange
-from rcl_interfaces.msg import ParameterDescriptor
-from rcl_interfaces.msg import SetParametersResult
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
-from rclpy.type_support import check_for_type_support
-from rclpy.validate_namespace import validate_namespace
-from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
 from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
-from de_node_common.node_main import run_node
 from de_hw_sim.models import clip_to_rating
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import non_finite
 from de_hw_sim.models import rated_limits
 from de_hw_sim.models import UNMEASURED_TRUTH
+from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
+from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.tube import TubeConfig
 
-# Topic names (relative, so a namespace moves the whole rig) and their QoS.
-VOLTAGE_TOPIC = 'voltage'
-CURRENT_TOPIC = 'current'
-TRUTH_TOPIC = 'truth'
-COMMAND_TOPIC = 'command'
-LOAD_TOPIC = 'load'
-CLOCK_TOPIC = '/clock'
-DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
 TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each with the count)
-
-
-def _float_param(
-    description: str, low: float, high: float, *, read_only: bool = True
-) -> ParameterDescriptor:
-    return ParameterDescriptor(
-        description=description,
-        read_only=read_only,
-        floating_point_range=[FloatingPointRange(from_value=low, to_value=high)],
-    )
-
-
-def _int_param(description: str, low: int, high: int) -> ParameterDescriptor:
-    return ParameterDescriptor(
-        description=description,
-        read_only=True,
-        integer_range=[IntegerRange(from_value=low, to_value=high, step=1)],
-    )
-
-
-class _RclSubscription(ctypes.Structure):
-    _fields_ = [('impl', ctypes.c_void_p)]
-
-
-class _SubscriptionOptions(ctypes.Structure):
-    # rcl_subscription_options_t: the head of its rmw_qos_profile_t, then the rest as bytes
-    # (Jazzy's struct is 160 bytes, depth at 8, reliability at 16, durability at 20, checked
-    # with the C headers; 512 leave room for a by-value return of a larger one).
-    _fields_ = [('history', ctypes.c_int), ('depth', ctypes.c_size_t),
-                ('reliability', ctypes.c_int), ('durability', ctypes.c_int),
-                ('rest', ctypes.c_uint8 * 488)]
-
-
-class _Allocator(ctypes.Structure):
-    _fields_ = [('functions', ctypes.c_void_p * 4), ('state', ctypes.c_void_p)]
-
-
-class _SerializedMessage(ctypes.Structure):  # rcutils_uint8_array_t
-    _fields_ = [('buffer', ctypes.POINTER(ctypes.c_uint8)), ('buffer_length', ctypes.c_size_t),
-                ('buffer_capacity', ctypes.c_size_t), ('allocator', _Allocator)]
-
-
-class _Gid(ctypes.Structure):  # rmw_gid_t, RMW_GID_STORAGE_SIZE 16 since Iron
-    _fields_ = [('implementation_identifier', ctypes.c_void_p), ('data', ctypes.c_uint8 * 16)]
-
-
-class _MessageInfo(ctypes.Structure):  # rmw_message_info_t
-    _fields_ = [('source_timestamp', ctypes.c_int64), ('received_timestamp', ctypes.c_int64),
-                ('publication_sequence_number', ctypes.c_uint64),
-                ('reception_sequence_number', ctypes.c_uint64),
-                ('publisher_gid', _Gid), ('from_intra_process', ctypes.c_bool)]
-
-
-_RCL_RET_SUBSCRIPTION_TAKE_FAILED = 401
-# rmw_qos_profile_default, what rcl_subscription_get_default_options() must read back as
-# (KEEP_LAST, 10, RELIABLE, VOLATILE): the check that the struct layout above is Jazzy's.
-_DEFAULT_QOS = (1, 10, 1, 2)
-
-
-def _loaded_library(name: str) -> ctypes.CDLL:
-    """``lib<name>.so`` as this process loaded it (rclpy's copy), else the linker's choice."""
-    suffix = f'/lib{name}.so'
-    try:
-        with open('/proc/self/maps') as maps:
-            for line in maps:
-                path = line.rstrip('\n').split(maxsplit=5)[-1]
-                if path.endswith(suffix):
-                    return ctypes.CDLL(path)
-    except OSError:
-        pass
-    return ctypes.CDLL(ctypes.util.find_library(name) or f'lib{name}.so')
-
-
-class PublisherTaggedReader:
-    """
-    A second reader of a topic that takes each message with its publisher's GID (rcl, ctypes).
-
-    rclpy 7.1 (Jazzy) gives a subscription callback the message and, on request, its time
-    stamps and sequence numbers, but not ``rmw_message_info_t.publisher_gid``, the one thing
-    that tells two publishers of a topic apart. This reader is an rcl subscription of the
-    node's own rcl node, read with ``rcl_take_serialized_message``, which fills the whole
-    ``rmw_message_info_t``; ``Node.get_publishers_info_by_topic`` names the node behind a GID.
-    It has no callback: the node's ordinary (raw) subscription to the same topic wakes the node
-    on either executor (the events executor takes no guard conditions), and the node then takes
-    from here. Jazzy's struct layouts are checked (the default QoS read back; the GID's
-    implementation identifier against the subscription's), so a mismatch is an ``OSError``
-    and never a wrong GID.
-
-    :param node: the node that owns the reader (its rcl node must outlive :meth:`close`).
-    :param topic: topic name, resolved against the node's namespace by rcl.
-    :param msg_type: the message class (its C type support).
-    :param depth: history depth, messages (keep-last, reliable, volatile).
-    :raises OSError: the rcl library or its struct layout does not fit.
-    """
-
-    def __init__(self, node: Node, topic: str, msg_type, depth: int = 100) -> None:
-        rcl = _loaded_library('rcl')
-        rcutils = _loaded_library('rcutils')
-        rcl.rcl_get_zero_initialized_subscription.restype = _RclSubscription
-        rcl.rcl_subscription_get_default_options.restype = _SubscriptionOptions
-        rcl.rcl_subscription_init.argtypes = [
-            ctypes.POINTER(_RclSubscription), ctypes.c_void_p, ctypes.c_void_p, ctypes.c_char_p,
-            ctypes.POINTER(_SubscriptionOptions)]
-        rcl.rcl_subscription_init.restype = ctypes.c_int
-        rcl.rcl_subscription_fini.argtypes = [ctypes.POINTER(_RclSubscription), ctypes.c_void_p]
-        rcl.rcl_subscription_fini.restype = ctypes.c_int
-        rcl.rcl_subscription_get_rmw_handle.argtypes = [ctypes.POINTER(_RclSubscription)]
-        rcl.rcl_subscription_get_rmw_handle.restype = ctypes.c_void_p
-        rcl.rcl_take_serialized_message.argtypes = [
-            ctypes.POINTER(_RclSubscription), ctypes.POINTER(_SerializedMessage),
-            ctypes.POINTER(_MessageInfo), ctypes.c_void_p]
-        rcl.rcl_take_serialized_message.restype = ctypes.c_int
-        rcutils.rcutils_get_default_allocator.restype = _Allocator
-        rcutils.rcutils_uint8_array_init.argtypes = [
-            ctypes.POINTER(_SerializedMessage), ctypes.c_size_t, ctypes.POINTER(_Allocator)]
-        rcutils.rcutils_uint8_array_init.restype = ctypes.c_int
-        rcutils.rcutils_uint8_array_fini.argtypes = [ctypes.POINTER(_SerializedMessage)]
-        rcutils.rcutils_uint8_array_fini.restype = ctypes.c_int
-        rcutils.rcutils_reset_error.restype = None
-        self._rcl, self._rcutils = rcl, rcutils
-        options = rcl.rcl_subscription_get_default_options()
-        qos = (options.history, options.depth, options.reliability, options.durability)
-        if qos != _DEFAULT_QOS:
-            msg = f'rcl_subscription_options_t reads back as {qos}, not {_DEFAULT_QOS}'
-            raise OSError(msg)
-        options.depth = depth
-        check_for_type_support(msg_type)
-        capsule = type(msg_type)._TYPE_SUPPORT
-        get_name = ctypes.pythonapi.PyCapsule_GetName
-        get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
-        get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
-        get_pointer.restype = ctypes.c_void_p
-        get_pointer.argtypes = [ctypes.py_object, ctypes.c_char_p]
-        type_support = get_pointer(capsule, get_name(capsule))
-        self._node = node
-        self._info = _MessageInfo()
-        self._message = _SerializedMessage()
-        allocator = rcutils.rcutils_get_default_allocator()
-        if rcutils.rcutils_uint8_array_init(ctypes.byref(self._message), 256,
-                                            ctypes.byref(allocator)) != 0:
-            rcutils.rcutils_reset_error()
-            raise OSError('rcutils_uint8_array_init failed')
-        self._sub = rcl.rcl_get_zero_initialized_subscription()
-        with node.handle:
-            ret = rcl.rcl_subscription_init(ctypes.byref(self._sub), node.handle.pointer,
-                                            type_support, topic.encode(), ctypes.byref(options))
-        if ret != 0:
-            rcutils.rcutils_reset_error()
-            rcutils.rcutils_uint8_array_fini(ctypes.byref(self._message))
-            self._sub = None
-            msg = f'rcl_subscription_init returned {ret}'
-            raise OSError(msg)
-        rmw_handle = rcl.rcl_subscription_get_rmw_handle(ctypes.byref(self._sub))
-        # rmw_subscription_t starts with its implementation identifier (a const char *)
-        self._identifier = ctypes.cast(rmw_handle, ctypes.POINTER(ctypes.c_void_p))[0]
-
-    def take(self) -> list[tuple[bytes, bytes]]:
-        """
-        Every message waiting, oldest first.
-
-        :returns: (publisher GID, 16 bytes; serialized message) pairs.
-        :raises OSError: rcl failed, or the GID's layout is not what this reader expects.
-        """
-        out = []
-        if self._sub is None:
-            return out
-        info = self._info
-        while True:
-            ret = self._rcl.rcl_take_serialized_message(
-                ctypes.byref(self._sub), ctypes.byref(self._message), ctypes.byref(info), None)
-            if ret == _RCL_RET_SUBSCRIPTION_TAKE_FAILED:
-                return out
-            if ret != 0:
-                self._rcutils.rcutils_reset_error()
-                msg = f'rcl_take_serialized_message returned {ret}'
-                raise OSError(msg)
-            if info.publisher_gid.implementation_identifier != self._identifier:
-                msg = 'rmw_message_info_t does not have the layout this reader expects'
-                raise OSError(msg)
-            out.append((bytes(info.publisher_gid.data),
-                        ctypes.string_at(self._message.buffer, self._message.buffer_length)))
-
-    def close(self) -> None:
-        """Finalise the subscription (before the node is destroyed); idempotent."""
-        if self._sub is None:
-            return
-        with self._node.handle:
-            self._rcl.rcl_subscription_fini(ctypes.byref(self._sub), self._node.handle.pointer)
-        self._rcutils.rcutils_uint8_array_fini(ctypes.byref(self._message))
-        self._sub = None
-
-
-def qualified_node_name(name: str, namespace: str) -> str:
-    """
-    ``name`` as a fully qualified node name: relative names in ``namespace``.
-
-    :raises ValueError: not a valid node name.
-    """
-    head, _, base = name.rpartition('/')
-    if name.startswith('/'):
-        space = head or '/'
-    else:
-        space = namespace.rstrip('/') + ('/' + head if head else '') or '/'
-    try:
-        validate_namespace(space)
-        validate_node_name(base)
-    except NameValidationException as err:  # a multi-line message: its first line
-        msg = f'commander {name!r} is not a node name ({str(err).splitlines()[0]})'
-        raise ValueError(msg) from None
-    return space.rstrip('/') + '/' + base
-
-
-def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:
-    """Time of stream index ``index`` as a ROS stamp (integer nanoseconds)."""
-    ns = offset_ns + round(index * 1e9 / sample_rate)
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
 class BlockTiming:
@@ -418,13 +197,13 @@ class BenchNode(Node):
         self._last_answer = -1  # last_index of the newest block answer applied
         self.timing: BlockTiming | None = None  # diagnostic, see BlockTiming
 
-        self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE_TOPIC, DATA_QOS)
-        self._pub_current = self.create_publisher(SampleBlock, CURRENT_TOPIC, DATA_QOS)
-        self._pub_truth = self.create_publisher(BenchTruth, TRUTH_TOPIC, DATA_QOS)
-        self._pub_clock = self.create_publisher(ClockMsg, CLOCK_TOPIC, DATA_QOS)
+        self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE, DATA_QOS)
+        self._pub_current = self.create_publisher(SampleBlock, CURRENT, DATA_QOS)
+        self._pub_truth = self.create_publisher(BenchTruth, TRUTH, DATA_QOS)
+        self._pub_clock = self.create_publisher(ClockMsg, CLOCK, DATA_QOS)
         # Commands: the tagged reader attributes each to its publisher; the raw subscription
         # on the same topic wakes the bench (and is the data path where there is no reader).
-        self._command_topic = self.resolve_topic_name(COMMAND_TOPIC)
+        self._command_topic = self.resolve_topic_name(COMMAND)
         self._senders: dict[bytes, str | None] = {}  # GID -> node name (None: not known)
         self._commander_gid: bytes | None = None
         self._warned: set[bytes] = set()
@@ -434,16 +213,16 @@ class BenchNode(Node):
         self._lag_since: float | None = None
         try:
             self._reader: PublisherTaggedReader | None = PublisherTaggedReader(
-                self, COMMAND_TOPIC, ActuatorCommand)
+                self, COMMAND, ActuatorCommand)
         except (OSError, AttributeError, TypeError) as err:
             self._reader = None
             self.get_logger().warning(
                 f'the publisher of a command cannot be identified here ({err}): commands from '
                 'every publisher are taken')
         self._sub_command = self.create_subscription(
-            ActuatorCommand, COMMAND_TOPIC, self._on_doorbell, DATA_QOS, raw=True
+            ActuatorCommand, COMMAND, self._on_doorbell, DATA_QOS, raw=True
         )
-        self.create_subscription(Float64, LOAD_TOPIC, self._on_load, DATA_QOS)
+        self.create_subscription(Float64, LOAD, self._on_load, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -477,78 +256,74 @@ class BenchNode(Node):
     # -- parameters --------------------------------------------------------------------
     def _declare_parameters(self) -> None:
         d = self.declare_parameter
-        d('transducer', 'rc', ParameterDescriptor(
-            description='transducer model: rc (series-RC reference load), tube, stack',
-            read_only=True))
-        d('power_stage', 'ideal', ParameterDescriptor(
-            description='power stage: ideal (voltage source, with rc), hva (with tube), '
-                        'flyback (with stack)', read_only=True))
-        d('sample_rate', 1024.0, _float_param('sample rate, Hz', 1.0, 1.0e7))
-        d('block_size', 32, _int_param('samples per block (>= 1)', 1, 1_000_000))
-        d('duration', 0.0, _float_param('sim time to run, s (0: no end)', 0.0, 1.0e9))
-        d('lockstep', True, ParameterDescriptor(
-            description='true: wait for the answering command each block and publish /clock; '
-                        'false: pace to wall-clock time and use the latest command',
-            read_only=True))
-        d('lockstep_timeout', 1.0, _float_param(
+        d('transducer', 'rc', text_param(
+            'transducer model: rc (series-RC reference load), tube, stack'))
+        d('power_stage', 'ideal', text_param(
+            'power stage: ideal (voltage source, with rc), hva (with tube), flyback (with stack)'))
+        d('sample_rate', 1024.0, float_param('sample rate, Hz', 1.0, 1.0e7))
+        d('block_size', 32, int_param('samples per block (>= 1)', 1, 1_000_000))
+        d('duration', 0.0, float_param('sim time to run, s (0: no end)', 0.0, 1.0e9))
+        d('lockstep', True, bool_param(
+            'true: wait for the answering command each block and publish /clock; '
+            'false: pace to wall-clock time and use the latest command'))
+        d('lockstep_timeout', 1.0, float_param(
             'wall time to wait for the answering command before holding the last one, s',
             0.001, 3600.0, read_only=False))
-        d('safe_after_timeouts', 3, _int_param(
+        d('safe_after_timeouts', 3, int_param(
             'lockstep: consecutive timeouts without any command after which the bench '
             'commands 0 V (until a command arrives), 1', 1, 1000))
-        d('commander', '', ParameterDescriptor(
-            description='the node whose commands the bench applies (relative names in the '
-                        "bench's namespace); empty: the first node heard. Commands from any "
-                        'other node are ignored and counted', read_only=True))
-        d('command_timeout', 0.0, _float_param(
+        d('commander', '', text_param(
+            'the node whose commands the bench applies (relative names in the '
+            "bench's namespace); empty: the first node heard. Commands from any "
+            'other node are ignored and counted'))
+        d('command_timeout', 0.0, float_param(
             'real time: wall time without a command after which the bench commands 0 V, s '
             '(0: 1.5 block periods)', 0.0, 3600.0))
-        d('hold_start', False, ParameterDescriptor(
-            description='true: do not start until this is set to false (a runner sets it once '
-                        'its recorder is connected); false: start once a command publisher is '
-                        'present'))
-        d('exit_when_done', not self.get_parameter('hold_start').value, ParameterDescriptor(
-            description='a bench process with a duration exits 0 once the run is complete and '
-                        'its last blocks are delivered; false: it stays up until stopped '
-                        '(default: true, false when hold_start is true at start: a runner '
-                        'that gates the start also ends the run)'))
-        d('seed', 0, _int_param('seed of the measurement noise', 0, 2**31 - 1))
-        d('rc_resistance', 1.0e6, _float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
-        d('rc_capacitance', 1.0e-9, _float_param('RC load: capacitance C, F', 1e-18, 1e3))
-        d('probe_frequency', 32.0, _float_param('tube/hva: probing sine frequency, Hz',
-                                                0.0, 1.0e6))
-        d('probe_amplitude', 100.0, _float_param('tube/hva: probing sine amplitude, V (0: off)',
-                                                 0.0, 1.0e4))
-        d('initial_voltage', 0.0, _float_param('stack/flyback: voltage across C_p at t = 0, V',
-                                               0.0, 1.0e4))
-        d('current_sampling', 'instantaneous', ParameterDescriptor(
-            description='tube/hva current monitor: instantaneous (sampled at the sample '
-                        'instants, the paper\'s dSPACE) or mean (each sample the mean over its '
-                        'interval: charge-conserving, for charge-integrating estimators)',
-            read_only=True))
-        d('mechanics', 'free', ParameterDescriptor(
-            description='stack/flyback: free (the load force acts), blocked (strain held at '
-                        'blocked_strain; truth.force = the holding force) or position (the '
-                        'drive steps the strain; load ignored)', read_only=True))
-        d('blocked_strain', 0.0, _float_param(
+        d('hold_start', False, bool_param(
+            'true: do not start until this is set to false (a runner sets it once '
+            'its recorder is connected); false: start once a command publisher is '
+            'present', read_only=False))
+        d('exit_when_done', not self.get_parameter('hold_start').value, bool_param(
+            'a bench process with a duration exits 0 once the run is complete and '
+            'its last blocks are delivered; false: it stays up until stopped '
+            '(default: true, false when hold_start is true at start: a runner '
+            'that gates the start also ends the run)', read_only=False))
+        d('seed', 0, int_param('seed of the measurement noise', 0, 2**31 - 1))
+        d('rc_resistance', 1.0e6, float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
+        d('rc_capacitance', 1.0e-9, float_param('RC load: capacitance C, F', 1e-18, 1e3))
+        d('probe_frequency', 32.0, float_param('tube/hva: probing sine frequency, Hz',
+                                               0.0, 1.0e6))
+        d('probe_amplitude', 100.0, float_param('tube/hva: probing sine amplitude, V (0: off)',
+                                                0.0, 1.0e4))
+        d('initial_voltage', 0.0, float_param('stack/flyback: voltage across C_p at t = 0, V',
+                                              0.0, 1.0e4))
+        d('current_sampling', 'instantaneous', text_param(
+            'tube/hva current monitor: instantaneous (sampled at the sample '
+            'instants, the paper\'s dSPACE) or mean (each sample the mean over its '
+            'interval: charge-conserving, for charge-integrating estimators)'))
+        d('mechanics', 'free', text_param(
+            'stack/flyback: free (the load force acts), blocked (strain held at '
+            'blocked_strain; truth.force = the holding force) or position (the '
+            'drive steps the strain; load ignored)'))
+        d('blocked_strain', 0.0, float_param(
             'stack/flyback, mechanics blocked: compression strain held, 1', -0.4, 0.8))
-        d('drive_step_times', [0.0], ParameterDescriptor(
-            description='stack/flyback, mechanics position: times of the drive strain steps, '
-                        's (increasing, the first 0: the initial strain)', read_only=True))
-        d('drive_step_strains', [0.0], ParameterDescriptor(
-            description='stack/flyback, mechanics position: compression strain reference from '
-                        'each step time on, 1', read_only=True))
-        d('drive_time_constant', 1.0e-3, _float_param(
+        d('drive_step_times', [0.0], text_param(
+            'stack/flyback, mechanics position: times of the drive strain steps, '
+            's (increasing, the first 0: the initial strain)'))
+        d('drive_step_strains', [0.0], text_param(
+            'stack/flyback, mechanics position: compression strain reference from '
+            'each step time on, 1'))
+        d('drive_time_constant', 1.0e-3, float_param(
             'stack/flyback, held mechanics: time constant of the drive\'s critically damped '
             'response, s', 1.0e-6, 10.0))
         # The tube's viscoelastic parameters (de_hw_sim.tube; de_identify fits them to Table II).
-        d('tube_set_modulus', TubeConfig.set_modulus, _float_param(
+        d('tube_set_modulus', TubeConfig.set_modulus, float_param(
             'tube/hva: modulus of the set network mu_set, Pa', 1.0e2, 1.0e7))
-        d('tube_creep_modulus', TubeConfig.creep_modulus, _float_param(
+        d('tube_creep_modulus', TubeConfig.creep_modulus, float_param(
             'tube/hva: modulus of the axial creep branch k_c, Pa', 1.0e2, 1.0e7))
-        d('tube_axial_viscosity', TubeConfig.axial_viscosity, _float_param(
+        d('tube_axial_viscosity', TubeConfig.axial_viscosity, float_param(
             'tube/hva: axial dashpot eta_1, Pa s', 1.0e2, 1.0e8))
-        d('tube_hoop_viscosity', TubeConfig.hoop_viscosity, _float_param(
+        d('tube_hoop_viscosity', TubeConfig.hoop_viscosity, float_param(
             'tube/hva: hoop dashpot eta_2, Pa s', 1.0e2, 1.0e8))
         # The actuator's ratings (de_hw_sim.models.rated_limits): at most the pair's own, so a
         # controller that reads them never sees more than the hardware takes.
@@ -557,12 +332,12 @@ class BenchNode(Node):
                                            self.get_parameter('power_stage').value)
         except BenchModelError:
             return  # not a simulated pair: _make_model says so
-        d('rated_voltage', voltage, _float_param(
+        d('rated_voltage', voltage, float_param(
             'rated actuation command magnitude, V: VOLTAGE commands beyond it are clipped and '
             f'counted (at most this pair\'s {voltage:g} V; stack/flyback: also the converter\'s '
             'cut-off)', 0.0, voltage))
         if energy is not None:
-            d('rated_energy', energy, _float_param(
+            d('rated_energy', energy, float_param(
                 'stack/flyback: rated field energy U_c,diel,max, J: the converter\'s cut-off '
                 f'and over-voltage protection level (at most {energy:g} J)', 0.0, energy))
 

@@ -113,9 +113,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
+
 from de_hw_sim.bench_model import BenchModelError
-from de_hw_sim.bench_model import MODE_POWER
-from de_hw_sim.bench_model import MODE_VOLTAGE
 
 _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase
 _TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this

@@ -21,12 +21,12 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.bench_model import Truth
 
 

@@ -5,6 +5,7 @@ import time
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
+from de_node_common.qos import DATA_QOS
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
@@ -14,7 +15,6 @@ from std_msgs.msg import Float64
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
 
 pytestmark = pytest.mark.ros
 

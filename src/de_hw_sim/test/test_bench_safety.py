@@ -10,6 +10,7 @@ import math
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
+from de_node_common.qos import DATA_QOS
 import numpy as np
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
@@ -21,11 +22,10 @@ from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import Truth
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
-from de_hw_sim.bench_node import qualified_node_name
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import non_finite
+from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_hw_sim.tube_bench import TubeHvaBench

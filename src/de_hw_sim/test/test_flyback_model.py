@@ -2,11 +2,11 @@
 
 import math
 
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 import pytest
 
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_POWER
-from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError

@@ -15,12 +15,12 @@ C_p0 = 6 nF (16.7 V).
 
 import math
 
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 import pytest
 
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_POWER
-from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError

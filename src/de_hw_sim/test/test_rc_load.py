@@ -1,11 +1,11 @@
 """The series-RC reference load against its closed-form response."""
 
+from de_node_common.codes import MODE_POWER
 import numpy as np
 import pytest
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_POWER
 from de_hw_sim.rc_load import rc_step_current
 from de_hw_sim.rc_load import RcLoadBench
 from de_hw_sim.rc_load import RcLoadConfig

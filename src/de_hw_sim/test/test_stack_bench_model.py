@@ -1,12 +1,12 @@
 """Tests of the stack bench: stack transducer + flyback converter + sensors (Section 5.1)."""
 
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 import pytest
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_POWER
-from de_hw_sim.bench_model import MODE_VOLTAGE
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.stack import DriveConfig

@@ -3,12 +3,12 @@
 import dataclasses
 import math
 
+from de_node_common.codes import MODE_POWER
 import numpy as np
 import pytest
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import MODE_POWER
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig

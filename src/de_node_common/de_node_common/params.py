@@ -39,16 +39,17 @@ def text_param(description: str, *, read_only: bool = True) -> ParameterDescript
     return ParameterDescriptor(description=description, read_only=read_only)
 
 
+def bool_param(description: str, *, read_only: bool = True) -> ParameterDescriptor:
+    """A boolean parameter; say in ``description`` what true and false do."""
+    return ParameterDescriptor(description=description, read_only=read_only)
+
+
 def check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
     """Return ``value`` if it is one of ``choices``, else raise naming the parameter."""
     if value not in choices:
         msg = f'parameter {name} must be one of {", ".join(choices)}, got {value!r}'
         raise NodeParameterError(msg)
     return value
-
-
-
-
 
 
 def declare_stamp_guard(node, max_step: float, what: str, blocks: str) -> None:

@@ -21,6 +21,15 @@ def time_from_ns(ns: int) -> Time:
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:
+    """
+    Time of stream index ``index`` (sample ``index`` at ``index / sample_rate``) as a ROS stamp.
+
+    :param offset_ns: the time of index 0, ns (0 in lockstep; the start time in real time).
+    """
+    return time_from_ns(offset_ns + round(index * 1e9 / sample_rate))
+
+
 def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int:
     """Time of the last of ``n_samples`` samples whose first is at ``first_stamp``, ns."""
     return stamp_ns(first_stamp) + round((n_samples - 1) * 1e9 / sample_rate)
