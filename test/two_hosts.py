@@ -27,13 +27,13 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from de_bringup.nodes.recorder_node import RecorderNode
-from de_bringup.graph.runner import _drain
-from de_bringup.graph.runner import _Interrupted
-from de_bringup.graph.runner import _node_class
-from de_bringup.graph.runner import _release_bench
+from de_bringup.graph.runner import drain_recorder
 from de_bringup.graph.runner import Monitor
+from de_bringup.graph.runner import node_class
+from de_bringup.graph.runner import release_benches
 from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunInterrupted
+from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import StopSignals
 
@@ -55,7 +55,7 @@ def main(argv: list) -> int:
     status = 0
     try:
         for executable, params in spec['nodes']:
-            built[executable] = _node_class(executable)(
+            built[executable] = node_class(executable)(
                 parameter_overrides=_overrides(params), context=context)
             nodes.append(built[executable])
         if spec.get('recorder'):
@@ -65,7 +65,7 @@ def main(argv: list) -> int:
         for node in nodes:
             executor.add_node(node)
         if spec.get('release'):
-            _release_bench(executor, monitor, recorder, ['/bench'], None, print, stop,
+            release_benches(executor, monitor, recorder, ['/bench'], None, print, stop,
                            timeout=30.0)
         Path(spec['ready']).touch()
         duration = spec.get('duration')
@@ -73,13 +73,13 @@ def main(argv: list) -> int:
             if duration is not None and monitor.sim_time >= duration - 1e-9:
                 # the run's end: what is still in flight to the recorder is drained first
                 if recorder is not None:
-                    _drain(executor, recorder)
+                    drain_recorder(executor, recorder)
                 break
             executor.spin_once(timeout_sec=0.05)
     except RunError as err:
         print(f'two_hosts: {err}', file=sys.stderr)
         status = 1
-    except _Interrupted:
+    except RunInterrupted:
         print('two_hosts: stopped before the bench was released', file=sys.stderr)
     finally:
         result = {'sim_time': monitor.sim_time, 'counts': {}, 'status': {},

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from de_bringup.graph.runner import _die_with_parent
+from de_bringup.graph.runner import parent_death_preexec
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import parse_value
@@ -107,8 +107,8 @@ def test_a_child_started_with_the_runners_preexec_gets_sigterm_when_its_parent_d
     # SIGKILLed; the child must not outlive it.
     code = (
         'import subprocess, sys, time\n'
-        'from de_bringup.graph.runner import _die_with_parent\n'
-        "child = subprocess.Popen(['sleep', '60'], preexec_fn=_die_with_parent())\n"
+        'from de_bringup.graph.runner import parent_death_preexec\n'
+        "child = subprocess.Popen(['sleep', '60'], preexec_fn=parent_death_preexec())\n"
         'print(child.pid, flush=True)\n'
         'time.sleep(60)\n')
     parent = subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.PIPE, text=True,
@@ -124,7 +124,7 @@ def test_a_child_started_with_the_runners_preexec_gets_sigterm_when_its_parent_d
             parent.kill()
         if child is not None and not _gone_within(child, 0.0):
             os.kill(child, signal.SIGKILL)
-    assert _die_with_parent() is not None
+    assert parent_death_preexec() is not None
 
 
 def _gone_within(pid, timeout):

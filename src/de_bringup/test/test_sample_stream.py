@@ -12,7 +12,7 @@ import pytest
 
 from de_bringup.nodes.sample_stream_node import per_sample
 from de_bringup.nodes.sample_stream_node import SampleStreamNode
-from de_bringup.nodes.sample_stream_node import STREAM_QOS
+from de_node_common.qos import RECORD_QOS
 
 pytestmark = pytest.mark.ros
 
@@ -46,8 +46,8 @@ def test_a_live_block_comes_out_sample_by_sample_with_its_stamps(
     probe = ros_graph.add(Node('probe', context=ros_graph.context, namespace=namespace))
     got = {'voltage_samples': [], 'current_samples': []}
     for topic, out in got.items():
-        probe.create_subscription(SampleBlock, topic, out.append, STREAM_QOS)
-    pubs = {t: probe.create_publisher(SampleBlock, t, STREAM_QOS) for t in ('voltage', 'current')}
+        probe.create_subscription(SampleBlock, topic, out.append, RECORD_QOS)
+    pubs = {t: probe.create_publisher(SampleBlock, t, RECORD_QOS) for t in ('voltage', 'current')}
     ex = ros_graph.executor
     assert spin_until(ex, lambda: all(p.get_subscription_count() for p in pubs.values()))
     assert spin_until(ex, lambda: all(probe.count_publishers(t) for t in got))
@@ -70,8 +70,8 @@ def test_decimation_publishes_every_nth_sample(ros_graph, namespace, spin_until)
                                    parameter_overrides=[Parameter('decimation', value=10)]))
     probe = ros_graph.add(Node('probe', context=ros_graph.context, namespace=namespace))
     got = []
-    probe.create_subscription(SampleBlock, 'voltage_samples', got.append, STREAM_QOS)
-    pub = probe.create_publisher(SampleBlock, 'voltage', STREAM_QOS)
+    probe.create_subscription(SampleBlock, 'voltage_samples', got.append, RECORD_QOS)
+    pub = probe.create_publisher(SampleBlock, 'voltage', RECORD_QOS)
     ex = ros_graph.executor
     assert spin_until(ex, lambda: pub.get_subscription_count() > 0)
     assert spin_until(ex, lambda: probe.count_publishers('voltage_samples') > 0)

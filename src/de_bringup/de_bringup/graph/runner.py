@@ -76,21 +76,22 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter import parameter_dict_from_yaml_file
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_topic_name import validate_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
-from de_bringup.nodes.recorder_node import CONTRACT_TOPICS
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import StopSignals
 from de_node_common.node_main import unknown_parameter_warnings
+from de_node_common.qos import CLOCK_QOS
+from de_node_common.qos import DATA_QOS
+from de_node_common.topics import CLOCK
+from de_node_common.topics import CONTRACT
 
 # Executable name -> (package, 'module:NodeClass'): the nodes the runner can compose.
 NODE_REGISTRY = {
@@ -112,8 +113,8 @@ class RunError(Exception):
     """A run could not be set up or did not complete; the message is one line."""
 
 
-class _Interrupted(Exception):
-    """SIGINT or SIGTERM arrived during a run."""
+class RunInterrupted(Exception):
+    """SIGINT or SIGTERM arrived during a run (the run loop, not a signal handler, raises it)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -222,7 +223,7 @@ class RunSpec:
 
     def clock_topic(self, rig: str) -> str:
         """The ``/clock`` a rig's nodes use: remapped per rig when there are several."""
-        return f'{rig}/clock' if self.rigs else '/clock'
+        return f'{rig}{CLOCK}' if self.rigs else CLOCK
 
 
 @dataclasses.dataclass
@@ -289,24 +290,23 @@ class Monitor(Node):
     :param blocks: ``topics`` are ``SampleBlock`` topics, not ``/clock`` ones.
     """
 
-    def __init__(self, topics: tuple[str, ...] = ('/clock',), *, blocks: bool = False,
+    def __init__(self, topics: tuple[str, ...] = (CLOCK,), *, blocks: bool = False,
                  **kwargs) -> None:
         super().__init__('run_monitor', **kwargs)
         self.topics = tuple(topics)
         self.sim_time = 0.0
         self.last_progress = time.monotonic()
         self._times = dict.fromkeys(self.topics, 0.0)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         for topic in self.topics:
             if blocks:
                 self.create_subscription(
                     SampleBlock, topic, lambda msg, topic=topic: self._advance(
                         topic, (msg.first_index + len(msg.data)) / msg.sample_rate
-                        if msg.sample_rate > 0.0 else None), qos)
+                        if msg.sample_rate > 0.0 else None), DATA_QOS)
             else:
                 self.create_subscription(
                     ClockMsg, topic, lambda msg, topic=topic: self._advance(
-                        topic, msg.clock.sec + msg.clock.nanosec * 1e-9), qos)
+                        topic, msg.clock.sec + msg.clock.nanosec * 1e-9), CLOCK_QOS)
 
     def _advance(self, topic: str, t: float | None) -> None:
         if t is None:
@@ -316,7 +316,8 @@ class Monitor(Node):
         self.last_progress = time.monotonic()
 
 
-def _node_class(executable: str) -> type:
+def node_class(executable: str) -> type:
+    """The ``Node`` subclass of a ``NODE_REGISTRY`` executable (imported on first use)."""
     module, cls = NODE_REGISTRY[executable][1].split(':')
     return getattr(importlib.import_module(module), cls)
 
@@ -428,14 +429,24 @@ def _overrides(params: dict) -> list[Parameter]:
     return [Parameter(name, value=value) for name, value in params.items()]
 
 
-def _check_namespace(namespace: str) -> None:
-    """A namespace as rclpy takes it ('' none, relative made absolute), else RunError."""
+def namespace_problem(namespace: str) -> str:
+    """
+    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes
+    it: '' is the root, a relative one is made absolute).
+    """
     if not namespace:
-        return
+        return ''
     try:
         validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
     except NameValidationException as err:
-        raise RunError(f'namespace: {one_line_error(err)}') from None
+        return one_line_error(err)
+    return ''
+
+
+def _check_namespace(namespace: str) -> None:
+    problem = namespace_problem(namespace)
+    if problem:
+        raise RunError(f'namespace: {problem}')
 
 
 def _value_problem(value) -> str:
@@ -509,7 +520,7 @@ def _check_bag_path(bag: Path) -> None:
 PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> Callable[[], None] | None:
+def parent_death_preexec() -> Callable[[], None] | None:
     """
     A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL.
 
@@ -541,7 +552,7 @@ class _Children:
 
         self._procs: list[tuple[str, subprocess.Popen]] = []
         self._tmp = tempfile.TemporaryDirectory(prefix='de_run_')
-        die_with_parent = _die_with_parent()
+        die_with_parent = parent_death_preexec()
         for i, node in enumerate(spec.nodes):
             package = NODE_REGISTRY[node.executable][0]
             exe = Path(get_package_prefix(package)) / 'lib' / package / node.executable
@@ -631,7 +642,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                                                f'/clock:={spec.clock_topic(rig)}']}
                 for node in spec.nodes:
                     try:
-                        nodes.append(_converting(_node_class(node.executable))(
+                        nodes.append(_converting(node_class(node.executable))(
                             parameter_overrides=_overrides(_node_parameters(spec, node)),
                             **rig_kwargs))
                     except (ParameterException, ValueError, NameValidationException,
@@ -653,7 +664,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             if spec.topics is not None:
                 rec_params['topics'] = list(spec.topics)
             elif not spec.lockstep:
-                rec_params['topics'] = [t for t in CONTRACT_TOPICS if t != '/clock']
+                rec_params['topics'] = [t for t in CONTRACT if t != CLOCK]
             try:
                 recorder = RecorderNode(parameter_overrides=_overrides(rec_params), **kwargs)
             except (ParameterException, ValueError) as err:
@@ -662,12 +673,12 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             executor.add_node(recorder)
 
         bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
-        _release_bench(executor, monitor, recorder, bench_names, children, log, stop)
+        release_benches(executor, monitor, recorder, bench_names, children, log, stop)
         t_start = time.monotonic()
         last_report = t_start
         while monitor.sim_time < spec.duration - 1e-9:
             if stop.requested:
-                raise _Interrupted
+                raise RunInterrupted
             executor.spin_once(timeout_sec=0.05)
             now = time.monotonic()
             if children is not None:
@@ -684,8 +695,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                     on_progress(monitor.sim_time, now - t_start)
         wall = time.monotonic() - t_start
         if recorder is not None:
-            _drain(executor, recorder)
-    except _Interrupted:
+            drain_recorder(executor, recorder)
+    except RunInterrupted:
         interrupted = True
         wall = time.monotonic() - t_start if t_start else 0.0
         log('interrupted: closing the bag')
@@ -743,7 +754,7 @@ def _check_graph(executor, monitor, spec, built, children, stop, timeout: float 
     patience = None
     while True:
         if stop.requested:
-            raise _Interrupted
+            raise RunInterrupted
         if children is not None:
             children.check()
         endpoints = _run_endpoints(monitor, spec, built)
@@ -761,14 +772,14 @@ def _check_graph(executor, monitor, spec, built, children, stop, timeout: float 
         executor.spin_once(timeout_sec=0.05)
 
 
-def _release_bench(executor, monitor, recorder, bench_names, children, log, stop,
+def release_benches(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
     """Wait until the recorder hears every publisher, then set each bench's hold_start false."""
     clients = [AsyncParameterClient(monitor, name) for name in bench_names]
     deadline = time.monotonic() + timeout
     while True:
         if stop.requested:
-            raise _Interrupted
+            raise RunInterrupted
         executor.spin_once(timeout_sec=0.05)
         if children is not None:
             children.check()
@@ -786,7 +797,7 @@ def _release_bench(executor, monitor, recorder, bench_names, children, log, stop
     futures = [c.set_parameters([Parameter('hold_start', value=False)]) for c in clients]
     while not all(f.done() for f in futures):
         if stop.requested:
-            raise _Interrupted
+            raise RunInterrupted
         executor.spin_once(timeout_sec=0.05)
         if time.monotonic() > deadline + 5.0:
             msg = 'the bench did not answer the start request'
@@ -799,7 +810,7 @@ def _release_bench(executor, monitor, recorder, bench_names, children, log, stop
     log('bench released' if len(futures) == 1 else f'{len(futures)} benches released')
 
 
-def _drain(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
+def drain_recorder(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
     """
     Spin until the recorder has received nothing new for ``quiet`` seconds; setpoints do not
     count (a waveform on the system clock, in real time, goes on publishing after the end).
@@ -927,13 +938,18 @@ def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
         raise RunError(f'params file {path}: {err}') from None
 
 
+def command_parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
+    """The argument parser of a command-line tool: its name, what it does, one example."""
+    return argparse.ArgumentParser(prog=prog, description=description,
+                                   epilog=f'example: {example}')
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_run',
-        description='Compose nodes in one process (or one process each), run them in lockstep '
-                    '(or in real time) to a sim-time end and record a rosbag2 bag into bags/.',
-        epilog='example: de_run bench constant_command -p bench:block_size=32 '
-               '-p constant_command:voltage=100.0 --duration 2 --bag bags/try1')
+    parser = command_parser(
+        'de_run', 'Compose nodes in one process (or one process each), run them in lockstep '
+                  '(or in real time) to a sim-time end and record a rosbag2 bag into bags/.',
+        'de_run bench constant_command -p bench:block_size=32 -p constant_command:voltage=100.0 '
+        '--duration 2 --bag bags/try1')
     parser.add_argument('nodes', nargs='+', metavar='NODE',
                         help=f'nodes to run: {", ".join(sorted(NODE_REGISTRY))}')
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME=VALUE',

@@ -44,9 +44,6 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import NameValidationException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -57,30 +54,27 @@ from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_bringup.bag.storage import offered_qos
 from de_bringup.bag.storage import STORAGES
+from de_node_common import topics
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import run_node
+from de_node_common.qos import RECORD_QOS
+from de_node_common.qos import SETPOINT_RECORD_QOS
 
-# The contract's topics (DESIGN.md) and their types.
+# The contract's topics (docs/CONTRACT.md) and their types, in the contract's order.
 CONTRACT_TOPICS = {
-    'voltage': SampleBlock,
-    'current': SampleBlock,
-    'capacitance': CapacitanceEstimate,
-    'strain': StrainEstimate,
-    'setpoint': Setpoint,
-    'command': ActuatorCommand,
-    'truth': BenchTruth,
-    'load': Float64,
-    '/clock': ClockMsg,
+    topics.VOLTAGE: SampleBlock,
+    topics.CURRENT: SampleBlock,
+    topics.CAPACITANCE: CapacitanceEstimate,
+    topics.STRAIN: StrainEstimate,
+    topics.SETPOINT: Setpoint,
+    topics.COMMAND: ActuatorCommand,
+    topics.TRUTH: BenchTruth,
+    topics.LOAD: Float64,
+    topics.CLOCK: ClockMsg,
 }
-# Deep queues: a recorder that falls behind for a moment must not drop (no back-pressure).
-RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-# Setpoints are published transient-local (a source publishes ahead, before the run starts):
-# the recorder asks for the history too, so the bag has the first setpoints.
-SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
-RIG_INPUTS = ('setpoint', 'load')
+RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
 
 
 def type_name(msg_class) -> str:
@@ -126,17 +120,17 @@ class RecorderNode(Node):
             msg = f"stamps must be auto, sim or system, got {stamps!r}"
             raise ValueError(msg)
         storage = self.get_parameter('storage').value
-        topics = list(self.get_parameter('topics').value)
+        wanted = list(self.get_parameter('topics').value)
         if storage not in STORAGES:
             msg = f'storage must be one of {sorted(STORAGES)}, got {storage!r}'
             raise ValueError(msg)
-        if not topics:
+        if not wanted:
             msg = 'topics is empty: nothing to record'
             raise ValueError(msg)
         # Every name is checked before the bag directory is created: a refused start leaves
         # nothing behind. A topic given twice (or as voltage and /voltage) is recorded once.
         resolved = {}
-        for topic in topics:
+        for topic in wanted:
             resolved.setdefault(self._resolve(topic), topic)
         try:
             self._writer = BagWriter(bag, storage, make_typestore(), segment_duration)
@@ -164,7 +158,7 @@ class RecorderNode(Node):
         self._pending = []
         # /clock first: the executor serves a node's ready subscriptions in creation order, so
         # a block's /clock is taken before the block's messages that arrived with it.
-        for name, topic in sorted(resolved.items(), key=lambda item: item[1] != '/clock'):
+        for name, topic in sorted(resolved.items(), key=lambda item: item[1] != topics.CLOCK):
             msg_class = CONTRACT_TOPICS.get(topic)
             if msg_class is None:
                 self._pending.append(name)
@@ -222,9 +216,13 @@ class RecorderNode(Node):
                 stamp = self.get_clock().now().nanoseconds
             self._writer.write(topic, stamp, data)
 
+        # Deep queues: a recorder that falls behind for a moment must not drop (no
+        # back-pressure). Setpoints are published transient-local (a source publishes ahead,
+        # before the run starts): the recorder asks for the history too, so the bag has the
+        # first setpoints.
         self._subs[topic] = self.create_subscription(
             msg_class, topic, on_message,
-            SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == 'setpoint' else RECORD_QOS,
+            SETPOINT_RECORD_QOS if topic.rsplit('/', 1)[-1] == topics.SETPOINT else RECORD_QOS,
             raw=True)
 
     def _hold(self, topic: str, data: bytes) -> None:

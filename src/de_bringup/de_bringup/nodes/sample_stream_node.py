@@ -17,8 +17,9 @@ the choice does not depend on the block size (a 20 kHz stack run at ``decimation
 1 kHz per topic).
 
 It subscribes to the bench's data topics like an estimator (reliable, depth 10), so in
-lockstep it costs the loop its callback time; it publishes reliable, depth 1000, which
-Foxglove's bridge and PlotJuggler match whether they ask for reliable or best effort.
+lockstep it costs the loop its callback time; it publishes as a recorder subscribes (reliable,
+depth 1000: ``de_node_common.qos.RECORD_QOS``), which Foxglove's bridge and PlotJuggler match
+whether they ask for reliable or best effort.
 """
 
 from __future__ import annotations
@@ -28,18 +29,17 @@ import sys
 from de_interfaces.msg import SampleBlock
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 
 from de_node_common.node_main import run_node
+from de_node_common import topics
 from de_node_common.qos import DATA_QOS
+from de_node_common.qos import RECORD_QOS
 from de_node_common.params import int_param
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
 # input topic -> output topic
-TOPICS = {'voltage': 'voltage_samples', 'current': 'current_samples'}
-STREAM_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+TOPICS = {topics.VOLTAGE: 'voltage_samples', topics.CURRENT: 'current_samples'}
 MAX_INDEX = 2**64 - 1  # SampleBlock.first_index is a uint64
 
 
@@ -73,7 +73,7 @@ class SampleStreamNode(Node):
         self._rate_said = False
         self._pubs = {}
         for source, target in TOPICS.items():
-            self._pubs[source] = self.create_publisher(SampleBlock, target, STREAM_QOS)
+            self._pubs[source] = self.create_publisher(SampleBlock, target, RECORD_QOS)
             self.create_subscription(
                 SampleBlock, source,
                 lambda msg, source=source: self._on_block(source, msg), DATA_QOS)

@@ -43,8 +43,10 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
 
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_bringup.graph.runner import command_parser
+from de_bringup.graph.runner import namespace_problem
 from de_node_common.node_main import one_line_error
+from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamps import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
@@ -175,12 +177,12 @@ class Delivery:
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_setpoint',
-        description='Send one setpoint (de_interfaces/Setpoint, transient-local) to a running '
-                    'rig; print the nodes that received (acknowledged) it. Exit 1 when none did.',
-        epilog='example: de_setpoint 0.4e-3 --quantity displacement --namespace /act1 '
-               '--wait-for pi_controller recorder')
+    parser = command_parser(
+        'de_setpoint', 'Send one setpoint (de_interfaces/Setpoint, transient-local) to a '
+                       'running rig; print the nodes that received (acknowledged) it. Exit 1 '
+                       'when none did.',
+        'de_setpoint 0.4e-3 --quantity displacement --namespace /act1 --wait-for pi_controller '
+        'recorder')
     parser.add_argument('value', type=float, help='value in SI units (m, 1, V, N or J)')
     parser.add_argument('--quantity', choices=sorted(QUANTITIES), default='displacement')
     parser.add_argument('--at', type=float, default=0.0,
@@ -207,12 +209,9 @@ def _check_args(args: argparse.Namespace) -> str | None:
         value = getattr(args, option)
         if not (math.isfinite(value) and value >= 0.0):
             return f'--{option} must be >= 0 s, got {value}'
-    if args.namespace:
-        try:  # as rclpy takes it: a relative namespace is made absolute
-            validate_namespace(args.namespace if args.namespace.startswith('/')
-                               else '/' + args.namespace)
-        except InvalidNamespaceException as err:
-            return f'--namespace: {one_line_error(err)}'
+    problem = namespace_problem(args.namespace)
+    if problem:
+        return f'--namespace: {problem}'
     return None
 
 
