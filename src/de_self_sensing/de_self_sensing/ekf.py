@@ -366,9 +366,9 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
 
     One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
     Eq. 10): the static force balance of Eq. (19) at the field energy of that charge closes
-    the pair. Fixed-point iteration from ``strain``: ``q = C_p(eps) v_p``
-    (:func:`charge_from_voltage`), then ``eps`` = the static strain at ``U = q^2 / (2 C_p)``
-    (Eq. 11, 19); C_p moves by a few percent, so it converges in a few steps.
+    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain
+    at ``U = q^2 / (2 C_p)`` (Eq. 11, 19), iterated from ``strain``
+    (:func:`de_self_sensing.stack_material.rest_strain`).
 
     :param voltage: measured terminal voltage, V, shape (n,).
     :param current: measured terminal current, A, same samples.
@@ -378,15 +378,10 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
     :param load_tension: the load tension held, Pa (tension positive).
     :returns: (q_p at the block's first sample, C; strain, 1).
     """
-    eps = float(strain)
-    for _ in range(50):
-        q = charge_from_voltage(voltage, current, eps, params, sample_rate)
-        new = mat.static_strain(float(mat.energy_from_charge(q, eps, params)), params,
-                                load_tension)
-        if abs(new - eps) < 1e-12:
-            eps = new
-            break
-        eps = new
+    eps = mat.rest_strain(
+        lambda e: float(mat.energy_from_charge(
+            charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),
+        params, strain=strain, sigma_load=load_tension)
     return charge_from_voltage(voltage, current, eps, params, sample_rate), eps
 
 

@@ -151,28 +151,6 @@ LIVE_CONFIG = {
 }
 
 
-def initial_rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
-    """
-    Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
-
-    Solves Eq. (19) with sigma_load = 0 and U = C_p(eps) v^2 / 2 (Eq. 22) by fixed-point
-    iteration (C_p moves by a few percent, so it converges in a handful of steps).
-
-    :param voltage: v_p, V, >= 0.
-    :param params: stack parameters.
-    :returns: (strain, charge in C).
-    """
-    eps = 0.0
-    for _ in range(50):
-        energy = 0.5 * float(mat.capacitance(eps, params)) * voltage * voltage
-        new = mat.static_strain(energy, params)
-        if abs(new - eps) < 1e-12:
-            eps = new
-            break
-        eps = new
-    return eps, float(mat.capacitance(eps, params)) * voltage
-
-
 class EkfEstimatorNode(Node):
     """EKF (or sensor-based) estimate of the stack's mechanical state, one per block."""
 
@@ -195,7 +173,7 @@ class EkfEstimatorNode(Node):
         self._feedback = p['feedback']
         self._max_block = p['max_block_samples']
         self._gap_tolerance = p['gap_charge_tolerance']
-        eps0, q0 = initial_rest_state(p['initial_voltage'], self._params)
+        eps0, q0 = mat.rest_state(p['initial_voltage'], self._params)
         try:
             self._config = EkfConfig(
                 sample_rate=self._sample_rate, initial_charge=q0,

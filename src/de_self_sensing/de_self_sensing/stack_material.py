@@ -47,6 +47,7 @@ functions return inf/nan beyond, they do not clip).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import dataclasses
 import math
 
@@ -318,7 +319,8 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
         raise MaterialError(msg)
-    target = 2.0 * energy / params.volume - sigma_load  # Eq. (19): sigma_elast(eps) = target
+    # Eq. (19): sigma_elast(eps) = 2 U / V - sigma_load
+    target = float(electrostatic_tension_from_energy(energy, params)) - sigma_load
 
     def residual(eps: float) -> float:
         return float(elastic_tension(eps, params)) - target
@@ -330,3 +332,44 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     while residual(high) < 0.0:
         high = 0.5 * (high + 1.0)
     return float(brentq(residual, low, high, xtol=1e-15, rtol=1e-14))
+
+
+def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
+                strain: float = 0.0, sigma_load: float = 0.0) -> float:
+    """
+    Static strain when the field energy itself depends on the strain (Eq. 19).
+
+    At a held voltage the energy is ``C_p(eps) v_p^2 / 2`` (Eq. 22), at a charge measured
+    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (Eq. 11): either way the strain is the
+    fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
+    ``strain`` (C_p moves by a few percent, so it converges in a handful of steps; at most 50).
+
+    :param energy_at: the field energy U_c,diel at a strain, J.
+    :param params: stack parameters.
+    :param strain: the starting strain, 1.
+    :param sigma_load: tensile load tension held, Pa.
+    :returns: the strain, 1.
+    """
+    eps = float(strain)
+    for _ in range(50):
+        new = static_strain(energy_at(eps), params, sigma_load)
+        if abs(new - eps) < 1e-12:
+            return new
+        eps = new
+    return eps
+
+
+def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
+    """
+    Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
+
+    Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (Eq. 22), solved by
+    :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (Eq. 7, 12).
+
+    :param voltage: v_p, V, >= 0.
+    :param params: stack parameters.
+    :returns: (strain, 1; charge, C).
+    """
+    eps = rest_strain(
+        lambda e: 0.5 * float(capacitance(e, params)) * voltage * voltage, params)
+    return eps, float(capacitance(eps, params)) * voltage

@@ -16,7 +16,6 @@ from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.ekf_estimator_node import DATA_QOS
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
-from de_self_sensing.ekf_estimator_node import initial_rest_state
 
 pytestmark = pytest.mark.ros
 
@@ -65,7 +64,7 @@ def rig(ros_graph, namespace):
 def held_charge_blocks(n_blocks, seed=0):
     """Voltage and current of the charged stack at rest: leakage current, 2 V noise."""
     prm = StackParameters()
-    eps0, q0 = initial_rest_state(V0, prm)
+    eps0, q0 = mat.rest_state(V0, prm)
     rng = np.random.default_rng(seed)
     i = np.full(n_blocks * N, q0 / prm.tau_p)  # replaces the leakage (Eq. 10)
     v = V0 + prm.r_s * i + 2.0 * rng.standard_normal(i.size)

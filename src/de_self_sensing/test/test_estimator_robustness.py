@@ -26,7 +26,6 @@ from rclpy.parameter import Parameter
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
-from de_self_sensing.ekf_estimator_node import initial_rest_state
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 from de_node_common.qos import DATA_QOS
 
@@ -151,7 +150,7 @@ def test_fft_follows_a_stream_to_the_top_of_uint64_and_its_restart(rig, spin_unt
 
 def stack_blocks(n_blocks, voltage, seed=0):
     """The charged stack at rest at ``voltage`` across C_p: leakage current, 2 V noise."""
-    eps0, q0 = initial_rest_state(voltage, PRM)
+    eps0, q0 = mat.rest_state(voltage, PRM)
     rng = np.random.default_rng(seed)
     i = np.full(n_blocks * STACK_N, q0 / PRM.tau_p)
     v = voltage + PRM.r_s * i + 2.0 * rng.standard_normal(i.size)

@@ -79,3 +79,27 @@ def test_static_strain_rejects_negative_energy():
 def test_bad_parameters_raise_naming_the_field(field, value):
     with pytest.raises(MaterialError, match=f'StackParameters.{field} must be'):
         StackParameters(**{field: value})
+
+
+@pytest.mark.parametrize('voltage', [500.0, 1.5e3, 2.0e3, 2.5e3])
+def test_rest_state_at_a_voltage_solves_eq19_with_eq22(voltage):
+    # Table 1 in numbers: the unloaded stack at rest balances the neo-Hookean tension (Eq. 3)
+    # against 2 U / V with U = C_p(eps) v^2 / 2 (Eq. 7, 19, 22); solved here by bisection
+    from scipy.optimize import brentq
+
+    def balance(e):
+        elastic = 1.08e6 / 3.0 * (1.0 / (1.0 - e) - (1.0 - e) ** 2)
+        return elastic - 6e-9 / (1.0 - e) ** 1.85 * voltage ** 2 / 1.4e-6
+
+    eps_ref = brentq(balance, 0.0, 0.5, xtol=1e-15)
+    eps, q = mat.rest_state(voltage, PRM)
+    assert eps == pytest.approx(eps_ref, rel=1e-9)
+    assert q == pytest.approx(6e-9 / (1.0 - eps_ref) ** 1.85 * voltage, rel=1e-9)
+
+
+def test_rest_state_at_2_kv_is_about_1_6_percent_and_0_at_0_v():
+    # small-strain estimate C_p0 v^2 / (V Y) = 1.59 %, raised a little by C_p(eps) growing
+    eps, q = mat.rest_state(2.0e3, PRM)
+    assert 0.0159 < eps < 0.0170 and q == pytest.approx(12.37e-6, rel=0.001)
+    eps0, q0 = mat.rest_state(0.0, PRM)
+    assert eps0 == pytest.approx(0.0, abs=1e-15) and q0 == 0.0
