@@ -6,8 +6,10 @@ voltage (100 V at 32 Hz) rides on the slow actuation voltage (0-2 kV, 0.02-0.1 H
 a series RC at the probing frequency (Fig. 1 b, leakage resistor neglected), so from the
 probe-frequency phasors of terminal voltage and current
 
-    Z = V / I = R + 1 / (j omega C)          # Eq. (2)-(3)
-    R = Re Z,  C = -1 / (omega Im Z)         # Eq. (3)-(4): R_c = 1 / (2 pi f C) = -Im Z
+    Z = V / I = R + 1 / (j omega C)          # tube Eq. (2)-(3)
+    R = Re Z,  C = -1 / (omega Im Z)         # tube Eq. (3)-(4): R_c = 1 / (2 pi f C) = -Im Z
+
+(:mod:`de_self_sensing.impedance`, shared with the sliding estimator).
 
 Windowing (Sec. III-B): samples at F_s = 1024 Hz, windows of N = 64 samples (62.5 ms) with
 50 % overlap (hop 32, one estimate every 31.25 ms). Eq. (11), F_n = (n - 1) F_s / N, puts the
@@ -55,106 +57,23 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 from numpy.lib.stride_tricks import sliding_window_view
 
-DetrendOrder = Literal['none', 'constant', 'linear', 'quadratic']
-# Largest stream index the estimators take: their window ends and the sliding DFT's
-# 'no bad sample yet' marker (-2^62) are int64, so indices stay well inside it. A node feeds
-# them the index counted from its stream's start (a uint64 first_index may be near 2^64).
-MAX_STREAM_INDEX = 2**61
-_TREND_ORDER = {'none': -1, 'constant': 0, 'linear': 1, 'quadratic': 2}
-
-
-class EstimatorConfigError(ValueError):
-    """An estimator was configured with a value it cannot take."""
-
-
-class EstimatorInputError(ValueError):
-    """An estimator was fed samples it cannot use (shapes, indices)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class ImpedanceEstimate:
-    """
-    One impedance estimate at the probing frequency.
-
-    :param last_index: stream index of the last sample used.
-    :param capacitance: C, F (> 0).
-    :param resistance: series resistance R = Re Z, ohm (may come out slightly negative from
-        noise when R is small against the reactance; reported as estimated).
-    :param voltage_amplitude: probe voltage amplitude |V|, V (peak).
-    :param current_amplitude: probe current amplitude |I|, A (peak).
-    """
-
-    last_index: int
-    capacitance: float
-    resistance: float
-    voltage_amplitude: float
-    current_amplitude: float
-
-
-@dataclasses.dataclass(frozen=True)
-class NoEstimate:
-    """
-    A window (or sample) that gave no estimate, and why.
-
-    :param last_index: stream index of the last sample of the window.
-    :param reason: human-readable reason, for the node's (throttled) log.
-    """
-
-    last_index: int
-    reason: str
-
-
-def _check_integer(name: str, field: str, value: object) -> None:
-    """Raise unless ``value`` is an integer >= 1."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        msg = f'{name}.{field} must be an integer >= 1, got {value!r}'
-        raise EstimatorConfigError(msg)
-
-
-def _check_probe_settings(name: str, cfg: object) -> None:
-    """
-    Validate the settings the windowed and the sliding estimators share.
-
-    :param name: the config class name, for messages.
-    :param cfg: a config with sample_rate, window, probe_frequency, detrend,
-        min_probe_voltage, min_probe_current and max_residual_ratio.
-    """
-    if not (math.isfinite(cfg.sample_rate) and cfg.sample_rate > 0.0):
-        msg = f'{name}.sample_rate must be finite and > 0 Hz, got {cfg.sample_rate}'
-        raise EstimatorConfigError(msg)
-    _check_integer(name, 'window', cfg.window)
-    nyquist = cfg.sample_rate / 2.0
-    if not (math.isfinite(cfg.probe_frequency) and 0.0 < cfg.probe_frequency < nyquist):
-        msg = (f'{name}.probe_frequency must be in (0, {nyquist}) Hz (below Nyquist), '
-               f'got {cfg.probe_frequency}')
-        raise EstimatorConfigError(msg)
-    if cfg.window * cfg.probe_frequency / cfg.sample_rate < 1.0:
-        msg = (f'{name}.window must hold at least one probe period '
-               f'({math.ceil(cfg.sample_rate / cfg.probe_frequency)} samples), '
-               f'got {cfg.window}')
-        raise EstimatorConfigError(msg)
-    if cfg.detrend not in _TREND_ORDER:
-        msg = f'{name}.detrend must be one of {tuple(_TREND_ORDER)}, got {cfg.detrend!r}'
-        raise EstimatorConfigError(msg)
-    if cfg.window < 2 + _TREND_ORDER[cfg.detrend] + 2:
-        msg = f'{name}.window {cfg.window} is too short for detrend {cfg.detrend!r}'
-        raise EstimatorConfigError(msg)
-    for field in ('min_probe_voltage', 'min_probe_current'):
-        value = getattr(cfg, field)
-        if not (math.isfinite(value) and value >= 0.0):
-            msg = f'{name}.{field} must be finite and >= 0, got {value}'
-            raise EstimatorConfigError(msg)
-    if math.isnan(cfg.max_residual_ratio) or cfg.max_residual_ratio <= 0.0:
-        msg = (f'{name}.max_residual_ratio must be > 0 (inf disables), got '
-               f'{cfg.max_residual_ratio}')
-        raise EstimatorConfigError(msg)
+from de_self_sensing.impedance import check_integer
+from de_self_sensing.impedance import check_probe_settings
+from de_self_sensing.impedance import DetrendOrder
+from de_self_sensing.impedance import EstimatorConfigError
+from de_self_sensing.impedance import EstimatorInputError
+from de_self_sensing.impedance import ImpedanceEstimate
+from de_self_sensing.impedance import judge
+from de_self_sensing.impedance import NoEstimate
+from de_self_sensing.impedance import paired_block
+from de_self_sensing.impedance import TREND_ORDER
 
 
 @dataclasses.dataclass(frozen=True)
@@ -208,8 +127,8 @@ class FftEstimatorConfig:
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        _check_integer(name, 'hop', self.hop)
-        _check_probe_settings(name, self)
+        check_integer(name, 'hop', self.hop)
+        check_probe_settings(name, self)
         if self.hop > self.window:
             msg = f'{name}.hop must be <= window ({self.window}), got {self.hop}'
             raise EstimatorConfigError(msg)
@@ -256,7 +175,7 @@ def _window_operators(config: FftEstimatorConfig, steps: tuple[int, ...] = ()) -
         weights = np.ones(n)
     # Trend basis in t in [-1, 1] for conditioning.
     t = (m - (n - 1) / 2.0) / ((n - 1) / 2.0)
-    order = _TREND_ORDER[config.detrend]
+    order = TREND_ORDER[config.detrend]
     trend = np.stack([t**q for q in range(order + 1)], axis=1) if order >= 0 \
         else np.zeros((n, 0))
     if steps:
@@ -276,51 +195,6 @@ def _window_operators(config: FftEstimatorConfig, steps: tuple[int, ...] = ()) -
         kernel = weights * np.exp(-1j * w_d * m) * (2.0 / weights.sum())
         phasor = kernel @ detrended
     return _WindowOperators(phasor=phasor.astype(np.complex128), residual=residual)
-
-
-def _judge(
-    config: FftEstimatorConfig | Any,
-    last_index: NDArray[np.int64],
-    p_v: NDArray[np.complex128],
-    p_i: NDArray[np.complex128],
-    res_v: NDArray[np.float64],
-    res_i: NDArray[np.float64],
-    finite: NDArray[np.bool_],
-) -> list[ImpedanceEstimate | NoEstimate]:
-    """Turn phasors (and residual RMS values, or NaN when not checked) into results."""
-    out: list[ImpedanceEstimate | NoEstimate] = []
-    amp_v = np.abs(p_v)
-    amp_i = np.abs(p_i)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        z = p_v / p_i  # Eq. (3)
-        cap = -1.0 / (config.omega * z.imag)  # Eq. (4)
-        ratio_v = res_v / (amp_v / math.sqrt(2.0))
-        ratio_i = res_i / (amp_i / math.sqrt(2.0))
-    limit = config.max_residual_ratio
-    for k in range(len(last_index)):
-        idx = int(last_index[k])
-        if not finite[k]:
-            out.append(NoEstimate(idx, 'non-finite voltage or current samples in window'))
-        elif amp_v[k] < config.min_probe_voltage:
-            out.append(NoEstimate(
-                idx, f'probe voltage amplitude {amp_v[k]:.3g} V below min_probe_voltage '
-                f'{config.min_probe_voltage:.3g} V (probe off or missing)'))
-        elif amp_i[k] < config.min_probe_current:
-            out.append(NoEstimate(
-                idx, f'probe current amplitude {amp_i[k]:.3g} A below min_probe_current '
-                f'{config.min_probe_current:.3g} A (open circuit?)'))
-        elif ratio_v[k] > limit or ratio_i[k] > limit:
-            out.append(NoEstimate(
-                idx, f'residual after probe+trend fit {ratio_v[k]:.3g} (V), {ratio_i[k]:.3g}'
-                f' (I) of the probe amplitude exceeds max_residual_ratio {limit:.3g} '
-                '(actuation transient in window)'))
-        elif not (z[k].imag < 0.0 and math.isfinite(cap[k])):
-            out.append(NoEstimate(idx, f'impedance {z[k]:.4g} ohm is not capacitive'))
-        else:
-            out.append(ImpedanceEstimate(
-                last_index=idx, capacitance=float(cap[k]), resistance=float(z[k].real),
-                voltage_amplitude=float(amp_v[k]), current_amplitude=float(amp_i[k])))
-    return out
 
 
 def _estimate_windows(
@@ -345,7 +219,7 @@ def _estimate_windows(
         r = both @ ops.residual.T
         res = np.sqrt(np.einsum('ij,ij->i', r, r) / both.shape[1])
         res_v, res_i = res[:m], res[m:]
-    return _judge(config, last_index, p_v, p_i, res_v, res_i, finite)
+    return judge(config, last_index, p_v, p_i, res_v, res_i, finite)
 
 
 def estimate_window(
@@ -375,30 +249,6 @@ def estimate_window(
     idx = config.window - 1 if last_index is None else int(last_index)
     return _estimate_windows(config, _window_operators(config), v[None, :], i[None, :],
                              np.array([idx], dtype=np.int64))[0]
-
-
-def paired_block(voltage: ArrayLike, current: ArrayLike,
-                 first_index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
-    """
-    Check one block of paired voltage and current samples and return them as arrays.
-
-    :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
-        beyond ``MAX_STREAM_INDEX``.
-    """
-    v = np.asarray(voltage, dtype=float).ravel()
-    i = np.asarray(current, dtype=float).ravel()
-    if v.shape != i.shape or v.size == 0:
-        msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, {i.shape}'
-        raise EstimatorInputError(msg)
-    first_index = int(first_index)
-    if first_index < 0:
-        msg = f'first_index must be >= 0, got {first_index}'
-        raise EstimatorInputError(msg)
-    if first_index + v.size > MAX_STREAM_INDEX:
-        msg = (f'block {first_index} .. {first_index + v.size - 1} reaches beyond stream index '
-               f'2^61 (the window arithmetic is int64): count the stream from its start')
-        raise EstimatorInputError(msg)
-    return v, i, first_index
 
 
 class FftImpedanceEstimator:

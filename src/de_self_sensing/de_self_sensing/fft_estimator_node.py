@@ -55,12 +55,12 @@ from de_interfaces.msg import StrainEstimate
 from rclpy.node import Node
 
 from de_self_sensing.block_pairing import BlockPairer
-from de_self_sensing.fft_estimator import EstimatorConfigError
-from de_self_sensing.fft_estimator import EstimatorInputError
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
-from de_self_sensing.fft_estimator import ImpedanceEstimate
-from de_self_sensing.fft_estimator import NoEstimate
+from de_self_sensing.impedance import EstimatorConfigError
+from de_self_sensing.impedance import EstimatorInputError
+from de_self_sensing.impedance import ImpedanceEstimate
+from de_self_sensing.impedance import NoEstimate
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
 from de_node_common.qos import DATA_QOS

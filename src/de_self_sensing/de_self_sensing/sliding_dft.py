@@ -2,10 +2,11 @@
 Sliding single-bin impedance estimator: the windowed fit of :mod:`fft_estimator`, every sample.
 
 Same physics and output as :class:`~de_self_sensing.fft_estimator.FftImpedanceEstimator`
-(series RC at the probe frequency, Z = V / I, R = Re Z, C = -1 / (omega Im Z), Eq. (2)-(4)
-of 000_5ecb031110125d4a.txt), but the N-sample window slides by one sample, so a new estimate
-exists at every sample and a change of C is seen fully N samples after it happened instead
-of N plus up to hop - 1 samples (the windowed estimator's hold).
+(series RC at the probe frequency, Z = V / I, R = Re Z, C = -1 / (omega Im Z), tube Eq. (2)-(4)
+of 000_5ecb031110125d4a.txt, :mod:`de_self_sensing.impedance`), but the N-sample window slides
+by one sample, so a new estimate exists at every sample and a change of C is seen fully N
+samples after it happened instead of N plus up to hop - 1 samples (the windowed estimator's
+hold).
 
 Recursion (a sliding DFT in its stable, modulated form). With the absolute sample index m and
 phi_m = 2 pi f_p m / F_s, the window ending at n (start n0 = n - N + 1) needs the sums
@@ -39,14 +40,15 @@ from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 from scipy.special import comb
 
-from de_self_sensing.fft_estimator import _TREND_ORDER
-from de_self_sensing.fft_estimator import _check_integer
-from de_self_sensing.fft_estimator import _check_probe_settings
-from de_self_sensing.fft_estimator import _judge
-from de_self_sensing.fft_estimator import DetrendOrder
-from de_self_sensing.fft_estimator import ImpedanceEstimate
-from de_self_sensing.fft_estimator import NoEstimate
-from de_self_sensing.fft_estimator import paired_block
+from de_self_sensing.impedance import check_integer
+from de_self_sensing.impedance import check_probe_settings
+from de_self_sensing.impedance import DetrendOrder
+from de_self_sensing.impedance import impedance
+from de_self_sensing.impedance import ImpedanceEstimate
+from de_self_sensing.impedance import judge
+from de_self_sensing.impedance import NoEstimate
+from de_self_sensing.impedance import paired_block
+from de_self_sensing.impedance import TREND_ORDER
 
 _NEVER = -(2**62)  # 'no non-finite sample yet', far from any stream index
 
@@ -79,8 +81,8 @@ class SlidingDftConfig:
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        _check_probe_settings(name, self)
-        _check_integer(name, 'resync_interval', self.resync_interval)
+        check_probe_settings(name, self)
+        check_integer(name, 'resync_interval', self.resync_interval)
 
     @property
     def omega(self) -> float:
@@ -162,7 +164,7 @@ class SlidingDftEstimator:
     def __init__(self, config: SlidingDftConfig | None = None) -> None:
         self.config = SlidingDftConfig() if config is None else config
         cfg = self.config
-        self._order = _TREND_ORDER[cfg.detrend]
+        self._order = TREND_ORDER[cfg.detrend]
         self._cycles_per_sample = cfg.probe_frequency / cfg.sample_rate
         self._w_d = cfg.omega / cfg.sample_rate
         # Gram matrix of the window basis [cos, sin, t^0 .. t^p], t = (k - c) / h.
@@ -226,9 +228,8 @@ class SlidingDftEstimator:
             np.concatenate([part[k] for part in parts]) for k in range(7))
         cfg = self.config
         amp_v, amp_i = np.abs(p_v), np.abs(p_i)
+        z, cap = impedance(p_v, p_i, cfg.omega)  # tube Eq. (3)-(4)
         with np.errstate(divide='ignore', invalid='ignore'):
-            z = p_v / p_i  # Eq. (3)
-            cap = -1.0 / (cfg.omega * z.imag)  # Eq. (4)
             worst = np.maximum(res_v / amp_v, res_i / amp_i) * math.sqrt(2.0)
         full = count >= cfg.window
         valid = (full & ok_win & (amp_v >= cfg.min_probe_voltage)
@@ -240,7 +241,7 @@ class SlidingDftEstimator:
         else:
             res = (res_v[-1:], res_i[-1:]) if math.isfinite(cfg.max_residual_ratio) \
                 else (np.zeros(1), np.zeros(1))
-            last = _judge(cfg, ends[-1:], p_v[-1:], p_i[-1:], *res, ok_win[-1:])[0]
+            last = judge(cfg, ends[-1:], p_v[-1:], p_i[-1:], *res, ok_win[-1:])[0]
         return SlidingDftResult(
             last_index=ends[valid], capacitance=cap[valid], resistance=z.real[valid],
             voltage_amplitude=amp_v[valid], current_amplitude=amp_i[valid], last=last,

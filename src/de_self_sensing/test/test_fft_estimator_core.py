@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from de_self_sensing.fft_estimator import estimate_window
-from de_self_sensing.fft_estimator import EstimatorConfigError
-from de_self_sensing.fft_estimator import EstimatorInputError
+from de_self_sensing.impedance import EstimatorConfigError
+from de_self_sensing.impedance import EstimatorInputError
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
-from de_self_sensing.fft_estimator import ImpedanceEstimate
-from de_self_sensing.fft_estimator import NoEstimate
+from de_self_sensing.impedance import ImpedanceEstimate
+from de_self_sensing.impedance import NoEstimate
 
 FS = 1024.0
 

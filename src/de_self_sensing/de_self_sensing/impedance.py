@@ -1,0 +1,215 @@
+"""
+Impedance at the probe frequency: what the windowed and the sliding estimators share.
+
+Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. III-B. At the probing frequency the
+DE is a series RC (Fig. 1 b, leakage neglected), so from the probe phasors of terminal
+voltage and current ``Z = V / I = R + 1 / (j omega C)`` (tube Eq. 2-3), ``R = Re Z`` and
+``C = -1 / (omega Im Z)`` (tube Eq. 4). Here: that relation (:func:`impedance`), the verdict
+on a window's phasors (:func:`judge`: an :class:`ImpedanceEstimate` or a :class:`NoEstimate`
+with its reason, never NaN), the probe settings both estimators validate
+(:func:`check_probe_settings`) and the check of a paired block (:func:`paired_block`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+
+DetrendOrder = Literal['none', 'constant', 'linear', 'quadratic']
+# Largest stream index the estimators take: their window ends and the sliding DFT's
+# 'no bad sample yet' marker (-2^62) are int64, so indices stay well inside it. A node feeds
+# them the index counted from its stream's start (a uint64 first_index may be near 2^64).
+MAX_STREAM_INDEX = 2**61
+TREND_ORDER = {  # polynomial order of each detrend choice (-1: no trend)
+    'none': -1, 'constant': 0, 'linear': 1, 'quadratic': 2}
+
+
+class EstimatorConfigError(ValueError):
+    """An estimator was configured with a value it cannot take."""
+
+
+class EstimatorInputError(ValueError):
+    """An estimator was fed samples it cannot use (shapes, indices)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImpedanceEstimate:
+    """
+    One impedance estimate at the probing frequency.
+
+    :param last_index: stream index of the last sample used.
+    :param capacitance: C, F (> 0).
+    :param resistance: series resistance R = Re Z, ohm (may come out slightly negative from
+        noise when R is small against the reactance; reported as estimated).
+    :param voltage_amplitude: probe voltage amplitude |V|, V (peak).
+    :param current_amplitude: probe current amplitude |I|, A (peak).
+    """
+
+    last_index: int
+    capacitance: float
+    resistance: float
+    voltage_amplitude: float
+    current_amplitude: float
+
+
+@dataclasses.dataclass(frozen=True)
+class NoEstimate:
+    """
+    A window (or sample) that gave no estimate, and why.
+
+    :param last_index: stream index of the last sample of the window.
+    :param reason: human-readable reason, for the node's (throttled) log.
+    """
+
+    last_index: int
+    reason: str
+
+
+def check_integer(name: str, field: str, value: object) -> None:
+    """Raise unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        msg = f'{name}.{field} must be an integer >= 1, got {value!r}'
+        raise EstimatorConfigError(msg)
+
+
+def check_probe_settings(name: str, cfg: object) -> None:
+    """
+    Validate the settings the windowed and the sliding estimators share.
+
+    :param name: the config class name, for messages.
+    :param cfg: a config with sample_rate, window, probe_frequency, detrend,
+        min_probe_voltage, min_probe_current and max_residual_ratio.
+    """
+    if not (math.isfinite(cfg.sample_rate) and cfg.sample_rate > 0.0):
+        msg = f'{name}.sample_rate must be finite and > 0 Hz, got {cfg.sample_rate}'
+        raise EstimatorConfigError(msg)
+    check_integer(name, 'window', cfg.window)
+    nyquist = cfg.sample_rate / 2.0
+    if not (math.isfinite(cfg.probe_frequency) and 0.0 < cfg.probe_frequency < nyquist):
+        msg = (f'{name}.probe_frequency must be in (0, {nyquist}) Hz (below Nyquist), '
+               f'got {cfg.probe_frequency}')
+        raise EstimatorConfigError(msg)
+    if cfg.window * cfg.probe_frequency / cfg.sample_rate < 1.0:
+        msg = (f'{name}.window must hold at least one probe period '
+               f'({math.ceil(cfg.sample_rate / cfg.probe_frequency)} samples), '
+               f'got {cfg.window}')
+        raise EstimatorConfigError(msg)
+    if cfg.detrend not in TREND_ORDER:
+        msg = f'{name}.detrend must be one of {tuple(TREND_ORDER)}, got {cfg.detrend!r}'
+        raise EstimatorConfigError(msg)
+    if cfg.window < 2 + TREND_ORDER[cfg.detrend] + 2:
+        msg = f'{name}.window {cfg.window} is too short for detrend {cfg.detrend!r}'
+        raise EstimatorConfigError(msg)
+    for field in ('min_probe_voltage', 'min_probe_current'):
+        value = getattr(cfg, field)
+        if not (math.isfinite(value) and value >= 0.0):
+            msg = f'{name}.{field} must be finite and >= 0, got {value}'
+            raise EstimatorConfigError(msg)
+    if math.isnan(cfg.max_residual_ratio) or cfg.max_residual_ratio <= 0.0:
+        msg = (f'{name}.max_residual_ratio must be > 0 (inf disables), got '
+               f'{cfg.max_residual_ratio}')
+        raise EstimatorConfigError(msg)
+
+
+def impedance(p_v: NDArray[np.complex128], p_i: NDArray[np.complex128],
+              omega: float) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
+    """
+    Impedance and capacitance of the series RC from probe phasors (tube Eq. 3-4).
+
+    ``Z = V / I`` (Eq. 3), ``C = -1 / (omega Im Z)`` (Eq. 4); R = Re Z. Division by a zero
+    current phasor gives inf/nan here, which :func:`judge` turns into a reason.
+
+    :param p_v: voltage phasors, V.
+    :param p_i: current phasors, A.
+    :param omega: probe angular frequency, rad/s.
+    :returns: (Z, ohm; C, F).
+    """
+    with np.errstate(divide='ignore', invalid='ignore'):
+        z = p_v / p_i  # tube Eq. (3)
+        cap = -1.0 / (omega * z.imag)  # tube Eq. (4)
+    return z, cap
+
+
+def judge(
+    config: Any,
+    last_index: NDArray[np.int64],
+    p_v: NDArray[np.complex128],
+    p_i: NDArray[np.complex128],
+    res_v: NDArray[np.float64],
+    res_i: NDArray[np.float64],
+    finite: NDArray[np.bool_],
+) -> list[ImpedanceEstimate | NoEstimate]:
+    """
+    Turn probe phasors into estimates, or into the reason there is none, window by window.
+
+    :param config: the estimator's settings (omega, min_probe_voltage, min_probe_current,
+        max_residual_ratio).
+    :param last_index: stream index of each window's last sample.
+    :param p_v: voltage phasors, V; ``p_i``: current phasors, A.
+    :param res_v: residual RMS of the voltage after the fit, V; ``res_i``: of the current, A
+        (0 when not checked).
+    :param finite: whether each window's samples were all finite.
+    """
+    out: list[ImpedanceEstimate | NoEstimate] = []
+    amp_v = np.abs(p_v)
+    amp_i = np.abs(p_i)
+    z, cap = impedance(p_v, p_i, config.omega)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        ratio_v = res_v / (amp_v / math.sqrt(2.0))
+        ratio_i = res_i / (amp_i / math.sqrt(2.0))
+    limit = config.max_residual_ratio
+    for k in range(len(last_index)):
+        idx = int(last_index[k])
+        if not finite[k]:
+            out.append(NoEstimate(idx, 'non-finite voltage or current samples in window'))
+        elif amp_v[k] < config.min_probe_voltage:
+            out.append(NoEstimate(
+                idx, f'probe voltage amplitude {amp_v[k]:.3g} V below min_probe_voltage '
+                f'{config.min_probe_voltage:.3g} V (probe off or missing)'))
+        elif amp_i[k] < config.min_probe_current:
+            out.append(NoEstimate(
+                idx, f'probe current amplitude {amp_i[k]:.3g} A below min_probe_current '
+                f'{config.min_probe_current:.3g} A (open circuit?)'))
+        elif ratio_v[k] > limit or ratio_i[k] > limit:
+            out.append(NoEstimate(
+                idx, f'residual after probe+trend fit {ratio_v[k]:.3g} (V), {ratio_i[k]:.3g}'
+                f' (I) of the probe amplitude exceeds max_residual_ratio {limit:.3g} '
+                '(actuation transient in window)'))
+        elif not (z[k].imag < 0.0 and math.isfinite(cap[k])):
+            out.append(NoEstimate(idx, f'impedance {z[k]:.4g} ohm is not capacitive'))
+        else:
+            out.append(ImpedanceEstimate(
+                last_index=idx, capacitance=float(cap[k]), resistance=float(z[k].real),
+                voltage_amplitude=float(amp_v[k]), current_amplitude=float(amp_i[k])))
+    return out
+
+
+def paired_block(voltage: ArrayLike, current: ArrayLike,
+                 first_index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """
+    Check one block of paired voltage and current samples and return them as arrays.
+
+    :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
+        beyond ``MAX_STREAM_INDEX``.
+    """
+    v = np.asarray(voltage, dtype=float).ravel()
+    i = np.asarray(current, dtype=float).ravel()
+    if v.shape != i.shape or v.size == 0:
+        msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, {i.shape}'
+        raise EstimatorInputError(msg)
+    first_index = int(first_index)
+    if first_index < 0:
+        msg = f'first_index must be >= 0, got {first_index}'
+        raise EstimatorInputError(msg)
+    if first_index + v.size > MAX_STREAM_INDEX:
+        msg = (f'block {first_index} .. {first_index + v.size - 1} reaches beyond stream index '
+               f'2^61 (the window arithmetic is int64): count the stream from its start')
+        raise EstimatorInputError(msg)
+    return v, i, first_index
+
+
