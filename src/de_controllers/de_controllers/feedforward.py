@@ -1,29 +1,36 @@
 """
 Feed-forward from a setpoint quantity to the energy setpoint of the SMC (no ROS here).
 
-Hoffstadt & Maas (2019), Section 4 Eq. (19)-(22) (``papers/001_ecc4d4a109eb0710.txt``),
+Hoffstadt & Maas (2019), Section 4, stack Eq. 19-22 (``papers/001_ecc4d4a109eb0710.txt``),
 with the material law of :mod:`de_self_sensing.stack_material`:
 
 * ENERGY: ``U* = value`` (direct).
-* VOLTAGE, Eq. (22): ``U* = C_p(eps_hat) v_p*^2 / 2``, with the estimated strain.
-* STRAIN, Eq. (20): ``U* = V / 2 (sigma_elast(eps*) + sigma_load_hat)``, with the
-  estimated load tension ``sigma_load_hat = F_hat / A(eps_hat)`` (Eq. 21's area).
+* VOLTAGE, stack Eq. 22: ``U* = C_p(eps_hat) v_p*^2 / 2``, with the estimated strain.
+* STRAIN, stack Eq. 20: ``U* = V / 2 (sigma_elast(eps*) + sigma_load_hat)``, with the
+  estimated load tension ``sigma_load_hat = F_hat / A(eps_hat)`` (stack Eq. 21's area).
 * DISPLACEMENT: as STRAIN with ``eps* = value / z_0`` (Setpoint.msg carries it; the paper
   does not use it).
-* FORCE, Eq. (21): ``U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat))`` with
+* FORCE, stack Eq. 21: ``U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat))`` with
   ``A(eps) = A_0 / (1 - eps)``.
 
-The quantity codes are those of ``de_interfaces/msg/Setpoint.msg``. Where the paper is
-silent: a negative result (e.g. a strain setpoint below what the load alone produces) is
-clipped to 0 J, since the field energy cannot be negative; the upper limit is the SMC's
-output limitation, not applied here. The inputs carry SI units; non-finite ones raise.
+The quantity codes are those of ``de_interfaces/msg/Setpoint.msg`` (:mod:`de_node_common.codes`).
+Where the paper is silent: a negative result (e.g. a strain setpoint below what the load alone
+produces) is clipped to 0 J, since the field energy cannot be negative; the upper limit is the
+SMC's output limitation, not applied here. The inputs carry SI units; non-finite ones raise.
+
+Also here, because they shape what the feed-forward sees (choices the paper does not
+discuss): the accepted range of each setpoint quantity (:class:`SetpointLimits`; a setpoint
+outside is refused, not clipped) and the first-order low-pass on the estimated strain and
+load before they enter stack Eq. 20-22 (:class:`InputLowPass`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 
+from de_node_common import codes
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
 
@@ -31,11 +38,11 @@ from de_self_sensing.stack_material import StackParameters
 class SetpointQuantity(enum.IntEnum):
     """Setpoint.quantity codes (de_interfaces/msg/Setpoint.msg)."""
 
-    DISPLACEMENT = 0
-    STRAIN = 1
-    VOLTAGE = 2
-    FORCE = 3
-    ENERGY = 4
+    DISPLACEMENT = codes.QUANTITY_DISPLACEMENT
+    STRAIN = codes.QUANTITY_STRAIN
+    VOLTAGE = codes.QUANTITY_VOLTAGE
+    FORCE = codes.QUANTITY_FORCE
+    ENERGY = codes.QUANTITY_ENERGY
 
 
 class FeedForwardError(ValueError):
@@ -54,7 +61,7 @@ class EnergyFeedForward:
 
     def from_voltage(self, voltage: float, strain: float = 0.0) -> float:
         """
-        U* = C_p(eps) v_p*^2 / 2, J (Eq. 22).
+        U* = C_p(eps) v_p*^2 / 2, J (stack Eq. 22).
 
         :param voltage: setpoint voltage across C_p, V.
         :param strain: estimated strain, < 1.
@@ -63,17 +70,17 @@ class EnergyFeedForward:
 
     def from_strain(self, strain_setpoint: float, load_tension: float = 0.0) -> float:
         """
-        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (Eq. 20), clipped at 0.
+        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0.
 
         :param strain_setpoint: eps*, 1, < 1.
         :param load_tension: estimated tensile load tension, Pa.
         """
         sigma = float(mat.elastic_tension(strain_setpoint, self.params)) + load_tension
-        return max(0.5 * self.params.volume * sigma, 0.0)  # Eq. (20)
+        return max(0.5 * self.params.volume * sigma, 0.0)  # stack Eq. 20
 
     def from_force(self, force: float, strain: float = 0.0) -> float:
         """
-        U* = V / 2 (F* / A(eps) + sigma_elast(eps)), J (Eq. 21), clipped at 0.
+        U* = V / 2 (F* / A(eps) + sigma_elast(eps)), J (stack Eq. 21), clipped at 0.
 
         :param force: setpoint actuator force F_act*, N (in equilibrium it equals the
             tensile load it holds).
@@ -81,7 +88,7 @@ class EnergyFeedForward:
         """
         prm = self.params
         sigma = force / float(mat.area(strain, prm)) + float(mat.elastic_tension(strain, prm))
-        return max(0.5 * prm.volume * sigma, 0.0)  # Eq. (21)
+        return max(0.5 * prm.volume * sigma, 0.0)  # stack Eq. 21
 
     def energy_setpoint(self, quantity: int, value: float, *, strain: float = 0.0,
                         load_force: float = 0.0) -> float:
@@ -120,3 +127,89 @@ class EnergyFeedForward:
             raise FeedForwardError(msg)
         sigma_load = float(mat.load_tension_from_force(load_force, strain, self.params))
         return self.from_strain(target, sigma_load)
+
+
+@dataclasses.dataclass(frozen=True)
+class SetpointLimits:
+    """
+    Accepted setpoint ranges of the SMC (a setpoint outside is refused, not clipped).
+
+    :param energy_max: largest energy setpoint, J (the SMC's U_c,diel,max).
+    :param voltage_max: largest voltage setpoint, V.
+    :param strain_min: smallest strain setpoint, 1.
+    :param strain_max: largest strain setpoint, 1, > strain_min.
+    :param force_max: largest |force| setpoint, N.
+    """
+
+    energy_max: float
+    voltage_max: float
+    strain_min: float
+    strain_max: float
+    force_max: float
+
+    def __post_init__(self) -> None:
+        if not self.strain_max > self.strain_min:
+            msg = (f'strain_max ({self.strain_max:g}) must be larger than strain_min '
+                   f'({self.strain_min:g})')
+            raise FeedForwardError(msg)
+
+    def ranges(self, z0: float) -> dict[int, tuple[float, float]]:
+        """
+        Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
+
+        :param z0: the stack height, m (DISPLACEMENT = strain z_0).
+        """
+        return {
+            SetpointQuantity.ENERGY: (0.0, self.energy_max),
+            SetpointQuantity.VOLTAGE: (0.0, self.voltage_max),
+            SetpointQuantity.STRAIN: (self.strain_min, self.strain_max),
+            SetpointQuantity.DISPLACEMENT: (self.strain_min * z0, self.strain_max * z0),
+            SetpointQuantity.FORCE: (-self.force_max, self.force_max),
+        }
+
+
+class InputLowPass:
+    """
+    First-order low-pass of one feed-forward input (the estimated strain or load), exact in dt.
+
+    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input passes
+    unchanged and starts the filter.
+
+    :param time_constant: tau, s, finite and >= 0 (0: unfiltered).
+    """
+
+    def __init__(self, time_constant: float) -> None:
+        self.time_constant = time_constant
+        self.output: float | None = None  # the filtered value; None before the first input
+
+    @property
+    def time_constant(self) -> float:
+        """tau, s (0: unfiltered); a change keeps the filtered value."""
+        return self._time_constant
+
+    @time_constant.setter
+    def time_constant(self, value: float) -> None:
+        if not (math.isfinite(value) and value >= 0.0):
+            msg = f'low-pass time constant must be finite and >= 0 s, got {value!r}'
+            raise FeedForwardError(msg)
+        self._time_constant = value
+
+    def update(self, value: float, dt: float) -> float:
+        """
+        Filter one input.
+
+        :param value: the new input (1 or N).
+        :param dt: time since the previous input, s, > 0.
+        :returns: the filtered value.
+        :raises FeedForwardError: on a non-finite input or dt <= 0.
+        """
+        if not (math.isfinite(value) and math.isfinite(dt) and dt > 0.0):
+            msg = f'low-pass input must be finite and dt > 0 s, got {value!r}, dt={dt!r}'
+            raise FeedForwardError(msg)
+        if self.output is None:
+            self.output = value
+        else:
+            tau = self._time_constant
+            a = 1.0 - math.exp(-dt / tau) if tau > 0 else 1.0
+            self.output = self.output + a * (value - self.output)
+        return self.output

@@ -3,40 +3,40 @@ Sliding-mode energy controller for a DE stack transducer on a flyback converter 
 
 Hoffstadt & Maas (2019), Section 4 and Table 1 (``papers/001_ecc4d4a109eb0710.txt``).
 
-Plant seen by the controller: the reduced system Eq. (23) with state
+Plant seen by the controller: the reduced system stack Eq. 23 with state
 ``x_U = [d(eps)/dt, eps_E1, U_c,diel]`` and input the converter power ``p'``; strain and
-load tension are disturbances. The setpoint is ``x_U* = [0, 0, U*]`` (Eq. 24).
+load tension are disturbances. The setpoint is ``x_U* = [0, 0, U*]`` (stack Eq. 24).
 
-Switching function, Eq. (26)-(27) with ``c = [omega_g^2, 2 D omega_g, 1]`` (Eq. 30)::
+Switching function, stack Eq. 26-27 with ``c = [omega_g^2, 2 D omega_g, 1]`` (stack Eq. 30)::
 
     S = c^T T (x_U - x_U*)
       = (U - U*) + k (t31 - c2) d(eps)/dt + k (t32 - c1 + c2 E_1 / eta_1) eps_E1,
     k = -(V / 2) (1 - eps) / gamma_1
 
-(c^T T expanded by hand; the U coefficient is exactly 1). With omega_g and D from Eq. (34)
+(c^T T expanded by hand; the U coefficient is exactly 1). With omega_g and D from stack Eq. 34
 both mechanical coefficients vanish at eps = 0, so ``S = U - U*``: this is why the paper
-calls it an energy controller. ``omega_g, D`` are computed from Eq. (34) by default:
+calls it an energy controller. ``omega_g, D`` are computed from stack Eq. 34 by default:
 2463 rad/s and 3.04 for Table 1. Table 1 prints "2.430 rad/s" and 3, which MODEL_NOTES.md
 reads as 2430 rad/s (decimal point used as a thousands separator); these are kept as
 :data:`TABLE1_OMEGA_G` and :data:`TABLE1_DAMPING` for a documented override.
 
 Switching laws (``+1`` charge, ``0`` off, ``-1`` discharge, as ActuatorCommand.power):
 
-* two-point, Eq. (35) with rho = -p_max (Eq. 38): ``power = -sgn(S)``.
-* three-point with hysteresis, Eq. (39), threshold ``delta_S = 4 Delta U_max``
+* two-point, stack Eq. 35 with rho = -p_max (stack Eq. 38): ``power = -sgn(S)``.
+* three-point with hysteresis, stack Eq. 39, threshold ``delta_S = 4 Delta U_max``
   (Table 1): charge for ``S <= -delta_S`` or (``-delta_S < S < 0`` and ``dS/dt > 0``),
   discharge for ``S >= delta_S`` or (``0 < S < delta_S`` and ``dS/dt < 0``), off else.
 
 Where the paper is silent or ambiguous, and what is chosen here:
 
-* dS/dt in Eq. (39). By Eq. (32) with Eq. (34), ``dS/dt = -2 Delta U / tau_p + p``; the
+* dS/dt in stack Eq. 39. By stack Eq. 32 with stack Eq. 34, ``dS/dt = -2 Delta U / tau_p + p``; the
   converter power (watts) dominates the leakage term (about 1 mW at 12 mJ) by orders of
   magnitude, so the sign of dS/dt is the sign of the power being applied. The default
   (``switching_rate='applied_power'``) therefore takes sgn(dS/dt) = the previous command:
   the hysteresis keeps a charge or discharge going until S crosses 0, then switches off.
   ``switching_rate='difference'`` uses the backward difference of S instead (literal, but
   it turns the leakage drift and estimator noise into extra switching).
-* Energy increment, Eq. (5): printed as ``L_m I_m,max / 2`` (a character lost in the
+* Energy increment, stack Eq. 5: printed as ``L_m I_m,max / 2`` (a character lost in the
   extraction); the physical law ``Delta U_max = L_m I_m,max^2 / 2`` is used. Default
   ``L_m = 6 uH``: Section 5.4 says the Table 1 settings give a hysteresis of about 16 V
   in v_p; at 2 kV on 6 nF that is ``C v dv`` = 192 uJ = delta_S at the steady-state
@@ -74,23 +74,23 @@ class SmcError(ValueError):
 
 def sliding_parameters(params: StackParameters) -> tuple[float, float]:
     """
-    omega_g,0 and D_0 of Eq. (34), which cancel the mechanics in dS/dt (Eq. 33a-b).
+    omega_g,0 and D_0 of stack Eq. 34, which cancel the mechanics in dS/dt (stack Eq. 33a-b).
 
     :param params: stack parameters.
     :returns: (omega_g in rad/s, D).
     """
     g, e1, eta1, eta_e = params.gamma1, params.e1, params.eta1, params.eta_e
-    omega = math.sqrt(g * e1 * (eta1 + eta_e) / eta1)  # Eq. (34a)
+    omega = math.sqrt(g * e1 * (eta1 + eta_e) / eta1)  # stack Eq. 34a
     damping = 0.5 * (e1 + g * eta1 * eta_e) / math.sqrt(
-        g * e1 * eta1 * (eta1 + eta_e))  # Eq. (34b)
+        g * e1 * eta1 * (eta1 + eta_e))  # stack Eq. 34b
     return omega, damping
 
 
 def transformation_matrix(strain: float, params: StackParameters) -> NDArray[np.float64]:
     """
-    T of Eq. (26), to the standard canonical form of the reduced system Eq. (23).
+    T of stack Eq. 26, to the standard canonical form of the reduced system stack Eq. 23.
 
-    :param strain: the (estimated) strain at which Eq. (23) is linearised, < 1.
+    :param strain: the (estimated) strain at which stack Eq. 23 is linearised, < 1.
     :param params: stack parameters.
     """
     s = 1.0 - strain
@@ -101,7 +101,7 @@ def transformation_matrix(strain: float, params: StackParameters) -> NDArray[np.
         [0.0, -1.0, 0.0],
         [-1.0, r, 0.0],
         [t31, t32, -2.0 / v * g / s],
-    ])  # Eq. (26)
+    ])  # stack Eq. 26
 
 
 class SmcCommand(NamedTuple):
@@ -116,9 +116,9 @@ class SmcConfig:
     """
     Configuration of the sliding-mode energy controller (defaults: Table 1 / Section 4).
 
-    :param law: ``'three_point'`` (Eq. 39) or ``'two_point'`` (Eq. 35).
-    :param omega_g: sliding-mode cut-off frequency, rad/s, > 0; None: Eq. (34a).
-    :param damping: sliding-mode damping D, > 0; None: Eq. (34b).
+    :param law: ``'three_point'`` (stack Eq. 39) or ``'two_point'`` (stack Eq. 35).
+    :param omega_g: sliding-mode cut-off frequency, rad/s, > 0; None: stack Eq. 34a.
+    :param damping: sliding-mode damping D, > 0; None: stack Eq. 34b.
     :param peak_current_min: I_min, A, > 0 (Table 1: 4 A).
     :param peak_current_max: I_max, A, >= I_min (Table 1: 8 A); the fixed current when
         ``adaptive_current`` is False.
@@ -128,7 +128,7 @@ class SmcConfig:
     :param adapt_low: |S| at and below which I_min is used, J, >= 0.
     :param adapt_high: |S| at and above which I_max is used, J, > adapt_low.
     :param energy_max: U_c,diel,max, J, > 0: no charging at or above it.
-    :param switching_rate: sign of dS/dt in Eq. (39): ``'applied_power'`` or
+    :param switching_rate: sign of dS/dt in stack Eq. 39: ``'applied_power'`` or
         ``'difference'`` (see the module docstring).
     """
 
@@ -179,7 +179,7 @@ class SmcConfig:
 
 class SlidingModeController:
     """
-    Sliding-mode energy controller, Eq. (23)-(39).
+    Sliding-mode energy controller, stack Eq. 23-39.
 
     :param config: controller configuration.
     :param params: the controller's stack parameters (Table 1 by default).
@@ -187,14 +187,17 @@ class SlidingModeController:
 
     def __init__(self, config: SmcConfig | None = None,
                  params: StackParameters | None = None) -> None:
-        self.config = config if config is not None else SmcConfig()
         self.params = params if params is not None else StackParameters()
-        omega0, damping0 = sliding_parameters(self.params)
-        self.omega_g = self.config.omega_g if self.config.omega_g is not None else omega0
-        self.damping = self.config.damping if self.config.damping is not None else damping0
-        # Eq. (30) with c_3 = 1.
-        self.c = (self.omega_g ** 2, 2.0 * self.damping * self.omega_g, 1.0)
+        self._configure(config if config is not None else SmcConfig())
         self.reset()
+
+    def _configure(self, config: SmcConfig) -> None:
+        self.config = config
+        omega0, damping0 = sliding_parameters(self.params)
+        self.omega_g = config.omega_g if config.omega_g is not None else omega0
+        self.damping = config.damping if config.damping is not None else damping0
+        # stack Eq. 30 with c_3 = 1.
+        self.c = (self.omega_g ** 2, 2.0 * self.damping * self.omega_g, 1.0)
 
     def reset(self) -> None:
         """Forget the previous command and switching function value."""
@@ -203,9 +206,24 @@ class SlidingModeController:
         self.last_s_rate = math.nan
         self.last_threshold = math.nan
 
+    def reconfigure(self, config: SmcConfig) -> None:
+        """
+        Take a new configuration while running, keeping an ongoing charge or discharge.
+
+        The power being applied stays the previous command of the three-point law (stack
+        Eq. 39), so a live change does not cut a charge short; the history of S is
+        forgotten, since the new omega_g or D may define S differently.
+
+        :param config: the new configuration.
+        """
+        power = self.last_power
+        self._configure(config)
+        self.reset()
+        self.last_power = power
+
     def energy_increment(self, peak_current: float) -> float:
         """
-        Delta U_max = L_m I_m,max^2 / 2, J (Eq. 5, physical form).
+        Delta U_max = L_m I_m,max^2 / 2, J (stack Eq. 5, physical form).
 
         :param peak_current: I_m,max, A.
         """
@@ -214,7 +232,7 @@ class SlidingModeController:
     def switching_function(self, energy_error: float, strain: float = 0.0,
                            strain_rate: float = 0.0, maxwell_strain: float = 0.0) -> float:
         """
-        S = c^T T (x_U - x_U*), J (Eq. 27).
+        S = c^T T (x_U - x_U*), J (stack Eq. 27).
 
         :param energy_error: U - U*, J.
         :param strain: estimated strain (the linearisation point of T), < 1.
@@ -253,7 +271,7 @@ class SlidingModeController:
         :param energy_setpoint: U*, J (clipped to [0, energy_max]).
         :param energy: estimated field energy U_c,diel, J.
         :param dt: time since the previous step, s, > 0 (used by ``'difference'``).
-        :param strain: estimated strain, < 1 (a disturbance in Eq. 23; it sets T).
+        :param strain: estimated strain, < 1 (a disturbance in stack Eq. 23; it sets T).
         :param strain_rate: estimated strain rate, 1/s.
         :param maxwell_strain: estimated Maxwell strain, 1.
         :returns: power in {-1, 0, +1} and the peak current I_m,max in A.
@@ -275,7 +293,7 @@ class SlidingModeController:
         else:
             s_rate = float(self.last_power)  # only its sign is used
         if cfg.law == 'two_point':
-            power = -1 if s > 0.0 else (1 if s < 0.0 else 0)  # Eq. (35), rho = -p_max
+            power = -1 if s > 0.0 else (1 if s < 0.0 else 0)  # stack Eq. 35, rho = -p_max
             threshold = 0.0
         else:
             threshold = cfg.hysteresis_increments * self.energy_increment(current)
@@ -290,7 +308,7 @@ class SlidingModeController:
 
     @staticmethod
     def _three_point(s: float, s_rate: float, delta: float) -> int:
-        """Three-point law with hysteresis, Eq. (39)."""
+        """Three-point law with hysteresis, stack Eq. 39."""
         if s <= -delta or (s < 0.0 and s_rate > 0.0):
             return 1
         if s >= delta or (s > 0.0 and s_rate < 0.0):

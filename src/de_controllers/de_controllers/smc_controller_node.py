@@ -3,10 +3,11 @@ The ``smc_controller`` node: sliding-mode energy control with feed-forward, on t
 
 Hoffstadt & Maas (2019), Section 4 (``papers/001_ecc4d4a109eb0710.txt``). A thin shell around
 :mod:`de_controllers.smc` and :mod:`de_controllers.feedforward`: for every ``strain``
-estimate it computes the energy setpoint U* from the active setpoint (ENERGY direct, VOLTAGE
-Eq. 22, STRAIN / DISPLACEMENT Eq. 20 with the estimated load, FORCE Eq. 21), runs one step of
-the two- or three-point law (Eq. 35 / 39) and publishes one ``command`` (mode POWER, power
-+1 / 0 / -1, peak current I_m,max) with the estimate's ``last_index`` and stamp.
+estimate it computes the energy setpoint U* from the active setpoint (ENERGY direct,
+VOLTAGE stack Eq. 22, STRAIN / DISPLACEMENT stack Eq. 20 with the estimated load, FORCE
+stack Eq. 21), runs one step of the two- or three-point law (stack Eq. 35 / 39) and publishes
+one ``command`` (mode POWER, power +1 / 0 / -1, peak current I_m,max) with the estimate's
+``last_index`` and stamp.
 
 Setpoints (``setpoint``, transient-local so a late subscriber still gets the first ones)
 carry in their stamp the time from which they apply: the controller applies the newest one
@@ -16,9 +17,9 @@ with one throttled log line; the last valid setpoint stays in force. Before the 
 setpoint applies the command is off (power 0).
 
 Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so eps_E1 = 0
-enters Eq. (27) (with omega_g, D of Eq. 34 its coefficient vanishes at eps = 0 anyway); a NaN
-strain rate (sensor-based estimator) is taken as 0 and a NaN load force as 0 N. An estimate
-with a non-finite energy or strain is answered with power 0.
+enters stack Eq. 27 (with omega_g, D of stack Eq. 34 its coefficient vanishes at eps = 0
+anyway); a NaN strain rate (sensor-based estimator) is taken as 0 and a NaN load force as
+0 N. An estimate with a non-finite energy or strain is answered with power 0.
 
 Stamps: the node has no clock of its own (DESIGN.md), so each estimate's stamp is judged
 against the stream accepted so far (:class:`de_node_common.stamp_guard.StampGuard`): an
@@ -35,19 +36,21 @@ holds it: the converter discharges C_p to 0), said once; control resumes with th
 accepted estimate.
 
 Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
-feed-forward laws use (Eq. 20-22) pass first-order low-passes of ``feedforward_time`` (5 ms,
-the load) and ``feedforward_strain_time`` (2 ms, the strain). Unfiltered, the estimated load
-of a STRAIN setpoint closes an outer loop around the three-point law that kept oscillating at
-~400 Hz (0.2-0.3 % strain peak-to-peak, Fig. 11-12), and the EKF's strain noise moved the
-Eq. 21 energy of a FORCE setpoint across the hysteresis band (the three-point law then
-switched more than the two-point one, Fig. 13). The paper's ~15 ms load compensation
-(Fig. 12) leaves room for a few ms; the strain's is shorter because a FORCE setpoint must
-follow a strain step (Fig. 14). The switching function always uses the unfiltered estimate.
+feed-forward laws use (stack Eq. 20-22) pass first-order low-passes
+(:class:`de_controllers.feedforward.InputLowPass`) of ``feedforward_time`` (5 ms, the load)
+and ``feedforward_strain_time`` (2 ms, the strain); both can be changed live (the filtered
+values are kept). Setpoint ranges are :class:`de_controllers.feedforward.SetpointLimits`.
+Unfiltered, the estimated load of a STRAIN setpoint closes an outer loop around the
+three-point law that kept oscillating at ~400 Hz (0.2-0.3 % strain peak-to-peak, stack
+Fig. 11-12), and the EKF's strain noise moved the stack Eq. 21 energy of a FORCE setpoint
+across the hysteresis band (the three-point law then switched more than the two-point one,
+stack Fig. 13). The paper's ~15 ms load compensation (stack Fig. 12) leaves room for a few
+ms; the strain's is shorter because a FORCE setpoint must follow a strain step (stack
+Fig. 14). The switching function always uses the unfiltered estimate.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 
@@ -63,16 +66,18 @@ from rclpy.node import Node
 
 from de_controllers.feedforward import EnergyFeedForward
 from de_controllers.feedforward import FeedForwardError
-from de_controllers.feedforward import SetpointQuantity
+from de_controllers.feedforward import InputLowPass
+from de_controllers.feedforward import SetpointLimits
 from de_controllers.setpoint_queue import SetpointQueue
 from de_controllers.setpoint_queue import Target
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
 from de_self_sensing.stack_material import StackParameters
 from de_node_common.node_main import run_node
+from de_node_common import topics
 from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
 from de_node_common.stamps import stamp_ns
@@ -80,10 +85,6 @@ from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
 from de_node_common.stamp_guard import StampGuard
 
-# Topic names (relative) and QoS by role.
-STRAIN_TOPIC = 'strain'
-SETPOINT_TOPIC = 'setpoint'
-COMMAND_TOPIC = 'command'
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 
 # Parameter name -> SmcConfig field (None values of omega_g / damping are given as 0).
@@ -102,45 +103,6 @@ CONFIG_PARAMETERS = {
     'switching_rate': 'switching_rate',
 }
 LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
-
-
-@dataclasses.dataclass(frozen=True)
-class SetpointLimits:
-    """
-    Accepted setpoint ranges (a setpoint outside is refused, not clipped).
-
-    :param energy_max: largest energy setpoint, J (the SMC's U_c,diel,max).
-    :param voltage_max: largest voltage setpoint, V.
-    :param strain_min: smallest strain setpoint, 1.
-    :param strain_max: largest strain setpoint, 1, > strain_min.
-    :param force_max: largest |force| setpoint, N.
-    """
-
-    energy_max: float
-    voltage_max: float
-    strain_min: float
-    strain_max: float
-    force_max: float
-
-    def __post_init__(self) -> None:
-        if not self.strain_max > self.strain_min:
-            msg = (f'strain_max ({self.strain_max:g}) must be larger than strain_min '
-                   f'({self.strain_min:g})')
-            raise ValueError(msg)
-
-    def ranges(self, z0: float) -> dict[int, tuple[float, float]]:
-        """
-        Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
-
-        :param z0: the stack height, m (DISPLACEMENT = strain z_0).
-        """
-        return {
-            SetpointQuantity.ENERGY: (0.0, self.energy_max),
-            SetpointQuantity.VOLTAGE: (0.0, self.voltage_max),
-            SetpointQuantity.STRAIN: (self.strain_min, self.strain_max),
-            SetpointQuantity.DISPLACEMENT: (self.strain_min * z0, self.strain_max * z0),
-            SetpointQuantity.FORCE: (-self.force_max, self.force_max),
-        }
 
 
 class SmcControllerNode(Node):
@@ -164,9 +126,9 @@ class SmcControllerNode(Node):
                                         self.get_parameter('setpoint_queue').value)
         self.setpoints_received = 0
         self.status = NodeStatus(self)
-        self._ff_time = self.get_parameter('feedforward_time').value
-        self._ff_strain_time = self.get_parameter('feedforward_strain_time').value
-        self._ff_inputs: tuple[float, float] | None = None  # filtered (strain, load), 1 and N
+        # the strain (1) and load (N) the feed-forward uses, low-passed
+        self._ff_strain = InputLowPass(self.get_parameter('feedforward_strain_time').value)
+        self._ff_load = InputLowPass(self.get_parameter('feedforward_time').value)
         # the estimate stream's time: the last accepted stamp (self._stamps.last), ns
         self._stamps = StampGuard(round(self.get_parameter('max_stamp_step').value * 1e9),
                                   self.get_parameter('stamp_resync_count').value)
@@ -182,9 +144,9 @@ class SmcControllerNode(Node):
         if self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
 
-        self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
-        self.create_subscription(StrainEstimate, STRAIN_TOPIC, self._on_estimate, DATA_QOS)
-        self.create_subscription(Setpoint, SETPOINT_TOPIC, self._on_setpoint, SETPOINT_QOS)
+        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
+        self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'{config.law}, I_m,max {config.peak_current_max:g} A'
@@ -197,8 +159,8 @@ class SmcControllerNode(Node):
         d = self.declare_parameter
         cfg = SmcConfig()
         d('law', cfg.law, ParameterDescriptor(
-            description="switching law: 'three_point' (Eq. 39, hysteresis) or 'two_point' "
-                        '(Eq. 35)'))
+            description="switching law: 'three_point' (stack Eq. 39, hysteresis) or 'two_point' "
+                        '(stack Eq. 35)'))
         d('peak_current', cfg.peak_current_max, float_param(
             'flyback peak magnetizing current I_m,max, A: the fixed one, or the largest when '
             'adaptive (Table 1: 8)', 0.1, 10.0, read_only=False))
@@ -208,7 +170,7 @@ class SmcControllerNode(Node):
             description='true: I_m,max ramps from peak_current_min to peak_current with |S| '
                         '(Fig. 4); false: always peak_current'))
         d('magnetizing_inductance', cfg.magnetizing_inductance, float_param(
-            'flyback L_m, H: Delta U_max = L_m I_m,max^2 / 2 (Eq. 5)',
+            'flyback L_m, H: Delta U_max = L_m I_m,max^2 / 2 (stack Eq. 5)',
             1e-9, 1e-1, read_only=False))
         d('hysteresis_increments', cfg.hysteresis_increments, float_param(
             'three-point threshold delta_S in units of Delta U_max, 1 (Table 1: 4)',
@@ -222,12 +184,13 @@ class SmcControllerNode(Node):
             'largest energy setpoint accepted (at most the converter\'s cut-off, 27 mJ)',
             1e-6, 0.027, read_only=False))
         d('omega_g', 0.0, float_param(
-            'sliding-mode cut-off frequency omega_g, rad/s (0: Eq. 34a, 2463 for Table 1)',
+            'sliding-mode cut-off frequency omega_g, rad/s (0: stack Eq. 34a, 2463 for Table 1)',
             0.0, 1e7, read_only=False))
         d('damping', 0.0, float_param(
-            'sliding-mode damping D, 1 (0: Eq. 34b, 3.04 for Table 1)', 0.0, 1e3, read_only=False))
+            'sliding-mode damping D, 1 (0: stack Eq. 34b, 3.04 for Table 1)', 0.0, 1e3,
+            read_only=False))
         d('switching_rate', cfg.switching_rate, ParameterDescriptor(
-            description="sign of dS/dt in Eq. (39): 'applied_power' (the power being applied) "
+            description="sign of dS/dt in stack Eq. 39: 'applied_power' (the power being applied) "
                         "or 'difference' (backward difference of S)"))
         d('voltage_max', 2500.0, float_param(
             'largest VOLTAGE setpoint accepted, V (the converter: 2.5 kV; at most its 3 kV '
@@ -257,7 +220,7 @@ class SmcControllerNode(Node):
     def _config_from(values: dict) -> SmcConfig:
         fields = {CONFIG_PARAMETERS[n]: values[n] for n in CONFIG_PARAMETERS}
         for name in ('omega_g', 'damping'):
-            fields[name] = fields[name] if fields[name] > 0.0 else None  # 0: Eq. (34)
+            fields[name] = fields[name] if fields[name] > 0.0 else None  # 0: stack Eq. 34
         return SmcConfig(**fields)
 
     @staticmethod
@@ -268,20 +231,22 @@ class SmcControllerNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         names = (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)
-        if not any(p.name in names for p in params):
-            return SetParametersResult(successful=True)
-        values = {n: self.get_parameter(n).value for n in names}
-        values.update({p.name: p.value for p in params if p.name in names})
-        try:
-            config = self._config_from(values)
-            limits = self._limits_from(values, config)
-        except (SmcError, ValueError) as err:
-            return SetParametersResult(successful=False, reason=str(err))
-        last_power = self._smc.last_power
-        self._smc = SlidingModeController(config, self._params)
-        self._smc.last_power = last_power  # keep an ongoing charge / discharge (Eq. 39)
-        self._limits = limits
-        self._setpoints.ranges = limits.ranges(self._params.z0)
+        if any(p.name in names for p in params):
+            values = {n: self.get_parameter(n).value for n in names}
+            values.update({p.name: p.value for p in params if p.name in names})
+            try:
+                config = self._config_from(values)
+                limits = self._limits_from(values, config)
+            except (SmcError, ValueError) as err:
+                return SetParametersResult(successful=False, reason=str(err))
+            self._smc.reconfigure(config)  # an ongoing charge / discharge goes on (stack Eq. 39)
+            self._limits = limits
+            self._setpoints.ranges = limits.ranges(self._params.z0)
+        for p in params:  # the low-passes keep their filtered value (the range is rclpy's)
+            if p.name == 'feedforward_strain_time':
+                self._ff_strain.time_constant = p.value
+            elif p.name == 'feedforward_time':
+                self._ff_load.time_constant = p.value
         return SetParametersResult(successful=True)
 
     # -- setpoints -----------------------------------------------------------------------
@@ -368,10 +333,10 @@ class SmcControllerNode(Node):
             return None
         strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
         load_force = est.load_force if math.isfinite(est.load_force) else 0.0
-        ff_strain, ff_load = self._feedforward_inputs(est.strain, load_force, dt)
         try:
             target = self._feedforward.energy_setpoint(
-                setpoint.quantity, setpoint.value, strain=ff_strain, load_force=ff_load)
+                setpoint.quantity, setpoint.value, strain=self._ff_strain.update(est.strain, dt),
+                load_force=self._ff_load.update(load_force, dt))
         except FeedForwardError as err:
             self.status.count('feedforward_refused', str(err))
             self.get_logger().warning(f'feed-forward refused ({err}): command off',
@@ -388,18 +353,6 @@ class SmcControllerNode(Node):
         self.energy_setpoint = target
         self.switching_value = self._smc.last_s
         return command.power, command.peak_current
-
-
-    def _feedforward_inputs(self, strain: float, load: float, dt: float) -> tuple[float, float]:
-        """Strain and load through the feed-forward low-pass (first order, exact in dt)."""
-        if self._ff_inputs is None:
-            self._ff_inputs = (strain, load)
-        else:
-            s0, l0 = self._ff_inputs
-            a_s = 1.0 - math.exp(-dt / self._ff_strain_time) if self._ff_strain_time > 0 else 1.0
-            a_l = 1.0 - math.exp(-dt / self._ff_time) if self._ff_time > 0 else 1.0
-            self._ff_inputs = (s0 + a_s * (strain - s0), l0 + a_l * (load - l0))
-        return self._ff_inputs
 
 
 def main(args: list[str] | None = None) -> None:

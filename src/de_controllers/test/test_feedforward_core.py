@@ -6,6 +6,8 @@ import pytest
 
 from de_controllers.feedforward import EnergyFeedForward
 from de_controllers.feedforward import FeedForwardError
+from de_controllers.feedforward import InputLowPass
+from de_controllers.feedforward import SetpointLimits
 from de_controllers.feedforward import SetpointQuantity as Q
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
@@ -71,3 +73,50 @@ def test_bad_inputs_raise():
         FF.energy_setpoint(Q.VOLTAGE, 100.0, strain=1.0)
     with pytest.raises(FeedForwardError, match='strain setpoint must be < 1'):
         FF.energy_setpoint(Q.DISPLACEMENT, 1.0)
+
+
+def test_low_pass_follows_a_step_as_a_first_order_lag_whatever_the_dt():
+    # the first input starts the filter; after a step the output approaches it as
+    # 1 - exp(-t / tau) at every sampling (exact discretisation)
+    for dt, n in ((50e-6, 200), (1e-3, 10)):  # 10 ms either way
+        lp = InputLowPass(5e-3)
+        assert lp.update(0.0, dt) == 0.0
+        for _ in range(n):
+            out = lp.update(2.0, dt)
+        assert out == pytest.approx(2.0 * (1.0 - math.exp(-10e-3 / 5e-3)), rel=1e-9)
+    unfiltered = InputLowPass(0.0)
+    unfiltered.update(0.5, 1e-3)
+    assert unfiltered.update(1.5, 1e-3) == 1.5
+
+
+def test_low_pass_time_constant_changes_keep_the_filtered_value():
+    lp = InputLowPass(1.0)
+    lp.update(0.0, 1e-3)
+    lp.update(1.0, 1e-3)
+    held = lp.output
+    assert 0.0 < held < 2e-3
+    lp.time_constant = 1e-3
+    assert lp.update(1.0, 1e-3) == pytest.approx(held + (1.0 - held) * (1.0 - math.exp(-1.0)))
+
+
+@pytest.mark.parametrize(('make', 'match'), [
+    (lambda: InputLowPass(-1e-3), 'time constant must be finite and >= 0'),
+    (lambda: InputLowPass(math.nan), 'time constant must be finite and >= 0'),
+    (lambda: InputLowPass(1e-3).update(1.0, 0.0), 'dt > 0'),
+    (lambda: InputLowPass(1e-3).update(math.inf, 1e-3), 'must be finite'),
+])
+def test_low_pass_refuses_bad_values(make, match):
+    with pytest.raises(FeedForwardError, match=match):
+        make()
+
+
+def test_setpoint_limits_give_each_quantity_its_range():
+    limits = SetpointLimits(energy_max=20e-3, voltage_max=2500.0, strain_min=0.0,
+                            strain_max=0.05, force_max=10.0)
+    ranges = limits.ranges(PRM.z0)
+    assert ranges == {Q.ENERGY: (0.0, 20e-3), Q.VOLTAGE: (0.0, 2500.0),
+                      Q.STRAIN: (0.0, 0.05), Q.DISPLACEMENT: (0.0, 0.05 * 9.6e-3),
+                      Q.FORCE: (-10.0, 10.0)}
+    with pytest.raises(FeedForwardError, match='strain_max .* must be larger than strain_min'):
+        SetpointLimits(energy_max=20e-3, voltage_max=2500.0, strain_min=0.05,
+                       strain_max=0.05, force_max=10.0)

@@ -11,9 +11,9 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_controllers.smc_controller_node import DATA_QOS
-from de_controllers.smc_controller_node import SETPOINT_QOS
 from de_controllers.smc_controller_node import SmcControllerNode
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 
 pytestmark = pytest.mark.ros
 
@@ -81,7 +81,7 @@ def test_off_before_any_setpoint_then_two_point_energy_control(rig, spin_until):
     assert (cmd.power, cmd.peak_current, cmd.last_index) == (1, 8.0, 1)  # below: charge
     assert cmd.header.stamp == stamp(1 / FS)
     cmd = r.estimate(spin_until, energy=13e-3)
-    assert cmd.power == -1  # above: discharge (Eq. 35, rho = -p_max)
+    assert cmd.power == -1  # above: discharge (stack Eq. 35, rho = -p_max)
     assert r.node.commands == 3
 
 
@@ -119,12 +119,12 @@ def test_non_finite_estimate_gets_power_off(rig, spin_until):
 
 
 @pytest.mark.parametrize('quantity, value, strain, load, expected', [
-    # Eq. (22): 1/2 C_p v^2 = 12 mJ at 2 kV, eps = 0
+    # stack Eq. 22: 1/2 C_p v^2 = 12 mJ at 2 kV, eps = 0
     (Setpoint.VOLTAGE, 2000.0, 0.0, 0.0, 0.5 * 6e-9 * 2000.0 ** 2),
-    # Eq. (20): V / 2 (sigma_elast(1 %) + F / A(eps)), sigma_elast from Eq. (3)
+    # stack Eq. 20: V / 2 (sigma_elast(1 %) + F / A(eps)), sigma_elast from stack Eq. 3
     (Setpoint.STRAIN, 0.01, 0.01, 0.5,
      0.7e-6 * (1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2) + 0.5 * 0.99 / (1.4e-6 / 9.6e-3))),
-    # Eq. (21) blocked: V / 2 F / A_0
+    # stack Eq. 21 blocked: V / 2 F / A_0
     (Setpoint.FORCE, 2.0, 0.0, 0.0, 0.7e-6 * 2.0 / (1.4e-6 / 9.6e-3)),
 ])
 def test_feed_forward_from_each_quantity(rig, spin_until, quantity, value, strain, load,
@@ -134,6 +134,22 @@ def test_feed_forward_from_each_quantity(rig, spin_until, quantity, value, strai
     r.setpoint(spin_until, 0.0, quantity, value)
     r.estimate(spin_until, energy=0.0, strain=strain, load_force=load)
     assert r.node.energy_setpoint == pytest.approx(expected, rel=1e-9)
+
+
+def test_the_feed_forward_load_is_low_passed_and_its_time_constant_changes_live(
+        rig, spin_until):
+    r = rig()  # feedforward_time 5 ms
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.STRAIN, 0.01)
+    r.estimate(spin_until, energy=0.0)
+    unloaded = r.node.energy_setpoint
+    per_newton = 0.7e-6 / (1.4e-6 / 9.6e-3)  # stack Eq. 20 at eps = 0: V / 2 F / A_0, J/N
+    r.estimate(spin_until, energy=0.0, load_force=1.0)  # a 1 N step, one sample (50 us) on
+    assert r.node.energy_setpoint - unloaded == pytest.approx(
+        per_newton * (1.0 - math.exp(-1 / FS / 5e-3)), rel=1e-9)
+    assert r.node.set_parameters([Parameter('feedforward_time', value=0.0)])[0].successful
+    r.estimate(spin_until, energy=0.0, load_force=1.0)  # unfiltered from now on
+    assert r.node.energy_setpoint - unloaded == pytest.approx(per_newton, rel=1e-9)
 
 
 def test_three_point_idles_inside_the_band(rig, spin_until):

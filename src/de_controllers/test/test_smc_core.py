@@ -19,7 +19,7 @@ T_S_PER_A = 2.5e-6  # s/A: boundary-conduction flyback, T_S grows with I_m,max
 
 def run_plant(ctrl, setpoint, duration, *, free=True, energy0=0.0, substeps=10):
     """
-    Reduced system Eq. (23) (energy form of Eq. 6) fed by an ideal constant-power
+    Reduced system stack Eq. 23 (energy form of stack Eq. 6) fed by an ideal constant-power
     converter: p = power * Delta U_max(I) / T_S(I), T_S = 2.5 us/A * I (9.6 W at 8 A).
 
     :returns: arrays of time, energy, power and peak current per controller step.
@@ -41,8 +41,8 @@ def run_plant(ctrl, setpoint, duration, *, free=True, energy0=0.0, substeps=10):
             if free:
                 sact = (2 * u / PRM.volume - float(mat.elastic_tension(e, PRM))
                         - PRM.eta_e * ed - PRM.e1 * ee)
-                acc = g * sact / s  # Eq. (23), row 1, no load
-            du = -2.0 * u * (ed / s + 1.0 / PRM.tau_p) + p  # Eq. (23), row 3
+                acc = g * sact / s  # stack Eq. 23, row 1, no load
+            du = -2.0 * u * (ed / s + 1.0 / PRM.tau_p) + p  # stack Eq. 23, row 3
             e, ed, ee, u = e + h * ed, ed + h * acc, ee + h * (ed - r * ee), u + h * du
             u = max(u, 0.0)
     return out.T
@@ -65,7 +65,7 @@ def test_eq34_gives_the_model_notes_values():
 def test_transformation_gives_the_standard_canonical_form(eps):
     g, s, v = PRM.gamma1, 1 - eps, PRM.volume
     u_hat = 12e-3
-    a_u = np.array([  # Eq. (25) at rest (d(eps)/dt = 0)
+    a_u = np.array([  # stack Eq. 25 at rest (d(eps)/dt = 0)
         [-g * PRM.eta_e / s, -g * PRM.e1 / s, g * 2 / v / s],
         [1.0, -PRM.e1 / PRM.eta1, 0.0],
         [-2 * u_hat / s, 0.0, -2 / PRM.tau_p],
@@ -152,7 +152,22 @@ def test_three_point_hysteresis_keeps_an_ongoing_charge():
     assert ctrl.update(12e-3, 12e-3 - 0.5 * delta, DT).power == 0  # inside the band
     diff = SlidingModeController(SmcConfig(switching_rate='difference'))
     diff.update(12e-3, 12e-3 + 0.2 * delta, DT)
-    assert diff.update(12e-3, 12e-3 + 0.1 * delta, DT).power == -1  # S falling: Eq. (39)
+    assert diff.update(12e-3, 12e-3 + 0.1 * delta, DT).power == -1  # S falling: stack Eq. 39
+
+
+def test_reconfigure_keeps_an_ongoing_charge_and_takes_the_new_settings():
+    ctrl = SlidingModeController(SmcConfig(adaptive_current=False))
+    delta = 4 * ctrl.energy_increment(8.0)
+    assert ctrl.update(12e-3, 12e-3 - 1.5 * delta, DT).power == 1  # charging
+    table1 = SmcConfig(adaptive_current=False, peak_current_min=4.0, peak_current_max=4.0,
+                       omega_g=smc.TABLE1_OMEGA_G, damping=smc.TABLE1_DAMPING)
+    ctrl.reconfigure(table1)
+    assert ctrl.omega_g == 2430.0 and ctrl.c == (2430.0 ** 2, 2 * 3.0 * 2430.0, 1.0)
+    # inside the new (4 A) band below the setpoint: the charge goes on at the new current,
+    # where a controller started with these settings stays off (stack Eq. 39)
+    inside = 12e-3 - 0.5 * 4 * ctrl.energy_increment(4.0)
+    assert ctrl.update(12e-3, inside, DT) == (1, 4.0)
+    assert SlidingModeController(table1).update(12e-3, inside, DT) == (0, 4.0)
 
 
 @pytest.mark.parametrize(('kwargs', 'match'), [
