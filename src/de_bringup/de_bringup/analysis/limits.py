@@ -50,9 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from de_bringup.analysis.series import _messages
-from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
+from de_bringup.bag.reader import messages
+from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import closing_bag
 
 TUBE_RATE, STACK_RATE = 1024.0, 20000.0
@@ -100,14 +100,15 @@ def _bench(rate: float, truth: dict[str, np.ndarray] | None) -> str:
     return 'tube'
 
 
-def _check_samples(path, topics: set[str]) -> tuple[list[str], float, dict]:
+def _check_samples(path, read: dict[str, dict[str, np.ndarray]]
+                   ) -> tuple[list[str], float, dict]:
     out: list[str] = []
     series = {}
     rate = math.nan
     for topic in ('voltage', 'current'):
-        if f'/{topic}' not in topics:
+        if f'/{topic}' not in read:
             continue
-        s = read_series(path, topic, ['data', 'sample_rate'])
+        s = read[f'/{topic}']
         series[topic] = s['data']
         bad = ~np.isfinite(s['data'])
         if bad.any():
@@ -117,8 +118,7 @@ def _check_samples(path, topics: set[str]) -> tuple[list[str], float, dict]:
     return out, rate, series
 
 
-def _check_command(path) -> list[str]:
-    cmd = read_series(path, 'command', ['mode', 'voltage', 'power', 'peak_current'])
+def _check_command(path, cmd: dict[str, np.ndarray]) -> list[str]:
     out = []
     mode = cmd['mode']
     voltage_mode, power_mode = mode == MODE_VOLTAGE, mode == MODE_POWER
@@ -155,7 +155,7 @@ def _read_estimates(path) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
     covariances = []
     with closing_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic == '/strain']
-        for _, msg in _messages(path, reader, conns):
+        for _, _, msg in messages(path, reader, conns):
             for name, column in fields.items():
                 column.append(getattr(msg, name))
             covariances.append(np.asarray(msg.covariance, dtype=float))
@@ -191,11 +191,16 @@ def check_bag(path: Path | str) -> list[str]:
     topics = {t for t, _, n in topic_summary(path) if n > 0}
     if '/voltage' not in topics:
         return []
-    out, rate, samples = _check_samples(path, topics)
-    truth = read_series(path, 'truth', list(TRUTH_FIELDS)) if '/truth' in topics else None
+    wanted = {topic: fields for topic, fields in (
+        ('/voltage', ['data', 'sample_rate']), ('/current', ['data', 'sample_rate']),
+        ('/truth', list(TRUTH_FIELDS)), ('/command', ['mode', 'voltage', 'power', 'peak_current']))
+        if topic in topics}
+    read = read_topics(path, wanted)  # one pass (the estimates' covariances: one more)
+    out, rate, samples = _check_samples(path, read)
+    truth = read.get('/truth')
     bench = _bench(rate, truth)
     if '/command' in topics:
-        out += _check_command(path)
+        out += _check_command(path, read['/command'])
     if truth is not None:
         out += _check_truth(path, truth, bench)
     if '/strain' in topics:
@@ -206,7 +211,7 @@ def check_bag(path: Path | str) -> list[str]:
             out.append(f'{path}: terminal voltage {_max_abs(v[np.isfinite(v)]):.1f} V beyond '
                        f'the HVA range {HVA_RANGE:g} V')
         if '/command' in topics:
-            cmd = read_series(path, 'command', ['voltage'])['voltage']
+            cmd = read['/command']['voltage']
             cmd = cmd[np.isfinite(cmd)]
             if cmd.size and (cmd.max() > TUBE_COMMAND_MAX or cmd.min() < 0.0):
                 out.append(f'{path}: command {cmd.min():.1f} .. {cmd.max():.1f} V outside the '

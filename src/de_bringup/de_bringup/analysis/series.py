@@ -1,11 +1,9 @@
 """
-Turn a bag's messages into time series (no rclpy here): the basis of tables, CSV and plots.
+A bag as tables and plots (no rclpy here): topic counts and rates, series, plot data.
 
-A series is a dict of equal-length numpy arrays: ``t`` (s) and one array per field. The time
-of a message is its ``header.stamp`` when it has one (the sample time the bench or estimator
-gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
-field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
-``index``. A time field (``header.stamp``) reads as seconds.
+The series (``t`` in s and one array per field, a SampleBlock's ``data`` per sample) are
+read by :mod:`de_bringup.bag.reader`, every topic asked for in one pass over the bag;
+:func:`read_series` is that for one topic.
 
 :func:`bag_info` is what ``de_bag info`` prints (``ros2 bag info`` and the rate of every
 topic); :func:`plot_data` reads ``topic:field`` series for ``de_bag plot``, with the units of
@@ -24,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import closing_bag
 from de_bringup.bag.storage import interface_msg_dir
@@ -40,108 +39,18 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
     return sorted(rows)
 
 
-def _short(msgtype: str) -> str:
-    """``de_interfaces/msg/BenchTruth`` for rosbags' ``de_interfaces__msg__BenchTruth``."""
-    parts = msgtype.split('__')
-    return '/'.join(parts) if len(parts) == 3 else msgtype
-
-
-def _field(msg, dotted: str, msgtype: str = ''):
-    """
-    The number at ``dotted`` in ``msg``; a time (``header.stamp``) in seconds.
-
-    :param msgtype: the type name for error messages (``de_interfaces/msg/BenchTruth``).
-    """
-    value = msg
-    name = msgtype or _short(type(msg).__name__)
-    for part in dotted.split('.'):
-        try:
-            value = getattr(value, part)
-        except AttributeError:
-            raise BagError(f'{name} has no field {dotted!r}') from None
-    if hasattr(value, 'sec') and hasattr(value, 'nanosec'):  # builtin_interfaces/Time
-        return value.sec + value.nanosec * 1e-9
-    if hasattr(value, '__dataclass_fields__'):  # a nested message
-        inner = ', '.join(f'{dotted}.{f}' for f in value.__dataclass_fields__
-                          if not f.startswith('__') and not isinstance(getattr(value, f), str))
-        raise BagError(f'{name}.{dotted} is not a number but a message: give one of its '
-                       f'fields ({inner})')
-    if np.ndim(value) > 0 or not isinstance(value, (int, float, np.number)):
-        raise BagError(f'{name}.{dotted} is not a number (arrays: only the data '
-                       'of a SampleBlock can be exported)')
-    return value
-
-
-def _stamp(msg, bag_time_ns: int) -> float:
-    header = getattr(msg, 'header', None)
-    if header is not None:
-        return header.stamp.sec + header.stamp.nanosec * 1e-9
-    clock = getattr(msg, 'clock', None)  # rosgraph_msgs/Clock
-    if clock is not None:
-        return clock.sec + clock.nanosec * 1e-9
-    return bag_time_ns * 1e-9
-
-
-def _messages(path, reader, conns):
-    """
-    (receive time, message) of ``conns``; a broken file or message is a :class:`BagError`.
-    """
-    try:
-        for conn, bag_time, raw in reader.messages(connections=conns):
-            try:
-                msg = reader.deserialize(raw, conn.msgtype)
-            except Exception as err:  # noqa: BLE001 - rosbags' deserialization errors
-                raise BagError(f'{path}: a {conn.topic} message does not decode '
-                               f'({type(err).__name__}: {err})'.replace('\n', ' ')) from None
-            yield bag_time, msg
-    except BagError:
-        raise
-    except Exception as err:  # noqa: BLE001 - rosbags raises many types for broken files
-        raise BagError(f'{path}: cannot read the bag ({type(err).__name__}: {err})'
-                       .replace('\n', ' ')) from None
-
-
 def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
     """
-    Read ``fields`` of every message on ``topic``.
+    Read ``fields`` of every message on ``topic`` (:func:`~de_bringup.bag.reader.read_topics`
+    for one topic).
 
     :param topic: the topic as recorded (``/voltage``; a name without ``/`` is made absolute).
     :param fields: message fields (dotted for nested ones); ``data`` of a SampleBlock is
         expanded per sample, and ``index`` then gives each sample's stream index.
     :raises BagError: missing bag, unknown topic or unknown field.
     """
-    if not topic.startswith('/'):
-        topic = '/' + topic
-    if not fields:
-        raise BagError('no fields given')
-    with closing_bag(path) as reader:
-        conns = [c for c in reader.connections if c.topic == topic]
-        if not conns:
-            known = ', '.join(sorted({c.topic for c in reader.connections})) or 'none'
-            raise BagError(f'{path}: no topic {topic} (topics: {known})')
-        msgtype = conns[0].msgtype
-        is_block = msgtype == 'de_interfaces/msg/SampleBlock'
-        times: list = []
-        columns: dict[str, list] = {f: [] for f in fields}
-        for bag_time, msg in _messages(path, reader, conns):
-            t0 = _stamp(msg, bag_time)
-            if is_block and ('data' in fields or 'index' in fields):
-                n = len(msg.data)
-                times.append(t0 + np.arange(n) / msg.sample_rate)
-                for f in fields:
-                    if f == 'data':
-                        columns[f].append(np.asarray(msg.data, dtype=float))
-                    elif f == 'index':
-                        columns[f].append(msg.first_index + np.arange(n))
-                    else:
-                        columns[f].append(np.full(n, _field(msg, f, msgtype)))
-            else:
-                times.append(np.array([t0]))
-                for f in fields:
-                    columns[f].append(np.array([_field(msg, f, msgtype)]))
-    if not times:
-        return {'t': np.zeros(0), **{f: np.zeros(0) for f in fields}}
-    return {'t': np.concatenate(times), **{f: np.concatenate(v) for f, v in columns.items()}}
+    (series,) = read_topics(path, {topic: fields}).values()
+    return series
 
 
 @dataclass(frozen=True)
@@ -314,14 +223,15 @@ def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
         by_topic.setdefault(name, [])
         if field not in by_topic[name]:
             by_topic[name].append(field)
-    read: dict[str, dict[str, np.ndarray]] = {}
+    wanted: dict[str, list[str]] = {}
     for name, fields in by_topic.items():
         extra = []
         selector = enum_field(table, types.get(name, ''))
         if selector and selector not in fields and any(
                 isinstance(field_unit(table, types[name], f, name), tuple) for f in fields):
             extra = [selector]
-        read[name] = read_series(path, name, fields + extra)
+        wanted[name] = fields + extra
+    read = read_topics(path, wanted)
     series = []
     for name, field in specs:
         msgtype = types[name]

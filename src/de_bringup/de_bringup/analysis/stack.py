@@ -1,7 +1,7 @@
 """
 Metrics and figures of the stack-transducer runs (001_ecc4d4a109eb0710.txt), from a bag.
 
-No rclpy here: a bag is read with :mod:`de_bringup.analysis.series` into time series, the
+No rclpy here: a bag is read in one pass with :mod:`de_bringup.bag.reader` into time series, the
 metrics are plain numpy, and the figures are drawn with matplotlib's Agg backend into PNG
 files beside the bag, in the layout of the paper's figures (energy / power / strain panels for
 the control runs of Fig. 8-14, strain / load / charge panels for the estimator runs of
@@ -44,8 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import BagError
+from de_bringup.bag.reader import read_topics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,28 +64,24 @@ class StackRun:
     setpoint: dict[str, np.ndarray]
 
 
-def _optional(path: Path, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
-    try:
-        return read_series(path, topic, fields)
-    except BagError as err:
-        if 'no topic' not in str(err):
-            raise
-        return {'t': np.zeros(0), **{f: np.zeros(0) for f in fields}}
+STACK_TOPICS = {  # topic: fields of a stack run
+    '/truth': ['energy', 'strain', 'force', 'voltage_p', 'charge'],
+    '/strain': ['energy', 'strain', 'load_force', 'charge'],
+    '/command': ['power', 'peak_current', 'mode', 'voltage'],
+    '/setpoint': ['quantity', 'value'],
+}
 
 
 def read_run(path: Path | str) -> StackRun:
     """
-    Read a stack run's bag.
+    Read a stack run's bag (one pass over it).
 
     :param path: the bag directory.
     :raises BagError: the bag is missing or has no ``truth`` / ``command``.
     """
-    path = Path(path)
-    return StackRun(
-        truth=read_series(path, 'truth', ['energy', 'strain', 'force', 'voltage_p', 'charge']),
-        estimate=_optional(path, 'strain', ['energy', 'strain', 'load_force', 'charge']),
-        command=read_series(path, 'command', ['power', 'peak_current', 'mode', 'voltage']),
-        setpoint=_optional(path, 'setpoint', ['quantity', 'value']))
+    read = read_topics(Path(path), STACK_TOPICS, optional=('/strain', '/setpoint'))
+    return StackRun(truth=read['/truth'], estimate=read['/strain'], command=read['/command'],
+                    setpoint=read['/setpoint'])
 
 
 def blocks_unanswered(run: StackRun) -> float:

@@ -27,8 +27,7 @@ from pathlib import Path
 import numpy as np
 from numpy.polynomial import Polynomial
 
-from de_bringup.analysis.series import read_series
-from de_bringup.analysis.series import topic_summary
+from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import BagError
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import fit_dynamic_model
@@ -77,40 +76,43 @@ def _by_index(index: np.ndarray, keys: np.ndarray, values: np.ndarray) -> np.nda
     return out
 
 
-def _topics(path: Path | str) -> set[str]:
-    return {topic for topic, _, count in topic_summary(path) if count > 0}
+TUBE_TOPICS = {  # topic: fields of a tube run
+    '/truth': ['last_index', 'displacement', 'capacitance'],
+    '/strain': ['last_index', 'displacement'],
+    '/capacitance': ['last_index', 'capacitance'],
+    '/command': ['last_index', 'voltage'],
+    '/setpoint': ['value'],
+}
 
 
 def load_tube_run(path: Path | str) -> TubeRun:
     """
-    Read a tube run's bag.
+    Read a tube run's bag (one pass over it).
 
     :raises BagError: no ``truth`` in the bag (not a bench run).
     """
-    topics = _topics(path)
-    if '/truth' not in topics:
+    read = read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS)
+    truth = read['/truth']
+    if truth['t'].size == 0:
         raise BagError(f'{path}: no truth messages: not a bench run')
-    truth = read_series(path, 'truth', ['last_index', 'displacement', 'capacitance'])
     index = truth['last_index'].astype(np.int64)
 
     def aligned(topic: str, field: str) -> np.ndarray:
-        if '/' + topic not in topics:
-            return np.full(index.shape, math.nan)
-        s = read_series(path, topic, ['last_index', field])
+        s = read[topic]
         return _by_index(index, s['last_index'].astype(np.int64), s[field])
 
     reference = np.full(index.shape, math.nan)
-    if '/setpoint' in topics:
-        sp = read_series(path, 'setpoint', ['value'])
+    sp = read['/setpoint']
+    if sp['t'].size:
         order = np.argsort(sp['t'], kind='stable')
         st, sv = sp['t'][order], sp['value'][order]
         pos = np.searchsorted(st, truth['t'] + 1e-12, side='right') - 1
         reference = np.where(pos >= 0, sv[np.clip(pos, 0, None)], math.nan)
     return TubeRun(t=truth['t'], index=index, laser=truth['displacement'],
                    true_capacitance=truth['capacitance'],
-                   self_sensed=aligned('strain', 'displacement'),
-                   capacitance=aligned('capacitance', 'capacitance'),
-                   reference=reference, command=aligned('command', 'voltage'))
+                   self_sensed=aligned('/strain', 'displacement'),
+                   capacitance=aligned('/capacitance', 'capacitance'),
+                   reference=reference, command=aligned('/command', 'voltage'))
 
 
 def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
@@ -258,12 +260,24 @@ def _fit_dynamic_calibration(run: TubeRun, skip: float, degree: int, length: flo
                        scan=fit.scan)
 
 
-def load_samples(path: Path | str) -> dict[str, np.ndarray]:
-    """Measured terminal voltage and current per sample: ``t``, ``voltage``, ``current``."""
-    v = read_series(path, 'voltage', ['data'])
-    i = read_series(path, 'current', ['data'])
+SAMPLE_TOPICS = {'/voltage': ['index', 'data'], '/current': ['data']}  # topic: fields
+
+
+def terminal_samples(read: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """
+    Measured terminal voltage and current per sample from the series of ``SAMPLE_TOPICS``:
+    ``t`` (s), ``index`` (stream index), ``voltage`` (V), ``current`` (A), as many samples
+    as both hold.
+    """
+    v, i = read['/voltage'], read['/current']
     n = min(v['t'].size, i['t'].size)
-    return {'t': v['t'][:n], 'voltage': v['data'][:n], 'current': i['data'][:n]}
+    return {'t': v['t'][:n], 'index': v['index'][:n], 'voltage': v['data'][:n],
+            'current': i['data'][:n]}
+
+
+def load_samples(path: Path | str) -> dict[str, np.ndarray]:
+    """The bag's :func:`terminal_samples` (one pass over it)."""
+    return terminal_samples(read_topics(path, SAMPLE_TOPICS))
 
 
 def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,

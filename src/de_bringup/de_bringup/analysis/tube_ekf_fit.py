@@ -263,12 +263,15 @@ def fit_from_bag(bag: Path | str, *, skip: float) -> TubeEkfFit:
     :param bag: the bag directory.
     :param skip: seconds left out of the mechanics residual.
     """
-    from de_bringup.analysis.series import read_series
-    from de_bringup.analysis.tube import load_samples
+    from de_bringup.analysis.tube import SAMPLE_TOPICS
+    from de_bringup.analysis.tube import terminal_samples
+    from de_bringup.analysis.tube import TUBE_TOPICS
+    from de_bringup.bag.reader import read_topics
 
-    s = load_samples(bag)
-    v_idx = read_series(bag, 'voltage', ['index'])['index'].astype(np.int64)
-    truth = read_series(bag, 'truth', ['last_index', 'displacement', 'capacitance'])
+    read = read_topics(bag, {**SAMPLE_TOPICS, '/truth': TUBE_TOPICS['/truth']})
+    s = terminal_samples(read)
+    v_idx = s['index'].astype(np.int64)
+    truth = read['/truth']
     n = s['voltage'].size
     rate = float(round(1.0 / np.median(np.diff(s['t'][:64]))))
     z = np.full(n, math.nan)

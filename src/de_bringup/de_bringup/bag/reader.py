@@ -1,0 +1,169 @@
+"""
+A bag's messages as time series, every topic an analysis asks for in one pass (no rclpy here).
+
+A series is a dict of equal-length numpy arrays: ``t`` (s) and one array per field. The time
+of a message is its ``header.stamp`` when it has one (the sample time the bench or estimator
+gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
+field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
+``index``. A time field (``header.stamp``) reads as seconds.
+
+:func:`read_topics` opens the bag once and reads the messages of all the topics asked for in
+one scan (a storage file is decompressed once, not once per topic); each topic's series holds
+its messages in the bag's order, as a scan of that topic alone gives them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+from collections.abc import Iterator
+from collections.abc import Mapping
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import closing_bag
+
+SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
+
+
+def _short(msgtype: str) -> str:
+    """``de_interfaces/msg/BenchTruth`` for rosbags' ``de_interfaces__msg__BenchTruth``."""
+    parts = msgtype.split('__')
+    return '/'.join(parts) if len(parts) == 3 else msgtype
+
+
+def _field(msg, dotted: str, msgtype: str = ''):
+    """
+    The number at ``dotted`` in ``msg``; a time (``header.stamp``) in seconds.
+
+    :param msgtype: the type name for error messages (``de_interfaces/msg/BenchTruth``).
+    """
+    value = msg
+    name = msgtype or _short(type(msg).__name__)
+    for part in dotted.split('.'):
+        try:
+            value = getattr(value, part)
+        except AttributeError:
+            raise BagError(f'{name} has no field {dotted!r}') from None
+    if hasattr(value, 'sec') and hasattr(value, 'nanosec'):  # builtin_interfaces/Time
+        return value.sec + value.nanosec * 1e-9
+    if hasattr(value, '__dataclass_fields__'):  # a nested message
+        inner = ', '.join(f'{dotted}.{f}' for f in value.__dataclass_fields__
+                          if not f.startswith('__') and not isinstance(getattr(value, f), str))
+        raise BagError(f'{name}.{dotted} is not a number but a message: give one of its '
+                       f'fields ({inner})')
+    if np.ndim(value) > 0 or not isinstance(value, (int, float, np.number)):
+        raise BagError(f'{name}.{dotted} is not a number (arrays: only the data '
+                       'of a SampleBlock can be exported)')
+    return value
+
+
+def _stamp(msg, bag_time_ns: int) -> float:
+    header = getattr(msg, 'header', None)
+    if header is not None:
+        return header.stamp.sec + header.stamp.nanosec * 1e-9
+    clock = getattr(msg, 'clock', None)  # rosgraph_msgs/Clock
+    if clock is not None:
+        return clock.sec + clock.nanosec * 1e-9
+    return bag_time_ns * 1e-9
+
+
+def messages(path, reader, conns) -> Iterator[tuple[object, int, object]]:
+    """
+    (connection, receive time in ns, message) of ``conns`` in the bag's order.
+
+    :raises BagError: a broken file or a message that does not decode.
+    """
+    try:
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception as err:  # noqa: BLE001 - rosbags' deserialization errors
+                raise BagError(f'{path}: a {conn.topic} message does not decode '
+                               f'({type(err).__name__}: {err})'.replace('\n', ' ')) from None
+            yield conn, bag_time, msg
+    except BagError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags raises many types for broken files
+        raise BagError(f'{path}: cannot read the bag ({type(err).__name__}: {err})'
+                       .replace('\n', ' ')) from None
+
+
+class _Columns:
+    """The growing series of one topic: per message, its times and one chunk per field."""
+
+    def __init__(self, msgtype: str, fields: Sequence[str]) -> None:
+        self.msgtype = msgtype
+        self.fields = list(fields)
+        self.expand = msgtype == SAMPLE_BLOCK and ('data' in fields or 'index' in fields)
+        self.times: list = []
+        self.columns: dict[str, list] = {f: [] for f in self.fields}
+
+    def add(self, bag_time: int, msg) -> None:
+        t0 = _stamp(msg, bag_time)
+        if self.expand:
+            n = len(msg.data)
+            self.times.append(t0 + np.arange(n) / msg.sample_rate)
+            for f in self.fields:
+                if f == 'data':
+                    self.columns[f].append(np.asarray(msg.data, dtype=float))
+                elif f == 'index':
+                    self.columns[f].append(msg.first_index + np.arange(n))
+                else:
+                    self.columns[f].append(np.full(n, _field(msg, f, self.msgtype)))
+        else:
+            self.times.append(np.array([t0]))
+            for f in self.fields:
+                self.columns[f].append(np.array([_field(msg, f, self.msgtype)]))
+
+    def series(self) -> dict[str, np.ndarray]:
+        if not self.times:
+            return empty_series(self.fields)
+        return {'t': np.concatenate(self.times),
+                **{f: np.concatenate(v) for f, v in self.columns.items()}}
+
+
+def empty_series(fields: Sequence[str]) -> dict[str, np.ndarray]:
+    """The series of a topic without messages: ``t`` and every field empty."""
+    return {'t': np.zeros(0), **{f: np.zeros(0) for f in fields}}
+
+
+def _absolute(topic: str) -> str:
+    return topic if topic.startswith('/') else '/' + topic
+
+
+def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
+                optional: Collection[str] = ()) -> dict[str, dict[str, np.ndarray]]:
+    """
+    Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
+
+    :param wanted: topic (as recorded, ``/voltage``; a name without ``/`` is made absolute)
+        -> message fields (dotted for nested ones); ``data`` of a SampleBlock is expanded per
+        sample, and ``index`` then gives each sample's stream index.
+    :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
+    :returns: absolute topic -> its series, for every topic of ``wanted``.
+    :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
+        field.
+    """
+    wanted = {_absolute(t): list(f) for t, f in wanted.items()}
+    optional = {_absolute(t) for t in optional}
+    for fields in wanted.values():
+        if not fields:
+            raise BagError('no fields given')
+    with closing_bag(path) as reader:
+        known = {c.topic for c in reader.connections}
+        for topic in wanted:
+            if topic not in known and topic not in optional:
+                names = ', '.join(sorted(known)) or 'none'
+                raise BagError(f'{path}: no topic {topic} (topics: {names})')
+        conns = [c for c in reader.connections if c.topic in wanted]
+        columns: dict[str, _Columns] = {}
+        for c in conns:  # the first connection of a topic gives its type
+            columns.setdefault(c.topic, _Columns(c.msgtype, wanted[c.topic]))
+        if conns:
+            for conn, bag_time, msg in messages(path, reader, conns):
+                columns[conn.topic].add(bag_time, msg)
+    return {t: columns[t].series() if t in columns else empty_series(f)
+            for t, f in wanted.items()}

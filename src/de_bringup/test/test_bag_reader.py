@@ -1,0 +1,141 @@
+"""One pass over a bag: every topic an analysis asks for, as the per-topic reads give them."""
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.serialization import serialize_message
+from rosbags.highlevel import AnyReader
+
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.stack import read_run
+from de_bringup.analysis.tube import load_samples
+from de_bringup.analysis.tube import load_tube_run
+from de_bringup.bag.reader import read_topics
+from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import make_typestore
+from de_interfaces.msg import ActuatorCommand
+from de_interfaces.msg import BenchTruth
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
+from de_interfaces.msg import StrainEstimate
+
+BLOCK, RATE, BLOCKS = 4, 1024.0, 12
+FIELDS = {
+    '/voltage': ['index', 'data', 'sample_rate'],
+    '/current': ['data'],
+    '/truth': ['last_index', 'displacement', 'capacitance', 'header.stamp'],
+    '/strain': ['last_index', 'displacement'],
+    '/command': ['last_index', 'voltage', 'mode'],
+    '/setpoint': ['quantity', 'value'],
+}
+
+
+def _stamped(msg, ns: int):
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    return msg
+
+
+def write_tube_run(path, storage: str) -> None:
+    """
+    A tube run as the recorder writes it: per block samples, truth, estimate, command.
+
+    The topics of one block share a receive time (ties across topics); the estimator skips
+    every third block and a setpoint arrives every fifth.
+    """
+    types = {'/voltage': 'SampleBlock', '/current': 'SampleBlock', '/truth': 'BenchTruth',
+             '/strain': 'StrainEstimate', '/command': 'ActuatorCommand',
+             '/setpoint': 'Setpoint'}
+    writer = BagWriter(path, storage, make_typestore())
+    for topic, kind in types.items():
+        writer.add_topic(topic, f'de_interfaces/msg/{kind}')
+    for b in range(BLOCKS):
+        first, last = b * BLOCK, b * BLOCK + BLOCK - 1
+        ns = round(last / RATE * 1e9)
+        msgs = [('/voltage', SampleBlock(first_index=first, sample_rate=RATE,
+                                         data=[1000.0 + k for k in range(first, last + 1)])),
+                ('/current', SampleBlock(first_index=first, sample_rate=RATE,
+                                         data=[1e-6 * k for k in range(first, last + 1)])),
+                ('/truth', BenchTruth(last_index=last, displacement=1e-5 * b,
+                                      capacitance=6e-10 + 1e-12 * b))]
+        if b % 3:
+            msgs.append(('/strain', StrainEstimate(last_index=last, displacement=1.1e-5 * b,
+                                                   covariance=[1.0])))
+        msgs.append(('/command', ActuatorCommand(last_index=last, voltage=10.0 * b)))
+        if b % 5 == 0:
+            msgs.append(('/setpoint', Setpoint(quantity=0, value=2e-4 + 1e-5 * b)))
+        for topic, msg in msgs:  # a SampleBlock is stamped at its first sample
+            stamp = round(first / RATE * 1e9) if topic in ('/voltage', '/current') else ns
+            assert writer.write(topic, ns, serialize_message(_stamped(msg, stamp)))
+    writer.close()
+
+
+def _same(a: dict, b: dict) -> None:
+    assert a.keys() == b.keys()
+    for key in a:
+        assert a[key].dtype == b[key].dtype, key
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+
+
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_one_pass_returns_what_the_per_topic_reads_return(tmp_path, storage):
+    bag = tmp_path / 'bag'
+    write_tube_run(bag, storage)
+    together = read_topics(bag, FIELDS)
+    assert list(together) == list(FIELDS)
+    for topic, fields in FIELDS.items():
+        _same(together[topic], read_series(bag, topic, fields))
+    assert together['/voltage']['data'].size == BLOCKS * BLOCK
+    assert together['/strain']['t'].size == sum(1 for b in range(BLOCKS) if b % 3)
+
+
+def test_every_analysis_scans_the_bag_once(tmp_path, monkeypatch):
+    bag = tmp_path / 'bag'
+    write_tube_run(bag, 'mcap')
+    scans = []
+    original = AnyReader.messages
+
+    def counted(self, *args, **kwargs):
+        scans.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(AnyReader, 'messages', counted)
+    for analysis in (load_tube_run, load_samples, read_run):
+        scans.clear()
+        analysis(bag)
+        assert len(scans) == 1, analysis.__name__
+
+
+def test_a_tube_run_aligns_the_topics_read_together(tmp_path):
+    bag = tmp_path / 'bag'
+    write_tube_run(bag, 'mcap')
+    run = load_tube_run(bag)
+    np.testing.assert_array_equal(run.index, np.arange(BLOCKS) * BLOCK + BLOCK - 1)
+    np.testing.assert_array_equal(run.laser, 1e-5 * np.arange(BLOCKS))
+    np.testing.assert_array_equal(run.command, 10.0 * np.arange(BLOCKS))
+    missing = np.arange(BLOCKS) % 3 == 0  # blocks the estimator skipped
+    assert np.isnan(run.self_sensed[missing]).all()
+    np.testing.assert_array_equal(run.self_sensed[~missing], 1.1e-5 * np.arange(BLOCKS)[~missing])
+    assert np.isnan(run.capacitance).all()  # no /capacitance in this bag
+    # the setpoint in force: the newest one stamped not later than the block
+    np.testing.assert_array_equal(run.reference, 2e-4 + 1e-5 * (np.arange(BLOCKS) // 5 * 5))
+    samples = load_samples(bag)
+    np.testing.assert_array_equal(samples['current'], 1e-6 * np.arange(BLOCKS * BLOCK))
+    np.testing.assert_array_equal(samples['index'], np.arange(BLOCKS * BLOCK))
+
+
+def test_a_missing_topic_is_named_unless_it_is_optional(tmp_path):
+    bag = tmp_path / 'bag'
+    write_tube_run(bag, 'mcap')
+    with pytest.raises(BagError, match=r'no topic /capacitance \(topics: /command, /current'):
+        read_topics(bag, {'truth': ['displacement'], 'capacitance': ['capacitance']})
+    read = read_topics(bag, {'truth': ['displacement'], 'capacitance': ['capacitance']},
+                       optional=['capacitance'])
+    assert read['/capacitance']['t'].size == 0 and read['/capacitance']['capacitance'].size == 0
+    assert read['/truth']['displacement'].size == BLOCKS
+    with pytest.raises(BagError, match='no fields given'):
+        read_topics(bag, {'truth': []})
+    with pytest.raises(BagError, match="has no field 'nope'"):
+        read_topics(bag, {'truth': ['displacement'], 'command': ['nope']})
+    assert math.isnan(load_tube_run(bag).capacitance[0])
