@@ -230,7 +230,7 @@ def test_the_limits_are_the_converters():
     assert lc.STACK_PEAK_CURRENT_MAX == fly.max_peak_current == fly.protection_peak_current
     assert lc.STACK_TURNS_RATIO == fly.turns_ratio
     assert lc.STACK_PACKET == pytest.approx(fly.packet_energy(fly.max_peak_current))
-    assert lc.STACK_CAPACITANCE_0 == StackConfig().capacitance_0
+    assert lc.STACK_CAPACITANCE_0 == StackConfig().c_p0
     assert lc.STACK_CURRENT_MAX == pytest.approx(5e-3)
     assert lc.STACK_VOLTAGE_LIMIT == pytest.approx(3016.67, abs=0.01)
 

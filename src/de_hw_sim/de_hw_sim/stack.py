@@ -121,30 +121,30 @@ class StackConfig:
     Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
 
     :param youngs_modulus: Y, Pa (Eq. 3).
-    :param viscosity: eta_E, Pa s (Eq. 2).
-    :param maxwell_stiffness: E_1, Pa (Eq. 2).
-    :param maxwell_viscosity: eta_1, Pa s (Eq. 6).
+    :param eta_e: eta_E, Pa s (Eq. 2).
+    :param e1: E_1, Pa (Eq. 2).
+    :param eta1: eta_1, Pa s (Eq. 6).
     :param volume: V, m^3 (Eq. 4, 13).
-    :param moving_mass: m_B, kg (Eq. 13).
-    :param height: z_0 = N d_0, m.
-    :param leakage_time_constant: tau_p = R_p C_p, s (Eq. 9).
-    :param capacitance_0: C_p,0, F (Eq. 7).
-    :param series_resistance: R_s, ohm (Eq. 12).
+    :param mass: m_B, kg (Eq. 13).
+    :param z0: z_0 = N d_0, m.
+    :param tau_p: leakage time constant tau_p = R_p C_p, s (Eq. 9).
+    :param c_p0: C_p,0, F (Eq. 7).
+    :param r_s: R_s, ohm (Eq. 12).
     :param kappa: strain exponent of C_p and R_p, 1 (Eq. 7, 8).
     :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V``, 1; 2 is Eq. (4),
         ``kappa`` makes the coupling energy-conserving.
     """
 
     youngs_modulus: float = 1.08e6
-    viscosity: float = 490.0
-    maxwell_stiffness: float = 155.0e3
-    maxwell_viscosity: float = 1.7e3
+    eta_e: float = 490.0
+    e1: float = 155.0e3
+    eta1: float = 1.7e3
     volume: float = 1.4e-6
-    moving_mass: float = 0.5e-3
-    height: float = 9.6e-3
-    leakage_time_constant: float = 24.0
-    capacitance_0: float = 6.0e-9
-    series_resistance: float = 135.0e3
+    mass: float = 0.5e-3
+    z0: float = 9.6e-3
+    tau_p: float = 24.0
+    c_p0: float = 6.0e-9
+    r_s: float = 135.0e3
     kappa: float = 1.85
     electrostatic_factor: float = 2.0
 
@@ -156,19 +156,31 @@ class StackConfig:
                 raise StackModelError(msg)
 
     @property
-    def gamma_1(self) -> float:
-        """gamma_1 = V / (m_B z_0^2), m^3 / (kg m^2) (Eq. 13)."""
-        return self.volume / (self.moving_mass * self.height ** 2)
+    def gamma1(self) -> float:
+        """gamma_1 = V / (m_B z_0^2), m/kg (Eq. 13)."""
+        return self.volume / (self.mass * self.z0 ** 2)
 
     @property
-    def area_0(self) -> float:
+    def area0(self) -> float:
         """Undeformed transducer area A_0 = V / z_0, m^2 (Eq. 21)."""
-        return self.volume / self.height
+        return self.volume / self.z0
 
     @property
-    def parallel_resistance_0(self) -> float:
+    def r_p0(self) -> float:
         """R_p,0 = tau_p / C_p,0, ohm (Eq. 8, 9)."""
-        return self.leakage_time_constant / self.capacitance_0
+        return self.tau_p / self.c_p0
+
+
+def neo_hookean_tension(s, y3):
+    """
+    Neo-Hookean elastic tension sigma_elast = Y / 3 (1 / s - s^2), Pa (stack Eq. 3).
+
+    The one home of Eq. 3 here: plain floats (the integrators' hot path) or arrays.
+
+    :param s: 1 - eps_z, 1.
+    :param y3: Y / 3, Pa.
+    """
+    return y3 * (1.0 / s - s * s)
 
 
 def elastic_tension(strain: float | NDArray[np.float64], config: StackConfig):
@@ -177,8 +189,7 @@ def elastic_tension(strain: float | NDArray[np.float64], config: StackConfig):
 
     :param strain: compression strain eps_z, 1.
     """
-    s = 1.0 - np.asarray(strain, dtype=float)
-    return config.youngs_modulus / 3.0 * (1.0 / s - s * s)
+    return neo_hookean_tension(1.0 - np.asarray(strain, dtype=float), config.youngs_modulus / 3.0)
 
 
 def capacitance(strain: float | NDArray[np.float64], config: StackConfig):
@@ -187,7 +198,7 @@ def capacitance(strain: float | NDArray[np.float64], config: StackConfig):
 
     :param strain: compression strain eps_z, 1.
     """
-    return config.capacitance_0 / (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
+    return config.c_p0 / (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
 
 
 def parallel_resistance(strain: float | NDArray[np.float64], config: StackConfig):
@@ -196,7 +207,7 @@ def parallel_resistance(strain: float | NDArray[np.float64], config: StackConfig
 
     :param strain: compression strain eps_z, 1.
     """
-    return config.parallel_resistance_0 * (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
+    return config.r_p0 * (1.0 - np.asarray(strain, dtype=float)) ** config.kappa
 
 
 def field_energy(charge, strain, config: StackConfig):
@@ -218,7 +229,7 @@ def load_tension(load_force, strain, config: StackConfig):
     :param strain: eps_z, 1.
     """
     return np.asarray(load_force, dtype=float) * (1.0 - np.asarray(strain, dtype=float)) / (
-        config.area_0)
+        config.area0)
 
 
 def electrostatic_tension(charge, strain, config: StackConfig):
@@ -238,21 +249,40 @@ class StackCoefficients:
     :param config: the stack parameters.
     """
 
-    __slots__ = ('y3', 'eta_e', 'e1', 'e1_over_eta1', 'gamma_1', 'inv_tau', 'kappa',
+    __slots__ = ('y3', 'eta_e', 'e1', 'e1_over_eta1', 'gamma1', 'inv_tau', 'kappa',
                  'inv_c0', 'el_over_v', 'inv_area')
 
     def __init__(self, config: StackConfig) -> None:
         self.y3 = config.youngs_modulus / 3.0
-        self.eta_e = config.viscosity
-        self.e1 = config.maxwell_stiffness
-        self.e1_over_eta1 = config.maxwell_stiffness / config.maxwell_viscosity
-        self.gamma_1 = config.gamma_1
-        self.inv_tau = 1.0 / config.leakage_time_constant
+        self.eta_e = config.eta_e
+        self.e1 = config.e1
+        self.e1_over_eta1 = config.e1 / config.eta1
+        self.gamma1 = config.gamma1
+        self.inv_tau = 1.0 / config.tau_p
         self.kappa = config.kappa
-        self.inv_c0 = 1.0 / config.capacitance_0
+        self.inv_c0 = 1.0 / config.c_p0
         # c_el U / V = c_el q^2 (1 - eps)^kappa / (2 C_p0 V)
-        self.el_over_v = 0.5 * config.electrostatic_factor / (config.capacitance_0 * config.volume)
-        self.inv_area = 1.0 / config.area_0
+        self.el_over_v = 0.5 * config.electrostatic_factor / (config.c_p0 * config.volume)
+        self.inv_area = 1.0 / config.area0
+
+
+def actuation_tension(
+    s: float, eps_dot: float, eps_1: float, q: float, k: StackCoefficients,
+) -> float:
+    """
+    sigma_act = beta sigma_el - sigma_elast - eta_E eps_dot - E_1 eps_1, Pa (stack Eq. 2).
+
+    With ``beta sigma_el = c_el q^2 (1 - eps)^kappa / (2 C_p0 V)`` (Eq. 4, 7, 11) and
+    sigma_elast of Eq. 3; plain floats.
+
+    :param s: 1 - eps_z, 1.
+    :param eps_dot: strain rate, 1/s.
+    :param eps_1: Maxwell spring strain, 1.
+    :param q: charge q_p, C.
+    :param k: flattened parameters.
+    """
+    return (k.el_over_v * q * q * s ** k.kappa - neo_hookean_tension(s, k.y3)
+            - k.eta_e * eps_dot - k.e1 * eps_1)
 
 
 def derivatives_scalar(
@@ -271,11 +301,9 @@ def derivatives_scalar(
     :param k: flattened parameters.
     """
     s = 1.0 - eps
-    sigma_elast = k.y3 * (1.0 / s - s * s)  # Eq. (3), Pa
-    sigma_el = k.el_over_v * q * q * s ** k.kappa  # Eq. (4), (11), Pa
-    sigma_act = sigma_el - sigma_elast - k.eta_e * eps_dot - k.e1 * eps_1  # Eq. (2), Pa
+    sigma_act = actuation_tension(s, eps_dot, eps_1, q, k)  # Eq. (2), Pa
     sigma_load = load_force * s * k.inv_area  # Eq. (21), Pa
-    eps_ddot = k.gamma_1 * (sigma_act - sigma_load) / s  # Eq. (6)/(13), 1/s^2
+    eps_ddot = k.gamma1 * (sigma_act - sigma_load) / s  # Eq. (6)/(13), 1/s^2
     eps_1_dot = eps_dot - k.e1_over_eta1 * eps_1  # Eq. (6), 1/s
     q_dot = current - q * k.inv_tau  # Eq. (10), A
     return eps_dot, eps_ddot, eps_1_dot, q_dot
@@ -323,7 +351,40 @@ def rk4_step(
             q + h6 * (a3 + 2.0 * (b3 + c3) + d3))
 
 
-class StackIntegrator:
+class _SampledStack:
+    """
+    What both integrators share: the sample period and its steps, the state, C_p.
+
+    :param config: stack parameters.
+    :param sample_time: sample period T, s (> 0).
+    :param substeps: steps per sample, >= 1.
+    """
+
+    def __init__(self, config: StackConfig, sample_time: float, substeps: int) -> None:
+        if not (math.isfinite(sample_time) and sample_time > 0.0):
+            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
+            raise StackModelError(msg)
+        if not (isinstance(substeps, int) and substeps >= 1):
+            msg = f'substeps must be an int >= 1, got {substeps!r}'
+            raise StackModelError(msg)
+        self.config = config
+        self.coefficients = StackCoefficients(config)
+        self.sample_time = sample_time
+        self.substeps = substeps
+        self._h = sample_time / substeps
+        self.eps = self.eps_dot = self.eps_1 = self.q = 0.0
+
+    @property
+    def state(self) -> NDArray[np.float64]:
+        """[eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
+        return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
+
+    def capacitance(self) -> float:
+        """C_p at the present strain, F (Eq. 7)."""
+        return self.config.c_p0 / (1.0 - self.eps) ** self.config.kappa
+
+
+class StackIntegrator(_SampledStack):
     """
     The stack's state advanced sample by sample with RK4 (``substeps`` steps per sample).
 
@@ -337,31 +398,12 @@ class StackIntegrator:
         self, config: StackConfig, sample_time: float, *, substeps: int = 2,
         state: NDArray[np.float64] | None = None,
     ) -> None:
-        if not (math.isfinite(sample_time) and sample_time > 0.0):
-            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
-            raise StackModelError(msg)
-        if not (isinstance(substeps, int) and substeps >= 1):
-            msg = f'substeps must be an int >= 1, got {substeps!r}'
-            raise StackModelError(msg)
-        self.config = config
-        self.coefficients = StackCoefficients(config)
-        self.sample_time = sample_time
-        self.substeps = substeps
-        self._h = sample_time / substeps
+        super().__init__(config, sample_time, substeps)
         x = np.zeros(4) if state is None else np.asarray(state, dtype=float)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
             msg = f'state must be 4 finite values [eps, eps_dot, eps_1, q_p], got {x!r}'
             raise StackModelError(msg)
         self.eps, self.eps_dot, self.eps_1, self.q = (float(v) for v in x)
-
-    @property
-    def state(self) -> NDArray[np.float64]:
-        """[eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
-        return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
-
-    def capacitance(self) -> float:
-        """C_p at the present strain, F (Eq. 7)."""
-        return self.config.capacitance_0 / (1.0 - self.eps) ** self.config.kappa
 
     def step(self, current: float, load_force: float) -> None:
         """
@@ -420,7 +462,7 @@ def static_strain(
     kappa = 0.0 if constant_capacitance else config.kappa
 
     def residual(eps: float) -> float:
-        u = 0.5 * config.capacitance_0 * voltage ** 2 / (1.0 - eps) ** kappa
+        u = 0.5 * config.c_p0 * voltage ** 2 / (1.0 - eps) ** kappa
         return (config.electrostatic_factor * u / config.volume
                 - float(elastic_tension(eps, config))
                 - float(load_tension(load_force, eps, config)))
@@ -498,7 +540,7 @@ def drive_response(e0: float, v0: float, omega: float, t: float) -> tuple[float,
     return (e0 + b * t) * decay, (v0 - omega * b * t) * decay
 
 
-class HeldStackIntegrator:
+class HeldStackIntegrator(_SampledStack):
     """
     The stack with its strain held by the position-controlled drive (blocked or stepped).
 
@@ -518,21 +560,11 @@ class HeldStackIntegrator:
         self, config: StackConfig, drive: DriveConfig, sample_time: float, *,
         substeps: int = 2, charge: float = 0.0,
     ) -> None:
-        if not (math.isfinite(sample_time) and sample_time > 0.0):
-            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
-            raise StackModelError(msg)
-        if not (isinstance(substeps, int) and substeps >= 1):
-            msg = f'substeps must be an int >= 1, got {substeps!r}'
-            raise StackModelError(msg)
+        super().__init__(config, sample_time, substeps)
         if not math.isfinite(charge):
             msg = f'charge must be finite, got {charge}'
             raise StackModelError(msg)
-        self.config = config
         self.drive = drive
-        self.coefficients = StackCoefficients(config)
-        self.sample_time = sample_time
-        self.substeps = substeps
-        self._h = sample_time / substeps
         self._omega = 1.0 / drive.time_constant
         self._samples = 0  # samples advanced so far: t = samples * T
         self.reference = drive.reference(0.0)  # the reference over the next sample
@@ -540,15 +572,6 @@ class HeldStackIntegrator:
         self.eps_dot = 0.0
         self.eps_1 = 0.0
         self.q = float(charge)
-
-    @property
-    def state(self) -> NDArray[np.float64]:
-        """[eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
-        return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
-
-    def capacitance(self) -> float:
-        """C_p at the present strain, F (Eq. 7)."""
-        return self.config.capacitance_0 / (1.0 - self.eps) ** self.config.kappa
 
     def strain_acceleration(self) -> float:
         """eps_ddot of the drive at the present state, 1/s^2."""
@@ -561,14 +584,11 @@ class HeldStackIntegrator:
 
         ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (Eq. 2, 6, 21) at the present state.
         """
-        k = self.coefficients
         s = 1.0 - self.eps
-        sigma_act = (k.el_over_v * self.q * self.q * s ** k.kappa  # Eq. (4), (11)
-                     - k.y3 * (1.0 / s - s * s)  # Eq. (3)
-                     - k.eta_e * self.eps_dot - k.e1 * self.eps_1)  # Eq. (2), Pa
+        sigma_act = actuation_tension(s, self.eps_dot, self.eps_1, self.q, self.coefficients)
         cfg = self.config
-        return (sigma_act * cfg.area_0 / s
-                - cfg.moving_mass * cfg.height * self.strain_acceleration())
+        return (sigma_act * cfg.area0 / s
+                - cfg.mass * cfg.z0 * self.strain_acceleration())
 
     def step(self, current: float, load_force: float = 0.0) -> None:
         """

@@ -174,7 +174,7 @@ class StackFlybackBenchConfig:
             msg = ('StackFlybackBenchConfig: mechanics blocked holds one strain, but the drive '
                    f'has {len(self.drive.step_times)} steps (use mechanics position)')
             raise BenchModelError(msg)
-        u0 = 0.5 * self.stack.capacitance_0 * self.initial_voltage ** 2
+        u0 = 0.5 * self.stack.c_p0 * self.initial_voltage ** 2
         if u0 > self.flyback.max_energy:
             msg = (f'StackFlybackBenchConfig.initial_voltage {self.initial_voltage} V puts '
                    f'{u0} J above the cut-off max_energy {self.flyback.max_energy} J')
@@ -212,7 +212,7 @@ class StackFlybackBench:
             q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
             self.stack = StackIntegrator(cfg.stack, self._dt, substeps=self.substeps,
                                          state=np.array([eps0, 0.0, 0.0, q0]))
-        self.converter = FlybackConverter(cfg.flyback, cfg.stack.series_resistance)
+        self.converter = FlybackConverter(cfg.flyback, cfg.stack.r_s)
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self._signal_rng = np.random.default_rng(signal_seed)
         self._sensor_rng = np.random.default_rng(sensor_seed)
@@ -242,9 +242,7 @@ class StackFlybackBench:
         n = int(n_samples)
         dt = self._dt
         inv_dt = 1.0 / dt
-        c0 = cfg.stack.capacitance_0
-        kappa = cfg.stack.kappa
-        r_s = cfg.stack.series_resistance
+        r_s = cfg.stack.r_s
         mode = command.mode
         power = command.power
         v_set = command.voltage
@@ -261,7 +259,7 @@ class StackFlybackBench:
         for j in range(n):
             eps = stack.eps
             q0 = stack.q
-            c_p = c0 / (1.0 - eps) ** kappa  # Eq. (7), F
+            c_p = stack.capacitance()  # Eq. (7), F
             if j == n - 1:
                 eps_last, q_last, c_last = eps, q0, c_p
                 if held:
@@ -276,7 +274,7 @@ class StackFlybackBench:
             v_out += cfg.voltage_noise * noise[:, 0]
             i_out += cfg.current_noise * noise[:, 1]
         sensor = self._sensor_rng.standard_normal(2)
-        z0 = cfg.stack.height
+        z0 = cfg.stack.z0
         displacement = float(eps_last * z0 + cfg.displacement_noise * sensor[0])
         truth = Truth(
             displacement=displacement,

@@ -109,12 +109,12 @@ def test_measurements_follow_eq_12_and_the_truth_is_consistent():
     truth = out.truth
     stack = StackConfig()
     # v_DE = v_p + R_s i_DE (Eq. 12): 2 mA charging current lifts the terminal by ~260 V
-    v_p_est = out.voltage[-1] - stack.series_resistance * out.current[-1]
+    v_p_est = out.voltage[-1] - stack.r_s * out.current[-1]
     assert v_p_est == pytest.approx(truth.voltage_p, rel=1e-2)
     assert out.voltage[-1] - truth.voltage_p > 200.0
     assert truth.energy == pytest.approx(0.5 * truth.charge ** 2 / truth.capacitance)
-    assert truth.displacement == pytest.approx(truth.strain * stack.height)
-    assert truth.capacitance == pytest.approx(stack.capacitance_0 / (1 - truth.strain) ** 1.85)
+    assert truth.displacement == pytest.approx(truth.strain * stack.z0)
+    assert truth.capacitance == pytest.approx(stack.c_p0 / (1 - truth.strain) ** 1.85)
 
 
 def test_noise_levels_are_as_configured():
@@ -169,10 +169,10 @@ def test_blocked_bench_holds_the_strain_and_reads_the_blocking_force():
     command = Command(mode=MODE_VOLTAGE, voltage=2000.0)
     for _ in range(60):  # 60 ms: charged within 7 ms, the Maxwell spring is never stretched
         truth = bench.simulate_block(command, 20, 3.0).truth  # the load input has no effect
-    assert truth.strain == 0.0 and truth.capacitance == StackConfig().capacitance_0
+    assert truth.strain == 0.0 and truth.capacitance == StackConfig().c_p0
     assert 1970.0 < truth.voltage_p < 2017.0  # the 30 V hysteresis band, one packet above
     # blocking force F = 2 U / z_0 (Eq. 4, 21 at eps = 0): 2.5 N at 12 mJ
-    assert truth.force == pytest.approx(2.0 * truth.energy / StackConfig().height, rel=1e-9)
+    assert truth.force == pytest.approx(2.0 * truth.energy / StackConfig().z0, rel=1e-9)
 
 
 def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
@@ -181,7 +181,7 @@ def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
                                                       drive=drive, initial_voltage=2000.0))
     truth = bench.simulate_block(Command(mode=MODE_POWER, power=0), 20, 0.0).truth
     stack = StackConfig()
-    area = stack.area_0 / 0.99  # A(eps), Eq. (21)
+    area = stack.area0 / 0.99  # A(eps), Eq. (21)
     sigma = 2.0 * truth.energy / stack.volume - float(elastic_tension(0.01, stack))
     assert truth.strain == pytest.approx(0.01, abs=1e-12)
     assert truth.force == pytest.approx(sigma * area, rel=1e-6)

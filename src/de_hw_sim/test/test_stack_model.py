@@ -7,12 +7,15 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from de_hw_sim.stack import actuation_tension
 from de_hw_sim.stack import derivatives
 from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack import elastic_tension
 from de_hw_sim.stack import field_energy
 from de_hw_sim.stack import HeldStackIntegrator
 from de_hw_sim.stack import load_tension
+from de_hw_sim.stack import neo_hookean_tension
+from de_hw_sim.stack import StackCoefficients
 from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import StackModelError
@@ -103,7 +106,7 @@ def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
     q = 14e-6  # C, about 2.2 kV
     stack = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
     for _ in range(4000):  # 200 ms, holding q against the leakage (Eq. 10)
-        stack.step(stack.q / config.leakage_time_constant, 1.0)
+        stack.step(stack.q / config.tau_p, 1.0)
 
     def residual(eps):
         return (2.0 * float(field_energy(q, eps, config)) / config.volume
@@ -123,21 +126,45 @@ def test_energy_row_follows_from_charge_state():
     h = 1e-9
     u_now = float(field_energy(x[3], x[0], config))
     u_next = float(field_energy(x[3] + h * xd[3], x[0] + h * xd[0], config))
-    v_p = x[3] / (config.capacitance_0 / (1 - x[0]) ** config.kappa)
-    expected = (v_p * u[0] - 2 * u_now / config.leakage_time_constant
+    v_p = x[3] / (config.c_p0 / (1 - x[0]) ** config.kappa)
+    expected = (v_p * u[0] - 2 * u_now / config.tau_p
                 - config.kappa * u_now * x[1] / (1 - x[0]))
     assert (u_next - u_now) / h == pytest.approx(expected, rel=1e-5)
 
 
+def test_the_neo_hookean_law_has_youngs_modulus_as_its_small_strain_slope():
+    config = StackConfig()
+    y3 = config.youngs_modulus / 3.0
+    assert neo_hookean_tension(1.0, y3) == 0.0  # at rest, Eq. (3)
+    strain = 1e-6
+    assert neo_hookean_tension(1.0 - strain, y3) == pytest.approx(
+        config.youngs_modulus * strain, rel=1e-5)
+    # 20 % compression: 1.017 x the linear law's tension (the neo-Hookean curve of Eq. 3)
+    assert neo_hookean_tension(0.8, y3) == pytest.approx(
+        config.youngs_modulus * 0.2 * 1.0167, rel=1e-4)
+
+
+def test_actuation_tension_at_rest_is_the_electrostatic_tension_2_u_over_v():
+    config = StackConfig()
+    k = StackCoefficients(config)
+    q = 12e-6  # C
+    energy = q * q / (2.0 * config.c_p0)  # Eq. (11) at eps = 0, J
+    assert actuation_tension(1.0, 0.0, 0.0, q, k) == pytest.approx(
+        2.0 * energy / config.volume, rel=1e-12)  # Eq. (4)
+    # the damper and the Maxwell spring pull against it (Eq. 2)
+    assert actuation_tension(1.0, 0.1, 0.0, 0.0, k) == pytest.approx(-config.eta_e * 0.1)
+    assert actuation_tension(1.0, 0.0, 0.01, 0.0, k) == pytest.approx(-config.e1 * 0.01)
+
+
 def test_paper_derived_constants():
     config = StackConfig()
-    assert config.gamma_1 == pytest.approx(30.4, rel=1e-3)
-    assert config.area_0 == pytest.approx(1.458e-4, rel=1e-3)
-    assert config.parallel_resistance_0 == pytest.approx(4e9)
+    assert config.gamma1 == pytest.approx(30.4, rel=1e-3)
+    assert config.area0 == pytest.approx(1.458e-4, rel=1e-3)
+    assert config.r_p0 == pytest.approx(4e9)
 
 
 @pytest.mark.parametrize(('field', 'value'), [('youngs_modulus', -1.0), ('kappa', 0.0),
-                                              ('volume', math.nan), ('height', math.inf)])
+                                              ('volume', math.nan), ('z0', math.inf)])
 def test_bad_stack_config_raises_naming_the_field(field, value):
     with pytest.raises(StackModelError, match=f'StackConfig.{field} must be finite and > 0'):
         StackConfig(**{field: value})
@@ -164,7 +191,7 @@ def test_leaving_the_model_range_raises():
 def _held_reference(config, drive, currents):
     """solve_ivp of the held system [eps, eps_dot, eps_1, q] with the drive's ODE."""
     w = 1.0 / drive.time_constant
-    a = config.maxwell_stiffness / config.maxwell_viscosity
+    a = config.e1 / config.eta1
     x = np.array([drive.step_strains[0], 0.0, 0.0, 0.0])
     out = np.empty((currents.size, 4))
     for k in range(currents.size):
@@ -173,7 +200,7 @@ def _held_reference(config, drive, currents):
 
         def rhs(t, y):
             return [y[1], w * w * (r - y[0]) - 2.0 * w * y[1], y[1] - a * y[2],
-                    i - y[3] / config.leakage_time_constant]
+                    i - y[3] / config.tau_p]
 
         sol = solve_ivp(rhs, (0.0, DT), x, method='DOP853', rtol=1e-12,
                         atol=[1e-15, 1e-12, 1e-15, 1e-18])
@@ -206,11 +233,11 @@ def test_blocked_stack_reads_the_blocking_force_of_eq_21():
     q = 12e-6  # C: 2 kV on 6 nF, U = 12 mJ
     held = HeldStackIntegrator(config, DriveConfig(), DT, charge=q)
     for _ in range(2000):  # 100 ms holding the charge against the leakage
-        held.step(held.q / config.leakage_time_constant, 0.0)
+        held.step(held.q / config.tau_p, 0.0)
     energy = float(field_energy(q, 0.0, config))
     assert held.eps == 0.0 and held.eps_dot == 0.0
     # F_act = A_0 sigma_act = A_0 2 U / V = 2 U / z_0 at eps = 0 (Eq. 4, 21): 2.5 N
-    assert held.load_force() == pytest.approx(2.0 * energy / config.height, rel=1e-9)
+    assert held.load_force() == pytest.approx(2.0 * energy / config.z0, rel=1e-9)
     assert held.load_force() == pytest.approx(2.5, rel=1e-3)
 
 
@@ -221,11 +248,11 @@ def test_held_reaction_equals_the_load_that_holds_a_free_stack_there():
     q = 14e-6
     free = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
     for _ in range(6000):
-        free.step(free.q / config.leakage_time_constant, 1.0)
+        free.step(free.q / config.tau_p, 1.0)
     drive = DriveConfig(step_strains=(free.eps,))
     held = HeldStackIntegrator(config, drive, DT, charge=q)
     for _ in range(6000):  # 300 ms: the Maxwell spring (eta_1 / E_1 = 11 ms) relaxed
-        held.step(held.q / config.leakage_time_constant, 0.0)
+        held.step(held.q / config.tau_p, 0.0)
     assert held.load_force() == pytest.approx(1.0, abs=1e-5)
 
 
@@ -239,7 +266,7 @@ def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
     for _ in range(1200):  # 60 ms
         strain.append(held.eps)
         force.append(held.load_force())
-        held.step(held.q / config.leakage_time_constant)
+        held.step(held.q / config.tau_p)
     strain, force = np.array(strain), np.array(force)
     t = np.arange(strain.size) * DT
     assert np.all(strain[t < 10.0e-3] == 0.0)  # held until the step's sample
@@ -248,7 +275,7 @@ def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
     # compressing the stack 1 % costs the elastic tension sigma_elast(1 %) A(1 %) = 1.59 N
     # (Eq. 3, 21) and, while it moves, viscosity and the Maxwell spring
     expected = (2.0 * float(field_energy(12e-6, 0.01, config)) / config.volume
-                - float(elastic_tension(0.01, config))) * config.area_0 / 0.99
+                - float(elastic_tension(0.01, config))) * config.area0 / 0.99
     assert force[-1] == pytest.approx(expected, abs=0.01)
     # the Maxwell spring (E_1 1 % A = 0.23 N if fully stretched) dips it below the relaxed
     # force while the stack moves
