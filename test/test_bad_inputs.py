@@ -4,9 +4,11 @@ Bad input into a running closed loop is refused, said and counted, and the loop 
 The tube loop (bench tube/hva in lockstep, fft_estimator with a sensing model, pi_controller)
 runs in this process; a probe node injects, between blocks, each bad input of the list below on
 the loop's own topics or as a live parameter change. After each one: the refusal is visible
-(a counter, or the parameter service's reason), the loop has answered further blocks, and no
-NaN has reached ``strain`` or ``command``. The constructor-time refusals (bad windows, probe
-frequencies, shapes, ...) are in the node tests; the tools' in their CLI tests.
+(the counter named for the case, and no other refusal counter, moved; or the parameter
+service's reason), the loop has answered further blocks, and no NaN has reached ``strain`` or
+``command``. The counters are the nodes' ``~/status`` counts and the bench's refused loads.
+The constructor-time refusals (bad windows, probe frequencies, shapes, ...) are in the node
+tests; the tools' in their CLI tests.
 """
 
 import math
@@ -24,9 +26,9 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import Float64
 
 from de_controllers.pi_controller_node import PiControllerNode
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 
 pytestmark = pytest.mark.ros
@@ -50,9 +52,28 @@ SETPOINTS = [  # (id, quantity, value, stamp ns or None = now)
     ('setpoint-unknown-quantity', 7, 0.3e-3, None),
     ('setpoint-stamp-far-future', Setpoint.DISPLACEMENT, 0.4e-3, FUTURE),
 ]
-BLOCKS = ['block-empty', 'block-wrong-rate', 'block-nan-samples', 'block-inf-samples',
-          'block-length-mismatch', 'block-orphan-voltage', 'block-index-far-ahead',
-          'block-index-repeated', 'block-stamp-far-future']
+ORPHANS = 70  # voltage blocks without a partner: more than the estimator keeps waiting
+# case -> the estimator's counters it moves (and no other counter of the loop moves). The
+# injected blocks lie far from the live stream (INJECTED) and carry stamp 0 unless a case
+# gives them a plausible one: such a block is refused by the block guard, by its stamp (0 lies
+# behind the stream) and by its last index, before its samples are looked at. The orphans
+# come last: those left waiting are dropped one by one as live blocks arrive, later.
+BLOCKS = {
+    'block-empty': {'estimator.block_dropped': 1},
+    'block-wrong-rate': {'estimator.block_dropped': 1},
+    'block-nan-samples': {'estimator.stamp_refused': 1, 'estimator.index_refused': 1},
+    'block-inf-samples': {'estimator.stamp_refused': 1, 'estimator.index_refused': 1},
+    'block-length-mismatch': {'estimator.block_dropped': 1},
+    'block-index-far-ahead': {'estimator.index_refused': 1},  # a plausible stamp
+    'block-index-repeated': {'estimator.index_refused': 1},  # a plausible stamp
+    'block-stamp-far-future': {'estimator.stamp_refused': 1},  # a plausible index
+    'block-orphan-voltage': {'estimator.block_dropped': ORPHANS - 64},  # at least
+}
+# Why each block case is refused, as the estimator's ~/status says last.
+BLOCK_REASONS = {'block-empty': 'empty block', 'block-wrong-rate': 'sample rate',
+                 'block-length-mismatch': 'differ in length', 'block-index-far-ahead': 'ahead',
+                 'block-index-repeated': 'behind', 'block-stamp-far-future': 'ahead',
+                 'block-orphan-voltage': 'no current partner'}
 PARAMETERS = [  # (id, node, name, value, reason fragment)
     ('param-kp-negative', 'pi', 'kp', -1.0, 'kp'),
     ('param-output-min-above-max', 'pi', 'output_min', 5000.0, 'output_min'),
@@ -62,7 +83,14 @@ PARAMETERS = [  # (id, node, name, value, reason fragment)
     ('param-bench-sample-rate-live', 'bench', 'sample_rate', 2048.0, 'sample_rate'),
     ('param-estimator-window-live', 'estimator', 'window', 16, 'window'),
 ]
-OTHER = ['measurement-nan-strain', 'load-nan', 'load-inf', 'measurement-stamp-far-future']
+OTHER = {  # case -> the counters it moves
+    # the value refused, the output held (and the live estimates it overtook refused by
+    # their stamps: see the test)
+    'measurement-nan-strain': {'pi.output_held': 1},
+    'load-nan': {'bench.loads_refused': 1},
+    'load-inf': {'bench.loads_refused': 1},
+    'measurement-stamp-far-future': {'pi.stamp_refused': 1},
+}
 BLOCK_NS = 31_250_000  # the loop's block period (32 samples at 1024 Hz), ns
 
 
@@ -126,6 +154,20 @@ def now_ns(loop):
     return s.sec * 10**9 + s.nanosec
 
 
+def counters(loop):
+    """Every refusal counter of the loop: the nodes' ~/status counts, the bench's refused loads."""
+    out = {f'{key}.{name}': n for key in ('pi', 'estimator')
+           for name, n in loop.nodes(key).status.counts.items()}
+    out['bench.loads_refused'] = loop.bench.loads_refused
+    return out
+
+
+def moved(before, after):
+    """The counters that changed, by how much."""
+    return {k: after.get(k, 0) - before.get(k, 0) for k in sorted({*before, *after})
+            if after.get(k, 0) != before.get(k, 0)}
+
+
 def assert_loop_healthy(loop):
     assert spin_blocks(loop, 8), 'the loop stopped answering blocks'
     # (the probe hears its own injected estimates too: those are beyond INJECTED)
@@ -146,6 +188,7 @@ def test_bad_setpoint_is_refused(started, case):
     loop = started
     _, quantity, value, stamp = case
     before = loop.pi._setpoints.rejected
+    counts = counters(loop)
     msg = Setpoint(quantity=quantity, value=value)
     ns = now_ns(loop) if stamp is None else stamp
     msg.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
@@ -153,7 +196,7 @@ def test_bad_setpoint_is_refused(started, case):
     assert spin_blocks(loop, 4)
     assert loop.pi._setpoints.rejected == before + 1
     assert loop.pi._setpoints.current.value == 0.3e-3  # the valid one stays in force
-    assert loop.pi.status.counts['setpoint_refused'] >= 1
+    assert moved(counts, counters(loop)) == {'pi.setpoint_refused': 1}
     assert_loop_healthy(loop)
 
 
@@ -162,12 +205,20 @@ def _block(first, data, rate=1024.0):
     return m
 
 
+def _stamped(block, ns):
+    block.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
+    return block
+
+
 @pytest.mark.parametrize('case', BLOCKS)
 def test_bad_measurement_block_is_dropped_or_repaired(started, case):
     loop = started
-    status = loop.estimator.status.counts
-    before = sum(status.values())
+    counts = counters(loop)
     nxt = loop.strain[-1].last_index + 1 + INJECTED  # far from the bench's own stream
+    # half a block after a live block start and 4 blocks on: no live block's index, and
+    # within the guard's 1 s (1024 samples) of the live stream
+    near = loop.strain[-1].last_index + 1 + 16 + 4 * 32
+    plausible_ns = now_ns(loop) + 5 * BLOCK_NS  # within the guard's 1 s of the live stream
     good = np.full(32, 1000.0)
     if case == 'block-empty':
         loop.pub_v.publish(_block(nxt, []))
@@ -182,29 +233,33 @@ def test_bad_measurement_block_is_dropped_or_repaired(started, case):
         loop.pub_v.publish(_block(nxt, good))
         loop.pub_i.publish(_block(nxt, np.zeros(31)))
     elif case == 'block-orphan-voltage':
-        for k in range(70):  # more than the estimator keeps waiting for partners
+        for k in range(ORPHANS):
             loop.pub_v.publish(_block(nxt + 32 * k, good))
             for _ in range(3):
                 loop.executor.spin_once(timeout_sec=0.005)
-        assert len(loop.estimator._unpaired['voltage']) <= 64  # bounded, oldest dropped
     elif case == 'block-index-far-ahead':
-        loop.pub_v.publish(_block(nxt, good))
-        loop.pub_i.publish(_block(nxt, np.zeros(32)))
+        loop.pub_v.publish(_stamped(_block(nxt, good), plausible_ns))
+        loop.pub_i.publish(_stamped(_block(nxt, np.zeros(32)), plausible_ns))
     elif case == 'block-stamp-far-future':  # valid samples, the block's end 1e5 s ahead
-        refused = status.get('stamp_refused', 0)
         far = now_ns(loop) + 10**14
-        for pub, data in ((loop.pub_v, good), (loop.pub_i, np.zeros(32))):
-            m = _block(nxt, data)
-            m.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
-            pub.publish(m)
+        loop.pub_v.publish(_stamped(_block(near, good), far))
+        loop.pub_i.publish(_stamped(_block(near, np.zeros(32)), far))
     else:  # an index the estimator has already had
         old = loop.strain[-1].last_index - 63
-        loop.pub_v.publish(_block(old, good))
-        loop.pub_i.publish(_block(old, np.zeros(32)))
+        loop.pub_v.publish(_stamped(_block(old, good), plausible_ns))
+        loop.pub_i.publish(_stamped(_block(old, np.zeros(32)), plausible_ns))
     assert spin_blocks(loop, 6)
-    assert sum(status.values()) > before, status
+    changed = moved(counts, counters(loop))
+    if case == 'block-orphan-voltage':  # bounded: the oldest dropped
+        pairer = loop.estimator.pairer
+        assert pairer.waiting('voltage') <= pairer.max_unpaired
+        assert set(changed) == {'estimator.block_dropped'}, changed
+        assert changed['estimator.block_dropped'] >= ORPHANS - pairer.max_unpaired
+    else:
+        assert changed == BLOCKS[case]
+    if case in BLOCK_REASONS:
+        assert BLOCK_REASONS[case] in loop.estimator.status.last, loop.estimator.status.last
     if case == 'block-stamp-far-future':
-        assert status['stamp_refused'] == refused + 1
         # nothing downstream got its stamp: the live strain goes on at the loop's time
         assert all(m.header.stamp.sec < 10**4 for m in loop.strain if m.last_index < INJECTED)
     assert_loop_healthy(loop)
@@ -227,6 +282,7 @@ def test_bad_live_parameter_is_refused_with_its_name(started, case):
 @pytest.mark.parametrize('case', OTHER)
 def test_other_bad_input_is_refused(started, case):
     loop = started
+    counts = counters(loop)
     if case == 'measurement-nan-strain':
         held = loop.pi.held
         last = loop.strain[-1]
@@ -241,8 +297,7 @@ def test_other_bad_input_is_refused(started, case):
         assert loop.pi.held == held + 1
     elif case == 'measurement-stamp-far-future':
         # one estimate stamped 1e5 s ahead must not freeze the PI (issue 11)
-        counts = loop.pi.status.counts
-        refused, accepted = counts.get('stamp_refused', 0), loop.pi._stamps.accepted
+        accepted = loop.pi._stamps.accepted
         last = loop.strain[-1]
         msg = StrainEstimate(last_index=INJECTED + last.last_index,
                              displacement=last.displacement, strain=last.strain)
@@ -250,7 +305,6 @@ def test_other_bad_input_is_refused(started, case):
         msg.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
         loop.pub_strain.publish(msg)
         assert spin_blocks(loop, 8)  # 8 commands: its answer (held output) and 7 live ones
-        assert counts['stamp_refused'] == refused + 1
         assert loop.pi._stamps.accepted >= accepted + 7  # the live estimates are controlled
         assert loop.pi._stamps.last < 10**13
     else:
@@ -258,4 +312,11 @@ def test_other_bad_input_is_refused(started, case):
         loop.pub_load.publish(Float64(data=math.nan if case == 'load-nan' else math.inf))
         assert spin_blocks(loop, 4)
         assert loop.bench._load_force == before
+    # the estimator's counters aside: orphans left waiting are still being dropped
+    changed = moved(counts, counters(loop))
+    if case == 'measurement-nan-strain':
+        # its stamp lies 2.5 blocks on: the live estimates it overtook (at most two) are
+        # refused by their stamps, as any estimate older than one accepted
+        assert changed.pop('pi.stamp_refused', 0) <= 2, changed
+    assert {k: n for k, n in changed.items() if not k.startswith('estimator.')} == OTHER[case]
     assert_loop_healthy(loop)
