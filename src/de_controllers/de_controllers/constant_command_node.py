@@ -20,12 +20,11 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
+from de_node_common import codes
+from de_node_common import topics
 from de_node_common.node_main import run_node
 from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import last_sample_stamp
-
-VOLTAGE_TOPIC = 'voltage'
-COMMAND_TOPIC = 'command'
 
 
 class ConstantCommandNode(Node):
@@ -33,9 +32,10 @@ class ConstantCommandNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('constant_command', **kwargs)
-        self.declare_parameter('mode', 0, ParameterDescriptor(
+        self.declare_parameter('mode', codes.MODE_VOLTAGE, ParameterDescriptor(
             description='0: VOLTAGE, 1: POWER (ActuatorCommand.mode)',
-            integer_range=[IntegerRange(from_value=0, to_value=1, step=1)]))
+            integer_range=[IntegerRange(from_value=codes.MODE_VOLTAGE,
+                                        to_value=codes.MODE_POWER, step=1)]))
         self.declare_parameter('voltage', 0.0, ParameterDescriptor(
             description='commanded voltage, V (mode VOLTAGE)',
             floating_point_range=[FloatingPointRange(from_value=-1e5, to_value=1e5)]))
@@ -48,8 +48,8 @@ class ConstantCommandNode(Node):
         self._command = ActuatorCommand()
         self._apply([self.get_parameter(n) for n in ('mode', 'voltage', 'power', 'peak_current')])
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._pub = self.create_publisher(ActuatorCommand, COMMAND_TOPIC, DATA_QOS)
-        self.create_subscription(SampleBlock, VOLTAGE_TOPIC, self._on_block, DATA_QOS)
+        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_block, DATA_QOS)
         self.get_logger().info(self.describe())
 
     def describe(self) -> str:
@@ -60,7 +60,7 @@ class ConstantCommandNode(Node):
         else:
             action = {1: 'charge', 0: 'off', -1: 'discharge'}[c.power]
             what = f'POWER {c.power:+d} ({action}) at I_m,max {c.peak_current:g} A'
-        return f'answering every {VOLTAGE_TOPIC} block with {what} on {COMMAND_TOPIC}'
+        return f'answering every {topics.VOLTAGE} block with {what} on {topics.COMMAND}'
 
     def _apply(self, params) -> None:
         for p in params:

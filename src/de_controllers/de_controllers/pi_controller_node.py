@@ -1,7 +1,7 @@
 """
 The ``pi_controller`` node: PI displacement (or strain) control of a voltage-driven stage.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. IV (Fig. 8): the self-sensed displacement is fed back
+Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV (tube Fig. 8): the self-sensed displacement is fed back
 to a PI controller (:mod:`de_controllers.pi`) whose output is the high-voltage amplifier's
 input. One ``command`` (mode VOLTAGE) answers each measurement, with its ``last_index`` and
 stamp. What is fed back is chosen by ``feedback``:
@@ -10,8 +10,8 @@ stamp. What is fed back is chosen by ``feedback``:
 - ``sensor``: ``truth`` from the bench's laser sensor (the sensor-based baseline both
   papers compare with);
 - ``none``: open loop. Each ``voltage`` block is answered with the VOLTAGE setpoint in force
-  (clipped and rate limited like the PI output): the paper's open-loop runs (Table II) and
-  the calibration run.
+  (:meth:`de_controllers.pi.PiController.open_loop`: clipped and rate limited like the PI
+  output): the paper's open-loop runs (tube Table II) and the calibration run.
 
 Setpoints (``setpoint``) apply from their stamp (DESIGN.md): the newest one not later than
 the measurement being answered, or, with ``preview`` > 0, not later than that measurement's
@@ -38,7 +38,7 @@ Watchdog: with feedback ``estimate`` or ``sensor``, when no measurement has been
 whatever their stamps say), the node commands 0 V (once, and says so), and the PI restarts
 from 0 V when accepted measurements return (bumpless from the safe state); refused ones are
 answered with that 0 V meanwhile. Counters of everything refused or held are published on
-``~/status`` (``de_self_sensing.node_status``).
+``~/status`` (:mod:`de_node_common.status`).
 """
 
 from __future__ import annotations
@@ -62,10 +62,11 @@ from de_controllers.pi import PiConfigError
 from de_controllers.pi import PiController
 from de_controllers.pi import PiInputError
 from de_controllers.setpoint_queue import SetpointQueue
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_node_common import topics
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
 from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
 from de_node_common.stamps import last_sample_ns
@@ -116,14 +117,14 @@ class PiControllerNode(Node):
         self._timed_out = False
         if self._feedback != 'none' and self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
-        self._pub = self.create_publisher(ActuatorCommand, 'command', DATA_QOS)
-        self.create_subscription(Setpoint, 'setpoint', self._on_setpoint, SETPOINT_QOS)
+        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
         if self._feedback == 'estimate':
-            self.create_subscription(StrainEstimate, 'strain', self._on_estimate, DATA_QOS)
+            self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
         elif self._feedback == 'sensor':
-            self.create_subscription(BenchTruth, 'truth', self._on_truth, DATA_QOS)
+            self.create_subscription(BenchTruth, topics.TRUTH, self._on_truth, DATA_QOS)
         else:
-            self.create_subscription(SampleBlock, 'voltage', self._on_block, DATA_QOS)
+            self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_block, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'feedback {self._feedback}'

@@ -20,19 +20,20 @@ controllers hold the setpoint in force. The publisher is transient-local with a 
 
 from __future__ import annotations
 
-import math
 import sys
 
 from de_interfaces.msg import Setpoint
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from de_controllers.waveforms import make_waveform
+from de_controllers.waveforms import MultiSine
+from de_controllers.waveforms import PeriodicWaveform
 from de_controllers.waveforms import SHAPES
+from de_controllers.waveforms import Sweep
 from de_controllers.waveforms import WaveformError
+from de_node_common import codes
+from de_node_common import topics
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
 from de_node_common.params import float_param
@@ -40,15 +41,16 @@ from de_node_common.params import int_param
 from de_node_common.params import NodeParameterError
 from de_node_common.stamps import stamp_ns
 from de_node_common.params import text_param
+from de_node_common.qos import CLOCK_QOS
+from de_node_common.qos import SETPOINT_DEPTH
+from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamps import time_from_ns
 
-SETPOINT_TOPIC = 'setpoint'
-SETPOINT_DEPTH = 100
-# Reliable and transient-local: late subscribers get the setpoints published before them.
-SETPOINT_QOS = QoSProfile(depth=SETPOINT_DEPTH, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
-CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 _BIG = 1.0e12
+# The defaults of the shapes' parameters: the tube paper's references (waveforms.py)
+_PERIODIC = PeriodicWaveform()  # tube Table III: 0.2-0.6 mm at 0.05 Hz
+_EQ12 = MultiSine()  # tube Eq. 12
+_SWEEP = Sweep()
 
 
 class SetpointWaveformNode(Node):
@@ -77,9 +79,9 @@ class SetpointWaveformNode(Node):
         self._next = 0  # next grid index to publish
         self._last_value: float | None = None
         self.published = 0
-        self._pub = self.create_publisher(Setpoint, SETPOINT_TOPIC, SETPOINT_QOS)
+        self._pub = self.create_publisher(Setpoint, topics.SETPOINT, SETPOINT_QOS)
         if g['clock'] == 'sim':
-            self.create_subscription(ClockMsg, '/clock', self._on_clock, CLOCK_QOS)
+            self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS)
             self._publish_until(0)
         else:
             self.create_timer(g['period'], self._on_timer)
@@ -96,25 +98,29 @@ class SetpointWaveformNode(Node):
         d = self.declare_parameter
         d('quantity', 0, int_param(
             'what the setpoint is: 0 DISPLACEMENT (m), 1 STRAIN (1), 2 VOLTAGE (V), 3 FORCE (N), '
-            '4 ENERGY (J)', 0, 4))
+            '4 ENERGY (J)', codes.QUANTITY_DISPLACEMENT, codes.QUANTITY_ENERGY))
         d('shape', 'sine', text_param(f'waveform: {", ".join(SHAPES)}'))
-        d('minimum', 0.2e-3, float_param('lowest value (periodic shapes), setpoint unit',
+        d('minimum', _PERIODIC.minimum, float_param('lowest value (periodic shapes), setpoint unit',
                                          -_BIG, _BIG))
-        d('maximum', 0.6e-3, float_param('highest value (periodic shapes), setpoint unit',
+        d('maximum', _PERIODIC.maximum, float_param('highest value (periodic shapes), setpoint unit',
                                          -_BIG, _BIG))
-        d('frequency', 0.05, float_param('frequency of the periodic shapes, Hz', 1e-9, 1e6))
-        d('phase', 0.0, float_param('phase, periods in [0, 1); 0: minimum at t = 0',
+        d('frequency', _PERIODIC.frequency, float_param('frequency of the periodic shapes, Hz', 1e-9, 1e6))
+        d('phase', _PERIODIC.phase, float_param('phase, periods in [0, 1); 0: minimum at t = 0',
                                     0.0, 0.999999))
-        d('amplitudes', [0.05e-3, 0.05e-3], text_param(
-            'multisine amplitudes, setpoint unit (default: Eq. 12 in m)'))
-        d('frequencies', [0.05, 0.01], text_param('multisine frequencies, Hz (Eq. 12)'))
-        d('phases', [0.0, math.pi], text_param('multisine phases, rad (Eq. 12)'))
-        d('offset', 0.3e-3, float_param('multisine / sweep offset, setpoint unit', -_BIG, _BIG))
-        d('amplitude', 0.2e-3, float_param('sweep amplitude, setpoint unit', 0.0, _BIG))
-        d('sweep_start', 0.02, float_param('sweep start frequency, Hz', 1e-9, 1e6))
-        d('sweep_end', 2.0, float_param('sweep end frequency, Hz', 1e-9, 1e6))
-        d('sweep_duration', 200.0, float_param('sweep duration, s', 1e-9, 1e9))
-        d('sweep_method', 'logarithmic', text_param('sweep progression: linear, logarithmic'))
+        d('amplitudes', list(_EQ12.amplitudes), text_param(
+            'multisine amplitudes, setpoint unit (default: tube Eq. 12 in m)'))
+        d('frequencies', list(_EQ12.frequencies), text_param(
+            'multisine frequencies, Hz (tube Eq. 12)'))
+        d('phases', list(_EQ12.phases), text_param('multisine phases, rad (tube Eq. 12)'))
+        d('offset', _EQ12.offset, float_param(
+            'multisine / sweep offset, setpoint unit (tube Eq. 12)', -_BIG, _BIG))
+        d('amplitude', _SWEEP.amplitude, float_param('sweep amplitude, setpoint unit',
+                                                     0.0, _BIG))
+        d('sweep_start', _SWEEP.start_frequency, float_param('sweep start frequency, Hz',
+                                                             1e-9, 1e6))
+        d('sweep_end', _SWEEP.end_frequency, float_param('sweep end frequency, Hz', 1e-9, 1e6))
+        d('sweep_duration', _SWEEP.duration, float_param('sweep duration, s', 1e-9, 1e9))
+        d('sweep_method', _SWEEP.method, text_param('sweep progression: linear, logarithmic'))
         d('step_times', [0.0], text_param('step list times, s (strictly increasing)'))
         d('step_values', [0.0], text_param('step list values, setpoint unit'))
         d('initial', 0.0, float_param('step list value before the first step', -_BIG, _BIG))

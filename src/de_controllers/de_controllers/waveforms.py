@@ -1,11 +1,12 @@
 """
 Setpoint waveforms as pure, vectorised functions of time (no state, no clock).
 
-Paper: 000_5ecb031110125d4a.txt, Sec. IV. Tracking references (Table III) are sine,
-sawtooth, square and triangle between 0.2 mm and 0.6 mm at 0.05 Hz; the multi-frequency
-reference is Eq. (12), r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi) + 0.3 in mm,
-i.e. components of 0.05 mm at 0.05 Hz and 0.01 Hz around 0.3 mm. Everything here is SI:
-metres (or whatever unit the setpoint has) and seconds.
+Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV. Tracking references (tube
+Table III) are sine, sawtooth, square and triangle between 0.2 mm and 0.6 mm at 0.05 Hz; the
+multi-frequency reference is tube Eq. 12, r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi)
++ 0.3 in mm, i.e. components of 0.05 mm at 0.05 Hz and 0.01 Hz around 0.3 mm: the defaults of
+:class:`MultiSine`, the one place its constants are written. Everything here is SI: metres (or
+whatever unit the setpoint has) and seconds.
 
 Choices where the paper is silent:
 
@@ -14,13 +15,15 @@ Choices where the paper is silent:
   ``mid - amp cos(2 pi f t)``, the sawtooth ramps up from the minimum and drops at the end of
   each period, the square is low for the first half period, the triangle rises for the first
   half. ``phase`` (in periods, [0, 1)) shifts all of them.
-- Eq. (12) in metres: amplitudes 0.05e-3 m, offset 0.3e-3 m. Its range is 0.2-0.4 mm as the
+- tube Eq. 12 in metres: amplitudes 0.05e-3 m, offset 0.3e-3 m. Its range is 0.2-0.4 mm as the
   sum of the amplitudes says, but the two peaks never coincide exactly (periods 20 s and
   100 s, the peak conditions t = 5 + 20 k and t = 75 + 100 k exclude each other), so the
   extremes reached are slightly inside: see the tests.
 - The sweep starts at ``offset`` (sine phase 0) at t = 0 and holds ``offset`` outside
   [0, duration]; frequency goes linearly or geometrically from start to end.
-- Step lists hold ``initial`` before the first step; each step holds until the next.
+- Step lists hold ``initial`` before the first step; each step holds from its time (included)
+  until the next: the setpoint steps of ``setpoint_waveform`` and the load steps of
+  ``load_profile``.
 """
 
 from __future__ import annotations
@@ -119,7 +122,7 @@ class PeriodicWaveform:
 @dataclasses.dataclass(frozen=True)
 class MultiSine:
     """
-    Sum of sines plus an offset; the defaults are Eq. (12) in metres.
+    Sum of sines plus an offset; the defaults are tube Eq. 12 in metres.
 
     r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k)
 
@@ -150,7 +153,7 @@ class MultiSine:
         _finite('MultiSine.offset', self.offset)
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
-        """Setpoint at times ``t`` (s), Eq. (12) by default."""
+        """Setpoint at times ``t`` (s), tube Eq. 12 by default."""
         t = np.asarray(t, dtype=float)
         out = np.full(t.shape, self.offset)
         for a, f, p in zip(self.amplitudes, self.frequencies, self.phases):
