@@ -1,33 +1,39 @@
 """
 The ``load_profile`` node: a stepwise external load force on ``load``, timed by ``/clock``.
 
-The stack paper's voice-coil drive (001_ecc4d4a109eb0710.txt, Fig. 5) in its force-controlled
-use, for load-step scenarios (Fig. 7, Fig. 12): the bench applies the newest ``load`` from its
-next block on.
+The stack paper's voice-coil drive (001_ecc4d4a109eb0710.txt, stack Fig. 5) in its
+force-controlled use, for load-step scenarios (stack Fig. 7, Fig. 12): the bench applies the
+newest ``load`` from its next block on. The steps are a
+:class:`de_controllers.waveforms.StepList`, the step list ``setpoint_waveform`` uses too.
 """
 
 from __future__ import annotations
 
-import math
 import sys
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
-from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
+from de_controllers.waveforms import make_waveform
+from de_controllers.waveforms import WaveformError
+from de_node_common import topics
 from de_node_common.node_main import run_node
+from de_node_common.params import NodeParameterError
+from de_node_common.qos import CLOCK_QOS
+from de_node_common.qos import DATA_QOS
 
-LOAD_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# A /clock time rebuilt from (sec, nanosec) may fall an ulp short of a step time given in
+# seconds: the step counts as reached within this much, s.
+_CLOCK_TOLERANCE = 1e-12
 
 
 class LoadProfileNode(Node):
     """
     Publishes a stepwise ``load`` force (N, tension positive) against ``/clock``.
 
-    The paper's voice-coil drive (Fig. 5) in its force-controlled use: the force of
+    The paper's voice-coil drive (stack Fig. 5) in its force-controlled use: the force of
     ``step_values[k]`` from ``step_times[k]`` on (``initial`` before the first step). It
     publishes when the value changes, on the ``/clock`` tick at or after the step time; the
     bench applies the newest load from its next block on (one block of latency).
@@ -42,21 +48,15 @@ class LoadProfileNode(Node):
             read_only=True))
         self.declare_parameter('initial', 0.0, ParameterDescriptor(
             description='load force before the first step, N, finite', read_only=True))
-        self._times = [float(t) for t in self.get_parameter('step_times').value]
-        self._values = [float(v) for v in self.get_parameter('step_values').value]
-        if (len(self._times) != len(self._values) or not self._times
-                or any(b <= a for a, b in zip(self._times, self._times[1:]))
-                or not all(math.isfinite(v) for v in (*self._times, *self._values))):
-            msg = ('step_times must be increasing and as many as step_values, all finite; '
-                   f'got {self._times} and {self._values}')
-            raise ValueError(msg)
-        self._initial = float(self.get_parameter('initial').value)
-        if not math.isfinite(self._initial):
-            msg = f'parameter initial must be a finite force, N, got {self._initial!r}'
-            raise ValueError(msg)
+        settings = {n: self.get_parameter(n).value
+                    for n in ('step_times', 'step_values', 'initial')}
+        try:
+            self._steps = make_waveform('steps', settings)
+        except (WaveformError, TypeError) as err:
+            raise NodeParameterError(f'load steps: {err}') from None
         self._last: float | None = None
-        self._pub = self.create_publisher(Float64, 'load', LOAD_QOS)
-        self.create_subscription(ClockMsg, '/clock', self._on_clock, LOAD_QOS)
+        self._pub = self.create_publisher(Float64, topics.LOAD, DATA_QOS)
+        self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS)
 
     def force_at(self, t: float) -> float:
         """
@@ -64,11 +64,7 @@ class LoadProfileNode(Node):
 
         :param t: s.
         """
-        value = self._initial
-        for ts, v in zip(self._times, self._values):
-            if t + 1e-12 >= ts:
-                value = v
-        return value
+        return float(self._steps.value(t + _CLOCK_TOLERANCE))
 
     def _on_clock(self, msg: ClockMsg) -> None:
         value = self.force_at(msg.clock.sec + msg.clock.nanosec * 1e-9)
