@@ -241,3 +241,19 @@ def test_stamps_in_another_time_base_count_from_the_first_plotted_message(tmp_pa
     assert not data.bag_time and data.zero == pytest.approx(2.0)
     assert data.end == pytest.approx(0.04)
     np.testing.assert_allclose(data.series[0].t, np.arange(5) * 0.01, atol=1e-9)
+
+
+def test_a_saved_figure_is_written_and_closed(tmp_path):
+    from de_bringup.analysis.plotting import pyplot
+    from de_bringup.analysis.plotting import save
+
+    plt = pyplot()
+    fig, ax = plt.subplots()
+    ax.plot([0.0, 1.0], [0.0, 1.0])
+    out = save(fig, tmp_path / 'line.png', dpi=50)
+    assert out.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    assert fig.number not in plt.get_fignums()  # no figure left open in a long run
+    fig, _ = plt.subplots()
+    with pytest.raises(ValueError):  # a format matplotlib cannot write: closed all the same
+        save(fig, tmp_path / 'line.nope', dpi=50)
+    assert fig.number not in plt.get_fignums()

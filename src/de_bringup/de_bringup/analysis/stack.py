@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from de_bringup.analysis.plotting import pyplot
+from de_bringup.analysis.plotting import save
 from de_bringup.bag.reader import read_topics
 
 
@@ -341,21 +343,12 @@ def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
 
 # -- figures -------------------------------------------------------------------------------
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
     """
     Fig. 8 / 10-14 layout: energy (true, estimate, setpoint), power state and peak current,
     strain (laser, estimate). Written to ``path`` (PNG).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.0))
     ms = 1e3
     tr, es, cm = run.truth, run.estimate, run.command
@@ -382,10 +375,7 @@ def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
     ax.set_xlabel('t / ms')
     ax.legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)
 
 
 def plot_feedforward(run: StackRun, path: Path, title: str,
@@ -397,7 +387,7 @@ def plot_feedforward(run: StackRun, path: Path, title: str,
     estimate, eps* for a strain setpoint), ``force`` (load cell, EKF load force, F* for a
     force setpoint), ``energy`` (true, estimate). Written to ``path`` (PNG).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(len(panels) + 1, 1, sharex=True,
                              figsize=(7.0, 2.0 * (len(panels) + 1)))
     ms = 1e3
@@ -430,10 +420,7 @@ def plot_feedforward(run: StackRun, path: Path, title: str,
     ax2.set_ylabel('I_m,max / A', color='tab:red')
     ax.set_xlabel('t / ms')
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)
 
 
 def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
@@ -441,7 +428,7 @@ def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
     Fig. 6 / 7 layout: charge and energy (left), strain and load force, laser / load cell
     against the EKF (right). Written to ``path`` (PNG).
     """
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(9.0, 5.5))
     tr, es = run.truth, run.estimate
     axes[0, 0].plot(tr['t'], tr['charge'] * 1e6, label='true')
@@ -462,10 +449,7 @@ def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
     axes[1, 1].set_xlabel('t / s')
     axes[1, 1].legend(fontsize=7)
     fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)
 
 
 def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
@@ -557,7 +541,7 @@ def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str,
     The -3 dB line, our -3 dB point (:func:`cutoff_frequency`) and the paper's cut-off are
     marked.
     """
-    plt = _pyplot()
+    plt = pyplot()
     rows = 2 if phases is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(6.0, 2.2 + 1.8 * rows), sharex=True,
                              squeeze=False)
@@ -584,7 +568,4 @@ def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str,
         a.xaxis.set_major_formatter(ScalarFormatter())  # 100, 1000: not 10^2, 10^3
         a.xaxis.set_minor_formatter(NullFormatter())
     ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=120)

@@ -27,6 +27,9 @@ from pathlib import Path
 import numpy as np
 from numpy.polynomial import Polynomial
 
+from de_bringup.analysis.plotting import grid
+from de_bringup.analysis.plotting import pyplot
+from de_bringup.analysis.plotting import save
 from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import BagError
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
@@ -317,10 +320,7 @@ def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
     """
     import textwrap
 
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     rows = 5 if samples is not None else 4
     fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 1), sharex=True)
     if samples is not None:
@@ -358,22 +358,16 @@ def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
     err.set_ylabel('error / \u00b5m')
     err.set_xlabel('time / s')
     for ax in axes:
-        ax.grid(True, alpha=0.3)
+        grid(ax)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(loc='upper left', fontsize=7)
     axes[0].set_title('\n'.join(textwrap.wrap(title, 100)), fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110)
 
 
 def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: Path) -> Path:
     """Laser displacement against self-sensed capacitance with the fitted cubic (Fig. 6)."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     m = run.after(skip) & np.isfinite(run.capacitance)
     static = calibration.static_model
     c = np.linspace(*static.capacitance_range, 200)
@@ -394,9 +388,6 @@ def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: 
                 label=f'cubic fit ({calibration.fit_error:.2f} % RMS)')
     ax.set_xlabel('self-sensed capacitance / pF')
     ax.set_ylabel('laser displacement / mm')
-    ax.grid(True, alpha=0.3)
+    grid(ax)
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=110)

@@ -25,6 +25,9 @@ import time
 
 import numpy as np
 
+from de_bringup.analysis.plotting import grid
+from de_bringup.analysis.plotting import pyplot
+from de_bringup.analysis.plotting import save
 from de_bringup.analysis.series import bag_info
 from de_bringup.analysis.series import parse_series_specs
 from de_bringup.analysis.series import plot_data
@@ -183,10 +186,7 @@ def draw_plot(data: PlotData, title: str):
     The legend names each series ``topic:field [unit]``; a setpoint is drawn as the step it
     is, held to the bag's end.
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     groups: dict[object, list] = {}
     for k, s in enumerate(data.series):
         groups.setdefault(s.unit if s.unit is not None else ('no unit', k), []).append(s)
@@ -205,18 +205,15 @@ def draw_plot(data: PlotData, title: str):
         fields = {s.topic.rsplit('/', 1)[-1] if s.field == 'data' else s.field for s in members}
         name = fields.pop() if len(fields) == 1 else ''
         ax.set_ylabel(f'{name} [{unit}]'.strip() if isinstance(unit, str) else name)
-        ax.grid(True, alpha=0.3)
+        grid(ax)
         ax.legend(loc='best', fontsize='small')
     axes[-1, 0].set_xlabel('time since the bag start (s)' if data.bag_time
                            else 'time since the first plotted message (s)')
     axes[0, 0].set_title(title, fontsize='medium')
-    fig.tight_layout()
     return fig
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    import matplotlib.pyplot as plt
-
     data = plot_data(args.bag, parse_series_specs(args.series))
     if not data.bag_time:
         print(f'de_bag: note: {args.bag}: the stamps are not in the time base of the bag\'s '
@@ -224,13 +221,11 @@ def cmd_plot(args: argparse.Namespace) -> int:
     out = _fresh(args.output, args.force)
     fig = draw_plot(data, Path(args.bag).resolve().name)
     try:
-        fig.savefig(out, dpi=120)
+        save(fig, out, dpi=120)
     except OSError as err:
         raise _cannot_write(out, err) from None
     except ValueError as err:  # a suffix matplotlib has no writer for
         raise BagError(f'{out}: {err}') from None
-    finally:
-        plt.close(fig)
     units = ', '.join(dict.fromkeys(s.unit or '-' for s in data.series))
     print(f'{out}: {len(data.series)} series on {len(fig.axes)} axes ({units}), '
           f'{sum(len(s.t) for s in data.series)} points')
