@@ -6,17 +6,46 @@ import pytest
 
 from de_bringup.scenarios.reproduce import BEGIN
 from de_bringup.scenarios.reproduce import main as reproduce_main
+from de_bringup.scenarios.reproduce import END
 from de_bringup.scenarios.reproduce import readme_block
+from de_bringup.scenarios.reproduce import readme_summary
 from de_bringup.scenarios.reproduce import summary_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_readme_results_block_is_the_generated_one():
-    page = readme_block(ROOT / 'docs' / 'RESULTS.md')
-    assert page, 'docs/RESULTS.md has no results block: run ./de reproduce --readme README.md'
-    assert readme_block(ROOT / 'README.md') == page
-    assert '| sine |' in page and 'stack_fig' in page  # both papers are in it
+    page = (ROOT / 'docs' / 'RESULTS.md').read_text()
+    assert BEGIN in page, 'docs/RESULTS.md has no results block: run ./de reproduce --readme ' \
+                          'README.md'
+    short = readme_summary(page)
+    assert readme_block(ROOT / 'README.md') == short, 'run ./de reproduce --readme README.md'
+    assert '| eq12 |' in short and '`stack_fig8_2pc8_ekf`' in short  # both papers are in it
+    assert len(short.splitlines()) <= 30  # a summary, the page has the rest
+
+
+def test_readme_summary_keeps_the_main_rows_and_counts_the_misses():
+    def doc(err, paper, ok, reading=None):
+        metrics = {'error_percent': err}
+        if reading is not None:
+            metrics['paper_reading_percent'] = reading
+        return {'metrics': metrics, 'paper': {'error_percent': paper},
+                'checks': {'error_percent': ok}}
+    stack = {'metrics': {'energy_std': 0.2}, 'paper': {'energy_std': 0.3},
+             'checks': {'energy_std': True}}
+    results = {'tube_closed_eq12': doc(2.5, 1.19, True, 1.0),
+               'tube_improved_eq12': doc(0.8, 1.19, True, 0.1),
+               'tube_closed_square': doc(9.0, 2.6, False),
+               'tube_open_sine_0.02': doc(1.2, 3.16, True),
+               'stack_fig8_2pc8_ekf': stack, 'stack_fig8_2pc8_sensor': stack}
+    short = readme_summary('# Results\n\n' + summary_block(results) + '\n\nmore text\n')
+    assert short.startswith(BEGIN) and short.endswith(END)
+    # brackets (paper reading; self-sensing error) left to the page
+    assert '| eq12 | 2.5 | 0.8 | - | 1.19 | <= 2.975 yes; <= 1 yes |' in short
+    assert '| `stack_fig8_2pc8_ekf` | energy_std | 0.2 | 0.3 | <= 1.5 yes |' in short
+    assert 'sine_0.02' not in short and 'sensor' not in short.split('checks')[0].replace(
+        'sensor-based', '')
+    assert '4 of 5 checks of the summary met; missed: tube_closed_square.' in short
 
 
 def test_summary_block_puts_ours_beside_the_papers():
