@@ -117,6 +117,8 @@ from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
 
 from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.checks import require_positive
+from de_hw_sim.checks import require_positive_fields
 
 _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase
 _TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this
@@ -157,11 +159,7 @@ class FlybackConfig:
     protection_peak_current: float = 10.0
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                msg = f'FlybackConfig.{field.name} must be finite and > 0, got {value!r}'
-                raise FlybackError(msg)
+        require_positive_fields(self, error=FlybackError)
         if self.voltage_mode_peak_current > self.max_peak_current:
             msg = (f'FlybackConfig.voltage_mode_peak_current ({self.voltage_mode_peak_current} A)'
                    f' must not exceed max_peak_current ({self.max_peak_current} A)')
@@ -226,9 +224,8 @@ class FlybackConverter:
     """
 
     def __init__(self, config: FlybackConfig, series_resistance: float) -> None:
-        if not (math.isfinite(series_resistance) and series_resistance > 0.0):
-            msg = f'series_resistance must be finite and > 0 ohm, got {series_resistance}'
-            raise FlybackError(msg)
+        require_positive('FlybackConverter', 'series_resistance', series_resistance, 'ohm',
+                         error=FlybackError)
         self.config = config
         self.series_resistance = float(series_resistance)
         self.reset()

@@ -60,12 +60,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from de_hw_sim.bench_model import BenchModelError
-
-
-def _check_positive(owner: str, name: str, value: float) -> None:
-    if not (math.isfinite(value) and value > 0.0):
-        msg = f'{owner}.{name} must be finite and > 0, got {value}'
-        raise BenchModelError(msg)
+from de_hw_sim.checks import require_non_negative
+from de_hw_sim.checks import require_positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -88,7 +84,7 @@ class HvaConfig:
 
     def __post_init__(self) -> None:
         for name in ('bandwidth', 'slew_rate', 'current_limit'):
-            _check_positive('HvaConfig', name, getattr(self, name))
+            require_positive('HvaConfig', name, getattr(self, name))
         for name in ('voltage_min', 'voltage_max'):
             value = getattr(self, name)
             if not math.isfinite(value):
@@ -157,7 +153,7 @@ class HighVoltageAmplifier:
     def __init__(
         self, config: HvaConfig, sample_rate: float, initial_voltage: float = 0.0
     ) -> None:
-        _check_positive('HighVoltageAmplifier', 'sample_rate', sample_rate)
+        require_positive('HighVoltageAmplifier', 'sample_rate', sample_rate, 'Hz')
         self.config = config
         self.sample_rate = float(sample_rate)
         self._last = float(initial_voltage)
@@ -281,10 +277,8 @@ class MonitorConfig:
     bits: int = 16
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.noise_rms) and self.noise_rms >= 0.0):
-            msg = f'MonitorConfig.noise_rms must be finite and >= 0, got {self.noise_rms}'
-            raise BenchModelError(msg)
-        _check_positive('MonitorConfig', 'full_scale', self.full_scale)
+        require_non_negative('MonitorConfig', 'noise_rms', self.noise_rms)
+        require_positive('MonitorConfig', 'full_scale', self.full_scale)
         if not (isinstance(self.bits, int) and 0 <= self.bits <= 32):
             msg = f'MonitorConfig.bits must be an integer in 0..32, got {self.bits!r}'
             raise BenchModelError(msg)

@@ -12,6 +12,10 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_hw_sim.checks import require_count
+from de_hw_sim.checks import require_non_negative
+from de_hw_sim.checks import require_positive
+
 
 class LockstepError(ValueError):
     """The block clock was configured with a value it cannot take."""
@@ -32,15 +36,11 @@ class BlockClockConfig:
     duration: float = 0.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
-            msg = f'sample_rate must be finite and > 0 Hz, got {self.sample_rate}'
-            raise LockstepError(msg)
-        if self.block_size < 1:
-            msg = f'block_size must be >= 1 sample, got {self.block_size}'
-            raise LockstepError(msg)
-        if not (math.isfinite(self.duration) and self.duration >= 0.0):
-            msg = f'duration must be finite and >= 0 s (0: no end), got {self.duration}'
-            raise LockstepError(msg)
+        owner = 'BlockClockConfig'
+        require_positive(owner, 'sample_rate', self.sample_rate, 'Hz', error=LockstepError)
+        require_count(owner, 'block_size', self.block_size, 1, error=LockstepError)
+        require_non_negative(owner, 'duration', self.duration, 's (0: no end)',
+                             error=LockstepError)
 
     @property
     def block_period(self) -> float:

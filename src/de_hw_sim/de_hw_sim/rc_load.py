@@ -28,6 +28,7 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import Truth
+from de_hw_sim.checks import require_positive
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,10 +49,7 @@ class RcLoadConfig:
 
     def __post_init__(self) -> None:
         for name in ('resistance', 'capacitance', 'sample_rate'):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                msg = f'RcLoadConfig.{name} must be finite and > 0, got {value}'
-                raise BenchModelError(msg)
+            require_positive('RcLoadConfig', name, getattr(self, name))
         if not math.isfinite(self.initial_voltage):
             msg = f'RcLoadConfig.initial_voltage must be finite, got {self.initial_voltage}'
             raise BenchModelError(msg)

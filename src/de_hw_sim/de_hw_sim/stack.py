@@ -104,6 +104,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.checks import require_count
+from de_hw_sim.checks import require_positive
+from de_hw_sim.checks import require_positive_fields
 
 # Strain range inside which the model is integrated; beyond it the neo-Hookean law is
 # meaningless for this stack (eps -> 1 diverges).
@@ -149,11 +152,7 @@ class StackConfig:
     electrostatic_factor: float = 2.0
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                msg = f'StackConfig.{field.name} must be finite and > 0, got {value!r}'
-                raise StackModelError(msg)
+        require_positive_fields(self, error=StackModelError)
 
     @property
     def gamma1(self) -> float:
@@ -361,12 +360,9 @@ class _SampledStack:
     """
 
     def __init__(self, config: StackConfig, sample_time: float, substeps: int) -> None:
-        if not (math.isfinite(sample_time) and sample_time > 0.0):
-            msg = f'sample_time must be finite and > 0 s, got {sample_time}'
-            raise StackModelError(msg)
-        if not (isinstance(substeps, int) and substeps >= 1):
-            msg = f'substeps must be an int >= 1, got {substeps!r}'
-            raise StackModelError(msg)
+        owner = type(self).__name__
+        require_positive(owner, 'sample_time', sample_time, 's', error=StackModelError)
+        require_count(owner, 'substeps', substeps, 1, error=StackModelError)
         self.config = config
         self.coefficients = StackCoefficients(config)
         self.sample_time = sample_time
@@ -505,9 +501,8 @@ class DriveConfig:
             msg = (f'DriveConfig.step_strains must lie in ({STRAIN_MIN}, {STRAIN_MAX}), '
                    f'got {strains!r}')
             raise StackModelError(msg)
-        if not (math.isfinite(self.time_constant) and self.time_constant > 0.0):
-            msg = f'DriveConfig.time_constant must be finite and > 0 s, got {self.time_constant}'
-            raise StackModelError(msg)
+        require_positive('DriveConfig', 'time_constant', self.time_constant, 's',
+                         error=StackModelError)
 
     def reference(self, t: float) -> float:
         """

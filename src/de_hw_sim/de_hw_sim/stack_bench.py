@@ -86,6 +86,11 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import Truth
+from de_hw_sim.checks import check_block_inputs
+from de_hw_sim.checks import require_count
+from de_hw_sim.checks import require_non_negative
+from de_hw_sim.checks import require_positive
+from de_hw_sim.checks import require_type
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.stack import capacitance as stack_capacitance
@@ -138,37 +143,21 @@ class StackFlybackBenchConfig:
     drive: DriveConfig = dataclasses.field(default_factory=DriveConfig)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.stack, StackConfig):
-            msg = f'StackFlybackBenchConfig.stack must be a StackConfig, got {self.stack!r}'
-            raise BenchModelError(msg)
-        if not isinstance(self.flyback, FlybackConfig):
-            msg = f'StackFlybackBenchConfig.flyback must be a FlybackConfig, got {self.flyback!r}'
-            raise BenchModelError(msg)
-        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
-            msg = ('StackFlybackBenchConfig.sample_rate must be finite and > 0, '
-                   f'got {self.sample_rate}')
-            raise BenchModelError(msg)
-        if not (isinstance(self.substeps, int) and self.substeps >= 1):
-            msg = f'StackFlybackBenchConfig.substeps must be an int >= 1, got {self.substeps!r}'
-            raise BenchModelError(msg)
-        if not (math.isfinite(self.max_step) and self.max_step > 0.0):
-            msg = f'StackFlybackBenchConfig.max_step must be finite and > 0 s, got {self.max_step}'
-            raise BenchModelError(msg)
-        for name in ('voltage_noise', 'current_noise', 'displacement_noise', 'force_noise',
-                     'initial_voltage'):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                msg = f'StackFlybackBenchConfig.{name} must be finite and >= 0, got {value}'
-                raise BenchModelError(msg)
-        if not (isinstance(self.seed, int) and self.seed >= 0):
-            msg = f'StackFlybackBenchConfig.seed must be an int >= 0, got {self.seed!r}'
-            raise BenchModelError(msg)
+        owner = 'StackFlybackBenchConfig'
+        for name, kind in (('stack', StackConfig), ('flyback', FlybackConfig),
+                           ('drive', DriveConfig)):
+            require_type(owner, name, getattr(self, name), kind)
+        require_positive(owner, 'sample_rate', self.sample_rate, 'Hz')
+        require_count(owner, 'substeps', self.substeps, 1)
+        require_positive(owner, 'max_step', self.max_step, 's')
+        for name, unit in (('voltage_noise', 'V'), ('current_noise', 'A'),
+                           ('displacement_noise', 'm'), ('force_noise', 'N'),
+                           ('initial_voltage', 'V')):
+            require_non_negative(owner, name, getattr(self, name), unit)
+        require_count(owner, 'seed', self.seed, 0)
         if self.mechanics not in MECHANICS:
             msg = (f'StackFlybackBenchConfig.mechanics must be one of {", ".join(MECHANICS)}, '
                    f'got {self.mechanics!r}')
-            raise BenchModelError(msg)
-        if not isinstance(self.drive, DriveConfig):
-            msg = f'StackFlybackBenchConfig.drive must be a DriveConfig, got {self.drive!r}'
             raise BenchModelError(msg)
         if self.mechanics == 'blocked' and len(self.drive.step_times) != 1:
             msg = ('StackFlybackBenchConfig: mechanics blocked holds one strain, but the drive '
@@ -230,14 +219,7 @@ class StackFlybackBench:
         :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
             block's last sample.
         """
-        if not (isinstance(n_samples, (int, np.integer)) and n_samples >= 1):
-            msg = f'n_samples must be an int >= 1, got {n_samples!r}'
-            raise BenchModelError(msg)
-        low, high = self.load_range
-        if not (math.isfinite(load_force) and low <= load_force <= high):
-            msg = (f'load_force must be finite and within {low:g} .. {high:g} N '
-                   f'(the stack model\'s range), got {load_force}')
-            raise BenchModelError(msg)
+        check_block_inputs('stack', n_samples, load_force, self.load_range)
         cfg = self.config
         n = int(n_samples)
         dt = self._dt

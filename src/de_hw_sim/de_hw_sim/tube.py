@@ -112,6 +112,8 @@ from scipy.linalg import expm
 from scipy.optimize import fsolve
 
 from de_hw_sim.bench_model import BenchModelError
+from de_hw_sim.checks import require_positive
+from de_hw_sim.checks import require_positive_fields
 
 EPSILON_0 = 8.8541878128e-12  # F/m, vacuum permittivity (CODATA 2018)
 STANDARD_GRAVITY = 9.80665  # m/s^2
@@ -161,11 +163,7 @@ class TubeConfig:
     gravity: float = STANDARD_GRAVITY
 
     def __post_init__(self) -> None:
-        for field in dataclasses.fields(self):
-            value = getattr(self, field.name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                msg = f'TubeConfig.{field.name} must be finite and > 0, got {value!r}'
-                raise BenchModelError(msg)
+        require_positive_fields(self)
         if not self.thickness < self.mean_radius:
             msg = (
                 f'TubeConfig.thickness must be < mean_radius, got {self.thickness} m '
@@ -225,9 +223,7 @@ class TubeModel:
     """
 
     def __init__(self, config: TubeConfig, sample_rate: float) -> None:
-        if not (math.isfinite(sample_rate) and sample_rate > 0.0):
-            msg = f'TubeModel.sample_rate must be finite and > 0, got {sample_rate}'
-            raise BenchModelError(msg)
+        require_positive('TubeModel', 'sample_rate', sample_rate, 'Hz')
         self.config = config
         self.sample_rate = float(sample_rate)
         c = config

@@ -58,6 +58,11 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import Truth
+from de_hw_sim.checks import check_block_inputs
+from de_hw_sim.checks import require_count
+from de_hw_sim.checks import require_non_negative
+from de_hw_sim.checks import require_positive
+from de_hw_sim.checks import require_type
 from de_hw_sim.hva import CURRENT_MONITOR
 from de_hw_sim.hva import HighVoltageAmplifier
 from de_hw_sim.hva import HvaConfig
@@ -106,9 +111,8 @@ class TubeHvaBenchConfig:
     max_load_force: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.sample_rate) and self.sample_rate > 0.0):
-            msg = f'TubeHvaBenchConfig.sample_rate must be finite and > 0, got {self.sample_rate}'
-            raise BenchModelError(msg)
+        owner = 'TubeHvaBenchConfig'
+        require_positive(owner, 'sample_rate', self.sample_rate, 'Hz')
         if not (
             math.isfinite(self.probe_frequency)
             and 0.0 < self.probe_frequency < 0.5 * self.sample_rate
@@ -118,39 +122,17 @@ class TubeHvaBenchConfig:
                 f'(0, {0.5 * self.sample_rate}) Hz, got {self.probe_frequency}'
             )
             raise BenchModelError(msg)
-        if not (math.isfinite(self.probe_amplitude) and self.probe_amplitude >= 0.0):
-            msg = (
-                'TubeHvaBenchConfig.probe_amplitude must be finite and >= 0 V, '
-                f'got {self.probe_amplitude}'
-            )
-            raise BenchModelError(msg)
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            msg = f'TubeHvaBenchConfig.seed must be an integer >= 0, got {self.seed!r}'
-            raise BenchModelError(msg)
-        if not (math.isfinite(self.laser_noise) and self.laser_noise >= 0.0):
-            msg = (
-                'TubeHvaBenchConfig.laser_noise must be finite and >= 0 m, '
-                f'got {self.laser_noise}'
-            )
-            raise BenchModelError(msg)
+        require_non_negative(owner, 'probe_amplitude', self.probe_amplitude, 'V')
+        require_count(owner, 'seed', self.seed, 0)
+        require_non_negative(owner, 'laser_noise', self.laser_noise, 'm')
         for name, kind in (
             ('tube', TubeConfig), ('hva', HvaConfig),
             ('voltage_monitor', MonitorConfig), ('current_monitor', MonitorConfig),
+            ('noise', bool),
         ):
-            if not isinstance(getattr(self, name), kind):
-                msg = (
-                    f'TubeHvaBenchConfig.{name} must be a {kind.__name__}, '
-                    f'got {getattr(self, name)!r}'
-                )
-                raise BenchModelError(msg)
-        if not isinstance(self.noise, bool):
-            msg = f'TubeHvaBenchConfig.noise must be a bool, got {self.noise!r}'
-            raise BenchModelError(msg)
-        for name in ('rated_voltage', 'max_load_force'):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
-                msg = f'TubeHvaBenchConfig.{name} must be finite and > 0, got {value!r}'
-                raise BenchModelError(msg)
+            require_type(owner, name, getattr(self, name), kind)
+        require_positive(owner, 'rated_voltage', self.rated_voltage, 'V')
+        require_positive(owner, 'max_load_force', self.max_load_force, 'N')
         if self.current_sampling not in ('instantaneous', 'mean'):
             msg = ("TubeHvaBenchConfig.current_sampling must be 'instantaneous' or 'mean', "
                    f'got {self.current_sampling!r}')
@@ -217,15 +199,7 @@ class TubeHvaBench:
                 'it takes VOLTAGE commands only'
             )
             raise BenchModelError(msg)
-        is_int = isinstance(n_samples, (int, np.integer)) and not isinstance(n_samples, bool)
-        if not is_int or n_samples < 1:
-            msg = f'n_samples must be an integer >= 1, got {n_samples!r}'
-            raise BenchModelError(msg)
-        low, high = self.load_range
-        if not (math.isfinite(load_force) and low <= load_force <= high):
-            msg = (f'load_force must be finite and within {low:.4g} .. {high:g} N '
-                   f'(the tube model\'s range), got {load_force}')
-            raise BenchModelError(msg)
+        check_block_inputs('tube', n_samples, load_force, self.load_range)
         cfg = self.config
         phase = probe_phase(self._index, int(n_samples), cfg.sample_rate, cfg.probe_frequency)
         out = self.hva.drive(

@@ -135,8 +135,8 @@ def test_noise_levels_are_as_configured():
 @pytest.mark.parametrize(('kwargs', 'match'), [
     (dict(sample_rate=0.0), 'sample_rate must be finite and > 0'),
     (dict(voltage_noise=-1.0), 'voltage_noise must be finite and >= 0'),
-    (dict(seed=-2), 'seed must be an int >= 0'),
-    (dict(substeps=0), 'substeps must be an int >= 1'),
+    (dict(seed=-2), 'seed must be an integer >= 0'),
+    (dict(substeps=0), 'substeps must be an integer >= 1'),
     (dict(initial_voltage=4000.0), 'above the cut-off max_energy'),
     (dict(stack=None), 'stack must be a StackConfig'),
 ])
@@ -147,7 +147,7 @@ def test_bad_bench_config_raises_with_a_clear_message(kwargs, match):
 
 def test_bad_block_arguments_raise():
     bench = StackFlybackBench()
-    with pytest.raises(BenchModelError, match='n_samples must be an int >= 1, got 0'):
+    with pytest.raises(BenchModelError, match='n_samples must be an integer >= 1, got 0'):
         bench.simulate_block(Command(), 0, 0.0)
     with pytest.raises(BenchModelError, match='load_force must be finite'):
         bench.simulate_block(Command(), 1, float('nan'))

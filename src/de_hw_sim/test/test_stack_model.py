@@ -171,7 +171,7 @@ def test_bad_stack_config_raises_naming_the_field(field, value):
 
 
 def test_bad_integrator_arguments_raise():
-    with pytest.raises(StackModelError, match='substeps must be an int >= 1, got 0'):
+    with pytest.raises(StackModelError, match='substeps must be an integer >= 1, got 0'):
         StackIntegrator(StackConfig(), DT, substeps=0)
     with pytest.raises(StackModelError, match='sample_time must be finite and > 0'):
         StackIntegrator(StackConfig(), 0.0)
