@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 import yaml
 
+from de_self_sensing.stack_material import elastic_tension
 from de_self_sensing.stack_material import StackParameters
 
 TUBE_LENGTH = 0.110  # m, free length: eps = z / L and z_0 = L
@@ -135,7 +136,6 @@ def simulate_strain(voltage_p: ArrayLike, sample_rate: float,
     v = np.asarray(voltage_p, dtype=float).tolist()
     t = 1.0 / sample_rate
     g = params.gamma1
-    y3 = params.youngs_modulus / 3.0
     eta_e, e1, r = params.eta_e, params.e1, params.e1 / params.eta1
     kap = params.kappa
     c_over_v = params.c_p0 / params.volume
@@ -149,7 +149,7 @@ def simulate_strain(voltage_p: ArrayLike, sample_rate: float,
             break
         # beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0) = C_p(eps) v^2 / V, Eq. (4), (7), (11)
         el = c_over_v * vk * vk * s ** -kap
-        sact = el - y3 * (1.0 / s - s * s) - eta_e * ed - e1 * ee  # Eq. (2), (3)
+        sact = el - float(elastic_tension(e, params)) - eta_e * ed - e1 * ee  # Eq. (2), (3)
         e, ed, ee = e + t * ed, ed + t * g * sact / s, ee + t * ed - t * r * ee
     return out
 
