@@ -465,14 +465,18 @@ class BenchNode(Node):
             while queue and now - queue[0][0] > PENDING_TIMEOUT:
                 queue.pop(0)
                 self.commands_unidentified += 1
-                if gid not in self._warned:
-                    self._warned.add(gid)
-                    self.get_logger().warning(
-                        f'command from a publisher the graph has not named within '
-                        f'{PENDING_TIMEOUT:g} s: ignored, and its further ones counted '
-                        f'({self.commands_unidentified} so far)')
+                self._warn_once(
+                    gid, f'command from a publisher the graph has not named within '
+                    f'{PENDING_TIMEOUT:g} s: ignored, and its further ones counted '
+                    f'({self.commands_unidentified} so far)')
             if not queue:
                 del self._pending[gid]
+
+    def _warn_once(self, gid: bytes | None, message: str) -> None:
+        """Log ``message`` as a warning unless one was logged for this publisher already."""
+        if gid not in self._warned:
+            self._warned.add(gid)
+            self.get_logger().warning(message)
 
     def _accept_sender(self, sender: str | None, gid: bytes | None) -> bool:
         """True if ``sender`` may command this bench (module docstring, "Who may command")."""
@@ -485,22 +489,18 @@ class BenchNode(Node):
                 'from any other node are ignored and counted')
         if sender != self._commander:
             self.commands_ignored += 1
-            if gid not in self._warned:
-                self._warned.add(gid)
-                self.get_logger().warning(
-                    f'command from {sender} ignored: this bench takes commands from '
-                    f'{self._commander} only (parameter commander); that publisher\'s further '
-                    f'commands are counted, not logged ({self.commands_ignored} ignored so far)')
+            self._warn_once(
+                gid, f'command from {sender} ignored: this bench takes commands from '
+                f'{self._commander} only (parameter commander); that publisher\'s further '
+                f'commands are counted, not logged ({self.commands_ignored} ignored so far)')
             return False
         if gid != self._commander_gid:
             previous, self._commander_gid = self._commander_gid, gid
             if previous is not None and previous in self._senders:
-                if gid not in self._warned:
-                    self._warned.add(gid)
-                    self.get_logger().warning(
-                        f'a second publisher of command in {sender} (two nodes of that name, or '
-                        'a restart the graph has not noticed yet): the first answer to each '
-                        'block applies, later ones are counted as duplicates')
+                self._warn_once(
+                    gid, f'a second publisher of command in {sender} (two nodes of that name, '
+                    'or a restart the graph has not noticed yet): the first answer to each '
+                    'block applies, later ones are counted as duplicates')
             elif previous is not None:
                 self.get_logger().info(f'{sender} commands again (a new publisher: restarted)')
         return True

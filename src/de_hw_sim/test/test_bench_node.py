@@ -8,7 +8,6 @@ from de_interfaces.msg import SampleBlock
 from de_node_common.qos import DATA_QOS
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64
@@ -47,75 +46,61 @@ def make_bench(context, namespace, **params):
     return BenchNode(context=context, namespace=namespace, parameter_overrides=overrides)
 
 
-def test_lockstep_publishes_every_block_once_with_its_clock(ros_context, namespace, spin_until):
+def test_lockstep_publishes_every_block_once_with_its_clock(
+        ros_context, ros_graph, namespace, spin_until):
     bench = make_bench(ros_context, namespace, block_size=16, duration=0.5, rc_capacitance=1e-7,
                        rc_resistance=1e7)
     probe = Probe(ros_context, namespace)
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        assert spin_until(executor, lambda: bench.finished and len(probe.current) == 32)
-        spin_until(executor, lambda: False, timeout=0.2)  # nothing more may come
-        assert [b.first_index for b in probe.voltage] == list(range(0, 512, 16))
-        assert [b.first_index for b in probe.current] == list(range(0, 512, 16))
-        assert [t.last_index for t in probe.truth] == list(range(15, 512, 16))
-        # /clock once per block, at the end of the block's interval
-        assert len(probe.clock) == 32
-        assert probe.clock[0].clock.nanosec == round(16 / 1024 * 1e9)
-        assert probe.clock[-1].clock.sec == 0 and probe.clock[-1].clock.nanosec == 500_000_000
-        # block 0 ran under the initial 0 V, block 1 on under the probe's 50 V
-        assert set(probe.voltage[0].data) == {0.0} and set(probe.voltage[1].data) == {50.0}
-        assert bench.timeouts == 0
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: bench.finished and len(probe.current) == 32)
+    spin_until(executor, lambda: False, timeout=0.2)  # nothing more may come
+    assert [b.first_index for b in probe.voltage] == list(range(0, 512, 16))
+    assert [b.first_index for b in probe.current] == list(range(0, 512, 16))
+    assert [t.last_index for t in probe.truth] == list(range(15, 512, 16))
+    # /clock once per block, at the end of the block's interval
+    assert len(probe.clock) == 32
+    assert probe.clock[0].clock.nanosec == round(16 / 1024 * 1e9)
+    assert probe.clock[-1].clock.sec == 0 and probe.clock[-1].clock.nanosec == 500_000_000
+    # block 0 ran under the initial 0 V, block 1 on under the probe's 50 V
+    assert set(probe.voltage[0].data) == {0.0} and set(probe.voltage[1].data) == {50.0}
+    assert bench.timeouts == 0
 
 
 def test_lockstep_waits_for_the_command_then_times_out_and_holds(
-        ros_context, namespace, spin_until):
+        ros_context, ros_graph, namespace, spin_until):
     bench = make_bench(ros_context, namespace, block_size=32, lockstep_timeout=0.3)
     probe = Probe(ros_context, namespace, answer=False)
     probe.pub  # a command publisher exists, so the bench starts
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        assert spin_until(executor, lambda: len(probe.voltage) == 1)
-        t0 = time.monotonic()
-        assert spin_until(executor, lambda: len(probe.voltage) == 2, timeout=5.0)
-        waited = time.monotonic() - t0
-        assert waited >= 0.25  # it did wait for the answering command
-        assert bench.timeouts == 1
-        assert set(probe.voltage[1].data) == {0.0}  # the last (initial) command held
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: len(probe.voltage) == 1)
+    t0 = time.monotonic()
+    assert spin_until(executor, lambda: len(probe.voltage) == 2, timeout=5.0)
+    waited = time.monotonic() - t0
+    assert waited >= 0.25  # it did wait for the answering command
+    assert bench.timeouts == 1
+    assert set(probe.voltage[1].data) == {0.0}  # the last (initial) command held
 
 
 def test_real_time_mode_paces_to_wall_clock_without_clock_topic(
-        ros_context, namespace, spin_until):
+        ros_context, ros_graph, namespace, spin_until):
     bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
     probe = Probe(ros_context, namespace)
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        assert spin_until(executor, lambda: len(probe.voltage) >= 1)
-        t0 = time.monotonic()
-        n0 = len(probe.voltage)
-        spin_until(executor, lambda: False, timeout=1.0)
-        blocks_per_s = (len(probe.voltage) - n0) / (time.monotonic() - t0)
-        assert 20 <= blocks_per_s <= 44  # 32 blocks/s nominal
-        assert probe.clock == []
-        indices = [b.first_index for b in probe.voltage]
-        assert indices == list(range(0, 32 * len(indices), 32))
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: len(probe.voltage) >= 1)
+    t0 = time.monotonic()
+    n0 = len(probe.voltage)
+    spin_until(executor, lambda: False, timeout=1.0)
+    blocks_per_s = (len(probe.voltage) - n0) / (time.monotonic() - t0)
+    assert 20 <= blocks_per_s <= 44  # 32 blocks/s nominal
+    assert probe.clock == []
+    indices = [b.first_index for b in probe.voltage]
+    assert indices == list(range(0, 32 * len(indices), 32))
 
 
 def test_unknown_model_pair_is_refused(ros_context, namespace):
@@ -132,34 +117,29 @@ def test_out_of_range_block_size_is_refused(ros_context, namespace):
     ('tube', 'hva', 1024.0, 32, 1000.0),
     ('stack', 'flyback', 20000.0, 20, 1500.0),
 ])
-def test_paper_benches_run_in_lockstep(ros_context, namespace, spin_until, transducer,
+def test_paper_benches_run_in_lockstep(ros_context, ros_graph, namespace, spin_until, transducer,
                                        power_stage, sample_rate, block_size, voltage):
     bench = make_bench(ros_context, namespace, transducer=transducer, power_stage=power_stage,
                        sample_rate=sample_rate, block_size=block_size,
                        duration=40 * block_size / sample_rate)
     probe = Probe(ros_context, namespace, voltage=voltage)
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 40)
-        assert [b.first_index for b in probe.current] == list(range(0, 40 * block_size,
-                                                                    block_size))
-        last = probe.truth[-1]
-        assert 0.0 < last.capacitance < 1e-7 and last.voltage_p > 0.0
-        if transducer == 'tube':
-            # the probing sine rides on the commanded voltage
-            v = probe.voltage[-1].data
-            assert max(v) - min(v) == pytest.approx(200.0, rel=0.05)
-        else:
-            assert last.energy > 0.0 and last.strain > 0.0  # charged, compressed
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 40)
+    assert [b.first_index for b in probe.current] == list(range(0, 40 * block_size,
+                                                                block_size))
+    last = probe.truth[-1]
+    assert 0.0 < last.capacitance < 1e-7 and last.voltage_p > 0.0
+    if transducer == 'tube':
+        # the probing sine rides on the commanded voltage
+        v = probe.voltage[-1].data
+        assert max(v) - min(v) == pytest.approx(200.0, rel=0.05)
+    else:
+        assert last.energy > 0.0 and last.strain > 0.0  # charged, compressed
 
 
-def test_stack_mechanics_parameters_reach_the_model(ros_context, namespace, spin_until):
+def test_stack_mechanics_parameters_reach_the_model(ros_context, ros_graph, namespace, spin_until):
     # position drive: at rest at 0.5 % strain, stepped to 1 % at 1 ms; the load topic ignored
     bench = make_bench(ros_context, namespace, transducer='stack', power_stage='flyback',
                        sample_rate=20000.0, block_size=20, duration=0.01,
@@ -167,25 +147,20 @@ def test_stack_mechanics_parameters_reach_the_model(ros_context, namespace, spin
                        drive_step_strains=[0.005, 0.01], drive_time_constant=0.5e-3)
     probe = Probe(ros_context, namespace, voltage=2500.0)
     load = probe.node.create_publisher(Float64, 'load', DATA_QOS)
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        load.publish(Float64(data=-3.0))
-        assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 10)
-        strains = [t.strain for t in probe.truth]
-        assert strains[0] == pytest.approx(0.005, abs=2e-4)  # laser noise 0.5 um = 5e-5
-        assert strains[-1] == pytest.approx(0.01, abs=2e-4)
-        # the load cell reads the holding force (2U/V - sigma_elast) A, Eq. (3), (4), (21):
-        # 2.43 N at 19 mJ and 1 %, less the Maxwell spring still stretched from the step
-        last = probe.truth[-1]
-        static = (2.0 * last.energy / 1.4e-6 - 1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2)) * (
-            1.4e-6 / 9.6e-3 / 0.99)
-        assert static - 0.15 < last.force < static + 0.02
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    load.publish(Float64(data=-3.0))
+    assert spin_until(executor, lambda: bench.finished and len(probe.truth) == 10)
+    strains = [t.strain for t in probe.truth]
+    assert strains[0] == pytest.approx(0.005, abs=2e-4)  # laser noise 0.5 um = 5e-5
+    assert strains[-1] == pytest.approx(0.01, abs=2e-4)
+    # the load cell reads the holding force (2U/V - sigma_elast) A, Eq. (3), (4), (21):
+    # 2.43 N at 19 mJ and 1 %, less the Maxwell spring still stretched from the step
+    last = probe.truth[-1]
+    static = (2.0 * last.energy / 1.4e-6 - 1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2)) * (
+        1.4e-6 / 9.6e-3 / 0.99)
+    assert static - 0.15 < last.force < static + 0.02
 
 
 def test_mechanics_other_than_free_is_refused_for_the_tube(ros_context, namespace):
@@ -194,21 +169,16 @@ def test_mechanics_other_than_free_is_refused_for_the_tube(ros_context, namespac
                    mechanics='blocked')
 
 
-def test_real_time_bench_goes_quiet_after_its_run(ros_context, namespace, spin_until):
+def test_real_time_bench_goes_quiet_after_its_run(ros_context, ros_graph, namespace, spin_until):
     """After "run complete" in real time: no watchdog trips and no lateness, nothing driven."""
     bench = make_bench(ros_context, namespace, block_size=32, lockstep=False, duration=0.25)
     probe = Probe(ros_context, namespace, voltage=100.0)
-    executor = SingleThreadedExecutor(context=ros_context)
     for node in (bench, probe.node):
-        executor.add_node(node)
-    try:
-        assert spin_until(executor, lambda: bench.finished, timeout=10.0)
-        trips = bench.watchdog_trips
-        end = time.monotonic() + 0.5  # ten block periods with no command coming
-        while time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.02)
-        assert bench.watchdog_trips == trips
-    finally:
-        executor.shutdown()
-        probe.node.destroy_node()
-        bench.destroy_node()
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: bench.finished, timeout=10.0)
+    trips = bench.watchdog_trips
+    end = time.monotonic() + 0.5  # ten block periods with no command coming
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+    assert bench.watchdog_trips == trips
