@@ -2,7 +2,7 @@
 The ``ekf_estimator`` node: the EKF self-sensing state and load estimator on topics.
 
 Hoffstadt & Maas (2019), Section 3 and 5.2 (``papers/001_ecc4d4a109eb0710.txt``). A thin
-shell around :mod:`de_self_sensing.ekf`: it pairs the ``voltage`` and ``current`` blocks of
+shell around :mod:`de_self_sensing.ekf_filters`: it pairs the ``voltage`` and ``current`` blocks of
 the same samples by ``first_index`` (either may arrive first), runs the filter over every
 sample of the block and publishes one ``strain`` (``StrainEstimate``) per block, stamped with
 the time of the block's last sample and carrying its stream index, as the lockstep rule asks.
@@ -12,7 +12,7 @@ the time of the block's last sample and carrying its stream index, as the lockst
 * ``estimate``: the EKF of Eq. (10)-(18) on the measured voltage and current (self-sensing);
 * ``sensor``: the paper's sensor-based comparison, the charge from the current (Eq. 10) and
   the strain from the laser (``truth``), paired by the block's last index
-  (:class:`de_self_sensing.ekf.SensorBasedEstimator`). Same output topic, so a controller
+  (:class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator`). Same output topic, so a controller
   does not know which one feeds it.
 
 The estimator's material model (:class:`de_self_sensing.stack_material.StackParameters`) is
@@ -38,7 +38,7 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
   is counted (``stream_gap``) and the filter continues, but the current of the lost samples
   is missing from the charge (Eq. 10), and no later sample repairs an integral: the first
   block after the gap gives the charge again from its voltage, ``q_p = C_p v_p`` with the
-  strain at rest under the estimated load (:meth:`de_self_sensing.ekf.LeanEkf.resume_after_gap`);
+  strain at rest under the estimated load (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`);
   when that and the integral differ by more than ``gap_charge_tolerance`` the charge and the
   mechanical state are re-anchored there (``charge_reanchored``), else the integral is kept
   (a load change during the gap moves the voltage too, and the integral is then the better
@@ -79,12 +79,16 @@ from rclpy.node import Node
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
 from de_self_sensing.block_pairing import BlockPairer
-from de_self_sensing.ekf import EkfConfig
-from de_self_sensing.ekf import EkfError
-from de_self_sensing.ekf import EkfEstimate
-from de_self_sensing.ekf import GapResume
-from de_self_sensing.ekf import make_ekf
-from de_self_sensing.ekf import SensorBasedEstimator
+from de_self_sensing import ekf_kernel
+from de_self_sensing.ekf_filters import CompiledEkf
+from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_filters import EkfError
+from de_self_sensing.ekf_filters import EkfEstimate
+from de_self_sensing.ekf_filters import FilterpyEkf
+from de_self_sensing.ekf_filters import GapResume
+from de_self_sensing.ekf_filters import IMPLEMENTATIONS
+from de_self_sensing.ekf_filters import make_ekf
+from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
 from de_node_common.node_main import run_node
 from de_node_common.qos import DATA_QOS
 from de_node_common.params import declare_stamp_guard
@@ -103,21 +107,17 @@ TRUTH_TOPIC = 'truth'
 STRAIN_TOPIC = 'strain'
 
 FEEDBACKS = ('estimate', 'sensor')
-IMPLEMENTATIONS = ('auto', 'compiled', 'lean', 'filterpy')
 
 
 def _implementation_name(filt) -> str:
     """Which EKF runs, for the start-up line (auto resolves to one of the others)."""
-    from de_self_sensing.ekf import CompiledEkf
-    from de_self_sensing.ekf import FilterpyEkf
-    from de_self_sensing import ekf_kernel
     if isinstance(filt, CompiledEkf):
         return 'compiled with numba'
     if isinstance(filt, FilterpyEkf):
         return 'filterpy'
     if ekf_kernel.AVAILABLE:
-        return 'lean'
-    return f'lean (numba unavailable: {ekf_kernel.IMPORT_ERROR})'
+        return 'unrolled'
+    return f'unrolled (numba unavailable: {ekf_kernel.IMPORT_ERROR})'
 
 
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
@@ -257,9 +257,9 @@ class EkfEstimatorNode(Node):
             'sample rate f_DSP of voltage and current, Hz; a block with another rate is '
             'refused', 1.0, 1.0e7, read_only=True))
         d('implementation', 'auto', text_param(
-            "EKF implementation: 'auto' (compiled where numba is installed, else lean), "
-            "'compiled' (numba), 'lean' (unrolled Python) or 'filterpy' (the reference); all "
-            'give the same trajectory (compiled and lean bit for bit)'))
+            "EKF implementation: 'auto' (compiled where numba is installed, else unrolled), "
+            "'compiled' (numba), 'unrolled' (the same recursion in Python) or 'filterpy' (the "
+            'reference); all give the same trajectory (compiled and unrolled bit for bit)'))
         d('feedback', 'estimate', text_param(
             "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
             'comparison, strain from the laser (truth topic)'))

@@ -1,16 +1,22 @@
 """
-The EKF's per-sample recursion compiled with numba (no rclpy here).
+The unrolled EKF recursion, one function that runs compiled by numba or as plain Python (no ROS).
 
-Paper: 001_ecc4d4a109eb0710.txt, Eq. (13)-(18). :func:`run_block` is
-:meth:`de_self_sensing.ekf.LeanEkf._run` line for line, as a function over arrays, so numba
-can compile it: the same operations in the same order (no ``fastmath``, so no reassociation
-and no fused multiply-adds are introduced), tested against the filterpy reference to 1e-12.
+Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (13)-(18). :func:`run_block` is the per-sample
+predict/correct of the filter, unrolled in scalars so that it exploits the sparsity of
+``Phi`` and ``c^T`` (Joseph-form covariance update, as filterpy). It serves both unrolled
+filters of :mod:`de_self_sensing.ekf_filters`: :class:`~de_self_sensing.ekf_filters.CompiledEkf`
+calls the numba-compiled function on arrays, :class:`~de_self_sensing.ekf_filters.UnrolledEkf`
+calls its Python original (``run_block.py_func``) on lists of floats, so one text is the
+filter either way: the same operations in the same order (no ``fastmath``, so no
+reassociation and no fused multiply-adds are introduced), tested bit for bit against each
+other and against the filterpy reference (to 1e-12). Stack Eq. (2), (3) and (11) are
+inlined here for speed; those tests hold them equal to :mod:`de_self_sensing.stack_material`.
 The machine code is cached on disk beside this module (``cache=True``): the first run on a
 machine compiles it (about a second), later processes load it.
 
-:data:`AVAILABLE` is False when numba cannot be imported; :class:`de_self_sensing.ekf.CompiledEkf`
-then is not offered and ``implementation: auto`` falls back to the pure-Python
-:class:`de_self_sensing.ekf.LeanEkf` (the node says which runs).
+:data:`AVAILABLE` is False when numba cannot be imported; the compiled filter then is not
+offered and ``implementation: auto`` falls back to the pure-Python unrolled filter (the node
+says which runs).
 """
 
 from __future__ import annotations
@@ -26,8 +32,9 @@ except ImportError as err:  # pragma: no cover - exercised where numba is missin
     IMPORT_ERROR = str(err)
 
     def njit(*args, **kwargs):  # type: ignore[no-redef]
-        """Stand-in decorator: the function stays plain Python."""
+        """Stand-in decorator: the function stays plain Python (and is its own py_func)."""
         def wrap(function):
+            function.py_func = function
             return function
         return wrap
 
@@ -37,6 +44,8 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     """
     Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
 
+    Every argument is a 1-D array (compiled) or a list (``py_func``), indexed alike.
+
     :param q_in: charge entering each prediction (the previous sample's), C.
     :param q: charge at each sample, C.
     :param y: measured output v_DE,m - R_s i_DE,m at each sample, V.
@@ -45,8 +54,8 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     :param x: state (strain, strain rate, Maxwell strain, load tension), updated.
     :param p: upper triangle of P, row-major (00 01 02 03 11 12 13 22 23 33), updated.
     :param consts: (T, R, kappa, gamma_1 T, Y / 3, eta_E, E_1, T r, 1 - T r,
-        1 / (V C_p0), 1 / C_p0).
-    :param qn: the process noise Q, (4, 4).
+        1 / (V C_p0), 1 / C_p0), r = E_1 / eta_1.
+    :param qn: upper triangle of the process noise Q, row-major like ``p``.
     """
     t = consts[0]
     r_meas = consts[1]
@@ -59,16 +68,16 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     m = consts[8]
     inv_vc = consts[9]
     inv_c0 = consts[10]
-    q00 = qn[0, 0]
-    q01 = qn[0, 1]
-    q02 = qn[0, 2]
-    q03 = qn[0, 3]
-    q11 = qn[1, 1]
-    q12 = qn[1, 2]
-    q13 = qn[1, 3]
-    q22 = qn[2, 2]
-    q23 = qn[2, 3]
-    q33 = qn[3, 3]
+    q00 = qn[0]
+    q01 = qn[1]
+    q02 = qn[2]
+    q03 = qn[3]
+    q11 = qn[4]
+    q12 = qn[5]
+    q13 = qn[6]
+    q22 = qn[7]
+    q23 = qn[8]
+    q33 = qn[9]
     e = x[0]
     ed = x[1]
     ee = x[2]
@@ -83,7 +92,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     p22 = p[7]
     p23 = p[8]
     p33 = p[9]
-    for k in range(q.shape[0]):
+    for k in range(len(q)):
         uk = q_in[k]
         z = zeta[k]
         # Prediction, Eq. (13) and (16)-(17), from the previous posterior.
@@ -98,6 +107,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         c = -tg * e1
         d = -tg
         e, ed, ee = e + t * ed, ed + tg * dsig, ee + t * ed - tr * ee
+        # M = Phi P; Phi rows: (1 T 0 0), (a b1 c d), (0 T m 0), (0 0 0 1).
         m00 = p00 + t * p01
         m01 = p01 + t * p11
         m02 = p02 + t * p12
@@ -109,6 +119,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         m21 = t * p11 + m * p12
         m22 = t * p12 + m * p22
         m23 = t * p13 + m * p23
+        # P_p = M Phi^T + zeta Q (upper triangle).
         p00 = m00 + t * m01 + z * q00
         p01 = a * m00 + b1 * m01 + c * m02 + d * m03 + z * q01
         p02 = t * m01 + m * m02 + z * q02
@@ -135,6 +146,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         ed += k1 * innov
         ee += k2 * innov
         sl += k3 * innov
+        # Joseph form with c^T = (h 0 0 0): P_ij - h K_i P_0j - h K_j P_0i + K_i K_j S.
         hk0 = h * k0
         hk1 = h * k1
         hk2 = h * k2
@@ -174,7 +186,7 @@ def warm_up() -> None:
     x = np.zeros(4)
     p = np.eye(4)[np.triu_indices(4)].copy()
     one = np.ones(1)
-    consts, qn = np.ones(11) * 0.5, np.eye(4) * 1e-12
+    consts, qn = np.ones(11) * 0.5, np.eye(4)[np.triu_indices(4)] * 1e-12
     run_block(one * 1e-6, one * 1e-6, one * 100.0, np.ones(1, dtype=np.bool_), one, x, p,
               consts, qn)
     step_block(one * 100.0, one * 1e-6, 1e-6, 1e-6, np.ones(7) * 0.5, x, p, consts, qn,
@@ -184,10 +196,10 @@ def warm_up() -> None:
 @njit(cache=True, nogil=True)
 def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
     """
-    One block of :meth:`de_self_sensing.ekf._EkfBase.step_block` in one call.
+    One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
 
     The charge integration of Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
-    :class:`de_self_sensing.ekf.ChargeIntegrator`), the output y = v - R_s i of Eq. (12), the
+    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of Eq. (12), the
     observability of Eq. (15) and the Q scaling per sample, then :func:`run_block`.
 
     :param v: measured terminal voltage, V, (n,).
@@ -198,7 +210,7 @@ def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
     :param x: state, updated.
     :param p: covariance upper triangle, updated.
     :param consts: see :func:`run_block`.
-    :param qn: process noise Q.
+    :param qn: process noise Q, upper triangle (see :func:`run_block`).
     :param out: (charge after the block, last q, last observable, held samples, last zeta,
         1 if every sample was finite else 0), written.
     """

@@ -1,4 +1,4 @@
-"""Tests of the EKF self-sensing estimator (de_self_sensing.ekf), without de_hw_sim."""
+"""Tests of the EKF self-sensing estimator (ekf_model, ekf_filters, ekf_kernel), without de_hw_sim."""
 
 import math
 
@@ -6,10 +6,12 @@ import numpy as np
 import pytest
 
 from de_self_sensing import stack_material as mat
-from de_self_sensing import ekf
+from de_self_sensing import ekf_filters as ekf
+from de_self_sensing import ekf_model as model
 from de_self_sensing.stack_material import StackParameters
-from de_self_sensing.ekf import EkfConfig
-from de_self_sensing.ekf import EkfError
+from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_filters import EkfError
+from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
 
 PRM = StackParameters()
 FS = 20.0e3
@@ -75,16 +77,16 @@ def load_step_run():
 @pytest.mark.parametrize('q', [0.0, 13e-6])
 def test_jacobians_match_finite_differences(x, q):
     x = np.array(x)
-    a = ekf.state_jacobian(x, q, PRM)
-    c = ekf.output_jacobian(x, q, PRM)
+    a = model.state_jacobian(x, q, PRM)
+    c = model.output_jacobian(x, q, PRM)
     steps = np.array([1e-7, 1e-5, 1e-7, 1e-1])
     for j, h in enumerate(steps):
         dx = np.zeros(4)
         dx[j] = h
-        fd = (ekf.state_derivative(x + dx, q, PRM)
-              - ekf.state_derivative(x - dx, q, PRM)) / (2 * h)
+        fd = (model.state_derivative(x + dx, q, PRM)
+              - model.state_derivative(x - dx, q, PRM)) / (2 * h)
         np.testing.assert_allclose(a[:, j], fd, rtol=1e-6, atol=1e-6 * np.abs(a).max())
-        fd_out = (ekf.output(x + dx, q, PRM) - ekf.output(x - dx, q, PRM)) / (2 * h)
+        fd_out = (model.output(x + dx, q, PRM) - model.output(x - dx, q, PRM)) / (2 * h)
         assert c[0, j] == pytest.approx(fd_out, rel=1e-7, abs=1e-9)
 
 
@@ -103,34 +105,34 @@ def _trajectories(implementations):
     return traj
 
 
-def test_lean_and_filterpy_give_the_same_trajectory():
-    traj = _trajectories(('lean', 'filterpy'))
-    lean, ref = traj['lean'], traj['filterpy']
+def test_unrolled_and_filterpy_give_the_same_trajectory():
+    traj = _trajectories(('unrolled', 'filterpy'))
+    unrolled, ref = traj['unrolled'], traj['filterpy']
     scale = np.abs(ref).max(axis=0)
-    assert np.max(np.abs(lean - ref) / scale) < 1e-12
+    assert np.max(np.abs(unrolled - ref) / scale) < 1e-12
 
 
 @pytest.mark.skipif(not ekf.compiled_available(), reason='numba is not installed')
-def test_the_compiled_filter_is_the_lean_one_and_the_reference():
-    traj = _trajectories(('compiled', 'lean', 'filterpy'))
-    # the same operations in the same order: the same numbers to the last bit or two
-    np.testing.assert_allclose(traj['compiled'], traj['lean'], rtol=1e-14, atol=0.0)
+def test_the_compiled_filter_is_the_unrolled_one_and_the_reference():
+    traj = _trajectories(('compiled', 'unrolled', 'filterpy'))
+    # one function (ekf_kernel.run_block), compiled or run as Python: the same bits
+    np.testing.assert_array_equal(traj['compiled'], traj['unrolled'])
     scale = np.abs(traj['filterpy']).max(axis=0)
     assert np.max(np.abs(traj['compiled'] - traj['filterpy']) / scale) < 1e-12
     assert isinstance(ekf.make_ekf(implementation='auto'), ekf.CompiledEkf)
 
 
-def test_auto_falls_back_to_the_lean_filter_without_numba(monkeypatch):
+def test_auto_falls_back_to_the_unrolled_filter_without_numba(monkeypatch):
     from de_self_sensing import ekf_kernel
 
     monkeypatch.setattr(ekf_kernel, 'AVAILABLE', False)
-    assert type(ekf.make_ekf(implementation='auto')) is ekf.LeanEkf
+    assert type(ekf.make_ekf(implementation='auto')) is ekf.UnrolledEkf
     with pytest.raises(EkfError, match='needs numba'):
         ekf.make_ekf(implementation='compiled')
 
 
 def test_charge_integrator_is_exact_for_a_held_current():
-    integ = ekf.ChargeIntegrator(PRM.tau_p, FS, initial_charge=1e-6)
+    integ = model.ChargeIntegrator(PRM.tau_p, FS, initial_charge=1e-6)
     i = np.full(4000, 2e-6)
     q = np.concatenate([integ.integrate(i[:1000]), integ.integrate(i[1000:])])
     t = np.arange(4000) / FS
@@ -219,7 +221,7 @@ def test_sensor_based_variant_uses_the_measured_strain(load_step_run):
     t = np.arange(n) / FS
     force = np.where((t >= 0.1) & (t < 0.2), 2.0, 0.0)
     _, i, truth = simulate(charge_then_hold(n), force, noise=0.0)
-    sensor = ekf.SensorBasedEstimator(PRM, FS)
+    sensor = SensorBasedEstimator(PRM, FS)
     for k in range(0, n, BLOCK):
         est = sensor.step_block(i[k:k + BLOCK], float(truth[k + BLOCK - 1, 0]))
         if k + BLOCK - 1 == int(0.19 * FS) - 1:
@@ -228,7 +230,7 @@ def test_sensor_based_variant_uses_the_measured_strain(load_step_run):
     assert est.energy == pytest.approx(true_energy, rel=1e-6)
     assert loaded.load_force == pytest.approx(2.0, abs=0.01)  # static balance, Eq. (19)
     assert math.isnan(est.strain_rate) and est.covariance.size == 0
-    no_load = ekf.SensorBasedEstimator(PRM, FS, static_load=False).step_block(i[:BLOCK], 0.0)
+    no_load = SensorBasedEstimator(PRM, FS, static_load=False).step_block(i[:BLOCK], 0.0)
     assert math.isnan(no_load.load_force)
 
 
@@ -246,10 +248,10 @@ def test_bad_blocks_and_configs_raise():
         EkfConfig(process_noise=((1.0, 2.0), (2.0, 1.0)))
     with pytest.raises(EkfError, match='initial_covariance'):
         EkfConfig(initial_covariance=(1.0, 1.0, 0.0, 1.0))
-    with pytest.raises(EkfError, match="'lean' or 'filterpy'"):
+    with pytest.raises(EkfError, match="'unrolled' or 'filterpy'"):
         ekf.make_ekf(implementation='fast')
     with pytest.raises(EkfError, match='strain must be finite and < 1'):
-        ekf.SensorBasedEstimator().step_block(np.zeros(2), 1.0)
+        SensorBasedEstimator().step_block(np.zeros(2), 1.0)
 
 
 def test_nearest_psd_projects_eq40():
@@ -260,7 +262,7 @@ def test_nearest_psd_projects_eq40():
 
 
 def test_divergence_is_detected_and_reset_keeps_the_charge():
-    from de_self_sensing.ekf import make_ekf
+    from de_self_sensing.ekf_filters import make_ekf
     ekf = make_ekf(EkfConfig(initial_charge=5e-6))
     assert ekf.diverged() == ''
     x, p = ekf._get_state()

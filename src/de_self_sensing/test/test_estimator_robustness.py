@@ -289,7 +289,7 @@ def test_ekf_says_at_start_what_it_can_keep_up_with(ros_context, namespace):
     node = EkfEstimatorNode(context=ros_context, namespace=namespace)
     try:
         per_block, per_sample = node.cost
-        # the lean filter is a few microseconds per sample: 20 kHz is within its reach
+        # the unrolled filter is a few microseconds per sample: 20 kHz is within its reach
         assert 0.0 < per_sample < 1.0 / 20000.0 and per_block >= 0.0
     finally:
         node.destroy_node()

@@ -1,30 +1,9 @@
 """
-EKF self-sensing state and load estimator of the DE stack transducer (no ROS here).
+The EKF self-sensing estimator of the DE stack transducer: the filters (no ROS here).
 
-Hoffstadt & Maas (2019), Section 3 and Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``).
-From the measured terminal voltage ``v_DE`` and current ``i_DE`` alone, the filter estimates
-the strain, the strain rate, the Maxwell spring strain and the external load tension.
+Hoffstadt & Maas (2019), Section 3 and Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``);
+the model they run on (stack Eq. 10-18) is :mod:`de_self_sensing.ekf_model`.
 
-Structure (Fig. 3 of the paper):
-
-1. Charge from the current, outside the filter, Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
-   Discretised exactly for a current held over each sample period (zero-order hold):
-   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, ``a = exp(-T / tau_p)``. So ``q[k]``, the
-   charge at sample k, contains the current up to sample k-1: the current sample ``i[k]`` is
-   read as the mean current over ``[t_k, t_k + T)`` (the convention of ``bench_model.py``).
-2. Fourth-order model, Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
-   (1, 1/s, 1, Pa) with the charge as input ``u = q_p`` and
-   ``f = [d(eps)/dt, gamma_1 (sigma_act(q) - sigma_load) / (1 - eps),
-   d(eps)/dt - E_1 / eta_1 eps_E1, 0]``; output
-   ``y = g(x, q) = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
-   ``y_m = v_DE,m - R_s i_DE,m`` (Eq. 12).
-3. Jacobians: ``A = df/dx``, Eq. (16); ``c^T = dg/dx``, Eq. (18).
-4. Discretisation, Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
-   explicit Euler step ``x_p = x + T f(x, q)``, so ``Phi`` is the exact Jacobian of the
-   discrete map. The paper writes A "in the predicted state"; we evaluate ``Phi`` at the
-   state it propagates from (the Welch & Bishop form the paper cites) and ``c^T`` at the
-   predicted state; the difference is O(T). At 20 kHz the fastest pole of the linearised
-   mechanics (about -1.2e4 1/s) gives ``|1 + s T|`` = 0.4, well inside Euler's stability.
 5. Noise: ``R = 4 V^2`` (Table 1, R_w). ``Q = zeta Q_40`` with ``Q_40`` of Eq. (40);
    ``zeta = 1e-3`` while the charge is at most 5 uAs and ``zeta = 1`` above (Section 5.2).
    The charge that selects zeta is the charge entering the prediction step.
@@ -50,14 +29,15 @@ Where the paper is silent or ambiguous, and what is chosen here:
   (all zero); ``P_0 = diag(1e-4, 1, 1e-4, 1e8)``, i.e. 1 % strain, 1 1/s, 1 % and 10 kPa
   (about 1.5 N) standard deviations. The initial state is taken as the posterior one sample
   before the first sample, so every sample is predict-then-correct.
-* The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (Eq. 21).
 
-Two implementations give the same numbers (to rounding): :class:`FilterpyEkf`, built on
+Three implementations give the same numbers: :class:`FilterpyEkf`, built on
 ``filterpy.kalman.ExtendedKalmanFilter`` (its ``predict_x`` is overridden with the
 nonlinear Euler step and ``F`` set to ``Phi`` before ``predict()``; ``predict_update`` is
-not used because it ignores the override) and :class:`LeanEkf`, an unrolled scalar
-recursion that exploits the sparsity of ``Phi`` and ``c^T`` (Joseph-form covariance update,
-as filterpy). Use the lean one in nodes: it is several times faster.
+not used because it ignores the override), the readable reference; :class:`UnrolledEkf`,
+the scalar recursion of :func:`de_self_sensing.ekf_kernel.run_block` that exploits the
+sparsity of ``Phi`` and ``c^T`` (Joseph-form covariance update, as filterpy), run as
+Python, within 1e-12 of filterpy; and :class:`CompiledEkf`, the same function compiled by
+numba, bit for bit the unrolled one. Use the compiled or the unrolled one in nodes.
 """
 
 from __future__ import annotations
@@ -70,9 +50,17 @@ from filterpy.kalman import ExtendedKalmanFilter
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
+from de_self_sensing import ekf_kernel
 from de_self_sensing import stack_material as mat
+from de_self_sensing.ekf_model import ChargeIntegrator
+from de_self_sensing.ekf_model import check_block
+from de_self_sensing.ekf_model import EkfError
+from de_self_sensing.ekf_model import output
+from de_self_sensing.ekf_model import output_jacobian
+from de_self_sensing.ekf_model import predicted_state
+from de_self_sensing.ekf_model import rest_charge_and_strain
+from de_self_sensing.ekf_model import transition_matrix
 from de_self_sensing.stack_material import StackParameters
 
 # Eq. (40) as printed (decimal commas read as points), zeta = 1.
@@ -82,12 +70,6 @@ PAPER_PROCESS_NOISE: tuple[tuple[float, ...], ...] = (
     (-2.2e-8, 1.5e-4, 1.6e-9, -1.7e-5),
     (-9.3e-4, 4.4e-1, -1.7e-5, 7.6e4),
 )
-
-STATE_NAMES = ('strain', 'strain_rate', 'maxwell_strain', 'load_tension')
-
-
-class EkfError(ValueError):
-    """The EKF was configured or fed with a value it cannot take."""
 
 
 def nearest_psd(matrix: ArrayLike) -> NDArray[np.float64]:
@@ -208,183 +190,6 @@ class EkfEstimate:
     zeta: float
 
 
-# ---------------------------------------------------------------------------------------
-# The model of Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
-
-def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    f_qv(x, q) of Eq. (13).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    :returns: dx/dt (1/s, 1/s^2, 1/s, Pa/s).
-    """
-    e, ed, ee, sl = np.asarray(x, dtype=float)
-    return np.array([
-        ed,
-        float(mat.strain_acceleration(q, e, ed, ee, sl, params)),  # Eq. (13), row 2
-        float(mat.maxwell_strain_rate(ed, ee, params)),
-        0.0,  # d(sigma_load)/dt = 0 (disturbance model)
-    ])
-
-
-def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    A_qv = df_qv / dx of Eq. (16).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
-    e, ed, ee, sl = np.asarray(x, dtype=float)
-    s = 1.0 - e
-    g = params.gamma1
-    sigma_act = float(mat.actuator_tension(q, e, ed, ee, params))
-    d_el = params.kappa * q * q * s ** (params.kappa - 1.0) / (params.volume * params.c_p0)
-    a21 = g / s * ((sigma_act - sl) / s - float(mat.elastic_tension_slope(e, params))
-                   - d_el)  # Eq. (16)
-    r = params.e1 / params.eta1
-    return np.array([
-        [0.0, 1.0, 0.0, 0.0],
-        [a21, -g * params.eta_e / s, -g * params.e1 / s, -g / s],
-        [0.0, 1.0, -r, 0.0],
-        [0.0, 0.0, 0.0, 0.0],
-    ])
-
-
-def output(x: ArrayLike, q: float, params: StackParameters) -> float:
-    """
-    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (Eq. 13).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
-    e = float(np.asarray(x, dtype=float)[0])
-    return (1.0 - e) ** params.kappa * q / params.c_p0
-
-
-def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    c_qv^T = dg_qv / dx, shape (1, 4) (Eq. 18).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
-    e = float(np.asarray(x, dtype=float)[0])
-    h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # Eq. (18)
-    return np.array([[h, 0.0, 0.0, 0.0]])
-
-
-def euler_transition(x: ArrayLike, q: float, params: StackParameters,
-                     dt: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """
-    One prediction step: x_p = x + T f(x, q) and Phi = I + A T (Eq. 17).
-
-    :param x: state at the previous sample.
-    :param q: charge at the previous sample, C.
-    :param params: stack parameters.
-    :param dt: sample time T, s.
-    :returns: (predicted state, Phi).
-    """
-    x = np.asarray(x, dtype=float)
-    return (x + dt * state_derivative(x, q, params),
-            np.eye(4) + dt * state_jacobian(x, q, params))  # Eq. (17)
-
-
-# ---------------------------------------------------------------------------------------
-# Charge from the current, Eq. (10).
-
-class ChargeIntegrator:
-    """
-    Charge on C_p from the measured current and the leakage, Eq. (10), exact under ZOH.
-
-    :param tau_p: leakage time constant, s.
-    :param sample_rate: sample rate, Hz.
-    :param initial_charge: charge at the first sample, C.
-    """
-
-    def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
-        self.decay = self._a = math.exp(-1.0 / (sample_rate * tau_p))  # per sample, Eq. (10)
-        self._b = tau_p * (1.0 - self._a)
-        self._q = float(initial_charge)
-
-    @property
-    def charge(self) -> float:
-        """Charge at the next sample to come, C."""
-        return self._q
-
-    def integrate(self, current: NDArray[np.float64]) -> NDArray[np.float64]:
-        """
-        Charges at the samples of a block and advance to the next block.
-
-        :param current: current samples i[k], A, shape (n,).
-        :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
-        """
-        # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  Eq. (10)
-        after, _ = lfilter([self._b], [1.0, -self._a], current, zi=[self._a * self._q])
-        q = np.empty_like(after)
-        q[0] = self._q
-        q[1:] = after[:-1]
-        self._q = float(after[-1])
-        return q
-
-
-def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
-                        params: StackParameters, sample_rate: float) -> float:
-    """
-    Charge on C_p at a block's first sample from its measured voltage, Eq. (10) and (12).
-
-    Each sample k gives ``q_k = C_p(eps) v_p,k`` (Eq. 10) with ``v_p = v_DE - R_s i_DE``
-    (Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
-    ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
-    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
-    2 kV stack: 0.02 % of q_0).
-
-    :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-    :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-    :param strain: the strain C_p is taken at, 1, < 1 (held over the block).
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :returns: q_p at the block's first sample, C.
-    """
-    v, i = _check_block(voltage, current)
-    integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
-    moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
-    w = integ.decay ** np.arange(v.size, dtype=float)
-    c_p = float(mat.capacitance(strain, params))
-    return float(np.dot(w, c_p * (v - params.r_s * i) - moved) / np.dot(w, w))
-
-
-def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
-                           sample_rate: float, *, strain: float,
-                           load_tension: float) -> tuple[float, float]:
-    """
-    Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
-
-    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
-    Eq. 10): the static force balance of Eq. (19) at the field energy of that charge closes
-    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain
-    at ``U = q^2 / (2 C_p)`` (Eq. 11, 19), iterated from ``strain``
-    (:func:`de_self_sensing.stack_material.rest_strain`).
-
-    :param voltage: measured terminal voltage, V, shape (n,).
-    :param current: measured terminal current, A, same samples.
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :param strain: the starting strain, 1.
-    :param load_tension: the load tension held, Pa (tension positive).
-    :returns: (q_p at the block's first sample, C; strain, 1).
-    """
-    eps = mat.rest_strain(
-        lambda e: float(mat.energy_from_charge(
-            charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),
-        params, strain=strain, sigma_load=load_tension)
-    return charge_from_voltage(voltage, current, eps, params, sample_rate), eps
-
-
 @dataclasses.dataclass(frozen=True)
 class GapResume:
     """
@@ -405,22 +210,8 @@ class GapResume:
     reanchored: bool
 
 
-def _check_block(voltage: ArrayLike, current: ArrayLike
-                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    v = np.asarray(voltage, dtype=float)
-    i = np.asarray(current, dtype=float)
-    if v.ndim != 1 or v.shape != i.shape or v.size == 0:
-        msg = (f'voltage and current must be non-empty 1-D arrays of one length, got shapes '
-               f'{v.shape} and {i.shape}')
-        raise EkfError(msg)
-    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(i))):
-        msg = 'voltage and current samples must be finite'
-        raise EkfError(msg)
-    return v, i
-
-
 class _EkfBase:
-    """What both implementations share: configuration, charge, outputs."""
+    """What every implementation shares: configuration, charge, gap resume, outputs."""
 
     def __init__(self, config: EkfConfig | None = None,
                  params: StackParameters | None = None) -> None:
@@ -480,7 +271,7 @@ class _EkfBase:
         :param tolerance: largest relative difference of the two charges that keeps the
             integral, >= 0 (0: always re-anchor).
         """
-        v, i = _check_block(voltage, current)
+        v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
         decay = self._charge.decay ** max(int(missing), 0)  # Eq. (10) with the current unknown
         integrated = self._charge.charge * decay
@@ -546,7 +337,7 @@ class _EkfBase:
         :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
         :returns: the estimate at the block's last sample.
         """
-        v, i = _check_block(voltage, current)
+        v, i = check_block(voltage, current)
         cfg = self.config
         q = self._charge.integrate(i)
         q_in = np.empty_like(q)  # charge entering each sample's prediction step
@@ -605,13 +396,12 @@ class _StackEkf(ExtendedKalmanFilter):
 
     def predict_x(self, u: float = 0.0) -> None:
         """x_p = x + T f(x, u), u = q_p (the prediction step of Fig. 3)."""
-        x = self.x[:, 0]
-        self.x = (x + self.dt * state_derivative(x, u, self.params)).reshape(4, 1)
+        self.x = predicted_state(self.x[:, 0], u, self.params, self.dt).reshape(4, 1)
 
 
 class FilterpyEkf(_EkfBase):
     """
-    Reference EKF on ``filterpy.kalman.ExtendedKalmanFilter`` (about 5x slower than lean).
+    Reference EKF on ``filterpy.kalman.ExtendedKalmanFilter`` (about 5x slower than unrolled).
 
     :param config: filter configuration.
     :param params: the estimator's stack parameters.
@@ -639,16 +429,19 @@ class FilterpyEkf(_EkfBase):
             return np.array([[output(x[:, 0], qk, prm)]])
 
         for k in range(q.size):
-            kf.F = np.eye(4) + dt * state_jacobian(kf.x[:, 0], q_in[k], prm)  # Eq. (17)
+            kf.F = transition_matrix(kf.x[:, 0], q_in[k], prm, dt)  # Eq. (17)
             kf.Q = zeta[k] * self._q_noise
             kf.predict(u=q_in[k])
             if observable[k]:
                 kf.update(np.array([[y[k]]]), h_jac, h_x, args=(q[k],), hx_args=(q[k],))
 
 
-class LeanEkf(_EkfBase):
+class UnrolledEkf(_EkfBase):
     """
     The same EKF as :class:`FilterpyEkf`, unrolled in scalar Python (a few us per sample).
+
+    The recursion is :func:`de_self_sensing.ekf_kernel.run_block` run as plain Python on lists
+    of floats (its ``py_func``), the text :class:`CompiledEkf` runs compiled.
 
     :param config: filter configuration.
     :param params: the estimator's stack parameters.
@@ -665,124 +458,52 @@ class LeanEkf(_EkfBase):
                       [p02, p12, p22, p23], [p03, p13, p23, p33]])
         return np.array(self._x), p
 
+    def _constants(self) -> list[float]:
+        """The recursion's constants (``consts`` of :func:`ekf_kernel.run_block`)."""
+        prm, cfg = self.params, self.config
+        t = cfg.sample_time
+        r = prm.e1 / prm.eta1
+        return [t, cfg.measurement_noise, prm.kappa, t * prm.gamma1, prm.youngs_modulus / 3.0,
+                prm.eta_e, prm.e1, t * r, 1.0 - t * r, 1.0 / (prm.volume * prm.c_p0),
+                1.0 / prm.c_p0]
+
+    def _noise_upper(self) -> list[float]:
+        """Upper triangle of Q, row-major (``qn`` of :func:`ekf_kernel.run_block`)."""
+        qn = self._q_noise
+        return [float(qn[i, j]) for i in range(4) for j in range(i, 4)]
+
     def _run(self, q_in: NDArray[np.float64], q: NDArray[np.float64], y: NDArray[np.float64],
              observable: NDArray[np.bool_], zeta: NDArray[np.float64]) -> None:
-        prm = self.params
-        t = self.config.sample_time
-        r_meas = self.config.measurement_noise
-        kap = prm.kappa
-        g = prm.gamma1
-        y3 = prm.youngs_modulus / 3.0
-        eta_e = prm.eta_e
-        e1 = prm.e1
-        r = prm.e1 / prm.eta1
-        inv_vc = 1.0 / (prm.volume * prm.c_p0)
-        inv_c0 = 1.0 / prm.c_p0
-        m = 1.0 - t * r
-        tr = t * r
-        tgam = t * g
-        qn = self._q_noise
-        q00, q01, q02, q03 = qn[0]
-        q11, q12, q13 = qn[1, 1:]
-        q22, q23 = qn[2, 2:]
-        q33 = qn[3, 3]
-        e, ed, ee, sl = self._x
-        p00, p01, p02, p03, p11, p12, p13, p22, p23, p33 = self._p
-        for uk, qk, yk, obs, z in zip(q_in.tolist(), q.tolist(), y.tolist(),
-                                      observable.tolist(), zeta.tolist()):
-            # Prediction, Eq. (13) and (16)-(17), from the previous posterior.
-            s = 1.0 - e
-            inv_s = 1.0 / s
-            el = uk * uk * s ** kap * inv_vc  # beta sigma_el, Eq. (11)
-            sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # Eq. (2), (3)
-            tg = tgam * inv_s
-            dsig = sact - sl
-            a = tg * (dsig * inv_s - y3 * (inv_s * inv_s + 2.0 * s) - kap * el * inv_s)
-            b1 = 1.0 - tg * eta_e
-            c = -tg * e1
-            d = -tg
-            e, ed, ee = e + t * ed, ed + tg * dsig, ee + t * ed - tr * ee
-            # M = Phi P; Phi rows: (1 T 0 0), (a b1 c d), (0 T m 0), (0 0 0 1).
-            m00 = p00 + t * p01
-            m01 = p01 + t * p11
-            m02 = p02 + t * p12
-            m03 = p03 + t * p13
-            m10 = a * p00 + b1 * p01 + c * p02 + d * p03
-            m11 = a * p01 + b1 * p11 + c * p12 + d * p13
-            m12 = a * p02 + b1 * p12 + c * p22 + d * p23
-            m13 = a * p03 + b1 * p13 + c * p23 + d * p33
-            m21 = t * p11 + m * p12
-            m22 = t * p12 + m * p22
-            m23 = t * p13 + m * p23
-            # P_p = M Phi^T + zeta Q (upper triangle).
-            p00 = m00 + t * m01 + z * q00
-            p01 = a * m00 + b1 * m01 + c * m02 + d * m03 + z * q01
-            p02 = t * m01 + m * m02 + z * q02
-            p03 = m03 + z * q03
-            p11 = a * m10 + b1 * m11 + c * m12 + d * m13 + z * q11
-            p12 = t * m11 + m * m12 + z * q12
-            p13 = m13 + z * q13
-            p22 = t * m21 + m * m22 + z * q22
-            p23 = m23 + z * q23
-            p33 = p33 + z * q33
-            if not obs:
-                continue
-            # Correction, Eq. (13) and (18), at the predicted state.
-            s = 1.0 - e
-            sk = s ** kap * inv_c0 * qk
-            h = -kap * sk / s
-            innov = yk - sk
-            ss = h * h * p00 + r_meas
-            k0 = h * p00 / ss
-            k1 = h * p01 / ss
-            k2 = h * p02 / ss
-            k3 = h * p03 / ss
-            e += k0 * innov
-            ed += k1 * innov
-            ee += k2 * innov
-            sl += k3 * innov
-            # Joseph form with c^T = (h 0 0 0): P_ij - h K_i P_0j - h K_j P_0i + K_i K_j S.
-            hk0, hk1, hk2, hk3 = h * k0, h * k1, h * k2, h * k3
-            n00 = p00 - 2.0 * hk0 * p00 + k0 * k0 * ss
-            n01 = p01 - hk0 * p01 - hk1 * p00 + k0 * k1 * ss
-            n02 = p02 - hk0 * p02 - hk2 * p00 + k0 * k2 * ss
-            n03 = p03 - hk0 * p03 - hk3 * p00 + k0 * k3 * ss
-            p11 = p11 - 2.0 * hk1 * p01 + k1 * k1 * ss
-            p12 = p12 - hk1 * p02 - hk2 * p01 + k1 * k2 * ss
-            p13 = p13 - hk1 * p03 - hk3 * p01 + k1 * k3 * ss
-            p22 = p22 - 2.0 * hk2 * p02 + k2 * k2 * ss
-            p23 = p23 - hk2 * p03 - hk3 * p02 + k2 * k3 * ss
-            p33 = p33 - 2.0 * hk3 * p03 + k3 * k3 * ss
-            p00, p01, p02, p03 = n00, n01, n02, n03
-        self._x = [e, ed, ee, sl]
-        self._p = [p00, p01, p02, p03, p11, p12, p13, p22, p23, p33]
+        ekf_kernel.run_block.py_func(q_in.tolist(), q.tolist(), y.tolist(), observable.tolist(),
+                                     zeta.tolist(), self._x, self._p, self._constants(),
+                                     self._noise_upper())
 
 
-class CompiledEkf(LeanEkf):
+class CompiledEkf(UnrolledEkf):
     """
-    :class:`LeanEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`).
+    :class:`UnrolledEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`).
 
     The state is kept in numpy arrays the kernel updates in place; everything else (gap
-    resume, divergence guard, estimates) is :class:`LeanEkf`'s.
+    resume, divergence guard, estimates) is :class:`UnrolledEkf`'s.
     """
 
     def __init__(self, config: EkfConfig | None = None,
                  params: StackParameters | None = None) -> None:
-        from de_self_sensing import ekf_kernel
         if not ekf_kernel.AVAILABLE:
             msg = f'the compiled EKF needs numba: {ekf_kernel.IMPORT_ERROR}'
             raise EkfError(msg)
-        self._kernel = ekf_kernel.run_block
-        self._block_kernel = ekf_kernel.step_block
         self._out = np.zeros(6)
         super().__init__(config, params)
-        prm, cfg = self.params, self.config
-        t = cfg.sample_time
-        r = prm.e1 / prm.eta1
-        self._consts = np.array([t, cfg.measurement_noise, prm.kappa, t * prm.gamma1,
-                                 prm.youngs_modulus / 3.0, prm.eta_e, prm.e1, t * r,
-                                 1.0 - t * r, 1.0 / (prm.volume * prm.c_p0), 1.0 / prm.c_p0])
+        self._qn = np.array(self._noise_upper())
+        self._consts_of: EkfConfig | None = None  # the configuration _consts was built for
         ekf_kernel.warm_up()
+
+    def _kernel_constants(self) -> NDArray[np.float64]:
+        """:meth:`_constants` as an array, rebuilt when the configuration was replaced."""
+        if self._consts_of is not self.config:
+            self._consts = np.array(self._constants())
+            self._consts_of = self.config
+        return self._consts
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
         self._xa = np.array([float(v) for v in x])
@@ -798,117 +519,61 @@ class CompiledEkf(LeanEkf):
         v = np.ascontiguousarray(voltage, dtype=np.float64)
         i = np.ascontiguousarray(current, dtype=np.float64)
         if v.ndim != 1 or v.shape != i.shape or v.size == 0:
-            _check_block(v, i)  # raises with the message of the other implementations
+            check_block(v, i)  # raises with the message of the other implementations
         cfg, charge = self.config, self._charge
-        settings = np.array([charge._a, charge._b, cfg.zeta_switch_charge, cfg.zeta_high,
+        settings = np.array([charge.decay, charge.gain, cfg.zeta_switch_charge, cfg.zeta_high,
                              cfg.zeta_low, cfg.min_charge, self.params.r_s])
         out = self._out
-        self._block_kernel(v, i, charge._q, self._q_prev, settings, self._xa, self._pa,
-                           self._consts, self._q_noise, out)
+        ekf_kernel.step_block(v, i, charge.charge, self._q_prev, settings, self._xa, self._pa,
+                              self._kernel_constants(), self._qn, out)
         if out[5] == 0.0:
             msg = 'voltage and current samples must be finite'
             raise EkfError(msg)
-        charge._q = float(out[0])
+        charge.charge = float(out[0])
         self._q_prev = float(out[1])
         x, p = self._get_state()
         return self._estimate(x, p, float(out[1]), bool(out[2]), int(out[3]), float(out[4]))
 
     def _run(self, q_in: NDArray[np.float64], q: NDArray[np.float64], y: NDArray[np.float64],
              observable: NDArray[np.bool_], zeta: NDArray[np.float64]) -> None:
-        self._kernel(np.ascontiguousarray(q_in, dtype=np.float64),
-                     np.ascontiguousarray(q, dtype=np.float64),
-                     np.ascontiguousarray(y, dtype=np.float64),
-                     np.ascontiguousarray(observable, dtype=np.bool_),
-                     np.ascontiguousarray(zeta, dtype=np.float64),
-                     self._xa, self._pa, self._consts, self._q_noise)
+        ekf_kernel.run_block(np.ascontiguousarray(q_in, dtype=np.float64),
+                             np.ascontiguousarray(q, dtype=np.float64),
+                             np.ascontiguousarray(y, dtype=np.float64),
+                             np.ascontiguousarray(observable, dtype=np.bool_),
+                             np.ascontiguousarray(zeta, dtype=np.float64),
+                             self._xa, self._pa, self._kernel_constants(), self._qn)
 
 
-Implementation = Literal['auto', 'compiled', 'lean', 'filterpy']
+Implementation = Literal['auto', 'compiled', 'unrolled', 'filterpy']
+IMPLEMENTATIONS: tuple[str, ...] = ('auto', 'compiled', 'unrolled', 'filterpy')
 
 
 def compiled_available() -> bool:
     """Whether :class:`CompiledEkf` can run here (numba importable)."""
-    from de_self_sensing import ekf_kernel
     return ekf_kernel.AVAILABLE
 
 
 def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = None, *,
-             implementation: Implementation = 'lean') -> LeanEkf | FilterpyEkf:
+             implementation: Implementation = 'unrolled'
+             ) -> UnrolledEkf | FilterpyEkf:
     """
     Build the EKF.
 
     :param config: filter configuration (defaults: the paper's).
     :param params: the estimator's stack parameters (defaults: Table 1).
-    :param implementation: ``'compiled'`` (numba, fastest), ``'lean'`` (pure Python,
-        unrolled), ``'filterpy'`` (the readable reference) or ``'auto'`` (compiled where
-        numba is available, else lean).
+    :param implementation: ``'compiled'`` (numba, fastest), ``'unrolled'`` (the same
+        recursion in pure Python), ``'filterpy'`` (the readable reference) or ``'auto'``
+        (compiled where numba is available, else unrolled).
     :raises EkfError: on an unknown implementation, or 'compiled' without numba.
     """
     if implementation == 'auto':
-        implementation = 'compiled' if compiled_available() else 'lean'
+        implementation = 'compiled' if compiled_available() else 'unrolled'
     if implementation == 'compiled':
         return CompiledEkf(config, params)
-    if implementation == 'lean':
-        return LeanEkf(config, params)
+    if implementation == 'unrolled':
+        return UnrolledEkf(config, params)
     if implementation == 'filterpy':
         return FilterpyEkf(config, params)
-    msg = ("implementation must be 'auto', 'compiled', 'lean' or 'filterpy', got "
+    msg = ("implementation must be 'auto', 'compiled', 'unrolled' or 'filterpy', got "
            f'{implementation!r}')
     raise EkfError(msg)
-
-
-class SensorBasedEstimator:
-    """
-    The paper's sensor-based comparison: the strain comes from the laser sensor.
-
-    The charge is integrated from the current exactly as in the EKF (Eq. 10); energy and
-    capacitance use the measured strain, ``U = q^2 / (2 C_p(eps_laser))`` (Eq. 7, 11). The
-    load comes from the static force balance Eq. (19), ``sigma_load = 2 U / V -
-    sigma_elast(eps)``, which ignores inertia, viscosity and the Maxwell element (correct
-    in steady state only), or is NaN with ``static_load=False``. Strain rate and Maxwell
-    strain are NaN; the covariance is empty.
-
-    :param params: stack parameters.
-    :param sample_rate: sample rate of the current, Hz, > 0.
-    :param initial_charge: charge at the first sample, C.
-    :param static_load: estimate the load from Eq. (19) (True) or report NaN.
-    """
-
-    def __init__(self, params: StackParameters | None = None, sample_rate: float = 20.0e3,
-                 initial_charge: float = 0.0, *, static_load: bool = True) -> None:
-        if not (math.isfinite(sample_rate) and sample_rate > 0.0):
-            msg = f'sample_rate must be finite and > 0 Hz, got {sample_rate!r}'
-            raise EkfError(msg)
-        self.params = params if params is not None else StackParameters()
-        self.static_load = static_load
-        self._charge = ChargeIntegrator(self.params.tau_p, sample_rate, initial_charge)
-
-    def step_block(self, current: ArrayLike, strain: float) -> EkfEstimate:
-        """
-        Integrate one block of current and combine it with the measured strain.
-
-        :param current: measured terminal current, A, shape (n,).
-        :param strain: laser-measured strain at the block's last sample, 1, < 1.
-        :returns: the estimate at the block's last sample.
-        """
-        i = np.asarray(current, dtype=float)
-        if i.ndim != 1 or i.size == 0 or not np.all(np.isfinite(i)):
-            msg = f'current must be a non-empty finite 1-D array, got shape {i.shape}'
-            raise EkfError(msg)
-        if not (math.isfinite(strain) and strain < 1.0):
-            msg = f'strain must be finite and < 1, got {strain!r}'
-            raise EkfError(msg)
-        prm = self.params
-        q = float(self._charge.integrate(i)[-1])
-        c_p = float(mat.capacitance(strain, prm))
-        energy = 0.5 * q * q / c_p
-        if self.static_load:
-            sigma = float(mat.static_load_tension(energy, strain, prm))  # Eq. (19)
-            force = sigma * float(mat.area(strain, prm))
-        else:
-            sigma = force = math.nan
-        return EkfEstimate(
-            strain=strain, strain_rate=math.nan, maxwell_strain=math.nan, load_tension=sigma,
-            load_force=force, displacement=strain * prm.z0, charge=q, energy=energy,
-            capacitance=c_p, voltage_p=q / c_p, covariance=np.empty((0, 0)), observable=True,
-            held_samples=0, zeta=math.nan)

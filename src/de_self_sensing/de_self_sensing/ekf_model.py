@@ -1,0 +1,257 @@
+"""
+The stack model the EKF runs on: state-space form, Jacobians, charge from the current (no ROS).
+
+Hoffstadt & Maas (2019), Section 3 (``papers/001_ecc4d4a109eb0710.txt``); the material law is
+:mod:`de_self_sensing.stack_material`, the filters are :mod:`de_self_sensing.ekf_filters`.
+From the measured terminal voltage ``v_DE`` and current ``i_DE`` alone, the filter estimates
+the strain, the strain rate, the Maxwell spring strain and the external load tension.
+
+Structure (Fig. 3 of the paper):
+
+1. Charge from the current, outside the filter, Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
+   Discretised exactly for a current held over each sample period (zero-order hold):
+   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, ``a = exp(-T / tau_p)``. So ``q[k]``, the
+   charge at sample k, contains the current up to sample k-1: the current sample ``i[k]`` is
+   read as the mean current over ``[t_k, t_k + T)`` (the convention of ``bench_model.py``).
+2. Fourth-order model, Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
+   (1, 1/s, 1, Pa) with the charge as input ``u = q_p`` and
+   ``f = [d(eps)/dt, gamma_1 (sigma_act(q) - sigma_load) / (1 - eps),
+   d(eps)/dt - E_1 / eta_1 eps_E1, 0]``; output
+   ``y = g(x, q) = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
+   ``y_m = v_DE,m - R_s i_DE,m`` (Eq. 12).
+3. Jacobians: ``A = df/dx``, Eq. (16); ``c^T = dg/dx``, Eq. (18).
+4. Discretisation, Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
+   explicit Euler step ``x_p = x + T f(x, q)``, so ``Phi`` is the exact Jacobian of the
+   discrete map. The paper writes A "in the predicted state"; we evaluate ``Phi`` at the
+   state it propagates from (the Welch & Bishop form the paper cites) and ``c^T`` at the
+   predicted state; the difference is O(T). At 20 kHz the fastest pole of the linearised
+   mechanics (about -1.2e4 1/s) gives ``|1 + s T|`` = 0.4, well inside Euler's stability.
+
+The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (Eq. 21).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from numpy.typing import NDArray
+from scipy.signal import lfilter
+
+from de_self_sensing import stack_material as mat
+from de_self_sensing.stack_material import StackParameters
+
+class EkfError(ValueError):
+    """The EKF was configured or fed with a value it cannot take."""
+
+
+# ---------------------------------------------------------------------------------------
+# The model of Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
+
+def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
+    """
+    f_qv(x, q) of Eq. (13).
+
+    :param x: state (strain, strain rate, Maxwell strain, load tension).
+    :param q: charge on C_p, C.
+    :param params: stack parameters.
+    :returns: dx/dt (1/s, 1/s^2, 1/s, Pa/s).
+    """
+    e, ed, ee, sl = np.asarray(x, dtype=float)
+    return np.array([
+        ed,
+        float(mat.strain_acceleration(q, e, ed, ee, sl, params)),  # Eq. (13), row 2
+        float(mat.maxwell_strain_rate(ed, ee, params)),
+        0.0,  # d(sigma_load)/dt = 0 (disturbance model)
+    ])
+
+
+def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
+    """
+    A_qv = df_qv / dx of Eq. (16).
+
+    :param x: state (strain, strain rate, Maxwell strain, load tension).
+    :param q: charge on C_p, C.
+    :param params: stack parameters.
+    """
+    e, ed, ee, sl = np.asarray(x, dtype=float)
+    s = 1.0 - e
+    g = params.gamma1
+    sigma_act = float(mat.actuator_tension(q, e, ed, ee, params))
+    d_el = params.kappa * q * q * s ** (params.kappa - 1.0) / (params.volume * params.c_p0)
+    a21 = g / s * ((sigma_act - sl) / s - float(mat.elastic_tension_slope(e, params))
+                   - d_el)  # Eq. (16)
+    r = params.e1 / params.eta1
+    return np.array([
+        [0.0, 1.0, 0.0, 0.0],
+        [a21, -g * params.eta_e / s, -g * params.e1 / s, -g / s],
+        [0.0, 1.0, -r, 0.0],
+        [0.0, 0.0, 0.0, 0.0],
+    ])
+
+
+def output(x: ArrayLike, q: float, params: StackParameters) -> float:
+    """
+    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (Eq. 13).
+
+    :param x: state; only the strain enters.
+    :param q: charge on C_p, C.
+    :param params: stack parameters.
+    """
+    e = float(np.asarray(x, dtype=float)[0])
+    return (1.0 - e) ** params.kappa * q / params.c_p0
+
+
+def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
+    """
+    c_qv^T = dg_qv / dx, shape (1, 4) (Eq. 18).
+
+    :param x: state; only the strain enters.
+    :param q: charge on C_p, C.
+    :param params: stack parameters.
+    """
+    e = float(np.asarray(x, dtype=float)[0])
+    h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # Eq. (18)
+    return np.array([[h, 0.0, 0.0, 0.0]])
+
+
+def predicted_state(x: ArrayLike, q: float, params: StackParameters,
+                    dt: float) -> NDArray[np.float64]:
+    """
+    The prediction step's state, x_p = x + T f(x, q): explicit Euler of Eq. (13).
+
+    :param x: state at the previous sample.
+    :param q: charge at the previous sample, C.
+    :param params: stack parameters.
+    :param dt: sample time T, s.
+    """
+    x = np.asarray(x, dtype=float)
+    return x + dt * state_derivative(x, q, params)
+
+
+def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
+                      dt: float) -> NDArray[np.float64]:
+    """
+    Phi = I + A T (Eq. 17), the exact Jacobian of :func:`predicted_state`.
+
+    :param x: state at the previous sample.
+    :param q: charge at the previous sample, C.
+    :param params: stack parameters.
+    :param dt: sample time T, s.
+    """
+    return np.eye(4) + dt * state_jacobian(x, q, params)  # Eq. (17)
+
+
+# ---------------------------------------------------------------------------------------
+# Charge from the current, Eq. (10).
+
+class ChargeIntegrator:
+    """
+    Charge on C_p from the measured current and the leakage, Eq. (10), exact under ZOH.
+
+    :param tau_p: leakage time constant, s.
+    :param sample_rate: sample rate, Hz.
+    :param initial_charge: charge at the first sample, C.
+    """
+
+    def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
+        self.decay = math.exp(-1.0 / (sample_rate * tau_p))  # a, per sample, Eq. (10)
+        self.gain = tau_p * (1.0 - self.decay)  # b = tau_p (1 - a), s
+        self._q = float(initial_charge)
+
+    @property
+    def charge(self) -> float:
+        """Charge at the next sample to come, C."""
+        return self._q
+
+    @charge.setter
+    def charge(self, value: float) -> None:
+        self._q = float(value)
+
+    def integrate(self, current: NDArray[np.float64]) -> NDArray[np.float64]:
+        """
+        Charges at the samples of a block and advance to the next block.
+
+        :param current: current samples i[k], A, shape (n,).
+        :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
+        """
+        # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  Eq. (10)
+        after, _ = lfilter([self.gain], [1.0, -self.decay], current, zi=[self.decay * self._q])
+        q = np.empty_like(after)
+        q[0] = self._q
+        q[1:] = after[:-1]
+        self._q = float(after[-1])
+        return q
+
+
+def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
+                        params: StackParameters, sample_rate: float) -> float:
+    """
+    Charge on C_p at a block's first sample from its measured voltage, Eq. (10) and (12).
+
+    Each sample k gives ``q_k = C_p(eps) v_p,k`` (Eq. 10) with ``v_p = v_DE - R_s i_DE``
+    (Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
+    ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
+    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
+    2 kV stack: 0.02 % of q_0).
+
+    :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
+    :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
+    :param strain: the strain C_p is taken at, 1, < 1 (held over the block).
+    :param params: stack parameters.
+    :param sample_rate: Hz.
+    :returns: q_p at the block's first sample, C.
+    """
+    v, i = check_block(voltage, current)
+    integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
+    moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
+    w = integ.decay ** np.arange(v.size, dtype=float)
+    c_p = float(mat.capacitance(strain, params))
+    return float(np.dot(w, c_p * (v - params.r_s * i) - moved) / np.dot(w, w))
+
+
+def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
+                           sample_rate: float, *, strain: float,
+                           load_tension: float) -> tuple[float, float]:
+    """
+    Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
+
+    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
+    Eq. 10): the static force balance of Eq. (19) at the field energy of that charge closes
+    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain
+    at ``U = q^2 / (2 C_p)`` (Eq. 11, 19), iterated from ``strain``
+    (:func:`de_self_sensing.stack_material.rest_strain`).
+
+    :param voltage: measured terminal voltage, V, shape (n,).
+    :param current: measured terminal current, A, same samples.
+    :param params: stack parameters.
+    :param sample_rate: Hz.
+    :param strain: the starting strain, 1.
+    :param load_tension: the load tension held, Pa (tension positive).
+    :returns: (q_p at the block's first sample, C; strain, 1).
+    """
+    eps = mat.rest_strain(
+        lambda e: float(mat.energy_from_charge(
+            charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),
+        params, strain=strain, sigma_load=load_tension)
+    return charge_from_voltage(voltage, current, eps, params, sample_rate), eps
+
+
+def check_block(voltage: ArrayLike, current: ArrayLike
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """
+    One block of measured samples as arrays.
+
+    :raises EkfError: unless voltage and current are non-empty, 1-D, of one length, finite.
+    """
+    v = np.asarray(voltage, dtype=float)
+    i = np.asarray(current, dtype=float)
+    if v.ndim != 1 or v.shape != i.shape or v.size == 0:
+        msg = (f'voltage and current must be non-empty 1-D arrays of one length, got shapes '
+               f'{v.shape} and {i.shape}')
+        raise EkfError(msg)
+    if not (np.all(np.isfinite(v)) and np.all(np.isfinite(i))):
+        msg = 'voltage and current samples must be finite'
+        raise EkfError(msg)
+    return v, i
