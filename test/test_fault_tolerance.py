@@ -29,7 +29,7 @@ from rclpy.parameter import Parameter
 from de_bringup.analysis.series import read_series
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
 
 pytestmark = pytest.mark.ros
 

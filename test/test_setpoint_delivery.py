@@ -31,9 +31,9 @@ from rclpy.qos import ReliabilityPolicy
 from de_bringup.analysis.series import read_series
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.pi_controller_node import PiControllerNode
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 
 pytestmark = pytest.mark.ros

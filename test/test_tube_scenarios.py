@@ -3,14 +3,17 @@ Tube scenarios (000_5ecb031110125d4a.txt) through the real graph, against the pa
 
 The calibration run (0.05 Hz sine, 0-2 kV, 80 s sim) fits the sensing model; then, with
 that model in the estimator, the Table II validation run at the calibration frequency and
-the Eq. 12 closed loop run at full length (bench + fft_estimator + pi_controller +
+the tube Eq. 12 closed loop run at full length (bench + fft_estimator + pi_controller +
 setpoint_waveform + recorder, lockstep, ~10 s wall in all). Tolerances are stated at each
 assertion; where our number misses the issue's target the tolerance says by how much and the
-README's results section explains why.
+README's results section explains why. The tube Eq. 12 runs are judged as ``de_scenario``
+judges them, by the checks in their ``result.json``, and those checks are held to the paper's
+number and the issue's tolerances written here.
 """
 
 import dataclasses
 import json
+import math
 
 import pytest
 
@@ -20,15 +23,34 @@ from de_bringup.scenarios.run import run_scenario
 
 pytestmark = pytest.mark.ros
 
+# "Self-sensing of Dielectric Tubular Actuator and Its Validation in Feedback Control"
+# (papers/000_5ecb031110125d4a.txt), Sec. IV, on the multi-sine reference of tube Eq. 12:
+# "The average tracking error is around 1.19%".
+PAPER_TUBE_EQ12_ERROR_PERCENT = 1.19
+# The standards of the issue for tube Eq. 12: the paper's method (static cubic, single-loop
+# PI) within 2.5 x the paper's number, a known gap (RESULTS.md); the improved chain at most
+# 1.0 %, below the paper.
+PAPER_METHOD_TOLERANCE = 2.5
+IMPROVED_CHAIN_LIMIT_PERCENT = 1.0
+
 
 def _run(name, tmp_path, calibration=None):
+    """Run a scenario; returns its bag and its result.json as written."""
     scenario = get_scenario(name)
     bag = tmp_path / name
     result, document = run_scenario(scenario, bag=bag, calibration=calibration,
                                     log=lambda _: None)
     assert not result.interrupted
-    assert json.loads((bag / 'result.json').read_text())['metrics'] == document['metrics']
-    return bag, document
+    on_disk = json.loads((bag / 'result.json').read_text())
+    assert on_disk['metrics'] == document['metrics']
+    assert on_disk['checks'] == document['checks']
+    return bag, on_disk
+
+
+def _error_check(name):
+    """The scenario's check on error_percent, as ``(low, high)``."""
+    rule = next(c for c in get_scenario(name).checks if c.metric == 'error_percent')
+    return rule.low, rule.high
 
 
 @pytest.fixture(scope='module')
@@ -61,18 +83,20 @@ def eq12_paper_method(calibration):
     return _run('tube_closed_eq12', tmp, cal_file)[1]
 
 
-def test_eq12_closed_loop_tracks_the_multisine(eq12_paper_method):
+def test_tube_eq12_paper_method_tracks_within_its_tolerance(eq12_paper_method):
     document = eq12_paper_method
     m = document['metrics']
-    assert document['paper']['error_percent'] == 1.19
+    assert document['paper']['error_percent'] == PAPER_TUBE_EQ12_ERROR_PERCENT
     # The paper's method (static cubic, single-loop PI). Paper 1.19 %: measured 2.50 %, a
     # known gap (the self-sensed displacement sits ~3 um below the laser at the closed loop's
-    # 1.1-1.6 kV: creep that the 0.05 Hz calibration cannot see). Its stated tolerance: 2.5 x
-    # the paper, 2.98 % (the scenario's own check).
-    assert m['error_percent'] <= 2.5 * 1.19
-    assert document['checks']['error_percent']
+    # 1.1-1.6 kV: creep that the 0.05 Hz calibration cannot see). Judged by the scenario's
+    # check, which must be the issue's tolerance: 2.5 x the paper, 2.98 %.
+    assert _error_check('tube_closed_eq12') == (
+        -math.inf, PAPER_METHOD_TOLERANCE * PAPER_TUBE_EQ12_ERROR_PERCENT)
+    assert document['checks']['error_percent'], m['error_percent']
     # the loop tracks its own estimate closely: the self-sensing error is most of the error
-    assert m['self_sensing_error_percent'] <= 2.5 * 1.19
+    assert m['self_sensing_error_percent'] <= (
+        PAPER_METHOD_TOLERANCE * PAPER_TUBE_EQ12_ERROR_PERCENT)
     assert m['real_time_factor'] > 1.0  # lockstep runs faster than real time
 
 
@@ -93,15 +117,17 @@ def test_multisine_calibration_fits_the_rate_aware_model(multisine_calibration):
     assert 0.2 <= m['time_constant_1_s'] < m['time_constant_2_s'] <= 100.0
 
 
-def test_improved_chain_beats_the_paper_on_eq12(multisine_calibration):
+def test_improved_chain_beats_the_paper_on_tube_eq12(multisine_calibration):
     tmp, cal_file, _ = multisine_calibration
     _, document = _run('tube_improved_eq12', tmp, cal_file)
     m = document['metrics']
-    # The issue's target for the improved chain: <= 1.0 % (paper 1.19 %). Measured 0.81 %
-    # (seeds 1-3 on the replica: 0.80-0.86 %).
-    assert m['error_percent'] <= 1.0
-    assert document['checks']['error_percent']
-    assert m['paper_reading_percent'] <= 1.19  # the literal reading, also below the paper
+    assert document['paper']['error_percent'] == PAPER_TUBE_EQ12_ERROR_PERCENT
+    # The issue's target for the improved chain: <= 1.0 % (paper 1.19 %), the scenario's
+    # check. Measured 0.81 % (seeds 1-3 on the replica: 0.80-0.86 %).
+    assert _error_check('tube_improved_eq12') == (-math.inf, IMPROVED_CHAIN_LIMIT_PERCENT)
+    assert document['checks']['error_percent'], m['error_percent']
+    # the literal reading, also below the paper
+    assert m['paper_reading_percent'] <= PAPER_TUBE_EQ12_ERROR_PERCENT
 
 
 def _short_sine(cal_file, tmp, name, *, preview=True, feed_forward=True):

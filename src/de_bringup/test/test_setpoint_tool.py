@@ -10,7 +10,7 @@ import pytest
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
+from de_node_common.qos import SETPOINT_QOS
 
 pytestmark = pytest.mark.ros
 TOOL = Path(__file__).resolve().parents[3] / 'install/de_bringup/lib/de_bringup/de_setpoint'
