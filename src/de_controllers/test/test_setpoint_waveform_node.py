@@ -40,6 +40,23 @@ def test_first_batch_before_the_clock_then_lead_ahead(ros_graph, namespace, spin
     assert got[-1].header.stamp.nanosec == 750_000_000
 
 
+def test_the_multisine_defaults_are_tube_eq12_in_metres(ros_graph, namespace, spin_until):
+    ctx = ros_graph.context
+    ros_graph.add(SetpointWaveformNode(context=ctx, namespace=namespace, parameter_overrides=[
+        Parameter('shape', value='multisine'), Parameter('period', value=5.0),
+        Parameter('lead', value=75.0)]))
+    probe = ros_graph.add(Node('probe', context=ctx, namespace=namespace))
+    got = []
+    probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
+    assert spin_until(ros_graph.executor, lambda: len(got) == 16)  # t = 0, 5, ..., 75 s
+    t = [m.header.stamp.sec for m in got]
+    assert t == list(range(0, 80, 5))
+    # tube Eq. 12 as printed, in mm
+    paper_mm = [0.05 * math.sin(0.1 * math.pi * x) + 0.05 * math.sin(0.02 * math.pi * x + math.pi)
+                + 0.3 for x in t]
+    assert [m.value for m in got] == pytest.approx([v * 1e-3 for v in paper_mm], rel=1e-12)
+
+
 def test_steps_publish_their_changes_only(ros_context, namespace):
     node = SetpointWaveformNode(context=ros_context, namespace=namespace, parameter_overrides=[
         Parameter('shape', value='steps'), Parameter('quantity', value=4),
