@@ -1,9 +1,10 @@
 """
 PI displacement (or strain) controller with limits, rate limit, anti-windup and feed-forward.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. IV and Fig. 8: a single-loop PI controller turns the
-self-sensed displacement error into the high-voltage amplifier's command; "the PI controller
-gains are fine-tuned manually" and not printed. The actuator takes 0-2 kV (Sec. III-C).
+Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV and tube Fig. 8: a single-loop PI
+controller turns the self-sensed displacement error into the high-voltage amplifier's
+command; "the PI controller gains are fine-tuned manually" and not printed. The actuator
+takes 0-2 kV (Sec. III-C).
 
 Law, per update with sample time dt (s):
 
@@ -21,7 +22,7 @@ Choices where the paper is silent:
   gives a loop gain of ~1.2 and ki / kp = 6.7 1/s puts the integral corner near 1 Hz, below
   the 32 Hz estimate rate (MODEL_NOTES: the estimator caps the bandwidth at a few Hz).
   A scan over kp 1e6-6e6 and ki 1e7-1e8 on the simulated tube with FFT self-sensing found
-  these best or near best for the Table III shapes; ki 5e7 starts to degrade and 1e8
+  these best or near best for the tube Table III shapes; ki 5e7 starts to degrade and 1e8
   oscillates; 1e6 / 5e6 tracks the 0.05 Hz sine with ~8 % error. For strain setpoints
   multiply the gains by the tube length (0.110 m).
 - The integrator is forward Euler; the anti-windup acts on the applied output (after clip

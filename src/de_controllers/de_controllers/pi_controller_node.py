@@ -1,10 +1,10 @@
 """
 The ``pi_controller`` node: PI displacement (or strain) control of a voltage-driven stage.
 
-Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV (tube Fig. 8): the self-sensed displacement is fed back
-to a PI controller (:mod:`de_controllers.pi`) whose output is the high-voltage amplifier's
-input. One ``command`` (mode VOLTAGE) answers each measurement, with its ``last_index`` and
-stamp. What is fed back is chosen by ``feedback``:
+Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV (tube Fig. 8): the self-sensed
+displacement is fed back to a PI controller (:mod:`de_controllers.pi`) whose output is the
+high-voltage amplifier's input. One ``command`` (mode VOLTAGE) answers each measurement,
+with its ``last_index`` and stamp. What is fed back is chosen by ``feedback``:
 
 - ``estimate``: ``strain`` from a self-sensing estimator (the paper's scheme);
 - ``sensor``: ``truth`` from the bench's laser sensor (the sensor-based baseline both

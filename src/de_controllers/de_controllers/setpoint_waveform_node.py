@@ -100,13 +100,14 @@ class SetpointWaveformNode(Node):
             'what the setpoint is: 0 DISPLACEMENT (m), 1 STRAIN (1), 2 VOLTAGE (V), 3 FORCE (N), '
             '4 ENERGY (J)', codes.QUANTITY_DISPLACEMENT, codes.QUANTITY_ENERGY))
         d('shape', 'sine', text_param(f'waveform: {", ".join(SHAPES)}'))
-        d('minimum', _PERIODIC.minimum, float_param('lowest value (periodic shapes), setpoint unit',
-                                         -_BIG, _BIG))
-        d('maximum', _PERIODIC.maximum, float_param('highest value (periodic shapes), setpoint unit',
-                                         -_BIG, _BIG))
-        d('frequency', _PERIODIC.frequency, float_param('frequency of the periodic shapes, Hz', 1e-9, 1e6))
-        d('phase', _PERIODIC.phase, float_param('phase, periods in [0, 1); 0: minimum at t = 0',
-                                    0.0, 0.999999))
+        d('minimum', _PERIODIC.minimum, float_param(
+            'lowest value (periodic shapes), setpoint unit', -_BIG, _BIG))
+        d('maximum', _PERIODIC.maximum, float_param(
+            'highest value (periodic shapes), setpoint unit', -_BIG, _BIG))
+        d('frequency', _PERIODIC.frequency, float_param(
+            'frequency of the periodic shapes, Hz', 1e-9, 1e6))
+        d('phase', _PERIODIC.phase, float_param(
+            'phase, periods in [0, 1); 0: minimum at t = 0', 0.0, 0.999999))
         d('amplitudes', list(_EQ12.amplitudes), text_param(
             'multisine amplitudes, setpoint unit (default: tube Eq. 12 in m)'))
         d('frequencies', list(_EQ12.frequencies), text_param(

@@ -42,11 +42,11 @@ Where the paper is silent or ambiguous, and what is chosen here:
   in v_p; at 2 kV on 6 nF that is ``C v dv`` = 192 uJ = delta_S at the steady-state
   current of 4 A, so ``Delta U_max(4 A) = 48 uJ`` and ``Delta U_max(8 A) = 192 uJ``.
   (A default of a few uJ would put the 16 V band at 0.5 V; it is one config value.)
-* Adaptive peak current (Fig. 4, "depending on |S|"): a linear ramp from I_min = 4 A at
+* Adaptive peak current (stack Fig. 4, "depending on |S|"): a linear ramp from I_min = 4 A at
   ``|S| <= adapt_low`` to I_max = 8 A at ``|S| >= adapt_high`` (defaults 0.4 mJ and 2 mJ:
   at steady state the band of 2 delta_S(4 A) = 0.38 mJ stays at 4 A, a step of more than
   2 mJ starts at 8 A). The hysteresis follows the current: ``delta_S = 4 Delta U_max(I)``.
-* Output limitation (Fig. 4): at or above ``energy_max`` the controller never charges
+* Output limitation (stack Fig. 4): at or above ``energy_max`` the controller never charges
   (a charge command becomes off; discharge stays allowed), and the setpoint is clipped to
   ``[0, energy_max]``. Default 20 mJ (2.5 kV, the converter's limit, is 18.75 mJ at 6 nF).
 * ``S = 0`` exactly gives ``power = 0`` in the two-point law (sgn(0) = 0).
@@ -299,7 +299,7 @@ class SlidingModeController:
             threshold = cfg.hysteresis_increments * self.energy_increment(current)
             power = self._three_point(s, s_rate, threshold)
         if power > 0 and energy >= cfg.energy_max:
-            power = 0  # output limitation (Fig. 4)
+            power = 0  # output limitation (stack Fig. 4)
         self.last_power = power
         self.last_s = s
         self.last_s_rate = s_rate
