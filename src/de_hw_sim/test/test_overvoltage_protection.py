@@ -170,5 +170,5 @@ def test_an_initial_voltage_above_the_cut_off_voltage_is_refused():
 
 def test_the_cut_off_defaults_are_27_mJ_and_3_kV():
     assert CONFIG.max_voltage == CUT_OFF_VOLTAGE
-    assert CONFIG.max_energy == pytest.approx(0.5 * 6.0e-9 * CUT_OFF_VOLTAGE ** 2)
+    assert CONFIG.max_energy == pytest.approx(27.0e-3, rel=1e-12)  # the rated 27 mJ
     assert CONFIG.protection_peak_current == CONFIG.max_peak_current == 10.0

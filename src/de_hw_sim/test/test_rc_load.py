@@ -38,13 +38,17 @@ def test_current_keeps_relative_precision_deep_into_the_decay():
 
 def test_truth_reports_charge_and_energy_at_the_last_sample():
     bench = RcLoadBench(CONFIG)
-    _, out = run_blocks(bench, [1024], 100.0)
+    current, out = run_blocks(bench, [1024], 100.0)
     truth = out[0].truth
     v_last = 100.0 * (1.0 - np.exp(-1023 / 1024.0))  # tau = 1 s, sample 1023
     assert truth.voltage_p == pytest.approx(v_last, rel=1e-12)
-    assert truth.charge == pytest.approx(CONFIG.capacitance * v_last, rel=1e-12)
-    assert truth.energy == pytest.approx(0.5 * CONFIG.capacitance * v_last**2, rel=1e-12)
     assert np.all(out[0].voltage == 100.0)
+    # charge and energy are what the source delivered up to the last sample (trapezoid
+    # integrals of the current samples): q = int i dt, U = int (u i - R i^2) dt
+    dt = 1.0 / CONFIG.sample_rate
+    power = 100.0 * current - CONFIG.resistance * current * current
+    assert truth.charge == pytest.approx(np.sum(current[:-1] + current[1:]) * dt / 2, rel=1e-6)
+    assert truth.energy == pytest.approx(np.sum(power[:-1] + power[1:]) * dt / 2, rel=1e-5)
 
 
 def test_power_commands_are_refused():

@@ -112,9 +112,23 @@ def test_measurements_follow_eq_12_and_the_truth_is_consistent():
     v_p_est = out.voltage[-1] - stack.r_s * out.current[-1]
     assert v_p_est == pytest.approx(truth.voltage_p, rel=1e-2)
     assert out.voltage[-1] - truth.voltage_p > 200.0
-    assert truth.energy == pytest.approx(0.5 * truth.charge ** 2 / truth.capacitance)
     assert truth.displacement == pytest.approx(truth.strain * stack.z0)
     assert truth.capacitance == pytest.approx(stack.c_p0 / (1 - truth.strain) ** 1.85)
+
+
+def test_the_field_energy_is_what_the_terminal_delivered_less_the_r_s_loss():
+    # blocked (C_p constant: no electromechanical work), 6 ms of charging at 8 A to ~11 mJ
+    bench = StackFlybackBench(StackFlybackBenchConfig(mechanics='blocked', **QUIET))
+    r_s = StackConfig().r_s
+    power = []
+    for _ in range(6):
+        out = bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0), 20, 0.0)
+        power.append((out.voltage - r_s * out.current) * out.current)  # v_p i_DE, W (Eq. 12)
+    # the truth is the state at the last sample: the energy delivered before it, less the
+    # leakage through R_p (tau_p = 24 s: 2.5e-4 of it over 6 ms)
+    delivered = float(np.sum(np.concatenate(power)[:-1])) / bench.sample_rate
+    assert out.truth.energy == pytest.approx(delivered, rel=1e-3)
+    assert out.truth.energy < delivered
 
 
 def test_noise_levels_are_as_configured():

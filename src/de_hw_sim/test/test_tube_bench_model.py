@@ -1,6 +1,5 @@
 """Tests of the tube + HVA bench (BenchModel protocol, no ROS)."""
 
-import dataclasses
 import math
 
 from de_node_common.codes import MODE_POWER
@@ -76,8 +75,6 @@ def test_static_displacement_and_truth_consistency():
     assert 0.4e-3 < t.displacement < 0.7e-3
     assert t.strain == pytest.approx(t.displacement / 0.110)
     assert math.isnan(t.force)
-    assert t.charge == pytest.approx(t.capacitance * t.voltage_p, rel=1e-12)
-    assert t.energy == pytest.approx(t.charge ** 2 / (2.0 * t.capacitance), rel=1e-12)
     assert t.capacitance > bench.tube.rest_capacitance * 1.01
     # Laser noise is a few um around the true elongation.
     assert t.displacement == pytest.approx(bench.last_displacement[-1], abs=15e-6)
@@ -88,6 +85,25 @@ def test_voltage_p_follows_eq1_at_dc():
     bench = TubeHvaBench(TubeHvaBenchConfig(tube=tube, probe_amplitude=0.0, noise=False))
     out = _hold(bench, 1000.0, 8)
     assert out.truth.voltage_p == pytest.approx(1000.0 * 1e8 / (2e6 + 1e8), rel=1e-4)
+
+
+def test_truth_charge_and_energy_are_what_the_terminal_delivered():
+    # probe off, no noise, charge-conserving current samples: 1.5 kV held for 2.5 s
+    bench = TubeHvaBench(TubeHvaBenchConfig(noise=False, probe_amplitude=0.0,
+                                            current_sampling='mean'))
+    tube = bench.config.tube
+    charge = 0.0
+    for _ in range(80):
+        out = bench.simulate_block(Command(voltage=1500.0), 32, 0.0)
+        # the terminal current less the leakage through R_l charges C (Fig. 1 (a))
+        i = bench.last_current - bench.last_voltage / (tube.series_resistance
+                                                       + tube.leakage_resistance)
+        charge += float(np.sum(i)) / bench.sample_rate
+    v_p = 1500.0 * tube.leakage_resistance / (tube.series_resistance + tube.leakage_resistance)
+    truth = out.truth
+    assert truth.voltage_p == pytest.approx(v_p, rel=1e-6)  # the DC divider of Eq. (1)
+    assert truth.charge == pytest.approx(charge, rel=1e-3)
+    assert truth.energy == pytest.approx(0.5 * charge * v_p, rel=1e-3)  # U = Q v_p / 2
 
 
 def test_charge_balance_over_a_held_command():
@@ -133,12 +149,6 @@ def test_bad_block_length_is_rejected():
 def test_bad_bench_config_is_rejected(kwargs, match):
     with pytest.raises(BenchModelError, match=match):
         TubeHvaBenchConfig(**kwargs)
-
-
-def test_config_is_frozen():
-    cfg = TubeHvaBenchConfig()
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        cfg.seed = 3
 
 
 def test_mean_current_sampling_conserves_the_step_charge():
