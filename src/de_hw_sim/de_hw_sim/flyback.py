@@ -199,7 +199,7 @@ def packet(
     a = r / config.input_voltage
     b = v / config.input_voltage + config.turns_ratio
     c = 0.5 * peak_current
-    du = 0.5 * config.magnetizing_inductance * peak_current * peak_current  # Eq. (5), J
+    du = config.packet_energy(peak_current)  # Eq. (5), J
     if direction > 0:
         i = 2.0 * c / (b + math.sqrt(b * b + 4.0 * a * c))
         return i, du / ((v + r * i) * i)
