@@ -76,10 +76,20 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
-from de_self_sensing.block_pairing import BlockPairer
+from de_node_common import topics
+from de_node_common.node_main import run_node
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.params import text_param
+from de_node_common.qos import DATA_QOS
+from de_node_common.stamp_guard import BlockGuard
+from de_node_common.stamps import last_sample_stamp
+from de_node_common.stamps import stamp_ns
+from de_node_common.status import NodeStatus
 from de_self_sensing import ekf_kernel
+from de_self_sensing import stack_material as mat
+from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.ekf_filters import CompiledEkf
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfError
@@ -89,22 +99,8 @@ from de_self_sensing.ekf_filters import GapResume
 from de_self_sensing.ekf_filters import IMPLEMENTATIONS
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
-from de_node_common.node_main import run_node
-from de_node_common.qos import DATA_QOS
-from de_node_common.params import declare_stamp_guard
-from de_node_common.params import float_param
-from de_node_common.params import int_param
-from de_node_common.stamps import last_sample_stamp
-from de_node_common.stamps import stamp_ns
-from de_node_common.params import text_param
-from de_node_common.status import NodeStatus
-from de_node_common.stamp_guard import BlockGuard
+from de_self_sensing.stack_material import StackParameters
 
-# Topic names (relative) and QoS: lockstep needs every hop reliable.
-VOLTAGE_TOPIC = 'voltage'
-CURRENT_TOPIC = 'current'
-TRUTH_TOPIC = 'truth'
-STRAIN_TOPIC = 'strain'
 
 FEEDBACKS = ('estimate', 'sensor')
 
@@ -192,8 +188,9 @@ class EkfEstimatorNode(Node):
             self._sensor = SensorBasedEstimator(self._params, self._sample_rate, q0)
         self._held = self._initial_message(eps0, q0)
         # voltage and current by first index; in sensor mode current and truth by last index
-        self.pairer = BlockPairer(('voltage', 'current') if self._feedback == 'estimate'
-                                  else ('current', 'truth'))
+        self.pairer = BlockPairer((topics.VOLTAGE, topics.CURRENT)
+                                  if self._feedback == 'estimate'
+                                  else (topics.CURRENT, topics.TRUTH))
         self._next_index = 0  # stream index of the first sample not yet answered
         # the block stream's time: the end (stamp, ns; last index, samples) of the last block
         # accepted; a block is used only when both guards accept it
@@ -213,12 +210,12 @@ class EkfEstimatorNode(Node):
         self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
         self.divergences = 0  # filter restarts after a non-physical state
 
-        self._pub = self.create_publisher(StrainEstimate, STRAIN_TOPIC, DATA_QOS)
+        self._pub = self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
         if self._feedback == 'estimate':
-            self.create_subscription(SampleBlock, VOLTAGE_TOPIC, self._on_voltage, DATA_QOS)
+            self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_voltage, DATA_QOS)
         else:
-            self.create_subscription(BenchTruth, TRUTH_TOPIC, self._on_truth, DATA_QOS)
-        self.create_subscription(SampleBlock, CURRENT_TOPIC, self._on_current, DATA_QOS)
+            self.create_subscription(BenchTruth, topics.TRUTH, self._on_truth, DATA_QOS)
+        self.create_subscription(SampleBlock, topics.CURRENT, self._on_current, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'feedback {self._feedback}'
@@ -312,22 +309,22 @@ class EkfEstimatorNode(Node):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_voltage(self, block: SampleBlock) -> None:
-        if self._usable(block, VOLTAGE_TOPIC):
-            self._offer(VOLTAGE_TOPIC, block.first_index, block, len(block.data))
+        if self._usable(block, topics.VOLTAGE):
+            self._offer(topics.VOLTAGE, block.first_index, block, len(block.data))
 
     def _on_current(self, block: SampleBlock) -> None:
-        if not self._usable(block, CURRENT_TOPIC):
+        if not self._usable(block, topics.CURRENT):
             return
         if self._feedback == 'sensor':
             last = block.first_index + len(block.data) - 1
-            self._offer(CURRENT_TOPIC, last, block, len(block.data))
+            self._offer(topics.CURRENT, last, block, len(block.data))
         else:
-            self._offer(CURRENT_TOPIC, block.first_index, block, len(block.data))
+            self._offer(topics.CURRENT, block.first_index, block, len(block.data))
 
     def _on_truth(self, truth: BenchTruth) -> None:
         # The truth of a block carries its last index; it is matched to the current block
         # whose samples end there (keyed by last index in sensor mode).
-        self._offer(TRUTH_TOPIC, truth.last_index, truth, None)
+        self._offer(topics.TRUTH, truth.last_index, truth, None)
 
     def _offer(self, topic: str, key: int, block, samples: int | None) -> None:
         # an index the stream has passed is judged when the pair is complete (_accept): a
@@ -551,7 +548,8 @@ class EkfEstimatorNode(Node):
         return StrainEstimate(
             displacement=eps0 * prm.z0, strain=eps0,
             strain_rate=0.0 if self._feedback == 'estimate' else math.nan,
-            load_force=0.0, charge=q0, energy=0.5 * q0 * q0 / c_p, capacitance=c_p,
+            load_force=0.0, charge=q0, energy=float(mat.energy_from_charge(q0, eps0, prm)),
+            capacitance=c_p,
             covariance=cov)
 
 

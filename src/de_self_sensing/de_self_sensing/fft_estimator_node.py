@@ -54,27 +54,29 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 from rclpy.node import Node
 
+from de_node_common import topics
+from de_node_common.node_main import run_node
+from de_node_common.params import check_choice
+from de_node_common.params import declare_stamp_guard
+from de_node_common.params import float_param
+from de_node_common.params import int_param
+from de_node_common.params import NodeParameterError
+from de_node_common.params import text_param
+from de_node_common.qos import DATA_QOS
+from de_node_common.stamp_guard import BlockGuard
+from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import stamp_ns
+from de_node_common.stamps import time_from_ns
+from de_node_common.status import NodeStatus
 from de_self_sensing.block_pairing import BlockPairer
+from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
+from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
 from de_self_sensing.impedance import EstimatorConfigError
 from de_self_sensing.impedance import EstimatorInputError
 from de_self_sensing.impedance import ImpedanceEstimate
 from de_self_sensing.impedance import NoEstimate
-from de_node_common.node_main import run_node
-from de_node_common.params import check_choice
-from de_node_common.qos import DATA_QOS
-from de_node_common.params import declare_stamp_guard
-from de_node_common.params import float_param
-from de_node_common.params import int_param
-from de_node_common.stamps import last_sample_ns
-from de_node_common.params import NodeParameterError
-from de_node_common.params import text_param
-from de_node_common.stamps import time_from_ns
-from de_node_common.status import NodeStatus
-from de_node_common.stamp_guard import BlockGuard
-from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
-from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.sensing_model import CubicSensingModel
 from de_self_sensing.sensing_model import SensingModelError
 from de_self_sensing.sliding_dft import SlidingDftConfig
@@ -138,17 +140,17 @@ class FftEstimatorNode(Node):
         # the stream index the estimator counts from (a uint64 index may be near 2^64, the
         # estimator's window arithmetic is int64): the first block's, again at an index resync
         self._origin: int | None = None
-        self.pairer = BlockPairer(('voltage', 'current'))
+        self.pairer = BlockPairer((topics.VOLTAGE, topics.CURRENT))
         self.blocks = 0
         self.dropped = 0
         self.status = NodeStatus(self)
-        self._pub_cap = self.create_publisher(CapacitanceEstimate, 'capacitance', DATA_QOS)
-        self._pub_strain = (self.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+        self._pub_cap = self.create_publisher(CapacitanceEstimate, topics.CAPACITANCE, DATA_QOS)
+        self._pub_strain = (self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
                             if self._model is not None else None)
-        self.create_subscription(SampleBlock, 'voltage',
-                                 lambda m: self._on_block('voltage', m), DATA_QOS)
-        self.create_subscription(SampleBlock, 'current',
-                                 lambda m: self._on_block('current', m), DATA_QOS)
+        self.create_subscription(SampleBlock, topics.VOLTAGE,
+                                 lambda m: self._on_block(topics.VOLTAGE, m), DATA_QOS)
+        self.create_subscription(SampleBlock, topics.CURRENT,
+                                 lambda m: self._on_block(topics.CURRENT, m), DATA_QOS)
         self.get_logger().info(
             f'{p["estimator"]} estimator at {p["probe_frequency"]:g} Hz probe, window '
             f'{p["window"]}, hop {p["hop"]}; '
@@ -270,7 +272,7 @@ class FftEstimatorNode(Node):
         if got.dropped is not None:
             self.dropped += 1
             lost = got.dropped
-            other = 'current' if lost.side == 'voltage' else 'voltage'
+            other = topics.CURRENT if lost.side == topics.VOLTAGE else topics.VOLTAGE
             n = self.status.count('block_dropped', f'{lost.side}: no {other} partner')
             log.warning(f'{lost.side}: block at index {lost.key} without its {other} partner '
                         f'dropped ({n} dropped so far)', throttle_duration_sec=1.0)
@@ -315,7 +317,7 @@ class FftEstimatorNode(Node):
             log.error(f'block at index {v.first_index} refused ({n} dropped so far): {err}',
                       throttle_duration_sec=1.0)
             return
-        first_ns = v.header.stamp.sec * 1_000_000_000 + v.header.stamp.nanosec
+        first_ns = stamp_ns(v.header.stamp)
         for r in results:
             last_index = self._origin + r.last_index  # the stream's index again
             if isinstance(r, ImpedanceEstimate):

@@ -193,8 +193,10 @@ def test_reports_charge_energy_and_zeta(load_step_run):
     est = ests[-1]
     q_true = truth[-1, 3]
     assert est.charge == pytest.approx(q_true, rel=1e-6)
-    assert est.energy == pytest.approx(0.5 * est.charge ** 2 / est.capacitance, rel=1e-12)
-    assert est.capacitance == pytest.approx(float(mat.capacitance(est.strain, PRM)))
+    # the field energy of the true charge on the true C_p = 6 nF / (1 - eps)^1.85 (Eq. 7, 11)
+    c_true = 6e-9 / (1.0 - truth[-1, 0]) ** 1.85
+    assert est.capacitance == pytest.approx(c_true, rel=1e-4)
+    assert est.energy == pytest.approx(q_true ** 2 / (2.0 * c_true), rel=1e-4)
     assert est.zeta == 1.0 and est.observable and est.held_samples == 0
     assert est.covariance.shape == (4, 4)
     assert ests[0].zeta == pytest.approx(1e-3)  # below 5 uAs at 1 ms

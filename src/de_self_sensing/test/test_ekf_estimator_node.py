@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
-from de_self_sensing.ekf_estimator_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 
 pytestmark = pytest.mark.ros
@@ -92,11 +92,13 @@ def test_one_estimate_per_block_with_last_index_and_stamp(rig, spin_until):
     assert len(last.covariance) == 16
     np.testing.assert_allclose(np.reshape(last.covariance, (4, 4)),
                                np.reshape(last.covariance, (4, 4)).T, rtol=1e-9, atol=1e-30)
-    # at rest at 2 kV: the strain stays where it started, energy = q^2 / (2 C_p)
+    # at rest at 2 kV: the strain stays where it started; the field energy of the charge on
+    # C_p = 6 nF / (1 - eps)^1.85 (Eq. 7, 11)
     assert last.strain == pytest.approx(eps0, abs=1e-3)
     assert last.displacement == pytest.approx(last.strain * 9.6e-3, rel=1e-12)
-    u = last.charge ** 2 / (2 * float(mat.capacitance(last.strain, StackParameters())))
-    assert last.energy == pytest.approx(u, rel=1e-9)
+    c_p = 6e-9 / (1.0 - last.strain) ** 1.85
+    assert last.energy == pytest.approx(last.charge ** 2 / (2.0 * c_p), rel=1e-9)
+    assert last.energy == pytest.approx(0.5 * c_p * 2000.0 ** 2, rel=2e-3)  # U = C v^2 / 2
     assert r.node.refused == 0 and r.node.gaps == 0
 
 
@@ -204,11 +206,19 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
         node.destroy_node()
 
 
+# Table 1 of the stack paper (001_ecc4d4a109eb0710.txt) as printed, in SI units; kappa from
+# the text after Eq. (7), N = 192 layers from Section 5.2.
+TABLE_1 = {'youngs_modulus': 1.08e6, 'eta_e': 490.0, 'e1': 155e3, 'eta1': 1.7e3,
+           'volume': 1.4e-6, 'mass': 0.5e-3, 'z0': 9.6e-3, 'tau_p': 24.0, 'c_p0': 6e-9,
+           'r_s': 135e3, 'kappa': 1.85, 'n_layers': 192}
+
+
 def test_material_parameters_default_to_table_1(ros_context, namespace):
     node = EkfEstimatorNode(context=ros_context, namespace=namespace)
     try:
-        assert node._params == StackParameters()
-        assert node._ekf.params == StackParameters()
+        declared = {name: node.get_parameter(name).value for name in TABLE_1}
+        assert declared == pytest.approx(TABLE_1, rel=1e-12)
+        assert node._ekf.params == StackParameters(**TABLE_1)  # and the filter runs on them
     finally:
         node.destroy_node()
 
