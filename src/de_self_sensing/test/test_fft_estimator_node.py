@@ -87,12 +87,18 @@ def test_one_strain_per_block_from_the_first_block_on(rig, spin_until):
     assert all(abs(m.resistance / R_SERIES - 1) < 0.05 for m in r.cap)
 
 
-def test_missing_probe_holds_then_stops(rig, spin_until):
+def three_estimates_held_for_0_1_s(rig, spin_until):
+    """A node with max_hold 0.1 s that has published the strain of blocks 0, 1 and 2."""
     r = rig(MODEL + [Parameter('max_hold', value=0.1)])
     assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
     for b in range(3):
         r.send(32 * b, *rc_block(32 * b))
     assert spin_until(r.executor, lambda: len(r.strain) == 3)
+    return r
+
+
+def test_missing_probe_holds_then_stops(rig, spin_until):
+    r = three_estimates_held_for_0_1_s(rig, spin_until)
     for b in range(3, 10):  # the probe is gone: 7 blocks = 0.22 s > max_hold
         r.send(32 * b, *rc_block(32 * b, probe=0.0))
     spin_until(r.executor, lambda: False, timeout=0.5)
@@ -151,11 +157,7 @@ def test_bad_blocks_are_counted_and_never_give_a_nan(rig, spin_until, bad, count
 
 
 def test_a_block_stamped_far_ahead_cannot_stretch_max_hold(rig, spin_until):
-    r = rig(MODEL + [Parameter('max_hold', value=0.1)])
-    assert spin_until(r.executor, lambda: r.pub_i.get_subscription_count() > 0)
-    for b in range(3):
-        r.send(32 * b, *rc_block(32 * b))
-    assert spin_until(r.executor, lambda: len(r.strain) == 3)
+    r = three_estimates_held_for_0_1_s(rig, spin_until)
 
     far = round(96 * 1e9 / FS) + 10**14  # block 3, valid samples, stamped 1e5 s ahead
     for topic, data in zip(('voltage', 'current'), rc_block(96)):
