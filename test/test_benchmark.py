@@ -10,11 +10,12 @@ import math
 
 import pytest
 
+from de_bringup.benchmark.session import smoke_nodes
 from de_bringup.tools import de_benchmark as benchmark
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
-from de_self_sensing.ekf import compiled_available
+from de_self_sensing.ekf_filters import compiled_available
 
 pytestmark = pytest.mark.ros
 
@@ -23,7 +24,7 @@ EXPECTED = {
     'tube_bench_model_throughput', 'fft_estimator_throughput',
     'fft_estimator_throughput_batched',
     'stack_bench_model_throughput_20', 'stack_bench_model_throughput_1',
-    'ekf_lean_throughput', 'ekf_filterpy_throughput',
+    'ekf_unrolled_throughput', 'ekf_filterpy_throughput',
 } | ({'ekf_compiled_throughput'} if compiled_available() else set())
 
 
@@ -59,14 +60,14 @@ def test_unknown_measurement_is_refused(capsys):
 
 def test_several_rigs_run_in_one_graph_each_on_its_own_clock(namespace):
     rigs = (f'{namespace}_a', f'{namespace}_b')
-    spec = RunSpec(nodes=benchmark._smoke_nodes(1024.0, 32), duration=0.5, rigs=rigs)
+    spec = RunSpec(nodes=smoke_nodes(1024.0, 32), duration=0.5, rigs=rigs)
     assert spec.clock_topic(rigs[1]) == f'{rigs[1]}/clock'
     result = run(spec, log=lambda _: None)
     assert not result.interrupted and result.sim_time == pytest.approx(0.5)
 
 
 def test_several_rigs_are_checked():
-    nodes = benchmark._smoke_nodes(1024.0, 32)
+    nodes = smoke_nodes(1024.0, 32)
     with pytest.raises(RunError, match='distinct absolute'):
         RunSpec(nodes=nodes, duration=1.0, rigs=('/a', '/a'))
     with pytest.raises(RunError, match='cannot be recorded'):

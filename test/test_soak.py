@@ -8,8 +8,8 @@ of the run (after start-up allocations settle). Memory only: speed is the benchm
 
 import pytest
 
-from de_bringup.tools.de_benchmark import soak
-from de_bringup.tools.de_benchmark import soak_summary
+from de_bringup.benchmark.soak import soak
+from de_bringup.benchmark.soak import soak_summary
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.scenarios.run import get_scenario

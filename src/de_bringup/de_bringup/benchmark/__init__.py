@@ -1,0 +1,1 @@
+"""The measurements of ``de_benchmark``, one module each, and their table."""
