@@ -1,15 +1,15 @@
 """
 Rate-aware sensing model of the tubular actuator: the cubic z = f(C) plus low-passed terms.
 
-Paper: 000_5ecb031110125d4a.txt, Eq. (10) extended (beyond the paper). The static cubic of
-Eq. (10), fitted on the 0.05 Hz, 0-2 kV calibration sine, is exact only along that
+Paper: 000_5ecb031110125d4a.txt, tube Eq. (10) extended (beyond the paper). The static cubic of
+tube Eq. (10), fitted on the 0.05 Hz, 0-2 kV calibration sine, is exact only along that
 trajectory: VHB creeps, so the same capacitance belongs to different elongations depending
 on how long the tube has been held near it (measured on the bench: held at 1.4-1.6 kV, the
 closed loops' mean voltages, the tube settles 7-14 um off the cubic). The creep state is not
 observable from C at one instant, but it is a low-pass of the past, and so is its trace in
 C. This model adds first-order low-passed copies of the normalised capacitance::
 
-    x     = (C - C_ref) / C_scale                              (as in Eq. (10))
+    x     = (C - C_ref) / C_scale                              (as in tube Eq. (10))
     x_j  <- x_j + (1 - exp(-dt / tau_j)) (x - x_j)             (one update per estimate)
     z     = sum_k a_k x^k + sum_j g_j (x_j - x)                 (m)
 
@@ -51,7 +51,7 @@ class DynamicSensingModel:
     """
     z = cubic(x) + sum_j g_j (x_j - x), x_j first-order low-passes of x (module docstring).
 
-    :param static: the cubic of Eq. (10) (the steady-state curve), and the normalisation.
+    :param static: the cubic of tube Eq. (10) (the steady-state curve), and the normalisation.
     :param time_constants: tau_j, s, each in :data:`TIME_CONSTANT_RANGE`, ascending.
     :param gains: g_j, m per unit of normalised capacitance, one per time constant.
     """

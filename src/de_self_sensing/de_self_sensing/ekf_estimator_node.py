@@ -9,11 +9,11 @@ the time of the block's last sample and carrying its stream index, as the lockst
 
 ``feedback`` chooses what the estimate is built from:
 
-* ``estimate``: the EKF of Eq. (10)-(18) on the measured voltage and current (self-sensing);
-* ``sensor``: the paper's sensor-based comparison, the charge from the current (Eq. 10) and
-  the strain from the laser (``truth``), paired by the block's last index
-  (:class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator`). Same output topic, so a controller
-  does not know which one feeds it.
+* ``estimate``: the EKF of stack Eq. (10)-(18) on the measured voltage and current (self-sensing);
+* ``sensor``: the paper's sensor-based comparison, the charge from the current (stack
+  Eq. 10) and the strain from the laser (``truth``), paired by the block's last index
+  (:class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator`). Same output topic,
+  so a controller does not know which one feeds it.
 
 The estimator's material model (:class:`de_self_sensing.stack_material.StackParameters`) is
 set by read-only parameters of the same names (``youngs_modulus``, ``eta_e``, ``e1``,
@@ -25,7 +25,7 @@ the node at start with a message that names the parameter.
 
 Bad input never stops the node and never puts NaN into displacement, strain or energy:
 
-* below q_p,min the core predicts without correcting (Eq. 15); the estimate is published and
+* below q_p,min the core predicts without correcting (stack Eq. 15); the estimate is published and
   a throttled line says so;
 * a block with NaN/inf samples, voltage and current of different lengths, or a sample rate
   other than the ``sample_rate`` parameter is not fed to the filter; it is answered with the
@@ -36,13 +36,13 @@ Bad input never stops the node and never puts NaN into displacement, strain or e
   and not answered;
 * a gap in the stream indices (lost blocks, or a new index base after a resynchronisation)
   is counted (``stream_gap``) and the filter continues, but the current of the lost samples
-  is missing from the charge (Eq. 10), and no later sample repairs an integral: the first
-  block after the gap gives the charge again from its voltage, ``q_p = C_p v_p`` with the
-  strain at rest under the estimated load (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`);
-  when that and the integral differ by more than ``gap_charge_tolerance`` the charge and the
-  mechanical state are re-anchored there (``charge_reanchored``), else the integral is kept
-  (a load change during the gap moves the voltage too, and the integral is then the better
-  charge);
+  is missing from the charge (stack Eq. 10), and no later sample repairs an integral: the
+  first block after the gap gives the charge again from its voltage, ``q_p = C_p v_p`` with
+  the strain at rest under the estimated load
+  (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`); when that and the
+  integral differ by more than ``gap_charge_tolerance`` the charge and the mechanical state
+  are re-anchored there (``charge_reanchored``), else the integral is kept (a load change
+  during the gap moves the voltage too, and the integral is then the better charge);
 * real time: at start the node measures the filter's cost per block and per sample and says
   from what block size on it keeps up with ``sample_rate``; after the first 50 blocks it says
   how long they took against their sample time (a warning, counted as
@@ -123,17 +123,17 @@ TIMED_BLOCKS = 50  # blocks whose processing time is measured against their peri
 # names; defaults: Table 1, so a stack graph that does not set them keeps the paper's numbers):
 # name -> description with unit and the Table 1 value.
 MATERIAL = {
-    'youngs_modulus': 'Y of the elastic tension Eq. (3), Pa, > 0 (Table 1: 1.08e6)',
+    'youngs_modulus': 'Y of the elastic tension stack Eq. (3), Pa, > 0 (Table 1: 1.08e6)',
     'eta_e': 'viscosity eta_E, Pa s, >= 0 (Table 1: 490)',
     'e1': 'Maxwell stiffness E_1, Pa, > 0 (Table 1: 155e3)',
     'eta1': 'Maxwell viscosity eta_1, Pa s, > 0 (Table 1: 1.7e3)',
     'volume': 'transducer volume V, m^3, > 0 (Table 1: 1.4e-6)',
     'mass': 'accelerated mass m_B, kg, > 0 (Table 1: 0.5e-3)',
     'z0': 'initial height z_0, m, > 0; displacement = strain z_0 (Table 1: 9.6e-3)',
-    'tau_p': 'leakage time constant tau_p of Eq. (9)-(10), s, > 0 (Table 1: 24)',
-    'c_p0': 'initial capacitance C_p,0 of Eq. (7), F, > 0 (Table 1: 6e-9)',
-    'r_s': 'series resistance R_s of Eq. (12), ohm, >= 0 (Table 1: 135e3)',
-    'kappa': 'capacitance exponent kappa of Eq. (7), 1, > 0 (text: 1.85)',
+    'tau_p': 'leakage time constant tau_p of stack Eq. (9)-(10), s, > 0 (Table 1: 24)',
+    'c_p0': 'initial capacitance C_p,0 of stack Eq. (7), F, > 0 (Table 1: 6e-9)',
+    'r_s': 'series resistance R_s of stack Eq. (12), ohm, >= 0 (Table 1: 135e3)',
+    'kappa': 'capacitance exponent kappa of stack Eq. (7), 1, > 0 (text: 1.85)',
     'n_layers': 'number of layers N, >= 1 (Section 5.2: 192)',
 }
 
@@ -207,7 +207,7 @@ class EkfEstimatorNode(Node):
         # wall time spent on the first TIMED_BLOCKS blocks against their sample time
         self.cost = self._measure_cost(p['implementation']) if self._ekf is not None else None
         self._timed = [0, 0.0, 0]  # blocks, wall s spent, samples
-        self.unobservable = 0  # blocks whose last sample was not corrected (Eq. 15)
+        self.unobservable = 0  # blocks whose last sample was not corrected (stack Eq. 15)
         self.divergences = 0  # filter restarts after a non-physical state
 
         self._pub = self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
@@ -276,7 +276,7 @@ class EkfEstimatorNode(Node):
             'charge above which zeta_high applies, C (Section 5.2: 5e-6)',
             0.0, 1.0, read_only=False))
         d('min_charge', cfg.min_charge, float_param(
-            'q_p,min, C: below it the filter predicts without correcting (Eq. 15)',
+            'q_p,min, C: below it the filter predicts without correcting (stack Eq. 15)',
             0.0, 1.0, read_only=False))
         # the block's end: its stamp, and its stream index (max_stamp_step x sample_rate)
         declare_stamp_guard(self, 0.1, 'block end', 'stack: 50 us to 1 ms')
@@ -285,8 +285,8 @@ class EkfEstimatorNode(Node):
             '(block_too_long), not used and not answered', 1, 10_000_000))
         d('gap_charge_tolerance', 0.05, float_param(
             'after lost samples: largest relative difference between the charge integrated '
-            'across the gap and the charge the voltage gives at rest (Eq. 10, 12, 19) that keeps '
-            'the integral, 1 (0: always re-anchor; 0.05 ~ 2.7 % strain at kappa 1.85)',
+            'across the gap and the charge the voltage gives at rest (stack Eq. 10, 12, 19) that '
+            'keeps the integral, 1 (0: always re-anchor; 0.05 ~ 2.7 % strain at kappa 1.85)',
             0.0, 1.0))
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -481,7 +481,7 @@ class EkfEstimatorNode(Node):
                                   f'samples {self._next_index}..{first_index - 1} lost')
             self.get_logger().warning(
                 f'stream gap: samples {self._next_index}..{first_index - 1} never arrived '
-                f'({n} gaps so far); their current is missing from the charge (Eq. 10)',
+                f'({n} gaps so far); their current is missing from the charge (stack Eq. 10)',
                 throttle_duration_sec=LOG_THROTTLE)
             return first_index - self._next_index
         return None
@@ -499,7 +499,7 @@ class EkfEstimatorNode(Node):
             f'block ending at {last}: charge re-anchored from the measured voltage {after} '
             f'({n} so far): the integral gave '
             f'{resume.integrated:.4g} C, the voltage at rest {resume.measured:.4g} C '
-            '(Eq. 10, 12)', throttle_duration_sec=LOG_THROTTLE)
+            '(stack Eq. 10, 12)', throttle_duration_sec=LOG_THROTTLE)
 
     def _publish(self, est: EkfEstimate, last: int, stamp: Time) -> None:
         if not all(math.isfinite(x) for x in (est.strain, est.displacement, est.energy)):
@@ -510,7 +510,7 @@ class EkfEstimatorNode(Node):
             n = self.status.count('unobservable')
             self.get_logger().info(
                 f'charge {est.charge:.3g} C below q_p,min {self._config.min_charge:g} C '
-                f'(Eq. 15): predicting without correction ({n} blocks so far)',
+                f'(stack Eq. 15): predicting without correction ({n} blocks so far)',
                 throttle_duration_sec=5.0)
         msg = StrainEstimate(
             last_index=last, displacement=est.displacement, strain=est.strain,

@@ -4,10 +4,10 @@ The EKF self-sensing estimator of the DE stack transducer: the filters (no ROS h
 Hoffstadt & Maas (2019), Section 3 and Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``);
 the model they run on (stack Eq. 10-18) is :mod:`de_self_sensing.ekf_model`.
 
-5. Noise: ``R = 4 V^2`` (Table 1, R_w). ``Q = zeta Q_40`` with ``Q_40`` of Eq. (40);
+5. Noise: ``R = 4 V^2`` (Table 1, R_w). ``Q = zeta Q_40`` with ``Q_40`` of stack Eq. (40);
    ``zeta = 1e-3`` while the charge is at most 5 uAs and ``zeta = 1`` above (Section 5.2).
    The charge that selects zeta is the charge entering the prediction step.
-6. Observability, Eq. (15): ``det Q_B`` is proportional to ``q_p^4``, so the uncharged
+6. Observability, stack Eq. (15): ``det Q_B`` is proportional to ``q_p^4``, so the uncharged
    transducer is not observable. Below ``|q_p| < q_p,min`` the filter skips the correction
    (predict only: the model still says how the transducer relaxes under the estimated load)
    and reports it: :attr:`EkfEstimate.observable` is False and
@@ -63,7 +63,7 @@ from de_self_sensing.ekf_model import rest_charge_and_strain
 from de_self_sensing.ekf_model import transition_matrix
 from de_self_sensing.stack_material import StackParameters
 
-# Eq. (40) as printed (decimal commas read as points), zeta = 1.
+# stack Eq. (40) as printed (decimal commas read as points), zeta = 1.
 PAPER_PROCESS_NOISE: tuple[tuple[float, ...], ...] = (
     (4.8e-8, -1.7e-9, -2.2e-8, -9.3e-4),
     (-1.7e-9, 4.9e-5, 1.5e-4, 4.4e-1),
@@ -93,13 +93,13 @@ class EkfConfig:
 
     :param sample_rate: sample rate f_DSP of voltage and current, Hz, > 0 (20 kHz).
     :param measurement_noise: R, V^2, > 0 (Table 1: R_w = 4 V^2).
-    :param process_noise: Q of Eq. (40) at zeta = 1, symmetric 4x4, state order
+    :param process_noise: Q of stack Eq. (40) at zeta = 1, symmetric 4x4, state order
         (strain, strain rate, Maxwell strain, load tension); default: as printed (it is
         not positive semidefinite, see the module docstring).
     :param zeta_low: zeta at charges up to ``zeta_switch_charge`` (1e-3).
     :param zeta_high: zeta above ``zeta_switch_charge`` (1).
     :param zeta_switch_charge: charge above which ``zeta_high`` applies, C (5 uAs).
-    :param min_charge: q_p,min, C, >= 0: below it no correction (Eq. 15), default 0.3 uAs.
+    :param min_charge: q_p,min, C, >= 0: below it no correction (stack Eq. 15), default 0.3 uAs.
     :param initial_charge: charge on C_p at the first sample, C.
     :param initial_state: state at the start, (1, 1/s, 1, Pa).
     :param initial_covariance: diagonal of P at the start, all > 0.
@@ -230,7 +230,7 @@ class _EkfBase:
 
     def reset_state(self, strain: float | None = None) -> None:
         """
-        Restart the filter's state and covariance, keeping the integrated charge (Eq. 10).
+        Restart the filter's state and covariance, keeping the integrated charge (stack Eq. 10).
 
         The recovery from a diverged filter: the charge is a measurement, not an estimate,
         so it stays; the mechanical state restarts from the initial one (or at ``strain``)
@@ -249,16 +249,16 @@ class _EkfBase:
         """
         Resume the charge after ``missing`` samples never arrived; call before :meth:`step_block`.
 
-        The charge is the integral of the current (Eq. 10), and the current of the lost
+        The charge is the integral of the current (stack Eq. 10), and the current of the lost
         samples is lost with them: integrated across the gap, the charge misses whatever the
         power stage moved meanwhile (a stack charged to 27 mJ during lost blocks reads as
         uncharged), and no later sample repairs it. The measured voltage gives the charge
-        again, ``q_p = C_p v_p`` (Eq. 10, 12), but only together with a strain, which one
+        again, ``q_p = C_p v_p`` (stack Eq. 10, 12), but only together with a strain, which one
         voltage cannot separate from the charge: the strain is taken at rest under the load
         estimated before the gap (:func:`rest_charge_and_strain`). That is exact for a
         stack at rest and wrong by the strain a load change during the gap caused, so the
         integral is kept while the two charges agree within ``tolerance`` (the charge a few %
-        of strain explain, Eq. 7: d ln C_p = kappa d eps / (1 - eps)) and replaced when they
+        of strain explain, stack Eq. 7: d ln C_p = kappa d eps / (1 - eps)) and replaced when they
         do not: the charge and the strain are re-anchored at rest, the strain rate and
         Maxwell strain restart at 0 and the covariance at its initial value (the state after
         a gap is uncertain).
@@ -273,7 +273,8 @@ class _EkfBase:
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
-        decay = self._charge.decay ** max(int(missing), 0)  # Eq. (10) with the current unknown
+        # stack Eq. (10) with the current unknown
+        decay = self._charge.decay ** max(int(missing), 0)
         integrated = self._charge.charge * decay
         x = self._get_state()[0]
         measured, strain = rest_charge_and_strain(v, i, prm, cfg.sample_rate,
@@ -344,8 +345,8 @@ class _EkfBase:
         q_in[0] = self._q_prev
         q_in[1:] = q[:-1]
         zeta = np.where(np.abs(q_in) > cfg.zeta_switch_charge, cfg.zeta_high, cfg.zeta_low)
-        y = v - self.params.r_s * i  # Eq. (12): y_m = v_DE,m - R_s i_DE,m
-        observable = np.abs(q) >= cfg.min_charge  # Eq. (15)
+        y = v - self.params.r_s * i  # stack Eq. (12): y_m = v_DE,m - R_s i_DE,m
+        observable = np.abs(q) >= cfg.min_charge  # stack Eq. (15)
         self._run(q_in, q, y, observable, zeta)
         self._q_prev = float(q[-1])
         x, p = self._get_state()
@@ -387,7 +388,7 @@ class _EkfBase:
 
 
 class _StackEkf(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear Euler prediction of Eq. (13) as ``predict_x``."""
+    """filterpy's EKF with the nonlinear Euler prediction of stack Eq. (13) as ``predict_x``."""
 
     def __init__(self, params: StackParameters, dt: float) -> None:
         super().__init__(dim_x=4, dim_z=1)
@@ -429,7 +430,7 @@ class FilterpyEkf(_EkfBase):
             return np.array([[output(x[:, 0], qk, prm)]])
 
         for k in range(q.size):
-            kf.F = transition_matrix(kf.x[:, 0], q_in[k], prm, dt)  # Eq. (17)
+            kf.F = transition_matrix(kf.x[:, 0], q_in[k], prm, dt)  # stack Eq. (17)
             kf.Q = zeta[k] * self._q_noise
             kf.predict(u=q_in[k])
             if observable[k]:

@@ -9,7 +9,7 @@ calls the numba-compiled function on arrays, :class:`~de_self_sensing.ekf_filter
 calls its Python original (``run_block.py_func``) on lists of floats, so one text is the
 filter either way: the same operations in the same order (no ``fastmath``, so no
 reassociation and no fused multiply-adds are introduced), tested bit for bit against each
-other and against the filterpy reference (to 1e-12). Stack Eq. (2), (3) and (11) are
+other and against the filterpy reference (to 1e-12). Stack stack Eq. (2), (3) and (11) are
 inlined here for speed; those tests hold them equal to :mod:`de_self_sensing.stack_material`.
 The machine code is cached on disk beside this module (``cache=True``): the first run on a
 machine compiles it (about a second), later processes load it.
@@ -49,7 +49,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     :param q_in: charge entering each prediction (the previous sample's), C.
     :param q: charge at each sample, C.
     :param y: measured output v_DE,m - R_s i_DE,m at each sample, V.
-    :param observable: whether each sample is corrected (Eq. 15).
+    :param observable: whether each sample is corrected (stack Eq. 15).
     :param zeta: Q scaling of each prediction.
     :param x: state (strain, strain rate, Maxwell strain, load tension), updated.
     :param p: upper triangle of P, row-major (00 01 02 03 11 12 13 22 23 33), updated.
@@ -95,11 +95,11 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     for k in range(len(q)):
         uk = q_in[k]
         z = zeta[k]
-        # Prediction, Eq. (13) and (16)-(17), from the previous posterior.
+        # Prediction, stack Eq. (13) and (16)-(17), from the previous posterior.
         s = 1.0 - e
         inv_s = 1.0 / s
-        el = uk * uk * s ** kap * inv_vc  # beta sigma_el, Eq. (11)
-        sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # Eq. (2), (3)
+        el = uk * uk * s ** kap * inv_vc  # beta sigma_el, stack Eq. (11)
+        sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
         tg = tgam * inv_s
         dsig = sact - sl
         a = tg * (dsig * inv_s - y3 * (inv_s * inv_s + 2.0 * s) - kap * el * inv_s)
@@ -132,7 +132,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         p33 = p33 + z * q33
         if not observable[k]:
             continue
-        # Correction, Eq. (13) and (18), at the predicted state.
+        # Correction, stack Eq. (13) and (18), at the predicted state.
         s = 1.0 - e
         sk = s ** kap * inv_c0 * q[k]
         h = -kap * sk / s
@@ -198,9 +198,10 @@ def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
     """
     One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
 
-    The charge integration of Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
-    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of Eq. (12), the
-    observability of Eq. (15) and the Q scaling per sample, then :func:`run_block`.
+    The charge integration of stack Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
+    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack
+    Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
+    :func:`run_block`.
 
     :param v: measured terminal voltage, V, (n,).
     :param i: measured terminal current, A, (n,).

@@ -8,26 +8,26 @@ the strain, the strain rate, the Maxwell spring strain and the external load ten
 
 Structure (Fig. 3 of the paper):
 
-1. Charge from the current, outside the filter, Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
+1. Charge from the current, outside the filter, stack Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
    Discretised exactly for a current held over each sample period (zero-order hold):
    ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, ``a = exp(-T / tau_p)``. So ``q[k]``, the
    charge at sample k, contains the current up to sample k-1: the current sample ``i[k]`` is
    read as the mean current over ``[t_k, t_k + T)`` (the convention of ``bench_model.py``).
-2. Fourth-order model, Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
+2. Fourth-order model, stack Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
    (1, 1/s, 1, Pa) with the charge as input ``u = q_p`` and
    ``f = [d(eps)/dt, gamma_1 (sigma_act(q) - sigma_load) / (1 - eps),
    d(eps)/dt - E_1 / eta_1 eps_E1, 0]``; output
    ``y = g(x, q) = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
-   ``y_m = v_DE,m - R_s i_DE,m`` (Eq. 12).
-3. Jacobians: ``A = df/dx``, Eq. (16); ``c^T = dg/dx``, Eq. (18).
-4. Discretisation, Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
+   ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12).
+3. Jacobians: ``A = df/dx``, stack Eq. (16); ``c^T = dg/dx``, stack Eq. (18).
+4. Discretisation, stack Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
    explicit Euler step ``x_p = x + T f(x, q)``, so ``Phi`` is the exact Jacobian of the
    discrete map. The paper writes A "in the predicted state"; we evaluate ``Phi`` at the
    state it propagates from (the Welch & Bishop form the paper cites) and ``c^T`` at the
    predicted state; the difference is O(T). At 20 kHz the fastest pole of the linearised
    mechanics (about -1.2e4 1/s) gives ``|1 + s T|`` = 0.4, well inside Euler's stability.
 
-The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (Eq. 21).
+The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (stack Eq. 21).
 """
 
 from __future__ import annotations
@@ -47,11 +47,11 @@ class EkfError(ValueError):
 
 
 # ---------------------------------------------------------------------------------------
-# The model of Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
+# The model of stack Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
 
 def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
     """
-    f_qv(x, q) of Eq. (13).
+    f_qv(x, q) of stack Eq. (13).
 
     :param x: state (strain, strain rate, Maxwell strain, load tension).
     :param q: charge on C_p, C.
@@ -61,7 +61,7 @@ def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray
     e, ed, ee, sl = np.asarray(x, dtype=float)
     return np.array([
         ed,
-        float(mat.strain_acceleration(q, e, ed, ee, sl, params)),  # Eq. (13), row 2
+        float(mat.strain_acceleration(q, e, ed, ee, sl, params)),  # stack Eq. (13), row 2
         float(mat.maxwell_strain_rate(ed, ee, params)),
         0.0,  # d(sigma_load)/dt = 0 (disturbance model)
     ])
@@ -69,7 +69,7 @@ def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray
 
 def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
     """
-    A_qv = df_qv / dx of Eq. (16).
+    A_qv = df_qv / dx of stack Eq. (16).
 
     :param x: state (strain, strain rate, Maxwell strain, load tension).
     :param q: charge on C_p, C.
@@ -81,7 +81,7 @@ def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[n
     sigma_act = float(mat.actuator_tension(q, e, ed, ee, params))
     d_el = params.kappa * q * q * s ** (params.kappa - 1.0) / (params.volume * params.c_p0)
     a21 = g / s * ((sigma_act - sl) / s - float(mat.elastic_tension_slope(e, params))
-                   - d_el)  # Eq. (16)
+                   - d_el)  # stack Eq. (16)
     r = params.e1 / params.eta1
     return np.array([
         [0.0, 1.0, 0.0, 0.0],
@@ -93,7 +93,7 @@ def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[n
 
 def output(x: ArrayLike, q: float, params: StackParameters) -> float:
     """
-    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (Eq. 13).
+    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (stack Eq. 13).
 
     :param x: state; only the strain enters.
     :param q: charge on C_p, C.
@@ -105,21 +105,21 @@ def output(x: ArrayLike, q: float, params: StackParameters) -> float:
 
 def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
     """
-    c_qv^T = dg_qv / dx, shape (1, 4) (Eq. 18).
+    c_qv^T = dg_qv / dx, shape (1, 4) (stack Eq. 18).
 
     :param x: state; only the strain enters.
     :param q: charge on C_p, C.
     :param params: stack parameters.
     """
     e = float(np.asarray(x, dtype=float)[0])
-    h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # Eq. (18)
+    h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # stack Eq. (18)
     return np.array([[h, 0.0, 0.0, 0.0]])
 
 
 def predicted_state(x: ArrayLike, q: float, params: StackParameters,
                     dt: float) -> NDArray[np.float64]:
     """
-    The prediction step's state, x_p = x + T f(x, q): explicit Euler of Eq. (13).
+    The prediction step's state, x_p = x + T f(x, q): explicit Euler of stack Eq. (13).
 
     :param x: state at the previous sample.
     :param q: charge at the previous sample, C.
@@ -133,22 +133,22 @@ def predicted_state(x: ArrayLike, q: float, params: StackParameters,
 def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
                       dt: float) -> NDArray[np.float64]:
     """
-    Phi = I + A T (Eq. 17), the exact Jacobian of :func:`predicted_state`.
+    Phi = I + A T (stack Eq. 17), the exact Jacobian of :func:`predicted_state`.
 
     :param x: state at the previous sample.
     :param q: charge at the previous sample, C.
     :param params: stack parameters.
     :param dt: sample time T, s.
     """
-    return np.eye(4) + dt * state_jacobian(x, q, params)  # Eq. (17)
+    return np.eye(4) + dt * state_jacobian(x, q, params)  # stack Eq. (17)
 
 
 # ---------------------------------------------------------------------------------------
-# Charge from the current, Eq. (10).
+# Charge from the current, stack Eq. (10).
 
 class ChargeIntegrator:
     """
-    Charge on C_p from the measured current and the leakage, Eq. (10), exact under ZOH.
+    Charge on C_p from the measured current and the leakage, stack Eq. (10), exact under ZOH.
 
     :param tau_p: leakage time constant, s.
     :param sample_rate: sample rate, Hz.
@@ -156,7 +156,7 @@ class ChargeIntegrator:
     """
 
     def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
-        self.decay = math.exp(-1.0 / (sample_rate * tau_p))  # a, per sample, Eq. (10)
+        self.decay = math.exp(-1.0 / (sample_rate * tau_p))  # a, per sample, stack Eq. (10)
         self.gain = tau_p * (1.0 - self.decay)  # b = tau_p (1 - a), s
         self._q = float(initial_charge)
 
@@ -176,7 +176,7 @@ class ChargeIntegrator:
         :param current: current samples i[k], A, shape (n,).
         :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
         """
-        # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  Eq. (10)
+        # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  stack Eq. (10)
         after, _ = lfilter([self.gain], [1.0, -self.decay], current, zi=[self.decay * self._q])
         q = np.empty_like(after)
         q[0] = self._q
@@ -188,10 +188,10 @@ class ChargeIntegrator:
 def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
                         params: StackParameters, sample_rate: float) -> float:
     """
-    Charge on C_p at a block's first sample from its measured voltage, Eq. (10) and (12).
+    Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
 
-    Each sample k gives ``q_k = C_p(eps) v_p,k`` (Eq. 10) with ``v_p = v_DE - R_s i_DE``
-    (Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
+    Each sample k gives ``q_k = C_p(eps) v_p,k`` (stack Eq. 10) with ``v_p = v_DE - R_s i_DE``
+    (stack Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
     ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
     ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
     2 kV stack: 0.02 % of q_0).
@@ -218,9 +218,9 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
     Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
 
     One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
-    Eq. 10): the static force balance of Eq. (19) at the field energy of that charge closes
-    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain
-    at ``U = q^2 / (2 C_p)`` (Eq. 11, 19), iterated from ``strain``
+    stack Eq. 10): the static force balance of stack Eq. (19) at the field energy of that
+    charge closes the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` =
+    the static strain at ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
     (:func:`de_self_sensing.stack_material.rest_strain`).
 
     :param voltage: measured terminal voltage, V, shape (n,).

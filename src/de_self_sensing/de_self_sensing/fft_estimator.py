@@ -12,7 +12,7 @@ probe-frequency phasors of terminal voltage and current
 (:mod:`de_self_sensing.impedance`, shared with the sliding estimator).
 
 Windowing (Sec. III-B): samples at F_s = 1024 Hz, windows of N = 64 samples (62.5 ms) with
-50 % overlap (hop 32, one estimate every 31.25 ms). Eq. (11), F_n = (n - 1) F_s / N, puts the
+50 % overlap (hop 32, one estimate every 31.25 ms). tube Eq. (11), F_n = (n - 1) F_s / N, puts the
 32 Hz probe on MATLAB's FFT bin n = 3, i.e. the 0-based bin n - 1 = 2: exactly two probe
 periods per window, so a constant (DC) actuation voltage does not leak into the probe bin.
 
@@ -82,9 +82,9 @@ class FftEstimatorConfig:
     Windowing and probe settings of :class:`FftImpedanceEstimator`.
 
     :param sample_rate: F_s, Hz; paper 1024 Hz (Sec. III-B).
-    :param window: N, samples per window; paper 64 (Eq. 11).
+    :param window: N, samples per window; paper 64 (tube Eq. 11).
     :param hop: samples between window starts; paper 50 % overlap -> 32.
-    :param probe_frequency: F_n, Hz; paper 32 Hz (Eq. 11, n - 1 = 2).
+    :param probe_frequency: F_n, Hz; paper 32 Hz (tube Eq. 11, n - 1 = 2).
     :param detrend: polynomial trend removed with the probe: 'none', 'constant', 'linear'
         (default: the ramp of a slow actuation sine), 'quadratic'.
     :param method: 'fit' (joint least squares of probe and trend, default) or 'dft' (detrend,
@@ -146,7 +146,7 @@ class FftEstimatorConfig:
 
     @property
     def probe_bin(self) -> float:
-        """Probe frequency in FFT bins, F_n N / F_s (Eq. 11: n - 1 = 2 for the paper)."""
+        """Probe frequency in FFT bins, F_n N / F_s (tube Eq. 11: n - 1 = 2 for the paper)."""
         return self.probe_frequency * self.window / self.sample_rate
 
 

@@ -6,12 +6,12 @@ block by ``first_index``, feeds the windowed estimator (:mod:`de_self_sensing.ff
 the paper's 64-sample windows every 32 samples) or the sliding single-bin DFT
 (:mod:`de_self_sensing.sliding_dft`, ``estimator: sliding``), and publishes
 
-- ``capacitance``: every valid estimate (C and the series R of Eq. 2-5), stamped with the time
+- ``capacitance``: every valid estimate (C and the series R of tube Eq. 2-5), stamped with the time
   of its last sample;
 - ``strain``: once per block when a sensing model is configured: displacement, strain and
   capacitance of the newest valid estimate; strain rate, load, charge and energy are not
   estimated (NaN, as the message defines). ``sensing_model: cubic`` is the paper's static
-  z = f(C) (Eq. 10, :mod:`de_self_sensing.sensing_model`); ``dynamic`` adds low-passed terms
+  z = f(C) (tube Eq. 10, :mod:`de_self_sensing.sensing_model`); ``dynamic`` adds low-passed terms
   of C that carry the tube's creep (:mod:`de_self_sensing.dynamic_sensing_model`, beyond
   the paper): its low-passes advance with every valid estimate, a held block leaves them.
 
@@ -171,7 +171,7 @@ class FftEstimatorNode(Node):
         d = self.declare_parameter
         d('sample_rate', 1024.0, float_param('sample rate of the blocks, Hz', 1.0, 1e7))
         # the window's operators are N x N (a 2048-sample window: 32 MB each)
-        d('window', 64, int_param('samples per window N (Eq. 11); at most max_hold long',
+        d('window', 64, int_param('samples per window N (tube Eq. 11); at most max_hold long',
                                   4, 2048))
         d('hop', 32, int_param('samples between windows (windowed estimator)', 1, 2048))
         d('max_block_samples', 65536, int_param(
@@ -201,7 +201,7 @@ class FftEstimatorNode(Node):
         # the block's end: its stamp and its stream index
         declare_stamp_guard(self, 1.0, 'block end', 'tube: 31.25 ms')
         d('model_coefficients', [0.0], text_param(
-            'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (Eq. 10); '
+            'sensing model z = sum a_k x^k, x = (C - ref) / scale: a_0.. a_3, m (tube Eq. 10); '
             '[0.0] with ref 0: no model (capacitance only)'))
         d('model_capacitance_ref', 0.0, float_param(
             'sensing model C_ref (mid calibration range), F; 0: no model', 0.0, 1.0))
@@ -209,7 +209,7 @@ class FftEstimatorNode(Node):
             'sensing model C_scale (half calibration range), F', 1e-18, 1.0))
         d('model_length', 0.110, float_param('tube length strain refers to, m', 1e-6, 100.0))
         d('sensing_model', 'cubic', text_param(
-            'cubic (the paper: static z = f(C), Eq. 10) or dynamic (cubic plus low-passed '
+            'cubic (the paper: static z = f(C), tube Eq. 10) or dynamic (cubic plus low-passed '
             'terms of C, model_lowpass_*; de_calibrate --model dynamic fits it)'))
         d('model_lowpass_times', [0.0], text_param(
             'dynamic sensing model: low-pass time constants tau_j, s, ascending '

@@ -121,8 +121,8 @@ def impedance(p_v: NDArray[np.complex128], p_i: NDArray[np.complex128],
     """
     Impedance and capacitance of the series RC from probe phasors (tube Eq. 3-4).
 
-    ``Z = V / I`` (Eq. 3), ``C = -1 / (omega Im Z)`` (Eq. 4); R = Re Z. Division by a zero
-    current phasor gives inf/nan here, which :func:`judge` turns into a reason.
+    ``Z = V / I`` (tube Eq. 3), ``C = -1 / (omega Im Z)`` (tube Eq. 4); R = Re Z. Division by a
+    zero current phasor gives inf/nan here, which :func:`judge` turns into a reason.
 
     :param p_v: voltage phasors, V.
     :param p_i: current phasors, A.

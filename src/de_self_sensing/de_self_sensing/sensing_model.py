@@ -1,10 +1,10 @@
 """
 Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
 
-Paper: 000_5ecb031110125d4a.txt, Eq. (6)-(10) and Fig. 6. The tube's capacitance
-C = 2 pi eps_0 eps_r L / ln(R / r) (Eq. 6) changes with length and radii, which all follow the
-membrane thickness (Eq. 7-9), so the displacement is some function of C (Eq. 10); the paper
-fits a third-order polynomial to (C, z) pairs recorded under a 0.05 Hz, 0-2 kV sine
+Paper: 000_5ecb031110125d4a.txt, tube Eq. (6)-(10) and Fig. 6. The tube's capacitance
+C = 2 pi eps_0 eps_r L / ln(R / r) (tube Eq. 6) changes with length and radii, which all follow
+the membrane thickness (tube Eq. 7-9), so the displacement is some function of C (tube Eq. 10);
+the paper fits a third-order polynomial to (C, z) pairs recorded under a 0.05 Hz, 0-2 kV sine
 (Sec. III-C, Fig. 6), and reads strain on the 110 mm tube (Sec. III-A).
 
 Choices where the paper is silent:
@@ -44,7 +44,7 @@ class SensingModelError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class CubicSensingModel:
     """
-    Displacement from capacitance, z = sum_k a_k x^k, x = (C - C_ref) / C_scale (Eq. 10).
+    Displacement from capacitance, z = sum_k a_k x^k, x = (C - C_ref) / C_scale (tube Eq. 10).
 
     :param coefficients: a_0 .. a_d, m, ascending powers of x (d = 3 in the paper).
     :param capacitance_ref: C_ref, F, > 0 (mid-point of the calibration range).
@@ -129,7 +129,7 @@ class CubicSensingModel:
 
     def displacement(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
         """
-        Displacement for a capacitance (Eq. 10), m.
+        Displacement for a capacitance (tube Eq. 10), m.
 
         :param capacitance: C, F, scalar or array (extrapolates outside the calibration).
         """

@@ -25,9 +25,9 @@ class SensorBasedEstimator:
     """
     The paper's sensor-based comparison: the strain comes from the laser sensor.
 
-    The charge is integrated from the current exactly as in the EKF (Eq. 10); energy and
-    capacitance use the measured strain, ``U = q^2 / (2 C_p(eps_laser))`` (Eq. 7, 11). The
-    load comes from the static force balance Eq. (19), ``sigma_load = 2 U / V -
+    The charge is integrated from the current exactly as in the EKF (stack Eq. 10); energy and
+    capacitance use the measured strain, ``U = q^2 / (2 C_p(eps_laser))`` (stack Eq. 7, 11). The
+    load comes from the static force balance stack Eq. (19), ``sigma_load = 2 U / V -
     sigma_elast(eps)``, which ignores inertia, viscosity and the Maxwell element (correct
     in steady state only), or is NaN with ``static_load=False``. Strain rate and Maxwell
     strain are NaN; the covariance is empty.
@@ -35,7 +35,7 @@ class SensorBasedEstimator:
     :param params: stack parameters.
     :param sample_rate: sample rate of the current, Hz, > 0.
     :param initial_charge: charge at the first sample, C.
-    :param static_load: estimate the load from Eq. (19) (True) or report NaN.
+    :param static_load: estimate the load from stack Eq. (19) (True) or report NaN.
     """
 
     def __init__(self, params: StackParameters | None = None, sample_rate: float = 20.0e3,
@@ -65,9 +65,9 @@ class SensorBasedEstimator:
         prm = self.params
         q = float(self._charge.integrate(i)[-1])
         c_p = float(mat.capacitance(strain, prm))
-        energy = float(mat.energy_from_charge(q, strain, prm))  # Eq. (11)
+        energy = float(mat.energy_from_charge(q, strain, prm))  # stack Eq. (11)
         if self.static_load:
-            sigma = float(mat.static_load_tension(energy, strain, prm))  # Eq. (19)
+            sigma = float(mat.static_load_tension(energy, strain, prm))  # stack Eq. (19)
             force = sigma * float(mat.area(strain, prm))
         else:
             sigma = force = math.nan

@@ -15,32 +15,32 @@ the ``load`` topic.
 
 The model:
 
-* neo-Hookean elastic tension, Eq. (3):
+* neo-Hookean elastic tension, stack Eq. (3):
   ``sigma_elast = Y / 3 * (1 / (1 - eps) - (1 - eps)^2)`` [Pa]; its slope at eps = 0 is Y.
 * viscous tension ``eta_E * d(eps)/dt`` and a Maxwell element of stiffness ``E_1`` and
   viscosity ``eta_1`` whose spring strain obeys ``d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 *
-  eps_E1`` (Eq. 6, row 3); the Maxwell tension is ``E_1 * eps_E1``.
-* electrostatic tension from the field energy, Eq. (4) and (11):
+  eps_E1`` (stack Eq. 6, row 3); the Maxwell tension is ``E_1 * eps_E1``.
+* electrostatic tension from the field energy, stack Eq. (4) and (11):
   ``beta * sigma_el = 2 U / V = q^2 / (V * C_p(eps))`` [Pa]. The area ratio beta never
-  appears on its own: Eq. (4) defines the product, so it is not a parameter here.
-* actuator tension, Eq. (2): ``sigma_act = beta sigma_el - sigma_elast - eta_E d(eps)/dt -
+  appears on its own: stack Eq. (4) defines the product, so it is not a parameter here.
+* actuator tension, stack Eq. (2): ``sigma_act = beta sigma_el - sigma_elast - eta_E d(eps)/dt -
   E_1 eps_E1``.
-* capacitance, Eq. (7): ``C_p(eps) = C_p,0 / (1 - eps)^kappa``; parallel (leakage)
-  resistance, Eq. (8): ``R_p(eps) = R_p,0 (1 - eps)^kappa``, so that ``tau_p = R_p C_p`` is
-  constant, Eq. (9), and ``R_p,0 = tau_p / C_p,0`` = 4 GOhm.
-* transducer area, Eq. (21): ``A(eps) = A_0 / (1 - eps)`` with ``A_0 = V / z_0`` = 1.46 cm^2
+* capacitance, stack Eq. (7): ``C_p(eps) = C_p,0 / (1 - eps)^kappa``; parallel (leakage)
+  resistance, stack Eq. (8): ``R_p(eps) = R_p,0 (1 - eps)^kappa``, so that ``tau_p = R_p C_p`` is
+  constant, stack Eq. (9), and ``R_p,0 = tau_p / C_p,0`` = 4 GOhm.
+* transducer area, stack Eq. (21): ``A(eps) = A_0 / (1 - eps)`` with ``A_0 = V / z_0`` = 1.46 cm^2
   (volume conservation; the paper gives V and z_0, not A_0).
-* mechanics, Eq. (13) row 2: ``d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps)``
+* mechanics, stack Eq. (13) row 2: ``d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps)``
   with ``gamma_1 = V / (m_B z_0^2)`` = 30.4 m/kg.
-* static force balance, Eq. (19): ``2 U / V - sigma_elast(eps) = sigma_load``.
+* static force balance, stack Eq. (19): ``2 U / V - sigma_elast(eps) = sigma_load``.
 
 Parameter values (:class:`StackParameters` defaults) are Table 1 of the paper, read as
-printed (MODEL_NOTES.md checks them against Eq. 34): Y = 1.08 MPa, eta_E = 490 Pa s,
+printed (MODEL_NOTES.md checks them against stack Eq. 34): Y = 1.08 MPa, eta_E = 490 Pa s,
 E_1 = 155 kPa, eta_1 = 1.7 kPa s, V = 1.4 cm^3, m_B = 0.5 g, z_0 = N d_0 = 9.6 mm,
-tau_p = 24 s, C_p,0 = 6 nF, R_s = 135 kOhm. kappa = 1.85 is from the text after Eq. (7);
+tau_p = 24 s, C_p,0 = 6 nF, R_s = 135 kOhm. kappa = 1.85 is from the text after stack Eq. (7);
 N = 192 layers from Section 5.2 (so d_0 = 50 um, as Section 2 states).
 
-Where the paper is silent: the modulus is used in the tension Eq. (3) exactly as printed
+Where the paper is silent: the modulus is used in the tension stack Eq. (3) exactly as printed
 (``Y / 3``), so that the small-strain modulus is Y; the strain must stay below 1 (the
 functions return inf/nan beyond, they do not clip).
 """
@@ -76,7 +76,7 @@ class StackParameters:
     :param tau_p: leakage time constant tau_p = R_p C_p, s, > 0 (Table 1: 24 s).
     :param c_p0: initial capacitance C_p,0, F, > 0 (Table 1: 6 nF).
     :param r_s: series resistance R_s, ohm, >= 0 (Table 1: 135 kOhm).
-    :param kappa: capacitance exponent of Eq. (7), > 0 (text: 1.85).
+    :param kappa: capacitance exponent of stack Eq. (7), > 0 (text: 1.85).
     :param n_layers: number of layers N, >= 1 (Section 5.2: 192).
     """
 
@@ -112,7 +112,7 @@ class StackParameters:
 
     @property
     def gamma1(self) -> float:
-        """gamma_1 = V / (m_B z_0^2), m/kg (Eq. 13); 30.4 for Table 1."""
+        """gamma_1 = V / (m_B z_0^2), m/kg (stack Eq. 13); 30.4 for Table 1."""
         return self.volume / (self.mass * self.z0 * self.z0)
 
     @property
@@ -122,7 +122,7 @@ class StackParameters:
 
     @property
     def r_p0(self) -> float:
-        """Initial parallel resistance R_p,0 = tau_p / C_p,0, ohm (Eq. 9)."""
+        """Initial parallel resistance R_p,0 = tau_p / C_p,0, ohm (stack Eq. 9)."""
         return self.tau_p / self.c_p0
 
     @property
@@ -137,13 +137,13 @@ def _arr(value: ArrayLike) -> NDArray[np.float64]:
 
 def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
-    Neo-Hookean elastic tension sigma_elast(eps), Pa (Eq. 3).
+    Neo-Hookean elastic tension sigma_elast(eps), Pa (stack Eq. 3).
 
     :param eps: strain (compression positive), < 1.
     :param params: stack parameters.
     """
     s = 1.0 - _arr(eps)
-    return params.youngs_modulus / 3.0 * (1.0 / s - s * s)  # Eq. (3)
+    return params.youngs_modulus / 3.0 * (1.0 / s - s * s)  # stack Eq. (3)
 
 
 def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
@@ -159,74 +159,74 @@ def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np
 
 def capacitance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
-    Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (Eq. 7).
+    Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (stack Eq. 7).
 
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
-    return params.c_p0 / (1.0 - _arr(eps)) ** params.kappa  # Eq. (7)
+    return params.c_p0 / (1.0 - _arr(eps)) ** params.kappa  # stack Eq. (7)
 
 
 def parallel_resistance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
-    Leakage resistance R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (Eq. 8).
+    Leakage resistance R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (stack Eq. 8).
 
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
-    return params.r_p0 * (1.0 - _arr(eps)) ** params.kappa  # Eq. (8)
+    return params.r_p0 * (1.0 - _arr(eps)) ** params.kappa  # stack Eq. (8)
 
 
 def area(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
-    Transducer area A(eps) = A_0 / (1 - eps), m^2 (Eq. 21).
+    Transducer area A(eps) = A_0 / (1 - eps), m^2 (stack Eq. 21).
 
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
-    return params.area0 / (1.0 - _arr(eps))  # Eq. (21)
+    return params.area0 / (1.0 - _arr(eps))  # stack Eq. (21)
 
 
 def energy_from_charge(q: ArrayLike, eps: ArrayLike,
                        params: StackParameters) -> NDArray[np.float64]:
     """
-    Field energy U_c,diel = q^2 / (2 C_p(eps)), J (Eq. 11).
+    Field energy U_c,diel = q^2 / (2 C_p(eps)), J (stack Eq. 11).
 
     :param q: charge on C_p, C.
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
     q = _arr(q)
-    return 0.5 * q * q / capacitance(eps, params)  # Eq. (11)
+    return 0.5 * q * q / capacitance(eps, params)  # stack Eq. (11)
 
 
 def voltage_from_charge(q: ArrayLike, eps: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
     """
-    Voltage across C_p, v_p = q / C_p(eps), V (Eq. 12).
+    Voltage across C_p, v_p = q / C_p(eps), V (stack Eq. 12).
 
     :param q: charge on C_p, C.
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
-    return _arr(q) / capacitance(eps, params)  # Eq. (12)
+    return _arr(q) / capacitance(eps, params)  # stack Eq. (12)
 
 
 def electrostatic_tension_from_energy(energy: ArrayLike,
                                       params: StackParameters) -> NDArray[np.float64]:
     """
-    beta sigma_el = 2 U / V, Pa (Eq. 4).
+    beta sigma_el = 2 U / V, Pa (stack Eq. 4).
 
     :param energy: field energy U_c,diel, J.
     :param params: stack parameters.
     """
-    return 2.0 * _arr(energy) / params.volume  # Eq. (4)
+    return 2.0 * _arr(energy) / params.volume  # stack Eq. (4)
 
 
 def electrostatic_tension_from_charge(q: ArrayLike, eps: ArrayLike,
                                       params: StackParameters) -> NDArray[np.float64]:
     """
-    beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0), Pa (Eq. 11).
+    beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0), Pa (stack Eq. 11).
 
     :param q: charge on C_p, C.
     :param eps: strain, < 1.
@@ -239,7 +239,7 @@ def electrostatic_tension_from_charge(q: ArrayLike, eps: ArrayLike,
 def actuator_tension(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
                      params: StackParameters) -> NDArray[np.float64]:
     """
-    Actuator tension sigma_act, Pa (Eq. 2 with Eq. 11).
+    Actuator tension sigma_act, Pa (stack Eq. 2 with stack Eq. 11).
 
     :param q: charge on C_p, C.
     :param eps: strain, < 1.
@@ -248,13 +248,13 @@ def actuator_tension(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: 
     :param params: stack parameters.
     """
     return (electrostatic_tension_from_charge(q, eps, params) - elastic_tension(eps, params)
-            - params.eta_e * _arr(eps_rate) - params.e1 * _arr(eps_e1))  # Eq. (2)
+            - params.eta_e * _arr(eps_rate) - params.e1 * _arr(eps_e1))  # stack Eq. (2)
 
 
 def strain_acceleration(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
                         sigma_load: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
-    d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps), 1/s^2 (Eq. 13, row 2).
+    d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps), 1/s^2 (stack Eq. 13, row 2).
 
     :param q: charge on C_p, C.
     :param eps: strain, < 1.
@@ -270,7 +270,7 @@ def strain_acceleration(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e
 def maxwell_strain_rate(eps_rate: ArrayLike, eps_e1: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
     """
-    d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 eps_E1, 1/s (Eq. 6 and 13, row 3).
+    d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 eps_E1, 1/s (stack Eq. 6 and 13, row 3).
 
     :param eps_rate: strain rate, 1/s.
     :param eps_e1: Maxwell spring strain, 1.
@@ -282,7 +282,7 @@ def maxwell_strain_rate(eps_rate: ArrayLike, eps_e1: ArrayLike,
 def load_tension_from_force(force: ArrayLike, eps: ArrayLike,
                             params: StackParameters) -> NDArray[np.float64]:
     """
-    sigma_load = F / A(eps), Pa (Eq. 21).
+    sigma_load = F / A(eps), Pa (stack Eq. 21).
 
     :param force: tensile load force, N.
     :param eps: strain, < 1.
@@ -294,7 +294,7 @@ def load_tension_from_force(force: ArrayLike, eps: ArrayLike,
 def static_load_tension(energy: ArrayLike, eps: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
     """
-    Load tension that holds ``eps`` statically at field energy ``energy``, Pa (Eq. 19).
+    Load tension that holds ``eps`` statically at field energy ``energy``, Pa (stack Eq. 19).
 
     :param energy: field energy U_c,diel, J.
     :param eps: strain, < 1.
@@ -305,10 +305,10 @@ def static_load_tension(energy: ArrayLike, eps: ArrayLike,
 
 def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.0) -> float:
     """
-    Static strain at a given field energy and load tension, solving Eq. (19) for eps.
+    Static strain at a given field energy and load tension, solving stack Eq. (19) for eps.
 
     The energy is held fixed (not the voltage), so the strain dependence of C_p does not
-    enter: Eq. (4) gives the electrostatic tension from U alone.
+    enter: stack Eq. (4) gives the electrostatic tension from U alone.
 
     :param energy: field energy U_c,diel, J, >= 0.
     :param params: stack parameters.
@@ -319,7 +319,7 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
         raise MaterialError(msg)
-    # Eq. (19): sigma_elast(eps) = 2 U / V - sigma_load
+    # stack Eq. (19): sigma_elast(eps) = 2 U / V - sigma_load
     target = float(electrostatic_tension_from_energy(energy, params)) - sigma_load
 
     def residual(eps: float) -> float:
@@ -337,11 +337,11 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
 def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
                 strain: float = 0.0, sigma_load: float = 0.0) -> float:
     """
-    Static strain when the field energy itself depends on the strain (Eq. 19).
+    Static strain when the field energy itself depends on the strain (stack Eq. 19).
 
-    At a held voltage the energy is ``C_p(eps) v_p^2 / 2`` (Eq. 22), at a charge measured
-    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (Eq. 11): either way the strain is the
-    fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
+    At a held voltage the energy is ``C_p(eps) v_p^2 / 2`` (stack Eq. 22), at a charge measured
+    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (stack Eq. 11): either way the strain
+    is the fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
     ``strain`` (C_p moves by a few percent, so it converges in a handful of steps; at most 50).
 
     :param energy_at: the field energy U_c,diel at a strain, J.
@@ -363,8 +363,8 @@ def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
     """
     Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
 
-    Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (Eq. 22), solved by
-    :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (Eq. 7, 12).
+    stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22), solved by
+    :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (stack Eq. 7, 12).
 
     :param voltage: v_p, V, >= 0.
     :param params: stack parameters.

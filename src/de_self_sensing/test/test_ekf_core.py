@@ -1,4 +1,4 @@
-"""Tests of the EKF self-sensing estimator (ekf_model, ekf_filters, ekf_kernel), without de_hw_sim."""
+"""Tests of the stack EKF (ekf_model, ekf_filters, ekf_kernel, sensor-based), no de_hw_sim."""
 
 import math
 
