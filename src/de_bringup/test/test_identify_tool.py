@@ -1,6 +1,7 @@
 """de_identify: refusals, and a short real fit whose parameter file the bench takes."""
 
 import dataclasses
+import json
 
 import pytest
 
@@ -31,11 +32,16 @@ def test_bad_requests_are_refused(names, budget, match):
 
 
 def test_a_short_fit_writes_a_file_the_bench_takes(tmp_path, capsys):
-    out = tmp_path / 'tube.yaml'
-    assert identify_main(['--parameters', 'creep_modulus', '--max-evaluations', '2',
-                          '--no-validate', '--quiet', '--out', str(out)]) == 0
+    out, result = tmp_path / 'tube.yaml', tmp_path / 'ident.json'
+    argv = ['--parameters', 'creep_modulus', '--max-evaluations', '2', '--no-validate',
+            '--quiet', '--out', str(out), '--json', str(result)]
+    assert identify_main(argv) == 0
     text = capsys.readouterr().out
     assert 'sine_0.05' in text and 'cost' in text
+    assert 'evaluation   1:' not in text  # --quiet: no line per evaluation
+    assert f'`de_identify {" ".join(argv)}`' in out.read_text()  # the command, to rerun it
+    document = json.loads(result.read_text())
+    assert set(document['parameters']) == {'creep_modulus'}
     params = load_params_file(out, 'bench')
     assert set(params) == {'tube_creep_modulus'}
     options = {f.name for f in dataclasses.fields(ModelOptions)}

@@ -36,6 +36,7 @@ from de_bringup.analysis.series import read_series
 from de_bringup.bag.storage import bag_segments
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import recover_bag
+from de_bringup.tools.cli import fail
 
 
 def _fresh(path: Path, force: bool) -> Path:
@@ -363,8 +364,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except BagError as err:
-        print(f'de_bag: error: {err}', file=sys.stderr)
-        return 1
+        return fail('de_bag', err)
     except BrokenPipeError:
         return 0
 

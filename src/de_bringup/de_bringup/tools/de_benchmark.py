@@ -61,7 +61,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import json
 from pathlib import Path
 import sys
 import time
@@ -79,6 +78,9 @@ from de_bringup.benchmark.scaling import measure_scale
 from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.soak import measure_soak
 from de_bringup.graph.runner import RunError
+from de_bringup.tools.cli import command_line
+from de_bringup.tools.cli import fail
+from de_bringup.tools.cli import write_json
 
 MEASUREMENTS: dict[str, Callable[[BenchmarkSession], list[Row]]] = {
     'tube_rtf': measure_tube_rtf,
@@ -145,8 +147,7 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
             log(f'({k + 1}/{len(names)}) {name}')
             rows.extend(MEASUREMENTS[name](session))
     except RunError as err:
-        print(f'de_benchmark: error: {err}', file=sys.stderr)
-        return 1
+        return fail('de_benchmark', err)
     finally:
         session.close()
     print(format_table(rows))
@@ -156,11 +157,11 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     if args.json is not None:
         document = {
             'date': datetime.datetime.now().isoformat(timespec='seconds'),
-            'command': ['de_benchmark', *(sys.argv[1:] if argv is None else argv)],
+            'command': command_line('de_benchmark', argv),
             'quick': args.quick, 'machine': machine(),
             'rows': [dataclasses.asdict(r) for r in rows],
         }
-        args.json.write_text(json.dumps(document, indent=2) + '\n')
+        write_json(args.json, document)
     return 0
 
 

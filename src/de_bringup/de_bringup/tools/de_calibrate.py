@@ -27,6 +27,8 @@ from de_bringup.analysis.tube import Calibration
 from de_bringup.analysis.tube import fit_calibration
 from de_bringup.analysis.tube import load_tube_run
 from de_bringup.analysis.tube import plot_calibration
+from de_bringup.tools.cli import fail
+from de_bringup.tools.cli import refuse_existing
 from de_self_sensing.sensing_model import SensingModelError
 
 
@@ -82,16 +84,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
     out = args.out or args.bag / 'calibration.yaml'
     try:
-        for target in (out, args.plot):
-            if target is not None and target.exists() and not args.force:
-                raise BagError(f'{target} exists (use --force to overwrite)')
+        refuse_existing((out, args.plot), args.force)
         if args.skip < 0.0:
             raise BagError(f'--skip must be >= 0 s, got {args.skip}')
         cal = calibrate(args.bag, out, skip=args.skip, degree=args.degree, length=args.length,
                         plot=args.plot, model=args.model)
     except (BagError, SensingModelError, OSError) as err:
-        print(f'de_calibrate: error: {err}', file=sys.stderr)
-        return 1
+        return fail('de_calibrate', err)
     taus = ('' if cal.kind == 'cubic' else '; time constants ' + ', '.join(
         f'{tau:.4g}' for tau in cal.model.time_constants) + ' s')
     print(f'de_calibrate: {cal.kind} model, {cal.n_points} blocks, fit error '

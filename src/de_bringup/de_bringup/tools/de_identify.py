@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 from pathlib import Path
 import sys
 import time
@@ -26,6 +25,11 @@ from de_bringup.replica.tube_identify import identify
 from de_bringup.replica.tube_identify import Identification
 from de_bringup.replica.tube_identify import PARAMETERS
 from de_bringup.replica.tube_identify import TABLE_II
+from de_bringup.tools.cli import command_line
+from de_bringup.tools.cli import fail
+from de_bringup.tools.cli import progress
+from de_bringup.tools.cli import refuse_existing
+from de_bringup.tools.cli import write_json
 
 
 def format_identification(result: Identification) -> str:
@@ -88,28 +92,23 @@ def build_arg_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
     names = tuple(n.strip() for n in args.parameters.split(',') if n.strip())
-    for target in (args.out, args.json):
-        if target is not None and target.exists() and not args.force:
-            print(f'de_identify: error: {target} exists (use --force to overwrite)',
-                  file=sys.stderr)
-            return 1
+    try:
+        refuse_existing((args.out, args.json), args.force)
+    except OSError as err:
+        return fail('de_identify', err)
     start = time.monotonic()
     try:
         result = identify(names, max_evaluations=args.max_evaluations,
-                          validate=not args.no_validate,
-                          log=(lambda line: None) if args.quiet else
-                          (lambda line: print(line, flush=True)))
+                          validate=not args.no_validate, log=progress(args.quiet))
     except IdentifyError as err:
-        print(f'de_identify: error: {err}', file=sys.stderr)
-        return 1
-    command = 'de_identify ' + ' '.join(argv if argv is not None else sys.argv[1:])
+        return fail('de_identify', err)
     try:
-        write_parameter_file(result, args.out, command=command.strip())
+        write_parameter_file(result, args.out,
+                             command=' '.join(command_line('de_identify', argv)))
         if args.json is not None:
-            args.json.write_text(json.dumps(dataclasses.asdict(result), indent=2) + '\n')
+            write_json(args.json, dataclasses.asdict(result))
     except OSError as err:
-        print(f'de_identify: error: {err}', file=sys.stderr)
-        return 1
+        return fail('de_identify', err)
     print(format_identification(result))
     print(f'de_identify: {time.monotonic() - start:.0f} s; wrote {args.out}'
           + (f' and {args.json}' if args.json else ''))

@@ -15,6 +15,7 @@ from de_bringup.replica.tube_tune import format_sweep
 from de_bringup.replica.tube_tune import KI_GRID
 from de_bringup.replica.tube_tune import KP_GRID
 from de_bringup.replica.tube_tune import sweep
+from de_bringup.tools.cli import progress
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -43,8 +44,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
-    result = sweep(args.kp, args.ki, log=(lambda line: None) if args.quiet else
-                   (lambda line: print(line, flush=True)))
+    result = sweep(args.kp, args.ki, log=progress(args.quiet))
     print(format_sweep(result))
     kp, ki = result.best
     print(f'de_tune: best kp {kp:.3g} V/m, ki {ki:.3g} V/(m s): '
