@@ -86,8 +86,8 @@ def test_a_folder_of_bags_is_refused_and_nothing_in_it_changes(tmp_path):
 
 
 @pytest.mark.parametrize('case, message', [
-    ('missing', 'no such directory'),
-    ('file', 'is a file'),
+    ('missing', 'no such bag'),
+    ('file', 'is a file, not a bag: give the bag directory'),
     ('empty', 'not a bag directory'),
     ('user_files', 'not a bag directory'),
     ('bag_with_a_bag_inside', 'holds other bags (inner)'),

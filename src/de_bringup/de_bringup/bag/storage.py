@@ -868,14 +868,7 @@ def _recovery_sources(bag: Path) -> tuple[dict | None, str, list[tuple[Path, str
     :returns: (metadata or None, a note on unreadable metadata, [(file, state, listed count)]).
     :raises BagError: ``bag`` is missing, a file, not a bag directory or holds other bags.
     """
-    if not bag.exists():
-        raise BagError(f'{bag}: no such directory')
-    ros1 = ros1_bag_error(bag)
-    if ros1 is not None:
-        raise ros1
-    if not bag.is_dir():
-        raise BagError(f'{bag} is a file: give the bag directory (the one holding '
-                       'metadata.yaml and the .mcap or .db3 files)')
+    bag = _bag_directory(bag)
     entries = sorted(bag.iterdir(), key=lambda p: _segment_order(p.name))
     direct = [e for e in entries if _is_storage_file(e)]
     meta = bag / 'metadata.yaml'
