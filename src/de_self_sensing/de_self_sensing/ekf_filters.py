@@ -2,7 +2,8 @@
 The EKF self-sensing estimator of the DE stack transducer: the filters (no ROS here).
 
 Hoffstadt & Maas (2019), Section 3 and Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``);
-the model they run on (stack Eq. 10-18) is :mod:`de_self_sensing.ekf_model`.
+the model they run on (stack Eq. 10-18, items 1-4 of the structure of Fig. 3) is
+:mod:`de_self_sensing.ekf_model`; here the rest of it:
 
 5. Noise: ``R = 4 V^2`` (Table 1, R_w). ``Q = zeta Q_40`` with ``Q_40`` of stack Eq. (40);
    ``zeta = 1e-3`` while the charge is at most 5 uAs and ``zeta = 1`` above (Section 5.2).
