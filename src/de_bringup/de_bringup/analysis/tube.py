@@ -94,7 +94,17 @@ def load_tube_run(path: Path | str) -> TubeRun:
 
     :raises BagError: no ``truth`` in the bag (not a bench run).
     """
-    read = read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS)
+    return tube_run(read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS), path)
+
+
+def tube_run(read: dict[str, dict[str, np.ndarray]], path: Path | str) -> TubeRun:
+    """
+    The run from the series of ``TUBE_TOPICS`` (a topic the bag lacks: empty), read with
+    others in one pass (``read_topics(bag, {**TUBE_TOPICS, **SAMPLE_TOPICS}, optional=...)``).
+
+    :param path: the bag, for the error message.
+    :raises BagError: no ``truth`` messages (not a bench run).
+    """
     truth = read['/truth']
     if truth['t'].size == 0:
         raise BagError(f'{path}: no truth messages: not a bench run')
