@@ -24,7 +24,7 @@ from de_bringup.analysis.series import read_series
 from de_bringup.bag.storage import closing_bag
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
-from de_bringup.scenarios.tube import _open_loop_nodes
+from de_bringup.scenarios.tube import open_loop_nodes
 from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import Setpoint
@@ -40,7 +40,7 @@ DEEP = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 def open_loop_bag(tmp_path_factory):
     """A recorded open-loop tube run: 0-2 kV sine at 0.05 Hz, the paper's estimator."""
     bag = tmp_path_factory.mktemp('play') / 'open_loop'
-    result = run(RunSpec(nodes=_open_loop_nodes('sine', 0.05), duration=DURATION, bag=bag),
+    result = run(RunSpec(nodes=open_loop_nodes('sine', 0.05), duration=DURATION, bag=bag),
                  log=lambda _: None)
     assert not result.interrupted and result.counts['/capacitance'] > 50
     return bag
