@@ -25,9 +25,9 @@ from de_bringup.bag.storage import closing_bag
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
 from de_bringup.scenarios.tube import open_loop_nodes
-from de_controllers.setpoint_waveform_node import SETPOINT_QOS
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import Setpoint
+from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 from rosgraph_msgs.msg import Clock as ClockMsg
 

@@ -11,10 +11,10 @@ import math
 import pytest
 
 from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.tools import de_benchmark as benchmark
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
+from de_bringup.tools import de_benchmark as benchmark
 from de_self_sensing.ekf_filters import compiled_available
 
 pytestmark = pytest.mark.ros

@@ -23,7 +23,7 @@ from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
-from de_hw_sim.bench_node import DATA_QOS
+from de_node_common.qos import DATA_QOS
 
 pytestmark = pytest.mark.ros
 

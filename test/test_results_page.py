@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 from de_bringup.scenarios.reproduce import BEGIN
-from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import END
+from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import readme_block
 from de_bringup.scenarios.reproduce import readme_summary
 from de_bringup.scenarios.reproduce import summary_block

@@ -14,7 +14,7 @@ from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.tube import _closed_loop_nodes
+from de_bringup.scenarios.tube import closed_loop_nodes
 
 pytestmark = pytest.mark.ros
 
@@ -25,7 +25,7 @@ def test_tube_loop_soak_without_memory_growth(tmp_path):
     cal = load_params_file(cal_bag / 'calibration.yaml', 'fft_estimator')
     nodes = tuple(NodeSpec(n.executable, {**n.parameters, **cal})
                   if n.executable == 'fft_estimator' else n
-                  for n in _closed_loop_nodes({'shape': 'multisine'}, 'estimate'))
+                  for n in closed_loop_nodes({'shape': 'multisine'}, 'estimate'))
     result, samples = soak(nodes, 300.0, tmp_path / 'soak', every=0.5)
     assert result.sim_time >= 300.0 - 1e-6 and not result.interrupted
     rss_start, rss_end, _, _ = soak_summary(samples)

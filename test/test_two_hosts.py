@@ -27,6 +27,8 @@ import time
 import numpy as np
 import pytest
 
+from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import readings
 from de_bringup.bag.storage import closing_bag
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
@@ -34,12 +36,10 @@ from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import BENCH
+from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import PI_GAINS
 from de_bringup.scenarios.tube import SETPOINT_GRID
-from de_bringup.analysis.tube import load_tube_run
-from de_bringup.analysis.tube import readings
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

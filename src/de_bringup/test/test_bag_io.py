@@ -13,16 +13,16 @@ import pytest
 from rosbags.rosbag2 import Reader
 from rclpy.serialization import serialize_message
 
-from de_interfaces.msg import SampleBlock
-from de_bringup.bag.storage import BagError
+from de_bringup.analysis.series import read_series
+from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.storage import bag_segments
+from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_bringup.bag.storage import open_bag
 from de_bringup.bag.storage import recover_bag
 from de_bringup.bag.storage import RecoveredFile
-from de_bringup.analysis.series import read_series
-from de_bringup.analysis.series import topic_summary
+from de_interfaces.msg import SampleBlock
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 

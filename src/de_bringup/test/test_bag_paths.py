@@ -11,13 +11,13 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 from rclpy.serialization import serialize_message
 
-from de_interfaces.msg import SampleBlock
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import bag_segments
+from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
+from de_interfaces.msg import SampleBlock
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'

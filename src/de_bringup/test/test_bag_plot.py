@@ -13,13 +13,13 @@ import pytest
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 
+from de_bringup.bag.storage import BagWriter
+from de_bringup.bag.storage import interface_msg_dir
+from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import interface_msg_dir
-from de_bringup.bag.storage import make_typestore
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 START_NS = 1_765_831_947_000_000_000  # a wall-clock bag: Dec 15 2026, 20:52:27 UTC

@@ -16,12 +16,12 @@ import pytest
 from rclpy.serialization import serialize_message
 import yaml
 
-from de_interfaces.msg import SampleBlock
-from de_interfaces.msg import Setpoint
 from de_bringup.analysis.series import read_series
 from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
 from de_bringup.bag.storage import closing_bag
+from de_bringup.bag.storage import make_typestore
+from de_interfaces.msg import SampleBlock
+from de_interfaces.msg import Setpoint
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 SETPOINT = 'de_interfaces/msg/Setpoint'

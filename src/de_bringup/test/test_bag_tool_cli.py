@@ -8,9 +8,9 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 from rclpy.serialization import serialize_message
 
-from de_interfaces.msg import BenchTruth
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
+from de_interfaces.msg import BenchTruth
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 

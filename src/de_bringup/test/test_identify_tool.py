@@ -5,12 +5,12 @@ import json
 
 import pytest
 
-from de_bringup.tools.de_identify import main as identify_main
 from de_bringup.graph.runner import load_params_file
 from de_bringup.replica.tube_identify import identify
 from de_bringup.replica.tube_identify import IdentifyError
 from de_bringup.replica.tube_identify import objective
 from de_bringup.replica.tube_identify import TABLE_II
+from de_bringup.tools.de_identify import main as identify_main
 from de_hw_sim.models import ModelOptions
 
 

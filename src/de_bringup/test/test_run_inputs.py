@@ -10,9 +10,9 @@ import sys
 
 import pytest
 
-from de_bringup.graph.runner import parent_death_preexec
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.runner import parent_death_preexec
 from de_bringup.graph.runner import parse_value
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec

@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from de_bringup.tools.de_calibrate import main as calibrate_main
-from de_bringup.graph.runner import load_params_file
+from de_bringup.analysis.calibration import write_parameter_file
 from de_bringup.analysis.tube import error_percent
 from de_bringup.analysis.tube import fit_calibration
 from de_bringup.analysis.tube import TubeRun
-from de_bringup.tools.de_calibrate import write_parameter_file
+from de_bringup.graph.runner import load_params_file
+from de_bringup.tools.de_calibrate import main as calibrate_main
 
 
 def synthetic_run(n=2000, seed=0):

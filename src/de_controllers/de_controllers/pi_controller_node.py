@@ -65,17 +65,17 @@ from de_controllers.setpoint_queue import SetpointQueue
 from de_node_common import topics
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
-from de_node_common.qos import DATA_QOS
-from de_node_common.qos import SETPOINT_QOS
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
-from de_node_common.stamps import last_sample_ns
 from de_node_common.params import NodeParameterError
-from de_node_common.stamps import stamp_ns
 from de_node_common.params import text_param
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
+from de_node_common.stamp_guard import StampGuard
+from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
-from de_node_common.stamp_guard import StampGuard
 
 _BIG = 1.0e12
 # Parameters that make up the PiConfig (live changes rebuild it).

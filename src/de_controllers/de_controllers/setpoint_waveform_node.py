@@ -39,11 +39,11 @@ from de_node_common.params import check_choice
 from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import NodeParameterError
-from de_node_common.stamps import stamp_ns
 from de_node_common.params import text_param
 from de_node_common.qos import CLOCK_QOS
 from de_node_common.qos import SETPOINT_DEPTH
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
 _BIG = 1.0e12

@@ -73,17 +73,17 @@ from de_controllers.setpoint_queue import Target
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
-from de_self_sensing.stack_material import StackParameters
-from de_node_common.node_main import run_node
 from de_node_common import topics
-from de_node_common.qos import DATA_QOS
-from de_node_common.qos import SETPOINT_QOS
+from de_node_common.node_main import run_node
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
+from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SETPOINT_QOS
+from de_node_common.stamp_guard import StampGuard
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
-from de_node_common.stamp_guard import StampGuard
+from de_self_sensing.stack_material import StackParameters
 
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 

@@ -168,7 +168,7 @@ def wants_help(args: list[str] | None) -> bool:
     return any(arg in HELP_FLAGS for arg in plain[1:])
 
 
-def _value_text(value) -> str:
+def value_text(value) -> str:
     """A parameter value as it is written after ``-p NAME:=``."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
@@ -176,10 +176,10 @@ def _value_text(value) -> str:
         return repr(value)
     if isinstance(value, (bytes, bytearray)) or not hasattr(value, '__iter__'):
         return repr(value)
-    return '[' + ', '.join(_value_text(v) for v in value) + ']'
+    return '[' + ', '.join(value_text(v) for v in value) + ']'
 
 
-def _range_text(descriptor) -> str:
+def range_text(descriptor) -> str:
     """``range A .. B`` (``, step S``) of a descriptor, or ``''``."""
     for ranges, show in ((descriptor.floating_point_range, lambda x: f'{x:g}'),
                          (descriptor.integer_range, str)):
@@ -214,8 +214,8 @@ def parameter_help(node: Node, program: str) -> str:
     for name, param, descriptor in zip(names, node.get_parameters(names),
                                        node.describe_parameters(names)):
         kind = Parameter.Type(descriptor.type or param.type_.value).name.lower()
-        facts = [kind.replace('_', ' '), f'default {_value_text(param.value)}']
-        facts += [text for text in (_range_text(descriptor),) if text]
+        facts = [kind.replace('_', ' '), f'default {value_text(param.value)}']
+        facts += [text for text in (range_text(descriptor),) if text]
         if descriptor.read_only:
             facts.append('read-only')
         if descriptor.additional_constraints:

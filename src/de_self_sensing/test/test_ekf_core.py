@@ -5,13 +5,13 @@ import math
 import numpy as np
 import pytest
 
-from de_self_sensing import stack_material as mat
 from de_self_sensing import ekf_filters as ekf
 from de_self_sensing import ekf_model as model
-from de_self_sensing.stack_material import StackParameters
+from de_self_sensing import stack_material as mat
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfError
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
+from de_self_sensing.stack_material import StackParameters
 
 PRM = StackParameters()
 FS = 20.0e3

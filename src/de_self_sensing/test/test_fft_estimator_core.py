@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from de_self_sensing.fft_estimator import estimate_window
-from de_self_sensing.impedance import EstimatorConfigError
-from de_self_sensing.impedance import EstimatorInputError
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
+from de_self_sensing.impedance import EstimatorConfigError
+from de_self_sensing.impedance import EstimatorInputError
 from de_self_sensing.impedance import ImpedanceEstimate
 from de_self_sensing.impedance import NoEstimate
 

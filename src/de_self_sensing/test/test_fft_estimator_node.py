@@ -11,9 +11,9 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from de_node_common.params import NodeParameterError
 from de_node_common.qos import DATA_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
-from de_node_common.params import NodeParameterError
 
 pytestmark = pytest.mark.ros
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
+from de_self_sensing.fft_estimator import FftImpedanceEstimator
 from de_self_sensing.impedance import EstimatorConfigError
 from de_self_sensing.impedance import EstimatorInputError
-from de_self_sensing.fft_estimator import FftImpedanceEstimator
 from de_self_sensing.impedance import ImpedanceEstimate
 from de_self_sensing.impedance import NoEstimate
 from de_self_sensing.sliding_dft import SlidingDftConfig

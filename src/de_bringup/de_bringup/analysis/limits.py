@@ -54,6 +54,8 @@ from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.reader import messages
 from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import closing_bag
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 
 TUBE_RATE, STACK_RATE = 1024.0, 20000.0
 TUBE_COMMAND_MAX = 2000.0  # V
@@ -72,7 +74,6 @@ STACK_VOLTAGE_LIMIT = STACK_VOLTAGE_MAX + STACK_PACKET / (STACK_CAPACITANCE_0
                                                           * STACK_VOLTAGE_MAX)  # V
 STACK_CURRENT_MAX = STACK_PEAK_CURRENT_MAX / STACK_TURNS_RATIO  # A, secondary peak
 
-MODE_VOLTAGE, MODE_POWER = 0, 1  # ActuatorCommand
 TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
                 'voltage_p')
 NOT_MEASURED = {'stack': (), 'tube': ('force',), 'rc': ('displacement', 'strain', 'force')}

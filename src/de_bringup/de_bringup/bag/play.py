@@ -62,6 +62,7 @@ from de_node_common.node_main import default_discovery
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import StopSignals
+from de_node_common.qos import CLOCK_QOS
 
 # Keep-last depth where the bag does not know a topic's history (discovery gives none).
 PLAY_DEPTH = 1000
@@ -69,7 +70,6 @@ PLAY_DEPTH = 1000
 ANSWER_TOPICS = ('capacitance', 'strain', 'command')
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
-CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 _INFINITE_NS = 2 ** 63 - 1
 
 

@@ -30,11 +30,11 @@ from de_interfaces.msg import SampleBlock
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from de_node_common.node_main import run_node
 from de_node_common import topics
+from de_node_common.node_main import run_node
+from de_node_common.params import int_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import RECORD_QOS
-from de_node_common.params import int_param
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 

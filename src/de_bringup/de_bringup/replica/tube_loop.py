@@ -30,7 +30,7 @@ from de_hw_sim.tube_bench import TubeHvaBenchConfig
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
-from de_self_sensing.fft_estimator import ImpedanceEstimate
+from de_self_sensing.impedance import ImpedanceEstimate
 
 SAMPLE_RATE = 1024.0
 BLOCK_SIZE = 32

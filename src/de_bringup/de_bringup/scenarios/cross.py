@@ -42,16 +42,16 @@ import numpy as np
 
 from de_bringup.analysis import stack as sa
 from de_bringup.analysis import tube_ekf_fit
+from de_bringup.analysis.tube import load_samples
+from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import plot_tube_run
+from de_bringup.analysis.tube import self_sensing_error
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.scenarios.spec import Check
 from de_bringup.scenarios.spec import Scenario
 from de_bringup.scenarios.tube import BENCH as TUBE_BENCH
 from de_bringup.scenarios.tube import CALIBRATION
 from de_bringup.scenarios.tube import CALIBRATION_BENCH as TUBE_CALIBRATION_BENCH
-from de_bringup.analysis.tube import load_samples
-from de_bringup.analysis.tube import load_tube_run
-from de_bringup.analysis.tube import plot_tube_run
-from de_bringup.analysis.tube import self_sensing_error
 
 STACK_FS = 20000.0
 STRAIN_STEPS = (0.0, 0.1, 0.2)

@@ -17,16 +17,16 @@ from pathlib import Path
 import sys
 from typing import Callable
 
-from de_bringup.scenarios import cross as scenarios_cross
-from de_bringup.scenarios import smoke as scenarios_smoke
-from de_bringup.scenarios import stack as scenarios_stack
-from de_bringup.scenarios import tube as scenarios_tube
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunResult
 from de_bringup.graph.runner import RunSpec
+from de_bringup.scenarios import cross as scenarios_cross
+from de_bringup.scenarios import smoke as scenarios_smoke
+from de_bringup.scenarios import stack as scenarios_stack
+from de_bringup.scenarios import tube as scenarios_tube
 from de_bringup.scenarios.spec import Check  # noqa: F401 (re-exported for scenario modules)
 from de_bringup.scenarios.spec import Scenario
 

@@ -34,14 +34,16 @@ from typing import Callable
 
 import numpy as np
 
-from de_bringup.tools.de_calibrate import calibrate
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.scenarios.spec import Check
-from de_bringup.scenarios.spec import Scenario
+from de_bringup.analysis.calibration import calibrate
 from de_bringup.analysis.tube import load_samples
 from de_bringup.analysis.tube import load_tube_run
 from de_bringup.analysis.tube import plot_tube_run
 from de_bringup.analysis.tube import readings
+from de_bringup.graph.runner import NodeSpec
+from de_bringup.scenarios.spec import Check
+from de_bringup.scenarios.spec import Scenario
+from de_node_common.codes import QUANTITY_DISPLACEMENT
+from de_node_common.codes import QUANTITY_VOLTAGE
 
 SAMPLE_RATE = 1024.0
 BLOCK_SIZE = 32
@@ -64,7 +66,6 @@ IMPROVED_PI = {'kp': 0.5e6, 'ki': 5.0e6, 'preview': BLOCK_SIZE / SAMPLE_RATE}
 MULTISINE_DRIVE = {'shape': 'multisine', 'amplitudes': [500.0, 500.0],
                    'frequencies': [0.01, 0.05], 'phases': [-1.5707963267948966] * 2,
                    'offset': 1000.0}
-VOLTAGE, DISPLACEMENT = 2, 0  # de_interfaces/Setpoint quantities
 
 # Paper values, error %: Table II (open loop), Table III (closed loop) and Sec. IV on the
 # multi-sine of tube Eq. 12 ("The average tracking error is around 1.19%").
@@ -90,7 +91,7 @@ def open_loop_nodes(shape: str, frequency: float,
 
 def _voltage_driven_nodes(waveform: dict, bench: dict = BENCH) -> tuple[NodeSpec, ...]:
     """The nodes of a run whose setpoint is the amplifier's voltage, V (``waveform``)."""
-    waveform = {'quantity': VOLTAGE, **waveform, **SETPOINT_GRID}
+    waveform = {'quantity': QUANTITY_VOLTAGE, **waveform, **SETPOINT_GRID}
     return (NodeSpec('bench', bench), NodeSpec('fft_estimator', {}),
             NodeSpec('pi_controller', {'feedback': 'none'}),
             NodeSpec('setpoint_waveform', waveform))
@@ -109,7 +110,7 @@ def closed_loop_nodes(waveform: dict, feedback: str,
     return (NodeSpec('bench', BENCH), NodeSpec('fft_estimator', {}),
             NodeSpec('pi_controller', {'feedback': feedback, 'quantity': 'displacement',
                                        **pi}),
-            NodeSpec('setpoint_waveform', {'quantity': DISPLACEMENT, **waveform,
+            NodeSpec('setpoint_waveform', {'quantity': QUANTITY_DISPLACEMENT, **waveform,
                                            **SETPOINT_GRID}))
 
 

@@ -26,9 +26,9 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_node_common.node_main import _range_text
-from de_node_common.node_main import _value_text
+from de_node_common.node_main import range_text
 from de_node_common.node_main import ROS_PARAMETERS
+from de_node_common.node_main import value_text
 
 # Every node executable: name, package, 'module:Class'.
 NODES = (
@@ -90,8 +90,8 @@ def parameter_rows(node: Node) -> list[ParameterRow]:
             about += f' ({descriptor.additional_constraints})'
         rows.append(ParameterRow(
             name=name, kind=kind.replace('_', ' '),
-            default=_START_TIME.sub('YYYYMMDD_HHMMSS', _value_text(param.value)),
-            range=_range_text(descriptor), read_only=bool(descriptor.read_only),
+            default=_START_TIME.sub('YYYYMMDD_HHMMSS', value_text(param.value)),
+            range=range_text(descriptor), read_only=bool(descriptor.read_only),
             description=' '.join(about.split())))
     return rows
 

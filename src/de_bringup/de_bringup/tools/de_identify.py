@@ -20,9 +20,9 @@ import time
 import yaml
 
 from de_bringup.replica.tube_identify import HELD_OUT
-from de_bringup.replica.tube_identify import IdentifyError
-from de_bringup.replica.tube_identify import identify
 from de_bringup.replica.tube_identify import Identification
+from de_bringup.replica.tube_identify import identify
+from de_bringup.replica.tube_identify import IdentifyError
 from de_bringup.replica.tube_identify import PARAMETERS
 from de_bringup.replica.tube_identify import TABLE_II
 from de_bringup.tools.cli import command_line
