@@ -97,6 +97,12 @@ def _diff(ours, paper) -> str:
     return _fmt(None if ours is None or paper is None else ours - paper)
 
 
+def _metric_row(cells: list[str], ours, paper, sc, metric: str, doc: dict) -> str:
+    """A table row: the leading cells, ours, the paper's, the difference and the check."""
+    return '| ' + ' | '.join([*cells, _fmt(ours), _fmt(paper), _diff(ours, paper),
+                              _check_text(sc, metric, doc)]) + ' |'
+
+
 def _check_text(scenario: Scenario, metric: str, document: dict) -> str:
     rule = next((c for c in scenario.checks if c.metric == metric), None)
     if rule is None:
@@ -195,10 +201,8 @@ def summary_block(results: dict[str, dict]) -> str:
         for name in stack:
             doc, sc = results[name], get_scenario(name)
             for metric, paper in doc['paper'].items():
-                ours = doc['metrics'].get(metric)
-                lines.append(f'| `{name}` | {metric} | {_fmt(ours)} | {_fmt(paper)} | '
-                             f'{_diff(ours, paper)} | '
-                             f'{_check_text(sc, metric, doc)} |')
+                lines.append(_metric_row([f'`{name}`', metric], doc['metrics'].get(metric), paper,
+                                         sc, metric, doc))
         lines.append('')
     lines.append(END)
     return '\n'.join(lines)
@@ -280,10 +284,7 @@ def results_page(results: dict[str, dict], runs: dict[str, dict], *, command: st
                       f'`{run["bag"]}`.', '', '| metric | ours | paper | difference | check |',
                       '| --- | --- | --- | --- | --- |']
             for metric, ours in doc['metrics'].items():
-                paper_v = doc['paper'].get(metric)
-                lines.append(f'| {metric} | {_fmt(ours)} | {_fmt(paper_v)} | '
-                             f'{_diff(ours, paper_v)} | '
-                             f'{_check_text(sc, metric, doc)} |')
+                lines.append(_metric_row([metric], ours, doc['paper'].get(metric), sc, metric, doc))
             lines.append('')
             for fig in run['figures']:
                 lines += [f'![{name}]({figures_dir}/{fig})', '']
