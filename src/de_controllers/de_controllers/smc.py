@@ -211,7 +211,7 @@ class SlidingModeController:
         Take a new configuration while running, keeping an ongoing charge or discharge.
 
         The power being applied stays the previous command of the three-point law (stack
-        Eq. 39), so a live change does not cut a charge short; the history of S is
+        stack Eq. 39), so a live change does not cut a charge short; the history of S is
         forgotten, since the new omega_g or D may define S differently.
 
         :param config: the new configuration.

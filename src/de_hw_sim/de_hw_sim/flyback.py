@@ -1,13 +1,13 @@
 """
 Bidirectional flyback converter feeding a DE transducer: energy packets at sub-sample resolution.
 
-Source: 001_ecc4d4a109eb0710.txt, Eq. (5) and Sections 2, 4.2, 5.3-5.4. The converter moves one
-energy packet per switching period ``T_S``::
+Source: 001_ecc4d4a109eb0710.txt (Hoffstadt & Maas 2019), stack Eq. (5) and Sections 2, 4.2,
+5.3-5.4. The converter moves one energy packet per switching period ``T_S``::
 
-    p = +Delta U_max / T_S (charge), 0 (off), -Delta U_max / T_S (discharge)   # Eq. (5)
-    Delta U_max = L_m I_m,max^2 / 2                                           # Eq. (5)
+    p = +Delta U_max / T_S (charge), 0 (off), -Delta U_max / T_S (discharge)   # stack Eq. (5)
+    Delta U_max = L_m I_m,max^2 / 2                                           # stack Eq. (5)
 
-Eq. (5) as extracted prints ``L_m I_m,max / 2``; the physical law (energy in the magnetising
+stack Eq. (5) as extracted prints ``L_m I_m,max / 2``; the physical law (energy in the magnetising
 inductance at peak current) has the square and is used here. The capacitance receives
 ``p' = p - p_Re`` (Section 2), the electrode loss ``p_Re = R_s i^2`` taken with the average
 current ``i``, as the paper's power balance does.
@@ -27,7 +27,7 @@ a fixed ``T_S`` (power ~ ``I_m,max^2``) would quarter the power and put the 4 A 
 near 100 Hz. BCM is therefore modelled.
 
 The average winding current over a period follows from ``v_DE i = Delta U_max / T_S`` with
-``v_DE = v_p + R_s i`` (Eq. 12)::
+``v_DE = v_p + R_s i`` (stack Eq. 12)::
 
     charge:     (R_s / V_in) i^2 + (v_p / V_in + n) i - I_m,max / 2 = 0,   i > 0
     discharge: -(R_s / V_in) x^2 + (v_p / V_in + n) x - I_m,max / 2 = 0,   i = -x < 0
@@ -72,7 +72,7 @@ packets (1-3 per sample), not the individual current pulses.
 
 Command modes (``bench_model.Command``):
 
-- POWER: ``power`` +1 / 0 / -1 with ``peak_current`` ``I_m,max`` (Eq. 5, 35, 39).
+- POWER: ``power`` +1 / 0 / -1 with ``peak_current`` ``I_m,max`` (stack Eq. 5, 35, 39).
 - VOLTAGE: the converter's own hysteresis voltage control (Section 5.4, Hoffstadt and Maas
   2016): when ``|v* - v_p| > Delta v = 30 V`` the converter charges or discharges until the
   voltage reaches ``v*``, then idles. The voltage is sensed between packets, when the secondary
@@ -133,7 +133,7 @@ class FlybackConfig:
     """
     Parameters of the bidirectional flyback converter (effective BCM values, see module doc).
 
-    :param magnetizing_inductance: L_m, primary side, H (Eq. 5).
+    :param magnetizing_inductance: L_m, primary side, H (stack Eq. 5).
     :param input_voltage: primary (low-voltage side) supply V_in, V.
     :param turns_ratio: n = N_s / N_p, 1.
     :param max_energy: cut-off U_c,diel,max, J (Fig. 4); default 1/2 6 nF (3 kV)^2.
@@ -175,7 +175,7 @@ class FlybackConfig:
                    self.max_voltage * capacitance)
 
     def packet_energy(self, peak_current: float) -> float:
-        """Delta U_max = L_m I_m,max^2 / 2, J (Eq. 5)."""
+        """Delta U_max = L_m I_m,max^2 / 2, J (stack Eq. 5)."""
         return 0.5 * self.magnetizing_inductance * peak_current * peak_current
 
 
@@ -199,7 +199,7 @@ def packet(
     a = r / config.input_voltage
     b = v / config.input_voltage + config.turns_ratio
     c = 0.5 * peak_current
-    du = config.packet_energy(peak_current)  # Eq. (5), J
+    du = config.packet_energy(peak_current)  # stack Eq. (5), J
     if direction > 0:
         i = 2.0 * c / (b + math.sqrt(b * b + 4.0 * a * c))
         return i, du / ((v + r * i) * i)
@@ -256,7 +256,7 @@ class FlybackConverter:
 
     def average_power(self, voltage_p: float, peak_current: float, direction: int) -> float:
         """
-        Power p' into C_p when running continuously at ``voltage_p``, W (Eq. 5 less p_Re).
+        Power p' into C_p when running continuously at ``voltage_p``, W (stack Eq. 5 less p_Re).
 
         :param voltage_p: v_p, V.
         :param peak_current: I_m,max, A.

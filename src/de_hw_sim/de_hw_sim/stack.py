@@ -1,7 +1,7 @@
 """
 DE stack transducer: the electromechanical truth model of Hoffstadt & Maas (2019).
 
-Source: 001_ecc4d4a109eb0710.txt, Section 2, Eq. (2)-(9) and (10)-(12), Table 1. Strain
+Source: 001_ecc4d4a109eb0710.txt, Section 2, stack Eq. (2)-(9) and (10)-(12), Table 1. Strain
 ``eps`` is the compression strain ``eps_z = dz / z_0`` (positive when the stack gets
 thinner); the load tension ``sigma_load`` is positive in tension (it pulls the stack apart
 and lowers ``eps``). SI units throughout.
@@ -17,50 +17,51 @@ node (the terminal current ``i_DE``) and the external load force [N], tension po
 
 Equations::
 
-    sigma_elast = Y / 3 (1 / (1 - eps) - (1 - eps)^2)               # Eq. (3), Pa
-    C_p         = C_p0 / (1 - eps)^kappa                            # Eq. (7), F
-    R_p         = R_p0 (1 - eps)^kappa,  R_p C_p = tau_p            # Eq. (8), (9)
-    U           = q_p^2 / (2 C_p),  v_p = q_p / C_p                 # Eq. (11), (12)
-    beta sigma_el = c_el U / V,  c_el = 2                           # Eq. (4), Pa
-    sigma_act   = beta sigma_el - sigma_elast - eta_E eps_dot - E_1 eps_1   # Eq. (2)
-    sigma_load  = F_load / A(eps),  A(eps) = A_0 / (1 - eps),  A_0 = V / z_0  # Eq. (21)
-    d eps / dt      = eps_dot                                       # Eq. (6), row 1
-    d eps_dot / dt  = gamma_1 (sigma_act - sigma_load) / (1 - eps)  # Eq. (6), (13), (23)
-    d eps_1 / dt    = eps_dot - E_1 / eta_1 eps_1                   # Eq. (6), row 3
-    d q_p / dt      = i_p - q_p / tau_p                             # Eq. (10)
+    sigma_elast = Y / 3 (1 / (1 - eps) - (1 - eps)^2)               # stack Eq. (3), Pa
+    C_p         = C_p0 / (1 - eps)^kappa                            # stack Eq. (7), F
+    R_p         = R_p0 (1 - eps)^kappa,  R_p C_p = tau_p            # stack Eq. (8), (9)
+    U           = q_p^2 / (2 C_p),  v_p = q_p / C_p                 # stack Eq. (11), (12)
+    beta sigma_el = c_el U / V,  c_el = 2                           # stack Eq. (4), Pa
+    sigma_act   = beta sigma_el - sigma_elast - eta_E eps_dot - E_1 eps_1   # stack Eq. (2)
+    sigma_load  = F_load / A(eps),  A(eps) = A_0 / (1 - eps),  A_0 = V / z_0  # stack Eq. (21)
+    d eps / dt      = eps_dot                                       # stack Eq. (6), row 1
+    d eps_dot / dt  = gamma_1 (sigma_act - sigma_load) / (1 - eps)  # stack Eq. (6), (13), (23)
+    d eps_1 / dt    = eps_dot - E_1 / eta_1 eps_1                   # stack Eq. (6), row 3
+    d q_p / dt      = i_p - q_p / tau_p                             # stack Eq. (10)
 
-with ``gamma_1 = V / (m_B z_0^2)`` (Eq. 13).
+with ``gamma_1 = V / (m_B z_0^2)`` (stack Eq. 13).
 
 Reading of the paper, and what was chosen where it is silent or ambiguous:
 
-- Eq. (6) as extracted lost its first row (``d eps/dt = eps_dot``) and prints the second as
+- stack Eq. (6) as extracted lost its first row (``d eps/dt = eps_dot``) and prints the second as
   ``gamma_1 (eps_dot sigma_act - sigma_load) / (1 - eps)``. The row is derived here from the
   force balance instead: the mass ``m_B`` moved over ``z_0`` obeys
   ``m_B z_0 eps_ddot = (sigma_act - sigma_load) A(eps)`` with ``A(eps) = A_0 / (1 - eps)``
-  (Eq. 21), which is ``gamma_1 (sigma_act - sigma_load) / (1 - eps)``, the same as Eq. (13)
-  and Eq. (23) print. The stray ``eps_dot`` factor is an extraction artefact.
-- The electrical state is the charge ``q_p`` (Eq. 10), not the energy of Eq. (6). Eq. (6)'s
-  energy row ``dU/dt = -2 U (eps_dot / (1 - eps) + 1 / tau_p) + p'`` holds for ``kappa = 2``;
+  (stack Eq. 21), which is ``gamma_1 (sigma_act - sigma_load) / (1 - eps)``, the same as
+  stack Eq. (13) and (23) print. The stray ``eps_dot`` factor is an extraction artefact.
+- The electrical state is the charge ``q_p`` (stack Eq. 10), not the energy of stack Eq. (6).
+  Eq. (6)'s energy row ``dU/dt = -2 U (eps_dot / (1 - eps) + 1 / tau_p) + p'`` holds for ``kappa = 2``;
   with Table 1's ``kappa = 1.85`` the charge form gives
   ``dU/dt = v_p i_p - 2 U / tau_p - kappa U eps_dot / (1 - eps)`` exactly, and keeps the truth
-  consistent with the charge integration the self-sensing estimator does (Eq. 10-12).
-- The electrostatic tension is Eq. (4), ``2 U / V``, as the paper uses it in Eq. (11), (16),
+  consistent with the charge integration the self-sensing estimator does (stack Eq. 10-12).
+- The electrostatic tension is stack Eq. (4), ``2 U / V``, as the paper uses it in stack Eq. (11),
+(16),
   (19)-(21). With ``kappa != 2`` this is not the derivative of the field energy at constant
   charge (that would be ``kappa U / V``), so a stroke cycle at constant charge does not
   conserve energy exactly (a 7.5 % difference in the electromechanical coupling term).
   ``StackConfig.electrostatic_factor`` (``c_el``) keeps this choice in one place: 2.0 is the
   paper's model; set it to ``kappa`` for an energy-conserving plant (model mismatch studies).
-- ``sigma_load = F_load / A(eps)`` uses the deformed area of Eq. (21), as the brief and the
-  paper's Eq. (21) do.
+- ``sigma_load = F_load / A(eps)`` uses the deformed area of stack Eq. (21), as the brief and the
+  paper's stack Eq. (21) do.
 - ``R_s`` (Table 1, 135 kOhm) is carried in the config for the power stage and the terminal
-  voltage ``v_DE = v_p + R_s i_p`` (Eq. 12); it does not enter the state equations.
+  voltage ``v_DE = v_p + R_s i_p`` (stack Eq. 12); it does not enter the state equations.
 - Valid range: ``-0.5 < eps < 0.9``; outside it the integrator raises (the neo-Hookean law
   diverges at ``eps -> 1``).
 
 Parameter values (Table 1 unless stated): ``Y = 1.08 MPa``, ``eta_E = 490 Pa s``,
 ``E_1 = 155 kPa``, ``eta_1 = 1.7 kPa s``, ``V = 1.4 cm^3``, ``m_B = 0.5 g``,
 ``z_0 = N d_0 = 9.6 mm``, ``tau_p = 24 s``, ``C_p0 = 6 nF``, ``R_s = 135 kOhm``,
-``kappa = 1.85`` (Section 2, text after Eq. 7). Derived: ``gamma_1 = 30.4``,
+``kappa = 1.85`` (Section 2, text after stack Eq. 7). Derived: ``gamma_1 = 30.4``,
 ``A_0 = 1.458 cm^2``, ``R_p0 = tau_p / C_p0 = 4 GOhm``.
 
 Integration: :func:`rk4_step` is a classical fourth-order Runge-Kutta step over one sample with
@@ -82,15 +83,15 @@ response of time constant ``tau_d`` to a stepwise strain reference ``r`` (the pa
 drive dynamics; :class:`DriveConfig`)::
 
     eps_ddot = (r - eps) / tau_d^2 - 2 eps_dot / tau_d          # drive, solved exactly
-    d eps_1 / dt = eps_dot - E_1 / eta_1 eps_1                  # Eq. (6), row 3
-    d q_p / dt   = i_p - q_p / tau_p                            # Eq. (10)
-    F_load = A(eps) sigma_act - m_B z_0 eps_ddot                # Eq. (2), (6) solved for it
+    d eps_1 / dt = eps_dot - E_1 / eta_1 eps_1                  # stack Eq. (6), row 3
+    d q_p / dt   = i_p - q_p / tau_p                            # stack Eq. (10)
+    F_load = A(eps) sigma_act - m_B z_0 eps_ddot                # stack Eq. (2), (6) solved for it
 
 (tension positive). The transducer's force does not move the drive (it is stiff against the
 stack's few newtons), so the ``load_force`` input is ignored; the last row is the force
-balance of Eq. (6) solved for the load: in a blocked steady state (``eps = eps_dot = 0``,
+balance of stack Eq. (6) solved for the load: in a blocked steady state (``eps = eps_dot = 0``,
 ``eps_1 -> 0``) it is the blocking force ``F = A_0 2 U / V = 2 U / z_0`` (2.5 N at 12 mJ),
-the ``F_act = A sigma_act`` of Eq. (21). The drive's position and rate are advanced with the
+the ``F_act = A sigma_act`` of stack Eq. (21). The drive's position and rate are advanced with the
 closed-form solution of its critically damped response over each sub-step (the reference
 held), ``eps_1`` and ``q_p`` with RK4 using the drive's rate at the stage times.
 """
@@ -123,18 +124,18 @@ class StackConfig:
     """
     Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
 
-    :param youngs_modulus: Y, Pa (Eq. 3).
-    :param eta_e: eta_E, Pa s (Eq. 2).
-    :param e1: E_1, Pa (Eq. 2).
-    :param eta1: eta_1, Pa s (Eq. 6).
-    :param volume: V, m^3 (Eq. 4, 13).
-    :param mass: m_B, kg (Eq. 13).
+    :param youngs_modulus: Y, Pa (stack Eq. 3).
+    :param eta_e: eta_E, Pa s (stack Eq. 2).
+    :param e1: E_1, Pa (stack Eq. 2).
+    :param eta1: eta_1, Pa s (stack Eq. 6).
+    :param volume: V, m^3 (stack Eq. 4, 13).
+    :param mass: m_B, kg (stack Eq. 13).
     :param z0: z_0 = N d_0, m.
-    :param tau_p: leakage time constant tau_p = R_p C_p, s (Eq. 9).
-    :param c_p0: C_p,0, F (Eq. 7).
-    :param r_s: R_s, ohm (Eq. 12).
-    :param kappa: strain exponent of C_p and R_p, 1 (Eq. 7, 8).
-    :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V``, 1; 2 is Eq. (4),
+    :param tau_p: leakage time constant tau_p = R_p C_p, s (stack Eq. 9).
+    :param c_p0: C_p,0, F (stack Eq. 7).
+    :param r_s: R_s, ohm (stack Eq. 12).
+    :param kappa: strain exponent of C_p and R_p, 1 (stack Eq. 7, 8).
+    :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V``, 1; 2 is stack Eq. (4),
         ``kappa`` makes the coupling energy-conserving.
     """
 
@@ -156,17 +157,17 @@ class StackConfig:
 
     @property
     def gamma1(self) -> float:
-        """gamma_1 = V / (m_B z_0^2), m/kg (Eq. 13)."""
+        """gamma_1 = V / (m_B z_0^2), m/kg (stack Eq. 13)."""
         return self.volume / (self.mass * self.z0 ** 2)
 
     @property
     def area0(self) -> float:
-        """Undeformed transducer area A_0 = V / z_0, m^2 (Eq. 21)."""
+        """Undeformed transducer area A_0 = V / z_0, m^2 (stack Eq. 21)."""
         return self.volume / self.z0
 
     @property
     def r_p0(self) -> float:
-        """R_p,0 = tau_p / C_p,0, ohm (Eq. 8, 9)."""
+        """R_p,0 = tau_p / C_p,0, ohm (stack Eq. 8, 9)."""
         return self.tau_p / self.c_p0
 
 
@@ -174,7 +175,7 @@ def neo_hookean_tension(s, y3):
     """
     Neo-Hookean elastic tension sigma_elast = Y / 3 (1 / s - s^2), Pa (stack Eq. 3).
 
-    The one home of Eq. 3 here: plain floats (the integrators' hot path) or arrays.
+    The one home of stack Eq. 3 here: plain floats (the integrators' hot path) or arrays.
 
     :param s: 1 - eps_z, 1.
     :param y3: Y / 3, Pa.
@@ -184,7 +185,7 @@ def neo_hookean_tension(s, y3):
 
 def elastic_tension(strain: float | NDArray[np.float64], config: StackConfig):
     """
-    Neo-Hookean elastic tension sigma_elast(eps), Pa (Eq. 3).
+    Neo-Hookean elastic tension sigma_elast(eps), Pa (stack Eq. 3).
 
     :param strain: compression strain eps_z, 1.
     """
@@ -193,7 +194,7 @@ def elastic_tension(strain: float | NDArray[np.float64], config: StackConfig):
 
 def capacitance(strain: float | NDArray[np.float64], config: StackConfig):
     """
-    C_p(eps) = C_p,0 / (1 - eps)^kappa, F (Eq. 7).
+    C_p(eps) = C_p,0 / (1 - eps)^kappa, F (stack Eq. 7).
 
     :param strain: compression strain eps_z, 1.
     """
@@ -202,7 +203,7 @@ def capacitance(strain: float | NDArray[np.float64], config: StackConfig):
 
 def parallel_resistance(strain: float | NDArray[np.float64], config: StackConfig):
     """
-    R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (Eq. 8).
+    R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (stack Eq. 8).
 
     :param strain: compression strain eps_z, 1.
     """
@@ -211,7 +212,7 @@ def parallel_resistance(strain: float | NDArray[np.float64], config: StackConfig
 
 def field_energy(charge, strain, config: StackConfig):
     """
-    U_c,diel = q_p^2 / (2 C_p(eps)), J (Eq. 11).
+    U_c,diel = q_p^2 / (2 C_p(eps)), J (stack Eq. 11).
 
     :param charge: q_p, C.
     :param strain: eps_z, 1.
@@ -222,7 +223,7 @@ def field_energy(charge, strain, config: StackConfig):
 
 def load_tension(load_force, strain, config: StackConfig):
     """
-    sigma_load = F_load / A(eps) with A(eps) = A_0 / (1 - eps), Pa (Eq. 21).
+    sigma_load = F_load / A(eps) with A(eps) = A_0 / (1 - eps), Pa (stack Eq. 21).
 
     :param load_force: external load force, N, tension positive.
     :param strain: eps_z, 1.
@@ -233,7 +234,7 @@ def load_tension(load_force, strain, config: StackConfig):
 
 def electrostatic_tension(charge, strain, config: StackConfig):
     """
-    beta sigma_el = c_el U / V, Pa (Eq. 4 with c_el = 2, Eq. 11).
+    beta sigma_el = c_el U / V, Pa (stack Eq. 4 with c_el = 2, stack Eq. 11).
 
     :param charge: q_p, C.
     :param strain: eps_z, 1.
@@ -271,8 +272,8 @@ def actuation_tension(
     """
     sigma_act = beta sigma_el - sigma_elast - eta_E eps_dot - E_1 eps_1, Pa (stack Eq. 2).
 
-    With ``beta sigma_el = c_el q^2 (1 - eps)^kappa / (2 C_p0 V)`` (Eq. 4, 7, 11) and
-    sigma_elast of Eq. 3; plain floats.
+    With ``beta sigma_el = c_el q^2 (1 - eps)^kappa / (2 C_p0 V)`` (stack Eq. 4, 7, 11) and
+    sigma_elast of stack Eq. 3; plain floats.
 
     :param s: 1 - eps_z, 1.
     :param eps_dot: strain rate, 1/s.
@@ -300,11 +301,11 @@ def derivatives_scalar(
     :param k: flattened parameters.
     """
     s = 1.0 - eps
-    sigma_act = actuation_tension(s, eps_dot, eps_1, q, k)  # Eq. (2), Pa
-    sigma_load = load_force * s * k.inv_area  # Eq. (21), Pa
-    eps_ddot = k.gamma1 * (sigma_act - sigma_load) / s  # Eq. (6)/(13), 1/s^2
-    eps_1_dot = eps_dot - k.e1_over_eta1 * eps_1  # Eq. (6), 1/s
-    q_dot = current - q * k.inv_tau  # Eq. (10), A
+    sigma_act = actuation_tension(s, eps_dot, eps_1, q, k)  # stack Eq. (2), Pa
+    sigma_load = load_force * s * k.inv_area  # stack Eq. (21), Pa
+    eps_ddot = k.gamma1 * (sigma_act - sigma_load) / s  # stack Eq. (6)/(13), 1/s^2
+    eps_1_dot = eps_dot - k.e1_over_eta1 * eps_1  # stack Eq. (6), 1/s
+    q_dot = current - q * k.inv_tau  # stack Eq. (10), A
     return eps_dot, eps_ddot, eps_1_dot, q_dot
 
 
@@ -312,7 +313,7 @@ def derivatives(
     t: float, x: NDArray[np.float64], u: NDArray[np.float64], config: StackConfig
 ) -> NDArray[np.float64]:
     """
-    State derivative f(t, x, u, params) -> x_dot (Eq. 6, 10), for solve_ivp and analysis.
+    State derivative f(t, x, u, params) -> x_dot (stack Eq. 6, 10), for solve_ivp and analysis.
 
     :param t: time, s (unused: the model is time-invariant).
     :param x: state [eps, eps_dot, eps_1, q_p] in 1, 1/s, 1, C.
@@ -376,7 +377,7 @@ class _SampledStack:
         return np.array([self.eps, self.eps_dot, self.eps_1, self.q])
 
     def capacitance(self) -> float:
-        """C_p at the present strain, F (Eq. 7)."""
+        """C_p at the present strain, F (stack Eq. 7)."""
         return self.config.c_p0 / (1.0 - self.eps) ** self.config.kappa
 
 
@@ -442,7 +443,8 @@ def static_strain(
     constant_capacitance: bool = False,
 ) -> float:
     """
-    Static compression strain at a held voltage v_p and load (Eq. 19 with Eq. 3, 4, 7, 21).
+    Static compression strain at a held voltage v_p and load (stack Eq. 19 with stack Eq. 3, 4, 7,
+    21).
 
     Solves ``c_el U / V = sigma_elast(eps) + F / A(eps)`` with ``U = C_p(eps) v_p^2 / 2``.
 
@@ -577,7 +579,7 @@ class HeldStackIntegrator(_SampledStack):
         """
         Force the drive exerts on the stack (the load cell), N, tension positive.
 
-        ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (Eq. 2, 6, 21) at the present state.
+        ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (stack Eq. 2, 6, 21) at the present state.
         """
         s = 1.0 - self.eps
         sigma_act = actuation_tension(s, self.eps_dot, self.eps_1, self.q, self.coefficients)

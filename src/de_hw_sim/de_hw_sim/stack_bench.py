@@ -26,10 +26,10 @@ Measurements (Section 5.1):
 - ``current``: ``i_DE`` through the 1 kOhm shunt, the sample average (an anti-aliased 20 kHz
   ADC sees the packet pulses averaged), plus white noise ``current_noise`` = 2 uA RMS (the
   paper gives none: 2 mV on the shunt, a few LSB of a 16-bit +-10 V ADC; it adds
-  ``R_s sigma_i = 0.27 V`` to the EKF output ``v_DE - R_s i_DE`` of Eq. 12, so the voltage
-  probe keeps dominating ``R_qv = 4 V^2``, and integrated over 1 s by Eq. 10 it is a charge
+  ``R_s sigma_i = 0.27 V`` to the EKF output ``v_DE - R_s i_DE`` of stack Eq. 12, so the voltage
+  probe keeps dominating ``R_qv = 4 V^2``, and integrated over 1 s by stack Eq. 10 it is a charge
   error of 14 nC, 0.1 % of 12 uC).
-- ``voltage``: ``v_DE = v_p + R_s i_DE`` (Eq. 12), the sample average of the terminal voltage
+- ``voltage``: ``v_DE = v_p + R_s i_DE`` (stack Eq. 12), the sample average of the terminal voltage
   (``v_p`` at mid-sample), plus white noise ``voltage_noise`` = 2 V RMS: ``R_qv = 4 V^2`` of
   Section 5.2 is read as the variance of the measured terminal voltage (Testec TT-SI 9010).
 - truth (:class:`de_hw_sim.bench_model.Truth`, the state at the block's last sample
@@ -241,7 +241,7 @@ class StackFlybackBench:
         for j in range(n):
             eps = stack.eps
             q0 = stack.q
-            c_p = stack.capacitance()  # Eq. (7), F
+            c_p = stack.capacitance()  # stack Eq. (7), F
             if j == n - 1:
                 eps_last, q_last, c_last = eps, q0, c_p
                 if held:
@@ -249,7 +249,7 @@ class StackFlybackBench:
             i = run(dt, q0, c_p, mode, power, v_set, peak) * inv_dt  # sample average, A
             step(i, force)
             i_out[j] = i
-            v_out[j] = 0.5 * (q0 + stack.q) / c_p + r_s * i  # Eq. (12), sample average
+            v_out[j] = 0.5 * (q0 + stack.q) / c_p + r_s * i  # stack Eq. (12), sample average
         self.sample_index += n
         if cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0:
             noise = self._signal_rng.standard_normal((n, 2))
@@ -286,5 +286,5 @@ class StackFlybackBench:
 
     @property
     def energy(self) -> float:
-        """Field energy U_c,diel at the next sample, J (Eq. 11)."""
+        """Field energy U_c,diel at the next sample, J (stack Eq. 11)."""
         return 0.5 * self.stack.q ** 2 / self.stack.capacitance()

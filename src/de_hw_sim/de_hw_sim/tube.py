@@ -12,10 +12,10 @@ Geometry and capacitance
 Table I's values are read as the rest state (0 V, 20 g load): mean radius 7.5 mm, wall
 thickness 0.254 mm, electroded ("active") height 80 mm, inside a free tube length of
 110 mm under the load (Sec. III.A). The capacitance is the cylindrical capacitor of
-Eq. (6)-(7), ``C = 2 pi eps_0 eps_r L / ln(R_o / R_i)`` with ``R_o,i = R -+ H / 2``: 0.618 nF
+tube Eq. (6)-(7), ``C = 2 pi eps_0 eps_r L / ln(R_o / R_i)`` with ``R_o,i = R -+ H / 2``: 0.618 nF
 at rest with eps_r = 4.7 (MODEL_NOTES.md). eps_r = 4.7 is the usual value for acrylic VHB
 (4.5-4.8 at low frequency in the literature), inside Table I's 2-10; it is taken constant
-(the paper assumes so below Eq. (6)).
+(the paper assumes so below tube Eq. (6)).
 
 Paper silent / ambiguous, and the choice made here:
 
@@ -57,7 +57,7 @@ N/m tube would ring near 8 Hz, but the axial dashpot makes the pair overdamped):
     dxi/dt       = (l1 - xi) / tau_c
 
 Two creep time scales (axial creep ``tau_c`` and the slower hoop mode) make the C-z
-relation rate dependent: a cubic ``z = f(C)`` (Eq. (10)) fitted at one frequency is best
+relation rate dependent: a cubic ``z = f(C)`` (tube Eq. (10)) fitted at one frequency is best
 there and worse at others, as in Table II. The parameter values (``mu_set`` 38 kPa,
 ``k_c`` 7.5 kPa, ``tau_c`` 10 s, ``eta_1`` 25 kPa s, ``eta_2`` 60 kPa s) were chosen by
 hand for: static z(2 kV) of 0.67 mm, so that the paper's 0.6 mm reference peaks are
@@ -69,7 +69,7 @@ fit errors. Why ``k_c`` is small: axial creep at free hoop stress is uniaxial
 millimetre of the Maxwell-stress mode; creep is therefore what a static cubic cannot see.
 With 25 kPa (a third of the short-time stiffness) a held 2 kV plateau (square wave) or a
 closed loop that holds 1.1-2 kV sat 2-8 % of the range off the 0.05 Hz calibration
-curve, against the paper's 0.93 % (square) and 1.19 % (Eq. (12)); 7.5 kPa keeps the
+curve, against the paper's 0.93 % (square) and 1.19 % (tube Eq. (12)); 7.5 kPa keeps the
 creep-driven rate dependence at 0.02 Hz without that offset. They are identified values,
 not measured VHB data.
 Neo-Hookean suffices: the actuation increments are below 1 % and I1 - 3 = 0.35 at rest,
@@ -80,15 +80,15 @@ Integration: exponential Euler with the Jacobian frozen at the rest state,
 with the voltage held over the sample. It is exact for the linearised model and stable
 for any step; the nonlinear residual enters through ``f`` at every step.
 
-Electrical port (Fig. 1 (a), Eq. (1)-(5))
+Electrical port (Fig. 1 (a), tube Eq. (1)-(5))
 -----------------------------------------
 Two electrode resistances R_e in series with C, leakage R_l across C. DC divider
-``v_p = R_l / (2 R_e + R_l) v`` (Eq. (1)). Choices:
+``v_p = R_l / (2 R_e + R_l) v`` (tube Eq. (1)). Choices:
 
 * ``R_e`` = 100 kOhm per electrode: graphite powder on VHB has a sheet resistance of tens
   to hundreds of kOhm/sq; contacted at one ring, the 80 mm x 47 mm electrode gives tens of
   kOhm to a few hundred. 2 R_e C = 0.12 ms, so the port corner (1.3 kHz) is far above the
-  probe, but 2 R_e is 2.5 % of the 8.1 MOhm probe reactance: Eq. (3)'s R is measurable.
+  probe, but 2 R_e is 2.5 % of the 8.1 MOhm probe reactance: tube Eq. (3)'s R is measurable.
 * ``R_l`` = 1e12 Ohm: VHB volume resistivity ~1.5e13 Ohm m over 3.8e-3 m^2 and 0.254 mm;
   R_l C = 620 s, 2 nA at 2 kV.
 
@@ -136,8 +136,8 @@ class TubeConfig:
     :param prestretch: axial stretch of the rest state, 1 (Sec. III.A: 37.5 % -> 1.375).
     :param relative_permittivity: eps_r, 1 (Table I: 2-10; 4.7 for VHB).
     :param load_mass: the hanging load, kg (Sec. III.A: 20 g).
-    :param electrode_resistance: R_e of each electrode, ohm (Fig. 1, Eq. (1)).
-    :param leakage_resistance: R_l across C, ohm (Fig. 1, Eq. (1)).
+    :param electrode_resistance: R_e of each electrode, ohm (Fig. 1, tube Eq. (1)).
+    :param leakage_resistance: R_l across C, ohm (Fig. 1, tube Eq. (1)).
     :param set_modulus: mu_set of the network relaxed in the rest state, Pa.
     :param creep_modulus: k_c of the axial creep branch, Pa.
     :param creep_time: tau_c of the axial creep branch, s.
@@ -185,7 +185,7 @@ class TubeConfig:
 
     @property
     def series_resistance(self) -> float:
-        """2 R_e, ohm (Eq. (1))."""
+        """2 R_e, ohm (tube Eq. (1))."""
         return 2.0 * self.electrode_resistance
 
     @property
@@ -307,7 +307,7 @@ class TubeModel:
 
     def capacitance(self, axial: ArrayLike, hoop: ArrayLike) -> NDArray[np.float64]:
         """
-        Cylindrical capacitance of the active region, Eq. (6)-(7), F.
+        Cylindrical capacitance of the active region, tube Eq. (6)-(7), F.
 
         :param axial: l1, 1 (scalar or array).
         :param hoop: l2, 1 (scalar or array).
@@ -327,7 +327,7 @@ class TubeModel:
         self, axial: ArrayLike, hoop: ArrayLike, axial_rate: ArrayLike, hoop_rate: ArrayLike
     ) -> NDArray[np.float64]:
         """
-        dC/dt from the stretches and their rates (chain rule on Eq. (7)), F/s.
+        dC/dt from the stretches and their rates (chain rule on tube Eq. (7)), F/s.
 
         :param axial: l1.
         :param hoop: l2.
@@ -346,7 +346,7 @@ class TubeModel:
 
     @property
     def rest_capacitance(self) -> float:
-        """C at rest, F (Eq. (6) with Table I)."""
+        """C at rest, F (tube Eq. (6) with Table I)."""
         return float(self.capacitance(self.rest_axial, self.rest_hoop))
 
     # --- integration ----------------------------------------------------------------------
@@ -463,7 +463,7 @@ class TubePort:
 
     def admittance(self, frequency: float, capacitance: ArrayLike) -> NDArray[np.complex128]:
         """
-        Port admittance at ``frequency``, Eq. (3) with leakage, S.
+        Port admittance at ``frequency``, tube Eq. (3) with leakage, S.
 
         :param frequency: f, Hz.
         :param capacitance: C, F (scalar or array).
@@ -473,7 +473,7 @@ class TubePort:
         return 1.0 / (c.series_resistance + 1.0 / (1.0 / c.leakage_resistance + jw_c))
 
     def divider(self) -> float:
-        """DC ratio v_p / v = R_l / (2 R_e + R_l), Eq. (1)."""
+        """DC ratio v_p / v = R_l / (2 R_e + R_l), tube Eq. (1)."""
         c = self.config
         return c.leakage_resistance / (c.series_resistance + c.leakage_resistance)
 
@@ -502,13 +502,13 @@ class TubePort:
         y = self.admittance(probe_frequency, capacitance)
         # Probe in steady state: i = Im{Y P e^{j theta}} = Re(Y) P sin + Im(Y) P cos.
         i_probe = y.real * probe + y.imag * probe_quadrature
-        # DC conductance through R_l (Eq. (1)), the ramp's C dv/dt, the charge modulation.
+        # DC conductance through R_l (tube Eq. (1)), the ramp's C dv/dt, the charge modulation.
         i_slow = actuation / (c.series_resistance + c.leakage_resistance) + capacitance * slope
         return i_probe + i_slow + capacitance_rate * (actuation + probe) * self.divider()
 
     def capacitor_voltage(
         self, voltage: NDArray[np.float64], current: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        """v_p = v - 2 R_e i, V (Fig. 1 (a); Eq. (1) at DC)."""
+        """v_p = v - 2 R_e i, V (Fig. 1 (a); tube Eq. (1) at DC)."""
         return voltage - self.config.series_resistance * current
 

@@ -9,7 +9,7 @@ Paper: 000_5ecb031110125d4a.txt, Sec. III (Fig. 3, Fig. 8). Per block of ``n`` s
 2. the HVA turns the held VOLTAGE command plus the probe into the terminal voltage
    (:class:`de_hw_sim.hva.HighVoltageAmplifier`; its current limit uses C at block start);
 3. the tube's mechanics is integrated sample by sample, driven by the voltage across the
-   elastomer, taken as the DC divider of Eq. (1) applied to the terminal voltage (the
+   elastomer, taken as the DC divider of tube Eq. (1) applied to the terminal voltage (the
    probe current's drop on 2 R_e, <= 2.5 V in quadrature, is neglected for the Maxwell
    stress);
 4. the port gives the terminal current and ``v_p = v - 2 R_e i``;
@@ -31,7 +31,7 @@ first sample after it. The charge-integrating EKF needs ``mean``; the FFT estima
 
 Laser noise default 1 um RMS: the OADM 20I6441 class resolves 2 um at the near end of its
 16-120 mm range (tens of um at the far end), and the paper bounds it from its own data: the
-Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
+tube Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
 self-sensing and laser together), so the laser alone must be below that. 3 um RMS, the value
 used first, was 1.5 % of that range by itself.
 

@@ -155,7 +155,7 @@ def test_stack_mechanics_parameters_reach_the_model(ros_context, ros_graph, name
     strains = [t.strain for t in probe.truth]
     assert strains[0] == pytest.approx(0.005, abs=2e-4)  # laser noise 0.5 um = 5e-5
     assert strains[-1] == pytest.approx(0.01, abs=2e-4)
-    # the load cell reads the holding force (2U/V - sigma_elast) A, Eq. (3), (4), (21):
+    # the load cell reads the holding force (2U/V - sigma_elast) A, stack Eq. (3), (4), (21):
     # 2.43 N at 19 mJ and 1 %, less the Maxwell spring still stretched from the step
     last = probe.truth[-1]
     static = (2.0 * last.energy / 1.4e-6 - 1.08e6 / 3 * (1 / 0.99 - 0.99 ** 2)) * (

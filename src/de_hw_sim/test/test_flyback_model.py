@@ -1,4 +1,4 @@
-"""Tests of the bidirectional flyback converter model (Hoffstadt & Maas 2019, Eq. 5)."""
+"""Tests of the bidirectional flyback converter model (Hoffstadt & Maas 2019, stack Eq. 5)."""
 
 import math
 
@@ -31,7 +31,7 @@ def _run(converter, q, n, mode=MODE_POWER, power=1, voltage=0.0, peak=8.0, leak=
 
 def test_packet_energy_and_power_proportional_to_peak_current():
     config = FlybackConfig()
-    assert config.packet_energy(8.0) == pytest.approx(192e-6)  # Eq. (5), 1/2 L_m I^2
+    assert config.packet_energy(8.0) == pytest.approx(192e-6)  # stack Eq. (5), 1/2 L_m I^2
     converter = FlybackConverter(config, R_S)
     p8 = converter.average_power(2000.0, 8.0, 1)
     p4 = converter.average_power(2000.0, 4.0, 1)

@@ -9,7 +9,7 @@ and 3.56 kV and stays there.
 
 Tolerance, stated once: the cut-off and the protection act at packet boundaries, so the state
 may pass the cut-off by one energy packet at the protection's peak current (Delta U_max =
-L_m I^2 / 2 = 0.3 mJ at 10 A, Eq. 5) and by the voltage that packet moves at 3 kV on
+L_m I^2 / 2 = 0.3 mJ at 10 A, stack Eq. 5) and by the voltage that packet moves at 3 kV on
 C_p0 = 6 nF (16.7 V).
 """
 

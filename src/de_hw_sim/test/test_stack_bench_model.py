@@ -108,7 +108,7 @@ def test_measurements_follow_eq_12_and_the_truth_is_consistent():
         out = bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0), 20, 0.0)
     truth = out.truth
     stack = StackConfig()
-    # v_DE = v_p + R_s i_DE (Eq. 12): 2 mA charging current lifts the terminal by ~260 V
+    # v_DE = v_p + R_s i_DE (stack Eq. 12): 2 mA charging current lifts the terminal by ~260 V
     v_p_est = out.voltage[-1] - stack.r_s * out.current[-1]
     assert v_p_est == pytest.approx(truth.voltage_p, rel=1e-2)
     assert out.voltage[-1] - truth.voltage_p > 200.0
@@ -123,7 +123,7 @@ def test_the_field_energy_is_what_the_terminal_delivered_less_the_r_s_loss():
     power = []
     for _ in range(6):
         out = bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0), 20, 0.0)
-        power.append((out.voltage - r_s * out.current) * out.current)  # v_p i_DE, W (Eq. 12)
+        power.append((out.voltage - r_s * out.current) * out.current)  # v_p i_DE, W (stack Eq. 12)
     # the truth is the state at the last sample: the energy delivered before it, less the
     # leakage through R_p (tau_p = 24 s: 2.5e-4 of it over 6 ms)
     delivered = float(np.sum(np.concatenate(power)[:-1])) / bench.sample_rate
@@ -185,7 +185,7 @@ def test_blocked_bench_holds_the_strain_and_reads_the_blocking_force():
         truth = bench.simulate_block(command, 20, 3.0).truth  # the load input has no effect
     assert truth.strain == 0.0 and truth.capacitance == StackConfig().c_p0
     assert 1970.0 < truth.voltage_p < 2017.0  # the 30 V hysteresis band, one packet above
-    # blocking force F = 2 U / z_0 (Eq. 4, 21 at eps = 0): 2.5 N at 12 mJ
+    # blocking force F = 2 U / z_0 (stack Eq. 4, 21 at eps = 0): 2.5 N at 12 mJ
     assert truth.force == pytest.approx(2.0 * truth.energy / StackConfig().z0, rel=1e-9)
 
 
@@ -195,7 +195,7 @@ def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
                                                       drive=drive, initial_voltage=2000.0))
     truth = bench.simulate_block(Command(mode=MODE_POWER, power=0), 20, 0.0).truth
     stack = StackConfig()
-    area = stack.area0 / 0.99  # A(eps), Eq. (21)
+    area = stack.area0 / 0.99  # A(eps), stack Eq. (21)
     sigma = 2.0 * truth.energy / stack.volume - float(elastic_tension(0.01, stack))
     assert truth.strain == pytest.approx(0.01, abs=1e-12)
     assert truth.force == pytest.approx(sigma * area, rel=1e-6)
@@ -214,7 +214,7 @@ def test_position_drive_steps_the_strain_at_its_time_and_the_force_drops():
         forces.append(truth.force)
     assert strains[19] == 0.0 and strains[20] > 0.0  # the block holding t = 20 ms moves
     assert strains[-1] == pytest.approx(0.01, abs=1e-6)
-    # 1 % compression costs sigma_elast(1 %) A(1 %) = 1.59 N of the 2.5 N (Eq. 3, 21)
+    # 1 % compression costs sigma_elast(1 %) A(1 %) = 1.59 N of the 2.5 N (stack Eq. 3, 21)
     assert forces[19] == pytest.approx(2.5, rel=2e-3)
     assert forces[-1] == pytest.approx(forces[19] - 1.59, abs=0.05)
 

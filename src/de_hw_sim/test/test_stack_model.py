@@ -1,4 +1,4 @@
-"""Tests of the DE stack transducer truth model (Hoffstadt & Maas 2019, Eq. 2-12)."""
+"""Tests of the DE stack transducer truth model (Hoffstadt & Maas 2019, stack Eq. 2-12)."""
 
 import math
 
@@ -105,7 +105,7 @@ def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
     config = StackConfig()
     q = 14e-6  # C, about 2.2 kV
     stack = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
-    for _ in range(4000):  # 200 ms, holding q against the leakage (Eq. 10)
+    for _ in range(4000):  # 200 ms, holding q against the leakage (stack Eq. 10)
         stack.step(stack.q / config.tau_p, 1.0)
 
     def residual(eps):
@@ -118,7 +118,8 @@ def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
 
 
 def test_energy_row_follows_from_charge_state():
-    # dU/dt = v_p i - 2 U / tau_p - kappa U eps_dot / (1 - eps): Eq. (6)'s row with kappa for 2
+    # dU/dt = v_p i - 2 U / tau_p - kappa U eps_dot / (1 - eps): stack Eq. (6)'s row with kappa
+    # for 2
     config = StackConfig()
     x = np.array([0.02, 0.5, 0.001, 12e-6])
     u = np.array([2e-3, 0.3])
@@ -135,11 +136,11 @@ def test_energy_row_follows_from_charge_state():
 def test_the_neo_hookean_law_has_youngs_modulus_as_its_small_strain_slope():
     config = StackConfig()
     y3 = config.youngs_modulus / 3.0
-    assert neo_hookean_tension(1.0, y3) == 0.0  # at rest, Eq. (3)
+    assert neo_hookean_tension(1.0, y3) == 0.0  # at rest, stack Eq. (3)
     strain = 1e-6
     assert neo_hookean_tension(1.0 - strain, y3) == pytest.approx(
         config.youngs_modulus * strain, rel=1e-5)
-    # 20 % compression: 1.017 x the linear law's tension (the neo-Hookean curve of Eq. 3)
+    # 20 % compression: 1.017 x the linear law's tension (the neo-Hookean curve of stack Eq. 3)
     assert neo_hookean_tension(0.8, y3) == pytest.approx(
         config.youngs_modulus * 0.2 * 1.0167, rel=1e-4)
 
@@ -148,10 +149,10 @@ def test_actuation_tension_at_rest_is_the_electrostatic_tension_2_u_over_v():
     config = StackConfig()
     k = StackCoefficients(config)
     q = 12e-6  # C
-    energy = q * q / (2.0 * config.c_p0)  # Eq. (11) at eps = 0, J
+    energy = q * q / (2.0 * config.c_p0)  # stack Eq. (11) at eps = 0, J
     assert actuation_tension(1.0, 0.0, 0.0, q, k) == pytest.approx(
-        2.0 * energy / config.volume, rel=1e-12)  # Eq. (4)
-    # the damper and the Maxwell spring pull against it (Eq. 2)
+        2.0 * energy / config.volume, rel=1e-12)  # stack Eq. (4)
+    # the damper and the Maxwell spring pull against it (stack Eq. 2)
     assert actuation_tension(1.0, 0.1, 0.0, 0.0, k) == pytest.approx(-config.eta_e * 0.1)
     assert actuation_tension(1.0, 0.0, 0.01, 0.0, k) == pytest.approx(-config.e1 * 0.01)
 
@@ -236,7 +237,7 @@ def test_blocked_stack_reads_the_blocking_force_of_eq_21():
         held.step(held.q / config.tau_p, 0.0)
     energy = float(field_energy(q, 0.0, config))
     assert held.eps == 0.0 and held.eps_dot == 0.0
-    # F_act = A_0 sigma_act = A_0 2 U / V = 2 U / z_0 at eps = 0 (Eq. 4, 21): 2.5 N
+    # F_act = A_0 sigma_act = A_0 2 U / V = 2 U / z_0 at eps = 0 (stack Eq. 4, 21): 2.5 N
     assert held.load_force() == pytest.approx(2.0 * energy / config.z0, rel=1e-9)
     assert held.load_force() == pytest.approx(2.5, rel=1e-3)
 
@@ -273,7 +274,7 @@ def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
     rise = t[np.argmax(strain >= 0.009)] - t[np.argmax(strain >= 0.001)]
     assert rise == pytest.approx(3.357 * tau, abs=DT)  # 10-90 % of (1 + t/tau) e^(-t/tau)
     # compressing the stack 1 % costs the elastic tension sigma_elast(1 %) A(1 %) = 1.59 N
-    # (Eq. 3, 21) and, while it moves, viscosity and the Maxwell spring
+    # (stack Eq. 3, 21) and, while it moves, viscosity and the Maxwell spring
     expected = (2.0 * float(field_energy(12e-6, 0.01, config)) / config.volume
                 - float(elastic_tension(0.01, config))) * config.area0 / 0.99
     assert force[-1] == pytest.approx(expected, abs=0.01)

@@ -50,7 +50,7 @@ def test_probe_current_amplitude_at_32hz():
     expected = 2.0 * math.pi * 32.0 * out.truth.capacitance * 100.0
     assert amplitude == pytest.approx(expected, rel=2e-3)
     assert amplitude == pytest.approx(12.4e-6, rel=0.01)
-    # Capacitance from the reactance (Eq. (4)) of the measured phasors.
+    # Capacitance from the reactance (tube Eq. (4)) of the measured phasors.
     z = np.fft.rfft(out.voltage)[2] / spectrum[2]
     assert -1.0 / (2.0 * math.pi * 32.0 * z.imag) == pytest.approx(out.truth.capacitance,
                                                                    rel=2e-3)
@@ -101,7 +101,7 @@ def test_truth_charge_and_energy_are_what_the_terminal_delivered():
         charge += float(np.sum(i)) / bench.sample_rate
     v_p = 1500.0 * tube.leakage_resistance / (tube.series_resistance + tube.leakage_resistance)
     truth = out.truth
-    assert truth.voltage_p == pytest.approx(v_p, rel=1e-6)  # the DC divider of Eq. (1)
+    assert truth.voltage_p == pytest.approx(v_p, rel=1e-6)  # the DC divider of tube Eq. (1)
     assert truth.charge == pytest.approx(charge, rel=1e-3)
     assert truth.energy == pytest.approx(0.5 * charge * v_p, rel=1e-3)  # U = Q v_p / 2
 

@@ -11,7 +11,7 @@ the time of the block's last sample and carrying its stream index, as the lockst
 
 * ``estimate``: the EKF of stack Eq. (10)-(18) on the measured voltage and current (self-sensing);
 * ``sensor``: the paper's sensor-based comparison, the charge from the current (stack
-  Eq. 10) and the strain from the laser (``truth``), paired by the block's last index
+  stack Eq. 10) and the strain from the laser (``truth``), paired by the block's last index
   (:class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator`). Same output topic,
   so a controller does not know which one feeds it.
 

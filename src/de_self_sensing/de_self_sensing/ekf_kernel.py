@@ -200,7 +200,7 @@ def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
 
     The charge integration of stack Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
     :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack
-    Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
+    stack Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
     :func:`run_block`.
 
     :param v: measured terminal voltage, V, (n,).

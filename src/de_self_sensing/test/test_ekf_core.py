@@ -181,7 +181,7 @@ def test_tracks_a_load_step(load_step_run):
 
 
 def test_covariance_stays_positive_definite(load_step_run):
-    # Eq. (40) as printed is indefinite; the filter's P must not become so.
+    # stack Eq. (40) as printed is indefinite; the filter's P must not become so.
     for est in load_step_run[3]:
         p = est.covariance
         d = np.sqrt(np.diag(p))
@@ -193,7 +193,7 @@ def test_reports_charge_energy_and_zeta(load_step_run):
     est = ests[-1]
     q_true = truth[-1, 3]
     assert est.charge == pytest.approx(q_true, rel=1e-6)
-    # the field energy of the true charge on the true C_p = 6 nF / (1 - eps)^1.85 (Eq. 7, 11)
+    # the field energy of the true charge on the true C_p = 6 nF / (1 - eps)^1.85 (stack Eq. 7, 11)
     c_true = 6e-9 / (1.0 - truth[-1, 0]) ** 1.85
     assert est.capacitance == pytest.approx(c_true, rel=1e-4)
     assert est.energy == pytest.approx(q_true ** 2 / (2.0 * c_true), rel=1e-4)
@@ -230,7 +230,7 @@ def test_sensor_based_variant_uses_the_measured_strain(load_step_run):
             loaded = est
     true_energy = float(mat.energy_from_charge(truth[-1, 3], truth[-1, 0], PRM))
     assert est.energy == pytest.approx(true_energy, rel=1e-6)
-    assert loaded.load_force == pytest.approx(2.0, abs=0.01)  # static balance, Eq. (19)
+    assert loaded.load_force == pytest.approx(2.0, abs=0.01)  # static balance, stack Eq. (19)
     assert math.isnan(est.strain_rate) and est.covariance.size == 0
     no_load = SensorBasedEstimator(PRM, FS, static_load=False).step_block(i[:BLOCK], 0.0)
     assert math.isnan(no_load.load_force)

@@ -66,7 +66,7 @@ def held_charge_blocks(n_blocks, seed=0):
     prm = StackParameters()
     eps0, q0 = mat.rest_state(V0, prm)
     rng = np.random.default_rng(seed)
-    i = np.full(n_blocks * N, q0 / prm.tau_p)  # replaces the leakage (Eq. 10)
+    i = np.full(n_blocks * N, q0 / prm.tau_p)  # replaces the leakage (stack Eq. 10)
     v = V0 + prm.r_s * i + 2.0 * rng.standard_normal(i.size)
     return eps0, v.reshape(n_blocks, N), i.reshape(n_blocks, N)
 
@@ -93,7 +93,7 @@ def test_one_estimate_per_block_with_last_index_and_stamp(rig, spin_until):
     np.testing.assert_allclose(np.reshape(last.covariance, (4, 4)),
                                np.reshape(last.covariance, (4, 4)).T, rtol=1e-9, atol=1e-30)
     # at rest at 2 kV: the strain stays where it started; the field energy of the charge on
-    # C_p = 6 nF / (1 - eps)^1.85 (Eq. 7, 11)
+    # C_p = 6 nF / (1 - eps)^1.85 (stack Eq. 7, 11)
     assert last.strain == pytest.approx(eps0, abs=1e-3)
     assert last.displacement == pytest.approx(last.strain * 9.6e-3, rel=1e-12)
     c_p = 6e-9 / (1.0 - last.strain) ** 1.85
@@ -152,7 +152,7 @@ def test_uncharged_stack_publishes_finite_predictions(rig, spin_until):
     assert spin_until(r.executor, lambda: len(r.got) == 5)
     assert all(math.isfinite(m.strain) and math.isfinite(m.energy)
                and math.isfinite(m.displacement) for m in r.got)
-    assert r.node.unobservable == 5  # q_p = 0 < q_p,min: predicted, not corrected (Eq. 15)
+    assert r.node.unobservable == 5  # q_p = 0 < q_p,min: predicted, not corrected (stack Eq. 15)
 
 
 def test_sensor_feedback_uses_the_laser_strain(rig, spin_until):
@@ -207,7 +207,7 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
 
 
 # Table 1 of the stack paper (001_ecc4d4a109eb0710.txt) as printed, in SI units; kappa from
-# the text after Eq. (7), N = 192 layers from Section 5.2.
+# the text after stack Eq. (7), N = 192 layers from Section 5.2.
 TABLE_1 = {'youngs_modulus': 1.08e6, 'eta_e': 490.0, 'e1': 155e3, 'eta1': 1.7e3,
            'volume': 1.4e-6, 'mass': 0.5e-3, 'z0': 9.6e-3, 'tau_p': 24.0, 'c_p0': 6e-9,
            'r_s': 135e3, 'kappa': 1.85, 'n_layers': 192}

@@ -88,7 +88,7 @@ def test_config_rejects_bad_values(kwargs, match):
 
 
 def test_paper_defaults_put_probe_on_bin_two():
-    # Eq. (11): 32 Hz = (n - 1) 1024 / 64 with n - 1 = 2.
+    # tube Eq. (11): 32 Hz = (n - 1) 1024 / 64 with n - 1 = 2.
     assert FftEstimatorConfig().probe_bin == pytest.approx(2.0)
 
 

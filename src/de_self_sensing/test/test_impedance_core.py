@@ -1,4 +1,4 @@
-"""Tube Eq. 2-4 (de_self_sensing.impedance): a known series RC comes back from its phasors."""
+"""Tube tube Eq. 2-4 (de_self_sensing.impedance): a known series RC comes back from its phasors."""
 
 import math
 

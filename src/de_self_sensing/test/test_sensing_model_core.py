@@ -1,4 +1,4 @@
-"""Tests of the cubic capacitance-to-displacement model (Eq. 10)."""
+"""Tests of the cubic capacitance-to-displacement model (tube Eq. 10)."""
 
 import numpy as np
 import pytest

@@ -83,8 +83,8 @@ def test_bad_parameters_raise_naming_the_field(field, value):
 
 @pytest.mark.parametrize('voltage', [500.0, 1.5e3, 2.0e3, 2.5e3])
 def test_rest_state_at_a_voltage_solves_eq19_with_eq22(voltage):
-    # Table 1 in numbers: the unloaded stack at rest balances the neo-Hookean tension (Eq. 3)
-    # against 2 U / V with U = C_p(eps) v^2 / 2 (Eq. 7, 19, 22); solved here by bisection
+    # Table 1 in numbers: the unloaded stack at rest balances the neo-Hookean tension (stack Eq. 3)
+    # against 2 U / V with U = C_p(eps) v^2 / 2 (stack Eq. 7, 19, 22); solved here by bisection
     from scipy.optimize import brentq
 
     def balance(e):

@@ -15,7 +15,7 @@ Limits (the ones the benches and controllers enforce):
   cut-off U_c,diel,max (27 mJ, Fig. 4) and the true voltage across C_p at or below 3 kV, each
   within one energy packet: the cut-off and the over-voltage protection act at packet
   boundaries, so one packet at the converter's largest peak current (Delta U_max = L_m
-  I_m,max^2 / 2 = 0.3 mJ at 10 A, Eq. 5) and the voltage it moves at 3 kV on C_p0 = 6 nF
+  I_m,max^2 / 2 = 0.3 mJ at 10 A, stack Eq. 5) and the voltage it moves at 3 kV on C_p0 = 6 nF
   (Delta U_max / (C_p0 3 kV) = 16.7 V) are their resolution; and every measured terminal
   current sample within I_m,max / n = 10 A / 2000 = 5 mA, the secondary winding's peak current
   at the converter's largest peak magnetizing current (a flyback's secondary starts at the
@@ -68,7 +68,7 @@ STACK_PEAK_CURRENT_MAX = 10.0  # A, the largest I_m,max
 STACK_TURNS_RATIO = 2000.0  # n = N_s / N_p
 STACK_MAGNETIZING_INDUCTANCE = 6.0e-6  # H, L_m
 STACK_CAPACITANCE_0 = 6.0e-9  # F, C_p0 (Table 1)
-STACK_PACKET = 0.5 * STACK_MAGNETIZING_INDUCTANCE * STACK_PEAK_CURRENT_MAX ** 2  # J, Eq. 5
+STACK_PACKET = 0.5 * STACK_MAGNETIZING_INDUCTANCE * STACK_PEAK_CURRENT_MAX ** 2  # J, stack Eq. 5
 STACK_ENERGY_LIMIT = STACK_ENERGY_MAX + STACK_PACKET  # J
 STACK_VOLTAGE_LIMIT = STACK_VOLTAGE_MAX + STACK_PACKET / (STACK_CAPACITANCE_0
                                                           * STACK_VOLTAGE_MAX)  # V

@@ -432,7 +432,7 @@ def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(9.0, 5.5))
     tr, es = run.truth, run.estimate
     axes[0, 0].plot(tr['t'], tr['charge'] * 1e6, label='true')
-    axes[0, 0].plot(es['t'], es['charge'] * 1e6, label='Eq. (10)', lw=0.8)
+    axes[0, 0].plot(es['t'], es['charge'] * 1e6, label='stack Eq. (10)', lw=0.8)
     axes[0, 0].set_ylabel('q_p / \u00b5C')
     axes[0, 0].legend(fontsize=7)
     axes[1, 0].plot(tr['t'], tr['energy'] * 1e3, label='true')

@@ -5,7 +5,7 @@ Paper: 000_5ecb031110125d4a.txt. A run's per-block series are aligned by ``last_
 (the bench's ``truth`` and the estimator's ``strain`` answer the same block):
 
 - Table II (open loop, self-sensing accuracy): ``RMS(z_laser - z_self) / ptp(z_laser)``;
-- Table III and the Eq. 12 run (closed loop, tracking): ``RMS(r - z_laser) / ptp(r)``, with
+- Table III and the tube Eq. 12 run (closed loop, tracking): ``RMS(r - z_laser) / ptp(r)``, with
   ``r`` the setpoint in force at each block's last sample (the newest one stamped not later);
 
 both in percent and over the blocks after ``skip`` seconds (the first period: the paper's
@@ -142,7 +142,7 @@ def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
     The paper's sentence read literally: |RMS(laser) - RMS(other)| / RMS(laser) x 100.
 
     The tube paper does not print its error formula. Under this reading all ten of its
-    numbers (Tables II and III, Eq. 12) are mutually consistent, but it ignores lag and
+    numbers (Tables II and III, tube Eq. 12) are mutually consistent, but it ignores lag and
     sign (a delayed copy has the same RMS), so it is reported beside
     :func:`error_percent`, the engineering number, never instead of it.
     """
@@ -182,7 +182,7 @@ def self_sensing_error(run: TubeRun, skip: float) -> float:
 
 
 def tracking_error(run: TubeRun, skip: float) -> float:
-    """Table III / Eq. 12: setpoint against laser displacement, %, after ``skip`` s."""
+    """Table III / tube Eq. 12: setpoint against laser displacement, %, after ``skip`` s."""
     m = run.after(skip)
     return error_percent(run.reference[m], run.laser[m])
 
@@ -192,7 +192,7 @@ class Calibration:
     """
     What a calibration run gives: the sensing model and the static feed-forward.
 
-    :param model: z = f(C), Eq. 10 (cubic), or the rate-aware model (dynamic).
+    :param model: z = f(C), tube Eq. 10 (cubic), or the rate-aware model (dynamic).
     :param feed_forward: V(z) coefficients, ascending powers of z in m, V.
     :param fit_error: RMS(z_laser - model) / ptp(z_laser) over the fitted blocks, %.
     :param n_points: blocks used.
@@ -229,7 +229,7 @@ def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
     """
     Fit z = f(C) (and V(z)) to a calibration run after ``skip`` s (Sec. III-C).
 
-    :param model: 'cubic' (the paper's Eq. 10) or 'dynamic' (the rate-aware model; its
+    :param model: 'cubic' (the paper's tube Eq. 10) or 'dynamic' (the rate-aware model; its
         low-passes run over every valid estimate of the run, the fit uses those after
         ``skip``; time constants chosen by the fit residual).
     :param sample_rate: of the run, Hz: an estimate's time is its last index / sample_rate.

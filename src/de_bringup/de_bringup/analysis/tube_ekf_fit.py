@@ -1,8 +1,8 @@
 """
 The stack EKF's model fitted to the tube (cross pairing ``cross_tube_ekf_open_0.05``; no rclpy).
 
-The stack EKF (Hoffstadt & Maas 2019, ``papers/001_ecc4d4a109eb0710.txt``, Eq. 7, 10-13) needs
-no probe: it integrates the charge from the current (Eq. 10), reads the capacitance from
+The stack EKF (Hoffstadt & Maas 2019, ``papers/001_ecc4d4a109eb0710.txt``, stack Eq. 7, 10-13)
+needs no probe: it integrates the charge from the current (stack Eq. 10), reads the capacitance from
 ``v_p / q`` and the mechanics from its model. To run it on the tube of
 ``papers/000_5ecb031110125d4a.txt`` its :class:`StackParameters` are fitted here to a tube
 calibration run (voltage, current and the laser's displacement and true capacitance per
@@ -15,21 +15,21 @@ Mapping of the tube onto the stack's terms (the choice of this module):
   elongation; both are the actuated direction, in which C grows, so the sign is kept: eps > 0
   when the tube lengthens. ``z_0 = L``, so the EKF's ``displacement = eps z_0`` is the
   elongation in metres, the quantity the laser measures.
-* ``C_p(eps) = C_p,0 / (1 - eps)^kappa``, Eq. (7), fitted to the true capacitance against the
+* ``C_p(eps) = C_p,0 / (1 - eps)^kappa``, stack Eq. (7), fitted to the true capacitance against the
   laser (linear least squares on ``ln C = ln C_p,0 - kappa ln(1 - eps)``): the tube's C rises
   by ~3.7 % over 0.64 mm, so kappa is ~6, not the stack's 1.85.
-* mechanics, Eq. (3), (6), (13): Y, eta_E, E_1, eta_1 fitted (log-scaled, ``least_squares``)
+* mechanics, stack Eq. (3), (6), (13): Y, eta_E, E_1, eta_1 fitted (log-scaled, ``least_squares``)
   so that the model driven by the measured ``v_p = v - R_s i`` reproduces the laser after the
   first period. V is fixed to the tube's electroded wall volume ``2 pi R H h`` (0.96 cm^3):
-  V and the moduli enter only as ``Y V``, ``eta_E V``, ... (Eq. 4, 13: ``gamma_1`` times a
+  V and the moduli enter only as ``Y V``, ``eta_E V``, ... (stack Eq. 4, 13: ``gamma_1`` times a
   tension), so one of them must be fixed. The tube's inertia is negligible (its truth model
   has none); ``m_B`` is set so that the inertial pole ``gamma_1 eta_E`` sits at
   ``INERTIAL_POLE`` = 0.5 f_s rad/s: above the tube's mechanics (low-pass below 8 Hz) and
   inside the stability of the EKF's explicit Euler step at f_s (``|1 + s T| < 1``).
 * sigma_load = 0: the 20 g weight is part of the rest state (eps = 0 at 0 V).
-* ``tau_p = C_p,0 R_l`` (Eq. 9) with the leakage conductance fitted to the current
+* ``tau_p = C_p,0 R_l`` (stack Eq. 9) with the leakage conductance fitted to the current
   (``i - v_p dC/dt = G v``, least squares), ``R_s = 2 R_e`` given (the tube's electrode
-  resistances; the EKF subtracts ``R_s i``, Eq. 12).
+  resistances; the EKF subtracts ``R_s i``, stack Eq. 12).
 
 The tube is not a stack: it has two creep time scales and a hoop mode, the EKF one Maxwell
 element; the fit leaves a residual that the filter's measurement update has to correct.
@@ -89,7 +89,7 @@ class TubeEkfFit:
 def fit_capacitance_law(displacement: ArrayLike, capacitance: ArrayLike,
                         length: float = TUBE_LENGTH) -> tuple[float, float, float]:
     """
-    C_p,0 and kappa of Eq. (7) from paired elongation and capacitance samples.
+    C_p,0 and kappa of stack Eq. (7) from paired elongation and capacitance samples.
 
     :param displacement: elongation z, m.
     :param capacitance: capacitance at the same instants, F, > 0.
@@ -111,7 +111,7 @@ def fit_capacitance_law(displacement: ArrayLike, capacitance: ArrayLike,
 
 def inertial_mass(params: StackParameters, sample_rate: float) -> float:
     """
-    m_B that puts the inertial pole gamma_1 eta_E at INERTIAL_POLE f_s, kg (Eq. 13).
+    m_B that puts the inertial pole gamma_1 eta_E at INERTIAL_POLE f_s, kg (stack Eq. 13).
 
     :param params: the parameters (V, z_0, eta_E used).
     :param sample_rate: f_s, Hz.
@@ -124,9 +124,10 @@ def inertial_mass(params: StackParameters, sample_rate: float) -> float:
 def simulate_strain(voltage_p: ArrayLike, sample_rate: float,
                     params: StackParameters) -> NDArray[np.float64]:
     """
-    Strain of the EKF's model (Eq. 13, sigma_load = 0) driven by v_p, explicit Euler at f_s.
+    Strain of the EKF's model (stack Eq. 13, sigma_load = 0) driven by v_p, explicit Euler at f_s.
 
-    The charge is ``q = C_p(eps) v_p`` (Eq. 7, 12), the step the EKF predicts with (Eq. 17).
+    The charge is ``q = C_p(eps) v_p`` (stack Eq. 7, 12), the step the EKF predicts with (stack
+    Eq. 17).
 
     :param voltage_p: voltage across C_p at each sample, V.
     :param sample_rate: f_s, Hz.
@@ -147,9 +148,10 @@ def simulate_strain(voltage_p: ArrayLike, sample_rate: float,
         if not (0.0 < s < 2.0):
             out[k:] = math.inf
             break
-        # beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0) = C_p(eps) v^2 / V, Eq. (4), (7), (11)
+        # beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0) = C_p(eps) v^2 / V, stack Eq. (4), (7),
+        # (11)
         el = c_over_v * vk * vk * s ** -kap
-        sact = el - float(elastic_tension(e, params)) - eta_e * ed - e1 * ee  # Eq. (2), (3)
+        sact = el - float(elastic_tension(e, params)) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
         e, ed, ee = e + t * ed, ed + t * g * sact / s, ee + t * ed - t * r * ee
     return out
 
@@ -240,7 +242,7 @@ def fit_tube_ekf(voltage: ArrayLike, current: ArrayLike, displacement: ArrayLike
     z = np.asarray(displacement, dtype=float)
     c = np.asarray(capacitance, dtype=float)
     c_p0, kappa, c_err = fit_capacitance_law(z, c, length)
-    vp = v - series_resistance * i  # Eq. (12)
+    vp = v - series_resistance * i  # stack Eq. (12)
     known = np.isfinite(c)
     if known.sum() < 3:
         raise TubeFitError('too few capacitance values')
@@ -296,7 +298,8 @@ def write_parameter_file(fit: TubeEkfFit, path: Path, *, source: str,
     """
     params = {**fit.parameters(), **(extra or {})}
     doc = {'/**/ekf_estimator': {'ros__parameters': params}}
-    header = (f'# The stack EKF\'s model fitted to the tube (de_bringup.analysis.tube_ekf_fit) from '
+    header = (f'# The stack EKF\'s model fitted to the tube (de_bringup.analysis.tube_ekf_fit) '
+              f'from '
               f'{source}:\n# C(eps) residual {fit.capacitance_error:.2e} RMS, open-loop model '
               f'{fit.model_error_percent:.2f} % RMS of the range.\n')
     path.write_text(header + yaml.safe_dump(doc, sort_keys=True))

@@ -1,6 +1,6 @@
 """
 Real-time factors (sim s / wall s) of the closed loops as graphs in lockstep: the tube loop
-of the Eq. 12 scenario (recorded; one process and one process per node) and the stack loop
+of the tube Eq. 12 scenario (recorded; one process and one process per node) and the stack loop
 (1 ms and 1-sample blocks), each beside the smoke loop at the same rate and block size.
 """
 

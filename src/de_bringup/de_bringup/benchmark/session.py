@@ -70,7 +70,7 @@ class BenchmarkSession:
         return self._calibration
 
     def tube_loop(self) -> tuple[NodeSpec, ...]:
-        """The Eq. 12 closed loop with the calibrated estimator."""
+        """The tube Eq. 12 closed loop with the calibrated estimator."""
         from de_bringup.scenarios.tube import closed_loop_nodes
 
         cal = load_params_file(self.calibration(), 'fft_estimator')

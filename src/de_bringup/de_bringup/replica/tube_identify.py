@@ -14,7 +14,7 @@ loop (:mod:`de_bringup.replica.tube_loop`, the graph's numbers to every digit): 
 seed 0, the five runs on seed 1, the error RMS(laser - self-sensed) / ptp(laser) after the
 first period (the project's primary reading). The objective is the sum of squared log
 ratios ours / paper, so each row counts by its relative miss; Nelder-Mead in the logs of
-the parameters, inside :data:`BOUNDS`. Table III and the Eq. (12) run never enter the fit:
+the parameters, inside :data:`BOUNDS`. Table III and the tube Eq. (12) run never enter the fit:
 they are the held-out validation (:func:`held_out`, on the replica; the graph's
 ``tube_closed_*`` scenarios on the default bench).
 """
@@ -70,7 +70,8 @@ def table_ii(tube: TubeConfig) -> dict[str, float]:
     return out
 
 
-#: Held-out rows: Table III (0.2-0.6 mm, 0.05 Hz, 80 s) and Eq. 12 (120 s), the paper's error %.
+#: Held-out rows: Table III (0.2-0.6 mm, 0.05 Hz, 80 s) and tube Eq. 12 (120 s), the paper's error
+#: %.
 HELD_OUT = {'closed_sine': 3.0, 'closed_sawtooth': 3.55, 'closed_square': 2.6,
             'closed_triangle': 1.24, 'closed_eq12': 1.19}
 
@@ -192,6 +193,7 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
                             evaluations=len(cache))
     if not validate:
         return result
-    log('held-out validation (Table III, Eq. 12; never in the fit): start and identified bench')
+    log('held-out validation (Table III, tube Eq. 12; never in the fit): start and identified '
+        'bench')
     return dataclasses.replace(result, held_out_before=held_out(base),
                                held_out_after=held_out(result.tube(base)))

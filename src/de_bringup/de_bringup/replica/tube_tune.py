@@ -6,7 +6,7 @@ improved chain (static feed-forward V(r) from the calibration plus a one-block s
 preview, ``scenarios_tube.IMPROVED_PI``) needs less feedback than the single-loop PI, so its
 gains were chosen again, by this sweep, on a **tuning reference that is none of the reported
 rows**: a two-tone multi-sine at 0.03 and 0.08 Hz around 0.4 mm (:data:`TUNING_REFERENCE`),
-so the Table III and Eq. (12) rows stay held out. Each point runs the improved chain on the
+so the Table III and tube Eq. (12) rows stay held out. Each point runs the improved chain on the
 ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`): the multi-sine
 calibration (seed 0) and its rate-aware model and feed-forward, then the tuning reference
 (seed 1), scored by RMS(reference - laser) / ptp(reference) after 20 s.
@@ -32,7 +32,7 @@ from de_controllers.pi import PiConfig
 from de_controllers.waveforms import MultiSine
 from de_hw_sim.tube import TubeConfig
 
-#: 0.4 mm +- 0.08 mm at 0.03 Hz +- 0.04 mm at 0.08 Hz: inside 0.2-0.6 mm, faster than Eq. 12.
+#: 0.4 mm +- 0.08 mm at 0.03 Hz +- 0.04 mm at 0.08 Hz: inside 0.2-0.6 mm, faster than tube Eq. 12.
 TUNING_REFERENCE = MultiSine(amplitudes=(0.08e-3, 0.04e-3), frequencies=(0.03, 0.08),
                              phases=(0.0, 0.0), offset=0.4e-3)
 TUNING_DURATION, TUNING_SKIP = 100.0, 20.0

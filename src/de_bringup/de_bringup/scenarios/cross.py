@@ -21,7 +21,7 @@ benches swapped by parameters only.
   calibration-like run ``cross_tube_ekf_calibration`` (the same 0.05 Hz sine, seed 0, no
   probe), which writes the ``ekf_estimator`` section of its ``calibration.yaml``. Open loop,
   the Table II 0.05 Hz sine 0-2 kV; metric as Table II, the FFT estimator's 0.96 % beside it.
-  The EKF integrates the charge from the current (Eq. 10), which needs a charge-conserving
+  The EKF integrates the charge from the current (stack Eq. 10), which needs a charge-conserving
   current measurement (the stack bench reports each sample's mean current, as the paper's
   shunt does). The tube rig's HVA current monitor, sampled instantaneously at 1024 Hz as the
   paper's dSPACE does, misses the charge of every held command step (its 0.1 ms transient
@@ -30,7 +30,7 @@ benches swapped by parameters only.
   calibration-like fit keeps the instantaneous monitor (its leakage fit needs it). Then the
   EKF follows the tube (12.3 % of the range against the FFT estimator's 0.69 %): the first
   period matches the laser, later the estimate sags by up to 0.06 mm at the 0 V troughs,
-  where the charge is below q_p,min and the filter only predicts (Eq. 15).
+  where the charge is below q_p,min and the filter only predicts (stack Eq. 15).
 """
 
 from __future__ import annotations
@@ -56,13 +56,13 @@ from de_bringup.scenarios.tube import CALIBRATION_BENCH as TUBE_CALIBRATION_BENC
 STACK_FS = 20000.0
 STRAIN_STEPS = (0.0, 0.1, 0.2)
 STRAINS = (0.01, 0.02, 0.015)
-PRECHARGE = 1000.0  # V, as Fig. 11 (the EKF needs a charge to observe the strain, Eq. 15)
+PRECHARGE = 1000.0  # V, as Fig. 11 (the EKF needs a charge to observe the strain, stack Eq. 15)
 # PI on strain for the stack: ~1.4 % strain per kV around 2 kV, so kp 5e4 V (per unit strain)
 # gives a loop gain of ~0.7; ki / kp = 100 1/s. Two choices a plain PI needs here: a static
 # feed-forward V(r) = 650 V + 75 kV r (the line through the static strains of 1.5, 2 and 2.5 kV,
 # MODEL_NOTES), and a lowest output of 900 V: 5.4 uC on 6 nF, above the 5 uAs at which the EKF
 # switches to zeta = 1. Without them the first PI output discharged the stack, the EKF lost its
-# observability at q = 0 (Eq. 15) with its strain estimate stuck above the setpoint, and the
+# observability at q = 0 (stack Eq. 15) with its strain estimate stuck above the setpoint, and the
 # loop stayed at 0 V for the whole first step.
 STACK_PI = {'feedback': 'estimate', 'quantity': 'strain', 'kp': 5.0e4, 'ki': 5.0e6,
             'output_min': 900.0, 'output_max': 2500.0, 'setpoint_min': 0.0,
@@ -142,9 +142,9 @@ EKF_CALIBRATION = 'cross_tube_ekf_calibration'
 # The EKF's filter settings on the tube (node parameters; the model comes from the fit):
 # 1024 Hz; R = 0.005 V^2, the voltage monitor's 0.067 V RMS (R_s i adds 1 mV); q_p,min
 # 30 nC (~50 V on 0.62 nF: the stack's 0.3 uAs would be 485 V); the tube's charge stays
-# below the 5 uAs switch, so zeta_low scales Q of Eq. (40) throughout: 1e-12, the lowest the
+# below the 5 uAs switch, so zeta_low scales Q of stack Eq. (40) throughout: 1e-12, the lowest the
 # node takes. Of 1e-3 ... 1e-13 tried offline on a simulated run whose current carried the
-# step charges, the smallest were best (4.5 % at 1e-12, 56 % at the stack's 1e-3): Eq. (40)
+# step charges, the smallest were best (4.5 % at 1e-12, 56 % at the stack's 1e-3): stack Eq. (40)
 # is the stack's Q, scaled for a 20 kHz filter of a stiffer, faster transducer.
 TUBE_EKF = {'sample_rate': TUBE_BENCH['sample_rate'], 'measurement_noise': 0.005,
             'min_charge': 3.0e-8, 'zeta_low': 1.0e-12, 'zeta_high': 1.0}

@@ -147,12 +147,13 @@ def _tube_open_table(results: dict[str, dict]) -> list[str]:
 
 
 def _tube_closed_table(results: dict[str, dict]) -> list[str]:
-    """Table III and Eq. 12: paper's method, improved chain, sensor-based, every reading."""
+    """Table III and tube Eq. 12: paper's method, improved chain, sensor-based, every reading."""
     shapes = [s for s in TUBE_SHAPES if any(f'{p}_{s}' in results for p in
                                              ('tube_closed', 'tube_sensor', 'tube_improved'))]
     if not shapes:
         return []
-    lines = ['Tube, closed loop (Table III, Eq. 12), error % = RMS(reference - laser) / range; '
+    lines = ['Tube, closed loop (Table III, tube Eq. 12), error % = RMS(reference - laser) / '
+             'range; '
              'in brackets the paper reading and the self-sensing error (laser - self-sensed):',
              '', "| reference | paper's method | improved chain | sensor-based | paper | "
              "target (paper's method; improved) |", '| --- | --- | --- | --- | --- | --- |']
@@ -284,7 +285,8 @@ def results_page(results: dict[str, dict], runs: dict[str, dict], *, command: st
                       f'`{run["bag"]}`.', '', '| metric | ours | paper | difference | check |',
                       '| --- | --- | --- | --- | --- |']
             for metric, ours in doc['metrics'].items():
-                lines.append(_metric_row([metric], ours, doc['paper'].get(metric), sc, metric, doc))
+                paper = doc['paper'].get(metric)
+                lines.append(_metric_row([metric], ours, paper, sc, metric, doc))
             lines.append('')
             for fig in run['figures']:
                 lines += [f'![{name}]({figures_dir}/{fig})', '']
@@ -345,7 +347,7 @@ def _missed(rows: list[list[str]]) -> list[str]:
 def readme_summary(page: str) -> str:
     """
     The README's short results block, from the summary block of a results page: the tube's
-    closed loops (Table III, Eq. 12), the main stack rows (README_STACK_ROWS) and how many
+    closed loops (Table III, tube Eq. 12), the main stack rows (README_STACK_ROWS) and how many
     checks the page's summary met.
     """
     block = page.split(BEGIN, 1)[1].split(END, 1)[0] if BEGIN in page else ''
@@ -357,7 +359,8 @@ def readme_summary(page: str) -> str:
              if cells[0].startswith('`stack_')}
     lines = [BEGIN, '']
     if tube and header:
-        lines += ['Tube paper, closed loop (Table III, Eq. 12): error % = RMS(reference - laser) '
+        lines += ['Tube paper, closed loop (Table III, tube Eq. 12): error % = RMS(reference - '
+                  'laser) '
                   '/ range:', '', '| ' + ' | '.join(header[0]) + ' |',
                   '| --- | --- | --- | --- | --- | --- |']
         lines += ['| ' + ' | '.join([c[0], *(x.split(' (')[0] for x in c[1:4]), *c[4:]]) + ' |'

@@ -28,12 +28,12 @@ Choices where the paper is silent (see also the note to the lead):
   takes 0.36 s to drain 30 V, so the hysteresis thresholds (30 V against the 3PC's ~16 V)
   only show over a long hold. The baseline is the converter's own hysteresis voltage control
   (``pi_controller`` open loop, VOLTAGE commands); the SMC runs 3PC with VOLTAGE setpoints
-  (Eq. 22). All at 1-sample blocks.
-* Fig. 11: strain setpoints 1 / 2 / 1.5 % at 0 / 30 / 60 ms, free, no load, 3PC (Eq. 20),
+  (stack Eq. 22). All at 1-sample blocks.
+* Fig. 11: strain setpoints 1 / 2 / 1.5 % at 0 / 30 / 60 ms, free, no load, 3PC (stack Eq. 20),
   from rest pre-charged to 1 kV (``PRECHARGE``: the paper keeps a charge q_p,min applied).
   Fig. 12: 1 % held, a 0.5 N tensile load from 30 to 80 ms (``load_profile``).
 * Fig. 13: force setpoints 1.4 / 3.9 / 2.5 N at 0 / 20 / 40 ms (the blocking forces
-  2 U / z_0 of Fig. 8's energies), blocked, 2PC 8 A / 2PC 4 A / 3PC (Eq. 21).
+  2 U / z_0 of Fig. 8's energies), blocked, 2PC 8 A / 2PC 4 A / 3PC (stack Eq. 21).
   Fig. 14: 2 N held, the drive steps the strain 0 -> 1 % at 30 ms (``mechanics:
   position``, critically damped drive, tau_d = 1 ms: 10-90 % in 3.4 ms), 3PC.
 """
@@ -355,7 +355,7 @@ def _feedforward_result(bag: Path, name: str, run: sa.StackRun, metrics: dict[st
     return metrics
 
 
-# -- Fig. 10: voltage feed-forward (3PC, Eq. 22) against the 30 V hysteresis voltage control --
+# -- Fig. 10: voltage feed-forward (3PC, stack Eq. 22) against 30 V hysteresis voltage control
 
 FIG10_STEPS = (0.0, 0.02, 0.04)
 FIG10_VOLTAGES = (1500.0, 2500.0, 2000.0)  # V, the voltages of Fig. 8
@@ -371,7 +371,7 @@ def fig10_voltage_feedforward(variant: str, feedback: str = 'ekf', duration: flo
                               voltages: tuple[float, ...] = FIG10_VOLTAGES) -> Scenario:
     """
     The Fig. 10 scenario: voltage steps then a long hold, blocked, by the converter's
-    hysteresis voltage control or by the 3PC with voltage feed-forward (Eq. 22).
+    hysteresis voltage control or by the 3PC with voltage feed-forward (stack Eq. 22).
 
     :param variant: ``hysteresis`` or ``3pc``.
     :param feedback: ``sensor`` or ``ekf`` (3PC only).
@@ -389,7 +389,7 @@ def fig10_voltage_feedforward(variant: str, feedback: str = 'ekf', duration: flo
     else:
         control = (_estimator(feedback), NodeSpec('smc_controller', CONTROLLERS['3pc']))
         name = f'stack_fig10_3pc_{feedback}'
-        label = f'3PC energy control with voltage feed-forward (Eq. 22), {_kind(feedback)}'
+        label = f'3PC energy control with voltage feed-forward (stack Eq. 22), {_kind(feedback)}'
 
     def evaluate(bag: Path) -> dict[str, float]:
         run = sa.read_run(bag)
@@ -427,7 +427,7 @@ def fig10_voltage_feedforward(variant: str, feedback: str = 'ekf', duration: flo
         paper={'voltage_threshold': FIG10_PAPER_THRESHOLD[key]})
 
 
-# -- Fig. 11 / 12: strain feed-forward (3PC, Eq. 20), steps and a 0.5 N load ---------------
+# -- Fig. 11 / 12: strain feed-forward (3PC, stack Eq. 20), steps and a 0.5 N load ---------------
 
 FIG11_STEPS = (0.0, 0.03, 0.06)
 FIG11_STRAINS = (0.01, 0.02, 0.015)
@@ -435,8 +435,8 @@ FIG12_LOAD = (0.03, 0.08, 0.5)  # on (s), off (s), force (N): Section 5.5
 FIG12_BAND = 0.0005  # 0.05 % strain (5 % of the 1 % setpoint, 10x the laser noise)
 # V: the strain runs start at rest pre-charged to q_p = 6 uC (> 5 uAs, zeta = 1 from the
 # start): "a certain amount of charge q_p,min is always applied" (Section 3). From 0 C the
-# EKF's first milliseconds (strain and load unobservable, Eq. 15) give a load estimate of a
-# few N, Eq. (20) then clips U* to 0, the converter never charges, and the estimate stays.
+# EKF's first milliseconds (strain and load unobservable, stack Eq. 15) give a load estimate of a
+# few N, stack Eq. (20) then clips U* to 0, the converter never charges, and the estimate stays.
 PRECHARGE = 1000.0
 # s: settling judged on the strain averaged over one period of the loop's ~400 Hz limit cycle
 SMOOTH = 2.5e-3
@@ -447,7 +447,7 @@ def fig11_strain_steps(feedback: str, duration: float = 0.09,
                        strains: tuple[float, ...] = FIG11_STRAINS,
                        precharge: float = PRECHARGE) -> Scenario:
     """
-    The Fig. 11 scenario: strain setpoint steps (3PC with strain feed-forward, Eq. 20), free,
+    The Fig. 11 scenario: strain setpoint steps (3PC with strain feed-forward, stack Eq. 20), free,
     no load, from rest pre-charged.
 
     :param feedback: ``sensor`` or ``ekf``.
@@ -484,7 +484,7 @@ def fig11_strain_steps(feedback: str, duration: float = 0.09,
     n = len(steps)
     return Scenario(
         name=f'stack_fig11_3pc_{feedback}',
-        description='Fig. 11: strain setpoints 1/2/1.5 % (Eq. 20), free, no load, from rest '
+        description='Fig. 11: strain setpoints 1/2/1.5 % (stack Eq. 20), free, no load, from rest '
                     f'at {precharge:g} V, 3PC, {_kind(feedback)}',
         nodes=(_bench(block, initial_voltage=precharge),
                _steps(STRAIN, list(steps), list(strains), block, 20),
@@ -506,7 +506,7 @@ def fig12_strain_under_load(feedback: str, duration: float = 0.13, strain: float
                             load: tuple[float, float, float] = FIG12_LOAD,
                             precharge: float = PRECHARGE) -> Scenario:
     """
-    The Fig. 12 scenario: a strain setpoint held (Eq. 20 with the estimated load) while a
+    The Fig. 12 scenario: a strain setpoint held (stack Eq. 20 with the estimated load) while a
     tensile load is applied and released, free, 3PC.
 
     :param feedback: ``sensor`` or ``ekf``.
@@ -541,7 +541,8 @@ def fig12_strain_under_load(feedback: str, duration: float = 0.13, strain: float
 
     return Scenario(
         name=f'stack_fig12_3pc_{feedback}',
-        description=f'Fig. 12: strain setpoint {strain * 100:g} % (Eq. 20 with the estimated '
+        description=f'Fig. 12: strain setpoint {strain * 100:g} % (stack Eq. 20 with the '
+                    f'estimated '
                     f'load), {force:g} N tensile load {t_on:g}-{t_off:g} s, free, 3PC, '
                     f'{_kind(feedback)}',
         nodes=(_bench(block, initial_voltage=precharge),
@@ -560,7 +561,8 @@ def fig12_strain_under_load(feedback: str, duration: float = 0.13, strain: float
         paper={'recovery_time_on': 15.0, 'recovery_time_off': 15.0})
 
 
-# -- Fig. 13 / 14: force feed-forward (Eq. 21), blocked steps; a 1 % strain step -------------
+# -- Fig. 13 / 14: force feed-forward (stack Eq. 21), blocked steps; a 1 % strain step
+# -------------
 
 FIG13_STEPS = (0.0, 0.02, 0.04)
 FIG13_FORCES = (1.4, 3.9, 2.5)  # N: about 2 U / z_0 for Fig. 8's 6.75 / 18.75 / 12 mJ
@@ -575,7 +577,7 @@ def fig13_force_steps(controller: str, feedback: str, duration: float = 0.06,
                       steps: tuple[float, ...] = FIG13_STEPS,
                       forces: tuple[float, ...] = FIG13_FORCES) -> Scenario:
     """
-    The Fig. 13 scenario: force setpoint steps (force feed-forward, Eq. 21) on the blocked
+    The Fig. 13 scenario: force setpoint steps (force feed-forward, stack Eq. 21) on the blocked
     stack.
 
     :param controller: a key of ``CONTROLLERS``.
@@ -608,7 +610,8 @@ def fig13_force_steps(controller: str, feedback: str, duration: float = 0.06,
 
     return Scenario(
         name=f'stack_fig13_{controller}_{feedback}',
-        description=f'Fig. 13: force setpoints 1.4/3.9/2.5 N (Eq. 21), blocked, {controller}, '
+        description=f'Fig. 13: force setpoints 1.4/3.9/2.5 N (stack Eq. 21), blocked, '
+                    f'{controller}, '
                     f'{_kind(feedback)}, spread over {window[0] * 1e3:g}-{window[1] * 1e3:g} ms',
         nodes=(_bench(block, **BLOCKED), _steps(FORCE, list(steps), list(forces), block, 20),
                _estimator(feedback), NodeSpec('smc_controller', CONTROLLERS[controller])),
@@ -625,7 +628,7 @@ def fig14_force_under_strain_step(feedback: str, duration: float = 0.09,
                                   step: tuple[float, float] = FIG14_STEP,
                                   time_constant: float = 1.0e-3) -> Scenario:
     """
-    The Fig. 14 scenario: a force setpoint held (Eq. 21, 3PC) while the position drive steps
+    The Fig. 14 scenario: a force setpoint held (stack Eq. 21, 3PC) while the position drive steps
     the stack's strain.
 
     :param feedback: ``sensor`` or ``ekf``.
@@ -661,7 +664,8 @@ def fig14_force_under_strain_step(feedback: str, duration: float = 0.09,
 
     return Scenario(
         name=f'stack_fig14_3pc_{feedback}',
-        description=f'Fig. 14: force setpoint {force:g} N (Eq. 21), the drive steps the strain '
+        description=f'Fig. 14: force setpoint {force:g} N (stack Eq. 21), the drive steps the '
+                    f'strain '
                     f'0 -> {strain * 100:g} % at {t_step:g} s (tau_d {time_constant * 1e3:g} ms)'
                     f', 3PC, {_kind(feedback)}',
         nodes=(_bench(block, mechanics='position', drive_step_times=[0.0, t_step],

@@ -119,7 +119,8 @@ def _calibration(name: str = CALIBRATION, model: str = 'cubic') -> Callable[[], 
     if model == 'cubic':
         drive = {'shape': 'sine', 'minimum': 0.0, 'maximum': 2000.0, 'frequency': 0.05}
         duration, title = 80.0, 'calibration: 0.05 Hz sine, 0-2 kV'
-        description = ('open loop 0.05 Hz sine 0-2 kV; cubic z = f(C) fitted (Eq. 10, Fig. 6) '
+        description = ('open loop 0.05 Hz sine 0-2 kV; cubic z = f(C) fitted (tube Eq. 10, Fig. '
+                       '6) '
                        'and written to calibration.yaml')
     else:
         drive, duration = MULTISINE_DRIVE, 220.0

@@ -6,7 +6,7 @@ same run of this tool, and as their ratio; targets are those of issue 5. Measure
 (``--only`` takes these names):
 
 ``tube_rtf``
-    Real-time factor (sim s / wall s) of the tube closed loop of the Eq. 12 scenario (bench
+    Real-time factor (sim s / wall s) of the tube closed loop of the tube Eq. 12 scenario (bench
     tube/hva, ``fft_estimator`` with the calibrated cubic model, ``pi_controller`` on the
     estimate, ``setpoint_waveform`` multi-sine, and the recorder writing MCAP: what a scenario
     runs) in lockstep, in one process and in one process per node. Target >= 30. Baseline: the

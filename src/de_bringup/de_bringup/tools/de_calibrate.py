@@ -30,7 +30,7 @@ from de_self_sensing.sensing_model import SensingModelError
 def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_calibrate',
-        description='Fit the cubic sensing model z = f(C) (Eq. 10, Fig. 6) and the static '
+        description='Fit the cubic sensing model z = f(C) (tube Eq. 10, Fig. 6) and the static '
                     'feed-forward V(z) from a calibration bag; write a ROS 2 parameter file.',
         epilog='example: de_calibrate bags/tube_calibration_X --out bags/cal.yaml --plot '
                'bags/fig6.png')

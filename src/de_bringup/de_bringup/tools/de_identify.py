@@ -5,7 +5,7 @@ Runs :func:`de_bringup.replica.tube_identify.identify` (the paper's method, stat
 on the 0.05 Hz sine, on the ROS-free replica of the lockstep loop), prints every evaluation,
 the identified values and the Table II errors before and after beside the paper's, and writes
 a ROS 2 parameter file for the bench (``de_run --params-file``, ``ros2 run de_hw_sim bench
---ros-args --params-file``) and, with ``--json``, the whole result. Table III and Eq. (12) are
+--ros-args --params-file``) and, with ``--json``, the whole result. Table III and tube Eq. (12) are
 not used: they are the held-out validation (``./de reproduce``).
 """
 
@@ -84,7 +84,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', type=Path, help='also write the whole result as JSON')
     parser.add_argument('--force', action='store_true', help='overwrite existing outputs')
     parser.add_argument('--no-validate', action='store_true',
-                        help='skip the held-out rows (Table III, Eq. 12) on both benches')
+                        help='skip the held-out rows (Table III, tube Eq. 12) on both benches')
     parser.add_argument('--quiet', action='store_true', help='no line per evaluation')
     return parser
 
