@@ -91,7 +91,7 @@ def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):
     assert m['blocks_unanswered'] == 0
     # "comparable to Fig. 8": the step within 0.05 N (0.2 mJ of Fig. 8) within 5 ms
     assert m['settling_time_2'] <= 5.0
-    # Eq. (21) at eps = 0 holds the load cell's force within 0.1 N (4 %) of the setpoint
+    # stack Eq. (21) at eps = 0 holds the load cell's force within 0.1 N (4 %) of the setpoint
     assert abs(m['force_mean_error']) <= 0.1
     # the EKF, which does not know the stack is blocked, keeps its strain near 0
     assert abs(m['strain_estimate_mean']) <= 0.05
@@ -106,7 +106,7 @@ def test_fig14_force_control_compensates_a_one_percent_strain_step(tmp_path):
     assert m['strain_after'] == pytest.approx(1.0, abs=0.01)  # the drive arrived (%)
     # the step relieves the force at first (elastic tension of 1 %: 1.6 N) ...
     assert m['force_dip'] >= 0.3
-    # ... and Eq. (21) with the estimated strain restores it: back within 0.1 N within
+    # ... and stack Eq. (21) with the estimated strain restores it: back within 0.1 N within
     # 20 ms (paper: "comparable to" Fig. 12's 15 ms)
     assert m['recovery_time'] <= 20.0
     assert abs(m['force_error_after']) <= 0.1
