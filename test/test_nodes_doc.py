@@ -23,8 +23,8 @@ def generated():
 def node_executables() -> set[str]:
     """The console scripts of every package that are nodes (the tools are named de_*)."""
     names = set()
-    for setup in (ROOT / 'src').glob('*/setup.py'):
-        names |= set(re.findall(r"'(\w+) = [\w.]+:main'", setup.read_text()))
+    for setup in (ROOT / 'src').glob('*/setup.cfg'):
+        names |= set(re.findall(r"^\s+(\w+) = [\w.]+:main$", setup.read_text(), re.M))
     return {name for name in names if not name.startswith('de_')}
 
 

@@ -109,6 +109,7 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
+from de_hw_sim.lockstep import BlockTiming
 from de_hw_sim.lockstep import LockstepError
 from de_hw_sim.models import clip_to_rating
 from de_hw_sim.models import make_bench_model
@@ -124,24 +125,6 @@ PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph can
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
 TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each with the count)
-
-
-class BlockTiming:
-    """
-    Optional diagnostic of a bench (off unless a caller sets ``BenchNode.timing``): wall times.
-
-    All times are ``time.monotonic()``, s, keyed by a block's ``last_index``: ``started`` when
-    the bench began simulating the block, ``published`` just before its ``truth``,
-    ``voltage`` and ``current`` went out, ``answered`` when the first ``command`` with that
-    ``last_index`` arrived. In-process readers (the benchmark, tests) take the loop latency
-    (``answered - published``) and the deadline (the next block's ``started``) from it. It
-    records only; the bench behaves the same with it on or off.
-    """
-
-    def __init__(self) -> None:
-        self.started: dict[int, float] = {}
-        self.published: dict[int, float] = {}
-        self.answered: dict[int, float] = {}
 
 
 class BenchNode(Node):

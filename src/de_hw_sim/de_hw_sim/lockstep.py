@@ -90,3 +90,21 @@ class BlockClock:
     def answers(self, last_index: int) -> bool:
         """True if a command computed from ``last_index`` answers the block just taken."""
         return self.block > 0 and last_index == self.first_index - 1
+
+
+class BlockTiming:
+    """
+    Optional diagnostic of a bench (off unless a caller sets ``BenchNode.timing``): wall times.
+
+    All times are ``time.monotonic()``, s, keyed by a block's ``last_index``: ``started`` when
+    the bench began simulating the block, ``published`` just before its ``truth``,
+    ``voltage`` and ``current`` went out, ``answered`` when the first ``command`` with that
+    ``last_index`` arrived. In-process readers (the benchmark, tests) take the loop latency
+    (``answered - published``) and the deadline (the next block's ``started``) from it. It
+    records only; the bench behaves the same with it on or off.
+    """
+
+    def __init__(self) -> None:
+        self.started: dict[int, float] = {}
+        self.published: dict[int, float] = {}
+        self.answered: dict[int, float] = {}

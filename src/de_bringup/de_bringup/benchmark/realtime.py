@@ -45,7 +45,7 @@ def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
     from rclpy.parameter import Parameter
     from rclpy.signals import SignalHandlerOptions
 
-    from de_hw_sim.bench_node import BlockTiming
+    from de_hw_sim.lockstep import BlockTiming
     from de_node_common.node_main import make_executor
 
     context = Context()
