@@ -57,7 +57,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import closing_bag
 from de_bringup.bag.storage import replay_qos
-from de_bringup.nodes.recorder_node import CONTRACT_TOPICS
+from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import one_line_error
@@ -189,7 +189,7 @@ class _Replay:
         self.answer = None
         if options.lockstep is not None:
             self.answer = node.create_subscription(
-                CONTRACT_TOPICS[options.lockstep], f'{ns}/{options.lockstep}', self._on_answer,
+                TOPIC_TYPES[options.lockstep], f'{ns}/{options.lockstep}', self._on_answer,
                 QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE))
         self.unanswered = 0
         self.warned_at = -math.inf

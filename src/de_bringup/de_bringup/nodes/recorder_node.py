@@ -31,12 +31,6 @@ import datetime
 import sys
 from pathlib import Path
 
-from de_interfaces.msg import ActuatorCommand
-from de_interfaces.msg import BenchTruth
-from de_interfaces.msg import CapacitanceEstimate
-from de_interfaces.msg import SampleBlock
-from de_interfaces.msg import Setpoint
-from de_interfaces.msg import StrainEstimate
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock
@@ -47,7 +41,6 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64
 
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import BagWriter
@@ -55,23 +48,12 @@ from de_bringup.bag.storage import make_typestore
 from de_bringup.bag.storage import offered_qos
 from de_bringup.bag.storage import STORAGES
 from de_node_common import topics
+from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import run_node
 from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
 
-# The contract's topics (docs/CONTRACT.md) and their types, in the contract's order.
-CONTRACT_TOPICS = {
-    topics.VOLTAGE: SampleBlock,
-    topics.CURRENT: SampleBlock,
-    topics.CAPACITANCE: CapacitanceEstimate,
-    topics.STRAIN: StrainEstimate,
-    topics.SETPOINT: Setpoint,
-    topics.COMMAND: ActuatorCommand,
-    topics.TRUTH: BenchTruth,
-    topics.LOAD: Float64,
-    topics.CLOCK: ClockMsg,
-}
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
@@ -96,7 +78,7 @@ class RecorderNode(Node):
             description='bag directory to create (must not exist)', read_only=True))
         self.declare_parameter('storage', 'mcap', ParameterDescriptor(
             description='storage plugin: mcap or sqlite3', read_only=True))
-        self.declare_parameter('topics', list(CONTRACT_TOPICS), ParameterDescriptor(
+        self.declare_parameter('topics', list(TOPIC_TYPES), ParameterDescriptor(
             description='topics to record, relative to the namespace unless absolute',
             read_only=True))
         self.declare_parameter('stamps', 'auto', ParameterDescriptor(
@@ -142,7 +124,7 @@ class RecorderNode(Node):
         # or clock_wait without one decides; until then messages are held (topic, system
         # ns, data). Without a clock among the topics (a topic typed from the graph later may
         # be one), auto is system time from the start.
-        has_clock = any(CONTRACT_TOPICS.get(topic, ClockMsg) is ClockMsg
+        has_clock = any(TOPIC_TYPES.get(topic, ClockMsg) is ClockMsg
                         for topic in resolved.values())
         self._base: str | None = stamps if stamps != 'auto' else (
             None if has_clock else 'system')
@@ -159,7 +141,7 @@ class RecorderNode(Node):
         # /clock first: the executor serves a node's ready subscriptions in creation order, so
         # a block's /clock is taken before the block's messages that arrived with it.
         for name, topic in sorted(resolved.items(), key=lambda item: item[1] != topics.CLOCK):
-            msg_class = CONTRACT_TOPICS.get(topic)
+            msg_class = TOPIC_TYPES.get(topic)
             if msg_class is None:
                 self._pending.append(name)
             else:

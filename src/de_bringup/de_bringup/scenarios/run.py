@@ -27,7 +27,6 @@ from de_bringup.scenarios import cross as scenarios_cross
 from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack
 from de_bringup.scenarios import tube as scenarios_tube
-from de_bringup.scenarios.spec import Check  # noqa: F401 (re-exported for scenario modules)
 from de_bringup.scenarios.spec import Scenario
 
 
