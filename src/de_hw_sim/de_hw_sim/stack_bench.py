@@ -79,6 +79,8 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 from numpy.typing import NDArray
 
@@ -91,14 +93,16 @@ from de_hw_sim.checks import require_count
 from de_hw_sim.checks import require_non_negative
 from de_hw_sim.checks import require_positive
 from de_hw_sim.checks import require_type
+from de_hw_sim import stack_kernel
 from de_hw_sim.flyback import FlybackConfig
-from de_hw_sim.flyback import FlybackConverter
+from de_hw_sim.flyback import FlybackError
 from de_hw_sim.stack import capacitance as stack_capacitance
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack import HeldStackIntegrator
 from de_hw_sim.stack import StackConfig
-from de_hw_sim.stack import StackIntegrator
+from de_hw_sim.stack import StackModelError
 from de_hw_sim.stack import static_strain
+from de_hw_sim.stack import STRAIN_MAX
+from de_hw_sim.stack import STRAIN_MIN
 
 MECHANICS = ('free', 'blocked', 'position')
 # The external load the free stack takes, N (tension positive; module doc).
@@ -178,12 +182,27 @@ class StackFlybackBench:
     """
     DE stack transducer + bidirectional flyback converter + sensors, block by block.
 
+    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba where
+    it is installed (:attr:`kernel` says which runs); it is the arithmetic of
+    :class:`de_hw_sim.flyback.FlybackConverter` driving :class:`de_hw_sim.stack.StackIntegrator`
+    or :class:`de_hw_sim.stack.HeldStackIntegrator`, the readable models it is tested against.
+
     :param config: bench parameters.
+    :param compiled: run the numba-compiled kernel (True), its pure-Python original (False)
+        or the compiled one where numba is installed (None).
     """
 
-    def __init__(self, config: StackFlybackBenchConfig | None = None) -> None:
+    def __init__(
+        self, config: StackFlybackBenchConfig | None = None, *, compiled: bool | None = None,
+    ) -> None:
         self.config = StackFlybackBenchConfig() if config is None else config
         cfg = self.config
+        if compiled is None:
+            compiled = stack_kernel.AVAILABLE
+        elif compiled and not stack_kernel.AVAILABLE:
+            msg = f'the compiled stack bench kernel needs numba: {stack_kernel.IMPORT_ERROR}'
+            raise BenchModelError(msg)
+        self.kernel = 'compiled (numba)' if compiled else 'pure Python'
         self.sample_rate = cfg.sample_rate
         self._dt = 1.0 / cfg.sample_rate
         # no RK4 step longer than max_step (module doc); the 1e-9 keeps 20 kHz at 2 exactly
@@ -191,20 +210,38 @@ class StackFlybackBench:
         self.held = cfg.mechanics != 'free'
         if self.held:
             eps0 = cfg.drive.reference(0.0)
-            q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
-            self.stack = HeldStackIntegrator(cfg.stack, cfg.drive, self._dt,
-                                             substeps=self.substeps, charge=q0)
         else:
             eps0 = 0.0
             if cfg.initial_voltage > 0.0:
                 eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
-            q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
-            self.stack = StackIntegrator(cfg.stack, self._dt, substeps=self.substeps,
-                                         state=np.array([eps0, 0.0, 0.0, q0]))
-        self.converter = FlybackConverter(cfg.flyback, cfg.stack.r_s)
+        q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+        params = stack_kernel.parameters(
+            cfg.stack, cfg.flyback, sample_time=self._dt, substeps=self.substeps,
+            held=self.held, drive_time_constant=cfg.drive.time_constant,
+            voltage_noise=cfg.voltage_noise, current_noise=cfg.current_noise,
+            displacement_noise=cfg.displacement_noise, force_noise=cfg.force_noise)
+        state = stack_kernel.initial_state(eps0, q0, eps0)
+        drive = [float(v) for v in (*cfg.drive.step_times, *cfg.drive.step_strains)]
+        if compiled:
+            self._run = stack_kernel.run_block
+            self._params = np.array(params)
+            self._st = np.array(state)
+            self._drive = np.array(drive)
+            self._buffer = np.ravel
+        else:
+            self._run = stack_kernel.run_block.py_func
+            self._params, self._st, self._drive = params, state, drive
+            self._buffer = _as_list
+        self._signal_noise = cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self._signal_rng = np.random.default_rng(signal_seed)
         self._sensor_rng = np.random.default_rng(sensor_seed)
+        # Standard normals drawn ahead in chunks, consumed in stream order: the same numbers
+        # as drawing each block's own (the generator does not depend on how it is split).
+        self._noise = self._buffer(np.empty(0))
+        self._noise_at = 0  # the pair of the next sample in _noise
+        self._sensor = self._buffer(np.empty(0))
+        self._sensor_at = 0  # the pair of the next block in _sensor
         self.sample_index = 0  # stream index of the next sample
 
     def simulate_block(
@@ -220,54 +257,49 @@ class StackFlybackBench:
             block's last sample.
         """
         check_block_inputs('stack', n_samples, load_force, self.load_range)
-        cfg = self.config
         n = int(n_samples)
-        dt = self._dt
-        inv_dt = 1.0 / dt
-        r_s = cfg.stack.r_s
-        mode = command.mode
-        power = command.power
-        v_set = command.voltage
-        peak = command.peak_current
-        force = float(load_force)
-        cell = force  # the load cell reads the applied force (free) or the reaction (held)
-        stack = self.stack
-        run = self.converter.sample
-        step = stack.step
+        if self._signal_noise and self._noise_at + n > len(self._noise) // 2:
+            self._noise = self._refill(self._noise, self._noise_at, self._signal_rng, n)
+            self._noise_at = 0
+        if self._sensor_at >= len(self._sensor) // 2:
+            self._sensor = self._refill(self._sensor, self._sensor_at, self._sensor_rng, 1)
+            self._sensor_at = 0
         v_out = np.empty(n)
         i_out = np.empty(n)
-        eps_last = q_last = c_last = 0.0
-        held = self.held
-        for j in range(n):
-            eps = stack.eps
-            q0 = stack.q
-            c_p = stack.capacitance()  # stack Eq. (7), F
-            if j == n - 1:
-                eps_last, q_last, c_last = eps, q0, c_p
-                if held:
-                    cell = stack.load_force()  # the reaction at the last sample, N
-            i = run(dt, q0, c_p, mode, power, v_set, peak) * inv_dt  # sample average, A
-            step(i, force)
-            i_out[j] = i
-            v_out[j] = 0.5 * (q0 + stack.q) / c_p + r_s * i  # stack Eq. (12), sample average
+        status, *values = self._run(
+            n, int(command.mode), int(command.power), float(command.voltage),
+            float(command.peak_current), float(load_force), self._params, self._st, self._drive, v_out, i_out,
+            self._noise, self._noise_at, self._sensor, self._sensor_at)
+        if status != stack_kernel.OK:
+            raise self._error(status, values, command, load_force)
+        if self._signal_noise:
+            self._noise_at += n
+        self._sensor_at += 1
         self.sample_index += n
-        if cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0:
-            noise = self._signal_rng.standard_normal((n, 2))
-            v_out += cfg.voltage_noise * noise[:, 0]
-            i_out += cfg.current_noise * noise[:, 1]
-        sensor = self._sensor_rng.standard_normal(2)
-        z0 = cfg.stack.z0
-        displacement = float(eps_last * z0 + cfg.displacement_noise * sensor[0])
-        truth = Truth(
-            displacement=displacement,
-            strain=displacement / z0,
-            force=float(cell + cfg.force_noise * sensor[1]),
-            capacitance=c_last,
-            charge=q_last,
-            energy=0.5 * q_last * q_last / c_last,
-            voltage_p=q_last / c_last,
-        )
-        return BlockOutput(voltage=v_out, current=i_out, truth=truth)
+        return BlockOutput(v_out, i_out, Truth(*values))
+
+    def _refill(self, buffer, at: int, rng: np.random.Generator, pairs: int):
+        """The pairs of ``buffer`` from ``at`` on, then at least ``pairs`` fresh ones."""
+        fresh = self._buffer(rng.standard_normal((max(pairs, _CHUNK), 2)))
+        rest = buffer[2 * at:]
+        return np.concatenate((rest, fresh)) if isinstance(fresh, np.ndarray) else rest + fresh
+
+    def _error(self, status: int, values: list[float], command: Command,
+               load_force: float) -> BenchModelError:
+        """The error of a failed block, worded as the readable models word it."""
+        if status == stack_kernel.STRAIN_OUT_OF_RANGE:
+            msg = (f'stack strain left the model range ({STRAIN_MIN}, {STRAIN_MAX}): '
+                   f'eps = {values[0]} (load force {load_force} N, charge {values[1]} C)')
+            return StackModelError(msg)
+        if status == stack_kernel.HELD_NOT_FINITE:
+            return StackModelError(f'held stack state is not finite: {tuple(values[:4])!r}')
+        if status == stack_kernel.BAD_MODE:
+            msg = (f'mode must be {MODE_VOLTAGE} (VOLTAGE) or {MODE_POWER} (POWER), '
+                   f'got {command.mode}')
+            return FlybackError(msg)
+        msg = (f'peak_current {values[0]} A exceeds FlybackConfig.max_peak_current '
+               f'{self.config.flyback.max_peak_current} A')
+        return FlybackError(msg)
 
     @property
     def load_range(self) -> tuple[float, float]:
@@ -277,14 +309,39 @@ class StackFlybackBench:
     @property
     def state(self) -> NDArray[np.float64]:
         """Stack state at the next sample: [eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
-        return self.stack.state
+        st = self._st
+        return np.array([st[stack_kernel.S_EPS], st[stack_kernel.S_EPS_DOT],
+                         st[stack_kernel.S_EPS_1], st[stack_kernel.S_Q]], dtype=float)
+
+    @property
+    def packets(self) -> int:
+        """Energy packets the converter completed so far."""
+        return int(self._st[stack_kernel.S_PACKETS])
 
     @property
     def protection_events(self) -> int:
         """Over-voltage protection trips of the power stage so far (module doc)."""
-        return self.converter.protection_events
+        return int(self._st[stack_kernel.S_PROTECTION_EVENTS])
+
+    @property
+    def protection_energy(self) -> float:
+        """Energy the over-voltage protection took out of C_p so far, J."""
+        return float(self._st[stack_kernel.S_PROTECTION_ENERGY])
 
     @property
     def energy(self) -> float:
         """Field energy U_c,diel at the next sample, J (stack Eq. 11)."""
-        return 0.5 * self.stack.q ** 2 / self.stack.capacitance()
+        st = self._st
+        stack = self.config.stack
+        c_p = stack.c_p0 / (1.0 - st[stack_kernel.S_EPS]) ** stack.kappa
+        return float(0.5 * st[stack_kernel.S_Q] ** 2 / c_p)
+
+
+
+# Noise pairs drawn per refill (16 kB per generator).
+_CHUNK = 1024
+
+
+def _as_list(values: NDArray[np.float64]) -> list[float]:
+    """The values flattened into a list of floats (the pure-Python kernel's buffers)."""
+    return np.ravel(values).tolist()

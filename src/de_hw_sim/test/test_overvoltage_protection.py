@@ -67,7 +67,7 @@ def test_a_released_load_is_discharged_back_below_the_cut_off_and_stays_there():
     # 33.4 mJ / 3.09 kV at the block ends, 34.3 mJ / 3.09 kV sample by sample).
     assert energy.max() < 35.0e-3 and voltage.max() < 3150.0
     assert bench.protection_events >= 1
-    assert bench.converter.protection_energy > 5.0e-3  # it took the overshoot back out
+    assert bench.protection_energy > 5.0e-3  # it took the overshoot back out
 
 
 @pytest.mark.parametrize('force', [-50.0, -150.0])

@@ -1,0 +1,481 @@
+"""
+The stack bench's per-sample loop, one function that runs compiled by numba or as plain Python.
+
+Paper: 001_ecc4d4a109eb0710.txt (Hoffstadt & Maas 2019). :func:`run_block` advances the
+bench of :mod:`de_hw_sim.stack_bench` over one block: per sample the flyback's packets of
+:class:`de_hw_sim.flyback.FlybackConverter` (stack Eq. 5, BCM, hysteresis voltage control,
+cut-off and over-voltage protection), then the stack of
+:class:`de_hw_sim.stack.StackIntegrator` (RK4 of stack Eq. 2-4, 6, 7, 10, 13, 21) or of
+:class:`de_hw_sim.stack.HeldStackIntegrator` (the drive's closed form), the measured terminal
+signals (stack Eq. 12, plus noise) and the truth at the block's last sample. Those classes are
+the readable model; this is the same arithmetic in the same operation order on plain floats
+(no ``fastmath``: no reassociation, no fused multiply-adds), tested against them.
+
+Compiled, the arguments are numpy arrays; the pure-Python original (``run_block.py_func``)
+takes lists alike. The helpers are ``register_jitable``: compiled inline into
+:func:`run_block`, plain functions in its ``py_func``. The machine code is cached on disk
+beside this module (``cache=True``): the first process on a machine compiles it (a few
+seconds), later ones load it. :data:`AVAILABLE` is False when numba cannot be imported; the
+bench then runs ``py_func`` and says so (:attr:`de_hw_sim.stack_bench.StackFlybackBench.kernel`).
+
+Layouts: ``p`` the constant parameters (:func:`parameters`, indices ``P_*``), ``st`` the
+stack's state, the converter's packet state and its counters (:func:`initial_state`, indices
+``S_*``, updated in place).
+"""
+
+from __future__ import annotations
+
+import math
+
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
+
+from de_hw_sim.flyback import FlybackConfig
+from de_hw_sim.stack import StackCoefficients
+from de_hw_sim.stack import StackConfig
+
+try:  # numba is an optional accelerator: the bench runs without it
+    from numba import njit
+    from numba.extending import register_jitable
+    AVAILABLE = True
+    IMPORT_ERROR = ''
+except ImportError as err:  # pragma: no cover - exercised where numba is missing
+    AVAILABLE = False
+    IMPORT_ERROR = str(err)
+
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
+        """Stand-in decorator: the function stays plain Python (and is its own py_func)."""
+        def wrap(function):
+            function.py_func = function
+            return function
+        return wrap
+
+    def register_jitable(function):  # type: ignore[no-redef]
+        """Stand-in decorator: the helper stays plain Python."""
+        return function
+
+# Indices of ``p``, the constant parameters (:func:`parameters`): the stack's flattened
+# coefficients (de_hw_sim.stack.StackCoefficients), the sample timing, the drive, the
+# sensors' noise and the flyback's parameters (de_hw_sim.flyback.FlybackConfig).
+(P_Y3, P_ETA_E, P_E1, P_E1_OVER_ETA1, P_GAMMA1, P_INV_TAU, P_KAPPA, P_EL_OVER_V, P_INV_AREA,
+ P_C_P0, P_R_S, P_DT, P_INV_DT, P_H, P_SUBSTEPS, P_HELD, P_OMEGA, P_AREA0, P_MASS_Z0, P_Z0,
+ P_VOLTAGE_NOISE, P_CURRENT_NOISE, P_SIGNAL_NOISE, P_DISPLACEMENT_NOISE, P_FORCE_NOISE,
+ P_MAGNETIZING_INDUCTANCE, P_INPUT_VOLTAGE, P_TURNS_RATIO, P_MAX_ENERGY, P_MAX_VOLTAGE,
+ P_HYSTERESIS_BAND, P_VOLTAGE_MODE_PEAK_CURRENT, P_MAX_PEAK_CURRENT, P_PROTECTION_BAND,
+ P_PROTECTION_PEAK_CURRENT) = range(35)
+# Indices of ``st``, the state (:func:`initial_state`): eps (1), eps_dot (1/s), eps_1 (1),
+# q_p (C); the drive's reference (1) and the samples advanced (held); the packet in progress:
+# phase, direction, its I_m,max (A); the hysteresis (+1 / 0 / -1), the protection (1 while
+# discharging); the counters of de_hw_sim.flyback.FlybackConverter.
+(S_EPS, S_EPS_DOT, S_EPS_1, S_Q, S_REFERENCE, S_SAMPLES, S_PHASE, S_DIRECTION, S_PEAK,
+ S_HYSTERESIS, S_PROTECTING, S_PACKETS, S_PROTECTION_EVENTS, S_PROTECTION_ENERGY,
+ S_WINDING_ENERGY, S_LOSS_ENERGY, S_CAPACITOR_ENERGY) = range(17)
+# run_block's status (its first return value)
+OK = 0
+STRAIN_OUT_OF_RANGE = 1  # the free stack left (STRAIN_MIN, STRAIN_MAX): (eps, charge) follow
+HELD_NOT_FINITE = 2  # the held stack's state is not finite: (eps, eps_dot, eps_1, q) follow
+BAD_MODE = 3  # the command mode is neither VOLTAGE nor POWER
+PEAK_TOO_HIGH = 4  # the peak current exceeds max_peak_current: (peak) follows
+
+_PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase (flyback)
+_TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this (flyback)
+_STRAIN_MIN = -0.5  # de_hw_sim.stack.STRAIN_MIN
+_STRAIN_MAX = 0.9  # de_hw_sim.stack.STRAIN_MAX
+
+
+@register_jitable
+def _derivatives(eps, eps_dot, eps_1, q, current, load_force, p):
+    """(d eps, d eps_dot, d eps_1, d q) / dt of stack Eq. (2)-(4), (6), (10), (13), (21)."""
+    s = 1.0 - eps
+    sigma_act = (p[P_EL_OVER_V] * q * q * s ** p[P_KAPPA] - p[P_Y3] * (1.0 / s - s * s)
+                 - p[P_ETA_E] * eps_dot - p[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
+    sigma_load = load_force * s * p[P_INV_AREA]  # stack Eq. (21), Pa
+    eps_ddot = p[P_GAMMA1] * (sigma_act - sigma_load) / s  # stack Eq. (6)/(13), 1/s^2
+    eps_1_dot = eps_dot - p[P_E1_OVER_ETA1] * eps_1  # stack Eq. (6), 1/s
+    return eps_dot, eps_ddot, eps_1_dot, current - q * p[P_INV_TAU]  # stack Eq. (10), A
+
+
+@register_jitable
+def _rk4_free(eps, eps_dot, eps_1, q, current, load_force, p):
+    """The free stack over one sample: ``substeps`` RK4 steps (de_hw_sim.stack.rk4_step)."""
+    h = p[P_H]
+    hh = 0.5 * h
+    h6 = h / 6.0
+    for _ in range(int(p[P_SUBSTEPS])):
+        a0, a1, a2, a3 = _derivatives(eps, eps_dot, eps_1, q, current, load_force, p)
+        b0, b1, b2, b3 = _derivatives(eps + hh * a0, eps_dot + hh * a1, eps_1 + hh * a2,
+                                      q + hh * a3, current, load_force, p)
+        c0, c1, c2, c3 = _derivatives(eps + hh * b0, eps_dot + hh * b1, eps_1 + hh * b2,
+                                      q + hh * b3, current, load_force, p)
+        d0, d1, d2, d3 = _derivatives(eps + h * c0, eps_dot + h * c1, eps_1 + h * c2,
+                                      q + h * c3, current, load_force, p)
+        eps, eps_dot, eps_1, q = (eps + h6 * (a0 + 2.0 * (b0 + c0) + d0),
+                                  eps_dot + h6 * (a1 + 2.0 * (b1 + c1) + d1),
+                                  eps_1 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
+                                  q + h6 * (a3 + 2.0 * (b3 + c3) + d3))
+    return eps, eps_dot, eps_1, q
+
+
+@register_jitable
+def _held(e, v, e1, q, current, p):
+    """
+    The held stack over one sample (de_hw_sim.stack.HeldStackIntegrator.step).
+
+    ``e`` is the position error eps - r; the drive in closed form, ``eps_1`` and ``q`` by RK4.
+    """
+    h = p[P_H]
+    w = p[P_OMEGA]
+    a = p[P_E1_OVER_ETA1]
+    inv_tau = p[P_INV_TAU]
+    for _ in range(int(p[P_SUBSTEPS])):
+        b = v + w * e  # de_hw_sim.stack.drive_response at h / 2 and at h
+        v_mid = (v - w * b * (0.5 * h)) * math.exp(-w * (0.5 * h))
+        decay = math.exp(-w * h)
+        e_end = (e + b * h) * decay
+        v_end = (v - w * b * h) * decay
+        k1 = v - a * e1
+        k2 = v_mid - a * (e1 + 0.5 * h * k1)
+        k3 = v_mid - a * (e1 + 0.5 * h * k2)
+        k4 = v_end - a * (e1 + h * k3)
+        e1 += h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
+        g1 = current - q * inv_tau
+        g2 = current - (q + 0.5 * h * g1) * inv_tau
+        g3 = current - (q + 0.5 * h * g2) * inv_tau
+        g4 = current - (q + h * g3) * inv_tau
+        q += h / 6.0 * (g1 + 2.0 * (g2 + g3) + g4)
+        e = e_end
+        v = v_end
+    return e, v, e1, q
+
+
+@register_jitable
+def _packet(v_p, peak, direction, p):
+    """(average current (A), period T_S (s)) of one BCM packet (de_hw_sim.flyback.packet)."""
+    v = v_p if v_p > 0.0 else 0.0
+    r = p[P_R_S]
+    a = r / p[P_INPUT_VOLTAGE]
+    b = v / p[P_INPUT_VOLTAGE] + p[P_TURNS_RATIO]
+    c = 0.5 * peak
+    du = 0.5 * p[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5), J
+    if direction > 0:
+        i = 2.0 * c / (b + math.sqrt(b * b + 4.0 * a * c))
+        return i, du / ((v + r * i) * i)
+    if p[P_TURNS_RATIO] * v <= c * r:  # v_p <= v_stall
+        return -v / r, math.inf
+    x = 2.0 * c / (b + math.sqrt(b * b - 4.0 * a * c))
+    return -x, du / ((v - r * x) * x)
+
+
+@njit(cache=True, nogil=True, error_model='numpy')
+def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i_out,  # noqa: C901
+              noise, noise_at, sensor, sensor_at):
+    """
+    Advance the bench ``n`` samples under one command, in place on ``st``.
+
+    :param n: samples, >= 1.
+    :param mode: ``MODE_VOLTAGE`` or ``MODE_POWER``.
+    :param power: +1 / 0 / -1 (POWER).
+    :param v_set: commanded v*, V (VOLTAGE).
+    :param peak_current: I_m,max, A (0 in VOLTAGE: the configured default).
+    :param force: external load force, N, tension positive (free mechanics).
+    :param p: parameters (:func:`parameters`).
+    :param st: state (:func:`initial_state`), updated.
+    :param drive: the drive's step times (s) then its strains (1), 2 m values (held).
+    :param v_out: measured terminal voltage per sample, V, written.
+    :param i_out: measured terminal current per sample, A, written.
+    :param noise: standard normal pairs (voltage, current) per sample, flat.
+    :param noise_at: the pair of this block's first sample.
+    :param sensor: standard normal pairs (displacement, force) per block, flat.
+    :param sensor_at: this block's pair.
+    :returns: (status, displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J),
+        v_p (V)) with the truth at the last sample; on an error status the values named
+        beside it (module constants) instead.
+    """
+    nan = math.nan
+    if mode == MODE_VOLTAGE:
+        if peak_current <= 0.0:
+            peak_current = p[P_VOLTAGE_MODE_PEAK_CURRENT]
+    elif mode != MODE_POWER:
+        return BAD_MODE, nan, nan, nan, nan, nan, nan, nan
+    if peak_current > p[P_MAX_PEAK_CURRENT]:
+        return PEAK_TOO_HIGH, peak_current, nan, nan, nan, nan, nan, nan
+    c_p0 = p[P_C_P0]
+    kappa = p[P_KAPPA]
+    r_s = p[P_R_S]
+    dt = p[P_DT]
+    inv_dt = p[P_INV_DT]
+    held = p[P_HELD] > 0.0
+    signal_noise = p[P_SIGNAL_NOISE] > 0.0
+    band = p[P_HYSTERESIS_BAND]
+    eps = st[S_EPS]
+    eps_dot = st[S_EPS_DOT]
+    eps_1 = st[S_EPS_1]
+    q = st[S_Q]
+    reference = st[S_REFERENCE]
+    samples = st[S_SAMPLES]
+    phase = st[S_PHASE]
+    direction = int(st[S_DIRECTION])
+    peak = st[S_PEAK]
+    hysteresis = int(st[S_HYSTERESIS])
+    protecting = st[S_PROTECTING] > 0.0
+    packets = st[S_PACKETS]
+    protection_events = st[S_PROTECTION_EVENTS]
+    protection_energy = st[S_PROTECTION_ENERGY]
+    winding_energy = st[S_WINDING_ENERGY]
+    loss_energy = st[S_LOSS_ENERGY]
+    capacitor_energy = st[S_CAPACITOR_ENERGY]
+    status = OK
+    eps_last = q_last = c_last = cell = force
+    bad0 = bad1 = bad2 = bad3 = nan
+    for j in range(n):
+        q0 = q
+        c_p = c_p0 / (1.0 - eps) ** kappa  # stack Eq. (7), F
+        if j == n - 1:
+            eps_last = eps
+            q_last = q0
+            c_last = c_p
+            if held:  # the load cell's reaction (HeldStackIntegrator.load_force), N
+                s = 1.0 - eps
+                sigma_act = (p[P_EL_OVER_V] * q * q * s ** kappa - p[P_Y3] * (1.0 / s - s * s)
+                             - p[P_ETA_E] * eps_dot - p[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
+                w = p[P_OMEGA]
+                cell = (sigma_act * p[P_AREA0] / s
+                        - p[P_MASS_Z0] * (w * w * (reference - eps) - 2.0 * w * eps_dot))
+        # --- the converter over the sample (FlybackConverter.sample) ---
+        inv_c = 1.0 / c_p
+        q_limit = math.sqrt(2.0 * p[P_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
+        q_volt = p[P_MAX_VOLTAGE] * c_p
+        if q_volt < q_limit:
+            q_limit = q_volt
+        q_trip = q_limit * _TRIP
+        q_release = q_limit - p[P_PROTECTION_BAND] * c_p
+        q_set = v_set * c_p
+        qc = q0
+        t = 0.0
+        while t < dt:
+            remaining = dt - t
+            v_now = qc * inv_c
+            if direction > 0 and qc >= q_limit:  # a charging packet at the cut-off: cut
+                direction = 0
+                phase = 0.0
+            if direction == 0:
+                if protecting and qc <= q_release:
+                    protecting = False
+                elif not protecting and qc > q_trip:
+                    protecting = True
+                    protection_events += 1.0
+                if protecting:
+                    d = -1
+                    peak = p[P_PROTECTION_PEAK_CURRENT]
+                else:
+                    if mode == MODE_POWER:
+                        d = power
+                    else:  # Section 5.4, hysteresis voltage control
+                        e = v_set - v_now
+                        if hysteresis == 0:
+                            if e > band:
+                                hysteresis = 1
+                            elif e < -band:
+                                hysteresis = -1
+                        elif (hysteresis > 0 and e <= 0.0) or (hysteresis < 0 and e >= 0.0):
+                            hysteresis = 0
+                        d = hysteresis
+                    if d == 0 or peak_current <= 0.0:
+                        break
+                    if d > 0 and qc >= q_limit:
+                        break
+                    if d < 0 and qc <= 0.0:
+                        break
+                    peak = peak_current
+                direction = d
+                phase = 0.0
+            d = direction
+            i, period = _packet(v_now, peak, d, p)
+            if math.isinf(period):  # stall: exponential through R_s over the rest
+                q_end = qc * math.exp(-remaining * inv_c / r_s)
+                du = 0.5 * (qc * qc - q_end * q_end) * inv_c
+                capacitor_energy -= du
+                loss_energy += du
+                qc = q_end
+                direction = 0
+                break
+            if phase > 0.0 or remaining < period:
+                use = (1.0 - phase) * period
+                if remaining < use:
+                    use = remaining
+            else:
+                k = math.floor(remaining / period)  # whole packets in one chunk
+                if protecting:
+                    m = math.floor((q_release - qc) / (i * period))
+                    m = m if m > 1.0 else 1.0
+                    k = m if m < k else k
+                elif mode == MODE_VOLTAGE:
+                    m = math.floor((q_set - qc) / (i * period))
+                    m = m if m > 1.0 else 1.0
+                    k = m if m < k else k
+                if d > 0:
+                    m = math.floor((q_limit - qc) / (i * period))
+                    m = m if m > 1.0 else 1.0
+                    k = m if m < k else k
+                use = k * period
+            abort = False
+            if d > 0 and qc + i * use > q_limit:
+                use = (q_limit - qc) / i
+                abort = True
+            elif d < 0 and qc + i * use < 0.0:
+                use = qc / -i
+                abort = True
+            dq = i * use
+            v_mid = (qc + 0.5 * dq) * inv_c
+            capacitor_energy += v_mid * dq
+            if protecting:
+                protection_energy -= v_mid * dq
+            loss_energy += r_s * i * i * use
+            t += use
+            qc += dq
+            packet_energy = 0.5 * p[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5)
+            winding_energy += d * packet_energy * use / period
+            phase_new = phase + use / period
+            if abort:
+                direction = 0
+                phase = 0.0
+            elif phase_new >= _PHASE_DONE:
+                packets += float(int(phase_new + 1e-9))
+                direction = 0
+                phase = 0.0
+            else:
+                phase = phase_new
+        i = (qc - q0) * inv_dt  # sample average, A
+        # --- the stack over the sample ---
+        if held:
+            e, v, e1, qn = _held(eps - reference, eps_dot, eps_1, q, i, p)
+            if not (math.isfinite(e) and math.isfinite(v) and math.isfinite(e1)
+                    and math.isfinite(qn)):
+                status = HELD_NOT_FINITE
+                bad0, bad1, bad2, bad3 = e + reference, v, e1, qn
+                break
+            samples += 1.0
+            eps = e + reference
+            eps_dot = v
+            eps_1 = e1
+            q = qn
+            t_next = samples * dt  # the reference over the next sample (DriveConfig)
+            m_steps = len(drive) // 2
+            reference = drive[m_steps]
+            for s_k in range(m_steps):
+                if t_next + 1e-12 >= drive[s_k]:
+                    reference = drive[m_steps + s_k]
+        else:
+            x0, x1, x2, x3 = _rk4_free(eps, eps_dot, eps_1, q, i, force, p)
+            if not _STRAIN_MIN < x0 < _STRAIN_MAX:  # also False for NaN
+                status = STRAIN_OUT_OF_RANGE
+                bad0, bad1 = x0, x3
+                break
+            eps = x0
+            eps_dot = x1
+            eps_1 = x2
+            q = x3
+        v_j = 0.5 * (q0 + q) / c_p + r_s * i  # stack Eq. (12), sample average
+        if signal_noise:
+            v_j = v_j + p[P_VOLTAGE_NOISE] * noise[2 * (noise_at + j)]
+            i = i + p[P_CURRENT_NOISE] * noise[2 * (noise_at + j) + 1]
+        i_out[j] = i
+        v_out[j] = v_j
+    st[S_EPS] = eps
+    st[S_EPS_DOT] = eps_dot
+    st[S_EPS_1] = eps_1
+    st[S_Q] = q
+    st[S_REFERENCE] = reference
+    st[S_SAMPLES] = samples
+    st[S_PHASE] = phase
+    st[S_DIRECTION] = direction
+    st[S_PEAK] = peak
+    st[S_HYSTERESIS] = hysteresis
+    st[S_PROTECTING] = 1.0 if protecting else 0.0
+    st[S_PACKETS] = packets
+    st[S_PROTECTION_EVENTS] = protection_events
+    st[S_PROTECTION_ENERGY] = protection_energy
+    st[S_WINDING_ENERGY] = winding_energy
+    st[S_LOSS_ENERGY] = loss_energy
+    st[S_CAPACITOR_ENERGY] = capacitor_energy
+    if status != OK:
+        return status, bad0, bad1, bad2, bad3, nan, nan, nan
+    z0 = p[P_Z0]
+    displacement = eps_last * z0 + p[P_DISPLACEMENT_NOISE] * sensor[2 * sensor_at]
+    measured_force = cell + p[P_FORCE_NOISE] * sensor[2 * sensor_at + 1]
+    return (OK, displacement, displacement / z0, measured_force, c_last, q_last,
+            0.5 * q_last * q_last / c_last, q_last / c_last)
+
+
+def parameters(
+    stack: StackConfig, flyback: FlybackConfig, *, sample_time: float, substeps: int,
+    held: bool, drive_time_constant: float, voltage_noise: float, current_noise: float,
+    displacement_noise: float, force_noise: float,
+) -> list[float]:
+    """
+    The constant parameters ``p`` of :func:`run_block`, as a list (indices ``P_*``).
+
+    :param stack: the transducer.
+    :param flyback: the power stage.
+    :param sample_time: sample period T, s.
+    :param substeps: steps per sample, >= 1.
+    :param held: the drive holds the strain (mechanics blocked or position).
+    :param drive_time_constant: tau_d of the drive, s (held).
+    :param voltage_noise: RMS noise of the measured terminal voltage, V.
+    :param current_noise: RMS noise of the measured terminal current, A.
+    :param displacement_noise: RMS noise of the laser, m.
+    :param force_noise: RMS noise of the load cell, N.
+    """
+    k = StackCoefficients(stack)
+    p = [0.0] * (P_PROTECTION_PEAK_CURRENT + 1)
+    p[P_Y3] = k.y3
+    p[P_ETA_E] = k.eta_e
+    p[P_E1] = k.e1
+    p[P_E1_OVER_ETA1] = k.e1_over_eta1
+    p[P_GAMMA1] = k.gamma1
+    p[P_INV_TAU] = k.inv_tau
+    p[P_KAPPA] = k.kappa
+    p[P_EL_OVER_V] = k.el_over_v
+    p[P_INV_AREA] = k.inv_area
+    p[P_C_P0] = stack.c_p0
+    p[P_R_S] = float(stack.r_s)
+    p[P_DT] = sample_time
+    p[P_INV_DT] = 1.0 / sample_time
+    p[P_H] = sample_time / substeps
+    p[P_SUBSTEPS] = float(substeps)
+    p[P_HELD] = 1.0 if held else 0.0
+    p[P_OMEGA] = 1.0 / drive_time_constant
+    p[P_AREA0] = stack.area0
+    p[P_MASS_Z0] = stack.mass * stack.z0
+    p[P_Z0] = stack.z0
+    p[P_VOLTAGE_NOISE] = voltage_noise
+    p[P_CURRENT_NOISE] = current_noise
+    p[P_SIGNAL_NOISE] = 1.0 if voltage_noise > 0.0 or current_noise > 0.0 else 0.0
+    p[P_DISPLACEMENT_NOISE] = displacement_noise
+    p[P_FORCE_NOISE] = force_noise
+    p[P_MAGNETIZING_INDUCTANCE] = flyback.magnetizing_inductance
+    p[P_INPUT_VOLTAGE] = flyback.input_voltage
+    p[P_TURNS_RATIO] = flyback.turns_ratio
+    p[P_MAX_ENERGY] = flyback.max_energy
+    p[P_MAX_VOLTAGE] = flyback.max_voltage
+    p[P_HYSTERESIS_BAND] = flyback.hysteresis_band
+    p[P_VOLTAGE_MODE_PEAK_CURRENT] = flyback.voltage_mode_peak_current
+    p[P_MAX_PEAK_CURRENT] = flyback.max_peak_current
+    p[P_PROTECTION_BAND] = flyback.protection_band
+    p[P_PROTECTION_PEAK_CURRENT] = flyback.protection_peak_current
+    return [float(v) for v in p]
+
+
+def initial_state(eps: float, charge: float, reference: float) -> list[float]:
+    """
+    The state ``st`` of :func:`run_block` at rest, idle, counters zero (indices ``S_*``).
+
+    :param eps: compression strain, 1.
+    :param charge: q_p, C.
+    :param reference: the drive's strain reference over the first sample, 1 (held).
+    """
+    st = [0.0] * (S_CAPACITOR_ENERGY + 1)
+    st[S_EPS] = float(eps)
+    st[S_Q] = float(charge)
+    st[S_REFERENCE] = float(reference)
+    return st
