@@ -19,13 +19,15 @@ from de_self_sensing.ekf_filters import compiled_available
 
 pytestmark = pytest.mark.ros
 
+EKFS = ('compiled', 'unrolled', 'filterpy') if compiled_available() else ('unrolled', 'filterpy')
 EXPECTED = {
-    'stack_rtf_1ms_blocks', 'stack_rtf_1_sample_blocks',
+    'stack_rtf_1ms_blocks', 'stack_rtf_1ms_blocks_real_time', 'stack_rtf_1_sample_blocks',
+    'stack_1ms_blocks_deliveries_per_block', 'stack_1ms_blocks_delivery_bound',
+    'stack_1_sample_blocks_deliveries_per_block', 'stack_1_sample_blocks_delivery_bound',
     'tube_bench_model_throughput', 'fft_estimator_throughput',
     'fft_estimator_throughput_batched',
     'stack_bench_model_throughput_20', 'stack_bench_model_throughput_1',
-    'ekf_unrolled_throughput', 'ekf_filterpy_throughput',
-} | ({'ekf_compiled_throughput'} if compiled_available() else set())
+} | {f'ekf_{impl}_throughput_{block}' for impl in EKFS for block in (20, 1)}
 
 
 def test_quick_benchmark_prints_and_writes_its_rows(tmp_path, capsys):
@@ -44,7 +46,15 @@ def test_quick_benchmark_prints_and_writes_its_rows(tmp_path, capsys):
         assert (row['ok'] is None) == (row['target'] == ''), row
         assert row['name'] in printed
     assert rows['fft_estimator_throughput']['target'] == 'ratio >= 1000'
-    assert rows['stack_rtf_1ms_blocks']['target'] == '>= 1'
+    assert rows['stack_rtf_1ms_blocks']['target'] == 'ratio >= 0.6'
+    assert rows['stack_rtf_1ms_blocks_real_time']['target'] == '>= 2'
+    assert rows[f'ekf_{EKFS[0]}_throughput_1']['target'] == 'ratio >= 50'
+    assert rows['ekf_filterpy_throughput_1']['target'] == ''
+    # the smoke loop: the bench publishes voltage, current, truth and /clock, the command
+    # comes back; each is delivered to at least one subscription
+    smoke_deliveries = rows['stack_1ms_blocks_deliveries_per_block']['baseline']
+    assert smoke_deliveries >= 3
+    assert rows['stack_1ms_blocks_deliveries_per_block']['value'] > smoke_deliveries
     assert document['quick'] is True
     assert document['machine']['nproc'] >= 1 and document['command'][0] == 'de_benchmark'
     header = next(line for line in printed.splitlines() if line.startswith('measurement'))

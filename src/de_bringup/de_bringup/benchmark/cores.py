@@ -102,29 +102,33 @@ def measure_cores(session: BenchmarkSession) -> list[Row]:
         stack_out = stack_run()
         rate = _best_rate(stack_samples, stack_run, repeats=1 if block == 1 else 3)
         rows.append(row(f'stack_bench_model_throughput_{block}', rate, 'samples/s', STACK_FS,
-                        'input rate 20 kHz', note=f'{block}-sample blocks, VOLTAGE 2 kV'))
+                        'input rate 20 kHz', low=20.0, on='ratio',
+                        note=f'{block}-sample blocks, VOLTAGE 2 kV'))
     v20 = np.concatenate([o.voltage for o in stack_out])
     i20 = np.concatenate([o.current for o in stack_out])
     from de_self_sensing.ekf_filters import compiled_available
-    # the compiled kernel carries the speed target; unrolled (its fallback) and filterpy (the
-    # readable reference) are shown against the same baseline, without one
-    implementations = [('unrolled', stack_samples, None),
-                       ('filterpy', stack_samples // 4, None)]
-    if compiled_available():  # numba: the target of the compiled kernel is 50 x
-        implementations.insert(0, ('compiled', stack_samples, 50.0))
+    # the fast implementation (compiled, or unrolled where numba is missing) carries the
+    # target; the others (unrolled as the fallback, filterpy the readable reference) are
+    # shown against the same baseline without one
+    fast = 'compiled' if compiled_available() else 'unrolled'
+    implementations = [('unrolled', stack_samples), ('filterpy', stack_samples // 4)]
+    if fast == 'compiled':
+        implementations.insert(0, ('compiled', stack_samples))
     else:
         session.log('cores: numba is not installed: no compiled EKF row')
-    for impl, samples, target in implementations:
-        def ekf_run(impl=impl, samples=samples) -> None:
-            ekf = make_ekf(implementation=impl)
-            for k in range(0, samples, 20):
-                ekf.step_block(v20[k:k + 20], i20[k:k + 20])
+    for impl, samples in implementations:
+        for block in (20, 1):
+            def ekf_run(impl=impl, samples=samples, block=block) -> None:
+                ekf = make_ekf(implementation=impl)
+                for k in range(0, samples, block):
+                    ekf.step_block(v20[k:k + block], i20[k:k + block])
 
-        session.log(f'cores: EKF {impl} ...')
-        rate = _best_rate(samples, ekf_run)
-        rows.append(row(f'ekf_{impl}_throughput', rate, 'samples/s', STACK_FS,
-                        'input rate 20 kHz', low=target, on='ratio',
-                        note='20-sample blocks, charging to 2 kV and holding'
-                        + ('; numba, compiled once and cached on disk' if impl == 'compiled'
-                           else '')))
+            session.log(f'cores: EKF {impl}, {block}-sample blocks ...')
+            rate = _best_rate(samples, ekf_run)
+            rows.append(row(f'ekf_{impl}_throughput_{block}', rate, 'samples/s', STACK_FS,
+                            'input rate 20 kHz', low=50.0 if impl == fast else None,
+                            on='ratio',
+                            note=f'{block}-sample blocks, charging to 2 kV and holding'
+                            + ('; numba, compiled once and cached on disk'
+                               if impl == 'compiled' else '')))
     return rows

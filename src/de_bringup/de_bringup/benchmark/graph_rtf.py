@@ -1,11 +1,18 @@
 """
 Real-time factors (sim s / wall s) of the closed loops as graphs in lockstep: the tube loop
 of the tube Eq. 12 scenario (recorded; one process and one process per node) and the stack loop
-(1 ms and 1-sample blocks), each beside the smoke loop at the same rate and block size.
+(1 ms and 1-sample blocks), each beside the smoke loop at the same rate and block size, and
+each loop's message deliveries per block beside its smoke loop's (counted in a short run of
+its own, so that the counting costs the timed runs nothing).
 """
 
 from __future__ import annotations
 
+import dataclasses
+
+from de_bringup.benchmark.deliveries import count_deliveries
+from de_bringup.benchmark.deliveries import delivery_rows
+from de_bringup.benchmark.deliveries import per_block
 from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
 from de_bringup.benchmark.session import BenchmarkSession
@@ -16,15 +23,26 @@ from de_bringup.benchmark.session import TUBE_FS
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunSpec
 
+COUNTED_TUBE = 5.0  # s sim of the tube runs whose deliveries are counted
+COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are counted
+
+
+def counted(session: BenchmarkSession, label: str, spec: RunSpec) -> float:
+    """Deliveries per block of ``spec`` (one process: every publish is counted here)."""
+    with count_deliveries() as deliveries:
+        session.run(f'{label}_counted', spec)
+    return per_block(deliveries)
+
 
 def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
-    """The tube loop's real-time factors, one process and one per node (target >= 30)."""
+    """The tube loop's real-time factors, one process and one per node, over the smoke loop's."""
     duration = 5.0 if session.quick else 60.0
+    blocks = round(duration * TUBE_FS / TUBE_BLOCK)
     loop = session.tube_loop()
     # Not reported: the first tube loop of a process ran ~25 % slower than the same loop
     # later in the same process (24 vs 32, twice), which is not the steady state measured.
     session.run('tube_warm_up', RunSpec(nodes=loop, duration=min(duration, 10.0)))
-    rows = []
+    rows, bounds = [], []
     for separate, tag in ((False, 'one_process'), (True, 'separate_processes')):
         smoke = session.run(f'smoke_{tag}', RunSpec(
             nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=duration,
@@ -34,8 +52,18 @@ def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
                                                   separate_processes=separate))
         rows.append(row(f'tube_rtf_{tag}', tube.real_time_factor, 'x real time',
                         smoke.real_time_factor, f'smoke loop, {tag.replace("_", " ")}',
-                        low=30.0, note=f'{duration:g} s sim, recorded'))
+                        low=0.5, on='ratio', note=f'{duration:g} s sim, recorded'))
+        bounds.append((tag, tube, smoke))
+    loop_d = counted(session, 'tube', RunSpec(nodes=loop, duration=COUNTED_TUBE,
+                                              bag=session.bag('tube_counted')))
+    smoke_d = counted(session, 'smoke_tube', RunSpec(
+        nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=COUNTED_TUBE,
+        bag=session.bag('smoke_tube_counted')))
+    for k, (tag, tube, smoke) in enumerate(bounds):
+        rows += delivery_rows(f'tube_{tag}' if k else 'tube', tube, smoke, blocks, loop_d,
+                              smoke_d, counted_deliveries=k == 0)
     return rows
+
 
 
 
@@ -54,15 +82,30 @@ def stack_nodes(block_size: int) -> tuple[NodeSpec, ...]:
 
 
 def measure_stack_rtf(session: BenchmarkSession) -> list[Row]:
-    """The stack loop's real-time factors, 1 ms blocks (target >= 1) and 1-sample blocks."""
+    """
+    The stack loop's real-time factors over the smoke loop's, 1 ms blocks (also >= 2x real
+    time) and 1-sample blocks, and their deliveries per block.
+    """
     rows = []
     quick = session.quick
-    for block, duration, tag, low in ((20, 0.05 if quick else 0.5, '1ms_blocks', 1.0),
-                                      (1, 0.005 if quick else 0.05, '1_sample_blocks', None)):
-        smoke = session.run(f'smoke_20kHz_{tag}', RunSpec(
-            nodes=smoke_nodes(STACK_FS, block), duration=duration))
-        stack = session.run(f'stack_{tag}', RunSpec(nodes=stack_nodes(block), duration=duration))
+    for block, duration, tag in ((20, 0.05 if quick else 0.5, '1ms_blocks'),
+                                 (1, 0.005 if quick else 0.05, '1_sample_blocks')):
+        smoke_spec = RunSpec(nodes=smoke_nodes(STACK_FS, block), duration=duration)
+        stack_spec = RunSpec(nodes=stack_nodes(block), duration=duration)
+        smoke = session.run(f'smoke_20kHz_{tag}', smoke_spec)
+        stack = session.run(f'stack_{tag}', stack_spec)
+        note = f'{duration:g} s sim, one process, not recorded'
         rows.append(row(f'stack_rtf_{tag}', stack.real_time_factor, 'x real time',
                         smoke.real_time_factor, f'smoke loop, 20 kHz, {block}-sample blocks',
-                        low=low, note=f'{duration:g} s sim, one process, not recorded'))
+                        low=0.6, on='ratio', note=note))
+        if block == 20:
+            rows.append(row(f'stack_rtf_{tag}_real_time', stack.real_time_factor,
+                            'x real time', smoke.real_time_factor,
+                            f'smoke loop, 20 kHz, {block}-sample blocks', low=2.0, note=note))
+        short = COUNTED_STACK_BLOCKS * block / STACK_FS
+        rows += delivery_rows(
+            f'stack_{tag}', stack, smoke, round(duration * STACK_FS / block),
+            counted(session, f'stack_{tag}', dataclasses.replace(stack_spec, duration=short)),
+            counted(session, f'smoke_20kHz_{tag}',
+                    dataclasses.replace(smoke_spec, duration=short)))
     return rows

@@ -1,7 +1,7 @@
 """
 What every measurement of a benchmark run shares: options, progress, the calibration, graph
-runs (profiled on request), temporary bags, and the smoke loop the real-time factors are
-measured against.
+runs (profiled on request), temporary bags, the smoke loop the real-time factors are
+measured against, and a graph as a ``de_run`` command line.
 """
 
 from __future__ import annotations
@@ -14,6 +14,8 @@ import pstats
 import tempfile
 import time
 from typing import Callable
+
+import yaml
 
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
@@ -127,3 +129,21 @@ def smoke_nodes(sample_rate: float, block_size: int) -> tuple[NodeSpec, ...]:
              'block_size': block_size, 'rc_resistance': 10.0e6, 'rc_capacitance': 100.0e-9,
              'lockstep_timeout': 5.0}
     return (NodeSpec('bench', bench), NodeSpec('constant_command', {'voltage': 100.0}))
+
+
+def de_run_command(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
+                   scratch: Path) -> list[str]:
+    """
+    The ``de_run`` command line (the installed executable, as ``./de run`` starts it) of
+    ``nodes`` in one process in ``namespace``; each node's parameters go to a file in ``scratch``.
+    """
+    from ament_index_python.packages import get_package_prefix
+
+    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
+    cmd = [str(exe), *(n.executable for n in nodes), '--duration', f'{duration:g}',
+           '--namespace', namespace]
+    for spec in nodes:
+        path = scratch / f'{namespace.strip("/")}_{spec.executable}.yaml'
+        path.write_text(yaml.safe_dump(dict(spec.parameters)))
+        cmd += ['--params-file', f'{spec.executable}:{path}']
+    return cmd

@@ -2,34 +2,54 @@
 ``de_benchmark``: how fast the graph and its cores run, each number beside a same-run baseline.
 
 Machines are noisy (and shared), so every number is reported with a baseline measured in the
-same run of this tool, and as their ratio; targets are those of issue 5. Measurements
-(``--only`` takes these names):
+same run of this tool, and as their ratio; the targets are those of issue 14 (the FFT
+estimator's, the real-time harness's, the recorder's and the soak's from issue 5).
+Measurements (``--only`` takes these names):
 
 ``tube_rtf``
     Real-time factor (sim s / wall s) of the tube closed loop of the tube Eq. 12 scenario (bench
     tube/hva, ``fft_estimator`` with the calibrated cubic model, ``pi_controller`` on the
     estimate, ``setpoint_waveform`` multi-sine, and the recorder writing MCAP: what a scenario
-    runs) in lockstep, in one process and in one process per node. Target >= 30. Baseline: the
-    smoke loop (bench rc/ideal + ``constant_command``, recorded) at the same block rate, in
-    the same mode. The calibration is fitted once at the start (the ``tube_calibration``
-    scenario) unless ``--calibration FILE`` gives one.
+    runs) in lockstep, in one process and in one process per node. Baseline: the smoke loop
+    (bench rc/ideal + ``constant_command``, recorded) at the same block rate, in the same
+    mode; target ratio >= 0.5. Then the deliveries per block of the loop and of the smoke
+    loop (publishes x subscriptions matched at each publish, the recorder and the runner's
+    monitor included; counted in a short run of each in one process) and, per mode, the
+    measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
+    deliveries per block), with the cost of one delivery (the smoke loop's wall time per
+    block over its deliveries per block). The calibration is fitted once at the start (the
+    ``tube_calibration`` scenario) unless ``--calibration FILE`` gives one.
 ``stack_rtf``
     Real-time factor of the stack closed loop (bench stack/flyback at 20 kHz, free stack,
     ``ekf_estimator``, ``smc_controller`` 3PC adaptive, ``setpoint_waveform`` with the
-    Fig. 8 energy steps; no recording), 1 ms (20-sample) blocks (target >= 1, the paper's DSP)
-    and 1-sample blocks. Baseline: the smoke loop at the same 20 kHz and block size.
+    Fig. 8 energy steps; no recording), 1 ms (20-sample) blocks (target ratio >= 0.6 and
+    >= 2x real time) and 1-sample blocks (target ratio >= 0.6). Baseline: the smoke loop at
+    the same 20 kHz and block size. Deliveries per block as for ``tube_rtf``.
 ``cores``
     Throughput outside ROS, samples per wall second, best of three repetitions, as a ratio
     over the input rate it has to keep up with (the baseline): the windowed FFT estimator
-    (node settings; 1024 Hz; target >= 1000), the EKF, unrolled and filterpy (20 kHz; target
-    >= 10), and the tube and stack bench models (1024 Hz, 32-sample blocks; 20 kHz, 20- and
-    1-sample blocks). The input streams are simulated first by the bench models themselves.
+    (node settings; 1024 Hz; target >= 1000), the EKF, compiled (numba), unrolled and
+    filterpy, in 20- and 1-sample blocks (20 kHz; target >= 50 for the fastest available,
+    compiled or else unrolled), and the tube and stack bench models (1024 Hz, 32-sample
+    blocks; 20 kHz, 20- and 1-sample blocks, target >= 20). The input streams are simulated
+    first by the bench models themselves.
+``startup``
+    Wall time from the start of a ``de_run`` process of a short rig to the first command the
+    bench receives (heard by a subscriber in this process): the stack rig (``ekf_estimator``)
+    with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and again with it warm,
+    and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the smoke loop's.
+``rig_processes``
+    4 tube rigs (not recorded), each a ``de_run`` process in a DDS domain of its own, at once:
+    aggregate sim s per wall s against one such process alone; target ratio >= 1.6.
+``jobs``
+    ``de_reproduce --only`` six short stack scenarios (``--out`` a temporary directory) with
+    ``--jobs 2`` against ``--jobs 1``, wall time; target ratio <= 0.6.
 ``realtime``
     The tube loop with the bench in real time (``lockstep: false``, waveform on the system
     clock), in one process, for 60 s (``--quick``: 5 s): latency from the bench's publish of a
     block to the arrival at the bench of the command that answers it (median and p99), and
     missed deadlines (blocks whose command arrived after the next block started, or never).
-    The bench's optional ``BlockTiming`` diagnostic (``bench_node.py``) records the times.
+    The bench's optional ``BlockTiming`` diagnostic (``de_hw_sim.lockstep``) records the times.
     Baseline: the smoke loop in real time, same length.
 ``recorder``
     The tube loop in one process at full lockstep rate with the recorder: every ``publish`` of
@@ -42,15 +62,21 @@ same run of this tool, and as their ratio; targets are those of issue 5. Measure
 ``scale``
     The tube loop (without recording) with 1, 2, 4 and 8 rigs in namespaces ``/act1`` ..
     in one process and one graph (``RunSpec.rigs``; each rig's ``/clock`` remapped to
-    ``<rig>/clock``, see ``run_graph``'s docstring for why): the slowest rig's real-time
+    ``<rig>/clock``, see the runner's docstring for why): the slowest rig's real-time
     factor against one rig's, and the aggregate (N x real-time factor).
+``soak``
+    The tube loop for an hour of sim time (``--quick``: 300 s), recorded: resident memory at
+    the end against at 20 % of the run (target <= 1.10) and the real-time factor of the last
+    fifth against the first (target >= 0.8).
 
-The measurements are the modules of :mod:`de_bringup.benchmark` (``graph_rtf``, ``cores``,
-``realtime``, ``recorder``, ``scaling``, ``soak``; the table: ``report``); this is their CLI.
+The measurements are the modules of :mod:`de_bringup.benchmark` (``graph_rtf`` with
+``deliveries``, ``cores``, ``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``,
+``soak``; the table: ``report``); this is their CLI.
 
 Every run gets its own temporary bag directory (removed at the end) and the DDS domain of
-the environment (set ``ROS_DOMAIN_ID`` to keep others' runs out). ``--profile DIR`` writes a
-cProfile file per in-process run and prints its ten hottest functions.
+the environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` and
+``jobs`` also use the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
+writes a cProfile file per in-process run and prints its ten hottest functions.
 
 Exit status: 0 when the measurements ran (whether or not targets are met: the table says),
 1 when a run failed, 2 on bad arguments.
@@ -69,14 +95,17 @@ from typing import Callable
 from de_bringup.benchmark.cores import measure_cores
 from de_bringup.benchmark.graph_rtf import measure_stack_rtf
 from de_bringup.benchmark.graph_rtf import measure_tube_rtf
+from de_bringup.benchmark.jobs import measure_jobs
 from de_bringup.benchmark.realtime import measure_realtime
 from de_bringup.benchmark.recorder import measure_recorder
 from de_bringup.benchmark.report import format_table
 from de_bringup.benchmark.report import machine
 from de_bringup.benchmark.report import Row
+from de_bringup.benchmark.scaling import measure_rig_processes
 from de_bringup.benchmark.scaling import measure_scale
 from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.soak import measure_soak
+from de_bringup.benchmark.startup import measure_startup
 from de_bringup.graph.runner import RunError
 from de_bringup.tools.cli import command_line
 from de_bringup.tools.cli import fail
@@ -86,6 +115,9 @@ MEASUREMENTS: dict[str, Callable[[BenchmarkSession], list[Row]]] = {
     'tube_rtf': measure_tube_rtf,
     'stack_rtf': measure_stack_rtf,
     'cores': measure_cores,
+    'startup': measure_startup,
+    'rig_processes': measure_rig_processes,
+    'jobs': measure_jobs,
     'realtime': measure_realtime,
     'recorder': measure_recorder,
     'scale': measure_scale,
@@ -97,8 +129,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_benchmark',
         description='Measure real-time factors, core throughput, real-time latency, the '
-                    'recorder and multi-rig scaling, each beside a baseline measured in the '
-                    'same run, and print the table (targets of issue 5).',
+                    'recorder, start-up and multi-rig and multi-job scaling, each beside a '
+                    'baseline measured in the same run, and print the table (targets of '
+                    'issue 14).',
         epilog=f'measurements: {", ".join(MEASUREMENTS)}. Set ROS_DOMAIN_ID so that other '
                'runs on the host do not cross-talk.')
     parser.add_argument('--quick', action='store_true',

@@ -1,0 +1,78 @@
+"""
+Message deliveries per block of a graph (publishes x subscriptions matched at each publish,
+the recorder and the runner's monitor included), the cost of one delivery measured on the smoke
+loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+
+from de_bringup.benchmark.report import row
+from de_bringup.benchmark.report import Row
+from de_bringup.graph.runner import RunResult
+from de_node_common.topics import CLOCK
+
+_PUBLISHES = 'publishes'  # key prefix of the publish counts beside the delivery counts
+
+
+@contextlib.contextmanager
+def count_deliveries():
+    """
+    Count, per topic, every ``Publisher.publish`` of this process times the subscriptions
+    matched to its publisher at that moment (``get_subscription_count``): the deliveries.
+    """
+    from rclpy.publisher import Publisher
+
+    deliveries: collections.Counter = collections.Counter()
+    original = Publisher.publish
+
+    def publish(self, msg) -> None:
+        deliveries[self.topic_name] += self.get_subscription_count()
+        deliveries[_PUBLISHES, self.topic_name] += 1
+        original(self, msg)
+
+    Publisher.publish = publish
+    try:
+        yield deliveries
+    finally:
+        Publisher.publish = original
+
+
+def per_block(deliveries: collections.Counter) -> float:
+    """Deliveries per block of a counted run (a block: a ``/clock`` publish of the bench)."""
+    total = sum(n for key, n in deliveries.items() if isinstance(key, str))
+    return total / deliveries[_PUBLISHES, CLOCK]
+
+
+def delivery_rows(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
+                  loop_per_block: float, smoke_per_block: float,
+                  counted_deliveries: bool = True) -> list[Row]:
+    """
+    The deliveries row (loop against smoke loop, with the cost of one delivery) and the row
+    of the measured real-time-factor ratio beside the ratio deliveries alone would give.
+
+    :param tag: the loop's name in the rows.
+    :param loop: the timed run of the loop; ``smoke``: of its smoke loop, same block count.
+    :param blocks: blocks of each timed run.
+    :param loop_per_block: deliveries per block of the loop; ``smoke_per_block``: of the smoke.
+    :param counted_deliveries: add the deliveries row (False: shown already, e.g. the same
+        graph in another process layout).
+    """
+    cost = smoke.wall_time / blocks / smoke_per_block  # s per delivery
+    expected = smoke_per_block / loop_per_block
+    measured = loop.real_time_factor / smoke.real_time_factor
+    rows = []
+    if counted_deliveries:
+        rows.append(row(f'{tag}_deliveries_per_block', loop_per_block, 'deliveries/block',
+                        smoke_per_block, 'smoke loop, same graph mode',
+                        note='publishes x matched subscriptions (recorder and run monitor '
+                             'included), counted in one process'))
+    rows.append(row(f'{tag}_delivery_bound', measured, 'of its smoke loop', expected,
+                    'expected if deliveries only',
+                    note=f'measured rtf ratio beside smoke/loop deliveries per block; one '
+                         f'delivery costs {cost * 1e6:.3g} us here (smoke loop wall per '
+                         f'block / its deliveries); ratio 1: the gap is the deliveries'))
+    return rows
+
