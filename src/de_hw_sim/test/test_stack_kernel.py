@@ -1,0 +1,184 @@
+"""
+The stack bench's kernel (de_hw_sim.stack_kernel) gives the samples of the readable models.
+
+The reference below is the bench's sample loop written with the readable classes
+(:class:`~de_hw_sim.flyback.FlybackConverter` driving :class:`~de_hw_sim.stack.StackIntegrator`
+or :class:`~de_hw_sim.stack.HeldStackIntegrator`, stack Eq. 12 for the terminal voltage, the
+same noise generators). The kernel runs the same operations in the same order, so on one
+machine the two agree to the last bit; the tests hold them to 1e-12 (a compiler may round a
+last bit differently) over a Fig. 8-like drive: three-point control of the field energy to
+6.75 / 18.75 / 12 mJ at 8 A, in 1-sample and 20-sample blocks, free, blocked and loaded.
+"""
+
+import math
+
+from de_node_common.codes import MODE_POWER
+from de_node_common.codes import MODE_VOLTAGE
+import numpy as np
+import pytest
+
+from de_hw_sim import stack_kernel
+from de_hw_sim.bench_model import Command
+from de_hw_sim.flyback import FlybackConverter
+from de_hw_sim.flyback import FlybackError
+from de_hw_sim.stack import capacitance
+from de_hw_sim.stack import DriveConfig
+from de_hw_sim.stack import HeldStackIntegrator
+from de_hw_sim.stack import StackConfig
+from de_hw_sim.stack import StackIntegrator
+from de_hw_sim.stack import StackModelError
+from de_hw_sim.stack import static_strain
+from de_hw_sim.stack_bench import StackFlybackBench
+from de_hw_sim.stack_bench import StackFlybackBenchConfig
+
+RTOL = 1e-12
+TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
+                'voltage_p')
+
+
+class ReferenceBench:
+    """The stack bench's per-sample loop with the readable model classes (module doc)."""
+
+    def __init__(self, config: StackFlybackBenchConfig) -> None:
+        self.config = cfg = config
+        self.dt = 1.0 / cfg.sample_rate
+        substeps = max(cfg.substeps, math.ceil(self.dt / cfg.max_step - 1e-9))
+        self.held = cfg.mechanics != 'free'
+        if self.held:
+            eps0 = cfg.drive.reference(0.0)
+            q0 = float(capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+            self.stack = HeldStackIntegrator(cfg.stack, cfg.drive, self.dt, substeps=substeps,
+                                             charge=q0)
+        else:
+            eps0 = 0.0
+            if cfg.initial_voltage > 0.0:
+                eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+            q0 = float(capacitance(eps0, cfg.stack)) * cfg.initial_voltage
+            self.stack = StackIntegrator(cfg.stack, self.dt, substeps=substeps,
+                                         state=np.array([eps0, 0.0, 0.0, q0]))
+        self.converter = FlybackConverter(cfg.flyback, cfg.stack.r_s)
+        signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
+        self.signal_rng = np.random.default_rng(signal_seed)
+        self.sensor_rng = np.random.default_rng(sensor_seed)
+
+    def simulate_block(self, command: Command, n: int, load_force: float):
+        """(v_DE (V), i_DE (A) per sample, the truth's fields at the last sample)."""
+        cfg, stack, dt = self.config, self.stack, self.dt
+        v_out, i_out = np.empty(n), np.empty(n)
+        cell = load_force
+        for j in range(n):
+            eps, q0, c_p = stack.eps, stack.q, stack.capacitance()  # stack Eq. (7)
+            if j == n - 1:
+                eps_last, q_last, c_last = eps, q0, c_p
+                if self.held:
+                    cell = stack.load_force()
+            i = self.converter.sample(dt, q0, c_p, command.mode, command.power,
+                                      command.voltage, command.peak_current) * (1.0 / dt)
+            stack.step(i, load_force)
+            i_out[j] = i
+            v_out[j] = 0.5 * (q0 + stack.q) / c_p + cfg.stack.r_s * i  # stack Eq. (12)
+        if cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0:
+            noise = self.signal_rng.standard_normal((n, 2))
+            v_out += cfg.voltage_noise * noise[:, 0]
+            i_out += cfg.current_noise * noise[:, 1]
+        sensor = self.sensor_rng.standard_normal(2)
+        z0 = cfg.stack.z0
+        displacement = float(eps_last * z0 + cfg.displacement_noise * sensor[0])
+        truth = (displacement, displacement / z0, float(cell + cfg.force_noise * sensor[1]),
+                 c_last, q_last, 0.5 * q_last * q_last / c_last, q_last / c_last)
+        return v_out, i_out, truth
+
+
+def _fig8_drive(bench, block: int, load_force: float, steps_ms=(40.0, 40.0, 40.0)):
+    """
+    Three-point control of the true field energy to 6.75 / 18.75 / 12 mJ (+-0.1 mJ, 8 A).
+
+    Returns the voltage and current streams and the truth after every block.
+    """
+    volts, amps, truths = [], [], []
+    energy = 0.0
+    for setpoint, duration in zip((6.75e-3, 18.75e-3, 12.0e-3), steps_ms):
+        for _ in range(int(round(duration * 1e-3 * 20000.0 / block))):
+            error = setpoint - energy
+            power = 1 if error > 1e-4 else -1 if error < -1e-4 else 0
+            out = bench.simulate_block(Command(mode=MODE_POWER, power=power, peak_current=8.0),
+                                       block, load_force)
+            if isinstance(bench, ReferenceBench):
+                v, i, truth = out
+            else:
+                v, i = out.voltage, out.current
+                truth = tuple(getattr(out.truth, name) for name in TRUTH_FIELDS)
+            volts.append(v)
+            amps.append(i)
+            truths.append(truth)
+            energy = truth[5]
+    return np.concatenate(volts), np.concatenate(amps), np.array(truths)
+
+
+MECHANICS = {
+    'free': dict(),
+    'blocked': dict(mechanics='blocked', drive=DriveConfig((0.0,), (0.0,))),
+    'loaded': dict(),  # free, under a 2 N tensile load (Fig. 7)
+    'position': dict(mechanics='position',
+                     drive=DriveConfig((0.0, 0.02, 0.04), (0.0, 0.01, -0.005))),
+}
+
+
+@pytest.mark.parametrize('block', [1, 20])
+@pytest.mark.parametrize('mechanics', sorted(MECHANICS))
+def test_the_kernel_gives_the_samples_of_the_readable_models(mechanics, block):
+    config = StackFlybackBenchConfig(seed=5, **MECHANICS[mechanics])
+    load = 2.0 if mechanics == 'loaded' else 0.0
+    bench = StackFlybackBench(config)
+    v, i, truth = _fig8_drive(bench, block, load)
+    v_ref, i_ref, truth_ref = _fig8_drive(ReferenceBench(config), block, load)
+    assert truth_ref[:, 5].max() > 18.0e-3  # the drive reached its highest step
+    np.testing.assert_allclose(v, v_ref, rtol=RTOL, atol=0.0)
+    np.testing.assert_allclose(i, i_ref, rtol=RTOL, atol=0.0)
+    np.testing.assert_allclose(truth, truth_ref, rtol=RTOL, atol=0.0)
+
+
+def test_the_protection_and_the_counters_follow_the_readable_converter():
+    # a compressive load released from the cut-off (test_overvoltage_protection) in
+    # VOLTAGE mode: packets, the hysteresis, the cut-off and the protection all act
+    config = StackFlybackBenchConfig(seed=2)
+    bench, reference = StackFlybackBench(config), ReferenceBench(config)
+    command = Command(mode=MODE_VOLTAGE, voltage=2990.0)
+    for k in range(120):
+        load = -50.0 if k < 60 else 0.0
+        out = bench.simulate_block(command, 20, load)
+        v_ref, i_ref, truth_ref = reference.simulate_block(command, 20, load)
+        np.testing.assert_allclose(out.voltage, v_ref, rtol=RTOL, atol=0.0)
+        np.testing.assert_allclose(out.current, i_ref, rtol=RTOL, atol=0.0)
+    converter = reference.converter
+    assert converter.protection_events >= 1
+    assert bench.protection_events == converter.protection_events
+    assert bench.packets == converter.packets
+    assert bench.protection_energy == pytest.approx(converter.protection_energy, rel=RTOL)
+    np.testing.assert_allclose(bench.state, reference.stack.state, rtol=RTOL, atol=0.0)
+
+
+@pytest.mark.skipif(not stack_kernel.AVAILABLE, reason='numba is not installed')
+def test_compiled_and_pure_python_kernels_agree_bit_for_bit():
+    config = StackFlybackBenchConfig(seed=9, initial_voltage=1000.0)
+    compiled = StackFlybackBench(config, compiled=True)
+    python = StackFlybackBench(config, compiled=False)
+    assert (compiled.kernel, python.kernel) == ('compiled (numba)', 'pure Python')
+    out_c = _fig8_drive(compiled, 5, -20.0, steps_ms=(5.0, 5.0, 5.0))
+    out_p = _fig8_drive(python, 5, -20.0, steps_ms=(5.0, 5.0, 5.0))
+    for a, b in zip(out_c, out_p):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize('compiled', [False, True] if stack_kernel.AVAILABLE else [False])
+def test_the_kernel_raises_the_models_errors(compiled):
+    bench = StackFlybackBench(StackFlybackBenchConfig(), compiled=compiled)
+    with pytest.raises(FlybackError, match='exceeds FlybackConfig.max_peak_current 10.0 A'):
+        bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=12.0), 5, 0.0)
+    assert bench.sample_index == 0 and bench.packets == 0  # nothing moved
+    # a stack far softer than Table 1's: -1000 N compresses it beyond the model's range
+    soft = StackFlybackBench(StackFlybackBenchConfig(stack=StackConfig(youngs_modulus=1.0e5)),
+                             compiled=compiled)
+    with pytest.raises(StackModelError, match='left the model range'):
+        for _ in range(200):
+            soft.simulate_block(Command(), 20, -1000.0)
