@@ -208,6 +208,7 @@ class StackFlybackBench:
         # no RK4 step longer than max_step (module doc); the 1e-9 keeps 20 kHz at 2 exactly
         self.substeps = max(cfg.substeps, math.ceil(self._dt / cfg.max_step - 1e-9))
         self.held = cfg.mechanics != 'free'
+        self._load_range = (-math.inf, math.inf) if self.held else LOAD_RANGE
         if self.held:
             eps0 = cfg.drive.reference(0.0)
         else:
@@ -239,9 +240,9 @@ class StackFlybackBench:
         # Standard normals drawn ahead in chunks, consumed in stream order: the same numbers
         # as drawing each block's own (the generator does not depend on how it is split).
         self._noise = self._buffer(np.empty(0))
-        self._noise_at = 0  # the pair of the next sample in _noise
+        self._noise_at = self._noise_pairs = 0  # the next sample's pair in _noise, its pairs
         self._sensor = self._buffer(np.empty(0))
-        self._sensor_at = 0  # the pair of the next block in _sensor
+        self._sensor_at = self._sensor_pairs = 0  # the next block's pair in _sensor, its pairs
         self.sample_index = 0  # stream index of the next sample
 
     def simulate_block(
@@ -256,35 +257,44 @@ class StackFlybackBench:
         :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
             block's last sample.
         """
-        check_block_inputs('stack', n_samples, load_force, self.load_range)
+        check_block_inputs('stack', n_samples, load_force, self._load_range)
         n = int(n_samples)
-        if self._signal_noise and self._noise_at + n > len(self._noise) // 2:
-            self._noise = self._refill(self._noise, self._noise_at, self._signal_rng, n)
+        if self._signal_noise and self._noise_at + n > self._noise_pairs:
+            self._noise, self._noise_pairs = self._refill(
+                self._noise, self._noise_at, self._noise_pairs, self._signal_rng, n)
             self._noise_at = 0
-        if self._sensor_at >= len(self._sensor) // 2:
-            self._sensor = self._refill(self._sensor, self._sensor_at, self._sensor_rng, 1)
+        if self._sensor_at == self._sensor_pairs:
+            self._sensor, self._sensor_pairs = self._refill(
+                self._sensor, self._sensor_at, self._sensor_pairs, self._sensor_rng, 1)
             self._sensor_at = 0
         v_out = np.empty(n)
         i_out = np.empty(n)
-        status, *values = self._run(
-            n, int(command.mode), int(command.power), float(command.voltage),
-            float(command.peak_current), float(load_force), self._params, self._st, self._drive, v_out, i_out,
-            self._noise, self._noise_at, self._sensor, self._sensor_at)
-        if status != stack_kernel.OK:
-            raise self._error(status, values, command, load_force)
+        out = self._run(n, int(command.mode), int(command.power), float(command.voltage),
+                        float(command.peak_current), float(load_force), self._params,
+                        self._st, self._drive, v_out, i_out, self._noise, self._noise_at,
+                        self._sensor, self._sensor_at)
+        if out[0] != _OK:
+            raise self._error(out[0], out[1:], command, load_force)
         if self._signal_noise:
             self._noise_at += n
         self._sensor_at += 1
         self.sample_index += n
-        return BlockOutput(v_out, i_out, Truth(*values))
+        return BlockOutput(v_out, i_out, Truth(*out[1:]))
 
-    def _refill(self, buffer, at: int, rng: np.random.Generator, pairs: int):
-        """The pairs of ``buffer`` from ``at`` on, then at least ``pairs`` fresh ones."""
-        fresh = self._buffer(rng.standard_normal((max(pairs, _CHUNK), 2)))
+    def _refill(self, buffer, at: int, end: int, rng: np.random.Generator, pairs: int):
+        """
+        The pairs ``at`` .. ``end`` of ``buffer``, then at least ``pairs`` fresh ones.
+
+        :returns: the buffer and its number of pairs.
+        """
+        drawn = max(pairs, _CHUNK)
+        fresh = self._buffer(rng.standard_normal((drawn, 2)))
         rest = buffer[2 * at:]
-        return np.concatenate((rest, fresh)) if isinstance(fresh, np.ndarray) else rest + fresh
+        if isinstance(fresh, np.ndarray):
+            return np.concatenate((rest, fresh)), end - at + drawn
+        return rest + fresh, end - at + drawn
 
-    def _error(self, status: int, values: list[float], command: Command,
+    def _error(self, status: int, values: tuple[float, ...], command: Command,
                load_force: float) -> BenchModelError:
         """The error of a failed block, worded as the readable models word it."""
         if status == stack_kernel.STRAIN_OUT_OF_RANGE:
@@ -304,7 +314,7 @@ class StackFlybackBench:
     @property
     def load_range(self) -> tuple[float, float]:
         """The external load forces taken, N: LOAD_RANGE free, any finite force held."""
-        return (-math.inf, math.inf) if self.held else LOAD_RANGE
+        return self._load_range
 
     @property
     def state(self) -> NDArray[np.float64]:
@@ -338,8 +348,8 @@ class StackFlybackBench:
 
 
 
-# Noise pairs drawn per refill (16 kB per generator).
-_CHUNK = 1024
+_CHUNK = 1024  # noise pairs drawn per refill (16 kB per generator)
+_OK = stack_kernel.OK
 
 
 def _as_list(values: NDArray[np.float64]) -> list[float]:
