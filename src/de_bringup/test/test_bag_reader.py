@@ -11,6 +11,7 @@ from de_bringup.analysis.series import read_series
 from de_bringup.analysis.stack import read_run
 from de_bringup.analysis.tube import load_samples
 from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.bag.reader import read_topics
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import BagWriter
@@ -101,10 +102,20 @@ def test_every_analysis_scans_the_bag_once(tmp_path, monkeypatch):
         return original(self, *args, **kwargs)
 
     monkeypatch.setattr(AnyReader, 'messages', counted)
-    for analysis in (load_tube_run, load_samples, read_run):
+    for analysis in (load_tube_run, load_samples, load_tube_run_and_samples, read_run):
         scans.clear()
         analysis(bag)
         assert len(scans) == 1, analysis.__name__
+
+
+def test_run_and_samples_in_one_pass_are_the_two_loads(tmp_path):
+    bag = tmp_path / 'bag'
+    write_tube_run(bag, 'sqlite3')
+    run, samples = load_tube_run_and_samples(bag)
+    alone = load_tube_run(bag)
+    for field in ('index', 'laser', 'command', 'self_sensed', 'capacitance', 'reference'):
+        np.testing.assert_array_equal(getattr(run, field), getattr(alone, field))
+    _same(samples, load_samples(bag))
 
 
 def test_a_tube_run_aligns_the_topics_read_together(tmp_path):

@@ -293,6 +293,12 @@ def load_samples(path: Path | str) -> dict[str, np.ndarray]:
     return terminal_samples(read_topics(path, SAMPLE_TOPICS))
 
 
+def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.ndarray]]:
+    """:func:`load_tube_run` and :func:`load_samples` of one bag in one pass over it."""
+    read = read_topics(path, {**TUBE_TOPICS, **SAMPLE_TOPICS}, optional=TUBE_TOPICS)
+    return tube_run(read, path), terminal_samples(read)
+
+
 def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
               zoom: float = 0.25) -> None:
     """

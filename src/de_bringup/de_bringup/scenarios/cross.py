@@ -42,8 +42,7 @@ import numpy as np
 
 from de_bringup.analysis import stack as sa
 from de_bringup.analysis import tube_ekf_fit
-from de_bringup.analysis.tube import load_samples
-from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.analysis.tube import plot_tube_run
 from de_bringup.analysis.tube import self_sensing_error
 from de_bringup.graph.runner import NodeSpec
@@ -74,9 +73,9 @@ def _sliding_open() -> Scenario:
     skip = 1.0 / frequency
 
     def evaluate(bag: Path) -> dict[str, float]:
-        run = load_tube_run(bag)
+        run, samples = load_tube_run_and_samples(bag)
         plot_tube_run(run, bag / 'signals.png', 'open loop 0.05 Hz, sliding single-bin DFT',
-                      closed_loop=False, samples=load_samples(bag))
+                      closed_loop=False, samples=samples)
         return {'error_percent': self_sensing_error(run, skip)}
 
     period = block / TUBE_BENCH['sample_rate']
@@ -190,10 +189,11 @@ def _tube_ekf_open() -> Scenario:
     skip = 1.0 / frequency
 
     def evaluate(bag: Path) -> dict[str, float]:
-        run = load_tube_run(bag)  # strain.displacement = eps z_0 = the elongation, m
+        # strain.displacement = eps z_0 = the elongation, m
+        run, samples = load_tube_run_and_samples(bag)
         plot_tube_run(run, bag / 'signals.png',
                       'open loop 0.05 Hz, no probe, stack EKF with the tube-fitted model',
-                      closed_loop=False, samples=load_samples(bag))
+                      closed_loop=False, samples=samples)
         m = run.after(skip)
         finite = np.isfinite(run.self_sensed[m])
         return {'error_percent': self_sensing_error(run, skip),

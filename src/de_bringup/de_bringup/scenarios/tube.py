@@ -35,8 +35,7 @@ from typing import Callable
 import numpy as np
 
 from de_bringup.analysis.calibration import calibrate
-from de_bringup.analysis.tube import load_samples
-from de_bringup.analysis.tube import load_tube_run
+from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.analysis.tube import plot_tube_run
 from de_bringup.analysis.tube import readings
 from de_bringup.graph.runner import NodeSpec
@@ -134,9 +133,9 @@ def _calibration(name: str = CALIBRATION, model: str = 'cubic') -> Callable[[], 
         def evaluate(bag: Path) -> dict[str, float]:
             cal = calibrate(bag, bag / 'calibration.yaml', skip=skip, degree=3, length=0.110,
                             plot=bag / 'fig6_calibration.png', model=model)
-            run = load_tube_run(bag)
+            run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'calibration.png', title, closed_loop=False,
-                          samples=load_samples(bag))
+                          samples=samples)
             lo, hi = cal.model.capacitance_range
             metrics = {'fit_error_percent': cal.fit_error,
                        'blocks_fitted': float(cal.n_points),
@@ -162,10 +161,10 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
 
     def build() -> Scenario:
         def evaluate(bag: Path) -> dict[str, float]:
-            run = load_tube_run(bag)
+            run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'signals.png',
                           f'open loop {shape} {frequency:g} Hz, 0-2 kV (Table II), {chain}',
-                          closed_loop=False, samples=load_samples(bag))
+                          closed_loop=False, samples=samples)
             return readings(run, skip, closed_loop=False)
 
         checks = () if limit is None else (Check('error_percent', high=limit),)
@@ -187,9 +186,9 @@ def _closed_loop(name: str, description: str, waveform: dict, duration: float, s
                  improved: bool = False) -> Callable[[], Scenario]:
     def build() -> Scenario:
         def evaluate(bag: Path) -> dict[str, float]:
-            run = load_tube_run(bag)
+            run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'signals.png', description, closed_loop=True,
-                          samples=load_samples(bag))
+                          samples=samples)
             return readings(run, skip, closed_loop=True)
 
         checks = () if limit is None else (Check('error_percent', high=limit),)
