@@ -70,8 +70,16 @@ Noise comes from two generators spawned from ``seed``: one for the sampled signa
 per sample, so the stream does not depend on the block length) and one for the truth sensors
 (drawn per block). Every noise level may be set to 0.
 
-Cost (measured, CPython 3, one core): 0.16 ms per 20-sample block while charging and
-discharging at 8 A, 26 us per 1-sample block: about 6x real time at 20 kHz.
+Speed: the per-sample loop runs in :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba
+(cached on disk; the readable model classes are its reference, to the last bit on this
+machine, ``test_stack_kernel.py``) or, without numba, as its pure-Python original
+(:attr:`StackFlybackBench.kernel` says which). The noise is drawn ahead in chunks of
+1024 samples, the same stream as drawn block by block. Measured (``./de benchmark --only
+cores``, VOLTAGE 2 kV, 2-core machine shared with other work): about 90x the 20 kHz rate in
+20-sample blocks (6x before the kernel) and 8-10x in 1-sample blocks (2.3x), where the
+per-block Python is the cost: about 5 us per block, of which the kernel call (numba's
+dispatch of 15 arguments and the sample) 1.3 us, the ``Truth`` and ``BlockOutput`` dataclasses
+2 us, the checks and the two output arrays 0.7 us.
 """
 
 from __future__ import annotations
