@@ -1,0 +1,193 @@
+"""
+The Fig. 7 strain-error budget (stack paper, 001_ecc4d4a109eb0710.txt), on a ROS-free replica.
+
+``stack_fig7`` runs the real node graph: the bench holds 2.2 kV by the converter's own
+hysteresis voltage control (a ``pi_controller`` open loop sends the VOLTAGE command), a
+``load_profile`` applies a 2 N tension from 0.3 to 0.6 s, and the ``ekf_estimator``
+estimates strain and load from the measured terminal voltage and current. Nothing feeds back
+from the estimate, so the same loop runs here without ROS: the bench model
+(:class:`de_hw_sim.stack_bench.StackFlybackBench`) block by block with the 2.2 kV command and
+the load, the EKF (:func:`de_self_sensing.ekf_filters.make_ekf`) on its samples, and the
+scenario's metrics (:func:`de_bringup.analysis.stack.estimation_errors` over the same
+windows). The bench node has no parameters for its noise levels (only ``seed``); the replica
+sets them in :class:`de_hw_sim.stack_bench.StackFlybackBenchConfig`, which is what a budget
+needs: the loaded strain error with each noise switched off in turn and with the low zeta.
+
+Timing as in the graph: block 0 runs under the bench's initial 0 V command, every later one
+under 2.2 kV; a load step at ``t`` acts from the first block that starts after the ``/clock``
+tick at ``t`` (the bench applies the newest load from its next block on).
+
+Also here: the loaded strain by Table 1's static model (stack Eq. 19 with stack Eq. 3, 4, 7), the
+arithmetic behind "1.9 % -> 1.1 %" of the paper's Fig. 7 against our 0.66 %.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+
+from de_hw_sim.bench_model import Command
+from de_hw_sim.stack import static_strain
+from de_hw_sim.stack import StackConfig
+from de_hw_sim.stack_bench import StackFlybackBench
+from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_node_common.codes import MODE_VOLTAGE
+import numpy as np
+
+from de_bringup.analysis import stack as sa
+from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_filters import make_ekf
+
+FS = 20000.0  # Hz, f_DSP (Section 5.1)
+BLOCK = 20  # samples per block, as stack_fig7
+
+
+@dataclasses.dataclass(frozen=True)
+class Fig7Case:
+    """
+    One row of the budget: the bench's noise levels and the EKF's zeta above 5 uAs.
+
+    :param name: the row's label.
+    :param voltage_noise: V RMS (bench default 2 V).
+    :param current_noise: A RMS (bench default 2 uA).
+    :param displacement_noise: laser, m RMS (bench default 0.5 um).
+    :param force_noise: load cell, N RMS (bench default 5 mN).
+    :param zeta_high: the EKF's zeta above 5 uAs (stack_fig7: 1; stack_fig7_zeta_low: 1e-3).
+    """
+
+    name: str
+    voltage_noise: float = 2.0
+    current_noise: float = 2.0e-6
+    displacement_noise: float = 0.5e-6
+    force_noise: float = 5.0e-3
+    zeta_high: float = 1.0
+
+
+CASES = (
+    Fig7Case('nominal (stack_fig7)'),
+    Fig7Case('no current noise', current_noise=0.0),
+    Fig7Case('no voltage noise', voltage_noise=0.0),
+    Fig7Case('no laser noise', displacement_noise=0.0),
+    Fig7Case('no noise at all', voltage_noise=0.0, current_noise=0.0, displacement_noise=0.0,
+             force_noise=0.0),
+    Fig7Case('zeta_high 1e-3 (stack_fig7_zeta_low)', zeta_high=1.0e-3),
+    Fig7Case('zeta_high 1e-3, no noise at all', voltage_noise=0.0, current_noise=0.0,
+             displacement_noise=0.0, force_noise=0.0, zeta_high=1.0e-3),
+)
+
+
+def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: float = 2200.0,
+             load: tuple[float, float, float] = (0.3, 0.6, 2.0)) -> sa.StackRun:
+    """
+    The Fig. 7 loop without ROS: bench blocks, the load steps and the EKF on the samples.
+
+    :param case: noise levels and zeta.
+    :param seed: the bench's noise seed (stack_fig7: 0).
+    :param duration: sim time, s.
+    :param voltage: the held voltage, V.
+    :param load: (on s, off s, force N) of the tension step.
+    :returns: truth (laser, load cell, true charge and energy) and the estimate, both at each
+        block's last sample.
+    """
+    bench = StackFlybackBench(StackFlybackBenchConfig(
+        voltage_noise=case.voltage_noise, current_noise=case.current_noise,
+        displacement_noise=case.displacement_noise, force_noise=case.force_noise, seed=seed))
+    ekf = make_ekf(EkfConfig(sample_rate=FS, zeta_high=case.zeta_high), implementation='auto')
+    on, off, force = load
+    blocks = math.ceil(duration * FS / BLOCK - 1e-9)
+    truth = {k: np.empty(blocks) for k in ('t', 'energy', 'strain', 'force', 'voltage_p',
+                                           'charge')}
+    estimate = {k: np.empty(blocks) for k in ('t', 'energy', 'strain', 'load_force', 'charge')}
+    hold = Command(mode=MODE_VOLTAGE, voltage=voltage)
+    for b in range(blocks):
+        start = b * BLOCK / FS
+        # the /clock tick of the previous block's end reached the load profile before it
+        applied = force if on < start + 1e-12 <= off else 0.0
+        out = bench.simulate_block(hold if b else Command(), BLOCK, applied)
+        est = ekf.step_block(out.voltage, out.current)
+        t = ((b + 1) * BLOCK - 1) / FS
+        tr = out.truth
+        for series, values in ((truth, (t, tr.energy, tr.strain, tr.force, tr.voltage_p,
+                                        tr.charge)),
+                               (estimate, (t, est.energy, est.strain, est.load_force,
+                                           est.charge))):
+            for key, value in zip(series, values):
+                series[key][b] = value
+    empty = {'t': np.empty(0)}
+    return sa.StackRun(truth=truth, estimate=estimate, command=empty, setpoint=empty)
+
+
+def loaded_window(load_on: float = 0.3, load_off: float = 0.6) -> tuple[float, float]:
+    """The window stack_fig7 judges the loaded strain in: the last third of the load, s."""
+    return load_off - (load_off - load_on) / 3, load_off
+
+
+def budget_row(run: sa.StackRun) -> dict[str, float]:
+    """
+    The loaded-window numbers of one run, all in %: the strain (laser) and its estimate, the
+    strain error of stack_fig7 (mean |eps_hat - eps| / mean eps), its bias (mean signed error
+    over the mean strain) and spread (standard deviation of the error over the mean strain),
+    the charge error of stack Eq. (10) (mean (q_hat - q) / mean q) and the load-force error.
+    """
+    t0, t1 = loaded_window()
+    e = sa.estimation_errors(run, t0, t1)
+    w = (run.truth['t'] >= t0 - 1e-12) & (run.truth['t'] <= t1 + 1e-12)
+    error = run.estimate['strain'][w] - run.truth['strain'][w]
+    q = run.truth['charge'][w]
+    return {'strain_loaded': e['strain'], 'strain_estimate_loaded': e['strain_estimate'],
+            'strain_error_loaded': e['strain_error'],
+            'strain_bias_loaded': (e['strain_estimate'] - e['strain']) / e['strain'] * 100.0,
+            'strain_spread_loaded': float(np.std(error)) / abs(float(np.mean(
+                run.truth['strain'][w]))) * 100.0,
+            'charge_error_loaded': float(np.mean(run.estimate['charge'][w] - q)
+                                         / np.mean(q)) * 100.0,
+            'force_error_loaded': e['force_error']}
+
+
+def table1_loaded_strain(voltage: float = 2200.0, load: float = 2.0) -> dict[str, float]:
+    """
+    Table 1's static strain unloaded and under ``load`` at ``voltage`` (stack Eq. 19), %, and
+    the load that would leave the paper's figure's 1.1 % (N).
+    """
+    from scipy.optimize import brentq
+
+    cfg = StackConfig()
+    unloaded = static_strain(voltage, 0.0, cfg) * 100.0
+    loaded = static_strain(voltage, load, cfg) * 100.0
+    figure_load = brentq(lambda f: static_strain(voltage, f, cfg) - 0.011, 0.0, load)
+    return {'unloaded': unloaded, 'loaded': loaded, 'load_for_1.1': figure_load}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog='de_stack_budget',
+        description='The Fig. 7 loaded strain-error budget of the stack paper: the stack_fig7 '
+                    'loop (bench, 2 N load, EKF) run without ROS with each noise of the bench '
+                    'switched off in turn and with the low zeta, and Table 1\'s static '
+                    'loaded strain.')
+    parser.add_argument('--seed', type=int, default=0, help="the bench's noise seed "
+                                                            '(stack_fig7: 0)')
+    args = parser.parse_args(argv)
+    t1 = table1_loaded_strain()
+    print(f"Table 1 static model at 2200 V: {t1['unloaded']:.3f} % unloaded, "
+          f"{t1['loaded']:.3f} % under 2 N tension; 1.1 % (the paper's Fig. 7) would need "
+          f"{t1['load_for_1.1']:.3f} N")
+    t0, t1w = loaded_window()
+    print(f'loaded window {t0:g}-{t1w:g} s, seed {args.seed}; strain error = mean |eps_hat - '
+          'eps_laser| / mean eps_laser')
+    print(f'{"case":<40}{"strain %":>9}{"estimate %":>11}{"error %":>9}{"bias %":>8}'
+          f'{"spread %":>10}{"charge err %":>14}{"force err %":>13}')
+    for case in CASES:
+        row = budget_row(run_fig7(case, seed=args.seed))
+        print(f'{case.name:<40}{row["strain_loaded"]:>9.4f}'
+              f'{row["strain_estimate_loaded"]:>11.4f}{row["strain_error_loaded"]:>9.3f}'
+              f'{row["strain_bias_loaded"]:>8.3f}{row["strain_spread_loaded"]:>10.3f}'
+              f'{row["charge_error_loaded"]:>14.4f}{row["force_error_loaded"]:>13.3f}',
+              flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
