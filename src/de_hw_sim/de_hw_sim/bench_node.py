@@ -222,6 +222,8 @@ class BenchNode(Node):
             f'{self._clock_cfg.block_size} samples per block, '
             f'{"lockstep" if self._lockstep else "real time"}, '
             f'duration {self._clock_cfg.duration:g} s (0: no end)'
+            + (f'; per-sample kernel {self._model.kernel}' if hasattr(self._model, 'kernel')
+               else '')
         )
         self.get_logger().info(
             f'commands from {self._commander or "the first node heard"} only; VOLTAGE '
