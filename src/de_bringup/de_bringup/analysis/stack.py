@@ -149,6 +149,58 @@ def switching_frequency(run: StackRun, t0: float, t1: float) -> float:
     return float(np.count_nonzero(np.diff(power))) / (t1 - t0)
 
 
+def switching_reduction(two_point: float, three_point: float) -> float:
+    """
+    How much less the three-point control switches than the two-point one, % (Section 5.3:
+    "reduced by more than 80 %" sensor-based, "30 %" self-sensing): ``100 (1 - f_3PC / f_2PC)``.
+
+    :param two_point: switching frequency of the two-point control, Hz (> 0).
+    :param three_point: that of the three-point control over the same window, Hz.
+    :returns: % (100: the three-point control never switched; NaN without a two-point one).
+    """
+    if not (math.isfinite(two_point) and two_point > 0.0 and math.isfinite(three_point)):
+        return math.nan
+    return (1.0 - three_point / two_point) * 100.0
+
+
+def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
+                         ) -> dict[str, float]:
+    """
+    What the controller's feedback adds to the truth: the estimate's ``field`` minus the
+    truth's at the truth's times in ``[t0, t1]`` (the field's SI unit).
+
+    For the energy of a sensor-based run this is the error of the lab's reconstruction from
+    the current and the laser, for a self-sensing run the EKF's error.
+
+    :returns: ``mean``, ``std`` and ``p2p`` (peak-to-peak) of the error.
+    :raises ValueError: no matched estimate and truth in the window.
+    """
+    est, ok = _on_truth_times(run, field)
+    w = _window(run.truth, t0, t1) & ok
+    if not np.any(w):
+        msg = f'no matched estimate and truth in [{t0:g}, {t1:g}] s'
+        raise ValueError(msg)
+    error = est[w] - run.truth[field][w]
+    return {'mean': float(np.mean(error)), 'std': float(np.std(error)),
+            'p2p': float(np.max(error) - np.min(error))}
+
+
+def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.0e-6
+                      ) -> float:
+    """
+    The true energy moved per truth interval while the converter moves energy, J: the mean
+    |dU| over the intervals in ``[t0, t1]`` with |dU| > ``threshold`` (the leakage moves about
+    0.05 uJ per 50 us at 12 mJ, a packet 48 uJ at 4 A). With 1-sample blocks, the energy
+    packets of one 50 us controller decision: the quantum a bang-bang loop moves by.
+
+    :returns: J (NaN if the converter never moved energy in the window).
+    """
+    w = _window(run.truth, t0, t1)
+    du = np.abs(np.diff(run.truth['energy'][w]))
+    moved = du[du > threshold]
+    return float(np.mean(moved)) if moved.size else math.nan
+
+
 def settling_time(run: StackRun, t_step: float, band: float) -> float:
     """
     Time from ``t_step`` until the true energy is first within ``band`` of the new setpoint.

@@ -23,10 +23,8 @@ arithmetic behind "1.9 % -> 1.1 %" of the paper's Fig. 7 against our 0.66 %.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
-import sys
 
 from de_hw_sim.bench_model import Command
 from de_hw_sim.stack import static_strain
@@ -158,36 +156,3 @@ def table1_loaded_strain(voltage: float = 2200.0, load: float = 2.0) -> dict[str
     loaded = static_strain(voltage, load, cfg) * 100.0
     figure_load = brentq(lambda f: static_strain(voltage, f, cfg) - 0.011, 0.0, load)
     return {'unloaded': unloaded, 'loaded': loaded, 'load_for_1.1': figure_load}
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog='de_stack_budget',
-        description='The Fig. 7 loaded strain-error budget of the stack paper: the stack_fig7 '
-                    'loop (bench, 2 N load, EKF) run without ROS with each noise of the bench '
-                    'switched off in turn and with the low zeta, and Table 1\'s static '
-                    'loaded strain.')
-    parser.add_argument('--seed', type=int, default=0, help="the bench's noise seed "
-                                                            '(stack_fig7: 0)')
-    args = parser.parse_args(argv)
-    t1 = table1_loaded_strain()
-    print(f"Table 1 static model at 2200 V: {t1['unloaded']:.3f} % unloaded, "
-          f"{t1['loaded']:.3f} % under 2 N tension; 1.1 % (the paper's Fig. 7) would need "
-          f"{t1['load_for_1.1']:.3f} N")
-    t0, t1w = loaded_window()
-    print(f'loaded window {t0:g}-{t1w:g} s, seed {args.seed}; strain error = mean |eps_hat - '
-          'eps_laser| / mean eps_laser')
-    print(f'{"case":<40}{"strain %":>9}{"estimate %":>11}{"error %":>9}{"bias %":>8}'
-          f'{"spread %":>10}{"charge err %":>14}{"force err %":>13}')
-    for case in CASES:
-        row = budget_row(run_fig7(case, seed=args.seed))
-        print(f'{case.name:<40}{row["strain_loaded"]:>9.4f}'
-              f'{row["strain_estimate_loaded"]:>11.4f}{row["strain_error_loaded"]:>9.3f}'
-              f'{row["strain_bias_loaded"]:>8.3f}{row["strain_spread_loaded"]:>10.3f}'
-              f'{row["charge_error_loaded"]:>14.4f}{row["force_error_loaded"]:>13.3f}',
-              flush=True)
-    return 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())
