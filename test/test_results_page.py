@@ -110,3 +110,27 @@ def test_reproduce_in_parallel_gives_the_serial_numbers(tmp_path, capsys):
     assert docs['tube_open_sine_0.05']['metrics']['error_percent'] == pytest.approx(
         0.6931454307430037, rel=1e-9)
     assert (tmp_path / 'bags' / 'smoke.log').is_file()  # each process's output is kept
+
+
+def test_summary_shows_the_switching_reduction_beside_the_papers():
+    """Section 5.3: 3PC against 2PC, > 80 % sensor-based, 30 % self-sensing; same window."""
+    def doc(f):
+        return {'metrics': {'switching_frequency': f}, 'paper': {}, 'checks': {}}
+    results = {'stack_fig8_2pc8_sensor': doc(4000.0), 'stack_fig8_2pc4_sensor': doc(5000.0),
+               'stack_fig8_3pc_sensor': doc(1000.0), 'stack_fig8_2pc8_ekf': doc(5000.0),
+               'stack_fig8_2pc4_ekf': doc(6000.0), 'stack_fig8_3pc_ekf': doc(4500.0),
+               'stack_fig13_2pc4_ekf': doc(6300.0), 'stack_fig13_3pc_ekf': doc(0.0)}
+    block = summary_block(results)
+    # 1 - 1000 / 5000 against 2PC 4 A, 1 - 1000 / 4000 against 2PC 8 A
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction | 80 | 80 | 0 |  |' in block
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction_2pc8 | 75 | 80 | -5 |  |' in block
+    assert '| `stack_fig8_3pc_ekf` | switching_reduction | 25 | 30 | -5 |  |' in block
+    assert '| `stack_fig13_3pc_ekf` | switching_reduction | 100 | 30 | 70 |  |' in block
+    assert 'switching_reduction_2pc8 | ' not in block.split('stack_fig13_3pc_ekf')[1]  # no 8 A
+    assert 'stack_fig13_3pc_sensor' not in block  # no runs, no row
+    assert 'Fig. 8 sensor-based 4000 / 5000 / 1000' in block
+    short = readme_summary('# Results\n\n' + block + '\n')
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction | 80 | 80 |  |' in short
+    assert '| `stack_fig8_3pc_ekf` | switching_reduction | 25 | 30 |  |' in short
+    assert 'unless the scenario ends in `_sensor`' in short
+    assert 'stack_fig13' not in short and '2pc8 |' not in short  # the page has those

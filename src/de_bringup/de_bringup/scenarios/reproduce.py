@@ -27,6 +27,7 @@ import time
 
 import yaml
 
+from de_bringup.analysis.stack import switching_reduction
 from de_bringup.graph.runner import RunError
 from de_bringup.replica.tube_identify import HELD_OUT
 from de_bringup.scenarios.run import get_scenario
@@ -54,9 +55,16 @@ READINGS_NOTE = (
     'shown beside the primary number and never judged. The paper comparison and every target '
     'are judged under `error_percent`.')
 IDENTIFICATION = Path('docs/tube_identification.json')
-# The stack rows the README's short block repeats: one or two per figure, self-sensing runs.
+# Section 5.3: the three-point control reduces the switching frequency "by more than 80 % in
+# case of the sensor-based control and 30 % in case of the self-sensing control", %.
+PAPER_SWITCHING_REDUCTION = {'sensor': 80.0, 'ekf': 30.0}
+SWITCHING_FIGURES = ('fig8', 'fig13')  # the runs with 2PC 8 A, 2PC 4 A and 3PC of each
+# The stack rows the README's short block repeats: one or two per figure, self-sensing runs
+# (and the sensor-based switching reduction, the paper's headline claim).
 README_STACK_ROWS = (('stack_fig7', 'strain_error_loaded'), ('stack_fig7', 'force_error_loaded'),
                      ('stack_fig8_2pc8_ekf', 'energy_std'),
+                     ('stack_fig8_3pc_sensor', 'switching_reduction'),
+                     ('stack_fig8_3pc_ekf', 'switching_reduction'),
                      ('stack_fig9_3pc_ekf', 'cutoff_frequency'),
                      ('stack_fig10_3pc_ekf', 'voltage_threshold'),
                      ('stack_fig12_3pc_ekf', 'recovery_time_on'),
@@ -174,6 +182,44 @@ def _tube_closed_table(results: dict[str, dict]) -> list[str]:
     return lines + ['']
 
 
+def _switching_table(results: dict[str, dict]) -> list[str]:
+    """
+    The three-point control's switching reduction (Fig. 8, 13) beside the paper's: against
+    the two-point control at 4 A (the 3PC's steady-state current) and at 8 A, from the runs'
+    ``switching_frequency`` over the same window.
+    """
+    rows, freqs = [], []
+    for fig in SWITCHING_FIGURES:
+        for feedback, paper in PAPER_SWITCHING_REDUCTION.items():
+            f = {c: _metric(results, f'stack_{fig}_{c}_{feedback}', 'switching_frequency')
+                 for c in ('2pc8', '2pc4', '3pc')}
+            if f['3pc'] is None or (f['2pc4'] is None and f['2pc8'] is None):
+                continue
+            name = f'`stack_{fig}_3pc_{feedback}`'
+            freqs.append(f'{fig.replace("fig", "Fig. ")} {_kind_of(feedback)} '
+                         + ' / '.join(_fmt(f[c]) for c in ('2pc8', '2pc4', '3pc')))
+            for metric, base in (('switching_reduction', '2pc4'),
+                                 ('switching_reduction_2pc8', '2pc8')):
+                if f[base] is not None:
+                    ours = switching_reduction(f[base], f['3pc'])
+                    rows.append(f'| {name} | {metric} | {_fmt(ours)} | {_fmt(paper)} | '
+                                f'{_diff(ours, paper)} |  |')
+    if not rows:
+        return []
+    return ['Switching frequency, the paper\'s headline claim (Section 5.3: the three-point '
+            'control switches "more than 80 %" less sensor-based and "30 %" less '
+            'self-sensing), % less than the two-point control at 4 A (`switching_reduction`, '
+            "the 3PC's steady-state current) and at 8 A (`switching_reduction_2pc8`), changes "
+            'of the commanded power state in the spread window (Hz, 2PC 8 A / 2PC 4 A / 3PC: '
+            + '; '.join(freqs) + '):', '',
+            '| scenario | metric | ours | paper | difference | check |',
+            '| --- | --- | --- | --- | --- | --- |', *rows, '']
+
+
+def _kind_of(feedback: str) -> str:
+    return 'sensor-based' if feedback == 'sensor' else 'self-sensing'
+
+
 def summary_block(results: dict[str, dict]) -> str:
     """The tables the README repeats: tube Table II, tube closed loop, stack paper metrics."""
     lines = [BEGIN, '']
@@ -205,6 +251,7 @@ def summary_block(results: dict[str, dict]) -> str:
                 lines.append(_metric_row([f'`{name}`', metric], doc['metrics'].get(metric), paper,
                                          sc, metric, doc))
         lines.append('')
+    lines += _switching_table(results)
     lines.append(END)
     return '\n'.join(lines)
 
@@ -368,7 +415,9 @@ def readme_summary(page: str) -> str:
         lines.append('')
     shown = [stack[key] for key in README_STACK_ROWS if key in stack]
     if shown:
-        lines += ['Stack paper, self-sensing (EKF) runs:', '',
+        sensor = any(c[0].endswith('_sensor`') for c in shown)
+        lines += ['Stack paper, self-sensing (EKF) runs'
+                  + (' unless the scenario ends in `_sensor`:' if sensor else ':'), '',
                   '| scenario | metric | ours | paper | check |',
                   '| --- | --- | --- | --- | --- |']
         lines += [f'| {c[0]} | {c[1]} | {c[2]} | {c[3]} | {c[5]} |' for c in shown]
