@@ -10,9 +10,11 @@ import math
 
 import pytest
 
+from de_bringup.benchmark.deliveries import delivery_rows
 from de_bringup.benchmark.session import smoke_nodes
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunError
+from de_bringup.graph.runner import RunResult
 from de_bringup.graph.runner import RunSpec
 from de_bringup.tools import de_benchmark as benchmark
 from de_self_sensing.ekf_filters import compiled_available
@@ -94,3 +96,17 @@ def test_the_benchmark_leaves_the_process_logging_as_it_found_it():
     before = get_logger_level('')
     benchmark.main(['--quick', '--only', 'cores'])
     assert get_logger_level('') == before
+
+
+def test_a_loop_slower_only_by_its_deliveries_is_explained_by_them():
+    """Twice the smoke loop's deliveries per block and half its speed: the bound is met (1)."""
+    blocks = 100
+    smoke = RunResult(sim_time=1.0, wall_time=0.09, counts={}, bag=None)  # 0.9 ms a block
+    loop = RunResult(sim_time=1.0, wall_time=0.18, counts={}, bag=None)
+    counted, bound = delivery_rows('loop', loop, smoke, blocks, 18.0, 9.0)
+    assert (counted.value, counted.baseline) == (18.0, 9.0)
+    assert bound.value == pytest.approx(0.5) and bound.baseline == pytest.approx(0.5)
+    assert bound.ratio == pytest.approx(1.0)
+    assert '100 us' in bound.note  # 0.9 ms a block over 9 deliveries
+    assert len(delivery_rows('loop', loop, smoke, blocks, 18.0, 9.0,
+                             counted_deliveries=False)) == 1
