@@ -14,7 +14,7 @@ from de_bringup.benchmark.report import Row
 from de_bringup.graph.runner import RunResult
 from de_node_common.topics import CLOCK
 
-_PUBLISHES = 'publishes'  # key prefix of the publish counts beside the delivery counts
+_PUBLISHES = 'publishes'  # (_PUBLISHES, topic): the publish counts beside the deliveries
 
 
 @contextlib.contextmanager
