@@ -62,9 +62,14 @@ class Command:
             raise BenchModelError(msg)
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(slots=True)
 class Truth:
-    """What the lab's external sensors and the model's true state say at a block's end."""
+    """
+    What the lab's external sensors and the model's true state say at a block's end.
+
+    Not frozen, on purpose: one is built per block (at 20 kHz and 1-sample blocks, 20000 a
+    second) and a frozen dataclass's ``__init__`` costs twice as much; nothing mutates it.
+    """
 
     displacement: float = math.nan  # m, laser sensor (with its noise)
     strain: float = math.nan  # 1
@@ -75,7 +80,7 @@ class Truth:
     voltage_p: float = math.nan  # V, true voltage across C_p
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(slots=True)
 class BlockOutput:
     """
     One simulated block: the measured terminal signals and the truth at its end.
