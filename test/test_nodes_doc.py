@@ -60,3 +60,14 @@ def test_the_bench_entry_carries_units_ranges_and_its_ratings(generated):
     # the rating depends on the model pair: 5 kV rc/ideal, 2 kV tube/hva, 3 kV and 27 mJ stack
     assert bench.count('`rated_voltage`') == 3
     assert '`rated_energy`' in bench.split('`transducer:=stack`', 1)[1]
+
+
+def test_the_module_list_of_the_layout_page_is_the_code_s():
+    from de_bringup.tools.de_docs import LAYOUT
+    from de_bringup.tools.de_docs import layout_page
+
+    page = (ROOT / LAYOUT).read_text()
+    stale = 'docs/LAYOUT.md module list is stale: ./de docs'
+    assert page == layout_page(page, ROOT / 'src'), stale
+    for module in ('de_node_common/', 'block_pairing.py', 'graph/runner.py', 'bag/reader.py'):
+        assert module in page.split('## Every module', 1)[1]

@@ -40,7 +40,8 @@ Reading of the paper, and what was chosen where it is silent or ambiguous:
   (stack Eq. 21), which is ``gamma_1 (sigma_act - sigma_load) / (1 - eps)``, the same as
   stack Eq. (13) and (23) print. The stray ``eps_dot`` factor is an extraction artefact.
 - The electrical state is the charge ``q_p`` (stack Eq. 10), not the energy of stack Eq. (6).
-  Eq. (6)'s energy row ``dU/dt = -2 U (eps_dot / (1 - eps) + 1 / tau_p) + p'`` holds for ``kappa = 2``;
+  Eq. (6)'s energy row ``dU/dt = -2 U (eps_dot / (1 - eps) + 1 / tau_p) + p'`` holds for
+  ``kappa = 2``;
   with Table 1's ``kappa = 1.85`` the charge form gives
   ``dU/dt = v_p i_p - 2 U / tau_p - kappa U eps_dot / (1 - eps)`` exactly, and keeps the truth
   consistent with the charge integration the self-sensing estimator does (stack Eq. 10-12).

@@ -7,7 +7,8 @@ from de_node_common import codes
 
 
 def test_command_modes_are_the_message_constants():
-    assert (codes.MODE_VOLTAGE, codes.MODE_POWER) == (ActuatorCommand.VOLTAGE, ActuatorCommand.POWER)
+    assert codes.MODE_VOLTAGE == ActuatorCommand.VOLTAGE
+    assert codes.MODE_POWER == ActuatorCommand.POWER
 
 
 def test_setpoint_quantities_are_the_message_constants():

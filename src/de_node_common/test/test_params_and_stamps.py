@@ -17,7 +17,8 @@ from de_node_common.stamps import time_from_ns
 def test_float_descriptor_holds_the_range_rclpy_enforces():
     d = float_param('probe amplitude, V', 0.0, 500.0)
     assert d.read_only
-    assert (d.floating_point_range[0].from_value, d.floating_point_range[0].to_value) == (0.0, 500.0)
+    r = d.floating_point_range[0]
+    assert (r.from_value, r.to_value) == (0.0, 500.0)
     assert 'V' in d.description
 
 

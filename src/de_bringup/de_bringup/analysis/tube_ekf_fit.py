@@ -2,8 +2,8 @@
 The stack EKF's model fitted to the tube (cross pairing ``cross_tube_ekf_open_0.05``; no rclpy).
 
 The stack EKF (Hoffstadt & Maas 2019, ``papers/001_ecc4d4a109eb0710.txt``, stack Eq. 7, 10-13)
-needs no probe: it integrates the charge from the current (stack Eq. 10), reads the capacitance from
-``v_p / q`` and the mechanics from its model. To run it on the tube of
+needs no probe: it integrates the charge from the current (stack Eq. 10), reads the capacitance
+from ``v_p / q`` and the mechanics from its model. To run it on the tube of
 ``papers/000_5ecb031110125d4a.txt`` its :class:`StackParameters` are fitted here to a tube
 calibration run (voltage, current and the laser's displacement and true capacitance per
 block), with ``scipy.optimize``.

@@ -1,8 +1,9 @@
 """
-``de_tube_diagnostics``: the three tube measurements the README's "where and why we miss" quotes.
+``de_tube_diagnostics``: the three tube measurements that docs/TUBE.md's "where and why we
+miss" quotes.
 
-On the ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`, the graph's numbers
-to every digit), each in a few seconds:
+On the ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`, the graph's
+numbers to every digit), each in a few seconds:
 
 1. the estimate-age floor of Table II at 0.1 Hz: the laser against itself one block (31 ms)
    earlier, as error % of its range, the least any model of C up to the block end can reach;
