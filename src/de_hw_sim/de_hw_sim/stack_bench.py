@@ -87,11 +87,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_node_common import jit
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 from numpy.typing import NDArray
 
+from de_hw_sim import stack_kernel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
@@ -101,7 +103,6 @@ from de_hw_sim.checks import require_count
 from de_hw_sim.checks import require_non_negative
 from de_hw_sim.checks import require_positive
 from de_hw_sim.checks import require_type
-from de_hw_sim import stack_kernel
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackError
 from de_hw_sim.stack import capacitance as stack_capacitance
@@ -206,9 +207,9 @@ class StackFlybackBench:
         self.config = StackFlybackBenchConfig() if config is None else config
         cfg = self.config
         if compiled is None:
-            compiled = stack_kernel.AVAILABLE
-        elif compiled and not stack_kernel.AVAILABLE:
-            msg = f'the compiled stack bench kernel needs numba: {stack_kernel.IMPORT_ERROR}'
+            compiled = jit.AVAILABLE
+        elif compiled and not jit.AVAILABLE:
+            msg = f'the compiled stack bench kernel needs numba: {jit.IMPORT_ERROR}'
             raise BenchModelError(msg)
         self.kernel = 'compiled (numba)' if compiled else 'pure Python'
         self.sample_rate = cfg.sample_rate

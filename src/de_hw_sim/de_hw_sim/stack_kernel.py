@@ -15,7 +15,7 @@ Compiled, the arguments are numpy arrays; the pure-Python original (``run_block.
 takes lists alike. The helpers are ``register_jitable``: compiled inline into
 :func:`run_block`, plain functions in its ``py_func``. The machine code is cached on disk
 beside this module (``cache=True``): the first process on a machine compiles it (a few
-seconds), later ones load it. :data:`AVAILABLE` is False when numba cannot be imported; the
+seconds), later ones load it. :data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the
 bench then runs ``py_func`` and says so (:attr:`de_hw_sim.stack_bench.StackFlybackBench.kernel`).
 
 Layouts: ``p`` the constant parameters (:func:`parameters`, indices ``P_*``), ``st`` the
@@ -29,30 +29,13 @@ import math
 
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
+from de_node_common.jit import njit
+from de_node_common.jit import register_jitable
 
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.stack import StackCoefficients
 from de_hw_sim.stack import StackConfig
 
-try:  # numba is an optional accelerator: the bench runs without it
-    from numba import njit
-    from numba.extending import register_jitable
-    AVAILABLE = True
-    IMPORT_ERROR = ''
-except ImportError as err:  # pragma: no cover - exercised where numba is missing
-    AVAILABLE = False
-    IMPORT_ERROR = str(err)
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        """Stand-in decorator: the function stays plain Python (and is its own py_func)."""
-        def wrap(function):
-            function.py_func = function
-            return function
-        return wrap
-
-    def register_jitable(function):  # type: ignore[no-redef]
-        """Stand-in decorator: the helper stays plain Python."""
-        return function
 
 # Indices of ``p``, the constant parameters (:func:`parameters`): the stack's flattened
 # coefficients (de_hw_sim.stack.StackCoefficients), the sample timing, the drive, the

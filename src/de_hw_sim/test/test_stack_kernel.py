@@ -12,12 +12,12 @@ last bit differently) over a Fig. 8-like drive: three-point control of the field
 
 import math
 
+from de_node_common import jit
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 import pytest
 
-from de_hw_sim import stack_kernel
 from de_hw_sim.bench_model import Command
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError
@@ -158,7 +158,7 @@ def test_the_protection_and_the_counters_follow_the_readable_converter():
     np.testing.assert_allclose(bench.state, reference.stack.state, rtol=RTOL, atol=0.0)
 
 
-@pytest.mark.skipif(not stack_kernel.AVAILABLE, reason='numba is not installed')
+@pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
 def test_compiled_and_pure_python_kernels_agree_bit_for_bit():
     config = StackFlybackBenchConfig(seed=9, initial_voltage=1000.0)
     compiled = StackFlybackBench(config, compiled=True)
@@ -170,7 +170,7 @@ def test_compiled_and_pure_python_kernels_agree_bit_for_bit():
         np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize('compiled', [False, True] if stack_kernel.AVAILABLE else [False])
+@pytest.mark.parametrize('compiled', [False, True] if jit.AVAILABLE else [False])
 def test_the_kernel_raises_the_models_errors(compiled):
     bench = StackFlybackBench(StackFlybackBenchConfig(), compiled=compiled)
     with pytest.raises(FlybackError, match='exceeds FlybackConfig.max_peak_current 10.0 A'):

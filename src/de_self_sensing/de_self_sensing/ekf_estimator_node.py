@@ -72,6 +72,7 @@ from builtin_interfaces.msg import Time
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
+from de_node_common import jit
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -87,7 +88,6 @@ from de_node_common.stamp_guard import BlockGuard
 from de_node_common.stamps import last_sample_stamp
 from de_node_common.stamps import stamp_ns
 from de_node_common.status import NodeStatus
-from de_self_sensing import ekf_kernel
 from de_self_sensing import stack_material as mat
 from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.ekf_filters import CompiledEkf
@@ -111,9 +111,9 @@ def _implementation_name(filt) -> str:
         return 'compiled with numba'
     if isinstance(filt, FilterpyEkf):
         return 'filterpy'
-    if ekf_kernel.AVAILABLE:
+    if jit.AVAILABLE:
         return 'unrolled'
-    return f'unrolled (numba unavailable: {ekf_kernel.IMPORT_ERROR})'
+    return f'unrolled (numba unavailable: {jit.IMPORT_ERROR})'
 
 
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind

@@ -52,6 +52,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
+from de_node_common import jit
 from de_self_sensing import ekf_kernel
 from de_self_sensing import stack_material as mat
 from de_self_sensing.ekf_model import ChargeIntegrator
@@ -491,8 +492,8 @@ class CompiledEkf(UnrolledEkf):
 
     def __init__(self, config: EkfConfig | None = None,
                  params: StackParameters | None = None) -> None:
-        if not ekf_kernel.AVAILABLE:
-            msg = f'the compiled EKF needs numba: {ekf_kernel.IMPORT_ERROR}'
+        if not jit.AVAILABLE:
+            msg = f'the compiled EKF needs numba: {jit.IMPORT_ERROR}'
             raise EkfError(msg)
         self._out = np.zeros(6)
         super().__init__(config, params)
@@ -552,7 +553,7 @@ IMPLEMENTATIONS: tuple[str, ...] = ('auto', 'compiled', 'unrolled', 'filterpy')
 
 def compiled_available() -> bool:
     """Whether :class:`CompiledEkf` can run here (numba importable)."""
-    return ekf_kernel.AVAILABLE
+    return jit.AVAILABLE
 
 
 def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = None, *,

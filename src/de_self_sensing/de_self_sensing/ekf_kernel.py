@@ -14,7 +14,7 @@ inlined here for speed; those tests hold them equal to :mod:`de_self_sensing.sta
 The machine code is cached on disk beside this module (``cache=True``): the first run on a
 machine compiles it (about a second), later processes load it.
 
-:data:`AVAILABLE` is False when numba cannot be imported; the compiled filter then is not
+:data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the compiled filter then is not
 offered and ``implementation: auto`` falls back to the pure-Python unrolled filter (the node
 says which runs).
 """
@@ -23,20 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:  # numba is an optional accelerator: the filter runs without it
-    from numba import njit
-    AVAILABLE = True
-    IMPORT_ERROR = ''
-except ImportError as err:  # pragma: no cover - exercised where numba is missing
-    AVAILABLE = False
-    IMPORT_ERROR = str(err)
-
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        """Stand-in decorator: the function stays plain Python (and is its own py_func)."""
-        def wrap(function):
-            function.py_func = function
-            return function
-        return wrap
+from de_node_common.jit import njit
 
 
 @njit(cache=True, nogil=True)

@@ -123,9 +123,9 @@ def test_the_compiled_filter_is_the_unrolled_one_and_the_reference():
 
 
 def test_auto_falls_back_to_the_unrolled_filter_without_numba(monkeypatch):
-    from de_self_sensing import ekf_kernel
+    from de_node_common import jit
 
-    monkeypatch.setattr(ekf_kernel, 'AVAILABLE', False)
+    monkeypatch.setattr(jit, 'AVAILABLE', False)
     assert type(ekf.make_ekf(implementation='auto')) is ekf.UnrolledEkf
     with pytest.raises(EkfError, match='needs numba'):
         ekf.make_ekf(implementation='compiled')
