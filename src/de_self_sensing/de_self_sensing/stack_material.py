@@ -131,8 +131,10 @@ class StackParameters:
         return self.z0 / self.n_layers
 
 
-def _arr(value: ArrayLike) -> NDArray[np.float64]:
-    return np.asarray(value, dtype=float)
+def _arr(value: ArrayLike) -> NDArray[np.float64] | float:
+    """An array of ``value``; a Python float stays one (the same IEEE arithmetic, without
+    numpy's per-call cost where a per-sample loop calls the material law)."""
+    return value if type(value) is float else np.asarray(value, dtype=float)
 
 
 def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
