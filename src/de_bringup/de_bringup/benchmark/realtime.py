@@ -6,7 +6,6 @@ bench, and missed deadlines, beside the smoke loop in real time.
 
 from __future__ import annotations
 
-import importlib
 import os
 import time
 
@@ -18,14 +17,9 @@ from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.session import smoke_nodes
 from de_bringup.benchmark.session import TUBE_BLOCK
 from de_bringup.benchmark.session import TUBE_FS
-from de_bringup.graph.runner import NODE_REGISTRY
+from de_bringup.graph.runner import node_class
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunError
-
-
-def _node_class(executable: str) -> type:
-    module, cls = NODE_REGISTRY[executable][1].split(':')
-    return getattr(importlib.import_module(module), cls)
 
 
 def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
@@ -59,7 +53,7 @@ def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                 params.update(lockstep=False, duration=float(duration), hold_start=True)
             if spec.executable == 'setpoint_waveform':
                 params['clock'] = 'system'
-            built.append(_node_class(spec.executable)(
+            built.append(node_class(spec.executable)(
                 parameter_overrides=[Parameter(k, value=v) for k, v in params.items()],
                 context=context, namespace=namespace))
         bench = next(n for n, s in zip(built, nodes) if s.executable == 'bench')

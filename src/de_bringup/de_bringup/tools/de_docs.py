@@ -27,24 +27,16 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from de_bringup.graph.runner import NODE_REGISTRY
 from de_node_common.node_main import range_text
 from de_node_common.node_main import ROS_PARAMETERS
 from de_node_common.node_main import value_text
 
-# Every node executable: name, package, 'module:Class'.
+# Every node executable: name, package, 'module:Class': the ones the runner composes, and the
+# recorder it adds itself.
 NODES = (
-    ('bench', 'de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
-    ('fft_estimator', 'de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
-    ('ekf_estimator', 'de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
-    ('pi_controller', 'de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
-    ('smc_controller', 'de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
-    ('setpoint_waveform', 'de_controllers',
-     'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
-    ('constant_command', 'de_controllers',
-     'de_controllers.constant_command_node:ConstantCommandNode'),
+    *((name, package, target) for name, (package, target) in NODE_REGISTRY.items()),
     ('recorder', 'de_bringup', 'de_bringup.nodes.recorder_node:RecorderNode'),
-    ('load_profile', 'de_bringup', 'de_bringup.nodes.load_profile_node:LoadProfileNode'),
-    ('sample_stream', 'de_bringup', 'de_bringup.nodes.sample_stream_node:SampleStreamNode'),
 )
 # Nodes whose declared parameters depend on a start parameter: the overrides of each variant,
 # the first one the node's defaults.
