@@ -75,11 +75,11 @@ Speed: the per-sample loop runs in :func:`de_hw_sim.stack_kernel.run_block`, com
 machine, ``test_stack_kernel.py``) or, without numba, as its pure-Python original
 (:attr:`StackFlybackBench.kernel` says which). The noise is drawn ahead in chunks of
 1024 samples, the same stream as drawn block by block. Measured (``./de benchmark --only
-cores``, VOLTAGE 2 kV, 2-core machine shared with other work): about 90x the 20 kHz rate in
-20-sample blocks (6x before the kernel) and 8-10x in 1-sample blocks (2.3x), where the
-per-block Python is the cost: about 5 us per block, of which the kernel call (numba's
-dispatch of 15 arguments and the sample) 1.3 us, the ``Truth`` and ``BlockOutput`` dataclasses
-2 us, the checks and the two output arrays 0.7 us.
+cores``, VOLTAGE 2 kV, 2-core machine): about 100x the 20 kHz rate in 20-sample blocks (6x
+before the kernel) and 11-12x in 1-sample blocks (2.3x), where the per-block Python is the
+cost: about 4 us per block, of which the kernel call (numba's dispatch of 15 arguments and the
+sample) 1.3 us, the ``Truth`` and ``BlockOutput`` dataclasses (slotted, not frozen) ~1 us,
+the checks and the two output arrays 0.7 us.
 """
 
 from __future__ import annotations
