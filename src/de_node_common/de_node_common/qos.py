@@ -12,6 +12,12 @@ from rclpy.qos import ReliabilityPolicy
 # Measurement, estimate, command and load topics: lockstep needs every hop reliable.
 DATA_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
+# An estimator's subscriptions to the sample blocks: reliable, and deep enough that a momentary
+# stall of the estimator's process (a few hundred ms) loses no block of a burst (a replay at
+# twice the recorded rate, a real-time bench during a GC pause): a lost block is a lost charge
+# integral for the EKF and a lost window for the FFT. Readers only; writers keep DATA_QOS.
+SAMPLE_INPUT_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+
 # /clock: reliable, deep enough for a fast lockstep bench.
 CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -84,6 +84,7 @@ from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamp_guard import BlockGuard
 from de_node_common.stamps import last_sample_stamp
 from de_node_common.stamps import stamp_ns
@@ -212,10 +213,12 @@ class EkfEstimatorNode(Node):
 
         self._pub = self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
         if self._feedback == 'estimate':
-            self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_voltage, DATA_QOS)
+            self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_voltage,
+                                     SAMPLE_INPUT_QOS)
         else:
             self.create_subscription(BenchTruth, topics.TRUTH, self._on_truth, DATA_QOS)
-        self.create_subscription(SampleBlock, topics.CURRENT, self._on_current, DATA_QOS)
+        self.create_subscription(SampleBlock, topics.CURRENT, self._on_current,
+                                 SAMPLE_INPUT_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(
             f'feedback {self._feedback}'

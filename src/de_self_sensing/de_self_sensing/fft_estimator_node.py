@@ -63,6 +63,7 @@ from de_node_common.params import int_param
 from de_node_common.params import NodeParameterError
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamp_guard import BlockGuard
 from de_node_common.stamps import last_sample_ns
 from de_node_common.stamps import stamp_ns
@@ -148,9 +149,9 @@ class FftEstimatorNode(Node):
         self._pub_strain = (self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
                             if self._model is not None else None)
         self.create_subscription(SampleBlock, topics.VOLTAGE,
-                                 lambda m: self._on_block(topics.VOLTAGE, m), DATA_QOS)
+                                 lambda m: self._on_block(topics.VOLTAGE, m), SAMPLE_INPUT_QOS)
         self.create_subscription(SampleBlock, topics.CURRENT,
-                                 lambda m: self._on_block(topics.CURRENT, m), DATA_QOS)
+                                 lambda m: self._on_block(topics.CURRENT, m), SAMPLE_INPUT_QOS)
         self.get_logger().info(
             f'{p["estimator"]} estimator at {p["probe_frequency"]:g} Hz probe, window '
             f'{p["window"]}, hop {p["hop"]}; '
