@@ -44,10 +44,10 @@ numba, bit for bit the unrolled one. Use the compiled or the unrolled one in nod
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Literal
 
-from filterpy.kalman import ExtendedKalmanFilter
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
@@ -389,17 +389,27 @@ class _EkfBase:
         raise NotImplementedError
 
 
-class _StackEkf(ExtendedKalmanFilter):
-    """filterpy's EKF with the nonlinear Euler prediction of stack Eq. (13) as ``predict_x``."""
+@functools.cache
+def _stack_ekf_class() -> type:
+    """
+    filterpy's EKF with the nonlinear Euler prediction of stack Eq. (13) as ``predict_x``.
 
-    def __init__(self, params: StackParameters, dt: float) -> None:
-        super().__init__(dim_x=4, dim_z=1)
-        self.params = params
-        self.dt = dt
+    Built on first use: filterpy imports scipy.stats (about 0.4 s), which only the reference
+    implementation needs, so a node running the compiled or unrolled filter never pays it.
+    """
+    from filterpy.kalman import ExtendedKalmanFilter
 
-    def predict_x(self, u: float = 0.0) -> None:
-        """x_p = x + T f(x, u), u = q_p (the prediction step of Fig. 3)."""
-        self.x = predicted_state(self.x[:, 0], u, self.params, self.dt).reshape(4, 1)
+    class StackEkf(ExtendedKalmanFilter):
+        def __init__(self, params: StackParameters, dt: float) -> None:
+            super().__init__(dim_x=4, dim_z=1)
+            self.params = params
+            self.dt = dt
+
+        def predict_x(self, u: float = 0.0) -> None:
+            """x_p = x + T f(x, u), u = q_p (the prediction step of Fig. 3)."""
+            self.x = predicted_state(self.x[:, 0], u, self.params, self.dt).reshape(4, 1)
+
+    return StackEkf
 
 
 class FilterpyEkf(_EkfBase):
@@ -411,7 +421,7 @@ class FilterpyEkf(_EkfBase):
     """
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
-        self._kf = _StackEkf(self.params, self.config.sample_time)
+        self._kf = _stack_ekf_class()(self.params, self.config.sample_time)
         self._kf.x = x.reshape(4, 1).copy()
         self._kf.P = p.copy()
         self._kf.R = np.array([[self.config.measurement_noise]])

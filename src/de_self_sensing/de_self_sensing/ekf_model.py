@@ -37,7 +37,6 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 from de_self_sensing import stack_material as mat
 from de_self_sensing.stack_material import StackParameters
@@ -176,6 +175,8 @@ class ChargeIntegrator:
         :param current: current samples i[k], A, shape (n,).
         :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
         """
+        from scipy.signal import lfilter  # here: the compiled filter's node never imports it
+
         # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  stack Eq. (10)
         after, _ = lfilter([self.gain], [1.0, -self.decay], current, zi=[self.decay * self._q])
         q = np.empty_like(after)

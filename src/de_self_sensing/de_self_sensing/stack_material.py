@@ -54,7 +54,6 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.optimize import brentq
 
 
 class MaterialError(ValueError):
@@ -321,6 +320,8 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
         raise MaterialError(msg)
+    from scipy.optimize import brentq  # here: the controller's imports need no scipy
+
     # stack Eq. (19): sigma_elast(eps) = 2 U / V - sigma_load
     target = float(electrostatic_tension_from_energy(energy, params)) - sigma_load
 

@@ -1,0 +1,47 @@
+"""
+Start-up cost: what a node process imports before its first block (issue 14, start-up <= 2 s).
+
+filterpy (through scipy.stats, about 0.4 s) is only the reference EKF's; scipy.signal only the
+Python filters'; scipy.optimize only the rest-state solve's. A fresh interpreter per case, so
+what another test imported does not hide an import.
+"""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def _modules_after(code: str) -> set[str]:
+    """The module names a fresh interpreter holds after running ``code``."""
+    probe = f'{code}\nimport sys\nprint("\\n".join(sys.modules))'
+    out = subprocess.run([sys.executable, '-c', probe], check=True, capture_output=True,
+                         text=True, timeout=120)
+    return set(out.stdout.split())
+
+
+def test_estimator_node_import_leaves_out_filterpy_and_scipy_signal():
+    loaded = _modules_after('import de_self_sensing.ekf_estimator_node')
+    assert not {'filterpy', 'scipy.stats', 'scipy.signal'} & loaded
+
+
+def test_compiled_filter_runs_a_block_without_filterpy():
+    loaded = _modules_after(
+        'import numpy as np\n'
+        'from de_self_sensing.ekf_filters import make_ekf\n'
+        "make_ekf(implementation='auto').step_block(np.full(20, 100.0), np.zeros(20))")
+    assert not {'filterpy', 'scipy.stats', 'scipy.signal'} & loaded
+
+
+def test_the_reference_filter_still_loads_filterpy():
+    loaded = _modules_after(
+        'import numpy as np\n'
+        'from de_self_sensing.ekf_filters import make_ekf\n'
+        "make_ekf(implementation='filterpy').step_block(np.full(3, 100.0), np.zeros(3))")
+    assert 'filterpy' in loaded
+
+
+@pytest.mark.parametrize('module', ['de_controllers.smc_controller_node',
+                                    'de_controllers.feedforward'])
+def test_controller_imports_no_scipy(module):
+    assert not {m for m in _modules_after(f'import {module}') if m.startswith('scipy')}
