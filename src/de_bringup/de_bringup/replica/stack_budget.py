@@ -9,7 +9,9 @@ from the estimate, so the same loop runs here without ROS: the bench model
 (:class:`de_hw_sim.stack_bench.StackFlybackBench`) block by block with the 2.2 kV command and
 the load, the EKF (:func:`de_self_sensing.ekf_filters.make_ekf`) on its samples, and the
 scenario's metrics (:func:`de_bringup.analysis.stack.estimation_errors` over the same
-windows). The bench node has no parameters for its noise levels (only ``seed``); the replica
+windows); a case with a ``schedule`` runs that EKF with zeta switched by the output misfit
+(:mod:`de_self_sensing.ekf_zeta_schedule`). The bench node has no parameters for its noise
+levels (only ``seed``); the replica
 sets them in :class:`de_hw_sim.stack_bench.StackFlybackBenchConfig`, which is what a budget
 needs: the loaded strain error with each noise switched off in turn and with the low zeta.
 
@@ -35,7 +37,11 @@ from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 
 from de_bringup.analysis import stack as sa
+from de_self_sensing.ekf_filters import CompiledEkf
 from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_filters import UnrolledEkf
+from de_self_sensing.ekf_zeta_schedule import ScheduledZetaEkf
+from de_self_sensing.ekf_zeta_schedule import ZetaSchedule
 from de_self_sensing.ekf_filters import make_ekf
 
 FS = 20000.0  # Hz, f_DSP (Section 5.1)
@@ -53,6 +59,9 @@ class Fig7Case:
     :param displacement_noise: laser, m RMS (bench default 0.5 um).
     :param force_noise: load cell, N RMS (bench default 5 mN).
     :param zeta_high: the EKF's zeta above 5 uAs (stack_fig7: 1; stack_fig7_zeta_low: 1e-3).
+    :param schedule: None: the paper's EKF (:func:`de_self_sensing.ekf_filters.make_ekf`);
+        else zeta_high switched by the output misfit
+        (:class:`de_self_sensing.ekf_zeta_schedule.ScheduledZetaEkf`) with this schedule.
     """
 
     name: str
@@ -61,6 +70,7 @@ class Fig7Case:
     displacement_noise: float = 0.5e-6
     force_noise: float = 5.0e-3
     zeta_high: float = 1.0
+    schedule: ZetaSchedule | None = None
 
 
 CASES = (
@@ -73,26 +83,44 @@ CASES = (
     Fig7Case('zeta_high 1e-3 (stack_fig7_zeta_low)', zeta_high=1.0e-3),
     Fig7Case('zeta_high 1e-3, no noise at all', voltage_noise=0.0, current_noise=0.0,
              displacement_noise=0.0, force_noise=0.0, zeta_high=1.0e-3),
+    Fig7Case('zeta by the misfit, steady 1e-3', schedule=ZetaSchedule(zeta_steady=1.0e-3)),
+    Fig7Case('zeta by the misfit, steady 1e-5', schedule=ZetaSchedule(zeta_steady=1.0e-5)),
+    Fig7Case('zeta by the misfit 1e-5, no current noise', current_noise=0.0,
+             schedule=ZetaSchedule(zeta_steady=1.0e-5)),
 )
+# the rows of ``de_stack_diagnostics fig7 --seeds``: the paper's filter and the variants
+SEED_CASES = tuple(CASES[k] for k in (0, 5, 7, 8))
+
+
+def make_estimator(case: Fig7Case) -> CompiledEkf | UnrolledEkf | ScheduledZetaEkf:
+    """The estimator of a case: the paper's EKF, or it with the scheduled zeta."""
+    config = EkfConfig(sample_rate=FS, zeta_high=case.zeta_high)
+    if case.schedule is None:
+        return make_ekf(config, implementation='auto')
+    return ScheduledZetaEkf(config, case.schedule, implementation='auto')
 
 
 def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: float = 2200.0,
-             load: tuple[float, float, float] = (0.3, 0.6, 2.0)) -> sa.StackRun:
+             load: tuple[float, float, float] = (0.3, 0.6, 2.0),
+             voltage_steps: tuple[tuple[float, float], ...] = ()) -> sa.StackRun:
     """
-    The Fig. 7 loop without ROS: bench blocks, the load steps and the EKF on the samples.
+    The Fig. 7 loop without ROS: bench blocks, the load steps and the estimator on the samples.
 
-    :param case: noise levels and zeta.
+    :param case: noise levels and the estimator.
     :param seed: the bench's noise seed (stack_fig7: 0).
     :param duration: sim time, s.
     :param voltage: the held voltage, V.
     :param load: (on s, off s, force N) of the tension step.
+    :param voltage_steps: (time s, voltage V) steps instead of ``voltage`` from 0 s, e.g.
+        Fig. 6's; each acts from the first block after its time (the open-loop PI passes the
+        setpoint of the previous block on; not checked against the graph).
     :returns: truth (laser, load cell, true charge and energy) and the estimate, both at each
         block's last sample.
     """
     bench = StackFlybackBench(StackFlybackBenchConfig(
         voltage_noise=case.voltage_noise, current_noise=case.current_noise,
         displacement_noise=case.displacement_noise, force_noise=case.force_noise, seed=seed))
-    ekf = make_ekf(EkfConfig(sample_rate=FS, zeta_high=case.zeta_high), implementation='auto')
+    ekf = make_estimator(case)
     on, off, force = load
     blocks = math.ceil(duration * FS / BLOCK - 1e-9)
     truth = {k: np.empty(blocks) for k in ('t', 'energy', 'strain', 'force', 'voltage_p',
@@ -103,6 +131,9 @@ def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: f
         start = b * BLOCK / FS
         # the /clock tick of the previous block's end reached the load profile before it
         applied = force if on < start + 1e-12 <= off else 0.0
+        if voltage_steps:
+            held = [v for t, v in voltage_steps if t < start - BLOCK / FS + 1e-12]
+            hold = Command(mode=MODE_VOLTAGE, voltage=held[-1]) if held else Command()
         out = bench.simulate_block(hold if b else Command(), BLOCK, applied)
         est = ekf.step_block(out.voltage, out.current)
         t = ((b + 1) * BLOCK - 1) / FS
@@ -127,10 +158,12 @@ def budget_row(run: sa.StackRun) -> dict[str, float]:
     The loaded-window numbers of one run, all in %: the strain (laser) and its estimate, the
     strain error of stack_fig7 (mean |eps_hat - eps| / mean eps), its bias (mean signed error
     over the mean strain) and spread (standard deviation of the error over the mean strain),
-    the charge error of stack Eq. (10) (mean (q_hat - q) / mean q) and the load-force error.
+    the charge error of stack Eq. (10) (mean (q_hat - q) / mean q), the load-force error, and
+    the unloaded strain error before the load (0.2-0.3 s, as stack_fig7).
     """
     t0, t1 = loaded_window()
     e = sa.estimation_errors(run, t0, t1)
+    unloaded = sa.estimation_errors(run, 0.3 * 2 / 3, 0.3)['strain_error']
     w = (run.truth['t'] >= t0 - 1e-12) & (run.truth['t'] <= t1 + 1e-12)
     error = run.estimate['strain'][w] - run.truth['strain'][w]
     q = run.truth['charge'][w]
@@ -141,7 +174,22 @@ def budget_row(run: sa.StackRun) -> dict[str, float]:
                 run.truth['strain'][w]))) * 100.0,
             'charge_error_loaded': float(np.mean(run.estimate['charge'][w] - q)
                                          / np.mean(q)) * 100.0,
-            'force_error_loaded': e['force_error']}
+            'force_error_loaded': e['force_error'], 'strain_error_unloaded': unloaded}
+
+
+FIG6_STEPS = ((0.0, 1500.0), (0.3, 2500.0), (0.6, 2000.0))  # s, V: as stack_fig6
+
+
+def fig6_error(case: Fig7Case, *, seed: int = 0, duration: float = 0.9) -> float:
+    """
+    The Fig. 6 no-load strain error of a case, %: the largest over the three voltage steps of
+    mean |eps_hat - eps| / mean eps over the last 40 % of each step (the stack_fig6 metric).
+    """
+    run = run_fig7(case, seed=seed, duration=duration, load=(0.0, 0.0, 0.0),
+                   voltage_steps=FIG6_STEPS)
+    ends = [t for t, _ in FIG6_STEPS[1:]] + [duration]
+    return max(sa.estimation_errors(run, t1 - 0.4 * (t1 - t0), t1)['strain_error']
+               for (t0, _), t1 in zip(FIG6_STEPS, ends))
 
 
 def table1_loaded_strain(voltage: float = 2200.0, load: float = 2.0) -> dict[str, float]:

@@ -131,16 +131,27 @@ def fig6_voltage_steps(duration: float = 0.9,
 # -- Fig. 7: 2 N load step at constant voltage ----------------------------------------------
 
 def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float = 0.6,
-                   voltage: float = 2200.0, zeta_high: float = 1.0) -> Scenario:
+                   voltage: float = 2200.0, zeta_high: float = 1.0,
+                   feedback: str = 'ekf') -> Scenario:
     """
-    The Fig. 7 scenario: a 2 N tensile load step at constant voltage; the EKF's strain and
-    load estimate are judged against the laser and the load cell.
+    The Fig. 7 scenario: a 2 N tensile load step at constant voltage; the estimated strain and
+    load are judged against the laser and the load cell.
+
+    The paper's numbers under the load belong to the sensor-based filter (stack paper line
+    372: "The sensor-based filter estimates the strain as well as the load force with errors
+    less than |err_eps| <= 1 % and |err_F| <= 4 %"); of the self-sensing one it says that
+    zeta = 1e-3 estimates strain and force "with errors below |err_eps| <= 1 % before the load
+    is applied and after it is released" but too slowly under the load, and that zeta = 1
+    follows the load but its "noise suppression ... is not sufficient": no number for the
+    self-sensing error under the load. Our checks keep <= 1 % there (issue 15's target).
 
     :param duration: sim time, s.
     :param load_on: when the load is applied, s.
     :param load_off: when it is released, s.
     :param voltage: the held voltage, V.
     :param zeta_high: the EKF's zeta above the charge threshold (1e-3: the low variant).
+    :param feedback: ``ekf`` (self-sensing) or ``sensor`` (the paper's sensor-based filter:
+        strain from the laser, load from stack Eq. 19; ``zeta_high`` unused).
     """
     block = 20
 
@@ -151,8 +162,7 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
         loaded = sa.estimation_errors(run, load_off - (load_off - load_on) / 3, load_off)
         after = sa.estimation_errors(run, duration - (duration - load_off) / 3, duration)
         _figure(bag, 'fig7_estimation', sa.plot_estimation, run,
-                f'Fig. 7: 2 N load step at {voltage:g} V, self-sensing EKF '
-                f'(zeta 1e-3 -> {zeta_high:g} above 5 uAs) vs laser / load cell')
+                f'Fig. 7: 2 N load step at {voltage:g} V, {filter_label} vs laser / load cell')
         # The transient, the paper's point for zeta: how fast the load estimate follows the
         # 2 N step (90 % of the load cell's loaded mean), and its mean error over the first
         # 50 ms after the step and after the release, relative to the load.
@@ -173,16 +183,33 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
             'force_error_loaded': loaded['force_error'],
         }
 
-    suffix = '' if zeta_high == 1.0 else '_zeta_low'
+    sensor = feedback == 'sensor'
+    if sensor:
+        suffix, filter_label = '_sensor', 'sensor-based filter'
+        estimator = NodeSpec('ekf_estimator', {'feedback': 'sensor'})
+        # stack paper line 372, the sensor-based filter under the load
+        paper = {'strain_unloaded': 1.9, 'strain_loaded': 1.1, 'strain_error_loaded': 1.0,
+                 'force_error_loaded': 4.0}
+    else:
+        suffix = '' if zeta_high == 1.0 else '_zeta_low'
+        filter_label = f'self-sensing EKF (zeta 1e-3 -> {zeta_high:g} above 5 uAs)'
+        estimator = NodeSpec('ekf_estimator', {'zeta_high': zeta_high})
+        # stack paper line 372: "<= 1 %" before the load and after its release is said of
+        # zeta = 1e-3 only; under the load the paper gives no self-sensing number
+        paper = {'strain_unloaded': 1.9, 'strain_loaded': 1.1}
+        if zeta_high != 1.0:
+            paper.update(strain_error_unloaded=1.0, strain_error_released=1.0)
     return Scenario(
         name=f'stack_fig7{suffix}',
         description=f'Fig. 7: {voltage:g} V by the converter hysteresis control, 2 N tensile '
-                    f'load {load_on:g}-{load_off:g} s; EKF (zeta_high {zeta_high:g}) strain '
-                    'and load against laser and load cell',
+                    f'load {load_on:g}-{load_off:g} s; '
+                    + ('sensor-based filter (laser strain, stack Eq. 19 load)' if sensor
+                       else f'EKF (zeta_high {zeta_high:g})')
+                    + ' strain and load against laser and load cell',
         nodes=(_bench(block), _steps(VOLTAGE, [0.0], [voltage], block),
                NodeSpec('pi_controller', {'feedback': 'none', 'output_min': 0.0,
                                           'output_max': 2500.0, 'sample_time': block / FS}),
-               NodeSpec('ekf_estimator', {'zeta_high': zeta_high}),
+               estimator,
                NodeSpec('load_profile', {'step_times': [load_on, load_off],
                                          'step_values': [2.0, 0.0]})),
         duration=duration, evaluate=evaluate,
@@ -190,9 +217,8 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
                 Check('force_error_loaded', high=4.0))
         # zeta = 1 after the charge threshold: "the influence of the load is accurately
         # estimated"; we ask the estimate to reach 90 % of the step within 20 ms.
-        + ((Check('force_rise_time', high=20.0),) if zeta_high == 1.0 else ()),
-        paper={'strain_unloaded': 1.9, 'strain_loaded': 1.1, 'strain_error_unloaded': 1.0,
-               'strain_error_loaded': 1.0, 'force_error_loaded': 4.0})
+        + ((Check('force_rise_time', high=20.0),) if zeta_high == 1.0 and not sensor else ()),
+        paper=paper)
 
 
 def _mean_abs_error(run: sa.StackRun, t0: float, t1: float, force: float) -> float:
@@ -684,6 +710,7 @@ SCENARIOS: dict[str, Callable[[], Scenario]] = {
     'stack_fig6': fig6_voltage_steps,
     'stack_fig7': fig7_load_step,
     'stack_fig7_zeta_low': lambda: fig7_load_step(zeta_high=1.0e-3),
+    'stack_fig7_sensor': lambda: fig7_load_step(feedback='sensor'),
 }
 for _c in CONTROLLERS:
     for _f in ('sensor', 'ekf'):

@@ -10,7 +10,9 @@
   and the three-point control's hysteresis ``delta_S = 4 Delta U_max`` (stack Eq. 39) that the
   feedback's noise would have to cross to make it switch.
 * ``fig7``: the loaded strain-error budget of Fig. 7 on the ROS-free replica of ``stack_fig7``
-  (:mod:`de_bringup.replica.stack_budget`), with Table 1's static loaded strain.
+  (:mod:`de_bringup.replica.stack_budget`), with Table 1's static loaded strain; with
+  ``--seeds N``, the paper's filter and the zeta-scheduled variants over seeds 0..N-1: mean
+  and max of the loaded, unloaded and Fig. 6 strain errors and the loaded force error.
 """
 
 from __future__ import annotations
@@ -111,15 +113,30 @@ def fig7(seed: int) -> int:
     t0, t1w = sb.loaded_window()
     print(f'loaded window {t0:g}-{t1w:g} s, seed {seed}; strain error = mean |eps_hat - '
           'eps_laser| / mean eps_laser; bias, spread and charge error: budget_row')
-    print(f'{"case":<40}{"strain %":>9}{"estimate %":>11}{"error %":>9}{"bias %":>8}'
-          f'{"spread %":>10}{"charge err %":>14}{"force err %":>13}')
+    print(f'{"case":<46}{"strain %":>9}{"estimate %":>11}{"error %":>9}{"bias %":>8}'
+          f'{"spread %":>10}{"charge err %":>14}{"force err %":>13}{"unloaded err %":>16}')
     for case in sb.CASES:
         row = sb.budget_row(sb.run_fig7(case, seed=seed))
-        print(f'{case.name:<40}{row["strain_loaded"]:>9.4f}'
+        print(f'{case.name:<46}{row["strain_loaded"]:>9.4f}'
               f'{row["strain_estimate_loaded"]:>11.4f}{row["strain_error_loaded"]:>9.3f}'
               f'{row["strain_bias_loaded"]:>8.3f}{row["strain_spread_loaded"]:>10.3f}'
-              f'{row["charge_error_loaded"]:>14.4f}{row["force_error_loaded"]:>13.3f}',
-              flush=True)
+              f'{row["charge_error_loaded"]:>14.4f}{row["force_error_loaded"]:>13.3f}'
+              f'{row["strain_error_unloaded"]:>16.3f}', flush=True)
+    return 0
+
+
+def fig7_seeds(seeds: int) -> int:
+    print(f'seeds 0-{seeds - 1}, mean / max in %: loaded (0.5-0.6 s) and unloaded (0.2-0.3 s) '
+          'strain error of stack_fig7, its loaded force error, and the Fig. 6 no-load error '
+          '(stack_fig6, largest of the three steps)')
+    print(f'{"case":<46}{"loaded":>14}{"unloaded":>14}{"force":>14}{"Fig. 6":>14}')
+    for case in sb.SEED_CASES:
+        rows = [sb.budget_row(sb.run_fig7(case, seed=s)) for s in range(seeds)]
+        fig6 = [sb.fig6_error(case, seed=s) for s in range(seeds)]
+        cells = [[abs(r[key]) for r in rows] for key in (
+            'strain_error_loaded', 'strain_error_unloaded', 'force_error_loaded')] + [fig6]
+        print(f'{case.name:<46}' + ''.join(f'{np.mean(c):>8.2f} /{np.max(c):>5.2f}'
+                                           for c in cells), flush=True)
     return 0
 
 
@@ -136,12 +153,17 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p7 = sub.add_parser('fig7', help='the Fig. 7 loaded strain-error budget')
     p7.add_argument('--seed', type=int, default=0, help="the bench's noise seed "
                                                         '(stack_fig7: 0)')
+    p7.add_argument('--seeds', type=int, default=0, metavar='N',
+                    help='instead: mean and max over seeds 0..N-1 of the paper filter and '
+                         'the zeta-scheduled variants (about 3 s per seed and row)')
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
-    return fig8(args.bags) if args.what == 'fig8' else fig7(args.seed)
+    if args.what == 'fig8':
+        return fig8(args.bags)
+    return fig7_seeds(args.seeds) if args.seeds > 0 else fig7(args.seed)
 
 
 if __name__ == '__main__':
