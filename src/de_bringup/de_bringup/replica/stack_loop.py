@@ -275,16 +275,21 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
                        setpoint={k: np.asarray(v, dtype=float) for k, v in setpoint.items()})
 
 
-def fig9_cutoff(run: sa.StackRun, sweep) -> float:
+def fig9_bode(run: sa.StackRun, sweep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    stack_fig9's -3 dB frequency of a sweep run (:func:`de_bringup.analysis.stack.sweep_bode`),
-    Hz.
+    stack_fig9's frequency response of a sweep run (:func:`de_bringup.analysis.stack.sweep_bode`).
 
     :param sweep: the run's :class:`de_controllers.waveforms.Sweep`.
+    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
     """
-    freqs, gains, _ = sa.sweep_bode(run, start=0.0, f0=sweep.start_frequency,
-                                    f1=sweep.end_frequency, duration=sweep.duration,
-                                    amplitude=sweep.amplitude, settle=FIG9_SETTLE)
+    return sa.sweep_bode(run, start=0.0, f0=sweep.start_frequency, f1=sweep.end_frequency,
+                         duration=sweep.duration, amplitude=sweep.amplitude,
+                         settle=FIG9_SETTLE)
+
+
+def fig9_cutoff(run: sa.StackRun, sweep) -> float:
+    """stack_fig9's -3 dB frequency of a sweep run, Hz (:func:`fig9_bode`)."""
+    freqs, gains, _ = fig9_bode(run, sweep)
     return sa.cutoff_frequency(freqs, gains)
 
 

@@ -1,23 +1,54 @@
 """
-``de_identify``: fit the tube bench's creep and viscosity to the paper's Table II.
+``de_identify``: fit a bench's unknown parameters to the paper's numbers.
 
-Runs :func:`de_bringup.replica.tube_identify.identify` (the paper's method, static cubic calibrated
-on the 0.05 Hz sine, on the ROS-free replica of the lockstep loop), prints every evaluation,
-the identified values and the Table II errors before and after beside the paper's, and writes
-a ROS 2 parameter file for the bench (``de_run --params-file``, ``ros2 run de_hw_sim bench
---ros-args --params-file``) and, with ``--json``, the whole result. Table III and tube Eq. (12) are
-not used: they are the held-out validation (``./de reproduce``).
+Two fits, each on a ROS-free replica of its lockstep loop (the graph's numbers to every digit):
+
+* ``de_identify [OPTIONS]``: the tube bench's creep and viscosity from the tube paper's
+  Table II. Runs :func:`de_bringup.replica.tube_identify.identify` (the paper's method, static
+  cubic calibrated on the 0.05 Hz sine), prints every evaluation, the identified values and
+  the Table II errors before and after beside the paper's, and writes a ROS 2 parameter file
+  for the bench (``de_run --params-file``, ``ros2 run de_hw_sim bench --ros-args
+  --params-file``) and, with ``--json``, the whole result. Table III and tube Eq. (12) are not
+  used: they are the held-out validation (``./de reproduce``).
+* ``de_identify converter [OPTIONS]``: the flyback converter's turns ratio ``n`` from the stack
+  paper's Fig. 9 cut-offs (:func:`identify_converter`, below; prints the search, the fitted
+  rows and the held-out Fig. 9 self-sensing and Fig. 8 rows; ``--json`` the whole result).
+  The bench node has no turns-ratio parameter: the value goes into
+  :class:`de_hw_sim.flyback.FlybackConfig`.
+
+The converter fit. In boundary-conduction mode the packet power is ``(I_m,max / 2) / (1 /
+V_in + n / v_DE)`` (:mod:`de_hw_sim.flyback`, from stack Eq. 5), independent of ``L_m``; ``L_m``
+sets only the packet energy ``Delta U_max = L_m I_m,max^2 / 2`` and with it the three-point
+law's hysteresis ``delta_S = 4 Delta U_max`` (Table 1), and stays identified from Section 5.4's
+16 V threshold. So Fig. 9's bandwidths (Section 5.3: about 200 / 400 / 400 Hz for 2PC 4 A /
+2PC 8 A / 3PC) identify the power, i.e. ``n`` at the given ``V_in``. The fit runs the three
+sensor-based ``stack_fig9_*_sensor`` scenarios (Section 5.3 gives the cut-offs of the
+sensor-based loops, and says the self-sensing loop "also" reaches them, with peaks of about
+5 dB) on :mod:`de_bringup.replica.stack_loop` with ``FlybackConfig.turns_ratio = n``,
+the same analysis as the scenarios (:func:`de_bringup.analysis.stack.sweep_bode`,
+:func:`~de_bringup.analysis.stack.cutoff_frequency`), and minimises the sum over the three
+rows of ``log(ours / paper)^2`` (least squares in log frequency) by a golden-section search
+in ``log n`` inside a bracket whose ends must both cost more than the inside. Held out: the
+self-sensing ``stack_fig9_*_ekf`` cut-offs and gain peaks, and the Fig. 8 energy spreads
+(both feedbacks; the paper's 0.03 / 0.05 mJ sensor-based, 0.1 / 0.3 mJ self-sensing).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from pathlib import Path
 import sys
 import time
+from typing import Callable
 
+import numpy as np
 import yaml
+
+from de_bringup.analysis.stack import cutoff_frequency
+from de_bringup.replica import stack_loop
+from de_bringup.scenarios import stack as stack_scenarios
 
 from de_bringup.replica.tube_identify import HELD_OUT
 from de_bringup.replica.tube_identify import Identification
@@ -30,6 +61,7 @@ from de_bringup.tools.cli import fail
 from de_bringup.tools.cli import progress
 from de_bringup.tools.cli import refuse_existing
 from de_bringup.tools.cli import write_json
+from de_hw_sim.flyback import FlybackConfig
 
 
 def format_identification(result: Identification) -> str:
@@ -65,12 +97,249 @@ def write_parameter_file(result: Identification, path: Path, *, command: str) ->
     return path
 
 
+# -- the converter: the turns ratio from the Fig. 9 cut-offs -------------------------------
+
+#: The Fig. 9 rows (stack_fig9_<row>_sensor) whose cut-offs the paper gives (Section 5.3).
+CONVERTER_ROWS = tuple(sorted(stack_scenarios.FIG9_PAPER_CUTOFF))
+#: The default bracket of the search, 1 (the power ~ 1 / n: 0.5 to 2 x today's cut-offs).
+CONVERTER_BRACKET = (1500.0, 4000.0)
+
+
+def _converter(turns_ratio: float) -> FlybackConfig:
+    """Today's converter with the turns ratio ``turns_ratio``."""
+    return dataclasses.replace(FlybackConfig(), turns_ratio=float(turns_ratio))
+
+
+def fig9_rows(turns_ratio: float, feedback: str) -> dict[str, dict[str, float]]:
+    """
+    The three Fig. 9 runs on the replica at this turns ratio: cut-off (Hz) and gain peak (dB).
+
+    :param turns_ratio: n of the bench's converter, 1.
+    :param feedback: ``sensor`` or ``ekf``.
+    """
+    out = {}
+    for row in CONVERTER_ROWS:
+        scenario = stack_scenarios.fig9_energy_sweep(row, feedback)
+        spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
+                                          flyback=_converter(turns_ratio))
+        run = stack_loop.run_loop(spec)
+        freqs, gains, _ = stack_loop.fig9_bode(run, spec.waveform)
+        finite = gains[np.isfinite(gains)]
+        out[row] = {'cutoff_frequency': cutoff_frequency(freqs, gains),
+                    'gain_peak': float(np.max(finite)) if finite.size else math.nan}
+    return out
+
+
+def fig8_rows(turns_ratio: float) -> dict[str, float]:
+    """The six Fig. 8 energy spreads (stack_fig8_<row>_<feedback>, blocked) at n, mJ."""
+    out = {}
+    for row in stack_scenarios.CONTROLLERS:
+        for feedback in ('sensor', 'ekf'):
+            scenario = stack_scenarios.fig8_energy_steps(row, feedback)
+            spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
+                                              flyback=_converter(turns_ratio))
+            out[f'{row}_{feedback}'] = stack_loop.fig8_energy_std(stack_loop.run_loop(spec))
+    return out
+
+
+def converter_objective(cutoffs: dict[str, float]) -> float:
+    """Least squares in log frequency: the sum over the rows of log(ours / paper)^2."""
+    paper = stack_scenarios.FIG9_PAPER_CUTOFF
+    return float(sum(math.log(cutoffs[row] / paper[row]) ** 2 for row in CONVERTER_ROWS))
+
+
+def golden_section(cost: Callable[[float], float], low: float, high: float,
+                   tolerance: float) -> float:
+    """
+    The minimiser of ``cost`` in ``[low, high]`` by golden-section search, to ``tolerance``.
+
+    :raises IdentifyError: ``cost`` at an end of the bracket is not above its value inside
+        (the minimum is not bracketed).
+    """
+    ratio = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = low, high
+    c, d = b - ratio * (b - a), a + ratio * (b - a)
+    fc, fd = cost(c), cost(d)
+    ends = (cost(low), cost(high))
+    if min(fc, fd) >= min(ends):
+        msg = (f'the bracket [{low:.6g}, {high:.6g}] does not hold the minimum (cost at its '
+               f'ends {ends[0]:.4g}, {ends[1]:.4g}; inside {min(fc, fd):.4g}): widen it')
+        raise IdentifyError(msg)
+    while b - a > tolerance:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - ratio * (b - a)
+            fc = cost(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + ratio * (b - a)
+            fd = cost(d)
+    return c if fc < fd else d
+
+
+@dataclasses.dataclass(frozen=True)
+class ConverterIdentification:
+    """
+    The result of :func:`identify_converter`.
+
+    :param turns_ratio: the identified n, rounded to ``step`` (the value to set), 1.
+    :param optimum: the search's minimiser before rounding, 1.
+    :param start: today's n (:class:`de_hw_sim.flyback.FlybackConfig`), 1.
+    :param evaluations: (n, cost, the three sensor-based cut-offs in Hz) per evaluation.
+    :param before: the sensor-based Fig. 9 rows at ``start`` (:func:`fig9_rows`).
+    :param after: the sensor-based Fig. 9 rows at ``turns_ratio``.
+    :param cost_before: :func:`converter_objective` at ``start``.
+    :param cost_after: :func:`converter_objective` at ``turns_ratio``.
+    :param held_out_before: self-sensing Fig. 9 rows (``fig9_<row>_ekf``, Hz and dB) and Fig. 8
+        spreads (``fig8_<row>_<feedback>``, mJ) at ``start``.
+    :param held_out_after: the same at ``turns_ratio``.
+    """
+
+    turns_ratio: float
+    optimum: float
+    start: float
+    evaluations: list[tuple[float, float, dict[str, float]]]
+    before: dict[str, dict[str, float]]
+    after: dict[str, dict[str, float]]
+    cost_before: float
+    cost_after: float
+    held_out_before: dict[str, dict[str, float] | float] = dataclasses.field(
+        default_factory=dict)
+    held_out_after: dict[str, dict[str, float] | float] = dataclasses.field(
+        default_factory=dict)
+
+
+def _cutoffs(rows: dict[str, dict[str, float]]) -> dict[str, float]:
+    return {row: rows[row]['cutoff_frequency'] for row in CONVERTER_ROWS}
+
+
+def _held_out(turns_ratio: float) -> dict[str, dict[str, float] | float]:
+    out: dict[str, dict[str, float] | float] = {
+        f'fig9_{row}_ekf': values for row, values in fig9_rows(turns_ratio, 'ekf').items()}
+    out.update({f'fig8_{key}': value for key, value in fig8_rows(turns_ratio).items()})
+    return out
+
+
+def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
+                       tolerance: float = 0.01, step: float = 10.0, validate: bool = True,
+                       rows: Callable[[float], dict[str, dict[str, float]]] | None = None,
+                       log: Callable[[str], None] = lambda line: None
+                       ) -> ConverterIdentification:
+    """
+    Fit the converter's turns ratio to the paper's Fig. 9 cut-offs (module docstring).
+
+    :param bracket: (low, high) n of the search, 1; the cost at both ends must exceed the
+        inside's.
+    :param tolerance: width of the final bracket in log n (0.01: 1 % of n; the cut-offs
+        scatter by up to about 1 % between turns ratios 0.1 % apart, so a finer search
+        follows that scatter, not the cost).
+    :param step: the identified n is the optimum rounded to a multiple of this, 1.
+    :param validate: also run the held-out rows at today's and at the identified n.
+    :param rows: n -> the sensor-based Fig. 9 rows (default: :func:`fig9_rows` on the
+        replica; a test gives a model of its own).
+    :param log: progress lines.
+    :raises IdentifyError: a bad bracket, tolerance or step, or a bracket without the minimum.
+    """
+    low, high = bracket
+    if not (0.0 < low < high and math.isfinite(high)):
+        raise IdentifyError(f'bracket must be 0 < low < high, got {bracket!r}')
+    if not (tolerance > 0.0 and step > 0.0):
+        raise IdentifyError(f'tolerance and step must be > 0, got {tolerance!r}, {step!r}')
+    rows = rows if rows is not None else (lambda n: fig9_rows(n, 'sensor'))
+    start = FlybackConfig().turns_ratio
+    cache: dict[float, tuple[float, dict[str, dict[str, float]]]] = {}
+
+    def evaluate(n: float) -> tuple[float, dict[str, dict[str, float]]]:
+        if n not in cache:
+            values = rows(n)
+            cache[n] = (converter_objective(_cutoffs(values)), values)
+            log(f'evaluation {len(cache):2d}: n {n:8.1f} -> cost {cache[n][0]:.5f} ('
+                + ', '.join(f'{k} {v:.1f}' for k, v in _cutoffs(values).items()) + ' Hz)')
+        return cache[n]
+
+    optimum = math.exp(golden_section(lambda x: evaluate(math.exp(x))[0], math.log(low),
+                                      math.log(high), tolerance))
+    identified = round(optimum / step) * step
+    cost_before, before = evaluate(start)
+    cost_after, after = evaluate(identified)
+    result = ConverterIdentification(
+        turns_ratio=identified, optimum=optimum, start=start,
+        evaluations=[(n, c, _cutoffs(v)) for n, (c, v) in cache.items()], before=before,
+        after=after, cost_before=cost_before, cost_after=cost_after)
+    if not validate:
+        return result
+    log(f'held out (never in the fit): self-sensing Fig. 9 and Fig. 8 at n {start:g} and '
+        f'{identified:g}')
+    return dataclasses.replace(result, held_out_before=_held_out(start),
+                               held_out_after=_held_out(identified))
+
+
+def format_converter(result: ConverterIdentification) -> str:
+    """The identified turns ratio, the fitted and the held-out rows before and after, as text."""
+    paper = stack_scenarios.FIG9_PAPER_CUTOFF
+    lines = [f'turns ratio n: {result.start:g} -> {result.turns_ratio:g} (search optimum '
+             f'{result.optimum:.1f}, {len(result.evaluations)} evaluations); cost (sum of '
+             f'log(ours/paper)^2) {result.cost_before:.4f} -> {result.cost_after:.4f}', '',
+             f'{"Fig. 9 sensor-based (fitted)":<34}{"before Hz":>10}{"after Hz":>10}'
+             f'{"paper Hz":>10}{"residual %":>12}']
+    for row in CONVERTER_ROWS:
+        b, a = (r[row]['cutoff_frequency'] for r in (result.before, result.after))
+        lines.append(f'{"stack_fig9_" + row + "_sensor":<34}{b:>10.1f}{a:>10.1f}'
+                     f'{paper[row]:>10.0f}{(a / paper[row] - 1.0) * 100.0:>+12.1f}')
+    if result.held_out_after:
+        lines += ['', f'{"held out":<34}{"before":>10}{"after":>10}{"paper":>10}  unit']
+        fig8_paper = stack_scenarios.FIG8_PAPER_STD
+        for key, after in result.held_out_after.items():
+            before = result.held_out_before[key]
+            if isinstance(after, dict):  # a self-sensing Fig. 9 row
+                row = key.split('_')[1]
+                lines.append(f'{"stack_" + key + " cut-off":<34}'
+                             f'{before["cutoff_frequency"]:>10.1f}'
+                             f'{after["cutoff_frequency"]:>10.1f}{paper[row]:>10.0f}  Hz')
+                # Section 5.3: self-sensing peaks of about 5 dB at 8 A, suppressed at 4 A
+                peak = 'none' if row == '2pc4' else '~5'
+                lines.append(f'{"stack_" + key + " gain peak":<34}{before["gain_peak"]:>10.2f}'
+                             f'{after["gain_peak"]:>10.2f}{peak:>10}  dB')
+            else:
+                _, row, feedback = key.split('_')
+                printed = fig8_paper.get((row, feedback))
+                lines.append(f'{"stack_" + key + " energy_std":<34}{before:>10.4f}'
+                             f'{after:>10.4f}{printed if printed else "-":>10}  mJ')
+    return '\n'.join(lines)
+
+
+def converter_main(args: argparse.Namespace, prog: str) -> int:
+    """``de_identify converter``: run the fit, print it, write the JSON if asked."""
+    try:
+        refuse_existing((args.json,), args.force)
+    except OSError as err:
+        return fail(prog, err)
+    start = time.monotonic()
+    try:
+        result = identify_converter(tuple(args.bracket), tolerance=args.tolerance,
+                                    step=args.step, validate=not args.no_validate,
+                                    log=progress(args.quiet))
+    except IdentifyError as err:
+        return fail(prog, err)
+    if args.json is not None:
+        try:
+            write_json(args.json, dataclasses.asdict(result))
+        except OSError as err:
+            return fail(prog, err)
+    print(format_converter(result))
+    print(f'{prog}: {time.monotonic() - start:.0f} s'
+          + (f'; wrote {args.json}' if args.json else ''))
+    return 0
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='de_identify',
         description='Fit the tube bench\'s creep modulus and dashpots (and optionally the set '
                     'modulus) to the five Table II errors of the paper under its own method; '
-                    'write a bench parameter file and print the before/after table.',
+                    'write a bench parameter file and print the before/after table. With the '
+                    'subcommand converter: the stack bench\'s flyback turns ratio from the '
+                    'Fig. 9 cut-offs instead (de_identify converter --help).',
         epilog='example: de_identify --out bags/tube_identified.yaml --json bags/ident.json')
     parser.add_argument('--parameters', default='creep_modulus,axial_viscosity,hoop_viscosity',
                         help='comma-separated names to fit, from: ' + ', '.join(PARAMETERS)
@@ -86,11 +355,41 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-validate', action='store_true',
                         help='skip the held-out rows (Table III, tube Eq. 12) on both benches')
     parser.add_argument('--quiet', action='store_true', help='no line per evaluation')
+    fits = parser.add_subparsers(dest='fit', metavar='converter', title='subcommand')
+    converter = fits.add_parser(
+        'converter', help='the stack converter\'s turns ratio from Fig. 9 (see its --help)',
+        description='Fit the flyback converter\'s turns ratio n (FlybackConfig.turns_ratio) '
+                    'to the three sensor-based Fig. 9 cut-offs of the stack paper (about '
+                    '200 / 400 / 400 Hz for 2PC 4 A / 2PC 8 A / 3PC), least squares in log '
+                    'frequency, by a golden-section search in log n on the ROS-free replica of '
+                    'the stack loop (~3 s per evaluation); then the held-out rows: the '
+                    'self-sensing Fig. 9 cut-offs and the Fig. 8 energy spreads, at today\'s '
+                    'and at the identified n.',
+        epilog='example: de_identify converter --json bags/converter.json')
+    converter.add_argument('--bracket', type=float, nargs=2, metavar=('LOW', 'HIGH'),
+                           default=list(CONVERTER_BRACKET),
+                           help='turns ratios the minimum lies between (default: %(default)s)')
+    converter.add_argument('--tolerance', type=float, default=0.01,
+                           help='final bracket width in log n (default: %(default)s, 1 %%)')
+    converter.add_argument('--step', type=float, default=10.0,
+                           help='round the identified n to a multiple of this '
+                                '(default: %(default)s)')
+    converter.add_argument('--json', type=Path, help='also write the whole result as JSON')
+    converter.add_argument('--force', action='store_true', help='overwrite an existing --json')
+    converter.add_argument('--no-validate', action='store_true',
+                           help='skip the held-out rows (self-sensing Fig. 9, Fig. 8)')
+    converter.add_argument('--quiet', action='store_true', help='no line per evaluation')
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_arg_parser().parse_args(argv)
+    if args.fit == 'converter':
+        given = sys.argv[1:] if argv is None else argv
+        if given[0] != 'converter':
+            return fail('de_identify', 'options before converter belong to the tube fit; '
+                                       'give the converter\'s after it')
+        return converter_main(args, 'de_identify converter')
     names = tuple(n.strip() for n in args.parameters.split(',') if n.strip())
     try:
         refuse_existing((args.out, args.json), args.force)
