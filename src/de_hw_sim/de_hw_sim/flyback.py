@@ -40,27 +40,30 @@ an exponential with ``R_s C_p = 0.81 ms``) and completes no packet.
 The paper never discharges that far (its steps stay at 1.5-2.5 kV); this keeps the model
 defined down to 0 V.
 
-Parameter choice (effective values, fitted to the paper's observed dynamics, not a converter
-design; all in :class:`FlybackConfig`):
+Parameter choice (effective values identified from the paper's observed dynamics, not a
+converter design; all in :class:`FlybackConfig`). In BCM the packet power ``(I_m,max / 2) /
+(1 / V_in + n / v_DE)`` does not depend on ``L_m``, and ``L_m`` alone sets the packet energy
+``Delta U_max``, so the two are identified from two different observations of the paper:
 
-- ``L_m = 6 uH``: ``Delta U_max = 192 uJ`` at 8 A and 48 uJ at 4 A. With Table 1's
-  ``delta_S = 4 Delta U_max`` this gives an energy threshold of 0.19 mJ at 4 A, 16 V at 2 kV
-  and 6 nF, the "v_p ~ 16 V" threshold the paper quotes in Section 5.4. A bang-bang energy
-  tracker at 20 kHz on the truth holds 12 mJ with an RMS spread of 0.13 mJ at 8 A and
-  0.05 mJ at 4 A (the paper's sensor-based 2PC: 0.05 and 0.03 mJ, Fig. 8): the same order
-  and ratio, the packet and sample quantisation being what sets it.
-- ``V_in = 24 V``, ``n = 2000``: with ``R_s = 135 kOhm`` the converter must stay at a few mA on
-  the secondary (2 mA already drops 270 V across ``R_s``), so it is secondary limited: the
-  charging current is about ``I_m,max / (2 n)`` (1.9 mA at 8 A), i.e. 3.8 W into ``C_p`` at
-  2 kV and 8 A (4.3 W from the winding, 0.5 W lost in ``R_s``; 2.9 W at 1.5 kV, 4.7 W at
-  2.5 kV) and 1.9 W at 4 A; ``T_S = 45 us`` at 8 A and 24 us at 4 A near 2 kV (22-43 kHz),
-  1-2 packets per 50 us sample. 0 -> 12 mJ takes 6.3 ms at 8 A and 12.5 ms at 4 A,
-  6.75 -> 18.75 mJ 3.3 ms at 8 A ("within a few ms"). ``n`` sets the power and so the
-  bandwidth: an ideal bang-bang energy tracker on this converter (truth feedback, one sample
-  latency, 12 +- 2 mJ sine) has its -3 dB point near 520 Hz at 8 A and 260 Hz at 4 A, above
-  the paper's closed-loop 400 / 200 Hz (Fig. 9), which include the sliding-mode dynamics
-  (``omega_g = 2430 rad/s = 387 Hz``) and the estimator; ``n = 1500`` would give 690 / 340 Hz
-  and ``n = 2600`` about 400 / 200 Hz for the ideal tracker.
+- ``L_m = 6 uH`` from the hysteresis: ``Delta U_max = 192 uJ`` at 8 A and 48 uJ at 4 A. With
+  Table 1's ``delta_S = 4 Delta U_max`` this gives an energy threshold of 0.19 mJ at 4 A,
+  16 V at 2 kV and 6 nF, the "v_p ~ 16 V" threshold the paper quotes in Section 5.4.
+- ``n`` from the bandwidth, at ``V_in = 24 V`` (``V_in`` cannot be told apart from ``n``: it
+  enters the power only as ``1 / V_in`` beside ``n / v_DE``, 4 % of it at 2 kV and n = 2000).
+  Fig. 9's -3 dB points (Section 5.3: about 200 / 400 / 400 Hz for the sensor-based 2PC 4 A /
+  2PC 8 A / 3PC) are set by the power, so ``n`` is fitted to them: ``de_identify converter``
+  runs the three sensor-based ``stack_fig9`` scenarios on the ROS-free replica of the loop
+  (:mod:`de_bringup.replica.stack_loop`, the graph's series to the last bit) and minimises the
+  squared log ratios to the paper's cut-offs, which gives n = 2490 (217 / 433 / 346 Hz:
+  +8 / +8 / -13 %; docs/STACK.md, "The converter identified from Fig. 9"). The default
+  ``n = 2000`` is the earlier choice by hand (270 / 535 / 440 Hz).
+  The converter is secondary limited: with ``R_s = 135 kOhm`` it must stay at a few mA on
+  the secondary (2 mA already drops 270 V across ``R_s``), so the charging current is about
+  ``I_m,max / (2 n)``. At n = 2000 / 2490 and 8 A near 2 kV: 1.9 / 1.55 mA, i.e. 3.8 / 3.1 W
+  into ``C_p`` (4.3 / 3.4 W from the winding, the rest lost in ``R_s``; at n = 2000 2.9 W at
+  1.5 kV and 4.7 W at 2.5 kV), half of it at 4 A; ``T_S`` = 45 / 56 us at 8 A and 24 / 29 us
+  at 4 A (1-2 packets per 50 us sample). 0 -> 12 mJ takes 6.2 / 7.6 ms at 8 A and
+  12.3 / 15.2 ms at 4 A, 6.75 -> 18.75 mJ 3.1 / 3.9 ms at 8 A ("within a few ms").
 
 Sub-sample resolution: the converter is simulated packet by packet inside each sample
 (several whole packets in one chunk when nothing can change in between). A packet once started
