@@ -118,6 +118,8 @@ class PiControllerNode(Node):
         if self._feedback != 'none' and self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
         self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        # one command, refilled for every publish (publish serialises it at once)
+        self._cmd = ActuatorCommand(mode=ActuatorCommand.VOLTAGE)
         self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
         if self._feedback == 'estimate':
             self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
@@ -252,10 +254,10 @@ class PiControllerNode(Node):
                 f'no measurement accepted for {self._timeout:g} s: commanding 0 V until they '
                 'return')
             self._pi.reset(output=0.0)
-            cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.VOLTAGE,
-                                  voltage=0.0)
-            if self._stamps.last is not None:
-                cmd.header.stamp = time_from_ns(self._stamps.last)
+            cmd = self._cmd
+            cmd.last_index = self._last_index
+            cmd.voltage = 0.0
+            cmd.header.stamp = time_from_ns(self._stamps.last or 0)
             self._pub.publish(cmd)
 
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
@@ -294,8 +296,9 @@ class PiControllerNode(Node):
         self._publish(last_index, stamp, voltage)
 
     def _publish(self, last_index: int, stamp: int, voltage: float) -> None:
-        cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.VOLTAGE,
-                              voltage=float(voltage))
+        cmd = self._cmd
+        cmd.last_index = last_index
+        cmd.voltage = float(voltage)
         cmd.header.stamp = time_from_ns(stamp)
         self._pub.publish(cmd)
         self.answered += 1

@@ -80,6 +80,8 @@ class SetpointWaveformNode(Node):
         self._last_value: float | None = None
         self.published = 0
         self._pub = self.create_publisher(Setpoint, topics.SETPOINT, SETPOINT_QOS)
+        # one message, refilled for every publish (publish serialises it at once)
+        self._msg = Setpoint(quantity=self._quantity)
         if g['clock'] == 'sim':
             self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS)
             self._publish_until(0)
@@ -144,7 +146,8 @@ class SetpointWaveformNode(Node):
             if value == self._last_value:
                 continue
             self._last_value = value
-            msg = Setpoint(quantity=self._quantity, value=value)
+            msg = self._msg
+            msg.value = value
             msg.header.stamp = time_from_ns(t_ns)
             self._pub.publish(msg)
             self.published += 1

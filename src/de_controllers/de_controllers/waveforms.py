@@ -154,8 +154,9 @@ class MultiSine:
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
         """Setpoint at times ``t`` (s), tube Eq. 12 by default."""
-        t = np.asarray(t, dtype=float)
-        out = np.full(t.shape, self.offset)
+        one = isinstance(t, float)  # one setpoint (the node's, per block): no array set-up
+        t = t if one else np.asarray(t, dtype=float)
+        out = self.offset if one else np.full(t.shape, self.offset)
         for a, f, p in zip(self.amplitudes, self.frequencies, self.phases):
             out = out + a * np.sin(2.0 * np.pi * f * t + p)
         return _out(out)

@@ -163,7 +163,9 @@ class SensingModelTracker:
             msg = f'sensing model input must be finite, got t {time} s, C {capacitance} F'
             raise SensingModelError(msg)
         m = self.model
-        x = float(m.normalised(capacitance))
+        s = m.static
+        capacitance = float(capacitance)
+        x = (capacitance - s.capacitance_ref) / s.capacitance_scale  # normalised(), in floats
         if self._lows is None:
             self._lows = [x] * len(m.time_constants)
         elif time > self._time:
@@ -172,7 +174,7 @@ class SensingModelTracker:
                           for xj, tau in zip(self._lows, m.time_constants)]
         if self._time is None or time > self._time:
             self._time = time
-        z = float(m.static.displacement(capacitance))
+        z = s.displacement(capacitance)
         for g, xj in zip(m.gains, self._lows):
             z += g * (xj - x)
         self.displacement = z

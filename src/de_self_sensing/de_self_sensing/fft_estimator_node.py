@@ -148,6 +148,11 @@ class FftEstimatorNode(Node):
         self._pub_cap = self.create_publisher(CapacitanceEstimate, topics.CAPACITANCE, DATA_QOS)
         self._pub_strain = (self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
                             if self._model is not None else None)
+        # One message of each, refilled for every publish (publish serialises it at once):
+        # no message construction per block. The strain fields not estimated stay NaN.
+        self._cap_msg = CapacitanceEstimate()
+        self._strain_msg = StrainEstimate(strain_rate=math.nan, load_force=math.nan,
+                                          charge=math.nan, energy=math.nan, covariance=[])
         self.create_subscription(SampleBlock, topics.VOLTAGE,
                                  lambda m: self._on_block(topics.VOLTAGE, m), SAMPLE_INPUT_QOS)
         self.create_subscription(SampleBlock, topics.CURRENT,
@@ -288,9 +293,9 @@ class FftEstimatorNode(Node):
             n = self.status.count('block_dropped', mismatch)
             log.error(f'{mismatch}: dropped ({n} dropped so far)', throttle_duration_sec=1.0)
             return
-        verdict = self._guard.check(
-            last_sample_ns(v.header.stamp, len(v.data), self._sample_rate),
-            v.first_index + len(v.data) - 1)
+        end_ns = last_sample_ns(v.header.stamp, len(v.data), self._sample_rate)
+        end_index = v.first_index + len(v.data) - 1
+        verdict = self._guard.check(end_ns, end_index)
         if not verdict.accepted:
             self.dropped += 1
             for name, reason in verdict.refusals:
@@ -327,15 +332,17 @@ class FftEstimatorNode(Node):
                 if self._tracker is not None:
                     z = self._tracker.update(last_index / self._sample_rate, r.capacitance)
                 self._held = _Held(last_index, stamp, r.capacitance, z)
-                msg = CapacitanceEstimate(last_index=last_index, capacitance=r.capacitance,
-                                          resistance=r.resistance)
+                msg = self._cap_msg
+                msg.last_index = last_index
+                msg.capacitance = r.capacitance
+                msg.resistance = r.resistance
                 msg.header.stamp = time_from_ns(stamp)
                 self._pub_cap.publish(msg)
             else:
                 n = self.status.count('no_estimate', r.reason)
                 log.warning(f'no estimate at index {last_index} ({n} so far): {r.reason}',
                             throttle_duration_sec=2.0)
-        self._publish_strain(v)
+        self._publish_strain(end_index, end_ns)
 
     def _estimate(self, v: SampleBlock, i: SampleBlock,
                   first: int) -> list[ImpedanceEstimate | NoEstimate]:
@@ -367,11 +374,10 @@ class FftEstimatorNode(Node):
         return out
 
     # -- output ------------------------------------------------------------------------
-    def _publish_strain(self, v: SampleBlock) -> None:
+    def _publish_strain(self, last_index: int, stamp: int) -> None:
+        """The block's ``strain``: its last index and last sample's stamp (ns), held estimate."""
         if self._pub_strain is None:
             return
-        last_index = v.first_index + len(v.data) - 1
-        stamp = last_sample_ns(v.header.stamp, len(v.data), self._sample_rate)
         held = self._held
         # too old, or from a time base that lies ahead of this block's (a resynchronisation)
         if held is None or not 0 <= stamp - held.stamp_ns <= self._max_hold_ns:
@@ -384,10 +390,11 @@ class FftEstimatorNode(Node):
         if held.last_index != last_index:
             self.status.count('estimate_held')
         z = held.displacement
-        msg = StrainEstimate(
-            last_index=last_index, displacement=z, strain=z / self._model.length,
-            strain_rate=math.nan, load_force=math.nan, charge=math.nan, energy=math.nan,
-            capacitance=held.capacitance, covariance=[])
+        msg = self._strain_msg
+        msg.last_index = last_index
+        msg.displacement = z
+        msg.strain = z / self._model.length
+        msg.capacitance = held.capacitance
         msg.header.stamp = time_from_ns(stamp)
         self._pub_strain.publish(msg)
 

@@ -41,6 +41,22 @@ class SensingModelError(ValueError):
     """A sensing model was built, fitted or evaluated with a value it cannot take."""
 
 
+def horner(coefficients: tuple[float, ...], x: float) -> float:
+    """
+    sum_k a_k x^k for one float x (tube Eq. 10), operation for operation as
+    ``numpy.polynomial.Polynomial(coefficients)(x)`` evaluates it (the default domain's map
+    0 + 1 x, then Horner's rule from ``a_d + 0 x``), so both give the same bits; without the
+    per-call array set-up that costs the polynomial object ~20 x more.
+
+    :param coefficients: a_0 .. a_d, ascending powers of x.
+    """
+    x = 0.0 + 1.0 * x
+    z = coefficients[-1] + x * 0
+    for a in coefficients[-2::-1]:
+        z = a + z * x
+    return z
+
+
 @dataclasses.dataclass(frozen=True)
 class CubicSensingModel:
     """
@@ -133,6 +149,9 @@ class CubicSensingModel:
 
         :param capacitance: C, F, scalar or array (extrapolates outside the calibration).
         """
+        if isinstance(capacitance, float):  # one estimate (the node's, per block): floats
+            return float(horner(self.coefficients,
+                                (capacitance - self.capacitance_ref) / self.capacitance_scale))
         out = self._poly(self._x(capacitance))
         return float(out) if np.ndim(out) == 0 else out
 

@@ -33,6 +33,19 @@ def test_noisy_fit_is_accurate_to_the_noise():
     assert np.max(np.abs(model.displacement(grid) - true_z(grid))) < 0.5e-6
 
 
+def test_one_capacitance_gives_the_bits_of_the_array_evaluation():
+    # the node evaluates one estimate per block as a float; a bag analysis or a replay
+    # evaluates arrays: both must give the same displacement to the last bit
+    rng = np.random.default_rng(7)
+    c = rng.uniform(0.55e-9, 0.68e-9, 5000)  # inside and outside the calibrated range
+    for coefficients in (TRUE, tuple(rng.standard_normal(4) * 1e-3), (0.3e-3, -2e-4)):
+        model = CubicSensingModel(coefficients, C_REF, C_SCALE)
+        one_by_one = np.array([model.displacement(float(ck)) for ck in c])
+        assert isinstance(model.displacement(float(c[0])), float)
+        np.testing.assert_array_equal(one_by_one, model.displacement(c))
+    assert model.displacement(C_REF) == 0.3e-3
+
+
 def test_strain_uses_the_110_mm_tube():
     model = CubicSensingModel(TRUE, C_REF, C_SCALE)
     assert model.strain(C_REF) == pytest.approx(0.4e-3 / 0.110)
