@@ -1,11 +1,14 @@
 """
 Scaling: the tube loop with 1, 2, 4 and 8 rigs in one process and one graph (the slowest
 rig's real-time factor against one rig's), and 4 rigs as 4 ``de_run`` processes (their
-aggregate sim s per wall s against one such process alone).
+aggregate sim s per wall s against one such process alone), beside the cores one rig process
+keeps busy (CPU time of all its threads over wall time), which bounds that aggregate: n rigs
+of c cores each on N cores reach at most min(n, N / c) x one rig.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 import re
@@ -13,15 +16,82 @@ import subprocess
 import tempfile
 import time
 
+from de_bringup.benchmark.graph_rtf import stack_nodes
 from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
 from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.session import de_run_command
+from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
 
 SCALE_RIGS = (1, 2, 4, 8)
 PROCESS_RIGS = 4  # rigs of the separate-process measurement
+AGGREGATE_TARGET = 1.6  # issue 14: 4 rig processes on 2 cores, x one rig
+CLOCK_TICKS = os.sysconf('SC_CLK_TCK')  # /proc CPU times are in these, per s
+
+
+def cpu_seconds(stat: Path) -> float:
+    """User + system CPU time of a process (all its threads) or thread, from its /proc stat, s."""
+    fields = stat.read_text().rsplit(')', 1)[1].split()  # after the command name
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime, stime (proc(5))
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessCores:
+    """
+    How many cores one ``de_run`` process keeps busy while its rig runs: CPU s over wall s
+    from the bench's release to the process's last line (start-up left out; the teardown, a
+    few tenths of a second on one thread, in).
+
+    :param total: all threads, cores.
+    :param main: the main thread (the executor: every callback, the bench's model), cores.
+    :param wall: the window, wall s.
+    """
+
+    total: float
+    main: float
+    wall: float
+
+    @property
+    def others(self) -> float:
+        """The other threads (DDS receive and event threads, the executor's), cores."""
+        return self.total - self.main
+
+
+def process_cores(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
+                  scratch: Path, env: dict) -> ProcessCores:
+    """
+    Run ``nodes`` as one ``de_run`` process and measure the cores it keeps busy: its /proc CPU
+    times (the process and its main thread) at its ``bench released`` line and at its last
+    line (``de_run: ... s wall``; if it has exited by then, the last progress line).
+    """
+    cmd = de_run_command(nodes, duration, namespace, scratch)
+    errors = tempfile.TemporaryFile('w+')  # the nodes' log lines, for a failure's message
+    proc = subprocess.Popen(cmd, env={**env, 'PYTHONUNBUFFERED': '1'}, stdout=subprocess.PIPE,
+                            stderr=errors, text=True)
+    marks = []  # (wall s, process CPU s, main thread CPU s)
+    proc_dir = Path(f'/proc/{proc.pid}')
+    try:
+        for line in proc.stdout:
+            if 'released' in line or line.startswith(('sim ', 'de_run:')):
+                try:
+                    marks.append((time.monotonic(), cpu_seconds(proc_dir / 'stat'),
+                                  cpu_seconds(proc_dir / 'task' / str(proc.pid) / 'stat')))
+                except OSError:  # gone after its last line: the progress lines' marks stand
+                    pass
+    finally:
+        proc.stdout.close()
+        proc.wait()
+    with errors:
+        errors.seek(0)
+        tail = errors.read().strip().splitlines()[-1:] or ['no output']
+    if proc.returncode != 0 or len(marks) < 2:
+        msg = (f'rig_process_cores: de_run exited {proc.returncode} '
+               f'({len(marks)} of its 2 lines read): {tail[0]}')
+        raise RunError(msg)
+    (t0, c0, m0), (t1, c1, m1) = marks[0], marks[-1]
+    return ProcessCores(total=(c1 - c0) / (t1 - t0), main=(m1 - m0) / (t1 - t0), wall=t1 - t0)
 
 
 def measure_scale(session: BenchmarkSession) -> list[Row]:
@@ -71,11 +141,34 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
             spans[n] = max(ends) - min(starts)
             session.log(f'rig_processes: {n} rig(s): {n * duration / spans[n]:.3g} sim s '
                         'per wall s')
+        cores = {}
+        for label, nodes, sim in (('tube', loop, duration),
+                                  ('stack', stack_nodes(20), 0.5 if session.quick else 5.0)):
+            session.log(f'rig_process_cores: one {label} rig, {sim:g} s sim ...')
+            env = {**os.environ, 'ROS_DOMAIN_ID': str(free[base % len(free)])}
+            cores[label] = process_cores(nodes, sim, '/cores', Path(tmp), env)
+            session.log(f'rig_process_cores: {label}: {cores[label].total:.3g} cores '
+                        f'(main thread {cores[label].main:.3g})')
     one = duration / spans[1]
     every = PROCESS_RIGS * duration / spans[PROCESS_RIGS]
+    nproc = os.cpu_count() or 1
+    bound = min(PROCESS_RIGS, nproc / cores['tube'].total)
+    rows = [row(f'rig_process_cores_{label}', c.total, 'cores (CPU s / wall s)', 1.0,
+                'one core', high=nproc / AGGREGATE_TARGET,
+                note=f'one {label} rig as a de_run process (not recorded), from the bench\'s '
+                     f'release over {c.wall:.1f} s wall, /proc CPU times: main thread (the '
+                     f'executor) {c.main:.3g}, other threads (DDS, executor) {c.others:.3g} '
+                     f'cores; {PROCESS_RIGS} such rigs on {nproc} cores reach at most '
+                     f'{min(PROCESS_RIGS, nproc / c.total):.3g} x one rig (target '
+                     f'{AGGREGATE_TARGET:g} needs <= {nproc / AGGREGATE_TARGET:.3g} cores)')
+            for label, c in cores.items()]
+    rows.append(row(f'rig_processes_{PROCESS_RIGS}_bound', every / one, 'x one rig', bound,
+                    f'bound min({PROCESS_RIGS}, {nproc} / tube rig cores)',
+                    note='the aggregate of rig_processes_4 as a share of what the cores one '
+                         'tube rig process uses allow on this machine'))
     return [row(f'rig_processes_{PROCESS_RIGS}', every, 'sim s / wall s', one,
-                '1 rig, one de_run process', low=1.6, on='ratio',
+                '1 rig, one de_run process', low=AGGREGATE_TARGET, on='ratio',
                 note=f'{PROCESS_RIGS} de_run processes (tube Eq. 12 loop, not recorded, each '
                      f'in its own DDS domain), {duration:g} s sim each, on '
                      f'{os.cpu_count()} cores: {PROCESS_RIGS} x sim over the wall span from '
-                     'the first bench release to the last end')]
+                     'the first bench release to the last end'), *rows]

@@ -13,6 +13,7 @@ test checks that the README's block is what the page gives.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import json
 import math
@@ -21,6 +22,7 @@ from pathlib import Path
 import platform
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -55,6 +57,7 @@ READINGS_NOTE = (
     'shown beside the primary number and never judged. The paper comparison and every target '
     'are judged under `error_percent`.')
 IDENTIFICATION = Path('docs/tube_identification.json')
+PAGE = Path('docs/RESULTS.md')  # the results page (--out)
 # Section 5.3: the three-point control reduces the switching frequency "by more than 80 % in
 # case of the sensor-based control and 30 % in case of the self-sensing control", %.
 PAPER_SWITCHING_REDUCTION = {'sensor': 80.0, 'ekf': 30.0}
@@ -451,7 +454,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--paper', choices=[*PAPERS, 'all'], default='all',
                         help='one paper (or the cross pairings), or all')
     parser.add_argument('--only', nargs='+', metavar='NAME', help='these scenarios only')
-    parser.add_argument('--out', type=Path, default=Path('docs/RESULTS.md'))
+    parser.add_argument('--out', type=Path, default=PAGE)
     parser.add_argument('--bags', type=Path, help='directory for the bags '
                                                   '(default: bags/reproduce_DATE_TIME)')
     parser.add_argument('--readme', type=Path, help='also rewrite the results block of this '
@@ -459,9 +462,11 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', action='store_true', help='print the collected result.json '
                                                             'documents')
     parser.add_argument('--jobs', type=_jobs, default=1,
-                        help='scenarios run at once, each in a process and a DDS domain of its '
-                             'own (default: 1, one after the other in this process); the '
-                             'calibrations run first')
+                        help='scenarios run at once: N worker processes, each on a DDS domain '
+                             'of its own, run one scenario after another, the calibrations '
+                             'first, then the longest first (by the wall times of '
+                             'docs/RESULTS.md); each run\'s output goes to <bags>/NAME.log '
+                             '(default: 1, one after the other in this process)')
     return parser
 
 
@@ -479,12 +484,34 @@ class Interrupted(Exception):
     """A run was interrupted (Ctrl-C)."""
 
 
-def _stages(names: list[str]) -> list[list[str]]:
-    """The calibrations first, then every run that may need one."""
+def expected_walls(page: Path) -> dict[str, float]:
+    """
+    Wall s of each scenario on a results page (its ``Run: X s wall`` line), or {} when there
+    is no page: how long each run took last time, to start the longest first.
+    """
+    if not page.is_file():
+        return {}
+    walls, name = {}, None
+    for line in page.read_text().splitlines():
+        heading = re.fullmatch(r'### `([^`]+)`', line)
+        if heading:
+            name = heading.group(1)
+        found = re.match(r'Run: ([0-9.]+) s wall', line)
+        if found and name is not None:
+            walls[name] = float(found.group(1))
+    return walls
+
+
+def start_order(names: list[str], walls: dict[str, float]) -> list[str]:
+    """
+    The order in which ``--jobs N`` starts the runs: the calibrations first (the tube runs wait
+    for them), then the longest first by ``walls`` (longest-processing-time scheduling: no long
+    run left alone at the end); runs ``walls`` does not know, new ones, before the known ones,
+    longest sim time first.
+    """
     calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
-    first = [n for n in names if n in calibrations]
-    rest = [n for n in names if n not in calibrations]
-    return [stage for stage in (first, rest) if stage]
+    return sorted(names, key=lambda n: (n not in calibrations, n in walls,
+                                        -walls.get(n, get_scenario(n).duration)))
 
 
 def _calibration_for(name: str, calibrations: dict[str, Path]) -> Path | None:
@@ -501,60 +528,112 @@ def _run_in_process(name: str, bag: Path, calibration: Path | None) -> tuple[dic
     return document, time.monotonic() - t0
 
 
-def _run_in_subprocess(name: str, bag: Path, calibration: Path | None,
-                       domain: int) -> tuple[dict, float]:
-    """``de_scenario NAME`` in a process of its own, on DDS domain ``domain``."""
-    cmd = [sys.executable, '-m', 'de_bringup.scenarios.run', name, '--bag', str(bag)]
-    if calibration is not None:
-        cmd += ['--calibration', str(calibration)]
-    env = {**os.environ, 'ROS_DOMAIN_ID': str(domain)}
-    t0 = time.monotonic()
-    log = bag.parent / f'{name}.log'
-    with log.open('w') as out:
-        code = subprocess.run(cmd, env=env, stdout=out, stderr=subprocess.STDOUT,
-                              stdin=subprocess.DEVNULL).returncode
-    wall = time.monotonic() - t0
-    if code == 130:
-        raise Interrupted(name)
-    result = bag / 'result.json'
-    if code not in (0, 1) or not result.is_file():
-        tail = log.read_text().strip().splitlines()[-1:] or ['no output']
-        raise RunError(f'{name} failed (exit {code}): {tail[0]} (log: {log})')
-    return json.loads(result.read_text()), wall
+def _worker_start(domains) -> None:
+    """
+    A worker process of ``--jobs N``: its own DDS domain (taken from ``domains``) for every run
+    it makes; Ctrl-C between runs is the parent's to handle (a run ends itself on it).
+    """
+    os.environ['ROS_DOMAIN_ID'] = str(domains.get())
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_stage(stage: list[str], bags: Path, calibrations: dict[str, Path], jobs: int):
-    """Yield (name, result document, wall s) for each scenario of a stage, as they end."""
+@contextlib.contextmanager
+def _output_to(log: Path):
+    """This process's file descriptors 1 and 2 (the nodes' rcutils logging too) into ``log``."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
+    try:
+        with log.open('w') as out:
+            os.dup2(out.fileno(), 1)
+            os.dup2(out.fileno(), 2)
+            try:
+                yield
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+    finally:
+        for fd in saved:
+            os.close(fd)
+
+
+def _run_in_worker(name: str, bag: Path, calibration: Path | None) -> tuple[dict, float]:
+    """One run in a worker process, its output into ``<bags>/<name>.log``."""
+    with _output_to(bag.parent / f'{name}.log'):
+        return _run_in_process(name, bag, calibration)
+
+
+def _domains(jobs: int) -> list[int]:
+    """One DDS domain per worker, none equal to this process's."""
+    base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
+    free = [d for d in range(1, 101) if d != base]
+    return [free[(base + k) % len(free)] for k in range(jobs)]
+
+
+def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Path]):
+    """
+    Yield (name, result document, wall s) of each run as it ends; ``calibrations`` gets the
+    parameter file of each calibration run as it ends, before the runs that use it start.
+
+    ``jobs`` 1: one after the other in this process, in ``names``' order. More: ``jobs``
+    worker processes, each started once (the interpreter, the imports) and on a DDS domain of
+    its own, run one scenario after another (a scenario's bag and result are as in this
+    process: each run has its own rclpy context), in :func:`start_order`; a tube run starts
+    when its calibration has ended.
+    """
+    def record(name: str) -> None:
+        if (bags / name / 'calibration.yaml').is_file():
+            calibrations[name] = bags / name / 'calibration.yaml'
+
     if jobs == 1:
-        for name in stage:
+        for name in names:
             print(f'{name}: {get_scenario(name).duration:g} s sim ...', file=sys.stderr,
                   flush=True)
             document, wall = _run_in_process(name, bags / name,
                                              _calibration_for(name, calibrations))
+            record(name)
             yield name, document, wall
         return
     import concurrent.futures
-    import queue
+    import multiprocessing
 
-    base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
-    free = [d for d in range(1, 101) if d != base]  # none equal to this process's domain
-    domains: queue.Queue = queue.Queue()
-    for k in range(jobs):  # one DDS domain per slot, reused when its run ends
-        domains.put(free[(base + k) % len(free)])
+    pending = start_order(names, expected_walls(PAGE))
 
-    def one(name: str) -> tuple[dict, float]:
-        domain = domains.get()
+    def ready(name: str) -> bool:
+        scenario = get_scenario(name)
+        return not scenario.calibrated or (scenario.calibration not in pending
+                                           and scenario.calibration not in running.values())
+
+    context = multiprocessing.get_context('spawn')  # no forked rclpy or DDS state
+    domains = context.SimpleQueue()
+    for domain in _domains(jobs):
+        domains.put(domain)
+    running: dict[concurrent.futures.Future, str] = {}
+    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context,
+                                                initializer=_worker_start,
+                                                initargs=(domains,)) as pool:
         try:
-            return _run_in_subprocess(name, bags / name, _calibration_for(name, calibrations),
-                                      domain)
+            while pending or running:
+                while len(running) < jobs and any(map(ready, pending)):
+                    name = next(filter(ready, pending))
+                    pending.remove(name)
+                    running[pool.submit(_run_in_worker, name, bags / name,
+                                        _calibration_for(name, calibrations))] = name
+                finished, _ = concurrent.futures.wait(
+                    running, return_when=concurrent.futures.FIRST_COMPLETED)
+                for future in finished:
+                    name = running.pop(future)
+                    try:
+                        document, wall = future.result()
+                    except concurrent.futures.process.BrokenProcessPool:
+                        raise RunError(f'{name}: its worker process died (log: '
+                                       f'{bags / name}.log)') from None
+                    record(name)
+                    yield name, document, wall
         finally:
-            domains.put(domain)
-
-    with concurrent.futures.ThreadPoolExecutor(max_workers=jobs) as pool:
-        futures = {pool.submit(one, name): name for name in stage}
-        for future in concurrent.futures.as_completed(futures):
-            document, wall = future.result()
-            yield futures[future], document, wall
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -573,25 +652,18 @@ def main(argv: list[str] | None = None) -> int:
         results: dict[str, dict] = {}
         runs: dict[str, dict] = {}
         calibrations: dict[str, Path] = {}  # calibration scenario -> its parameter file
-        stages = _stages(names)
-        done = 0
-        for stage in stages:
-            for name, document, wall in _run_stage(stage, bags, calibrations, args.jobs):
-                done += 1
-                bag = bags / name
-                if (bag / 'calibration.yaml').is_file():
-                    calibrations[name] = bag / 'calibration.yaml'
-                results[name] = document
-                runs[name] = {'wall': wall, 'bag': str(bag),
-                              'figures': _figures(bag, name, figures)}
-                shown = {m: v for m, v in document['metrics'].items()
-                         if m in document['paper']}
-                failed = [c for c, ok in document['checks'].items() if not ok]
-                print(f'[{done}/{len(names)}] {name}: {wall:.1f} s wall; '
-                      + (', '.join(f'{m} {_fmt(v)} (paper {_fmt(document["paper"][m])})'
-                                   for m, v in shown.items()) or 'no paper numbers')
-                      + (f'; checks failed: {", ".join(failed)}' if failed else ''),
-                      file=sys.stderr, flush=True)
+        for done, (name, document, wall) in enumerate(
+                run_all(names, bags, args.jobs, calibrations), start=1):
+            bag = bags / name
+            results[name] = document
+            runs[name] = {'wall': wall, 'bag': str(bag), 'figures': _figures(bag, name, figures)}
+            shown = {m: v for m, v in document['metrics'].items() if m in document['paper']}
+            failed = [c for c, ok in document['checks'].items() if not ok]
+            print(f'[{done}/{len(names)}] {name}: {wall:.1f} s wall; '
+                  + (', '.join(f'{m} {_fmt(v)} (paper {_fmt(document["paper"][m])})'
+                               for m, v in shown.items()) or 'no paper numbers')
+                  + (f'; checks failed: {", ".join(failed)}' if failed else ''),
+                  file=sys.stderr, flush=True)
         results = {n: results[n] for n in names}  # the page in the selection's order
         page = results_page(results, runs, command=command,
                             calibrations=calibrations,
@@ -600,7 +672,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.write_text(page)
         if args.readme is not None:
             update_readme(args.readme, readme_summary(page))
-    except Interrupted:
+    except (Interrupted, KeyboardInterrupt):
         print('de_reproduce: interrupted', file=sys.stderr)
         return 130
     except RunError as err:
