@@ -43,10 +43,12 @@ numba, bit for bit the unrolled one. Use the compiled or the unrolled one in nod
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import dataclasses
 import functools
 import math
 from typing import Literal
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -155,10 +157,12 @@ class EkfConfig:
         return 1.0 / self.sample_rate
 
 
-@dataclasses.dataclass(frozen=True)
-class EkfEstimate:
+class EkfEstimate(NamedTuple):
     """
     The estimator's view at the last sample of a block (fields of ``StrainEstimate``).
+
+    A named tuple, not a frozen dataclass: one is built per block, and at 1-sample blocks
+    the dataclass's construction took about a quarter of the compiled filter's time.
 
     :param strain: eps_z, 1 (compression positive).
     :param strain_rate: d(eps_z)/dt, 1/s (NaN if not estimated).
@@ -356,8 +360,9 @@ class _EkfBase:
                               int(observable.size - np.count_nonzero(observable)),
                               float(zeta[-1]))
 
-    def _estimate(self, x: NDArray[np.float64], p: NDArray[np.float64], q: float,
+    def _estimate(self, x: Sequence[float], p: NDArray[np.float64], q: float,
                   observable: bool, held: int, zeta: float) -> EkfEstimate:
+        """The estimate at state ``x`` and covariance ``p`` (a fresh array, kept by it)."""
         prm = self.params
         e = float(x[0])
         c_p = float(mat.capacitance(e, prm))
@@ -365,7 +370,7 @@ class _EkfBase:
             strain=e, strain_rate=float(x[1]), maxwell_strain=float(x[2]),
             load_tension=float(x[3]), load_force=float(x[3] * mat.area(e, prm)),
             displacement=e * prm.z0, charge=q, energy=0.5 * q * q / c_p, capacitance=c_p,
-            voltage_p=q / c_p, covariance=p.copy(), observable=observable,
+            voltage_p=q / c_p, covariance=p, observable=observable,
             held_samples=held, zeta=zeta)
 
     # Implemented by the subclasses.
@@ -373,6 +378,7 @@ class _EkfBase:
         raise NotImplementedError
 
     def _get_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """State and covariance as fresh arrays (the caller may keep them)."""
         raise NotImplementedError
 
     def _run(self, q_in: NDArray[np.float64], q: NDArray[np.float64], y: NDArray[np.float64],
@@ -492,12 +498,20 @@ class UnrolledEkf(_EkfBase):
                                      self._noise_upper())
 
 
+# P (4x4) from the kernel's workspace: each entry's element of the upper triangle there.
+_P_IN_WORKSPACE = ekf_kernel.W_P + np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 7, 8],
+                                             [3, 6, 8, 9]])
+
+
 class CompiledEkf(UnrolledEkf):
     """
     :class:`UnrolledEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`).
 
-    The state is kept in numpy arrays the kernel updates in place; everything else (gap
-    resume, divergence guard, estimates) is :class:`UnrolledEkf`'s.
+    State, covariance and charge live in the kernel's workspace between blocks (one array it
+    updates in place), the constants in another, rebuilt only when the configuration or the
+    parameters are replaced: a block is one compiled call of four arguments, and the Python
+    left per block is the estimate. Gap resume, divergence guard and estimates are
+    :class:`UnrolledEkf`'s.
     """
 
     def __init__(self, config: EkfConfig | None = None,
@@ -505,27 +519,33 @@ class CompiledEkf(UnrolledEkf):
         if not jit.AVAILABLE:
             msg = f'the compiled EKF needs numba: {jit.IMPORT_ERROR}'
             raise EkfError(msg)
-        self._out = np.zeros(6)
+        self._w = np.zeros(ekf_kernel.W_SIZE)
+        # the configuration and parameters the constants were built for
+        self._consts_of: tuple[EkfConfig, StackParameters] | None = None
         super().__init__(config, params)
-        self._qn = np.array(self._noise_upper())
-        self._consts_of: EkfConfig | None = None  # the configuration _consts was built for
         ekf_kernel.warm_up()
 
     def _kernel_constants(self) -> NDArray[np.float64]:
-        """:meth:`_constants` as an array, rebuilt when the configuration was replaced."""
-        if self._consts_of is not self.config:
-            self._consts = np.array(self._constants())
-            self._consts_of = self.config
-        return self._consts
+        """The kernel's constants (``ekf_kernel.C_*``), rebuilt when config or params changed."""
+        cfg, prm = self.config, self.params
+        built = self._consts_of
+        if built is None or built[0] is not cfg or built[1] is not prm:
+            charge = self._charge
+            self._c = np.array([*self._constants(), *self._noise_upper(), charge.decay,
+                                charge.gain, cfg.zeta_switch_charge, cfg.zeta_high,
+                                cfg.zeta_low, cfg.min_charge, prm.r_s])
+            self._consts_of = (cfg, prm)
+        return self._c
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
-        self._xa = np.array([float(v) for v in x])
-        self._pa = np.array([float(p[i, j]) for i in range(4) for j in range(i, 4)])
+        w = self._w
+        w[ekf_kernel.W_X:ekf_kernel.W_X + 4] = [float(v) for v in x]
+        w[ekf_kernel.W_P:ekf_kernel.W_P + 10] = [float(p[i, j]) for i in range(4)
+                                                 for j in range(i, 4)]
 
     def _get_state(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        self._x = self._xa.tolist()
-        self._p = self._pa.tolist()
-        return super()._get_state()
+        w = self._w
+        return w[ekf_kernel.W_X:ekf_kernel.W_X + 4].copy(), w[_P_IN_WORKSPACE]
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
         """:meth:`_EkfBase.step_block`, the whole block in one compiled call."""
@@ -533,28 +553,19 @@ class CompiledEkf(UnrolledEkf):
         i = np.ascontiguousarray(current, dtype=np.float64)
         if v.ndim != 1 or v.shape != i.shape or v.size == 0:
             check_block(v, i)  # raises with the message of the other implementations
-        cfg, charge = self.config, self._charge
-        settings = np.array([charge.decay, charge.gain, cfg.zeta_switch_charge, cfg.zeta_high,
-                             cfg.zeta_low, cfg.min_charge, self.params.r_s])
-        out = self._out
-        ekf_kernel.step_block(v, i, charge.charge, self._q_prev, settings, self._xa, self._pa,
-                              self._kernel_constants(), self._qn, out)
-        if out[5] == 0.0:
+        w, charge = self._w, self._charge
+        w[ekf_kernel.W_CHARGE] = charge.charge
+        w[ekf_kernel.W_Q_PREV] = self._q_prev
+        ekf_kernel.step_block(v, i, w, self._kernel_constants())
+        out = w.tolist()
+        if out[ekf_kernel.W_FINITE] == 0.0:
             msg = 'voltage and current samples must be finite'
             raise EkfError(msg)
-        charge.charge = float(out[0])
-        self._q_prev = float(out[1])
-        x, p = self._get_state()
-        return self._estimate(x, p, float(out[1]), bool(out[2]), int(out[3]), float(out[4]))
-
-    def _run(self, q_in: NDArray[np.float64], q: NDArray[np.float64], y: NDArray[np.float64],
-             observable: NDArray[np.bool_], zeta: NDArray[np.float64]) -> None:
-        ekf_kernel.run_block(np.ascontiguousarray(q_in, dtype=np.float64),
-                             np.ascontiguousarray(q, dtype=np.float64),
-                             np.ascontiguousarray(y, dtype=np.float64),
-                             np.ascontiguousarray(observable, dtype=np.bool_),
-                             np.ascontiguousarray(zeta, dtype=np.float64),
-                             self._xa, self._pa, self._kernel_constants(), self._qn)
+        charge.charge = out[ekf_kernel.W_CHARGE]
+        q = self._q_prev = out[ekf_kernel.W_Q_PREV]
+        return self._estimate(out[ekf_kernel.W_X:ekf_kernel.W_X + 4], w[_P_IN_WORKSPACE], q,
+                              out[ekf_kernel.W_OBSERVABLE] == 1.0,
+                              int(out[ekf_kernel.W_HELD]), out[ekf_kernel.W_ZETA])
 
 
 Implementation = Literal['auto', 'compiled', 'unrolled', 'filterpy']

@@ -5,7 +5,8 @@ Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (13)-(18). :func:`run_block` is the p
 predict/correct of the filter, unrolled in scalars so that it exploits the sparsity of
 ``Phi`` and ``c^T`` (Joseph-form covariance update, as filterpy). It serves both unrolled
 filters of :mod:`de_self_sensing.ekf_filters`: :class:`~de_self_sensing.ekf_filters.CompiledEkf`
-calls the numba-compiled function on arrays, :class:`~de_self_sensing.ekf_filters.UnrolledEkf`
+runs it compiled inside :func:`step_block` (one call per block, the filter's state in one
+workspace array), :class:`~de_self_sensing.ekf_filters.UnrolledEkf`
 calls its Python original (``run_block.py_func``) on lists of floats, so one text is the
 filter either way: the same operations in the same order (no ``fastmath``, so no
 reassociation and no fused multiply-adds are introduced), tested bit for bit against each
@@ -168,68 +169,87 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
     p[9] = p33
 
 
+# The workspace ``w`` of :func:`step_block` (float64): the filter's state between calls and
+# the block's results.
+W_X = 0  # w[0:4]: state x (strain, strain rate, Maxwell strain, load tension)
+W_P = 4  # w[4:14]: upper triangle of P, row-major (see run_block)
+W_CHARGE = 14  # the integrator's charge before the next current sample acts, C
+W_Q_PREV = 15  # the charge entering the next prediction (the last sample's q), C
+W_OBSERVABLE = 16  # 1 if the block's last sample was corrected, else 0
+W_HELD = 17  # samples of the block without correction
+W_ZETA = 18  # the Q scaling of the block's last prediction
+W_FINITE = 19  # 1 if every sample was finite (the block was run), else 0
+W_SIZE = 20
+# The constants ``c`` of :func:`step_block` (float64): run_block's consts and qn, then the
+# settings of the charge integration, the Q scaling, the observability and the output.
+C_CONSTS = 0  # c[0:11]: consts of run_block
+C_QN = 11  # c[11:21]: qn of run_block
+C_A = 21  # a = exp(-T / tau_p), stack Eq. (10)
+C_B = 22  # b = tau_p (1 - a), s, stack Eq. (10)
+C_ZETA_SWITCH = 23  # zeta_switch_charge, C
+C_ZETA_HIGH = 24
+C_ZETA_LOW = 25
+C_MIN_CHARGE = 26  # q_p,min, C, stack Eq. (15)
+C_R_S = 27  # R_s, ohm, stack Eq. (12)
+C_SIZE = 28
+
+
 def warm_up() -> None:
     """Compile (or load from the on-disk cache) before the first real block."""
-    x = np.zeros(4)
-    p = np.eye(4)[np.triu_indices(4)].copy()
-    one = np.ones(1)
-    consts, qn = np.ones(11) * 0.5, np.eye(4)[np.triu_indices(4)] * 1e-12
-    run_block(one * 1e-6, one * 1e-6, one * 100.0, np.ones(1, dtype=np.bool_), one, x, p,
-              consts, qn)
-    step_block(one * 100.0, one * 1e-6, 1e-6, 1e-6, np.ones(7) * 0.5, x, p, consts, qn,
-               np.zeros(6))
+    w = np.zeros(W_SIZE)
+    w[W_P:W_P + 10] = np.eye(4)[np.triu_indices(4)]
+    c = np.full(C_SIZE, 0.5)
+    c[C_QN:C_QN + 10] = np.eye(4)[np.triu_indices(4)] * 1e-12
+    step_block(np.full(1, 100.0), np.full(1, 1e-6), w, c)
 
 
 @njit(cache=True, nogil=True)
-def step_block(v, i, charge, q_prev, settings, x, p, consts, qn, out):
+def step_block(v, i, w, c):
     """
     One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
 
     The charge integration of stack Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
     :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack
-    stack Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
-    :func:`run_block`.
+    Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
+    :func:`run_block` on the state in ``w``. Four arguments: the call's cost is paid per
+    argument.
 
     :param v: measured terminal voltage, V, (n,).
     :param i: measured terminal current, A, (n,).
-    :param charge: the integrator's charge before ``i[0]`` acts, C.
-    :param q_prev: the charge entering the first prediction, C.
-    :param settings: (a, b, zeta_switch_charge, zeta_high, zeta_low, min_charge, R_s).
-    :param x: state, updated.
-    :param p: covariance upper triangle, updated.
-    :param consts: see :func:`run_block`.
-    :param qn: process noise Q, upper triangle (see :func:`run_block`).
-    :param out: (charge after the block, last q, last observable, held samples, last zeta,
-        1 if every sample was finite else 0), written.
+    :param w: workspace (``W_*``): state, covariance, charge and the charge entering the
+        first prediction, updated to the block's end; the block's results written. A block
+        with a non-finite sample changes nothing but ``w[W_FINITE] = 0``.
+    :param c: constants (``C_*``).
     """
     n = v.shape[0]
-    out[5] = 1.0
     for k in range(n):
         if not (np.isfinite(v[k]) and np.isfinite(i[k])):
-            out[5] = 0.0
+            w[W_FINITE] = 0.0
             return
-    a = settings[0]
-    b = settings[1]
+    w[W_FINITE] = 1.0
+    a = c[C_A]
+    b = c[C_B]
     q = np.empty(n)
     q_in = np.empty(n)
     zeta = np.empty(n)
     y = np.empty(n)
     observable = np.empty(n, dtype=np.bool_)
     held = 0
-    acc = charge
+    acc = w[W_CHARGE]
     for k in range(n):
         q[k] = acc
         acc = b * i[k] + a * acc
     for k in range(n):
-        q_in[k] = q_prev if k == 0 else q[k - 1]
-        zeta[k] = settings[3] if abs(q_in[k]) > settings[2] else settings[4]
-        y[k] = v[k] - settings[6] * i[k]
-        observable[k] = abs(q[k]) >= settings[5]
+        q_in[k] = w[W_Q_PREV] if k == 0 else q[k - 1]
+        zeta[k] = c[C_ZETA_HIGH] if abs(q_in[k]) > c[C_ZETA_SWITCH] else c[C_ZETA_LOW]
+        y[k] = v[k] - c[C_R_S] * i[k]
+        observable[k] = abs(q[k]) >= c[C_MIN_CHARGE]
         if not observable[k]:
             held += 1
-    run_block(q_in, q, y, observable, zeta, x, p, consts, qn)
-    out[0] = acc
-    out[1] = q[n - 1]
-    out[2] = 1.0 if observable[n - 1] else 0.0
-    out[3] = held
-    out[4] = zeta[n - 1]
+    run_block(q_in, q, y, observable, zeta, w[W_X:W_X + 4], w[W_P:W_P + 10],
+              c[C_CONSTS:C_CONSTS + 11], c[C_QN:C_QN + 10])
+    w[W_CHARGE] = acc
+    w[W_Q_PREV] = q[n - 1]
+    w[W_OBSERVABLE] = 1.0 if observable[n - 1] else 0.0
+    w[W_HELD] = held
+    w[W_ZETA] = zeta[n - 1]

@@ -1,5 +1,6 @@
 """Tests of the stack EKF (ekf_model, ekf_filters, ekf_kernel, sensor-based), no de_hw_sim."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -120,6 +121,55 @@ def test_the_compiled_filter_is_the_unrolled_one_and_the_reference():
     scale = np.abs(traj['filterpy']).max(axis=0)
     assert np.max(np.abs(traj['compiled'] - traj['filterpy']) / scale) < 1e-12
     assert isinstance(ekf.make_ekf(implementation='auto'), ekf.CompiledEkf)
+
+
+@pytest.mark.skipif(not ekf.compiled_available(), reason='numba is not installed')
+@pytest.mark.parametrize('block', [1, 7])
+def test_compiled_estimates_are_the_unrolled_ones_through_resume_retune_and_restart(block):
+    # every field of every estimate, bit for bit: the compiled filter keeps state, charge
+    # and constants between calls, so a gap resume, a replaced configuration (a zeta
+    # schedule does that per block) and a restart after a divergence must reach its kernel
+    n = 1600
+    t = np.arange(n) / FS
+    v, i, _ = simulate(charge_then_hold(n, 2e-3), np.where(t > 0.03, 2.0, 0.0), seed=4)
+    runs = {}
+    for impl in ('compiled', 'unrolled'):
+        filt = ekf.make_ekf(implementation=impl)
+        ests = []
+        for k in range(0, n, block):
+            if k == 399:
+                filt.resume_after_gap(v[k:k + block], i[k:k + block], 30, tolerance=0.0)
+            if k == 700:
+                filt.config = dataclasses.replace(filt.config, zeta_high=1e-2, min_charge=1e-5)
+            if k == 1200:
+                filt.reset_state(strain=0.01)
+            ests.append(filt.step_block(v[k:k + block], i[k:k + block]))
+        runs[impl] = ests
+    for compiled, unrolled in zip(runs['compiled'], runs['unrolled'], strict=True):
+        for name, value in compiled._asdict().items():
+            expected = getattr(unrolled, name)
+            if name == 'covariance':
+                np.testing.assert_array_equal(value, expected)
+            else:
+                assert type(value) is type(expected) and value == expected, name
+    # the estimates stay what they were when later blocks run (no shared buffers)
+    assert runs['compiled'][0].covariance is not runs['compiled'][1].covariance
+
+
+@pytest.mark.skipif(not ekf.compiled_available(), reason='numba is not installed')
+def test_a_non_finite_block_leaves_the_compiled_filter_as_it_was():
+    filt = ekf.make_ekf(EkfConfig(initial_charge=Q_HOLD), implementation='compiled')
+    filt.step_block(np.full(BLOCK, 2000.0), np.zeros(BLOCK))
+    before = (filt.state, filt.covariance, filt._charge.charge)
+    with pytest.raises(EkfError, match='finite'):
+        filt.step_block(np.r_[np.full(BLOCK - 1, 2000.0), np.inf], np.zeros(BLOCK))
+    np.testing.assert_array_equal(filt.state, before[0])
+    np.testing.assert_array_equal(filt.covariance, before[1])
+    assert filt._charge.charge == before[2]
+    twin = ekf.make_ekf(EkfConfig(initial_charge=Q_HOLD), implementation='unrolled')
+    twin.step_block(np.full(BLOCK, 2000.0), np.zeros(BLOCK))
+    assert filt.step_block(np.full(1, 1990.0), np.zeros(1)).strain == \
+        twin.step_block(np.full(1, 1990.0), np.zeros(1)).strain
 
 
 def test_auto_falls_back_to_the_unrolled_filter_without_numba(monkeypatch):
