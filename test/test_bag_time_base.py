@@ -26,6 +26,7 @@ import yaml
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import closing_bag
 from de_bringup.bag.storage import make_typestore
+from de_bringup.nodes.recorder_node import clock_ns
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
@@ -62,6 +63,15 @@ def send_setpoint(graph, namespace, value):
         graph.executor.spin_once(timeout_sec=0.01)
     out, _ = proc.communicate(timeout=10)
     return proc.returncode, out
+
+
+def test_the_sim_stamp_is_read_from_the_serialised_clock_of_either_byte_order():
+    from builtin_interfaces.msg import Time
+    for sec, nanosec in ((0, 0), (12, 999_999_999), (2**31 - 1, 5), (-3, 250_000_000)):
+        data = serialize_message(Clock(clock=Time(sec=sec, nanosec=nanosec)))
+        assert clock_ns(data) == sec * 1_000_000_000 + nanosec
+    big_endian = bytes([0, 0, 0, 0]) + (7).to_bytes(4, 'big') + (42).to_bytes(4, 'big')
+    assert clock_ns(big_endian) == 7_000_000_042
 
 
 @pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])

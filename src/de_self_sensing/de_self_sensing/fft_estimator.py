@@ -156,6 +156,7 @@ class _WindowOperators:
 
     phasor: NDArray[np.complex128]  # (N,): P = phasor @ x, x ~ Re(P exp(j w m))
     residual: NDArray[np.float64]  # (N, N): x - fitted(probe + trend) = residual @ x
+    residual_t: NDArray[np.float64]  # residual.T (a view): rows of windows @ residual_t
 
 
 @functools.lru_cache(maxsize=64)
@@ -194,7 +195,8 @@ def _window_operators(config: FftEstimatorConfig, steps: tuple[int, ...] = ()) -
                       else np.eye(n))
         kernel = weights * np.exp(-1j * w_d * m) * (2.0 / weights.sum())
         phasor = kernel @ detrended
-    return _WindowOperators(phasor=phasor.astype(np.complex128), residual=residual)
+    return _WindowOperators(phasor=phasor.astype(np.complex128), residual=residual,
+                            residual_t=residual.T)
 
 
 def _estimate_windows(
@@ -216,7 +218,7 @@ def _estimate_windows(
     if math.isinf(config.max_residual_ratio):
         res_v = res_i = np.zeros(len(last_index))
     else:
-        r = both @ ops.residual.T
+        r = both @ ops.residual_t
         res = np.sqrt(np.einsum('ij,ij->i', r, r) / both.shape[1])
         res_v, res_i = res[:m], res[m:]
     return judge(config, last_index, p_v, p_i, res_v, res_i, finite)
@@ -355,8 +357,8 @@ class FftImpedanceEstimator:
             out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
         self._next_end = int(ends[-1]) + hop
         keep_from = self._next_end - n + 1 - self._buf_start
-        self._v = self._v[keep_from:].copy()
-        self._i = self._i[keep_from:].copy()
+        self._v = self._v[keep_from:]  # a view: the next block's concatenate copies it
+        self._i = self._i[keep_from:]
         self._buf_start += keep_from
         self._block_starts = [b for b in self._block_starts if b > self._buf_start]
         return out

@@ -28,6 +28,7 @@ writes one storage file, which a SIGKILL loses whole.
 from __future__ import annotations
 
 import datetime
+import struct
 import sys
 from pathlib import Path
 
@@ -38,7 +39,6 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import NameValidationException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -57,6 +57,15 @@ from de_node_common.qos import SETPOINT_RECORD_QOS
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
+# A serialised rosgraph_msgs/Clock: the 4-byte CDR encapsulation header (its second byte 1
+# for little-endian, 0 for big-endian), then the stamp's int32 sec and uint32 nanosec.
+_CLOCK_STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
+
+
+def clock_ns(data: bytes) -> int:
+    """The time of a serialised ``/clock`` message, ns (read in place: no message built)."""
+    sec, nanosec = _CLOCK_STAMP[data[1]].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def type_name(msg_class) -> str:
@@ -186,8 +195,7 @@ class RecorderNode(Node):
                 if self._base == 'system':  # auto settled on system time before this clock
                     self._warn_late_clock(topic)
                 else:
-                    clock = deserialize_message(data, ClockMsg).clock
-                    self._sim_time_ns = clock.sec * 1_000_000_000 + clock.nanosec
+                    self._sim_time_ns = clock_ns(data)
                     if self._base is None:
                         self._settle('sim', f'{topic} runs')
             if self._base is None:
