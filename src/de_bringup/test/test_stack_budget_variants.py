@@ -23,6 +23,17 @@ def test_the_scheduled_zeta_leaves_only_the_current_noise_under_load():
     assert paper['strain_error_loaded'] > 3.0
 
 
+def test_the_charge_state_brings_stack_fig7_within_1_percent_at_seed_0():
+    """The five-state EKF on stack_fig7's noise (seed 0): 0.62 % against the paper EKF's 4.56 %."""
+    case = next(c for c in sb.CASES if c.name == 'charge state (5-state EKF)')
+    row = sb.budget_row(sb.run_fig7(case))
+    assert row['strain_error_loaded'] < 1.0
+    assert row['strain_error_unloaded'] < 1.0
+    assert abs(row['charge_error_loaded']) < 0.01  # % of q: the random walk held
+    assert row['force_error_loaded'] < 4.0
+    assert sb.fig6_error(case) < sb.fig6_error(sb.CASES[0])  # Fig. 6 not worse
+
+
 def test_the_papers_loaded_numbers_belong_to_the_sensor_based_filter():
     """Stack paper line 372: <= 1 % / <= 4 % under the load are the sensor-based filter's."""
     sensor, self_sensing = SCENARIOS['stack_fig7_sensor'](), SCENARIOS['stack_fig7']()

@@ -29,6 +29,7 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike
+from numpy.typing import NDArray
 
 from de_self_sensing import stack_material as mat
 from de_self_sensing.ekf_filters import EkfConfig
@@ -39,6 +40,27 @@ from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.stack_material import StackParameters
+
+
+def output_misfit(voltage: NDArray[np.float64], current: NDArray[np.float64],
+                  charge: NDArray[np.float64], strain: float, params: StackParameters,
+                  measurement_noise: float) -> float:
+    """
+    How far a block's output lies from the estimate, in units of its noise.
+
+    ``|mean(y_m - g)| / sqrt(R / n)`` with ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12) and
+    ``g = q / C_p(eps)`` (stack Eq. 13) at the estimate's strain, held over the block.
+
+    :param voltage: measured terminal voltage, V, shape (n,).
+    :param current: measured current, A, same samples.
+    :param charge: the charge each sample's output is read at, C, same samples.
+    :param strain: the estimated strain before the block, 1.
+    :param params: stack parameters.
+    :param measurement_noise: R, V^2.
+    """
+    predicted = charge / mat.capacitance(strain, params)
+    residual = float(np.mean(voltage - params.r_s * current - predicted))
+    return abs(residual) / math.sqrt(measurement_noise / voltage.size)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -108,10 +130,8 @@ class ScheduledZetaEkf:
         v, i = check_block(voltage, current)
         prm, cfg = self.params, self.config
         q = self._charge.integrate(i)  # stack Eq. (10)
-        strain = float(self.ekf.state[0])
-        predicted = q / mat.capacitance(strain, prm)  # stack Eq. (13): g = q / C_p(eps)
-        residual = float(np.mean(v - prm.r_s * i - predicted))  # stack Eq. (12)
-        self.misfit = abs(residual) / math.sqrt(cfg.measurement_noise / v.size)
+        self.misfit = output_misfit(v, i, q, float(self.ekf.state[0]), prm,
+                                    cfg.measurement_noise)
         if self.misfit > self.schedule.threshold:
             self._left = self.schedule.hold
         self.ekf.config = self._tracking if self._left > 0.0 else self._steady

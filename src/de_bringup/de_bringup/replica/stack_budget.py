@@ -10,10 +10,12 @@ from the estimate, so the same loop runs here without ROS: the bench model
 the load, the EKF (:func:`de_self_sensing.ekf_filters.make_ekf`) on its samples, and the
 scenario's metrics (:func:`de_bringup.analysis.stack.estimation_errors` over the same
 windows); a case with a ``schedule`` runs that EKF with zeta switched by the output misfit
-(:mod:`de_self_sensing.ekf_zeta_schedule`). The bench node has no parameters for its noise
-levels (only ``seed``); the replica
-sets them in :class:`de_hw_sim.stack_bench.StackFlybackBenchConfig`, which is what a budget
-needs: the loaded strain error with each noise switched off in turn and with the low zeta.
+(:mod:`de_self_sensing.ekf_zeta_schedule`), one with a ``charge_state`` the five-state EKF of
+:mod:`de_self_sensing.charge_state_ekf` (issue 15's first item). The bench node has no
+parameters for its noise levels (only ``seed``); the replica sets them in
+:class:`de_hw_sim.stack_bench.StackFlybackBenchConfig`, which is what a budget needs: the
+loaded strain error with each noise switched off in turn, with the low zeta, and with each
+estimator variant.
 
 Timing as in the graph: block 0 runs under the bench's initial 0 V command, every later one
 under 2.2 kV; a load step at ``t`` acts from the first block that starts after the ``/clock``
@@ -37,6 +39,8 @@ from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 
 from de_bringup.analysis import stack as sa
+from de_self_sensing.charge_state_ekf import ChargeStateConfig
+from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_filters import CompiledEkf
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import UnrolledEkf
@@ -62,6 +66,8 @@ class Fig7Case:
     :param schedule: None: the paper's EKF (:func:`de_self_sensing.ekf_filters.make_ekf`);
         else zeta_high switched by the output misfit
         (:class:`de_self_sensing.ekf_zeta_schedule.ScheduledZetaEkf`) with this schedule.
+    :param charge_state: if set, the five-state EKF with the charge as a state
+        (:class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`) with these settings.
     """
 
     name: str
@@ -71,6 +77,7 @@ class Fig7Case:
     force_noise: float = 5.0e-3
     zeta_high: float = 1.0
     schedule: ZetaSchedule | None = None
+    charge_state: ChargeStateConfig | None = None
 
 
 CASES = (
@@ -87,14 +94,23 @@ CASES = (
     Fig7Case('zeta by the misfit, steady 1e-5', schedule=ZetaSchedule(zeta_steady=1.0e-5)),
     Fig7Case('zeta by the misfit 1e-5, no current noise', current_noise=0.0,
              schedule=ZetaSchedule(zeta_steady=1.0e-5)),
+    Fig7Case('charge state (5-state EKF)', charge_state=ChargeStateConfig()),
+    Fig7Case('charge state, no current noise', current_noise=0.0,
+             charge_state=ChargeStateConfig()),
+    Fig7Case('charge state, no noise at all', voltage_noise=0.0, current_noise=0.0,
+             displacement_noise=0.0, force_noise=0.0, charge_state=ChargeStateConfig()),
 )
 # the rows of ``de_stack_diagnostics fig7 --seeds``: the paper's filter and the variants
-SEED_CASES = tuple(CASES[k] for k in (0, 5, 7, 8))
+SEED_CASES = tuple(CASES[k] for k in (0, 5, 7, 8, 10))
 
 
-def make_estimator(case: Fig7Case) -> CompiledEkf | UnrolledEkf | ScheduledZetaEkf:
-    """The estimator of a case: the paper's EKF, or it with the scheduled zeta."""
+def make_estimator(case: Fig7Case
+                   ) -> CompiledEkf | UnrolledEkf | ScheduledZetaEkf | ChargeStateEkf:
+    """The estimator of a case: the paper's EKF, it with the scheduled zeta, or the
+    charge-state EKF."""
     config = EkfConfig(sample_rate=FS, zeta_high=case.zeta_high)
+    if case.charge_state is not None:
+        return ChargeStateEkf(config, case.charge_state)
     if case.schedule is None:
         return make_ekf(config, implementation='auto')
     return ScheduledZetaEkf(config, case.schedule, implementation='auto')

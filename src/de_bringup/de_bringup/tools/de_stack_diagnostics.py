@@ -11,7 +11,7 @@
   feedback's noise would have to cross to make it switch.
 * ``fig7``: the loaded strain-error budget of Fig. 7 on the ROS-free replica of ``stack_fig7``
   (:mod:`de_bringup.replica.stack_budget`), with Table 1's static loaded strain; with
-  ``--seeds N``, the paper's filter and the zeta-scheduled variants over seeds 0..N-1: mean
+  ``--seeds N``, the paper's filter and the estimator variants over seeds 0..N-1: mean
   and max of the loaded, unloaded and Fig. 6 strain errors and the loaded force error.
 """
 
@@ -155,7 +155,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
                                                         '(stack_fig7: 0)')
     p7.add_argument('--seeds', type=int, default=0, metavar='N',
                     help='instead: mean and max over seeds 0..N-1 of the paper filter and '
-                         'the zeta-scheduled variants (about 3 s per seed and row)')
+                         'the variants (about 1 min per seed)')
     return parser
 
 

@@ -1,0 +1,254 @@
+"""
+The stack EKF with the charge as a fifth state, corrected from the voltage while the load holds.
+
+Hoffstadt & Maas (2019), Section 3 and 5.2 (``papers/001_ecc4d4a109eb0710.txt``). The paper's
+filter (:mod:`de_self_sensing.ekf_filters`) takes the charge of stack Eq. (10) as a known input,
+integrated from the measured current; integrated, the current's noise is a random walk
+(2 uA RMS at 20 kHz: 10 nC, 0.08 % of 13 uC, after 0.5 s), and a charge error dq reads as a
+strain error ``(1 - eps) dq / (kappa q)`` (stack Eq. 7, 13): on Fig. 7's stack under 2 N,
+0.02 % strain, 3 % of the loaded 0.66 %. Here:
+
+1. The charge is a state, ``x = [eps, d(eps)/dt, eps_E1, sigma_load, q_p]``, predicted by
+   stack Eq. (10) as :class:`de_self_sensing.ekf_model.ChargeIntegrator` discretises it,
+   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, with the process noise
+   ``(tau_p (1 - a) sigma_i)^2`` per sample of the current's noise sigma_i. Jacobians: stack
+   Eq. (16)-(18) with a fifth column, ``d(eps'')/dq = gamma_1 / (1 - eps) 2 q / (V C_p(eps))``
+   (stack Eq. 13, row 2), and a fifth output entry ``(1 - eps)^kappa / C_p,0``.
+2. Output at mid-sample: the current sample is the mean current over the sample period
+   (the convention of stack Eq. 10 above), so the voltage sample, averaged over the same
+   period, sees the charge ``q[k] + tau_p (1 - a) i[k] / 2``; stack Eq. (13)'s output is taken
+   there. (The paper's filter reads it at ``q[k]``: half a flyback packet's voltage, which a
+   known charge absorbs, but a charge state would integrate: 0.04 % charge error on Fig. 7
+   without any noise, 0.006 % with the mid-sample output.)
+3. One voltage cannot tell a charge error from a load (``v_p = q / C_p(eps)`` with ``eps`` set
+   by both, stack Eq. 19); the charge is observable only while the load holds. Each block is
+   first tested against the estimate (:func:`de_self_sensing.ekf_zeta_schedule.output_misfit`);
+   a misfit beyond ``threshold`` marks a load change: zeta restarts at ``zeta_high`` (the
+   paper's 1) and decays as ``exp(-t / settle)`` to ``zeta_steady``, and while it is above
+   ``charge_zeta`` the charge is not corrected (its row of the gain is 0, a "consider" state;
+   the Joseph form keeps P right for any gain), so the load, not the charge, takes up the
+   change. Below the switch charge of 5 uAs the paper's ``zeta_low`` applies.
+
+What stays: the charge error gathered while the load is being found (the current's random
+walk over the ``settle`` periods of a run) cannot be seen later; it sets the error floor.
+Kept from the paper's filter: the model, Q_40 as printed (stack Eq. 40), R = 4 V^2, q_p,min of
+stack Eq. (15), the initial state and covariance of :class:`EkfConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from de_self_sensing import stack_material as mat
+from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_filters import EkfEstimate
+from de_self_sensing.ekf_filters import GapResume
+from de_self_sensing.ekf_model import ChargeIntegrator
+from de_self_sensing.ekf_model import check_block
+from de_self_sensing.ekf_model import EkfError
+from de_self_sensing.ekf_model import rest_charge_and_strain
+from de_self_sensing.ekf_model import state_derivative
+from de_self_sensing.ekf_model import state_jacobian
+from de_self_sensing.ekf_zeta_schedule import output_misfit
+from de_self_sensing.stack_material import StackParameters
+
+
+@dataclasses.dataclass(frozen=True)
+class ChargeStateConfig:
+    """
+    What the charge-state filter adds to :class:`de_self_sensing.ekf_filters.EkfConfig`.
+
+    :param current_noise: RMS noise of one measured current sample, A, > 0 (the bench's 2 uA;
+        a sensor specification, found like R).
+    :param initial_charge_std: standard deviation of the initial charge, C, > 0 (1 nC).
+    :param zeta_steady: zeta while the load holds, > 0.
+    :param threshold: block-mean output misfit that marks a load change, in units of its noise
+        sqrt(R / n), > 0.
+    :param settle: time constant of zeta's decay from zeta_high to zeta_steady, s, > 0.
+    :param charge_zeta: the charge is corrected only while zeta is at most this, > 0.
+    """
+
+    current_noise: float = 2.0e-6
+    initial_charge_std: float = 1.0e-9
+    zeta_steady: float = 1.0e-6
+    threshold: float = 5.0
+    settle: float = 5.0e-3
+    charge_zeta: float = 1.0e-4
+
+    def __post_init__(self) -> None:
+        for name in ('current_noise', 'initial_charge_std', 'zeta_steady', 'threshold',
+                     'settle', 'charge_zeta'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                msg = f'ChargeStateConfig.{name} must be finite and > 0, got {value!r}'
+                raise EkfError(msg)
+
+
+class ChargeStateEkf:
+    """
+    The five-state EKF of the module docstring, block by block like the paper's filter.
+
+    :param config: the paper's filter settings (R, Q_40, zeta_low / zeta_high and the switch
+        charge, q_p,min, initial state and covariance, sample rate).
+    :param charge_config: the charge state and the zeta schedule.
+    :param params: the estimator's stack parameters (Table 1).
+    """
+
+    def __init__(self, config: EkfConfig | None = None,
+                 charge_config: ChargeStateConfig | None = None,
+                 params: StackParameters | None = None) -> None:
+        self.config = config if config is not None else EkfConfig()
+        self.charge_config = charge_config if charge_config is not None else ChargeStateConfig()
+        self.params = params if params is not None else StackParameters()
+        cfg, ccfg, prm = self.config, self.charge_config, self.params
+        integ = ChargeIntegrator(prm.tau_p, cfg.sample_rate)
+        self._a, self._b = integ.decay, integ.gain  # stack Eq. (10), per sample
+        self._q_noise = np.zeros((5, 5))
+        self._q_noise[:4, :4] = np.asarray(cfg.process_noise, dtype=float)  # stack Eq. (40)
+        self._q_charge = (self._b * ccfg.current_noise) ** 2  # C^2 per sample
+        self.x = np.array([*cfg.initial_state, cfg.initial_charge], dtype=float)
+        self.P = np.diag([*cfg.initial_covariance, ccfg.initial_charge_std ** 2])
+        self._i_prev = 0.0  # the current over the previous sample, A
+        self._since = math.inf  # s since the last misfit
+        self.zeta = cfg.zeta_low
+        self.misfit = 0.0  # the last block's misfit, in units of its noise
+
+    def _zeta(self, charge: float) -> float:
+        """Q's scaling for the next prediction (module docstring, item 3)."""
+        cfg, ccfg = self.config, self.charge_config
+        if abs(charge) <= cfg.zeta_switch_charge:
+            return cfg.zeta_low
+        return max(ccfg.zeta_steady, cfg.zeta_high * math.exp(-self._since / ccfg.settle))
+
+    def _sample(self, y: float, current: float) -> bool:
+        """Predict to this sample and correct with its output; True if corrected."""
+        cfg, prm = self.config, self.params
+        t = cfg.sample_time
+        x, q = self.x, float(self.x[4])
+        zeta = self._zeta(q)
+        # prediction: explicit Euler of stack Eq. (13), Phi = I + A T (stack Eq. 16, 17)
+        phi = np.eye(5)
+        phi[:4, :4] += t * state_jacobian(x[:4], q, prm)
+        phi[1, 4] = t * prm.gamma1 / (1.0 - x[0]) * 2.0 * q / (
+            prm.volume * float(mat.capacitance(x[0], prm)))  # d(eps'')/dq, stack Eq. (13)
+        phi[4, 4] = self._a
+        xp = np.empty(5)
+        xp[:4] = x[:4] + t * state_derivative(x[:4], q, prm)
+        xp[4] = self._a * q + self._b * self._i_prev  # stack Eq. (10)
+        noise = zeta * self._q_noise
+        noise[4, 4] = self._q_charge
+        pp = phi @ self.P @ phi.T + noise
+        self.zeta, self.x, self.P = zeta, xp, pp
+        if abs(xp[4]) < cfg.min_charge:  # stack Eq. (15): not observable
+            return False
+        # correction at the mid-sample charge (item 2): y = (1 - eps)^kappa q / C_p,0
+        s_k = (1.0 - xp[0]) ** prm.kappa
+        q_mid = xp[4] + 0.5 * self._b * current
+        h = np.array([-prm.kappa * s_k / (1.0 - xp[0]) * q_mid / prm.c_p0, 0.0, 0.0, 0.0,
+                      s_k / prm.c_p0])  # stack Eq. (18) and the charge's entry
+        ph = pp @ h
+        gain = ph / (float(h @ ph) + cfg.measurement_noise)
+        if zeta > self.charge_config.charge_zeta:
+            gain[4] = 0.0  # the load is being found: the charge is not corrected (item 3)
+        self.x = xp + gain * (y - s_k * q_mid / prm.c_p0)
+        ikh = np.eye(5) - np.outer(gain, h)
+        self.P = ikh @ pp @ ikh.T + cfg.measurement_noise * np.outer(gain, gain)  # Joseph
+        return True
+
+    def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
+        """
+        Test the block for a load change, then predict and correct once per sample.
+
+        :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
+        :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
+        :returns: the estimate at the block's last sample (covariance: the 4x4 mechanical
+            block, as the paper's filter reports it).
+        """
+        v, i = check_block(voltage, current)
+        cfg, prm = self.config, self.params
+        integ = ChargeIntegrator(prm.tau_p, cfg.sample_rate, float(self.x[4]))
+        q = integ.integrate(np.r_[self._i_prev, i])[1:]  # stack Eq. (10), q[k] of the block
+        self.misfit = output_misfit(v, i, q + 0.5 * self._b * i, float(self.x[0]), prm,
+                                    cfg.measurement_noise)
+        if self.misfit > self.charge_config.threshold:
+            self._since = 0.0
+        held = 0
+        corrected = True
+        for vk, ik in zip(v.tolist(), i.tolist()):
+            corrected = self._sample(vk - prm.r_s * ik, ik)  # stack Eq. (12)
+            held += not corrected
+            self._i_prev = ik
+            self._since += cfg.sample_time
+        return self.estimate(corrected, held)
+
+    def reset_state(self, strain: float | None = None) -> None:
+        """
+        Restart the mechanical state and its covariance, keeping the charge and its variance.
+
+        :param strain: strain to restart at, 1 (None: the configured initial state).
+        """
+        cfg = self.config
+        x = np.array(cfg.initial_state, dtype=float)
+        if strain is not None:
+            x[0] = x[2] = float(strain)
+        self.x[:4] = x
+        p_qq = float(self.P[4, 4])
+        self.P = np.diag([*cfg.initial_covariance, p_qq])
+
+    def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
+                         tolerance: float) -> GapResume:
+        """
+        Resume after ``missing`` samples never arrived, as the paper's filter does
+        (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`): the charge is
+        re-anchored at rest from the first block's voltage when the integral disagrees with
+        it by more than ``tolerance`` (relative), else kept with the gap's leakage and the
+        current's random walk over the gap added to its variance; zeta restarts high.
+        """
+        v, i = check_block(voltage, current)
+        cfg, prm = self.config, self.params
+        decay = self._a ** max(int(missing), 0)  # stack Eq. (10) with the current unknown
+        integrated = float(self.x[4]) * decay
+        measured, strain = rest_charge_and_strain(v, i, prm, cfg.sample_rate,
+                                                  strain=float(self.x[0]),
+                                                  load_tension=float(self.x[3]))
+        scale = max(abs(measured), abs(integrated), cfg.min_charge)
+        reanchor = abs(measured - integrated) > tolerance * scale
+        if reanchor:
+            self.x = np.array([strain, 0.0, 0.0, self.x[3], measured])
+            self.P = np.diag([*cfg.initial_covariance, self.charge_config.initial_charge_std ** 2])
+        elif missing > 0:
+            self.x[4] = integrated
+            self.P[4, 4] += max(int(missing), 0) * self._q_charge
+        if missing > 0 or reanchor:
+            self._i_prev = 0.0
+            self._since = 0.0
+        return GapResume(int(missing), integrated, measured, reanchor)
+
+    def diverged(self, max_strain: float = 0.5, max_tension: float = 1.0e8) -> str:
+        """Why the state is not physical, or '' (the limits of the paper's filter)."""
+        x, p = self.x, self.P
+        if not (np.isfinite(x).all() and np.isfinite(p).all()):
+            return 'non-finite state or covariance'
+        if np.any(np.diag(p) < 0.0):
+            return 'negative variance in the covariance'
+        if abs(x[0]) > max_strain or abs(x[2]) > max_strain:
+            return f'strain {x[0]:.3g} / Maxwell strain {x[2]:.3g} beyond +-{max_strain:g}'
+        if abs(x[3]) > max_tension:
+            return f'load tension {x[3]:.3g} Pa beyond +-{max_tension:g} Pa'
+        return ''
+
+    def estimate(self, observable: bool = True, held: int = 0) -> EkfEstimate:
+        """The estimate at the current state (the fields of ``StrainEstimate``)."""
+        prm = self.params
+        e, q = float(self.x[0]), float(self.x[4])
+        c_p = float(mat.capacitance(e, prm))
+        return EkfEstimate(
+            strain=e, strain_rate=float(self.x[1]), maxwell_strain=float(self.x[2]),
+            load_tension=float(self.x[3]), load_force=float(self.x[3] * mat.area(e, prm)),
+            displacement=e * prm.z0, charge=q, energy=0.5 * q * q / c_p, capacitance=c_p,
+            voltage_p=q / c_p, covariance=self.P[:4, :4].copy(), observable=observable,
+            held_samples=held, zeta=self.zeta)
