@@ -10,6 +10,8 @@ import math
 
 import pytest
 
+from de_bringup.benchmark.deliveries import callback_cpu
+from de_bringup.benchmark.deliveries import callback_row
 from de_bringup.benchmark.deliveries import delivery_rows
 from de_bringup.benchmark.session import smoke_nodes
 from de_bringup.graph.runner import run
@@ -110,3 +112,50 @@ def test_a_loop_slower_only_by_its_deliveries_is_explained_by_them():
     assert '100 us' in bound.note  # 0.9 ms a block over 9 deliveries
     assert len(delivery_rows('loop', loop, smoke, blocks, 18.0, 9.0,
                              counted_deliveries=False)) == 1
+
+
+def test_a_gap_of_callbacks_and_deliveries_leaves_the_smoke_loops_cost_per_delivery():
+    """Wall per block = callbacks + deliveries x the same cost: the note shows equal costs."""
+    blocks = 100
+    smoke = RunResult(sim_time=1.0, wall_time=0.09, counts={}, bag=None)  # 900 us a block
+    loop = RunResult(sim_time=1.0, wall_time=0.18, counts={}, bag=None)  # 1800 us a block
+    r = callback_row('loop', loop, smoke, blocks, {'bench': 500.0, 'estimator': 400.0},
+                     {'bench': 450.0, 'recorder': 0.2}, 18.0, 9.0)
+    assert (r.value, r.baseline) == (900.0, pytest.approx(450.2))
+    assert 'bench 500, estimator 400; smoke: bench 450.' in r.note  # recorder < 0.5: left out
+    assert 'per delivery 50 us (smoke 50)' in r.note  # (1800 - 900) / 18, (900 - 450) / 9
+
+
+def test_callback_cpu_is_counted_for_the_node_whose_callback_ran(namespace):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        got = []
+
+        def work(msg) -> None:
+            got.append(sum(k * k for k in range(20000)))  # some CPU
+
+        with callback_cpu() as spent:
+            busy = rclpy.create_node('busy', namespace=namespace, context=context)
+            busy.create_subscription(Float64, 'x', work, 10)
+        idle = rclpy.create_node('idle', namespace=namespace, context=context)
+        idle.create_subscription(Float64, 'x', work, 10)  # created after: not counted
+        pub = idle.create_publisher(Float64, 'x', 10)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(busy)
+        executor.add_node(idle)
+        for _ in range(500):
+            if len(got) >= 6:
+                break
+            pub.publish(Float64(data=1.0))
+            executor.spin_once(timeout_sec=0.01)
+        assert len(got) >= 6
+        assert set(spent) == {'busy'} and spent['busy'] > 0
+        executor.shutdown()
+    finally:
+        rclpy.try_shutdown(context=context)

@@ -1,13 +1,17 @@
 """
 Message deliveries per block of a graph (publishes x subscriptions matched at each publish,
 the recorder and the runner's monitor included), the cost of one delivery measured on the smoke
-loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost.
+loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost;
+and the CPU time per block inside each node's subscription callbacks (our code, with the
+publishes it makes), so that what is left of a block's wall time is rclpy's and the DDS
+middleware's.
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import time
 
 from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
@@ -40,10 +44,45 @@ def count_deliveries():
         Publisher.publish = original
 
 
+@contextlib.contextmanager
+def callback_cpu():
+    """
+    Add up, per node name, the CPU time (of the calling thread, ns) spent inside every
+    subscription callback of the nodes that create their subscriptions while this is active.
+    """
+    from rclpy.node import Node
+
+    spent: collections.Counter = collections.Counter()
+    original = Node.create_subscription
+
+    def create_subscription(self, msg_type, topic, callback, *args, **kwargs):
+        name = self.get_name()
+
+        def timed(msg) -> None:
+            t0 = time.thread_time_ns()
+            try:
+                callback(msg)
+            finally:
+                spent[name] += time.thread_time_ns() - t0
+
+        return original(self, msg_type, topic, timed, *args, **kwargs)
+
+    Node.create_subscription = create_subscription
+    try:
+        yield spent
+    finally:
+        Node.create_subscription = original
+
+
+def counted_blocks(deliveries: collections.Counter) -> int:
+    """Blocks of a counted run: the bench's ``/clock`` publishes."""
+    return deliveries[_PUBLISHES, CLOCK]
+
+
 def per_block(deliveries: collections.Counter) -> float:
-    """Deliveries per block of a counted run (a block: a ``/clock`` publish of the bench)."""
+    """Deliveries per block of a counted run."""
     total = sum(n for key, n in deliveries.items() if isinstance(key, str))
-    return total / deliveries[_PUBLISHES, CLOCK]
+    return total / counted_blocks(deliveries)
 
 
 def delivery_rows(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
@@ -76,3 +115,32 @@ def delivery_rows(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
                          f'block / its deliveries); ratio 1: the gap is the deliveries'))
     return rows
 
+
+
+def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
+                 loop_cpu: dict[str, float], smoke_cpu: dict[str, float],
+                 loop_per_block: float, smoke_per_block: float) -> Row:
+    """
+    The CPU per block inside the nodes' callbacks, loop against smoke loop, and in the note
+    what is left of each one's wall time per block outside them, per delivery: when that is
+    about equal, the loop's gap to its smoke loop is its callbacks plus its extra deliveries.
+
+    :param loop_cpu: us per block per node of the loop (counted run); ``smoke_cpu``: of the
+        smoke loop.
+    :param loop_per_block: deliveries per block of the loop; ``smoke_per_block``: of the smoke.
+    """
+    loop_wall, smoke_wall = (r.wall_time / blocks * 1e6 for r in (loop, smoke))  # us/block
+    loop_sum, smoke_sum = sum(loop_cpu.values()), sum(smoke_cpu.values())
+
+    def nodes(cpu: dict[str, float]) -> str:
+        return ', '.join(f'{name} {us:.0f}' for name, us in
+                         sorted(cpu.items(), key=lambda item: -item[1]) if us >= 0.5)
+
+    outside = ((loop_wall - loop_sum) / loop_per_block,
+               (smoke_wall - smoke_sum) / smoke_per_block)
+    return row(f'{tag}_callback_cpu_per_block', loop_sum, 'us/block', smoke_sum,
+               'smoke loop, same graph mode',
+               note=f'CPU inside the subscription callbacks, us/block (counted run): '
+                    f'{nodes(loop_cpu)}; smoke: {nodes(smoke_cpu)}. Wall per block '
+                    f'{loop_wall:.0f} us (smoke {smoke_wall:.0f}); outside the callbacks per '
+                    f'delivery {outside[0]:.0f} us (smoke {outside[1]:.0f}): rclpy and DDS')

@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 
+from de_bringup.benchmark.deliveries import callback_cpu
+from de_bringup.benchmark.deliveries import callback_row
 from de_bringup.benchmark.deliveries import count_deliveries
 from de_bringup.benchmark.deliveries import delivery_rows
+from de_bringup.benchmark.deliveries import counted_blocks
 from de_bringup.benchmark.deliveries import per_block
 from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
@@ -29,9 +32,16 @@ COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are coun
 
 def counted(session: BenchmarkSession, label: str, spec: RunSpec) -> float:
     """Deliveries per block of ``spec`` (one process: every publish is counted here)."""
-    with count_deliveries() as deliveries:
+    return counted_with_cpu(session, label, spec)[0]
+
+
+def counted_with_cpu(session: BenchmarkSession, label: str,
+                     spec: RunSpec) -> tuple[float, dict[str, float]]:
+    """Deliveries per block of ``spec``, and each node's callback CPU per block, us."""
+    with count_deliveries() as deliveries, callback_cpu() as spent:
         session.run(f'{label}_counted', spec)
-    return per_block(deliveries)
+    blocks = counted_blocks(deliveries)
+    return per_block(deliveries), {name: ns * 1e-3 / blocks for name, ns in spent.items()}
 
 
 def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
@@ -54,14 +64,16 @@ def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
                         smoke.real_time_factor, f'smoke loop, {tag.replace("_", " ")}',
                         low=0.5, on='ratio', note=f'{duration:g} s sim, recorded'))
         bounds.append((tag, tube, smoke))
-    loop_d = counted(session, 'tube', RunSpec(nodes=loop, duration=COUNTED_TUBE,
-                                              bag=session.bag('tube_counted')))
-    smoke_d = counted(session, 'smoke_tube', RunSpec(
+    loop_d, loop_cpu = counted_with_cpu(session, 'tube', RunSpec(
+        nodes=loop, duration=COUNTED_TUBE, bag=session.bag('tube_counted')))
+    smoke_d, smoke_cpu = counted_with_cpu(session, 'smoke_tube', RunSpec(
         nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=COUNTED_TUBE,
         bag=session.bag('smoke_tube_counted')))
     for k, (tag, tube, smoke) in enumerate(bounds):
         rows += delivery_rows(f'tube_{tag}' if k else 'tube', tube, smoke, blocks, loop_d,
                               smoke_d, counted_deliveries=k == 0)
+    _, tube, smoke = bounds[0]  # the callbacks are counted in one process
+    rows.append(callback_row('tube', tube, smoke, blocks, loop_cpu, smoke_cpu, loop_d, smoke_d))
     return rows
 
 
