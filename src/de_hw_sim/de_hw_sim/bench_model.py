@@ -60,6 +60,11 @@ class Command:
         if not math.isfinite(self.peak_current) or self.peak_current < 0.0:
             msg = f'Command.peak_current must be finite and >= 0 A, got {self.peak_current}'
             raise BenchModelError(msg)
+        # Held as exactly these types: a compiled kernel takes them as they are, without a
+        # conversion per block (numba compiles one machine code per argument type).
+        for name, kind in (('mode', int), ('voltage', float), ('power', int),
+                           ('peak_current', float)):
+            object.__setattr__(self, name, kind(getattr(self, name)))
 
 
 @dataclasses.dataclass(slots=True)
@@ -80,19 +85,33 @@ class Truth:
     voltage_p: float = math.nan  # V, true voltage across C_p
 
 
-@dataclasses.dataclass(slots=True)
 class BlockOutput:
     """
     One simulated block: the measured terminal signals and the truth at its end.
 
     :param voltage: measured terminal voltage samples, V, shape (n,).
     :param current: measured terminal current samples, A, shape (n,).
-    :param truth: the external sensors and true values at the block's last sample.
+    :param truth: the external sensors and true values at the block's last sample: a
+        :class:`Truth`, or its seven values in field order, made a :class:`Truth` when
+        first read (a compiled model returns them as a tuple: at 1-sample blocks a
+        ``Truth`` built per block that nobody reads is a tenth of the model's time).
     """
 
-    voltage: NDArray[np.float64]
-    current: NDArray[np.float64]
-    truth: Truth
+    __slots__ = ('voltage', 'current', '_truth')
+
+    def __init__(self, voltage: NDArray[np.float64], current: NDArray[np.float64],
+                 truth: Truth | tuple[float, ...]) -> None:
+        self.voltage = voltage
+        self.current = current
+        self._truth = truth
+
+    @property
+    def truth(self) -> Truth:
+        """The external sensors and true values at the block's last sample."""
+        truth = self._truth
+        if truth.__class__ is not Truth:
+            truth = self._truth = Truth(*truth)
+        return truth
 
 
 class BenchModel(Protocol):

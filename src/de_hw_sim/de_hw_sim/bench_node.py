@@ -72,6 +72,7 @@ its recorder has drained, and would see an early exit as a failed child.
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import math
 import sys
@@ -94,6 +95,7 @@ from de_node_common.topics import CURRENT
 from de_node_common.topics import LOAD
 from de_node_common.topics import TRUTH
 from de_node_common.topics import VOLTAGE
+import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
@@ -184,6 +186,12 @@ class BenchNode(Node):
         self._pub_current = self.create_publisher(SampleBlock, CURRENT, DATA_QOS)
         self._pub_truth = self.create_publisher(BenchTruth, TRUTH, DATA_QOS)
         self._pub_clock = self.create_publisher(ClockMsg, CLOCK, DATA_QOS)
+        # One message per topic, refilled per block (publish serialises it at once): a message
+        # built per block cost about 6 us each, a refill about 1 us.
+        self._msg_voltage = SampleBlock(sample_rate=self._clock_cfg.sample_rate)
+        self._msg_current = SampleBlock(sample_rate=self._clock_cfg.sample_rate)
+        self._msg_truth = BenchTruth()
+        self._msg_clock = ClockMsg()
         # Commands: the tagged reader attributes each to its publisher; the raw subscription
         # on the same topic wakes the bench (and is the data path where there is no reader).
         self._command_topic = self.resolve_topic_name(COMMAND)
@@ -661,7 +669,8 @@ class BenchNode(Node):
                 f'({trips} trip(s) so far)', throttle_duration_sec=1.0)
         first, last = self._blocks.advance()
         if self._lockstep:
-            self._pub_clock.publish(ClockMsg(clock=stamp_of(first + n, fs)))
+            self._msg_clock.clock = stamp_of(first + n, fs)
+            self._pub_clock.publish(self._msg_clock)
         if self.timing is not None:
             self.timing.started[last] = t_started
             self.timing.published[last] = time.monotonic()
@@ -687,14 +696,24 @@ class BenchNode(Node):
     def _publish_block(self, out, first: int, last: int) -> None:
         fs = self._clock_cfg.sample_rate
         t = out.truth
-        truth = BenchTruth(
-            last_index=last, displacement=t.displacement, strain=t.strain, force=t.force,
-            capacitance=t.capacitance, charge=t.charge, energy=t.energy, voltage_p=t.voltage_p)
+        truth = self._msg_truth
+        truth.last_index = last
+        truth.displacement = t.displacement
+        truth.strain = t.strain
+        truth.force = t.force
+        truth.capacitance = t.capacitance
+        truth.charge = t.charge
+        truth.energy = t.energy
+        truth.voltage_p = t.voltage_p
         truth.header.stamp = stamp_of(last, fs, self._offset_ns)
         self._pub_truth.publish(truth)
-        for pub, data in ((self._pub_voltage, out.voltage), (self._pub_current, out.current)):
-            block = SampleBlock(first_index=first, sample_rate=fs, data=data.tolist())
-            block.header.stamp = stamp_of(first, fs, self._offset_ns)
+        stamp = stamp_of(first, fs, self._offset_ns)
+        for pub, block, data in ((self._pub_voltage, self._msg_voltage, out.voltage),
+                                 (self._pub_current, self._msg_current, out.current)):
+            block.header.stamp = stamp
+            block.first_index = first
+            # float64[] is an array.array('d'): filled from the samples' bytes, not per value
+            block.data = array.array('d', np.asarray(data, dtype=np.float64).tobytes())
             pub.publish(block)
 
     @property

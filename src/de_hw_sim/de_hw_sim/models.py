@@ -28,11 +28,13 @@ import math
 
 from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
+from numpy.typing import NDArray
 
 from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
+from de_hw_sim.bench_model import Truth
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.rc_load import RcLoadBench
 from de_hw_sim.rc_load import RcLoadConfig
@@ -76,6 +78,17 @@ UNMEASURED_TRUTH = {('rc', 'ideal'): frozenset({'displacement', 'strain', 'force
                     ('stack', 'flyback'): frozenset()}
 
 
+TRUTH_FIELDS = tuple(f.name for f in dataclasses.fields(Truth))
+
+
+def _all_finite(data: NDArray[np.float64]) -> bool:
+    """True if every sample is finite (a finite sum of squares says so; else the samples do)."""
+    # A NaN or an infinity makes the sum of squares NaN or infinite; only finite samples
+    # beyond 1e154 overflow it (numpy warns of the overflow), and those the elementwise test
+    # clears. One dot product costs a third of np.isfinite(...).all() on a short block.
+    return math.isfinite(data.dot(data)) or bool(np.isfinite(data).all())
+
+
 def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> list[str]:
     """
     What in a simulated block is not finite: ``voltage``, ``current`` or ``truth.<field>``.
@@ -84,9 +97,10 @@ def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> li
     :returns: the names of the offending signals, empty when the block may be published.
     """
     bad = [name for name, data in (('voltage', out.voltage), ('current', out.current))
-           if not np.all(np.isfinite(data))]
-    bad += [f'truth.{f.name}' for f in dataclasses.fields(out.truth)
-            if f.name not in unmeasured and not math.isfinite(getattr(out.truth, f.name))]
+           if not _all_finite(data)]
+    truth = out.truth
+    bad += [f'truth.{name}' for name in TRUTH_FIELDS
+            if name not in unmeasured and not math.isfinite(getattr(truth, name))]
     return bad
 
 

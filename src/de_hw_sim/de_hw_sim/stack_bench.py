@@ -73,13 +73,17 @@ per sample, so the stream does not depend on the block length) and one for the t
 Speed: the per-sample loop runs in :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba
 (cached on disk; the readable model classes are its reference, to the last bit on this
 machine, ``test_stack_kernel.py``) or, without numba, as its pure-Python original
-(:attr:`StackFlybackBench.kernel` says which). The noise is drawn ahead in chunks of
-1024 samples, the same stream as drawn block by block. Measured (``./de benchmark --only
-cores``, VOLTAGE 2 kV, 2-core machine): about 100x the 20 kHz rate in 20-sample blocks (6x
-before the kernel) and 11-12x in 1-sample blocks (2.3x), where the per-block Python is the
-cost: about 4 us per block, of which the kernel call (numba's dispatch of 15 arguments and the
-sample) 1.3 us, the ``Truth`` and ``BlockOutput`` dataclasses (slotted, not frozen) ~1 us,
-the checks and the two output arrays 0.7 us.
+(:attr:`StackFlybackBench.kernel` says which). The noise of both generators is drawn ahead in
+chunks of 1024 pairs into one buffer, the same streams as drawn block by block. At 1-sample
+blocks the per-block Python around the kernel is the cost, so a block is one kernel call of
+four arrays and the command (the workspace holds parameters, state, counters, noise cursors
+and drive; every check and the noise top-up are statuses of the kernel), two output arrays
+and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth`` is built when first read.
+Per 1-sample block (VOLTAGE 2 kV, CPU time on the 2-core machine, /tmp timing loops): about
+2.1 us, of which the kernel call 1.1 us (its sample 0.45 us), the outputs 0.4 us; before,
+3.8 us (the call of 15 arguments alone 1.3 us, ``Truth`` and ``BlockOutput`` 0.45 us, the
+Python checks and noise cursors 0.8 us). ``./de benchmark --only cores``: see
+docs/BENCHMARK.md.
 """
 
 from __future__ import annotations
@@ -97,7 +101,6 @@ from de_hw_sim import stack_kernel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
-from de_hw_sim.bench_model import Truth
 from de_hw_sim.checks import check_block_inputs
 from de_hw_sim.checks import require_count
 from de_hw_sim.checks import require_non_negative
@@ -225,34 +228,27 @@ class StackFlybackBench:
             if cfg.initial_voltage > 0.0:
                 eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
         q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
-        params = stack_kernel.parameters(
-            cfg.stack, cfg.flyback, sample_time=self._dt, substeps=self.substeps,
-            held=self.held, drive_time_constant=cfg.drive.time_constant,
-            voltage_noise=cfg.voltage_noise, current_noise=cfg.current_noise,
-            displacement_noise=cfg.displacement_noise, force_noise=cfg.force_noise)
-        state = stack_kernel.initial_state(eps0, q0, eps0)
-        drive = [float(v) for v in (*cfg.drive.step_times, *cfg.drive.step_strains)]
+        w = stack_kernel.workspace(
+            cfg.stack, cfg.flyback, cfg.drive, sample_time=self._dt, substeps=self.substeps,
+            held=self.held, load_range=self._load_range, voltage_noise=cfg.voltage_noise,
+            current_noise=cfg.current_noise, displacement_noise=cfg.displacement_noise,
+            force_noise=cfg.force_noise, eps=eps0, charge=q0)
         if compiled:
             self._run = stack_kernel.run_block
-            self._params = np.array(params)
-            self._st = np.array(state)
-            self._drive = np.array(drive)
+            self._w = np.array(w)
             self._buffer = np.ravel
         else:
             self._run = stack_kernel.run_block.py_func
-            self._params, self._st, self._drive = params, state, drive
+            self._w = w
             self._buffer = _as_list
-        self._signal_noise = cfg.voltage_noise > 0.0 or cfg.current_noise > 0.0
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self._signal_rng = np.random.default_rng(signal_seed)
         self._sensor_rng = np.random.default_rng(sensor_seed)
-        # Standard normals drawn ahead in chunks, consumed in stream order: the same numbers
-        # as drawing each block's own (the generator does not depend on how it is split).
-        self._noise = self._buffer(np.empty(0))
-        self._noise_at = self._noise_pairs = 0  # the next sample's pair in _noise, its pairs
-        self._sensor = self._buffer(np.empty(0))
-        self._sensor_at = self._sensor_pairs = 0  # the next block's pair in _sensor, its pairs
-        self.sample_index = 0  # stream index of the next sample
+        # Standard normals of both generators drawn ahead in chunks into one buffer, consumed
+        # in stream order from the cursors in the workspace: the same numbers as drawing each
+        # block's own (a generator does not depend on how it is split). Empty at first: the
+        # first block tops it up.
+        self._normals = self._buffer(np.empty(0))
 
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
@@ -266,42 +262,54 @@ class StackFlybackBench:
         :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
             block's last sample.
         """
-        check_block_inputs('stack', n_samples, load_force, self._load_range)
-        n = int(n_samples)
-        if self._signal_noise and self._noise_at + n > self._noise_pairs:
-            self._noise, self._noise_pairs = self._refill(
-                self._noise, self._noise_at, self._noise_pairs, self._signal_rng, n)
-            self._noise_at = 0
-        if self._sensor_at == self._sensor_pairs:
-            self._sensor, self._sensor_pairs = self._refill(
-                self._sensor, self._sensor_at, self._sensor_pairs, self._sensor_rng, 1)
-            self._sensor_at = 0
-        v_out = np.empty(n)
-        i_out = np.empty(n)
-        out = self._run(n, int(command.mode), int(command.power), float(command.voltage),
-                        float(command.peak_current), float(load_force), self._params,
-                        self._st, self._drive, v_out, i_out, self._noise, self._noise_at,
-                        self._sensor, self._sensor_at)
-        if out[0] != _OK:
-            raise self._error(out[0], out[1:], command, load_force)
-        if self._signal_noise:
-            self._noise_at += n
-        self._sensor_at += 1
-        self.sample_index += n
-        return BlockOutput(v_out, i_out, Truth(*out[1:]))
+        if n_samples.__class__ is not int or n_samples < 1:
+            check_block_inputs('stack', n_samples, load_force, self._load_range)
+            n_samples = int(n_samples)  # an integer type of numpy's
+        v_out = np.empty(n_samples)
+        i_out = np.empty(n_samples)
+        status, truth = self._run(n_samples, command.mode, command.power, command.voltage,
+                                  command.peak_current, float(load_force), self._w,
+                                  self._normals, v_out, i_out)
+        while status != _OK:  # the noise to top up (rare: every 1024 samples), or an error
+            self._recover(status, truth, command, n_samples, load_force)
+            status, truth = self._run(n_samples, command.mode, command.power, command.voltage,
+                                      command.peak_current, float(load_force), self._w,
+                                      self._normals, v_out, i_out)
+        return BlockOutput(v_out, i_out, truth)
 
-    def _refill(self, buffer, at: int, end: int, rng: np.random.Generator, pairs: int):
-        """
-        The pairs ``at`` .. ``end`` of ``buffer``, then at least ``pairs`` fresh ones.
+    def _recover(self, status: int, values: tuple[float, ...], command: Command,
+                 n_samples: int, load_force: float) -> None:
+        """Top up the noise stream the kernel asks for, or raise the error of its status."""
+        if status == stack_kernel.NOISE_SHORT:
+            self._top_up(signal=n_samples)
+        elif status == stack_kernel.SENSOR_SHORT:
+            self._top_up(sensor=1)
+        elif status == stack_kernel.BAD_BLOCK:
+            check_block_inputs('stack', n_samples, load_force, self._load_range)
+        else:
+            raise self._error(status, values, command, load_force)
 
-        :returns: the buffer and its number of pairs.
+    def _top_up(self, *, signal: int = 0, sensor: int = 0) -> None:
         """
-        drawn = max(pairs, _CHUNK)
-        fresh = self._buffer(rng.standard_normal((drawn, 2)))
-        rest = buffer[2 * at:]
-        if isinstance(fresh, np.ndarray):
-            return np.concatenate((rest, fresh)), end - at + drawn
-        return rest + fresh, end - at + drawn
+        Keep each stream's pairs from its cursor on, and draw at least ``signal`` (``sensor``)
+        fresh pairs of the signal (sensor) generator after them; the cursors follow.
+        """
+        w = self._w
+        streams = []
+        for at, rng, pairs in ((stack_kernel.C_NOISE_AT, self._signal_rng, signal),
+                               (stack_kernel.C_SENSOR_AT, self._sensor_rng, sensor)):
+            kept = self._normals[2 * int(w[at]):2 * int(w[at + 1])]
+            if pairs:
+                fresh = self._buffer(rng.standard_normal((max(pairs, _CHUNK), 2)))
+                kept = (np.concatenate((kept, fresh)) if isinstance(fresh, np.ndarray)
+                        else kept + fresh)
+            streams.append(kept)
+        signal_pairs = len(streams[0]) // 2
+        w[stack_kernel.C_NOISE_AT] = 0.0
+        w[stack_kernel.C_NOISE_END] = w[stack_kernel.C_SENSOR_AT] = float(signal_pairs)
+        w[stack_kernel.C_SENSOR_END] = float(signal_pairs + len(streams[1]) // 2)
+        self._normals = (np.concatenate(streams) if isinstance(streams[0], np.ndarray)
+                         else streams[0] + streams[1])
 
     def _error(self, status: int, values: tuple[float, ...], command: Command,
                load_force: float) -> BenchModelError:
@@ -328,32 +336,37 @@ class StackFlybackBench:
     @property
     def state(self) -> NDArray[np.float64]:
         """Stack state at the next sample: [eps (1), eps_dot (1/s), eps_1 (1), q_p (C)]."""
-        st = self._st
-        return np.array([st[stack_kernel.S_EPS], st[stack_kernel.S_EPS_DOT],
-                         st[stack_kernel.S_EPS_1], st[stack_kernel.S_Q]], dtype=float)
+        w = self._w
+        return np.array([w[stack_kernel.S_EPS], w[stack_kernel.S_EPS_DOT],
+                         w[stack_kernel.S_EPS_1], w[stack_kernel.S_Q]], dtype=float)
+
+    @property
+    def sample_index(self) -> int:
+        """Stream index of the next sample."""
+        return int(self._w[stack_kernel.S_SAMPLE_INDEX])
 
     @property
     def packets(self) -> int:
         """Energy packets the converter completed so far."""
-        return int(self._st[stack_kernel.S_PACKETS])
+        return int(self._w[stack_kernel.S_PACKETS])
 
     @property
     def protection_events(self) -> int:
         """Over-voltage protection trips of the power stage so far (module doc)."""
-        return int(self._st[stack_kernel.S_PROTECTION_EVENTS])
+        return int(self._w[stack_kernel.S_PROTECTION_EVENTS])
 
     @property
     def protection_energy(self) -> float:
         """Energy the over-voltage protection took out of C_p so far, J."""
-        return float(self._st[stack_kernel.S_PROTECTION_ENERGY])
+        return float(self._w[stack_kernel.S_PROTECTION_ENERGY])
 
     @property
     def energy(self) -> float:
         """Field energy U_c,diel at the next sample, J (stack Eq. 11)."""
-        st = self._st
+        w = self._w
         stack = self.config.stack
-        c_p = stack.c_p0 / (1.0 - st[stack_kernel.S_EPS]) ** stack.kappa
-        return float(0.5 * st[stack_kernel.S_Q] ** 2 / c_p)
+        c_p = stack.c_p0 / (1.0 - w[stack_kernel.S_EPS]) ** stack.kappa
+        return float(0.5 * w[stack_kernel.S_Q] ** 2 / c_p)
 
 
 

@@ -12,15 +12,23 @@ the readable model; this is the same arithmetic in the same operation order on p
 (no ``fastmath``: no reassociation, no fused multiply-adds), tested against them.
 
 Compiled, the arguments are numpy arrays; the pure-Python original (``run_block.py_func``)
-takes lists alike. The helpers are ``register_jitable``: compiled inline into
-:func:`run_block`, plain functions in its ``py_func``. The machine code is cached on disk
-beside this module (``cache=True``): the first process on a machine compiles it (a few
-seconds), later ones load it. :data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the
-bench then runs ``py_func`` and says so (:attr:`de_hw_sim.stack_bench.StackFlybackBench.kernel`).
+takes lists for ``w`` and ``normals`` (numpy arrays for the outputs). The helpers are
+``register_jitable``: compiled inline into :func:`run_block`, plain functions in its
+``py_func``. The machine code is cached on disk beside this module (``cache=True``): the first
+process on a machine compiles it (a few seconds), later ones load it.
+:data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the bench then
+runs ``py_func`` and says so (:attr:`de_hw_sim.stack_bench.StackFlybackBench.kernel`).
 
-Layouts: ``p`` the constant parameters (:func:`parameters`, indices ``P_*``), ``st`` the
-stack's state, the converter's packet state and its counters (:func:`initial_state`, indices
-``S_*``, updated in place).
+One call per block, of few arguments: at 1-sample blocks numba's dispatch is a third of the
+cost, the more so the more arguments (15, before: ~1 us; now 10: ~0.6 us, CPU time). The
+workspace ``w`` (:func:`workspace`) holds the constant parameters (indices ``P_*``), the
+stack's state, the converter's packet state and its counters (``S_*``, updated in place), the
+noise cursors (``C_*``) and the drive (``W_DRIVE*``); ``normals`` holds both noise streams,
+``v_out`` and ``i_out`` take the measured samples, and the truth comes back as a tuple of
+floats. Whatever can fail comes back as a status, which
+:class:`de_hw_sim.stack_bench.StackFlybackBench` turns into the readable models' errors. The
+GIL is kept (no ``nogil``): the nodes run in one thread, and releasing it cost ~0.1 us a
+call.
 """
 
 from __future__ import annotations
@@ -33,32 +41,45 @@ from de_node_common.jit import njit
 from de_node_common.jit import register_jitable
 
 from de_hw_sim.flyback import FlybackConfig
+from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack import StackCoefficients
 from de_hw_sim.stack import StackConfig
 
 
-# Indices of ``p``, the constant parameters (:func:`parameters`): the stack's flattened
-# coefficients (de_hw_sim.stack.StackCoefficients), the sample timing, the drive, the
-# sensors' noise and the flyback's parameters (de_hw_sim.flyback.FlybackConfig).
+# The workspace ``w``, one float64 array (:func:`workspace`): the constant parameters, the state,
+# the noise cursors and the drive, so that a block is one call of few arguments.
+# Its constant parameters (indices ``P_*``, :func:`parameters`): the stack's flattened
+# coefficients (de_hw_sim.stack.StackCoefficients), the sample timing, the drive, the sensors'
+# noise, the flyback's parameters (de_hw_sim.flyback.FlybackConfig) and the load range taken.
 (P_Y3, P_ETA_E, P_E1, P_E1_OVER_ETA1, P_GAMMA1, P_INV_TAU, P_KAPPA, P_EL_OVER_V, P_INV_AREA,
  P_C_P0, P_R_S, P_DT, P_INV_DT, P_H, P_SUBSTEPS, P_HELD, P_OMEGA, P_AREA0, P_MASS_Z0, P_Z0,
  P_VOLTAGE_NOISE, P_CURRENT_NOISE, P_SIGNAL_NOISE, P_DISPLACEMENT_NOISE, P_FORCE_NOISE,
  P_MAGNETIZING_INDUCTANCE, P_INPUT_VOLTAGE, P_TURNS_RATIO, P_MAX_ENERGY, P_MAX_VOLTAGE,
  P_HYSTERESIS_BAND, P_VOLTAGE_MODE_PEAK_CURRENT, P_MAX_PEAK_CURRENT, P_PROTECTION_BAND,
- P_PROTECTION_PEAK_CURRENT) = range(35)
-# Indices of ``st``, the state (:func:`initial_state`): eps (1), eps_dot (1/s), eps_1 (1),
+ P_PROTECTION_PEAK_CURRENT, P_LOAD_LOW, P_LOAD_HIGH) = range(37)
+# Its state (indices ``S_*``, :func:`initial_state`): eps (1), eps_dot (1/s), eps_1 (1),
 # q_p (C); the drive's reference (1) and the samples advanced (held); the packet in progress:
 # phase, direction, its I_m,max (A); the hysteresis (+1 / 0 / -1), the protection (1 while
-# discharging); the counters of de_hw_sim.flyback.FlybackConverter.
+# discharging); the counters of de_hw_sim.flyback.FlybackConverter; the stream index of the
+# next sample.
 (S_EPS, S_EPS_DOT, S_EPS_1, S_Q, S_REFERENCE, S_SAMPLES, S_PHASE, S_DIRECTION, S_PEAK,
  S_HYSTERESIS, S_PROTECTING, S_PACKETS, S_PROTECTION_EVENTS, S_PROTECTION_ENERGY,
- S_WINDING_ENERGY, S_LOSS_ENERGY, S_CAPACITOR_ENERGY) = range(17)
+ S_WINDING_ENERGY, S_LOSS_ENERGY, S_CAPACITOR_ENERGY, S_SAMPLE_INDEX) = range(37, 55)
+# Its noise cursors in ``normals`` (pair indices): the signal stream's next pair and its end,
+# the sensor stream's next pair and its end.
+C_NOISE_AT, C_NOISE_END, C_SENSOR_AT, C_SENSOR_END = range(55, 59)
+# Its drive (held): the number of steps m, then m step times (s), then m strains (1).
+W_DRIVE_STEPS = 59
+W_DRIVE = 60
 # run_block's status (its first return value)
 OK = 0
 STRAIN_OUT_OF_RANGE = 1  # the free stack left (STRAIN_MIN, STRAIN_MAX): (eps, charge) follow
 HELD_NOT_FINITE = 2  # the held stack's state is not finite: (eps, eps_dot, eps_1, q) follow
 BAD_MODE = 3  # the command mode is neither VOLTAGE nor POWER
 PEAK_TOO_HIGH = 4  # the peak current exceeds max_peak_current: (peak) follows
+BAD_BLOCK = 5  # fewer than 1 sample, or a load force not finite or outside the range taken
+NOISE_SHORT = 6  # the signal stream holds fewer than n pairs: top it up, call again
+SENSOR_SHORT = 7  # the sensor stream holds no pair: top it up, call again
 
 _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase (flyback)
 _TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this (flyback)
@@ -149,64 +170,72 @@ def _packet(v_p, peak, direction, p):
     return -x, du / ((v - r * x) * x)
 
 
-@njit(cache=True, nogil=True, error_model='numpy')
-def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i_out,  # noqa: C901
-              noise, noise_at, sensor, sensor_at):
+@njit(cache=True, error_model='numpy')
+def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C901
+              v_out, i_out):
     """
-    Advance the bench ``n`` samples under one command, in place on ``st``.
+    Advance the bench ``n`` samples under one command, in place on the workspace ``w``.
 
-    :param n: samples, >= 1.
+    :param n: samples (>= 1, else ``BAD_BLOCK``).
     :param mode: ``MODE_VOLTAGE`` or ``MODE_POWER``.
     :param power: +1 / 0 / -1 (POWER).
     :param v_set: commanded v*, V (VOLTAGE).
     :param peak_current: I_m,max, A (0 in VOLTAGE: the configured default).
-    :param force: external load force, N, tension positive (free mechanics).
-    :param p: parameters (:func:`parameters`).
-    :param st: state (:func:`initial_state`), updated.
-    :param drive: the drive's step times (s) then its strains (1), 2 m values (held).
-    :param v_out: measured terminal voltage per sample, V, written.
-    :param i_out: measured terminal current per sample, A, written.
-    :param noise: standard normal pairs (voltage, current) per sample, flat.
-    :param noise_at: the pair of this block's first sample.
-    :param sensor: standard normal pairs (displacement, force) per block, flat.
-    :param sensor_at: this block's pair.
-    :returns: (status, displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J),
-        v_p (V)) with the truth at the last sample; on an error status the values named
-        beside it (module constants) instead.
+    :param force: external load force, N, tension positive (free mechanics); finite and within
+        ``[w[P_LOAD_LOW], w[P_LOAD_HIGH]]``, else ``BAD_BLOCK``.
+    :param w: the workspace (:func:`workspace`): parameters, state (updated), noise cursors
+        (advanced) and drive.
+    :param normals: standard normals, flat: the signal stream's pairs (voltage, current), one
+        per sample, and the sensor stream's pairs (displacement, force), one per block, each
+        between its cursors in ``w``.
+    :param v_out: measured terminal voltage per sample, V, n values written.
+    :param i_out: measured terminal current per sample, A, n values written.
+    :returns: (status, (displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J),
+        v_p (V))) with the truth at the last sample; on an error status the values named
+        beside it (module constants) instead. Every status but ``OK``,
+        ``STRAIN_OUT_OF_RANGE`` and ``HELD_NOT_FINITE`` leaves ``w`` as it was.
     """
     nan = math.nan
+    if n < 1 or not (math.isfinite(force) and w[P_LOAD_LOW] <= force <= w[P_LOAD_HIGH]):
+        return BAD_BLOCK, (nan, nan, nan, nan, nan, nan, nan)
     if mode == MODE_VOLTAGE:
         if peak_current <= 0.0:
-            peak_current = p[P_VOLTAGE_MODE_PEAK_CURRENT]
+            peak_current = w[P_VOLTAGE_MODE_PEAK_CURRENT]
     elif mode != MODE_POWER:
-        return BAD_MODE, nan, nan, nan, nan, nan, nan, nan
-    if peak_current > p[P_MAX_PEAK_CURRENT]:
-        return PEAK_TOO_HIGH, peak_current, nan, nan, nan, nan, nan, nan
-    c_p0 = p[P_C_P0]
-    kappa = p[P_KAPPA]
-    r_s = p[P_R_S]
-    dt = p[P_DT]
-    inv_dt = p[P_INV_DT]
-    held = p[P_HELD] > 0.0
-    signal_noise = p[P_SIGNAL_NOISE] > 0.0
-    band = p[P_HYSTERESIS_BAND]
-    eps = st[S_EPS]
-    eps_dot = st[S_EPS_DOT]
-    eps_1 = st[S_EPS_1]
-    q = st[S_Q]
-    reference = st[S_REFERENCE]
-    samples = st[S_SAMPLES]
-    phase = st[S_PHASE]
-    direction = int(st[S_DIRECTION])
-    peak = st[S_PEAK]
-    hysteresis = int(st[S_HYSTERESIS])
-    protecting = st[S_PROTECTING] > 0.0
-    packets = st[S_PACKETS]
-    protection_events = st[S_PROTECTION_EVENTS]
-    protection_energy = st[S_PROTECTION_ENERGY]
-    winding_energy = st[S_WINDING_ENERGY]
-    loss_energy = st[S_LOSS_ENERGY]
-    capacitor_energy = st[S_CAPACITOR_ENERGY]
+        return BAD_MODE, (nan, nan, nan, nan, nan, nan, nan)
+    if peak_current > w[P_MAX_PEAK_CURRENT]:
+        return PEAK_TOO_HIGH, (peak_current, nan, nan, nan, nan, nan, nan)
+    signal_noise = w[P_SIGNAL_NOISE] > 0.0
+    noise_at = int(w[C_NOISE_AT])
+    if signal_noise and noise_at + n > int(w[C_NOISE_END]):
+        return NOISE_SHORT, (nan, nan, nan, nan, nan, nan, nan)
+    sensor_at = int(w[C_SENSOR_AT])
+    if sensor_at >= int(w[C_SENSOR_END]):
+        return SENSOR_SHORT, (nan, nan, nan, nan, nan, nan, nan)
+    c_p0 = w[P_C_P0]
+    kappa = w[P_KAPPA]
+    r_s = w[P_R_S]
+    dt = w[P_DT]
+    inv_dt = w[P_INV_DT]
+    held = w[P_HELD] > 0.0
+    band = w[P_HYSTERESIS_BAND]
+    eps = w[S_EPS]
+    eps_dot = w[S_EPS_DOT]
+    eps_1 = w[S_EPS_1]
+    q = w[S_Q]
+    reference = w[S_REFERENCE]
+    samples = w[S_SAMPLES]
+    phase = w[S_PHASE]
+    direction = int(w[S_DIRECTION])
+    peak = w[S_PEAK]
+    hysteresis = int(w[S_HYSTERESIS])
+    protecting = w[S_PROTECTING] > 0.0
+    packets = w[S_PACKETS]
+    protection_events = w[S_PROTECTION_EVENTS]
+    protection_energy = w[S_PROTECTION_ENERGY]
+    winding_energy = w[S_WINDING_ENERGY]
+    loss_energy = w[S_LOSS_ENERGY]
+    capacitor_energy = w[S_CAPACITOR_ENERGY]
     status = OK
     eps_last = q_last = c_last = cell = force
     bad0 = bad1 = bad2 = bad3 = nan
@@ -219,19 +248,20 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
             c_last = c_p
             if held:  # the load cell's reaction (HeldStackIntegrator.load_force), N
                 s = 1.0 - eps
-                sigma_act = (p[P_EL_OVER_V] * q * q * s ** kappa - p[P_Y3] * (1.0 / s - s * s)
-                             - p[P_ETA_E] * eps_dot - p[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
-                w = p[P_OMEGA]
-                cell = (sigma_act * p[P_AREA0] / s
-                        - p[P_MASS_Z0] * (w * w * (reference - eps) - 2.0 * w * eps_dot))
+                sigma_act = (w[P_EL_OVER_V] * q * q * s ** kappa - w[P_Y3] * (1.0 / s - s * s)
+                             - w[P_ETA_E] * eps_dot - w[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
+                omega = w[P_OMEGA]
+                cell = (sigma_act * w[P_AREA0] / s
+                        - w[P_MASS_Z0] * (omega * omega * (reference - eps)
+                                          - 2.0 * omega * eps_dot))
         # --- the converter over the sample (FlybackConverter.sample) ---
         inv_c = 1.0 / c_p
-        q_limit = math.sqrt(2.0 * p[P_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
-        q_volt = p[P_MAX_VOLTAGE] * c_p
+        q_limit = math.sqrt(2.0 * w[P_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
+        q_volt = w[P_MAX_VOLTAGE] * c_p
         if q_volt < q_limit:
             q_limit = q_volt
         q_trip = q_limit * _TRIP
-        q_release = q_limit - p[P_PROTECTION_BAND] * c_p
+        q_release = q_limit - w[P_PROTECTION_BAND] * c_p
         q_set = v_set * c_p
         qc = q0
         t = 0.0
@@ -249,7 +279,7 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
                     protection_events += 1.0
                 if protecting:
                     d = -1
-                    peak = p[P_PROTECTION_PEAK_CURRENT]
+                    peak = w[P_PROTECTION_PEAK_CURRENT]
                 else:
                     if mode == MODE_POWER:
                         d = power
@@ -273,7 +303,7 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
                 direction = d
                 phase = 0.0
             d = direction
-            i, period = _packet(v_now, peak, d, p)
+            i, period = _packet(v_now, peak, d, w)
             if math.isinf(period):  # stall: exponential through R_s over the rest
                 q_end = qc * math.exp(-remaining * inv_c / r_s)
                 du = 0.5 * (qc * qc - q_end * q_end) * inv_c
@@ -316,7 +346,7 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
             loss_energy += r_s * i * i * use
             t += use
             qc += dq
-            packet_energy = 0.5 * p[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5)
+            packet_energy = 0.5 * w[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5)
             winding_energy += d * packet_energy * use / period
             phase_new = phase + use / period
             if abort:
@@ -331,7 +361,7 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
         i = (qc - q0) * inv_dt  # sample average, A
         # --- the stack over the sample ---
         if held:
-            e, v, e1, qn = _held(eps - reference, eps_dot, eps_1, q, i, p)
+            e, v, e1, qn = _held(eps - reference, eps_dot, eps_1, q, i, w)
             if not (math.isfinite(e) and math.isfinite(v) and math.isfinite(e1)
                     and math.isfinite(qn)):
                 status = HELD_NOT_FINITE
@@ -343,13 +373,14 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
             eps_1 = e1
             q = qn
             t_next = samples * dt  # the reference over the next sample (DriveConfig)
-            m_steps = len(drive) // 2
-            reference = drive[m_steps]
+            m_steps = int(w[W_DRIVE_STEPS])
+            strains = W_DRIVE + m_steps
+            reference = w[strains]
             for s_k in range(m_steps):
-                if t_next + 1e-12 >= drive[s_k]:
-                    reference = drive[m_steps + s_k]
+                if t_next + 1e-12 >= w[W_DRIVE + s_k]:
+                    reference = w[strains + s_k]
         else:
-            x0, x1, x2, x3 = _rk4_free(eps, eps_dot, eps_1, q, i, force, p)
+            x0, x1, x2, x3 = _rk4_free(eps, eps_dot, eps_1, q, i, force, w)
             if not _STRAIN_MIN < x0 < _STRAIN_MAX:  # also False for NaN
                 status = STRAIN_OUT_OF_RANGE
                 bad0, bad1 = x0, x3
@@ -360,105 +391,107 @@ def run_block(n, mode, power, v_set, peak_current, force, p, st, drive, v_out, i
             q = x3
         v_j = 0.5 * (q0 + q) / c_p + r_s * i  # stack Eq. (12), sample average
         if signal_noise:
-            v_j = v_j + p[P_VOLTAGE_NOISE] * noise[2 * (noise_at + j)]
-            i = i + p[P_CURRENT_NOISE] * noise[2 * (noise_at + j) + 1]
+            v_j = v_j + w[P_VOLTAGE_NOISE] * normals[2 * (noise_at + j)]
+            i = i + w[P_CURRENT_NOISE] * normals[2 * (noise_at + j) + 1]
         i_out[j] = i
         v_out[j] = v_j
-    st[S_EPS] = eps
-    st[S_EPS_DOT] = eps_dot
-    st[S_EPS_1] = eps_1
-    st[S_Q] = q
-    st[S_REFERENCE] = reference
-    st[S_SAMPLES] = samples
-    st[S_PHASE] = phase
-    st[S_DIRECTION] = direction
-    st[S_PEAK] = peak
-    st[S_HYSTERESIS] = hysteresis
-    st[S_PROTECTING] = 1.0 if protecting else 0.0
-    st[S_PACKETS] = packets
-    st[S_PROTECTION_EVENTS] = protection_events
-    st[S_PROTECTION_ENERGY] = protection_energy
-    st[S_WINDING_ENERGY] = winding_energy
-    st[S_LOSS_ENERGY] = loss_energy
-    st[S_CAPACITOR_ENERGY] = capacitor_energy
+    w[S_EPS] = eps
+    w[S_EPS_DOT] = eps_dot
+    w[S_EPS_1] = eps_1
+    w[S_Q] = q
+    w[S_REFERENCE] = reference
+    w[S_SAMPLES] = samples
+    w[S_PHASE] = phase
+    w[S_DIRECTION] = direction
+    w[S_PEAK] = peak
+    w[S_HYSTERESIS] = hysteresis
+    w[S_PROTECTING] = 1.0 if protecting else 0.0
+    w[S_PACKETS] = packets
+    w[S_PROTECTION_EVENTS] = protection_events
+    w[S_PROTECTION_ENERGY] = protection_energy
+    w[S_WINDING_ENERGY] = winding_energy
+    w[S_LOSS_ENERGY] = loss_energy
+    w[S_CAPACITOR_ENERGY] = capacitor_energy
     if status != OK:
-        return status, bad0, bad1, bad2, bad3, nan, nan, nan
-    z0 = p[P_Z0]
-    displacement = eps_last * z0 + p[P_DISPLACEMENT_NOISE] * sensor[2 * sensor_at]
-    measured_force = cell + p[P_FORCE_NOISE] * sensor[2 * sensor_at + 1]
-    return (OK, displacement, displacement / z0, measured_force, c_last, q_last,
-            0.5 * q_last * q_last / c_last, q_last / c_last)
+        return status, (bad0, bad1, bad2, bad3, nan, nan, nan)
+    w[S_SAMPLE_INDEX] += n
+    if signal_noise:
+        w[C_NOISE_AT] = noise_at + n
+    w[C_SENSOR_AT] = sensor_at + 1
+    z0 = w[P_Z0]
+    displacement = eps_last * z0 + w[P_DISPLACEMENT_NOISE] * normals[2 * sensor_at]
+    measured_force = cell + w[P_FORCE_NOISE] * normals[2 * sensor_at + 1]
+    return OK, (displacement, displacement / z0, measured_force, c_last, q_last,
+                0.5 * q_last * q_last / c_last, q_last / c_last)
 
 
-def parameters(
-    stack: StackConfig, flyback: FlybackConfig, *, sample_time: float, substeps: int,
-    held: bool, drive_time_constant: float, voltage_noise: float, current_noise: float,
-    displacement_noise: float, force_noise: float,
+def workspace(
+    stack: StackConfig, flyback: FlybackConfig, drive: DriveConfig, *, sample_time: float,
+    substeps: int, held: bool, load_range: tuple[float, float], voltage_noise: float,
+    current_noise: float, displacement_noise: float, force_noise: float, eps: float,
+    charge: float,
 ) -> list[float]:
     """
-    The constant parameters ``p`` of :func:`run_block`, as a list (indices ``P_*``).
+    The workspace ``w`` of :func:`run_block`: the stack at rest, the converter idle, counters
+    and noise cursors zero (module doc, indices ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``).
 
     :param stack: the transducer.
     :param flyback: the power stage.
+    :param drive: the drive of the held mechanics (its steps; tau_d).
     :param sample_time: sample period T, s.
     :param substeps: steps per sample, >= 1.
     :param held: the drive holds the strain (mechanics blocked or position).
-    :param drive_time_constant: tau_d of the drive, s (held).
+    :param load_range: the external load forces taken, N (lowest, highest).
     :param voltage_noise: RMS noise of the measured terminal voltage, V.
     :param current_noise: RMS noise of the measured terminal current, A.
     :param displacement_noise: RMS noise of the laser, m.
     :param force_noise: RMS noise of the load cell, N.
+    :param eps: compression strain at t = 0, 1 (also the drive's first reference, held).
+    :param charge: q_p at t = 0, C.
     """
     k = StackCoefficients(stack)
-    p = [0.0] * (P_PROTECTION_PEAK_CURRENT + 1)
-    p[P_Y3] = k.y3
-    p[P_ETA_E] = k.eta_e
-    p[P_E1] = k.e1
-    p[P_E1_OVER_ETA1] = k.e1_over_eta1
-    p[P_GAMMA1] = k.gamma1
-    p[P_INV_TAU] = k.inv_tau
-    p[P_KAPPA] = k.kappa
-    p[P_EL_OVER_V] = k.el_over_v
-    p[P_INV_AREA] = k.inv_area
-    p[P_C_P0] = stack.c_p0
-    p[P_R_S] = float(stack.r_s)
-    p[P_DT] = sample_time
-    p[P_INV_DT] = 1.0 / sample_time
-    p[P_H] = sample_time / substeps
-    p[P_SUBSTEPS] = float(substeps)
-    p[P_HELD] = 1.0 if held else 0.0
-    p[P_OMEGA] = 1.0 / drive_time_constant
-    p[P_AREA0] = stack.area0
-    p[P_MASS_Z0] = stack.mass * stack.z0
-    p[P_Z0] = stack.z0
-    p[P_VOLTAGE_NOISE] = voltage_noise
-    p[P_CURRENT_NOISE] = current_noise
-    p[P_SIGNAL_NOISE] = 1.0 if voltage_noise > 0.0 or current_noise > 0.0 else 0.0
-    p[P_DISPLACEMENT_NOISE] = displacement_noise
-    p[P_FORCE_NOISE] = force_noise
-    p[P_MAGNETIZING_INDUCTANCE] = flyback.magnetizing_inductance
-    p[P_INPUT_VOLTAGE] = flyback.input_voltage
-    p[P_TURNS_RATIO] = flyback.turns_ratio
-    p[P_MAX_ENERGY] = flyback.max_energy
-    p[P_MAX_VOLTAGE] = flyback.max_voltage
-    p[P_HYSTERESIS_BAND] = flyback.hysteresis_band
-    p[P_VOLTAGE_MODE_PEAK_CURRENT] = flyback.voltage_mode_peak_current
-    p[P_MAX_PEAK_CURRENT] = flyback.max_peak_current
-    p[P_PROTECTION_BAND] = flyback.protection_band
-    p[P_PROTECTION_PEAK_CURRENT] = flyback.protection_peak_current
-    return [float(v) for v in p]
-
-
-def initial_state(eps: float, charge: float, reference: float) -> list[float]:
-    """
-    The state ``st`` of :func:`run_block` at rest, idle, counters zero (indices ``S_*``).
-
-    :param eps: compression strain, 1.
-    :param charge: q_p, C.
-    :param reference: the drive's strain reference over the first sample, 1 (held).
-    """
-    st = [0.0] * (S_CAPACITOR_ENERGY + 1)
-    st[S_EPS] = float(eps)
-    st[S_Q] = float(charge)
-    st[S_REFERENCE] = float(reference)
-    return st
+    steps = len(drive.step_times)
+    w = [0.0] * (W_DRIVE + 2 * steps)
+    w[P_Y3] = k.y3
+    w[P_ETA_E] = k.eta_e
+    w[P_E1] = k.e1
+    w[P_E1_OVER_ETA1] = k.e1_over_eta1
+    w[P_GAMMA1] = k.gamma1
+    w[P_INV_TAU] = k.inv_tau
+    w[P_KAPPA] = k.kappa
+    w[P_EL_OVER_V] = k.el_over_v
+    w[P_INV_AREA] = k.inv_area
+    w[P_C_P0] = stack.c_p0
+    w[P_R_S] = stack.r_s
+    w[P_DT] = sample_time
+    w[P_INV_DT] = 1.0 / sample_time
+    w[P_H] = sample_time / substeps
+    w[P_SUBSTEPS] = substeps
+    w[P_HELD] = 1.0 if held else 0.0
+    w[P_OMEGA] = 1.0 / drive.time_constant
+    w[P_AREA0] = stack.area0
+    w[P_MASS_Z0] = stack.mass * stack.z0
+    w[P_Z0] = stack.z0
+    w[P_VOLTAGE_NOISE] = voltage_noise
+    w[P_CURRENT_NOISE] = current_noise
+    w[P_SIGNAL_NOISE] = 1.0 if voltage_noise > 0.0 or current_noise > 0.0 else 0.0
+    w[P_DISPLACEMENT_NOISE] = displacement_noise
+    w[P_FORCE_NOISE] = force_noise
+    w[P_MAGNETIZING_INDUCTANCE] = flyback.magnetizing_inductance
+    w[P_INPUT_VOLTAGE] = flyback.input_voltage
+    w[P_TURNS_RATIO] = flyback.turns_ratio
+    w[P_MAX_ENERGY] = flyback.max_energy
+    w[P_MAX_VOLTAGE] = flyback.max_voltage
+    w[P_HYSTERESIS_BAND] = flyback.hysteresis_band
+    w[P_VOLTAGE_MODE_PEAK_CURRENT] = flyback.voltage_mode_peak_current
+    w[P_MAX_PEAK_CURRENT] = flyback.max_peak_current
+    w[P_PROTECTION_BAND] = flyback.protection_band
+    w[P_PROTECTION_PEAK_CURRENT] = flyback.protection_peak_current
+    w[P_LOAD_LOW], w[P_LOAD_HIGH] = load_range
+    w[S_EPS] = eps
+    w[S_Q] = charge
+    w[S_REFERENCE] = eps
+    w[W_DRIVE_STEPS] = steps
+    w[W_DRIVE:W_DRIVE + steps] = drive.step_times
+    w[W_DRIVE + steps:] = drive.step_strains
+    return [float(v) for v in w]

@@ -29,8 +29,13 @@ def _best_rate(samples: int, fn: Callable[[], None], repeats: int = 3) -> float:
     return samples / best
 
 
-def _simulate(model, command, block: int, blocks: int) -> list:
-    return [model.simulate_block(command, block, 0.0) for _ in range(blocks)]
+def _simulate(model, command, block: int, blocks: int, *, keep: bool) -> list:
+    """``blocks`` blocks of ``block`` samples; their outputs if ``keep``, else none."""
+    if keep:
+        return [model.simulate_block(command, block, 0.0) for _ in range(blocks)]
+    for _ in range(blocks):
+        model.simulate_block(command, block, 0.0)
+    return []
 
 
 def measure_cores(session: BenchmarkSession) -> list[Row]:
@@ -92,18 +97,21 @@ def measure_cores(session: BenchmarkSession) -> list[Row]:
 
     # Stack: the converter's hysteresis control charging to 2 kV and holding (EKF observable).
     stack_samples = max(400, int(0.2 * scale * STACK_FS))
+    # Timed as the bench node runs it, each block's output dropped once used (kept, 4000
+    # blocks of 1 sample cost the allocator about 10 % more); the kept run feeds the EKFs.
     for block in (20, 1):
-        def stack_run(block=block) -> list:
+        def stack_run(block=block, keep=False) -> list:
             model = make_bench_model('stack', 'flyback', sample_rate=STACK_FS, seed=0,
                                      options=ModelOptions())
-            return _simulate(model, Command(voltage=2000.0), block, stack_samples // block)
+            return _simulate(model, Command(voltage=2000.0), block, stack_samples // block,
+                             keep=keep)
 
         session.log(f'cores: stack bench model, {block}-sample blocks ...')
-        stack_out = stack_run()
-        rate = _best_rate(stack_samples, stack_run, repeats=1 if block == 1 else 3)
+        stack_out = stack_run(keep=True)
+        rate = _best_rate(stack_samples, stack_run)
         rows.append(row(f'stack_bench_model_throughput_{block}', rate, 'samples/s', STACK_FS,
                         'input rate 20 kHz', low=20.0, on='ratio',
-                        note=f'{block}-sample blocks, VOLTAGE 2 kV'))
+                        note=f'{block}-sample blocks, VOLTAGE 2 kV, outputs dropped'))
     v20 = np.concatenate([o.voltage for o in stack_out])
     i20 = np.concatenate([o.current for o in stack_out])
     from de_self_sensing.ekf_filters import compiled_available
