@@ -1,14 +1,19 @@
 """
 Start-up: wall time from the start of a ``de_run`` process (a short rig, all its nodes in
-that process) to the first command that reaches the bench, heard by a subscriber in this
-process: the stack rig (``ekf_estimator``, numba cache empty, then warm) and the tube rig
-(``fft_estimator``), beside the smoke loop's start-up.
+that process) to the first command the bench receives, read from the bench's own log line
+(its wall stamp): the stack rig (``ekf_estimator``, numba cache empty, then warm) and the
+tube rig (``fft_estimator``), beside the smoke loop's start-up.
+
+Not heard by a subscriber here: a subscriber in another process must first be discovered,
+and on a loaded machine a rig of a few dozen lockstep blocks can finish before that, so that
+no command at all is heard (or a late one, and the time measures the discovery).
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+import re
 import subprocess
 import tempfile
 import time
@@ -24,57 +29,41 @@ from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunError
 
 TIMEOUT = 60.0  # s: a start-up longer than this fails the measurement
+# rcutils' default console format, set for the child so that its stamps can be read here
+CONSOLE_FORMAT = '[{severity}] [{time}] [{name}]: {message}'
+# the bench's line when it accepts its first command (de_hw_sim.bench_node: the commander,
+# the first node heard); {time} is the wall clock, as time.time() here
+FIRST_COMMAND = re.compile(r'\[\w+\] \[(\d+(?:\.\d+)?)\] \[(?:[^\]]*\.)?bench\]: commander: ')
 
 
 def first_command_after_start(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                               env: dict, scratch: Path) -> float:
     """
-    Start ``de_run`` of ``nodes`` in ``namespace`` and return the wall seconds from its
-    process start to the first ``command`` heard here (the bench hears it alike).
+    Run ``de_run`` of ``nodes`` in ``namespace`` and return the wall seconds from its process
+    start to the first command its bench received.
 
     :param duration: sim time of the run, s (long enough for a few blocks).
     :param env: the child's environment.
     :param scratch: where the parameter files go.
+    :raises RunError: the run failed, timed out, or its bench never took a command.
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-
-    from de_interfaces.msg import ActuatorCommand
-    from de_node_common.node_main import make_executor
-    from de_node_common.qos import DATA_QOS
-
     cmd = de_run_command(nodes, duration, namespace, scratch)
-    context = Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    executor = make_executor(context)
-    node = rclpy.create_node('startup_probe', context=context, namespace=namespace)
-    heard: list[float] = []
-    node.create_subscription(ActuatorCommand, 'command',
-                             lambda _: heard.append(time.monotonic()), DATA_QOS)
-    executor.add_node(node)
-    proc = None
+    env = {**env, 'RCUTILS_CONSOLE_OUTPUT_FORMAT': CONSOLE_FORMAT}
+    t0 = time.time()
     try:
-        executor.spin_once(timeout_sec=0.05)
-        t0 = time.monotonic()
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
-        while not heard and time.monotonic() - t0 < TIMEOUT and proc.poll() is None:
-            executor.spin_once(timeout_sec=0.01)
-        _, err = proc.communicate(timeout=TIMEOUT)
-        if proc.returncode != 0 or not heard:
-            tail = (err or '').strip().splitlines()[-1:] or ['no output']
-            raise RunError(f'start-up run of {namespace} (exit {proc.returncode}, '
-                           f'{len(heard)} commands heard): {tail[0]}')
-        return heard[0] - t0
-    finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        executor.remove_node(node)
-        node.destroy_node()
-        executor.shutdown()
-        rclpy.try_shutdown(context=context)
+        proc = subprocess.run(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                              text=True, timeout=TIMEOUT)
+    except subprocess.TimeoutExpired:
+        msg = f'start-up run of {namespace} took longer than {TIMEOUT:g} s'
+        raise RunError(msg) from None
+    lines = proc.stdout.splitlines()
+    stamps = [float(m.group(1)) for m in map(FIRST_COMMAND.match, lines) if m]
+    if proc.returncode != 0 or not stamps:
+        tail = lines[-1:] or ['no output']
+        msg = (f'start-up run of {namespace} (exit {proc.returncode}, '
+               f'{"a" if stamps else "no"} first command logged by its bench): {tail[0]}')
+        raise RunError(msg)
+    return stamps[0] - t0
 
 
 def measure_startup(session: BenchmarkSession) -> list[Row]:
