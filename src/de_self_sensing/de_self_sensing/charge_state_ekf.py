@@ -39,10 +39,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from de_node_common import jit
+from de_self_sensing import charge_state_kernel
 from de_self_sensing import stack_material as mat
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfEstimate
@@ -96,11 +99,16 @@ class ChargeStateEkf:
         charge, q_p,min, initial state and covariance, sample rate).
     :param charge_config: the charge state and the zeta schedule.
     :param params: the estimator's stack parameters (Table 1).
+    :param implementation: ``'reference'`` (the readable numpy recursion below),
+        ``'kernel'`` (:func:`de_self_sensing.charge_state_kernel.run_block`, compiled by numba
+        where available, within 1e-12 of the reference) or ``'auto'`` (the kernel if compiled,
+        else the reference).
     """
 
     def __init__(self, config: EkfConfig | None = None,
                  charge_config: ChargeStateConfig | None = None,
-                 params: StackParameters | None = None) -> None:
+                 params: StackParameters | None = None, *,
+                 implementation: Literal['auto', 'kernel', 'reference'] = 'auto') -> None:
         self.config = config if config is not None else EkfConfig()
         self.charge_config = charge_config if charge_config is not None else ChargeStateConfig()
         self.params = params if params is not None else StackParameters()
@@ -116,6 +124,17 @@ class ChargeStateEkf:
         self._since = math.inf  # s since the last misfit
         self.zeta = cfg.zeta_low
         self.misfit = 0.0  # the last block's misfit, in units of its noise
+        if implementation not in ('auto', 'kernel', 'reference'):
+            msg = f"implementation must be 'auto', 'kernel' or 'reference', got {implementation!r}"
+            raise EkfError(msg)
+        self.kernel = implementation == 'kernel' or (implementation == 'auto' and jit.AVAILABLE)
+        self._consts = np.array([
+            cfg.sample_time, cfg.measurement_noise, prm.kappa, prm.gamma1,
+            prm.youngs_modulus / 3.0, prm.eta_e, prm.e1, prm.e1 / prm.eta1,
+            1.0 / (prm.volume * prm.c_p0), 1.0 / prm.c_p0, self._a, self._b, self._q_charge,
+            cfg.zeta_low, cfg.zeta_high, cfg.zeta_switch_charge, ccfg.zeta_steady, ccfg.settle,
+            ccfg.charge_zeta, cfg.min_charge])
+        self._carry = np.zeros(5)
 
     def _zeta(self, charge: float) -> float:
         """Q's scaling for the next prediction (module docstring, item 3)."""
@@ -176,6 +195,14 @@ class ChargeStateEkf:
                                     cfg.measurement_noise)
         if self.misfit > self.charge_config.threshold:
             self._since = 0.0
+        if self.kernel:
+            carry = self._carry
+            carry[0], carry[1] = self._i_prev, self._since
+            charge_state_kernel.run_block(v - prm.r_s * i, i, self.x, self.P, carry,
+                                          self._consts, self._q_noise)
+            self._i_prev, self._since, self.zeta = float(carry[0]), float(carry[1]), float(
+                carry[2])
+            return self.estimate(bool(carry[4]), int(carry[3]))
         held = 0
         corrected = True
         for vk, ik in zip(v.tolist(), i.tolist()):

@@ -104,3 +104,21 @@ def test_reset_keeps_the_charge_and_a_gap_reanchors_it():
     assert resume.measured < 0.95 * truth[-1, 3]
     filt.x[0] = np.nan
     assert 'non-finite' in filt.diverged()
+
+
+def test_the_kernel_is_the_reference_recursion():
+    n = int(0.15 * FS)
+    t = np.arange(n) / FS
+    v, i, _ = simulate(charge_then_hold(n), np.where(t >= 0.1, 2.0, 0.0), seed=3)
+    i = i + CURRENT_NOISE * np.random.default_rng(3).standard_normal(n)
+    runs = {}
+    for impl in ('kernel', 'reference'):
+        filt = ChargeStateEkf(implementation=impl)
+        rows = []
+        for k in range(0, n, BLOCK):
+            e = filt.step_block(v[k:k + BLOCK], i[k:k + BLOCK])
+            rows.append(np.r_[filt.x, filt.P.ravel(), e.zeta, e.held_samples, e.observable])
+        runs[impl] = np.array(rows)
+    scale = np.abs(runs['reference']).max(axis=0)
+    scale[scale == 0.0] = 1.0
+    assert np.max(np.abs(runs['kernel'] - runs['reference']) / scale) < 1e-12
