@@ -104,6 +104,27 @@ def test_non_finite_names_what_may_not_be_published():
     assert non_finite(out, frozenset({'force'})) == ['voltage', 'truth.voltage_p']
 
 
+def test_non_finite_passes_large_finite_samples_and_reads_a_truth_given_as_values():
+    # 1e200 squared overflows the quick sum of squares: the samples themselves are finite
+    big = BlockOutput(voltage=np.array([1e200, -1e200]), current=np.array([0.0, math.inf]),
+                      truth=(0.0, 0.0, math.nan, 1e-9, 0.0, 0.0, 1.0))
+    with np.errstate(over='ignore'):
+        assert non_finite(big, frozenset({'force'})) == ['current']
+        assert non_finite(big) == ['current', 'truth.force']
+    truth = big.truth
+    assert isinstance(truth, Truth) and big.truth is truth  # built once, on the first read
+    assert (truth.strain, truth.capacitance, truth.energy, truth.voltage_p) == (
+        0.0, 1e-9, 0.0, 1.0) and math.isnan(truth.force)
+
+
+def test_a_command_holds_exact_types_whatever_it_was_given():
+    command = Command(mode=np.int64(0), voltage=2000, power=True, peak_current=np.float32(4.0))
+    assert [type(v) for v in (command.mode, command.voltage, command.power,
+                              command.peak_current)] == [int, float, int, float]
+    assert (command.mode, command.voltage, command.power, command.peak_current) == (
+        0, 2000.0, 1, 4.0)
+
+
 @pytest.mark.parametrize('name, namespace, expected', [
     ('pi_controller', '/act1', '/act1/pi_controller'),
     ('pi_controller', '/', '/pi_controller'),

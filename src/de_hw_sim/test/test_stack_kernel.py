@@ -18,6 +18,7 @@ from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 import pytest
 
+from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError
@@ -156,6 +157,35 @@ def test_the_protection_and_the_counters_follow_the_readable_converter():
     assert bench.packets == converter.packets
     assert bench.protection_energy == pytest.approx(converter.protection_energy, rel=RTOL)
     np.testing.assert_allclose(bench.state, reference.stack.state, rtol=RTOL, atol=0.0)
+
+
+@pytest.mark.parametrize('compiled', [False, True] if jit.AVAILABLE else [False])
+def test_blocks_of_any_length_draw_the_noise_streams_of_the_readable_loop(compiled):
+    # blocks shorter and longer than the 1024 pairs drawn ahead, so that both noise streams
+    # are topped up inside and across blocks; POWER charging then holding at 8 A
+    config = StackFlybackBenchConfig(seed=3)
+    bench = StackFlybackBench(config, compiled=compiled)
+    reference = ReferenceBench(config)
+    for k, n in enumerate([1, 1500, 3, 1024, 1, 2100, 7, 1023, 1, 1]):
+        command = Command(mode=MODE_POWER, power=1 if k < 2 else 0, peak_current=8.0)
+        out = bench.simulate_block(command, n, 0.0)
+        v_ref, i_ref, truth_ref = reference.simulate_block(command, n, 0.0)
+        np.testing.assert_allclose(out.voltage, v_ref, rtol=RTOL, atol=0.0)
+        np.testing.assert_allclose(out.current, i_ref, rtol=RTOL, atol=0.0)
+        truth = [getattr(out.truth, name) for name in TRUTH_FIELDS]
+        np.testing.assert_allclose(truth, truth_ref, rtol=RTOL, atol=0.0)
+    assert bench.sample_index == 5661 and bench.energy > 1e-3  # it charged
+
+
+@pytest.mark.parametrize('compiled', [False, True] if jit.AVAILABLE else [False])
+def test_a_refused_block_moves_nothing_and_a_numpy_count_is_taken(compiled):
+    bench = StackFlybackBench(StackFlybackBenchConfig(), compiled=compiled)
+    for n, load in ((0, 0.0), (3, 60.0), (3, math.inf), (3, math.nan)):
+        with pytest.raises(BenchModelError, match='n_samples must be|load_force must be'):
+            bench.simulate_block(Command(voltage=1000.0), n, load)
+    assert bench.sample_index == 0 and bench.packets == 0
+    out = bench.simulate_block(Command(voltage=1000.0), np.int64(3), 50.0)
+    assert out.voltage.shape == out.current.shape == (3,) and bench.sample_index == 3
 
 
 @pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
