@@ -109,32 +109,42 @@ class ChargeStateEkf:
                  charge_config: ChargeStateConfig | None = None,
                  params: StackParameters | None = None, *,
                  implementation: Literal['auto', 'kernel', 'reference'] = 'auto') -> None:
-        self.config = config if config is not None else EkfConfig()
         self.charge_config = charge_config if charge_config is not None else ChargeStateConfig()
         self.params = params if params is not None else StackParameters()
-        cfg, ccfg, prm = self.config, self.charge_config, self.params
+        if implementation not in ('auto', 'kernel', 'reference'):
+            msg = f"implementation must be 'auto', 'kernel' or 'reference', got {implementation!r}"
+            raise EkfError(msg)
+        self.kernel = implementation == 'kernel' or (implementation == 'auto' and jit.AVAILABLE)
+        self.config = config if config is not None else EkfConfig()
+        cfg = self.config
+        self.x = np.array([*cfg.initial_state, cfg.initial_charge], dtype=float)
+        self.P = np.diag([*cfg.initial_covariance, self.charge_config.initial_charge_std ** 2])
+        self._i_prev = 0.0  # the current over the previous sample, A
+        self._since = math.inf  # s since the last misfit
+        self.zeta = cfg.zeta_low
+        self.misfit = 0.0  # the last block's misfit, in units of its noise
+        self._carry = np.zeros(5)
+
+    @property
+    def config(self) -> EkfConfig:
+        """The paper's filter settings; replacing them keeps the state (a live change)."""
+        return self._config
+
+    @config.setter
+    def config(self, config: EkfConfig) -> None:
+        self._config = cfg = config
+        ccfg, prm = self.charge_config, self.params
         integ = ChargeIntegrator(prm.tau_p, cfg.sample_rate)
         self._a, self._b = integ.decay, integ.gain  # stack Eq. (10), per sample
         self._q_noise = np.zeros((5, 5))
         self._q_noise[:4, :4] = np.asarray(cfg.process_noise, dtype=float)  # stack Eq. (40)
         self._q_charge = (self._b * ccfg.current_noise) ** 2  # C^2 per sample
-        self.x = np.array([*cfg.initial_state, cfg.initial_charge], dtype=float)
-        self.P = np.diag([*cfg.initial_covariance, ccfg.initial_charge_std ** 2])
-        self._i_prev = 0.0  # the current over the previous sample, A
-        self._since = math.inf  # s since the last misfit
-        self.zeta = cfg.zeta_low
-        self.misfit = 0.0  # the last block's misfit, in units of its noise
-        if implementation not in ('auto', 'kernel', 'reference'):
-            msg = f"implementation must be 'auto', 'kernel' or 'reference', got {implementation!r}"
-            raise EkfError(msg)
-        self.kernel = implementation == 'kernel' or (implementation == 'auto' and jit.AVAILABLE)
         self._consts = np.array([
             cfg.sample_time, cfg.measurement_noise, prm.kappa, prm.gamma1,
             prm.youngs_modulus / 3.0, prm.eta_e, prm.e1, prm.e1 / prm.eta1,
             1.0 / (prm.volume * prm.c_p0), 1.0 / prm.c_p0, self._a, self._b, self._q_charge,
             cfg.zeta_low, cfg.zeta_high, cfg.zeta_switch_charge, ccfg.zeta_steady, ccfg.settle,
             ccfg.charge_zeta, cfg.min_charge])
-        self._carry = np.zeros(5)
 
     def _zeta(self, charge: float) -> float:
         """Q's scaling for the next prediction (module docstring, item 3)."""

@@ -122,3 +122,16 @@ def test_the_kernel_is_the_reference_recursion():
     scale = np.abs(runs['reference']).max(axis=0)
     scale[scale == 0.0] = 1.0
     assert np.max(np.abs(runs['kernel'] - runs['reference']) / scale) < 1e-12
+
+
+@pytest.mark.parametrize('impl', ['kernel', 'reference'])
+def test_a_replaced_config_acts_from_the_next_block(impl):
+    n = int(0.1 * FS)
+    v, i, _ = simulate(charge_then_hold(n), np.zeros(n), seed=1)
+    filt = ChargeStateEkf(implementation=impl)
+    _run(filt, v[:n // 2], i[:n // 2])
+    x = filt.x.copy()
+    filt.config = ekf.EkfConfig(zeta_low=1e-4, zeta_high=1e-4)  # a live change
+    np.testing.assert_array_equal(filt.x, x)  # the state is kept
+    est = filt.step_block(v[n // 2:n // 2 + BLOCK], i[n // 2:n // 2 + BLOCK])
+    assert est.zeta <= 1e-4
