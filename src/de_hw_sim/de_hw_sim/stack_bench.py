@@ -77,13 +77,14 @@ machine, ``test_stack_kernel.py``) or, without numba, as its pure-Python origina
 chunks of 1024 pairs into one buffer, the same streams as drawn block by block. At 1-sample
 blocks the per-block Python around the kernel is the cost, so a block is one kernel call of
 four arrays and the command (the workspace holds parameters, state, counters, noise cursors
-and drive; every check and the noise top-up are statuses of the kernel), two output arrays
-and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth`` is built when first read.
-Per 1-sample block (VOLTAGE 2 kV, CPU time on the 2-core machine, /tmp timing loops): about
-2.1 us, of which the kernel call 1.1 us (its sample 0.45 us), the outputs 0.4 us; before,
-3.8 us (the call of 15 arguments alone 1.3 us, ``Truth`` and ``BlockOutput`` 0.45 us, the
-Python checks and noise cursors 0.8 us). ``./de benchmark --only cores``: see
-docs/BENCHMARK.md.
+and drive; the checks of the load and the command and the noise top-up are statuses of the
+kernel), two output arrays and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth`` is built when first read.
+Per 1-sample block (VOLTAGE 2 kV; CPU time of 4000 blocks, best of 9, 2-core machine): about
+2.1 us (20-24x the 20 kHz rate), of which the kernel call 1.1 us (its one sample 0.45 us),
+the two output arrays 0.4 us and the ``BlockOutput`` 0.2 us; with the 15-argument call
+before, 3.8 us (13-14x): the call 1.3 us, ``Truth`` and ``BlockOutput`` 0.45 us, the Python
+checks and noise cursors 0.8 us. ``./de benchmark --only cores`` measures it in wall time
+(``stack_bench_model_throughput_1``).
 """
 
 from __future__ import annotations
