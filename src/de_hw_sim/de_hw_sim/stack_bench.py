@@ -78,7 +78,8 @@ chunks of 1024 pairs into one buffer, the same streams as drawn block by block. 
 blocks the per-block Python around the kernel is the cost, so a block is one kernel call of
 four arrays and the command (the workspace holds parameters, state, counters, noise cursors
 and drive; the checks of the load and the command and the noise top-up are statuses of the
-kernel), two output arrays and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth`` is built when first read.
+kernel), two output arrays and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth``
+is built when first read.
 Per 1-sample block (VOLTAGE 2 kV; CPU time of 4000 blocks, best of 9, 2-core machine): about
 2.1 us (20-24x the 20 kHz rate), of which the kernel call 1.1 us (its one sample 0.45 us),
 the two output arrays 0.4 us and the ``BlockOutput`` 0.2 us; with the 15-argument call
