@@ -78,7 +78,7 @@ UNMEASURED_TRUTH = {('rc', 'ideal'): frozenset({'displacement', 'strain', 'force
                     ('stack', 'flyback'): frozenset()}
 
 
-TRUTH_FIELDS = tuple(f.name for f in dataclasses.fields(Truth))
+_TRUTH_FIELDS = tuple(f.name for f in dataclasses.fields(Truth))
 
 
 def _all_finite(data: NDArray[np.float64]) -> bool:
@@ -99,7 +99,7 @@ def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> li
     bad = [name for name, data in (('voltage', out.voltage), ('current', out.current))
            if not _all_finite(data)]
     truth = out.truth
-    bad += [f'truth.{name}' for name in TRUTH_FIELDS
+    bad += [f'truth.{name}' for name in _TRUTH_FIELDS
             if name not in unmeasured and not math.isfinite(getattr(truth, name))]
     return bad
 
