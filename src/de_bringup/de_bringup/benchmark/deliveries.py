@@ -1,10 +1,10 @@
 """
 Message deliveries per block of a graph (publishes x subscriptions matched at each publish,
 the recorder and the runner's monitor included), the cost of one delivery measured on the smoke
-loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost;
-and the CPU time per block inside each node's subscription callbacks (our code, with the
-publishes it makes), so that what is left of a block's wall time is rclpy's and the DDS
-middleware's.
+loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost.
+
+Beside them, the CPU time per block inside each node's subscription callbacks (our code, with
+the publishes it makes): what is left of a block's wall time is rclpy's and the middleware's.
 """
 
 from __future__ import annotations
