@@ -15,6 +15,19 @@ the time of the block's last sample and carrying its stream index, as the lockst
   (:class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator`). Same output topic,
   so a controller does not know which one feeds it.
 
+``estimator_variant`` chooses the self-sensing filter (``feedback: estimate``):
+
+* ``paper``: the paper's four-state filter, the charge integrated from the current (stack
+  Eq. 10) as a known input (:func:`de_self_sensing.ekf_filters.make_ekf`);
+* ``charge_state``: the charge as a fifth state, corrected from the voltage while the load
+  holds, zeta scheduled by the output misfit
+  (:class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`, issue 15); its settings are the
+  ``charge_state.*`` parameters (:class:`de_self_sensing.charge_state_ekf.ChargeStateConfig`).
+  ``implementation`` maps onto its two forms: ``auto`` (its kernel where numba is installed,
+  else its numpy reference), ``compiled`` (the kernel, numba) and ``filterpy`` (the numpy
+  reference: it has no filterpy form); ``unrolled`` is refused (its kernel runs compiled
+  wherever numba is installed). ``feedback: sensor`` runs no EKF and refuses this variant.
+
 The estimator's material model (:class:`de_self_sensing.stack_material.StackParameters`) is
 set by read-only parameters of the same names (``youngs_modulus``, ``eta_e``, ``e1``,
 ``eta1``, ``volume``, ``mass``, ``z0``, ``tau_p``, ``c_p0``, ``r_s``, ``kappa``,
@@ -79,6 +92,7 @@ from rclpy.node import Node
 
 from de_node_common import topics
 from de_node_common.node_main import run_node
+from de_node_common.params import check_choice
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
 from de_node_common.params import int_param
@@ -91,6 +105,8 @@ from de_node_common.stamps import stamp_ns
 from de_node_common.status import NodeStatus
 from de_self_sensing import stack_material as mat
 from de_self_sensing.block_pairing import BlockPairer
+from de_self_sensing.charge_state_ekf import ChargeStateConfig
+from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_filters import CompiledEkf
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfError
@@ -104,10 +120,17 @@ from de_self_sensing.stack_material import StackParameters
 
 
 FEEDBACKS = ('estimate', 'sensor')
+VARIANTS = ('paper', 'charge_state')
+# the node's implementation -> ChargeStateEkf's (module docstring); 'unrolled' has none
+CHARGE_STATE_IMPLEMENTATIONS = {'auto': 'auto', 'compiled': 'kernel', 'filterpy': 'reference'}
 
 
 def _implementation_name(filt) -> str:
     """Which EKF runs, for the start-up line (auto resolves to one of the others)."""
+    if isinstance(filt, ChargeStateEkf):
+        if not filt.kernel:
+            return 'numpy reference'
+        return 'compiled with numba'  # _make_filter refuses the kernel without numba
     if isinstance(filt, CompiledEkf):
         return 'compiled with numba'
     if isinstance(filt, FilterpyEkf):
@@ -138,6 +161,28 @@ MATERIAL = {
     'n_layers': 'number of layers N, >= 1 (Section 5.2: 192)',
 }
 
+# The charge-state filter's settings (ChargeStateConfig fields, read-only ROS parameters):
+# name -> (field, description with unit, low, high).
+CHARGE_STATE = {
+    'charge_state.current_noise': (
+        'current_noise', 'RMS noise sigma_i of one measured current sample, A: the charge '
+        "state's process noise (tau_p (1 - a) sigma_i)^2 per sample (stack Eq. 10; bench: "
+        '2e-6)', 1e-15, 1.0),
+    'charge_state.initial_charge_std': (
+        'initial_charge_std', 'standard deviation of the initial charge, C', 1e-18, 1.0),
+    'charge_state.zeta_steady': (
+        'zeta_steady', 'Q scaling zeta while the load holds, 1', 1e-12, 1e6),
+    'charge_state.misfit_threshold': (
+        'threshold', 'block-mean output misfit that marks a load change (zeta restarts at '
+        'zeta_high), in units of its noise sqrt(R / n), 1', 1e-6, 1e6),
+    'charge_state.zeta_settle': (
+        'settle', "time constant of zeta's decay from zeta_high to zeta_steady after a "
+        'load change, s', 1e-9, 1e6),
+    'charge_state.charge_zeta': (
+        'charge_zeta', 'the charge is corrected from the voltage only while zeta is at most '
+        'this, 1', 1e-12, 1e6),
+}
+
 # Parameters that may change while running (they map onto EkfConfig fields).
 LIVE_CONFIG = {
     'measurement_noise': 'measurement_noise',
@@ -155,8 +200,9 @@ class EkfEstimatorNode(Node):
         super().__init__('ekf_estimator', **kwargs)
         self._declare_parameters()
         p = {name: self.get_parameter(name).value for name in (
-            'sample_rate', 'implementation', 'feedback', 'initial_voltage', 'max_stamp_step',
-            'stamp_resync_count', 'max_block_samples', 'gap_charge_tolerance', *LIVE_CONFIG)}
+            'sample_rate', 'implementation', 'feedback', 'estimator_variant', 'initial_voltage',
+            'max_stamp_step', 'stamp_resync_count', 'max_block_samples', 'gap_charge_tolerance',
+            *LIVE_CONFIG)}
         # a refusal at start is one line: node_main.run_node prints the reason (exit 2)
         if p['implementation'] not in IMPLEMENTATIONS:
             msg = (f"implementation must be one of {', '.join(IMPLEMENTATIONS)}, "
@@ -165,6 +211,19 @@ class EkfEstimatorNode(Node):
         if p['feedback'] not in FEEDBACKS:
             msg = f"feedback must be one of {', '.join(FEEDBACKS)}, got {p['feedback']!r}"
             raise ValueError(msg)
+        self._variant = check_choice('estimator_variant', p['estimator_variant'], VARIANTS)
+        self._charge_config = None  # the paper's filter
+        if self._variant == 'charge_state':
+            self._charge_config = self._charge_state_config()
+            if p['feedback'] == 'sensor':
+                msg = ('estimator_variant charge_state needs feedback estimate: feedback sensor '
+                       'runs no EKF')
+                raise ValueError(msg)
+            if p['implementation'] not in CHARGE_STATE_IMPLEMENTATIONS:
+                msg = ("implementation of estimator_variant charge_state must be one of "
+                       f"{', '.join(CHARGE_STATE_IMPLEMENTATIONS)}, got {p['implementation']!r} "
+                       '(its kernel runs compiled wherever numba is installed)')
+                raise ValueError(msg)
         self._params = self._material()
         self._sample_rate = p['sample_rate']
         self._feedback = p['feedback']
@@ -181,8 +240,8 @@ class EkfEstimatorNode(Node):
             msg = f'bad parameter {bad[0] if bad else "?"}: {err}'
             raise EkfError(msg) from None
         if self._feedback == 'estimate':
-            self._ekf = make_ekf(self._config, self._params, implementation=p['implementation'])
-            p['running'] = _implementation_name(self._ekf)
+            self._ekf = self._make_filter(self._config, p['implementation'])
+            p['running'] = f'{self._variant}, {_implementation_name(self._ekf)}'
             self._sensor = None
         else:
             self._ekf = None
@@ -225,13 +284,37 @@ class EkfEstimatorNode(Node):
             + (f' (EKF {p["running"]})' if self._feedback == 'estimate' else '')
             + f', {self._sample_rate:g} Hz, q_p,min {self._config.min_charge:g} C, '
             f'zeta {self._config.zeta_low:g} -> {self._config.zeta_high:g} above '
-            f'{self._config.zeta_switch_charge:g} C; C_p,0 {self._params.c_p0:g} F, kappa '
+            f'{self._config.zeta_switch_charge:g} C'
+            + (self._charge_state_line() if self._charge_config is not None else '')
+            + f'; C_p,0 {self._params.c_p0:g} F, kappa '
             f'{self._params.kappa:g}, Y {self._params.youngs_modulus:g} Pa, z_0 '
             f'{self._params.z0:g} m')
         if self.cost is not None:
             self._say_cost()
 
     # -- parameters --------------------------------------------------------------------
+    def _charge_state_config(self) -> ChargeStateConfig:
+        """The charge-state filter's settings from the ``CHARGE_STATE`` parameters (read once)."""
+        return ChargeStateConfig(**{field: self.get_parameter(name).value
+                                    for name, (field, *_) in CHARGE_STATE.items()})
+
+    def _charge_state_line(self) -> str:
+        """The charge-state settings for the start-up line."""
+        c = self._charge_config
+        return (f', then {c.zeta_steady:g} with time constant {c.settle:g} s after a misfit '
+                f'above {c.threshold:g}, charge corrected at zeta <= {c.charge_zeta:g}, '
+                f'current noise {c.current_noise:g} A')
+
+    def _make_filter(self, config: EkfConfig, implementation: str):
+        """The EKF of ``estimator_variant`` on ``config`` and the estimator's material model."""
+        if self._charge_config is None:
+            return make_ekf(config, self._params, implementation=implementation)
+        kind = CHARGE_STATE_IMPLEMENTATIONS[implementation]
+        if kind == 'kernel' and not jit.AVAILABLE:
+            msg = f'the compiled charge-state EKF needs numba: {jit.IMPORT_ERROR}'
+            raise EkfError(msg)
+        return ChargeStateEkf(config, self._charge_config, self._params, implementation=kind)
+
     def _material(self) -> StackParameters:
         """
         The estimator's StackParameters from the ``MATERIAL`` parameters (read once).
@@ -263,6 +346,14 @@ class EkfEstimatorNode(Node):
         d('feedback', 'estimate', text_param(
             "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
             'comparison, strain from the laser (truth topic)'))
+        d('estimator_variant', 'paper', text_param(
+            "self-sensing filter: 'paper' (four states, the charge integrated from the current, "
+            "stack Eq. 10) or 'charge_state' (the charge a fifth state, corrected from the "
+            "voltage while the load holds; settings charge_state.*); feedback estimate only"))
+        charge = ChargeStateConfig()
+        for name, (field, description, low, high) in CHARGE_STATE.items():
+            d(name, getattr(charge, field), float_param(
+                f'{description} (estimator_variant charge_state only)', low, high))
         d('initial_voltage', 0.0, float_param(
             'voltage across C_p at the first sample, V (the stack at rest, unloaded, at its '
             'static strain; match the bench)', 0.0, 1.0e4, read_only=True))
@@ -565,7 +656,7 @@ class EkfEstimatorNode(Node):
         dearer path), over blocks of 1 and 256 samples, the best of a few runs each.
         """
         cfg = dataclasses.replace(self._config, initial_charge=1.0e-5)
-        scratch = make_ekf(cfg, self._params, implementation=implementation)
+        scratch = self._make_filter(cfg, implementation)
         volts = 1.0e-5 / float(mat.capacitance(cfg.initial_state[0], self._params))
         best = {}
         for n, runs in ((1, 30), (256, 5)):

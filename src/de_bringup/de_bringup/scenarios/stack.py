@@ -18,7 +18,8 @@ Choices where the paper is silent (see also the note to the lead):
 
 * Fig. 6: steps of 0.3 s each (1.5 / 2.5 / 2 kV); the paper's time axis is not in the text.
 * Fig. 7: 2.2 kV, where Table 1's model gives the paper's 1.9 % unloaded strain; the 2 N load
-  is applied from 0.3 s to 0.6 s.
+  is applied from 0.3 s to 0.6 s. ``stack_fig7_charge_state`` is the same run with the EKF's
+  ``estimator_variant: charge_state`` (the charge a fifth state, issue 15).
 * Fig. 8: energy steps at 0, 20 and 40 ms (6.75, 18.75, 12 mJ: 1.5, 2.5 and 2 kV on 6 nF),
   the spread evaluated over 50-60 ms as in the text, on the blocked transducer (bench
   ``mechanics: blocked`` at 0 strain, as the paper's rig); ``stack_fig8_*_free`` are the same
@@ -132,7 +133,7 @@ def fig6_voltage_steps(duration: float = 0.9,
 
 def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float = 0.6,
                    voltage: float = 2200.0, zeta_high: float = 1.0,
-                   feedback: str = 'ekf') -> Scenario:
+                   feedback: str = 'ekf', variant: str = 'paper') -> Scenario:
     """
     The Fig. 7 scenario: a 2 N tensile load step at constant voltage; the estimated strain and
     load are judged against the laser and the load cell.
@@ -144,6 +145,8 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
     is applied and after it is released" but too slowly under the load, and that zeta = 1
     follows the load but its "noise suppression ... is not sufficient": no number for the
     self-sensing error under the load. Our checks keep <= 1 % there (issue 15's target).
+    The sensor-based run's strain is the laser's, so its strain errors are 0 by construction:
+    they are shown beside the paper's number, not checked.
 
     :param duration: sim time, s.
     :param load_on: when the load is applied, s.
@@ -151,7 +154,10 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
     :param voltage: the held voltage, V.
     :param zeta_high: the EKF's zeta above the charge threshold (1e-3: the low variant).
     :param feedback: ``ekf`` (self-sensing) or ``sensor`` (the paper's sensor-based filter:
-        strain from the laser, load from stack Eq. 19; ``zeta_high`` unused).
+        strain from the laser, load from stack Eq. 19; ``zeta_high`` and ``variant`` unused).
+    :param variant: the self-sensing EKF, the node's ``estimator_variant``: ``paper`` (the
+        charge integrated from the current) or ``charge_state`` (the charge a fifth state,
+        :class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`).
     """
     block = 20
 
@@ -184,6 +190,7 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
         }
 
     sensor = feedback == 'sensor'
+    charge_state = variant == 'charge_state'
     if sensor:
         suffix, filter_label = '_sensor', 'sensor-based filter'
         estimator = NodeSpec('ekf_estimator', {'feedback': 'sensor'})
@@ -191,9 +198,12 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
         paper = {'strain_unloaded': 1.9, 'strain_loaded': 1.1, 'strain_error_loaded': 1.0,
                  'force_error_loaded': 4.0}
     else:
-        suffix = '' if zeta_high == 1.0 else '_zeta_low'
-        filter_label = f'self-sensing EKF (zeta 1e-3 -> {zeta_high:g} above 5 uAs)'
-        estimator = NodeSpec('ekf_estimator', {'zeta_high': zeta_high})
+        suffix = ('' if zeta_high == 1.0 else '_zeta_low') + (
+            '_charge_state' if charge_state else '')
+        filter_label = (f'self-sensing EKF{", charge state," if charge_state else ""} '
+                        f'(zeta 1e-3 -> {zeta_high:g} above 5 uAs)')
+        estimator = NodeSpec('ekf_estimator', {'zeta_high': zeta_high, **(
+            {'estimator_variant': 'charge_state'} if charge_state else {})})
         # stack paper line 372: "<= 1 %" before the load and after its release is said of
         # zeta = 1e-3 only; under the load the paper gives no self-sensing number
         paper = {'strain_unloaded': 1.9, 'strain_loaded': 1.1}
@@ -204,8 +214,11 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
         description=f'Fig. 7: {voltage:g} V by the converter hysteresis control, 2 N tensile '
                     f'load {load_on:g}-{load_off:g} s; '
                     + ('sensor-based filter (laser strain, stack Eq. 19 load)' if sensor
-                       else f'EKF (zeta_high {zeta_high:g})')
-                    + ' strain and load against laser and load cell',
+                       else f'EKF (zeta_high {zeta_high:g}'
+                       + (', charge as a fifth state' if charge_state else '') + ')')
+                    + ' strain and load against laser and load cell'
+                    + ('; the strain is the laser reading, so its strain errors are 0 by '
+                       'construction: shown, not checked' if sensor else ''),
         nodes=(_bench(block), _steps(VOLTAGE, [0.0], [voltage], block),
                NodeSpec('pi_controller', {'feedback': 'none', 'output_min': 0.0,
                                           'output_max': 2500.0, 'sample_time': block / FS}),
@@ -213,8 +226,9 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
                NodeSpec('load_profile', {'step_times': [load_on, load_off],
                                          'step_values': [2.0, 0.0]})),
         duration=duration, evaluate=evaluate,
-        checks=(Check('strain_error_unloaded', high=1.0), Check('strain_error_loaded', high=1.0),
-                Check('force_error_loaded', high=4.0))
+        checks=((() if sensor else (Check('strain_error_unloaded', high=1.0),
+                                    Check('strain_error_loaded', high=1.0)))
+                + (Check('force_error_loaded', high=4.0),))
         # zeta = 1 after the charge threshold: "the influence of the load is accurately
         # estimated"; we ask the estimate to reach 90 % of the step within 20 ms.
         + ((Check('force_rise_time', high=20.0),) if zeta_high == 1.0 and not sensor else ()),
@@ -711,6 +725,7 @@ SCENARIOS: dict[str, Callable[[], Scenario]] = {
     'stack_fig7': fig7_load_step,
     'stack_fig7_zeta_low': lambda: fig7_load_step(zeta_high=1.0e-3),
     'stack_fig7_sensor': lambda: fig7_load_step(feedback='sensor'),
+    'stack_fig7_charge_state': lambda: fig7_load_step(variant='charge_state'),
 }
 for _c in CONTROLLERS:
     for _f in ('sensor', 'ekf'):
