@@ -114,8 +114,8 @@ def test_a_loop_slower_only_by_its_deliveries_is_explained_by_them():
                              counted_deliveries=False)) == 1
 
 
-def test_a_gap_of_callbacks_and_deliveries_leaves_the_smoke_loops_cost_per_delivery():
-    """Wall per block = callbacks + deliveries x the same cost: the note shows equal costs."""
+def test_a_loops_wall_per_block_is_predicted_from_the_smoke_loops_deliveries_and_cpu():
+    """The loop's wall per block predicted from the smoke loop's deliveries and callbacks."""
     blocks = 100
     smoke = RunResult(sim_time=1.0, wall_time=0.09, counts={}, bag=None)  # 900 us a block
     loop = RunResult(sim_time=1.0, wall_time=0.18, counts={}, bag=None)  # 1800 us a block
@@ -123,7 +123,8 @@ def test_a_gap_of_callbacks_and_deliveries_leaves_the_smoke_loops_cost_per_deliv
                      {'bench': 450.0, 'recorder': 0.2}, 18.0, 9.0)
     assert (r.value, r.baseline) == (900.0, pytest.approx(450.2))
     assert 'bench 500, estimator 400; smoke: bench 450.' in r.note  # recorder < 0.5: left out
-    assert 'per delivery 50 us (smoke 50)' in r.note  # (1800 - 900) / 18, (900 - 450) / 9
+    # 900 us / 9 deliveries x 18 + (900 - 450.2) us of callbacks
+    assert 'Wall per block 1800 us, predicted 2250 us' in r.note
 
 
 def test_callback_cpu_is_counted_for_the_node_whose_callback_ran(namespace):

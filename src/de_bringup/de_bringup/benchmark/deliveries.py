@@ -121,9 +121,10 @@ def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
                  loop_cpu: dict[str, float], smoke_cpu: dict[str, float],
                  loop_per_block: float, smoke_per_block: float) -> Row:
     """
-    The CPU per block inside the nodes' callbacks, loop against smoke loop, and in the note
-    what is left of each one's wall time per block outside them, per delivery: when that is
-    about equal, the loop's gap to its smoke loop is its callbacks plus its extra deliveries.
+    The CPU per block inside the nodes' callbacks, loop against smoke loop. The note adds
+    the loop's wall per block predicted from the smoke loop's (its deliveries at the smoke
+    loop's cost per delivery, plus the callback CPU the loop has beyond the smoke loop's)
+    beside the measured one: when they agree, the gap is those deliveries and callbacks.
 
     :param loop_cpu: us per block per node of the loop (counted run); ``smoke_cpu``: of the
         smoke loop.
@@ -131,16 +132,16 @@ def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
     """
     loop_wall, smoke_wall = (r.wall_time / blocks * 1e6 for r in (loop, smoke))  # us/block
     loop_sum, smoke_sum = sum(loop_cpu.values()), sum(smoke_cpu.values())
+    predicted = smoke_wall / smoke_per_block * loop_per_block + (loop_sum - smoke_sum)
 
     def nodes(cpu: dict[str, float]) -> str:
         return ', '.join(f'{name} {us:.0f}' for name, us in
                          sorted(cpu.items(), key=lambda item: -item[1]) if us >= 0.5)
 
-    outside = ((loop_wall - loop_sum) / loop_per_block,
-               (smoke_wall - smoke_sum) / smoke_per_block)
     return row(f'{tag}_callback_cpu_per_block', loop_sum, 'us/block', smoke_sum,
                'smoke loop, same graph mode',
                note=f'CPU inside the subscription callbacks, us/block (counted run): '
                     f'{nodes(loop_cpu)}; smoke: {nodes(smoke_cpu)}. Wall per block '
-                    f'{loop_wall:.0f} us (smoke {smoke_wall:.0f}); outside the callbacks per '
-                    f'delivery {outside[0]:.0f} us (smoke {outside[1]:.0f}): rclpy and DDS')
+                    f'{loop_wall:.0f} us, predicted {predicted:.0f} us from the smoke loop\'s '
+                    f'{smoke_wall:.0f} us (its cost per delivery x the loop\'s deliveries + '
+                    f'the extra callback CPU)')
