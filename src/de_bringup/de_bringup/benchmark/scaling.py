@@ -2,8 +2,9 @@
 Scaling: the tube loop with 1, 2, 4 and 8 rigs in one process and one graph (the slowest
 rig's real-time factor against one rig's), and 4 rigs as 4 ``de_run`` processes (their
 aggregate sim s per wall s against one such process alone), beside the cores one rig process
-keeps busy (CPU time of all its threads over wall time), which bounds that aggregate: n rigs
-of c cores each on N cores reach at most min(n, N / c) x one rig.
+keeps busy (CPU time of all its threads over wall time), which bounds that aggregate (n rigs
+of c cores each on N cores reach at most min(n, N / c) x one rig), and what 4 busy-loop
+processes reach over one on this machine.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import os
 from pathlib import Path
 import re
 import subprocess
+import sys
 import tempfile
 import time
 
@@ -109,6 +111,24 @@ def measure_scale(session: BenchmarkSession) -> list[Row]:
             for n in SCALE_RIGS]
 
 
+# A pure-Python busy loop, no I/O and no DDS: what n processes of it reach over one shows the
+# machine's own ceiling for n processes (ideally min(n, cores); less on cores that share a
+# physical core or a host).
+BUSY_LOOP = 'import time; t = time.monotonic(); sum(range({n})); print(time.monotonic() - t)'
+
+
+def busy_processes(n: int, loops: int) -> float:
+    """Aggregate loop iterations per wall s of ``n`` busy-loop processes at once."""
+    procs = [subprocess.Popen([sys.executable, '-c', BUSY_LOOP.format(n=loops)],
+                              stdout=subprocess.PIPE, text=True) for _ in range(n)]
+    starts, ends = [], []
+    for proc in procs:
+        out, _ = proc.communicate()
+        ends.append(time.monotonic())
+        starts.append(ends[-1] - float(out))
+    return n * loops / (max(ends) - min(starts))
+
+
 def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
     """
     Aggregate sim s per wall s of 4 rigs, each a ``de_run`` process of its own (own DDS
@@ -149,6 +169,9 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
             cores[label] = process_cores(nodes, sim, '/cores', Path(tmp), env)
             session.log(f'rig_process_cores: {label}: {cores[label].total:.3g} cores '
                         f'(main thread {cores[label].main:.3g})')
+    loops = 5_000_000 if session.quick else 20_000_000
+    session.log(f'cpu_processes: 1 and {PROCESS_RIGS} busy-loop processes ...')
+    busy = {n: busy_processes(n, loops) for n in (1, PROCESS_RIGS)}
     one = duration / spans[1]
     every = PROCESS_RIGS * duration / spans[PROCESS_RIGS]
     nproc = os.cpu_count() or 1
@@ -162,6 +185,12 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
                      f'{min(PROCESS_RIGS, nproc / c.total):.3g} x one rig (target '
                      f'{AGGREGATE_TARGET:g} needs <= {nproc / AGGREGATE_TARGET:.3g} cores)')
             for label, c in cores.items()]
+    rows.append(row(f'cpu_processes_{PROCESS_RIGS}', busy[PROCESS_RIGS], 'loops / wall s',
+                    busy[1], '1 busy-loop process',
+                    note=f'{PROCESS_RIGS} pure-Python busy loops (sum(range({loops:.0e}))) at '
+                         f'once against one alone: the ceiling of {PROCESS_RIGS} processes on '
+                         f'this machine, ideally {min(PROCESS_RIGS, nproc)} on {nproc} cores '
+                         '(less when the cores share a physical core, or a busy host)'))
     rows.append(row(f'rig_processes_{PROCESS_RIGS}_bound', every / one, 'x one rig', bound,
                     f'bound min({PROCESS_RIGS}, {nproc} / tube rig cores)',
                     note='the aggregate of rig_processes_4 as a share of what the cores one '
