@@ -39,8 +39,6 @@ from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.rc_load import RcLoadBench
 from de_hw_sim.rc_load import RcLoadConfig
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack_bench import StackFlybackBench
-from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig
@@ -215,6 +213,10 @@ def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, s
         flyback = FlybackConfig(
             max_voltage=voltage if options.rated_voltage is None else options.rated_voltage,
             max_energy=energy if options.rated_energy is None else options.rated_energy)
+        # here, not at import: the stack bench loads numba, which the other benches do not need
+        from de_hw_sim.stack_bench import StackFlybackBench
+        from de_hw_sim.stack_bench import StackFlybackBenchConfig
+
         return StackFlybackBench(StackFlybackBenchConfig(
             sample_rate=sample_rate, seed=seed, initial_voltage=options.initial_voltage,
             mechanics=options.mechanics, drive=drive, flyback=flyback))

@@ -108,8 +108,6 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.linalg import expm
-from scipy.optimize import fsolve
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.checks import require_positive
@@ -297,6 +295,8 @@ class TubeModel:
             d = self.derivatives(np.array([y[0], y[1], y[0]]), voltage, load_force)
             return [d[0] * self.config.axial_viscosity, d[1] * self.config.hoop_viscosity]
 
+        from scipy.optimize import fsolve  # here: a bench process starts without scipy
+
         sol, _, ok, message = fsolve(
             residual, [self.rest_axial, self.rest_hoop], full_output=True, xtol=1e-13
         )
@@ -365,6 +365,8 @@ class TubeModel:
         aug = np.zeros((2 * n, 2 * n))
         aug[:n, :n] = jac * h
         aug[:n, n:] = np.eye(n) * h
+        from scipy.linalg import expm  # here: a bench process starts without scipy
+
         return expm(aug)[:n, n:]
 
     def step(
