@@ -17,6 +17,7 @@ from de_bringup.scenarios.stack import fig13_force_steps
 from de_bringup.scenarios.stack import fig14_force_under_strain_step
 from de_bringup.scenarios.stack import fig7_load_step
 from de_bringup.scenarios.stack import fig8_energy_steps
+from de_bringup.scenarios.stack import SCENARIOS
 
 pytestmark = pytest.mark.ros
 
@@ -82,6 +83,32 @@ def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
     # zeta = 1 above 5 uAs: the load estimate follows the step (90 %) within 20 ms
     assert m['force_rise_time'] <= 20.0
     assert (bag / 'fig7_estimation.png').stat().st_size > 10_000
+
+
+def test_fig7_charge_state_estimates_the_loaded_strain_within_1_percent(tmp_path):
+    # The node's estimator_variant charge_state (issue 15), the full 0.9 s run: its error floor
+    # is the current's random walk gathered while the load is found, so the 0.3 s run above
+    # (judged 33 ms after the step) is not the claim (2.9 % there).
+    bag, m = _run(SCENARIOS['stack_fig7_charge_state'](), tmp_path)
+    assert bag.name == 'stack_fig7_charge_state'
+    assert abs(m['strain_loaded'] - 0.68) <= 0.1  # the same bench as above
+    # issue 15's target under the load (the paper's filter: 4.56 % on this seed); the ROS-free
+    # replica of this run gives 0.62 % (de_stack_diagnostics fig7, seed 0)
+    assert m['strain_error_loaded'] <= 1.0
+    assert m['strain_error_unloaded'] <= 1.0
+    assert m['force_error_loaded'] <= 4.0
+    assert m['force_estimate_loaded'] == pytest.approx(2.0, abs=0.1)
+    assert m['force_rise_time'] <= 20.0
+
+
+def test_fig7_sensor_based_checks_the_force_only():
+    # its strain is the laser reading: a strain error against the laser is 0 by construction
+    sensor = SCENARIOS['stack_fig7_sensor']()
+    assert [c.metric for c in sensor.checks] == ['force_error_loaded']
+    assert 'by construction' in sensor.description
+    self_sensing = SCENARIOS['stack_fig7_charge_state']()
+    assert {c.metric for c in self_sensing.checks} >= {'strain_error_unloaded',
+                                                       'strain_error_loaded'}
 
 
 def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):

@@ -342,7 +342,9 @@ class EkfEstimatorNode(Node):
         d('implementation', 'auto', text_param(
             "EKF implementation: 'auto' (compiled where numba is installed, else unrolled), "
             "'compiled' (numba), 'unrolled' (the same recursion in Python) or 'filterpy' (the "
-            'reference); all give the same trajectory (compiled and unrolled bit for bit)'))
+            'reference); all give the same trajectory (compiled and unrolled bit for bit); '
+            "estimator_variant charge_state: 'auto', 'compiled' (its kernel) or 'filterpy' (its "
+            "numpy reference), 'unrolled' refused"))
         d('feedback', 'estimate', text_param(
             "'estimate': self-sensing EKF on voltage and current; 'sensor': the sensor-based "
             'comparison, strain from the laser (truth topic)'))

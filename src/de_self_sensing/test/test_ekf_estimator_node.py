@@ -14,7 +14,10 @@ from rclpy.parameter import Parameter
 
 from de_node_common.qos import DATA_QOS
 from de_self_sensing import stack_material as mat
+from de_self_sensing.charge_state_ekf import ChargeStateConfig
+from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
+from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.stack_material import StackParameters
 
 pytestmark = pytest.mark.ros
@@ -177,6 +180,9 @@ def test_sensor_feedback_uses_the_laser_strain(rig, spin_until):
 @pytest.mark.parametrize('params, match', [
     ({'implementation': 'fast'}, 'implementation'),
     ({'feedback': 'laser'}, 'feedback'),
+    ({'estimator_variant': 'kalman'}, 'estimator_variant must be one of paper, charge_state'),
+    ({'estimator_variant': 'charge_state', 'implementation': 'unrolled'}, 'implementation'),
+    ({'estimator_variant': 'charge_state', 'feedback': 'sensor'}, 'feedback estimate'),
 ])
 def test_bad_choices_are_refused_at_start(ros_context, namespace, params, match):
     with pytest.raises(ValueError, match=match):
@@ -320,3 +326,62 @@ def test_a_restarted_stream_is_followed_after_three_blocks(rig, spin_until):
     assert [m.last_index for m in r.got[5:]] == [59, 79, 99]
     assert stamp_s(r.got[-1]) == pytest.approx(99 / FS, abs=1e-9)
     assert r.node.status.counts['stamp_resync'] == 1
+
+
+# -- estimator_variant charge_state (issue 15): the charge as a fifth state ---------------------
+
+CHARGE_STATE = {'charge_state.current_noise': 4.0e-6, 'charge_state.misfit_threshold': 8.0}
+
+
+def test_charge_state_variant_answers_every_block_with_its_filter(rig, spin_until, capfd):
+    # non-default settings, so the equality below shows they reached the filter
+    r = rig(initial_voltage=V0, estimator_variant='charge_state', **CHARGE_STATE)
+    assert isinstance(r.node._ekf, ChargeStateEkf)
+    start = [line for line in capfd.readouterr().err.splitlines() if 'feedback estimate' in line]
+    assert len(start) == 1 and '(EKF charge_state, ' in start[0], start
+    r.connect(spin_until)
+    blocks = 100  # 0.1 s
+    eps0, v, i = held_charge_blocks(blocks)
+    i = i + 1.0e-6  # a current sensor offset: the paper's filter integrates it into the charge
+    for k in range(blocks):
+        r.send('voltage', k * N, v[k])
+        r.send('current', k * N, i[k])
+        assert spin_until(r.executor, lambda: len(r.got) == k + 1)
+    assert [m.last_index for m in r.got] == [k * N + N - 1 for k in range(blocks)]
+    assert r.node.refused == 0 and all(len(m.covariance) == 16 for m in r.got)
+    # the same filter outside ROS on the same samples (the node's initial state: at rest, V0)
+    prm = StackParameters()
+    _, q0 = mat.rest_state(V0, prm)
+    core = ChargeStateEkf(
+        EkfConfig(sample_rate=FS, initial_charge=q0, initial_state=(eps0, 0.0, 0.0, 0.0)),
+        ChargeStateConfig(current_noise=4.0e-6, threshold=8.0), prm)
+    for k, m in enumerate(r.got):
+        est = core.step_block(v[k], i[k])
+        assert (m.strain, m.charge, m.load_force) == pytest.approx(
+            (est.strain, est.charge, est.load_force), rel=1e-12, abs=1e-15)
+    # at rest the charge follows the voltage more than the offset's integral (0.1 uC, which
+    # the paper's filter takes in whole and reads as 0.45 % strain), and so does the strain
+    last = r.got[-1]
+    drift = 1.0e-6 * blocks * N / FS  # C
+    assert abs(last.charge - q0) < 0.5 * drift
+    assert last.strain == pytest.approx(eps0, abs=2e-3)
+
+
+def test_charge_state_settings_are_read_only_and_range_checked(ros_context, namespace):
+    with pytest.raises(InvalidParameterValueException, match='charge_state.zeta_settle'):
+        EkfEstimatorNode(context=ros_context, namespace=namespace,
+                         parameter_overrides=[Parameter('charge_state.zeta_settle', value=0.0)])
+    node = EkfEstimatorNode(context=ros_context, namespace=namespace,
+                            parameter_overrides=[Parameter('estimator_variant',
+                                                           value='charge_state')])
+    try:
+        assert node._ekf.charge_config == ChargeStateConfig()  # the defaults: the replica's
+        res = node.set_parameters([Parameter('charge_state.zeta_steady', value=1e-3)])[0]
+        assert not res.successful and 'read-only' in res.reason
+        res = node.set_parameters([Parameter('estimator_variant', value='paper')])[0]
+        assert not res.successful and 'read-only' in res.reason
+        # the paper's settings stay live: the filter is rebuilt around its state
+        assert node.set_parameters([Parameter('zeta_high', value=0.5)])[0].successful
+        assert node._ekf.config.zeta_high == 0.5 and isinstance(node._ekf, ChargeStateEkf)
+    finally:
+        node.destroy_node()
