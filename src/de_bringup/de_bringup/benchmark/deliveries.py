@@ -74,15 +74,10 @@ def callback_cpu():
         Node.create_subscription = original
 
 
-def counted_blocks(deliveries: collections.Counter) -> int:
-    """Blocks of a counted run: the bench's ``/clock`` publishes."""
-    return deliveries[_PUBLISHES, CLOCK]
-
-
 def per_block(deliveries: collections.Counter) -> float:
-    """Deliveries per block of a counted run."""
+    """Deliveries per block of a counted run (a block: a ``/clock`` publish of the bench)."""
     total = sum(n for key, n in deliveries.items() if isinstance(key, str))
-    return total / counted_blocks(deliveries)
+    return total / deliveries[_PUBLISHES, CLOCK]
 
 
 def delivery_rows(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
@@ -126,7 +121,7 @@ def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
     loop's cost per delivery, plus the callback CPU the loop has beyond the smoke loop's)
     beside the measured one: when they agree, the gap is those deliveries and callbacks.
 
-    :param loop_cpu: us per block per node of the loop (counted run); ``smoke_cpu``: of the
+    :param loop_cpu: us per block per node of the loop (a short run); ``smoke_cpu``: of the
         smoke loop.
     :param loop_per_block: deliveries per block of the loop; ``smoke_per_block``: of the smoke.
     """
@@ -140,7 +135,7 @@ def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
 
     return row(f'{tag}_callback_cpu_per_block', loop_sum, 'us/block', smoke_sum,
                'smoke loop, same graph mode',
-               note=f'CPU inside the subscription callbacks, us/block (counted run): '
+               note=f'CPU inside the subscription callbacks, us/block (a short run): '
                     f'{nodes(loop_cpu)}; smoke: {nodes(smoke_cpu)}. Wall per block '
                     f'{loop_wall:.0f} us, predicted {predicted:.0f} us from the smoke loop\'s '
                     f'{smoke_wall:.0f} us (its cost per delivery x the loop\'s deliveries + '

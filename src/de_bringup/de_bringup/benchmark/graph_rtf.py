@@ -14,7 +14,6 @@ from de_bringup.benchmark.deliveries import callback_cpu
 from de_bringup.benchmark.deliveries import callback_row
 from de_bringup.benchmark.deliveries import count_deliveries
 from de_bringup.benchmark.deliveries import delivery_rows
-from de_bringup.benchmark.deliveries import counted_blocks
 from de_bringup.benchmark.deliveries import per_block
 from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
@@ -32,16 +31,20 @@ COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are coun
 
 def counted(session: BenchmarkSession, label: str, spec: RunSpec) -> float:
     """Deliveries per block of ``spec`` (one process: every publish is counted here)."""
-    return counted_with_cpu(session, label, spec)[0]
-
-
-def counted_with_cpu(session: BenchmarkSession, label: str,
-                     spec: RunSpec) -> tuple[float, dict[str, float]]:
-    """Deliveries per block of ``spec``, and each node's callback CPU per block, us."""
-    with count_deliveries() as deliveries, callback_cpu() as spent:
+    with count_deliveries() as deliveries:
         session.run(f'{label}_counted', spec)
-    blocks = counted_blocks(deliveries)
-    return per_block(deliveries), {name: ns * 1e-3 / blocks for name, ns in spent.items()}
+    return per_block(deliveries)
+
+
+def callbacks_timed(session: BenchmarkSession, label: str, spec: RunSpec,
+                    blocks: int) -> dict[str, float]:
+    """
+    Each node's callback CPU per block of ``spec``, us: a run of its own, as the counting of
+    deliveries runs inside the callbacks' publishes and would add to it.
+    """
+    with callback_cpu() as spent:
+        session.run(f'{label}_callbacks_timed', spec)
+    return {name: ns * 1e-3 / blocks for name, ns in spent.items()}
 
 
 def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
@@ -64,15 +67,21 @@ def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
                         smoke.real_time_factor, f'smoke loop, {tag.replace("_", " ")}',
                         low=0.5, on='ratio', note=f'{duration:g} s sim, recorded'))
         bounds.append((tag, tube, smoke))
-    loop_d, loop_cpu = counted_with_cpu(session, 'tube', RunSpec(
-        nodes=loop, duration=COUNTED_TUBE, bag=session.bag('tube_counted')))
-    smoke_d, smoke_cpu = counted_with_cpu(session, 'smoke_tube', RunSpec(
+    loop_d = counted(session, 'tube', RunSpec(nodes=loop, duration=COUNTED_TUBE,
+                                              bag=session.bag('tube_counted')))
+    smoke_d = counted(session, 'smoke_tube', RunSpec(
         nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=COUNTED_TUBE,
         bag=session.bag('smoke_tube_counted')))
+    short = round(COUNTED_TUBE * TUBE_FS / TUBE_BLOCK)  # blocks of the short runs
+    loop_cpu = callbacks_timed(session, 'tube', RunSpec(
+        nodes=loop, duration=COUNTED_TUBE, bag=session.bag('tube_callbacks')), short)
+    smoke_cpu = callbacks_timed(session, 'smoke_tube', RunSpec(
+        nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=COUNTED_TUBE,
+        bag=session.bag('smoke_tube_callbacks')), short)
     for k, (tag, tube, smoke) in enumerate(bounds):
         rows += delivery_rows(f'tube_{tag}' if k else 'tube', tube, smoke, blocks, loop_d,
                               smoke_d, counted_deliveries=k == 0)
-    _, tube, smoke = bounds[0]  # the callbacks are counted in one process
+    _, tube, smoke = bounds[0]  # the callbacks are timed in one process
     rows.append(callback_row('tube', tube, smoke, blocks, loop_cpu, smoke_cpu, loop_d, smoke_d))
     return rows
 
