@@ -138,7 +138,7 @@ CASES = [
     ('stack clean', stack_run, None, None),
     ('tube clean', tube_run, None, None),
     ('rc clean', rc_run, None, None),
-    # stack limits: 27 mJ / 3 kV within one 10 A packet (0.3 mJ, 16.7 V); 5 mA
+    # stack limits: 27 mJ / 3 kV within one 10 A packet (0.3 mJ, 16.7 V); 4.02 mA (10 A / n)
     _change('stack energy 27.2 mJ', stack_run, 'truth', 2, None, energy=27.2e-3),
     _change('stack energy 27.5 mJ', stack_run, 'truth', 2,
             'field energy 27.500 mJ beyond the cut-off 27 mJ', energy=27.5e-3),
@@ -148,7 +148,7 @@ CASES = [
     ('stack current 2.5 mA', stack_run, lambda r: r.current.__setitem__(3, np.full(4, -2.5e-3)),
      None),
     ('stack current 6 mA', stack_run, lambda r: r.current.__setitem__(3, np.full(4, -6e-3)),
-     'terminal current 6.000 mA beyond the converter\'s 5 mA'),
+     'terminal current 6.000 mA beyond the converter\'s 4.01606 mA'),
     # non-finite samples
     ('voltage sample NaN', stack_run, lambda r: r.voltage[1].__setitem__(2, NAN),
      '1 non-finite value in the voltage samples'),
@@ -233,7 +233,7 @@ def test_the_limits_are_the_converters():
     assert lc.STACK_TURNS_RATIO == fly.turns_ratio
     assert lc.STACK_PACKET == pytest.approx(fly.packet_energy(fly.max_peak_current))
     assert lc.STACK_CAPACITANCE_0 == StackConfig().c_p0
-    assert lc.STACK_CURRENT_MAX == pytest.approx(5e-3)
+    assert lc.STACK_CURRENT_MAX == pytest.approx(10.0 / 2490.0)  # I_m,max / n
     assert lc.STACK_VOLTAGE_LIMIT == pytest.approx(3016.67, abs=0.01)
 
 

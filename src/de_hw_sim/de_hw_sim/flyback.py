@@ -55,8 +55,8 @@ converter design; all in :class:`FlybackConfig`). In BCM the packet power ``(I_m
   runs the three sensor-based ``stack_fig9`` scenarios on the ROS-free replica of the loop
   (:mod:`de_bringup.replica.stack_loop`, the graph's series to the last bit) and minimises the
   squared log ratios to the paper's cut-offs, which gives n = 2490 (217 / 433 / 346 Hz:
-  +8 / +8 / -13 %; docs/STACK.md, "The converter identified from Fig. 9"). The default
-  ``n = 2000`` is the earlier choice by hand (270 / 535 / 440 Hz).
+  +8 / +8 / -13 %; docs/STACK.md, "The converter identified from Fig. 9"), the default since
+  2026-12-22 (before: ``n = 2000``, a choice by hand, 270 / 535 / 440 Hz).
   The converter is secondary limited: with ``R_s = 135 kOhm`` it must stay at a few mA on
   the secondary (2 mA already drops 270 V across ``R_s``), so the charging current is about
   ``I_m,max / (2 n)``. At n = 2000 / 2490 and 8 A near 2 kV: 1.9 / 1.55 mA, i.e. 3.8 / 3.1 W
@@ -152,7 +152,7 @@ class FlybackConfig:
 
     magnetizing_inductance: float = 6.0e-6
     input_voltage: float = 24.0
-    turns_ratio: float = 2000.0
+    turns_ratio: float = 2490.0
     max_energy: float = 0.5 * 6.0e-9 * 3000.0 ** 2
     max_voltage: float = 3000.0
     hysteresis_band: float = 30.0

@@ -35,7 +35,7 @@ def test_packet_energy_and_power_proportional_to_peak_current():
     converter = FlybackConverter(config, R_S)
     p8 = converter.average_power(2000.0, 8.0, 1)
     p4 = converter.average_power(2000.0, 4.0, 1)
-    assert p8 == pytest.approx(3.8, rel=0.02)  # W into C_p at 2 kV (module doc)
+    assert p8 == pytest.approx(3.1, rel=0.02)  # W into C_p at 2 kV, n = 2490 (module doc)
     assert p8 / p4 == pytest.approx(2.0, rel=0.02)  # BCM: power ~ I_m,max (Fig. 9's ratio)
     _, period = packet(2000.0, 8.0, 1, config, R_S)
     assert 20e-6 < period < 60e-6  # 1-2 packets per 50 us sample
@@ -61,10 +61,10 @@ def test_a_started_packet_completes_after_the_command_goes_off():
     converter = FlybackConverter(FlybackConfig(), R_S)
     q = C_P * 2000.0
     q += converter.sample(DT, q, C_P, MODE_POWER, 1, 0.0, 8.0)
-    assert converter.busy  # 50 us = 1.1 packets of 45 us: one in progress
+    assert converter.busy  # 50 us < one packet of 56 us (n = 2490, 2 kV, 8 A): in progress
     dq = converter.sample(DT, q, C_P, MODE_POWER, 0, 0.0, 8.0)
     assert dq > 0.0 and not converter.busy
-    assert converter.packets == 2
+    assert converter.packets == 1  # completed in the sample the command went off
     assert converter.sample(DT, q + dq, C_P, MODE_POWER, 0, 0.0, 8.0) == 0.0
 
 

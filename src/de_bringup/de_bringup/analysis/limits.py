@@ -17,7 +17,7 @@ Limits (the ones the benches and controllers enforce):
   boundaries, so one packet at the converter's largest peak current (Delta U_max = L_m
   I_m,max^2 / 2 = 0.3 mJ at 10 A, stack Eq. 5) and the voltage it moves at 3 kV on C_p0 = 6 nF
   (Delta U_max / (C_p0 3 kV) = 16.7 V) are their resolution; and every measured terminal
-  current sample within I_m,max / n = 10 A / 2000 = 5 mA, the secondary winding's peak current
+  current sample within I_m,max / n = 10 A / 2490 = 4.02 mA, the secondary winding's peak current
   at the converter's largest peak magnetizing current (a flyback's secondary starts at the
   primary peak divided by the turns ratio). The bench measures sample averages of BCM
   triangles, at most half of that peak (1.9 mA at 8 A, 2.4 mA at 10 A near 3 kV), plus 2 uA
@@ -65,7 +65,7 @@ HVA_RANGE = 5000.0  # V (+ monitor noise)
 STACK_ENERGY_MAX = 27.0e-3  # J, U_c,diel,max: 1/2 6 nF (3 kV)^2
 STACK_VOLTAGE_MAX = 3000.0  # V
 STACK_PEAK_CURRENT_MAX = 10.0  # A, the largest I_m,max
-STACK_TURNS_RATIO = 2000.0  # n = N_s / N_p
+STACK_TURNS_RATIO = 2490.0  # n = N_s / N_p (identified from Fig. 9, docs/STACK.md)
 STACK_MAGNETIZING_INDUCTANCE = 6.0e-6  # H, L_m
 STACK_CAPACITANCE_0 = 6.0e-9  # F, C_p0 (Table 1)
 STACK_PACKET = 0.5 * STACK_MAGNETIZING_INDUCTANCE * STACK_PEAK_CURRENT_MAX ** 2  # J, stack Eq. 5
