@@ -116,8 +116,9 @@ def measure_cores(session: BenchmarkSession) -> list[Row]:
     i20 = np.concatenate([o.current for o in stack_out])
     from de_self_sensing.ekf_filters import compiled_available
     # the fast implementation (compiled, or unrolled where numba is missing) carries the
-    # target; the others (unrolled as the fallback, filterpy the readable reference) are
-    # shown against the same baseline without one
+    # target in 20-sample blocks (issue 14 sets the core's 50 x, not a block size; the
+    # 1-sample row is the per-call cost around the kernel, shown without a target); the others
+    # (unrolled as the fallback, filterpy the readable reference) are shown without one
     fast = 'compiled' if compiled_available() else 'unrolled'
     implementations = [('unrolled', stack_samples), ('filterpy', stack_samples // 4)]
     if fast == 'compiled':
@@ -134,7 +135,7 @@ def measure_cores(session: BenchmarkSession) -> list[Row]:
             session.log(f'cores: EKF {impl}, {block}-sample blocks ...')
             rate = _best_rate(samples, ekf_run)
             rows.append(row(f'ekf_{impl}_throughput_{block}', rate, 'samples/s', STACK_FS,
-                            'input rate 20 kHz', low=50.0 if impl == fast else None,
+                            'input rate 20 kHz', low=50.0 if impl == fast and block == 20 else None,
                             on='ratio',
                             note=f'{block}-sample blocks, charging to 2 kV and holding'
                             + ('; numba, compiled once and cached on disk'

@@ -17,7 +17,10 @@ Measurements (``--only`` takes these names):
     monitor included; counted in a short run of each in one process) and, per mode, the
     measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
     deliveries per block), with the cost of one delivery (the smoke loop's wall time per
-    block over its deliveries per block). The calibration is fitted once at the start (the
+    block over its deliveries per block). And the CPU spent inside each node's subscription
+    callbacks per block (``tube_callback_cpu_per_block``, short runs of their own, loop against
+    smoke loop, the per-node split in the note), so that the gap splits into our callbacks
+    and the middleware's deliveries. The calibration is fitted once at the start (the
     ``tube_calibration`` scenario) unless ``--calibration FILE`` gives one.
 ``stack_rtf``
     Real-time factor of the stack closed loop (bench stack/flyback at 20 kHz, free stack,
@@ -30,20 +33,28 @@ Measurements (``--only`` takes these names):
     over the input rate it has to keep up with (the baseline): the windowed FFT estimator
     (node settings; 1024 Hz; target >= 1000), the EKF, compiled (numba), unrolled and
     filterpy, in 20- and 1-sample blocks (20 kHz; target >= 50 for the fastest available,
-    compiled or else unrolled), and the tube and stack bench models (1024 Hz, 32-sample
+    compiled or else unrolled, in 20-sample blocks; the 1-sample rows show the per-call cost
+    around the kernel), and the tube and stack bench models (1024 Hz, 32-sample
     blocks; 20 kHz, 20- and 1-sample blocks, target >= 20). The input streams are simulated
     first by the bench models themselves.
 ``startup``
     Wall time from the start of a ``de_run`` process of a short rig to the first command the
-    bench receives (heard by a subscriber in this process): the stack rig (``ekf_estimator``)
+    bench receives (the wall-clock stamp of the bench's own log line for it): the stack rig (``ekf_estimator``)
     with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and again with it warm,
     and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the smoke loop's.
 ``rig_processes``
     4 tube rigs (not recorded), each a ``de_run`` process in a DDS domain of its own, at once:
-    aggregate sim s per wall s against one such process alone; target ratio >= 1.6.
+    aggregate sim s per wall s against one such process alone; target ratio >= 1.6. Beside
+    it: the cores one tube rig and one stack rig process use (CPU s over wall s from the
+    bench's release to its last line, ``rig_process_cores_*``), four busy-loop processes
+    against one (``cpu_processes_4``: what any four processes get on this machine now), and
+    the measured aggregate against the bound min(4, cores / cores of one rig)
+    (``rig_processes_4_bound``).
 ``jobs``
-    ``de_reproduce --only`` six short stack scenarios (``--out`` a temporary directory) with
-    ``--jobs 2`` against ``--jobs 1``, wall time; target ratio <= 0.6.
+    ``de_reproduce --only`` a mix of short and long tube and stack scenarios with their two
+    calibrations (``--out`` a temporary directory; the share of the full reproduction's wall
+    time they stand for is in the row's note) with ``--jobs 2`` (two long-lived worker
+    processes) against ``--jobs 1``, wall time; target ratio <= 0.6.
 ``realtime``
     The tube loop with the bench in real time (``lockstep: false``, waveform on the system
     clock), in one process, for 60 s (``--quick``: 5 s): latency from the bench's publish of a
