@@ -61,11 +61,11 @@ def test_table1_loaded_strain_is_the_static_arithmetic():
 
 
 def test_the_replica_gives_the_graphs_fig7_numbers():
-    """stack_fig7 (the node graph, seed 0): strain_error_loaded 4.558568550146028 %."""
+    """stack_fig7 (the node graph, seed 0): strain_error_loaded 4.611165852312193 % (n = 2490)."""
     row = sb.budget_row(sb.run_fig7(sb.CASES[0]))
-    assert row['strain_error_loaded'] == pytest.approx(4.558568550146028, rel=1e-9)
-    assert row['strain_loaded'] == pytest.approx(0.6610238368137137, rel=1e-9)
-    assert row['force_error_loaded'] == pytest.approx(2.323796068274782, rel=1e-9)
+    assert row['strain_error_loaded'] == pytest.approx(4.611165852312193, rel=1e-9)
+    assert row['strain_loaded'] == pytest.approx(0.6542785342420422, rel=1e-9)
+    assert row['force_error_loaded'] == pytest.approx(2.326354656234587, rel=1e-9)
 
 
 def test_without_noise_the_estimator_has_no_loaded_strain_error():

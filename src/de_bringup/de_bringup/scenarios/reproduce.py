@@ -219,6 +219,35 @@ def _switching_table(results: dict[str, dict]) -> list[str]:
             '| --- | --- | --- | --- | --- | --- |', *rows, '']
 
 
+FIG7_METRICS = ('strain_error_unloaded', 'strain_error_loaded', 'strain_error_released',
+                'force_error_loaded')  # %, the Fig. 7 error metrics (analysis.stack)
+
+
+def _fig7_table(results: dict[str, dict]) -> list[str]:
+    """
+    Fig. 7's estimation errors of every filter beside the paper's numbers where the paper gives
+    one (it gives its <= 1 % / <= 4 % under the load for the sensor-based filter only) and the
+    checks (the issue's <= 1 % on the self-sensing loaded strain has no paper number).
+    """
+    rows = []
+    for name in sorted(n for n in results if n.startswith('stack_fig7')):
+        doc, sc = results[name], get_scenario(name)
+        for metric in FIG7_METRICS:
+            ours, paper = doc['metrics'].get(metric), doc['paper'].get(metric)
+            check = _check_text(sc, metric, doc)
+            if ours is None or (paper is None and not check):
+                continue
+            rows.append(f'| `{name}` | {metric} | {_fmt(ours)} | {_fmt(paper)} | '
+                        f'{_diff(ours, paper)} | {check} |')
+    if not rows:
+        return []
+    return ['Stack Fig. 7, estimation errors under the 2 N load, % (the paper\'s <= 1 % / '
+            '<= 4 % under the load are said of the sensor-based filter; the self-sensing '
+            'loaded rows are checked against <= 1 % with no paper number; docs/STACK.md):', '',
+            '| scenario | metric | ours | paper | difference | check |',
+            '| --- | --- | --- | --- | --- | --- |', *rows, '']
+
+
 def _kind_of(feedback: str) -> str:
     return 'sensor-based' if feedback == 'sensor' else 'self-sensing'
 
@@ -251,10 +280,12 @@ def summary_block(results: dict[str, dict]) -> str:
         for name in stack:
             doc, sc = results[name], get_scenario(name)
             for metric, paper in doc['paper'].items():
+                if name.startswith('stack_fig7') and metric in FIG7_METRICS:
+                    continue  # in the Fig. 7 table below
                 lines.append(_metric_row([f'`{name}`', metric], doc['metrics'].get(metric), paper,
                                          sc, metric, doc))
         lines.append('')
-    lines += _switching_table(results)
+    lines += _fig7_table(results) + _switching_table(results)
     lines.append(END)
     return '\n'.join(lines)
 
