@@ -52,7 +52,8 @@ def test_quick_benchmark_prints_and_writes_its_rows(tmp_path, capsys):
     assert rows['fft_estimator_throughput']['target'] == 'ratio >= 1000'
     assert rows['stack_rtf_1ms_blocks']['target'] == 'ratio >= 0.6'
     assert rows['stack_rtf_1ms_blocks_real_time']['target'] == '>= 2'
-    assert rows[f'ekf_{EKFS[0]}_throughput_1']['target'] == 'ratio >= 50'
+    assert rows[f'ekf_{EKFS[0]}_throughput_20']['target'] == 'ratio >= 50'
+    assert rows[f'ekf_{EKFS[0]}_throughput_1']['target'] == ''  # the per-call cost, no target
     assert rows['ekf_filterpy_throughput_1']['target'] == ''
     # the smoke loop: the bench publishes voltage, current, truth and /clock, the command
     # comes back; each is delivered to at least one subscription

@@ -62,7 +62,7 @@ def entries(text):
     found = {}
     name = None
     for line in text.splitlines():
-        head = re.match(r'^  (\w+) \((.*)\)$', line)
+        head = re.match(r'^  ([\w.]+) \((.*)\)$', line)  # dotted names: ROS namespaces
         if head:
             name = head.group(1)
             found[name] = line

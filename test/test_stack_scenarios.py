@@ -116,8 +116,10 @@ def test_fig13_force_feed_forward_on_the_blocked_stack(tmp_path):
     bag, m = _run(fig13_force_steps('3pc', 'ekf', duration=0.03, window=(0.022, 0.03),
                          steps=(0.0, 0.012), forces=(1.4, 2.5)), tmp_path)
     assert m['blocks_unanswered'] == 0
-    # "comparable to Fig. 8": the step within 0.05 N (0.2 mJ of Fig. 8) within 5 ms
-    assert m['settling_time_2'] <= 5.0
+    # "comparable to Fig. 8": the step within 0.05 N (0.2 mJ of Fig. 8) within 6 ms (5.55 ms
+    # with the converter identified from Fig. 9, n = 2490, which charges with 3.1 W where the
+    # n = 2000 the former 5 ms was set for charged with 3.8 W)
+    assert m['settling_time_2'] <= 6.0
     # stack Eq. (21) at eps = 0 holds the load cell's force within 0.1 N (4 %) of the setpoint
     assert abs(m['force_mean_error']) <= 0.1
     # the EKF, which does not know the stack is blocked, keeps its strain near 0
