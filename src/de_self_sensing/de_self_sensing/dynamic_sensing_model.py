@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.optimize import minimize
 
 from de_self_sensing.sensing_model import CubicSensingModel
 from de_self_sensing.sensing_model import SensingModelError
@@ -310,6 +309,8 @@ def fit_dynamic_model(
             if not all(lo <= v <= hi for v in taus) or not separated(taus):
                 return math.inf
             return residual(taus)
+
+        from scipy.optimize import minimize  # here: the estimator node starts without it
 
         res = minimize(objective, np.log(best), method='Nelder-Mead',
                        options={'xatol': 0.02, 'fatol': 1e-12, 'maxiter': 200})

@@ -44,7 +44,6 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
-from scipy.optimize import least_squares
 import yaml
 
 from de_self_sensing.stack_material import elastic_tension
@@ -193,6 +192,8 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
         model = simulate_strain(v, sample_rate, p) * p.z0
         r = (model[use] - z[use]) / scale
         return np.where(np.isfinite(r), r, 1.0e3)
+
+    from scipy.optimize import least_squares  # here: de_run starts without scipy.optimize
 
     sol = least_squares(residual, np.log(np.asarray(start, dtype=float)), x_scale=1.0,
                         diff_step=1e-3, max_nfev=200)
