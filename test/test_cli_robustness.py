@@ -220,6 +220,11 @@ def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
                 for line in Path(log.name).read_text().splitlines()
                 if line.startswith('started ')]
         assert len(pids) == 2 and all(_alive(p) for p in pids)
+        # the runner saw its commander; this process's probe discovers it on its own time
+        deadline = time.monotonic() + 10.0
+        while (probe.count_publishers(f'{namespace}/command') != 1
+               and time.monotonic() < deadline):
+            time.sleep(0.1)
         assert probe.count_publishers(f'{namespace}/command') == 1
         runner.send_signal(signal.SIGKILL)
         runner.wait(timeout=10)
