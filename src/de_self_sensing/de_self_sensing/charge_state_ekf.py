@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike
 from de_node_common import jit
 from de_self_sensing import charge_state_kernel
 from de_self_sensing import stack_material as mat
+from de_self_sensing.ekf_filters import divergence
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfEstimate
 from de_self_sensing.ekf_filters import GapResume
@@ -267,16 +268,7 @@ class ChargeStateEkf:
 
     def diverged(self, max_strain: float = 0.5, max_tension: float = 1.0e8) -> str:
         """Why the state is not physical, or '' (the limits of the paper's filter)."""
-        x, p = self.x, self.P
-        if not (np.isfinite(x).all() and np.isfinite(p).all()):
-            return 'non-finite state or covariance'
-        if np.any(np.diag(p) < 0.0):
-            return 'negative variance in the covariance'
-        if abs(x[0]) > max_strain or abs(x[2]) > max_strain:
-            return f'strain {x[0]:.3g} / Maxwell strain {x[2]:.3g} beyond +-{max_strain:g}'
-        if abs(x[3]) > max_tension:
-            return f'load tension {x[3]:.3g} Pa beyond +-{max_tension:g} Pa'
-        return ''
+        return divergence(self.x, self.P, max_strain, max_tension)
 
     def estimate(self, observable: bool = True, held: int = 0) -> EkfEstimate:
         """The estimate at the current state (the fields of ``StrainEstimate``)."""

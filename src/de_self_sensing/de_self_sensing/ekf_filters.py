@@ -216,6 +216,29 @@ class GapResume:
     reanchored: bool
 
 
+
+def divergence(x: NDArray[np.float64], p: NDArray[np.float64], max_strain: float,
+               max_tension: float) -> str:
+    """
+    Why an EKF state (strain, strain rate, Maxwell strain, load tension, ...) and its
+    covariance are not physical, or '' if they are.
+
+    :param x: state; the first four entries are stack Eq. (13)'s.
+    :param p: its covariance.
+    :param max_strain: largest |strain| and |Maxwell strain| accepted, 1.
+    :param max_tension: largest |load tension| accepted, Pa.
+    """
+    if not (np.isfinite(x).all() and np.isfinite(p).all()):
+        return 'non-finite state or covariance'
+    if np.any(np.diag(p) < 0.0):
+        return 'negative variance in the covariance'
+    if abs(x[0]) > max_strain or abs(x[2]) > max_strain:
+        return f'strain {x[0]:.3g} / Maxwell strain {x[2]:.3g} beyond +-{max_strain:g}'
+    if abs(x[3]) > max_tension:
+        return f'load tension {x[3]:.3g} Pa beyond +-{max_tension:g} Pa'
+    return ''
+
+
 class _EkfBase:
     """What every implementation shares: configuration, charge, gap resume, outputs."""
 
@@ -307,15 +330,7 @@ class _EkfBase:
         :param max_tension: largest |load tension| accepted, Pa (100 MPa: ~15 kN on 1.46 cm^2).
         """
         x, p = self._get_state()
-        if not (np.isfinite(x).all() and np.isfinite(p).all()):
-            return 'non-finite state or covariance'
-        if np.any(np.diag(p) < 0.0):
-            return 'negative variance in the covariance'
-        if abs(x[0]) > max_strain or abs(x[2]) > max_strain:
-            return f'strain {x[0]:.3g} / Maxwell strain {x[2]:.3g} beyond +-{max_strain:g}'
-        if abs(x[3]) > max_tension:
-            return f'load tension {x[3]:.3g} Pa beyond +-{max_tension:g} Pa'
-        return ''
+        return divergence(x, p, max_strain, max_tension)
 
     def zeta(self, charge: float) -> float:
         """
