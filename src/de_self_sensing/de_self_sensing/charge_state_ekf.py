@@ -51,6 +51,7 @@ from de_self_sensing.ekf_filters import divergence
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfEstimate
 from de_self_sensing.ekf_filters import GapResume
+from de_self_sensing.ekf_filters import state_estimate
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError
@@ -272,12 +273,5 @@ class ChargeStateEkf:
 
     def estimate(self, observable: bool = True, held: int = 0) -> EkfEstimate:
         """The estimate at the current state (the fields of ``StrainEstimate``)."""
-        prm = self.params
-        e, q = float(self.x[0]), float(self.x[4])
-        c_p = float(mat.capacitance(e, prm))
-        return EkfEstimate(
-            strain=e, strain_rate=float(self.x[1]), maxwell_strain=float(self.x[2]),
-            load_tension=float(self.x[3]), load_force=float(self.x[3] * mat.area(e, prm)),
-            displacement=e * prm.z0, charge=q, energy=0.5 * q * q / c_p, capacitance=c_p,
-            voltage_p=q / c_p, covariance=self.P[:4, :4].copy(), observable=observable,
-            held_samples=held, zeta=self.zeta)
+        return state_estimate(self.x, self.P[:4, :4].copy(), float(self.x[4]), self.params,
+                              observable, held, self.zeta)

@@ -217,6 +217,32 @@ class GapResume:
 
 
 
+def state_estimate(x: Sequence[float], p: NDArray[np.float64], q: float,
+                   params: StackParameters, observable: bool, held: int,
+                   zeta: float) -> EkfEstimate:
+    """
+    The estimate at an EKF state: strain, strain rate, Maxwell strain, load tension (stack
+    Eq. 13) and what follows from them and the charge ``q`` (C): load force (stack Eq. 21),
+    displacement, C_p (stack Eq. 7), field energy (stack Eq. 11) and v_p = q / C_p.
+
+    :param x: state; the first four entries are stack Eq. (13)'s.
+    :param p: the covariance to report (kept by the estimate).
+    :param q: charge on C_p, C.
+    :param params: stack parameters.
+    :param observable: whether the last sample was corrected (stack Eq. 15).
+    :param held: samples of the block not corrected.
+    :param zeta: Q's scaling of the last prediction.
+    """
+    e = float(x[0])
+    c_p = float(mat.capacitance(e, params))
+    return EkfEstimate(
+        strain=e, strain_rate=float(x[1]), maxwell_strain=float(x[2]),
+        load_tension=float(x[3]), load_force=float(x[3] * mat.area(e, params)),
+        displacement=e * params.z0, charge=q, energy=0.5 * q * q / c_p, capacitance=c_p,
+        voltage_p=q / c_p, covariance=p, observable=observable,
+        held_samples=held, zeta=zeta)
+
+
 def divergence(x: NDArray[np.float64], p: NDArray[np.float64], max_strain: float,
                max_tension: float) -> str:
     """
@@ -371,22 +397,9 @@ class _EkfBase:
         self._run(q_in, q, y, observable, zeta)
         self._q_prev = float(q[-1])
         x, p = self._get_state()
-        return self._estimate(x, p, float(q[-1]), bool(observable[-1]),
+        return state_estimate(x, p, float(q[-1]), self.params, bool(observable[-1]),
                               int(observable.size - np.count_nonzero(observable)),
                               float(zeta[-1]))
-
-    def _estimate(self, x: Sequence[float], p: NDArray[np.float64], q: float,
-                  observable: bool, held: int, zeta: float) -> EkfEstimate:
-        """The estimate at state ``x`` and covariance ``p`` (a fresh array, kept by it)."""
-        prm = self.params
-        e = float(x[0])
-        c_p = float(mat.capacitance(e, prm))
-        return EkfEstimate(
-            strain=e, strain_rate=float(x[1]), maxwell_strain=float(x[2]),
-            load_tension=float(x[3]), load_force=float(x[3] * mat.area(e, prm)),
-            displacement=e * prm.z0, charge=q, energy=0.5 * q * q / c_p, capacitance=c_p,
-            voltage_p=q / c_p, covariance=p, observable=observable,
-            held_samples=held, zeta=zeta)
 
     # Implemented by the subclasses.
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
@@ -578,8 +591,8 @@ class CompiledEkf(UnrolledEkf):
             raise EkfError(msg)
         charge.charge = out[ekf_kernel.W_CHARGE]
         q = self._q_prev = out[ekf_kernel.W_Q_PREV]
-        return self._estimate(out[ekf_kernel.W_X:ekf_kernel.W_X + 4], w[_P_IN_WORKSPACE], q,
-                              out[ekf_kernel.W_OBSERVABLE] == 1.0,
+        return state_estimate(out[ekf_kernel.W_X:ekf_kernel.W_X + 4], w[_P_IN_WORKSPACE], q,
+                              self.params, out[ekf_kernel.W_OBSERVABLE] == 1.0,
                               int(out[ekf_kernel.W_HELD]), out[ekf_kernel.W_ZETA])
 
 
