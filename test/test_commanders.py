@@ -47,17 +47,30 @@ class Graph:
         self.context = context
         self.executor = make_executor(kind, context)
         self.nodes = []
+        self.silenced = []
 
     def add(self, node):
         self.executor.add_node(node)
         self.nodes.append(node)
         return node
 
+    def silence(self, node):
+        """Take ``node`` off the executor: it hears and answers nothing more, as if dead.
+
+        It is destroyed only in :meth:`close`: an executor may still hold a callback of it
+        that was ready before the removal (both executors do), and running that callback on a
+        destroyed node raises InvalidHandle.
+        """
+        self.executor.remove_node(node)
+        self.silenced.append(node)
+
     def close(self):
         for node in reversed(self.nodes):
-            self.executor.remove_node(node)
-            node.destroy_node()
+            if node not in self.silenced:
+                self.executor.remove_node(node)
         self.executor.shutdown()
+        for node in reversed(self.nodes):
+            node.destroy_node()
 
 
 @pytest.fixture(params=['events', 'single'])
@@ -122,9 +135,7 @@ def test_a_rogue_on_the_domain_changes_nothing_and_is_counted(
         assert listener.voltages(start) == [{1000.0}] * len(listener.blocks[start:])
         assert rig.commands_ignored > 300 and rig.watchdog_trips == 0
         # nor do the rogues keep a rig alive whose controller died: the watchdog's 0 V
-        graph.executor.remove_node(ctl)
-        graph.nodes.remove(ctl)
-        ctl.destroy_node()
+        graph.silence(ctl)
         assert spin_until(graph.executor, lambda: rig.watchdog_trips == 1)
         n = len(listener.blocks)
         assert spin_until(graph.executor, lambda: len(listener.blocks) >= n + 10)
