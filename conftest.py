@@ -79,6 +79,22 @@ class RosGraph:
         self.nodes.append(node)
         return node
 
+    def remove(self, node) -> None:
+        """
+        Take ``node`` off the executor and destroy it, as a node that dies mid-test.
+
+        The executor may still run callbacks of ``node`` that were ready in its current wait
+        set (it walks that set over several ``spin_once`` calls); a task made now runs only
+        when the next wait set is built, without ``node``, so it is destroyed after that.
+        """
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        drained = self.executor.create_task(lambda: None)
+        deadline = time.monotonic() + 10.0
+        while not drained.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.01)
+        node.destroy_node()
+
     def close(self) -> None:
         self.executor.shutdown()
         for node in reversed(self.nodes):

@@ -134,9 +134,7 @@ def test_a_clock_after_a_system_time_start_does_not_mix_in(ros_graph, namespace,
         Parameter('lockstep', value=False)]))
     current = f'{namespace}/current'
     assert spin_until(ros_graph.executor, lambda: recorder.counts[current] >= 64, timeout=30.0)
-    ros_graph.executor.remove_node(realtime)
-    ros_graph.nodes.remove(realtime)
-    realtime.destroy_node()
+    ros_graph.remove(realtime)
     before = recorder.counts[current]
     lockstep = ros_graph.add(BenchNode(**kw, parameter_overrides=[
         Parameter('duration', value=0.5)]))
