@@ -1,7 +1,8 @@
 """
 Scaling: the tube loop with 1, 2, 4 and 8 rigs in one process and one graph (the slowest
-rig's real-time factor against one rig's), and 4 rigs as 4 ``de_run`` processes (their
-aggregate sim s per wall s against one such process alone), beside the cores one rig process
+rig's real-time factor against one rig's), and 4 rigs in processes of their own
+(``de_run --rigs 4 --rig-processes``: their aggregate sim s per wall s against one rig so
+placed), beside the cores one rig process
 keeps busy (CPU time of all its threads over wall time), which bounds that aggregate (n rigs
 of c cores each on N cores reach at most min(n, N / c) x one rig), and what 4 busy-loop
 processes reach over one on this machine.
@@ -23,6 +24,7 @@ from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
 from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.session import de_run_command
+from de_bringup.graph.rig_processes import child_command
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
@@ -129,10 +131,28 @@ def busy_processes(n: int, loops: int) -> float:
     return n * loops / (max(ends) - min(starts))
 
 
+def rig_processes_span(nodes: tuple[NodeSpec, ...], duration: float, rigs: int,
+                       scratch: Path) -> float:
+    """
+    Wall s from the first bench release to the last rig's end of ``de_run --rigs RIGS
+    --rig-processes`` (its last line), on ``ROS_DOMAIN_ID`` .. + RIGS - 1.
+    """
+    cmd = [*child_command(RunSpec(nodes=nodes, duration=duration), scratch),
+           '--rigs', str(rigs), '--rig-processes']
+    proc = subprocess.run(cmd, env=os.environ.copy(), capture_output=True, text=True,
+                          check=False)
+    found = re.search(r'rigs? x \S+ s sim in ([0-9.]+) s wall', proc.stdout)
+    if proc.returncode != 0 or found is None:
+        tail = (proc.stderr.strip() or proc.stdout.strip()).splitlines()[-1:] or ['no output']
+        raise RunError(f'rig_processes: de_run --rigs {rigs} exited {proc.returncode}: '
+                       f'{tail[0]}')
+    return float(found.group(1))
+
+
 def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
     """
     Aggregate sim s per wall s of 4 rigs, each a ``de_run`` process of its own (own DDS
-    domain), against one such rig alone.
+    domain: ``de_run --rigs 4 --rig-processes``), against one rig so placed.
     """
     duration = 10.0 if session.quick else 120.0
     loop = session.tube_loop()
@@ -141,24 +161,9 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
     with tempfile.TemporaryDirectory(prefix='de_benchmark_rigs_') as tmp:
         spans = {}
         for n in (1, PROCESS_RIGS):
-            session.log(f'rig_processes: {n} de_run process(es), {duration:g} s sim each ...')
-            procs = []
-            for k in range(n):
-                cmd = de_run_command(loop, duration, f'/rig{k + 1}', Path(tmp))
-                env = {**os.environ, 'ROS_DOMAIN_ID': str(free[(base + k) % len(free)])}
-                procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                              stderr=subprocess.DEVNULL, text=True))
-            starts, ends = [], []
-            for proc in procs:
-                out, _ = proc.communicate()
-                end = time.monotonic()
-                found = re.search(r'in ([0-9.]+) s wall', out)
-                if proc.returncode != 0 or found is None:
-                    raise RunError(f'rig_processes: de_run exited {proc.returncode}: '
-                                   f'{out.strip()[-200:]}')
-                ends.append(end)
-                starts.append(end - float(found.group(1)))
-            spans[n] = max(ends) - min(starts)
+            session.log(f'rig_processes: de_run --rigs {n} --rig-processes, {duration:g} s sim '
+                        'each ...')
+            spans[n] = rig_processes_span(loop, duration, n, Path(tmp))
             session.log(f'rig_processes: {n} rig(s): {n * duration / spans[n]:.3g} sim s '
                         'per wall s')
         cores = {}
@@ -197,7 +202,8 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
                          'tube rig process uses allow on this machine'))
     return [row(f'rig_processes_{PROCESS_RIGS}', every, 'sim s / wall s', one,
                 '1 rig, one de_run process', low=AGGREGATE_TARGET, on='ratio',
-                note=f'{PROCESS_RIGS} de_run processes (tube Eq. 12 loop, not recorded, each '
-                     f'in its own DDS domain), {duration:g} s sim each, on '
-                     f'{os.cpu_count()} cores: {PROCESS_RIGS} x sim over the wall span from '
-                     'the first bench release to the last end'), *rows]
+                note=f'de_run --rigs {PROCESS_RIGS} --rig-processes (tube Eq. 12 loop, not '
+                     f'recorded, each rig a process in its own DDS domain), {duration:g} s sim '
+                     f'each, on {os.cpu_count()} cores: {PROCESS_RIGS} x sim over the wall '
+                     'span from the first bench release to the last end; baseline --rigs 1'),
+            *rows]

@@ -15,8 +15,7 @@ import tempfile
 import time
 from typing import Callable
 
-import yaml
-
+from de_bringup.graph.rig_processes import child_command
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import run
@@ -137,13 +136,4 @@ def de_run_command(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
     The ``de_run`` command line (the installed executable, as ``./de run`` starts it) of
     ``nodes`` in one process in ``namespace``; each node's parameters go to a file in ``scratch``.
     """
-    from ament_index_python.packages import get_package_prefix
-
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    cmd = [str(exe), *(n.executable for n in nodes), '--duration', f'{duration:g}',
-           '--namespace', namespace]
-    for spec in nodes:
-        path = scratch / f'{namespace.strip("/")}_{spec.executable}.yaml'
-        path.write_text(yaml.safe_dump(dict(spec.parameters)))
-        cmd += ['--params-file', f'{spec.executable}:{path}']
-    return cmd
+    return child_command(RunSpec(nodes=nodes, duration=duration, namespace=namespace), scratch)

@@ -39,6 +39,13 @@ node's full name, ``/**`` and ``/*`` wildcards, later sections win); an integer 
 parameter the node declares as a float is given to it as that float (the nodes keep ROS 2's
 strict typing, the runner converts, in one process).
 
+Rigs on the command line (``--rigs N``): N copies of the rig, ``<namespace>/rig1`` ..
+``rigN``, in one process and one graph as above (not recorded), or with ``--rig-processes``
+each in a ``de_run`` child of its own, on a DDS domain of its own, with a bag each
+(:mod:`de_bringup.graph.rig_processes`). A ``--params-file`` section applies to the rigs whose
+node names it matches (``/rig2/bench``: rig 2 only), so rigs in processes may differ; rigs in
+one process share their parameters.
+
 Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
 process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
 
@@ -500,7 +507,7 @@ def parameter_value(value):
     return value
 
 
-def _check_bag_path(bag: Path) -> None:
+def check_bag_path(bag: Path) -> None:
     """
     Refuse a bag path that cannot be created (/sys, under a file, read-only) before any node
     starts: its directory is made and removed again (it did not exist, so it is ours).
@@ -630,7 +637,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     t_start = None
     try:
         if spec.bag is not None:
-            _check_bag_path(spec.bag)  # before any node starts
+            check_bag_path(spec.bag)  # before any node starts
         if spec.separate_processes:
             children = _Children(spec, log)
         else:
@@ -972,22 +979,73 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--namespace', default='', help='namespace of every node, e.g. /act1')
     parser.add_argument('--separate-processes', action='store_true',
                         help='one process per node instead of one for all')
+    parser.add_argument('--rigs', type=rig_count, default=0, metavar='N',
+                        help='run N copies of the rig, in namespaces <namespace>/rig1 .. rigN '
+                             '(default: one rig in --namespace); in one process and one graph, '
+                             'not recorded, unless --rig-processes')
+    parser.add_argument('--rig-processes', action='store_true',
+                        help='with --rigs: each rig a de_run process of its own on DDS domain '
+                             'ROS_DOMAIN_ID + k - 1 for rig k (each checked free, 0 .. 232), '
+                             'recording BAG/rigK; one combined progress line; exit 1 if a rig '
+                             'failed (the others run to their end, bags complete)')
     return parser
 
 
+def rig_count(text: str) -> int:
+    """``--rigs``: a whole number of rigs >= 1 (argparse's ``type``)."""
+    try:
+        count = int(text)
+    except ValueError:
+        count = 0
+    if count < 1:
+        msg = f'expected a whole number of rigs >= 1, got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return count
+
+
+def numbered_rigs(count: int, namespace: str = '') -> tuple[str, ...]:
+    """The namespaces of ``count`` rigs: ``<namespace>/rig1`` .. (absolute)."""
+    base = namespace.strip('/')
+    return tuple(f'/{base}/rig{k}' if base else f'/rig{k}' for k in range(1, count + 1))
+
+
 def spec_from_args(args: argparse.Namespace) -> RunSpec:
+    """The run of the command line: one rig in ``--namespace``, or ``--rigs`` in one graph."""
+    if not args.rigs:
+        return _rig_spec(args, args.namespace, args.bag)
+    if args.bag is not None:
+        msg = ('--bag with --rigs needs --rig-processes (a bag per rig process); several rigs '
+               'in one process cannot be recorded yet')
+        raise RunError(msg)
+    specs = rig_specs(args)
+    if any(spec.nodes != specs[0].nodes for spec in specs):
+        msg = ('the rigs got different parameters (a --params-file section for some rigs): '
+               'rigs in one process share theirs; add --rig-processes')
+        raise RunError(msg)
+    return dataclasses.replace(specs[0], namespace='',
+                               rigs=tuple(spec.namespace for spec in specs))
+
+
+def rig_specs(args: argparse.Namespace) -> tuple[RunSpec, ...]:
+    """One run per rig of ``--rigs``: in its namespace, recording ``BAG/rigK``."""
+    return tuple(_rig_spec(args, rig, args.bag / rig.rsplit('/', 1)[-1] if args.bag else None)
+                 for rig in numbered_rigs(args.rigs, args.namespace))
+
+
+def _rig_spec(args: argparse.Namespace, namespace: str, bag: Path | None) -> RunSpec:
+    """The run of one rig in ``namespace``, its parameter files matched to its node names."""
     params: dict[str, dict] = {name: {} for name in args.nodes}
     for item in args.params_file:
         node, _, path = item.partition(':')
         if node not in params or not path:
             raise RunError(f'--params-file {item!r}: expected NODE:FILE with NODE one of the run')
         sections = params_file_sections(Path(path))
-        fqn = node_fqn(node, args.namespace)
+        fqn = node_fqn(node, namespace)
         if sections and not any(section_matches(key, fqn) for key in sections):
             msg = (f'--params-file {item}: no section of it is for {fqn} (it has '
                    f'{", ".join(sections)}; ROS 2 matches the full node name, /* and /**)')
             raise RunError(msg)
-        params[node].update(load_params_file(Path(path), node, args.namespace))
+        params[node].update(load_params_file(Path(path), node, namespace))
     for item in args.param:
         target, _, value = item.partition('=')
         node, _, name = target.partition(':')
@@ -998,16 +1056,27 @@ def spec_from_args(args: argparse.Namespace) -> RunSpec:
         except RunError as err:
             raise RunError(f'-p {item!r}: {err}') from None
     nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
-    return RunSpec(nodes=nodes, duration=args.duration, bag=args.bag, storage=args.storage,
+    return RunSpec(nodes=nodes, duration=args.duration, bag=bag, storage=args.storage,
                    segment_duration=args.segment_duration,
                    topics=tuple(args.topics) if args.topics else None,
-                   namespace=args.namespace, separate_processes=args.separate_processes,
+                   namespace=namespace, separate_processes=args.separate_processes,
                    realtime=args.realtime)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_arg_parser().parse_args(argv)
+    parser = build_arg_parser()
+    args = parser.parse_args(argv)
+    if args.rig_processes and not args.rigs:
+        parser.error('--rig-processes needs --rigs N')
     try:
+        if args.rig_processes:
+            # (imported here: the module builds on this one)
+            from de_bringup.graph.rig_processes import rig_domains
+            from de_bringup.graph.rig_processes import run_rig_processes
+
+            specs = rig_specs(args)
+            domains = rig_domains(os.environ.get('ROS_DOMAIN_ID', ''), args.rigs)
+            return run_rig_processes(specs, domains)
         spec = spec_from_args(args)
         result = run(spec)
     except RunError as err:
