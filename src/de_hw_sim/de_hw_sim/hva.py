@@ -131,6 +131,9 @@ class HvaOutput:
     :param slope: dv/dt of the actuation part, V/s (0 while settled, the ramp where a
         slew or current limit acts).
     :param limited: True where the slew/current limit or the output range acts.
+
+    In a block where no limit acts, ``slope`` and ``limited`` are read-only arrays that the
+    amplifier shares between its blocks of that length.
     """
 
     voltage: NDArray[np.float64]
@@ -157,6 +160,11 @@ class HighVoltageAmplifier:
         self.config = config
         self.sample_rate = float(sample_rate)
         self._last = float(initial_voltage)
+        # the probe's phase shift arg H and gain |H| at the last probe frequency (drive)
+        self._probe_frequency = math.nan
+        self._probe_shift = self._probe_gain = 0.0
+        self._settled: tuple[NDArray[np.float64], NDArray[np.bool_]] = (
+            np.zeros(0), np.zeros(0, dtype=bool))
 
     @property
     def output_voltage(self) -> float:
@@ -202,25 +210,27 @@ class HighVoltageAmplifier:
         :returns: the sampled output, split into actuation and probe parts.
         """
         cfg = self.config
-        h = self.response(probe_frequency)
-        shifted = phase + math.atan2(h.imag, h.real)
-        gain = abs(h) * probe_amplitude
+        if probe_frequency != self._probe_frequency:
+            h = self.response(probe_frequency)
+            self._probe_frequency = probe_frequency
+            self._probe_shift, self._probe_gain = math.atan2(h.imag, h.real), abs(h)
+        shifted = phase + self._probe_shift
+        gain = self._probe_gain * probe_amplitude
         probe = gain * np.sin(shifted)
         quadrature = gain * np.cos(shifted)
         linear = command + probe
         n = linear.shape[0]
         step = self.max_step(load_capacitance)
-        previous = np.empty(n)
-        previous[0] = self._last
-        previous[1:] = linear[:-1]
-        in_range = (linear >= cfg.voltage_min) & (linear <= cfg.voltage_max)
-        if np.all(in_range) and np.all(np.abs(linear - previous) <= step):
+        if (cfg.voltage_min <= np.minimum.reduce(linear)
+                and np.maximum.reduce(linear) <= cfg.voltage_max
+                and abs(linear[0] - self._last) <= step
+                and (n == 1 or np.maximum.reduce(np.abs(linear[1:] - linear[:-1])) <= step)):
             # Fast path: no limit acts anywhere in the block.
             self._last = float(linear[-1])
+            zeros, unlimited = self._settled_arrays(n)
             return HvaOutput(
                 voltage=linear, actuation=np.full(n, float(command)), probe=probe,
-                probe_quadrature=quadrature, slope=np.zeros(n),
-                limited=np.zeros(n, dtype=bool),
+                probe_quadrature=quadrature, slope=zeros, limited=unlimited,
             )
         voltage, limited = self._limit(linear, step)
         actuation = np.where(limited, voltage, command)
@@ -234,6 +244,16 @@ class HighVoltageAmplifier:
             probe_quadrature=np.where(limited, 0.0, quadrature), slope=slope,
             limited=limited,
         )
+
+    def _settled_arrays(self, n: int) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """The slope (0 V/s) and the limit flags (none) of a settled block of ``n`` samples,
+        read-only and shared by the blocks of that length."""
+        zeros, unlimited = self._settled
+        if zeros.shape[0] != n:
+            zeros, unlimited = np.zeros(n), np.zeros(n, dtype=bool)
+            zeros.flags.writeable = unlimited.flags.writeable = False
+            self._settled = zeros, unlimited
+        return zeros, unlimited
 
     def _limit(
         self, linear: NDArray[np.float64], step: float
@@ -311,6 +331,7 @@ class Monitor:
 
     def __init__(self, config: MonitorConfig) -> None:
         self.config = config
+        self._lsb = config.lsb
 
     def measure(
         self, values: NDArray[np.float64], rng: np.random.Generator
@@ -326,8 +347,10 @@ class Monitor:
         out = np.asarray(values, dtype=np.float64)
         if cfg.noise_rms > 0.0:
             out = out + rng.normal(0.0, cfg.noise_rms, out.shape[0])
-        out = np.clip(out, -cfg.full_scale, cfg.full_scale)
-        lsb = cfg.lsb
+        # np.clip and np.round without their Python wrappers: the same ufuncs (round half to
+        # even: np.round with no decimals is np.rint)
+        out = np.minimum(np.maximum(out, -cfg.full_scale), cfg.full_scale)
+        lsb = self._lsb
         if lsb > 0.0:
-            out = np.round(out / lsb) * lsb
+            out = np.rint(out / lsb) * lsb
         return out

@@ -239,6 +239,8 @@ class TubeModel:
             l1 * l1 - 1.0 / (l1 * l2) ** 2
         )
         self._maxwell = c.permittivity / self.ref_thickness ** 2  # eps / H0^2, F/m^3
+        # pi eps L0 of tube Eq. (7), F: C = pi eps L0 l1 / artanh(rho)
+        self._capacitance_scale = math.pi * c.permittivity * self.ref_height
         self.state = self.rest_state()
         self._phi = self._discretise(1.0 / self.sample_rate)
 
@@ -312,16 +314,18 @@ class TubeModel:
         :param axial: l1, 1 (scalar or array).
         :param hoop: l2, 1 (scalar or array).
         """
-        rho = self._half_thickness_ratio(axial, hoop)
-        # ln(R_o / R_i) = ln((1 + rho) / (1 - rho)) = 2 artanh(rho), rho = H / (2 R).
-        return (math.pi * self.config.permittivity * self.ref_height) * np.asarray(axial) / (
-            np.arctanh(rho)
-        )
+        return self._capacitance(np.asarray(axial, dtype=np.float64),
+                                 np.asarray(hoop, dtype=np.float64))
 
-    def _half_thickness_ratio(self, axial: ArrayLike, hoop: ArrayLike) -> NDArray[np.float64]:
-        a = np.asarray(axial, dtype=np.float64)
-        h = np.asarray(hoop, dtype=np.float64)
-        return self.ref_thickness / (2.0 * self.ref_radius * a * h * h)
+    def _capacitance(self, axial, hoop):
+        """:meth:`capacitance` of float stretches or float arrays (no conversion), F."""
+        # ln(R_o / R_i) = ln((1 + rho) / (1 - rho)) = 2 artanh(rho), rho = H / (2 R).
+        return self._capacitance_scale * axial / np.arctanh(
+            self._half_thickness_ratio(axial, hoop))
+
+    def _half_thickness_ratio(self, axial, hoop):
+        """rho = H / (2 R) of float stretches or float arrays, 1."""
+        return self.ref_thickness / (2.0 * self.ref_radius * axial * hoop * hoop)
 
     def capacitance_rate(
         self, axial: ArrayLike, hoop: ArrayLike, axial_rate: ArrayLike, hoop_rate: ArrayLike
@@ -334,11 +338,20 @@ class TubeModel:
         :param axial_rate: dl1/dt, 1/s.
         :param hoop_rate: dl2/dt, 1/s.
         """
+        return self._capacitance_and_rate(
+            np.asarray(axial, dtype=np.float64), np.asarray(hoop, dtype=np.float64),
+            np.asarray(axial_rate), np.asarray(hoop_rate))[1]
+
+    def _capacitance_and_rate(
+        self, axial: NDArray[np.float64], hoop: NDArray[np.float64],
+        axial_rate: NDArray[np.float64], hoop_rate: NDArray[np.float64],
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """C (tube Eq. (6)-(7)), F, and dC/dt, F/s, of float arrays, sharing rho and artanh."""
         rho = self._half_thickness_ratio(axial, hoop)
-        cap = self.capacitance(axial, hoop)
-        g = rho / ((1.0 - rho * rho) * np.arctanh(rho))  # ~1 for a thin wall
-        return cap * ((1.0 + g) * np.asarray(axial_rate) / np.asarray(axial)
-                      + 2.0 * g * np.asarray(hoop_rate) / np.asarray(hoop))
+        artanh = np.arctanh(rho)
+        cap = self._capacitance_scale * axial / artanh
+        g = rho / ((1.0 - rho * rho) * artanh)  # ~1 for a thin wall
+        return cap, cap * ((1.0 + g) * axial_rate / axial + 2.0 * g * hoop_rate / hoop)
 
     def displacement(self, axial: ArrayLike) -> NDArray[np.float64]:
         """Elongation z of the active region from rest, m (positive: load goes down)."""
@@ -419,11 +432,12 @@ class TubeModel:
             b2 = l2 / r2
             bq = 1.0 / (b1 * b2) ** 2
             p = maxwell * v * v * l1 * l2
-            s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * (l1 - xi)
+            creep = l1 - xi
+            s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
             s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
             f0 = (s_ext + p * l2 - s1) * i1
             f1 = (p * l1 - s2) * i2
-            f2 = (l1 - xi) * ic
+            f2 = creep * ic
             axial[k] = l1
             hoop[k] = l2
             axial_rate[k] = f0
@@ -433,19 +447,15 @@ class TubeModel:
             xi += p20 * f0 + p21 * f1 + p22 * f2
         self.state = np.array([l1, l2, xi])
         a = np.array(axial)
-        h = np.array(hoop)
-        return MechanicsTrace(
-            capacitance=self.capacitance(a, h),
-            capacitance_rate=self.capacitance_rate(
-                a, h, np.array(axial_rate), np.array(hoop_rate)
-            ),
-            displacement=self.displacement(a),
-        )
+        cap, rate = self._capacitance_and_rate(
+            a, np.array(hoop), np.array(axial_rate), np.array(hoop_rate))
+        return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
+                              displacement=self.displacement(a))
 
     @property
     def current_capacitance(self) -> float:
         """C of the held state, F."""
-        return float(self.capacitance(self.state[AXIAL], self.state[HOOP]))
+        return float(self._capacitance(float(self.state[AXIAL]), float(self.state[HOOP])))
 
     @property
     def current_displacement(self) -> float:
@@ -462,6 +472,10 @@ class TubePort:
 
     def __init__(self, config: TubeConfig) -> None:
         self.config = config
+        self._series = config.series_resistance  # 2 R_e, ohm
+        self._leakage_conductance = 1.0 / config.leakage_resistance  # 1 / R_l, S
+        self._dc_resistance = self._series + config.leakage_resistance  # 2 R_e + R_l, ohm
+        self._divider = config.leakage_resistance / self._dc_resistance  # tube Eq. (1)
 
     def admittance(self, frequency: float, capacitance: ArrayLike) -> NDArray[np.complex128]:
         """
@@ -470,14 +484,12 @@ class TubePort:
         :param frequency: f, Hz.
         :param capacitance: C, F (scalar or array).
         """
-        c = self.config
         jw_c = 2j * math.pi * frequency * np.asarray(capacitance, dtype=np.float64)
-        return 1.0 / (c.series_resistance + 1.0 / (1.0 / c.leakage_resistance + jw_c))
+        return 1.0 / (self._series + 1.0 / (self._leakage_conductance + jw_c))
 
     def divider(self) -> float:
         """DC ratio v_p / v = R_l / (2 R_e + R_l), tube Eq. (1)."""
-        c = self.config
-        return c.leakage_resistance / (c.series_resistance + c.leakage_resistance)
+        return self._divider
 
     def current(
         self,
@@ -500,17 +512,16 @@ class TubePort:
         :param capacitance: C at each sample, F.
         :param capacitance_rate: dC/dt at each sample, F/s.
         """
-        c = self.config
         y = self.admittance(probe_frequency, capacitance)
         # Probe in steady state: i = Im{Y P e^{j theta}} = Re(Y) P sin + Im(Y) P cos.
         i_probe = y.real * probe + y.imag * probe_quadrature
         # DC conductance through R_l (tube Eq. (1)), the ramp's C dv/dt, the charge modulation.
-        i_slow = actuation / (c.series_resistance + c.leakage_resistance) + capacitance * slope
-        return i_probe + i_slow + capacitance_rate * (actuation + probe) * self.divider()
+        i_slow = actuation / self._dc_resistance + capacitance * slope
+        return i_probe + i_slow + capacitance_rate * (actuation + probe) * self._divider
 
     def capacitor_voltage(
         self, voltage: NDArray[np.float64], current: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """v_p = v - 2 R_e i, V (Fig. 1 (a); tube Eq. (1) at DC)."""
-        return voltage - self.config.series_resistance * current
+        return voltage - self._series * current
 

@@ -45,6 +45,32 @@ def test_output_is_command_plus_probe_when_no_limit_acts():
     assert np.max(np.abs(out.probe)) == pytest.approx(100.0, rel=1e-3)
 
 
+def test_a_step_inside_a_block_or_from_the_last_block_is_limited():
+    cfg = HvaConfig()
+    hva = HighVoltageAmplifier(cfg, FS)
+    step = hva.max_step(C_TUBE)
+    hva.drive(0.0, 0.0, np.zeros(4), 32.0, C_TUBE)
+    # from the last block's 0 V to 2 kV: limited at the first sample
+    out = hva.drive(2000.0, 0.0, np.zeros(4), 32.0, C_TUBE)
+    assert out.limited[0] and out.voltage[0] == pytest.approx(step)
+    # a probe whose sample-to-sample change exceeds the limit inside the block
+    big = 1.1 * step / 2.0  # a +-amplitude square of the probe: jumps of 1.1 step
+    phase = np.array([0.5, 0.5, -0.5, -0.5]) * math.pi
+    out = hva.drive(2000.0, big, phase, 1.0, C_TUBE)
+    assert not out.limited[0] and out.limited[2]
+    assert out.voltage[2] == pytest.approx(out.voltage[1] - step)
+
+
+def test_a_settled_blocks_shared_flags_cannot_be_written():
+    hva = HighVoltageAmplifier(HvaConfig(), FS)
+    out = hva.drive(0.0, 100.0, probe_phase(0, 32, FS, 32.0), 32.0, C_TUBE)
+    assert not out.limited.any() and not out.slope.any()
+    with pytest.raises(ValueError, match='read-only'):
+        out.limited[0] = True
+    again = hva.drive(0.0, 100.0, probe_phase(32, 32, FS, 32.0), 32.0, C_TUBE)
+    assert not again.limited.any() and not again.slope.any()
+
+
 def test_output_is_clipped_to_range():
     hva = HighVoltageAmplifier(HvaConfig(voltage_max=2.0e3, current_limit=1.0), FS)
     out = hva.drive(1980.0, 100.0, probe_phase(0, 64, FS, 32.0), 32.0, C_TUBE)

@@ -86,6 +86,29 @@ def test_fast_loop_equals_the_reference_step():
     np.testing.assert_allclose(model.state, x, rtol=1e-13)
 
 
+def test_trace_capacitance_and_rate_follow_the_trajectory():
+    model = TubeModel(TubeConfig(), FS)
+    v = _offset_sine(2.0, np.arange(256) / FS)
+    trace = model.advance(v, 0.0)
+    model.state = model.rest_state()
+    axial, hoop = [], []
+    x = model.rest_state()
+    for vk in v:
+        axial.append(x[0])
+        hoop.append(x[1])
+        x = model.step(x, vk, 0.0)
+    # C of the trace is tube Eq. (6)-(7) of the states it passed through
+    np.testing.assert_allclose(trace.capacitance, model.capacitance(axial, hoop), rtol=1e-12)
+    # dC/dt is the chain rule of tube Eq. (7): the central difference of C agrees with it
+    central = (trace.capacitance[2:] - trace.capacitance[:-2]) * (FS / 2.0)
+    rate = trace.capacitance_rate[1:-1]
+    assert np.max(np.abs(central - rate)) < 0.02 * np.max(np.abs(rate))
+    # the capacitance the HVA's current limit sees is that of the held state
+    model.advance(v, 0.0)
+    assert model.current_capacitance == pytest.approx(
+        float(model.capacitance(model.state[0], model.state[1])), rel=1e-15)
+
+
 def test_frequency_response_is_low_pass():
     model = TubeModel(TubeConfig(), 256.0)
     gains = {}
