@@ -26,10 +26,10 @@ import yaml
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import closing_bag
 from de_bringup.bag.storage import make_typestore
-from de_bringup.nodes.recorder_node import clock_ns
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
+from de_node_common.stamps import clock_ns
 
 TOOL = Path(__file__).resolve().parents[1] / 'install/de_bringup/lib/de_bringup/de_setpoint'
 

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
@@ -73,8 +74,8 @@ from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamp_guard import StampGuard
 from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import set_stamp
 from de_node_common.stamps import stamp_ns
-from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
 
 _BIG = 1.0e12
@@ -112,11 +113,13 @@ class PiControllerNode(Node):
         self.held = 0
         self.status = NodeStatus(self)
         self._timeout = p['measurement_timeout']
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_arrival: int | None = None  # steady ns of the last accepted measurement
+        # steady ns (time.monotonic_ns: CLOCK_MONOTONIC, the clock of rclpy's STEADY_TIME,
+        # read without building a rclpy Time per block) of the last accepted measurement
+        self._last_arrival: int | None = None
         self._timed_out = False
         if self._feedback != 'none' and self._timeout > 0.0:
-            self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
+            self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog,
+                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
         # one command, refilled for every publish (publish serialises it at once)
         self._cmd = ActuatorCommand(mode=ActuatorCommand.VOLTAGE)
@@ -244,7 +247,7 @@ class PiControllerNode(Node):
     # -- control -----------------------------------------------------------------------
     def _watchdog(self) -> None:
         # wall time since the last accepted measurement: refused ones (any stamp) do not count
-        now = self._steady.now().nanoseconds
+        now = time.monotonic_ns()
         if self._last_arrival is None or self._timed_out:
             return
         if now - self._last_arrival > self._timeout * 1e9:
@@ -257,29 +260,28 @@ class PiControllerNode(Node):
             cmd = self._cmd
             cmd.last_index = self._last_index
             cmd.voltage = 0.0
-            cmd.header.stamp = time_from_ns(self._stamps.last or 0)
+            set_stamp(cmd.header.stamp, self._stamps.last or 0)
             self._pub.publish(cmd)
 
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
-        log = self.get_logger()
         verdict = self._stamps.check(stamp)
         if not verdict.accepted:
             # answered (lockstep waits for its last_index) with the held output (0 V after a
             # timeout), stamped with the stream's time; nothing else moves
             self.status.count('stamp_refused', f'index {last_index}: {verdict.reason}')
-            log.warning(f'measurement at index {last_index} refused ({self._stamps.refused} so '
+            self.get_logger().warning(f'measurement at index {last_index} refused ({self._stamps.refused} so '
                         f'far): {verdict.reason}; output held at {self._pi.output:g} V',
                         throttle_duration_sec=1.0)
             self._publish(last_index, self._stamps.last, self._pi.output)
             return
         if verdict.resynced:
             self.status.count('stamp_resync', verdict.reason)
-            log.warning(f'measurement at index {last_index}: {verdict.reason}')
-        self._last_arrival = self._steady.now().nanoseconds
+            self.get_logger().warning(f'measurement at index {last_index}: {verdict.reason}')
+        self._last_arrival = time.monotonic_ns()
         self._last_index = last_index
         if self._timed_out:
             self._timed_out = False
-            log.info('measurements are back: control resumes from 0 V')
+            self.get_logger().info('measurements are back: control resumes from 0 V')
         target = self._setpoints.at(stamp + self._preview_ns)
         dt = self._sample_time if verdict.step is None else verdict.step * 1e-9
         voltage = self._pi.output
@@ -292,14 +294,14 @@ class PiControllerNode(Node):
             except PiInputError as err:
                 self.held += 1
                 self.status.count('output_held', str(err))
-                log.warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
+                self.get_logger().warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
         self._publish(last_index, stamp, voltage)
 
     def _publish(self, last_index: int, stamp: int, voltage: float) -> None:
         cmd = self._cmd
         cmd.last_index = last_index
         cmd.voltage = float(voltage)
-        cmd.header.stamp = time_from_ns(stamp)
+        set_stamp(cmd.header.stamp, stamp)
         self._pub.publish(cmd)
         self.answered += 1
 

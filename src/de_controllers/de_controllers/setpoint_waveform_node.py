@@ -6,9 +6,10 @@ publishes ahead keeps lockstep runs repeatable. The node evaluates its waveform
 (:mod:`de_controllers.waveforms`) on a grid ``t_j = start_time + j period`` and publishes every
 grid point up to ``lead`` seconds beyond the latest time it knows:
 
-- ``clock: sim`` (default): the latest ``/clock`` (raw subscription: the node needs the
-  time only to know how far to publish, not a TimeSource). The first batch, up to ``lead``,
-  goes out at start, before the bench's first ``/clock``;
+- ``clock: sim`` (default): the latest ``/clock`` (a raw subscription, its stamp read from the
+  serialised bytes: the node needs the time only to know how far to publish, not a
+  TimeSource nor a message per block). The first batch, up to ``lead``, goes out at start,
+  before the bench's first ``/clock``;
 - ``clock: system``: the node's ROS clock on a wall timer, for real-time benches.
 
 ``period`` should be the bench's block period (1/32 s for the tube paper's 32-sample blocks
@@ -43,8 +44,8 @@ from de_node_common.params import text_param
 from de_node_common.qos import CLOCK_QOS
 from de_node_common.qos import SETPOINT_DEPTH
 from de_node_common.qos import SETPOINT_QOS
-from de_node_common.stamps import stamp_ns
-from de_node_common.stamps import time_from_ns
+from de_node_common.stamps import clock_ns
+from de_node_common.stamps import set_stamp
 
 _BIG = 1.0e12
 # The defaults of the shapes' parameters: the tube paper's references (waveforms.py)
@@ -83,7 +84,8 @@ class SetpointWaveformNode(Node):
         # one message, refilled for every publish (publish serialises it at once)
         self._msg = Setpoint(quantity=self._quantity)
         if g['clock'] == 'sim':
-            self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS)
+            self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS,
+                                     raw=True)
             self._publish_until(0)
         else:
             self.create_timer(g['period'], self._on_timer)
@@ -139,6 +141,7 @@ class SetpointWaveformNode(Node):
 
     def _publish_until(self, now_ns: int) -> None:
         horizon = now_ns + self._lead_ns
+        msg = self._msg
         while self._start_ns + self._next * self._period_ns <= horizon:
             t_ns = self._start_ns + self._next * self._period_ns
             value = float(self._waveform.value((t_ns - self._start_ns) * 1e-9))
@@ -146,14 +149,13 @@ class SetpointWaveformNode(Node):
             if value == self._last_value:
                 continue
             self._last_value = value
-            msg = self._msg
             msg.value = value
-            msg.header.stamp = time_from_ns(t_ns)
+            set_stamp(msg.header.stamp, t_ns)
             self._pub.publish(msg)
             self.published += 1
 
-    def _on_clock(self, msg: ClockMsg) -> None:
-        self._publish_until(stamp_ns(msg.clock))
+    def _on_clock(self, data: bytes) -> None:
+        self._publish_until(clock_ns(data))
 
     def _on_timer(self) -> None:
         now = self.get_clock().now().nanoseconds

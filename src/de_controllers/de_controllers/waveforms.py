@@ -1,6 +1,10 @@
 """
 Setpoint waveforms as pure, vectorised functions of time (no state, no clock).
 
+``value(t)`` takes an array of times or one float time; one float (the setpoint node's, once
+per block) is computed in Python floats with :mod:`math`, an array with numpy, the same
+operations in the same order (numpy's and libm's sin, cos and mod agree bit for bit: tested).
+
 Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV. Tracking references (tube
 Table III) are sine, sawtooth, square and triangle between 0.2 mm and 0.6 mm at 0.05 Hz; the
 multi-frequency reference is tube Eq. 12, r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi)
@@ -28,6 +32,7 @@ Choices where the paper is silent:
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from typing import Literal, Protocol
@@ -106,17 +111,19 @@ class PeriodicWaveform:
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
         """Setpoint at times ``t`` (s)."""
-        cycles = np.asarray(t, dtype=float) * self.frequency + self.phase
-        frac = np.mod(cycles, 1.0)  # position in the period, [0, 1)
+        one = isinstance(t, float)
+        cycles = (t if one else np.asarray(t, dtype=float)) * self.frequency + self.phase
+        frac = cycles % 1.0  # position in the period, [0, 1) (np.mod for an array)
         if self.shape == 'sine':
-            unit = 0.5 - 0.5 * np.cos(2.0 * np.pi * frac)
+            unit = 0.5 - 0.5 * (math.cos if one else np.cos)(2.0 * math.pi * frac)
         elif self.shape == 'sawtooth':
             unit = frac
         elif self.shape == 'square':
-            unit = (frac >= 0.5).astype(float)
+            unit = float(frac >= 0.5) if one else (frac >= 0.5).astype(float)
         else:
-            unit = 1.0 - np.abs(2.0 * frac - 1.0)
-        return _out(self.minimum + (self.maximum - self.minimum) * unit)
+            unit = 1.0 - abs(2.0 * frac - 1.0)
+        value = self.minimum + (self.maximum - self.minimum) * unit
+        return value if one else _out(value)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,12 +161,13 @@ class MultiSine:
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
         """Setpoint at times ``t`` (s), tube Eq. 12 by default."""
-        one = isinstance(t, float)  # one setpoint (the node's, per block): no array set-up
+        one = isinstance(t, float)  # one setpoint (the node's, per block): float math
         t = t if one else np.asarray(t, dtype=float)
         out = self.offset if one else np.full(t.shape, self.offset)
+        sin = math.sin if one else np.sin
         for a, f, p in zip(self.amplitudes, self.frequencies, self.phases):
-            out = out + a * np.sin(2.0 * np.pi * f * t + p)
-        return _out(out)
+            out = out + a * sin(2.0 * math.pi * f * t + p)
+        return out if one else _out(out)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,10 +258,12 @@ class StepList:
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
         """Setpoint at times ``t`` (s)."""
-        t = np.asarray(t, dtype=float)
-        times = np.array([s[0] for s in self.steps])
-        values = np.array([self.initial] + [s[1] for s in self.steps])
-        return _out(values[np.searchsorted(times, t, side='right')])
+        times = [s[0] for s in self.steps]
+        values = [float(self.initial)] + [s[1] for s in self.steps]
+        if isinstance(t, float):  # one time: the value from the last step at or before it
+            return values[bisect.bisect_right(times, t)]
+        return _out(np.array(values)[np.searchsorted(times, np.asarray(t, dtype=float),
+                                                     side='right')])
 
 
 @dataclasses.dataclass(frozen=True)

@@ -83,3 +83,19 @@ def test_step_list():
 def test_rejects_bad_configs(factory, match):
     with pytest.raises(WaveformError, match=match):
         factory()
+
+
+@pytest.mark.parametrize('wave', [
+    MultiSine(), PeriodicWaveform('sine', phase=0.3), PeriodicWaveform('sawtooth'),
+    PeriodicWaveform('square'), PeriodicWaveform('triangle', phase=0.7),
+    StepList(steps=((0.0, 6.75e-3), (0.02, 18.75e-3), (0.04, 12.0e-3)), initial=6.75e-3),
+], ids=lambda w: type(w).__name__ + getattr(w, 'shape', ''))
+def test_one_time_gives_the_value_of_the_vectorised_waveform_bit_for_bit(wave):
+    # The node evaluates one float time per block, the analysis the whole run as an array:
+    # both must give the same reference, to the last bit, over a long run's block grid and
+    # at times between.
+    t = np.concatenate([np.arange(0, 400_000) / 32.0, np.arange(0, 2000) * 5e-5,
+                        np.random.default_rng(3).uniform(-50.0, 5000.0, 50_000)])
+    one = np.array([wave.value(float(x)) for x in t])
+    assert all(type(wave.value(float(x))) is float for x in t[:10])
+    assert np.array_equal(one, wave.value(t))

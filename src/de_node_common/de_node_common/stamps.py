@@ -2,10 +2,14 @@
 ROS stamps as integer nanoseconds, and the stamp of a block's last sample.
 
 A :class:`de_interfaces.msg.SampleBlock` stamps its first sample; sample ``k`` is at
-``stamp + k / sample_rate``. Integer nanoseconds keep a long run's stamps exact.
+``stamp + k / sample_rate``. Integer nanoseconds keep a long run's stamps exact. The per-block
+paths refill a message's stamp in place (:func:`set_stamp`) and read a serialised ``/clock``
+without building a message (:func:`clock_ns`).
 """
 
 from __future__ import annotations
+
+import struct
 
 from builtin_interfaces.msg import Time
 from de_interfaces.msg import SampleBlock
@@ -19,6 +23,22 @@ def stamp_ns(stamp: Time) -> int:
 def time_from_ns(ns: int) -> Time:
     """Integer nanoseconds as a ROS stamp."""
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def set_stamp(stamp: Time, ns: int) -> None:
+    """Refill the ROS stamp ``stamp`` with integer nanoseconds ``ns`` (no new message)."""
+    stamp.sec, stamp.nanosec = divmod(ns, 1_000_000_000)
+
+
+# A serialised rosgraph_msgs/Clock: the 4-byte CDR encapsulation header (its second byte 1
+# for little-endian, 0 for big-endian), then the stamp's int32 sec and uint32 nanosec.
+_CLOCK_STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
+
+
+def clock_ns(data: bytes) -> int:
+    """The time of a serialised ``rosgraph_msgs/Clock`` message, ns (no message built)."""
+    sec, nanosec = _CLOCK_STAMP[data[1]].unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def stamp_of(index: int, sample_rate: float, offset_ns: int = 0) -> Time:

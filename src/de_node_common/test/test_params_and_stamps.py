@@ -10,6 +10,7 @@ from de_node_common.params import int_param
 from de_node_common.params import NodeParameterError
 from de_node_common.stamps import last_sample_ns
 from de_node_common.stamps import last_sample_stamp
+from de_node_common.stamps import set_stamp
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
@@ -38,6 +39,14 @@ def test_stamps_round_trip_far_from_zero():
     ns = 1_750_000_000 * 1_000_000_000 + 123_456_789  # a 2025 wall-clock time
     assert stamp_ns(time_from_ns(ns)) == ns
     assert time_from_ns(ns).nanosec == 123_456_789
+
+
+def test_a_stamp_refilled_in_place_holds_the_new_time_and_nothing_of_the_old():
+    stamp = Time(sec=7, nanosec=999_999_999)
+    for ns in (0, 1_500_000_001, 1_000_000_000 * (2**31 - 1) + 999_999_999, -250_000_000):
+        set_stamp(stamp, ns)
+        assert stamp == time_from_ns(ns)
+        assert stamp_ns(stamp) == ns
 
 
 def test_last_sample_of_a_block_is_n_minus_one_periods_later():

@@ -28,7 +28,6 @@ writes one storage file, which a SIGKILL loses whole.
 from __future__ import annotations
 
 import datetime
-import struct
 import sys
 from pathlib import Path
 
@@ -53,21 +52,11 @@ from de_node_common.node_main import one_line_error
 from de_node_common.node_main import run_node
 from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
+from de_node_common.stamps import clock_ns
 
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
-# A serialised rosgraph_msgs/Clock: the 4-byte CDR encapsulation header (its second byte 1
-# for little-endian, 0 for big-endian), then the stamp's int32 sec and uint32 nanosec.
-_CLOCK_STAMP = {1: struct.Struct('<iI'), 0: struct.Struct('>iI')}
-
-
-def clock_ns(data: bytes) -> int:
-    """The time of a serialised ``/clock`` message, ns (read in place: no message built)."""
-    sec, nanosec = _CLOCK_STAMP[data[1]].unpack_from(data, 4)
-    return sec * 1_000_000_000 + nanosec
-
-
 def type_name(msg_class) -> str:
     """``pkg/msg/Name`` of a message class."""
     module = msg_class.__module__.split('.')[0]
