@@ -49,7 +49,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 import dataclasses
+import hashlib
 import math
+import os
+from pathlib import Path
+import platform
+import sys
+import tempfile
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -369,10 +375,52 @@ def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
     stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22), solved by
     :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (stack Eq. 7, 12).
 
+    The solve imports scipy.optimize (about 0.35 s of CPU, a third of the EKF node's start),
+    so its result is kept on disk (:func:`rest_state_memo`) and a later process with the same
+    inputs reads the same two floats back instead, bit for bit.
+
     :param voltage: v_p, V, >= 0.
     :param params: stack parameters.
     :returns: (strain, 1; charge, C).
     """
+    memo = rest_state_memo(voltage, params)
+    try:
+        eps_hex, charge_hex = memo.read_text().split()
+        return float.fromhex(eps_hex), float.fromhex(charge_hex)
+    except (OSError, ValueError):  # not solved with these inputs yet, or unreadable: solve
+        pass
     eps = rest_strain(
         lambda e: 0.5 * float(capacitance(e, params)) * voltage * voltage, params)
-    return eps, float(capacitance(eps, params)) * voltage
+    state = eps, float(capacitance(eps, params)) * voltage
+    try:  # written whole or not at all: a reader sees no file or the complete one
+        memo.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile('w', dir=memo.parent, suffix='.tmp',
+                                         delete=False) as out:
+            out.write(f'{state[0].hex()} {state[1].hex()}\n')
+        os.replace(out.name, memo)
+    except OSError:  # a read-only install: each process solves
+        pass
+    return state
+
+
+def rest_state_memo(voltage: float, params: StackParameters) -> Path:
+    """
+    The file that keeps :func:`rest_state` of ``voltage`` and ``params``.
+
+    It lies where numba keeps the compiled kernels (``NUMBA_CACHE_DIR``, else this package's
+    ``__pycache__``), named by a hash of everything the solve's floats depend on: the inputs
+    (their ``repr``, exact for floats), this module's source, the Python, numpy and scipy
+    versions (scipy's ``brentq`` solves) and the machine and its C library (``pow``).
+    """
+    import scipy  # its version only (numba imports scipy anyway), not scipy.optimize
+
+    try:
+        libc = os.confstr('CS_GNU_LIBC_VERSION')
+    except (AttributeError, ValueError, OSError):  # not a glibc system
+        libc = ''
+    here = Path(__file__)
+    key = hashlib.sha256(here.read_bytes())
+    key.update(repr((voltage, params, sys.version, np.__version__, scipy.__version__,
+                     platform.machine(), libc)).encode())
+    directory = os.environ.get('NUMBA_CACHE_DIR') or here.parent / '__pycache__'
+    return Path(directory) / f'rest_state_{key.hexdigest()[:32]}.txt'

@@ -103,3 +103,53 @@ def test_rest_state_at_2_kv_is_about_1_6_percent_and_0_at_0_v():
     assert 0.0159 < eps < 0.0170 and q == pytest.approx(12.37e-6, rel=0.001)
     eps0, q0 = mat.rest_state(0.0, PRM)
     assert eps0 == pytest.approx(0.0, abs=1e-15) and q0 == 0.0
+
+
+@pytest.fixture
+def solves(monkeypatch, tmp_path):
+    """The rest-state memo in a fresh directory; returns the list of strains solved so far."""
+    monkeypatch.setenv('NUMBA_CACHE_DIR', str(tmp_path / 'cache'))
+    solved = []
+    solve = mat.rest_strain
+
+    def counted(*args, **kwargs):
+        solved.append(solve(*args, **kwargs))
+        return solved[-1]
+
+    monkeypatch.setattr(mat, 'rest_strain', counted)
+    return solved
+
+
+@pytest.mark.parametrize('voltage, params', [
+    (0.0, PRM), (500.0, PRM), (2.0e3, PRM),
+    (1.2e3, StackParameters(youngs_modulus=0.9e6, kappa=2.0, c_p0=5.5e-9))])
+def test_rest_state_is_solved_once_and_read_back_bit_for_bit(solves, voltage, params):
+    first = mat.rest_state(voltage, params)
+    again = mat.rest_state(voltage, params)
+    assert len(solves) == 1  # the second came from the memo
+    assert [x.hex() for x in again] == [x.hex() for x in first]  # -0.0 and 0.0 differ too
+    assert first[0] == solves[0]
+
+
+def test_another_voltage_or_material_is_solved_again(solves):
+    mat.rest_state(1.0e3, PRM)
+    mat.rest_state(math.nextafter(1.0e3, 2.0e3), PRM)  # one ulp more
+    mat.rest_state(1.0e3, StackParameters(tau_p=25.0))
+    assert len(solves) == 3
+    assert mat.rest_state(1.0e3, PRM) == mat.rest_state(1.0e3, PRM) and len(solves) == 3
+
+
+def test_a_damaged_memo_is_solved_again_and_rewritten(solves):
+    solved = mat.rest_state(2.0e3, PRM)
+    memo = mat.rest_state_memo(2.0e3, PRM)
+    memo.write_text('0x1.8p-7')  # one value of two
+    assert mat.rest_state(2.0e3, PRM) == solved and len(solves) == 2
+    assert memo.read_text().split() == [x.hex() for x in solved]
+
+
+def test_an_unwritable_memo_directory_still_gives_the_rest_state(monkeypatch, tmp_path):
+    blocker = tmp_path / 'a_file'
+    blocker.write_text('')
+    monkeypatch.setenv('NUMBA_CACHE_DIR', str(blocker / 'cache'))  # cannot be made
+    eps, q = mat.rest_state(2.0e3, PRM)
+    assert 0.0159 < eps < 0.0170 and q == pytest.approx(12.37e-6, rel=0.001)

@@ -2,10 +2,12 @@
 Start-up cost: what a node process imports before its first block (issue 14, start-up <= 2 s).
 
 filterpy (through scipy.stats, about 0.4 s) is only the reference EKF's; scipy.signal only the
-Python filters'; scipy.optimize only the rest-state solve's. A fresh interpreter per case, so
-what another test imported does not hide an import.
+Python filters'; scipy.optimize only the rest-state solve's, once per input (then the state is
+read back from its memo). A fresh interpreter per case, so what another test imported does not
+hide an import.
 """
 
+import os
 import subprocess
 import sys
 
@@ -45,3 +47,17 @@ def test_the_reference_filter_still_loads_filterpy():
                                     'de_controllers.feedforward'])
 def test_controller_imports_no_scipy(module):
     assert not {m for m in _modules_after(f'import {module}') if m.startswith('scipy')}
+
+
+def test_a_solved_rest_state_is_read_back_without_scipy_optimize(tmp_path):
+    # the first process solves (scipy.optimize); the next one reads the same floats back
+    probe = ('import sys\n'
+             'from de_self_sensing import stack_material as mat\n'
+             'state = mat.rest_state(1.5e3, mat.StackParameters())\n'
+             "print(*(x.hex() for x in state), 'scipy.optimize' in sys.modules)")
+    env = {**os.environ, 'NUMBA_CACHE_DIR': str(tmp_path)}
+    first, again = (subprocess.run([sys.executable, '-c', probe], check=True, env=env,
+                                   capture_output=True, text=True, timeout=120).stdout.split()
+                    for _ in range(2))
+    assert first[2] == 'True' and again[2] == 'False'
+    assert again[:2] == first[:2]
