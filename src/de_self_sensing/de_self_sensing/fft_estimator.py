@@ -71,6 +71,7 @@ from de_self_sensing.impedance import EstimatorConfigError
 from de_self_sensing.impedance import EstimatorInputError
 from de_self_sensing.impedance import ImpedanceEstimate
 from de_self_sensing.impedance import judge
+from de_self_sensing.impedance import judge_window
 from de_self_sensing.impedance import NoEstimate
 from de_self_sensing.impedance import paired_block
 from de_self_sensing.impedance import TREND_ORDER
@@ -148,6 +149,13 @@ class FftEstimatorConfig:
     def probe_bin(self) -> float:
         """Probe frequency in FFT bins, F_n N / F_s (tube Eq. 11: n - 1 = 2 for the paper)."""
         return self.probe_frequency * self.window / self.sample_rate
+
+
+# Relative margin of the transient check below which a residual passes whatever the summation
+# order of its squares (which changes the sum by ~1e-14 of it), and the least sum of squares
+# that bound holds for (each square's underflow adds up to 2^-1074).
+_RESIDUAL_MARGIN = 1e-9
+_NO_UNDERFLOW = 1e-290
 
 
 @dataclasses.dataclass(frozen=True)
@@ -260,19 +268,35 @@ class FftImpedanceEstimator:
     Feed paired voltage/current blocks of any length with their ``first_index``; windows
     end at ``start + window - 1 + k hop`` counted from the first sample after construction,
     :meth:`reset` or a stream gap.
+
+    The samples go into one preallocated buffer (row 0 voltage, row 1 current), and a block
+    that completes one window (the lockstep's block = hop) is estimated in preallocated work
+    arrays: no array is allocated per block but the small phasor amplitudes.
     """
 
     def __init__(self, config: FftEstimatorConfig | None = None) -> None:
         self.config = FftEstimatorConfig() if config is None else config
-        self._ops = _window_operators(self.config)
+        cfg = self.config
+        self._ops = _window_operators(cfg)
         self._ops_by_steps: dict[tuple[int, ...], _WindowOperators] = {}
+        self._check_residual = not math.isinf(cfg.max_residual_ratio)
+        n = cfg.window
+        # the buffered stream: columns _off .. _off + _len - 1 of _buf (moved to the front
+        # when the end is reached, grown for a block longer than the free space)
+        self._buf = np.empty((2, 8 * n))
+        self._pair = np.zeros((2, n), dtype=np.complex128)  # one window, V and I as complex
+        self._pair_real = self._pair.real
+        self._phasors = np.empty(2, dtype=np.complex128)  # P_V, P_I of that window
+        self._amplitudes = np.empty(2)  # |P_V|, |P_I|
+        self._residual = np.empty((2, n))  # its V and I after the fit (probe + trend)
+        self._residual_sq = np.empty(2)  # their sums of squares
         self.reset()
 
     def reset(self) -> None:
         """Forget buffered samples; the next block starts a new window sequence."""
-        self._v = np.zeros(0)
-        self._i = np.zeros(0)
-        self._buf_start: int | None = None  # stream index of self._v[0]
+        self._off = 0  # buffer column of the stream index _buf_start
+        self._len = 0  # samples buffered
+        self._buf_start: int | None = None  # stream index of the first buffered sample
         self._next_end = 0  # stream index of the next window's last sample
         self._startup_end = 0  # stream index of the next start-up (short) window's last sample
         self._first_full_end = 0  # stream index of the first full window's last sample
@@ -281,7 +305,7 @@ class FftImpedanceEstimator:
     @property
     def next_index(self) -> int | None:
         """Stream index the next block must start at (None before the first block)."""
-        return None if self._buf_start is None else self._buf_start + len(self._v)
+        return None if self._buf_start is None else self._buf_start + self._len
 
     def update(
         self, voltage: ArrayLike, current: ArrayLike, first_index: int
@@ -299,11 +323,10 @@ class FftImpedanceEstimator:
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         out: list[ImpedanceEstimate | NoEstimate] = []
-        expected = self.next_index
-        if expected is not None and first_index != expected:
+        if self._buf_start is not None and first_index != self._buf_start + self._len:
             out.append(NoEstimate(
-                first_index - 1, f'stream discontinuity: expected index {expected}, got '
-                f'{first_index}; windowing restarted'))
+                first_index - 1, f'stream discontinuity: expected index '
+                f'{self._buf_start + self._len}, got {first_index}; windowing restarted'))
             self.reset()
         if self._buf_start is None:
             self._buf_start = first_index
@@ -311,19 +334,37 @@ class FftImpedanceEstimator:
             self._first_full_end = self._next_end
             self._startup_end = (first_index + self.config.hop - 1 if self.config.startup
                                  else self._next_end)
-        self._v = np.concatenate([self._v, v])
-        self._i = np.concatenate([self._i, i])
+        self._append(v, i)
         self._block_starts.append(first_index)
-        out.extend(self._startup_windows())
-        out.extend(self._drain())
+        if self._startup_end < self._first_full_end:
+            out.extend(self._startup_windows())
+        if self._buf_start + self._len > self._next_end:
+            out.extend(self._drain())
         return out
+
+    def _append(self, v: NDArray[np.float64], i: NDArray[np.float64]) -> None:
+        """Copy one block behind the buffered samples."""
+        n = v.size
+        end = self._off + self._len
+        if end + n > self._buf.shape[1]:
+            buf = self._buf
+            if self._len + n > buf.shape[1]:
+                buf = np.empty((2, 2 * (self._len + n)))
+            buf[:, :self._len] = self._buf[:, self._off:end]
+            self._buf, self._off, end = buf, 0, self._len
+        self._buf[0, end:end + n] = v
+        self._buf[1, end:end + n] = i
+        self._len += n
 
     def _startup_windows(self) -> list[ImpedanceEstimate | NoEstimate]:
         """Short windows from the stream start to each hop end before the first full window."""
         cfg = self.config
         out: list[ImpedanceEstimate | NoEstimate] = []
-        last = self._buf_start + len(self._v) - 1
-        # Nothing is dropped from the buffer before the first full window: _v[0] is the start.
+        last = self._buf_start + self._len - 1
+        # Nothing is dropped from the buffer before the first full window: column _off is
+        # the start.
+        v = self._buf[0, self._off:]
+        i = self._buf[1, self._off:]
         while self._startup_end < self._first_full_end and self._startup_end <= last:
             n = self._startup_end - self._buf_start + 1
             try:
@@ -332,7 +373,7 @@ class FftImpedanceEstimator:
                 short = None
             if short is not None:
                 out.extend(_estimate_windows(
-                    short, _window_operators(short), self._v[None, :n], self._i[None, :n],
+                    short, _window_operators(short), v[None, :n], i[None, :n],
                     np.array([self._startup_end], dtype=np.int64)))
             self._startup_end += cfg.hop
         return out
@@ -340,51 +381,86 @@ class FftImpedanceEstimator:
     def _drain(self) -> list[ImpedanceEstimate | NoEstimate]:
         """Estimate every complete window in the buffer and drop samples no longer needed."""
         n, hop = self.config.window, self.config.hop
-        last = self._buf_start + len(self._v) - 1
-        if last < self._next_end:
-            return []
-        ends = np.arange(self._next_end, last + 1, hop, dtype=np.int64)
-        first_start = int(ends[0]) - n + 1 - self._buf_start
-        if len(ends) == 1:  # the lockstep case (block = hop): no window views to build
-            v_win = self._v[None, first_start:first_start + n]
-            i_win = self._i[None, first_start:first_start + n]
+        count = (self._buf_start + self._len - 1 - self._next_end) // hop + 1
+        first_start = self._off + self._next_end - n + 1 - self._buf_start  # buffer column
+        if count == 1:  # the lockstep case (block = hop)
+            out = [self._estimate_one(self._buf[:, first_start:first_start + n])]
         else:
-            v_win = sliding_window_view(self._v[first_start:], n)[::hop][:len(ends)]
-            i_win = sliding_window_view(self._i[first_start:], n)[::hop][:len(ends)]
-        if self.config.block_steps:
-            out = self._estimate_with_steps(v_win, i_win, ends)
-        else:
-            out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
-        self._next_end = int(ends[-1]) + hop
+            ends = np.arange(self._next_end, self._next_end + count * hop, hop, dtype=np.int64)
+            end = self._off + self._len
+            v_win = sliding_window_view(self._buf[0, first_start:end], n)[::hop][:count]
+            i_win = sliding_window_view(self._buf[1, first_start:end], n)[::hop][:count]
+            if self.config.block_steps:
+                out = self._estimate_with_steps(v_win, i_win, ends)
+            else:
+                out = _estimate_windows(self.config, self._ops, v_win, i_win, ends)
+        self._next_end += count * hop
         keep_from = self._next_end - n + 1 - self._buf_start
-        self._v = self._v[keep_from:]  # a view: the next block's concatenate copies it
-        self._i = self._i[keep_from:]
+        self._off += keep_from
+        self._len -= keep_from
         self._buf_start += keep_from
         self._block_starts = [b for b in self._block_starts if b > self._buf_start]
         return out
 
+    def _steps_in(self, end: int) -> tuple[int, ...]:
+        """Positions in the window ending at ``end`` of the block starts inside it."""
+        begin = end - self.config.window + 1
+        return tuple(b - begin for b in self._block_starts if begin < b <= end)
+
+    def _step_operators(self, steps: tuple[int, ...]) -> _WindowOperators:
+        ops = self._ops_by_steps.get(steps)
+        if ops is None:
+            ops = self._ops_by_steps[steps] = _window_operators(self.config, steps)
+        return ops
+
+    def _estimate_one(self, window: NDArray[np.float64]) -> ImpedanceEstimate | NoEstimate:
+        """
+        The window (2, N) of V and I ending at ``_next_end``, in the work arrays.
+
+        The phasors as :func:`_estimate_windows` computes them (the same complex product, so
+        the same bits) and :func:`judge_window` in floats. The residual's sum of squares is
+        a dot product here, not the einsum there: the two summation orders of n squares
+        differ by at most ~2 n 2^-53 of the sum (1.4e-14 at n = 64, far from underflow), so
+        a window whose residual ratio lies more than ``_RESIDUAL_MARGIN`` below the limit
+        passes with either. Any other window (a transient, a missing probe, non-finite
+        samples) goes through :func:`_estimate_windows` for the exact verdict and its reason.
+        """
+        cfg = self.config
+        end = self._next_end
+        ops = self._step_operators(self._steps_in(end)) if cfg.block_steps else self._ops
+        if math.isfinite(window.sum()):  # a non-finite sample makes the sum inf or nan
+            np.copyto(self._pair_real, window)
+            np.matmul(self._pair, ops.phasor, out=self._phasors)
+            np.abs(self._phasors, out=self._amplitudes)
+            res_v = res_i = 0.0
+            if self._check_residual:
+                np.matmul(window, ops.residual_t, out=self._residual)
+                np.vecdot(self._residual, self._residual, out=self._residual_sq)
+                sq_v, sq_i = self._residual_sq.tolist()
+                if sq_v >= _NO_UNDERFLOW and sq_i >= _NO_UNDERFLOW:
+                    res_v, res_i = math.sqrt(sq_v / cfg.window), math.sqrt(sq_i / cfg.window)
+                else:
+                    res_v = res_i = math.inf  # (near) underflow: no bound, the exact verdict
+            p_v, p_i = self._phasors.tolist()
+            amp_v, amp_i = self._amplitudes.tolist()
+            estimate = judge_window(cfg, end, p_v, p_i, amp_v, amp_i, res_v, res_i,
+                                    margin=_RESIDUAL_MARGIN)
+            if estimate is not None:
+                return estimate
+        return _estimate_windows(cfg, ops, window[0:1], window[1:2],
+                                 np.array([end], dtype=np.int64))[0]
+
     def _estimate_with_steps(self, v_win: NDArray[np.float64], i_win: NDArray[np.float64],
                              ends: NDArray[np.int64]) -> list[ImpedanceEstimate | NoEstimate]:
         """Windows grouped by where block starts fall in them, each group with its steps."""
-        n = self.config.window
-        if len(ends) == 1:
-            begin = int(ends[0]) - n + 1
-            steps = tuple(b - begin for b in self._block_starts if begin < b <= ends[0])
-            ops = self._ops_by_steps.get(steps)
-            if ops is None:
-                ops = self._ops_by_steps[steps] = _window_operators(self.config, steps)
-            return _estimate_windows(self.config, ops, v_win, i_win, ends)
-        starts = np.asarray(self._block_starts, dtype=np.int64)
         groups: dict[tuple[int, ...], list[int]] = {}
-        for k, end in enumerate(ends):
-            begin = int(end) - n + 1
-            inside = starts[(starts > begin) & (starts <= end)] - begin
-            groups.setdefault(tuple(int(x) for x in inside), []).append(k)
+        for k, end in enumerate(ends.tolist()):
+            groups.setdefault(self._steps_in(end), []).append(k)
         results: list = [None] * len(ends)
         for steps, rows in groups.items():
             rows_a = np.asarray(rows)
             for k, r in zip(rows, _estimate_windows(
-                    self.config, _window_operators(self.config, steps), v_win[rows_a],
+                    self.config, self._step_operators(steps), v_win[rows_a],
                     i_win[rows_a], ends[rows_a])):
                 results[k] = r
         return results

@@ -189,6 +189,53 @@ def judge(
     return out
 
 
+def judge_window(config: Any, last_index: int, p_v: complex, p_i: complex, amp_v: float,
+                 amp_i: float, res_v: float, res_i: float,
+                 margin: float = 0.0) -> ImpedanceEstimate | None:
+    """
+    The estimate of one window with finite samples, as :func:`judge` gives it, in floats.
+
+    The same operations in the same order as :func:`impedance` and :func:`judge` on arrays:
+    numpy's complex division ``Z = V / I`` (tube Eq. 3, the scaled form of Smith's method
+    numpy's division loop uses), ``C = -1 / (omega Im Z)`` (tube Eq. 4), so the estimate is
+    the same to the last bit; without the per-call array and error-state set-up.
+
+    :param last_index: stream index of the window's last sample.
+    :param p_v: voltage phasor, V; ``p_i``: current phasor, A.
+    :param amp_v: ``numpy.abs`` of ``p_v``, V; ``amp_i``: of ``p_i``, A.
+    :param res_v: residual RMS of the voltage after the fit, V; ``res_i``: of the current, A.
+    :param margin: relative margin below ``max_residual_ratio`` a residual ratio must keep
+        (for residuals known to a relative error below it), 1.
+    :returns: the estimate, or None when :func:`judge` gives a :class:`NoEstimate` (or on a
+        zero amplitude, or a residual ratio within ``margin`` of the limit): ask it.
+    """
+    if not (amp_v >= config.min_probe_voltage and amp_i >= config.min_probe_current):
+        return None
+    rms_v, rms_i = amp_v / math.sqrt(2.0), amp_i / math.sqrt(2.0)
+    if not (rms_v > 0.0 and rms_i > 0.0):  # a zero amplitude (judge's ratio is inf or nan)
+        return None
+    limit = config.max_residual_ratio * (1.0 - margin)
+    if res_v / rms_v > limit or res_i / rms_i > limit:
+        return None
+    v_r, v_i, i_r, i_i = p_v.real, p_v.imag, p_i.real, p_i.imag
+    if abs(i_r) >= abs(i_i):
+        rat = i_i / i_r
+        scl = 1.0 / (i_r + i_i * rat)
+        z_r, z_i = (v_r + v_i * rat) * scl, (v_i - v_r * rat) * scl  # tube Eq. (3)
+    else:
+        rat = i_r / i_i
+        scl = 1.0 / (i_i + i_r * rat)
+        z_r, z_i = (v_r * rat + v_i) * scl, (v_i * rat - v_r) * scl  # tube Eq. (3)
+    x = config.omega * z_i
+    if not x < 0.0:  # not capacitive (or -0.0, where C would be infinite)
+        return None
+    cap = -1.0 / x  # tube Eq. (4)
+    if not math.isfinite(cap):
+        return None
+    return ImpedanceEstimate(last_index=last_index, capacitance=cap, resistance=z_r,
+                             voltage_amplitude=amp_v, current_amplitude=amp_i)
+
+
 def paired_block(voltage: ArrayLike, current: ArrayLike,
                  first_index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
     """

@@ -262,3 +262,32 @@ def test_block_steps_remove_the_bias_of_a_staircase_command():
 
     assert worst_error(False) > 5e-3  # the linear trend alone is biased by the steps
     assert worst_error(True) < 1e-9
+
+
+def test_a_lockstep_window_is_estimate_window_to_the_last_bit():
+    # The stream's one window per block (the lockstep's block = hop) is computed apart from
+    # the batch: it must give estimate_window's result bit for bit, also for windows whose
+    # transient puts the residual ratio within 1e-12 of max_residual_ratio, either side.
+    v, i, _ = synth(64, noise_i=5e-9, noise_v=0.1)
+    step = (np.arange(64) >= 40).astype(float)  # a step inside the window, not at a block
+
+    def verdict(size):
+        return isinstance(estimate_window(v + size * step, i, last_index=63), ImpedanceEstimate)
+
+    passes, fails = 0.0, 100.0
+    assert verdict(passes) and not verdict(fails)
+    while fails - passes > 1e-12 * fails:
+        mid = 0.5 * (passes + fails)
+        passes, fails = (mid, fails) if verdict(mid) else (passes, mid)
+    bad = v.copy()
+    bad[5] = np.inf
+    cases = [(v, i), (v + passes * step, i), (v + fails * step, i), (bad, i),
+             (v - 100.0 * np.sin(2 * np.pi * 32.0 * np.arange(64) / FS), i),  # probe removed
+             (v, np.zeros(64)), (v, -i)]  # open circuit, not capacitive
+    for config in (FftEstimatorConfig(), FftEstimatorConfig(max_residual_ratio=math.inf),
+                   FftEstimatorConfig(min_probe_voltage=0.0, min_probe_current=0.0)):
+        for cv, ci in cases:
+            est = FftImpedanceEstimator(config)
+            assert est.update(cv[:32], ci[:32], 0) == []
+            assert est.update(cv[32:], ci[32:], 32) == [
+                estimate_window(cv, ci, config, last_index=63)]

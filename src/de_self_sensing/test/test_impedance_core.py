@@ -10,6 +10,7 @@ from de_self_sensing.impedance import EstimatorConfigError
 from de_self_sensing.impedance import impedance
 from de_self_sensing.impedance import ImpedanceEstimate
 from de_self_sensing.impedance import judge
+from de_self_sensing.impedance import judge_window
 from de_self_sensing.impedance import NoEstimate
 
 
@@ -62,3 +63,40 @@ def test_probe_settings_are_checked_by_name():
 
     with pytest.raises(EstimatorConfigError, match='Short.window must hold at least one probe'):
         check_probe_settings('Short', Short)
+
+
+def test_one_window_in_floats_is_judge_to_the_last_bit():
+    # Phasors over twelve decades, both signs of Im Z, amplitudes and residuals on both sides
+    # of the thresholds: judge_window gives judge's estimate bit for bit, None for its
+    # NoEstimate.
+    rng = np.random.default_rng(7)
+    n = 20_000
+
+    def phasors(scale):
+        return scale * 10.0 ** rng.uniform(-6, 6, n) * np.exp(2j * math.pi * rng.random(n))
+
+    i = phasors(12.4e-6)
+    v = phasors(62.0)
+    res_v = 62.0 * 10.0 ** rng.uniform(-4, 1, n) * rng.random(n)
+    res_i = np.abs(i) * 10.0 ** rng.uniform(-4, 0, n)
+    amp_v, amp_i = np.abs(v), np.abs(i)
+    out = judge(_Probe, np.arange(n), v, i, res_v, res_i, np.ones(n, dtype=bool))
+    floats = [judge_window(_Probe, k, complex(v[k]), complex(i[k]), float(amp_v[k]),
+                           float(amp_i[k]), float(res_v[k]), float(res_i[k]))
+              for k in range(n)]
+    valid = [isinstance(r, ImpedanceEstimate) for r in out]
+    assert 0.05 * n < sum(valid) < 0.95 * n  # both verdicts are exercised
+    assert [r if ok else None for r, ok in zip(out, valid)] == floats
+
+
+def test_one_window_with_a_margin_leaves_the_limit_to_judge():
+    omega = _Probe.omega
+    i = 12.4e-6 + 0j
+    v = i / (1j * omega * 1e-9)
+    rms_v = abs(v) / math.sqrt(2.0)
+    just_below = 0.05 * (1.0 - 1e-12) * rms_v  # passes judge's check
+    args = (_Probe, 63, v, i, abs(v), abs(i))
+    assert isinstance(judge_window(*args, just_below, 0.0), ImpedanceEstimate)
+    assert judge_window(*args, just_below, 0.0, margin=1e-9) is None
+    assert isinstance(judge_window(*args, 0.05 * (1.0 - 1e-8) * rms_v, 0.0, margin=1e-9),
+                      ImpedanceEstimate)
