@@ -5,7 +5,10 @@ Writing: :class:`BagWriter` keeps one ``rosbags`` writer open outside any ``with
 closes it explicitly, because rosbags 0.11.9 aborts (deletes) a bag when an exception passes
 through ``with Writer(...)``. A failed write is counted and reported, never allowed to take
 the recording with it; :meth:`BagWriter.close` is idempotent and is called on SIGINT, SIGTERM
-and normal end by the recorder node.
+and normal end by the recorder node. An MCAP bag is written by :class:`LeanWriter`, rosbags'
+writer with a message record packed in one call (:class:`LeanMcapStorage`): the recorder
+writes every message of a rig, and rosbags' own MCAP ``write`` made about 25 Python calls per
+message; the files are byte for byte the ones rosbags writes (test/test_bag_writer.py).
 
 Segments (``segment_duration`` > 0): rosbags writes a storage file's summary and the bag's
 ``metadata.yaml`` only when it closes, so a SIGKILLed writer leaves nothing readable. A
@@ -80,6 +83,7 @@ from rosbags.interfaces import QosReliability
 from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys import Stores
 from rosbags.typesys import get_typestore
@@ -393,6 +397,46 @@ def _fold_segment(bag: Path, segment_dir: Path, total: dict | None = None) -> di
     return total
 
 
+# An MCAP Message record's head: opcode 0x05, record length (uint64), channel id (uint16),
+# sequence (uint32), log time and publish time (uint64 ns); the serialised message follows.
+_MCAP_MESSAGE = struct.Struct('<BQHIQQ')
+_MCAP_MESSAGE_FIELDS = 2 + 4 + 8 + 8  # the record length without the message
+_MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
+
+
+class LeanMcapStorage(McapWriter):
+    """
+    rosbags' MCAP storage (schemas, channels, chunks, indexes, summary: all its own) with
+    :meth:`write` packing a message record in one ``struct`` call: the same bytes in the same
+    chunk, the same message index entry and statistics as rosbags' ``McapWriter.write``.
+    """
+
+    def write(self, connection, timestamp: int, data: bytes) -> None:
+        """Append one serialised message (``timestamp`` ns) to the open chunk."""
+        chunk = self.chunk
+        bio = chunk.bio
+        cid = connection.id
+        self.message_start_time = min(timestamp, self.message_start_time)
+        self.message_end_time = max(timestamp, self.message_end_time)
+        self.channel_stats[cid] += 1
+        chunk.message_start_time = min(timestamp, chunk.message_start_time)
+        chunk.message_end_time = max(timestamp, chunk.message_end_time)
+        offset = bio.tell()
+        chunk.msgs[cid].append((timestamp, offset))
+        bio.write(_MCAP_MESSAGE.pack(0x05, _MCAP_MESSAGE_FIELDS + len(data), cid, 0, timestamp,
+                                     timestamp))
+        bio.write(data)
+        if bio.tell() > _MCAP_CHUNK_BYTES:
+            self.close_chunk()
+
+
+class LeanWriter(Writer):
+    """rosbags' rosbag2 writer (metadata.yaml, connections, SQLite3) with MCAP by
+    :class:`LeanMcapStorage`."""
+
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage}
+
+
 class BagWriter:
     """
     One rosbag2 recording, written message by message from raw CDR bytes.
@@ -444,7 +488,8 @@ class BagWriter:
                 self.path.mkdir()
                 self._open_segment()
             else:
-                self._writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
+                self._writer = LeanWriter(self.path, version=9,
+                                          storage_plugin=STORAGES[storage])
                 self._writer.open()
         except OSError as err:  # read-only, /sys, a file on the way, no permission, disk full
             self._remove_if_empty()
@@ -465,8 +510,8 @@ class BagWriter:
         return self._segment_ns * 1e-9
 
     def _open_segment(self) -> None:
-        writer = Writer(self.path / f'{self.path.name}_{self.segments}', version=9,
-                        storage_plugin=STORAGES[self._storage])
+        writer = LeanWriter(self.path / f'{self.path.name}_{self.segments}', version=9,
+                            storage_plugin=STORAGES[self._storage])
         writer.open()
         for key, value in self._custom.items():
             writer.set_custom_data(key, value)
