@@ -6,24 +6,35 @@ stand-ins that leave a function plain Python (with itself as its ``py_func``), s
 has one source that runs compiled or as its pure-Python original. ``AVAILABLE`` says which,
 ``IMPORT_ERROR`` why not.
 
-numba's import also imports ``coverage`` when it is installed (``numba.misc.coverage_support``,
-to report compiled lines to a running measurement; about 50 ms of numba's 0.3 s, paid by
-every node process at start). No measurement can be running when ``coverage`` is not imported
-yet (``coverage run`` and pytest-cov import it before any of our code), so numba is then
-imported with ``coverage`` held unimportable (a ``None`` entry in ``sys.modules``, which makes
-its ``import`` raise ``ImportError``; numba takes that as coverage not installed) and the
-entry is removed afterwards: a later ``import coverage`` works as usual. Under a running
-measurement numba keeps its coverage support.
+Start-up: numba imports two packages our kernels never use, in every process that loads one:
+
+* ``coverage``, at import (``numba.misc.coverage_support``, to report compiled lines to a
+  running measurement), about 50 ms of numba's 0.3 s;
+* ``scipy.linalg``, when the first kernel is loaded (``numba.np.arraymath`` checks whether a
+  BLAS is there for the inner product of ``np.correlate`` and ``np.convolve``), about 0.2 s.
+
+Both are held unimportable while numba and ``numba.np.arraymath`` are imported here (a ``None``
+entry in ``sys.modules`` makes an ``import`` raise ``ImportError``, which numba takes as the
+package missing) and released afterwards, so a later ``import`` of either works as usual. A
+package already imported is not held: under ``coverage run`` or pytest-cov numba keeps its
+coverage support. What numba loses: ``np.correlate`` and ``np.convolve`` in a kernel sum with
+a loop instead of the BLAS; ``np.dot``, ``@`` and ``np.linalg`` still import ``scipy.linalg``
+when a kernel using them is compiled. Our kernels use none of them.
 """
 
 import sys
 
-_HOLD_COVERAGE = 'coverage' not in sys.modules
-if _HOLD_COVERAGE:
-    sys.modules['coverage'] = None
+# package -> why numba imports it (the module docstring)
+HELD = {'coverage': 'report compiled lines to a coverage measurement',
+        'scipy.linalg': "the BLAS check of numba's inner product"}
+
+_held = [name for name in HELD if name not in sys.modules]
+for _name in _held:
+    sys.modules[_name] = None
 try:
     from numba import njit
     from numba.extending import register_jitable
+    import numba.np.arraymath  # noqa: F401 (its BLAS check runs now, while scipy.linalg is held)
     AVAILABLE = True
     IMPORT_ERROR = ''
 except ImportError as err:  # pragma: no cover - exercised where numba is missing
@@ -41,7 +52,8 @@ except ImportError as err:  # pragma: no cover - exercised where numba is missin
         """Stand-in decorator: the helper stays plain Python."""
         return function
 finally:
-    if _HOLD_COVERAGE and sys.modules.get('coverage', ()) is None:
-        del sys.modules['coverage']
+    for _name in _held:
+        if sys.modules.get(_name, ()) is None:
+            del sys.modules[_name]
 
 __all__ = ['AVAILABLE', 'IMPORT_ERROR', 'njit', 'register_jitable']
