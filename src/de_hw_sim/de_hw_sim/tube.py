@@ -424,14 +424,14 @@ class TubeModel:
         r1, r2 = self.rest_axial, self.rest_hoop
         i1, i2, ic = 1.0 / c.axial_viscosity, 1.0 / c.hoop_viscosity, 1.0 / c.creep_time
         s_ext = total / self.ref_area
-        maxwell = self._maxwell
         l1, l2, xi = self.state.tolist()
-        for k, v in enumerate(voltage.tolist()):
+        # eps v^2 / H0^2 of each sample, Pa, ahead of the loop (the state does not enter it)
+        for k, w in enumerate((self._maxwell * voltage * voltage).tolist()):
             q = 1.0 / (l1 * l2) ** 2
             b1 = l1 / r1
             b2 = l2 / r2
             bq = 1.0 / (b1 * b2) ** 2
-            p = maxwell * v * v * l1 * l2
+            p = w * l1 * l2  # Maxwell stress eps E^2 l1 l2
             creep = l1 - xi
             s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
             s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
