@@ -3,7 +3,7 @@
 domain of its own (``--rig-processes``) with a bag each. Real ``de_run`` processes, short
 lockstep runs, on domains 74 .. 77: the rigs record what one rig alone records, a rig that
 fails is named while the others' bags are complete, a taken domain and a bad N are refused,
-and SIGINT to the runner stops every rig.
+and SIGINT or SIGTERM to the runner stops every rig.
 """
 
 import os
@@ -161,7 +161,8 @@ def test_a_domain_in_use_is_refused_before_any_rig_starts(tmp_path):
 
 
 @pytest.mark.ros
-def test_sigint_stops_every_rig_and_each_bag_is_closed(tmp_path):
+@pytest.mark.parametrize('stop', [signal.SIGINT, signal.SIGTERM])
+def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
     proc = subprocess.Popen([str(exe), *RIG, '--duration', '600', '--rigs', '2',
                              '--rig-processes', '--bag', str(tmp_path / 'fleet')],
@@ -174,7 +175,7 @@ def test_sigint_stops_every_rig_and_each_bag_is_closed(tmp_path):
         if released == 2:
             break
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)  # the runner only, not its process group
+    proc.send_signal(stop)  # the runner only, not its process group
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, out
     assert len(pids) == 2
