@@ -43,8 +43,8 @@ Measurements (``--only`` takes these names):
     with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and again with it warm,
     and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the smoke loop's.
 ``rig_processes``
-    4 tube rigs (not recorded), each a ``de_run`` process in a DDS domain of its own, at once:
-    aggregate sim s per wall s against one such process alone; target ratio >= 1.6. Beside
+    4 tube rigs (not recorded) as ``de_run --rigs 4 --rig-processes`` (each rig a process in
+    a DDS domain of its own) against ``--rigs 1 --rig-processes``: aggregate sim s per wall s; target ratio >= 1.6. Beside
     it: the cores one tube rig and one stack rig process use (CPU s over wall s from the
     bench's release to its last line, ``rig_process_cores_*``), four busy-loop processes
     against one (``cpu_processes_4``: what any four processes get on this machine now), and
@@ -85,8 +85,8 @@ The measurements are the modules of :mod:`de_bringup.benchmark` (``graph_rtf`` w
 ``soak``; the table: ``report``); this is their CLI.
 
 Every run gets its own temporary bag directory (removed at the end) and the DDS domain of
-the environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` and
-``jobs`` also use the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
+the environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` uses
+it and the next three, ``jobs`` the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
 writes a cProfile file per in-process run and prints its ten hottest functions.
 
 Exit status: 0 when the measurements ran (whether or not targets are met: the table says),
