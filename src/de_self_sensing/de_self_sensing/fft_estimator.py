@@ -271,7 +271,7 @@ class FftImpedanceEstimator:
 
     The samples go into one preallocated buffer (row 0 voltage, row 1 current), and a block
     that completes one window (the lockstep's block = hop) is estimated in preallocated work
-    arrays: no array is allocated per block but the small phasor amplitudes.
+    arrays: no array is allocated per block.
     """
 
     def __init__(self, config: FftEstimatorConfig | None = None) -> None:

@@ -52,6 +52,7 @@ import sys
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
+import numpy as np
 from rclpy.node import Node
 
 from de_node_common import topics
@@ -66,8 +67,8 @@ from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamp_guard import BlockGuard
 from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import set_stamp
 from de_node_common.stamps import stamp_ns
-from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
 from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
@@ -148,8 +149,9 @@ class FftEstimatorNode(Node):
         self._pub_cap = self.create_publisher(CapacitanceEstimate, topics.CAPACITANCE, DATA_QOS)
         self._pub_strain = (self.create_publisher(StrainEstimate, topics.STRAIN, DATA_QOS)
                             if self._model is not None else None)
-        # One message of each, refilled for every publish (publish serialises it at once):
-        # no message construction per block. The strain fields not estimated stay NaN.
+        # One message of each, refilled for every publish (publish serialises it at once),
+        # its stamp too: no message construction per block. The strain fields not estimated
+        # stay NaN.
         self._cap_msg = CapacitanceEstimate()
         self._strain_msg = StrainEstimate(strain_rate=math.nan, load_force=math.nan,
                                           charge=math.nan, energy=math.nan, covariance=[])
@@ -336,7 +338,7 @@ class FftEstimatorNode(Node):
                 msg.last_index = last_index
                 msg.capacitance = r.capacitance
                 msg.resistance = r.resistance
-                msg.header.stamp = time_from_ns(stamp)
+                set_stamp(msg.header.stamp, stamp)
                 self._pub_cap.publish(msg)
             else:
                 n = self.status.count('no_estimate', r.reason)
@@ -346,10 +348,12 @@ class FftEstimatorNode(Node):
 
     def _estimate(self, v: SampleBlock, i: SampleBlock,
                   first: int) -> list[ImpedanceEstimate | NoEstimate]:
-        results = self._as_list(self._estimator.update(v.data, i.data, first))
+        # the messages' float64 sequences are array('d'): numpy views of them, no copies
+        v_data, i_data = np.frombuffer(v.data), np.frombuffer(i.data)
+        results = self._as_list(self._estimator.update(v_data, i_data, first))
         if self._bootstrap is not None:
             if self._held is None and not any(isinstance(r, ImpedanceEstimate) for r in results):
-                boot = self._bootstrap.update(v.data, i.data, first)
+                boot = self._bootstrap.update(v_data, i_data, first)
                 results = [r for r in boot if isinstance(r, ImpedanceEstimate)] or results
             else:
                 self._bootstrap = None  # a valid estimate exists: start-up is over
@@ -395,7 +399,7 @@ class FftEstimatorNode(Node):
         msg.displacement = z
         msg.strain = z / self._model.length
         msg.capacitance = held.capacitance
-        msg.header.stamp = time_from_ns(stamp)
+        set_stamp(msg.header.stamp, stamp)
         self._pub_strain.publish(msg)
 
 
