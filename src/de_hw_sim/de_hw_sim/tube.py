@@ -317,13 +317,15 @@ class TubeModel:
         return self._capacitance(np.asarray(axial, dtype=np.float64),
                                  np.asarray(hoop, dtype=np.float64))
 
-    def _capacitance(self, axial, hoop):
+    def _capacitance(self, axial: float | NDArray[np.float64],
+                     hoop: float | NDArray[np.float64]) -> float | NDArray[np.float64]:
         """:meth:`capacitance` of float stretches or float arrays (no conversion), F."""
         # ln(R_o / R_i) = ln((1 + rho) / (1 - rho)) = 2 artanh(rho), rho = H / (2 R).
         return self._capacitance_scale * axial / np.arctanh(
             self._half_thickness_ratio(axial, hoop))
 
-    def _half_thickness_ratio(self, axial, hoop):
+    def _half_thickness_ratio(self, axial: float | NDArray[np.float64],
+                              hoop: float | NDArray[np.float64]) -> float | NDArray[np.float64]:
         """rho = H / (2 R) of float stretches or float arrays, 1."""
         return self.ref_thickness / (2.0 * self.ref_radius * axial * hoop * hoop)
 
