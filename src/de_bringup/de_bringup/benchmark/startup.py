@@ -4,6 +4,10 @@ that process) to the first command the bench receives, read from the bench's own
 (its wall stamp): the stack rig (``ekf_estimator``, numba cache empty, then warm) and the
 tube rig (``fft_estimator``), beside the smoke loop's start-up.
 
+The stack rig's start-up caches are numba's compiled kernels and the EKF's solved rest state
+(:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``: the cold run
+starts with that directory empty, the warm one reads both back.
+
 Not heard by a subscriber here: a subscriber in another process must first be discovered,
 and on a loaded machine a rig of a few dozen lockstep blocks can finish before that, so that
 no command at all is heard (or a late one, and the time measures the discovery).
@@ -71,7 +75,8 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
     tag = os.getpid()
     with tempfile.TemporaryDirectory(prefix='de_benchmark_startup_') as tmp:
         scratch = Path(tmp)
-        # numba's on-disk cache in a fresh directory: the first run compiles, the next loads
+        # the start-up caches in a fresh directory: the first run compiles and solves, the
+        # next loads both
         env = {**os.environ, 'NUMBA_CACHE_DIR': str(scratch / 'numba_cache')}
         times = {}
         for name, nodes, duration in (
@@ -87,10 +92,11 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
     base = 'smoke loop (bench + constant_command)'
     return [
         row('startup_ekf_estimator_cold', times['ekf_cold'], 's', times['smoke'], base,
-            high=2.0, note=f'{rig}, numba cache empty (a fresh NUMBA_CACHE_DIR): process '
-                           'start -> the first command the bench receives'),
+            high=2.0, note=f'{rig}, numba cache and rest-state memo empty (a fresh '
+                           'NUMBA_CACHE_DIR): process start -> the first command the bench '
+                           'receives'),
         row('startup_ekf_estimator_warm', times['ekf_warm'], 's', times['smoke'], base,
-            high=2.0, note='the same, again: the kernel loaded from the cache on disk'),
+            high=2.0, note='the same, again: the kernels and the rest state read from disk'),
         row('startup_fft_estimator', times['fft'], 's', times['smoke'], base, high=2.0,
             note='de_run bench fft_estimator pi_controller setpoint_waveform (tube Eq. 12 '
                  'loop, 1024 Hz, 32-sample blocks)'),
