@@ -405,7 +405,7 @@ class FftImpedanceEstimator:
     def _steps_in(self, end: int) -> tuple[int, ...]:
         """Positions in the window ending at ``end`` of the block starts inside it."""
         begin = end - self.config.window + 1
-        return tuple(b - begin for b in self._block_starts if begin < b <= end)
+        return tuple([b - begin for b in self._block_starts if begin < b <= end])
 
     def _step_operators(self, steps: tuple[int, ...]) -> _WindowOperators:
         ops = self._ops_by_steps.get(steps)

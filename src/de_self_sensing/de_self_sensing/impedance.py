@@ -244,8 +244,10 @@ def paired_block(voltage: ArrayLike, current: ArrayLike,
     :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
         beyond ``MAX_STREAM_INDEX``.
     """
-    v = np.asarray(voltage, dtype=float).ravel()
-    i = np.asarray(current, dtype=float).ravel()
+    v = np.asarray(voltage, dtype=float)
+    i = np.asarray(current, dtype=float)
+    if v.ndim != 1 or i.ndim != 1:
+        v, i = v.ravel(), i.ravel()
     if v.shape != i.shape or v.size == 0:
         msg = f'voltage and current blocks must be non-empty and equal, got {v.shape}, {i.shape}'
         raise EstimatorInputError(msg)
