@@ -375,8 +375,8 @@ def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
     stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22), solved by
     :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (stack Eq. 7, 12).
 
-    The solve imports scipy.optimize (about 0.35 s of CPU, a third of the EKF node's start),
-    so its result is kept on disk (:func:`rest_state_memo`) and a later process with the same
+    The solve imports scipy.optimize (about 0.4 s of CPU, paid at every EKF node start), so
+    its result is kept on disk (:func:`rest_state_memo`) and a later process with the same
     inputs reads the same two floats back instead, bit for bit.
 
     :param voltage: v_p, V, >= 0.
