@@ -199,7 +199,8 @@ class PiController:
         :returns: the command voltage, V, within limits and rate limit.
         :raises PiInputError: on a non-finite input or dt <= 0.
         """
-        _check_step(dt, setpoint=setpoint, measurement=measurement)
+        if not (math.isfinite(setpoint) and math.isfinite(measurement) and 0.0 < dt < math.inf):
+            _check_step(dt, setpoint=setpoint, measurement=measurement)  # raises, says which
         cfg = self.config
         error = setpoint - measurement
         candidate = (self._feed(setpoint) + cfg.kp * (cfg.setpoint_weight * setpoint

@@ -269,9 +269,10 @@ class PiControllerNode(Node):
             # answered (lockstep waits for its last_index) with the held output (0 V after a
             # timeout), stamped with the stream's time; nothing else moves
             self.status.count('stamp_refused', f'index {last_index}: {verdict.reason}')
-            self.get_logger().warning(f'measurement at index {last_index} refused ({self._stamps.refused} so '
-                        f'far): {verdict.reason}; output held at {self._pi.output:g} V',
-                        throttle_duration_sec=1.0)
+            self.get_logger().warning(
+                f'measurement at index {last_index} refused ({self._stamps.refused} so far): '
+                f'{verdict.reason}; output held at {self._pi.output:g} V',
+                throttle_duration_sec=1.0)
             self._publish(last_index, self._stamps.last, self._pi.output)
             return
         if verdict.resynced:
@@ -294,7 +295,8 @@ class PiControllerNode(Node):
             except PiInputError as err:
                 self.held += 1
                 self.status.count('output_held', str(err))
-                self.get_logger().warning(f'output held at {voltage:g} V: {err}', throttle_duration_sec=1.0)
+                self.get_logger().warning(f'output held at {voltage:g} V: {err}',
+                                          throttle_duration_sec=1.0)
         self._publish(last_index, stamp, voltage)
 
     def _publish(self, last_index: int, stamp: int, voltage: float) -> None:

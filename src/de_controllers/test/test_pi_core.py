@@ -117,6 +117,9 @@ def test_reset_clears_state():
     ((0.0, math.nan, DT), 'measurement must be finite'),
     ((0.0, 0.0, 0.0), 'dt must be > 0'),
     ((0.0, math.inf, DT), 'measurement must be finite'),
+    ((0.0, 0.0, math.nan), 'dt must be finite'),
+    ((0.0, 0.0, math.inf), 'dt must be finite'),
+    ((0.0, 0.0, -DT), 'dt must be > 0'),
 ])
 def test_rejects_bad_inputs(args, match):
     pi = PiController()

@@ -431,8 +431,10 @@ class LeanMcapStorage(McapWriter):
 
 
 class LeanWriter(Writer):
-    """rosbags' rosbag2 writer (metadata.yaml, connections, SQLite3) with MCAP by
-    :class:`LeanMcapStorage`."""
+    """
+    rosbags' rosbag2 writer (metadata.yaml, connections, SQLite3), MCAP by
+    :class:`LeanMcapStorage`.
+    """
 
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage}
 
