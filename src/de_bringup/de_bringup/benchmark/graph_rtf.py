@@ -8,6 +8,7 @@ its own, so that the counting costs the timed runs nothing).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import dataclasses
 
 from de_bringup.benchmark.deliveries import callback_cpu
@@ -23,10 +24,36 @@ from de_bringup.benchmark.session import STACK_FS
 from de_bringup.benchmark.session import TUBE_BLOCK
 from de_bringup.benchmark.session import TUBE_FS
 from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.runner import RunResult
 from de_bringup.graph.runner import RunSpec
 
 COUNTED_TUBE = 5.0  # s sim of the tube runs whose deliveries are counted
 COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are counted
+PAIRS = 3  # smoke/loop pairs per real-time-factor row (1 with --quick)
+
+
+def median_of_pairs(session: BenchmarkSession, tag: str, smoke: Callable[[int], RunSpec],
+                    loop: Callable[[int], RunSpec]) -> tuple[RunResult, RunResult, str]:
+    """
+    The smoke loop and the loop run alternately, ``PAIRS`` times: the run of each with the
+    median real-time factor, and a note with the ratio of every pair. A loop of a few seconds
+    wall met a busy moment of the host in one run of two (the same row 0.33 and 0.56): one pair
+    is no measurement on a shared machine. ``smoke(k)`` and ``loop(k)`` build the k-th spec.
+    """
+    pairs = 1 if session.quick else PAIRS
+    smokes, loops = [], []
+    for k in range(pairs):
+        smokes.append(session.run(f'smoke_{tag}' + (f'_{k + 1}' if pairs > 1 else ''),
+                                  smoke(k)))
+        loops.append(session.run(tag + (f'_{k + 1}' if pairs > 1 else ''), loop(k)))
+    ratios = [a.real_time_factor / b.real_time_factor for a, b in zip(loops, smokes)]
+
+    def median(runs: list[RunResult]) -> RunResult:
+        return sorted(runs, key=lambda r: r.real_time_factor)[len(runs) // 2]
+
+    note = (f'median of {pairs} alternating smoke/loop pairs (pair ratios '
+            f'{", ".join(f"{r:.3g}" for r in ratios)})' if pairs > 1 else 'one pair')
+    return median(loops), median(smokes), note
 
 
 def counted(session: BenchmarkSession, label: str, spec: RunSpec) -> float:
@@ -57,15 +84,17 @@ def measure_tube_rtf(session: BenchmarkSession) -> list[Row]:
     session.run('tube_warm_up', RunSpec(nodes=loop, duration=min(duration, 10.0)))
     rows, bounds = [], []
     for separate, tag in ((False, 'one_process'), (True, 'separate_processes')):
-        smoke = session.run(f'smoke_{tag}', RunSpec(
-            nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=duration,
-            bag=session.bag(f'smoke_{tag}'), separate_processes=separate))
-        tube = session.run(f'tube_{tag}', RunSpec(nodes=loop, duration=duration,
-                                                  bag=session.bag(f'tube_{tag}'),
-                                                  separate_processes=separate))
+        tube, smoke, pairs = median_of_pairs(
+            session, f'tube_{tag}',
+            lambda k, tag=tag, separate=separate: RunSpec(
+                nodes=smoke_nodes(TUBE_FS, TUBE_BLOCK), duration=duration,
+                bag=session.bag(f'smoke_{tag}'), separate_processes=separate),
+            lambda k, tag=tag, separate=separate: RunSpec(
+                nodes=loop, duration=duration, bag=session.bag(f'tube_{tag}'),
+                separate_processes=separate))
         rows.append(row(f'tube_rtf_{tag}', tube.real_time_factor, 'x real time',
                         smoke.real_time_factor, f'smoke loop, {tag.replace("_", " ")}',
-                        low=0.5, on='ratio', note=f'{duration:g} s sim, recorded'))
+                        low=0.5, on='ratio', note=f'{duration:g} s sim, recorded; {pairs}'))
         bounds.append((tag, tube, smoke))
     loop_d = counted(session, 'tube', RunSpec(nodes=loop, duration=COUNTED_TUBE,
                                               bag=session.bag('tube_counted')))
@@ -113,9 +142,9 @@ def measure_stack_rtf(session: BenchmarkSession) -> list[Row]:
                                  (1, 0.005 if quick else 0.05, '1_sample_blocks')):
         smoke_spec = RunSpec(nodes=smoke_nodes(STACK_FS, block), duration=duration)
         stack_spec = RunSpec(nodes=stack_nodes(block), duration=duration)
-        smoke = session.run(f'smoke_20kHz_{tag}', smoke_spec)
-        stack = session.run(f'stack_{tag}', stack_spec)
-        note = f'{duration:g} s sim, one process, not recorded'
+        stack, smoke, pairs = median_of_pairs(session, f'stack_{tag}', lambda k: smoke_spec,
+                                              lambda k: stack_spec)
+        note = f'{duration:g} s sim, one process, not recorded; {pairs}'
         rows.append(row(f'stack_rtf_{tag}', stack.real_time_factor, 'x real time',
                         smoke.real_time_factor, f'smoke loop, 20 kHz, {block}-sample blocks',
                         low=0.6, on='ratio', note=note))
