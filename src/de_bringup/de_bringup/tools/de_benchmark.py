@@ -12,7 +12,9 @@ Measurements (``--only`` takes these names):
     estimate, ``setpoint_waveform`` multi-sine, and the recorder writing MCAP: what a scenario
     runs) in lockstep, in one process and in one process per node. Baseline: the smoke loop
     (bench rc/ideal + ``constant_command``, recorded) at the same block rate, in the same
-    mode; target ratio >= 0.5. Then the deliveries per block of the loop and of the smoke
+    mode; target ratio >= 0.5. Smoke loop and loop run alternately three times (once with
+    ``--quick``): the row is the run of each with the median real-time factor, the note lists
+    the three pair ratios (``stack_rtf`` alike). Then the deliveries per block of the loop and of the smoke
     loop (publishes x subscriptions matched at each publish, the recorder and the runner's
     monitor included; counted in a short run of each in one process) and, per mode, the
     measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
