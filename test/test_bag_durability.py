@@ -88,11 +88,14 @@ def assert_contiguous_blocks(bag, topic, block_size=32):
 def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace):
     bag = tmp_path / 'interrupted'
     log = open(tmp_path / 'run.log', 'w+')
+    # Without PYTHONUNBUFFERED (a clean CI shell): the progress reaches the log file as it
+    # happens, not only at the end (it did not before the runner set line buffering).
+    env = {k: v for k, v in os.environ.items() if k != 'PYTHONUNBUFFERED'}
     proc = subprocess.Popen(
         [executable('de_bringup', 'de_run'), 'bench', 'constant_command',
          '-p', 'constant_command:voltage=10.0', '--duration', '100000', '--bag', str(bag),
          '--namespace', namespace],
-        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+        stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
         assert wait_for(lambda: 'bench released' in Path(log.name).read_text())
         time.sleep(1.5)

@@ -1064,6 +1064,9 @@ def _rig_spec(args: argparse.Namespace, namespace: str, bag: Path | None) -> Run
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Progress lines ('bench released', a rig's pid, the end) reach a log file or a pipe as
+    # they happen, not at exit: Python block-buffers stdout that is not a terminal.
+    sys.stdout.reconfigure(line_buffering=True)
     parser = build_arg_parser()
     args = parser.parse_args(argv)
     if args.rig_processes and not args.rigs:
