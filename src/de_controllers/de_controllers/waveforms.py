@@ -255,15 +255,16 @@ class StepList:
             msg = f'StepList step times must increase strictly, got {times}'
             raise WaveformError(msg)
         _finite('StepList.initial', self.initial)
+        # the step times and the value after each (initial first), once: value() runs per block
+        object.__setattr__(self, '_times', times)
+        object.__setattr__(self, '_values', [float(self.initial)] + [v for _, v in steps])
 
     def value(self, t: ArrayLike) -> NDArray[np.float64] | float:
         """Setpoint at times ``t`` (s)."""
-        times = [s[0] for s in self.steps]
-        values = [float(self.initial)] + [s[1] for s in self.steps]
         if isinstance(t, float):  # one time: the value from the last step at or before it
-            return values[bisect.bisect_right(times, t)]
-        return _out(np.array(values)[np.searchsorted(times, np.asarray(t, dtype=float),
-                                                     side='right')])
+            return self._values[bisect.bisect_right(self._times, t)]
+        return _out(np.array(self._values)[np.searchsorted(
+            self._times, np.asarray(t, dtype=float), side='right')])
 
 
 @dataclasses.dataclass(frozen=True)

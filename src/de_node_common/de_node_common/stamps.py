@@ -22,7 +22,9 @@ def stamp_ns(stamp: Time) -> int:
 
 def time_from_ns(ns: int) -> Time:
     """Integer nanoseconds as a ROS stamp."""
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    stamp = Time()
+    set_stamp(stamp, ns)
+    return stamp
 
 
 def set_stamp(stamp: Time, ns: int) -> None:
