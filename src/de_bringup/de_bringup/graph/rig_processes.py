@@ -140,7 +140,8 @@ def child_command(spec: RunSpec, scratch: Path) -> list[str]:
         cmd.append('--realtime')
     for node in spec.nodes:
         if node.parameters:
-            path = scratch / f'{spec.namespace.strip("/").replace("/", "_")}_{node.executable}.yaml'
+            rig = spec.namespace.strip('/').replace('/', '_')
+            path = scratch / f'{rig}_{node.executable}.yaml'
             path.write_text(yaml.safe_dump(dict(node.parameters)))
             cmd += ['--params-file', f'{node.executable}:{path}']
     return cmd
@@ -155,7 +156,6 @@ class _Rig:
     proc: subprocess.Popen
     readers: list[threading.Thread]
     sim: float = 0.0  # s, from its latest progress line
-    released: float | None = None  # monotonic s of its 'bench released' line
     end: float | None = None  # monotonic s of its last line
     wall: float | None = None  # s, its wall time from its release to its end
     error: str = ''  # its latest 'error' line (stderr), else its latest stderr line
@@ -245,7 +245,6 @@ def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> boo
                 rig.sim = rig.sim if sim is None else sim
                 continue
             if kind == 'out' and 'released' in line:
-                rig.released = t
                 first_release = last_report = first_release or t
             if done is not None:
                 rig.sim, rig.wall, rig.end = float(done.group('sim')), float(done.group('wall')), t
@@ -297,9 +296,10 @@ def _report(rigs, specs, interrupted, log, err) -> int:
         span = max(r.end for r in done) - min(r.end - r.wall for r in done)
         sim = specs[0].duration
         bags = [str(s.bag) for s, r in zip(specs, rigs) if r in done and s.bag is not None]
-        log(f'de_run: {len(done)} rig{"s" if len(done) > 1 else ""} x {sim:g} s sim in {span:.3f} s wall from the first '
-            f'bench release to the last end (aggregate {factor_text(len(done) * sim / span)} '
-            'x real time)' + (f'; bags {", ".join(bags)}' if bags else ''))
+        aggregate = factor_text(len(done) * sim / span)
+        log(f'de_run: {len(done)} rig{"s" if len(done) > 1 else ""} x {sim:g} s sim in '
+            f'{span:.3f} s wall from the first bench release to the last end (aggregate '
+            f'{aggregate} x real time)' + (f'; bags {", ".join(bags)}' if bags else ''))
     for rig in failed:
         err(f'de_run: error: {rig.name} (ROS_DOMAIN_ID {rig.domain}) exited with status '
             f'{rig.proc.returncode}: {rig.error or "no output"}')

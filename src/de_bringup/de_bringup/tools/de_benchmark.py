@@ -14,15 +14,15 @@ Measurements (``--only`` takes these names):
     (bench rc/ideal + ``constant_command``, recorded) at the same block rate, in the same
     mode; target ratio >= 0.5. Smoke loop and loop run alternately three times (once with
     ``--quick``): the row is the run of each with the median real-time factor, the note lists
-    the three pair ratios (``stack_rtf`` alike). Then the deliveries per block of the loop and of the smoke
-    loop (publishes x subscriptions matched at each publish, the recorder and the runner's
-    monitor included; counted in a short run of each in one process) and, per mode, the
-    measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
-    deliveries per block), with the cost of one delivery (the smoke loop's wall time per
-    block over its deliveries per block). And the CPU spent inside each node's subscription
-    callbacks per block (``tube_callback_cpu_per_block``, short runs of their own, loop against
-    smoke loop, the per-node split in the note), so that the gap splits into our callbacks
-    and the middleware's deliveries. The calibration is fitted once at the start (the
+    the three pair ratios (``stack_rtf`` alike). Then the deliveries per block of the loop and
+    of the smoke loop (publishes x subscriptions matched at each publish, the recorder and the
+    runner's monitor included; counted in a short run of each in one process) and, per mode,
+    the measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
+    deliveries per block), with the cost of one delivery (the smoke loop's wall time per block
+    over its deliveries per block). And the CPU spent inside each node's subscription callbacks
+    per block (``tube_callback_cpu_per_block``, short runs of their own, loop against smoke
+    loop, the per-node split in the note), so that the gap splits into our callbacks and the
+    middleware's deliveries. The calibration is fitted once at the start (the
     ``tube_calibration`` scenario) unless ``--calibration FILE`` gives one.
 ``stack_rtf``
     Real-time factor of the stack closed loop (bench stack/flyback at 20 kHz, free stack,
@@ -41,16 +41,17 @@ Measurements (``--only`` takes these names):
     first by the bench models themselves.
 ``startup``
     Wall time from the start of a ``de_run`` process of a short rig to the first command the
-    bench receives (the wall-clock stamp of the bench's own log line for it): the stack rig (``ekf_estimator``)
-    with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and again with it warm,
-    and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the smoke loop's.
+    bench receives (the wall-clock stamp of the bench's own log line for it): the stack rig
+    (``ekf_estimator``) with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and
+    again with it warm, and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the
+    smoke loop's.
 ``rig_processes``
-    4 tube rigs (not recorded) as ``de_run --rigs 4 --rig-processes`` (each rig a process in
-    a DDS domain of its own) against ``--rigs 1 --rig-processes``: aggregate sim s per wall s; target ratio >= 1.6. Beside
-    it: the cores one tube rig and one stack rig process use (CPU s over wall s from the
-    bench's release to its last line, ``rig_process_cores_*``), four busy-loop processes
-    against one (``cpu_processes_4``: what any four processes get on this machine now), and
-    the measured aggregate against the bound min(4, cores / cores of one rig)
+    4 tube rigs (not recorded) as ``de_run --rigs 4 --rig-processes`` (each rig a process in a
+    DDS domain of its own) against ``--rigs 1 --rig-processes``: aggregate sim s per wall s;
+    target ratio >= 1.6. Beside it: the cores one tube rig and one stack rig process use (CPU s
+    over wall s from the bench's release to its last line, ``rig_process_cores_*``), four
+    busy-loop processes against one (``cpu_processes_4``: what any four processes get on this
+    machine now), and the measured aggregate against the bound min(4, cores / cores of one rig)
     (``rig_processes_4_bound``).
 ``jobs``
     ``de_reproduce --only`` a mix of short and long tube and stack scenarios with their two
@@ -86,9 +87,9 @@ The measurements are the modules of :mod:`de_bringup.benchmark` (``graph_rtf`` w
 ``deliveries``, ``cores``, ``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``,
 ``soak``; the table: ``report``); this is their CLI.
 
-Every run gets its own temporary bag directory (removed at the end) and the DDS domain of
-the environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` uses
-it and the next three, ``jobs`` the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
+Every run gets its own temporary bag directory (removed at the end) and the DDS domain of the
+environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` uses it and the
+next three, ``jobs`` the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
 writes a cProfile file per in-process run and prints its ten hottest functions.
 
 Exit status: 0 when the measurements ran (whether or not targets are met: the table says),
