@@ -2,18 +2,39 @@
 Test setup shared by every package's tests and test/: the ROS environment and helpers.
 
 ROS tests run in-process on a private ``Context`` each, with nodes in a namespace of their
-own, discovery kept on localhost and the ROS logs in a temporary directory.
+own, DDS kept on the loopback interface (UDP, no shared memory: see below) and the ROS logs in
+a temporary directory.
 """
 
 import itertools
 import os
+from pathlib import Path
 import tempfile
 import time
 
 import pytest
 
 os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='de_ros_log_'))
-os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+
+
+def _truthy(name: str) -> bool:
+    return os.environ.get(name, '').strip().lower() in ('1', 'true', 'yes')
+
+
+# The session's DDS, this process and every process a test starts (they inherit the
+# environment): UDP on the loopback interface only, no shared memory. With LOCALHOST discovery
+# rmw_fastrtps adds Fast DDS's shared-memory transport, and the tests SIGKILL DDS processes on
+# purpose: a killed peer's segments stay in /dev/shm and the process that shared them can crash
+# later in Fast DDS (SIGSEGV in SharedMemChannelResource::release; docs/SAFETY.md), taking the
+# session with it. SUBNET discovery with this profile stays on 127.0.0.1. DE_TEST_SHM=1 runs the
+# session on the nodes' own default instead (LOCALHOST, shared memory); test_smoke_graph.py
+# runs one scenario on that default either way.
+LOOPBACK_UDP_PROFILE = Path(__file__).resolve().parent / 'test' / 'fastdds_loopback_udp.xml'
+if _truthy('DE_TEST_SHM'):
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+else:
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(LOOPBACK_UDP_PROFILE)
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
 # A distinct DDS domain per test run (./de test sets one; this covers a bare pytest).
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 100 + 1))
 
@@ -21,14 +42,31 @@ _namespace_counter = itertools.count()
 
 
 def pytest_configure(config):
+    _keep_crash_reports_on_the_terminal()
     config.addinivalue_line('markers', 'ros: needs rclpy and the DDS middleware')
     config.addinivalue_line(
         'markers', 'slow: real-time or multi-host runs of tens of seconds; CI runs them, a '
                    'plain ./de test elsewhere skips them (pytest_collection_modifyitems)')
 
 
-def _truthy(name: str) -> bool:
-    return os.environ.get(name, '').strip().lower() in ('1', 'true', 'yes')
+def _keep_crash_reports_on_the_terminal() -> None:
+    """
+    Route ``faulthandler.enable()`` without a file to the terminal's stderr.
+
+    rclpy's ``EventsExecutor()`` calls it, and inside a test ``sys.stderr`` is pytest's capture
+    file, lost with a crashed process: a segfault in the middleware then printed nothing, not
+    even which test. Here (pytest_configure, capture suspended) fd 2 is the terminal, as for
+    pytest's own faulthandler plugin.
+    """
+    import faulthandler
+
+    terminal = os.dup(2)
+    enable = faulthandler.enable
+
+    def enable_on_terminal(file=None, all_threads=True):
+        return enable(file=terminal if file is None else file, all_threads=all_threads)
+
+    faulthandler.enable = enable_on_terminal
 
 
 def pytest_collection_modifyitems(config, items):

@@ -6,9 +6,10 @@ its installed executable and killed with SIGKILL.
 
 The SIGKILL test runs in a pytest process of its own: Fast DDS leaves the killed process's
 shared-memory ports behind, and the process that shared them can crash when it later releases
-them (seen twice in ~6 full runs, always in the test process, after this test had passed; README
-safety table). Isolated, such a crash cannot take the rest of the suite with it; the wrapper
-still fails on any failure of the test itself.
+them (seen twice in ~6 full runs, always in the test process, after this test had passed;
+docs/SAFETY.md). The session now runs DDS without shared memory (root conftest.py), which takes
+that crash away; the isolation stays as a second fence. Isolated, such a crash cannot take the
+rest of the suite with it; the wrapper still fails on any failure of the test itself.
 """
 
 import os

@@ -2,11 +2,13 @@
 The lockstep smoke scenario end to end: real nodes on the real middleware, a real bag.
 
 Checks every block arrived once and in order and that the recorded current is the analytic
-RC response to 1e-9, in one process (MCAP) and in one process per node (SQLite3); the MCAP
-bag is also opened with the independent ``mcap`` + ``mcap-ros2-support`` reader.
+RC response to 1e-9, in one process (MCAP) and in one process per node (SQLite3, and once more
+on the nodes' default DDS transport, shared memory); the MCAP bag is also opened with the
+independent ``mcap`` + ``mcap-ros2-support`` reader.
 """
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -30,6 +32,44 @@ def test_smoke_scenario_passes_its_checks(tmp_path, storage, separate):
     assert document['metrics']['current_blocks'] == 64
     on_disk = json.loads((bag / 'result.json').read_text())
     assert on_disk['scenario'] == 'smoke' and set(on_disk) >= {'metrics', 'paper'}
+
+
+@pytest.mark.skipif(os.environ.get('DE_TEST_SHM', '').lower() in ('1', 'true', 'yes'),
+                    reason='DE_TEST_SHM: the session runs on shared memory')
+def test_the_session_shares_no_memory_with_its_dds_peers(ros_context, namespace, spin_until):
+    # Fast DDS names its segments fastrtps_* in /dev/shm; a participant on shared memory opens
+    # a port segment there while it lives (root conftest.py: why the tests keep it off)
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import String
+
+    before = set(os.listdir('/dev/shm'))
+    node = Node('talker', context=ros_context, namespace=namespace)
+    heard = []
+    node.create_subscription(String, 'chatter', heard.append, 10)
+    pub = node.create_publisher(String, 'chatter', 10)
+    node.create_timer(0.01, lambda: pub.publish(String(data='x')))
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        assert spin_until(executor, lambda: len(heard) >= 5)
+        opened = sorted(f for f in set(os.listdir('/dev/shm')) - before if 'fastrtps' in f)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert opened == []
+
+
+def test_smoke_scenario_passes_on_the_nodes_default_transport(tmp_path, monkeypatch):
+    # The session runs DDS over loopback UDP (root conftest.py); a user's nodes run on their
+    # default, LOCALHOST discovery with Fast DDS's shared memory: one run per node on that.
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    result, document = run_scenario(get_scenario('smoke'), bag=tmp_path / 'smoke',
+                                    separate_processes=True, log=lambda _: None)
+    assert not result.interrupted
+    assert all(document['checks'].values()), document['checks']
+    assert document['metrics']['current_blocks'] == 64
 
 
 def test_independent_mcap_reader_sees_the_same_samples(tmp_path):

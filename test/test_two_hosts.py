@@ -67,8 +67,10 @@ class TwoHosts:
         self.ns = (f'de{tag}a', f'de{tag}b')
         self.dev = (f'dv{tag}a', f'dv{tag}b')
         self._procs: list[subprocess.Popen] = []
-        self.env = {**os.environ, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
-                    'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+        # not the session's loopback-only profile (root conftest.py): the link is the point
+        self.env = {**{k: v for k, v in os.environ.items()
+                       if k != 'FASTRTPS_DEFAULT_PROFILES_FILE'},
+                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
 
     @staticmethod
     def _ip(*args: str) -> None:
