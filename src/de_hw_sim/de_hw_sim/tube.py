@@ -78,7 +78,9 @@ far below a Gent limit of J_m ~ 100 for VHB.
 Integration: exponential Euler with the Jacobian frozen at the rest state,
 ``x_{k+1} = x_k + Phi f(x_k, v_k)``, ``Phi = A^-1 (exp(A h) - I)``, one step per sample
 with the voltage held over the sample. It is exact for the linearised model and stable
-for any step; the nonlinear residual enters through ``f`` at every step.
+for any step; the nonlinear residual enters through ``f`` at every step. The per-sample loop
+runs compiled by numba where it is installed (:mod:`de_hw_sim.tube_kernel`, the same bits as
+the Python loop of :meth:`TubeModel.advance`; :attr:`TubeModel.kernel` says which runs).
 
 Electrical port (Fig. 1 (a), tube Eq. (1)-(5))
 -----------------------------------------
@@ -218,9 +220,13 @@ class TubeModel:
 
     :param config: the tube's parameters.
     :param sample_rate: integration rate (one step per sample), Hz.
+    :param compiled: run the per-sample loop compiled by numba (True,
+        :mod:`de_hw_sim.tube_kernel`) or as Python (False); None (default): compiled where
+        numba is installed. Both give the same bits.
     """
 
-    def __init__(self, config: TubeConfig, sample_rate: float) -> None:
+    def __init__(self, config: TubeConfig, sample_rate: float,
+                 compiled: bool | None = None) -> None:
         require_positive('TubeModel', 'sample_rate', sample_rate, 'Hz')
         self.config = config
         self.sample_rate = float(sample_rate)
@@ -243,6 +249,28 @@ class TubeModel:
         self._capacitance_scale = math.pi * c.permittivity * self.ref_height
         self.state = self.rest_state()
         self._phi = self._discretise(1.0 / self.sample_rate)
+        self._kernel = self._load_kernel(compiled)
+        #: Which per-sample loop runs: 'compiled (numba)' or 'pure Python'.
+        self.kernel = 'compiled (numba)' if self._kernel is not None else 'pure Python'
+
+    def _load_kernel(self, compiled: bool | None):
+        """(advance_block, its constants) of :mod:`de_hw_sim.tube_kernel`, or None."""
+        from de_node_common import jit  # here: a model for tools only starts without numba
+
+        if compiled is None:
+            compiled = jit.AVAILABLE
+        elif compiled and not jit.AVAILABLE:
+            msg = f'the compiled tube kernel needs numba: {jit.IMPORT_ERROR}'
+            raise BenchModelError(msg)
+        if not compiled:
+            return None
+        from de_hw_sim import tube_kernel
+
+        c = self.config
+        k = tube_kernel.constants(
+            self._phi, self.equilibrium_modulus, c.set_modulus, c.creep_modulus,
+            self.rest_axial, self.rest_hoop, c.axial_viscosity, c.hoop_viscosity, c.creep_time)
+        return tube_kernel.advance_block, k
 
     # --- state-space form ---------------------------------------------------------------
 
@@ -416,6 +444,8 @@ class TubeModel:
             )
             raise BenchModelError(msg)
         n = voltage.shape[0]
+        if self._kernel is not None:
+            return self._advance_compiled(voltage, total / self.ref_area)
         axial = [0.0] * n
         hoop = [0.0] * n
         axial_rate = [0.0] * n
@@ -453,6 +483,19 @@ class TubeModel:
             a, np.array(hoop), np.array(axial_rate), np.array(hoop_rate))
         return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
                               displacement=self.displacement(a))
+
+    def _advance_compiled(self, voltage: NDArray[np.float64], s_ext: float) -> MechanicsTrace:
+        """:meth:`advance` with the loop of :mod:`de_hw_sim.tube_kernel` (the same bits)."""
+        advance_block, k = self._kernel
+        n = voltage.shape[0]
+        axial, hoop, axial_rate, hoop_rate = np.empty((4, n))
+        state = np.array(self.state, dtype=np.float64)
+        advance_block(self._maxwell * voltage * voltage, k, s_ext, state,
+                      axial, hoop, axial_rate, hoop_rate)
+        self.state = state
+        cap, rate = self._capacitance_and_rate(axial, hoop, axial_rate, hoop_rate)
+        return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
+                              displacement=self.displacement(axial))
 
     @property
     def current_capacitance(self) -> float:

@@ -154,6 +154,8 @@ class TubeHvaBench:
         cfg = self.config
         self.sample_rate = cfg.sample_rate
         self.tube = TubeModel(cfg.tube, cfg.sample_rate)
+        #: Which per-sample loop the tube runs (:attr:`de_hw_sim.tube.TubeModel.kernel`).
+        self.kernel = self.tube.kernel
         self.port = TubePort(cfg.tube)
         self.hva = HighVoltageAmplifier(cfg.hva, cfg.sample_rate)
         self.voltage_monitor = Monitor(cfg.voltage_monitor if cfg.noise else _NOISE_OFF)

@@ -2,7 +2,8 @@
 Start-up: wall time from the start of a ``de_run`` process (a short rig, all its nodes in
 that process) to the first command the bench receives, read from the bench's own log line
 (its wall stamp): the stack rig (``ekf_estimator``, numba cache empty, then warm) and the
-tube rig (``fft_estimator``), beside the smoke loop's start-up.
+tube rig (``fft_estimator``; its bench's tube kernel compiled, then read from disk), beside
+the smoke loop's start-up.
 
 The stack rig's start-up caches are numba's compiled kernels and the EKF's solved rest state
 (:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``: the cold run
@@ -83,6 +84,7 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
                 ('smoke', smoke_nodes(STACK_FS, 20), 0.05),
                 ('ekf_cold', stack_nodes(20), 0.05),
                 ('ekf_warm', stack_nodes(20), 0.05),
+                ('fft_cold', session.tube_loop(), 1.0),
                 ('fft', session.tube_loop(), 1.0)):
             session.log(f'startup_{name}: de_run in a new process ...')
             times[name] = first_command_after_start(nodes, duration, f'/startup_{name}_{tag}',
@@ -99,5 +101,9 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
             high=2.0, note='the same, again: the kernels and the rest state read from disk'),
         row('startup_fft_estimator', times['fft'], 's', times['smoke'], base, high=2.0,
             note='de_run bench fft_estimator pi_controller setpoint_waveform (tube Eq. 12 '
-                 'loop, 1024 Hz, 32-sample blocks)'),
+                 'loop, 1024 Hz, 32-sample blocks), the tube kernel read from disk'),
+        row('startup_fft_estimator_cold', times['fft_cold'], 's', times['smoke'], base,
+            note='the same with the numba cache empty of the tube kernel (the first process '
+                 'on a machine compiles it, ~0.6 s; no target: the target is for a cached '
+                 'kernel, compiled once, not per run)'),
     ]
