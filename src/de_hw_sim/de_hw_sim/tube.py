@@ -252,6 +252,8 @@ class TubeModel:
         self._kernel = self._load_kernel(compiled)
         #: Which per-sample loop runs: 'compiled (numba)' or 'pure Python'.
         self.kernel = 'compiled (numba)' if self._kernel is not None else 'pure Python'
+        #: The compiled loop's constants (de_hw_sim.tube_kernel.constants), None without it.
+        self.kernel_constants = self._kernel[1] if self._kernel is not None else None
 
     def _load_kernel(self, compiled: bool | None):
         """(advance_block, its constants) of :mod:`de_hw_sim.tube_kernel`, or None."""
@@ -425,6 +427,22 @@ class TubeModel:
         """
         return state + self._phi @ self.derivatives(state, voltage, load_force)
 
+    def axial_stress(self, load_force: float) -> float:
+        """
+        The axial nominal stress of the weight and ``load_force``, (m g + F) / A0, Pa.
+
+        :raises BenchModelError: the tube would be slack (or the force is not finite).
+        """
+        c = self.config
+        total = c.weight + load_force
+        if not (math.isfinite(total) and total >= 0.0):
+            msg = (
+                f'load_force {load_force} N leaves the tube slack (weight {c.weight:.4g} N): '
+                'the membrane model needs axial tension'
+            )
+            raise BenchModelError(msg)
+        return total / self.ref_area
+
     def advance(
         self, voltage: NDArray[np.float64], load_force: float
     ) -> MechanicsTrace:
@@ -436,16 +454,10 @@ class TubeModel:
         :returns: C, dC/dt and z at each sample instant (before its step).
         """
         c = self.config
-        total = c.weight + load_force
-        if not (math.isfinite(total) and total >= 0.0):
-            msg = (
-                f'load_force {load_force} N leaves the tube slack (weight {c.weight:.4g} N): '
-                'the membrane model needs axial tension'
-            )
-            raise BenchModelError(msg)
+        s_ext = self.axial_stress(load_force)
         n = voltage.shape[0]
         if self._kernel is not None:
-            return self._advance_compiled(voltage, total / self.ref_area)
+            return self._advance_compiled(voltage, s_ext)
         axial = [0.0] * n
         hoop = [0.0] * n
         axial_rate = [0.0] * n
@@ -455,7 +467,6 @@ class TubeModel:
         mu, ms, kc = self.equilibrium_modulus, c.set_modulus, c.creep_modulus
         r1, r2 = self.rest_axial, self.rest_hoop
         i1, i2, ic = 1.0 / c.axial_viscosity, 1.0 / c.hoop_viscosity, 1.0 / c.creep_time
-        s_ext = total / self.ref_area
         l1, l2, xi = self.state.tolist()
         # eps v^2 / H0^2 of each sample, Pa, ahead of the loop (the state does not enter it)
         for k, w in enumerate((self._maxwell * voltage * voltage).tolist()):

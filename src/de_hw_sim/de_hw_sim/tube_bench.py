@@ -16,6 +16,10 @@ Paper: 000_5ecb031110125d4a.txt, Sec. III (Fig. 3, Fig. 8). Per block of ``n`` s
 5. the HVA's voltage and current monitors add noise and quantisation; the laser sensor
    (Baumer OADM class) adds white noise to the true elongation.
 
+Steps 3 and 4 (and ``mean`` sampling) run as one compiled loop where numba is installed
+(:func:`de_hw_sim.tube_kernel.bench_block`: the readable models' bits, about half the block's
+cost; :attr:`TubeHvaBench.kernel` says which runs).
+
 Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
 displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true
 ``capacitance``, ``charge`` = C v_p, ``energy`` = C v_p^2 / 2, ``voltage_p``.
@@ -147,16 +151,27 @@ class TubeHvaBench:
     The paper's tube bench as a :class:`de_hw_sim.bench_model.BenchModel` (VOLTAGE only).
 
     :param config: bench parameters.
+    :param compiled: run the block after the amplifier (mechanics, port current) compiled by
+        numba (True, :func:`de_hw_sim.tube_kernel.bench_block`) or with the readable models
+        (False); None (default): compiled where numba is installed.
     """
 
-    def __init__(self, config: TubeHvaBenchConfig | None = None) -> None:
+    def __init__(self, config: TubeHvaBenchConfig | None = None,
+                 compiled: bool | None = None) -> None:
         self.config = config if config is not None else TubeHvaBenchConfig()
         cfg = self.config
         self.sample_rate = cfg.sample_rate
-        self.tube = TubeModel(cfg.tube, cfg.sample_rate)
-        #: Which per-sample loop the tube runs (:attr:`de_hw_sim.tube.TubeModel.kernel`).
+        self.tube = TubeModel(cfg.tube, cfg.sample_rate, compiled=compiled)
+        #: Which per-sample loop runs (:attr:`de_hw_sim.tube.TubeModel.kernel`).
         self.kernel = self.tube.kernel
         self.port = TubePort(cfg.tube)
+        self._block = None  # (bench_block, k, e) when compiled
+        if self.tube.kernel != 'pure Python':
+            from de_hw_sim import tube_kernel
+
+            self._block = (tube_kernel.bench_block, self.tube.kernel_constants,
+                           tube_kernel.bench_constants(self.tube, self.port,
+                                                       cfg.probe_frequency, cfg.sample_rate))
         self.hva = HighVoltageAmplifier(cfg.hva, cfg.sample_rate)
         self.voltage_monitor = Monitor(cfg.voltage_monitor if cfg.noise else _NOISE_OFF)
         self.current_monitor = Monitor(cfg.current_monitor if cfg.noise else _NOISE_OFF)
@@ -208,29 +223,33 @@ class TubeHvaBench:
             command.voltage, cfg.probe_amplitude, phase, cfg.probe_frequency,
             self.tube.current_capacitance,
         )
-        trace = self.tube.advance(out.voltage * self._divider, load_force)
-        current = self.port.current(
-            out.actuation, out.slope, out.probe, out.probe_quadrature, cfg.probe_frequency,
-            trace.capacitance, trace.capacitance_rate,
-        )
-        if cfg.current_sampling == 'mean':
-            # the charge of each settled actuation step, C dv_p, into the sample after it
-            # (ramps where a limit acts are in the current already, as C dv/dt)
-            previous = np.concatenate([[self._last_actuation], out.actuation[:-1]])
-            step = np.where(out.limited, 0.0, out.actuation - previous)
-            current = current + trace.capacitance * step * self._divider * cfg.sample_rate
+        if self._block is not None:
+            capacitance, displacement, current = self._after_amplifier_compiled(out, load_force)
+        else:
+            trace = self.tube.advance(out.voltage * self._divider, load_force)
+            capacitance, displacement = trace.capacitance, trace.displacement
+            current = self.port.current(
+                out.actuation, out.slope, out.probe, out.probe_quadrature, cfg.probe_frequency,
+                capacitance, trace.capacitance_rate,
+            )
+            if cfg.current_sampling == 'mean':
+                # the charge of each settled actuation step, C dv_p, into the sample after it
+                # (ramps where a limit acts are in the current already, as C dv/dt)
+                previous = np.concatenate([[self._last_actuation], out.actuation[:-1]])
+                step = np.where(out.limited, 0.0, out.actuation - previous)
+                current = current + capacitance * step * self._divider * cfg.sample_rate
         self._last_actuation = float(out.actuation[-1])
         self._index += int(n_samples)
         self.last_current = current
         self.last_voltage = out.voltage
-        self.last_displacement = trace.displacement
-        self.last_capacitance = trace.capacitance
+        self.last_displacement = displacement
+        self.last_capacitance = capacitance
         v_meas = self.voltage_monitor.measure(out.voltage, self._rng)
         i_meas = self.current_monitor.measure(current, self._rng)
-        z = float(trace.displacement[-1])
+        z = float(displacement[-1])
         if self._laser_noise > 0.0:
             z += float(self._rng.normal(0.0, self._laser_noise))
-        cap = float(trace.capacitance[-1])
+        cap = float(capacitance[-1])
         v_p = float(out.voltage[-1] - cfg.tube.series_resistance * current[-1])
         truth = Truth(
             displacement=z,
@@ -242,3 +261,15 @@ class TubeHvaBench:
             voltage_p=v_p,
         )
         return BlockOutput(voltage=v_meas, current=i_meas, truth=truth)
+
+    def _after_amplifier_compiled(self, out, load_force: float):
+        """(C, z, the true current) of the block from the kernel, the tube's state advanced."""
+        block, k, e = self._block
+        s_ext = self.tube.axial_stress(load_force)
+        capacitance, displacement, current = np.empty((3, out.voltage.shape[0]))
+        state = np.array(self.tube.state, dtype=np.float64)
+        block(out.voltage, out.actuation, out.slope, out.probe, out.probe_quadrature,
+              out.limited, k, e, s_ext, state, self._last_actuation,
+              self.config.current_sampling == 'mean', capacitance, displacement, current)
+        self.tube.state = state
+        return capacitance, displacement, current

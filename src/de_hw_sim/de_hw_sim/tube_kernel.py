@@ -1,6 +1,7 @@
 """
-The tube's per-sample mechanics loop, compiled by numba: the loop of
-:meth:`de_hw_sim.tube.TubeModel.advance` on plain floats.
+The tube bench's per-sample loops, compiled by numba: the mechanics loop of
+:meth:`de_hw_sim.tube.TubeModel.advance` (:func:`advance_block`) and the whole block after the
+amplifier, mechanics, capacitance and port current (:func:`bench_block`), on plain floats.
 
 Paper: 000_5ecb031110125d4a.txt, Sec. II (the tube's mechanics of :mod:`de_hw_sim.tube`).
 :func:`advance_block` integrates one block by exponential Euler with the frozen Jacobian,
@@ -10,7 +11,14 @@ arithmetic in the same operation order as the Python loop in ``TubeModel.advance
 (``test_tube_kernel.py``). The one power in it, ``l3^2 = 1 / (l1 l2)^2``, is CPython's
 ``x ** 2``, which calls the C library's ``pow``; a literal exponent would let LLVM turn it into
 ``x * x``, which can differ in the last bit, so the exponent arrives as data (``k[K_TWO]``)
-and the compiled loop calls the same ``pow``.
+and the compiled loop calls the same ``pow``. :func:`bench_block` divides the port's complex
+admittance as numpy divides complex128 (Smith's method, written out in :func:`_reciprocal`)
+and takes ``artanh`` from the C library, which numpy's ``arctanh`` also calls on x86-64 without
+AVX-512; the tests compare the bits.
+
+Per 32-sample block of the tube bench: 80 us with :func:`bench_block`, 177 us with the
+readable models (one process, this 2-core machine, 5000 blocks); the numpy calls on small
+arrays were the cost, not the arithmetic.
 
 The machine code is cached on disk beside this module (``cache=True``): the first process on
 a machine compiles it, later ones load it. Without numba (:data:`de_node_common.jit.AVAILABLE`
@@ -18,6 +26,8 @@ False) :class:`de_hw_sim.tube.TubeModel` runs its Python loop and says so.
 """
 
 from __future__ import annotations
+
+import math
 
 from de_node_common.jit import njit
 
@@ -79,6 +89,117 @@ def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pr
         hoop[j] = l2
         axial_rate[j] = f0
         hoop_rate[j] = f1
+        l1 += p00 * f0 + p01 * f1 + p02 * f2
+        l2 += p10 * f0 + p11 * f1 + p12 * f2
+        xi += p20 * f0 + p21 * f1 + p22 * f2
+    state[0] = l1
+    state[1] = l2
+    state[2] = xi
+
+
+# The constants ``e`` of :func:`bench_block` (:func:`bench_constants`), on top of ``k``: the
+# Maxwell factor eps / H0^2 (F/m^3), the DC divider R_l / (2 R_e + R_l) of tube Eq. (1), H0 and
+# 2 R0 (m) and pi eps L0 (F) of tube Eq. (6)-(7), L0 (m) and the rest l1 of the displacement,
+# 2 R_e (ohm), 1 / R_l (S), 2 R_e + R_l (ohm), omega_p = 2 pi f_p (rad/s), f_s (Hz).
+(E_MAXWELL, E_DIVIDER, E_H0, E_TWO_R0, E_CAP_SCALE, E_L0, E_REST_AXIAL, E_SERIES,
+ E_LEAKAGE_CONDUCTANCE, E_DC_RESISTANCE, E_OMEGA, E_SAMPLE_RATE) = range(12)
+
+
+def bench_constants(model, port, probe_frequency, sample_rate):
+    """The ``e`` array of :func:`bench_block` from a TubeModel and its TubePort."""
+    import numpy as np
+
+    return np.array([
+        model._maxwell, port._divider, model.ref_thickness, 2.0 * model.ref_radius,
+        model._capacitance_scale, model.ref_height, model.rest_axial, port._series,
+        port._leakage_conductance, port._dc_resistance,
+        (2j * 3.141592653589793).imag * probe_frequency, float(sample_rate),
+    ])
+
+
+@njit(cache=True)
+def _reciprocal(re, im):  # pragma: no cover
+    """1 / (re + j im) as numpy divides complex128 (Smith's method, numerator 1 + 0j)."""
+    if abs(re) >= abs(im):
+        rat = im / re
+        scl = 1.0 / (re + im * rat)
+        return (1.0 + 0.0 * rat) * scl, (0.0 - 1.0 * rat) * scl
+    rat = re / im
+    scl = 1.0 / (im + re * rat)
+    return (1.0 * rat + 0.0) * scl, (0.0 * rat - 1.0) * scl
+
+
+@njit(cache=True)
+def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_ext, state,
+                last_actuation, mean_current, capacitance, displacement,
+                current):  # pragma: no cover
+    """
+    The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
+
+    The arithmetic of ``TubeModel.advance`` (with ``v_p`` = the divider times the terminal
+    voltage), ``TubeModel._capacitance_and_rate``, ``TubeModel.displacement`` and
+    ``TubePort.current`` (the probe admittance as numpy divides complex numbers), and
+    ``TubeHvaBench``'s ``mean`` current sampling, sample by sample in their operation order.
+
+    :param voltage: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
+        ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,).
+    :param k: the mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`.
+    :param s_ext: the axial nominal stress of weight and load, Pa.
+    :param state: [l1, l2, xi], updated in place.
+    :param last_actuation: the actuation voltage of the previous block's last sample, V.
+    :param mean_current: True for ``current_sampling='mean'``.
+    :param capacitance: out, C at each sample, F; ``displacement``: out, z, m; ``current``:
+        out, the true terminal current, A.
+    """
+    p00, p01, p02 = k[K_P00], k[K_P01], k[K_P02]
+    p10, p11, p12 = k[K_P10], k[K_P11], k[K_P12]
+    p20, p21, p22 = k[K_P20], k[K_P21], k[K_P22]
+    mu, ms, kc = k[K_MU], k[K_MS], k[K_KC]
+    r1, r2 = k[K_R1], k[K_R2]
+    i1, i2, ic = k[K_I1], k[K_I2], k[K_IC]
+    two = k[K_TWO]
+    maxwell, divider = e[E_MAXWELL], e[E_DIVIDER]
+    h0, two_r0, cap_scale = e[E_H0], e[E_TWO_R0], e[E_CAP_SCALE]
+    l0, rest_axial = e[E_L0], e[E_REST_AXIAL]
+    series, leakage, dc_resistance = e[E_SERIES], e[E_LEAKAGE_CONDUCTANCE], e[E_DC_RESISTANCE]
+    omega, fs = e[E_OMEGA], e[E_SAMPLE_RATE]
+    l1, l2, xi = state[0], state[1], state[2]
+    previous = last_actuation
+    for j in range(voltage.shape[0]):
+        v_p = voltage[j] * divider
+        w = maxwell * v_p * v_p
+        # mechanics (TubeModel.advance)
+        q = 1.0 / (l1 * l2) ** two
+        b1 = l1 / r1
+        b2 = l2 / r2
+        bq = 1.0 / (b1 * b2) ** two
+        p = w * l1 * l2
+        creep = l1 - xi
+        s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
+        s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
+        f0 = (s_ext + p * l2 - s1) * i1
+        f1 = (p * l1 - s2) * i2
+        f2 = creep * ic
+        # C and dC/dt at the sample (TubeModel._capacitance_and_rate), z (displacement)
+        rho = h0 / (two_r0 * l1 * l2 * l2)
+        artanh = math.atanh(rho)
+        cap = cap_scale * l1 / artanh
+        g = rho / ((1.0 - rho * rho) * artanh)
+        rate = cap * ((1.0 + g) * f0 / l1 + 2.0 * g * f1 / l2)
+        capacitance[j] = cap
+        displacement[j] = l0 * (l1 - rest_axial)
+        # the port (TubePort.current): Y = 1 / (2 R_e + 1 / (1 / R_l + j w C))
+        inner_re, inner_im = _reciprocal(leakage + 0.0, 0.0 * cap + omega * cap)
+        y_re, y_im = _reciprocal(series + inner_re, inner_im)
+        a = actuation[j]
+        i_probe = y_re * probe[j] + y_im * quadrature[j]
+        i_slow = a / dc_resistance + cap * slope[j]
+        i = i_probe + i_slow + rate * (a + probe[j]) * divider
+        if mean_current:
+            step = 0.0 if limited[j] else a - previous
+            i = i + cap * step * divider * fs
+        current[j] = i
+        previous = a
         l1 += p00 * f0 + p01 * f1 + p02 * f2
         l2 += p10 * f0 + p11 * f1 + p12 * f2
         xi += p20 * f0 + p21 * f1 + p22 * f2

@@ -6,7 +6,10 @@ C library's ``pow`` in both (tube_kernel's docstring), so the tests ask for equa
 tolerance: a result the compiled loop changed in a last bit could change a printed digit of
 ``./de reproduce`` only by luck, and is refused here first. The drive: held commands, ramps,
 the 32 Hz probe on a 1 kV bias, the load from slack to 0.9 N, blocks of 1 to 64 samples, and
-three minutes of creep.
+three minutes of creep; for the whole bench block (``bench_block``), command jumps that make
+the amplifier's slew limit act, with both current samplings. The bit equality also needs
+numpy's ``arctanh`` to be the C library's (it is on x86-64 without AVX-512, this project's
+machines); elsewhere the tests would say so.
 """
 
 import dataclasses
@@ -22,6 +25,7 @@ from de_hw_sim.bench_model import Command
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube import TubeModel
 from de_hw_sim.tube_bench import TubeHvaBench
+from de_hw_sim.tube_bench import TubeHvaBenchConfig
 
 FS = 1024.0
 needs_numba = pytest.mark.skipif(not jit.AVAILABLE, reason=f'numba: {jit.IMPORT_ERROR}')
@@ -75,16 +79,24 @@ def test_minutes_of_creep_end_in_the_same_state():
 
 
 @needs_numba
-def test_the_bench_runs_the_compiled_loop_and_its_samples_are_the_python_ones():
-    compiled, python = TubeHvaBench(), TubeHvaBench()
-    python.tube = TubeModel(python.config.tube, FS, compiled=False)
-    assert compiled.kernel == 'compiled (numba)'
-    for k in range(200):
-        command = Command(mode=MODE_VOLTAGE, voltage=10.0 * k)
-        a = compiled.simulate_block(command, 32, 0.0)
-        b = python.simulate_block(command, 32, 0.0)
+@pytest.mark.parametrize('sampling', ['instantaneous', 'mean'])
+def test_the_compiled_bench_block_gives_the_samples_of_the_readable_models(sampling):
+    # tube_kernel.bench_block: mechanics, C, dC/dt, the port's complex admittance and the
+    # current sampling in one loop; jumps of the command make the amplifier's limits act
+    config = TubeHvaBenchConfig(current_sampling=sampling)
+    compiled, python = TubeHvaBench(config, compiled=True), TubeHvaBench(config, compiled=False)
+    assert (compiled.kernel, python.kernel) == ('compiled (numba)', 'pure Python')
+    rng = np.random.default_rng(3)
+    for k in range(1500):
+        volts = float(rng.uniform(0.0, 2000.0)) if k % 40 == 0 else 1000.0 + 3.0 * (k % 7)
+        n, load = int(rng.integers(1, 65)), float(rng.uniform(-0.19, 0.9))
+        a = compiled.simulate_block(Command(mode=MODE_VOLTAGE, voltage=volts), n, load)
+        b = python.simulate_block(Command(mode=MODE_VOLTAGE, voltage=volts), n, load)
         np.testing.assert_array_equal(a.voltage, b.voltage)
         np.testing.assert_array_equal(a.current, b.current)
+        np.testing.assert_array_equal(compiled.last_current, python.last_current)
+        np.testing.assert_array_equal(compiled.last_capacitance, python.last_capacitance)
+        np.testing.assert_array_equal(compiled.tube.state, python.tube.state)
         # (force is NaN on this bench: compared as arrays, NaN equals NaN)
         np.testing.assert_array_equal(dataclasses.astuple(a.truth), dataclasses.astuple(b.truth))
 
@@ -96,6 +108,10 @@ def test_a_slack_load_is_refused_by_either_loop_and_moves_nothing():
         with pytest.raises(BenchModelError, match='slack'):
             model.advance(np.full(8, 1000.0), -1.0)
         np.testing.assert_array_equal(model.state, before)
+        bench = TubeHvaBench(compiled=compiled)
+        with pytest.raises(BenchModelError):
+            bench.simulate_block(Command(mode=MODE_VOLTAGE, voltage=1000.0), 8, -1.0)
+        assert bench.next_index == 0
 
 
 @pytest.mark.skipif(jit.AVAILABLE, reason='numba is installed here')
