@@ -79,8 +79,8 @@ Integration: exponential Euler with the Jacobian frozen at the rest state,
 ``x_{k+1} = x_k + Phi f(x_k, v_k)``, ``Phi = A^-1 (exp(A h) - I)``, one step per sample
 with the voltage held over the sample. It is exact for the linearised model and stable
 for any step; the nonlinear residual enters through ``f`` at every step. The per-sample loop
-runs compiled by numba where it is installed (:mod:`de_hw_sim.tube_kernel`, the same bits as
-the Python loop of :meth:`TubeModel.advance`; :attr:`TubeModel.kernel` says which runs).
+runs compiled by numba where it is installed, else interpreted (:mod:`de_hw_sim.tube_kernel`,
+one source, the same bits; :attr:`TubeModel.kernel` says which runs).
 
 Electrical port (Fig. 1 (a), tube Eq. (1)-(5))
 -----------------------------------------
@@ -249,30 +249,30 @@ class TubeModel:
         self._capacitance_scale = math.pi * c.permittivity * self.ref_height
         self.state = self.rest_state()
         self._phi = self._discretise(1.0 / self.sample_rate)
-        self._kernel = self._load_kernel(compiled)
+        self._compiled, self._kernel = self._load_kernel(compiled)
         #: Which per-sample loop runs: 'compiled (numba)' or 'pure Python'.
-        self.kernel = 'compiled (numba)' if self._kernel is not None else 'pure Python'
+        self.kernel = 'compiled (numba)' if self._compiled else 'pure Python'
         #: The compiled loop's constants (de_hw_sim.tube_kernel.constants), None without it.
-        self.kernel_constants = self._kernel[1] if self._kernel is not None else None
+        self.kernel_constants = self._kernel[1] if self._compiled else None
 
     def _load_kernel(self, compiled: bool | None):
-        """(advance_block, its constants) of :mod:`de_hw_sim.tube_kernel`, or None."""
+        """(compiled?, (the loop of :mod:`de_hw_sim.tube_kernel`, its constants))."""
         from de_node_common import jit  # here: a model for tools only starts without numba
+
+        from de_hw_sim import tube_kernel
 
         if compiled is None:
             compiled = jit.AVAILABLE
         elif compiled and not jit.AVAILABLE:
             msg = f'the compiled tube kernel needs numba: {jit.IMPORT_ERROR}'
             raise BenchModelError(msg)
-        if not compiled:
-            return None
-        from de_hw_sim import tube_kernel
-
         c = self.config
         k = tube_kernel.constants(
             self._phi, self.equilibrium_modulus, c.set_modulus, c.creep_modulus,
             self.rest_axial, self.rest_hoop, c.axial_viscosity, c.hoop_viscosity, c.creep_time)
-        return tube_kernel.advance_block, k
+        if compiled:
+            return True, (tube_kernel.advance_block, k)
+        return False, (tube_kernel.advance_block.py_func, k.tolist())
 
     # --- state-space form ---------------------------------------------------------------
 
@@ -453,57 +453,22 @@ class TubeModel:
         :param load_force: external axial force over the block, N (tension positive).
         :returns: C, dC/dt and z at each sample instant (before its step).
         """
-        c = self.config
         s_ext = self.axial_stress(load_force)
-        n = voltage.shape[0]
-        if self._kernel is not None:
-            return self._advance_compiled(voltage, s_ext)
-        axial = [0.0] * n
-        hoop = [0.0] * n
-        axial_rate = [0.0] * n
-        hoop_rate = [0.0] * n
-        # Lean scalar loop (this runs at the sample rate): locals only, no numpy scalars.
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = self._phi.tolist()
-        mu, ms, kc = self.equilibrium_modulus, c.set_modulus, c.creep_modulus
-        r1, r2 = self.rest_axial, self.rest_hoop
-        i1, i2, ic = 1.0 / c.axial_viscosity, 1.0 / c.hoop_viscosity, 1.0 / c.creep_time
-        l1, l2, xi = self.state.tolist()
-        # eps v^2 / H0^2 of each sample, Pa, ahead of the loop (the state does not enter it)
-        for k, w in enumerate((self._maxwell * voltage * voltage).tolist()):
-            q = 1.0 / (l1 * l2) ** 2
-            b1 = l1 / r1
-            b2 = l2 / r2
-            bq = 1.0 / (b1 * b2) ** 2
-            p = w * l1 * l2  # Maxwell stress eps E^2 l1 l2
-            creep = l1 - xi
-            s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
-            s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-            f0 = (s_ext + p * l2 - s1) * i1
-            f1 = (p * l1 - s2) * i2
-            f2 = creep * ic
-            axial[k] = l1
-            hoop[k] = l2
-            axial_rate[k] = f0
-            hoop_rate[k] = f1
-            l1 += p00 * f0 + p01 * f1 + p02 * f2
-            l2 += p10 * f0 + p11 * f1 + p12 * f2
-            xi += p20 * f0 + p21 * f1 + p22 * f2
-        self.state = np.array([l1, l2, xi])
-        a = np.array(axial)
-        cap, rate = self._capacitance_and_rate(
-            a, np.array(hoop), np.array(axial_rate), np.array(hoop_rate))
-        return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
-                              displacement=self.displacement(a))
-
-    def _advance_compiled(self, voltage: NDArray[np.float64], s_ext: float) -> MechanicsTrace:
-        """:meth:`advance` with the loop of :mod:`de_hw_sim.tube_kernel` (the same bits)."""
-        advance_block, k = self._kernel
-        n = voltage.shape[0]
-        axial, hoop, axial_rate, hoop_rate = np.empty((4, n))
-        state = np.array(self.state, dtype=np.float64)
-        advance_block(self._maxwell * voltage * voltage, k, s_ext, state,
-                      axial, hoop, axial_rate, hoop_rate)
-        self.state = state
+        w = self._maxwell * voltage * voltage  # eps v^2 / H0^2 of each sample, Pa
+        run, k = self._kernel
+        if self._compiled:
+            n = voltage.shape[0]
+            axial, hoop, axial_rate, hoop_rate = np.empty((4, n))
+            state = np.array(self.state, dtype=np.float64)
+            run(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate)
+        else:  # the same loop interpreted: on lists, no numpy scalars
+            n = len(w)
+            axial, hoop, axial_rate, hoop_rate = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
+            state = self.state.tolist()
+            run(w.tolist(), k, s_ext, state, axial, hoop, axial_rate, hoop_rate)
+            axial, hoop = np.array(axial), np.array(hoop)
+            axial_rate, hoop_rate = np.array(axial_rate), np.array(hoop_rate)
+        self.state = np.array(state, dtype=np.float64)
         cap, rate = self._capacitance_and_rate(axial, hoop, axial_rate, hoop_rate)
         return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
                               displacement=self.displacement(axial))

@@ -5,16 +5,19 @@ amplifier, mechanics, capacitance and port current (:func:`bench_block`), on pla
 
 Paper: 000_5ecb031110125d4a.txt, Sec. II (the tube's mechanics of :mod:`de_hw_sim.tube`).
 :func:`advance_block` integrates one block by exponential Euler with the frozen Jacobian,
-``x_{k+1} = x_k + Phi f(x_k, v_k)``, from the held state ``[l1, l2, xi]``. It is the same
-arithmetic in the same operation order as the Python loop in ``TubeModel.advance`` (no
-``fastmath``: no reassociation, no fused multiply-adds), so both give the same bits
-(``test_tube_kernel.py``). The one power in it, ``l3^2 = 1 / (l1 l2)^2``, is CPython's
-``x ** 2``, which calls the C library's ``pow``; a literal exponent would let LLVM turn it into
-``x * x``, which can differ in the last bit, so the exponent arrives as data (``k[K_TWO]``)
-and the compiled loop calls the same ``pow``. :func:`bench_block` divides the port's complex
-admittance as numpy divides complex128 (Smith's method, written out in :func:`_reciprocal`)
-and takes ``artanh`` from the C library, which numpy's ``arctanh`` also calls on x86-64 without
-AVX-512; the tests compare the bits.
+``x_{k+1} = x_k + Phi f(x_k, v_k)``, from the held state ``[l1, l2, xi]``: one source that
+runs compiled, or interpreted on lists (``advance_block.py_func``, what ``TubeModel.advance``
+runs without numba). The rates (:func:`_rates`) are the arithmetic of
+``TubeModel.derivatives`` in its operation order (no ``fastmath``: no reassociation, no fused
+multiply-adds), so compiled and interpreted give the same bits (``test_tube_kernel.py``). The
+one power in it, ``l3^2 = 1 / (l1 l2)^2``, is CPython's ``x ** 2``, which calls the C
+library's ``pow``; a literal exponent would let LLVM turn it into ``x * x``, which can differ
+in the last bit, so the exponent arrives as data (``k[K_TWO]``) and the compiled loop calls
+the same ``pow``. :func:`bench_block` adds C, dC/dt and the port's current, the arithmetic of
+``TubeModel._capacitance_and_rate`` and ``TubePort.current`` (readable, numpy) written out per
+sample: it divides the port's complex admittance as numpy divides complex128 (Smith's method,
+:func:`_reciprocal`) and takes ``artanh`` from the C library, which numpy's ``arctanh`` also
+calls on x86-64 without AVX-512; the tests compare its bits with the readable models'.
 
 Per 32-sample block of the tube bench: 80 us with :func:`bench_block`, 177 us with the
 readable models (one process, this 2-core machine, 5000 blocks); the numpy calls on small
@@ -22,7 +25,8 @@ arrays were the cost, not the arithmetic.
 
 The machine code is cached on disk beside this module (``cache=True``): the first process on
 a machine compiles it, later ones load it. Without numba (:data:`de_node_common.jit.AVAILABLE`
-False) :class:`de_hw_sim.tube.TubeModel` runs its Python loop and says so.
+False) :class:`de_hw_sim.tube.TubeModel` runs ``advance_block.py_func`` and the bench the
+readable models, and both say so.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ from __future__ import annotations
 import math
 
 from de_node_common.jit import njit
+from de_node_common.jit import register_jitable
 
 # The constants ``k`` of :func:`advance_block` (:func:`constants`): Phi row by row, the
 # long-term and set moduli and the creep modulus (Pa), the rest stretches, the inverse
@@ -51,6 +56,35 @@ def constants(phi, equilibrium_modulus, set_modulus, creep_modulus, rest_axial, 
     ])
 
 
+@register_jitable
+def _rates(l1, l2, xi, w, s_ext, k):
+    """
+    dx/dt of the mechanics, [dl1/dt, dl2/dt, dxi/dt] in 1/s, as ``TubeModel.derivatives``.
+
+    :param w: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and
+        load, Pa; ``k``: the constants (:func:`constants`).
+    """
+    two = k[K_TWO]
+    q = 1.0 / (l1 * l2) ** two  # l3^2
+    b1 = l1 / k[K_R1]
+    b2 = l2 / k[K_R2]
+    bq = 1.0 / (b1 * b2) ** two
+    p = w * l1 * l2  # Maxwell stress eps E^2 l1 l2
+    creep = l1 - xi
+    mu, ms = k[K_MU], k[K_MS]
+    s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + k[K_KC] * creep
+    s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
+    return (s_ext + p * l2 - s1) * k[K_I1], (p * l1 - s2) * k[K_I2], creep * k[K_IC]
+
+
+@register_jitable
+def _step(l1, l2, xi, f0, f1, f2, k):
+    """The state one sample on, x + Phi f (exponential Euler)."""
+    return (l1 + (k[K_P00] * f0 + k[K_P01] * f1 + k[K_P02] * f2),
+            l2 + (k[K_P10] * f0 + k[K_P11] * f1 + k[K_P12] * f2),
+            xi + (k[K_P20] * f0 + k[K_P21] * f1 + k[K_P22] * f2))
+
+
 @njit(cache=True)
 def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pragma: no cover
     """
@@ -65,33 +99,14 @@ def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pr
     :param axial_rate: out, dl1/dt at each sample, 1/s.
     :param hoop_rate: out, dl2/dt at each sample, 1/s.
     """
-    p00, p01, p02 = k[K_P00], k[K_P01], k[K_P02]
-    p10, p11, p12 = k[K_P10], k[K_P11], k[K_P12]
-    p20, p21, p22 = k[K_P20], k[K_P21], k[K_P22]
-    mu, ms, kc = k[K_MU], k[K_MS], k[K_KC]
-    r1, r2 = k[K_R1], k[K_R2]
-    i1, i2, ic = k[K_I1], k[K_I2], k[K_IC]
-    two = k[K_TWO]
     l1, l2, xi = state[0], state[1], state[2]
-    for j in range(w.shape[0]):
-        q = 1.0 / (l1 * l2) ** two
-        b1 = l1 / r1
-        b2 = l2 / r2
-        bq = 1.0 / (b1 * b2) ** two
-        p = w[j] * l1 * l2  # Maxwell stress eps E^2 l1 l2
-        creep = l1 - xi
-        s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
-        s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-        f0 = (s_ext + p * l2 - s1) * i1
-        f1 = (p * l1 - s2) * i2
-        f2 = creep * ic
+    for j in range(len(w)):
+        f0, f1, f2 = _rates(l1, l2, xi, w[j], s_ext, k)
         axial[j] = l1
         hoop[j] = l2
         axial_rate[j] = f0
         hoop_rate[j] = f1
-        l1 += p00 * f0 + p01 * f1 + p02 * f2
-        l2 += p10 * f0 + p11 * f1 + p12 * f2
-        xi += p20 * f0 + p21 * f1 + p22 * f2
+        l1, l2, xi = _step(l1, l2, xi, f0, f1, f2, k)
     state[0] = l1
     state[1] = l2
     state[2] = xi
@@ -151,13 +166,6 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
     :param capacitance: out, C at each sample, F; ``displacement``: out, z, m; ``current``:
         out, the true terminal current, A.
     """
-    p00, p01, p02 = k[K_P00], k[K_P01], k[K_P02]
-    p10, p11, p12 = k[K_P10], k[K_P11], k[K_P12]
-    p20, p21, p22 = k[K_P20], k[K_P21], k[K_P22]
-    mu, ms, kc = k[K_MU], k[K_MS], k[K_KC]
-    r1, r2 = k[K_R1], k[K_R2]
-    i1, i2, ic = k[K_I1], k[K_I2], k[K_IC]
-    two = k[K_TWO]
     maxwell, divider = e[E_MAXWELL], e[E_DIVIDER]
     h0, two_r0, cap_scale = e[E_H0], e[E_TWO_R0], e[E_CAP_SCALE]
     l0, rest_axial = e[E_L0], e[E_REST_AXIAL]
@@ -168,18 +176,7 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
     for j in range(voltage.shape[0]):
         v_p = voltage[j] * divider
         w = maxwell * v_p * v_p
-        # mechanics (TubeModel.advance)
-        q = 1.0 / (l1 * l2) ** two
-        b1 = l1 / r1
-        b2 = l2 / r2
-        bq = 1.0 / (b1 * b2) ** two
-        p = w * l1 * l2
-        creep = l1 - xi
-        s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + kc * creep
-        s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-        f0 = (s_ext + p * l2 - s1) * i1
-        f1 = (p * l1 - s2) * i2
-        f2 = creep * ic
+        f0, f1, f2 = _rates(l1, l2, xi, w, s_ext, k)  # mechanics (TubeModel.advance)
         # C and dC/dt at the sample (TubeModel._capacitance_and_rate), z (displacement)
         rho = h0 / (two_r0 * l1 * l2 * l2)
         artanh = math.atanh(rho)
@@ -200,9 +197,7 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
             i = i + cap * step * divider * fs
         current[j] = i
         previous = a
-        l1 += p00 * f0 + p01 * f1 + p02 * f2
-        l2 += p10 * f0 + p11 * f1 + p12 * f2
-        xi += p20 * f0 + p21 * f1 + p22 * f2
+        l1, l2, xi = _step(l1, l2, xi, f0, f1, f2, k)
     state[0] = l1
     state[1] = l2
     state[2] = xi
