@@ -1,5 +1,6 @@
 """
-The tube's compiled loop (de_hw_sim.tube_kernel) gives the bits of TubeModel's Python loop.
+The tube's compiled loops (de_hw_sim.tube_kernel) give the bits of their interpreted form and,
+for the whole bench block, of the readable models (TubePort, TubeModel's numpy code).
 
 Both run the same operations in the same order on the same machine, the one power through the
 C library's ``pow`` in both (tube_kernel's docstring), so the tests ask for equality, not a
