@@ -28,9 +28,9 @@ def executable(package, name):
     return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
-def run(cmd, env=None, timeout=60):
+def run(cmd, env=None, timeout=60, cwd=None):
     return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy() if env is None else env)
+                          env=os.environ.copy() if env is None else env, cwd=cwd)
 
 
 def assert_one_line(out, prefix, code):
@@ -171,13 +171,15 @@ def test_de_run_refuses_bad_input_in_one_line(files, args, message):
     assert message in out.stderr
 
 
-def test_de_run_reads_exponents_in_a_list_as_numbers_and_warns_of_a_misspelled_name(namespace):
+def test_de_run_reads_exponents_in_a_list_as_numbers_and_warns_of_a_misspelled_name(
+        namespace, tmp_path):
     # YAML 1.1 reads 1e3 and 1.0e9 as strings: the load profile's float lists were refused
     # as STRING_ARRAY. The misspelled seed is a warning naming the parameter meant.
+    # (run in tmp_path: its default bag, bags/run_*, is not written into the checkout)
     out = run([executable('de_bringup', 'de_run'), 'bench', 'constant_command', 'load_profile',
                '--namespace', namespace, '--duration', '0.1',
                '-p', 'load_profile:step_times=[1e3, 1.0e9]',
-               '-p', 'load_profile:step_values=[0, 1.5]', '-p', 'bench:seeed=3'])
+               '-p', 'load_profile:step_values=[0, 1.5]', '-p', 'bench:seeed=3'], cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert 'Traceback' not in out.stderr
     assert ("warning: parameter 'seeed' is not declared by " f'{namespace}/bench'

@@ -88,7 +88,8 @@ def test_an_integer_for_a_float_parameter_is_converted_by_the_runner(tmp_path, n
         [_executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
          namespace, '--params-file', f'constant_command:{path}', '-p',
          'bench:lockstep_timeout=2', '--duration', '0.1'],
-        capture_output=True, text=True, timeout=60, env=os.environ.copy())
+        capture_output=True, text=True, timeout=60, env=os.environ.copy(),
+        cwd=tmp_path)  # its default bag (bags/run_*) there, not in the checkout
     assert out.returncode == 0, out.stderr
     assert 'answering every voltage block with VOLTAGE 100 V' in out.stderr
     # a misspelled name in the file: a warning with the nearest declared name
