@@ -461,6 +461,7 @@ class TubeModel:
             axial, hoop, axial_rate, hoop_rate = np.empty((4, n))
             state = np.array(self.state, dtype=np.float64)
             run(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate)
+            self.state = state
         else:  # the same loop interpreted: on lists, no numpy scalars
             n = len(w)
             axial, hoop, axial_rate, hoop_rate = [0.0] * n, [0.0] * n, [0.0] * n, [0.0] * n
@@ -468,7 +469,7 @@ class TubeModel:
             run(w.tolist(), k, s_ext, state, axial, hoop, axial_rate, hoop_rate)
             axial, hoop = np.array(axial), np.array(hoop)
             axial_rate, hoop_rate = np.array(axial_rate), np.array(hoop_rate)
-        self.state = np.array(state, dtype=np.float64)
+            self.state = np.array(state, dtype=np.float64)
         cap, rate = self._capacitance_and_rate(axial, hoop, axial_rate, hoop_rate)
         return MechanicsTrace(capacitance=cap, capacitance_rate=rate,
                               displacement=self.displacement(axial))

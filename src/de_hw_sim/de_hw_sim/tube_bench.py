@@ -166,7 +166,7 @@ class TubeHvaBench:
         self.kernel = self.tube.kernel
         self.port = TubePort(cfg.tube)
         self._block = None  # (bench_block, k, e) when compiled
-        if self.tube.kernel != 'pure Python':
+        if self.tube.kernel_constants is not None:
             from de_hw_sim import tube_kernel
 
             self._block = (tube_kernel.bench_block, self.tube.kernel_constants,

@@ -128,7 +128,7 @@ def bench_constants(model, port, probe_frequency, sample_rate):
         model._maxwell, port._divider, model.ref_thickness, 2.0 * model.ref_radius,
         model._capacitance_scale, model.ref_height, model.rest_axial, port._series,
         port._leakage_conductance, port._dc_resistance,
-        (2j * 3.141592653589793).imag * probe_frequency, float(sample_rate),
+        2.0 * math.pi * probe_frequency, float(sample_rate),
     ])
 
 
@@ -185,8 +185,9 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
         rate = cap * ((1.0 + g) * f0 / l1 + 2.0 * g * f1 / l2)
         capacitance[j] = cap
         displacement[j] = l0 * (l1 - rest_axial)
-        # the port (TubePort.current): Y = 1 / (2 R_e + 1 / (1 / R_l + j w C))
-        inner_re, inner_im = _reciprocal(leakage + 0.0, 0.0 * cap + omega * cap)
+        # the port (TubePort.current): Y = 1 / (2 R_e + 1 / (1 / R_l + j w C)); numpy's
+        # complex sums add 0.0 to the parts that have no partner, which changes no bit here
+        inner_re, inner_im = _reciprocal(leakage, omega * cap)
         y_re, y_im = _reciprocal(series + inner_re, inner_im)
         a = actuation[j]
         i_probe = y_re * probe[j] + y_im * quadrature[j]
