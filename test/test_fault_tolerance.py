@@ -7,9 +7,10 @@ its installed executable and killed with SIGKILL.
 The SIGKILL test runs in a pytest process of its own: Fast DDS leaves the killed process's
 shared-memory ports behind, and the process that shared them can crash when it later releases
 them (seen twice in ~6 full runs, always in the test process, after this test had passed;
-docs/SAFETY.md). The session now runs DDS without shared memory (root conftest.py), which takes
-that crash away; the isolation stays as a second fence. Isolated, such a crash cannot take the
-rest of the suite with it; the wrapper still fails on any failure of the test itself.
+docs/SAFETY.md); the wrapper took such a crash after a pass as a warning. The session now runs
+DDS without shared memory (root conftest.py), which takes that crash away: the wrapper fails on
+any exit but 0, and the isolation stays as a fence, so that a crash cannot take the rest of the
+suite with it.
 """
 
 import os
@@ -17,7 +18,6 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
-import warnings
 
 from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import BenchTruth
@@ -53,11 +53,9 @@ def test_killed_controller_leaves_the_tube_at_zero_volts_within_two_blocks(tmp_p
         env={**os.environ, ISOLATED: '1'}, capture_output=True, text=True, timeout=300,
         cwd=Path(__file__).resolve().parents[1])
     out = done.stdout + done.stderr
-    assert '1 passed' in out, out[-3000:]
-    if done.returncode != 0:  # passed, then crashed at teardown in Fast DDS (docstring)
-        assert done.returncode in (-11, 139), out[-3000:]
-        warnings.warn(f'the isolated SIGKILL test passed, then its process crashed at '
-                      f'teardown (exit {done.returncode}): the Fast DDS shared-memory crash')
+    # a crash at teardown failed nothing before the session left shared memory (docstring);
+    # without it, any crash is a failure
+    assert '1 passed' in out and done.returncode == 0, out[-3000:]
 
 
 @pytest.mark.skipif(os.environ.get(ISOLATED) != '1',
