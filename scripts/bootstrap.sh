@@ -3,7 +3,9 @@
 #      pinned PyPI wheels (requirements/lock-pyX.Y.txt) and the CMake include fix-up;
 #   2. colcon build, skipped when nothing but Python sources changed since the last build
 #      (the build uses --symlink-install, so edited .py files need no rebuild);
-#   3. the environment: install/setup.bash, ROS_LOG_DIR, localhost discovery.
+#   3. the environment: install/setup.bash, ROS_LOG_DIR, localhost discovery;
+#   4. the numba kernels compiled into their on-disk cache (de_warm), when a kernel source or
+#      the cache changed since the last time, so that no run compiles.
 # Details go to .logs/*.log; the terminal gets one line per step.
 
 DE_ROOT=${DE_ROOT:-$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)}
@@ -103,6 +105,30 @@ de_build() {
   de_say "built in $((SECONDS - start)) s"
 }
 
+de_kernel_fingerprint() {
+  # What numba's cache depends on, as numba checks it (each kernel file's name, size and
+  # modification time), the installed packages, and the cache files that are there.
+  (cd "$DE_ROOT" && {
+    find src -name '*_kernel.py' ! -path '*/test/*' | LC_ALL=C sort | xargs -r stat -c '%n %s %Y'
+    cat "$DE_VENV/.de-lock" 2>/dev/null
+    printf '%s\n' "${NUMBA_CACHE_DIR:-}"
+    find "${NUMBA_CACHE_DIR:-src}" -name '*.nbi' 2>/dev/null | LC_ALL=C sort
+  }) | sha256sum | cut -d' ' -f1
+}
+
+de_warm_kernels() {
+  local want stamp="$DE_ROOT/install/.de-kernels"
+  want=$(de_kernel_fingerprint)
+  [ "$(cat "$stamp" 2>/dev/null)" = "$want" ] && return 0
+  de_say "compiling the numba kernels into their cache (log: .logs/warm.log)"
+  local start=$SECONDS
+  # not fatal: a node compiles what is not cached (slower to start, same numbers)
+  python3 -m de_bringup.tools.de_warm >"$DE_LOGS/warm.log" 2>&1 ||
+    { tail -n 5 "$DE_LOGS/warm.log" >&2; de_say "warning: de_warm failed (see .logs/warm.log): the first runs compile"; return 0; }
+  de_kernel_fingerprint >"$stamp"
+  de_say "kernels ready in $((SECONDS - start)) s"
+}
+
 de_bootstrap() {
   mkdir -p "$DE_LOGS"
   if [ "${ROS_DISTRO:-}" = jazzy ] && command -v colcon >/dev/null 2>&1; then
@@ -125,4 +151,5 @@ de_bootstrap() {
   export ROS_LOG_DIR="${ROS_LOG_DIR:-$DE_LOGS/ros}"
   export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
   export PYTHONDONTWRITEBYTECODE=1
+  de_warm_kernels
 }

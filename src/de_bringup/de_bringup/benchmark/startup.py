@@ -5,9 +5,12 @@ that process) to the first command the bench receives, read from the bench's own
 tube rig (``fft_estimator``; its bench's tube kernel compiled, then read from disk), beside
 the smoke loop's start-up.
 
-The stack rig's start-up caches are numba's compiled kernels and the EKF's solved rest state
-(:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``: the cold run
-starts with that directory empty, the warm one reads both back.
+The start-up caches are numba's compiled kernels and the EKF's solved rest state
+(:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``. The cold runs
+start with that directory empty (the first process compiles: no target, the target is for a
+cached kernel); for the warm runs a fresh directory is filled by ``de_warm`` alone, as
+``./de bootstrap`` fills the cache on a new clone, so they measure a user's first run after the
+README's first command (a kernel ``de_warm`` missed would be compiled there, and show).
 
 Not heard by a subscriber here: a subscriber in another process must first be discovered,
 and on a loaded machine a rig of a few dozen lockstep blocks can finish before that, so that
@@ -20,6 +23,7 @@ import os
 from pathlib import Path
 import re
 import subprocess
+import sys
 import tempfile
 import time
 
@@ -76,16 +80,18 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
     tag = os.getpid()
     with tempfile.TemporaryDirectory(prefix='de_benchmark_startup_') as tmp:
         scratch = Path(tmp)
-        # the start-up caches in a fresh directory: the first run compiles and solves, the
-        # next loads both
-        env = {**os.environ, 'NUMBA_CACHE_DIR': str(scratch / 'numba_cache')}
+        cold = {**os.environ, 'NUMBA_CACHE_DIR': str(scratch / 'numba_cache_cold')}
+        warm = {**os.environ, 'NUMBA_CACHE_DIR': str(scratch / 'numba_cache_warm')}
+        session.log('startup: de_warm fills a fresh numba cache (as ./de bootstrap does) ...')
+        subprocess.run([sys.executable, '-m', 'de_bringup.tools.de_warm', '--quiet'],
+                       env=warm, check=True, timeout=TIMEOUT)
         times = {}
-        for name, nodes, duration in (
-                ('smoke', smoke_nodes(STACK_FS, 20), 0.05),
-                ('ekf_cold', stack_nodes(20), 0.05),
-                ('ekf_warm', stack_nodes(20), 0.05),
-                ('fft_cold', session.tube_loop(), 1.0),
-                ('fft', session.tube_loop(), 1.0)):
+        for name, nodes, duration, env in (
+                ('smoke', smoke_nodes(STACK_FS, 20), 0.05, cold),
+                ('ekf_cold', stack_nodes(20), 0.05, cold),
+                ('ekf_warm', stack_nodes(20), 0.05, warm),
+                ('fft_cold', session.tube_loop(), 1.0, cold),
+                ('fft', session.tube_loop(), 1.0, warm)):
             session.log(f'startup_{name}: de_run in a new process ...')
             times[name] = first_command_after_start(nodes, duration, f'/startup_{name}_{tag}',
                                                     env, scratch)
@@ -94,16 +100,18 @@ def measure_startup(session: BenchmarkSession) -> list[Row]:
     base = 'smoke loop (bench + constant_command)'
     return [
         row('startup_ekf_estimator_cold', times['ekf_cold'], 's', times['smoke'], base,
-            high=2.0, note=f'{rig}, numba cache and rest-state memo empty (a fresh '
-                           'NUMBA_CACHE_DIR): process start -> the first command the bench '
-                           'receives'),
+            note=f'{rig}, numba cache and rest-state memo empty (a fresh NUMBA_CACHE_DIR): '
+                 'process start -> the first command the bench receives; the process '
+                 'compiles the kernels (no target: ./de bootstrap compiles them with de_warm, '
+                 'so a run meets this only with the cache deleted)'),
         row('startup_ekf_estimator_warm', times['ekf_warm'], 's', times['smoke'], base,
-            high=2.0, note='the same, again: the kernels and the rest state read from disk'),
+            high=2.0, note='the same on a cache filled by de_warm alone (as ./de bootstrap '
+                           'does): the kernels and the rest state read from disk'),
         row('startup_fft_estimator', times['fft'], 's', times['smoke'], base, high=2.0,
             note='de_run bench fft_estimator pi_controller setpoint_waveform (tube Eq. 12 '
-                 'loop, 1024 Hz, 32-sample blocks), the tube kernel read from disk'),
+                 'loop, 1024 Hz, 32-sample blocks), the tube kernel read from a cache filled '
+                 'by de_warm'),
         row('startup_fft_estimator_cold', times['fft_cold'], 's', times['smoke'], base,
-            note='the same with the numba cache empty of the tube kernel (the first process '
-                 'on a machine compiles it, ~0.6 s; no target: the target is for a cached '
-                 'kernel, compiled once, not per run)'),
+            note='the same, the tube kernel compiled by the process itself (no target, as '
+                 'startup_ekf_estimator_cold)'),
     ]

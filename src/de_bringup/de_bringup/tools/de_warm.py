@@ -1,0 +1,134 @@
+"""
+``de_warm``: compile the per-sample kernels into numba's on-disk cache, before the first run.
+
+A node that runs a compiled kernel (the stack and tube benches, the EKF estimator) reads it
+from numba's cache (``NUMBA_CACHE_DIR``, else the package's ``__pycache__``); where the cache
+is empty or stale (a kernel's source changed, another numba), the first process compiles, which
+takes the stack rig about 5 s before its first block. ``./de bootstrap`` runs this tool when a
+kernel's source file changed since its last run (name, size and modification time, what numba
+itself checks), so that every run after the README's first command starts from the cache.
+
+Each kernel a node runs is warmed ROS-free through the class the node drives it with, on a few samples, so
+that it is compiled for the very argument types the node passes; the EKF estimator's rest state
+at its default ``initial_voltage`` (``stack_material.rest_state``, kept beside the kernels) is
+solved too. Prints one line per kernel: compiled, or read from the cache, and how long it took.
+Without numba there is nothing to compile: it says so and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Callable
+import sys
+import time
+
+from de_bringup.tools.cli import fail
+
+PROG = 'de_warm'
+
+
+def _stack_bench() -> None:
+    from de_hw_sim.bench_model import Command
+    from de_hw_sim.stack_bench import StackFlybackBench
+
+    StackFlybackBench(compiled=True).simulate_block(Command(voltage=100.0), 20, 0.0)
+
+
+def _tube_bench() -> None:
+    from de_hw_sim.bench_model import Command
+    from de_hw_sim.tube_bench import TubeHvaBench
+
+    TubeHvaBench(compiled=True).simulate_block(Command(voltage=100.0), 32, 0.0)
+
+
+def _ekf() -> None:
+    import numpy as np
+
+    from de_self_sensing.ekf_filters import make_ekf
+
+    make_ekf(implementation='compiled').step_block(np.full(20, 100.0), np.zeros(20))
+
+
+def _charge_state_ekf() -> None:
+    import numpy as np
+
+    from de_self_sensing.charge_state_ekf import ChargeStateEkf
+
+    ChargeStateEkf(implementation='kernel').step_block(np.full(20, 100.0), np.zeros(20))
+
+
+def _rest_state() -> None:
+    from de_self_sensing import stack_material as mat
+
+    mat.rest_state(0.0, mat.StackParameters())
+
+
+def _dispatchers() -> dict[str, object]:
+    """Every compiled kernel by name: the numba dispatchers whose cache the warm-ups fill."""
+    from de_hw_sim import stack_kernel
+    from de_hw_sim import tube_kernel
+    from de_self_sensing import charge_state_kernel
+    from de_self_sensing import ekf_kernel
+
+    return {'de_hw_sim.stack_kernel.run_block': stack_kernel.run_block,
+            'de_hw_sim.tube_kernel.bench_block': tube_kernel.bench_block,
+            'de_self_sensing.ekf_kernel.step_block': ekf_kernel.step_block,
+            'de_self_sensing.charge_state_kernel.run_block': charge_state_kernel.run_block}
+
+
+# (what, warm-up, the kernels it compiles); run in this order
+WARM_UPS: tuple[tuple[str, Callable[[], None], tuple[str, ...]], ...] = (
+    ('stack bench (StackFlybackBench)', _stack_bench, ('de_hw_sim.stack_kernel.run_block',)),
+    ('tube bench (TubeHvaBench)', _tube_bench, ('de_hw_sim.tube_kernel.bench_block',)),
+    ('EKF (make_ekf compiled)', _ekf, ('de_self_sensing.ekf_kernel.step_block',)),
+    ('charge-state EKF (ChargeStateEkf kernel)', _charge_state_ekf,
+     ('de_self_sensing.charge_state_kernel.run_block',)),
+)
+
+
+def warm(log: Callable[[str], None]) -> dict[str, str]:
+    """
+    Run every warm-up; returns each kernel's fate: ``'compiled'`` or ``'cache'``.
+
+    :raises RuntimeError: numba is not installed.
+    """
+    from de_node_common import jit
+
+    if not jit.AVAILABLE:
+        raise RuntimeError(f'numba is not installed ({jit.IMPORT_ERROR})')
+    kernels = _dispatchers()
+    fate = {}
+    for what, run, names in WARM_UPS:
+        t0 = time.perf_counter()
+        run()
+        took = time.perf_counter() - t0
+        for name in names:
+            stats = kernels[name].stats
+            fate[name] = 'compiled' if sum(stats.cache_misses.values()) else 'cache'
+            verb = 'compiled' if fate[name] == 'compiled' else 'read from the cache'
+            log(f'{name}: {verb} ({what}, {took:.2f} s)')
+    t0 = time.perf_counter()
+    _rest_state()
+    log(f'EKF rest state at 0 V: ready ({time.perf_counter() - t0:.2f} s)')
+    return fate
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description=__doc__.split('\n\n')[0].split(': ', 1)[1],
+        epilog='./de bootstrap runs it when a kernel source changed; NUMBA_CACHE_DIR, if '
+               'set, is where the cache goes (as for the nodes).')
+    parser.add_argument('--quiet', action='store_true', help='print nothing but errors')
+    args = parser.parse_args(argv)
+    log = (lambda line: None) if args.quiet else (lambda line: print(line, flush=True))
+    try:
+        warm(log)
+    except RuntimeError as err:
+        log(f'{PROG}: nothing to compile: {err}')
+    except Exception as err:  # noqa: BLE001 - one line, the exit status says it failed
+        return fail(PROG, f'{type(err).__name__}: {err}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
