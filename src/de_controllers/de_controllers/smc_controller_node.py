@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import Setpoint
@@ -81,6 +82,7 @@ from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamp_guard import StampGuard
 from de_node_common.stamps import stamp_ns
+from de_node_common.stamps import set_stamp
 from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
 from de_self_sensing.stack_material import StackParameters
@@ -138,13 +140,14 @@ class SmcControllerNode(Node):
 
         self._timeout = self.get_parameter('estimate_timeout').value
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_arrival: int | None = None  # steady ns of the last accepted estimate
+        self._last_arrival: int | None = None  # time.monotonic_ns of the last accepted estimate
         self._last_index = 0  # of the last accepted estimate
         self._timed_out = False
         if self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
 
         self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self._command = ActuatorCommand(mode=ActuatorCommand.POWER)
         self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
         self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -272,7 +275,7 @@ class SmcControllerNode(Node):
         """No estimate accepted for estimate_timeout: discharge (POWER -1), once, say so."""
         if self._last_arrival is None or self._timed_out:
             return
-        if self._steady.now().nanoseconds - self._last_arrival > self._timeout * 1e9:
+        if time.monotonic_ns() - self._last_arrival > self._timeout * 1e9:
             self._timed_out = True
             self.status.count('estimate_timeout', f'none for {self._timeout:g} s')
             self.get_logger().error(f'no estimate accepted for {self._timeout:g} s: '
@@ -301,7 +304,7 @@ class SmcControllerNode(Node):
         if verdict.resynced:
             self.status.count('stamp_resync', verdict.reason)
             self.get_logger().warning(f'estimate at index {est.last_index}: {verdict.reason}')
-        self._last_arrival = self._steady.now().nanoseconds
+        self._last_arrival = time.monotonic_ns()  # the steady clock's source, 5 us cheaper
         self._last_index = est.last_index
         if self._timed_out:
             self._timed_out = False
@@ -317,9 +320,11 @@ class SmcControllerNode(Node):
         self._publish(est.last_index, t_ns, power, current)
 
     def _publish(self, last_index: int, t_ns: int, power: int, current: float) -> None:
-        cmd = ActuatorCommand(last_index=last_index, mode=ActuatorCommand.POWER,
-                              power=power, peak_current=current)
-        cmd.header.stamp = time_from_ns(t_ns)
+        cmd = self._command  # one message refilled (publish serialises it at once)
+        cmd.last_index = last_index
+        cmd.power = power
+        cmd.peak_current = current
+        set_stamp(cmd.header.stamp, t_ns)
         self.commands += 1
         self._pub.publish(cmd)
 

@@ -81,7 +81,6 @@ import math
 import sys
 import time
 
-from builtin_interfaces.msg import Time
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
@@ -100,8 +99,8 @@ from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamp_guard import BlockGuard
-from de_node_common.stamps import last_sample_stamp
-from de_node_common.stamps import stamp_ns
+from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import set_stamp
 from de_node_common.status import NodeStatus
 from de_self_sensing import stack_material as mat
 from de_self_sensing.block_pairing import BlockPairer
@@ -246,7 +245,8 @@ class EkfEstimatorNode(Node):
         else:
             self._ekf = None
             self._sensor = SensorBasedEstimator(self._params, self._sample_rate, q0)
-        self._held = self._initial_message(eps0, q0)
+        # the outgoing message; between publishes its values are the held estimate
+        self._out = self._initial_message(eps0, q0)
         # voltage and current by first index; in sensor mode current and truth by last index
         self.pairer = BlockPairer((topics.VOLTAGE, topics.CURRENT)
                                   if self._feedback == 'estimate'
@@ -471,16 +471,17 @@ class EkfEstimatorNode(Node):
             # Answer with the longer block's end, so the lockstep bench is served.
             longer = v_msg if len(v_msg.data) >= n else i_msg
             last = index + len(longer.data) - 1
-            if self._accept(last, last_sample_stamp(longer)):
-                self._answer_held(last, last_sample_stamp(longer), reason)
+            end_ns = _last_sample_ns(longer)
+            if self._accept(last, end_ns):
+                self._answer_held(last, end_ns, reason)
             return
-        if not self._accept(last, last_sample_stamp(i_msg)):
+        end_ns = _last_sample_ns(i_msg)
+        if not self._accept(last, end_ns):
             return
         v = np.asarray(v_msg.data, dtype=float)
         i = np.asarray(i_msg.data, dtype=float)
         if not (np.all(np.isfinite(v)) and np.all(np.isfinite(i))):
-            self._answer_held(last, last_sample_stamp(i_msg),
-                              'non-finite voltage or current samples')
+            self._answer_held(last, end_ns, 'non-finite voltage or current samples')
             return
         missing = self._check_gap(index)
         if missing is None and self._check_charge:
@@ -491,7 +492,7 @@ class EkfEstimatorNode(Node):
         try:
             est = self._ekf.step_block(v, i)
         except EkfError as err:  # the checks above should make this unreachable
-            self._answer_held(last, last_sample_stamp(i_msg), str(err))
+            self._answer_held(last, end_ns, str(err))
             return
         why = self._ekf.diverged()
         if why:
@@ -505,12 +506,12 @@ class EkfEstimatorNode(Node):
                                     throttle_duration_sec=LOG_THROTTLE)
             self._ekf.reset_state()
             self._check_charge = True
-            self._answer_held(last, last_sample_stamp(i_msg), f'filter diverged: {why}')
+            self._answer_held(last, end_ns, f'filter diverged: {why}')
             return
-        self._publish(est, last, last_sample_stamp(i_msg))
+        self._publish(est, last, end_ns)
 
     def _sensor_block(self, last: int, i_msg: SampleBlock, truth: BenchTruth) -> None:
-        stamp = last_sample_stamp(i_msg)
+        stamp = _last_sample_ns(i_msg)
         if not self._accept(last, stamp):
             return
         reason = self._refusal(None, i_msg)
@@ -530,9 +531,9 @@ class EkfEstimatorNode(Node):
         est = self._sensor.step_block(i, float(truth.strain))
         self._publish(est, last, stamp)
 
-    def _accept(self, last: int, stamp: Time) -> bool:
-        """Judge a block's end (last index, stamp) against the stream; False: refused."""
-        verdict = self._guard.check(stamp_ns(stamp), last)
+    def _accept(self, last: int, stamp_ns: int) -> bool:
+        """Judge a block's end (last index, stamp in ns) against the stream; False: refused."""
+        verdict = self._guard.check(stamp_ns, last)
         log = self.get_logger()
         # kept until an accepted block is fed to the filter (_check_gap)
         self._index_resynced = self._index_resynced or verdict.index_resynced
@@ -597,9 +598,9 @@ class EkfEstimatorNode(Node):
             f'{resume.integrated:.4g} C, the voltage at rest {resume.measured:.4g} C '
             '(stack Eq. 10, 12)', throttle_duration_sec=LOG_THROTTLE)
 
-    def _publish(self, est: EkfEstimate, last: int, stamp: Time) -> None:
+    def _publish(self, est: EkfEstimate, last: int, stamp_ns: int) -> None:
         if not all(math.isfinite(x) for x in (est.strain, est.displacement, est.energy)):
-            self._answer_held(last, stamp, 'the filter produced a non-finite state')
+            self._answer_held(last, stamp_ns, 'the filter produced a non-finite state')
             return
         if not est.observable:
             self.unobservable += 1
@@ -608,30 +609,35 @@ class EkfEstimatorNode(Node):
                 f'charge {est.charge:.3g} C below q_p,min {self._config.min_charge:g} C '
                 f'(stack Eq. 15): predicting without correction ({n} blocks so far)',
                 throttle_duration_sec=5.0)
-        msg = StrainEstimate(
-            last_index=last, displacement=est.displacement, strain=est.strain,
-            strain_rate=est.strain_rate, load_force=est.load_force, charge=est.charge,
-            energy=est.energy, capacitance=est.capacitance,
-            covariance=est.covariance.ravel().tolist())
-        msg.header.stamp = stamp
-        self._held = msg
-        self._send(msg, last, stamp)
+        msg = self._out  # refilled: its values become the held estimate
+        msg.displacement = est.displacement
+        msg.strain = est.strain
+        msg.strain_rate = est.strain_rate
+        msg.load_force = est.load_force
+        msg.charge = est.charge
+        msg.energy = est.energy
+        msg.capacitance = est.capacitance
+        msg.covariance = est.covariance.ravel().tolist()
+        self._send(last, stamp_ns)
 
-    def _answer_held(self, last: int, stamp: Time, reason: str) -> None:
+    def _answer_held(self, last: int, stamp_ns: int, reason: str) -> None:
         self.refused += 1
         n = self.status.count('block_answered_held', reason)
         self.get_logger().warning(f'block ending at {last} not used ({reason}): answered with '
                                   f'the held estimate ({n} so far)',
                                   throttle_duration_sec=LOG_THROTTLE)
-        self._send(self._held, last, stamp)
+        self._send(last, stamp_ns)
 
-    def _send(self, template: StrainEstimate, last: int, stamp: Time) -> None:
-        msg = StrainEstimate(
-            last_index=last, displacement=template.displacement, strain=template.strain,
-            strain_rate=template.strain_rate, load_force=template.load_force,
-            charge=template.charge, energy=template.energy, capacitance=template.capacitance,
-            covariance=template.covariance)
-        msg.header.stamp = stamp
+    def _send(self, last: int, stamp_ns: int) -> None:
+        """
+        Publish the outgoing message, whose values are the newest good estimate (or the
+        initial one), for the block ending at ``last`` (stamp ``stamp_ns``). One message is
+        refilled for every block (publish serialises it at once): building one per block
+        cost 8 us, twice per block before.
+        """
+        msg = self._out
+        msg.last_index = last
+        set_stamp(msg.header.stamp, stamp_ns)
         self._next_index = last + 1  # the index guard keeps last increasing (but for a resync)
         self.blocks += 1
         self._pub.publish(msg)
@@ -716,3 +722,8 @@ class EkfEstimatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(EkfEstimatorNode, args))
+
+
+def _last_sample_ns(block: SampleBlock) -> int:
+    """Time of a non-empty block's last sample, ns (its header stamps the first)."""
+    return last_sample_ns(block.header.stamp, len(block.data), block.sample_rate)

@@ -575,6 +575,23 @@ class CompiledEkf(UnrolledEkf):
         w = self._w
         return w[ekf_kernel.W_X:ekf_kernel.W_X + 4].copy(), w[_P_IN_WORKSPACE]
 
+    def diverged(self, max_strain: float = 0.5, max_tension: float = 1.0e8) -> str:
+        """
+        :meth:`UnrolledEkf.diverged`, its usual answer ('') from the workspace's floats: a
+        finite sum means every entry is finite (an overflowing sum of finite ones, and any
+        state that is not physical, take :func:`divergence` for the verdict and its words).
+        Asked once per block, it cost 30 us in numpy, about what the filter itself costs.
+        """
+        w = self._w
+        x = w[ekf_kernel.W_X:ekf_kernel.W_X + 4].tolist()
+        p = w[ekf_kernel.W_P:ekf_kernel.W_P + 10].tolist()  # upper triangle, row-major
+        if (math.isfinite(sum(x) + sum(p))
+                and p[0] >= 0.0 and p[4] >= 0.0 and p[7] >= 0.0 and p[9] >= 0.0
+                and abs(x[0]) <= max_strain and abs(x[2]) <= max_strain
+                and abs(x[3]) <= max_tension):
+            return ''
+        return super().diverged(max_strain, max_tension)
+
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
         """:meth:`_EkfBase.step_block`, the whole block in one compiled call."""
         v = np.ascontiguousarray(voltage, dtype=np.float64)

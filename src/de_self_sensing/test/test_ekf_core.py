@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+from de_node_common import jit
 from de_self_sensing import ekf_filters as ekf
 from de_self_sensing import ekf_model as model
 from de_self_sensing import stack_material as mat
@@ -375,3 +376,31 @@ def test_zeta_low_above_zeta_high_is_refused():
     with pytest.raises(EkfError, match='zeta_low .* must not exceed zeta_high'):
         EkfConfig(zeta_low=0.5, zeta_high=0.1)
     assert EkfConfig(zeta_low=1e-3, zeta_high=1e-3).zeta_low == 1e-3  # equal: one zeta
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
+@pytest.mark.parametrize('x, p_change', [
+    ((0.01, 0.0, 0.0, 1e3), None),  # physical
+    ((0.5, 0.0, -0.5, 1e8), None),  # on every limit: accepted
+    ((0.5000001, 0.0, 0.0, 0.0), None),
+    ((0.0, 0.0, -0.51, 0.0), None),
+    ((0.0, 0.0, 0.0, -1.1e8), None),
+    ((0.0, 1e300, 0.0, 0.0), None),  # a huge strain rate is finite: accepted
+    ((0.0, np.nan, 0.0, 0.0), None),
+    ((0.0, 0.0, 0.0, 0.0), ((1, 2), np.inf)),
+    ((0.0, 0.0, 0.0, 0.0), ((2, 2), -1e-30)),
+    ((0.0, 0.0, 0.0, 0.0), ((3, 3), -0.0)),  # a zero variance is not negative
+    ((0.0, 1.7e308, 0.0, 0.0), ((0, 3), 1.7e308)),  # finite entries whose sum overflows
+])
+def test_the_compiled_filters_divergence_guard_says_what_the_readable_one_says(x, p_change):
+    from de_self_sensing.ekf_filters import CompiledEkf
+    from de_self_sensing.ekf_filters import divergence
+    ekf = CompiledEkf(EkfConfig(initial_charge=5e-6))
+    _, p = ekf._get_state()
+    if p_change is not None:
+        (i, j), value = p_change
+        p[i, j] = p[j, i] = value
+    ekf._set_state(np.array(x), p)
+    x_now, p_now = ekf._get_state()
+    assert ekf.diverged() == divergence(x_now, p_now, 0.5, 1.0e8)
+    assert ekf.diverged(0.01, 1e3) == divergence(x_now, p_now, 0.01, 1e3)
