@@ -236,9 +236,14 @@ class StackFlybackBench:
             current_noise=cfg.current_noise, displacement_noise=cfg.displacement_noise,
             force_noise=cfg.force_noise, eps=eps0, charge=q0)
         if compiled:
-            self._run = stack_kernel.run_block
             self._w = np.array(w)
             self._buffer = np.ravel
+            # every call passes these types: Command holds its fields as int / float, the
+            # block size is an int, the load a float, and every array is 1-D float64 in C
+            # order (the workspace, the noise buffer from np.ravel / np.concatenate, and the
+            # outputs from np.empty)
+            self._run = jit.typed_entry(stack_kernel.run_block, 1, 0, 0, 0.0, 0.0, 0.0,
+                                        self._w, self._w, self._w, self._w)
         else:
             self._run = stack_kernel.run_block.py_func
             self._w = w
@@ -267,8 +272,8 @@ class StackFlybackBench:
         if n_samples.__class__ is not int or n_samples < 1:
             check_block_inputs('stack', n_samples, load_force, self._load_range)
             n_samples = int(n_samples)  # an integer type of numpy's
-        v_out = np.empty(n_samples)
-        i_out = np.empty(n_samples)
+        v_out = _empty(n_samples)
+        i_out = _empty(n_samples)
         status, truth = self._run(n_samples, command.mode, command.power, command.voltage,
                                   command.peak_current, float(load_force), self._w,
                                   self._normals, v_out, i_out)
@@ -374,6 +379,7 @@ class StackFlybackBench:
 
 _CHUNK = 1024  # noise pairs drawn per refill (16 kB per generator)
 _OK = stack_kernel.OK
+_empty = np.empty  # one global lookup per block output, not two (1-sample blocks: 20 kHz)
 
 
 def _as_list(values: NDArray[np.float64]) -> list[float]:

@@ -56,4 +56,23 @@ finally:
         if sys.modules.get(_name, ()) is None:
             del sys.modules[_name]
 
-__all__ = ['AVAILABLE', 'IMPORT_ERROR', 'njit', 'register_jitable']
+
+
+def typed_entry(dispatcher, *example_args):
+    """
+    The machine code of the numba ``dispatcher`` for the types of ``example_args`` (read from
+    the cache or compiled now), as a function called without numba's dispatch: the dispatcher
+    works out the type of every argument at every call, about 0.35 us of a 10-argument call,
+    an eighth of a 1-sample stack bench block. Without numba: ``dispatcher`` itself.
+
+    The caller must pass exactly the example's types at every call: the returned function
+    converts its arguments by the compiled signature and checks no array's dtype or layout.
+    """
+    if not AVAILABLE:
+        return dispatcher
+    from numba import typeof
+
+    return dispatcher.compile(tuple(typeof(a) for a in example_args))
+
+
+__all__ = ['AVAILABLE', 'IMPORT_ERROR', 'njit', 'register_jitable', 'typed_entry']
