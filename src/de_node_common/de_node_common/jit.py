@@ -57,7 +57,6 @@ finally:
             del sys.modules[_name]
 
 
-
 def typed_entry(dispatcher, *example_args):
     """
     The machine code of the numba ``dispatcher`` for the types of ``example_args`` (read from
