@@ -73,7 +73,7 @@ from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamp_guard import StampGuard
-from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import block_end_ns
 from de_node_common.stamps import set_stamp
 from de_node_common.stamps import stamp_ns
 from de_node_common.status import NodeStatus
@@ -241,7 +241,7 @@ class PiControllerNode(Node):
         if not block.data or not block.sample_rate > 0.0:
             self.get_logger().warning('voltage: empty block ignored', throttle_duration_sec=1.0)
             return
-        stamp = last_sample_ns(block.header.stamp, len(block.data), block.sample_rate)
+        stamp = block_end_ns(block)
         self._answer(block.first_index + len(block.data) - 1, stamp, math.nan)
 
     # -- control -----------------------------------------------------------------------

@@ -57,6 +57,11 @@ def last_sample_ns(first_stamp: Time, n_samples: int, sample_rate: float) -> int
     return stamp_ns(first_stamp) + round((n_samples - 1) * 1e9 / sample_rate)
 
 
+def block_end_ns(block: SampleBlock) -> int:
+    """Time of the last sample of a non-empty ``block``, ns (its header stamps the first)."""
+    return last_sample_ns(block.header.stamp, len(block.data), block.sample_rate)
+
+
 def last_sample_stamp(block: SampleBlock) -> Time:
     """Stamp of the last sample of a non-empty ``block`` (its header stamps the first)."""
-    return time_from_ns(last_sample_ns(block.header.stamp, len(block.data), block.sample_rate))
+    return time_from_ns(block_end_ns(block))

@@ -8,6 +8,7 @@ from de_node_common.params import check_choice
 from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import NodeParameterError
+from de_node_common.stamps import block_end_ns
 from de_node_common.stamps import last_sample_ns
 from de_node_common.stamps import last_sample_stamp
 from de_node_common.stamps import set_stamp
@@ -56,3 +57,4 @@ def test_last_sample_of_a_block_is_n_minus_one_periods_later():
     block.header.stamp = Time(sec=1, nanosec=999_999_000)
     stamp = last_sample_stamp(block)
     assert (stamp.sec, stamp.nanosec) == (2, 949_000)  # 1.999999 s + 19 * 50 us = 2.000949 s
+    assert block_end_ns(block) == 2_000_949_000

@@ -99,7 +99,7 @@ from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamp_guard import BlockGuard
-from de_node_common.stamps import last_sample_ns
+from de_node_common.stamps import block_end_ns
 from de_node_common.stamps import set_stamp
 from de_node_common.status import NodeStatus
 from de_self_sensing import stack_material as mat
@@ -471,11 +471,11 @@ class EkfEstimatorNode(Node):
             # Answer with the longer block's end, so the lockstep bench is served.
             longer = v_msg if len(v_msg.data) >= n else i_msg
             last = index + len(longer.data) - 1
-            end_ns = _last_sample_ns(longer)
+            end_ns = block_end_ns(longer)
             if self._accept(last, end_ns):
                 self._answer_held(last, end_ns, reason)
             return
-        end_ns = _last_sample_ns(i_msg)
+        end_ns = block_end_ns(i_msg)
         if not self._accept(last, end_ns):
             return
         v = np.asarray(v_msg.data, dtype=float)
@@ -511,7 +511,7 @@ class EkfEstimatorNode(Node):
         self._publish(est, last, end_ns)
 
     def _sensor_block(self, last: int, i_msg: SampleBlock, truth: BenchTruth) -> None:
-        stamp = _last_sample_ns(i_msg)
+        stamp = block_end_ns(i_msg)
         if not self._accept(last, stamp):
             return
         reason = self._refusal(None, i_msg)
@@ -722,8 +722,3 @@ class EkfEstimatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     sys.exit(run_node(EkfEstimatorNode, args))
-
-
-def _last_sample_ns(block: SampleBlock) -> int:
-    """Time of a non-empty block's last sample, ns (its header stamps the first)."""
-    return last_sample_ns(block.header.stamp, len(block.data), block.sample_rate)
