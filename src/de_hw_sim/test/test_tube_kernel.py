@@ -1,16 +1,20 @@
 """
 The tube's compiled loops (de_hw_sim.tube_kernel) give the bits of their interpreted form and,
-for the whole bench block, of the readable models (TubePort, TubeModel's numpy code).
+for the whole bench block, the samples of the readable models (TubePort, TubeModel's numpy
+code) to a few ulp.
 
-Both run the same operations in the same order on the same machine, the one power through the
-C library's ``pow`` in both (tube_kernel's docstring), so the tests ask for equality, not a
-tolerance: a result the compiled loop changed in a last bit could change a printed digit of
-``./de reproduce`` only by luck, and is refused here first. The drive: held commands, ramps,
-the 32 Hz probe on a 1 kV bias, the load from slack to 0.9 N, blocks of 1 to 64 samples, and
-three minutes of creep; for the whole bench block (``bench_block``), command jumps that make
-the amplifier's slew limit act, with both current samplings. The bit equality also needs
-numpy's ``arctanh`` to be the C library's (it is on x86-64 without AVX-512, this project's
-machines); elsewhere the tests would say so.
+The mechanics loop, compiled or as its ``py_func``, is one text run on the same inputs, whose
+one power goes through the C library's ``pow`` both ways (tube_kernel's docstring): the same
+machine code on any CPU, so those tests ask for equality, not a tolerance, and the tube's
+state after the bench block too (the readable bench runs the same ``py_func``). The bench
+block's C, dC/dt and current take ``artanh`` from the C library where the readable models call
+numpy's ``arctanh``, which numpy dispatches at run time to a SIMD kernel of its own: on x86-64
+with AVX-512 it differs from the C library's in the last bit for about a fifth of the inputs
+(not with AVX2 only), and C there differs by up to 3.3e-16 (relative). Those samples are held to
+the tolerances stated beside them. The drive: held commands, ramps, the 32 Hz probe on a 1 kV
+bias, the load from slack to 0.9 N, blocks of 1 to 64 samples, and three minutes of creep; for
+the whole bench block (``bench_block``), command jumps that make the amplifier's slew limit act,
+with both current samplings.
 """
 
 import dataclasses
@@ -93,13 +97,27 @@ def test_the_compiled_bench_block_gives_the_samples_of_the_readable_models(sampl
         n, load = int(rng.integers(1, 65)), float(rng.uniform(-0.19, 0.9))
         a = compiled.simulate_block(Command(mode=MODE_VOLTAGE, voltage=volts), n, load)
         b = python.simulate_block(Command(mode=MODE_VOLTAGE, voltage=volts), n, load)
+        # exact: the amplifier runs before the loop, the same numpy code on the same state
         np.testing.assert_array_equal(a.voltage, b.voltage)
-        np.testing.assert_array_equal(a.current, b.current)
-        np.testing.assert_array_equal(compiled.last_current, python.last_current)
-        np.testing.assert_array_equal(compiled.last_capacitance, python.last_capacitance)
+        # exact: the mechanics is one text both ways (advance_block's py_func, C library pow)
         np.testing.assert_array_equal(compiled.tube.state, python.tube.state)
-        # (force is NaN on this bench: compared as arrays, NaN equals NaN)
-        np.testing.assert_array_equal(dataclasses.astuple(a.truth), dataclasses.astuple(b.truth))
+        np.testing.assert_array_equal(compiled.last_displacement, python.last_displacement)
+        # rtol 1e-13: C = pi eps L0 l1 / artanh(rho) has one transcendental call, within a few
+        # ulp (2.2e-16) on any SIMD path (measured 3.3e-16); not fed back, so nothing grows
+        np.testing.assert_allclose(compiled.last_capacitance, python.last_capacitance,
+                                   rtol=1e-13, atol=0.0)
+        # atol 1e-16 A: the current sums terms of up to 1 mA that cancel to 0.1 nA, so its error
+        # is relative to the terms, 1e-13 of 1 mA (measured 1.1e-19 A); the monitor's LSB is 6 nA
+        np.testing.assert_allclose(compiled.last_current, python.last_current,
+                                   rtol=1e-13, atol=1e-16)
+        # atol one LSB: the monitor rounds the current above to 6.1 nA steps, so a true current
+        # 1e-19 A apart can read one step apart at a step's edge
+        np.testing.assert_allclose(a.current, b.current, rtol=0.0,
+                                   atol=config.current_monitor.lsb)
+        # the truth from C, v_p and the current above: rtol 1e-13 as for C (measured 4.5e-16);
+        # force is NaN on this bench (compared as arrays, NaN equals NaN)
+        np.testing.assert_allclose(dataclasses.astuple(a.truth), dataclasses.astuple(b.truth),
+                                   rtol=1e-13, atol=0.0)
 
 
 def test_a_slack_load_is_refused_by_either_loop_and_moves_nothing():
