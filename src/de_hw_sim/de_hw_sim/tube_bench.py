@@ -17,8 +17,9 @@ Paper: 000_5ecb031110125d4a.txt, Sec. III (Fig. 3, Fig. 8). Per block of ``n`` s
    (Baumer OADM class) adds white noise to the true elongation.
 
 Steps 3 and 4 (and ``mean`` sampling) run as one compiled loop where numba is installed
-(:func:`de_hw_sim.tube_kernel.bench_block`: the readable models' bits, about half the block's
-cost; :attr:`TubeHvaBench.kernel` says which runs).
+(:func:`de_hw_sim.tube_kernel.bench_block`: the readable models' samples within a few ulp,
+their mechanics to the bit, about half the block's cost; :attr:`TubeHvaBench.kernel` says which
+runs).
 
 Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
 displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true

@@ -17,7 +17,9 @@ the same ``pow``. :func:`bench_block` adds C, dC/dt and the port's current, the 
 ``TubeModel._capacitance_and_rate`` and ``TubePort.current`` (readable, numpy) written out per
 sample: it divides the port's complex admittance as numpy divides complex128 (Smith's method,
 :func:`_reciprocal`) and takes ``artanh`` from the C library, which numpy's ``arctanh`` also
-calls on x86-64 without AVX-512; the tests compare its bits with the readable models'.
+calls on x86-64 without AVX-512 (with it, numpy runs a SIMD kernel of its own, which differs
+in the last bit for some inputs); the tests hold its C, dC/dt and current to the readable
+models' within a few ulp and its mechanics (the tube's state) to their bits.
 
 Per 32-sample block of the tube bench: 80 us with :func:`bench_block`, 177 us with the
 readable models (one process, this 2-core machine, 5000 blocks); the numpy calls on small
