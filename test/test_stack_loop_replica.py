@@ -5,6 +5,16 @@ The ROS-free replica of the stack's closed energy loop (replica/stack_loop) agai
 the graph: the same truth, estimate and command series, sample for sample, from the same
 scenario parameters. Held to a short graph run here (both estimators) and to the full-length
 graph numbers of ``./de reproduce`` at the turns ratio they were run with.
+
+The series are compared bit for bit: the replica calls the nodes' own cores (bench, EKF,
+controller, feed-forward, setpoint queue) on the same machine, so both run the same machine
+code on the same inputs, and a bag stores float64 unchanged. The full-length numbers were
+recorded on one machine and are held to a tolerance: on numpy's AVX-512, AVX2 and baseline
+kernels the loop's series are the same bits and the analysis (the Bode fit's powers and
+logarithms, the -3 dB interpolation) moves the cut-off by 1.1e-15 (relative); with the C
+library's non-FMA exp / log / pow (``GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA``, an older
+CPU's) the loop's charge and energy move by up to 3e-14 and the cut-off by 2.7e-15, the energy
+spread not at all.
 """
 
 import numpy as np
@@ -45,7 +55,7 @@ def test_a_graph_run_and_the_replica_give_the_same_series(key, tmp_path):
     for series, fields in (('truth', ('t', 'energy', 'strain', 'force', 'charge')),
                            ('estimate', ('t', 'energy', 'strain', 'charge')),
                            ('command', ('t', 'power', 'peak_current'))):
-        for field in fields:
+        for field in fields:  # exact: one machine, the same code (module docstring)
             np.testing.assert_array_equal(getattr(replica, series)[field],
                                           getattr(graph, series)[field],
                                           err_msg=f'{series}.{field}')
@@ -57,11 +67,16 @@ def _spec(scenario):
 
 
 def test_the_replica_gives_the_full_length_graph_numbers():
+    # rel 1e-9: each libm / numpy call is within a few ulp on any CPU and the loop kept its
+    # switching decisions, so they moved by 2.7e-15 at most (module docstring), 4e5 times
+    # less than this; RESULTS.md prints the cut-off to 0.1 Hz (4e-4)
     fig8 = fig8_energy_steps('3pc', 'ekf')
-    assert sl.fig8_energy_std(sl.run_loop(_spec(fig8))) == GRAPH_FIG8_3PC_EKF_ENERGY_STD
+    assert sl.fig8_energy_std(sl.run_loop(_spec(fig8))) == pytest.approx(
+        GRAPH_FIG8_3PC_EKF_ENERGY_STD, rel=1e-9, abs=0.0)
     fig9 = fig9_energy_sweep('2pc4', 'sensor')
     spec = _spec(fig9)
-    assert sl.fig9_cutoff(sl.run_loop(spec), spec.waveform) == GRAPH_FIG9_2PC4_SENSOR_CUTOFF
+    assert sl.fig9_cutoff(sl.run_loop(spec), spec.waveform) == pytest.approx(
+        GRAPH_FIG9_2PC4_SENSOR_CUTOFF, rel=1e-9, abs=0.0)
 
 
 def test_a_larger_turns_ratio_charges_slower():
