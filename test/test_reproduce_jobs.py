@@ -1,12 +1,14 @@
 """
-``de_reproduce --jobs N``: worker processes that each run many scenarios give the serial
-numbers; the runs start calibrations first, then the longest first.
+``de_reproduce``: a serial run writes the page; ``--jobs N``: worker processes that each run
+many scenarios give the serial numbers; the runs start calibrations first, then the longest
+first.
 """
 
 import json
 
 import pytest
 
+from de_bringup.scenarios.reproduce import BEGIN
 from de_bringup.scenarios.reproduce import expected_walls
 from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import select
@@ -39,21 +41,40 @@ def _documents(printed: str) -> dict:
 
 
 @pytest.mark.ros
-def test_workers_running_scenarios_one_after_another_give_the_serial_numbers(tmp_path,
-                                                                             capsys):
-    """Three scenarios on two workers: one worker runs two of them, each bag as in serial."""
+def test_a_serial_run_writes_the_page_and_workers_give_its_numbers(tmp_path, capsys):
+    """
+    One subset serially (the page written, an existing bag directory refused), then with a
+    tube run added on two workers (each scenario in a process and a DDS domain of its own, one
+    worker running several one after the other; the tube run after its calibration): each
+    result as in serial, to the last bit.
+    """
     only = ['smoke', 'cross_stack_pi_strain', 'stack_fig8_3pc_ekf']
-    docs = {}
-    for jobs in (1, 2):
-        out = tmp_path / f'jobs{jobs}'
-        assert reproduce_main(['--only', *only, '--jobs', str(jobs), '--out',
-                               str(out / 'RESULTS.md'), '--bags', str(out / 'bags'),
-                               '--json']) == 0
-        docs[jobs] = _documents(capsys.readouterr().out)
-    assert set(docs[2]) == set(only)
+    serial = tmp_path / 'jobs1'
+    page = serial / 'docs' / 'RESULTS.md'
+    assert reproduce_main(['--only', *only, '--out', str(page), '--bags', str(serial / 'bags'),
+                           '--json']) == 0
+    docs = {1: _documents(capsys.readouterr().out)}
+    text = page.read_text()
+    assert text.startswith('# Results') and BEGIN in text
+    assert set(docs[1]) == set(only)
+    # an existing bag directory is refused, nothing overwritten
+    assert reproduce_main(['--only', 'smoke', '--out', str(page),
+                           '--bags', str(serial / 'bags')]) == 1
+    assert page.read_text() == text
+    parallel = tmp_path / 'jobs2'
+    assert reproduce_main(['--only', *only, 'tube_open_sine_0.05', '--jobs', '2', '--out',
+                           str(parallel / 'RESULTS.md'), '--bags', str(parallel / 'bags'),
+                           '--json']) == 0
+    docs[2] = _documents(capsys.readouterr().out)
+    # the calibration added, first
+    assert set(docs[2]) == {*only, 'tube_open_sine_0.05', 'tube_calibration'}
+    # the serial, in-process run of the same scenario (test_tube_scenarios): 0.6931454307 %
+    assert docs[2]['tube_open_sine_0.05']['metrics']['error_percent'] == pytest.approx(
+        0.6931454307430037, rel=1e-9)
     for name in only:
-        serial, parallel = (
+        ours, theirs = (
             {m: v for m, v in docs[j][name]['metrics'].items() if m != 'real_time_factor'}
             for j in (1, 2))
-        assert parallel == serial, name  # to the last bit
-        assert (tmp_path / 'jobs2' / 'bags' / f'{name}.log').is_file()  # each run's output
+        assert theirs == ours, name  # to the last bit
+    for name in docs[2]:
+        assert (parallel / 'bags' / f'{name}.log').is_file()  # each run's output is kept

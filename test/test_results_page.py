@@ -1,12 +1,12 @@
-"""docs/RESULTS.md and the README's results block agree; de_reproduce writes a page."""
+"""
+docs/RESULTS.md and the README's results block agree; the page's blocks. (de_reproduce writing
+a page, serially and with --jobs: test_reproduce_jobs.py.)
+"""
 
 from pathlib import Path
 
-import pytest
-
 from de_bringup.scenarios.reproduce import BEGIN
 from de_bringup.scenarios.reproduce import END
-from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import readme_block
 from de_bringup.scenarios.reproduce import readme_summary
 from de_bringup.scenarios.reproduce import summary_block
@@ -71,19 +71,6 @@ def test_summary_block_shows_both_tube_chains_and_readings():
     assert '| eq12 | 2.5 (0.1; 2.8) | 0.8 (0.04; 2) | - | 1.19 |' in block
 
 
-@pytest.mark.ros
-def test_reproduce_runs_a_subset_and_writes_the_page(tmp_path, capsys):
-    out = tmp_path / 'docs' / 'RESULTS.md'
-    assert reproduce_main(['--only', 'smoke', '--out', str(out),
-                           '--bags', str(tmp_path / 'bags'), '--json']) == 0
-    text = out.read_text()
-    assert text.startswith('# Results') and BEGIN in text
-    assert '"scenario": "smoke"' in capsys.readouterr().out
-    # an existing bag directory is refused, nothing overwritten
-    assert reproduce_main(['--only', 'smoke', '--out', str(out),
-                           '--bags', str(tmp_path / 'bags')]) == 1
-
-
 def test_a_failed_check_is_reported_like_de_scenario_does():
     from de_bringup.scenarios.reproduce import failed_checks
 
@@ -92,24 +79,6 @@ def test_a_failed_check_is_reported_like_de_scenario_does():
     assert failed_checks({'a': ok}) == []
     assert failed_checks({'a': ok, 'tube_closed_square': bad}) == [
         'tube_closed_square: error_percent']
-
-
-@pytest.mark.ros
-def test_reproduce_in_parallel_gives_the_serial_numbers(tmp_path, capsys):
-    """--jobs 2: each scenario in a process and a DDS domain of its own, same results."""
-    import json
-
-    out = tmp_path / 'docs' / 'RESULTS.md'
-    code = reproduce_main(['--only', 'smoke', 'tube_open_sine_0.05', '--jobs', '2', '--out',
-                           str(out), '--bags', str(tmp_path / 'bags'), '--json'])
-    assert code == 0
-    docs = {d['scenario']: d for d in json.loads(capsys.readouterr().out.split(
-        'de_reproduce:')[0])}
-    assert set(docs) == {'smoke', 'tube_open_sine_0.05', 'tube_calibration'}  # calibration first
-    # the serial, in-process run of the same scenario (test_tube_scenarios): 0.6931454307 %
-    assert docs['tube_open_sine_0.05']['metrics']['error_percent'] == pytest.approx(
-        0.6931454307430037, rel=1e-9)
-    assert (tmp_path / 'bags' / 'smoke.log').is_file()  # each process's output is kept
 
 
 def test_summary_shows_the_switching_reduction_beside_the_papers():
