@@ -9,6 +9,8 @@ from de_self_sensing.ekf_zeta_schedule import ZetaSchedule
 
 def test_the_replica_gives_the_graphs_fig6_error():
     """stack_fig6 (the node graph, seed 0, n = 2490): strain_error_max 2.6716359558779614 %."""
+    # rel 1e-9: recorded on one machine; numpy's AVX-512 / AVX2 / baseline kernels and glibc's
+    # non-FMA libm give it within 1.1e-14 (the last bits of a few libm calls per sample)
     assert sb.fig6_error(sb.CASES[0]) == pytest.approx(2.6716359558779614, rel=1e-9)
 
 

@@ -63,6 +63,8 @@ def test_table1_loaded_strain_is_the_static_arithmetic():
 def test_the_replica_gives_the_graphs_fig7_numbers():
     """stack_fig7 (the node graph, seed 0): strain_error_loaded 4.611165852312193 % (n = 2490)."""
     row = sb.budget_row(sb.run_fig7(sb.CASES[0]))
+    # rel 1e-9: recorded on one machine; numpy's AVX-512 / AVX2 / baseline kernels and glibc's
+    # non-FMA libm give them within 1.5e-14 (the last bits of a few libm calls per sample)
     assert row['strain_error_loaded'] == pytest.approx(4.611165852312193, rel=1e-9)
     assert row['strain_loaded'] == pytest.approx(0.6542785342420422, rel=1e-9)
     assert row['force_error_loaded'] == pytest.approx(2.326354656234587, rel=1e-9)
