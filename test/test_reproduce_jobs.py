@@ -75,6 +75,6 @@ def test_a_serial_run_writes_the_page_and_workers_give_its_numbers(tmp_path, cap
         ours, theirs = (
             {m: v for m, v in docs[j][name]['metrics'].items() if m != 'real_time_factor'}
             for j in (1, 2))
-        assert theirs == ours, name  # to the last bit
+        assert theirs == ours, name  # to the last bit: the same code on the same machine
     for name in docs[2]:
         assert (parallel / 'bags' / f'{name}.log').is_file()  # each run's output is kept

@@ -88,4 +88,4 @@ def test_independent_mcap_reader_sees_the_same_samples(tmp_path):
             samples.extend(item.ros_msg.data)
     assert counts == {'/clock': 64, '/voltage': 64, '/current': 64, '/truth': 64, '/command': 64}
     ours = read_series(bag, 'current', ['data'])['data']
-    np.testing.assert_array_equal(np.asarray(samples), ours)
+    np.testing.assert_array_equal(np.asarray(samples), ours)  # exact: float64 copies of a bag

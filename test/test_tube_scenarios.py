@@ -42,7 +42,7 @@ def _run(name, tmp_path, calibration=None):
                                     log=lambda _: None)
     assert not result.interrupted
     on_disk = json.loads((bag / 'result.json').read_text())
-    assert on_disk['metrics'] == document['metrics']
+    assert on_disk['metrics'] == document['metrics']  # exact: JSON keeps a float's repr
     assert on_disk['checks'] == document['checks']
     return bag, on_disk
 

@@ -133,7 +133,7 @@ def test_plot_data_times_from_the_bag_start_per_sample_with_units(bag):
     volts = data.series[2]
     assert len(volts.t) == BLOCKS * BLOCK  # one point per sample, at its own time
     np.testing.assert_allclose(volts.t, np.arange(BLOCKS * BLOCK) / FS, atol=1e-6)
-    np.testing.assert_array_equal(volts.y, 1000.0 + np.arange(BLOCKS * BLOCK))
+    np.testing.assert_array_equal(volts.y, 1000.0 + np.arange(BLOCKS * BLOCK))  # exact: copies
     np.testing.assert_allclose(data.series[0].t, (np.arange(BLOCKS) + 1) * BLOCK / FS,
                                atol=1e-6)
     np.testing.assert_allclose(data.series[3].t, [0.0, 5 * BLOCK / FS], atol=1e-6)

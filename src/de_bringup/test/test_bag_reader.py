@@ -73,6 +73,7 @@ def write_tube_run(path, storage: str) -> None:
 
 
 def _same(a: dict, b: dict) -> None:
+    # exact here and below: float64 copies of what the bag holds, written by the same code
     assert a.keys() == b.keys()
     for key in a:
         assert a[key].dtype == b[key].dtype, key

@@ -98,4 +98,6 @@ def test_one_time_gives_the_value_of_the_vectorised_waveform_bit_for_bit(wave):
                         np.random.default_rng(3).uniform(-50.0, 5000.0, 50_000)])
     one = np.array([wave.value(float(x)) for x in t])
     assert all(type(wave.value(float(x))) is float for x in t[:10])
+    # exact: numpy's float64 sin and cos call the C library's (numpy 2.4 has no SIMD kernel for
+    # them: the same on its AVX-512, AVX2 and baseline paths); mod and + - * / are IEEE-exact
     assert np.array_equal(one, wave.value(t))

@@ -71,7 +71,7 @@ def test_the_stack_sub_step_rule_leaves_20_khz_bit_identical():
         assert bench.substeps == 2
         samples.append(np.concatenate([bench.simulate_block(Command(voltage=2000.0), 20,
                                                             -2.0).voltage for _ in range(50)]))
-    assert np.array_equal(samples[0], samples[1])
+    assert np.array_equal(samples[0], samples[1])  # exact: the same steps, the same code
 
 
 def test_the_free_stack_refuses_a_load_beyond_its_strain_range():

@@ -29,7 +29,7 @@ def test_probe_passes_nearly_unattenuated():
 def test_probe_phase_is_continuous_across_blocks():
     whole = probe_phase(0, 64, FS, 32.0)
     split = np.concatenate([probe_phase(0, 20, FS, 32.0), probe_phase(20, 44, FS, 32.0)])
-    np.testing.assert_array_equal(whole, split)
+    np.testing.assert_array_equal(whole, split)  # exact: each phase from its own index alike
     # Far into a run the phase keeps full precision (computed from the index).
     late = probe_phase(10**12, 4, FS, 32.0)
     np.testing.assert_allclose(late, 2.0 * math.pi * 32.0 * np.arange(4) / FS, atol=1e-12)

@@ -147,6 +147,7 @@ def test_below_the_cut_off_the_protection_changes_nothing():
         runs.append((np.concatenate([o.current for o in out]),
                      np.array([o.truth.energy for o in out]), bench.protection_events))
     assert runs[0][2] == runs[1][2] == 0
+    # exact: the protection never acts, so both run the same code on the same inputs
     assert np.array_equal(runs[0][0], runs[1][0]) and np.array_equal(runs[0][1], runs[1][1])
     assert runs[0][1].max() > 10e-3  # it did charge
 

@@ -227,7 +227,7 @@ def test_blocked_and_one_step_position_benches_are_the_same_model():
                                                           seed=4))
         runs.append([bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0),
                                           5, 0.0).truth.force for _ in range(40)])
-    assert runs[0] == runs[1]
+    assert runs[0] == runs[1]  # exact: both are the held integrator on the same drive
 
 
 @pytest.mark.parametrize(('kwargs', 'match'), [

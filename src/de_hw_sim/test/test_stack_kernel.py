@@ -196,7 +196,7 @@ def test_compiled_and_pure_python_kernels_agree_bit_for_bit():
     assert (compiled.kernel, python.kernel) == ('compiled (numba)', 'pure Python')
     out_c = _fig8_drive(compiled, 5, -20.0, steps_ms=(5.0, 5.0, 5.0))
     out_p = _fig8_drive(python, 5, -20.0, steps_ms=(5.0, 5.0, 5.0))
-    for a, b in zip(out_c, out_p):
+    for a, b in zip(out_c, out_p):  # exact: one text, compiled or py_func, the same libm calls
         np.testing.assert_array_equal(a, b)
 
 

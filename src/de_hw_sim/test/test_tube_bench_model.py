@@ -29,7 +29,7 @@ def test_block_size_does_not_change_the_samples():
     np.testing.assert_array_equal(a.voltage, np.concatenate([b1.voltage, b2.voltage]))
     np.testing.assert_allclose(a.current, np.concatenate([b1.current, b2.current]),
                                rtol=1e-12, atol=1e-18)
-    assert a.truth == b2.truth
+    assert a.truth == b2.truth  # exact: each sample stepped by the same code, any block length
     assert one.next_index == two.next_index == 64
 
 
@@ -37,7 +37,7 @@ def test_same_seed_same_noisy_samples_and_other_seed_differs():
     a = TubeHvaBench(TubeHvaBenchConfig(seed=5)).simulate_block(Command(voltage=100.0), 32, 0.0)
     b = TubeHvaBench(TubeHvaBenchConfig(seed=5)).simulate_block(Command(voltage=100.0), 32, 0.0)
     c = TubeHvaBench(TubeHvaBenchConfig(seed=6)).simulate_block(Command(voltage=100.0), 32, 0.0)
-    np.testing.assert_array_equal(a.current, b.current)
+    np.testing.assert_array_equal(a.current, b.current)  # exact: the same code run twice
     assert not np.array_equal(a.current, c.current)
 
 

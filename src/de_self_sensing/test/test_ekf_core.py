@@ -117,7 +117,8 @@ def test_unrolled_and_filterpy_give_the_same_trajectory():
 @pytest.mark.skipif(not ekf.compiled_available(), reason='numba is not installed')
 def test_the_compiled_filter_is_the_unrolled_one_and_the_reference():
     traj = _trajectories(('compiled', 'unrolled', 'filterpy'))
-    # one function (ekf_kernel.run_block), compiled or run as Python: the same bits
+    # one function (ekf_kernel.run_block), compiled or run as Python: the same bits (both call
+    # the C library's pow; the charge is the same multiply-add in lfilter and the kernel)
     np.testing.assert_array_equal(traj['compiled'], traj['unrolled'])
     scale = np.abs(traj['filterpy']).max(axis=0)
     assert np.max(np.abs(traj['compiled'] - traj['filterpy']) / scale) < 1e-12

@@ -69,7 +69,7 @@ def test_the_paper_zeta_schedule_is_kept_with_zeta_steady_equal_to_zeta_high(loa
     _, _, v, i = load_step
     _, paper, _ = _run(ekf.make_ekf(), v, i)
     _, same, _ = _run(ScheduledZetaEkf(schedule=ZetaSchedule(zeta_steady=1.0)), v, i)
-    np.testing.assert_array_equal(same, paper)
+    np.testing.assert_array_equal(same, paper)  # exact: one configuration, the same filter code
 
 
 @pytest.mark.parametrize('kwargs, match', [({'zeta_steady': 0.0}, 'zeta_steady'),

@@ -86,6 +86,7 @@ def test_one_window_in_floats_is_judge_to_the_last_bit():
               for k in range(n)]
     valid = [isinstance(r, ImpedanceEstimate) for r in out]
     assert 0.05 * n < sum(valid) < 0.95 * n  # both verdicts are exercised
+    # exact: + - * / in one order (IEEE-rounded alike, SIMD or not); numpy's abs given to both
     assert [r if ok else None for r, ok in zip(out, valid)] == floats
 
 

@@ -42,6 +42,7 @@ def test_one_capacitance_gives_the_bits_of_the_array_evaluation():
         model = CubicSensingModel(coefficients, C_REF, C_SCALE)
         one_by_one = np.array([model.displacement(float(ck)) for ck in c])
         assert isinstance(model.displacement(float(c[0])), float)
+        # exact: Horner's + and * in one order, IEEE-rounded alike by numpy's loops and floats
         np.testing.assert_array_equal(one_by_one, model.displacement(c))
     assert model.displacement(C_REF) == 0.3e-3
 
