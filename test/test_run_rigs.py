@@ -11,7 +11,6 @@ from pathlib import Path
 import re
 import signal
 import subprocess
-import time
 
 from ament_index_python.packages import get_package_prefix
 import numpy as np
@@ -141,23 +140,61 @@ def test_a_failing_rig_is_named_and_the_others_bags_are_complete(tmp_path):
     assert len(truth(tmp_path / 'fleet' / 'rig1', '/rig1/truth')['force']) == 16
 
 
+def start_squatter(domain):
+    """A bench alone on ``domain``, up once it waits for a commander."""
+    exe = Path(get_package_prefix('de_hw_sim')) / 'lib' / 'de_hw_sim' / 'bench'
+    squatter = subprocess.Popen([str(exe)], env={**os.environ, 'ROS_DOMAIN_ID': str(domain)},
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    for line in squatter.stderr:
+        if 'waiting to start' in line:
+            break
+    return squatter
+
+
 @pytest.mark.ros
 def test_a_domain_in_use_is_refused_before_any_rig_starts(tmp_path):
-    exe = Path(get_package_prefix('de_hw_sim')) / 'lib' / 'de_hw_sim' / 'bench'
-    squatter = subprocess.Popen([str(exe)], env={**os.environ, 'ROS_DOMAIN_ID': '77'},
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # Both domains taken: the check ends as soon as it has heard a node on each (an event),
+    # within a deadline no busy host reaches; a free domain would cost the whole listening time
+    # and leave the verdict to how fast discovery was.
+    squatters = [start_squatter(domain) for domain in (DOMAIN + 2, DOMAIN + 3)]
     try:
-        for line in squatter.stderr:  # up once it waits for a commander
-            if 'waiting to start' in line:
-                break
         done = de_run(*RIG, '--duration', '0.5', '--rigs', '2', '--rig-processes',
-                      '--bag', str(tmp_path / 'fleet'), domain=DOMAIN + 2)
+                      '--domain-check', '60', '--bag', str(tmp_path / 'fleet'),
+                      domain=DOMAIN + 2)
     finally:
-        squatter.send_signal(signal.SIGINT)
-        squatter.wait(timeout=10)
+        for squatter in squatters:
+            squatter.send_signal(signal.SIGINT)
+        for squatter in squatters:
+            squatter.wait(timeout=10)
     assert done.returncode == 1
-    assert 'ROS_DOMAIN_ID 77 is in use (/bench): each rig needs a free domain' in done.stderr
+    assert ('ROS_DOMAIN_ID 76 is in use (/bench); ROS_DOMAIN_ID 77 is in use (/bench): each rig '
+            'needs a free domain') in done.stderr
     assert not (tmp_path / 'fleet').exists()
+
+
+@pytest.mark.parametrize('seconds', ['0', '-1', '61', 'nan', 'soon'])
+def test_a_domain_check_out_of_range_is_refused(seconds, capsys):
+    with pytest.raises(SystemExit):
+        build_arg_parser().parse_args(['bench', '--duration', '1', '--rigs', '2',
+                                       '--rig-processes', '--domain-check', seconds])
+    assert f"expected wall seconds in (0, 60], got '{seconds}'" in capsys.readouterr().err
+
+
+def wait_until_every_rig_records(proc, rigs):
+    """
+    Read the runner's output until each rig's recorder is connected to its ``truth`` and a
+    combined progress line has come after that (the slowest rig advanced past it); the pids.
+    """
+    pids, connected = [], set()
+    for line in proc.stdout:
+        pids += [int(p) for p in re.findall(r'\(pid (\d+)\)', line)]
+        for k in range(1, rigs + 1):
+            if f'rig{k}: ' in line and 'connected publishers' in line and \
+                    f'/rig{k}/truth 1' in line:
+                connected.add(k)
+        if len(connected) == rigs and line.startswith('sim '):
+            return pids
+    raise AssertionError(f'the runner ended before every rig recorded: {sorted(connected)}')
 
 
 @pytest.mark.ros
@@ -167,14 +204,12 @@ def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
     proc = subprocess.Popen([str(exe), *RIG, '--duration', '600', '--rigs', '2',
                              '--rig-processes', '--bag', str(tmp_path / 'fleet')],
                             env={**os.environ, 'ROS_DOMAIN_ID': str(DOMAIN)},
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    pids, released = [], 0
-    for line in proc.stdout:
-        pids += [int(p) for p in re.findall(r'\(pid (\d+)\)', line)]
-        released += line.endswith('bench released\n')
-        if released == 2:
-            break
-    time.sleep(1.0)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        pids = wait_until_every_rig_records(proc, 2)
+    except BaseException:
+        proc.kill()
+        raise
     proc.send_signal(stop)  # the runner only, not its process group
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 130, out

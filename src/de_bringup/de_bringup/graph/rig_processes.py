@@ -6,11 +6,12 @@ bag per rig and says which rigs failed.
 Rig ``k`` (1 .. N) runs in ``<namespace>/rig<k>`` on ``ROS_DOMAIN_ID`` base + k - 1 (the base
 from the environment, 0 when unset) and records ``<bag>/rig<k>``. Each domain must be valid
 (0 .. 232, the largest id rmw maps to DDS ports on Linux) and free: before any child starts,
-the parent listens on each for ``DOMAIN_CHECK`` s and refuses the run if a node is there (a
-foreign ``/clock`` or ``command`` would enter a lockstep rig). A rig that fails (a parameter
-its node refuses, a stall) is named with its one-line error; the others run to their end and
-their bags are complete; the exit status is 1 then, 130 after SIGINT or SIGTERM (sent on to
-every child, which closes its bag), 0 when every rig completed. Children die with the parent
+the parent listens on each for ``--domain-check`` s (default ``runner.DOMAIN_CHECK``) and
+refuses the run if a node is there (a foreign ``/clock`` or ``command`` would enter a lockstep
+rig). A rig that fails (a parameter its node refuses, a stall) is named with its one-line
+error; the others run to their end and their bags are complete; the exit status is 1 then,
+130 after SIGINT or SIGTERM (sent on to every child, which closes its bag), 0 when every rig
+completed. Children die with the parent
 (the Linux parent-death signal, as ``--separate-processes`` does).
 
 The run's wall time is the span from the first bench release to the last rig's end, as each
@@ -42,6 +43,7 @@ import yaml
 from de_bringup.graph.runner import check_bag_path
 from de_bringup.graph.runner import factor_text
 from de_bringup.graph.runner import parent_death_preexec
+from de_bringup.graph.runner import DOMAIN_CHECK
 from de_bringup.graph.runner import progress_line
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import RunSpec
@@ -49,10 +51,6 @@ from de_node_common.node_main import default_discovery
 from de_node_common.node_main import StopSignals
 
 MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID (ROS 2 docs, "The ROS_DOMAIN_ID", Linux)
-# Wall s of listening for nodes on a rig's domain before the run: a node already there is
-# usually heard within 0.2 s, on a busy host (load 8 on 2 cores) up to 2.3 s were measured, the
-# rest of a DDS participant announcement period.
-DOMAIN_CHECK = 3.0
 STOP_WAIT = 10.0  # wall s a child gets to close its bag after SIGINT before SIGKILL
 
 # A child's progress line (runner.progress_line): lockstep 'sim T / D s ...', real time
@@ -173,7 +171,7 @@ def _read_lines(stream, index: int, kind: str, lines: queue.Queue) -> None:
 def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       log: Callable[[str], None] = print,
                       err: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
-                      progress_every: float = 2.0) -> int:
+                      progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK) -> int:
     """
     Run each of ``specs`` (one rig each) as a ``de_run`` child on its domain; return the exit
     status (module docstring). ``specs[k].bag`` is rig k's bag, under the run's bag directory.
@@ -181,12 +179,13 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
     :param log: the combined output (progress, each child's lines as ``rigK: line``).
     :param err: error output (the children's stderr as ``rigK: line``, the failures).
     :param progress_every: wall seconds between combined progress lines (0: none).
+    :param domain_check: wall s to listen for nodes on each domain before any child starts.
     :raises RunError: a domain is taken, or the bag directory cannot be made; no child has
         started then.
     """
     discovery = default_discovery()  # before the probes, and before the children inherit it
     log(discovery)
-    taken = {d: nodes for d, nodes in nodes_on_domains(domains).items() if nodes}
+    taken = {d: nodes for d, nodes in nodes_on_domains(domains, domain_check).items() if nodes}
     if taken:
         msg = '; '.join(f'ROS_DOMAIN_ID {d} is in use ({", ".join(nodes[:3])}'
                         f'{" ..." if len(nodes) > 3 else ""})' for d, nodes in taken.items())

@@ -945,6 +945,13 @@ def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
         raise RunError(f'params file {path}: {err}') from None
 
 
+# Wall s that ``--rig-processes`` listens for nodes on each rig's domain before any rig starts
+# (``--domain-check``): a node already there is usually heard within 0.2 s; with both cores of
+# a 2-core host busy, 12 probes of a bench on the domain heard it after 0.14-2.99 s (the rest of
+# a DDS announcement or heartbeat period of 3 s), so the default leaves a margin past one.
+DOMAIN_CHECK = 5.0
+
+
 def command_parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
     """The argument parser of a command-line tool: its name, what it does, one example."""
     return argparse.ArgumentParser(prog=prog, description=description,
@@ -988,7 +995,23 @@ def build_arg_parser() -> argparse.ArgumentParser:
                              'ROS_DOMAIN_ID + k - 1 for rig k (each checked free, 0 .. 232), '
                              'recording BAG/rigK; one combined progress line; exit 1 if a rig '
                              'failed (the others run to their end, bags complete)')
+    parser.add_argument('--domain-check', type=domain_check_seconds, default=None, metavar='S',
+                        help='with --rig-processes: wall s to listen for nodes on each rig\'s '
+                             'domain before any rig starts (0 < S <= 60, default '
+                             f'{DOMAIN_CHECK:g}); longer on a busy host or across hosts')
     return parser
+
+
+def domain_check_seconds(text: str) -> float:
+    """``--domain-check``: wall s in (0, 60] (argparse's ``type``)."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = math.nan
+    if not 0.0 < seconds <= 60.0:
+        msg = f'expected wall seconds in (0, 60], got {text!r}'
+        raise argparse.ArgumentTypeError(msg)
+    return seconds
 
 
 def rig_count(text: str) -> int:
@@ -1071,6 +1094,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.rig_processes and not args.rigs:
         parser.error('--rig-processes needs --rigs N')
+    if args.domain_check is not None and not args.rig_processes:
+        parser.error('--domain-check needs --rig-processes')
     try:
         if args.rig_processes:
             # (imported here: the module builds on this one)
@@ -1079,7 +1104,8 @@ def main(argv: list[str] | None = None) -> int:
 
             specs = rig_specs(args)
             domains = rig_domains(os.environ.get('ROS_DOMAIN_ID', ''), args.rigs)
-            return run_rig_processes(specs, domains)
+            return run_rig_processes(specs, domains, domain_check=args.domain_check or
+                                     DOMAIN_CHECK)
         spec = spec_from_args(args)
         result = run(spec)
     except RunError as err:
