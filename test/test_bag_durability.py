@@ -54,6 +54,31 @@ def connected(log, topics):
     return all(int(counts.get(topic, 0)) >= 1 for topic in topics)
 
 
+def wait_for_blocks(context, topic, count, timeout=60.0):
+    """
+    True once a probe of this process has received ``count`` blocks on ``topic``: a recorder
+    connected before the probe began has them too (reliable), whatever the host's speed.
+    """
+    from de_interfaces.msg import SampleBlock
+    from de_node_common.qos import DATA_QOS
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    node = Node('block_probe', context=context)
+    received = []
+    node.create_subscription(SampleBlock, topic, received.append, DATA_QOS)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        deadline = time.monotonic() + timeout
+        while len(received) < count and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        return len(received) >= count
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+
+
 def cpu_seconds(pid):
     """User plus system CPU time of a process so far, s."""
     fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
@@ -85,7 +110,7 @@ def assert_contiguous_blocks(bag, topic, block_size=32):
     assert indices[0] % block_size == 0
 
 
-def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace):
+def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace, ros_context):
     bag = tmp_path / 'interrupted'
     log = open(tmp_path / 'run.log', 'w+')
     # Without PYTHONUNBUFFERED (a clean CI shell): the progress reaches the log file as it
@@ -98,7 +123,8 @@ def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace):
         stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
         assert wait_for(lambda: 'bench released' in Path(log.name).read_text())
-        time.sleep(1.5)
+        # the runner's recorder is connected before the release: 20 blocks seen here are in it
+        assert wait_for_blocks(ros_context, f'{namespace}/current', 20)
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=20) == 130
     finally:
@@ -111,7 +137,7 @@ def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace):
     assert_contiguous_blocks(bag, f'{namespace}/current')
 
 
-def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace):
+def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_context):
     # A real-time rig (as with real hardware) in two processes, the recorder in a third.
     bag = tmp_path / 'terminated'
     env = os.environ.copy()
@@ -133,7 +159,8 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace):
         # discovery round missed): time the run from the connection, not from the start.
         assert wait_for(lambda: 'starting' in Path(logs['bench'].name).read_text()
                         and connected(logs['rec'], [f'{namespace}/{t}' for t in TOPICS]))
-        time.sleep(1.5)  # ~48 blocks at 32 blocks/s
+        # blocks published after the connection: ten blocks are what the check needs
+        assert wait_for_blocks(ros_context, f'{namespace}/current', 20)
         recorder.send_signal(signal.SIGTERM)
         assert recorder.wait(timeout=20) == 0
     finally:
@@ -194,7 +221,7 @@ def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path
                                      *ros_args, '-p', 'voltage:=10.0'],
                                     stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env))
         assert wait_for(lambda: len(closed_segments(bag)) >= 3, timeout=60)
-        time.sleep(0.3)  # into a segment
+        time.sleep(0.3)  # into a segment (where is immaterial: any point loses <= 1 segment)
         rig[0].send_signal(signal.SIGSTOP)  # freeze the stream, let both recorders drain
         assert wait_until_idle([recorder, reference])
         # The reference is closed before the kill, not after: with the stream frozen and both
