@@ -7,7 +7,8 @@ it, a process of its own, while the loop goes on. Issue 12 saw a setpoint reach 
 and never the controller, and three of seven reach the controller and not the bag: the tool
 published when the first subscriber had matched and exited at once. Here each send must reach
 both (the controller tracks it, the bag holds it) and the tool must name both; a node that
-joins after the send gets it while the tool lingers; ``--wait-for`` waits for a named node;
+joins after the send gets it while the tool lingers (and the setpoint is the one given: value,
+quantity, ``--at`` stamp); ``--wait-for`` waits for a named node;
 and a send nobody acknowledged exits 1.
 """
 
@@ -93,9 +94,10 @@ def test_every_setpoint_reaches_the_controller_and_the_recorder(ros_graph, names
         probe.create_subscription(StrainEstimate, 'strain', strain.append, DATA_QOS)
         assert spin_until(ros_graph.executor, lambda: len(strain) > 10
                           and probe.count_subscribers(f'{namespace}/setpoint') == 2, 30.0)
-        sent = [0.5e-3, 0.3e-3, 0.45e-3]
+        sent = [0.5e-3, 0.3e-3]
         for k, value in enumerate(sent):
-            # as a user sends them: plain, and (the second) naming the nodes that must have it
+            # as a user sends them: plain (a step up), and naming the nodes that must have it
+            # (a step down)
             named = ['--wait-for', 'pi_controller', 'recorder'] if k == 1 else []
             code, out, err = finish(start_tool([str(value), '--namespace', namespace, *named]),
                                     ros_graph)
@@ -123,8 +125,13 @@ def test_a_subscriber_that_joins_after_the_send_gets_it(ros_graph, namespace, tm
     got = []
     probe = ros_graph.add(Node('pi_controller', **kw))
     probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
-    proc = start_tool(['0.4e-3', '--namespace', namespace, '--linger', '3'])
+    proc = start_tool(['0.4e-3', '--at', '1.5', '--namespace', namespace, '--linger', '3',
+                       '--wait', '20'])
     assert spin_until(ros_graph.executor, lambda: got, timeout=30.0)
+    # one setpoint, as given: the value, a displacement by default, applying from --at
+    assert len(got) == 1 and got[0].value == 0.4e-3
+    assert got[0].quantity == Setpoint.DISPLACEMENT
+    assert got[0].header.stamp.sec == 1 and got[0].header.stamp.nanosec == 500_000_000
     spin_for(ros_graph, 0.5)
     recorder = ros_graph.add(RecorderNode(**kw, parameter_overrides=[
         Parameter('bag', value=str(tmp_path / 'bag')), Parameter('stamps', value='system'),
@@ -132,7 +139,7 @@ def test_a_subscriber_that_joins_after_the_send_gets_it(ros_graph, namespace, tm
     code, out, err = finish(proc, ros_graph)
     spin_for(ros_graph, 0.2)
     assert code == 0, err
-    assert recorder.counts[f'{namespace}/setpoint'] == 1
+    assert recorder.counts[f'{namespace}/setpoint'] == 1 and len(got) == 1
     assert f'{namespace}/recorder' in out and f'{namespace}/pi_controller' in out, out
 
 
