@@ -35,9 +35,11 @@ def test_the_share_of_the_reproduction_is_the_subset_walls_over_all():
 
 
 @pytest.mark.ros
-def test_rig_process_rows_bound_the_aggregate_by_one_rigs_cores(tmp_path):
+def test_rig_process_rows_bound_the_aggregate_by_one_rigs_cores(tmp_path, tube_calibration_file):
     out = tmp_path / 'bench.json'
-    assert benchmark.main(['--quick', '--only', 'rig_processes', '--json', str(out)]) == 0
+    # the sensing model given (--calibration), from the session's one calibration run
+    assert benchmark.main(['--quick', '--only', 'rig_processes', '--calibration',
+                           str(tube_calibration_file), '--json', str(out)]) == 0
     rows = {r['name']: r for r in json.loads(out.read_text())['rows']}
     nproc = os.cpu_count()
     for label in ('tube', 'stack'):

@@ -3,7 +3,8 @@ Short soak: the tube closed loop for 300 s of sim time with recording does not g
 
 The hour-long form is ``de_benchmark --only soak`` (README); this one samples the resident
 memory of the process once a second of wall time and compares the end with the level at 20 %
-of the run (after start-up allocations settle). Memory only: speed is the benchmark's.
+of the run (after start-up allocations settle). Memory only: speed is the benchmark's. The
+sensing model is the session's one tube_calibration run (test/conftest.py).
 """
 
 import pytest
@@ -12,17 +13,13 @@ from de_bringup.benchmark.soak import soak
 from de_bringup.benchmark.soak import soak_summary
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
-from de_bringup.scenarios.run import get_scenario
-from de_bringup.scenarios.run import run_scenario
 from de_bringup.scenarios.tube import closed_loop_nodes
 
 pytestmark = pytest.mark.ros
 
 
-def test_tube_loop_soak_without_memory_growth(tmp_path):
-    cal_bag = tmp_path / 'cal'
-    run_scenario(get_scenario('tube_calibration'), bag=cal_bag, log=lambda _: None)
-    cal = load_params_file(cal_bag / 'calibration.yaml', 'fft_estimator')
+def test_tube_loop_soak_without_memory_growth(tmp_path, tube_calibration_file):
+    cal = load_params_file(tube_calibration_file, 'fft_estimator')
     nodes = tuple(NodeSpec(n.executable, {**n.parameters, **cal})
                   if n.executable == 'fft_estimator' else n
                   for n in closed_loop_nodes({'shape': 'multisine'}, 'estimate'))
