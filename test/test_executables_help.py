@@ -2,7 +2,8 @@
 ``EXE --help`` of every node executable (issue 12, item 7): it prints the node's parameters
 with their types, defaults, units and ranges and exits 0, without starting the node.
 
-Each executable is run from its installed path, as ``ros2 run`` runs it.
+Each executable is run from its installed path, as ``ros2 run`` runs it; the processes run side
+by side (one module fixture starts them all), each checked by its own test.
 """
 
 import os
@@ -51,10 +52,31 @@ def executable(package, name):
     return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
-def run_help(name, flag='--help', cwd=None, extra=()):
+def run_help(name, flag='--help', cwd=None):
+    """Start ``name FLAG`` (it runs beside the others); ``finish`` collects it."""
     package = EXECUTABLES[name][0]
-    return subprocess.run([executable(package, name), flag, *extra], capture_output=True,
-                          text=True, timeout=60, env=os.environ.copy(), cwd=cwd)
+    return subprocess.Popen([executable(package, name), flag], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=os.environ.copy(), cwd=cwd)
+
+
+def finish(proc, timeout=120):
+    out, err = proc.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.fixture(scope='module')
+def helps(tmp_path_factory):
+    """
+    Every executable's ``--help`` and the bench's ``-h``, started at once (each its own process,
+    each in an empty directory of its own) and collected: name -> (completed process, its
+    directory).
+    """
+    started = {}
+    for name in sorted(EXECUTABLES):
+        cwd = tmp_path_factory.mktemp(f'help_{name}')
+        started[name] = (run_help(name, cwd=cwd), cwd)
+    started['bench -h'] = (run_help('bench', flag='-h'), None)
+    return {key: (finish(proc), cwd) for key, (proc, cwd) in started.items()}
 
 
 def entries(text):
@@ -86,8 +108,8 @@ def declared(name, context):
 
 
 @pytest.mark.parametrize('name', sorted(EXECUTABLES))
-def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context, tmp_path):
-    out = run_help(name, cwd=tmp_path)
+def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context, helps):
+    out, cwd = helps[name]
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith(f'usage: {name} '), out.stdout[:500]
     assert 'Traceback' not in out.stderr, out.stderr
@@ -100,11 +122,11 @@ def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context
     for word in words:
         assert word in found[param], found[param]
     # the node never ran: nothing written where it was started (a recorder makes a bag)
-    assert list(tmp_path.iterdir()) == []
+    assert list(cwd.iterdir()) == []
 
 
-def test_bench_short_help_flag_and_read_only_marks():
-    out = run_help('bench', flag='-h')
+def test_bench_short_help_flag_and_read_only_marks(helps):
+    out, _ = helps['bench -h']
     assert out.returncode == 0, out.stderr[-2000:]
     found = entries(out.stdout)
     assert 'read-only' in found['transducer'], found['transducer']
