@@ -73,6 +73,49 @@ def de_bag(*args):
                           env=os.environ.copy(), timeout=60)
 
 
+BAD_SERIES = [
+    (('truth:displacement', 'strain'), 'not both'),
+    (('truth:',), "'truth:' is no TOPIC:FIELD series"),
+    (('truth',), 'give TOPIC:FIELD series'),
+    (('truth:nofield',), "no field 'nofield'"),
+    (('nope:data',), 'no topic /nope'),
+]
+STAMP_FIELDS = ['header.stamp', 'header.stamp.sec', 'header.stamp.nanosec']
+
+
+@pytest.fixture(scope='module')
+def cli(bag, tmp_path_factory):
+    """
+    Every ``de_bag`` command line the tests below give on ``bag``, each a process of its own,
+    started at once and collected: key -> completed process; ``cli.out`` the folder of their
+    output files (each test checks its own).
+    """
+    out = tmp_path_factory.mktemp('cli')
+    commands = {
+        'plot': ('plot', bag, 'truth:displacement', 'strain:displacement', 'voltage:data',
+                 'load:data', '-o', out / 'rig.png'),
+        'plot one topic': ('plot', bag, 'truth', 'displacement', 'strain', '-o',
+                           out / 'old.png'),
+        'info': ('info', bag),
+        'csv header': ('csv', bag, 'truth', 'header'),
+        **{('bad', k): ('plot', bag, *series, '-o', out / f'bad{k}' / 'x.png')
+           for k, (series, _) in enumerate(BAD_SERIES)},
+        **{('csv', field): ('csv', bag, 'truth', field, 'last_index')
+           for field in STAMP_FIELDS},
+    }
+    for k in range(len(BAD_SERIES)):
+        (out / f'bad{k}').mkdir()
+    started = {key: subprocess.Popen([DE_BAG, *map(str, args)], stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+               for key, args in commands.items()}
+    done = {}
+    for key, proc in started.items():
+        stdout, stderr = proc.communicate(timeout=120)
+        done[key] = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+    done['out'] = out
+    return done
+
+
 def test_units_come_from_the_msg_comments_and_the_topic_table():
     from de_bringup.bag.units import field_unit
     from de_bringup.bag.units import load_units
@@ -139,7 +182,7 @@ def test_plot_data_times_from_the_bag_start_per_sample_with_units(bag):
     np.testing.assert_allclose(data.series[3].t, [0.0, 5 * BLOCK / FS], atol=1e-6)
 
 
-def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, tmp_path):
+def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, cli):
     from de_bringup.analysis.series import parse_series_specs
     from de_bringup.analysis.series import plot_data
     from de_bringup.tools.de_bag import draw_plot
@@ -158,31 +201,26 @@ def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, tmp_path):
     assert steps.get_drawstyle() == 'steps-post'  # a setpoint holds until the bag's end
     assert steps.get_xdata()[-1] == pytest.approx(BLOCKS * BLOCK / FS + 1e-6, abs=1e-5)
 
-    out = de_bag('plot', bag, 'truth:displacement', 'strain:displacement', 'voltage:data',
-                 'load:data', '-o', tmp_path / 'rig.png')
+    out, folder = cli['plot'], cli['out']
     assert out.returncode == 0, out.stderr
-    assert out.stdout == f'{tmp_path / "rig.png"}: 4 series on 3 axes (m, V, N), 101 points\n'
-    assert (tmp_path / 'rig.png').read_bytes()[:4] == b'\x89PNG'
+    assert out.stdout == f'{folder / "rig.png"}: 4 series on 3 axes (m, V, N), 101 points\n'
+    assert (folder / 'rig.png').read_bytes()[:4] == b'\x89PNG'
     # the one-topic form of before still works
-    out = de_bag('plot', bag, 'truth', 'displacement', 'strain', '-o', tmp_path / 'old.png')
+    out = cli['plot one topic']
     assert out.returncode == 0 and '2 series on 2 axes (m, 1)' in out.stdout
 
 
-@pytest.mark.parametrize('series, message', [
-    (('truth:displacement', 'strain'), 'not both'),
-    (('truth:',), "'truth:' is no TOPIC:FIELD series"),
-    (('truth',), 'give TOPIC:FIELD series'),
-    (('truth:nofield',), "no field 'nofield'"),
-    (('nope:data',), 'no topic /nope'),
-])
-def test_plot_bad_series_are_one_line(bag, tmp_path, series, message):
-    out = de_bag('plot', bag, *series, '-o', tmp_path / 'x.png')
+@pytest.mark.parametrize('k', range(len(BAD_SERIES)),
+                         ids=[message for _, message in BAD_SERIES])
+def test_plot_bad_series_are_one_line(cli, k):
+    out, message = cli[('bad', k)], BAD_SERIES[k][1]
     assert out.returncode == 1 and message in out.stderr
-    assert len(out.stderr.strip().splitlines()) == 1 and not (tmp_path / 'x.png').exists()
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert not (cli['out'] / f'bad{k}' / 'x.png').exists()
 
 
-def test_info_gives_start_end_duration_and_rates(bag):
-    out = de_bag('info', bag)
+def test_info_gives_start_end_duration_and_rates(cli):
+    out = cli['info']
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     fields = dict(line.split(':', 1) for line in lines[:7])
@@ -201,9 +239,9 @@ def test_info_gives_start_end_duration_and_rates(bag):
     assert rows['/load'] == ['1', '-', 'std_msgs/msg/Float64']
 
 
-@pytest.mark.parametrize('field', ['header.stamp', 'header.stamp.sec', 'header.stamp.nanosec'])
-def test_csv_exports_header_stamp(bag, tmp_path, field):
-    out = de_bag('csv', bag, 'truth', field, 'last_index')
+@pytest.mark.parametrize('field', STAMP_FIELDS)
+def test_csv_exports_header_stamp(cli, field):
+    out = cli[('csv', field)]
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
     assert lines[0] == f't,{field},last_index' and len(lines) == BLOCKS + 1
@@ -214,8 +252,8 @@ def test_csv_exports_header_stamp(bag, tmp_path, field):
     np.testing.assert_allclose(values[:, 1], expected, rtol=0, atol=1e-6)
 
 
-def test_a_field_that_is_no_number_names_the_message_type_as_ros_does(bag):
-    out = de_bag('csv', bag, 'truth', 'header')
+def test_a_field_that_is_no_number_names_the_message_type_as_ros_does(cli):
+    out = cli['csv header']
     assert out.returncode == 1
     assert out.stderr == ('de_bag: error: de_interfaces/msg/BenchTruth.header is not a number '
                           'but a message: give one of its fields (header.stamp)\n')
