@@ -88,33 +88,41 @@ def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(
         probe.destroy_node()
 
 
-@pytest.mark.parametrize('param', ['exit_when_done:=false', 'hold_start:=true'])
-def test_a_bench_told_to_wait_or_gated_by_a_runner_stays_up_after_its_run(
-        param, namespace, tmp_path):
-    log = open(tmp_path / 'rig.log', 'w+')
-    bench = start('de_hw_sim', 'bench', namespace, log, f'duration:={DURATION}',
-                  'lockstep:=false', param)
-    controller = start('de_controllers', 'constant_command', namespace, log, 'voltage:=100.0')
+def test_a_bench_told_to_wait_or_gated_by_a_runner_stays_up_after_its_run(tmp_path):
+    # Both at once, each bench and its commander in a namespace of their own: one told not to
+    # exit when done, one whose start a runner gates (released by a parameter).
+    rigs = {}
     try:
-        if param == 'hold_start:=true':  # the runner's start gate: released by a parameter
-            deadline = time.monotonic() + 30.0
-            while 'waiting to start: hold_start' not in Path(log.name).read_text():
-                assert time.monotonic() < deadline, Path(log.name).read_text()
-                time.sleep(0.1)
-            release = _set_parameter(namespace, 'hold_start', False)
-            assert release, Path(log.name).read_text()
-        deadline = time.monotonic() + 60.0
-        while 'run complete' not in Path(log.name).read_text():
-            assert bench.poll() is None, Path(log.name).read_text()
+        for k, param in enumerate(['exit_when_done:=false', 'hold_start:=true']):
+            namespace = f'/t{os.getpid()}_bench_stays_{k}'
+            log = open(tmp_path / f'rig{k}.log', 'w+')
+            bench = start('de_hw_sim', 'bench', namespace, log, f'duration:={DURATION}',
+                          'lockstep:=false', param)
+            controller = start('de_controllers', 'constant_command', namespace, log,
+                               'voltage:=100.0')
+            rigs[param] = (namespace, log, bench, controller)
+        namespace, log, _, _ = rigs['hold_start:=true']  # the runner's start gate
+        deadline = time.monotonic() + 30.0
+        while 'waiting to start: hold_start' not in Path(log.name).read_text():
             assert time.monotonic() < deadline, Path(log.name).read_text()
             time.sleep(0.1)
+        release = _set_parameter(namespace, 'hold_start', False)
+        assert release, Path(log.name).read_text()
+        deadline = time.monotonic() + 60.0
+        for param, (_, log, bench, _) in rigs.items():
+            while 'run complete' not in Path(log.name).read_text():
+                assert bench.poll() is None, (param, Path(log.name).read_text())
+                assert time.monotonic() < deadline, (param, Path(log.name).read_text())
+                time.sleep(0.1)
         time.sleep(2.0)
-        assert bench.poll() is None, Path(log.name).read_text()  # still up
-        assert stop(bench) == 0  # and Ctrl-C ends it cleanly
+        for param, (_, log, bench, _) in rigs.items():
+            assert bench.poll() is None, (param, Path(log.name).read_text())  # still up
+            assert stop(bench) == 0, param  # and Ctrl-C ends it cleanly
     finally:
-        stop(bench)
-        stop(controller)
-        log.close()
+        for _, log, bench, controller in rigs.values():
+            stop(bench)
+            stop(controller)
+            log.close()
 
 
 def _set_parameter(namespace, name, value) -> bool:
