@@ -23,19 +23,42 @@ pytestmark = pytest.mark.ros
 TUBE = ['-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva']
 
 
-def de_run(*args, timeout=60):
+def de_run(*args):
+    """Start ``de_run ARGS``; ``finish`` collects it."""
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy())
+    return subprocess.Popen([str(exe), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=os.environ.copy())
+
+
+def finish(proc, timeout):
+    out, err = proc.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+@pytest.fixture(scope='module')
+def refusals():
+    """
+    The two refused graphs, each a de_run of its own in a namespace of its own, started at
+    once: name -> (completed process, namespace, wall s until it exited).
+    """
+    t0 = time.monotonic()
+    started = {
+        'pi': de_run('bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
+                     '--namespace', f'/t{os.getpid()}_check_pi', '--duration', '2'),
+        'clock': de_run('bench', 'constant_command', 'load_profile', '--realtime',
+                        '--namespace', f'/t{os.getpid()}_check_clock', '--duration', '2')}
+    done = {}
+    for name, proc in started.items():
+        out = finish(proc, timeout=60)
+        done[name] = (out, f'/t{os.getpid()}_check_{name}', time.monotonic() - t0)
+    return done
 
 
 def test_an_estimate_feedback_pi_without_a_sensing_model_is_refused_naming_the_params_file(
-        namespace):
-    t0 = time.monotonic()
-    out = de_run('bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
-                 '--namespace', namespace, '--duration', '2', timeout=30)
+        refusals):
+    out, namespace, wall = refusals['pi']
     assert out.returncode == 1, out.stderr
-    assert time.monotonic() - t0 < 20.0  # it crawled for 64 lockstep timeouts before
+    assert wall < 20.0  # it crawled for 64 lockstep timeouts before
     errors = [line for line in out.stderr.splitlines() if line.startswith('de_run: error:')]
     assert len(errors) == 1, out.stderr
     assert f'{namespace}/pi_controller subscribes {namespace}/strain' in errors[0]
@@ -43,9 +66,8 @@ def test_an_estimate_feedback_pi_without_a_sensing_model_is_refused_naming_the_p
     assert 'no command answered' not in out.stderr and 'Traceback' not in out.stderr
 
 
-def test_a_clock_timed_node_on_a_real_time_bench_is_refused(namespace):
-    out = de_run('bench', 'constant_command', 'load_profile', '--realtime', '--namespace',
-                 namespace, '--duration', '2')
+def test_a_clock_timed_node_on_a_real_time_bench_is_refused(refusals):
+    out, namespace, _ = refusals['clock']
     assert out.returncode == 1, out.stderr
     error = out.stderr.strip().splitlines()[-1]
     assert error.startswith('de_run: error: the graph cannot run: '
