@@ -121,6 +121,24 @@ class PiConfig:
         return self.ki / self.kp if self.kp > 0.0 else 1.0
 
 
+def closed_loop_error(config: PiConfig) -> str | None:
+    """
+    Why ``config`` cannot close a loop around a DEA, or None when it can.
+
+    A DEA's deformation grows with the square of its voltage whatever the sign (the Maxwell
+    pressure, tube Sec. II), so on a command range that reaches below 0 V the plant's gain
+    changes sign and the PI drives the error up, not down: the loop runs to the far limit and
+    stays there (issue 23: -3 kV held 0.67 mm of stroke with setpoint 0). The range must lie in
+    the actuator's unipolar 0 V and up; and with kp = ki = 0 nothing is fed back at all.
+    """
+    if config.output_min < 0.0:
+        return (f'output_min must be >= 0 V in closed loop, got {config.output_min:g}: a DEA '
+                'deforms with V^2, so a negative command reverses the loop\'s sign')
+    if config.kp == 0.0 and config.ki == 0.0:
+        return 'kp and ki are both 0: nothing is fed back (feedback none runs open loop)'
+    return None
+
+
 class PiController:
     """
     Discrete PI controller; one :meth:`update` per estimate.

@@ -58,6 +58,7 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
+from de_controllers.pi import closed_loop_error
 from de_controllers.pi import PiConfig
 from de_controllers.pi import PiConfigError
 from de_controllers.pi import PiController
@@ -152,8 +153,9 @@ class PiControllerNode(Node):
                                    read_only=False))
         d('ki', 2.0e7, float_param('integral gain, V/(unit s) (V/(m s))', 0.0, _BIG,
                                    read_only=False))
-        d('output_min', 0.0, float_param('lowest command, V (|V| <= 3 kV: the papers\' '
-                                         'hardware, the stack converter\'s cut-off)',
+        d('output_min', 0.0, float_param('lowest command, V (>= 0 in closed loop: a DEA '
+                                         'deforms with V^2, so below 0 V the loop reverses; '
+                                         '|V| <= 3 kV, the stack converter\'s cut-off)',
                                          -3000.0, 3000.0, read_only=False))
         d('output_max', 2000.0, float_param('highest command, V (the tube paper: 2 kV; '
                                             '|V| <= 3 kV, the stack converter\'s cut-off)',
@@ -187,7 +189,7 @@ class PiControllerNode(Node):
     def _pi_config(self, p: dict) -> PiConfig:
         check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))
         try:
-            return PiConfig(
+            config = PiConfig(
                 kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],
                 rate_limit=p['rate_limit'] if p['rate_limit'] > 0.0 else math.inf,
                 anti_windup=p['anti_windup'], kaw=None if p['kaw'] < 0.0 else p['kaw'],
@@ -195,6 +197,10 @@ class PiControllerNode(Node):
                 initial_output=min(max(0.0, p['output_min']), p['output_max']))
         except PiConfigError as err:
             raise NodeParameterError(f'PI parameters: {err}') from None
+        reason = closed_loop_error(config) if self._feedback != 'none' else None
+        if reason is not None:
+            raise NodeParameterError(f'PI parameters: {reason}')
+        return config
 
     @staticmethod
     def _feed_forward(p: dict):

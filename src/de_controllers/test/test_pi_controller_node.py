@@ -188,6 +188,13 @@ def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_un
      'setpoint_min'),
     ([Parameter('output_min', value=100.0), Parameter('output_max', value=10.0)],
      'output_min must be < output_max'),
+    # issue 23: a command range below 0 V reverses the loop's sign (a DEA deforms with V^2)
+    ([Parameter('output_min', value=-3000.0)], 'output_min must be >= 0 V in closed loop'),
+    ([Parameter('output_min', value=-1.0), Parameter('quantity', value='strain')],
+     'reverses the loop'),
+    ([Parameter('output_min', value=-1.0), Parameter('feedback', value='sensor')],
+     'reverses the loop'),
+    ([Parameter('kp', value=0.0), Parameter('ki', value=0.0)], 'nothing is fed back'),
 ])
 def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, overrides, match):
     with pytest.raises(NodeParameterError, match=match):
@@ -201,6 +208,27 @@ def test_live_gain_change_is_checked(rig):
     assert ok.successful and r.node._pi.config.ki == 1e6
     bad = r.node.set_parameters([Parameter('output_min', value=5000.0)])[0]
     assert not bad.successful and 'output_min' in bad.reason
+
+
+@pytest.mark.parametrize('params, match', [
+    ([Parameter('output_min', value=-3000.0)], 'reverses the loop'),
+    ([Parameter('output_min', value=-500.0), Parameter('output_max', value=-100.0)],
+     'reverses the loop'),
+    ([Parameter('kp', value=0.0), Parameter('ki', value=0.0)], 'nothing is fed back'),
+])
+def test_a_live_change_that_reverses_or_defeats_the_loop_is_refused(rig, params, match):
+    r = rig()
+    before = r.node._pi.config
+    result = r.node.set_parameters_atomically(params)
+    assert not result.successful and match in result.reason
+    assert r.node._pi.config == before
+    assert r.node.get_parameter('output_min').value == 0.0
+
+
+def test_open_loop_takes_a_bipolar_range(rig):
+    # feedback none closes no loop: a VOLTAGE setpoint is the command, clipped to the range
+    r = rig([Parameter('feedback', value='none'), Parameter('output_min', value=-2000.0)])
+    assert r.node._pi.config.output_min == -2000.0
 
 
 def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
