@@ -71,6 +71,27 @@ def play(bag, namespace, *args):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+def spin_while_all(graph, players, timeout=60.0):
+    """
+    Spin until every player of ``players`` (label -> (process, done)) has exited and its
+    ``done()``; returns label -> the player's output.
+    """
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and any(
+            proc.poll() is None or not done() for proc, done in players.values()):
+        if any(proc.poll() for proc, _ in players.values()):  # failed: nothing more will come
+            break
+        graph.executor.spin_once(timeout_sec=0.01)
+    outs = {}
+    for label, (proc, _) in players.items():
+        if proc.poll() is None:
+            proc.kill()
+        outs[label] = proc.communicate(timeout=10)[0]
+    for label, (proc, _) in players.items():
+        assert proc.returncode == 0, (label, outs[label])
+    return outs
+
+
 def spin_while(graph, proc, done, timeout=60.0):
     """Spin until ``proc`` has exited and ``done()``; returns the player's output."""
     deadline = time.monotonic() + timeout
@@ -85,39 +106,49 @@ def spin_while(graph, proc, done, timeout=60.0):
     return out
 
 
-@pytest.mark.parametrize('pacing', [['--rate', '2', '--clock'], ['--lockstep', 'capacitance']],
-                         ids=['rate', 'lockstep'])
 def test_a_replayed_run_drives_a_fresh_estimator_to_the_recorded_capacitance(
-        open_loop_bag, ros_graph, namespace, pacing):
+        open_loop_bag, ros_graph, namespace):
+    # Two replays at once, each into a fresh estimator in a namespace of its own: one with the
+    # recorded timing at twice the speed (and the bag's clock), one in lockstep with the
+    # estimator's answers.
     recorded = read_series(open_loop_bag, 'capacitance', ['last_index', 'capacitance'])
     with closing_bag(open_loop_bag) as reader:
         conns = [c for c in reader.connections if c.topic == '/voltage']
         block_times = sorted({t for _, t, _ in reader.messages(connections=conns)})
     ctx = ros_graph.context
-    ros_graph.add(FftEstimatorNode(context=ctx, namespace=namespace))
-    probe = ros_graph.add(Node('play_probe', context=ctx, namespace=namespace))
-    live, arrivals, clock = {}, [], []
+    replays = {}
+    for label, pacing in (('rate', ['--rate', '2', '--clock']),
+                          ('lockstep', ['--lockstep', 'capacitance'])):
+        ns = f'{namespace}_{label}'
+        ros_graph.add(FftEstimatorNode(context=ctx, namespace=ns))
+        probe = ros_graph.add(Node('play_probe', context=ctx, namespace=ns))
+        live, arrivals, clock = {}, [], []
 
-    def on_estimate(msg):
-        live[msg.last_index] = msg.capacitance
-        arrivals.append(time.monotonic())
+        def on_estimate(msg, live=live, arrivals=arrivals):
+            live[msg.last_index] = msg.capacitance
+            arrivals.append(time.monotonic())
 
-    probe.create_subscription(CapacitanceEstimate, 'capacitance', on_estimate, DEEP)
-    probe.create_subscription(ClockMsg, f'{namespace}/clock', lambda m: clock.append(
-        m.clock.sec * 1_000_000_000 + m.clock.nanosec), DEEP)
-    proc = play(open_loop_bag, namespace, '--topics', 'voltage', 'current', *pacing)
-    out = spin_while(ros_graph, proc, lambda: len(live) >= len(recorded['last_index']))
+        probe.create_subscription(CapacitanceEstimate, 'capacitance', on_estimate, DEEP)
+        probe.create_subscription(ClockMsg, f'{ns}/clock', lambda m, clock=clock: clock.append(
+            m.clock.sec * 1_000_000_000 + m.clock.nanosec), DEEP)
+        replays[label] = (play(open_loop_bag, ns, '--topics', 'voltage', 'current', *pacing),
+                          live, arrivals, clock)
+    outs = spin_while_all(ros_graph, {label: (proc, lambda live=live: len(live) >= len(
+        recorded['last_index'])) for label, (proc, live, _, _) in replays.items()})
 
-    # the same windows give the same estimates, index by index
-    assert sorted(live) == [int(i) for i in recorded['last_index']], out
-    np.testing.assert_allclose([live[int(i)] for i in recorded['last_index']],
-                               recorded['capacitance'], rtol=1e-12, atol=0.0)
-    assert 'no answer' not in out, out
-    if '--rate' in pacing:
-        # the recorded timing, twice as fast: 2 s of blocks over about 1 s of wall time
-        span = (block_times[-1] - block_times[0]) * 1e-9
-        assert arrivals[-1] - arrivals[0] >= 0.9 * span / 2.0
-        assert clock == block_times  # --clock: the bag's time, once per block
+    for label, (_, live, arrivals, clock) in replays.items():
+        out = outs[label]
+        # the same windows give the same estimates, index by index
+        assert sorted(live) == [int(i) for i in recorded['last_index']], (label, out)
+        np.testing.assert_allclose([live[int(i)] for i in recorded['last_index']],
+                                   recorded['capacitance'], rtol=1e-12, atol=0.0,
+                                   err_msg=label)
+        assert 'no answer' not in out, (label, out)
+    _, _, arrivals, clock = replays['rate']
+    # the recorded timing, twice as fast: 2 s of blocks over about 1 s of wall time
+    span = (block_times[-1] - block_times[0]) * 1e-9
+    assert arrivals[-1] - arrivals[0] >= 0.9 * span / 2.0
+    assert clock == block_times  # --clock: the bag's time, once per block
 
 
 def test_setpoints_are_replayed_transient_local_so_controllers_match_them(
@@ -143,13 +174,17 @@ def test_bad_play_arguments_are_one_line_each(open_loop_bag, tmp_path):
              (['--rate', 'nan'], 'rate'),
              (['--lockstep', 'voltage'], 'lockstep'),
              (['--namespace', 'a b'], 'namespace')]
-    for args, expected in cases:
-        out = subprocess.run(
-            [sys.executable, '-m', 'de_bringup.tools.de_bag', 'play', str(open_loop_bag), *args],
-            capture_output=True, text=True, timeout=60)
-        assert out.returncode != 0, args
-        lines = out.stderr.strip().splitlines()
-        assert len(lines) == 1 and expected in lines[0], (args, out.stderr)
-    out = subprocess.run([sys.executable, '-m', 'de_bringup.tools.de_bag', 'play',
-                          str(tmp_path / 'none')], capture_output=True, text=True, timeout=60)
-    assert out.returncode == 1 and 'no such bag' in out.stderr
+    # each a process of its own, all started at once
+    started = [subprocess.Popen(
+        [sys.executable, '-m', 'de_bringup.tools.de_bag', 'play', str(bag), *args],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        for bag, args in [*((open_loop_bag, args) for args, _ in cases),
+                          (tmp_path / 'none', [])]]
+    done = [(proc.returncode, err) for proc in started
+            for _, err in [proc.communicate(timeout=120)]]
+    for (args, expected), (code, err) in zip(cases, done):
+        assert code != 0, args
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0], (args, err)
+    code, err = done[-1]
+    assert code == 1 and 'no such bag' in err
