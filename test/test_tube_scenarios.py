@@ -54,10 +54,11 @@ def _error_check(name):
 
 
 @pytest.fixture(scope='module')
-def calibration(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp('tube')
-    bag, document = _run('tube_calibration', tmp)
-    return tmp, bag / 'calibration.yaml', document['metrics']
+def calibration(tmp_path_factory, tube_calibration_run):
+    # the session's calibration run (test/conftest.py), judged here; later runs go to tmp
+    bag, document = tube_calibration_run
+    assert document['scenario'] == 'tube_calibration'
+    return tmp_path_factory.mktemp('tube'), bag / 'calibration.yaml', document['metrics']
 
 
 def test_calibration_fits_the_cubic_within_two_percent(calibration):

@@ -34,8 +34,6 @@ from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
-from de_bringup.scenarios.run import get_scenario
-from de_bringup.scenarios.run import run_scenario
 from de_bringup.scenarios.tube import BENCH
 from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import PI_GAINS
@@ -145,12 +143,10 @@ def hosts():
 
 
 @pytest.fixture(scope='module')
-def calibration(tmp_path_factory):
-    """The fft_estimator's sensing model from the tube calibration scenario (one host)."""
+def calibration(tube_calibration_file):
+    """The fft_estimator's sensing model from the session's tube calibration run (one host)."""
     _require_netns()
-    bag = tmp_path_factory.mktemp('two_hosts') / 'calibration'
-    run_scenario(get_scenario('tube_calibration'), bag=bag, log=lambda _: None)
-    return load_params_file(bag / 'calibration.yaml', 'fft_estimator')
+    return load_params_file(tube_calibration_file, 'fft_estimator')
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float) -> None:
