@@ -33,6 +33,11 @@ RIG = ['bench', 'constant_command', '-p', 'bench:transducer=tube', '-p', 'bench:
        '-p', 'bench:block_size=32', '-p', 'constant_command:voltage=800.0']
 
 
+# On the domains no test squats on, the listening before a run (de_run's domain check, 5 s by
+# default) only costs time: 1 s here; the check itself is tested with both domains taken.
+QUICK_CHECK = ('--domain-check', '1')
+
+
 def de_run(*args, domain=DOMAIN, timeout=120):
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
     return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
@@ -106,7 +111,7 @@ def test_rigs_in_processes_record_what_one_rig_alone_records(tmp_path):
     alone = de_run(*RIG, '--duration', '0.5', '--namespace', '/rig1',
                    '--bag', str(tmp_path / 'alone'))
     assert alone.returncode == 0, alone.stderr
-    done = de_run(*RIG, '--duration', '0.5', '--rigs', '3', '--rig-processes',
+    done = de_run(*RIG, '--duration', '0.5', '--rigs', '3', '--rig-processes', *QUICK_CHECK,
                   '--bag', str(tmp_path / 'fleet'), domain=DOMAIN + 1)
     assert done.returncode == 0, done.stderr
     for k, domain in enumerate((75, 76, 77), start=1):
@@ -129,7 +134,8 @@ def test_a_failing_rig_is_named_and_the_others_bags_are_complete(tmp_path):
     params.write_text('/**/bench:\n  ros__parameters:\n    seed: 3\n'
                       '/rig2/bench:\n  ros__parameters:\n    sample_rate: -5.0\n')
     done = de_run(*RIG, '--params-file', f'bench:{params}', '--duration', '0.5', '--rigs', '2',
-                  '--rig-processes', '--bag', str(tmp_path / 'fleet'), domain=DOMAIN + 2)
+                  '--rig-processes', *QUICK_CHECK, '--bag', str(tmp_path / 'fleet'),
+                  domain=DOMAIN + 2)
     assert done.returncode == 1
     failure = [line for line in done.stderr.splitlines() if line.startswith('de_run: error:')]
     assert len(failure) == 1, done.stderr
@@ -202,7 +208,7 @@ def wait_until_every_rig_records(proc, rigs):
 def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
     proc = subprocess.Popen([str(exe), *RIG, '--duration', '600', '--rigs', '2',
-                             '--rig-processes', '--bag', str(tmp_path / 'fleet')],
+                             '--rig-processes', *QUICK_CHECK, '--bag', str(tmp_path / 'fleet')],
                             env={**os.environ, 'ROS_DOMAIN_ID': str(DOMAIN)},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
