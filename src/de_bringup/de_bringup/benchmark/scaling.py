@@ -132,13 +132,16 @@ def busy_processes(n: int, loops: int) -> float:
 
 
 def rig_processes_span(nodes: tuple[NodeSpec, ...], duration: float, rigs: int,
-                       scratch: Path) -> float:
+                       scratch: Path, domain_check: float | None = None) -> float:
     """
     Wall s from the first bench release to the last rig's end of ``de_run --rigs RIGS
-    --rig-processes`` (its last line), on ``ROS_DOMAIN_ID`` .. + RIGS - 1.
+    --rig-processes`` (its last line), on ``ROS_DOMAIN_ID`` .. + RIGS - 1; ``domain_check``:
+    its ``--domain-check`` (None: de_run's default), which the span does not include.
     """
     cmd = [*child_command(RunSpec(nodes=nodes, duration=duration), scratch),
            '--rigs', str(rigs), '--rig-processes']
+    if domain_check is not None:
+        cmd += ['--domain-check', repr(domain_check)]
     proc = subprocess.run(cmd, env=os.environ.copy(), capture_output=True, text=True,
                           check=False)
     found = re.search(r'rigs? x \S+ s sim in ([0-9.]+) s wall', proc.stdout)
@@ -163,7 +166,9 @@ def measure_rig_processes(session: BenchmarkSession) -> list[Row]:
         for n in (1, PROCESS_RIGS):
             session.log(f'rig_processes: de_run --rigs {n} --rig-processes, {duration:g} s sim '
                         'each ...')
-            spans[n] = rig_processes_span(loop, duration, n, Path(tmp))
+            # --quick (a check that the rows work) listens 1 s for nodes on the domains
+            spans[n] = rig_processes_span(loop, duration, n, Path(tmp),
+                                          1.0 if session.quick else None)
             session.log(f'rig_processes: {n} rig(s): {n * duration / spans[n]:.3g} sim s '
                         'per wall s')
         cores = {}
