@@ -205,8 +205,10 @@ def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_pat
     result = recover_bag(bag)
     assert tree(bag) == before
     assert result.output == tmp_path / 'run_recovered' and result.lost == 0
-    assert result.files[-1] == RecoveredFile('run_3/run_3.mcap', 'incomplete', 0, -1, 0,
-                                             'empty (0 bytes)')
+    # (its MCAP header is on disk from the start: the segment's file is torn, not empty)
+    assert result.files[-1] == RecoveredFile(
+        'run_3/run_3.mcap', 'incomplete', 0, -1, 0,
+        'torn: it ends without its footer (written at a kill, or cut short)')
     assert len(contiguous_indices(result.output)) == 3000
 
 

@@ -83,12 +83,18 @@ from rosbags.interfaces import QosReliability
 from rosbags.interfaces import QosTime
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer
-from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import get_types_from_msg
 from rosbags.typesys import Stores
 from rosbags.typesys import get_typestore
 from rosbags.typesys.store import Typestore
 import yaml
+
+from de_bringup.bag.durable import DurableMcapStorage
+from de_bringup.bag.durable import DurableSqlite3Storage
+from de_bringup.bag.durable import DurableWriter
+from de_bringup.bag.durable import failure_text
+from de_bringup.bag.durable import WRITE_FAILURES
+from de_bringup.bag.durable import WriteStopped
 
 INTERFACE_PACKAGE = 'de_interfaces'
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
@@ -404,11 +410,12 @@ _MCAP_MESSAGE_FIELDS = 2 + 4 + 8 + 8  # the record length without the message
 _MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
 
 
-class LeanMcapStorage(McapWriter):
+class LeanMcapStorage(DurableMcapStorage):
     """
     rosbags' MCAP storage (schemas, channels, chunks, indexes, summary: all its own) with
     :meth:`write` packing a message record in one ``struct`` call: the same bytes in the same
-    chunk, the same message index entry and statistics as rosbags' ``McapWriter.write``.
+    chunk, the same message index entry and statistics as rosbags' ``McapWriter.write``; a
+    chunk is written whole or not at all (:class:`~de_bringup.bag.durable.DurableMcapStorage`).
     """
 
     def write(self, connection, timestamp: int, data: bytes) -> None:
@@ -430,13 +437,14 @@ class LeanMcapStorage(McapWriter):
             self.close_chunk()
 
 
-class LeanWriter(Writer):
+class LeanWriter(DurableWriter):
     """
-    rosbags' rosbag2 writer (metadata.yaml, connections, SQLite3), MCAP by
-    :class:`LeanMcapStorage`.
+    rosbags' rosbag2 writer (metadata.yaml, connections), MCAP by :class:`LeanMcapStorage`,
+    SQLite3 committed at a bounded interval (:mod:`de_bringup.bag.durable`).
     """
 
-    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage}
+    STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage,
+                       StoragePlugin.SQLITE3: DurableSqlite3Storage}
 
 
 class BagWriter:
@@ -454,6 +462,13 @@ class BagWriter:
     A topic's connection (MCAP schema and channel, SQLite3 topic row) is written with its first
     message, or when the storage file is closed if it has none, so that the QoS its publishers
     offered, known once one is there, goes with it (:meth:`set_offered_qos`).
+
+    A write that fails for the storage (disk full, any ``OSError``: :data:`WRITE_FAILURES`)
+    stops the recording: the bag is closed at the storage's last commit (an MCAP chunk, an
+    SQLite3 transaction of at most 256 KiB or 1 s), ``counts`` are what it holds, ``stopped``
+    says why in one line and ``stop_note`` what could not be finished ('' when metadata.yaml
+    was written; else ``de_bag recover`` reads the bag). No segment is opened after it, and
+    later writes return False (counted in ``not_written``, not in ``failures``).
     """
 
     def __init__(self, path: Path | str, storage: str, typestore: Typestore,
@@ -481,6 +496,10 @@ class BagWriter:
         self.failures = 0
         self.last_error = ''
         self.closed = False
+        self.stopped = ''  # why a failed write ended the recording ('' while it goes on)
+        self.stop_note = ''  # what could not be finished then ('' : metadata.yaml written)
+        self.not_written = 0  # messages given after it stopped
+        self.kept_end_ns: int | None = None  # then: the stamp of the last message kept
         self._writer: Writer | None = None
         self._metadata: dict | None = None  # of the closed segments, as on disk
         self._custom: dict[str, str] = {}  # metadata.yaml custom_data, of every segment
@@ -537,6 +556,8 @@ class BagWriter:
         for topic in self._topics:
             try:
                 self._connection(topic)
+            except WRITE_FAILURES:
+                raise  # the storage rolled back to its last commit: the recording stops
             except Exception as err:  # noqa: BLE001 - the file must be closed whatever this does
                 self.failures += 1
                 self.last_error = f'{topic}: {type(err).__name__}: {err}'
@@ -546,19 +567,59 @@ class BagWriter:
         if writer is None:
             return
         self._finish_connections()
+        writer.close()  # a failed write leaves it in self._writer, for _stop
         self._writer = None
-        writer.close()
         self._metadata = _fold_segment(self.path, writer.path, self._metadata)
         self.segments += 1
 
     def _rotate(self) -> None:
         try:
             self._close_segment()
+        except WRITE_FAILURES:
+            raise  # the disk: the recording stops here (write), no new segment
         except Exception as err:  # noqa: BLE001 - a lost segment must not end the recording
             self.failures += 1
             self.last_error = f'closing segment {self.segments}: {type(err).__name__}: {err}'
             self.segments += 1
-        self._open_segment()
+            self._writer = None
+        try:
+            self._open_segment()
+        except WRITE_FAILURES as err:  # nothing in it yet: leave no directory behind
+            directory = self.path / f'{self.path.name}_{self.segments}'
+            shutil.rmtree(directory, ignore_errors=True)
+            msg = f'{directory}: cannot open segment {self.segments}: {failure_text(err)}'
+            raise WriteStopped(msg) from None
+
+    def _stop(self, err: BaseException) -> None:
+        """A write failed for the storage: close the bag at its last commit, write no more."""
+        self.closed = True
+        self.stopped = failure_text(err)
+        if str(self.path) not in self.stopped:  # rosbags' metadata.yaml gives no file name
+            self.stopped = f'{self.path}: {self.stopped}'
+        writer, self._writer = self._writer, None
+        if self._metadata is not None and self._metadata['message_count']:
+            self.kept_end_ns = (self._metadata['starting_time']['nanoseconds_since_epoch']
+                                + self._metadata['duration']['nanoseconds'])
+        if writer is None:  # failed between closing a segment and indexing it, or opening one
+            if self._segment_ns and any(
+                    (self.path / f'{self.path.name}_{self.segments}').glob('*')):
+                self.stop_note = f'segment {self.segments} not indexed'
+            return
+        lost = writer.uncommitted()
+        for topic, conn in self._connections.items():
+            self.counts[topic] -= lost.get(conn.id, 0)
+        self.stop_note = writer.close_after_failure()
+        if sum(writer.counts.values()):
+            self.kept_end_ns = max(writer.max_timestamp, self.kept_end_ns or 0)
+        if self._segment_ns and not self.stop_note:
+            try:
+                self._metadata = _fold_segment(self.path, writer.path, self._metadata)
+                self.segments += 1
+            except (OSError, BagError) as fold_err:
+                self.stop_note = (f'segment {self.segments} not indexed '
+                                  f'({failure_text(fold_err)})')
+        elif self._segment_ns:
+            self.stop_note = f'segment {self.segments} {self.stop_note}'
 
     def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
         """
@@ -606,6 +667,7 @@ class BagWriter:
         :returns: True if the message was written.
         """
         if self.closed:
+            self.not_written += bool(self.stopped)
             return False
         try:
             if self._segment_ns:
@@ -617,6 +679,10 @@ class BagWriter:
                     steps = (timestamp_ns - start) // self._segment_ns
                     self._segment_start = start + steps * self._segment_ns
             self._writer.write(self._connection(topic), timestamp_ns, data)
+        except WRITE_FAILURES as err:  # the disk is full: stop at the last commit
+            self._stop(err)
+            self.not_written += 1
+            return False
         except Exception as err:  # noqa: BLE001 - keep the recording whatever one write does
             self.failures += 1
             self.last_error = f'{topic}: {type(err).__name__}: {err}'
@@ -628,12 +694,15 @@ class BagWriter:
         """Finish the bag (MCAP footer, SQLite commit, metadata.yaml); safe to call twice."""
         if self.closed:
             return
+        try:
+            if self._segment_ns:
+                self._close_segment()
+            else:
+                self._finish_connections()
+                self._writer.close()
+        except WRITE_FAILURES as err:  # the disk filled at the end: close at the last commit
+            self._stop(err)
         self.closed = True
-        if self._segment_ns:
-            self._close_segment()
-        else:
-            self._finish_connections()
-            self._writer.close()
 
 
 class BagSegment(NamedTuple):
@@ -1266,8 +1335,8 @@ def _scan_bag(bag: Path, sources, sink=None) -> list[RecoveredFile]:
             continue
         messages, unreadable, note = _scan(path, sink)
         if path.suffix == '.db3' and not messages and state != 'closed':
-            note = ('no committed message (SQLite3 commits only when the recorder closes the '
-                    'bag)' + (f'; {note}' if note else ''))
+            note = ('no committed message (the recorder commits SQLite3 every 256 KiB or 1 s; '
+                    'older bags only when closed)' + (f'; {note}' if note else ''))
         files.append(RecoveredFile(name, state, messages, listed, unreadable, note))
     return files
 

@@ -290,8 +290,9 @@ how many messages were lost.
 
 A healthy bag (every file whole and holding what metadata.yaml lists) is reported as
 "complete and readable"; nothing is written, exit status 0. A bag of which nothing can be
-read (random bytes, an SQLite3 file of a killed recorder, which commits only when closed)
-gives one line saying why, for each file, and exit status 1.
+read (random bytes, an SQLite3 file killed before its first commit: the recorder commits
+every 256 KiB or 1 s, before issue 23 only when closed) gives one line saying why, for each
+file, and exit status 1.
 """
 
 
