@@ -18,6 +18,8 @@ TOOL = Path(__file__).resolve().parents[3] / 'install/de_bringup/lib/de_bringup/
 @pytest.mark.parametrize('args, match', [
     (['nan'], 'not finite'),
     (['1.0', '--at', '-2'], '--at must be'),
+    (['1.0', '--at', '2147483648'], '--at must be a time of 0 .. 2147483647 s'),  # int32 sec
+    (['1.0', '--at', '1e300'], '--at must be a time of 0 .. 2147483647 s'),
     (['1.0', '--wait', '0.2', '--namespace', '/nobody_here'], 'nobody subscribes'),
 ])
 def test_refuses_without_sending(args, match):

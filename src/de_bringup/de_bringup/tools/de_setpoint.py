@@ -61,6 +61,9 @@ ACK_TIMEOUT = 5.0
 # longest a running node took here to be discovered by a new process when the first
 # announcements were missed (a loaded 2-core host: the controller 3 s after the recorder).
 LINGER = 4.0
+# The latest --at a stamp holds: builtin_interfaces/Time's seconds are an int32 (issue 23: 2^31
+# and beyond wrapped to a negative stamp, applied at once; 1e300 overflowed).
+STAMP_MAX_S = 2**31 - 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,8 +206,9 @@ def _check_args(args: argparse.Namespace) -> str | None:
     """Why the command line cannot be sent, or None."""
     if not math.isfinite(args.value):
         return f'value {args.value} is not finite: not sent'
-    if not (math.isfinite(args.at) and args.at >= 0.0):
-        return f'--at must be a time >= 0 s, got {args.at}'
+    if not (math.isfinite(args.at) and 0.0 <= args.at <= STAMP_MAX_S):
+        return (f'--at must be a time of 0 .. {STAMP_MAX_S} s (a stamp\'s int32 seconds), '
+                f'got {args.at:g}')
     for option in ('wait', 'linger'):
         value = getattr(args, option)
         if not (math.isfinite(value) and value >= 0.0):
