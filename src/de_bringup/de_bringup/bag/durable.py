@@ -15,9 +15,10 @@ commit:
   indexes in one write through an unbuffered handle that writes all or raises; a failed
   write truncates the file back to the end of the last whole chunk and forgets that chunk.
 
-:class:`DurableWriter` (rosbags' rosbag2 writer) keeps each topic's count and the time span
-as of the last commit; :meth:`DurableWriter.close_after_failure` goes back there and closes
-the file (MCAP summary, SQLite3 metadata row) and ``metadata.yaml`` as far as the disk allows.
+:class:`DurableWriter` (rosbags' rosbag2 writer): :meth:`DurableWriter.close_after_failure`
+goes back to the storage's last commit (its counts and time span: the MCAP statistics of the
+whole chunks, the SQLite3 rows) and closes the file (MCAP summary, SQLite3 metadata row) and
+``metadata.yaml`` there as far as the disk allows.
 Every file byte written is the one rosbags writes (``test/test_bag_writer.py``).
 """
 
@@ -100,7 +101,6 @@ class DurableMcapStorage(McapWriter):
         super().__init__(path, compression)
         self.bio.flush()
         self.bio = _WholeWrites(self.bio.detach())
-        self.committed = False  # a chunk was written since the writer last looked
         self._good = self.bio.tell()  # the end of the last whole chunk
         self._kept = (dict(self.channel_stats), self.message_start_time, self.message_end_time)
 
@@ -124,7 +124,10 @@ class DurableMcapStorage(McapWriter):
             raise WriteStopped(failure_text(err)) from None
         self._good = real.tell()
         self._kept = (dict(self.channel_stats), self.message_start_time, self.message_end_time)
-        self.committed = True
+
+    def committed(self) -> tuple[dict[int, int], int, int]:
+        """Messages per connection id, first and last stamp, in the whole chunks on disk."""
+        return self._kept
 
     def discard_uncommitted(self) -> None:
         """Back to the last whole chunk: the file truncated there, its statistics restored."""
@@ -143,9 +146,9 @@ class DurableSqlite3Storage(Sqlite3Writer):
 
     def __init__(self, path, compression) -> None:
         super().__init__(path, compression)
-        self.committed = False
         self._pending = 0
         self._since = time.monotonic()
+        self._writes = 0
 
     def _commit(self) -> None:
         try:
@@ -155,7 +158,6 @@ class DurableSqlite3Storage(Sqlite3Writer):
             raise WriteStopped(f'{self.path}: {failure_text(err)}') from None
         self._pending = 0
         self._since = time.monotonic()
-        self.committed = True
 
     def add_connection(self, connection, offered_qos_profiles: str) -> None:
         try:
@@ -174,8 +176,21 @@ class DurableSqlite3Storage(Sqlite3Writer):
             self.discard_uncommitted()
             raise WriteStopped(f'{self.path}: {failure_text(err)}') from None
         self._pending += len(data)
-        if self._pending >= COMMIT_BYTES or time.monotonic() - self._since >= COMMIT_SECONDS:
+        self._writes += 1
+        if self._pending >= COMMIT_BYTES or (
+                not self._writes & 15 and time.monotonic() - self._since >= COMMIT_SECONDS):
             self._commit()
+
+    def committed(self) -> tuple[dict[int, int], int, int]:
+        """Messages per connection id, first and last stamp, as committed (after a rollback)."""
+        counts, start, end = {}, 2**63 - 1, 0
+        with contextlib.suppress(sqlite3.Error):
+            for cid, n, low, high in self.conn.execute(
+                    'SELECT topic_id, COUNT(*), MIN(timestamp), MAX(timestamp) FROM messages '
+                    'GROUP BY topic_id'):
+                counts[cid] = n
+                start, end = min(start, low), max(end, high)
+        return counts, start, end
 
     def discard_uncommitted(self) -> None:
         """Roll the open transaction back: the file holds what was committed."""
@@ -192,31 +207,14 @@ class DurableSqlite3Storage(Sqlite3Writer):
 
 
 class DurableWriter(Writer):
-    """rosbags' rosbag2 writer that knows what its storage has committed (module docstring)."""
-
-    def open(self) -> None:
-        super().open()
-        self._kept = ({}, self.min_timestamp, self.max_timestamp)
-
-    def _keep_if_committed(self) -> None:
-        if getattr(self.storage, 'committed', False):
-            self.storage.committed = False
-            self._kept = (dict(self.counts), self.min_timestamp, self.max_timestamp)
-
-    def add_connection(self, *args, **kwargs):
-        connection = super().add_connection(*args, **kwargs)
-        self._keep_if_committed()
-        return connection
-
-    def write(self, connection, timestamp: int, data) -> None:
-        super().write(connection, timestamp, data)
-        self._keep_if_committed()
+    """rosbags' rosbag2 writer that can close at its storage's last commit (module docstring)."""
 
     def uncommitted(self) -> dict[int, int]:
-        """Messages per connection id written since the last commit (lost on a failure)."""
+        """Messages per connection id written since the storage's last commit (lost)."""
         if self.storage is None:  # closed: everything is in the file
             return {}
-        kept = self._kept[0]
+        self.storage.discard_uncommitted()
+        kept = self.storage.committed()[0]
         return {cid: n - kept.get(cid, 0) for cid, n in self.counts.items()}
 
     def close_after_failure(self) -> str:
@@ -228,10 +226,10 @@ class DurableWriter(Writer):
         storage = self.storage
         if storage is None:  # the storage file closed whole, metadata.yaml failed
             return 'metadata.yaml not written'
-        kept, start, end = self._kept
+        storage.discard_uncommitted()
+        kept, start, end = storage.committed()
         self.counts = {cid: kept.get(cid, 0) for cid in self.counts}
         self.min_timestamp, self.max_timestamp = start, end
-        storage.discard_uncommitted()
         try:
             self.close()
         except WRITE_FAILURES as err:
