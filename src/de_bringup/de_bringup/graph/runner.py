@@ -690,6 +690,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             now = time.monotonic()
             if children is not None:
                 children.check()
+            if recorder is not None and recorder.stopped:
+                raise RunError(recording_stopped(recorder, monitor.sim_time))
             if now - monitor.last_progress > spec.stall_timeout:
                 msg = (f'run stalled: no {"/clock" if spec.lockstep else "voltage block"} for '
                        f'{spec.stall_timeout:g} s at sim time {monitor.sim_time:.3f} s')
@@ -720,8 +722,15 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             node.destroy_node()
         executor.shutdown()
         rclpy.try_shutdown(context=context)
+    if recorder is not None and recorder.stopped:  # the disk filled while draining or closing
+        raise RunError(recording_stopped(recorder, monitor.sim_time))
     return RunResult(sim_time=monitor.sim_time, wall_time=wall, counts=counts,
                      bag=spec.bag, interrupted=interrupted)
+
+
+def recording_stopped(recorder, sim_time: float) -> str:
+    """One line: the recorder's storage failed, the run ends (de_run exits 1)."""
+    return f'the recording stopped at sim time {sim_time:.3f} s: {recorder.stopped}'
 
 
 def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):

@@ -14,7 +14,11 @@ later is recorded but does not stamp (issue 12: a setpoint received before the f
 ``/clock`` was stamped in wall time, the rest in sim time, and the bag spanned 57 years). Topics
 of the contract get their types from the table below; any other topic is typed from the
 graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
-destruction and normal end; a failed write is counted and logged, never fatal. Whenever the
+destruction and normal end; a failed write is counted and logged, never fatal, unless the
+storage failed (a full disk, any ``OSError``): then the recording stops, the bag closed at
+its last commit (``de_bringup.bag.durable``: at most 256 KiB or 1 s of SQLite3, one MCAP chunk
+lost), said in one ERROR line and on ``~/status`` (``write_stopped``), and :attr:`stopped`
+holds why for ``de_run``, which exits 1. Whenever the
 publishers it is connected to change, the recorder logs them (``connected publishers: /current
 1, ...``): a rig started in another process after that line is recorded from its first message.
 
@@ -53,6 +57,7 @@ from de_node_common.node_main import run_node
 from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
 from de_node_common.stamps import clock_ns
+from de_node_common.status import NodeStatus
 
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
@@ -145,6 +150,8 @@ class RecorderNode(Node):
             else:
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
+        self._status = NodeStatus(self)
+        self.stopped = ''  # one line: why a failed write stopped the recording, and what is kept
         self._connected = dict.fromkeys(self._subs, 0)  # publishers per topic, as last logged
         self._timer = self.create_timer(
             0.5, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -193,7 +200,8 @@ class RecorderNode(Node):
             stamp = self._sim_time_ns
             if self._base == 'system':
                 stamp = self.get_clock().now().nanoseconds
-            self._writer.write(topic, stamp, data)
+            if not self._writer.write(topic, stamp, data) and self._writer.stopped:
+                self._report_stop()
 
         # Deep queues: a recorder that falls behind for a moment must not drop (no
         # back-pressure). Setpoints are published transient-local (a source publishes ahead,
@@ -225,11 +233,33 @@ class RecorderNode(Node):
         held, self._held = self._held, []
         for topic, system_ns, data in held:
             self._writer.write(topic, self._sim_time_ns if base == 'sim' else system_ns, data)
+        if self._writer.stopped:
+            self._report_stop()
         self.get_logger().info(
             f'time base: {base} time ({why})' + (
                 f'; {len(held)} message(s) received before it written '
                 + ('at the first clock' if base == 'sim' else 'at their arrival times')
                 if held else ''))
+
+    def _report_stop(self) -> None:
+        """The storage failed: say so once (log, ``~/status``, :attr:`stopped`)."""
+        if self.stopped:
+            return
+        writer = self._writer
+        total = sum(writer.counts.values())
+        until = ('' if writer.kept_end_ns is None
+                 else f' (stamped up to {writer.kept_end_ns * 1e-9:.3f} s)')
+        where = '' if str(writer.path) in writer.stopped else f'{writer.path}: '
+        kept = (f'{where}the {total} message(s) written before{until} are kept'
+                + (f' in {writer.segments} closed segment(s)' if writer.segment_duration
+                   else ''))
+        if writer.stop_note:
+            kept += f' ({writer.stop_note}: de_bag recover {writer.path} reads them)'
+        else:
+            kept += ', readable, metadata.yaml written'
+        self.stopped = f'{writer.stopped}; {kept}'
+        self.get_logger().error(f'recording stopped, the storage failed: {self.stopped}')
+        self._status.count('write_stopped', self.stopped)
 
     def _warn_late_clock(self, topic: str) -> None:
         if not self._late_clock_warned:
@@ -290,6 +320,8 @@ class RecorderNode(Node):
     def close(self) -> None:
         """Close the bag and log what it holds (idempotent)."""
         if self._writer.closed:
+            if self._writer.stopped:
+                self._report_stop()
             return
         for topic in self._subs:  # a topic without a message: what its publishers offer
             if topic not in self._offers:
@@ -297,6 +329,9 @@ class RecorderNode(Node):
         if self._base is None:
             self._settle('system', 'no /clock before the recording ended')
         self._writer.close()
+        if self._writer.stopped:  # the disk filled at the end
+            self._report_stop()
+            return
         total = sum(self._writer.counts.values())
         segments = self._writer.segments
         self.get_logger().info(
