@@ -487,8 +487,16 @@ class EkfEstimatorNode(Node):
         if missing is None and self._check_charge:
             missing = 0  # after a divergence: is the charge still what the voltage says?
         if missing is not None:
+            try:
+                resumed = self._ekf.resume_after_gap(v, i, missing, self._gap_tolerance)
+            except mat.MaterialError as err:
+                # samples no rest state explains (issue 23: 100 V with 50 mA through R_s is
+                # -6.6 kV across C_p): held, and the next block is checked again
+                self._check_charge = True
+                self._answer_held(last, end_ns, f'no rest state gives this block: {err}')
+                return
             self._check_charge = False
-            self._resume(self._ekf.resume_after_gap(v, i, missing, self._gap_tolerance), last)
+            self._resume(resumed, last)
         try:
             est = self._ekf.step_block(v, i)
         except EkfError as err:  # the checks above should make this unreachable

@@ -321,7 +321,8 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     :param params: stack parameters.
     :param sigma_load: tensile load tension, Pa.
     :returns: the strain, 1 (negative under a load larger than the electrostatic tension).
-    :raises MaterialError: if the energy is negative or not finite.
+    :raises MaterialError: if the energy is negative or not finite, or no strain below 1
+        holds the tension.
     """
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
@@ -339,7 +340,12 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
     while residual(low) > 0.0:
         low = 2.0 * low - 1.0
     while residual(high) < 0.0:
-        high = 0.5 * (high + 1.0)
+        closer = 0.5 * (high + 1.0)
+        if closer >= 1.0:  # the last float below 1 holds less: ~3e21 Pa for Table 1
+            msg = (f'no strain below 1 holds a compressive tension of {target:.3g} Pa (energy '
+                   f'{energy:.3g} J, load tension {sigma_load:.3g} Pa)')
+            raise MaterialError(msg)
+        high = closer
     return float(brentq(residual, low, high, xtol=1e-15, rtol=1e-14))
 
 

@@ -277,6 +277,25 @@ def _send_pair(r, first, v, i, stamp_ns=None):
         r.pub[topic].publish(block)
 
 
+def test_blocks_no_rest_state_explains_are_answered_held_and_the_node_goes_on(rig, spin_until):
+    # issue 23: 100 V with 50 mA (-6.6 kV across C_p behind R_s) in 32-sample blocks: the
+    # filter diverges, the charge check after it found no rest state and the node died of a
+    # ZeroDivisionError; now each such block is answered with the held estimate, and said
+    r = rig()
+    r.connect(spin_until)
+    for k in range(6):
+        _send_pair(r, 32 * k, np.full(32, 100.0), np.full(32, 0.05))
+        assert spin_until(r.executor, lambda: len(r.got) == k + 1)
+    assert [m.last_index for m in r.got] == [32 * k + 31 for k in range(6)]
+    assert 'no rest state gives this block' in r.node.status.last, r.node.status.last
+    assert r.node.status.counts['block_answered_held'] >= 5
+    # good blocks again: the node estimates from them
+    _, v, i = held_charge_blocks(40)
+    for k in range(40):
+        _send_pair(r, 192 + N * k, v[k], i[k])
+    assert spin_until(r.executor, lambda: len(r.got) == 46)
+
+
 def test_a_block_stamped_far_ahead_is_refused_and_the_stream_goes_on(rig, spin_until):
     r = rig(initial_voltage=V0)
     r.connect(spin_until)
