@@ -32,7 +32,7 @@ _held = [name for name in HELD if name not in sys.modules]
 for _name in _held:
     sys.modules[_name] = None
 try:
-    from numba import njit
+    from numba import njit as _numba_njit
     from numba.extending import register_jitable
     import numba.np.arraymath  # noqa: F401 (its BLAS check runs now, while scipy.linalg is held)
     AVAILABLE = True
@@ -57,6 +57,48 @@ finally:
             del sys.modules[_name]
 
 
+# What was wrong with the cache entries that could not be read, one line each (CACHE_PROBLEMS).
+CACHE_PROBLEMS: list[str] = []
+
+
+if AVAILABLE:
+    def njit(*args, **kwargs):
+        """
+        numba's ``njit``; with ``cache=True`` a cache entry that cannot be read (a truncated
+        or corrupt file: numba raises from its unpickler, and the process stopped at its
+        first call, issue 23) is compiled anew and saved over, and said in one line on stderr
+        and in :data:`CACHE_PROBLEMS`.
+        """
+        if len(args) == 1 and callable(args[0]) and not kwargs:
+            return _numba_njit(args[0])
+
+        def wrap(function):
+            dispatcher = _numba_njit(*args, **kwargs)(function)
+            if kwargs.get('cache'):
+                _guard_cache_reads(dispatcher)
+            return dispatcher
+        return wrap
+
+
+def _guard_cache_reads(dispatcher) -> None:
+    """Make an unreadable cache entry of ``dispatcher`` a miss (numba compiles, then saves)."""
+    cache = dispatcher._cache
+    load = cache.load_overload
+    name = f'{dispatcher.py_func.__module__}.{dispatcher.py_func.__qualname__}'
+
+    def load_overload(sig, target_context):
+        try:
+            return load(sig, target_context)
+        except Exception as err:  # noqa: BLE001 - whatever the unpickler met in the file
+            problem = (f'{name}: its cache entry in {cache.cache_path} could not be read '
+                       f'({type(err).__name__}: {err}): compiled anew, saved over it')
+            CACHE_PROBLEMS.append(problem)
+            print(f'[jit] {problem}', file=sys.stderr, flush=True)
+            return None
+
+    cache.load_overload = load_overload
+
+
 def typed_entry(dispatcher, *example_args):
     """
     The machine code of the numba ``dispatcher`` for the types of ``example_args`` (read from
@@ -74,4 +116,5 @@ def typed_entry(dispatcher, *example_args):
     return dispatcher.compile(tuple(typeof(a) for a in example_args))
 
 
-__all__ = ['AVAILABLE', 'IMPORT_ERROR', 'njit', 'register_jitable', 'typed_entry']
+__all__ = ['AVAILABLE', 'CACHE_PROBLEMS', 'IMPORT_ERROR', 'njit', 'register_jitable',
+           'typed_entry']
