@@ -88,15 +88,31 @@ exceed ``max_energy`` (27 mJ = 3 kV at 6 nF; the paper's converter is rated 2.5 
 so 3 kV sits above every operating point and below breakdown) or ``v_p`` would exceed
 ``max_voltage`` (3 kV; it binds where ``C_p < C_p0``, a stack stretched by a tensile load),
 whatever the command; a charging packet in progress is cut short, so the cut-off holds at
-sample resolution.
+sample resolution. Charging also stops at the rated envelope (below).
 
-Over-voltage protection (issue 11): the cut-off alone only stops charging. When the stack
-relaxes at constant charge (a compressive load released: ``C_p`` falls, ``v_p = q_p / C_p`` and
-``U = q_p^2 / (2 C_p)`` rise), the energy or voltage can pass the cut-off with the converter
-idle. At every packet boundary (and at every sample while idle) the converter therefore
-compares the state it senses (``q_p`` and ``C_p`` of the sample) with the cut-off; beyond it
-(by more than 1e-9 relative, so a packet cut exactly at the cut-off does not trip it) it runs
-discharge packets at ``protection_peak_current``, whatever the command, until ``v_p`` is
+Rated envelope (issue 23): the cut-off alone only stops charging at the present ``C_p``. A
+stack compressed by a load (``C_p > C_p0``) and charged to the cut-off holds far more charge
+than the rating allows on ``C_p0``; released, it relaxes at constant charge (``C_p`` falls,
+``v_p = q_p / C_p`` and ``U = q_p^2 / (2 C_p)`` rise) and the protection below cannot keep up
+(-160 N released at once from a 2.5 kV setpoint peaked at 46.5 mJ / 3.48 kV). So the converter
+never charges beyond the charge at which the released, uncompressed stack holds the rating::
+
+    q_safe = min(sqrt(2 max_energy C_p0), max_voltage C_p0)     (18 uC at 6 nF, 27 mJ, 3 kV)
+
+(``C_p0``: the stack's capacitance at zero strain, ``FlybackConverter(rest_capacitance=)``). At
+release the Maxwell pressure still compresses the stack (``C_p >= C_p0`` at zero load), so the
+released energy ``q_p^2 / (2 C_p)`` stays at or below ``max_energy`` and ``v_p`` at or below
+``max_voltage``. Charging stops at ``min(cut-off charge, q_safe)``: under compression, and
+already under the Maxwell pressure of a free stack at zero load (25.4 mJ at q_safe), the rated
+energy is out of reach; that is the point. The protection below keeps its cut-off.
+
+Over-voltage protection (issue 11): when ``C_p`` falls at constant charge below what the
+charge was limited for (a tensile load rising, ``C_p < C_p0``), or the state is set beyond
+the cut-off, the energy or voltage can pass the cut-off with the converter idle. At every
+packet boundary (and at every sample while idle) the converter therefore compares the state
+it senses (``q_p`` and ``C_p`` of the sample) with the cut-off; beyond it (by more than
+1e-9 relative, so a packet cut exactly at the cut-off does not trip it) it runs discharge
+packets at ``protection_peak_current``, whatever the command, until ``v_p`` is
 ``protection_band`` below the cut-off voltage ``min(max_voltage, sqrt(2 max_energy / C_p))``
 (30 V: 2 % of the energy at 3 kV, about two 10 A packets), and then takes the command again;
 a charging packet in progress when the cut-off has fallen below ``q_p`` is cut at once. The
@@ -104,11 +120,11 @@ energy goes back to the source, as every discharge packet's does. Each trip coun
 ``protection_events``; ``protection_energy`` sums what the protection took out of ``C_p`` (J).
 
 The protection acts on the measured state and cannot anticipate. At 10 A it takes about 7 W
-out of ``C_p`` at 3 kV (2.4 mA); a stack that relaxes faster than that still overshoots the
-cut-off until the protection catches up. A step release of -50 N from the cut-off (the strain
-settles within about 1 ms) peaks at 34 mJ / 3.1 kV (42 mJ / 3.56 kV without the protection)
-and is back below the cut-off within 2 ms; the same load released over 10 ms stays within one
-packet of it (``test_overvoltage_protection.py``). Below the cut-off nothing changes.
+out of ``C_p`` at 3 kV (2.4 mA); a faster change still overshoots the cut-off until the
+protection catches up: a tensile load stepped from 10 to 40 N at the cut-off voltage peaks at
+3.68 kV and is back within 5 ms. Before the rated envelope a step release of -50 N from the
+cut-off peaked at 34 mJ / 3.1 kV (42 mJ / 3.56 kV without the protection); with it, 25.1 mJ /
+2.79 kV and no trip (``test_overvoltage_protection.py``). Below the cut-off nothing changes.
 """
 
 from __future__ import annotations
@@ -177,6 +193,15 @@ class FlybackConfig:
         return min(math.sqrt(2.0 * self.max_energy * capacitance),
                    self.max_voltage * capacitance)
 
+    def rated_charge(self, rest_capacitance: float) -> float:
+        """
+        The rated envelope as a charge: min(sqrt(2 U_max C_p0), v_max C_p0), C (module doc).
+
+        :param rest_capacitance: C_p0, the stack's capacitance at zero strain, F.
+        """
+        return min(math.sqrt(2.0 * self.max_energy * rest_capacitance),
+                   self.max_voltage * rest_capacitance)
+
     def packet_energy(self, peak_current: float) -> float:
         """Delta U_max = L_m I_m,max^2 / 2, J (stack Eq. 5)."""
         return 0.5 * self.magnetizing_inductance * peak_current * peak_current
@@ -224,13 +249,21 @@ class FlybackConverter:
 
     :param config: converter parameters.
     :param series_resistance: the transducer's R_s, ohm (Table 1: 135 kOhm).
+    :param rest_capacitance: the transducer's C_p0, F (Table 1: 6 nF): the rated envelope
+        (module doc) is ``config.rated_charge(rest_capacitance)``.
     """
 
-    def __init__(self, config: FlybackConfig, series_resistance: float) -> None:
+    def __init__(self, config: FlybackConfig, series_resistance: float,
+                 rest_capacitance: float) -> None:
         require_positive('FlybackConverter', 'series_resistance', series_resistance, 'ohm',
+                         error=FlybackError)
+        require_positive('FlybackConverter', 'rest_capacitance', rest_capacitance, 'F',
                          error=FlybackError)
         self.config = config
         self.series_resistance = float(series_resistance)
+        self.rest_capacitance = float(rest_capacitance)
+        #: the rated envelope, C: the converter never charges beyond it (module doc)
+        self.rated_charge = config.rated_charge(self.rest_capacitance)
         self.reset()
 
     def reset(self) -> None:
@@ -319,9 +352,11 @@ class FlybackConverter:
             raise FlybackError(msg)
         r = self.series_resistance
         inv_c = 1.0 / capacitance
-        q_limit = cfg.cut_off_charge(capacitance)  # cut-off, C
-        q_trip = q_limit * _TRIP  # over-voltage protection trips beyond this charge
-        q_release = q_limit - cfg.protection_band * capacitance  # ... and releases here
+        q_cut = cfg.cut_off_charge(capacitance)  # cut-off, C
+        q_trip = q_cut * _TRIP  # over-voltage protection trips beyond this charge
+        q_release = q_cut - cfg.protection_band * capacitance  # ... and releases here
+        # charging stops at the cut-off or at the rated envelope, whichever is lower
+        q_limit = min(q_cut, self.rated_charge)
         q_set = voltage * capacitance  # voltage-mode target, C
         q = charge
         t = 0.0
@@ -329,7 +364,7 @@ class FlybackConverter:
             remaining = dt - t
             v_now = q * inv_c
             if self._direction > 0 and q >= q_limit:
-                # A charging packet in progress at or past the cut-off (C_p fell since it
+                # A charging packet in progress at or past the charge limit (C_p fell since it
                 # began): cut it here; beyond the cut-off the protection takes over below.
                 self._direction = 0
                 self._phase = 0.0
@@ -347,7 +382,7 @@ class FlybackConverter:
                     if d == 0 or peak_current <= 0.0:
                         break
                     if d > 0 and q >= q_limit:
-                        break  # cut-off: never charge beyond U_c,diel,max or v_max
+                        break  # never charge beyond the cut-off or the rated envelope
                     if d < 0 and q <= 0.0:
                         break
                     self._peak = peak_current

@@ -41,16 +41,20 @@ Measurements (Section 5.1):
   5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
   and ``v_p``.
 
+Rated envelope (issue 23, :mod:`de_hw_sim.flyback`): the power stage never charges beyond
+``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)`` (``C_p0`` is ``stack.c_p0``), so a released
+compressive load (``C_p`` falls towards ``C_p0`` at constant charge) cannot take the field
+energy or ``v_p`` beyond the rating; under compression the rated energy is out of reach.
+
 Over-voltage protection (issue 11, :mod:`de_hw_sim.flyback`): the power stage compares the
 state at each packet boundary with its cut-off (27 mJ, 3 kV) and discharges whenever the
 field energy or ``v_p`` is beyond it, whatever the command, down to 30 V below the cut-off
-voltage. That matters when the stack relaxes at constant charge, e.g. when a compressive load
-is released: ``C_p`` falls and ``v_p``, ``U`` rise with the converter idle. The trips are
+voltage. With the rated envelope that matters where ``C_p`` falls below ``C_p0`` at constant
+charge, e.g. when a tensile load rises: ``v_p`` rises with the converter idle. The trips are
 counted (:attr:`StackFlybackBench.protection_events`; the ``bench`` node logs them,
 throttled, with the count); ``truth`` carries the state as before. The converter takes about
-7 W out of C_p at its 10 A limit, so a relaxation faster than that (a step release of a large
-load held at the cut-off) overshoots for a few ms before the protection has it back below the
-cut-off (numbers in :mod:`de_hw_sim.flyback`).
+7 W out of C_p at its 10 A limit, so a change faster than that overshoots for a few ms before
+the protection has it back below the cut-off (numbers in :mod:`de_hw_sim.flyback`).
 
 Sample rate (issue 11): the stack's fastest mechanical pole is about -11.7e3 1/s
 (:mod:`de_hw_sim.stack`), and RK4 is stable only for ``|lambda h| < 2.8``: two steps per sample

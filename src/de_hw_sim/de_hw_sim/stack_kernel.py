@@ -4,7 +4,7 @@ The stack bench's per-sample loop, one function that runs compiled by numba or a
 Paper: 001_ecc4d4a109eb0710.txt (Hoffstadt & Maas 2019). :func:`run_block` advances the
 bench of :mod:`de_hw_sim.stack_bench` over one block: per sample the flyback's packets of
 :class:`de_hw_sim.flyback.FlybackConverter` (stack Eq. 5, BCM, hysteresis voltage control,
-cut-off and over-voltage protection), then the stack of
+cut-off, rated envelope and over-voltage protection), then the stack of
 :class:`de_hw_sim.stack.StackIntegrator` (RK4 of stack Eq. 2-4, 6, 7, 10, 13, 21) or of
 :class:`de_hw_sim.stack.HeldStackIntegrator` (the drive's closed form), the measured terminal
 signals (stack Eq. 12, plus noise) and the truth at the block's last sample. Those classes are
@@ -213,6 +213,12 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
     if sensor_at >= int(w[C_SENSOR_END]):
         return SENSOR_SHORT, (nan, nan, nan, nan, nan, nan, nan)
     c_p0 = w[P_C_P0]
+    # the rated envelope as a charge (FlybackConfig.rated_charge): min(sqrt(2 U_max C_p0),
+    # v_max C_p0), C
+    q_rated = math.sqrt(2.0 * w[P_MAX_ENERGY] * c_p0)
+    q_rated_v = w[P_MAX_VOLTAGE] * c_p0
+    if q_rated_v < q_rated:
+        q_rated = q_rated_v
     kappa = w[P_KAPPA]
     r_s = w[P_R_S]
     dt = w[P_DT]
@@ -262,6 +268,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
             q_limit = q_volt
         q_trip = q_limit * _TRIP
         q_release = q_limit - w[P_PROTECTION_BAND] * c_p
+        if q_rated < q_limit:  # charging stops at the rated envelope if it is lower
+            q_limit = q_rated
         q_set = v_set * c_p
         qc = q0
         t = 0.0

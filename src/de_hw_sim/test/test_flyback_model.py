@@ -17,6 +17,7 @@ from de_hw_sim.stack_bench import StackFlybackBenchConfig
 DT = 1.0 / 20000.0
 R_S = 135e3
 C_P = 6e-9
+C_P0 = 6e-9  # F, the stack's rest capacitance (Table 1): the rated envelope
 
 
 def _run(converter, q, n, mode=MODE_POWER, power=1, voltage=0.0, peak=8.0, leak=0.0):
@@ -32,7 +33,7 @@ def _run(converter, q, n, mode=MODE_POWER, power=1, voltage=0.0, peak=8.0, leak=
 def test_packet_energy_and_power_proportional_to_peak_current():
     config = FlybackConfig()
     assert config.packet_energy(8.0) == pytest.approx(192e-6)  # stack Eq. (5), 1/2 L_m I^2
-    converter = FlybackConverter(config, R_S)
+    converter = FlybackConverter(config, R_S, C_P0)
     p8 = converter.average_power(2000.0, 8.0, 1)
     p4 = converter.average_power(2000.0, 4.0, 1)
     assert p8 == pytest.approx(3.1, rel=0.02)  # W into C_p at 2 kV, n = 2490 (module doc)
@@ -43,7 +44,7 @@ def test_packet_energy_and_power_proportional_to_peak_current():
 
 @pytest.mark.parametrize('power', [1, -1])
 def test_packets_conserve_energy_up_to_the_series_resistance_loss(power):
-    converter = FlybackConverter(FlybackConfig(), R_S)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     q0 = C_P * (1200.0 if power > 0 else 2400.0)
     q1 = _run(converter, q0, 100, power=power)[-1]  # 5 ms: 65-110 packets
     delta_u = (q1 ** 2 - q0 ** 2) / (2 * C_P)
@@ -58,7 +59,7 @@ def test_packets_conserve_energy_up_to_the_series_resistance_loss(power):
 
 
 def test_a_started_packet_completes_after_the_command_goes_off():
-    converter = FlybackConverter(FlybackConfig(), R_S)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     q = C_P * 2000.0
     q += converter.sample(DT, q, C_P, MODE_POWER, 1, 0.0, 8.0)
     assert converter.busy  # 50 us < one packet of 56 us (n = 2490, 2 kV, 8 A): in progress
@@ -69,7 +70,7 @@ def test_a_started_packet_completes_after_the_command_goes_off():
 
 
 def test_discharge_below_stall_voltage_is_resistive_and_stops_at_zero():
-    converter = FlybackConverter(FlybackConfig(), R_S)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     q = C_P * 200.0  # below v_stall = R_s I / (2 n) = 270 V
     charges = _run(converter, q, 100, power=-1)
     assert converter.packets == 0 and converter.winding_energy == 0.0
@@ -93,7 +94,7 @@ def test_energy_step_at_8_amps_takes_a_few_ms_and_half_the_power_at_4_amps():
 
 
 def test_hysteresis_voltage_mode_holds_the_30_volt_band():
-    converter = FlybackConverter(FlybackConfig(), R_S)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     # an exaggerated leakage (tau = 20 ms) makes the control re-trigger many times
     charges = _run(converter, 0.0, 4000, mode=MODE_VOLTAGE, power=0, voltage=2000.0,
                    peak=0.0, leak=DT / 20e-3)
@@ -105,7 +106,7 @@ def test_hysteresis_voltage_mode_holds_the_30_volt_band():
 
 
 def test_hysteresis_discharges_to_a_lower_setpoint():
-    converter = FlybackConverter(FlybackConfig(), R_S)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     charges = _run(converter, C_P * 2500.0, 400, mode=MODE_VOLTAGE, power=0,
                    voltage=1500.0, peak=8.0)
     assert charges[-1] / C_P == pytest.approx(1500.0, abs=30.0)
@@ -120,7 +121,11 @@ def test_cut_off_energy_never_exceeded_whatever_the_command():
         out = bench.simulate_block(command, 1, 0.0)
         energies.append(out.truth.energy)
     assert max(energies) <= config.max_energy * (1.0 + 1e-9)
-    assert energies[-1] == pytest.approx(config.max_energy, rel=0.01)
+    # the rated envelope binds first: the Maxwell pressure compresses the free stack
+    # (C_p > C_p0), so it ends at the rated charge, 25.4 mJ here, 27 mJ once released
+    assert out.truth.charge == pytest.approx(config.rated_charge(C_P0), rel=1e-3)
+    assert 0.5 * out.truth.charge ** 2 / C_P0 <= config.max_energy * (1.0 + 1e-9)
+    assert energies[-1] == pytest.approx(25.35e-3, rel=0.01)
     command = Command(mode=MODE_VOLTAGE, voltage=3500.0)
     for _ in range(200):
         out = bench.simulate_block(command, 1, 0.0)
@@ -138,7 +143,7 @@ def test_bad_flyback_arguments_raise():
     with pytest.raises(FlybackError, match='voltage_mode_peak_current .* must not exceed'):
         FlybackConfig(voltage_mode_peak_current=12.0)
     with pytest.raises(FlybackError, match='series_resistance must be finite and > 0'):
-        FlybackConverter(FlybackConfig(), 0.0)
-    converter = FlybackConverter(FlybackConfig(), R_S)
+        FlybackConverter(FlybackConfig(), 0.0, C_P0)
+    converter = FlybackConverter(FlybackConfig(), R_S, C_P0)
     with pytest.raises(FlybackError, match='peak_current 20.0 A exceeds'):
         converter.sample(DT, 0.0, C_P, MODE_POWER, 1, 0.0, 20.0)

@@ -3,9 +3,11 @@ The flyback's over-voltage protection (issue 11): beyond the cut-off it discharg
 the command.
 
 Releasing a compressive load lets the stack relax: C_p falls and, at constant charge, v_p and
-the field energy q^2 / (2 C_p) rise past the cut-off (27 mJ, 3 kV) with the converter idle.
-Without the protection a -50 N release from the cut-off under POWER +1 at 8 A ends at 42 mJ
-and 3.56 kV and stays there.
+the field energy q^2 / (2 C_p) rise. Before the rated envelope (issue 23: the converter never
+charges beyond the charge that holds 27 mJ / 3 kV on C_p0) a -50 N release from the cut-off
+under POWER +1 at 8 A ended at 42 mJ and 3.56 kV without the protection; now a release stays
+within the rating and the protection has nothing to do. It still acts beyond the cut-off, e.g.
+when a tensile load rises (C_p falls below C_p0 at constant charge).
 
 Tolerance, stated once: the cut-off and the protection act at packet boundaries, so the state
 may pass the cut-off by one energy packet at the protection's peak current (Delta U_max =
@@ -36,6 +38,7 @@ VOLTAGE_MAX = CUT_OFF_VOLTAGE + PACKET / (6.0e-9 * CUT_OFF_VOLTAGE)  # V, + 16.7
 CHARGE_8A = Command(mode=MODE_POWER, power=1, peak_current=8.0)
 DT = 1.0 / 20000.0
 R_S = 135e3
+C_P0 = 6.0e-9  # F, Table 1: the rated envelope (FlybackConverter.rated_charge)
 
 
 def _run(loads_per_ms, command=CHARGE_8A, block=20):
@@ -50,24 +53,27 @@ def _run(loads_per_ms, command=CHARGE_8A, block=20):
     return bench, np.array(energy), np.array(voltage)
 
 
-def test_the_test_setup_charges_to_the_cut_off_under_the_load():
-    _, energy, voltage = _run([-50.0] * 30)
-    assert energy[-1] == pytest.approx(CONFIG.max_energy, rel=1e-3)
-    assert voltage[-1] < 2400.0  # compressed: C_p is 10.5 nF, the energy limit binds
+def test_under_compression_it_charges_to_the_rated_envelope_not_to_the_cut_off():
+    # issue 23: -50 N compresses the stack (C_p 10.5 nF); the cut-off would allow 27 mJ,
+    # the rated envelope stops at the charge that holds 27 mJ on C_p0 (15.8 mJ here)
+    bench, energy, voltage = _run([-50.0] * 30)
+    q = bench.state[3]
+    assert q == pytest.approx(CONFIG.rated_charge(C_P0), rel=1e-3)
+    assert q <= CONFIG.rated_charge(C_P0) * (1.0 + 1e-9)
+    assert energy[-1] < 0.6 * CONFIG.max_energy and voltage[-1] < 1800.0
+    assert bench.protection_events == 0
 
 
-def test_a_released_load_is_discharged_back_below_the_cut_off_and_stays_there():
-    bench, energy, voltage = _run([-50.0] * 30 + [0.0] * 30)  # released at 30 ms
-    after = slice(32, None)  # from 2 ms after the release on
-    # without the protection: 42 mJ and 3.56 kV to the end of the run
-    assert energy[after].max() <= ENERGY_MAX
-    assert voltage[after].max() <= VOLTAGE_MAX
-    # The release itself is faster than the converter: the strain settles within ~1 ms while
-    # the protection takes ~7 W out of C_p at 10 A, so the first ms overshoots (measured
-    # 33.4 mJ / 3.09 kV at the block ends, 34.3 mJ / 3.09 kV sample by sample).
-    assert energy.max() < 35.0e-3 and voltage.max() < 3150.0
-    assert bench.protection_events >= 1
-    assert bench.protection_energy > 5.0e-3  # it took the overshoot back out
+@pytest.mark.parametrize('force', [-50.0, -150.0, -300.0])
+def test_a_compressive_load_released_at_once_stays_within_the_rating(force):
+    # issue 23: before the rated envelope -50 N released at once from the cut-off peaked at
+    # 34 mJ / 3.09 kV with the protection (42 mJ / 3.56 kV without); now the released stack
+    # holds at most the rated charge on C_p0 and the Maxwell pressure keeps C_p above C_p0
+    bench, energy, voltage = _run([force] * 40 + [0.0] * 20, block=1)  # every sample judged
+    assert energy.max() <= CONFIG.max_energy  # measured 25.1 (-50 N), 24.8, 24.7 mJ
+    assert voltage.max() <= CUT_OFF_VOLTAGE  # 2.79, 2.76, 2.74 kV
+    assert bench.protection_events == 0  # nothing to protect: the cut-off is never passed
+    assert energy[-1] == pytest.approx(energy.max(), rel=0.02)  # POWER +1: held near it
 
 
 @pytest.mark.parametrize('force', [-50.0, -150.0])
@@ -75,10 +81,21 @@ def test_a_load_released_within_the_converters_power_never_crosses_the_cut_off(f
     # the load released in 20 equal steps over 20 ms (every sample judged)
     ramp = [force * (1.0 - k / 20.0) for k in range(1, 21)]
     bench, energy, voltage = _run([force] * 30 + ramp + [0.0] * 10, block=1)
-    assert energy.max() <= ENERGY_MAX  # measured 27.07 (-50 N), 27.21 mJ (-150 N)
-    assert voltage.max() <= VOLTAGE_MAX
-    assert bench.protection_events >= 1
-    assert energy[-1] == pytest.approx(CONFIG.max_energy, abs=1.5e-3)  # POWER +1: near it
+    assert energy.max() <= CONFIG.max_energy  # measured 25.06 (-50 N), 24.71 mJ (-150 N)
+    assert voltage.max() <= CUT_OFF_VOLTAGE
+    assert bench.protection_events == 0
+
+
+def test_a_rising_tensile_load_is_discharged_back_below_the_cut_off():
+    # The protection still acts beyond the cut-off: at the cut-off voltage under 10 N of
+    # tension (C_p < C_p0), more tension (40 N) lowers C_p further and raises v_p at constant
+    # charge with the converter idle.
+    bench, energy, voltage = _run([10.0] * 30 + [40.0] * 30)
+    after = slice(35, None)  # from 5 ms after the step on
+    assert voltage[:30].max() <= VOLTAGE_MAX
+    assert voltage.max() > 3100.0  # the step passes the cut-off voltage ...
+    assert bench.protection_events >= 1 and bench.protection_energy > 5.0e-3
+    assert voltage[after].max() <= VOLTAGE_MAX  # ... and the protection brings it back
 
 
 def test_a_tensile_load_is_held_at_the_cut_off_voltage():
@@ -96,7 +113,7 @@ def test_a_tensile_load_is_held_at_the_cut_off_voltage():
 ])
 def test_beyond_the_cut_off_it_discharges_whatever_the_command(command):
     mode, power, voltage, peak = command
-    converter = FlybackConverter(CONFIG, R_S)
+    converter = FlybackConverter(CONFIG, R_S, C_P0)
     c_p = 6.0e-9
     q = c_p * 3200.0  # 30.7 mJ: beyond both 27 mJ and 3 kV
     dq = converter.sample(DT, q, c_p, mode, power, voltage, peak)
@@ -117,7 +134,7 @@ def test_beyond_the_cut_off_it_discharges_whatever_the_command(command):
 
 
 def test_a_charging_packet_in_progress_is_cut_when_the_cut_off_falls_below_the_charge():
-    converter = FlybackConverter(CONFIG, R_S)
+    converter = FlybackConverter(CONFIG, R_S, C_P0)
     q = 6.0e-9 * 2900.0
     q += converter.sample(DT, q, 6.0e-9, MODE_POWER, 1, 0.0, 8.0)
     assert converter.busy  # a charging packet runs on into the next sample

@@ -57,7 +57,7 @@ class ReferenceBench:
             q0 = float(capacitance(eps0, cfg.stack)) * cfg.initial_voltage
             self.stack = StackIntegrator(cfg.stack, self.dt, substeps=substeps,
                                          state=np.array([eps0, 0.0, 0.0, q0]))
-        self.converter = FlybackConverter(cfg.flyback, cfg.stack.r_s)
+        self.converter = FlybackConverter(cfg.flyback, cfg.stack.r_s, cfg.stack.c_p0)
         signal_seed, sensor_seed = np.random.SeedSequence(cfg.seed).spawn(2)
         self.signal_rng = np.random.default_rng(signal_seed)
         self.sensor_rng = np.random.default_rng(sensor_seed)
@@ -140,13 +140,13 @@ def test_the_kernel_gives_the_samples_of_the_readable_models(mechanics, block):
 
 
 def test_the_protection_and_the_counters_follow_the_readable_converter():
-    # a compressive load released from the cut-off (test_overvoltage_protection) in
-    # VOLTAGE mode: packets, the hysteresis, the cut-off and the protection all act
+    # a tensile load rising from 10 to 40 N at the cut-off voltage (test_overvoltage_protection)
+    # in VOLTAGE mode: packets, the hysteresis, the cut-off and the protection all act
     config = StackFlybackBenchConfig(seed=2)
     bench, reference = StackFlybackBench(config), ReferenceBench(config)
     command = Command(mode=MODE_VOLTAGE, voltage=2990.0)
     for k in range(120):
-        load = -50.0 if k < 60 else 0.0
+        load = 10.0 if k < 60 else 40.0
         out = bench.simulate_block(command, 20, load)
         v_ref, i_ref, truth_ref = reference.simulate_block(command, 20, load)
         np.testing.assert_allclose(out.voltage, v_ref, rtol=RTOL, atol=0.0)
@@ -157,6 +157,43 @@ def test_the_protection_and_the_counters_follow_the_readable_converter():
     assert bench.packets == converter.packets
     assert bench.protection_energy == pytest.approx(converter.protection_energy, rel=RTOL)
     np.testing.assert_allclose(bench.state, reference.stack.state, rtol=RTOL, atol=0.0)
+
+
+@pytest.mark.parametrize('block', [1, 20])
+def test_the_rated_envelope_follows_the_readable_converter(block):
+    # issue 23: charged under -150 N (C_p 1.6 C_p0) to the rated charge, then released at
+    # once, in POWER +1 at 8 A: the readable converter, the compiled kernel and its py_func
+    # stop at the same rated charge and give the same samples (the compiled and py_func to
+    # the bit)
+    config = StackFlybackBenchConfig(seed=4)
+    reference = ReferenceBench(config)
+    benches = [StackFlybackBench(config, compiled=False)]
+    if jit.AVAILABLE:
+        benches.append(StackFlybackBench(config, compiled=True))
+    command = Command(mode=MODE_POWER, power=1, peak_current=8.0)
+    rated = config.flyback.rated_charge(config.stack.c_p0)
+    charges, energies = [], []
+    for k in range(1600 // block):
+        load = -150.0 if k * block < 1000 else 0.0
+        outs = [b.simulate_block(command, block, load) for b in benches]
+        v_ref, i_ref, truth_ref = reference.simulate_block(command, block, load)
+        for out in outs:
+            np.testing.assert_allclose(out.voltage, v_ref, rtol=RTOL, atol=0.0)
+            np.testing.assert_allclose(out.current, i_ref, rtol=RTOL, atol=0.0)
+            truth = [getattr(out.truth, name) for name in TRUTH_FIELDS]
+            np.testing.assert_allclose(truth, truth_ref, rtol=RTOL, atol=0.0)
+        for a in outs[1:]:
+            np.testing.assert_array_equal(a.voltage, outs[0].voltage)
+            np.testing.assert_array_equal(a.current, outs[0].current)
+        charges.append(truth_ref[4])
+        energies.append(truth_ref[5])
+    assert max(charges) <= rated * (1.0 + 1e-9)
+    assert charges[1000 // block - 1] == pytest.approx(rated, rel=1e-3)  # it got there
+    assert max(energies) <= config.flyback.max_energy  # released: 24.8 mJ at most
+    assert reference.converter.protection_events == 0
+    for b in benches:
+        assert b.packets == reference.converter.packets
+        np.testing.assert_allclose(b.state, reference.stack.state, rtol=RTOL, atol=0.0)
 
 
 @pytest.mark.parametrize('compiled', [False, True] if jit.AVAILABLE else [False])
