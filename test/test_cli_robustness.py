@@ -159,6 +159,8 @@ DE_RUN_BAD = [
     (['--topics', 'a b'], "topics: Invalid topic name 'a b'"),
     (['--params-file', 'bench:{files}/binary.yaml'], 'not a text (YAML) file'),
     (['--params-file', 'bench:{files}/garbage.yaml'], 'params file'),
+    # issue 23: read until memory ran out; now bounded
+    (['--params-file', 'bench:/dev/zero'], 'larger than 1 MiB, not read'),
 ]
 
 

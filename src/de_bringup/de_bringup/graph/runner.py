@@ -893,9 +893,19 @@ def node_fqn(node: str, namespace: str = '') -> str:
     return f'/{namespace}/{node}' if namespace else f'/{node}'
 
 
+# The largest parameter file read, bytes: ours are a few kB (a calibration, a load profile);
+# without a bound /dev/zero was read until memory ran out, and 2 M list elements took 105 s.
+PARAMS_FILE_MAX = 1 << 20
+
+
 def _read_yaml(path: Path):
     try:
-        return yaml.safe_load(path.read_text()) or {}
+        with open(path, 'rb') as stream:
+            data = stream.read(PARAMS_FILE_MAX + 1)
+        if len(data) > PARAMS_FILE_MAX:
+            raise RunError(f'params file {path}: larger than {PARAMS_FILE_MAX >> 20} MiB, not '
+                           'read (a parameter file is a few kB)')
+        return yaml.safe_load(data.decode()) or {}
     except (OSError, yaml.YAMLError) as err:
         reason = f'{err.strerror} ' if isinstance(err, OSError) and err.strerror else str(err)
         raise RunError(f'params file {path}: {" ".join(reason.split())}') from None
