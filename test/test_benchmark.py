@@ -161,3 +161,19 @@ def test_callback_cpu_is_counted_for_the_node_whose_callback_ran(namespace):
         executor.shutdown()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+@pytest.mark.parametrize('where, match', [
+    ('/proc/de_benchmark.json', 'cannot write there'),  # a read-only mount
+    ('{tmp}/missing/bench.json', 'does not exist'),
+    ('{tmp}', 'a directory'),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_measuring(tmp_path, capsys, where,
+                                                                      match):
+    # issue 23: the whole run was measured, then the write traced back
+    status = benchmark.main(['--quick', '--only', 'cores', '--json',
+                             where.replace('{tmp}', str(tmp_path))])
+    out = capsys.readouterr()
+    assert status == 1
+    assert out.err.startswith('de_benchmark: error: --json ') and match in out.err
+    assert '(1/1) cores' not in out.out  # nothing was measured

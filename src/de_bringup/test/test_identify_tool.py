@@ -57,3 +57,31 @@ def test_the_diagnostics_print_the_numbers_the_readme_quotes(capsys):
     out = capsys.readouterr().out
     assert 'estimate-age floor at 0.1 Hz: 0.800 %' in out  # README: 0.80 %
     assert "today's tube 0.218 s" in out and 'identified tube 3.530 s' in out  # 0.22 / 3.5 s
+
+
+@pytest.mark.parametrize('content, match', [
+    (None, 'does not exist'),
+    ('not json {', 'Expecting value'),
+    ('{"fit": 1}', "no 'parameters'"),
+    ('{"parameters": {"no_such_field": 1.0}}', 'mapping of TubeConfig fields'),
+])
+def test_the_diagnostics_refuse_a_bad_identification_in_one_line(tmp_path, capsys, content,
+                                                                 match):
+    # issue 23: garbage gave a JSONDecodeError traceback, a missing file exited 0
+    from de_bringup.tools.de_tube_diagnostics import main as diagnostics_main
+
+    path = tmp_path / 'identification.json'
+    if content is not None:
+        path.write_text(content)
+    assert diagnostics_main(['--identification', str(path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith(f'de_tube_diagnostics: error: --identification {path}')
+    assert match in err and len(err.splitlines()) == 1
+
+
+def test_the_diagnostics_say_what_a_directory_or_a_device_is(tmp_path, capsys):
+    from de_bringup.tools.de_tube_diagnostics import main as diagnostics_main
+
+    for path in (tmp_path, '/dev/zero'):
+        assert diagnostics_main(['--identification', str(path)]) == 1
+        assert 'is not a regular file' in capsys.readouterr().err

@@ -1,14 +1,18 @@
 """
 What the command-line tools share: the one-line failure, outputs not overwritten without
-``--force``, progress lines, the command as run, and the JSON they write.
+``--force`` and checked writable before the work, progress lines, the command as run, and the
+JSON they write.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+import errno
 import json
+import os
 from pathlib import Path
 import sys
+import tempfile
 from typing import Callable
 
 
@@ -28,6 +32,30 @@ def refuse_existing(paths: Iterable[Path | None], force: bool) -> None:
     for path in paths:
         if path is not None and path.exists() and not force:
             raise FileExistsError(f'{path} exists (use --force to overwrite)')
+
+
+def check_writable(path: Path | None) -> None:
+    """
+    Refuse an output that cannot be written, before the work that makes it (a benchmark ran
+    for minutes, then traced back on a read-only ``--json``).
+
+    :param path: the output file (None: not asked for).
+    :raises OSError: ``PATH: a directory`` or ``PATH: cannot write into DIR (...)``.
+    """
+    if path is None:
+        return
+    if path.is_dir():
+        raise IsADirectoryError(f'{path}: a directory, not a file to write')
+    folder = path.parent if str(path.parent) else Path('.')
+    if not folder.is_dir():
+        raise FileNotFoundError(f'{path}: its folder {folder} does not exist')
+    try:  # a file made and removed there: what a read-only mount or /proc refuses, even root
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+        if path.exists() and not os.access(path, os.W_OK):
+            raise PermissionError(errno.EACCES, 'no permission to write the file')
+    except OSError as err:
+        raise PermissionError(f'{path}: cannot write there ({err.strerror or err})') from None
 
 
 def progress(quiet: bool) -> Callable[[str], None]:

@@ -121,6 +121,7 @@ from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.benchmark.soak import measure_soak
 from de_bringup.benchmark.startup import measure_startup
 from de_bringup.graph.runner import RunError
+from de_bringup.tools.cli import check_writable
 from de_bringup.tools.cli import command_line
 from de_bringup.tools.cli import fail
 from de_bringup.tools.cli import write_json
@@ -182,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
     names = args.only or list(MEASUREMENTS)
+    try:
+        check_writable(args.json)  # before minutes of measuring, not after
+    except OSError as err:
+        return fail('de_benchmark', f'--json {err}')
 
     def log(text: str) -> None:
         print(f'[de_benchmark] {text}', flush=True)
@@ -208,7 +213,10 @@ def _main(args: argparse.Namespace, argv: list[str] | None) -> int:
             'quick': args.quick, 'machine': machine(),
             'rows': [dataclasses.asdict(r) for r in rows],
         }
-        write_json(args.json, document)
+        try:
+            write_json(args.json, document)
+        except OSError as err:
+            return fail('de_benchmark', f'--json {args.json}: {err.strerror or err}')
     return 0
 
 

@@ -29,6 +29,7 @@ from de_bringup.replica.tube_loop import LoopSpec
 from de_bringup.replica.tube_loop import run_loop
 from de_bringup.replica.tube_loop import SAMPLE_RATE
 from de_bringup.replica.tube_tune import CALIBRATION_DRIVE
+from de_bringup.tools.cli import fail
 from de_controllers.waveforms import PeriodicWaveform
 from de_hw_sim.tube import TubeConfig
 from de_self_sensing.dynamic_sensing_model import fit_dynamic_model
@@ -73,18 +74,50 @@ def main(argv: list[str] | None = None) -> int:
                         default=Path('docs/tube_identification.json'),
                         help='de_identify --json result for the step of the fitted bench')
     args = parser.parse_args(argv)
+    try:
+        fitted = identified_parameters(args.identification, parser.get_default('identification'))
+    except ValueError as err:
+        return fail('de_tube_diagnostics', err)
     print(f'estimate-age floor at 0.1 Hz: {age_floor():.3f} % of the range')
     taus, errors = three_time_constants()
     print('three time constants ' + ', '.join(f'{t:.3g}' for t in taus) + ' s: Table II '
           + ', '.join(f'{f:g} Hz {e:.3f} %' for f, e in errors.items()))
     print(f'1.5 kV step to 63 %: today\'s tube {step_time(TubeConfig()):.3f} s', end='')
-    if args.identification.is_file():
-        fitted = json.loads(args.identification.read_text())['parameters']
+    if fitted is not None:
         tube = dataclasses.replace(TubeConfig(), **fitted)
         print(f', identified tube {step_time(tube):.3f} s')
     else:
         print(f' ({args.identification} not found: no identified tube)')
     return 0
+
+
+def identified_parameters(path: Path, default: Path) -> dict | None:
+    """
+    The tube parameters of a ``de_identify --json`` file; None when the default file is
+    absent (a checkout without one).
+
+    :raises ValueError: one line: a path given that is missing, not a regular file, larger
+        than 1 MiB, not JSON, or without a ``parameters`` mapping of TubeConfig's fields.
+    """
+    if not path.exists() and path == default:
+        return None
+    if not path.is_file():
+        what = 'does not exist' if not path.exists() else 'is not a regular file'
+        raise ValueError(f'--identification {path} {what}')
+    try:
+        with open(path, 'rb') as stream:
+            text = stream.read((1 << 20) + 1)
+        if len(text) > 1 << 20:
+            raise ValueError('larger than 1 MiB')
+        fitted = json.loads(text)['parameters']
+        fields = {f.name for f in dataclasses.fields(TubeConfig)}
+        if not (isinstance(fitted, dict) and set(fitted) <= fields):
+            raise ValueError(f'parameters must be a mapping of TubeConfig fields, got '
+                             f'{str(fitted)[:60]}')
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        reason = f'no {err}' if isinstance(err, KeyError) else str(err).splitlines()[0]
+        raise ValueError(f'--identification {path}: {reason}') from None
+    return fitted
 
 
 if __name__ == '__main__':
