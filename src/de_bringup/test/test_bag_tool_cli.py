@@ -18,6 +18,7 @@ DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de
 @pytest.fixture(scope='module')
 def bag(tmp_path_factory):
     path = tmp_path_factory.mktemp('bags') / 'truth'
+    path.with_suffix('.png').write_bytes(b'')  # an output that exists already
     writer = BagWriter(path, 'sqlite3', make_typestore())
     writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
     for k in range(10):
@@ -59,10 +60,17 @@ def test_plot_writes_a_png(bag, tmp_path):
     (('info', '/nonexistent/bag'), 'no such bag'),
     (('csv', '{bag}', 'nope', 'x'), 'no topic /nope'),
     (('csv', '{bag}', 'truth', 'nofield'), "no field 'nofield'"),
-    (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml'), 'exists already'),
+    (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}.png'), 'exists already'),
+    # issue 23: no output over or into the bag it is read from, --force or not
+    (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml'), 'lies in the bag'),
+    (('csv', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml', '--force'),
+     'lies in the bag'),
+    (('csv', '{bag}', 'truth', 'strain', '-o', '{bag}/../truth/new.csv'), 'lies in the bag'),
 ])
 def test_bad_input_gives_one_line_and_status_1(bag, args, message):
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
     out = de_bag(*(a.format(bag=bag) for a in args))
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before  # the bag untouched
     assert out.returncode == 1
     assert message in out.stderr
     assert 'Traceback' not in out.stderr and len(out.stderr.strip().splitlines()) == 1

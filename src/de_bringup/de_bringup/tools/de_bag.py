@@ -39,8 +39,17 @@ from de_bringup.bag.storage import recover_bag
 from de_bringup.tools.cli import fail
 
 
-def _fresh(path: Path, force: bool) -> Path:
-    """An output file to write: refused if it exists (without ``force``) or is a directory."""
+def _fresh(path: Path, force: bool, source: Path | None = None) -> Path:
+    """
+    An output file to write: refused if it exists (without ``force``), is a directory, or
+    lies in the bag ``source`` it is made from (no tool writes over or into its input: a csv
+    ``-o`` onto the bag's .mcap with --force destroyed the recording, issue 23).
+    """
+    if source is not None:
+        bag, out = Path(source).resolve(), path.resolve()
+        if out == bag or bag in out.parents:
+            raise BagError(f'{path} lies in the bag {source} it is made from: write it '
+                           'elsewhere (no output goes over or into its input)')
     if path.is_dir():
         raise BagError(f'{path} is a directory: give the output file')
     if path.exists() and not force:
@@ -168,7 +177,7 @@ def cmd_csv(args: argparse.Namespace) -> int:
     if args.output is None:
         _write_csv(sys.stdout, columns, rows)
     else:
-        path = _fresh(args.output, args.force)
+        path = _fresh(args.output, args.force, args.bag)
         try:
             with open(path, 'w', newline='') as out:
                 _write_csv(out, columns, rows)
@@ -219,7 +228,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     if not data.bag_time:
         print(f'de_bag: note: {args.bag}: the stamps are not in the time base of the bag\'s '
               'receive times: time is counted from the first plotted message', file=sys.stderr)
-    out = _fresh(args.output, args.force)
+    out = _fresh(args.output, args.force, args.bag)
     fig = draw_plot(data, Path(args.bag).resolve().name)
     try:
         save(fig, out, dpi=120)
