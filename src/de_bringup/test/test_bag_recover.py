@@ -280,3 +280,39 @@ def test_recover_help_says_what_it_does_and_does_not():
     for part in ('one bag directory', '_recovered', '-o', '--force', 'never changed',
                  'complete and readable', 'exit status 1'):
         assert part in text, part
+
+
+@pytest.fixture
+def read_only_disk(tmp_path):
+    """A small tmpfs of the test's own, to be remounted read-only (root only)."""
+    if os.geteuid() != 0:
+        pytest.skip('mounting a tmpfs needs root (CI runs as root)')
+    where = tmp_path / 'ro'
+    where.mkdir()
+    done = subprocess.run(['mount', '-t', 'tmpfs', '-o', 'size=4m', 'tmpfs', str(where)],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.skip(f'cannot mount a tmpfs: {done.stderr.strip() or done.returncode}')
+    try:
+        yield where
+    finally:
+        subprocess.run(['umount', '-l', str(where)], check=False)
+
+
+def test_a_read_only_output_place_is_one_line_and_nothing_changes(tmp_path, read_only_disk):
+    # issue 23: a traceback from mkdtemp, both with -o on a read-only mount and for the
+    # default BAG_recovered beside a bag on one
+    torn = write_bag(read_only_disk / 'torn', blocks=20)
+    (torn / 'metadata.yaml').unlink()  # killed before its metadata: recover would write
+    subprocess.run(['mount', '-o', 'remount,ro', str(read_only_disk)], check=True)
+    before = tree(read_only_disk)
+    for args in ((), ('-o', read_only_disk / 'elsewhere')):
+        out = de_bag('recover', torn, *args)
+        assert out.returncode == 1
+        assert 'cannot write the recovered bag there (Read-only file system)' in out.stderr
+        assert 'Traceback' not in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert tree(read_only_disk) == before
+    # elsewhere, the same bag is recovered
+    out = de_bag('recover', torn, '-o', tmp_path / 'recovered')
+    assert out.returncode == 0, out.stderr
+    assert len(indices(tmp_path / 'recovered')) == 20 * 4

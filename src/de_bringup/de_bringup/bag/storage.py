@@ -1458,8 +1458,12 @@ def recover_bag(path: Path | str, output: Path | str | None = None,
         meta = entry.get('topic_metadata', {})
         if meta.get('type_description_hash'):
             digests[(meta.get('name'), meta.get('type'))] = meta['type_description_hash']
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f'.{out.name}.recovering-', dir=out.parent))
+    try:  # a read-only mount (also the default BAG_recovered beside a bag on one), /proc
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staging = Path(tempfile.mkdtemp(prefix=f'.{out.name}.recovering-', dir=out.parent))
+    except OSError as err:
+        raise BagError(f'{out}: cannot write the recovered bag there ({err.strerror or err}); '
+                       'give another place with -o') from None
     sink = _BagSink(staging / out.name, storage, digests)
     try:
         written = _scan_bag(bag, sources, sink)
