@@ -18,6 +18,7 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import time
 
 from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import BenchTruth
@@ -31,6 +32,7 @@ from de_bringup.analysis.series import read_series
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
+from de_node_common.stamps import stamp_ns
 
 pytestmark = pytest.mark.ros
 
@@ -76,23 +78,30 @@ def test_killed_controller_body(ros_context, namespace, spin_until, tmp_path):
     child = subprocess.Popen(
         [executable('de_controllers', 'constant_command'), '--ros-args', '-r',
          f'__ns:={namespace}', '-p', 'voltage:=1000.0'], env=os.environ.copy())
+    period_ns = round(32 / 1024 * 1e9)  # the tube bench's block
+
+    def keeping_up():
+        # running at 1 kV (v_p reaches the command within a block or two) and in real time:
+        # the newest truth's last sample lies within two blocks of now (a starting bench on a
+        # busy host was 23 blocks behind and caught up in bursts: blocks of its past then
+        # arrived after the kill and were counted as after it)
+        return (len(truth) > 20 and truth[-1].voltage_p > 990.0
+                and time.time_ns() - stamp_ns(truth[-1].header.stamp) < 2 * period_ns)
+
     try:
-        # Running at 1 kV (the tube's v_p reaches the command within a block or two).
-        assert spin_until(executor, lambda: len(truth) > 20 and truth[-1].voltage_p > 990.0,
-                          timeout=30.0)
+        assert spin_until(executor, keeping_up, timeout=30.0)
+        t_kill = time.time_ns()  # the bench's stamps: system time of each block's last sample
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=10)
-        at_kill = len(truth)
-        # 16 blocks after the kill: at most 3 of them before 0 V (first_zero <= 3), so >= 13
-        # at 0 V here and >= 11 in the recording, which may lack the last two (checked below);
-        # 11 blocks could leave fewer than the 10 asserted (seen: 9)
-        assert spin_until(executor, lambda: len(truth) > at_kill + 15, timeout=10.0)
-        v_p = np.array([m.voltage_p for m in truth[at_kill:]])
-        first_zero = int(np.argmax(np.abs(v_p) < 5.0))
-        assert abs(v_p[first_zero]) < 5.0
-        # the block in flight at the kill, then at most two more at 1 kV
-        assert first_zero <= 3, v_p[:6]
-        assert np.all(np.abs(v_p[first_zero:]) < 5.0)  # and it stays at 0 V
+        # What the tube saw after the kill, by the bench's sample clock: the block in flight,
+        # then at most two more at 1 kV (the watchdog: 1.5 blocks of silence); every block
+        # ending 4 blocks after the kill or later at 0 V, 16 of them here (>= 11 of those in
+        # the recording, which may lack the last two: checked below)
+        late = t_kill + 4 * period_ns
+        assert spin_until(executor, lambda: stamp_ns(truth[-1].header.stamp)
+                          >= late + 15 * period_ns, timeout=10.0)
+        v_p = np.array([m.voltage_p for m in truth if stamp_ns(m.header.stamp) >= late])
+        assert v_p.size >= 16 and np.all(np.abs(v_p) < 5.0), v_p[:6]
         assert bench.watchdog_trips >= 1  # (a slow child start-up may trip it once more)
         n_truth = len(truth)
     finally:
