@@ -5,6 +5,7 @@ or nothing left running, never a traceback.
 Every executable is run as a user runs it, from its installed path, in its own process.
 """
 
+import json
 import os
 from pathlib import Path
 import signal
@@ -252,3 +253,28 @@ def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
         for pid in pids:  # only the runner's children, by their pid
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.parametrize('scenario', ['stack_fig8_3pc_ekf', 'tube_closed_eq12'])
+def test_ctrl_c_early_in_a_scenario_keeps_the_partial_bag_unjudged_and_exits_130(
+        tmp_path, scenario):
+    # issue 23: Ctrl-C 1.2-2.2 s into a scenario evaluated the partial bag: a traceback and
+    # exit 1. (tube_closed_eq12 runs its calibration first: interrupted in that one.)
+    log = tmp_path / 'scenario.log'
+    bag = tmp_path / 'bag'
+    proc = _start([executable('de_bringup', 'de_scenario'), scenario, '--bag', str(bag)], log,
+                  env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+    try:
+        assert _wait_for_line(proc, log, 'bench released', timeout=60.0) is not None, \
+            Path(log).read_text()[-2000:]
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130, Path(log).read_text()[-2000:]
+    finally:
+        _stop(proc)
+    text = Path(log).read_text()
+    assert 'Traceback' not in text
+    assert 'interrupted at ' in text and 'its partial bag is kept, not evaluated' in text
+    judged = bag if scenario.startswith('stack') else Path(f'{bag}_calibration')
+    document = json.loads((judged / 'result.json').read_text())
+    assert document['interrupted'] is True and document['metrics'] == {}
+    assert (judged / 'metadata.yaml').is_file()  # the bag itself is complete

@@ -85,17 +85,24 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
         if calibration is None:
             cal_bag = Path(f'{bag}_calibration')
             log(f'{scenario.name}: calibrating first ({scenario.calibration} into {cal_bag})')
-            cal_result, _ = run_scenario(get_scenario(scenario.calibration), bag=cal_bag,
-                                         storage=storage,
-                                         separate_processes=separate_processes, log=log)
+            cal_result, cal_document = run_scenario(
+                get_scenario(scenario.calibration), bag=cal_bag, storage=storage,
+                separate_processes=separate_processes, log=log)
             if cal_result.interrupted:
-                raise RunError('interrupted during the calibration run')
+                return cal_result, cal_document  # (its partial bag kept, not judged)
             calibration = cal_bag / 'calibration.yaml'
         if not calibration.is_file():
             raise RunError(f'calibration file {calibration} does not exist')
         nodes = calibrated_nodes(scenario, calibration)
     result = run(RunSpec(nodes=nodes, duration=scenario.duration, bag=bag,
                          storage=storage, separate_processes=separate_processes), log=log)
+    if result.interrupted:
+        # A partial run (Ctrl-C) is kept, not judged: the paper's numbers are for the whole
+        # run, and a stack run cut at 1.6 s traced back in its evaluation (issue 23).
+        document = {'scenario': scenario.name, 'metrics': {}, 'paper': scenario.paper,
+                    'checks': {}, 'interrupted': True, 'sim_time': result.sim_time}
+        (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')
+        return result, document
     metrics = scenario.evaluate(bag)
     metrics['real_time_factor'] = result.real_time_factor
     checks = {c.metric: c.passes(metrics.get(c.metric, math.nan)) for c in scenario.checks}
@@ -171,10 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         except RunError as err:
             print(f'de_scenario: error: {name}: {err}', file=sys.stderr)
             return 1
+        if result.interrupted:
+            print(f'de_scenario: {document["scenario"]}: interrupted at {result.sim_time:g} s '
+                  'sim: its partial bag is kept, not evaluated', file=sys.stderr)
+            return 130
         print(format_table(scenario, document))
         print(f'bag, result.json and plots: {bag}')
-        if result.interrupted:
-            return 130
         if not all(document['checks'].values()):
             status = 1
     return status
