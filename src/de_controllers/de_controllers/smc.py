@@ -49,6 +49,15 @@ Where the paper is silent or ambiguous, and what is chosen here:
 * Output limitation (stack Fig. 4): at or above ``energy_max`` the controller never charges
   (a charge command becomes off; discharge stays allowed), and the setpoint is clipped to
   ``[0, energy_max]``. Default 20 mJ (2.5 kV, the converter's limit, is 18.75 mJ at 6 nF).
+* Rated envelope (issue 23, the converter's own in :mod:`de_hw_sim.flyback`): the same limit
+  holds for the stack released of its load. A compressed stack (``C_p > C_p0``) holds more
+  charge at a given energy, and at constant charge its energy rises as it relaxes towards
+  ``C_p0``; so the controller also never commands a charging packet that would take the
+  estimated charge past ``sqrt(2 C_p0 energy_max)``, i.e. the released energy
+  ``q^2 / (2 C_p0) = U C_p(eps) / C_p0 = U / (1 - eps)^kappa`` (stack Eq. 7, the estimated
+  strain) after one more packet, ``(U + Delta U_max(I)) / (1 - eps)^kappa``, past
+  ``energy_max``. Under compression the controller therefore stops below ``energy_max``
+  (a setpoint above that is not reached); at eps <= 0 it stops one packet below it.
 * ``S = 0`` exactly gives ``power = 0`` in the two-point law (sgn(0) = 0).
 """
 
@@ -127,7 +136,8 @@ class SmcConfig:
     :param hysteresis_increments: delta_S in units of Delta U_max, > 0 (Table 1: 4).
     :param adapt_low: |S| at and below which I_min is used, J, >= 0.
     :param adapt_high: |S| at and above which I_max is used, J, > adapt_low.
-    :param energy_max: U_c,diel,max, J, > 0: no charging at or above it.
+    :param energy_max: U_c,diel,max, J, > 0: no charging at or above it, nor a charging
+        packet that would take the released energy (the charge on C_p0) past it.
     :param switching_rate: sign of dS/dt in stack Eq. 39: ``'applied_power'`` or
         ``'difference'`` (see the module docstring).
     """
@@ -229,6 +239,17 @@ class SlidingModeController:
         """
         return 0.5 * self.config.magnetizing_inductance * peak_current * peak_current
 
+    def released_energy(self, energy: float, strain: float) -> float:
+        """
+        The energy the same charge holds on the released stack, q^2 / (2 C_p0), J.
+
+        ``U C_p(eps) / C_p0 = U / (1 - eps)^kappa`` (stack Eq. 7).
+
+        :param energy: field energy U_c,diel at the strain, J.
+        :param strain: strain, < 1.
+        """
+        return energy / (1.0 - strain) ** self.params.kappa
+
     def switching_function(self, energy_error: float, strain: float = 0.0,
                            strain_rate: float = 0.0, maxwell_strain: float = 0.0) -> float:
         """
@@ -298,8 +319,9 @@ class SlidingModeController:
         else:
             threshold = cfg.hysteresis_increments * self.energy_increment(current)
             power = self._three_point(s, s_rate, threshold)
-        if power > 0 and energy >= cfg.energy_max:
-            power = 0  # output limitation (stack Fig. 4)
+        if power > 0 and (energy >= cfg.energy_max or self.released_energy(
+                energy + self.energy_increment(current), strain) > cfg.energy_max):
+            power = 0  # output limitation (stack Fig. 4) and the rated envelope (issue 23)
         self.last_power = power
         self.last_s = s
         self.last_s_rate = s_rate
