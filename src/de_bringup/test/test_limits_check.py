@@ -3,8 +3,9 @@ limits_check: hardware limits and non-finite values, judged from a bag alone.
 
 Small bags written with rosbags (``de_bringup.bag.storage.BagWriter``) hold one bench run each;
 every case changes one thing in a clean run and expects exactly the violation it names (or
-none). Two graph runs (bench + constant_command + load_profile) judge the flyback's
-over-voltage protection on a load release end to end.
+none). Three graph runs (bench + constant_command + load_profile) judge the flyback's rated
+envelope on a load release (issue 23) and its over-voltage protection on a rising tensile load
+end to end.
 
 Bags that break a limit on purpose are written outside pytest's basetemp: the session's own
 check of every recorded bag (root ``conftest.py``) must not see them.
@@ -242,7 +243,8 @@ def test_the_limits_are_the_converters():
 RELEASE = 0.03  # s: the load goes from -50 N to 0 from here on
 
 
-def _release_run(bag: Path, step_times: list[float], step_values: list[float]) -> None:
+def _release_run(bag: Path, step_times: list[float], step_values: list[float],
+                 initial: float = -50.0) -> None:
     from de_bringup.graph.runner import NodeSpec
     from de_bringup.graph.runner import run
     from de_bringup.graph.runner import RunSpec
@@ -252,7 +254,7 @@ def _release_run(bag: Path, step_times: list[float], step_values: list[float]) -
                            'sample_rate': 20000.0, 'block_size': 20, 'seed': 0,
                            'lockstep_timeout': 5.0}),
         NodeSpec('constant_command', {'mode': 1, 'power': 1, 'peak_current': 8.0}),
-        NodeSpec('load_profile', {'initial': -50.0, 'step_times': step_times,
+        NodeSpec('load_profile', {'initial': initial, 'step_times': step_times,
                                   'step_values': step_values}))
     result = run(RunSpec(nodes=nodes, duration=0.06, bag=bag), log=lambda _: None)
     assert not result.interrupted and result.counts['/truth'] == 60
@@ -260,31 +262,42 @@ def _release_run(bag: Path, step_times: list[float], step_values: list[float]) -
 
 @pytest.mark.ros
 def test_a_load_released_over_20_ms_stays_within_the_limits(tmp_path):
-    # POWER +1 at 8 A under -50 N to the cut-off, the load released in 20 steps of 2.5 N, one
-    # per 1 ms block; without the protection: 41.8 mJ, 3.52 kV
+    # POWER +1 at 8 A under -50 N to the rated envelope (issue 23: the charge that holds 27 mJ
+    # on C_p0), the load released in 20 steps of 2.5 N, one per 1 ms block; before the
+    # envelope it charged to the 27 mJ cut-off (without the protection: 41.8 mJ, 3.52 kV)
     times = [RELEASE + 1e-3 * k for k in range(20)]
     values = [-50.0 * (1.0 - (k + 1) / 20.0) for k in range(20)]
     bag = tmp_path / 'release_ramp'
     _release_run(bag, times, values)
     assert lc.check_bag(bag) == []
-    truth = read_series(bag, 'truth', ['energy'])
-    assert truth['energy'][:30].max() == pytest.approx(27e-3, rel=1e-3)  # at the cut-off
+    truth = read_series(bag, 'truth', ['energy', 'charge'])
+    q_safe = math.sqrt(2.0 * lc.STACK_CAPACITANCE_0 * lc.STACK_ENERGY_MAX)
+    assert truth['charge'][:30].max() == pytest.approx(q_safe, rel=1e-3)  # at the envelope
+    assert truth['energy'][:30].max() < 0.65 * lc.STACK_ENERGY_MAX  # 16.2 mJ compressed
 
 
 @pytest.mark.ros
-def test_a_step_release_overshoots_for_two_ms_and_the_check_says_so(scratch):
-    # The issue's case: -50 N released at once from the cut-off. The stack relaxes within
-    # ~1 ms, faster than the converter's ~7 W at 10 A: the protection cannot stop the
-    # overshoot (measured 33.4 mJ / 3.09 kV at the block ends; 42.1 mJ / 3.54 kV to the end
-    # without it), it brings it back below the cut-off within 2 ms, and the check reports
-    # what crossed the limit.
+def test_a_step_release_stays_within_the_limits(scratch):
+    # Issue 11's case: -50 N released at once. Before the rated envelope (issue 23) it
+    # overshot from the cut-off (33.4 mJ / 3.09 kV at the block ends) and the check said so;
+    # now the released stack holds at most the rated charge on C_p0.
     bag = scratch / 'release_step'
     _release_run(bag, [RELEASE], [0.0])
-    found = lc.check_bag(bag)
-    assert len(found) == 2
-    assert 'field energy' in found[0] and 'voltage across C_p' in found[1]
+    assert lc.check_bag(bag) == []
     truth = read_series(bag, 'truth', ['energy', 'voltage_p'])
-    assert truth['energy'].max() < 35e-3
-    later = truth["t"] > RELEASE + 5e-3  # the load applies one block late
-    assert truth['energy'][later].max() <= lc.STACK_ENERGY_LIMIT
+    assert truth['energy'].max() <= lc.STACK_ENERGY_MAX
+
+
+@pytest.mark.ros
+def test_a_rising_tensile_load_overshoots_and_the_check_says_so(scratch):
+    # 10 N of tension (C_p < C_p0), charged to the 3 kV cut-off, then 40 N at once: C_p falls
+    # at constant charge faster than the protection's ~7 W at 10 A can follow, v_p passes the
+    # cut-off, the protection brings it back, and the check reports what crossed the limit.
+    bag = scratch / 'tension_step'
+    _release_run(bag, [RELEASE], [40.0], initial=10.0)
+    found = lc.check_bag(bag)
+    assert any('voltage across C_p' in f for f in found)
+    truth = read_series(bag, 'truth', ['energy', 'voltage_p'])
+    assert truth['voltage_p'].max() > lc.STACK_VOLTAGE_LIMIT
+    later = truth["t"] > RELEASE + 10e-3  # the load applies one block late
     assert truth['voltage_p'][later].max() <= lc.STACK_VOLTAGE_LIMIT
