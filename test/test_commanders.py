@@ -14,6 +14,7 @@ import subprocess
 from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import SampleBlock
+import numpy as np
 import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -198,6 +199,48 @@ def test_a_restarted_controller_is_accepted_again(ros_context, namespace, spin_u
         child.kill()
         child.wait(timeout=10)
         graph.close()
+
+
+def test_de_run_names_the_controller_it_composed_as_the_commander():
+    # issue 23: whoever published command first on the domain took the bench
+    from de_bringup.graph.runner import _node_parameters
+
+    for controller_name in ('pi_controller', 'smc_controller', 'constant_command'):
+        spec = RunSpec(nodes=(NodeSpec('bench'), NodeSpec(controller_name)), duration=1.0)
+        assert _node_parameters(spec, spec.nodes[0])['commander'] == controller_name
+    named = RunSpec(nodes=(NodeSpec('bench', {'commander': '/lab/ctl'}),
+                           NodeSpec('constant_command')), duration=1.0)
+    assert _node_parameters(named, named.nodes[0])['commander'] == '/lab/ctl'  # the user's
+    alone = RunSpec(nodes=(NodeSpec('bench'),), duration=1.0)  # a controller started by hand
+    assert 'commander' not in _node_parameters(alone, alone.nodes[0])
+
+
+def test_a_command_publisher_already_there_does_not_take_a_de_run_rig(namespace, tmp_path):
+    rogue = subprocess.Popen(
+        [executable('de_controllers', 'constant_command'), '--ros-args', '-r',
+         f'__ns:={namespace}', '-r', '__node:=rogue', '-p', 'voltage:=0.0'],
+        env=os.environ.copy(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in rogue.stderr:  # up: it answers every voltage block from now on
+            if 'answering every voltage block' in line:
+                break
+        done = subprocess.run(
+            [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
+             namespace, '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
+             '-p', 'bench:block_size=32', '-p', 'constant_command:voltage=800.0',
+             '--duration', '2', '--bag', str(tmp_path / 'bag')],
+            capture_output=True, text=True, timeout=120, env=os.environ.copy())
+    finally:
+        rogue.kill()
+        rogue.wait(timeout=10)
+    assert done.returncode == 0, done.stderr
+    assert 'the first node heard' not in done.stderr
+    from de_bringup.analysis.series import read_series
+
+    v_p = read_series(tmp_path / 'bag', f'{namespace}/truth', ['voltage_p'])['voltage_p']
+    # the composed controller's 800 V (776 V across the DE behind the amplifier's output
+    # resistance), not the rogue's 0 V
+    assert np.all(v_p[-32:] > 700.0), v_p[-32:]
 
 
 def test_de_run_refuses_a_node_given_twice():

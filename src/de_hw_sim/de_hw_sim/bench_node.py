@@ -476,10 +476,12 @@ class BenchNode(Node):
         if sender is None:
             return True  # no publisher identity here (said at start)
         if self._commander is None:
+            # a warning: whoever publishes command first on the domain takes the bench
+            # (de_run names its controller; a bench started alone has only this)
             self._commander = sender
-            self.get_logger().info(
-                f'commander: {sender}, the first node heard (parameter commander); commands '
-                'from any other node are ignored and counted')
+            self.get_logger().warning(
+                f'commander: {sender}, the first node heard (set parameter commander to name '
+                'it); commands from any other node are ignored and counted')
         if sender != self._commander:
             self.commands_ignored += 1
             self._warn_once(

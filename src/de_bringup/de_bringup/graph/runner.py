@@ -372,14 +372,23 @@ def _converting(cls: type) -> type:
                                         '__module__': cls.__module__, '__doc__': cls.__doc__})
 
 
+# The nodes that publish ``command``. The runner names the one it composed as the bench's
+# ``commander`` (issue 23: a command publisher already on the domain was heard first, became
+# the commander, and all 634 commands of the composed controller were ignored; exit 0).
+COMMANDING = frozenset({'pi_controller', 'smc_controller', 'constant_command'})
+
+
 def _node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
     """
-    A node's parameters; the bench's get the run's duration, lockstep or real time and the
-    start gate; in real time a ``setpoint_waveform`` runs on the system clock unless told.
+    A node's parameters; the bench's get the run's duration, lockstep or real time, the start
+    gate and, unless given, the composed controller as its commander; in real time a ``setpoint_waveform`` runs on the system clock unless told.
     """
     params = dict(node.parameters)
     if node.executable == 'bench':
         params.update(duration=float(spec.duration), hold_start=True, lockstep=spec.lockstep)
+        controllers = [n.executable for n in spec.nodes if n.executable in COMMANDING]
+        if len(controllers) == 1:  # the composed controller, not whoever is heard first
+            params.setdefault('commander', controllers[0])
     if node.executable == 'setpoint_waveform' and not spec.lockstep:
         params.setdefault('clock', 'system')
     return params
