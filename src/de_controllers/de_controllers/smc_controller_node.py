@@ -143,8 +143,8 @@ class SmcControllerNode(Node):
         self._last_arrival: int | None = None  # time.monotonic_ns of the last accepted estimate
         self._last_index = 0  # of the last accepted estimate
         self._timed_out = False
-        if self._timeout > 0.0:
-            self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog, clock=self._steady)
+        self._watchdog_timer = None
+        self._arm_watchdog()
 
         self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
         self._command = ActuatorCommand(mode=ActuatorCommand.POWER)
@@ -250,7 +250,19 @@ class SmcControllerNode(Node):
                 self._ff_strain.time_constant = p.value
             elif p.name == 'feedforward_time':
                 self._ff_load.time_constant = p.value
+            elif p.name == 'estimate_timeout':  # read once at start before (issue 23)
+                self._timeout = p.value
+                self._arm_watchdog()
         return SetParametersResult(successful=True)
+
+    def _arm_watchdog(self) -> None:
+        """The watchdog's timer for the present estimate_timeout (none for 0: never)."""
+        if self._watchdog_timer is not None:
+            self.destroy_timer(self._watchdog_timer)
+            self._watchdog_timer = None
+        if self._timeout > 0.0:
+            self._watchdog_timer = self.create_timer(min(self._timeout / 4.0, 0.25),
+                                                     self._watchdog, clock=self._steady)
 
     # -- setpoints -----------------------------------------------------------------------
     def _on_setpoint(self, msg: Setpoint) -> None:

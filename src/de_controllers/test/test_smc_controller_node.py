@@ -206,6 +206,25 @@ def test_watchdog_discharges_when_estimates_stop(rig, spin_until):
     assert r.got[-1].power == 1
 
 
+@pytest.mark.parametrize('at_start', [0.0, 30.0])
+def test_estimate_timeout_set_live_is_applied(rig, spin_until, at_start):
+    # issue 23: accepted live, but read once at start (0: no watchdog ever; 30 s: 30 s)
+    r = rig(estimate_timeout=at_start)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)
+    assert r.node.set_parameters([Parameter('estimate_timeout', value=0.2)])[0].successful
+    r.estimate(spin_until, 1.0e-3)
+    n = len(r.got)
+    assert spin_until(r.executor, lambda: len(r.got) == n + 1, timeout=2.0)
+    assert r.got[-1].power == -1 and r.node.status.counts['estimate_timeout'] == 1
+    # and 0 switches it off again
+    r.estimate(spin_until, 1.0e-3)
+    assert r.node.set_parameters([Parameter('estimate_timeout', value=0.0)])[0].successful
+    n = len(r.got)
+    spin_until(r.executor, lambda: False, timeout=0.6)
+    assert len(r.got) == n and r.node.status.counts['estimate_timeout'] == 1
+
+
 def test_an_estimate_stamped_far_ahead_is_refused_and_the_setpoints_keep_their_time(
         rig, spin_until):
     r = rig(law='two_point', adaptive=False)
