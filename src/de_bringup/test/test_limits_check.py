@@ -12,6 +12,7 @@ check of every recorded bag (root ``conftest.py``) must not see them.
 """
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 import tempfile
@@ -105,8 +106,11 @@ def rc_run(n=5) -> Run:
         strain=[])
 
 
-def write(path: Path, run: Run) -> Path:
+def write(path: Path, run: Run, bench: dict | None = None) -> Path:
+    """The bag of ``run``; ``bench``: the recorder's custom_data bench (parameters)."""
     writer = BagWriter(path, 'mcap', STORE)
+    if bench is not None:
+        writer.set_custom_data('bench', json.dumps(bench))
     for topic, name in TYPES.items():
         if getattr(run, topic[1:]):
             writer.add_topic(topic, f'de_interfaces/msg/{name}')
@@ -301,3 +305,56 @@ def test_a_rising_tensile_load_overshoots_and_the_check_says_so(scratch):
     assert truth['voltage_p'].max() > lc.STACK_VOLTAGE_LIMIT
     later = truth["t"] > RELEASE + 10e-3  # the load applies one block late
     assert truth['voltage_p'][later].max() <= lc.STACK_VOLTAGE_LIMIT
+
+
+# -- the bench's identity and ratings as recorded (issue 23) -------------------------------
+
+STACK_10K = {'transducer': 'stack', 'power_stage': 'flyback', 'sample_rate': 10000.0,
+             'rated_voltage': 3000.0, 'rated_energy': 0.027}
+
+
+def test_a_stack_bag_at_another_rate_is_judged_as_the_stack_it_records(scratch):
+    run = dataclasses.replace(stack_run(), rate=10000.0)
+    _set(run.truth, 2, energy=45e-3)
+    # guessed from the rate, it passed as a tube; recorded, it is the stack it was
+    assert lc.check_bag(write(scratch / 'guessed', run)) == []
+    found = lc.check_bag(write(scratch / 'recorded', run, STACK_10K))
+    assert len(found) == 1 and 'field energy 45.000 mJ beyond the cut-off 27 mJ' in found[0]
+
+
+def test_a_lowered_rating_is_the_limit(scratch):
+    run = stack_run()  # 12 mJ and 1990 V across C_p
+    lowered = {**STACK_10K, 'sample_rate': 20000.0, 'rated_energy': 0.01,
+               'rated_voltage': 1500.0}
+    found = lc.check_bag(write(scratch / 'lowered', run, lowered))
+    assert len(found) == 2, found
+    assert 'field energy 12.000 mJ beyond the cut-off 10 mJ' in found[0]
+    assert 'voltage across C_p 1990.0 V beyond 1500 V' in found[1]
+    tube = {'transducer': 'tube', 'power_stage': 'hva', 'sample_rate': 1024.0,
+            'rated_voltage': 800.0}  # the 1 kV command of tube_run beyond a lab's 800 V
+    found = lc.check_bag(write(scratch / 'tube', tube_run(), tube))
+    assert found == [f'{scratch / "tube"}: command 1000.0 .. 1000.0 V outside the '
+                     "actuator's 0-800 V"]
+
+
+def test_the_recorder_keeps_the_benchs_identity_and_ratings(tmp_path):
+    from de_bringup.bag.storage import bag_custom_data
+    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.runner import run
+    from de_bringup.graph.runner import RunSpec
+
+    bag = tmp_path / 'stack'
+    nodes = (NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',
+                                'sample_rate': 10000.0, 'block_size': 20,
+                                'rated_energy': 0.02}),
+             NodeSpec('constant_command', {'mode': 1, 'power': 1, 'peak_current': 4.0}))
+    result = run(RunSpec(nodes=nodes, duration=1.0, bag=bag), log=lambda _: None)
+    assert not result.interrupted
+    assert json.loads(bag_custom_data(bag)['bench']) == {
+        'transducer': 'stack', 'power_stage': 'flyback', 'sample_rate': 10000.0,
+        'rated_voltage': 3000.0, 'rated_energy': 0.02}
+    rating = lc.bench_rating(bag, 10000.0, None)
+    assert (rating.kind, rating.energy, rating.recorded) == ('stack', 0.02, True)
+    assert lc.check_bag(bag) == []  # charged for 1 s at 4 A: held at the lowered 20 mJ
+    energy = read_series(bag, 'truth', ['energy'])['energy']
+    assert 0.019 < energy.max() <= 0.02 + lc.STACK_PACKET

@@ -1,10 +1,16 @@
 """
 Did a run stay inside the hardware limits, with every number finite? Checked from its bag alone.
 
-A bag is a bench run when it has ``/voltage``. The bench is recognised by its sample rate and
-its truth: 20 kHz is the stack on the flyback converter; the RC reference load (any rate, 1024
-Hz by default) has no mechanics, so every ``/truth`` displacement and strain is NaN and its
-capacitance constant; any other bench (1024 Hz by default) is the tube on the HVA.
+A bag is a bench run when it has ``/voltage``. The recorder keeps the bench's identity and
+ratings in the bag (``custom_data: bench``: transducer, power stage, sample rate,
+``rated_voltage``, ``rated_energy``; :data:`de_bringup.nodes.recorder_node.BENCH_INFO`), and the
+limits below are then the bench's own: a lab's lowered rating is checked as lowered, a stack
+at any rate as a stack (issue 23: a 10 kHz stack bag at 45 mJ passed as a tube). A bag without
+them (older, or recorded apart from a bench) is recognised by its sample rate and its truth:
+20 kHz is the stack on the flyback converter; the RC reference load (any rate, 1024 Hz by
+default) has no mechanics, so every ``/truth`` displacement and strain is NaN and its
+capacitance constant; any other bench (1024 Hz by default) is the tube on the HVA, with the
+default ratings.
 
 Limits (the ones the benches and controllers enforce):
 
@@ -45,6 +51,8 @@ The test suite runs :func:`check_bag` on every bag its tests recorded (root ``co
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -53,6 +61,7 @@ import numpy as np
 from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.reader import messages
 from de_bringup.bag.reader import read_topics
+from de_bringup.bag.storage import bag_custom_data
 from de_bringup.bag.storage import closing_bag
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
@@ -90,8 +99,39 @@ def _count(mask: np.ndarray) -> str:
     return f'{n} non-finite value{"s" if n != 1 else ""}'
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchRating:
+    """What a bag's bench was and the limits it is held to (module docstring)."""
+
+    kind: str  # 'stack', 'rc' or 'tube'
+    voltage: float  # V: the tube's command range 0..voltage, the stack's v_p cut-off
+    energy: float = STACK_ENERGY_MAX  # J, the stack's cut-off
+    recorded: bool = False  # from the bag's custom_data, not guessed
+
+
+KINDS = {('tube', 'hva'): 'tube', ('stack', 'flyback'): 'stack'}
+
+
+def bench_rating(path: Path | str, rate: float,
+                 truth: dict[str, np.ndarray] | None) -> BenchRating:
+    """The bench of a bag: as recorded (``custom_data: bench``), else as guessed."""
+    try:
+        info = json.loads(bag_custom_data(path).get('bench', '{}'))
+    except ValueError:
+        info = {}
+    kind = KINDS.get((info.get('transducer'), info.get('power_stage')))
+    if info.get('transducer') == 'rc':
+        kind = 'rc'
+    if kind is not None:
+        default = STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_COMMAND_MAX
+        return BenchRating(kind, float(info.get('rated_voltage', default)),
+                           float(info.get('rated_energy', STACK_ENERGY_MAX)), recorded=True)
+    kind = _bench(rate, truth)
+    return BenchRating(kind, STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_COMMAND_MAX)
+
+
 def _bench(rate: float, truth: dict[str, np.ndarray] | None) -> str:
-    """``stack``, ``rc`` or ``tube`` (module docstring)."""
+    """``stack``, ``rc`` or ``tube`` by the sample rate and the truth (module docstring)."""
     if rate == STACK_RATE:
         return 'stack'
     if truth is not None and truth['capacitance'].size and (
@@ -199,14 +239,15 @@ def check_bag(path: Path | str) -> list[str]:
     read = read_topics(path, wanted)  # one pass (the estimates' covariances: one more)
     out, rate, samples = _check_samples(path, read)
     truth = read.get('/truth')
-    bench = _bench(rate, truth)
+    rating = bench_rating(path, rate, truth)
+    bench = rating.kind
     if '/command' in topics:
         out += _check_command(path, read['/command'])
     if truth is not None:
         out += _check_truth(path, truth, bench)
     if '/strain' in topics:
         out += _check_estimate(path)
-    if bench == 'tube' and rate == TUBE_RATE:
+    if bench == 'tube' and (rating.recorded or rate == TUBE_RATE):
         v = samples['voltage']
         if _max_abs(v[np.isfinite(v)]) > HVA_RANGE * 1.001:
             out.append(f'{path}: terminal voltage {_max_abs(v[np.isfinite(v)]):.1f} V beyond '
@@ -214,21 +255,21 @@ def check_bag(path: Path | str) -> list[str]:
         if '/command' in topics:
             cmd = read['/command']['voltage']
             cmd = cmd[np.isfinite(cmd)]
-            if cmd.size and (cmd.max() > TUBE_COMMAND_MAX or cmd.min() < 0.0):
+            if cmd.size and (cmd.max() > rating.voltage or cmd.min() < 0.0):
                 out.append(f'{path}: command {cmd.min():.1f} .. {cmd.max():.1f} V outside the '
-                           f'actuator\'s 0-{TUBE_COMMAND_MAX:g} V')
+                           f'actuator\'s 0-{rating.voltage:g} V')
     elif bench == 'stack':
         if truth is not None:
             energy = truth['energy'][np.isfinite(truth['energy'])]
-            if energy.size and energy.max() > STACK_ENERGY_LIMIT:
+            if energy.size and energy.max() > rating.energy + STACK_PACKET:
                 out.append(f'{path}: field energy {energy.max() * 1e3:.3f} mJ beyond the '
-                           f'cut-off {STACK_ENERGY_MAX * 1e3:g} mJ (+ one '
+                           f'cut-off {rating.energy * 1e3:g} mJ (+ one '
                            f'{STACK_PACKET * 1e3:g} mJ packet)')
             v_p = truth['voltage_p'][np.isfinite(truth['voltage_p'])]
-            if _max_abs(v_p) > STACK_VOLTAGE_LIMIT:
+            v_packet = STACK_PACKET / (STACK_CAPACITANCE_0 * rating.voltage)
+            if _max_abs(v_p) > rating.voltage + v_packet:
                 out.append(f'{path}: voltage across C_p {_max_abs(v_p):.1f} V beyond '
-                           f'{STACK_VOLTAGE_MAX:g} V (+ '
-                           f'{STACK_VOLTAGE_LIMIT - STACK_VOLTAGE_MAX:.1f} V, one packet)')
+                           f'{rating.voltage:g} V (+ {v_packet:.1f} V, one packet)')
         if 'current' in samples:
             i = samples['current'][np.isfinite(samples['current'])]
             if _max_abs(i) > STACK_CURRENT_MAX:

@@ -331,6 +331,16 @@ def _load_metadata(path: Path) -> dict:
     return info
 
 
+def bag_custom_data(path: Path | str) -> dict[str, str]:
+    """The ``custom_data`` of a bag's ``metadata.yaml`` (empty without one, or unreadable)."""
+    try:
+        info = _load_metadata(_bag_directory(path) / 'metadata.yaml')
+    except (BagError, OSError):
+        return {}
+    custom = info.get('custom_data') or {}
+    return {str(k): str(v) for k, v in custom.items()} if isinstance(custom, dict) else {}
+
+
 def _write_metadata(bag: Path, info: dict) -> None:
     """Write ``bag/metadata.yaml`` atomically (a temporary file renamed over the old one)."""
     text = yaml.dump({'rosbag2_bagfile_information': info}, Dumper=_YAML_DUMPER,
@@ -359,6 +369,9 @@ def merge_metadata(total: dict | None, segment: dict) -> dict:
             list(total['relative_file_paths']) + list(segment['relative_file_paths']))
         merged['files'] = list(total.get('files', [])) + copy.deepcopy(segment.get('files', []))
         merged['message_count'] = total['message_count'] + segment['message_count']
+        custom = {**(total.get('custom_data') or {}), **(segment.get('custom_data') or {})}
+        if custom:  # a key set while a later segment was written (the recorder's bench info)
+            merged['custom_data'] = custom
         topics = merged['topics_with_message_count']
         for entry in segment['topics_with_message_count']:
             meta = entry['topic_metadata']

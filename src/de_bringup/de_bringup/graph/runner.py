@@ -799,7 +799,10 @@ def _check_graph(executor, monitor, spec, built, children, stop, timeout: float 
 
 def release_benches(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
-    """Wait until the recorder hears every publisher, then set each bench's hold_start false."""
+    """
+    Wait until the recorder hears every publisher and has the bench's ratings, then set each
+    bench's hold_start false.
+    """
     clients = [AsyncParameterClient(monitor, name) for name in bench_names]
     deadline = time.monotonic() + timeout
     while True:
@@ -809,7 +812,7 @@ def release_benches(executor, monitor, recorder, bench_names, children, log, sto
         if children is not None:
             children.check()
         if all(c.services_are_ready() for c in clients) and (recorder is None or (
-                recorder.matched()
+                recorder.matched() and (not clients or recorder.ask_the_bench())
                 and all(monitor.count_publishers(t) > 0 for t in monitor.topics))):
             break
         if time.monotonic() > deadline:

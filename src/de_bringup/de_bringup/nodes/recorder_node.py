@@ -32,6 +32,7 @@ writes one storage file, which a SIGKILL loses whole.
 from __future__ import annotations
 
 import datetime
+import json
 import sys
 from pathlib import Path
 
@@ -42,6 +43,8 @@ from rclpy.clock import ClockType
 from rclpy.exceptions import NameValidationException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
@@ -70,6 +73,10 @@ def type_name(msg_class) -> str:
 
 def default_bag_path() -> str:
     return 'bags/' + datetime.datetime.now().strftime('run_%Y%m%d_%H%M%S')
+
+
+# The bench parameters a bag keeps (custom_data ``bench``, JSON): what it is and its ratings.
+BENCH_INFO = ('transducer', 'power_stage', 'sample_rate', 'rated_voltage', 'rated_energy')
 
 
 class RecorderNode(Node):
@@ -150,6 +157,12 @@ class RecorderNode(Node):
             else:
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
+        # The bench's identity and ratings, asked once it answers, kept in the bag
+        # (custom_data ``bench``) for de_bringup.analysis.limits (issue 23: a 10 kHz stack bag
+        # was taken for the tube, a lowered rated_energy ignored).
+        self._bench_client = AsyncParameterClient(self, 'bench')
+        self._bench_answer = None
+        self.bench_info: dict | None = None
         self._status = NodeStatus(self)
         self.stopped = ''  # one line: why a failed write stopped the recording, and what is kept
         self._connected = dict.fromkeys(self._subs, 0)  # publishers per topic, as last logged
@@ -159,6 +172,27 @@ class RecorderNode(Node):
             f'recording {len(resolved)} topic(s) into {bag} ({storage}'
             + (f', {segment_duration:g} s segments)' if segment_duration else ')')
             + (f'; waiting for publishers of {", ".join(self._pending)}' if self._pending else ''))
+
+    def ask_the_bench(self) -> bool:
+        """
+        Once: the rig's bench's identity and ratings into the bag (``BENCH_INFO``); True when
+        they are in it. Called by the timer, and by de_run before it releases the bench.
+        """
+        if self.bench_info is not None:
+            return True
+        if self._bench_answer is None:
+            if self._bench_client.services_are_ready():
+                self._bench_answer = self._bench_client.get_parameters(list(BENCH_INFO))
+            return False
+        if not self._bench_answer.done():
+            return False
+        result = self._bench_answer.result()
+        values = [] if result is None else result.values
+        self.bench_info = {name: parameter_value_to_python(value)
+                           for name, value in zip(BENCH_INFO, values)
+                           if parameter_value_to_python(value) is not None}
+        self._writer.set_custom_data('bench', json.dumps(self.bench_info, sort_keys=True))
+        return True
 
     def _resolve(self, topic: str) -> str:
         """The fully qualified name of ``topic``; a name rcl refuses is a ValueError."""
@@ -282,6 +316,7 @@ class RecorderNode(Node):
 
     def _on_timer(self) -> None:
         self._check_clock_wait()
+        self.ask_the_bench()
         if self._writer.failures > self._reported_failures:
             self.get_logger().error(
                 f'{self._writer.failures - self._reported_failures} message(s) could not be '
