@@ -14,13 +14,12 @@ bench parameters, not a topic: ``load`` carries a force by contract (DESIGN.md),
 step list timed by the bench's own sample clock keeps a run repeatable. In the held modes the
 ``load`` topic is ignored and ``truth.force`` is the load cell's reaction.
 
-Watchdog (real-time mode): when no command has come for ``command_timeout`` seconds of wall
-time (0: 1.5 block periods) after a block went out (:mod:`de_hw_sim.watchdog`: the bench's own
-lateness is not the controller's silence), the bench commands 0 V itself (mode VOLTAGE: the HVA
-slews to 0 V within its current limit, 2 kV in ~1.2 ms; the flyback's voltage control
-discharges C_p), says so once, and takes the next command that arrives. A dead estimator or
-controller thus leaves the actuator discharged within two blocks, as a high-voltage supply
-that loses its controller should. In lockstep the bench instead waits ``lockstep_timeout``, says so and holds
+Watchdog (real-time mode): when no command has arrived for ``command_timeout`` seconds of wall
+time (0: 1.5 block periods), the bench commands 0 V itself (mode VOLTAGE: the HVA slews to
+0 V within its current limit, 2 kV in ~1.2 ms; the flyback's voltage control discharges C_p),
+says so once, and takes the next command that arrives. A dead estimator or controller thus
+leaves the actuator discharged within two blocks, as a high-voltage supply that loses its
+controller should. In lockstep the bench instead waits ``lockstep_timeout``, says so and holds
 the last command (DESIGN.md), but only ``safe_after_timeouts - 1`` times in a row: at the
 ``safe_after_timeouts``-th consecutive timeout without any command (default 3) it commands
 0 V, says so once (``safe_stops``), and the next command releases it, so a SIGKILLed
@@ -123,7 +122,6 @@ from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
 from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.tube import TubeConfig
-from de_hw_sim.watchdog import CommandWatchdog
 
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
@@ -158,8 +156,7 @@ class BenchNode(Node):
         self._timeout = p['lockstep_timeout']
         self._safe_after = p['safe_after_timeouts']
         self._command_timeout = p['command_timeout'] or 1.5 * self._clock_cfg.block_period
-        self._watchdog_clock = CommandWatchdog(self._command_timeout,
-                                               self._clock_cfg.block_period)
+        self._last_command_at = 0.0  # monotonic time of the last command, s
         self._safe = False  # the watchdog's 0 V is in force
         self.watchdog_trips = 0
         self.protection_events = 0  # over-voltage protection trips of the power stage
@@ -522,7 +519,7 @@ class BenchNode(Node):
             return
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
-        self._watchdog_clock.command_accepted()
+        self._last_command_at = time.monotonic()
         self._quiet_timeouts = 0
         if self._safe:
             self._safe = False
@@ -604,13 +601,14 @@ class BenchNode(Node):
             self._step()
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
+            self._last_command_at = now
             self._step()  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 
-    def _watchdog(self, late: int) -> None:
-        """Real time: the commander silent for command_timeout -> 0 V (de_hw_sim.watchdog)."""
-        if self._safe or not self._watchdog_clock.silent(time.monotonic(), late):
+    def _watchdog(self) -> None:
+        """Real time: no command for command_timeout -> command 0 V (module docstring)."""
+        if self._safe or time.monotonic() - self._last_command_at <= self._command_timeout:
             return
         self._safe = True
         self.watchdog_trips += 1
@@ -622,9 +620,9 @@ class BenchNode(Node):
     def _on_realtime_tick(self) -> None:
         if self.failed or self._blocks.finished:
             return  # after "run complete" nothing is driven: no watchdog, no lateness
+        self._watchdog()
         due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
         late = due - self._blocks.block
-        self._watchdog(late)
         if late > 1:
             self.get_logger().warning(
                 f'real time: {late - 1} block(s) behind', throttle_duration_sec=1.0)
@@ -679,8 +677,6 @@ class BenchNode(Node):
             self.timing.started[last] = t_started
             self.timing.published[last] = time.monotonic()
         self._publish_block(out, first, last)
-        if not self._lockstep:
-            self._watchdog_clock.block_published(time.monotonic())
         self._waiting_since = time.monotonic()
         if self._blocks.finished:
             self._finished_at = self._waiting_since
