@@ -76,6 +76,22 @@ def test_bad_input_gives_one_line_and_status_1(bag, args, message):
     assert 'Traceback' not in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
+def test_an_empty_topic_gives_no_empty_output(tmp_path):
+    # issue 23: csv and plot exited 0 with a header-only CSV and an empty figure
+    path = tmp_path / 'empty'
+    writer = BagWriter(path, 'mcap', make_typestore())
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    writer.close()
+    for args, what in ((('csv', path, 'truth', 'strain', '-o', tmp_path / 'x.csv'),
+                        'holds no messages: nothing to export'),
+                       (('plot', path, 'truth', 'strain', '-o', tmp_path / 'x.png'),
+                        'no message on /truth: nothing to plot')):
+        out = de_bag(*args)
+        assert out.returncode == 1 and what in out.stderr, out.stderr
+        assert len(out.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / 'x.csv').exists() and not (tmp_path / 'x.png').exists()
+
+
 def test_every_tool_has_help():
     prefix = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup'
     for tool in ('de_bag', 'de_run', 'de_scenario'):

@@ -126,6 +126,23 @@ def test_de_calibrate_fits_known_time_constants_from_a_bag(tmp_path, capsys):
     assert 'model_lowpass_times' not in cubic_params
 
 
+def test_de_calibrate_names_the_degree_it_fitted_and_refuses_an_absurd_one(tmp_path, capsys):
+    # issue 23: --degree 50 was written as a "cubic model"
+    index = np.arange(1600) * 32 + 31  # 50 s, 20 s of them skipped
+    t = index / 1024.0
+    x = np.sin(2 * np.pi * 0.05 * t)
+    c = 627e-12 + 10e-12 * x
+    _write_calibration_bag(tmp_path / 'bag', t, c, 3e-4 + 2.5e-4 * x, 1000.0 + 1000.0 * x)
+    out = tmp_path / 'cal.yaml'
+    assert calibrate_main([str(tmp_path / 'bag'), '--degree', '2', '--out', str(out)]) == 0
+    assert 'de_calibrate: degree-2 polynomial model' in capsys.readouterr().out
+    assert out.read_text().startswith('# Sensing model degree-2 polynomial z = f(C)')
+    assert len(load_params_file(out, 'fft_estimator')['model_coefficients']) == 3
+    with pytest.raises(SystemExit):
+        calibrate_main([str(tmp_path / 'bag'), '--degree', '50', '--out', str(out)])
+    assert "argument --degree: invalid choice: 50" in capsys.readouterr().err
+
+
 def test_paper_reading_is_a_difference_of_rms_values():
     from de_bringup.analysis.tube import paper_reading_percent
 

@@ -175,6 +175,7 @@ class BenchNode(Node):
         self._quiet_timeouts = 0  # lockstep timeouts since the last accepted command
         self.safe_stops = 0  # lockstep: 0 V after safe_after_timeouts timeouts in a row
         self.commands_ignored = 0  # from a node other than the commander
+        self.model_refusals = 0  # blocks whose command or load the model refused
         self.commands_unidentified = 0  # from a publisher the graph did not name in time
         self.duplicate_answers = 0  # a second answer to a block already answered
         self.commands_clipped = 0  # VOLTAGE commands beyond rated_voltage
@@ -649,9 +650,13 @@ class BenchNode(Node):
         try:
             out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
+            # said at most once a second with the count (issue 23: POWER commands to the tube
+            # logged one ERROR per block)
+            self.model_refusals += 1
             self.get_logger().error(
                 f'block {self._blocks.block}: the model refused the command or load ({err}); '
-                'applying 0 V and no load instead')
+                f'applying 0 V and no load instead ({self.model_refusals} block(s) so far)',
+                throttle_duration_sec=1.0)
             self._command = Command()
             self._load_force = 0.0
             try:
@@ -685,6 +690,7 @@ class BenchNode(Node):
             counts = ', '.join(f'{value} {name.replace("_", " ")}' for name, value in (
                 ('over-voltage protection trip(s)', self.protection_events),
                 ('commands_ignored', self.commands_ignored),
+                ('model_refusals', self.model_refusals),
                 ('commands_unidentified', self.commands_unidentified),
                 ('duplicate_answers', self.duplicate_answers),
                 ('commands_clipped', self.commands_clipped),

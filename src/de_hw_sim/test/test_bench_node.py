@@ -182,3 +182,28 @@ def test_real_time_bench_goes_quiet_after_its_run(ros_context, ros_graph, namesp
     while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.02)
     assert bench.watchdog_trips == trips
+
+
+def test_power_commands_to_the_tube_are_refused_and_said_once_a_second(
+        ros_context, ros_graph, namespace, spin_until, capfd):
+    # issue 23: one unthrottled ERROR per block; now counted, said at most once a second
+    bench = make_bench(ros_context, namespace, transducer='tube', power_stage='hva',
+                       duration=2.0)
+    probe = Probe(ros_context, namespace, answer=False)
+    ros_graph.add(bench)
+    ros_graph.add(probe.node)
+
+    def answer_with_power(block):
+        probe.pub.publish(ActuatorCommand(
+            last_index=block.first_index + len(block.data) - 1, mode=ActuatorCommand.POWER,
+            power=1, peak_current=4.0))
+
+    probe.node.create_subscription(SampleBlock, 'voltage', answer_with_power, DATA_QOS)
+    t0 = time.monotonic()
+    assert spin_until(ros_graph.executor, lambda: bench.finished, timeout=30.0)
+    wall = time.monotonic() - t0
+    assert bench.model_refusals == 63  # every block after the first, 64 blocks in 2 s
+    said = [line for line in capfd.readouterr().err.splitlines()
+            if 'the model refused the command or load' in line]
+    assert 1 <= len(said) <= wall + 1.0, (wall, said)  # at most one per wall second
+    assert all(line.endswith('block(s) so far)') for line in said)

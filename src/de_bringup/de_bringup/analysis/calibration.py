@@ -22,8 +22,9 @@ def write_parameter_file(calibration: Calibration, path: Path, *, source: str) -
     """Write the calibration as a ROS 2 parameter file (sections per node)."""
     doc = {f'/**/{node}': {'ros__parameters': params}
            for node, params in calibration.parameters().items()}
-    kind = ('cubic z = f(C) (tube Eq. 10)' if calibration.kind == 'cubic' else
-            'rate-aware z = cubic(x) + sum g_j (x_j - x), low-pass time constants '
+    curve = calibration.polynomial
+    kind = (f'{curve} z = f(C) (tube Eq. 10: a cubic)' if calibration.kind == 'cubic' else
+            f'rate-aware z = {curve}(x) + sum g_j (x_j - x), low-pass time constants '
             + ', '.join(f'{tau:.4g}' for tau in calibration.model.time_constants) + ' s')
     header = (f'# Sensing model {kind} and feed-forward V(z), fitted by de_calibrate\n'
               f'# from {source}: {calibration.n_points} blocks, fit error '

@@ -211,6 +211,12 @@ class Calibration:
         return 'dynamic' if isinstance(self.model, DynamicSensingModel) else 'cubic'
 
     @property
+    def polynomial(self) -> str:
+        """The static curve in words: 'cubic' (tube Eq. 10), else 'degree-d polynomial'."""
+        degree = len(self.static_model.coefficients) - 1
+        return 'cubic' if degree == 3 else f'degree-{degree} polynomial'
+
+    @property
     def static_model(self) -> CubicSensingModel:
         """The cubic (for a dynamic model: its steady-state curve)."""
         return self.model.static if isinstance(self.model, DynamicSensingModel) else self.model

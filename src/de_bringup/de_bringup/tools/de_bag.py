@@ -172,6 +172,8 @@ def _write_csv(out, columns: list[str], rows) -> None:
 
 def cmd_csv(args: argparse.Namespace) -> int:
     series = read_series(args.bag, args.topic, args.fields)
+    if not len(series['t']):  # (issue 23: exit 0 with an empty output)
+        raise BagError(f'{args.bag}: {args.topic} holds no messages: nothing to export')
     columns = ['t', *args.fields]
     rows = zip(*(series[c] for c in columns))
     if args.output is None:
@@ -225,6 +227,9 @@ def draw_plot(data: PlotData, title: str):
 
 def cmd_plot(args: argparse.Namespace) -> int:
     data = plot_data(args.bag, parse_series_specs(args.series))
+    if not any(len(s.t) for s in data.series):  # (issue 23: exit 0 with an empty figure)
+        raise BagError(f'{args.bag}: no message on ' + ', '.join(
+            dict.fromkeys(s.topic for s in data.series)) + ': nothing to plot')
     if not data.bag_time:
         print(f'de_bag: note: {args.bag}: the stamps are not in the time base of the bag\'s '
               'receive times: time is counted from the first plotted message', file=sys.stderr)

@@ -38,7 +38,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--out', type=Path, help='parameter file (default: BAG/calibration.yaml)')
     parser.add_argument('--skip', type=float, default=20.0,
                         help='seconds at the start left out (default: 20, one 0.05 Hz period)')
-    parser.add_argument('--degree', type=int, default=3, help='polynomial degree (default: 3)')
+    parser.add_argument('--degree', type=int, default=3, choices=range(1, 8), metavar='1..7',
+                        help='degree of the polynomial z = f(C), 1..7 (default: 3, the paper\'s '
+                             'cubic; beyond 7 the fit is ill-conditioned)')
     parser.add_argument('--length', type=float, default=0.110,
                         help='tube length strain refers to, m (default: 0.110)')
     parser.add_argument('--model', choices=['cubic', 'dynamic'], default='cubic',
@@ -63,7 +65,9 @@ def main(argv: list[str] | None = None) -> int:
         return fail('de_calibrate', err)
     taus = ('' if cal.kind == 'cubic' else '; time constants ' + ', '.join(
         f'{tau:.4g}' for tau in cal.model.time_constants) + ' s')
-    print(f'de_calibrate: {cal.kind} model, {cal.n_points} blocks, fit error '
+    label = (f'{cal.polynomial} model' if cal.kind == 'cubic'
+             else f'{cal.kind} model on a {cal.polynomial}')
+    print(f'de_calibrate: {label}, {cal.n_points} blocks, fit error '
           f'{cal.fit_error:.3f} %{taus}; C in [{cal.model.capacitance_range[0]:.5g}, '
           f'{cal.model.capacitance_range[1]:.5g}] F; wrote {out}'
           + (f' and {args.plot}' if args.plot else ''))
