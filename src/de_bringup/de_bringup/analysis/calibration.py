@@ -23,7 +23,8 @@ def write_parameter_file(calibration: Calibration, path: Path, *, source: str) -
     doc = {f'/**/{node}': {'ros__parameters': params}
            for node, params in calibration.parameters().items()}
     curve = calibration.polynomial
-    kind = (f'{curve} z = f(C) (tube Eq. 10: a cubic)' if calibration.kind == 'cubic' else
+    eq10 = '(tube Eq. 10)' if curve == 'cubic' else '(tube Eq. 10 is a cubic)'
+    kind = (f'{curve} z = f(C) {eq10}' if calibration.kind == 'cubic' else
             f'rate-aware z = {curve}(x) + sum g_j (x_j - x), low-pass time constants '
             + ', '.join(f'{tau:.4g}' for tau in calibration.model.time_constants) + ' s')
     header = (f'# Sensing model {kind} and feed-forward V(z), fitted by de_calibrate\n'
