@@ -128,7 +128,7 @@ def closed_loop_error(config: PiConfig) -> str | None:
     A DEA's deformation grows with the square of its voltage whatever the sign (the Maxwell
     pressure, tube Sec. II), so on a command range that reaches below 0 V the plant's gain
     changes sign and the PI drives the error up, not down: the loop runs to the far limit and
-    stays there (issue 23: -3 kV held 0.67 mm of stroke with setpoint 0). The range must lie in
+    stays there (-3 kV held 0.67 mm of stroke with setpoint 0). The range must lie in
     the actuator's unipolar 0 V and up; and with kp = ki = 0 nothing is fed back at all.
     """
     if config.output_min < 0.0:

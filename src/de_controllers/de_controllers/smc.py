@@ -49,7 +49,7 @@ Where the paper is silent or ambiguous, and what is chosen here:
 * Output limitation (stack Fig. 4): at or above ``energy_max`` the controller never charges
   (a charge command becomes off; discharge stays allowed), and the setpoint is clipped to
   ``[0, energy_max]``. Default 20 mJ (2.5 kV, the converter's limit, is 18.75 mJ at 6 nF).
-* Rated envelope (issue 23, the converter's own in :mod:`de_hw_sim.flyback`): the same limit
+* Rated envelope (the converter's own in :mod:`de_hw_sim.flyback`): the same limit
   holds for the stack released of its load. A compressed stack (``C_p > C_p0``) holds more
   charge at a given energy, and at constant charge its energy rises as it relaxes towards
   ``C_p0``; so the controller also never commands a charging packet that would take the
@@ -321,7 +321,7 @@ class SlidingModeController:
             power = self._three_point(s, s_rate, threshold)
         if power > 0 and (energy >= cfg.energy_max or self.released_energy(
                 energy + self.energy_increment(current), strain) > cfg.energy_max):
-            power = 0  # output limitation (stack Fig. 4) and the rated envelope (issue 23)
+            power = 0  # output limitation (stack Fig. 4) and the rated envelope
         self.last_power = power
         self.last_s = s
         self.last_s_rate = s_rate

@@ -250,7 +250,7 @@ class SmcControllerNode(Node):
                 self._ff_strain.time_constant = p.value
             elif p.name == 'feedforward_time':
                 self._ff_load.time_constant = p.value
-            elif p.name == 'estimate_timeout':  # read once at start before (issue 23)
+            elif p.name == 'estimate_timeout':  # the watchdog's timer made anew
                 self._timeout = p.value
                 self._arm_watchdog()
         return SetParametersResult(successful=True)

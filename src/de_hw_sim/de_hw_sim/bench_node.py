@@ -650,8 +650,8 @@ class BenchNode(Node):
         try:
             out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
-            # said at most once a second with the count (issue 23: POWER commands to the tube
-            # logged one ERROR per block)
+            # said at most once a second with the count (a POWER command to the tube is
+            # refused at every block it is held)
             self.model_refusals += 1
             self.get_logger().error(
                 f'block {self._blocks.block}: the model refused the command or load ({err}); '

@@ -90,7 +90,7 @@ so 3 kV sits above every operating point and below breakdown) or ``v_p`` would e
 whatever the command; a charging packet in progress is cut short, so the cut-off holds at
 sample resolution. Charging also stops at the rated envelope (below).
 
-Rated envelope (issue 23): the cut-off alone only stops charging at the present ``C_p``. A
+Rated envelope: the cut-off alone only stops charging at the present ``C_p``. A
 stack compressed by a load (``C_p > C_p0``) and charged to the cut-off holds far more charge
 than the rating allows on ``C_p0``; released, it relaxes at constant charge (``C_p`` falls,
 ``v_p = q_p / C_p`` and ``U = q_p^2 / (2 C_p)`` rise) and the protection below cannot keep up

@@ -41,7 +41,7 @@ Measurements (Section 5.1):
   5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
   and ``v_p``.
 
-Rated envelope (issue 23, :mod:`de_hw_sim.flyback`): the power stage never charges beyond
+Rated envelope (:mod:`de_hw_sim.flyback`): the power stage never charges beyond
 ``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)`` (``C_p0`` is ``stack.c_p0``), so a released
 compressive load (``C_p`` falls towards ``C_p0`` at constant charge) cannot take the field
 energy or ``v_p`` beyond the rating; under compression the rated energy is out of reach.

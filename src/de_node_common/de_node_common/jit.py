@@ -66,7 +66,7 @@ if AVAILABLE:
         """
         numba's ``njit``; with ``cache=True`` a cache entry that cannot be read (a truncated
         or corrupt file: numba raises from its unpickler, and the process stopped at its
-        first call, issue 23) is compiled anew and saved over, and said in one line on stderr
+        first call) is compiled anew and saved over, and said in one line on stderr
         and in :data:`CACHE_PROBLEMS`.
         """
         if len(args) == 1 and callable(args[0]) and not kwargs:

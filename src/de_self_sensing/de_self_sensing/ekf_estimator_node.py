@@ -490,8 +490,8 @@ class EkfEstimatorNode(Node):
             try:
                 resumed = self._ekf.resume_after_gap(v, i, missing, self._gap_tolerance)
             except mat.MaterialError as err:
-                # samples no rest state explains (issue 23: 100 V with 50 mA through R_s is
-                # -6.6 kV across C_p): held, and the next block is checked again
+                # samples no rest state explains (100 V with 50 mA through R_s is -6.6 kV
+                # across C_p): held, and the next block is checked again
                 self._check_charge = True
                 self._answer_held(last, end_ns, f'no rest state gives this block: {err}')
                 return

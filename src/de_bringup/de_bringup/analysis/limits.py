@@ -5,7 +5,7 @@ A bag is a bench run when it has ``/voltage``. The recorder keeps the bench's id
 ratings in the bag (``custom_data: bench``: transducer, power stage, sample rate,
 ``rated_voltage``, ``rated_energy``; :data:`de_bringup.nodes.recorder_node.BENCH_INFO`), and the
 limits below are then the bench's own: a lab's lowered rating is checked as lowered, a stack
-at any rate as a stack (issue 23: a 10 kHz stack bag at 45 mJ passed as a tube). A bag without
+at any rate as a stack (guessed from the rate, a 10 kHz stack bag at 45 mJ passed as a tube). A bag without
 them (older, or recorded apart from a bench) is recognised by its sample rate and its truth:
 20 kHz is the stack on the flyback converter; the RC reference load (any rate, 1024 Hz by
 default) has no mechanics, so every ``/truth`` displacement and strain is NaN and its

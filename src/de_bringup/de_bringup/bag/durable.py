@@ -3,8 +3,8 @@ Storage that survives a failed write (a full disk): what was written before stay
 
 rosbags writes an SQLite3 bag in one transaction, committed when the bag closes, and an MCAP
 file through a buffered handle whose summary comes at close: a full disk (ENOSPC, or any
-``OSError`` on write) lost a whole SQLite3 recording, and left an MCAP file torn mid-record
-(issue 23). Here both storages *commit* at a bounded interval and can go back to their last
+``OSError`` on write) would lose a whole SQLite3 recording, and leave an MCAP file torn
+mid-record. Here both storages *commit* at a bounded interval and can go back to their last
 commit:
 
 * :class:`DurableSqlite3Storage` commits every :data:`COMMIT_BYTES` of message data or

@@ -373,8 +373,8 @@ def _converting(cls: type) -> type:
 
 
 # The nodes that publish ``command``. The runner names the one it composed as the bench's
-# ``commander`` (issue 23: a command publisher already on the domain was heard first, became
-# the commander, and all 634 commands of the composed controller were ignored; exit 0).
+# ``commander``: else a command publisher already on the domain, heard first, would become
+# the commander and every command of the composed controller be ignored.
 COMMANDING = frozenset({'pi_controller', 'smc_controller', 'constant_command'})
 
 

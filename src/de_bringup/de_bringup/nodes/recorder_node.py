@@ -158,8 +158,8 @@ class RecorderNode(Node):
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
         # The bench's identity and ratings, asked once it answers, kept in the bag
-        # (custom_data ``bench``) for de_bringup.analysis.limits (issue 23: a 10 kHz stack bag
-        # was taken for the tube, a lowered rated_energy ignored).
+        # (custom_data ``bench``) for de_bringup.analysis.limits, which otherwise guesses the
+        # bench from the sample rate and holds it to the default ratings.
         self._bench_client = AsyncParameterClient(self, 'bench')
         self._bench_answer = None
         self.bench_info: dict | None = None

@@ -98,7 +98,7 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
                          storage=storage, separate_processes=separate_processes), log=log)
     if result.interrupted:
         # A partial run (Ctrl-C) is kept, not judged: the paper's numbers are for the whole
-        # run, and a stack run cut at 1.6 s traced back in its evaluation (issue 23).
+        # run, and the evaluations assume one (a stack run cut at 1.6 s has too few samples).
         document = {'scenario': scenario.name, 'metrics': {}, 'paper': scenario.paper,
                     'checks': {}, 'interrupted': True, 'sim_time': result.sim_time}
         (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')

@@ -43,7 +43,7 @@ def _fresh(path: Path, force: bool, source: Path | None = None) -> Path:
     """
     An output file to write: refused if it exists (without ``force``), is a directory, or
     lies in the bag ``source`` it is made from (no tool writes over or into its input: a csv
-    ``-o`` onto the bag's .mcap with --force destroyed the recording, issue 23).
+    ``-o`` onto the bag's .mcap with --force would destroy the recording).
     """
     if source is not None:
         bag, out = Path(source).resolve(), path.resolve()
@@ -172,7 +172,7 @@ def _write_csv(out, columns: list[str], rows) -> None:
 
 def cmd_csv(args: argparse.Namespace) -> int:
     series = read_series(args.bag, args.topic, args.fields)
-    if not len(series['t']):  # (issue 23: exit 0 with an empty output)
+    if not len(series['t']):  # no empty output, no exit 0
         raise BagError(f'{args.bag}: {args.topic} holds no messages: nothing to export')
     columns = ['t', *args.fields]
     rows = zip(*(series[c] for c in columns))
@@ -227,7 +227,7 @@ def draw_plot(data: PlotData, title: str):
 
 def cmd_plot(args: argparse.Namespace) -> int:
     data = plot_data(args.bag, parse_series_specs(args.series))
-    if not any(len(s.t) for s in data.series):  # (issue 23: exit 0 with an empty figure)
+    if not any(len(s.t) for s in data.series):  # no empty figure, no exit 0
         raise BagError(f'{args.bag}: no message on ' + ', '.join(
             dict.fromkeys(s.topic for s in data.series)) + ': nothing to plot')
     if not data.bag_time:
@@ -305,7 +305,7 @@ how many messages were lost.
 A healthy bag (every file whole and holding what metadata.yaml lists) is reported as
 "complete and readable"; nothing is written, exit status 0. A bag of which nothing can be
 read (random bytes, an SQLite3 file killed before its first commit: the recorder commits
-every 256 KiB or 1 s, before issue 23 only when closed) gives one line saying why, for each
+every 256 KiB or 1 s) gives one line saying why, for each
 file, and exit status 1.
 """
 

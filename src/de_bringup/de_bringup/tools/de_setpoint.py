@@ -61,8 +61,8 @@ ACK_TIMEOUT = 5.0
 # longest a running node took here to be discovered by a new process when the first
 # announcements were missed (a loaded 2-core host: the controller 3 s after the recorder).
 LINGER = 4.0
-# The latest --at a stamp holds: builtin_interfaces/Time's seconds are an int32 (issue 23: 2^31
-# and beyond wrapped to a negative stamp, applied at once; 1e300 overflowed).
+# The latest --at a stamp holds: builtin_interfaces/Time's seconds are an int32 (2^31 and
+# beyond would wrap to a negative stamp, which applies at once).
 STAMP_MAX_S = 2**31 - 1
 
 
