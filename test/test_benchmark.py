@@ -170,7 +170,7 @@ def test_callback_cpu_is_counted_for_the_node_whose_callback_ran(namespace):
 ])
 def test_an_output_that_cannot_be_written_is_refused_before_measuring(tmp_path, capsys, where,
                                                                       match):
-    # issue 23: the whole run was measured, then the write traced back
+    # was: the whole run was measured, then the write traced back
     status = benchmark.main(['--quick', '--only', 'cores', '--json',
                              where.replace('{tmp}', str(tmp_path))])
     out = capsys.readouterr()

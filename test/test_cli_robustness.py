@@ -160,7 +160,7 @@ DE_RUN_BAD = [
     (['--topics', 'a b'], "topics: Invalid topic name 'a b'"),
     (['--params-file', 'bench:{files}/binary.yaml'], 'not a text (YAML) file'),
     (['--params-file', 'bench:{files}/garbage.yaml'], 'params file'),
-    # issue 23: read until memory ran out; now bounded
+    # was: read until memory ran out; now bounded
     (['--params-file', 'bench:/dev/zero'], 'larger than 1 MiB, not read'),
 ]
 
@@ -258,7 +258,7 @@ def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
 @pytest.mark.parametrize('scenario', ['stack_fig8_3pc_ekf', 'tube_closed_eq12'])
 def test_ctrl_c_early_in_a_scenario_keeps_the_partial_bag_unjudged_and_exits_130(
         tmp_path, scenario):
-    # issue 23: Ctrl-C 1.2-2.2 s into a scenario evaluated the partial bag: a traceback and
+    # was: Ctrl-C 1.2-2.2 s into a scenario evaluated the partial bag: a traceback and
     # exit 1. (tube_closed_eq12 runs its calibration first: interrupted in that one.)
     log = tmp_path / 'scenario.log'
     bag = tmp_path / 'bag'

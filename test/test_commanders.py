@@ -202,7 +202,7 @@ def test_a_restarted_controller_is_accepted_again(ros_context, namespace, spin_u
 
 
 def test_de_run_names_the_controller_it_composed_as_the_commander():
-    # issue 23: whoever published command first on the domain took the bench
+    # was: whoever published command first on the domain took the bench
     from de_bringup.graph.runner import _node_parameters
 
     for controller_name in ('pi_controller', 'smc_controller', 'constant_command'):

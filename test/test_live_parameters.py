@@ -1,5 +1,5 @@
 """
-Every parameter a node lets be set while it runs is applied while it runs (issue 23: the SMC
+Every parameter a node lets be set while it runs is applied while it runs (the SMC
 took ``estimate_timeout`` live and kept the start value). The table below is the audit: each
 live parameter, and the test that shows it applied; a node that grows a live parameter not in
 it fails here until it is applied and listed, or declared read-only.

@@ -1,5 +1,5 @@
 """
-Issue 23: a released compressive load stays within the stack's rating (27 mJ / 3 kV).
+A released compressive load stays within the stack's rating (27 mJ / 3 kV).
 
 The real graph (bench on the flyback at 20 kHz, 1-sample blocks, EKF, SMC, a constant ENERGY
 setpoint of 26 mJ, load_profile) with the stack compressed by -80 N, charged to what the rated

@@ -1,5 +1,5 @@
 """
-A full disk ends a recording cleanly (issue 23, item 3): what was written before stays readable.
+A full disk ends a recording cleanly: what was written before stays readable.
 
 Each test mounts its own 2 MB tmpfs (root only: skipped with the reason otherwise; CI runs as
 root) and writes into it until the disk is full: the writer of the recorder (``BagWriter``)

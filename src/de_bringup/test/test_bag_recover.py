@@ -300,7 +300,7 @@ def read_only_disk(tmp_path):
 
 
 def test_a_read_only_output_place_is_one_line_and_nothing_changes(tmp_path, read_only_disk):
-    # issue 23: a traceback from mkdtemp, both with -o on a read-only mount and for the
+    # was: a traceback from mkdtemp, both with -o on a read-only mount and for the
     # default BAG_recovered beside a bag on one
     torn = write_bag(read_only_disk / 'torn', blocks=20)
     (torn / 'metadata.yaml').unlink()  # killed before its metadata: recover would write

@@ -61,7 +61,7 @@ def test_plot_writes_a_png(bag, tmp_path):
     (('csv', '{bag}', 'nope', 'x'), 'no topic /nope'),
     (('csv', '{bag}', 'truth', 'nofield'), "no field 'nofield'"),
     (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}.png'), 'exists already'),
-    # issue 23: no output over or into the bag it is read from, --force or not
+    # no output over or into the bag it is read from, --force or not
     (('plot', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml'), 'lies in the bag'),
     (('csv', '{bag}', 'truth', 'strain', '-o', '{bag}/metadata.yaml', '--force'),
      'lies in the bag'),
@@ -77,7 +77,7 @@ def test_bad_input_gives_one_line_and_status_1(bag, args, message):
 
 
 def test_an_empty_topic_gives_no_empty_output(tmp_path):
-    # issue 23: csv and plot exited 0 with a header-only CSV and an empty figure
+    # was: csv and plot exited 0 with a header-only CSV and an empty figure
     path = tmp_path / 'empty'
     writer = BagWriter(path, 'mcap', make_typestore())
     writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')

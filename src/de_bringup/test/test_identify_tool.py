@@ -67,7 +67,7 @@ def test_the_diagnostics_print_the_numbers_the_readme_quotes(capsys):
 ])
 def test_the_diagnostics_refuse_a_bad_identification_in_one_line(tmp_path, capsys, content,
                                                                  match):
-    # issue 23: garbage gave a JSONDecodeError traceback, a missing file exited 0
+    # was: garbage gave a JSONDecodeError traceback, a missing file exited 0
     from de_bringup.tools.de_tube_diagnostics import main as diagnostics_main
 
     path = tmp_path / 'identification.json'

@@ -4,7 +4,7 @@ limits_check: hardware limits and non-finite values, judged from a bag alone.
 Small bags written with rosbags (``de_bringup.bag.storage.BagWriter``) hold one bench run each;
 every case changes one thing in a clean run and expects exactly the violation it names (or
 none). Three graph runs (bench + constant_command + load_profile) judge the flyback's rated
-envelope on a load release (issue 23) and its over-voltage protection on a rising tensile load
+envelope on a load release and its over-voltage protection on a rising tensile load
 end to end.
 
 Bags that break a limit on purpose are written outside pytest's basetemp: the session's own
@@ -266,7 +266,7 @@ def _release_run(bag: Path, step_times: list[float], step_values: list[float],
 
 @pytest.mark.ros
 def test_a_load_released_over_20_ms_stays_within_the_limits(tmp_path):
-    # POWER +1 at 8 A under -50 N to the rated envelope (issue 23: the charge that holds 27 mJ
+    # POWER +1 at 8 A under -50 N to the rated envelope (the charge that holds 27 mJ
     # on C_p0), the load released in 20 steps of 2.5 N, one per 1 ms block; before the
     # envelope it charged to the 27 mJ cut-off (without the protection: 41.8 mJ, 3.52 kV)
     times = [RELEASE + 1e-3 * k for k in range(20)]
@@ -282,7 +282,7 @@ def test_a_load_released_over_20_ms_stays_within_the_limits(tmp_path):
 
 @pytest.mark.ros
 def test_a_step_release_stays_within_the_limits(scratch):
-    # Issue 11's case: -50 N released at once. Before the rated envelope (issue 23) it
+    # Issue 11's case: -50 N released at once. Before the rated envelope it
     # overshot from the cut-off (33.4 mJ / 3.09 kV at the block ends) and the check said so;
     # now the released stack holds at most the rated charge on C_p0.
     bag = scratch / 'release_step'
@@ -307,7 +307,7 @@ def test_a_rising_tensile_load_overshoots_and_the_check_says_so(scratch):
     assert truth['voltage_p'][later].max() <= lc.STACK_VOLTAGE_LIMIT
 
 
-# -- the bench's identity and ratings as recorded (issue 23) -------------------------------
+# -- the bench's identity and ratings as recorded -------------------------------
 
 STACK_10K = {'transducer': 'stack', 'power_stage': 'flyback', 'sample_rate': 10000.0,
              'rated_voltage': 3000.0, 'rated_energy': 0.027}

@@ -127,7 +127,7 @@ def test_de_calibrate_fits_known_time_constants_from_a_bag(tmp_path, capsys):
 
 
 def test_de_calibrate_names_the_degree_it_fitted_and_refuses_an_absurd_one(tmp_path, capsys):
-    # issue 23: --degree 50 was written as a "cubic model"
+    # was: --degree 50 was written as a "cubic model"
     index = np.arange(1600) * 32 + 31  # 50 s, 20 s of them skipped
     t = index / 1024.0
     x = np.sin(2 * np.pi * 0.05 * t)

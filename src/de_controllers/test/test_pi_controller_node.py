@@ -188,7 +188,7 @@ def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_un
      'setpoint_min'),
     ([Parameter('output_min', value=100.0), Parameter('output_max', value=10.0)],
      'output_min must be < output_max'),
-    # issue 23: a command range below 0 V reverses the loop's sign (a DEA deforms with V^2)
+    # a command range below 0 V reverses the loop's sign (a DEA deforms with V^2)
     ([Parameter('output_min', value=-3000.0)], 'output_min must be >= 0 V in closed loop'),
     ([Parameter('output_min', value=-1.0), Parameter('quantity', value='strain')],
      'reverses the loop'),

@@ -208,7 +208,7 @@ def test_watchdog_discharges_when_estimates_stop(rig, spin_until):
 
 @pytest.mark.parametrize('at_start', [0.0, 30.0])
 def test_estimate_timeout_set_live_is_applied(rig, spin_until, at_start):
-    # issue 23: accepted live, but read once at start (0: no watchdog ever; 30 s: 30 s)
+    # was: accepted live, but read once at start (0: no watchdog ever; 30 s: 30 s)
     r = rig(estimate_timeout=at_start)
     r.connect(spin_until)
     r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 6.75e-3)

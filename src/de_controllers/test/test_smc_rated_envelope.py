@@ -1,5 +1,5 @@
 """
-Issue 23: the SMC keeps the estimated charge within the rated envelope of its energy_max.
+The SMC keeps the estimated charge within the rated envelope of its energy_max.
 
 The released, uncompressed stack (C_p0) holds ``q^2 / (2 C_p0) = U C_p(eps) / C_p0 =
 U / (1 - eps)^kappa`` (stack Eq. 7). The controller never commands a charging packet that
@@ -38,7 +38,7 @@ def test_under_compression_it_stops_charging_at_the_released_bound():
     strain = 0.2  # C_p = 1.51 C_p0
     limit = 27e-3 / _ratio(strain)  # 17.9 mJ on the compressed stack
     packet = ctrl.energy_increment(8.0)  # far from the 26 mJ setpoint: 8 A
-    # before issue 23 it charged up to 27 mJ whatever the strain (and a release then took
+    # without the envelope it charged up to 27 mJ whatever the strain (and a release then took
     # the field energy to 27 mJ * 1.51)
     assert ctrl.update(26e-3, limit - 2.0 * packet, DT, strain=strain).power == 1
     ctrl.reset()

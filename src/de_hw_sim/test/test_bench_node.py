@@ -186,7 +186,7 @@ def test_real_time_bench_goes_quiet_after_its_run(ros_context, ros_graph, namesp
 
 def test_power_commands_to_the_tube_are_refused_and_said_once_a_second(
         ros_context, ros_graph, namespace, spin_until, capfd):
-    # issue 23: one unthrottled ERROR per block; now counted, said at most once a second
+    # was: one unthrottled ERROR per block; now counted, said at most once a second
     bench = make_bench(ros_context, namespace, transducer='tube', power_stage='hva',
                        duration=2.0)
     probe = Probe(ros_context, namespace, answer=False)

@@ -3,7 +3,7 @@ The flyback's over-voltage protection (issue 11): beyond the cut-off it discharg
 the command.
 
 Releasing a compressive load lets the stack relax: C_p falls and, at constant charge, v_p and
-the field energy q^2 / (2 C_p) rise. Before the rated envelope (issue 23: the converter never
+the field energy q^2 / (2 C_p) rise. Before the rated envelope (the converter never
 charges beyond the charge that holds 27 mJ / 3 kV on C_p0) a -50 N release from the cut-off
 under POWER +1 at 8 A ended at 42 mJ and 3.56 kV without the protection; now a release stays
 within the rating and the protection has nothing to do. It still acts beyond the cut-off, e.g.
@@ -54,7 +54,7 @@ def _run(loads_per_ms, command=CHARGE_8A, block=20):
 
 
 def test_under_compression_it_charges_to_the_rated_envelope_not_to_the_cut_off():
-    # issue 23: -50 N compresses the stack (C_p 10.5 nF); the cut-off would allow 27 mJ,
+    # -50 N compresses the stack (C_p 10.5 nF); the cut-off would allow 27 mJ,
     # the rated envelope stops at the charge that holds 27 mJ on C_p0 (15.8 mJ here)
     bench, energy, voltage = _run([-50.0] * 30)
     q = bench.state[3]
@@ -66,7 +66,7 @@ def test_under_compression_it_charges_to_the_rated_envelope_not_to_the_cut_off()
 
 @pytest.mark.parametrize('force', [-50.0, -150.0, -300.0])
 def test_a_compressive_load_released_at_once_stays_within_the_rating(force):
-    # issue 23: before the rated envelope -50 N released at once from the cut-off peaked at
+    # before the rated envelope -50 N released at once from the cut-off peaked at
     # 34 mJ / 3.09 kV with the protection (42 mJ / 3.56 kV without); now the released stack
     # holds at most the rated charge on C_p0 and the Maxwell pressure keeps C_p above C_p0
     bench, energy, voltage = _run([force] * 40 + [0.0] * 20, block=1)  # every sample judged

@@ -161,7 +161,7 @@ def test_the_protection_and_the_counters_follow_the_readable_converter():
 
 @pytest.mark.parametrize('block', [1, 20])
 def test_the_rated_envelope_follows_the_readable_converter(block):
-    # issue 23: charged under -150 N (C_p 1.6 C_p0) to the rated charge, then released at
+    # charged under -150 N (C_p 1.6 C_p0) to the rated charge, then released at
     # once, in POWER +1 at 8 A: the readable converter, the compiled kernel and its py_func
     # stop at the same rated charge and give the same samples (the compiled and py_func to
     # the bit)

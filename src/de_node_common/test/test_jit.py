@@ -53,7 +53,7 @@ def test_a_running_coverage_measurement_keeps_numbas_coverage_support():
 
 
 def test_an_unreadable_cache_entry_is_compiled_anew_and_said(tmp_path):
-    # issue 23: a truncated .nbc (a full disk, a killed writer) stopped the bench and the EKF
+    # was: a truncated .nbc (a full disk, a killed writer) stopped the bench and the EKF
     # at their first call with the unpickler's EOFError
     (tmp_path / 'kernel.py').write_text(
         'from de_node_common import jit\n'

@@ -278,7 +278,7 @@ def _send_pair(r, first, v, i, stamp_ns=None):
 
 
 def test_blocks_no_rest_state_explains_are_answered_held_and_the_node_goes_on(rig, spin_until):
-    # issue 23: 100 V with 50 mA (-6.6 kV across C_p behind R_s) in 32-sample blocks: the
+    # 100 V with 50 mA (-6.6 kV across C_p behind R_s) in 32-sample blocks: the
     # filter diverges, the charge check after it found no rest state and the node died of a
     # ZeroDivisionError; now each such block is answered with the held estimate, and said
     r = rig()

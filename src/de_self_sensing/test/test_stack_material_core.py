@@ -69,7 +69,7 @@ def test_static_strain_under_a_tensile_load():
 
 
 def test_a_tension_no_strain_below_1_holds_is_refused_by_name():
-    # issue 23: a field energy whose Maxwell pressure exceeds what any float strain < 1 holds
+    # a field energy whose Maxwell pressure exceeds what any float strain < 1 holds
     # (the bracket reached eps = 1.0 and divided by zero)
     with pytest.raises(MaterialError, match='no strain below 1 holds'):
         mat.static_strain(1.0e16, PRM)  # 1.4e22 Pa, beyond the ~3.2e21 of eps = 1 - 2^-53
