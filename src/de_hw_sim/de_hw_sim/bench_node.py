@@ -89,6 +89,7 @@ from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import stamp_of
+from de_node_common.status import NodeStatus
 from de_node_common.topics import CLOCK
 from de_node_common.topics import COMMAND
 from de_node_common.topics import CURRENT
@@ -122,7 +123,13 @@ from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
 from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.tube import TubeConfig
+from de_hw_sim.watchdog import CommandWatchdog
+from de_hw_sim.watchdog import LOOK_AGAIN
+from de_hw_sim.watchdog import TRIP
 
+LOOK_AGAIN_MIN = 0.002  # s wall: the shortest second look of a late tick (watchdog.py)
+LATE_TICK_MIN = 0.0005  # s wall: a tick later than this (and a tenth of a block) is late
+LOOK_AGAIN_PERIOD = 0.0005  # s wall between two looks
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
@@ -155,10 +162,17 @@ class BenchNode(Node):
         self._lockstep = p['lockstep']
         self._timeout = p['lockstep_timeout']
         self._safe_after = p['safe_after_timeouts']
-        self._command_timeout = p['command_timeout'] or 1.5 * self._clock_cfg.block_period
-        self._last_command_at = 0.0  # monotonic time of the last command, s
-        self._safe = False  # the watchdog's 0 V is in force
-        self.watchdog_trips = 0
+        period = self._clock_cfg.block_period
+        self._command_timeout = p['command_timeout'] or 1.5 * period
+        # a late tick looks again for half a block (at least 2 ms) before it trips
+        self._watchdog = CommandWatchdog(
+            timeout=self._command_timeout, grace=max(0.5 * period, LOOK_AGAIN_MIN),
+            late_after=max(0.1 * period, LATE_TICK_MIN))
+        self._safe = False  # the safe command (0 V) of the watchdog or of a lockstep stop holds
+        self.blocks_late = 0  # real time: blocks simulated more than a block period after due
+        self.safe_blocks = 0  # blocks simulated under the safe command
+        self.lost_blocks = 0  # blocks a paced source failed to deliver (0 for a model)
+        self._commander_present = False
         self.protection_events = 0  # over-voltage protection trips of the power stage
         self._hold_start = p['hold_start']
         self._exit_when_done = p['exit_when_done']
@@ -225,6 +239,11 @@ class BenchNode(Node):
         self._retry.cancel()
         self._retry_armed = False
         self._rt_timer = None
+        self._look_timer = self.create_timer(LOOK_AGAIN_PERIOD, self._on_look_again,
+                                             clock=steady)
+        self._look_timer.cancel()
+        self._polls = 0
+        self.status = NodeStatus(self)
         self.get_logger().info(
             f'bench {p["transducer"]}/{p["power_stage"]} ({p["mechanics"]}): '
             f'{self._clock_cfg.sample_rate:g} Hz, '
@@ -406,6 +425,8 @@ class BenchNode(Node):
         for gid, raw in tagged:
             self._taken += 1
             self._route(gid, raw)
+        if not self._lockstep:
+            return  # real time: every tick takes what waits; a lag costs at most a block
         if self._taken >= self._doorbells:
             self._doorbells = self._taken  # the doorbell's shallower history may drop some
             self._lag_since = None
@@ -520,11 +541,14 @@ class BenchNode(Node):
             return
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
-        self._last_command_at = time.monotonic()
+        self._watchdog.heard(time.monotonic())
         self._quiet_timeouts = 0
         if self._safe:
             self._safe = False
-            self.get_logger().info('commands are back: the watchdog releases the output')
+            self.get_logger().info(
+                'commands are back: the safe command is released '
+                f'({self.watchdog_trips + self.safe_stops} fall-back(s) so far, said at most '
+                'once a second)', throttle_duration_sec=1.0)
         try:
             command = Command(
                 mode=msg.mode, voltage=msg.voltage, power=msg.power,
@@ -572,6 +596,10 @@ class BenchNode(Node):
                 return
             self._start(now)
             return
+        self._polls += 1
+        if self._polls % 25 == 0:  # twice a second: the counters, whether the commander is there
+            self._update_status()
+            self._check_commander_present()
         if self._lockstep and not self._blocks.finished and not self.failed:
             if now - self._waiting_since > self._timeout:
                 self.timeouts += 1
@@ -594,6 +622,40 @@ class BenchNode(Node):
                         f'{TIMEOUT_LOG_PERIOD:g} s)', throttle_duration_sec=TIMEOUT_LOG_PERIOD)
                 self._step()
 
+    def health(self) -> dict[str, int]:
+        """The counters ``~/status`` carries: blocks, lateness, fall-backs, refusals."""
+        counts = {'blocks': self._blocks.block, 'blocks_late': self.blocks_late,
+                  'watchdog_trips': self.watchdog_trips, 'safe_blocks': self.safe_blocks,
+                  'lost_blocks': self.lost_blocks, 'lockstep_timeouts': self.timeouts,
+                  'safe_stops': self.safe_stops}
+        for name in ('commands_ignored', 'commands_unidentified', 'duplicate_answers',
+                     'commands_clipped', 'loads_refused', 'model_refusals',
+                     'protection_events'):
+            value = getattr(self, name)
+            if value:
+                counts[name] = value
+        return counts
+
+    def _update_status(self) -> None:
+        for name, value in self.health().items():
+            self.status.set(name, value)
+
+    def _check_commander_present(self) -> None:
+        """Say once when the commander's publisher leaves the graph, and what then holds."""
+        if self._commander is None or self._reader is None:
+            return
+        self._refresh_publishers()
+        present = self._commander in self._senders.values()
+        if self._commander_present and not present:
+            c = self._command
+            held = (f'{c.voltage:g} V' if c.mode == MODE_VOLTAGE else
+                    f'power {c.power:+d} at {c.peak_current:g} A')
+            self.get_logger().warning(
+                f'the commander {self._commander} left the graph; its last command '
+                f'({held}) holds until ' + ('the lockstep timeouts command 0 V' if self._lockstep
+                                            else 'the watchdog commands 0 V'))
+        self._commander_present = present
+
     def _start(self, now: float) -> None:
         self._started = True
         self._wall_start = now
@@ -602,34 +664,54 @@ class BenchNode(Node):
             self._step()
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
-            self._last_command_at = now
+            self._watchdog.start(now)
             self._step()  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 
-    def _watchdog(self) -> None:
-        """Real time: no command for command_timeout -> command 0 V (module docstring)."""
-        if self._safe or time.monotonic() - self._last_command_at <= self._command_timeout:
-            return
-        self._safe = True
-        self.watchdog_trips += 1
-        self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
-        self.get_logger().error(
-            f'no command for {self._command_timeout * 1e3:.0f} ms: commanding 0 V until a '
-            'command arrives')
+    @property
+    def watchdog_trips(self) -> int:
+        """Real time: how often the watchdog commanded 0 V (module docstring)."""
+        return self._watchdog.trips
+
+    def _on_look_again(self) -> None:
+        self._look_timer.cancel()
+        self._on_realtime_tick()
 
     def _on_realtime_tick(self) -> None:
         if self.failed or self._blocks.finished:
             return  # after "run complete" nothing is driven: no watchdog, no lateness
-        self._watchdog()
-        due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
-        late = due - self._blocks.block
-        if late > 1:
+        if self._reader is not None:
+            self._take_commands()  # what arrived while this tick waited counts as heard
+        period = self._clock_cfg.block_period
+        now = time.monotonic()
+        lateness = now - (self._wall_start + self._blocks.block * period)
+        verdict = self._watchdog.verdict(now, lateness)
+        if verdict == LOOK_AGAIN:
+            # the bench itself was late: its own callbacks and the middleware's threads may
+            # hold the command; simulate nothing until it has looked again (watchdog.py)
+            self._look_timer.reset()
+            return
+        self._look_timer.cancel()
+        if verdict == TRIP:
+            self._safe = True
+            self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
+            self.get_logger().error(
+                f'no command for {self._watchdog.silence(now) * 1e3:.0f} ms (limit '
+                f'{self._command_timeout * 1e3:.0f} ms): commanding 0 V until a command arrives '
+                f'({self.watchdog_trips} watchdog trip(s) so far, said at most once a second)',
+                throttle_duration_sec=1.0)
+        due = int((now - self._wall_start) / period) + 1
+        behind = due - self._blocks.block
+        if behind > 1:
             self.get_logger().warning(
-                f'real time: {late - 1} block(s) behind', throttle_duration_sec=1.0)
-        for _ in range(min(late, 10)):
+                f'real time: {behind - 1} block(s) behind ({self.blocks_late} late block(s) '
+                'so far, said at most once a second)', throttle_duration_sec=1.0)
+        for _ in range(min(behind, 10)):
             if self._blocks.finished or self.failed:
                 break
+            if now - (self._wall_start + self._blocks.block * period) > period:
+                self.blocks_late += 1
             self._step()
 
     def _simulate(self, command: Command, load_force: float):
@@ -674,6 +756,8 @@ class BenchNode(Node):
                 f'block {self._blocks.block}: over-voltage protection: the field energy or '
                 'v_p is beyond the cut-off, the power stage discharges whatever the command '
                 f'({trips} trip(s) so far)', throttle_duration_sec=1.0)
+        if self._safe:
+            self.safe_blocks += 1
         first, last = self._blocks.advance()
         if self._lockstep:
             self._msg_clock.clock = stamp_of(first + n, fs)
@@ -695,7 +779,12 @@ class BenchNode(Node):
                 ('duplicate_answers', self.duplicate_answers),
                 ('commands_clipped', self.commands_clipped),
                 ('loads_refused', self.loads_refused),
-                ('safe_stops', self.safe_stops)) if value)
+                ('safe_stops', self.safe_stops),
+                ('watchdog_trips', self.watchdog_trips),
+                ('safe_blocks', self.safe_blocks),
+                ('blocks_late', self.blocks_late)) if value)
+            self._update_status()
+            self.status.publish()
             self.get_logger().info(
                 f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
                 f'(real-time factor {sim / max(wall, 1e-9):.2g}), {self.timeouts} timeout(s)'

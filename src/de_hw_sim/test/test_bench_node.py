@@ -207,3 +207,29 @@ def test_power_commands_to_the_tube_are_refused_and_said_once_a_second(
             if 'the model refused the command or load' in line]
     assert 1 <= len(said) <= wall + 1.0, (wall, said)  # at most one per wall second
     assert all(line.endswith('block(s) so far)') for line in said)
+
+
+def test_real_time_health_is_published_on_status(ros_context, ros_graph, namespace, spin_until):
+    # the bench's fall-backs reach a runner or monitor over a topic: blocks, late blocks,
+    # watchdog trips and the blocks run at the safe command
+    import json
+
+    from de_node_common.qos import STATUS_QOS
+    from std_msgs.msg import String
+
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
+    probe = Probe(ros_context, namespace, voltage=100.0)
+    status = []
+    probe.node.create_subscription(String, 'bench/status',
+                                   lambda m: status.append(json.loads(m.data)), STATUS_QOS)
+    for node in (bench, probe.node):
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: len(probe.voltage) >= 5)
+    probe.answer = False  # the controller falls silent: the watchdog commands 0 V
+    assert spin_until(executor, lambda: status and status[-1]['counts'].get('safe_blocks', 0) >= 3,
+                      timeout=10.0)
+    counts = status[-1]['counts']
+    assert counts['watchdog_trips'] == 1 and counts['blocks'] >= counts['safe_blocks'] + 5
+    assert status[-1]['node'] == f'{namespace}/bench'
+    assert probe.voltage[-1].data[-1] == pytest.approx(0.0, abs=1e-9)

@@ -50,6 +50,12 @@ class NodeStatus:
         self.maybe_publish()
         return self.counts[name]
 
+    def set(self, name: str, value: int) -> None:
+        """Set ``name`` to ``value`` (a level, such as blocks so far); published with the next."""
+        if self.counts.get(name) != value:
+            self.counts[name] = value
+            self._dirty = True
+
     def maybe_publish(self) -> None:
         """Publish if something changed and ``period`` has passed since the last time."""
         now = time.monotonic()
