@@ -74,8 +74,11 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import json
 import math
+import queue
 import sys
+import threading
 import time
 
 from de_interfaces.msg import ActuatorCommand
@@ -107,9 +110,11 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
+from de_hw_sim.driver import make_driver
+from de_hw_sim.driver import ModelDriver
+from de_hw_sim.driver import TRUTH_FIELDS
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import BlockTiming
@@ -147,16 +152,29 @@ class BenchNode(Node):
             self._clock_cfg = BlockClockConfig(
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration']
             )
-            self._model = self._make_model(p)
+            self._driver = self._make_driver(p)
+            self._model = getattr(self._driver, 'model', self._driver)
+            if self._driver.paced and p['lockstep']:
+                raise BenchModelError(
+                    f'driver {p["driver"]} is paced by its hardware: it runs in real time only '
+                    '(lockstep false, de_run --realtime)')
             commander = p['commander']
             self._commander = (qualified_node_name(commander, self.get_namespace())
                                if commander else None)
         except (LockstepError, BenchModelError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise
-        self._pair = (p['transducer'], p['power_stage'])
-        self._unmeasured = UNMEASURED_TRUTH[self._pair]
+        if p['driver']:
+            self._pair = (getattr(self._driver, 'transducer', 'driver'), 'driver')
+            self._unmeasured = frozenset(getattr(self._driver, 'unmeasured', TRUTH_FIELDS))
+        else:
+            self._pair = (p['transducer'], p['power_stage'])
+            self._unmeasured = UNMEASURED_TRUTH[self._pair]
         self._load_range = getattr(self._model, 'load_range', (-math.inf, math.inf))
+        self._sets_load = callable(getattr(self._driver, 'set_load', None))
+        self._paced_stop = threading.Event()
+        self._paced_thread: threading.Thread | None = None
+        self._paced_blocks: queue.SimpleQueue = queue.SimpleQueue()
         self._rated_voltage = p['rated_voltage']
         self._blocks = BlockClock(self._clock_cfg)
         self._lockstep = p['lockstep']
@@ -244,8 +262,10 @@ class BenchNode(Node):
         self._look_timer.cancel()
         self._polls = 0
         self.status = NodeStatus(self)
+        what = (f'driver {p["driver"]} ({"paced by its hardware" if self._driver.paced else "unpaced"})'
+                if p['driver'] else f'{p["transducer"]}/{p["power_stage"]} ({p["mechanics"]})')
         self.get_logger().info(
-            f'bench {p["transducer"]}/{p["power_stage"]} ({p["mechanics"]}): '
+            f'bench {what}: '
             f'{self._clock_cfg.sample_rate:g} Hz, '
             f'{self._clock_cfg.block_size} samples per block, '
             f'{"lockstep" if self._lockstep else "real time"}, '
@@ -260,7 +280,25 @@ class BenchNode(Node):
                if self._lockstep else ''))
 
     def destroy_node(self) -> None:
-        """Finalise the tagged command reader (it lives on this node's rcl node), then the node."""
+        """
+        The driver to the safe output and closed, the tagged command reader finalised (it lives
+        on this node's rcl node), then the node.
+        """
+        stop = getattr(self, '_paced_stop', None)
+        if stop is not None:
+            stop.set()
+        if getattr(self, '_paced_thread', None) is not None:
+            self._paced_thread.join(timeout=2.0)
+        driver, self._driver = getattr(self, '_driver', None), None
+        if driver is not None:
+            try:
+                driver.safe()
+                driver.close()
+            except Exception as err:  # a user's driver: say it, and go on shutting down
+                self.get_logger().error(f'driver: safe()/close() failed on shutdown: {err}')
+            else:
+                if getattr(self, '_started', False):
+                    self.get_logger().info('stopping: the driver is at the safe output (0 V)')
         if self._reader is not None:
             self._reader.close()
             self._reader = None
@@ -302,6 +340,11 @@ class BenchNode(Node):
             '(default: true, false when hold_start is true at start: a runner '
             'that gates the start also ends the run)', read_only=False))
         d('seed', 0, int_param('seed of the measurement noise', 0, 2**31 - 1))
+        d('driver', '', text_param(
+            "a lab's driver instead of a model: package.module:Class or path/to/file.py:Class "
+            '(de_hw_sim.driver; docs/DRIVER.md); empty: the model of transducer/power_stage'))
+        d('driver_options', '{}', text_param(
+            "the driver's constructor keyword arguments, a JSON object (driver only)"))
         d('rc_resistance', 1.0e6, float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, float_param('RC load: capacitance C, F', 1e-18, 1e3))
         d('probe_frequency', 32.0, float_param('tube/hva: probing sine frequency, Hz',
@@ -340,11 +383,20 @@ class BenchNode(Node):
             'tube/hva: hoop dashpot eta_2, Pa s', 1.0e2, 1.0e8))
         # The actuator's ratings (de_hw_sim.models.rated_limits): at most the pair's own, so a
         # controller that reads them never sees more than the hardware takes.
+        self._user_driver = None
+        self._driver_error: BenchModelError | None = None
+        spec = self.get_parameter('driver').value
         try:
-            voltage, energy = rated_limits(self.get_parameter('transducer').value,
-                                           self.get_parameter('power_stage').value)
-        except BenchModelError:
-            return  # not a simulated pair: _make_model says so
+            if spec:
+                self._user_driver = self._build_user_driver(spec)
+                voltage = self._user_driver.rated_voltage
+                energy = getattr(self._user_driver, 'rated_energy', None)
+            else:
+                voltage, energy = rated_limits(self.get_parameter('transducer').value,
+                                               self.get_parameter('power_stage').value)
+        except BenchModelError as err:
+            self._driver_error = err  # _make_driver raises it (a pair we do not simulate)
+            return
         d('rated_voltage', voltage, float_param(
             'rated actuation command magnitude, V: VOLTAGE commands beyond it are clipped and '
             f'counted (at most this pair\'s {voltage:g} V; stack/flyback: also the converter\'s '
@@ -362,16 +414,41 @@ class BenchNode(Node):
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
                  'drive_step_times', 'drive_step_strains', 'drive_time_constant',
                  'tube_set_modulus', 'tube_creep_modulus', 'tube_axial_viscosity',
-                 'tube_hoop_viscosity')
+                 'tube_hoop_viscosity', 'driver')
         p = {n: self.get_parameter(n).value for n in names}
         for name in ('rated_voltage', 'rated_energy'):
             p[name] = self.get_parameter(name).value if self.has_parameter(name) else None
         return p
 
-    def _make_model(self, p: dict) -> BenchModel:
+    def _build_user_driver(self, spec: str):
+        text = self.get_parameter('driver_options').value
+        try:
+            options = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise BenchModelError(f'driver_options is not JSON: {err}') from None
+        if not isinstance(options, dict):
+            raise BenchModelError(f'driver_options must be a JSON object, got {text!r}')
+        driver = make_driver(spec, sample_rate=self.get_parameter('sample_rate').value,
+                             block_size=self.get_parameter('block_size').value, options=options)
+        try:
+            driver.open()
+        except Exception as err:  # the user's hardware: its refusal, in one line
+            raise BenchModelError(f'driver {spec}: open() failed: {err}') from None
+        return driver
+
+    def _make_driver(self, p: dict):
+        if self._user_driver is not None:
+            return self._user_driver
+        if self._driver_error is not None and not p['driver']:
+            # the pair's own message (make_bench_model knows the pairs)
+            make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
+                             seed=p['seed'], options=ModelOptions())
+        if self._driver_error is not None:
+            raise self._driver_error
         options = ModelOptions(**{f.name: p[f.name] for f in dataclasses.fields(ModelOptions)})
-        return make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
-                                seed=p['seed'], options=options)
+        model = make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
+                                 seed=p['seed'], options=options)
+        return ModelDriver(model, p['rated_voltage'])
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
@@ -665,6 +742,9 @@ class BenchNode(Node):
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
             self._watchdog.start(now)
+            if self._driver.paced:
+                self._start_paced()
+                return
             self._step()  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
@@ -676,7 +756,80 @@ class BenchNode(Node):
 
     def _on_look_again(self) -> None:
         self._look_timer.cancel()
-        self._on_realtime_tick()
+        if self._driver is not None and self._driver.paced:
+            self._on_paced_blocks()
+        else:
+            self._on_realtime_tick()
+
+    # -- a driver paced by its hardware: its reads in a thread, the rules here ------------------
+    def _start_paced(self) -> None:
+        self._paced_ready = self.create_guard_condition(self._on_paced_blocks)
+        self._paced_thread = threading.Thread(target=self._read_paced, name='bench-driver-read',
+                                              daemon=True)
+        self._paced_thread.start()
+
+    def _read_paced(self) -> None:
+        """The reading thread: the newest command written, one blocking read, handed over."""
+        n = self._clock_cfg.block_size
+        driver = self._driver
+        while not self._paced_stop.is_set():
+            try:
+                driver.write(self._command)
+                out = driver.read_block(n)
+            except Exception as err:  # the user's hardware: its failure ends the run, said
+                self._paced_blocks.put(err)
+                self._paced_ready.trigger()
+                return
+            self._paced_blocks.put((time.monotonic(), out))
+            self._paced_ready.trigger()
+
+    def _on_paced_blocks(self) -> None:
+        if self.failed or self._blocks.finished:
+            return
+        if self._reader is not None:
+            self._take_commands()
+        while True:
+            try:
+                item = self._paced_blocks.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, Exception):
+                self.failed = True
+                self._paced_stop.set()
+                self.get_logger().fatal(f'driver: read_block failed ({item}): the bench stops '
+                                        'publishing; the driver is put to the safe output')
+                self._driver.safe()
+                return
+            read_at, out = item
+            now = time.monotonic()
+            verdict = self._watchdog.verdict(now, lateness=now - read_at)
+            if verdict == TRIP:
+                self._trip(now)
+            bad = non_finite(out, self._unmeasured)
+            if bad:
+                self.failed = True
+                self._paced_stop.set()
+                self._driver.safe()
+                self.get_logger().fatal(f'driver: a block with non-finite {", ".join(bad)}: '
+                                        'the bench stops publishing; the driver is safe')
+                return
+            if now - read_at > self._clock_cfg.block_period:
+                self.blocks_late += 1
+            self.lost_blocks = int(getattr(self._driver, 'lost_blocks', 0))
+            self._emit(out, read_at)
+            if self._blocks.finished:
+                self._paced_stop.set()
+                self._driver.safe()
+                return
+
+    def _trip(self, now: float) -> None:
+        self._safe = True
+        self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
+        self.get_logger().error(
+            f'no command for {self._watchdog.silence(now) * 1e3:.0f} ms (limit '
+            f'{self._command_timeout * 1e3:.0f} ms): commanding 0 V until a command arrives '
+            f'({self.watchdog_trips} watchdog trip(s) so far, said at most once a second)',
+            throttle_duration_sec=1.0)
 
     def _on_realtime_tick(self) -> None:
         if self.failed or self._blocks.finished:
@@ -694,13 +847,7 @@ class BenchNode(Node):
             return
         self._look_timer.cancel()
         if verdict == TRIP:
-            self._safe = True
-            self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
-            self.get_logger().error(
-                f'no command for {self._watchdog.silence(now) * 1e3:.0f} ms (limit '
-                f'{self._command_timeout * 1e3:.0f} ms): commanding 0 V until a command arrives '
-                f'({self.watchdog_trips} watchdog trip(s) so far, said at most once a second)',
-                throttle_duration_sec=1.0)
+            self._trip(now)
         due = int((now - self._wall_start) / period) + 1
         behind = due - self._blocks.block
         if behind > 1:
@@ -716,7 +863,11 @@ class BenchNode(Node):
 
     def _simulate(self, command: Command, load_force: float):
         """One block of the model; a block with a non-finite value is a BenchModelError."""
-        out = self._model.simulate_block(command, self._clock_cfg.block_size, load_force)
+        driver = self._driver
+        driver.write(command)
+        if self._sets_load:
+            driver.set_load(load_force)
+        out = driver.read_block(self._clock_cfg.block_size)
         bad = non_finite(out, self._unmeasured)
         if bad:
             msg = f'non-finite {", ".join(bad)}'
@@ -727,8 +878,6 @@ class BenchNode(Node):
         if self._blocks.finished or self.failed:
             return
         t_started = time.monotonic()
-        n = self._clock_cfg.block_size
-        fs = self._clock_cfg.sample_rate
         try:
             out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
@@ -749,6 +898,12 @@ class BenchNode(Node):
                     f'block {self._blocks.block}: the model fails at 0 V and no load too '
                     f'({again}): the bench stops publishing')
                 return
+        self._emit(out, t_started)
+
+    def _emit(self, out, t_started: float) -> None:
+        """Publish one block (and /clock in lockstep); count it; say "run complete" at the end."""
+        n = self._clock_cfg.block_size
+        fs = self._clock_cfg.sample_rate
         trips = getattr(self._model, 'protection_events', 0)
         if trips > self.protection_events:
             self.protection_events = trips

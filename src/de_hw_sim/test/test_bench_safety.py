@@ -22,6 +22,7 @@ from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_model import Command
 from de_hw_sim.bench_model import Truth
 from de_hw_sim.bench_node import BenchNode
+from de_hw_sim.driver import ModelDriver
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import non_finite
@@ -225,7 +226,7 @@ def test_a_model_that_goes_non_finite_is_never_published(ros_graph, namespace, s
             return BlockOutput(voltage=np.full(n, math.nan), current=np.zeros(n),
                                truth=Truth())
 
-    rig.bench._model = Broken()
+    rig.bench._driver = ModelDriver(Broken(), rated_voltage=5000.0)
     assert spin_until(rig.executor, lambda: rig.bench.failed, timeout=5.0)
     spin_until(rig.executor, lambda: False, timeout=0.2)
     assert rig.voltage == [] and rig.truth == []
