@@ -91,6 +91,8 @@ from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
+from de_node_common.scheduling import POLICIES
+from de_node_common.scheduling import raise_priority
 from de_node_common.stamps import stamp_of
 from de_node_common.status import NodeStatus
 from de_node_common.topics import CLOCK
@@ -154,6 +156,10 @@ class BenchNode(Node):
             )
             self._driver = self._make_driver(p)
             self._model = getattr(self._driver, 'model', self._driver)
+            if p['scheduling'] not in POLICIES:
+                raise ValueError(f'scheduling must be one of {", ".join(POLICIES)}, got '
+                                 f'{p["scheduling"]!r}')
+            self._scheduling = p['scheduling']
             if self._driver.paced and p['lockstep']:
                 raise BenchModelError(
                     f'driver {p["driver"]} is paced by its hardware: it runs in real time only '
@@ -340,6 +346,10 @@ class BenchNode(Node):
             '(default: true, false when hold_start is true at start: a runner '
             'that gates the start also ends the run)', read_only=False))
         d('seed', 0, int_param('seed of the measurement noise', 0, 2**31 - 1))
+        d('scheduling', 'none', text_param(
+            'real time: the process\'s scheduling from the start on (de_node_common.scheduling): '
+            'fifo (SCHED_FIFO where permitted, else a lower niceness), nice, none (de_run '
+            '--realtime raises its whole rig itself)'))
         d('driver', '', text_param(
             "a lab's driver instead of a model: package.module:Class or path/to/file.py:Class "
             '(de_hw_sim.driver; docs/DRIVER.md); empty: the model of transducer/power_stage'))
@@ -414,7 +424,7 @@ class BenchNode(Node):
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
                  'drive_step_times', 'drive_step_strains', 'drive_time_constant',
                  'tube_set_modulus', 'tube_creep_modulus', 'tube_axial_viscosity',
-                 'tube_hoop_viscosity', 'driver')
+                 'tube_hoop_viscosity', 'driver', 'scheduling')
         p = {n: self.get_parameter(n).value for n in names}
         for name in ('rated_voltage', 'rated_energy'):
             p[name] = self.get_parameter(name).value if self.has_parameter(name) else None
@@ -741,7 +751,9 @@ class BenchNode(Node):
             self._step()
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
-            self._watchdog.start(now)
+            if self._scheduling != 'none':
+                self.get_logger().info(raise_priority(self._scheduling))
+            self._watchdog.start(time.monotonic())
             if self._driver.paced:
                 self._start_paced()
                 return
