@@ -4,7 +4,8 @@ The ``constant_command`` node: answers every measured block with one fixed comma
 The simplest controller that keeps a lockstep bench running: open-loop constant voltage
 (mode VOLTAGE) or a fixed charge / off / discharge (mode POWER). It subscribes to
 ``voltage`` only to learn which block to answer, and stamps each command with the time of
-the last sample it answers, as every event-driven node here does.
+the last sample it answers, as every event-driven node here does. When it stops it commands
+0 V (:meth:`ConstantCommandNode.command_safe_output`).
 """
 
 from __future__ import annotations
@@ -24,7 +25,9 @@ from de_node_common import codes
 from de_node_common import topics
 from de_node_common.node_main import run_node
 from de_node_common.qos import DATA_QOS
+from de_node_common.safe_output import CommandOutput
 from de_node_common.stamps import last_sample_stamp
+from de_node_common.stamps import stamp_ns
 
 
 class ConstantCommandNode(Node):
@@ -48,7 +51,8 @@ class ConstantCommandNode(Node):
         self._command = ActuatorCommand()
         self._apply([self.get_parameter(n) for n in ('mode', 'voltage', 'power', 'peak_current')])
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self._output = CommandOutput(self)
+        self._last_stamp_ns: int | None = None  # of the last block answered
         self.create_subscription(SampleBlock, topics.VOLTAGE, self._on_block, DATA_QOS)
         self.get_logger().info(self.describe())
 
@@ -71,7 +75,7 @@ class ConstantCommandNode(Node):
             if p.name == 'voltage' and not math.isfinite(p.value):
                 return SetParametersResult(successful=False, reason='voltage must be finite')
         self._apply(p for p in params if p.name in ('mode', 'voltage', 'power', 'peak_current'))
-        if hasattr(self, '_pub'):  # a live change, not the start
+        if hasattr(self, '_output'):  # a live change, not the start
             self.get_logger().info(self.describe())
         return SetParametersResult(successful=True)
 
@@ -81,7 +85,18 @@ class ConstantCommandNode(Node):
             return
         self._command.last_index = block.first_index + len(block.data) - 1
         self._command.header.stamp = last_sample_stamp(block)
-        self._pub.publish(self._command)
+        self._last_stamp_ns = stamp_ns(self._command.header.stamp)
+        self._output.publish(self._command)
+
+    def command_safe_output(self, reason: str) -> bool:
+        """
+        Command 0 V (mode VOLTAGE, in POWER mode too) and send nothing more: what this node
+        leaves in force when it stops (:mod:`de_node_common.safe_output`).
+
+        :param reason: why it stops, for the log line.
+        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
+        """
+        return self._output.command_safe_output(reason, self._last_stamp_ns)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -39,6 +39,10 @@ whatever their stamps say), the node commands 0 V (once, and says so), and the P
 from 0 V when accepted measurements return (bumpless from the safe state); refused ones are
 answered with that 0 V meanwhile. Counters of everything refused or held are published on
 ``~/status`` (:mod:`de_node_common.status`).
+
+Stopping: :meth:`PiControllerNode.command_safe_output` commands 0 V and ends the output (no
+command after it); ``run_node`` calls it on SIGINT and SIGTERM, the runner at the end of a
+run (:mod:`de_node_common.safe_output`).
 """
 
 from __future__ import annotations
@@ -73,6 +77,7 @@ from de_node_common.params import NodeParameterError
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.safe_output import CommandOutput
 from de_node_common.stamp_guard import StampGuard
 from de_node_common.stamps import block_end_ns
 from de_node_common.stamps import set_stamp
@@ -121,7 +126,7 @@ class PiControllerNode(Node):
         if self._feedback != 'none' and self._timeout > 0.0:
             self.create_timer(min(self._timeout / 4.0, 0.25), self._watchdog,
                               clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self._output = CommandOutput(self)
         # one command, refilled for every publish (publish serialises it at once)
         self._cmd = ActuatorCommand(mode=ActuatorCommand.VOLTAGE)
         self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
@@ -267,7 +272,7 @@ class PiControllerNode(Node):
             cmd.last_index = self._last_index
             cmd.voltage = 0.0
             set_stamp(cmd.header.stamp, self._stamps.last or 0)
-            self._pub.publish(cmd)
+            self._output.publish(cmd)
 
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
         verdict = self._stamps.check(stamp)
@@ -310,8 +315,18 @@ class PiControllerNode(Node):
         cmd.last_index = last_index
         cmd.voltage = float(voltage)
         set_stamp(cmd.header.stamp, stamp)
-        self._pub.publish(cmd)
+        self._output.publish(cmd)
         self.answered += 1
+
+    def command_safe_output(self, reason: str) -> bool:
+        """
+        Command 0 V and send nothing more: what this node leaves in force when it stops
+        (:mod:`de_node_common.safe_output`). Idempotent.
+
+        :param reason: why it stops, for the log line.
+        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
+        """
+        return self._output.command_safe_output(reason, self._stamps.last)
 
 
 def main(args: list[str] | None = None) -> None:

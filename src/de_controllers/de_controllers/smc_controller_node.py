@@ -35,6 +35,12 @@ refused ones do not count, whatever their stamps say) -> one POWER -1 command (t
 holds it: the converter discharges C_p to 0), said once; control resumes with the next
 accepted estimate.
 
+Stopping: :meth:`SmcControllerNode.command_safe_output` commands 0 V in mode VOLTAGE, not a
+POWER command: on the flyback VOLTAGE is the converter's hysteresis voltage control, which
+discharges C_p to 0 V and holds it there, as the bench's own watchdog does; then the output
+ends (no command after it). ``run_node`` calls it on SIGINT and SIGTERM, the runner at the
+end of a run (:mod:`de_node_common.safe_output`).
+
 Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
 feed-forward laws use (stack Eq. 20-22) pass first-order low-passes
 (:class:`de_controllers.feedforward.InputLowPass`) of ``feedforward_time`` (5 ms, the load)
@@ -80,6 +86,7 @@ from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.safe_output import CommandOutput
 from de_node_common.stamp_guard import StampGuard
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import set_stamp
@@ -146,7 +153,7 @@ class SmcControllerNode(Node):
         self._watchdog_timer = None
         self._arm_watchdog()
 
-        self._pub = self.create_publisher(ActuatorCommand, topics.COMMAND, DATA_QOS)
+        self._output = CommandOutput(self)
         self._command = ActuatorCommand(mode=ActuatorCommand.POWER)
         self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
         self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
@@ -296,7 +303,7 @@ class SmcControllerNode(Node):
                                   power=-1, peak_current=self._smc.config.peak_current_min)
             if self._stamps.last is not None:
                 cmd.header.stamp = time_from_ns(self._stamps.last)
-            self._pub.publish(cmd)
+            self._output.publish(cmd)
 
     def _on_estimate(self, est: StrainEstimate) -> None:
         t_ns = stamp_ns(est.header.stamp)
@@ -338,7 +345,18 @@ class SmcControllerNode(Node):
         cmd.peak_current = current
         set_stamp(cmd.header.stamp, t_ns)
         self.commands += 1
-        self._pub.publish(cmd)
+        self._output.publish(cmd)
+
+    def command_safe_output(self, reason: str) -> bool:
+        """
+        Command 0 V (mode VOLTAGE: the flyback's voltage control discharges C_p) and send
+        nothing more: what this node leaves in force when it stops
+        (:mod:`de_node_common.safe_output`). Idempotent.
+
+        :param reason: why it stops, for the log line.
+        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
+        """
+        return self._output.command_safe_output(reason, self._stamps.last)
 
     def _control(self, est: StrainEstimate, setpoint: Target, dt: float
                  ) -> tuple[int, float] | None:

@@ -36,6 +36,12 @@ the unit) and the process exits 0 (:func:`parameter_help`).
 
 A node may end its own process: when its ``exit_requested`` attribute turns true (the bench
 once its ``duration`` is simulated and delivered), the spin ends and the process exits 0.
+
+Stopping a controller: when SIGINT or SIGTERM ends the spin, a node that has a
+``command_safe_output`` method (the controllers) is asked to command its safe output (0 V)
+before it is destroyed, and waits up to 0.5 s for the bench's acknowledgement: a bench that
+keeps running (a real driver) sees 0 V at once instead of the last command held until its
+own watchdog acts (:mod:`de_node_common.safe_output`).
 """
 
 from __future__ import annotations
@@ -60,6 +66,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
+
+from de_node_common.safe_output import SAFE_OUTPUT_METHOD
 
 DISCOVERY_VARIABLE = 'ROS_AUTOMATIC_DISCOVERY_RANGE'
 # rcl's messages end in the C source position of each layer (', at /project/src/x.c:12').
@@ -313,9 +321,24 @@ class StopSignals:
         self.requested = signum
 
 
+def command_safe_output(node: Node, reason: str) -> bool | None:
+    """
+    Call the node's ``command_safe_output(reason)`` if it has one (the controllers: 0 V and
+    no command after it, :mod:`de_node_common.safe_output`), while its context is valid.
+
+    :returns: its answer (acknowledged or not), None for a node without one or a context
+        already shut down.
+    """
+    method = getattr(node, SAFE_OUTPUT_METHOD, None)
+    if method is None or not node.context.ok():
+        return None
+    return method(reason)
+
+
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
-    Run one node until SIGINT, SIGTERM or shutdown.
+    Run one node until SIGINT, SIGTERM or shutdown; on a signal a controller first commands
+    its safe output (:func:`command_safe_output`).
 
     :param make_node: builds the node (after ``rclpy.init``); ``--help`` calls it with
         ``context=``, ``enable_rosout=`` and ``start_parameter_services=`` keywords.
@@ -333,6 +356,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
         return 2
     stop = StopSignals().install()
     node = None
+    failure = None  # what ended the spin other than a signal or the node itself
     executor = make_executor()
     try:
         try:
@@ -348,10 +372,18 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> in
             executor.spin_once(timeout_sec=0.1)
             if getattr(node, 'exit_requested', False):
                 break
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except KeyboardInterrupt:
+        stop.requested = stop.requested or signal.SIGINT
+    except ExternalShutdownException:
         pass
+    except Exception as err:  # re-raised below: a traceback, but not with the output held
+        failure = f'an unhandled {type(err).__name__}'
+        raise
     finally:
         if node is not None:
+            if stop.requested or failure:
+                command_safe_output(
+                    node, signal.Signals(stop.requested).name if stop.requested else failure)
             executor.remove_node(node)
             node.destroy_node()
         executor.shutdown()
