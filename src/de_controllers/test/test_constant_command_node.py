@@ -42,3 +42,34 @@ def test_says_at_start_and_on_a_change_what_it_commands(ros_context, namespace):
         assert 'VOLTAGE 150 V' in node.describe()
     finally:
         node.destroy_node()
+
+
+def test_stopping_commands_0_v_even_in_power_mode_and_nothing_after(ros_graph, namespace,
+                                                                    spin_until):
+    from de_node_common.safe_output import SAFE_LAST_INDEX
+
+    ctx = ros_graph.context
+    node = ros_graph.add(ConstantCommandNode(
+        context=ctx, namespace=namespace, parameter_overrides=[
+            Parameter('mode', value=1), Parameter('power', value=1),
+            Parameter('peak_current', value=4.0)]))
+    probe = ros_graph.add(Node('probe', context=ctx, namespace=namespace))
+    got = []
+    probe.create_subscription(ActuatorCommand, 'command', got.append, DATA_QOS)
+    pub = probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
+    assert spin_until(ros_graph.executor, lambda: pub.get_subscription_count() > 0
+                      and probe.count_publishers('command') > 0)
+    block = SampleBlock(first_index=0, sample_rate=1024.0, data=[0.0] * 32)
+    pub.publish(block)
+    assert spin_until(ros_graph.executor, lambda: len(got) == 1)
+    assert got[0].mode == ActuatorCommand.POWER
+    assert node.command_safe_output('SIGINT') is True
+    assert spin_until(ros_graph.executor, lambda: len(got) == 2)
+    assert (got[1].mode, got[1].voltage, got[1].last_index) == (
+        ActuatorCommand.VOLTAGE, 0.0, SAFE_LAST_INDEX)
+    assert got[1].header.stamp == got[0].header.stamp
+    assert node.command_safe_output('SIGINT') is True
+    block.first_index = 32
+    pub.publish(block)
+    spin_until(ros_graph.executor, lambda: False, timeout=0.3)
+    assert len(got) == 2

@@ -322,3 +322,38 @@ def test_watchdog_fires_while_only_refused_stamps_arrive(rig, spin_until):
     first_zero = next(i for i, c in enumerate(r.commands) if c.voltage == 0.0)
     assert all(c.voltage == 0.0 for c in r.commands[first_zero:])  # and stays at 0 V
     assert r.node.status.counts['stamp_refused'] >= 20
+
+
+def test_stopping_commands_0_v_once_and_nothing_after(rig, spin_until):
+    from de_node_common.safe_output import SAFE_LAST_INDEX
+
+    r = rig()
+    r.connect(spin_until)
+    r.setpoint(0, 0.3e-3)
+    r.settle(spin_until)
+    r.answer(spin_until, 0, 0.1e-3)
+    r.answer(spin_until, 1, 0.1e-3)
+    assert r.commands[-1].voltage > 100.0
+    assert r.node.command_safe_output('the end of the test') is True  # in-process: acked
+    assert spin_until(r.executor, lambda: len(r.commands) == 3)
+    safe = r.commands[-1]
+    assert (safe.mode, safe.voltage, safe.last_index) == (
+        ActuatorCommand.VOLTAGE, 0.0, SAFE_LAST_INDEX)
+    assert safe.header.stamp == estimate_stamp(1)  # the stream's time, as the watchdog's
+    # idempotent, and the controller commands nothing more: an estimate goes unanswered
+    assert r.node.command_safe_output('again') is True
+    answered = r.node.answered
+    r.estimate(2, 0.1e-3)
+    assert spin_until(r.executor, lambda: r.node.answered == answered + 1)
+    spin_until(r.executor, lambda: False, timeout=0.3)
+    assert len(r.commands) == 3
+
+
+def test_a_controller_that_never_commanded_sends_nothing_when_it_stops(rig, spin_until):
+    # a bench started alone takes the first node it hears as its commander: a controller
+    # that only said 0 V on its way out would take it
+    r = rig()
+    r.connect(spin_until)
+    assert r.node.command_safe_output('SIGINT') is True
+    spin_until(r.executor, lambda: False, timeout=0.3)
+    assert r.commands == []

@@ -290,3 +290,30 @@ def test_start_line_does_not_repeat_the_node_name(ros_context, namespace, capfd)
     node.destroy_node()
     start = [line for line in capfd.readouterr().err.splitlines() if 'I_m,max' in line]
     assert len(start) == 1 and start[0].count('smc_controller') == 1, start
+
+
+def test_stopping_commands_0_v_in_voltage_mode_once_and_nothing_after(rig, spin_until):
+    # POWER is the law's mode; the safe output is VOLTAGE 0 V, the flyback's voltage
+    # control discharging C_p (docs/SAFETY.md)
+    from de_node_common.safe_output import SAFE_LAST_INDEX
+
+    r = rig(law='two_point', adaptive=False)
+    r.connect(spin_until)
+    r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 12e-3)
+    assert r.estimate(spin_until, energy=1e-3).power == 1  # charging
+    n = len(r.got)
+    assert r.node.command_safe_output('SIGTERM') is True
+    assert spin_until(r.executor, lambda: len(r.got) == n + 1)
+    safe = r.got[-1]
+    assert (safe.mode, safe.voltage, safe.last_index) == (
+        ActuatorCommand.VOLTAGE, 0.0, SAFE_LAST_INDEX)
+    assert safe.header.stamp == stamp(r.index / FS)
+    assert r.node.command_safe_output('again') is True
+    commands = r.node.commands
+    r.index += 1
+    msg = StrainEstimate(last_index=r.index, energy=1e-3)
+    msg.header.stamp = stamp(r.index / FS)
+    r.pub_est.publish(msg)
+    assert spin_until(r.executor, lambda: r.node.commands == commands + 1)  # computed
+    spin_until(r.executor, lambda: False, timeout=0.3)
+    assert len(r.got) == n + 1  # but not sent
