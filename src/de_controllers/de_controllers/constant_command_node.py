@@ -31,7 +31,10 @@ from de_node_common.stamps import stamp_ns
 
 
 class ConstantCommandNode(Node):
-    """Answers each ``voltage`` block with the configured command."""
+    """
+    Answers each ``voltage`` block with the configured command; when it stops (SIGINT,
+    SIGTERM, the end of a run) it commands 0 V (VOLTAGE, in POWER mode too), then nothing.
+    """
 
     def __init__(self, **kwargs) -> None:
         super().__init__('constant_command', **kwargs)

@@ -91,7 +91,10 @@ _PI_NAMES = ('kp', 'ki', 'output_min', 'output_max', 'rate_limit', 'anti_windup'
 
 
 class PiControllerNode(Node):
-    """PI on the self-sensed (or laser) displacement; open-loop pass-through with ``none``."""
+    """
+    PI on the self-sensed (or laser) displacement; open-loop pass-through with ``none``;
+    when it stops (SIGINT, SIGTERM, the end of a run) it commands 0 V, then nothing.
+    """
 
     def __init__(self, **kwargs) -> None:
         super().__init__('pi_controller', **kwargs)

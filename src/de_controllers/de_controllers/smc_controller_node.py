@@ -115,7 +115,11 @@ LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
 
 
 class SmcControllerNode(Node):
-    """One POWER command per ``strain`` estimate, from the active setpoint."""
+    """
+    One POWER command per ``strain`` estimate, from the active setpoint; when it stops
+    (SIGINT, SIGTERM, the end of a run) it commands VOLTAGE 0 V, which discharges C_p on the
+    flyback, then nothing.
+    """
 
     def __init__(self, **kwargs) -> None:
         super().__init__('smc_controller', **kwargs)

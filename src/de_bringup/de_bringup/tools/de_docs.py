@@ -159,6 +159,11 @@ def nodes_page() -> str:
         'message that names the parameter (exit status 2 for a node process, 1 and one line '
         'for `de_run`), and on a live change with the reason. `./de docs` rewrites this page; '
         '`test/test_nodes_doc.py` fails when it and the nodes differ.', '',
+        'The controllers (`constant_command`, `pi_controller`, `smc_controller`) command 0 V '
+        '(mode VOLTAGE, `last_index` 2^64 - 1: it answers no block) when SIGINT or SIGTERM '
+        'stops them, and when a runner ends the run (`command_safe_output`), and send nothing '
+        'after it: a bench that keeps running goes to 0 V at once instead of holding their '
+        'last command until its watchdog acts ([SAFETY.md](SAFETY.md)).', '',
         'Every node also has the two parameters rclpy declares on each node:', '']
     lines += [f'- `{name}`: {about}' for name, about in ROS_PARAMETERS.items()]
     lines.append('')
