@@ -110,7 +110,7 @@ def block_mean(block):
 
 
 def steady_at(rig, volts, tolerance, period_ns):
-    """The newest block is at ``volts`` (block mean) and within two blocks of the wall clock."""
+    """The newest block is at ``volts`` (block mean) and within three blocks of the wall clock."""
     def check():
         if len(rig.blocks) < 8:
             return False
@@ -135,16 +135,20 @@ def time_to_zero(rig, t_signal_ns, threshold):
 
 
 def stop_and_time(rig, sig, period_ns, threshold, settle_blocks=16):
-    """Signal the controller, wait for its exit and ``settle_blocks`` more blocks; timings."""
+    """
+    Signal the controller, wait for its exit and ``settle_blocks`` more blocks: the times of
+    :func:`time_to_zero` and the controller's exit after the signal (within 10 ms), s.
+    """
     controller = rig.procs.pop('controller')
     rig.procs['stopped'] = controller
     t_signal = time.time_ns()
     controller.send_signal(sig)
     assert rig.spin_until(lambda: controller.poll() is not None, 15.0), rig.text()[-3000:]
+    exited = (time.time_ns() - t_signal) * 1e-9
     assert controller.returncode == 0, rig.text()[-3000:]
     end = t_signal + settle_blocks * period_ns
     assert rig.spin_until(lambda: stamp_ns(rig.blocks[-1][1].header.stamp) > end, 10.0)
-    return time_to_zero(rig, t_signal, threshold)
+    return (*time_to_zero(rig, t_signal, threshold), exited)
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
@@ -153,11 +157,11 @@ def test_a_stopped_constant_command_leaves_a_real_time_bench_at_0_v(rig, sig):
     rig.start('bench', 'de_hw_sim', 'bench', 'lockstep:=false', f'command_timeout:={WATCHDOG}')
     rig.start('controller', 'de_controllers', 'constant_command', 'voltage:=500.0')
     assert rig.spin_until(steady_at(rig, 500.0, 1.0, period_ns), 30.0), rig.text()[-3000:]
-    by_samples, by_arrival = stop_and_time(rig, sig, period_ns, threshold=1.0)
+    by_samples, by_arrival, exited = stop_and_time(rig, sig, period_ns, threshold=1.0)
     name = signal.Signals(sig).name
     print(f'constant_command 500 V on rc/ideal, {name}: 0 V at the terminal '
           f'{by_samples * 1e3:.1f} ms after the signal (sample clock), seen here after '
-          f'{by_arrival * 1e3:.1f} ms')
+          f'{by_arrival * 1e3:.1f} ms; the controller exited after {exited * 1e3:.0f} ms')
     # the ideal source is at 0 V from the block after the command's arrival: a few blocks,
     # far inside the bench's 5 s watchdog, which never fired
     assert by_samples < 1.0 and by_arrival < 1.0
@@ -189,10 +193,10 @@ def test_a_stopped_pi_controller_leaves_the_tube_at_0_v(rig, tube_calibration_fi
     assert rig.spin_until(tracking, 60.0), rig.text()[-3000:]
     held = block_mean(rig.blocks[-1][1])
     # the block mean over one 32 Hz probe period is the HVA's output without the probe
-    by_samples, by_arrival = stop_and_time(rig, signal.SIGINT, period_ns, threshold=5.0)
+    by_samples, by_arrival, exited = stop_and_time(rig, signal.SIGINT, period_ns, threshold=5.0)
     print(f'pi_controller at {held:.0f} V on tube/hva, SIGINT: 0 V at the terminal '
           f'{by_samples * 1e3:.1f} ms after the signal (sample clock), seen here after '
-          f'{by_arrival * 1e3:.1f} ms')
+          f'{by_arrival * 1e3:.1f} ms; the controller exited after {exited * 1e3:.0f} ms')
     assert by_samples < 1.0 and by_arrival < 1.0
     text = rig.text()
     assert f'{SAFE_PHRASE} SIGINT' in text, text[-3000:]
@@ -215,10 +219,11 @@ def test_a_stopped_power_mode_controller_leaves_the_stack_discharged(rig):
 
     assert rig.spin_until(charged, 60.0), rig.text()[-3000:]
     held = rig.truth[-1].voltage_p
-    by_samples, by_arrival = stop_and_time(rig, signal.SIGINT, period_ns, threshold=30.0)
+    by_samples, by_arrival, exited = stop_and_time(rig, signal.SIGINT, period_ns, threshold=30.0)
     print(f'constant_command POWER +1 on stack/flyback (v_p {held:.0f} V), SIGINT: 0 V at '
           f'the terminal {by_samples * 1e3:.1f} ms after the signal (sample clock), seen '
-          f'here after {by_arrival * 1e3:.1f} ms')
+          f'here after {by_arrival * 1e3:.1f} ms; the controller exited after '
+          f'{exited * 1e3:.0f} ms')
     assert by_samples < 1.0 and by_arrival < 1.0
     v_p = [m.voltage_p for m in rig.truth[-8:]]
     assert max(abs(v) for v in v_p) < 30.0, v_p
