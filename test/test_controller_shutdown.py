@@ -6,7 +6,7 @@ Real processes on the real middleware: the ``bench`` executable and the controll
 estimator) started from their installed executables, this process only listening. In real
 time the bench's ``command_timeout`` is 5 s, so within the second after the signal only the
 controller's own last command can have brought the terminal to 0 V. In lockstep the last
-command (``last_index`` 2^64 - 1, de_node_common.safe_output) must be applied without
+command (``last_index`` 2^63 - 1, de_node_common.safe_output) must be applied without
 answering the block the bench waits for: no duplicate warning, the block simulated after the
 lockstep timeout at 0 V, and a controller started afterwards runs the bench on.
 """

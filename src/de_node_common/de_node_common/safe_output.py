@@ -16,21 +16,24 @@ bench's own watchdog does (docs/SAFETY.md). A POWER -1 (discharge) would end in 
 state but ask the stack's model for a peak current the command must carry; 0 V needs
 nothing but the mode every bench takes.
 
-Its ``last_index`` is :data:`SAFE_LAST_INDEX`, 2^64 - 1, the largest ``uint64``, because of
-how a bench reads ``last_index`` (``bench_node.py``, docs/SAFETY.md):
+Its ``last_index`` is :data:`SAFE_LAST_INDEX`, 2^63 - 1, because of how a bench reads
+``last_index`` (``bench_node.py``, docs/SAFETY.md):
 
 - the ``last_index`` the controller answered last names a block that is answered already: the
   bench drops such a command as a duplicate, so the 0 V would never apply;
 - the last index of the next block would, in lockstep, answer a block the controller has not
   computed, and advance the bench on it;
 - an index that ends no block needs the block size, which a controller that reads estimates
-  does not know, and with one-sample blocks (the stack at 1 ms and below) every index ends one.
+  does not know, and with one-sample blocks (a stack run of the benchmark) every index ends
+  one.
 
 An index beyond every block the bench has published answers no block: the bench takes it
 at once, as it takes any such command, in lockstep and in real time, and neither counts it
-as an answer nor steps the lockstep on it. A stream reaches 2^64 - 1 after 2.9e7 years at
-20 kHz, so no published block ends there. The stamp is that of the last input the
-controller accepted (the stream's time, as the watchdogs' commands), or 0 before any.
+as an answer nor steps the lockstep on it. A stream reaches 2^63 - 1 after 1.5e7 years at
+20 kHz, so no published block ends there; it is the largest ``int64`` rather than the largest
+``uint64`` so that a bag holding it still reads into the int64 index arrays of the analyses
+(2^64 - 1 overflows them). The stamp is that of the last input the controller accepted (the
+stream's time, as the watchdogs' commands), or 0 before any.
 
 A controller that has published no command has nothing to make safe and publishes nothing:
 a bench started alone takes the first node it hears as its commander, and a controller that
@@ -48,7 +51,7 @@ from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import set_stamp
 
 # The last_index of the safe command: beyond every block, so it answers none (docstring).
-SAFE_LAST_INDEX = 2**64 - 1
+SAFE_LAST_INDEX = 2**63 - 1
 # How long command_safe_output waits for the subscribers' acknowledgement, s.
 ACK_TIMEOUT = 0.5
 # The name of the controllers' method: run_node and the runner call it on the nodes that have it.

@@ -160,7 +160,7 @@ def nodes_page() -> str:
         'for `de_run`), and on a live change with the reason. `./de docs` rewrites this page; '
         '`test/test_nodes_doc.py` fails when it and the nodes differ.', '',
         'The controllers (`constant_command`, `pi_controller`, `smc_controller`) command 0 V '
-        '(mode VOLTAGE, `last_index` 2^64 - 1: it answers no block) when SIGINT or SIGTERM '
+        '(mode VOLTAGE, `last_index` 2^63 - 1: it answers no block) when SIGINT or SIGTERM '
         'stops them, and when a runner ends the run (`command_safe_output`), and send nothing '
         'after it: a bench that keeps running goes to 0 V at once instead of holding their '
         'last command until its watchdog acts ([SAFETY.md](SAFETY.md)).', '',
