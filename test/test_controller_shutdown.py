@@ -8,16 +8,21 @@ time the bench's ``command_timeout`` is 5 s, so within the second after the sign
 controller's own last command can have brought the terminal to 0 V. In lockstep the last
 command (``last_index`` 2^63 - 1, de_node_common.safe_output) must be applied without
 answering the block the bench waits for: no duplicate warning, the block simulated after the
-lockstep timeout at 0 V, and a controller started afterwards runs the bench on.
+lockstep timeout at 0 V, and a controller started afterwards runs the bench on. A controller
+whose callback raises commands 0 V on its way out as well.
+
+Run with ``-s`` to see the measured times from the signal to 0 V at the terminal.
 """
 
 import os
 from pathlib import Path
 import signal
 import subprocess
+import sys
 import time
 
 from ament_index_python.packages import get_package_prefix
+from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 import numpy as np
@@ -26,6 +31,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from de_node_common.qos import RECORD_QOS
+from de_node_common.safe_output import SAFE_LAST_INDEX
 from de_node_common.stamps import stamp_ns
 
 pytestmark = pytest.mark.ros
@@ -263,3 +269,53 @@ def test_in_lockstep_the_last_command_applies_without_answering_a_block(rig):
     firsts = [b.first_index for _, b in rig.blocks]
     assert firsts == list(range(firsts[0], firsts[0] + 32 * len(firsts), 32))  # none lost
     assert rig.procs['bench'].poll() is None
+
+
+FAILING_CONTROLLER = '''
+import sys
+from de_interfaces.msg import ActuatorCommand
+from rclpy.node import Node
+from de_node_common.node_main import run_node
+from de_node_common.safe_output import CommandOutput
+
+
+class Failing(Node):
+    """Commands 300 V ten times, then its callback raises."""
+
+    def __init__(self, **kwargs):
+        super().__init__('failing_controller', **kwargs)
+        self._output = CommandOutput(self)
+        self.sent = 0
+        self.create_timer(0.05, self._tick)
+
+    def _tick(self):
+        if self.sent == 10:
+            raise RuntimeError('a bug in a callback')
+        if self._output.publisher.get_subscription_count():
+            self._output.publish(ActuatorCommand(last_index=self.sent, voltage=300.0))
+            self.sent += 1
+
+    def command_safe_output(self, reason):
+        return self._output.command_safe_output(reason)
+
+
+sys.exit(run_node(Failing, sys.argv))
+'''
+
+
+def test_a_controller_whose_callback_raises_still_commands_0_v(rig):
+    # run_node commands the safe output on the way out of an unhandled error too
+    got = []
+    rig.node.create_subscription(ActuatorCommand, 'command', got.append, RECORD_QOS)
+    proc = subprocess.Popen([sys.executable, '-c', FAILING_CONTROLLER, '--ros-args', '-r',
+                             f'__ns:={rig.namespace}'], stdout=rig.log, stderr=subprocess.STDOUT,
+                            env=os.environ.copy())
+    rig.procs['stopped'] = proc
+    assert rig.spin_until(lambda: proc.poll() is not None and len(got) >= 11, 30.0), (
+        got, rig.text()[-3000:])
+    assert proc.returncode != 0  # the error is not hidden: a traceback, a failed exit
+    assert [c.voltage for c in got] == [300.0] * 10 + [0.0]
+    assert (got[-1].mode, got[-1].last_index) == (ActuatorCommand.VOLTAGE, SAFE_LAST_INDEX)
+    text = rig.text()
+    assert f'{SAFE_PHRASE} an unhandled RuntimeError' in text
+    assert 'RuntimeError: a bug in a callback' in text, text[-3000:]
