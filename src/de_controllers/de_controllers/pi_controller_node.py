@@ -41,8 +41,8 @@ answered with that 0 V meanwhile. Counters of everything refused or held are pub
 ``~/status`` (:mod:`de_node_common.status`).
 
 Stopping: :meth:`PiControllerNode.command_safe_output` commands 0 V and ends the output (no
-command after it); ``run_node`` calls it on SIGINT and SIGTERM, the runner at the end of a
-run (:mod:`de_node_common.safe_output`).
+command after it); ``run_node`` calls it on SIGINT, SIGTERM and an unhandled error, the
+runner at the end of a run (:mod:`de_node_common.safe_output`).
 """
 
 from __future__ import annotations

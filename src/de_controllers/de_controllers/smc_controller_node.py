@@ -38,8 +38,8 @@ accepted estimate.
 Stopping: :meth:`SmcControllerNode.command_safe_output` commands 0 V in mode VOLTAGE, not a
 POWER command: on the flyback VOLTAGE is the converter's hysteresis voltage control, which
 discharges C_p to 0 V and holds it there, as the bench's own watchdog does; then the output
-ends (no command after it). ``run_node`` calls it on SIGINT and SIGTERM, the runner at the
-end of a run (:mod:`de_node_common.safe_output`).
+ends (no command after it). ``run_node`` calls it on SIGINT, SIGTERM and an unhandled error, the
+runner at the end of a run (:mod:`de_node_common.safe_output`).
 
 Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
 feed-forward laws use (stack Eq. 20-22) pass first-order low-passes

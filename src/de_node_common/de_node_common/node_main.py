@@ -37,11 +37,12 @@ the unit) and the process exits 0 (:func:`parameter_help`).
 A node may end its own process: when its ``exit_requested`` attribute turns true (the bench
 once its ``duration`` is simulated and delivered), the spin ends and the process exits 0.
 
-Stopping a controller: when SIGINT or SIGTERM ends the spin, a node that has a
-``command_safe_output`` method (the controllers) is asked to command its safe output (0 V)
-before it is destroyed, and waits up to 0.5 s for the bench's acknowledgement: a bench that
-keeps running (a real driver) sees 0 V at once instead of the last command held until its
-own watchdog acts (:mod:`de_node_common.safe_output`).
+Stopping a controller: when SIGINT or SIGTERM ends the spin, or an error a callback did not
+handle (re-raised after, with its traceback), a node that has a ``command_safe_output``
+method (the controllers) is asked to command its safe output (0 V) before it is destroyed,
+and waits up to 0.5 s for the bench's acknowledgement: a bench that keeps running (a real
+driver) sees 0 V at once instead of the last command held until its own watchdog acts
+(:mod:`de_node_common.safe_output`).
 """
 
 from __future__ import annotations
@@ -337,8 +338,8 @@ def command_safe_output(node: Node, reason: str) -> bool | None:
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
-    Run one node until SIGINT, SIGTERM or shutdown; on a signal a controller first commands
-    its safe output (:func:`command_safe_output`).
+    Run one node until SIGINT, SIGTERM or shutdown; on a signal or an unhandled error a
+    controller first commands its safe output (:func:`command_safe_output`).
 
     :param make_node: builds the node (after ``rclpy.init``); ``--help`` calls it with
         ``context=``, ``enable_rosout=`` and ``start_parameter_services=`` keywords.

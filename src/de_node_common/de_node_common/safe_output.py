@@ -12,9 +12,9 @@ The safe command is ``ActuatorCommand`` mode VOLTAGE, 0 V, whatever mode the con
 in. On the tube's HVA and the RC reference's ideal source that is 0 V at the terminal (the
 HVA slews there within its current limit, 2 kV in about 1.2 ms); on the stack's flyback,
 VOLTAGE is the converter's hysteresis voltage control, which discharges C_p to 0 V, as the
-bench's own watchdog does (docs/SAFETY.md). A POWER -1 (discharge) would end in the same
-state but ask the stack's model for a peak current the command must carry; 0 V needs
-nothing but the mode every bench takes.
+bench's own watchdog does (docs/SAFETY.md). A POWER discharge would do on the flyback only
+(the tube's model refuses POWER block after block); VOLTAGE 0 V is a command every bench
+takes.
 
 Its ``last_index`` is :data:`SAFE_LAST_INDEX`, 2^63 - 1, because of how a bench reads
 ``last_index`` (``bench_node.py``, docs/SAFETY.md):
