@@ -28,7 +28,7 @@ import tempfile
 import time
 
 ROOT = Path(__file__).resolve().parents[1]
-DE = str(ROOT / 'de')
+DE = str(ROOT / 'de')  # --checkout chooses another
 STACK_FS = 20000.0
 TUBE_FS = 1024.0
 FIG8 = ((0.0, 6.75e-3), (0.4, 18.75e-3), (0.8, 12.0e-3))  # s, J: Fig. 8's steps, spread out
@@ -138,7 +138,10 @@ def run_one(rig: str, block: int, timeout: float, args, calibration: Path | None
         m = COMPLETE.search(done[-1])
         if m:
             row.update(blocks=int(m.group(1)), rtf=float(m.group(4)))
-        row.update(trips=count_of(done[-1], 'watchdog trips'),
+        trips = count_of(done[-1], 'watchdog trips')
+        if 'watchdog trips' not in done[-1]:  # a bench before the counts: one line per trip
+            trips = sum('no command for' in ln for ln in lines)
+        row.update(trips=trips,
                    safe_blocks=count_of(done[-1], 'safe blocks'),
                    late=count_of(done[-1], 'blocks late'))
     else:
@@ -193,7 +196,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--tolerate', action='store_true',
                         help='pass --tolerate-fallbacks to de_run (keeps the exit 0)')
     parser.add_argument('--json', type=Path, help='also write the rows here')
+    parser.add_argument('--checkout', type=Path,
+                        help='run the ./de of another checkout (a before/after comparison)')
     args = parser.parse_args(argv)
+    if args.checkout is not None:
+        global DE
+        DE = str(args.checkout.resolve() / 'de')
     rows = []
     with tempfile.TemporaryDirectory(prefix='envelope_') as tmpdir:
         tmp = Path(tmpdir)
