@@ -91,6 +91,7 @@ from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
+from de_node_common.safe_output import SAFE_LAST_INDEX
 from de_node_common.scheduling import POLICIES
 from de_node_common.scheduling import raise_priority
 from de_node_common.stamps import stamp_of
@@ -626,6 +627,10 @@ class BenchNode(Node):
                 f'the first answer applies ({self.duplicate_answers} duplicate(s) so far)',
                 throttle_duration_sec=1.0)
             return
+        if msg.last_index == SAFE_LAST_INDEX:
+            self.get_logger().info(
+                f'{sender or "the controller"} stops: it commands the safe output '
+                f'({msg.voltage:g} V) and nothing after it')
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
         self._watchdog.heard(time.monotonic())
