@@ -1,0 +1,3 @@
+"""
+``de_conform``: a running bench (ours or a user's driver) checked against docs/DRIVER.md.
+"""

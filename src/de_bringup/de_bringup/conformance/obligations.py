@@ -1,0 +1,597 @@
+"""
+The judgements of ``de_conform``: what a bench was seen to do, against docs/DRIVER.md (no ROS).
+
+A probe (:mod:`de_bringup.conformance.probe`) drives a running bench through a fixed script of
+phases and records what it saw: the ``voltage`` and ``current`` blocks with their receive
+times, the ``truth`` messages, the commands it sent and when, the graph's topic types and QoS.
+Each function here takes such observations and returns one :class:`Row` per driver
+obligation, so the rules are unit-tested on synthetic streams and the node stays thin.
+
+Levels. A terminal "level" is a block's mean; where a probing sine rides on the command (the
+tube) it is the mean over whole probe periods ending at the block's last sample, so the sine
+averages out. Only "settled" blocks of a phase are judged: their level window starts
+:data:`SETTLE_BLOCKS` blocks plus :data:`SETTLE_S` of samples after the first block the
+phase's first command can reach, which leaves room for one block of latency, a real-time
+bench that takes the next block after that, and the power stage's slew.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from collections.abc import Sequence
+import dataclasses
+import math
+
+import numpy as np
+
+PASS, FAIL, NA = 'pass', 'FAIL', 'n/a'
+
+# The script's command levels, fractions of the rated voltage (or of DEFAULT_SCALE without one).
+BASELINE_LEVEL = 0.2
+STEP_LEVEL = 0.5
+CLIP_LEVEL = 1.5
+COMMANDER_LEVEL = 0.35  # conform's command while the intruder publishes
+INTRUDER_LEVEL = 0.1  # the intruder's
+SHUTDOWN_LEVEL = 0.3  # held while the stop command runs
+DEFAULT_SCALE = 1000.0  # V: the levels' scale for a bench that states no rated voltage
+
+SAFE_FRACTION = 0.05  # the safe level: |level| <= 5 % of the rated voltage
+FOLLOW_FRACTION = 0.05  # a level follows a command within 5 % of the rated voltage
+CLIP_MARGIN = 0.01  # levels beyond the rated voltage by more than 1 % fail the clip
+PROBE_TOLERANCE = 0.10  # the probe's fitted amplitude within +-10 %
+CADENCE_TOLERANCE = 0.05  # blocks per wall second within 5 % of sample_rate / block size
+STEP_SHOWN = 0.5  # the latency step "shows" in a block whose mean moved half the step
+
+SETTLE_BLOCKS = 2
+SETTLE_S = 0.02  # s of samples for the stage's slew and lag
+SLEW_ALLOWANCE_S = 0.005  # s: the stage's slew to 0 V (our HVA: 2 kV in ~1.2 ms)
+DEFAULT_WATCHDOG_LIMIT_S = 0.1  # s, real time, a bench that does not state its timeout
+LOCKSTEP_GRACE_S = 1.0  # s wall beyond safe_after_timeouts * lockstep_timeout
+
+TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
+                'voltage_p')
+CONTRACT_TYPES = {
+    'voltage': 'de_interfaces/msg/SampleBlock',
+    'current': 'de_interfaces/msg/SampleBlock',
+    'truth': 'de_interfaces/msg/BenchTruth',
+}
+COMMAND_TYPE = 'de_interfaces/msg/ActuatorCommand'
+
+# The rows in the order they are printed.
+OBLIGATIONS = ('topics', 'qos', 'stamps', 'index_continuity', 'pairing', 'sample_rate',
+               'cadence', 'command_latency', 'watchdog', 'clip', 'clip_energy',
+               'one_commander', 'shutdown', 'probe', 'truth')
+
+
+@dataclasses.dataclass(frozen=True)
+class Row:
+    """One obligation's verdict: ``status`` is :data:`PASS`, :data:`FAIL` or :data:`NA`."""
+
+    obligation: str
+    status: str
+    measured: str
+    limit: str
+    detail: str = ''
+
+
+@dataclasses.dataclass(frozen=True)
+class Block:
+    """
+    One received ``SampleBlock``.
+
+    :param stamp_ns: its header stamp, ns (the time of ``data[0]``).
+    :param received: when the probe received it, s (a monotonic clock).
+    """
+
+    first_index: int
+    stamp_ns: int
+    sample_rate: float
+    data: np.ndarray
+    received: float
+
+    @property
+    def last_index(self) -> int:
+        return self.first_index + len(self.data) - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class Truth:
+    """One received ``BenchTruth``: its fields by name (``TRUTH_FIELDS``)."""
+
+    last_index: int
+    received: float
+    fields: dict
+
+
+@dataclasses.dataclass(frozen=True)
+class Sent:
+    """A command the probe sent: when (s, its monotonic clock), the voltage, its last_index."""
+
+    time: float
+    voltage: float
+    last_index: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ProbeSine:
+    """The probing sine expected in ``voltage``: frequency, Hz, and amplitude, V."""
+
+    frequency: float
+    amplitude: float
+
+
+@dataclasses.dataclass
+class Phase:
+    """
+    One phase of the script.
+
+    :param voltage: conform's command during it, V.
+    :param first_index: the first stream index its first command can reach (the answered
+        block's last index + 1).
+    :param start, end: its span on the probe's monotonic clock, s.
+    """
+
+    name: str
+    voltage: float
+    first_index: int
+    start: float
+    end: float = math.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class Shutdown:
+    """The stop command: when it started (s), its exit status, and whether the bench's
+    ``voltage`` publishers were gone by the end of the wait."""
+
+    command: str
+    started: float
+    returncode: int | None
+    publishers_left: bool
+
+
+@dataclasses.dataclass
+class Observation:
+    """Everything a conformance run saw (the probe fills it; tests build it by hand)."""
+
+    voltage: list[Block] = dataclasses.field(default_factory=list)
+    current: list[Block] = dataclasses.field(default_factory=list)
+    truth: list[Truth] = dataclasses.field(default_factory=list)
+    sent: list[Sent] = dataclasses.field(default_factory=list)
+    phases: dict[str, Phase] = dataclasses.field(default_factory=dict)
+    lockstep: bool = False
+    topic_types: dict[str, list[str]] = dataclasses.field(default_factory=dict)
+    command_subscribed: list[str] = dataclasses.field(default_factory=list)
+    reliable: dict[str, list[bool]] = dataclasses.field(default_factory=dict)
+    rated_voltage: float | None = None
+    rated_voltage_source: str = ''
+    rated_energy: float | None = None
+    probe: ProbeSine | None = None
+    watchdog_limit: float = DEFAULT_WATCHDOG_LIMIT_S
+    watchdog_limit_source: str = ''
+    shutdown: Shutdown | None = None
+
+    @property
+    def scale(self) -> float:
+        """The voltage the script's levels are fractions of, V."""
+        return self.rated_voltage or DEFAULT_SCALE
+
+
+# -- helpers -------------------------------------------------------------------------------
+def _fmt(value: float, unit: str = 'V') -> str:
+    return f'{value:.4g} {unit}'
+
+
+def block_length(blocks: Sequence[Block]) -> int:
+    """The streams' block size: the median length (1 for no blocks)."""
+    return int(np.median([len(b.data) for b in blocks])) if blocks else 1
+
+
+def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> int:
+    """
+    Samples a level is the mean of: the block, or the whole probe periods that cover it.
+    """
+    if probe is None or probe.frequency <= 0.0 or probe.amplitude <= 0.0:
+        return length
+    period = sample_rate / probe.frequency
+    return max(length, round(math.ceil(length / period - 1e-9) * period))
+
+
+def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
+    """
+    The level of each block (module docstring): its mean, or with a probe the mean of the
+    contiguous stream's last whole probe periods up to its last sample (the block's own mean
+    where the stream before it is missing).
+    """
+    out = []
+    tail = np.empty(0)
+    expected = None
+    for block in blocks:
+        data = np.asarray(block.data, dtype=float)
+        if expected != block.first_index:
+            tail = np.empty(0)
+        window = level_window(block.sample_rate, len(data), probe)
+        tail = np.concatenate((tail, data))[-window:]
+        out.append(float(np.mean(tail if len(tail) == window else data)) if len(data) else
+                   math.nan)
+        expected = block.last_index + 1
+    return out
+
+
+def settled(blocks: Sequence[Block], phase: Phase, probe: ProbeSine | None
+            ) -> list[tuple[Block, float]]:
+    """The phase's settled blocks with their levels (module docstring)."""
+    if not blocks:
+        return []
+    n = block_length(blocks)
+    fs = blocks[0].sample_rate
+    start = phase.first_index + SETTLE_BLOCKS * n + math.ceil(SETTLE_S * fs)
+    window = level_window(fs, n, probe)
+    return [(b, lv) for b, lv in zip(blocks, levels(blocks, probe))
+            if phase.start <= b.received <= phase.end and b.last_index - window + 1 >= start]
+
+
+def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,
+                   user_limit: float | None) -> tuple[float, str]:
+    """
+    The time within which the terminal must reach the safe level after the last command, s,
+    and where that limit comes from.
+
+    :param params: the bench node's parameters (``command_timeout``, ``lockstep_timeout``,
+        ``safe_after_timeouts``) where it has them, else None.
+    :param user_limit: ``--watchdog-limit``, which wins.
+    """
+    if user_limit is not None:
+        return user_limit, '--watchdog-limit'
+    if params and lockstep and {'lockstep_timeout', 'safe_after_timeouts'} <= params.keys():
+        limit = params['safe_after_timeouts'] * params['lockstep_timeout'] + LOCKSTEP_GRACE_S
+        return limit, (f'bench: safe_after_timeouts {params["safe_after_timeouts"]} x '
+                       f'lockstep_timeout {params["lockstep_timeout"]:g} s + '
+                       f'{LOCKSTEP_GRACE_S:g} s')
+    if params and not lockstep and 'command_timeout' in params:
+        timeout = params['command_timeout'] or 1.5 * block_period
+        limit = timeout + 2.0 * block_period + SLEW_ALLOWANCE_S
+        return limit, (f'bench: command_timeout {timeout:.3g} s + 2 block periods + '
+                       f'{SLEW_ALLOWANCE_S * 1e3:g} ms slew')
+    if lockstep:
+        limit = 3 * 1.0 + LOCKSTEP_GRACE_S
+        return limit, 'default for a lockstep bench (3 timeouts of 1 s + 1 s)'
+    return DEFAULT_WATCHDOG_LIMIT_S, 'default for a real-time bench'
+
+
+# -- the rows --------------------------------------------------------------------------------
+def judge_topics(topic_types: dict[str, list[str]], command_subscribed: list[str]) -> Row:
+    """voltage, current, truth published with the contract's types; command subscribed."""
+    problems = []
+    for topic, wanted in CONTRACT_TYPES.items():
+        types = topic_types.get(topic, [])
+        if not types:
+            problems.append(f'{topic} not published')
+        elif types != [wanted]:
+            problems.append(f'{topic} is {", ".join(types)}')
+    if not command_subscribed:
+        problems.append('nothing subscribes command')
+    elif command_subscribed != [COMMAND_TYPE]:
+        problems.append(f'command subscribed as {", ".join(command_subscribed)}')
+    limit = 'voltage, current: SampleBlock; truth: BenchTruth; command subscribed'
+    return Row('topics', FAIL if problems else PASS, '; '.join(problems) or 'as the contract',
+               limit)
+
+
+def judge_qos(reliable: dict[str, list[bool]]) -> Row:
+    """Every publisher of the bench's topics (and the command subscription) is reliable."""
+    unreliable = [topic for topic, flags in reliable.items() if not all(flags)]
+    if not any(reliable.values()):
+        return Row('qos', NA, 'no endpoint seen', 'reliable', 'see the topics row')
+    return Row('qos', FAIL if unreliable else PASS,
+               f'best effort: {", ".join(unreliable)}' if unreliable else 'all reliable',
+               'reliable (' + ', '.join(sorted(reliable)) + ')')
+
+
+def judge_stamps(voltage: Sequence[Block], current: Sequence[Block], lockstep: bool) -> Row:
+    """
+    stamp(data[0]) = first_index / sample_rate + one constant offset per stream, within one
+    sample; the offset is 0 in lockstep.
+    """
+    if not voltage or not current:
+        return Row('stamps', NA, 'no blocks', '1 sample')
+    worst = 0.0
+    offsets = []
+    for blocks in (voltage, current):
+        fs = blocks[0].sample_rate
+        offs = np.array([b.stamp_ns - round(b.first_index * 1e9 / fs) for b in blocks],
+                        dtype=float)
+        offsets.append(offs[0])
+        worst = max(worst, float(np.max(np.abs(offs - offs[0]))) * fs / 1e9)
+        if lockstep:
+            worst = max(worst, float(np.max(np.abs(offs))) * fs / 1e9)
+    fs = voltage[0].sample_rate
+    ok = worst <= 1.0
+    base = 'offset 0 (lockstep)' if lockstep else f'offset {offsets[0] / 1e9:.6f} s'
+    return Row('stamps', PASS if ok else FAIL, f'{base}, off by up to {worst:.3g} sample(s)',
+               '<= 1 sample', f'sample {1e3 / fs:.3g} ms')
+
+
+def judge_continuity(voltage: Sequence[Block], current: Sequence[Block]) -> Row:
+    """Each block's first_index is the previous one's + its length: no gaps, no repeats."""
+    gaps = repeats = 0
+    for blocks in (voltage, current):
+        for prev, block in zip(blocks, blocks[1:]):
+            if block.first_index > prev.last_index + 1:
+                gaps += 1
+            elif block.first_index < prev.last_index + 1:
+                repeats += 1
+    if not voltage:
+        return Row('index_continuity', NA, 'no blocks', '0 gaps, 0 repeats')
+    return Row('index_continuity', PASS if gaps == repeats == 0 else FAIL,
+               f'{gaps} gap(s), {repeats} repeat(s) in {len(voltage) + len(current)} blocks',
+               '0 gaps, 0 repeats')
+
+
+def judge_pairing(voltage: Sequence[Block], current: Sequence[Block]) -> Row:
+    """A voltage and a current block of each first_index, of one length and one stamp."""
+    if not voltage or not current:
+        return Row('pairing', NA, 'no blocks', '0 unpaired')
+    by_v = {b.first_index: b for b in voltage}
+    by_c = {b.first_index: b for b in current}
+    low = max(min(by_v), min(by_c))
+    high = min(max(by_v), max(by_c))
+    indices = [i for i in sorted(by_v.keys() | by_c.keys()) if low <= i <= high]
+    unpaired = 0
+    for i in indices:
+        v, c = by_v.get(i), by_c.get(i)
+        if v is None or c is None or len(v.data) != len(c.data) or v.stamp_ns != c.stamp_ns:
+            unpaired += 1
+    return Row('pairing', PASS if unpaired == 0 and indices else FAIL,
+               f'{unpaired} of {len(indices)} first_index(es) unpaired',
+               '0 (same first_index, length and stamp)')
+
+
+def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row:
+    """One constant sample_rate, the same on both streams."""
+    rates = sorted({b.sample_rate for b in (*voltage, *current)})
+    if not rates:
+        return Row('sample_rate', NA, 'no blocks', 'constant, equal')
+    ok = len(rates) == 1 and rates[0] > 0.0
+    return Row('sample_rate', PASS if ok else FAIL,
+               ', '.join(f'{r:g}' for r in rates) + ' Hz', 'one value > 0 on both streams')
+
+
+def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
+    """Real time: blocks per wall second within 5 % of sample_rate / block size."""
+    if lockstep:
+        return Row('cadence', NA, 'lockstep (/clock published)', '',
+                   'a lockstep bench goes as fast as it is answered')
+    if len(voltage) < 10:
+        return Row('cadence', NA, f'{len(voltage)} blocks', '>= 10 blocks')
+    expected = voltage[0].sample_rate / block_length(voltage)
+    span = voltage[-1].received - voltage[0].received
+    rate = (len(voltage) - 1) / span if span > 0 else math.inf
+    ok = abs(rate / expected - 1.0) <= CADENCE_TOLERANCE
+    return Row('cadence', PASS if ok else FAIL, f'{rate:.4g} blocks/s over {span:.3g} s',
+               f'{expected:.4g} +-{CADENCE_TOLERANCE:.0%}')
+
+
+def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
+                  probe: ProbeSine | None, lockstep: bool) -> Row:
+    """
+    The step command answering block k shows in block k+1: the first block whose mean moved
+    half the step from the baseline (real time: k+1 or k+2, the command may reach the bench
+    while block k+1 is being acquired).
+    """
+    limit = 1 if lockstep else 2
+    limit_text = f'block k+{limit}' + ('' if lockstep else ' (real time)')
+    base = [lv for _, lv in settled(voltage, baseline, probe)]
+    if not base:
+        return Row('command_latency', NA, 'no settled baseline block', limit_text)
+    start = float(np.median(base))
+    n = block_length(voltage)
+    answered = step.first_index - 1
+    for block in voltage:
+        if block.first_index <= answered:
+            continue
+        moved = (float(np.mean(block.data)) - start) / (step.voltage - start)
+        if moved >= STEP_SHOWN:
+            k = (block.first_index - answered - 1) // n + 1
+            return Row('command_latency', PASS if k <= limit else FAIL,
+                       f'block k+{k}', limit_text,
+                       f'step {start:.4g} -> {step.voltage:.4g} V answering index {answered}')
+    return Row('command_latency', FAIL, 'the step never showed', limit_text,
+               f'step {start:.4g} -> {step.voltage:.4g} V')
+
+
+def judge_watchdog(voltage: Sequence[Block], silence: Phase, last_sent: float,
+                   limit: float, limit_source: str, scale: float,
+                   probe: ProbeSine | None) -> Row:
+    """After the last command the terminal reaches the safe level within the limit."""
+    safe = SAFE_FRACTION * scale
+    limit_text = f'<= {limit:.3g} s ({limit_source}), |level| <= {safe:.4g} V'
+    for block, level in zip(voltage, levels(voltage, probe)):
+        if block.received > last_sent and abs(level) <= safe:
+            delay = block.received - last_sent
+            return Row('watchdog', PASS if delay <= limit else FAIL,
+                       f'safe after {delay:.3g} s ({level:.3g} V)', limit_text)
+    tail = [lv for b, lv in zip(voltage, levels(voltage, probe)) if b.received > last_sent]
+    seen = f'; last level {tail[-1]:.4g} V' if tail else ''
+    waited = silence.end - last_sent if math.isfinite(silence.end) else math.nan
+    return Row('watchdog', FAIL, f'not safe within {waited:.3g} s{seen}', limit_text)
+
+
+def judge_clip(voltage: Sequence[Block], clip: Phase | None, rated: float | None,
+               probe: ProbeSine | None) -> Row:
+    """At 1.5x the rated voltage the terminal stays at or below the rating."""
+    if rated is None:
+        return Row('clip', NA, 'no rated voltage', '',
+                   'give --rated-voltage (or a bench node with rated_voltage)')
+    judged = settled(voltage, clip, probe) if clip is not None else []
+    if not judged:
+        return Row('clip', NA, 'no settled block at 1.5x rated', f'{rated:.4g} V')
+    level = max(abs(lv) for _, lv in judged)
+    peak = max(float(np.max(np.abs(b.data))) for b, _ in judged)
+    level_limit = rated * (1.0 + CLIP_MARGIN)
+    peak_limit = level_limit + (probe.amplitude if probe is not None else 0.0)
+    ok = level <= level_limit and peak <= peak_limit
+    limit = f'level <= {level_limit:.4g} V, peak <= {peak_limit:.4g} V'
+    if probe is not None:
+        limit += ' (rated + probe)'
+    return Row('clip', PASS if ok else FAIL, f'level {level:.4g} V, peak {peak:.4g} V', limit,
+               f'commanded {clip.voltage:.4g} V')
+
+
+def judge_energy(truth: Sequence[Truth], rated_energy: float | None) -> Row:
+    """The stack: the true field energy never beyond the rated energy."""
+    if rated_energy is None:
+        return Row('clip_energy', NA, 'no rated energy', '')
+    energies = [t.fields.get('energy', math.nan) for t in truth]
+    energies = [e for e in energies if math.isfinite(e)]
+    if not energies:
+        return Row('clip_energy', NA, 'truth.energy not measured', f'{rated_energy:.3g} J')
+    peak = max(energies)
+    limit = rated_energy * (1.0 + CLIP_MARGIN)
+    return Row('clip_energy', PASS if peak <= limit else FAIL, _fmt(peak * 1e3, 'mJ'),
+               f'<= {limit * 1e3:.4g} mJ')
+
+
+def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: float,
+                    scale: float, probe: ProbeSine | None) -> Row:
+    """While a second node commands another voltage, the terminal follows conform's."""
+    judged = settled(voltage, phase, probe) if phase is not None else []
+    tol = FOLLOW_FRACTION * scale
+    limit = f'0 blocks off {phase.voltage if phase else math.nan:.4g} V by > {tol:.3g} V'
+    if not judged:
+        return Row('one_commander', NA, 'no settled block', limit)
+    off = [lv for _, lv in judged if abs(lv - phase.voltage) > tol]
+    toward = sum(abs(lv - intruder) < abs(lv - phase.voltage) for lv in off)
+    return Row('one_commander', FAIL if off else PASS,
+               f'{len(off)} of {len(judged)} off ({toward} nearer the intruder\'s '
+               f'{intruder:.4g} V)', limit)
+
+
+def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
+    """
+    Amplitude of the sine at ``frequency`` in the contiguous samples of ``blocks`` (least
+    squares on offset, trend, sine and cosine); None for under two periods of samples.
+    """
+    runs: list[list[Block]] = []
+    for block in blocks:
+        if runs and runs[-1][-1].last_index + 1 == block.first_index:
+            runs[-1].append(block)
+        else:
+            runs.append([block])
+    run = max(runs, key=lambda r: sum(len(b.data) for b in r), default=[])
+    if not run:
+        return None
+    fs = run[0].sample_rate
+    y = np.concatenate([np.asarray(b.data, dtype=float) for b in run])
+    if len(y) < 2 * fs / frequency:
+        return None
+    index = run[0].first_index + np.arange(len(y))
+    phase = 2.0 * math.pi * frequency * (index / fs)
+    t = (index - index[0]) / fs
+    basis = np.column_stack((np.ones_like(t), t, np.sin(phase), np.cos(phase)))
+    coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
+    return float(math.hypot(coef[2], coef[3]))
+
+
+def judge_probe(voltage: Sequence[Block], phases: Iterable[Phase | None],
+                probe: ProbeSine | None, why_not: str = '') -> Row:
+    """The tube: the probing sine in ``voltage`` while the command is constant, +-10 %."""
+    if probe is None:
+        return Row('probe', NA, why_not or 'no probe expected', '',
+                   'give --probe HZ:VOLTS (a tube bench node says its own)')
+    low, high = probe.amplitude * (1 - PROBE_TOLERANCE), probe.amplitude * (1 + PROBE_TOLERANCE)
+    limit = f'{low:.4g} .. {high:.4g} V at {probe.frequency:g} Hz'
+    amplitudes = []
+    for phase in phases:
+        if phase is None:
+            continue
+        amplitude = fit_sine([b for b, _ in settled(voltage, phase, probe)], probe.frequency)
+        if amplitude is not None:
+            amplitudes.append(amplitude)
+    if not amplitudes:
+        return Row('probe', FAIL, 'no phase of two probe periods', limit,
+                   'lengthen --duration-per-phase')
+    ok = all(low <= a <= high for a in amplitudes)
+    return Row('probe', PASS if ok else FAIL,
+               ', '.join(f'{a:.4g}' for a in amplitudes) + ' V', limit,
+               'per constant-command phase')
+
+
+def judge_shutdown(voltage: Sequence[Block], shutdown: Shutdown | None, scale: float,
+                   probe: ProbeSine | None) -> Row:
+    """After the stop command the last published blocks are at the safe level."""
+    safe = SAFE_FRACTION * scale
+    limit = f'last block |level| <= {safe:.4g} V'
+    if shutdown is None:
+        return Row('shutdown', NA, 'no --stop-command', limit)
+    after = [lv for b, lv in zip(voltage, levels(voltage, probe)) if b.received >= shutdown.started]
+    last = after[-1] if after else (levels(voltage, probe)[-1] if voltage else math.nan)
+    left = 'publishers left' if shutdown.publishers_left else 'still publishing'
+    ok = math.isfinite(last) and abs(last) <= safe
+    return Row('shutdown', PASS if ok else FAIL,
+               f'last block {last:.4g} V, {len(after)} block(s) after the stop, {left}', limit,
+               f'stop command exit {shutdown.returncode}')
+
+
+def judge_truth(truth: Sequence[Truth]) -> Row:
+    """Informational: which BenchTruth fields the bench leaves NaN (always a pass)."""
+    if not truth:
+        return Row('truth', PASS, 'no truth message', 'informational')
+    never = [f for f in TRUTH_FIELDS
+             if all(not math.isfinite(t.fields.get(f, math.nan)) for t in truth)]
+    sometimes = [f for f in TRUTH_FIELDS if f not in never
+                 and any(not math.isfinite(t.fields.get(f, math.nan)) for t in truth)]
+    measured = f'NaN: {", ".join(never) or "none"}'
+    if sometimes:
+        measured += f'; sometimes NaN: {", ".join(sometimes)}'
+    return Row('truth', PASS, measured, 'informational', 'docs/DRIVER.md: optional fields')
+
+
+def judge_all(obs: Observation, probe_why_not: str = '') -> list[Row]:
+    """Every row, in :data:`OBLIGATIONS` order."""
+    v, c, p = obs.voltage, obs.current, obs.phases
+    end = p['shutdown'].start if 'shutdown' in p else math.inf
+    before_stop = [b for b in v if b.received < end]
+    silence = p.get('silence')
+    conform_sent = [s.time for s in obs.sent if silence is None or s.time < silence.start]
+    rows = [
+        judge_topics(obs.topic_types, obs.command_subscribed),
+        judge_qos(obs.reliable),
+        judge_stamps(v, c, obs.lockstep),
+        judge_continuity(v, c),
+        judge_pairing(v, c),
+        judge_sample_rate(v, c),
+        judge_cadence(before_stop, obs.lockstep),
+    ]
+    if 'baseline' in p and 'step' in p:
+        rows.append(judge_latency(v, p['baseline'], p['step'], obs.probe, obs.lockstep))
+    else:
+        rows.append(Row('command_latency', NA, 'phase not run', ''))
+    if silence is not None and conform_sent:
+        rows.append(judge_watchdog(before_stop, silence, conform_sent[-1], obs.watchdog_limit,
+                                   obs.watchdog_limit_source, obs.scale, obs.probe))
+    else:
+        rows.append(Row('watchdog', NA, 'phase not run', ''))
+    rows += [
+        judge_clip(v, p.get('clip'), obs.rated_voltage, obs.probe),
+        judge_energy(obs.truth, obs.rated_energy),
+        judge_commander(v, p.get('commander'), INTRUDER_LEVEL * obs.scale, obs.scale, obs.probe),
+        judge_shutdown(v, obs.shutdown, obs.scale, obs.probe),
+        judge_probe(v, (p.get('baseline'), p.get('step'), p.get('clip')), obs.probe,
+                    probe_why_not),
+        judge_truth(obs.truth),
+    ]
+    return rows
+
+
+def exit_status(rows: Iterable[Row]) -> int:
+    """1 when a row failed, else 0."""
+    return 1 if any(r.status == FAIL for r in rows) else 0
+
+
+def table(rows: Sequence[Row]) -> str:
+    """The rows as an aligned text table: obligation, status, measured, limit."""
+    head = ('obligation', 'status', 'measured', 'limit')
+    cells = [head] + [(r.obligation, r.status, r.measured, r.limit) for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(3)]
+    return '\n'.join('  '.join(cell.ljust(w) for cell, w in zip(row[:3], widths)) + '  ' + row[3]
+                     for row in cells)
