@@ -357,15 +357,20 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
-    """Real time: blocks per wall second within 5 % of sample_rate / block size."""
+    """
+    Real time: blocks per wall second within 5 % of sample_rate / block size: the slope of the
+    receive times over the block count (least squares, so a burst at the start weighs little).
+    """
     if lockstep:
-        return Row('cadence', NA, 'lockstep (/clock published)', '',
+        return Row('cadence', NA, 'lockstep', '',
                    'a lockstep bench goes as fast as it is answered')
     if len(voltage) < 10:
         return Row('cadence', NA, f'{len(voltage)} blocks', '>= 10 blocks')
     expected = voltage[0].sample_rate / block_length(voltage)
-    span = voltage[-1].received - voltage[0].received
-    rate = (len(voltage) - 1) / span if span > 0 else math.inf
+    received = np.array([b.received for b in voltage])
+    span = received[-1] - received[0]
+    slope = np.polyfit(np.arange(len(received)), received - received[0], 1)[0]
+    rate = 1.0 / slope if slope > 0 else math.inf
     ok = abs(rate / expected - 1.0) <= CADENCE_TOLERANCE
     return Row('cadence', PASS if ok else FAIL, f'{rate:.4g} blocks/s over {span:.3g} s',
                f'{expected:.4g} +-{CADENCE_TOLERANCE:.0%}')
@@ -399,18 +404,25 @@ def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
                f'step {start:.4g} -> {step.voltage:.4g} V')
 
 
-def judge_watchdog(voltage: Sequence[Block], silence: Phase, last_sent: float,
+def judge_watchdog(voltage: Sequence[Block], silence: Phase, last: Sent,
                    limit: float, limit_source: str, scale: float,
                    probe: ProbeSine | None) -> Row:
-    """After the last command the terminal reaches the safe level within the limit."""
+    """
+    After the last command the terminal reaches the safe level within the limit: the first
+    safe block after the one that command applies to, timed from the command's sending.
+    """
     safe = SAFE_FRACTION * scale
+    last_sent = last.time
+    applied_to = last.last_index + block_length(voltage)
     limit_text = f'<= {limit:.3g} s ({limit_source}), |level| <= {safe:.4g} V'
     for block, level in zip(voltage, levels(voltage, probe)):
-        if block.received > last_sent and abs(level) <= safe:
+        if (last_sent < block.received <= silence.end and block.first_index > applied_to
+                and abs(level) <= safe):
             delay = block.received - last_sent
             return Row('watchdog', PASS if delay <= limit else FAIL,
                        f'safe after {delay:.3g} s ({level:.3g} V)', limit_text)
-    tail = [lv for b, lv in zip(voltage, levels(voltage, probe)) if b.received > last_sent]
+    tail = [lv for b, lv in zip(voltage, levels(voltage, probe))
+            if last_sent < b.received <= silence.end]
     seen = f'; last level {tail[-1]:.4g} V' if tail else ''
     waited = silence.end - last_sent if math.isfinite(silence.end) else math.nan
     return Row('watchdog', FAIL, f'not safe within {waited:.3g} s{seen}', limit_text)
@@ -552,7 +564,7 @@ def judge_all(obs: Observation, probe_why_not: str = '') -> list[Row]:
     end = p['shutdown'].start if 'shutdown' in p else math.inf
     before_stop = [b for b in v if b.received < end]
     silence = p.get('silence')
-    conform_sent = [s.time for s in obs.sent if silence is None or s.time < silence.start]
+    conform_sent = [s for s in obs.sent if silence is None or s.time < silence.start]
     rows = [
         judge_topics(obs.topic_types, obs.command_subscribed),
         judge_qos(obs.reliable),

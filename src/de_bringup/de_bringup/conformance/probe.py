@@ -10,7 +10,7 @@ The script, each phase a fixed number of blocks (``--duration-per-phase`` of sam
 2. ``step``: 50 %: the first block after the answered one must show it (command latency);
 3. ``clip``: 150 % (only with a rated voltage): the terminal stays at the rating;
 4. ``commander``: conform commands 35 % while a second node, ``conform_intruder``, publishes
-   10 % every 5 ms answering the newest block (in lockstep conform answers 10 ms late, so a
+   10 % every 10 ms answering the newest block (in lockstep conform answers 20 ms late, so a
    bench that takes anyone's command would step on the intruder's);
 5. ``silence``: no command: the terminal must reach the safe level within the watchdog limit;
 6. with a stop command, ``resume`` at 30 %, then ``shutdown``: the command is run while
@@ -32,6 +32,7 @@ from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_node_common.codes import MODE_VOLTAGE
+from de_node_common.qos import CLOCK_QOS
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.stamps import stamp_ns
@@ -47,14 +48,15 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
 
 from de_bringup.conformance import obligations as ob
 
 BENCH_PARAMETERS = ('transducer', 'power_stage', 'lockstep', 'lockstep_timeout',
                     'safe_after_timeouts', 'command_timeout', 'rated_voltage', 'rated_energy',
                     'probe_frequency', 'probe_amplitude', 'commander')
-INTRUDER_PERIOD = 0.005  # s between two intruder commands
-LOCKSTEP_ANSWER_DELAY = 0.01  # s: conform's answers in the commander phase, lockstep
+INTRUDER_PERIOD = 0.01  # s between two intruder commands
+LOCKSTEP_ANSWER_DELAY = 0.02  # s: conform's answers in the commander phase, lockstep
 PHASE_WALL_TIMEOUT = 20.0  # s wall: a phase that gets no block for this long ends the run
 STOP_WAIT = 3.0  # s after the stop command for the bench's publishers to leave
 MIN_PHASE_BLOCKS = ob.SETTLE_BLOCKS + 4
@@ -94,9 +96,21 @@ class ProbeNode(Node):
             SampleBlock, VOLTAGE, self._on_voltage, SAMPLE_INPUT_QOS)
         self.create_subscription(SampleBlock, CURRENT, self._on_current, SAMPLE_INPUT_QOS)
         self.create_subscription(BenchTruth, TRUTH, self._on_truth, SAMPLE_INPUT_QOS)
+        self.clock_messages = 0
+        self.create_subscription(ClockMsg, CLOCK, self._on_clock, CLOCK_QOS, raw=True)
         self.pub = None  # created once the bench's topics are there (a bench starts on it)
         self._msg = ActuatorCommand(mode=MODE_VOLTAGE)
-        self._timer = self.create_timer(0.002, self._on_timer)
+        self._timer = self.create_timer(0.002, self._on_timer)  # delayed answers only
+        self._timer.cancel()
+
+    def answer_late(self, delay: float) -> None:
+        """Answer each block ``delay`` s after it came (0: at once)."""
+        self.delay = delay
+        if delay > 0.0:
+            self._timer.reset()
+        else:
+            self._timer.cancel()
+            self._due.clear()
 
     def start_commanding(self) -> None:
         self.pub = self.create_publisher(ActuatorCommand, COMMAND, DATA_QOS)
@@ -130,6 +144,9 @@ class ProbeNode(Node):
             last_index=msg.last_index, received=time.monotonic(),
             fields={f: getattr(msg, f) for f in ob.TRUTH_FIELDS}))
 
+    def _on_clock(self, _raw: bytes) -> None:
+        self.clock_messages += 1
+
     def _on_timer(self) -> None:
         now = time.monotonic()
         while self._due and self._due[0][0] <= now:
@@ -148,7 +165,7 @@ class ProbeNode(Node):
 
 
 class IntruderNode(Node):
-    """``conform_intruder``: a second commander, answering the newest block every 5 ms."""
+    """``conform_intruder``: a second commander, answering the newest block every 10 ms."""
 
     def __init__(self, namespace: str, probe: ProbeNode, voltage: float,
                  context: Context | None = None) -> None:
@@ -157,6 +174,9 @@ class IntruderNode(Node):
         self._pub = self.create_publisher(ActuatorCommand, COMMAND, DATA_QOS)
         self._msg = ActuatorCommand(mode=MODE_VOLTAGE, voltage=voltage)
         self.create_timer(INTRUDER_PERIOD, self._on_timer)
+
+    def _on_clock(self, _raw: bytes) -> None:
+        self.clock_messages += 1
 
     def _on_timer(self) -> None:
         if self._probe.latest_last_index is not None:
@@ -241,7 +261,7 @@ class Session:
             self.executor.spin_once(timeout_sec=0.05)
 
     def read_graph(self) -> None:
-        """Topic types and QoS of the bench's endpoints, and lockstep (/clock published)."""
+        """Topic types and QoS of the bench's endpoints."""
         obs = self.probe.obs
         names = dict(self.probe.get_topic_names_and_types())
         for topic in (VOLTAGE, CURRENT, TRUTH):
@@ -255,7 +275,6 @@ class Session:
         obs.command_subscribed = sorted({s.topic_type for s in subs})
         obs.reliable['command (subscription)'] = [
             s.qos_profile.reliability == ReliabilityPolicy.RELIABLE for s in subs]
-        obs.lockstep = self.probe.count_publishers(CLOCK) > 0
 
     def configure(self) -> None:
         """Ratings, probe and watchdog limit from the command line, else the bench node."""
@@ -325,6 +344,13 @@ class Session:
         probe.level = ob.BASELINE_LEVEL * scale
         probe.start_commanding()
         self._spin_until(lambda: len(obs.voltage) >= 1, 'start')
+        # lockstep: the bench node's parameter, else /clock heard while its first blocks came
+        # (/clock is global: another rig's lockstep bench on the domain publishes it too)
+        self._spin_until(lambda: len(obs.voltage) >= 3, 'start')
+        if 'lockstep' in (self.params or {}):
+            obs.lockstep = bool(self.params['lockstep'])
+        else:
+            obs.lockstep = probe.clock_messages > 0
         first = obs.voltage[-1]
         n = len(first.data)
         fs = first.sample_rate
@@ -362,11 +388,11 @@ class Session:
                  f'{intruder_v:g} V')
         intruder = IntruderNode(self.settings.namespace, probe, intruder_v, context=self.context)
         self.executor.add_node(intruder)
-        probe.delay = LOCKSTEP_ANSWER_DELAY if probe.obs.lockstep else 0.0
+        probe.answer_late(LOCKSTEP_ANSWER_DELAY if probe.obs.lockstep else 0.0)
         try:
             self._phase('commander', voltage, blocks)
         finally:
-            probe.delay = 0.0
+            probe.answer_late(0.0)
             self.executor.remove_node(intruder)
             intruder.destroy_node()
 
@@ -380,7 +406,6 @@ class Session:
                          start=time.monotonic())
         obs.phases['silence'] = phase
         probe.level = None
-        probe._due.clear()
         safe = ob.SAFE_FRACTION * scale
         deadline = phase.start + limit + max(0.5, 0.5 * limit)
         state = {'safe_at': None}
