@@ -44,17 +44,21 @@ class Driver(Node):
         self.create_timer(N / FS, self.on_tick, clock=steady)
 
     def sender(self, gid):
+        """The node that publishes with ``gid``; None while the graph cannot name it."""
         for info in self.get_publishers_info_by_topic(self.resolve_topic_name('command')):
-            if bytes(info.endpoint_gid[:16]) == gid:
+            if bytes(info.endpoint_gid[:16]) == gid and 'UNKNOWN' not in info.node_name:
                 return info.node_namespace.rstrip('/') + '/' + info.node_name
         return None
 
     def on_doorbell(self, _raw):
         for gid, raw in self.reader.take():
             name = self.sender(gid)
-            self.commander = self.commander or name
-            if name != self.commander and 'any_commander' not in self.broken:
-                continue
+            if 'any_commander' not in self.broken:
+                if name is None:
+                    continue  # not named yet: its next command will be
+                self.commander = self.commander or name
+                if name != self.commander:
+                    continue
             voltage = deserialize_message(raw, ActuatorCommand).voltage
             if 'no_clip' not in self.broken:
                 voltage = max(-RATED, min(RATED, voltage))
