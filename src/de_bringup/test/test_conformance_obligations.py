@@ -49,7 +49,8 @@ def ideal_run(probe=None, lockstep=False, latency=1, follows_intruder=False, cli
             k += 1
         obs.phases[name].end = k * T + 1e-6
     silence_from = k
-    obs.phases['silence'] = ob.Phase('silence', math.nan, first_index=k * N, start=k * T)
+    obs.phases['silence'] = ob.Phase('silence', math.nan, first_index=k * N,
+                                     start=k * T + 2e-4)  # after the last command
     total = k + watchdog_blocks + 6
     obs.phases['silence'].end = (total + 1) * T
     level = 0.0
@@ -165,10 +166,11 @@ def test_a_bench_that_holds_the_last_command_fails_the_watchdog():
     row = by_name(ob.judge_all(obs))['watchdog']
     assert row.status == ob.FAIL and row.measured.startswith('not safe within')
     assert row.measured.endswith('last level 700 V')
-    # safe three blocks after the block the last command applied to: within 0.2 s
+    # 0 V from the third block after the one the last command applied to: four blocks after
+    # that command was sent, within 0.2 s
     row = by_name(ob.judge_all(ideal_run(watchdog_blocks=3)))['watchdog']
     assert row.status == ob.PASS
-    assert float(row.measured.split()[2]) == pytest.approx(3 * T, abs=2e-3)
+    assert float(row.measured.split()[2]) == pytest.approx(4 * T, abs=2e-3)
 
 
 def test_no_clip_fails_the_clip_row_and_the_probe_may_ride_on_the_rating():
