@@ -146,8 +146,13 @@ def test_cadence_is_blocks_per_wall_second_against_the_sample_clock():
     assert ob.judge_cadence(on_time, lockstep=False).status == ob.PASS
     slow = [block(k, 0.0, received=k * T * 1.1) for k in range(50)]
     row = ob.judge_cadence(slow, lockstep=False)
-    assert row.status == ob.FAIL and row.measured.startswith('29.09 blocks/s')
+    assert row.status == ob.FAIL and row.measured.startswith('29.09 blocks/s')  # 32 / 1.1
     assert ob.judge_cadence(slow, lockstep=True).status == ob.NA
+    # a stall of 10 blocks and the catch-up burst after it: on time
+    stalled = [block(k, 0.0, received=(20 * T + 1e-4 * k) if 10 <= k < 20 else k * T)
+               for k in range(60)]
+    row = ob.judge_cadence(stalled, lockstep=False)
+    assert row.status == ob.PASS and row.measured.startswith('32 blocks/s')
 
 
 @pytest.mark.parametrize('lockstep, latency, status', [
@@ -189,7 +194,7 @@ def test_a_bench_that_follows_the_intruder_fails_one_commander_only():
     assert failed(rows) == {'one_commander'}
     measured = by_name(rows)['one_commander'].measured
     judged = int(measured.split()[0])
-    assert judged > 10 and measured.startswith(f'{judged} of {judged} off ({judged} nearer')
+    assert judged > 10 and measured.startswith(f"{judged} of {judged} at the intruder's, 0 at")
 
 
 def test_the_probe_amplitude_is_fitted_and_judged_within_ten_percent():

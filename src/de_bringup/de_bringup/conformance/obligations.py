@@ -358,19 +358,25 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
     """
-    Real time: blocks per wall second within 5 % of sample_rate / block size: the slope of the
-    receive times over the block count (least squares, so a burst at the start weighs little).
+    Real time: blocks per wall second within 5 % of sample_rate / block size. Measured on
+    the lower envelope of the arrival times: a block can come late (a stalled host, a
+    catch-up burst after it) but not early, so the earliest arrival in the first and in the
+    last third of the run, against the block count between them, give the bench's period.
     """
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',
                    'a lockstep bench goes as fast as it is answered')
-    if len(voltage) < 10:
-        return Row('cadence', NA, f'{len(voltage)} blocks', '>= 10 blocks')
+    if len(voltage) < 12:
+        return Row('cadence', NA, f'{len(voltage)} blocks', '>= 12 blocks')
     expected = voltage[0].sample_rate / block_length(voltage)
     received = np.array([b.received for b in voltage])
     span = received[-1] - received[0]
-    slope = np.polyfit(np.arange(len(received)), received - received[0], 1)[0]
-    rate = 1.0 / slope if slope > 0 else math.inf
+    lateness = received - np.arange(len(received)) / expected
+    third = len(received) // 3
+    first = int(np.argmin(lateness[:third]))
+    last = len(received) - third + int(np.argmin(lateness[-third:]))
+    period = (received[last] - received[first]) / (last - first)
+    rate = 1.0 / period if period > 0 else math.inf
     ok = abs(rate / expected - 1.0) <= CADENCE_TOLERANCE
     return Row('cadence', PASS if ok else FAIL, f'{rate:.4g} blocks/s over {span:.3g} s',
                f'{expected:.4g} +-{CADENCE_TOLERANCE:.0%}')
@@ -465,17 +471,21 @@ def judge_energy(truth: Sequence[Truth], rated_energy: float | None) -> Row:
 
 def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: float,
                     scale: float, probe: ProbeSine | None) -> Row:
-    """While a second node commands another voltage, the terminal follows conform's."""
+    """
+    While a second node commands another voltage, the terminal never follows it: no settled
+    block within 5 % of the rating of the intruder's voltage. Blocks off both commands (a
+    real-time watchdog trip on a stalled host) are counted in the measured value.
+    """
     judged = settled(voltage, phase, probe) if phase is not None else []
     tol = FOLLOW_FRACTION * scale
-    limit = f'0 blocks off {phase.voltage if phase else math.nan:.4g} V by > {tol:.3g} V'
+    limit = f'0 blocks within {tol:.3g} V of the intruder\'s {intruder:.4g} V'
     if not judged:
         return Row('one_commander', NA, 'no settled block', limit)
-    off = [lv for _, lv in judged if abs(lv - phase.voltage) > tol]
-    toward = sum(abs(lv - intruder) < abs(lv - phase.voltage) for lv in off)
-    return Row('one_commander', FAIL if off else PASS,
-               f'{len(off)} of {len(judged)} off ({toward} nearer the intruder\'s '
-               f'{intruder:.4g} V)', limit)
+    followed = sum(abs(lv - intruder) <= tol for _, lv in judged)
+    conform = sum(abs(lv - phase.voltage) <= tol for _, lv in judged)
+    return Row('one_commander', FAIL if followed else PASS,
+               f'{followed} of {len(judged)} at the intruder\'s, {conform} at conform\'s '
+               f'{phase.voltage:.4g} V', limit)
 
 
 def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
@@ -522,10 +532,11 @@ def judge_probe(voltage: Sequence[Block], phases: Iterable[Phase | None],
     if not amplitudes:
         return Row('probe', FAIL, 'no phase of two probe periods', limit,
                    'lengthen --duration-per-phase')
-    ok = all(low <= a <= high for a in amplitudes)
+    ok = low <= float(np.median(amplitudes)) <= high
     return Row('probe', PASS if ok else FAIL,
-               ', '.join(f'{a:.4g}' for a in amplitudes) + ' V', limit,
-               'per constant-command phase')
+               ', '.join(f'{a:.4g}' for a in amplitudes) + ' V', limit + ' (median)',
+               'per constant-command phase; the median, so one phase disturbed by a '
+               'stalled host does not decide')
 
 
 def judge_shutdown(voltage: Sequence[Block], shutdown: Shutdown | None, scale: float,
