@@ -152,3 +152,12 @@ def test_bad_usage_exits_2_without_a_traceback(args):
     assert done.returncode == 2, done.stderr
     assert 'Traceback' not in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith('de_conform: error:')
+
+
+def test_help_names_every_option_and_exits_0():
+    done = subprocess.run([executable('de_bringup', 'de_conform'), '--help'],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    for option in ('--namespace', '--rated-voltage', '--probe', '--watchdog-limit',
+                   '--stop-command', '--duration-per-phase', '--json'):
+        assert option in done.stdout
