@@ -163,6 +163,16 @@ def test_a_command_applies_from_the_next_block(lockstep, latency, status):
     assert row['command_latency'].measured == f'block k+{latency}'
 
 
+def test_latency_counts_published_blocks_so_a_gap_after_the_step_is_not_latency():
+    obs = ideal_run(lockstep=True)
+    answered = obs.phases['step'].first_index // N - 1
+    gap = next(i for i, b in enumerate(obs.voltage) if b.first_index // N == answered + 1)
+    del obs.voltage[gap], obs.current[gap]  # the block after the answered one never came
+    rows = by_name(ob.judge_all(obs))
+    assert rows['index_continuity'].status == ob.FAIL
+    assert rows['command_latency'].status == ob.PASS
+
+
 def test_a_bench_that_holds_the_last_command_fails_the_watchdog():
     obs = ideal_run(watchdog_blocks=10)  # safe after 10 blocks, 0.31 s: too late
     row = by_name(ob.judge_all(obs))['watchdog']

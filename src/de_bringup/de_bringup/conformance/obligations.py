@@ -395,14 +395,11 @@ def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
     if not base:
         return Row('command_latency', NA, 'no settled baseline block', limit_text)
     start = float(np.median(base))
-    n = block_length(voltage)
     answered = step.first_index - 1
-    for block in voltage:
-        if block.first_index <= answered:
-            continue
+    after = sorted((b for b in voltage if b.first_index > answered), key=lambda b: b.first_index)
+    for k, block in enumerate(after, start=1):  # counted in blocks published: a gap is none
         moved = (float(np.mean(block.data)) - start) / (step.voltage - start)
         if moved >= STEP_SHOWN:
-            k = (block.first_index - answered - 1) // n + 1
             return Row('command_latency', PASS if k <= limit else FAIL,
                        f'block k+{k}', limit_text,
                        f'step {start:.4g} -> {step.voltage:.4g} V answering index {answered}')
