@@ -243,19 +243,20 @@ class Session:
 
     def wait_for_bench(self) -> None:
         """Wait for voltage, current, truth publishers and a command subscriber."""
-        wanted = {VOLTAGE: 'pub', CURRENT: 'pub', TRUTH: 'pub', COMMAND: 'sub'}
+        wanted = {VOLTAGE: 'publisher', CURRENT: 'publisher', TRUTH: 'publisher',
+                  COMMAND: 'subscriber'}
+        count = {'publisher': self.probe.count_publishers,
+                 'subscriber': self.probe.count_subscribers}
         deadline = time.monotonic() + self.settings.wait
         while True:
-            missing = [t for t, kind in wanted.items()
-                       if not (self.probe.count_publishers(self._resolved(t)) if kind == 'pub'
-                               else self.probe.count_subscribers(self._resolved(t)))]
+            missing = [t for t, kind in wanted.items() if not count[kind](self._resolved(t))]
             matched = self.probe.sub_voltage.get_publisher_count() > 0
             if not missing and matched:
                 return
             if time.monotonic() > deadline:
                 ns = self.settings.namespace or '/'
-                what = ', '.join(f'{self._resolved(t)} ({"publisher" if wanted[t] == "pub" else "subscriber"})'
-                                 for t in missing) or f'{self._resolved(VOLTAGE)} (not matched)'
+                what = (', '.join(f'{self._resolved(t)} ({wanted[t]})' for t in missing)
+                        or f'{self._resolved(VOLTAGE)} (not matched)')
                 raise ConformanceError(
                     f'no bench in namespace {ns} within {self.settings.wait:g} s: missing {what}')
             self.executor.spin_once(timeout_sec=0.05)
