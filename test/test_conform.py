@@ -112,9 +112,9 @@ def test_a_broken_driver_fails_exactly_its_row(broken, namespace, tmp_path):
 def test_our_bench_passes(bench, mode, namespace, tmp_path):
     params = list(BENCHES[bench])
     if mode == 'realtime':
-        # 0.25 s instead of 1.5 blocks: on a shared 2-core host the default trips when the
-        # bench or the probe stalls (docs/SAFETY.md); the watchdog row's limit follows it
-        params += ['lockstep:=false', 'command_timeout:=0.25']
+        # the default watchdog timeout (1.5 blocks): was 0.25 s, as the default tripped on a
+        # shared host when the bench itself stalled (its own lateness counted as silence)
+        params += ['lockstep:=false']
     cmd = [executable('de_hw_sim', 'bench'), '--ros-args', '-r', f'__ns:={namespace}']
     for param in params:
         cmd += ['-p', param]
@@ -122,13 +122,16 @@ def test_our_bench_passes(bench, mode, namespace, tmp_path):
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                                 env=os.environ.copy())
         try:
-            code, rows, text = conform(namespace, tmp_path)
+            # the stop: SIGINT, then the bench's last blocks must show the terminal at 0 V
+            code, rows, text = conform(namespace, tmp_path, '--stop-command',
+                                       f'kill -INT {proc.pid}')
         finally:
             stop(proc)
         log.seek(0)
         text += '\nbench:\n' + log.read()[-3000:]
     assert code == 0, text
     assert failed(rows) == set(), text
+    assert rows['shutdown']['status'] == 'pass', text
     assert rows['cadence']['status'] == ('n/a' if mode == 'lockstep' else 'pass'), text
     assert rows['clip']['status'] == 'pass', text
     assert rows['probe']['status'] == ('pass' if bench == 'tube' else 'n/a'), text

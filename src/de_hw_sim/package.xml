@@ -17,6 +17,7 @@
   <exec_depend>de_node_common</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
   <!-- optional: numba (python3-numba) compiles the stack bench's kernel; without it the
        same kernel runs as plain Python -->
 

@@ -74,9 +74,7 @@ from __future__ import annotations
 
 import array
 import dataclasses
-import json
 import math
-import queue
 import sys
 import threading
 import time
@@ -115,6 +113,7 @@ from std_msgs.msg import Float64
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
+from de_hw_sim.driver import driver_options
 from de_hw_sim.driver import make_driver
 from de_hw_sim.driver import ModelDriver
 from de_hw_sim.driver import TRUTH_FIELDS
@@ -141,6 +140,8 @@ LOOK_AGAIN_PERIOD = 0.0005  # s wall between two looks
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
+SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
+SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
 TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each with the count)
 
 
@@ -181,7 +182,8 @@ class BenchNode(Node):
         self._sets_load = callable(getattr(self._driver, 'set_load', None))
         self._paced_stop = threading.Event()
         self._paced_thread: threading.Thread | None = None
-        self._paced_blocks: queue.SimpleQueue = queue.SimpleQueue()
+        # a paced driver's thread publishes; the callbacks that touch the same state take this
+        self._lock = threading.Lock()
         self._rated_voltage = p['rated_voltage']
         self._blocks = BlockClock(self._clock_cfg)
         self._lockstep = p['lockstep']
@@ -286,6 +288,47 @@ class BenchNode(Node):
             + (f'; lockstep: 0 V after {self._safe_after} timeouts in a row'
                if self._lockstep else ''))
 
+    def command_safe_output(self, reason: str = 'stopping') -> bool:
+        """
+        Stop with the output at the safe command: 0 V applied, and the blocks published until
+        their mean is within ``SAFE_LEVEL`` of 0 (at most ``SHUTDOWN_BLOCKS_MAX``), so that a
+        recorder, a monitor or ``de_conform`` sees the terminal reach 0 V before the bench
+        leaves. ``run_node`` calls it on SIGINT / SIGTERM, a runner at the end of its run.
+        Idempotent; returns True once the output was seen safe.
+        """
+        if getattr(self, '_stopped_safe', None) is not None:
+            return self._stopped_safe
+        self._stopped_safe = False
+        if not self._started or self.failed or self._driver is None:
+            return False
+        self._paced_stop.set()
+        if self._paced_thread is not None:
+            self._paced_thread.join(timeout=2.0)
+        self._safe = True
+        self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
+        self._driver.safe()
+        level = SAFE_LEVEL * self._rated_voltage
+        blocks = 0
+        if not self._blocks.finished:  # a finished run publishes nothing after its end
+            while blocks < SHUTDOWN_BLOCKS_MAX and not self.failed:
+                t_started = time.monotonic()
+                try:
+                    out = self._simulate(self._command, self._load_force)
+                except Exception as err:  # a model or a user's driver: the stop goes on
+                    self.get_logger().error(f'{reason}: a block at 0 V failed ({err})')
+                    break
+                self._emit(out, t_started)
+                blocks += 1
+                if abs(float(np.mean(out.voltage))) <= level:
+                    self._stopped_safe = True
+                    break
+            for pub in (self._pub_voltage, self._pub_current, self._pub_truth):
+                pub.wait_for_all_acked(Duration(seconds=0.5))
+        self.get_logger().info(
+            f'{reason}: the output is at the safe command (0 V)'
+            + (f', the terminal within {level:g} V after {blocks} block(s)' if blocks else ''))
+        return self._stopped_safe
+
     def destroy_node(self) -> None:
         """
         The driver to the safe output and closed, the tagged command reader finalised (it lives
@@ -354,8 +397,9 @@ class BenchNode(Node):
         d('driver', '', text_param(
             "a lab's driver instead of a model: package.module:Class or path/to/file.py:Class "
             '(de_hw_sim.driver; docs/DRIVER.md); empty: the model of transducer/power_stage'))
-        d('driver_options', '{}', text_param(
-            "the driver's constructor keyword arguments, a JSON object (driver only)"))
+        d('driver_options', '', text_param(
+            "the driver's constructor keyword arguments (driver only): name=value,name=value "
+            '(each value read as YAML: paced=true,rated_voltage=800.0) or a JSON object'))
         d('rc_resistance', 1.0e6, float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, float_param('RC load: capacitance C, F', 1e-18, 1e3))
         d('probe_frequency', 32.0, float_param('tube/hva: probing sine frequency, Hz',
@@ -432,13 +476,7 @@ class BenchNode(Node):
         return p
 
     def _build_user_driver(self, spec: str):
-        text = self.get_parameter('driver_options').value
-        try:
-            options = json.loads(text)
-        except json.JSONDecodeError as err:
-            raise BenchModelError(f'driver_options is not JSON: {err}') from None
-        if not isinstance(options, dict):
-            raise BenchModelError(f'driver_options must be a JSON object, got {text!r}')
+        options = driver_options(self.get_parameter('driver_options').value)
         driver = make_driver(spec, sample_rate=self.get_parameter('sample_rate').value,
                              block_size=self.get_parameter('block_size').value, options=options)
         try:
@@ -476,6 +514,10 @@ class BenchNode(Node):
 
     # -- inputs --------------------------------------------------------------------------
     def _on_load(self, msg: Float64) -> None:
+        with self._lock:
+            self._on_load_locked(msg)
+
+    def _on_load_locked(self, msg: Float64) -> None:
         low, high = self._load_range
         if not (math.isfinite(msg.data) and low <= msg.data <= high):
             self.loads_refused += 1
@@ -488,6 +530,10 @@ class BenchNode(Node):
         self._load_force = msg.data
 
     def _on_doorbell(self, raw: bytes) -> None:
+        with self._lock:
+            self._on_doorbell_locked(raw)
+
+    def _on_doorbell_locked(self, raw: bytes) -> None:
         """A command arrived: take it (and any others) from the tagged reader."""
         if self._reader is None:  # no publisher identity: the message itself, sender unknown
             self._on_command(deserialize_message(raw, ActuatorCommand), None, None)
@@ -496,6 +542,10 @@ class BenchNode(Node):
         self._take_commands()
 
     def _on_retry(self) -> None:
+        with self._lock:
+            self._on_retry_locked()
+
+    def _on_retry_locked(self) -> None:
         if self._lag_since is not None and time.monotonic() - self._lag_since > 0.05:
             self._taken = self._doorbells  # it reached the doorbell only (matched earlier)
         self._take_commands()
@@ -678,6 +728,10 @@ class BenchNode(Node):
         return bool(names - {None}), 'the graph has not named the command publisher yet'
 
     def _on_poll(self) -> None:
+        with self._lock:
+            self._on_poll_locked()
+
+    def _on_poll_locked(self) -> None:
         now = time.monotonic()
         if self._pending:
             self._flush_pending()
@@ -773,20 +827,19 @@ class BenchNode(Node):
 
     def _on_look_again(self) -> None:
         self._look_timer.cancel()
-        if self._driver is not None and self._driver.paced:
-            self._on_paced_blocks()
-        else:
-            self._on_realtime_tick()
+        self._on_realtime_tick()
 
     # -- a driver paced by its hardware: its reads in a thread, the rules here ------------------
     def _start_paced(self) -> None:
-        self._paced_ready = self.create_guard_condition(self._on_paced_blocks)
         self._paced_thread = threading.Thread(target=self._read_paced, name='bench-driver-read',
                                               daemon=True)
         self._paced_thread.start()
 
     def _read_paced(self) -> None:
-        """The reading thread: the newest command written, one blocking read, handed over."""
+        """
+        The reading thread: the newest command written, one blocking read, the block judged and
+        published under the node's lock (the executor's callbacks take it too).
+        """
         n = self._clock_cfg.block_size
         driver = self._driver
         while not self._paced_stop.is_set():
@@ -794,50 +847,53 @@ class BenchNode(Node):
                 driver.write(self._command)
                 out = driver.read_block(n)
             except Exception as err:  # the user's hardware: its failure ends the run, said
-                self._paced_blocks.put(err)
-                self._paced_ready.trigger()
+                with self._lock:
+                    self._stop_paced(f'read_block failed ({err})')
                 return
-            self._paced_blocks.put((time.monotonic(), out))
-            self._paced_ready.trigger()
+            read_at = time.monotonic()
+            looked = False
+            while True:
+                with self._lock:
+                    if self._paced_stop.is_set():
+                        return
+                    verdict = self._paced_block(read_at, out, looked)
+                if verdict != LOOK_AGAIN:
+                    break
+                looked = True
+                time.sleep(LOOK_AGAIN_PERIOD)  # the executor and the middleware run meanwhile
 
-    def _on_paced_blocks(self) -> None:
-        if self.failed or self._blocks.finished:
-            return
+    def _paced_block(self, read_at: float, out, looked: bool) -> str:
+        """Judge the watchdog, then publish one block the driver read (under the lock)."""
         if self._reader is not None:
             self._take_commands()
-        while True:
-            try:
-                item = self._paced_blocks.get_nowait()
-            except queue.Empty:
-                return
-            if isinstance(item, Exception):
-                self.failed = True
-                self._paced_stop.set()
-                self.get_logger().fatal(f'driver: read_block failed ({item}): the bench stops '
-                                        'publishing; the driver is put to the safe output')
-                self._driver.safe()
-                return
-            read_at, out = item
-            now = time.monotonic()
-            verdict = self._watchdog.verdict(now, lateness=now - read_at)
-            if verdict == TRIP:
-                self._trip(now)
-            bad = non_finite(out, self._unmeasured)
-            if bad:
-                self.failed = True
-                self._paced_stop.set()
-                self._driver.safe()
-                self.get_logger().fatal(f'driver: a block with non-finite {", ".join(bad)}: '
-                                        'the bench stops publishing; the driver is safe')
-                return
-            if now - read_at > self._clock_cfg.block_period:
-                self.blocks_late += 1
-            self.lost_blocks = int(getattr(self._driver, 'lost_blocks', 0))
-            self._emit(out, read_at)
-            if self._blocks.finished:
-                self._paced_stop.set()
-                self._driver.safe()
-                return
+        now = time.monotonic()
+        verdict = self._watchdog.verdict(now, lateness=now - read_at)
+        if verdict == LOOK_AGAIN:
+            return verdict
+        if verdict == TRIP:
+            self._trip(now)
+        bad = non_finite(out, self._unmeasured)
+        if bad:
+            self._stop_paced(f'a block with non-finite {", ".join(bad)}')
+            return verdict
+        if now - read_at > self._clock_cfg.block_period:
+            self.blocks_late += 1
+        self.lost_blocks = int(getattr(self._driver, 'lost_blocks', 0))
+        self._emit(out, read_at)
+        if self._blocks.finished:
+            self._paced_stop.set()
+            self._driver.safe()
+        return verdict
+
+    def _stop_paced(self, why: str) -> None:
+        self.failed = True
+        self._paced_stop.set()
+        self.get_logger().fatal(f'driver: {why}: the bench stops publishing; the driver is put '
+                                'to the safe output')
+        try:
+            self._driver.safe()
+        except Exception as err:  # the user's driver: said, nothing more to do
+            self.get_logger().fatal(f'driver: safe() failed too ({err})')
 
     def _trip(self, now: float) -> None:
         self._safe = True

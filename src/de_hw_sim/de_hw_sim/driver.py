@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import json
 import math
 from pathlib import Path
 from typing import Protocol
+
+import yaml
 
 from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
@@ -101,6 +104,40 @@ class ModelDriver:
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+def driver_options(text: str) -> dict:
+    """
+    The ``driver_options`` parameter as keyword arguments: ``name=value,name=value`` (each
+    value read as YAML, so ``true``, ``800.0`` and ``abc`` are a bool, a float and a string) or
+    a JSON object.
+
+    :raises BenchModelError: neither form, or a name that is not an identifier.
+    """
+    text = text.strip()
+    if not text:
+        return {}
+    if text.startswith('{'):
+        try:
+            options = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise BenchModelError(f'driver_options is not a JSON object: {err}') from None
+        if not isinstance(options, dict):
+            raise BenchModelError(f'driver_options must be a JSON object, got {text!r}')
+        return options
+    options = {}
+    for item in text.split(','):
+        name, sep, value = item.partition('=')
+        name = name.strip()
+        if not sep or not name.isidentifier():
+            msg = (f'driver_options: {item!r} is not name=value (give '
+                   'name=value,name=value or a JSON object)')
+            raise BenchModelError(msg)
+        try:
+            options[name] = yaml.safe_load(value) if value.strip() else ''
+        except yaml.YAMLError:
+            options[name] = value
+    return options
 
 
 def load_driver_class(spec: str) -> type:

@@ -33,14 +33,14 @@ class LoopbackDriver:
         self._next_read = None  # s, monotonic time the next block's last sample exists
 
     def open(self):  # HARDWARE: connect, arm the DAQ, output 0 V
-        self._next_read = time.monotonic()
+        self._next_read = None  # the clock starts with the first read
 
     def write(self, command: Command):  # HARDWARE: set the amplifier's analogue input
         self._setpoint = command.voltage
 
     def read_block(self, n):  # HARDWARE: one blocking DAQ read of n voltage/current samples
         if self.paced:
-            self._next_read += n / self.sample_rate
+            self._next_read = (self._next_read or time.monotonic()) + n / self.sample_rate
             time.sleep(max(0.0, self._next_read - time.monotonic()))
         dt = 1.0 / self.sample_rate
         a_amp, a_c = math.exp(-dt / self._tau), math.exp(-dt / self._rc)

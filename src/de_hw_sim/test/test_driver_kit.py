@@ -85,13 +85,24 @@ def make_bench(context, namespace, **params):
 @pytest.mark.ros
 def test_a_paced_driver_cannot_run_in_lockstep(ros_context, namespace):
     with pytest.raises(BenchModelError, match='real time only'):
-        make_bench(ros_context, namespace, driver=TEMPLATE, driver_options='{"paced": true}')
+        make_bench(ros_context, namespace, driver=TEMPLATE, driver_options='paced=true')
 
 
 @pytest.mark.ros
 def test_bad_driver_options_are_refused(ros_context, namespace):
-    with pytest.raises(BenchModelError, match='JSON object'):
+    with pytest.raises(BenchModelError, match='not name=value'):
         make_bench(ros_context, namespace, driver=TEMPLATE, driver_options='[1, 2]')
+
+
+def test_driver_options_are_read_as_name_value_pairs_or_json():
+    from de_hw_sim.driver import driver_options
+
+    assert driver_options('paced=true, rated_voltage=800.0,name=abc') == {
+        'paced': True, 'rated_voltage': 800.0, 'name': 'abc'}
+    assert driver_options('{"paced": false}') == {'paced': False}
+    assert driver_options('') == {}
+    with pytest.raises(BenchModelError, match='JSON object'):
+        driver_options('{"paced": ')
 
 
 @pytest.mark.ros
@@ -102,7 +113,7 @@ def test_the_bench_runs_a_drivers_blocks_and_keeps_its_rules(
     # the blocks reach the topics by the contract, commands beyond the driver's rating are
     # clipped, and a silent controller gets the safe output from the node's watchdog
     params = {'driver': TEMPLATE, 'sample_rate': 10_000.0, 'block_size': 100,
-              'driver_options': '{"rated_voltage": 800.0, "paced": %s}' % str(paced).lower()}
+              'driver_options': f'rated_voltage=800.0,paced={str(paced).lower()}'}
     if paced:
         params['lockstep'] = False
     bench = make_bench(ros_context, namespace, **params)

@@ -39,7 +39,7 @@ class NodeStatus:
         self._published_at = -1e9
         self._pub = node.create_publisher(String, '~/status', STATUS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        node.create_timer(period, self.maybe_publish, clock=steady)
+        node.create_timer(period, self._on_timer, clock=steady)
 
     def count(self, name: str, reason: str = '') -> int:
         """Add one to ``name`` (and remember ``reason``); returns the new count."""
@@ -55,6 +55,12 @@ class NodeStatus:
         if self.counts.get(name) != value:
             self.counts[name] = value
             self._dirty = True
+
+    def _on_timer(self) -> None:
+        # a tick can come a little early: half a period since the last publication will do
+        # (with the full period, every other tick missed and the status came every 2 s)
+        if self._dirty and time.monotonic() - self._published_at >= 0.5 * self._period:
+            self.publish()
 
     def maybe_publish(self) -> None:
         """Publish if something changed and ``period`` has passed since the last time."""
