@@ -89,6 +89,15 @@ from rclpy.validate_topic_name import validate_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 import yaml
 
+from de_bringup.graph.ending import BenchStatus
+from de_bringup.graph.ending import collect_health
+from de_bringup.graph.ending import command_safe_outputs
+from de_bringup.graph.external_bench import ExternalBenchError
+from de_bringup.graph.external_bench import find_bench
+from de_bringup.graph.external_bench import judge_bench
+from de_bringup.graph.health import BlockGaps
+from de_bringup.graph.health import EXIT_FALLBACK
+from de_bringup.graph.health import RealtimeHealth
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import make_executor
@@ -96,7 +105,7 @@ from de_node_common.node_main import one_line_error
 from de_node_common.node_main import StopSignals
 from de_node_common.node_main import unknown_parameter_warnings
 from de_node_common.qos import CLOCK_QOS
-from de_node_common.qos import DATA_QOS
+from de_node_common.qos import SAMPLE_INPUT_QOS
 from de_node_common.topics import CLOCK
 from de_node_common.topics import CONTRACT
 
@@ -167,6 +176,9 @@ class RunSpec:
     :param stall_timeout: wall seconds without sim-time progress before the run fails.
     :param realtime: the bench paces itself to the wall clock (``lockstep: false``); the
         bench's own ``lockstep: false`` means the same (module docstring).
+    :param external_bench: no bench node is composed: the bench runs already in
+        ``namespace`` (:mod:`de_bringup.graph.external_bench`).
+    :param bench_timeout: wall s to wait for an external bench's topics.
     """
 
     nodes: tuple[NodeSpec, ...]
@@ -180,10 +192,24 @@ class RunSpec:
     separate_processes: bool = False
     stall_timeout: float = 30.0
     realtime: bool = False
+    external_bench: bool = False
+    bench_timeout: float = 10.0
 
     def __post_init__(self) -> None:
-        if sum(n.executable == 'bench' for n in self.nodes) != 1:
-            msg = 'a run needs exactly one bench node'
+        benches = sum(n.executable == 'bench' for n in self.nodes)
+        if self.external_bench:
+            if benches:
+                msg = ('an external bench and a bench node contradict each other: drop bench '
+                       'from the nodes, or --external-bench')
+                raise RunError(msg)
+            if self.rigs:
+                raise RunError('an external bench is one rig: give --namespace, not rigs')
+            if not (math.isfinite(self.bench_timeout) and self.bench_timeout > 0.0):
+                msg = f'bench timeout must be a finite wall time > 0 s, got {self.bench_timeout}'
+                raise RunError(msg)
+        elif benches != 1:
+            msg = ('a run needs exactly one bench node, or --external-bench (or no bench node '
+                   'and --namespace) for a bench running outside it')
             raise RunError(msg)
         if self.realtime and self._bench_lockstep() is True:
             msg = 'realtime and bench:lockstep=true contradict each other: give one of them'
@@ -217,7 +243,8 @@ class RunSpec:
                 raise RunError('several rigs cannot be recorded yet (run_graph docstring)')
 
     def _bench_lockstep(self):
-        return next(n for n in self.nodes if n.executable == 'bench').parameters.get('lockstep')
+        bench = next((n for n in self.nodes if n.executable == 'bench'), None)
+        return None if bench is None else bench.parameters.get('lockstep')
 
     @property
     def lockstep(self) -> bool:
@@ -242,6 +269,7 @@ class RunResult:
     counts: dict  # topic -> messages recorded
     bag: Path | None
     interrupted: bool = False
+    health: RealtimeHealth | None = None  # real time, one rig: the loop's health
 
     @property
     def real_time_factor(self) -> float:
@@ -291,7 +319,8 @@ class Monitor(Node):
     """
     Follows the bench's time for progress and the end: ``/clock`` in lockstep (raw, without a
     sim-time TimeSource), or in real time, where the bench publishes no ``/clock``, the end of
-    the newest ``voltage`` block (``first_index`` + its samples, over ``sample_rate``).
+    the newest ``voltage`` block (``first_index`` + its samples, over ``sample_rate``), and
+    then counts the blocks missing from that stream (``gaps``, for the real-time health).
 
     :param topics: the topics to follow, one per rig; ``sim_time`` is the slowest rig's.
     :param blocks: ``topics`` are ``SampleBlock`` topics, not ``/clock`` ones.
@@ -304,16 +333,21 @@ class Monitor(Node):
         self.sim_time = 0.0
         self.last_progress = time.monotonic()
         self._times = dict.fromkeys(self.topics, 0.0)
+        self.gaps = {topic: BlockGaps() for topic in self.topics} if blocks else {}
         for topic in self.topics:
             if blocks:
                 self.create_subscription(
-                    SampleBlock, topic, lambda msg, topic=topic: self._advance(
-                        topic, (msg.first_index + len(msg.data)) / msg.sample_rate
-                        if msg.sample_rate > 0.0 else None), DATA_QOS)
+                    SampleBlock, topic, lambda msg, topic=topic: self._on_block(topic, msg),
+                    SAMPLE_INPUT_QOS)
             else:
                 self.create_subscription(
                     ClockMsg, topic, lambda msg, topic=topic: self._advance(
                         topic, msg.clock.sec + msg.clock.nanosec * 1e-9), CLOCK_QOS)
+
+    def _on_block(self, topic: str, msg: SampleBlock) -> None:
+        self.gaps[topic].see(msg.first_index, len(msg.data))
+        self._advance(topic, (msg.first_index + len(msg.data)) / msg.sample_rate
+                      if msg.sample_rate > 0.0 else None)
 
     def _advance(self, topic: str, t: float | None) -> None:
         if t is None:
@@ -644,6 +678,16 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     nodes.append(monitor)
     built: list[Node] = []  # the run's nodes in this process
     t_start = None
+    origin = 0.0  # bench time at which the run starts (an external bench may run already)
+    status = None
+    health = None
+    ending = 'run failed'
+
+    def spin() -> None:
+        if stop.requested:
+            raise RunInterrupted
+        executor.spin_once(timeout_sec=0.05)
+
     try:
         if spec.bag is not None:
             check_bag_path(spec.bag)  # before any node starts
@@ -671,6 +715,13 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                             log(f'warning: {line}')
         for node in nodes:
             executor.add_node(node)
+        bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
+        if spec.external_bench:
+            bench = external_bench(spin, monitor, spec, log)
+            bench_names = [bench.node] if bench.held else []
+        if not spec.lockstep and not spec.rigs:  # the bench's health, for one rig
+            status = BenchStatus(monitor, (bench.node if spec.external_bench
+                                           else bench_names[0]) + '/status')
         _check_graph(executor, monitor, spec, built, children, stop)  # before the bag exists
         if spec.bag is not None:
             # In real time the bench publishes no /clock: receive stamps are system time.
@@ -688,11 +739,17 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             nodes.append(recorder)
             executor.add_node(recorder)
 
-        bench_names = [(rig.rstrip('/') + '/bench') if rig else '/bench' for rig in rigs]
         release_benches(executor, monitor, recorder, bench_names, children, log, stop)
         t_start = time.monotonic()
+        if spec.external_bench and not bench_names:  # running already, or started by itself
+            origin = monitor.sim_time
+            log(f'recording the external bench {bench.node} from bench time {origin:g} s')
+        for gaps in monitor.gaps.values():
+            gaps.reset_counts()
+        if status is not None:
+            status.mark_start()
         last_report = t_start
-        while monitor.sim_time < spec.duration - 1e-9:
+        while monitor.sim_time - origin < spec.duration - 1e-9:
             if stop.requested:
                 raise RunInterrupted
             executor.spin_once(timeout_sec=0.05)
@@ -707,18 +764,32 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                 raise RunError(msg)
             if progress_every and now - last_report >= progress_every:
                 last_report = now
-                log(progress_line(monitor.sim_time, spec.duration, now - t_start,
+                log(progress_line(monitor.sim_time - origin, spec.duration, now - t_start,
                                   lockstep=spec.lockstep))
                 if on_progress is not None:
-                    on_progress(monitor.sim_time, now - t_start)
+                    on_progress(monitor.sim_time - origin, now - t_start)
         wall = time.monotonic() - t_start
+        ending = 'run complete'
+        sim, gaps = monitor.sim_time - origin, BlockGaps.total(monitor.gaps.values())
         if recorder is not None:
-            drain_recorder(executor, recorder)
+            # an external bench goes on publishing: what is in flight, not until it is quiet
+            drain_recorder(executor, recorder, limit=1.0 if spec.external_bench else 10.0)
     except RunInterrupted:
         interrupted = True
+        ending = 'run interrupted'
         wall = time.monotonic() - t_start if t_start else 0.0
+        sim, gaps = monitor.sim_time - origin, BlockGaps.total(monitor.gaps.values())
         log('interrupted: closing the bag')
     finally:
+        def spin_quietly() -> None:
+            executor.spin_once(timeout_sec=0.02)
+
+        # before the recorder closes: the bag holds the safe commands
+        command_safe_outputs(built, ending, spin_quietly, log)
+        if status is not None and t_start is not None and ending != 'run failed':
+            health = collect_health(spin_quietly, status, gaps,
+                                    sim / wall if wall > 0.0 else math.nan)
+            log(health.line())
         stop.restore()
         if children is not None:
             children.stop()
@@ -733,8 +804,28 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         rclpy.try_shutdown(context=context)
     if recorder is not None and recorder.stopped:  # the disk filled while draining or closing
         raise RunError(recording_stopped(recorder, monitor.sim_time))
-    return RunResult(sim_time=monitor.sim_time, wall_time=wall, counts=counts,
-                     bag=spec.bag, interrupted=interrupted)
+    return RunResult(sim_time=sim, wall_time=wall, counts=counts,
+                     bag=spec.bag, interrupted=interrupted, health=health)
+
+
+def external_bench(spin, monitor, spec: RunSpec, log: Callable[[str], None]):
+    """
+    The bench running outside the run in its namespace, waited for and judged
+    (:mod:`de_bringup.graph.external_bench`); its warnings logged.
+    """
+    controllers = [n.executable for n in spec.nodes if n.executable in COMMANDING]
+    controller = node_fqn(controllers[0], spec.namespace) if len(controllers) == 1 else None
+    try:
+        bench = find_bench(spin, monitor, spec.namespace, lockstep=spec.lockstep,
+                           timeout=spec.bench_timeout)
+        warnings = judge_bench(bench, lockstep=spec.lockstep, controller=controller)
+    except ExternalBenchError as err:
+        raise RunError(str(err)) from None
+    for line in warnings:
+        log(f'warning: {line}')
+    log(f'external bench: {bench.node}'
+        + (' (held: released once the recorder is connected)' if bench.held else ''))
+    return bench
 
 
 def recording_stopped(recorder, sim_time: float) -> str:
@@ -835,7 +926,8 @@ def release_benches(executor, monitor, recorder, bench_names, children, log, sto
         if not result.results[0].successful:
             msg = f'the bench refused to start: {result.results[0].reason}'
             raise RunError(msg)
-    log('bench released' if len(futures) == 1 else f'{len(futures)} benches released')
+    if futures:
+        log('bench released' if len(futures) == 1 else f'{len(futures)} benches released')
 
 
 def drain_recorder(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
@@ -994,7 +1086,9 @@ def build_arg_parser() -> argparse.ArgumentParser:
         'de_run', 'Compose nodes in one process (or one process each), run them in lockstep '
                   '(or in real time) to a sim-time end and record a rosbag2 bag into bags/.',
         'de_run bench constant_command -p bench:block_size=32 -p constant_command:voltage=100.0 '
-        '--duration 2 --bag bags/try1')
+        '--duration 2 --bag bags/try1.  Exit status: 0 done; 1 the run failed or was refused '
+        f'(one line); {EXIT_FALLBACK} a real-time run whose loop fell back to the safe command '
+        'or lost blocks (real-time health line; --tolerate-fallbacks: 0); 130 Ctrl-C')
     parser.add_argument('nodes', nargs='+', metavar='NODE',
                         help=f'nodes to run: {", ".join(sorted(NODE_REGISTRY))}')
     parser.add_argument('-p', '--param', action='append', default=[], metavar='NODE:NAME=VALUE',
@@ -1008,6 +1102,20 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--realtime', action='store_true',
                         help='the bench paces itself to the wall clock (bench lockstep false, '
                              'as -p bench:lockstep=false); the bag is stamped in system time')
+    parser.add_argument('--external-bench', action='store_true',
+                        help='compose no bench: run against a bench already running in '
+                             '--namespace (our bench started by hand, another host, a '
+                             "driver); wait for its topics, release it if it is held "
+                             '(hold_start), count --duration from where it is (implied when '
+                             'no bench node is given and --namespace is)')
+    parser.add_argument('--bench-timeout', type=float, default=10.0, metavar='S',
+                        help='with an external bench: wall s to wait for its voltage, '
+                             'current, truth (and, in lockstep, /clock) publishers (default '
+                             '10)')
+    parser.add_argument('--tolerate-fallbacks', action='store_true',
+                        help=f'in real time: exit 0 even when the loop fell back to the safe '
+                             f'command (watchdog trips, blocks at the safe command) or lost '
+                             f'blocks (else exit {EXIT_FALLBACK})')
     parser.add_argument('--bag', type=Path, help='bag directory to write (default: none)')
     parser.add_argument('--storage', choices=['mcap', 'sqlite3'], default='mcap')
     parser.add_argument('--segment-duration', type=float, default=0.0, metavar='S',
@@ -1110,11 +1218,14 @@ def _rig_spec(args: argparse.Namespace, namespace: str, bag: Path | None) -> Run
         except RunError as err:
             raise RunError(f'-p {item!r}: {err}') from None
     nodes = tuple(NodeSpec(name, params[name]) for name in args.nodes)
+    external = args.external_bench or (
+        bool(namespace) and not any(n.executable == 'bench' for n in nodes))
     return RunSpec(nodes=nodes, duration=args.duration, bag=bag, storage=args.storage,
                    segment_duration=args.segment_duration,
                    topics=tuple(args.topics) if args.topics else None,
                    namespace=namespace, separate_processes=args.separate_processes,
-                   realtime=args.realtime)
+                   realtime=args.realtime, external_bench=external,
+                   bench_timeout=args.bench_timeout)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -1127,6 +1238,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error('--rig-processes needs --rigs N')
     if args.domain_check is not None and not args.rig_processes:
         parser.error('--domain-check needs --rig-processes')
+    if args.rigs and (args.external_bench or 'bench' not in args.nodes):
+        parser.error('--rigs composes a bench per rig: give the bench node, without '
+                     '--external-bench')
     try:
         if args.rig_processes:
             # (imported here: the module builds on this one)
@@ -1145,7 +1259,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f'de_run: {result.sim_time:g} s sim in {result.wall_time:.2f} s wall '
           f'(real-time factor {factor_text(result.real_time_factor)})'
           + (f'; bag {result.bag}: {sum(result.counts.values())} messages' if result.bag else ''))
-    return 130 if result.interrupted else 0
+    if result.interrupted:
+        return 130
+    if result.health is not None and result.health.fell_back and not args.tolerate_fallbacks:
+        print(f'de_run: the real-time loop fell back: {", ".join(result.health.reasons())} '
+              f'(exit {EXIT_FALLBACK}; --tolerate-fallbacks accepts it)', file=sys.stderr)
+        return EXIT_FALLBACK
+    return 0
 
 
 if __name__ == '__main__':

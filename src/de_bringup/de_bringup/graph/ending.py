@@ -1,0 +1,120 @@
+"""
+What the runner does as a run ends: the composed controllers command the safe output, and a
+real-time run's health is collected from the bench's last status and the runner's own count
+of lost blocks (:mod:`de_bringup.graph.health`).
+
+The safe command matters most with a bench the runner did not start: an external bench (a
+real driver) keeps running after the runner exits and would hold the last command until its
+watchdog trips. Every node the runner built in its own process that has
+``command_safe_output(reason)`` (the controllers) is asked for it at the end of the run, on
+Ctrl-C and when the run fails, before any node is destroyed, and the executor is spun briefly
+so that the command leaves the process. Nodes in processes of their own do it on the SIGINT
+the runner sends them.
+
+The bench publishes its status at most once a second when it changed (and once more at "run
+complete"), so at the end the runner waits, at most :data:`STATUS_WAIT`, for a status that
+covers every block it saw; a bench whose status topic has no publisher is not waited for.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from std_msgs.msg import String
+
+from de_bringup.graph.health import BLOCKS
+from de_bringup.graph.health import BlockGaps
+from de_bringup.graph.health import counts_during
+from de_bringup.graph.health import judge
+from de_bringup.graph.health import parse_status
+from de_bringup.graph.health import RealtimeHealth
+from de_node_common.qos import STATUS_QOS
+
+# Wall s to wait after the end for the bench's status to cover the run: its period, 1 s, and
+# a margin for delivery on a busy host.
+STATUS_WAIT = 1.5
+# Wall s spun after the safe commands so that they are sent before the nodes are destroyed.
+SAFE_COMMAND_SPIN = 0.2
+
+
+class BenchStatus:
+    """
+    The latest counters of the bench's ``~/status`` (``<bench>/status``), and the counters
+    held when the run started (:meth:`mark_start`).
+    """
+
+    def __init__(self, node, topic: str) -> None:
+        self.topic = topic
+        self.latest: dict[str, int] | None = None
+        self.received = 0
+        self.at_start: dict[str, int] | None = None
+        self._sub = node.create_subscription(String, topic, self._on_status, STATUS_QOS)
+
+    def _on_status(self, msg: String) -> None:
+        counts = parse_status(msg.data)
+        if counts is not None:
+            self.latest = counts
+            self.received += 1
+
+    @property
+    def published(self) -> bool:
+        """Something publishes the status topic."""
+        return self._sub.get_publisher_count() > 0
+
+    def mark_start(self) -> None:
+        """The run starts: the counters so far belong to before it."""
+        self.at_start = self.latest
+
+    def during(self) -> dict[str, int] | None:
+        """The counters of the run (None: the bench reported none)."""
+        return counts_during(self.at_start, self.latest)
+
+    def covers(self, blocks: int) -> bool:
+        """The latest status counts at least ``blocks`` blocks of the run."""
+        counts = self.during()
+        return counts is not None and counts.get(BLOCKS, -1) >= blocks
+
+
+def collect_health(spin: Callable[[], None], status: BenchStatus | None, gaps: BlockGaps,
+                   real_time_factor: float = math.nan,
+                   wait: float = STATUS_WAIT) -> RealtimeHealth:
+    """
+    The run's health once it has ended: waits up to ``wait`` for a status covering the
+    blocks the runner saw (a status without a block count: for one more status).
+    """
+    if status is not None and status.published:
+        seen = gaps.received + gaps.lost
+        received = status.received
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and not status.covers(seen):
+            counts = status.during()
+            if counts is not None and BLOCKS not in counts and status.received > received:
+                break
+            spin()
+    return judge(status.during() if status is not None else None, gaps, real_time_factor)
+
+
+def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],
+                         log: Callable[[str], None]) -> int:
+    """
+    Ask every node that has ``command_safe_output(reason)`` for the safe command, then spin
+    :data:`SAFE_COMMAND_SPIN` s; returns how many were asked. A node that fails is named in a
+    warning and the others still go safe (the run is ending; its bag must still close).
+    """
+    asked = 0
+    for node in nodes:
+        method = getattr(node, 'command_safe_output', None)
+        if not callable(method):
+            continue
+        asked += 1
+        try:
+            method(reason)
+        except Exception as err:  # noqa: BLE001 - one node's failure must not keep the rest on
+            log(f'warning: {node.get_name()}: the safe command failed: {err}')
+    if asked:
+        end = time.monotonic() + SAFE_COMMAND_SPIN
+        while time.monotonic() < end:
+            spin()
+    return asked

@@ -1,0 +1,205 @@
+"""
+The real-time health of a run: what the bench reported, what the runner saw, and the verdict.
+
+A real-time loop that falls back to the safe command still ends its run, so the run's own
+success says nothing about control. Two witnesses tell the truth: the bench's ``~/status``
+(JSON ``{"node", "counts", "last"}``, :mod:`de_node_common.status`) counts the blocks it
+published, the blocks late against their due wall time (``blocks_late``), its watchdog trips
+(``watchdog_trips``) and the blocks output at the watchdog's safe command (``safe_blocks``);
+and the runner counts the blocks missing from the ``voltage`` stream it received
+(:class:`BlockGaps`, by ``first_index``). A bench's counters run from its own start, so a run
+takes the difference between the status held when it started and the last one after it ended
+(an external bench may have run before). A count that no one reported is unknown, not zero.
+
+The verdict (:attr:`RealtimeHealth.fell_back`): the loop fell back when the watchdog tripped,
+a block went out at the safe command or a block was lost; late blocks alone are not a
+fallback (the loop kept its commands). ``de_run --realtime`` then exits
+:data:`EXIT_FALLBACK` unless told to tolerate it. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+# de_run's exit status for a real-time run whose loop fell back to the safe command.
+EXIT_FALLBACK = 3
+
+# The bench's counters the health line names (the rest are listed when non-zero).
+BLOCKS, LATE, TRIPS, SAFE = 'blocks', 'blocks_late', 'watchdog_trips', 'safe_blocks'
+NAMED = (BLOCKS, LATE, TRIPS, SAFE)
+
+
+def parse_status(text: str) -> dict[str, int] | None:
+    """
+    The counters of one ``~/status`` message (``{"node": ..., "counts": {...}, ...}``), or
+    None when it is not such a message; counts that are not whole numbers >= 0 are left out.
+    """
+    try:
+        status = json.loads(text)
+    except (ValueError, TypeError):
+        return None
+    if not isinstance(status, dict) or not isinstance(status.get('counts'), dict):
+        return None
+    return {str(name): value for name, value in status['counts'].items()
+            if isinstance(value, int) and not isinstance(value, bool) and value >= 0}
+
+
+def counts_during(before: dict[str, int] | None, after: dict[str, int] | None
+                  ) -> dict[str, int] | None:
+    """
+    The counters of a run: ``after`` (the last status after the end) less ``before`` (the
+    status held at the start; None: the bench had reported nothing, all zero). None when
+    nothing was reported after the start. A counter that went down (the bench restarted)
+    counts from zero.
+    """
+    if after is None:
+        return None
+    before = before or {}
+    return {name: value - before.get(name, 0) if value >= before.get(name, 0) else value
+            for name, value in after.items()}
+
+
+class BlockGaps:
+    """
+    Blocks missing from a block stream, by ``first_index``: a block that starts beyond the
+    end of the previous one lost the blocks between (rounded up to whole blocks of the
+    previous size); one that starts before it (a restarted stream) is a new start.
+    """
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.lost = 0
+        self.lost_samples = 0
+        self.restarts = 0
+        self._next: int | None = None
+
+    def see(self, first_index: int, samples: int) -> None:
+        """One block of ``samples`` samples from ``first_index`` arrived."""
+        if samples <= 0:
+            return
+        if self._next is not None:
+            if first_index > self._next:
+                missing = first_index - self._next
+                self.lost_samples += missing
+                self.lost += -(-missing // self._size)
+            elif first_index < self._next:
+                self.restarts += 1
+        self.received += 1
+        self._next = first_index + samples
+        self._size = samples
+
+    @classmethod
+    def total(cls, streams) -> BlockGaps:
+        """The counts of several streams as one (one per rig)."""
+        out = cls()
+        for gaps in streams:
+            out.received += gaps.received
+            out.lost += gaps.lost
+            out.lost_samples += gaps.lost_samples
+            out.restarts += gaps.restarts
+        return out
+
+    def reset_counts(self) -> None:
+        """Count from here on (the stream's position is kept, so the next block is judged)."""
+        self.received = self.lost = self.lost_samples = self.restarts = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class RealtimeHealth:
+    """
+    What a real-time run's loop did. ``None``: no one reported it.
+
+    :param blocks: blocks of the run: the bench's count, else those the runner received
+        plus those it found lost.
+    :param late: blocks the bench published later than one block period after their due time.
+    :param watchdog_trips: times the bench's watchdog went to the safe command.
+    :param safe_blocks: blocks output at the watchdog's safe command.
+    :param lost: blocks missing from the ``voltage`` stream the runner received.
+    :param real_time_factor: bench time over wall time of the run.
+    :param other: the bench's other counters that are not zero (commands_ignored, ...).
+    """
+
+    blocks: int | None
+    late: int | None
+    watchdog_trips: int | None
+    safe_blocks: int | None
+    lost: int
+    real_time_factor: float = math.nan
+    other: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def fell_back(self) -> bool:
+        """The loop fell back to the safe command or lost blocks (unknown counts as no)."""
+        return bool(self.watchdog_trips) or bool(self.safe_blocks) or self.lost > 0
+
+    @property
+    def safe_fraction(self) -> float | None:
+        """The share of the run's blocks output at the safe command (None: unknown)."""
+        if self.safe_blocks is None or not self.blocks:
+            return None
+        return self.safe_blocks / self.blocks
+
+    def reasons(self) -> list[str]:
+        """Why the loop fell back, one phrase each (empty: it did not)."""
+        out = []
+        if self.watchdog_trips:
+            out.append(f'{self.watchdog_trips} watchdog trip(s)')
+        if self.safe_blocks:
+            out.append(f'{self.safe_blocks} block(s) at the safe command')
+        if self.lost:
+            out.append(f'{self.lost} lost block(s)')
+        return out
+
+    def line(self) -> str:
+        """``real-time health: N blocks, L late, W watchdog trip(s), ...`` (unknown said)."""
+        def n(value) -> str:
+            return 'unknown' if value is None else str(value)
+
+        fraction = self.safe_fraction
+        share = '' if fraction is None else f' ({100.0 * fraction:.3g} % of the time)'
+        text = (f'real-time health: {n(self.blocks)} blocks, {n(self.late)} late, '
+                f'{n(self.watchdog_trips)} watchdog trip(s), {n(self.safe_blocks)} block(s) '
+                f'at the safe command{share}, {self.lost} lost block(s)')
+        if self.other:
+            text += '; ' + ', '.join(f'{value} {name}' for name, value in self.other.items())
+        if all(v is None for v in (self.late, self.watchdog_trips, self.safe_blocks)):
+            text += ' (the bench reported no status: its counts are unknown)'
+        return text
+
+    def as_dict(self) -> dict:
+        """The numbers for ``result.json`` (unknown as null)."""
+        fraction = self.safe_fraction
+        return {'blocks': self.blocks, 'blocks_late': self.late,
+                'watchdog_trips': self.watchdog_trips, 'safe_blocks': self.safe_blocks,
+                'safe_fraction': fraction, 'lost_blocks': self.lost,
+                'real_time_factor': self.real_time_factor
+                if math.isfinite(self.real_time_factor) else None,
+                'fell_back': self.fell_back, 'other': dict(self.other)}
+
+
+def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
+          real_time_factor: float = math.nan) -> RealtimeHealth:
+    """
+    The health of a run from the bench's counters of the run (:func:`counts_during`; None:
+    it reported none) and the gaps the runner saw in the ``voltage`` stream.
+    """
+    counts = bench_counts if bench_counts is not None else {}
+
+    def reported(name: str) -> int | None:
+        # A bench that counts its blocks counts the other three too (a counter it has not
+        # started is zero); a status without ``blocks`` (a driver's own counters) says
+        # nothing of them.
+        if BLOCKS not in counts:
+            return None
+        return counts.get(name, 0)
+
+    blocks = reported(BLOCKS)
+    if blocks is None:
+        blocks = gaps.received + gaps.lost
+    other = {name: value for name, value in sorted(counts.items())
+             if name not in NAMED and value}
+    return RealtimeHealth(blocks=blocks, late=reported(LATE),
+                          watchdog_trips=reported(TRIPS), safe_blocks=reported(SAFE),
+                          lost=gaps.lost, real_time_factor=real_time_factor, other=other)
