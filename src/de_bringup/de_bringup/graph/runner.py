@@ -26,7 +26,16 @@ Real time (``--realtime``, or the bench's ``lockstep: false``): the bench paces 
 wall clock and publishes no ``/clock``, so the runner follows the end of the newest ``voltage``
 block instead, the recorder stamps in system time (and records no ``/clock``), a
 ``setpoint_waveform`` runs on the system clock unless told otherwise, and progress is shown
-against the wall clock.
+against the wall clock. At the end of a real-time run of one rig the runner prints the loop's
+health in one line (blocks, late blocks, watchdog trips, blocks at the safe command from the
+bench's ``~/status``, and the blocks it found missing from ``voltage``; unknown what no one
+reported) and keeps it in ``RunResult.health`` (:mod:`de_bringup.graph.health`).
+
+An external bench (``RunSpec.external_bench``): no bench node is composed; the runner waits
+for the bench's topics in the namespace, releases it if it is held, and counts the duration
+from where the bench is when the run starts (:mod:`de_bringup.graph.external_bench`). As the
+run ends, every composed node that has ``command_safe_output`` commands the safe output before
+any node is destroyed (:mod:`de_bringup.graph.ending`): an external bench outlives the run.
 
 The graph is checked before the bench is released: a topic a node of the run subscribes to
 that nothing publishes (``strain`` from an ``fft_estimator`` without a sensing model, ``/clock``
@@ -47,7 +56,9 @@ node names it matches (``/rig2/bench``: rig 2 only), so rigs in processes may di
 one process share their parameters.
 
 Exit status: 0 on success, 1 when the run failed (a node refused its parameters, a child
-process died, the run stalled), 130 on Ctrl-C; the bag is closed and complete in every case.
+process died, the run stalled, no external bench came), 3 when a real-time loop fell back to
+the safe command or lost blocks (unless ``--tolerate-fallbacks``), 130 on Ctrl-C; the bag is
+closed and complete in every case.
 
 Children die with the runner: each child process is started with the Linux parent-death
 signal set to SIGTERM (``prctl(PR_SET_PDEATHSIG)``, kept across the exec), so a SIGKILLed
@@ -162,7 +173,7 @@ class RunSpec:
     """
     What to run.
 
-    :param nodes: the nodes; exactly one must be the ``bench``.
+    :param nodes: the nodes; exactly one must be the ``bench`` (none with ``external_bench``).
     :param duration: sim time to run, s (> 0).
     :param bag: bag directory to write, or None for no recording.
     :param storage: ``mcap`` or ``sqlite3``.

@@ -2,7 +2,9 @@
 ``de_scenario``: run a named scenario, record its bag, evaluate it, print its table.
 
 Each run writes ``bags/<scenario>_<date>_<time>/`` (or ``--bag``): the rosbag2 files and,
-beside them, ``result.json`` = ``{"scenario", "metrics", "paper", "checks"}`` (DESIGN.md).
+beside them, ``result.json`` = ``{"scenario", "metrics", "paper", "checks"}`` (DESIGN.md), and
+for a run in real time ``"realtime_health"``: the loop's blocks, late blocks, watchdog trips,
+blocks at the safe command and lost blocks (:mod:`de_bringup.graph.health`; null: unknown).
 The exit status is 0 when every check of the scenario passes, 1 otherwise.
 """
 
@@ -108,6 +110,8 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
     checks = {c.metric: c.passes(metrics.get(c.metric, math.nan)) for c in scenario.checks}
     document = {'scenario': scenario.name, 'metrics': metrics, 'paper': scenario.paper,
                 'checks': checks, 'interrupted': result.interrupted}
+    if result.health is not None:  # a real-time run: what its loop did
+        document['realtime_health'] = result.health.as_dict()
     # metrics in the order the scenario gives them (the tables print them so), not sorted
     (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')
     return result, document

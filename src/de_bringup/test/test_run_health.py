@@ -1,0 +1,114 @@
+"""
+The real-time health of a run, judged without ROS: the bench's ``~/status`` JSON, the blocks
+missing from the ``voltage`` stream, the health line and the fallback verdict (de_run exit 3).
+"""
+
+import json
+
+from de_bringup.graph.health import BlockGaps
+from de_bringup.graph.health import counts_during
+from de_bringup.graph.health import EXIT_FALLBACK
+from de_bringup.graph.health import judge
+from de_bringup.graph.health import parse_status
+
+
+def status(**counts):
+    """A bench status message as NodeStatus publishes it."""
+    return json.dumps({'node': '/extA/bench', 'counts': counts, 'last': ''}, sort_keys=True)
+
+
+def stream(*first_indices, size=32):
+    gaps = BlockGaps()
+    for first in first_indices:
+        gaps.see(first, size)
+    return gaps
+
+
+def test_the_status_counters_are_read_and_anything_else_is_not_a_status():
+    assert parse_status(status(blocks=320, watchdog_trips=2)) == {'blocks': 320,
+                                                                  'watchdog_trips': 2}
+    for text in ('', 'not json', '[1, 2]', json.dumps({'node': '/b'}),
+                 json.dumps({'counts': [1]})):
+        assert parse_status(text) is None, text
+    # a count that is no whole number >= 0 is left out, the others kept
+    assert parse_status(json.dumps({'counts': {'blocks': 3, 'late': -1, 'x': 1.5,
+                                               'y': True, 'z': 'many'}})) == {'blocks': 3}
+
+
+def test_a_run_counts_what_the_bench_counted_after_its_start():
+    before = {'blocks': 1000, 'watchdog_trips': 4}
+    after = {'blocks': 1320, 'watchdog_trips': 4, 'blocks_late': 2}
+    assert counts_during(before, after) == {'blocks': 320, 'watchdog_trips': 0,
+                                            'blocks_late': 2}
+    assert counts_during(None, after) == after  # a fresh bench
+    assert counts_during(before, None) is None  # nothing reported after the start
+    # a bench restarted during the run counts from zero again
+    assert counts_during({'blocks': 5000}, {'blocks': 40}) == {'blocks': 40}
+
+
+def test_lost_blocks_are_gaps_in_first_index():
+    assert stream(0, 32, 64, 96).lost == 0
+    gaps = stream(0, 32, 128, 160)  # 64 and 96 missing
+    assert (gaps.lost, gaps.lost_samples, gaps.received) == (2, 64, 4)
+    # a partial gap is a block lost; a restarted stream (back to 0) is no loss
+    assert stream(0, 32, 70).lost == 1
+    restarted = stream(0, 32, 64, 0, 32)
+    assert (restarted.lost, restarted.restarts) == (0, 1)
+    # counting from the run's start keeps the position: the next gap is still seen
+    gaps = stream(0, 32)
+    gaps.reset_counts()
+    gaps.see(96, 32)
+    assert (gaps.lost, gaps.received) == (1, 1)
+    total = BlockGaps.total([stream(0, 64), stream(0, 32)])
+    assert (total.lost, total.received) == (1, 4)
+
+
+def test_a_clean_real_time_run_is_healthy_and_says_so_in_one_line():
+    health = judge(counts_during(None, parse_status(status(blocks=320))), stream(0, 32))
+    assert not health.fell_back and health.reasons() == []
+    assert health.line() == ('real-time health: 320 blocks, 0 late, 0 watchdog trip(s), '
+                             '0 block(s) at the safe command (0 % of the time), '
+                             '0 lost block(s)')
+    assert health.as_dict()['fell_back'] is False
+
+
+def test_watchdog_trips_safe_blocks_or_lost_blocks_are_a_fallback():
+    cases = {
+        'trips': (status(blocks=1000, watchdog_trips=3, safe_blocks=40), stream(0, 32)),
+        'lost': (status(blocks=1000), stream(0, 32, 96)),
+    }
+    trips = judge(parse_status(cases['trips'][0]), cases['trips'][1])
+    assert trips.fell_back
+    assert trips.reasons() == ['3 watchdog trip(s)', '40 block(s) at the safe command']
+    assert '40 block(s) at the safe command (4 % of the time)' in trips.line()
+    assert abs(trips.safe_fraction - 0.04) < 1e-12
+    lost = judge(parse_status(cases['lost'][0]), cases['lost'][1])
+    assert lost.fell_back and lost.reasons() == ['1 lost block(s)']
+    # late blocks alone: the loop kept its commands, no fallback
+    late = judge(parse_status(status(blocks=1000, blocks_late=12)), stream(0, 32))
+    assert not late.fell_back and ', 12 late,' in late.line()
+    assert EXIT_FALLBACK == 3
+
+
+def test_what_no_one_reported_is_unknown_not_zero():
+    # no status at all: the runner's own counts only
+    health = judge(None, stream(0, 32, 64))
+    assert (health.blocks, health.late, health.watchdog_trips, health.safe_blocks) == (
+        3, None, None, None)
+    line = health.line()
+    assert ('3 blocks, unknown late, unknown watchdog trip(s), unknown block(s) at the safe '
+            'command, 0 lost block(s)') in line
+    assert 'no status' in line
+    assert not health.fell_back  # unknown is not judged a fallback; lost blocks still are
+    assert judge(None, stream(0, 64)).fell_back
+    # a driver's own status without a block count says nothing of trips either
+    driver = judge({'frames_dropped': 2}, stream(0, 32))
+    assert driver.watchdog_trips is None and driver.other == {'frames_dropped': 2}
+    assert driver.as_dict()['watchdog_trips'] is None
+
+
+def test_the_benchs_other_non_zero_counters_are_listed():
+    health = judge({'blocks': 100, 'commands_ignored': 7, 'commands_clipped': 0,
+                    'model_refusals': 1}, stream(0))
+    assert health.other == {'commands_ignored': 7, 'model_refusals': 1}
+    assert health.line().endswith('; 7 commands_ignored, 1 model_refusals')
