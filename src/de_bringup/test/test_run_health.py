@@ -112,3 +112,10 @@ def test_the_benchs_other_non_zero_counters_are_listed():
                     'model_refusals': 1}, stream(0))
     assert health.other == {'commands_ignored': 7, 'model_refusals': 1}
     assert health.line().endswith('; 7 commands_ignored, 1 model_refusals')
+
+
+def test_blocks_the_benchs_source_lost_count_as_lost_without_counting_twice():
+    # a paced driver that failed to deliver 2 blocks; the runner saw the same 2 as a gap
+    health = judge({'blocks': 100, 'lost_blocks': 2}, stream(0, 96))
+    assert health.lost == 2 and health.fell_back and 'lost_blocks' not in health.other
+    assert judge({'blocks': 100, 'lost_blocks': 3}, stream(0, 32)).lost == 3

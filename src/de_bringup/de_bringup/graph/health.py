@@ -7,7 +7,8 @@ success says nothing about control. Two witnesses tell the truth: the bench's ``
 published, the blocks late against their due wall time (``blocks_late``), its watchdog trips
 (``watchdog_trips``) and the blocks output at the watchdog's safe command (``safe_blocks``);
 and the runner counts the blocks missing from the ``voltage`` stream it received
-(:class:`BlockGaps`, by ``first_index``). A bench's counters run from its own start, so a run
+(:class:`BlockGaps`, by ``first_index``; a bench whose source failed to deliver blocks says
+so too, ``lost_blocks``). A bench's counters run from its own start, so a run
 takes the difference between the status held when it started and the last one after it ended
 (an external bench may have run before). A count that no one reported is unknown, not zero.
 
@@ -28,7 +29,8 @@ EXIT_FALLBACK = 3
 
 # The bench's counters the health line names (the rest are listed when non-zero).
 BLOCKS, LATE, TRIPS, SAFE = 'blocks', 'blocks_late', 'watchdog_trips', 'safe_blocks'
-NAMED = (BLOCKS, LATE, TRIPS, SAFE)
+LOST = 'lost_blocks'  # blocks the bench's own source (a paced driver) failed to deliver
+NAMED = (BLOCKS, LATE, TRIPS, SAFE, LOST)
 
 
 def parse_status(text: str) -> dict[str, int] | None:
@@ -116,7 +118,8 @@ class RealtimeHealth:
     :param late: blocks the bench published later than one block period after their due time.
     :param watchdog_trips: times the bench's watchdog went to the safe command.
     :param safe_blocks: blocks output at the watchdog's safe command.
-    :param lost: blocks missing from the ``voltage`` stream the runner received.
+    :param lost: blocks missing from the ``voltage`` stream the runner received, or those the
+        bench says its source failed to deliver (``lost_blocks``), whichever is more.
     :param real_time_factor: bench time over wall time of the run.
     :param other: the bench's other counters that are not zero (commands_ignored, ...).
     """
@@ -202,4 +205,5 @@ def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
              if name not in NAMED and value}
     return RealtimeHealth(blocks=blocks, late=reported(LATE),
                           watchdog_trips=reported(TRIPS), safe_blocks=reported(SAFE),
-                          lost=gaps.lost, real_time_factor=real_time_factor, other=other)
+                          lost=max(gaps.lost, counts.get(LOST, 0)),
+                          real_time_factor=real_time_factor, other=other)
