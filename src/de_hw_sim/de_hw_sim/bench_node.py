@@ -74,8 +74,11 @@ from __future__ import annotations
 
 import array
 import dataclasses
+import json
 import math
+import queue
 import sys
+import threading
 import time
 
 from de_interfaces.msg import ActuatorCommand
@@ -89,6 +92,7 @@ from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import stamp_of
+from de_node_common.status import NodeStatus
 from de_node_common.topics import CLOCK
 from de_node_common.topics import COMMAND
 from de_node_common.topics import CURRENT
@@ -106,9 +110,11 @@ from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from de_hw_sim.bench_model import BenchModel
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
+from de_hw_sim.driver import make_driver
+from de_hw_sim.driver import ModelDriver
+from de_hw_sim.driver import TRUTH_FIELDS
 from de_hw_sim.lockstep import BlockClock
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import BlockTiming
@@ -122,7 +128,13 @@ from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
 from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.tube import TubeConfig
+from de_hw_sim.watchdog import CommandWatchdog
+from de_hw_sim.watchdog import LOOK_AGAIN
+from de_hw_sim.watchdog import TRIP
 
+LOOK_AGAIN_MIN = 0.002  # s wall: the shortest second look of a late tick (watchdog.py)
+LATE_TICK_MIN = 0.0005  # s wall: a tick later than this (and a tenth of a block) is late
+LOOK_AGAIN_PERIOD = 0.0005  # s wall between two looks
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
@@ -140,25 +152,45 @@ class BenchNode(Node):
             self._clock_cfg = BlockClockConfig(
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration']
             )
-            self._model = self._make_model(p)
+            self._driver = self._make_driver(p)
+            self._model = getattr(self._driver, 'model', self._driver)
+            if self._driver.paced and p['lockstep']:
+                raise BenchModelError(
+                    f'driver {p["driver"]} is paced by its hardware: it runs in real time only '
+                    '(lockstep false, de_run --realtime)')
             commander = p['commander']
             self._commander = (qualified_node_name(commander, self.get_namespace())
                                if commander else None)
         except (LockstepError, BenchModelError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise
-        self._pair = (p['transducer'], p['power_stage'])
-        self._unmeasured = UNMEASURED_TRUTH[self._pair]
+        if p['driver']:
+            self._pair = (getattr(self._driver, 'transducer', 'driver'), 'driver')
+            self._unmeasured = frozenset(getattr(self._driver, 'unmeasured', TRUTH_FIELDS))
+        else:
+            self._pair = (p['transducer'], p['power_stage'])
+            self._unmeasured = UNMEASURED_TRUTH[self._pair]
         self._load_range = getattr(self._model, 'load_range', (-math.inf, math.inf))
+        self._sets_load = callable(getattr(self._driver, 'set_load', None))
+        self._paced_stop = threading.Event()
+        self._paced_thread: threading.Thread | None = None
+        self._paced_blocks: queue.SimpleQueue = queue.SimpleQueue()
         self._rated_voltage = p['rated_voltage']
         self._blocks = BlockClock(self._clock_cfg)
         self._lockstep = p['lockstep']
         self._timeout = p['lockstep_timeout']
         self._safe_after = p['safe_after_timeouts']
-        self._command_timeout = p['command_timeout'] or 1.5 * self._clock_cfg.block_period
-        self._last_command_at = 0.0  # monotonic time of the last command, s
-        self._safe = False  # the watchdog's 0 V is in force
-        self.watchdog_trips = 0
+        period = self._clock_cfg.block_period
+        self._command_timeout = p['command_timeout'] or 1.5 * period
+        # a late tick looks again for half a block (at least 2 ms) before it trips
+        self._watchdog = CommandWatchdog(
+            timeout=self._command_timeout, grace=max(0.5 * period, LOOK_AGAIN_MIN),
+            late_after=max(0.1 * period, LATE_TICK_MIN))
+        self._safe = False  # the safe command (0 V) of the watchdog or of a lockstep stop holds
+        self.blocks_late = 0  # real time: blocks simulated more than a block period after due
+        self.safe_blocks = 0  # blocks simulated under the safe command
+        self.lost_blocks = 0  # blocks a paced source failed to deliver (0 for a model)
+        self._commander_present = False
         self.protection_events = 0  # over-voltage protection trips of the power stage
         self._hold_start = p['hold_start']
         self._exit_when_done = p['exit_when_done']
@@ -225,8 +257,15 @@ class BenchNode(Node):
         self._retry.cancel()
         self._retry_armed = False
         self._rt_timer = None
+        self._look_timer = self.create_timer(LOOK_AGAIN_PERIOD, self._on_look_again,
+                                             clock=steady)
+        self._look_timer.cancel()
+        self._polls = 0
+        self.status = NodeStatus(self)
+        what = (f'driver {p["driver"]} ({"paced by its hardware" if self._driver.paced else "unpaced"})'
+                if p['driver'] else f'{p["transducer"]}/{p["power_stage"]} ({p["mechanics"]})')
         self.get_logger().info(
-            f'bench {p["transducer"]}/{p["power_stage"]} ({p["mechanics"]}): '
+            f'bench {what}: '
             f'{self._clock_cfg.sample_rate:g} Hz, '
             f'{self._clock_cfg.block_size} samples per block, '
             f'{"lockstep" if self._lockstep else "real time"}, '
@@ -241,7 +280,25 @@ class BenchNode(Node):
                if self._lockstep else ''))
 
     def destroy_node(self) -> None:
-        """Finalise the tagged command reader (it lives on this node's rcl node), then the node."""
+        """
+        The driver to the safe output and closed, the tagged command reader finalised (it lives
+        on this node's rcl node), then the node.
+        """
+        stop = getattr(self, '_paced_stop', None)
+        if stop is not None:
+            stop.set()
+        if getattr(self, '_paced_thread', None) is not None:
+            self._paced_thread.join(timeout=2.0)
+        driver, self._driver = getattr(self, '_driver', None), None
+        if driver is not None:
+            try:
+                driver.safe()
+                driver.close()
+            except Exception as err:  # a user's driver: say it, and go on shutting down
+                self.get_logger().error(f'driver: safe()/close() failed on shutdown: {err}')
+            else:
+                if getattr(self, '_started', False):
+                    self.get_logger().info('stopping: the driver is at the safe output (0 V)')
         if self._reader is not None:
             self._reader.close()
             self._reader = None
@@ -283,6 +340,11 @@ class BenchNode(Node):
             '(default: true, false when hold_start is true at start: a runner '
             'that gates the start also ends the run)', read_only=False))
         d('seed', 0, int_param('seed of the measurement noise', 0, 2**31 - 1))
+        d('driver', '', text_param(
+            "a lab's driver instead of a model: package.module:Class or path/to/file.py:Class "
+            '(de_hw_sim.driver; docs/DRIVER.md); empty: the model of transducer/power_stage'))
+        d('driver_options', '{}', text_param(
+            "the driver's constructor keyword arguments, a JSON object (driver only)"))
         d('rc_resistance', 1.0e6, float_param('RC load: series resistance R, ohm', 1e-3, 1e15))
         d('rc_capacitance', 1.0e-9, float_param('RC load: capacitance C, F', 1e-18, 1e3))
         d('probe_frequency', 32.0, float_param('tube/hva: probing sine frequency, Hz',
@@ -321,11 +383,20 @@ class BenchNode(Node):
             'tube/hva: hoop dashpot eta_2, Pa s', 1.0e2, 1.0e8))
         # The actuator's ratings (de_hw_sim.models.rated_limits): at most the pair's own, so a
         # controller that reads them never sees more than the hardware takes.
+        self._user_driver = None
+        self._driver_error: BenchModelError | None = None
+        spec = self.get_parameter('driver').value
         try:
-            voltage, energy = rated_limits(self.get_parameter('transducer').value,
-                                           self.get_parameter('power_stage').value)
-        except BenchModelError:
-            return  # not a simulated pair: _make_model says so
+            if spec:
+                self._user_driver = self._build_user_driver(spec)
+                voltage = self._user_driver.rated_voltage
+                energy = getattr(self._user_driver, 'rated_energy', None)
+            else:
+                voltage, energy = rated_limits(self.get_parameter('transducer').value,
+                                               self.get_parameter('power_stage').value)
+        except BenchModelError as err:
+            self._driver_error = err  # _make_driver raises it (a pair we do not simulate)
+            return
         d('rated_voltage', voltage, float_param(
             'rated actuation command magnitude, V: VOLTAGE commands beyond it are clipped and '
             f'counted (at most this pair\'s {voltage:g} V; stack/flyback: also the converter\'s '
@@ -343,16 +414,41 @@ class BenchNode(Node):
                  'initial_voltage', 'current_sampling', 'mechanics', 'blocked_strain',
                  'drive_step_times', 'drive_step_strains', 'drive_time_constant',
                  'tube_set_modulus', 'tube_creep_modulus', 'tube_axial_viscosity',
-                 'tube_hoop_viscosity')
+                 'tube_hoop_viscosity', 'driver')
         p = {n: self.get_parameter(n).value for n in names}
         for name in ('rated_voltage', 'rated_energy'):
             p[name] = self.get_parameter(name).value if self.has_parameter(name) else None
         return p
 
-    def _make_model(self, p: dict) -> BenchModel:
+    def _build_user_driver(self, spec: str):
+        text = self.get_parameter('driver_options').value
+        try:
+            options = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise BenchModelError(f'driver_options is not JSON: {err}') from None
+        if not isinstance(options, dict):
+            raise BenchModelError(f'driver_options must be a JSON object, got {text!r}')
+        driver = make_driver(spec, sample_rate=self.get_parameter('sample_rate').value,
+                             block_size=self.get_parameter('block_size').value, options=options)
+        try:
+            driver.open()
+        except Exception as err:  # the user's hardware: its refusal, in one line
+            raise BenchModelError(f'driver {spec}: open() failed: {err}') from None
+        return driver
+
+    def _make_driver(self, p: dict):
+        if self._user_driver is not None:
+            return self._user_driver
+        if self._driver_error is not None and not p['driver']:
+            # the pair's own message (make_bench_model knows the pairs)
+            make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
+                             seed=p['seed'], options=ModelOptions())
+        if self._driver_error is not None:
+            raise self._driver_error
         options = ModelOptions(**{f.name: p[f.name] for f in dataclasses.fields(ModelOptions)})
-        return make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
-                                seed=p['seed'], options=options)
+        model = make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
+                                 seed=p['seed'], options=options)
+        return ModelDriver(model, p['rated_voltage'])
 
     def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
         for param in params:
@@ -406,6 +502,8 @@ class BenchNode(Node):
         for gid, raw in tagged:
             self._taken += 1
             self._route(gid, raw)
+        if not self._lockstep:
+            return  # real time: every tick takes what waits; a lag costs at most a block
         if self._taken >= self._doorbells:
             self._doorbells = self._taken  # the doorbell's shallower history may drop some
             self._lag_since = None
@@ -520,11 +618,14 @@ class BenchNode(Node):
             return
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, time.monotonic())
-        self._last_command_at = time.monotonic()
+        self._watchdog.heard(time.monotonic())
         self._quiet_timeouts = 0
         if self._safe:
             self._safe = False
-            self.get_logger().info('commands are back: the watchdog releases the output')
+            self.get_logger().info(
+                'commands are back: the safe command is released '
+                f'({self.watchdog_trips + self.safe_stops} fall-back(s) so far, said at most '
+                'once a second)', throttle_duration_sec=1.0)
         try:
             command = Command(
                 mode=msg.mode, voltage=msg.voltage, power=msg.power,
@@ -572,6 +673,10 @@ class BenchNode(Node):
                 return
             self._start(now)
             return
+        self._polls += 1
+        if self._polls % 25 == 0:  # twice a second: the counters, whether the commander is there
+            self._update_status()
+            self._check_commander_present()
         if self._lockstep and not self._blocks.finished and not self.failed:
             if now - self._waiting_since > self._timeout:
                 self.timeouts += 1
@@ -594,6 +699,40 @@ class BenchNode(Node):
                         f'{TIMEOUT_LOG_PERIOD:g} s)', throttle_duration_sec=TIMEOUT_LOG_PERIOD)
                 self._step()
 
+    def health(self) -> dict[str, int]:
+        """The counters ``~/status`` carries: blocks, lateness, fall-backs, refusals."""
+        counts = {'blocks': self._blocks.block, 'blocks_late': self.blocks_late,
+                  'watchdog_trips': self.watchdog_trips, 'safe_blocks': self.safe_blocks,
+                  'lost_blocks': self.lost_blocks, 'lockstep_timeouts': self.timeouts,
+                  'safe_stops': self.safe_stops}
+        for name in ('commands_ignored', 'commands_unidentified', 'duplicate_answers',
+                     'commands_clipped', 'loads_refused', 'model_refusals',
+                     'protection_events'):
+            value = getattr(self, name)
+            if value:
+                counts[name] = value
+        return counts
+
+    def _update_status(self) -> None:
+        for name, value in self.health().items():
+            self.status.set(name, value)
+
+    def _check_commander_present(self) -> None:
+        """Say once when the commander's publisher leaves the graph, and what then holds."""
+        if self._commander is None or self._reader is None:
+            return
+        self._refresh_publishers()
+        present = self._commander in self._senders.values()
+        if self._commander_present and not present:
+            c = self._command
+            held = (f'{c.voltage:g} V' if c.mode == MODE_VOLTAGE else
+                    f'power {c.power:+d} at {c.peak_current:g} A')
+            self.get_logger().warning(
+                f'the commander {self._commander} left the graph; its last command '
+                f'({held}) holds until ' + ('the lockstep timeouts command 0 V' if self._lockstep
+                                            else 'the watchdog commands 0 V'))
+        self._commander_present = present
+
     def _start(self, now: float) -> None:
         self._started = True
         self._wall_start = now
@@ -602,39 +741,133 @@ class BenchNode(Node):
             self._step()
         else:
             self._offset_ns = self.get_clock().now().nanoseconds
-            self._last_command_at = now
+            self._watchdog.start(now)
+            if self._driver.paced:
+                self._start_paced()
+                return
             self._step()  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 
-    def _watchdog(self) -> None:
-        """Real time: no command for command_timeout -> command 0 V (module docstring)."""
-        if self._safe or time.monotonic() - self._last_command_at <= self._command_timeout:
+    @property
+    def watchdog_trips(self) -> int:
+        """Real time: how often the watchdog commanded 0 V (module docstring)."""
+        return self._watchdog.trips
+
+    def _on_look_again(self) -> None:
+        self._look_timer.cancel()
+        if self._driver is not None and self._driver.paced:
+            self._on_paced_blocks()
+        else:
+            self._on_realtime_tick()
+
+    # -- a driver paced by its hardware: its reads in a thread, the rules here ------------------
+    def _start_paced(self) -> None:
+        self._paced_ready = self.create_guard_condition(self._on_paced_blocks)
+        self._paced_thread = threading.Thread(target=self._read_paced, name='bench-driver-read',
+                                              daemon=True)
+        self._paced_thread.start()
+
+    def _read_paced(self) -> None:
+        """The reading thread: the newest command written, one blocking read, handed over."""
+        n = self._clock_cfg.block_size
+        driver = self._driver
+        while not self._paced_stop.is_set():
+            try:
+                driver.write(self._command)
+                out = driver.read_block(n)
+            except Exception as err:  # the user's hardware: its failure ends the run, said
+                self._paced_blocks.put(err)
+                self._paced_ready.trigger()
+                return
+            self._paced_blocks.put((time.monotonic(), out))
+            self._paced_ready.trigger()
+
+    def _on_paced_blocks(self) -> None:
+        if self.failed or self._blocks.finished:
             return
+        if self._reader is not None:
+            self._take_commands()
+        while True:
+            try:
+                item = self._paced_blocks.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, Exception):
+                self.failed = True
+                self._paced_stop.set()
+                self.get_logger().fatal(f'driver: read_block failed ({item}): the bench stops '
+                                        'publishing; the driver is put to the safe output')
+                self._driver.safe()
+                return
+            read_at, out = item
+            now = time.monotonic()
+            verdict = self._watchdog.verdict(now, lateness=now - read_at)
+            if verdict == TRIP:
+                self._trip(now)
+            bad = non_finite(out, self._unmeasured)
+            if bad:
+                self.failed = True
+                self._paced_stop.set()
+                self._driver.safe()
+                self.get_logger().fatal(f'driver: a block with non-finite {", ".join(bad)}: '
+                                        'the bench stops publishing; the driver is safe')
+                return
+            if now - read_at > self._clock_cfg.block_period:
+                self.blocks_late += 1
+            self.lost_blocks = int(getattr(self._driver, 'lost_blocks', 0))
+            self._emit(out, read_at)
+            if self._blocks.finished:
+                self._paced_stop.set()
+                self._driver.safe()
+                return
+
+    def _trip(self, now: float) -> None:
         self._safe = True
-        self.watchdog_trips += 1
         self._command = Command(mode=MODE_VOLTAGE, voltage=0.0)
         self.get_logger().error(
-            f'no command for {self._command_timeout * 1e3:.0f} ms: commanding 0 V until a '
-            'command arrives')
+            f'no command for {self._watchdog.silence(now) * 1e3:.0f} ms (limit '
+            f'{self._command_timeout * 1e3:.0f} ms): commanding 0 V until a command arrives '
+            f'({self.watchdog_trips} watchdog trip(s) so far, said at most once a second)',
+            throttle_duration_sec=1.0)
 
     def _on_realtime_tick(self) -> None:
         if self.failed or self._blocks.finished:
             return  # after "run complete" nothing is driven: no watchdog, no lateness
-        self._watchdog()
-        due = int((time.monotonic() - self._wall_start) / self._clock_cfg.block_period) + 1
-        late = due - self._blocks.block
-        if late > 1:
+        if self._reader is not None:
+            self._take_commands()  # what arrived while this tick waited counts as heard
+        period = self._clock_cfg.block_period
+        now = time.monotonic()
+        lateness = now - (self._wall_start + self._blocks.block * period)
+        verdict = self._watchdog.verdict(now, lateness)
+        if verdict == LOOK_AGAIN:
+            # the bench itself was late: its own callbacks and the middleware's threads may
+            # hold the command; simulate nothing until it has looked again (watchdog.py)
+            self._look_timer.reset()
+            return
+        self._look_timer.cancel()
+        if verdict == TRIP:
+            self._trip(now)
+        due = int((now - self._wall_start) / period) + 1
+        behind = due - self._blocks.block
+        if behind > 1:
             self.get_logger().warning(
-                f'real time: {late - 1} block(s) behind', throttle_duration_sec=1.0)
-        for _ in range(min(late, 10)):
+                f'real time: {behind - 1} block(s) behind ({self.blocks_late} late block(s) '
+                'so far, said at most once a second)', throttle_duration_sec=1.0)
+        for _ in range(min(behind, 10)):
             if self._blocks.finished or self.failed:
                 break
+            if now - (self._wall_start + self._blocks.block * period) > period:
+                self.blocks_late += 1
             self._step()
 
     def _simulate(self, command: Command, load_force: float):
         """One block of the model; a block with a non-finite value is a BenchModelError."""
-        out = self._model.simulate_block(command, self._clock_cfg.block_size, load_force)
+        driver = self._driver
+        driver.write(command)
+        if self._sets_load:
+            driver.set_load(load_force)
+        out = driver.read_block(self._clock_cfg.block_size)
         bad = non_finite(out, self._unmeasured)
         if bad:
             msg = f'non-finite {", ".join(bad)}'
@@ -645,8 +878,6 @@ class BenchNode(Node):
         if self._blocks.finished or self.failed:
             return
         t_started = time.monotonic()
-        n = self._clock_cfg.block_size
-        fs = self._clock_cfg.sample_rate
         try:
             out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
@@ -667,6 +898,12 @@ class BenchNode(Node):
                     f'block {self._blocks.block}: the model fails at 0 V and no load too '
                     f'({again}): the bench stops publishing')
                 return
+        self._emit(out, t_started)
+
+    def _emit(self, out, t_started: float) -> None:
+        """Publish one block (and /clock in lockstep); count it; say "run complete" at the end."""
+        n = self._clock_cfg.block_size
+        fs = self._clock_cfg.sample_rate
         trips = getattr(self._model, 'protection_events', 0)
         if trips > self.protection_events:
             self.protection_events = trips
@@ -674,6 +911,8 @@ class BenchNode(Node):
                 f'block {self._blocks.block}: over-voltage protection: the field energy or '
                 'v_p is beyond the cut-off, the power stage discharges whatever the command '
                 f'({trips} trip(s) so far)', throttle_duration_sec=1.0)
+        if self._safe:
+            self.safe_blocks += 1
         first, last = self._blocks.advance()
         if self._lockstep:
             self._msg_clock.clock = stamp_of(first + n, fs)
@@ -695,7 +934,12 @@ class BenchNode(Node):
                 ('duplicate_answers', self.duplicate_answers),
                 ('commands_clipped', self.commands_clipped),
                 ('loads_refused', self.loads_refused),
-                ('safe_stops', self.safe_stops)) if value)
+                ('safe_stops', self.safe_stops),
+                ('watchdog_trips', self.watchdog_trips),
+                ('safe_blocks', self.safe_blocks),
+                ('blocks_late', self.blocks_late)) if value)
+            self._update_status()
+            self.status.publish()
             self.get_logger().info(
                 f'run complete: {self._blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
                 f'(real-time factor {sim / max(wall, 1e-9):.2g}), {self.timeouts} timeout(s)'
