@@ -118,6 +118,9 @@ def test_a_run_against_a_running_real_time_bench_records_it_and_says_its_health(
     health = [line for line in out.stdout.splitlines() if line.startswith('real-time health:')]
     assert len(health) == 1, out.stdout
     assert ', 0 lost block(s)' in health[0], health  # the runner's own count
+    assert 'unknown' not in health[0], health  # the bench's status came
+    blocks = int(health[0].split('real-time health: ')[1].split(' blocks')[0])
+    assert 60 <= blocks <= 68, health  # 2 s at 32 blocks per second, counted by the runner
     voltage = bag_messages(bag, f'{namespace}/voltage')
     commands = bag_messages(bag, f'{namespace}/command')
     # 2 s of real time at 32 blocks per second, and the commands of the composed controller

@@ -78,11 +78,14 @@ class BenchStatus:
 
 
 def collect_health(spin: Callable[[], None], status: BenchStatus | None, gaps: BlockGaps,
-                   real_time_factor: float = math.nan,
+                   real_time_factor: float = math.nan, *, ran_before: bool = False,
                    wait: float = STATUS_WAIT) -> RealtimeHealth:
     """
     The run's health once it has ended: waits up to ``wait`` for a status covering the
     blocks the runner saw (a status without a block count: for one more status).
+
+    :param ran_before: the bench ran before the run (an external one): the blocks of the run
+        are the runner's count (:func:`de_bringup.graph.health.judge`).
     """
     if status is not None and status.published:
         seen = gaps.received + gaps.lost
@@ -93,7 +96,8 @@ def collect_health(spin: Callable[[], None], status: BenchStatus | None, gaps: B
             if counts is not None and BLOCKS not in counts and status.received > received:
                 break
             spin()
-    return judge(status.during() if status is not None else None, gaps, real_time_factor)
+    return judge(status.during() if status is not None else None, gaps, real_time_factor,
+                 count_blocks=ran_before)
 
 
 def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],

@@ -799,7 +799,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         command_safe_outputs(built, ending, spin_quietly, log)
         if status is not None and t_start is not None and ending != 'run failed':
             health = collect_health(spin_quietly, status, gaps,
-                                    sim / wall if wall > 0.0 else math.nan)
+                                    sim / wall if wall > 0.0 else math.nan,
+                                    ran_before=origin > 0.0)
             log(health.line())
         stop.restore()
         if children is not None:
