@@ -107,13 +107,6 @@ def test_what_no_one_reported_is_unknown_not_zero():
     assert driver.as_dict()['watchdog_trips'] is None
 
 
-def test_a_bench_that_ran_before_the_run_has_its_blocks_counted_by_the_runner():
-    # its status brackets the run by up to a second each side: 128 blocks for 96 seen
-    health = judge({'blocks': 128, 'watchdog_trips': 0}, stream(*range(0, 96 * 32, 32)),
-                   count_blocks=True)
-    assert health.blocks == 96 and health.watchdog_trips == 0
-
-
 def test_the_benchs_other_non_zero_counters_are_listed():
     health = judge({'blocks': 100, 'commands_ignored': 7, 'commands_clipped': 0,
                     'model_refusals': 1}, stream(0))

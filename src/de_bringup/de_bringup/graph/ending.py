@@ -12,8 +12,15 @@ so that the command leaves the process. Nodes in processes of their own do it on
 the runner sends them.
 
 The bench publishes its status at most once a second when it changed (and once more at "run
-complete"), so at the end the runner waits, at most :data:`STATUS_WAIT`, for a status that
-covers every block it saw; a bench whose status topic has no publisher is not waited for.
+complete"), so its counters are known at the moments it publishes them, and a run's window is
+taken between two of them. A bench the runner composed (or released) counts from the run's
+start, and its last status, at "run complete", covers every block: the runner waits, at most
+:data:`STATUS_WAIT`, for a status that counts the blocks it saw. An external bench that runs
+on counts from its own start and goes on after the run: the run starts at the first status
+after the recorder is connected and ends at the first status after ``--duration`` (each at
+most :data:`STATUS_WAIT` away), with the composed controllers still commanding until then, so
+that neither a second before the run nor the controllers' going quiet after it is counted as
+the run's. A bench whose status topic has no publisher is not waited for.
 """
 
 from __future__ import annotations
@@ -32,9 +39,10 @@ from de_bringup.graph.health import parse_status
 from de_bringup.graph.health import RealtimeHealth
 from de_node_common.qos import STATUS_QOS
 
-# Wall s to wait after the end for the bench's status to cover the run: its period, 1 s, and
-# a margin for delivery on a busy host.
-STATUS_WAIT = 1.5
+# Wall s to wait for the bench's next status: its period is 1 s, but NodeStatus publishes from
+# a timer of that period only when a full period has passed since the last publication, which
+# a tick a little early misses: our bench's status came every 2 s. That and a margin.
+STATUS_WAIT = 2.5
 # Wall s spun after the safe commands so that they are sent before the nodes are destroyed.
 SAFE_COMMAND_SPIN = 0.2
 
@@ -50,6 +58,7 @@ class BenchStatus:
         self.latest: dict[str, int] | None = None
         self.received = 0
         self.at_start: dict[str, int] | None = None
+        self._node = node
         self._sub = node.create_subscription(String, topic, self._on_status, STATUS_QOS)
 
     def _on_status(self, msg: String) -> None:
@@ -60,8 +69,8 @@ class BenchStatus:
 
     @property
     def published(self) -> bool:
-        """Something publishes the status topic."""
-        return self._sub.get_publisher_count() > 0
+        """Something in the graph publishes the status topic (matched or not yet)."""
+        return self._sub.get_publisher_count() > 0 or self._node.count_publishers(self.topic) > 0
 
     def mark_start(self) -> None:
         """The run starts: the counters so far belong to before it."""
@@ -76,28 +85,45 @@ class BenchStatus:
         counts = self.during()
         return counts is not None and counts.get(BLOCKS, -1) >= blocks
 
+    def wait_fresh(self, spin: Callable[[], None], timeout: float = STATUS_WAIT) -> bool:
+        """
+        Spin until a status published after this call arrives (True) or ``timeout`` passes.
+        The first message a subscription gets is the latched one, however old: with nothing
+        received yet, the second is the first fresh one.
+        """
+        if not self.published:
+            return False
+        wanted = self.received + (1 if self.received else 2)
+        deadline = time.monotonic() + timeout
+        while self.received < wanted:
+            if time.monotonic() > deadline:
+                return False
+            spin()
+        return True
 
-def collect_health(spin: Callable[[], None], status: BenchStatus | None, gaps: BlockGaps,
-                   real_time_factor: float = math.nan, *, ran_before: bool = False,
-                   wait: float = STATUS_WAIT) -> RealtimeHealth:
+
+def collect_health(spin: Callable[[], None], status: BenchStatus | None,
+                   gaps: Callable[[], BlockGaps], real_time_factor: float = math.nan, *,
+                   runs_on: bool = False, wait: float = STATUS_WAIT) -> RealtimeHealth:
     """
-    The run's health once it has ended: waits up to ``wait`` for a status covering the
-    blocks the runner saw (a status without a block count: for one more status).
+    The run's health once it has ended (module docstring).
 
-    :param ran_before: the bench ran before the run (an external one): the blocks of the run
-        are the runner's count (:func:`de_bringup.graph.health.judge`).
+    :param gaps: the runner's count of the blocks of the run, read after the wait.
+    :param runs_on: the bench goes on after the run (an external one): the window ends at
+        the next status; else at the status that covers the blocks the runner saw.
     """
     if status is not None and status.published:
-        seen = gaps.received + gaps.lost
-        received = status.received
-        deadline = time.monotonic() + wait
-        while time.monotonic() < deadline and not status.covers(seen):
-            counts = status.during()
-            if counts is not None and BLOCKS not in counts and status.received > received:
-                break
-            spin()
-    return judge(status.during() if status is not None else None, gaps, real_time_factor,
-                 count_blocks=ran_before)
+        if runs_on:
+            status.wait_fresh(spin, wait)
+        else:
+            seen = gaps().received + gaps().lost
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and not status.covers(seen):
+                counts = status.during()
+                if counts is not None and BLOCKS not in counts:
+                    break  # a driver's own status: it counts no blocks to wait for
+                spin()
+    return judge(status.during() if status is not None else None, gaps(), real_time_factor)
 
 
 def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],

@@ -183,14 +183,10 @@ class RealtimeHealth:
 
 
 def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
-          real_time_factor: float = math.nan, *, count_blocks: bool = False) -> RealtimeHealth:
+          real_time_factor: float = math.nan) -> RealtimeHealth:
     """
     The health of a run from the bench's counters of the run (:func:`counts_during`; None:
     it reported none) and the gaps the runner saw in the ``voltage`` stream.
-
-    :param count_blocks: the blocks of the run are the runner's count, not the bench's: for a
-        bench that ran before the run, whose status (at most once a second) brackets the run
-        by up to a second on either side.
     """
     counts = bench_counts if bench_counts is not None else {}
 
@@ -203,7 +199,7 @@ def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
         return counts.get(name, 0)
 
     blocks = reported(BLOCKS)
-    if blocks is None or count_blocks:
+    if blocks is None:
         blocks = gaps.received + gaps.lost
     other = {name: value for name, value in sorted(counts.items())
              if name not in NAMED and value}

@@ -751,6 +751,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             executor.add_node(recorder)
 
         release_benches(executor, monitor, recorder, bench_names, children, log, stop)
+        if status is not None and spec.external_bench and not bench_names:
+            status.wait_fresh(spin)  # the run starts where the bench's counters are known
         t_start = time.monotonic()
         if spec.external_bench and not bench_names:  # running already, or started by itself
             origin = monitor.sim_time
@@ -781,7 +783,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                     on_progress(monitor.sim_time - origin, now - t_start)
         wall = time.monotonic() - t_start
         ending = 'run complete'
-        sim, gaps = monitor.sim_time - origin, BlockGaps.total(monitor.gaps.values())
+        sim = monitor.sim_time - origin
         if recorder is not None:
             # an external bench goes on publishing: what is in flight, not until it is quiet
             drain_recorder(executor, recorder, limit=1.0 if spec.external_bench else 10.0)
@@ -789,19 +791,21 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         interrupted = True
         ending = 'run interrupted'
         wall = time.monotonic() - t_start if t_start else 0.0
-        sim, gaps = monitor.sim_time - origin, BlockGaps.total(monitor.gaps.values())
+        sim = monitor.sim_time - origin
         log('interrupted: closing the bag')
     finally:
         def spin_quietly() -> None:
             executor.spin_once(timeout_sec=0.02)
 
+        if status is not None and t_start is not None and ending != 'run failed':
+            # (the controllers still command meanwhile: their going safe is after the run)
+            health = collect_health(spin_quietly, status,
+                                    lambda: BlockGaps.total(monitor.gaps.values()),
+                                    sim / wall if wall > 0.0 else math.nan,
+                                    runs_on=spec.external_bench)
+            log(health.line())
         # before the recorder closes: the bag holds the safe commands
         command_safe_outputs(built, ending, spin_quietly, log)
-        if status is not None and t_start is not None and ending != 'run failed':
-            health = collect_health(spin_quietly, status, gaps,
-                                    sim / wall if wall > 0.0 else math.nan,
-                                    ran_before=origin > 0.0)
-            log(health.line())
         stop.restore()
         if children is not None:
             children.stop()
