@@ -133,21 +133,25 @@ def test_a_run_against_a_running_real_time_bench_records_it_and_says_its_health(
 
 
 def safe_output_or_skip():
+    """The safe command's ``last_index``, or skip where the controllers cannot command it."""
     from de_controllers.constant_command_node import ConstantCommandNode
 
     if not hasattr(ConstantCommandNode, 'command_safe_output'):
         pytest.skip('the controllers have no command_safe_output here')
+    from de_node_common.safe_output import SAFE_LAST_INDEX
+
+    return SAFE_LAST_INDEX
 
 
 def test_the_composed_controller_leaves_the_external_bench_at_0_v(external_runs):
-    safe_output_or_skip()
+    safe_index = safe_output_or_skip()
     out, namespace, bag, _, _ = external_runs['realtime']
     last = bag_messages(bag, f'{namespace}/command')[-1]
-    assert (last.voltage, last.last_index) == (0.0, 2**64 - 1), last  # the safe command
+    assert (last.voltage, last.last_index) == (0.0, safe_index), last  # the safe command
 
 
 def test_ctrl_c_of_a_run_against_an_external_bench_leaves_it_at_0_v(tmp_path, namespace):
-    safe_output_or_skip()
+    safe_index = safe_output_or_skip()
     with open(tmp_path / 'bench.log', 'w+') as log:
         bench = start_bench(namespace, log, 'lockstep:=false', 'commander:=constant_command')
         try:
@@ -164,7 +168,7 @@ def test_ctrl_c_of_a_run_against_an_external_bench_leaves_it_at_0_v(tmp_path, na
     assert out.returncode == 130, out.stderr
     commands = bag_messages(tmp_path / 'bag', f'{namespace}/command')
     assert any(abs(c.voltage - 50.0) < 1e-9 for c in commands)
-    assert (commands[-1].voltage, commands[-1].last_index) == (0.0, 2**64 - 1)
+    assert (commands[-1].voltage, commands[-1].last_index) == (0.0, safe_index)
 
 
 def test_a_held_lockstep_bench_is_released_and_recorded_from_its_first_block(external_runs):
