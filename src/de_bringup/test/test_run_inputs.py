@@ -140,3 +140,32 @@ def _gone_within(pid, timeout):
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.05)
+
+
+def spec_of(argv):
+    from de_bringup.graph.runner import build_arg_parser
+    from de_bringup.graph.runner import spec_from_args
+
+    return spec_from_args(build_arg_parser().parse_args(argv))
+
+
+def test_no_bench_node_with_a_namespace_is_a_run_against_an_external_bench():
+    spec = spec_of(['constant_command', '--namespace', '/act2', '--duration', '1'])
+    assert spec.external_bench and spec.bench_timeout == 10.0
+    spec = spec_of(['constant_command', '--external-bench', '--bench-timeout', '3',
+                    '--realtime', '--duration', '1'])
+    assert spec.external_bench and spec.bench_timeout == 3.0 and not spec.lockstep
+    assert not spec_of(['bench', 'constant_command', '--duration', '1']).external_bench
+
+
+@pytest.mark.parametrize('argv, message', [
+    (['constant_command', '--duration', '1'], 'exactly one bench node, or --external-bench'),
+    (['bench', 'constant_command', '--external-bench', '--duration', '1'],
+     'an external bench and a bench node contradict'),
+    (['constant_command', '--external-bench', '--bench-timeout', '0', '--duration', '1'],
+     'bench timeout must be a finite wall time > 0 s'),
+])
+def test_a_bench_that_is_neither_composed_nor_external_is_refused_in_one_line(argv, message):
+    with pytest.raises(RunError, match=message) as info:
+        spec_of(argv)
+    assert '\n' not in str(info.value)
