@@ -81,6 +81,8 @@ def external_runs(tmp_path_factory):
         'held': (['hold_start:=true'], []),  # lockstep; external implied by the namespace
         'other_commander': (['hold_start:=true', 'commander:=pi_controller'],
                             ['--external-bench']),
+        'other_mode': (['lockstep:=false', 'commander:=constant_command'],
+                       ['--external-bench']),  # a real-time bench, a lockstep run
     }
     benches, runs, logs = {}, {}, {}
     try:
@@ -192,6 +194,14 @@ def test_a_bench_taking_commands_from_another_node_is_refused_in_one_line(extern
                       f'{namespace}/constant_command: start it with '
                       'commander:=constant_command'], out.stderr
     assert not bag.exists() and 'Traceback' not in out.stderr
+
+
+def test_a_bench_in_the_other_time_mode_is_refused_in_one_line(external_runs):
+    out, namespace, _, _, _ = external_runs['other_mode']
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert out.stderr.strip().splitlines()[-1] == (
+        f'de_run: error: the external bench {namespace}/bench runs in real time (lockstep '
+        'false): give --realtime')
 
 
 def test_no_bench_is_one_line_and_exit_1_within_the_timeout(namespace):

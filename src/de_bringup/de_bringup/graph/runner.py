@@ -756,7 +756,9 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         t_start = time.monotonic()
         if spec.external_bench and not bench_names:  # running already, or started by itself
             origin = monitor.sim_time
-            log(f'recording the external bench {bench.node} from bench time {origin:g} s')
+            log(f'recording the external bench {bench.node} from bench time {origin:g} s'
+                + (' (started with hold_start:=true it is recorded from its first block)'
+                   if origin > 0.0 and 'hold_start' in bench.parameters else ''))
         for gaps in monitor.gaps.values():
             gaps.reset_counts()
         if status is not None:
