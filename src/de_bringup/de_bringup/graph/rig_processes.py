@@ -11,7 +11,9 @@ refuses the run if a node is there (a foreign ``/clock`` or ``command`` would en
 rig). A rig that fails (a parameter its node refuses, a stall) is named with its one-line
 error; the others run to their end and their bags are complete; the exit status is 1 then,
 130 after SIGINT or SIGTERM (sent on to every child, which closes its bag), 0 when every rig
-completed. Children die with the parent
+completed, 3 when they did but a real-time rig's loop fell back to the safe command or lost
+blocks (its health line says so; ``--tolerate-fallbacks`` goes to every child). Children die
+with the parent
 (the Linux parent-death signal, as ``--separate-processes`` does).
 
 The run's wall time is the span from the first bench release to the last rig's end, as each
@@ -40,6 +42,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 import yaml
 
+from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.runner import check_bag_path
 from de_bringup.graph.runner import factor_text
 from de_bringup.graph.runner import parent_death_preexec
@@ -116,7 +119,7 @@ def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> 
             rclpy.try_shutdown(context=context)
 
 
-def child_command(spec: RunSpec, scratch: Path) -> list[str]:
+def child_command(spec: RunSpec, scratch: Path, tolerate_fallbacks: bool = False) -> list[str]:
     """
     The ``de_run`` command line (the installed executable) of ``spec``: one rig in
     ``spec.namespace``; each node's parameters go to a YAML file in ``scratch``.
@@ -136,6 +139,8 @@ def child_command(spec: RunSpec, scratch: Path) -> list[str]:
         cmd.append('--separate-processes')
     if spec.realtime:
         cmd.append('--realtime')
+    if tolerate_fallbacks:
+        cmd.append('--tolerate-fallbacks')
     for node in spec.nodes:
         if node.parameters:
             rig = spec.namespace.strip('/').replace('/', '_')
@@ -171,7 +176,8 @@ def _read_lines(stream, index: int, kind: str, lines: queue.Queue) -> None:
 def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       log: Callable[[str], None] = print,
                       err: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
-                      progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK) -> int:
+                      progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK,
+                      tolerate_fallbacks: bool = False) -> int:
     """
     Run each of ``specs`` (one rig each) as a ``de_run`` child on its domain; return the exit
     status (module docstring). ``specs[k].bag`` is rig k's bag, under the run's bag directory.
@@ -180,6 +186,8 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
     :param err: error output (the children's stderr as ``rigK: line``, the failures).
     :param progress_every: wall seconds between combined progress lines (0: none).
     :param domain_check: wall s to listen for nodes on each domain before any child starts.
+    :param tolerate_fallbacks: passed to each child: a real-time rig whose loop fell back
+        exits 0 (else 3, and so does the parent when no rig failed otherwise).
     :raises RunError: a domain is taken, or the bag directory cannot be made; no child has
         started then.
     """
@@ -202,7 +210,7 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
         try:
             for k, (spec, domain) in enumerate(zip(specs, domains)):
                 env = {**os.environ, 'ROS_DOMAIN_ID': str(domain), 'PYTHONUNBUFFERED': '1'}
-                proc = subprocess.Popen(child_command(spec, Path(scratch)), env=env,
+                proc = subprocess.Popen(child_command(spec, Path(scratch), tolerate_fallbacks), env=env,
                                         stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                         text=True, preexec_fn=die_with_parent)
                 readers = [threading.Thread(target=_read_lines, args=(s, k, kind, lines),
@@ -248,7 +256,7 @@ def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> boo
             if done is not None:
                 rig.sim, rig.wall, rig.end = float(done.group('sim')), float(done.group('wall')), t
             if kind == 'err' and line.strip():
-                if 'error' in line or not rig.error:
+                if 'error' in line or 'fell back' in line or not rig.error:
                     rig.error = line.strip()
                 err(f'{rig.name}: {line}')
             else:
@@ -286,7 +294,9 @@ def _stop(rigs: list[_Rig]) -> None:
 
 def _report(rigs, specs, interrupted, log, err) -> int:
     """The last lines: the span and aggregate of the rigs that completed, each failure."""
-    done = [r for r in rigs if r.proc.returncode == 0 and r.end is not None]
+    # a real-time rig whose loop fell back ran to its end: its bag is complete
+    done = [r for r in rigs if r.proc.returncode in (0, EXIT_FALLBACK) and r.end is not None]
+    fell_back = [r for r in done if r.proc.returncode == EXIT_FALLBACK]
     failed = [r for r in rigs if r not in done]
     if interrupted:
         log(f'de_run: interrupted; {len(done)} of {len(rigs)} rigs had completed')
@@ -302,6 +312,9 @@ def _report(rigs, specs, interrupted, log, err) -> int:
     for rig in failed:
         err(f'de_run: error: {rig.name} (ROS_DOMAIN_ID {rig.domain}) exited with status '
             f'{rig.proc.returncode}: {rig.error or "no output"}')
+    for rig in fell_back:
+        err(f'de_run: {rig.name} (ROS_DOMAIN_ID {rig.domain}): '
+            f'{rig.error.removeprefix("de_run: ")}')
     if failed and done:
         err(f'de_run: the other rigs completed: {", ".join(r.name for r in done)}')
-    return 1 if failed else 0
+    return 1 if failed else EXIT_FALLBACK if fell_back else 0

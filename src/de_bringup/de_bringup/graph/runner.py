@@ -1268,7 +1268,7 @@ def main(argv: list[str] | None = None) -> int:
             specs = rig_specs(args)
             domains = rig_domains(os.environ.get('ROS_DOMAIN_ID', ''), args.rigs)
             return run_rig_processes(specs, domains, domain_check=args.domain_check or
-                                     DOMAIN_CHECK)
+                                     DOMAIN_CHECK, tolerate_fallbacks=args.tolerate_fallbacks)
         spec = spec_from_args(args)
         result = run(spec)
     except RunError as err:
