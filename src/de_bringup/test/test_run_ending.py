@@ -1,7 +1,8 @@
 """
 The runner's end of a run: every composed node that can command the safe output is asked
 for it (a failing one named, the others still asked), and the executor is spun so that the
-commands leave before the nodes are destroyed.
+commands leave before the nodes are destroyed; a real-time rig process whose loop fell back
+completed, and makes its parent exit 3.
 """
 
 from de_bringup.graph.ending import command_safe_outputs
@@ -42,3 +43,27 @@ def test_without_a_controller_nothing_is_asked_and_nothing_waits():
     assert command_safe_outputs([Estimator()], 'run complete', lambda: spins.append(1),
                                 print) == 0
     assert spins == []
+
+
+def test_rig_processes_exit_3_when_a_real_time_rig_fell_back_and_none_failed():
+    from types import SimpleNamespace
+
+    from de_bringup.graph.rig_processes import _report
+    from de_bringup.graph.rig_processes import _Rig
+
+    def rig(k, code, error=''):
+        return _Rig(name=f'rig{k}', domain=60 + k, proc=SimpleNamespace(returncode=code),
+                    readers=[], end=10.0 + k, wall=3.0, error=error)
+
+    specs = [SimpleNamespace(duration=3.0, bag=None)] * 3
+    fell = 'de_run: the real-time loop fell back: 2 watchdog trip(s) (exit 3; ...)'
+    for rigs, status in (([rig(1, 0), rig(2, 3, fell), rig(3, 0)], 3),
+                         ([rig(1, 0), rig(2, 3, fell), rig(3, 1, 'de_run: error: x')], 1),
+                         ([rig(1, 0), rig(2, 0), rig(3, 0)], 0)):
+        out, err = [], []
+        assert _report(rigs, specs, False, out.append, err.append) == status
+        if status:
+            assert ('de_run: rig2 (ROS_DOMAIN_ID 62): the real-time loop fell back: 2 watchdog '
+                    'trip(s) (exit 3; ...)') in err
+        # a rig that fell back ran to its end: it counts among those that completed
+        assert out and out[0].startswith(f'de_run: {3 if status != 1 else 2} rigs x 3 s sim')
