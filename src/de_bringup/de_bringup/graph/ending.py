@@ -8,8 +8,10 @@ real driver) keeps running after the runner exits and would hold the last comman
 watchdog trips. Every node the runner built in its own process that has
 ``command_safe_output(reason)`` (the controllers) is asked for it at the end of the run, on
 Ctrl-C and when the run fails, before any node is destroyed, and the executor is spun briefly
-so that the command leaves the process. Nodes in processes of their own do it on the SIGINT
-the runner sends them.
+so that the command leaves the process: with a bench that goes on (external, or real time)
+before the bag is closed, so that the bag holds it; after a composed lockstep bench has ended,
+after the bag is closed, so that a scenario's bag and its metrics stay what the run did.
+Nodes in processes of their own do it on the SIGINT the runner sends them.
 
 The bench publishes its status at most once a second when it changed (and once more at "run
 complete"), so its counters are known at the moments it publishes them, and a run's window is
@@ -41,8 +43,9 @@ from de_node_common.qos import STATUS_QOS
 
 # Wall s to wait for the bench's next status: its period is 1 s, but NodeStatus publishes from
 # a timer of that period only when a full period has passed since the last publication, which
-# a tick a little early misses: our bench's status came every 2 s. That and a margin.
-STATUS_WAIT = 2.5
+# a tick a little early misses: our bench's status came every 2 s, and the first fresh one
+# after the latched one up to 2.6 s after the wait began. That and a margin.
+STATUS_WAIT = 3.5
 # Wall s spun after the safe commands so that they are sent before the nodes are destroyed.
 SAFE_COMMAND_SPIN = 0.2
 
@@ -58,6 +61,7 @@ class BenchStatus:
         self.latest: dict[str, int] | None = None
         self.received = 0
         self.at_start: dict[str, int] | None = None
+        self._late_start = False
         self._node = node
         self._sub = node.create_subscription(String, topic, self._on_status, STATUS_QOS)
 
@@ -66,15 +70,24 @@ class BenchStatus:
         if counts is not None:
             self.latest = counts
             self.received += 1
+            if self._late_start:  # the first status since the run started is its start
+                self._late_start = False
+                self.at_start = counts
 
     @property
     def published(self) -> bool:
         """Something in the graph publishes the status topic (matched or not yet)."""
         return self._sub.get_publisher_count() > 0 or self._node.count_publishers(self.topic) > 0
 
-    def mark_start(self) -> None:
-        """The run starts: the counters so far belong to before it."""
+    def mark_start(self, counted_before: bool = False) -> None:
+        """
+        The run starts: the counters so far belong to before it.
+
+        :param counted_before: the bench counted before the run (an external one): with no
+            status of it yet, the first to come is the run's start, not zero.
+        """
         self.at_start = self.latest
+        self._late_start = counted_before and self.latest is None
 
     def during(self) -> dict[str, int] | None:
         """The counters of the run (None: the bench reported none)."""
@@ -91,10 +104,12 @@ class BenchStatus:
         The first message a subscription gets is the latched one, however old: with nothing
         received yet, the second is the first fresh one.
         """
-        if not self.published:
-            return False
-        wanted = self.received + (1 if self.received else 2)
         deadline = time.monotonic() + timeout
+        while not self.published:  # a status publisher discovered after the bench's topics
+            if time.monotonic() > deadline:
+                return False
+            spin()
+        wanted = self.received + (1 if self.received else 2)
         while self.received < wanted:
             if time.monotonic() > deadline:
                 return False

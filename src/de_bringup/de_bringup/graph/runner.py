@@ -762,7 +762,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         for gaps in monitor.gaps.values():
             gaps.reset_counts()
         if status is not None:
-            status.mark_start()
+            status.mark_start(counted_before=spec.external_bench and not bench_names)
         last_report = t_start
         while monitor.sim_time - origin < spec.duration - 1e-9:
             if stop.requested:
@@ -806,8 +806,11 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
                                     sim / wall if wall > 0.0 else math.nan,
                                     runs_on=spec.external_bench)
             log(health.line())
-        # before the recorder closes: the bag holds the safe commands
-        command_safe_outputs(built, ending, spin_quietly, log)
+        # A bench that goes on (external, real time): the bag holds the safe commands. A
+        # composed lockstep bench has ended: they come after the bag, which the scenarios judge.
+        recorded_safe = spec.external_bench or not spec.lockstep
+        if recorded_safe:
+            command_safe_outputs(built, ending, spin_quietly, log)
         stop.restore()
         if children is not None:
             children.stop()
@@ -815,6 +818,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
         if recorder is not None:
             recorder.close()
             counts = recorder.counts
+        if not recorded_safe:
+            command_safe_outputs(built, ending, spin_quietly, log)
         for node in reversed(nodes):
             executor.remove_node(node)
             node.destroy_node()
