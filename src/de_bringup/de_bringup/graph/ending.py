@@ -1,0 +1,165 @@
+"""
+What the runner does as a run ends: the composed controllers command the safe output, and a
+real-time run's health is collected from the bench's last status and the runner's own count
+of lost blocks (:mod:`de_bringup.graph.health`).
+
+The safe command matters most with a bench the runner did not start: an external bench (a
+real driver) keeps running after the runner exits and would hold the last command until its
+watchdog trips. Every node the runner built in its own process that has
+``command_safe_output(reason)`` (the controllers) is asked for it at the end of the run, on
+Ctrl-C and when the run fails, before any node is destroyed, and the executor is spun briefly
+so that the command leaves the process: with a bench that goes on (external, or real time)
+before the bag is closed, so that the bag holds it; after a composed lockstep bench has ended,
+after the bag is closed, so that a scenario's bag and its metrics stay what the run did.
+Nodes in processes of their own do it on the SIGINT the runner sends them.
+
+The bench publishes its status at most once a second when it changed (and once more at "run
+complete"), so its counters are known at the moments it publishes them, and a run's window is
+taken between two of them. A bench the runner composed (or released) counts from the run's
+start, and its last status, at "run complete", covers every block: the runner waits, at most
+:data:`STATUS_WAIT`, for a status that counts the blocks it saw. An external bench that runs
+on counts from its own start and goes on after the run: the run starts at the first status
+after the recorder is connected and ends at the first status after ``--duration`` (each at
+most :data:`STATUS_WAIT` away), with the composed controllers still commanding until then, so
+that neither a second before the run nor the controllers' going quiet after it is counted as
+the run's. A bench whose status topic has no publisher is not waited for.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+from std_msgs.msg import String
+
+from de_bringup.graph.health import BLOCKS
+from de_bringup.graph.health import BlockGaps
+from de_bringup.graph.health import counts_during
+from de_bringup.graph.health import judge
+from de_bringup.graph.health import parse_status
+from de_bringup.graph.health import RealtimeHealth
+from de_node_common.qos import STATUS_QOS
+
+# Wall s to wait for the bench's next status: its period is 1 s, but NodeStatus publishes from
+# a timer of that period only when a full period has passed since the last publication, which
+# a tick a little early misses: our bench's status came every 2 s, and the first fresh one
+# after the latched one up to 2.6 s after the wait began. That and a margin.
+STATUS_WAIT = 3.5
+# Wall s spun after the safe commands so that they are sent before the nodes are destroyed.
+SAFE_COMMAND_SPIN = 0.2
+
+
+class BenchStatus:
+    """
+    The latest counters of the bench's ``~/status`` (``<bench>/status``), and the counters
+    held when the run started (:meth:`mark_start`).
+    """
+
+    def __init__(self, node, topic: str) -> None:
+        self.topic = topic
+        self.latest: dict[str, int] | None = None
+        self.received = 0
+        self.at_start: dict[str, int] | None = None
+        self._late_start = False
+        self._node = node
+        self._sub = node.create_subscription(String, topic, self._on_status, STATUS_QOS)
+
+    def _on_status(self, msg: String) -> None:
+        counts = parse_status(msg.data)
+        if counts is not None:
+            self.latest = counts
+            self.received += 1
+            if self._late_start:  # the first status since the run started is its start
+                self._late_start = False
+                self.at_start = counts
+
+    @property
+    def published(self) -> bool:
+        """Something in the graph publishes the status topic (matched or not yet)."""
+        return self._sub.get_publisher_count() > 0 or self._node.count_publishers(self.topic) > 0
+
+    def mark_start(self, counted_before: bool = False) -> None:
+        """
+        The run starts: the counters so far belong to before it.
+
+        :param counted_before: the bench counted before the run (an external one): with no
+            status of it yet, the first to come is the run's start, not zero.
+        """
+        self.at_start = self.latest
+        self._late_start = counted_before and self.latest is None
+
+    def during(self) -> dict[str, int] | None:
+        """The counters of the run (None: the bench reported none)."""
+        return counts_during(self.at_start, self.latest)
+
+    def covers(self, blocks: int) -> bool:
+        """The latest status counts at least ``blocks`` blocks of the run."""
+        counts = self.during()
+        return counts is not None and counts.get(BLOCKS, -1) >= blocks
+
+    def wait_fresh(self, spin: Callable[[], None], timeout: float = STATUS_WAIT) -> bool:
+        """
+        Spin until a status published after this call arrives (True) or ``timeout`` passes.
+        The first message a subscription gets is the latched one, however old: with nothing
+        received yet, the second is the first fresh one.
+        """
+        deadline = time.monotonic() + timeout
+        while not self.published:  # a status publisher discovered after the bench's topics
+            if time.monotonic() > deadline:
+                return False
+            spin()
+        wanted = self.received + (1 if self.received else 2)
+        while self.received < wanted:
+            if time.monotonic() > deadline:
+                return False
+            spin()
+        return True
+
+
+def collect_health(spin: Callable[[], None], status: BenchStatus | None,
+                   gaps: Callable[[], BlockGaps], real_time_factor: float = math.nan, *,
+                   runs_on: bool = False, wait: float = STATUS_WAIT) -> RealtimeHealth:
+    """
+    The run's health once it has ended (module docstring).
+
+    :param gaps: the runner's count of the blocks of the run, read after the wait.
+    :param runs_on: the bench goes on after the run (an external one): the window ends at
+        the next status; else at the status that covers the blocks the runner saw.
+    """
+    if status is not None and status.published:
+        if runs_on:
+            status.wait_fresh(spin, wait)
+        else:
+            seen = gaps().received + gaps().lost
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and not status.covers(seen):
+                counts = status.during()
+                if counts is not None and BLOCKS not in counts:
+                    break  # a driver's own status: it counts no blocks to wait for
+                spin()
+    return judge(status.during() if status is not None else None, gaps(), real_time_factor)
+
+
+def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],
+                         log: Callable[[str], None]) -> int:
+    """
+    Ask every node that has ``command_safe_output(reason)`` for the safe command, then spin
+    :data:`SAFE_COMMAND_SPIN` s; returns how many were asked. A node that fails is named in a
+    warning and the others still go safe (the run is ending; its bag must still close).
+    """
+    asked = 0
+    for node in nodes:
+        method = getattr(node, 'command_safe_output', None)
+        if not callable(method):
+            continue
+        asked += 1
+        try:
+            method(reason)
+        except Exception as err:  # noqa: BLE001 - one node's failure must not keep the rest on
+            log(f'warning: {node.get_name()}: the safe command failed: {err}')
+    if asked:
+        end = time.monotonic() + SAFE_COMMAND_SPIN
+        while time.monotonic() < end:
+            spin()
+    return asked
