@@ -66,6 +66,20 @@ def test_a_real_time_run_takes_its_duration_in_wall_time_and_the_bag_is_in_syste
     assert (setpoints[-1] - setpoints[0]) * 1e-9 >= 2.0
 
 
+def test_a_real_time_run_raises_its_scheduling_and_says_so(namespace):
+    # the rig's process, its threads and children at SCHED_FIFO where permitted (else a lower
+    # niceness, else as started), so a program starting on the host does not delay the loop
+    out = de_run('bench', 'constant_command', '--realtime', '--namespace', namespace,
+                 '--duration', '0.5')
+    assert out.returncode == 0, out.stderr
+    line = next(ln for ln in out.stdout.splitlines() if ln.startswith('scheduling: '))
+    if os.geteuid() == 0:
+        assert line == 'scheduling: SCHED_FIFO priority 10 for all threads'
+    quiet = de_run('bench', 'constant_command', '--realtime', '--namespace', namespace,
+                   '--duration', '0.5', '--scheduling', 'none')
+    assert quiet.returncode == 0 and 'scheduling: ' not in quiet.stdout, quiet.stdout
+
+
 def test_realtime_and_lockstep_true_contradict():
     out = de_run('bench', 'constant_command', '--realtime', '-p', 'bench:lockstep=true',
                  '--duration', '1')

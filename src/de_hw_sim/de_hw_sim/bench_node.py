@@ -817,6 +817,10 @@ class BenchNode(Node):
                 self._start_paced()
                 return
             self._step()  # block 0 now, the next ones on the timer
+            # the block clock starts when block 0 is out: a first block that loads a compiled
+            # kernel (0.3 s for the tube's) would otherwise put the bench 9 blocks behind
+            self._wall_start = time.monotonic()
+            self._watchdog.start(self._wall_start)
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 

@@ -139,6 +139,7 @@ def child_command(spec: RunSpec, scratch: Path, tolerate_fallbacks: bool = False
         cmd.append('--separate-processes')
     if spec.realtime:
         cmd.append('--realtime')
+    cmd += ['--scheduling', spec.scheduling]
     if tolerate_fallbacks:
         cmd.append('--tolerate-fallbacks')
     for node in spec.nodes:

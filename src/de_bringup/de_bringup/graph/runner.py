@@ -111,6 +111,8 @@ from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.health import RealtimeHealth
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import default_discovery
+from de_node_common.scheduling import POLICIES
+from de_node_common.scheduling import raise_priority
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import StopSignals
@@ -190,6 +192,9 @@ class RunSpec:
     :param external_bench: no bench node is composed: the bench runs already in
         ``namespace`` (:mod:`de_bringup.graph.external_bench`).
     :param bench_timeout: wall s to wait for an external bench's topics.
+    :param scheduling: real time: the runner process's scheduling, inherited by every thread
+        and child it starts (:mod:`de_node_common.scheduling`: ``fifo``, ``nice``, ``none``);
+        ``de_run`` asks ``fifo``, a caller in its own process (a test) gets ``none``.
     """
 
     nodes: tuple[NodeSpec, ...]
@@ -205,6 +210,7 @@ class RunSpec:
     realtime: bool = False
     external_bench: bool = False
     bench_timeout: float = 10.0
+    scheduling: str = 'none'
 
     def __post_init__(self) -> None:
         benches = sum(n.executable == 'bench' for n in self.nodes)
@@ -668,6 +674,9 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     """
     context = Context()
     log(default_discovery())  # before init, and before the children inherit the environment
+    if not spec.lockstep and spec.scheduling != 'none':
+        # before init and before any child: the middleware's threads and the children inherit it
+        log(raise_priority(spec.scheduling))
     # Signals only set a flag (see de_node_common.node_main.StopSignals): the run loop ends
     # itself, so Ctrl-C never lands inside an rclpy call.
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
@@ -1135,6 +1144,10 @@ def build_arg_parser() -> argparse.ArgumentParser:
                         help='with an external bench: wall s to wait for its voltage, '
                              'current, truth (and, in lockstep, /clock) publishers (default '
                              '10)')
+    parser.add_argument('--scheduling', choices=POLICIES, default='fifo',
+                        help='in real time: the scheduling of the run\'s process, its threads '
+                             'and children: fifo (SCHED_FIFO priority 10 where permitted, else '
+                             'niceness -10), nice, none (default fifo; said in the log)')
     parser.add_argument('--tolerate-fallbacks', action='store_true',
                         help=f'in real time: exit 0 even when the loop fell back to the safe '
                              f'command (watchdog trips, blocks at the safe command) or lost '
@@ -1248,7 +1261,7 @@ def _rig_spec(args: argparse.Namespace, namespace: str, bag: Path | None) -> Run
                    topics=tuple(args.topics) if args.topics else None,
                    namespace=namespace, separate_processes=args.separate_processes,
                    realtime=args.realtime, external_bench=external,
-                   bench_timeout=args.bench_timeout)
+                   bench_timeout=args.bench_timeout, scheduling=args.scheduling)
 
 
 def main(argv: list[str] | None = None) -> int:
