@@ -6,6 +6,17 @@ beside them, ``result.json`` = ``{"scenario", "metrics", "paper", "checks"}`` (D
 for a run in real time ``"realtime_health"``: the loop's blocks, late blocks, watchdog trips,
 blocks at the safe command and lost blocks (:mod:`de_bringup.graph.health`; null: unknown).
 The exit status is 0 when every check of the scenario passes, 1 otherwise.
+
+Real time (``--realtime``): the scenario's nodes with the bench paced by the wall clock, on
+our bench or, with ``--external-bench --namespace NS``, on a bench that runs already (a lab's
+driver: the scenario's own bench node is left out, and its parameters are listed so that the
+lab can set its bench alike). A scenario runs in real time only where its bench's block is at
+least :data:`REALTIME_MIN_BLOCK` long (the host's real-time envelope, docs/RUNNING.md): the
+tube's 31.25 ms blocks do, the stack's 50 us blocks do not (refused with that reason). The bag
+is in system time; the analyses read it from the bench's sample 0 on
+(:func:`de_bringup.bag.reader.read_topics`, ``rebase``), so the same evaluation gives the same
+table. A real-time run whose loop fell back to the safe command exits 3 (as ``de_run``)
+unless ``--tolerate-fallbacks``.
 """
 
 from __future__ import annotations
@@ -19,6 +30,7 @@ from pathlib import Path
 import sys
 from typing import Callable
 
+from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import run
@@ -30,6 +42,10 @@ from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack
 from de_bringup.scenarios import tube as scenarios_tube
 from de_bringup.scenarios.spec import Scenario
+from de_node_common.scheduling import POLICIES
+
+# s: the shortest block a scenario runs with in real time (the envelope, docs/RUNNING.md)
+REALTIME_MIN_BLOCK = 0.005
 
 
 # Name -> builder, from every scenario module (each name is defined once).
@@ -73,15 +89,44 @@ def calibrated_nodes(scenario: Scenario, calibration: Path) -> tuple[NodeSpec, .
     return tuple(nodes)
 
 
+def bench_block_period(scenario: Scenario) -> float:
+    """The block period of the scenario's bench, s (the bench's defaults where not given)."""
+    bench = next(n for n in scenario.nodes if n.executable == 'bench')
+    return (bench.parameters.get('block_size', 32)
+            / bench.parameters.get('sample_rate', 1024.0))
+
+
+def realtime_problem(scenario: Scenario) -> str:
+    """Why the scenario cannot run in real time on this host's envelope ('' if it can)."""
+    period = bench_block_period(scenario)
+    if period < REALTIME_MIN_BLOCK:
+        return (f'its bench runs {period * 1e3:.3g} ms blocks, below the '
+                f'{REALTIME_MIN_BLOCK * 1e3:g} ms a real-time run holds on this host '
+                '(docs/RUNNING.md, the real-time envelope); run it in lockstep')
+    return ''
+
+
 def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
                  separate_processes: bool = False, calibration: Path | None = None,
-                 log: Callable[[str], None] = print) -> tuple[RunResult, dict]:
+                 log: Callable[[str], None] = print, realtime: bool = False,
+                 external_bench: bool = False, namespace: str = '',
+                 scheduling: str = 'none') -> tuple[RunResult, dict]:
     """
     Run, evaluate and write ``result.json``; returns the run and the result document.
 
     :param calibration: parameter file for a calibrated scenario; None runs the scenario's
         calibration first, into ``<bag>_calibration``.
+    :param realtime: the bench paced by the wall clock (module docstring).
+    :param external_bench: run against the bench that runs in ``namespace``, leaving the
+        scenario's bench node out.
+    :param scheduling: real time: the process's scheduling (``de_run --scheduling``).
     """
+    if realtime:
+        problem = realtime_problem(scenario)
+        if problem:
+            raise RunError(f'{scenario.name} cannot run in real time: {problem}')
+    modes = {'realtime': realtime, 'external_bench': external_bench, 'namespace': namespace,
+             'scheduling': scheduling}
     nodes = scenario.nodes
     if scenario.calibrated:
         if calibration is None:
@@ -89,15 +134,23 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
             log(f'{scenario.name}: calibrating first ({scenario.calibration} into {cal_bag})')
             cal_result, cal_document = run_scenario(
                 get_scenario(scenario.calibration), bag=cal_bag, storage=storage,
-                separate_processes=separate_processes, log=log)
+                separate_processes=separate_processes, log=log, **modes)
             if cal_result.interrupted:
                 return cal_result, cal_document  # (its partial bag kept, not judged)
             calibration = cal_bag / 'calibration.yaml'
         if not calibration.is_file():
             raise RunError(f'calibration file {calibration} does not exist')
         nodes = calibrated_nodes(scenario, calibration)
+    if external_bench:
+        bench = next(n for n in nodes if n.executable == 'bench')
+        settings = ', '.join(f'{k}={v}' for k, v in sorted(bench.parameters.items()))
+        log(f'{scenario.name}: on the external bench in {namespace or "/"}; the scenario\'s '
+            f'own bench would have: {settings or "the defaults"}')
+        nodes = tuple(n for n in nodes if n.executable != 'bench')
     result = run(RunSpec(nodes=nodes, duration=scenario.duration, bag=bag,
-                         storage=storage, separate_processes=separate_processes), log=log)
+                         storage=storage, separate_processes=separate_processes,
+                         realtime=realtime, external_bench=external_bench,
+                         namespace=namespace, scheduling=scheduling), log=log)
     if result.interrupted:
         # A partial run (Ctrl-C) is kept, not judged: the paper's numbers are for the whole
         # run, and the evaluations assume one (a stack run cut at 1.6 s has too few samples).
@@ -148,6 +201,19 @@ def build_arg_parser() -> argparse.ArgumentParser:
                         help='noise seed of the bench for the scenario\'s own run (a '
                              'calibration run first keeps its seed 0), to check that a result '
                              'is robust to the noise; default: the scenario\'s')
+    parser.add_argument('--realtime', action='store_true',
+                        help='the bench paced by the wall clock, as real hardware (scenarios '
+                             'whose bench blocks are at least '
+                             f'{REALTIME_MIN_BLOCK * 1e3:g} ms: the tube\'s; module docstring)')
+    parser.add_argument('--external-bench', action='store_true',
+                        help='with --realtime: run on the bench already running in '
+                             '--namespace (a lab\'s driver) instead of the scenario\'s own')
+    parser.add_argument('--namespace', default='', help='namespace of the rig (default: none)')
+    parser.add_argument('--scheduling', choices=POLICIES, default='fifo',
+                        help='in real time: the process\'s scheduling (as de_run; default fifo)')
+    parser.add_argument('--tolerate-fallbacks', action='store_true',
+                        help=f'in real time: exit 0 even when the loop fell back to the safe '
+                             f'command (else exit {EXIT_FALLBACK})')
     parser.add_argument('--calibration', type=Path,
                         help='parameter file of a calibration (de_calibrate) for calibrated '
                              'scenarios; default: run the calibration scenario first')
@@ -165,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not args.name:
         parser.error('a scenario name is needed (or --list)')
+    if args.external_bench and not args.realtime:
+        parser.error('--external-bench runs in real time: give --realtime as well')
     names = SUITES.get(args.name, (args.name,))
     if args.bag is not None and len(names) > 1:
         parser.error(f'--bag names one bag; {args.name} runs {len(names)} scenarios')
@@ -178,7 +246,11 @@ def main(argv: list[str] | None = None) -> int:
             bag = args.bag or Path('bags') / f'{scenario.name}_{stamp}'
             result, document = run_scenario(scenario, bag=bag, storage=args.storage,
                                             separate_processes=args.separate_processes,
-                                            calibration=args.calibration)
+                                            calibration=args.calibration,
+                                            realtime=args.realtime,
+                                            external_bench=args.external_bench,
+                                            namespace=args.namespace,
+                                            scheduling=args.scheduling)
         except RunError as err:
             print(f'de_scenario: error: {name}: {err}', file=sys.stderr)
             return 1
@@ -187,9 +259,16 @@ def main(argv: list[str] | None = None) -> int:
                   'sim: its partial bag is kept, not evaluated', file=sys.stderr)
             return 130
         print(format_table(scenario, document))
+        if result.health is not None:
+            print(result.health.line())
         print(f'bag, result.json and plots: {bag}')
         if not all(document['checks'].values()):
             status = 1
+        elif (result.health is not None and result.health.fell_back
+              and not args.tolerate_fallbacks):
+            print(f'de_scenario: {scenario.name}: the loop fell back to the safe command '
+                  f'(exit {EXIT_FALLBACK}; --tolerate-fallbacks accepts it)', file=sys.stderr)
+            status = EXIT_FALLBACK
     return status
 
 if __name__ == '__main__':
