@@ -131,8 +131,8 @@ class SetpointWaveformNode(Node):
         d('initial', 0.0, float_param('step list value before the first step', -_BIG, _BIG))
         d('value', 0.0, float_param('constant value, setpoint unit', -_BIG, _BIG))
         d('period', 1.0 / 32.0, float_param(
-            'setpoint grid, s; the bench block period (1/32 s = 32 samples at 1024 Hz)',
-            1e-7, 3600.0))
+            'setpoint grid, s; the bench block period (1/32 s = 32 samples at 1024 Hz; at least '
+            '10 us: the shortest bench block, one sample at 20 kHz, is 50 us)', 1e-5, 3600.0))
         d('lead', 0.25, float_param('how far ahead of the clock setpoints are published, s',
                                     0.0, 3600.0))
         d('start_time', 0.0, float_param('sim time at which the waveform starts (its t = 0), s',

@@ -80,3 +80,13 @@ def test_bad_parameters_are_refused(ros_context, namespace, overrides, match):
     with pytest.raises(NodeParameterError, match=match):
         SetpointWaveformNode(context=ros_context, namespace=namespace,
                              parameter_overrides=overrides)
+
+
+def test_a_setpoint_grid_faster_than_any_bench_is_refused(ros_context, namespace):
+    # was: period 1e-7 s accepted (10 million setpoints a second of sim time)
+    from rclpy.exceptions import InvalidParameterValueException
+
+    with pytest.raises(InvalidParameterValueException, match='period'):
+        SetpointWaveformNode(context=ros_context, namespace=namespace,
+                             parameter_overrides=[Parameter('period', value=1e-7),
+                                                  Parameter('lead', value=1e-6)])

@@ -140,6 +140,7 @@ LOOK_AGAIN_PERIOD = 0.0005  # s wall between two looks
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
+SLOW_BLOCKS = 1.0  # s: a block longer than this is warned of (too slow to control)
 SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
 SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
 TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each with the count)
@@ -282,6 +283,12 @@ class BenchNode(Node):
             + (f'; per-sample kernel {self._model.kernel}' if hasattr(self._model, 'kernel')
                else '')
         )
+        if period > SLOW_BLOCKS:
+            # accepted (an open-loop study may want it), said: a controller answers once a block
+            self.get_logger().warning(
+                f'block_size {self._clock_cfg.block_size}: one block every {period:g} s; a '
+                'controller answers once per block, so it corrects that seldom (the papers: '
+                '31.25 ms and 50 us)')
         self.get_logger().info(
             f'commands from {self._commander or "the first node heard"} only; VOLTAGE '
             f'commands beyond +-{self._rated_voltage:g} V clipped'

@@ -233,3 +233,11 @@ def test_real_time_health_is_published_on_status(ros_context, ros_graph, namespa
     assert counts['watchdog_trips'] == 1 and counts['blocks'] >= counts['safe_blocks'] + 5
     assert status[-1]['node'] == f'{namespace}/bench'
     assert probe.voltage[-1].data[-1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_block_too_long_to_control_is_warned_of(ros_context, namespace, capfd):
+    # was: block_size 1e6 (977 s a block at 1024 Hz) accepted without a word
+    make_bench(ros_context, namespace, block_size=1_000_000)
+    assert 'one block every 976.562 s' in capfd.readouterr().err
+    make_bench(ros_context, namespace + 'b', block_size=32)
+    assert 'corrects that seldom' not in capfd.readouterr().err

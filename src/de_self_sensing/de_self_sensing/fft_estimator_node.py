@@ -95,6 +95,9 @@ class _Held:
     displacement: float  # m, the sensing model's output for this estimate (NaN: no model)
 
 
+SLOW_ESTIMATES = 0.5  # s between estimates beyond which the node warns (too slow to control)
+
+
 class FftEstimatorNode(Node):
     """Self-sensing by impedance at the probing frequency (tube paper)."""
 
@@ -114,6 +117,12 @@ class FftEstimatorNode(Node):
                 f'parameter window {p["window"]} samples ({p["window"] / p["sample_rate"]:g} s '
                 f'at {p["sample_rate"]:g} Hz) is longer than max_hold {p["max_hold"]:g} s: '
                 'shorten the window or raise max_hold')
+        if p['estimator'] == 'windowed' and p['hop'] / p['sample_rate'] > SLOW_ESTIMATES:
+            # accepted (an offline study may want it), said: a loop closed on it is that slow
+            self.get_logger().warning(
+                f'hop {p["hop"]} samples: one estimate every {p["hop"] / p["sample_rate"]:g} s '
+                f'at {p["sample_rate"]:g} Hz; a controller fed by it corrects that seldom '
+                f'(the tube paper: one per 32-sample block, 31.25 ms)')
         common = dict(sample_rate=p['sample_rate'], window=p['window'],
                       probe_frequency=p['probe_frequency'], detrend=p['detrend'],
                       min_probe_voltage=p['min_probe_voltage'],

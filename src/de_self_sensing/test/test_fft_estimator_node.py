@@ -174,3 +174,12 @@ def test_a_block_stamped_far_ahead_cannot_stretch_max_hold(rig, spin_until):
     assert all(m.header.stamp.sec == 0 for m in r.strain)
     assert all(m.capacitance == r.strain[2].capacitance for m in r.strain[3:])
     assert r.node.status.counts['stamp_refused'] == 1
+
+
+def test_estimates_too_seldom_to_control_are_warned_of(ros_context, namespace, capfd):
+    # was: window = hop = 2048 (one estimate every 2 s at 1024 Hz) accepted without a word
+    node = FftEstimatorNode(context=ros_context, namespace=namespace, parameter_overrides=[
+        Parameter('window', value=2048), Parameter('hop', value=2048),
+        Parameter('max_hold', value=5.0)])
+    node.destroy_node()
+    assert 'one estimate every 2 s' in capfd.readouterr().err
