@@ -89,7 +89,7 @@ from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
-from de_node_common.safe_output import SAFE_LAST_INDEX
+from de_node_common.codes import SAFE_LAST_INDEX
 from de_node_common.scheduling import POLICIES
 from de_node_common.scheduling import raise_priority
 from de_node_common.stamps import stamp_of
@@ -816,18 +816,23 @@ class BenchNode(Node):
         if self._lockstep:
             self._step()
         else:
-            self._offset_ns = self.get_clock().now().nanoseconds
             if self._scheduling != 'none':
                 self.get_logger().info(raise_priority(self._scheduling))
-            self._watchdog.start(time.monotonic())
             if self._driver.paced:
+                self._offset_ns = self.get_clock().now().nanoseconds
+                self._watchdog.start(time.monotonic())
                 self._start_paced()
                 return
-            self._step()  # block 0 now, the next ones on the timer
-            # the block clock starts when block 0 is out: a first block that loads a compiled
-            # kernel (0.3 s for the tube's) would otherwise put the bench 9 blocks behind
+            # block 0 is computed before the clocks start: a first block that loads a compiled
+            # kernel (0.3 s for the tube's) would otherwise put the bench 9 blocks behind (and
+            # its stamps 0.3 s behind the wall clock)
+            t_started = time.monotonic()
+            out = self._compute()
+            self._offset_ns = self.get_clock().now().nanoseconds
             self._wall_start = time.monotonic()
             self._watchdog.start(self._wall_start)
+            if out is not None:
+                self._emit(out, t_started)  # block 0 now, the next ones on the timer
             self._rt_timer = self.create_timer(
                 self._clock_cfg.block_period, self._on_realtime_tick, clock=self._steady)
 
@@ -962,6 +967,12 @@ class BenchNode(Node):
         if self._blocks.finished or self.failed:
             return
         t_started = time.monotonic()
+        out = self._compute()
+        if out is not None:
+            self._emit(out, t_started)
+
+    def _compute(self):
+        """The next block under the command in force (0 V and no load if the model refuses)."""
         try:
             out = self._simulate(self._command, self._load_force)
         except BenchModelError as err:
@@ -981,8 +992,8 @@ class BenchNode(Node):
                 self.get_logger().fatal(
                     f'block {self._blocks.block}: the model fails at 0 V and no load too '
                     f'({again}): the bench stops publishing')
-                return
-        self._emit(out, t_started)
+                return None
+        return out
 
     def _emit(self, out, t_started: float) -> None:
         """Publish one block (and /clock in lockstep); count it; say "run complete" at the end."""

@@ -15,3 +15,7 @@ QUANTITY_STRAIN = 1  # 1
 QUANTITY_VOLTAGE = 2  # V
 QUANTITY_FORCE = 3  # N
 QUANTITY_ENERGY = 4  # J
+
+# ActuatorCommand.last_index of a stopping controller's safe command: beyond every block, so it
+# answers none (de_node_common.safe_output says why this number)
+SAFE_LAST_INDEX = 2**63 - 1

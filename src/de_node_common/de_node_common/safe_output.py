@@ -47,11 +47,10 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 
 from de_node_common import topics
+from de_node_common.codes import SAFE_LAST_INDEX
 from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import set_stamp
 
-# The last_index of the safe command: beyond every block, so it answers none (docstring).
-SAFE_LAST_INDEX = 2**63 - 1
 # How long command_safe_output waits for the subscribers' acknowledgement, s.
 ACK_TIMEOUT = 0.5
 # The name of the controllers' method: run_node and the runner call it on the nodes that have it.

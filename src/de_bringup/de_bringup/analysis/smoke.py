@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from de_node_common.codes import SAFE_LAST_INDEX
 import numpy as np
 
 from de_bringup.bag.storage import closing_bag
@@ -58,6 +59,8 @@ def evaluate_smoke(path: Path | str, *, block_size: int, sample_rate: float, dur
                                    ('/truth', 'last_index', lasts),
                                    ('/command', 'last_index', lasts)):
         got = block_indices(path, topic, field)
+        if topic == '/command':  # the controller's last, safe command answers no block
+            got = got[got != SAFE_LAST_INDEX]
         faults = check_blocks(got, expected)
         name = topic.strip('/')
         metrics[f'{name}_blocks'] = float(len(got))

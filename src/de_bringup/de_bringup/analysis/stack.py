@@ -81,7 +81,8 @@ def read_run(path: Path | str) -> StackRun:
     :param path: the bag directory.
     :raises BagError: the bag is missing or has no ``truth`` / ``command``.
     """
-    read = read_topics(Path(path), STACK_TOPICS, optional=('/strain', '/setpoint'))
+    read = read_topics(Path(path), STACK_TOPICS, optional=('/strain', '/setpoint'),
+                       rebase=True)
     return StackRun(truth=read['/truth'], estimate=read['/strain'], command=read['/command'],
                     setpoint=read['/setpoint'])
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from de_bringup.bag.storage import BagError
+from de_bringup.bag.storage import bag_custom_data
 from de_bringup.bag.storage import closing_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
@@ -134,8 +135,27 @@ def _absolute(topic: str) -> str:
     return topic if topic.startswith('/') else '/' + topic
 
 
+def run_origin(path: Path | str) -> float:
+    """
+    The time of the bench's sample 0 in a bag stamped in system time, s (0 for sim time).
+
+    A real-time bench stamps sample ``i`` at ``t_0 + i / sample_rate`` (docs/CONTRACT.md), so any
+    ``voltage`` block gives ``t_0`` (the first one read here). A bag without ``time_base:
+    system`` (sim time, an old bag) or without a ``voltage`` topic gives 0.
+    """
+    if bag_custom_data(path).get('time_base') != 'system':
+        return 0.0
+    with closing_bag(path) as reader:
+        conns = [c for c in reader.connections
+                 if c.msgtype == SAMPLE_BLOCK and c.topic.endswith('/voltage')]
+        for _, bag_time, msg in messages(path, reader, conns):
+            return _stamp(msg, bag_time) - msg.first_index / msg.sample_rate
+    return 0.0
+
+
 def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
-                optional: Collection[str] = ()) -> dict[str, dict[str, np.ndarray]]:
+                optional: Collection[str] = (),
+                rebase: bool = False) -> dict[str, dict[str, np.ndarray]]:
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
@@ -143,6 +163,9 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
         -> message fields (dotted for nested ones); ``data`` of a SampleBlock is expanded per
         sample, and ``index`` then gives each sample's stream index.
     :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
+    :param rebase: times from the bench's sample 0 (:func:`run_origin`): a real-time bag,
+        stamped in system time, then reads as a lockstep one does (the analyses ask for it);
+        a bag in sim time is read as it is.
     :returns: absolute topic -> its series, for every topic of ``wanted``.
     :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
         field.
@@ -165,5 +188,10 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
         if conns:
             for conn, bag_time, msg in messages(path, reader, conns):
                 columns[conn.topic].add(bag_time, msg)
-    return {t: columns[t].series() if t in columns else empty_series(f)
+    read = {t: columns[t].series() if t in columns else empty_series(f)
             for t, f in wanted.items()}
+    origin = run_origin(path) if rebase else 0.0
+    if origin:
+        for series in read.values():
+            series['t'] = series['t'] - origin
+    return read

@@ -259,8 +259,6 @@ def main(argv: list[str] | None = None) -> int:
                   'sim: its partial bag is kept, not evaluated', file=sys.stderr)
             return 130
         print(format_table(scenario, document))
-        if result.health is not None:
-            print(result.health.line())
         print(f'bag, result.json and plots: {bag}')
         if not all(document['checks'].values()):
             status = 1
