@@ -1,25 +1,38 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The message is published transient-local (as ``setpoint_waveform`` does) and its stamp says
-from when it applies (``--at``, sim or ROS time in seconds; the default 0 means "from the next
-estimate on"). Values that no controller could accept (not finite) are refused here, before
-sending.
+The message is published transient-local (as ``setpoint_waveform`` does) and stamped with the
+time from which it applies, in the receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`):
+now, i.e. the newest ``/clock`` heard in lockstep (the rig's ``NS/clock`` first, then
+``/clock``) or the system time in real time, where no ``/clock`` is published; ``--at T`` is an
+absolute time in that base, ``--in S`` S after now. A controller applies it with the first
+estimate not older than the stamp: in real time within about one block of the send. Values that
+no controller could accept (not finite) and stamps a ROS stamp cannot hold are refused here,
+before sending.
 
-Delivery (issue 12: a setpoint published as soon as the first of two subscribers had matched
-reached the recorder and never the controller, or the controller and never the bag):
+Delivery (a setpoint published as soon as the first of two subscribers had matched reached the
+recorder and never the controller, or the controller and never the bag):
 
 1. wait (up to ``--wait`` s) until every subscriber of ``setpoint`` seen in the graph has
    matched the publisher (``get_subscription_count()`` against
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
-   node subscribes; a named node that never does: nothing is sent, exit 1;
-2. publish, and keep the publisher alive ``--linger`` s (4), so that a subscriber discovered
-   late (another process whose announcements came a round later, 3 s in Fast DDS) still gets
-   the message from the transient-local history;
-3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. The tool
-   prints the nodes that received it; those it cannot vouch for (best effort, a volatile one
-   that joined after the send, one that never matched or acknowledged) are named on stderr.
-   Exit 0 when at least one node (and every ``--wait-for`` node) received it, else 1.
+   node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
+   base is found (a matched ``/clock`` publisher silent for 0.2 s is a real-time bench's);
+2. publish, and keep the publisher alive ``--linger`` s (0.2), so that a subscriber
+   discovered just after the send still gets the message from the transient-local history;
+3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
+   process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
+   3 s heartbeat made a send take 3 s more in half of the cases), so the acknowledgements
+   come within about 0.1 s. The tool prints the nodes that received it; those it cannot vouch
+   for (best effort, a volatile one that joined after the send, one that never matched or
+   acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
+   when at least one node (and every ``--wait-for`` node) received it, else 1.
+
+Where a send's time goes (a running real-time tube rig, 2-core host): 0.25 s Python start,
+imports and ``rclpy.init``; discovery of the rig, 5 ms when the rig's participant answers the
+new one at once, else up to Fast DDS's 3 s announcement period of the rig (median about 2 s
+in 20 sends: not in this tool's hands); the ``/clock`` silence of a real-time bench, 0.2 s;
+the acknowledgements, 0.1 s; the linger, 0.2 s; shutdown, 10 ms.
 """
 
 from __future__ import annotations
@@ -37,33 +50,44 @@ from rclpy.exceptions import InvalidNamespaceException
 from rclpy.exceptions import InvalidNodeNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.qos import qos_check_compatible
 from rclpy.qos import QoSCompatibility
 from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
+from rosgraph_msgs.msg import Clock
+
 
 from de_bringup.graph.runner import command_parser
 from de_bringup.graph.runner import namespace_problem
+from de_bringup.tools.fast_acks import use_fast_heartbeats
+from de_bringup.tools.setpoint_stamp import check_times
+from de_bringup.tools.setpoint_stamp import ClockProbe
+from de_bringup.tools.setpoint_stamp import describe
+from de_bringup.tools.setpoint_stamp import past_note
+from de_bringup.tools.setpoint_stamp import setpoint_stamp
+from de_bringup.tools.setpoint_stamp import SIM
+from de_bringup.tools.setpoint_stamp import time_base
 from de_node_common.node_main import one_line_error
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
 UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'energy': 'J'}
-# s, the longest wait for the reliable subscribers' acknowledgements: they come with the
-# writer's periodic heartbeat, every 3 s in Fast DDS (measured here: 1.9 to 3.0 s after the
-# send, the message itself arriving at once), so a send takes about 3.5 s in all.
-ACK_TIMEOUT = 5.0
-# s, the default --linger: longer than Fast DDS's 3 s participant announcement period, the
-# longest a running node took here to be discovered by a new process when the first
-# announcements were missed (a loaded 2-core host: the controller 3 s after the recorder).
-LINGER = 4.0
-# The latest --at a stamp holds: builtin_interfaces/Time's seconds are an int32 (2^31 and
-# beyond would wrap to a negative stamp, which applies at once).
-STAMP_MAX_S = 2**31 - 1
+# s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
+# this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
+# 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
+ACK_TIMEOUT = 3.5
+# s, the default --linger: the publisher stays this long after the send, for a subscriber
+# discovered just after it (it gets the transient-local history).
+LINGER = 0.2
+# The /clock subscriptions: only the newest time matters, and a best-effort reader adds
+# nothing to the bench's reliable writer's work.
+CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,18 +202,33 @@ class Delivery:
         for name in self.received:
             self.unconfirmed.pop(name, None)
 
+    def left(self, seen: dict[bytes, Subscriber], now: list[Subscriber]) -> None:
+        """Subscribers seen after the send that left the graph before confirming it."""
+        present = {s.gid for s in now}
+        for gid, s in seen.items():
+            if gid not in present and s.node not in self.received:
+                self.unconfirmed[s.node] = 'left the graph before it acknowledged'
+
 
 def build_arg_parser() -> argparse.ArgumentParser:
     parser = command_parser(
         'de_setpoint', 'Send one setpoint (de_interfaces/Setpoint, transient-local) to a '
-                       'running rig; print the nodes that received (acknowledged) it. Exit 1 '
-                       'when none did.',
+                       'running rig, stamped with the time from which it applies in the '
+                       "receivers' time base: now (the newest /clock heard in lockstep, the "
+                       'system time in real time, where no /clock is published) unless --at '
+                       'or --in says otherwise. Print the nodes that received (acknowledged) '
+                       'it; exit 1 when none did, or a --wait-for node did not.',
         'de_setpoint 0.4e-3 --quantity displacement --namespace /act1 --wait-for pi_controller '
         'recorder')
     parser.add_argument('value', type=float, help='value in SI units (m, 1, V, N or J)')
     parser.add_argument('--quantity', choices=sorted(QUANTITIES), default='displacement')
-    parser.add_argument('--at', type=float, default=0.0,
-                        help='time from which it applies, s (default 0: from the next estimate)')
+    when = parser.add_mutually_exclusive_group()
+    when.add_argument('--at', type=float, default=None, metavar='T',
+                      help="absolute time from which it applies, s, in the receivers' time "
+                           'base: sim time in lockstep, system time (s since 1970) in real '
+                           'time; a time before now applies at once (default: now)')
+    when.add_argument('--in', dest='after', type=float, default=None, metavar='S',
+                      help='apply it S s after now, in the same base (default 0: now)')
     parser.add_argument('--namespace', default='', help='namespace of the rig, e.g. /act1')
     parser.add_argument('--wait', type=float, default=5.0,
                         help='s to wait for the subscribers to match (default 5)')
@@ -206,9 +245,9 @@ def _check_args(args: argparse.Namespace) -> str | None:
     """Why the command line cannot be sent, or None."""
     if not math.isfinite(args.value):
         return f'value {args.value} is not finite: not sent'
-    if not (math.isfinite(args.at) and 0.0 <= args.at <= STAMP_MAX_S):
-        return (f'--at must be a time of 0 .. {STAMP_MAX_S} s (a stamp\'s int32 seconds), '
-                f'got {args.at:g}')
+    problem = check_times(args.at, args.after)
+    if problem:
+        return problem
     for option in ('wait', 'linger'):
         value = getattr(args, option)
         if not (math.isfinite(value) and value >= 0.0):
@@ -217,6 +256,27 @@ def _check_args(args: argparse.Namespace) -> str | None:
     if problem:
         return f'--namespace: {problem}'
     return None
+
+
+def _listen_to_clocks(node: Node, namespace: str) -> list[tuple[str, ClockProbe, object]]:
+    """
+    ``(topic, probe, subscription)`` for the rig's own ``NS/clock`` (several rigs in one graph
+    each have one) and for ``/clock``, in that order.
+    """
+    names = ([f'{namespace.rstrip("/")}/clock'] if namespace != '/' else []) + ['/clock']
+    clocks = []
+    for name in names:
+        probe = ClockProbe()
+        sub = node.create_subscription(
+            Clock, name, lambda msg, probe=probe: probe.heard(stamp_ns(msg.clock)),
+            CLOCK_LISTEN_QOS)
+        clocks.append((name, probe, sub))
+    return clocks
+
+
+def _error(text: str) -> int:
+    print(f'de_setpoint: error: {text}', file=sys.stderr)
+    return 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,71 +288,101 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         error = error or str(err)
     if error:
-        print(f'de_setpoint: error: {error}', file=sys.stderr)
-        return 1
+        return _error(error)
+    use_fast_heartbeats()
     rclpy.init()
     node = Node('de_setpoint', namespace=args.namespace or None)
     try:
-        pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
-        topic = pub.topic_name
-        deadline = time.monotonic() + args.wait
-        while True:  # every subscriber seen is matched, every --wait-for node subscribes
-            rclpy.spin_once(node, timeout_sec=0.05)
-            subs = subscribers(node, topic)
-            missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
-            ready = (not missing and all_named(subs)
-                     and all_matched(subs, pub.get_subscription_count()))
-            if ready or time.monotonic() >= deadline:
-                break
-        if missing:
-            print(f'de_setpoint: error: {", ".join(missing)} did not subscribe to {topic} '
-                  f'within {args.wait:g} s: not sent', file=sys.stderr)
-            return 1
-        if pub.get_subscription_count() == 0:
-            odd = sorted({s.node for s in subs if not s.compatible})
-            print(f'de_setpoint: error: nobody subscribes to {topic} within {args.wait:g} s'
-                  + (f' (QoS incompatible: {", ".join(odd)})' if odd else '') + ': not sent',
-                  file=sys.stderr)
-            return 1
-        sent_to = {s.gid for s in subs if s.compatible}
-        msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
-        msg.header.stamp = time_from_ns(round(args.at * 1e9))
-        pub.publish(msg)
-        delivery = Delivery()
-        # Linger; the acknowledgements come meanwhile (a fresh publisher's at the writer's
-        # heartbeat), so whoever acknowledged and then left is counted too.
-        acked_early = False
-        end = time.monotonic() + args.linger
-        while time.monotonic() < end:  # late joiners get the transient-local history
-            rclpy.spin_once(node, timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
-            if not acked_early and pub.wait_for_all_acked(Duration(seconds=0)):
-                acked_early = True
-                now = subscribers(node, topic)
-                delivery.judge(now, sent_to, all_matched(now, pub.get_subscription_count()),
-                               True)
-        subs = subscribers(node, topic)
-        delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()),
-                       pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT)))
-        what = (f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {args.at:g} s '
-                f'to {topic}')
-        for name, why in sorted(delivery.unconfirmed.items()):
-            if delivery.received:
-                print(f'de_setpoint: warning: {name} may not have it ({why})', file=sys.stderr)
-        lacking = [t for t in targets if t not in delivery.received]
-        if not delivery.received or lacking:
-            why = '; '.join(f'{name}: {delivery.unconfirmed.get(name, "gone")}'
-                            for name in (lacking or sorted(delivery.unconfirmed)))
-            verdict = (', '.join(lacking) + ' did not acknowledge it' if lacking
-                       else 'no subscriber acknowledged it')
-            print(f'de_setpoint: error: sent {what}, but {verdict} ({why})', file=sys.stderr)
-            return 1
-        print(f'de_setpoint: sent {what}; received by {", ".join(sorted(delivery.received))}')
-        return 0
+        return _send(node, args, targets)
     except KeyboardInterrupt:
         return 130
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _send(node: Node, args: argparse.Namespace, targets: list[str]) -> int:
+    pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
+    topic = pub.topic_name
+    clocks = _listen_to_clocks(node, node.get_namespace())
+    deadline = time.monotonic() + args.wait
+    base = clock = None
+    while True:  # every subscriber seen is matched, every --wait-for node subscribes
+        rclpy.spin_once(node, timeout_sec=0.01)
+        now = time.monotonic()
+        for _, probe, sub in clocks:
+            probe.publishers(sub.get_publisher_count(), now)
+        subs = subscribers(node, topic)
+        missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
+        ready = (not missing and all_named(subs)
+                 and all_matched(subs, pub.get_subscription_count()))
+        if ready:
+            base, clock = time_base([probe for _, probe, _ in clocks], now)
+        if (ready and base) or now >= deadline:
+            break
+    if missing:
+        return _error(f'{", ".join(missing)} did not subscribe to {topic} within '
+                      f'{args.wait:g} s: not sent')
+    if pub.get_subscription_count() == 0:
+        odd = sorted({s.node for s in subs if not s.compatible})
+        return _error(f'nobody subscribes to {topic} within {args.wait:g} s'
+                      + (f' (QoS incompatible: {", ".join(odd)})' if odd else '') + ': not sent')
+    if base is None:  # the wait ran out while a /clock publisher was silent: none came
+        base, clock = time_base([probe for _, probe, _ in clocks], float('inf'))
+    now_ns = clock.newest_ns if base == SIM else time.time_ns()
+    try:
+        stamp = setpoint_stamp(now_ns, args.at, args.after)
+    except ValueError as err:
+        return _error(f'{err}: not sent')
+    sent_to = {s.gid for s in subs if s.compatible}
+    msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
+    msg.header.stamp = time_from_ns(stamp)
+    pub.publish(msg)
+    delivery = _confirm(node, pub, topic, sent_to, args.linger)
+    clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
+    when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
+    what = f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {when} to {topic}'
+    if args.at is not None:
+        note = past_note(stamp, now_ns, base)
+        if note:
+            print(f'de_setpoint: note: {note}', file=sys.stderr)
+    for name, why in sorted(delivery.unconfirmed.items()):
+        if delivery.received:
+            print(f'de_setpoint: warning: {name} may not have it ({why})', file=sys.stderr)
+    lacking = [t for t in targets if t not in delivery.received]
+    if not delivery.received or lacking:
+        why = '; '.join(f'{name}: {delivery.unconfirmed.get(name, "not seen after the send")}'
+                        for name in (lacking or sorted(delivery.unconfirmed)))
+        verdict = (', '.join(lacking) + ' did not acknowledge it' if lacking
+                   else 'no subscriber acknowledged it')
+        return _error(f'sent {what}, but {verdict}' + (f' ({why})' if why else ''))
+    print(f'de_setpoint: sent {what}; received by {", ".join(sorted(delivery.received))}')
+    return 0
+
+
+def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:
+    """
+    Linger, then wait for the acknowledgements; judge the subscribers at every look, so that
+    whoever acknowledged and then left is counted, and whoever left before is named.
+    """
+    delivery = Delivery()
+    seen: dict[bytes, Subscriber] = {}
+    end = time.monotonic() + linger
+    give_up = end + ACK_TIMEOUT
+    while True:
+        rclpy.spin_once(node, timeout_sec=0.005)
+        subs = subscribers(node, topic)
+        seen.update((s.gid, s) for s in subs if s.compatible and s.reliable)
+        acked = pub.wait_for_all_acked(Duration(seconds=0))
+        if acked:
+            delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()), True)
+        now = time.monotonic()
+        if now >= end and (acked or now >= give_up):
+            break
+    if not acked:
+        delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()), False)
+    delivery.left(seen, subs)
+    return delivery
 
 
 if __name__ == '__main__':

@@ -1,0 +1,94 @@
+"""
+A Fast DDS profile for a short-lived tool: its writers heartbeat every 50 ms, so a send is confirmed at once.
+
+A reliable reader acknowledges what it holds when the writer's heartbeat asks, and Fast DDS's
+writers send one every 3 s: a tool that publishes once and waits for the acknowledgements
+(``wait_for_all_acked``) waited up to 3 s for them (to a running tube rig, measured 3.0 s in
+half of the sends, 5-70 ms in the others, when the message itself arrived at once). With a
+heartbeat every 50 ms the acknowledgements come within about 0.1 s.
+
+The profile applies to this process only: :func:`use_fast_heartbeats` writes the user's
+profiles file (``FASTDDS_DEFAULT_PROFILES_FILE`` or ``FASTRTPS_DEFAULT_PROFILES_FILE``, when
+one is set) with a default ``data_writer`` profile added into a temporary file and points both
+variables at it, before ``rclpy.init``; the user's transports, discovery and profiles are kept,
+and a default data-writer profile of theirs is left as it is. Nothing is done for another RMW
+or for a profiles file that does not parse (Fast DDS reports that itself). No rclpy here.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+from pathlib import Path
+import tempfile
+import xml.etree.ElementTree as ET
+
+NAMESPACE = 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'
+HEARTBEAT_NS = 50_000_000  # the writers' heartbeat period, ns
+VARIABLES = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+def _local(tag: str) -> str:
+    return tag.rsplit('}', 1)[-1]
+
+
+def profiles_with_fast_heartbeats(text: str | None) -> str | None:
+    """
+    The profiles XML ``text`` (None: no file) with a default ``data_writer`` profile whose
+    heartbeat period is :data:`HEARTBEAT_NS`; None when it is to stay as it is (it has a
+    default data-writer profile) or does not parse.
+    """
+    if text is None:
+        root = ET.Element(f'{{{NAMESPACE}}}dds')
+    else:
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError:
+            return None
+    ns = root.tag[:-len(_local(root.tag))]  # '{uri}' or ''
+    if ns:  # written back as the default namespace: Fast DDS's parser takes no prefixes
+        ET.register_namespace('', ns[1:-1])
+    if _local(root.tag) == 'profiles':
+        profiles = root
+    elif _local(root.tag) == 'dds':
+        profiles = next((e for e in root if _local(e.tag) == 'profiles'), None)
+        if profiles is None:
+            profiles = ET.SubElement(root, f'{ns}profiles')
+    else:
+        return None
+    for element in profiles.iter():
+        if (_local(element.tag) in ('data_writer', 'publisher')
+                and element.get('is_default_profile', '').lower() == 'true'):
+            return None
+    writer = ET.SubElement(profiles, f'{ns}data_writer',
+                           profile_name='de_tool_fast_heartbeat', is_default_profile='true')
+    period = ET.SubElement(ET.SubElement(writer, f'{ns}times'), f'{ns}heartbeatPeriod')
+    ET.SubElement(period, f'{ns}sec').text = str(HEARTBEAT_NS // 1_000_000_000)
+    ET.SubElement(period, f'{ns}nanosec').text = str(HEARTBEAT_NS % 1_000_000_000)
+    return ET.tostring(root, encoding='unicode')
+
+
+def use_fast_heartbeats(environ=os.environ) -> Path | None:
+    """
+    Point this process's Fast DDS at a profiles file with fast writer heartbeats (module
+    docstring); returns the file written (removed at exit), or None when nothing changed.
+    Call before ``rclpy.init``.
+    """
+    rmw = environ.get('RMW_IMPLEMENTATION', '')
+    if rmw and not rmw.startswith('rmw_fastrtps'):
+        return None
+    given = next((environ[v] for v in VARIABLES if environ.get(v)), None)
+    try:
+        text = None if given is None else Path(given).read_text()
+    except (OSError, UnicodeDecodeError):
+        return None
+    merged = profiles_with_fast_heartbeats(text)
+    if merged is None:
+        return None
+    fd, name = tempfile.mkstemp(prefix='de_tool_fastdds_', suffix='.xml')
+    with os.fdopen(fd, 'w') as out:
+        out.write(merged)
+    atexit.register(Path(name).unlink, missing_ok=True)
+    for variable in VARIABLES:
+        environ[variable] = name
+    return Path(name)
