@@ -39,7 +39,8 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
     return sorted(rows)
 
 
-def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np.ndarray]:
+def read_series(path: Path | str, topic: str, fields: list[str], *,
+                setpoints_in_force: bool = False) -> dict[str, np.ndarray]:
     """
     Read ``fields`` of every message on ``topic`` (:func:`~de_bringup.bag.reader.read_topics`
     for one topic).
@@ -47,9 +48,11 @@ def read_series(path: Path | str, topic: str, fields: list[str]) -> dict[str, np
     :param topic: the topic as recorded (``/voltage``; a name without ``/`` is made absolute).
     :param fields: message fields (dotted for nested ones); ``data`` of a SampleBlock is
         expanded per sample, and ``index`` then gives each sample's stream index.
+    :param setpoints_in_force: a setpoint's ``t`` is not before its arrival (its receive time).
     :raises BagError: missing bag, unknown topic or unknown field.
     """
-    (series,) = read_topics(path, {topic: fields}).values()
+    (series,) = read_topics(path, {topic: fields},
+                            setpoints_in_force=setpoints_in_force).values()
     return series
 
 
@@ -207,7 +210,8 @@ def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
     """
     Read ``(topic, field)`` series with their units, timed from the bag's start.
 
-    A SampleBlock's ``data`` gives one point per sample. Units come from the ``.msg``
+    A SampleBlock's ``data`` gives one point per sample; a setpoint is at the time it came
+    into force, its stamp or, when stamped earlier, its arrival. Units come from the ``.msg``
     comments of ``de_interfaces`` (:mod:`de_bringup.bag.units`); a ``Setpoint.value``
     takes the unit of the quantities it holds.
 
@@ -231,7 +235,7 @@ def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
                 isinstance(field_unit(table, types[name], f, name), tuple) for f in fields):
             extra = [selector]
         wanted[name] = fields + extra
-    read = read_topics(path, wanted)
+    read = read_topics(path, wanted, setpoints_in_force=True)
     series = []
     for name, field in specs:
         msgtype = types[name]

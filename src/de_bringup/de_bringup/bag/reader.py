@@ -7,6 +7,13 @@ gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample
 field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
 ``index``. A time field (``header.stamp``) reads as seconds.
 
+A setpoint applies from its stamp but cannot apply before it arrived: asked for
+(``setpoints_in_force``, as ``de_bag plot`` and ``csv`` do), a ``Setpoint``'s time is the later
+of its stamp and its receive time. That places a setpoint stamped 0 ("from the next estimate
+on", as ``de_setpoint`` stamped them before it stamped the time of the send) at its arrival
+instead of at 0, 1.8e9 s before the data of a real-time bag; a stamp ahead of the arrival (a
+waveform published ahead, ``--at``) is kept. The analyses read the stamps as they are.
+
 :func:`read_topics` opens the bag once and reads the messages of all the topics asked for in
 one scan (a storage file is decompressed once, not once per topic); each topic's series holds
 its messages in the bag's order, as a scan of that topic alone gives them.
@@ -26,6 +33,7 @@ from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import closing_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
+SETPOINT = 'de_interfaces/msg/Setpoint'
 
 
 def _short(msgtype: str) -> str:
@@ -94,8 +102,9 @@ def messages(path, reader, conns) -> Iterator[tuple[object, int, object]]:
 class _Columns:
     """The growing series of one topic: per message, its times and one chunk per field."""
 
-    def __init__(self, msgtype: str, fields: Sequence[str]) -> None:
+    def __init__(self, msgtype: str, fields: Sequence[str], in_force: bool = False) -> None:
         self.msgtype = msgtype
+        self.in_force = in_force and msgtype == SETPOINT  # t: not before the arrival
         self.fields = list(fields)
         self.expand = msgtype == SAMPLE_BLOCK and ('data' in fields or 'index' in fields)
         self.times: list = []
@@ -103,6 +112,8 @@ class _Columns:
 
     def add(self, bag_time: int, msg) -> None:
         t0 = _stamp(msg, bag_time)
+        if self.in_force:
+            t0 = max(t0, bag_time * 1e-9)
         if self.expand:
             n = len(msg.data)
             self.times.append(t0 + np.arange(n) / msg.sample_rate)
@@ -135,7 +146,8 @@ def _absolute(topic: str) -> str:
 
 
 def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
-                optional: Collection[str] = ()) -> dict[str, dict[str, np.ndarray]]:
+                optional: Collection[str] = (),
+                setpoints_in_force: bool = False) -> dict[str, dict[str, np.ndarray]]:
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
@@ -143,6 +155,8 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
         -> message fields (dotted for nested ones); ``data`` of a SampleBlock is expanded per
         sample, and ``index`` then gives each sample's stream index.
     :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
+    :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its
+        receive time (module docstring).
     :returns: absolute topic -> its series, for every topic of ``wanted``.
     :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
         field.
@@ -161,7 +175,8 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
         conns = [c for c in reader.connections if c.topic in wanted]
         columns: dict[str, _Columns] = {}
         for c in conns:  # the first connection of a topic gives its type
-            columns.setdefault(c.topic, _Columns(c.msgtype, wanted[c.topic]))
+            columns.setdefault(c.topic, _Columns(c.msgtype, wanted[c.topic],
+                                                 setpoints_in_force))
         if conns:
             for conn, bag_time, msg in messages(path, reader, conns):
                 columns[conn.topic].add(bag_time, msg)

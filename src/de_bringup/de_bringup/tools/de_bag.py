@@ -171,7 +171,7 @@ def _write_csv(out, columns: list[str], rows) -> None:
 
 
 def cmd_csv(args: argparse.Namespace) -> int:
-    series = read_series(args.bag, args.topic, args.fields)
+    series = read_series(args.bag, args.topic, args.fields, setpoints_in_force=True)
     if not len(series['t']):  # no empty output, no exit 0
         raise BagError(f'{args.bag}: {args.topic} holds no messages: nothing to export')
     columns = ['t', *args.fields]
@@ -255,7 +255,9 @@ TOPIC and its FIELDs (truth displacement capacitance). Fields are dotted for nes
 (header.stamp); the data of a SampleBlock (voltage, current) gives one point per sample, at
 its own sample time. Series of the same unit share an axis, each other unit has its own
 axis below; the units come from the comments of the de_interfaces .msg files (load: N). Time
-runs from the bag's start (its first message).
+runs from the bag's start (its first message). A setpoint is drawn as a step from the time it
+came into force: its stamp, or its arrival (receive time) when it was stamped earlier (a stamp
+0, "from the next estimate on", of an older de_setpoint).
 """
 
 
@@ -352,7 +354,12 @@ def build_arg_parser() -> argparse.ArgumentParser:
     p.add_argument('--wait', type=float, default=5.0,
                    help='s to wait for a subscriber on every topic before starting (default 5)')
     p.set_defaults(func=cmd_play)
-    p = sub.add_parser('csv', help='export fields of one topic to CSV')
+    p = sub.add_parser(
+        'csv', help='export fields of one topic to CSV',
+        description='Export fields of one topic to CSV, one row per message (per sample of a '
+                    "SampleBlock's data), column t first: the message's header.stamp, s (for "
+                    'a setpoint the time it came into force: its stamp, or its arrival when '
+                    'stamped earlier).')
     p.add_argument('bag', type=Path, help='bag directory')
     p.add_argument('topic', help='topic, e.g. truth or /act1/current')
     p.add_argument('fields', nargs='+',
