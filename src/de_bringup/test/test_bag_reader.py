@@ -7,6 +7,7 @@ import pytest
 from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
 
+from de_bringup.analysis.series import plot_data
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.stack import read_run
 from de_bringup.analysis.tube import load_samples
@@ -151,3 +152,30 @@ def test_a_missing_topic_is_named_unless_it_is_optional(tmp_path):
     with pytest.raises(BagError, match="has no field 'nope'"):
         read_topics(bag, {'truth': ['displacement'], 'command': ['nope']})
     assert math.isnan(load_tube_run(bag).capacitance[0])
+
+
+def test_plot_and_csv_show_a_setpoint_from_when_it_was_in_force(tmp_path):
+    # A real-time bag: data in system time; one setpoint stamped 0 by an older de_setpoint
+    # ("from the next estimate"), one stamped at its send, one stamped ahead (--in 2).
+    bag, t0 = tmp_path / 'bag', 1_798_179_079_000_000_000
+    writer = BagWriter(bag, 'mcap', make_typestore())
+    writer.add_topic('/setpoint', 'de_interfaces/msg/Setpoint')
+    writer.add_topic('/truth', 'de_interfaces/msg/BenchTruth')
+    for k in range(40):
+        ns = t0 + k * 250_000_000
+        assert writer.write('/truth', ns, serialize_message(_stamped(BenchTruth(), ns)))
+    for stamp, received, value in ((0, t0 + 1_000_000_000, 1e-4),
+                                   (t0 + 3_000_000_000, t0 + 3_004_000_000, 2e-4),
+                                   (t0 + 7_000_000_000, t0 + 5_000_000_000, 3e-4)):
+        msg = _stamped(Setpoint(quantity=0, value=value), stamp)
+        assert writer.write('/setpoint', received, serialize_message(msg))
+    writer.close()
+    shown = read_series(bag, 'setpoint', ['value', 'header.stamp'], setpoints_in_force=True)
+    # stamp 0: at its arrival; stamped at the send: its arrival 4 ms later (it cannot apply
+    # before); stamped ahead: its stamp
+    assert list(shown['t'] - t0 * 1e-9) == pytest.approx([1.0, 3.004, 7.0], abs=1e-6)
+    assert list(shown['header.stamp'][:1]) == [0.0]  # the stamp itself is still there
+    assert read_series(bag, 'setpoint', ['value'])['t'][0] == 0.0  # the analyses' view
+    data = plot_data(bag, [('setpoint', 'value'), ('truth', 'displacement')])
+    assert data.bag_time  # one time axis, from the bag's start
+    assert list(data.series[0].t) == pytest.approx([1.0, 3.004, 7.0], abs=1e-6)
