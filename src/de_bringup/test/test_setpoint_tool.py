@@ -1,7 +1,7 @@
 """
 de_setpoint refuses without sending. (One setpoint sent to a subscriber in the given namespace,
 its value, quantity and ``--at`` stamp: test/test_setpoint_delivery.py, with delivery to every
-subscriber.)
+subscriber; to a real-time rig, stamped at its send: test/test_setpoint_realtime.py.)
 """
 
 import os
@@ -20,6 +20,8 @@ TOOL = Path(__file__).resolve().parents[3] / 'install/de_bringup/lib/de_bringup/
     (['1.0', '--at', '-2'], '--at must be'),
     (['1.0', '--at', '2147483648'], '--at must be a time of 0 .. 2147483647 s'),  # int32 sec
     (['1.0', '--at', '1e300'], '--at must be a time of 0 .. 2147483647 s'),
+    (['1.0', '--in', '-1'], '--in must be 0 .. 2147483647 s after now'),
+    (['1.0', '--in', 'inf'], '--in must be'),
     (['1.0', '--wait', '0.2', '--namespace', '/nobody_here'], 'nobody subscribes'),
 ])
 def test_refuses_without_sending(args, match):
@@ -27,3 +29,10 @@ def test_refuses_without_sending(args, match):
                           timeout=60, env=os.environ.copy())
     assert proc.returncode == 1
     assert match in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_at_and_in_together_are_refused():
+    proc = subprocess.run([sys.executable, str(TOOL), '1.0', '--at', '5', '--in', '1'],
+                          capture_output=True, text=True, timeout=60, env=os.environ.copy())
+    assert proc.returncode == 2  # argparse's usage error
+    assert 'not allowed with argument' in proc.stderr and 'Traceback' not in proc.stderr

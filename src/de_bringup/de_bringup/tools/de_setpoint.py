@@ -84,7 +84,7 @@ UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'ener
 ACK_TIMEOUT = 3.5
 # s, the default --linger: the publisher stays this long after the send, for a subscriber
 # discovered just after it (it gets the transient-local history).
-LINGER = 0.2
+LINGER = 0.1
 # The /clock subscriptions: only the newest time matters, and a best-effort reader adds
 # nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -27,7 +27,7 @@ STAMP_MAX_NS = STAMP_MAX_S * 1_000_000_000 + 999_999_999
 # real-time one: a running lockstep bench publishes /clock every block (tube: 31.25 ms of sim
 # time, run faster than real time), so it is heard within a few ms of matching; a real-time
 # bench never publishes on its /clock.
-CLOCK_SILENCE = 0.2
+CLOCK_SILENCE = 0.1
 SIM, SYSTEM = 'sim', 'system'
 
 
