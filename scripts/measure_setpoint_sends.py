@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """
-Measure ``de_setpoint`` on a real-time tube rig: N sends during one run, each in the bag at its time.
+Measure de_setpoint on a real-time tube rig: N sends in one run, each in the bag at its time.
 
 Runs ``./de run bench fft_estimator pi_controller --realtime`` (the tube on the HVA, a sensing
 model from ``--calibration`` or from a ``tube_calibration`` run made first), sends ``--sends``
@@ -53,7 +53,8 @@ def bag_csv(env, bag: Path, topic: str, *fields: str) -> list[dict[str, float]]:
                          text=True, env=env)
     if out.returncode != 0:
         return []
-    return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(io.StringIO(out.stdout))]
+    rows = csv.DictReader(io.StringIO(out.stdout))
+    return [{k: float(v) for k, v in row.items()} for row in rows]
 
 
 def applied_after(sp_stamp: float, commands: list[dict[str, float]], moved: float) -> float | None:

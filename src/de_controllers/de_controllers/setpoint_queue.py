@@ -11,9 +11,10 @@ supports, within that quantity's configured range, and a stamp no more than ``ma
 ahead of the newest time the controller has answered (a stamp years ahead is a clock error,
 and would sit in the queue for ever; before the first answer there is no time to compare
 with, so nothing is refused for its stamp: a real-time rig's setpoints carry system time).
-A stamp in the past is accepted and applies at once: "from now on" is how a one-shot
-setpoint says it (``de_setpoint`` stamps 0 by default). A refused setpoint changes nothing;
-the reason comes back to the caller (the node logs it) and ``rejected`` counts it.
+A stamp in the past is accepted and applies at once (a stamp 0, "from now on", or a
+``de_setpoint --at`` before now); ``de_setpoint`` stamps the time of the send in the
+receivers' base, which applies from the next estimate on as well. A refused setpoint changes
+nothing; the reason comes back to the caller (the node logs it) and ``rejected`` counts it.
 """
 
 from __future__ import annotations

@@ -59,8 +59,6 @@ from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock
 
 
-from de_bringup.graph.runner import command_parser
-from de_bringup.graph.runner import namespace_problem
 from de_bringup.tools.fast_acks import use_fast_heartbeats
 from de_bringup.tools.setpoint_stamp import check_times
 from de_bringup.tools.setpoint_stamp import ClockProbe
@@ -210,8 +208,29 @@ class Delivery:
                 self.unconfirmed[s.node] = 'left the graph before it acknowledged'
 
 
+def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
+    """The parser of the tool, as ``de_run``'s ``command_parser`` makes them."""
+    return argparse.ArgumentParser(prog=prog, description=description,
+                                   epilog=f'example: {example}')
+
+
+def namespace_problem(namespace: str) -> str:
+    """
+    Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it. Not
+    imported from the runner: its imports (the recorder, the bag storage) took 0.18 s of
+    every send.
+    """
+    if not namespace:
+        return ''
+    try:
+        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
+    except InvalidNamespaceException as err:
+        return one_line_error(err)
+    return ''
+
+
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = command_parser(
+    parser = _parser(
         'de_setpoint', 'Send one setpoint (de_interfaces/Setpoint, transient-local) to a '
                        'running rig, stamped with the time from which it applies in the '
                        "receivers' time base: now (the newest /clock heard in lockstep, the "

@@ -1,5 +1,5 @@
 """
-A Fast DDS profile for a short-lived tool: its writers heartbeat every 50 ms, so a send is confirmed at once.
+A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
 A reliable reader acknowledges what it holds when the writer's heartbeat asks, and Fast DDS's
 writers send one every 3 s: a tool that publishes once and waits for the acknowledgements
