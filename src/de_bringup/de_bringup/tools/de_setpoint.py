@@ -17,8 +17,8 @@ recorder and never the controller, or the controller and never the bag):
    matched the publisher (``get_subscription_count()`` against
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
    node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
-   base is found (a matched ``/clock`` publisher silent for 0.2 s is a real-time bench's);
-2. publish, and keep the publisher alive ``--linger`` s (0.2), so that a subscriber
+   base is found (a matched ``/clock`` publisher silent for 0.1 s is a real-time bench's);
+2. publish, and keep the publisher alive ``--linger`` s (0.1), so that a subscriber
    discovered just after the send still gets the message from the transient-local history;
 3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
    process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
@@ -28,11 +28,11 @@ recorder and never the controller, or the controller and never the bag):
    acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
    when at least one node (and every ``--wait-for`` node) received it, else 1.
 
-Where a send's time goes (a running real-time tube rig, 2-core host): 0.25 s Python start,
-imports and ``rclpy.init``; discovery of the rig, 5 ms when the rig's participant answers the
-new one at once, else up to Fast DDS's 3 s announcement period of the rig (median about 2 s
-in 20 sends: not in this tool's hands); the ``/clock`` silence of a real-time bench, 0.2 s;
-the acknowledgements, 0.1 s; the linger, 0.2 s; shutdown, 10 ms.
+Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
+Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
+the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
+round, 1-3 s more (the rig's, not in this tool's hands); the ``/clock`` silence of a real-time
+bench, 0.1 s; the acknowledgements, within 0.1 s; the linger, 0.1 s; shutdown and exit, 0.2 s.
 """
 
 from __future__ import annotations
