@@ -36,3 +36,19 @@ def test_at_and_in_together_are_refused():
                           capture_output=True, text=True, timeout=60, env=os.environ.copy())
     assert proc.returncode == 2  # argparse's usage error
     assert 'not allowed with argument' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_a_subscriber_that_left_before_confirming_is_named_not_lost():
+    # The run ended while the tool waited: the graph is empty at the end. The recorder had
+    # acknowledged before it left (received); the controller left first (named, with why).
+    from de_bringup.tools.de_setpoint import Delivery
+    from de_bringup.tools.de_setpoint import Subscriber
+
+    recorder = Subscriber('/recorder', b'r', reliable=True, durable=True, compatible=True)
+    controller = Subscriber('/pi_controller', b'c', reliable=True, durable=True,
+                            compatible=True)
+    delivery = Delivery()
+    delivery.judge([recorder], {b'r', b'c'}, matched=True, acked=True)
+    delivery.left({b'r': recorder, b'c': controller}, [])
+    assert delivery.received == {'/recorder'}
+    assert delivery.unconfirmed == {'/pi_controller': 'left the graph before it acknowledged'}
