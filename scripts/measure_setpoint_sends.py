@@ -82,6 +82,11 @@ def main() -> int:
     parser.add_argument('--namespace', default='/sp_measure', help='the rig\'s namespace')
     parser.add_argument('--moved', type=float, default=50.0,
                         help='V a command must move by to count as applied (50)')
+    parser.add_argument('--separate-processes', action='store_true',
+                        help='one process per node (de_run --separate-processes): each is '
+                             'discovered by a new process on its own')
+    parser.add_argument('--wait-for', nargs='+', default=[], metavar='NODE',
+                        help='de_setpoint --wait-for these nodes (default: none)')
     parser.add_argument('--bag', type=Path, help='where to keep the run\'s bag (default: a '
                                                  'temporary folder)')
     args = parser.parse_args()
@@ -102,7 +107,8 @@ def main() -> int:
         [DE, 'run', 'bench', 'fft_estimator', 'pi_controller', '--realtime',
          '--duration', f'{args.duration:g}', '-p', 'bench:transducer=tube',
          '-p', 'bench:power_stage=hva', '--params-file', f'fft_estimator:{cal}',
-         '--namespace', ns, '--bag', str(bag)],
+         '--namespace', ns, '--bag', str(bag)]
+        + (['--separate-processes'] if args.separate_processes else []),
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     log: list[str] = []
     running = threading.Event()
@@ -125,8 +131,9 @@ def main() -> int:
         time.sleep(max(0.0, start + (k + 1) * args.every - time.monotonic()))
         value = VALUES[k % len(VALUES)]
         t0 = time.time()
-        out = subprocess.run([str(TOOL), f'{value:g}', '--namespace', ns], capture_output=True,
-                             text=True, env=env)
+        wait_for = ['--wait-for', *args.wait_for] if args.wait_for else []
+        out = subprocess.run([str(TOOL), f'{value:g}', '--namespace', ns, *wait_for],
+                             capture_output=True, text=True, env=env)
         t1 = time.time()
         sends.append((value, out.returncode, t0, t1, (out.stdout + out.stderr).strip()))
     run.wait()
@@ -142,7 +149,7 @@ def main() -> int:
     print(f'{len(sends)} sends of de_setpoint to a real-time tube rig ({args.duration:g} s, '
           f'namespace {ns}); bag {bag}')
     print(f'{"#":>2}  {"value mm":>8}  {"exit":>4}  {"send s":>6}  {"stamp-start s":>13}  '
-          f'{"end-stamp s":>11}  {"in bag":>6}  {"applied after ms":>16}')
+          f'{"end-stamp s":>11}  {"in bag":>6}  {"applied after ms":>16}  received by')
     ok = run.returncode == 0
     durations = []
     for k, (value, code, t0, t1, text) in enumerate(sends):
@@ -156,7 +163,8 @@ def main() -> int:
         print(f'{k + 1:>2}  {value * 1e3:>8.2f}  {code:>4}  {t1 - t0:>6.2f}  '
               + (f'{stamp - t0:>13.3f}  {t1 - stamp:>11.3f}  {"yes":>6}' if stamp is not None
                  else f'{"-":>13}  {"-":>11}  {"no":>6}')
-              + f'  {"-" if delay is None else f"{delay * 1e3:.0f}":>16}')
+              + f'  {"-" if delay is None else f"{delay * 1e3:.0f}":>16}'
+              + f'  {text.partition("received by ")[2] if code == 0 else "-"}')
         if code != 0:
             print(f'    {text}')
     print(f'send time: median {statistics.median(durations):.2f} s, max {max(durations):.2f} s '

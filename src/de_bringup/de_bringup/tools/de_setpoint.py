@@ -28,6 +28,13 @@ recorder and never the controller, or the controller and never the bag):
    acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
    when at least one node (and every ``--wait-for`` node) received it, else 1.
 
+A subscriber in a process the tool has not discovered yet is not seen, and the short linger
+does not wait for it: to a rig of one process per node (``de_run --separate-processes``) 6 of
+10 sends reached only one of the controller and the recorder; with ``--wait-for pi_controller
+recorder`` 10 of 10 reached both. Fast DDS sends a participant's endpoints to a new one in
+rounds of its 1 s discovery heartbeat, so only a linger of several seconds (the 4 s it was)
+catches such a node by chance; ``--wait-for`` waits for it.
+
 Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
 Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
 the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
@@ -236,7 +243,10 @@ def build_arg_parser() -> argparse.ArgumentParser:
                        "receivers' time base: now (the newest /clock heard in lockstep, the "
                        'system time in real time, where no /clock is published) unless --at '
                        'or --in says otherwise. Print the nodes that received (acknowledged) '
-                       'it; exit 1 when none did, or a --wait-for node did not.',
+                       'it; exit 1 when none did, or a --wait-for node did not. It sends to '
+                       'the subscribers it sees: a node in another process that is not '
+                       'discovered yet (a rig of several processes) cannot be seen; name the '
+                       'nodes that must have it with --wait-for.',
         'de_setpoint 0.4e-3 --quantity displacement --namespace /act1 --wait-for pi_controller '
         'recorder')
     parser.add_argument('value', type=float, help='value in SI units (m, 1, V, N or J)')
