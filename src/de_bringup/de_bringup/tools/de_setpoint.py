@@ -18,8 +18,11 @@ recorder and never the controller, or the controller and never the bag):
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
    node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
    base is found (a matched ``/clock`` publisher silent for 0.1 s is a real-time bench's);
-2. publish, and keep the publisher alive ``--linger`` s (0.1), so that a subscriber
-   discovered just after the send still gets the message from the transient-local history;
+2. publish, and keep the publisher alive so that a subscriber discovered after the send
+   still gets the message from the transient-local history: without ``--wait-for`` until
+   4 s after the tool started (a process of the rig not discovered yet, below), with it
+   0.1 s after the send (the nodes that must have it are known); ``--linger S``: S s after
+   the send;
 3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
    process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
    3 s heartbeat made a send take 3 s more in half of the cases), so the acknowledgements
@@ -28,18 +31,22 @@ recorder and never the controller, or the controller and never the bag):
    acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
    when at least one node (and every ``--wait-for`` node) received it, else 1.
 
-A subscriber in a process the tool has not discovered yet is not seen, and the short linger
-does not wait for it: to a rig of one process per node (``de_run --separate-processes``) 6 of
-10 sends reached only one of the controller and the recorder; with ``--wait-for pi_controller
-recorder`` 10 of 10 reached both. Fast DDS sends a participant's endpoints to a new one in
-rounds of its 1 s discovery heartbeat, so only a linger of several seconds (the 4 s it was)
-catches such a node by chance; ``--wait-for`` waits for it.
+A subscriber in a process the tool has not discovered yet is not seen: Fast DDS sends a
+participant's endpoints to a new participant at once or only with its next 1 s discovery
+heartbeats (the later of a controller's and a recorder's processes was seen up to 3.8 s after
+the tool started), and nothing tells the tool such a process exists before that. With a
+0.1 s linger, 6 of 10 sends to a rig of one process per node (``de_run
+--separate-processes``) reached only one of the controller and the recorder. So without
+``--wait-for`` the publisher stays until 4 s after the start (which also covers a rig whose
+discovery took longer than the send); with ``--wait-for pi_controller recorder`` the tool
+waits for exactly those and returns 0.1 s after their acknowledgements.
 
 Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
 Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
 the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
 round, 1-3 s more (the rig's, not in this tool's hands); the ``/clock`` silence of a real-time
-bench, 0.1 s; the acknowledgements, within 0.1 s; the linger, 0.1 s; shutdown and exit, 0.2 s.
+bench, 0.1 s; the acknowledgements, within 0.1 s; the linger (with ``--wait-for``), 0.1 s;
+shutdown and exit, 0.2 s.
 """
 
 from __future__ import annotations
@@ -87,9 +94,12 @@ UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'ener
 # this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
 # 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
 ACK_TIMEOUT = 3.5
-# s, the default --linger: the publisher stays this long after the send, for a subscriber
+# s, the publisher stays this long after the send with --wait-for, for a subscriber
 # discovered just after it (it gets the transient-local history).
 LINGER = 0.1
+# s after the tool's start until which the publisher stays without --wait-for: the endpoints
+# of every running process came within 3.8 s here (module docstring).
+DISCOVERY_HORIZON = 4.0
 # The /clock subscriptions: only the newest time matters, and a best-effort reader adds
 # nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -264,9 +274,11 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--wait-for', nargs='+', action='extend', default=[], metavar='NODE',
                         help='nodes that must receive it (relative to --namespace or absolute); '
                              'not sent when one does not subscribe within --wait')
-    parser.add_argument('--linger', type=float, default=LINGER,
+    parser.add_argument('--linger', type=float, default=None, metavar='S',
                         help='s the publisher stays after sending, for subscribers discovered '
-                             f'late (transient-local history; default {LINGER:g})')
+                             'late (they get it from the transient-local history); default: '
+                             f'until {DISCOVERY_HORIZON:g} s after the start, or {LINGER:g} s '
+                             'with --wait-for')
     return parser
 
 
@@ -279,7 +291,7 @@ def _check_args(args: argparse.Namespace) -> str | None:
         return problem
     for option in ('wait', 'linger'):
         value = getattr(args, option)
-        if not (math.isfinite(value) and value >= 0.0):
+        if value is not None and not (math.isfinite(value) and value >= 0.0):
             return f'--{option} must be >= 0 s, got {value}'
     problem = namespace_problem(args.namespace)
     if problem:
@@ -309,6 +321,7 @@ def _error(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    started = time.monotonic()
     args = build_arg_parser().parse_args(argv)
     error = _check_args(args)
     namespace = ('/' + args.namespace.lstrip('/')) if args.namespace else '/'
@@ -322,7 +335,7 @@ def main(argv: list[str] | None = None) -> int:
     rclpy.init()
     node = Node('de_setpoint', namespace=args.namespace or None)
     try:
-        return _send(node, args, targets)
+        return _send(node, args, targets, started)
     except KeyboardInterrupt:
         return 130
     finally:
@@ -330,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         rclpy.try_shutdown()
 
 
-def _send(node: Node, args: argparse.Namespace, targets: list[str]) -> int:
+def _send(node: Node, args: argparse.Namespace, targets: list[str], started: float) -> int:
     pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
     topic = pub.topic_name
     clocks = _listen_to_clocks(node, node.get_namespace())
@@ -367,7 +380,13 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str]) -> int:
     msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
     msg.header.stamp = time_from_ns(stamp)
     pub.publish(msg)
-    delivery = _confirm(node, pub, topic, sent_to, args.linger)
+    if args.linger is not None:
+        linger = args.linger
+    elif targets:
+        linger = LINGER
+    else:
+        linger = max(LINGER, DISCOVERY_HORIZON - (time.monotonic() - started))
+    delivery = _confirm(node, pub, topic, sent_to, linger)
     clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
     when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
     what = f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {when} to {topic}'
