@@ -52,3 +52,12 @@ def test_a_subscriber_that_left_before_confirming_is_named_not_lost():
     delivery.left({b'r': recorder, b'c': controller}, [])
     assert delivery.received == {'/recorder'}
     assert delivery.unconfirmed == {'/pi_controller': 'left the graph before it acknowledged'}
+
+
+def test_a_subscriber_the_graph_has_not_named_yet_is_counted_not_printed_raw():
+    from de_bringup.tools.de_setpoint import listing
+
+    names = {'/a/recorder', '/_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_#01',
+             '/_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_#02', '/a/pi_controller'}
+    assert listing(names) == ('/a/pi_controller, /a/recorder, '
+                              '2 node(s) not named in the graph yet')

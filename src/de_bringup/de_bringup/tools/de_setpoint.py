@@ -160,8 +160,11 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
         qos = info.qos_profile
         compatible = offered is None or (
             qos_check_compatible(offered, qos)[0] != QoSCompatibility.ERROR)
+        name = full_node_name(info.node_namespace, info.node_name)
+        if UNKNOWN_NODE in name:  # one entry per endpoint until the graph names its node
+            name = f'{name}#{bytes(info.endpoint_gid).hex()}'
         found.append(Subscriber(
-            node=full_node_name(info.node_namespace, info.node_name),
+            node=name,
             gid=bytes(info.endpoint_gid), reliable=qos.reliability == ReliabilityPolicy.RELIABLE,
             durable=qos.durability == DurabilityPolicy.TRANSIENT_LOCAL, compatible=compatible))
     return found
@@ -173,6 +176,14 @@ def all_named(subs: list[Subscriber]) -> bool:
     before its node's name is (rmw's ``_NODE_NAME_UNKNOWN_``), and the report names nodes.
     """
     return not any(UNKNOWN_NODE in s.node for s in subs)
+
+
+def listing(names) -> str:
+    """Node names, sorted, and how many subscribers the graph has not named yet."""
+    named = sorted(n for n in names if UNKNOWN_NODE not in n)
+    unnamed = sum(UNKNOWN_NODE in n for n in names)
+    return ', '.join(named + ([f'{unnamed} node(s) not named in the graph yet'] if unnamed
+                              else []))
 
 
 def all_matched(subs: list[Subscriber], matched: int) -> bool:
@@ -396,15 +407,17 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
             print(f'de_setpoint: note: {note}', file=sys.stderr)
     for name, why in sorted(delivery.unconfirmed.items()):
         if delivery.received:
-            print(f'de_setpoint: warning: {name} may not have it ({why})', file=sys.stderr)
+            print(f'de_setpoint: warning: {listing([name])} may not have it ({why})',
+                  file=sys.stderr)
     lacking = [t for t in targets if t not in delivery.received]
     if not delivery.received or lacking:
-        why = '; '.join(f'{name}: {delivery.unconfirmed.get(name, "not seen after the send")}'
+        why = '; '.join(f'{listing([name])}: '
+                        f'{delivery.unconfirmed.get(name, "not seen after the send")}'
                         for name in (lacking or sorted(delivery.unconfirmed)))
         verdict = (', '.join(lacking) + ' did not acknowledge it' if lacking
                    else 'no subscriber acknowledged it')
         return _error(f'sent {what}, but {verdict}' + (f' ({why})' if why else ''))
-    print(f'de_setpoint: sent {what}; received by {", ".join(sorted(delivery.received))}')
+    print(f'de_setpoint: sent {what}; received by {listing(delivery.received)}')
     return 0
 
 
