@@ -34,10 +34,14 @@ def test_a_clock_heard_means_sim_time_at_once():
     assert probe.base(10.001) == 'sim' and probe.newest_ns == 5_000_000_000
 
 
-def test_no_clock_publisher_means_system_time():
+def test_no_clock_publisher_and_no_sample_means_system_time_once_the_graph_had_time():
+    # the rig's publishers may be discovered a round after its subscribers: no /clock
+    # publisher yet is no evidence until the silence has passed
     probe = ClockProbe()
     probe.publishers(0, now=1.0)
-    assert probe.base(1.0) == 'system'
+    assert probe.base(1.0) == 'no publisher'
+    assert time_base([probe], 1.5, since=1.0, silence=2.0) == (None, None)
+    assert time_base([probe], 3.0, since=1.0, silence=2.0) == ('system', None)
 
 
 def test_a_silent_clock_publisher_is_a_real_time_bench():
@@ -53,14 +57,17 @@ def test_the_rigs_own_clock_comes_before_the_absolute_one():
     own, absolute = ClockProbe(), ClockProbe()
     own.publishers(1, now=0.0)
     absolute.publishers(1, now=0.0)
-    absolute.heard(7_000_000_000)
-    assert time_base([own, absolute], 0.01) == ('sim', absolute)
+    absolute.heard(500_000_000_000)  # another rig's /clock in the domain, far ahead
+    assert time_base([own, absolute], 0.01) == (None, None)  # the rig's own may still come
     own.heard(2_000_000_000)
     assert time_base([own, absolute], 0.02) == ('sim', own)
-    silent = ClockProbe()
+    quiet = ClockProbe()  # no NS/clock publisher: /clock decides
+    assert time_base([quiet, absolute], 0.02) == ('sim', absolute)
+    assert time_base([absolute, own], 0.02) == ('sim', absolute)  # its precedence, if first
+    silent = ClockProbe()  # a matched /clock publisher that stays silent: 2 s by default
     silent.publishers(1, now=0.0)
-    assert time_base([silent, ClockProbe()], 0.05) == (None, None)
-    assert time_base([silent, ClockProbe()], 0.5) == ('system', None)
+    assert time_base([silent, ClockProbe()], 1.5) == (None, None)
+    assert time_base([silent, ClockProbe()], 2.0) == ('system', None)  # a real-time bench
 
 
 @pytest.mark.parametrize('now, at, after, want', [
@@ -140,3 +147,21 @@ def test_only_this_process_and_only_fast_dds_get_the_profile(tmp_path):
     cyclone = {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
     assert use_fast_heartbeats(cyclone) is None and cyclone == {
         'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
+
+
+def test_samples_stamped_in_system_time_mean_real_time_without_waiting_out_the_clock():
+    from de_bringup.tools.setpoint_stamp import DataProbe
+
+    clock = ClockProbe(silence=2.0)
+    clock.publishers(1, now=0.0)  # the real-time bench's silent /clock publisher
+    data = DataProbe()
+    assert time_base([clock], 0.05, data) == (None, None)
+    data.heard(SYSTEM_NOW + 20_000_000, SYSTEM_NOW)  # a block stamped a block ahead
+    assert time_base([clock], 0.05, data) == ('system', None)
+    lockstep = DataProbe()
+    lockstep.heard(41_718_000_000, SYSTEM_NOW)  # sim time: no evidence of real time
+    assert time_base([clock], 0.05, lockstep) == (None, None)
+    # a lockstep rig that stalls for 0.5 s is not taken for a real-time one
+    assert time_base([clock], 0.5, lockstep) == (None, None)
+    clock.heard(41_750_000_000)
+    assert time_base([clock], 0.6, lockstep) == ('sim', clock)

@@ -17,7 +17,8 @@ recorder and never the controller, or the controller and never the bag):
    matched the publisher (``get_subscription_count()`` against
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
    node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
-   base is found (a matched ``/clock`` publisher silent for 0.1 s is a real-time bench's);
+   base is found (a ``voltage`` block stamped in system time, or a matched ``/clock``
+   publisher silent for 2 s, is a real-time rig's);
 2. publish, and keep the publisher alive so that a subscriber discovered after the send
    still gets the message from the transient-local history: without ``--wait-for`` until
    4 s after the tool started (a process of the rig not discovered yet, below), with it
@@ -37,15 +38,16 @@ heartbeats (the later of a controller's and a recorder's processes was seen up t
 the tool started), and nothing tells the tool such a process exists before that. With a
 0.1 s linger, 6 of 10 sends to a rig of one process per node (``de_run
 --separate-processes``) reached only one of the controller and the recorder. So without
-``--wait-for`` the publisher stays until 4 s after the start (which also covers a rig whose
-discovery took longer than the send); with ``--wait-for pi_controller recorder`` the tool
-waits for exactly those and returns 0.1 s after their acknowledgements.
+``--wait-for`` the publisher stays until 4 s after the start (counted from the start, so a
+send that waited long for its own discovery lingers less); with ``--wait-for pi_controller
+recorder`` the tool waits for exactly those and returns 0.1 s after their acknowledgements.
 
 Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
 Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
 the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
-round, 1-3 s more (the rig's, not in this tool's hands); the ``/clock`` silence of a real-time
-bench, 0.1 s; the acknowledgements, within 0.1 s; the linger (with ``--wait-for``), 0.1 s;
+round, 1-3 s more (the rig's, not in this tool's hands); the first ``voltage`` block of a
+real-time bench, within a block; the acknowledgements, within 0.1 s; the linger (with
+``--wait-for``), 0.1 s;
 shutdown and exit, 0.2 s.
 """
 
@@ -57,6 +59,7 @@ import math
 import sys
 import time
 
+from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 import rclpy
 from rclpy.duration import Duration
@@ -76,6 +79,7 @@ from rosgraph_msgs.msg import Clock
 from de_bringup.tools.fast_acks import use_fast_heartbeats
 from de_bringup.tools.setpoint_stamp import check_times
 from de_bringup.tools.setpoint_stamp import ClockProbe
+from de_bringup.tools.setpoint_stamp import DataProbe
 from de_bringup.tools.setpoint_stamp import describe
 from de_bringup.tools.setpoint_stamp import past_note
 from de_bringup.tools.setpoint_stamp import setpoint_stamp
@@ -100,8 +104,8 @@ LINGER = 0.1
 # s after the tool's start until which the publisher stays without --wait-for: the endpoints
 # of every running process came within 3.8 s here (module docstring).
 DISCOVERY_HORIZON = 4.0
-# The /clock subscriptions: only the newest time matters, and a best-effort reader adds
-# nothing to the bench's reliable writer's work.
+# The /clock and voltage subscriptions: only the newest time matters, and a best-effort
+# reader adds nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
@@ -358,8 +362,12 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
     topic = pub.topic_name
     clocks = _listen_to_clocks(node, node.get_namespace())
+    data = DataProbe()
+    node.create_subscription(  # the rig's sample stamps: system time in real time
+        SampleBlock, 'voltage',
+        lambda msg: data.heard(stamp_ns(msg.header.stamp), time.time_ns()), CLOCK_LISTEN_QOS)
     deadline = time.monotonic() + args.wait
-    base = clock = None
+    base = clock = ready_since = None
     while True:  # every subscriber seen is matched, every --wait-for node subscribes
         rclpy.spin_once(node, timeout_sec=0.01)
         now = time.monotonic()
@@ -370,7 +378,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         ready = (not missing and all_named(subs)
                  and all_matched(subs, pub.get_subscription_count()))
         if ready:
-            base, clock = time_base([probe for _, probe, _ in clocks], now)
+            ready_since = now if ready_since is None else ready_since
+            base, clock = time_base([probe for _, probe, _ in clocks], now, data, ready_since)
         if (ready and base) or now >= deadline:
             break
     if missing:
@@ -381,7 +390,10 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         return _error(f'nobody subscribes to {topic} within {args.wait:g} s'
                       + (f' (QoS incompatible: {", ".join(odd)})' if odd else '') + ': not sent')
     if base is None:  # the wait ran out while a /clock publisher was silent: none came
-        base, clock = time_base([probe for _, probe, _ in clocks], float('inf'))
+        base, clock = time_base([probe for _, probe, _ in clocks], float('inf'), data, 0.0)
+        print(f'de_setpoint: warning: no /clock and no sample from the rig within '
+              f'{args.wait:g} s: stamped in system time (--at gives another time)',
+              file=sys.stderr)
     now_ns = clock.newest_ns if base == SIM else time.time_ns()
     try:
         stamp = setpoint_stamp(now_ns, args.at, args.after)

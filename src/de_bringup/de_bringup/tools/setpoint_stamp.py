@@ -6,9 +6,12 @@ answers, and an estimate carries the time of its samples: sim time in lockstep, 
 bench publishes ``/clock`` once per block, and system time in real time, where nothing is
 published on ``/clock`` (a real-time bench keeps a silent ``/clock`` publisher). "Now" is
 therefore the newest ``/clock`` heard or, when none is heard, the system time.
-:class:`ClockProbe` decides which from what a tool hears of ``/clock`` while it waits for its
-subscribers; :func:`setpoint_stamp` gives the stamp for now, for ``--at T`` (an absolute time
-in that base) or for ``--in S`` (S after now).
+:func:`time_base` decides which from what a tool hears while it waits for its subscribers:
+:class:`ClockProbe` listens to ``/clock``, :class:`DataProbe` to the rig's ``voltage`` blocks,
+whose stamps are the receivers' time (a block stamped in system time says "real time" at
+once, without waiting out the silence of a ``/clock`` publisher); :func:`setpoint_stamp`
+gives the stamp for now, for ``--at T`` (an absolute time in that base) or for ``--in S`` (S
+after now).
 
 A stamp of 0 is how setpoints used to say "from the next estimate on": it still applies at
 once, but a real-time bag then shows it 1.8e9 s before the data. A stamp holds int32 seconds:
@@ -25,10 +28,16 @@ STAMP_MAX_S = 2**31 - 1  # the latest second a builtin_interfaces/Time holds (in
 STAMP_MAX_NS = STAMP_MAX_S * 1_000_000_000 + 999_999_999
 # s, how long a matched /clock publisher may stay silent before the rig is taken for a
 # real-time one: a running lockstep bench publishes /clock every block (tube: 31.25 ms of sim
-# time, run faster than real time), so it is heard within a few ms of matching; a real-time
-# bench never publishes on its /clock.
-CLOCK_SILENCE = 0.1
+# time, run faster than real time), but a lockstep rig in a busy process stalled beyond
+# 0.1 s, and a system-time stamp then never applies in sim time; a real-time bench, which
+# never publishes on its /clock, is recognised by its data's stamps long before this.
+CLOCK_SILENCE = 2.0
+# ns, how near the system time a sample's stamp must be to say the rig runs in real time
+# (a real-time bench stamps a block up to a block ahead, or behind by its lateness; sim time
+# is 1.8e9 s away)
+SYSTEM_TIME_SLACK_NS = 3600 * 1_000_000_000
 SIM, SYSTEM = 'sim', 'system'
+NO_PUBLISHER = 'no publisher'
 
 
 @dataclasses.dataclass
@@ -38,8 +47,8 @@ class ClockProbe:
 
     Feed it with :meth:`heard` (every ``/clock`` message) and :meth:`publishers` (how many
     ``/clock`` publishers are matched, at each look); :meth:`base` says ``'sim'`` once a
-    ``/clock`` was heard, ``'system'`` when no publisher is matched or one has been silent
-    for ``silence`` s, and None while it cannot tell yet.
+    ``/clock`` was heard, ``'system'`` when a publisher has been silent for ``silence`` s,
+    :data:`NO_PUBLISHER` while none is matched, and None while it cannot tell yet.
 
     :param silence: s a matched publisher may stay silent before the base is system time.
     """
@@ -58,12 +67,28 @@ class ClockProbe:
             self._matched_since = now
 
     def base(self, now: float) -> str | None:
-        """``'sim'``, ``'system'``, or None: listen on (until ``silence`` has passed)."""
+        """
+        ``'sim'`` (heard), ``'system'`` (a publisher silent for ``silence``), ``NO_PUBLISHER``,
+        or None: listen on.
+        """
         if self.newest_ns is not None:
             return SIM
-        if self._matched_since is None or now - self._matched_since >= self.silence:
+        if self._matched_since is None:
+            return NO_PUBLISHER
+        if now - self._matched_since >= self.silence:
             return SYSTEM
         return None
+
+
+@dataclasses.dataclass
+class DataProbe:
+    """Whether the rig's samples are stamped in system time: a real-time bench or driver."""
+
+    in_system_time: bool | None = None  # None: no block heard yet
+
+    def heard(self, stamp_ns: int, system_ns: int) -> None:
+        """A block stamped ``stamp_ns``, heard at system time ``system_ns``."""
+        self.in_system_time = abs(stamp_ns - system_ns) <= SYSTEM_TIME_SLACK_NS
 
 
 def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
@@ -117,14 +142,33 @@ def past_note(stamp_ns: int, now_ns: int, base: str) -> str | None:
             f'({base} time): it applies at once')
 
 
-def time_base(probes: list[ClockProbe], now: float) -> tuple[str | None, ClockProbe | None]:
+def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = None,
+              since: float | None = None,
+              silence: float = CLOCK_SILENCE) -> tuple[str | None, ClockProbe | None]:
     """
-    The base over several ``/clock`` topics (a rig's own ``NS/clock`` first, then ``/clock``):
-    sim time from the first one heard; system time when every one says so; else (None, None).
+    The receivers' time base from what was heard; (None, None): listen on.
+
+    System time at once when the rig's own samples are stamped in it. Else over the ``/clock``
+    topics in order of precedence (a rig's own ``NS/clock``, then ``/clock``): sim time from
+    the first that is heard, as long as no topic before it has a publisher that may still
+    speak (another rig's ``/clock`` is never taken while the rig's own may come); system time
+    when a matched publisher stayed silent for its ``silence`` (a real-time bench). With no
+    ``/clock`` publisher and no sample at all, system time only ``silence`` s after ``since``
+    (when the subscribers were matched): a rig's publishers may be discovered a round after
+    its subscribers.
     """
+    if data is not None and data.in_system_time:
+        return SYSTEM, None
+    states = []
     for probe in probes:
-        if probe.newest_ns is not None:
+        state = probe.base(now)
+        if state == SIM:
             return SIM, probe
-    if all(probe.base(now) == SYSTEM for probe in probes):
+        if state is None:
+            return None, None
+        states.append(state)
+    if SYSTEM in states:
+        return SYSTEM, None
+    if since is not None and now - since >= silence:
         return SYSTEM, None
     return None, None
