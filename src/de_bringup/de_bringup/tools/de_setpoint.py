@@ -17,8 +17,9 @@ recorder and never the controller, or the controller and never the bag):
    matched the publisher (``get_subscription_count()`` against
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
    node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
-   base is found (a ``voltage`` block stamped in system time, or a matched ``/clock``
-   publisher silent for 2 s, is a real-time rig's);
+   base is found: a ``/clock`` heard is sim time; a ``voltage`` block stamped in system
+   time, a matched ``/clock`` publisher silent for 2 s, or nothing heard 4 s after the
+   subscribers matched is system time;
 2. publish, and keep the publisher alive so that a subscriber discovered after the send
    still gets the message from the transient-local history: without ``--wait-for`` until
    4 s after the tool started (a process of the rig not discovered yet, below), with it

@@ -36,6 +36,10 @@ CLOCK_SILENCE = 2.0
 # (a real-time bench stamps a block up to a block ahead, or behind by its lateness; sim time
 # is 1.8e9 s away)
 SYSTEM_TIME_SLACK_NS = 3600 * 1_000_000_000
+# s after the subscribers matched before "no /clock publisher and no sample" means system
+# time: a rig's publications (its /clock, its voltage) can reach a new process some of Fast
+# DDS's 1 s discovery rounds after its subscriptions (over 2 s in a busy test process).
+NOTHING_HEARD_WAIT = 4.0
 SIM, SYSTEM = 'sim', 'system'
 NO_PUBLISHER = 'no publisher'
 
@@ -144,7 +148,7 @@ def past_note(stamp_ns: int, now_ns: int, base: str) -> str | None:
 
 def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = None,
               since: float | None = None,
-              silence: float = CLOCK_SILENCE) -> tuple[str | None, ClockProbe | None]:
+              silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
     """
     The receivers' time base from what was heard; (None, None): listen on.
 
