@@ -1,25 +1,55 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The message is published transient-local (as ``setpoint_waveform`` does) and its stamp says
-from when it applies (``--at``, sim or ROS time in seconds; the default 0 means "from the next
-estimate on"). Values that no controller could accept (not finite) are refused here, before
-sending.
+The message is published transient-local (as ``setpoint_waveform`` does) and stamped with the
+time from which it applies, in the receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`):
+now, i.e. the newest ``/clock`` heard in lockstep (the rig's ``NS/clock`` first, then
+``/clock``) or the system time in real time, where no ``/clock`` is published; ``--at T`` is an
+absolute time in that base, ``--in S`` S after now. A controller applies it with the first
+estimate not older than the stamp: in real time within about one block of the send. Values that
+no controller could accept (not finite) and stamps a ROS stamp cannot hold are refused here,
+before sending.
 
-Delivery (issue 12: a setpoint published as soon as the first of two subscribers had matched
-reached the recorder and never the controller, or the controller and never the bag):
+Delivery (a setpoint published as soon as the first of two subscribers had matched reached the
+recorder and never the controller, or the controller and never the bag):
 
 1. wait (up to ``--wait`` s) until every subscriber of ``setpoint`` seen in the graph has
    matched the publisher (``get_subscription_count()`` against
    ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
-   node subscribes; a named node that never does: nothing is sent, exit 1;
-2. publish, and keep the publisher alive ``--linger`` s (4), so that a subscriber discovered
-   late (another process whose announcements came a round later, 3 s in Fast DDS) still gets
-   the message from the transient-local history;
-3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. The tool
-   prints the nodes that received it; those it cannot vouch for (best effort, a volatile one
-   that joined after the send, one that never matched or acknowledged) are named on stderr.
-   Exit 0 when at least one node (and every ``--wait-for`` node) received it, else 1.
+   node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
+   base is found: a ``/clock`` heard is sim time; a ``voltage`` block stamped in system
+   time, a matched ``/clock`` publisher silent for 2 s, or nothing heard 4 s after the
+   subscribers matched is system time;
+2. publish, and keep the publisher alive so that a subscriber discovered after the send
+   still gets the message from the transient-local history: without ``--wait-for`` until
+   4 s after the tool started (a process of the rig not discovered yet, below), with it
+   0.1 s after the send (the nodes that must have it are known); ``--linger S``: S s after
+   the send;
+3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
+   process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
+   3 s heartbeat made a send take 3 s more in half of the cases), so the acknowledgements
+   come within about 0.1 s. The tool prints the nodes that received it; those it cannot vouch
+   for (best effort, a volatile one that joined after the send, one that never matched or
+   acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
+   when at least one node (and every ``--wait-for`` node) received it, else 1.
+
+A subscriber in a process the tool has not discovered yet is not seen: Fast DDS sends a
+participant's endpoints to a new participant at once or only with its next 1 s discovery
+heartbeats (the later of a controller's and a recorder's processes was seen up to 3.8 s after
+the tool started), and nothing tells the tool such a process exists before that. With a
+0.1 s linger, 6 of 10 sends to a rig of one process per node (``de_run
+--separate-processes``) reached only one of the controller and the recorder. So without
+``--wait-for`` the publisher stays until 4 s after the start (counted from the start, so a
+send that waited long for its own discovery lingers less); with ``--wait-for pi_controller
+recorder`` the tool waits for exactly those and returns 0.1 s after their acknowledgements.
+
+Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
+Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
+the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
+round, 1-3 s more (the rig's, not in this tool's hands); the first ``voltage`` block of a
+real-time bench, within a block; the acknowledgements, within 0.1 s; the linger (with
+``--wait-for``), 0.1 s;
+shutdown and exit, 0.2 s.
 """
 
 from __future__ import annotations
@@ -30,6 +60,7 @@ import math
 import sys
 import time
 
+from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 import rclpy
 from rclpy.duration import Duration
@@ -37,33 +68,46 @@ from rclpy.exceptions import InvalidNamespaceException
 from rclpy.exceptions import InvalidNodeNameException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.qos import qos_check_compatible
 from rclpy.qos import QoSCompatibility
 from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
+from rosgraph_msgs.msg import Clock
 
-from de_bringup.graph.runner import command_parser
-from de_bringup.graph.runner import namespace_problem
+
+from de_bringup.tools.fast_acks import use_fast_heartbeats
+from de_bringup.tools.setpoint_stamp import check_times
+from de_bringup.tools.setpoint_stamp import ClockProbe
+from de_bringup.tools.setpoint_stamp import DataProbe
+from de_bringup.tools.setpoint_stamp import describe
+from de_bringup.tools.setpoint_stamp import past_note
+from de_bringup.tools.setpoint_stamp import setpoint_stamp
+from de_bringup.tools.setpoint_stamp import SIM
+from de_bringup.tools.setpoint_stamp import time_base
 from de_node_common.node_main import one_line_error
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
 UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'energy': 'J'}
-# s, the longest wait for the reliable subscribers' acknowledgements: they come with the
-# writer's periodic heartbeat, every 3 s in Fast DDS (measured here: 1.9 to 3.0 s after the
-# send, the message itself arriving at once), so a send takes about 3.5 s in all.
-ACK_TIMEOUT = 5.0
-# s, the default --linger: longer than Fast DDS's 3 s participant announcement period, the
-# longest a running node took here to be discovered by a new process when the first
-# announcements were missed (a loaded 2-core host: the controller 3 s after the recorder).
-LINGER = 4.0
-# The latest --at a stamp holds: builtin_interfaces/Time's seconds are an int32 (2^31 and
-# beyond would wrap to a negative stamp, which applies at once).
-STAMP_MAX_S = 2**31 - 1
+# s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
+# this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
+# 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
+ACK_TIMEOUT = 3.5
+# s, the publisher stays this long after the send with --wait-for, for a subscriber
+# discovered just after it (it gets the transient-local history).
+LINGER = 0.1
+# s after the tool's start until which the publisher stays without --wait-for: the endpoints
+# of every running process came within 3.8 s here (module docstring).
+DISCOVERY_HORIZON = 4.0
+# The /clock and voltage subscriptions: only the newest time matters, and a best-effort
+# reader adds nothing to the bench's reliable writer's work.
+CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -121,8 +165,11 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
         qos = info.qos_profile
         compatible = offered is None or (
             qos_check_compatible(offered, qos)[0] != QoSCompatibility.ERROR)
+        name = full_node_name(info.node_namespace, info.node_name)
+        if UNKNOWN_NODE in name:  # one entry per endpoint until the graph names its node
+            name = f'{name}#{bytes(info.endpoint_gid).hex()}'
         found.append(Subscriber(
-            node=full_node_name(info.node_namespace, info.node_name),
+            node=name,
             gid=bytes(info.endpoint_gid), reliable=qos.reliability == ReliabilityPolicy.RELIABLE,
             durable=qos.durability == DurabilityPolicy.TRANSIENT_LOCAL, compatible=compatible))
     return found
@@ -134,6 +181,14 @@ def all_named(subs: list[Subscriber]) -> bool:
     before its node's name is (rmw's ``_NODE_NAME_UNKNOWN_``), and the report names nodes.
     """
     return not any(UNKNOWN_NODE in s.node for s in subs)
+
+
+def listing(names) -> str:
+    """Node names, sorted, and how many subscribers the graph has not named yet."""
+    named = sorted(n for n in names if UNKNOWN_NODE not in n)
+    unnamed = sum(UNKNOWN_NODE in n for n in names)
+    return ', '.join(named + ([f'{unnamed} node(s) not named in the graph yet'] if unnamed
+                              else []))
 
 
 def all_matched(subs: list[Subscriber], matched: int) -> bool:
@@ -178,27 +233,68 @@ class Delivery:
         for name in self.received:
             self.unconfirmed.pop(name, None)
 
+    def left(self, seen: dict[bytes, Subscriber], now: list[Subscriber]) -> None:
+        """Subscribers seen after the send that left the graph before confirming it."""
+        present = {s.gid for s in now}
+        for gid, s in seen.items():
+            if gid not in present and s.node not in self.received:
+                self.unconfirmed[s.node] = 'left the graph before it acknowledged'
+
+
+def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
+    """The parser of the tool, as ``de_run``'s ``command_parser`` makes them."""
+    return argparse.ArgumentParser(prog=prog, description=description,
+                                   epilog=f'example: {example}')
+
+
+def namespace_problem(namespace: str) -> str:
+    """
+    Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it. Not
+    imported from the runner: its imports (the recorder, the bag storage) took 0.18 s of
+    every send.
+    """
+    if not namespace:
+        return ''
+    try:
+        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
+    except InvalidNamespaceException as err:
+        return one_line_error(err)
+    return ''
+
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = command_parser(
+    parser = _parser(
         'de_setpoint', 'Send one setpoint (de_interfaces/Setpoint, transient-local) to a '
-                       'running rig; print the nodes that received (acknowledged) it. Exit 1 '
-                       'when none did.',
+                       'running rig, stamped with the time from which it applies in the '
+                       "receivers' time base: now (the newest /clock heard in lockstep, the "
+                       'system time in real time, where no /clock is published) unless --at '
+                       'or --in says otherwise. Print the nodes that received (acknowledged) '
+                       'it; exit 1 when none did, or a --wait-for node did not. It sends to '
+                       'the subscribers it sees: a node in another process that is not '
+                       'discovered yet (a rig of several processes) cannot be seen; name the '
+                       'nodes that must have it with --wait-for.',
         'de_setpoint 0.4e-3 --quantity displacement --namespace /act1 --wait-for pi_controller '
         'recorder')
     parser.add_argument('value', type=float, help='value in SI units (m, 1, V, N or J)')
     parser.add_argument('--quantity', choices=sorted(QUANTITIES), default='displacement')
-    parser.add_argument('--at', type=float, default=0.0,
-                        help='time from which it applies, s (default 0: from the next estimate)')
+    when = parser.add_mutually_exclusive_group()
+    when.add_argument('--at', type=float, default=None, metavar='T',
+                      help="absolute time from which it applies, s, in the receivers' time "
+                           'base: sim time in lockstep, system time (s since 1970) in real '
+                           'time; a time before now applies at once (default: now)')
+    when.add_argument('--in', dest='after', type=float, default=None, metavar='S',
+                      help='apply it S s after now, in the same base (default 0: now)')
     parser.add_argument('--namespace', default='', help='namespace of the rig, e.g. /act1')
     parser.add_argument('--wait', type=float, default=5.0,
                         help='s to wait for the subscribers to match (default 5)')
     parser.add_argument('--wait-for', nargs='+', action='extend', default=[], metavar='NODE',
                         help='nodes that must receive it (relative to --namespace or absolute); '
                              'not sent when one does not subscribe within --wait')
-    parser.add_argument('--linger', type=float, default=LINGER,
+    parser.add_argument('--linger', type=float, default=None, metavar='S',
                         help='s the publisher stays after sending, for subscribers discovered '
-                             f'late (transient-local history; default {LINGER:g})')
+                             'late (they get it from the transient-local history); default: '
+                             f'until {DISCOVERY_HORIZON:g} s after the start, or {LINGER:g} s '
+                             'with --wait-for')
     return parser
 
 
@@ -206,12 +302,12 @@ def _check_args(args: argparse.Namespace) -> str | None:
     """Why the command line cannot be sent, or None."""
     if not math.isfinite(args.value):
         return f'value {args.value} is not finite: not sent'
-    if not (math.isfinite(args.at) and 0.0 <= args.at <= STAMP_MAX_S):
-        return (f'--at must be a time of 0 .. {STAMP_MAX_S} s (a stamp\'s int32 seconds), '
-                f'got {args.at:g}')
+    problem = check_times(args.at, args.after)
+    if problem:
+        return problem
     for option in ('wait', 'linger'):
         value = getattr(args, option)
-        if not (math.isfinite(value) and value >= 0.0):
+        if value is not None and not (math.isfinite(value) and value >= 0.0):
             return f'--{option} must be >= 0 s, got {value}'
     problem = namespace_problem(args.namespace)
     if problem:
@@ -219,7 +315,29 @@ def _check_args(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _listen_to_clocks(node: Node, namespace: str) -> list[tuple[str, ClockProbe, object]]:
+    """
+    ``(topic, probe, subscription)`` for the rig's own ``NS/clock`` (several rigs in one graph
+    each have one) and for ``/clock``, in that order.
+    """
+    names = ([f'{namespace.rstrip("/")}/clock'] if namespace != '/' else []) + ['/clock']
+    clocks = []
+    for name in names:
+        probe = ClockProbe()
+        sub = node.create_subscription(
+            Clock, name, lambda msg, probe=probe: probe.heard(stamp_ns(msg.clock)),
+            CLOCK_LISTEN_QOS)
+        clocks.append((name, probe, sub))
+    return clocks
+
+
+def _error(text: str) -> int:
+    print(f'de_setpoint: error: {text}', file=sys.stderr)
+    return 1
+
+
 def main(argv: list[str] | None = None) -> int:
+    started = time.monotonic()
     args = build_arg_parser().parse_args(argv)
     error = _check_args(args)
     namespace = ('/' + args.namespace.lstrip('/')) if args.namespace else '/'
@@ -228,71 +346,117 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         error = error or str(err)
     if error:
-        print(f'de_setpoint: error: {error}', file=sys.stderr)
-        return 1
+        return _error(error)
+    use_fast_heartbeats()
     rclpy.init()
     node = Node('de_setpoint', namespace=args.namespace or None)
     try:
-        pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
-        topic = pub.topic_name
-        deadline = time.monotonic() + args.wait
-        while True:  # every subscriber seen is matched, every --wait-for node subscribes
-            rclpy.spin_once(node, timeout_sec=0.05)
-            subs = subscribers(node, topic)
-            missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
-            ready = (not missing and all_named(subs)
-                     and all_matched(subs, pub.get_subscription_count()))
-            if ready or time.monotonic() >= deadline:
-                break
-        if missing:
-            print(f'de_setpoint: error: {", ".join(missing)} did not subscribe to {topic} '
-                  f'within {args.wait:g} s: not sent', file=sys.stderr)
-            return 1
-        if pub.get_subscription_count() == 0:
-            odd = sorted({s.node for s in subs if not s.compatible})
-            print(f'de_setpoint: error: nobody subscribes to {topic} within {args.wait:g} s'
-                  + (f' (QoS incompatible: {", ".join(odd)})' if odd else '') + ': not sent',
-                  file=sys.stderr)
-            return 1
-        sent_to = {s.gid for s in subs if s.compatible}
-        msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
-        msg.header.stamp = time_from_ns(round(args.at * 1e9))
-        pub.publish(msg)
-        delivery = Delivery()
-        # Linger; the acknowledgements come meanwhile (a fresh publisher's at the writer's
-        # heartbeat), so whoever acknowledged and then left is counted too.
-        acked_early = False
-        end = time.monotonic() + args.linger
-        while time.monotonic() < end:  # late joiners get the transient-local history
-            rclpy.spin_once(node, timeout_sec=min(0.05, max(end - time.monotonic(), 0.0)))
-            if not acked_early and pub.wait_for_all_acked(Duration(seconds=0)):
-                acked_early = True
-                now = subscribers(node, topic)
-                delivery.judge(now, sent_to, all_matched(now, pub.get_subscription_count()),
-                               True)
-        subs = subscribers(node, topic)
-        delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()),
-                       pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT)))
-        what = (f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {args.at:g} s '
-                f'to {topic}')
-        for name, why in sorted(delivery.unconfirmed.items()):
-            if delivery.received:
-                print(f'de_setpoint: warning: {name} may not have it ({why})', file=sys.stderr)
-        lacking = [t for t in targets if t not in delivery.received]
-        if not delivery.received or lacking:
-            why = '; '.join(f'{name}: {delivery.unconfirmed.get(name, "gone")}'
-                            for name in (lacking or sorted(delivery.unconfirmed)))
-            verdict = (', '.join(lacking) + ' did not acknowledge it' if lacking
-                       else 'no subscriber acknowledged it')
-            print(f'de_setpoint: error: sent {what}, but {verdict} ({why})', file=sys.stderr)
-            return 1
-        print(f'de_setpoint: sent {what}; received by {", ".join(sorted(delivery.received))}')
-        return 0
+        return _send(node, args, targets, started)
     except KeyboardInterrupt:
         return 130
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _send(node: Node, args: argparse.Namespace, targets: list[str], started: float) -> int:
+    pub = node.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
+    topic = pub.topic_name
+    clocks = _listen_to_clocks(node, node.get_namespace())
+    data = DataProbe()
+    node.create_subscription(  # the rig's sample stamps: system time in real time
+        SampleBlock, 'voltage',
+        lambda msg: data.heard(stamp_ns(msg.header.stamp), time.time_ns()), CLOCK_LISTEN_QOS)
+    deadline = time.monotonic() + args.wait
+    base = clock = ready_since = None
+    while True:  # every subscriber seen is matched, every --wait-for node subscribes
+        rclpy.spin_once(node, timeout_sec=0.01)
+        now = time.monotonic()
+        for _, probe, sub in clocks:
+            probe.publishers(sub.get_publisher_count(), now)
+        subs = subscribers(node, topic)
+        missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
+        ready = (not missing and all_named(subs)
+                 and all_matched(subs, pub.get_subscription_count()))
+        if ready:
+            ready_since = now if ready_since is None else ready_since
+            base, clock = time_base([probe for _, probe, _ in clocks], now, data, ready_since)
+        if (ready and base) or now >= deadline:
+            break
+    if missing:
+        return _error(f'{", ".join(missing)} did not subscribe to {topic} within '
+                      f'{args.wait:g} s: not sent')
+    if pub.get_subscription_count() == 0:
+        odd = sorted({s.node for s in subs if not s.compatible})
+        return _error(f'nobody subscribes to {topic} within {args.wait:g} s'
+                      + (f' (QoS incompatible: {", ".join(odd)})' if odd else '') + ': not sent')
+    if base is None:  # the wait ran out while a /clock publisher was silent: none came
+        base, clock = time_base([probe for _, probe, _ in clocks], float('inf'), data, 0.0)
+        print(f'de_setpoint: warning: no /clock and no sample from the rig within '
+              f'{args.wait:g} s: stamped in system time (--at gives another time)',
+              file=sys.stderr)
+    now_ns = clock.newest_ns if base == SIM else time.time_ns()
+    try:
+        stamp = setpoint_stamp(now_ns, args.at, args.after)
+    except ValueError as err:
+        return _error(f'{err}: not sent')
+    sent_to = {s.gid for s in subs if s.compatible}
+    msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
+    msg.header.stamp = time_from_ns(stamp)
+    pub.publish(msg)
+    if args.linger is not None:
+        linger = args.linger
+    elif targets:
+        linger = LINGER
+    else:
+        linger = max(LINGER, DISCOVERY_HORIZON - (time.monotonic() - started))
+    delivery = _confirm(node, pub, topic, sent_to, linger)
+    clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
+    when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
+    what = f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {when} to {topic}'
+    if args.at is not None:
+        note = past_note(stamp, now_ns, base)
+        if note:
+            print(f'de_setpoint: note: {note}', file=sys.stderr)
+    for name, why in sorted(delivery.unconfirmed.items()):
+        if delivery.received:
+            print(f'de_setpoint: warning: {listing([name])} may not have it ({why})',
+                  file=sys.stderr)
+    lacking = [t for t in targets if t not in delivery.received]
+    if not delivery.received or lacking:
+        why = '; '.join(f'{listing([name])}: '
+                        f'{delivery.unconfirmed.get(name, "not seen after the send")}'
+                        for name in (lacking or sorted(delivery.unconfirmed)))
+        verdict = (', '.join(lacking) + ' did not acknowledge it' if lacking
+                   else 'no subscriber acknowledged it')
+        return _error(f'sent {what}, but {verdict}' + (f' ({why})' if why else ''))
+    print(f'de_setpoint: sent {what}; received by {listing(delivery.received)}')
+    return 0
+
+
+def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:
+    """
+    Linger, then wait for the acknowledgements; judge the subscribers at every look, so that
+    whoever acknowledged and then left is counted, and whoever left before is named.
+    """
+    delivery = Delivery()
+    seen: dict[bytes, Subscriber] = {}
+    end = time.monotonic() + linger
+    give_up = end + ACK_TIMEOUT
+    while True:
+        rclpy.spin_once(node, timeout_sec=0.005)
+        subs = subscribers(node, topic)
+        seen.update((s.gid, s) for s in subs if s.compatible and s.reliable)
+        acked = pub.wait_for_all_acked(Duration(seconds=0))
+        if acked:
+            delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()), True)
+        now = time.monotonic()
+        if now >= end and (acked or now >= give_up):
+            break
+    if not acked:
+        delivery.judge(subs, sent_to, all_matched(subs, pub.get_subscription_count()), False)
+    delivery.left(seen, subs)
+    return delivery
 
 
 if __name__ == '__main__':

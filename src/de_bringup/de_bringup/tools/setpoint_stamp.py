@@ -1,0 +1,178 @@
+"""
+When a setpoint sent by hand applies: its stamp in the receivers' time base (no rclpy here).
+
+A controller applies the newest setpoint whose stamp is not later than the estimate it
+answers, and an estimate carries the time of its samples: sim time in lockstep, where the
+bench publishes ``/clock`` once per block, and system time in real time, where nothing is
+published on ``/clock`` (a real-time bench keeps a silent ``/clock`` publisher). "Now" is
+therefore the newest ``/clock`` heard or, when none is heard, the system time.
+:func:`time_base` decides which from what a tool hears while it waits for its subscribers:
+:class:`ClockProbe` listens to ``/clock``, :class:`DataProbe` to the rig's ``voltage`` blocks,
+whose stamps are the receivers' time (a block stamped in system time says "real time" at
+once, without waiting out the silence of a ``/clock`` publisher); :func:`setpoint_stamp`
+gives the stamp for now, for ``--at T`` (an absolute time in that base) or for ``--in S`` (S
+after now).
+
+A stamp of 0 is how setpoints used to say "from the next estimate on": it still applies at
+once, but a real-time bag then shows it 1.8e9 s before the data. A stamp holds int32 seconds:
+2^31 s and beyond would wrap to a negative stamp, which applies at once, so they are refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+STAMP_MAX_S = 2**31 - 1  # the latest second a builtin_interfaces/Time holds (int32)
+STAMP_MAX_NS = STAMP_MAX_S * 1_000_000_000 + 999_999_999
+# s, how long a matched /clock publisher may stay silent before the rig is taken for a
+# real-time one: a running lockstep bench publishes /clock every block (tube: 31.25 ms of sim
+# time, run faster than real time), but a lockstep rig in a busy process stalled beyond
+# 0.1 s, and a system-time stamp then never applies in sim time; a real-time bench, which
+# never publishes on its /clock, is recognised by its data's stamps long before this.
+CLOCK_SILENCE = 2.0
+# ns, how near the system time a sample's stamp must be to say the rig runs in real time
+# (a real-time bench stamps a block up to a block ahead, or behind by its lateness; sim time
+# is 1.8e9 s away)
+SYSTEM_TIME_SLACK_NS = 3600 * 1_000_000_000
+# s after the subscribers matched before "no /clock publisher and no sample" means system
+# time: a rig's publications (its /clock, its voltage) can reach a new process some of Fast
+# DDS's 1 s discovery rounds after its subscriptions (over 2 s in a busy test process).
+NOTHING_HEARD_WAIT = 4.0
+SIM, SYSTEM = 'sim', 'system'
+NO_PUBLISHER = 'no publisher'
+
+
+@dataclasses.dataclass
+class ClockProbe:
+    """
+    The receivers' time base, from what is heard on ``/clock``.
+
+    Feed it with :meth:`heard` (every ``/clock`` message) and :meth:`publishers` (how many
+    ``/clock`` publishers are matched, at each look); :meth:`base` says ``'sim'`` once a
+    ``/clock`` was heard, ``'system'`` when a publisher has been silent for ``silence`` s,
+    :data:`NO_PUBLISHER` while none is matched, and None while it cannot tell yet.
+
+    :param silence: s a matched publisher may stay silent before the base is system time.
+    """
+
+    silence: float = CLOCK_SILENCE
+    newest_ns: int | None = None  # the newest /clock heard, ns
+    _matched_since: float | None = None  # monotonic s when a publisher was first matched
+
+    def heard(self, clock_ns: int) -> None:
+        """A ``/clock`` message with time ``clock_ns``."""
+        self.newest_ns = clock_ns if self.newest_ns is None else max(self.newest_ns, clock_ns)
+
+    def publishers(self, count: int, now: float) -> None:
+        """``count`` ``/clock`` publishers are matched at monotonic time ``now`` (s)."""
+        if count > 0 and self._matched_since is None:
+            self._matched_since = now
+
+    def base(self, now: float) -> str | None:
+        """
+        ``'sim'`` (heard), ``'system'`` (a publisher silent for ``silence``), ``NO_PUBLISHER``,
+        or None: listen on.
+        """
+        if self.newest_ns is not None:
+            return SIM
+        if self._matched_since is None:
+            return NO_PUBLISHER
+        if now - self._matched_since >= self.silence:
+            return SYSTEM
+        return None
+
+
+@dataclasses.dataclass
+class DataProbe:
+    """Whether the rig's samples are stamped in system time: a real-time bench or driver."""
+
+    in_system_time: bool | None = None  # None: no block heard yet
+
+    def heard(self, stamp_ns: int, system_ns: int) -> None:
+        """A block stamped ``stamp_ns``, heard at system time ``system_ns``."""
+        self.in_system_time = abs(stamp_ns - system_ns) <= SYSTEM_TIME_SLACK_NS
+
+
+def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
+    """
+    The stamp of a setpoint, ns in the receivers' time base.
+
+    :param now_ns: now in that base: the newest ``/clock``, or the system time.
+    :param at: ``--at``: the absolute time from which it applies, s (None: not given).
+    :param after: ``--in``: s after now from which it applies (None: not given).
+    :raises ValueError: the stamp is not a time a ROS stamp holds (before 0, from 2^31 s on).
+    """
+    if at is not None:
+        stamp = round(at * 1e9)
+    elif after is not None:
+        stamp = now_ns + round(after * 1e9)
+    else:
+        stamp = now_ns
+    if not 0 <= stamp <= STAMP_MAX_NS:
+        raise ValueError(f'the stamp {stamp * 1e-9:.9g} s is not a time of 0 .. {STAMP_MAX_S} s '
+                         "(a stamp's int32 seconds)")
+    return stamp
+
+
+def check_times(at: float | None, after: float | None) -> str | None:
+    """Why ``--at`` / ``--in`` cannot be a stamp whatever the base, or None."""
+    if at is not None and not (math.isfinite(at) and 0.0 <= at <= STAMP_MAX_S):
+        return (f"--at must be a time of 0 .. {STAMP_MAX_S} s (a stamp's int32 seconds), "
+                f'got {at:g}')
+    if after is not None and not (math.isfinite(after) and 0.0 <= after <= STAMP_MAX_S):
+        return f'--in must be 0 .. {STAMP_MAX_S} s after now, got {after:g}'
+    return None
+
+
+def describe(stamp_ns: int, base: str) -> str:
+    """``12.345 s sim time`` or ``1798179079.123 s system time (06:31:19.123)``."""
+    seconds = f'{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000 // 1_000_000:03d} s'
+    if base == SIM:
+        return f'{seconds} sim time'
+    wall = time.strftime('%H:%M:%S', time.localtime(stamp_ns // 1_000_000_000))
+    return f'{seconds} system time ({wall}.{stamp_ns % 1_000_000_000 // 1_000_000:03d})'
+
+
+def past_note(stamp_ns: int, now_ns: int, base: str) -> str | None:
+    """
+    A note when ``--at`` lies more than a second before now: it applies at once (a sim time
+    given to a real-time rig is 1.8e9 s in the past).
+    """
+    if now_ns - stamp_ns <= 1_000_000_000:
+        return None
+    return (f'--at {stamp_ns * 1e-9:g} s is {(now_ns - stamp_ns) * 1e-9:.6g} s before now '
+            f'({base} time): it applies at once')
+
+
+def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = None,
+              since: float | None = None,
+              silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
+    """
+    The receivers' time base from what was heard; (None, None): listen on.
+
+    System time at once when the rig's own samples are stamped in it. Else over the ``/clock``
+    topics in order of precedence (a rig's own ``NS/clock``, then ``/clock``): sim time from
+    the first that is heard, as long as no topic before it has a publisher that may still
+    speak (another rig's ``/clock`` is never taken while the rig's own may come); system time
+    when a matched publisher stayed silent for its ``silence`` (a real-time bench). With no
+    ``/clock`` publisher and no sample at all, system time only ``silence`` s after ``since``
+    (when the subscribers were matched): a rig's publishers may be discovered a round after
+    its subscribers.
+    """
+    if data is not None and data.in_system_time:
+        return SYSTEM, None
+    states = []
+    for probe in probes:
+        state = probe.base(now)
+        if state == SIM:
+            return SIM, probe
+        if state is None:
+            return None, None
+        states.append(state)
+    if SYSTEM in states:
+        return SYSTEM, None
+    if since is not None and now - since >= silence:
+        return SYSTEM, None
+    return None, None
