@@ -33,6 +33,14 @@ STACK_FS = 20000.0
 TUBE_FS = 1024.0
 FIG8 = ((0.0, 6.75e-3), (0.4, 18.75e-3), (0.8, 12.0e-3))  # s, J: Fig. 8's steps, spread out
 
+# the workspace's environment, as ./de sets it up (scripts/bootstrap.sh)
+WORKSPACE = f'export DE_ROOT={ROOT}; . {ROOT}/scripts/bootstrap.sh; de_bootstrap >/dev/null; '
+# A process start as de_setpoint's: Python, rclpy, a DDS participant joining the rig's domain.
+START = ('import rclpy, numpy, scipy, time; rclpy.init(); n = rclpy.create_node("start_probe"); '
+         'time.sleep(0.5); n.destroy_node(); rclpy.shutdown()')
+
+HEALTH = re.compile(r'real-time health: (\d+) blocks, (\d+) late, (\d+) watchdog trip\(s\), '
+                    r'(\d+) block\(s\) at the safe command')
 COMPLETE = re.compile(r'run complete: (\d+) blocks, ([\d.e+-]+) s sim in ([\d.]+) s wall '
                       r'\(real-time factor ([\d.e+-]+)\), (\d+) timeout')
 
@@ -85,11 +93,8 @@ def energy_spread(bag: Path, window: float) -> dict:
         'print(json.dumps({"energy_std_mJ": float(np.std(u[last])) * 1e3,'
         ' "energy_mean_mJ": float(np.mean(u[last])) * 1e3,'
         ' "below_1mJ_pct": float(np.mean(u[settled] < 1e-3)) * 100.0}))\n')
-    # the workspace's environment, as ./de sets it up (scripts/bootstrap.sh)
-    shell = (f'export DE_ROOT={ROOT}; . {ROOT}/scripts/bootstrap.sh; de_bootstrap >/dev/null; '
-             'exec python -c "$0" "$1"')
-    out = subprocess.run(['bash', '-c', shell, code, str(bag)], capture_output=True, text=True,
-                         timeout=300)
+    out = subprocess.run(['bash', '-c', WORKSPACE + 'exec python -c "$0" "$1"', code, str(bag)],
+                         capture_output=True, text=True, timeout=300)
     try:
         return json.loads(out.stdout.strip().splitlines()[-1])
     except (IndexError, json.JSONDecodeError):
@@ -106,6 +111,8 @@ def run_one(rig: str, block: int, timeout: float, args, calibration: Path | None
         cmd.append('--realtime')
         if args.tolerate:
             cmd.append('--tolerate-fallbacks')
+        if args.scheduling:
+            cmd += ['--scheduling', args.scheduling]
     started = time.monotonic()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ, 'PYTHONUNBUFFERED': '1'})
@@ -117,14 +124,15 @@ def run_one(rig: str, block: int, timeout: float, args, calibration: Path | None
         chunk = proc.stdout.readline()
         if chunk:
             lines.append(chunk)
-            if first_progress is None and 'sim' in chunk and 'wall' in chunk:
+            if first_progress is None and ('bench released' in chunk
+                                           or chunk.startswith('wall ')):
                 first_progress = time.monotonic()
         else:
             time.sleep(0.01)
         if realtime and args.starts and first_progress is not None:
             gap = (args.duration - 2.0) / args.starts
             if starts_done < args.starts and time.monotonic() - first_progress >= starts_done * gap:
-                subprocess.Popen([sys.executable, '-c', 'import numpy, scipy, json'],
+                subprocess.Popen(['bash', '-c', WORKSPACE + 'exec python -c "$0"', START],
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
                 starts_done += 1
     lines.extend(proc.stdout.read().splitlines(keepends=True))
@@ -132,16 +140,20 @@ def run_one(rig: str, block: int, timeout: float, args, calibration: Path | None
     row = {'rig': rig, 'block_size': block, 'block_ms': block / (TUBE_FS if rig == 'tube'
                                                                   else STACK_FS) * 1e3,
            'timeout_ms': timeout * 1e3, 'mode': 'real time' if realtime else 'lockstep',
-           'starts': starts_done, 'exit': proc.returncode, 'wall_s': time.monotonic() - started}
-    done = [ln for ln in lines if 'run complete' in ln]
+           'starts': starts_done, 'exit': proc.returncode, 'wall_s': time.monotonic() - started,
+           'scheduling': args.scheduling or 'default'}
+    done = [ln for ln in lines if COMPLETE.search(ln)]
+    health = [ln for ln in lines if ln.startswith('real-time health: ')]
     if done:
         m = COMPLETE.search(done[-1])
+        row.update(blocks=int(m.group(1)), rtf=float(m.group(4)))
+    if health:  # the runner's line (de_run since the health counts): blocks, late, trips, 0 V
+        m = HEALTH.search(health[-1])
         if m:
-            row.update(blocks=int(m.group(1)), rtf=float(m.group(4)))
-        trips = count_of(done[-1], 'watchdog trips')
-        if 'watchdog trips' not in done[-1]:  # a bench before the counts: one line per trip
-            trips = sum('no command for' in ln for ln in lines)
-        row.update(trips=trips,
+            row.update(blocks=int(m.group(1)), late=int(m.group(2)), trips=int(m.group(3)),
+                       safe_blocks=int(m.group(4)))
+    elif done:  # an older bench: its run-complete line, one error line per trip
+        row.update(trips=sum('no command for' in ln for ln in lines),
                    safe_blocks=count_of(done[-1], 'safe blocks'),
                    late=count_of(done[-1], 'blocks late'))
     else:
@@ -196,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--tolerate', action='store_true',
                         help='pass --tolerate-fallbacks to de_run (keeps the exit 0)')
     parser.add_argument('--json', type=Path, help='also write the rows here')
+    parser.add_argument('--scheduling', choices=('fifo', 'nice', 'none'),
+                        help="de_run --scheduling (default: de_run's own)")
     parser.add_argument('--checkout', type=Path,
                         help='run the ./de of another checkout (a before/after comparison)')
     args = parser.parse_args(argv)
