@@ -140,6 +140,7 @@ LOOK_AGAIN_PERIOD = 0.0005  # s wall between two looks
 PENDING_TIMEOUT = 5.0  # s wall: how long a command of a publisher the graph cannot name waits
 PENDING_MAX = 100  # commands held per such publisher
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
+REALTIME_BLOCK_MIN = 0.002  # s: the shortest block the stack loop held in real time (RUNNING.md)
 SLOW_BLOCKS = 1.0  # s: a block longer than this is warned of (too slow to control)
 SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
 SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
@@ -283,6 +284,11 @@ class BenchNode(Node):
             + (f'; per-sample kernel {self._model.kernel}' if hasattr(self._model, 'kernel')
                else '')
         )
+        if not self._lockstep and period < REALTIME_BLOCK_MIN:
+            self.get_logger().warning(
+                f'real time with {period * 1e3:.3g} ms blocks: below the {REALTIME_BLOCK_MIN * 1e3:g} '
+                'ms a real-time loop held on a 2-core host (docs/RUNNING.md, the real-time '
+                'envelope): expect late blocks and watchdog trips')
         if period > SLOW_BLOCKS:
             # accepted (an open-loop study may want it), said: a controller answers once a block
             self.get_logger().warning(

@@ -44,8 +44,9 @@ from de_bringup.scenarios import tube as scenarios_tube
 from de_bringup.scenarios.spec import Scenario
 from de_node_common.scheduling import POLICIES
 
-# s: the shortest block a scenario runs with in real time (the envelope, docs/RUNNING.md)
-REALTIME_MIN_BLOCK = 0.005
+# s: the shortest block a scenario runs with in real time (the envelope, docs/RUNNING.md: the
+# stack loop held 2 ms blocks with 0 watchdog trips on a 2-core host, not 1 ms)
+REALTIME_MIN_BLOCK = 0.002
 
 
 # Name -> builder, from every scenario module (each name is defined once).
