@@ -270,7 +270,7 @@ def test_a_cut_link_leaves_the_bench_at_zero_volts_and_the_loop_resumes_by_itsel
     assert np.all(at_zero[first_zero:])
     assert near_result['watchdog_trips'] >= 1
     assert 'commanding 0 V until a command arrives' in near_log
-    assert 'commands are back: the watchdog releases the output' in near_log
+    assert 'commands are back: the safe command is released' in near_log
 
     # The controller's watchdog fired once, on the far side, and the loop came back by itself.
     events = '\n'.join(line for line in (near_log + far_log).splitlines()
