@@ -179,3 +179,15 @@ def test_plot_and_csv_show_a_setpoint_from_when_it_was_in_force(tmp_path):
     data = plot_data(bag, [('setpoint', 'value'), ('truth', 'displacement')])
     assert data.bag_time  # one time axis, from the bag's start
     assert list(data.series[0].t) == pytest.approx([1.0, 3.004, 7.0], abs=1e-6)
+
+
+def test_a_bag_of_one_rig_in_a_namespace_is_found_under_the_root_names():
+    # was: de_scenario --external-bench --namespace /act1 recorded /act1/voltage, ... and the
+    # analyses asked for /voltage (a traceback after the whole run)
+    from de_bringup.bag.reader import rig_namespace
+
+    rig = {'/act1/voltage', '/act1/current', '/act1/truth', '/rosout'}
+    assert rig_namespace(rig, ['/voltage', '/truth']) == '/act1'
+    assert rig_namespace({'/voltage', '/act1/voltage'}, ['/voltage']) == ''  # the root is there
+    two = {'/act1/voltage', '/act2/voltage'}
+    assert rig_namespace(two, ['/voltage']) == ''  # which rig: not guessed

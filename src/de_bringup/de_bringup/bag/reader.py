@@ -31,6 +31,7 @@ import numpy as np
 
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import bag_custom_data
+from de_node_common.codes import SAFE_LAST_INDEX
 from de_bringup.bag.storage import closing_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
@@ -148,11 +149,12 @@ def _absolute(topic: str) -> str:
 
 def run_origin(path: Path | str) -> float:
     """
-    The time of the bench's sample 0 in a bag stamped in system time, s (0 for sim time).
+    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block (0 for
+    a bag in sim time, an old bag, or one without ``voltage``).
 
-    A real-time bench stamps sample ``i`` at ``t_0 + i / sample_rate`` (docs/CONTRACT.md), so any
-    ``voltage`` block gives ``t_0`` (the first one read here). A bag without ``time_base:
-    system`` (sim time, an old bag) or without a ``voltage`` topic gives 0.
+    For a bench the runner composed that is its sample 0; for a bench that ran before the
+    recording (an external one, a lab's) it is the first sample recorded, where the run and its
+    setpoint waveform began, not the bench's own sample 0 seconds earlier.
     """
     if bag_custom_data(path).get('time_base') != 'system':
         return 0.0
@@ -160,8 +162,35 @@ def run_origin(path: Path | str) -> float:
         conns = [c for c in reader.connections
                  if c.msgtype == SAMPLE_BLOCK and c.topic.endswith('/voltage')]
         for _, bag_time, msg in messages(path, reader, conns):
-            return _stamp(msg, bag_time) - msg.first_index / msg.sample_rate
+            return _stamp(msg, bag_time)
     return 0.0
+
+
+def run_end(path: Path | str, prefix: str = '') -> float | None:
+    """
+    Where the run of a bag ends, s, as stamped: the stamp of the first command with
+    ``last_index`` :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop, stamped with
+    the last input it answered); None when the controller did not stop inside the recording.
+    The blocks a bench that runs on (an external one) publishes after it are not the run's.
+    """
+    with closing_bag(path) as reader:
+        conns = [c for c in reader.connections if c.topic == prefix + '/command']
+        for _, bag_time, msg in messages(path, reader, conns):
+            if msg.last_index == SAFE_LAST_INDEX:
+                return _stamp(msg, bag_time)
+    return None
+
+
+def rig_namespace(known: Collection[str], wanted: Collection[str]) -> str:
+    """
+    The namespace of the one rig a bag holds, when the topics asked for are not at the root
+    but under exactly one namespace (``/act1`` for ``/act1/voltage``); '' otherwise.
+    """
+    if any(t in known for t in wanted):
+        return ''
+    prefixes = {k[:-len(t)] for t in wanted for k in known
+                if k.endswith(t) and len(k) > len(t) and k[:-len(t)].startswith('/')}
+    return prefixes.pop() if len(prefixes) == 1 else ''
 
 
 def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
@@ -177,9 +206,10 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
     :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
     :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its
         receive time (module docstring).
-    :param rebase: times from the bench's sample 0 (:func:`run_origin`): a real-time bag,
-        stamped in system time, then reads as a lockstep one does (the analyses ask for it);
-        a bag in sim time is read as it is.
+    :param rebase: the analyses' reading: times from the first recorded sample
+        (:func:`run_origin`; a real-time bag, stamped in system time, then reads as a lockstep
+        one does, a bag in sim time as it is), and a bag of one rig recorded in a namespace
+        (``/act1/voltage``, ...) read under the root names asked for (:func:`rig_namespace`).
     :returns: absolute topic -> its series, for every topic of ``wanted``.
     :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
         field.
@@ -191,22 +221,33 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
             raise BagError('no fields given')
     with closing_bag(path) as reader:
         known = {c.topic for c in reader.connections}
+        prefix = rig_namespace(known, wanted) if rebase else ''
+        if prefix:  # read the rig's topics, keyed by the names asked for
+            known = {t[len(prefix):] for t in known if t.startswith(prefix + '/')}
         for topic in wanted:
             if topic not in known and topic not in optional:
                 names = ', '.join(sorted(known)) or 'none'
                 raise BagError(f'{path}: no topic {topic} (topics: {names})')
-        conns = [c for c in reader.connections if c.topic in wanted]
+        name_of = {prefix + t: t for t in wanted}
+        conns = [c for c in reader.connections if c.topic in name_of]
         columns: dict[str, _Columns] = {}
         for c in conns:  # the first connection of a topic gives its type
-            columns.setdefault(c.topic, _Columns(c.msgtype, wanted[c.topic],
-                                                 setpoints_in_force))
+            name = name_of[c.topic]
+            columns.setdefault(name, _Columns(c.msgtype, wanted[name], setpoints_in_force))
         if conns:
             for conn, bag_time, msg in messages(path, reader, conns):
-                columns[conn.topic].add(bag_time, msg)
+                columns[name_of[conn.topic]].add(bag_time, msg)
     read = {t: columns[t].series() if t in columns else empty_series(f)
             for t, f in wanted.items()}
-    origin = run_origin(path) if rebase else 0.0
-    if origin:
+    if rebase and bag_custom_data(path).get('time_base') == 'system':
+        end = run_end(path, prefix)  # (a lockstep bench ends with its run)
         for series in read.values():
-            series['t'] = series['t'] - origin
+            if end is not None:  # what a bench that runs on recorded after the run's stop
+                keep = series['t'] <= end
+                for field in series:
+                    series[field] = series[field][keep]
+        origin = run_origin(path)
+        if origin:
+            for series in read.values():
+                series['t'] = series['t'] - origin
     return read

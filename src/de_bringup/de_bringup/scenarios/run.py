@@ -30,6 +30,7 @@ from pathlib import Path
 import sys
 from typing import Callable
 
+from de_bringup.bag.storage import BagError
 from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
@@ -159,7 +160,10 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
                     'checks': {}, 'interrupted': True, 'sim_time': result.sim_time}
         (bag / 'result.json').write_text(json.dumps(document, indent=2) + '\n')
         return result, document
-    metrics = scenario.evaluate(bag)
+    try:
+        metrics = scenario.evaluate(bag)
+    except (BagError, ValueError) as err:  # a bag the analysis cannot judge: one line
+        raise RunError(f'evaluating {bag} failed: {err}') from None
     metrics['real_time_factor'] = result.real_time_factor
     checks = {c.metric: c.passes(metrics.get(c.metric, math.nan)) for c in scenario.checks}
     document = {'scenario': scenario.name, 'metrics': metrics, 'paper': scenario.paper,
