@@ -37,7 +37,7 @@ def test_a_real_time_bag_is_analysed_from_the_bench_s_sample_0(tmp_path):
                '--bag', str(bag))
     assert out.returncode == 0, out.stderr[-2000:]
     raw = read_topics(bag, {'/voltage': ['data'], '/truth': ['charge']})
-    based = read_topics(bag, {'/voltage': ['data'], '/truth': ['charge']}, rebase=True)
+    based = read_topics(bag, {'/voltage': ['data'], '/truth': ['charge']}, as_run=True)
     assert raw['/voltage']['t'][0] > 1.0e9
     assert based['/voltage']['t'][0] == pytest.approx(0.0, abs=1e-6)
     # the truth of block 0 is stamped at its last sample, 31/1024 s

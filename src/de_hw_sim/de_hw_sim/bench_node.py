@@ -85,6 +85,7 @@ from de_interfaces.msg import SampleBlock
 from de_node_common.codes import MODE_VOLTAGE
 from de_node_common.node_main import run_node
 from de_node_common.params import bool_param
+from de_node_common.params import check_choice
 from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
@@ -160,10 +161,7 @@ class BenchNode(Node):
             )
             self._driver = self._make_driver(p)
             self._model = getattr(self._driver, 'model', self._driver)
-            if p['scheduling'] not in POLICIES:
-                raise ValueError(f'scheduling must be one of {", ".join(POLICIES)}, got '
-                                 f'{p["scheduling"]!r}')
-            self._scheduling = p['scheduling']
+            self._scheduling = check_choice('scheduling', p['scheduling'], POLICIES)
             if self._driver.paced and p['lockstep']:
                 raise BenchModelError(
                     f'driver {p["driver"]} is paced by its hardware: it runs in real time only '

@@ -241,3 +241,10 @@ def test_a_block_too_long_to_control_is_warned_of(ros_context, namespace, capfd)
     assert 'one block every 976.562 s' in capfd.readouterr().err
     make_bench(ros_context, namespace + 'b', block_size=32)
     assert 'corrects that seldom' not in capfd.readouterr().err
+
+
+def test_an_unknown_scheduling_is_refused_naming_the_choices(ros_context, namespace):
+    from de_node_common.params import NodeParameterError
+
+    with pytest.raises(NodeParameterError, match='scheduling must be one of fifo, nice, none'):
+        make_bench(ros_context, namespace, scheduling='fastest')

@@ -82,7 +82,7 @@ def read_run(path: Path | str) -> StackRun:
     :raises BagError: the bag is missing or has no ``truth`` / ``command``.
     """
     read = read_topics(Path(path), STACK_TOPICS, optional=('/strain', '/setpoint'),
-                       rebase=True)
+                       as_run=True)
     return StackRun(truth=read['/truth'], estimate=read['/strain'], command=read['/command'],
                     setpoint=read['/setpoint'])
 

@@ -94,7 +94,7 @@ def load_tube_run(path: Path | str) -> TubeRun:
 
     :raises BagError: no ``truth`` in the bag (not a bench run).
     """
-    return tube_run(read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS, rebase=True), path)
+    return tube_run(read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS, as_run=True), path)
 
 
 def tube_run(read: dict[str, dict[str, np.ndarray]], path: Path | str) -> TubeRun:
@@ -296,13 +296,13 @@ def terminal_samples(read: dict[str, dict[str, np.ndarray]]) -> dict[str, np.nda
 
 def load_samples(path: Path | str) -> dict[str, np.ndarray]:
     """The bag's :func:`terminal_samples` (one pass over it)."""
-    return terminal_samples(read_topics(path, SAMPLE_TOPICS, rebase=True))
+    return terminal_samples(read_topics(path, SAMPLE_TOPICS, as_run=True))
 
 
 def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.ndarray]]:
     """:func:`load_tube_run` and :func:`load_samples` of one bag in one pass over it."""
     read = read_topics(path, {**TUBE_TOPICS, **SAMPLE_TOPICS}, optional=TUBE_TOPICS,
-                       rebase=True)
+                       as_run=True)
     return tube_run(read, path), terminal_samples(read)
 
 

@@ -271,7 +271,7 @@ def fit_from_bag(bag: Path | str, *, skip: float) -> TubeEkfFit:
     from de_bringup.analysis.tube import TUBE_TOPICS
     from de_bringup.bag.reader import read_topics
 
-    read = read_topics(bag, {**SAMPLE_TOPICS, '/truth': TUBE_TOPICS['/truth']}, rebase=True)
+    read = read_topics(bag, {**SAMPLE_TOPICS, '/truth': TUBE_TOPICS['/truth']}, as_run=True)
     s = terminal_samples(read)
     v_idx = s['index'].astype(np.int64)
     truth = read['/truth']

@@ -12,7 +12,7 @@ A setpoint applies from its stamp but cannot apply before it arrived: asked for
 of its stamp and its receive time. That places a setpoint stamped 0 ("from the next estimate
 on", as ``de_setpoint`` stamped them before it stamped the time of the send) at its arrival
 instead of at 0, 1.8e9 s before the data of a real-time bag; a stamp ahead of the arrival (a
-waveform published ahead, ``--at``) is kept. The analyses read the stamps as they are (from the run's sample 0 on in a real-time bag, ``rebase``).
+waveform published ahead, ``--at``) is kept. The analyses read the stamps as they are (a real-time bag from its first recorded block on, ``as_run``).
 
 :func:`read_topics` opens the bag once and reads the messages of all the topics asked for in
 one scan (a storage file is decompressed once, not once per topic); each topic's series holds
@@ -196,7 +196,7 @@ def rig_namespace(known: Collection[str], wanted: Collection[str]) -> str:
 def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
                 optional: Collection[str] = (),
                 setpoints_in_force: bool = False,
-                rebase: bool = False) -> dict[str, dict[str, np.ndarray]]:
+                as_run: bool = False) -> dict[str, dict[str, np.ndarray]]:
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
@@ -206,7 +206,7 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
     :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
     :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its
         receive time (module docstring).
-    :param rebase: the analyses' reading: times from the first recorded sample
+    :param as_run: the analyses' reading: times from the first recorded sample
         (:func:`run_origin`; a real-time bag, stamped in system time, then reads as a lockstep
         one does, a bag in sim time as it is), and a bag of one rig recorded in a namespace
         (``/act1/voltage``, ...) read under the root names asked for (:func:`rig_namespace`).
@@ -221,7 +221,7 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
             raise BagError('no fields given')
     with closing_bag(path) as reader:
         known = {c.topic for c in reader.connections}
-        prefix = rig_namespace(known, wanted) if rebase else ''
+        prefix = rig_namespace(known, wanted) if as_run else ''
         if prefix:  # read the rig's topics, keyed by the names asked for
             known = {t[len(prefix):] for t in known if t.startswith(prefix + '/')}
         for topic in wanted:
@@ -239,7 +239,7 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
                 columns[name_of[conn.topic]].add(bag_time, msg)
     read = {t: columns[t].series() if t in columns else empty_series(f)
             for t, f in wanted.items()}
-    if rebase and bag_custom_data(path).get('time_base') == 'system':
+    if as_run and bag_custom_data(path).get('time_base') == 'system':
         end = run_end(path, prefix)  # (a lockstep bench ends with its run)
         for series in read.values():
             if end is not None:  # what a bench that runs on recorded after the run's stop

@@ -14,7 +14,7 @@ lab can set its bench alike). A scenario runs in real time only where its bench'
 least :data:`REALTIME_MIN_BLOCK` long (the host's real-time envelope, docs/RUNNING.md): the
 tube's 31.25 ms blocks do, the stack's 50 us blocks do not (refused with that reason). The bag
 is in system time; the analyses read it from the bench's sample 0 on
-(:func:`de_bringup.bag.reader.read_topics`, ``rebase``), so the same evaluation gives the same
+(:func:`de_bringup.bag.reader.read_topics`, ``as_run``), so the same evaluation gives the same
 table. A real-time run whose loop fell back to the safe command exits 3 (as ``de_run``)
 unless ``--tolerate-fallbacks``.
 """
