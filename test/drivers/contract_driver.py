@@ -1,11 +1,16 @@
 """
 A stand-alone amplifier driver written from docs/CONTRACT.md and docs/DRIVER.md, not from our
-bench: an ideal source behind a first-order lag (tau 2 ms) into a 1 nF / 100 Mohm load, paced
-to the wall clock, publishing voltage, current and truth blocks. Rated 1500 V; a 50 ms watchdog
-to 0 V; the first node heard is the commander; a probing sine with ``--probe HZ:VOLTS``; one
-block at 0 V on SIGINT / SIGTERM. ``--break NAME`` breaks one obligation, for de_conform's tests.
+bench, paced to the wall clock, publishing voltage, current and truth blocks. Its plant is an
+ideal source behind a first-order lag (tau 2 ms) into a 1 nF / 100 Mohm load, or with ``--plant
+tube`` a stand-in tubular actuator that is none of our models, on a 2 kHz amplifier: its
+displacement lags k V^2 (tau 0.2 s, 0.64 mm at 2 kV), its capacitance grows with it (600 pF + 6 %
+per mm plus a quadratic term), its "laser" reports the displacement. Rated 1500 V (``--rated``); a 50 ms
+watchdog to 0 V (``--watchdog``); the first node heard is the commander; a probing sine with
+``--probe HZ:VOLTS``; one block at 0 V on SIGINT / SIGTERM. ``--break NAME`` breaks one
+obligation, for de_conform's tests.
 
     python3 contract_driver.py --namespace /drv1 --probe 32:100 [--break no_watchdog]
+    python3 contract_driver.py --namespace /drv2 --probe 32:100 --plant tube --rated 2000
 """
 
 import argparse
@@ -25,13 +30,16 @@ from rclpy.signals import SignalHandlerOptions
 
 BREAKS = ('no_watchdog', 'index_gaps', 'unpaired_stamps', 'no_clip', 'any_commander', 'no_probe')
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-FS, N, RATED, TAU, C, R, WATCHDOG = 1024.0, 32, 1500.0, 2e-3, 1e-9, 1e8, 0.05
+FS, N, TAU, C, R = 1024.0, 32, 2e-3, 1e-9, 1e8
+# The stand-in tube: z' = (K V^2 - z) / TAU_Z; C(z) = C0 (1 + A z + B z^2); laser noise 1 um.
+K, TAU_Z, C0, A, B, LENGTH, BANDWIDTH = 1.6e-10, 0.2, 600e-12, 60.0, 2.0e4, 0.110, 2e3
 
 
 class Driver(Node):
-    def __init__(self, namespace, probe, broken):
+    def __init__(self, namespace, probe, broken, plant='rc', rated=1500.0, watchdog=0.05):
         super().__init__('contract_driver', namespace=namespace)
         self.probe, self.broken = probe, broken
+        self.plant, self.rated, self.watchdog, self.z = plant, rated, watchdog, 0.0
         self.pub_v = self.create_publisher(SampleBlock, 'voltage', QOS)
         self.pub_i = self.create_publisher(SampleBlock, 'current', QOS)
         self.pub_t = self.create_publisher(BenchTruth, 'truth', QOS)
@@ -61,13 +69,13 @@ class Driver(Node):
                     continue
             voltage = deserialize_message(raw, ActuatorCommand).voltage
             if 'no_clip' not in self.broken:
-                voltage = max(-RATED, min(RATED, voltage))
+                voltage = max(-self.rated, min(self.rated, voltage))
             self.command, self.heard = voltage, time.monotonic()
 
     def on_tick(self):
         due = int((time.monotonic() - self.start) * FS / N) + 1
         while self.block < min(due, self.block + 5):
-            stale = time.monotonic() - self.heard > WATCHDOG
+            stale = time.monotonic() - self.heard > self.watchdog
             self.publish_block(0.0 if stale and 'no_watchdog' not in self.broken
                                else self.command)
 
@@ -80,11 +88,15 @@ class Driver(Node):
         if self.probe and 'no_probe' not in self.broken:
             source += self.probe[1] * np.sin(2 * math.pi * self.probe[0] * k / FS)
         decay, v = math.exp(-1 / (FS * TAU)), np.empty(N)
-        for j in range(N):
-            self.v = source[j] + (self.v - source[j]) * decay
-            v[j] = self.v
+        if self.plant == 'tube':
+            v, i, z, cap = self.tube_block(command, k)
+        else:
+            for j in range(N):
+                self.v = source[j] + (self.v - source[j]) * decay
+                v[j] = self.v
+            i = C * np.gradient(v) * FS + v / R
+            z, cap = math.nan, C
         v += np.random.normal(0.0, 0.05, N)
-        i = C * np.gradient(v) * FS + v / R
         stamp = self.start_ns + round(first * 1e9 / FS)
         for pub, data, shift in ((self.pub_v, v, 0), (self.pub_i, i, 3_000_000)):
             msg = SampleBlock(first_index=first, sample_rate=FS, data=data.tolist())
@@ -92,13 +104,33 @@ class Driver(Node):
                 stamp += shift
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 10**9)
             pub.publish(msg)
-        truth = BenchTruth(last_index=first + N - 1, capacitance=C, charge=C * self.v,
-                           energy=0.5 * C * self.v**2, voltage_p=self.v, displacement=math.nan,
-                           strain=math.nan, force=math.nan)
+        truth = BenchTruth(last_index=first + N - 1, capacitance=cap, charge=cap * self.v,
+                           energy=0.5 * cap * self.v**2, voltage_p=self.v, displacement=z,
+                           strain=z / LENGTH, force=math.nan)
         truth.header.stamp.sec, truth.header.stamp.nanosec = divmod(
             self.start_ns + round((first + N - 1) * 1e9 / FS), 10**9)
         self.pub_t.publish(truth)
         self.index = first + N
+
+    def tube_block(self, command, k):
+        """One block of the stand-in tube at sample indices ``k``: terminal voltage, current,
+        laser, capacitance. Its amplifier (2 kHz) has settled at each sample instant: the
+        held command, plus the probe through a first-order lag."""
+        v, i = np.empty(N), np.empty(N)
+        hz, volts = self.probe if self.probe and 'no_probe' not in self.broken else (0.0, 0.0)
+        w = 2 * math.pi * hz
+        gain = volts / complex(1.0, hz / BANDWIDTH)
+        for j in range(N):
+            p = gain * complex(math.cos(w * k[j] / FS), math.sin(w * k[j] / FS))
+            v[j], dv = command + p.imag, w * p.real  # the probe and its time derivative
+            dz = (K * v[j]**2 - self.z) / TAU_Z
+            cap = C0 * (1.0 + A * self.z + B * self.z**2)
+            i[j] = cap * dv + v[j] * C0 * (A + 2.0 * B * self.z) * dz + v[j] / R
+            self.z += dz / FS
+        self.v = v[-1]
+        i += np.random.normal(0.0, 5e-9, N)
+        laser = self.z + np.random.normal(0.0, 1e-6)
+        return v, i, laser, C0 * (1.0 + A * self.z + B * self.z**2)
 
 
 def main():
@@ -106,10 +138,15 @@ def main():
     parser.add_argument('--namespace', default='/')
     parser.add_argument('--probe', help='HZ:VOLTS')
     parser.add_argument('--break', dest='broken', action='append', default=[], choices=BREAKS)
+    parser.add_argument('--plant', choices=('rc', 'tube'), default='rc')
+    parser.add_argument('--rated', type=float, default=1500.0, help='rated voltage, V')
+    parser.add_argument('--watchdog', type=float, default=0.05,
+                        help='0 V after this long without a command, s')
     args = parser.parse_args()
     probe = tuple(float(x) for x in args.probe.split(':')) if args.probe else None
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-    driver = Driver(args.namespace, probe, set(args.broken))
+    driver = Driver(args.namespace, probe, set(args.broken), args.plant, args.rated,
+                    args.watchdog)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
