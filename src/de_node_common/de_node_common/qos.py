@@ -35,3 +35,6 @@ SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIA
 # ~/status: the last counters, for a late reader too.
 STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# /diagnostics: as diagnostic_updater publishes it (reliable, volatile): every reader matches.
+DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
