@@ -14,10 +14,29 @@ to answer).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 import dataclasses
 from typing import Any
+from typing import NamedTuple
 
 MAX_UNPAIRED = 64  # blocks of one side kept while they wait for their partner
+
+
+class Block(NamedTuple):
+    """
+    One ``SampleBlock`` as the estimators' steps see it: the stream index of its first sample,
+    its samples (V or A), its sample rate (Hz) and the stamp of its first sample (ns).
+    """
+
+    first_index: int
+    data: Sequence[float]
+    sample_rate: float
+    stamp_ns: int
+
+    @property
+    def end_ns(self) -> int:
+        """The stamp of its last sample, ns (:func:`de_node_common.stamps.last_sample_ns`)."""
+        return self.stamp_ns + round((len(self.data) - 1) * 1e9 / self.sample_rate)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,38 +1,12 @@
 """
 The stack EKF with the charge as a fifth state, corrected from the voltage while the load holds.
 
-Hoffstadt & Maas (2019), Section 3 and 5.2 (``papers/001_ecc4d4a109eb0710.txt``). The paper's
-filter (:mod:`de_self_sensing.ekf_filters`) takes the charge of stack Eq. (10) as a known input,
-integrated from the measured current; integrated, the current's noise is a random walk
-(2 uA RMS at 20 kHz: 10 nC, 0.08 % of 13 uC, after 0.5 s), and a charge error dq reads as a
-strain error ``(1 - eps) dq / (kappa q)`` (stack Eq. 7, 13): on Fig. 7's stack under 2 N,
-0.02 % strain, 3 % of the loaded 0.66 %. Here:
-
-1. The charge is a state, ``x = [eps, d(eps)/dt, eps_E1, sigma_load, q_p]``, predicted by
-   stack Eq. (10) as :class:`de_self_sensing.ekf_model.ChargeIntegrator` discretises it,
-   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, with the process noise
-   ``(tau_p (1 - a) sigma_i)^2`` per sample of the current's noise sigma_i. Jacobians: stack
-   Eq. (16)-(18) with a fifth column, ``d(eps'')/dq = gamma_1 / (1 - eps) 2 q / (V C_p(eps))``
-   (stack Eq. 13, row 2), and a fifth output entry ``(1 - eps)^kappa / C_p,0``.
-2. Output at mid-sample: the current sample is the mean current over the sample period
-   (the convention of stack Eq. 10 above), so the voltage sample, averaged over the same
-   period, sees the charge ``q[k] + tau_p (1 - a) i[k] / 2``; stack Eq. (13)'s output is taken
-   there. (The paper's filter reads it at ``q[k]``: half a flyback packet's voltage, which a
-   known charge absorbs, but a charge state would integrate: 0.04 % charge error on Fig. 7
-   without any noise, 0.006 % with the mid-sample output.)
-3. One voltage cannot tell a charge error from a load (``v_p = q / C_p(eps)`` with ``eps`` set
-   by both, stack Eq. 19); the charge is observable only while the load holds. Each block is
-   first tested against the estimate (:func:`de_self_sensing.ekf_zeta_schedule.output_misfit`);
-   a misfit beyond ``threshold`` marks a load change: zeta restarts at ``zeta_high`` (the
-   paper's 1) and decays as ``exp(-t / settle)`` to ``zeta_steady``, and while it is above
-   ``charge_zeta`` the charge is not corrected (its row of the gain is 0, a "consider" state;
-   the Joseph form keeps P right for any gain), so the load, not the charge, takes up the
-   change. Below the switch charge of 5 uAs the paper's ``zeta_low`` applies.
-
-What stays: the charge error gathered while the load is being found (the current's random
-walk over the ``settle`` periods of a run) cannot be seen later; it sets the error floor.
-Kept from the paper's filter: the model, Q_40 as printed (stack Eq. 40), R = 4 V^2, q_p,min of
-stack Eq. (15), the initial state and covariance of :class:`EkfConfig`.
+Stack paper, Section 3 and 5.2, beyond it: the state ``[eps, d(eps)/dt, eps_E1, sigma_load,
+q_p]``, the charge predicted by stack Eq. (10) with the current's noise as process noise, the
+output (stack Eq. 12, 13) at mid-sample, and the charge corrected only while zeta (restarted
+at ``zeta_high`` by a block's output misfit, decaying with ``settle`` to ``zeta_steady``) is
+at most ``charge_zeta``. Kept from the paper's filter: the model, Q_40, R, q_p,min, the
+initial state. Why and what stays: docs/STACK.md, "The charge-state variant".
 """
 
 from __future__ import annotations
@@ -47,11 +21,11 @@ from numpy.typing import ArrayLike
 from de_node_common import jit
 from de_self_sensing import charge_state_kernel
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import divergence
-from de_self_sensing.ekf_filters import EkfConfig
-from de_self_sensing.ekf_filters import EkfEstimate
-from de_self_sensing.ekf_filters import GapResume
-from de_self_sensing.ekf_filters import state_estimate
+from de_self_sensing.ekf_config import divergence
+from de_self_sensing.ekf_config import EkfConfig
+from de_self_sensing.ekf_config import EkfEstimate
+from de_self_sensing.ekf_config import GapResume
+from de_self_sensing.ekf_config import state_estimate
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError

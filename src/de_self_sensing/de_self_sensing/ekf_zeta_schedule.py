@@ -1,25 +1,11 @@
 """
 The paper's stack EKF with zeta switched by the innovation instead of the charge alone (no ROS).
 
-Hoffstadt & Maas (2019), Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``, line 372): with
-``Q = zeta Q_40`` (stack Eq. 40), zeta = 1e-3 suppresses the voltage noise but follows a load
-too slowly, zeta = 1 follows it but passes the noise; the paper switches from 1e-3 to 1 at
-5 uAs. Here the filter of :mod:`de_self_sensing.ekf_filters` runs unchanged, block by block,
-with ``zeta_high`` chosen per block:
-
-* ``zeta_high`` (the paper's 1) for ``hold`` seconds after a block whose output misfits the
-  estimate: the mean over the block of ``y_m - g(x, q)`` (stack Eq. 12, 13: the measured
-  ``v_DE,m - R_s i_DE,m`` against ``(1 - eps)^kappa q / C_p,0`` with the strain of the
-  estimate before the block and the charge of stack Eq. 10 at each sample) beyond
-  ``threshold`` times its noise ``sqrt(R / n)``: a load change moves the strain, and so the
-  voltage at a given charge (2 N on Fig. 7's stack: about 50 V against 0.45 V on 20 samples);
-* ``zeta_steady`` otherwise (the load held: stronger noise suppression).
-
-Below the switch charge of 5 uAs the filter's own ``zeta_low`` applies as in the paper (or
-``zeta_steady`` in steady blocks, where that is smaller).
-What it cannot remove: the charge of stack Eq. 10 integrates the current's noise (a random
-walk), and one voltage cannot tell a charge error from a load (``v_p = q / C_p(eps)``, with
-``eps`` set by both, stack Eq. 19), so that strain error stays.
+Stack paper, Section 5.2, beyond it: the filter of :mod:`de_self_sensing.ekf_filters` runs
+unchanged, block by block, with ``zeta_high`` for ``hold`` seconds after a block whose output
+misfits the estimate (the block mean of ``y_m - g(x, q)``, stack Eq. 12, 13, beyond
+``threshold`` times ``sqrt(R / n)``) and ``zeta_steady`` otherwise; below the switch charge
+the filter's ``zeta_low`` applies. Why: docs/STACK.md, "zeta scheduled by the innovation".
 """
 
 from __future__ import annotations
@@ -32,8 +18,8 @@ from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import EkfConfig
-from de_self_sensing.ekf_filters import EkfEstimate
+from de_self_sensing.ekf_config import EkfConfig
+from de_self_sensing.ekf_config import EkfEstimate
 from de_self_sensing.ekf_filters import Implementation
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.ekf_model import ChargeIntegrator

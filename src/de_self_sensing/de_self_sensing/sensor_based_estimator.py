@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import EkfEstimate
+from de_self_sensing.ekf_config import EkfEstimate
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.stack_material import StackParameters

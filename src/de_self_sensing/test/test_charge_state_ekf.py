@@ -9,6 +9,7 @@ import pytest
 from de_self_sensing import ekf_filters as ekf
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
+from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_model import EkfError
 
 # the RK4 stack simulator of test_ekf_core.py, one copy for both (the tests are no package)
@@ -131,7 +132,7 @@ def test_a_replaced_config_acts_from_the_next_block(impl):
     filt = ChargeStateEkf(implementation=impl)
     _run(filt, v[:n // 2], i[:n // 2])
     x = filt.x.copy()
-    filt.config = ekf.EkfConfig(zeta_low=1e-4, zeta_high=1e-4)  # a live change
+    filt.config = EkfConfig(zeta_low=1e-4, zeta_high=1e-4)  # a live change
     np.testing.assert_array_equal(filt.x, x)  # the state is kept
     est = filt.step_block(v[n // 2:n // 2 + BLOCK], i[n // 2:n // 2 + BLOCK])
     assert est.zeta <= 1e-4

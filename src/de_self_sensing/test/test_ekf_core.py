@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 
 from de_node_common import jit
+from de_self_sensing import ekf_config
 from de_self_sensing import ekf_filters as ekf
 from de_self_sensing import ekf_model as model
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import EkfConfig
-from de_self_sensing.ekf_filters import EkfError
+from de_self_sensing.ekf_config import EkfConfig
+from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
 from de_self_sensing.stack_material import StackParameters
 
@@ -309,8 +310,8 @@ def test_bad_blocks_and_configs_raise():
 
 
 def test_nearest_psd_projects_eq40():
-    q = ekf.nearest_psd(ekf.PAPER_PROCESS_NOISE)
-    assert np.linalg.eigvalsh(ekf.PAPER_PROCESS_NOISE).min() < 0.0
+    q = ekf_config.nearest_psd(ekf_config.PAPER_PROCESS_NOISE)
+    assert np.linalg.eigvalsh(ekf_config.PAPER_PROCESS_NOISE).min() < 0.0
     assert np.linalg.eigvalsh(q).min() > -1e-9
     assert q[3, 3] == pytest.approx(7.6e4, rel=1e-6)
 
@@ -395,7 +396,7 @@ def test_zeta_low_above_zeta_high_is_refused():
 ])
 def test_the_compiled_filters_divergence_guard_says_what_the_readable_one_says(x, p_change):
     from de_self_sensing.ekf_filters import CompiledEkf
-    from de_self_sensing.ekf_filters import divergence
+    from de_self_sensing.ekf_config import divergence
     ekf = CompiledEkf(EkfConfig(initial_charge=5e-6))
     _, p = ekf._get_state()
     if p_change is not None:

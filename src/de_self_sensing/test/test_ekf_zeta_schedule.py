@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from de_self_sensing import ekf_filters as ekf
-from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.ekf_zeta_schedule import ScheduledZetaEkf
 from de_self_sensing.ekf_zeta_schedule import ZetaSchedule

@@ -42,7 +42,7 @@ from de_bringup.analysis import stack as sa
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_filters import CompiledEkf
-from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_filters import UnrolledEkf
 from de_self_sensing.ekf_zeta_schedule import ScheduledZetaEkf
 from de_self_sensing.ekf_zeta_schedule import ZetaSchedule

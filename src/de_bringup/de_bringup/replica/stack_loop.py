@@ -62,7 +62,7 @@ import numpy as np
 from de_bringup.analysis import stack as sa
 from de_bringup.replica.stack_budget import FS
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import EkfConfig
+from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
 from de_self_sensing.stack_material import StackParameters
