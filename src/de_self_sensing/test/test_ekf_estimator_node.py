@@ -16,8 +16,8 @@ from de_node_common.qos import DATA_QOS
 from de_self_sensing import stack_material as mat
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
+from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
-from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.stack_material import StackParameters
 
 pytestmark = pytest.mark.ros
@@ -404,3 +404,23 @@ def test_charge_state_settings_are_read_only_and_range_checked(ros_context, name
         assert node._ekf.config.zeta_high == 0.5 and isinstance(node._ekf, ChargeStateEkf)
     finally:
         node.destroy_node()
+
+
+def test_a_rest_state_cache_holding_nan_is_named_and_solved_again(ros_context, namespace,
+                                                                  tmp_path, monkeypatch,
+                                                                  capfd):
+    # was: the node refused to start with 'bad parameter ?: EkfConfig.initial_charge must be
+    # finite', naming neither the file nor what to do
+    monkeypatch.setenv('NUMBA_CACHE_DIR', str(tmp_path))
+    memo = mat.rest_state_memo(1750.0, StackParameters())
+    memo.write_text('nan nan\n')
+    node = EkfEstimatorNode(context=ros_context, namespace=namespace,
+                            parameter_overrides=[Parameter('initial_voltage', value=1750.0)])
+    try:
+        eps0, q0 = mat.rest_state(1750.0, StackParameters())
+        assert math.isfinite(eps0) and node._ekf.config.initial_charge == q0
+    finally:
+        node.destroy_node()
+    err = capfd.readouterr().err
+    assert f"rest-state cache {memo} holds 'nan nan'" in err, err
+    assert 'removed, solved again and rewritten' in err
