@@ -1,25 +1,14 @@
 """
 Rate-aware sensing model of the tubular actuator: the cubic z = f(C) plus low-passed terms.
 
-Paper: 000_5ecb031110125d4a.txt, tube Eq. (10) extended (beyond the paper). The static cubic of
-tube Eq. (10), fitted on the 0.05 Hz, 0-2 kV calibration sine, is exact only along that
-trajectory: VHB creeps, so the same capacitance belongs to different elongations depending
-on how long the tube has been held near it (measured on the bench: held at 1.4-1.6 kV, the
-closed loops' mean voltages, the tube settles 7-14 um off the cubic). The creep state is not
-observable from C at one instant, but it is a low-pass of the past, and so is its trace in
-C. This model adds first-order low-passed copies of the normalised capacitance::
+Tube Eq. (10) extended (beyond the paper; why: the tube's creep, docs/TUBE.md)::
 
     x     = (C - C_ref) / C_scale                              (as in tube Eq. (10))
     x_j  <- x_j + (1 - exp(-dt / tau_j)) (x - x_j)             (one update per estimate)
     z     = sum_k a_k x^k + sum_j g_j (x_j - x)                 (m)
 
-In steady state every ``x_j`` equals ``x`` and the model is the cubic ``sum_k a_k x^k``: the
-static inverse used for feed-forward stays the cubic's. The gains ``g_j`` and the cubic are
-linear in the data, so for given time constants the fit is one least-squares solve; the time
-constants are chosen by the fit's own residual on the calibration data alone (a log-spaced
-grid, then a Nelder-Mead polish in log tau). Each low-pass starts at the first estimate's x
-(the tube at rest), and ``dt`` is the time between consecutive valid estimates from their
-stream indices, so a bag replay gives the node's values to rounding.
+In steady state it is the cubic. Each low-pass starts at the first estimate's x; ``dt`` is
+the time between valid estimates from their stream indices.
 """
 
 from __future__ import annotations

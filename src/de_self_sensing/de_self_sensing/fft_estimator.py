@@ -1,55 +1,14 @@
 """
 Windowed impedance estimation at the probing frequency (the tube paper's FFT self-sensing).
 
-Paper: 000_5ecb031110125d4a.txt (self-sensing dielectric tubular actuator). A small probing
-voltage (100 V at 32 Hz) rides on the slow actuation voltage (0-2 kV, 0.02-0.1 Hz). The DE is
-a series RC at the probing frequency (Fig. 1 b, leakage resistor neglected), so from the
-probe-frequency phasors of terminal voltage and current
-
-    Z = V / I = R + 1 / (j omega C)          # tube Eq. (2)-(3)
-    R = Re Z,  C = -1 / (omega Im Z)         # tube Eq. (3)-(4): R_c = 1 / (2 pi f C) = -Im Z
-
-(:mod:`de_self_sensing.impedance`, shared with the sliding estimator).
-
-Windowing (Sec. III-B): samples at F_s = 1024 Hz, windows of N = 64 samples (62.5 ms) with
-50 % overlap (hop 32, one estimate every 31.25 ms). tube Eq. (11), F_n = (n - 1) F_s / N, puts the
-32 Hz probe on MATLAB's FFT bin n = 3, i.e. the 0-based bin n - 1 = 2: exactly two probe
-periods per window, so a constant (DC) actuation voltage does not leak into the probe bin.
-
-What the paper does not say, and what this module does:
-
-- *Trend leakage.* A 0-2 kV sine at 0.05 Hz changes by up to ~20 V inside one 62.5 ms window.
-  A ramp is not orthogonal to the probe bin: its leakage is ~100 V against the probe's 100 V
-  amplitude x 32, a 3 % error in the voltage phasor, while the current (the actuation current
-  C dv/dt is nearly constant in a window) barely leaks, so C is biased by ~3 %. The paper's
-  31-33 Hz Simulink band-pass presumably handled this; it gives no details. Here the default
-  ``method='fit'`` estimates the probe phasor by a joint least-squares fit of
-  ``P cos + Q sin + polynomial trend`` of order ``detrend`` (linear by default) to each window,
-  which removes any trend of that order exactly and makes the estimate unbiased for probes
-  off a bin centre too. On a bin centre with ``detrend='none'`` and a rectangular taper it is
-  exactly the FFT bin of the paper.
-- ``method='dft'`` is the textbook alternative for comparison: subtract a least-squares
-  polynomial trend (like ``scipy.signal.detrend``), then take the (tapered) DFT at the probe
-  frequency. The detrend projects part of the probe out as well (a sine is not orthogonal to
-  a ramp), which leaves a small bias that the fit does not have; the tests measure it.
-- A taper (Hann) on both V and I does not cancel leakage in Z = V / I, because the trend
-  leaks into V and I with different weights relative to their probe phasors; it lowers the
-  ramp bias but does not remove it (tests).
-- *Off-bin probes.* The phasor is computed at the configured probe frequency (a single-bin DFT
-  with a non-integer bin when it is off the FFT grid), never the nearest FFT bin. With the
-  rectangular DFT a real sinusoid off the grid leaks its negative-frequency image into the
-  bin; the image term differs between V and I (different phases), so Z is biased (tests:
-  31 Hz in a 64-sample window at 1024 Hz). The fit is exact there.
-- *Transients.* A square actuation step inside a window cannot be detrended. Each window's
-  voltage and current residual after the fit (probe + trend) is compared with the probe
-  amplitude; above ``max_residual_ratio`` the window gives no estimate.
-- *No estimate, never NaN.* A window gives :class:`NoEstimate` with a reason the node can log
-  when the probe voltage or current amplitude is below its threshold (probe off or
-  disconnected), when the residual check fails, when samples are not finite, or when Im Z >= 0
-  (not capacitive). A gap in the sample stream restarts the windowing.
-- The phasor is computed as one complex dot product per window (cheaper than a 64-point FFT
-  for one bin; same number on the grid). The reference time of the phasors is the window
-  start: it cancels in Z.
+Tube paper, Sec. III-B: the probe (100 V at 32 Hz on the 0-2 kV actuation) sees the DE as a
+series RC, so the probe phasors of voltage and current give ``Z = V / I = R + 1 / (j omega
+C)`` (tube Eq. 2-4, :mod:`de_self_sensing.impedance`). Windows of N samples every ``hop``
+(the paper: 64 every 32 at 1024 Hz, the probe on bin 2, tube Eq. 11); the phasor is a joint
+least-squares fit of probe and polynomial trend (``method='fit'``, exactly the paper's FFT
+bin on a bin centre without trend) or the textbook detrend + DFT (``'dft'``). A window gives
+an :class:`ImpedanceEstimate` or a :class:`NoEstimate` with its reason, never NaN. The
+choices where the paper is silent: docs/TUBE.md, "The estimators".
 """
 
 from __future__ import annotations

@@ -1,26 +1,12 @@
 """
 Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
 
-Paper: 000_5ecb031110125d4a.txt, tube Eq. (6)-(10) and Fig. 6. The tube's capacitance
-C = 2 pi eps_0 eps_r L / ln(R / r) (tube Eq. 6) changes with length and radii, which all follow
-the membrane thickness (tube Eq. 7-9), so the displacement is some function of C (tube Eq. 10);
-the paper fits a third-order polynomial to (C, z) pairs recorded under a 0.05 Hz, 0-2 kV sine
-(Sec. III-C, Fig. 6), and reads strain on the 110 mm tube (Sec. III-A).
-
-Choices where the paper is silent:
-
-- The fit variable is normalised, x = (C - capacitance_ref) / capacitance_scale, with the
-  reference and scale of ``numpy.polynomial.Polynomial.fit`` (mid-point and half-width of the
-  calibration range, so x is in [-1, 1] there). In farads the cubic's coefficients would span
-  ~30 orders of magnitude (C ~ 6e-10 F) and the Vandermonde matrix would be singular to
-  double precision. The coefficients are in ascending powers of x, in metres.
-- The paper's coefficients are not printed (Fig. 6 has no numbers): the model has no default
-  coefficients; it comes from :meth:`CubicSensingModel.fit` on calibration data or from a
-  parameter file (:meth:`CubicSensingModel.to_dict` / :meth:`CubicSensingModel.from_dict`).
-- ``length`` is the tube length strain refers to: 0.110 m, the pre-stretched length of
-  Sec. III-A (Table I's 80 mm is the unstretched height).
-- The inverse (C for a displacement, for feed-forward) is solved on the calibrated range,
-  where the model must be strictly monotonic; outside it, it raises or, on request, clips.
+Tube paper, Eq. (6)-(10) and Fig. 6: the capacitance follows the membrane's thickness, so the
+displacement is a function of C, a cubic fitted to (C, z) pairs of a 0.05 Hz, 0-2 kV sine. In
+the normalised x = (C - capacitance_ref) / capacitance_scale (mid-point and half-width of the
+calibration range), coefficients ascending, in metres; no default coefficients (the paper
+prints none); strain refers to ``length`` (0.110 m, Sec. III-A); the inverse is solved on the
+calibrated range, where the model must be strictly monotonic (docs/TUBE.md).
 """
 
 from __future__ import annotations

@@ -2,32 +2,11 @@
 Sliding single-bin impedance estimator: the windowed fit of :mod:`fft_estimator`, every sample.
 
 Same physics and output as :class:`~de_self_sensing.fft_estimator.FftImpedanceEstimator`
-(series RC at the probe frequency, Z = V / I, R = Re Z, C = -1 / (omega Im Z), tube Eq. (2)-(4)
-of 000_5ecb031110125d4a.txt, :mod:`de_self_sensing.impedance`), but the N-sample window slides
-by one sample, so a new estimate exists at every sample and a change of C is seen fully N
-samples after it happened instead of N plus up to hop - 1 samples (the windowed estimator's
-hold).
-
-Recursion (a sliding DFT in its stable, modulated form). With the absolute sample index m and
-phi_m = 2 pi f_p m / F_s, the window ending at n (start n0 = n - N + 1) needs the sums
-
-    S_e = sum x_m exp(-j phi_m),  S_q = sum x_m (m - a)^q  (q <= trend order),  S_xx = sum x_m^2
-
-which are updated by adding the new sample and subtracting the one leaving the window. The
-input is modulated instead of the sum being rotated (the textbook
-``S <- (S + x_n - x_{n-N}) exp(j w)`` has its pole on the unit circle and lets rounding grow
-without bound); rounding then only random-walks, and every ``resync_interval`` samples the
-sums are recomputed exactly from the stored window and the anchor ``a`` of the trend moments is
-moved to the window (re-anchoring keeps (m - a)^q small). From the sums, the normal equations
-of the joint least-squares fit (probe cosine and sine plus a polynomial trend, in the same
-basis as the windowed estimator, referred to the window start) give the probe phasor, and
-``S_xx - b^T theta`` the residual for the transient check: at the windowed estimator's window
-ends the numbers agree to rounding. Only the rectangular taper and the fit method exist here
-(a taper does not slide).
-
-Cost: O(trend order + 3) per sample per signal, vectorised over a block with cumulative sums.
-Estimates before the first N samples (after construction, :meth:`reset` or a stream gap) do
-not exist.
+(tube Eq. 2-4), but the N-sample window slides by one sample: a sliding DFT in its stable,
+modulated form (the input modulated, the sums resynchronised exactly every
+``resync_interval`` samples), then the fit's normal equations; at the windowed estimator's
+window ends the numbers agree to rounding. Rectangular taper and fit only; no estimate
+before the first N samples. The recursion: docs/TUBE.md, "The sliding estimator".
 """
 
 from __future__ import annotations
