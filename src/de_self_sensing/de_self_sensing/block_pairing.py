@@ -41,40 +41,23 @@ class Block(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class Unpaired:
-    """
-    A block dropped without its partner.
+    """A block dropped without its partner."""
 
-    :param side: the stream it came on, e.g. ``'voltage'``.
-    :param key: its pairing key (stream index).
-    """
-
-    side: str
-    key: int
+    side: str  # the stream it came on, e.g. 'voltage'
+    key: int  # its pairing key (stream index)
 
 
 @dataclasses.dataclass(frozen=True)
 class Pairing:
-    """
-    What one offered block completed.
+    """What one offered block completed."""
 
-    :param pair: the two blocks, in the pairer's side order, when the offer completed a pair;
-        None while the block waits.
-    :param dropped: the block dropped to keep the bound, or None.
-    :param mismatch: why the pair's blocks cannot be used together (lengths differ), or None.
-    """
-
-    pair: tuple[Any, Any] | None = None
-    dropped: Unpaired | None = None
-    mismatch: str | None = None
+    pair: tuple[Any, Any] | None = None  # the two blocks in the sides' order; None: waits
+    dropped: Unpaired | None = None  # the block dropped to keep the bound
+    mismatch: str | None = None  # why the pair cannot be used together (lengths differ)
 
 
 class BlockPairer:
-    """
-    Pairs the blocks of two streams by key; either may arrive first.
-
-    :param sides: the names of the two streams, in the order pairs are returned.
-    :param max_unpaired: largest number of blocks of one side waiting for their partner, >= 1.
-    """
+    """Pairs the blocks of two streams (``sides``, in the pairs' order) by key, either first."""
 
     def __init__(self, sides: tuple[str, str] = ('voltage', 'current'),
                  max_unpaired: int = MAX_UNPAIRED) -> None:
@@ -99,14 +82,8 @@ class BlockPairer:
 
     def offer(self, side: str, key: int, block: Any, samples: int | None = None) -> Pairing:
         """
-        Add one block; hand over the pair it completes.
-
-        :param side: one of :attr:`sides`.
-        :param key: the pairing key (stream index).
-        :param block: the block (kept as it is).
-        :param samples: its number of samples, or None when it has none to compare (truth).
-        :returns: the pair, if complete, and the block dropped to keep the bound, if any.
-        :raises ValueError: on an unknown side.
+        Add one block of ``side`` with its key (stream index) and number of samples (None:
+        nothing to compare, truth): the pair it completes, the block dropped to keep the bound.
         """
         if side not in self._waiting:
             msg = f'side must be one of {self.sides}, got {side!r}'

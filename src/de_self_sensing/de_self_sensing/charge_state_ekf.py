@@ -38,25 +38,14 @@ from de_self_sensing.stack_material import StackParameters
 
 @dataclasses.dataclass(frozen=True)
 class ChargeStateConfig:
-    """
-    What the charge-state filter adds to :class:`de_self_sensing.ekf_filters.EkfConfig`.
+    """What the charge-state filter adds to :class:`~de_self_sensing.ekf_config.EkfConfig`."""
 
-    :param current_noise: RMS noise of one measured current sample, A, > 0 (the bench's 2 uA;
-        a sensor specification, found like R).
-    :param initial_charge_std: standard deviation of the initial charge, C, > 0 (1 nC).
-    :param zeta_steady: zeta while the load holds, > 0.
-    :param threshold: block-mean output misfit that marks a load change, in units of its noise
-        sqrt(R / n), > 0.
-    :param settle: time constant of zeta's decay from zeta_high to zeta_steady, s, > 0.
-    :param charge_zeta: the charge is corrected only while zeta is at most this, > 0.
-    """
-
-    current_noise: float = 2.0e-6
-    initial_charge_std: float = 1.0e-9
-    zeta_steady: float = 1.0e-6
-    threshold: float = 5.0
-    settle: float = 5.0e-3
-    charge_zeta: float = 1.0e-4
+    current_noise: float = 2.0e-6  # RMS noise of one current sample, A (the bench's)
+    initial_charge_std: float = 1.0e-9  # standard deviation of the initial charge, C
+    zeta_steady: float = 1.0e-6  # zeta while the load holds
+    threshold: float = 5.0  # block-mean output misfit of a load change, in sqrt(R / n)
+    settle: float = 5.0e-3  # time constant of zeta's decay to zeta_steady, s
+    charge_zeta: float = 1.0e-4  # the charge is corrected only while zeta is at most this
 
     def __post_init__(self) -> None:
         for name in ('current_noise', 'initial_charge_std', 'zeta_steady', 'threshold',
@@ -69,16 +58,9 @@ class ChargeStateConfig:
 
 class ChargeStateEkf:
     """
-    The five-state EKF of the module docstring, block by block like the paper's filter.
-
-    :param config: the paper's filter settings (R, Q_40, zeta_low / zeta_high and the switch
-        charge, q_p,min, initial state and covariance, sample rate).
-    :param charge_config: the charge state and the zeta schedule.
-    :param params: the estimator's stack parameters (Table 1).
-    :param implementation: ``'reference'`` (the readable numpy recursion below),
-        ``'kernel'`` (:func:`de_self_sensing.charge_state_kernel.run_block`, compiled by numba
-        where available, within 1e-12 of the reference) or ``'auto'`` (the kernel if compiled,
-        else the reference).
+    The five-state EKF of the module docstring, block by block like the paper's filter:
+    ``implementation`` ``'reference'`` (the numpy recursion below), ``'kernel'``
+    (:func:`de_self_sensing.charge_state_kernel.run_block`, within 1e-12 of it) or ``'auto'``.
     """
 
     def __init__(self, config: EkfConfig | None = None,
@@ -166,12 +148,8 @@ class ChargeStateEkf:
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
         """
-        Test the block for a load change, then predict and correct once per sample.
-
-        :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-        :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-        :returns: the estimate at the block's last sample (covariance: the 4x4 mechanical
-            block, as the paper's filter reports it).
+        Test the block of v_DE,m (V) and i_DE,m (A) for a load change, then predict and
+        correct once per sample; the estimate at its end (covariance: the 4x4 mechanics).
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
@@ -199,11 +177,7 @@ class ChargeStateEkf:
         return self.estimate(corrected, held)
 
     def reset_state(self, strain: float | None = None) -> None:
-        """
-        Restart the mechanical state and its covariance, keeping the charge and its variance.
-
-        :param strain: strain to restart at, 1 (None: the configured initial state).
-        """
+        """Restart the mechanics (at ``strain``, 1, or the initial state), keeping the charge."""
         cfg = self.config
         x = np.array(cfg.initial_state, dtype=float)
         if strain is not None:
@@ -215,11 +189,8 @@ class ChargeStateEkf:
     def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
                          tolerance: float) -> GapResume:
         """
-        Resume after ``missing`` samples never arrived, as the paper's filter does
-        (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`): the charge is
-        re-anchored at rest from the first block's voltage when the integral disagrees with
-        it by more than ``tolerance`` (relative), else kept with the gap's leakage and the
-        current's random walk over the gap added to its variance; zeta restarts high.
+        Resume after ``missing`` samples as the paper's filter does (``resume_after_gap``),
+        the current's random walk over the gap added to the charge's variance; zeta restarts.
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params

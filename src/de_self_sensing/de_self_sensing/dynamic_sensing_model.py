@@ -36,17 +36,11 @@ MIN_TIME_CONSTANT_RATIO = 2.0
 
 @dataclasses.dataclass(frozen=True)
 class DynamicSensingModel:
-    """
-    z = cubic(x) + sum_j g_j (x_j - x), x_j first-order low-passes of x (module docstring).
+    """z = cubic(x) + sum_j g_j (x_j - x), x_j first-order low-passes of x (module docstring)."""
 
-    :param static: the cubic of tube Eq. (10) (the steady-state curve), and the normalisation.
-    :param time_constants: tau_j, s, each in :data:`TIME_CONSTANT_RANGE`, ascending.
-    :param gains: g_j, m per unit of normalised capacitance, one per time constant.
-    """
-
-    static: CubicSensingModel
-    time_constants: tuple[float, ...]
-    gains: tuple[float, ...]
+    static: CubicSensingModel  # the cubic of tube Eq. (10) (steady state) and its normalisation
+    time_constants: tuple[float, ...]  # tau_j, s, ascending, in TIME_CONSTANT_RANGE
+    gains: tuple[float, ...]  # g_j, m per unit of normalised capacitance
 
     def __post_init__(self) -> None:
         taus = tuple(float(t) for t in self.time_constants)
@@ -86,12 +80,7 @@ class DynamicSensingModel:
         return (np.asarray(capacitance, dtype=float) - s.capacitance_ref) / s.capacitance_scale
 
     def displacement_series(self, time: ArrayLike, capacitance: ArrayLike) -> NDArray[np.float64]:
-        """
-        z for a whole sequence of valid estimates (what the streaming tracker gives), m.
-
-        :param time: time of each estimate, s, increasing.
-        :param capacitance: C of each estimate, F, finite.
-        """
+        """z (m) of a sequence of valid estimates (times s, increasing; C in F), as the tracker."""
         x = self.normalised(capacitance)
         lows = lowpass_series(np.asarray(time, dtype=float), x, self.time_constants)
         z = np.asarray(self.static.displacement(capacitance), dtype=float)
@@ -122,13 +111,7 @@ class DynamicSensingModel:
 
 
 class SensingModelTracker:
-    """
-    The model's state over a stream of estimates: the low-passes of x.
-
-    For a :class:`CubicSensingModel` (no time constants) it is the cubic itself.
-
-    :param model: a :class:`DynamicSensingModel` or a :class:`CubicSensingModel`.
-    """
+    """The model's state over a stream of estimates, the low-passes of x (none for a cubic)."""
 
     def __init__(self, model: DynamicSensingModel | CubicSensingModel) -> None:
         if isinstance(model, CubicSensingModel):
@@ -140,12 +123,8 @@ class SensingModelTracker:
 
     def update(self, time: float, capacitance: float) -> float:
         """
-        Take one valid estimate; returns (and keeps in ``displacement``) z, m.
-
-        :param time: its time, s (later than the previous one; an earlier or equal time
-            holds the low-passes and only re-evaluates the static part).
-        :param capacitance: C, F, finite.
-        :raises SensingModelError: on a non-finite input.
+        One valid estimate at ``time`` (s; not later than the last: the low-passes hold) of
+        C (F): z, m, also kept in ``displacement``.
         """
         if not (math.isfinite(time) and math.isfinite(capacitance)):
             msg = f'sensing model input must be finite, got t {time} s, C {capacitance} F'
@@ -172,13 +151,8 @@ class SensingModelTracker:
 def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
                    time_constants: tuple[float, ...]) -> list[NDArray[np.float64]]:
     """
-    First-order low-passes of ``x`` sampled at ``time``.
-
-    Exact for an ``x`` that takes each new value right after the previous sample and holds
-    it to its own (a zero-order hold looking back: the estimate describes the window that
-    ends at its time).
-
-    Each starts at x[0]; the same recursion as :class:`SensingModelTracker`.
+    First-order low-passes of ``x`` sampled at ``time``, each from x[0], the recursion of
+    :class:`SensingModelTracker` (exact for a zero-order hold looking back).
     """
     if time.shape != x.shape:
         msg = f'time and x must have the same shape, got {time.shape} and {x.shape}'
@@ -204,17 +178,11 @@ def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
 
 @dataclasses.dataclass(frozen=True)
 class DynamicFit:
-    """
-    A fitted rate-aware model and how the time constants were chosen.
-
-    :param model: the model.
-    :param residual_rms: RMS fit residual on the fitted estimates, m.
-    :param scan: (time constants, residual RMS m) of every grid point tried, best first.
-    """
+    """A fitted rate-aware model and how the time constants were chosen."""
 
     model: DynamicSensingModel
-    residual_rms: float
-    scan: tuple[tuple[tuple[float, ...], float], ...]
+    residual_rms: float  # RMS fit residual on the fitted estimates, m
+    scan: tuple[tuple[tuple[float, ...], float], ...]  # (taus, residual m) tried, best first
 
 
 def _solve(x: NDArray[np.float64], lows: list[NDArray[np.float64]], z: NDArray[np.float64],
@@ -239,20 +207,10 @@ def fit_dynamic_model(
     polish: bool = True,
 ) -> DynamicFit:
     """
-    Fit the rate-aware model to a calibration run; time constants from the fit residual.
-
-    :param time: time of each valid capacitance estimate, s, strictly increasing.
-    :param capacitance: the self-sensed C of each estimate, F.
-    :param displacement: the reference (laser) displacement at each estimate, m (NaN where
-        there is none: kept for the low-passes, left out of the fit).
-    :param fit_mask: estimates that enter the fit (e.g. after the first period); the
-        low-passes run over all of them. None: all with a finite displacement.
-    :param n_time_constants: number of low-passed terms, >= 1.
-    :param degree: degree of the static polynomial (the paper's 3).
-    :param length: tube length strain refers to, m.
-    :param grid: time constants tried (every ascending combination), s.
-    :param polish: refine the best grid point by Nelder-Mead in log tau.
-    :raises SensingModelError: on too little or non-finite data or a bad setting.
+    Fit the rate-aware model to a calibration run: valid estimates' times (s, increasing),
+    capacitances (F) and laser displacements (m; NaN: none, left out of the fit, as those
+    outside ``fit_mask``); the time constants from the fit residual over every ascending
+    combination of ``grid`` (s), then a Nelder-Mead polish in log tau.
     """
     t = np.asarray(time, dtype=float).ravel()
     c = np.asarray(capacitance, dtype=float).ravel()

@@ -2,9 +2,7 @@
 The ``ekf_estimator``'s per-block policy, without ROS: pair, guard, estimate, answer.
 
 One method per event (:meth:`EkfBlockStep.on_voltage`, ``on_current``, ``on_truth``); each
-returns the ``strain`` answer its input completed (:class:`StrainAnswer`) or None. Counts go
-to ``count`` (``NodeStatus.count``: name, reason -> count so far), lines to ``log`` (the
-node's logger: ``info`` / ``warning`` / ``error`` with ``throttle_duration_sec``). The rules
+returns the ``strain`` answer its input completed (:class:`StrainAnswer`) or None. The rules
 (pairing, guards, gaps, the held answer, real time): docs/STACK.md, "The ekf_estimator's
 block handling".
 """
@@ -47,17 +45,10 @@ class StrainAnswer(NamedTuple):
 
 class EkfBlockStep:
     """
-    The estimate of each block pair, or the held one; refused blocks are not answered.
-
-    :param filt: the self-sensing EKF (``feedback: estimate``), or None.
-    :param sensor: the sensor-based estimator (``feedback: sensor``), or None.
-    :param config: the EKF's configuration (live: :meth:`reconfigure`).
-    :param initial: the estimate before the first block (the held answer until one is good).
-    :param guard: judges each block's end (stamp, last index).
-    :param max_block_samples: longest block accepted, samples.
-    :param gap_tolerance: relative charge difference that keeps the integral after a gap.
-    :param count: adds one to a named counter (and its reason), returns the count so far.
-    :param log: where lines go (``info``, ``warning``, ``error``).
+    The estimate of each block pair by ``filt`` (the EKF) or ``sensor`` (the sensor-based
+    one), or the held one (``initial`` before the first); refused blocks are not answered.
+    ``count(name, reason)`` adds one to a counter and returns its count so far; ``log`` has
+    ``info``, ``warning``, ``error`` (text, ``throttle_duration_sec``).
     """
 
     def __init__(self, filt, sensor: SensorBasedEstimator | None, config: EkfConfig,

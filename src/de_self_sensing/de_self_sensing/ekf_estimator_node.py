@@ -1,16 +1,10 @@
 """
 The ``ekf_estimator`` node: the EKF self-sensing state and load estimator on topics.
 
-Stack paper, Section 3 and 5.2; a shell around the per-block policy of
-:class:`~de_self_sensing.ekf_block_step.EkfBlockStep`: ``voltage`` and ``current`` blocks
-(``feedback: sensor``: ``current`` and ``truth``) in, one ``strain`` (``StrainEstimate``)
-per block out, stamped with the block's last sample and carrying its last stream index.
-``feedback``: ``estimate`` (the EKF of stack Eq. 10-18 on the measured voltage and current)
-or ``sensor`` (the paper's sensor-based comparison, the strain from the laser);
-``estimator_variant``: ``paper`` or ``charge_state`` (:mod:`de_self_sensing.charge_state_ekf`).
-The material parameters default to Table 1; a value out of range stops the node at start
-naming it. Bad input never stops the node and never puts NaN into the estimate: the rules in
-docs/STACK.md, "The ekf_estimator's block handling".
+Stack paper, Section 3 and 5.2: ``voltage`` and ``current`` blocks (``feedback: sensor``:
+``current`` and ``truth``) in, one ``strain`` per block out, by the per-block policy of
+:class:`~de_self_sensing.ekf_block_step.EkfBlockStep`; the material parameters default to
+Table 1. The rules: docs/STACK.md, "The ekf_estimator's block handling".
 """
 
 from __future__ import annotations
@@ -147,11 +141,7 @@ class EkfEstimatorNode(Node):
                                     for name, (field, *_) in CHARGE_STATE.items()})
 
     def _material(self) -> StackParameters:
-        """
-        The estimator's StackParameters from the ``MATERIAL`` parameters (read once).
-
-        :raises ValueError: a value out of its physical range; the message names the parameter.
-        """
+        """The material model from the ``MATERIAL`` parameters; a bad value raises naming it."""
         values = {name: self.get_parameter(name).value for name in MATERIAL}
         try:
             return StackParameters(**values)

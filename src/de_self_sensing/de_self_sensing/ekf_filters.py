@@ -57,10 +57,7 @@ class _EkfBase:
                         np.diag(np.array(cfg.initial_covariance, dtype=float)))
 
     def reset_state(self, strain: float | None = None) -> None:
-        """
-        Restart state and covariance (at ``strain``, 1, or the initial state), keeping the
-        integrated charge (stack Eq. 10): the recovery from a diverged filter.
-        """
+        """Restart state and covariance (at ``strain`` or the initial state), charge kept."""
         cfg = self.config
         x = np.array(cfg.initial_state, dtype=float)
         if strain is not None:
@@ -70,11 +67,9 @@ class _EkfBase:
     def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
                          tolerance: float) -> GapResume:
         """
-        Resume the charge after ``missing`` (>= 0; 0: a check only) samples never arrived,
-        before :meth:`step_block` of the first block after them (voltage V, current A): the
-        integral (stack Eq. 10, their leakage applied) is kept while it agrees within
-        ``tolerance`` (relative) with ``q_p = C_p v_p`` at rest under the estimated load
-        (stack Eq. 12, 19), else charge and strain are re-anchored there (docs/STACK.md).
+        Before the first block after ``missing`` lost samples (0: a check only): keep the
+        charge integral (stack Eq. 10) within ``tolerance`` of ``q_p = C_p v_p`` at rest
+        under the estimated load (stack Eq. 12, 19), else re-anchor there (docs/STACK.md).
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
@@ -332,9 +327,7 @@ def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = N
              ) -> UnrolledEkf | FilterpyEkf:
     """
     The EKF on ``config`` (default: the paper's) and ``params`` (Table 1): ``'compiled'``,
-    ``'unrolled'``, ``'filterpy'`` or ``'auto'`` (compiled where numba is available).
-
-    :raises EkfError: on an unknown implementation, or 'compiled' without numba.
+    ``'unrolled'``, ``'filterpy'`` or ``'auto'``; :raises EkfError: unknown, or no numba.
     """
     if implementation == 'auto':
         implementation = 'compiled' if compiled_available() else 'unrolled'

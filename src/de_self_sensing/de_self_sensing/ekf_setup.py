@@ -2,8 +2,8 @@
 What the ``ekf_estimator`` builds at start, without ROS: its filter, initial state and cost.
 
 The filter of an ``estimator_variant`` and ``implementation``, the rest state at the initial
-voltage (stack Eq. 7, 12, 19) with a check of its on-disk cache, the estimate held before
-the first block, and the filter's measured cost per block against the sample rate.
+voltage (stack Eq. 7, 12, 19) with its cache file checked, the held estimate before the
+first block, and the filter's measured cost per block.
 """
 
 from __future__ import annotations
@@ -104,10 +104,8 @@ def implementation_name(filt) -> str:
 
 def rest_state(voltage: float, params: StackParameters, log) -> tuple[float, float]:
     """
-    :func:`de_self_sensing.stack_material.rest_state`, its cache file checked: one that gives
-    no finite strain and charge is said (its path and content), removed and solved again.
-
-    :raises ValueError: the file cannot be removed, or the solve is not finite either.
+    :func:`~de_self_sensing.stack_material.rest_state` with its cache file checked: one that
+    gives no finite strain and charge is named, removed and solved again (:raises ValueError:).
     """
     eps0, q0 = mat.rest_state(voltage, params)
     if math.isfinite(eps0) and math.isfinite(q0):
@@ -150,11 +148,9 @@ def initial_estimate(eps0: float, q0: float, params: StackParameters,
 def measure_cost(config: EkfConfig, params: StackParameters,
                  charge_config: ChargeStateConfig | None,
                  implementation: str) -> tuple[float, float]:
-    """
-    The filter's wall time per block, ``a + b n`` for n samples: (a, b) in s, measured on a
-    scratch filter of this configuration, charged (every sample corrected: the dearer path),
-    over blocks of 1 and 256 samples, the best of a few runs each.
-    """
+    """(a, b), s: the filter's wall time per block ``a + b n`` of n samples, measured charged."""
+    # on a scratch filter, every sample corrected (the dearer path), blocks of 1 and 256
+    # samples, the best of a few runs each
     cfg = dataclasses.replace(config, initial_charge=1.0e-5)
     scratch = make_filter(cfg, params, charge_config, implementation)
     volts = 1.0e-5 / float(mat.capacitance(cfg.initial_state[0], params))
@@ -191,11 +187,9 @@ def say_cost(cost: tuple[float, float], sample_rate: float, log) -> None:
 def build_step(p: dict, params: StackParameters, charge_config: ChargeStateConfig | None, *,
                count, log) -> EkfBlockStep:
     """
-    The node's :class:`EkfBlockStep` from its parameter values ``p`` (by parameter name), the
-    material model and the charge-state settings (None: the paper's filter); its ``cost`` is
-    the filter's measured cost per block (:func:`measure_cost`; None for feedback sensor).
-
-    :raises EkfError: a configuration the filter refuses; the message names the parameter.
+    The node's :class:`EkfBlockStep` from its parameter values ``p`` (by name), the material
+    model and the charge-state settings (None: the paper's filter), its ``cost`` measured
+    (:func:`measure_cost`; None: feedback sensor); :raises EkfError: naming the parameter.
     """
     eps0, q0 = rest_state(p['initial_voltage'], params, log)
     try:

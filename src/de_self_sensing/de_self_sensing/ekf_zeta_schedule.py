@@ -32,17 +32,9 @@ def output_misfit(voltage: NDArray[np.float64], current: NDArray[np.float64],
                   charge: NDArray[np.float64], strain: float, params: StackParameters,
                   measurement_noise: float) -> float:
     """
-    How far a block's output lies from the estimate, in units of its noise.
-
-    ``|mean(y_m - g)| / sqrt(R / n)`` with ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12) and
-    ``g = q / C_p(eps)`` (stack Eq. 13) at the estimate's strain, held over the block.
-
-    :param voltage: measured terminal voltage, V, shape (n,).
-    :param current: measured current, A, same samples.
-    :param charge: the charge each sample's output is read at, C, same samples.
-    :param strain: the estimated strain before the block, 1.
-    :param params: stack parameters.
-    :param measurement_noise: R, V^2.
+    How far a block's output lies from the estimate, in units of its noise: ``|mean(y_m -
+    g)| / sqrt(R / n)``, ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12; V, A) and ``g = q /
+    C_p(eps)`` (stack Eq. 13) at the charge ``q`` (C) of each sample and the strain before it.
     """
     predicted = charge / mat.capacitance(strain, params)
     residual = float(np.mean(voltage - params.r_s * current - predicted))
@@ -51,18 +43,11 @@ def output_misfit(voltage: NDArray[np.float64], current: NDArray[np.float64],
 
 @dataclasses.dataclass(frozen=True)
 class ZetaSchedule:
-    """
-    When the filter runs at which zeta above the switch charge.
+    """When the filter runs at which zeta above the switch charge."""
 
-    :param zeta_steady: zeta while the load is held, > 0, <= the filter's zeta_high.
-    :param threshold: block-mean output misfit that marks a load change, in units of its
-        noise sqrt(R / n), > 0.
-    :param hold: time zeta_high is kept after the last marked block, s, >= 0.
-    """
-
-    zeta_steady: float = 1.0e-3
-    threshold: float = 5.0
-    hold: float = 20.0e-3
+    zeta_steady: float = 1.0e-3  # zeta while the load holds, > 0, <= the filter's zeta_high
+    threshold: float = 5.0  # block-mean output misfit of a load change, in sqrt(R / n), > 0
+    hold: float = 20.0e-3  # s zeta_high is kept after the last marked block, >= 0
 
     def __post_init__(self) -> None:
         for name, ok in (('zeta_steady', self.zeta_steady > 0.0),
@@ -74,15 +59,7 @@ class ZetaSchedule:
 
 
 class ScheduledZetaEkf:
-    """
-    The paper's EKF with zeta_high switched per block by the output misfit (module docstring).
-
-    :param config: the paper's filter settings; its ``zeta_high`` is the zeta after a load
-        change.
-    :param schedule: the steady zeta, the threshold and the hold time.
-    :param params: the estimator's stack parameters (Table 1).
-    :param implementation: the filter's implementation (:func:`make_ekf`).
-    """
+    """The paper's EKF, zeta_high (``config``'s) switched per block by the output misfit."""
 
     def __init__(self, config: EkfConfig | None = None, schedule: ZetaSchedule | None = None,
                  params: StackParameters | None = None, *,
@@ -106,13 +83,7 @@ class ScheduledZetaEkf:
         self.misfit = 0.0  # the last block's mean output misfit, in units of its noise
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
-        """
-        Choose zeta_high for the block, then run the paper's filter on it.
-
-        :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-        :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-        :returns: the filter's estimate at the block's last sample.
-        """
+        """Choose zeta_high for the block of v_DE,m (V), i_DE,m (A), then run the filter on it."""
         v, i = check_block(voltage, current)
         prm, cfg = self.params, self.config
         q = self._charge.integrate(i)  # stack Eq. (10)

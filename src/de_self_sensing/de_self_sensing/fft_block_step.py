@@ -1,12 +1,10 @@
 """
 The ``fft_estimator``'s per-block policy, without ROS: pair, guard, estimate, hold, answer.
 
-:meth:`FftBlockStep.on_voltage` and ``on_current`` each return what the block completed
-(:class:`FftAnswer`: the ``capacitance`` estimates of its windows, tube Eq. 2-5 and 11, and
-the block's ``strain`` through the sensing model, tube Eq. 10) or None. Counts go to
-``count`` (``NodeStatus.count``), lines to ``log`` (the node's logger). The rules (windows,
-the held estimate and ``max_hold``, stamps and indices): docs/TUBE.md, "The fft_estimator's
-block handling".
+:meth:`FftBlockStep.on_voltage` and ``on_current`` return what a block completed
+(:class:`FftAnswer`: its windows' ``capacitance`` estimates, tube Eq. 2-5 and 11, and its
+``strain`` through the sensing model, tube Eq. 10) or None. The rules: docs/TUBE.md, "The
+fft_estimator's block handling".
 """
 
 from __future__ import annotations
@@ -66,19 +64,10 @@ class FftAnswer(NamedTuple):
 
 class FftBlockStep:
     """
-    Impedance estimates of each block pair, and one strain per block from the newest.
-
-    :param estimator: the windowed or the sliding estimator.
-    :param bootstrap: a windowed estimator whose start-up windows the sliding one borrows
-        until its first valid estimate, or None.
-    :param tracker: the sensing model z = f(C, ...) with its low-passes, or None: no strain.
-    :param length: the length strain refers to, m.
-    :param guard: judges each block's end (stamp, last index).
-    :param sample_rate: Hz; a block at another rate is dropped.
-    :param max_hold: longest time a valid estimate answers blocks without one, s.
-    :param max_block_samples: longest block accepted, samples.
-    :param count: adds one to a named counter (and its reason), returns the count so far.
-    :param log: where lines go (``warning``, ``error``).
+    Impedance estimates of each block pair (``estimator``; the sliding one borrows
+    ``bootstrap``'s start-up windows), one strain per block from the newest through
+    ``tracker`` (None: no strain), held at most ``max_hold`` s; ``count``, ``log``: as
+    :class:`~de_self_sensing.ekf_block_step.EkfBlockStep`'s.
     """
 
     def __init__(self, estimator: FftImpedanceEstimator | SlidingDftEstimator,

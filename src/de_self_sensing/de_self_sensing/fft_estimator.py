@@ -38,52 +38,20 @@ from de_self_sensing.impedance import TREND_ORDER
 
 @dataclasses.dataclass(frozen=True)
 class FftEstimatorConfig:
-    """
-    Windowing and probe settings of :class:`FftImpedanceEstimator`.
+    """Windowing and probe settings of :class:`FftImpedanceEstimator` (the paper's, Sec. III-B)."""
 
-    :param sample_rate: F_s, Hz; paper 1024 Hz (Sec. III-B).
-    :param window: N, samples per window; paper 64 (tube Eq. 11).
-    :param hop: samples between window starts; paper 50 % overlap -> 32.
-    :param probe_frequency: F_n, Hz; paper 32 Hz (tube Eq. 11, n - 1 = 2).
-    :param detrend: polynomial trend removed with the probe: 'none', 'constant', 'linear'
-        (default: the ramp of a slow actuation sine), 'quadratic'.
-    :param method: 'fit' (joint least squares of probe and trend, default) or 'dft' (detrend,
-        then the tapered single-bin DFT; 'dft' with detrend 'none' is the paper's FFT bin).
-    :param taper: 'rectangular' (default, the paper) or 'hann'; the weights of the fit or DFT.
-    :param min_probe_voltage: probe voltage amplitude below which there is no estimate, V;
-        10 V is 10 % of the paper's 100 V probe and ~500 x the phasor noise of 0.1 V RMS
-        sample noise.
-    :param min_probe_current: probe current amplitude below which there is no estimate, A;
-        10 nA, against 12.4 uA expected and ~1 nA phasor noise from 5 nA RMS sample noise.
-    :param max_residual_ratio: largest RMS residual after the fit, relative to the probe's
-        RMS amplitude, on V or I, before a window is rejected as containing a transient;
-        0.05 (noise gives ~1e-3); ``math.inf`` disables the check.
-    :param startup: True: before the first full window after a start or restart, also
-        estimate at each hop end from the samples so far when they span at least one probe
-        period (at the paper's settings: one 32-sample window ending at index 31, then the
-        normal 64-sample windows), so a controller has an estimate from the first block on
-        (the node's default). False (default here): full windows only, as in the paper.
-    :param block_steps: True: the actuation voltage is a command held per block (the
-        lockstep bench and a block-wise driver both change it only at a block's first
-        sample), so each window's fit also has a unit step at every block start inside the
-        window. A 0.05 Hz, 0-2 kV sine commanded per 32-sample block steps by up to 9.8 V;
-        a linear trend cannot absorb a step in the middle of the window and the estimate of
-        C is then biased by up to ~3 % in proportion to dV/dt (measured on the bench).
-        False (default here): no steps, the paper's continuous actuation signal.
-    """
-
-    sample_rate: float = 1024.0
-    window: int = 64
-    hop: int = 32
-    probe_frequency: float = 32.0
-    detrend: DetrendOrder = 'linear'
-    method: Literal['fit', 'dft'] = 'fit'
-    taper: Literal['rectangular', 'hann'] = 'rectangular'
-    min_probe_voltage: float = 10.0
-    min_probe_current: float = 1.0e-8
-    max_residual_ratio: float = 0.05
-    startup: bool = False
-    block_steps: bool = False
+    sample_rate: float = 1024.0  # F_s, Hz
+    window: int = 64  # N, samples per window (tube Eq. 11)
+    hop: int = 32  # samples between window starts (50 % overlap)
+    probe_frequency: float = 32.0  # F_n, Hz (tube Eq. 11, n - 1 = 2)
+    detrend: DetrendOrder = 'linear'  # the polynomial trend removed with the probe
+    method: Literal['fit', 'dft'] = 'fit'  # joint least squares, or detrend + DFT bin
+    taper: Literal['rectangular', 'hann'] = 'rectangular'  # the fit's or DFT's weights
+    min_probe_voltage: float = 10.0  # V: a smaller probe amplitude gives no estimate
+    min_probe_current: float = 1.0e-8  # A: a smaller probe amplitude gives no estimate
+    max_residual_ratio: float = 0.05  # RMS residual / probe RMS above which: a transient
+    startup: bool = False  # also estimate from one probe period before the first full window
+    block_steps: bool = False  # fit a step at each block start (a command held per block)
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -128,11 +96,7 @@ class _WindowOperators:
 
 @functools.lru_cache(maxsize=64)
 def _window_operators(config: FftEstimatorConfig, steps: tuple[int, ...] = ()) -> _WindowOperators:
-    """
-    Build (once per configuration) the phasor functional and the residual projector.
-
-    :param steps: positions in the window (1 .. N-1) of unit steps fitted with the trend.
-    """
+    """The phasor functional and residual projector, with unit steps at ``steps`` (1 .. N-1)."""
     n = config.window
     m = np.arange(n, dtype=float)
     w_d = config.omega / config.sample_rate  # rad/sample
@@ -199,14 +163,8 @@ def estimate_window(
     last_index: int | None = None,
 ) -> ImpedanceEstimate | NoEstimate:
     """
-    Estimate C and R from one window of terminal voltage and current (offline use).
-
-    :param voltage: terminal voltage samples, V, length ``config.window``.
-    :param current: terminal current samples, A, same length.
-    :param config: settings; the paper's defaults when None.
-    :param last_index: stream index of the last sample; ``len - 1`` when None.
-    :returns: the estimate, or a :class:`NoEstimate` with the reason.
-    :raises EstimatorInputError: on a length other than ``config.window``.
+    C and R from one window of terminal voltage (V) and current (A), ``config.window`` long,
+    its last sample at ``last_index`` (offline use); :raises EstimatorInputError: other lengths.
     """
     config = FftEstimatorConfig() if config is None else config
     v = np.asarray(voltage, dtype=float)
@@ -222,16 +180,10 @@ def estimate_window(
 
 class FftImpedanceEstimator:
     """
-    Streaming windowed estimator: one result per completed hop.
-
-    Feed paired voltage/current blocks of any length with their ``first_index``; windows
-    end at ``start + window - 1 + k hop`` counted from the first sample after construction,
-    :meth:`reset` or a stream gap.
-
-    The samples go into one preallocated buffer (row 0 voltage, row 1 current), and a block
-    that completes one window (the lockstep's block = hop) is estimated in preallocated work
-    arrays: no array is allocated per block.
+    Streaming windowed estimator: one result per completed hop, windows ending at ``start +
+    window - 1 + k hop`` from the first sample after construction, :meth:`reset` or a gap.
     """
+    # one preallocated sample buffer and work arrays: no array allocated per block
 
     def __init__(self, config: FftEstimatorConfig | None = None) -> None:
         self.config = FftEstimatorConfig() if config is None else config
@@ -270,15 +222,9 @@ class FftImpedanceEstimator:
         self, voltage: ArrayLike, current: ArrayLike, first_index: int
     ) -> list[ImpedanceEstimate | NoEstimate]:
         """
-        Add one block of paired samples; return the results of the windows it completes.
-
-        :param voltage: terminal voltage samples, V, shape (n,), n >= 1.
-        :param current: terminal current samples, A, same shape.
-        :param first_index: stream index of the block's first sample.
-        :returns: results in stream order (possibly empty); a stream gap or jump back adds
-            a :class:`NoEstimate` and restarts the windowing at ``first_index``.
-        :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
-            beyond ``MAX_STREAM_INDEX``.
+        One block of voltage (V) and current (A) from stream index ``first_index``: the
+        results of the windows it completes, in stream order; a gap adds a
+        :class:`NoEstimate` and restarts the windowing (:raises EstimatorInputError: bad block).
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         out: list[ImpedanceEstimate | NoEstimate] = []
@@ -373,17 +319,11 @@ class FftImpedanceEstimator:
         return ops
 
     def _estimate_one(self, window: NDArray[np.float64]) -> ImpedanceEstimate | NoEstimate:
-        """
-        The window (2, N) of V and I ending at ``_next_end``, in the work arrays.
-
-        The phasors as :func:`_estimate_windows` computes them (the same complex product, so
-        the same bits) and :func:`judge_window` in floats. The residual's sum of squares is
-        a dot product here, not the einsum there: the two summation orders of n squares
-        differ by at most ~2 n 2^-53 of the sum (1.4e-14 at n = 64, far from underflow), so
-        a window whose residual ratio lies more than ``_RESIDUAL_MARGIN`` below the limit
-        passes with either. Any other window (a transient, a missing probe, non-finite
-        samples) goes through :func:`_estimate_windows` for the exact verdict and its reason.
-        """
+        """The window (2, N) of V and I ending at ``_next_end``, as _estimate_windows does it."""
+        # The same complex product as there; the residual's sum of squares is a dot product,
+        # not the einsum: the two orders differ by <= ~2 n 2^-53 of the sum, so a window more
+        # than _RESIDUAL_MARGIN below the limit passes with either; any other window goes
+        # through _estimate_windows for the exact verdict and its reason.
         cfg = self.config
         end = self._next_end
         ops = self._step_operators(self._steps_in(end)) if cfg.block_steps else self._ops

@@ -1,14 +1,10 @@
 """
 The ``fft_estimator`` node: probe impedance -> ``capacitance``, sensing model -> ``strain``.
 
-Tube paper, Sec. III-B/C. A shell around :class:`de_self_sensing.fft_block_step.FftBlockStep`:
-``voltage`` and ``current`` blocks in; out every valid estimate on ``capacitance`` (C and the
-series R of tube Eq. 2-5, stamped with its window's last sample), and, with a sensing model
-(``cubic``: tube Eq. 10; ``dynamic``: plus low-passed terms of C), one ``strain`` per block
-from the newest valid estimate (at most ``max_hold`` old; strain rate, load, charge and energy
-NaN). ``estimator``: ``windowed`` (the paper's 64-sample windows every 32 samples,
-:mod:`de_self_sensing.fft_estimator`) or ``sliding`` (:mod:`de_self_sensing.sliding_dft`).
-Never a NaN displacement; the rules: docs/TUBE.md, "The fft_estimator's block handling".
+Tube paper, Sec. III-B/C: ``voltage`` and ``current`` blocks in; every valid estimate (C and
+R, tube Eq. 2-5) on ``capacitance``, and with a sensing model (tube Eq. 10) one ``strain``
+per block, by the per-block policy of :class:`~de_self_sensing.fft_block_step.FftBlockStep`.
+The rules: docs/TUBE.md, "The fft_estimator's block handling".
 """
 
 from __future__ import annotations

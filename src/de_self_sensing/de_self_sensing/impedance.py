@@ -39,34 +39,20 @@ class EstimatorInputError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class ImpedanceEstimate:
-    """
-    One impedance estimate at the probing frequency.
+    """One impedance estimate at the probing frequency (tube Eq. 3-4)."""
 
-    :param last_index: stream index of the last sample used.
-    :param capacitance: C, F (> 0).
-    :param resistance: series resistance R = Re Z, ohm (may come out slightly negative from
-        noise when R is small against the reactance; reported as estimated).
-    :param voltage_amplitude: probe voltage amplitude |V|, V (peak).
-    :param current_amplitude: probe current amplitude |I|, A (peak).
-    """
-
-    last_index: int
-    capacitance: float
-    resistance: float
-    voltage_amplitude: float
-    current_amplitude: float
+    last_index: int  # stream index of the last sample used
+    capacitance: float  # C, F (> 0)
+    resistance: float  # series R = Re Z, ohm (noise may make a small one negative)
+    voltage_amplitude: float  # probe |V|, V (peak)
+    current_amplitude: float  # probe |I|, A (peak)
 
 
 @dataclasses.dataclass(frozen=True)
 class NoEstimate:
-    """
-    A window (or sample) that gave no estimate, and why.
+    """A window (or sample) that gave no estimate, and why (for the node's log)."""
 
-    :param last_index: stream index of the last sample of the window.
-    :param reason: human-readable reason, for the node's (throttled) log.
-    """
-
-    last_index: int
+    last_index: int  # stream index of the window's last sample
     reason: str
 
 
@@ -78,13 +64,7 @@ def check_integer(name: str, field: str, value: object) -> None:
 
 
 def check_probe_settings(name: str, cfg: object) -> None:
-    """
-    Validate the settings the windowed and the sliding estimators share.
-
-    :param name: the config class name, for messages.
-    :param cfg: a config with sample_rate, window, probe_frequency, detrend,
-        min_probe_voltage, min_probe_current and max_residual_ratio.
-    """
+    """Validate the probe settings both estimators share (``name``: the config's, for messages)."""
     if not (math.isfinite(cfg.sample_rate) and cfg.sample_rate > 0.0):
         msg = f'{name}.sample_rate must be finite and > 0 Hz, got {cfg.sample_rate}'
         raise EstimatorConfigError(msg)
@@ -119,15 +99,8 @@ def check_probe_settings(name: str, cfg: object) -> None:
 def impedance(p_v: NDArray[np.complex128], p_i: NDArray[np.complex128],
               omega: float) -> tuple[NDArray[np.complex128], NDArray[np.float64]]:
     """
-    Impedance and capacitance of the series RC from probe phasors (tube Eq. 3-4).
-
-    ``Z = V / I`` (tube Eq. 3), ``C = -1 / (omega Im Z)`` (tube Eq. 4); R = Re Z. Division by a
-    zero current phasor gives inf/nan here, which :func:`judge` turns into a reason.
-
-    :param p_v: voltage phasors, V.
-    :param p_i: current phasors, A.
-    :param omega: probe angular frequency, rad/s.
-    :returns: (Z, ohm; C, F).
+    (Z, ohm; C, F) of the series RC from the phasors ``p_v`` (V), ``p_i`` (A) at ``omega``
+    (rad/s): ``Z = V / I`` (tube Eq. 3), ``C = -1 / (omega Im Z)`` (tube Eq. 4); R = Re Z.
     """
     with np.errstate(divide='ignore', invalid='ignore'):
         z = p_v / p_i  # tube Eq. (3)
@@ -145,15 +118,9 @@ def judge(
     finite: NDArray[np.bool_],
 ) -> list[ImpedanceEstimate | NoEstimate]:
     """
-    Turn probe phasors into estimates, or into the reason there is none, window by window.
-
-    :param config: the estimator's settings (omega, min_probe_voltage, min_probe_current,
-        max_residual_ratio).
-    :param last_index: stream index of each window's last sample.
-    :param p_v: voltage phasors, V; ``p_i``: current phasors, A.
-    :param res_v: residual RMS of the voltage after the fit, V; ``res_i``: of the current, A
-        (0 when not checked).
-    :param finite: whether each window's samples were all finite.
+    Each window's estimate from its phasors (V, A), or the reason there is none: non-finite
+    samples, a probe amplitude below its minimum, a residual RMS (V, A; 0: unchecked) above
+    ``max_residual_ratio``, an impedance that is not capacitive.
     """
     out: list[ImpedanceEstimate | NoEstimate] = []
     amp_v = np.abs(p_v)
@@ -193,21 +160,10 @@ def judge_window(config: Any, last_index: int, p_v: complex, p_i: complex, amp_v
                  amp_i: float, res_v: float, res_i: float,
                  margin: float = 0.0) -> ImpedanceEstimate | None:
     """
-    The estimate of one window with finite samples, as :func:`judge` gives it, in floats.
-
-    The same operations in the same order as :func:`impedance` and :func:`judge` on arrays:
-    numpy's complex division ``Z = V / I`` (tube Eq. 3, the scaled form of Smith's method
-    numpy's division loop uses), ``C = -1 / (omega Im Z)`` (tube Eq. 4), so the estimate is
-    the same to the last bit; without the per-call array and error-state set-up.
-
-    :param last_index: stream index of the window's last sample.
-    :param p_v: voltage phasor, V; ``p_i``: current phasor, A.
-    :param amp_v: ``numpy.abs`` of ``p_v``, V; ``amp_i``: of ``p_i``, A.
-    :param res_v: residual RMS of the voltage after the fit, V; ``res_i``: of the current, A.
-    :param margin: relative margin below ``max_residual_ratio`` a residual ratio must keep
-        (for residuals known to a relative error below it), 1.
-    :returns: the estimate, or None when :func:`judge` gives a :class:`NoEstimate` (or on a
-        zero amplitude, or a residual ratio within ``margin`` of the limit): ask it.
+    One finite window's estimate as :func:`judge` gives it, bit for bit, in floats (the same
+    operations in the same order: numpy's scaled Smith division for tube Eq. 3, then tube
+    Eq. 4); None where judge would give a :class:`NoEstimate`, or a residual ratio lies
+    within ``margin`` (relative) of the limit: ask judge then.
     """
     if not (amp_v >= config.min_probe_voltage and amp_i >= config.min_probe_current):
         return None
@@ -238,12 +194,7 @@ def judge_window(config: Any, last_index: int, p_v: complex, p_i: complex, amp_v
 
 def paired_block(voltage: ArrayLike, current: ArrayLike,
                  first_index: int) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
-    """
-    Check one block of paired voltage and current samples and return them as arrays.
-
-    :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
-        beyond ``MAX_STREAM_INDEX``.
-    """
+    """One block of paired samples as arrays; :raises EstimatorInputError: a bad block or index."""
     v = np.asarray(voltage, dtype=float)
     i = np.asarray(current, dtype=float)
     if v.ndim != 1 or i.ndim != 1:

@@ -29,12 +29,8 @@ class SensingModelError(ValueError):
 
 def horner(coefficients: tuple[float, ...], x: float) -> float:
     """
-    sum_k a_k x^k for one float x (tube Eq. 10), operation for operation as
-    ``numpy.polynomial.Polynomial(coefficients)(x)`` evaluates it (the default domain's map
-    0 + 1 x, then Horner's rule from ``a_d + 0 x``), so both give the same bits; without the
-    per-call array set-up that costs the polynomial object ~20 x more.
-
-    :param coefficients: a_0 .. a_d, ascending powers of x.
+    sum_k a_k x^k (tube Eq. 10; ``coefficients`` ascending) for one float x, operation for
+    operation as ``numpy.polynomial.Polynomial(coefficients)(x)``: the same bits.
     """
     x = 0.0 + 1.0 * x
     z = coefficients[-1] + x * 0
@@ -45,20 +41,12 @@ def horner(coefficients: tuple[float, ...], x: float) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class CubicSensingModel:
-    """
-    Displacement from capacitance, z = sum_k a_k x^k, x = (C - C_ref) / C_scale (tube Eq. 10).
+    """z = sum_k a_k x^k, x = (C - C_ref) / C_scale: displacement from C (tube Eq. 10)."""
 
-    :param coefficients: a_0 .. a_d, m, ascending powers of x (d = 3 in the paper).
-    :param capacitance_ref: C_ref, F, > 0 (mid-point of the calibration range).
-    :param capacitance_scale: C_scale, F, > 0 (half-width of the calibration range: the
-        calibrated range is C_ref +- C_scale).
-    :param length: tube length strain refers to, m; 0.110 m (Sec. III-A).
-    """
-
-    coefficients: tuple[float, ...]
-    capacitance_ref: float
-    capacitance_scale: float
-    length: float = 0.110
+    coefficients: tuple[float, ...]  # a_0 .. a_d, m, ascending powers of x (the paper: d = 3)
+    capacitance_ref: float  # C_ref, F, > 0: mid-point of the calibrated range
+    capacitance_scale: float  # C_scale, F, > 0: the calibrated range is C_ref +- C_scale
+    length: float = 0.110  # tube length strain refers to, m (Sec. III-A)
 
     def __post_init__(self) -> None:
         coefficients = tuple(float(a) for a in self.coefficients)
@@ -83,14 +71,8 @@ class CubicSensingModel:
         length: float = 0.110,
     ) -> CubicSensingModel:
         """
-        Least-squares fit of z = f(C) to calibration pairs (Sec. III-C, Fig. 6).
-
-        :param capacitance: self-sensed capacitances, F.
-        :param displacement: reference (laser) displacements, m, same length.
-        :param degree: polynomial degree; the paper's 3.
-        :param length: tube length for strain, m.
-        :returns: the fitted model, calibrated range = the span of ``capacitance``.
-        :raises SensingModelError: on too few, non-finite or constant data.
+        Least-squares fit of z = f(C) to self-sensed capacitances (F) and laser displacements
+        (m) (Sec. III-C, Fig. 6); the calibrated range is the span of ``capacitance``.
         """
         c = np.asarray(capacitance, dtype=float).ravel()
         z = np.asarray(displacement, dtype=float).ravel()
@@ -130,11 +112,7 @@ class CubicSensingModel:
             / self.capacitance_scale
 
     def displacement(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
-        """
-        Displacement for a capacitance (tube Eq. 10), m.
-
-        :param capacitance: C, F, scalar or array (extrapolates outside the calibration).
-        """
+        """Displacement for a capacitance C (F, extrapolated outside the calibration), m."""
         if isinstance(capacitance, float):  # one estimate (the node's, per block): floats
             return float(horner(self.coefficients,
                                 (capacitance - self.capacitance_ref) / self.capacitance_scale))
@@ -154,13 +132,8 @@ class CubicSensingModel:
         self, displacement: ArrayLike, *, clip: bool = False
     ) -> NDArray[np.float64] | float:
         """
-        Inverse model: the capacitance that gives ``displacement`` (for feed-forward), F.
-
-        :param displacement: z, m, scalar or array.
-        :param clip: clip displacements outside the calibrated range to its ends instead of
-            raising.
-        :raises SensingModelError: if the model is not monotonic on the calibrated range, or
-            a displacement is outside its image and ``clip`` is False.
+        The inverse: the capacitance (F) that gives ``displacement`` (m), on the calibrated
+        range, where the model must be monotonic; outside it raises, or with ``clip`` clips.
         """
         z = np.asarray(displacement, dtype=float)
         grid = np.linspace(-1.0, 1.0, 2049)
@@ -198,11 +171,7 @@ class CubicSensingModel:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CubicSensingModel:
-        """
-        Rebuild a model from :meth:`to_dict` output.
-
-        :raises SensingModelError: on missing or unknown keys.
-        """
+        """A model from :meth:`to_dict`'s output (:raises SensingModelError: other keys)."""
         keys = set(data)
         if keys != set(_DICT_KEYS):
             msg = (f'sensing model parameters need exactly {_DICT_KEYS}; missing '

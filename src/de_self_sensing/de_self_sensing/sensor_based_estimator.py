@@ -1,10 +1,9 @@
 """
 The paper's sensor-based comparison estimator of the DE stack transducer (no ROS here).
 
-Hoffstadt & Maas (2019), Section 5.2 (``papers/001_ecc4d4a109eb0710.txt``): the strain is
-measured by the laser, the charge integrated from the current as in the EKF (stack Eq. 10),
-the load from the static force balance (stack Eq. 19). Its estimate has the EKF's form
-(:class:`de_self_sensing.ekf_filters.EkfEstimate`), so a node publishes either alike.
+Stack paper, Section 5.2: the strain from the laser, the charge and the load as in
+:class:`SensorBasedEstimator`; its estimate has the EKF's form
+(:class:`de_self_sensing.ekf_config.EkfEstimate`), so a node publishes either alike.
 """
 
 from __future__ import annotations
@@ -23,19 +22,9 @@ from de_self_sensing.stack_material import StackParameters
 
 class SensorBasedEstimator:
     """
-    The paper's sensor-based comparison: the strain comes from the laser sensor.
-
-    The charge is integrated from the current exactly as in the EKF (stack Eq. 10); energy and
-    capacitance use the measured strain, ``U = q^2 / (2 C_p(eps_laser))`` (stack Eq. 7, 11). The
-    load comes from the static force balance stack Eq. (19), ``sigma_load = 2 U / V -
-    sigma_elast(eps)``, which ignores inertia, viscosity and the Maxwell element (correct
-    in steady state only), or is NaN with ``static_load=False``. Strain rate and Maxwell
-    strain are NaN; the covariance is empty.
-
-    :param params: stack parameters.
-    :param sample_rate: sample rate of the current, Hz, > 0.
-    :param initial_charge: charge at the first sample, C.
-    :param static_load: estimate the load from stack Eq. (19) (True) or report NaN.
+    The strain from the laser, the charge as in the EKF (stack Eq. 10), ``U = q^2 / (2
+    C_p(eps))`` (stack Eq. 7, 11), the load from stack Eq. (19) (steady state; NaN with
+    ``static_load=False``); strain rate and Maxwell strain NaN, no covariance.
     """
 
     def __init__(self, params: StackParameters | None = None, sample_rate: float = 20.0e3,
@@ -48,13 +37,7 @@ class SensorBasedEstimator:
         self._charge = ChargeIntegrator(self.params.tau_p, sample_rate, initial_charge)
 
     def step_block(self, current: ArrayLike, strain: float) -> EkfEstimate:
-        """
-        Integrate one block of current and combine it with the measured strain.
-
-        :param current: measured terminal current, A, shape (n,).
-        :param strain: laser-measured strain at the block's last sample, 1, < 1.
-        :returns: the estimate at the block's last sample.
-        """
+        """One block of current (A) with the laser strain at its last sample (1, < 1)."""
         i = np.asarray(current, dtype=float)
         if i.ndim != 1 or i.size == 0 or not np.all(np.isfinite(i)):
             msg = f'current must be a non-empty finite 1-D array, got shape {i.shape}'

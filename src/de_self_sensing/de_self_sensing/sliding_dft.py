@@ -34,29 +34,16 @@ _NEVER = -(2**62)  # 'no non-finite sample yet', far from any stream index
 
 @dataclasses.dataclass(frozen=True)
 class SlidingDftConfig:
-    """
-    Settings of :class:`SlidingDftEstimator` (same meaning and defaults as the windowed one).
+    """Settings of :class:`SlidingDftEstimator` (the windowed one's meaning and defaults)."""
 
-    :param sample_rate: F_s, Hz; paper 1024 Hz.
-    :param window: N, samples in the sliding window; paper 64.
-    :param probe_frequency: Hz; paper 32 Hz.
-    :param detrend: polynomial trend fitted with the probe ('none' ... 'quadratic').
-    :param min_probe_voltage: V amplitude below which there is no estimate (10 V).
-    :param min_probe_current: A amplitude below which there is no estimate (10 nA).
-    :param max_residual_ratio: largest fit residual (RMS) relative to the probe RMS (0.05).
-    :param resync_interval: samples between exact recomputations of the sliding sums; 256
-        (4 windows at the paper's settings: the extra cost is one direct window sum per 256
-        samples, and rounding stays at the 1e-12 level).
-    """
-
-    sample_rate: float = 1024.0
-    window: int = 64
-    probe_frequency: float = 32.0
-    detrend: DetrendOrder = 'linear'
-    min_probe_voltage: float = 10.0
-    min_probe_current: float = 1.0e-8
-    max_residual_ratio: float = 0.05
-    resync_interval: int = 256
+    sample_rate: float = 1024.0  # F_s, Hz
+    window: int = 64  # N, samples in the sliding window
+    probe_frequency: float = 32.0  # Hz
+    detrend: DetrendOrder = 'linear'  # polynomial trend fitted with the probe
+    min_probe_voltage: float = 10.0  # V: a smaller probe amplitude gives no estimate
+    min_probe_current: float = 1.0e-8  # A: a smaller probe amplitude gives no estimate
+    max_residual_ratio: float = 0.05  # largest fit residual RMS / probe RMS
+    resync_interval: int = 256  # samples between exact recomputations of the sums
 
     def __post_init__(self) -> None:
         name = type(self).__name__
@@ -71,27 +58,15 @@ class SlidingDftConfig:
 
 @dataclasses.dataclass(frozen=True)
 class SlidingDftResult:
-    """
-    The estimates of one block: arrays over the samples that gave an estimate.
+    """The estimates of one block: arrays (k,) over the samples that gave one."""
 
-    :param last_index: stream index of each estimate's last sample, shape (k,).
-    :param capacitance: F, shape (k,).
-    :param resistance: ohm, shape (k,).
-    :param voltage_amplitude: probe voltage amplitude, V, shape (k,).
-    :param current_amplitude: probe current amplitude, A, shape (k,).
-    :param last: the result at the block's last sample (estimate or reason), for nodes that
-        publish once per block.
-    :param discontinuity: set when this block did not follow the previous one (windowing
-        restarted), with the reason.
-    """
-
-    last_index: NDArray[np.int64]
-    capacitance: NDArray[np.float64]
-    resistance: NDArray[np.float64]
-    voltage_amplitude: NDArray[np.float64]
-    current_amplitude: NDArray[np.float64]
-    last: ImpedanceEstimate | NoEstimate
-    discontinuity: NoEstimate | None = None
+    last_index: NDArray[np.int64]  # stream index of each estimate's last sample
+    capacitance: NDArray[np.float64]  # F
+    resistance: NDArray[np.float64]  # ohm
+    voltage_amplitude: NDArray[np.float64]  # probe amplitude, V
+    current_amplitude: NDArray[np.float64]  # probe amplitude, A
+    last: ImpedanceEstimate | NoEstimate  # at the block's last sample
+    discontinuity: NoEstimate | None = None  # the block did not follow the previous one
 
 
 class _SlidingSums:
@@ -111,12 +86,8 @@ class _SlidingSums:
         u: NDArray[np.float64],
     ) -> tuple[NDArray[np.complex128], NDArray[np.float64], NDArray[np.float64]]:
         """
-        Slide over the new samples of ``ext`` (its first N are the previous window).
-
-        :param ext: previous window (N) then L new samples.
-        :param rot: exp(-j phi_m) for every sample of ``ext``.
-        :param u: m - a for every sample of ``ext``.
-        :returns: per new sample, S_e (L,), S_q (L, order + 1), S_xx (L,).
+        Slide over the L new samples of ``ext`` (after the previous window's N), with
+        ``rot`` = exp(-j phi_m) and ``u`` = m - a for each: S_e (L,), S_q (L, q+1), S_xx (L,).
         """
         n = self.window
         new, old = ext[n:], ext[:-n]
@@ -182,14 +153,8 @@ class SlidingDftEstimator:
 
     def update(self, voltage: ArrayLike, current: ArrayLike, first_index: int) -> SlidingDftResult:
         """
-        Add one block of paired samples; return an estimate for each of its samples.
-
-        :param voltage: terminal voltage samples, V, shape (n,), n >= 1.
-        :param current: terminal current samples, A, same shape.
-        :param first_index: stream index of the block's first sample.
-        :returns: the block's estimates (only samples with a full, valid window).
-        :raises EstimatorInputError: on mismatched or empty blocks, a negative index or one
-            beyond ``MAX_STREAM_INDEX``.
+        One block of voltage (V) and current (A) from stream index ``first_index``: an
+        estimate at each sample with a full, valid window (:raises EstimatorInputError:).
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         discontinuity = None
@@ -228,10 +193,8 @@ class SlidingDftEstimator:
 
     def _chunk(self, v: NDArray[np.float64], i: NDArray[np.float64]) -> tuple:
         """
-        Slide over at most ``resync_interval`` new samples.
-
-        :returns: per new sample: stream index, V and I phasors, V and I residual RMS, window
-            free of non-finite samples, samples seen since the start.
+        Slide over at most ``resync_interval`` new samples; per sample: index, V and I
+        phasors and residual RMS, whether the window is finite, samples seen since the start.
         """
         cfg = self.config
         n, length = cfg.window, v.size
