@@ -87,6 +87,11 @@ class FftBlockStep:
         self.blocks = 0
         self.dropped = 0
 
+    def _drop(self, name: str, reason: str) -> int:
+        """Count a dropped block under ``name`` (with its reason); its count so far."""
+        self.dropped += 1
+        return self._count(name, reason)
+
     def on_voltage(self, block: Block) -> FftAnswer | None:
         """A ``voltage`` block arrived."""
         return self._on_block(topics.VOLTAGE, block)
@@ -99,31 +104,27 @@ class FftBlockStep:
     def _on_block(self, kind: str, block: Block) -> FftAnswer | None:
         log = self._log
         if not block.data:
-            self.dropped += 1
-            n = self._count('block_dropped', f'{kind}: empty block')
+            n = self._drop('block_dropped', f'{kind}: empty block')
             log.warning(f'{kind}: empty block ignored ({n} dropped so far)',
                         throttle_duration_sec=1.0)
             return None
         if len(block.data) > self._max_block:
-            self.dropped += 1
-            n = self._count('block_too_long', f'{kind}: {len(block.data)} samples')
+            n = self._drop('block_too_long', f'{kind}: {len(block.data)} samples')
             log.error(f'{kind}: block of {len(block.data)} samples at index {block.first_index} '
                       f'refused: longer than max_block_samples {self._max_block} ({n} so far)',
                       throttle_duration_sec=1.0)
             return None
         if not math.isclose(block.sample_rate, self._sample_rate, rel_tol=1e-9):
-            self.dropped += 1
-            n = self._count('block_dropped', f'{kind}: sample rate {block.sample_rate:g} Hz')
+            n = self._drop('block_dropped', f'{kind}: sample rate {block.sample_rate:g} Hz')
             log.error(f'{kind}: block at {block.sample_rate:g} Hz, configured sample_rate is '
                       f'{self._sample_rate:g} Hz: block dropped ({n} dropped so far)',
                       throttle_duration_sec=1.0)
             return None
         got = self.pairer.offer(kind, block.first_index, block, len(block.data))
         if got.dropped is not None:
-            self.dropped += 1
             lost = got.dropped
             other = topics.CURRENT if lost.side == topics.VOLTAGE else topics.VOLTAGE
-            n = self._count('block_dropped', f'{lost.side}: no {other} partner')
+            n = self._drop('block_dropped', f'{lost.side}: no {other} partner')
             log.warning(f'{lost.side}: block at index {lost.key} without its {other} partner '
                         f'dropped ({n} dropped so far)', throttle_duration_sec=1.0)
         if got.pair is None:
@@ -134,8 +135,7 @@ class FftBlockStep:
         log = self._log
         self.blocks += 1
         if mismatch is not None:
-            self.dropped += 1
-            n = self._count('block_dropped', mismatch)
+            n = self._drop('block_dropped', mismatch)
             log.error(f'{mismatch}: dropped ({n} dropped so far)', throttle_duration_sec=1.0)
             return None
         end_ns = v.stamp_ns + round((len(v.data) - 1) * 1e9 / self._sample_rate)
@@ -163,8 +163,7 @@ class FftBlockStep:
         try:
             results = self._estimate(v, i, first)
         except EstimatorInputError as err:
-            self.dropped += 1
-            n = self._count('block_dropped', str(err))
+            n = self._drop('block_dropped', str(err))
             log.error(f'block at index {v.first_index} refused ({n} dropped so far): {err}',
                       throttle_duration_sec=1.0)
             return None
