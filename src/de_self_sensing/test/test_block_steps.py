@@ -210,3 +210,17 @@ def test_fft_step_refuses_a_block_stamped_far_ahead():
     assert fft_feed(step, 32, *rc_block(32), stamp_ns=10**14) is None
     assert notes.counts['stamp_refused'] == 1 and step.dropped == 1
     assert fft_feed(step, 64, *rc_block(64)).strain.last_index == 95
+
+
+def test_ekf_step_reanchors_the_charge_after_lost_blocks_that_moved_it():
+    # at rest at 1.5 kV, then 80 blocks lost while the stack was charged to 2.5 kV
+    step, notes = ekf_step(initial_voltage=1500.0)
+    prm = StackParameters()
+    for k, volts in ((0, 1500.0), (85, 2500.0)):
+        _, q = mat.rest_state(volts, prm)
+        i = np.full(N, q / prm.tau_p)
+        answer = feed(step, k, volts + prm.r_s * i, i)
+    assert step.gaps == 1 and notes.counts['charge_reanchored'] == 1
+    assert answer.estimate.charge == pytest.approx(q, rel=5e-3)
+    assert any('charge re-anchored from the measured voltage after 1680 lost samples' in text
+               for _, text in notes.lines)
