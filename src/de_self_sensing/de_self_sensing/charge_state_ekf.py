@@ -1,38 +1,12 @@
 """
 The stack EKF with the charge as a fifth state, corrected from the voltage while the load holds.
 
-Hoffstadt & Maas (2019), Section 3 and 5.2 (``papers/001_ecc4d4a109eb0710.txt``). The paper's
-filter (:mod:`de_self_sensing.ekf_filters`) takes the charge of stack Eq. (10) as a known input,
-integrated from the measured current; integrated, the current's noise is a random walk
-(2 uA RMS at 20 kHz: 10 nC, 0.08 % of 13 uC, after 0.5 s), and a charge error dq reads as a
-strain error ``(1 - eps) dq / (kappa q)`` (stack Eq. 7, 13): on Fig. 7's stack under 2 N,
-0.02 % strain, 3 % of the loaded 0.66 %. Here:
-
-1. The charge is a state, ``x = [eps, d(eps)/dt, eps_E1, sigma_load, q_p]``, predicted by
-   stack Eq. (10) as :class:`de_self_sensing.ekf_model.ChargeIntegrator` discretises it,
-   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, with the process noise
-   ``(tau_p (1 - a) sigma_i)^2`` per sample of the current's noise sigma_i. Jacobians: stack
-   Eq. (16)-(18) with a fifth column, ``d(eps'')/dq = gamma_1 / (1 - eps) 2 q / (V C_p(eps))``
-   (stack Eq. 13, row 2), and a fifth output entry ``(1 - eps)^kappa / C_p,0``.
-2. Output at mid-sample: the current sample is the mean current over the sample period
-   (the convention of stack Eq. 10 above), so the voltage sample, averaged over the same
-   period, sees the charge ``q[k] + tau_p (1 - a) i[k] / 2``; stack Eq. (13)'s output is taken
-   there. (The paper's filter reads it at ``q[k]``: half a flyback packet's voltage, which a
-   known charge absorbs, but a charge state would integrate: 0.04 % charge error on Fig. 7
-   without any noise, 0.006 % with the mid-sample output.)
-3. One voltage cannot tell a charge error from a load (``v_p = q / C_p(eps)`` with ``eps`` set
-   by both, stack Eq. 19); the charge is observable only while the load holds. Each block is
-   first tested against the estimate (:func:`de_self_sensing.ekf_zeta_schedule.output_misfit`);
-   a misfit beyond ``threshold`` marks a load change: zeta restarts at ``zeta_high`` (the
-   paper's 1) and decays as ``exp(-t / settle)`` to ``zeta_steady``, and while it is above
-   ``charge_zeta`` the charge is not corrected (its row of the gain is 0, a "consider" state;
-   the Joseph form keeps P right for any gain), so the load, not the charge, takes up the
-   change. Below the switch charge of 5 uAs the paper's ``zeta_low`` applies.
-
-What stays: the charge error gathered while the load is being found (the current's random
-walk over the ``settle`` periods of a run) cannot be seen later; it sets the error floor.
-Kept from the paper's filter: the model, Q_40 as printed (stack Eq. 40), R = 4 V^2, q_p,min of
-stack Eq. (15), the initial state and covariance of :class:`EkfConfig`.
+Stack paper, Section 3 and 5.2, beyond it: the state ``[eps, d(eps)/dt, eps_E1, sigma_load,
+q_p]``, the charge predicted by stack Eq. (10) with the current's noise as process noise, the
+output (stack Eq. 12, 13) at mid-sample, and the charge corrected only while zeta (restarted
+at ``zeta_high`` by a block's output misfit, decaying with ``settle`` to ``zeta_steady``) is
+at most ``charge_zeta``. Kept from the paper's filter: the model, Q_40, R, q_p,min, the
+initial state. Why and what stays: docs/STACK.md, "The charge-state variant".
 """
 
 from __future__ import annotations
@@ -47,11 +21,11 @@ from numpy.typing import ArrayLike
 from de_node_common import jit
 from de_self_sensing import charge_state_kernel
 from de_self_sensing import stack_material as mat
-from de_self_sensing.ekf_filters import divergence
-from de_self_sensing.ekf_filters import EkfConfig
-from de_self_sensing.ekf_filters import EkfEstimate
-from de_self_sensing.ekf_filters import GapResume
-from de_self_sensing.ekf_filters import state_estimate
+from de_self_sensing.ekf_config import divergence
+from de_self_sensing.ekf_config import EkfConfig
+from de_self_sensing.ekf_config import EkfEstimate
+from de_self_sensing.ekf_config import GapResume
+from de_self_sensing.ekf_config import state_estimate
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError
@@ -64,25 +38,14 @@ from de_self_sensing.stack_material import StackParameters
 
 @dataclasses.dataclass(frozen=True)
 class ChargeStateConfig:
-    """
-    What the charge-state filter adds to :class:`de_self_sensing.ekf_filters.EkfConfig`.
+    """What the charge-state filter adds to :class:`~de_self_sensing.ekf_config.EkfConfig`."""
 
-    :param current_noise: RMS noise of one measured current sample, A, > 0 (the bench's 2 uA;
-        a sensor specification, found like R).
-    :param initial_charge_std: standard deviation of the initial charge, C, > 0 (1 nC).
-    :param zeta_steady: zeta while the load holds, > 0.
-    :param threshold: block-mean output misfit that marks a load change, in units of its noise
-        sqrt(R / n), > 0.
-    :param settle: time constant of zeta's decay from zeta_high to zeta_steady, s, > 0.
-    :param charge_zeta: the charge is corrected only while zeta is at most this, > 0.
-    """
-
-    current_noise: float = 2.0e-6
-    initial_charge_std: float = 1.0e-9
-    zeta_steady: float = 1.0e-6
-    threshold: float = 5.0
-    settle: float = 5.0e-3
-    charge_zeta: float = 1.0e-4
+    current_noise: float = 2.0e-6  # RMS noise of one current sample, A (the bench's)
+    initial_charge_std: float = 1.0e-9  # standard deviation of the initial charge, C
+    zeta_steady: float = 1.0e-6  # zeta while the load holds
+    threshold: float = 5.0  # block-mean output misfit of a load change, in sqrt(R / n)
+    settle: float = 5.0e-3  # time constant of zeta's decay to zeta_steady, s
+    charge_zeta: float = 1.0e-4  # the charge is corrected only while zeta is at most this
 
     def __post_init__(self) -> None:
         for name in ('current_noise', 'initial_charge_std', 'zeta_steady', 'threshold',
@@ -95,16 +58,9 @@ class ChargeStateConfig:
 
 class ChargeStateEkf:
     """
-    The five-state EKF of the module docstring, block by block like the paper's filter.
-
-    :param config: the paper's filter settings (R, Q_40, zeta_low / zeta_high and the switch
-        charge, q_p,min, initial state and covariance, sample rate).
-    :param charge_config: the charge state and the zeta schedule.
-    :param params: the estimator's stack parameters (Table 1).
-    :param implementation: ``'reference'`` (the readable numpy recursion below),
-        ``'kernel'`` (:func:`de_self_sensing.charge_state_kernel.run_block`, compiled by numba
-        where available, within 1e-12 of the reference) or ``'auto'`` (the kernel if compiled,
-        else the reference).
+    The five-state EKF of the module docstring, block by block like the paper's filter:
+    ``implementation`` ``'reference'`` (the numpy recursion below), ``'kernel'``
+    (:func:`de_self_sensing.charge_state_kernel.run_block`, within 1e-12 of it) or ``'auto'``.
     """
 
     def __init__(self, config: EkfConfig | None = None,
@@ -192,12 +148,8 @@ class ChargeStateEkf:
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
         """
-        Test the block for a load change, then predict and correct once per sample.
-
-        :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-        :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-        :returns: the estimate at the block's last sample (covariance: the 4x4 mechanical
-            block, as the paper's filter reports it).
+        Test the block of v_DE,m (V) and i_DE,m (A) for a load change, then predict and
+        correct once per sample; the estimate at its end (covariance: the 4x4 mechanics).
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
@@ -225,11 +177,7 @@ class ChargeStateEkf:
         return self.estimate(corrected, held)
 
     def reset_state(self, strain: float | None = None) -> None:
-        """
-        Restart the mechanical state and its covariance, keeping the charge and its variance.
-
-        :param strain: strain to restart at, 1 (None: the configured initial state).
-        """
+        """Restart the mechanics (at ``strain``, 1, or the initial state), keeping the charge."""
         cfg = self.config
         x = np.array(cfg.initial_state, dtype=float)
         if strain is not None:
@@ -241,11 +189,8 @@ class ChargeStateEkf:
     def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
                          tolerance: float) -> GapResume:
         """
-        Resume after ``missing`` samples never arrived, as the paper's filter does
-        (:meth:`de_self_sensing.ekf_filters.UnrolledEkf.resume_after_gap`): the charge is
-        re-anchored at rest from the first block's voltage when the integral disagrees with
-        it by more than ``tolerance`` (relative), else kept with the gap's leakage and the
-        current's random walk over the gap added to its variance; zeta restarts high.
+        Resume after ``missing`` samples as the paper's filter does (``resume_after_gap``),
+        the current's random walk over the gap added to the charge's variance; zeta restarts.
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params

@@ -1,26 +1,12 @@
 """
 Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
 
-Paper: 000_5ecb031110125d4a.txt, tube Eq. (6)-(10) and Fig. 6. The tube's capacitance
-C = 2 pi eps_0 eps_r L / ln(R / r) (tube Eq. 6) changes with length and radii, which all follow
-the membrane thickness (tube Eq. 7-9), so the displacement is some function of C (tube Eq. 10);
-the paper fits a third-order polynomial to (C, z) pairs recorded under a 0.05 Hz, 0-2 kV sine
-(Sec. III-C, Fig. 6), and reads strain on the 110 mm tube (Sec. III-A).
-
-Choices where the paper is silent:
-
-- The fit variable is normalised, x = (C - capacitance_ref) / capacitance_scale, with the
-  reference and scale of ``numpy.polynomial.Polynomial.fit`` (mid-point and half-width of the
-  calibration range, so x is in [-1, 1] there). In farads the cubic's coefficients would span
-  ~30 orders of magnitude (C ~ 6e-10 F) and the Vandermonde matrix would be singular to
-  double precision. The coefficients are in ascending powers of x, in metres.
-- The paper's coefficients are not printed (Fig. 6 has no numbers): the model has no default
-  coefficients; it comes from :meth:`CubicSensingModel.fit` on calibration data or from a
-  parameter file (:meth:`CubicSensingModel.to_dict` / :meth:`CubicSensingModel.from_dict`).
-- ``length`` is the tube length strain refers to: 0.110 m, the pre-stretched length of
-  Sec. III-A (Table I's 80 mm is the unstretched height).
-- The inverse (C for a displacement, for feed-forward) is solved on the calibrated range,
-  where the model must be strictly monotonic; outside it, it raises or, on request, clips.
+Tube paper, Eq. (6)-(10) and Fig. 6: the capacitance follows the membrane's thickness, so the
+displacement is a function of C, a cubic fitted to (C, z) pairs of a 0.05 Hz, 0-2 kV sine. In
+the normalised x = (C - capacitance_ref) / capacitance_scale (mid-point and half-width of the
+calibration range), coefficients ascending, in metres; no default coefficients (the paper
+prints none); strain refers to ``length`` (0.110 m, Sec. III-A); the inverse is solved on the
+calibrated range, where the model must be strictly monotonic (docs/TUBE.md).
 """
 
 from __future__ import annotations
@@ -43,12 +29,8 @@ class SensingModelError(ValueError):
 
 def horner(coefficients: tuple[float, ...], x: float) -> float:
     """
-    sum_k a_k x^k for one float x (tube Eq. 10), operation for operation as
-    ``numpy.polynomial.Polynomial(coefficients)(x)`` evaluates it (the default domain's map
-    0 + 1 x, then Horner's rule from ``a_d + 0 x``), so both give the same bits; without the
-    per-call array set-up that costs the polynomial object ~20 x more.
-
-    :param coefficients: a_0 .. a_d, ascending powers of x.
+    sum_k a_k x^k (tube Eq. 10; ``coefficients`` ascending) for one float x, operation for
+    operation as ``numpy.polynomial.Polynomial(coefficients)(x)``: the same bits.
     """
     x = 0.0 + 1.0 * x
     z = coefficients[-1] + x * 0
@@ -59,20 +41,12 @@ def horner(coefficients: tuple[float, ...], x: float) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class CubicSensingModel:
-    """
-    Displacement from capacitance, z = sum_k a_k x^k, x = (C - C_ref) / C_scale (tube Eq. 10).
+    """z = sum_k a_k x^k, x = (C - C_ref) / C_scale: displacement from C (tube Eq. 10)."""
 
-    :param coefficients: a_0 .. a_d, m, ascending powers of x (d = 3 in the paper).
-    :param capacitance_ref: C_ref, F, > 0 (mid-point of the calibration range).
-    :param capacitance_scale: C_scale, F, > 0 (half-width of the calibration range: the
-        calibrated range is C_ref +- C_scale).
-    :param length: tube length strain refers to, m; 0.110 m (Sec. III-A).
-    """
-
-    coefficients: tuple[float, ...]
-    capacitance_ref: float
-    capacitance_scale: float
-    length: float = 0.110
+    coefficients: tuple[float, ...]  # a_0 .. a_d, m, ascending powers of x (the paper: d = 3)
+    capacitance_ref: float  # C_ref, F, > 0: mid-point of the calibrated range
+    capacitance_scale: float  # C_scale, F, > 0: the calibrated range is C_ref +- C_scale
+    length: float = 0.110  # tube length strain refers to, m (Sec. III-A)
 
     def __post_init__(self) -> None:
         coefficients = tuple(float(a) for a in self.coefficients)
@@ -97,14 +71,8 @@ class CubicSensingModel:
         length: float = 0.110,
     ) -> CubicSensingModel:
         """
-        Least-squares fit of z = f(C) to calibration pairs (Sec. III-C, Fig. 6).
-
-        :param capacitance: self-sensed capacitances, F.
-        :param displacement: reference (laser) displacements, m, same length.
-        :param degree: polynomial degree; the paper's 3.
-        :param length: tube length for strain, m.
-        :returns: the fitted model, calibrated range = the span of ``capacitance``.
-        :raises SensingModelError: on too few, non-finite or constant data.
+        Least-squares fit of z = f(C) to self-sensed capacitances (F) and laser displacements
+        (m) (Sec. III-C, Fig. 6); the calibrated range is the span of ``capacitance``.
         """
         c = np.asarray(capacitance, dtype=float).ravel()
         z = np.asarray(displacement, dtype=float).ravel()
@@ -144,11 +112,7 @@ class CubicSensingModel:
             / self.capacitance_scale
 
     def displacement(self, capacitance: ArrayLike) -> NDArray[np.float64] | float:
-        """
-        Displacement for a capacitance (tube Eq. 10), m.
-
-        :param capacitance: C, F, scalar or array (extrapolates outside the calibration).
-        """
+        """Displacement for a capacitance C (F, extrapolated outside the calibration), m."""
         if isinstance(capacitance, float):  # one estimate (the node's, per block): floats
             return float(horner(self.coefficients,
                                 (capacitance - self.capacitance_ref) / self.capacitance_scale))
@@ -168,13 +132,8 @@ class CubicSensingModel:
         self, displacement: ArrayLike, *, clip: bool = False
     ) -> NDArray[np.float64] | float:
         """
-        Inverse model: the capacitance that gives ``displacement`` (for feed-forward), F.
-
-        :param displacement: z, m, scalar or array.
-        :param clip: clip displacements outside the calibrated range to its ends instead of
-            raising.
-        :raises SensingModelError: if the model is not monotonic on the calibrated range, or
-            a displacement is outside its image and ``clip`` is False.
+        The inverse: the capacitance (F) that gives ``displacement`` (m), on the calibrated
+        range, where the model must be monotonic; outside it raises, or with ``clip`` clips.
         """
         z = np.asarray(displacement, dtype=float)
         grid = np.linspace(-1.0, 1.0, 2049)
@@ -212,11 +171,7 @@ class CubicSensingModel:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> CubicSensingModel:
-        """
-        Rebuild a model from :meth:`to_dict` output.
-
-        :raises SensingModelError: on missing or unknown keys.
-        """
+        """A model from :meth:`to_dict`'s output (:raises SensingModelError: other keys)."""
         keys = set(data)
         if keys != set(_DICT_KEYS):
             msg = (f'sensing model parameters need exactly {_DICT_KEYS}; missing '
