@@ -1,10 +1,12 @@
 """
 The import rule of DESIGN.md, read from the code's own imports.
 
-bench -> node runtime -> interfaces; controllers -> self-sensing (the stack material law only)
--> node runtime -> interfaces; bringup on top. The bench never imports an estimator or a
-controller package (they must run against real hardware), and algorithm modules (every module
-of a node package that is not a ``*_node.py``) stay free of rclpy.
+bench, self-sensing, controllers -> node runtime -> interfaces; the models (the physics, ROS
+free) are a floor beside the node runtime that everyone may import and that imports nothing of
+ours but ``de_node_common.jit``; bringup on top. The bench never imports an estimator or a
+controller package (they must run against real hardware), the controllers no estimator, and
+algorithm modules (every module of a node package that is not a ``*_node.py``) stay free of
+rclpy.
 """
 
 import ast
@@ -13,13 +15,14 @@ from pathlib import Path
 import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
-PROJECT = ('de_interfaces', 'de_node_common', 'de_hw_sim', 'de_self_sensing', 'de_controllers',
-           'de_bringup')
+PROJECT = ('de_interfaces', 'de_node_common', 'de_models', 'de_hw_sim', 'de_self_sensing',
+           'de_controllers', 'de_bringup')
 ALLOWED = {
     'de_node_common': {'de_interfaces'},
-    'de_hw_sim': {'de_node_common', 'de_interfaces'},
-    'de_self_sensing': {'de_node_common', 'de_interfaces'},
-    'de_controllers': {'de_self_sensing.stack_material', 'de_node_common', 'de_interfaces'},
+    'de_models': {'de_node_common.jit'},
+    'de_hw_sim': {'de_models', 'de_node_common', 'de_interfaces'},
+    'de_self_sensing': {'de_models', 'de_node_common', 'de_interfaces'},
+    'de_controllers': {'de_models', 'de_node_common', 'de_interfaces'},
     'de_bringup': set(PROJECT),
 }
 # Node-side modules that are not node executables but talk to rcl/rclpy by design.
@@ -62,7 +65,8 @@ def test_imports_go_one_way(package):
     assert not wrong, '\n'.join(wrong)
 
 
-@pytest.mark.parametrize('package', ['de_hw_sim', 'de_self_sensing', 'de_controllers'])
+@pytest.mark.parametrize('package', ['de_models', 'de_hw_sim', 'de_self_sensing',
+                                     'de_controllers'])
 def test_algorithm_modules_are_free_of_rclpy(package):
     wrong = [str(path.relative_to(SRC)) for path in package_modules(package)
              if not path.name.endswith('_node.py') and path.name not in RCLPY_BY_DESIGN

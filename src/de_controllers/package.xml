@@ -13,6 +13,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>de_interfaces</exec_depend>
   <exec_depend>de_node_common</exec_depend>
+  <exec_depend>de_models</exec_depend>
   <exec_depend>de_self_sensing</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
 

@@ -13,6 +13,7 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>de_interfaces</exec_depend>
   <exec_depend>de_node_common</exec_depend>
+  <exec_depend>de_models</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- optional: numba (python3-numba) compiles the EKF; without it the lean filter runs -->

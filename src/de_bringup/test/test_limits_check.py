@@ -229,7 +229,7 @@ def test_a_bag_without_voltage_is_not_a_bench_run(scratch):
 
 def test_the_limits_are_the_converters():
     from de_hw_sim.flyback import FlybackConfig
-    from de_hw_sim.stack import StackConfig
+    from de_models.stack import StackParameters
 
     fly = FlybackConfig()
     assert lc.STACK_ENERGY_MAX == pytest.approx(fly.max_energy, rel=1e-12)
@@ -237,7 +237,7 @@ def test_the_limits_are_the_converters():
     assert lc.STACK_PEAK_CURRENT_MAX == fly.max_peak_current == fly.protection_peak_current
     assert lc.STACK_TURNS_RATIO == fly.turns_ratio
     assert lc.STACK_PACKET == pytest.approx(fly.packet_energy(fly.max_peak_current))
-    assert lc.STACK_CAPACITANCE_0 == StackConfig().c_p0
+    assert lc.STACK_CAPACITANCE_0 == StackParameters().c_p0
     assert lc.STACK_CURRENT_MAX == pytest.approx(10.0 / 2490.0)  # I_m,max / n
     assert lc.STACK_VOLTAGE_LIMIT == pytest.approx(3016.67, abs=0.01)
 

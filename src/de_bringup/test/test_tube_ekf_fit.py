@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from de_bringup.analysis import tube_ekf_fit as tf
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 FS = 256.0  # Hz: a coarser grid than the bench's 1024 Hz keeps the least squares fast
 

@@ -1,27 +1,13 @@
 """
 Feed-forward from a setpoint quantity to the energy setpoint of the SMC (no ROS here).
 
-Hoffstadt & Maas (2019), Section 4, stack Eq. 19-22 (``papers/001_ecc4d4a109eb0710.txt``),
-with the material law of :mod:`de_self_sensing.stack_material`:
-
-* ENERGY: ``U* = value`` (direct).
-* VOLTAGE, stack Eq. 22: ``U* = C_p(eps_hat) v_p*^2 / 2``, with the estimated strain.
-* STRAIN, stack Eq. 20: ``U* = V / 2 (sigma_elast(eps*) + sigma_load_hat)``, with the
-  estimated load tension ``sigma_load_hat = F_hat / A(eps_hat)`` (stack Eq. 21's area).
-* DISPLACEMENT: as STRAIN with ``eps* = value / z_0`` (Setpoint.msg carries it; the paper
-  does not use it).
-* FORCE, stack Eq. 21: ``U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat))`` with
-  ``A(eps) = A_0 / (1 - eps)``.
-
-The quantity codes are those of ``de_interfaces/msg/Setpoint.msg`` (:mod:`de_node_common.codes`).
-Where the paper is silent: a negative result (e.g. a strain setpoint below what the load alone
-produces) is clipped to 0 J, since the field energy cannot be negative; the upper limit is the
-SMC's output limitation, not applied here. The inputs carry SI units; non-finite ones raise.
-
-Also here, because they shape what the feed-forward sees (choices the paper does not
-discuss): the accepted range of each setpoint quantity (:class:`SetpointLimits`; a setpoint
-outside is refused, not clipped) and the first-order low-pass on the estimated strain and
-load before they enter stack Eq. 20-22 (:class:`InputLowPass`).
+Hoffstadt & Maas (2019), Section 4, with the material law of :mod:`de_models.stack`:
+ENERGY ``U* = value``; VOLTAGE ``U* = C_p(eps_hat) v_p*^2 / 2`` (stack Eq. 22); STRAIN
+``U* = V / 2 (sigma_elast(eps*) + F_hat / A(eps_hat))`` (stack Eq. 20, 21); DISPLACEMENT as
+STRAIN with ``eps* = value / z_0``; FORCE ``U* = V / 2 (F* / A(eps_hat) +
+sigma_elast(eps_hat))`` (stack Eq. 21). A negative result is clipped to 0 J; non-finite inputs
+raise. Also the accepted setpoint ranges (:class:`SetpointLimits`) and the low-pass on the
+estimated strain and load (:class:`InputLowPass`).
 """
 
 from __future__ import annotations
@@ -31,8 +17,8 @@ import enum
 import math
 
 from de_node_common import codes
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 
 class SetpointQuantity(enum.IntEnum):

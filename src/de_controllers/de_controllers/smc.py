@@ -71,7 +71,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 TABLE1_OMEGA_G = 2430.0  # rad/s, Table 1 as printed ("2.430 rad/s")
 TABLE1_DAMPING = 3.0  # 1, Table 1

@@ -92,7 +92,7 @@ from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import set_stamp
 from de_node_common.stamps import time_from_ns
 from de_node_common.status import NodeStatus
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 

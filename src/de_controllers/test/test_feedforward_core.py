@@ -9,8 +9,8 @@ from de_controllers.feedforward import FeedForwardError
 from de_controllers.feedforward import InputLowPass
 from de_controllers.feedforward import SetpointLimits
 from de_controllers.feedforward import SetpointQuantity as Q
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 PRM = StackParameters()
 FF = EnergyFeedForward(PRM)

@@ -9,8 +9,8 @@ from de_controllers import smc
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 PRM = StackParameters()
 DT = 50e-6  # s, 20 kHz controller

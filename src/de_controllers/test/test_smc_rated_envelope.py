@@ -11,7 +11,7 @@ import pytest
 
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 DT = 50e-6
 PARAMS = StackParameters()

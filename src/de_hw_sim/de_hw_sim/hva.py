@@ -1,54 +1,12 @@
 """
 High-voltage amplifier, probing signal and ADC monitors of the tubular-actuator bench.
 
-The paper (000_5ecb031110125d4a.txt, Sec. III.B) drives the tube with a 5HVA24-BP1-F
-high-voltage amplifier (HVA) and samples the HVA's voltage and current monitors with a
-dSPACE DS1104 at 1024 Hz. The actuation voltage (0-2 kV) and a 32 Hz, 100 V probing sine
-are superimposed (Sec. II, Fig. 1 (b)).
-
-Sample-level amplifier model
-----------------------------
-A kHz-class amplifier driving a 0.6 nF load settles within a small fraction of the
-0.98 ms sample period, so the model works at the sample instants (the convention of
-``bench_model.py``: the sample at ``t_k`` already sees the command applied at ``t_k``):
-
-* The held actuation command ``u`` (zero-order hold, one value per block) has settled at
-  every sample: its step transient lasts ~1/(2 pi f_c) = 80 us at 2 kHz.
-* The probe is a continuous sine ``A sin(2 pi f_p t)``; the amplifier passes it through
-  its small-signal response, first order ``H(jw) = 1 / (1 + j f / f_c)``: gain 0.99987 and
-  phase -0.92 deg at 32 Hz, 2 kHz (the probe passes nearly unattenuated). Both the probe
-  and its quadrature (the derivative over omega) are returned, so the electrical port can
-  apply its exact admittance at the probe frequency.
-* Large-signal limits act on the per-sample change of the output: the output can move by
-  at most ``min(slew_rate, current_limit / C_load) / sample_rate`` per sample period
-  (the current limit of a capacitive load is a slew limit ``dv/dt = I_max / C``), and the
-  output is clipped to ``[voltage_min, voltage_max]``. Samples where a limit acts are
-  flagged; there the output is a ramp (or flat when clipped) and the probe is not
-  separable, so the port falls back to its quasi-static form ``i = C dv/dt + v dC/dt``.
-
-Parameter choices (the paper gives only the amplifier's type):
-
-* ``bandwidth`` 2 kHz, first order: "a few kHz small-signal" is typical of 5 kV
-  laboratory amplifiers; only its effect on the probe (-0.92 deg) is visible at 1 kHz.
-* range +-5 kV: the 5HVA24-BP1 is a 5 kV bipolar class amplifier.
-* ``slew_rate`` 5 V/us: a full-power bandwidth of about 160 Hz at 5 kV, typical of the class.
-* ``current_limit`` 1 mA: an assumed value of the class (a few mA at most); with the
-  0.62 nF tube it allows 1.6 V/us, so a 2 kV command step takes 1.24 ms (two samples).
-
-Monitors (``Monitor``): white Gaussian noise plus a uniform ADC quantiser (16 bit, the
-DS1104's multiplexed ADC) and clipping at full scale. Defaults and why:
-
-* current: 5 nA RMS analog noise, +-200 uA full scale (LSB 6.1 nA, quantisation 1.8 nA
-  RMS): total about 5.3 nA RMS per sample. The noise budget of MODEL_NOTES.md asks for
-  5-10 nA so that a 64-sample DFT resolves the 12.4 uA probe current to ~1e-4; a 200 uA
-  range keeps the quantiser below the analog noise (a 1 mA range would put it at 8.8 nA)
-  and saturates during large command steps, as a real sensitive range does.
-* voltage: 0.05 V RMS analog noise (10 ppm of 5 kV), +-5 kV full scale (LSB 0.15 V,
-  quantisation 0.044 V RMS): total 0.067 V RMS, 6.7e-4 of the 100 V probe per sample,
-  about 1.2e-4 per 64-sample DFT bin, the same order as the current channel.
-
-Neither noise can be set to zero through the defaults; a noise-free monitor
-(``noise_rms=0``, ``bits=0``) is accepted for tests that compare sample streams.
+Paper: 000_5ecb031110125d4a.txt, Sec. II, III.B (5HVA24-BP1-F, dSPACE DS1104 at 1024 Hz).
+At the sample instants: the held actuation command (settled), the probe ``A sin(2 pi f_p t)``
+through the first-order small-signal response ``1 / (1 + j f / f_c)`` (with its quadrature),
+the per-sample slew and current limits (``dv/dt <= I_max / C``) and the output range; the
+monitors add white noise, a uniform quantiser and clipping. Parameter choices:
+docs/TUBE.md, "The high-voltage amplifier and the monitors".
 """
 
 from __future__ import annotations

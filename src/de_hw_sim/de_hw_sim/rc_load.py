@@ -1,19 +1,11 @@
 """
 Series-RC load on an ideal voltage source: the bench frame's reference model.
 
-The transducer models of the two papers come with their own power stages; this one is the
-simplest honest electrical load, so that the lockstep frame, the recorder and the analysis
-can be checked against a closed-form answer. A DE transducer is, electrically, a capacitor
-C behind its electrode resistance R (Fig. 1 of 000_5ecb031110125d4a.txt without leakage).
-
-With the source voltage ``u`` held over a block (zero-order hold) the capacitor voltage
-obeys ``dv_c/dt = (u - v_c) / (R C)``, solved exactly per sample:
-
-    v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))
-    i(t)   = (u - v_c(t)) / R
-
-The terminal voltage is ``u`` itself; there is no measurement noise, so the recorded
-current can be compared with the analytic response to rounding error.
+A DE transducer is, electrically, a capacitor C behind its electrode resistance R (Fig. 1 of
+000_5ecb031110125d4a.txt without leakage); this load checks the lockstep frame, the recorder
+and the analysis against a closed form. With the source voltage ``u`` held over a block:
+``v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))``, ``i(t) = (u - v_c(t)) / R``, solved
+exactly per sample; the terminal voltage is ``u``, and there is no measurement noise.
 """
 
 from __future__ import annotations

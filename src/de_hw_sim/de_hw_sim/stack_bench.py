@@ -1,95 +1,15 @@
 """
 The stack bench: DE stack transducer on the bidirectional flyback converter, with sensors.
 
-Source: 001_ecc4d4a109eb0710.txt, Section 5.1 (test setup) and Table 1. Implements the
-:class:`de_hw_sim.bench_model.BenchModel` protocol: :meth:`StackFlybackBench.simulate_block`
-advances the truth model of :mod:`de_hw_sim.stack` driven by the converter of
-:mod:`de_hw_sim.flyback` sample by sample (20 kHz, the dSPACE rate ``f_DSP``) and returns what
-the sensors measure.
-
-Per sample ``[t_i, t_i+1)``: the converter runs its packets at the charge and capacitance of
-``t_i`` and moves a charge ``dq``; the stack is advanced one sample (RK4) with the
-sample-average current ``i = dq / T`` held, which moves exactly that charge.
-
-Mechanics (``mechanics``, Section 5.1 and Fig. 5): ``free`` (default) is the stack on its own
-with the external load force of the ``load`` input (the voice coil force-controlled, Fig. 7
-and 12); ``blocked`` clamps it at a fixed strain between the load cell and the held drive
-(Fig. 8 and 13, "so that it cannot deform"); ``position`` lets the position-controlled drive
-impose a stepwise strain (Fig. 14). Both held modes use :class:`de_hw_sim.stack.
-HeldStackIntegrator` with a :class:`de_hw_sim.stack.DriveConfig` (``blocked``: one step at
-0 s); there the ``load`` input is ignored and ``truth.force`` is the force the load cell
-measures, the force that holds the strain (tension positive; the blocking force
-``2 U / z_0`` at rest at 0 strain).
-
-Measurements (Section 5.1):
-
-- ``current``: ``i_DE`` through the 1 kOhm shunt, the sample average (an anti-aliased 20 kHz
-  ADC sees the packet pulses averaged), plus white noise ``current_noise`` = 2 uA RMS (the
-  paper gives none: 2 mV on the shunt, a few LSB of a 16-bit +-10 V ADC; it adds
-  ``R_s sigma_i = 0.27 V`` to the EKF output ``v_DE - R_s i_DE`` of stack Eq. 12, so the voltage
-  probe keeps dominating ``R_qv = 4 V^2``, and integrated over 1 s by stack Eq. 10 it is a charge
-  error of 14 nC, 0.1 % of 12 uC).
-- ``voltage``: ``v_DE = v_p + R_s i_DE`` (stack Eq. 12), the sample average of the terminal voltage
-  (``v_p`` at mid-sample), plus white noise ``voltage_noise`` = 2 V RMS: ``R_qv = 4 V^2`` of
-  Section 5.2 is read as the variance of the measured terminal voltage (Testec TT-SI 9010).
-- truth (:class:`de_hw_sim.bench_model.Truth`, the state at the block's last sample
-  ``t_k+n-1``): ``displacement`` from the laser (optoNCDT ILD 2300) with
-  ``displacement_noise`` = 0.5 um RMS (0.005 % strain; the paper gives none), ``strain`` =
-  that displacement / ``z_0`` (compression positive), ``force`` = the load cell (Kistler
-  9217A) reading of the applied load force, or in the held modes of the force that holds the
-  strain (N, tension positive), with ``force_noise`` =
-  5 mN RMS (the paper gives none), and the true ``C_p(eps)``, ``q_p``, ``U = q_p^2 / (2 C_p)``
-  and ``v_p``.
-
-Rated envelope (:mod:`de_hw_sim.flyback`): the power stage never charges beyond
-``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)`` (``C_p0`` is ``stack.c_p0``), so a released
-compressive load (``C_p`` falls towards ``C_p0`` at constant charge) cannot take the field
-energy or ``v_p`` beyond the rating; under compression the rated energy is out of reach.
-
-Over-voltage protection (issue 11, :mod:`de_hw_sim.flyback`): the power stage compares the
-state at each packet boundary with its cut-off (27 mJ, 3 kV) and discharges whenever the
-field energy or ``v_p`` is beyond it, whatever the command, down to 30 V below the cut-off
-voltage. With the rated envelope that matters where ``C_p`` falls below ``C_p0`` at constant
-charge, e.g. when a tensile load rises: ``v_p`` rises with the converter idle. The trips are
-counted (:attr:`StackFlybackBench.protection_events`; the ``bench`` node logs them,
-throttled, with the count); ``truth`` carries the state as before. The converter takes about
-7 W out of C_p at its 10 A limit, so a change faster than that overshoots for a few ms before
-the protection has it back below the cut-off (numbers in :mod:`de_hw_sim.flyback`).
-
-Sample rate (issue 11): the stack's fastest mechanical pole is about -11.7e3 1/s
-(:mod:`de_hw_sim.stack`), and RK4 is stable only for ``|lambda h| < 2.8``: two steps per sample
-diverge below about 4 kHz (1024 and 2048 Hz died with a StackModelError in the first blocks).
-Each sample is therefore integrated in ``max(substeps, ceil(T / max_step))`` RK4 steps, no
-step longer than ``max_step`` = 25 us, the step of the paper's 20 kHz with two substeps
-(``|lambda h| <= 0.3``): every accepted rate integrates as accurately as 20 kHz does, and at
-20 kHz and above nothing changes (bit-identical). The flyback already resolves its packets
-inside each sample at any rate.
-
-Load (``mechanics`` ``free``): :attr:`StackFlybackBench.load_range` is -1000 .. +50 N, where
-the strain stays inside the model's range (-0.5, 0.9) with margin (0.77 at -1000 N, -0.44 at
-+50 N, 0-2.5 kV, also for a step between the two ends: the stack is overdamped); beyond it the
-strain leaves the range and the integrator raises. The held mechanics ignore the load.
-
-Noise comes from two generators spawned from ``seed``: one for the sampled signals (drawn
-per sample, so the stream does not depend on the block length) and one for the truth sensors
-(drawn per block). Every noise level may be set to 0.
-
-Speed: the per-sample loop runs in :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba
-(cached on disk; the readable model classes are its reference, to the last bit on this
-machine, ``test_stack_kernel.py``) or, without numba, as its pure-Python original
-(:attr:`StackFlybackBench.kernel` says which). The noise of both generators is drawn ahead in
-chunks of 1024 pairs into one buffer, the same streams as drawn block by block. At 1-sample
-blocks the per-block Python around the kernel is the cost, so a block is one kernel call of
-four arrays and the command (the workspace holds parameters, state, counters, noise cursors
-and drive; the checks of the load and the command and the noise top-up are statuses of the
-kernel), two output arrays and a :class:`de_hw_sim.bench_model.BlockOutput` whose ``Truth``
-is built when first read.
-Per 1-sample block (VOLTAGE 2 kV; CPU time of 4000 blocks, best of 9, 2-core machine): about
-2.1 us (20-24x the 20 kHz rate), of which the kernel call 1.1 us (its one sample 0.45 us),
-the two output arrays 0.4 us and the ``BlockOutput`` 0.2 us; with the 15-argument call
-before, 3.8 us (13-14x): the call 1.3 us, ``Truth`` and ``BlockOutput`` 0.45 us, the Python
-checks and noise cursors 0.8 us. ``./de benchmark --only cores`` measures it in wall time
-(``stack_bench_model_throughput_1``).
+Hoffstadt & Maas (2019), Section 5.1 and Table 1; a :class:`de_hw_sim.bench_model.BenchModel`.
+Per sample the converter moves a charge ``dq`` at the sample's charge and C_p, then the stack
+advances one sample with ``i = dq / T`` held (:mod:`de_hw_sim.stack_kernel`). ``mechanics``:
+``free`` (the ``load`` input acts), ``blocked`` or ``position`` (the drive holds the strain;
+``truth.force`` is the load cell's). Measured: ``v_DE = v_p + R_s i_DE`` (stack Eq. 12) and
+``i_DE``, sample averages plus white noise; truth at the block's last sample (laser, load
+cell, true C_p, q_p, U, v_p). Noise from two generators spawned from ``seed`` (signals per
+sample, sensors per block). Load range -1000 .. +50 N (free). The sensors, the rates, the load
+range and the protection: docs/STACK.md, "The stack bench: sensors, mechanics, rates and load".
 """
 
 from __future__ import annotations
@@ -97,6 +17,9 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_models.stack import capacitance as stack_capacitance
+from de_models.stack import StackParameters
+from de_models.stack import static_strain_at_voltage
 from de_node_common import jit
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
@@ -114,11 +37,8 @@ from de_hw_sim.checks import require_positive
 from de_hw_sim.checks import require_type
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.flyback import FlybackError
-from de_hw_sim.stack import capacitance as stack_capacitance
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackModelError
-from de_hw_sim.stack import static_strain
 from de_hw_sim.stack import STRAIN_MAX
 from de_hw_sim.stack import STRAIN_MIN
 
@@ -150,7 +70,7 @@ class StackFlybackBenchConfig:
     :param drive: the drive of the held modes (``blocked``: exactly one step).
     """
 
-    stack: StackConfig = dataclasses.field(default_factory=StackConfig)
+    stack: StackParameters = dataclasses.field(default_factory=StackParameters)
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
     sample_rate: float = 20000.0
     substeps: int = 2
@@ -166,7 +86,7 @@ class StackFlybackBenchConfig:
 
     def __post_init__(self) -> None:
         owner = 'StackFlybackBenchConfig'
-        for name, kind in (('stack', StackConfig), ('flyback', FlybackConfig),
+        for name, kind in (('stack', StackParameters), ('flyback', FlybackConfig),
                            ('drive', DriveConfig)):
             require_type(owner, name, getattr(self, name), kind)
         require_positive(owner, 'sample_rate', self.sample_rate, 'Hz')
@@ -232,7 +152,7 @@ class StackFlybackBench:
         else:
             eps0 = 0.0
             if cfg.initial_voltage > 0.0:
-                eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+                eps0 = static_strain_at_voltage(cfg.initial_voltage, 0.0, cfg.stack)
         q0 = float(stack_capacitance(eps0, cfg.stack)) * cfg.initial_voltage
         w = stack_kernel.workspace(
             cfg.stack, cfg.flyback, cfg.drive, sample_time=self._dt, substeps=self.substeps,

@@ -1,34 +1,15 @@
 """
 The stack bench's per-sample loop, one function that runs compiled by numba or as plain Python.
 
-Paper: 001_ecc4d4a109eb0710.txt (Hoffstadt & Maas 2019). :func:`run_block` advances the
-bench of :mod:`de_hw_sim.stack_bench` over one block: per sample the flyback's packets of
-:class:`de_hw_sim.flyback.FlybackConverter` (stack Eq. 5, BCM, hysteresis voltage control,
-cut-off, rated envelope and over-voltage protection), then the stack of
-:class:`de_hw_sim.stack.StackIntegrator` (RK4 of stack Eq. 2-4, 6, 7, 10, 13, 21) or of
-:class:`de_hw_sim.stack.HeldStackIntegrator` (the drive's closed form), the measured terminal
-signals (stack Eq. 12, plus noise) and the truth at the block's last sample. Those classes are
-the readable model; this is the same arithmetic in the same operation order on plain floats
-(no ``fastmath``: no reassociation, no fused multiply-adds), tested against them.
-
-Compiled, the arguments are numpy arrays; the pure-Python original (``run_block.py_func``)
-takes lists for ``w`` and ``normals`` (numpy arrays for the outputs). The helpers are
-``register_jitable``: compiled inline into :func:`run_block`, plain functions in its
-``py_func``. The machine code is cached on disk beside this module (``cache=True``): the first
-process on a machine compiles it (a few seconds), later ones load it.
-:data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the bench then
-runs ``py_func`` and says so (:attr:`de_hw_sim.stack_bench.StackFlybackBench.kernel`).
-
-One call per block, of few arguments: at 1-sample blocks numba's dispatch is a third of the
-cost, the more so the more arguments (15, before: ~1 us; now 10: ~0.6 us, CPU time). The
-workspace ``w`` (:func:`workspace`) holds the constant parameters (indices ``P_*``), the
-stack's state, the converter's packet state and its counters (``S_*``, updated in place), the
-noise cursors (``C_*``) and the drive (``W_DRIVE*``); ``normals`` holds both noise streams,
-``v_out`` and ``i_out`` take the measured samples, and the truth comes back as a tuple of
-floats. Whatever can fail comes back as a status, which
-:class:`de_hw_sim.stack_bench.StackFlybackBench` turns into the readable models' errors. The
-GIL is kept (no ``nogil``): the nodes run in one thread, and releasing it cost ~0.1 us a
-call.
+:func:`run_block` advances the bench of :mod:`de_hw_sim.stack_bench` over one block: per
+sample the flyback's packets (stack Eq. 5, BCM, hysteresis voltage control, cut-off, rated
+envelope, over-voltage protection), then the stack (:mod:`de_models.stack_sample`: RK4 of
+stack Eq. 2-4, 6, 10, 13, 21, or the held drive), the measured terminal signals (stack Eq. 12
+plus noise) and the truth at the block's last sample; no ``fastmath``, so compiled and
+``run_block.py_func`` give the same bits as the readable models. The workspace ``w``
+(:func:`workspace`: parameters ``P_*``, state ``S_*``, noise cursors ``C_*``, drive
+``W_DRIVE*``) is updated in place; what can fail comes back as a status. Cached on disk
+(``cache=True``). Why one call of few arguments: docs/STACK.md, "The stack bench's compiled loop".
 """
 
 from __future__ import annotations
@@ -37,26 +18,31 @@ import math
 
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
+from de_models import stack_sample
+from de_models.flyback import bcm_packet
+from de_models.flyback import packet_energy
+from de_models.stack import StackParameters
+from de_models.stack_sample import free_sample
+from de_models.stack_sample import held_load_force
+from de_models.stack_sample import held_sample
+from de_models.stack_sample import P_KAPPA
 from de_node_common.jit import njit
-from de_node_common.jit import register_jitable
 
 from de_hw_sim.flyback import FlybackConfig
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack import StackCoefficients
-from de_hw_sim.stack import StackConfig
 
 
 # The workspace ``w``, one float64 array (:func:`workspace`): the constant parameters, the state,
 # the noise cursors and the drive, so that a block is one call of few arguments.
-# Its constant parameters (indices ``P_*``, :func:`parameters`): the stack's flattened
-# coefficients (de_hw_sim.stack.StackCoefficients), the sample timing, the drive, the sensors'
-# noise, the flyback's parameters (de_hw_sim.flyback.FlybackConfig) and the load range taken.
-(P_Y3, P_ETA_E, P_E1, P_E1_OVER_ETA1, P_GAMMA1, P_INV_TAU, P_KAPPA, P_EL_OVER_V, P_INV_AREA,
- P_C_P0, P_R_S, P_DT, P_INV_DT, P_H, P_SUBSTEPS, P_HELD, P_OMEGA, P_AREA0, P_MASS_Z0, P_Z0,
+# Its constant parameters (indices ``P_*``): the stack's coefficient vector first
+# (de_models.stack_sample.coefficients, its P_* indices), then C_p0 and R_s, the sample timing,
+# the drive, the sensors' noise, the flyback's parameters (de_hw_sim.flyback.FlybackConfig) and
+# the load range taken.
+(P_C_P0, P_R_S, P_DT, P_INV_DT, P_H, P_SUBSTEPS, P_HELD, P_OMEGA, P_AREA0, P_MASS_Z0, P_Z0,
  P_VOLTAGE_NOISE, P_CURRENT_NOISE, P_SIGNAL_NOISE, P_DISPLACEMENT_NOISE, P_FORCE_NOISE,
  P_MAGNETIZING_INDUCTANCE, P_INPUT_VOLTAGE, P_TURNS_RATIO, P_MAX_ENERGY, P_MAX_VOLTAGE,
  P_HYSTERESIS_BAND, P_VOLTAGE_MODE_PEAK_CURRENT, P_MAX_PEAK_CURRENT, P_PROTECTION_BAND,
- P_PROTECTION_PEAK_CURRENT, P_LOAD_LOW, P_LOAD_HIGH) = range(37)
+ P_PROTECTION_PEAK_CURRENT, P_LOAD_LOW, P_LOAD_HIGH) = range(stack_sample.N_COEFFICIENTS, 37)
 # Its state (indices ``S_*``, :func:`initial_state`): eps (1), eps_dot (1/s), eps_1 (1),
 # q_p (C); the drive's reference (1) and the samples advanced (held); the packet in progress:
 # phase, direction, its I_m,max (A); the hysteresis (+1 / 0 / -1), the protection (1 while
@@ -85,89 +71,6 @@ _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase (flyba
 _TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this (flyback)
 _STRAIN_MIN = -0.5  # de_hw_sim.stack.STRAIN_MIN
 _STRAIN_MAX = 0.9  # de_hw_sim.stack.STRAIN_MAX
-
-
-@register_jitable
-def _derivatives(eps, eps_dot, eps_1, q, current, load_force, p):
-    """(d eps, d eps_dot, d eps_1, d q) / dt of stack Eq. (2)-(4), (6), (10), (13), (21)."""
-    s = 1.0 - eps
-    sigma_act = (p[P_EL_OVER_V] * q * q * s ** p[P_KAPPA] - p[P_Y3] * (1.0 / s - s * s)
-                 - p[P_ETA_E] * eps_dot - p[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
-    sigma_load = load_force * s * p[P_INV_AREA]  # stack Eq. (21), Pa
-    eps_ddot = p[P_GAMMA1] * (sigma_act - sigma_load) / s  # stack Eq. (6)/(13), 1/s^2
-    eps_1_dot = eps_dot - p[P_E1_OVER_ETA1] * eps_1  # stack Eq. (6), 1/s
-    return eps_dot, eps_ddot, eps_1_dot, current - q * p[P_INV_TAU]  # stack Eq. (10), A
-
-
-@register_jitable
-def _rk4_free(eps, eps_dot, eps_1, q, current, load_force, p):
-    """The free stack over one sample: ``substeps`` RK4 steps (de_hw_sim.stack.rk4_step)."""
-    h = p[P_H]
-    hh = 0.5 * h
-    h6 = h / 6.0
-    for _ in range(int(p[P_SUBSTEPS])):
-        a0, a1, a2, a3 = _derivatives(eps, eps_dot, eps_1, q, current, load_force, p)
-        b0, b1, b2, b3 = _derivatives(eps + hh * a0, eps_dot + hh * a1, eps_1 + hh * a2,
-                                      q + hh * a3, current, load_force, p)
-        c0, c1, c2, c3 = _derivatives(eps + hh * b0, eps_dot + hh * b1, eps_1 + hh * b2,
-                                      q + hh * b3, current, load_force, p)
-        d0, d1, d2, d3 = _derivatives(eps + h * c0, eps_dot + h * c1, eps_1 + h * c2,
-                                      q + h * c3, current, load_force, p)
-        eps, eps_dot, eps_1, q = (eps + h6 * (a0 + 2.0 * (b0 + c0) + d0),
-                                  eps_dot + h6 * (a1 + 2.0 * (b1 + c1) + d1),
-                                  eps_1 + h6 * (a2 + 2.0 * (b2 + c2) + d2),
-                                  q + h6 * (a3 + 2.0 * (b3 + c3) + d3))
-    return eps, eps_dot, eps_1, q
-
-
-@register_jitable
-def _held(e, v, e1, q, current, p):
-    """
-    The held stack over one sample (de_hw_sim.stack.HeldStackIntegrator.step).
-
-    ``e`` is the position error eps - r; the drive in closed form, ``eps_1`` and ``q`` by RK4.
-    """
-    h = p[P_H]
-    w = p[P_OMEGA]
-    a = p[P_E1_OVER_ETA1]
-    inv_tau = p[P_INV_TAU]
-    for _ in range(int(p[P_SUBSTEPS])):
-        b = v + w * e  # de_hw_sim.stack.drive_response at h / 2 and at h
-        v_mid = (v - w * b * (0.5 * h)) * math.exp(-w * (0.5 * h))
-        decay = math.exp(-w * h)
-        e_end = (e + b * h) * decay
-        v_end = (v - w * b * h) * decay
-        k1 = v - a * e1
-        k2 = v_mid - a * (e1 + 0.5 * h * k1)
-        k3 = v_mid - a * (e1 + 0.5 * h * k2)
-        k4 = v_end - a * (e1 + h * k3)
-        e1 += h / 6.0 * (k1 + 2.0 * (k2 + k3) + k4)
-        g1 = current - q * inv_tau
-        g2 = current - (q + 0.5 * h * g1) * inv_tau
-        g3 = current - (q + 0.5 * h * g2) * inv_tau
-        g4 = current - (q + h * g3) * inv_tau
-        q += h / 6.0 * (g1 + 2.0 * (g2 + g3) + g4)
-        e = e_end
-        v = v_end
-    return e, v, e1, q
-
-
-@register_jitable
-def _packet(v_p, peak, direction, p):
-    """(average current (A), period T_S (s)) of one BCM packet (de_hw_sim.flyback.packet)."""
-    v = v_p if v_p > 0.0 else 0.0
-    r = p[P_R_S]
-    a = r / p[P_INPUT_VOLTAGE]
-    b = v / p[P_INPUT_VOLTAGE] + p[P_TURNS_RATIO]
-    c = 0.5 * peak
-    du = 0.5 * p[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5), J
-    if direction > 0:
-        i = 2.0 * c / (b + math.sqrt(b * b + 4.0 * a * c))
-        return i, du / ((v + r * i) * i)
-    if p[P_TURNS_RATIO] * v <= c * r:  # v_p <= v_stall
-        return -v / r, math.inf
-    x = 2.0 * c / (b + math.sqrt(b * b - 4.0 * a * c))
-    return -x, du / ((v - r * x) * x)
 
 
 @njit(cache=True, error_model='numpy')
@@ -253,13 +156,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
             q_last = q0
             c_last = c_p
             if held:  # the load cell's reaction (HeldStackIntegrator.load_force), N
-                s = 1.0 - eps
-                sigma_act = (w[P_EL_OVER_V] * q * q * s ** kappa - w[P_Y3] * (1.0 / s - s * s)
-                             - w[P_ETA_E] * eps_dot - w[P_E1] * eps_1)  # stack Eq. (2)-(4), Pa
-                omega = w[P_OMEGA]
-                cell = (sigma_act * w[P_AREA0] / s
-                        - w[P_MASS_Z0] * (omega * omega * (reference - eps)
-                                          - 2.0 * omega * eps_dot))
+                cell = held_load_force(eps, eps_dot, eps_1, q, reference, w[P_OMEGA],
+                                       w[P_AREA0], w[P_MASS_Z0], w)
         # --- the converter over the sample (FlybackConverter.sample) ---
         inv_c = 1.0 / c_p
         q_limit = math.sqrt(2.0 * w[P_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
@@ -311,7 +209,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
                 direction = d
                 phase = 0.0
             d = direction
-            i, period = _packet(v_now, peak, d, w)
+            i, period = bcm_packet(v_now, peak, d, r_s, w[P_INPUT_VOLTAGE], w[P_TURNS_RATIO],
+                                   w[P_MAGNETIZING_INDUCTANCE])
             if math.isinf(period):  # stall: exponential through R_s over the rest
                 q_end = qc * math.exp(-remaining * inv_c / r_s)
                 du = 0.5 * (qc * qc - q_end * q_end) * inv_c
@@ -354,8 +253,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
             loss_energy += r_s * i * i * use
             t += use
             qc += dq
-            packet_energy = 0.5 * w[P_MAGNETIZING_INDUCTANCE] * peak * peak  # stack Eq. (5)
-            winding_energy += d * packet_energy * use / period
+            winding_energy += (d * packet_energy(w[P_MAGNETIZING_INDUCTANCE], peak) * use
+                               / period)
             phase_new = phase + use / period
             if abort:
                 direction = 0
@@ -369,7 +268,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
         i = (qc - q0) * inv_dt  # sample average, A
         # --- the stack over the sample ---
         if held:
-            e, v, e1, qn = _held(eps - reference, eps_dot, eps_1, q, i, w)
+            e, v, e1, qn = held_sample(eps - reference, eps_dot, eps_1, q, i, w[P_H],
+                                       int(w[P_SUBSTEPS]), w[P_OMEGA], w)
             if not (math.isfinite(e) and math.isfinite(v) and math.isfinite(e1)
                     and math.isfinite(qn)):
                 status = HELD_NOT_FINITE
@@ -388,7 +288,8 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
                 if t_next + 1e-12 >= w[W_DRIVE + s_k]:
                     reference = w[strains + s_k]
         else:
-            x0, x1, x2, x3 = _rk4_free(eps, eps_dot, eps_1, q, i, force, w)
+            x0, x1, x2, x3 = free_sample(eps, eps_dot, eps_1, q, i, force, w[P_H],
+                                         int(w[P_SUBSTEPS]), w)
             if not _STRAIN_MIN < x0 < _STRAIN_MAX:  # also False for NaN
                 status = STRAIN_OUT_OF_RANGE
                 bad0, bad1 = x0, x3
@@ -434,7 +335,7 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
 
 
 def workspace(
-    stack: StackConfig, flyback: FlybackConfig, drive: DriveConfig, *, sample_time: float,
+    stack: StackParameters, flyback: FlybackConfig, drive: DriveConfig, *, sample_time: float,
     substeps: int, held: bool, load_range: tuple[float, float], voltage_noise: float,
     current_noise: float, displacement_noise: float, force_noise: float, eps: float,
     charge: float,
@@ -457,18 +358,9 @@ def workspace(
     :param eps: compression strain at t = 0, 1 (also the drive's first reference, held).
     :param charge: q_p at t = 0, C.
     """
-    k = StackCoefficients(stack)
     steps = len(drive.step_times)
     w = [0.0] * (W_DRIVE + 2 * steps)
-    w[P_Y3] = k.y3
-    w[P_ETA_E] = k.eta_e
-    w[P_E1] = k.e1
-    w[P_E1_OVER_ETA1] = k.e1_over_eta1
-    w[P_GAMMA1] = k.gamma1
-    w[P_INV_TAU] = k.inv_tau
-    w[P_KAPPA] = k.kappa
-    w[P_EL_OVER_V] = k.el_over_v
-    w[P_INV_AREA] = k.inv_area
+    w[:stack_sample.N_COEFFICIENTS] = stack_sample.coefficients(stack)
     w[P_C_P0] = stack.c_p0
     w[P_R_S] = stack.r_s
     w[P_DT] = sample_time

@@ -1,105 +1,14 @@
 """
 Tubular dielectric-elastomer actuator (truth model): capacitance, mechanics, electrical port.
 
-Paper: 000_5ecb031110125d4a.txt ("Self-sensing of Dielectric Tubular Actuator and Its
-Validation in Feedback Control"). A VHB tube, graphite-powder electrodes inside and out,
-hangs between two plastic cylinders with a 20 g load at its lower end (37.5 % axial
-pre-stretch, 110 mm long). A voltage across the wall squeezes it (Maxwell stress), the wall
-thins, the tube lengthens and the load goes down: ``z`` is that elongation.
-
-Geometry and capacitance
-------------------------
-Table I's values are read as the rest state (0 V, 20 g load): mean radius 7.5 mm, wall
-thickness 0.254 mm, electroded ("active") height 80 mm, inside a free tube length of
-110 mm under the load (Sec. III.A). The capacitance is the cylindrical capacitor of
-tube Eq. (6)-(7), ``C = 2 pi eps_0 eps_r L / ln(R_o / R_i)`` with ``R_o,i = R -+ H / 2``: 0.618 nF
-at rest with eps_r = 4.7 (MODEL_NOTES.md). eps_r = 4.7 is the usual value for acrylic VHB
-(4.5-4.8 at low frequency in the literature), inside Table I's 2-10; it is taken constant
-(the paper assumes so below tube Eq. (6)).
-
-Paper silent / ambiguous, and the choice made here:
-
-* 80 mm x 1.375 = 110 mm, so Table I's height could also be the unstretched height. The
-  brief and MODEL_NOTES read it as the electroded height at rest; so does this model. The
-  30 mm outside the electrodes (over the taped edges and the supports) is lumped as rigid:
-  it sees no Maxwell stress, and its response to a change of the load is neglected.
-* Radius: the wall is a membrane with zero hoop stress (no pressure inside; the paper's
-  air-tight closure is not used). The end cylinders' local constraint is neglected
-  (length / radius = 15); Table I's 7.5 mm is taken as the mid-tube radius at rest.
-
-Mechanics (reduced order, lumped, quasi-static)
------------------------------------------------
-Stretches are measured from the stress-free state of the long-term network, so that the
-rest state is the paper's uniaxial pre-stretch: axial ``l1 = 1.375`` and, with free hoop
-stress, hoop ``l2 = 1.375 ** -0.5``; thickness ``l3 = 1 / (l1 l2)`` (incompressible).
-State ``x = [l1, l2, xi]`` (``xi``: internal stretch of the axial creep branch). Nominal
-stresses (force per reference area), tension positive:
-
-* long-term neo-Hookean network ``mu_eq (l_i^2 - l3^2) / l_i``; ``mu_eq`` is not a free
-  parameter: it is the value for which the 20 g weight holds the tube at 37.5 % (14.1 kPa).
-* "set" neo-Hookean network ``mu_set``, stress-free in the rest state: the part of the
-  VHB network that has relaxed into the pre-stretched shape over the hours since mounting
-  (VHB relaxation times reach 1e3-1e4 s) and is elastic over an experiment. Without it the
-  14 kPa long-term modulus would give ~5 mm at 2 kV, ten times the paper's 0.2-0.6 mm.
-* axial creep branch ``k_c (l1 - xi)``, ``dxi/dt = (l1 - xi) / tau_c`` (linear Maxwell
-  branch, 1-D): the slow creep of the load-bearing direction.
-* parallel dashpots ``eta_1 dl1/dt`` and ``eta_2 dl2/dt``: the fast viscous part of VHB,
-  lumped per mode. The hoop mode is slower than the axial one (eta_2 > eta_1).
-* Maxwell stress ``eps E^2`` (E = v_p / H, ``H = H0 l3``) acts as an equal in-plane
-  tension relief in both directions: nominal ``eps v_p^2 l1 l2^2 / H0^2`` (axial) and
-  ``eps v_p^2 l1^2 l2 / H0^2`` (hoop), exact for an incompressible membrane.
-
-Force balance (inertia of the membrane and of the load neglected: the load on the ~50
-N/m tube would ring near 8 Hz, but the axial dashpot makes the pair overdamped)::
-
-    eta_1 dl1/dt = (m g + F_load) / A0 + p_1(v_p) - s_1(l1, l2, xi)
-    eta_2 dl2/dt =                       p_2(v_p) - s_2(l1, l2)
-    dxi/dt       = (l1 - xi) / tau_c
-
-Two creep time scales (axial creep ``tau_c`` and the slower hoop mode) make the C-z
-relation rate dependent: a cubic ``z = f(C)`` (tube Eq. (10)) fitted at one frequency is best
-there and worse at others, as in Table II. The parameter values (``mu_set`` 38 kPa,
-``k_c`` 7.5 kPa, ``tau_c`` 10 s, ``eta_1`` 25 kPa s, ``eta_2`` 60 kPa s) were chosen by
-hand for: static z(2 kV) of 0.67 mm, so that the paper's 0.6 mm reference peaks are
-reached below 2 kV with ~10 % headroom for the controller (45 kPa gave 0.59 mm: the PI
-sat at 2 kV at every peak); a low-pass response over 0.02-8 Hz (Fig. 4 is only described
-as low-pass; time constants at rest 0.13 s, 0.35 s and 11 s); and Table II's pattern of
-fit errors. Why ``k_c`` is small: axial creep at free hoop stress is uniaxial
-(``l2 ~ l1^-1/2``), so it lengthens the tube with about half the capacitance change per
-millimetre of the Maxwell-stress mode; creep is therefore what a static cubic cannot see.
-With 25 kPa (a third of the short-time stiffness) a held 2 kV plateau (square wave) or a
-closed loop that holds 1.1-2 kV sat 2-8 % of the range off the 0.05 Hz calibration
-curve, against the paper's 0.93 % (square) and 1.19 % (tube Eq. (12)); 7.5 kPa keeps the
-creep-driven rate dependence at 0.02 Hz without that offset. They are identified values,
-not measured VHB data.
-Neo-Hookean suffices: the actuation increments are below 1 % and I1 - 3 = 0.35 at rest,
-far below a Gent limit of J_m ~ 100 for VHB.
-
-Integration: exponential Euler with the Jacobian frozen at the rest state,
-``x_{k+1} = x_k + Phi f(x_k, v_k)``, ``Phi = A^-1 (exp(A h) - I)``, one step per sample
-with the voltage held over the sample. It is exact for the linearised model and stable
-for any step; the nonlinear residual enters through ``f`` at every step. The per-sample loop
-runs compiled by numba where it is installed, else interpreted (:mod:`de_hw_sim.tube_kernel`,
-one source, the same bits; :attr:`TubeModel.kernel` says which runs).
-
-Electrical port (Fig. 1 (a), tube Eq. (1)-(5))
------------------------------------------
-Two electrode resistances R_e in series with C, leakage R_l across C. DC divider
-``v_p = R_l / (2 R_e + R_l) v`` (tube Eq. (1)). Choices:
-
-* ``R_e`` = 100 kOhm per electrode: graphite powder on VHB has a sheet resistance of tens
-  to hundreds of kOhm/sq; contacted at one ring, the 80 mm x 47 mm electrode gives tens of
-  kOhm to a few hundred. 2 R_e C = 0.12 ms, so the port corner (1.3 kHz) is far above the
-  probe, but 2 R_e is 2.5 % of the 8.1 MOhm probe reactance: tube Eq. (3)'s R is measurable.
-* ``R_l`` = 1e12 Ohm: VHB volume resistivity ~1.5e13 Ohm m over 3.8e-3 m^2 and 0.254 mm;
-  R_l C = 620 s, 2 nA at 2 kV.
-
-The terminal voltage is a held (or slowly ramping) actuation part plus a sinusoidal probe.
-The port applies its exact admittance ``Y = 1 / (2 R_e + 1 / (1 / R_l + j w C))`` to the
-probe (steady state, C evaluated at each sample: C moves by ~1e-3 per probe period), the
-DC conductance ``1 / (2 R_e + R_l)`` to the actuation part, and adds the charge modulation
-``v dC/dt`` and ``C dv/dt`` of a ramping actuation part. The step transients of the held
-command (0.1 ms) are over before the next sample and are not seen in the samples.
+Paper: 000_5ecb031110125d4a.txt. A pre-stretched VHB tube with a 20 g load; state
+``[l1, l2, xi]`` (axial, hoop stretch, creep branch; 1), nominal stresses in Pa. The stress
+balance is :func:`de_models.tube.net_stresses` (dashpots ``eta_1``, ``eta_2``, creep
+``tau_c``); the capacitance is the cylindrical capacitor of tube Eq. (6)-(7); the port is
+2 R_e in series with C and R_l across it (Fig. 1 (a), tube Eq. (1)-(5)). Integration:
+exponential Euler with the Jacobian frozen at rest, one step per sample, compiled by numba
+where installed (:mod:`de_hw_sim.tube_kernel`, the same bits). Geometry, the readings of the
+paper, the parameter choices and the port's values: docs/TUBE.md, "The tube model".
 """
 
 from __future__ import annotations
@@ -107,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_models.tube import net_stresses
 import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
@@ -293,27 +203,11 @@ class TubeModel:
         """
         c = self.config
         l1, l2, xi = (float(s) for s in state)
-        s1, s2 = self._elastic_stress(l1, l2)
-        s1 += c.creep_modulus * (l1 - xi)
-        p = self._maxwell * voltage * voltage * l1 * l2  # Maxwell stress eps E^2 l1 l2
-        s_ext = (c.weight + load_force) / self.ref_area
-        return np.array([
-            (s_ext + p * l2 - s1) / c.axial_viscosity,
-            (p * l1 - s2) / c.hoop_viscosity,
-            (l1 - xi) / c.creep_time,
-        ])
-
-    def _elastic_stress(self, l1: float, l2: float) -> tuple[float, float]:
-        """Nominal stresses of the long-term and set neo-Hookean networks, Pa."""
-        c = self.config
-        q = 1.0 / (l1 * l2) ** 2  # l3^2
-        b1 = l1 / self.rest_axial
-        b2 = l2 / self.rest_hoop
-        bq = 1.0 / (b1 * b2) ** 2
-        mu, ms = self.equilibrium_modulus, c.set_modulus
-        s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1
-        s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-        return s1, s2
+        n1, n2, creep = net_stresses(
+            l1, l2, xi, self._maxwell * voltage * voltage, (c.weight + load_force) / self.ref_area,
+            self.equilibrium_modulus, c.set_modulus, c.creep_modulus, self.rest_axial,
+            self.rest_hoop, 2.0)
+        return np.array([n1 / c.axial_viscosity, n2 / c.hoop_viscosity, creep / c.creep_time])
 
     def static_state(self, voltage: float, load_force: float = 0.0) -> NDArray[np.float64]:
         """

@@ -1,54 +1,14 @@
 """
 The tubular-actuator bench: HVA + probe + tube + monitors + laser sensor (a BenchModel).
 
-Paper: 000_5ecb031110125d4a.txt, Sec. III (Fig. 3, Fig. 8). Per block of ``n`` samples
-(the convention of ``bench_model.py``):
-
-1. the probe phase is computed from the stream index (:func:`de_hw_sim.hva.probe_phase`),
-   so the probe is continuous across blocks of any size;
-2. the HVA turns the held VOLTAGE command plus the probe into the terminal voltage
-   (:class:`de_hw_sim.hva.HighVoltageAmplifier`; its current limit uses C at block start);
-3. the tube's mechanics is integrated sample by sample, driven by the voltage across the
-   elastomer, taken as the DC divider of tube Eq. (1) applied to the terminal voltage (the
-   probe current's drop on 2 R_e, <= 2.5 V in quadrature, is neglected for the Maxwell
-   stress);
-4. the port gives the terminal current and ``v_p = v - 2 R_e i``;
-5. the HVA's voltage and current monitors add noise and quantisation; the laser sensor
-   (Baumer OADM class) adds white noise to the true elongation.
-
-Steps 3 and 4 (and ``mean`` sampling) run as one compiled loop where numba is installed
-(:func:`de_hw_sim.tube_kernel.bench_block`: the readable models' samples within a few ulp,
-their mechanics to the bit, about half the block's cost; :attr:`TubeHvaBench.kernel` says which
-runs).
-
-Truth at the block's last sample: ``displacement`` (laser, m), ``strain`` =
-displacement / 110 mm, ``force`` NaN (the paper's bench has no load cell), true
-``capacitance``, ``charge`` = C v_p, ``energy`` = C v_p^2 / 2, ``voltage_p``.
-
-Current sampling (``current_sampling``): ``instantaneous`` (default) samples the HVA's current
-monitor at the sample instants, as the paper's dSPACE board does: a held command's step
-settles in ~0.1 ms, between two samples, so its charge C dv is not in any sample. ``mean``
-makes each sample the mean current over its interval (an integrating, charge-conserving
-measurement): the step's charge C dv (on the elastomer, through the divider) is added to the
-first sample after it. The charge-integrating EKF needs ``mean``; the FFT estimator's
-``block_steps`` fit models a voltage step, not a current impulse, so it expects
-``instantaneous``.
-
-Laser noise default 1 um RMS: the OADM 20I6441 class resolves 2 um at the near end of its
-16-120 mm range (tens of um at the far end), and the paper bounds it from its own data: the
-tube Eq. (12) run's 1.19 % of a 0.2 mm range is 2.4 um RMS for the whole error (controller,
-self-sensing and laser together), so the laser alone must be below that. 3 um RMS, the value
-used first, was 1.5 % of that range by itself.
-
-Ratings (issue 11): the tube is driven 0-2 kV in the paper (Sec. III-B, III-C: "amplitude
-2 kV"), the probe riding on top; ``rated_voltage`` (2 kV) is the largest actuation command
-magnitude the bench applies (the ``bench`` node clips beyond it and counts; the HVA's own
-range is +-5 kV). The external ``load`` is taken within :attr:`TubeHvaBench.load_range`: from
-``-m g`` (the tube just slack, below which the membrane model has no tension) to
-``max_load_force`` (1 N, five times the paper's 20 g weight: the tube then hangs 62 mm longer
-at 0 V; the lumped model is built for small actuation increments about the 20 g rest state,
-and from about 5 N on its integrator, linearised at rest, diverges: 10 N gave NaN after
-1.2 s, 1e9 N in the first block).
+Paper: 000_5ecb031110125d4a.txt, Sec. III. Per block: the probe phase from the stream index,
+the HVA's terminal voltage (:mod:`de_hw_sim.hva`), the tube's mechanics driven by the DC
+divider of tube Eq. (1), the port current and ``v_p = v - 2 R_e i``, then the monitors' noise
+and quantisation and the laser's noise. Truth at the last sample: displacement (laser, m),
+strain = displacement / 110 mm, force NaN (no load cell), C, q = C v_p, U = C v_p^2 / 2, v_p.
+``current_sampling``: ``instantaneous`` (the monitor at the sample instants) or ``mean``
+(charge-conserving). Load range ``(-m g, max_load_force)``. The choices: docs/TUBE.md,
+"The tube bench".
 """
 
 from __future__ import annotations

@@ -1,40 +1,20 @@
 """
-The tube bench's per-sample loops, compiled by numba: the mechanics loop of
-:meth:`de_hw_sim.tube.TubeModel.advance` (:func:`advance_block`) and the whole block after the
-amplifier, mechanics, capacitance and port current (:func:`bench_block`), on plain floats.
+The tube bench's per-sample loops, compiled by numba (or run as Python), on plain floats.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. II (the tube's mechanics of :mod:`de_hw_sim.tube`).
-:func:`advance_block` integrates one block by exponential Euler with the frozen Jacobian,
-``x_{k+1} = x_k + Phi f(x_k, v_k)``, from the held state ``[l1, l2, xi]``: one source that
-runs compiled, or interpreted on lists (``advance_block.py_func``, what ``TubeModel.advance``
-runs without numba). The rates (:func:`_rates`) are the arithmetic of
-``TubeModel.derivatives`` in its operation order (no ``fastmath``: no reassociation, no fused
-multiply-adds), so compiled and interpreted give the same bits (``test_tube_kernel.py``). The
-one power in it, ``l3^2 = 1 / (l1 l2)^2``, is CPython's ``x ** 2``, which calls the C
-library's ``pow``; a literal exponent would let LLVM turn it into ``x * x``, which can differ
-in the last bit, so the exponent arrives as data (``k[K_TWO]``) and the compiled loop calls
-the same ``pow``. :func:`bench_block` adds C, dC/dt and the port's current, the arithmetic of
-``TubeModel._capacitance_and_rate`` and ``TubePort.current`` (readable, numpy) written out per
-sample: it divides the port's complex admittance as numpy divides complex128 (Smith's method,
-:func:`_reciprocal`) and takes ``artanh`` from the C library, which numpy's ``arctanh`` also
-calls on x86-64 without AVX-512 (with it, numpy runs a SIMD kernel of its own, which differs
-in the last bit for some inputs); the tests hold its C, dC/dt and current to the readable
-models' within a few ulp and its mechanics (the tube's state) to their bits.
-
-Per 32-sample block of the tube bench: 80 us with :func:`bench_block`, 177 us with the
-readable models (one process, this 2-core machine, 5000 blocks); the numpy calls on small
-arrays were the cost, not the arithmetic.
-
-The machine code is cached on disk beside this module (``cache=True``): the first process on
-a machine compiles it, later ones load it. Without numba (:data:`de_node_common.jit.AVAILABLE`
-False) :class:`de_hw_sim.tube.TubeModel` runs ``advance_block.py_func`` and the bench the
-readable models, and both say so.
+Paper: 000_5ecb031110125d4a.txt, Sec. II. :func:`advance_block` is the mechanics loop of
+:meth:`de_hw_sim.tube.TubeModel.advance` (exponential Euler ``x_{k+1} = x_k + Phi f(x_k,
+v_k)``, the rates from :func:`de_models.tube.net_stresses`); :func:`bench_block` the whole
+block after the amplifier: mechanics, C and dC/dt (tube Eq. 6-7), the port current (Smith's
+complex division as numpy's, ``artanh`` from the C library). No ``fastmath``; the exponent 2
+arrives as data (``k[K_TWO]``) so the compiled loop calls ``pow`` as CPython does. Cached on
+disk. Why and how exact: docs/TUBE.md, "The tube bench's compiled loops".
 """
 
 from __future__ import annotations
 
 import math
 
+from de_models.tube import net_stresses
 from de_node_common.jit import njit
 from de_node_common.jit import register_jitable
 
@@ -66,17 +46,9 @@ def _rates(l1, l2, xi, w, s_ext, k):
     :param w: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and
         load, Pa; ``k``: the constants (:func:`constants`).
     """
-    two = k[K_TWO]
-    q = 1.0 / (l1 * l2) ** two  # l3^2
-    b1 = l1 / k[K_R1]
-    b2 = l2 / k[K_R2]
-    bq = 1.0 / (b1 * b2) ** two
-    p = w * l1 * l2  # Maxwell stress eps E^2 l1 l2
-    creep = l1 - xi
-    mu, ms = k[K_MU], k[K_MS]
-    s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + k[K_KC] * creep
-    s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-    return (s_ext + p * l2 - s1) * k[K_I1], (p * l1 - s2) * k[K_I2], creep * k[K_IC]
+    n1, n2, creep = net_stresses(l1, l2, xi, w, s_ext, k[K_MU], k[K_MS], k[K_KC], k[K_R1],
+                                 k[K_R2], k[K_TWO])
+    return n1 * k[K_I1], n2 * k[K_I2], creep * k[K_IC]
 
 
 @register_jitable

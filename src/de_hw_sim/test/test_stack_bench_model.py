@@ -10,11 +10,11 @@ from de_hw_sim.bench_model import Command
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack import elastic_tension
-from de_hw_sim.stack import StackConfig
-from de_hw_sim.stack import static_strain
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_models.stack import elastic_tension
+from de_models.stack import StackParameters
+from de_models.stack import static_strain_at_voltage
 
 QUIET = dict(voltage_noise=0.0, current_noise=0.0, displacement_noise=0.0, force_noise=0.0)
 
@@ -80,7 +80,7 @@ def test_static_strain_under_hysteresis_voltage_control(voltage, notes):
         out = bench.simulate_block(command, 20, 0.0)
     v_p = out.truth.voltage_p
     assert voltage - 31.0 < v_p < voltage + 17.0  # the 30 V band, one packet above
-    assert out.truth.strain == pytest.approx(static_strain(v_p), rel=2e-3)
+    assert out.truth.strain == pytest.approx(static_strain_at_voltage(v_p), rel=2e-3)
     # against the notes' 0.89 / 1.59 / 2.48 %: C_p(eps) raises it 1-6 %, the band -4 %
     assert out.truth.strain == pytest.approx(notes, rel=0.07)
 
@@ -92,8 +92,8 @@ def test_tensile_load_of_2_newtons_reduces_the_strain():
         free = bench.simulate_block(command, 20, 0.0).truth
     for _ in range(150):
         loaded = bench.simulate_block(command, 20, 2.0).truth
-    assert free.strain == pytest.approx(static_strain(free.voltage_p), rel=2e-3)
-    assert loaded.strain == pytest.approx(static_strain(loaded.voltage_p, 2.0), rel=2e-3)
+    assert free.strain == pytest.approx(static_strain_at_voltage(free.voltage_p), rel=2e-3)
+    assert loaded.strain == pytest.approx(static_strain_at_voltage(loaded.voltage_p, 2.0), rel=2e-3)
     assert loaded.strain == pytest.approx(0.0129, rel=0.05)  # notes: ~1.23 % without C_p(eps)
     assert loaded.force == 2.0
     # at held voltage the capacitance drops with the strain: charge and energy drop (Fig. 7)
@@ -107,7 +107,7 @@ def test_measurements_follow_eq_12_and_the_truth_is_consistent():
     for _ in range(6):  # 6 ms of charging at 8 A: about 11 mJ, below the cut-off
         out = bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0), 20, 0.0)
     truth = out.truth
-    stack = StackConfig()
+    stack = StackParameters()
     # v_DE = v_p + R_s i_DE (stack Eq. 12): 2 mA charging current lifts the terminal by ~260 V
     v_p_est = out.voltage[-1] - stack.r_s * out.current[-1]
     assert v_p_est == pytest.approx(truth.voltage_p, rel=1e-2)
@@ -119,7 +119,7 @@ def test_measurements_follow_eq_12_and_the_truth_is_consistent():
 def test_the_field_energy_is_what_the_terminal_delivered_less_the_r_s_loss():
     # blocked (C_p constant: no electromechanical work), 6 ms of charging at 8 A to ~11 mJ
     bench = StackFlybackBench(StackFlybackBenchConfig(mechanics='blocked', **QUIET))
-    r_s = StackConfig().r_s
+    r_s = StackParameters().r_s
     power = []
     for _ in range(6):
         out = bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=8.0), 20, 0.0)
@@ -152,7 +152,7 @@ def test_noise_levels_are_as_configured():
     (dict(seed=-2), 'seed must be an integer >= 0'),
     (dict(substeps=0), 'substeps must be an integer >= 1'),
     (dict(initial_voltage=4000.0), 'above the cut-off max_energy'),
-    (dict(stack=None), 'stack must be a StackConfig'),
+    (dict(stack=None), 'stack must be a StackParameters'),
 ])
 def test_bad_bench_config_raises_with_a_clear_message(kwargs, match):
     with pytest.raises(BenchModelError, match=match):
@@ -174,7 +174,7 @@ def test_default_mechanics_is_free_and_the_load_acts():
     bench = StackFlybackBench(StackFlybackBenchConfig(**QUIET, initial_voltage=2000.0))
     assert not bench.held
     out = bench.simulate_block(Command(mode=MODE_VOLTAGE, voltage=2000.0), 2000, 1.0)
-    assert out.truth.force == 1.0 and out.truth.strain < static_strain(2000.0)
+    assert out.truth.force == 1.0 and out.truth.strain < static_strain_at_voltage(2000.0)
 
 
 def test_blocked_bench_holds_the_strain_and_reads_the_blocking_force():
@@ -183,10 +183,10 @@ def test_blocked_bench_holds_the_strain_and_reads_the_blocking_force():
     command = Command(mode=MODE_VOLTAGE, voltage=2000.0)
     for _ in range(60):  # 60 ms: charged within 7 ms, the Maxwell spring is never stretched
         truth = bench.simulate_block(command, 20, 3.0).truth  # the load input has no effect
-    assert truth.strain == 0.0 and truth.capacitance == StackConfig().c_p0
+    assert truth.strain == 0.0 and truth.capacitance == StackParameters().c_p0
     assert 1970.0 < truth.voltage_p < 2017.0  # the 30 V hysteresis band, one packet above
     # blocking force F = 2 U / z_0 (stack Eq. 4, 21 at eps = 0): 2.5 N at 12 mJ
-    assert truth.force == pytest.approx(2.0 * truth.energy / StackConfig().z0, rel=1e-9)
+    assert truth.force == pytest.approx(2.0 * truth.energy / StackParameters().z0, rel=1e-9)
 
 
 def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
@@ -194,7 +194,7 @@ def test_blocked_bench_at_a_held_strain_subtracts_the_elastic_tension():
     bench = StackFlybackBench(StackFlybackBenchConfig(**QUIET, mechanics='blocked',
                                                       drive=drive, initial_voltage=2000.0))
     truth = bench.simulate_block(Command(mode=MODE_POWER, power=0), 20, 0.0).truth
-    stack = StackConfig()
+    stack = StackParameters()
     area = stack.area0 / 0.99  # A(eps), stack Eq. (21)
     sigma = 2.0 * truth.energy / stack.volume - float(elastic_tension(0.01, stack))
     assert truth.strain == pytest.approx(0.01, abs=1e-12)

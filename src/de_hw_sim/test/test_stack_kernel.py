@@ -22,15 +22,15 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError
-from de_hw_sim.stack import capacitance
 from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack import HeldStackIntegrator
-from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import StackModelError
-from de_hw_sim.stack import static_strain
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_models.stack import capacitance
+from de_models.stack import StackParameters
+from de_models.stack import static_strain_at_voltage
 
 RTOL = 1e-12
 TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
@@ -53,7 +53,7 @@ class ReferenceBench:
         else:
             eps0 = 0.0
             if cfg.initial_voltage > 0.0:
-                eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+                eps0 = static_strain_at_voltage(cfg.initial_voltage, 0.0, cfg.stack)
             q0 = float(capacitance(eps0, cfg.stack)) * cfg.initial_voltage
             self.stack = StackIntegrator(cfg.stack, self.dt, substeps=substeps,
                                          state=np.array([eps0, 0.0, 0.0, q0]))
@@ -244,7 +244,7 @@ def test_the_kernel_raises_the_models_errors(compiled):
         bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=12.0), 5, 0.0)
     assert bench.sample_index == 0 and bench.packets == 0  # nothing moved
     # a stack far softer than Table 1's: -1000 N compresses it beyond the model's range
-    soft = StackFlybackBench(StackFlybackBenchConfig(stack=StackConfig(youngs_modulus=1.0e5)),
+    soft = StackFlybackBench(StackFlybackBenchConfig(stack=StackParameters(youngs_modulus=1.0e5)),
                              compiled=compiled)
     with pytest.raises(StackModelError, match='left the model range'):
         for _ in range(200):

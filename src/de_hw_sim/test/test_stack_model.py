@@ -7,23 +7,30 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from de_hw_sim.stack import actuation_tension
-from de_hw_sim.stack import derivatives
 from de_hw_sim.stack import DriveConfig
-from de_hw_sim.stack import elastic_tension
-from de_hw_sim.stack import field_energy
 from de_hw_sim.stack import HeldStackIntegrator
-from de_hw_sim.stack import load_tension
-from de_hw_sim.stack import neo_hookean_tension
-from de_hw_sim.stack import StackCoefficients
-from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import StackModelError
-from de_hw_sim.stack import static_strain
+from de_models import stack_sample
+from de_models.stack import elastic_tension
+from de_models.stack import energy_from_charge
+from de_models.stack import load_tension_from_force
+from de_models.stack import MaterialError
+from de_models.stack import neo_hookean_tension
+from de_models.stack import StackParameters
+from de_models.stack import static_strain_at_voltage
+from de_models.stack_sample import actuation_tension
+from de_models.stack_sample import coefficients
 
 FS = 20000.0
 DT = 1.0 / FS
 
+
+def derivatives(t, x, u, config):
+    """The free stack's state derivative (stack Eq. 6, 10) as solve_ivp takes it."""
+    del t
+    return np.array(stack_sample.free_rates(*(float(v) for v in x), float(u[0]), float(u[1]),
+                                            stack_sample.coefficients(config)))
 
 def _reference(config, currents, forces):
     """solve_ivp (DOP853, rtol 1e-11) over the same zero-order-held inputs, sample by sample."""
@@ -48,7 +55,7 @@ def _inputs(n, rng):
 
 @pytest.mark.parametrize(('substeps', 'tolerance'), [(1, 1e-3), (2, 1e-4)])
 def test_rk4_matches_solve_ivp_over_a_few_ms(substeps, tolerance):
-    config = StackConfig()
+    config = StackParameters()
     rng = np.random.default_rng(1)
     current, force = _inputs(100, rng)  # 5 ms, load step at 2.5 ms
     ref = _reference(config, current, force)
@@ -62,7 +69,7 @@ def test_rk4_matches_solve_ivp_over_a_few_ms(substeps, tolerance):
 
 
 def test_rk4_matches_solve_ivp_over_100_ms_with_two_substeps():
-    config = StackConfig()
+    config = StackParameters()
     n = 2000
     rng = np.random.default_rng(2)
     current, force = _inputs(n, rng)  # 12 uC injected, 2 N load from 50 ms
@@ -87,30 +94,30 @@ def test_rk4_matches_solve_ivp_over_100_ms_with_two_substeps():
 def test_static_strain_matches_model_notes(voltage, notes):
     # The notes neglect C_p(eps): that reading agrees to 1 %; the full model holds the voltage
     # on a capacitance that grows with the strain, which raises the strain by 1-6 %.
-    assert static_strain(voltage, constant_capacitance=True) == pytest.approx(notes, rel=0.01)
-    full = static_strain(voltage)
+    assert static_strain_at_voltage(voltage, constant_capacitance=True) == pytest.approx(notes, rel=0.01)
+    full = static_strain_at_voltage(voltage)
     assert notes * 1.01 < full < notes * 1.06
 
 
 def test_tensile_load_reduces_static_strain():
-    free = static_strain(2500.0, 0.0)
-    loaded = static_strain(2500.0, 2.0)
-    assert static_strain(2500.0, 2.0, constant_capacitance=True) == pytest.approx(0.0123,
+    free = static_strain_at_voltage(2500.0, 0.0)
+    loaded = static_strain_at_voltage(2500.0, 2.0)
+    assert static_strain_at_voltage(2500.0, 2.0, constant_capacitance=True) == pytest.approx(0.0123,
                                                                                 rel=0.01)
     assert loaded == pytest.approx(0.0129, rel=0.02)
     assert loaded < 0.55 * free
 
 
 def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
-    config = StackConfig()
+    config = StackParameters()
     q = 14e-6  # C, about 2.2 kV
     stack = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
     for _ in range(4000):  # 200 ms, holding q against the leakage (stack Eq. 10)
         stack.step(stack.q / config.tau_p, 1.0)
 
     def residual(eps):
-        return (2.0 * float(field_energy(q, eps, config)) / config.volume
-                - float(elastic_tension(eps, config)) - float(load_tension(1.0, eps, config)))
+        return (2.0 * float(energy_from_charge(q, eps, config)) / config.volume
+                - float(elastic_tension(eps, config)) - float(load_tension_from_force(1.0, eps, config)))
 
     expected = brentq(residual, 0.0, 0.2)
     assert stack.eps == pytest.approx(expected, rel=1e-4)
@@ -120,13 +127,13 @@ def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
 def test_energy_row_follows_from_charge_state():
     # dU/dt = v_p i - 2 U / tau_p - kappa U eps_dot / (1 - eps): stack Eq. (6)'s row with kappa
     # for 2
-    config = StackConfig()
+    config = StackParameters()
     x = np.array([0.02, 0.5, 0.001, 12e-6])
     u = np.array([2e-3, 0.3])
     xd = derivatives(0.0, x, u, config)
     h = 1e-9
-    u_now = float(field_energy(x[3], x[0], config))
-    u_next = float(field_energy(x[3] + h * xd[3], x[0] + h * xd[0], config))
+    u_now = float(energy_from_charge(x[3], x[0], config))
+    u_next = float(energy_from_charge(x[3] + h * xd[3], x[0] + h * xd[0], config))
     v_p = x[3] / (config.c_p0 / (1 - x[0]) ** config.kappa)
     expected = (v_p * u[0] - 2 * u_now / config.tau_p
                 - config.kappa * u_now * x[1] / (1 - x[0]))
@@ -134,7 +141,7 @@ def test_energy_row_follows_from_charge_state():
 
 
 def test_the_neo_hookean_law_has_youngs_modulus_as_its_small_strain_slope():
-    config = StackConfig()
+    config = StackParameters()
     y3 = config.youngs_modulus / 3.0
     assert neo_hookean_tension(1.0, y3) == 0.0  # at rest, stack Eq. (3)
     strain = 1e-6
@@ -146,8 +153,8 @@ def test_the_neo_hookean_law_has_youngs_modulus_as_its_small_strain_slope():
 
 
 def test_actuation_tension_at_rest_is_the_electrostatic_tension_2_u_over_v():
-    config = StackConfig()
-    k = StackCoefficients(config)
+    config = StackParameters()
+    k = coefficients(config)
     q = 12e-6  # C
     energy = q * q / (2.0 * config.c_p0)  # stack Eq. (11) at eps = 0, J
     assert actuation_tension(1.0, 0.0, 0.0, q, k) == pytest.approx(
@@ -158,7 +165,7 @@ def test_actuation_tension_at_rest_is_the_electrostatic_tension_2_u_over_v():
 
 
 def test_paper_derived_constants():
-    config = StackConfig()
+    config = StackParameters()
     assert config.gamma1 == pytest.approx(30.4, rel=1e-3)
     assert config.area0 == pytest.approx(1.458e-4, rel=1e-3)
     assert config.r_p0 == pytest.approx(4e9)
@@ -167,21 +174,21 @@ def test_paper_derived_constants():
 @pytest.mark.parametrize(('field', 'value'), [('youngs_modulus', -1.0), ('kappa', 0.0),
                                               ('volume', math.nan), ('z0', math.inf)])
 def test_bad_stack_config_raises_naming_the_field(field, value):
-    with pytest.raises(StackModelError, match=f'StackConfig.{field} must be finite and > 0'):
-        StackConfig(**{field: value})
+    with pytest.raises(MaterialError, match=f'StackParameters.{field} must be finite and > 0'):
+        StackParameters(**{field: value})
 
 
 def test_bad_integrator_arguments_raise():
     with pytest.raises(StackModelError, match='substeps must be an integer >= 1, got 0'):
-        StackIntegrator(StackConfig(), DT, substeps=0)
+        StackIntegrator(StackParameters(), DT, substeps=0)
     with pytest.raises(StackModelError, match='sample_time must be finite and > 0'):
-        StackIntegrator(StackConfig(), 0.0)
+        StackIntegrator(StackParameters(), 0.0)
     with pytest.raises(StackModelError, match='state must be 4 finite values'):
-        StackIntegrator(StackConfig(), DT, state=np.zeros(3))
+        StackIntegrator(StackParameters(), DT, state=np.zeros(3))
 
 
 def test_leaving_the_model_range_raises():
-    stack = StackIntegrator(StackConfig(), DT, state=np.array([0.0, 0.0, 0.0, 1e-3]))
+    stack = StackIntegrator(StackParameters(), DT, state=np.array([0.0, 0.0, 0.0, 1e-3]))
     with pytest.raises(StackModelError, match='strain left the model range'):
         for _ in range(200):
             stack.step(0.0, 0.0)
@@ -211,7 +218,7 @@ def _held_reference(config, drive, currents):
 
 
 def test_held_integrator_matches_solve_ivp_through_a_strain_step():
-    config = StackConfig()
+    config = StackParameters()
     drive = DriveConfig(step_times=(0.0, 2.0e-3), step_strains=(0.0, 0.01),
                         time_constant=0.5e-3)
     current = np.where(np.arange(200) < 80, 2e-3, 0.0)  # 8 uC in 4 ms, then idle
@@ -230,12 +237,12 @@ def test_held_integrator_matches_solve_ivp_through_a_strain_step():
 
 
 def test_blocked_stack_reads_the_blocking_force_of_eq_21():
-    config = StackConfig()
+    config = StackParameters()
     q = 12e-6  # C: 2 kV on 6 nF, U = 12 mJ
     held = HeldStackIntegrator(config, DriveConfig(), DT, charge=q)
     for _ in range(2000):  # 100 ms holding the charge against the leakage
         held.step(held.q / config.tau_p, 0.0)
-    energy = float(field_energy(q, 0.0, config))
+    energy = float(energy_from_charge(q, 0.0, config))
     assert held.eps == 0.0 and held.eps_dot == 0.0
     # F_act = A_0 sigma_act = A_0 2 U / V = 2 U / z_0 at eps = 0 (stack Eq. 4, 21): 2.5 N
     assert held.load_force() == pytest.approx(2.0 * energy / config.z0, rel=1e-9)
@@ -245,7 +252,7 @@ def test_blocked_stack_reads_the_blocking_force_of_eq_21():
 def test_held_reaction_equals_the_load_that_holds_a_free_stack_there():
     # A free stack under 1 N at a held charge settles at eps_F; clamped at eps_F with the
     # same charge, the load cell must read the same 1 N.
-    config = StackConfig()
+    config = StackParameters()
     q = 14e-6
     free = StackIntegrator(config, DT, state=np.array([0.0, 0.0, 0.0, q]))
     for _ in range(6000):
@@ -258,7 +265,7 @@ def test_held_reaction_equals_the_load_that_holds_a_free_stack_there():
 
 
 def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
-    config = StackConfig()
+    config = StackParameters()
     tau = 1.0e-3
     drive = DriveConfig(step_times=(0.0, 10.0e-3), step_strains=(0.0, 0.01),
                         time_constant=tau)
@@ -275,7 +282,7 @@ def test_drive_step_rises_as_a_critically_damped_servo_and_relaxes_the_force():
     assert rise == pytest.approx(3.357 * tau, abs=DT)  # 10-90 % of (1 + t/tau) e^(-t/tau)
     # compressing the stack 1 % costs the elastic tension sigma_elast(1 %) A(1 %) = 1.59 N
     # (stack Eq. 3, 21) and, while it moves, viscosity and the Maxwell spring
-    expected = (2.0 * float(field_energy(12e-6, 0.01, config)) / config.volume
+    expected = (2.0 * float(energy_from_charge(12e-6, 0.01, config)) / config.volume
                 - float(elastic_tension(0.01, config))) * config.area0 / 0.99
     assert force[-1] == pytest.approx(expected, abs=0.01)
     # the Maxwell spring (E_1 1 % A = 0.23 N if fully stretched) dips it below the relaxed

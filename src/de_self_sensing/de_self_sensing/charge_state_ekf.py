@@ -46,7 +46,7 @@ from numpy.typing import ArrayLike
 
 from de_node_common import jit
 from de_self_sensing import charge_state_kernel
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_filters import divergence
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfEstimate
@@ -59,7 +59,7 @@ from de_self_sensing.ekf_model import rest_charge_and_strain
 from de_self_sensing.ekf_model import state_derivative
 from de_self_sensing.ekf_model import state_jacobian
 from de_self_sensing.ekf_zeta_schedule import output_misfit
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 @dataclasses.dataclass(frozen=True)

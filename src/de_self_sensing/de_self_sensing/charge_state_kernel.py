@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import math
 
+from de_models.stack_sample import neo_hookean_slope
+from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
 import numpy as np
 
@@ -54,10 +56,10 @@ def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
             zeta = max(z_steady, z_high * math.exp(-since / settle))
         s = 1.0 - e
         sk = s ** kap
-        sigma_act = (q * q * sk * inv_vc - y3 * (1.0 / s - s * s) - eta_e * ed
+        sigma_act = (q * q * sk * inv_vc - neo_hookean_tension(s, y3) - eta_e * ed
                      - e1 * ee)  # stack Eq. (2), (3), (11)
         d_el = kap * q * q * sk / s * inv_vc
-        slope = y3 * (1.0 / (s * s) + 2.0 * s)
+        slope = neo_hookean_slope(s, y3)
         for i in range(5):
             for j in range(5):
                 phi[i, j] = 1.0 if i == j else 0.0

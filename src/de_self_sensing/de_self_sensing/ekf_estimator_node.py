@@ -102,7 +102,7 @@ from de_node_common.stamp_guard import BlockGuard
 from de_node_common.stamps import block_end_ns
 from de_node_common.stamps import set_stamp
 from de_node_common.status import NodeStatus
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
@@ -115,7 +115,7 @@ from de_self_sensing.ekf_filters import GapResume
 from de_self_sensing.ekf_filters import IMPLEMENTATIONS
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 FEEDBACKS = ('estimate', 'sensor')

@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 
 from de_node_common import jit
 from de_self_sensing import ekf_kernel
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError
@@ -65,7 +65,7 @@ from de_self_sensing.ekf_model import output_jacobian
 from de_self_sensing.ekf_model import predicted_state
 from de_self_sensing.ekf_model import rest_charge_and_strain
 from de_self_sensing.ekf_model import transition_matrix
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 # stack Eq. (40) as printed (decimal commas read as points), zeta = 1.
 PAPER_PROCESS_NOISE: tuple[tuple[float, ...], ...] = (

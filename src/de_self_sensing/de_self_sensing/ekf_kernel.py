@@ -2,29 +2,18 @@
 The unrolled EKF recursion, one function that runs compiled by numba or as plain Python (no ROS).
 
 Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (13)-(18). :func:`run_block` is the per-sample
-predict/correct of the filter, unrolled in scalars so that it exploits the sparsity of
-``Phi`` and ``c^T`` (Joseph-form covariance update, as filterpy). It serves both unrolled
-filters of :mod:`de_self_sensing.ekf_filters`: :class:`~de_self_sensing.ekf_filters.CompiledEkf`
-runs it compiled inside :func:`step_block` (one call per block, the filter's state in one
-workspace array), :class:`~de_self_sensing.ekf_filters.UnrolledEkf`
-calls its Python original (``run_block.py_func``) on lists of floats, so one text is the
-filter either way: the same operations in the same order (no ``fastmath``, so no
-reassociation and no fused multiply-adds are introduced), tested bit for bit against each
-other and against the filterpy reference (to 1e-12). Stack stack Eq. (2), (3) and (11) are
-inlined here for speed; those tests hold them equal to :mod:`de_self_sensing.stack_material`.
-The machine code is cached on disk beside this module (``cache=True``): the first run on a
-machine compiles it (about a second), later processes load it.
-
-:data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the compiled filter then is not
-offered and ``implementation: auto`` falls back to the pure-Python unrolled filter (the node
-says which runs).
+predict/correct in scalars (the sparsity of ``Phi`` and ``c^T``, Joseph form); the compiled
+filter runs it inside :func:`step_block`, the unrolled one runs ``run_block.py_func`` on lists.
+No ``fastmath``: the two agree bit for bit, and with filterpy to 1e-12. Stack Eq. (3) is
+:func:`de_models.stack.neo_hookean_tension`; Eq. (2), (11) are written out in the kernel's
+operation order. Cached on disk; without numba ``implementation: auto`` runs the Python one.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
+from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
+import numpy as np
 
 
 @njit(cache=True, nogil=True)
@@ -87,7 +76,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         s = 1.0 - e
         inv_s = 1.0 / s
         el = uk * uk * s ** kap * inv_vc  # beta sigma_el, stack Eq. (11)
-        sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
+        sact = el - neo_hookean_tension(s, y3) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
         tg = tgam * inv_s
         dsig = sact - sl
         a = tg * (dsig * inv_s - y3 * (inv_s * inv_s + 2.0 * s) - kap * el * inv_s)

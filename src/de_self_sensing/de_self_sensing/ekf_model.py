@@ -1,33 +1,13 @@
 """
 The stack model the EKF runs on: state-space form, Jacobians, charge from the current (no ROS).
 
-Hoffstadt & Maas (2019), Section 3 (``papers/001_ecc4d4a109eb0710.txt``); the material law is
-:mod:`de_self_sensing.stack_material`, the filters are :mod:`de_self_sensing.ekf_filters`.
-From the measured terminal voltage ``v_DE`` and current ``i_DE`` alone, the filter estimates
-the strain, the strain rate, the Maxwell spring strain and the external load tension.
-
-Structure (Fig. 3 of the paper):
-
-1. Charge from the current, outside the filter, stack Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
-   Discretised exactly for a current held over each sample period (zero-order hold):
-   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, ``a = exp(-T / tau_p)``. So ``q[k]``, the
-   charge at sample k, contains the current up to sample k-1: the current sample ``i[k]`` is
-   read as the mean current over ``[t_k, t_k + T)`` (the convention of ``bench_model.py``).
-2. Fourth-order model, stack Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
-   (1, 1/s, 1, Pa) with the charge as input ``u = q_p`` and
-   ``f = [d(eps)/dt, gamma_1 (sigma_act(q) - sigma_load) / (1 - eps),
-   d(eps)/dt - E_1 / eta_1 eps_E1, 0]``; output
-   ``y = g(x, q) = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
-   ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12).
-3. Jacobians: ``A = df/dx``, stack Eq. (16); ``c^T = dg/dx``, stack Eq. (18).
-4. Discretisation, stack Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
-   explicit Euler step ``x_p = x + T f(x, q)``, so ``Phi`` is the exact Jacobian of the
-   discrete map. The paper writes A "in the predicted state"; we evaluate ``Phi`` at the
-   state it propagates from (the Welch & Bishop form the paper cites) and ``c^T`` at the
-   predicted state; the difference is O(T). At 20 kHz the fastest pole of the linearised
-   mechanics (about -1.2e4 1/s) gives ``|1 + s T|`` = 0.4, well inside Euler's stability.
-
-The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (stack Eq. 21).
+Hoffstadt & Maas (2019), Section 3; the material law is :mod:`de_models.stack`. State
+``x = [eps, eps_dot, eps_E1, sigma_load]`` (1, 1/s, 1, Pa), input the charge ``q_p`` from
+stack Eq. (10) (exact under zero-order hold: ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``), model
+``f`` of stack Eq. (13), output ``g = (1 - eps)^kappa q / C_p,0 = v_p`` measured as
+``v_DE - R_s i_DE`` (stack Eq. 12); Jacobians stack Eq. (16), (18); ``Phi = I + A T`` (stack
+Eq. 17) with the matching Euler prediction. Its readings: docs/STACK.md, "The EKF's model and
+its unrolled recursion".
 """
 
 from __future__ import annotations
@@ -38,8 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 class EkfError(ValueError):
     """The EKF was configured or fed with a value it cannot take."""
@@ -222,7 +202,7 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
     stack Eq. 10): the static force balance of stack Eq. (19) at the field energy of that
     charge closes the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` =
     the static strain at ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
-    (:func:`de_self_sensing.stack_material.rest_strain`).
+    (:func:`de_models.stack.rest_strain`).
 
     :param voltage: measured terminal voltage, V, shape (n,).
     :param current: measured terminal current, A, same samples.

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfEstimate
 from de_self_sensing.ekf_filters import Implementation
@@ -39,7 +39,7 @@ from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import check_block
 from de_self_sensing.ekf_model import EkfError
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 def output_misfit(voltage: NDArray[np.float64], current: NDArray[np.float64],

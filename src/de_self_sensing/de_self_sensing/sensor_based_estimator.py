@@ -14,11 +14,11 @@ import math
 import numpy as np
 from numpy.typing import ArrayLike
 
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_filters import EkfEstimate
 from de_self_sensing.ekf_model import ChargeIntegrator
 from de_self_sensing.ekf_model import EkfError
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 class SensorBasedEstimator:

@@ -9,11 +9,11 @@ import pytest
 from de_node_common import jit
 from de_self_sensing import ekf_filters as ekf
 from de_self_sensing import ekf_model as model
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import EkfError
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 PRM = StackParameters()
 FS = 20.0e3

@@ -13,12 +13,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_node_common.qos import DATA_QOS
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.ekf_filters import EkfConfig
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 pytestmark = pytest.mark.ros
 

@@ -24,10 +24,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_node_common.qos import DATA_QOS
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 pytestmark = pytest.mark.ros
 

@@ -1,13 +1,13 @@
-"""Tests of the stack material law (de_self_sensing.stack_material)."""
+"""Tests of the stack material law (de_models.stack)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import MaterialError
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import MaterialError
+from de_models.stack import StackParameters
 
 PRM = StackParameters()
 

@@ -52,7 +52,7 @@ def test_controller_imports_no_scipy(module):
 def test_a_solved_rest_state_is_read_back_without_scipy_optimize(tmp_path):
     # the first process solves (scipy.optimize); the next one reads the same floats back
     probe = ('import sys\n'
-             'from de_self_sensing import stack_material as mat\n'
+             'from de_models import stack as mat\n'
              'state = mat.rest_state(1.5e3, mat.StackParameters())\n'
              "print(*(x.hex() for x in state), 'scipy.optimize' in sys.modules)")
     env = {**os.environ, 'NUMBA_CACHE_DIR': str(tmp_path)}

@@ -46,8 +46,8 @@ from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 import yaml
 
-from de_self_sensing.stack_material import elastic_tension
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import elastic_tension
+from de_models.stack import StackParameters
 
 TUBE_LENGTH = 0.110  # m, free length: eps = z / L and z_0 = L
 TUBE_SERIES_RESISTANCE = 200.0e3  # ohm, 2 R_e of the tube's electrodes (Eq. 1 of the tube paper)

@@ -31,10 +31,10 @@ import dataclasses
 import math
 
 from de_hw_sim.bench_model import Command
-from de_hw_sim.stack import static_strain
-from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_models.stack import static_strain_at_voltage
+from de_models.stack import StackParameters
 from de_node_common.codes import MODE_VOLTAGE
 import numpy as np
 
@@ -215,8 +215,8 @@ def table1_loaded_strain(voltage: float = 2200.0, load: float = 2.0) -> dict[str
     """
     from scipy.optimize import brentq
 
-    cfg = StackConfig()
-    unloaded = static_strain(voltage, 0.0, cfg) * 100.0
-    loaded = static_strain(voltage, load, cfg) * 100.0
-    figure_load = brentq(lambda f: static_strain(voltage, f, cfg) - 0.011, 0.0, load)
+    cfg = StackParameters()
+    unloaded = static_strain_at_voltage(voltage, 0.0, cfg) * 100.0
+    loaded = static_strain_at_voltage(voltage, load, cfg) * 100.0
+    figure_load = brentq(lambda f: static_strain_at_voltage(voltage, f, cfg) - 0.011, 0.0, load)
     return {'unloaded': unloaded, 'loaded': loaded, 'load_for_1.1': figure_load}

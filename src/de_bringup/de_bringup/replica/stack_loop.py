@@ -61,11 +61,11 @@ import numpy as np
 
 from de_bringup.analysis import stack as sa
 from de_bringup.replica.stack_budget import FS
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 #: stack_fig8's window of the energy spread, s (Section 5.3: "between 50 and 60 ms").
 FIG8_WINDOW = (0.05, 0.06)

@@ -58,7 +58,7 @@ def _charge_state_ekf() -> None:
 
 
 def _rest_state() -> None:
-    from de_self_sensing import stack_material as mat
+    from de_models import stack as mat
 
     mat.rest_state(0.0, mat.StackParameters())
 

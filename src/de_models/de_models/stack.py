@@ -1,48 +1,14 @@
 """
-Material law of the DE stack transducer as the estimator and the controller see it.
+The stack paper's Table 1 and material law: stack Eq. 2-4, 7-13, 19-22 (no ROS, no numba).
 
-Hoffstadt & Maas (2019), "Self-Sensing Control for Soft-Material Actuators Based on
-Dielectric Elastomers", Front. Robot. AI 6:133 (``papers/001_ecc4d4a109eb0710.txt``),
-Section 2 and Table 1. The simulated bench keeps its own, independent copy of this
-physics on purpose (model mismatch can be studied); this module is the estimator's and the
-controller's view, so nothing here imports ``de_hw_sim``.
-
-Sign conventions (the paper's): the strain ``eps`` = Delta z / z_0 is the thickness
-*compression* (positive when the transducer is actuated); tensions act on the transducer
-area in z; ``sigma_load`` is a *tensile* load tension (positive pulls the stack apart, i.e.
-reduces ``eps``), so a load force ``F = A(eps) * sigma_load`` is positive in tension, as on
-the ``load`` topic.
-
-The model:
-
-* neo-Hookean elastic tension, stack Eq. (3):
-  ``sigma_elast = Y / 3 * (1 / (1 - eps) - (1 - eps)^2)`` [Pa]; its slope at eps = 0 is Y.
-* viscous tension ``eta_E * d(eps)/dt`` and a Maxwell element of stiffness ``E_1`` and
-  viscosity ``eta_1`` whose spring strain obeys ``d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 *
-  eps_E1`` (stack Eq. 6, row 3); the Maxwell tension is ``E_1 * eps_E1``.
-* electrostatic tension from the field energy, stack Eq. (4) and (11):
-  ``beta * sigma_el = 2 U / V = q^2 / (V * C_p(eps))`` [Pa]. The area ratio beta never
-  appears on its own: stack Eq. (4) defines the product, so it is not a parameter here.
-* actuator tension, stack Eq. (2): ``sigma_act = beta sigma_el - sigma_elast - eta_E d(eps)/dt -
-  E_1 eps_E1``.
-* capacitance, stack Eq. (7): ``C_p(eps) = C_p,0 / (1 - eps)^kappa``; parallel (leakage)
-  resistance, stack Eq. (8): ``R_p(eps) = R_p,0 (1 - eps)^kappa``, so that ``tau_p = R_p C_p`` is
-  constant, stack Eq. (9), and ``R_p,0 = tau_p / C_p,0`` = 4 GOhm.
-* transducer area, stack Eq. (21): ``A(eps) = A_0 / (1 - eps)`` with ``A_0 = V / z_0`` = 1.46 cm^2
-  (volume conservation; the paper gives V and z_0, not A_0).
-* mechanics, stack Eq. (13) row 2: ``d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps)``
-  with ``gamma_1 = V / (m_B z_0^2)`` = 30.4 m/kg.
-* static force balance, stack Eq. (19): ``2 U / V - sigma_elast(eps) = sigma_load``.
-
-Parameter values (:class:`StackParameters` defaults) are Table 1 of the paper, read as
-printed (MODEL_NOTES.md checks them against stack Eq. 34): Y = 1.08 MPa, eta_E = 490 Pa s,
-E_1 = 155 kPa, eta_1 = 1.7 kPa s, V = 1.4 cm^3, m_B = 0.5 g, z_0 = N d_0 = 9.6 mm,
-tau_p = 24 s, C_p,0 = 6 nF, R_s = 135 kOhm. kappa = 1.85 is from the text after stack Eq. (7);
-N = 192 layers from Section 5.2 (so d_0 = 50 um, as Section 2 states).
-
-Where the paper is silent: the modulus is used in the tension stack Eq. (3) exactly as printed
-(``Y / 3``), so that the small-strain modulus is Y; the strain must stay below 1 (the
-functions return inf/nan beyond, they do not clip).
+Hoffstadt & Maas (2019), Section 2 (``papers/001_ecc4d4a109eb0710.txt``). Strain ``eps`` =
+Delta z / z_0 is the thickness compression (positive when actuated); ``sigma_load`` and a load
+force ``F = A(eps) sigma_load`` are positive in tension. :class:`StackParameters` is the one
+dataclass of Table 1: the bench, the estimators and the controllers each take an instance, so a
+model mismatch is two instances, never two copies of an equation. SI units throughout; the
+functions take floats or arrays and return inf/nan beyond eps >= 1 (they do not clip). The
+equations as the paper prints them and the readings of its gaps: docs/STACK.md, "The stack
+model: equations and readings".
 """
 
 from __future__ import annotations
@@ -83,6 +49,8 @@ class StackParameters:
     :param r_s: series resistance R_s, ohm, >= 0 (Table 1: 135 kOhm).
     :param kappa: capacitance exponent of stack Eq. (7), > 0 (text: 1.85).
     :param n_layers: number of layers N, >= 1 (Section 5.2: 192).
+    :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V`` of the bench's plant,
+        > 0; 2 is stack Eq. (4), ``kappa`` an energy-conserving plant (docs/STACK.md).
     """
 
     youngs_modulus: float = 1.08e6
@@ -97,10 +65,11 @@ class StackParameters:
     r_s: float = 135.0e3
     kappa: float = 1.85
     n_layers: int = 192
+    electrostatic_factor: float = 2.0
 
     def __post_init__(self) -> None:
         positive = ('youngs_modulus', 'e1', 'eta1', 'volume', 'mass', 'z0', 'tau_p', 'c_p0',
-                    'kappa')
+                    'kappa', 'electrostatic_factor')
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
@@ -142,6 +111,15 @@ def _arr(value: ArrayLike) -> NDArray[np.float64] | float:
     return value if type(value) is float else np.asarray(value, dtype=float)
 
 
+def neo_hookean_tension(s, y3):
+    """
+    sigma_elast = Y / 3 (1 / s - s^2), Pa (stack Eq. 3), of s = 1 - eps and y3 = Y / 3.
+
+    Floats or arrays; the kernels call it compiled (:mod:`de_models.stack_sample`).
+    """
+    return y3 * (1.0 / s - s * s)
+
+
 def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """
     Neo-Hookean elastic tension sigma_elast(eps), Pa (stack Eq. 3).
@@ -149,8 +127,12 @@ def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float
     :param eps: strain (compression positive), < 1.
     :param params: stack parameters.
     """
-    s = 1.0 - _arr(eps)
-    return params.youngs_modulus / 3.0 * (1.0 / s - s * s)  # stack Eq. (3)
+    return neo_hookean_tension(1.0 - _arr(eps), params.youngs_modulus / 3.0)
+
+
+def neo_hookean_slope(s, y3):
+    """d(sigma_elast)/d(eps) = Y / 3 (1 / s^2 + 2 s), Pa (stack Eq. 3), s = 1 - eps."""
+    return y3 * (1.0 / (s * s) + 2.0 * s)
 
 
 def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
@@ -160,8 +142,7 @@ def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np
     :param eps: strain, < 1.
     :param params: stack parameters.
     """
-    s = 1.0 - _arr(eps)
-    return params.youngs_modulus / 3.0 * (1.0 / (s * s) + 2.0 * s)
+    return neo_hookean_slope(1.0 - _arr(eps), params.youngs_modulus / 3.0)
 
 
 def capacitance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
@@ -347,6 +328,33 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
             raise MaterialError(msg)
         high = closer
     return float(brentq(residual, low, high, xtol=1e-15, rtol=1e-14))
+
+
+def static_strain_at_voltage(voltage: float, load_force: float = 0.0,
+                             params: StackParameters | None = None, *,
+                             constant_capacitance: bool = False) -> float:
+    """
+    Static strain of the bench's plant at a held v_p and load force (stack Eq. 19 with 3, 4, 7,
+    21): solves ``c_el U / V = sigma_elast(eps) + F (1 - eps) / A_0``, ``U = C_p(eps) v_p^2 / 2``.
+
+    :param voltage: v_p, V.
+    :param load_force: external load force, N, tension positive.
+    :param params: stack parameters (Table 1 if None).
+    :param constant_capacitance: use C_p,0 instead of C_p(eps).
+    :returns: eps_z in (-0.5, 0.5), 1.
+    """
+    from scipy.optimize import brentq
+
+    params = StackParameters() if params is None else params
+    kappa = 0.0 if constant_capacitance else params.kappa
+
+    def residual(eps: float) -> float:
+        u = 0.5 * params.c_p0 * voltage ** 2 / (1.0 - eps) ** kappa
+        return (params.electrostatic_factor * u / params.volume
+                - float(elastic_tension(eps, params))
+                - load_force * (1.0 - eps) / params.area0)
+
+    return float(brentq(residual, -0.5, 0.5, xtol=1e-14))
 
 
 def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
