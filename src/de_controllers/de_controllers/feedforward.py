@@ -36,59 +36,38 @@ class FeedForwardError(ValueError):
 
 
 class EnergyFeedForward:
-    """
-    Energy setpoint U* from a voltage, strain, displacement, force or energy setpoint.
-
-    :param params: the controller's stack parameters (Table 1 by default).
-    """
+    """Energy setpoint U* from a voltage, strain, displacement, force or energy setpoint.
+    ``params``: the controller's stack parameters (Table 1 by default)."""
 
     def __init__(self, params: StackParameters | None = None) -> None:
         self.params = params if params is not None else StackParameters()
 
     def from_voltage(self, voltage: float, strain: float = 0.0) -> float:
-        """
-        U* = C_p(eps) v_p*^2 / 2, J (stack Eq. 22).
-
-        :param voltage: setpoint voltage across C_p, V.
-        :param strain: estimated strain, < 1.
-        """
+        """U* = C_p(eps) v_p*^2 / 2, J (stack Eq. 22).
+        ``voltage``: setpoint voltage across C_p, V; ``strain``: estimated strain, < 1."""
         return 0.5 * float(mat.capacitance(strain, self.params)) * voltage * voltage
 
     def from_strain(self, strain_setpoint: float, load_tension: float = 0.0) -> float:
-        """
-        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0.
-
-        :param strain_setpoint: eps*, 1, < 1.
-        :param load_tension: estimated tensile load tension, Pa.
-        """
+        """U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0.
+        ``strain_setpoint``: eps*, 1, < 1; ``load_tension``: estimated tensile load tension, Pa."""
         sigma = float(mat.elastic_tension(strain_setpoint, self.params)) + load_tension
         return max(0.5 * self.params.volume * sigma, 0.0)  # stack Eq. 20
 
     def from_force(self, force: float, strain: float = 0.0) -> float:
-        """
-        U* = V / 2 (F* / A(eps) + sigma_elast(eps)), J (stack Eq. 21), clipped at 0.
-
-        :param force: setpoint actuator force F_act*, N (in equilibrium it equals the
-            tensile load it holds).
-        :param strain: estimated strain, < 1.
-        """
+        """U* = V / 2 (F* / A(eps) + sigma_elast(eps)), J (stack Eq. 21), clipped at 0.
+        ``force``: setpoint actuator force F_act*, N (in equilibrium it equals the tensile load it
+        holds); ``strain``: estimated strain, < 1."""
         prm = self.params
         sigma = force / float(mat.area(strain, prm)) + float(mat.elastic_tension(strain, prm))
         return max(0.5 * prm.volume * sigma, 0.0)  # stack Eq. 21
 
     def energy_setpoint(self, quantity: int, value: float, *, strain: float = 0.0,
                         load_force: float = 0.0) -> float:
-        """
-        U* for a Setpoint message's quantity and value.
-
-        :param quantity: a :class:`SetpointQuantity` code.
-        :param value: the setpoint, m, 1, V, N or J.
-        :param strain: the estimator's strain eps_hat, < 1.
-        :param load_force: the estimator's tensile load force F_hat, N (0 if unknown).
-        :returns: the energy setpoint, J, >= 0.
-        :raises FeedForwardError: on an unknown quantity or a non-finite / out-of-range
-            input.
-        """
+        """U* for a Setpoint message's quantity and value.
+        ``quantity``: a :class:`SetpointQuantity` code; ``value``: the setpoint, m, 1, V, N or J;
+        ``strain``: the estimator's strain eps_hat, < 1; ``load_force``: the estimator's tensile
+        load force F_hat, N (0 if unknown); returns the energy setpoint, J, >= 0; raises
+        FeedForwardError on an unknown quantity or a non-finite / out-of-range input."""
         try:
             q = SetpointQuantity(quantity)
         except ValueError:
@@ -117,15 +96,10 @@ class EnergyFeedForward:
 
 @dataclasses.dataclass(frozen=True)
 class SetpointLimits:
-    """
-    Accepted setpoint ranges of the SMC (a setpoint outside is refused, not clipped).
-
-    :param energy_max: largest energy setpoint, J (the SMC's U_c,diel,max).
-    :param voltage_max: largest voltage setpoint, V.
-    :param strain_min: smallest strain setpoint, 1.
-    :param strain_max: largest strain setpoint, 1, > strain_min.
-    :param force_max: largest |force| setpoint, N.
-    """
+    """Accepted setpoint ranges of the SMC (a setpoint outside is refused, not clipped).
+    ``energy_max``: largest energy setpoint, J (the SMC's U_c,diel,max); ``voltage_max``: largest
+    voltage setpoint, V; ``strain_min``: smallest strain setpoint, 1; ``strain_max``: largest
+    strain setpoint, 1, > strain_min; ``force_max``: largest |force| setpoint, N."""
 
     energy_max: float
     voltage_max: float
@@ -140,11 +114,8 @@ class SetpointLimits:
             raise FeedForwardError(msg)
 
     def ranges(self, z0: float) -> dict[int, tuple[float, float]]:
-        """
-        Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
-
-        :param z0: the stack height, m (DISPLACEMENT = strain z_0).
-        """
+        """Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
+        ``z0``: the stack height, m (DISPLACEMENT = strain z_0)."""
         return {
             SetpointQuantity.ENERGY: (0.0, self.energy_max),
             SetpointQuantity.VOLTAGE: (0.0, self.voltage_max),
@@ -155,14 +126,10 @@ class SetpointLimits:
 
 
 class InputLowPass:
-    """
-    First-order low-pass of one feed-forward input (the estimated strain or load), exact in dt.
-
-    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input passes
-    unchanged and starts the filter.
-
-    :param time_constant: tau, s, finite and >= 0 (0: unfiltered).
-    """
+    """First-order low-pass of one feed-forward input (the estimated strain or load), exact in dt.
+    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input passes unchanged and
+    starts the filter.
+    ``time_constant``: tau, s, finite and >= 0 (0: unfiltered)."""
 
     def __init__(self, time_constant: float) -> None:
         self.time_constant = time_constant
@@ -181,14 +148,9 @@ class InputLowPass:
         self._time_constant = value
 
     def update(self, value: float, dt: float) -> float:
-        """
-        Filter one input.
-
-        :param value: the new input (1 or N).
-        :param dt: time since the previous input, s, > 0.
-        :returns: the filtered value.
-        :raises FeedForwardError: on a non-finite input or dt <= 0.
-        """
+        """Filter one input.
+        ``value``: the new input (1 or N); ``dt``: time since the previous input, s, > 0; returns
+        the filtered value; raises FeedForwardError on a non-finite input or dt <= 0."""
         if not (math.isfinite(value) and math.isfinite(dt) and dt > 0.0):
             msg = f'low-pass input must be finite and dt > 0 s, got {value!r}, dt={dt!r}'
             raise FeedForwardError(msg)

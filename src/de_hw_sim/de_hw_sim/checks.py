@@ -23,13 +23,9 @@ def _units(unit: str) -> str:
 
 def require_positive(owner: str, name: str, value, unit: str = '', *,
                      error: type[ValueError] = BenchModelError) -> None:
-    """
-    Raise ``error`` unless ``value`` is a finite number > 0.
-
-    :param owner: the class or object the value belongs to, for the message.
-    :param name: the field or argument.
-    :param unit: the value's unit, for the message (``'s'``, ``'Hz'``; empty: none).
-    """
+    """Raise ``error`` unless ``value`` is a finite number > 0.
+    ``owner``: the class or object the value belongs to, for the message; ``name``: the field or
+    argument; ``unit``: the value's unit, for the message (``'s'``, ``'Hz'``; empty: none)."""
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0.0):
         msg = f'{owner}.{name} must be finite and > 0{_units(unit)}, got {value!r}'
         raise error(msg)
@@ -69,14 +65,10 @@ def require_positive_fields(config, *, error: type[ValueError] = BenchModelError
 
 def check_block_inputs(model: str, n_samples, load_force: float,
                        load_range: tuple[float, float]) -> None:
-    """
-    Raise :class:`BenchModelError` unless a block can be simulated with these inputs.
-
-    :param model: the model in words, for the message (``'tube'``, ``'stack'``).
-    :param n_samples: block length: an integer >= 1.
-    :param load_force: the external load, N: finite and within ``load_range``.
-    :param load_range: (lowest, highest) load force the model takes, N.
-    """
+    """Raise :class:`BenchModelError` unless a block can be simulated with these inputs.
+    ``model``: the model in words, for the message (``'tube'``, ``'stack'``); ``n_samples``: block
+    length: an integer >= 1; ``load_force``: the external load, N: finite and within
+    ``load_range``; ``load_range``: (lowest, highest) load force the model takes, N."""
     is_int = isinstance(n_samples, (int, np.integer)) and not isinstance(n_samples, bool)
     if not (is_int and n_samples >= 1):
         msg = f'n_samples must be an integer >= 1, got {n_samples!r}'

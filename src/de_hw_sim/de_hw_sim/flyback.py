@@ -36,22 +36,16 @@ class FlybackError(BenchModelError):
 
 @dataclasses.dataclass(frozen=True)
 class FlybackConfig:
-    """
-    Parameters of the bidirectional flyback converter (effective BCM values, see module doc).
-
-    :param magnetizing_inductance: L_m, primary side, H (stack Eq. 5).
-    :param input_voltage: primary (low-voltage side) supply V_in, V.
-    :param turns_ratio: n = N_s / N_p, 1.
-    :param max_energy: cut-off U_c,diel,max, J (Fig. 4); default 1/2 6 nF (3 kV)^2.
-    :param max_voltage: cut-off voltage across C_p, V (3 kV: U_c,diel,max at C_p0 = 6 nF).
-    :param protection_band: the over-voltage protection discharges until v_p is this far
-        below the cut-off voltage, V.
-    :param protection_peak_current: I_m,max of the protection's discharge packets, A (the
-        converter's largest, ``max_peak_current``, by default).
-    :param hysteresis_band: voltage-mode threshold Delta v, V (Section 5.4).
-    :param voltage_mode_peak_current: I_m,max in VOLTAGE mode when the command gives 0, A.
-    :param max_peak_current: largest accepted I_m,max, A.
-    """
+    """Parameters of the bidirectional flyback converter (effective BCM values, see module doc).
+    ``magnetizing_inductance``: L_m, primary side, H (stack Eq. 5); ``input_voltage``: primary
+    (low-voltage side) supply V_in, V; ``turns_ratio``: n = N_s / N_p, 1; ``max_energy``: cut-off
+    U_c,diel,max, J (Fig. 4); default 1/2 6 nF (3 kV)^2; ``max_voltage``: cut-off voltage across
+    C_p, V (3 kV: U_c,diel,max at C_p0 = 6 nF); ``protection_band``: the over-voltage protection
+    discharges until v_p is this far below the cut-off voltage, V; ``protection_peak_current``:
+    I_m,max of the protection's discharge packets, A (the converter's largest,
+    ``max_peak_current``, by default); ``hysteresis_band``: voltage-mode threshold Delta v, V
+    (Section 5.4); ``voltage_mode_peak_current``: I_m,max in VOLTAGE mode when the command gives 0,
+    A; ``max_peak_current``: largest accepted I_m,max, A."""
 
     magnetizing_inductance: float = 6.0e-6
     input_voltage: float = 24.0
@@ -81,11 +75,8 @@ class FlybackConfig:
                    self.max_voltage * capacitance)
 
     def rated_charge(self, rest_capacitance: float) -> float:
-        """
-        The rated envelope as a charge: min(sqrt(2 U_max C_p0), v_max C_p0), C (module doc).
-
-        :param rest_capacitance: C_p0, the stack's capacitance at zero strain, F.
-        """
+        """The rated envelope as a charge: min(sqrt(2 U_max C_p0), v_max C_p0), C (module doc).
+        ``rest_capacitance``: C_p0, the stack's capacitance at zero strain, F."""
         return min(math.sqrt(2.0 * self.max_energy * rest_capacitance),
                    self.max_voltage * rest_capacitance)
 
@@ -98,37 +89,26 @@ def packet(
     voltage_p: float, peak_current: float, direction: int, config: FlybackConfig,
     series_resistance: float,
 ) -> tuple[float, float]:
-    """
-    Average current and period of one BCM packet at the capacitor voltage ``voltage_p``.
-
-    :param voltage_p: v_p, V (clamped at 0).
-    :param peak_current: I_m,max, A, > 0.
-    :param direction: +1 charge, -1 discharge.
-    :param config: converter parameters.
-    :param series_resistance: R_s, ohm.
-    :returns: (i, T_S): average current into the C_p node over the period, A (signed), and
-        T_S, s (``math.inf`` in the discharge stall regime, see module doc).
-    """
+    """Average current and period of one BCM packet at the capacitor voltage ``voltage_p``.
+    ``voltage_p``: v_p, V (clamped at 0); ``peak_current``: I_m,max, A, > 0; ``direction``: +1
+    charge, -1 discharge; ``series_resistance``: R_s, ohm; returns (i, T_S): average current into
+    the C_p node over the period, A (signed), and T_S, s (``math.inf`` in the discharge stall
+    regime, see module doc)."""
     return bcm.bcm_packet(voltage_p, peak_current, direction, series_resistance,
                           config.input_voltage, config.turns_ratio,
                           config.magnetizing_inductance)
 
 
 class FlybackConverter:
-    """
-    The converter with its packet state, the voltage-mode hysteresis and energy counters.
-
-    Counters (since construction or :meth:`reset`): ``packets`` completed, ``winding_energy``
-    (J, delivered by the winding to the terminal, negative when discharging),
-    ``loss_energy`` (J, dissipated in R_s), ``capacitor_energy`` (J, delivered into C_p,
-    i.e. integral of v_p i dt, before leakage); ``protection_events`` (over-voltage
-    protection trips, module doc) and ``protection_energy`` (J taken out of C_p by them).
-
-    :param config: converter parameters.
-    :param series_resistance: the transducer's R_s, ohm (Table 1: 135 kOhm).
-    :param rest_capacitance: the transducer's C_p0, F (Table 1: 6 nF): the rated envelope
-        (module doc) is ``config.rated_charge(rest_capacitance)``.
-    """
+    """The converter with its packet state, the voltage-mode hysteresis and energy counters.
+    Counters (since construction or :meth:`reset`): ``packets`` completed, ``winding_energy`` (J,
+    delivered by the winding to the terminal, negative when discharging), ``loss_energy`` (J,
+    dissipated in R_s), ``capacitor_energy`` (J, delivered into C_p, i.e. integral of v_p i dt,
+    before leakage); ``protection_events`` (over-voltage protection trips, module doc) and
+    ``protection_energy`` (J taken out of C_p by them).
+    ``series_resistance``: the transducer's R_s, ohm (Table 1: 135 kOhm); ``rest_capacitance``: the
+    transducer's C_p0, F (Table 1: 6 nF): the rated envelope (module doc) is
+    ``config.rated_charge(rest_capacitance)``."""
 
     def __init__(self, config: FlybackConfig, series_resistance: float,
                  rest_capacitance: float) -> None:
@@ -168,13 +148,9 @@ class FlybackConverter:
         return self._protecting
 
     def average_power(self, voltage_p: float, peak_current: float, direction: int) -> float:
-        """
-        Power p' into C_p when running continuously at ``voltage_p``, W (stack Eq. 5 less p_Re).
-
-        :param voltage_p: v_p, V.
-        :param peak_current: I_m,max, A.
-        :param direction: +1 charge, -1 discharge.
-        """
+        """Power p' into C_p when running continuously at ``voltage_p``, W (stack Eq. 5 less p_Re).
+        ``voltage_p``: v_p, V; ``peak_current``: I_m,max, A; ``direction``: +1 charge, -1
+        discharge."""
         i, _ = packet(voltage_p, peak_current, direction, self.config, self.series_resistance)
         return voltage_p * i
 
@@ -199,23 +175,15 @@ class FlybackConverter:
         self, dt: float, charge: float, capacitance: float, mode: int, power: int,
         voltage: float, peak_current: float,
     ) -> float:
-        """
-        Run the converter over one sample of length ``dt`` and return the charge it moves.
-
+        """Run the converter over one sample of length ``dt`` and return the charge it moves.
         ``C_p`` is taken as constant over the sample (the strain moves little in 50 us); the
         leakage through R_p is the stack model's business. Beyond the cut-off the over-voltage
         protection discharges, whatever the command (module doc).
-
-        :param dt: sample period, s.
-        :param charge: q_p at the start of the sample, C.
-        :param capacitance: C_p over the sample, F.
-        :param mode: ``MODE_POWER`` or ``MODE_VOLTAGE``.
-        :param power: +1 / 0 / -1 (mode POWER).
-        :param voltage: commanded v*, V (mode VOLTAGE).
-        :param peak_current: I_m,max, A (0 in VOLTAGE mode: the configured default).
-        :returns: charge moved into the C_p node during the sample, C (sample-average current
-            times ``dt``).
-        """
+        ``dt``: sample period, s; ``charge``: q_p at the start of the sample, C; ``capacitance``:
+        C_p over the sample, F; ``mode``: ``MODE_POWER`` or ``MODE_VOLTAGE``; ``power``: +1 / 0 /
+        -1 (mode POWER); ``voltage``: commanded v*, V (mode VOLTAGE); ``peak_current``: I_m,max, A
+        (0 in VOLTAGE mode: the configured default); returns charge moved into the C_p node during
+        the sample, C (sample-average current times ``dt``)."""
         cfg = self.config
         if mode == MODE_VOLTAGE:
             if peak_current <= 0.0:

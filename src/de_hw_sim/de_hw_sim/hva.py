@@ -24,15 +24,11 @@ from de_hw_sim.checks import require_positive
 
 @dataclasses.dataclass(frozen=True)
 class HvaConfig:
-    """
-    Parameters of the high-voltage amplifier.
-
-    :param bandwidth: small-signal -3 dB bandwidth f_c of the first-order response, Hz.
-    :param voltage_min: lowest output voltage, V.
-    :param voltage_max: highest output voltage, V.
-    :param slew_rate: largest output rate of change, V/s.
-    :param current_limit: largest output current, A.
-    """
+    """Parameters of the high-voltage amplifier.
+    ``bandwidth``: small-signal -3 dB bandwidth f_c of the first-order response, Hz;
+    ``voltage_min``: lowest output voltage, V; ``voltage_max``: highest output voltage, V;
+    ``slew_rate``: largest output rate of change, V/s; ``current_limit``: largest output current,
+    A."""
 
     bandwidth: float = 2.0e3
     voltage_min: float = -5.0e3
@@ -59,40 +55,27 @@ class HvaConfig:
 def probe_phase(
     first_index: int, n_samples: int, sample_rate: float, frequency: float
 ) -> NDArray[np.float64]:
-    """
-    Phase of the probe at samples ``first_index .. first_index + n_samples - 1``, rad.
-
-    The phase is computed from the stream index, never accumulated, so it is continuous
-    across blocks of any size: ``2 pi ((f_p k) mod f_s) / f_s`` keeps full precision for
-    any index below 2**53 / f_p.
-
-    :param first_index: stream index of the first sample, >= 0.
-    :param n_samples: number of samples, >= 0.
-    :param sample_rate: f_s, Hz.
-    :param frequency: f_p, Hz.
-    :returns: phases in [0, 2 pi), shape (n_samples,).
-    """
+    """Phase of the probe at samples ``first_index .. first_index + n_samples - 1``, rad.
+    The phase is computed from the stream index, never accumulated, so it is continuous across
+    blocks of any size: ``2 pi ((f_p k) mod f_s) / f_s`` keeps full precision for any index below
+    2**53 / f_p.
+    ``first_index``: stream index of the first sample, >= 0; ``n_samples``: number of samples, >=
+    0; ``sample_rate``: f_s, Hz; ``frequency``: f_p, Hz; returns phases in [0, 2 pi), shape
+    (n_samples,)."""
     k = np.arange(first_index, first_index + n_samples, dtype=np.float64)
     return (2.0 * math.pi / sample_rate) * np.mod(frequency * k, sample_rate)
 
 
 @dataclasses.dataclass(frozen=True)
 class HvaOutput:
-    """
-    The amplifier output at the sample instants of one block, split for the port model.
-
-    :param voltage: terminal voltage, V, shape (n,).
-    :param actuation: the slowly varying part (held command, or the whole output where a
-        limit acts), V.
-    :param probe: the probe part ``|H| A sin(phi + arg H)``, V (0 where a limit acts).
-    :param probe_quadrature: ``|H| A cos(phi + arg H)``, i.e. d(probe)/dt / omega, V.
-    :param slope: dv/dt of the actuation part, V/s (0 while settled, the ramp where a
-        slew or current limit acts).
-    :param limited: True where the slew/current limit or the output range acts.
-
-    In a block where no limit acts, ``slope`` and ``limited`` are read-only arrays that the
-    amplifier shares between its blocks of that length.
-    """
+    """The amplifier output at the sample instants of one block, split for the port model.
+    ``voltage``: terminal voltage, V, shape (n,); ``actuation``: the slowly varying part (held
+    command, or the whole output where a limit acts), V; ``probe``: the probe part ``|H| A sin(phi
+    + arg H)``, V (0 where a limit acts); ``probe_quadrature``: ``|H| A cos(phi + arg H)``, i.e.
+    d(probe)/dt / omega, V; ``slope``: dv/dt of the actuation part, V/s (0 while settled, the ramp
+    where a slew or current limit acts); ``limited``: True where the slew/current limit or the
+    output range acts. In a block where no limit acts, ``slope`` and ``limited`` are read-only
+    arrays that the amplifier shares between its blocks of that length."""
 
     voltage: NDArray[np.float64]
     actuation: NDArray[np.float64]
@@ -103,13 +86,9 @@ class HvaOutput:
 
 
 class HighVoltageAmplifier:
-    """
-    A voltage amplifier with first-order small-signal response, range, slew and current limits.
-
-    :param config: amplifier parameters.
-    :param sample_rate: sample rate of the bench, Hz.
-    :param initial_voltage: output voltage before the first sample, V.
-    """
+    """A voltage amplifier with first-order small-signal response, range, slew and current limits.
+    ``config``: amplifier parameters; ``sample_rate``: sample rate of the bench, Hz;
+    ``initial_voltage``: output voltage before the first sample, V."""
 
     def __init__(
         self, config: HvaConfig, sample_rate: float, initial_voltage: float = 0.0
@@ -130,20 +109,13 @@ class HighVoltageAmplifier:
         return self._last
 
     def response(self, frequency: float) -> complex:
-        """
-        Small-signal response ``H(j 2 pi f) = 1 / (1 + j f / f_c)`` (first order).
-
-        :param frequency: f, Hz.
-        :returns: complex gain.
-        """
+        """Small-signal response ``H(j 2 pi f) = 1 / (1 + j f / f_c)`` (first order).
+        ``frequency``: f, Hz; returns complex gain."""
         return 1.0 / complex(1.0, frequency / self.config.bandwidth)
 
     def max_step(self, load_capacitance: float) -> float:
-        """
-        Largest output change in one sample period, V: slew and current limits.
-
-        :param load_capacitance: load capacitance, F (the current limit's dv/dt = I / C).
-        """
+        """Largest output change in one sample period, V: slew and current limits.
+        ``load_capacitance``: load capacitance, F (the current limit's dv/dt = I / C)."""
         rate = self.config.slew_rate
         if load_capacitance > 0.0:
             rate = min(rate, self.config.current_limit / load_capacitance)
@@ -157,16 +129,12 @@ class HighVoltageAmplifier:
         probe_frequency: float,
         load_capacitance: float,
     ) -> HvaOutput:
-        """
-        Output voltage for one block: held command plus probe, through the amplifier.
-
-        :param command: actuation voltage command, V, held over the block.
-        :param probe_amplitude: probe amplitude at the amplifier input, V.
-        :param phase: probe phase at each sample, rad, shape (n,) (see :func:`probe_phase`).
-        :param probe_frequency: probe frequency, Hz.
-        :param load_capacitance: load capacitance at the block start, F (current limit).
-        :returns: the sampled output, split into actuation and probe parts.
-        """
+        """Output voltage for one block: held command plus probe, through the amplifier.
+        ``command``: actuation voltage command, V, held over the block; ``probe_amplitude``: probe
+        amplitude at the amplifier input, V; ``phase``: probe phase at each sample, rad, shape (n,)
+        (see :func:`probe_phase`); ``probe_frequency``: probe frequency, Hz; ``load_capacitance``:
+        load capacitance at the block start, F (current limit); returns the sampled output, split
+        into actuation and probe parts."""
         cfg = self.config
         if probe_frequency != self._probe_frequency:
             h = self.response(probe_frequency)
@@ -242,13 +210,10 @@ class HighVoltageAmplifier:
 
 @dataclasses.dataclass(frozen=True)
 class MonitorConfig:
-    """
-    An analog monitor sampled by an ADC: noise, quantisation and full scale.
-
-    :param noise_rms: white Gaussian noise, RMS, in the measured unit (V or A).
-    :param full_scale: the ADC reads ``[-full_scale, full_scale]``, in the measured unit.
-    :param bits: ADC resolution; 0 means no quantisation (tests only).
-    """
+    """An analog monitor sampled by an ADC: noise, quantisation and full scale.
+    ``noise_rms``: white Gaussian noise, RMS, in the measured unit (V or A); ``full_scale``: the
+    ADC reads ``[-full_scale, full_scale]``, in the measured unit; ``bits``: ADC resolution; 0
+    means no quantisation (tests only)."""
 
     noise_rms: float
     full_scale: float
@@ -281,11 +246,8 @@ VOLTAGE_MONITOR = MonitorConfig(noise_rms=0.05, full_scale=5.0e3, bits=16)
 
 
 class Monitor:
-    """
-    A monitor channel: adds noise, clips to full scale and quantises, like the ADC.
-
-    :param config: the channel's noise, range and resolution.
-    """
+    """A monitor channel: adds noise, clips to full scale and quantises, like the ADC.
+    ``config``: the channel's noise, range and resolution."""
 
     def __init__(self, config: MonitorConfig) -> None:
         self.config = config
@@ -294,13 +256,9 @@ class Monitor:
     def measure(
         self, values: NDArray[np.float64], rng: np.random.Generator
     ) -> NDArray[np.float64]:
-        """
-        Measured samples of ``values``.
-
-        :param values: true values, shape (n,).
-        :param rng: the bench's random generator (one draw per sample when noisy).
-        :returns: noisy, clipped, quantised samples, shape (n,).
-        """
+        """Measured samples of ``values``.
+        ``values``: true values, shape (n,); ``rng``: the bench's random generator (one draw per
+        sample when noisy); returns noisy, clipped, quantised samples, shape (n,)."""
         cfg = self.config
         out = np.asarray(values, dtype=np.float64)
         if cfg.noise_rms > 0.0:

@@ -25,14 +25,9 @@ from de_hw_sim.checks import require_positive
 
 @dataclasses.dataclass(frozen=True)
 class RcLoadConfig:
-    """
-    Parameters of the series-RC load.
-
-    :param resistance: series resistance R, ohm, > 0.
-    :param capacitance: capacitance C, F, > 0.
-    :param sample_rate: sample rate, Hz, > 0.
-    :param initial_voltage: capacitor voltage at t = 0, V.
-    """
+    """Parameters of the series-RC load.
+    ``resistance``: series resistance R, ohm, > 0; ``capacitance``: capacitance C, F, > 0;
+    ``sample_rate``: sample rate, Hz, > 0; ``initial_voltage``: capacitor voltage at t = 0, V."""
 
     resistance: float = 1.0e6
     capacitance: float = 1.0e-9
@@ -55,14 +50,9 @@ class RcLoadConfig:
 def rc_step_current(
     t: np.ndarray, t_step: float, voltage: float, config: RcLoadConfig
 ) -> np.ndarray:
-    """
-    Current of the series RC after a voltage step from 0 V at ``t_step`` (uncharged C).
-
-    :param t: times, s.
-    :param t_step: time of the step, s.
-    :param voltage: step height, V.
-    :returns: current, A (0 before the step).
-    """
+    """Current of the series RC after a voltage step from 0 V at ``t_step`` (uncharged C).
+    ``t``: times, s; ``t_step``: time of the step, s; ``voltage``: step height, V; returns current,
+    A (0 before the step)."""
     t = np.asarray(t, dtype=float)
     after = t >= t_step
     current = np.zeros_like(t)

@@ -35,13 +35,8 @@ class StackModelError(BenchModelError):
 
 
 class _SampledStack:
-    """
-    What both integrators share: the sample period and its steps, the state, C_p.
-
-    :param config: stack parameters.
-    :param sample_time: sample period T, s (> 0).
-    :param substeps: steps per sample, >= 1.
-    """
+    """What both integrators share: the sample period and its steps, the state, C_p.
+    ``sample_time``: sample period T, s (> 0); ``substeps``: steps per sample, >= 1."""
 
     def __init__(self, config: StackParameters, sample_time: float, substeps: int) -> None:
         owner = type(self).__name__
@@ -65,14 +60,9 @@ class _SampledStack:
 
 
 class StackIntegrator(_SampledStack):
-    """
-    The stack's state advanced sample by sample with RK4 (``substeps`` steps per sample).
-
-    :param config: stack parameters.
-    :param sample_time: sample period T, s (> 0).
-    :param substeps: RK4 steps per sample, >= 1.
-    :param state: initial state [eps, eps_dot, eps_1, q_p]; zeros (uncharged, at rest) if None.
-    """
+    """The stack's state advanced sample by sample with RK4 (``substeps`` steps per sample).
+    ``sample_time``: sample period T, s (> 0); ``substeps``: RK4 steps per sample, >= 1; ``state``:
+    initial state [eps, eps_dot, eps_1, q_p]; zeros (uncharged, at rest) if None."""
 
     def __init__(
         self, config: StackParameters, sample_time: float, *, substeps: int = 2,
@@ -86,11 +76,8 @@ class StackIntegrator(_SampledStack):
         self.eps, self.eps_dot, self.eps_1, self.q = (float(v) for v in x)
 
     def step(self, current: float, load_force: float) -> None:
-        """
-        Advance one sample with ``current`` (A into C_p || R_p) and ``load_force`` (N) held.
-
-        :raises StackModelError: if the strain leaves (-0.5, 0.9) or the state is not finite.
-        """
+        """Advance one sample with ``current`` (A into C_p || R_p) and ``load_force`` (N) held.
+        raises StackModelError if the strain leaves (-0.5, 0.9) or the state is not finite."""
         x = (self.eps, self.eps_dot, self.eps_1, self.q)
         try:
             x = ss.free_sample(*x, current, load_force, self._h, self.substeps,
@@ -105,11 +92,8 @@ class StackIntegrator(_SampledStack):
         self.eps, self.eps_dot, self.eps_1, self.q = x
 
     def run(self, current, load_force) -> NDArray[np.float64]:
-        """
-        Advance one sample per entry of ``current`` and ``load_force`` (arrays, same length).
-
-        :returns: the states after each sample, shape (n, 4).
-        """
+        """Advance one sample per entry of ``current`` and ``load_force`` (arrays, same length).
+        returns the states after each sample, shape (n, 4)."""
         current = np.asarray(current, dtype=float)
         load = np.broadcast_to(np.asarray(load_force, dtype=float), current.shape)
         out = np.empty((current.size, 4))
@@ -121,18 +105,13 @@ class StackIntegrator(_SampledStack):
 
 @dataclasses.dataclass(frozen=True)
 class DriveConfig:
-    """
-    The test rig's voice-coil drive in position control (Fig. 5), holding the stack's strain.
-
-    The strain reference is ``step_strains[k]`` from ``step_times[k]`` on; the first step is
-    at 0 s and gives the initial strain (the stack starts at rest there). A reference change
-    takes effect at the first sample at or after its time.
-
-    :param step_times: s, the first 0, strictly increasing.
-    :param step_strains: compression strain references, 1, each in (-0.5, 0.9).
-    :param time_constant: tau_d of the drive's critically damped step response, s (> 0); the
-        10-90 % rise of a step is 3.36 tau_d.
-    """
+    """The test rig's voice-coil drive in position control (Fig. 5), holding the stack's strain.
+    The strain reference is ``step_strains[k]`` from ``step_times[k]`` on; the first step is at 0 s
+    and gives the initial strain (the stack starts at rest there). A reference change takes effect
+    at the first sample at or after its time.
+    ``step_times``: s, the first 0, strictly increasing; ``step_strains``: compression strain
+    references, 1, each in (-0.5, 0.9); ``time_constant``: tau_d of the drive's critically damped
+    step response, s (> 0); the 10-90 % rise of a step is 3.36 tau_d."""
 
     step_times: tuple[float, ...] = (0.0,)
     step_strains: tuple[float, ...] = (0.0,)
@@ -158,11 +137,8 @@ class DriveConfig:
                          error=StackModelError)
 
     def reference(self, t: float) -> float:
-        """
-        The strain reference in force at time ``t``, 1.
-
-        :param t: s.
-        """
+        """The strain reference in force at time ``t``, 1.
+        ``t``: s."""
         value = self.step_strains[0]
         for ts, e in zip(self.step_times, self.step_strains):
             if t + 1e-12 >= ts:
@@ -171,20 +147,14 @@ class DriveConfig:
 
 
 class HeldStackIntegrator(_SampledStack):
-    """
-    The stack with its strain held by the position-controlled drive (blocked or stepped).
-
-    Same sample interface as :class:`StackIntegrator` (``eps``, ``eps_dot``, ``eps_1``,
-    ``q``, :meth:`step`, :attr:`state`, :meth:`capacitance`) plus :meth:`load_force`, the
-    load cell's force. The ``load_force`` argument of :meth:`step` is ignored: the drive, not
-    an applied force, sets the strain.
-
-    :param config: stack parameters.
-    :param drive: the drive's strain reference and dynamics.
-    :param sample_time: sample period T, s (> 0).
-    :param substeps: steps per sample, >= 1.
-    :param charge: q_p at t = 0, C (the stack at rest at the first reference strain).
-    """
+    """The stack with its strain held by the position-controlled drive (blocked or stepped).
+    Same sample interface as :class:`StackIntegrator` (``eps``, ``eps_dot``, ``eps_1``, ``q``,
+    :meth:`step`, :attr:`state`, :meth:`capacitance`) plus :meth:`load_force`, the load cell's
+    force. The ``load_force`` argument of :meth:`step` is ignored: the drive, not an applied force,
+    sets the strain.
+    ``drive``: the drive's strain reference and dynamics; ``sample_time``: sample period T, s (>
+    0); ``substeps``: steps per sample, >= 1; ``charge``: q_p at t = 0, C (the stack at rest at the
+    first reference strain)."""
 
     def __init__(
         self, config: StackParameters, drive: DriveConfig, sample_time: float, *,
@@ -204,21 +174,15 @@ class HeldStackIntegrator(_SampledStack):
         self.q = float(charge)
 
     def load_force(self) -> float:
-        """
-        Force the drive exerts on the stack (the load cell), N, tension positive.
-
-        ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (stack Eq. 2, 6, 21) at the present state.
-        """
+        """Force the drive exerts on the stack (the load cell), N, tension positive.
+        ``F = A(eps) sigma_act - m_B z_0 eps_ddot`` (stack Eq. 2, 6, 21) at the present state."""
         cfg = self.config
         return ss.held_load_force(self.eps, self.eps_dot, self.eps_1, self.q, self.reference,
                                   self._omega, cfg.area0, cfg.mass * cfg.z0, self.coefficients)
 
     def step(self, current: float, load_force: float = 0.0) -> None:
-        """
-        Advance one sample with ``current`` (A into C_p || R_p) held; ``load_force`` unused.
-
-        :raises StackModelError: if the state is not finite.
-        """
+        """Advance one sample with ``current`` (A into C_p || R_p) held; ``load_force`` unused.
+        raises StackModelError if the state is not finite."""
         del load_force  # the drive sets the strain
         r = self.reference
         e, v, e1, q = ss.held_sample(self.eps - r, self.eps_dot, self.eps_1, self.q, current,

@@ -49,26 +49,18 @@ LOAD_RANGE = (-1000.0, 50.0)
 
 @dataclasses.dataclass(frozen=True)
 class StackFlybackBenchConfig:
-    """
-    Parameters of the stack bench.
-
-    :param stack: the transducer (Table 1).
-    :param flyback: the power stage.
-    :param sample_rate: sample rate, Hz (f_DSP = 20 kHz, Section 5.1).
-    :param substeps: RK4 steps per sample, >= 1 (2: strain error 3e-5 of its peak); more
-        where ``max_step`` asks for them.
-    :param max_step: longest RK4 step, s (module doc: 25 us, the step at 20 kHz).
-    :param voltage_noise: RMS noise of the measured terminal voltage, V.
-    :param current_noise: RMS noise of the measured terminal current, A.
-    :param displacement_noise: RMS noise of the laser displacement, m.
-    :param force_noise: RMS noise of the load cell, N.
-    :param seed: seed of the noise generators, int >= 0.
-    :param initial_voltage: v_p at t = 0, V; the stack starts at rest at its static strain
-        for it (no load), or at the drive's first strain in the held modes.
-    :param mechanics: ``free`` (the load input acts), ``blocked`` (strain held at the drive's
-        single reference) or ``position`` (the drive's stepwise strain reference).
-    :param drive: the drive of the held modes (``blocked``: exactly one step).
-    """
+    """Parameters of the stack bench.
+    ``stack``: the transducer (Table 1); ``flyback``: the power stage; ``sample_rate``: sample
+    rate, Hz (f_DSP = 20 kHz, Section 5.1); ``substeps``: RK4 steps per sample, >= 1 (2: strain
+    error 3e-5 of its peak); more where ``max_step`` asks for them; ``max_step``: longest RK4 step,
+    s (module doc: 25 us, the step at 20 kHz); ``voltage_noise``: RMS noise of the measured
+    terminal voltage, V; ``current_noise``: RMS noise of the measured terminal current, A;
+    ``displacement_noise``: RMS noise of the laser displacement, m; ``force_noise``: RMS noise of
+    the load cell, N; ``seed``: seed of the noise generators, int >= 0; ``initial_voltage``: v_p at
+    t = 0, V; the stack starts at rest at its static strain for it (no load), or at the drive's
+    first strain in the held modes; ``mechanics``: ``free`` (the load input acts), ``blocked``
+    (strain held at the drive's single reference) or ``position`` (the drive's stepwise strain
+    reference); ``drive``: the drive of the held modes (``blocked``: exactly one step)."""
 
     stack: StackParameters = dataclasses.field(default_factory=StackParameters)
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
@@ -117,18 +109,13 @@ class StackFlybackBenchConfig:
 
 
 class StackFlybackBench:
-    """
-    DE stack transducer + bidirectional flyback converter + sensors, block by block.
-
-    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba where
-    it is installed (:attr:`kernel` says which runs); it is the arithmetic of
-    :class:`de_hw_sim.flyback.FlybackConverter` driving :class:`de_hw_sim.stack.StackIntegrator`
-    or :class:`de_hw_sim.stack.HeldStackIntegrator`, the readable models it is tested against.
-
-    :param config: bench parameters.
-    :param compiled: run the numba-compiled kernel (True), its pure-Python original (False)
-        or the compiled one where numba is installed (None).
-    """
+    """DE stack transducer + bidirectional flyback converter + sensors, block by block.
+    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba where it is
+    installed (:attr:`kernel` says which runs); it is the arithmetic of
+    :class:`de_hw_sim.flyback.FlybackConverter` driving :class:`de_hw_sim.stack.StackIntegrator` or
+    :class:`de_hw_sim.stack.HeldStackIntegrator`, the readable models it is tested against.
+    ``compiled``: run the numba-compiled kernel (True), its pure-Python original (False) or the
+    compiled one where numba is installed (None)."""
 
     def __init__(
         self, config: StackFlybackBenchConfig | None = None, *, compiled: bool | None = None,
@@ -184,15 +171,11 @@ class StackFlybackBench:
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
     ) -> BlockOutput:
-        """
-        Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held.
-
+        """Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held.
         In the held mechanics ``load_force`` is checked but has no effect (the drive holds the
         strain) and the truth's force is the load cell's reaction.
-
-        :returns: measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the
-            block's last sample.
-        """
+        returns measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the block's
+        last sample."""
         if n_samples.__class__ is not int or n_samples < 1:
             check_block_inputs('stack', n_samples, load_force, self._load_range)
             n_samples = int(n_samples)  # an integer type of numpy's
@@ -221,10 +204,8 @@ class StackFlybackBench:
             raise self._error(status, values, command, load_force)
 
     def _top_up(self, *, signal: int = 0, sensor: int = 0) -> None:
-        """
-        Keep each stream's pairs from its cursor on, and draw at least ``signal`` (``sensor``)
-        fresh pairs of the signal (sensor) generator after them; the cursors follow.
-        """
+        """Keep each stream's pairs from its cursor on, and draw at least ``signal`` (``sensor``)
+        fresh pairs of the signal (sensor) generator after them; the cursors follow."""
         w = self._w
         streams = []
         for at, rng, pairs in ((stack_kernel.C_NOISE_AT, self._signal_rng, signal),

@@ -76,28 +76,20 @@ _STRAIN_MAX = 0.9  # de_hw_sim.stack.STRAIN_MAX
 @njit(cache=True, error_model='numpy')
 def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C901
               v_out, i_out):
-    """
-    Advance the bench ``n`` samples under one command, in place on the workspace ``w``.
-
-    :param n: samples (>= 1, else ``BAD_BLOCK``).
-    :param mode: ``MODE_VOLTAGE`` or ``MODE_POWER``.
-    :param power: +1 / 0 / -1 (POWER).
-    :param v_set: commanded v*, V (VOLTAGE).
-    :param peak_current: I_m,max, A (0 in VOLTAGE: the configured default).
-    :param force: external load force, N, tension positive (free mechanics); finite and within
-        ``[w[P_LOAD_LOW], w[P_LOAD_HIGH]]``, else ``BAD_BLOCK``.
-    :param w: the workspace (:func:`workspace`): parameters, state (updated), noise cursors
-        (advanced) and drive.
-    :param normals: standard normals, flat: the signal stream's pairs (voltage, current), one
-        per sample, and the sensor stream's pairs (displacement, force), one per block, each
-        between its cursors in ``w``.
-    :param v_out: measured terminal voltage per sample, V, n values written.
-    :param i_out: measured terminal current per sample, A, n values written.
-    :returns: (status, (displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J),
-        v_p (V))) with the truth at the last sample; on an error status the values named
-        beside it (module constants) instead. Every status but ``OK``,
-        ``STRAIN_OUT_OF_RANGE`` and ``HELD_NOT_FINITE`` leaves ``w`` as it was.
-    """
+    """Advance the bench ``n`` samples under one command, in place on the workspace ``w``.
+    ``n``: samples (>= 1, else ``BAD_BLOCK``); ``mode``: ``MODE_VOLTAGE`` or ``MODE_POWER``;
+    ``power``: +1 / 0 / -1 (POWER); ``v_set``: commanded v*, V (VOLTAGE); ``peak_current``:
+    I_m,max, A (0 in VOLTAGE: the configured default); ``force``: external load force, N, tension
+    positive (free mechanics); finite and within ``[w[P_LOAD_LOW], w[P_LOAD_HIGH]]``, else
+    ``BAD_BLOCK``; ``w``: the workspace (:func:`workspace`): parameters, state (updated), noise
+    cursors (advanced) and drive; ``normals``: standard normals, flat: the signal stream's pairs
+    (voltage, current), one per sample, and the sensor stream's pairs (displacement, force), one
+    per block, each between its cursors in ``w``; ``v_out``: measured terminal voltage per sample,
+    V, n values written; ``i_out``: measured terminal current per sample, A, n values written;
+    returns (status, (displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J), v_p (V)))
+    with the truth at the last sample; on an error status the values named beside it (module
+    constants) instead. Every status but ``OK``, ``STRAIN_OUT_OF_RANGE`` and ``HELD_NOT_FINITE``
+    leaves ``w`` as it was."""
     nan = math.nan
     if n < 1 or not (math.isfinite(force) and w[P_LOAD_LOW] <= force <= w[P_LOAD_HIGH]):
         return BAD_BLOCK, (nan, nan, nan, nan, nan, nan, nan)
@@ -340,24 +332,16 @@ def workspace(
     current_noise: float, displacement_noise: float, force_noise: float, eps: float,
     charge: float,
 ) -> list[float]:
-    """
-    The workspace ``w`` of :func:`run_block`: the stack at rest, the converter idle, counters
+    """The workspace ``w`` of :func:`run_block`: the stack at rest, the converter idle, counters
     and noise cursors zero (module doc, indices ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``).
-
-    :param stack: the transducer.
-    :param flyback: the power stage.
-    :param drive: the drive of the held mechanics (its steps; tau_d).
-    :param sample_time: sample period T, s.
-    :param substeps: steps per sample, >= 1.
-    :param held: the drive holds the strain (mechanics blocked or position).
-    :param load_range: the external load forces taken, N (lowest, highest).
-    :param voltage_noise: RMS noise of the measured terminal voltage, V.
-    :param current_noise: RMS noise of the measured terminal current, A.
-    :param displacement_noise: RMS noise of the laser, m.
-    :param force_noise: RMS noise of the load cell, N.
-    :param eps: compression strain at t = 0, 1 (also the drive's first reference, held).
-    :param charge: q_p at t = 0, C.
-    """
+    ``stack``: the transducer; ``flyback``: the power stage; ``drive``: the drive of the held
+    mechanics (its steps; tau_d); ``sample_time``: sample period T, s; ``substeps``: steps per
+    sample, >= 1; ``held``: the drive holds the strain (mechanics blocked or position);
+    ``load_range``: the external load forces taken, N (lowest, highest); ``voltage_noise``: RMS
+    noise of the measured terminal voltage, V; ``current_noise``: RMS noise of the measured
+    terminal current, A; ``displacement_noise``: RMS noise of the laser, m; ``force_noise``: RMS
+    noise of the load cell, N; ``eps``: compression strain at t = 0, 1 (also the drive's first
+    reference, held); ``charge``: q_p at t = 0, C."""
     steps = len(drive.step_times)
     w = [0.0] * (W_DRIVE + 2 * steps)
     w[:stack_sample.N_COEFFICIENTS] = stack_sample.coefficients(stack)

@@ -36,24 +36,17 @@ CREEP = 2  # xi, internal stretch of the axial creep branch (1)
 
 @dataclasses.dataclass(frozen=True)
 class TubeConfig:
-    """
-    Parameters of the tubular actuator (defaults: the paper's values or the choices above).
-
-    :param mean_radius: mean wall radius at rest, m (Table I: 7.5 mm).
-    :param thickness: wall thickness at rest, m (Table I: 0.254 mm).
-    :param active_height: electroded height at rest, m (Table I: 80 mm).
-    :param tube_length: free tube length at rest, m (Sec. III.A: 110 mm); strain = z / it.
-    :param prestretch: axial stretch of the rest state, 1 (Sec. III.A: 37.5 % -> 1.375).
-    :param relative_permittivity: eps_r, 1 (Table I: 2-10; 4.7 for VHB).
-    :param load_mass: the hanging load, kg (Sec. III.A: 20 g).
-    :param electrode_resistance: R_e of each electrode, ohm (Fig. 1, tube Eq. (1)).
-    :param leakage_resistance: R_l across C, ohm (Fig. 1, tube Eq. (1)).
-    :param set_modulus: mu_set of the network relaxed in the rest state, Pa.
-    :param creep_modulus: k_c of the axial creep branch, Pa.
-    :param creep_time: tau_c of the axial creep branch, s.
-    :param axial_viscosity: eta_1 of the axial mode, Pa s.
-    :param hoop_viscosity: eta_2 of the hoop mode, Pa s.
-    :param gravity: g, m/s^2.
+    """Parameters of the tubular actuator (defaults: the paper's values or the choices above).
+    ``mean_radius``: mean wall radius at rest, m (Table I: 7.5 mm); ``thickness``: wall thickness
+    at rest, m (Table I: 0.254 mm); ``active_height``: electroded height at rest, m (Table I: 80
+    mm); ``tube_length``: free tube length at rest, m (Sec. III.A: 110 mm); strain = z / it;
+    ``prestretch``: axial stretch of the rest state, 1 (Sec. III.A: 37.5 % -> 1.375);
+    ``relative_permittivity``: eps_r, 1 (Table I: 2-10; 4.7 for VHB); ``load_mass``: the hanging
+    load, kg (Sec. III.A: 20 g); ``electrode_resistance``: R_e of each electrode, ohm (Fig. 1, tube
+    Eq. (1)); ``leakage_resistance``: R_l across C, ohm (Fig. 1, tube Eq. (1)); ``set_modulus``:
+    mu_set of the network relaxed in the rest state, Pa; ``creep_modulus``: k_c of the axial creep
+    branch, Pa; ``creep_time``: tau_c of the axial creep branch, s; ``axial_viscosity``: eta_1 of
+    the axial mode, Pa s; ``hoop_viscosity``: eta_2 of the hoop mode, Pa s; ``gravity``: g, m/s^2.
     """
 
     mean_radius: float = 7.5e-3
@@ -111,13 +104,9 @@ class TubeConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MechanicsTrace:
-    """
-    The tube over one block, at the sample instants (state before each step).
-
-    :param capacitance: C at each sample, F.
-    :param capacitance_rate: dC/dt at each sample, F/s.
-    :param displacement: elongation z of the active region from rest, m.
-    """
+    """The tube over one block, at the sample instants (state before each step).
+    ``capacitance``: C at each sample, F; ``capacitance_rate``: dC/dt at each sample, F/s;
+    ``displacement``: elongation z of the active region from rest, m."""
 
     capacitance: NDArray[np.float64]
     capacitance_rate: NDArray[np.float64]
@@ -125,14 +114,10 @@ class MechanicsTrace:
 
 
 class TubeModel:
-    """
-    The tube's mechanics and capacitance (state-space form) and its per-sample integrator.
-
-    :param config: the tube's parameters.
-    :param sample_rate: integration rate (one step per sample), Hz.
-    :param compiled: run the per-sample loop compiled by numba (True,
-        :mod:`de_hw_sim.tube_kernel`) or as Python (False); None (default): compiled where
-        numba is installed. Both give the same bits.
+    """The tube's mechanics and capacitance (state-space form) and its per-sample integrator.
+    ``config``: the tube's parameters; ``sample_rate``: integration rate (one step per sample), Hz;
+    ``compiled``: run the per-sample loop compiled by numba (True, :mod:`de_hw_sim.tube_kernel`) or
+    as Python (False); None (default): compiled where numba is installed. Both give the same bits.
     """
 
     def __init__(self, config: TubeConfig, sample_rate: float,
@@ -193,14 +178,10 @@ class TubeModel:
     def derivatives(
         self, state: NDArray[np.float64], voltage: float, load_force: float
     ) -> NDArray[np.float64]:
-        """
-        dx/dt of the mechanics.
-
-        :param state: [l1, l2, xi], 1.
-        :param voltage: voltage across the elastomer v_p, V.
-        :param load_force: external axial force on top of the weight, N (tension positive).
-        :returns: [dl1/dt, dl2/dt, dxi/dt], 1/s.
-        """
+        """dx/dt of the mechanics.
+        ``state``: [l1, l2, xi], 1; ``voltage``: voltage across the elastomer v_p, V;
+        ``load_force``: external axial force on top of the weight, N (tension positive); returns
+        [dl1/dt, dl2/dt, dxi/dt], 1/s."""
         c = self.config
         l1, l2, xi = (float(s) for s in state)
         n1, n2, creep = net_stresses(
@@ -210,13 +191,9 @@ class TubeModel:
         return np.array([n1 / c.axial_viscosity, n2 / c.hoop_viscosity, creep / c.creep_time])
 
     def static_state(self, voltage: float, load_force: float = 0.0) -> NDArray[np.float64]:
-        """
-        Equilibrium under a held voltage and load, after all creep has relaxed.
-
-        :param voltage: v_p, V.
-        :param load_force: external axial force, N.
-        :returns: [l1, l2, xi] with xi = l1.
-        """
+        """Equilibrium under a held voltage and load, after all creep has relaxed.
+        ``voltage``: v_p, V; ``load_force``: external axial force, N; returns [l1, l2, xi] with xi
+        = l1."""
         def residual(y: NDArray[np.float64]) -> list[float]:
             d = self.derivatives(np.array([y[0], y[1], y[0]]), voltage, load_force)
             return [d[0] * self.config.axial_viscosity, d[1] * self.config.hoop_viscosity]
@@ -232,12 +209,8 @@ class TubeModel:
         return np.array([sol[0], sol[1], sol[0]])
 
     def capacitance(self, axial: ArrayLike, hoop: ArrayLike) -> NDArray[np.float64]:
-        """
-        Cylindrical capacitance of the active region, tube Eq. (6)-(7), F.
-
-        :param axial: l1, 1 (scalar or array).
-        :param hoop: l2, 1 (scalar or array).
-        """
+        """Cylindrical capacitance of the active region, tube Eq. (6)-(7), F.
+        ``axial``: l1, 1 (scalar or array); ``hoop``: l2, 1 (scalar or array)."""
         return self._capacitance(np.asarray(axial, dtype=np.float64),
                                  np.asarray(hoop, dtype=np.float64))
 
@@ -256,14 +229,8 @@ class TubeModel:
     def capacitance_rate(
         self, axial: ArrayLike, hoop: ArrayLike, axial_rate: ArrayLike, hoop_rate: ArrayLike
     ) -> NDArray[np.float64]:
-        """
-        dC/dt from the stretches and their rates (chain rule on tube Eq. (7)), F/s.
-
-        :param axial: l1.
-        :param hoop: l2.
-        :param axial_rate: dl1/dt, 1/s.
-        :param hoop_rate: dl2/dt, 1/s.
-        """
+        """dC/dt from the stretches and their rates (chain rule on tube Eq. (7)), F/s.
+        ``axial``: l1; ``hoop``: l2; ``axial_rate``: dl1/dt, 1/s; ``hoop_rate``: dl2/dt, 1/s."""
         return self._capacitance_and_rate(
             np.asarray(axial, dtype=np.float64), np.asarray(hoop, dtype=np.float64),
             np.asarray(axial_rate), np.asarray(hoop_rate))[1]
@@ -311,22 +278,14 @@ class TubeModel:
     def step(
         self, state: NDArray[np.float64], voltage: float, load_force: float
     ) -> NDArray[np.float64]:
-        """
-        One sample-period step (exponential Euler), the reference for :meth:`advance`.
-
-        :param state: [l1, l2, xi] at t_k.
-        :param voltage: v_p held over the step, V.
-        :param load_force: external axial force, N.
-        :returns: the state at t_{k+1}.
-        """
+        """One sample-period step (exponential Euler), the reference for :meth:`advance`.
+        ``state``: [l1, l2, xi] at t_k; ``voltage``: v_p held over the step, V; ``load_force``:
+        external axial force, N; returns the state at t_{k+1}."""
         return state + self._phi @ self.derivatives(state, voltage, load_force)
 
     def axial_stress(self, load_force: float) -> float:
-        """
-        The axial nominal stress of the weight and ``load_force``, (m g + F) / A0, Pa.
-
-        :raises BenchModelError: the tube would be slack (or the force is not finite).
-        """
+        """The axial nominal stress of the weight and ``load_force``, (m g + F) / A0, Pa.
+        raises BenchModelError the tube would be slack (or the force is not finite)."""
         c = self.config
         total = c.weight + load_force
         if not (math.isfinite(total) and total >= 0.0):
@@ -340,13 +299,10 @@ class TubeModel:
     def advance(
         self, voltage: NDArray[np.float64], load_force: float
     ) -> MechanicsTrace:
-        """
-        Integrate one block sample by sample from the held state; update the state.
-
-        :param voltage: v_p at each sample, V, held over its sample period, shape (n,).
-        :param load_force: external axial force over the block, N (tension positive).
-        :returns: C, dC/dt and z at each sample instant (before its step).
-        """
+        """Integrate one block sample by sample from the held state; update the state.
+        ``voltage``: v_p at each sample, V, held over its sample period, shape (n,);
+        ``load_force``: external axial force over the block, N (tension positive); returns C, dC/dt
+        and z at each sample instant (before its step)."""
         s_ext = self.axial_stress(load_force)
         w = self._maxwell * voltage * voltage  # eps v^2 / H0^2 of each sample, Pa
         run, k = self._kernel
@@ -380,11 +336,8 @@ class TubeModel:
 
 
 class TubePort:
-    """
-    The tube's electrical port: 2 R_e in series with C, R_l across C (Fig. 1 (a)).
-
-    :param config: the tube's parameters (R_e, R_l).
-    """
+    """The tube's electrical port: 2 R_e in series with C, R_l across C (Fig. 1 (a)).
+    ``config``: the tube's parameters (R_e, R_l)."""
 
     def __init__(self, config: TubeConfig) -> None:
         self.config = config
@@ -394,12 +347,8 @@ class TubePort:
         self._divider = config.leakage_resistance / self._dc_resistance  # tube Eq. (1)
 
     def admittance(self, frequency: float, capacitance: ArrayLike) -> NDArray[np.complex128]:
-        """
-        Port admittance at ``frequency``, tube Eq. (3) with leakage, S.
-
-        :param frequency: f, Hz.
-        :param capacitance: C, F (scalar or array).
-        """
+        """Port admittance at ``frequency``, tube Eq. (3) with leakage, S.
+        ``frequency``: f, Hz; ``capacitance``: C, F (scalar or array)."""
         jw_c = 2j * math.pi * frequency * np.asarray(capacitance, dtype=np.float64)
         return 1.0 / (self._series + 1.0 / (self._leakage_conductance + jw_c))
 
@@ -417,17 +366,11 @@ class TubePort:
         capacitance: NDArray[np.float64],
         capacitance_rate: NDArray[np.float64],
     ) -> NDArray[np.float64]:
-        """
-        Terminal current at the sample instants, A.
-
-        :param actuation: slowly varying part of the terminal voltage, V.
-        :param slope: its rate of change, V/s.
-        :param probe: probe part ``P sin(theta)``, V.
-        :param probe_quadrature: ``P cos(theta)``, V.
-        :param probe_frequency: f_p, Hz.
-        :param capacitance: C at each sample, F.
-        :param capacitance_rate: dC/dt at each sample, F/s.
-        """
+        """Terminal current at the sample instants, A.
+        ``actuation``: slowly varying part of the terminal voltage, V; ``slope``: its rate of
+        change, V/s; ``probe``: probe part ``P sin(theta)``, V; ``probe_quadrature``: ``P
+        cos(theta)``, V; ``probe_frequency``: f_p, Hz; ``capacitance``: C at each sample, F;
+        ``capacitance_rate``: dC/dt at each sample, F/s."""
         y = self.admittance(probe_frequency, capacitance)
         # Probe in steady state: i = Im{Y P e^{j theta}} = Re(Y) P sin + Im(Y) P cos.
         i_probe = y.real * probe + y.imag * probe_quadrature

@@ -42,24 +42,16 @@ from de_hw_sim.tube import TubePort
 
 @dataclasses.dataclass(frozen=True)
 class TubeHvaBenchConfig:
-    """
-    Parameters of the tube bench.
-
-    :param sample_rate: f_s, Hz (paper: 1024 Hz).
-    :param probe_frequency: f_p, Hz (paper: 32 Hz); must be below f_s / 2.
-    :param probe_amplitude: probe amplitude at the HVA input, V (paper: 100 V), >= 0.
-    :param seed: seed of the bench's random generator.
-    :param tube: the transducer.
-    :param hva: the amplifier.
-    :param voltage_monitor: HVA voltage monitor channel.
-    :param current_monitor: HVA current monitor channel.
-    :param laser_noise: laser displacement sensor noise, m RMS, >= 0.
-    :param noise: False switches every noise source and quantiser off (tests that compare
-        sample streams only; never for results).
-    :param current_sampling: ``instantaneous`` or ``mean`` (module docstring).
-    :param rated_voltage: the tube's rated actuation command magnitude, V (paper: 0-2 kV).
-    :param max_load_force: largest external load taken, N (tension; module docstring).
-    """
+    """Parameters of the tube bench.
+    ``sample_rate``: f_s, Hz (paper: 1024 Hz); ``probe_frequency``: f_p, Hz (paper: 32 Hz); must be
+    below f_s / 2; ``probe_amplitude``: probe amplitude at the HVA input, V (paper: 100 V), >= 0;
+    ``seed``: seed of the bench's random generator; ``tube``: the transducer; ``hva``: the
+    amplifier; ``voltage_monitor``: HVA voltage monitor channel; ``current_monitor``: HVA current
+    monitor channel; ``laser_noise``: laser displacement sensor noise, m RMS, >= 0; ``noise``:
+    False switches every noise source and quantiser off (tests that compare sample streams only;
+    never for results); ``current_sampling``: ``instantaneous`` or ``mean`` (module docstring);
+    ``rated_voltage``: the tube's rated actuation command magnitude, V (paper: 0-2 kV);
+    ``max_load_force``: largest external load taken, N (tension; module docstring)."""
 
     sample_rate: float = 1024.0
     probe_frequency: float = 32.0
@@ -108,14 +100,10 @@ _NOISE_OFF = MonitorConfig(noise_rms=0.0, full_scale=1.0e300, bits=0)
 
 
 class TubeHvaBench:
-    """
-    The paper's tube bench as a :class:`de_hw_sim.bench_model.BenchModel` (VOLTAGE only).
-
-    :param config: bench parameters.
-    :param compiled: run the block after the amplifier (mechanics, port current) compiled by
-        numba (True, :func:`de_hw_sim.tube_kernel.bench_block`) or with the readable models
-        (False); None (default): compiled where numba is installed.
-    """
+    """The paper's tube bench as a :class:`de_hw_sim.bench_model.BenchModel` (VOLTAGE only).
+    ``compiled``: run the block after the amplifier (mechanics, port current) compiled by numba
+    (True, :func:`de_hw_sim.tube_kernel.bench_block`) or with the readable models (False); None
+    (default): compiled where numba is installed."""
 
     def __init__(self, config: TubeHvaBenchConfig | None = None,
                  compiled: bool | None = None) -> None:
@@ -163,13 +151,10 @@ class TubeHvaBench:
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
     ) -> BlockOutput:
-        """
-        Advance ``n_samples`` samples with ``command.voltage`` held (plus the probe).
-
-        :param command: a VOLTAGE command (a POWER command raises BenchModelError).
-        :param n_samples: block length, >= 1.
-        :param load_force: external axial force on top of the 20 g weight, N (tension +).
-        :returns: measured voltage and current samples and the truth at the last sample.
+        """Advance ``n_samples`` samples with ``command.voltage`` held (plus the probe).
+        ``command``: a VOLTAGE command (a POWER command raises BenchModelError); ``n_samples``:
+        block length, >= 1; ``load_force``: external axial force on top of the 20 g weight, N
+        (tension +); returns measured voltage and current samples and the truth at the last sample.
         """
         if command.mode != MODE_VOLTAGE:
             msg = (

@@ -40,12 +40,9 @@ def constants(phi, equilibrium_modulus, set_modulus, creep_modulus, rest_axial, 
 
 @register_jitable
 def _rates(l1, l2, xi, w, s_ext, k):
-    """
-    dx/dt of the mechanics, [dl1/dt, dl2/dt, dxi/dt] in 1/s, as ``TubeModel.derivatives``.
-
-    :param w: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and
-        load, Pa; ``k``: the constants (:func:`constants`).
-    """
+    """dx/dt of the mechanics, [dl1/dt, dl2/dt, dxi/dt] in 1/s, as ``TubeModel.derivatives``.
+    ``w``: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and load, Pa;
+    ``k``: the constants (:func:`constants`)."""
     n1, n2, creep = net_stresses(l1, l2, xi, w, s_ext, k[K_MU], k[K_MS], k[K_KC], k[K_R1],
                                  k[K_R2], k[K_TWO])
     return n1 * k[K_I1], n2 * k[K_I2], creep * k[K_IC]
@@ -61,18 +58,12 @@ def _step(l1, l2, xi, f0, f1, f2, k):
 
 @njit(cache=True)
 def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pragma: no cover
-    """
-    Advance the tube over one block; the state ``[l1, l2, xi]`` is updated in place.
-
-    :param w: eps v_p^2 / H0^2 of each sample, Pa, shape (n,).
-    :param k: the constants (:func:`constants`).
-    :param s_ext: the axial nominal stress of weight and load over the block, Pa.
-    :param state: [l1, l2, xi], updated to the state after the block.
-    :param axial: out, l1 at each sample (before its step).
-    :param hoop: out, l2 at each sample.
-    :param axial_rate: out, dl1/dt at each sample, 1/s.
-    :param hoop_rate: out, dl2/dt at each sample, 1/s.
-    """
+    """Advance the tube over one block; the state ``[l1, l2, xi]`` is updated in place.
+    ``w``: eps v_p^2 / H0^2 of each sample, Pa, shape (n,); ``k``: the constants
+    (:func:`constants`); ``s_ext``: the axial nominal stress of weight and load over the block, Pa;
+    ``state``: [l1, l2, xi], updated to the state after the block; ``axial``: out, l1 at each
+    sample (before its step); ``hoop``: out, l2 at each sample; ``axial_rate``: out, dl1/dt at each
+    sample, 1/s; ``hoop_rate``: out, dl2/dt at each sample, 1/s."""
     l1, l2, xi = state[0], state[1], state[2]
     for j in range(len(w)):
         f0, f1, f2 = _rates(l1, l2, xi, w[j], s_ext, k)
@@ -122,24 +113,18 @@ def _reciprocal(re, im):  # pragma: no cover
 def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_ext, state,
                 last_actuation, mean_current, capacitance, displacement,
                 current):  # pragma: no cover
-    """
-    The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
-
+    """The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
     The arithmetic of ``TubeModel.advance`` (with ``v_p`` = the divider times the terminal
     voltage), ``TubeModel._capacitance_and_rate``, ``TubeModel.displacement`` and
     ``TubePort.current`` (the probe admittance as numpy divides complex numbers), and
     ``TubeHvaBench``'s ``mean`` current sampling, sample by sample in their operation order.
-
-    :param voltage: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
-        ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,).
-    :param k: the mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`.
-    :param s_ext: the axial nominal stress of weight and load, Pa.
-    :param state: [l1, l2, xi], updated in place.
-    :param last_actuation: the actuation voltage of the previous block's last sample, V.
-    :param mean_current: True for ``current_sampling='mean'``.
-    :param capacitance: out, C at each sample, F; ``displacement``: out, z, m; ``current``:
-        out, the true terminal current, A.
-    """
+    ``voltage``: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
+    ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,); ``k``: the
+    mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`; ``s_ext``: the axial
+    nominal stress of weight and load, Pa; ``state``: [l1, l2, xi], updated in place;
+    ``last_actuation``: the actuation voltage of the previous block's last sample, V;
+    ``mean_current``: True for ``current_sampling='mean'``; ``capacitance``: out, C at each sample,
+    F; ``displacement``: out, z, m; ``current``: out, the true terminal current, A."""
     maxwell, divider = e[E_MAXWELL], e[E_DIVIDER]
     h0, two_r0, cap_scale = e[E_H0], e[E_TWO_R0], e[E_CAP_SCALE]
     l0, rest_axial = e[E_L0], e[E_REST_AXIAL]

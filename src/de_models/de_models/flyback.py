@@ -26,17 +26,13 @@ def packet_energy(magnetizing_inductance, peak_current):
 @register_jitable
 def bcm_packet(voltage_p, peak_current, direction, series_resistance, input_voltage,
                turns_ratio, magnetizing_inductance):
-    """
-    (average current into the C_p node (A, signed), period T_S (s)) of one BCM packet.
-
-    ``charge: (R_s / V_in) i^2 + (v_p / V_in + n) i - I_m,max / 2 = 0``, and for a discharge
-    the same with ``-R_s / V_in`` and ``i = -x`` (the smaller positive root). At or below
-    ``v_stall`` a discharge stalls: ``(-v_p / R_s, inf)``.
-
-    :param voltage_p: v_p, V (clamped at 0); ``peak_current``: I_m,max, A, > 0;
-        ``direction``: +1 charge, -1 discharge; ``series_resistance``: R_s, ohm;
-        ``input_voltage``: V_in, V; ``turns_ratio``: n, 1; ``magnetizing_inductance``: L_m, H.
-    """
+    """(average current into the C_p node (A, signed), period T_S (s)) of one BCM packet.
+    ``charge: (R_s / V_in) i^2 + (v_p / V_in + n) i - I_m,max / 2 = 0``, and for a discharge the
+    same with ``-R_s / V_in`` and ``i = -x`` (the smaller positive root). At or below ``v_stall`` a
+    discharge stalls: ``(-v_p / R_s, inf)``.
+    ``voltage_p``: v_p, V (clamped at 0); ``peak_current``: I_m,max, A, > 0; ``direction``: +1
+    charge, -1 discharge; ``series_resistance``: R_s, ohm; ``input_voltage``: V_in, V;
+    ``turns_ratio``: n, 1; ``magnetizing_inductance``: L_m, H."""
     v = voltage_p if voltage_p > 0.0 else 0.0
     r = series_resistance
     a = r / input_voltage

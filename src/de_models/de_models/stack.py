@@ -34,24 +34,17 @@ class MaterialError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StackParameters:
-    """
-    Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
-
-    :param youngs_modulus: Y, Pa, > 0 (Table 1: 1.08 MPa).
-    :param eta_e: viscosity eta_E, Pa s, >= 0 (Table 1: 490 Pa s).
-    :param e1: Maxwell stiffness E_1, Pa, > 0 (Table 1: 155 kPa).
-    :param eta1: Maxwell viscosity eta_1, Pa s, > 0 (Table 1: 1.7 kPa s).
-    :param volume: transducer volume V, m^3, > 0 (Table 1: 1.4 cm^3).
-    :param mass: accelerated mass m_B, kg, > 0 (Table 1: 0.5 g).
-    :param z0: initial height z_0 = N d_0, m, > 0 (Table 1: 9.6 mm).
-    :param tau_p: leakage time constant tau_p = R_p C_p, s, > 0 (Table 1: 24 s).
-    :param c_p0: initial capacitance C_p,0, F, > 0 (Table 1: 6 nF).
-    :param r_s: series resistance R_s, ohm, >= 0 (Table 1: 135 kOhm).
-    :param kappa: capacitance exponent of stack Eq. (7), > 0 (text: 1.85).
-    :param n_layers: number of layers N, >= 1 (Section 5.2: 192).
-    :param electrostatic_factor: c_el in ``beta sigma_el = c_el U / V`` of the bench's plant,
-        > 0; 2 is stack Eq. (4), ``kappa`` an energy-conserving plant (docs/STACK.md).
-    """
+    """Parameters of the DE stack transducer (Table 1 of Hoffstadt & Maas 2019).
+    ``youngs_modulus``: Y, Pa, > 0 (Table 1: 1.08 MPa); ``eta_e``: viscosity eta_E, Pa s, >= 0
+    (Table 1: 490 Pa s); ``e1``: Maxwell stiffness E_1, Pa, > 0 (Table 1: 155 kPa); ``eta1``:
+    Maxwell viscosity eta_1, Pa s, > 0 (Table 1: 1.7 kPa s); ``volume``: transducer volume V, m^3,
+    > 0 (Table 1: 1.4 cm^3); ``mass``: accelerated mass m_B, kg, > 0 (Table 1: 0.5 g); ``z0``:
+    initial height z_0 = N d_0, m, > 0 (Table 1: 9.6 mm); ``tau_p``: leakage time constant tau_p =
+    R_p C_p, s, > 0 (Table 1: 24 s); ``c_p0``: initial capacitance C_p,0, F, > 0 (Table 1: 6 nF);
+    ``r_s``: series resistance R_s, ohm, >= 0 (Table 1: 135 kOhm); ``kappa``: capacitance exponent
+    of stack Eq. (7), > 0 (text: 1.85); ``n_layers``: number of layers N, >= 1 (Section 5.2: 192);
+    ``electrostatic_factor``: c_el in ``beta sigma_el = c_el U / V`` of the bench's plant, > 0; 2
+    is stack Eq. (4), ``kappa`` an energy-conserving plant (docs/STACK.md)."""
 
     youngs_modulus: float = 1.08e6
     eta_e: float = 490.0
@@ -106,27 +99,20 @@ class StackParameters:
 
 
 def _arr(value: ArrayLike) -> NDArray[np.float64] | float:
-    """An array of ``value``; a Python float stays one (the same IEEE arithmetic, without
-    numpy's per-call cost where a per-sample loop calls the material law)."""
+    """An array of ``value``; a Python float stays one (the same IEEE arithmetic, without numpy's
+    per-call cost where a per-sample loop calls the material law)."""
     return value if type(value) is float else np.asarray(value, dtype=float)
 
 
 def neo_hookean_tension(s, y3):
-    """
-    sigma_elast = Y / 3 (1 / s - s^2), Pa (stack Eq. 3), of s = 1 - eps and y3 = Y / 3.
-
-    Floats or arrays; the kernels call it compiled (:mod:`de_models.stack_sample`).
-    """
+    """sigma_elast = Y / 3 (1 / s - s^2), Pa (stack Eq. 3), of s = 1 - eps and y3 = Y / 3.
+    Floats or arrays; the kernels call it compiled (:mod:`de_models.stack_sample`)."""
     return y3 * (1.0 / s - s * s)
 
 
 def elastic_tension(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    Neo-Hookean elastic tension sigma_elast(eps), Pa (stack Eq. 3).
-
-    :param eps: strain (compression positive), < 1.
-    :param params: stack parameters.
-    """
+    """Neo-Hookean elastic tension sigma_elast(eps), Pa (stack Eq. 3).
+    ``eps``: strain (compression positive), < 1."""
     return neo_hookean_tension(1.0 - _arr(eps), params.youngs_modulus / 3.0)
 
 
@@ -136,174 +122,105 @@ def neo_hookean_slope(s, y3):
 
 
 def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    d(sigma_elast)/d(eps), Pa; equals Y at eps = 0.
-
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """d(sigma_elast)/d(eps), Pa; equals Y at eps = 0.
+    ``eps``: strain, < 1."""
     return neo_hookean_slope(1.0 - _arr(eps), params.youngs_modulus / 3.0)
 
 
 def capacitance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (stack Eq. 7).
-
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (stack Eq. 7).
+    ``eps``: strain, < 1."""
     return params.c_p0 / (1.0 - _arr(eps)) ** params.kappa  # stack Eq. (7)
 
 
 def parallel_resistance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    Leakage resistance R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (stack Eq. 8).
-
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Leakage resistance R_p(eps) = R_p,0 (1 - eps)^kappa, ohm (stack Eq. 8).
+    ``eps``: strain, < 1."""
     return params.r_p0 * (1.0 - _arr(eps)) ** params.kappa  # stack Eq. (8)
 
 
 def area(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    Transducer area A(eps) = A_0 / (1 - eps), m^2 (stack Eq. 21).
-
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Transducer area A(eps) = A_0 / (1 - eps), m^2 (stack Eq. 21).
+    ``eps``: strain, < 1."""
     return params.area0 / (1.0 - _arr(eps))  # stack Eq. (21)
 
 
 def energy_from_charge(q: ArrayLike, eps: ArrayLike,
                        params: StackParameters) -> NDArray[np.float64]:
-    """
-    Field energy U_c,diel = q^2 / (2 C_p(eps)), J (stack Eq. 11).
-
-    :param q: charge on C_p, C.
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Field energy U_c,diel = q^2 / (2 C_p(eps)), J (stack Eq. 11).
+    ``q``: charge on C_p, C; ``eps``: strain, < 1."""
     q = _arr(q)
     return 0.5 * q * q / capacitance(eps, params)  # stack Eq. (11)
 
 
 def voltage_from_charge(q: ArrayLike, eps: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
-    """
-    Voltage across C_p, v_p = q / C_p(eps), V (stack Eq. 12).
-
-    :param q: charge on C_p, C.
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Voltage across C_p, v_p = q / C_p(eps), V (stack Eq. 12).
+    ``q``: charge on C_p, C; ``eps``: strain, < 1."""
     return _arr(q) / capacitance(eps, params)  # stack Eq. (12)
 
 
 def electrostatic_tension_from_energy(energy: ArrayLike,
                                       params: StackParameters) -> NDArray[np.float64]:
-    """
-    beta sigma_el = 2 U / V, Pa (stack Eq. 4).
-
-    :param energy: field energy U_c,diel, J.
-    :param params: stack parameters.
-    """
+    """beta sigma_el = 2 U / V, Pa (stack Eq. 4).
+    ``energy``: field energy U_c,diel, J."""
     return 2.0 * _arr(energy) / params.volume  # stack Eq. (4)
 
 
 def electrostatic_tension_from_charge(q: ArrayLike, eps: ArrayLike,
                                       params: StackParameters) -> NDArray[np.float64]:
-    """
-    beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0), Pa (stack Eq. 11).
-
-    :param q: charge on C_p, C.
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """beta sigma_el = q^2 (1 - eps)^kappa / (V C_p,0), Pa (stack Eq. 11).
+    ``q``: charge on C_p, C; ``eps``: strain, < 1."""
     q = _arr(q)
     return q * q * (1.0 - _arr(eps)) ** params.kappa / (params.volume * params.c_p0)
 
 
 def actuator_tension(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
                      params: StackParameters) -> NDArray[np.float64]:
-    """
-    Actuator tension sigma_act, Pa (stack Eq. 2 with stack Eq. 11).
-
-    :param q: charge on C_p, C.
-    :param eps: strain, < 1.
-    :param eps_rate: strain rate, 1/s.
-    :param eps_e1: Maxwell spring strain, 1.
-    :param params: stack parameters.
-    """
+    """Actuator tension sigma_act, Pa (stack Eq. 2 with stack Eq. 11).
+    ``q``: charge on C_p, C; ``eps``: strain, < 1; ``eps_rate``: strain rate, 1/s; ``eps_e1``:
+    Maxwell spring strain, 1."""
     return (electrostatic_tension_from_charge(q, eps, params) - elastic_tension(eps, params)
             - params.eta_e * _arr(eps_rate) - params.e1 * _arr(eps_e1))  # stack Eq. (2)
 
 
 def strain_acceleration(q: ArrayLike, eps: ArrayLike, eps_rate: ArrayLike, eps_e1: ArrayLike,
                         sigma_load: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
-    """
-    d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps), 1/s^2 (stack Eq. 13, row 2).
-
-    :param q: charge on C_p, C.
-    :param eps: strain, < 1.
-    :param eps_rate: strain rate, 1/s.
-    :param eps_e1: Maxwell spring strain, 1.
-    :param sigma_load: tensile load tension, Pa.
-    :param params: stack parameters.
-    """
+    """d^2(eps)/dt^2 = gamma_1 (sigma_act - sigma_load) / (1 - eps), 1/s^2 (stack Eq. 13, row 2).
+    ``q``: charge on C_p, C; ``eps``: strain, < 1; ``eps_rate``: strain rate, 1/s; ``eps_e1``:
+    Maxwell spring strain, 1; ``sigma_load``: tensile load tension, Pa."""
     sigma_act = actuator_tension(q, eps, eps_rate, eps_e1, params)
     return params.gamma1 * (sigma_act - _arr(sigma_load)) / (1.0 - _arr(eps))
 
 
 def maxwell_strain_rate(eps_rate: ArrayLike, eps_e1: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
-    """
-    d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 eps_E1, 1/s (stack Eq. 6 and 13, row 3).
-
-    :param eps_rate: strain rate, 1/s.
-    :param eps_e1: Maxwell spring strain, 1.
-    :param params: stack parameters.
-    """
+    """d(eps_E1)/dt = d(eps)/dt - E_1 / eta_1 eps_E1, 1/s (stack Eq. 6 and 13, row 3).
+    ``eps_rate``: strain rate, 1/s; ``eps_e1``: Maxwell spring strain, 1."""
     return _arr(eps_rate) - params.e1 / params.eta1 * _arr(eps_e1)
 
 
 def load_tension_from_force(force: ArrayLike, eps: ArrayLike,
                             params: StackParameters) -> NDArray[np.float64]:
-    """
-    sigma_load = F / A(eps), Pa (stack Eq. 21).
-
-    :param force: tensile load force, N.
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """sigma_load = F / A(eps), Pa (stack Eq. 21).
+    ``force``: tensile load force, N; ``eps``: strain, < 1."""
     return _arr(force) / area(eps, params)
 
 
 def static_load_tension(energy: ArrayLike, eps: ArrayLike,
                         params: StackParameters) -> NDArray[np.float64]:
-    """
-    Load tension that holds ``eps`` statically at field energy ``energy``, Pa (stack Eq. 19).
-
-    :param energy: field energy U_c,diel, J.
-    :param eps: strain, < 1.
-    :param params: stack parameters.
-    """
+    """Load tension that holds ``eps`` statically at field energy ``energy``, Pa (stack Eq. 19).
+    ``energy``: field energy U_c,diel, J; ``eps``: strain, < 1."""
     return electrostatic_tension_from_energy(energy, params) - elastic_tension(eps, params)
 
 
 def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.0) -> float:
-    """
-    Static strain at a given field energy and load tension, solving stack Eq. (19) for eps.
-
-    The energy is held fixed (not the voltage), so the strain dependence of C_p does not
-    enter: stack Eq. (4) gives the electrostatic tension from U alone.
-
-    :param energy: field energy U_c,diel, J, >= 0.
-    :param params: stack parameters.
-    :param sigma_load: tensile load tension, Pa.
-    :returns: the strain, 1 (negative under a load larger than the electrostatic tension).
-    :raises MaterialError: if the energy is negative or not finite, or no strain below 1
-        holds the tension.
+    """Static strain at a given field energy and load tension, solving stack Eq. (19) for eps.
+    The energy is held fixed (not the voltage), so the strain dependence of C_p does not enter:
+    stack Eq. (4) gives the electrostatic tension from U alone.
+    ``energy``: field energy U_c,diel, J, >= 0; ``sigma_load``: tensile load tension, Pa; returns
+    the strain, 1 (negative under a load larger than the electrostatic tension); raises
+    MaterialError if the energy is negative or not finite, or no strain below 1 holds the tension.
     """
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
@@ -333,16 +250,11 @@ def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.
 def static_strain_at_voltage(voltage: float, load_force: float = 0.0,
                              params: StackParameters | None = None, *,
                              constant_capacitance: bool = False) -> float:
-    """
-    Static strain of the bench's plant at a held v_p and load force (stack Eq. 19 with 3, 4, 7,
+    """Static strain of the bench's plant at a held v_p and load force (stack Eq. 19 with 3, 4, 7,
     21): solves ``c_el U / V = sigma_elast(eps) + F (1 - eps) / A_0``, ``U = C_p(eps) v_p^2 / 2``.
-
-    :param voltage: v_p, V.
-    :param load_force: external load force, N, tension positive.
-    :param params: stack parameters (Table 1 if None).
-    :param constant_capacitance: use C_p,0 instead of C_p(eps).
-    :returns: eps_z in (-0.5, 0.5), 1.
-    """
+    ``voltage``: v_p, V; ``load_force``: external load force, N, tension positive; ``params``:
+    stack parameters (Table 1 if None); ``constant_capacitance``: use C_p,0 instead of C_p(eps);
+    returns eps_z in (-0.5, 0.5), 1."""
     from scipy.optimize import brentq
 
     params = StackParameters() if params is None else params
@@ -359,20 +271,13 @@ def static_strain_at_voltage(voltage: float, load_force: float = 0.0,
 
 def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
                 strain: float = 0.0, sigma_load: float = 0.0) -> float:
-    """
-    Static strain when the field energy itself depends on the strain (stack Eq. 19).
-
+    """Static strain when the field energy itself depends on the strain (stack Eq. 19).
     At a held voltage the energy is ``C_p(eps) v_p^2 / 2`` (stack Eq. 22), at a charge measured
-    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (stack Eq. 11): either way the strain
-    is the fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
+    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (stack Eq. 11): either way the strain is
+    the fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
     ``strain`` (C_p moves by a few percent, so it converges in a handful of steps; at most 50).
-
-    :param energy_at: the field energy U_c,diel at a strain, J.
-    :param params: stack parameters.
-    :param strain: the starting strain, 1.
-    :param sigma_load: tensile load tension held, Pa.
-    :returns: the strain, 1.
-    """
+    ``energy_at``: the field energy U_c,diel at a strain, J; ``strain``: the starting strain, 1;
+    ``sigma_load``: tensile load tension held, Pa; returns the strain, 1."""
     eps = float(strain)
     for _ in range(50):
         new = static_strain(energy_at(eps), params, sigma_load)
@@ -383,20 +288,13 @@ def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
 
 
 def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
-    """
-    Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
-
+    """Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
     stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22), solved by
     :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (stack Eq. 7, 12).
-
-    The solve imports scipy.optimize (about 0.4 s of CPU, paid at every EKF node start), so
-    its result is kept on disk (:func:`rest_state_memo`) and a later process with the same
-    inputs reads the same two floats back instead, bit for bit.
-
-    :param voltage: v_p, V, >= 0.
-    :param params: stack parameters.
-    :returns: (strain, 1; charge, C).
-    """
+    The solve imports scipy.optimize (about 0.4 s of CPU, paid at every EKF node start), so its
+    result is kept on disk (:func:`rest_state_memo`) and a later process with the same inputs reads
+    the same two floats back instead, bit for bit.
+    ``voltage``: v_p, V, >= 0; returns (strain, 1; charge, C)."""
     memo = rest_state_memo(voltage, params)
     try:
         eps_hex, charge_hex = memo.read_text().split()
@@ -418,14 +316,11 @@ def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
 
 
 def rest_state_memo(voltage: float, params: StackParameters) -> Path:
-    """
-    The file that keeps :func:`rest_state` of ``voltage`` and ``params``.
-
+    """The file that keeps :func:`rest_state` of ``voltage`` and ``params``.
     It lies where numba keeps the compiled kernels (``NUMBA_CACHE_DIR``, else this package's
-    ``__pycache__``), named by a hash of everything the solve's floats depend on: the inputs
-    (their ``repr``, exact for floats), this module's source, the Python, numpy and scipy
-    versions (scipy's ``brentq`` solves) and the machine and its C library (``pow``).
-    """
+    ``__pycache__``), named by a hash of everything the solve's floats depend on: the inputs (their
+    ``repr``, exact for floats), this module's source, the Python, numpy and scipy versions
+    (scipy's ``brentq`` solves) and the machine and its C library (``pow``)."""
     import scipy  # its version only (numba imports scipy anyway), not scipy.optimize
 
     try:

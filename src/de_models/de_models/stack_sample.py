@@ -39,21 +39,16 @@ def coefficients(params: stack.StackParameters) -> list[float]:
 
 @register_jitable
 def actuation_tension(s, eps_dot, eps_1, q, p):
-    """
-    sigma_act = c_el q^2 (1 - eps)^kappa / (2 C_p0 V) - sigma_elast - eta_E eps_dot - E_1 eps_1,
-    Pa (stack Eq. 2-4, 7, 11), of s = 1 - eps (1), eps_dot (1/s), eps_1 (1), q = q_p (C).
-    """
+    """sigma_act = c_el q^2 (1 - eps)^kappa / (2 C_p0 V) - sigma_elast - eta_E eps_dot - E_1 eps_1,
+    Pa (stack Eq. 2-4, 7, 11), of s = 1 - eps (1), eps_dot (1/s), eps_1 (1), q = q_p (C)."""
     return (p[P_EL_OVER_V] * q * q * s ** p[P_KAPPA] - neo_hookean_tension(s, p[P_Y3])
             - p[P_ETA_E] * eps_dot - p[P_E1] * eps_1)
 
 
 @register_jitable
 def free_rates(eps, eps_dot, eps_1, q, current, load_force, p):
-    """
-    (d eps, d eps_dot, d eps_1, d q_p) / dt of the free stack (stack Eq. 6, 10, 13, 21).
-
-    :param current: i_p into the C_p || R_p node, A; ``load_force``: N, tension positive.
-    """
+    """(d eps, d eps_dot, d eps_1, d q_p) / dt of the free stack (stack Eq. 6, 10, 13, 21).
+    ``current``: i_p into the C_p || R_p node, A; ``load_force``: N, tension positive."""
     s = 1.0 - eps
     sigma_act = actuation_tension(s, eps_dot, eps_1, q, p)
     sigma_load = load_force * s * p[P_INV_AREA]  # stack Eq. (21), Pa
@@ -84,12 +79,9 @@ def free_sample(eps, eps_dot, eps_1, q, current, load_force, h, substeps, p):
 
 @register_jitable
 def drive_response(e0, v0, omega, t):
-    """
-    The critically damped drive after ``t`` (s): (position error (1), rate (1/s)).
-
-    ``e(t) = (e0 + (v0 + omega e0) t) exp(-omega t)``, ``e_dot(t) = (v0 - omega (v0 + omega
-    e0) t) exp(-omega t)``, omega = 1 / tau_d (1/s).
-    """
+    """The critically damped drive after ``t`` (s): (position error (1), rate (1/s)).
+    ``e(t) = (e0 + (v0 + omega e0) t) exp(-omega t)``, ``e_dot(t) = (v0 - omega (v0 + omega e0) t)
+    exp(-omega t)``, omega = 1 / tau_d (1/s)."""
     b = v0 + omega * e0
     decay = math.exp(-omega * t)
     return (e0 + b * t) * decay, (v0 - omega * b * t) * decay
@@ -97,12 +89,9 @@ def drive_response(e0, v0, omega, t):
 
 @register_jitable
 def held_sample(e, v, e1, q, current, h, substeps, omega, p):
-    """
-    The held stack after ``substeps`` steps of ``h`` (s): (eps - r, eps_dot, eps_1, q_p).
-
-    ``e`` is the position error eps - r; the drive in closed form, ``eps_1`` (stack Eq. 6,
-    row 3) and ``q_p`` (stack Eq. 10) by RK4 with the drive's rate at the stage times.
-    """
+    """The held stack after ``substeps`` steps of ``h`` (s): (eps - r, eps_dot, eps_1, q_p).
+    ``e`` is the position error eps - r; the drive in closed form, ``eps_1`` (stack Eq. 6, row 3)
+    and ``q_p`` (stack Eq. 10) by RK4 with the drive's rate at the stage times."""
     a = p[P_E1_OVER_ETA1]
     inv_tau = p[P_INV_TAU]
     for _ in range(substeps):
@@ -125,10 +114,8 @@ def held_sample(e, v, e1, q, current, h, substeps, omega, p):
 
 @register_jitable
 def held_load_force(eps, eps_dot, eps_1, q, reference, omega, area0, mass_z0, p):
-    """
-    The load cell's force on the held stack, N, tension positive (stack Eq. 2, 6, 21):
-    ``A(eps) sigma_act - m_B z_0 eps_ddot`` with the drive's ``eps_ddot``.
-    """
+    """The load cell's force on the held stack, N, tension positive (stack Eq. 2, 6, 21): ``A(eps)
+    sigma_act - m_B z_0 eps_ddot`` with the drive's ``eps_ddot``."""
     s = 1.0 - eps
     sigma_act = actuation_tension(s, eps_dot, eps_1, q, p)
     return (sigma_act * area0 / s

@@ -15,20 +15,16 @@ from de_node_common.jit import register_jitable
 
 @register_jitable
 def net_stresses(l1, l2, xi, w, s_ext, mu, ms, kc, rest_axial, rest_hoop, two):
-    """
-    The net axial and hoop stresses that drive the dashpots, Pa, and the creep strain, 1.
-
-    ``eta_1 dl1/dt = s_ext + p l2 - s_1``, ``eta_2 dl2/dt = p l1 - s_2``, ``tau_c dxi/dt =
-    l1 - xi``, with ``p = w l1 l2`` the Maxwell stress relief, ``s_i = mu (l_i^2 - l3^2) / l_i
-    + mu_set (b_i^2 - b3^2) / b_i...`` the long-term and set neo-Hookean networks (``l3^2 = 1 /
-    (l1 l2)^2``, ``b_i`` the stretches from the rest state) and ``k_c (l1 - xi)`` the creep
-    branch on the axial one.
-
-    :param w: eps v_p^2 / H0^2, Pa; ``s_ext``: (m g + F_load) / A0, Pa; ``mu``, ``ms``,
-        ``kc``: mu_eq, mu_set, k_c, Pa; ``rest_axial``, ``rest_hoop``: the rest stretches;
-        ``two``: 2.0, the exponent as data (a literal lets LLVM square by a multiply).
-    :returns: (axial net stress, hoop net stress, l1 - xi).
-    """
+    """The net axial and hoop stresses that drive the dashpots, Pa, and the creep strain, 1.
+    ``eta_1 dl1/dt = s_ext + p l2 - s_1``, ``eta_2 dl2/dt = p l1 - s_2``, ``tau_c dxi/dt = l1 -
+    xi``, with ``p = w l1 l2`` the Maxwell stress relief, ``s_i = mu (l_i^2 - l3^2) / l_i + mu_set
+    (b_i^2 - b3^2) / b_i...`` the long-term and set neo-Hookean networks (``l3^2 = 1 / (l1 l2)^2``,
+    ``b_i`` the stretches from the rest state) and ``k_c (l1 - xi)`` the creep branch on the axial
+    one.
+    ``w``: eps v_p^2 / H0^2, Pa; ``s_ext``: (m g + F_load) / A0, Pa; ``mu``, ``ms``, ``kc``: mu_eq,
+    mu_set, k_c, Pa; ``rest_axial``, ``rest_hoop``: the rest stretches; ``two``: 2.0, the exponent
+    as data (a literal lets LLVM square by a multiply); returns (axial net stress, hoop net stress,
+    l1 - xi)."""
     q = 1.0 / (l1 * l2) ** two  # l3^2
     b1 = l1 / rest_axial
     b2 = l2 / rest_hoop

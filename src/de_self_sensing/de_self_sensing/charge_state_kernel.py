@@ -20,21 +20,15 @@ import numpy as np
 
 @njit(cache=True, nogil=True)
 def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
-    """
-    Predict and correct once per sample, in place on ``x`` (5,), ``p`` (5, 5), ``carry``.
-
-    :param y: measured output v_DE,m - R_s i_DE,m of each sample, V (stack Eq. 12).
-    :param cur: measured current of each sample, A.
-    :param x: state (strain, strain rate, Maxwell strain, load tension, charge).
-    :param p: covariance.
-    :param carry: (current of the previous sample A, s since the last misfit, zeta used at
-        the last sample, samples of the block without correction, 1 if the last was
-        corrected); the first two are read and updated, the others written.
-    :param consts: (T, R, kappa, gamma_1, Y / 3, eta_E, E_1, E_1 / eta_1, 1 / (V C_p0),
-        1 / C_p0, a, b, (b sigma_i)^2, zeta_low, zeta_high, zeta switch charge,
-        zeta_steady, settle, charge_zeta, q_p,min).
-    :param qn: Q_40 of stack Eq. (40) in the upper 4x4 of a 5x5 array.
-    """
+    """Predict and correct once per sample, in place on ``x`` (5,), ``p`` (5, 5), ``carry``.
+    ``y``: measured output v_DE,m - R_s i_DE,m of each sample, V (stack Eq. 12); ``cur``: measured
+    current of each sample, A; ``x``: state (strain, strain rate, Maxwell strain, load tension,
+    charge); ``p``: covariance; ``carry``: (current of the previous sample A, s since the last
+    misfit, zeta used at the last sample, samples of the block without correction, 1 if the last
+    was corrected); the first two are read and updated, the others written; ``consts``: (T, R,
+    kappa, gamma_1, Y / 3, eta_E, E_1, E_1 / eta_1, 1 / (V C_p0), 1 / C_p0, a, b, (b sigma_i)^2,
+    zeta_low, zeta_high, zeta switch charge, zeta_steady, settle, charge_zeta, q_p,min); ``qn``:
+    Q_40 of stack Eq. (40) in the upper 4x4 of a 5x5 array."""
     t, r_meas, kap, g, y3, eta_e, e1, r = (consts[0], consts[1], consts[2], consts[3],
                                            consts[4], consts[5], consts[6], consts[7])
     inv_vc, inv_c0, a, b, q_charge = consts[8], consts[9], consts[10], consts[11], consts[12]

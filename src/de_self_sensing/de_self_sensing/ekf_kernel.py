@@ -18,22 +18,15 @@ import numpy as np
 
 @njit(cache=True, nogil=True)
 def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - one recursion
-    """
-    Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
-
+    """Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
     Every argument is a 1-D array (compiled) or a list (``py_func``), indexed alike.
-
-    :param q_in: charge entering each prediction (the previous sample's), C.
-    :param q: charge at each sample, C.
-    :param y: measured output v_DE,m - R_s i_DE,m at each sample, V.
-    :param observable: whether each sample is corrected (stack Eq. 15).
-    :param zeta: Q scaling of each prediction.
-    :param x: state (strain, strain rate, Maxwell strain, load tension), updated.
-    :param p: upper triangle of P, row-major (00 01 02 03 11 12 13 22 23 33), updated.
-    :param consts: (T, R, kappa, gamma_1 T, Y / 3, eta_E, E_1, T r, 1 - T r,
-        1 / (V C_p0), 1 / C_p0), r = E_1 / eta_1.
-    :param qn: upper triangle of the process noise Q, row-major like ``p``.
-    """
+    ``q_in``: charge entering each prediction (the previous sample's), C; ``q``: charge at each
+    sample, C; ``y``: measured output v_DE,m - R_s i_DE,m at each sample, V; ``observable``:
+    whether each sample is corrected (stack Eq. 15); ``zeta``: Q scaling of each prediction; ``x``:
+    state (strain, strain rate, Maxwell strain, load tension), updated; ``p``: upper triangle of P,
+    row-major (00 01 02 03 11 12 13 22 23 33), updated; ``consts``: (T, R, kappa, gamma_1 T, Y / 3,
+    eta_E, E_1, T r, 1 - T r, 1 / (V C_p0), 1 / C_p0), r = E_1 / eta_1; ``qn``: upper triangle of
+    the process noise Q, row-major like ``p``."""
     t = consts[0]
     r_meas = consts[1]
     kap = consts[2]
@@ -194,22 +187,15 @@ def warm_up() -> None:
 
 @njit(cache=True, nogil=True)
 def step_block(v, i, w, c):
-    """
-    One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
-
+    """One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
     The charge integration of stack Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
-    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack
-    Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
-    :func:`run_block` on the state in ``w``. Four arguments: the call's cost is paid per
-    argument.
-
-    :param v: measured terminal voltage, V, (n,).
-    :param i: measured terminal current, A, (n,).
-    :param w: workspace (``W_*``): state, covariance, charge and the charge entering the
-        first prediction, updated to the block's end; the block's results written. A block
-        with a non-finite sample changes nothing but ``w[W_FINITE] = 0``.
-    :param c: constants (``C_*``).
-    """
+    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack Eq.
+    (12), the observability of stack Eq. (15) and the Q scaling per sample, then :func:`run_block`
+    on the state in ``w``. Four arguments: the call's cost is paid per argument.
+    ``v``: measured terminal voltage, V, (n,); ``i``: measured terminal current, A, (n,); ``w``:
+    workspace (``W_*``): state, covariance, charge and the charge entering the first prediction,
+    updated to the block's end; the block's results written. A block with a non-finite sample
+    changes nothing but ``w[W_FINITE] = 0``; ``c``: constants (``C_*``)."""
     n = v.shape[0]
     for k in range(n):
         if not (np.isfinite(v[k]) and np.isfinite(i[k])):

@@ -29,14 +29,9 @@ class EkfError(ValueError):
 # The model of stack Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
 
 def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    f_qv(x, q) of stack Eq. (13).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    :returns: dx/dt (1/s, 1/s^2, 1/s, Pa/s).
-    """
+    """f_qv(x, q) of stack Eq. (13).
+    ``x``: state (strain, strain rate, Maxwell strain, load tension); ``q``: charge on C_p, C;
+    returns dx/dt (1/s, 1/s^2, 1/s, Pa/s)."""
     e, ed, ee, sl = np.asarray(x, dtype=float)
     return np.array([
         ed,
@@ -47,13 +42,8 @@ def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray
 
 
 def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    A_qv = df_qv / dx of stack Eq. (16).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """A_qv = df_qv / dx of stack Eq. (16).
+    ``x``: state (strain, strain rate, Maxwell strain, load tension); ``q``: charge on C_p, C."""
     e, ed, ee, sl = np.asarray(x, dtype=float)
     s = 1.0 - e
     g = params.gamma1
@@ -71,25 +61,15 @@ def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[n
 
 
 def output(x: ArrayLike, q: float, params: StackParameters) -> float:
-    """
-    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (stack Eq. 13).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (stack Eq. 13).
+    ``x``: state; only the strain enters; ``q``: charge on C_p, C."""
     e = float(np.asarray(x, dtype=float)[0])
     return (1.0 - e) ** params.kappa * q / params.c_p0
 
 
 def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    c_qv^T = dg_qv / dx, shape (1, 4) (stack Eq. 18).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """c_qv^T = dg_qv / dx, shape (1, 4) (stack Eq. 18).
+    ``x``: state; only the strain enters; ``q``: charge on C_p, C."""
     e = float(np.asarray(x, dtype=float)[0])
     h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # stack Eq. (18)
     return np.array([[h, 0.0, 0.0, 0.0]])
@@ -97,28 +77,18 @@ def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[
 
 def predicted_state(x: ArrayLike, q: float, params: StackParameters,
                     dt: float) -> NDArray[np.float64]:
-    """
-    The prediction step's state, x_p = x + T f(x, q): explicit Euler of stack Eq. (13).
-
-    :param x: state at the previous sample.
-    :param q: charge at the previous sample, C.
-    :param params: stack parameters.
-    :param dt: sample time T, s.
-    """
+    """The prediction step's state, x_p = x + T f(x, q): explicit Euler of stack Eq. (13).
+    ``x``: state at the previous sample; ``q``: charge at the previous sample, C; ``dt``: sample
+    time T, s."""
     x = np.asarray(x, dtype=float)
     return x + dt * state_derivative(x, q, params)
 
 
 def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
                       dt: float) -> NDArray[np.float64]:
-    """
-    Phi = I + A T (stack Eq. 17), the exact Jacobian of :func:`predicted_state`.
-
-    :param x: state at the previous sample.
-    :param q: charge at the previous sample, C.
-    :param params: stack parameters.
-    :param dt: sample time T, s.
-    """
+    """Phi = I + A T (stack Eq. 17), the exact Jacobian of :func:`predicted_state`.
+    ``x``: state at the previous sample; ``q``: charge at the previous sample, C; ``dt``: sample
+    time T, s."""
     return np.eye(4) + dt * state_jacobian(x, q, params)  # stack Eq. (17)
 
 
@@ -126,13 +96,9 @@ def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
 # Charge from the current, stack Eq. (10).
 
 class ChargeIntegrator:
-    """
-    Charge on C_p from the measured current and the leakage, stack Eq. (10), exact under ZOH.
-
-    :param tau_p: leakage time constant, s.
-    :param sample_rate: sample rate, Hz.
-    :param initial_charge: charge at the first sample, C.
-    """
+    """Charge on C_p from the measured current and the leakage, stack Eq. (10), exact under ZOH.
+    ``tau_p``: leakage time constant, s; ``sample_rate``: sample rate, Hz; ``initial_charge``:
+    charge at the first sample, C."""
 
     def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
         self.decay = math.exp(-1.0 / (sample_rate * tau_p))  # a, per sample, stack Eq. (10)
@@ -149,12 +115,9 @@ class ChargeIntegrator:
         self._q = float(value)
 
     def integrate(self, current: NDArray[np.float64]) -> NDArray[np.float64]:
-        """
-        Charges at the samples of a block and advance to the next block.
-
-        :param current: current samples i[k], A, shape (n,).
-        :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
-        """
+        """Charges at the samples of a block and advance to the next block.
+        ``current``: current samples i[k], A, shape (n,); returns q[k] for the block's samples
+        (q[0] is the charge before i[0] acts), C."""
         from scipy.signal import lfilter  # here: the compiled filter's node never imports it
 
         # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  stack Eq. (10)
@@ -168,22 +131,15 @@ class ChargeIntegrator:
 
 def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
                         params: StackParameters, sample_rate: float) -> float:
-    """
-    Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
-
+    """Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
     Each sample k gives ``q_k = C_p(eps) v_p,k`` (stack Eq. 10) with ``v_p = v_DE - R_s i_DE``
     (stack Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
     ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
-    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
-    2 kV stack: 0.02 % of q_0).
-
-    :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-    :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-    :param strain: the strain C_p is taken at, 1, < 1 (held over the block).
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :returns: q_p at the block's first sample, C.
-    """
+    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a 2 kV
+    stack: 0.02 % of q_0).
+    ``voltage``: measured terminal voltage v_DE,m, V, shape (n,); ``current``: measured terminal
+    current i_DE,m, A, shape (n,), same samples; ``strain``: the strain C_p is taken at, 1, < 1
+    (held over the block); ``sample_rate``: Hz; returns q_p at the block's first sample, C."""
     v, i = check_block(voltage, current)
     integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
     moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
@@ -195,23 +151,17 @@ def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
 def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
                            sample_rate: float, *, strain: float,
                            load_tension: float) -> tuple[float, float]:
-    """
-    Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
-
-    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
-    stack Eq. 10): the static force balance of stack Eq. (19) at the field energy of that
-    charge closes the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` =
-    the static strain at ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
+    """Charge and strain of the stack at rest under ``load_tension`` that give the measured
+    voltage.
+    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``, stack
+    Eq. 10): the static force balance of stack Eq. (19) at the field energy of that charge closes
+    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain at
+    ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
     (:func:`de_models.stack.rest_strain`).
-
-    :param voltage: measured terminal voltage, V, shape (n,).
-    :param current: measured terminal current, A, same samples.
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :param strain: the starting strain, 1.
-    :param load_tension: the load tension held, Pa (tension positive).
-    :returns: (q_p at the block's first sample, C; strain, 1).
-    """
+    ``voltage``: measured terminal voltage, V, shape (n,); ``current``: measured terminal current,
+    A, same samples; ``sample_rate``: Hz; ``strain``: the starting strain, 1; ``load_tension``: the
+    load tension held, Pa (tension positive); returns (q_p at the block's first sample, C; strain,
+    1)."""
     eps = mat.rest_strain(
         lambda e: float(mat.energy_from_charge(
             charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),
@@ -221,11 +171,8 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
 
 def check_block(voltage: ArrayLike, current: ArrayLike
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """
-    One block of measured samples as arrays.
-
-    :raises EkfError: unless voltage and current are non-empty, 1-D, of one length, finite.
-    """
+    """One block of measured samples as arrays.
+    raises EkfError unless voltage and current are non-empty, 1-D, of one length, finite."""
     v = np.asarray(voltage, dtype=float)
     i = np.asarray(current, dtype=float)
     if v.ndim != 1 or v.shape != i.shape or v.size == 0:
