@@ -9,8 +9,8 @@ commanded direction at ``peak_current``; VOLTAGE mode is the converter's hystere
 C_p) and at the rated envelope ``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)``; beyond the
 cut-off the over-voltage protection discharges, whatever the command. Derivations, the
 identified parameters and the protection's measurements: docs/STACK.md, "The flyback
-converter". :class:`FlybackConverter` is the readable reference of the bench kernel's loop
-(:mod:`de_hw_sim.stack_kernel`).
+converter". :class:`FlybackConverter` runs :func:`de_models.flyback.converter_sample`, the
+packet loop the bench kernel (:mod:`de_hw_sim.stack_kernel`) compiles, one sample per call.
 """
 
 from __future__ import annotations
@@ -25,10 +25,6 @@ from de_node_common.codes import MODE_VOLTAGE
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.checks import require_positive
 from de_hw_sim.checks import require_positive_fields
-
-_PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase
-_TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this
-
 
 class FlybackError(BenchModelError):
     """The flyback converter was configured or driven with a value it cannot take."""
@@ -121,6 +117,12 @@ class FlybackConverter:
         self.rest_capacitance = float(rest_capacitance)
         #: the rated envelope, C: the converter never charges beyond it (module doc)
         self.rated_charge = config.rated_charge(self.rest_capacitance)
+        # the parameters of de_models.flyback.converter_sample (its F_* order)
+        self._parameters = [config.magnetizing_inductance, config.input_voltage,
+                            config.turns_ratio, config.max_energy, config.max_voltage,
+                            config.hysteresis_band, config.voltage_mode_peak_current,
+                            config.max_peak_current, config.protection_band,
+                            config.protection_peak_current]
         self.reset()
 
     def reset(self) -> None:
@@ -154,23 +156,6 @@ class FlybackConverter:
         i, _ = packet(voltage_p, peak_current, direction, self.config, self.series_resistance)
         return voltage_p * i
 
-    def _decide(self, mode: int, power: int, v_set: float, v_now: float) -> int:
-        """Direction for the next packet (at a packet boundary)."""
-        if mode == MODE_POWER:
-            return power
-        e = v_set - v_now  # Section 5.4, hysteresis voltage control
-        h = self._hysteresis
-        band = self.config.hysteresis_band
-        if h == 0:
-            if e > band:
-                h = 1
-            elif e < -band:
-                h = -1
-        elif (h > 0 and e <= 0.0) or (h < 0 and e >= 0.0):
-            h = 0
-        self._hysteresis = h
-        return h
-
     def sample(
         self, dt: float, charge: float, capacitance: float, mode: int, power: int,
         voltage: float, peak_current: float,
@@ -195,93 +180,14 @@ class FlybackConverter:
             msg = (f'peak_current {peak_current} A exceeds FlybackConfig.max_peak_current '
                    f'{cfg.max_peak_current} A')
             raise FlybackError(msg)
-        r = self.series_resistance
-        inv_c = 1.0 / capacitance
-        q_cut = cfg.cut_off_charge(capacitance)  # cut-off, C
-        q_trip = q_cut * _TRIP  # over-voltage protection trips beyond this charge
-        q_release = q_cut - cfg.protection_band * capacitance  # ... and releases here
-        # charging stops at the cut-off or at the rated envelope, whichever is lower
-        q_limit = min(q_cut, self.rated_charge)
-        q_set = voltage * capacitance  # voltage-mode target, C
-        q = charge
-        t = 0.0
-        while t < dt:
-            remaining = dt - t
-            v_now = q * inv_c
-            if self._direction > 0 and q >= q_limit:
-                # A charging packet in progress at or past the charge limit (C_p fell since it
-                # began): cut it here; beyond the cut-off the protection takes over below.
-                self._direction = 0
-                self._phase = 0.0
-            if self._direction == 0:
-                if self._protecting and q <= q_release:
-                    self._protecting = False
-                elif not self._protecting and q > q_trip:
-                    self._protecting = True
-                    self.protection_events += 1
-                if self._protecting:
-                    d = -1
-                    self._peak = cfg.protection_peak_current
-                else:
-                    d = self._decide(mode, power, voltage, v_now)
-                    if d == 0 or peak_current <= 0.0:
-                        break
-                    if d > 0 and q >= q_limit:
-                        break  # never charge beyond the cut-off or the rated envelope
-                    if d < 0 and q <= 0.0:
-                        break
-                    self._peak = peak_current
-                self._direction = d
-                self._phase = 0.0
-            d = self._direction
-            i, period = packet(v_now, self._peak, d, cfg, r)
-            if math.isinf(period):
-                # Stall: C_p discharges through R_s into a winding at zero volts, exactly
-                # exponential over the rest of the sample; re-decided next sample.
-                q_end = q * math.exp(-remaining * inv_c / r)
-                du = 0.5 * (q * q - q_end * q_end) * inv_c
-                self.capacitor_energy -= du
-                self.loss_energy += du
-                q = q_end
-                self._direction = 0
-                break
-            if self._phase > 0.0 or remaining < period:
-                use = min((1.0 - self._phase) * period, remaining)  # one (partial) packet
-            else:
-                # Whole packets in one chunk while nothing can change in between: not across
-                # the voltage-mode target, the cut-off, the protection's release or zero.
-                k = math.floor(remaining / period)
-                if self._protecting:
-                    k = min(k, max(1, math.floor((q_release - q) / (i * period))))
-                elif mode == MODE_VOLTAGE:
-                    k = min(k, max(1, math.floor((q_set - q) / (i * period))))
-                if d > 0:
-                    k = min(k, max(1, math.floor((q_limit - q) / (i * period))))
-                use = k * period
-            abort = False
-            if d > 0 and q + i * use > q_limit:  # overvoltage protection cuts the packet
-                use = (q_limit - q) / i
-                abort = True
-            elif d < 0 and q + i * use < 0.0:
-                use = q / -i
-                abort = True
-            dq = i * use
-            v_mid = (q + 0.5 * dq) * inv_c
-            self.capacitor_energy += v_mid * dq
-            if self._protecting:
-                self.protection_energy -= v_mid * dq
-            self.loss_energy += r * i * i * use
-            t += use
-            q += dq
-            self.winding_energy += d * cfg.packet_energy(self._peak) * use / period
-            phase = self._phase + use / period
-            if abort:
-                self._direction = 0
-                self._phase = 0.0
-            elif phase >= _PHASE_DONE:
-                self.packets += int(phase + 1e-9)
-                self._direction = 0
-                self._phase = 0.0
-            else:
-                self._phase = phase
+        (q, self._phase, self._direction, self._peak, self._hysteresis, self._protecting,
+         packets, protection_events, self.protection_energy, self.winding_energy,
+         self.loss_energy, self.capacitor_energy) = bcm.converter_sample(
+            charge, capacitance, dt, mode == MODE_POWER, power, voltage, peak_current,
+            self.rated_charge, self.series_resistance, self._parameters, 0, self._phase,
+            self._direction, self._peak, self._hysteresis, self._protecting, float(self.packets),
+            float(self.protection_events), self.protection_energy, self.winding_energy,
+            self.loss_energy, self.capacitor_energy)
+        self.packets = int(packets)
+        self.protection_events = int(protection_events)
         return q - charge

@@ -18,9 +18,11 @@ import math
 
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
+from de_models import flyback as flyback_model
+from de_models import stack as stack_model
+from de_models.compiled import cache_depends_on
 from de_models import stack_sample
-from de_models.flyback import bcm_packet
-from de_models.flyback import packet_energy
+from de_models.flyback import converter_sample
 from de_models.stack import StackParameters
 from de_models.stack_sample import free_sample
 from de_models.stack_sample import held_load_force
@@ -67,8 +69,6 @@ BAD_BLOCK = 5  # fewer than 1 sample, or a load force not finite or outside the 
 NOISE_SHORT = 6  # the signal stream holds fewer than n pairs: top it up, call again
 SENSOR_SHORT = 7  # the sensor stream holds no pair: top it up, call again
 
-_PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase (flyback)
-_TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this (flyback)
 _STRAIN_MIN = -0.5  # de_hw_sim.stack.STRAIN_MIN
 _STRAIN_MAX = 0.9  # de_hw_sim.stack.STRAIN_MAX
 
@@ -119,7 +119,6 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
     dt = w[P_DT]
     inv_dt = w[P_INV_DT]
     held = w[P_HELD] > 0.0
-    band = w[P_HYSTERESIS_BAND]
     eps = w[S_EPS]
     eps_dot = w[S_EPS_DOT]
     eps_1 = w[S_EPS_1]
@@ -150,113 +149,12 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
             if held:  # the load cell's reaction (HeldStackIntegrator.load_force), N
                 cell = held_load_force(eps, eps_dot, eps_1, q, reference, w[P_OMEGA],
                                        w[P_AREA0], w[P_MASS_Z0], w)
-        # --- the converter over the sample (FlybackConverter.sample) ---
-        inv_c = 1.0 / c_p
-        q_limit = math.sqrt(2.0 * w[P_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
-        q_volt = w[P_MAX_VOLTAGE] * c_p
-        if q_volt < q_limit:
-            q_limit = q_volt
-        q_trip = q_limit * _TRIP
-        q_release = q_limit - w[P_PROTECTION_BAND] * c_p
-        if q_rated < q_limit:  # charging stops at the rated envelope if it is lower
-            q_limit = q_rated
-        q_set = v_set * c_p
-        qc = q0
-        t = 0.0
-        while t < dt:
-            remaining = dt - t
-            v_now = qc * inv_c
-            if direction > 0 and qc >= q_limit:  # a charging packet at the cut-off: cut
-                direction = 0
-                phase = 0.0
-            if direction == 0:
-                if protecting and qc <= q_release:
-                    protecting = False
-                elif not protecting and qc > q_trip:
-                    protecting = True
-                    protection_events += 1.0
-                if protecting:
-                    d = -1
-                    peak = w[P_PROTECTION_PEAK_CURRENT]
-                else:
-                    if mode == MODE_POWER:
-                        d = power
-                    else:  # Section 5.4, hysteresis voltage control
-                        e = v_set - v_now
-                        if hysteresis == 0:
-                            if e > band:
-                                hysteresis = 1
-                            elif e < -band:
-                                hysteresis = -1
-                        elif (hysteresis > 0 and e <= 0.0) or (hysteresis < 0 and e >= 0.0):
-                            hysteresis = 0
-                        d = hysteresis
-                    if d == 0 or peak_current <= 0.0:
-                        break
-                    if d > 0 and qc >= q_limit:
-                        break
-                    if d < 0 and qc <= 0.0:
-                        break
-                    peak = peak_current
-                direction = d
-                phase = 0.0
-            d = direction
-            i, period = bcm_packet(v_now, peak, d, r_s, w[P_INPUT_VOLTAGE], w[P_TURNS_RATIO],
-                                   w[P_MAGNETIZING_INDUCTANCE])
-            if math.isinf(period):  # stall: exponential through R_s over the rest
-                q_end = qc * math.exp(-remaining * inv_c / r_s)
-                du = 0.5 * (qc * qc - q_end * q_end) * inv_c
-                capacitor_energy -= du
-                loss_energy += du
-                qc = q_end
-                direction = 0
-                break
-            if phase > 0.0 or remaining < period:
-                use = (1.0 - phase) * period
-                if remaining < use:
-                    use = remaining
-            else:
-                k = math.floor(remaining / period)  # whole packets in one chunk
-                if protecting:
-                    m = math.floor((q_release - qc) / (i * period))
-                    m = m if m > 1.0 else 1.0
-                    k = m if m < k else k
-                elif mode == MODE_VOLTAGE:
-                    m = math.floor((q_set - qc) / (i * period))
-                    m = m if m > 1.0 else 1.0
-                    k = m if m < k else k
-                if d > 0:
-                    m = math.floor((q_limit - qc) / (i * period))
-                    m = m if m > 1.0 else 1.0
-                    k = m if m < k else k
-                use = k * period
-            abort = False
-            if d > 0 and qc + i * use > q_limit:
-                use = (q_limit - qc) / i
-                abort = True
-            elif d < 0 and qc + i * use < 0.0:
-                use = qc / -i
-                abort = True
-            dq = i * use
-            v_mid = (qc + 0.5 * dq) * inv_c
-            capacitor_energy += v_mid * dq
-            if protecting:
-                protection_energy -= v_mid * dq
-            loss_energy += r_s * i * i * use
-            t += use
-            qc += dq
-            winding_energy += (d * packet_energy(w[P_MAGNETIZING_INDUCTANCE], peak) * use
-                               / period)
-            phase_new = phase + use / period
-            if abort:
-                direction = 0
-                phase = 0.0
-            elif phase_new >= _PHASE_DONE:
-                packets += float(int(phase_new + 1e-9))
-                direction = 0
-                phase = 0.0
-            else:
-                phase = phase_new
+        qc, phase, direction, peak, hysteresis, protecting, packets, protection_events, \
+            protection_energy, winding_energy, loss_energy, capacitor_energy = converter_sample(
+                q0, c_p, dt, mode == MODE_POWER, power, v_set, peak_current, q_rated, r_s, w,
+                P_MAGNETIZING_INDUCTANCE, phase, direction, peak, hysteresis, protecting,
+                packets, protection_events, protection_energy, winding_energy, loss_energy,
+                capacitor_energy)
         i = (qc - q0) * inv_dt  # sample average, A
         # --- the stack over the sample ---
         if held:
@@ -379,3 +277,7 @@ def workspace(
     w[W_DRIVE:W_DRIVE + steps] = drive.step_times
     w[W_DRIVE + steps:] = drive.step_strains
     return [float(v) for v in w]
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(run_block, stack_model, stack_sample, flyback_model)

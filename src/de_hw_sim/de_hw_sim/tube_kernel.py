@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import math
 
+from de_models import tube as tube_model
+from de_models.compiled import cache_depends_on
 from de_models.tube import net_stresses
 from de_node_common.jit import njit
 from de_node_common.jit import register_jitable
@@ -161,3 +163,8 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
     state[0] = l1
     state[1] = l2
     state[2] = xi
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(advance_block, tube_model)
+cache_depends_on(bench_block, tube_model)

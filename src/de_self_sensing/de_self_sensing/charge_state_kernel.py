@@ -12,6 +12,9 @@ from __future__ import annotations
 
 import math
 
+from de_models import stack
+from de_models import stack_sample
+from de_models.compiled import cache_depends_on
 from de_models.stack_sample import neo_hookean_slope
 from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
@@ -121,3 +124,7 @@ def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
     carry[2] = zeta
     carry[3] = held
     carry[4] = corrected
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(run_block, stack, stack_sample)

@@ -11,6 +11,9 @@ operation order. Cached on disk; without numba ``implementation: auto`` runs the
 
 from __future__ import annotations
 
+from de_models import stack
+from de_models import stack_sample
+from de_models.compiled import cache_depends_on
 from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
 import numpy as np
@@ -228,3 +231,8 @@ def step_block(v, i, w, c):
     w[W_OBSERVABLE] = 1.0 if observable[n - 1] else 0.0
     w[W_HELD] = held
     w[W_ZETA] = zeta[n - 1]
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(run_block, stack, stack_sample)
+cache_depends_on(step_block, stack, stack_sample)
