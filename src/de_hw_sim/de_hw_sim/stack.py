@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+from de_models import stack
 from de_models import stack_sample as ss
 from de_models.stack import StackParameters
 import numpy as np
@@ -56,7 +57,7 @@ class _SampledStack:
 
     def capacitance(self) -> float:
         """C_p at the present strain, F (stack Eq. 7)."""
-        return self.config.c_p0 / (1.0 - self.eps) ** self.config.kappa
+        return stack.capacitance(self.eps, self.config)
 
 
 class StackIntegrator(_SampledStack):

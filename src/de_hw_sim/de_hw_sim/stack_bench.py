@@ -277,7 +277,7 @@ class StackFlybackBench:
         """Field energy U_c,diel at the next sample, J (stack Eq. 11)."""
         w = self._w
         stack = self.config.stack
-        c_p = stack.c_p0 / (1.0 - w[stack_kernel.S_EPS]) ** stack.kappa
+        c_p = stack_capacitance(float(w[stack_kernel.S_EPS]), stack)
         return float(0.5 * w[stack_kernel.S_Q] ** 2 / c_p)
 
 
