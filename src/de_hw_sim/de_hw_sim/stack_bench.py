@@ -110,12 +110,10 @@ class StackFlybackBenchConfig:
 
 class StackFlybackBench:
     """DE stack transducer + bidirectional flyback converter + sensors, block by block.
-    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block`, compiled by numba where it is
-    installed (:attr:`kernel` says which runs); it is the arithmetic of
-    :class:`de_hw_sim.flyback.FlybackConverter` driving :class:`de_hw_sim.stack.StackIntegrator` or
-    :class:`de_hw_sim.stack.HeldStackIntegrator`, the readable models it is tested against.
-    ``compiled``: run the numba-compiled kernel (True), its pure-Python original (False) or the
-    compiled one where numba is installed (None)."""
+    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block` (the converter, stack and
+    drive of :mod:`de_models`), compiled by numba where it is installed (:attr:`kernel` says which
+    runs). ``compiled``: run the numba-compiled kernel (True), its pure-Python original (False) or
+    the compiled one where numba is installed (None)."""
 
     def __init__(
         self, config: StackFlybackBenchConfig | None = None, *, compiled: bool | None = None,

@@ -93,7 +93,8 @@ def test_tensile_load_of_2_newtons_reduces_the_strain():
     for _ in range(150):
         loaded = bench.simulate_block(command, 20, 2.0).truth
     assert free.strain == pytest.approx(static_strain_at_voltage(free.voltage_p), rel=2e-3)
-    assert loaded.strain == pytest.approx(static_strain_at_voltage(loaded.voltage_p, 2.0), rel=2e-3)
+    assert loaded.strain == pytest.approx(static_strain_at_voltage(loaded.voltage_p, 2.0),
+                                          rel=2e-3)
     assert loaded.strain == pytest.approx(0.0129, rel=0.05)  # notes: ~1.23 % without C_p(eps)
     assert loaded.force == 2.0
     # at held voltage the capacitance drops with the strain: charge and energy drop (Fig. 7)

@@ -94,7 +94,8 @@ def test_rk4_matches_solve_ivp_over_100_ms_with_two_substeps():
 def test_static_strain_matches_model_notes(voltage, notes):
     # The notes neglect C_p(eps): that reading agrees to 1 %; the full model holds the voltage
     # on a capacitance that grows with the strain, which raises the strain by 1-6 %.
-    assert static_strain_at_voltage(voltage, constant_capacitance=True) == pytest.approx(notes, rel=0.01)
+    assert static_strain_at_voltage(voltage, constant_capacitance=True) == pytest.approx(
+        notes, rel=0.01)
     full = static_strain_at_voltage(voltage)
     assert notes * 1.01 < full < notes * 1.06
 
@@ -102,8 +103,8 @@ def test_static_strain_matches_model_notes(voltage, notes):
 def test_tensile_load_reduces_static_strain():
     free = static_strain_at_voltage(2500.0, 0.0)
     loaded = static_strain_at_voltage(2500.0, 2.0)
-    assert static_strain_at_voltage(2500.0, 2.0, constant_capacitance=True) == pytest.approx(0.0123,
-                                                                                rel=0.01)
+    assert static_strain_at_voltage(2500.0, 2.0, constant_capacitance=True) == pytest.approx(
+        0.0123, rel=0.01)
     assert loaded == pytest.approx(0.0129, rel=0.02)
     assert loaded < 0.55 * free
 
@@ -117,7 +118,8 @@ def test_integrator_settles_at_the_constant_charge_equilibrium_under_load():
 
     def residual(eps):
         return (2.0 * float(energy_from_charge(q, eps, config)) / config.volume
-                - float(elastic_tension(eps, config)) - float(load_tension_from_force(1.0, eps, config)))
+                - float(elastic_tension(eps, config))
+                - float(load_tension_from_force(1.0, eps, config)))
 
     expected = brentq(residual, 0.0, 0.2)
     assert stack.eps == pytest.approx(expected, rel=1e-4)

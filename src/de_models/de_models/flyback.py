@@ -28,13 +28,12 @@ def packet_energy(magnetizing_inductance, peak_current):
 @register_jitable
 def bcm_packet(voltage_p, peak_current, direction, series_resistance, input_voltage,
                turns_ratio, magnetizing_inductance):
-    """(average current into the C_p node (A, signed), period T_S (s)) of one BCM packet.
-    ``charge: (R_s / V_in) i^2 + (v_p / V_in + n) i - I_m,max / 2 = 0``, and for a discharge the
-    same with ``-R_s / V_in`` and ``i = -x`` (the smaller positive root). At or below ``v_stall`` a
-    discharge stalls: ``(-v_p / R_s, inf)``.
-    ``voltage_p``: v_p, V (clamped at 0); ``peak_current``: I_m,max, A, > 0; ``direction``: +1
-    charge, -1 discharge; ``series_resistance``: R_s, ohm; ``input_voltage``: V_in, V;
-    ``turns_ratio``: n, 1; ``magnetizing_inductance``: L_m, H."""
+    """(average current into the C_p node (A, signed), period T_S (s)) of one BCM packet. ``charge:
+    (R_s / V_in) i^2 + (v_p / V_in + n) i - I_m,max / 2 = 0``, and for a discharge the same with
+    ``-R_s / V_in`` and ``i = -x`` (the smaller positive root). At or below ``v_stall`` a discharge
+    stalls: ``(-v_p / R_s, inf)``. ``voltage_p``: v_p, V (clamped at 0); ``peak_current``: I_m,max,
+    A, > 0; ``direction``: +1 charge, -1 discharge; ``series_resistance``: R_s, ohm;
+    ``input_voltage``: V_in, V; ``turns_ratio``: n, 1; ``magnetizing_inductance``: L_m, H."""
     v = voltage_p if voltage_p > 0.0 else 0.0
     r = series_resistance
     a = r / input_voltage
@@ -67,18 +66,15 @@ def converter_sample(qc, c_p, dt, power_mode, power, v_set, peak_current, q_rate
                      phase, direction, peak, hysteresis, protecting, packets, protection_events,
                      protection_energy, winding_energy, loss_energy,
                      capacitor_energy):  # noqa: C901 - one packet loop
-    """
-    The converter over one sample of ``dt`` (s) from the charge ``qc`` (C) on ``c_p`` (F).
-
+    """The converter over one sample of ``dt`` (s) from the charge ``qc`` (C) on ``c_p`` (F).
     Packet by packet (a packet once started completes across the sample boundary), several whole
-    packets in one chunk while nothing can change; POWER (``power_mode``: ``power`` +1 / 0 / -1)
-    or the hysteresis voltage control to ``v_set`` (V, Section 5.4); charging stops at the
-    cut-off and at the rated charge ``q_rated`` (C); beyond the cut-off the over-voltage
-    protection discharges. ``peak_current``: I_m,max, A; ``r_s``: R_s, ohm. The packet state
-    (``phase``, ``direction``, ``peak`` (A), ``hysteresis``, ``protecting``) and the counters
-    (``packets``, ``protection_events``; energies in J) come in and go out: returns the charge
-    after the sample and them, in the argument order.
-    """
+    packets in one chunk while nothing can change; POWER (``power_mode``: ``power`` +1 / 0 / -1) or
+    the hysteresis voltage control to ``v_set`` (V, Section 5.4); charging stops at the cut-off and
+    at the rated charge ``q_rated`` (C); beyond the cut-off the over-voltage protection discharges.
+    ``peak_current``: I_m,max, A; ``r_s``: R_s, ohm. The packet state (``phase``, ``direction``,
+    ``peak`` (A), ``hysteresis``, ``protecting``) and the counters (``packets``,
+    ``protection_events``; energies in J) come in and go out: returns the charge after the sample
+    and them, in the argument order."""
     band = fp[f0 + F_HYSTERESIS_BAND]
     inv_c = 1.0 / c_p
     q_limit = math.sqrt(2.0 * fp[f0 + F_MAX_ENERGY] * c_p)  # the cut-off as a charge, C
@@ -129,8 +125,8 @@ def converter_sample(qc, c_p, dt, power_mode, power, v_set, peak_current, q_rate
             direction = d
             phase = 0.0
         d = direction
-        i, period = bcm_packet(v_now, peak, d, r_s, fp[f0 + F_INPUT_VOLTAGE], fp[f0 + F_TURNS_RATIO],
-                               fp[f0 + F_MAGNETIZING_INDUCTANCE])
+        i, period = bcm_packet(v_now, peak, d, r_s, fp[f0 + F_INPUT_VOLTAGE],
+                               fp[f0 + F_TURNS_RATIO], fp[f0 + F_MAGNETIZING_INDUCTANCE])
         if math.isinf(period):  # stall: exponential through R_s over the rest
             q_end = qc * math.exp(-remaining * inv_c / r_s)
             du = 0.5 * (qc * qc - q_end * q_end) * inv_c
