@@ -249,3 +249,33 @@ def test_the_kernel_raises_the_models_errors(compiled):
     with pytest.raises(StackModelError, match='left the model range'):
         for _ in range(200):
             soft.simulate_block(Command(), 20, -1000.0)
+
+
+HELPER = 'from de_node_common.jit import register_jitable\n\n\n@register_jitable\ndef gain():\n    return {}\n'
+KERNEL = ('import helper\nfrom de_models.compiled import cache_depends_on\n'
+          'from de_node_common.jit import njit\n\n\n@njit(cache=True)\ndef run():\n'
+          '    return helper.gain()\n\n\ncache_depends_on(run, helper)\n')
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason='needs numba (no cache without it)')
+def test_a_cached_kernel_is_compiled_anew_when_a_helper_it_inlines_changes(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / 'kernel.py').write_text(KERNEL)
+    env = {**os.environ, 'NUMBA_CACHE_DIR': str(tmp_path / 'cache'),
+           'PYTHONPATH': os.pathsep.join([str(tmp_path), os.environ.get('PYTHONPATH', '')])}
+    probe = ('import kernel; print(kernel.run(), sum(kernel.run.stats.cache_hits.values()))')
+
+    def run(value):
+        helper = tmp_path / 'helper.py'
+        helper.write_text(HELPER.format(value))
+        os.utime(helper, (1.0e9 + value, 1.0e9 + value))  # an edit: a new stamp, one per text
+        out = subprocess.run([sys.executable, '-c', probe], env=env, check=True, text=True,
+                             capture_output=True, timeout=120).stdout.split()
+        return int(out[0]), int(out[1])
+
+    assert run(1) == (1, 0)  # compiled, saved
+    assert run(1) == (1, 1)  # read from the cache
+    assert run(2) == (2, 0)  # the helper changed: compiled anew, not the stale machine code
