@@ -28,6 +28,7 @@ from de_models.stack_sample import free_sample
 from de_models.stack_sample import held_load_force
 from de_models.stack_sample import held_sample
 from de_models.stack_sample import P_KAPPA
+from de_models.stack_sample import strain_capacitance
 from de_node_common.jit import njit
 
 from de_hw_sim.flyback import FlybackConfig
@@ -141,7 +142,7 @@ def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C
     bad0 = bad1 = bad2 = bad3 = nan
     for j in range(n):
         q0 = q
-        c_p = c_p0 / (1.0 - eps) ** kappa  # stack Eq. (7), F
+        c_p = strain_capacitance(1.0 - eps, c_p0, kappa)  # stack Eq. (7), F
         if j == n - 1:
             eps_last = eps
             q_last = q0

@@ -127,10 +127,15 @@ def elastic_tension_slope(eps: ArrayLike, params: StackParameters) -> NDArray[np
     return neo_hookean_slope(1.0 - _arr(eps), params.youngs_modulus / 3.0)
 
 
+def strain_capacitance(s, c_p0, kappa):
+    """C_p = C_p,0 / s^kappa, F (stack Eq. 7), of s = 1 - eps; floats or arrays, compiled too."""
+    return c_p0 / s ** kappa
+
+
 def capacitance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:
     """Capacitance C_p(eps) = C_p,0 / (1 - eps)^kappa, F (stack Eq. 7).
     ``eps``: strain, < 1."""
-    return params.c_p0 / (1.0 - _arr(eps)) ** params.kappa  # stack Eq. (7)
+    return strain_capacitance(1.0 - _arr(eps), params.c_p0, params.kappa)
 
 
 def parallel_resistance(eps: ArrayLike, params: StackParameters) -> NDArray[np.float64]:

@@ -27,6 +27,7 @@ N_COEFFICIENTS = 9
 # stack Eq. (3) and its slope, compiled where a kernel calls them
 neo_hookean_tension = register_jitable(stack.neo_hookean_tension)
 neo_hookean_slope = register_jitable(stack.neo_hookean_slope)
+strain_capacitance = register_jitable(stack.strain_capacitance)  # stack Eq. (7)
 
 
 def coefficients(params: stack.StackParameters) -> list[float]:
