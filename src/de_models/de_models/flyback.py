@@ -16,7 +16,12 @@ from __future__ import annotations
 
 import math
 
+from de_node_common import jit
 from de_node_common.jit import register_jitable
+
+# compiled into the caller's IR (numba's inline='always'): as a call, the loop's state passed in
+# and out as a tuple costs the bench kernel a tenth of its per-sample time
+inlined = register_jitable(inline='always') if jit.AVAILABLE else register_jitable
 
 
 @register_jitable
@@ -61,7 +66,7 @@ _PHASE_DONE = 1.0 - 1e-9  # a packet counts as complete within this phase
 _TRIP = 1.0 + 1e-9  # the protection trips beyond the cut-off charge times this
 
 
-@register_jitable
+@inlined
 def converter_sample(qc, c_p, dt, power_mode, power, v_set, peak_current, q_rated, r_s, fp, f0,
                      phase, direction, peak, hysteresis, protecting, packets, protection_events,
                      protection_energy, winding_energy, loss_energy,
