@@ -1,19 +1,11 @@
 """
 Series-RC load on an ideal voltage source: the bench frame's reference model.
 
-The transducer models of the two papers come with their own power stages; this one is the
-simplest honest electrical load, so that the lockstep frame, the recorder and the analysis
-can be checked against a closed-form answer. A DE transducer is, electrically, a capacitor
-C behind its electrode resistance R (Fig. 1 of 000_5ecb031110125d4a.txt without leakage).
-
-With the source voltage ``u`` held over a block (zero-order hold) the capacitor voltage
-obeys ``dv_c/dt = (u - v_c) / (R C)``, solved exactly per sample:
-
-    v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))
-    i(t)   = (u - v_c(t)) / R
-
-The terminal voltage is ``u`` itself; there is no measurement noise, so the recorded
-current can be compared with the analytic response to rounding error.
+A DE transducer is, electrically, a capacitor C behind its electrode resistance R (Fig. 1 of
+000_5ecb031110125d4a.txt without leakage); this load checks the lockstep frame, the recorder
+and the analysis against a closed form. With the source voltage ``u`` held over a block:
+``v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))``, ``i(t) = (u - v_c(t)) / R``, solved
+exactly per sample; the terminal voltage is ``u``, and there is no measurement noise.
 """
 
 from __future__ import annotations
@@ -33,14 +25,9 @@ from de_hw_sim.checks import require_positive
 
 @dataclasses.dataclass(frozen=True)
 class RcLoadConfig:
-    """
-    Parameters of the series-RC load.
-
-    :param resistance: series resistance R, ohm, > 0.
-    :param capacitance: capacitance C, F, > 0.
-    :param sample_rate: sample rate, Hz, > 0.
-    :param initial_voltage: capacitor voltage at t = 0, V.
-    """
+    """Parameters of the series-RC load.
+    ``resistance``: series resistance R, ohm, > 0; ``capacitance``: capacitance C, F, > 0;
+    ``sample_rate``: sample rate, Hz, > 0; ``initial_voltage``: capacitor voltage at t = 0, V."""
 
     resistance: float = 1.0e6
     capacitance: float = 1.0e-9
@@ -63,14 +50,9 @@ class RcLoadConfig:
 def rc_step_current(
     t: np.ndarray, t_step: float, voltage: float, config: RcLoadConfig
 ) -> np.ndarray:
-    """
-    Current of the series RC after a voltage step from 0 V at ``t_step`` (uncharged C).
-
-    :param t: times, s.
-    :param t_step: time of the step, s.
-    :param voltage: step height, V.
-    :returns: current, A (0 before the step).
-    """
+    """Current of the series RC after a voltage step from 0 V at ``t_step`` (uncharged C).
+    ``t``: times, s; ``t_step``: time of the step, s; ``voltage``: step height, V; returns current,
+    A (0 before the step)."""
     t = np.asarray(t, dtype=float)
     after = t >= t_step
     current = np.zeros_like(t)

@@ -1,40 +1,22 @@
 """
-The tube bench's per-sample loops, compiled by numba: the mechanics loop of
-:meth:`de_hw_sim.tube.TubeModel.advance` (:func:`advance_block`) and the whole block after the
-amplifier, mechanics, capacitance and port current (:func:`bench_block`), on plain floats.
+The tube bench's per-sample loops, compiled by numba (or run as Python), on plain floats.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. II (the tube's mechanics of :mod:`de_hw_sim.tube`).
-:func:`advance_block` integrates one block by exponential Euler with the frozen Jacobian,
-``x_{k+1} = x_k + Phi f(x_k, v_k)``, from the held state ``[l1, l2, xi]``: one source that
-runs compiled, or interpreted on lists (``advance_block.py_func``, what ``TubeModel.advance``
-runs without numba). The rates (:func:`_rates`) are the arithmetic of
-``TubeModel.derivatives`` in its operation order (no ``fastmath``: no reassociation, no fused
-multiply-adds), so compiled and interpreted give the same bits (``test_tube_kernel.py``). The
-one power in it, ``l3^2 = 1 / (l1 l2)^2``, is CPython's ``x ** 2``, which calls the C
-library's ``pow``; a literal exponent would let LLVM turn it into ``x * x``, which can differ
-in the last bit, so the exponent arrives as data (``k[K_TWO]``) and the compiled loop calls
-the same ``pow``. :func:`bench_block` adds C, dC/dt and the port's current, the arithmetic of
-``TubeModel._capacitance_and_rate`` and ``TubePort.current`` (readable, numpy) written out per
-sample: it divides the port's complex admittance as numpy divides complex128 (Smith's method,
-:func:`_reciprocal`) and takes ``artanh`` from the C library, which numpy's ``arctanh`` also
-calls on x86-64 without AVX-512 (with it, numpy runs a SIMD kernel of its own, which differs
-in the last bit for some inputs); the tests hold its C, dC/dt and current to the readable
-models' within a few ulp and its mechanics (the tube's state) to their bits.
-
-Per 32-sample block of the tube bench: 80 us with :func:`bench_block`, 177 us with the
-readable models (one process, this 2-core machine, 5000 blocks); the numpy calls on small
-arrays were the cost, not the arithmetic.
-
-The machine code is cached on disk beside this module (``cache=True``): the first process on
-a machine compiles it, later ones load it. Without numba (:data:`de_node_common.jit.AVAILABLE`
-False) :class:`de_hw_sim.tube.TubeModel` runs ``advance_block.py_func`` and the bench the
-readable models, and both say so.
+Paper: 000_5ecb031110125d4a.txt, Sec. II. :func:`advance_block` is the mechanics loop of
+:meth:`de_hw_sim.tube.TubeModel.advance` (exponential Euler ``x_{k+1} = x_k + Phi f(x_k,
+v_k)``, the rates from :func:`de_models.tube.net_stresses`); :func:`bench_block` the whole
+block after the amplifier: mechanics, C and dC/dt (tube Eq. 6-7), the port current (Smith's
+complex division as numpy's, ``artanh`` from the C library). No ``fastmath``; the exponent 2
+arrives as data (``k[K_TWO]``) so the compiled loop calls ``pow`` as CPython does. Cached on
+disk. Why and how exact: docs/TUBE.md, "The tube bench's compiled loops".
 """
 
 from __future__ import annotations
 
 import math
 
+from de_models import tube as tube_model
+from de_models.compiled import cache_depends_on
+from de_models.tube import net_stresses
 from de_node_common.jit import njit
 from de_node_common.jit import register_jitable
 
@@ -60,23 +42,12 @@ def constants(phi, equilibrium_modulus, set_modulus, creep_modulus, rest_axial, 
 
 @register_jitable
 def _rates(l1, l2, xi, w, s_ext, k):
-    """
-    dx/dt of the mechanics, [dl1/dt, dl2/dt, dxi/dt] in 1/s, as ``TubeModel.derivatives``.
-
-    :param w: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and
-        load, Pa; ``k``: the constants (:func:`constants`).
-    """
-    two = k[K_TWO]
-    q = 1.0 / (l1 * l2) ** two  # l3^2
-    b1 = l1 / k[K_R1]
-    b2 = l2 / k[K_R2]
-    bq = 1.0 / (b1 * b2) ** two
-    p = w * l1 * l2  # Maxwell stress eps E^2 l1 l2
-    creep = l1 - xi
-    mu, ms = k[K_MU], k[K_MS]
-    s1 = (mu * (l1 * l1 - q) + ms * (b1 * b1 - bq)) / l1 + k[K_KC] * creep
-    s2 = (mu * (l2 * l2 - q) + ms * (b2 * b2 - bq)) / l2
-    return (s_ext + p * l2 - s1) * k[K_I1], (p * l1 - s2) * k[K_I2], creep * k[K_IC]
+    """dx/dt of the mechanics, [dl1/dt, dl2/dt, dxi/dt] in 1/s, as ``TubeModel.derivatives``.
+    ``w``: eps v_p^2 / H0^2 of the sample, Pa; ``s_ext``: the axial stress of weight and load, Pa;
+    ``k``: the constants (:func:`constants`)."""
+    n1, n2, creep = net_stresses(l1, l2, xi, w, s_ext, k[K_MU], k[K_MS], k[K_KC], k[K_R1],
+                                 k[K_R2], k[K_TWO])
+    return n1 * k[K_I1], n2 * k[K_I2], creep * k[K_IC]
 
 
 @register_jitable
@@ -89,18 +60,12 @@ def _step(l1, l2, xi, f0, f1, f2, k):
 
 @njit(cache=True)
 def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pragma: no cover
-    """
-    Advance the tube over one block; the state ``[l1, l2, xi]`` is updated in place.
-
-    :param w: eps v_p^2 / H0^2 of each sample, Pa, shape (n,).
-    :param k: the constants (:func:`constants`).
-    :param s_ext: the axial nominal stress of weight and load over the block, Pa.
-    :param state: [l1, l2, xi], updated to the state after the block.
-    :param axial: out, l1 at each sample (before its step).
-    :param hoop: out, l2 at each sample.
-    :param axial_rate: out, dl1/dt at each sample, 1/s.
-    :param hoop_rate: out, dl2/dt at each sample, 1/s.
-    """
+    """Advance the tube over one block; the state ``[l1, l2, xi]`` is updated in place.
+    ``w``: eps v_p^2 / H0^2 of each sample, Pa, shape (n,); ``k``: the constants
+    (:func:`constants`); ``s_ext``: the axial nominal stress of weight and load over the block, Pa;
+    ``state``: [l1, l2, xi], updated to the state after the block; ``axial``: out, l1 at each
+    sample (before its step); ``hoop``: out, l2 at each sample; ``axial_rate``: out, dl1/dt at each
+    sample, 1/s; ``hoop_rate``: out, dl2/dt at each sample, 1/s."""
     l1, l2, xi = state[0], state[1], state[2]
     for j in range(len(w)):
         f0, f1, f2 = _rates(l1, l2, xi, w[j], s_ext, k)
@@ -150,24 +115,18 @@ def _reciprocal(re, im):  # pragma: no cover
 def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_ext, state,
                 last_actuation, mean_current, capacitance, displacement,
                 current):  # pragma: no cover
-    """
-    The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
-
+    """The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
     The arithmetic of ``TubeModel.advance`` (with ``v_p`` = the divider times the terminal
     voltage), ``TubeModel._capacitance_and_rate``, ``TubeModel.displacement`` and
     ``TubePort.current`` (the probe admittance as numpy divides complex numbers), and
     ``TubeHvaBench``'s ``mean`` current sampling, sample by sample in their operation order.
-
-    :param voltage: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
-        ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,).
-    :param k: the mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`.
-    :param s_ext: the axial nominal stress of weight and load, Pa.
-    :param state: [l1, l2, xi], updated in place.
-    :param last_actuation: the actuation voltage of the previous block's last sample, V.
-    :param mean_current: True for ``current_sampling='mean'``.
-    :param capacitance: out, C at each sample, F; ``displacement``: out, z, m; ``current``:
-        out, the true terminal current, A.
-    """
+    ``voltage``: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
+    ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,); ``k``: the
+    mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`; ``s_ext``: the axial
+    nominal stress of weight and load, Pa; ``state``: [l1, l2, xi], updated in place;
+    ``last_actuation``: the actuation voltage of the previous block's last sample, V;
+    ``mean_current``: True for ``current_sampling='mean'``; ``capacitance``: out, C at each sample,
+    F; ``displacement``: out, z, m; ``current``: out, the true terminal current, A."""
     maxwell, divider = e[E_MAXWELL], e[E_DIVIDER]
     h0, two_r0, cap_scale = e[E_H0], e[E_TWO_R0], e[E_CAP_SCALE]
     l0, rest_axial = e[E_L0], e[E_REST_AXIAL]
@@ -204,3 +163,8 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
     state[0] = l1
     state[1] = l2
     state[2] = xi
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(advance_block, tube_model)
+cache_depends_on(bench_block, tube_model)

@@ -22,15 +22,15 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_model import Command
 from de_hw_sim.flyback import FlybackConverter
 from de_hw_sim.flyback import FlybackError
-from de_hw_sim.stack import capacitance
 from de_hw_sim.stack import DriveConfig
 from de_hw_sim.stack import HeldStackIntegrator
-from de_hw_sim.stack import StackConfig
 from de_hw_sim.stack import StackIntegrator
 from de_hw_sim.stack import StackModelError
-from de_hw_sim.stack import static_strain
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
+from de_models.stack import capacitance
+from de_models.stack import StackParameters
+from de_models.stack import static_strain_at_voltage
 
 RTOL = 1e-12
 TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
@@ -53,7 +53,7 @@ class ReferenceBench:
         else:
             eps0 = 0.0
             if cfg.initial_voltage > 0.0:
-                eps0 = static_strain(cfg.initial_voltage, 0.0, cfg.stack)
+                eps0 = static_strain_at_voltage(cfg.initial_voltage, 0.0, cfg.stack)
             q0 = float(capacitance(eps0, cfg.stack)) * cfg.initial_voltage
             self.stack = StackIntegrator(cfg.stack, self.dt, substeps=substeps,
                                          state=np.array([eps0, 0.0, 0.0, q0]))
@@ -244,8 +244,38 @@ def test_the_kernel_raises_the_models_errors(compiled):
         bench.simulate_block(Command(mode=MODE_POWER, power=1, peak_current=12.0), 5, 0.0)
     assert bench.sample_index == 0 and bench.packets == 0  # nothing moved
     # a stack far softer than Table 1's: -1000 N compresses it beyond the model's range
-    soft = StackFlybackBench(StackFlybackBenchConfig(stack=StackConfig(youngs_modulus=1.0e5)),
+    soft = StackFlybackBench(StackFlybackBenchConfig(stack=StackParameters(youngs_modulus=1.0e5)),
                              compiled=compiled)
     with pytest.raises(StackModelError, match='left the model range'):
         for _ in range(200):
             soft.simulate_block(Command(), 20, -1000.0)
+
+
+HELPER = 'from de_node_common.jit import register_jitable\n\n\n@register_jitable\ndef gain():\n    return {}\n'
+KERNEL = ('import helper\nfrom de_models.compiled import cache_depends_on\n'
+          'from de_node_common.jit import njit\n\n\n@njit(cache=True)\ndef run():\n'
+          '    return helper.gain()\n\n\ncache_depends_on(run, helper)\n')
+
+
+@pytest.mark.skipif(not jit.AVAILABLE, reason='needs numba (no cache without it)')
+def test_a_cached_kernel_is_compiled_anew_when_a_helper_it_inlines_changes(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / 'kernel.py').write_text(KERNEL)
+    env = {**os.environ, 'NUMBA_CACHE_DIR': str(tmp_path / 'cache'),
+           'PYTHONPATH': os.pathsep.join([str(tmp_path), os.environ.get('PYTHONPATH', '')])}
+    probe = ('import kernel; print(kernel.run(), sum(kernel.run.stats.cache_hits.values()))')
+
+    def run(value):
+        helper = tmp_path / 'helper.py'
+        helper.write_text(HELPER.format(value))
+        os.utime(helper, (1.0e9 + value, 1.0e9 + value))  # an edit: a new stamp, one per text
+        out = subprocess.run([sys.executable, '-c', probe], env=env, check=True, text=True,
+                             capture_output=True, timeout=120).stdout.split()
+        return int(out[0]), int(out[1])
+
+    assert run(1) == (1, 0)  # compiled, saved
+    assert run(1) == (1, 1)  # read from the cache
+    assert run(2) == (2, 0)  # the helper changed: compiled anew, not the stale machine code

@@ -12,27 +12,26 @@ from __future__ import annotations
 
 import math
 
+from de_models import stack
+from de_models import stack_sample
+from de_models.compiled import cache_depends_on
+from de_models.stack_sample import neo_hookean_slope
+from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
 import numpy as np
 
 
 @njit(cache=True, nogil=True)
 def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
-    """
-    Predict and correct once per sample, in place on ``x`` (5,), ``p`` (5, 5), ``carry``.
-
-    :param y: measured output v_DE,m - R_s i_DE,m of each sample, V (stack Eq. 12).
-    :param cur: measured current of each sample, A.
-    :param x: state (strain, strain rate, Maxwell strain, load tension, charge).
-    :param p: covariance.
-    :param carry: (current of the previous sample A, s since the last misfit, zeta used at
-        the last sample, samples of the block without correction, 1 if the last was
-        corrected); the first two are read and updated, the others written.
-    :param consts: (T, R, kappa, gamma_1, Y / 3, eta_E, E_1, E_1 / eta_1, 1 / (V C_p0),
-        1 / C_p0, a, b, (b sigma_i)^2, zeta_low, zeta_high, zeta switch charge,
-        zeta_steady, settle, charge_zeta, q_p,min).
-    :param qn: Q_40 of stack Eq. (40) in the upper 4x4 of a 5x5 array.
-    """
+    """Predict and correct once per sample, in place on ``x`` (5,), ``p`` (5, 5), ``carry``.
+    ``y``: measured output v_DE,m - R_s i_DE,m of each sample, V (stack Eq. 12); ``cur``: measured
+    current of each sample, A; ``x``: state (strain, strain rate, Maxwell strain, load tension,
+    charge); ``p``: covariance; ``carry``: (current of the previous sample A, s since the last
+    misfit, zeta used at the last sample, samples of the block without correction, 1 if the last
+    was corrected); the first two are read and updated, the others written; ``consts``: (T, R,
+    kappa, gamma_1, Y / 3, eta_E, E_1, E_1 / eta_1, 1 / (V C_p0), 1 / C_p0, a, b, (b sigma_i)^2,
+    zeta_low, zeta_high, zeta switch charge, zeta_steady, settle, charge_zeta, q_p,min); ``qn``:
+    Q_40 of stack Eq. (40) in the upper 4x4 of a 5x5 array."""
     t, r_meas, kap, g, y3, eta_e, e1, r = (consts[0], consts[1], consts[2], consts[3],
                                            consts[4], consts[5], consts[6], consts[7])
     inv_vc, inv_c0, a, b, q_charge = consts[8], consts[9], consts[10], consts[11], consts[12]
@@ -54,10 +53,10 @@ def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
             zeta = max(z_steady, z_high * math.exp(-since / settle))
         s = 1.0 - e
         sk = s ** kap
-        sigma_act = (q * q * sk * inv_vc - y3 * (1.0 / s - s * s) - eta_e * ed
+        sigma_act = (q * q * sk * inv_vc - neo_hookean_tension(s, y3) - eta_e * ed
                      - e1 * ee)  # stack Eq. (2), (3), (11)
         d_el = kap * q * q * sk / s * inv_vc
-        slope = y3 * (1.0 / (s * s) + 2.0 * s)
+        slope = neo_hookean_slope(s, y3)
         for i in range(5):
             for j in range(5):
                 phi[i, j] = 1.0 if i == j else 0.0
@@ -125,3 +124,7 @@ def run_block(y, cur, x, p, carry, consts, qn):  # noqa: C901 - one recursion
     carry[2] = zeta
     carry[3] = held
     carry[4] = corrected
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(run_block, stack, stack_sample)

@@ -19,7 +19,7 @@ import numpy as np
 
 from de_node_common import topics
 from de_node_common.stamp_guard import BlockGuard
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.block_pairing import Block
 from de_self_sensing.block_pairing import BlockPairer
 from de_self_sensing.ekf_config import EkfConfig

@@ -19,9 +19,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.ekf_model import EkfError
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 # stack Eq. (40) as printed (decimal commas read as points), zeta = 1.
 PAPER_PROCESS_NOISE: tuple[tuple[float, ...], ...] = (

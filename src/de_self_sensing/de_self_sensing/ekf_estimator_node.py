@@ -29,13 +29,13 @@ from de_node_common.stamps import set_stamp
 from de_node_common.stamps import stamp_ns
 from de_node_common.status import NodeStatus
 from de_self_sensing import ekf_setup
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.block_pairing import Block
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.ekf_block_step import StrainAnswer
 from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_config import EkfEstimate
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 # The estimator's material model (StackParameters fields, read-only ROS parameters of the same

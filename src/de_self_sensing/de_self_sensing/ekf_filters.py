@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from de_node_common import jit
 from de_self_sensing import ekf_kernel
+from de_models import stack as mat
 from de_self_sensing.ekf_config import divergence
 from de_self_sensing.ekf_config import EkfConfig
 from de_self_sensing.ekf_config import EkfEstimate
@@ -35,7 +36,7 @@ from de_self_sensing.ekf_model import output_jacobian
 from de_self_sensing.ekf_model import predicted_state
 from de_self_sensing.ekf_model import rest_charge_and_strain
 from de_self_sensing.ekf_model import transition_matrix
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 class _EkfBase:

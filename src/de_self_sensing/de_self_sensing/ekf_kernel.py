@@ -2,49 +2,34 @@
 The unrolled EKF recursion, one function that runs compiled by numba or as plain Python (no ROS).
 
 Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (13)-(18). :func:`run_block` is the per-sample
-predict/correct of the filter, unrolled in scalars so that it exploits the sparsity of
-``Phi`` and ``c^T`` (Joseph-form covariance update, as filterpy). It serves both unrolled
-filters of :mod:`de_self_sensing.ekf_filters`: :class:`~de_self_sensing.ekf_filters.CompiledEkf`
-runs it compiled inside :func:`step_block` (one call per block, the filter's state in one
-workspace array), :class:`~de_self_sensing.ekf_filters.UnrolledEkf`
-calls its Python original (``run_block.py_func``) on lists of floats, so one text is the
-filter either way: the same operations in the same order (no ``fastmath``, so no
-reassociation and no fused multiply-adds are introduced), tested bit for bit against each
-other and against the filterpy reference (to 1e-12). Stack stack Eq. (2), (3) and (11) are
-inlined here for speed; those tests hold them equal to :mod:`de_self_sensing.stack_material`.
-The machine code is cached on disk beside this module (``cache=True``): the first run on a
-machine compiles it (about a second), later processes load it.
-
-:data:`de_node_common.jit.AVAILABLE` is False when numba cannot be imported; the compiled filter then is not
-offered and ``implementation: auto`` falls back to the pure-Python unrolled filter (the node
-says which runs).
+predict/correct in scalars (the sparsity of ``Phi`` and ``c^T``, Joseph form); the compiled
+filter runs it inside :func:`step_block`, the unrolled one runs ``run_block.py_func`` on lists.
+No ``fastmath``: the two agree bit for bit, and with filterpy to 1e-12. Stack Eq. (3) is
+:func:`de_models.stack.neo_hookean_tension`; Eq. (2), (11) are written out in the kernel's
+operation order. Cached on disk; without numba ``implementation: auto`` runs the Python one.
 """
 
 from __future__ import annotations
 
-import numpy as np
-
+from de_models import stack
+from de_models import stack_sample
+from de_models.compiled import cache_depends_on
+from de_models.stack_sample import neo_hookean_tension
 from de_node_common.jit import njit
+import numpy as np
 
 
 @njit(cache=True, nogil=True)
 def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - one recursion
-    """
-    Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
-
+    """Predict and correct once per sample, in place on ``x`` (4,) and ``p`` (10,).
     Every argument is a 1-D array (compiled) or a list (``py_func``), indexed alike.
-
-    :param q_in: charge entering each prediction (the previous sample's), C.
-    :param q: charge at each sample, C.
-    :param y: measured output v_DE,m - R_s i_DE,m at each sample, V.
-    :param observable: whether each sample is corrected (stack Eq. 15).
-    :param zeta: Q scaling of each prediction.
-    :param x: state (strain, strain rate, Maxwell strain, load tension), updated.
-    :param p: upper triangle of P, row-major (00 01 02 03 11 12 13 22 23 33), updated.
-    :param consts: (T, R, kappa, gamma_1 T, Y / 3, eta_E, E_1, T r, 1 - T r,
-        1 / (V C_p0), 1 / C_p0), r = E_1 / eta_1.
-    :param qn: upper triangle of the process noise Q, row-major like ``p``.
-    """
+    ``q_in``: charge entering each prediction (the previous sample's), C; ``q``: charge at each
+    sample, C; ``y``: measured output v_DE,m - R_s i_DE,m at each sample, V; ``observable``:
+    whether each sample is corrected (stack Eq. 15); ``zeta``: Q scaling of each prediction; ``x``:
+    state (strain, strain rate, Maxwell strain, load tension), updated; ``p``: upper triangle of P,
+    row-major (00 01 02 03 11 12 13 22 23 33), updated; ``consts``: (T, R, kappa, gamma_1 T, Y / 3,
+    eta_E, E_1, T r, 1 - T r, 1 / (V C_p0), 1 / C_p0), r = E_1 / eta_1; ``qn``: upper triangle of
+    the process noise Q, row-major like ``p``."""
     t = consts[0]
     r_meas = consts[1]
     kap = consts[2]
@@ -87,7 +72,7 @@ def run_block(q_in, q, y, observable, zeta, x, p, consts, qn):  # noqa: C901 - o
         s = 1.0 - e
         inv_s = 1.0 / s
         el = uk * uk * s ** kap * inv_vc  # beta sigma_el, stack Eq. (11)
-        sact = el - y3 * (inv_s - s * s) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
+        sact = el - neo_hookean_tension(s, y3) - eta_e * ed - e1 * ee  # stack Eq. (2), (3)
         tg = tgam * inv_s
         dsig = sact - sl
         a = tg * (dsig * inv_s - y3 * (inv_s * inv_s + 2.0 * s) - kap * el * inv_s)
@@ -205,22 +190,15 @@ def warm_up() -> None:
 
 @njit(cache=True, nogil=True)
 def step_block(v, i, w, c):
-    """
-    One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
-
+    """One block of the filters' ``step_block`` (:mod:`de_self_sensing.ekf_filters`) in one call.
     The charge integration of stack Eq. (10) (``q[k+1] = a q[k] + b i[k]``, as
-    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack
-    Eq. (12), the observability of stack Eq. (15) and the Q scaling per sample, then
-    :func:`run_block` on the state in ``w``. Four arguments: the call's cost is paid per
-    argument.
-
-    :param v: measured terminal voltage, V, (n,).
-    :param i: measured terminal current, A, (n,).
-    :param w: workspace (``W_*``): state, covariance, charge and the charge entering the
-        first prediction, updated to the block's end; the block's results written. A block
-        with a non-finite sample changes nothing but ``w[W_FINITE] = 0``.
-    :param c: constants (``C_*``).
-    """
+    :class:`de_self_sensing.ekf_model.ChargeIntegrator`), the output y = v - R_s i of stack Eq.
+    (12), the observability of stack Eq. (15) and the Q scaling per sample, then :func:`run_block`
+    on the state in ``w``. Four arguments: the call's cost is paid per argument.
+    ``v``: measured terminal voltage, V, (n,); ``i``: measured terminal current, A, (n,); ``w``:
+    workspace (``W_*``): state, covariance, charge and the charge entering the first prediction,
+    updated to the block's end; the block's results written. A block with a non-finite sample
+    changes nothing but ``w[W_FINITE] = 0``; ``c``: constants (``C_*``)."""
     n = v.shape[0]
     for k in range(n):
         if not (np.isfinite(v[k]) and np.isfinite(i[k])):
@@ -253,3 +231,8 @@ def step_block(v, i, w, c):
     w[W_OBSERVABLE] = 1.0 if observable[n - 1] else 0.0
     w[W_HELD] = held
     w[W_ZETA] = zeta[n - 1]
+
+
+# the machine code inlines the helpers of these modules (de_models.compiled)
+cache_depends_on(run_block, stack, stack_sample)
+cache_depends_on(step_block, stack, stack_sample)

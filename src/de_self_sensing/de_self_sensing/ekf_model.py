@@ -1,33 +1,13 @@
 """
 The stack model the EKF runs on: state-space form, Jacobians, charge from the current (no ROS).
 
-Hoffstadt & Maas (2019), Section 3 (``papers/001_ecc4d4a109eb0710.txt``); the material law is
-:mod:`de_self_sensing.stack_material`, the filters are :mod:`de_self_sensing.ekf_filters`.
-From the measured terminal voltage ``v_DE`` and current ``i_DE`` alone, the filter estimates
-the strain, the strain rate, the Maxwell spring strain and the external load tension.
-
-Structure (Fig. 3 of the paper):
-
-1. Charge from the current, outside the filter, stack Eq. (10): ``dq_p/dt = i_DE - q_p / tau_p``.
-   Discretised exactly for a current held over each sample period (zero-order hold):
-   ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``, ``a = exp(-T / tau_p)``. So ``q[k]``, the
-   charge at sample k, contains the current up to sample k-1: the current sample ``i[k]`` is
-   read as the mean current over ``[t_k, t_k + T)`` (the convention of ``bench_model.py``).
-2. Fourth-order model, stack Eq. (13): state ``x = [eps, d(eps)/dt, eps_E1, sigma_load]``
-   (1, 1/s, 1, Pa) with the charge as input ``u = q_p`` and
-   ``f = [d(eps)/dt, gamma_1 (sigma_act(q) - sigma_load) / (1 - eps),
-   d(eps)/dt - E_1 / eta_1 eps_E1, 0]``; output
-   ``y = g(x, q) = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
-   ``y_m = v_DE,m - R_s i_DE,m`` (stack Eq. 12).
-3. Jacobians: ``A = df/dx``, stack Eq. (16); ``c^T = dg/dx``, stack Eq. (18).
-4. Discretisation, stack Eq. (17): ``Phi = I + A T``. The state is predicted with the matching
-   explicit Euler step ``x_p = x + T f(x, q)``, so ``Phi`` is the exact Jacobian of the
-   discrete map. The paper writes A "in the predicted state"; we evaluate ``Phi`` at the
-   state it propagates from (the Welch & Bishop form the paper cites) and ``c^T`` at the
-   predicted state; the difference is O(T). At 20 kHz the fastest pole of the linearised
-   mechanics (about -1.2e4 1/s) gives ``|1 + s T|`` = 0.4, well inside Euler's stability.
-
-The load force is ``F = sigma_load A(eps)`` with ``A(eps) = A_0 / (1 - eps)`` (stack Eq. 21).
+Hoffstadt & Maas (2019), Section 3; the material law is :mod:`de_models.stack`. State
+``x = [eps, eps_dot, eps_E1, sigma_load]`` (1, 1/s, 1, Pa), input the charge ``q_p`` from
+stack Eq. (10) (exact under zero-order hold: ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``), model
+``f`` of stack Eq. (13), output ``g = (1 - eps)^kappa q / C_p,0 = v_p`` measured as
+``v_DE - R_s i_DE`` (stack Eq. 12); Jacobians stack Eq. (16), (18); ``Phi = I + A T`` (stack
+Eq. 17) with the matching Euler prediction. Its readings: docs/STACK.md, "The EKF's model and
+its unrolled recursion".
 """
 
 from __future__ import annotations
@@ -38,8 +18,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from numpy.typing import NDArray
 
-from de_self_sensing import stack_material as mat
-from de_self_sensing.stack_material import StackParameters
+from de_models import stack as mat
+from de_models.stack import StackParameters
 
 class EkfError(ValueError):
     """The EKF was configured or fed with a value it cannot take."""
@@ -49,14 +29,9 @@ class EkfError(ValueError):
 # The model of stack Eq. (13) and its Jacobians, vector form (reference; tests; filterpy).
 
 def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    f_qv(x, q) of stack Eq. (13).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    :returns: dx/dt (1/s, 1/s^2, 1/s, Pa/s).
-    """
+    """f_qv(x, q) of stack Eq. (13).
+    ``x``: state (strain, strain rate, Maxwell strain, load tension); ``q``: charge on C_p, C;
+    returns dx/dt (1/s, 1/s^2, 1/s, Pa/s)."""
     e, ed, ee, sl = np.asarray(x, dtype=float)
     return np.array([
         ed,
@@ -67,13 +42,8 @@ def state_derivative(x: ArrayLike, q: float, params: StackParameters) -> NDArray
 
 
 def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    A_qv = df_qv / dx of stack Eq. (16).
-
-    :param x: state (strain, strain rate, Maxwell strain, load tension).
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """A_qv = df_qv / dx of stack Eq. (16).
+    ``x``: state (strain, strain rate, Maxwell strain, load tension); ``q``: charge on C_p, C."""
     e, ed, ee, sl = np.asarray(x, dtype=float)
     s = 1.0 - e
     g = params.gamma1
@@ -91,25 +61,15 @@ def state_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[n
 
 
 def output(x: ArrayLike, q: float, params: StackParameters) -> float:
-    """
-    g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (stack Eq. 13).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """g_qv(x, q) = (1 - eps)^kappa q / C_p,0 = v_p, V (stack Eq. 13).
+    ``x``: state; only the strain enters; ``q``: charge on C_p, C."""
     e = float(np.asarray(x, dtype=float)[0])
     return (1.0 - e) ** params.kappa * q / params.c_p0
 
 
 def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    c_qv^T = dg_qv / dx, shape (1, 4) (stack Eq. 18).
-
-    :param x: state; only the strain enters.
-    :param q: charge on C_p, C.
-    :param params: stack parameters.
-    """
+    """c_qv^T = dg_qv / dx, shape (1, 4) (stack Eq. 18).
+    ``x``: state; only the strain enters; ``q``: charge on C_p, C."""
     e = float(np.asarray(x, dtype=float)[0])
     h = -params.kappa * (1.0 - e) ** (params.kappa - 1.0) / params.c_p0 * q  # stack Eq. (18)
     return np.array([[h, 0.0, 0.0, 0.0]])
@@ -117,28 +77,18 @@ def output_jacobian(x: ArrayLike, q: float, params: StackParameters) -> NDArray[
 
 def predicted_state(x: ArrayLike, q: float, params: StackParameters,
                     dt: float) -> NDArray[np.float64]:
-    """
-    The prediction step's state, x_p = x + T f(x, q): explicit Euler of stack Eq. (13).
-
-    :param x: state at the previous sample.
-    :param q: charge at the previous sample, C.
-    :param params: stack parameters.
-    :param dt: sample time T, s.
-    """
+    """The prediction step's state, x_p = x + T f(x, q): explicit Euler of stack Eq. (13).
+    ``x``: state at the previous sample; ``q``: charge at the previous sample, C; ``dt``: sample
+    time T, s."""
     x = np.asarray(x, dtype=float)
     return x + dt * state_derivative(x, q, params)
 
 
 def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
                       dt: float) -> NDArray[np.float64]:
-    """
-    Phi = I + A T (stack Eq. 17), the exact Jacobian of :func:`predicted_state`.
-
-    :param x: state at the previous sample.
-    :param q: charge at the previous sample, C.
-    :param params: stack parameters.
-    :param dt: sample time T, s.
-    """
+    """Phi = I + A T (stack Eq. 17), the exact Jacobian of :func:`predicted_state`.
+    ``x``: state at the previous sample; ``q``: charge at the previous sample, C; ``dt``: sample
+    time T, s."""
     return np.eye(4) + dt * state_jacobian(x, q, params)  # stack Eq. (17)
 
 
@@ -146,13 +96,9 @@ def transition_matrix(x: ArrayLike, q: float, params: StackParameters,
 # Charge from the current, stack Eq. (10).
 
 class ChargeIntegrator:
-    """
-    Charge on C_p from the measured current and the leakage, stack Eq. (10), exact under ZOH.
-
-    :param tau_p: leakage time constant, s.
-    :param sample_rate: sample rate, Hz.
-    :param initial_charge: charge at the first sample, C.
-    """
+    """Charge on C_p from the measured current and the leakage, stack Eq. (10), exact under ZOH.
+    ``tau_p``: leakage time constant, s; ``sample_rate``: sample rate, Hz; ``initial_charge``:
+    charge at the first sample, C."""
 
     def __init__(self, tau_p: float, sample_rate: float, initial_charge: float = 0.0) -> None:
         self.decay = math.exp(-1.0 / (sample_rate * tau_p))  # a, per sample, stack Eq. (10)
@@ -169,12 +115,9 @@ class ChargeIntegrator:
         self._q = float(value)
 
     def integrate(self, current: NDArray[np.float64]) -> NDArray[np.float64]:
-        """
-        Charges at the samples of a block and advance to the next block.
-
-        :param current: current samples i[k], A, shape (n,).
-        :returns: q[k] for the block's samples (q[0] is the charge before i[0] acts), C.
-        """
+        """Charges at the samples of a block and advance to the next block.
+        ``current``: current samples i[k], A, shape (n,); returns q[k] for the block's samples
+        (q[0] is the charge before i[0] acts), C."""
         from scipy.signal import lfilter  # here: the compiled filter's node never imports it
 
         # y[k] = a y[k-1] + b i[k], y[-1] = q[0]: so y[k] = q[k + 1].  stack Eq. (10)
@@ -188,22 +131,15 @@ class ChargeIntegrator:
 
 def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
                         params: StackParameters, sample_rate: float) -> float:
-    """
-    Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
-
+    """Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
     Each sample k gives ``q_k = C_p(eps) v_p,k`` (stack Eq. 10) with ``v_p = v_DE - R_s i_DE``
     (stack Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
     ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
-    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a
-    2 kV stack: 0.02 % of q_0).
-
-    :param voltage: measured terminal voltage v_DE,m, V, shape (n,).
-    :param current: measured terminal current i_DE,m, A, shape (n,), same samples.
-    :param strain: the strain C_p is taken at, 1, < 1 (held over the block).
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :returns: q_p at the block's first sample, C.
-    """
+    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a 2 kV
+    stack: 0.02 % of q_0).
+    ``voltage``: measured terminal voltage v_DE,m, V, shape (n,); ``current``: measured terminal
+    current i_DE,m, A, shape (n,), same samples; ``strain``: the strain C_p is taken at, 1, < 1
+    (held over the block); ``sample_rate``: Hz; returns q_p at the block's first sample, C."""
     v, i = check_block(voltage, current)
     integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
     moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
@@ -215,23 +151,17 @@ def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
 def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
                            sample_rate: float, *, strain: float,
                            load_tension: float) -> tuple[float, float]:
-    """
-    Charge and strain of the stack at rest under ``load_tension`` that give the measured voltage.
-
-    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``,
-    stack Eq. 10): the static force balance of stack Eq. (19) at the field energy of that
-    charge closes the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` =
-    the static strain at ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
-    (:func:`de_self_sensing.stack_material.rest_strain`).
-
-    :param voltage: measured terminal voltage, V, shape (n,).
-    :param current: measured terminal current, A, same samples.
-    :param params: stack parameters.
-    :param sample_rate: Hz.
-    :param strain: the starting strain, 1.
-    :param load_tension: the load tension held, Pa (tension positive).
-    :returns: (q_p at the block's first sample, C; strain, 1).
-    """
+    """Charge and strain of the stack at rest under ``load_tension`` that give the measured
+    voltage.
+    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``, stack
+    Eq. 10): the static force balance of stack Eq. (19) at the field energy of that charge closes
+    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain at
+    ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
+    (:func:`de_models.stack.rest_strain`).
+    ``voltage``: measured terminal voltage, V, shape (n,); ``current``: measured terminal current,
+    A, same samples; ``sample_rate``: Hz; ``strain``: the starting strain, 1; ``load_tension``: the
+    load tension held, Pa (tension positive); returns (q_p at the block's first sample, C; strain,
+    1)."""
     eps = mat.rest_strain(
         lambda e: float(mat.energy_from_charge(
             charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),
@@ -241,11 +171,8 @@ def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: Stack
 
 def check_block(voltage: ArrayLike, current: ArrayLike
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """
-    One block of measured samples as arrays.
-
-    :raises EkfError: unless voltage and current are non-empty, 1-D, of one length, finite.
-    """
+    """One block of measured samples as arrays.
+    raises EkfError unless voltage and current are non-empty, 1-D, of one length, finite."""
     v = np.asarray(voltage, dtype=float)
     i = np.asarray(current, dtype=float)
     if v.ndim != 1 or v.shape != i.shape or v.size == 0:

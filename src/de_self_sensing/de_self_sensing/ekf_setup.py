@@ -17,7 +17,7 @@ import numpy as np
 
 from de_node_common import jit
 from de_node_common.stamp_guard import BlockGuard
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_block_step import EkfBlockStep
@@ -30,7 +30,7 @@ from de_self_sensing.ekf_filters import IMPLEMENTATIONS
 from de_self_sensing.ekf_filters import make_ekf
 from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.sensor_based_estimator import SensorBasedEstimator
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 FEEDBACKS = ('estimate', 'sensor')
 VARIANTS = ('paper', 'charge_state')
@@ -104,7 +104,7 @@ def implementation_name(filt) -> str:
 
 def rest_state(voltage: float, params: StackParameters, log) -> tuple[float, float]:
     """
-    :func:`~de_self_sensing.stack_material.rest_state` with its cache file checked: one that
+    :func:`~de_models.stack.rest_state` with its cache file checked: one that
     gives no finite strain and charge is named, removed and solved again (:raises ValueError:).
     """
     eps0, q0 = mat.rest_state(voltage, params)

@@ -8,7 +8,7 @@ import pytest
 
 from de_node_common.stamp_guard import BlockGuard
 from de_self_sensing import ekf_setup
-from de_self_sensing import stack_material as mat
+from de_models import stack as mat
 from de_self_sensing.block_pairing import Block
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
@@ -16,7 +16,7 @@ from de_self_sensing.fft_block_step import FftBlockStep
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
 from de_self_sensing.sensing_model import CubicSensingModel
-from de_self_sensing.stack_material import StackParameters
+from de_models.stack import StackParameters
 
 
 class Notes:

@@ -6,7 +6,7 @@ tube rig (``fft_estimator``; its bench's tube kernel compiled, then read from di
 the smoke loop's start-up.
 
 The start-up caches are numba's compiled kernels and the EKF's solved rest state
-(:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``. The cold runs
+(:func:`de_models.stack.rest_state`), both in ``NUMBA_CACHE_DIR``. The cold runs
 start with that directory empty (the first process compiles: no target, the target is for a
 cached kernel); for the warm runs a fresh directory is filled by ``de_warm`` alone, as
 ``./de bootstrap`` fills the cache on a new clone, so they measure a user's first run after the

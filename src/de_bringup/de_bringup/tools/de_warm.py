@@ -10,7 +10,7 @@ itself checks), so that every run after the README's first command starts from t
 
 Each kernel a node runs is warmed ROS-free through the class the node drives it with, on a few samples, so
 that it is compiled for the very argument types the node passes; the EKF estimator's rest state
-at its default ``initial_voltage`` (``stack_material.rest_state``, kept beside the kernels) is
+at its default ``initial_voltage`` (``de_models.stack.rest_state``, kept beside the kernels) is
 solved too. Prints one line per kernel: compiled, or read from the cache, and how long it took.
 Without numba there is nothing to compile: it says so and exits 0.
 """
@@ -58,7 +58,7 @@ def _charge_state_ekf() -> None:
 
 
 def _rest_state() -> None:
-    from de_self_sensing import stack_material as mat
+    from de_models import stack as mat
 
     mat.rest_state(0.0, mat.StackParameters())
 
