@@ -1,0 +1,1 @@
+"""Parameter studies: a scenario over a grid of parameter values and seeds, on Dask."""
