@@ -177,7 +177,7 @@ def recorded_bags_stay_within_limits(tmp_path_factory):
     bags = sorted(p.parent for p in tmp_path_factory.getbasetemp().rglob('metadata.yaml'))
     if not bags:
         return
-    from de_bringup.bag.storage import BagError
+    from de_rosbag.typestore import BagError
     from de_bringup.analysis.limits import check_bag
 
     violations = []

@@ -22,9 +22,9 @@ from rosbags.highlevel import AnyReader
 
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.opening import bag_segments
+from de_rosbag.typestore import BagError
+from de_rosbag.typestore import make_typestore
 
 pytestmark = pytest.mark.ros
 TOPICS = ('current', 'voltage', 'truth')  # the bench's sample topics, relative to the rig

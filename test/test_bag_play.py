@@ -21,7 +21,7 @@ from rclpy.qos import ReliabilityPolicy
 import yaml
 
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.opening import closing_bag
 from de_bringup.graph.runner import run
 from de_bringup.graph.runner import RunSpec
 from de_bringup.scenarios.tube import open_loop_nodes

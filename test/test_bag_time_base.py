@@ -23,9 +23,9 @@ from rosbags.rosbag2 import Reader
 from rosgraph_msgs.msg import Clock
 import yaml
 
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import closing_bag
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.opening import closing_bag
+from de_rosbag.typestore import make_typestore
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode

@@ -12,9 +12,9 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer
 
-from de_bringup.bag.storage import LeanWriter
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import message_definition
+from de_rosbag.writer import LeanWriter
+from de_rosbag.typestore import make_typestore
+from de_rosbag.typestore import message_definition
 
 TOPICS = (('/clock', 'rosgraph_msgs/msg/Clock'), ('/voltage', 'de_interfaces/msg/SampleBlock'),
           ('/command', 'de_interfaces/msg/ActuatorCommand'),

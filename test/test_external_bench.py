@@ -57,7 +57,7 @@ def stop(proc):
 
 def bag_messages(bag, topic):
     """The deserialised messages of ``topic`` in a bag."""
-    from de_bringup.bag.storage import closing_bag
+    from de_rosbag.opening import closing_bag
 
     with closing_bag(bag) as reader:
         connections = [c for c in reader.connections if c.topic == topic]

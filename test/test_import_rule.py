@@ -2,9 +2,10 @@
 The import rule of DESIGN.md, read from the code's own imports.
 
 bench -> node runtime -> interfaces; controllers -> self-sensing (the stack material law only)
--> node runtime -> interfaces; bringup on top. The bench never imports an estimator or a
-controller package (they must run against real hardware), and algorithm modules (every module
-of a node package that is not a ``*_node.py``) stay free of rclpy.
+-> node runtime -> interfaces; the bag library (de_rosbag) -> node runtime -> interfaces;
+bringup on top. The bench never imports an estimator or a controller package (they must run
+against real hardware), and algorithm modules (every module of a node package that is not a
+``*_node.py``) stay free of rclpy.
 """
 
 import ast
@@ -14,12 +15,13 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
 PROJECT = ('de_interfaces', 'de_node_common', 'de_hw_sim', 'de_self_sensing', 'de_controllers',
-           'de_bringup')
+           'de_rosbag', 'de_bringup')
 ALLOWED = {
     'de_node_common': {'de_interfaces'},
     'de_hw_sim': {'de_node_common', 'de_interfaces'},
     'de_self_sensing': {'de_node_common', 'de_interfaces'},
     'de_controllers': {'de_self_sensing.stack_material', 'de_node_common', 'de_interfaces'},
+    'de_rosbag': {'de_node_common', 'de_interfaces'},
     'de_bringup': set(PROJECT),
 }
 # Node-side modules that are not node executables but talk to rcl/rclpy by design.

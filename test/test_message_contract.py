@@ -10,7 +10,7 @@ import re
 
 import pytest
 
-from de_bringup.bag.storage import interface_msg_dir
+from de_rosbag.typestore import interface_msg_dir
 from de_node_common.topics import CONTRACT as CONTRACT_TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]

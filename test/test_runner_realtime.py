@@ -27,7 +27,7 @@ def de_run(*args, timeout=60):
 
 def bag_stamps(bag):
     """topic -> receive stamps (ns) of a bag."""
-    from de_bringup.bag.storage import closing_bag
+    from de_rosbag.opening import closing_bag
 
     stamps = {}
     with closing_bag(bag) as reader:

@@ -30,7 +30,7 @@ def test_the_smoke_scenario_in_real_time_passes_its_checks_and_reports_its_healt
 
 def test_a_real_time_bag_is_analysed_from_the_bench_s_sample_0(tmp_path):
     # in system time the first sample is at ~1.8e9 s; the analyses read it from 0 on
-    from de_bringup.bag.reader import read_topics
+    from de_rosbag.reader import read_topics
 
     bag = tmp_path / 'rt'
     out = tool('de_run', 'bench', 'constant_command', '--realtime', '--duration', '1',

@@ -29,7 +29,7 @@ import pytest
 
 from de_bringup.analysis.tube import load_tube_run
 from de_bringup.analysis.tube import readings
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.opening import closing_bag
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import run

@@ -15,6 +15,7 @@
   <exec_depend>ament_index_python</exec_depend>
   <exec_depend>de_interfaces</exec_depend>
   <exec_depend>de_node_common</exec_depend>
+  <exec_depend>de_rosbag</exec_depend>
   <exec_depend>de_hw_sim</exec_depend>
   <exec_depend>de_self_sensing</exec_depend>
   <exec_depend>de_controllers</exec_depend>

@@ -19,11 +19,11 @@ from rclpy.serialization import serialize_message
 
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.durable import COMMIT_BYTES
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import recover_bag
+from de_rosbag.durable import COMMIT_BYTES
+from de_rosbag.opening import bag_segments
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
+from de_rosbag.recover import recover_bag
 from de_interfaces.msg import SampleBlock
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'

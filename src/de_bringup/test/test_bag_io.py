@@ -15,13 +15,13 @@ from rclpy.serialization import serialize_message
 
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import open_bag
-from de_bringup.bag.storage import recover_bag
-from de_bringup.bag.storage import RecoveredFile
+from de_rosbag.opening import bag_segments
+from de_rosbag.typestore import BagError
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
+from de_rosbag.opening import open_bag
+from de_rosbag.recover import recover_bag
+from de_rosbag.recover import RecoveredFile
 from de_interfaces.msg import SampleBlock
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
@@ -196,7 +196,7 @@ def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_pat
     assert [(s.name, s.state) for s in bag_segments(bag)] == [
         ('run_0.mcap', 'closed'), ('run_1.mcap', 'closed'), ('run_2.mcap', 'closed'),
         ('run_3', 'incomplete')]
-    with caplog.at_level(logging.WARNING, logger='de_bringup.bag'):
+    with caplog.at_level(logging.WARNING, logger='de_rosbag'):
         assert len(contiguous_indices(bag)) == 3000  # the last (half) segment lost, no more
         assert topic_summary(bag) == [('/current', SAMPLE_BLOCK, 750)]
     warnings = [r.getMessage() for r in caplog.records]
@@ -251,7 +251,7 @@ def test_a_kill_during_a_rotation_loses_nothing_after_recover(tmp_path, caplog):
     msg.header.stamp.sec = 2
     writer.write('/current', 2_000_000_000, serialize_message(msg))
     writer.close()
-    with caplog.at_level(logging.WARNING, logger='de_bringup.bag'):
+    with caplog.at_level(logging.WARNING, logger='de_rosbag'):
         assert len(contiguous_indices(bag)) == 2000
     assert 'closed but not indexed' in caplog.records[0].getMessage()
     before = tree(bag)
@@ -284,7 +284,7 @@ def test_recover_reads_what_is_left_of_a_truncated_sqlite3_file(tmp_path):
 
 def test_a_segment_moved_while_listing_is_not_a_traceback(tmp_path, monkeypatch):
     """A live recorder renames a segment into place when it closes; listing must not crash."""
-    import de_bringup.bag.storage as bag_io
+    import de_rosbag.opening as bag_io
 
     bag = tmp_path / 'bag'
     write_segmented(bag, close=False)

@@ -13,10 +13,10 @@ from rclpy.serialization import serialize_message
 
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.opening import bag_segments
+from de_rosbag.typestore import BagError
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import SampleBlock
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
@@ -100,7 +100,7 @@ def test_a_bag_that_cannot_be_created_is_a_bag_error_and_leaves_nothing(tmp_path
 
 
 def test_a_failed_segment_start_removes_only_what_it_made(tmp_path, monkeypatch):
-    import de_bringup.bag.storage as bag_io
+    import de_rosbag.writer as bag_io
 
     def refuse(self):
         raise PermissionError(13, 'Permission denied')

@@ -13,9 +13,9 @@ import pytest
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import interface_msg_dir
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import interface_msg_dir
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
@@ -117,9 +117,9 @@ def cli(bag, tmp_path_factory):
 
 
 def test_units_come_from_the_msg_comments_and_the_topic_table():
-    from de_bringup.bag.units import field_unit
-    from de_bringup.bag.units import load_units
-    from de_bringup.bag.units import resolve_unit
+    from de_rosbag.units import field_unit
+    from de_rosbag.units import load_units
+    from de_rosbag.units import resolve_unit
 
     table = load_units(interface_msg_dir())
     # the units DESIGN.md's message listing and topic table give
@@ -159,7 +159,7 @@ def test_units_come_from_the_msg_comments_and_the_topic_table():
     (' true', None),
 ])
 def test_a_unit_is_the_first_comment_part_that_is_an_si_unit(comment, unit):
-    from de_bringup.bag.units import unit_of_comment
+    from de_rosbag.units import unit_of_comment
 
     assert unit_of_comment(comment) == unit
 

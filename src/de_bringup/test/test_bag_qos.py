@@ -17,9 +17,9 @@ from rclpy.serialization import serialize_message
 import yaml
 
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import closing_bag
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.opening import closing_bag
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 
@@ -61,7 +61,7 @@ def mcap_channels(path):
 
 
 def write_setpoints(bag, storage, segment_duration=0.0):
-    from de_bringup.bag.storage import offered_qos
+    from de_rosbag.qos import offered_qos
 
     writer = BagWriter(bag, storage, make_typestore(), segment_duration)
     writer.add_topic('/setpoint', SETPOINT)
@@ -112,8 +112,8 @@ def test_every_segment_of_a_split_bag_keeps_the_offered_qos(tmp_path):
 
 
 def test_qos_learned_after_the_first_message_is_refused(tmp_path):
-    from de_bringup.bag.storage import BagError
-    from de_bringup.bag.storage import offered_qos
+    from de_rosbag.typestore import BagError
+    from de_rosbag.qos import offered_qos
 
     writer = BagWriter(tmp_path / 'bag', 'mcap', make_typestore())
     writer.add_topic('/setpoint', SETPOINT)
@@ -126,8 +126,8 @@ def test_qos_learned_after_the_first_message_is_refused(tmp_path):
 def test_replay_qos_follows_rosbag2s_choice():
     from rosbags.interfaces import QosHistory
 
-    from de_bringup.bag.storage import offered_qos
-    from de_bringup.bag.storage import replay_qos
+    from de_rosbag.qos import offered_qos
+    from de_rosbag.qos import replay_qos
 
     recorded = offered_qos(DiscoveredProfile())
     same = replay_qos([recorded, recorded], default_depth=1000)

@@ -13,10 +13,10 @@ from de_bringup.analysis.stack import read_run
 from de_bringup.analysis.tube import load_samples
 from de_bringup.analysis.tube import load_tube_run
 from de_bringup.analysis.tube import load_tube_run_and_samples
-from de_bringup.bag.reader import read_topics
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.reader import read_topics
+from de_rosbag.typestore import BagError
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
@@ -184,7 +184,7 @@ def test_plot_and_csv_show_a_setpoint_from_when_it_was_in_force(tmp_path):
 def test_a_bag_of_one_rig_in_a_namespace_is_found_under_the_root_names():
     # was: de_scenario --external-bench --namespace /act1 recorded /act1/voltage, ... and the
     # analyses asked for /voltage (a traceback after the whole run)
-    from de_bringup.bag.reader import rig_namespace
+    from de_rosbag.reader import rig_namespace
 
     rig = {'/act1/voltage', '/act1/current', '/act1/truth', '/rosout'}
     assert rig_namespace(rig, ['/voltage', '/truth']) == '/act1'

@@ -19,8 +19,8 @@ from rclpy.serialization import serialize_message
 
 from de_bringup.analysis.series import read_series
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import SampleBlock
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
@@ -214,7 +214,8 @@ KILLED = textwrap.dedent("""
     sys.path[:0] = {path!r}
     from rclpy.serialization import serialize_message
     from de_interfaces.msg import SampleBlock
-    from de_bringup.bag.storage import BagWriter, make_typestore
+    from de_rosbag.typestore import make_typestore
+    from de_rosbag.writer import BagWriter
     writer = BagWriter({bag!r}, {storage!r}, make_typestore(), segment_duration={segment})
     writer.add_topic('/current', 'de_interfaces/msg/SampleBlock')
     for b in range({blocks}):

@@ -8,8 +8,8 @@ from ament_index_python.packages import get_package_prefix
 import pytest
 from rclpy.serialization import serialize_message
 
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 from de_interfaces.msg import BenchTruth
 
 DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
@@ -101,7 +101,7 @@ def test_every_tool_has_help():
 
 
 def test_info_shows_segments_and_recover_repairs_a_killed_bag(tmp_path):
-    from de_bringup.bag.storage import bag_segments
+    from de_rosbag.opening import bag_segments
 
     bag = tmp_path / 'seg'
     writer = BagWriter(bag, 'mcap', make_typestore(), segment_duration=2.0)

@@ -22,8 +22,8 @@ import pytest
 
 from de_bringup.analysis import limits as lc
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 
 NAN, INF = math.nan, math.inf
 TYPES = {'/voltage': 'SampleBlock', '/current': 'SampleBlock', '/truth': 'BenchTruth',
@@ -338,7 +338,7 @@ def test_a_lowered_rating_is_the_limit(scratch):
 
 
 def test_the_recorder_keeps_the_benchs_identity_and_ratings(tmp_path):
-    from de_bringup.bag.storage import bag_custom_data
+    from de_rosbag.opening import bag_custom_data
     from de_bringup.graph.runner import NodeSpec
     from de_bringup.graph.runner import run
     from de_bringup.graph.runner import RunSpec

@@ -76,8 +76,8 @@ def _write_calibration_bag(path, t, c, z, volts):
     """A bag as a calibration run writes it: truth, capacitance and command per block."""
     from rclpy.serialization import serialize_message
 
-    from de_bringup.bag.storage import BagWriter
-    from de_bringup.bag.storage import make_typestore
+    from de_rosbag.writer import BagWriter
+    from de_rosbag.typestore import make_typestore
     from de_interfaces.msg import ActuatorCommand
     from de_interfaces.msg import BenchTruth
     from de_interfaces.msg import CapacitanceEstimate

@@ -59,10 +59,10 @@ from pathlib import Path
 import numpy as np
 
 from de_bringup.analysis.series import topic_summary
-from de_bringup.bag.reader import messages
-from de_bringup.bag.reader import read_topics
-from de_bringup.bag.storage import bag_custom_data
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.reader import messages
+from de_rosbag.reader import read_topics
+from de_rosbag.opening import bag_custom_data
+from de_rosbag.opening import closing_bag
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
 

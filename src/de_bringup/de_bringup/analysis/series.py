@@ -22,14 +22,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from de_bringup.bag.reader import read_topics
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import closing_bag
-from de_bringup.bag.storage import interface_msg_dir
-from de_bringup.bag.units import enum_field
-from de_bringup.bag.units import field_unit
-from de_bringup.bag.units import load_units
-from de_bringup.bag.units import resolve_unit
+from de_rosbag.reader import read_topics
+from de_rosbag.typestore import BagError
+from de_rosbag.opening import closing_bag
+from de_rosbag.typestore import interface_msg_dir
+from de_rosbag.units import enum_field
+from de_rosbag.units import field_unit
+from de_rosbag.units import load_units
+from de_rosbag.units import resolve_unit
 
 
 def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:

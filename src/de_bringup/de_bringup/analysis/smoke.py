@@ -18,7 +18,7 @@ from pathlib import Path
 from de_node_common.codes import SAFE_LAST_INDEX
 import numpy as np
 
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.opening import closing_bag
 
 CURRENT_TOLERANCE = 1e-9  # relative
 

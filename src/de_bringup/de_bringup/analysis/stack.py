@@ -46,7 +46,7 @@ import numpy as np
 
 from de_bringup.analysis.plotting import pyplot
 from de_bringup.analysis.plotting import save
-from de_bringup.bag.reader import read_topics
+from de_rosbag.reader import read_topics
 
 
 @dataclasses.dataclass(frozen=True)

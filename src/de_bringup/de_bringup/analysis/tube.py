@@ -30,8 +30,8 @@ from numpy.polynomial import Polynomial
 from de_bringup.analysis.plotting import grid
 from de_bringup.analysis.plotting import pyplot
 from de_bringup.analysis.plotting import save
-from de_bringup.bag.reader import read_topics
-from de_bringup.bag.storage import BagError
+from de_rosbag.reader import read_topics
+from de_rosbag.typestore import BagError
 from de_self_sensing.dynamic_sensing_model import DynamicSensingModel
 from de_self_sensing.dynamic_sensing_model import fit_dynamic_model
 from de_self_sensing.sensing_model import CubicSensingModel

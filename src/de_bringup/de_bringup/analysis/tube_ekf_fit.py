@@ -269,7 +269,7 @@ def fit_from_bag(bag: Path | str, *, skip: float) -> TubeEkfFit:
     from de_bringup.analysis.tube import SAMPLE_TOPICS
     from de_bringup.analysis.tube import terminal_samples
     from de_bringup.analysis.tube import TUBE_TOPICS
-    from de_bringup.bag.reader import read_topics
+    from de_rosbag.reader import read_topics
 
     read = read_topics(bag, {**SAMPLE_TOPICS, '/truth': TUBE_TOPICS['/truth']}, as_run=True)
     s = terminal_samples(read)

@@ -48,11 +48,11 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import offered_qos
-from de_bringup.bag.storage import STORAGES
+from de_rosbag.typestore import BagError
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
+from de_rosbag.qos import offered_qos
+from de_rosbag.writer import STORAGES
 from de_node_common import topics
 from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import one_line_error

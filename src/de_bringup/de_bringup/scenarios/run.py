@@ -30,7 +30,7 @@ from pathlib import Path
 import sys
 from typing import Callable
 
-from de_bringup.bag.storage import BagError
+from de_rosbag.typestore import BagError
 from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import NodeSpec

@@ -33,9 +33,9 @@ from de_bringup.analysis.series import parse_series_specs
 from de_bringup.analysis.series import plot_data
 from de_bringup.analysis.series import PlotData
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import recover_bag
+from de_rosbag.opening import bag_segments
+from de_rosbag.typestore import BagError
+from de_rosbag.recover import recover_bag
 from de_bringup.tools.cli import fail
 
 
@@ -262,8 +262,8 @@ came into force: its stamp, or its arrival (receive time) when it was stamped ea
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from de_bringup.bag.play import play
-    from de_bringup.bag.play import PlayOptions
+    from de_rosbag.play import play
+    from de_rosbag.play import PlayOptions
 
     return play(PlayOptions(
         bag=args.bag, topics=tuple(args.topics) if args.topics else None, rate=args.rate,

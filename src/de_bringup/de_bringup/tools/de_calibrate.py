@@ -21,7 +21,7 @@ from pathlib import Path
 import sys
 
 from de_bringup.analysis.calibration import calibrate
-from de_bringup.bag.storage import BagError
+from de_rosbag.typestore import BagError
 from de_bringup.tools.cli import fail
 from de_bringup.tools.cli import refuse_existing
 from de_self_sensing.sensing_model import SensingModelError

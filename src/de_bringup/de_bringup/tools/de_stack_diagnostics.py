@@ -27,7 +27,7 @@ from de_hw_sim.flyback import FlybackConfig
 import numpy as np
 
 from de_bringup.analysis import stack as sa
-from de_bringup.bag.reader import read_topics
+from de_rosbag.reader import read_topics
 from de_bringup.replica import stack_budget as sb
 
 FIG8_WINDOW = (0.05, 0.06)  # s, Section 5.3

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import bag_custom_data
+from de_rosbag.typestore import BagError
+from de_rosbag.opening import bag_custom_data
 from de_node_common.codes import SAFE_LAST_INDEX
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.opening import closing_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 SETPOINT = 'de_interfaces/msg/Setpoint'

@@ -2,8 +2,8 @@
 ``de_bag play``: replay a bag's topics into a live graph, with their recorded QoS and timing.
 
 The ROS side of playback; the bag side (the recorded offers and which profile to offer again)
-is :mod:`de_bringup.bag.storage`. Each replayed topic gets one publisher offering what its
-recorded publishers offered (:func:`de_bringup.bag.storage.replay_qos`, the choice ``ros2 bag
+is :mod:`de_rosbag.opening`. Each replayed topic gets one publisher offering what its
+recorded publishers offered (:func:`de_rosbag.qos.replay_qos`, the choice ``ros2 bag
 play`` makes): ``setpoint`` reliable and transient-local, so a controller's transient-local
 subscription matches it and one that starts late still gets the setpoints; the sample topics
 reliable and volatile. Discovery carries no history or depth, so a replay keeps the last
@@ -54,9 +54,9 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.validate_namespace import validate_namespace
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import closing_bag
-from de_bringup.bag.storage import replay_qos
+from de_rosbag.typestore import BagError
+from de_rosbag.opening import closing_bag
+from de_rosbag.qos import replay_qos
 from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import make_executor
@@ -124,7 +124,7 @@ def qos_profile(recorded) -> QoSProfile:
     """
     The rclpy profile to offer for a replayed topic.
 
-    :param recorded: a rosbags ``Qos`` from :func:`de_bringup.bag.storage.replay_qos`, or None
+    :param recorded: a rosbags ``Qos`` from :func:`de_rosbag.qos.replay_qos`, or None
         (reliable, volatile, keep last :data:`PLAY_DEPTH`).
     """
     if recorded is None:

@@ -1,1 +1,0 @@
-"""rosbag2 files: writing, reading, recovering, replaying, field units."""

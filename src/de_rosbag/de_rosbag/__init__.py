@@ -1,0 +1,1 @@
+"""rosbag2 bags of the DEA stack: typestore, QoS, writer, opening, reading, replay, recovery."""
