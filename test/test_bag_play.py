@@ -23,7 +23,7 @@ import yaml
 from de_bringup.analysis.series import read_series
 from de_rosbag.opening import closing_bag
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunSpec
 from de_bringup.scenarios.tube import open_loop_nodes
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import Setpoint

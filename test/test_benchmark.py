@@ -10,15 +10,15 @@ import math
 
 import pytest
 
-from de_bringup.benchmark.deliveries import callback_cpu
-from de_bringup.benchmark.deliveries import callback_row
-from de_bringup.benchmark.deliveries import delivery_rows
-from de_bringup.benchmark.session import smoke_nodes
+from benchmarks.deliveries import callback_cpu
+from benchmarks.deliveries import callback_row
+from benchmarks.deliveries import delivery_rows
+from benchmarks.session import smoke_nodes
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
-from de_bringup.tools import de_benchmark as benchmark
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
+from benchmarks import de_benchmark as benchmark
 from de_self_sensing.ekf_filters import compiled_available
 
 pytestmark = pytest.mark.ros

@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from de_bringup.benchmark.jobs import share_of_reproduction
-from de_bringup.benchmark.scaling import cpu_seconds
-from de_bringup.benchmark.scaling import PROCESS_RIGS
-from de_bringup.tools import de_benchmark as benchmark
+from benchmarks.jobs import share_of_reproduction
+from benchmarks.scaling import cpu_seconds
+from benchmarks.scaling import PROCESS_RIGS
+from benchmarks import de_benchmark as benchmark
 
 
 def test_cpu_seconds_are_the_cpu_time_the_process_spent():

@@ -19,9 +19,9 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
@@ -203,16 +203,16 @@ def test_a_restarted_controller_is_accepted_again(ros_context, namespace, spin_u
 
 def test_de_run_names_the_controller_it_composed_as_the_commander():
     # was: whoever published command first on the domain took the bench
-    from de_bringup.graph.runner import _node_parameters
+    from de_bringup.graph.parameters import node_parameters
 
     for controller_name in ('pi_controller', 'smc_controller', 'constant_command'):
         spec = RunSpec(nodes=(NodeSpec('bench'), NodeSpec(controller_name)), duration=1.0)
-        assert _node_parameters(spec, spec.nodes[0])['commander'] == controller_name
+        assert node_parameters(spec, spec.nodes[0])['commander'] == controller_name
     named = RunSpec(nodes=(NodeSpec('bench', {'commander': '/lab/ctl'}),
                            NodeSpec('constant_command')), duration=1.0)
-    assert _node_parameters(named, named.nodes[0])['commander'] == '/lab/ctl'  # the user's
+    assert node_parameters(named, named.nodes[0])['commander'] == '/lab/ctl'  # the user's
     alone = RunSpec(nodes=(NodeSpec('bench'),), duration=1.0)  # a controller started by hand
-    assert 'commander' not in _node_parameters(alone, alone.nodes[0])
+    assert 'commander' not in node_parameters(alone, alone.nodes[0])
 
 
 def test_a_command_publisher_already_there_does_not_take_a_de_run_rig(namespace, tmp_path):

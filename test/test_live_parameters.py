@@ -10,7 +10,7 @@ import importlib
 import pytest
 from rclpy.parameter import Parameter
 
-from de_bringup.graph.runner import NODE_REGISTRY
+from de_bringup.graph.spec import NODE_REGISTRY
 
 pytestmark = pytest.mark.ros
 

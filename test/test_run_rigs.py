@@ -19,11 +19,11 @@ import pytest
 from de_bringup.analysis.series import read_series
 from de_bringup.graph.rig_processes import progress_sim_time
 from de_bringup.graph.rig_processes import rig_domains
-from de_bringup.graph.runner import build_arg_parser
-from de_bringup.graph.runner import numbered_rigs
-from de_bringup.graph.runner import progress_line
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import spec_from_args
+from de_bringup.graph.de_run import build_arg_parser
+from de_bringup.graph.de_run import numbered_rigs
+from de_bringup.graph.progress import progress_line
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.de_run import spec_from_args
 
 DOMAIN = 74  # this test's domains: 74 .. 77
 

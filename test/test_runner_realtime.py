@@ -98,9 +98,9 @@ def slow_lockstep_run(tmp_path_factory):
     from rclpy.context import Context
     from rclpy.node import Node
 
-    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.spec import NodeSpec
     from de_bringup.graph.runner import run
-    from de_bringup.graph.runner import RunSpec
+    from de_bringup.graph.spec import RunSpec
     from de_interfaces.msg import ActuatorCommand
 
     namespace = f'/slow{os.getpid()}'

@@ -9,10 +9,10 @@ sensing model is the session's one tube_calibration run (test/conftest.py).
 
 import pytest
 
-from de_bringup.benchmark.soak import soak
-from de_bringup.benchmark.soak import soak_summary
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from benchmarks.soak import soak
+from benchmarks.soak import soak_summary
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.tube import closed_loop_nodes
 
 pytestmark = pytest.mark.ros

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from de_bringup.analysis import stack as sa
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.replica import stack_loop as sl
 from de_bringup.scenarios.run import run_scenario
 from de_bringup.scenarios.stack import fig8_energy_steps

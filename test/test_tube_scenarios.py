@@ -17,7 +17,7 @@ import math
 
 import pytest
 
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import run_scenario
 

@@ -30,10 +30,10 @@ import pytest
 from de_bringup.analysis.tube import load_tube_run
 from de_bringup.analysis.tube import readings
 from de_rosbag.opening import closing_bag
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunSpec
 from de_bringup.scenarios.tube import BENCH
 from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import PI_GAINS

@@ -28,11 +28,11 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from de_bringup.graph.runner import drain_recorder
-from de_bringup.graph.runner import Monitor
-from de_bringup.graph.runner import node_class
+from de_bringup.graph.progress import Monitor
+from de_bringup.graph.spec import node_class
 from de_bringup.graph.runner import release_benches
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunInterrupted
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunInterrupted
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import StopSignals

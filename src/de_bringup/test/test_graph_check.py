@@ -15,8 +15,8 @@ import time
 from ament_index_python.packages import get_package_prefix
 import pytest
 
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunSpec
 
 pytestmark = pytest.mark.ros
 
@@ -95,7 +95,7 @@ def test_a_publisher_outside_the_run_satisfies_the_check(ros_context, namespace)
 
 
 def test_setpoints_loads_and_commands_may_come_later():
-    from de_bringup.graph.runner import graph_problems
+    from de_bringup.graph.graph_check import graph_problems
 
     spec = RunSpec(nodes=(NodeSpec('bench'),), duration=1.0)
     subscriptions = [('/bench', '/command'), ('/bench', '/load'),

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.parameters import load_params_file
 from de_bringup.replica.tube_identify import identify
 from de_bringup.replica.tube_identify import IdentifyError
 from de_bringup.replica.tube_identify import objective

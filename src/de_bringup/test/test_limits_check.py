@@ -249,9 +249,9 @@ RELEASE = 0.03  # s: the load goes from -50 N to 0 from here on
 
 def _release_run(bag: Path, step_times: list[float], step_values: list[float],
                  initial: float = -50.0) -> None:
-    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.spec import NodeSpec
     from de_bringup.graph.runner import run
-    from de_bringup.graph.runner import RunSpec
+    from de_bringup.graph.spec import RunSpec
 
     nodes = (
         NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',
@@ -339,9 +339,9 @@ def test_a_lowered_rating_is_the_limit(scratch):
 
 def test_the_recorder_keeps_the_benchs_identity_and_ratings(tmp_path):
     from de_rosbag.opening import bag_custom_data
-    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.spec import NodeSpec
     from de_bringup.graph.runner import run
-    from de_bringup.graph.runner import RunSpec
+    from de_bringup.graph.spec import RunSpec
 
     bag = tmp_path / 'stack'
     nodes = (NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',

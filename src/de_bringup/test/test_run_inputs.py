@@ -10,12 +10,12 @@ import sys
 
 import pytest
 
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import parent_death_preexec
-from de_bringup.graph.runner import parse_value
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.children import parent_death_preexec
+from de_bringup.graph.parameters import parse_value
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunSpec
 
 
 @pytest.mark.parametrize('text, value', [
@@ -107,7 +107,7 @@ def test_a_child_started_with_the_runners_preexec_gets_sigterm_when_its_parent_d
     # SIGKILLed; the child must not outlive it.
     code = (
         'import subprocess, sys, time\n'
-        'from de_bringup.graph.runner import parent_death_preexec\n'
+        'from de_bringup.graph.children import parent_death_preexec\n'
         "child = subprocess.Popen(['sleep', '60'], preexec_fn=parent_death_preexec())\n"
         'print(child.pid, flush=True)\n'
         'time.sleep(60)\n')
@@ -143,8 +143,8 @@ def _gone_within(pid, timeout):
 
 
 def spec_of(argv):
-    from de_bringup.graph.runner import build_arg_parser
-    from de_bringup.graph.runner import spec_from_args
+    from de_bringup.graph.de_run import build_arg_parser
+    from de_bringup.graph.de_run import spec_from_args
 
     return spec_from_args(build_arg_parser().parse_args(argv))
 

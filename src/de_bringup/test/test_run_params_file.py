@@ -16,10 +16,10 @@ import subprocess
 from ament_index_python.packages import get_package_prefix
 import pytest
 
-from de_bringup.graph.runner import build_arg_parser
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import spec_from_args
+from de_bringup.graph.de_run import build_arg_parser
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.de_run import spec_from_args
 
 pytestmark = pytest.mark.ros
 

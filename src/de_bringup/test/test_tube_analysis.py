@@ -10,7 +10,7 @@ from de_bringup.analysis.calibration import write_parameter_file
 from de_bringup.analysis.tube import error_percent
 from de_bringup.analysis.tube import fit_calibration
 from de_bringup.analysis.tube import TubeRun
-from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.parameters import load_params_file
 from de_bringup.tools.de_calibrate import main as calibrate_main
 
 

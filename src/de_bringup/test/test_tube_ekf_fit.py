@@ -80,6 +80,6 @@ def test_whole_fit_and_parameter_file(tmp_path):
     assert fit.params.youngs_modulus == pytest.approx(prm.youngs_modulus, rel=0.02)
     assert fit.model_error_percent < 0.2
     path = tf.write_parameter_file(fit, tmp_path / 'cal.yaml', source='test')
-    from de_bringup.graph.runner import load_params_file
+    from de_bringup.graph.parameters import load_params_file
     loaded = load_params_file(path, 'ekf_estimator')
     assert StackParameters(**loaded) == fit.params

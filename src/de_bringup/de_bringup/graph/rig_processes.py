@@ -6,7 +6,7 @@ bag per rig and says which rigs failed.
 Rig ``k`` (1 .. N) runs in ``<namespace>/rig<k>`` on ``ROS_DOMAIN_ID`` base + k - 1 (the base
 from the environment, 0 when unset) and records ``<bag>/rig<k>``. Each domain must be valid
 (0 .. 232, the largest id rmw maps to DDS ports on Linux) and free: before any child starts,
-the parent listens on each for ``--domain-check`` s (default ``runner.DOMAIN_CHECK``) and
+the parent listens on each for ``--domain-check`` s (default ``DOMAIN_CHECK``) and
 refuses the run if a node is there (a foreign ``/clock`` or ``command`` would enter a lockstep
 rig). A rig that fails (a parameter its node refuses, a stall) is named with its one-line
 error; the others run to their end and their bags are complete; the exit status is 1 then,
@@ -42,16 +42,22 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 import yaml
 
+from de_bringup.graph.children import parent_death_preexec
 from de_bringup.graph.health import EXIT_FALLBACK
-from de_bringup.graph.runner import check_bag_path
-from de_bringup.graph.runner import factor_text
-from de_bringup.graph.runner import parent_death_preexec
-from de_bringup.graph.runner import DOMAIN_CHECK
-from de_bringup.graph.runner import progress_line
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.progress import factor_text
+from de_bringup.graph.progress import progress_line
+from de_bringup.graph.spec import check_bag_path
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunSpec
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import StopSignals
+
+
+# Wall s that ``--rig-processes`` listens for nodes on each rig's domain before any rig starts
+# (``--domain-check``): a node already there is usually heard within 0.2 s; with both cores of
+# a 2-core host busy, 12 probes of a bench on the domain heard it after 0.14-2.99 s (the rest of
+# a DDS announcement or heartbeat period of 3 s), so the default leaves a margin past one.
+DOMAIN_CHECK = 5.0
 
 MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID (ROS 2 docs, "The ROS_DOMAIN_ID", Linux)
 STOP_WAIT = 10.0  # wall s a child gets to close its bag after SIGINT before SIGKILL

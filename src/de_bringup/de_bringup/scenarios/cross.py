@@ -45,7 +45,7 @@ from de_bringup.analysis import tube_ekf_fit
 from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.analysis.tube import plot_tube_run
 from de_bringup.analysis.tube import self_sensing_error
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.spec import Check
 from de_bringup.scenarios.spec import Scenario
 from de_bringup.scenarios.tube import BENCH as TUBE_BENCH

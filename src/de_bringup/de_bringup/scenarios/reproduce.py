@@ -30,7 +30,7 @@ import time
 import yaml
 
 from de_bringup.analysis.stack import switching_reduction
-from de_bringup.graph.runner import RunError
+from de_bringup.graph.spec import RunError
 from de_bringup.replica.tube_identify import HELD_OUT
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import run_scenario

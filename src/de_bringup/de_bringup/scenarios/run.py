@@ -32,12 +32,12 @@ from typing import Callable
 
 from de_rosbag.typestore import BagError
 from de_bringup.graph.health import EXIT_FALLBACK
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 from de_bringup.scenarios import cross as scenarios_cross
 from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack

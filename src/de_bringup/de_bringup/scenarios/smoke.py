@@ -10,7 +10,7 @@ from typing import Callable
 
 from de_bringup.analysis.smoke import CURRENT_TOLERANCE
 from de_bringup.analysis.smoke import evaluate_smoke
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.spec import Check
 from de_bringup.scenarios.spec import Scenario
 

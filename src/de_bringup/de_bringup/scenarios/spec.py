@@ -12,7 +12,7 @@ import math
 from pathlib import Path
 from typing import Callable
 
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 
 
 @dataclasses.dataclass(frozen=True)

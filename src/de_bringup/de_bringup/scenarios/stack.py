@@ -49,7 +49,7 @@ from typing import Callable
 import numpy as np
 
 from de_bringup.analysis import stack as sa
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.spec import Check
 from de_bringup.scenarios.spec import Scenario
 

@@ -38,7 +38,7 @@ from de_bringup.analysis.calibration import calibrate
 from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.analysis.tube import plot_tube_run
 from de_bringup.analysis.tube import readings
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.scenarios.spec import Check
 from de_bringup.scenarios.spec import Scenario
 from de_node_common.codes import QUANTITY_DISPLACEMENT

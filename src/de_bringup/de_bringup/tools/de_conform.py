@@ -24,8 +24,8 @@ from de_bringup.conformance import obligations as ob
 from de_bringup.conformance.probe import ConformanceError
 from de_bringup.conformance.probe import Session
 from de_bringup.conformance.probe import Settings
-from de_bringup.graph.runner import command_parser
-from de_bringup.graph.runner import namespace_problem
+from de_bringup.graph.de_run import command_parser
+from de_bringup.graph.spec import namespace_problem
 from de_bringup.tools.cli import check_writable
 from de_bringup.tools.cli import progress
 from de_bringup.tools.cli import write_json

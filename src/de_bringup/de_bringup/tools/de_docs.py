@@ -27,7 +27,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from de_bringup.graph.runner import NODE_REGISTRY
+from de_bringup.graph.spec import NODE_REGISTRY
 from de_node_common.node_main import range_text
 from de_node_common.node_main import ROS_PARAMETERS
 from de_node_common.node_main import value_text

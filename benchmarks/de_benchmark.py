@@ -106,21 +106,21 @@ import sys
 import time
 from typing import Callable
 
-from de_bringup.benchmark.cores import measure_cores
-from de_bringup.benchmark.graph_rtf import measure_stack_rtf
-from de_bringup.benchmark.graph_rtf import measure_tube_rtf
-from de_bringup.benchmark.jobs import measure_jobs
-from de_bringup.benchmark.realtime import measure_realtime
-from de_bringup.benchmark.recorder import measure_recorder
-from de_bringup.benchmark.report import format_table
-from de_bringup.benchmark.report import machine
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.scaling import measure_rig_processes
-from de_bringup.benchmark.scaling import measure_scale
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.soak import measure_soak
-from de_bringup.benchmark.startup import measure_startup
-from de_bringup.graph.runner import RunError
+from benchmarks.cores import measure_cores
+from benchmarks.graph_rtf import measure_stack_rtf
+from benchmarks.graph_rtf import measure_tube_rtf
+from benchmarks.jobs import measure_jobs
+from benchmarks.realtime import measure_realtime
+from benchmarks.recorder import measure_recorder
+from benchmarks.report import format_table
+from benchmarks.report import machine
+from benchmarks.report import Row
+from benchmarks.scaling import measure_rig_processes
+from benchmarks.scaling import measure_scale
+from benchmarks.session import BenchmarkSession
+from benchmarks.soak import measure_soak
+from benchmarks.startup import measure_startup
+from de_bringup.graph.spec import RunError
 from de_bringup.tools.cli import check_writable
 from de_bringup.tools.cli import command_line
 from de_bringup.tools.cli import fail

@@ -11,12 +11,12 @@ from typing import Callable
 
 import numpy as np
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import STACK_FS
-from de_bringup.benchmark.session import TUBE_BLOCK
-from de_bringup.benchmark.session import TUBE_FS
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import STACK_FS
+from benchmarks.session import TUBE_BLOCK
+from benchmarks.session import TUBE_FS
 
 
 def _best_rate(samples: int, fn: Callable[[], None], repeats: int = 3) -> float:

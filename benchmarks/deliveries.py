@@ -13,9 +13,9 @@ import collections
 import contextlib
 import time
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.graph.runner import RunResult
+from benchmarks.report import row
+from benchmarks.report import Row
+from de_bringup.graph.spec import RunResult
 from de_node_common.topics import CLOCK
 
 _PUBLISHES = 'publishes'  # (_PUBLISHES, topic): the publish counts beside the deliveries

@@ -11,21 +11,21 @@ from __future__ import annotations
 from collections.abc import Callable
 import dataclasses
 
-from de_bringup.benchmark.deliveries import callback_cpu
-from de_bringup.benchmark.deliveries import callback_row
-from de_bringup.benchmark.deliveries import count_deliveries
-from de_bringup.benchmark.deliveries import delivery_rows
-from de_bringup.benchmark.deliveries import per_block
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import STACK_FS
-from de_bringup.benchmark.session import TUBE_BLOCK
-from de_bringup.benchmark.session import TUBE_FS
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from benchmarks.deliveries import callback_cpu
+from benchmarks.deliveries import callback_row
+from benchmarks.deliveries import count_deliveries
+from benchmarks.deliveries import delivery_rows
+from benchmarks.deliveries import per_block
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import smoke_nodes
+from benchmarks.session import STACK_FS
+from benchmarks.session import TUBE_BLOCK
+from benchmarks.session import TUBE_FS
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 
 COUNTED_TUBE = 5.0  # s sim of the tube runs whose deliveries are counted
 COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are counted

@@ -19,15 +19,15 @@ import sys
 import tempfile
 import time
 
-from de_bringup.benchmark.graph_rtf import stack_nodes
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import de_run_command
+from benchmarks.graph_rtf import stack_nodes
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import de_run_command
 from de_bringup.graph.rig_processes import child_command
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunSpec
 
 SCALE_RIGS = (1, 2, 4, 8)
 PROCESS_RIGS = 4  # rigs of the separate-process measurement

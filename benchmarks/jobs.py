@@ -12,10 +12,10 @@ import sys
 import tempfile
 import time
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.graph.runner import RunError
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from de_bringup.graph.spec import RunError
 from de_bringup.scenarios.reproduce import expected_walls
 from de_bringup.scenarios.reproduce import PAGE
 from de_bringup.scenarios.reproduce import select

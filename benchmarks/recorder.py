@@ -9,11 +9,11 @@ import collections
 import contextlib
 import time
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunSpec
 
 
 @contextlib.contextmanager

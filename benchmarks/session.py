@@ -16,12 +16,12 @@ import time
 from typing import Callable
 
 from de_bringup.graph.rig_processes import child_command
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 
 TUBE_FS, TUBE_BLOCK = 1024.0, 32  # Hz, samples: the tube loop
 STACK_FS = 20000.0  # Hz: the stack loop

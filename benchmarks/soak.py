@@ -8,14 +8,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.graph.runner import NodeSpec
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 
 
 def rss_mib() -> float:

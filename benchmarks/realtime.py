@@ -11,15 +11,15 @@ import time
 
 import numpy as np
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import TUBE_BLOCK
-from de_bringup.benchmark.session import TUBE_FS
-from de_bringup.graph.runner import node_class
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import smoke_nodes
+from benchmarks.session import TUBE_BLOCK
+from benchmarks.session import TUBE_FS
+from de_bringup.graph.spec import node_class
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
 
 
 def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,

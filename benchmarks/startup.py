@@ -27,15 +27,15 @@ import sys
 import tempfile
 import time
 
-from de_bringup.benchmark.graph_rtf import stack_nodes
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import de_run_command
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import STACK_FS
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
+from benchmarks.graph_rtf import stack_nodes
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import de_run_command
+from benchmarks.session import smoke_nodes
+from benchmarks.session import STACK_FS
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
 
 TIMEOUT = 60.0  # s: a start-up longer than this fails the measurement
 # rcutils' default console format, set for the child so that its stamps can be read here
