@@ -48,11 +48,6 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from de_rosbag.typestore import BagError
-from de_rosbag.writer import BagWriter
-from de_rosbag.typestore import make_typestore
-from de_rosbag.qos import offered_qos
-from de_rosbag.writer import STORAGES
 from de_node_common import topics
 from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import one_line_error
@@ -61,10 +56,17 @@ from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
 from de_node_common.stamps import clock_ns
 from de_node_common.status import NodeStatus
+from de_rosbag.qos import offered_qos
+from de_rosbag.typestore import BagError
+from de_rosbag.typestore import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.writer import STORAGES
 
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
+
+
 def type_name(msg_class) -> str:
     """``pkg/msg/Name`` of a message class."""
     module = msg_class.__module__.split('.')[0]
@@ -157,11 +159,13 @@ class RecorderNode(Node):
             else:
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
-        # The bench's identity and ratings, asked once it answers, kept in the bag
+        # The bench's identity and ratings, asked of the node that publishes ``voltage``
+        # (whatever its name: a lab's driver node too) once it answers, kept in the bag
         # (custom_data ``bench``) for de_bringup.analysis.limits, which otherwise guesses the
         # bench from the sample rate and holds it to the default ratings.
-        self._bench_client = AsyncParameterClient(self, 'bench')
-        self._bench_answer = None
+        self._voltage_topic = self._resolve(topics.VOLTAGE)
+        self._bench_client: AsyncParameterClient | None = None
+        self._bench_answers = None
         self.bench_info: dict | None = None
         self._status = NodeStatus(self)
         self.stopped = ''  # one line: why a failed write stopped the recording, and what is kept
@@ -175,24 +179,46 @@ class RecorderNode(Node):
 
     def ask_the_bench(self) -> bool:
         """
-        Once: the rig's bench's identity and ratings into the bag (``BENCH_INFO``); True when
-        they are in it. Called by the timer, and by de_run before it releases the bench.
+        Once: the identity and ratings (``BENCH_INFO``) of the node publishing ``voltage`` into
+        the bag, those it declares; True when they are in it. Called by the timer, and by
+        de_run before it releases the bench.
         """
         if self.bench_info is not None:
             return True
-        if self._bench_answer is None:
+        if self._bench_client is None:
+            name = self.bench_node()
+            if name is None:
+                return False
+            self._bench_client = AsyncParameterClient(self, name)
+        if self._bench_answers is None:
             if self._bench_client.services_are_ready():
-                self._bench_answer = self._bench_client.get_parameters(list(BENCH_INFO))
+                # One name per request: a node answers a request naming a parameter it does
+                # not declare (rated_energy of a tube bench) with no value at all.
+                self._bench_answers = [self._bench_client.get_parameters([name])
+                                       for name in BENCH_INFO]
             return False
-        if not self._bench_answer.done():
+        if not all(answer.done() for answer in self._bench_answers):
             return False
-        result = self._bench_answer.result()
-        values = [] if result is None else result.values
-        self.bench_info = {name: parameter_value_to_python(value)
-                           for name, value in zip(BENCH_INFO, values)
-                           if parameter_value_to_python(value) is not None}
+        self.bench_info = {}
+        for name, answer in zip(BENCH_INFO, self._bench_answers):
+            result = answer.result()
+            values = [] if result is None else [parameter_value_to_python(v)
+                                                for v in result.values]
+            if values and values[0] is not None:
+                self.bench_info[name] = values[0]
         self._writer.set_custom_data('bench', json.dumps(self.bench_info, sort_keys=True))
         return True
+
+    def bench_node(self) -> str | None:
+        """
+        The full name of the node that publishes the rig's ``voltage`` (the bench, or a driver
+        node of any name); of several, one named ``bench``, else the first by name. None
+        while there is none in the graph.
+        """
+        names = sorted({(info.node_name != 'bench',
+                         info.node_namespace.rstrip('/') + '/' + info.node_name)
+                        for info in self.get_publishers_info_by_topic(self._voltage_topic)})
+        return names[0][1] if names else None
 
     def _resolve(self, topic: str) -> str:
         """The fully qualified name of ``topic``; a name rcl refuses is a ValueError."""
