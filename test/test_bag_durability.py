@@ -175,6 +175,49 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_
     assert_contiguous_blocks(bag, f'{namespace}/current')
 
 
+def test_sigkill_within_clock_wait_leaves_a_bag_the_tools_name_in_one_line(
+        tmp_path, namespace, ros_context):
+    # A real-time bench publishes no /clock: a recorder with stamps auto holds what comes for
+    # clock_wait (here 60 s) before it settles on system time. Killed then, no message of the
+    # segmented bag reached the disk: de_bag info and recover say so in one line, exit 1.
+    bag = tmp_path / 'held'
+    env = os.environ.copy()
+    ros_args = ['--ros-args', *in_namespace(namespace)]
+    logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec')}
+    procs = [
+        subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args, '-p', 'lockstep:=false'],
+                         stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
+        subprocess.Popen([executable('de_controllers', 'constant_command'), *ros_args,
+                          '-p', 'voltage:=10.0'],
+                         stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
+    ]
+    recorder = subprocess.Popen(
+        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}',
+         '-p', 'topics:=[/clock, current, voltage, truth]', '-p', 'segment_duration:=1.0',
+         '-p', 'clock_wait:=60.0'], stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
+    try:
+        assert wait_for(lambda: connected(logs['rec'], [f'{namespace}/{t}' for t in TOPICS]))
+        assert wait_for_blocks(ros_context, f'{namespace}/current', 20)  # held by the recorder
+        recorder.send_signal(signal.SIGKILL)
+        assert recorder.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        for proc in (recorder, *procs):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+    assert 'time base' not in Path(logs['rec'].name).read_text()  # still holding at the kill
+    for command in ('info', 'recover'):
+        out = subprocess.run([executable('de_bringup', 'de_bag'), command, str(bag)],
+                             capture_output=True, text=True, env=env, timeout=120)
+        lines = out.stderr.strip().splitlines()
+        assert out.returncode == 1 and len(lines) == 1, (command, out.stderr)
+        assert 'killed before any message reached the disk' in lines[0], (command, lines)
+    assert not (tmp_path / 'held_recovered').exists()
+
+
 def segment_indices(path, topic):
     """Sample indices of ``topic`` (SampleBlock) in one storage file, opened on its own."""
     with AnyReader([path], default_typestore=make_typestore()) as reader:

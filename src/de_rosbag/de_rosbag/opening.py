@@ -16,11 +16,19 @@ from typing import NamedTuple
 from rosbags.highlevel import AnyReader
 
 from de_rosbag.metadata import load_metadata
+from de_rosbag.scan_mcap import scan_mcap
+from de_rosbag.scan_sqlite import scan_sqlite
 from de_rosbag.typestore import BagError
 from de_rosbag.typestore import make_typestore
 
 STORAGE_SUFFIXES = ('.mcap', '.db3')
 LOG = logging.getLogger('de_rosbag')
+# What a recorder killed before any message reached the disk leaves: a segment without one. In
+# memory until then: what comes before the time base is known (stamps auto: clock_wait s at
+# most), the open MCAP chunk (1 MiB), the open SQLite3 transaction (256 KiB or 1 s).
+KILLED_BEFORE_FIRST_MESSAGE = ('the recording was killed before any message reached the disk '
+                               '(held until its time base was known, or in the open chunk): '
+                               'no message to read or recover')
 _warned: set[str] = set()
 def bag_custom_data(path: Path | str) -> dict[str, str]:
     """The ``custom_data`` of a bag's ``metadata.yaml`` (empty without one, or unreadable)."""
@@ -179,6 +187,13 @@ def _describe(strays: list[BagSegment]) -> str:
     return ', '.join(parts)
 
 
+def _stray_messages(entry: Path) -> int:
+    """The messages readable in a stray segment (a directory or a storage file)."""
+    files = sorted(entry.iterdir()) if entry.is_dir() else [entry]
+    return sum((scan_sqlite if f.suffix == '.db3' else scan_mcap)(f, None)[0]
+               for f in files if f.suffix in STORAGE_SUFFIXES and f.is_file())
+
+
 def open_bag(path: Path | str) -> AnyReader:
     """
     Open a bag for reading (MCAP or SQLite3); close it with :func:`closing_bag` or ``close()``.
@@ -191,7 +206,9 @@ def open_bag(path: Path | str) -> AnyReader:
     path = bag_directory(path)
     if not (path / 'metadata.yaml').is_file():
         strays = _stray_segments(path, set())
-        if strays:
+        if strays and not any(_stray_messages(path / s.name) for s in strays):
+            msg = f'{path}: {KILLED_BEFORE_FIRST_MESSAGE}'
+        elif strays:
             msg = (f'{path}: no closed segment to read, the recording was killed: '
                    f'{_describe(strays)}; try de_bag recover')
         else:

@@ -20,6 +20,7 @@ from rosbags.typesys.store import Typestore
 
 from de_rosbag.metadata import load_metadata
 from de_rosbag.opening import bag_directory
+from de_rosbag.opening import KILLED_BEFORE_FIRST_MESSAGE
 from de_rosbag.opening import closing_bag
 from de_rosbag.opening import names_text
 from de_rosbag.opening import segment_order
@@ -301,6 +302,9 @@ def recover_bag(path: Path | str, output: Path | str | None = None,
         except BagError as err:
             note = f'the readers refuse it: {err}'
     if not any(f.messages for f in files):
+        if info is None and files and all(f.state == 'incomplete' and f.unreadable == 0
+                                          for f in files):
+            raise BagError(f'{bag}: {KILLED_BEFORE_FIRST_MESSAGE}; nothing written')
         reasons = '; '.join(f'{f.name}: {f.note or "no message in it"}' for f in files)
         head = f' (metadata.yaml lists {listed} message(s))' if listed > 0 else ''
         raise BagError(f'{bag}: nothing could be recovered{head}: {reasons}; nothing written')
