@@ -1,99 +1,11 @@
 """
 ``de_benchmark``: how fast the graph and its cores run, each number beside a same-run baseline.
 
-Machines are noisy (and shared), so every number is reported with a baseline measured in the
-same run of this tool, and as their ratio; the targets are those of issue 14 (the FFT
-estimator's, the real-time harness's, the recorder's and the soak's from issue 5).
-Measurements (``--only`` takes these names):
-
-``tube_rtf``
-    Real-time factor (sim s / wall s) of the tube closed loop of the tube Eq. 12 scenario (bench
-    tube/hva, ``fft_estimator`` with the calibrated cubic model, ``pi_controller`` on the
-    estimate, ``setpoint_waveform`` multi-sine, and the recorder writing MCAP: what a scenario
-    runs) in lockstep, in one process and in one process per node. Baseline: the smoke loop
-    (bench rc/ideal + ``constant_command``, recorded) at the same block rate, in the same
-    mode; target ratio >= 0.5. Smoke loop and loop run alternately three times (once with
-    ``--quick``): the row is the run of each with the median real-time factor, the note lists
-    the three pair ratios (``stack_rtf`` alike). Then the deliveries per block of the loop and
-    of the smoke loop (publishes x subscriptions matched at each publish, the recorder and the
-    runner's monitor included; counted in a short run of each in one process) and, per mode,
-    the measured ratio beside the ratio deliveries alone would give (smoke deliveries / loop
-    deliveries per block), with the cost of one delivery (the smoke loop's wall time per block
-    over its deliveries per block). And the CPU spent inside each node's subscription callbacks
-    per block (``tube_callback_cpu_per_block``, short runs of their own, loop against smoke
-    loop, the per-node split in the note), so that the gap splits into our callbacks and the
-    middleware's deliveries. The calibration is fitted once at the start (the
-    ``tube_calibration`` scenario) unless ``--calibration FILE`` gives one.
-``stack_rtf``
-    Real-time factor of the stack closed loop (bench stack/flyback at 20 kHz, free stack,
-    ``ekf_estimator``, ``smc_controller`` 3PC adaptive, ``setpoint_waveform`` with the
-    Fig. 8 energy steps; no recording), 1 ms (20-sample) blocks (target ratio >= 0.6 and
-    >= 2x real time) and 1-sample blocks (target ratio >= 0.6). Baseline: the smoke loop at
-    the same 20 kHz and block size. Deliveries per block as for ``tube_rtf``.
-``cores``
-    Throughput outside ROS, samples per wall second, best of three repetitions, as a ratio
-    over the input rate it has to keep up with (the baseline): the windowed FFT estimator
-    (node settings; 1024 Hz; target >= 1000), the EKF, compiled (numba), unrolled and
-    filterpy, in 20- and 1-sample blocks (20 kHz; target >= 50 for the fastest available,
-    compiled or else unrolled, in 20-sample blocks; the 1-sample rows show the per-call cost
-    around the kernel), and the tube and stack bench models (1024 Hz, 32-sample
-    blocks; 20 kHz, 20- and 1-sample blocks, target >= 20). The input streams are simulated
-    first by the bench models themselves.
-``startup``
-    Wall time from the start of a ``de_run`` process of a short rig to the first command the
-    bench receives (the wall-clock stamp of the bench's own log line for it): the stack rig
-    (``ekf_estimator``) with numba's on-disk cache empty (a fresh ``NUMBA_CACHE_DIR``) and
-    again with it warm, and the tube rig (``fft_estimator``); target <= 2 s. Baseline: the
-    smoke loop's.
-``rig_processes``
-    4 tube rigs (not recorded) as ``de_run --rigs 4 --rig-processes`` (each rig a process in a
-    DDS domain of its own) against ``--rigs 1 --rig-processes``: aggregate sim s per wall s;
-    target ratio >= 1.6. Beside it: the cores one tube rig and one stack rig process use (CPU s
-    over wall s from the bench's release to its last line, ``rig_process_cores_*``), four
-    busy-loop processes against one (``cpu_processes_4``: what any four processes get on this
-    machine now), and the measured aggregate against the bound min(4, cores / cores of one rig)
-    (``rig_processes_4_bound``).
-``jobs``
-    ``de_reproduce --only`` a mix of short and long tube and stack scenarios with their two
-    calibrations (``--out`` a temporary directory; the share of the full reproduction's wall
-    time they stand for is in the row's note) with ``--jobs 2`` (two long-lived worker
-    processes) against ``--jobs 1``, wall time; target ratio <= 0.6.
-``realtime``
-    The tube loop with the bench in real time (``lockstep: false``, waveform on the system
-    clock), in one process, for 60 s (``--quick``: 5 s): latency from the bench's publish of a
-    block to the arrival at the bench of the command that answers it (median and p99), and
-    missed deadlines (blocks whose command arrived after the next block started, or never).
-    The bench's optional ``BlockTiming`` diagnostic (``de_hw_sim.lockstep``) records the times.
-    Baseline: the smoke loop in real time, same length.
-``recorder``
-    The tube loop in one process at full lockstep rate with the recorder: every ``publish`` of
-    the run is counted at the publisher (a counting wrapper around rclpy's
-    ``Publisher.publish``, installed for this run only) and compared with what the recorder
-    wrote, per recorded topic (target: none lost). Its CPU share: the process CPU time
-    (``time.process_time``, all threads) per sim second of the same run without the recorder
-    against with it, ``1 - without / with``; and, from a shorter run under cProfile, the
-    recorder's callbacks' cumulative time over the whole run's.
-``scale``
-    The tube loop (without recording) with 1, 2, 4 and 8 rigs in namespaces ``/act1`` ..
-    in one process and one graph (``RunSpec.rigs``; each rig's ``/clock`` remapped to
-    ``<rig>/clock``, see the runner's docstring for why): the slowest rig's real-time
-    factor against one rig's, and the aggregate (N x real-time factor).
-``soak``
-    The tube loop for an hour of sim time (``--quick``: 300 s), recorded: resident memory at
-    the end against at 20 % of the run (target <= 1.10) and the real-time factor of the last
-    fifth against the first (target >= 0.8).
-
-The measurements are the modules of :mod:`de_bringup.benchmark` (``graph_rtf`` with
-``deliveries``, ``cores``, ``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``,
-``soak``; the table: ``report``); this is their CLI.
-
-Every run gets its own temporary bag directory (removed at the end) and the DDS domain of the
-environment (set ``ROS_DOMAIN_ID`` to keep others' runs out; ``rig_processes`` uses it and the
-next three, ``jobs`` the next domains, as ``de_reproduce --jobs`` does). ``--profile DIR``
-writes a cProfile file per in-process run and prints its ten hottest functions.
-
-Exit status: 0 when the measurements ran (whether or not targets are met: the table says),
-1 when a run failed, 2 on bad arguments.
+Each measurement is a module of this folder (``graph_rtf`` with ``deliveries``, ``cores``,
+``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``, ``soak``; the table:
+``report``); ``--only`` takes their names. What each measures, its baseline and target, and
+how to read the table: docs/BENCHMARK.md. Exit status: 0 when the measurements ran (whether
+or not the targets are met), 1 when a run failed, 2 on bad arguments.
 """
 
 from __future__ import annotations
