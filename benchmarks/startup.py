@@ -1,20 +1,8 @@
 """
-Start-up: wall time from the start of a ``de_run`` process (a short rig, all its nodes in
-that process) to the first command the bench receives, read from the bench's own log line
-(its wall stamp): the stack rig (``ekf_estimator``, numba cache empty, then warm) and the
-tube rig (``fft_estimator``; its bench's tube kernel compiled, then read from disk), beside
-the smoke loop's start-up.
-
-The start-up caches are numba's compiled kernels and the EKF's solved rest state
-(:func:`de_self_sensing.stack_material.rest_state`), both in ``NUMBA_CACHE_DIR``. The cold runs
-start with that directory empty (the first process compiles: no target, the target is for a
-cached kernel); for the warm runs a fresh directory is filled by ``de_warm`` alone, as
-``./de bootstrap`` fills the cache on a new clone, so they measure a user's first run after the
-README's first command (a kernel ``de_warm`` missed would be compiled there, and show).
-
-Not heard by a subscriber here: a subscriber in another process must first be discovered,
-and on a loaded machine a rig of a few dozen lockstep blocks can finish before that, so that
-no command at all is heard (or a late one, and the time measures the discovery).
+Start-up: wall time from the start of a ``de_run`` process of a short rig to the first command
+the bench receives (its own log line's wall stamp): the stack rig with numba's cache empty,
+then filled by ``de_warm`` alone, and the tube rig, beside the smoke loop's start-up
+(docs/BENCHMARK.md, "Start-up caches").
 """
 
 from __future__ import annotations

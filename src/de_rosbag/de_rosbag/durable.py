@@ -1,25 +1,11 @@
 """
-Storage that survives a failed write (a full disk): what was written before stays readable.
+Storage that survives a failed write (a full disk): what was committed before stays readable.
 
-rosbags writes an SQLite3 bag in one transaction, committed when the bag closes, and an MCAP
-file through a buffered handle whose summary comes at close: a full disk (ENOSPC, or any
-``OSError`` on write) would lose a whole SQLite3 recording, and leave an MCAP file torn
-mid-record. Here both storages *commit* at a bounded interval and can go back to their last
-commit:
-
-* :class:`DurableSqlite3Storage` commits every :data:`COMMIT_BYTES` of message data or
-  :data:`COMMIT_SECONDS` of wall time, whichever comes first (rosbag2's SQLite plugin writes
-  transactions of bounded size too), and after each new topic. A failed insert or commit rolls
-  the open transaction back: the file holds every message committed before.
-* :class:`DurableMcapStorage` writes each chunk (1 MiB, rosbags' size) with its message
-  indexes in one write through an unbuffered handle that writes all or raises; a failed
-  write truncates the file back to the end of the last whole chunk and forgets that chunk.
-
-:class:`DurableWriter` (rosbags' rosbag2 writer): :meth:`DurableWriter.close_after_failure`
-goes back to the storage's last commit (its counts and time span: the MCAP statistics of the
-whole chunks, the SQLite3 rows) and closes the file (MCAP summary, SQLite3 metadata row) and
-``metadata.yaml`` there as far as the disk allows.
-Every file byte written is the one rosbags writes (``test/test_bag_writer.py``).
+:class:`DurableSqlite3Storage` commits every :data:`COMMIT_BYTES` or :data:`COMMIT_SECONDS`
+and rolls a failed transaction back; :class:`DurableMcapStorage` writes each chunk whole or
+not at all (a failed write truncates to the last whole chunk). :class:`DurableWriter` closes
+the file and ``metadata.yaml`` at the last commit after a failure. Every byte written is the
+one rosbags writes (docs/BAGS.md, "A full disk").
 """
 
 from __future__ import annotations

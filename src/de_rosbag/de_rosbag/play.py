@@ -1,32 +1,11 @@
 """
-``de_bag play``: replay a bag's topics into a live graph, with their recorded QoS and timing.
+``de_bag play``'s player: a bag's topics replayed into a live graph with their recorded QoS and timing.
 
-The ROS side of playback; the bag side (the recorded offers and which profile to offer again)
-is :mod:`de_rosbag.opening`. Each replayed topic gets one publisher offering what its
-recorded publishers offered (:func:`de_rosbag.qos.replay_qos`, the choice ``ros2 bag
-play`` makes): ``setpoint`` reliable and transient-local, so a controller's transient-local
-subscription matches it and one that starts late still gets the setpoints; the sample topics
-reliable and volatile. Discovery carries no history or depth, so a replay keeps the last
-:data:`PLAY_DEPTH` messages where the bag does not know them. The messages are the recorded
-CDR bytes, published as they are.
-
-Pacing, one of:
-
-- **timing** (default): each message at its recorded receive time, ``--rate`` times as fast
-  (a lockstep bag's times are sim time). ``--clock`` publishes ``/clock`` with the bag time of
-  each replayed message, once per distinct time, for sim-time nodes (a setpoint waveform); a
-  recorded ``/clock`` is then not replayed.
-- **lockstep** (``--lockstep TOPIC``): as the lockstep bench does, the next block is not
-  published before ``TOPIC`` has answered the last one: a message whose ``last_index``
-  reaches the block's last sample (``capacitance`` of an estimator whose hop is the block,
-  ``strain``, ``command``). No answer within ``--timeout`` s: one warning line (counted) and
-  the replay goes on. As fast as the graph answers; times are not kept.
-
-Before the first message the player waits up to ``--wait`` s until every replayed topic has a
-subscriber (and, in lockstep, the answer topic a publisher), then says which have none; at the
-end it waits until the reliable subscribers have acknowledged every message. ``--namespace
-NS`` replays ``/voltage`` as ``NS/voltage`` (and ``/clock`` as ``NS/clock``, the runner's
-multi-rig convention). SIGINT and SIGTERM stop it (exit 130), as they stop ``de_run``.
+Each replayed topic gets one publisher offering what its recorded publishers offered
+(:func:`de_rosbag.qos.replay_qos`); the messages are the recorded CDR bytes. Pacing: the
+recorded receive times ``--rate`` times as fast (``--clock``: ``/clock`` with the bag time),
+or lockstep with an answer topic (``--lockstep TOPIC``: the next block once ``TOPIC`` has
+answered the last one). SIGINT and SIGTERM stop it (exit 130). docs/BAGS.md, "Replay".
 """
 
 from __future__ import annotations

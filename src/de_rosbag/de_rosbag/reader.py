@@ -1,22 +1,10 @@
 """
-A bag's messages as time series, every topic an analysis asks for in one pass (no rclpy here).
+A bag's messages as time series (no rclpy here): ``t`` (s) and one numpy array per field.
 
-A series is a dict of equal-length numpy arrays: ``t`` (s) and one array per field. The time
-of a message is its ``header.stamp`` when it has one (the sample time the bench or estimator
-gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
-field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
-``index``. A time field (``header.stamp``) reads as seconds.
-
-A setpoint applies from its stamp but cannot apply before it arrived: asked for
-(``setpoints_in_force``, as ``de_bag plot`` and ``csv`` do), a ``Setpoint``'s time is the later
-of its stamp and its receive time. That places a setpoint stamped 0 ("from the next estimate
-on", as ``de_setpoint`` stamped them before it stamped the time of the send) at its arrival
-instead of at 0, 1.8e9 s before the data of a real-time bag; a stamp ahead of the arrival (a
-waveform published ahead, ``--at``) is kept. The analyses read the stamps as they are (a real-time bag from its first recorded block on, ``as_run``).
-
-:func:`read_topics` opens the bag once and reads the messages of all the topics asked for in
-one scan (a storage file is decompressed once, not once per topic); each topic's series holds
-its messages in the bag's order, as a scan of that topic alone gives them.
+A message's time is its ``header.stamp`` when it has one, else its receive stamp; a
+``SampleBlock`` is expanded per sample at ``stamp + k / sample_rate`` with its stream
+``index``. :func:`read_topics` reads every topic asked for in one pass over the bag, each
+topic's messages in the bag's order (docs/BAGS.md, "Time series").
 """
 
 from __future__ import annotations

@@ -1,28 +1,7 @@
 """
-What the runner does as a run ends: the composed controllers command the safe output, and a
-real-time run's health is collected from the bench's last status and the runner's own count
-of lost blocks (:mod:`de_bringup.graph.health`).
-
-The safe command matters most with a bench the runner did not start: an external bench (a
-real driver) keeps running after the runner exits and would hold the last command until its
-watchdog trips. Every node the runner built in its own process that has
-``command_safe_output(reason)`` (the controllers) is asked for it at the end of the run, on
-Ctrl-C and when the run fails, before any node is destroyed, and the executor is spun briefly
-so that the command leaves the process: with a bench that goes on (external, or real time)
-before the bag is closed, so that the bag holds it; after a composed lockstep bench has ended,
-after the bag is closed, so that a scenario's bag and its metrics stay what the run did.
-Nodes in processes of their own do it on the SIGINT the runner sends them.
-
-The bench publishes its status at most once a second when it changed (and once more at "run
-complete"), so its counters are known at the moments it publishes them, and a run's window is
-taken between two of them. A bench the runner composed (or released) counts from the run's
-start, and its last status, at "run complete", covers every block: the runner waits, at most
-:data:`STATUS_WAIT`, for a status that counts the blocks it saw. An external bench that runs
-on counts from its own start and goes on after the run: the run starts at the first status
-after the recorder is connected and ends at the first status after ``--duration`` (each at
-most :data:`STATUS_WAIT` away), with the composed controllers still commanding until then, so
-that neither a second before the run nor the controllers' going quiet after it is counted as
-the run's. A bench whose status topic has no publisher is not waited for.
+The end of a run: the composed controllers command the safe output before any node is
+destroyed, and a real-time run's health is collected from the bench's last status and the
+runner's count of lost blocks (docs/RUNNING.md, "The end of a run").
 """
 
 from __future__ import annotations

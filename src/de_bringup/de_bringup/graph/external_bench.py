@@ -1,21 +1,10 @@
 """
-A run against a bench that is already running: our ``bench`` started by hand or on another
-host, or a user's driver (``de_run NODES... --external-bench --namespace NS``).
+A run against a bench already running in the namespace (ours started by hand, another host, a
+driver): its topics waited for, its ``lockstep``, ``hold_start`` and ``commander`` judged.
 
-The runner composes no bench then. It waits (``--bench-timeout``) for the bench's topics in the
-namespace to have a publisher, ``voltage``, ``current`` and ``truth`` and, in lockstep,
-``/clock``, and refuses the run in one line naming what is missing; the graph check then
-counts them as published outside the run. The bench is the node that publishes ``voltage``.
-Where it answers parameter requests (our ``bench`` does), the runner reads its ``lockstep``,
-``hold_start`` and ``commander``: a bench in the other time mode than the run is refused, a
-held bench (``hold_start`` true) is released once the recorder is connected, as a composed
-one, and a bench that names another node as its commander is refused (it would ignore every
-command of the composed controller). The runner cannot set an external bench's parameters
-otherwise (``commander`` is read-only, and a driver is not ours), so where it cannot tell
-who commands the bench it says that the bench must be started with ``commander:=<the
-controller>``, or be fresh (taking the first node it hears). A bench that runs already is
-recorded from where it is when the run starts, and the run's ``--duration`` is counted from
-there.
+The bench is the node that publishes ``voltage``; a bench in the other time mode, or naming
+another commander, is refused in one line; a held one is released once the recorder is
+connected; the duration counts from where it is (docs/RUNNING.md, "An external bench").
 """
 
 from __future__ import annotations

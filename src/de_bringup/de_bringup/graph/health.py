@@ -1,21 +1,10 @@
 """
-The real-time health of a run: what the bench reported, what the runner saw, and the verdict.
+The real-time health of a run (no rclpy here): the bench's ``~/status`` counters over the run
+and the blocks the runner found missing from ``voltage``; a count no one reported is unknown.
 
-A real-time loop that falls back to the safe command still ends its run, so the run's own
-success says nothing about control. Two witnesses tell the truth: the bench's ``~/status``
-(JSON ``{"node", "counts", "last"}``, :mod:`de_node_common.status`) counts the blocks it
-published, the blocks late against their due wall time (``blocks_late``), its watchdog trips
-(``watchdog_trips``) and the blocks output at the watchdog's safe command (``safe_blocks``);
-and the runner counts the blocks missing from the ``voltage`` stream it received
-(:class:`BlockGaps`, by ``first_index``; a bench whose source failed to deliver blocks says
-so too, ``lost_blocks``). A bench's counters run from its own start, so a run
-takes the difference between the status held when it started and the last one after it ended
-(an external bench may have run before). A count that no one reported is unknown, not zero.
-
-The verdict (:attr:`RealtimeHealth.fell_back`): the loop fell back when the watchdog tripped,
-a block went out at the safe command or a block was lost; late blocks alone are not a
-fallback (the loop kept its commands). ``de_run --realtime`` then exits
-:data:`EXIT_FALLBACK` unless told to tolerate it. No rclpy here.
+The loop fell back (:attr:`RealtimeHealth.fell_back`) when the watchdog tripped, a block went
+out at the safe command or a block was lost; late blocks alone are not a fallback.
+``de_run --realtime`` then exits :data:`EXIT_FALLBACK` (docs/RUNNING.md, "Real-time health").
 """
 
 from __future__ import annotations

@@ -1,24 +1,11 @@
 """
-Rigs in processes of their own (``de_run --rigs N --rig-processes``): each rig is a ``de_run``
-child in a DDS domain of its own, and the parent shows one combined progress line, keeps one
-bag per rig and says which rigs failed.
+Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run``
+child in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
 
-Rig ``k`` (1 .. N) runs in ``<namespace>/rig<k>`` on ``ROS_DOMAIN_ID`` base + k - 1 (the base
-from the environment, 0 when unset) and records ``<bag>/rig<k>``. Each domain must be valid
-(0 .. 232, the largest id rmw maps to DDS ports on Linux) and free: before any child starts,
-the parent listens on each for ``--domain-check`` s (default ``DOMAIN_CHECK``) and
-refuses the run if a node is there (a foreign ``/clock`` or ``command`` would enter a lockstep
-rig). A rig that fails (a parameter its node refuses, a stall) is named with its one-line
-error; the others run to their end and their bags are complete; the exit status is 1 then,
-130 after SIGINT or SIGTERM (sent on to every child, which closes its bag), 0 when every rig
-completed, 3 when they did but a real-time rig's loop fell back to the safe command or lost
-blocks (its health line says so; ``--tolerate-fallbacks`` goes to every child). Children die
-with the parent
-(the Linux parent-death signal, as ``--separate-processes`` does).
-
-The run's wall time is the span from the first bench release to the last rig's end, as each
-child reports them (its end, and its wall time since its release): N x the sim time over that
-span is the aggregate the benchmark's ``rig_processes`` row measures.
+Each domain must be valid (0 .. 232) and free (listened on for ``--domain-check`` s before
+any child starts). One combined progress line; a failed rig is named, the others run to their
+end; exit 1 then, 130 after SIGINT/SIGTERM, 3 when a real-time rig fell back, else 0
+(docs/RUNNING.md, "Rigs in processes").
 """
 
 from __future__ import annotations

@@ -1,32 +1,13 @@
 """
-The ``recorder`` node: writes the topics of a rig into a rosbag2 bag with ``rosbags``.
+The ``recorder`` node: writes the topics of a rig into a rosbag2 bag, raw CDR as received.
 
-Subscriptions are raw: the CDR bytes that arrive are written as they are (rclpy's
-serialization equals rosbags' CDR, and the type hashes match). Each message is stamped with
-the latest ``/clock`` time (``stamps: sim``; 0 before the first) or the node's system clock
-(``stamps: system``). A bag has one time base, named in its ``metadata.yaml``
-(``custom_data: time_base: sim`` or ``system``): with ``stamps: auto`` (the default) what
-arrives before the first ``/clock`` is held, and written with that clock's time when it comes;
-when none has come ``clock_wait`` s (wall) after the first message of the rig's outputs (any
-topic but ``setpoint`` and ``load``, which are sent by hand before a rig starts) the bag is in
-system time, what was held is written with its arrival times, and a ``/clock`` that starts
-later is recorded but does not stamp (issue 12: a setpoint received before the first
-``/clock`` was stamped in wall time, the rest in sim time, and the bag spanned 57 years). Topics
-of the contract get their types from the table below; any other topic is typed from the
-graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
-destruction and normal end; a failed write is counted and logged, never fatal, unless the
-storage failed (a full disk, any ``OSError``): then the recording stops, the bag closed at
-its last commit (``de_bringup.bag.durable``: at most 256 KiB or 1 s of SQLite3, one MCAP chunk
-lost), said in one ERROR line and on ``~/status`` (``write_stopped``), and :attr:`stopped`
-holds why for ``de_run``, which exits 1. Whenever the
-publishers it is connected to change, the recorder logs them (``connected publishers: /current
-1, ...``): a rig started in another process after that line is recorded from its first message.
-
-SIGKILL cannot be caught: with ``segment_duration`` > 0 (s of receive-stamp time, i.e. sim
-time in lockstep runs) the bag is written in segments, each closed and indexed in the bag's
-``metadata.yaml`` when the next begins, so a SIGKILL loses at most the last
-``segment_duration`` of the recording (layout: :mod:`de_bringup.bag.storage`). The default 0
-writes one storage file, which a SIGKILL loses whole.
+Stamps: the latest ``/clock`` (``stamps: sim``), the system clock (``system``), or ``auto``:
+what arrives before the first ``/clock`` is held and stamped with it, or with its arrival time
+when none came within ``clock_wait`` s; one time base per bag (``custom_data: time_base``).
+The bench's identity and ratings (``custom_data: bench``) are asked of the node publishing
+``voltage``. A failed write is counted, never fatal, unless the storage failed (a full disk):
+then the recording stops at its last commit (:attr:`stopped`). ``segment_duration`` > 0
+bounds what a SIGKILL loses to one segment (docs/BAGS.md, "The recorder").
 """
 
 from __future__ import annotations
