@@ -84,15 +84,9 @@ def delivery_rows(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
                   loop_per_block: float, smoke_per_block: float,
                   counted_deliveries: bool = True) -> list[Row]:
     """
-    The deliveries row (loop against smoke loop, with the cost of one delivery) and the row
-    of the measured real-time-factor ratio beside the ratio deliveries alone would give.
-
-    :param tag: the loop's name in the rows.
-    :param loop: the timed run of the loop; ``smoke``: of its smoke loop, same block count.
-    :param blocks: blocks of each timed run.
-    :param loop_per_block: deliveries per block of the loop; ``smoke_per_block``: of the smoke.
-    :param counted_deliveries: add the deliveries row (False: shown already, e.g. the same
-        graph in another process layout).
+    The deliveries row (loop against smoke loop, the cost of one delivery) and the measured
+    real-time-factor ratio beside the one deliveries alone would give; ``counted_deliveries``
+    False: the deliveries row is shown already.
     """
     cost = smoke.wall_time / blocks / smoke_per_block  # s per delivery
     expected = smoke_per_block / loop_per_block
@@ -116,14 +110,9 @@ def callback_row(tag: str, loop: RunResult, smoke: RunResult, blocks: int,
                  loop_cpu: dict[str, float], smoke_cpu: dict[str, float],
                  loop_per_block: float, smoke_per_block: float) -> Row:
     """
-    The CPU per block inside the nodes' callbacks, loop against smoke loop. The note adds
-    the loop's wall per block predicted from the smoke loop's (its deliveries at the smoke
-    loop's cost per delivery, plus the callback CPU the loop has beyond the smoke loop's)
-    beside the measured one: when they agree, the gap is those deliveries and callbacks.
-
-    :param loop_cpu: us per block per node of the loop (a short run); ``smoke_cpu``: of the
-        smoke loop.
-    :param loop_per_block: deliveries per block of the loop; ``smoke_per_block``: of the smoke.
+    CPU per block inside the nodes' callbacks (``*_cpu``: us per block per node), loop against
+    smoke loop; the note sets the loop's wall per block predicted from the smoke loop's (its
+    deliveries at the smoke cost, plus the extra callback CPU) beside the measured one.
     """
     loop_wall, smoke_wall = (r.wall_time / blocks * 1e6 for r in (loop, smoke))  # us/block
     loop_sum, smoke_sum = sum(loop_cpu.values()), sum(smoke_cpu.values())

@@ -1,11 +1,7 @@
 """
-Scaling: the tube loop with 1, 2, 4 and 8 rigs in one process and one graph (the slowest
-rig's real-time factor against one rig's), and 4 rigs in processes of their own
-(``de_run --rigs 4 --rig-processes``: their aggregate sim s per wall s against one rig so
-placed), beside the cores one rig process
-keeps busy (CPU time of all its threads over wall time), which bounds that aggregate (n rigs
-of c cores each on N cores reach at most min(n, N / c) x one rig), and what 4 busy-loop
-processes reach over one on this machine.
+Scaling: 1, 2, 4 and 8 tube rigs in one graph (the slowest rig's real-time factor against
+one rig's), and 4 rigs in processes of their own against one, beside the cores one rig
+process keeps busy: n rigs of c cores on N cores reach at most min(n, N / c) x one rig.
 """
 
 from __future__ import annotations
@@ -44,13 +40,9 @@ def cpu_seconds(stat: Path) -> float:
 @dataclasses.dataclass(frozen=True)
 class ProcessCores:
     """
-    How many cores one ``de_run`` process keeps busy while its rig runs: CPU s over wall s
-    from the bench's release to the process's last line (start-up left out; the teardown, a
-    few tenths of a second on one thread, in).
-
-    :param total: all threads, cores.
-    :param main: the main thread (the executor: every callback, the bench's model), cores.
-    :param wall: the window, wall s.
+    Cores one ``de_run`` process keeps busy while its rig runs: CPU s over wall s from the
+    bench's release to its last line; ``total`` all threads, ``main`` the executor's thread,
+    ``wall`` the window (s).
     """
 
     total: float

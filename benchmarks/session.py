@@ -29,13 +29,9 @@ STACK_FS = 20000.0  # Hz: the stack loop
 
 class BenchmarkSession:
     """
-    One benchmark run as its measurements share it: options, progress lines, the calibration
-    (fitted once), graph runs (profiled with ``--profile``) and their temporary bags.
-
-    :param quick: short runs (for a test).
-    :param calibration: a sensing-model parameter file, or None to fit one when first needed.
-    :param profile_dir: where cProfile files go, or None.
-    :param log: progress output.
+    What the measurements of one benchmark run share: options, progress lines, the calibration
+    (fitted once unless ``calibration`` gives one), graph runs (cProfile into ``profile_dir``)
+    and their temporary bags; ``quick``: short runs.
     """
 
     def __init__(self, quick: bool, calibration: Path | None, profile_dir: Path | None,

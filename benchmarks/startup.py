@@ -36,12 +36,9 @@ FIRST_COMMAND = re.compile(r'\[\w+\] \[(\d+(?:\.\d+)?)\] \[(?:[^\]]*\.)?bench\]:
 def first_command_after_start(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                               env: dict, scratch: Path) -> float:
     """
-    Run ``de_run`` of ``nodes`` in ``namespace`` and return the wall seconds from its process
-    start to the first command its bench received.
+    Wall s from the start of a ``de_run`` process of ``nodes`` to the first command its bench
+    received; ``duration``: sim s of the run.
 
-    :param duration: sim time of the run, s (long enough for a few blocks).
-    :param env: the child's environment.
-    :param scratch: where the parameter files go.
     :raises RunError: the run failed, timed out, or its bench never took a command.
     """
     cmd = de_run_command(nodes, duration, namespace, scratch)

@@ -135,13 +135,9 @@ def merge_metadata(total: dict | None, segment: dict) -> dict:
 
 def fold_segment(bag: Path, segment_dir: Path, total: dict | None = None) -> dict:
     """
-    Move the storage file of the closed one-file bag ``segment_dir`` into ``bag`` and index it.
-
-    Safe to repeat after an interruption at any step: a file already indexed is not added
-    twice.
-
-    :param total: the bag's metadata as last written (None: read ``bag/metadata.yaml``).
-    :returns: the bag's metadata afterwards.
+    Move the storage file of the closed one-file bag ``segment_dir`` into ``bag`` and index it;
+    safe to repeat after an interruption. ``total``: the bag's metadata as last written (None:
+    read it). Returns the metadata afterwards.
     """
     segment = load_metadata(segment_dir / 'metadata.yaml')
     top = bag / 'metadata.yaml'

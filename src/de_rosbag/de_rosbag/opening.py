@@ -53,12 +53,9 @@ class BagSegment(NamedTuple):
 
 def _stray_segments(bag: Path, listed: set[str]) -> list[BagSegment]:
     """
-    Segments a killed recorder left in ``bag`` besides the indexed storage files ``listed``.
-
-    A directory with a storage file is a segment: ``unindexed`` if it has its own
-    ``metadata.yaml`` (it was closed, the kill came before it was indexed), else
-    ``incomplete``. A storage file beside an absent ``metadata.yaml`` is the ``incomplete``
-    single file of an unsegmented bag; other unlisted files are not ours and left alone.
+    Segments a killed recorder left beside the indexed files ``listed``: a directory with a
+    storage file (``unindexed`` with its own metadata.yaml, else ``incomplete``), or the single
+    file of an unsegmented bag without metadata.yaml.
     """
     found = []
     claimed: set[str] = set()
@@ -196,10 +193,8 @@ def _stray_messages(entry: Path) -> int:
 
 def open_bag(path: Path | str) -> AnyReader:
     """
-    Open a bag for reading (MCAP or SQLite3); close it with :func:`closing_bag` or ``close()``.
-
-    A segmented bag reads as one bag, its closed segments in order; a segment a killed
-    recorder left is skipped with one warning line.
+    Open a bag for reading (close it, or use :func:`closing_bag`): a segmented one as one bag,
+    a segment a killed recorder left skipped with one warning.
 
     :raises BagError: the bag is missing, empty, truncated or not a rosbag2 recording.
     """

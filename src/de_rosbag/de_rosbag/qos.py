@@ -22,13 +22,8 @@ def _duration(value) -> QosTime:
 
 def offered_qos(profile) -> Qos:
     """
-    One offered QoS profile as a bag keeps it.
-
-    :param profile: an object with the attributes of rclpy's ``QoSProfile`` (what
-        ``Node.get_publishers_info_by_topic`` gives in ``TopicEndpointInfo.qos_profile``):
-        ``history``, ``depth``, ``reliability``, ``durability``, ``liveliness`` (enums or
-        their rmw values), ``deadline``, ``lifespan``, ``liveliness_lease_duration``
-        (Durations or ns) and ``avoid_ros_namespace_conventions``.
+    One offered QoS profile as a bag keeps it, from an rclpy ``QoSProfile``-like object (as
+    ``TopicEndpointInfo.qos_profile``: policies as enums or rmw values, durations or ns).
     """
     def policy(enum, value):
         try:
@@ -46,16 +41,12 @@ def offered_qos(profile) -> Qos:
 
 def replay_qos(profiles, default_depth: int) -> Qos | None:
     """
-    The QoS to offer when a topic is replayed, chosen from its recorded offers as ``ros2 bag
-    play`` chooses (rosbag2's ``adapt_offer_to_recorded_offers``).
+    The QoS to offer when a topic is replayed, as ``ros2 bag play`` chooses it from the recorded
+    offers (rosbag2's ``adapt_offer_to_recorded_offers``).
 
-    :param profiles: the topic's recorded ``offered_qos_profiles`` (rosbags ``Qos``).
-    :param default_depth: the keep-last depth used where the recorded history is not known
-        (discovery gives none: ``unknown``, depth 0).
-    :returns: the one profile all publishers offered (the policies that decide whether a
-        subscription matches: reliability, durability, deadline, liveliness and its lease), with
-        the recorded history and depth where they are known; None (the player's default:
-        reliable, volatile) when nothing was recorded or the publishers differed.
+    :param default_depth: the keep-last depth where the recorded history is unknown (depth 0).
+    :returns: the profile every publisher offered (reliability, durability, deadline, liveliness
+        and lease equal), or None (reliable, volatile) when none was recorded or they differed.
     """
     profiles = list(profiles)
     if not profiles:

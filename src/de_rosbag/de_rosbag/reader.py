@@ -188,19 +188,14 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
-    :param wanted: topic (as recorded, ``/voltage``; a name without ``/`` is made absolute)
-        -> message fields (dotted for nested ones); ``data`` of a SampleBlock is expanded per
-        sample, and ``index`` then gives each sample's stream index.
-    :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
-    :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its
-        receive time (module docstring).
-    :param as_run: the analyses' reading: times from the first recorded sample
-        (:func:`run_origin`; a real-time bag, stamped in system time, then reads as a lockstep
-        one does, a bag in sim time as it is), and a bag of one rig recorded in a namespace
-        (``/act1/voltage``, ...) read under the root names asked for (:func:`rig_namespace`).
-    :returns: absolute topic -> its series, for every topic of ``wanted``.
-    :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
-        field.
+    :param wanted: topic (a name without ``/`` is made absolute) -> fields (dotted for nested);
+        ``data`` of a SampleBlock is expanded per sample, ``index`` is each sample's stream index.
+    :param optional: topics the bag may lack: their series are empty.
+    :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its arrival.
+    :param as_run: times from the first recorded sample (:func:`run_origin`) and a one-rig
+        namespaced bag read under the root names (:func:`rig_namespace`).
+    :returns: absolute topic -> its series.
+    :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown field.
     """
     wanted = {_absolute(t): list(f) for t, f in wanted.items()}
     optional = {_absolute(t) for t in optional}

@@ -97,11 +97,8 @@ def _recovery_sources(bag: Path) -> tuple[dict | None, str, list[tuple[Path, str
     """
     Check that ``bag`` is one bag directory and list its storage files, reading nothing else.
 
-    A bag directory holds ``metadata.yaml`` and/or storage files (``.mcap``, ``.db3``) directly,
-    or the segment directory a killed recorder leaves (``NAME_K/NAME_K.mcap``, NAME the prefix
-    of the bag's segments; the recorder leaves one at most, so two or more are bags). A
-    sub-directory without storage files or metadata.yaml is the user's and is left alone; one
-    that is a bag itself makes ``bag`` a folder of bags, which is refused.
+    Storage files directly inside, and at most one segment directory a killed recorder left
+    (``NAME_K/NAME_K.mcap``); a sub-directory that is a bag itself makes ``bag`` a folder of bags.
 
     :returns: (metadata or None, a note on unreadable metadata, [(file, state, listed count)]).
     :raises BagError: ``bag`` is missing, a file, not a bag directory or holds other bags.
@@ -270,22 +267,14 @@ def recover_bag(path: Path | str, output: Path | str | None = None,
     """
     Write every readable message of one bag into a new, complete bag; never change the bag.
 
-    The bag's storage files are read in order: the ones metadata.yaml lists, then the ones it
-    does not (a file a killed recorder left, the segment directories of a kill during a
-    rotation or while a segment was written). An MCAP file is read record by record up to
-    where it is torn, the readable part of a torn last chunk included; an SQLite3 file gives
-    its committed messages. If every file is whole and holds what metadata.yaml says, the bag
-    is healthy and nothing is written. Otherwise the messages go, in that order, into one
-    storage file (MCAP; SQLite3 if every file read is one) of a new bag at ``output``, with its
-    metadata.yaml.
+    The storage files are read in order, listed ones first; a torn MCAP up to the tear, an SQLite3
+    file's committed messages. A bag whose files are whole and hold what metadata.yaml says is
+    healthy: nothing is written. Else the messages go into one storage file (MCAP; SQLite3 if
+    every file read is one) of a new bag at ``output`` (default ``NAME_recovered`` beside it).
 
-    :param path: the bag directory.
-    :param output: the new bag's directory (default: ``NAME_recovered`` beside the bag).
-    :param force: replace ``output`` if it exists and is a bag (only its metadata.yaml and
-        storage files inside), never anything else.
-    :raises BagError: ``path`` is not one bag directory (missing, a file, not a bag, or holding
-        other bags); nothing in it can be read; the output is inside the bag, exists (without
-        ``force``) or is not a bag; the new bag cannot be written.
+    :param force: replace ``output`` if it is a bag (metadata.yaml and storage files only).
+    :raises BagError: not one bag directory, nothing readable, an output inside the bag, existing
+        (without ``force``) or not a bag, or the new bag cannot be written.
     """
     bag = Path(path)
     info, note, sources = _recovery_sources(bag)

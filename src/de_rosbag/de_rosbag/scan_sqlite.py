@@ -67,11 +67,8 @@ def scan_sqlite(path: Path, sink) -> tuple[int, int, str]:
     """
     Every message of an SQLite3 storage file that can be read, in the order written.
 
-    The file is opened ``immutable`` (SQLite writes nothing, not even a lock). If a journal of
-    a killed writer lies beside it, or the file is shorter than its header says (cut short),
-    a copy in a temporary directory is opened instead: SQLite's rollback of an uncommitted
-    part happens to the copy, and a short copy is padded with zeros to its size, so that the
-    pages that are there can be read.
+    Opened ``immutable``; with a killed writer's journal beside it or cut short, a copy is opened
+    (rolled back there, padded with zeros to its size).
 
     :returns: (messages, bytes unreadable (-1: an unknown part), '' or why not all were read).
     """

@@ -84,10 +84,8 @@ def _dependencies(typestore: Typestore, msgtype: str) -> list[str]:
 
 def message_definition(typestore: Typestore, msgtype: str) -> str:
     """
-    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it: the ``.msg`` file as it is
-    (comments, and so the units, kept), then each type it uses, depth first, after a line of 80
-    ``=`` and ``MSG: pkg/Name``. A type whose ``.msg`` file is not installed gets rosbags'
-    text (without comments).
+    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (module docstring); a type
+    whose ``.msg`` file is not installed gets rosbags' text, without comments.
 
     :raises KeyError: ``msgtype`` is not in ``typestore``.
     """

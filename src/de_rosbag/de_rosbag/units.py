@@ -1,14 +1,11 @@
 """
 Units of message fields, read from the comments of the ``.msg`` files (no rclpy here).
 
-The interface files carry the unit of each field as the first word of its comment that is an
-SI unit expression (``float64 displacement        # m, laser sensor`` -> ``m``; ``# series
-resistance, ohm (NaN if not estimated)`` -> ``ohm``; ``# 1`` is a dimensionless field). A
-comment listing one unit per value of the message's enumeration (``Setpoint.value``: ``# m,
-1, V, N or J`` beside ``DISPLACEMENT=0`` ... ``ENERGY=4`` and ``uint8 quantity``) gives a unit
-per message, chosen by that enumeration field. Fields a message declares without a unit take
-the one the topic table of the design gives (``voltage`` and ``current`` samples in V and A,
-``load`` in N); a ``builtin_interfaces/Time`` (``header.stamp``) is in s.
+A field's unit is the first word of its comment that is an SI unit expression (``# m, laser
+sensor`` -> ``m``; ``# 1``: dimensionless); a comment with one unit per value of the message's
+enumeration (``Setpoint.value``: ``# m, 1, V, N or J``) gives a unit per message. Fields
+without one take the design's topic units (``voltage`` V, ``current`` A, ``load`` N); a
+``builtin_interfaces/Time`` is in s.
 """
 
 from __future__ import annotations
@@ -42,13 +39,9 @@ def is_unit(text: str) -> bool:
 
 def unit_of_comment(comment: str) -> str | tuple[str, ...] | None:
     """
-    The unit a field comment states: a unit, a tuple of per-enumeration units, or None.
-
-    Parenthesised remarks are dropped; then the comment is read as comma-separated parts, and
-    the first part that is one unit expression is the unit. A list ``a, b, ... or z`` of units
-    is one unit per enumeration value.
-
-    :param comment: the text after ``#``.
+    The unit a field comment (the text after ``#``) states: the first comma-separated part that
+    is one unit expression (parenthesised remarks dropped), a tuple for ``a, b, ... or z`` (one
+    per enumeration value), or None.
     """
     text = re.sub(r'\([^)]*\)', ' ', comment).strip()
     alternatives = _ALTERNATIVES.match(text)
@@ -127,15 +120,8 @@ def load_units(msg_dir: Path | str, package: str = 'de_interfaces') -> dict[str,
 def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
                topic: str = '') -> str | tuple[str, ...] | None:
     """
-    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None if no unit is known).
-
-    A tuple (one unit per enumeration value) is resolved per message with
-    :func:`resolve_unit`.
-
-    :param table: from :func:`load_units`.
-    :param msgtype: ``de_interfaces/msg/BenchTruth``, ``std_msgs/msg/Float64``.
-    :param dotted: a field, dotted for nested ones (``header.stamp``).
-    :param topic: the topic, whose last name part selects the design's topic units.
+    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None if none is known); a tuple
+    (one per enumeration value) is resolved per message by :func:`resolve_unit`.
     """
     head, _, rest = dotted.partition('.')
     info = table.get(msgtype)
@@ -151,12 +137,9 @@ def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
 
 def resolve_unit(table: dict[str, MessageUnits], msgtype: str, unit, selectors) -> str | None:
     """
-    One unit for a series whose unit depends on an enumeration field's values.
-
-    :param unit: what :func:`field_unit` gave (a tuple; a str or None is returned unchanged).
-    :param selectors: the enumeration field's values in the series (``Setpoint.quantity``).
-    :returns: the unit if every value selects the same one, else the units joined by
-        ``' or '`` (a series of mixed quantities), or None without values.
+    One unit for a series whose unit (a tuple from :func:`field_unit`) depends on the enumeration
+    values ``selectors``: the one they all select, else the units joined by ``' or '``; None
+    without values; a str or None is returned unchanged.
     """
     if not isinstance(unit, tuple):
         return unit

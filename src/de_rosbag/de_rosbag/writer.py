@@ -82,23 +82,15 @@ class BagWriter:
     One rosbag2 recording, written message by message from raw CDR bytes.
 
     :param path: the bag directory to create; it must not exist.
-    :param storage: ``mcap`` or ``sqlite3``.
-    :param typestore: a typestore that knows every type to be written.
-    :param segment_duration: s of receive time per segment; 0 writes one storage file. A
-        segment ends at the first message stamped ``segment_duration`` or more after the
-        segment's start (boundaries on a grid from the first message; a stamp earlier than
-        the segment's start, as when stamps switch from system to sim time, restarts it).
+    :param storage: ``mcap`` or ``sqlite3``; ``typestore``: knows every type to be written.
+    :param segment_duration: s of receive time per segment (0: one storage file); a segment ends
+        at the first message stamped ``segment_duration`` or more after its start (a grid from
+        the first message; an earlier stamp restarts it).
 
-    A topic's connection (MCAP schema and channel, SQLite3 topic row) is written with its first
-    message, or when the storage file is closed if it has none, so that the QoS its publishers
-    offered, known once one is there, goes with it (:meth:`set_offered_qos`).
-
-    A write that fails for the storage (disk full, any ``OSError``: :data:`WRITE_FAILURES`)
-    stops the recording: the bag is closed at the storage's last commit (an MCAP chunk, an
-    SQLite3 transaction of at most 256 KiB or 1 s), ``counts`` are what it holds, ``stopped``
-    says why in one line and ``stop_note`` what could not be finished ('' when metadata.yaml
-    was written; else ``de_bag recover`` reads the bag). No segment is opened after it, and
-    later writes return False (counted in ``not_written``, not in ``failures``).
+    A topic's connection is written with its first message (or at close), so that its offered QoS
+    goes with it. A write failing for the storage (:data:`WRITE_FAILURES`) stops the recording at
+    the last commit: ``counts`` are what the bag holds, ``stopped`` says why, ``stop_note`` what is
+    unfinished ('' when metadata.yaml was written); later writes return False (``not_written``).
     """
 
     def __init__(self, path: Path | str, storage: str, typestore: Typestore,

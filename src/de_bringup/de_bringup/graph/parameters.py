@@ -199,17 +199,13 @@ def params_file_sections(path: Path) -> list[str]:
 
 def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
     """
-    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2
-    parameter file, of which the sections that apply to ``node`` in ``namespace``
-    (:func:`section_matches`) are read by rclpy's parser, later sections overriding earlier
-    ones as in ROS 2.
+    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2 parameter
+    file whose sections that apply to ``node`` in ``namespace`` are read as ROS 2 reads them.
 
-    The names are rclpy's (nested mappings as dotted names); the values are read from the
-    YAML by :func:`parameter_value`, because rclpy's parser guesses each type again from
-    ``str(value)``, which makes ``[0, 2.5]`` and ``1e7`` strings.
+    Values go through :func:`parameter_value` (rclpy's parser makes ``[0, 2.5]`` and ``1e7``
+    strings).
 
-    :raises RunError: unreadable file (missing, binary, not YAML), not a mapping, a section
-        that is not one, or a value no ROS parameter can hold.
+    :raises RunError: unreadable, not YAML, not a mapping, or a value no parameter can hold.
     """
     path = Path(path)
     loaded = _read_yaml(path)

@@ -38,13 +38,9 @@ def wall_text(seconds: float) -> str:
 
 def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = True) -> str:
     """
-    One progress line: in lockstep the sim time, the real-time factor and the wall time left
-    at that factor; in real time the wall clock, where the bench is against it, and the time
-    left.
-
-    :param sim: sim time reached, s.
-    :param duration: the run's sim time, s.
-    :param wall: wall time since the bench was released, s.
+    One progress line: lockstep, the sim time, real-time factor and wall time left at it; real
+    time, the wall clock, where the bench is against it and the time left (``sim``, ``duration``,
+    ``wall`` since the release: s).
     """
     left = max(duration - sim, 0.0)
     if not lockstep:
@@ -58,13 +54,11 @@ def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = 
 
 class Monitor(Node):
     """
-    Follows the bench's time for progress and the end: ``/clock`` in lockstep (raw, without a
-    sim-time TimeSource), or in real time, where the bench publishes no ``/clock``, the end of
-    the newest ``voltage`` block (``first_index`` + its samples, over ``sample_rate``), and
-    then counts the blocks missing from that stream (``gaps``, for the real-time health).
+    Follows the bench's time: ``/clock`` in lockstep; in real time the end of the newest
+    ``voltage`` block (``first_index`` + its samples over ``sample_rate``), counting the blocks
+    missing from it (``gaps``).
 
-    :param topics: the topics to follow, one per rig; ``sim_time`` is the slowest rig's.
-    :param blocks: ``topics`` are ``SampleBlock`` topics, not ``/clock`` ones.
+    :param topics: one per rig; ``sim_time`` is the slowest rig's. ``blocks``: SampleBlock topics.
     """
 
     def __init__(self, topics: tuple[str, ...] = (CLOCK,), *, blocks: bool = False,

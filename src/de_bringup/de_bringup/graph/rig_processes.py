@@ -173,17 +173,13 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK,
                       tolerate_fallbacks: bool = False) -> int:
     """
-    Run each of ``specs`` (one rig each) as a ``de_run`` child on its domain; return the exit
-    status (module docstring). ``specs[k].bag`` is rig k's bag, under the run's bag directory.
+    Run each of ``specs`` (one rig each, its bag under the run's) as a ``de_run`` child on its
+    domain; return the exit status (module docstring).
 
-    :param log: the combined output (progress, each child's lines as ``rigK: line``).
-    :param err: error output (the children's stderr as ``rigK: line``, the failures).
-    :param progress_every: wall seconds between combined progress lines (0: none).
-    :param domain_check: wall s to listen for nodes on each domain before any child starts.
-    :param tolerate_fallbacks: passed to each child: a real-time rig whose loop fell back
-        exits 0 (else 3, and so does the parent when no rig failed otherwise).
-    :raises RunError: a domain is taken, or the bag directory cannot be made; no child has
-        started then.
+    :param log: the combined output (progress, ``rigK: line``); ``err``: the children's stderr.
+    :param domain_check: wall s to listen on each domain before any child starts.
+    :param tolerate_fallbacks: passed to each child.
+    :raises RunError: a domain is taken or the bag directory cannot be made (no child started).
     """
     discovery = default_discovery()  # before the probes, and before the children inherit it
     log(discovery)

@@ -75,26 +75,20 @@ class RunSpec:
     """
     What to run.
 
-    :param nodes: the nodes; exactly one must be the ``bench`` (none with ``external_bench``).
+    :param nodes: the nodes; exactly one ``bench`` (none with ``external_bench``).
     :param duration: sim time to run, s (> 0).
-    :param bag: bag directory to write, or None for no recording.
-    :param storage: ``mcap`` or ``sqlite3``.
-    :param segment_duration: s of sim time per bag segment, the most a SIGKILL of the
-        recorder loses (0: one storage file; :mod:`de_bringup.bag.storage`).
-    :param topics: topics to record (None: the contract's topics).
-    :param namespace: namespace of every node (``''``: none).
-    :param rigs: namespaces of several rigs that each run all of ``nodes``, with ``/clock``
-        remapped to ``<rig>/clock`` (module docstring); empty: one rig in ``namespace``.
-    :param separate_processes: one process per node instead of one process for all.
-    :param stall_timeout: wall seconds without sim-time progress before the run fails.
-    :param realtime: the bench paces itself to the wall clock (``lockstep: false``); the
-        bench's own ``lockstep: false`` means the same (module docstring).
-    :param external_bench: no bench node is composed: the bench runs already in
-        ``namespace`` (:mod:`de_bringup.graph.external_bench`).
-    :param bench_timeout: wall s to wait for an external bench's topics.
-    :param scheduling: real time: the runner process's scheduling, inherited by every thread
-        and child it starts (:mod:`de_node_common.scheduling`: ``fifo``, ``nice``, ``none``);
-        ``de_run`` asks ``fifo``, a caller in its own process (a test) gets ``none``.
+    :param bag: bag directory to write, or None for no recording; ``storage``: mcap or sqlite3.
+    :param segment_duration: s of sim time per bag segment, the most a SIGKILL of the recorder
+        loses (0: one storage file).
+    :param topics: topics to record (None: the contract's).
+    :param namespace: namespace of every node; ``rigs``: namespaces of several rigs that each run
+        all of ``nodes`` with ``/clock`` remapped to ``<rig>/clock`` (empty: one rig).
+    :param separate_processes: one process per node instead of one for all.
+    :param stall_timeout: wall s without sim-time progress before the run fails.
+    :param realtime: the bench paces itself to the wall clock (as the bench's ``lockstep: false``).
+    :param external_bench: no bench composed: it runs already in ``namespace``; ``bench_timeout``:
+        wall s to wait for its topics.
+    :param scheduling: real time: the process's scheduling (``fifo``, ``nice``, ``none``).
     """
 
     nodes: tuple[NodeSpec, ...]

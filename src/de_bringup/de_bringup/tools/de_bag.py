@@ -1,17 +1,9 @@
 """
-``de_bag``: look into a bag of this project: what it holds, CSV export, PNG plots.
+``de_bag``: a bag of this project: ``info``, ``csv``, ``plot`` (PNG, one axis per unit),
+``recover`` (a new bag of what a broken or killed one holds) and ``play``.
 
-``de_bag info BAG`` gives what ``ros2 bag info`` gives (files, size, storage, duration, start,
-end, message count) and per topic the type, the message count and the mean rate. ``de_bag
-plot BAG TOPIC:FIELD ...`` draws several series against the time since the bag's start, one
-axis per unit (the units of the ``.msg`` comments), a SampleBlock's data per sample.
-
-Reads MCAP and SQLite3 bags, segmented ones (recorder ``segment_duration``) as one bag; a
-segment left by a killed recorder is skipped with one warning line. ``de_bag recover BAG``
-writes every message it can read from one bag directory (the closed segments, what a killed
-recorder left, a torn MCAP up to the tear) into a new bag ``BAG_recovered`` beside it (or
-``-o DIR``), and never changes the original. A missing, empty or broken bag, an unknown topic
-or field, or an output that exists already gives one line on stderr and exit status 1.
+Reads MCAP and SQLite3 bags, segmented ones as one bag. A missing, empty or broken bag, an
+unknown topic or field, or an output that exists gives one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
