@@ -1,10 +1,7 @@
 """
-Message deliveries per block of a graph (publishes x subscriptions matched at each publish,
-the recorder and the runner's monitor included), the cost of one delivery measured on the smoke
-loop, and the ratio a loop would reach against its smoke loop if deliveries were its only cost.
-
-Beside them, the CPU time per block inside each node's subscription callbacks (our code, with
-the publishes it makes): what is left of a block's wall time is rclpy's and the middleware's.
+Message deliveries per block of a graph (publishes x matched subscriptions, the recorder and
+monitor included), the cost of one delivery on the smoke loop, the ratio deliveries alone
+would give, and the CPU per block inside each node's callbacks.
 """
 
 from __future__ import annotations

@@ -1,9 +1,7 @@
 """
-Real-time factors (sim s / wall s) of the closed loops as graphs in lockstep: the tube loop
-of the tube Eq. 12 scenario (recorded; one process and one process per node) and the stack loop
-(1 ms and 1-sample blocks), each beside the smoke loop at the same rate and block size, and
-each loop's message deliveries per block beside its smoke loop's (counted in a short run of
-its own, so that the counting costs the timed runs nothing).
+Real-time factors (sim s / wall s) of the closed loops in lockstep, the tube loop (one process
+and one per node) and the stack loop (1 ms and 1-sample blocks), each beside its smoke loop
+at the same rate and block size, with the deliveries per block of each.
 """
 
 from __future__ import annotations

@@ -25,14 +25,10 @@ from de_bringup.graph.spec import RunError
 def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                   settle: float = 0.5) -> dict:
     """
-    Run ``nodes`` in one process with the bench in real time; return its block timing.
-
-    :param nodes: the graph; the bench's ``lockstep``, ``duration`` and ``hold_start`` are
-        set here, and a ``setpoint_waveform`` is put on the system clock.
-    :param duration: sim (= wall) time, s.
-    :param namespace: namespace of every node.
-    :param settle: wall time for discovery before the bench is released, s.
-    :returns: ``latencies`` (s, one per answered block), ``missed``, ``blocks``.
+    Run ``nodes`` in one process with the bench in real time for ``duration`` s (its
+    ``lockstep``, ``duration``, ``hold_start`` set here; a waveform on the system clock), released
+    ``settle`` s after the start; returns ``latencies`` (s per answered block), ``missed``,
+    ``blocks``.
     """
     import rclpy
     from rclpy.context import Context

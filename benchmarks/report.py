@@ -15,17 +15,10 @@ import platform
 @dataclasses.dataclass
 class Row:
     """
-    One line of the table.
-
-    :param name: what was measured (stable, for tools).
-    :param value: the measurement.
-    :param unit: its unit.
-    :param baseline: the same-run baseline.
-    :param baseline_name: what the baseline is.
-    :param ratio: value / baseline (None where it means nothing, e.g. 0 / 0).
-    :param target: the issue's target, as text ('' for none).
-    :param ok: whether the target is met (None without a target).
-    :param note: anything the reader needs beside the numbers.
+    One line of the table: ``name`` (stable, for tools), ``value`` in ``unit``, the same-run
+    ``baseline`` (what it is: ``baseline_name``), ``ratio`` value / baseline (None where it means
+    nothing, 0 / 0), ``target`` as text ('' none), ``ok`` whether it is met (None without one),
+    and a ``note``.
     """
 
     name: str

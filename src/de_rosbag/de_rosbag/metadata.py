@@ -97,11 +97,8 @@ def write_metadata(bag: Path, info: dict) -> None:
 
 def merge_metadata(total: dict | None, segment: dict) -> dict:
     """
-    The metadata of a split bag after ``segment`` is appended to it.
-
-    :param total: ``rosbag2_bagfile_information`` of the bag so far (None: no segment yet).
-    :param segment: ``rosbag2_bagfile_information`` of the one-file bag of the new segment.
-    :returns: a new dict; files, topics and counts summed, start and duration over all files.
+    The metadata of a split bag (``total``, None: no segment yet) after ``segment``'s one-file
+    bag is appended: a new dict, files, topics and counts summed, start and duration over all.
     """
     if total is None:
         merged = copy.deepcopy(segment)

@@ -149,11 +149,8 @@ def ros1_bag_error(path: Path | str) -> BagError | None:
 
 def bag_directory(path: Path | str) -> Path:
     """
-    ``path`` as a bag directory to read; a missing path or a file is refused in one line.
-
-    A file is never taken for the directory it lies in: that directory may be another bag,
-    or none (a file path silently read as its folder's bag gave the wrong data). A ROS 1
-    bag is named as one (:func:`ros1_bag_error`).
+    ``path`` as a bag directory to read: a missing path or a file is refused in one line (a file
+    is never read as its folder's bag), a ROS 1 bag named as one (:func:`ros1_bag_error`).
     """
     path = Path(path)
     if not path.exists():

@@ -55,16 +55,10 @@ _INFINITE_NS = 2 ** 63 - 1
 @dataclasses.dataclass(frozen=True)
 class PlayOptions:
     """
-    What to replay and how.
-
-    :param bag: the bag directory.
-    :param topics: topics as recorded (``voltage`` is ``/voltage``); None: every topic.
-    :param rate: playback speed factor, > 0 (timing pacing).
-    :param clock: publish ``/clock`` with the bag time (timing pacing).
-    :param lockstep: a topic of :data:`ANSWER_TOPICS` to pace by, or None (timing).
-    :param timeout: s to wait for a lockstep answer.
-    :param namespace: prefix of every replayed topic (``''``: as recorded).
-    :param wait: s to wait for subscribers before the first message.
+    What to replay and how: ``bag``; ``topics`` as recorded (None: all); timing pacing at
+    ``rate`` (> 0) with ``/clock`` if ``clock``, or ``lockstep`` by a topic of
+    :data:`ANSWER_TOPICS` waiting ``timeout`` s per answer; ``namespace`` prefixed to every topic;
+    ``wait`` s for subscribers before the first message.
     """
 
     bag: Path

@@ -137,12 +137,8 @@ def _absolute(topic: str) -> str:
 
 def run_origin(path: Path | str) -> float:
     """
-    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block (0 for
-    a bag in sim time, an old bag, or one without ``voltage``).
-
-    For a bench the runner composed that is its sample 0; for a bench that ran before the
-    recording (an external one, a lab's) it is the first sample recorded, where the run and its
-    setpoint waveform began, not the bench's own sample 0 seconds earlier.
+    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block, the
+    first sample recorded (0 for a bag in sim time or one without ``voltage``).
     """
     if bag_custom_data(path).get('time_base') != 'system':
         return 0.0

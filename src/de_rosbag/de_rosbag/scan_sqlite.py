@@ -22,11 +22,8 @@ SQLITE_MAGIC = b'SQLite format 3\x00'
 
 def _sqlite_rows(conn: sqlite3.Connection, notes: list[str]) -> Iterator[tuple]:
     """
-    (topic id, timestamp, data) of every message that can be read, by id.
-
-    One scan of the table first; where it breaks (a page missing or damaged), the ids from
-    there on are read in blocks, and a block that fails id by id, until 64 blocks in a row
-    give no message.
+    (topic id, timestamp, data) of every readable message, by id: one scan, and where it breaks
+    the ids from there on in blocks (a failing block id by id) until 64 blocks give nothing.
     """
     last = 0
     try:

@@ -107,12 +107,7 @@ def parse_msg(text: str) -> MessageUnits:
 
 
 def load_units(msg_dir: Path | str, package: str = 'de_interfaces') -> dict[str, MessageUnits]:
-    """
-    The field units of every ``.msg`` file in ``msg_dir``, keyed by ``package/msg/Name``.
-
-    :param msg_dir: a directory of ``.msg`` files (the installed ``share/PKG/msg``).
-    :param package: the package the files belong to.
-    """
+    """The field units of every ``.msg`` file of ``package`` in ``msg_dir``, by ``package/msg/Name``."""
     return {f'{package}/msg/{path.stem}': parse_msg(path.read_text())
             for path in sorted(Path(msg_dir).glob('*.msg'))}
 

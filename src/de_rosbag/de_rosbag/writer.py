@@ -42,10 +42,8 @@ _MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
 
 class LeanMcapStorage(DurableMcapStorage):
     """
-    rosbags' MCAP storage (schemas, channels, chunks, indexes, summary: all its own) with
-    :meth:`write` packing a message record in one ``struct`` call: the same bytes in the same
-    chunk, the same message index entry and statistics as rosbags' ``McapWriter.write``; a
-    chunk is written whole or not at all (:class:`~de_rosbag.durable.DurableMcapStorage`).
+    rosbags' MCAP storage with :meth:`write` packing a message record in one ``struct`` call:
+    the same bytes, chunk, index entry and statistics as rosbags' ``McapWriter.write``.
     """
 
     def write(self, connection, timestamp: int, data: bytes) -> None:
@@ -245,10 +243,8 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
         """
-        Register ``topic`` with its type (``pkg/msg/Name``) before writing to it.
-
-        :param offered_qos_profiles: what its publishers offer (rosbags ``Qos``, see
-            :func:`offered_qos`), if known already; else :meth:`set_offered_qos` later.
+        Register ``topic`` with its type (``pkg/msg/Name``) before writing to it, with what its
+        publishers offer if known (else :meth:`set_offered_qos` later).
         """
         if topic in self._topics:
             return
@@ -264,9 +260,8 @@ class BagWriter:
 
     def set_offered_qos(self, topic: str, profiles) -> None:
         """
-        The QoS profiles the publishers of ``topic`` offer (one per publisher, rosbags ``Qos``:
-        :func:`offered_qos`), kept in the bag as rosbag2 keeps them. Give them before the
-        topic's first message: the storage file holds them from then on.
+        The QoS each publisher of ``topic`` offers (:func:`offered_qos`), kept as rosbag2 keeps it;
+        given before the topic's first message.
 
         :raises BagError: ``topic`` is not registered or has messages written already.
         """

@@ -32,11 +32,9 @@ class ExternalBenchError(Exception):
 @dataclasses.dataclass(frozen=True)
 class ExternalBench:
     """
-    The bench a run found in its namespace.
-
-    :param node: the fully qualified name of the node publishing ``voltage``.
-    :param parameters: its ``lockstep``, ``hold_start`` and ``commander`` where it declares
-        them (name -> value); empty when it does not answer parameter requests.
+    The bench a run found in its namespace: ``node``, the full name of the node publishing
+    ``voltage``; ``parameters``, its ``lockstep``, ``hold_start`` and ``commander`` where it
+    declares them (empty when it answers no parameter request).
     """
 
     node: str

@@ -46,11 +46,9 @@ def why_unpublished(spec: RunSpec, subscriber: str, topic: str) -> str:
 
 def graph_problems(spec: RunSpec, subscriptions, publishers, published_outside) -> list[str]:
     """
-    What keeps the composed graph from running, one sentence each (empty: nothing).
-
-    :param subscriptions: ``(node, topic)`` of the run's nodes, topics fully qualified.
-    :param publishers: the topics the run's nodes publish.
-    :param published_outside: ``topic -> bool``, a publisher in the ROS graph.
+    What keeps the composed graph from running, one sentence each (empty: nothing), from the
+    run's ``(node, topic)`` ``subscriptions``, its ``publishers`` and ``published_outside``
+    (``topic -> bool``).
     """
     problems = []
     for node, topic in dict.fromkeys(subscriptions):

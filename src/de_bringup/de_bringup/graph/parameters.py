@@ -46,11 +46,8 @@ def as_declared(default, value):
 
 def converting(cls: type) -> type:
     """
-    ``cls`` with :func:`as_declared` applied to each override as its parameter is declared.
-
-    Only the runner's copy of the node converts: the node itself (``ros2 run``) keeps ROS 2's
-    strict typing. (rclpy takes an override's type as given; the declared type is known only at
-    ``declare_parameters``, which every ``declare_parameter`` goes through.)
+    ``cls`` with :func:`as_declared` applied to each override as its parameter is declared (in
+    ``declare_parameters``): the runner's copy of a node converts, the node itself stays strict.
     """
     def declare_parameters(self, namespace, parameters, ignore_override=False):
         overrides = self._parameter_overrides

@@ -184,11 +184,8 @@ def cmd_csv(args: argparse.Namespace) -> int:
 
 def draw_plot(data: PlotData, title: str):
     """
-    A figure of ``data``: one axis per unit, stacked on a shared time axis.
-
-    Series of one unit share an axis; a series without a known unit gets one of its own.
-    The legend names each series ``topic:field [unit]``; a setpoint is drawn as the step it
-    is, held to the bag's end.
+    A figure of ``data``: one axis per unit (a series without a known unit gets its own), on a
+    shared time axis, legends ``topic:field [unit]``; a setpoint drawn as a step to the bag's end.
     """
     plt = pyplot()
     groups: dict[object, list] = {}
