@@ -33,10 +33,9 @@ PAIRS = 3  # smoke/loop pairs per real-time-factor row (1 with --quick)
 def median_of_pairs(session: BenchmarkSession, tag: str, smoke: Callable[[int], RunSpec],
                     loop: Callable[[int], RunSpec]) -> tuple[RunResult, RunResult, str]:
     """
-    The smoke loop and the loop run alternately, ``PAIRS`` times: the run of each with the
-    median real-time factor, and a note with the ratio of every pair. A loop of a few seconds
-    wall met a busy moment of the host in one run of two (the same row 0.33 and 0.56): one pair
-    is no measurement on a shared machine. ``smoke(k)`` and ``loop(k)`` build the k-th spec.
+    The smoke loop (``smoke(k)``) and the loop (``loop(k)``) run alternately ``PAIRS`` times:
+    the run of each with the median real-time factor, and a note with every pair's ratio (one
+    pair is no measurement on a shared machine).
     """
     pairs = 1 if session.quick else PAIRS
     smokes, loops = [], []

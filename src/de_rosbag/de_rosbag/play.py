@@ -95,10 +95,8 @@ class PlayOptions:
 
 def qos_profile(recorded) -> QoSProfile:
     """
-    The rclpy profile to offer for a replayed topic.
-
-    :param recorded: a rosbags ``Qos`` from :func:`de_rosbag.qos.replay_qos`, or None
-        (reliable, volatile, keep last :data:`PLAY_DEPTH`).
+    The rclpy profile to offer for a replayed topic from its :func:`de_rosbag.qos.replay_qos`
+    (None: reliable, volatile, keep last :data:`PLAY_DEPTH`).
     """
     if recorded is None:
         return QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)

@@ -152,10 +152,9 @@ def run_origin(path: Path | str) -> float:
 
 def run_end(path: Path | str, prefix: str = '') -> float | None:
     """
-    Where the run of a bag ends, s, as stamped: the stamp of the first command with
-    ``last_index`` :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop, stamped with
-    the last input it answered); None when the controller did not stop inside the recording.
-    The blocks a bench that runs on (an external one) publishes after it are not the run's.
+    Where the run of a bag ends, s, as stamped: the first command with ``last_index``
+    :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop); None when none stopped
+    inside the recording.
     """
     with closing_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic == prefix + '/command']

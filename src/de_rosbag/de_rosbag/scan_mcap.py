@@ -129,10 +129,8 @@ class _McapScan:
 
 def scan_mcap(path: Path, sink) -> tuple[int, int, str]:
     """
-    Every readable message of an MCAP file, in file order.
-
-    :param sink: called with (channel, log time, data) for every message (None: count only).
-    :returns: (messages, bytes unreadable, '' or why not all could be read).
+    Every readable message of an MCAP file, in file order, given to ``sink`` (channel, log time,
+    data; None: count only). Returns (messages, bytes unreadable, '' or why not all were read).
     """
     scan = _McapScan(sink)
     with open(path, 'rb') as handle:

@@ -31,10 +31,8 @@ PR_SET_PDEATHSIG = 1
 
 def parent_death_preexec() -> Callable[[], None] | None:
     """
-    A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL.
-
-    prctl is looked up here, in the parent, so the child between fork and exec only makes the
-    one call (and leaves at once if the runner died before it). None where there is no prctl.
+    A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL (the child
+    leaves at once if the runner is gone already); None where there is no prctl.
     """
     if not sys.platform.startswith('linux'):
         return None

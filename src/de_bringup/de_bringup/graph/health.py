@@ -40,10 +40,9 @@ def parse_status(text: str) -> dict[str, int] | None:
 def counts_during(before: dict[str, int] | None, after: dict[str, int] | None
                   ) -> dict[str, int] | None:
     """
-    The counters of a run: ``after`` (the last status after the end) less ``before`` (the
-    status held at the start; None: the bench had reported nothing, all zero). None when
-    nothing was reported after the start. A counter that went down (the bench restarted)
-    counts from zero.
+    The counters of a run: ``after`` (the last status after the end) less ``before`` (at the
+    start; None: all zero); None when nothing came after the start; a counter that went down
+    (a restarted bench) counts from zero.
     """
     if after is None:
         return None
@@ -100,17 +99,16 @@ class BlockGaps:
 @dataclasses.dataclass(frozen=True)
 class RealtimeHealth:
     """
-    What a real-time run's loop did. ``None``: no one reported it.
+    What a real-time run's loop did, in blocks; ``None``: no one reported it.
 
-    :param blocks: blocks of the run: the bench's count, else those the runner received
-        plus those it found lost.
-    :param late: blocks the bench published later than one block period after their due time.
-    :param watchdog_trips: times the bench's watchdog went to the safe command.
-    :param safe_blocks: blocks output at the watchdog's safe command.
-    :param lost: blocks missing from the ``voltage`` stream the runner received, or those the
-        bench says its source failed to deliver (``lost_blocks``), whichever is more.
-    :param real_time_factor: bench time over wall time of the run.
-    :param other: the bench's other counters that are not zero (commands_ignored, ...).
+    :param blocks: the bench's count, else those the runner received plus those lost.
+    :param late: blocks published more than one block period after their due time.
+    :param watchdog_trips: times the watchdog went to the safe command; ``safe_blocks``: blocks
+        output at it.
+    :param lost: blocks missing from the ``voltage`` received, or the bench's ``lost_blocks``,
+        whichever is more.
+    :param real_time_factor: bench time over wall time; ``other``: the bench's other non-zero
+        counters.
     """
 
     blocks: int | None

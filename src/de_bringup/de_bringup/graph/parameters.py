@@ -95,10 +95,9 @@ def _yaml11_float(value):
 
 def parameter_value(value):
     """
-    A parameter value read from YAML as rclpy needs it, or RunError why not.
-
-    YAML 1.1 reads ``1e7`` and ``1.0e9`` as strings: those become floats, in a list too; a list
-    of integers and floats becomes floats (``[0, 2.5]``); anything else mixed is refused.
+    A parameter value read from YAML as rclpy needs it, or RunError why not: YAML 1.1 strings
+    ``1e7`` and ``1.0e9`` become floats, a list of integers and floats becomes floats; other
+    mixtures are refused.
     """
     if isinstance(value, list):
         value = [_yaml11_float(v) for v in value]
@@ -116,8 +115,7 @@ def parameter_value(value):
 
 def parse_value(text: str):
     """
-    A parameter value from the command line, read as a YAML scalar or list
-    (:func:`parameter_value`).
+    A parameter value from the command line, read as a YAML scalar or list (:func:`parameter_value`).
 
     :raises RunError: not YAML, or not a value a ROS parameter can hold.
     """

@@ -1,5 +1,5 @@
 """
-The run loop: compose a :class:`~de_bringup.graph.spec.RunSpec`'s nodes, release the bench, run to the end, record.
+The run loop: compose a run's nodes, release the bench, run to the end, record.
 
 The nodes run in one process on one executor (``de_node_common.node_main.make_executor``) or
 one process each; the recorder and a monitor live in the runner's process. The bench is held

@@ -48,12 +48,7 @@ class RunInterrupted(Exception):
 
 @dataclasses.dataclass(frozen=True)
 class NodeSpec:
-    """
-    One node of a run.
-
-    :param executable: a key of ``NODE_REGISTRY``.
-    :param parameters: parameter overrides, name -> value.
-    """
+    """One node of a run: ``executable`` (a key of ``NODE_REGISTRY``) and its parameter overrides."""
 
     executable: str
     parameters: dict = dataclasses.field(default_factory=dict)
