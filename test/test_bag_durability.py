@@ -137,23 +137,43 @@ def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace, ros_cont
     assert_contiguous_blocks(bag, f'{namespace}/current')
 
 
-def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_context):
-    # A real-time rig (as with real hardware) in two processes, the recorder in a third.
-    bag = tmp_path / 'terminated'
+def stop(procs):
+    """SIGINT to each process still running, SIGKILL after 10 s."""
+    for proc in procs:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def realtime_rig_and_recorder(tmp_path, namespace, *recorder_params):
+    """
+    A real-time rig (as with real hardware: bench and constant_command, a process each) and a
+    recorder in a third process with ``recorder_params``; returns (recorder, rig, logs).
+    """
     env = os.environ.copy()
     ros_args = ['--ros-args', *in_namespace(namespace)]
     logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec')}
-    procs = [
+    rig = [
         subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args, '-p', 'lockstep:=false'],
                          stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
         subprocess.Popen([executable('de_controllers', 'constant_command'), *ros_args,
                           '-p', 'voltage:=10.0'],
                          stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
     ]
-    recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}',
-         '-p', 'topics:=[current, voltage, truth]', '-p', 'storage:=sqlite3'],
-        stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
+    params = [item for value in recorder_params for item in ('-p', value)]
+    recorder = subprocess.Popen([executable('de_bringup', 'recorder'), *ros_args, *params],
+                                stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
+    return recorder, rig, logs
+
+
+def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_context):
+    bag = tmp_path / 'terminated'
+    recorder, rig, logs = realtime_rig_and_recorder(
+        tmp_path, namespace, f'bag:={bag}', 'topics:=[current, voltage, truth]',
+        'storage:=sqlite3')
     try:
         # Started together, the recorder may be connected seconds after the bench starts (a
         # discovery round missed): time the run from the connection, not from the start.
@@ -164,13 +184,7 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_
         recorder.send_signal(signal.SIGTERM)
         assert recorder.wait(timeout=20) == 0
     finally:
-        for proc in (recorder, *procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop([recorder, *rig])
     assert 'closed' in Path(logs['rec'].name).read_text()
     assert_contiguous_blocks(bag, f'{namespace}/current')
 
@@ -181,37 +195,20 @@ def test_sigkill_within_clock_wait_leaves_a_bag_the_tools_name_in_one_line(
     # clock_wait (here 60 s) before it settles on system time. Killed then, no message of the
     # segmented bag reached the disk: de_bag info and recover say so in one line, exit 1.
     bag = tmp_path / 'held'
-    env = os.environ.copy()
-    ros_args = ['--ros-args', *in_namespace(namespace)]
-    logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec')}
-    procs = [
-        subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args, '-p', 'lockstep:=false'],
-                         stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
-        subprocess.Popen([executable('de_controllers', 'constant_command'), *ros_args,
-                          '-p', 'voltage:=10.0'],
-                         stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
-    ]
-    recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}',
-         '-p', 'topics:=[/clock, current, voltage, truth]', '-p', 'segment_duration:=1.0',
-         '-p', 'clock_wait:=60.0'], stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
+    recorder, rig, logs = realtime_rig_and_recorder(
+        tmp_path, namespace, f'bag:={bag}', 'topics:=[/clock, current, voltage, truth]',
+        'segment_duration:=1.0', 'clock_wait:=60.0')
     try:
         assert wait_for(lambda: connected(logs['rec'], [f'{namespace}/{t}' for t in TOPICS]))
         assert wait_for_blocks(ros_context, f'{namespace}/current', 20)  # held by the recorder
         recorder.send_signal(signal.SIGKILL)
         assert recorder.wait(timeout=10) == -signal.SIGKILL
     finally:
-        for proc in (recorder, *procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop([recorder, *rig])
     assert 'time base' not in Path(logs['rec'].name).read_text()  # still holding at the kill
     for command in ('info', 'recover'):
         out = subprocess.run([executable('de_bringup', 'de_bag'), command, str(bag)],
-                             capture_output=True, text=True, env=env, timeout=120)
+                             capture_output=True, text=True, env=os.environ.copy(), timeout=120)
         lines = out.stderr.strip().splitlines()
         assert out.returncode == 1 and len(lines) == 1, (command, out.stderr)
         assert 'killed before any message reached the disk' in lines[0], (command, lines)
@@ -278,13 +275,7 @@ def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path
     finally:
         if rig:
             rig[0].send_signal(signal.SIGCONT)
-        for proc in (recorder, reference, *rig):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+        stop([recorder, reference, *rig])
     segments = bag_segments(bag)
     closed = [s for s in segments if s.state == 'closed']
     assert len(closed) >= 3 and [s.state for s in segments[len(closed):]] in ([], ['incomplete'])
