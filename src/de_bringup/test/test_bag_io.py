@@ -213,12 +213,17 @@ def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_pat
 
 
 def test_a_kill_in_the_first_segment_or_of_a_one_file_bag_is_a_clear_error(tmp_path):
+    # 0.5 s of small blocks: all in the open MCAP chunk, no message on disk at the kill
     kill_while_writing(tmp_path / 'seg', 0.5)
     kill_while_writing(tmp_path / 'one', 0.5, segment=0.0)
     for name in ('seg', 'one'):
-        with pytest.raises(BagError, match='no closed segment to read, the recording was '
-                                           'killed: .* try de_bag recover'):
+        with pytest.raises(BagError, match='killed before any message reached the disk'):
             open_bag(tmp_path / name)
+    # 1.5 s at 2 MiB/s: chunks on disk, in the first (1.75 s) segment
+    kill_while_writing(tmp_path / 'chunks', 1.5, size=256, segment=1.75, rate=256_000)
+    with pytest.raises(BagError, match='no closed segment to read, the recording was '
+                                       'killed: .* try de_bag recover'):
+        open_bag(tmp_path / 'chunks')
 
 
 def test_recover_reads_a_killed_mcap_up_to_where_it_is_torn(tmp_path):
