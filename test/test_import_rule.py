@@ -3,10 +3,10 @@ The import rule of DESIGN.md, read from the code's own imports.
 
 bench, self-sensing, controllers -> node runtime -> interfaces; the models (the physics, ROS
 free) are a floor beside the node runtime that everyone may import and that imports nothing of
-ours but ``de_node_common.jit``; bringup on top. The bench never imports an estimator or a
-controller package (they must run against real hardware), the controllers no estimator, and
-algorithm modules (every module of a node package that is not a ``*_node.py``) stay free of
-rclpy.
+ours but ``de_node_common.jit``; the bag library (de_rosbag) -> node runtime -> interfaces;
+bringup on top. The bench never imports an estimator or a controller package (they must run
+against real hardware), the controllers no estimator, and algorithm modules (every module of a
+node package that is not a ``*_node.py``) stay free of rclpy.
 """
 
 import ast
@@ -16,13 +16,14 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / 'src'
 PROJECT = ('de_interfaces', 'de_node_common', 'de_models', 'de_hw_sim', 'de_self_sensing',
-           'de_controllers', 'de_bringup')
+           'de_controllers', 'de_rosbag', 'de_bringup')
 ALLOWED = {
     'de_node_common': {'de_interfaces'},
     'de_models': {'de_node_common.jit'},
     'de_hw_sim': {'de_models', 'de_node_common', 'de_interfaces'},
     'de_self_sensing': {'de_models', 'de_node_common', 'de_interfaces'},
     'de_controllers': {'de_models', 'de_node_common', 'de_interfaces'},
+    'de_rosbag': {'de_node_common', 'de_interfaces'},
     'de_bringup': set(PROJECT),
 }
 # Node-side modules that are not node executables but talk to rcl/rclpy by design.

@@ -69,5 +69,5 @@ def test_the_module_list_of_the_layout_page_is_the_code_s():
     page = (ROOT / LAYOUT).read_text()
     stale = 'docs/LAYOUT.md module list is stale: ./de docs'
     assert page == layout_page(page, ROOT / 'src'), stale
-    for module in ('de_node_common/', 'block_pairing.py', 'graph/runner.py', 'bag/reader.py'):
+    for module in ('de_node_common/', 'block_pairing.py', 'graph/runner.py', 'de_rosbag/'):
         assert module in page.split('## Every module', 1)[1]

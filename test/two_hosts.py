@@ -5,7 +5,7 @@ One side of a rig split over two hosts, all its nodes in one process: run inside
 ``ip netns exec NS python two_hosts.py SPEC.json``. SPEC is a JSON object:
 
 - ``nodes``: ``[[executable, {name: value, ...}], ...]``, executables of ``de_run``
-  (``de_bringup.graph.runner.NODE_REGISTRY``), built in this process with those parameters;
+  (``de_bringup.graph.spec.NODE_REGISTRY``), built in this process with those parameters;
 - ``recorder``: the recorder's parameters (``bag``, ``stamps``), or null for none;
 - ``release``: release the bench (``hold_start: false``, a parameter call over the link) once
   this side's recorder is connected to every publisher, the start gate of ``de_run``;
@@ -28,11 +28,11 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from de_bringup.graph.runner import drain_recorder
-from de_bringup.graph.runner import Monitor
-from de_bringup.graph.runner import node_class
+from de_bringup.graph.progress import Monitor
+from de_bringup.graph.spec import node_class
 from de_bringup.graph.runner import release_benches
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunInterrupted
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunInterrupted
 from de_bringup.nodes.recorder_node import RecorderNode
 from de_node_common.node_main import make_executor
 from de_node_common.node_main import StopSignals

@@ -1,7 +1,7 @@
 """
 limits_check: hardware limits and non-finite values, judged from a bag alone.
 
-Small bags written with rosbags (``de_bringup.bag.storage.BagWriter``) hold one bench run each;
+Small bags written with rosbags (``de_rosbag.writer.BagWriter``) hold one bench run each;
 every case changes one thing in a clean run and expects exactly the violation it names (or
 none). Three graph runs (bench + constant_command + load_profile) judge the flyback's rated
 envelope on a load release and its over-voltage protection on a rising tensile load
@@ -22,8 +22,8 @@ import pytest
 
 from de_bringup.analysis import limits as lc
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.typestore import make_typestore
 
 NAN, INF = math.nan, math.inf
 TYPES = {'/voltage': 'SampleBlock', '/current': 'SampleBlock', '/truth': 'BenchTruth',
@@ -249,9 +249,9 @@ RELEASE = 0.03  # s: the load goes from -50 N to 0 from here on
 
 def _release_run(bag: Path, step_times: list[float], step_values: list[float],
                  initial: float = -50.0) -> None:
-    from de_bringup.graph.runner import NodeSpec
+    from de_bringup.graph.spec import NodeSpec
     from de_bringup.graph.runner import run
-    from de_bringup.graph.runner import RunSpec
+    from de_bringup.graph.spec import RunSpec
 
     nodes = (
         NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',
@@ -338,10 +338,10 @@ def test_a_lowered_rating_is_the_limit(scratch):
 
 
 def test_the_recorder_keeps_the_benchs_identity_and_ratings(tmp_path):
-    from de_bringup.bag.storage import bag_custom_data
-    from de_bringup.graph.runner import NodeSpec
+    from de_rosbag.opening import bag_custom_data
+    from de_bringup.graph.spec import NodeSpec
     from de_bringup.graph.runner import run
-    from de_bringup.graph.runner import RunSpec
+    from de_bringup.graph.spec import RunSpec
 
     bag = tmp_path / 'stack'
     nodes = (NodeSpec('bench', {'transducer': 'stack', 'power_stage': 'flyback',

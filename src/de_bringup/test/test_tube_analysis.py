@@ -10,7 +10,7 @@ from de_bringup.analysis.calibration import write_parameter_file
 from de_bringup.analysis.tube import error_percent
 from de_bringup.analysis.tube import fit_calibration
 from de_bringup.analysis.tube import TubeRun
-from de_bringup.graph.runner import load_params_file
+from de_bringup.graph.parameters import load_params_file
 from de_bringup.tools.de_calibrate import main as calibrate_main
 
 
@@ -76,8 +76,8 @@ def _write_calibration_bag(path, t, c, z, volts):
     """A bag as a calibration run writes it: truth, capacitance and command per block."""
     from rclpy.serialization import serialize_message
 
-    from de_bringup.bag.storage import BagWriter
-    from de_bringup.bag.storage import make_typestore
+    from de_rosbag.writer import BagWriter
+    from de_rosbag.typestore import make_typestore
     from de_interfaces.msg import ActuatorCommand
     from de_interfaces.msg import BenchTruth
     from de_interfaces.msg import CapacitanceEstimate

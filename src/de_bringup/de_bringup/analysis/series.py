@@ -2,14 +2,14 @@
 A bag as tables and plots (no rclpy here): topic counts and rates, series, plot data.
 
 The series (``t`` in s and one array per field, a SampleBlock's ``data`` per sample) are
-read by :mod:`de_bringup.bag.reader`, every topic asked for in one pass over the bag;
+read by :mod:`de_rosbag.reader`, every topic asked for in one pass over the bag;
 :func:`read_series` is that for one topic.
 
 :func:`bag_info` is what ``de_bag info`` prints (``ros2 bag info`` and the rate of every
 topic); :func:`plot_data` reads ``topic:field`` series for ``de_bag plot``, with the units of
-the ``.msg`` comments (:mod:`de_bringup.bag.units`) and the time since the bag's start.
+the ``.msg`` comments (:mod:`de_rosbag.units`) and the time since the bag's start.
 
-A segmented bag (``segment_duration`` of the recorder, see :mod:`de_bringup.bag.storage`) reads
+A segmented bag (``segment_duration`` of the recorder, see :mod:`de_rosbag.writer`) reads
 as one bag, its closed segments in order; a segment a killed recorder left is skipped with
 one warning line.
 """
@@ -22,14 +22,14 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from de_bringup.bag.reader import read_topics
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import closing_bag
-from de_bringup.bag.storage import interface_msg_dir
-from de_bringup.bag.units import enum_field
-from de_bringup.bag.units import field_unit
-from de_bringup.bag.units import load_units
-from de_bringup.bag.units import resolve_unit
+from de_rosbag.reader import read_topics
+from de_rosbag.typestore import BagError
+from de_rosbag.opening import closing_bag
+from de_rosbag.typestore import interface_msg_dir
+from de_rosbag.units import enum_field
+from de_rosbag.units import field_unit
+from de_rosbag.units import load_units
+from de_rosbag.units import resolve_unit
 
 
 def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
@@ -42,7 +42,7 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
 def read_series(path: Path | str, topic: str, fields: list[str], *,
                 setpoints_in_force: bool = False) -> dict[str, np.ndarray]:
     """
-    Read ``fields`` of every message on ``topic`` (:func:`~de_bringup.bag.reader.read_topics`
+    Read ``fields`` of every message on ``topic`` (:func:`~de_rosbag.reader.read_topics`
     for one topic).
 
     :param topic: the topic as recorded (``/voltage``; a name without ``/`` is made absolute).
@@ -212,7 +212,7 @@ def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
 
     A SampleBlock's ``data`` gives one point per sample; a setpoint is at the time it came
     into force, its stamp or, when stamped earlier, its arrival. Units come from the ``.msg``
-    comments of ``de_interfaces`` (:mod:`de_bringup.bag.units`); a ``Setpoint.value``
+    comments of ``de_interfaces`` (:mod:`de_rosbag.units`); a ``Setpoint.value``
     takes the unit of the quantities it holds.
 
     :raises BagError: missing bag, unknown topic or field.

@@ -1,7 +1,7 @@
 """
 Metrics and figures of the stack-transducer runs (001_ecc4d4a109eb0710.txt), from a bag.
 
-No rclpy here: a bag is read in one pass with :mod:`de_bringup.bag.reader` into time series, the
+No rclpy here: a bag is read in one pass with :mod:`de_rosbag.reader` into time series, the
 metrics are plain numpy, and the figures are drawn with matplotlib's Agg backend into PNG
 files beside the bag, in the layout of the paper's figures (energy / power / strain panels for
 the control runs of Fig. 8-14, strain / load / charge panels for the estimator runs of
@@ -46,7 +46,7 @@ import numpy as np
 
 from de_bringup.analysis.plotting import pyplot
 from de_bringup.analysis.plotting import save
-from de_bringup.bag.reader import read_topics
+from de_rosbag.reader import read_topics
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,24 +1,11 @@
 """
-Rigs in processes of their own (``de_run --rigs N --rig-processes``): each rig is a ``de_run``
-child in a DDS domain of its own, and the parent shows one combined progress line, keeps one
-bag per rig and says which rigs failed.
+Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run``
+child in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
 
-Rig ``k`` (1 .. N) runs in ``<namespace>/rig<k>`` on ``ROS_DOMAIN_ID`` base + k - 1 (the base
-from the environment, 0 when unset) and records ``<bag>/rig<k>``. Each domain must be valid
-(0 .. 232, the largest id rmw maps to DDS ports on Linux) and free: before any child starts,
-the parent listens on each for ``--domain-check`` s (default ``runner.DOMAIN_CHECK``) and
-refuses the run if a node is there (a foreign ``/clock`` or ``command`` would enter a lockstep
-rig). A rig that fails (a parameter its node refuses, a stall) is named with its one-line
-error; the others run to their end and their bags are complete; the exit status is 1 then,
-130 after SIGINT or SIGTERM (sent on to every child, which closes its bag), 0 when every rig
-completed, 3 when they did but a real-time rig's loop fell back to the safe command or lost
-blocks (its health line says so; ``--tolerate-fallbacks`` goes to every child). Children die
-with the parent
-(the Linux parent-death signal, as ``--separate-processes`` does).
-
-The run's wall time is the span from the first bench release to the last rig's end, as each
-child reports them (its end, and its wall time since its release): N x the sim time over that
-span is the aggregate the benchmark's ``rig_processes`` row measures.
+Each domain must be valid (0 .. 232) and free (listened on for ``--domain-check`` s before
+any child starts). One combined progress line; a failed rig is named, the others run to their
+end; exit 1 then, 130 after SIGINT/SIGTERM, 3 when a real-time rig fell back, else 0
+(docs/RUNNING.md, "Rigs in processes").
 """
 
 from __future__ import annotations
@@ -42,16 +29,22 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 import yaml
 
+from de_bringup.graph.children import parent_death_preexec
 from de_bringup.graph.health import EXIT_FALLBACK
-from de_bringup.graph.runner import check_bag_path
-from de_bringup.graph.runner import factor_text
-from de_bringup.graph.runner import parent_death_preexec
-from de_bringup.graph.runner import DOMAIN_CHECK
-from de_bringup.graph.runner import progress_line
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.progress import factor_text
+from de_bringup.graph.progress import progress_line
+from de_bringup.graph.spec import check_bag_path
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunSpec
 from de_node_common.node_main import default_discovery
 from de_node_common.node_main import StopSignals
+
+
+# Wall s that ``--rig-processes`` listens for nodes on each rig's domain before any rig starts
+# (``--domain-check``): a node already there is usually heard within 0.2 s; with both cores of
+# a 2-core host busy, 12 probes of a bench on the domain heard it after 0.14-2.99 s (the rest of
+# a DDS announcement or heartbeat period of 3 s), so the default leaves a margin past one.
+DOMAIN_CHECK = 5.0
 
 MAX_DOMAIN_ID = 232  # the largest ROS_DOMAIN_ID (ROS 2 docs, "The ROS_DOMAIN_ID", Linux)
 STOP_WAIT = 10.0  # wall s a child gets to close its bag after SIGINT before SIGKILL
@@ -180,17 +173,13 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK,
                       tolerate_fallbacks: bool = False) -> int:
     """
-    Run each of ``specs`` (one rig each) as a ``de_run`` child on its domain; return the exit
-    status (module docstring). ``specs[k].bag`` is rig k's bag, under the run's bag directory.
+    Run each of ``specs`` (one rig each, its bag under the run's) as a ``de_run`` child on its
+    domain; return the exit status (module docstring).
 
-    :param log: the combined output (progress, each child's lines as ``rigK: line``).
-    :param err: error output (the children's stderr as ``rigK: line``, the failures).
-    :param progress_every: wall seconds between combined progress lines (0: none).
-    :param domain_check: wall s to listen for nodes on each domain before any child starts.
-    :param tolerate_fallbacks: passed to each child: a real-time rig whose loop fell back
-        exits 0 (else 3, and so does the parent when no rig failed otherwise).
-    :raises RunError: a domain is taken, or the bag directory cannot be made; no child has
-        started then.
+    :param log: the combined output (progress, ``rigK: line``); ``err``: the children's stderr.
+    :param domain_check: wall s to listen on each domain before any child starts.
+    :param tolerate_fallbacks: passed to each child.
+    :raises RunError: a domain is taken or the bag directory cannot be made (no child started).
     """
     discovery = default_discovery()  # before the probes, and before the children inherit it
     log(discovery)

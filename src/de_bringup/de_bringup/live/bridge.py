@@ -22,8 +22,8 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import message_definition
+from de_rosbag.typestore import make_typestore
+from de_rosbag.typestore import message_definition
 from de_bringup.live.channels import PublisherQos
 from de_bringup.live.channels import SAMPLE_SCHEMA
 from de_bringup.live.channels import SAMPLE_SUFFIX

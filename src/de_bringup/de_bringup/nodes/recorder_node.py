@@ -1,32 +1,13 @@
 """
-The ``recorder`` node: writes the topics of a rig into a rosbag2 bag with ``rosbags``.
+The ``recorder`` node: writes the topics of a rig into a rosbag2 bag, raw CDR as received.
 
-Subscriptions are raw: the CDR bytes that arrive are written as they are (rclpy's
-serialization equals rosbags' CDR, and the type hashes match). Each message is stamped with
-the latest ``/clock`` time (``stamps: sim``; 0 before the first) or the node's system clock
-(``stamps: system``). A bag has one time base, named in its ``metadata.yaml``
-(``custom_data: time_base: sim`` or ``system``): with ``stamps: auto`` (the default) what
-arrives before the first ``/clock`` is held, and written with that clock's time when it comes;
-when none has come ``clock_wait`` s (wall) after the first message of the rig's outputs (any
-topic but ``setpoint`` and ``load``, which are sent by hand before a rig starts) the bag is in
-system time, what was held is written with its arrival times, and a ``/clock`` that starts
-later is recorded but does not stamp (issue 12: a setpoint received before the first
-``/clock`` was stamped in wall time, the rest in sim time, and the bag spanned 57 years). Topics
-of the contract get their types from the table below; any other topic is typed from the
-graph as soon as a publisher shows up. The bag is closed on SIGINT, SIGTERM, node
-destruction and normal end; a failed write is counted and logged, never fatal, unless the
-storage failed (a full disk, any ``OSError``): then the recording stops, the bag closed at
-its last commit (``de_bringup.bag.durable``: at most 256 KiB or 1 s of SQLite3, one MCAP chunk
-lost), said in one ERROR line and on ``~/status`` (``write_stopped``), and :attr:`stopped`
-holds why for ``de_run``, which exits 1. Whenever the
-publishers it is connected to change, the recorder logs them (``connected publishers: /current
-1, ...``): a rig started in another process after that line is recorded from its first message.
-
-SIGKILL cannot be caught: with ``segment_duration`` > 0 (s of receive-stamp time, i.e. sim
-time in lockstep runs) the bag is written in segments, each closed and indexed in the bag's
-``metadata.yaml`` when the next begins, so a SIGKILL loses at most the last
-``segment_duration`` of the recording (layout: :mod:`de_bringup.bag.storage`). The default 0
-writes one storage file, which a SIGKILL loses whole.
+Stamps: the latest ``/clock`` (``stamps: sim``), the system clock (``system``), or ``auto``:
+what arrives before the first ``/clock`` is held and stamped with it, or with its arrival time
+when none came within ``clock_wait`` s; one time base per bag (``custom_data: time_base``).
+The bench's identity and ratings (``custom_data: bench``) are asked of the node publishing
+``voltage``. A failed write is counted, never fatal, unless the storage failed (a full disk):
+then the recording stops at its last commit (:attr:`stopped`). ``segment_duration`` > 0
+bounds what a SIGKILL loses to one segment (docs/BAGS.md, "The recorder").
 """
 
 from __future__ import annotations
@@ -48,11 +29,6 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import BagWriter
-from de_bringup.bag.storage import make_typestore
-from de_bringup.bag.storage import offered_qos
-from de_bringup.bag.storage import STORAGES
 from de_node_common import topics
 from de_node_common.contract import TOPIC_TYPES
 from de_node_common.node_main import one_line_error
@@ -61,10 +37,17 @@ from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
 from de_node_common.stamps import clock_ns
 from de_node_common.status import NodeStatus
+from de_rosbag.qos import offered_qos
+from de_rosbag.typestore import BagError
+from de_rosbag.typestore import make_typestore
+from de_rosbag.writer import BagWriter
+from de_rosbag.writer import STORAGES
 
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
+
+
 def type_name(msg_class) -> str:
     """``pkg/msg/Name`` of a message class."""
     module = msg_class.__module__.split('.')[0]
@@ -157,11 +140,13 @@ class RecorderNode(Node):
             else:
                 self._subscribe(name, msg_class, type_name(msg_class))
         self._reported_failures = 0
-        # The bench's identity and ratings, asked once it answers, kept in the bag
+        # The bench's identity and ratings, asked of the node that publishes ``voltage``
+        # (whatever its name: a lab's driver node too) once it answers, kept in the bag
         # (custom_data ``bench``) for de_bringup.analysis.limits, which otherwise guesses the
         # bench from the sample rate and holds it to the default ratings.
-        self._bench_client = AsyncParameterClient(self, 'bench')
-        self._bench_answer = None
+        self._voltage_topic = self._resolve(topics.VOLTAGE)
+        self._bench_client: AsyncParameterClient | None = None
+        self._bench_answers = None
         self.bench_info: dict | None = None
         self._status = NodeStatus(self)
         self.stopped = ''  # one line: why a failed write stopped the recording, and what is kept
@@ -175,24 +160,46 @@ class RecorderNode(Node):
 
     def ask_the_bench(self) -> bool:
         """
-        Once: the rig's bench's identity and ratings into the bag (``BENCH_INFO``); True when
-        they are in it. Called by the timer, and by de_run before it releases the bench.
+        Once: the identity and ratings (``BENCH_INFO``) of the node publishing ``voltage`` into
+        the bag, those it declares; True when they are in it. Called by the timer, and by
+        de_run before it releases the bench.
         """
         if self.bench_info is not None:
             return True
-        if self._bench_answer is None:
+        if self._bench_client is None:
+            name = self.bench_node()
+            if name is None:
+                return False
+            self._bench_client = AsyncParameterClient(self, name)
+        if self._bench_answers is None:
             if self._bench_client.services_are_ready():
-                self._bench_answer = self._bench_client.get_parameters(list(BENCH_INFO))
+                # One name per request: a node answers a request naming a parameter it does
+                # not declare (rated_energy of a tube bench) with no value at all.
+                self._bench_answers = [self._bench_client.get_parameters([name])
+                                       for name in BENCH_INFO]
             return False
-        if not self._bench_answer.done():
+        if not all(answer.done() for answer in self._bench_answers):
             return False
-        result = self._bench_answer.result()
-        values = [] if result is None else result.values
-        self.bench_info = {name: parameter_value_to_python(value)
-                           for name, value in zip(BENCH_INFO, values)
-                           if parameter_value_to_python(value) is not None}
+        self.bench_info = {}
+        for name, answer in zip(BENCH_INFO, self._bench_answers):
+            result = answer.result()
+            values = [] if result is None else [parameter_value_to_python(v)
+                                                for v in result.values]
+            if values and values[0] is not None:
+                self.bench_info[name] = values[0]
         self._writer.set_custom_data('bench', json.dumps(self.bench_info, sort_keys=True))
         return True
+
+    def bench_node(self) -> str | None:
+        """
+        The full name of the node that publishes the rig's ``voltage`` (the bench, or a driver
+        node of any name); of several, one named ``bench``, else the first by name. None
+        while there is none in the graph.
+        """
+        names = sorted({(info.node_name != 'bench',
+                         info.node_namespace.rstrip('/') + '/' + info.node_name)
+                        for info in self.get_publishers_info_by_topic(self._voltage_topic)})
+        return names[0][1] if names else None
 
     def _resolve(self, topic: str) -> str:
         """The fully qualified name of ``topic``; a name rcl refuses is a ValueError."""

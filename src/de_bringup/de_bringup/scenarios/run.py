@@ -14,7 +14,7 @@ lab can set its bench alike). A scenario runs in real time only where its bench'
 least :data:`REALTIME_MIN_BLOCK` long (the host's real-time envelope, docs/RUNNING.md): the
 tube's 31.25 ms blocks do, the stack's 50 us blocks do not (refused with that reason). The bag
 is in system time; the analyses read it from the bench's sample 0 on
-(:func:`de_bringup.bag.reader.read_topics`, ``as_run``), so the same evaluation gives the same
+(:func:`de_rosbag.reader.read_topics`, ``as_run``), so the same evaluation gives the same
 table. A real-time run whose loop fell back to the safe command exits 3 (as ``de_run``)
 unless ``--tolerate-fallbacks``.
 """
@@ -30,14 +30,14 @@ from pathlib import Path
 import sys
 from typing import Callable
 
-from de_bringup.bag.storage import BagError
+from de_rosbag.typestore import BagError
 from de_bringup.graph.health import EXIT_FALLBACK
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 from de_bringup.scenarios import cross as scenarios_cross
 from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack

@@ -49,7 +49,7 @@ def run_task(spec: dict) -> dict:
     :param spec: ``key``, ``scenario``, ``overrides`` (node -> parameters), ``seed``,
         ``directory`` (the sweep's), ``calibration`` (a path or None), ``keep_bag``.
     """
-    from de_bringup.graph.runner import parent_death_preexec
+    from de_bringup.graph.children import parent_death_preexec
 
     task_dir = Path(spec['directory']) / 'tasks' / spec['key']
     task_dir.mkdir(parents=True, exist_ok=True)
@@ -93,8 +93,8 @@ def run_task(spec: dict) -> dict:
 
 def _with_overrides(scenario, overrides: dict):
     """The scenario with each named node's parameters updated; a node it lacks is an error."""
-    from de_bringup.graph.runner import NodeSpec
-    from de_bringup.graph.runner import RunError
+    from de_bringup.graph.spec import NodeSpec
+    from de_bringup.graph.spec import RunError
 
     names = [n.executable for n in scenario.nodes]
     unknown = sorted(set(overrides) - set(names))
@@ -108,7 +108,7 @@ def _with_overrides(scenario, overrides: dict):
 
 def main(argv: list[str] | None = None) -> int:
     """The task's child process: one scenario run with overrides (module docstring)."""
-    from de_bringup.graph.runner import RunError
+    from de_bringup.graph.spec import RunError
     from de_bringup.scenarios.run import get_scenario
     from de_bringup.scenarios.run import run_scenario
     from de_bringup.scenarios.run import with_seed

@@ -1,17 +1,9 @@
 """
-``de_bag``: look into a bag of this project: what it holds, CSV export, PNG plots.
+``de_bag``: a bag of this project: ``info``, ``csv``, ``plot`` (PNG, one axis per unit),
+``recover`` (a new bag of what a broken or killed one holds) and ``play``.
 
-``de_bag info BAG`` gives what ``ros2 bag info`` gives (files, size, storage, duration, start,
-end, message count) and per topic the type, the message count and the mean rate. ``de_bag
-plot BAG TOPIC:FIELD ...`` draws several series against the time since the bag's start, one
-axis per unit (the units of the ``.msg`` comments), a SampleBlock's data per sample.
-
-Reads MCAP and SQLite3 bags, segmented ones (recorder ``segment_duration``) as one bag; a
-segment left by a killed recorder is skipped with one warning line. ``de_bag recover BAG``
-writes every message it can read from one bag directory (the closed segments, what a killed
-recorder left, a torn MCAP up to the tear) into a new bag ``BAG_recovered`` beside it (or
-``-o DIR``), and never changes the original. A missing, empty or broken bag, an unknown topic
-or field, or an output that exists already gives one line on stderr and exit status 1.
+Reads MCAP and SQLite3 bags, segmented ones as one bag. A missing, empty or broken bag, an
+unknown topic or field, or an output that exists gives one line on stderr and exit status 1.
 """
 
 from __future__ import annotations
@@ -33,9 +25,9 @@ from de_bringup.analysis.series import parse_series_specs
 from de_bringup.analysis.series import plot_data
 from de_bringup.analysis.series import PlotData
 from de_bringup.analysis.series import read_series
-from de_bringup.bag.storage import bag_segments
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import recover_bag
+from de_rosbag.opening import bag_segments
+from de_rosbag.typestore import BagError
+from de_rosbag.recover import recover_bag
 from de_bringup.tools.cli import fail
 
 
@@ -192,11 +184,8 @@ def cmd_csv(args: argparse.Namespace) -> int:
 
 def draw_plot(data: PlotData, title: str):
     """
-    A figure of ``data``: one axis per unit, stacked on a shared time axis.
-
-    Series of one unit share an axis; a series without a known unit gets one of its own.
-    The legend names each series ``topic:field [unit]``; a setpoint is drawn as the step it
-    is, held to the bag's end.
+    A figure of ``data``: one axis per unit (a series without a known unit gets its own), on a
+    shared time axis, legends ``topic:field [unit]``; a setpoint drawn as a step to the bag's end.
     """
     plt = pyplot()
     groups: dict[object, list] = {}
@@ -262,8 +251,8 @@ came into force: its stamp, or its arrival (receive time) when it was stamped ea
 
 
 def cmd_play(args: argparse.Namespace) -> int:
-    from de_bringup.bag.play import play
-    from de_bringup.bag.play import PlayOptions
+    from de_rosbag.play import play
+    from de_rosbag.play import PlayOptions
 
     return play(PlayOptions(
         bag=args.bag, topics=tuple(args.topics) if args.topics else None, rate=args.rate,

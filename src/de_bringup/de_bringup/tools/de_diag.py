@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy
 from rclpy.node import Node
 
-from de_bringup.graph.runner import namespace_problem
+from de_bringup.graph.spec import namespace_problem
 from de_node_common.node_main import init_quietly
 from de_node_common.qos import DIAGNOSTICS_QOS
 from de_node_common.status import DIAGNOSTICS_TOPIC

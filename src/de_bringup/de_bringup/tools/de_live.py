@@ -17,7 +17,7 @@ import sys
 
 import rclpy
 
-from de_bringup.graph.runner import namespace_problem
+from de_bringup.graph.spec import namespace_problem
 from de_bringup.live.bridge import LiveViewNode
 from de_node_common.node_main import init_quietly
 from de_node_common.node_main import make_executor

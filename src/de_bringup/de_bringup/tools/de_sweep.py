@@ -64,7 +64,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_arg_parser()
     args = parser.parse_args(argv)
-    from de_bringup.graph.runner import RunError
+    from de_bringup.graph.spec import RunError
     from de_bringup.scenarios.run import get_scenario
     try:
         scenario = get_scenario(args.scenario)

@@ -11,28 +11,24 @@ import time
 
 import numpy as np
 
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import TUBE_BLOCK
-from de_bringup.benchmark.session import TUBE_FS
-from de_bringup.graph.runner import node_class
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import smoke_nodes
+from benchmarks.session import TUBE_BLOCK
+from benchmarks.session import TUBE_FS
+from de_bringup.graph.spec import node_class
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
 
 
 def realtime_loop(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                   settle: float = 0.5) -> dict:
     """
-    Run ``nodes`` in one process with the bench in real time; return its block timing.
-
-    :param nodes: the graph; the bench's ``lockstep``, ``duration`` and ``hold_start`` are
-        set here, and a ``setpoint_waveform`` is put on the system clock.
-    :param duration: sim (= wall) time, s.
-    :param namespace: namespace of every node.
-    :param settle: wall time for discovery before the bench is released, s.
-    :returns: ``latencies`` (s, one per answered block), ``missed``, ``blocks``.
+    Run ``nodes`` in one process with the bench in real time for ``duration`` s (its
+    ``lockstep``, ``duration``, ``hold_start`` set here; a waveform on the system clock), released
+    ``settle`` s after the start; returns ``latencies`` (s per answered block), ``missed``,
+    ``blocks``.
     """
     import rclpy
     from rclpy.context import Context

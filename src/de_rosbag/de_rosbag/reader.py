@@ -1,22 +1,10 @@
 """
-A bag's messages as time series, every topic an analysis asks for in one pass (no rclpy here).
+A bag's messages as time series (no rclpy here): ``t`` (s) and one numpy array per field.
 
-A series is a dict of equal-length numpy arrays: ``t`` (s) and one array per field. The time
-of a message is its ``header.stamp`` when it has one (the sample time the bench or estimator
-gave it), else the bag's receive timestamp. A ``SampleBlock`` is expanded sample by sample:
-field ``data`` gives one row per sample at ``stamp + k / sample_rate``, with its stream
-``index``. A time field (``header.stamp``) reads as seconds.
-
-A setpoint applies from its stamp but cannot apply before it arrived: asked for
-(``setpoints_in_force``, as ``de_bag plot`` and ``csv`` do), a ``Setpoint``'s time is the later
-of its stamp and its receive time. That places a setpoint stamped 0 ("from the next estimate
-on", as ``de_setpoint`` stamped them before it stamped the time of the send) at its arrival
-instead of at 0, 1.8e9 s before the data of a real-time bag; a stamp ahead of the arrival (a
-waveform published ahead, ``--at``) is kept. The analyses read the stamps as they are (a real-time bag from its first recorded block on, ``as_run``).
-
-:func:`read_topics` opens the bag once and reads the messages of all the topics asked for in
-one scan (a storage file is decompressed once, not once per topic); each topic's series holds
-its messages in the bag's order, as a scan of that topic alone gives them.
+A message's time is its ``header.stamp`` when it has one, else its receive stamp; a
+``SampleBlock`` is expanded per sample at ``stamp + k / sample_rate`` with its stream
+``index``. :func:`read_topics` reads every topic asked for in one pass over the bag, each
+topic's messages in the bag's order (docs/BAGS.md, "Time series").
 """
 
 from __future__ import annotations
@@ -29,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from de_bringup.bag.storage import BagError
-from de_bringup.bag.storage import bag_custom_data
+from de_rosbag.typestore import BagError
+from de_rosbag.opening import bag_custom_data
 from de_node_common.codes import SAFE_LAST_INDEX
-from de_bringup.bag.storage import closing_bag
+from de_rosbag.opening import closing_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 SETPOINT = 'de_interfaces/msg/Setpoint'
@@ -149,12 +137,8 @@ def _absolute(topic: str) -> str:
 
 def run_origin(path: Path | str) -> float:
     """
-    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block (0 for
-    a bag in sim time, an old bag, or one without ``voltage``).
-
-    For a bench the runner composed that is its sample 0; for a bench that ran before the
-    recording (an external one, a lab's) it is the first sample recorded, where the run and its
-    setpoint waveform began, not the bench's own sample 0 seconds earlier.
+    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block, the
+    first sample recorded (0 for a bag in sim time or one without ``voltage``).
     """
     if bag_custom_data(path).get('time_base') != 'system':
         return 0.0
@@ -168,10 +152,9 @@ def run_origin(path: Path | str) -> float:
 
 def run_end(path: Path | str, prefix: str = '') -> float | None:
     """
-    Where the run of a bag ends, s, as stamped: the stamp of the first command with
-    ``last_index`` :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop, stamped with
-    the last input it answered); None when the controller did not stop inside the recording.
-    The blocks a bench that runs on (an external one) publishes after it are not the run's.
+    Where the run of a bag ends, s, as stamped: the first command with ``last_index``
+    :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop); None when none stopped
+    inside the recording.
     """
     with closing_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic == prefix + '/command']
@@ -200,19 +183,14 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
-    :param wanted: topic (as recorded, ``/voltage``; a name without ``/`` is made absolute)
-        -> message fields (dotted for nested ones); ``data`` of a SampleBlock is expanded per
-        sample, and ``index`` then gives each sample's stream index.
-    :param optional: topics (of ``wanted``) the bag may lack: their series are empty.
-    :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its
-        receive time (module docstring).
-    :param as_run: the analyses' reading: times from the first recorded sample
-        (:func:`run_origin`; a real-time bag, stamped in system time, then reads as a lockstep
-        one does, a bag in sim time as it is), and a bag of one rig recorded in a namespace
-        (``/act1/voltage``, ...) read under the root names asked for (:func:`rig_namespace`).
-    :returns: absolute topic -> its series, for every topic of ``wanted``.
-    :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown
-        field.
+    :param wanted: topic (a name without ``/`` is made absolute) -> fields (dotted for nested);
+        ``data`` of a SampleBlock is expanded per sample, ``index`` is each sample's stream index.
+    :param optional: topics the bag may lack: their series are empty.
+    :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its arrival.
+    :param as_run: times from the first recorded sample (:func:`run_origin`) and a one-rig
+        namespaced bag read under the root names (:func:`rig_namespace`).
+    :returns: absolute topic -> its series.
+    :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown field.
     """
     wanted = {_absolute(t): list(f) for t, f in wanted.items()}
     optional = {_absolute(t) for t in optional}

@@ -16,12 +16,12 @@ import time
 from typing import Callable
 
 from de_bringup.graph.rig_processes import child_command
-from de_bringup.graph.runner import load_params_file
-from de_bringup.graph.runner import NodeSpec
+from de_bringup.graph.parameters import load_params_file
+from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.runner import run
-from de_bringup.graph.runner import RunError
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from de_bringup.graph.spec import RunError
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 
 TUBE_FS, TUBE_BLOCK = 1024.0, 32  # Hz, samples: the tube loop
 STACK_FS = 20000.0  # Hz: the stack loop
@@ -29,13 +29,9 @@ STACK_FS = 20000.0  # Hz: the stack loop
 
 class BenchmarkSession:
     """
-    One benchmark run as its measurements share it: options, progress lines, the calibration
-    (fitted once), graph runs (profiled with ``--profile``) and their temporary bags.
-
-    :param quick: short runs (for a test).
-    :param calibration: a sensing-model parameter file, or None to fit one when first needed.
-    :param profile_dir: where cProfile files go, or None.
-    :param log: progress output.
+    What the measurements of one benchmark run share: options, progress lines, the calibration
+    (fitted once unless ``calibration`` gives one), graph runs (cProfile into ``profile_dir``)
+    and their temporary bags; ``quick``: short runs.
     """
 
     def __init__(self, quick: bool, calibration: Path | None, profile_dir: Path | None,

@@ -1,9 +1,7 @@
 """
-Real-time factors (sim s / wall s) of the closed loops as graphs in lockstep: the tube loop
-of the tube Eq. 12 scenario (recorded; one process and one process per node) and the stack loop
-(1 ms and 1-sample blocks), each beside the smoke loop at the same rate and block size, and
-each loop's message deliveries per block beside its smoke loop's (counted in a short run of
-its own, so that the counting costs the timed runs nothing).
+Real-time factors (sim s / wall s) of the closed loops in lockstep, the tube loop (one process
+and one per node) and the stack loop (1 ms and 1-sample blocks), each beside its smoke loop
+at the same rate and block size, with the deliveries per block of each.
 """
 
 from __future__ import annotations
@@ -11,21 +9,21 @@ from __future__ import annotations
 from collections.abc import Callable
 import dataclasses
 
-from de_bringup.benchmark.deliveries import callback_cpu
-from de_bringup.benchmark.deliveries import callback_row
-from de_bringup.benchmark.deliveries import count_deliveries
-from de_bringup.benchmark.deliveries import delivery_rows
-from de_bringup.benchmark.deliveries import per_block
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import STACK_FS
-from de_bringup.benchmark.session import TUBE_BLOCK
-from de_bringup.benchmark.session import TUBE_FS
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunResult
-from de_bringup.graph.runner import RunSpec
+from benchmarks.deliveries import callback_cpu
+from benchmarks.deliveries import callback_row
+from benchmarks.deliveries import count_deliveries
+from benchmarks.deliveries import delivery_rows
+from benchmarks.deliveries import per_block
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import smoke_nodes
+from benchmarks.session import STACK_FS
+from benchmarks.session import TUBE_BLOCK
+from benchmarks.session import TUBE_FS
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunResult
+from de_bringup.graph.spec import RunSpec
 
 COUNTED_TUBE = 5.0  # s sim of the tube runs whose deliveries are counted
 COUNTED_STACK_BLOCKS = 100  # blocks of the stack runs whose deliveries are counted
@@ -35,10 +33,9 @@ PAIRS = 3  # smoke/loop pairs per real-time-factor row (1 with --quick)
 def median_of_pairs(session: BenchmarkSession, tag: str, smoke: Callable[[int], RunSpec],
                     loop: Callable[[int], RunSpec]) -> tuple[RunResult, RunResult, str]:
     """
-    The smoke loop and the loop run alternately, ``PAIRS`` times: the run of each with the
-    median real-time factor, and a note with the ratio of every pair. A loop of a few seconds
-    wall met a busy moment of the host in one run of two (the same row 0.33 and 0.56): one pair
-    is no measurement on a shared machine. ``smoke(k)`` and ``loop(k)`` build the k-th spec.
+    The smoke loop (``smoke(k)``) and the loop (``loop(k)``) run alternately ``PAIRS`` times:
+    the run of each with the median real-time factor, and a note with every pair's ratio (one
+    pair is no measurement on a shared machine).
     """
     pairs = 1 if session.quick else PAIRS
     smokes, loops = [], []

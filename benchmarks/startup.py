@@ -1,20 +1,8 @@
 """
-Start-up: wall time from the start of a ``de_run`` process (a short rig, all its nodes in
-that process) to the first command the bench receives, read from the bench's own log line
-(its wall stamp): the stack rig (``ekf_estimator``, numba cache empty, then warm) and the
-tube rig (``fft_estimator``; its bench's tube kernel compiled, then read from disk), beside
-the smoke loop's start-up.
-
-The start-up caches are numba's compiled kernels and the EKF's solved rest state
-(:func:`de_models.stack.rest_state`), both in ``NUMBA_CACHE_DIR``. The cold runs
-start with that directory empty (the first process compiles: no target, the target is for a
-cached kernel); for the warm runs a fresh directory is filled by ``de_warm`` alone, as
-``./de bootstrap`` fills the cache on a new clone, so they measure a user's first run after the
-README's first command (a kernel ``de_warm`` missed would be compiled there, and show).
-
-Not heard by a subscriber here: a subscriber in another process must first be discovered,
-and on a loaded machine a rig of a few dozen lockstep blocks can finish before that, so that
-no command at all is heard (or a late one, and the time measures the discovery).
+Start-up: wall time from the start of a ``de_run`` process of a short rig to the first command
+the bench receives (its own log line's wall stamp): the stack rig with numba's cache empty,
+then filled by ``de_warm`` alone, and the tube rig, beside the smoke loop's start-up
+(docs/BENCHMARK.md, "Start-up caches").
 """
 
 from __future__ import annotations
@@ -27,15 +15,15 @@ import sys
 import tempfile
 import time
 
-from de_bringup.benchmark.graph_rtf import stack_nodes
-from de_bringup.benchmark.report import row
-from de_bringup.benchmark.report import Row
-from de_bringup.benchmark.session import BenchmarkSession
-from de_bringup.benchmark.session import de_run_command
-from de_bringup.benchmark.session import smoke_nodes
-from de_bringup.benchmark.session import STACK_FS
-from de_bringup.graph.runner import NodeSpec
-from de_bringup.graph.runner import RunError
+from benchmarks.graph_rtf import stack_nodes
+from benchmarks.report import row
+from benchmarks.report import Row
+from benchmarks.session import BenchmarkSession
+from benchmarks.session import de_run_command
+from benchmarks.session import smoke_nodes
+from benchmarks.session import STACK_FS
+from de_bringup.graph.spec import NodeSpec
+from de_bringup.graph.spec import RunError
 
 TIMEOUT = 60.0  # s: a start-up longer than this fails the measurement
 # rcutils' default console format, set for the child so that its stamps can be read here
@@ -48,12 +36,9 @@ FIRST_COMMAND = re.compile(r'\[\w+\] \[(\d+(?:\.\d+)?)\] \[(?:[^\]]*\.)?bench\]:
 def first_command_after_start(nodes: tuple[NodeSpec, ...], duration: float, namespace: str,
                               env: dict, scratch: Path) -> float:
     """
-    Run ``de_run`` of ``nodes`` in ``namespace`` and return the wall seconds from its process
-    start to the first command its bench received.
+    Wall s from the start of a ``de_run`` process of ``nodes`` to the first command its bench
+    received; ``duration``: sim s of the run.
 
-    :param duration: sim time of the run, s (long enough for a few blocks).
-    :param env: the child's environment.
-    :param scratch: where the parameter files go.
     :raises RunError: the run failed, timed out, or its bench never took a command.
     """
     cmd = de_run_command(nodes, duration, namespace, scratch)

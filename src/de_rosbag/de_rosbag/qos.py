@@ -1,0 +1,64 @@
+"""
+The QoS a bag keeps of a topic (its publishers' offers, rosbag2 metadata version 9) and the QoS a replay offers.
+
+DDS discovery does not carry a publisher's history and depth: rmw reports them as ``unknown``
+and 0, and so does the bag, as rosbag2's.
+"""
+
+from __future__ import annotations
+
+from rosbags.interfaces import Qos
+from rosbags.interfaces import QosDurability
+from rosbags.interfaces import QosHistory
+from rosbags.interfaces import QosLiveliness
+from rosbags.interfaces import QosReliability
+from rosbags.interfaces import QosTime
+
+def _duration(value) -> QosTime:
+    """A QoS duration (an rclpy Duration, or ns) as rosbag2 writes it: sec and nsec."""
+    ns = int(getattr(value, 'nanoseconds', value))
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def offered_qos(profile) -> Qos:
+    """
+    One offered QoS profile as a bag keeps it, from an rclpy ``QoSProfile``-like object (as
+    ``TopicEndpointInfo.qos_profile``: policies as enums or rmw values, durations or ns).
+    """
+    def policy(enum, value):
+        try:
+            return enum(int(value))
+        except ValueError:
+            return enum['UNKNOWN']
+
+    return Qos(policy(QosHistory, profile.history), int(profile.depth),
+               policy(QosReliability, profile.reliability),
+               policy(QosDurability, profile.durability), _duration(profile.deadline),
+               _duration(profile.lifespan), policy(QosLiveliness, profile.liveliness),
+               _duration(profile.liveliness_lease_duration),
+               bool(profile.avoid_ros_namespace_conventions))
+
+
+def replay_qos(profiles, default_depth: int) -> Qos | None:
+    """
+    The QoS to offer when a topic is replayed, as ``ros2 bag play`` chooses it from the recorded
+    offers (rosbag2's ``adapt_offer_to_recorded_offers``).
+
+    :param default_depth: the keep-last depth where the recorded history is unknown (depth 0).
+    :returns: the profile every publisher offered (reliability, durability, deadline, liveliness
+        and lease equal), or None (reliable, volatile) when none was recorded or they differed.
+    """
+    profiles = list(profiles)
+    if not profiles:
+        return None
+    first = profiles[0]
+    if any((p.reliability, p.durability, p.deadline, p.liveliness, p.liveliness_lease_duration)
+           != (first.reliability, first.durability, first.deadline, first.liveliness,
+               first.liveliness_lease_duration) for p in profiles[1:]):
+        return None
+    if first.history == QosHistory.KEEP_ALL or (
+            first.history == QosHistory.KEEP_LAST and first.depth > 0):
+        return first
+    return first._replace(history=QosHistory.KEEP_LAST, depth=default_depth)
+
+
