@@ -1,8 +1,5 @@
 """Tests of the charge-state EKF (charge_state_ekf), no de_hw_sim."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -10,14 +7,11 @@ from de_self_sensing import ekf_filters as ekf
 from de_self_sensing.charge_state_ekf import ChargeStateConfig
 from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_model import EkfError
+from support.stack_sim import BLOCK
+from support.stack_sim import charge_then_hold
+from support.stack_sim import FS
+from support.stack_sim import simulate
 
-# the RK4 stack simulator of test_ekf_core.py, one copy for both (the tests are no package)
-_spec = importlib.util.spec_from_file_location('test_ekf_core',
-                                               Path(__file__).with_name('test_ekf_core.py'))
-_core = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_core)
-BLOCK, FS, charge_then_hold, simulate = _core.BLOCK, _core.FS, _core.charge_then_hold, \
-    _core.simulate
 CURRENT_NOISE = 2e-6  # A RMS, the bench's
 CURRENT_OFFSET = 0.5e-6  # A: stack Eq. 10 integrates it to a ramp of 0.5 nC per ms
 

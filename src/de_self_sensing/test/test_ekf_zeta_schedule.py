@@ -1,8 +1,5 @@
 """Tests of the innovation-scheduled zeta (ekf_zeta_schedule), no de_hw_sim."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,14 +8,11 @@ from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.ekf_model import EkfError
 from de_self_sensing.ekf_zeta_schedule import ScheduledZetaEkf
 from de_self_sensing.ekf_zeta_schedule import ZetaSchedule
+from support.stack_sim import BLOCK
+from support.stack_sim import charge_then_hold
+from support.stack_sim import FS
+from support.stack_sim import simulate
 
-# the RK4 stack simulator of test_ekf_core.py, one copy for both (the tests are no package)
-_spec = importlib.util.spec_from_file_location('test_ekf_core',
-                                               Path(__file__).with_name('test_ekf_core.py'))
-_core = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(_core)
-BLOCK, FS, charge_then_hold, simulate = _core.BLOCK, _core.FS, _core.charge_then_hold, \
-    _core.simulate
 LOAD_ON, LOAD_OFF = 0.1, 0.2  # s, a 2 N tension
 
 

@@ -1,0 +1,106 @@
+"""
+Processes of the tests: installed executables, starting and stopping them, the CLI runners.
+
+An executable runs from its installed path (``install/PKG/lib/PKG/NAME``, where ``ros2 run``
+looks), with a copy of this process's environment unless one is given.
+"""
+
+import os
+from pathlib import Path
+import signal
+import subprocess
+import time
+
+from ament_index_python.packages import get_package_prefix
+
+
+def executable(package, name):
+    """The installed path of ``package``'s console script ``name``."""
+    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
+
+
+def ros_args(namespace, *params, remaps=()):
+    """``--ros-args`` that put a node into ``namespace`` with ``-r`` remaps and ``-p`` params."""
+    args = ['--ros-args', '-r', f'__ns:={namespace}']
+    for remap in remaps:
+        args += ['-r', remap]
+    for param in params:
+        args += ['-p', param]
+    return args
+
+
+def start(package, name, namespace, log, *params, remaps=(), env=None):
+    """Start node executable ``name`` in ``namespace`` with ``-p`` params, output to ``log``."""
+    return subprocess.Popen([executable(package, name), *ros_args(namespace, *params,
+                                                                  remaps=remaps)],
+                            stdout=log, stderr=subprocess.STDOUT,
+                            env=os.environ.copy() if env is None else env)
+
+
+def stop_all(procs, timeout=10.0):
+    """SIGINT to every running process of ``procs``, wait ``timeout`` s each, then SIGKILL."""
+    running = [proc for proc in procs if proc.poll() is None]
+    for proc in running:
+        proc.send_signal(signal.SIGINT)
+    for proc in running:
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return [proc.returncode for proc in procs]
+
+
+def stop(proc, timeout=10.0):
+    """:func:`stop_all` of one process: its exit status."""
+    return stop_all([proc], timeout)[0]
+
+
+def wait_for(predicate, timeout=30.0, poll=0.05):
+    """Poll ``predicate()`` every ``poll`` s until it holds (True) or ``timeout`` s pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll)
+    return False
+
+
+def _tool_env(env, domain):
+    env = os.environ.copy() if env is None else env
+    return env if domain is None else {**env, 'ROS_DOMAIN_ID': str(domain)}
+
+
+def tool(name, *args, timeout=120, env=None, domain=None, cwd=None):
+    """Run de_bringup's ``name ARGS`` to its end: the completed process, output as text."""
+    return subprocess.run([executable('de_bringup', name), *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout,
+                          env=_tool_env(env, domain), cwd=cwd)
+
+
+def launch(name, *args, env=None, domain=None, cwd=None):
+    """Start de_bringup's ``name ARGS`` beside the test, output piped; :func:`finish` ends it."""
+    return subprocess.Popen([executable('de_bringup', name), *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=_tool_env(env, domain), cwd=cwd)
+
+
+def finish(proc, timeout=120):
+    """Collect a :func:`launch`\\ ed process: the completed process."""
+    out, err = proc.communicate(timeout=timeout)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
+
+
+def de_run(*args, **kwargs):
+    """``de_run ARGS`` to its end (:func:`tool`)."""
+    return tool('de_run', *args, **kwargs)
+
+
+def de_bag(*args, **kwargs):
+    """``de_bag ARGS`` to its end (:func:`tool`)."""
+    return tool('de_bag', *args, **kwargs)
+
+
+def de_scenario(*args, timeout=300, **kwargs):
+    """``de_scenario ARGS`` to its end (:func:`tool`)."""
+    return tool('de_scenario', *args, timeout=timeout, **kwargs)
