@@ -11,10 +11,8 @@ host, cannot feed its blocks or its clock into these bags.
 import os
 from pathlib import Path
 import signal
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 
@@ -25,22 +23,13 @@ from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.storage import bag_segments
 from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import make_typestore
+from support.processes import launch
+from support.processes import start
+from support.processes import stop
+from support.processes import wait_for
 
 pytestmark = pytest.mark.ros
 TOPICS = ('current', 'voltage', 'truth')  # the bench's sample topics, relative to the rig
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def wait_for(predicate, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def connected(log, topics):
@@ -98,9 +87,9 @@ def wait_until_idle(procs, quiet=0.3, timeout=20.0):
     return False
 
 
-def in_namespace(namespace):
-    """``--ros-args`` remaps that put a node, and the rig's ``/clock``, into ``namespace``."""
-    return ['-r', f'__ns:={namespace}', '-r', f'/clock:={namespace}/clock']
+def rig_clock(namespace):
+    """The remap that puts the rig's ``/clock`` into ``namespace`` beside its nodes."""
+    return [f'/clock:={namespace}/clock']
 
 
 def assert_contiguous_blocks(bag, topic, block_size=32):
@@ -116,11 +105,9 @@ def test_ctrl_c_during_a_run_leaves_a_complete_bag(tmp_path, namespace, ros_cont
     # Without PYTHONUNBUFFERED (a clean CI shell): the progress reaches the log file as it
     # happens, not only at the end (it did not before the runner set line buffering).
     env = {k: v for k, v in os.environ.items() if k != 'PYTHONUNBUFFERED'}
-    proc = subprocess.Popen(
-        [executable('de_bringup', 'de_run'), 'bench', 'constant_command',
-         '-p', 'constant_command:voltage=10.0', '--duration', '100000', '--bag', str(bag),
-         '--namespace', namespace],
-        stdout=log, stderr=subprocess.STDOUT, env=env)
+    proc = launch('de_run', 'bench', 'constant_command', '-p', 'constant_command:voltage=10.0',
+                  '--duration', '100000', '--bag', bag, '--namespace', namespace, log=log,
+                  env=env)
     try:
         assert wait_for(lambda: 'bench released' in Path(log.name).read_text())
         # the runner's recorder is connected before the release: 20 blocks seen here are in it
@@ -141,19 +128,17 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_
     # A real-time rig (as with real hardware) in two processes, the recorder in a third.
     bag = tmp_path / 'terminated'
     env = os.environ.copy()
-    ros_args = ['--ros-args', *in_namespace(namespace)]
+    clock = rig_clock(namespace)
     logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec')}
     procs = [
-        subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args, '-p', 'lockstep:=false'],
-                         stdout=logs['bench'], stderr=subprocess.STDOUT, env=env),
-        subprocess.Popen([executable('de_controllers', 'constant_command'), *ros_args,
-                          '-p', 'voltage:=10.0'],
-                         stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env),
+        start('de_hw_sim', 'bench', namespace, logs['bench'], 'lockstep:=false', remaps=clock,
+              env=env),
+        start('de_controllers', 'constant_command', namespace, logs['ctl'], 'voltage:=10.0',
+              remaps=clock, env=env),
     ]
-    recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}',
-         '-p', 'topics:=[current, voltage, truth]', '-p', 'storage:=sqlite3'],
-        stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
+    recorder = start('de_bringup', 'recorder', namespace, logs['rec'], f'bag:={bag}',
+                     'topics:=[current, voltage, truth]', 'storage:=sqlite3', remaps=clock,
+                     env=env)
     try:
         # Started together, the recorder may be connected seconds after the bench starts (a
         # discovery round missed): time the run from the connection, not from the start.
@@ -165,12 +150,7 @@ def test_sigterm_to_the_recorder_leaves_a_complete_bag(tmp_path, namespace, ros_
         assert recorder.wait(timeout=20) == 0
     finally:
         for proc in (recorder, *procs):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+            stop(proc)
     assert 'closed' in Path(logs['rec'].name).read_text()
     assert_contiguous_blocks(bag, f'{namespace}/current')
 
@@ -198,28 +178,24 @@ def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path
     bag, ref = tmp_path / 'killed', tmp_path / 'reference'
     env = os.environ.copy()
     logs = {name: open(tmp_path / f'{name}.log', 'w+') for name in ('bench', 'ctl', 'rec', 'ref')}
-    ros_args = ['--ros-args', *in_namespace(namespace)]
-    topics = '-p', 'topics:=[/clock, current, voltage, truth]'
-    recorder = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={bag}', *topics,
-         '-p', 'segment_duration:=1.0'], stdout=logs['rec'], stderr=subprocess.STDOUT, env=env)
-    reference = subprocess.Popen(
-        [executable('de_bringup', 'recorder'), *ros_args, '-p', f'bag:={ref}', *topics],
-        stdout=logs['ref'], stderr=subprocess.STDOUT, env=env)
+    clock = rig_clock(namespace)
+    topics = 'topics:=[/clock, current, voltage, truth]'
+    recorder = start('de_bringup', 'recorder', namespace, logs['rec'], f'bag:={bag}', topics,
+                     'segment_duration:=1.0', remaps=clock, env=env)
+    reference = start('de_bringup', 'recorder', namespace, logs['ref'], f'bag:={ref}', topics,
+                      remaps=clock, env=env)
     rig = []
     try:
         # The bench waits for a command publisher. Both recorders are connected to it before
         # the controller starts it: a recorder connected late (a discovery round missed, ~3 s)
         # would miss the start of a run that lasts well under a second of wall time, and the
         # reference then held nothing to compare with.
-        rig.append(subprocess.Popen([executable('de_hw_sim', 'bench'), *ros_args],
-                                    stdout=logs['bench'], stderr=subprocess.STDOUT, env=env))
+        rig.append(start('de_hw_sim', 'bench', namespace, logs['bench'], remaps=clock, env=env))
         assert wait_for(lambda: all(
             connected(logs[n], [f'{namespace}/{t}' for t in ('clock', *TOPICS)])
             for n in ('rec', 'ref')), timeout=60)
-        rig.append(subprocess.Popen([executable('de_controllers', 'constant_command'),
-                                     *ros_args, '-p', 'voltage:=10.0'],
-                                    stdout=logs['ctl'], stderr=subprocess.STDOUT, env=env))
+        rig.append(start('de_controllers', 'constant_command', namespace, logs['ctl'],
+                         'voltage:=10.0', remaps=clock, env=env))
         assert wait_for(lambda: len(closed_segments(bag)) >= 3, timeout=60)
         time.sleep(0.3)  # into a segment (where is immaterial: any point loses <= 1 segment)
         rig[0].send_signal(signal.SIGSTOP)  # freeze the stream, let both recorders drain
@@ -236,12 +212,7 @@ def test_sigkill_to_a_segmented_recorder_loses_at_most_the_last_segment(tmp_path
         if rig:
             rig[0].send_signal(signal.SIGCONT)
         for proc in (recorder, reference, *rig):
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
+            stop(proc)
     segments = bag_segments(bag)
     closed = [s for s in segments if s.state == 'closed']
     assert len(closed) >= 3 and [s.state for s in segments[len(closed):]] in ([], ['incomplete'])

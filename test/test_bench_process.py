@@ -6,12 +6,11 @@ a bench whose start a runner gates (``hold_start``) stays up for the runner to s
 
 import os
 from pathlib import Path
-import signal
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import SampleBlock
+from support.processes import start
+from support.processes import stop
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -22,28 +21,6 @@ pytestmark = pytest.mark.ros
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 FS, BLOCK, BLOCKS = 1024.0, 32, 16
 DURATION = BLOCKS * BLOCK / FS  # s sim
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def start(package, name, namespace, log, *params):
-    cmd = [executable(package, name), '--ros-args', '-r', f'__ns:={namespace}']
-    for param in params:
-        cmd += ['-p', param]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
 
 
 def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(

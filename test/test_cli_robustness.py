@@ -9,11 +9,17 @@ import json
 import os
 from pathlib import Path
 import signal
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import de_run
+from support.processes import executable
+from support.processes import launch
+from support.processes import run
+from support.processes import start
+from support.processes import stop
+from support.processes import tool
 
 pytestmark = pytest.mark.ros
 
@@ -23,15 +29,6 @@ NODES = {
     'setpoint_waveform': 'de_controllers', 'constant_command': 'de_controllers',
     'load_profile': 'de_bringup', 'recorder': 'de_bringup',
 }
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def run(cmd, env=None, timeout=60, cwd=None):
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy() if env is None else env, cwd=cwd)
 
 
 def assert_one_line(out, prefix, code):
@@ -98,30 +95,15 @@ def _wait_for_line(proc, log, text, timeout=20.0):
     return None
 
 
-def _start(cmd, log, env=None):
-    with open(log, 'w') as out:
-        return subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
-                                env=os.environ.copy() if env is None else env)
-
-
-def _stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def test_a_misspelled_node_parameter_is_a_warning_with_the_nearest_name(namespace, tmp_path):
     log = tmp_path / 'node.log'
-    proc = _start([executable('de_controllers', 'constant_command'), '--ros-args', '-r',
-                   f'__ns:={namespace}', '-p', 'voltag:=10.0', '-p', 'zzzz:=1'], log)
+    with open(log, 'w') as out:
+        proc = start('de_controllers', 'constant_command', namespace, out, 'voltag:=10.0',
+                     'zzzz:=1')
     try:
         lines = _wait_for_line(proc, log, "'zzzz'")
     finally:
-        _stop(proc)
+        stop(proc)
     assert lines is not None
     warnings = [line for line in lines if 'is not declared' in line]
     assert len(warnings) == 2, lines
@@ -137,12 +119,12 @@ def test_a_node_says_which_discovery_range_it_uses_and_defaults_to_localhost(
     if chosen:
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = chosen
     log = tmp_path / 'node.log'
-    proc = _start([executable('de_controllers', 'constant_command'), '--ros-args', '-r',
-                   f'__ns:={namespace}'], log, env)
+    with open(log, 'w') as out:
+        proc = start('de_controllers', 'constant_command', namespace, out, env=env)
     try:
         lines = _wait_for_line(proc, log, 'DDS discovery range')
     finally:
-        _stop(proc)
+        stop(proc)
     assert lines is not None
     said = [line for line in lines if 'DDS discovery range' in line]
     assert len(said) == 1
@@ -168,8 +150,7 @@ DE_RUN_BAD = [
 @pytest.mark.parametrize('args, message', DE_RUN_BAD, ids=[' '.join(a) for a, _ in DE_RUN_BAD])
 def test_de_run_refuses_bad_input_in_one_line(files, args, message):
     args = [a.replace('{files}', str(files)) for a in args]
-    out = run([executable('de_bringup', 'de_run'), 'bench', 'constant_command',
-               '--duration', '0.1', *args])
+    out = de_run('bench', 'constant_command', '--duration', '0.1', *args)
     assert_one_line(out, 'de_run: error: ', 1)
     assert message in out.stderr
 
@@ -179,10 +160,9 @@ def test_de_run_reads_exponents_in_a_list_as_numbers_and_warns_of_a_misspelled_n
     # YAML 1.1 reads 1e3 and 1.0e9 as strings: the load profile's float lists were refused
     # as STRING_ARRAY. The misspelled seed is a warning naming the parameter meant.
     # (run in tmp_path: its default bag, bags/run_*, is not written into the checkout)
-    out = run([executable('de_bringup', 'de_run'), 'bench', 'constant_command', 'load_profile',
-               '--namespace', namespace, '--duration', '0.1',
-               '-p', 'load_profile:step_times=[1e3, 1.0e9]',
-               '-p', 'load_profile:step_values=[0, 1.5]', '-p', 'bench:seeed=3'], cwd=tmp_path)
+    out = de_run('bench', 'constant_command', 'load_profile', '--namespace', namespace,
+                 '--duration', '0.1', '-p', 'load_profile:step_times=[1e3, 1.0e9]',
+                 '-p', 'load_profile:step_values=[0, 1.5]', '-p', 'bench:seeed=3', cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     assert 'Traceback' not in out.stderr
     assert ("warning: parameter 'seeed' is not declared by " f'{namespace}/bench'
@@ -190,8 +170,7 @@ def test_de_run_reads_exponents_in_a_list_as_numbers_and_warns_of_a_misspelled_n
 
 
 def test_de_setpoint_refuses_a_bad_namespace_in_one_line():
-    out = run([executable('de_bringup', 'de_setpoint'), '0.1', '--namespace', 'a b',
-               '--wait', '0.1'])
+    out = tool('de_setpoint', '0.1', '--namespace', 'a b', '--wait', '0.1')
     assert_one_line(out, "de_setpoint: error: --namespace: Invalid namespace '/a b'", 1)
 
 
@@ -208,11 +187,9 @@ def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
     from rclpy.node import Node
 
     log = open(tmp_path / 'run.log', 'w+')
-    runner = subprocess.Popen(
-        [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--separate-processes',
-         '--namespace', namespace, '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
-         '-p', 'constant_command:voltage=1500.0', '--duration', '100000'],
-        stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
+    runner = launch('de_run', 'bench', 'constant_command', '--separate-processes', '--namespace',
+                    namespace, '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
+                    '-p', 'constant_command:voltage=1500.0', '--duration', '100000', log=log)
     probe = Node('probe', context=ros_context, namespace=namespace)
     pids = []
     try:
@@ -262,15 +239,16 @@ def test_ctrl_c_early_in_a_scenario_keeps_the_partial_bag_unjudged_and_exits_130
     # exit 1. (tube_closed_eq12 runs its calibration first: interrupted in that one.)
     log = tmp_path / 'scenario.log'
     bag = tmp_path / 'bag'
-    proc = _start([executable('de_bringup', 'de_scenario'), scenario, '--bag', str(bag)], log,
-                  env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+    with open(log, 'w') as out:
+        proc = launch('de_scenario', scenario, '--bag', bag, log=out,
+                      env={**os.environ, 'PYTHONUNBUFFERED': '1'})
     try:
         assert _wait_for_line(proc, log, 'bench released', timeout=60.0) is not None, \
             Path(log).read_text()[-2000:]
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 130, Path(log).read_text()[-2000:]
     finally:
-        _stop(proc)
+        stop(proc)
     text = Path(log).read_text()
     assert 'Traceback' not in text
     assert 'interrupted at ' in text and 'its partial bag is kept, not evaluated' in text

@@ -8,10 +8,8 @@ One rogue runs in a process of its own (the installed ``constant_command``, rena
 """
 
 import os
-from pathlib import Path
 import subprocess
 
-from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import SampleBlock
 import numpy as np
@@ -25,12 +23,9 @@ from de_bringup.graph.runner import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 def make_executor(kind, context):

@@ -9,12 +9,14 @@ rc/ideal. Each bench is a process of its own in a namespace of its own, checked 
 import json
 import os
 from pathlib import Path
-import signal
 import subprocess
 import sys
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import start
+from support.processes import stop
+from support.processes import tool
 
 pytestmark = pytest.mark.ros
 
@@ -37,27 +39,11 @@ BENCHES = {
 }
 
 
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def conform(namespace, tmp_path, *args):
     """Run de_conform on ``namespace``: (exit status, {obligation: row}, its output)."""
     out = tmp_path / 'rows.json'
-    done = subprocess.run(
-        [executable('de_bringup', 'de_conform'), '--namespace', namespace, '--json', str(out),
-         '--duration-per-phase', PHASE, *args],
-        capture_output=True, text=True, timeout=180, env=os.environ.copy())
+    done = tool('de_conform', '--namespace', namespace, '--json', out, '--duration-per-phase',
+                PHASE, *args, timeout=180)
     rows = {}
     if out.exists():
         rows = {r['obligation']: r for r in json.loads(out.read_text())['rows']}
@@ -115,12 +101,8 @@ def test_our_bench_passes(bench, mode, namespace, tmp_path):
         # the default watchdog timeout (1.5 blocks): was 0.25 s, as the default tripped on a
         # shared host when the bench itself stalled (its own lateness counted as silence)
         params += ['lockstep:=false']
-    cmd = [executable('de_hw_sim', 'bench'), '--ros-args', '-r', f'__ns:={namespace}']
-    for param in params:
-        cmd += ['-p', param]
     with open(tmp_path / 'bench.log', 'w+') as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                env=os.environ.copy())
+        proc = start('de_hw_sim', 'bench', namespace, log, *params)
         try:
             # the stop: SIGINT, then the bench's last blocks must show the terminal at 0 V
             code, rows, text = conform(namespace, tmp_path, '--stop-command',
@@ -150,16 +132,14 @@ def test_no_bench_in_the_namespace_is_one_line_and_exit_1(namespace, tmp_path):
 @pytest.mark.parametrize('args', [['--probe', '32'], ['--rated-voltage', '-5'],
                                   ['--namespace', 'a b']])
 def test_bad_usage_exits_2_without_a_traceback(args):
-    done = subprocess.run([executable('de_bringup', 'de_conform'), *args],
-                          capture_output=True, text=True, timeout=60)
+    done = tool('de_conform', *args, timeout=60)
     assert done.returncode == 2, done.stderr
     assert 'Traceback' not in done.stderr
     assert done.stderr.strip().splitlines()[-1].startswith('de_conform: error:')
 
 
 def test_help_names_every_option_and_exits_0():
-    done = subprocess.run([executable('de_bringup', 'de_conform'), '--help'],
-                          capture_output=True, text=True, timeout=60)
+    done = tool('de_conform', '--help', timeout=60)
     assert done.returncode == 0, done.stderr
     for option in ('--namespace', '--rated-voltage', '--probe', '--watchdog-limit',
                    '--stop-command', '--duration-per-phase', '--json'):

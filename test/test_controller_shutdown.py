@@ -15,13 +15,11 @@ Run with ``-s`` to see the measured times from the signal to 0 V at the terminal
 """
 
 import os
-from pathlib import Path
 import signal
 import subprocess
 import sys
 import time
 
-from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import ActuatorCommand
 from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
@@ -33,15 +31,14 @@ from rclpy.node import Node
 from de_node_common.qos import RECORD_QOS
 from de_node_common.safe_output import SAFE_LAST_INDEX
 from de_node_common.stamps import stamp_ns
+from support.processes import executable
+from support.processes import start
+from support.processes import stop_all
 
 pytestmark = pytest.mark.ros
 
 WATCHDOG = 5.0  # s: the bench's command_timeout in real time, far beyond what is measured
 SAFE_PHRASE = 'stopping: commanded 0 V (safe output) on'
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 class Rig:
@@ -62,12 +59,7 @@ class Rig:
         self.executor.add_node(self.node)
 
     def start(self, name, package, executable_name, *params):
-        cmd = [executable(package, executable_name), '--ros-args', '-r',
-               f'__ns:={self.namespace}']
-        for param in params:
-            cmd += ['-p', param]
-        self.procs[name] = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT,
-                                            env=os.environ.copy())
+        self.procs[name] = start(package, executable_name, self.namespace, self.log, *params)
         return self.procs[name]
 
     def text(self):
@@ -88,15 +80,7 @@ class Rig:
         assert self.spin_until(lambda: phrase in self.text(), timeout), self.text()[-3000:]
 
     def close(self):
-        for proc in self.procs.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-        for proc in self.procs.values():
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        stop_all(self.procs.values())
         self.executor.shutdown()
         self.node.destroy_node()
         self.log.close()

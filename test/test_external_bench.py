@@ -14,45 +14,17 @@ import subprocess
 import sys
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import de_run
+from support.processes import finish
+from support.processes import launch
+from support.processes import start
+from support.processes import stop
 
 pytestmark = pytest.mark.ros
 
 RC_RATE, RC_BLOCK = 1024.0, 32
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def de_run(*args):
-    """Start ``de_run ARGS``; :func:`finish` collects it."""
-    return subprocess.Popen([executable('de_bringup', 'de_run'), *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=os.environ.copy())
-
-
-def finish(proc, timeout=90):
-    out, err = proc.communicate(timeout=timeout)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
-
-
-def start_bench(namespace, log, *params):
-    cmd = [executable('de_hw_sim', 'bench'), '--ros-args', '-r', f'__ns:={namespace}']
-    for param in params:
-        cmd += ['-p', param]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
 
 
 def bag_messages(bag, topic):
@@ -88,12 +60,14 @@ def external_runs(tmp_path_factory):
     try:
         for name, (bench_params, _) in setups.items():
             logs[name] = open(tmp / f'{name}.log', 'w+')
-            benches[name] = start_bench(f'/t{pid}_ext_{name}', logs[name], *bench_params,
-                                        f'sample_rate:={RC_RATE}', f'block_size:={RC_BLOCK}')
+            benches[name] = start('de_hw_sim', 'bench', f'/t{pid}_ext_{name}', logs[name],
+                                  *bench_params, f'sample_rate:={RC_RATE}',
+                                  f'block_size:={RC_BLOCK}')
         for name, (_, run_args) in setups.items():
-            runs[name] = de_run('constant_command', '-p', 'constant_command:voltage=50.0',
-                                '--namespace', f'/t{pid}_ext_{name}', '--duration', '2',
-                                '--bag', str(tmp / name), *run_args)
+            runs[name] = launch('de_run', 'constant_command', '-p',
+                                'constant_command:voltage=50.0', '--namespace',
+                                f'/t{pid}_ext_{name}', '--duration', '2', '--bag', tmp / name,
+                                *run_args)
         done = {}
         for name, proc in runs.items():
             out = finish(proc)
@@ -155,11 +129,12 @@ def test_the_composed_controller_leaves_the_external_bench_at_0_v(external_runs)
 def test_ctrl_c_of_a_run_against_an_external_bench_leaves_it_at_0_v(tmp_path, namespace):
     safe_index = safe_output_or_skip()
     with open(tmp_path / 'bench.log', 'w+') as log:
-        bench = start_bench(namespace, log, 'lockstep:=false', 'commander:=constant_command')
+        bench = start('de_hw_sim', 'bench', namespace, log, 'lockstep:=false',
+                      'commander:=constant_command')
         try:
-            run = de_run('constant_command', '-p', 'constant_command:voltage=50.0', '--realtime',
-                         '--namespace', namespace, '--duration', '60', '--bag',
-                         str(tmp_path / 'bag'))
+            run = launch('de_run', 'constant_command', '-p', 'constant_command:voltage=50.0',
+                         '--realtime', '--namespace', namespace, '--duration', '60', '--bag',
+                         tmp_path / 'bag')
             for line in run.stdout:
                 if line.startswith('wall '):  # the run is under way
                     break
@@ -206,8 +181,8 @@ def test_a_bench_in_the_other_time_mode_is_refused_in_one_line(external_runs):
 
 def test_no_bench_is_one_line_and_exit_1_within_the_timeout(namespace):
     t0 = time.monotonic()
-    out = finish(de_run('constant_command', '--external-bench', '--namespace', namespace,
-                        '--bench-timeout', '2', '--duration', '1'))
+    out = de_run('constant_command', '--external-bench', '--namespace', namespace,
+                 '--bench-timeout', '2', '--duration', '1')
     wall = time.monotonic() - t0
     assert out.returncode == 1, out.stdout + out.stderr
     assert out.stderr.strip().splitlines()[-1] == (
@@ -264,7 +239,7 @@ def test_a_real_time_loop_that_lost_blocks_exits_3_unless_tolerated(tmp_path, na
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                               env=os.environ.copy())
     try:
-        runs = {flag: de_run('constant_command', '--realtime', '--namespace', namespace,
+        runs = {flag: launch('de_run', 'constant_command', '--realtime', '--namespace', namespace,
                              '--duration', '2', *flag)
                 for flag in [(), ('--tolerate-fallbacks',)]}
         done = {flag: finish(proc) for flag, proc in runs.items()}

@@ -20,7 +20,6 @@ import subprocess
 import sys
 import time
 
-from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import BenchTruth
 import numpy as np
 import pytest
@@ -33,12 +32,9 @@ from de_bringup.nodes.recorder_node import RecorderNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
 from de_node_common.stamps import stamp_ns
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 ISOLATED = 'DE_TEST_ISOLATED'

@@ -71,17 +71,26 @@ def _tool_env(env, domain):
     return env if domain is None else {**env, 'ROS_DOMAIN_ID': str(domain)}
 
 
-def tool(name, *args, timeout=120, env=None, domain=None, cwd=None):
-    """Run de_bringup's ``name ARGS`` to its end: the completed process, output as text."""
-    return subprocess.run([executable('de_bringup', name), *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout,
-                          env=_tool_env(env, domain), cwd=cwd)
+def run(cmd, timeout=120, env=None, domain=None, cwd=None):
+    """Run ``cmd`` to its end: the completed process, output captured as text."""
+    return subprocess.run([str(arg) for arg in cmd], capture_output=True, text=True,
+                          timeout=timeout, env=_tool_env(env, domain), cwd=cwd)
 
 
-def launch(name, *args, env=None, domain=None, cwd=None):
-    """Start de_bringup's ``name ARGS`` beside the test, output piped; :func:`finish` ends it."""
-    return subprocess.Popen([executable('de_bringup', name), *map(str, args)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+def tool(name, *args, **kwargs):
+    """Run de_bringup's ``name ARGS`` to its end (:func:`run`)."""
+    return run([executable('de_bringup', name), *args], **kwargs)
+
+
+def launch(name, *args, log=None, env=None, domain=None, cwd=None):
+    """
+    Start de_bringup's ``name ARGS`` beside the test: its output piped (text, :func:`finish`
+    collects it), or stdout and stderr to the file ``log``.
+    """
+    output = {'stdout': subprocess.PIPE, 'stderr': subprocess.PIPE, 'text': True}
+    if log is not None:
+        output = {'stdout': log, 'stderr': subprocess.STDOUT}
+    return subprocess.Popen([executable('de_bringup', name), *map(str, args)], **output,
                             env=_tool_env(env, domain), cwd=cwd)
 
 

@@ -12,7 +12,6 @@ import os
 from pathlib import Path
 import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
@@ -25,6 +24,7 @@ from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_bringup.bag.storage import recover_bag
 from de_interfaces.msg import SampleBlock
+from support.processes import executable
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 SIZE = 32  # samples per block, as the bench's
@@ -130,10 +130,6 @@ def test_a_full_disk_stops_a_segmented_bag_without_rotating_further(small_disk, 
           f'{writer.stopped!r}, note {writer.stop_note!r}')
     assert result.lost == 0 and recovered == writer.counts['/current'] > 0
     assert (accepted - recovered) * len(block(0)) <= MCAP_CHUNK + len(block(0))
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 @pytest.mark.ros

@@ -10,16 +10,15 @@ itself keeps ROS 2's strict typing.
 """
 
 import os
-from pathlib import Path
 import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import pytest
 
 from de_bringup.graph.runner import build_arg_parser
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import spec_from_args
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
 
@@ -77,15 +76,11 @@ def test_a_file_without_a_section_for_the_node_is_refused_in_one_line(tmp_path):
     assert dict(spec.nodes[1].parameters) == {'voltage': 5.0}
 
 
-def _executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
 def test_an_integer_for_a_float_parameter_is_converted_by_the_runner(tmp_path, namespace):
     path = tmp_path / 'p.yaml'
     path.write_text('/**:\n  ros__parameters:\n    voltage: 100\n    voltag: 1.0\n')
     out = subprocess.run(
-        [_executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
+        [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
          namespace, '--params-file', f'constant_command:{path}', '-p',
          'bench:lockstep_timeout=2', '--duration', '0.1'],
         capture_output=True, text=True, timeout=60, env=os.environ.copy(),
@@ -99,7 +94,7 @@ def test_an_integer_for_a_float_parameter_is_converted_by_the_runner(tmp_path, n
 
 def test_the_node_itself_keeps_strict_typing():
     out = subprocess.run(
-        [_executable('de_controllers', 'constant_command'), '--ros-args', '-p', 'voltage:=100'],
+        [executable('de_controllers', 'constant_command'), '--ros-args', '-p', 'voltage:=100'],
         capture_output=True, text=True, timeout=30, env=os.environ.copy())
     assert out.returncode == 2
     assert "expecting type 'DOUBLE'" in out.stderr

@@ -9,11 +9,9 @@ with them.
 
 import math
 import os
-from pathlib import Path
 import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 from builtin_interfaces.msg import Time
 from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import SampleBlock
@@ -28,6 +26,7 @@ from de_self_sensing import stack_material as mat
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 from de_self_sensing.stack_material import StackParameters
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
 
@@ -296,10 +295,6 @@ def test_ekf_says_at_start_what_it_can_keep_up_with(ros_context, namespace):
 
 
 # -- start-up refusals -----------------------------------------------------------------------
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
 
 @pytest.mark.parametrize('package, name, params, parameter', [
     ('de_self_sensing', 'fft_estimator', ['window:=1000000'], 'window'),
