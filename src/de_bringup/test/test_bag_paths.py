@@ -3,11 +3,8 @@ Bag paths and metadata the tools must not take at face value (issue 11): a file 
 bag, counts that are no numbers, bag and output paths that cannot be created.
 """
 
-import os
 from pathlib import Path
-import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import pytest
 from rclpy.serialization import serialize_message
 
@@ -18,8 +15,8 @@ from de_bringup.bag.storage import BagError
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import SampleBlock
+from support.processes import de_bag
 
-DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 
 
@@ -30,11 +27,6 @@ def write_blocks(path, n_blocks=3, size=4):
         msg = SampleBlock(first_index=b * size, sample_rate=1000.0, data=[1.0] * size)
         writer.write('/current', b * 1000, serialize_message(msg))
     writer.close()
-
-
-def de_bag(*args):
-    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
-                          env=os.environ.copy(), timeout=60)
 
 
 def one_error_line(out):

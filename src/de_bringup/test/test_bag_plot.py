@@ -3,11 +3,6 @@ de_bag for a researcher: multi-series plots with the .msg units, ros2-bag-info s
 header.stamp in CSV.
 """
 
-import os
-from pathlib import Path
-import subprocess
-
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
@@ -20,8 +15,10 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
+from support.processes import de_bag
+from support.processes import finish
+from support.processes import launch
 
-DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 START_NS = 1_765_831_947_000_000_000  # a wall-clock bag: Dec 15 2026, 20:52:27 UTC
 BLOCK, FS = 8, 1000.0                 # samples per block, Hz: one block every 8 ms
 BLOCKS = 10
@@ -68,11 +65,6 @@ def bag(tmp_path_factory):
     return path
 
 
-def de_bag(*args):
-    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
-                          env=os.environ.copy(), timeout=60)
-
-
 BAD_SERIES = [
     (('truth:displacement', 'strain'), 'not both'),
     (('truth:',), "'truth:' is no TOPIC:FIELD series"),
@@ -105,13 +97,8 @@ def cli(bag, tmp_path_factory):
     }
     for k in range(len(BAD_SERIES)):
         (out / f'bad{k}').mkdir()
-    started = {key: subprocess.Popen([DE_BAG, *map(str, args)], stdout=subprocess.PIPE,
-                                     stderr=subprocess.PIPE, text=True, env=os.environ.copy())
-               for key, args in commands.items()}
-    done = {}
-    for key, proc in started.items():
-        stdout, stderr = proc.communicate(timeout=120)
-        done[key] = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
+    started = {key: launch('de_bag', *args) for key, args in commands.items()}
+    done = {key: finish(proc) for key, proc in started.items()}
     done['out'] = out
     return done
 

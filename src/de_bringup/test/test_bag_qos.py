@@ -8,8 +8,6 @@ The MCAP files are read back with the ``mcap`` library, not with rosbags that wr
 
 from pathlib import Path
 import sqlite3
-import subprocess
-import sys
 
 from mcap.reader import make_reader
 import pytest
@@ -22,6 +20,7 @@ from de_bringup.bag.storage import closing_bag
 from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
+from support.processes import de_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 SETPOINT = 'de_interfaces/msg/Setpoint'
@@ -180,11 +179,6 @@ def ros1_bag(path):
     with Writer(path) as writer:
         conn = writer.add_connection('/load', msgtype, typestore=store)
         writer.write(conn, 42, store.serialize_ros1(store.types[msgtype](data=1.5), msgtype))
-
-
-def de_bag(*args):
-    return subprocess.run([sys.executable, '-m', 'de_bringup.tools.de_bag', *map(str, args)],
-                          capture_output=True, text=True, timeout=60)
 
 
 @pytest.mark.parametrize('given', ['file', 'folder'])

@@ -12,7 +12,6 @@ import subprocess
 import sys
 import textwrap
 
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 from rclpy.serialization import serialize_message
@@ -22,14 +21,9 @@ from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import SampleBlock
+from support.processes import de_bag
 
-DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
-
-
-def de_bag(*args):
-    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
-                          env=os.environ.copy(), timeout=120)
 
 
 def tree(root):

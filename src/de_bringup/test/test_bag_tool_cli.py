@@ -1,18 +1,13 @@
 """The de_bag command line: tables, CSV and PNG from a bag; one-line errors, no tracebacks."""
 
-import os
-from pathlib import Path
-import subprocess
-
-from ament_index_python.packages import get_package_prefix
 import pytest
 from rclpy.serialization import serialize_message
 
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import BenchTruth
-
-DE_BAG = str(Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_bag')
+from support.processes import de_bag
+from support.processes import tool
 
 
 @pytest.fixture(scope='module')
@@ -27,11 +22,6 @@ def bag(tmp_path_factory):
         writer.write('/truth', k, serialize_message(msg))
     writer.close()
     return path
-
-
-def de_bag(*args):
-    return subprocess.run([DE_BAG, *map(str, args)], capture_output=True, text=True,
-                          env=os.environ.copy(), timeout=60)
 
 
 def test_info_lists_topics_and_counts(bag):
@@ -93,10 +83,8 @@ def test_an_empty_topic_gives_no_empty_output(tmp_path):
 
 
 def test_every_tool_has_help():
-    prefix = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup'
-    for tool in ('de_bag', 'de_run', 'de_scenario'):
-        out = subprocess.run([str(prefix / tool), '--help'], capture_output=True, text=True,
-                             env=os.environ.copy(), timeout=60)
+    for name in ('de_bag', 'de_run', 'de_scenario'):
+        out = tool(name, '--help', timeout=60)
         assert out.returncode == 0 and 'usage:' in out.stdout
 
 
