@@ -30,8 +30,9 @@ from de_bringup.nodes.recorder_node import RecorderNode
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.stamps import clock_ns
+from support.processes import executable
 
-TOOL = Path(__file__).resolve().parents[1] / 'install/de_bringup/lib/de_bringup/de_setpoint'
+TOOL = executable('de_bringup', 'de_setpoint')
 
 
 def own_clock(namespace):

@@ -23,7 +23,9 @@ from de_bringup.graph.runner import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
+from support.processes import de_run
 from support.processes import executable
+from support.processes import start
 
 pytestmark = pytest.mark.ros
 
@@ -105,10 +107,8 @@ class Listener:
 def test_a_rogue_on_the_domain_changes_nothing_and_is_counted(
         graph, namespace, spin_until):
     # real time, the newest command applies: without the rule the rogues' 0 V / 2 kV win
-    rogue_process = subprocess.Popen(
-        [executable('de_controllers', 'constant_command'), '--ros-args', '-r',
-         f'__ns:={namespace}', '-r', '__node:=rogue_process', '-p', 'voltage:=2000.0'],
-        env=os.environ.copy(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rogue_process = start('de_controllers', 'constant_command', namespace, subprocess.DEVNULL,
+                          'voltage:=2000.0', remaps=['__node:=rogue_process'])
     try:
         rig = bench(graph, namespace, lockstep=False, block_size=32, commander='ctl',
                     command_timeout=0.3)  # a loaded machine's hiccup is not a dead controller
@@ -170,10 +170,8 @@ def test_a_restarted_controller_is_accepted_again(ros_context, namespace, spin_u
     # a controller process SIGKILLed and started again: the same node name, a new publisher
     # (one executor: the processes take the time, the executors are covered above)
     def start(voltage):
-        return subprocess.Popen(
-            [executable('de_controllers', 'constant_command'), '--ros-args', '-r',
-             f'__ns:={namespace}', '-r', '__node:=ctl', '-p', f'voltage:={voltage}'],
-            env=os.environ.copy(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return start('de_controllers', 'constant_command', namespace, subprocess.DEVNULL,
+                     f'voltage:={voltage}', remaps=['__node:=ctl'])
 
     graph = Graph(ros_context, 'events')
     rig = bench(graph, namespace, block_size=16, lockstep_timeout=0.05)
@@ -219,12 +217,10 @@ def test_a_command_publisher_already_there_does_not_take_a_de_run_rig(namespace,
         for line in rogue.stderr:  # up: it answers every voltage block from now on
             if 'answering every voltage block' in line:
                 break
-        done = subprocess.run(
-            [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
-             namespace, '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
-             '-p', 'bench:block_size=32', '-p', 'constant_command:voltage=800.0',
-             '--duration', '2', '--bag', str(tmp_path / 'bag')],
-            capture_output=True, text=True, timeout=120, env=os.environ.copy())
+        done = de_run('bench', 'constant_command', '--namespace', namespace, '-p',
+                      'bench:transducer=tube', '-p', 'bench:power_stage=hva', '-p',
+                      'bench:block_size=32', '-p', 'constant_command:voltage=800.0',
+                      '--duration', '2', '--bag', tmp_path / 'bag')
     finally:
         rogue.kill()
         rogue.wait(timeout=10)
@@ -242,9 +238,8 @@ def test_de_run_refuses_a_node_given_twice():
     nodes = (NodeSpec('bench'), NodeSpec('constant_command'), NodeSpec('constant_command'))
     with pytest.raises(RunError, match='constant_command given twice'):
         RunSpec(nodes=nodes, duration=1.0)
-    done = subprocess.run(
-        [executable('de_bringup', 'de_run'), 'bench', 'pi_controller', 'fft_estimator',
-         'pi_controller', '--duration', '1'], capture_output=True, text=True, timeout=60)
+    done = de_run('bench', 'pi_controller', 'fft_estimator', 'pi_controller', '--duration', '1',
+                  timeout=60)
     assert done.returncode == 1
     assert done.stderr.strip().splitlines() == [
         'de_run: error: pi_controller given twice: two nodes of one name in one namespace '

@@ -7,12 +7,10 @@ and SIGINT or SIGTERM to the runner stops every rig.
 """
 
 import os
-from pathlib import Path
 import re
 import signal
 import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 
@@ -24,6 +22,8 @@ from de_bringup.graph.runner import numbered_rigs
 from de_bringup.graph.runner import progress_line
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import spec_from_args
+from support.processes import de_run
+from support.processes import executable
 
 DOMAIN = 74  # this test's domains: 74 .. 77
 
@@ -36,12 +36,6 @@ RIG = ['bench', 'constant_command', '-p', 'bench:transducer=tube', '-p', 'bench:
 # On the domains no test squats on, the listening before a run (de_run's domain check, 5 s by
 # default) only costs time: 1 s here; the check itself is tested with both domains taken.
 QUICK_CHECK = ('--domain-check', '1')
-
-
-def de_run(*args, domain=DOMAIN, timeout=120):
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, 'ROS_DOMAIN_ID': str(domain)})
 
 
 def truth(bag, topic):
@@ -109,7 +103,7 @@ def test_rigs_in_one_process_cannot_have_parameters_of_their_own(tmp_path):
 @pytest.mark.ros
 def test_rigs_in_processes_record_what_one_rig_alone_records(tmp_path):
     alone = de_run(*RIG, '--duration', '0.5', '--namespace', '/rig1',
-                   '--bag', str(tmp_path / 'alone'))
+                   '--bag', str(tmp_path / 'alone'), domain=DOMAIN)
     assert alone.returncode == 0, alone.stderr
     done = de_run(*RIG, '--duration', '0.5', '--rigs', '3', '--rig-processes', *QUICK_CHECK,
                   '--bag', str(tmp_path / 'fleet'), domain=DOMAIN + 1)
@@ -148,8 +142,8 @@ def test_a_failing_rig_is_named_and_the_others_bags_are_complete(tmp_path):
 
 def start_squatter(domain):
     """A bench alone on ``domain``, up once it waits for a commander."""
-    exe = Path(get_package_prefix('de_hw_sim')) / 'lib' / 'de_hw_sim' / 'bench'
-    squatter = subprocess.Popen([str(exe)], env={**os.environ, 'ROS_DOMAIN_ID': str(domain)},
+    squatter = subprocess.Popen([executable('de_hw_sim', 'bench')],
+                                env={**os.environ, 'ROS_DOMAIN_ID': str(domain)},
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     for line in squatter.stderr:
         if 'waiting to start' in line:
@@ -206,8 +200,7 @@ def wait_until_every_rig_records(proc, rigs):
 @pytest.mark.ros
 @pytest.mark.parametrize('stop', [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    proc = subprocess.Popen([str(exe), *RIG, '--duration', '600', '--rigs', '2',
+    proc = subprocess.Popen([executable('de_bringup', 'de_run'), *RIG, '--duration', '600', '--rigs', '2',
                              '--rig-processes', *QUICK_CHECK, '--bag', str(tmp_path / 'fleet')],
                             env={**os.environ, 'ROS_DOMAIN_ID': str(DOMAIN)},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -229,6 +222,6 @@ def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
 
 @pytest.mark.ros
 def test_rigs_in_one_process_run_to_their_end():
-    done = de_run(*RIG, '--duration', '0.5', '--rigs', '2')
+    done = de_run(*RIG, '--duration', '0.5', '--rigs', '2', domain=DOMAIN)
     assert done.returncode == 0, done.stderr
     assert re.search(r'^de_run: 0\.5 s sim in ', done.stdout, re.M), done.stdout

@@ -9,20 +9,13 @@ the bench's timeout warning is one line with a count.
 """
 
 import os
-from pathlib import Path
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
 
+from support.processes import de_run
+
 pytestmark = pytest.mark.ros
-
-
-def de_run(*args, timeout=60):
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy())
 
 
 def bag_stamps(bag):

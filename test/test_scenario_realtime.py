@@ -1,25 +1,18 @@
 """Scenarios in real time: the same evaluation on a wall-clock bench, health in result.json."""
 
 import json
-import os
-from pathlib import Path
-import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import de_run
+from support.processes import de_scenario
 
 pytestmark = pytest.mark.ros
 
 
-def tool(name, *args, timeout=300):
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / name
-    return subprocess.run([str(exe), *args], capture_output=True, text=True, timeout=timeout,
-                          env=os.environ.copy())
-
-
 def test_the_smoke_scenario_in_real_time_passes_its_checks_and_reports_its_health(tmp_path):
     bag = tmp_path / 'smoke_rt'
-    out = tool('de_scenario', 'smoke', '--realtime', '--bag', str(bag))
+    out = de_scenario('smoke', '--realtime', '--bag', bag)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     document = json.loads((bag / 'result.json').read_text())
     assert all(document['checks'].values()), document
@@ -33,8 +26,8 @@ def test_a_real_time_bag_is_analysed_from_the_bench_s_sample_0(tmp_path):
     from de_bringup.bag.reader import read_topics
 
     bag = tmp_path / 'rt'
-    out = tool('de_run', 'bench', 'constant_command', '--realtime', '--duration', '1',
-               '--bag', str(bag))
+    out = de_run('bench', 'constant_command', '--realtime', '--duration', '1', '--bag', bag,
+                 timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     raw = read_topics(bag, {'/voltage': ['data'], '/truth': ['charge']})
     based = read_topics(bag, {'/voltage': ['data'], '/truth': ['charge']}, as_run=True)
@@ -46,7 +39,7 @@ def test_a_real_time_bag_is_analysed_from_the_bench_s_sample_0(tmp_path):
 
 
 def test_a_scenario_with_blocks_too_short_for_real_time_is_refused_with_the_reason():
-    out = tool('de_scenario', 'stack_fig8_3pc_ekf', '--realtime', timeout=60)
+    out = de_scenario('stack_fig8_3pc_ekf', '--realtime', timeout=60)
     assert out.returncode == 1
     assert 'cannot run in real time: its bench runs 0.05 ms blocks' in out.stderr
     assert 'Traceback' not in out.stderr

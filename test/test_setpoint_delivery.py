@@ -13,7 +13,6 @@ and a send nobody acknowledged exits 1.
 """
 
 import os
-from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -36,9 +35,11 @@ from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
+from support.processes import executable
+from support.processes import start
 
 pytestmark = pytest.mark.ros
-TOOL = Path(__file__).resolve().parents[1] / 'install/de_bringup/lib/de_bringup/de_setpoint'
+TOOL = executable('de_bringup', 'de_setpoint')
 # A linear sensing model around the tube's rest capacitance (0.6 mm per 20 pF), as in
 # test_bad_inputs.py: the loop tracks its own estimate.
 MODEL = [Parameter('model_coefficients', value=[2.8e-4, 3.0e-4, 0.0, 0.0]),
@@ -79,10 +80,8 @@ def test_every_setpoint_reaches_the_controller_and_the_recorder(ros_graph, names
     ctx, args = ros_graph.context, own_clock(namespace)
     kw = {'context': ctx, 'namespace': namespace}
     bag = tmp_path / 'bag'
-    recorder = subprocess.Popen(
-        [str(TOOL.with_name('recorder')), '--ros-args', '-r', f'__ns:={namespace}',
-         '-p', f'bag:={bag}', '-p', 'stamps:=system', '-p', 'topics:=[setpoint]'],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=os.environ.copy())
+    recorder = start('de_bringup', 'recorder', namespace, subprocess.DEVNULL, f'bag:={bag}',
+                     'stamps:=system', 'topics:=[setpoint]')
     try:
         bench = ros_graph.add(BenchNode(**kw, cli_args=args, parameter_overrides=[
             Parameter('transducer', value='tube'), Parameter('power_stage', value='hva'),

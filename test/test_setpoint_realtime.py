@@ -13,22 +13,20 @@ not asserted here.
 """
 
 import os
-from pathlib import Path
 import signal
 import subprocess
-import sys
 import threading
 import time
 
-from ament_index_python.packages import get_package_prefix
 import numpy as np
 import pytest
 
 from de_bringup.analysis.series import plot_data
 from de_bringup.analysis.series import read_series
+from support.processes import executable
+from support.processes import tool
 
 pytestmark = pytest.mark.ros
-BIN = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup'
 BLOCK = 32 / 1024  # s, the tube bench's block
 
 
@@ -36,7 +34,7 @@ def test_each_setpoint_is_in_the_bag_at_its_send_time(tmp_path, namespace,
                                                       tube_calibration_file):
     bag = tmp_path / 'rt'
     run = subprocess.Popen(
-        [str(BIN / 'de_run'), 'bench', 'fft_estimator', 'pi_controller', '--realtime',
+        [executable('de_bringup', 'de_run'), 'bench', 'fft_estimator', 'pi_controller', '--realtime',
          '--duration', '600', '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
          '--params-file', f'fft_estimator:{tube_calibration_file}', '--namespace', namespace,
          '--bag', str(bag)],
@@ -55,10 +53,8 @@ def test_each_setpoint_is_in_the_bag_at_its_send_time(tmp_path, namespace,
         assert running.wait(120.0), ''.join(log)
         for value in (0.3e-3, 0.5e-3, 0.2e-3):
             before = time.time()
-            out = subprocess.run(
-                [sys.executable, str(BIN / 'de_setpoint'), f'{value:g}', '--namespace',
-                 namespace, '--wait-for', 'pi_controller', 'recorder'],
-                capture_output=True, text=True, timeout=60, env=os.environ.copy())
+            out = tool('de_setpoint', f'{value:g}', '--namespace', namespace, '--wait-for',
+                       'pi_controller', 'recorder', timeout=60)
             after = time.time()
             assert out.returncode == 0, out.stderr
             assert 'system time' in out.stdout, out.stdout  # the base it stamped in

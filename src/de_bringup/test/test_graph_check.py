@@ -8,31 +8,18 @@ one line that names the missing ``--params-file``; a publisher outside the run c
 """
 
 import os
-from pathlib import Path
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
 
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.graph.runner import RunSpec
+from support.processes import finish
+from support.processes import launch
 
 pytestmark = pytest.mark.ros
 
 TUBE = ['-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva']
-
-
-def de_run(*args):
-    """Start ``de_run ARGS``; ``finish`` collects it."""
-    exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
-    return subprocess.Popen([str(exe), *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=os.environ.copy())
-
-
-def finish(proc, timeout):
-    out, err = proc.communicate(timeout=timeout)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 @pytest.fixture(scope='module')
@@ -43,9 +30,9 @@ def refusals():
     """
     t0 = time.monotonic()
     started = {
-        'pi': de_run('bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
+        'pi': launch('de_run', 'bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
                      '--namespace', f'/t{os.getpid()}_check_pi', '--duration', '2'),
-        'clock': de_run('bench', 'constant_command', 'load_profile', '--realtime',
+        'clock': launch('de_run', 'bench', 'constant_command', 'load_profile', '--realtime',
                         '--namespace', f'/t{os.getpid()}_check_clock', '--duration', '2')}
     done = {}
     for name, proc in started.items():

@@ -9,16 +9,15 @@ refused; an integer given for a float parameter is converted by the runner, whil
 itself keeps ROS 2's strict typing.
 """
 
-import os
-import subprocess
-
 import pytest
 
 from de_bringup.graph.runner import build_arg_parser
 from de_bringup.graph.runner import load_params_file
 from de_bringup.graph.runner import RunError
 from de_bringup.graph.runner import spec_from_args
+from support.processes import de_run
 from support.processes import executable
+from support.processes import run
 
 pytestmark = pytest.mark.ros
 
@@ -79,12 +78,10 @@ def test_a_file_without_a_section_for_the_node_is_refused_in_one_line(tmp_path):
 def test_an_integer_for_a_float_parameter_is_converted_by_the_runner(tmp_path, namespace):
     path = tmp_path / 'p.yaml'
     path.write_text('/**:\n  ros__parameters:\n    voltage: 100\n    voltag: 1.0\n')
-    out = subprocess.run(
-        [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--namespace',
-         namespace, '--params-file', f'constant_command:{path}', '-p',
-         'bench:lockstep_timeout=2', '--duration', '0.1'],
-        capture_output=True, text=True, timeout=60, env=os.environ.copy(),
-        cwd=tmp_path)  # its default bag (bags/run_*) there, not in the checkout
+    out = de_run('bench', 'constant_command', '--namespace', namespace, '--params-file',
+                 f'constant_command:{path}', '-p', 'bench:lockstep_timeout=2', '--duration',
+                 '0.1', timeout=60,
+                 cwd=tmp_path)  # its default bag (bags/run_*) there, not in the checkout
     assert out.returncode == 0, out.stderr
     assert 'answering every voltage block with VOLTAGE 100 V' in out.stderr
     # a misspelled name in the file: a warning with the nearest declared name
@@ -93,8 +90,7 @@ def test_an_integer_for_a_float_parameter_is_converted_by_the_runner(tmp_path, n
 
 
 def test_the_node_itself_keeps_strict_typing():
-    out = subprocess.run(
-        [executable('de_controllers', 'constant_command'), '--ros-args', '-p', 'voltage:=100'],
-        capture_output=True, text=True, timeout=30, env=os.environ.copy())
+    out = run([executable('de_controllers', 'constant_command'), '--ros-args', '-p',
+               'voltage:=100'], timeout=30)
     assert out.returncode == 2
     assert "expecting type 'DOUBLE'" in out.stderr
