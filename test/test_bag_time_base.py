@@ -13,7 +13,6 @@ time.
 import os
 from pathlib import Path
 import subprocess
-import sys
 import time
 
 import pytest
@@ -31,8 +30,8 @@ from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.stamps import clock_ns
 from support.processes import executable
+from support.rigs import spin_while_running
 
-TOOL = executable('de_bringup', 'de_setpoint')
 
 
 def own_clock(namespace):
@@ -56,13 +55,10 @@ def time_base(bag):
 
 def send_setpoint(graph, namespace, value):
     """``de_setpoint VALUE`` while ``graph`` spins; the tool's exit status."""
-    proc = subprocess.Popen([sys.executable, str(TOOL), str(value), '--namespace', namespace,
-                             '--linger', '0'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=os.environ.copy())
-    deadline = time.monotonic() + 60.0
-    while proc.poll() is None and time.monotonic() < deadline:
-        graph.executor.spin_once(timeout_sec=0.01)
-    out, _ = proc.communicate(timeout=10)
+    proc = subprocess.Popen([executable('de_bringup', 'de_setpoint'), str(value), '--namespace',
+                             namespace, '--linger', '0'], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
+    out, _ = spin_while_running(proc, graph.executor)
     return proc.returncode, out
 
 

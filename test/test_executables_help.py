@@ -7,30 +7,19 @@ by side (one module fixture starts them all), each checked by its own test.
 """
 
 import os
-from pathlib import Path
 import re
 import subprocess
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from de_bringup.tools.de_docs import NODES
+from support.processes import executable
+from support.processes import finish
 
 pytestmark = pytest.mark.ros
 
-# Every node executable of DESIGN.md (and the runner's others): package, node class.
-EXECUTABLES = {
-    'bench': ('de_hw_sim', 'de_hw_sim.bench_node:BenchNode'),
-    'fft_estimator': ('de_self_sensing', 'de_self_sensing.fft_estimator_node:FftEstimatorNode'),
-    'ekf_estimator': ('de_self_sensing', 'de_self_sensing.ekf_estimator_node:EkfEstimatorNode'),
-    'pi_controller': ('de_controllers', 'de_controllers.pi_controller_node:PiControllerNode'),
-    'smc_controller': ('de_controllers', 'de_controllers.smc_controller_node:SmcControllerNode'),
-    'setpoint_waveform': ('de_controllers',
-                          'de_controllers.setpoint_waveform_node:SetpointWaveformNode'),
-    'constant_command': ('de_controllers',
-                         'de_controllers.constant_command_node:ConstantCommandNode'),
-    'recorder': ('de_bringup', 'de_bringup.nodes.recorder_node:RecorderNode'),
-    'load_profile': ('de_bringup', 'de_bringup.nodes.load_profile_node:LoadProfileNode'),
-    'sample_stream': ('de_bringup', 'de_bringup.nodes.sample_stream_node:SampleStreamNode'),
-}
+# Every node executable, as de_docs documents them: name -> (package, 'module:Class').
+EXECUTABLES = {name: (package, target) for name, package, target in NODES}
 
 # One parameter of each executable and what its entry must say: the unit, and the range or
 # the default where the node gives one.
@@ -48,20 +37,11 @@ EXPECTED = {
 }
 
 
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
 def run_help(name, flag='--help', cwd=None):
     """Start ``name FLAG`` (it runs beside the others); ``finish`` collects it."""
     package = EXECUTABLES[name][0]
     return subprocess.Popen([executable(package, name), flag], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=os.environ.copy(), cwd=cwd)
-
-
-def finish(proc, timeout=120):
-    out, err = proc.communicate(timeout=timeout)
-    return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
 @pytest.fixture(scope='module')

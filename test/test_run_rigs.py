@@ -200,8 +200,9 @@ def wait_until_every_rig_records(proc, rigs):
 @pytest.mark.ros
 @pytest.mark.parametrize('stop', [signal.SIGINT, signal.SIGTERM])
 def test_a_stop_signal_stops_every_rig_and_each_bag_is_closed(tmp_path, stop):
-    proc = subprocess.Popen([executable('de_bringup', 'de_run'), *RIG, '--duration', '600', '--rigs', '2',
-                             '--rig-processes', *QUICK_CHECK, '--bag', str(tmp_path / 'fleet')],
+    proc = subprocess.Popen([executable('de_bringup', 'de_run'), *RIG, '--duration', '600',
+                             '--rigs', '2', '--rig-processes', *QUICK_CHECK,
+                             '--bag', str(tmp_path / 'fleet')],
                             env={**os.environ, 'ROS_DOMAIN_ID': str(DOMAIN)},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -12,10 +12,8 @@ quantity, ``--at`` stamp); ``--wait-for`` waits for a named node;
 and a send nobody acknowledged exits 1.
 """
 
-import os
 import signal
 import subprocess
-import sys
 import time
 
 from de_interfaces.msg import Setpoint
@@ -35,11 +33,11 @@ from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
-from support.processes import executable
+from support.processes import launch
 from support.processes import start
+from support.rigs import spin_while_running
 
 pytestmark = pytest.mark.ros
-TOOL = executable('de_bringup', 'de_setpoint')
 # A linear sensing model around the tube's rest capacitance (0.6 mm per 20 pF), as in
 # test_bad_inputs.py: the loop tracks its own estimate.
 MODEL = [Parameter('model_coefficients', value=[2.8e-4, 3.0e-4, 0.0, 0.0]),
@@ -52,19 +50,9 @@ def own_clock(namespace):
     return ['--ros-args', '-r', f'/clock:={namespace}/clock']
 
 
-def start_tool(args):
-    return subprocess.Popen([sys.executable, str(TOOL), *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=os.environ.copy())
-
-
 def finish(proc, graph, timeout=60.0):
     """Spin ``graph`` while the tool runs; returns (exit status, stdout, stderr)."""
-    deadline = time.monotonic() + timeout
-    while proc.poll() is None and time.monotonic() < deadline:
-        graph.executor.spin_once(timeout_sec=0.01)
-    if proc.poll() is None:
-        proc.kill()
-    out, err = proc.communicate(timeout=10)
+    out, err = spin_while_running(proc, graph.executor, timeout)
     return proc.returncode, out, err
 
 
@@ -98,8 +86,8 @@ def test_every_setpoint_reaches_the_controller_and_the_recorder(ros_graph, names
             # as a user sends them: plain (a step up), and naming the nodes that must have it
             # (a step down)
             named = ['--wait-for', 'pi_controller', 'recorder'] if k == 1 else []
-            code, out, err = finish(start_tool([str(value), '--namespace', namespace, *named]),
-                                    ros_graph)
+            code, out, err = finish(launch('de_setpoint', value, '--namespace', namespace,
+                                           *named), ros_graph)
             assert code == 0, err
             # the tool says who has it: the controller and the recorder, by name
             assert f'{namespace}/pi_controller' in out and f'{namespace}/recorder' in out, (out, err)
@@ -124,8 +112,8 @@ def test_a_subscriber_that_joins_after_the_send_gets_it(ros_graph, namespace, tm
     got = []
     probe = ros_graph.add(Node('pi_controller', **kw))
     probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
-    proc = start_tool(['0.4e-3', '--at', '1.5', '--namespace', namespace, '--linger', '3',
-                       '--wait', '20'])
+    proc = launch('de_setpoint', '0.4e-3', '--at', '1.5', '--namespace', namespace, '--linger',
+                  '3', '--wait', '20')
     assert spin_until(ros_graph.executor, lambda: got, timeout=30.0)
     # one setpoint, as given: the value, a displacement by default, applying from --at
     assert len(got) == 1 and got[0].value == 0.4e-3
@@ -148,8 +136,8 @@ def test_wait_for_waits_for_the_named_node(ros_graph, namespace, tmp_path, spin_
     got = []
     probe = ros_graph.add(Node('monitor', **kw))
     sub = probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
-    proc = start_tool(['0.4e-3', '--namespace', namespace, '--wait', '30', '--linger', '0',
-                       '--wait-for', 'recorder'])
+    proc = launch('de_setpoint', '0.4e-3', '--namespace', namespace, '--wait', '30', '--linger',
+                  '0', '--wait-for', 'recorder')
     assert spin_until(ros_graph.executor, lambda: sub.get_publisher_count() > 0, timeout=30.0)
     spin_for(ros_graph, 1.0)
     assert not got  # not sent before the named node is there
@@ -168,8 +156,8 @@ def test_wait_for_a_node_that_never_comes_sends_nothing(ros_graph, namespace, sp
     got = []
     probe = ros_graph.add(Node('monitor', **kw))
     probe.create_subscription(Setpoint, 'setpoint', got.append, SETPOINT_QOS)
-    code, out, err = finish(start_tool(['0.4e-3', '--namespace', namespace, '--wait', '1.5',
-                                        '--wait-for', 'pi_controller']), ros_graph)
+    code, out, err = finish(launch('de_setpoint', '0.4e-3', '--namespace', namespace, '--wait',
+                                   '1.5', '--wait-for', 'pi_controller'), ros_graph)
     spin_for(ros_graph, 0.3)
     assert code == 1 and not got
     assert f'{namespace}/pi_controller' in err and 'not sent' in err, err
@@ -185,7 +173,7 @@ def test_a_send_nobody_acknowledged_exits_1(ros_graph, namespace, spin_until):
     probe.create_subscription(Setpoint, 'setpoint', got.append, QoSProfile(
         depth=10, reliability=ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.VOLATILE))
-    code, out, err = finish(start_tool(['0.4e-3', '--namespace', namespace, '--linger', '0']),
-                            ros_graph)
+    code, out, err = finish(launch('de_setpoint', '0.4e-3', '--namespace', namespace,
+                                   '--linger', '0'), ros_graph)
     assert code == 1, out
     assert f'{namespace}/viewer' in err and 'best effort' in err, err

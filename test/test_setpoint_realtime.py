@@ -34,9 +34,9 @@ def test_each_setpoint_is_in_the_bag_at_its_send_time(tmp_path, namespace,
                                                       tube_calibration_file):
     bag = tmp_path / 'rt'
     run = subprocess.Popen(
-        [executable('de_bringup', 'de_run'), 'bench', 'fft_estimator', 'pi_controller', '--realtime',
-         '--duration', '600', '-p', 'bench:transducer=tube', '-p', 'bench:power_stage=hva',
-         '--params-file', f'fft_estimator:{tube_calibration_file}', '--namespace', namespace,
+        [executable('de_bringup', 'de_run'), 'bench', 'fft_estimator', 'pi_controller',
+         '--realtime', '--duration', '600', '-p', 'bench:transducer=tube',
+         '-p', 'bench:power_stage=hva', '--params-file', f'fft_estimator:{tube_calibration_file}', '--namespace', namespace,
          '--bag', str(bag)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
     log, running = [], threading.Event()

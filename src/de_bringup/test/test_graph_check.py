@@ -30,8 +30,8 @@ def refusals():
     """
     t0 = time.monotonic()
     started = {
-        'pi': launch('de_run', 'bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform', *TUBE,
-                     '--namespace', f'/t{os.getpid()}_check_pi', '--duration', '2'),
+        'pi': launch('de_run', 'bench', 'fft_estimator', 'pi_controller', 'setpoint_waveform',
+                     *TUBE, '--namespace', f'/t{os.getpid()}_check_pi', '--duration', '2'),
         'clock': launch('de_run', 'bench', 'constant_command', 'load_profile', '--realtime',
                         '--namespace', f'/t{os.getpid()}_check_clock', '--duration', '2')}
     done = {}

@@ -9,13 +9,14 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.pi_controller_node import PiControllerNode
 from de_node_common.params import NodeParameterError
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
+from support.rigs import ProbeRig
+from support.rigs import rig_factory
 
 pytestmark = pytest.mark.ros
 
@@ -31,21 +32,15 @@ def estimate_stamp(k: int) -> Time:
     return stamp(k * DT_NS + DT_NS - 976_562)
 
 
-class Rig:
+class Rig(ProbeRig):
     """A pi_controller and a probe that feeds it and collects its commands."""
 
-    def __init__(self, graph, ns, overrides):
-        ctx = graph.context
-        self.node = graph.add(PiControllerNode(context=ctx, namespace=ns,
-                                               parameter_overrides=overrides))
-        self.probe = graph.add(Node('probe', context=ctx, namespace=ns))
-        self.commands = []
-        self.probe.create_subscription(ActuatorCommand, 'command', self.commands.append,
-                                       DATA_QOS)
+    def __init__(self, graph, ns, overrides=()):
+        super().__init__(graph, ns, PiControllerNode, overrides)
+        self.commands = self.collect(ActuatorCommand, 'command', DATA_QOS)
         self.pub_sp = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
         self.pub_strain = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
-        self.executor = graph.executor
 
     def connect(self, spin_until, feed='strain'):
         """Wait until the node hears the probe's ``feed`` topic and its setpoints."""
@@ -83,12 +78,7 @@ class Rig:
         assert spin_until(self.executor, lambda: len(self.commands) == count + 1)
 
 
-@pytest.fixture
-def rig(ros_graph, namespace):
-    def make(overrides=()):
-        return Rig(ros_graph, namespace, list(overrides))
-
-    return make
+rig = rig_factory(Rig)
 
 
 def _expected_pi(errors, kp, ki, dts):

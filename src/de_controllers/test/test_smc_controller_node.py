@@ -8,12 +8,13 @@ from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.smc_controller_node import SmcControllerNode
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
+from support.rigs import ProbeRig
+from support.rigs import rig_factory
 
 pytestmark = pytest.mark.ros
 
@@ -25,17 +26,14 @@ def stamp(t):
     return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-class Rig:
+class Rig(ProbeRig):
+    """An smc_controller and a probe that feeds it estimates and collects its commands."""
+
     def __init__(self, graph, namespace, **params):
-        self.node = graph.add(SmcControllerNode(
-            context=graph.context, namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
-        self.probe = graph.add(Node('probe', context=graph.context, namespace=namespace))
-        self.got = []
-        self.probe.create_subscription(ActuatorCommand, 'command', self.got.append, DATA_QOS)
+        super().__init__(graph, namespace, SmcControllerNode, **params)
+        self.got = self.collect(ActuatorCommand, 'command', DATA_QOS)
         self.pub_est = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
         self.pub_set = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
-        self.executor = graph.executor
         self.index = -1
 
     def connect(self, spin_until):
@@ -62,13 +60,7 @@ class Rig:
         return self.got[-1]
 
 
-
-@pytest.fixture
-def rig(ros_graph, namespace):
-    def make(**params):
-        return Rig(ros_graph, namespace, **params)
-
-    return make
+rig = rig_factory(Rig)
 
 
 def test_off_before_any_setpoint_then_two_point_energy_control(rig, spin_until):

@@ -9,7 +9,6 @@ from de_interfaces.msg import StrainEstimate
 import numpy as np
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_node_common.qos import DATA_QOS
@@ -19,6 +18,8 @@ from de_self_sensing.charge_state_ekf import ChargeStateEkf
 from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.ekf_filters import EkfConfig
 from de_self_sensing.stack_material import StackParameters
+from support.rigs import ProbeRig
+from support.rigs import rig_factory
 
 pytestmark = pytest.mark.ros
 
@@ -27,20 +28,15 @@ N = 20  # samples per block
 V0 = 2000.0  # V across C_p, the stack charged and at rest
 
 
-class Rig:
+class Rig(ProbeRig):
     """The node under test, a probe that feeds it blocks and records its estimates."""
 
     def __init__(self, graph, namespace, **params):
-        self.node = graph.add(EkfEstimatorNode(
-            context=graph.context, namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
-        self.probe = graph.add(Node('probe', context=graph.context, namespace=namespace))
-        self.got = []
-        self.probe.create_subscription(StrainEstimate, 'strain', self.got.append, DATA_QOS)
+        super().__init__(graph, namespace, EkfEstimatorNode, **params)
+        self.got = self.collect(StrainEstimate, 'strain', DATA_QOS)
         self.pub = {t: self.probe.create_publisher(SampleBlock, t, DATA_QOS)
                     for t in ('voltage', 'current')}
         self.pub_truth = self.probe.create_publisher(BenchTruth, 'truth', DATA_QOS)
-        self.executor = graph.executor
 
     def connect(self, spin_until, topics=('voltage', 'current')):
         assert spin_until(self.executor, lambda: all(
@@ -55,13 +51,7 @@ class Rig:
         self.pub[topic].publish(block)
 
 
-
-@pytest.fixture
-def rig(ros_graph, namespace):
-    def make(**params):
-        return Rig(ros_graph, namespace, **params)
-
-    return make
+rig = rig_factory(Rig)
 
 
 def held_charge_blocks(n_blocks, seed=0):

@@ -18,8 +18,6 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 import numpy as np
 import pytest
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from de_node_common.qos import DATA_QOS
 from de_self_sensing import stack_material as mat
@@ -27,6 +25,8 @@ from de_self_sensing.ekf_estimator_node import EkfEstimatorNode
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
 from de_self_sensing.stack_material import StackParameters
 from support.processes import executable
+from support.rigs import ProbeRig
+from support.rigs import rig_factory
 
 pytestmark = pytest.mark.ros
 
@@ -54,22 +54,16 @@ def stamp(ns):
     return Time(sec=ns // 10**9, nanosec=ns % 10**9)
 
 
-class Rig:
+class Rig(ProbeRig):
     """One estimator node, a probe that publishes blocks and collects what comes out."""
 
     def __init__(self, graph, namespace, node_class, fs, **params):
+        super().__init__(graph, namespace, node_class, **params)
         self.fs = fs
-        self.node = graph.add(node_class(
-            context=graph.context, namespace=namespace,
-            parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
-        self.probe = graph.add(Node('probe', context=graph.context, namespace=namespace))
-        self.strain, self.cap = [], []
-        self.probe.create_subscription(StrainEstimate, 'strain', self.strain.append, DATA_QOS)
-        self.probe.create_subscription(CapacitanceEstimate, 'capacitance', self.cap.append,
-                                       DATA_QOS)
+        self.strain = self.collect(StrainEstimate, 'strain', DATA_QOS)
+        self.cap = self.collect(CapacitanceEstimate, 'capacitance', DATA_QOS)
         self.pub = {t: self.probe.create_publisher(SampleBlock, t, DATA_QOS)
                     for t in ('voltage', 'current')}
-        self.executor = graph.executor
 
     def connect(self, spin_until):
         assert spin_until(self.executor, lambda: all(
@@ -87,12 +81,7 @@ class Rig:
         spin_until(self.executor, lambda: False, timeout=seconds)
 
 
-@pytest.fixture
-def rig(ros_graph, namespace):
-    def make(node_class, fs, **params):
-        return Rig(ros_graph, namespace, node_class, fs, **params)
-
-    return make
+rig = rig_factory(Rig)
 
 
 def tube_ns(k):

@@ -8,12 +8,13 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import StrainEstimate
 import numpy as np
 import pytest
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_node_common.params import NodeParameterError
 from de_node_common.qos import DATA_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
+from support.rigs import ProbeRig
+from support.rigs import rig_factory
 
 pytestmark = pytest.mark.ros
 
@@ -34,21 +35,15 @@ def rc_block(k: int, n: int = 32, probe: float = 100.0):
     return v, i
 
 
-class Rig:
+class Rig(ProbeRig):
     """The node under test and a probe node that feeds blocks and collects outputs."""
 
-    def __init__(self, graph, ns, overrides):
-        ctx = graph.context
-        self.node = graph.add(FftEstimatorNode(context=ctx, namespace=ns,
-                                               parameter_overrides=overrides))
-        self.probe = graph.add(Node('probe', context=ctx, namespace=ns))
-        self.strain, self.cap = [], []
-        self.probe.create_subscription(StrainEstimate, 'strain', self.strain.append, DATA_QOS)
-        self.probe.create_subscription(CapacitanceEstimate, 'capacitance', self.cap.append,
-                                       DATA_QOS)
+    def __init__(self, graph, ns, overrides=()):
+        super().__init__(graph, ns, FftEstimatorNode, overrides)
+        self.strain = self.collect(StrainEstimate, 'strain', DATA_QOS)
+        self.cap = self.collect(CapacitanceEstimate, 'capacitance', DATA_QOS)
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
         self.pub_i = self.probe.create_publisher(SampleBlock, 'current', DATA_QOS)
-        self.executor = graph.executor
 
     def send(self, k, v, i, current_first=False):
         stamp_ns = round(k * 1e9 / FS)
@@ -61,13 +56,7 @@ class Rig:
             pub.publish(m)
 
 
-
-@pytest.fixture
-def rig(ros_graph, namespace):
-    def make(overrides=()):
-        return Rig(ros_graph, namespace, list(overrides))
-
-    return make
+rig = rig_factory(Rig)
 
 
 def test_one_strain_per_block_from_the_first_block_on(rig, spin_until):
