@@ -36,8 +36,8 @@ def test_each_setpoint_is_in_the_bag_at_its_send_time(tmp_path, namespace,
     run = subprocess.Popen(
         [executable('de_bringup', 'de_run'), 'bench', 'fft_estimator', 'pi_controller',
          '--realtime', '--duration', '600', '-p', 'bench:transducer=tube',
-         '-p', 'bench:power_stage=hva', '--params-file', f'fft_estimator:{tube_calibration_file}', '--namespace', namespace,
-         '--bag', str(bag)],
+         '-p', 'bench:power_stage=hva', '--params-file',
+         f'fft_estimator:{tube_calibration_file}', '--namespace', namespace, '--bag', str(bag)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
     log, running = [], threading.Event()
 
