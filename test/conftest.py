@@ -7,12 +7,7 @@ import pytest
 
 @pytest.fixture(scope='session')
 def tube_calibration_run(tmp_path_factory):
-    """
-    One ``tube_calibration`` run (80 s sim) per session: ``(bag, result.json)``. The tests
-    that judge the calibration (test_tube_scenarios) and those that only need a calibrated
-    tube loop (the soak, the rig-process benchmark rows, the two hosts) share it; none of
-    them writes into its bag.
-    """
+    """One ``tube_calibration`` run (80 s sim) per session, read only: (bag, result.json)."""
     from de_bringup.scenarios.run import get_scenario
     from de_bringup.scenarios.run import run_scenario
 

@@ -1,10 +1,6 @@
-"""
-Processes of the tests: installed executables, starting and stopping them, the CLI runners.
+"""The tests' processes: installed executables (where ``ros2 run`` looks), the CLI runners."""
 
-An executable runs from its installed path (``install/PKG/lib/PKG/NAME``, where ``ros2 run``
-looks), with a copy of this process's environment unless one is given.
-"""
-
+import functools
 import os
 from pathlib import Path
 import signal
@@ -19,26 +15,20 @@ def executable(package, name):
     return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
-def ros_args(namespace, *params, remaps=()):
-    """``--ros-args`` that put a node into ``namespace`` with ``-r`` remaps and ``-p`` params."""
-    args = ['--ros-args', '-r', f'__ns:={namespace}']
-    for remap in remaps:
-        args += ['-r', remap]
-    for param in params:
-        args += ['-p', param]
-    return args
-
-
 def start(package, name, namespace, log, *params, remaps=(), env=None):
     """Start node executable ``name`` in ``namespace`` with ``-p`` params, output to ``log``."""
-    return subprocess.Popen([executable(package, name), *ros_args(namespace, *params,
-                                                                  remaps=remaps)],
-                            stdout=log, stderr=subprocess.STDOUT,
+    cmd = [executable(package, name), '--ros-args', '-r', f'__ns:={namespace}']
+    for remap in remaps:
+        cmd += ['-r', remap]
+    for param in params:
+        cmd += ['-p', param]
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
                             env=os.environ.copy() if env is None else env)
 
 
 def stop_all(procs, timeout=10.0):
     """SIGINT to every running process of ``procs``, wait ``timeout`` s each, then SIGKILL."""
+    procs = list(procs)
     running = [proc for proc in procs if proc.poll() is None]
     for proc in running:
         proc.send_signal(signal.SIGINT)
@@ -83,10 +73,7 @@ def tool(name, *args, **kwargs):
 
 
 def launch(name, *args, log=None, env=None, domain=None, cwd=None):
-    """
-    Start de_bringup's ``name ARGS`` beside the test: its output piped (text, :func:`finish`
-    collects it), or stdout and stderr to the file ``log``.
-    """
+    """Start de_bringup's ``name ARGS``: output piped (text, see :func:`finish`) or to ``log``."""
     output = {'stdout': subprocess.PIPE, 'stderr': subprocess.PIPE, 'text': True}
     if log is not None:
         output = {'stdout': log, 'stderr': subprocess.STDOUT}
@@ -95,21 +82,11 @@ def launch(name, *args, log=None, env=None, domain=None, cwd=None):
 
 
 def finish(proc, timeout=120):
-    """Collect a :func:`launch`\\ ed process: the completed process."""
+    """The completed process of a :func:`launch` with piped output."""
     out, err = proc.communicate(timeout=timeout)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, err)
 
 
-def de_run(*args, **kwargs):
-    """``de_run ARGS`` to its end (:func:`tool`)."""
-    return tool('de_run', *args, **kwargs)
-
-
-def de_bag(*args, **kwargs):
-    """``de_bag ARGS`` to its end (:func:`tool`)."""
-    return tool('de_bag', *args, **kwargs)
-
-
-def de_scenario(*args, timeout=300, **kwargs):
-    """``de_scenario ARGS`` to its end (:func:`tool`)."""
-    return tool('de_scenario', *args, timeout=timeout, **kwargs)
+de_run = functools.partial(tool, 'de_run')
+de_bag = functools.partial(tool, 'de_bag')
+de_scenario = functools.partial(tool, 'de_scenario', timeout=300)

@@ -1,9 +1,4 @@
-"""
-Rig factories: a node under test with a probe node in the test's namespace, on the test's graph.
-
-A test file defines its ``Rig(graph, namespace, ...)`` class (the topics it feeds and collects)
-and gets its fixture from :func:`rig_factory`; :class:`ProbeRig` builds the two nodes.
-"""
+"""Rigs of the node tests: a node under test and a probe node on the test's graph."""
 
 import functools
 import time
@@ -24,10 +19,7 @@ def rig_factory(rig_class):
 
 
 class ProbeRig:
-    """
-    The node under test, ``node_class`` with the parameters ``overrides`` (``Parameter``\ s)
-    and ``params`` (name=value), and a node ``probe`` that feeds it and collects its output.
-    """
+    """``node_class`` with ``overrides`` (Parameters) and ``params``, and its ``probe`` node."""
 
     def __init__(self, graph, namespace, node_class, overrides=(), **params):
         overrides = [*overrides, *(Parameter(k, value=v) for k, v in params.items())]
