@@ -29,6 +29,8 @@ from de_interfaces.msg import CapacitanceEstimate
 from de_interfaces.msg import Setpoint
 from de_node_common.qos import SETPOINT_QOS
 from de_self_sensing.fft_estimator_node import FftEstimatorNode
+from support.processes import finish
+from support.processes import launch
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 pytestmark = pytest.mark.ros
@@ -175,13 +177,10 @@ def test_bad_play_arguments_are_one_line_each(open_loop_bag, tmp_path):
              (['--lockstep', 'voltage'], 'lockstep'),
              (['--namespace', 'a b'], 'namespace')]
     # each a process of its own, all started at once
-    started = [subprocess.Popen(
-        [sys.executable, '-m', 'de_bringup.tools.de_bag', 'play', str(bag), *args],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        for bag, args in [*((open_loop_bag, args) for args, _ in cases),
-                          (tmp_path / 'none', [])]]
-    done = [(proc.returncode, err) for proc in started
-            for _, err in [proc.communicate(timeout=120)]]
+    started = [launch('de_bag', 'play', bag, *args)
+               for bag, args in [*((open_loop_bag, args) for args, _ in cases),
+                                 (tmp_path / 'none', [])]]
+    done = [(out.returncode, out.stderr) for out in map(finish, started)]
     for (args, expected), (code, err) in zip(cases, done):
         assert code != 0, args
         lines = err.strip().splitlines()
