@@ -19,7 +19,6 @@ import json
 import os
 from pathlib import Path
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ from de_bringup.scenarios.tube import BENCH
 from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import PI_GAINS
 from de_bringup.scenarios.tube import SETPOINT_GRID
+from support.processes import stop
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -108,20 +108,9 @@ class TwoHosts:
         self._procs.append(proc)
         return proc
 
-    @staticmethod
-    def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-        """SIGINT (the side closes its bag and writes its result), SIGKILL if it hangs."""
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-        try:
-            return proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            return proc.wait()
-
     def close(self) -> None:
         for proc in self._procs:
-            self.stop(proc)
+            stop(proc)  # SIGINT: the side closes its bag and writes its result
         for ns in self.ns:  # removing a namespace removes its end of the pair, and the pair
             subprocess.run(['ip', 'netns', 'del', ns], capture_output=True, timeout=10)
 
@@ -190,7 +179,7 @@ def test_lockstep_tube_loop_across_the_link_gives_the_one_host_numbers(
                           'recorder': {'bag': str(far_bag), 'stamps': 'sim'},
                           'duration': LOCKSTEP_DURATION}, tmp_path, 'far_host')
     assert far.wait(timeout=120.0) == 0, (tmp_path / 'far_host.log').read_text()[-2000:]
-    hosts.stop(near)
+    stop(near)
     far_result = json.loads((tmp_path / 'far_host.json').read_text())
     assert far_result['sim_time'] >= LOCKSTEP_DURATION - 1e-9
     assert far_result['counts'] == one.counts  # every message of every topic, as on one host
@@ -246,8 +235,8 @@ def test_a_cut_link_leaves_the_bench_at_zero_volts_and_the_loop_resumes_by_itsel
     time.sleep(RECOVER)
     t_end = time.time_ns()
     # the far side first: stopped after the bench, its watchdog would see that as a cut too
-    assert hosts.stop(far) == 0
-    assert hosts.stop(near) == 0
+    assert stop(far) == 0
+    assert stop(near) == 0
     near_log = (tmp_path / 'bench_host.log').read_text()
     far_log = (tmp_path / 'far_host.log').read_text()
     near_result = json.loads((tmp_path / 'bench_host.json').read_text())
