@@ -1,7 +1,4 @@
-"""
-The DE stack on an ideal current source, RK4 at 20 kHz, the EKF tests' truth: stack Eqs. 3, 7
-and 10 with Table 1's parameters, integrated apart from the estimators' kernels.
-"""
+"""The EKF tests' truth: the DE stack on a current source, RK4 at 20 kHz (stack Eqs. 3, 7, 10)."""
 
 import numpy as np
 
@@ -16,8 +13,8 @@ Q_HOLD = 13e-6  # C: about 2.2 kV at the resulting strain
 
 def simulate(current, load_force, *, noise=2.0, seed=0, x0=(0.0, 0.0, 0.0, 0.0)):
     """
-    RK4 with the current held per sample: the voltage measured (``noise`` V RMS), the
-    current, and the true (eps, deps, eps_E1, q) at each sample.
+    RK4, the current held per sample: the voltage measured (``noise`` V RMS), the current,
+    and the true (eps, deps, eps_E1, q) at each sample.
     """
     g, y3, eta_e, e1 = PRM.gamma1, PRM.youngs_modulus / 3, PRM.eta_e, PRM.e1
     r, inv_vc, a0, tau, kap = PRM.e1 / PRM.eta1, 1 / (PRM.volume * PRM.c_p0), PRM.area0, \
