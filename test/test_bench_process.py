@@ -11,6 +11,7 @@ import time
 from de_interfaces.msg import SampleBlock
 from support.processes import start
 from support.processes import stop
+from support.processes import wait_for
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -79,10 +80,8 @@ def test_a_bench_told_to_wait_or_gated_by_a_runner_stays_up_after_its_run(tmp_pa
                                'voltage:=100.0')
             rigs[param] = (namespace, log, bench, controller)
         namespace, log, _, _ = rigs['hold_start:=true']  # the runner's start gate
-        deadline = time.monotonic() + 30.0
-        while 'waiting to start: hold_start' not in Path(log.name).read_text():
-            assert time.monotonic() < deadline, Path(log.name).read_text()
-            time.sleep(0.1)
+        assert wait_for(lambda: 'waiting to start: hold_start' in Path(log.name).read_text(),
+                        30.0, 0.1), Path(log.name).read_text()
         release = _set_parameter(namespace, 'hold_start', False)
         assert release, Path(log.name).read_text()
         deadline = time.monotonic() + 60.0

@@ -20,6 +20,7 @@ from support.processes import run
 from support.processes import start
 from support.processes import stop
 from support.processes import tool
+from support.processes import wait_for
 
 pytestmark = pytest.mark.ros
 
@@ -203,25 +204,14 @@ def test_sigkill_of_the_runner_ends_every_child_and_nothing_drives_the_tube(
                 if line.startswith('started ')]
         assert len(pids) == 2 and all(_alive(p) for p in pids)
         # the runner saw its commander; this process's probe discovers it on its own time
-        deadline = time.monotonic() + 10.0
-        while (probe.count_publishers(f'{namespace}/command') != 1
-               and time.monotonic() < deadline):
-            time.sleep(0.1)
-        assert probe.count_publishers(f'{namespace}/command') == 1
+        assert wait_for(lambda: probe.count_publishers(f'{namespace}/command') == 1, 10.0, 0.1)
         runner.send_signal(signal.SIGKILL)
         runner.wait(timeout=10)
-        deadline = time.monotonic() + 10.0
-        while any(_alive(p) for p in pids) and time.monotonic() < deadline:
-            time.sleep(0.1)
-        assert not [p for p in pids if _alive(p)], 'children outlived the runner'
+        assert wait_for(lambda: not any(_alive(p) for p in pids), 10.0, 0.1), \
+            'children outlived the runner'
         # and the graph says so: no bench, no commander left on the rig's topics
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline and (
-                probe.count_publishers(f'{namespace}/command')
-                or probe.count_publishers(f'{namespace}/voltage')):
-            time.sleep(0.1)
-        assert probe.count_publishers(f'{namespace}/command') == 0
-        assert probe.count_publishers(f'{namespace}/voltage') == 0
+        assert wait_for(lambda: probe.count_publishers(f'{namespace}/command') == 0
+                        and probe.count_publishers(f'{namespace}/voltage') == 0, 10.0, 0.1)
     finally:
         probe.destroy_node()
         if runner.poll() is None:

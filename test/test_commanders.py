@@ -23,9 +23,9 @@ from de_bringup.graph.runner import RunSpec
 from de_controllers.constant_command_node import ConstantCommandNode
 from de_hw_sim.bench_node import BenchNode
 from de_node_common.qos import DATA_QOS
+from support import processes
 from support.processes import de_run
 from support.processes import executable
-from support.processes import start
 
 pytestmark = pytest.mark.ros
 
@@ -107,8 +107,9 @@ class Listener:
 def test_a_rogue_on_the_domain_changes_nothing_and_is_counted(
         graph, namespace, spin_until):
     # real time, the newest command applies: without the rule the rogues' 0 V / 2 kV win
-    rogue_process = start('de_controllers', 'constant_command', namespace, subprocess.DEVNULL,
-                          'voltage:=2000.0', remaps=['__node:=rogue_process'])
+    rogue_process = processes.start('de_controllers', 'constant_command', namespace,
+                                    subprocess.DEVNULL, 'voltage:=2000.0',
+                                    remaps=['__node:=rogue_process'])
     try:
         rig = bench(graph, namespace, lockstep=False, block_size=32, commander='ctl',
                     command_timeout=0.3)  # a loaded machine's hiccup is not a dead controller
@@ -170,8 +171,8 @@ def test_a_restarted_controller_is_accepted_again(ros_context, namespace, spin_u
     # a controller process SIGKILLed and started again: the same node name, a new publisher
     # (one executor: the processes take the time, the executors are covered above)
     def start(voltage):
-        return start('de_controllers', 'constant_command', namespace, subprocess.DEVNULL,
-                     f'voltage:={voltage}', remaps=['__node:=ctl'])
+        return processes.start('de_controllers', 'constant_command', namespace,
+                               subprocess.DEVNULL, f'voltage:={voltage}', remaps=['__node:=ctl'])
 
     graph = Graph(ros_context, 'events')
     rig = bench(graph, namespace, block_size=16, lockstep_timeout=0.05)
