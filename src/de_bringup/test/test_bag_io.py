@@ -2,10 +2,6 @@
 
 import hashlib
 import logging
-import os
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +19,8 @@ from de_bringup.bag.storage import open_bag
 from de_bringup.bag.storage import recover_bag
 from de_bringup.bag.storage import RecoveredFile
 from de_interfaces.msg import SampleBlock
+from support.bags import kill_while_writing
+from support.bags import write_segmented
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
 
@@ -102,21 +100,6 @@ def test_unknown_topic_and_field_are_named(tmp_path):
         read_series(bag, 'current', ['strain'])
 
 
-# Segmented bags: 1 s segments, blocks of 4 samples at 1 kHz stamped by their receive time.
-def write_segmented(path, storage='mcap', seconds=3.5, size=4, segment=1.0, close=True,
-                    rate=1000):
-    writer = BagWriter(path, storage, make_typestore(), segment_duration=segment)
-    writer.add_topic('/current', SAMPLE_BLOCK)
-    for b in range(int(seconds * rate / size)):
-        stamp = b * size * 1_000_000_000 // rate
-        msg = SampleBlock(first_index=b * size, sample_rate=float(rate), data=[0.0] * size)
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-        assert writer.write('/current', stamp, serialize_message(msg))
-    if close:
-        writer.close()
-    return writer
-
-
 def contiguous_indices(bag):
     indices = read_series(bag, 'current', ['index'])['index'].astype(np.int64)
     assert indices[0] == 0 and np.all(np.diff(indices) == 1)
@@ -174,20 +157,6 @@ def tree(root):
     """sha256 of every file and the name of every directory under ``root``."""
     return {str(p.relative_to(root)): (hashlib.sha256(p.read_bytes()).hexdigest()
                                        if p.is_file() else 'dir') for p in root.rglob('*')}
-
-
-def kill_while_writing(bag, seconds, size=4, storage='mcap', segment=1.0, rate=1000):
-    """Write like write_segmented in a child process that dies as from SIGKILL."""
-    code = textwrap.dedent(f"""
-        import os, sys
-        sys.path[:0] = {sys.path!r}
-        from test_bag_io import write_segmented
-        write_segmented({str(bag)!r}, {storage!r}, {seconds}, {size}, {segment}, False,
-                        {rate})
-        os._exit(0)  # no close, no flush of Python's buffers: what SIGKILL leaves
-        """)
-    env = dict(os.environ, PYTHONPATH=os.path.dirname(__file__))
-    subprocess.run([sys.executable, '-c', code], check=True, env=env, timeout=60)
 
 
 def test_the_segment_being_written_at_a_kill_is_skipped_with_one_warning(tmp_path, caplog):

@@ -9,8 +9,6 @@ import hashlib
 import os
 from pathlib import Path
 import subprocess
-import sys
-import textwrap
 
 import numpy as np
 import pytest
@@ -21,6 +19,7 @@ from de_bringup.analysis.series import topic_summary
 from de_bringup.bag.storage import BagWriter
 from de_bringup.bag.storage import make_typestore
 from de_interfaces.msg import SampleBlock
+from support.bags import kill_while_writing
 from support.processes import de_bag
 
 SAMPLE_BLOCK = 'de_interfaces/msg/SampleBlock'
@@ -203,36 +202,11 @@ def test_an_existing_output_is_replaced_only_with_force_and_only_if_it_is_a_bag(
     assert tree(bag) == before
 
 
-KILLED = textwrap.dedent("""
-    import os, sys
-    sys.path[:0] = {path!r}
-    from rclpy.serialization import serialize_message
-    from de_interfaces.msg import SampleBlock
-    from de_bringup.bag.storage import BagWriter, make_typestore
-    writer = BagWriter({bag!r}, {storage!r}, make_typestore(), segment_duration={segment})
-    writer.add_topic('/current', 'de_interfaces/msg/SampleBlock')
-    for b in range({blocks}):
-        stamp = b * {size} * 1_000_000_000 // {rate}
-        msg = SampleBlock(first_index=b * {size}, sample_rate=float({rate}),
-                          data=[0.0] * {size})
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-        writer.write('/current', stamp, serialize_message(msg))
-    os._exit(0)  # what SIGKILL leaves: no close, no flush of Python's buffers
-    """)
-
-
-def kill_while_writing(bag, storage, segment, blocks, size, rate):
-    code = KILLED.format(path=sys.path, bag=str(bag), storage=storage, segment=segment,
-                         blocks=blocks, size=size, rate=rate)
-    subprocess.run([sys.executable, '-c', code], check=True, env=os.environ.copy(),
-                   timeout=120)
-
-
 def test_a_killed_segmented_recording_is_recovered_into_a_new_bag(tmp_path):
     # 2 MiB/s in 2 KiB blocks, 1.75 s segments: two closed segments, 2.5 MiB of the third,
     # of which two chunks are on disk at the kill (rosbags writes a chunk every 1 MiB)
     bag = tmp_path / 'run'
-    kill_while_writing(bag, 'mcap', 1.75, 4750, 256, 256_000)
+    kill_while_writing(bag, 4.75, size=256, segment=1.75, rate=256_000)
     before = tree(bag)
     assert len(indices(bag)) == 3.5 * 256_000  # the readers skip the killed segment
     out = de_bag('recover', bag)
@@ -246,7 +220,7 @@ def test_a_killed_segmented_recording_is_recovered_into_a_new_bag(tmp_path):
 def test_a_recording_killed_in_its_first_segment_is_recovered_without_metadata(tmp_path):
     # 1.5 MiB of a first 1.75 s segment: one chunk on disk, no metadata.yaml anywhere
     bag = tmp_path / 'run'
-    kill_while_writing(bag, 'mcap', 1.75, 1500, 256, 256_000)
+    kill_while_writing(bag, 1.5, size=256, segment=1.75, rate=256_000)
     assert sorted(str(p.relative_to(bag)) for p in bag.rglob('*')) == ['run_0',
                                                                       'run_0/run_0.mcap']
     before = tree(bag)
@@ -260,7 +234,7 @@ def test_a_recording_killed_in_its_first_segment_is_recovered_without_metadata(t
 
 def test_a_recording_killed_in_its_first_segment_of_sqlite3_says_why_not(tmp_path):
     bag = tmp_path / 'run'
-    kill_while_writing(bag, 'sqlite3', 0.0, 100, 4, 1000)
+    kill_while_writing(bag, 0.4, storage='sqlite3', segment=0.0)
     before = tree(tmp_path)
     out = de_bag('recover', bag)
     assert_one_line_error(out, 'nothing could be recovered', 'run.db3', 'SQLite3')
