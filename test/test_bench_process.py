@@ -6,12 +6,12 @@ a bench whose start a runner gates (``hold_start``) stays up for the runner to s
 
 import os
 from pathlib import Path
-import signal
-import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 from de_interfaces.msg import SampleBlock
+from support.processes import start
+from support.processes import stop
+from support.processes import wait_for
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
@@ -22,28 +22,6 @@ pytestmark = pytest.mark.ros
 QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 FS, BLOCK, BLOCKS = 1024.0, 32, 16
 DURATION = BLOCKS * BLOCK / FS  # s sim
-
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
-
-
-def start(package, name, namespace, log, *params):
-    cmd = [executable(package, name), '--ros-args', '-r', f'__ns:={namespace}']
-    for param in params:
-        cmd += ['-p', param]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ.copy())
-
-
-def stop(proc):
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
 
 
 def test_a_bench_with_a_duration_exits_0_once_its_blocks_are_delivered(
@@ -102,10 +80,8 @@ def test_a_bench_told_to_wait_or_gated_by_a_runner_stays_up_after_its_run(tmp_pa
                                'voltage:=100.0')
             rigs[param] = (namespace, log, bench, controller)
         namespace, log, _, _ = rigs['hold_start:=true']  # the runner's start gate
-        deadline = time.monotonic() + 30.0
-        while 'waiting to start: hold_start' not in Path(log.name).read_text():
-            assert time.monotonic() < deadline, Path(log.name).read_text()
-            time.sleep(0.1)
+        assert wait_for(lambda: 'waiting to start: hold_start' in Path(log.name).read_text(),
+                        30.0, 0.1), Path(log.name).read_text()
         release = _set_parameter(namespace, 'hold_start', False)
         assert release, Path(log.name).read_text()
         deadline = time.monotonic() + 60.0
