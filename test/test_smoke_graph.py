@@ -86,6 +86,7 @@ def test_independent_mcap_reader_sees_the_same_samples(tmp_path):
         counts[item.channel.topic] = counts.get(item.channel.topic, 0) + 1
         if item.channel.topic == '/current':
             samples.extend(item.ros_msg.data)
+    counts.pop('/diagnostics', None)  # the nodes' once-a-second reports: as many as wall s
     assert counts == {'/clock': 64, '/voltage': 64, '/current': 64, '/truth': 64, '/command': 64}
     ours = read_series(bag, 'current', ['data'])['data']
     np.testing.assert_array_equal(np.asarray(samples), ours)  # exact: float64 copies of a bag

@@ -55,6 +55,7 @@ from de_node_common.node_main import one_line_error
 from de_node_common.node_main import StopSignals
 from de_node_common.node_main import unknown_parameter_warnings
 from de_node_common.scheduling import raise_priority
+from de_node_common.status import DIAGNOSTICS_TOPIC
 from de_node_common.topics import CLOCK
 from de_node_common.topics import CONTRACT
 
@@ -149,7 +150,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             if spec.topics is not None:
                 rec_params['topics'] = list(spec.topics)
             elif not spec.lockstep:
-                rec_params['topics'] = [t for t in CONTRACT if t != CLOCK]
+                rec_params['topics'] = [*(t for t in CONTRACT if t != CLOCK), DIAGNOSTICS_TOPIC]
             try:
                 recorder = RecorderNode(parameter_overrides=as_overrides(rec_params), **kwargs)
             except (ParameterException, ValueError) as err:

@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock
@@ -30,12 +31,13 @@ from rclpy.validate_full_topic_name import validate_full_topic_name
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from de_node_common import topics
-from de_node_common.contract import TOPIC_TYPES
+from de_node_common.contract import TOPIC_TYPES as CONTRACT_TYPES
 from de_node_common.node_main import one_line_error
 from de_node_common.node_main import run_node
 from de_node_common.qos import RECORD_QOS
 from de_node_common.qos import SETPOINT_RECORD_QOS
 from de_node_common.stamps import clock_ns
+from de_node_common.status import DIAGNOSTICS_TOPIC
 from de_node_common.status import NodeStatus
 from de_rosbag.qos import offered_qos
 from de_rosbag.typestore import BagError
@@ -46,6 +48,8 @@ from de_rosbag.writer import STORAGES
 RCLError = _rclpy.RCLError
 # Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
 RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
+# What a bag holds by default: the contract's topics and every node's diagnostics.
+TOPIC_TYPES = {**CONTRACT_TYPES, DIAGNOSTICS_TOPIC: DiagnosticArray}
 
 
 def type_name(msg_class) -> str:
