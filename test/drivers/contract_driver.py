@@ -13,7 +13,7 @@ import math
 import signal
 import time
 
-from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
+from de_node_common.publisher_tagged_reader import PublisherTaggedReader
 from de_interfaces.msg import ActuatorCommand, BenchTruth, SampleBlock
 import numpy as np
 import rclpy

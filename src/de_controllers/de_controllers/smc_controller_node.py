@@ -1,58 +1,13 @@
 """
 The ``smc_controller`` node: sliding-mode energy control with feed-forward, on topics.
 
-Hoffstadt & Maas (2019), Section 4 (``papers/001_ecc4d4a109eb0710.txt``). A thin shell around
-:mod:`de_controllers.smc` and :mod:`de_controllers.feedforward`: for every ``strain``
-estimate it computes the energy setpoint U* from the active setpoint (ENERGY direct,
-VOLTAGE stack Eq. 22, STRAIN / DISPLACEMENT stack Eq. 20 with the estimated load, FORCE
-stack Eq. 21), runs one step of the two- or three-point law (stack Eq. 35 / 39) and publishes
-one ``command`` (mode POWER, power +1 / 0 / -1, peak current I_m,max) with the estimate's
-``last_index`` and stamp.
-
-Setpoints (``setpoint``, transient-local so a late subscriber still gets the first ones)
-carry in their stamp the time from which they apply: the controller applies the newest one
-whose stamp is not later than the estimate it answers and keeps later ones queued. A setpoint
-with a NaN / inf value, an unknown quantity or a value outside the limits below is refused
-with one throttled log line; the last valid setpoint stays in force. Before the first
-setpoint applies the command is off (power 0).
-
-Where the estimate is incomplete: ``StrainEstimate`` has no Maxwell strain, so eps_E1 = 0
-enters stack Eq. 27 (with omega_g, D of stack Eq. 34 its coefficient vanishes at eps = 0
-anyway); a NaN strain rate (sensor-based estimator) is taken as 0 and a NaN load force as
-0 N. An estimate with a non-finite energy or strain is answered with power 0.
-
-Stamps: the node has no clock of its own (DESIGN.md), so each estimate's stamp is judged
-against the stream accepted so far (:class:`de_node_common.stamp_guard.StampGuard`): an
-advance of at most ``max_stamp_step`` is accepted; a stamp further ahead, repeated or back is
-refused, counted (``stamp_refused``) and answered with power 0 (power -1 once the watchdog has
-fired), stamped with the last accepted stamp: the law, its dt, the feed-forward filters and
-the setpoint queue do not see it (one estimate stamped 1e5 s ahead would otherwise pull every
-queued setpoint forward). ``stamp_resync_count`` refused stamps in a row that are consistent
-with each other are a new time base (a restarted bench), accepted and logged once.
-
-Watchdog: no estimate accepted for ``estimate_timeout`` seconds of wall time (steady clock;
-refused ones do not count, whatever their stamps say) -> one POWER -1 command (the bench
-holds it: the converter discharges C_p to 0), said once; control resumes with the next
-accepted estimate.
-
-Stopping: :meth:`SmcControllerNode.command_safe_output` commands 0 V in mode VOLTAGE, not a
-POWER command: on the flyback VOLTAGE is the converter's hysteresis voltage control, which
-discharges C_p to 0 V and holds it there, as the bench's own watchdog does; then the output
-ends (no command after it). ``run_node`` calls it on SIGINT, SIGTERM and an unhandled error, the
-runner at the end of a run (:mod:`de_node_common.safe_output`).
-
-Feed-forward inputs (a choice the paper does not discuss): the load and the strain the
-feed-forward laws use (stack Eq. 20-22) pass first-order low-passes
-(:class:`de_controllers.feedforward.InputLowPass`) of ``feedforward_time`` (5 ms, the load)
-and ``feedforward_strain_time`` (2 ms, the strain); both can be changed live (the filtered
-values are kept). Setpoint ranges are :class:`de_controllers.feedforward.SetpointLimits`.
-Unfiltered, the estimated load of a STRAIN setpoint closes an outer loop around the
-three-point law that kept oscillating at ~400 Hz (0.2-0.3 % strain peak-to-peak, stack
-Fig. 11-12), and the EKF's strain noise moved the stack Eq. 21 energy of a FORCE setpoint
-across the hysteresis band (the three-point law then switched more than the two-point one,
-stack Fig. 13). The paper's ~15 ms load compensation (stack Fig. 12) leaves room for a few
-ms; the strain's is shorter because a FORCE setpoint must follow a strain step (stack
-Fig. 14). The switching function always uses the unfiltered estimate.
+Stack paper Section 4. A shell over :class:`de_controllers.smc_loop.SmcLoop` (the step, its
+estimate gate, setpoints and feed-forward low-passes): parameters, subscriptions,
+publishing. One POWER ``command`` (power +1 / 0 / -1, peak current I_m,max) answers each
+``strain`` estimate of one claimed publisher (parameter ``estimator``) with its
+``last_index`` and stamp. Every refusal, timeout and ignored publisher is counted on
+``~/status``. Stopping: :meth:`SmcControllerNode.command_safe_output` commands VOLTAGE 0 V
+(the flyback's voltage control discharges C_p), then nothing (:mod:`de_node_common.safe_output`).
 """
 
 from __future__ import annotations
@@ -71,26 +26,23 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
-from de_controllers.feedforward import EnergyFeedForward
-from de_controllers.feedforward import FeedForwardError
-from de_controllers.feedforward import InputLowPass
 from de_controllers.feedforward import SetpointLimits
-from de_controllers.setpoint_queue import SetpointQueue
-from de_controllers.setpoint_queue import Target
-from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
+from de_controllers.smc_loop import PowerCommand
+from de_controllers.smc_loop import SmcLoop
 from de_node_common import topics
+from de_node_common.claimed_subscription import ClaimedSubscription
+from de_node_common.measurement_gate import MeasurementGate
 from de_node_common.node_main import run_node
 from de_node_common.params import declare_stamp_guard
 from de_node_common.params import float_param
+from de_node_common.params import text_param
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
 from de_node_common.safe_output import CommandOutput
-from de_node_common.stamp_guard import StampGuard
-from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import set_stamp
-from de_node_common.stamps import time_from_ns
+from de_node_common.stamps import stamp_ns
 from de_node_common.status import NodeStatus
 from de_self_sensing.stack_material import StackParameters
 
@@ -115,58 +67,57 @@ LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
 
 
 class SmcControllerNode(Node):
-    """
-    One POWER command per ``strain`` estimate, from the active setpoint; when it stops
-    (SIGINT, SIGTERM, the end of a run) it commands VOLTAGE 0 V, which discharges C_p on the
-    flyback, then nothing.
-    """
+    """One POWER command per claimed ``strain`` estimate; VOLTAGE 0 V, then nothing, at stop."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__('smc_controller', **kwargs)
         self._declare_parameters()
-        self._params = StackParameters()
-        self._feedforward = EnergyFeedForward(self._params)
+        params = StackParameters()
         values = {n: self.get_parameter(n).value
                   for n in (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)}
         try:
             config = self._config_from(values)
-            self._limits = self._limits_from(values, config)
+            limits = self._limits_from(values, config)
         except (SmcError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise ValueError(str(err)) from None
-        self._smc = SlidingModeController(config, self._params)
-        self._setpoints = SetpointQueue(self._limits.ranges(self._params.z0),
-                                        self.get_parameter('setpoint_queue').value)
+        value = self.get_parameter
+        gate = MeasurementGate(round(value('max_stamp_step').value * 1e9),
+                               value('stamp_resync_count').value,
+                               value('estimate_timeout').value)
+        self.loop = SmcLoop(config, params, limits, gate,
+                            queue_size=value('setpoint_queue').value,
+                            feedforward_time=value('feedforward_time').value,
+                            feedforward_strain_time=value('feedforward_strain_time').value)
         self.setpoints_received = 0
-        self.status = NodeStatus(self)
-        # the strain (1) and load (N) the feed-forward uses, low-passed
-        self._ff_strain = InputLowPass(self.get_parameter('feedforward_strain_time').value)
-        self._ff_load = InputLowPass(self.get_parameter('feedforward_time').value)
-        # the estimate stream's time: the last accepted stamp (self._stamps.last), ns
-        self._stamps = StampGuard(round(self.get_parameter('max_stamp_step').value * 1e9),
-                                  self.get_parameter('stamp_resync_count').value)
         self.commands = 0
-        self.energy_setpoint = math.nan  # U* of the last command, J
-        self.switching_value = math.nan  # S of the last command, J
-
-        self._timeout = self.get_parameter('estimate_timeout').value
+        self.status = NodeStatus(self)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_arrival: int | None = None  # time.monotonic_ns of the last accepted estimate
-        self._last_index = 0  # of the last accepted estimate
-        self._timed_out = False
         self._watchdog_timer = None
         self._arm_watchdog()
-
         self._output = CommandOutput(self)
         self._command = ActuatorCommand(mode=ActuatorCommand.POWER)
-        self.create_subscription(StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS)
+        self._estimates = ClaimedSubscription(
+            self, StrainEstimate, topics.STRAIN, self._on_estimate, DATA_QOS,
+            claimed=value('estimator').value, parameter='estimator', status=self.status)
         self.create_subscription(Setpoint, topics.SETPOINT, self._on_setpoint, SETPOINT_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        smc = self.loop.smc
         self.get_logger().info(
             f'{config.law}, I_m,max {config.peak_current_max:g} A'
             + (f' (adaptive from {config.peak_current_min:g} A)' if config.adaptive_current
                else '')
-            + f', omega_g {self._smc.omega_g:.0f} rad/s, D {self._smc.damping:.3g}')
+            + f', omega_g {smc.omega_g:.0f} rad/s, D {smc.damping:.3g}')
+
+    @property
+    def energy_setpoint(self) -> float:
+        """U* of the last law step, J."""
+        return self.loop.energy_setpoint
+
+    @property
+    def switching_value(self) -> float:
+        """S of the last law step, J."""
+        return self.loop.switching_value
 
     # -- parameters --------------------------------------------------------------------
     def _declare_parameters(self) -> None:
@@ -225,6 +176,9 @@ class SmcControllerNode(Node):
         d('feedforward_strain_time', 2.0e-3, float_param(
             'time constant of the low-pass on the strain the feed-forward uses, s '
             '(0: unfiltered)', 0.0, 10.0, read_only=False))
+        d('estimator', '', text_param(
+            'node whose strain estimates are taken (relative names in this namespace); '
+            "'': the first publisher heard, warned; every other's are ignored and counted"))
         d('setpoint_queue', 1000, ParameterDescriptor(
             description='future setpoints kept (the oldest future one is dropped beyond)',
             read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1_000_000,
@@ -253,16 +207,14 @@ class SmcControllerNode(Node):
                 limits = self._limits_from(values, config)
             except (SmcError, ValueError) as err:
                 return SetParametersResult(successful=False, reason=str(err))
-            self._smc.reconfigure(config)  # an ongoing charge / discharge goes on (stack Eq. 39)
-            self._limits = limits
-            self._setpoints.ranges = limits.ranges(self._params.z0)
+            self.loop.reconfigure(config, limits)  # a charge / discharge goes on (Eq. 39)
         for p in params:  # the low-passes keep their filtered value (the range is rclpy's)
             if p.name == 'feedforward_strain_time':
-                self._ff_strain.time_constant = p.value
+                self.loop.ff_strain.time_constant = p.value
             elif p.name == 'feedforward_time':
-                self._ff_load.time_constant = p.value
+                self.loop.ff_load.time_constant = p.value
             elif p.name == 'estimate_timeout':  # the watchdog's timer made anew
-                self._timeout = p.value
+                self.loop.gate.timeout = p.value
                 self._arm_watchdog()
         return SetParametersResult(successful=True)
 
@@ -271,17 +223,18 @@ class SmcControllerNode(Node):
         if self._watchdog_timer is not None:
             self.destroy_timer(self._watchdog_timer)
             self._watchdog_timer = None
-        if self._timeout > 0.0:
-            self._watchdog_timer = self.create_timer(min(self._timeout / 4.0, 0.25),
-                                                     self._watchdog, clock=self._steady)
+        timeout = self.loop.gate.timeout
+        if timeout > 0.0:
+            self._watchdog_timer = self.create_timer(min(timeout / 4.0, 0.25), self._watchdog,
+                                                     clock=self._steady)
 
     # -- setpoints -----------------------------------------------------------------------
     def _on_setpoint(self, msg: Setpoint) -> None:
         self.setpoints_received += 1
-        reason = self._setpoints.push(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
+        reason = self.loop.on_setpoint(msg.quantity, msg.value, stamp_ns(msg.header.stamp))
         if reason is not None:
             self.status.count('setpoint_refused', reason)
-            active = self._setpoints.current
+            active = self.loop.setpoints.current
             kept = ('none yet: command off' if active is None else
                     f'keeping quantity {active.quantity} = {active.value:g}')
             self.get_logger().warning(
@@ -291,107 +244,63 @@ class SmcControllerNode(Node):
     @property
     def refused_setpoints(self) -> int:
         """Setpoints refused so far (bad value, quantity, range, or a full queue)."""
-        return self._setpoints.rejected
+        return self.loop.setpoints.rejected
 
     # -- control -------------------------------------------------------------------------
     def _watchdog(self) -> None:
         """No estimate accepted for estimate_timeout: discharge (POWER -1), once, say so."""
-        if self._last_arrival is None or self._timed_out:
-            return
-        if time.monotonic_ns() - self._last_arrival > self._timeout * 1e9:
-            self._timed_out = True
-            self.status.count('estimate_timeout', f'none for {self._timeout:g} s')
-            self.get_logger().error(f'no estimate accepted for {self._timeout:g} s: '
+        command = self.loop.on_timer(time.monotonic_ns())
+        if command is not None:
+            timeout = self.loop.gate.timeout
+            self.status.count('estimate_timeout', f'none for {timeout:g} s')
+            self.get_logger().error(f'no estimate accepted for {timeout:g} s: '
                                     'discharging until estimates return')
-            cmd = ActuatorCommand(last_index=self._last_index, mode=ActuatorCommand.POWER,
-                                  power=-1, peak_current=self._smc.config.peak_current_min)
-            if self._stamps.last is not None:
-                cmd.header.stamp = time_from_ns(self._stamps.last)
-            self._output.publish(cmd)
+            self._publish(command, answer=False)
 
     def _on_estimate(self, est: StrainEstimate) -> None:
-        t_ns = stamp_ns(est.header.stamp)
-        verdict = self._stamps.check(t_ns)
-        cfg = self._smc.config
-        if not verdict.accepted:
-            # answered (lockstep waits for its last_index): off, or the watchdog's discharge
-            # kept; stamped with the stream's time; the law and the setpoints do not see it
-            self.status.count('stamp_refused', f'index {est.last_index}: {verdict.reason}')
-            power = -1 if self._timed_out else 0
-            self.get_logger().warning(
-                f'estimate at index {est.last_index} refused ({self._stamps.refused} so far): '
-                f'{verdict.reason}; power {power}', throttle_duration_sec=LOG_THROTTLE)
-            self._publish(est.last_index, self._stamps.last, power,
-                          cfg.peak_current_min if self._timed_out else cfg.peak_current_max)
-            return
-        if verdict.resynced:
-            self.status.count('stamp_resync', verdict.reason)
-            self.get_logger().warning(f'estimate at index {est.last_index}: {verdict.reason}')
-        self._last_arrival = time.monotonic_ns()  # the steady clock's source, 5 us cheaper
-        self._last_index = est.last_index
-        if self._timed_out:
-            self._timed_out = False
-            self.get_logger().info('estimates are back: control resumes')
-        setpoint = self._setpoints.at(t_ns)
-        power, current = 0, cfg.peak_current_max
-        if setpoint is not None:
-            # dt from accepted stamps only (1 ms for the first)
-            dt = verdict.step * 1e-9 if verdict.step is not None else 1e-3
-            result = self._control(est, setpoint, dt)
-            if result is not None:
-                power, current = result
-        self._publish(est.last_index, t_ns, power, current)
+        # time.monotonic_ns: the steady clock's source, cheaper than a rclpy Time
+        step = self.loop.on_estimate(est.last_index, stamp_ns(est.header.stamp), est.energy,
+                                     est.strain, est.strain_rate, est.load_force,
+                                     time.monotonic_ns())
+        log = self.get_logger()
+        if step.refused:
+            self.status.count('stamp_refused', f'index {est.last_index}: {step.refused}')
+            log.warning(f'estimate at index {est.last_index} refused '
+                        f'({self.loop.gate.stamps.refused} so far): {step.refused}; power '
+                        f'{step.command.power}', throttle_duration_sec=LOG_THROTTLE)
+        if step.resync:
+            self.status.count('stamp_resync', step.resync)
+            log.warning(f'estimate at index {est.last_index}: {step.resync}')
+        if step.resumed:
+            log.info('estimates are back: control resumes')
+        if step.off is not None:
+            self.status.count(*step.off)
+            log.warning(f'{step.off[0].replace("_", " ")}: {step.off[1]}: command off',
+                        throttle_duration_sec=LOG_THROTTLE)
+        self._publish(step.command)
 
-    def _publish(self, last_index: int, t_ns: int, power: int, current: float) -> None:
+    def _publish(self, command: PowerCommand, answer: bool = True) -> None:
         cmd = self._command  # one message refilled (publish serialises it at once)
-        cmd.last_index = last_index
-        cmd.power = power
-        cmd.peak_current = current
-        set_stamp(cmd.header.stamp, t_ns)
-        self.commands += 1
+        cmd.last_index = command.last_index
+        cmd.power = command.power
+        cmd.peak_current = command.peak_current
+        set_stamp(cmd.header.stamp, command.stamp_ns)
+        self.commands += answer
         self._output.publish(cmd)
 
     def command_safe_output(self, reason: str) -> bool:
         """
-        Command 0 V (mode VOLTAGE: the flyback's voltage control discharges C_p) and send
-        nothing more: what this node leaves in force when it stops
-        (:mod:`de_node_common.safe_output`). Idempotent.
+        Command VOLTAGE 0 V (the flyback's voltage control discharges C_p) and send nothing
+        more (:mod:`de_node_common.safe_output`); idempotent.
 
         :param reason: why it stops, for the log line.
         :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
         """
-        return self._output.command_safe_output(reason, self._stamps.last)
+        return self._output.command_safe_output(reason, self.loop.gate.last_stamp)
 
-    def _control(self, est: StrainEstimate, setpoint: Target, dt: float
-                 ) -> tuple[int, float] | None:
-        if not (math.isfinite(est.energy) and math.isfinite(est.strain) and est.strain < 1.0):
-            self.get_logger().warning(
-                f'estimate {est.last_index}: energy {est.energy!r} J / strain {est.strain!r} '
-                'not usable: command off', throttle_duration_sec=LOG_THROTTLE)
-            self.status.count('estimate_unusable', f'index {est.last_index}')
-            return None
-        strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
-        load_force = est.load_force if math.isfinite(est.load_force) else 0.0
-        try:
-            target = self._feedforward.energy_setpoint(
-                setpoint.quantity, setpoint.value, strain=self._ff_strain.update(est.strain, dt),
-                load_force=self._ff_load.update(load_force, dt))
-        except FeedForwardError as err:
-            self.status.count('feedforward_refused', str(err))
-            self.get_logger().warning(f'feed-forward refused ({err}): command off',
-                                      throttle_duration_sec=LOG_THROTTLE)
-            return None
-        try:
-            command = self._smc.update(target, est.energy, dt, strain=est.strain,
-                                       strain_rate=strain_rate)
-        except SmcError as err:
-            self.status.count('controller_refused', str(err))
-            self.get_logger().warning(f'controller refused ({err}): command off',
-                                      throttle_duration_sec=LOG_THROTTLE)
-            return None
-        self.energy_setpoint = target
-        self.switching_value = self._smc.last_s
-        return command.power, command.peak_current
+    def destroy_node(self) -> None:
+        self._estimates.close()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:

@@ -141,10 +141,10 @@ def test_bad_setpoints_are_refused_and_the_last_valid_kept(rig, spin_until, bad)
     r.setpoint(0, 0.3e-3)
     r.setpoint(DT_NS // 2, bad)
     r.setpoint(DT_NS // 2, 0.3e-3, quantity=Setpoint.ENERGY)
-    assert spin_until(r.executor, lambda: r.node._setpoints.rejected == 2)
+    assert spin_until(r.executor, lambda: r.node.loop.setpoints.rejected == 2)
     r.answer(spin_until, 0, 0.3e-3)
     assert math.isfinite(r.commands[0].voltage)
-    assert r.node._setpoints.current.value == 0.3e-3
+    assert r.node.loop.setpoints.current.value == 0.3e-3
 
 
 def test_a_nan_measurement_holds_the_output(rig, spin_until):
@@ -166,7 +166,7 @@ def test_integrator_stays_bounded_at_saturation(rig, spin_until):
         r.answer(spin_until, k, 0.0)
     assert max(m.voltage for m in r.commands) == 500.0
     # back-calculation: the integrator settles where kp e + I sits just above the limit
-    assert r.node._pi.integral < 500.0
+    assert r.node.loop.pi.integral < 500.0
 
 
 def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_until):
@@ -205,7 +205,7 @@ def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, over
 def test_live_gain_change_is_checked(rig):
     r = rig()
     ok = r.node.set_parameters([Parameter('ki', value=1e6)])[0]
-    assert ok.successful and r.node._pi.config.ki == 1e6
+    assert ok.successful and r.node.loop.pi.config.ki == 1e6
     bad = r.node.set_parameters([Parameter('output_min', value=5000.0)])[0]
     assert not bad.successful and 'output_min' in bad.reason
 
@@ -218,17 +218,17 @@ def test_live_gain_change_is_checked(rig):
 ])
 def test_a_live_change_that_reverses_or_defeats_the_loop_is_refused(rig, params, match):
     r = rig()
-    before = r.node._pi.config
+    before = r.node.loop.pi.config
     result = r.node.set_parameters_atomically(params)
     assert not result.successful and match in result.reason
-    assert r.node._pi.config == before
+    assert r.node.loop.pi.config == before
     assert r.node.get_parameter('output_min').value == 0.0
 
 
 def test_open_loop_takes_a_bipolar_range(rig):
     # feedback none closes no loop: a VOLTAGE setpoint is the command, clipped to the range
     r = rig([Parameter('feedback', value='none'), Parameter('output_min', value=-2000.0)])
-    assert r.node._pi.config.output_min == -2000.0
+    assert r.node.loop.pi.config.output_min == -2000.0
 
 
 def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):

@@ -179,12 +179,12 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
     node = SmcControllerNode(context=ros_context, namespace=namespace)
     try:
         res = node.set_parameters([Parameter('law', value='two_point')])[0]
-        assert res.successful and node._smc.config.law == 'two_point'
+        assert res.successful and node.loop.smc.config.law == 'two_point'
         res = node.set_parameters([Parameter('peak_current_min', value=9.0)])[0]
         assert not res.successful and 'peak_current_max' in res.reason
         res = node.set_parameters([Parameter('switching_rate', value='sometimes')])[0]
         assert not res.successful and 'switching_rate' in res.reason
-        assert node._smc.config.peak_current_min == 4.0
+        assert node.loop.smc.config.peak_current_min == 4.0
         res = node.set_parameters([Parameter('setpoint_queue', value=5)])[0]
         assert not res.successful and 'read-only' in res.reason
     finally:

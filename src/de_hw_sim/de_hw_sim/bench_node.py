@@ -31,7 +31,7 @@ therefore applies the commands of one node only: ``commander`` (a node name, rel
 in the bench's namespace), or by default the first node it hears a command from; it goes by
 the node's name, so a restarted controller is accepted again. Each command is attributed to
 its publisher by the GID the middleware delivers with it
-(:class:`de_hw_sim.publisher_tagged_reader.PublisherTaggedReader`,
+(:class:`de_node_common.publisher_tagged_reader.PublisherTaggedReader`,
 since rclpy does not pass it on) and the GID to a node name by the graph. Every other
 publisher's commands are ignored and counted (``commands_ignored``), with one warning per
 publisher. A publisher the graph cannot name yet is held back up to 5 s, then ignored
@@ -128,8 +128,8 @@ from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import non_finite
 from de_hw_sim.models import rated_limits
 from de_hw_sim.models import UNMEASURED_TRUTH
-from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
-from de_hw_sim.publisher_tagged_reader import qualified_node_name
+from de_node_common.publisher_tagged_reader import PublisherTaggedReader
+from de_node_common.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.watchdog import CommandWatchdog
 from de_hw_sim.watchdog import LOOK_AGAIN

@@ -26,7 +26,7 @@ from de_hw_sim.driver import ModelDriver
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import non_finite
-from de_hw_sim.publisher_tagged_reader import qualified_node_name
+from de_node_common.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_hw_sim.tube_bench import TubeHvaBench

@@ -40,14 +40,9 @@ import dataclasses
 import math
 from typing import Literal
 
-from de_controllers.feedforward import EnergyFeedForward
-from de_controllers.feedforward import FeedForwardError
-from de_controllers.feedforward import InputLowPass
 from de_controllers.feedforward import SetpointLimits
-from de_controllers.setpoint_queue import SetpointQueue
-from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
-from de_controllers.smc import SmcError
+from de_controllers.smc_loop import SmcLoop
 from de_controllers.waveforms import make_waveform
 from de_controllers.waveforms import Waveform
 from de_hw_sim.bench_model import Command
@@ -57,6 +52,7 @@ from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import QUANTITY_ENERGY
+from de_node_common.measurement_gate import MeasurementGate
 import numpy as np
 
 from de_bringup.analysis import stack as sa
@@ -201,13 +197,12 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
     else:
         ekf = None
         sensor = SensorBasedEstimator(params, FS, q0)
-    smc = SlidingModeController(spec.smc, params)
-    feedforward = EnergyFeedForward(params)
+    # the node's defaults: setpoint ranges, queue, stamp guard (0.1 s, 3), no watchdog
     limits = SetpointLimits(energy_max=spec.smc.energy_max, voltage_max=2500.0,
                             strain_min=0.0, strain_max=0.05, force_max=10.0)
-    queue = SetpointQueue(limits.ranges(params.z0), 1000)
-    ff_strain = InputLowPass(spec.feedforward_strain_time)
-    ff_load = InputLowPass(spec.feedforward_time)
+    loop = SmcLoop(spec.smc, params, limits, MeasurementGate(100_000_000, 3, 0.0),
+                   queue_size=1000, feedforward_time=spec.feedforward_time,
+                   feedforward_strain_time=spec.feedforward_strain_time)
     period_ns = round(n / FS * 1e9)
     next_grid, last_value = 0, None
     blocks = max(1, math.ceil(spec.duration * FS / n - 1e-9))
@@ -217,7 +212,6 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
     command = {k: np.empty(blocks) for k in ('t', 'power', 'peak_current', 'mode', 'voltage')}
     setpoint: dict[str, list[float]] = {'t': [], 'quantity': [], 'value': []}
     applied = Command()
-    previous_ns: int | None = None
     for b in range(blocks):
         first = b * n
         out = bench.simulate_block(applied, n, 0.0)
@@ -248,25 +242,13 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
             if value == last_value:
                 continue
             last_value = value
-            if queue.push(spec.quantity, value, s_ns) is None:
+            if loop.on_setpoint(spec.quantity, value, s_ns) is None:
                 for key, v in (('t', _seconds(s_ns)), ('quantity', spec.quantity),
                                ('value', value)):
                     setpoint[key].append(v)
-        target = queue.at(t_ns)
-        power, current = 0, spec.smc.peak_current_max
-        if target is not None:
-            dt = (t_ns - previous_ns) * 1e-9 if previous_ns is not None else 1e-3
-            strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
-            load_force = est.load_force if math.isfinite(est.load_force) else 0.0
-            try:
-                u_star = feedforward.energy_setpoint(
-                    target.quantity, target.value, strain=ff_strain.update(est.strain, dt),
-                    load_force=ff_load.update(load_force, dt))
-                power, current = smc.update(u_star, est.energy, dt, strain=est.strain,
-                                            strain_rate=strain_rate)
-            except (FeedForwardError, SmcError):
-                power, current = 0, spec.smc.peak_current_max
-        previous_ns = t_ns
+        answer = loop.on_estimate(b * n + n - 1, t_ns, est.energy, est.strain, est.strain_rate,
+                                  est.load_force).command
+        power, current = answer.power, answer.peak_current
         applied = Command(mode=MODE_POWER, power=power, peak_current=current)
         for key, value in (('t', t), ('power', power), ('peak_current', current),
                            ('mode', MODE_POWER), ('voltage', 0.0)):

@@ -21,12 +21,15 @@ import numpy as np
 
 from de_bringup.analysis.tube import TubeRun
 from de_controllers.pi import PiConfig
-from de_controllers.pi import PiController
-from de_controllers.pi import PiInputError
+from de_controllers.pi_loop import PiLoop
+from de_controllers.setpoint_queue import SetpointQueue
 from de_hw_sim.bench_model import Command
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig
+from de_node_common.codes import QUANTITY_DISPLACEMENT
+from de_node_common.codes import QUANTITY_VOLTAGE
+from de_node_common.measurement_gate import MeasurementGate
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
@@ -76,15 +79,22 @@ def run_loop(spec: LoopSpec) -> TubeRun:
     estimator = FftImpedanceEstimator(FftEstimatorConfig(
         sample_rate=SAMPLE_RATE, startup=True, block_steps=True))
     tracker = SensingModelTracker(spec.model) if spec.model is not None else None
-    pi = PiController(spec.pi, feed_forward=spec.feed_forward)
+    open_loop = spec.feedback == 'none'
+    # the node's defaults: setpoint ranges, stamp guard (1 s, 3), first dt one block
+    ranges = ({QUANTITY_VOLTAGE: (spec.pi.output_min, spec.pi.output_max)} if open_loop
+              else {QUANTITY_DISPLACEMENT: (0.0, 0.01)})
+    loop = PiLoop(spec.pi, SetpointQueue(ranges), MeasurementGate(1_000_000_000, 3, 0.0),
+                  open_loop=open_loop, feed_forward=spec.feed_forward,
+                  preview=0.0 if open_loop else spec.preview, sample_time=period)
+    quantity = next(iter(ranges))
+    period_ns = round(period * 1e9)
+    last_ns = round((BLOCK_SIZE - 1) * 1e9 / SAMPLE_RATE)  # a block's last sample after its first
     grid = np.arange(n_blocks + 2) * period
     ref_grid = np.asarray(spec.setpoint(grid), dtype=float)
-    preview_blocks = int(math.floor(spec.preview / period + 1e-9))
     out = {k: np.full(n_blocks, math.nan) for k in
            ('laser', 'true_capacitance', 'self_sensed', 'capacitance', 'reference', 'command')}
     voltage = 0.0
     held: tuple[int, float] | None = None  # (last_index, z) of the last valid estimate
-    lo, hi = spec.pi.output_min, spec.pi.output_max
     for k in range(n_blocks):
         first = k * BLOCK_SIZE
         last = first + BLOCK_SIZE - 1
@@ -102,13 +112,11 @@ def run_loop(spec: LoopSpec) -> TubeRun:
         fresh = held is not None and (last - held[0]) / SAMPLE_RATE <= spec.max_hold
         if fresh:
             out['self_sensed'][k] = held[1]
-        if spec.feedback == 'none':
-            voltage = min(max(ref_grid[k], lo), hi)
-        elif fresh:
-            try:
-                voltage = pi.update(ref_grid[k + preview_blocks], held[1], period)
-            except PiInputError:
-                pass
+        # the setpoint source publishes ahead on the block grid; a stale estimate is NaN
+        for j in (0, 1) if k == 0 else (k + 1,):
+            loop.on_setpoint(quantity, float(ref_grid[j]), j * period_ns)
+        measurement = held[1] if fresh and not open_loop else math.nan
+        voltage = loop.on_measurement(last, k * period_ns + last_ns, measurement).command.voltage
         out['command'][k] = voltage
     t = (np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1) / SAMPLE_RATE
     return TubeRun(t=t, index=np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1, **out)

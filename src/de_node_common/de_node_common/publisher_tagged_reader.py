@@ -201,9 +201,11 @@ class PublisherTaggedReader:
         self._sub = None
 
 
-def qualified_node_name(name: str, namespace: str) -> str:
+def qualified_node_name(name: str, namespace: str, parameter: str = 'commander') -> str:
     """
     ``name`` as a fully qualified node name: relative names in ``namespace``.
+
+    :param parameter: the parameter ``name`` comes from, for the message.
 
     :raises ValueError: not a valid node name.
     """
@@ -216,6 +218,6 @@ def qualified_node_name(name: str, namespace: str) -> str:
         validate_namespace(space)
         validate_node_name(base)
     except NameValidationException as err:  # a multi-line message: its first line
-        msg = f'commander {name!r} is not a node name ({str(err).splitlines()[0]})'
+        msg = f'{parameter} {name!r} is not a node name ({str(err).splitlines()[0]})'
         raise ValueError(msg) from None
     return space.rstrip('/') + '/' + base

@@ -1,0 +1,122 @@
+"""
+The PI loop's per-measurement step, shared by ``pi_controller`` and the tube replica (no rclpy).
+
+Tube paper Sec. IV (tube Fig. 8): one VOLTAGE command answers each measurement. The
+measurement passes the :class:`de_node_common.measurement_gate.MeasurementGate` (stamp,
+watchdog); the setpoint in force is the newest one stamped not later than the measurement's
+stamp plus ``preview``; closed loop runs :meth:`de_controllers.pi.PiController.update` with
+dt from the accepted stamps (``sample_time`` for the first), open loop
+:meth:`~de_controllers.pi.PiController.open_loop`. Invariants: a refused stamp is answered
+with the held output at the stream's time and moves nothing; before the first setpoint and
+for a non-finite input the output is held; after the watchdog fires the output is 0 V and
+the PI restarts from it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from de_controllers.pi import PiConfig
+from de_controllers.pi import PiController
+from de_controllers.pi import PiInputError
+from de_controllers.setpoint_queue import SetpointQueue
+from de_node_common.measurement_gate import MeasurementGate
+
+
+@dataclasses.dataclass(frozen=True)
+class VoltageCommand:
+    """A VOLTAGE command to publish: answers ``last_index``, stamped ``stamp_ns`` (ns), V."""
+
+    last_index: int
+    stamp_ns: int | None
+    voltage: float
+
+
+@dataclasses.dataclass(frozen=True)
+class PiStep:
+    """
+    What one measurement gave: the command and what the node reports about it.
+
+    :param refused: why the stamp was refused ('' accepted).
+    :param resync: the stamp guard's new time base ('' none).
+    :param held: why the output was held (the PI refused its input; '' else).
+    :param resumed: the first accepted measurement after the watchdog fired.
+    """
+
+    command: VoltageCommand
+    refused: str = ''
+    resync: str = ''
+    held: str = ''
+    resumed: bool = False
+
+
+class PiLoop:
+    """
+    One PI loop's state: the controller, its setpoints and its measurement gate.
+
+    :param config: PI gains and limits.
+    :param setpoints: the setpoint queue (its ranges are the accepted setpoints).
+    :param gate: the measurement stream's gate.
+    :param open_loop: True: answer with the VOLTAGE setpoint in force (feedback ``none``).
+    :param feed_forward: static u_ff(r), V, or None.
+    :param preview: lead of the setpoint answered over the measurement, s.
+    :param sample_time: dt of the first update, s.
+    """
+
+    def __init__(self, config: PiConfig, setpoints: SetpointQueue, gate: MeasurementGate, *,
+                 open_loop: bool = False, feed_forward=None, preview: float = 0.0,
+                 sample_time: float = 1.0 / 32.0) -> None:
+        self.pi = PiController(config, feed_forward=feed_forward)
+        self.setpoints = setpoints
+        self.gate = gate
+        self.open_loop = open_loop
+        self.preview_ns = round(preview * 1e9)
+        self.sample_time = sample_time
+
+    def reconfigure(self, config: PiConfig) -> None:
+        """New gains and limits, bumpless: the PI continues from the applied output."""
+        output = self.pi.output
+        self.pi.config = config
+        self.pi.reset(output=output)
+
+    def on_setpoint(self, quantity: int, value: float, stamp_ns: int) -> str | None:
+        """Offer a setpoint; None when accepted, else why it was refused."""
+        return self.setpoints.push(quantity, value, stamp_ns)
+
+    def on_measurement(self, last_index: int, stamp_ns: int, measurement: float,
+                       now_ns: int = 0) -> PiStep:
+        """
+        Answer one measurement (NaN in open loop).
+
+        :param last_index: its stream index; the command answers it.
+        :param stamp_ns: its stamp, ns.
+        :param measurement: y in the tracked unit (m or 1).
+        :param now_ns: steady time of its arrival, ns (the watchdog's clock).
+        """
+        verdict = self.gate.admit(stamp_ns, last_index, now_ns)
+        if not verdict.accepted:
+            return PiStep(VoltageCommand(last_index, self.gate.last_stamp, self.pi.output),
+                          refused=verdict.stamp.reason)
+        step = verdict.stamp.step
+        target = self.setpoints.at(stamp_ns + self.preview_ns)
+        dt = self.sample_time if step is None else step * 1e-9
+        voltage, held = self.pi.output, ''
+        if target is not None:
+            try:
+                if self.open_loop:
+                    voltage = self.pi.open_loop(target.value, dt)
+                else:
+                    voltage = self.pi.update(target.value, measurement, dt)
+            except PiInputError as err:
+                held = str(err)
+        return PiStep(VoltageCommand(last_index, stamp_ns, float(voltage)),
+                      resync=verdict.stamp.reason if verdict.stamp.resynced else '',
+                      held=held, resumed=verdict.resumed)
+
+    def on_timer(self, now_ns: int) -> VoltageCommand | None:
+        """The watchdog: 0 V (the PI restarts from it) once the gate expires, else None."""
+        if not self.gate.expire(now_ns):
+            return None
+        self.pi.reset(output=0.0)
+        return VoltageCommand(self.gate.last_index, self.gate.last_stamp or 0, 0.0)
+

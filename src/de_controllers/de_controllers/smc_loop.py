@@ -1,0 +1,151 @@
+"""
+The SMC loop's per-estimate step, shared by ``smc_controller`` and the stack replica (no rclpy).
+
+Stack paper Section 4: for each accepted estimate the energy setpoint U* of the setpoint in
+force (ENERGY direct, VOLTAGE Eq. 22, STRAIN / DISPLACEMENT Eq. 20, FORCE Eq. 21, through the
+feed-forward low-passes), then one step of the two- or three-point law (Eq. 35 / 39) with dt
+from the accepted stamps (1 ms for the first); a NaN strain rate or load is taken as 0.
+Invariants: a refused stamp is answered with power 0 (-1 once the watchdog fired) at the
+stream's time and moves nothing; before the first setpoint, for an unusable estimate and for
+a refused feed-forward or law step the command is off (power 0, the largest peak current);
+the watchdog's expiry is one POWER -1 at the smallest peak current (the converter discharges).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+from de_controllers.feedforward import EnergyFeedForward
+from de_controllers.feedforward import FeedForwardError
+from de_controllers.feedforward import InputLowPass
+from de_controllers.feedforward import SetpointLimits
+from de_controllers.setpoint_queue import SetpointQueue
+from de_controllers.smc import SlidingModeController
+from de_controllers.smc import SmcConfig
+from de_controllers.smc import SmcError
+from de_node_common.measurement_gate import MeasurementGate
+
+FIRST_DT = 1.0e-3  # s: dt of the first law step (no stamp before it)
+
+
+@dataclasses.dataclass(frozen=True)
+class PowerCommand:
+    """A POWER command: answers ``last_index``, stamped ``stamp_ns`` (ns); power +1/0/-1, A."""
+
+    last_index: int
+    stamp_ns: int | None
+    power: int
+    peak_current: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SmcStep:
+    """
+    What one estimate gave: the command and what the node reports about it.
+
+    :param refused: why the stamp was refused ('' accepted).
+    :param resync: the stamp guard's new time base ('' none).
+    :param off: (status counter, reason) when the command is off for the estimate, or None.
+    :param resumed: the first accepted estimate after the watchdog fired.
+    """
+
+    command: PowerCommand
+    refused: str = ''
+    resync: str = ''
+    off: tuple[str, str] | None = None
+    resumed: bool = False
+
+
+class SmcLoop:
+    """
+    One SMC loop's state: law, feed-forward, its low-passes, setpoints, the estimate gate.
+
+    :param config: the law's settings.
+    :param params: the stack's parameters (Table 1).
+    :param limits: accepted setpoint ranges.
+    :param gate: the estimate stream's gate.
+    :param queue_size: future setpoints kept.
+    :param feedforward_time: the load low-pass's time constant, s.
+    :param feedforward_strain_time: the strain low-pass's time constant, s.
+    """
+
+    def __init__(self, config: SmcConfig, params, limits: SetpointLimits,
+                 gate: MeasurementGate, *, queue_size: int = 1000,
+                 feedforward_time: float = 5.0e-3,
+                 feedforward_strain_time: float = 2.0e-3) -> None:
+        self.params = params
+        self.smc = SlidingModeController(config, params)
+        self.feedforward = EnergyFeedForward(params)
+        self.limits = limits
+        self.setpoints = SetpointQueue(limits.ranges(params.z0), queue_size)
+        self.gate = gate
+        self.ff_strain = InputLowPass(feedforward_strain_time)  # strain, 1
+        self.ff_load = InputLowPass(feedforward_time)  # load, N
+        self.energy_setpoint = math.nan  # U* of the last law step, J
+        self.switching_value = math.nan  # S of the last law step, J
+
+    def reconfigure(self, config: SmcConfig, limits: SetpointLimits) -> None:
+        """New law settings and ranges; an ongoing charge / discharge goes on (Eq. 39)."""
+        self.smc.reconfigure(config)
+        self.limits = limits
+        self.setpoints.ranges = limits.ranges(self.params.z0)
+
+    def on_setpoint(self, quantity: int, value: float, stamp_ns: int) -> str | None:
+        """Offer a setpoint; None when accepted, else why it was refused."""
+        return self.setpoints.push(quantity, value, stamp_ns)
+
+    def on_estimate(self, last_index: int, stamp_ns: int, energy: float, strain: float,
+                    strain_rate: float, load_force: float, now_ns: int = 0) -> SmcStep:
+        """
+        Answer one estimate (J, 1, 1/s, N; stamped ``stamp_ns``, arriving at steady ``now_ns``).
+        """
+        verdict = self.gate.admit(stamp_ns, last_index, now_ns)
+        cfg = self.smc.config
+        if not verdict.accepted:
+            timed_out = self.gate.timed_out
+            return SmcStep(PowerCommand(
+                last_index, self.gate.last_stamp, -1 if timed_out else 0,
+                cfg.peak_current_min if timed_out else cfg.peak_current_max),
+                refused=verdict.stamp.reason)
+        step = verdict.stamp.step
+        setpoint = self.setpoints.at(stamp_ns)
+        power, current, off = 0, cfg.peak_current_max, None
+        if setpoint is not None:
+            dt = step * 1e-9 if step is not None else FIRST_DT
+            if not (math.isfinite(energy) and math.isfinite(strain) and strain < 1.0):
+                off = ('estimate_unusable', f'index {last_index}: energy {energy!r} J / strain '
+                       f'{strain!r} not usable')
+            else:
+                power, current, off = self._law(setpoint, energy, strain, strain_rate,
+                                                load_force, dt)
+        return SmcStep(PowerCommand(last_index, stamp_ns, power, current),
+                       resync=verdict.stamp.reason if verdict.stamp.resynced else '',
+                       off=off, resumed=verdict.resumed)
+
+    def _law(self, setpoint, energy, strain, strain_rate, load_force, dt):
+        """(power, peak current, off) of one feed-forward and law step."""
+        off_current = self.smc.config.peak_current_max
+        strain_rate = strain_rate if math.isfinite(strain_rate) else 0.0
+        load_force = load_force if math.isfinite(load_force) else 0.0
+        try:
+            target = self.feedforward.energy_setpoint(
+                setpoint.quantity, setpoint.value, strain=self.ff_strain.update(strain, dt),
+                load_force=self.ff_load.update(load_force, dt))
+        except FeedForwardError as err:
+            return 0, off_current, ('feedforward_refused', str(err))
+        try:
+            command = self.smc.update(target, energy, dt, strain=strain,
+                                      strain_rate=strain_rate)
+        except SmcError as err:
+            return 0, off_current, ('controller_refused', str(err))
+        self.energy_setpoint = target
+        self.switching_value = self.smc.last_s
+        return command.power, command.peak_current, None
+
+    def on_timer(self, now_ns: int) -> PowerCommand | None:
+        """The watchdog: POWER -1 at the smallest peak current once the gate expires."""
+        if not self.gate.expire(now_ns):
+            return None
+        return PowerCommand(self.gate.last_index, self.gate.last_stamp, -1,
+                            self.smc.config.peak_current_min)

@@ -1,0 +1,77 @@
+"""
+The gate of an event-driven node's measurement stream: stamps and watchdog (no rclpy here).
+
+A controller answers each measurement it accepts; what it accepts is judged here, once for
+every node: the stamp against the stream accepted so far (:class:`StampGuard`: refused ones
+change nothing), and the wall time since the last accepted one (steady clock, refused ones
+do not count, whatever their stamps say). The node reads the verdict and the watchdog's
+expiry and decides what to publish. Which publisher may feed the stream at all is decided
+before the gate (:class:`de_node_common.source_claim.SourceClaim`), so a resync is only ever
+onto the claimed source.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from de_node_common.stamp_guard import StampGuard
+from de_node_common.stamp_guard import StampVerdict
+
+
+@dataclasses.dataclass(frozen=True)
+class GateVerdict:
+    """
+    One measurement judged.
+
+    :param stamp: its verdict (accepted, step in ns, reason, resynced).
+    :param resumed: True: the first accepted one after the watchdog fired.
+    """
+
+    stamp: StampVerdict
+    resumed: bool = False
+
+    @property
+    def accepted(self) -> bool:
+        return self.stamp.accepted
+
+
+class MeasurementGate:
+    """
+    The accepted time of one measurement stream and its watchdog.
+
+    :param max_step_ns: largest accepted stamp advance, ns.
+    :param resync_count: consistent refused stamps in a row taken as a new time base.
+    :param timeout: wall time without an accepted measurement after which it expires, s
+        (0: never).
+    """
+
+    def __init__(self, max_step_ns: int, resync_count: int, timeout: float) -> None:
+        self.stamps = StampGuard(max_step_ns, resync_count)
+        self.timeout = timeout
+        self.last_arrival: int | None = None  # steady ns of the last accepted measurement
+        self.last_index = 0  # of the last accepted measurement
+        self.timed_out = False
+
+    @property
+    def last_stamp(self) -> int | None:
+        """The stream's time: the last accepted stamp, ns (None before the first)."""
+        return self.stamps.last
+
+    def admit(self, stamp_ns: int, last_index: int, now_ns: int) -> GateVerdict:
+        """Judge and record one measurement stamped ``stamp_ns`` arriving at steady ``now_ns``."""
+        verdict = self.stamps.check(stamp_ns)
+        if not verdict.accepted:
+            return GateVerdict(verdict)
+        self.last_arrival = now_ns
+        self.last_index = last_index
+        resumed, self.timed_out = self.timed_out, False
+        return GateVerdict(verdict, resumed)
+
+    def expire(self, now_ns: int) -> bool:
+        """True once when ``timeout`` has passed since the last accepted one (then timed out)."""
+        if self.timeout <= 0.0 or self.last_arrival is None or self.timed_out:
+            return False
+        if now_ns - self.last_arrival > self.timeout * 1e9:
+            self.timed_out = True
+            return True
+        return False

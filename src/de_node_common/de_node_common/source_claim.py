@@ -1,0 +1,49 @@
+"""
+Which publisher may feed an input stream: one claimed node, every other ignored (no rclpy).
+
+Any participant of the DDS domain can publish on a node's input topic. A stream is taken from
+one node only: the one named (a fully qualified node name), or, when none is named, the first
+node heard (a warning: whoever publishes first on the domain takes the stream). The claim
+goes by node name, so a restarted publisher of that name is accepted again. Messages of
+every other node are ignored and counted, with one warning per publisher. A sender the graph
+cannot name yet (None) is decided by the caller (held back or taken).
+"""
+
+from __future__ import annotations
+
+
+class SourceClaim:
+    """
+    The claimed publisher of one stream and the count of the others' messages.
+
+    :param what: the stream, for the messages (``'strain'``).
+    :param claimed: fully qualified node name, or None: the first node heard.
+    :param parameter: the parameter that names it, for the messages.
+    """
+
+    def __init__(self, what: str, claimed: str | None, parameter: str) -> None:
+        self.what = what
+        self.claimed = claimed
+        self.parameter = parameter
+        self.ignored = 0
+        self._warned: set[str] = set()
+
+    def decide(self, sender: str) -> tuple[bool, str]:
+        """
+        Whether a message from ``sender`` is taken, and a warning to log ('' none).
+
+        The first sender heard becomes the claimed one when none is named (warned once).
+        """
+        if self.claimed is None:
+            self.claimed = sender
+            return True, (f'{self.what}: from {sender}, the first node heard (set parameter '
+                          f'{self.parameter} to name it); any other node\'s are ignored and '
+                          'counted')
+        if sender == self.claimed:
+            return True, ''
+        self.ignored += 1
+        if sender in self._warned:
+            return False, ''
+        self._warned.add(sender)
+        return False, (f'{self.what} from {sender} ignored: taken from {self.claimed} only '
+                       f'(parameter {self.parameter}); its further ones are counted, not logged')
