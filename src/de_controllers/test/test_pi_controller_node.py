@@ -357,3 +357,32 @@ def test_a_controller_that_never_commanded_sends_nothing_when_it_stops(rig, spin
     assert r.node.command_safe_output('SIGINT') is True
     spin_until(r.executor, lambda: False, timeout=0.3)
     assert r.commands == []
+
+
+@pytest.mark.parametrize('named', [False, True])
+def test_strain_of_a_second_node_is_ignored_and_counted(rig, spin_until, named):
+    # a spoofed stream 100 s ahead with displacement 0, consistent enough to resynchronise
+    # the stamp guard, from a node other than the estimator (the first heard, or the named)
+    overrides = [Parameter('kp', value=1e6), Parameter('ki', value=4e6)]
+    r = rig(overrides + ([Parameter('estimator', value='probe')] if named else []))
+    intruder = Node('intruder', context=r.probe.context, namespace=r.probe.get_namespace())
+    pub = intruder.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+    try:
+        r.connect(spin_until)
+        r.setpoint(0, 0.3e-3)
+        r.settle(spin_until, 0.2)
+        r.answer(spin_until, 0, 0.1e-3)  # the probe is heard first
+        for k in range(1, 8):
+            spoof = StrainEstimate(last_index=32 * k + 31, displacement=0.0, strain=0.0)
+            spoof.header.stamp = stamp(k * DT_NS + 100 * 10**9)
+            pub.publish(spoof)
+        assert spin_until(r.executor,
+                          lambda: r.node.status.counts.get('strain_ignored') == 7, timeout=8.0)
+        for k in range(1, 6):
+            r.answer(spin_until, k, 0.1e-3)
+        assert [m.last_index for m in r.commands] == [32 * k + 31 for k in range(6)]
+        assert [m.voltage for m in r.commands] == pytest.approx(
+            _expected_pi([0.2e-3] * 6, 1e6, 4e6, [DT_NS * 1e-9] * 6), rel=1e-9)
+        assert 'stamp_refused' not in r.node.status.counts
+    finally:
+        intruder.destroy_node()

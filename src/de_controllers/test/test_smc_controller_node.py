@@ -317,3 +317,27 @@ def test_stopping_commands_0_v_in_voltage_mode_once_and_nothing_after(rig, spin_
     assert spin_until(r.executor, lambda: r.node.commands == commands + 1)  # computed
     spin_until(r.executor, lambda: False, timeout=0.3)
     assert len(r.got) == n + 1  # but not sent
+
+
+def test_strain_of_a_second_node_is_ignored_and_counted(rig, spin_until):
+    # a spoofed stream 100 s ahead at 0 J (the law would charge), consistent enough to
+    # resynchronise the stamp guard, from a node other than the estimator named
+    r = rig(law='two_point', adaptive=False, estimator='probe')
+    intruder = Node('intruder', context=r.probe.context, namespace=r.probe.get_namespace())
+    pub = intruder.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+    try:
+        r.connect(spin_until)
+        r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 5e-3)
+        for k in range(6):
+            spoof = StrainEstimate(last_index=10**6 + k, energy=0.0)
+            spoof.header.stamp = stamp(100.0 + k / FS)
+            pub.publish(spoof)
+        assert spin_until(r.executor,
+                          lambda: r.node.status.counts.get('strain_ignored') == 6, timeout=8.0)
+        assert r.got == []  # none answered
+        for _ in range(4):
+            assert r.estimate(spin_until, energy=10e-3).power == -1  # above 5 mJ: discharge
+        assert [m.last_index for m in r.got] == [0, 1, 2, 3]
+        assert 'stamp_refused' not in r.node.status.counts
+    finally:
+        intruder.destroy_node()
