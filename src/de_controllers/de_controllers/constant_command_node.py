@@ -1,11 +1,9 @@
 """
 The ``constant_command`` node: answers every measured block with one fixed command.
 
-The simplest controller that keeps a lockstep bench running: open-loop constant voltage
-(mode VOLTAGE) or a fixed charge / off / discharge (mode POWER). It subscribes to
-``voltage`` only to learn which block to answer, and stamps each command with the time of
-the last sample it answers, as every event-driven node here does. When it stops it commands
-0 V (:meth:`ConstantCommandNode.command_safe_output`).
+Open-loop constant voltage (mode VOLTAGE) or a fixed charge / off / discharge (mode POWER):
+one command per ``voltage`` block, with its last index and the stamp of its last sample. When
+it stops it commands 0 V (:meth:`ConstantCommandNode.command_safe_output`).
 """
 
 from __future__ import annotations

@@ -1,27 +1,12 @@
 """
-Feed-forward from a setpoint quantity to the energy setpoint of the SMC (no ROS here).
+Feed-forward from a setpoint quantity to the energy setpoint U* of the SMC (no ROS here).
 
-Hoffstadt & Maas (2019), Section 4, stack Eq. 19-22 (``papers/001_ecc4d4a109eb0710.txt``),
-with the material law of :mod:`de_self_sensing.stack_material`:
-
-* ENERGY: ``U* = value`` (direct).
-* VOLTAGE, stack Eq. 22: ``U* = C_p(eps_hat) v_p*^2 / 2``, with the estimated strain.
-* STRAIN, stack Eq. 20: ``U* = V / 2 (sigma_elast(eps*) + sigma_load_hat)``, with the
-  estimated load tension ``sigma_load_hat = F_hat / A(eps_hat)`` (stack Eq. 21's area).
-* DISPLACEMENT: as STRAIN with ``eps* = value / z_0`` (Setpoint.msg carries it; the paper
-  does not use it).
-* FORCE, stack Eq. 21: ``U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat))`` with
-  ``A(eps) = A_0 / (1 - eps)``.
-
-The quantity codes are those of ``de_interfaces/msg/Setpoint.msg`` (:mod:`de_node_common.codes`).
-Where the paper is silent: a negative result (e.g. a strain setpoint below what the load alone
-produces) is clipped to 0 J, since the field energy cannot be negative; the upper limit is the
-SMC's output limitation, not applied here. The inputs carry SI units; non-finite ones raise.
-
-Also here, because they shape what the feed-forward sees (choices the paper does not
-discuss): the accepted range of each setpoint quantity (:class:`SetpointLimits`; a setpoint
-outside is refused, not clipped) and the first-order low-pass on the estimated strain and
-load before they enter stack Eq. 20-22 (:class:`InputLowPass`).
+Stack paper Section 4: ENERGY U* = value; VOLTAGE Eq. 22, U* = C_p(eps_hat) v_p*^2 / 2;
+STRAIN Eq. 20, U* = V / 2 (sigma_elast(eps*) + F_hat / A(eps_hat)); DISPLACEMENT as STRAIN
+with eps* = value / z_0; FORCE Eq. 21, U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat)),
+A(eps) = A_0 / (1 - eps). SI units; U* >= 0 J (clipped); non-finite inputs raise. Also the
+accepted setpoint ranges (:class:`SetpointLimits`, refused outside) and the input low-pass
+(:class:`InputLowPass`) on the estimated strain and load. Rationale: docs/STACK.md.
 """
 
 from __future__ import annotations
@@ -131,21 +116,13 @@ class EnergyFeedForward:
 
 @dataclasses.dataclass(frozen=True)
 class SetpointLimits:
-    """
-    Accepted setpoint ranges of the SMC (a setpoint outside is refused, not clipped).
+    """Accepted setpoint ranges of the SMC (a setpoint outside is refused, not clipped)."""
 
-    :param energy_max: largest energy setpoint, J (the SMC's U_c,diel,max).
-    :param voltage_max: largest voltage setpoint, V.
-    :param strain_min: smallest strain setpoint, 1.
-    :param strain_max: largest strain setpoint, 1, > strain_min.
-    :param force_max: largest |force| setpoint, N.
-    """
-
-    energy_max: float
-    voltage_max: float
-    strain_min: float
-    strain_max: float
-    force_max: float
+    energy_max: float  # largest energy setpoint, J (the SMC's U_c,diel,max).
+    voltage_max: float  # largest voltage setpoint, V.
+    strain_min: float  # smallest strain setpoint, 1.
+    strain_max: float  # largest strain setpoint, 1, > strain_min.
+    force_max: float  # largest |force| setpoint, N.
 
     def __post_init__(self) -> None:
         if not self.strain_max > self.strain_min:

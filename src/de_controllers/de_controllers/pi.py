@@ -1,40 +1,15 @@
 """
 PI displacement (or strain) controller with limits, rate limit, anti-windup and feed-forward.
 
-Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV and tube Fig. 8: a single-loop PI
-controller turns the self-sensed displacement error into the high-voltage amplifier's
-command; "the PI controller gains are fine-tuned manually" and not printed. The actuator
-takes 0-2 kV (Sec. III-C).
+Tube paper Sec. IV, tube Fig. 8 (gains not printed; the actuator takes 0-2 kV). Per update::
 
-Law, per update with sample time dt (s):
+    u_c = u_ff(r) + kp (b r - y) + I           # b: setpoint weight
+    u   = rate_limit(clip(u_c, min, max))      # the applied output, V
+    I  += ki (r - y) dt + kaw (u - u_c) dt     # back-calculation (or clamping, or none)
 
-    e   = r - y
-    u_p = kp (b r - y)                          # setpoint weight b: 1 classic, 0 bumpless
-    u_c = u_ff(r) + u_p + I                     # candidate
-    u   = rate_limit(clip(u_c, min, max))       # the applied output
-    I  += ki e dt + kaw (u - u_c) dt            # 'back_calculation'
-    I  += ki e dt unless u is limited and e drives it further   # 'clamping'
-
-Choices where the paper is silent:
-
-- Default gains kp = 3e6 V/m and ki = 2e7 V/(m s), for displacement in metres: the tube
-  moves ~0.4 mm per kV around 1.4 kV (0.2-0.6 mm over 0-2 kV, quadratic in V), so kp alone
-  gives a loop gain of ~1.2 and ki / kp = 6.7 1/s puts the integral corner near 1 Hz, below
-  the 32 Hz estimate rate (MODEL_NOTES: the estimator caps the bandwidth at a few Hz).
-  A scan over kp 1e6-6e6 and ki 1e7-1e8 on the simulated tube with FFT self-sensing found
-  these best or near best for the tube Table III shapes; ki 5e7 starts to degrade and 1e8
-  oscillates; 1e6 / 5e6 tracks the 0.05 Hz sine with ~8 % error. For strain setpoints
-  multiply the gains by the tube length (0.110 m).
-- The integrator is forward Euler; the anti-windup acts on the applied output (after clip
-  *and* rate limit), so a rate-limited output does not wind up either. kaw defaults to
-  ki / kp (a tracking time constant of the integral time, the textbook choice).
-- Bumpless setpoint changes: with ``setpoint_weight = 0`` the proportional term acts on the
-  measurement only, so a setpoint step moves the output only through the integrator (no
-  jump). With the default b = 1 the output jumps by kp times the step (then the rate limit,
-  if set, spreads it). The static feed-forward u_ff(r), when given, jumps with the setpoint
-  by design. :meth:`PiController.reset` with ``output=`` initialises the integrator so
-  that the next output equals that voltage (bumpless switch from open loop).
-- The first rate-limited step starts from ``initial_output`` (0 V: the amplifier at rest).
+Invariants: u within the limits and the slew; the integrator is forward Euler on the applied
+output; a non-finite input or dt <= 0 changes nothing (:class:`PiInputError`). Default gains
+and the other choices where the paper is silent: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -56,28 +31,19 @@ class PiInputError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class PiConfig:
-    """
-    PI settings (units for displacement control; scale the gains for strain).
+    """PI settings (units for displacement control; scale the gains for strain)."""
 
-    :param kp: proportional gain, V/m, >= 0.
-    :param ki: integral gain, V/(m s), >= 0.
-    :param output_min: lowest command, V; 0 V.
-    :param output_max: highest command, V; 2000 V (the paper's 0-2 kV).
-    :param rate_limit: largest output slew, V/s, > 0; inf disables.
-    :param anti_windup: 'back_calculation' (default), 'clamping' or 'none'.
-    :param kaw: back-calculation gain, 1/s, >= 0; None means ki / kp (or 1/s when kp = 0).
-    :param setpoint_weight: b in kp (b r - y), in [0, 1]; 0 makes setpoint steps bumpless.
-    :param initial_output: output before the first update and after reset, V, in the limits.
-    """
-
-    kp: float = 3.0e6
-    ki: float = 2.0e7
-    output_min: float = 0.0
-    output_max: float = 2000.0
-    rate_limit: float = math.inf
+    kp: float = 3.0e6  # proportional gain, V/m, >= 0.
+    ki: float = 2.0e7  # integral gain, V/(m s), >= 0.
+    output_min: float = 0.0  # lowest command, V; 0 V.
+    output_max: float = 2000.0  # highest command, V; 2000 V (the paper's 0-2 kV).
+    rate_limit: float = math.inf  # largest output slew, V/s, > 0; inf disables.
+    # 'back_calculation' (default), 'clamping' or 'none'.
     anti_windup: AntiWindup = 'back_calculation'
+    # back-calculation gain, 1/s, >= 0; None means ki / kp (or 1/s when kp = 0).
     kaw: float | None = None
-    setpoint_weight: float = 1.0
+    setpoint_weight: float = 1.0  # b in kp (b r - y), in [0, 1]; 0 makes setpoint steps bumpless.
+    # output before the first update and after reset, V, in the limits.
     initial_output: float = 0.0
 
     def __post_init__(self) -> None:

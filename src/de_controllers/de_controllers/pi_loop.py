@@ -34,20 +34,13 @@ class VoltageCommand:
 
 @dataclasses.dataclass(frozen=True)
 class PiStep:
-    """
-    What one measurement gave: the command and what the node reports about it.
-
-    :param refused: why the stamp was refused ('' accepted).
-    :param resync: the stamp guard's new time base ('' none).
-    :param held: why the output was held (the PI refused its input; '' else).
-    :param resumed: the first accepted measurement after the watchdog fired.
-    """
+    """What one measurement gave: the command and what the node reports about it."""
 
     command: VoltageCommand
-    refused: str = ''
-    resync: str = ''
-    held: str = ''
-    resumed: bool = False
+    refused: str = ''  # why the stamp was refused ('' accepted).
+    resync: str = ''  # the stamp guard's new time base ('' none).
+    held: str = ''  # why the output was held (the PI refused its input; '' else).
+    resumed: bool = False  # the first accepted measurement after the watchdog fired.
 
 
 class PiLoop:

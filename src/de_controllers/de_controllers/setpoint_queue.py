@@ -1,20 +1,11 @@
 """
 Setpoints with a time from which they apply, checked on arrival (no rclpy here).
 
-DESIGN.md: a setpoint carries in its stamp the time from which it applies, and a controller
-applies the newest setpoint whose stamp is not later than the estimate it is answering. A
-waveform source publishes ahead of time, so the queue holds future setpoints until their
-time comes; the one in force is kept until a newer one is due.
-
-Every setpoint is checked before it enters: a finite value, a quantity the controller
-supports, within that quantity's configured range, and a stamp no more than ``max_lead``
-ahead of the newest time the controller has answered (a stamp years ahead is a clock error,
-and would sit in the queue for ever; before the first answer there is no time to compare
-with, so nothing is refused for its stamp: a real-time rig's setpoints carry system time).
-A stamp in the past is accepted and applies at once (a stamp 0, "from now on", or a
-``de_setpoint --at`` before now); ``de_setpoint`` stamps the time of the send in the
-receivers' base, which applies from the next estimate on as well. A refused setpoint changes
-nothing; the reason comes back to the caller (the node logs it) and ``rejected`` counts it.
+DESIGN.md: a setpoint applies from its stamp; the one in force at a time is the newest not
+later than it, kept until a newer one is due. A setpoint enters only with a supported
+quantity, a finite value inside that quantity's range and a stamp at most ``max_lead`` ahead
+of the newest time answered; a refused one changes nothing (its reason is returned and
+counted in ``rejected``). A stamp in the past applies at once.
 """
 
 from __future__ import annotations
@@ -26,17 +17,11 @@ import math
 
 @dataclasses.dataclass(frozen=True)
 class Target:
-    """
-    A setpoint in force: what to track and its value.
+    """A setpoint in force: what to track and its value."""
 
-    :param quantity: a ``de_interfaces/Setpoint`` quantity constant (0 DISPLACEMENT ... 4 ENERGY).
-    :param value: in the quantity's SI unit.
-    :param stamp_ns: time from which it applies, ns.
-    """
-
-    quantity: int
-    value: float
-    stamp_ns: int
+    quantity: int  # a ``de_interfaces/Setpoint`` quantity constant (0 DISPLACEMENT ... 4 ENERGY).
+    value: float  # in the quantity's SI unit.
+    stamp_ns: int  # time from which it applies, ns.
 
 
 class SetpointQueue:

@@ -1,22 +1,11 @@
 """
 The ``setpoint_waveform`` node: a waveform published as time-stamped setpoints, ahead of time.
 
-DESIGN.md: a setpoint's stamp is the time from which it applies, and a source that
-publishes ahead keeps lockstep runs repeatable. The node evaluates its waveform
-(:mod:`de_controllers.waveforms`) on a grid ``t_j = start_time + j period`` and publishes every
-grid point up to ``lead`` seconds beyond the latest time it knows:
-
-- ``clock: sim`` (default): the latest ``/clock`` (a raw subscription, its stamp read from the
-  serialised bytes: the node needs the time only to know how far to publish, not a
-  TimeSource nor a message per block). The first batch, up to ``lead``, goes out at start,
-  before the bench's first ``/clock``;
-- ``clock: system``: the node's ROS clock on a wall timer, for real-time benches.
-
-``period`` should be the bench's block period (1/32 s for the tube paper's 32-sample blocks
-at 1024 Hz), so each block's estimate gets the value of its own start. A value equal to the
-previous one is not published again (step lists and constants publish their changes only);
-controllers hold the setpoint in force. The publisher is transient-local with a depth of
-``SETPOINT_DEPTH``, so a controller or recorder that connects late still gets the first batch.
+The waveform (:mod:`de_controllers.waveforms`) on the grid ``t_j = start_time + j period``,
+every grid point up to ``lead`` beyond the latest time known: ``/clock`` (``clock: sim``, the
+first batch at start) or the node's clock on a wall timer (``clock: system``). A value equal
+to the previous one is not published again. Transient-local, depth ``SETPOINT_DEPTH``: a
+late subscriber gets the first batch. ``period`` should be the bench's block period.
 """
 
 from __future__ import annotations

@@ -1,64 +1,17 @@
 """
 Sliding-mode energy controller for a DE stack transducer on a flyback converter (no ROS).
 
-Hoffstadt & Maas (2019), Section 4 and Table 1 (``papers/001_ecc4d4a109eb0710.txt``).
+Stack paper Section 4, Table 1. State x_U = [d(eps)/dt, eps_E1, U_c,diel], setpoint
+[0, 0, U*] (Eq. 23-24); switching function (Eq. 26-27, c = [omega_g^2, 2 D omega_g, 1] of
+Eq. 30, omega_g and D of Eq. 34: 2463 rad/s and 3.04 for Table 1)::
 
-Plant seen by the controller: the reduced system stack Eq. 23 with state
-``x_U = [d(eps)/dt, eps_E1, U_c,diel]`` and input the converter power ``p'``; strain and
-load tension are disturbances. The setpoint is ``x_U* = [0, 0, U*]`` (stack Eq. 24).
-
-Switching function, stack Eq. 26-27 with ``c = [omega_g^2, 2 D omega_g, 1]`` (stack Eq. 30)::
-
-    S = c^T T (x_U - x_U*)
-      = (U - U*) + k (t31 - c2) d(eps)/dt + k (t32 - c1 + c2 E_1 / eta_1) eps_E1,
+    S = (U - U*) + k (t31 - c2) d(eps)/dt + k (t32 - c1 + c2 E_1 / eta_1) eps_E1,
     k = -(V / 2) (1 - eps) / gamma_1
 
-(c^T T expanded by hand; the U coefficient is exactly 1). With omega_g and D from stack Eq. 34
-both mechanical coefficients vanish at eps = 0, so ``S = U - U*``: this is why the paper
-calls it an energy controller. ``omega_g, D`` are computed from stack Eq. 34 by default:
-2463 rad/s and 3.04 for Table 1. Table 1 prints "2.430 rad/s" and 3, which MODEL_NOTES.md
-reads as 2430 rad/s (decimal point used as a thousands separator); these are kept as
-:data:`TABLE1_OMEGA_G` and :data:`TABLE1_DAMPING` for a documented override.
-
-Switching laws (``+1`` charge, ``0`` off, ``-1`` discharge, as ActuatorCommand.power):
-
-* two-point, stack Eq. 35 with rho = -p_max (stack Eq. 38): ``power = -sgn(S)``.
-* three-point with hysteresis, stack Eq. 39, threshold ``delta_S = 4 Delta U_max``
-  (Table 1): charge for ``S <= -delta_S`` or (``-delta_S < S < 0`` and ``dS/dt > 0``),
-  discharge for ``S >= delta_S`` or (``0 < S < delta_S`` and ``dS/dt < 0``), off else.
-
-Where the paper is silent or ambiguous, and what is chosen here:
-
-* dS/dt in stack Eq. 39. By stack Eq. 32 with stack Eq. 34, ``dS/dt = -2 Delta U / tau_p + p``; the
-  converter power (watts) dominates the leakage term (about 1 mW at 12 mJ) by orders of
-  magnitude, so the sign of dS/dt is the sign of the power being applied. The default
-  (``switching_rate='applied_power'``) therefore takes sgn(dS/dt) = the previous command:
-  the hysteresis keeps a charge or discharge going until S crosses 0, then switches off.
-  ``switching_rate='difference'`` uses the backward difference of S instead (literal, but
-  it turns the leakage drift and estimator noise into extra switching).
-* Energy increment, stack Eq. 5: printed as ``L_m I_m,max / 2`` (a character lost in the
-  extraction); the physical law ``Delta U_max = L_m I_m,max^2 / 2`` is used. Default
-  ``L_m = 6 uH``: Section 5.4 says the Table 1 settings give a hysteresis of about 16 V
-  in v_p; at 2 kV on 6 nF that is ``C v dv`` = 192 uJ = delta_S at the steady-state
-  current of 4 A, so ``Delta U_max(4 A) = 48 uJ`` and ``Delta U_max(8 A) = 192 uJ``.
-  (A default of a few uJ would put the 16 V band at 0.5 V; it is one config value.)
-* Adaptive peak current (stack Fig. 4, "depending on |S|"): a linear ramp from I_min = 4 A at
-  ``|S| <= adapt_low`` to I_max = 8 A at ``|S| >= adapt_high`` (defaults 0.4 mJ and 2 mJ:
-  at steady state the band of 2 delta_S(4 A) = 0.38 mJ stays at 4 A, a step of more than
-  2 mJ starts at 8 A). The hysteresis follows the current: ``delta_S = 4 Delta U_max(I)``.
-* Output limitation (stack Fig. 4): at or above ``energy_max`` the controller never charges
-  (a charge command becomes off; discharge stays allowed), and the setpoint is clipped to
-  ``[0, energy_max]``. Default 20 mJ (2.5 kV, the converter's limit, is 18.75 mJ at 6 nF).
-* Rated envelope (the converter's own in :mod:`de_hw_sim.flyback`): the same limit
-  holds for the stack released of its load. A compressed stack (``C_p > C_p0``) holds more
-  charge at a given energy, and at constant charge its energy rises as it relaxes towards
-  ``C_p0``; so the controller also never commands a charging packet that would take the
-  estimated charge past ``sqrt(2 C_p0 energy_max)``, i.e. the released energy
-  ``q^2 / (2 C_p0) = U C_p(eps) / C_p0 = U / (1 - eps)^kappa`` (stack Eq. 7, the estimated
-  strain) after one more packet, ``(U + Delta U_max(I)) / (1 - eps)^kappa``, past
-  ``energy_max``. Under compression the controller therefore stops below ``energy_max``
-  (a setpoint above that is not reached); at eps <= 0 it stops one packet below it.
-* ``S = 0`` exactly gives ``power = 0`` in the two-point law (sgn(0) = 0).
+Laws (+1 charge, 0 off, -1 discharge): two-point Eq. 35, ``-sgn(S)``; three-point Eq. 39,
+threshold delta_S = 4 Delta U_max(I), Delta U_max = L_m I_m,max^2 / 2 (Eq. 5). Invariants:
+never charges at or above ``energy_max``, nor past the released-safe charge
+sqrt(2 C_p0 energy_max). The choices where the paper is silent: docs/STACK.md.
 """
 
 from __future__ import annotations
@@ -122,37 +75,26 @@ class SmcCommand(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class SmcConfig:
-    """
-    Configuration of the sliding-mode energy controller (defaults: Table 1 / Section 4).
+    """Configuration of the sliding-mode energy controller (defaults: Table 1 / Section 4)."""
 
-    :param law: ``'three_point'`` (stack Eq. 39) or ``'two_point'`` (stack Eq. 35).
-    :param omega_g: sliding-mode cut-off frequency, rad/s, > 0; None: stack Eq. 34a.
-    :param damping: sliding-mode damping D, > 0; None: stack Eq. 34b.
-    :param peak_current_min: I_min, A, > 0 (Table 1: 4 A).
-    :param peak_current_max: I_max, A, >= I_min (Table 1: 8 A); the fixed current when
-        ``adaptive_current`` is False.
-    :param adaptive_current: vary I_m,max with |S| between I_min and I_max.
-    :param magnetizing_inductance: L_m of the flyback, H, > 0: Delta U_max = L_m I^2 / 2.
-    :param hysteresis_increments: delta_S in units of Delta U_max, > 0 (Table 1: 4).
-    :param adapt_low: |S| at and below which I_min is used, J, >= 0.
-    :param adapt_high: |S| at and above which I_max is used, J, > adapt_low.
-    :param energy_max: U_c,diel,max, J, > 0: no charging at or above it, nor a charging
-        packet that would take the released energy (the charge on C_p0) past it.
-    :param switching_rate: sign of dS/dt in stack Eq. 39: ``'applied_power'`` or
-        ``'difference'`` (see the module docstring).
-    """
-
+    # ``'three_point'`` (stack Eq. 39) or ``'two_point'`` (stack Eq. 35).
     law: Literal['three_point', 'two_point'] = 'three_point'
+    # sliding-mode cut-off frequency, rad/s, > 0; None: stack Eq. 34a.
     omega_g: float | None = None
-    damping: float | None = None
-    peak_current_min: float = 4.0
+    damping: float | None = None  # sliding-mode damping D, > 0; None: stack Eq. 34b.
+    peak_current_min: float = 4.0  # I_min, A, > 0 (Table 1: 4 A).
+    # I_max, A, >= I_min (Table 1: 8 A); the fixed current when ``adaptive_current`` is False.
     peak_current_max: float = 8.0
-    adaptive_current: bool = True
+    adaptive_current: bool = True  # vary I_m,max with |S| between I_min and I_max.
+    # L_m of the flyback, H, > 0: Delta U_max = L_m I^2 / 2.
     magnetizing_inductance: float = 6.0e-6
-    hysteresis_increments: float = 4.0
-    adapt_low: float = 0.4e-3
-    adapt_high: float = 2.0e-3
+    hysteresis_increments: float = 4.0  # delta_S in units of Delta U_max, > 0 (Table 1: 4).
+    adapt_low: float = 0.4e-3  # |S| at and below which I_min is used, J, >= 0.
+    adapt_high: float = 2.0e-3  # |S| at and above which I_max is used, J, > adapt_low.
+    # U_c,diel,max, J, > 0: no charging at or above it, nor a charging packet that would take the
+    # released energy (the charge on C_p0) past it.
     energy_max: float = 20.0e-3
+    # sign of dS/dt in stack Eq. 39: ``'applied_power'`` or ``'difference'`` (docs/STACK.md).
     switching_rate: Literal['applied_power', 'difference'] = 'applied_power'
 
     def __post_init__(self) -> None:

@@ -41,20 +41,14 @@ class PowerCommand:
 
 @dataclasses.dataclass(frozen=True)
 class SmcStep:
-    """
-    What one estimate gave: the command and what the node reports about it.
-
-    :param refused: why the stamp was refused ('' accepted).
-    :param resync: the stamp guard's new time base ('' none).
-    :param off: (status counter, reason) when the command is off for the estimate, or None.
-    :param resumed: the first accepted estimate after the watchdog fired.
-    """
+    """What one estimate gave: the command and what the node reports about it."""
 
     command: PowerCommand
-    refused: str = ''
-    resync: str = ''
+    refused: str = ''  # why the stamp was refused ('' accepted).
+    resync: str = ''  # the stamp guard's new time base ('' none).
+    # (status counter, reason) when the command is off for the estimate, or None.
     off: tuple[str, str] | None = None
-    resumed: bool = False
+    resumed: bool = False  # the first accepted estimate after the watchdog fired.
 
 
 class SmcLoop:

@@ -1,33 +1,11 @@
 """
 Setpoint waveforms as pure, vectorised functions of time (no state, no clock).
 
-``value(t)`` takes an array of times or one float time; one float (the setpoint node's, once
-per block) is computed in Python floats with :mod:`math`, an array with numpy, the same
-operations in the same order (numpy's and libm's sin, cos and mod agree bit for bit: tested).
-
-Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV. Tracking references (tube
-Table III) are sine, sawtooth, square and triangle between 0.2 mm and 0.6 mm at 0.05 Hz; the
-multi-frequency reference is tube Eq. 12, r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi)
-+ 0.3 in mm, i.e. components of 0.05 mm at 0.05 Hz and 0.01 Hz around 0.3 mm: the defaults of
-:class:`MultiSine`, the one place its constants are written. Everything here is SI: metres (or
-whatever unit the setpoint has) and seconds.
-
-Choices where the paper is silent:
-
-- Phase convention of the periodic shapes: every shape is at its *minimum* at t = 0 (phase 0),
-  so a run that starts from rest starts without a jump: the sine is
-  ``mid - amp cos(2 pi f t)``, the sawtooth ramps up from the minimum and drops at the end of
-  each period, the square is low for the first half period, the triangle rises for the first
-  half. ``phase`` (in periods, [0, 1)) shifts all of them.
-- tube Eq. 12 in metres: amplitudes 0.05e-3 m, offset 0.3e-3 m. Its range is 0.2-0.4 mm as the
-  sum of the amplitudes says, but the two peaks never coincide exactly (periods 20 s and
-  100 s, the peak conditions t = 5 + 20 k and t = 75 + 100 k exclude each other), so the
-  extremes reached are slightly inside: see the tests.
-- The sweep starts at ``offset`` (sine phase 0) at t = 0 and holds ``offset`` outside
-  [0, duration]; frequency goes linearly or geometrically from start to end.
-- Step lists hold ``initial`` before the first step; each step holds from its time (included)
-  until the next: the setpoint steps of ``setpoint_waveform`` and the load steps of
-  ``load_profile``.
+``value(t)`` takes a float (math) or an array (numpy, the same operations: bit-equal). Tube
+paper Sec. IV: Table III's sine, sawtooth, square and triangle (0.2-0.6 mm, 0.05 Hz) and
+tube Eq. 12, r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi) + 0.3 mm (the defaults of
+:class:`MultiSine`); sweeps and step lists. SI units (s, the setpoint's unit). Every periodic
+shape is at its minimum at phase 0. Conventions: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -72,20 +50,14 @@ def _out(values: NDArray[np.float64]) -> NDArray[np.float64] | float:
 
 @dataclasses.dataclass(frozen=True)
 class PeriodicWaveform:
-    """
-    Sine, sawtooth, square or triangle between ``minimum`` and ``maximum``.
+    """Sine, sawtooth, square or triangle between ``minimum`` and ``maximum``."""
 
-    :param shape: 'sine', 'sawtooth', 'square' or 'triangle'.
-    :param minimum: lowest value; 0.2e-3 m (paper).
-    :param maximum: highest value; 0.6e-3 m (paper).
-    :param frequency: Hz, > 0; 0.05 Hz (paper).
-    :param phase: shift in periods, [0, 1); at phase 0 every shape is at its minimum at t = 0.
-    """
-
+    # 'sine', 'sawtooth', 'square' or 'triangle'.
     shape: Literal['sine', 'sawtooth', 'square', 'triangle'] = 'sine'
-    minimum: float = 0.2e-3
-    maximum: float = 0.6e-3
-    frequency: float = 0.05
+    minimum: float = 0.2e-3  # lowest value; 0.2e-3 m (paper).
+    maximum: float = 0.6e-3  # highest value; 0.6e-3 m (paper).
+    frequency: float = 0.05  # Hz, > 0; 0.05 Hz (paper).
+    # shift in periods, [0, 1); at phase 0 every shape is at its minimum at t = 0.
     phase: float = 0.0
 
     def __post_init__(self) -> None:
@@ -132,17 +104,13 @@ class MultiSine:
     Sum of sines plus an offset; the defaults are tube Eq. 12 in metres.
 
     r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k)
-
-    :param amplitudes: a_k; (0.05e-3, 0.05e-3) m.
-    :param frequencies: f_k, Hz; (0.05, 0.01) (0.1 pi and 0.02 pi rad/s).
-    :param phases: phi_k, rad; (0, pi).
-    :param offset: 0.3e-3 m.
     """
 
-    amplitudes: tuple[float, ...] = (0.05e-3, 0.05e-3)
+    amplitudes: tuple[float, ...] = (0.05e-3, 0.05e-3)  # a_k; (0.05e-3, 0.05e-3) m.
+    # f_k, Hz; (0.05, 0.01) (0.1 pi and 0.02 pi rad/s).
     frequencies: tuple[float, ...] = (0.05, 0.01)
-    phases: tuple[float, ...] = (0.0, math.pi)
-    offset: float = 0.3e-3
+    phases: tuple[float, ...] = (0.0, math.pi)  # phi_k, rad; (0, pi).
+    offset: float = 0.3e-3  # 0.3e-3 m.
 
     def __post_init__(self) -> None:
         for name in ('amplitudes', 'frequencies', 'phases'):
@@ -172,22 +140,14 @@ class MultiSine:
 
 @dataclasses.dataclass(frozen=True)
 class Sweep:
-    """
-    Frequency sweep (chirp) around an offset.
+    """Frequency sweep (chirp) around an offset."""
 
-    :param start_frequency: Hz at t = 0, > 0.
-    :param end_frequency: Hz at t = duration, > 0.
-    :param duration: s, > 0.
-    :param offset: value around which it oscillates (and holds outside [0, duration]).
-    :param amplitude: >= 0.
-    :param method: 'linear' or 'logarithmic' (geometric) frequency progression.
-    """
-
-    start_frequency: float = 0.02
-    end_frequency: float = 2.0
-    duration: float = 200.0
-    offset: float = 0.4e-3
-    amplitude: float = 0.2e-3
+    start_frequency: float = 0.02  # Hz at t = 0, > 0.
+    end_frequency: float = 2.0  # Hz at t = duration, > 0.
+    duration: float = 200.0  # s, > 0.
+    offset: float = 0.4e-3  # value around which it oscillates (and holds outside [0, duration]).
+    amplitude: float = 0.2e-3  # >= 0.
+    # 'linear' or 'logarithmic' (geometric) frequency progression.
     method: Literal['linear', 'logarithmic'] = 'logarithmic'
 
     def __post_init__(self) -> None:
@@ -231,15 +191,11 @@ class Sweep:
 
 @dataclasses.dataclass(frozen=True)
 class StepList:
-    """
-    Piecewise-constant setpoint: ((t_0, v_0), (t_1, v_1), ...), each value from its time on.
+    """Piecewise-constant setpoint: ((t_0, v_0), (t_1, v_1), ...), each value from its time on."""
 
-    :param steps: (time s, value) pairs with strictly increasing times, non-empty.
-    :param initial: value before the first step.
-    """
-
+    # (time s, value) pairs with strictly increasing times, non-empty.
     steps: tuple[tuple[float, float], ...] = ((0.0, 0.2e-3),)
-    initial: float = 0.0
+    initial: float = 0.0  # value before the first step.
 
     def __post_init__(self) -> None:
         steps = tuple((float(t), float(v)) for t, v in self.steps)

@@ -20,15 +20,10 @@ from de_node_common.stamp_guard import StampVerdict
 
 @dataclasses.dataclass(frozen=True)
 class GateVerdict:
-    """
-    One measurement judged.
+    """One measurement judged."""
 
-    :param stamp: its verdict (accepted, step in ns, reason, resynced).
-    :param resumed: True: the first accepted one after the watchdog fired.
-    """
-
-    stamp: StampVerdict
-    resumed: bool = False
+    stamp: StampVerdict  # its verdict (accepted, step in ns, reason, resynced).
+    resumed: bool = False  # True: the first accepted one after the watchdog fired.
 
     @property
     def accepted(self) -> bool:

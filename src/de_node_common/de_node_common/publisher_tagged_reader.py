@@ -1,20 +1,9 @@
 """
 A reader of a topic that takes each message with its publisher's GID, and node-name checks.
 
-Why it exists: rclpy 7.1 (Jazzy) passes no publisher GID to a subscription callback (the
-message and, on request, its time stamps and sequence numbers, but not
-``rmw_message_info_t.publisher_gid``), and the bench needs it to tell the publishers of
-``command`` apart (bench_node.py, "Who may command"). :class:`PublisherTaggedReader` reaches
-through ctypes to rcl for it; the structures below mirror Jazzy's C headers
-(``rcl_subscription_options_t``, ``rcutils_uint8_array_t``, ``rmw_gid_t``,
-``rmw_message_info_t``).
-
-Re-check on every rclpy / rmw upgrade: the struct layouts and the GID size are Jazzy's. The
-reader checks what it can at run time (the default QoS read back through the options struct,
-the GID's implementation identifier against the subscription's) and raises ``OSError`` on a
-mismatch, so a changed layout makes the bench take every publisher's commands (said at its
-start) rather than read a wrong GID; a newer rclpy that passes the GID makes this module
-unnecessary.
+rclpy 7.1 (Jazzy) passes no publisher GID to a callback; :class:`PublisherTaggedReader`
+takes it from rcl through ctypes, on Jazzy's struct layouts, checked at run time (a mismatch
+is an ``OSError``, never a wrong GID). Re-check on every rclpy / rmw upgrade: docs/RUNNING.md.
 """
 
 from __future__ import annotations

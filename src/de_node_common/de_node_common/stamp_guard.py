@@ -1,26 +1,11 @@
 """
 Judging each stamp of an input stream against the stream accepted so far (no rclpy here).
 
-DESIGN.md: event-driven nodes (estimators, controllers) have no clock of their own; they
-stamp what they publish with the stamp of the input they answer. Their notion of time is
-therefore the stamps they receive, and a stamp is only the sender's claim: one estimate
-stamped 1e5 s ahead, trusted, moves that notion forward for good (every later input then
-looks stale, and a controller stops controlling). A :class:`StampGuard` keeps the time of the
-stream it has accepted and judges every new stamp against it:
-
-- the first stamp is accepted;
-- a stamp that advances by more than 0 and at most ``max_step`` is accepted;
-- a stamp that jumps further ahead, repeats the last accepted one or goes back is refused
-  (the verdict says why) and changes nothing but the refusal count;
-- ``resync_count`` consecutive refused stamps that are consistent with each other (each
-  advances over the one before by more than 0 and at most ``max_step``) are a new time base
-  (a restarted bench, a stream resuming after a long gap): the last of them is accepted and
-  the verdict says so. A single bogus stamp therefore never locks a node out, and a genuine
-  change of time base costs ``resync_count - 1`` refused inputs.
-
-The guard works in integer ticks of any unit: ns for stamps, samples for stream indices.
-It does not measure time itself; a node's watchdog runs on the wall clock (steady time)
-since the last accepted input, whatever the stamps say.
+An event-driven node's time is the stamps it accepts (DESIGN.md). Accepted: the first stamp,
+and one advancing by more than 0 and at most ``max_step``; refused (and nothing changes but
+the count): one further ahead, repeated or back; ``resync_count`` consistent refused stamps
+in a row are a new time base (the last accepted). Integer ticks (ns, or samples). Why:
+docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -34,23 +19,17 @@ class StampGuardError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StampVerdict:
-    """
-    The judgement of one stamp.
+    """The judgement of one stamp."""
 
-    :param accepted: True: the stamp is the stream's new time (and ``step`` is valid).
-    :param step: advance over the stream's previous stamp, ticks (None: the first stamp);
-        for a resynchronisation the advance over the refused stamp before it, i.e. the
-        period in the new time base.
-    :param reason: why it was refused, or for a resynchronisation what changed; '' else.
-    :param resynced: True: accepted as a new time base.
-    :param run: refused stamps in a row that are consistent with each other, this one
-        included (0 when accepted).
-    """
-
-    accepted: bool
+    accepted: bool  # True: the stamp is the stream's new time (and ``step`` is valid).
+    # advance over the stream's previous stamp, ticks (None: the first stamp); for a
+    # resynchronisation the advance over the refused stamp before it, i.e. the period in the new
+    # time base.
     step: int | None
-    reason: str = ''
-    resynced: bool = False
+    reason: str = ''  # why it was refused, or for a resynchronisation what changed; '' else.
+    resynced: bool = False  # True: accepted as a new time base.
+    # refused stamps in a row that are consistent with each other, this one included (0 when
+    # accepted).
     run: int = 0
 
 
@@ -143,19 +122,14 @@ UINT64_MAX = 2**64 - 1  # the largest stream index a message can carry (uint64 f
 
 @dataclasses.dataclass(frozen=True)
 class BlockVerdict:
-    """
-    The judgement of one block's end by a :class:`BlockGuard`.
+    """The judgement of one block's end by a :class:`BlockGuard`."""
 
-    :param accepted: True: both the stamp and the last index are accepted.
-    :param refusals: (``'stamp'`` or ``'index'``, reason) of each guard that refused.
-    :param resync: what changed when either guard took a new time base ('' else).
-    :param index_resynced: True: the index guard took a new base (the stream's indices
-        jumped; a windowing or a charge integral over the old ones no longer applies).
-    """
-
-    accepted: bool
+    accepted: bool  # True: both the stamp and the last index are accepted.
+    # (``'stamp'`` or ``'index'``, reason) of each guard that refused.
     refusals: tuple[tuple[str, str], ...] = ()
-    resync: str = ''
+    resync: str = ''  # what changed when either guard took a new time base ('' else).
+    # True: the index guard took a new base (the stream's indices jumped; a windowing or a charge
+    # integral over the old ones no longer applies).
     index_resynced: bool = False
 
 

@@ -1,28 +1,12 @@
 """
-The Fig. 7 strain-error budget (stack paper, 001_ecc4d4a109eb0710.txt), on a ROS-free replica.
+The Fig. 7 strain-error budget (stack paper) on a ROS-free replica of ``stack_fig7``.
 
-``stack_fig7`` runs the real node graph: the bench holds 2.2 kV by the converter's own
-hysteresis voltage control (a ``pi_controller`` open loop sends the VOLTAGE command), a
-``load_profile`` applies a 2 N tension from 0.3 to 0.6 s, and the ``ekf_estimator``
-estimates strain and load from the measured terminal voltage and current. Nothing feeds back
-from the estimate, so the same loop runs here without ROS: the bench model
-(:class:`de_hw_sim.stack_bench.StackFlybackBench`) block by block with the 2.2 kV command and
-the load, the EKF (:func:`de_self_sensing.ekf_filters.make_ekf`) on its samples, and the
-scenario's metrics (:func:`de_bringup.analysis.stack.estimation_errors` over the same
-windows); a case with a ``schedule`` runs that EKF with zeta switched by the output misfit
-(:mod:`de_self_sensing.ekf_zeta_schedule`), one with a ``charge_state`` the five-state EKF of
-:mod:`de_self_sensing.charge_state_ekf` (issue 15's first item). The bench node has no
-parameters for its noise levels (only ``seed``); the replica sets them in
-:class:`de_hw_sim.stack_bench.StackFlybackBenchConfig`, which is what a budget needs: the
-loaded strain error with each noise switched off in turn, with the low zeta, and with each
-estimator variant.
-
-Timing as in the graph: block 0 runs under the bench's initial 0 V command, every later one
-under 2.2 kV; a load step at ``t`` acts from the first block that starts after the ``/clock``
-tick at ``t`` (the bench applies the newest load from its next block on).
-
-Also here: the loaded strain by Table 1's static model (stack Eq. 19 with stack Eq. 3, 4, 7), the
-arithmetic behind "1.9 % -> 1.1 %" of the paper's Fig. 7 against our 0.66 %.
+The bench holds 2.2 kV (VOLTAGE, open loop), a 2 N tension acts from 0.3 to 0.6 s and the EKF
+(or a variant: zeta schedule, charge state) estimates strain and load; nothing feeds back,
+so the bench model and the EKF run block by block here, with the noise levels the bench node
+does not expose, and the scenario's metrics. Timing as in the graph: block 0 at 0 V, a load
+step from the first block after its ``/clock`` tick. Also the loaded strain by Table 1's
+static model (Eq. 19 with Eq. 3, 4, 7). Design notes: docs/STACK.md.
 """
 
 from __future__ import annotations
@@ -54,29 +38,21 @@ BLOCK = 20  # samples per block, as stack_fig7
 
 @dataclasses.dataclass(frozen=True)
 class Fig7Case:
-    """
-    One row of the budget: the bench's noise levels and the EKF's zeta above 5 uAs.
+    """One row of the budget: the bench's noise levels and the EKF's zeta above 5 uAs."""
 
-    :param name: the row's label.
-    :param voltage_noise: V RMS (bench default 2 V).
-    :param current_noise: A RMS (bench default 2 uA).
-    :param displacement_noise: laser, m RMS (bench default 0.5 um).
-    :param force_noise: load cell, N RMS (bench default 5 mN).
-    :param zeta_high: the EKF's zeta above 5 uAs (stack_fig7: 1; stack_fig7_zeta_low: 1e-3).
-    :param schedule: None: the paper's EKF (:func:`de_self_sensing.ekf_filters.make_ekf`);
-        else zeta_high switched by the output misfit
-        (:class:`de_self_sensing.ekf_zeta_schedule.ScheduledZetaEkf`) with this schedule.
-    :param charge_state: if set, the five-state EKF with the charge as a state
-        (:class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`) with these settings.
-    """
-
-    name: str
-    voltage_noise: float = 2.0
-    current_noise: float = 2.0e-6
-    displacement_noise: float = 0.5e-6
-    force_noise: float = 5.0e-3
+    name: str  # the row's label.
+    voltage_noise: float = 2.0  # V RMS (bench default 2 V).
+    current_noise: float = 2.0e-6  # A RMS (bench default 2 uA).
+    displacement_noise: float = 0.5e-6  # laser, m RMS (bench default 0.5 um).
+    force_noise: float = 5.0e-3  # load cell, N RMS (bench default 5 mN).
+    # the EKF's zeta above 5 uAs (stack_fig7: 1; stack_fig7_zeta_low: 1e-3).
     zeta_high: float = 1.0
+    # None: the paper's EKF (:func:`de_self_sensing.ekf_filters.make_ekf`); else zeta_high switched
+    # by the output misfit (:class:`de_self_sensing.ekf_zeta_schedule.ScheduledZetaEkf`) with this
+    # schedule.
     schedule: ZetaSchedule | None = None
+    # if set, the five-state EKF with the charge as a state
+    # (:class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`) with these settings.
     charge_state: ChargeStateConfig | None = None
 
 

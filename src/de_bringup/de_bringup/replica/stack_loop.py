@@ -1,37 +1,13 @@
 """
 The stack's closed energy loop without ROS: bench, estimator, sliding-mode controller, setpoint.
 
-Stack paper: 001_ecc4d4a109eb0710.txt, Sections 4 and 5.3 (Fig. 8, 9). A ``stack_fig8_*`` or
-``stack_fig9_*`` scenario runs four nodes in lockstep: ``bench`` (stack on the flyback
-converter), ``ekf_estimator`` (the EKF on voltage and current, or with ``feedback: sensor`` the
-paper's sensor-based comparison on current and laser), ``smc_controller`` (the two- or
-three-point law, stack Eq. 35 / 39) and ``setpoint_waveform``. Nothing else acts on the loop,
-so the same blocks run here in the lockstep's order, from the same parameters
-(:func:`spec_from_nodes` reads the scenario's node list):
-
-1. block 0 under the bench's initial command (0 V, VOLTAGE), every later block under the
-   command that answered the block before (:class:`de_hw_sim.stack_bench.StackFlybackBench`);
-2. the estimator on that block's samples (:func:`de_self_sensing.ekf_filters.make_ekf`, or
-   :class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator` on the current and the
-   block's laser strain), stamped with its last sample;
-3. the controller: the setpoint in force at that stamp (the waveform on its grid of one block
-   period, ``t_j = j period``, each value taken at ``j period`` in integer nanoseconds as the
-   node does, through the node's :class:`de_controllers.setpoint_queue.SetpointQueue`), the
-   energy setpoint by :class:`de_controllers.feedforward.EnergyFeedForward` with the node's
-   low-passes, one :meth:`de_controllers.smc.SlidingModeController.update` with ``dt`` from
-   the stamps (1 ms for the first), a NaN strain rate or load taken as 0, a refusal answered
-   with power 0 at the largest peak current;
-4. the command, POWER with that power and peak current, for the next block.
-
-Times are the bag's: each record at the stamp of its block's last sample, ``sec + nanosec
-1e-9``. The series are a :class:`de_bringup.analysis.stack.StackRun`, so the scenarios' own
-metrics apply (:func:`fig9_cutoff`, :func:`fig8_energy_std`). What the graph does that is not
-modelled here (an estimator restart after a divergence, an estimate answered with the held
-one for a non-finite value) raises :class:`ReplicaError` instead of passing silently.
-
-The point of the replica is what the graph cannot change: the converter (``flyback``, e.g.
-its turns ratio for the identification from Fig. 9, ``de_identify converter``), at about
-50 x the graph's speed (a 0.2 s Fig. 9 sweep in about 1 s).
+Stack paper Sections 4, 5.3 (Fig. 8, 9): the four nodes of a ``stack_fig8_*`` /
+``stack_fig9_*`` scenario in the lockstep's order, from the same parameters
+(:func:`spec_from_nodes`): the bench block under the command answering the block before, the
+estimator on it, then the controller's own step (:class:`de_controllers.smc_loop.SmcLoop`)
+on the setpoints of the waveform's grid. Series as the bag's (:class:`StackRun`, times
+``sec + nanosec 1e-9``); what the graph does that is not modelled raises
+:class:`ReplicaError`. What it is for: docs/STACK.md.
 """
 
 from __future__ import annotations
@@ -75,37 +51,23 @@ class ReplicaError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StackLoopSpec:
-    """
-    One closed-loop stack run.
+    """One closed-loop stack run."""
 
-    :param waveform: the setpoint waveform, t (s) -> value (the quantity's unit).
-    :param duration: sim time, s.
-    :param quantity: Setpoint.quantity of the waveform (4: ENERGY, J).
-    :param feedback: ``estimate`` (EKF, self-sensing) or ``sensor`` (current and laser).
-    :param smc: the sliding-mode controller.
-    :param flyback: the bench's converter.
-    :param mechanics: ``free`` or ``blocked`` (the rig of Fig. 8).
-    :param blocked_strain: the strain held when blocked, 1.
-    :param initial_voltage: v_p at t = 0, V (bench and estimator).
-    :param block_size: samples per block (1: the paper's per-sample control).
-    :param seed: the bench's noise seed.
-    :param feedforward_time: the controller's load low-pass, s.
-    :param feedforward_strain_time: the controller's strain low-pass, s.
-    """
-
-    waveform: Waveform
-    duration: float
-    quantity: int = QUANTITY_ENERGY
+    waveform: Waveform  # the setpoint waveform, t (s) -> value (the quantity's unit).
+    duration: float  # sim time, s.
+    quantity: int = QUANTITY_ENERGY  # Setpoint.quantity of the waveform (4: ENERGY, J).
+    # ``estimate`` (EKF, self-sensing) or ``sensor`` (current and laser).
     feedback: Literal['estimate', 'sensor'] = 'estimate'
-    smc: SmcConfig = dataclasses.field(default_factory=SmcConfig)
+    smc: SmcConfig = dataclasses.field(default_factory=SmcConfig)  # the sliding-mode controller.
+    # the bench's converter.
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
-    mechanics: Literal['free', 'blocked'] = 'free'
-    blocked_strain: float = 0.0
-    initial_voltage: float = 0.0
-    block_size: int = 1
-    seed: int = 0
-    feedforward_time: float = 5.0e-3
-    feedforward_strain_time: float = 2.0e-3
+    mechanics: Literal['free', 'blocked'] = 'free'  # ``free`` or ``blocked`` (the rig of Fig. 8).
+    blocked_strain: float = 0.0  # the strain held when blocked, 1.
+    initial_voltage: float = 0.0  # v_p at t = 0, V (bench and estimator).
+    block_size: int = 1  # samples per block (1: the paper's per-sample control).
+    seed: int = 0  # the bench's noise seed.
+    feedforward_time: float = 5.0e-3  # the controller's load low-pass, s.
+    feedforward_strain_time: float = 2.0e-3  # the controller's strain low-pass, s.
 
 
 # The scenario parameters the replica takes, per node (the nodes' names for them).

@@ -1,22 +1,11 @@
 """
 Identify the tube bench's viscoelastic parameters from the paper's Table II (no rclpy here).
 
-Paper: 000_5ecb031110125d4a.txt, Table II: the self-sensing error of the open-loop runs
-(0-2 kV sine at 0.02, 0.05, 0.1 Hz, sawtooth and square at 0.05 Hz) under the paper's own
-method, a static cubic z = f(C) calibrated on the 0.05 Hz sine. Those five numbers depend on
-how far the tube's response departs from one static C-z curve when the drive is slower or
-faster than the calibration, that is on its creep and viscosity, which the paper does not
-give. This module fits at most four of them (:data:`PARAMETERS`: the set and creep moduli,
-the two dashpots) to the five numbers, with everything else of the bench as it is.
-
-Method: each evaluation runs the paper's chain on the ROS-free replica of the lockstep
-loop (:mod:`de_bringup.replica.tube_loop`, the graph's numbers to every digit): the calibration on
-seed 0, the five runs on seed 1, the error RMS(laser - self-sensed) / ptp(laser) after the
-first period (the project's primary reading). The objective is the sum of squared log
-ratios ours / paper, so each row counts by its relative miss; Nelder-Mead in the logs of
-the parameters, inside :data:`BOUNDS`. Table III and the tube Eq. (12) run never enter the fit:
-they are the held-out validation (:func:`held_out`, on the replica; the graph's
-``tube_closed_*`` scenarios on the default bench).
+Fits at most four parameters (:data:`PARAMETERS`: set and creep moduli, two dashpots) to
+Table II's five open-loop self-sensing errors under the paper's static cubic calibration, on
+the replica (:mod:`de_bringup.replica.tube_loop`). Objective: the sum of squared log ratios
+ours / paper; Nelder-Mead in the logs, inside :data:`BOUNDS`. Table III and tube Eq. 12 are
+held out (:func:`held_out`). Method notes: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -107,28 +96,18 @@ def objective(errors: dict[str, float]) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class Identification:
-    """
-    The result of :func:`identify`.
+    """The result of :func:`identify`."""
 
-    :param parameters: identified values by name (units in :data:`PARAMETERS`).
-    :param start: the values the search started from.
-    :param before: Table II errors of the starting bench, %.
-    :param after: Table II errors of the identified bench, %.
-    :param cost_before: :func:`objective` at the start.
-    :param cost_after: :func:`objective` at the end.
-    :param evaluations: number of bench evaluations.
-    :param held_out_before: :func:`held_out` rows of the starting bench, %.
-    :param held_out_after: :func:`held_out` rows of the identified bench, %.
-    """
-
-    parameters: dict[str, float]
-    start: dict[str, float]
-    before: dict[str, float]
-    after: dict[str, float]
-    cost_before: float
-    cost_after: float
-    evaluations: int
+    parameters: dict[str, float]  # identified values by name (units in :data:`PARAMETERS`).
+    start: dict[str, float]  # the values the search started from.
+    before: dict[str, float]  # Table II errors of the starting bench, %.
+    after: dict[str, float]  # Table II errors of the identified bench, %.
+    cost_before: float  # :func:`objective` at the start.
+    cost_after: float  # :func:`objective` at the end.
+    evaluations: int  # number of bench evaluations.
+    # :func:`held_out` rows of the starting bench, %.
     held_out_before: dict[str, float] = dataclasses.field(default_factory=dict)
+    # :func:`held_out` rows of the identified bench, %.
     held_out_after: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def tube(self, base: TubeConfig | None = None) -> TubeConfig:

@@ -1,14 +1,11 @@
 """
 The tube's lockstep loop without ROS: bench model, FFT estimator, sensing model, PI, waveform.
 
-A fast stand-in for the node graph of ``scenarios_tube`` (no rclpy here), for the one job
-that needs hundreds of runs: identifying the bench from Table II (``de_identify``). It
-follows the graph's rules exactly (DESIGN.md lockstep: the command answering block k is
-applied over block k + 1; the setpoint in force at a block is the newest one stamped not
-later than its last sample, on the waveform's block grid; one estimate per block, the last
-valid one held for ``max_hold``; the PI's first dt is one block). Results come back as a
-:class:`de_bringup.analysis.tube.TubeRun`, so the same error readings apply; a test checks
-that a replica run gives the graph's bag numbers.
+A stand-in for the ``scenarios_tube`` graph (de_identify, de_tune): the command answering
+block k acts over block k + 1; the setpoints are the waveform's block grid, published one
+block ahead; one estimate per block, the last valid one held for ``max_hold`` (NaN beyond);
+the PI is the node's own step (:class:`de_controllers.pi_loop.PiLoop`). Results as a
+:class:`de_bringup.analysis.tube.TubeRun`; a test checks the graph's numbers.
 """
 
 from __future__ import annotations
@@ -41,31 +38,21 @@ BLOCK_SIZE = 32
 
 @dataclasses.dataclass(frozen=True)
 class LoopSpec:
-    """
-    One tube run.
+    """One tube run."""
 
-    :param setpoint: the waveform, t (s) -> value (V open loop, m closed loop).
-    :param duration: sim time, s.
-    :param feedback: 'none' (open loop, VOLTAGE setpoints) or 'estimate' (self-sensed z).
-    :param tube: the transducer's parameters.
-    :param seed: the bench's noise seed.
-    :param model: sensing model (CubicSensingModel or DynamicSensingModel); None: none.
-    :param pi: PI settings for 'estimate'.
-    :param feed_forward: static V(r) for the PI, or None.
-    :param preview: the PI answers the setpoint this many seconds ahead of the estimate.
-    :param max_hold: how long the estimator holds its last valid estimate, s.
-    """
-
+    # the waveform, t (s) -> value (V open loop, m closed loop).
     setpoint: Callable[[np.ndarray], np.ndarray]
-    duration: float
-    feedback: str = 'none'
+    duration: float  # sim time, s.
+    feedback: str = 'none'  # 'none' (open loop, VOLTAGE setpoints) or 'estimate' (self-sensed z).
+    # the transducer's parameters.
     tube: TubeConfig = dataclasses.field(default_factory=TubeConfig)
-    seed: int = 1
+    seed: int = 1  # the bench's noise seed.
+    # sensing model (CubicSensingModel or DynamicSensingModel); None: none.
     model: object | None = None
-    pi: PiConfig = dataclasses.field(default_factory=PiConfig)
-    feed_forward: Callable[[float], float] | None = None
-    preview: float = 0.0
-    max_hold: float = 0.5
+    pi: PiConfig = dataclasses.field(default_factory=PiConfig)  # PI settings for 'estimate'.
+    feed_forward: Callable[[float], float] | None = None  # static V(r) for the PI, or None.
+    preview: float = 0.0  # the PI answers the setpoint this many seconds ahead of the estimate.
+    max_hold: float = 0.5  # how long the estimator holds its last valid estimate, s.
 
 
 def run_loop(spec: LoopSpec) -> TubeRun:

@@ -1,15 +1,9 @@
 """
 How the improved tube chain's PI gains were chosen: a kp x ki sweep (no rclpy here).
 
-The paper tuned its PI by hand and prints no gains. The two-degree-of-freedom PI of the
-improved chain (static feed-forward V(r) from the calibration plus a one-block setpoint
-preview, ``scenarios_tube.IMPROVED_PI``) needs less feedback than the single-loop PI, so its
-gains were chosen again, by this sweep, on a **tuning reference that is none of the reported
-rows**: a two-tone multi-sine at 0.03 and 0.08 Hz around 0.4 mm (:data:`TUNING_REFERENCE`),
-so the Table III and tube Eq. (12) rows stay held out. Each point runs the improved chain on the
-ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`): the multi-sine
-calibration (seed 0) and its rate-aware model and feed-forward, then the tuning reference
-(seed 1), scored by RMS(reference - laser) / ptp(reference) after 20 s.
+Each point runs the improved chain (feed-forward plus one-block preview) on the replica: the
+multi-sine calibration (seed 0), then :data:`TUNING_REFERENCE` (seed 1, none of the reported
+rows), scored by RMS(reference - laser) / ptp(reference) after 20 s. Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -45,15 +39,10 @@ CALIBRATION_DRIVE = MultiSine(amplitudes=(500.0, 500.0), frequencies=(0.01, 0.05
 
 @dataclasses.dataclass(frozen=True)
 class Sweep:
-    """
-    The sweep's table and its best point.
+    """The sweep's table and its best point."""
 
-    :param errors: error % by (kp, ki).
-    :param best: the (kp, ki) with the lowest error.
-    """
-
-    errors: dict[tuple[float, float], float]
-    best: tuple[float, float]
+    errors: dict[tuple[float, float], float]  # error % by (kp, ki).
+    best: tuple[float, float]  # the (kp, ki) with the lowest error.
 
 
 def improved_calibration(tube: TubeConfig | None = None, seed: int = 0) -> Calibration:
