@@ -22,15 +22,15 @@ from de_interfaces.msg import BenchTruth
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
-from numpy.polynomial import Polynomial
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
-from de_controllers.pi import closed_loop_error
 from de_controllers.pi import PiConfig
 from de_controllers.pi import PiConfigError
+from de_controllers.pi_loop import config_from_parameters
+from de_controllers.pi_loop import feed_forward_from
 from de_controllers.pi_loop import PiLoop
 from de_controllers.pi_loop import VoltageCommand
 from de_controllers.setpoint_queue import SetpointQueue
@@ -161,27 +161,16 @@ class PiControllerNode(Node):
     def _pi_config(self, p: dict) -> PiConfig:
         check_choice('anti_windup', p['anti_windup'], ('back_calculation', 'clamping', 'none'))
         try:
-            config = PiConfig(
-                kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],
-                rate_limit=p['rate_limit'] if p['rate_limit'] > 0.0 else math.inf,
-                anti_windup=p['anti_windup'], kaw=None if p['kaw'] < 0.0 else p['kaw'],
-                setpoint_weight=p['setpoint_weight'],
-                initial_output=min(max(0.0, p['output_min']), p['output_max']))
+            return config_from_parameters(p, closed_loop=self._feedback != 'none')
         except PiConfigError as err:
             raise NodeParameterError(f'PI parameters: {err}') from None
-        reason = closed_loop_error(config) if self._feedback != 'none' else None
-        if reason is not None:
-            raise NodeParameterError(f'PI parameters: {reason}')
-        return config
 
     @staticmethod
     def _feed_forward(p: dict):
-        coefficients = [float(c) for c in p['feed_forward']]
-        if not all(math.isfinite(c) for c in coefficients):
-            raise NodeParameterError(f'parameter feed_forward must be finite, got {coefficients}')
-        if not any(coefficients):
-            return None
-        return Polynomial(coefficients)
+        try:
+            return feed_forward_from(p['feed_forward'])
+        except PiConfigError as err:
+            raise NodeParameterError(str(err)) from None
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         changed = {q.name: q.value for q in params if q.name in _PI_NAMES}

@@ -15,8 +15,13 @@ the PI restarts from it.
 from __future__ import annotations
 
 import dataclasses
+import math
 
+from numpy.polynomial import Polynomial
+
+from de_controllers.pi import closed_loop_error
 from de_controllers.pi import PiConfig
+from de_controllers.pi import PiConfigError
 from de_controllers.pi import PiController
 from de_controllers.pi import PiInputError
 from de_controllers.setpoint_queue import SetpointQueue
@@ -113,3 +118,28 @@ class PiLoop:
         self.pi.reset(output=0.0)
         return VoltageCommand(self.gate.last_index, self.gate.last_stamp or 0, 0.0)
 
+
+def config_from_parameters(p: dict, closed_loop: bool) -> PiConfig:
+    """
+    The PiConfig of the node's parameter values (rate_limit 0: none; kaw < 0: ki / kp; the
+    first output 0 V within the limits); raises PiConfigError with the reason.
+    """
+    config = PiConfig(
+        kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],
+        rate_limit=p['rate_limit'] if p['rate_limit'] > 0.0 else math.inf,
+        anti_windup=p['anti_windup'], kaw=None if p['kaw'] < 0.0 else p['kaw'],
+        setpoint_weight=p['setpoint_weight'],
+        initial_output=min(max(0.0, p['output_min']), p['output_max']))
+    reason = closed_loop_error(config) if closed_loop else None
+    if reason is not None:
+        raise PiConfigError(reason)
+    return config
+
+
+def feed_forward_from(coefficients) -> Polynomial | None:
+    """u_ff(r) = sum c_k r^k, V (ascending powers), or None when every c_k is 0."""
+    values = [float(c) for c in coefficients]
+    if not all(math.isfinite(c) for c in values):
+        msg = f'parameter feed_forward must be finite, got {values}'
+        raise PiConfigError(msg)
+    return Polynomial(values) if any(values) else None

@@ -12,7 +12,6 @@ publishing. One POWER ``command`` (power +1 / 0 / -1, peak current I_m,max) answ
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 
@@ -26,9 +25,12 @@ from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
 
-from de_controllers.feedforward import SetpointLimits
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
+from de_controllers.smc_loop import CONFIG_PARAMETERS
+from de_controllers.smc_loop import config_from_parameters
+from de_controllers.smc_loop import LIMIT_PARAMETERS
+from de_controllers.smc_loop import limits_from_parameters
 from de_controllers.smc_loop import PowerCommand
 from de_controllers.smc_loop import SmcLoop
 from de_node_common import topics
@@ -48,24 +50,6 @@ from de_self_sensing.stack_material import StackParameters
 
 LOG_THROTTLE = 2.0  # s between repeated log lines of one kind
 
-# Parameter name -> SmcConfig field (None values of omega_g / damping are given as 0).
-CONFIG_PARAMETERS = {
-    'law': 'law',
-    'peak_current': 'peak_current_max',
-    'peak_current_min': 'peak_current_min',
-    'adaptive': 'adaptive_current',
-    'magnetizing_inductance': 'magnetizing_inductance',
-    'hysteresis_increments': 'hysteresis_increments',
-    'adapt_low': 'adapt_low',
-    'adapt_high': 'adapt_high',
-    'energy_max': 'energy_max',
-    'omega_g': 'omega_g',
-    'damping': 'damping',
-    'switching_rate': 'switching_rate',
-}
-LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
-
-
 class SmcControllerNode(Node):
     """One POWER command per claimed ``strain`` estimate; VOLTAGE 0 V, then nothing, at stop."""
 
@@ -76,8 +60,8 @@ class SmcControllerNode(Node):
         values = {n: self.get_parameter(n).value
                   for n in (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)}
         try:
-            config = self._config_from(values)
-            limits = self._limits_from(values, config)
+            config = config_from_parameters(values)
+            limits = limits_from_parameters(values, config)
         except (SmcError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise ValueError(str(err)) from None
@@ -184,27 +168,14 @@ class SmcControllerNode(Node):
             read_only=True, integer_range=[IntegerRange(from_value=1, to_value=1_000_000,
                                                         step=1)]))
 
-    @staticmethod
-    def _config_from(values: dict) -> SmcConfig:
-        fields = {CONFIG_PARAMETERS[n]: values[n] for n in CONFIG_PARAMETERS}
-        for name in ('omega_g', 'damping'):
-            fields[name] = fields[name] if fields[name] > 0.0 else None  # 0: stack Eq. 34
-        return SmcConfig(**fields)
-
-    @staticmethod
-    def _limits_from(values: dict, config: SmcConfig) -> SetpointLimits:
-        return SetpointLimits(energy_max=config.energy_max, voltage_max=values['voltage_max'],
-                              strain_min=values['strain_min'],
-                              strain_max=values['strain_max'], force_max=values['force_max'])
-
     def _on_set_parameters(self, params) -> SetParametersResult:
         names = (*CONFIG_PARAMETERS, *LIMIT_PARAMETERS)
         if any(p.name in names for p in params):
             values = {n: self.get_parameter(n).value for n in names}
             values.update({p.name: p.value for p in params if p.name in names})
             try:
-                config = self._config_from(values)
-                limits = self._limits_from(values, config)
+                config = config_from_parameters(values)
+                limits = limits_from_parameters(values, config)
             except (SmcError, ValueError) as err:
                 return SetParametersResult(successful=False, reason=str(err))
             self.loop.reconfigure(config, limits)  # a charge / discharge goes on (Eq. 39)

@@ -28,6 +28,38 @@ from de_node_common.measurement_gate import MeasurementGate
 
 FIRST_DT = 1.0e-3  # s: dt of the first law step (no stamp before it)
 
+# Parameter name -> SmcConfig field (None values of omega_g / damping are given as 0).
+CONFIG_PARAMETERS = {
+    'law': 'law',
+    'peak_current': 'peak_current_max',
+    'peak_current_min': 'peak_current_min',
+    'adaptive': 'adaptive_current',
+    'magnetizing_inductance': 'magnetizing_inductance',
+    'hysteresis_increments': 'hysteresis_increments',
+    'adapt_low': 'adapt_low',
+    'adapt_high': 'adapt_high',
+    'energy_max': 'energy_max',
+    'omega_g': 'omega_g',
+    'damping': 'damping',
+    'switching_rate': 'switching_rate',
+}
+LIMIT_PARAMETERS = ('voltage_max', 'strain_min', 'strain_max', 'force_max')
+
+
+def config_from_parameters(values: dict) -> SmcConfig:
+    """The SmcConfig of the node's parameter values; raises SmcError with the reason."""
+    fields = {CONFIG_PARAMETERS[n]: values[n] for n in CONFIG_PARAMETERS}
+    for name in ('omega_g', 'damping'):
+        fields[name] = fields[name] if fields[name] > 0.0 else None  # 0: stack Eq. 34
+    return SmcConfig(**fields)
+
+
+def limits_from_parameters(values: dict, config: SmcConfig) -> SetpointLimits:
+    """The setpoint ranges of the node's parameter values (energy: the law's energy_max)."""
+    return SetpointLimits(energy_max=config.energy_max, voltage_max=values['voltage_max'],
+                          strain_min=values['strain_min'], strain_max=values['strain_max'],
+                          force_max=values['force_max'])
+
 
 @dataclasses.dataclass(frozen=True)
 class PowerCommand:
