@@ -8,7 +8,7 @@ fed back is ``feedback``: ``estimate`` (``strain`` of one claimed publisher, par
 ``voltage`` block answered with the VOLTAGE setpoint in force, tube Table II). One VOLTAGE
 ``command`` answers each measurement with its ``last_index`` and stamp. Every refusal, hold,
 timeout and ignored publisher is counted on ``~/status``. Stopping:
-:meth:`PiControllerNode.command_safe_output` (0 V, then nothing; :mod:`de_node_common.safe_output`).
+:meth:`PiControllerNode.command_safe_output` (0 V, then nothing).
 """
 
 from __future__ import annotations
@@ -217,22 +217,15 @@ class PiControllerNode(Node):
     def _answer(self, last_index: int, stamp: int, measurement: float) -> None:
         # time.monotonic_ns: CLOCK_MONOTONIC, the clock of rclpy's STEADY_TIME
         step = self.loop.on_measurement(last_index, stamp, measurement, time.monotonic_ns())
-        log = self.get_logger()
-        if step.refused:
-            self.status.count('stamp_refused', f'index {last_index}: {step.refused}')
-            log.warning(f'measurement at index {last_index} refused '
-                        f'({self.loop.gate.stamps.refused} so far): {step.refused}; output '
-                        f'held at {step.command.voltage:g} V', throttle_duration_sec=1.0)
-        if step.resync:
-            self.status.count('stamp_resync', step.resync)
-            log.warning(f'measurement at index {last_index}: {step.resync}')
-        if step.resumed:
-            log.info('measurements are back: control resumes from 0 V')
+        if step.gate.stamp.reason or step.gate.resumed:
+            self.loop.gate.report(step.gate, 'measurement', last_index,
+                                  f'output held at {step.command.voltage:g} V', self.status,
+                                  self.get_logger(), 1.0)
         if step.held:
             self.held += 1
             self.status.count('output_held', step.held)
-            log.warning(f'output held at {step.command.voltage:g} V: {step.held}',
-                        throttle_duration_sec=1.0)
+            self.get_logger().warning(f'output held at {step.command.voltage:g} V: {step.held}',
+                                      throttle_duration_sec=1.0)
         self._publish(step.command)
 
     def _publish(self, command: VoltageCommand, answer: bool = True) -> None:

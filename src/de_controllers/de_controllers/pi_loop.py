@@ -25,6 +25,7 @@ from de_controllers.pi import PiConfigError
 from de_controllers.pi import PiController
 from de_controllers.pi import PiInputError
 from de_controllers.setpoint_queue import SetpointQueue
+from de_node_common.measurement_gate import GateVerdict
 from de_node_common.measurement_gate import MeasurementGate
 
 
@@ -39,13 +40,11 @@ class VoltageCommand:
 
 @dataclasses.dataclass(frozen=True)
 class PiStep:
-    """What one measurement gave: the command and what the node reports about it."""
+    """What one measurement gave: the command, the gate's verdict, why the output was held."""
 
     command: VoltageCommand
-    refused: str = ''  # why the stamp was refused ('' accepted).
-    resync: str = ''  # the stamp guard's new time base ('' none).
-    held: str = ''  # why the output was held (the PI refused its input; '' else).
-    resumed: bool = False  # the first accepted measurement after the watchdog fired.
+    gate: GateVerdict
+    held: str = ''  # the PI refused its input ('' else)
 
 
 class PiLoop:
@@ -94,7 +93,7 @@ class PiLoop:
         verdict = self.gate.admit(stamp_ns, last_index, now_ns)
         if not verdict.accepted:
             return PiStep(VoltageCommand(last_index, self.gate.last_stamp, self.pi.output),
-                          refused=verdict.stamp.reason)
+                          verdict)
         step = verdict.stamp.step
         target = self.setpoints.at(stamp_ns + self.preview_ns)
         dt = self.sample_time if step is None else step * 1e-9
@@ -107,9 +106,7 @@ class PiLoop:
                     voltage = self.pi.update(target.value, measurement, dt)
             except PiInputError as err:
                 held = str(err)
-        return PiStep(VoltageCommand(last_index, stamp_ns, float(voltage)),
-                      resync=verdict.stamp.reason if verdict.stamp.resynced else '',
-                      held=held, resumed=verdict.resumed)
+        return PiStep(VoltageCommand(last_index, stamp_ns, float(voltage)), verdict, held)
 
     def on_timer(self, now_ns: int) -> VoltageCommand | None:
         """The watchdog: 0 V (the PI restarts from it) once the gate expires, else None."""

@@ -233,21 +233,15 @@ class SmcControllerNode(Node):
         step = self.loop.on_estimate(est.last_index, stamp_ns(est.header.stamp), est.energy,
                                      est.strain, est.strain_rate, est.load_force,
                                      time.monotonic_ns())
-        log = self.get_logger()
-        if step.refused:
-            self.status.count('stamp_refused', f'index {est.last_index}: {step.refused}')
-            log.warning(f'estimate at index {est.last_index} refused '
-                        f'({self.loop.gate.stamps.refused} so far): {step.refused}; power '
-                        f'{step.command.power}', throttle_duration_sec=LOG_THROTTLE)
-        if step.resync:
-            self.status.count('stamp_resync', step.resync)
-            log.warning(f'estimate at index {est.last_index}: {step.resync}')
-        if step.resumed:
-            log.info('estimates are back: control resumes')
+        if step.gate.stamp.reason or step.gate.resumed:
+            self.loop.gate.report(step.gate, 'estimate', est.last_index,
+                                  f'power {step.command.power}', self.status, self.get_logger(),
+                                  LOG_THROTTLE)
         if step.off is not None:
             self.status.count(*step.off)
-            log.warning(f'{step.off[0].replace("_", " ")}: {step.off[1]}: command off',
-                        throttle_duration_sec=LOG_THROTTLE)
+            counter, reason = step.off
+            self.get_logger().warning(f'{counter.replace("_", " ")}: {reason}: command off',
+                                      throttle_duration_sec=LOG_THROTTLE)
         self._publish(step.command)
 
     def _publish(self, command: PowerCommand, answer: bool = True) -> None:

@@ -24,6 +24,7 @@ from de_controllers.setpoint_queue import SetpointQueue
 from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
 from de_controllers.smc import SmcError
+from de_node_common.measurement_gate import GateVerdict
 from de_node_common.measurement_gate import MeasurementGate
 
 FIRST_DT = 1.0e-3  # s: dt of the first law step (no stamp before it)
@@ -73,14 +74,11 @@ class PowerCommand:
 
 @dataclasses.dataclass(frozen=True)
 class SmcStep:
-    """What one estimate gave: the command and what the node reports about it."""
+    """What one estimate gave: the command, the gate's verdict, why the command is off."""
 
     command: PowerCommand
-    refused: str = ''  # why the stamp was refused ('' accepted).
-    resync: str = ''  # the stamp guard's new time base ('' none).
-    # (status counter, reason) when the command is off for the estimate, or None.
-    off: tuple[str, str] | None = None
-    resumed: bool = False  # the first accepted estimate after the watchdog fired.
+    gate: GateVerdict
+    off: tuple[str, str] | None = None  # (status counter, reason), or None
 
 
 class SmcLoop:
@@ -132,8 +130,7 @@ class SmcLoop:
             timed_out = self.gate.timed_out
             return SmcStep(PowerCommand(
                 last_index, self.gate.last_stamp, -1 if timed_out else 0,
-                cfg.peak_current_min if timed_out else cfg.peak_current_max),
-                refused=verdict.stamp.reason)
+                cfg.peak_current_min if timed_out else cfg.peak_current_max), verdict)
         step = verdict.stamp.step
         setpoint = self.setpoints.at(stamp_ns)
         power, current, off = 0, cfg.peak_current_max, None
@@ -145,9 +142,7 @@ class SmcLoop:
             else:
                 power, current, off = self._law(setpoint, energy, strain, strain_rate,
                                                 load_force, dt)
-        return SmcStep(PowerCommand(last_index, stamp_ns, power, current),
-                       resync=verdict.stamp.reason if verdict.stamp.resynced else '',
-                       off=off, resumed=verdict.resumed)
+        return SmcStep(PowerCommand(last_index, stamp_ns, power, current), verdict, off)
 
     def _law(self, setpoint, energy, strain, strain_rate, load_force, dt):
         """(power, peak current, off) of one feed-forward and law step."""

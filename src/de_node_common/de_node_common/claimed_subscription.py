@@ -50,7 +50,8 @@ class ClaimedSubscription:
         self._node, self._type, self._callback = node, msg_type, callback
         self._status = status
         try:
-            name = qualified_node_name(claimed, node.get_namespace(), parameter) if claimed else None
+            name = (qualified_node_name(claimed, node.get_namespace(), parameter) if claimed
+                    else None)
         except ValueError as err:
             raise NodeParameterError(str(err)) from None
         self.claim = SourceClaim(topic, name, parameter)

@@ -29,6 +29,16 @@ class GateVerdict:
     def accepted(self) -> bool:
         return self.stamp.accepted
 
+    @property
+    def refused(self) -> str:
+        """Why the stamp was refused ('' accepted)."""
+        return '' if self.stamp.accepted else self.stamp.reason
+
+    @property
+    def resync(self) -> str:
+        """The stamp guard's new time base ('' none)."""
+        return self.stamp.reason if self.stamp.resynced else ''
+
 
 class MeasurementGate:
     """
@@ -61,6 +71,19 @@ class MeasurementGate:
         self.last_index = last_index
         resumed, self.timed_out = self.timed_out, False
         return GateVerdict(verdict, resumed)
+
+    def report(self, verdict: GateVerdict, what: str, last_index: int, kept: str, status,
+               logger, throttle: float) -> None:
+        """Count (``stamp_refused``, ``stamp_resync``) and log a verdict on ``what``."""
+        if verdict.refused:
+            status.count('stamp_refused', f'index {last_index}: {verdict.refused}')
+            logger.warning(f'{what} at index {last_index} refused ({self.stamps.refused} so far): '
+                           f'{verdict.refused}; {kept}', throttle_duration_sec=throttle)
+        if verdict.resync:
+            status.count('stamp_resync', verdict.resync)
+            logger.warning(f'{what} at index {last_index}: {verdict.resync}')
+        if verdict.resumed:
+            logger.info(f'{what}s are back: control resumes')
 
     def expire(self, now_ns: int) -> bool:
         """True once when ``timeout`` has passed since the last accepted one (then timed out)."""
