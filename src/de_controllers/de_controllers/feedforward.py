@@ -78,15 +78,10 @@ class EnergyFeedForward:
     def energy_setpoint(self, quantity: int, value: float, *, strain: float = 0.0,
                         load_force: float = 0.0) -> float:
         """
-        U* for a Setpoint message's quantity and value.
+        U* (J, >= 0) for a setpoint ``quantity`` and ``value`` (m, 1, V, N or J).
 
-        :param quantity: a :class:`SetpointQuantity` code.
-        :param value: the setpoint, m, 1, V, N or J.
-        :param strain: the estimator's strain eps_hat, < 1.
-        :param load_force: the estimator's tensile load force F_hat, N (0 if unknown).
-        :returns: the energy setpoint, J, >= 0.
-        :raises FeedForwardError: on an unknown quantity or a non-finite / out-of-range
-            input.
+        ``strain``: eps_hat < 1; ``load_force``: F_hat, N (0 if unknown). Raises FeedForwardError on
+        an unknown quantity or a non-finite or out-of-range input.
         """
         try:
             q = SetpointQuantity(quantity)
@@ -147,12 +142,9 @@ class SetpointLimits:
 
 class InputLowPass:
     """
-    First-order low-pass of one feed-forward input (the estimated strain or load), exact in dt.
+    First-order low-pass of a feed-forward input, exact in dt: tau >= 0 s (0: unfiltered).
 
-    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input passes
-    unchanged and starts the filter.
-
-    :param time_constant: tau, s, finite and >= 0 (0: unfiltered).
+    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input starts it.
     """
 
     def __init__(self, time_constant: float) -> None:
@@ -173,12 +165,7 @@ class InputLowPass:
 
     def update(self, value: float, dt: float) -> float:
         """
-        Filter one input.
-
-        :param value: the new input (1 or N).
-        :param dt: time since the previous input, s, > 0.
-        :returns: the filtered value.
-        :raises FeedForwardError: on a non-finite input or dt <= 0.
+        Filter one input (1 or N) after dt > 0 s; raises FeedForwardError on a non-finite input.
         """
         if not (math.isfinite(value) and math.isfinite(dt) and dt > 0.0):
             msg = f'low-pass input must be finite and dt > 0 s, got {value!r}, dt={dt!r}'

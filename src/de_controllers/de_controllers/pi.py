@@ -91,11 +91,8 @@ def closed_loop_error(config: PiConfig) -> str | None:
     """
     Why ``config`` cannot close a loop around a DEA, or None when it can.
 
-    A DEA's deformation grows with the square of its voltage whatever the sign (the Maxwell
-    pressure, tube Sec. II), so on a command range that reaches below 0 V the plant's gain
-    changes sign and the PI drives the error up, not down: the loop runs to the far limit and
-    stays there (-3 kV held 0.67 mm of stroke with setpoint 0). The range must lie in
-    the actuator's unipolar 0 V and up; and with kp = ki = 0 nothing is fed back at all.
+    A DEA deforms with V^2 whatever the sign (tube Sec. II), so a range below 0 V reverses the
+    loop's sign; kp = ki = 0 feeds nothing back.
     """
     if config.output_min < 0.0:
         return (f'output_min must be >= 0 V in closed loop, got {config.output_min:g}: a DEA '
@@ -141,12 +138,9 @@ class PiController:
         measurement: float | None = None,
     ) -> None:
         """
-        Clear the state, or initialise it for a bumpless start at ``output``.
+        Clear the state, or set it so that the next output continues from ``output`` (V).
 
-        :param output: voltage the next update should continue from, V (None: the config's
-            ``initial_output`` and a zero integrator).
-        :param setpoint: with ``output``: the current setpoint, to back out P and FF terms.
-        :param measurement: with ``output``: the current measurement.
+        With ``setpoint`` and ``measurement`` too, the P and feed-forward terms are backed out.
         """
         cfg = self.config
         if output is None:
@@ -175,13 +169,9 @@ class PiController:
 
     def update(self, setpoint: float, measurement: float, dt: float) -> float:
         """
-        One control step.
+        One control step: r and y in the gains' unit (m), dt > 0 s; the command voltage, V.
 
-        :param setpoint: r, m (or the unit the gains are for).
-        :param measurement: y, self-sensed, same unit.
-        :param dt: time since the previous update, s, > 0.
-        :returns: the command voltage, V, within limits and rate limit.
-        :raises PiInputError: on a non-finite input or dt <= 0.
+        Raises PiInputError on a non-finite input or dt <= 0 (the state unchanged).
         """
         if not (math.isfinite(setpoint) and math.isfinite(measurement) and 0.0 < dt < math.inf):
             _check_step(dt, setpoint=setpoint, measurement=measurement)  # raises, says which
@@ -198,16 +188,10 @@ class PiController:
 
     def open_loop(self, command: float, dt: float) -> float:
         """
-        One open-loop step: ``command`` through the output clip and rate limit, no PI.
+        One open-loop step: ``command`` (V) through the clip and rate limit; the state follows it.
 
-        The paper's open-loop runs (tube Table II) and the calibration drive the amplifier
-        directly; the command is limited as the PI output is, and the state is set to it, so
-        a later :meth:`update` continues from it without a bump.
-
-        :param command: the commanded voltage, V.
-        :param dt: time since the previous step, s, > 0.
-        :returns: the applied voltage, V.
-        :raises PiInputError: on a non-finite input or dt <= 0.
+        Returns the applied voltage, V; a later :meth:`update` continues without a bump. Raises
+        PiInputError on a non-finite input or dt <= 0.
         """
         _check_step(dt, command=command)
         cfg = self.config

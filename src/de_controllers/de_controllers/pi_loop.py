@@ -51,13 +51,8 @@ class PiLoop:
     """
     One PI loop's state: the controller, its setpoints and its measurement gate.
 
-    :param config: PI gains and limits.
-    :param setpoints: the setpoint queue (its ranges are the accepted setpoints).
-    :param gate: the measurement stream's gate.
-    :param open_loop: True: answer with the VOLTAGE setpoint in force (feedback ``none``).
-    :param feed_forward: static u_ff(r), V, or None.
-    :param preview: lead of the setpoint answered over the measurement, s.
-    :param sample_time: dt of the first update, s.
+    ``open_loop``: answer with the VOLTAGE setpoint in force; ``feed_forward``: u_ff(r), V, or
+    None; ``preview``: lead of the setpoint answered, s; ``sample_time``: the first dt, s.
     """
 
     def __init__(self, config: PiConfig, setpoints: SetpointQueue, gate: MeasurementGate, *,

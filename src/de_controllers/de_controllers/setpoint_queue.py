@@ -28,11 +28,8 @@ class SetpointQueue:
     """
     Pending and current setpoints of one controller.
 
-    :param ranges: quantity -> (lowest, highest) accepted value; quantities not listed are
-        refused.
-    :param max_pending: largest number of future setpoints held (the oldest future one is
-        dropped beyond it, and counted as rejected).
-    :param max_lead: largest lead of a setpoint's stamp over the newest answered time, s.
+    ``ranges``: quantity -> (lowest, highest) accepted; ``max_pending``: future setpoints held
+    (beyond, the oldest future one is dropped and counted); ``max_lead``: s.
     """
 
     def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,

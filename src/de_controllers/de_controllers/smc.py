@@ -160,13 +160,9 @@ class SlidingModeController:
 
     def reconfigure(self, config: SmcConfig) -> None:
         """
-        Take a new configuration while running, keeping an ongoing charge or discharge.
+        A new configuration while running: an ongoing charge or discharge goes on (Eq. 39).
 
-        The power being applied stays the previous command of the three-point law (stack
-        stack Eq. 39), so a live change does not cut a charge short; the history of S is
-        forgotten, since the new omega_g or D may define S differently.
-
-        :param config: the new configuration.
+        The history of S is forgotten (a new omega_g or D defines S differently).
         """
         power = self.last_power
         self._configure(config)
@@ -183,25 +179,13 @@ class SlidingModeController:
 
     def released_energy(self, energy: float, strain: float) -> float:
         """
-        The energy the same charge holds on the released stack, q^2 / (2 C_p0), J.
-
-        ``U C_p(eps) / C_p0 = U / (1 - eps)^kappa`` (stack Eq. 7).
-
-        :param energy: field energy U_c,diel at the strain, J.
-        :param strain: strain, < 1.
+        The energy the same charge holds released: q^2 / (2 C_p0) = U / (1 - eps)^kappa, J (Eq. 7).
         """
         return energy / (1.0 - strain) ** self.params.kappa
 
     def switching_function(self, energy_error: float, strain: float = 0.0,
                            strain_rate: float = 0.0, maxwell_strain: float = 0.0) -> float:
-        """
-        S = c^T T (x_U - x_U*), J (stack Eq. 27).
-
-        :param energy_error: U - U*, J.
-        :param strain: estimated strain (the linearisation point of T), < 1.
-        :param strain_rate: estimated strain rate, 1/s.
-        :param maxwell_strain: estimated Maxwell strain, 1.
-        """
+        """S = c^T T (x_U - x_U*), J (stack Eq. 27), for U - U* in J at a strain < 1 (1/s, 1)."""
         prm = self.params
         s = 1.0 - strain
         g, r = prm.gamma1, prm.e1 / prm.eta1
@@ -229,16 +213,10 @@ class SlidingModeController:
                strain: float = 0.0, strain_rate: float = 0.0,
                maxwell_strain: float = 0.0) -> SmcCommand:
         """
-        One controller step.
+        One law step: (power in {-1, 0, +1}, I_m,max in A) for U* (J, clipped to [0, energy_max]).
 
-        :param energy_setpoint: U*, J (clipped to [0, energy_max]).
-        :param energy: estimated field energy U_c,diel, J.
-        :param dt: time since the previous step, s, > 0 (used by ``'difference'``).
-        :param strain: estimated strain, < 1 (a disturbance in stack Eq. 23; it sets T).
-        :param strain_rate: estimated strain rate, 1/s.
-        :param maxwell_strain: estimated Maxwell strain, 1.
-        :returns: power in {-1, 0, +1} and the peak current I_m,max in A.
-        :raises SmcError: on a non-finite input, dt <= 0 or strain >= 1.
+        ``energy`` U_c,diel in J; ``dt`` > 0 s; ``strain`` < 1 (sets T, stack Eq. 23), its rate in
+        1/s, the Maxwell strain in 1. Raises SmcError on a non-finite input, dt <= 0 or strain >= 1.
         """
         values = (energy_setpoint, energy, dt, strain, strain_rate, maxwell_strain)
         if not all(math.isfinite(v) for v in values):

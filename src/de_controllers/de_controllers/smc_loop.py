@@ -83,15 +83,9 @@ class SmcStep:
 
 class SmcLoop:
     """
-    One SMC loop's state: law, feed-forward, its low-passes, setpoints, the estimate gate.
+    One SMC loop's state: law, feed-forward, its low-passes (s), setpoints, the estimate gate.
 
-    :param config: the law's settings.
-    :param params: the stack's parameters (Table 1).
-    :param limits: accepted setpoint ranges.
-    :param gate: the estimate stream's gate.
-    :param queue_size: future setpoints kept.
-    :param feedforward_time: the load low-pass's time constant, s.
-    :param feedforward_strain_time: the strain low-pass's time constant, s.
+    ``params``: the stack's (Table 1); ``queue_size``: future setpoints kept.
     """
 
     def __init__(self, config: SmcConfig, params, limits: SetpointLimits,

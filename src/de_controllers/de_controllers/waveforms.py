@@ -242,15 +242,10 @@ SHAPES = ('sine', 'sawtooth', 'square', 'triangle', 'multisine', 'sweep', 'steps
 
 def make_waveform(shape: str, s: dict) -> Waveform:
     """
-    Build the waveform named ``shape`` from flat settings (the setpoint node's parameters).
+    The waveform named ``shape`` (one of :data:`SHAPES`) from the setpoint node's parameters.
 
-    :param shape: one of :data:`SHAPES`.
-    :param s: settings by parameter name: ``minimum``, ``maximum``, ``frequency``, ``phase``
-        (periodic); ``amplitudes``, ``frequencies``, ``phases``, ``offset`` (multisine);
-        ``sweep_start``, ``sweep_end``, ``sweep_duration``, ``sweep_method``, ``offset``,
-        ``amplitude`` (sweep); ``step_times``, ``step_values``, ``initial`` (steps);
-        ``value`` (constant). Only the ones the shape needs are read.
-    :raises WaveformError: an unknown shape or a setting the waveform refuses.
+    Only the settings the shape needs are read from ``s``; raises WaveformError for an unknown
+    shape or a setting the waveform refuses.
     """
     if shape in ('sine', 'sawtooth', 'square', 'triangle'):
         return PeriodicWaveform(shape=shape, minimum=s['minimum'], maximum=s['maximum'],

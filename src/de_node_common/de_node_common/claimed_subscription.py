@@ -32,17 +32,11 @@ RETRY_PERIOD = 0.0005  # s: the tagged reader can lag the doorbell (two readers,
 
 class ClaimedSubscription:
     """
-    ``topic`` from its claimed publisher only.
+    ``topic`` from its claimed publisher only: ``callback`` gets each of its messages.
 
-    :param node: the owning node.
-    :param msg_type: the message class.
-    :param topic: the topic (resolved in the node's namespace).
-    :param callback: called with each message of the claimed publisher.
-    :param qos: the doorbell's QoS (the reader is reliable, keep-last 100).
-    :param claimed: node name of the claimed publisher ('': the first node heard).
-    :param parameter: the parameter that names it, for the messages.
-    :param status: where ``<topic>_ignored`` and ``<topic>_unidentified`` are counted.
-    :raises NodeParameterError: ``claimed`` is not a node name.
+    ``claimed``: a node name ('': the first node heard), named by ``parameter`` in the messages;
+    ``qos``: the doorbell's (the reader: reliable, keep-last 100); ``status`` counts
+    ``<topic>_ignored`` and ``<topic>_unidentified``. Raises NodeParameterError for a bad name.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, callback: Callable, qos, *,

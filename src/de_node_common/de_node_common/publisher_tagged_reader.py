@@ -73,24 +73,12 @@ def _loaded_library(name: str) -> ctypes.CDLL:
 
 class PublisherTaggedReader:
     """
-    A second reader of a topic that takes each message with its publisher's GID (rcl, ctypes).
+    A second rcl subscription of ``topic`` that takes each message with its publisher's GID.
 
-    rclpy 7.1 (Jazzy) gives a subscription callback the message and, on request, its time
-    stamps and sequence numbers, but not ``rmw_message_info_t.publisher_gid``, the one thing
-    that tells two publishers of a topic apart. This reader is an rcl subscription of the
-    node's own rcl node, read with ``rcl_take_serialized_message``, which fills the whole
-    ``rmw_message_info_t``; ``Node.get_publishers_info_by_topic`` names the node behind a GID.
-    It has no callback: the node's ordinary (raw) subscription to the same topic wakes the node
-    on either executor (the events executor takes no guard conditions), and the node then takes
-    from here. Jazzy's struct layouts are checked (the default QoS read back; the GID's
-    implementation identifier against the subscription's), so a mismatch is an ``OSError``
-    and never a wrong GID.
-
-    :param node: the node that owns the reader (its rcl node must outlive :meth:`close`).
-    :param topic: topic name, resolved against the node's namespace by rcl.
-    :param msg_type: the message class (its C type support).
-    :param depth: history depth, messages (keep-last, reliable, volatile).
-    :raises OSError: the rcl library or its struct layout does not fit.
+    No callback: the node's raw subscription to the same topic wakes it, then it calls
+    :meth:`take`. Jazzy's layouts are checked (the default QoS read back, the GID's
+    implementation identifier), so a mismatch is an ``OSError``, never a wrong GID.
+    ``depth``: keep-last history, messages (reliable, volatile).
     """
 
     def __init__(self, node: Node, topic: str, msg_type, depth: int = 100) -> None:

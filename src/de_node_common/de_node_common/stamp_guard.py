@@ -37,11 +37,8 @@ class StampGuard:
     """
     The accepted time of one input stream and the judgement of each new stamp.
 
-    :param max_step: largest accepted advance from one stamp to the next, ticks, > 0.
-    :param resync_count: consistent refused stamps in a row that are accepted as a new time
-        base, >= 2.
-    :param unit: unit the reasons are written in (``'s'``, ``'samples'``).
-    :param ticks_per_unit: ticks per ``unit`` (1e9 for ns stamps written in s).
+    ``max_step`` > 0 and stamps in ticks; ``resync_count`` >= 2; reasons written in ``unit``
+    at ``ticks_per_unit`` (1e9 for ns stamps written in s).
     """
 
     def __init__(self, max_step: int, resync_count: int = 3, *, unit: str = 's',
@@ -135,18 +132,11 @@ class BlockVerdict:
 
 class BlockGuard:
     """
-    A block stream's time: each block's end judged by its stamp and by its last stream index.
+    A block stream's time: each block's end judged by its stamp (ns) and its last index.
 
-    Two :class:`StampGuard` s, one on the stamp of the last sample (ns), one on the last stream
-    index (samples, ``max_step`` x ``sample_rate``); a block is used only when both accept it,
-    and only the guard that refuses records the refusal (the other's time stays where it was,
-    so a block far ahead in one of them cannot move the other). A last index beyond what a
-    uint64 field holds (``UINT64_MAX``) is refused outright and enters neither guard: a stream
-    that runs past the end of the index range is never resynchronised to.
-
-    :param max_step: largest accepted advance of a block's end, s.
-    :param resync_count: consistent refused blocks in a row that are a new time base, >= 2.
-    :param sample_rate: samples per second of the stream's indices, Hz, > 0.
+    Two :class:`StampGuard` s (``max_step`` s; ``max_step`` x ``sample_rate`` samples); a block is
+    used only when both accept it, and only a refusing guard records its refusal. A last index
+    beyond ``UINT64_MAX`` is refused outright and enters neither guard.
     """
 
     def __init__(self, max_step: float, resync_count: int, sample_rate: float) -> None:

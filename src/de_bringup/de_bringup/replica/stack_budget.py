@@ -98,16 +98,9 @@ def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: f
     """
     The Fig. 7 loop without ROS: bench blocks, the load steps and the estimator on the samples.
 
-    :param case: noise levels and the estimator.
-    :param seed: the bench's noise seed (stack_fig7: 0).
-    :param duration: sim time, s.
-    :param voltage: the held voltage, V.
-    :param load: (on s, off s, force N) of the tension step.
-    :param voltage_steps: (time s, voltage V) steps instead of ``voltage`` from 0 s, e.g.
-        Fig. 6's; each acts from the first block after its time (the open-loop PI passes the
-        setpoint of the previous block on; not checked against the graph).
-    :returns: truth (laser, load cell, true charge and energy) and the estimate, both at each
-        block's last sample.
+    ``voltage`` (V) held, or ``voltage_steps`` ((s, V), each from the first block after its
+    time); ``load``: (on s, off s, force N). Returns the truth and the estimate at each block's
+    last sample.
     """
     bench = StackFlybackBench(StackFlybackBenchConfig(
         voltage_noise=case.voltage_noise, current_noise=case.current_noise,

@@ -84,12 +84,9 @@ _SMC = {'law': 'law', 'adaptive': 'adaptive_current', 'peak_current': 'peak_curr
 def spec_from_nodes(nodes, duration: float, *,
                     flyback: FlybackConfig | None = None) -> StackLoopSpec:
     """
-    The spec of a scenario's node list (``NodeSpec``: ``executable``, ``parameters``).
+    The spec of a scenario's node list (bench, setpoint_waveform, ekf_estimator, smc_controller).
 
-    :param nodes: bench, setpoint_waveform, ekf_estimator and smc_controller, nothing else.
-    :param duration: the scenario's sim time, s.
-    :param flyback: the converter (default: the bench's).
-    :raises ReplicaError: a node or a parameter the replica does not model.
+    Raises ReplicaError for another node or a parameter the replica does not model.
     """
     by_name = {node.executable: dict(node.parameters) for node in nodes}
     if set(by_name) != {'bench', 'setpoint_waveform', 'ekf_estimator', 'smc_controller'}:

@@ -69,9 +69,8 @@ def held_out(tube: TubeConfig) -> dict[str, float]:
     """
     The closed-loop rows the fit never sees, on the replica, by the paper's method, %.
 
-    Static cubic from the 0.05 Hz calibration (seed 0), the single-loop PI of the paper-method
-    scenarios (kp 3e6 V/m, ki 2e7 V/(m s)), runs on seed 1, RMS(r - laser) / ptp(r) after
-    20 s; the graph's ``tube_closed_*`` scenarios give the same numbers on the same bench.
+    Static cubic from the 0.05 Hz calibration (seed 0), the paper-method PI, seed 1,
+    RMS(r - laser) / ptp(r) after 20 s.
     """
     cal_run = run_loop(LoopSpec(setpoint=PeriodicWaveform('sine', 0.0, 2000.0, 0.05).value,
                                 duration=80.0, seed=CALIBRATION_SEED, tube=tube))
@@ -119,14 +118,10 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
              max_evaluations: int = 120, validate: bool = True,
              log: Callable[[str], None] = lambda line: None) -> Identification:
     """
-    Fit the named tube parameters to Table II (module docstring).
+    Fit ``names`` (at most four of :data:`PARAMETERS`) to Table II from ``base``.
 
-    :param names: parameters to fit, a subset of :data:`PARAMETERS` (at most four).
-    :param base: the starting tube (default: today's bench).
-    :param max_evaluations: bench evaluations allowed (about 3 s each).
-    :param validate: also run the held-out rows on both benches (:func:`held_out`, ~10 s).
-    :param log: progress lines.
-    :raises IdentifyError: an unknown parameter or a bad budget.
+    ``max_evaluations``: bench runs allowed; ``validate``: also :func:`held_out` on both benches.
+    Raises IdentifyError for an unknown parameter or a bad budget.
     """
     unknown = [n for n in names if n not in PARAMETERS]
     if unknown or not names or len(set(names)) != len(names):
