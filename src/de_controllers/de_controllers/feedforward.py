@@ -1,12 +1,10 @@
 """
 Feed-forward from a setpoint quantity to the energy setpoint U* of the SMC (no ROS here).
 
-Stack paper Section 4: ENERGY U* = value; VOLTAGE Eq. 22, U* = C_p(eps_hat) v_p*^2 / 2;
-STRAIN Eq. 20, U* = V / 2 (sigma_elast(eps*) + F_hat / A(eps_hat)); DISPLACEMENT as STRAIN
-with eps* = value / z_0; FORCE Eq. 21, U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat)),
-A(eps) = A_0 / (1 - eps). SI units; U* >= 0 J (clipped); non-finite inputs raise. Also the
-accepted setpoint ranges (:class:`SetpointLimits`, refused outside) and the input low-pass
-(:class:`InputLowPass`) on the estimated strain and load. Rationale: docs/STACK.md.
+Stack paper Section 4: ENERGY direct; VOLTAGE Eq. 22, U* = C_p(eps_hat) v_p*^2 / 2; STRAIN
+(DISPLACEMENT / z_0) Eq. 20, U* = V / 2 (sigma_elast(eps*) + F_hat / A(eps_hat)); FORCE Eq. 21,
+U* = V / 2 (F* / A(eps_hat) + sigma_elast(eps_hat)), A = A_0 / (1 - eps). U* >= 0 J. Also the
+setpoint ranges and the input low-pass. Notes: docs/STACK.md.
 """
 
 from __future__ import annotations

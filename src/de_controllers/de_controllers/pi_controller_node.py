@@ -1,14 +1,10 @@
 """
 The ``pi_controller`` node: PI displacement (or strain) control of a voltage-driven stage.
 
-Tube paper Sec. IV (tube Fig. 8). A shell over :class:`de_controllers.pi_loop.PiLoop` (the
-step, its measurement gate and setpoints): parameters, subscriptions, publishing. What is
-fed back is ``feedback``: ``estimate`` (``strain`` of one claimed publisher, parameter
-``estimator``), ``sensor`` (``truth``, the bench's laser) or ``none`` (open loop: each
-``voltage`` block answered with the VOLTAGE setpoint in force, tube Table II). One VOLTAGE
-``command`` answers each measurement with its ``last_index`` and stamp. Every refusal, hold,
-timeout and ignored publisher is counted on ``~/status``. Stopping:
-:meth:`PiControllerNode.command_safe_output` (0 V, then nothing).
+Tube paper Sec. IV (Fig. 8). A shell over :class:`de_controllers.pi_loop.PiLoop`. ``feedback``:
+``estimate`` (``strain`` of the claimed ``estimator``), ``sensor`` (``truth``) or ``none``
+(each ``voltage`` block answered with the VOLTAGE setpoint in force). One VOLTAGE command per
+measurement; refusals on ``~/status``; at stop 0 V, then nothing. Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations

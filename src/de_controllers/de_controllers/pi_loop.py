@@ -1,15 +1,10 @@
 """
 The PI loop's per-measurement step, shared by ``pi_controller`` and the tube replica (no rclpy).
 
-Tube paper Sec. IV (tube Fig. 8): one VOLTAGE command answers each measurement. The
-measurement passes the :class:`de_node_common.measurement_gate.MeasurementGate` (stamp,
-watchdog); the setpoint in force is the newest one stamped not later than the measurement's
-stamp plus ``preview``; closed loop runs :meth:`de_controllers.pi.PiController.update` with
-dt from the accepted stamps (``sample_time`` for the first), open loop
-:meth:`~de_controllers.pi.PiController.open_loop`. Invariants: a refused stamp is answered
-with the held output at the stream's time and moves nothing; before the first setpoint and
-for a non-finite input the output is held; after the watchdog fires the output is 0 V and
-the PI restarts from it.
+Tube paper Sec. IV: one VOLTAGE command per measurement, through the measurement gate; the
+setpoint in force at the stamp plus ``preview``; closed loop :meth:`PiController.update`,
+open loop :meth:`PiController.open_loop`, dt from the accepted stamps. Invariants: a refused
+stamp, a missing setpoint or a non-finite input hold the output; after a timeout 0 V.
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 Setpoints with a time from which they apply, checked on arrival (no rclpy here).
 
-DESIGN.md: a setpoint applies from its stamp; the one in force at a time is the newest not
-later than it, kept until a newer one is due. A setpoint enters only with a supported
-quantity, a finite value inside that quantity's range and a stamp at most ``max_lead`` ahead
-of the newest time answered; a refused one changes nothing (its reason is returned and
-counted in ``rejected``). A stamp in the past applies at once.
+The one in force at a time is the newest stamped not later than it (DESIGN.md). A setpoint
+enters only with a supported quantity, a finite value in range and a stamp at most
+``max_lead`` ahead; a refused one changes nothing (the reason is returned, ``rejected``).
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 The ``setpoint_waveform`` node: a waveform published as time-stamped setpoints, ahead of time.
 
-The waveform (:mod:`de_controllers.waveforms`) on the grid ``t_j = start_time + j period``,
-every grid point up to ``lead`` beyond the latest time known: ``/clock`` (``clock: sim``, the
-first batch at start) or the node's clock on a wall timer (``clock: system``). A value equal
-to the previous one is not published again. Transient-local, depth ``SETPOINT_DEPTH``: a
-late subscriber gets the first batch. ``period`` should be the bench's block period.
+The waveform on the grid ``t_j = start_time + j period`` up to ``lead`` beyond the latest
+``/clock`` (or the node's clock with ``clock: system``); a repeated value is not published
+again; transient-local, so a late subscriber gets the first batch.
 """
 
 from __future__ import annotations

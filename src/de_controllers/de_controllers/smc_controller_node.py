@@ -1,13 +1,10 @@
 """
 The ``smc_controller`` node: sliding-mode energy control with feed-forward, on topics.
 
-Stack paper Section 4. A shell over :class:`de_controllers.smc_loop.SmcLoop` (the step, its
-estimate gate, setpoints and feed-forward low-passes): parameters, subscriptions,
-publishing. One POWER ``command`` (power +1 / 0 / -1, peak current I_m,max) answers each
-``strain`` estimate of one claimed publisher (parameter ``estimator``) with its
-``last_index`` and stamp. Every refusal, timeout and ignored publisher is counted on
-``~/status``. Stopping: :meth:`SmcControllerNode.command_safe_output` commands VOLTAGE 0 V
-(the flyback's voltage control discharges C_p), then nothing (:mod:`de_node_common.safe_output`).
+Stack paper Section 4. A shell over :class:`de_controllers.smc_loop.SmcLoop`: one POWER
+command (power +1 / 0 / -1, I_m,max) per ``strain`` estimate of the claimed ``estimator``;
+refusals on ``~/status``; at stop VOLTAGE 0 V (the flyback discharges C_p), then nothing.
+Notes: docs/STACK.md.
 """
 
 from __future__ import annotations

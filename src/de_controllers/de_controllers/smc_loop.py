@@ -1,14 +1,10 @@
 """
 The SMC loop's per-estimate step, shared by ``smc_controller`` and the stack replica (no rclpy).
 
-Stack paper Section 4: for each accepted estimate the energy setpoint U* of the setpoint in
-force (ENERGY direct, VOLTAGE Eq. 22, STRAIN / DISPLACEMENT Eq. 20, FORCE Eq. 21, through the
-feed-forward low-passes), then one step of the two- or three-point law (Eq. 35 / 39) with dt
-from the accepted stamps (1 ms for the first); a NaN strain rate or load is taken as 0.
-Invariants: a refused stamp is answered with power 0 (-1 once the watchdog fired) at the
-stream's time and moves nothing; before the first setpoint, for an unusable estimate and for
-a refused feed-forward or law step the command is off (power 0, the largest peak current);
-the watchdog's expiry is one POWER -1 at the smallest peak current (the converter discharges).
+Stack paper Section 4: through the estimate gate, U* of the setpoint in force (Eq. 20-22 on
+low-passed inputs), then one law step (Eq. 35 / 39), dt from the accepted stamps (1 ms
+first). Invariants: a refused stamp is answered with power 0 (-1 after a timeout); no
+setpoint, an unusable estimate or a refused step is off; a timeout is one POWER -1.
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 Setpoint waveforms as pure, vectorised functions of time (no state, no clock).
 
-``value(t)`` takes a float (math) or an array (numpy, the same operations: bit-equal). Tube
-paper Sec. IV: Table III's sine, sawtooth, square and triangle (0.2-0.6 mm, 0.05 Hz) and
-tube Eq. 12, r(t) = 0.05 sin(0.1 pi t) + 0.05 sin(0.02 pi t + pi) + 0.3 mm (the defaults of
-:class:`MultiSine`); sweeps and step lists. SI units (s, the setpoint's unit). Every periodic
-shape is at its minimum at phase 0. Conventions: docs/TUBE.md.
+``value(t)``: a float (math) or an array (numpy, bit-equal). Tube paper Sec. IV: Table III's
+shapes (0.2-0.6 mm, 0.05 Hz, at their minimum at phase 0) and tube Eq. 12 (the defaults of
+:class:`MultiSine`); sweeps and step lists. SI units. Conventions: docs/TUBE.md.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
 """
 A subscription that hands on only the messages of the stream's claimed publisher.
 
-Each message is taken with its publisher's GID (:class:`PublisherTaggedReader`), the GID
-named by the graph and judged by a :class:`de_node_common.source_claim.SourceClaim`; a raw
-subscription to the same topic is the doorbell that wakes the node. A message of a GID the
-graph has not named yet is held back (up to ``HOLD_TIMEOUT``, then dropped and counted), so
-a claimed publisher's first messages are not lost. Where the GID is not available (another
-rmw or struct layout) every message is taken, said at start.
+Each message is taken with its publisher's GID (:class:`PublisherTaggedReader`; a raw
+subscription is the doorbell), the GID named by the graph and judged by a
+:class:`SourceClaim`; an unnamed GID's messages wait up to ``HOLD_TIMEOUT``. Without GIDs
+(another rmw) every message is taken, said at start.
 """
 
 from __future__ import annotations

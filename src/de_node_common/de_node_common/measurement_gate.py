@@ -1,13 +1,9 @@
 """
 The gate of an event-driven node's measurement stream: stamps and watchdog (no rclpy here).
 
-A controller answers each measurement it accepts; what it accepts is judged here, once for
-every node: the stamp against the stream accepted so far (:class:`StampGuard`: refused ones
-change nothing), and the wall time since the last accepted one (steady clock, refused ones
-do not count, whatever their stamps say). The node reads the verdict and the watchdog's
-expiry and decides what to publish. Which publisher may feed the stream at all is decided
-before the gate (:class:`de_node_common.source_claim.SourceClaim`), so a resync is only ever
-onto the claimed source.
+Each measurement's stamp is judged (:class:`StampGuard`: a refused one changes nothing); the
+watchdog expires once when no measurement was accepted for ``timeout`` s of steady time.
+Which publisher may feed the stream is decided before the gate (:mod:`source_claim`).
 """
 
 from __future__ import annotations

@@ -1,12 +1,8 @@
 """
 Which publisher may feed an input stream: one claimed node, every other ignored (no rclpy).
 
-Any participant of the DDS domain can publish on a node's input topic. A stream is taken from
-one node only: the one named (a fully qualified node name), or, when none is named, the first
-node heard (a warning: whoever publishes first on the domain takes the stream). The claim
-goes by node name, so a restarted publisher of that name is accepted again. Messages of
-every other node are ignored and counted, with one warning per publisher. A sender the graph
-cannot name yet (None) is decided by the caller (held back or taken).
+The claimed node is the one named, else the first heard (warned); by node name, so a
+restarted one is taken again. Others' messages are ignored and counted, warned once each.
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 Judging each stamp of an input stream against the stream accepted so far (no rclpy here).
 
-An event-driven node's time is the stamps it accepts (DESIGN.md). Accepted: the first stamp,
-and one advancing by more than 0 and at most ``max_step``; refused (and nothing changes but
-the count): one further ahead, repeated or back; ``resync_count`` consistent refused stamps
-in a row are a new time base (the last accepted). Integer ticks (ns, or samples). Why:
-docs/TUBE.md.
+Accepted: the first, and one advancing by more than 0 and at most ``max_step``; refused
+(only counted): further ahead, repeated or back; ``resync_count`` consistent refused stamps
+in a row are a new time base. Integer ticks (ns, or samples). Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations

@@ -1,12 +1,9 @@
 """
 The Fig. 7 strain-error budget (stack paper) on a ROS-free replica of ``stack_fig7``.
 
-The bench holds 2.2 kV (VOLTAGE, open loop), a 2 N tension acts from 0.3 to 0.6 s and the EKF
-(or a variant: zeta schedule, charge state) estimates strain and load; nothing feeds back,
-so the bench model and the EKF run block by block here, with the noise levels the bench node
-does not expose, and the scenario's metrics. Timing as in the graph: block 0 at 0 V, a load
-step from the first block after its ``/clock`` tick. Also the loaded strain by Table 1's
-static model (Eq. 19 with Eq. 3, 4, 7). Design notes: docs/STACK.md.
+2.2 kV held open loop, a 2 N tension from 0.3 to 0.6 s, the EKF (or a variant) on the
+samples; the noise levels the bench node does not expose are set here. Also the loaded
+strain by Table 1's static model (Eq. 19 with Eq. 3, 4, 7). Notes: docs/STACK.md.
 """
 
 from __future__ import annotations

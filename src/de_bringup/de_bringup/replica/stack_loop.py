@@ -1,13 +1,10 @@
 """
 The stack's closed energy loop without ROS: bench, estimator, sliding-mode controller, setpoint.
 
-Stack paper Sections 4, 5.3 (Fig. 8, 9): the four nodes of a ``stack_fig8_*`` /
-``stack_fig9_*`` scenario in the lockstep's order, from the same parameters
-(:func:`spec_from_nodes`): the bench block under the command answering the block before, the
-estimator on it, then the controller's own step (:class:`de_controllers.smc_loop.SmcLoop`)
-on the setpoints of the waveform's grid. Series as the bag's (:class:`StackRun`, times
-``sec + nanosec 1e-9``); what the graph does that is not modelled raises
-:class:`ReplicaError`. What it is for: docs/STACK.md.
+A ``stack_fig8_*`` / ``stack_fig9_*`` scenario's four nodes in the lockstep's order, from the
+same parameters (:func:`spec_from_nodes`), the controller being the node's own step
+(:class:`de_controllers.smc_loop.SmcLoop`); series as the bag's (:class:`StackRun`). What it
+does not model raises :class:`ReplicaError`. Notes: docs/STACK.md.
 """
 
 from __future__ import annotations

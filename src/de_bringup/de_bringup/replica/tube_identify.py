@@ -1,11 +1,9 @@
 """
 Identify the tube bench's viscoelastic parameters from the paper's Table II (no rclpy here).
 
-Fits at most four parameters (:data:`PARAMETERS`: set and creep moduli, two dashpots) to
-Table II's five open-loop self-sensing errors under the paper's static cubic calibration, on
-the replica (:mod:`de_bringup.replica.tube_loop`). Objective: the sum of squared log ratios
-ours / paper; Nelder-Mead in the logs, inside :data:`BOUNDS`. Table III and tube Eq. 12 are
-held out (:func:`held_out`). Method notes: docs/TUBE.md.
+At most four of :data:`PARAMETERS` fitted to Table II's five open-loop errors on the replica
+(sum of squared log ratios, Nelder-Mead in the logs inside :data:`BOUNDS`); Table III and
+tube Eq. 12 held out (:func:`held_out`). Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations

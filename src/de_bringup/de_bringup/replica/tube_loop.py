@@ -1,11 +1,9 @@
 """
 The tube's lockstep loop without ROS: bench model, FFT estimator, sensing model, PI, waveform.
 
-A stand-in for the ``scenarios_tube`` graph (de_identify, de_tune): the command answering
-block k acts over block k + 1; the setpoints are the waveform's block grid, published one
-block ahead; one estimate per block, the last valid one held for ``max_hold`` (NaN beyond);
-the PI is the node's own step (:class:`de_controllers.pi_loop.PiLoop`). Results as a
-:class:`de_bringup.analysis.tube.TubeRun`; a test checks the graph's numbers.
+The ``scenarios_tube`` graph's rules: a command acts over the next block; setpoints on the
+block grid, one block ahead; one estimate per block, the last valid held ``max_hold`` (NaN
+beyond); the PI is the node's own step (:class:`de_controllers.pi_loop.PiLoop`).
 """
 
 from __future__ import annotations
