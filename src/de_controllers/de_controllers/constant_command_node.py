@@ -90,13 +90,7 @@ class ConstantCommandNode(Node):
         self._output.publish(self._command)
 
     def command_safe_output(self, reason: str) -> bool:
-        """
-        Command 0 V (mode VOLTAGE, in POWER mode too) and send nothing more: what this node
-        leaves in force when it stops (:mod:`de_node_common.safe_output`).
-
-        :param reason: why it stops, for the log line.
-        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
-        """
+        """Command 0 V (mode VOLTAGE), then nothing; whether every subscriber acknowledged it."""
         return self._output.command_safe_output(reason, self._last_stamp_ns)
 
 

@@ -33,42 +33,24 @@ class FeedForwardError(ValueError):
 
 
 class EnergyFeedForward:
-    """
-    Energy setpoint U* from a voltage, strain, displacement, force or energy setpoint.
-
-    :param params: the controller's stack parameters (Table 1 by default).
-    """
+    """Energy setpoint U* from a voltage, strain, displacement, force or energy setpoint."""
 
     def __init__(self, params: StackParameters | None = None) -> None:
         self.params = params if params is not None else StackParameters()
 
     def from_voltage(self, voltage: float, strain: float = 0.0) -> float:
-        """
-        U* = C_p(eps) v_p*^2 / 2, J (stack Eq. 22).
-
-        :param voltage: setpoint voltage across C_p, V.
-        :param strain: estimated strain, < 1.
-        """
+        """U* = C_p(eps) v_p*^2 / 2, J (stack Eq. 22); v_p* in V, eps < 1."""
         return 0.5 * float(mat.capacitance(strain, self.params)) * voltage * voltage
 
     def from_strain(self, strain_setpoint: float, load_tension: float = 0.0) -> float:
         """
-        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0.
-
-        :param strain_setpoint: eps*, 1, < 1.
-        :param load_tension: estimated tensile load tension, Pa.
+        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0; sigma in Pa.
         """
         sigma = float(mat.elastic_tension(strain_setpoint, self.params)) + load_tension
         return max(0.5 * self.params.volume * sigma, 0.0)  # stack Eq. 20
 
     def from_force(self, force: float, strain: float = 0.0) -> float:
-        """
-        U* = V / 2 (F* / A(eps) + sigma_elast(eps)), J (stack Eq. 21), clipped at 0.
-
-        :param force: setpoint actuator force F_act*, N (in equilibrium it equals the
-            tensile load it holds).
-        :param strain: estimated strain, < 1.
-        """
+        """U* = V / 2 (F* / A(eps) + sigma_elast(eps)) >= 0, J (Eq. 21); F* in N."""
         prm = self.params
         sigma = force / float(mat.area(strain, prm)) + float(mat.elastic_tension(strain, prm))
         return max(0.5 * prm.volume * sigma, 0.0)  # stack Eq. 21
@@ -76,10 +58,9 @@ class EnergyFeedForward:
     def energy_setpoint(self, quantity: int, value: float, *, strain: float = 0.0,
                         load_force: float = 0.0) -> float:
         """
-        U* (J, >= 0) for a setpoint ``quantity`` and ``value`` (m, 1, V, N or J).
+        U* (J, >= 0) for a setpoint (m, 1, V, N or J) at eps_hat < 1 and load F_hat (N).
 
-        ``strain``: eps_hat < 1; ``load_force``: F_hat, N (0 if unknown). Raises FeedForwardError on
-        an unknown quantity or a non-finite or out-of-range input.
+        FeedForwardError on an unknown quantity or a non-finite or out-of-range input.
         """
         try:
             q = SetpointQuantity(quantity)
@@ -124,11 +105,7 @@ class SetpointLimits:
             raise FeedForwardError(msg)
 
     def ranges(self, z0: float) -> dict[int, tuple[float, float]]:
-        """
-        Accepted range of each supported Setpoint.quantity (m, 1, V, N or J).
-
-        :param z0: the stack height, m (DISPLACEMENT = strain z_0).
-        """
+        """Accepted range of each Setpoint.quantity (m, 1, V, N or J) for a stack height z0 (m)."""
         return {
             SetpointQuantity.ENERGY: (0.0, self.energy_max),
             SetpointQuantity.VOLTAGE: (0.0, self.voltage_max),
@@ -140,9 +117,9 @@ class SetpointLimits:
 
 class InputLowPass:
     """
-    First-order low-pass of a feed-forward input, exact in dt: tau >= 0 s (0: unfiltered).
+    First-order low-pass, exact in dt, tau >= 0 s (0: none); the first input starts it.
 
-    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``; the first input starts it.
+    ``y_k = y_(k-1) + (1 - exp(-dt / tau)) (x_k - y_(k-1))``
     """
 
     def __init__(self, time_constant: float) -> None:

@@ -89,10 +89,8 @@ class PiConfig:
 
 def closed_loop_error(config: PiConfig) -> str | None:
     """
-    Why ``config`` cannot close a loop around a DEA, or None when it can.
-
-    A DEA deforms with V^2 whatever the sign (tube Sec. II), so a range below 0 V reverses the
-    loop's sign; kp = ki = 0 feeds nothing back.
+    Why ``config`` cannot close a loop around a DEA (it deforms with V^2: a range below 0 V
+    reverses the loop; kp = ki = 0 feeds nothing back), or None.
     """
     if config.output_min < 0.0:
         return (f'output_min must be >= 0 V in closed loop, got {config.output_min:g}: a DEA '
@@ -103,12 +101,7 @@ def closed_loop_error(config: PiConfig) -> str | None:
 
 
 class PiController:
-    """
-    Discrete PI controller; one :meth:`update` per estimate.
-
-    :param config: gains and limits.
-    :param feed_forward: optional static u_ff(setpoint) -> V (e.g. an inverse plant map).
-    """
+    """Discrete PI controller, one :meth:`update` per estimate; ``feed_forward``: u_ff(r) -> V."""
 
     def __init__(
         self,
@@ -137,11 +130,7 @@ class PiController:
         setpoint: float | None = None,
         measurement: float | None = None,
     ) -> None:
-        """
-        Clear the state, or set it so that the next output continues from ``output`` (V).
-
-        With ``setpoint`` and ``measurement`` too, the P and feed-forward terms are backed out.
-        """
+        """Clear the state, or continue from ``output``, V (bumpless)."""
         cfg = self.config
         if output is None:
             self._integral = 0.0
@@ -168,11 +157,7 @@ class PiController:
         return value
 
     def update(self, setpoint: float, measurement: float, dt: float) -> float:
-        """
-        One control step: r and y in the gains' unit (m), dt > 0 s; the command voltage, V.
-
-        Raises PiInputError on a non-finite input or dt <= 0 (the state unchanged).
-        """
+        """One step: r and y in the gains' unit, dt > 0 s -> V (PiInputError: nothing changes)."""
         if not (math.isfinite(setpoint) and math.isfinite(measurement) and 0.0 < dt < math.inf):
             _check_step(dt, setpoint=setpoint, measurement=measurement)  # raises, says which
         cfg = self.config
@@ -187,12 +172,7 @@ class PiController:
         return applied
 
     def open_loop(self, command: float, dt: float) -> float:
-        """
-        One open-loop step: ``command`` (V) through the clip and rate limit; the state follows it.
-
-        Returns the applied voltage, V; a later :meth:`update` continues without a bump. Raises
-        PiInputError on a non-finite input or dt <= 0.
-        """
+        """One open-loop step: ``command`` (V) clipped, rate limited, kept."""
         _check_step(dt, command=command)
         cfg = self.config
         target = min(max(command, cfg.output_min), cfg.output_max)

@@ -234,10 +234,7 @@ class PiControllerNode(Node):
 
     def command_safe_output(self, reason: str) -> bool:
         """
-        Command 0 V and send nothing more (:mod:`de_node_common.safe_output`); idempotent.
-
-        :param reason: why it stops, for the log line.
-        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
+        Command 0 V, then nothing; idempotent. Returns whether every subscriber acknowledged it.
         """
         return self._output.command_safe_output(reason, self.loop.gate.last_stamp)
 

@@ -46,8 +46,7 @@ class PiLoop:
     """
     One PI loop's state: the controller, its setpoints and its measurement gate.
 
-    ``open_loop``: answer with the VOLTAGE setpoint in force; ``feed_forward``: u_ff(r), V, or
-    None; ``preview``: lead of the setpoint answered, s; ``sample_time``: the first dt, s.
+    ``feed_forward``: u_ff(r), V, or None; ``preview``: s; ``sample_time``: the first dt, s.
     """
 
     def __init__(self, config: PiConfig, setpoints: SetpointQueue, gate: MeasurementGate, *,
@@ -73,12 +72,7 @@ class PiLoop:
     def on_measurement(self, last_index: int, stamp_ns: int, measurement: float,
                        now_ns: int = 0) -> PiStep:
         """
-        Answer one measurement (NaN in open loop).
-
-        :param last_index: its stream index; the command answers it.
-        :param stamp_ns: its stamp, ns.
-        :param measurement: y in the tracked unit (m or 1).
-        :param now_ns: steady time of its arrival, ns (the watchdog's clock).
+        Answer y (m or 1; NaN open loop) of ``last_index`` at ``stamp_ns``, arriving at ``now_ns``.
         """
         verdict = self.gate.admit(stamp_ns, last_index, now_ns)
         if not verdict.accepted:
@@ -108,8 +102,7 @@ class PiLoop:
 
 def config_from_parameters(p: dict, closed_loop: bool) -> PiConfig:
     """
-    The PiConfig of the node's parameter values (rate_limit 0: none; kaw < 0: ki / kp; the
-    first output 0 V within the limits); raises PiConfigError with the reason.
+    The PiConfig of the node's parameters (rate_limit 0: none; kaw < 0: ki / kp); PiConfigError.
     """
     config = PiConfig(
         kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],

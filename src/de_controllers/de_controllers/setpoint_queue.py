@@ -24,10 +24,9 @@ class Target:
 
 class SetpointQueue:
     """
-    Pending and current setpoints of one controller.
+    Pending and current setpoints: ``ranges`` quantity -> (low, high), ``max_lead`` s.
 
-    ``ranges``: quantity -> (lowest, highest) accepted; ``max_pending``: future setpoints held
-    (beyond, the oldest future one is dropped and counted); ``max_lead``: s.
+    Beyond ``max_pending`` future setpoints the oldest future one is dropped and counted.
     """
 
     def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,
@@ -74,12 +73,7 @@ class SetpointQueue:
         return None
 
     def at(self, stamp_ns: int) -> Target | None:
-        """
-        The setpoint in force at ``stamp_ns``: the newest one not later than it.
-
-        Setpoints that became due are consumed; later calls with an earlier stamp keep the
-        current one (time does not run backwards for a controller).
-        """
+        """The setpoint in force at ``stamp_ns`` (due ones consumed; time never runs back)."""
         self._now_ns = stamp_ns if self._now_ns is None else max(self._now_ns, stamp_ns)
         while self._pending and self._pending[0][0] <= stamp_ns:
             self.current = self._pending.pop(0)[2]

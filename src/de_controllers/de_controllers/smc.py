@@ -35,12 +35,7 @@ class SmcError(ValueError):
 
 
 def sliding_parameters(params: StackParameters) -> tuple[float, float]:
-    """
-    omega_g,0 and D_0 of stack Eq. 34, which cancel the mechanics in dS/dt (stack Eq. 33a-b).
-
-    :param params: stack parameters.
-    :returns: (omega_g in rad/s, D).
-    """
+    """(omega_g,0 in rad/s, D_0) of stack Eq. 34: they cancel the mechanics in dS/dt (Eq. 33)."""
     g, e1, eta1, eta_e = params.gamma1, params.e1, params.eta1, params.eta_e
     omega = math.sqrt(g * e1 * (eta1 + eta_e) / eta1)  # stack Eq. 34a
     damping = 0.5 * (e1 + g * eta1 * eta_e) / math.sqrt(
@@ -49,12 +44,7 @@ def sliding_parameters(params: StackParameters) -> tuple[float, float]:
 
 
 def transformation_matrix(strain: float, params: StackParameters) -> NDArray[np.float64]:
-    """
-    T of stack Eq. 26, to the standard canonical form of the reduced system stack Eq. 23.
-
-    :param strain: the (estimated) strain at which stack Eq. 23 is linearised, < 1.
-    :param params: stack parameters.
-    """
+    """T of stack Eq. 26 (the canonical form of Eq. 23), linearised at a strain < 1."""
     s = 1.0 - strain
     g, r, v = params.gamma1, params.e1 / params.eta1, params.volume
     t31 = r + g * params.eta_e / s
@@ -130,12 +120,7 @@ class SmcConfig:
 
 
 class SlidingModeController:
-    """
-    Sliding-mode energy controller, stack Eq. 23-39.
-
-    :param config: controller configuration.
-    :param params: the controller's stack parameters (Table 1 by default).
-    """
+    """Sliding-mode energy controller, stack Eq. 23-39, on the stack parameters ``params``."""
 
     def __init__(self, config: SmcConfig | None = None,
                  params: StackParameters | None = None) -> None:
@@ -159,22 +144,14 @@ class SlidingModeController:
         self.last_threshold = math.nan
 
     def reconfigure(self, config: SmcConfig) -> None:
-        """
-        A new configuration while running: an ongoing charge or discharge goes on (Eq. 39).
-
-        The history of S is forgotten (a new omega_g or D defines S differently).
-        """
+        """A new configuration while running: a charge or discharge goes on."""
         power = self.last_power
         self._configure(config)
         self.reset()
         self.last_power = power
 
     def energy_increment(self, peak_current: float) -> float:
-        """
-        Delta U_max = L_m I_m,max^2 / 2, J (stack Eq. 5, physical form).
-
-        :param peak_current: I_m,max, A.
-        """
+        """Delta U_max = L_m I_m,max^2 / 2, J (stack Eq. 5, physical form), for I_m,max in A."""
         return 0.5 * self.config.magnetizing_inductance * peak_current * peak_current
 
     def released_energy(self, energy: float, strain: float) -> float:
@@ -197,11 +174,7 @@ class SlidingModeController:
                 + k * (t32 - c1 + c2 * r) * maxwell_strain)
 
     def peak_current(self, s: float) -> float:
-        """
-        I_m,max for a switching function value (linear ramp in |S|), A.
-
-        :param s: switching function S, J.
-        """
+        """I_m,max for a switching function value S (J): the linear ramp in |S|, A."""
         cfg = self.config
         if not cfg.adaptive_current:
             return cfg.peak_current_max
@@ -215,8 +188,7 @@ class SlidingModeController:
         """
         One law step: (power in {-1, 0, +1}, I_m,max in A) for U* (J, clipped to [0, energy_max]).
 
-        ``energy`` U_c,diel in J; ``dt`` > 0 s; ``strain`` < 1 (sets T, stack Eq. 23), its rate in
-        1/s, the Maxwell strain in 1. Raises SmcError on a non-finite input, dt <= 0 or strain >= 1.
+        U in J, dt > 0 s, strain < 1 (sets T), its rate 1/s; SmcError on a non-finite input.
         """
         values = (energy_setpoint, energy, dt, strain, strain_rate, maxwell_strain)
         if not all(math.isfinite(v) for v in values):

@@ -252,11 +252,7 @@ class SmcControllerNode(Node):
 
     def command_safe_output(self, reason: str) -> bool:
         """
-        Command VOLTAGE 0 V (the flyback's voltage control discharges C_p) and send nothing
-        more (:mod:`de_node_common.safe_output`); idempotent.
-
-        :param reason: why it stops, for the log line.
-        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
+        VOLTAGE 0 V (the flyback discharges C_p), then nothing; whether every subscriber acked.
         """
         return self._output.command_safe_output(reason, self.loop.gate.last_stamp)
 

@@ -80,8 +80,6 @@ class SmcStep:
 class SmcLoop:
     """
     One SMC loop's state: law, feed-forward, its low-passes (s), setpoints, the estimate gate.
-
-    ``params``: the stack's (Table 1); ``queue_size``: future setpoints kept.
     """
 
     def __init__(self, config: SmcConfig, params, limits: SetpointLimits,

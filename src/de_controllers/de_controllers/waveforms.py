@@ -99,9 +99,7 @@ class PeriodicWaveform:
 @dataclasses.dataclass(frozen=True)
 class MultiSine:
     """
-    Sum of sines plus an offset; the defaults are tube Eq. 12 in metres.
-
-    r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k)
+    r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k); the defaults are tube Eq. 12 in metres.
     """
 
     amplitudes: tuple[float, ...] = (0.05e-3, 0.05e-3)  # a_k; (0.05e-3, 0.05e-3) m.
@@ -240,10 +238,7 @@ SHAPES = ('sine', 'sawtooth', 'square', 'triangle', 'multisine', 'sweep', 'steps
 
 def make_waveform(shape: str, s: dict) -> Waveform:
     """
-    The waveform named ``shape`` (one of :data:`SHAPES`) from the setpoint node's parameters.
-
-    Only the settings the shape needs are read from ``s``; raises WaveformError for an unknown
-    shape or a setting the waveform refuses.
+    The waveform ``shape`` (of :data:`SHAPES`) from the node's parameters ``s`` (WaveformError).
     """
     if shape in ('sine', 'sawtooth', 'square', 'triangle'):
         return PeriodicWaveform(shape=shape, minimum=s['minimum'], maximum=s['maximum'],

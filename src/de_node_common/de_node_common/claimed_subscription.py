@@ -30,11 +30,10 @@ RETRY_PERIOD = 0.0005  # s: the tagged reader can lag the doorbell (two readers,
 
 class ClaimedSubscription:
     """
-    ``topic`` from its claimed publisher only: ``callback`` gets each of its messages.
+    ``topic`` from the ``claimed`` node only ('': the first heard): ``callback`` gets its messages.
 
-    ``claimed``: a node name ('': the first node heard), named by ``parameter`` in the messages;
-    ``qos``: the doorbell's (the reader: reliable, keep-last 100); ``status`` counts
-    ``<topic>_ignored`` and ``<topic>_unidentified``. Raises NodeParameterError for a bad name.
+    ``qos``: the doorbell's; ``status`` counts ``<topic>_ignored`` and ``<topic>_unidentified``;
+    NodeParameterError for a bad name.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, callback: Callable, qos, *,

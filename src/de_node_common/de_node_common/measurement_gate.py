@@ -37,14 +37,7 @@ class GateVerdict:
 
 
 class MeasurementGate:
-    """
-    The accepted time of one measurement stream and its watchdog.
-
-    :param max_step_ns: largest accepted stamp advance, ns.
-    :param resync_count: consistent refused stamps in a row taken as a new time base.
-    :param timeout: wall time without an accepted measurement after which it expires, s
-        (0: never).
-    """
+    """A stream's accepted time and watchdog (``timeout`` s of steady time; 0: never)."""
 
     def __init__(self, max_step_ns: int, resync_count: int, timeout: float) -> None:
         self.stamps = StampGuard(max_step_ns, resync_count)

@@ -73,12 +73,10 @@ def _loaded_library(name: str) -> ctypes.CDLL:
 
 class PublisherTaggedReader:
     """
-    A second rcl subscription of ``topic`` that takes each message with its publisher's GID.
+    A second rcl subscription of ``topic`` (keep-last ``depth``, reliable) that takes GIDs.
 
-    No callback: the node's raw subscription to the same topic wakes it, then it calls
-    :meth:`take`. Jazzy's layouts are checked (the default QoS read back, the GID's
-    implementation identifier), so a mismatch is an ``OSError``, never a wrong GID.
-    ``depth``: keep-last history, messages (reliable, volatile).
+    No callback (the node's raw subscription wakes it); Jazzy's layouts checked: a mismatch is
+    an ``OSError``, never a wrong GID.
     """
 
     def __init__(self, node: Node, topic: str, msg_type, depth: int = 100) -> None:
@@ -143,12 +141,7 @@ class PublisherTaggedReader:
         self._identifier = ctypes.cast(rmw_handle, ctypes.POINTER(ctypes.c_void_p))[0]
 
     def take(self) -> list[tuple[bytes, bytes]]:
-        """
-        Every message waiting, oldest first.
-
-        :returns: (publisher GID, 16 bytes; serialized message) pairs.
-        :raises OSError: rcl failed, or the GID's layout is not what this reader expects.
-        """
+        """Every message waiting, oldest first: (16-byte GID, serialized)."""
         out = []
         if self._sub is None:
             return out
@@ -179,13 +172,7 @@ class PublisherTaggedReader:
 
 
 def qualified_node_name(name: str, namespace: str, parameter: str = 'commander') -> str:
-    """
-    ``name`` as a fully qualified node name: relative names in ``namespace``.
-
-    :param parameter: the parameter ``name`` comes from, for the message.
-
-    :raises ValueError: not a valid node name.
-    """
+    """``name`` fully qualified (relative in ``namespace``); ValueError names ``parameter``."""
     head, _, base = name.rpartition('/')
     if name.startswith('/'):
         space = head or '/'

@@ -10,11 +10,7 @@ from __future__ import annotations
 
 class SourceClaim:
     """
-    The claimed publisher of one stream and the count of the others' messages.
-
-    :param what: the stream, for the messages (``'strain'``).
-    :param claimed: fully qualified node name, or None: the first node heard.
-    :param parameter: the parameter that names it, for the messages.
+    The claimed publisher of stream ``what`` (a fully qualified name, or None: the first heard).
     """
 
     def __init__(self, what: str, claimed: str | None, parameter: str) -> None:
@@ -25,11 +21,7 @@ class SourceClaim:
         self._warned: set[str] = set()
 
     def decide(self, sender: str) -> tuple[bool, str]:
-        """
-        Whether a message from ``sender`` is taken, and a warning to log ('' none).
-
-        The first sender heard becomes the claimed one when none is named (warned once).
-        """
+        """Whether ``sender``'s message is taken, and a warning to log ('' none)."""
         if self.claimed is None:
             self.claimed = sender
             return True, (f'{self.what}: from {sender}, the first node heard (set parameter '

@@ -33,10 +33,9 @@ class StampVerdict:
 
 class StampGuard:
     """
-    The accepted time of one input stream and the judgement of each new stamp.
+    The accepted time of one input stream (ticks; ``max_step`` > 0, ``resync_count`` >= 2).
 
-    ``max_step`` > 0 and stamps in ticks; ``resync_count`` >= 2; reasons written in ``unit``
-    at ``ticks_per_unit`` (1e9 for ns stamps written in s).
+    Reasons are written in ``unit`` at ``ticks_per_unit`` (1e9 for ns stamps in s).
     """
 
     def __init__(self, max_step: int, resync_count: int = 3, *, unit: str = 's',
@@ -132,9 +131,8 @@ class BlockGuard:
     """
     A block stream's time: each block's end judged by its stamp (ns) and its last index.
 
-    Two :class:`StampGuard` s (``max_step`` s; ``max_step`` x ``sample_rate`` samples); a block is
-    used only when both accept it, and only a refusing guard records its refusal. A last index
-    beyond ``UINT64_MAX`` is refused outright and enters neither guard.
+    Two :class:`StampGuard` s (``max_step`` s, and x ``sample_rate`` samples), both must accept;
+    only a refusing one records it; a last index beyond ``UINT64_MAX`` enters neither.
     """
 
     def __init__(self, max_step: float, resync_count: int, sample_rate: float) -> None:
@@ -147,12 +145,7 @@ class BlockGuard:
                                   unit='samples', ticks_per_unit=1.0)
 
     def check(self, stamp_ns: int, last_index: int) -> BlockVerdict:
-        """
-        Judge and record the end of one block.
-
-        :param stamp_ns: stamp of the block's last sample, ns.
-        :param last_index: stream index of the block's last sample (first index + n - 1).
-        """
+        """Judge and record a block's end: its last sample's stamp (ns) and stream index."""
         last_index = int(last_index)
         if not 0 <= last_index <= UINT64_MAX:
             return BlockVerdict(False, (('index', (

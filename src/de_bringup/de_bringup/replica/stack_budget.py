@@ -93,11 +93,9 @@ def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: f
              load: tuple[float, float, float] = (0.3, 0.6, 2.0),
              voltage_steps: tuple[tuple[float, float], ...] = ()) -> sa.StackRun:
     """
-    The Fig. 7 loop without ROS: bench blocks, the load steps and the estimator on the samples.
+    The Fig. 7 loop: ``voltage`` held (or ``voltage_steps`` (s, V)), ``load`` (on s, off s, N).
 
-    ``voltage`` (V) held, or ``voltage_steps`` ((s, V), each from the first block after its
-    time); ``load``: (on s, off s, force N). Returns the truth and the estimate at each block's
-    last sample.
+    Returns the truth and the estimate at each block's last sample.
     """
     bench = StackFlybackBench(StackFlybackBenchConfig(
         voltage_noise=case.voltage_noise, current_noise=case.current_noise,
@@ -137,11 +135,9 @@ def loaded_window(load_on: float = 0.3, load_off: float = 0.6) -> tuple[float, f
 
 def budget_row(run: sa.StackRun) -> dict[str, float]:
     """
-    The loaded-window numbers of one run, all in %: the strain (laser) and its estimate, the
-    strain error of stack_fig7 (mean |eps_hat - eps| / mean eps), its bias (mean signed error
-    over the mean strain) and spread (standard deviation of the error over the mean strain),
-    the charge error of stack Eq. (10) (mean (q_hat - q) / mean q), the load-force error, and
-    the unloaded strain error before the load (0.2-0.3 s, as stack_fig7).
+    The loaded-window numbers of one run, %: strain and estimate, strain error (mean |error| /
+    mean eps) with its bias and spread, charge error (Eq. 10), load-force error, and the
+    unloaded strain error (0.2-0.3 s).
     """
     t0, t1 = loaded_window()
     e = sa.estimation_errors(run, t0, t1)

@@ -81,9 +81,7 @@ _SMC = {'law': 'law', 'adaptive': 'adaptive_current', 'peak_current': 'peak_curr
 def spec_from_nodes(nodes, duration: float, *,
                     flyback: FlybackConfig | None = None) -> StackLoopSpec:
     """
-    The spec of a scenario's node list (bench, setpoint_waveform, ekf_estimator, smc_controller).
-
-    Raises ReplicaError for another node or a parameter the replica does not model.
+    The spec of a scenario's four nodes; ReplicaError for anything the replica does not model.
     """
     by_name = {node.executable: dict(node.parameters) for node in nodes}
     if set(by_name) != {'bench', 'setpoint_waveform', 'ekf_estimator', 'smc_controller'}:
@@ -135,12 +133,7 @@ def _seconds(ns: int) -> float:
 
 
 def run_loop(spec: StackLoopSpec) -> sa.StackRun:
-    """
-    Run the loop block by block (module docstring); the series the graph's bag would hold.
-
-    :raises ReplicaError: the estimate left the finite range the graph would answer with
-        the held estimate, or the EKF diverged (the graph restarts it).
-    """
+    """The loop block by block: the graph's bag's series (ReplicaError: non-finite, diverged)."""
     n = spec.block_size
     params = StackParameters()
     bench = _bench(spec)
@@ -214,12 +207,7 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
 
 
 def fig9_bode(run: sa.StackRun, sweep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    stack_fig9's frequency response of a sweep run (:func:`de_bringup.analysis.stack.sweep_bode`).
-
-    :param sweep: the run's :class:`de_controllers.waveforms.Sweep`.
-    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
-    """
+    """stack_fig9's frequency response of a run of ``sweep``: (Hz, dB, degrees) per band."""
     return sa.sweep_bode(run, start=0.0, f0=sweep.start_frequency, f1=sweep.end_frequency,
                          duration=sweep.duration, amplitude=sweep.amplitude,
                          settle=FIG9_SETTLE)

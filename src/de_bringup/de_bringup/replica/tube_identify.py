@@ -64,12 +64,7 @@ HELD_OUT = {'closed_sine': 3.0, 'closed_sawtooth': 3.55, 'closed_square': 2.6,
 
 
 def held_out(tube: TubeConfig) -> dict[str, float]:
-    """
-    The closed-loop rows the fit never sees, on the replica, by the paper's method, %.
-
-    Static cubic from the 0.05 Hz calibration (seed 0), the paper-method PI, seed 1,
-    RMS(r - laser) / ptp(r) after 20 s.
-    """
+    """The closed-loop rows the fit never sees, by the paper's method on the replica, %."""
     cal_run = run_loop(LoopSpec(setpoint=PeriodicWaveform('sine', 0.0, 2000.0, 0.05).value,
                                 duration=80.0, seed=CALIBRATION_SEED, tube=tube))
     model = fit_calibration(cal_run, 20.0).model
@@ -116,10 +111,9 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
              max_evaluations: int = 120, validate: bool = True,
              log: Callable[[str], None] = lambda line: None) -> Identification:
     """
-    Fit ``names`` (at most four of :data:`PARAMETERS`) to Table II from ``base``.
+    Fit ``names`` (at most four of :data:`PARAMETERS`) to Table II, from ``base``.
 
-    ``max_evaluations``: bench runs allowed; ``validate``: also :func:`held_out` on both benches.
-    Raises IdentifyError for an unknown parameter or a bad budget.
+    ``validate``: also :func:`held_out` on both benches; IdentifyError for a bad name or budget.
     """
     unknown = [n for n in names if n not in PARAMETERS]
     if unknown or not names or len(set(names)) != len(names):
