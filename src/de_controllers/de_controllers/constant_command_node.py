@@ -1,9 +1,6 @@
 """
-The ``constant_command`` node: answers every measured block with one fixed command.
-
-Open-loop constant voltage (mode VOLTAGE) or a fixed charge / off / discharge (mode POWER):
-one command per ``voltage`` block, with its last index and the stamp of its last sample. When
-it stops it commands 0 V (:meth:`ConstantCommandNode.command_safe_output`).
+The ``constant_command`` node: answers every ``voltage`` block with one fixed command (VOLTAGE
+or POWER), its last index and stamp; at stop 0 V (:meth:`ConstantCommandNode.command_safe_output`).
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """
 A reader of a topic that takes each message with its publisher's GID, and node-name checks.
 
-rclpy 7.1 (Jazzy) passes no publisher GID to a callback; :class:`PublisherTaggedReader`
-takes it from rcl through ctypes, on Jazzy's struct layouts, checked at run time (a mismatch
-is an ``OSError``, never a wrong GID). Re-check on every rclpy / rmw upgrade: docs/RUNNING.md.
+rclpy 7.1 (Jazzy) passes no publisher GID to a callback; :class:`PublisherTaggedReader` takes
+it from rcl through ctypes on Jazzy's layouts, checked at run time. Notes: docs/RUNNING.md.
 """
 
 from __future__ import annotations

@@ -1,9 +1,6 @@
 """
-How the improved tube chain's PI gains were chosen: a kp x ki sweep (no rclpy here).
-
-Each point runs the improved chain (feed-forward plus one-block preview) on the replica: the
-multi-sine calibration (seed 0), then :data:`TUNING_REFERENCE` (seed 1, none of the reported
-rows), scored by RMS(reference - laser) / ptp(reference) after 20 s. Notes: docs/TUBE.md.
+How the improved tube chain's PI gains were chosen: a kp x ki sweep on the replica (no rclpy),
+scored on :data:`TUNING_REFERENCE` (none of the reported rows). Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations
