@@ -111,7 +111,8 @@ class Loop:
         self.pub_sp = self.probe.create_publisher(Setpoint, 'setpoint', SETPOINT_QOS)
         self.pub_v = self.probe.create_publisher(SampleBlock, 'voltage', DATA_QOS)
         self.pub_i = self.probe.create_publisher(SampleBlock, 'current', DATA_QOS)
-        self.pub_strain = self.probe.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+        # injected estimates come from the estimator node: the PI takes strain from it only
+        self.pub_strain = self.estimator.create_publisher(StrainEstimate, 'strain', DATA_QOS)
         self.pub_load = self.probe.create_publisher(Float64, 'load', DATA_QOS)
         self.executor = SingleThreadedExecutor(context=ctx)
         for n in (self.bench, self.estimator, self.pi, self.probe):
@@ -187,15 +188,15 @@ def started(loop):
 def test_bad_setpoint_is_refused(started, case):
     loop = started
     _, quantity, value, stamp = case
-    before = loop.pi._setpoints.rejected
+    before = loop.pi.loop.setpoints.rejected
     counts = counters(loop)
     msg = Setpoint(quantity=quantity, value=value)
     ns = now_ns(loop) if stamp is None else stamp
     msg.header.stamp = Time(sec=ns // 10**9, nanosec=ns % 10**9)
     loop.pub_sp.publish(msg)
     assert spin_blocks(loop, 4)
-    assert loop.pi._setpoints.rejected == before + 1
-    assert loop.pi._setpoints.current.value == 0.3e-3  # the valid one stays in force
+    assert loop.pi.loop.setpoints.rejected == before + 1
+    assert loop.pi.loop.setpoints.current.value == 0.3e-3  # the valid one stays in force
     assert moved(counts, counters(loop)) == {'pi.setpoint_refused': 1}
     assert_loop_healthy(loop)
 
@@ -297,7 +298,7 @@ def test_other_bad_input_is_refused(started, case):
         assert loop.pi.held == held + 1
     elif case == 'measurement-stamp-far-future':
         # one estimate stamped 1e5 s ahead must not freeze the PI (issue 11)
-        accepted = loop.pi._stamps.accepted
+        accepted = loop.pi.loop.gate.stamps.accepted
         last = loop.strain[-1]
         msg = StrainEstimate(last_index=INJECTED + last.last_index,
                              displacement=last.displacement, strain=last.strain)
@@ -305,8 +306,8 @@ def test_other_bad_input_is_refused(started, case):
         msg.header.stamp = Time(sec=far // 10**9, nanosec=far % 10**9)
         loop.pub_strain.publish(msg)
         assert spin_blocks(loop, 8)  # 8 commands: its answer (held output) and 7 live ones
-        assert loop.pi._stamps.accepted >= accepted + 7  # the live estimates are controlled
-        assert loop.pi._stamps.last < 10**13
+        assert loop.pi.loop.gate.stamps.accepted >= accepted + 7  # the live estimates are controlled
+        assert loop.pi.loop.gate.stamps.last < 10**13
     else:
         before = loop.bench._load_force
         loop.pub_load.publish(Float64(data=math.nan if case == 'load-nan' else math.inf))
