@@ -1,11 +1,6 @@
 """
-The ``constant_command`` node: answers every measured block with one fixed command.
-
-The simplest controller that keeps a lockstep bench running: open-loop constant voltage
-(mode VOLTAGE) or a fixed charge / off / discharge (mode POWER). It subscribes to
-``voltage`` only to learn which block to answer, and stamps each command with the time of
-the last sample it answers, as every event-driven node here does. When it stops it commands
-0 V (:meth:`ConstantCommandNode.command_safe_output`).
+The ``constant_command`` node: answers every ``voltage`` block with one fixed command (VOLTAGE
+or POWER), its last index and stamp; at stop 0 V (:meth:`ConstantCommandNode.command_safe_output`).
 """
 
 from __future__ import annotations
@@ -92,13 +87,7 @@ class ConstantCommandNode(Node):
         self._output.publish(self._command)
 
     def command_safe_output(self, reason: str) -> bool:
-        """
-        Command 0 V (mode VOLTAGE, in POWER mode too) and send nothing more: what this node
-        leaves in force when it stops (:mod:`de_node_common.safe_output`).
-
-        :param reason: why it stops, for the log line.
-        :returns: whether the bench (every subscriber) acknowledged it within 0.5 s.
-        """
+        """Command 0 V (mode VOLTAGE), then nothing; whether every subscriber acknowledged it."""
         return self._output.command_safe_output(reason, self._last_stamp_ns)
 
 

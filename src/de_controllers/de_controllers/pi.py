@@ -1,40 +1,15 @@
 """
 PI displacement (or strain) controller with limits, rate limit, anti-windup and feed-forward.
 
-Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. IV and tube Fig. 8: a single-loop PI
-controller turns the self-sensed displacement error into the high-voltage amplifier's
-command; "the PI controller gains are fine-tuned manually" and not printed. The actuator
-takes 0-2 kV (Sec. III-C).
+Tube paper Sec. IV, tube Fig. 8 (gains not printed; the actuator takes 0-2 kV). Per update::
 
-Law, per update with sample time dt (s):
+    u_c = u_ff(r) + kp (b r - y) + I           # b: setpoint weight
+    u   = rate_limit(clip(u_c, min, max))      # the applied output, V
+    I  += ki (r - y) dt + kaw (u - u_c) dt     # back-calculation (or clamping, or none)
 
-    e   = r - y
-    u_p = kp (b r - y)                          # setpoint weight b: 1 classic, 0 bumpless
-    u_c = u_ff(r) + u_p + I                     # candidate
-    u   = rate_limit(clip(u_c, min, max))       # the applied output
-    I  += ki e dt + kaw (u - u_c) dt            # 'back_calculation'
-    I  += ki e dt unless u is limited and e drives it further   # 'clamping'
-
-Choices where the paper is silent:
-
-- Default gains kp = 3e6 V/m and ki = 2e7 V/(m s), for displacement in metres: the tube
-  moves ~0.4 mm per kV around 1.4 kV (0.2-0.6 mm over 0-2 kV, quadratic in V), so kp alone
-  gives a loop gain of ~1.2 and ki / kp = 6.7 1/s puts the integral corner near 1 Hz, below
-  the 32 Hz estimate rate (MODEL_NOTES: the estimator caps the bandwidth at a few Hz).
-  A scan over kp 1e6-6e6 and ki 1e7-1e8 on the simulated tube with FFT self-sensing found
-  these best or near best for the tube Table III shapes; ki 5e7 starts to degrade and 1e8
-  oscillates; 1e6 / 5e6 tracks the 0.05 Hz sine with ~8 % error. For strain setpoints
-  multiply the gains by the tube length (0.110 m).
-- The integrator is forward Euler; the anti-windup acts on the applied output (after clip
-  *and* rate limit), so a rate-limited output does not wind up either. kaw defaults to
-  ki / kp (a tracking time constant of the integral time, the textbook choice).
-- Bumpless setpoint changes: with ``setpoint_weight = 0`` the proportional term acts on the
-  measurement only, so a setpoint step moves the output only through the integrator (no
-  jump). With the default b = 1 the output jumps by kp times the step (then the rate limit,
-  if set, spreads it). The static feed-forward u_ff(r), when given, jumps with the setpoint
-  by design. :meth:`PiController.reset` with ``output=`` initialises the integrator so
-  that the next output equals that voltage (bumpless switch from open loop).
-- The first rate-limited step starts from ``initial_output`` (0 V: the amplifier at rest).
+Invariants: u within the limits and the slew; the integrator is forward Euler on the applied
+output; a non-finite input or dt <= 0 changes nothing (:class:`PiInputError`). Default gains
+and the other choices where the paper is silent: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -56,28 +31,19 @@ class PiInputError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class PiConfig:
-    """
-    PI settings (units for displacement control; scale the gains for strain).
+    """PI settings (units for displacement control; scale the gains for strain)."""
 
-    :param kp: proportional gain, V/m, >= 0.
-    :param ki: integral gain, V/(m s), >= 0.
-    :param output_min: lowest command, V; 0 V.
-    :param output_max: highest command, V; 2000 V (the paper's 0-2 kV).
-    :param rate_limit: largest output slew, V/s, > 0; inf disables.
-    :param anti_windup: 'back_calculation' (default), 'clamping' or 'none'.
-    :param kaw: back-calculation gain, 1/s, >= 0; None means ki / kp (or 1/s when kp = 0).
-    :param setpoint_weight: b in kp (b r - y), in [0, 1]; 0 makes setpoint steps bumpless.
-    :param initial_output: output before the first update and after reset, V, in the limits.
-    """
-
-    kp: float = 3.0e6
-    ki: float = 2.0e7
-    output_min: float = 0.0
-    output_max: float = 2000.0
-    rate_limit: float = math.inf
+    kp: float = 3.0e6  # proportional gain, V/m, >= 0.
+    ki: float = 2.0e7  # integral gain, V/(m s), >= 0.
+    output_min: float = 0.0  # lowest command, V; 0 V.
+    output_max: float = 2000.0  # highest command, V; 2000 V (the paper's 0-2 kV).
+    rate_limit: float = math.inf  # largest output slew, V/s, > 0; inf disables.
+    # 'back_calculation' (default), 'clamping' or 'none'.
     anti_windup: AntiWindup = 'back_calculation'
+    # back-calculation gain, 1/s, >= 0; None means ki / kp (or 1/s when kp = 0).
     kaw: float | None = None
-    setpoint_weight: float = 1.0
+    setpoint_weight: float = 1.0  # b in kp (b r - y), in [0, 1]; 0 makes setpoint steps bumpless.
+    # output before the first update and after reset, V, in the limits.
     initial_output: float = 0.0
 
     def __post_init__(self) -> None:
@@ -123,13 +89,8 @@ class PiConfig:
 
 def closed_loop_error(config: PiConfig) -> str | None:
     """
-    Why ``config`` cannot close a loop around a DEA, or None when it can.
-
-    A DEA's deformation grows with the square of its voltage whatever the sign (the Maxwell
-    pressure, tube Sec. II), so on a command range that reaches below 0 V the plant's gain
-    changes sign and the PI drives the error up, not down: the loop runs to the far limit and
-    stays there (-3 kV held 0.67 mm of stroke with setpoint 0). The range must lie in
-    the actuator's unipolar 0 V and up; and with kp = ki = 0 nothing is fed back at all.
+    Why ``config`` cannot close a loop around a DEA (it deforms with V^2: a range below 0 V
+    reverses the loop; kp = ki = 0 feeds nothing back), or None.
     """
     if config.output_min < 0.0:
         return (f'output_min must be >= 0 V in closed loop, got {config.output_min:g}: a DEA '
@@ -140,12 +101,7 @@ def closed_loop_error(config: PiConfig) -> str | None:
 
 
 class PiController:
-    """
-    Discrete PI controller; one :meth:`update` per estimate.
-
-    :param config: gains and limits.
-    :param feed_forward: optional static u_ff(setpoint) -> V (e.g. an inverse plant map).
-    """
+    """Discrete PI controller, one :meth:`update` per estimate; ``feed_forward``: u_ff(r) -> V."""
 
     def __init__(
         self,
@@ -174,14 +130,7 @@ class PiController:
         setpoint: float | None = None,
         measurement: float | None = None,
     ) -> None:
-        """
-        Clear the state, or initialise it for a bumpless start at ``output``.
-
-        :param output: voltage the next update should continue from, V (None: the config's
-            ``initial_output`` and a zero integrator).
-        :param setpoint: with ``output``: the current setpoint, to back out P and FF terms.
-        :param measurement: with ``output``: the current measurement.
-        """
+        """Clear the state, or continue from ``output``, V (bumpless)."""
         cfg = self.config
         if output is None:
             self._integral = 0.0
@@ -208,15 +157,7 @@ class PiController:
         return value
 
     def update(self, setpoint: float, measurement: float, dt: float) -> float:
-        """
-        One control step.
-
-        :param setpoint: r, m (or the unit the gains are for).
-        :param measurement: y, self-sensed, same unit.
-        :param dt: time since the previous update, s, > 0.
-        :returns: the command voltage, V, within limits and rate limit.
-        :raises PiInputError: on a non-finite input or dt <= 0.
-        """
+        """One step: r and y in the gains' unit, dt > 0 s -> V (PiInputError: nothing changes)."""
         if not (math.isfinite(setpoint) and math.isfinite(measurement) and 0.0 < dt < math.inf):
             _check_step(dt, setpoint=setpoint, measurement=measurement)  # raises, says which
         cfg = self.config
@@ -231,18 +172,7 @@ class PiController:
         return applied
 
     def open_loop(self, command: float, dt: float) -> float:
-        """
-        One open-loop step: ``command`` through the output clip and rate limit, no PI.
-
-        The paper's open-loop runs (tube Table II) and the calibration drive the amplifier
-        directly; the command is limited as the PI output is, and the state is set to it, so
-        a later :meth:`update` continues from it without a bump.
-
-        :param command: the commanded voltage, V.
-        :param dt: time since the previous step, s, > 0.
-        :returns: the applied voltage, V.
-        :raises PiInputError: on a non-finite input or dt <= 0.
-        """
+        """One open-loop step: ``command`` (V) clipped, rate limited, kept."""
         _check_step(dt, command=command)
         cfg = self.config
         target = min(max(command, cfg.output_min), cfg.output_max)

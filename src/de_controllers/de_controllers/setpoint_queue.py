@@ -1,20 +1,9 @@
 """
 Setpoints with a time from which they apply, checked on arrival (no rclpy here).
 
-DESIGN.md: a setpoint carries in its stamp the time from which it applies, and a controller
-applies the newest setpoint whose stamp is not later than the estimate it is answering. A
-waveform source publishes ahead of time, so the queue holds future setpoints until their
-time comes; the one in force is kept until a newer one is due.
-
-Every setpoint is checked before it enters: a finite value, a quantity the controller
-supports, within that quantity's configured range, and a stamp no more than ``max_lead``
-ahead of the newest time the controller has answered (a stamp years ahead is a clock error,
-and would sit in the queue for ever; before the first answer there is no time to compare
-with, so nothing is refused for its stamp: a real-time rig's setpoints carry system time).
-A stamp in the past is accepted and applies at once (a stamp 0, "from now on", or a
-``de_setpoint --at`` before now); ``de_setpoint`` stamps the time of the send in the
-receivers' base, which applies from the next estimate on as well. A refused setpoint changes
-nothing; the reason comes back to the caller (the node logs it) and ``rejected`` counts it.
+The one in force at a time is the newest stamped not later than it (DESIGN.md). A setpoint
+enters only with a supported quantity, a finite value in range and a stamp at most
+``max_lead`` ahead; a refused one changes nothing (the reason is returned, ``rejected``).
 """
 
 from __future__ import annotations
@@ -26,28 +15,18 @@ import math
 
 @dataclasses.dataclass(frozen=True)
 class Target:
-    """
-    A setpoint in force: what to track and its value.
+    """A setpoint in force: what to track and its value."""
 
-    :param quantity: a ``de_interfaces/Setpoint`` quantity constant (0 DISPLACEMENT ... 4 ENERGY).
-    :param value: in the quantity's SI unit.
-    :param stamp_ns: time from which it applies, ns.
-    """
-
-    quantity: int
-    value: float
-    stamp_ns: int
+    quantity: int  # a ``de_interfaces/Setpoint`` quantity constant (0 DISPLACEMENT ... 4 ENERGY).
+    value: float  # in the quantity's SI unit.
+    stamp_ns: int  # time from which it applies, ns.
 
 
 class SetpointQueue:
     """
-    Pending and current setpoints of one controller.
+    Pending and current setpoints: ``ranges`` quantity -> (low, high), ``max_lead`` s.
 
-    :param ranges: quantity -> (lowest, highest) accepted value; quantities not listed are
-        refused.
-    :param max_pending: largest number of future setpoints held (the oldest future one is
-        dropped beyond it, and counted as rejected).
-    :param max_lead: largest lead of a setpoint's stamp over the newest answered time, s.
+    Beyond ``max_pending`` future setpoints the oldest future one is dropped and counted.
     """
 
     def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,
@@ -94,12 +73,7 @@ class SetpointQueue:
         return None
 
     def at(self, stamp_ns: int) -> Target | None:
-        """
-        The setpoint in force at ``stamp_ns``: the newest one not later than it.
-
-        Setpoints that became due are consumed; later calls with an earlier stamp keep the
-        current one (time does not run backwards for a controller).
-        """
+        """The setpoint in force at ``stamp_ns`` (due ones consumed; time never runs back)."""
         self._now_ns = stamp_ns if self._now_ns is None else max(self._now_ns, stamp_ns)
         while self._pending and self._pending[0][0] <= stamp_ns:
             self.current = self._pending.pop(0)[2]

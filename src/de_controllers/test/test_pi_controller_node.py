@@ -9,6 +9,7 @@ from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.pi_controller_node import PiControllerNode
@@ -131,10 +132,10 @@ def test_bad_setpoints_are_refused_and_the_last_valid_kept(rig, spin_until, bad)
     r.setpoint(0, 0.3e-3)
     r.setpoint(DT_NS // 2, bad)
     r.setpoint(DT_NS // 2, 0.3e-3, quantity=Setpoint.ENERGY)
-    assert spin_until(r.executor, lambda: r.node._setpoints.rejected == 2)
+    assert spin_until(r.executor, lambda: r.node.loop.setpoints.rejected == 2)
     r.answer(spin_until, 0, 0.3e-3)
     assert math.isfinite(r.commands[0].voltage)
-    assert r.node._setpoints.current.value == 0.3e-3
+    assert r.node.loop.setpoints.current.value == 0.3e-3
 
 
 def test_a_nan_measurement_holds_the_output(rig, spin_until):
@@ -156,7 +157,7 @@ def test_integrator_stays_bounded_at_saturation(rig, spin_until):
         r.answer(spin_until, k, 0.0)
     assert max(m.voltage for m in r.commands) == 500.0
     # back-calculation: the integrator settles where kp e + I sits just above the limit
-    assert r.node._pi.integral < 500.0
+    assert r.node.loop.pi.integral < 500.0
 
 
 def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_until):
@@ -195,7 +196,7 @@ def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, over
 def test_live_gain_change_is_checked(rig):
     r = rig()
     ok = r.node.set_parameters([Parameter('ki', value=1e6)])[0]
-    assert ok.successful and r.node._pi.config.ki == 1e6
+    assert ok.successful and r.node.loop.pi.config.ki == 1e6
     bad = r.node.set_parameters([Parameter('output_min', value=5000.0)])[0]
     assert not bad.successful and 'output_min' in bad.reason
 
@@ -208,17 +209,17 @@ def test_live_gain_change_is_checked(rig):
 ])
 def test_a_live_change_that_reverses_or_defeats_the_loop_is_refused(rig, params, match):
     r = rig()
-    before = r.node._pi.config
+    before = r.node.loop.pi.config
     result = r.node.set_parameters_atomically(params)
     assert not result.successful and match in result.reason
-    assert r.node._pi.config == before
+    assert r.node.loop.pi.config == before
     assert r.node.get_parameter('output_min').value == 0.0
 
 
 def test_open_loop_takes_a_bipolar_range(rig):
     # feedback none closes no loop: a VOLTAGE setpoint is the command, clipped to the range
     r = rig([Parameter('feedback', value='none'), Parameter('output_min', value=-2000.0)])
-    assert r.node._pi.config.output_min == -2000.0
+    assert r.node.loop.pi.config.output_min == -2000.0
 
 
 def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
@@ -347,3 +348,32 @@ def test_a_controller_that_never_commanded_sends_nothing_when_it_stops(rig, spin
     assert r.node.command_safe_output('SIGINT') is True
     spin_until(r.executor, lambda: False, timeout=0.3)
     assert r.commands == []
+
+
+@pytest.mark.parametrize('named', [False, True])
+def test_strain_of_a_second_node_is_ignored_and_counted(rig, spin_until, named):
+    # a spoofed stream 100 s ahead with displacement 0, consistent enough to resynchronise
+    # the stamp guard, from a node other than the estimator (the first heard, or the named)
+    overrides = [Parameter('kp', value=1e6), Parameter('ki', value=4e6)]
+    r = rig(overrides + ([Parameter('estimator', value='probe')] if named else []))
+    intruder = Node('intruder', context=r.probe.context, namespace=r.probe.get_namespace())
+    pub = intruder.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+    try:
+        r.connect(spin_until)
+        r.setpoint(0, 0.3e-3)
+        r.settle(spin_until, 0.2)
+        r.answer(spin_until, 0, 0.1e-3)  # the probe is heard first
+        for k in range(1, 8):
+            spoof = StrainEstimate(last_index=32 * k + 31, displacement=0.0, strain=0.0)
+            spoof.header.stamp = stamp(k * DT_NS + 100 * 10**9)
+            pub.publish(spoof)
+        assert spin_until(r.executor,
+                          lambda: r.node.status.counts.get('strain_ignored') == 7, timeout=8.0)
+        for k in range(1, 6):
+            r.answer(spin_until, k, 0.1e-3)
+        assert [m.last_index for m in r.commands] == [32 * k + 31 for k in range(6)]
+        assert [m.voltage for m in r.commands] == pytest.approx(
+            _expected_pi([0.2e-3] * 6, 1e6, 4e6, [DT_NS * 1e-9] * 6), rel=1e-9)
+        assert 'stamp_refused' not in r.node.status.counts
+    finally:
+        intruder.destroy_node()

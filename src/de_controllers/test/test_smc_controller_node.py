@@ -8,6 +8,7 @@ from de_interfaces.msg import Setpoint
 from de_interfaces.msg import StrainEstimate
 import pytest
 from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.smc_controller_node import SmcControllerNode
@@ -171,12 +172,12 @@ def test_live_parameter_changes_are_validated(ros_context, namespace):
     node = SmcControllerNode(context=ros_context, namespace=namespace)
     try:
         res = node.set_parameters([Parameter('law', value='two_point')])[0]
-        assert res.successful and node._smc.config.law == 'two_point'
+        assert res.successful and node.loop.smc.config.law == 'two_point'
         res = node.set_parameters([Parameter('peak_current_min', value=9.0)])[0]
         assert not res.successful and 'peak_current_max' in res.reason
         res = node.set_parameters([Parameter('switching_rate', value='sometimes')])[0]
         assert not res.successful and 'switching_rate' in res.reason
-        assert node._smc.config.peak_current_min == 4.0
+        assert node.loop.smc.config.peak_current_min == 4.0
         res = node.set_parameters([Parameter('setpoint_queue', value=5)])[0]
         assert not res.successful and 'read-only' in res.reason
     finally:
@@ -309,3 +310,27 @@ def test_stopping_commands_0_v_in_voltage_mode_once_and_nothing_after(rig, spin_
     assert spin_until(r.executor, lambda: r.node.commands == commands + 1)  # computed
     spin_until(r.executor, lambda: False, timeout=0.3)
     assert len(r.got) == n + 1  # but not sent
+
+
+def test_strain_of_a_second_node_is_ignored_and_counted(rig, spin_until):
+    # a spoofed stream 100 s ahead at 0 J (the law would charge), consistent enough to
+    # resynchronise the stamp guard, from a node other than the estimator named
+    r = rig(law='two_point', adaptive=False, estimator='probe')
+    intruder = Node('intruder', context=r.probe.context, namespace=r.probe.get_namespace())
+    pub = intruder.create_publisher(StrainEstimate, 'strain', DATA_QOS)
+    try:
+        r.connect(spin_until)
+        r.setpoint(spin_until, 0.0, Setpoint.ENERGY, 5e-3)
+        for k in range(6):
+            spoof = StrainEstimate(last_index=10**6 + k, energy=0.0)
+            spoof.header.stamp = stamp(100.0 + k / FS)
+            pub.publish(spoof)
+        assert spin_until(r.executor,
+                          lambda: r.node.status.counts.get('strain_ignored') == 6, timeout=8.0)
+        assert r.got == []  # none answered
+        for _ in range(4):
+            assert r.estimate(spin_until, energy=10e-3).power == -1  # above 5 mJ: discharge
+        assert [m.last_index for m in r.got] == [0, 1, 2, 3]
+        assert 'stamp_refused' not in r.node.status.counts
+    finally:
+        intruder.destroy_node()

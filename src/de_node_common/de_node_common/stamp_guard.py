@@ -1,26 +1,9 @@
 """
 Judging each stamp of an input stream against the stream accepted so far (no rclpy here).
 
-DESIGN.md: event-driven nodes (estimators, controllers) have no clock of their own; they
-stamp what they publish with the stamp of the input they answer. Their notion of time is
-therefore the stamps they receive, and a stamp is only the sender's claim: one estimate
-stamped 1e5 s ahead, trusted, moves that notion forward for good (every later input then
-looks stale, and a controller stops controlling). A :class:`StampGuard` keeps the time of the
-stream it has accepted and judges every new stamp against it:
-
-- the first stamp is accepted;
-- a stamp that advances by more than 0 and at most ``max_step`` is accepted;
-- a stamp that jumps further ahead, repeats the last accepted one or goes back is refused
-  (the verdict says why) and changes nothing but the refusal count;
-- ``resync_count`` consecutive refused stamps that are consistent with each other (each
-  advances over the one before by more than 0 and at most ``max_step``) are a new time base
-  (a restarted bench, a stream resuming after a long gap): the last of them is accepted and
-  the verdict says so. A single bogus stamp therefore never locks a node out, and a genuine
-  change of time base costs ``resync_count - 1`` refused inputs.
-
-The guard works in integer ticks of any unit: ns for stamps, samples for stream indices.
-It does not measure time itself; a node's watchdog runs on the wall clock (steady time)
-since the last accepted input, whatever the stamps say.
+Accepted: the first, and one advancing by more than 0 and at most ``max_step``; refused
+(only counted): further ahead, repeated or back; ``resync_count`` consistent refused stamps
+in a row are a new time base. Integer ticks (ns, or samples). Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -34,35 +17,25 @@ class StampGuardError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StampVerdict:
-    """
-    The judgement of one stamp.
+    """The judgement of one stamp."""
 
-    :param accepted: True: the stamp is the stream's new time (and ``step`` is valid).
-    :param step: advance over the stream's previous stamp, ticks (None: the first stamp);
-        for a resynchronisation the advance over the refused stamp before it, i.e. the
-        period in the new time base.
-    :param reason: why it was refused, or for a resynchronisation what changed; '' else.
-    :param resynced: True: accepted as a new time base.
-    :param run: refused stamps in a row that are consistent with each other, this one
-        included (0 when accepted).
-    """
-
-    accepted: bool
+    accepted: bool  # True: the stamp is the stream's new time (and ``step`` is valid).
+    # advance over the stream's previous stamp, ticks (None: the first stamp); for a
+    # resynchronisation the advance over the refused stamp before it, i.e. the period in the new
+    # time base.
     step: int | None
-    reason: str = ''
-    resynced: bool = False
+    reason: str = ''  # why it was refused, or for a resynchronisation what changed; '' else.
+    resynced: bool = False  # True: accepted as a new time base.
+    # refused stamps in a row that are consistent with each other, this one included (0 when
+    # accepted).
     run: int = 0
 
 
 class StampGuard:
     """
-    The accepted time of one input stream and the judgement of each new stamp.
+    The accepted time of one input stream (ticks; ``max_step`` > 0, ``resync_count`` >= 2).
 
-    :param max_step: largest accepted advance from one stamp to the next, ticks, > 0.
-    :param resync_count: consistent refused stamps in a row that are accepted as a new time
-        base, >= 2.
-    :param unit: unit the reasons are written in (``'s'``, ``'samples'``).
-    :param ticks_per_unit: ticks per ``unit`` (1e9 for ns stamps written in s).
+    Reasons are written in ``unit`` at ``ticks_per_unit`` (1e9 for ns stamps in s).
     """
 
     def __init__(self, max_step: int, resync_count: int = 3, *, unit: str = 's',
@@ -143,36 +116,23 @@ UINT64_MAX = 2**64 - 1  # the largest stream index a message can carry (uint64 f
 
 @dataclasses.dataclass(frozen=True)
 class BlockVerdict:
-    """
-    The judgement of one block's end by a :class:`BlockGuard`.
+    """The judgement of one block's end by a :class:`BlockGuard`."""
 
-    :param accepted: True: both the stamp and the last index are accepted.
-    :param refusals: (``'stamp'`` or ``'index'``, reason) of each guard that refused.
-    :param resync: what changed when either guard took a new time base ('' else).
-    :param index_resynced: True: the index guard took a new base (the stream's indices
-        jumped; a windowing or a charge integral over the old ones no longer applies).
-    """
-
-    accepted: bool
+    accepted: bool  # True: both the stamp and the last index are accepted.
+    # (``'stamp'`` or ``'index'``, reason) of each guard that refused.
     refusals: tuple[tuple[str, str], ...] = ()
-    resync: str = ''
+    resync: str = ''  # what changed when either guard took a new time base ('' else).
+    # True: the index guard took a new base (the stream's indices jumped; a windowing or a charge
+    # integral over the old ones no longer applies).
     index_resynced: bool = False
 
 
 class BlockGuard:
     """
-    A block stream's time: each block's end judged by its stamp and by its last stream index.
+    A block stream's time: each block's end judged by its stamp (ns) and its last index.
 
-    Two :class:`StampGuard` s, one on the stamp of the last sample (ns), one on the last stream
-    index (samples, ``max_step`` x ``sample_rate``); a block is used only when both accept it,
-    and only the guard that refuses records the refusal (the other's time stays where it was,
-    so a block far ahead in one of them cannot move the other). A last index beyond what a
-    uint64 field holds (``UINT64_MAX``) is refused outright and enters neither guard: a stream
-    that runs past the end of the index range is never resynchronised to.
-
-    :param max_step: largest accepted advance of a block's end, s.
-    :param resync_count: consistent refused blocks in a row that are a new time base, >= 2.
-    :param sample_rate: samples per second of the stream's indices, Hz, > 0.
+    Two :class:`StampGuard` s (``max_step`` s, and x ``sample_rate`` samples), both must accept;
+    only a refusing one records it; a last index beyond ``UINT64_MAX`` enters neither.
     """
 
     def __init__(self, max_step: float, resync_count: int, sample_rate: float) -> None:
@@ -185,12 +145,7 @@ class BlockGuard:
                                   unit='samples', ticks_per_unit=1.0)
 
     def check(self, stamp_ns: int, last_index: int) -> BlockVerdict:
-        """
-        Judge and record the end of one block.
-
-        :param stamp_ns: stamp of the block's last sample, ns.
-        :param last_index: stream index of the block's last sample (first index + n - 1).
-        """
+        """Judge and record a block's end: its last sample's stamp (ns) and stream index."""
         last_index = int(last_index)
         if not 0 <= last_index <= UINT64_MAX:
             return BlockVerdict(False, (('index', (

@@ -1,37 +1,10 @@
 """
 The stack's closed energy loop without ROS: bench, estimator, sliding-mode controller, setpoint.
 
-Stack paper: 001_ecc4d4a109eb0710.txt, Sections 4 and 5.3 (Fig. 8, 9). A ``stack_fig8_*`` or
-``stack_fig9_*`` scenario runs four nodes in lockstep: ``bench`` (stack on the flyback
-converter), ``ekf_estimator`` (the EKF on voltage and current, or with ``feedback: sensor`` the
-paper's sensor-based comparison on current and laser), ``smc_controller`` (the two- or
-three-point law, stack Eq. 35 / 39) and ``setpoint_waveform``. Nothing else acts on the loop,
-so the same blocks run here in the lockstep's order, from the same parameters
-(:func:`spec_from_nodes` reads the scenario's node list):
-
-1. block 0 under the bench's initial command (0 V, VOLTAGE), every later block under the
-   command that answered the block before (:class:`de_hw_sim.stack_bench.StackFlybackBench`);
-2. the estimator on that block's samples (:func:`de_self_sensing.ekf_filters.make_ekf`, or
-   :class:`de_self_sensing.sensor_based_estimator.SensorBasedEstimator` on the current and the
-   block's laser strain), stamped with its last sample;
-3. the controller: the setpoint in force at that stamp (the waveform on its grid of one block
-   period, ``t_j = j period``, each value taken at ``j period`` in integer nanoseconds as the
-   node does, through the node's :class:`de_controllers.setpoint_queue.SetpointQueue`), the
-   energy setpoint by :class:`de_controllers.feedforward.EnergyFeedForward` with the node's
-   low-passes, one :meth:`de_controllers.smc.SlidingModeController.update` with ``dt`` from
-   the stamps (1 ms for the first), a NaN strain rate or load taken as 0, a refusal answered
-   with power 0 at the largest peak current;
-4. the command, POWER with that power and peak current, for the next block.
-
-Times are the bag's: each record at the stamp of its block's last sample, ``sec + nanosec
-1e-9``. The series are a :class:`de_bringup.analysis.stack.StackRun`, so the scenarios' own
-metrics apply (:func:`fig9_cutoff`, :func:`fig8_energy_std`). What the graph does that is not
-modelled here (an estimator restart after a divergence, an estimate answered with the held
-one for a non-finite value) raises :class:`ReplicaError` instead of passing silently.
-
-The point of the replica is what the graph cannot change: the converter (``flyback``, e.g.
-its turns ratio for the identification from Fig. 9, ``de_identify converter``), at about
-50 x the graph's speed (a 0.2 s Fig. 9 sweep in about 1 s).
+A ``stack_fig8_*`` / ``stack_fig9_*`` scenario's four nodes in the lockstep's order, from the
+same parameters (:func:`spec_from_nodes`), the controller being the node's own step
+(:class:`de_controllers.smc_loop.SmcLoop`); series as the bag's (:class:`StackRun`). What it
+does not model raises :class:`ReplicaError`. Notes: docs/STACK.md.
 """
 
 from __future__ import annotations
@@ -40,14 +13,9 @@ import dataclasses
 import math
 from typing import Literal
 
-from de_controllers.feedforward import EnergyFeedForward
-from de_controllers.feedforward import FeedForwardError
-from de_controllers.feedforward import InputLowPass
 from de_controllers.feedforward import SetpointLimits
-from de_controllers.setpoint_queue import SetpointQueue
-from de_controllers.smc import SlidingModeController
 from de_controllers.smc import SmcConfig
-from de_controllers.smc import SmcError
+from de_controllers.smc_loop import SmcLoop
 from de_controllers.waveforms import make_waveform
 from de_controllers.waveforms import Waveform
 from de_hw_sim.bench_model import Command
@@ -57,6 +25,7 @@ from de_hw_sim.stack_bench import StackFlybackBench
 from de_hw_sim.stack_bench import StackFlybackBenchConfig
 from de_node_common.codes import MODE_POWER
 from de_node_common.codes import QUANTITY_ENERGY
+from de_node_common.measurement_gate import MeasurementGate
 import numpy as np
 
 from de_bringup.analysis import stack as sa
@@ -79,37 +48,23 @@ class ReplicaError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class StackLoopSpec:
-    """
-    One closed-loop stack run.
+    """One closed-loop stack run."""
 
-    :param waveform: the setpoint waveform, t (s) -> value (the quantity's unit).
-    :param duration: sim time, s.
-    :param quantity: Setpoint.quantity of the waveform (4: ENERGY, J).
-    :param feedback: ``estimate`` (EKF, self-sensing) or ``sensor`` (current and laser).
-    :param smc: the sliding-mode controller.
-    :param flyback: the bench's converter.
-    :param mechanics: ``free`` or ``blocked`` (the rig of Fig. 8).
-    :param blocked_strain: the strain held when blocked, 1.
-    :param initial_voltage: v_p at t = 0, V (bench and estimator).
-    :param block_size: samples per block (1: the paper's per-sample control).
-    :param seed: the bench's noise seed.
-    :param feedforward_time: the controller's load low-pass, s.
-    :param feedforward_strain_time: the controller's strain low-pass, s.
-    """
-
-    waveform: Waveform
-    duration: float
-    quantity: int = QUANTITY_ENERGY
+    waveform: Waveform  # the setpoint waveform, t (s) -> value (the quantity's unit).
+    duration: float  # sim time, s.
+    quantity: int = QUANTITY_ENERGY  # Setpoint.quantity of the waveform (4: ENERGY, J).
+    # ``estimate`` (EKF, self-sensing) or ``sensor`` (current and laser).
     feedback: Literal['estimate', 'sensor'] = 'estimate'
-    smc: SmcConfig = dataclasses.field(default_factory=SmcConfig)
+    smc: SmcConfig = dataclasses.field(default_factory=SmcConfig)  # the sliding-mode controller.
+    # the bench's converter.
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
-    mechanics: Literal['free', 'blocked'] = 'free'
-    blocked_strain: float = 0.0
-    initial_voltage: float = 0.0
-    block_size: int = 1
-    seed: int = 0
-    feedforward_time: float = 5.0e-3
-    feedforward_strain_time: float = 2.0e-3
+    mechanics: Literal['free', 'blocked'] = 'free'  # ``free`` or ``blocked`` (the rig of Fig. 8).
+    blocked_strain: float = 0.0  # the strain held when blocked, 1.
+    initial_voltage: float = 0.0  # v_p at t = 0, V (bench and estimator).
+    block_size: int = 1  # samples per block (1: the paper's per-sample control).
+    seed: int = 0  # the bench's noise seed.
+    feedforward_time: float = 5.0e-3  # the controller's load low-pass, s.
+    feedforward_strain_time: float = 2.0e-3  # the controller's strain low-pass, s.
 
 
 # The scenario parameters the replica takes, per node (the nodes' names for them).
@@ -126,12 +81,7 @@ _SMC = {'law': 'law', 'adaptive': 'adaptive_current', 'peak_current': 'peak_curr
 def spec_from_nodes(nodes, duration: float, *,
                     flyback: FlybackConfig | None = None) -> StackLoopSpec:
     """
-    The spec of a scenario's node list (``NodeSpec``: ``executable``, ``parameters``).
-
-    :param nodes: bench, setpoint_waveform, ekf_estimator and smc_controller, nothing else.
-    :param duration: the scenario's sim time, s.
-    :param flyback: the converter (default: the bench's).
-    :raises ReplicaError: a node or a parameter the replica does not model.
+    The spec of a scenario's four nodes; ReplicaError for anything the replica does not model.
     """
     by_name = {node.executable: dict(node.parameters) for node in nodes}
     if set(by_name) != {'bench', 'setpoint_waveform', 'ekf_estimator', 'smc_controller'}:
@@ -183,12 +133,7 @@ def _seconds(ns: int) -> float:
 
 
 def run_loop(spec: StackLoopSpec) -> sa.StackRun:
-    """
-    Run the loop block by block (module docstring); the series the graph's bag would hold.
-
-    :raises ReplicaError: the estimate left the finite range the graph would answer with
-        the held estimate, or the EKF diverged (the graph restarts it).
-    """
+    """The loop block by block: the graph's bag's series (ReplicaError: non-finite, diverged)."""
     n = spec.block_size
     params = StackParameters()
     bench = _bench(spec)
@@ -201,13 +146,12 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
     else:
         ekf = None
         sensor = SensorBasedEstimator(params, FS, q0)
-    smc = SlidingModeController(spec.smc, params)
-    feedforward = EnergyFeedForward(params)
+    # the node's defaults: setpoint ranges, queue, stamp guard (0.1 s, 3), no watchdog
     limits = SetpointLimits(energy_max=spec.smc.energy_max, voltage_max=2500.0,
                             strain_min=0.0, strain_max=0.05, force_max=10.0)
-    queue = SetpointQueue(limits.ranges(params.z0), 1000)
-    ff_strain = InputLowPass(spec.feedforward_strain_time)
-    ff_load = InputLowPass(spec.feedforward_time)
+    loop = SmcLoop(spec.smc, params, limits, MeasurementGate(100_000_000, 3, 0.0),
+                   queue_size=1000, feedforward_time=spec.feedforward_time,
+                   feedforward_strain_time=spec.feedforward_strain_time)
     period_ns = round(n / FS * 1e9)
     next_grid, last_value = 0, None
     blocks = max(1, math.ceil(spec.duration * FS / n - 1e-9))
@@ -217,7 +161,6 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
     command = {k: np.empty(blocks) for k in ('t', 'power', 'peak_current', 'mode', 'voltage')}
     setpoint: dict[str, list[float]] = {'t': [], 'quantity': [], 'value': []}
     applied = Command()
-    previous_ns: int | None = None
     for b in range(blocks):
         first = b * n
         out = bench.simulate_block(applied, n, 0.0)
@@ -248,25 +191,13 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
             if value == last_value:
                 continue
             last_value = value
-            if queue.push(spec.quantity, value, s_ns) is None:
+            if loop.on_setpoint(spec.quantity, value, s_ns) is None:
                 for key, v in (('t', _seconds(s_ns)), ('quantity', spec.quantity),
                                ('value', value)):
                     setpoint[key].append(v)
-        target = queue.at(t_ns)
-        power, current = 0, spec.smc.peak_current_max
-        if target is not None:
-            dt = (t_ns - previous_ns) * 1e-9 if previous_ns is not None else 1e-3
-            strain_rate = est.strain_rate if math.isfinite(est.strain_rate) else 0.0
-            load_force = est.load_force if math.isfinite(est.load_force) else 0.0
-            try:
-                u_star = feedforward.energy_setpoint(
-                    target.quantity, target.value, strain=ff_strain.update(est.strain, dt),
-                    load_force=ff_load.update(load_force, dt))
-                power, current = smc.update(u_star, est.energy, dt, strain=est.strain,
-                                            strain_rate=strain_rate)
-            except (FeedForwardError, SmcError):
-                power, current = 0, spec.smc.peak_current_max
-        previous_ns = t_ns
+        answer = loop.on_estimate(b * n + n - 1, t_ns, est.energy, est.strain, est.strain_rate,
+                                  est.load_force).command
+        power, current = answer.power, answer.peak_current
         applied = Command(mode=MODE_POWER, power=power, peak_current=current)
         for key, value in (('t', t), ('power', power), ('peak_current', current),
                            ('mode', MODE_POWER), ('voltage', 0.0)):
@@ -276,12 +207,7 @@ def run_loop(spec: StackLoopSpec) -> sa.StackRun:
 
 
 def fig9_bode(run: sa.StackRun, sweep) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """
-    stack_fig9's frequency response of a sweep run (:func:`de_bringup.analysis.stack.sweep_bode`).
-
-    :param sweep: the run's :class:`de_controllers.waveforms.Sweep`.
-    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
-    """
+    """stack_fig9's frequency response of a run of ``sweep``: (Hz, dB, degrees) per band."""
     return sa.sweep_bode(run, start=0.0, f0=sweep.start_frequency, f1=sweep.end_frequency,
                          duration=sweep.duration, amplitude=sweep.amplitude,
                          settle=FIG9_SETTLE)

@@ -1,22 +1,9 @@
 """
 Identify the tube bench's viscoelastic parameters from the paper's Table II (no rclpy here).
 
-Paper: 000_5ecb031110125d4a.txt, Table II: the self-sensing error of the open-loop runs
-(0-2 kV sine at 0.02, 0.05, 0.1 Hz, sawtooth and square at 0.05 Hz) under the paper's own
-method, a static cubic z = f(C) calibrated on the 0.05 Hz sine. Those five numbers depend on
-how far the tube's response departs from one static C-z curve when the drive is slower or
-faster than the calibration, that is on its creep and viscosity, which the paper does not
-give. This module fits at most four of them (:data:`PARAMETERS`: the set and creep moduli,
-the two dashpots) to the five numbers, with everything else of the bench as it is.
-
-Method: each evaluation runs the paper's chain on the ROS-free replica of the lockstep
-loop (:mod:`de_bringup.replica.tube_loop`, the graph's numbers to every digit): the calibration on
-seed 0, the five runs on seed 1, the error RMS(laser - self-sensed) / ptp(laser) after the
-first period (the project's primary reading). The objective is the sum of squared log
-ratios ours / paper, so each row counts by its relative miss; Nelder-Mead in the logs of
-the parameters, inside :data:`BOUNDS`. Table III and the tube Eq. (12) run never enter the fit:
-they are the held-out validation (:func:`held_out`, on the replica; the graph's
-``tube_closed_*`` scenarios on the default bench).
+At most four of :data:`PARAMETERS` fitted to Table II's five open-loop errors on the replica
+(sum of squared log ratios, Nelder-Mead in the logs inside :data:`BOUNDS`); Table III and
+tube Eq. 12 held out (:func:`held_out`). Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -77,13 +64,7 @@ HELD_OUT = {'closed_sine': 3.0, 'closed_sawtooth': 3.55, 'closed_square': 2.6,
 
 
 def held_out(tube: TubeConfig) -> dict[str, float]:
-    """
-    The closed-loop rows the fit never sees, on the replica, by the paper's method, %.
-
-    Static cubic from the 0.05 Hz calibration (seed 0), the single-loop PI of the paper-method
-    scenarios (kp 3e6 V/m, ki 2e7 V/(m s)), runs on seed 1, RMS(r - laser) / ptp(r) after
-    20 s; the graph's ``tube_closed_*`` scenarios give the same numbers on the same bench.
-    """
+    """The closed-loop rows the fit never sees, by the paper's method on the replica, %."""
     cal_run = run_loop(LoopSpec(setpoint=PeriodicWaveform('sine', 0.0, 2000.0, 0.05).value,
                                 duration=80.0, seed=CALIBRATION_SEED, tube=tube))
     model = fit_calibration(cal_run, 20.0).model
@@ -107,28 +88,18 @@ def objective(errors: dict[str, float]) -> float:
 
 @dataclasses.dataclass(frozen=True)
 class Identification:
-    """
-    The result of :func:`identify`.
+    """The result of :func:`identify`."""
 
-    :param parameters: identified values by name (units in :data:`PARAMETERS`).
-    :param start: the values the search started from.
-    :param before: Table II errors of the starting bench, %.
-    :param after: Table II errors of the identified bench, %.
-    :param cost_before: :func:`objective` at the start.
-    :param cost_after: :func:`objective` at the end.
-    :param evaluations: number of bench evaluations.
-    :param held_out_before: :func:`held_out` rows of the starting bench, %.
-    :param held_out_after: :func:`held_out` rows of the identified bench, %.
-    """
-
-    parameters: dict[str, float]
-    start: dict[str, float]
-    before: dict[str, float]
-    after: dict[str, float]
-    cost_before: float
-    cost_after: float
-    evaluations: int
+    parameters: dict[str, float]  # identified values by name (units in :data:`PARAMETERS`).
+    start: dict[str, float]  # the values the search started from.
+    before: dict[str, float]  # Table II errors of the starting bench, %.
+    after: dict[str, float]  # Table II errors of the identified bench, %.
+    cost_before: float  # :func:`objective` at the start.
+    cost_after: float  # :func:`objective` at the end.
+    evaluations: int  # number of bench evaluations.
+    # :func:`held_out` rows of the starting bench, %.
     held_out_before: dict[str, float] = dataclasses.field(default_factory=dict)
+    # :func:`held_out` rows of the identified bench, %.
     held_out_after: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def tube(self, base: TubeConfig | None = None) -> TubeConfig:
@@ -140,14 +111,9 @@ def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | N
              max_evaluations: int = 120, validate: bool = True,
              log: Callable[[str], None] = lambda line: None) -> Identification:
     """
-    Fit the named tube parameters to Table II (module docstring).
+    Fit ``names`` (at most four of :data:`PARAMETERS`) to Table II, from ``base``.
 
-    :param names: parameters to fit, a subset of :data:`PARAMETERS` (at most four).
-    :param base: the starting tube (default: today's bench).
-    :param max_evaluations: bench evaluations allowed (about 3 s each).
-    :param validate: also run the held-out rows on both benches (:func:`held_out`, ~10 s).
-    :param log: progress lines.
-    :raises IdentifyError: an unknown parameter or a bad budget.
+    ``validate``: also :func:`held_out` on both benches; IdentifyError for a bad name or budget.
     """
     unknown = [n for n in names if n not in PARAMETERS]
     if unknown or not names or len(set(names)) != len(names):

@@ -1,14 +1,9 @@
 """
 The tube's lockstep loop without ROS: bench model, FFT estimator, sensing model, PI, waveform.
 
-A fast stand-in for the node graph of ``scenarios_tube`` (no rclpy here), for the one job
-that needs hundreds of runs: identifying the bench from Table II (``de_identify``). It
-follows the graph's rules exactly (DESIGN.md lockstep: the command answering block k is
-applied over block k + 1; the setpoint in force at a block is the newest one stamped not
-later than its last sample, on the waveform's block grid; one estimate per block, the last
-valid one held for ``max_hold``; the PI's first dt is one block). Results come back as a
-:class:`de_bringup.analysis.tube.TubeRun`, so the same error readings apply; a test checks
-that a replica run gives the graph's bag numbers.
+The ``scenarios_tube`` graph's rules: a command acts over the next block; setpoints on the
+block grid, one block ahead; one estimate per block, the last valid held ``max_hold`` (NaN
+beyond); the PI is the node's own step (:class:`de_controllers.pi_loop.PiLoop`).
 """
 
 from __future__ import annotations
@@ -21,12 +16,15 @@ import numpy as np
 
 from de_bringup.analysis.tube import TubeRun
 from de_controllers.pi import PiConfig
-from de_controllers.pi import PiController
-from de_controllers.pi import PiInputError
+from de_controllers.pi_loop import PiLoop
+from de_controllers.setpoint_queue import SetpointQueue
 from de_hw_sim.bench_model import Command
 from de_hw_sim.tube import TubeConfig
 from de_hw_sim.tube_bench import TubeHvaBench
 from de_hw_sim.tube_bench import TubeHvaBenchConfig
+from de_node_common.codes import QUANTITY_DISPLACEMENT
+from de_node_common.codes import QUANTITY_VOLTAGE
+from de_node_common.measurement_gate import MeasurementGate
 from de_self_sensing.dynamic_sensing_model import SensingModelTracker
 from de_self_sensing.fft_estimator import FftEstimatorConfig
 from de_self_sensing.fft_estimator import FftImpedanceEstimator
@@ -38,31 +36,21 @@ BLOCK_SIZE = 32
 
 @dataclasses.dataclass(frozen=True)
 class LoopSpec:
-    """
-    One tube run.
+    """One tube run."""
 
-    :param setpoint: the waveform, t (s) -> value (V open loop, m closed loop).
-    :param duration: sim time, s.
-    :param feedback: 'none' (open loop, VOLTAGE setpoints) or 'estimate' (self-sensed z).
-    :param tube: the transducer's parameters.
-    :param seed: the bench's noise seed.
-    :param model: sensing model (CubicSensingModel or DynamicSensingModel); None: none.
-    :param pi: PI settings for 'estimate'.
-    :param feed_forward: static V(r) for the PI, or None.
-    :param preview: the PI answers the setpoint this many seconds ahead of the estimate.
-    :param max_hold: how long the estimator holds its last valid estimate, s.
-    """
-
+    # the waveform, t (s) -> value (V open loop, m closed loop).
     setpoint: Callable[[np.ndarray], np.ndarray]
-    duration: float
-    feedback: str = 'none'
+    duration: float  # sim time, s.
+    feedback: str = 'none'  # 'none' (open loop, VOLTAGE setpoints) or 'estimate' (self-sensed z).
+    # the transducer's parameters.
     tube: TubeConfig = dataclasses.field(default_factory=TubeConfig)
-    seed: int = 1
+    seed: int = 1  # the bench's noise seed.
+    # sensing model (CubicSensingModel or DynamicSensingModel); None: none.
     model: object | None = None
-    pi: PiConfig = dataclasses.field(default_factory=PiConfig)
-    feed_forward: Callable[[float], float] | None = None
-    preview: float = 0.0
-    max_hold: float = 0.5
+    pi: PiConfig = dataclasses.field(default_factory=PiConfig)  # PI settings for 'estimate'.
+    feed_forward: Callable[[float], float] | None = None  # static V(r) for the PI, or None.
+    preview: float = 0.0  # the PI answers the setpoint this many seconds ahead of the estimate.
+    max_hold: float = 0.5  # how long the estimator holds its last valid estimate, s.
 
 
 def run_loop(spec: LoopSpec) -> TubeRun:
@@ -76,15 +64,22 @@ def run_loop(spec: LoopSpec) -> TubeRun:
     estimator = FftImpedanceEstimator(FftEstimatorConfig(
         sample_rate=SAMPLE_RATE, startup=True, block_steps=True))
     tracker = SensingModelTracker(spec.model) if spec.model is not None else None
-    pi = PiController(spec.pi, feed_forward=spec.feed_forward)
+    open_loop = spec.feedback == 'none'
+    # the node's defaults: setpoint ranges, stamp guard (1 s, 3), first dt one block
+    ranges = ({QUANTITY_VOLTAGE: (spec.pi.output_min, spec.pi.output_max)} if open_loop
+              else {QUANTITY_DISPLACEMENT: (0.0, 0.01)})
+    loop = PiLoop(spec.pi, SetpointQueue(ranges), MeasurementGate(1_000_000_000, 3, 0.0),
+                  open_loop=open_loop, feed_forward=spec.feed_forward,
+                  preview=0.0 if open_loop else spec.preview, sample_time=period)
+    quantity = next(iter(ranges))
+    period_ns = round(period * 1e9)
+    last_ns = round((BLOCK_SIZE - 1) * 1e9 / SAMPLE_RATE)  # a block's last sample after its first
     grid = np.arange(n_blocks + 2) * period
     ref_grid = np.asarray(spec.setpoint(grid), dtype=float)
-    preview_blocks = int(math.floor(spec.preview / period + 1e-9))
     out = {k: np.full(n_blocks, math.nan) for k in
            ('laser', 'true_capacitance', 'self_sensed', 'capacitance', 'reference', 'command')}
     voltage = 0.0
     held: tuple[int, float] | None = None  # (last_index, z) of the last valid estimate
-    lo, hi = spec.pi.output_min, spec.pi.output_max
     for k in range(n_blocks):
         first = k * BLOCK_SIZE
         last = first + BLOCK_SIZE - 1
@@ -102,13 +97,11 @@ def run_loop(spec: LoopSpec) -> TubeRun:
         fresh = held is not None and (last - held[0]) / SAMPLE_RATE <= spec.max_hold
         if fresh:
             out['self_sensed'][k] = held[1]
-        if spec.feedback == 'none':
-            voltage = min(max(ref_grid[k], lo), hi)
-        elif fresh:
-            try:
-                voltage = pi.update(ref_grid[k + preview_blocks], held[1], period)
-            except PiInputError:
-                pass
+        # the setpoint source publishes ahead on the block grid; a stale estimate is NaN
+        for j in (0, 1) if k == 0 else (k + 1,):
+            loop.on_setpoint(quantity, float(ref_grid[j]), j * period_ns)
+        measurement = held[1] if fresh and not open_loop else math.nan
+        voltage = loop.on_measurement(last, k * period_ns + last_ns, measurement).command.voltage
         out['command'][k] = voltage
     t = (np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1) / SAMPLE_RATE
     return TubeRun(t=t, index=np.arange(n_blocks) * BLOCK_SIZE + BLOCK_SIZE - 1, **out)

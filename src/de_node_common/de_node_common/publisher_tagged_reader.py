@@ -1,20 +1,8 @@
 """
 A reader of a topic that takes each message with its publisher's GID, and node-name checks.
 
-Why it exists: rclpy 7.1 (Jazzy) passes no publisher GID to a subscription callback (the
-message and, on request, its time stamps and sequence numbers, but not
-``rmw_message_info_t.publisher_gid``), and the bench needs it to tell the publishers of
-``command`` apart (bench_node.py, "Who may command"). :class:`PublisherTaggedReader` reaches
-through ctypes to rcl for it; the structures below mirror Jazzy's C headers
-(``rcl_subscription_options_t``, ``rcutils_uint8_array_t``, ``rmw_gid_t``,
-``rmw_message_info_t``).
-
-Re-check on every rclpy / rmw upgrade: the struct layouts and the GID size are Jazzy's. The
-reader checks what it can at run time (the default QoS read back through the options struct,
-the GID's implementation identifier against the subscription's) and raises ``OSError`` on a
-mismatch, so a changed layout makes the bench take every publisher's commands (said at its
-start) rather than read a wrong GID; a newer rclpy that passes the GID makes this module
-unnecessary.
+rclpy 7.1 (Jazzy) passes no publisher GID to a callback; :class:`PublisherTaggedReader` takes
+it from rcl through ctypes on Jazzy's layouts, checked at run time. Notes: docs/RUNNING.md.
 """
 
 from __future__ import annotations
@@ -84,24 +72,10 @@ def _loaded_library(name: str) -> ctypes.CDLL:
 
 class PublisherTaggedReader:
     """
-    A second reader of a topic that takes each message with its publisher's GID (rcl, ctypes).
+    A second rcl subscription of ``topic`` (keep-last ``depth``, reliable) that takes GIDs.
 
-    rclpy 7.1 (Jazzy) gives a subscription callback the message and, on request, its time
-    stamps and sequence numbers, but not ``rmw_message_info_t.publisher_gid``, the one thing
-    that tells two publishers of a topic apart. This reader is an rcl subscription of the
-    node's own rcl node, read with ``rcl_take_serialized_message``, which fills the whole
-    ``rmw_message_info_t``; ``Node.get_publishers_info_by_topic`` names the node behind a GID.
-    It has no callback: the node's ordinary (raw) subscription to the same topic wakes the node
-    on either executor (the events executor takes no guard conditions), and the node then takes
-    from here. Jazzy's struct layouts are checked (the default QoS read back; the GID's
-    implementation identifier against the subscription's), so a mismatch is an ``OSError``
-    and never a wrong GID.
-
-    :param node: the node that owns the reader (its rcl node must outlive :meth:`close`).
-    :param topic: topic name, resolved against the node's namespace by rcl.
-    :param msg_type: the message class (its C type support).
-    :param depth: history depth, messages (keep-last, reliable, volatile).
-    :raises OSError: the rcl library or its struct layout does not fit.
+    No callback (the node's raw subscription wakes it); Jazzy's layouts checked: a mismatch is
+    an ``OSError``, never a wrong GID.
     """
 
     def __init__(self, node: Node, topic: str, msg_type, depth: int = 100) -> None:
@@ -166,12 +140,7 @@ class PublisherTaggedReader:
         self._identifier = ctypes.cast(rmw_handle, ctypes.POINTER(ctypes.c_void_p))[0]
 
     def take(self) -> list[tuple[bytes, bytes]]:
-        """
-        Every message waiting, oldest first.
-
-        :returns: (publisher GID, 16 bytes; serialized message) pairs.
-        :raises OSError: rcl failed, or the GID's layout is not what this reader expects.
-        """
+        """Every message waiting, oldest first: (16-byte GID, serialized)."""
         out = []
         if self._sub is None:
             return out
@@ -201,12 +170,8 @@ class PublisherTaggedReader:
         self._sub = None
 
 
-def qualified_node_name(name: str, namespace: str) -> str:
-    """
-    ``name`` as a fully qualified node name: relative names in ``namespace``.
-
-    :raises ValueError: not a valid node name.
-    """
+def qualified_node_name(name: str, namespace: str, parameter: str = 'commander') -> str:
+    """``name`` fully qualified (relative in ``namespace``); ValueError names ``parameter``."""
     head, _, base = name.rpartition('/')
     if name.startswith('/'):
         space = head or '/'
@@ -216,6 +181,6 @@ def qualified_node_name(name: str, namespace: str) -> str:
         validate_namespace(space)
         validate_node_name(base)
     except NameValidationException as err:  # a multi-line message: its first line
-        msg = f'commander {name!r} is not a node name ({str(err).splitlines()[0]})'
+        msg = f'{parameter} {name!r} is not a node name ({str(err).splitlines()[0]})'
         raise ValueError(msg) from None
     return space.rstrip('/') + '/' + base
