@@ -130,7 +130,7 @@ def test_a_rogue_on_the_domain_changes_nothing_and_is_counted(
 
         rogue.create_timer(0.002, spam)
         # both rogues heard (one warning each), then 1.5 s of blocks
-        assert spin_until(graph.executor, lambda: len(rig._warned) == 2, timeout=20.0)
+        assert spin_until(graph.executor, lambda: len(rig._arbiter.warned) == 2, timeout=20.0)
         start = len(listener.blocks)
         assert spin_until(graph.executor, lambda: len(listener.blocks) >= start + 48)
         assert listener.voltages(start) == [{1000.0}] * len(listener.blocks[start:])

@@ -1,0 +1,233 @@
+"""
+The bench's events to blocks: a command heard, a poll, a real-time tick, a paced read (no ROS).
+
+In lockstep the command answering the last block (:meth:`BlockClock.answers`) steps the next
+one, and a poll after ``timeout`` s without it holds (or, at the ``safe_after``-th in a row,
+commands 0 V: :meth:`BenchStep.on_lockstep_timeout`). In real time a tick simulates the blocks
+due (:class:`RealtimePacing`); a paced driver's reads run in a thread of their own, each block
+judged under the node's lock. Each block goes to a ``sink`` (the node) to be published.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+from typing import Callable
+
+from de_hw_sim.bench_model import BlockOutput
+from de_hw_sim.bench_step import BenchStep
+from de_hw_sim.command_arbiter import ACCEPTED
+from de_hw_sim.command_arbiter import CommandArbiter
+from de_hw_sim.lockstep import BlockClock
+from de_hw_sim.lockstep import BlockClockConfig
+from de_hw_sim.lockstep import BlockTiming
+from de_hw_sim.models import non_finite
+from de_hw_sim.pacing import CATCH_UP_MAX
+from de_hw_sim.pacing import LOOK_AGAIN_PERIOD
+from de_hw_sim.pacing import RealtimePacing
+from de_hw_sim.watchdog import LOOK_AGAIN
+from de_hw_sim.watchdog import TRIP
+
+RUN_COMPLETE_COUNTS = ('commands_ignored', 'model_refusals', 'commands_unidentified',
+                       'duplicate_answers', 'commands_clipped', 'loads_refused', 'safe_stops',
+                       'watchdog_trips', 'safe_blocks', 'blocks_late')
+
+
+class BenchLoop:
+    """
+    A bench's block loop over its step, its arbiter and its pacing.
+
+    :param sink: has ``publish_clock(index)`` (lockstep: ``/clock`` at stream index ``index``),
+        ``publish_block(out, first, last)`` and ``publish_status()``.
+    :param log: a logger with ``info``/``warning``/``error``/``fatal`` taking
+        ``throttle_duration_sec``.
+    :param timeout: lockstep: wall s to wait for the answering command.
+    :param safe_after: lockstep: timeouts in a row without a command until 0 V.
+    """
+
+    def __init__(self, step: BenchStep, arbiter: CommandArbiter, pacing: RealtimePacing,
+                 config: BlockClockConfig, sink: Any, log: Any, *, lockstep: bool,
+                 timeout: float, safe_after: int) -> None:
+        self.step, self.arbiter, self.pacing = step, arbiter, pacing
+        self.config = config
+        self.blocks = BlockClock(config)
+        self._sink, self._log = sink, log
+        self.lockstep, self.timeout, self.safe_after = lockstep, timeout, safe_after
+        self.started = False
+        self.finished_at: float | None = None  # monotonic time of "run complete"
+        self.waiting_since = 0.0  # monotonic time the last block was published
+        self.lost_blocks = 0  # blocks a paced source failed to deliver (0 for a model)
+        self.timing: BlockTiming | None = None  # diagnostic, see BlockTiming
+        self.paced_stop = threading.Event()
+
+    @property
+    def finished(self) -> bool:
+        """True once the configured duration has been simulated."""
+        return self.blocks.finished
+
+    def counts(self) -> dict[str, int]:
+        """The health counters by name, every part's (``~/status``, "run complete")."""
+        step, arbiter = self.step, self.arbiter
+        return {'blocks_late': self.pacing.blocks_late,
+                'watchdog_trips': self.pacing.watchdog.trips, 'safe_blocks': step.safe_blocks,
+                'lost_blocks': self.lost_blocks, 'timeouts': step.timeouts,
+                'safe_stops': step.safe_stops, 'commands_ignored': arbiter.commands_ignored,
+                'commands_unidentified': arbiter.commands_unidentified,
+                'duplicate_answers': arbiter.duplicate_answers,
+                'commands_clipped': step.commands_clipped, 'loads_refused': step.loads_refused,
+                'model_refusals': step.model_refusals,
+                'protection_events': step.protection_events}
+
+    def health(self) -> dict[str, int]:
+        """The counters ``~/status`` carries: blocks, lateness, fall-backs, refusals."""
+        c = self.counts()
+        counts = {'blocks': self.blocks.block, 'blocks_late': c['blocks_late'],
+                  'watchdog_trips': c['watchdog_trips'], 'safe_blocks': c['safe_blocks'],
+                  'lost_blocks': c['lost_blocks'], 'lockstep_timeouts': c['timeouts'],
+                  'safe_stops': c['safe_stops']}
+        for name in ('commands_ignored', 'commands_unidentified', 'duplicate_answers',
+                     'commands_clipped', 'loads_refused', 'model_refusals',
+                     'protection_events'):
+            if c[name]:
+                counts[name] = c[name]
+        return counts
+
+    def on_command(self, msg: Any, sender: str | None, gid: bytes | None) -> None:
+        """A command (an ``ActuatorCommand``'s fields) from ``sender`` (None: unknown)."""
+        if self.arbiter.judge(msg.last_index, sender, gid, self.blocks.first_index) != ACCEPTED:
+            return
+        now = time.monotonic()
+        if self.timing is not None:
+            self.timing.answered.setdefault(msg.last_index, now)
+        self.step.on_command(msg, sender, now)
+        if self.lockstep and self.started and self.blocks.answers(msg.last_index):
+            self.next_block()
+
+    def on_poll(self, now: float) -> None:
+        """Lockstep: no answer within ``timeout``: the next block under the step's decision."""
+        if (self.lockstep and not self.blocks.finished and not self.step.failed
+                and now - self.waiting_since > self.timeout):
+            self.step.on_lockstep_timeout(self.blocks.block - 1, self.timeout, self.safe_after)
+            self.next_block()
+
+    def tick(self, now: float) -> str:
+        """Real time: simulate the blocks due at ``now``; the watchdog's verdict."""
+        verdict, behind = self.pacing.tick(now, self.blocks.block)
+        if verdict == LOOK_AGAIN:
+            # the bench itself was late: its own callbacks and the middleware's threads may
+            # hold the command; simulate nothing until it has looked again (watchdog.py)
+            return verdict
+        if verdict == TRIP:
+            self.step.trip(now)
+        if behind > 1:
+            self._log.warning(
+                f'real time: {behind - 1} block(s) behind ({self.pacing.blocks_late} late '
+                'block(s) so far, said at most once a second)', throttle_duration_sec=1.0)
+        for _ in range(min(behind, CATCH_UP_MAX)):
+            if self.blocks.finished or self.step.failed:
+                break
+            self.pacing.count_late(now, self.blocks.block)
+            self.next_block()
+        return verdict
+
+    def read_paced(self, lock: threading.Lock, take_commands: Callable[[], None]) -> None:
+        """
+        A paced driver's reading thread: the newest command written, one blocking read, the
+        block judged and published under ``lock`` (the executor's callbacks take it too).
+        """
+        driver = self.step.driver
+        while not self.paced_stop.is_set():
+            try:
+                driver.write(self.step.command)
+                out = driver.read_block(self.config.block_size)
+            except Exception as err:  # the user's hardware: its failure ends the run, said
+                with lock:
+                    self.stop_paced(f'read_block failed ({err})')
+                return
+            read_at = time.monotonic()
+            while True:
+                with lock:
+                    if self.paced_stop.is_set():
+                        return
+                    take_commands()
+                    verdict = self._paced_block(read_at, out, time.monotonic())
+                if verdict != LOOK_AGAIN:
+                    break
+                time.sleep(LOOK_AGAIN_PERIOD)  # the executor and the middleware run meanwhile
+
+    def _paced_block(self, read_at: float, out: BlockOutput, now: float) -> str:
+        verdict = self.pacing.judge_read(now, read_at)
+        if verdict == LOOK_AGAIN:
+            return verdict
+        if verdict == TRIP:
+            self.step.trip(now)
+        bad = non_finite(out, self.step.unmeasured)
+        if bad:
+            self.stop_paced(f'a block with non-finite {", ".join(bad)}')
+            return verdict
+        self.pacing.count_late_read(now, read_at)
+        self.lost_blocks = int(getattr(self.step.driver, 'lost_blocks', 0))
+        self.emit(out, read_at)
+        if self.blocks.finished:
+            self.paced_stop.set()
+            self.step.driver.safe()
+        return verdict
+
+    def stop_paced(self, why: str) -> None:
+        """The paced driver failed: nothing more published, the driver to its safe output."""
+        self.step.failed = True
+        self.paced_stop.set()
+        self._log.fatal(f'driver: {why}: the bench stops publishing; the driver is put '
+                        'to the safe output')
+        try:
+            self.step.driver.safe()
+        except Exception as err:  # the user's driver: said, nothing more to do
+            self._log.fatal(f'driver: safe() failed too ({err})')
+
+    def next_block(self) -> None:
+        """Simulate and publish the next block (nothing after the end or a failure)."""
+        if self.blocks.finished or self.step.failed:
+            return
+        t_started = time.monotonic()
+        out = self.step.compute(self.blocks.block)
+        if out is not None:
+            self.emit(out, t_started)
+
+    def emit(self, out: BlockOutput, t_started: float) -> None:
+        """Publish one block (and /clock in lockstep); count it; say "run complete" at the end."""
+        self.step.published(self.blocks.block)
+        first, last = self.blocks.advance()
+        if self.lockstep:
+            self._sink.publish_clock(first + self.config.block_size)
+        if self.timing is not None:
+            self.timing.started[last] = t_started
+            self.timing.published[last] = time.monotonic()
+        self._sink.publish_block(out, first, last)
+        self.waiting_since = time.monotonic()
+        if not self.blocks.finished:
+            return
+        self.finished_at = self.waiting_since
+        wall = self.waiting_since - self.pacing.wall_start
+        sim = self.blocks.time_of(self.blocks.first_index)
+        c = self.counts()
+        counts = [f'{c["protection_events"]} over-voltage protection trip(s)'] if (
+            c['protection_events']) else []
+        counts += [f'{c[name]} {name.replace("_", " ")}' for name in RUN_COMPLETE_COUNTS
+                   if c[name]]
+        self._sink.publish_status()
+        self._log.info(
+            f'run complete: {self.blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
+            f'(real-time factor {sim / max(wall, 1e-9):.2g}), {c["timeouts"]} timeout(s)'
+            + (f', {", ".join(counts)}' if counts else ''))
+
+    def to_safe_output(self, reason: str, level: float, most: int) -> int:
+        """The safe command, and (before the end) its blocks published until the output is
+        within ``level`` V of 0 (:meth:`BenchStep.blocks_until_safe`); the blocks published."""
+        self.step.to_safe_output()
+        published = 0
+        if not self.blocks.finished:  # a finished run publishes nothing after its end
+            for t_started, out in self.step.blocks_until_safe(reason, level, most):
+                self.emit(out, t_started)
+                published += 1
+        return published
