@@ -5,7 +5,7 @@ In lockstep the command answering the last block (:meth:`BlockClock.answers`) st
 one, and a poll after ``timeout`` s without it holds (or, at the ``safe_after``-th in a row,
 commands 0 V: :meth:`BenchStep.on_lockstep_timeout`). In real time a tick simulates the blocks
 due (:class:`RealtimePacing`); a paced driver's reads run in a thread of their own, each block
-judged under the node's lock. Each block goes to a ``sink`` (the node) to be published.
+judged under the node's lock. Each block goes to a ``sink`` to be published.
 """
 
 from __future__ import annotations
@@ -38,8 +38,10 @@ class BenchLoop:
     """
     A bench's block loop over its step, its arbiter and its pacing.
 
-    :param sink: has ``publish_clock(index)`` (lockstep: ``/clock`` at stream index ``index``),
-        ``publish_block(out, first, last)`` and ``publish_status()``.
+    :param sink: has ``publish_clock(index)`` (lockstep: ``/clock`` at stream index ``index``)
+        and ``publish_block(out, first, last)``
+        (:class:`~de_hw_sim.block_publisher.BlockPublisher`).
+    :param publish_status: publishes the counters, at "run complete".
     :param log: a logger with ``info``/``warning``/``error``/``fatal`` taking
         ``throttle_duration_sec``.
     :param timeout: lockstep: wall s to wait for the answering command.
@@ -47,12 +49,13 @@ class BenchLoop:
     """
 
     def __init__(self, step: BenchStep, arbiter: CommandArbiter, pacing: RealtimePacing,
-                 config: BlockClockConfig, sink: Any, log: Any, *, lockstep: bool,
-                 timeout: float, safe_after: int) -> None:
+                 config: BlockClockConfig, sink: Any, log: Any, *,
+                 publish_status: Callable[[], None], lockstep: bool, timeout: float,
+                 safe_after: int) -> None:
         self.step, self.arbiter, self.pacing = step, arbiter, pacing
         self.config = config
         self.blocks = BlockClock(config)
-        self._sink, self._log = sink, log
+        self._sink, self._log, self._publish_status = sink, log, publish_status
         self.lockstep, self.timeout, self.safe_after = lockstep, timeout, safe_after
         self.started = False
         self.finished_at: float | None = None  # monotonic time of "run complete"
@@ -215,7 +218,7 @@ class BenchLoop:
             c['protection_events']) else []
         counts += [f'{c[name]} {name.replace("_", " ")}' for name in RUN_COMPLETE_COUNTS
                    if c[name]]
-        self._sink.publish_status()
+        self._publish_status()
         self._log.info(
             f'run complete: {self.blocks.block} blocks, {sim:g} s sim in {wall:.2f} s wall '
             f'(real-time factor {sim / max(wall, 1e-9):.2g}), {c["timeouts"]} timeout(s)'

@@ -14,48 +14,37 @@ docs/SAFETY.md; a driver in place of the model: docs/DRIVER.md.
 
 from __future__ import annotations
 
-import array
 import sys
 import threading
 import time
 
 from de_interfaces.msg import ActuatorCommand
-from de_interfaces.msg import BenchTruth
-from de_interfaces.msg import SampleBlock
 from de_node_common.codes import MODE_VOLTAGE
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
 from de_node_common.qos import DATA_QOS
 from de_node_common.scheduling import POLICIES
 from de_node_common.scheduling import raise_priority
-from de_node_common.stamps import stamp_of
 from de_node_common.status import NodeStatus
-from de_node_common.topics import CLOCK
 from de_node_common.topics import COMMAND
-from de_node_common.topics import CURRENT
 from de_node_common.topics import LOAD
-from de_node_common.topics import TRUTH
-from de_node_common.topics import VOLTAGE
-import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
-from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64
 
-from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_loop import BenchLoop
+from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.bench_params import declare_parameters
 from de_hw_sim.bench_params import setup_lines
 from de_hw_sim.bench_step import BenchStep
+from de_hw_sim.block_publisher import BlockPublisher
 from de_hw_sim.command_arbiter import CommandArbiter
-from de_hw_sim.driver import TRUTH_FIELDS
+from de_hw_sim.command_inbox import command_publishers
+from de_hw_sim.command_inbox import CommandInbox
 from de_hw_sim.lockstep import BlockClockConfig
 from de_hw_sim.lockstep import LockstepError
-from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.pacing import LOOK_AGAIN_PERIOD
 from de_hw_sim.pacing import RealtimePacing
 from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
@@ -67,9 +56,11 @@ SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
 SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
 
 
-def _of(part: str, name: str) -> property:
-    """``name`` of the node's ``part`` read as the node's own (``bench.timeouts``)."""
-    return property(lambda self: getattr(getattr(self, part), name))
+def _of(part: str, name: str, writable: bool = False) -> property:
+    """``name`` of the node's ``part`` as the node's own attribute (``bench.timeouts``)."""
+    def put(self, value):
+        setattr(getattr(self, part), name, value)
+    return property(lambda self: getattr(getattr(self, part), name), put if writable else None)
 
 
 class BenchNode(Node):
@@ -77,8 +68,8 @@ class BenchNode(Node):
 
     failed = _of('_step', 'failed')  # the model gave no finite block: nothing more published
     lost_blocks = _of('_loop', 'lost_blocks')  # blocks a paced source failed to deliver
-    timing = property(lambda self: self._loop.timing,
-                      lambda self, value: setattr(self._loop, 'timing', value))
+    timing = _of('_loop', 'timing', writable=True)  # diagnostic, see BlockTiming
+    _driver = _of('_step', 'driver', writable=True)
     _load_force = _of('_step', 'load_force')
     timeouts, safe_stops = _of('_step', 'timeouts'), _of('_step', 'safe_stops')
     safe_blocks, model_refusals = _of('_step', 'safe_blocks'), _of('_step', 'model_refusals')
@@ -90,6 +81,8 @@ class BenchNode(Node):
     duplicate_answers = _of('_arbiter', 'duplicate_answers')
     blocks_late = _of('_pacing', 'blocks_late')
     watchdog_trips = property(lambda self: self._pacing.watchdog.trips)
+    _reader = _of('_inbox', 'reader')  # None: no publisher identity, every command taken
+    _pub_voltage = _of('_out', 'voltage')
 
     def __init__(self, **kwargs) -> None:
         super().__init__('bench', **kwargs)
@@ -100,30 +93,23 @@ class BenchNode(Node):
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration'])
             driver = setup.driver()
             self._scheduling = check_choice('scheduling', p['scheduling'], POLICIES)
-            if driver.paced and p['lockstep']:
-                raise BenchModelError(
-                    f'driver {p["driver"]} is paced by its hardware: it runs in real time only '
-                    '(lockstep false, de_run --realtime)')
             commander = p['commander']
             commander = qualified_node_name(commander, self.get_namespace()) if commander else None
         except (LockstepError, BenchModelError, ValueError) as err:
             self.get_logger().fatal(f'bad parameters: {err}')
             raise
-        if p['driver']:
-            name = getattr(driver, 'transducer', 'driver')
-            unmeasured = frozenset(getattr(driver, 'unmeasured', TRUTH_FIELDS))
-        else:
-            name = p['transducer']
-            unmeasured = UNMEASURED_TRUTH[(p['transducer'], p['power_stage'])]
-        period = cfg.block_period
-        self._pacing = RealtimePacing(period, p['command_timeout'])
+        name, unmeasured = setup.transducer(driver)
+        self._pacing = RealtimePacing(cfg.block_period, p['command_timeout'])
         self._step = BenchStep(driver, self._pacing.watchdog, block_size=cfg.block_size,
                                rated_voltage=p['rated_voltage'], unmeasured=unmeasured,
                                name=name, log=self.get_logger())
-        self._arbiter = CommandArbiter(commander, cfg.block_size, self._command_publishers,
-                                       self.get_logger())
-        self._loop = BenchLoop(self._step, self._arbiter, self._pacing, cfg, self,
-                               self.get_logger(), lockstep=p['lockstep'],
+        topic = self.resolve_topic_name(COMMAND)
+        self._arbiter = CommandArbiter(commander, cfg.block_size,
+                                       lambda: command_publishers(self, topic), self.get_logger())
+        self._out = BlockPublisher(self, cfg.sample_rate)
+        self._loop = BenchLoop(self._step, self._arbiter, self._pacing, cfg, self._out,
+                               self.get_logger(), publish_status=self.publish_status,
+                               lockstep=p['lockstep'],
                                timeout=p['lockstep_timeout'], safe_after=p['safe_after_timeouts'])
         self._blocks, self._lockstep = self._loop.blocks, p['lockstep']
         self._paced_thread: threading.Thread | None = None
@@ -131,41 +117,23 @@ class BenchNode(Node):
         self._lock = threading.Lock()
         self._hold_start, self._exit_when_done = p['hold_start'], p['exit_when_done']
         self._exit_said = False
-        self._offset_ns = 0
 
-        self._pub_voltage = self.create_publisher(SampleBlock, VOLTAGE, DATA_QOS)
-        self._pub_current = self.create_publisher(SampleBlock, CURRENT, DATA_QOS)
-        self._pub_truth = self.create_publisher(BenchTruth, TRUTH, DATA_QOS)
-        self._pub_clock = self.create_publisher(ClockMsg, CLOCK, DATA_QOS)
-        # one message per topic, refilled per block (publish serialises it at once)
-        self._msg_voltage = SampleBlock(sample_rate=cfg.sample_rate)
-        self._msg_current = SampleBlock(sample_rate=cfg.sample_rate)
-        self._msg_truth = BenchTruth()
-        self._msg_clock = ClockMsg()
-        # Commands: the tagged reader attributes each to its publisher; the raw subscription
-        # on the same topic wakes the bench (and is the data path where there is no reader).
-        self._command_topic = self.resolve_topic_name(COMMAND)
-        self._doorbells = self._taken = 0
-        self._lag_since: float | None = None
         try:
-            self._reader: PublisherTaggedReader | None = PublisherTaggedReader(
-                self, COMMAND, ActuatorCommand)
+            reader = PublisherTaggedReader(self, COMMAND, ActuatorCommand)
         except (OSError, AttributeError, TypeError) as err:
-            self._reader = None
+            reader = None
             self.get_logger().warning(
                 f'the publisher of a command cannot be identified here ({err}): commands from '
                 'every publisher are taken')
+        self._inbox = CommandInbox(self, reader, self._arbiter, self._loop.on_command,
+                                   self._lock, p['lockstep'])
         self._sub_command = self.create_subscription(
-            ActuatorCommand, COMMAND, self._on_doorbell, DATA_QOS, raw=True)
+            ActuatorCommand, COMMAND, self._inbox.on_doorbell, DATA_QOS, raw=True)
         self.create_subscription(Float64, LOAD, self._on_load, DATA_QOS)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._steady = steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._poll = self.create_timer(0.02, self._on_poll, clock=steady)
-        # the tagged reader can lag the doorbell by microseconds (two readers, one sample)
-        self._retry = self.create_timer(0.0005, self._on_retry, clock=steady)
-        self._retry.cancel()
-        self._retry_armed = False
         self._rt_timer = None
         self._look_timer = self.create_timer(LOOK_AGAIN_PERIOD, self._on_look_again,
                                              clock=steady)
@@ -177,15 +145,6 @@ class BenchNode(Node):
                 self.get_logger().warning(line)
             else:
                 self.get_logger().info(line)
-
-    @property
-    def _driver(self):
-        step = getattr(self, '_step', None)
-        return None if step is None else step.driver
-
-    @_driver.setter
-    def _driver(self, driver) -> None:
-        self._step.driver = driver
 
     def command_safe_output(self, reason: str = 'stopping') -> bool:
         """
@@ -207,8 +166,7 @@ class BenchNode(Node):
         blocks = self._loop.to_safe_output(reason, level, SHUTDOWN_BLOCKS_MAX)
         if not self._blocks.finished:
             self._stopped_safe = self._step.output_safe
-            for pub in (self._pub_voltage, self._pub_current, self._pub_truth):
-                pub.wait_for_all_acked(Duration(seconds=0.5))
+            self._out.wait_delivered(0.5)
         self.get_logger().info(
             f'{reason}: the output is at the safe command (0 V)'
             + (f', the terminal within {level:g} V after {blocks} block(s)' if blocks else ''))
@@ -223,7 +181,7 @@ class BenchNode(Node):
             self._loop.paced_stop.set()
         if getattr(self, '_paced_thread', None) is not None:
             self._paced_thread.join(timeout=2.0)
-        driver = self._driver
+        driver = getattr(self, '_driver', None)
         if driver is not None:
             self._driver = None
             try:
@@ -234,9 +192,8 @@ class BenchNode(Node):
             else:
                 if self._loop.started:
                     self.get_logger().info('stopping: the driver is at the safe output (0 V)')
-        if getattr(self, '_reader', None) is not None:
-            self._reader.close()
-            self._reader = None
+        if getattr(self, '_inbox', None) is not None:
+            self._inbox.close()
         super().destroy_node()
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -257,67 +214,11 @@ class BenchNode(Node):
         with self._lock:
             self._step.on_load(msg.data)
 
-    def _on_doorbell(self, raw: bytes) -> None:
-        """A command arrived: take it (and any others) from the tagged reader."""
-        with self._lock:
-            if self._reader is None:  # no publisher identity: the message, sender unknown
-                self._loop.on_command(deserialize_message(raw, ActuatorCommand), None, None)
-                return
-            self._doorbells += 1
-            self._take_commands()
-
-    def _on_retry(self) -> None:
-        with self._lock:
-            if self._lag_since is not None and time.monotonic() - self._lag_since > 0.05:
-                self._taken = self._doorbells  # it reached the doorbell only (matched earlier)
-            self._take_commands()
-
-    def _take_commands(self) -> None:
-        try:
-            tagged = self._reader.take()
-        except OSError as err:
-            self.get_logger().error(
-                f'the tagged command reader failed ({err}): from now on commands from every '
-                'publisher are taken')
-            self._reader.close()
-            self._reader = None
-            return
-        for gid, raw in tagged:
-            self._taken += 1
-            sender = self._arbiter.route(gid, raw, time.monotonic())
-            if sender is not None:
-                self._loop.on_command(deserialize_message(raw, ActuatorCommand), sender, gid)
-        if not self._lockstep:
-            return  # real time: every tick takes what waits; a lag costs at most a block
-        if self._taken >= self._doorbells:
-            self._doorbells = self._taken  # the doorbell's shallower history may drop some
-            self._lag_since = None
-            if self._retry_armed:
-                self._retry.cancel()
-                self._retry_armed = False
-        elif not self._retry_armed:
-            self._lag_since = time.monotonic()
-            self._retry.reset()
-            self._retry_armed = True
-
-    def _command_publishers(self) -> dict[bytes, str | None]:
-        """GID -> node name (None: not named yet) of every publisher of ``command``."""
-        names = {}
-        for info in self.get_publishers_info_by_topic(self._command_topic):
-            node = info.node_name
-            known = node and node != '_NODE_NAME_UNKNOWN_'
-            names[bytes(info.endpoint_gid[:16])] = (
-                info.node_namespace.rstrip('/') + '/' + node if known else None)
-        return names
-
     # -- the block loop --------------------------------------------------------------------
     def _on_poll(self) -> None:
         with self._lock:
             now = time.monotonic()
-            if self._arbiter.pending:
-                for raw, sender, gid in self._arbiter.flush(now):
-                    self._loop.on_command(deserialize_message(raw, ActuatorCommand), sender,
-                                          gid)
+            self._inbox.flush(now)
             if not self._loop.started:
                 ready, why = (False, 'hold_start is true') if self._hold_start else (
                     self._graph_ready())
@@ -369,10 +270,10 @@ class BenchNode(Node):
         if self._scheduling != 'none':
             self.get_logger().info(raise_priority(self._scheduling))
         if self._driver.paced:
-            self._offset_ns = self.get_clock().now().nanoseconds
+            self._out.offset_ns = self.get_clock().now().nanoseconds
             self._pacing.watchdog.start(time.monotonic())
             self._paced_thread = threading.Thread(
-                target=self._loop.read_paced, args=(self._lock, self._take_if_tagged),
+                target=self._loop.read_paced, args=(self._lock, self._inbox.take),
                 name='bench-driver-read', daemon=True)
             self._paced_thread.start()
             return
@@ -381,7 +282,7 @@ class BenchNode(Node):
         # its stamps 0.3 s behind the wall clock)
         t_started = time.monotonic()
         out = self._step.compute(self._blocks.block)
-        self._offset_ns = self.get_clock().now().nanoseconds
+        self._out.offset_ns = self.get_clock().now().nanoseconds
         self._pacing.start(time.monotonic())
         if out is not None:
             self._loop.emit(out, t_started)  # block 0 now, the next ones on the timer
@@ -395,50 +296,16 @@ class BenchNode(Node):
     def _on_realtime_tick(self) -> None:
         if self.failed or self._blocks.finished:
             return  # after "run complete" nothing is driven: no watchdog, no lateness
-        self._take_if_tagged()  # what arrived while this tick waited counts as heard
+        self._inbox.take()  # what arrived while this tick waited counts as heard
         if self._loop.tick(time.monotonic()) == LOOK_AGAIN:
             self._look_timer.reset()
         else:
             self._look_timer.cancel()
 
-    def _take_if_tagged(self) -> None:
-        if self._reader is not None:
-            self._take_commands()
-
-    # -- the sink of the block loop ----------------------------------------------------------
-    def publish_clock(self, index: int) -> None:
-        """``/clock`` at stream index ``index`` (lockstep)."""
-        self._msg_clock.clock = stamp_of(index, self._clock_cfg.sample_rate)
-        self._pub_clock.publish(self._msg_clock)
-
     def publish_status(self) -> None:
-        """``~/status`` now, with every counter."""
+        """``~/status`` now, with every counter (the block loop's sink calls it)."""
         self._update_status()
         self.status.publish()
-
-    def publish_block(self, out, first: int, last: int) -> None:
-        """One block: ``truth``, ``voltage`` and ``current``."""
-        fs = self._clock_cfg.sample_rate
-        t = out.truth
-        truth = self._msg_truth
-        truth.last_index = last
-        truth.displacement = t.displacement
-        truth.strain = t.strain
-        truth.force = t.force
-        truth.capacitance = t.capacitance
-        truth.charge = t.charge
-        truth.energy = t.energy
-        truth.voltage_p = t.voltage_p
-        truth.header.stamp = stamp_of(last, fs, self._offset_ns)
-        self._pub_truth.publish(truth)
-        stamp = stamp_of(first, fs, self._offset_ns)
-        for pub, block, data in ((self._pub_voltage, self._msg_voltage, out.voltage),
-                                 (self._pub_current, self._msg_current, out.current)):
-            block.header.stamp = stamp
-            block.first_index = first
-            # float64[] is an array.array('d'): filled from the samples' bytes, not per value
-            block.data = array.array('d', np.asarray(data, dtype=np.float64).tobytes())
-            pub.publish(block)
 
     @property
     def finished(self) -> bool:
@@ -457,8 +324,7 @@ class BenchNode(Node):
             return False
         if self._exit_said:
             return True
-        pubs = (self._pub_clock, self._pub_truth, self._pub_voltage, self._pub_current)
-        delivered = all(pub.wait_for_all_acked(Duration(seconds=0)) for pub in pubs)
+        delivered = self._out.delivered()
         if not delivered and time.monotonic() - finished_at < DELIVERY_TIMEOUT:
             return False
         self._exit_said = True

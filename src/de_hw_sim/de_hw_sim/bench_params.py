@@ -23,9 +23,11 @@ from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.driver import driver_options
 from de_hw_sim.driver import make_driver
 from de_hw_sim.driver import ModelDriver
+from de_hw_sim.driver import TRUTH_FIELDS
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import rated_limits
+from de_hw_sim.models import UNMEASURED_TRUTH
 from de_hw_sim.tube import TubeConfig
 
 
@@ -131,12 +133,18 @@ class BenchSetup:
     error: BenchModelError | None = None  # a pair we do not simulate, a driver that failed
 
     def driver(self):
-        """The user's driver, or a :class:`ModelDriver` of the pair's model.
+        """
+        The user's driver, or a :class:`ModelDriver` of the pair's model.
 
-        :raises BenchModelError: the pair is not simulated, or the user's driver failed.
+        :raises BenchModelError: the pair is not simulated, the user's driver failed, or it is
+            paced and ``lockstep`` is true.
         """
         p = self.values
         if self.user_driver is not None:
+            if self.user_driver.paced and p['lockstep']:
+                raise BenchModelError(
+                    f'driver {p["driver"]} is paced by its hardware: it runs in real time only '
+                    '(lockstep false, de_run --realtime)')
             return self.user_driver
         if self.error is not None and not p['driver']:
             # the pair's own message (make_bench_model knows the pairs)
@@ -148,6 +156,14 @@ class BenchSetup:
         model = make_bench_model(p['transducer'], p['power_stage'], sample_rate=p['sample_rate'],
                                  seed=p['seed'], options=options)
         return ModelDriver(model, p['rated_voltage'])
+
+    def transducer(self, driver) -> tuple[str, frozenset[str]]:
+        """The transducer's name for log lines, and the truth fields the driver leaves NaN."""
+        p = self.values
+        if p['driver']:
+            return (getattr(driver, 'transducer', 'driver'),
+                    frozenset(getattr(driver, 'unmeasured', TRUTH_FIELDS)))
+        return p['transducer'], UNMEASURED_TRUTH[(p['transducer'], p['power_stage'])]
 
 
 def declare_parameters(node) -> BenchSetup:
