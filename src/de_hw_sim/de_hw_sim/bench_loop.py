@@ -15,6 +15,8 @@ import time
 from typing import Any
 from typing import Callable
 
+from de_node_common.codes import MODE_VOLTAGE
+
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_step import BenchStep
 from de_hw_sim.command_arbiter import ACCEPTED
@@ -29,6 +31,8 @@ from de_hw_sim.pacing import RealtimePacing
 from de_hw_sim.watchdog import LOOK_AGAIN
 from de_hw_sim.watchdog import TRIP
 
+SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
+SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
 RUN_COMPLETE_COUNTS = ('commands_ignored', 'model_refusals', 'commands_unidentified',
                        'duplicate_answers', 'commands_clipped', 'loads_refused', 'safe_stops',
                        'watchdog_trips', 'safe_blocks', 'blocks_late')
@@ -224,13 +228,30 @@ class BenchLoop:
             f'(real-time factor {sim / max(wall, 1e-9):.2g}), {c["timeouts"]} timeout(s)'
             + (f', {", ".join(counts)}' if counts else ''))
 
-    def to_safe_output(self, reason: str, level: float, most: int) -> int:
-        """The safe command, and (before the end) its blocks published until the output is
-        within ``level`` V of 0 (:meth:`BenchStep.blocks_until_safe`); the blocks published."""
+    def to_safe_output(self, reason: str) -> tuple[int, float]:
+        """
+        The safe command, and (before the end) its blocks published until their mean is within
+        ``SAFE_LEVEL`` x ``rated_voltage`` of 0 V, at most ``SHUTDOWN_BLOCKS_MAX``, so that a
+        recorder or ``de_conform`` sees the terminal reach 0 V: (blocks published, that level, V).
+        """
         self.step.to_safe_output()
+        level = SAFE_LEVEL * self.step.rated_voltage
         published = 0
         if not self.blocks.finished:  # a finished run publishes nothing after its end
-            for t_started, out in self.step.blocks_until_safe(reason, level, most):
+            for t_started, out in self.step.blocks_until_safe(reason, level,
+                                                              SHUTDOWN_BLOCKS_MAX):
                 self.emit(out, t_started)
                 published += 1
-        return published
+        return published, level
+
+    def check_commander(self) -> None:
+        """Say once when the commander's publisher leaves the graph, and what then holds."""
+        if not self.arbiter.commander_left():
+            return
+        c = self.step.command
+        held = (f'{c.voltage:g} V' if c.mode == MODE_VOLTAGE else
+                f'power {c.power:+d} at {c.peak_current:g} A')
+        self._log.warning(
+            f'the commander {self.arbiter.commander} left the graph; its last command '
+            f'({held}) holds until ' + ('the lockstep timeouts command 0 V' if self.lockstep
+                                        else 'the watchdog commands 0 V'))

@@ -1,15 +1,10 @@
 """
 The ``bench`` node: a simulated DE transducer, its power stage and its sensors on topics.
 
-Per block it publishes ``/clock`` (lockstep only), ``truth``, ``voltage`` and ``current``; it
-applies the newest accepted ``command`` over the next block (zero-order hold) and the newest
-``load`` force. The node holds the ROS side; the rules are ROS-free: who may command
-(:mod:`~de_hw_sim.command_arbiter`), the block step with its safe command and counters
-(:mod:`~de_hw_sim.bench_step`), the real-time pacing and watchdog (:mod:`~de_hw_sim.pacing`),
-the block clock (:mod:`~de_hw_sim.lockstep`), the parameters (:mod:`~de_hw_sim.bench_params`).
-With a ``duration`` it stops once that is simulated ("run complete") and, as its own process,
-exits 0 once the last blocks are acknowledged unless ``exit_when_done`` is false. The rules:
-docs/SAFETY.md; a driver in place of the model: docs/DRIVER.md.
+Per block it publishes ``/clock`` (lockstep only), ``truth``, ``voltage`` and ``current`` and
+applies the newest accepted ``command`` and ``load`` over the next block. The rules are
+ROS-free (:mod:`~de_hw_sim.bench_loop` and the parts it drives); the node wires them to
+parameters, topics and timers. Rules: docs/SAFETY.md; a driver for the model: docs/DRIVER.md.
 """
 
 from __future__ import annotations
@@ -19,7 +14,6 @@ import threading
 import time
 
 from de_interfaces.msg import ActuatorCommand
-from de_node_common.codes import MODE_VOLTAGE
 from de_node_common.node_main import run_node
 from de_node_common.params import check_choice
 from de_node_common.qos import DATA_QOS
@@ -52,8 +46,6 @@ from de_hw_sim.publisher_tagged_reader import qualified_node_name
 from de_hw_sim.watchdog import LOOK_AGAIN
 
 DELIVERY_TIMEOUT = 2.0  # s wall: the longest a finished bench waits for its last blocks' acks
-SHUTDOWN_BLOCKS_MAX = 50  # blocks the bench runs at 0 V on its way out, at most
-SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts as safe
 
 
 def _of(part: str, name: str, writable: bool = False) -> property:
@@ -71,14 +63,14 @@ class BenchNode(Node):
     timing = _of('_loop', 'timing', writable=True)  # diagnostic, see BlockTiming
     _driver = _of('_step', 'driver', writable=True)
     _load_force = _of('_step', 'load_force')
-    timeouts, safe_stops = _of('_step', 'timeouts'), _of('_step', 'safe_stops')
-    safe_blocks, model_refusals = _of('_step', 'safe_blocks'), _of('_step', 'model_refusals')
-    commands_clipped = _of('_step', 'commands_clipped')
-    loads_refused, protection_events = _of('_step', 'loads_refused'), _of(
-        '_step', 'protection_events')
-    commands_ignored = _of('_arbiter', 'commands_ignored')
-    commands_unidentified = _of('_arbiter', 'commands_unidentified')
-    duplicate_answers = _of('_arbiter', 'duplicate_answers')
+    # the counters (docs/SAFETY.md), as bench.timeouts, bench.commands_ignored, ...
+    (timeouts, safe_stops, safe_blocks, model_refusals, commands_clipped, loads_refused,
+     protection_events) = (_of('_step', name) for name in (
+        'timeouts', 'safe_stops', 'safe_blocks', 'model_refusals', 'commands_clipped',
+        'loads_refused', 'protection_events'))
+    commands_ignored, commands_unidentified, duplicate_answers = (
+        _of('_arbiter', name)
+        for name in ('commands_ignored', 'commands_unidentified', 'duplicate_answers'))
     blocks_late = _of('_pacing', 'blocks_late')
     watchdog_trips = property(lambda self: self._pacing.watchdog.trips)
     _reader = _of('_inbox', 'reader')  # None: no publisher identity, every command taken
@@ -86,6 +78,7 @@ class BenchNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__('bench', **kwargs)
+        log = self.get_logger()
         setup = declare_parameters(self)
         p = setup.values
         try:
@@ -93,23 +86,22 @@ class BenchNode(Node):
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration'])
             driver = setup.driver()
             self._scheduling = check_choice('scheduling', p['scheduling'], POLICIES)
-            commander = p['commander']
-            commander = qualified_node_name(commander, self.get_namespace()) if commander else None
+            commander = (qualified_node_name(p['commander'], self.get_namespace())
+                         if p['commander'] else None)
         except (LockstepError, BenchModelError, ValueError) as err:
-            self.get_logger().fatal(f'bad parameters: {err}')
+            log.fatal(f'bad parameters: {err}')
             raise
         name, unmeasured = setup.transducer(driver)
         self._pacing = RealtimePacing(cfg.block_period, p['command_timeout'])
         self._step = BenchStep(driver, self._pacing.watchdog, block_size=cfg.block_size,
                                rated_voltage=p['rated_voltage'], unmeasured=unmeasured,
-                               name=name, log=self.get_logger())
+                               name=name, log=log)
         topic = self.resolve_topic_name(COMMAND)
         self._arbiter = CommandArbiter(commander, cfg.block_size,
-                                       lambda: command_publishers(self, topic), self.get_logger())
+                                       lambda: command_publishers(self, topic), log)
         self._out = BlockPublisher(self, cfg.sample_rate)
-        self._loop = BenchLoop(self._step, self._arbiter, self._pacing, cfg, self._out,
-                               self.get_logger(), publish_status=self.publish_status,
-                               lockstep=p['lockstep'],
+        self._loop = BenchLoop(self._step, self._arbiter, self._pacing, cfg, self._out, log,
+                               publish_status=self.publish_status, lockstep=p['lockstep'],
                                timeout=p['lockstep_timeout'], safe_after=p['safe_after_timeouts'])
         self._blocks, self._lockstep = self._loop.blocks, p['lockstep']
         self._paced_thread: threading.Thread | None = None
@@ -117,12 +109,11 @@ class BenchNode(Node):
         self._lock = threading.Lock()
         self._hold_start, self._exit_when_done = p['hold_start'], p['exit_when_done']
         self._exit_said = False
-
         try:
             reader = PublisherTaggedReader(self, COMMAND, ActuatorCommand)
         except (OSError, AttributeError, TypeError) as err:
             reader = None
-            self.get_logger().warning(
+            log.warning(
                 f'the publisher of a command cannot be identified here ({err}): commands from '
                 'every publisher are taken')
         self._inbox = CommandInbox(self, reader, self._arbiter, self._loop.on_command,
@@ -134,25 +125,21 @@ class BenchNode(Node):
 
         self._steady = steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._poll = self.create_timer(0.02, self._on_poll, clock=steady)
-        self._rt_timer = None
         self._look_timer = self.create_timer(LOOK_AGAIN_PERIOD, self._on_look_again,
                                              clock=steady)
         self._look_timer.cancel()
-        self._polls = 0
+        self._polls = 0  # polls since the start: every 25th publishes the counters
         self.status = NodeStatus(self)
         for warning, line in setup_lines(p, driver, self._step.model, commander):
             if warning:
-                self.get_logger().warning(line)
+                log.warning(line)
             else:
-                self.get_logger().info(line)
+                log.info(line)
 
     def command_safe_output(self, reason: str = 'stopping') -> bool:
         """
-        Stop with the output at the safe command: 0 V applied, and the blocks published until
-        their mean is within ``SAFE_LEVEL`` of 0 (at most ``SHUTDOWN_BLOCKS_MAX``), so that a
-        recorder, a monitor or ``de_conform`` sees the terminal reach 0 V before the bench
-        leaves. ``run_node`` calls it on SIGINT / SIGTERM, a runner at the end of its run.
-        Idempotent; returns True once the output was seen safe.
+        Stop at the safe command (:meth:`BenchLoop.to_safe_output`): ``run_node`` calls it on
+        SIGINT / SIGTERM, a runner at its run's end. Idempotent; True once the output was safe.
         """
         if getattr(self, '_stopped_safe', None) is not None:
             return self._stopped_safe
@@ -162,8 +149,7 @@ class BenchNode(Node):
         self._loop.paced_stop.set()
         if self._paced_thread is not None:
             self._paced_thread.join(timeout=2.0)
-        level = SAFE_LEVEL * self._step.rated_voltage
-        blocks = self._loop.to_safe_output(reason, level, SHUTDOWN_BLOCKS_MAX)
+        blocks, level = self._loop.to_safe_output(reason)
         if not self._blocks.finished:
             self._stopped_safe = self._step.output_safe
             self._out.wait_delivered(0.5)
@@ -173,25 +159,14 @@ class BenchNode(Node):
         return self._stopped_safe
 
     def destroy_node(self) -> None:
-        """
-        The driver to the safe output and closed, the tagged command reader finalised (it lives
-        on this node's rcl node), then the node.
-        """
+        """The driver to its safe output and closed, the tagged reader finalised, the node."""
         if getattr(self, '_loop', None) is not None:
             self._loop.paced_stop.set()
         if getattr(self, '_paced_thread', None) is not None:
             self._paced_thread.join(timeout=2.0)
-        driver = getattr(self, '_driver', None)
-        if driver is not None:
-            self._driver = None
-            try:
-                driver.safe()
-                driver.close()
-            except Exception as err:  # a user's driver: say it, and go on shutting down
-                self.get_logger().error(f'driver: safe()/close() failed on shutdown: {err}')
-            else:
-                if self._loop.started:
-                    self.get_logger().info('stopping: the driver is at the safe output (0 V)')
+        if getattr(self, '_driver', None) is not None and self._step.close() and (
+                self._loop.started):
+            self.get_logger().info('stopping: the driver is at the safe output (0 V)')
         if getattr(self, '_inbox', None) is not None:
             self._inbox.close()
         super().destroy_node()
@@ -209,12 +184,10 @@ class BenchNode(Node):
                 self._exit_when_done = param.value
         return SetParametersResult(successful=True)
 
-    # -- inputs --------------------------------------------------------------------------
     def _on_load(self, msg: Float64) -> None:
         with self._lock:
             self._step.on_load(msg.data)
 
-    # -- the block loop --------------------------------------------------------------------
     def _on_poll(self) -> None:
         with self._lock:
             now = time.monotonic()
@@ -230,7 +203,8 @@ class BenchNode(Node):
             self._polls += 1
             if self._polls % 25 == 0:  # twice a second: the counters, the commander's presence
                 self._update_status()
-                self._check_commander_present()
+                if self._reader is not None:
+                    self._loop.check_commander()
             self._loop.on_poll(now)
 
     def _graph_ready(self) -> tuple[bool, str]:
@@ -247,18 +221,6 @@ class BenchNode(Node):
     def _update_status(self) -> None:
         for name, value in self.health().items():
             self.status.set(name, value)
-
-    def _check_commander_present(self) -> None:
-        """Say once when the commander's publisher leaves the graph, and what then holds."""
-        if self._reader is None or not self._arbiter.commander_left():
-            return
-        c = self._step.command
-        held = (f'{c.voltage:g} V' if c.mode == MODE_VOLTAGE else
-                f'power {c.power:+d} at {c.peak_current:g} A')
-        self.get_logger().warning(
-            f'the commander {self._arbiter.commander} left the graph; its last command '
-            f'({held}) holds until ' + ('the lockstep timeouts command 0 V' if self._lockstep
-                                        else 'the watchdog commands 0 V'))
 
     def _start(self, now: float) -> None:
         self._loop.started = True
@@ -315,9 +277,8 @@ class BenchNode(Node):
     @property
     def exit_requested(self) -> bool:
         """
-        True once the run is complete, ``exit_when_done`` is true and every subscriber has
-        acknowledged the last blocks (or ``DELIVERY_TIMEOUT`` has passed): ``run_node`` then
-        ends the process with status 0. Says so once when it turns true.
+        True (said once) when the run is complete, ``exit_when_done`` is true and the last
+        blocks are acknowledged (or ``DELIVERY_TIMEOUT`` passed): ``run_node`` then exits 0.
         """
         finished_at = self._loop.finished_at
         if not (self._exit_when_done and finished_at is not None):

@@ -196,6 +196,17 @@ class BenchStep:
         if self.safe:
             self.safe_blocks += 1
 
+    def close(self) -> bool:
+        """The driver to its safe output and closed, once; False if it failed (said)."""
+        driver, self.driver = self.driver, None
+        try:
+            driver.safe()
+            driver.close()
+        except Exception as err:  # a user's driver: say it, and go on shutting down
+            self._log.error(f'driver: safe()/close() failed on shutdown: {err}')
+            return False
+        return True
+
     def to_safe_output(self) -> None:
         """The safe command in force and the driver put to its safe output, now."""
         self.command_safe()
