@@ -23,7 +23,7 @@ ALLOWED = {
     'de_bringup': set(PROJECT),
 }
 # Node-side modules that are not node executables but talk to rcl/rclpy by design.
-RCLPY_BY_DESIGN = {'publisher_tagged_reader.py'}
+RCLPY_BY_DESIGN = {'publisher_tagged_reader.py', 'command_inbox.py', 'block_publisher.py'}
 
 
 def imported_modules(path: Path) -> set[str]:

@@ -1,11 +1,9 @@
 """
 The bench's events to blocks: a command heard, a poll, a real-time tick, a paced read (no ROS).
 
-In lockstep the command answering the last block (:meth:`BlockClock.answers`) steps the next
-one, and a poll after ``timeout`` s without it holds (or, at the ``safe_after``-th in a row,
-commands 0 V: :meth:`BenchStep.on_lockstep_timeout`). In real time a tick simulates the blocks
-due (:class:`RealtimePacing`); a paced driver's reads run in a thread of their own, each block
-judged under the node's lock. Each block goes to a ``sink`` to be published.
+Lockstep: the answer to the last block steps the next; a poll ``timeout`` s without it holds or
+commands 0 V (:meth:`BenchStep.on_lockstep_timeout`). Real time: a tick simulates the blocks
+due (:class:`RealtimePacing`); a paced driver's reads run in a thread, judged under a lock.
 """
 
 from __future__ import annotations
@@ -40,16 +38,9 @@ RUN_COMPLETE_COUNTS = ('commands_ignored', 'model_refusals', 'commands_unidentif
 
 class BenchLoop:
     """
-    A bench's block loop over its step, its arbiter and its pacing.
-
-    :param sink: has ``publish_clock(index)`` (lockstep: ``/clock`` at stream index ``index``)
-        and ``publish_block(out, first, last)``
-        (:class:`~de_hw_sim.block_publisher.BlockPublisher`).
-    :param publish_status: publishes the counters, at "run complete".
-    :param log: a logger with ``info``/``warning``/``error``/``fatal`` taking
-        ``throttle_duration_sec``.
-    :param timeout: lockstep: wall s to wait for the answering command.
-    :param safe_after: lockstep: timeouts in a row without a command until 0 V.
+    A bench's block loop over its parts. ``sink`` publishes (``publish_clock(index)``,
+    ``publish_block(out, first, last)``: a :class:`~de_hw_sim.block_publisher.BlockPublisher`);
+    ``log`` is an rclpy-like logger; ``timeout`` (s) and ``safe_after`` are lockstep's.
     """
 
     def __init__(self, step: BenchStep, arbiter: CommandArbiter, pacing: RealtimePacing,
@@ -74,7 +65,7 @@ class BenchLoop:
         return self.blocks.finished
 
     def counts(self) -> dict[str, int]:
-        """The health counters by name, every part's (``~/status``, "run complete")."""
+        """Every part's counters by name."""
         step, arbiter = self.step, self.arbiter
         return {'blocks_late': self.pacing.blocks_late,
                 'watchdog_trips': self.pacing.watchdog.trips, 'safe_blocks': step.safe_blocks,
@@ -139,10 +130,7 @@ class BenchLoop:
         return verdict
 
     def read_paced(self, lock: threading.Lock, take_commands: Callable[[], None]) -> None:
-        """
-        A paced driver's reading thread: the newest command written, one blocking read, the
-        block judged and published under ``lock`` (the executor's callbacks take it too).
-        """
+        """A paced driver's thread: write the newest command, read, judge and publish (locked)."""
         driver = self.step.driver
         while not self.paced_stop.is_set():
             try:
@@ -182,7 +170,7 @@ class BenchLoop:
         return verdict
 
     def stop_paced(self, why: str) -> None:
-        """The paced driver failed: nothing more published, the driver to its safe output."""
+        """The paced driver failed (``why``): nothing more published, the driver made safe."""
         self.step.failed = True
         self.paced_stop.set()
         self._log.fatal(f'driver: {why}: the bench stops publishing; the driver is put '
@@ -230,9 +218,8 @@ class BenchLoop:
 
     def to_safe_output(self, reason: str) -> tuple[int, float]:
         """
-        The safe command, and (before the end) its blocks published until their mean is within
-        ``SAFE_LEVEL`` x ``rated_voltage`` of 0 V, at most ``SHUTDOWN_BLOCKS_MAX``, so that a
-        recorder or ``de_conform`` sees the terminal reach 0 V: (blocks published, that level, V).
+        The safe command; before the end, its blocks until the terminal is within ``SAFE_LEVEL``
+        of the rating from 0 V (at most ``SHUTDOWN_BLOCKS_MAX``): (blocks, that level in V).
         """
         self.step.to_safe_output()
         level = SAFE_LEVEL * self.step.rated_voltage

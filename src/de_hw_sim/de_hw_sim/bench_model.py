@@ -1,16 +1,11 @@
 """
 The interface between the bench node and the models it simulates (no ROS here).
 
-A bench model is one transducer driven by one power stage and seen through the lab's
-sensors. The bench node calls :meth:`BenchModel.simulate_block` once per block with the
-command that holds for that block (zero-order hold) and publishes what comes back.
-
-Sampling convention, shared by every model: sample ``i`` of the stream is taken at
-``t_i = i / sample_rate``. A block of ``n`` samples starting at index ``k`` covers the
-interval ``[t_k, t_{k+n})``; the command is applied at ``t_k`` and the sample at ``t_k``
-already sees it (the DAC is updated at the start of the sample period and the ADC samples
-right after). The model's state is advanced to ``t_{k+n}``; ``truth`` is the state seen at
-the last sample of the block, ``t_{k+n-1}``.
+A bench model (a transducer, its power stage, the lab's sensors) simulates one block per call
+under the command that holds for it (zero-order hold). Sampling convention: sample ``i`` is
+taken at ``t_i = i / sample_rate``; a block of ``n`` samples from index ``k`` covers
+``[t_k, t_{k+n})``, its command applied at ``t_k`` and already seen by the sample at ``t_k``;
+the state advances to ``t_{k+n}``, and ``truth`` is the state at ``t_{k+n-1}``.
 """
 
 from __future__ import annotations
@@ -32,19 +27,12 @@ class BenchModelError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class Command:
-    """
-    The power stage input that holds for one block (ActuatorCommand without the header).
+    """The power stage input that holds for one block (ActuatorCommand without the header)."""
 
-    :param mode: ``MODE_VOLTAGE`` or ``MODE_POWER``.
-    :param voltage: commanded voltage, V (mode VOLTAGE).
-    :param power: +1 charge, 0 off, -1 discharge (mode POWER).
-    :param peak_current: flyback magnetizing peak current I_m,max, A (mode POWER).
-    """
-
-    mode: int = MODE_VOLTAGE
-    voltage: float = 0.0
-    power: int = 0
-    peak_current: float = 0.0
+    mode: int = MODE_VOLTAGE  # MODE_VOLTAGE or MODE_POWER
+    voltage: float = 0.0  # V (mode VOLTAGE)
+    power: int = 0  # +1 charge, 0 off, -1 discharge (mode POWER)
+    peak_current: float = 0.0  # A, the flyback's magnetizing peak current I_m,max (mode POWER)
 
     def __post_init__(self) -> None:
         if self.mode not in (MODE_VOLTAGE, MODE_POWER):
@@ -69,12 +57,7 @@ class Command:
 
 @dataclasses.dataclass(slots=True)
 class Truth:
-    """
-    What the lab's external sensors and the model's true state say at a block's end.
-
-    Not frozen, on purpose: one is built per block (at 20 kHz and 1-sample blocks, 20000 a
-    second) and a frozen dataclass's ``__init__`` costs twice as much; nothing mutates it.
-    """
+    """What the lab's external sensors and the model's true state say at a block's end."""
 
     displacement: float = math.nan  # m, laser sensor (with its noise)
     strain: float = math.nan  # 1
@@ -87,14 +70,8 @@ class Truth:
 
 class BlockOutput:
     """
-    One simulated block: the measured terminal signals and the truth at its end.
-
-    :param voltage: measured terminal voltage samples, V, shape (n,).
-    :param current: measured terminal current samples, A, shape (n,).
-    :param truth: the external sensors and true values at the block's last sample: a
-        :class:`Truth`, or its seven values in field order, made a :class:`Truth` when
-        first read (a compiled model returns them as a tuple: at 1-sample blocks a
-        ``Truth`` built per block that nobody reads is a tenth of the model's time).
+    One simulated block: measured terminal ``voltage`` (V) and ``current`` (A), shape (n,),
+    and the ``truth`` at its last sample (a :class:`Truth`, or its values in field order).
     """
 
     __slots__ = ('voltage', 'current', '_truth')
@@ -122,12 +99,5 @@ class BenchModel(Protocol):
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
     ) -> BlockOutput:
-        """
-        Advance the model by ``n_samples`` samples under ``command``.
-
-        :param command: the power stage input, held over the whole block.
-        :param n_samples: block length, >= 1.
-        :param load_force: external load force on the transducer, N (tension positive).
-        :returns: the measured samples of the block and the truth at its end.
-        """
+        """``n_samples`` samples under ``command`` and ``load_force`` (N, tension positive)."""
         ...

@@ -137,10 +137,7 @@ class BenchNode(Node):
                 log.info(line)
 
     def command_safe_output(self, reason: str = 'stopping') -> bool:
-        """
-        Stop at the safe command (:meth:`BenchLoop.to_safe_output`): ``run_node`` calls it on
-        SIGINT / SIGTERM, a runner at its run's end. Idempotent; True once the output was safe.
-        """
+        """Stop at the safe command (SIGINT, SIGTERM, a run's end); True once the output is safe."""
         if getattr(self, '_stopped_safe', None) is not None:
             return self._stopped_safe
         self._stopped_safe = False
@@ -276,10 +273,7 @@ class BenchNode(Node):
 
     @property
     def exit_requested(self) -> bool:
-        """
-        True (said once) when the run is complete, ``exit_when_done`` is true and the last
-        blocks are acknowledged (or ``DELIVERY_TIMEOUT`` passed): ``run_node`` then exits 0.
-        """
+        """True (said once) when the run is complete and delivered: ``run_node`` then exits 0."""
         finished_at = self._loop.finished_at
         if not (self._exit_when_done and finished_at is not None):
             return False

@@ -17,7 +17,6 @@ from de_node_common.params import bool_param
 from de_node_common.params import float_param
 from de_node_common.params import int_param
 from de_node_common.params import text_param
-from rcl_interfaces.msg import ParameterDescriptor
 
 from de_hw_sim.bench_model import BenchModelError
 from de_hw_sim.driver import driver_options
@@ -36,7 +35,7 @@ class ParameterSpec(NamedTuple):
 
     name: str
     default: Any | Callable[[dict], Any]
-    descriptor: ParameterDescriptor
+    descriptor: Any  # an rcl_interfaces ParameterDescriptor (de_node_common.params)
 
 
 P = ParameterSpec
@@ -133,12 +132,7 @@ class BenchSetup:
     error: BenchModelError | None = None  # a pair we do not simulate, a driver that failed
 
     def driver(self):
-        """
-        The user's driver, or a :class:`ModelDriver` of the pair's model.
-
-        :raises BenchModelError: the pair is not simulated, the user's driver failed, or it is
-            paced and ``lockstep`` is true.
-        """
+        """The user's driver or the pair's model (BenchModelError: neither runs as given)."""
         p = self.values
         if self.user_driver is not None:
             if self.user_driver.paced and p['lockstep']:

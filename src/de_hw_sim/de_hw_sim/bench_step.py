@@ -1,12 +1,9 @@
 """
 The bench's block step: the command in force and the load through a driver, to one block (no ROS).
 
-A user's driver and our models (:class:`de_hw_sim.driver.ModelDriver`) go through the same
-step. It holds the command in force (zero-order hold, clipped to ``rated_voltage``), the load
-(refused outside the model's range), the safe command (0 V) of the watchdog and the lockstep
-timeouts, and the health counters. A block with a non-finite sample or measured truth field is
-never returned: it is simulated again at 0 V and no load, and if that fails too the step fails.
-Rules: docs/SAFETY.md, "Faults".
+A user's driver and our models (:class:`~de_hw_sim.driver.ModelDriver`) take the same step: the
+command clipped to ``rated_voltage``, the load in the model's range, the safe command (0 V), the
+counters; a non-finite block is simulated again at 0 V and no load, else the step fails.
 """
 
 from __future__ import annotations
@@ -32,15 +29,8 @@ TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each 
 
 class BenchStep:
     """
-    One bench's command, load, safe state and counters, and its blocks.
-
-    :param driver: a :class:`de_hw_sim.driver.Driver` (``set_load`` if it applies a load).
-    :param watchdog: the real-time watchdog; a command heard feeds it, its trips are counted.
-    :param rated_voltage: VOLTAGE commands beyond +- this are clipped, V.
-    :param unmeasured: truth fields the driver leaves NaN.
-    :param name: the transducer, for log lines.
-    :param log: a logger with ``info``/``warning``/``error``/``fatal`` taking
-        ``throttle_duration_sec``.
+    One bench's command, load, safe state, counters and blocks, through ``driver``; a command
+    heard feeds ``watchdog``; ``rated_voltage`` in V; ``name`` (the transducer) for log lines.
     """
 
     def __init__(self, driver: Any, watchdog: CommandWatchdog, *, block_size: int,
@@ -214,10 +204,7 @@ class BenchStep:
 
     def blocks_until_safe(self, reason: str, level: float,
                           most: int) -> Iterator[tuple[float, BlockOutput]]:
-        """
-        The blocks under the command in force (with the monotonic time each started) until one's
-        mean voltage is within ``level`` V of 0 (then ``output_safe``), at most ``most``.
-        """
+        """(start time, block) under the command until one's mean is within ``level`` V of 0."""
         for _ in range(most):
             if self.failed:
                 return

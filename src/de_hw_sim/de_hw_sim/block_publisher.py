@@ -1,10 +1,8 @@
 """
 The bench's outputs on topics: ``/clock``, ``truth``, ``voltage`` and ``current`` of each block.
 
-Stamps by the contract (docs/CONTRACT.md): a sample block is stamped at its first sample, the
-truth at the block's last, ``/clock`` (lockstep) at the end of the block, all from the stream
-index at ``sample_rate`` plus ``offset_ns`` (0 in lockstep: sim time; in real time the wall
-clock at the start). One message per topic is refilled per block (publish serialises it).
+A sample block is stamped at its first sample, the truth at the block's last, ``/clock`` at the
+block's end: stream index / ``sample_rate`` plus ``offset_ns`` (real time: the start's wall clock).
 """
 
 from __future__ import annotations

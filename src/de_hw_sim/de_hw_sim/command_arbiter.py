@@ -1,12 +1,9 @@
 """
 Who may command the bench, and which of its commands apply (no ROS here).
 
-One node commands: ``commander`` (a qualified node name) or, when None, the first node heard.
-A command is attributed to its publisher's GID, and the GID to a node name by the graph
-(``publishers``); a command from a GID the graph cannot name yet waits ``PENDING_TIMEOUT``.
-Of several answers to one block (``last_index`` its last sample) the first applies; a later one,
-or one to an older block, is a duplicate. An index that answers no block always applies.
-Rules and threat model: docs/SAFETY.md, "Who may command the rig".
+One node: ``commander``, or the first node heard; a publisher's GID is named by the graph (one
+not named within ``PENDING_TIMEOUT`` is dropped). The first answer to a block applies; a later
+one, or one to an older block, is a duplicate (docs/SAFETY.md, "Who may command the rig").
 """
 
 from __future__ import annotations
@@ -23,13 +20,8 @@ DUPLICATE = 'duplicate answer'
 
 class CommandArbiter:
     """
-    The commander claim, the publishers' names, the held commands and the answered blocks.
-
-    :param commander: the qualified node name that may command; None: the first node heard.
-    :param block_size: samples per block (an index ``k`` ends a block when ``(k + 1) % n == 0``).
-    :param publishers: the graph's publishers of ``command`` now, GID (16 bytes) -> node name
-        (None: not named yet).
-    :param log: a logger with ``info``/``warning`` taking ``throttle_duration_sec``.
+    The commander claim, the publishers' names, the held commands and the answered blocks;
+    ``publishers()`` gives GID (16 bytes) -> node name (None: not named yet) from the graph.
     """
 
     def __init__(self, commander: str | None, block_size: int,
@@ -94,10 +86,8 @@ class CommandArbiter:
     def judge(self, last_index: int, sender: str | None, gid: bytes | None,
               first_index: int) -> str:
         """
-        Whether a command applies: :data:`ACCEPTED`, :data:`NOT_COMMANDER` or :data:`DUPLICATE`.
-
-        :param sender: its publisher's node name; None: no publisher identity here (accepted).
-        :param first_index: the stream index of the next block to simulate.
+        :data:`ACCEPTED`, :data:`NOT_COMMANDER` or :data:`DUPLICATE`, before the block from
+        ``first_index``; a ``sender`` of None (no publisher identity here) is accepted.
         """
         if not self._accept_sender(sender, gid):
             return NOT_COMMANDER

@@ -1,11 +1,9 @@
 """
 The bench's commands in: a raw subscription rings, a publisher-tagged reader names the sender.
 
-Each command is taken with its publisher's GID (:class:`PublisherTaggedReader`, since rclpy
-does not pass it on) and judged by the :class:`~de_hw_sim.command_arbiter.CommandArbiter` under
-its publisher's node name. The raw subscription on the same topic wakes the bench, and is the
-data path where no GID is available (every publisher's commands are then taken). In lockstep a
-command the doorbell rang for that the tagged reader lacks is looked for every ``RETRY_PERIOD``.
+Commands are taken with their publisher's GID (rclpy does not pass it on), or, where no GID is
+available, from the raw subscription, every publisher's. In lockstep a command the doorbell
+rang for that the tagged reader lacks is looked for every ``RETRY_PERIOD``.
 """
 
 from __future__ import annotations
@@ -38,12 +36,7 @@ def command_publishers(node, topic: str) -> dict[bytes, str | None]:
 
 
 class CommandInbox:
-    """
-    The commands of one bench, each handed on as ``deliver(msg, sender, gid)``.
-
-    :param reader: the tagged reader of ``command``; None: no publisher identity here.
-    :param lock: taken by the doorbell and the retry (a paced driver's thread publishes).
-    """
+    """The commands of one bench, each handed on as ``deliver(msg, sender, gid)`` under ``lock``."""
 
     def __init__(self, node, reader: PublisherTaggedReader | None, arbiter: CommandArbiter,
                  deliver: Callable, lock: threading.Lock, lockstep: bool) -> None:

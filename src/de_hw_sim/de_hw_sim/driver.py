@@ -1,22 +1,11 @@
 """
 The driver kit: what a bench's hardware (or model) must do, without ROS (docs/DRIVER.md).
 
-A user who puts their own amplifier and DAQ behind the ``bench`` node writes one class with the
-methods of :class:`Driver` and names it in the bench's ``driver`` parameter
-(``package.module:Class`` or ``path/to/file.py:Class``); the node keeps every safety rule
-(the watchdog, the clip to ``rated_voltage``, one commander, the safe output on shutdown) and
-publishes the blocks by the contract, so the driver does the I/O only.
-:mod:`de_hw_sim.driver_template` is a complete one to copy.
-
-Two kinds of driver:
-
-- **paced** (``paced = True``, real hardware): :meth:`Driver.read_block` waits until the hardware
-  has sampled the next ``n`` samples; the hardware's clock paces the bench. The node reads in a
-  thread of its own, writes the newest command before each read (applied from that block on),
-  and runs in real time only.
-- **unpaced** (``paced = False``, a model): :meth:`Driver.read_block` computes the next block at
-  once; the node paces it by the wall clock (real time) or by the controller's answers
-  (lockstep). Our simulated benches are unpaced drivers (:class:`ModelDriver`).
+One class with the methods of :class:`Driver`, named in the bench's ``driver`` parameter
+(``package.module:Class`` or ``path/to/file.py:Class``), does the I/O; the node keeps every
+safety rule and the contract (:mod:`de_hw_sim.bench_step`, the same step our models take as
+:class:`ModelDriver`). A paced driver's ``read_block`` waits for the hardware's clock (real
+time only); an unpaced one computes the block at once. :mod:`de_hw_sim.driver_template` is one.
 """
 
 from __future__ import annotations
@@ -41,13 +30,9 @@ TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'ene
 
 class Driver(Protocol):
     """
-    One actuator's drive electronics, block by block.
-
-    Attributes a driver sets: ``rated_voltage`` (V, the most its terminal may see), ``paced``
-    (module docstring); optional: ``rated_energy`` (J), ``transducer`` (a name for logs and
-    bags), ``unmeasured`` (the :data:`TRUTH_FIELDS` it leaves NaN; default: all),
-    ``lost_blocks`` (blocks the hardware dropped so far), ``load_range`` ((min, max) N, for a
-    driver that applies a load force: then it has ``set_load(force)``).
+    One actuator's drive electronics, block by block. Optional attributes: ``rated_energy``
+    (J), ``transducer``, ``unmeasured`` (:data:`TRUTH_FIELDS` left NaN; default all),
+    ``lost_blocks``, ``load_range`` ((min, max) N, with ``set_load(force)``).
     """
 
     sample_rate: float  # Hz
@@ -107,13 +92,7 @@ class ModelDriver:
 
 
 def driver_options(text: str) -> dict:
-    """
-    The ``driver_options`` parameter as keyword arguments: ``name=value,name=value`` (each
-    value read as YAML, so ``true``, ``800.0`` and ``abc`` are a bool, a float and a string) or
-    a JSON object.
-
-    :raises BenchModelError: neither form, or a name that is not an identifier.
-    """
+    """``driver_options`` as keyword arguments: ``name=value,...`` (values YAML) or JSON."""
     text = text.strip()
     if not text:
         return {}
@@ -141,11 +120,7 @@ def driver_options(text: str) -> dict:
 
 
 def load_driver_class(spec: str) -> type:
-    """
-    The class named by ``spec``: ``package.module:Class`` or ``path/to/file.py:Class``.
-
-    :raises BenchModelError: malformed, not importable, or no such class.
-    """
+    """The class ``package.module:Class`` or ``path/to/file.py:Class`` (else BenchModelError)."""
     where, sep, name = spec.rpartition(':')
     if not sep or not where or not name.isidentifier():
         msg = f'driver {spec!r}: give it as package.module:Class or path/to/file.py:Class'
@@ -172,12 +147,7 @@ def load_driver_class(spec: str) -> type:
 
 
 def make_driver(spec: str, *, sample_rate: float, block_size: int, options: dict):
-    """
-    Build a user's driver and check what the node relies on.
-
-    :param options: keyword arguments for its constructor (the ``driver_options`` parameter).
-    :raises BenchModelError: it cannot be built or lacks a required method or attribute.
-    """
+    """A user's driver built with ``options``, checked for what the node relies on."""
     cls = load_driver_class(spec)
     try:
         driver = cls(sample_rate=sample_rate, block_size=block_size, **options)

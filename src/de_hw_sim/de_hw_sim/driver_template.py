@@ -1,13 +1,9 @@
 """
 A driver to copy: the five methods the ``bench`` node needs from a lab's hardware.
 
-Replace the bodies marked HARDWARE with your amplifier's and DAQ's calls; the node does the rest
-(docs/DRIVER.md). As shipped it is a software loopback, so it runs anywhere: an ideal amplifier
-with a first-order output stage (time constant ``tau``) into a series R-C (the actuator's
-capacitance ``capacitance`` and electrode resistance ``resistance``), sampled exactly at the
-sample instants. With ``paced: true`` its :meth:`read_block` waits until the block's samples
-would exist on the wall clock, as a DAQ's blocking read does. Run it:
-``./de run bench ... -p bench:driver:=de_hw_sim.driver_template:LoopbackDriver --realtime``.
+Replace the bodies marked HARDWARE with your amplifier's and DAQ's calls (docs/DRIVER.md). As
+shipped, a loopback: an amplifier with a first-order lag ``tau`` into a series R-C, sampled at
+the sample instants; ``paced`` makes :meth:`read_block` wait for the wall clock, as a DAQ does.
 """
 
 import math

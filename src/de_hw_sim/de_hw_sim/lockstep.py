@@ -1,10 +1,9 @@
 """
 The bench's block clock: stream indices, sample times and the lockstep handshake (no ROS here).
 
-The bench owns time. Block ``b`` holds the samples ``[b n, (b + 1) n)`` of the stream, sample
-``i`` is taken at ``i / sample_rate``, and in lockstep the bench simulates block ``b + 1`` only
-once the command answering block ``b`` (its ``last_index`` equal to block ``b``'s last sample)
-has arrived, or ``lockstep_timeout`` has passed (DESIGN.md, "Time and the lockstep rule").
+Block ``b`` holds samples ``[b n, (b + 1) n)``, sample ``i`` at ``i / sample_rate``; in lockstep
+block ``b + 1`` is simulated once the command answering block ``b`` (``last_index`` its last
+sample) has arrived, or ``lockstep_timeout`` has passed (docs/CONTRACT.md).
 """
 
 from __future__ import annotations
@@ -23,17 +22,11 @@ class LockstepError(ValueError):
 
 @dataclasses.dataclass(frozen=True)
 class BlockClockConfig:
-    """
-    Block timing of the bench.
+    """Block timing of the bench."""
 
-    :param sample_rate: sample rate, Hz, > 0.
-    :param block_size: samples per block, >= 1.
-    :param duration: sim time to run, s; 0 runs without end.
-    """
-
-    sample_rate: float = 1024.0
-    block_size: int = 32
-    duration: float = 0.0
+    sample_rate: float = 1024.0  # Hz, > 0
+    block_size: int = 32  # samples per block, >= 1
+    duration: float = 0.0  # s of sim time to run; 0 runs without end
 
     def __post_init__(self) -> None:
         owner = 'BlockClockConfig'
@@ -78,11 +71,7 @@ class BlockClock:
         return index / self.config.sample_rate
 
     def advance(self) -> tuple[int, int]:
-        """
-        Take the next block.
-
-        :returns: (first_index, last_index) of the block taken.
-        """
+        """Take the next block: its (first_index, last_index)."""
         first = self.first_index
         self.block += 1
         return first, first + self.config.block_size - 1
@@ -94,14 +83,9 @@ class BlockClock:
 
 class BlockTiming:
     """
-    Optional diagnostic of a bench (off unless a caller sets ``BenchNode.timing``): wall times.
-
-    All times are ``time.monotonic()``, s, keyed by a block's ``last_index``: ``started`` when
-    the bench began simulating the block, ``published`` just before its ``truth``,
-    ``voltage`` and ``current`` went out, ``answered`` when the first ``command`` with that
-    ``last_index`` arrived. In-process readers (the benchmark, tests) take the loop latency
-    (``answered - published``) and the deadline (the next block's ``started``) from it. It
-    records only; the bench behaves the same with it on or off.
+    A bench's wall times (``time.monotonic()``, s) by a block's ``last_index``, recorded only
+    when set (``BenchNode.timing``): ``started`` simulating, ``published`` (just before its
+    blocks went out), ``answered`` (its first ``command`` arrived).
     """
 
     def __init__(self) -> None:

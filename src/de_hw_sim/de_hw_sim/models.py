@@ -1,24 +1,12 @@
 """
 Which bench model a (transducer, power_stage) pair means, and how to build it (no ROS here).
 
-- ``rc`` / ``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench`, the frame tests' reference load;
-- ``tube`` / ``hva``: :class:`~de_hw_sim.tube_bench.TubeHvaBench`, 000_5ecb031110125d4a.txt;
-- ``stack`` / ``flyback``: :class:`~de_hw_sim.stack_bench.StackFlybackBench`,
-  001_ecc4d4a109eb0710.txt, with its mechanics: ``free`` (the ``load`` force acts),
-  ``blocked`` (held at ``blocked_strain``, Fig. 8 / 13) or ``position`` (the drive steps
-  through ``drive_step_strains`` at ``drive_step_times``, Fig. 14); the strain held by a
-  critically damped drive of time constant ``drive_time_constant``
-  (:class:`~de_hw_sim.stack.DriveConfig`).
-
-Ratings (:func:`rated_limits`, issue 11): each pair's actuator has a rated command voltage
-(magnitude) and, for the stack, a rated field energy; the ``bench`` node declares them as
-read-only parameters (``rated_voltage``, ``rated_energy``), which may lower them, never raise
-them, and clips a VOLTAGE command beyond the voltage (:func:`clip_to_rating`). Tube/HVA: 2 kV,
-the paper's 0-2 kV actuation (000, Sec. III-B/C; the HVA itself reaches +-5 kV).
-Stack/flyback: the converter's cut-off, 3 kV and U_c,diel,max = 27 mJ (001, Fig. 4;
-:mod:`de_hw_sim.flyback`), which the ratings set (a lowered rating lowers the cut-off and the
-over-voltage protection with it). RC/ideal: 5 kV, a nominal rating for the reference load
-(the HVA class's range; it has no energy rating).
+``rc``/``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench` (the reference load); ``tube``/``hva``:
+:class:`~de_hw_sim.tube_bench.TubeHvaBench` (tube paper); ``stack``/``flyback``:
+:class:`~de_hw_sim.stack_bench.StackFlybackBench` (stack paper), its mechanics ``free``,
+``blocked`` (Fig. 8, 13) or ``position`` (Fig. 14). Ratings (:func:`rated_limits`): tube 2 kV
+(Sec. III-B/C), stack 3 kV and 27 mJ (the converter's cut-off, Fig. 4), rc 5 kV (nominal); a
+bench may lower them, never raise them (docs/SAFETY.md).
 """
 
 from __future__ import annotations
@@ -54,11 +42,7 @@ def _unknown_pair(transducer: str, power_stage: str) -> BenchModelError:
 
 
 def rated_limits(transducer: str, power_stage: str) -> tuple[float, float | None]:
-    """
-    The rated command voltage magnitude (V) and field energy (J, None: not rated) of a pair.
-
-    :raises BenchModelError: the pair is not simulated.
-    """
+    """The rated command voltage magnitude (V) and field energy (J, None: not rated) of a pair."""
     pair = (transducer, power_stage)
     if pair == ('rc', 'ideal'):
         return RC_RATED_VOLTAGE, None
@@ -89,10 +73,8 @@ def _all_finite(data: NDArray[np.float64]) -> bool:
 
 def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> list[str]:
     """
-    What in a simulated block is not finite: ``voltage``, ``current`` or ``truth.<field>``.
-
-    :param unmeasured: truth fields allowed to be NaN (:data:`UNMEASURED_TRUTH`).
-    :returns: the names of the offending signals, empty when the block may be published.
+    The names of what in a block is not finite (``voltage``, ``current``, ``truth.<field>``),
+    ``unmeasured`` truth fields excepted; empty when the block may be published.
     """
     bad = [name for name, data in (('voltage', out.voltage), ('current', out.current))
            if not _all_finite(data)]
@@ -104,10 +86,8 @@ def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> li
 
 def clip_to_rating(command: Command, rated_voltage: float) -> tuple[Command, bool]:
     """
-    A VOLTAGE command with its voltage clipped to +-``rated_voltage``, V.
-
-    :returns: the command to apply, and True if it was clipped (POWER commands pass as they
-        are: the power stage's cut-off bounds them).
+    The command with a VOLTAGE clipped to +-``rated_voltage`` V, and True if it was clipped
+    (POWER commands pass: the power stage's cut-off bounds them).
     """
     if command.mode != MODE_VOLTAGE or abs(command.voltage) <= rated_voltage:
         return command, False
@@ -117,60 +97,30 @@ def clip_to_rating(command: Command, rated_voltage: float) -> tuple[Command, boo
 
 @dataclasses.dataclass(frozen=True)
 class ModelOptions:
-    """
-    The model settings the bench node exposes as parameters.
+    """The model settings the bench node exposes as parameters (docs/NODES.md, ``bench``)."""
 
-    :param rc_resistance: RC load series resistance, ohm.
-    :param rc_capacitance: RC load capacitance, F.
-    :param probe_frequency: tube/HVA probing sine frequency, Hz.
-    :param probe_amplitude: tube/HVA probing sine amplitude, V (0: no probe).
-    :param initial_voltage: stack/flyback voltage of C_p at t = 0, V (at rest at its strain).
-    :param mechanics: stack/flyback: ``free``, ``blocked`` or ``position`` (the other pairs
-        take only ``free``).
-    :param blocked_strain: stack/flyback, mechanics ``blocked``: the strain held, 1.
-    :param drive_step_times: stack/flyback, mechanics ``position``: times of the strain
-        reference steps, s (the first 0: the initial strain).
-    :param drive_step_strains: the strain reference from each step time on, 1.
-    :param drive_time_constant: time constant of the drive's critically damped response, s.
-    :param current_sampling: tube/HVA current monitor: ``instantaneous`` (default, the HVA
-        monitor sampled at the sample instants) or ``mean`` (each sample the mean current over
-        its interval: charge-conserving, as an integrating ADC).
-    :param tube_set_modulus: tube mu_set, Pa (:class:`de_hw_sim.tube.TubeConfig`).
-    :param tube_creep_modulus: tube k_c of the axial creep branch, Pa.
-    :param tube_axial_viscosity: tube eta_1, Pa s.
-    :param tube_hoop_viscosity: tube eta_2, Pa s.
-    :param rated_voltage: the actuator's rated command voltage, V, > 0 and at most the pair's
-        (:func:`rated_limits`); None: the pair's.
-    :param rated_energy: stack/flyback: the rated field energy, J, > 0 and at most the pair's
-        27 mJ; None: the pair's.
-    """
-
-    rc_resistance: float = 1.0e6
-    rc_capacitance: float = 1.0e-9
-    probe_frequency: float = 32.0
-    probe_amplitude: float = 100.0
-    initial_voltage: float = 0.0
-    mechanics: str = 'free'
-    blocked_strain: float = 0.0
-    drive_step_times: tuple[float, ...] = (0.0,)
-    drive_step_strains: tuple[float, ...] = (0.0,)
-    drive_time_constant: float = 1.0e-3
-    current_sampling: str = 'instantaneous'
-    tube_set_modulus: float = TubeConfig.set_modulus
-    tube_creep_modulus: float = TubeConfig.creep_modulus
-    tube_axial_viscosity: float = TubeConfig.axial_viscosity
-    tube_hoop_viscosity: float = TubeConfig.hoop_viscosity
-    rated_voltage: float | None = None
-    rated_energy: float | None = None
+    rc_resistance: float = 1.0e6  # ohm, RC load series resistance
+    rc_capacitance: float = 1.0e-9  # F
+    probe_frequency: float = 32.0  # Hz, tube/HVA probing sine
+    probe_amplitude: float = 100.0  # V (0: no probe)
+    initial_voltage: float = 0.0  # V, stack/flyback C_p at t = 0 (at rest at its strain)
+    mechanics: str = 'free'  # stack/flyback: free, blocked or position (others: free only)
+    blocked_strain: float = 0.0  # 1, mechanics blocked: the strain held
+    drive_step_times: tuple[float, ...] = (0.0,)  # s, mechanics position (the first 0)
+    drive_step_strains: tuple[float, ...] = (0.0,)  # 1, the reference from each step time on
+    drive_time_constant: float = 1.0e-3  # s, the drive's critically damped response
+    current_sampling: str = 'instantaneous'  # tube/HVA monitor: instantaneous or mean
+    tube_set_modulus: float = TubeConfig.set_modulus  # Pa, mu_set
+    tube_creep_modulus: float = TubeConfig.creep_modulus  # Pa, k_c
+    tube_axial_viscosity: float = TubeConfig.axial_viscosity  # Pa s, eta_1
+    tube_hoop_viscosity: float = TubeConfig.hoop_viscosity  # Pa s, eta_2
+    rated_voltage: float | None = None  # V, > 0, at most the pair's (None: the pair's)
+    rated_energy: float | None = None  # J, stack/flyback, > 0, at most 27 mJ (None: 27 mJ)
 
 
 def make_bench_model(transducer: str, power_stage: str, *, sample_rate: float, seed: int,
                      options: ModelOptions) -> BenchModel:
-    """
-    Build the model of a (transducer, power_stage) pair.
-
-    :raises BenchModelError: the pair is not simulated or a setting is out of range.
-    """
+    """The model of a pair (BenchModelError: the pair is not simulated, a setting out of range)."""
     pair = (transducer, power_stage)
     voltage, energy = rated_limits(transducer, power_stage)
     for name, value, limit in (('rated_voltage', options.rated_voltage, voltage),

@@ -1,11 +1,9 @@
 """
 Real-time pacing of the bench: when blocks are due, which are late, and the watchdog's say.
 
-An unpaced driver's block ``b`` is due at ``wall_start + b T`` (``T`` the block period, wall s);
-a tick simulates the blocks due (at most ``CATCH_UP_MAX``), each one more than ``T`` after its
-due time counted late. A paced driver's block is late when it is judged more than ``T`` after
-its read returned. Before either, the :class:`de_hw_sim.watchdog.CommandWatchdog` judges the
-commander's silence; a late tick looks again for half a block (at least ``LOOK_AGAIN_MIN``).
+Block ``b`` of an unpaced driver is due at ``wall_start + b T`` (``T`` the block period) and late
+when simulated more than ``T`` after; a paced driver's block is late when judged more than ``T``
+after its read returned. A late tick looks again for half a block (at least ``LOOK_AGAIN_MIN``).
 """
 
 from __future__ import annotations
@@ -20,12 +18,7 @@ CATCH_UP_MAX = 10  # blocks one tick simulates at most
 
 
 class RealtimePacing:
-    """
-    The wall-clock schedule of the blocks, the late ones counted, and the watchdog.
-
-    :param period: block period T, s.
-    :param command_timeout: silence after which the watchdog trips, s (0: 1.5 T).
-    """
+    """The blocks' schedule (period T, s), the late ones, and the watchdog (timeout 0: 1.5 T)."""
 
     def __init__(self, period: float, command_timeout: float) -> None:
         self.period = period
@@ -41,10 +34,7 @@ class RealtimePacing:
         self.watchdog.start(now)
 
     def tick(self, now: float, block: int) -> tuple[str, int]:
-        """
-        The watchdog's verdict at a tick at ``now`` whose next block is ``block``, and how many
-        blocks are due (0 while it looks again).
-        """
+        """The watchdog's verdict at ``now`` (next block ``block``) and the blocks due then."""
         lateness = now - (self.wall_start + block * self.period)
         verdict = self.watchdog.verdict(now, lateness)
         if verdict == LOOK_AGAIN:

@@ -1,17 +1,10 @@
 """
 The real-time command watchdog: the safe command when the commander falls silent (no ROS here).
 
-A bench in real time applies the newest command block after block. When no command has been
-heard for ``timeout`` seconds of wall time the watchdog trips: the bench commands the safe
-output (0 V) until the next command arrives, which releases it. The time that counts is the
-controller's silence, not the bench's own scheduling: a bench whose process or executor was
-itself held up (another program starting on the host, a recorder writing a chunk in the same
-executor) may not yet have read the commands that arrived meanwhile. So when the bench's tick
-comes late and the watchdog would trip, it first looks again, for at most ``grace`` seconds,
-after the other callbacks and the middleware's threads had their turn (:meth:`verdict` says
-``'look_again'``); no block is simulated while it looks, so the blocks that follow a trip are the
-same blocks, by the bench's sample clock, as without the second look. A bench that was on time
-trips at once.
+After ``timeout`` s of wall time without a command it trips (0 V until the next command). It
+times the controller's silence, not the bench's lateness: a tick late by more than
+``late_after`` looks again for up to ``grace`` s before it trips, simulating nothing meanwhile,
+so the blocks after a trip are the same by the sample clock (docs/SAFETY.md, "Faults").
 """
 
 from __future__ import annotations
@@ -26,17 +19,11 @@ HOLD = 'hold'  # the last command holds (commands are coming, or the watchdog is
 
 @dataclasses.dataclass
 class CommandWatchdog:
-    """
-    Silence timing of the commander, in wall time (``time.monotonic()``, s).
+    """Silence timing of the commander, in wall time (``time.monotonic()``, s)."""
 
-    :param timeout: silence after which the safe command applies, s (> 0).
-    :param grace: the longest a late bench looks again before tripping, s (>= 0).
-    :param late_after: how late a tick must be for the second look, s (>= 0).
-    """
-
-    timeout: float
-    grace: float = 0.0
-    late_after: float = 0.0
+    timeout: float  # s of silence after which the safe command applies, > 0
+    grace: float = 0.0  # s, the longest a late bench looks again before tripping, >= 0
+    late_after: float = 0.0  # s, how late a tick must be for the second look, >= 0
     last_heard: float = 0.0
     tripped: bool = False
     trips: int = 0
@@ -76,12 +63,9 @@ class CommandWatchdog:
 
     def verdict(self, now: float, lateness: float) -> str:
         """
-        What the tick at ``now`` does before it simulates the blocks that are due.
-
-        :param lateness: how long after its due time the tick runs, s.
-        :returns: ``'trip'`` (apply the safe command from this block on, one trip counted),
-            ``'look_again'`` (simulate nothing yet; read the commands that wait and call again
-            shortly) or ``'hold'``.
+        What a tick at ``now``, ``lateness`` s after its due time, does first: :data:`TRIP`
+        (the safe command from this block on, counted), :data:`LOOK_AGAIN` (simulate nothing;
+        read the waiting commands, call again shortly) or :data:`HOLD`.
         """
         if self.tripped or self.silence(now) <= self.timeout:
             self._looking_since = None
