@@ -18,7 +18,6 @@ from rclpy.clock import ClockType
 from rclpy.serialization import deserialize_message
 
 from de_hw_sim.command_arbiter import CommandArbiter
-from de_hw_sim.publisher_tagged_reader import PublisherTaggedReader
 
 RETRY_PERIOD = 0.0005  # s wall: the tagged reader can lag the doorbell by microseconds
 RETRY_MAX = 0.05  # s wall: a lag this long was a sample that reached the doorbell only
@@ -36,9 +35,12 @@ def command_publishers(node, topic: str) -> dict[bytes, str | None]:
 
 
 class CommandInbox:
-    """The commands of one bench, each handed on as ``deliver(msg, sender, gid)`` under ``lock``."""
+    """
+    The commands of one bench, taken from ``reader`` (a ``PublisherTaggedReader``; None: none
+    here) and handed on as ``deliver(msg, sender, gid)`` under ``lock``.
+    """
 
-    def __init__(self, node, reader: PublisherTaggedReader | None, arbiter: CommandArbiter,
+    def __init__(self, node, reader, arbiter: CommandArbiter,
                  deliver: Callable, lock: threading.Lock, lockstep: bool) -> None:
         self.reader = reader
         self._arbiter, self._deliver, self._lock = arbiter, deliver, lock
