@@ -27,7 +27,7 @@ ALLOWED = {
     'de_bringup': set(PROJECT),
 }
 # Node-side modules that are not node executables but talk to rcl/rclpy by design.
-RCLPY_BY_DESIGN: set[str] = set()
+RCLPY_BY_DESIGN = {'command_inbox.py', 'block_publisher.py'}
 
 
 def imported_modules(path: Path) -> set[str]:
