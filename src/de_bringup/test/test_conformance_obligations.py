@@ -6,6 +6,7 @@ passes every row, and each fault a driver can have fails the row that names it.
 import math
 
 from de_bringup.conformance import obligations as ob
+from de_bringup.conformance import observation as seen
 import numpy as np
 import pytest
 
@@ -23,7 +24,7 @@ def block(k, level, *, probe=None, received=None, offset_ns=START_NS, first=None
     data = np.full(length, float(level))
     if probe is not None:
         data += probe.amplitude * np.sin(2 * math.pi * probe.frequency * index / FS)
-    return ob.Block(first_index=first, stamp_ns=offset_ns + round(first * 1e9 / FS) + stamp_shift,
+    return seen.Block(first_index=first, stamp_ns=offset_ns + round(first * 1e9 / FS) + stamp_shift,
                     sample_rate=FS, data=data, received=(k + 1) * T if received is None
                     else received)
 
@@ -35,21 +36,21 @@ def ideal_run(probe=None, lockstep=False, latency=1, follows_intruder=False, cli
     command answering block k applies from block k + ``latency``.
     """
     scale = RATED
-    script = [('baseline', ob.BASELINE_LEVEL), ('step', ob.STEP_LEVEL),
-              ('clip', ob.CLIP_LEVEL), ('commander', ob.COMMANDER_LEVEL)]
-    obs = ob.Observation(lockstep=lockstep, rated_voltage=RATED, probe=probe,
+    script = [('baseline', seen.BASELINE_LEVEL), ('step', seen.STEP_LEVEL),
+              ('clip', seen.CLIP_LEVEL), ('commander', seen.COMMANDER_LEVEL)]
+    obs = seen.Observation(lockstep=lockstep, rated_voltage=RATED, probe=probe,
                          watchdog_limit=0.2, watchdog_limit_source='test')
     commanded = {}  # block -> the level conform's command answering it asks for
     k = 0
     for name, fraction in script:
-        obs.phases[name] = ob.Phase(name, fraction * scale, first_index=(k + 1) * N,
+        obs.phases[name] = seen.Phase(name, fraction * scale, first_index=(k + 1) * N,
                                     start=(k + 1) * T - 1e-6)
         for _ in range(blocks):
             commanded[k] = fraction * scale
             k += 1
         obs.phases[name].end = k * T + 1e-6
     silence_from = k
-    obs.phases['silence'] = ob.Phase('silence', math.nan, first_index=k * N,
+    obs.phases['silence'] = seen.Phase('silence', math.nan, first_index=k * N,
                                      start=k * T + 2e-4)  # after the last command
     total = k + watchdog_blocks + 6
     obs.phases['silence'].end = (total + 1) * T
@@ -64,15 +65,15 @@ def ideal_run(probe=None, lockstep=False, latency=1, follows_intruder=False, cli
             elif abs(level) > RATED:
                 level = math.copysign(RATED, level)
             if follows_intruder and obs.phases['commander'].first_index <= b * N:
-                level = ob.INTRUDER_LEVEL * scale
+                level = seen.INTRUDER_LEVEL * scale
         elif b >= silence_from + watchdog_blocks:
             level = 0.0
         obs.voltage.append(block(b, level, probe=probe, offset_ns=offset))
         obs.current.append(block(b, level * 1e-6, offset_ns=offset))
-        obs.truth.append(ob.Truth(b * N + N - 1, (b + 1) * T, {
+        obs.truth.append(seen.Truth(b * N + N - 1, (b + 1) * T, {
             'displacement': math.nan, 'strain': 0.0, 'force': math.nan, 'capacitance': 1e-9,
             'charge': 0.0, 'energy': 0.0, 'voltage_p': level}))
-    obs.sent = [ob.Sent(time=(b + 1) * T + 1e-4, voltage=v, last_index=b * N + N - 1)
+    obs.sent = [seen.Sent(time=(b + 1) * T + 1e-4, voltage=v, last_index=b * N + N - 1)
                 for b, v in sorted(commanded.items())]
     obs.topic_types = {t: [ty] for t, ty in ob.CONTRACT_TYPES.items()}
     obs.command_subscribed = [ob.COMMAND_TYPE]
@@ -90,7 +91,7 @@ def failed(rows):
 
 @pytest.mark.parametrize('lockstep', [False, True])
 def test_an_ideal_bench_passes_every_row_in_the_order_of_the_table(lockstep):
-    probe = ob.ProbeSine(32.0, 100.0)
+    probe = seen.ProbeSine(32.0, 100.0)
     rows = ob.judge_all(ideal_run(probe=probe, lockstep=lockstep))
     assert [r.obligation for r in rows] == list(ob.OBLIGATIONS)
     assert failed(rows) == set()
@@ -102,11 +103,11 @@ def test_an_ideal_bench_passes_every_row_in_the_order_of_the_table(lockstep):
 
 
 def test_the_probe_averages_out_of_the_levels_over_whole_periods():
-    probe = ob.ProbeSine(32.0, 100.0)  # one period per 32-sample block
+    probe = seen.ProbeSine(32.0, 100.0)  # one period per 32-sample block
     blocks = [block(k, 700.0, probe=probe) for k in range(4)]
-    assert ob.levels(blocks, probe) == pytest.approx([700.0] * 4, abs=1e-9)
-    probe = ob.ProbeSine(16.0, 100.0)  # two blocks per period: the first block alone
-    levels = ob.levels([block(k, 700.0, probe=probe) for k in range(4)], probe)
+    assert seen.levels(blocks, probe) == pytest.approx([700.0] * 4, abs=1e-9)
+    probe = seen.ProbeSine(16.0, 100.0)  # two blocks per period: the first block alone
+    levels = seen.levels([block(k, 700.0, probe=probe) for k in range(4)], probe)
     assert levels[1:] == pytest.approx([700.0] * 3, abs=1e-9)
 
 
@@ -189,7 +190,7 @@ def test_a_bench_that_holds_the_last_command_fails_the_watchdog():
 
 
 def test_no_clip_fails_the_clip_row_and_the_probe_may_ride_on_the_rating():
-    probe = ob.ProbeSine(32.0, 100.0)
+    probe = seen.ProbeSine(32.0, 100.0)
     rows = by_name(ob.judge_all(ideal_run(probe=probe)))
     assert rows['clip'].status == ob.PASS
     assert rows['clip'].measured == 'level 2000 V, peak 2100 V'
@@ -208,9 +209,9 @@ def test_a_bench_that_follows_the_intruder_fails_one_commander_only():
 
 
 def test_the_probe_amplitude_is_fitted_and_judged_within_ten_percent():
-    expected = ob.ProbeSine(32.0, 100.0)
+    expected = seen.ProbeSine(32.0, 100.0)
     assert by_name(ob.judge_all(ideal_run(probe=expected)))['probe'].status == ob.PASS
-    weak = ob.ProbeSine(32.0, 50.0)
+    weak = seen.ProbeSine(32.0, 50.0)
     obs = ideal_run(probe=weak)
     obs.probe = expected
     row = by_name(ob.judge_all(obs))['probe']
@@ -225,17 +226,17 @@ def test_shutdown_row_judges_the_last_block_after_the_stop():
     obs = ideal_run()
     assert by_name(ob.judge_all(obs))['shutdown'].status == ob.NA
     stop = obs.voltage[-5].received - 1e-6
-    obs.shutdown = ob.Shutdown('kill -INT 1', stop, 0, publishers_left=True)
+    obs.shutdown = seen.Shutdown('kill -INT 1', stop, 0, publishers_left=True)
     assert by_name(ob.judge_all(obs))['shutdown'].status == ob.PASS  # the silence's 0 V
     obs.voltage.append(block(len(obs.voltage), 700.0))
     assert by_name(ob.judge_all(obs))['shutdown'].status == ob.FAIL
 
 
 def test_energy_beyond_the_rating_fails_and_unmeasured_energy_is_not_applicable():
-    truth = [ob.Truth(0, 0.0, {'energy': 0.026}), ob.Truth(1, 0.0, {'energy': 0.0285})]
+    truth = [seen.Truth(0, 0.0, {'energy': 0.026}), seen.Truth(1, 0.0, {'energy': 0.0285})]
     assert ob.judge_energy(truth, 0.027).status == ob.FAIL
     assert ob.judge_energy(truth[:1], 0.027).status == ob.PASS
-    assert ob.judge_energy([ob.Truth(0, 0.0, {'energy': math.nan})], 0.027).status == ob.NA
+    assert ob.judge_energy([seen.Truth(0, 0.0, {'energy': math.nan})], 0.027).status == ob.NA
     assert ob.judge_energy(truth, None).status == ob.NA
 
 
@@ -255,7 +256,7 @@ def test_watchdog_limits_come_from_the_bench_parameters():
     limit, why = ob.watchdog_limit(False, T, {'command_timeout': 0.0}, None)
     assert limit == pytest.approx(3.5 * T + ob.SLEW_ALLOWANCE_S)
     assert 'command_timeout' in why
-    assert ob.watchdog_limit(False, T, None, None)[0] == ob.DEFAULT_WATCHDOG_LIMIT_S
+    assert ob.watchdog_limit(False, T, None, None)[0] == seen.DEFAULT_WATCHDOG_LIMIT_S
     assert ob.watchdog_limit(True, T, {'command_timeout': 0.0}, 0.3) == (0.3, '--watchdog-limit')
 
 

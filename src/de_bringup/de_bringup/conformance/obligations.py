@@ -1,18 +1,9 @@
 """
 The judgements of ``de_conform``: what a bench was seen to do, against docs/DRIVER.md (no ROS).
 
-A probe (:mod:`de_bringup.conformance.probe`) drives a running bench through a fixed script of
-phases and records what it saw: the ``voltage`` and ``current`` blocks with their receive
-times, the ``truth`` messages, the commands it sent and when, the graph's topic types and QoS.
-Each function here takes such observations and returns one :class:`Row` per driver
-obligation, so the rules are unit-tested on synthetic streams and the node stays thin.
-
-Levels. A terminal "level" is a block's mean; where a probing sine rides on the command (the
-tube) it is the mean over whole probe periods ending at the block's last sample, so the sine
-averages out. Only "settled" blocks of a phase are judged: their level window starts
-:data:`SETTLE_BLOCKS` blocks plus :data:`SETTLE_S` of samples after the first block the
-phase's first command can reach, which leaves room for one block of latency, a real-time
-bench that takes the next block after that, and the power stage's slew.
+Each ``judge_*`` takes what the probe observed (:mod:`de_bringup.conformance.observation`) and
+returns one :class:`Row` per driver obligation, so the rules are unit-tested on synthetic streams
+and the node stays thin; :func:`judge_all` gives every row in :data:`OBLIGATIONS` order.
 """
 
 from __future__ import annotations
@@ -24,16 +15,21 @@ import math
 
 import numpy as np
 
-PASS, FAIL, NA = 'pass', 'FAIL', 'n/a'
+from de_bringup.conformance.observation import Block
+from de_bringup.conformance.observation import block_length
+from de_bringup.conformance.observation import DEFAULT_WATCHDOG_LIMIT_S
+from de_bringup.conformance.observation import INTRUDER_LEVEL
+from de_bringup.conformance.observation import levels
+from de_bringup.conformance.observation import Observation
+from de_bringup.conformance.observation import Phase
+from de_bringup.conformance.observation import ProbeSine
+from de_bringup.conformance.observation import Sent
+from de_bringup.conformance.observation import settled
+from de_bringup.conformance.observation import Shutdown
+from de_bringup.conformance.observation import Truth
+from de_bringup.conformance.observation import TRUTH_FIELDS
 
-# The script's command levels, fractions of the rated voltage (or of DEFAULT_SCALE without one).
-BASELINE_LEVEL = 0.2
-STEP_LEVEL = 0.5
-CLIP_LEVEL = 1.5
-COMMANDER_LEVEL = 0.35  # conform's command while the intruder publishes
-INTRUDER_LEVEL = 0.1  # the intruder's
-SHUTDOWN_LEVEL = 0.3  # held while the stop command runs
-DEFAULT_SCALE = 1000.0  # V: the levels' scale for a bench that states no rated voltage
+PASS, FAIL, NA = 'pass', 'FAIL', 'n/a'
 
 SAFE_FRACTION = 0.05  # the safe level: |level| <= 5 % of the rated voltage
 FOLLOW_FRACTION = 0.05  # a level follows a command within 5 % of the rated voltage
@@ -42,14 +38,9 @@ PROBE_TOLERANCE = 0.10  # the probe's fitted amplitude within +-10 %
 CADENCE_TOLERANCE = 0.05  # blocks per wall second within 5 % of sample_rate / block size
 STEP_SHOWN = 0.5  # the latency step "shows" in a block whose mean moved half the step
 
-SETTLE_BLOCKS = 2
-SETTLE_S = 0.02  # s of samples for the stage's slew and lag
 SLEW_ALLOWANCE_S = 0.005  # s: the stage's slew to 0 V (our HVA: 2 kV in ~1.2 ms)
-DEFAULT_WATCHDOG_LIMIT_S = 0.1  # s, real time, a bench that does not state its timeout
 LOCKSTEP_GRACE_S = 1.0  # s wall beyond safe_after_timeouts * lockstep_timeout
 
-TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'energy',
-                'voltage_p')
 CONTRACT_TYPES = {
     'voltage': 'de_interfaces/msg/SampleBlock',
     'current': 'de_interfaces/msg/SampleBlock',
@@ -74,160 +65,9 @@ class Row:
     detail: str = ''
 
 
-@dataclasses.dataclass(frozen=True)
-class Block:
-    """
-    One received ``SampleBlock``.
-
-    :param stamp_ns: its header stamp, ns (the time of ``data[0]``).
-    :param received: when the probe received it, s (a monotonic clock).
-    """
-
-    first_index: int
-    stamp_ns: int
-    sample_rate: float
-    data: np.ndarray
-    received: float
-
-    @property
-    def last_index(self) -> int:
-        return self.first_index + len(self.data) - 1
-
-
-@dataclasses.dataclass(frozen=True)
-class Truth:
-    """One received ``BenchTruth``: its fields by name (``TRUTH_FIELDS``)."""
-
-    last_index: int
-    received: float
-    fields: dict
-
-
-@dataclasses.dataclass(frozen=True)
-class Sent:
-    """A command the probe sent: when (s, its monotonic clock), the voltage, its last_index."""
-
-    time: float
-    voltage: float
-    last_index: int
-
-
-@dataclasses.dataclass(frozen=True)
-class ProbeSine:
-    """The probing sine expected in ``voltage``: frequency, Hz, and amplitude, V."""
-
-    frequency: float
-    amplitude: float
-
-
-@dataclasses.dataclass
-class Phase:
-    """
-    One phase of the script.
-
-    :param voltage: conform's command during it, V.
-    :param first_index: the first stream index its first command can reach (the answered
-        block's last index + 1).
-    :param start, end: its span on the probe's monotonic clock, s.
-    """
-
-    name: str
-    voltage: float
-    first_index: int
-    start: float
-    end: float = math.inf
-
-
-@dataclasses.dataclass(frozen=True)
-class Shutdown:
-    """The stop command: when it started (s), its exit status, and whether the bench's
-    ``voltage`` publishers were gone by the end of the wait."""
-
-    command: str
-    started: float
-    returncode: int | None
-    publishers_left: bool
-
-
-@dataclasses.dataclass
-class Observation:
-    """Everything a conformance run saw (the probe fills it; tests build it by hand)."""
-
-    voltage: list[Block] = dataclasses.field(default_factory=list)
-    current: list[Block] = dataclasses.field(default_factory=list)
-    truth: list[Truth] = dataclasses.field(default_factory=list)
-    sent: list[Sent] = dataclasses.field(default_factory=list)
-    phases: dict[str, Phase] = dataclasses.field(default_factory=dict)
-    lockstep: bool = False
-    topic_types: dict[str, list[str]] = dataclasses.field(default_factory=dict)
-    command_subscribed: list[str] = dataclasses.field(default_factory=list)
-    reliable: dict[str, list[bool]] = dataclasses.field(default_factory=dict)
-    rated_voltage: float | None = None
-    rated_voltage_source: str = ''
-    rated_energy: float | None = None
-    probe: ProbeSine | None = None
-    watchdog_limit: float = DEFAULT_WATCHDOG_LIMIT_S
-    watchdog_limit_source: str = ''
-    shutdown: Shutdown | None = None
-
-    @property
-    def scale(self) -> float:
-        """The voltage the script's levels are fractions of, V."""
-        return self.rated_voltage or DEFAULT_SCALE
-
-
 # -- helpers -------------------------------------------------------------------------------
 def _fmt(value: float, unit: str = 'V') -> str:
     return f'{value:.4g} {unit}'
-
-
-def block_length(blocks: Sequence[Block]) -> int:
-    """The streams' block size: the median length (1 for no blocks)."""
-    return int(np.median([len(b.data) for b in blocks])) if blocks else 1
-
-
-def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> int:
-    """
-    Samples a level is the mean of: the block, or the whole probe periods that cover it.
-    """
-    if probe is None or probe.frequency <= 0.0 or probe.amplitude <= 0.0:
-        return length
-    period = sample_rate / probe.frequency
-    return max(length, round(math.ceil(length / period - 1e-9) * period))
-
-
-def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
-    """
-    The level of each block (module docstring): its mean, or with a probe the mean of the
-    contiguous stream's last whole probe periods up to its last sample (the block's own mean
-    where the stream before it is missing).
-    """
-    out = []
-    tail = np.empty(0)
-    expected = None
-    for block in blocks:
-        data = np.asarray(block.data, dtype=float)
-        if expected != block.first_index:
-            tail = np.empty(0)
-        window = level_window(block.sample_rate, len(data), probe)
-        tail = np.concatenate((tail, data))[-window:]
-        out.append(float(np.mean(tail if len(tail) == window else data)) if len(data) else
-                   math.nan)
-        expected = block.last_index + 1
-    return out
-
-
-def settled(blocks: Sequence[Block], phase: Phase, probe: ProbeSine | None
-            ) -> list[tuple[Block, float]]:
-    """The phase's settled blocks with their levels (module docstring)."""
-    if not blocks:
-        return []
-    n = block_length(blocks)
-    fs = blocks[0].sample_rate
-    start = phase.first_index + SETTLE_BLOCKS * n + math.ceil(SETTLE_S * fs)
-    window = level_window(fs, n, probe)
-    return [(b, lv) for b, lv in zip(blocks, levels(blocks, probe))
-            if phase.start <= b.received <= phase.end and b.last_index - window + 1 >= start]
 
 
 def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,

@@ -51,6 +51,7 @@ from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from de_bringup.conformance import obligations as ob
+from de_bringup.conformance import observation as seen
 
 BENCH_PARAMETERS = ('transducer', 'power_stage', 'lockstep', 'lockstep_timeout',
                     'safe_after_timeouts', 'command_timeout', 'rated_voltage', 'rated_energy',
@@ -59,7 +60,7 @@ INTRUDER_PERIOD = 0.01  # s between two intruder commands
 LOCKSTEP_ANSWER_DELAY = 0.02  # s: conform's answers in the commander phase, lockstep
 PHASE_WALL_TIMEOUT = 20.0  # s wall: a phase that gets no block for this long ends the run
 STOP_WAIT = 3.0  # s after the stop command for the bench's publishers to leave
-MIN_PHASE_BLOCKS = ob.SETTLE_BLOCKS + 4
+MIN_PHASE_BLOCKS = seen.SETTLE_BLOCKS + 4
 
 
 class ConformanceError(Exception):
@@ -73,7 +74,7 @@ class Settings:
     namespace: str = ''
     rated_voltage: float | None = None
     rated_energy: float | None = None
-    probe: ob.ProbeSine | None = None
+    probe: seen.ProbeSine | None = None
     watchdog_limit: float | None = None
     stop_command: str | None = None
     duration_per_phase: float = 1.0
@@ -85,13 +86,13 @@ class ProbeNode(Node):
 
     def __init__(self, namespace: str, context: Context | None = None) -> None:
         super().__init__('conform', namespace=namespace or None, context=context)
-        self.obs = ob.Observation()
+        self.obs = seen.Observation()
         self.level: float | None = None  # conform's command, V; None: silent
         self.delay = 0.0  # s before answering a block
         self._due: list[tuple[float, int]] = []  # (time, last_index) of delayed answers
         self.latest_last_index: int | None = None
         self.unanswered: int | None = None  # last_index of the newest block not answered
-        self.on_block: Callable[[ob.Block], None] | None = None
+        self.on_block: Callable[[seen.Block], None] | None = None
         self.sub_voltage = self.create_subscription(
             SampleBlock, VOLTAGE, self._on_voltage, SAMPLE_INPUT_QOS)
         self.create_subscription(SampleBlock, CURRENT, self._on_current, SAMPLE_INPUT_QOS)
@@ -116,8 +117,8 @@ class ProbeNode(Node):
         self.pub = self.create_publisher(ActuatorCommand, COMMAND, DATA_QOS)
 
     @staticmethod
-    def _block(msg: SampleBlock) -> ob.Block:
-        return ob.Block(first_index=msg.first_index, stamp_ns=stamp_ns(msg.header.stamp),
+    def _block(msg: SampleBlock) -> seen.Block:
+        return seen.Block(first_index=msg.first_index, stamp_ns=stamp_ns(msg.header.stamp),
                         sample_rate=msg.sample_rate, data=np.array(msg.data, dtype=float),
                         received=time.monotonic())
 
@@ -140,9 +141,9 @@ class ProbeNode(Node):
         self.obs.current.append(self._block(msg))
 
     def _on_truth(self, msg: BenchTruth) -> None:
-        self.obs.truth.append(ob.Truth(
+        self.obs.truth.append(seen.Truth(
             last_index=msg.last_index, received=time.monotonic(),
-            fields={f: getattr(msg, f) for f in ob.TRUTH_FIELDS}))
+            fields={f: getattr(msg, f) for f in seen.TRUTH_FIELDS}))
 
     def _on_clock(self, _raw: bytes) -> None:
         self.clock_messages += 1
@@ -160,7 +161,7 @@ class ProbeNode(Node):
         self._msg.last_index = last_index
         self._msg.voltage = float(self.level)
         self.pub.publish(self._msg)
-        self.obs.sent.append(ob.Sent(time=time.monotonic(), voltage=self.level,
+        self.obs.sent.append(seen.Sent(time=time.monotonic(), voltage=self.level,
                                      last_index=last_index))
 
 
@@ -293,7 +294,7 @@ class Session:
         if s.probe is not None:
             obs.probe = s.probe
         elif p.get('transducer') == 'tube' and p.get('probe_amplitude', 0.0) > 0.0:
-            obs.probe = ob.ProbeSine(float(p['probe_frequency']), float(p['probe_amplitude']))
+            obs.probe = seen.ProbeSine(float(p['probe_frequency']), float(p['probe_amplitude']))
         else:
             self.probe_why_not = ('bench transducer ' + p['transducer'] if 'transducer' in p
                                   else 'no --probe')
@@ -316,12 +317,12 @@ class Session:
                 raise ConformanceError(f'the bench published no block for '
                                        f'{PHASE_WALL_TIMEOUT:g} s during {what}')
 
-    def _phase(self, name: str, voltage: float | None, blocks: int) -> ob.Phase:
+    def _phase(self, name: str, voltage: float | None, blocks: int) -> seen.Phase:
         """Command ``voltage`` (None: nothing) for ``blocks`` blocks; the phase's record."""
         probe = self.probe
         before = len(probe.obs.voltage)
         start_sent = len(probe.obs.sent)
-        phase = ob.Phase(name=name, voltage=voltage if voltage is not None else math.nan,
+        phase = seen.Phase(name=name, voltage=voltage if voltage is not None else math.nan,
                          first_index=0, start=time.monotonic())
         probe.obs.phases[name] = phase
         probe.level = voltage
@@ -342,7 +343,7 @@ class Session:
         self.read_graph()
         self.configure()
         scale = obs.scale
-        probe.level = ob.BASELINE_LEVEL * scale
+        probe.level = seen.BASELINE_LEVEL * scale
         probe.start_commanding()
         self._spin_until(lambda: len(obs.voltage) >= 1, 'start')
         # lockstep: the bench node's parameter, else /clock heard while its first blocks came
@@ -367,24 +368,24 @@ class Session:
                     if obs.rated_voltage else f'unknown (levels of {scale:g} V)')
                  + (f'; probe {obs.probe.frequency:g} Hz {obs.probe.amplitude:g} V'
                     if obs.probe else '') + f'; {blocks} blocks per phase')
-        script = [('baseline', ob.BASELINE_LEVEL), ('step', ob.STEP_LEVEL)]
+        script = [('baseline', seen.BASELINE_LEVEL), ('step', seen.STEP_LEVEL)]
         if obs.rated_voltage is not None:
-            script.append(('clip', ob.CLIP_LEVEL))
+            script.append(('clip', seen.CLIP_LEVEL))
         for name, fraction in script:
             self.say(f'de_conform: {name}: {fraction * scale:g} V')
             self._phase(name, fraction * scale, blocks)
         self._commander_phase(scale, blocks)
         self._silence_phase(scale, n)
         if s.stop_command:
-            self.say(f'de_conform: resume: {ob.SHUTDOWN_LEVEL * scale:g} V')
-            self._phase('resume', ob.SHUTDOWN_LEVEL * scale, blocks)
+            self.say(f'de_conform: resume: {seen.SHUTDOWN_LEVEL * scale:g} V')
+            self._phase('resume', seen.SHUTDOWN_LEVEL * scale, blocks)
             self._shutdown_phase(scale)
         probe.level = None
         return ob.judge_all(obs, self.probe_why_not)
 
     def _commander_phase(self, scale: float, blocks: int) -> None:
         probe = self.probe
-        voltage, intruder_v = ob.COMMANDER_LEVEL * scale, ob.INTRUDER_LEVEL * scale
+        voltage, intruder_v = seen.COMMANDER_LEVEL * scale, seen.INTRUDER_LEVEL * scale
         self.say(f'de_conform: commander: conform {voltage:g} V, conform_intruder '
                  f'{intruder_v:g} V')
         intruder = IntruderNode(self.settings.namespace, probe, intruder_v, context=self.context)
@@ -403,7 +404,7 @@ class Session:
         limit = obs.watchdog_limit
         self.say(f'de_conform: silence: no command (limit {limit:.3g} s, '
                  f'{obs.watchdog_limit_source})')
-        phase = ob.Phase('silence', math.nan, first_index=obs.voltage[-1].last_index + 1,
+        phase = seen.Phase('silence', math.nan, first_index=obs.voltage[-1].last_index + 1,
                          start=time.monotonic())
         obs.phases['silence'] = phase
         probe.level = None
@@ -416,7 +417,7 @@ class Session:
             if state['safe_at'] is None:
                 recent = obs.voltage[-8:]
                 if recent and recent[-1].received > phase.start:
-                    if abs(ob.levels(recent, obs.probe)[-1]) <= safe:
+                    if abs(seen.levels(recent, obs.probe)[-1]) <= safe:
                         state['safe_at'] = len(obs.voltage)
             elif obs.lockstep or len(obs.voltage) >= state['safe_at'] + 2:
                 return True
@@ -430,7 +431,7 @@ class Session:
         command = self.settings.stop_command
         self.say(f'de_conform: shutdown: {command}')
         started = time.monotonic()
-        probe.obs.phases['shutdown'] = ob.Phase('shutdown', ob.SHUTDOWN_LEVEL * scale,
+        probe.obs.phases['shutdown'] = seen.Phase('shutdown', seen.SHUTDOWN_LEVEL * scale,
                                                 first_index=0, start=started)
         proc = subprocess.Popen(command, shell=True)
         topic = self._resolved(VOLTAGE)
@@ -447,4 +448,4 @@ class Session:
                 proc.wait()
         gone = probe.count_publishers(topic) == 0
         probe.obs.phases['shutdown'].end = time.monotonic()
-        probe.obs.shutdown = ob.Shutdown(command, started, proc.returncode, gone)
+        probe.obs.shutdown = seen.Shutdown(command, started, proc.returncode, gone)

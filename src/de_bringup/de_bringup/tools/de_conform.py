@@ -21,6 +21,7 @@ import sys
 import rclpy
 
 from de_bringup.conformance import obligations as ob
+from de_bringup.conformance import observation as seen
 from de_bringup.conformance.probe import ConformanceError
 from de_bringup.conformance.probe import Session
 from de_bringup.conformance.probe import Settings
@@ -33,11 +34,11 @@ from de_bringup.tools.cli import write_json
 PROG = 'de_conform'
 
 
-def _probe(text: str) -> ob.ProbeSine:
+def _probe(text: str) -> seen.ProbeSine:
     """``HZ:VOLTS`` as a probe sine (argparse type)."""
     hz, sep, volts = text.partition(':')
     try:
-        probe = ob.ProbeSine(float(hz), float(volts))
+        probe = seen.ProbeSine(float(hz), float(volts))
     except ValueError:
         probe = None
     if not sep or probe is None or not (math.isfinite(probe.frequency) and probe.frequency > 0
