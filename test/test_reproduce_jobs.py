@@ -8,11 +8,11 @@ import json
 
 import pytest
 
-from de_bringup.scenarios.reproduce import BEGIN
-from de_bringup.scenarios.reproduce import expected_walls
+from de_bringup.scenarios.batch import expected_walls
+from de_bringup.scenarios.batch import start_order
 from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import select
-from de_bringup.scenarios.reproduce import start_order
+from de_bringup.scenarios.results_page import BEGIN
 
 
 def test_expected_walls_are_the_run_lines_of_a_results_page(tmp_path):

@@ -5,11 +5,11 @@ a page, serially and with --jobs: test_reproduce_jobs.py.)
 
 from pathlib import Path
 
-from de_bringup.scenarios.reproduce import BEGIN
-from de_bringup.scenarios.reproduce import END
-from de_bringup.scenarios.reproduce import readme_block
-from de_bringup.scenarios.reproduce import readme_summary
-from de_bringup.scenarios.reproduce import summary_block
+from de_bringup.scenarios.readme_block import readme_block
+from de_bringup.scenarios.readme_block import readme_summary
+from de_bringup.scenarios.results_page import BEGIN
+from de_bringup.scenarios.results_page import END
+from de_bringup.scenarios.results_page import summary_block
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def test_summary_block_shows_both_tube_chains_and_readings():
 
 
 def test_a_failed_check_is_reported_like_de_scenario_does():
-    from de_bringup.scenarios.reproduce import failed_checks
+    from de_bringup.scenarios.results_page import failed_checks
 
     ok = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': True}}
     bad = {'metrics': {}, 'paper': {}, 'checks': {'error_percent': False, 'x': True}}

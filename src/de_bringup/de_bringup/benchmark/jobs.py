@@ -16,9 +16,9 @@ from de_bringup.benchmark.report import row
 from de_bringup.benchmark.report import Row
 from de_bringup.benchmark.session import BenchmarkSession
 from de_bringup.graph.runner import RunError
-from de_bringup.scenarios.reproduce import expected_walls
-from de_bringup.scenarios.reproduce import PAGE
+from de_bringup.scenarios.batch import expected_walls
 from de_bringup.scenarios.reproduce import select
+from de_bringup.scenarios.results_page import PAGE
 
 # Tube runs (with both calibrations, which de_reproduce adds) and stack runs in about equal
 # parts, as in the whole reproduction; the longest stack run (Fig. 10, 1.5 s sim at 20 kHz)
