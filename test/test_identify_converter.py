@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from de_bringup.scenarios.stack import FIG9_PAPER_CUTOFF
+from de_bringup.scenarios.stack_energy import FIG9_PAPER_CUTOFF
 from de_bringup.tools import de_identify as di
 
 # A model converter: each cut-off inversely proportional to n, with today's ratios between rows

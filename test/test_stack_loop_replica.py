@@ -24,8 +24,8 @@ from de_bringup.analysis import stack as sa
 from de_bringup.graph.runner import NodeSpec
 from de_bringup.replica import stack_loop as sl
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.stack import fig8_energy_steps
-from de_bringup.scenarios.stack import fig9_energy_sweep
+from de_bringup.scenarios.stack_energy import fig8_energy_steps
+from de_bringup.scenarios.stack_energy import fig9_energy_sweep
 from de_hw_sim.flyback import FlybackConfig
 
 # The graph's numbers (result.json of ./de reproduce, 2026-12-22 02:39, turns ratio 2000).

@@ -13,11 +13,11 @@ import json
 import pytest
 
 from de_bringup.scenarios.run import run_scenario
-from de_bringup.scenarios.stack import fig13_force_steps
-from de_bringup.scenarios.stack import fig14_force_under_strain_step
-from de_bringup.scenarios.stack import fig7_load_step
-from de_bringup.scenarios.stack import fig8_energy_steps
 from de_bringup.scenarios.stack import SCENARIOS
+from de_bringup.scenarios.stack_energy import fig8_energy_steps
+from de_bringup.scenarios.stack_estimation import fig7_load_step
+from de_bringup.scenarios.stack_feedforward import fig13_force_steps
+from de_bringup.scenarios.stack_feedforward import fig14_force_under_strain_step
 
 pytestmark = pytest.mark.ros
 

@@ -44,8 +44,6 @@ from pathlib import Path
 
 import numpy as np
 
-from de_bringup.analysis.plotting import pyplot
-from de_bringup.analysis.plotting import save
 from de_bringup.bag.reader import read_topics
 
 
@@ -394,117 +392,6 @@ def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
     return 20.0 * math.log10(math.hypot(coef[0], coef[1]) / amplitude)
 
 
-# -- figures -------------------------------------------------------------------------------
-
-def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
-    """
-    Fig. 8 / 10-14 layout: energy (true, estimate, setpoint), power state and peak current,
-    strain (laser, estimate). Written to ``path`` (PNG).
-    """
-    plt = pyplot()
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.0))
-    ms = 1e3
-    tr, es, cm = run.truth, run.estimate, run.command
-    ax = axes[0]
-    ax.plot(tr['t'] * ms, tr['energy'] * ms, label='true (sensor-based view)', lw=1.0)
-    if es['t'].size:
-        ax.plot(es['t'] * ms, es['energy'] * ms, label='estimate fed back', lw=0.8, alpha=0.8)
-    target = setpoint_at(run, tr['t'])
-    if run.setpoint['t'].size and np.all(run.setpoint['quantity'] == 4):
-        ax.step(tr['t'] * ms, target * ms, where='post', label='setpoint U*', color='k', lw=0.8)
-    ax.set_ylabel('U_c,diel / mJ')
-    ax.legend(fontsize=7, loc='lower right')
-    ax = axes[1]
-    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6, label='power state')
-    ax.set_ylabel('p / p_max')
-    ax2 = ax.twinx()
-    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
-    ax2.set_ylabel('I_m,max / A', color='tab:red')
-    ax = axes[2]
-    ax.plot(tr['t'] * ms, tr['strain'] * 100, label='laser', lw=1.0)
-    if es['t'].size:
-        ax.plot(es['t'] * ms, es['strain'] * 100, label='estimate', lw=0.8, alpha=0.8)
-    ax.set_ylabel('strain / %')
-    ax.set_xlabel('t / ms')
-    ax.legend(fontsize=7)
-    fig.suptitle(title, fontsize=9)
-    return save(fig, path, dpi=120)
-
-
-def plot_feedforward(run: StackRun, path: Path, title: str,
-                     panels: tuple[str, ...]) -> Path:
-    """
-    Fig. 10-14 layout: the panels named in ``panels`` over time, then the power state.
-
-    Panels: ``voltage`` (v_p true, v* when the setpoint is a voltage), ``strain`` (laser,
-    estimate, eps* for a strain setpoint), ``force`` (load cell, EKF load force, F* for a
-    force setpoint), ``energy`` (true, estimate). Written to ``path`` (PNG).
-    """
-    plt = pyplot()
-    fig, axes = plt.subplots(len(panels) + 1, 1, sharex=True,
-                             figsize=(7.0, 2.0 * (len(panels) + 1)))
-    ms = 1e3
-    tr, es, cm = run.truth, run.estimate, run.command
-    quantity = int(run.setpoint['quantity'][0]) if run.setpoint['t'].size else -1
-    target = setpoint_at(run, tr['t'])
-    spec = {  # panel: (truth field, estimate field, scale, label, setpoint quantity)
-        'voltage': ('voltage_p', None, 1e-3, 'v_p / kV', 2),
-        'strain': ('strain', 'strain', 100.0, 'strain / %', 1),
-        'force': ('force', 'load_force', 1.0, 'F / N', 3),
-        'energy': ('energy', 'energy', 1e3, 'U_c,diel / mJ', 4),
-    }
-    for ax, name in zip(axes, panels):
-        field, est_field, scale, label, q = spec[name]
-        ax.plot(tr['t'] * ms, tr[field] * scale, lw=1.0,
-                label='load cell' if name == 'force' else 'laser' if name == 'strain'
-                else 'true')
-        if est_field and es['t'].size:
-            ax.plot(es['t'] * ms, es[est_field] * scale, lw=0.8, alpha=0.8, label='estimate')
-        if quantity == q:
-            ax.step(tr['t'] * ms, target * scale, where='post', color='k', lw=0.8,
-                    label='setpoint')
-        ax.set_ylabel(label)
-        ax.legend(fontsize=7, loc='lower right')
-    ax = axes[-1]
-    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6)
-    ax.set_ylabel('p / p_max')
-    ax2 = ax.twinx()
-    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
-    ax2.set_ylabel('I_m,max / A', color='tab:red')
-    ax.set_xlabel('t / ms')
-    fig.suptitle(title, fontsize=9)
-    return save(fig, path, dpi=120)
-
-
-def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
-    """
-    Fig. 6 / 7 layout: charge and energy (left), strain and load force, laser / load cell
-    against the EKF (right). Written to ``path`` (PNG).
-    """
-    plt = pyplot()
-    fig, axes = plt.subplots(2, 2, sharex=True, figsize=(9.0, 5.5))
-    tr, es = run.truth, run.estimate
-    axes[0, 0].plot(tr['t'], tr['charge'] * 1e6, label='true')
-    axes[0, 0].plot(es['t'], es['charge'] * 1e6, label='stack Eq. (10)', lw=0.8)
-    axes[0, 0].set_ylabel('q_p / \u00b5C')
-    axes[0, 0].legend(fontsize=7)
-    axes[1, 0].plot(tr['t'], tr['energy'] * 1e3, label='true')
-    axes[1, 0].plot(es['t'], es['energy'] * 1e3, label='estimate', lw=0.8)
-    axes[1, 0].set_ylabel('U_c,diel / mJ')
-    axes[1, 0].set_xlabel('t / s')
-    axes[0, 1].plot(tr['t'], tr['strain'] * 100, label='laser')
-    axes[0, 1].plot(es['t'], es['strain'] * 100, label='self-sensing EKF', lw=0.8)
-    axes[0, 1].set_ylabel('strain / %')
-    axes[0, 1].legend(fontsize=7)
-    axes[1, 1].plot(tr['t'], tr['force'], label='load cell')
-    axes[1, 1].plot(es['t'], es['load_force'], label='EKF', lw=0.8)
-    axes[1, 1].set_ylabel('F_load / N')
-    axes[1, 1].set_xlabel('t / s')
-    axes[1, 1].legend(fontsize=7)
-    fig.suptitle(title, fontsize=9)
-    return save(fig, path, dpi=120)
-
-
 def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
     """
     Phase in cycles of a geometric sweep from ``f0`` to ``f1`` over ``duration`` (t in s).
@@ -584,41 +471,3 @@ def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) 
         return float(f[0])
     x = (level - g[k - 1]) / (g[k] - g[k - 1])
     return float(math.exp(math.log(f[k - 1]) + x * (math.log(f[k]) - math.log(f[k - 1]))))
-
-
-def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str, *,
-                   phases: np.ndarray | None = None, paper_cutoff: float | None = None) -> Path:
-    """
-    Fig. 9 layout: Bode plot of the energy loop, gain in dB (and phase) over log frequency.
-
-    The -3 dB line, our -3 dB point (:func:`cutoff_frequency`) and the paper's cut-off are
-    marked.
-    """
-    plt = pyplot()
-    rows = 2 if phases is not None else 1
-    fig, axes = plt.subplots(rows, 1, figsize=(6.0, 2.2 + 1.8 * rows), sharex=True,
-                             squeeze=False)
-    ax = axes[0, 0]
-    ax.semilogx(freqs, gains, 'o-', ms=3, label='ours')
-    ax.axhline(-3.0, color='k', lw=0.6, ls='--', label='-3 dB')
-    cutoff = cutoff_frequency(freqs, gains)
-    if math.isfinite(cutoff):
-        ax.plot([cutoff], [-3.0], 'rv', ms=7, label=f'our -3 dB point: {cutoff:.0f} Hz')
-    if paper_cutoff is not None:
-        for a in axes[:, 0]:
-            a.axvline(paper_cutoff, color='C2', lw=1.0, ls=':')
-        ax.plot([], [], color='C2', lw=1.0, ls=':', label=f'paper: ~{paper_cutoff:g} Hz')
-    ax.set_ylabel('|U / U*| / dB')
-    ax.legend(fontsize=7, loc='lower left')
-    if phases is not None:
-        axes[1, 0].semilogx(freqs, phases, 'o-', ms=3, color='C1')
-        axes[1, 0].set_ylabel('phase / deg')
-    axes[-1, 0].set_xlabel('f / Hz')
-    from matplotlib.ticker import NullFormatter
-    from matplotlib.ticker import ScalarFormatter
-    for a in axes[:, 0]:
-        a.grid(True, which='both', lw=0.3)
-        a.xaxis.set_major_formatter(ScalarFormatter())  # 100, 1000: not 10^2, 10^3
-        a.xaxis.set_minor_formatter(NullFormatter())
-    ax.set_title(title, fontsize=9)
-    return save(fig, path, dpi=120)

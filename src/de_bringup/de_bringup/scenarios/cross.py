@@ -1,36 +1,12 @@
 """
-Pairings neither paper ran, which the design allows (issue 5): estimators, controllers and
-benches swapped by parameters only.
+Pairings neither paper ran, which the design allows: estimators, controllers and benches
+swapped by parameters only.
 
-* ``cross_tube_sliding_open_0.05``: the Table II 0.05 Hz open-loop run with the sliding
-  single-bin DFT in place of the windowed FFT estimator, at 8-sample blocks (the sliding sums
-  cannot model the command's per-block steps: with the paper's 32-sample blocks a step sits in
-  mid-window and the error was 52 %; at 8-sample blocks the steps are 4 x smaller and spread
-  over the window). Closed loop (tube Eq. 12) it did not work: the P term's block-to-block steps
-  (kp x the estimate noise, ~12 V) bias the sliding estimate, and the loop limit-cycled
-  (tracking error 80 % unlimited, 66 % and 14 % with the output rate-limited to 500 and
-  100 V/s); the windowed estimator, which fits the steps, gets 2.5 %.
-* ``cross_stack_pi_strain``: the tube paper's PI controller on the stack paper's EKF strain,
-  driving the flyback converter in VOLTAGE mode (its own 30 V hysteresis control), strain steps
-  1 / 2 / 1.5 % as in Fig. 11, at 1 ms blocks, pre-charged to 1 kV like Fig. 11.
-
-* ``cross_tube_ekf_open_0.05``: the stack paper's EKF on the tube without probing (bench
-  ``probe_amplitude`` 0), its StackParameters fitted to the tube
-  (:mod:`de_bringup.analysis.tube_ekf_fit`: strain = elongation / 110 mm, z_0 = 110 mm so that the
-  EKF's displacement is the elongation in m, C_p(eps) and the mechanics fitted) by the
-  calibration-like run ``cross_tube_ekf_calibration`` (the same 0.05 Hz sine, seed 0, no
-  probe), which writes the ``ekf_estimator`` section of its ``calibration.yaml``. Open loop,
-  the Table II 0.05 Hz sine 0-2 kV; metric as Table II, the FFT estimator's 0.96 % beside it.
-  The EKF integrates the charge from the current (stack Eq. 10), which needs a charge-conserving
-  current measurement (the stack bench reports each sample's mean current, as the paper's
-  shunt does). The tube rig's HVA current monitor, sampled instantaneously at 1024 Hz as the
-  paper's dSPACE does, misses the charge of every held command step (its 0.1 ms transient
-  falls between samples): q came out ~1e-3 of C v and the filter diverged (4264 %). So this
-  pairing runs the bench with ``current_sampling: mean`` (an integrating monitor); the
-  calibration-like fit keeps the instantaneous monitor (its leakage fit needs it). Then the
-  EKF follows the tube (12.3 % of the range against the FFT estimator's 0.69 %): the first
-  period matches the laser, later the estimate sags by up to 0.06 mm at the 0 V troughs,
-  where the charge is below q_p,min and the filter only predicts (stack Eq. 15).
+``cross_tube_sliding_open_0.05`` (the sliding DFT on Table II's 0.05 Hz open loop, 8-sample
+blocks), ``cross_stack_pi_strain`` (the tube paper's PI on the stack EKF's strain, the flyback
+in VOLTAGE mode), ``cross_tube_ekf_calibration`` and ``cross_tube_ekf_open_0.05`` (the stack
+EKF, its model fitted to the tube, on Table II's 0.05 Hz sine without probe, an integrating
+current monitor). Why each is set up as it is, and what it shows: docs/SCENARIOS.md.
 """
 
 from __future__ import annotations
@@ -41,6 +17,7 @@ from typing import Callable
 import numpy as np
 
 from de_bringup.analysis import stack as sa
+from de_bringup.analysis import stack_figures as sf
 from de_bringup.analysis import tube_ekf_fit
 from de_bringup.analysis.tube import load_tube_run_and_samples
 from de_bringup.analysis.tube import plot_tube_run
@@ -111,7 +88,7 @@ def _stack_pi_strain() -> Scenario:
             metrics[f'strain_error_{k + 1}'] = (end['mean'] - STRAINS[k]) * 100.0
             metrics[f'strain_ripple_{k + 1}'] = end['p2p'] * 100.0
         metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
-        sa.plot_feedforward(run, bag / 'cross_stack_pi_strain.png',
+        sf.plot_feedforward(run, bag / 'cross_stack_pi_strain.png',
                             'PI on the EKF strain, flyback in VOLTAGE mode',
                             ('strain', 'voltage', 'force'))
         return metrics

@@ -1,8 +1,5 @@
 """
 What a named scenario is: its nodes, its duration, how its bag is judged (no rclpy here).
-
-Scenario modules (``scenarios_tube``, ``scenarios_stack``, ...) build :class:`Scenario`
-objects; ``de_scenario`` runs them.
 """
 
 from __future__ import annotations

@@ -1,30 +1,13 @@
 """
 Scenarios of 000_5ecb031110125d4a.txt: the tubular DEA on the HVA, FFT self-sensing, PI control.
 
-Graph: ``bench`` (tube/hva, 1024 Hz, 32-sample blocks, 32 Hz 100 V probe) -> ``fft_estimator``
--> ``pi_controller`` <- ``setpoint_waveform``. Open-loop runs (calibration, Table II) drive
-the amplifier with a VOLTAGE waveform through ``pi_controller`` with ``feedback: none``;
-closed-loop runs (Table III, tube Eq. 12) track a displacement waveform on the self-sensed
-displacement (``feedback: estimate``) or, as the sensor-based baseline, on the laser
-(``feedback: sensor``). Every run but the calibration uses the sensing model fitted by the
-calibration run (``calibrated``), run first unless a calibration file is given.
-
-Each run is several periods long and is judged after its first period (``SKIP``): the error
-tables describe the periodic regime, the first period starts from rest. Every run reports
-the error readings of :func:`de_bringup.analysis.tube.readings`: ``error_percent`` (RMS of
-the error over the peak-to-peak range, the primary number every check uses),
-``paper_reading_percent`` (the paper's sentence read literally, a difference of RMS values)
-and, closed loop, ``self_sensing_error_percent`` (laser vs self-sensed).
-
-Two chains:
-
-- **the paper's method** (``tube_calibration``, ``tube_open_*``, ``tube_closed_*``,
-  ``tube_sensor_*``): static cubic z = f(C) calibrated on the 0.05 Hz sine, single-loop PI;
-- **the improved chain, beyond the paper** (``tube_calibration_multisine``,
-  ``tube_improved_*``): the rate-aware sensing model (cubic plus low-passed terms of C,
-  :mod:`de_self_sensing.dynamic_sensing_model`) calibrated on a 0-2 kV voltage multi-sine at
-  0.01 + 0.05 Hz, and a two-degree-of-freedom PI: the calibration's static feed-forward V(r),
-  a one-block setpoint preview, and gains chosen by ``de_tune`` (``IMPROVED_PI``).
+``bench`` (tube/hva, 1024 Hz, 32-sample blocks) -> ``fft_estimator`` -> ``pi_controller`` <-
+``setpoint_waveform``: open loop (calibration, Table II) a VOLTAGE waveform through the PI with
+``feedback: none``, closed loop (Table III, tube Eq. 12) a displacement waveform on the
+self-sensed displacement or the laser. Every run but a calibration uses its calibration's
+sensing model (``calibrated``) and is judged after its first period by the readings of
+:func:`de_bringup.analysis.tube.readings` (``error_percent`` the checked one). Two chains, the
+paper's method and the improved one (``tube_improved_*``): docs/SCENARIOS.md.
 """
 
 from __future__ import annotations

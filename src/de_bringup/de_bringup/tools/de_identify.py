@@ -1,36 +1,15 @@
 """
-``de_identify``: fit a bench's unknown parameters to the paper's numbers.
+``de_identify``: fit a bench's unknown parameters to the paper's numbers, on a ROS-free replica.
 
-Two fits, each on a ROS-free replica of its lockstep loop (the graph's numbers to every digit):
-
-* ``de_identify [OPTIONS]``: the tube bench's creep and viscosity from the tube paper's
-  Table II. Runs :func:`de_bringup.replica.tube_identify.identify` (the paper's method, static
-  cubic calibrated on the 0.05 Hz sine), prints every evaluation, the identified values and
-  the Table II errors before and after beside the paper's, and writes a ROS 2 parameter file
-  for the bench (``de_run --params-file``, ``ros2 run de_hw_sim bench --ros-args
-  --params-file``) and, with ``--json``, the whole result. Table III and tube Eq. (12) are not
-  used: they are the held-out validation (``./de reproduce``).
-* ``de_identify converter [OPTIONS]``: the flyback converter's turns ratio ``n`` from the stack
-  paper's Fig. 9 cut-offs (:func:`identify_converter`, below; prints the search, the fitted
-  rows and the held-out Fig. 9 self-sensing and Fig. 8 rows; ``--json`` the whole result).
-  The bench node has no turns-ratio parameter: the value goes into
-  :class:`de_hw_sim.flyback.FlybackConfig`.
-
-The converter fit. In boundary-conduction mode the packet power is ``(I_m,max / 2) / (1 /
-V_in + n / v_DE)`` (:mod:`de_hw_sim.flyback`, from stack Eq. 5), independent of ``L_m``; ``L_m``
-sets only the packet energy ``Delta U_max = L_m I_m,max^2 / 2`` and with it the three-point
-law's hysteresis ``delta_S = 4 Delta U_max`` (Table 1), and stays identified from Section 5.4's
-16 V threshold. So Fig. 9's bandwidths (Section 5.3: about 200 / 400 / 400 Hz for 2PC 4 A /
-2PC 8 A / 3PC) identify the power, i.e. ``n`` at the given ``V_in``. The fit runs the three
-sensor-based ``stack_fig9_*_sensor`` scenarios (Section 5.3 gives the cut-offs of the
-sensor-based loops, and says the self-sensing loop "also" reaches them, with peaks of about
-5 dB) on :mod:`de_bringup.replica.stack_loop` with ``FlybackConfig.turns_ratio = n``,
-the same analysis as the scenarios (:func:`de_bringup.analysis.stack.sweep_bode`,
-:func:`~de_bringup.analysis.stack.cutoff_frequency`), and minimises the sum over the three
-rows of ``log(ours / paper)^2`` (least squares in log frequency) by a golden-section search
-in ``log n`` inside a bracket whose ends must both cost more than the inside. Held out: the
-self-sensing ``stack_fig9_*_ekf`` cut-offs and gain peaks, and the Fig. 8 energy spreads
-(both feedbacks; the paper's 0.03 / 0.05 mJ sensor-based, 0.1 / 0.3 mJ self-sensing).
+* ``de_identify [OPTIONS]``: the tube bench's creep modulus and viscosities from the tube
+  paper's Table II (:func:`de_bringup.replica.tube_identify.identify`, the paper's method);
+  writes a ROS 2 parameter file for the bench and, with ``--json``, the whole result. Table
+  III and tube Eq. 12 stay held out (``./de reproduce``).
+* ``de_identify converter [OPTIONS]``: the flyback's turns ratio ``n`` from the stack paper's
+  Fig. 9 cut-offs (:func:`identify_converter`): a golden-section search in ``log n`` of the
+  sum of ``log(ours / paper)^2`` over the three sensor-based ``stack_fig9_*_sensor`` rows; the
+  self-sensing Fig. 9 and the Fig. 8 rows held out. Why Fig. 9 identifies ``n``:
+  docs/STACK.md, "The converter identified from Fig. 9".
 """
 
 from __future__ import annotations
@@ -48,7 +27,11 @@ import yaml
 
 from de_bringup.analysis.stack import cutoff_frequency
 from de_bringup.replica import stack_loop
-from de_bringup.scenarios import stack as stack_scenarios
+from de_bringup.scenarios.stack_energy import FIG8_PAPER_STD
+from de_bringup.scenarios.stack_energy import fig8_energy_steps
+from de_bringup.scenarios.stack_energy import FIG9_PAPER_CUTOFF
+from de_bringup.scenarios.stack_energy import fig9_energy_sweep
+from de_bringup.scenarios.stack_rig import CONTROLLERS
 
 from de_bringup.replica.tube_identify import HELD_OUT
 from de_bringup.replica.tube_identify import Identification
@@ -100,7 +83,7 @@ def write_parameter_file(result: Identification, path: Path, *, command: str) ->
 # -- the converter: the turns ratio from the Fig. 9 cut-offs -------------------------------
 
 #: The Fig. 9 rows (stack_fig9_<row>_sensor) whose cut-offs the paper gives (Section 5.3).
-CONVERTER_ROWS = tuple(sorted(stack_scenarios.FIG9_PAPER_CUTOFF))
+CONVERTER_ROWS = tuple(sorted(FIG9_PAPER_CUTOFF))
 #: The default bracket of the search, 1 (the power ~ 1 / n: 0.5 to 2 x today's cut-offs).
 CONVERTER_BRACKET = (1500.0, 4000.0)
 
@@ -119,7 +102,7 @@ def fig9_rows(turns_ratio: float, feedback: str) -> dict[str, dict[str, float]]:
     """
     out = {}
     for row in CONVERTER_ROWS:
-        scenario = stack_scenarios.fig9_energy_sweep(row, feedback)
+        scenario = fig9_energy_sweep(row, feedback)
         spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
                                           flyback=_converter(turns_ratio))
         run = stack_loop.run_loop(spec)
@@ -133,9 +116,9 @@ def fig9_rows(turns_ratio: float, feedback: str) -> dict[str, dict[str, float]]:
 def fig8_rows(turns_ratio: float) -> dict[str, float]:
     """The six Fig. 8 energy spreads (stack_fig8_<row>_<feedback>, blocked) at n, mJ."""
     out = {}
-    for row in stack_scenarios.CONTROLLERS:
+    for row in CONTROLLERS:
         for feedback in ('sensor', 'ekf'):
-            scenario = stack_scenarios.fig8_energy_steps(row, feedback)
+            scenario = fig8_energy_steps(row, feedback)
             spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
                                               flyback=_converter(turns_ratio))
             out[f'{row}_{feedback}'] = stack_loop.fig8_energy_std(stack_loop.run_loop(spec))
@@ -144,7 +127,7 @@ def fig8_rows(turns_ratio: float) -> dict[str, float]:
 
 def converter_objective(cutoffs: dict[str, float]) -> float:
     """Least squares in log frequency: the sum over the rows of log(ours / paper)^2."""
-    paper = stack_scenarios.FIG9_PAPER_CUTOFF
+    paper = FIG9_PAPER_CUTOFF
     return float(sum(math.log(cutoffs[row] / paper[row]) ** 2 for row in CONVERTER_ROWS))
 
 
@@ -276,7 +259,7 @@ def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
 
 def format_converter(result: ConverterIdentification) -> str:
     """The identified turns ratio, the fitted and the held-out rows before and after, as text."""
-    paper = stack_scenarios.FIG9_PAPER_CUTOFF
+    paper = FIG9_PAPER_CUTOFF
     lines = [f'turns ratio n: {result.start:g} -> {result.turns_ratio:g} (search optimum '
              f'{result.optimum:.1f}, {len(result.evaluations)} evaluations); cost (sum of '
              f'log(ours/paper)^2) {result.cost_before:.4f} -> {result.cost_after:.4f}', '',
@@ -288,7 +271,7 @@ def format_converter(result: ConverterIdentification) -> str:
                      f'{paper[row]:>10.0f}{(a / paper[row] - 1.0) * 100.0:>+12.1f}')
     if result.held_out_after:
         lines += ['', f'{"held out":<34}{"before":>10}{"after":>10}{"paper":>10}  unit']
-        fig8_paper = stack_scenarios.FIG8_PAPER_STD
+        fig8_paper = FIG8_PAPER_STD
         for key, after in result.held_out_after.items():
             before = result.held_out_before[key]
             if isinstance(after, dict):  # a self-sensing Fig. 9 row
