@@ -106,25 +106,35 @@ def rc_run(n=5) -> Run:
         strain=[])
 
 
-def write(path: Path, run: Run, bench: dict | None = None) -> Path:
-    """The bag of ``run``; ``bench``: the recorder's custom_data bench (parameters)."""
+def write(path: Path, run: Run, bench: dict | None = None, ns: str = '') -> Path:
+    """
+    The bag of ``run``; ``bench``: the recorder's custom_data bench (parameters); ``ns``: the
+    rig's namespace (``/act1``: topics ``/act1/voltage``, ...).
+    """
+    return write_rigs(path, {ns: run}, bench)
+
+
+def write_rigs(path: Path, rigs: dict[str, Run], bench: dict | None = None) -> Path:
+    """One bag of the run of each rig: namespace -> its run."""
     writer = BagWriter(path, 'mcap', STORE)
     if bench is not None:
         writer.set_custom_data('bench', json.dumps(bench))
-    for topic, name in TYPES.items():
-        if getattr(run, topic[1:]):
-            writer.add_topic(topic, f'de_interfaces/msg/{name}')
-    for k in range(len(run.voltage)):
-        t = k * 4_000_000
-        for topic in ('/voltage', '/current'):
-            writer.write(topic, t, serialize('SampleBlock', t, first_index=4 * k,
-                                             sample_rate=run.rate,
-                                             data=getattr(run, topic[1:])[k]))
-        for topic in ('/truth', '/command', '/strain'):
-            rows = getattr(run, topic[1:])
-            if rows:
-                writer.write(topic, t, serialize(TYPES[topic], t, last_index=4 * k + 3,
-                                                 **rows[k]))
+    for ns, run in rigs.items():
+        for topic, name in TYPES.items():
+            if getattr(run, topic[1:]):
+                writer.add_topic(ns + topic, f'de_interfaces/msg/{name}')
+    for ns, run in rigs.items():
+        for k in range(len(run.voltage)):
+            t = k * 4_000_000
+            for topic in ('/voltage', '/current'):
+                writer.write(ns + topic, t, serialize('SampleBlock', t, first_index=4 * k,
+                                                      sample_rate=run.rate,
+                                                      data=getattr(run, topic[1:])[k]))
+            for topic in ('/truth', '/command', '/strain'):
+                rows = getattr(run, topic[1:])
+                if rows:
+                    writer.write(ns + topic, t, serialize(TYPES[topic], t, last_index=4 * k + 3,
+                                                          **rows[k]))
     writer.close()
     return path
 
@@ -208,6 +218,31 @@ def test_one_change_gives_exactly_its_violation(scratch, name, make, change, exp
         assert found == []
     else:
         assert len(found) == 1 and expected in found[0], found
+
+
+@pytest.mark.parametrize(('name', 'make', 'change', 'expected'), CASES,
+                         ids=[c[0] for c in CASES])
+def test_a_rig_recorded_in_a_namespace_is_judged_as_at_the_root(scratch, name, make, change,
+                                                                 expected):
+    run = make()
+    if change is not None:
+        change(run)
+    found = lc.check_bag(write(scratch / 'bag', run, ns='/act1'))
+    if expected is None:
+        assert found == []
+    else:
+        assert len(found) == 1 and expected in found[0], found
+        assert found[0].startswith(f'{scratch / "bag"} /act1: '), found
+
+
+def test_each_rig_of_a_bag_is_judged(scratch):
+    # two rigs in one bag: the clean one passes, the other's violation is named with its rig
+    hot = stack_run()
+    _set(hot.truth, 2, energy=27.5e-3)
+    bag = write_rigs(scratch / 'bag', {'/act1': stack_run(), '/act2': hot})
+    assert lc.rigs(bag) == ['/act1', '/act2']
+    found = lc.check_bag(bag)
+    assert len(found) == 1 and found[0].startswith(f'{bag} /act2: field energy'), found
 
 
 def test_several_violations_are_all_reported(scratch):

@@ -1,52 +1,16 @@
 """
 Did a run stay inside the hardware limits, with every number finite? Checked from its bag alone.
 
-A bag is a bench run when it has ``/voltage``. The recorder keeps the bench's identity and
-ratings in the bag (``custom_data: bench``: transducer, power stage, sample rate,
-``rated_voltage``, ``rated_energy``; :data:`de_bringup.nodes.recorder_node.BENCH_INFO`), and the
-limits below are then the bench's own: a lab's lowered rating is checked as lowered, a stack
-at any rate as a stack (guessed from the rate, a 10 kHz stack bag at 45 mJ passed as a tube). A bag without
-them (older, or recorded apart from a bench) is recognised by its sample rate and its truth:
-20 kHz is the stack on the flyback converter; the RC reference load (any rate, 1024 Hz by
-default) has no mechanics, so every ``/truth`` displacement and strain is NaN and its
-capacitance constant; any other bench (1024 Hz by default) is the tube on the HVA, with the
-default ratings.
-
-Limits (the ones the benches and controllers enforce):
-
-- tube/HVA: every commanded voltage within the actuator's 0-2 kV (000_5ecb031110125d4a.txt,
-  Sec. III-C; ``pi_controller`` clamps there) and every measured terminal sample within the
-  amplifier's +-5 kV range (``de_hw_sim.hva``), 0.1 % for the monitor noise;
-- stack/flyback (``de_hw_sim.flyback``): the true field energy at or below the converter's
-  cut-off U_c,diel,max (27 mJ, Fig. 4) and the true voltage across C_p at or below 3 kV, each
-  within one energy packet: the cut-off and the over-voltage protection act at packet
-  boundaries, so one packet at the converter's largest peak current (Delta U_max = L_m
-  I_m,max^2 / 2 = 0.3 mJ at 10 A, stack Eq. 5) and the voltage it moves at 3 kV on C_p0 = 6 nF
-  (Delta U_max / (C_p0 3 kV) = 16.7 V) are their resolution; and every measured terminal
-  current sample within I_m,max / n = 10 A / 2490 = 4.02 mA, the secondary winding's peak current
-  at the converter's largest peak magnetizing current (a flyback's secondary starts at the
-  primary peak divided by the turns ratio). The bench measures sample averages of BCM
-  triangles, at most half of that peak (1.9 mA at 8 A, 2.4 mA at 10 A near 3 kV), plus 2 uA
-  noise: the check catches a broken power stage or sensor, not an operating point.
-
-Finite values (a NaN or inf in a bag is a failure, except where documented as not measured):
-
-- every ``/voltage`` and ``/current`` sample;
-- ``/command``: the field its mode uses (VOLTAGE: ``voltage``; POWER: ``peak_current``, and
-  ``power`` in -1 / 0 / +1); another mode is reported too;
-- ``/truth``: every field, except the ones the bench documents as not measured: the tube's
-  ``force`` (its bench has no load cell, ``de_hw_sim.tube_bench``), the RC load's
-  ``displacement``, ``strain`` and ``force`` (no mechanics, ``de_hw_sim.rc_load``);
-- ``/strain`` (StrainEstimate): ``displacement``, ``strain`` and ``capacitance`` always (no
-  estimator leaves them out); ``strain_rate``, ``load_force``, ``charge`` and ``energy`` are
-  NaN where not estimated (the message's definition), so NaN is allowed there, but in a
-  message that carries a covariance (the EKF's self-sensing estimate, ``ekf_estimator``: the
-  state eps, eps_dot, eps_1, q_p and the load are estimated) they and the covariance must be
-  finite; inf is never allowed, and ``charge`` or ``energy`` finite in some messages and NaN
-  in others is reported (an estimator estimates them throughout, as the EKF, or never, as
-  ``fft_estimator``).
-
-The test suite runs :func:`check_bag` on every bag its tests recorded (root ``conftest.py``).
+A bench run is a ``voltage`` SampleBlock topic, at the root or in a rig's namespace (each rig
+of a bag is judged alike). The bench and its ratings are the recorder's ``custom_data: bench``
+(:data:`de_bringup.nodes.recorder_node.BENCH_INFO`), else guessed: 20 kHz is the stack, a
+truth without mechanics the RC load, anything else the tube. Limits: tube/HVA, commands within
+0 .. ``rated_voltage`` (2 kV) and samples within the amplifier's +-5 kV (+0.1 %); stack/flyback,
+the true field energy at most ``rated_energy`` (27 mJ) and v_p at most ``rated_voltage`` (3 kV),
+each plus one energy packet at the largest peak current (L_m I_m,max^2 / 2 = 0.3 mJ, stack Eq. 5),
+and the terminal current within I_m,max / n = 4.02 mA. Finite: every sample, the command field
+its mode uses, every truth field the bench measures, an estimate's always-estimated fields, and
+with a covariance all of them. Why these bounds: docs/RUNNING.md, "The hardware-limit check".
 """
 
 from __future__ import annotations
@@ -190,12 +154,12 @@ def _check_truth(path, truth: dict[str, np.ndarray], bench: str) -> list[str]:
     return out
 
 
-def _read_estimates(path) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
-    """The scalar fields and the covariance of every ``/strain`` message."""
+def _read_estimates(path, topic: str) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
+    """The scalar fields and the covariance of every message on ``topic`` (a StrainEstimate)."""
     fields: dict[str, list] = {n: [] for n in (*ESTIMATE_ALWAYS, *ESTIMATE_IF_ESTIMATED)}
     covariances = []
     with closing_bag(path) as reader:
-        conns = [c for c in reader.connections if c.topic == '/strain']
+        conns = [c for c in reader.connections if c.topic == topic]
         for _, _, msg in messages(path, reader, conns):
             for name, column in fields.items():
                 column.append(getattr(msg, name))
@@ -203,76 +167,93 @@ def _read_estimates(path) -> tuple[dict[str, np.ndarray], list[np.ndarray]]:
     return {n: np.asarray(v, dtype=float) for n, v in fields.items()}, covariances
 
 
-def _check_estimate(path) -> list[str]:
-    est, covariances = _read_estimates(path)
+def _check_estimate(label, path, topic: str) -> list[str]:
+    est, covariances = _read_estimates(path, topic)
     out = []
     for name in ESTIMATE_ALWAYS:
         bad = ~np.isfinite(est[name])
         if bad.any():
-            out.append(f'{path}: {_count(bad)} in strain.{name} (always estimated)')
+            out.append(f'{label}: {_count(bad)} in strain.{name} (always estimated)')
     has_cov = np.array([c.size > 0 for c in covariances], dtype=bool)
     cov_bad = sum(int(not np.all(np.isfinite(c))) for c in covariances)
     if cov_bad:
-        out.append(f'{path}: non-finite covariance in {cov_bad} strain estimate(s)')
+        out.append(f'{label}: non-finite covariance in {cov_bad} strain estimate(s)')
     for name in ESTIMATE_IF_ESTIMATED:
         values = est[name]
         bad = np.isinf(values) | (has_cov & np.isnan(values))
         if bad.any():
-            out.append(f'{path}: {_count(bad)} in strain.{name} (inf, or NaN in an estimate '
+            out.append(f'{label}: {_count(bad)} in strain.{name} (inf, or NaN in an estimate '
                        'with a covariance, which estimates it)')
         elif name in ('charge', 'energy') and np.isnan(values).any() and not np.isnan(
                 values).all():
-            out.append(f'{path}: strain.{name} NaN in {int(np.isnan(values).sum())} of '
+            out.append(f'{label}: strain.{name} NaN in {int(np.isnan(values).sum())} of '
                        f'{values.size} estimates (estimated in the others)')
     return out
 
 
+def rigs(path: Path | str) -> list[str]:
+    """The namespaces of a bag's bench runs ('' the root, ``/act1`` for ``/act1/voltage``)."""
+    return sorted(t[:-len('/voltage')] for t, msgtype, n in topic_summary(path)
+                  if t.endswith('/voltage') and msgtype.endswith('/SampleBlock') and n > 0)
+
+
 def check_bag(path: Path | str) -> list[str]:
-    """The limit violations and non-finite values of one bag, one line each (empty: none)."""
-    topics = {t for t, _, n in topic_summary(path) if n > 0}
-    if '/voltage' not in topics:
-        return []
-    wanted = {topic: fields for topic, fields in (
+    """
+    The limit violations and non-finite values of one bag, one line each (empty: none): the
+    run of every rig it holds, at the root or in a namespace, judged alike.
+    """
+    out = []
+    for ns in rigs(path):
+        out += check_rig(path, ns)
+    return out
+
+
+def check_rig(path: Path | str, ns: str = '') -> list[str]:
+    """:func:`check_bag` of the rig in namespace ``ns`` ('' the root); its lines name ``ns``."""
+    topics = {t[len(ns):] for t, _, n in topic_summary(path)
+              if n > 0 and t.startswith(ns + '/')}
+    wanted = {ns + topic: fields for topic, fields in (
         ('/voltage', ['data', 'sample_rate']), ('/current', ['data', 'sample_rate']),
         ('/truth', list(TRUTH_FIELDS)), ('/command', ['mode', 'voltage', 'power', 'peak_current']))
         if topic in topics}
-    read = read_topics(path, wanted)  # one pass (the estimates' covariances: one more)
-    out, rate, samples = _check_samples(path, read)
+    read = {t[len(ns):]: series for t, series in read_topics(path, wanted).items()}
+    label = f'{path} {ns}' if ns else path
+    out, rate, samples = _check_samples(label, read)
     truth = read.get('/truth')
     rating = bench_rating(path, rate, truth)
     bench = rating.kind
     if '/command' in topics:
-        out += _check_command(path, read['/command'])
+        out += _check_command(label, read['/command'])
     if truth is not None:
-        out += _check_truth(path, truth, bench)
+        out += _check_truth(label, truth, bench)
     if '/strain' in topics:
-        out += _check_estimate(path)
+        out += _check_estimate(label, path, ns + '/strain')
     if bench == 'tube' and (rating.recorded or rate == TUBE_RATE):
         v = samples['voltage']
         if _max_abs(v[np.isfinite(v)]) > HVA_RANGE * 1.001:
-            out.append(f'{path}: terminal voltage {_max_abs(v[np.isfinite(v)]):.1f} V beyond '
+            out.append(f'{label}: terminal voltage {_max_abs(v[np.isfinite(v)]):.1f} V beyond '
                        f'the HVA range {HVA_RANGE:g} V')
         if '/command' in topics:
             cmd = read['/command']['voltage']
             cmd = cmd[np.isfinite(cmd)]
             if cmd.size and (cmd.max() > rating.voltage or cmd.min() < 0.0):
-                out.append(f'{path}: command {cmd.min():.1f} .. {cmd.max():.1f} V outside the '
+                out.append(f'{label}: command {cmd.min():.1f} .. {cmd.max():.1f} V outside the '
                            f'actuator\'s 0-{rating.voltage:g} V')
     elif bench == 'stack':
         if truth is not None:
             energy = truth['energy'][np.isfinite(truth['energy'])]
             if energy.size and energy.max() > rating.energy + STACK_PACKET:
-                out.append(f'{path}: field energy {energy.max() * 1e3:.3f} mJ beyond the '
+                out.append(f'{label}: field energy {energy.max() * 1e3:.3f} mJ beyond the '
                            f'cut-off {rating.energy * 1e3:g} mJ (+ one '
                            f'{STACK_PACKET * 1e3:g} mJ packet)')
             v_p = truth['voltage_p'][np.isfinite(truth['voltage_p'])]
             v_packet = STACK_PACKET / (STACK_CAPACITANCE_0 * rating.voltage)
             if _max_abs(v_p) > rating.voltage + v_packet:
-                out.append(f'{path}: voltage across C_p {_max_abs(v_p):.1f} V beyond '
+                out.append(f'{label}: voltage across C_p {_max_abs(v_p):.1f} V beyond '
                            f'{rating.voltage:g} V (+ {v_packet:.1f} V, one packet)')
         if 'current' in samples:
             i = samples['current'][np.isfinite(samples['current'])]
             if _max_abs(i) > STACK_CURRENT_MAX:
-                out.append(f'{path}: terminal current {_max_abs(i) * 1e3:.3f} mA beyond the '
+                out.append(f'{label}: terminal current {_max_abs(i) * 1e3:.3f} mA beyond the '
                            f'converter\'s {STACK_CURRENT_MAX * 1e3:g} mA (I_m,max / n)')
     return out
