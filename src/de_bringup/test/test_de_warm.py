@@ -44,6 +44,18 @@ def test_a_second_process_reads_every_kernel_from_the_cache(tmp_path):
     assert fates(second.stdout) == dict.fromkeys(KERNELS, 'cache'), second.stdout
 
 
+@pytest.mark.skipif(not jit.AVAILABLE, reason='numba is not installed')
+def test_an_unusable_cache_dir_is_said_with_the_one_used_instead(tmp_path):
+    not_a_dir = tmp_path / 'cache'
+    not_a_dir.write_text('')
+    out = warm(not_a_dir)
+    assert out.returncode == 0, out.stderr
+    said = [line for line in out.stderr.splitlines() if 'refused' in line]
+    assert len(said) == 1, out.stderr
+    assert f'NUMBA_CACHE_DIR={not_a_dir} refused (not a directory)' in said[0]
+    assert 'cached in ' in said[0] and '__pycache__' in said[0]
+
+
 def test_help_says_what_it_does():
     out = subprocess.run([sys.executable, '-m', 'de_bringup.tools.de_warm', '--help'],
                          capture_output=True, text=True, timeout=60)

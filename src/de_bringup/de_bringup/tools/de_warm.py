@@ -1,25 +1,22 @@
 """
 ``de_warm``: compile the per-sample kernels into numba's on-disk cache, before the first run.
 
-A node that runs a compiled kernel (the stack and tube benches, the EKF estimator) reads it
-from numba's cache (``NUMBA_CACHE_DIR``, else the package's ``__pycache__``); where the cache
-is empty or stale (a kernel's source changed, another numba), the first process compiles, which
-takes the stack rig about 5 s before its first block. ``./de bootstrap`` runs this tool when a
-kernel's source file changed since its last run (name, size and modification time, what numba
-itself checks), so that every run after the README's first command starts from the cache.
-
-Each kernel a node runs is warmed ROS-free through the class the node drives it with, on a few samples, so
-that it is compiled for the very argument types the node passes; the EKF estimator's rest state
-at its default ``initial_voltage`` (``stack_material.rest_state``, kept beside the kernels) is
-solved too. Prints one line per kernel: compiled, or read from the cache, and how long it took.
-Without numba there is nothing to compile: it says so and exits 0.
+The nodes that run a compiled kernel (the stack and tube benches, the EKF estimator) read it
+from numba's cache: ``NUMBA_CACHE_DIR``, else each package's ``__pycache__``. Each kernel is
+warmed ROS-free through the class the node drives it with, so it is compiled for the argument
+types the node passes; the EKF's rest state at 0 V (``stack_material.rest_state``) is solved
+and kept beside the kernels. One line per kernel: compiled or read from the cache. A
+``NUMBA_CACHE_DIR`` numba cannot use (not a directory, not writable) is said in one line with
+the directories used instead; exit 1 when numba can cache nowhere. Without numba: exit 0.
 """
 
 from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+import os
 import sys
+import tempfile
 import time
 
 from de_bringup.tools.cli import fail
@@ -86,17 +83,49 @@ WARM_UPS: tuple[tuple[str, Callable[[], None], tuple[str, ...]], ...] = (
 )
 
 
+class NoNumba(RuntimeError):
+    """numba is not installed: nothing to compile."""
+
+
+def refused_cache_dir() -> str:
+    """
+    Why numba refuses ``NUMBA_CACHE_DIR`` ('' when it is unset or usable): numba's own test,
+    the directory created and a file written in it, else the next cache location is used.
+    """
+    path = os.environ.get('NUMBA_CACHE_DIR', '')
+    if not path:
+        return ''
+    if os.path.exists(path) and not os.path.isdir(path):
+        return f'NUMBA_CACHE_DIR={path} refused (not a directory)'
+    try:
+        os.makedirs(path, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()
+    except OSError as err:
+        return f'NUMBA_CACHE_DIR={path} refused ({err.strerror or err})'
+    return ''
+
+
+def cache_dirs(kernels: dict[str, object]) -> list[str]:
+    """The directories numba keeps the kernels' cache in, sorted."""
+    return sorted({kernel._cache._cache_path for kernel in kernels.values()})
+
+
 def warm(log: Callable[[str], None]) -> dict[str, str]:
     """
     Run every warm-up; returns each kernel's fate: ``'compiled'`` or ``'cache'``.
 
-    :raises RuntimeError: numba is not installed.
+    :raises NoNumba: numba is not installed.
+    :raises RuntimeError: numba can cache the kernels nowhere.
     """
     from de_node_common import jit
 
     if not jit.AVAILABLE:
-        raise RuntimeError(f'numba is not installed ({jit.IMPORT_ERROR})')
+        raise NoNumba(f'numba is not installed ({jit.IMPORT_ERROR})')
+    refused = refused_cache_dir()
     kernels = _dispatchers()
+    if refused:  # on stderr, --quiet or not
+        print(f'{PROG}: {refused}; the kernels are cached in {", ".join(cache_dirs(kernels))}'
+              ', the EKF rest state nowhere (each start solves it)', file=sys.stderr)
     fate = {}
     for what, run, names in WARM_UPS:
         t0 = time.perf_counter()
@@ -123,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     log = (lambda line: None) if args.quiet else (lambda line: print(line, flush=True))
     try:
         warm(log)
-    except RuntimeError as err:
+    except NoNumba as err:
         log(f'{PROG}: nothing to compile: {err}')
     except Exception as err:  # noqa: BLE001 - one line, the exit status says it failed
         return fail(PROG, f'{type(err).__name__}: {err}')
