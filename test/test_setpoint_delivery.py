@@ -8,7 +8,8 @@ and never the controller, and three of seven reach the controller and not the ba
 published when the first subscriber had matched and exited at once. Here each send must reach
 both (the controller tracks it, the bag holds it) and the tool must name both; a node that
 joins after the send gets it while the tool lingers (and the setpoint is the one given: value,
-quantity, ``--at`` stamp); ``--wait-for`` waits for a named node;
+quantity, ``--at`` stamp); ``--wait-for`` waits for a named node; a setpoint the controller
+refused is named and exits 1;
 and a send nobody acknowledged exits 1.
 """
 
@@ -190,3 +191,15 @@ def test_a_send_nobody_acknowledged_exits_1(ros_graph, namespace, spin_until):
                             ros_graph)
     assert code == 1, out
     assert f'{namespace}/viewer' in err and 'best effort' in err, err
+
+
+def test_a_setpoint_the_controller_refused_is_named_and_exits_1(ros_graph, namespace):
+    # 5 cm is outside the PI's accepted 0 .. 1 cm: it acknowledges the message, refuses the
+    # setpoint and counts it in its ~/status; the tool says so instead of "received".
+    controller = ros_graph.add(PiControllerNode(context=ros_graph.context, namespace=namespace))
+    code, out, err = finish(start_tool(['0.05', '--namespace', namespace, '--wait', '20',
+                                        '--wait-for', 'pi_controller']), ros_graph)
+    assert controller.status.counts.get('setpoint_refused') == 1
+    assert code == 1, (out, err)
+    assert f'{namespace}/pi_controller refused it' in err, err
+    assert 'outside the accepted range' in err and 'Traceback' not in err, err

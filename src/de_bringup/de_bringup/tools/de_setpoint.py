@@ -1,61 +1,23 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The message is published transient-local (as ``setpoint_waveform`` does) and stamped with the
-time from which it applies, in the receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`):
-now, i.e. the newest ``/clock`` heard in lockstep (the rig's ``NS/clock`` first, then
-``/clock``) or the system time in real time, where no ``/clock`` is published; ``--at T`` is an
-absolute time in that base, ``--in S`` S after now. A controller applies it with the first
-estimate not older than the stamp: in real time within about one block of the send. Values that
-no controller could accept (not finite) and stamps a ROS stamp cannot hold are refused here,
-before sending.
-
-Delivery (a setpoint published as soon as the first of two subscribers had matched reached the
-recorder and never the controller, or the controller and never the bag):
-
-1. wait (up to ``--wait`` s) until every subscriber of ``setpoint`` seen in the graph has
-   matched the publisher (``get_subscription_count()`` against
-   ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
-   node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
-   base is found: a ``/clock`` heard is sim time; a ``voltage`` block stamped in system
-   time, a matched ``/clock`` publisher silent for 2 s, or nothing heard 4 s after the
-   subscribers matched is system time;
-2. publish, and keep the publisher alive so that a subscriber discovered after the send
-   still gets the message from the transient-local history: without ``--wait-for`` until
-   4 s after the tool started (a process of the rig not discovered yet, below), with it
-   0.1 s after the send (the nodes that must have it are known); ``--linger S``: S s after
-   the send;
-3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
-   process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
-   3 s heartbeat made a send take 3 s more in half of the cases), so the acknowledgements
-   come within about 0.1 s. The tool prints the nodes that received it; those it cannot vouch
-   for (best effort, a volatile one that joined after the send, one that never matched or
-   acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
-   when at least one node (and every ``--wait-for`` node) received it, else 1.
-
-A subscriber in a process the tool has not discovered yet is not seen: Fast DDS sends a
-participant's endpoints to a new participant at once or only with its next 1 s discovery
-heartbeats (the later of a controller's and a recorder's processes was seen up to 3.8 s after
-the tool started), and nothing tells the tool such a process exists before that. With a
-0.1 s linger, 6 of 10 sends to a rig of one process per node (``de_run
---separate-processes``) reached only one of the controller and the recorder. So without
-``--wait-for`` the publisher stays until 4 s after the start (counted from the start, so a
-send that waited long for its own discovery lingers less); with ``--wait-for pi_controller
-recorder`` the tool waits for exactly those and returns 0.1 s after their acknowledgements.
-
-Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
-Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
-the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
-round, 1-3 s more (the rig's, not in this tool's hands); the first ``voltage`` block of a
-real-time bench, within a block; the acknowledgements, within 0.1 s; the linger (with
-``--wait-for``), 0.1 s;
-shutdown and exit, 0.2 s.
+The setpoint is published transient-local, stamped with the time from which it applies in the
+receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`): the newest ``/clock`` in
+lockstep, the system time in real time; ``--at T`` absolute, ``--in S`` after now. It is sent
+once every subscriber seen has matched (and every ``--wait-for`` node subscribes), the
+publisher lingers for subscribers discovered late, and the reliable subscribers'
+acknowledgements say who has it; a controller that refused it (its ``~/status`` counts
+``setpoint_refused``, with the reason) is named. Exit 0 when at least one node (and every
+``--wait-for`` node) received it and none refused it, else 1; a value that is not finite or a
+stamp a ROS stamp cannot hold is refused before sending. Timings and the discovery limits:
+docs/RUNNING.md, "Setpoints".
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -75,6 +37,7 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 
 from de_bringup.tools.fast_acks import use_fast_heartbeats
@@ -88,6 +51,7 @@ from de_bringup.tools.setpoint_stamp import SIM
 from de_bringup.tools.setpoint_stamp import time_base
 from de_node_common.node_main import one_line_error
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.qos import STATUS_QOS
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
@@ -108,6 +72,13 @@ DISCOVERY_HORIZON = 4.0
 # The /clock and voltage subscriptions: only the newest time matters, and a best-effort
 # reader adds nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+# The counter a controller's ``~/status`` counts a refused setpoint in (de_controllers).
+REFUSED = 'setpoint_refused'
+# s after the send within which a refusal shows: a node publishes its status at most once per
+# second (de_node_common.status), plus a margin.
+REFUSAL_WAIT = 1.2
+# s before the send for the receivers' latched status (their counts so far) to arrive.
+STATUS_WAIT = 0.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,6 +212,32 @@ class Delivery:
                 self.unconfirmed[s.node] = 'left the graph before it acknowledged'
 
 
+class Refusals:
+    """
+    The :data:`REFUSED` counts in the receivers' ``~/status`` before the send, and the nodes
+    whose count rose after it, with the reason their status gives.
+    """
+
+    def __init__(self) -> None:
+        self.sent = False
+        self.before: dict[str, int] = {}
+        self.refused: dict[str, str] = {}  # node -> reason
+
+    def heard(self, text: str) -> None:
+        """One ``~/status`` message (JSON: node, counts, last)."""
+        try:
+            status = json.loads(text)
+            node, count = str(status['node']), int(status['counts'].get(REFUSED, 0))
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return
+        if not self.sent:
+            self.before[node] = count
+        elif count > self.before.get(node, 0):
+            last = str(status.get('last', ''))
+            self.refused[node] = (last.removeprefix(f'{REFUSED}: ') if last.startswith(REFUSED)
+                                  else f'{REFUSED} {count}: see its ~/status')
+
+
 def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
     """The parser of the tool, as ``de_run``'s ``command_parser`` makes them."""
     return argparse.ArgumentParser(prog=prog, description=description,
@@ -269,7 +266,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
                        "receivers' time base: now (the newest /clock heard in lockstep, the "
                        'system time in real time, where no /clock is published) unless --at '
                        'or --in says otherwise. Print the nodes that received (acknowledged) '
-                       'it; exit 1 when none did, or a --wait-for node did not. It sends to '
+                       'it; exit 1 when none did, a --wait-for node did not, or a controller '
+                       'refused it (out of its range, a quantity it does not track). It sends to '
                        'the subscribers it sees: a node in another process that is not '
                        'discovered yet (a rig of several processes) cannot be seen; name the '
                        'nodes that must have it with --wait-for.',
@@ -367,6 +365,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     node.create_subscription(  # the rig's sample stamps: system time in real time
         SampleBlock, 'voltage',
         lambda msg: data.heard(stamp_ns(msg.header.stamp), time.time_ns()), CLOCK_LISTEN_QOS)
+    refusals = Refusals()
+    statuses: dict[str, object] = {}  # node -> the subscription of its ~/status
     deadline = time.monotonic() + args.wait
     base = clock = ready_since = None
     while True:  # every subscriber seen is matched, every --wait-for node subscribes
@@ -375,6 +375,7 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         for _, probe, sub in clocks:
             probe.publishers(sub.get_publisher_count(), now)
         subs = subscribers(node, topic)
+        _watch_statuses(node, subs, statuses, refusals)
         missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
         ready = (not missing and all_named(subs)
                  and all_matched(subs, pub.get_subscription_count()))
@@ -401,9 +402,14 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     except ValueError as err:
         return _error(f'{err}: not sent')
     sent_to = {s.gid for s in subs if s.compatible}
+    _spin_until(node, STATUS_WAIT, lambda: all(sub.get_publisher_count() for sub in
+                                               statuses.values()))
+    _spin_until(node, 0.05, lambda: False)  # their latched status, once matched
     msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
     msg.header.stamp = time_from_ns(stamp)
+    refusals.sent = True
     pub.publish(msg)
+    sent_at = time.monotonic()
     if args.linger is not None:
         linger = args.linger
     elif targets:
@@ -411,6 +417,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     else:
         linger = max(LINGER, DISCOVERY_HORIZON - (time.monotonic() - started))
     delivery = _confirm(node, pub, topic, sent_to, linger)
+    if any(sub.get_publisher_count() for sub in statuses.values()):
+        _spin_until(node, sent_at + REFUSAL_WAIT - time.monotonic(), lambda: False)
     clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
     when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
     what = f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {when} to {topic}'
@@ -422,6 +430,9 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         if delivery.received:
             print(f'de_setpoint: warning: {listing([name])} may not have it ({why})',
                   file=sys.stderr)
+    if refusals.refused:
+        return _error(f'sent {what}, but ' + '; '.join(
+            f'{name} refused it ({why})' for name, why in sorted(refusals.refused.items())))
     lacking = [t for t in targets if t not in delivery.received]
     if not delivery.received or lacking:
         why = '; '.join(f'{listing([name])}: '
@@ -432,6 +443,22 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         return _error(f'sent {what}, but {verdict}' + (f' ({why})' if why else ''))
     print(f'de_setpoint: sent {what}; received by {listing(delivery.received)}')
     return 0
+
+
+def _watch_statuses(node: Node, subs: list[Subscriber], statuses: dict[str, object],
+                    refusals: Refusals) -> None:
+    """Subscribe to the ``~/status`` of every subscriber the graph names, once each."""
+    for s in subs:
+        if s.compatible and UNKNOWN_NODE not in s.node and s.node not in statuses:
+            statuses[s.node] = node.create_subscription(
+                String, f'{s.node}/status', lambda msg: refusals.heard(msg.data), STATUS_QOS)
+
+
+def _spin_until(node: Node, seconds: float, done) -> None:
+    """Spin ``node`` until ``done()`` or ``seconds`` have passed."""
+    end = time.monotonic() + seconds
+    while not done() and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.005)
 
 
 def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:
