@@ -1,1 +1,5 @@
-"""Command-line entry points (one module per executable, named like it)."""
+"""
+Command-line tools: one module per executable, named like it (``de_bag.py`` is ``de_bag``),
+and the helpers they share (``cli``, ``fast_acks``, ``setpoint_stamp``). ``de_run`` lives with
+the runner (``graph/``), ``de_scenario`` and ``de_reproduce`` with the scenarios.
+"""
