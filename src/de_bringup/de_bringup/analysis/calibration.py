@@ -19,7 +19,7 @@ from de_bringup.analysis.tube import plot_calibration
 
 
 def write_parameter_file(calibration: Calibration, path: Path, *, source: str) -> Path:
-    """Write the calibration as a ROS 2 parameter file (sections per node)."""
+    """The fit as a ROS 2 parameter file, an ``ekf_estimator`` section (+ ``extra``)."""
     doc = {f'/**/{node}': {'ros__parameters': params}
            for node, params in calibration.parameters().items()}
     curve = calibration.polynomial

@@ -198,10 +198,7 @@ def rigs(path: Path | str) -> list[str]:
 
 
 def check_bag(path: Path | str) -> list[str]:
-    """
-    The limit violations and non-finite values of one bag, one line each (empty: none): the
-    run of every rig it holds, at the root or in a namespace, judged alike.
-    """
+    """Limit violations and non-finite values of every rig in a bag, one line each (none: [])"""
     out = []
     for ns in rigs(path):
         out += check_rig(path, ns)

@@ -29,10 +29,7 @@ def grid(ax) -> None:
 
 def save(fig, path: Path | str, *, dpi: int) -> Path:
     """
-    Lay ``fig`` out tightly, write it to ``path`` (the suffix picks the format) and close it.
-
-    :param dpi: resolution, dots per inch.
-    :returns: ``path``.
+    Lay ``fig`` out, write it to ``path`` (its suffix the format) at ``dpi``, close it; ``path``.
     """
     try:
         fig.tight_layout()

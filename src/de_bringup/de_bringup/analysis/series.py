@@ -1,17 +1,10 @@
 """
 A bag as tables and plots (no rclpy here): topic counts and rates, series, plot data.
 
-The series (``t`` in s and one array per field, a SampleBlock's ``data`` per sample) are
-read by :mod:`de_bringup.bag.reader`, every topic asked for in one pass over the bag;
-:func:`read_series` is that for one topic.
-
-:func:`bag_info` is what ``de_bag info`` prints (``ros2 bag info`` and the rate of every
-topic); :func:`plot_data` reads ``topic:field`` series for ``de_bag plot``, with the units of
-the ``.msg`` comments (:mod:`de_bringup.bag.units`) and the time since the bag's start.
-
-A segmented bag (``segment_duration`` of the recorder, see :mod:`de_bringup.bag.storage`) reads
-as one bag, its closed segments in order; a segment a killed recorder left is skipped with
-one warning line.
+Series (``t`` in s, one array per field, a SampleBlock's ``data`` per sample) are read by
+:mod:`de_bringup.bag.reader` in one pass; :func:`bag_info` is what ``de_bag info`` prints,
+:func:`plot_data` what ``de_bag plot`` draws. A segmented bag reads as one, its closed segments
+in order; a segment a killed recorder left is skipped with one warning line.
 """
 
 from __future__ import annotations
@@ -42,14 +35,8 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
 def read_series(path: Path | str, topic: str, fields: list[str], *,
                 setpoints_in_force: bool = False) -> dict[str, np.ndarray]:
     """
-    Read ``fields`` of every message on ``topic`` (:func:`~de_bringup.bag.reader.read_topics`
-    for one topic).
-
-    :param topic: the topic as recorded (``/voltage``; a name without ``/`` is made absolute).
-    :param fields: message fields (dotted for nested ones); ``data`` of a SampleBlock is
-        expanded per sample, and ``index`` then gives each sample's stream index.
-    :param setpoints_in_force: a setpoint's ``t`` is not before its arrival (its receive time).
-    :raises BagError: missing bag, unknown topic or unknown field.
+    ``fields`` of every message on ``topic`` (as recorded; made absolute), as
+    :func:`~de_bringup.bag.reader.read_topics` reads them (BagError: no bag, topic or field).
     """
     (series,) = read_topics(path, {topic: fields},
                             setpoints_in_force=setpoints_in_force).values()
@@ -58,12 +45,7 @@ def read_series(path: Path | str, topic: str, fields: list[str], *,
 
 @dataclass(frozen=True)
 class TopicInfo:
-    """
-    One topic of a bag: type, message count and the receive times of its first and last.
-
-    :param first_ns: receive time of the first message, ns (None without messages).
-    :param last_ns: receive time of the last message, ns (None without messages).
-    """
+    """One topic of a bag: type, message count, first and last receive times, ns (None: none)."""
 
     topic: str
     msgtype: str
@@ -82,12 +64,8 @@ class TopicInfo:
 @dataclass(frozen=True)
 class BagInfo:
     """
-    What ``ros2 bag info`` tells of a bag, and the rate of every topic.
-
-    :param files: the storage files metadata.yaml lists, in order.
-    :param size: their total size, bytes.
-    :param start_ns: receive time of the first message, ns (None in an empty bag).
-    :param end_ns: receive time of the last message, ns (None in an empty bag).
+    What ``ros2 bag info`` tells of a bag and every topic's rate: the metadata's files in order,
+    their total size (bytes), the first and last receive times (ns; None in an empty bag).
     """
 
     storage: str
@@ -110,11 +88,7 @@ class BagInfo:
 
 def bag_info(path: Path | str) -> BagInfo:
     """
-    Files, size, storage, start, end and per-topic counts and rates of a bag.
-
-    Reads every message's receive time (nothing is deserialized).
-
-    :raises BagError: missing, empty or broken bag.
+    Files, size, storage, start, end and per-topic counts and rates (BagError: no or a broken bag).
     """
     with closing_bag(path) as reader:
         meta = yaml.safe_load((Path(path) / 'metadata.yaml').read_text())
@@ -147,9 +121,7 @@ def bag_info(path: Path | str) -> BagInfo:
 
 def parse_series_specs(items: list[str]) -> list[tuple[str, str]]:
     """
-    ``(topic, field)`` pairs from ``TOPIC:FIELD ...`` or from ``TOPIC FIELD ...``.
-
-    :raises BagError: a mix of both forms, an empty topic or field, a topic without fields.
+    ``(topic, field)`` pairs of ``TOPIC:FIELD ...`` or ``TOPIC FIELD ...`` (BagError: neither).
     """
     with_colon = [':' in item for item in items]
     if items and all(with_colon):
@@ -170,10 +142,7 @@ def parse_series_specs(items: list[str]) -> list[tuple[str, str]]:
 @dataclass(frozen=True)
 class PlotSeries:
     """
-    One ``topic:field`` series to plot.
-
-    :param t: time, s, from :attr:`PlotData.zero`.
-    :param unit: the unit from the message definitions (None if none is known).
+    One ``topic:field`` series to plot: ``t`` in s from :attr:`PlotData.zero`, its unit (or None).
     """
 
     topic: str
@@ -192,12 +161,8 @@ class PlotSeries:
 @dataclass(frozen=True)
 class PlotData:
     """
-    Series on one time axis.
-
-    :param zero: the time the series count from, s (the bag's start, see ``bag_time``).
-    :param end: the bag's last message (or the last plotted stamp), s from ``zero``.
-    :param bag_time: True if ``zero`` is the bag start; False if the stamps are in another
-        time base than the bag's receive times, and ``zero`` is the first plotted stamp.
+    Series on one time axis: ``zero`` (s) the bag's start when ``bag_time``, else the first plotted
+    stamp (stamps in another base than the receive times); ``end`` s from ``zero``.
     """
 
     series: list[PlotSeries]
@@ -208,14 +173,9 @@ class PlotData:
 
 def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
     """
-    Read ``(topic, field)`` series with their units, timed from the bag's start.
-
-    A SampleBlock's ``data`` gives one point per sample; a setpoint is at the time it came
-    into force, its stamp or, when stamped earlier, its arrival. Units come from the ``.msg``
-    comments of ``de_interfaces`` (:mod:`de_bringup.bag.units`); a ``Setpoint.value``
-    takes the unit of the quantities it holds.
-
-    :raises BagError: missing bag, unknown topic or field.
+    ``(topic, field)`` series with the units of the ``.msg`` comments, timed from the bag's start:
+    a SampleBlock's ``data`` per sample, a setpoint at the later of its stamp and its arrival
+    (BagError: no bag, topic or field).
     """
     table = load_units(interface_msg_dir())
     with closing_bag(path) as reader:

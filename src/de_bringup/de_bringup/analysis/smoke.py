@@ -1,14 +1,9 @@
 """
 Checks of the lockstep smoke run, from its bag alone (no rclpy here).
 
-The smoke run drives the series-RC reference load of ``de_hw_sim.rc_load`` with a constant
-voltage. Block 0 runs under the bench's initial command (0 V); every later block under the
-constant command, which answers block 0 and is applied from the first sample of block 1
-(one block of latency). So the current is 0 in block 0 and, from ``t_1 = n / fs``,
-
-    i(t) = V / R exp(-(t - t_1) / (R C))
-
-which the recorded samples must match to ``1e-9`` relative.
+The smoke run drives the series-RC load (``de_hw_sim.rc_load``) with a constant voltage V,
+applied from block 1 (one block of latency): the current is 0 in block 0 and from ``t_1 = n /
+fs`` ``i(t) = V / R exp(-(t - t_1) / (R C))``, which the samples must match to 1e-9 relative.
 """
 
 from __future__ import annotations
@@ -43,11 +38,7 @@ def check_blocks(indices: np.ndarray, expected: np.ndarray) -> dict[str, float]:
 
 def evaluate_smoke(path: Path | str, *, block_size: int, sample_rate: float, duration: float,
                    voltage: float, resistance: float, capacitance: float) -> dict[str, float]:
-    """
-    Metrics of a smoke run's bag.
-
-    :returns: blocks expected and per-topic block faults, and ``max_rel_current_error``.
-    """
+    """Blocks expected, per-topic block faults and ``max_rel_current_error`` of a smoke bag."""
     from de_bringup.analysis.series import read_series
 
     n_blocks = int(np.ceil(duration * sample_rate / block_size - 1e-9))

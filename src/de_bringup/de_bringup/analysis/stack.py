@@ -1,39 +1,11 @@
 """
-Metrics and figures of the stack-transducer runs (001_ecc4d4a109eb0710.txt), from a bag.
+Metrics of the stack-transducer runs (001_ecc4d4a109eb0710.txt) from a bag (no rclpy here).
 
-No rclpy here: a bag is read in one pass with :mod:`de_bringup.bag.reader` into time series, the
-metrics are plain numpy, and the figures are drawn with matplotlib's Agg backend into PNG
-files beside the bag, in the layout of the paper's figures (energy / power / strain panels for
-the control runs of Fig. 8-14, strain / load / charge panels for the estimator runs of
-Fig. 6-7).
-
-What a metric means where the paper leaves it open:
-
-* energy spread (Fig. 8, "standard deviation for the time interval between 50 and 60 ms"):
-  the standard deviation of the *true* field energy (``truth.energy``, what the lab's
-  sensor-based reconstruction sees) in the window; the spread of the estimate the controller
-  used is reported beside it (``*_estimate``).
-* switching frequency (Fig. 8, "switching frequency significantly reduced"): changes of the
-  commanded power state (+1 / 0 / -1) per second in the window. A change is one decision of
-  the controller, not one converter packet.
-* strain and load errors (Fig. 6-7, ``|err_eps| <= 1 %``, ``|err_F| <= 4 %``): the mean
-  absolute difference between estimate and laser / load cell over a steady window, relative to
-  the mean measured value (in percent).
-* amplitude ratio (Fig. 9): the least-squares amplitude of the true energy at the setpoint's
-  frequency over the setpoint's amplitude, in dB.
-* converter switching frequency (Fig. 10, hysteresis voltage control against the 3PC): the
-  converter's own voltage control does not show in the commands (one VOLTAGE command), so
-  its activity is read from the true charge: per truth interval the converter is charging
-  (+1), discharging (-1) or idle (0) when the charge moved by more than ``threshold``
-  (2 nC: a packet moves 50-100 nC per 50 us sample, the leakage 25 pC); the frequency is the
-  changes of that state per second, the same count as the command-based one for the SMC.
-* settling, recovery and rise times (Fig. 10-14): the first time after a step at which a
-  measured quantity is within a band of its target (settling), the time after a disturbance
-  from which it stays within the band up to the end of the window (recovery), and the first
-  time a quantity covers a fraction of a step (rise). Where the loop limit-cycles (the strain
-  feed-forward runs of Fig. 11-12 oscillate at about 400 Hz), settling and recovery are
-  judged on the centred moving average over one period (:func:`moving_average`) and the
-  oscillation is reported beside them as its own metric (peak-to-peak of the raw signal).
+A bag is read in one pass (:mod:`de_bringup.bag.reader`) into a :class:`StackRun` of time
+series in SI units; the metrics are plain numpy: energy spread, switching frequencies, strain
+and load errors, settling, recovery and rise times, the frequency response of a sweep. What
+each means where the paper leaves it open: docs/STACK.md, "What a stack metric means". The
+figures: :mod:`de_bringup.analysis.stack_figures`.
 """
 
 from __future__ import annotations
@@ -50,12 +22,9 @@ from de_bringup.bag.reader import read_topics
 @dataclasses.dataclass(frozen=True)
 class StackRun:
     """
-    The time series of one stack run (SI units; ``t`` in s of sim time).
-
-    :param truth: t, energy (J), strain (1), force (N), voltage_p (V), charge (C).
-    :param estimate: t, energy, strain, load_force, charge.
-    :param command: t, power, peak_current, mode, voltage.
-    :param setpoint: t, quantity, value (empty if none was recorded).
+    The series of one stack run, SI units, ``t`` in s of sim time: ``truth`` (energy J, strain 1,
+    force N, voltage_p V, charge C), ``estimate`` (energy, strain, load_force, charge), ``command``
+    (power, peak_current, mode, voltage), ``setpoint`` (quantity, value; may be empty).
     """
 
     truth: dict[str, np.ndarray]
@@ -73,12 +42,7 @@ STACK_TOPICS = {  # topic: fields of a stack run
 
 
 def read_run(path: Path | str) -> StackRun:
-    """
-    Read a stack run's bag (one pass over it).
-
-    :param path: the bag directory.
-    :raises BagError: the bag is missing or has no ``truth`` / ``command``.
-    """
+    """A stack run's bag in one pass (BagError: missing, or no ``truth`` / ``command``)."""
     read = read_topics(Path(path), STACK_TOPICS, optional=('/strain', '/setpoint'),
                        as_run=True)
     return StackRun(truth=read['/truth'], estimate=read['/strain'], command=read['/command'],
@@ -96,12 +60,7 @@ def _window(series: dict[str, np.ndarray], t0: float, t1: float) -> np.ndarray:
 
 
 def setpoint_at(run: StackRun, t: np.ndarray) -> np.ndarray:
-    """
-    The setpoint value in force at each time (the newest one stamped not later), NaN before.
-
-    :param run: the run.
-    :param t: times, s.
-    """
+    """The setpoint in force at each time ``t`` s: the newest stamped not later (NaN before)."""
     sp = run.setpoint
     if sp['t'].size == 0:
         return np.full(np.shape(t), math.nan)
@@ -113,10 +72,8 @@ def setpoint_at(run: StackRun, t: np.ndarray) -> np.ndarray:
 
 def energy_spread(run: StackRun, t0: float, t1: float) -> dict[str, float]:
     """
-    Standard deviation and mean error of the field energy in ``[t0, t1]``, mJ.
-
-    :returns: ``energy_std`` (true energy), ``energy_std_estimate`` (estimate), and
-        ``energy_mean_error`` (true minus the energy setpoint in force).
+    The field energy in ``[t0, t1]`` s, mJ: ``energy_std`` (true), ``energy_std_estimate`` and
+    ``energy_mean_error`` (true minus the energy setpoint in force).
     """
     w = _window(run.truth, t0, t1)
     if not np.any(w):
@@ -134,13 +91,7 @@ def energy_spread(run: StackRun, t0: float, t1: float) -> dict[str, float]:
 
 
 def switching_frequency(run: StackRun, t0: float, t1: float) -> float:
-    """
-    Changes of the commanded power state per second in ``[t0, t1]``, Hz.
-
-    :param run: the run.
-    :param t0: window start, s.
-    :param t1: window end, s (> t0).
-    """
+    """Changes of the commanded power state per second in ``[t0, t1]`` s, Hz."""
     w = _window(run.command, t0, t1)
     power = run.command['power'][w]
     if power.size < 2:
@@ -150,12 +101,8 @@ def switching_frequency(run: StackRun, t0: float, t1: float) -> float:
 
 def switching_reduction(two_point: float, three_point: float) -> float:
     """
-    How much less the three-point control switches than the two-point one, % (Section 5.3:
-    "reduced by more than 80 %" sensor-based, "30 %" self-sensing): ``100 (1 - f_3PC / f_2PC)``.
-
-    :param two_point: switching frequency of the two-point control, Hz (> 0).
-    :param three_point: that of the three-point control over the same window, Hz.
-    :returns: % (100: the three-point control never switched; NaN without a two-point one).
+    How much less the three-point control switches than the two-point one, %: ``100 (1 - f_3PC /
+    f_2PC)`` (Section 5.3); NaN without a two-point frequency > 0.
     """
     if not (math.isfinite(two_point) and two_point > 0.0 and math.isfinite(three_point)):
         return math.nan
@@ -165,14 +112,8 @@ def switching_reduction(two_point: float, three_point: float) -> float:
 def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
                          ) -> dict[str, float]:
     """
-    What the controller's feedback adds to the truth: the estimate's ``field`` minus the
-    truth's at the truth's times in ``[t0, t1]`` (the field's SI unit).
-
-    For the energy of a sensor-based run this is the error of the lab's reconstruction from
-    the current and the laser, for a self-sensing run the EKF's error.
-
-    :returns: ``mean``, ``std`` and ``p2p`` (peak-to-peak) of the error.
-    :raises ValueError: no matched estimate and truth in the window.
+    The estimate's ``field`` minus the truth's at the truth's times in ``[t0, t1]`` s (the field's
+    unit): ``mean``, ``std``, ``p2p``. :raises ValueError: no matched pair in the window.
     """
     est, ok = _on_truth_times(run, field)
     w = _window(run.truth, t0, t1) & ok
@@ -187,12 +128,8 @@ def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
 def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.0e-6
                       ) -> float:
     """
-    The true energy moved per truth interval while the converter moves energy, J: the mean
-    |dU| over the intervals in ``[t0, t1]`` with |dU| > ``threshold`` (the leakage moves about
-    0.05 uJ per 50 us at 12 mJ, a packet 48 uJ at 4 A). With 1-sample blocks, the energy
-    packets of one 50 us controller decision: the quantum a bang-bang loop moves by.
-
-    :returns: J (NaN if the converter never moved energy in the window).
+    The mean |dU| of the truth intervals in ``[t0, t1]`` with |dU| > ``threshold``, J: the energy
+    one 50 us decision moves while the converter moves energy (NaN if it never did).
     """
     w = _window(run.truth, t0, t1)
     du = np.abs(np.diff(run.truth['energy'][w]))
@@ -202,12 +139,7 @@ def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.
 
 def settling_time(run: StackRun, t_step: float, band: float) -> float:
     """
-    Time from ``t_step`` until the true energy is first within ``band`` of the new setpoint.
-
-    :param run: the run.
-    :param t_step: time of the setpoint step, s.
-    :param band: J.
-    :returns: s (NaN if never).
+    s from ``t_step`` until the true energy is within ``band`` J of the new setpoint (NaN: never).
     """
     t = run.truth['t']
     after = t >= t_step
@@ -220,15 +152,7 @@ def settling_time(run: StackRun, t_step: float, band: float) -> float:
 
 def moving_average(series: dict[str, np.ndarray], field: str, width: float
                    ) -> dict[str, np.ndarray]:
-    """
-    ``series`` with ``field`` replaced by its centred moving average over ``width``.
-
-    Each sample is the mean over the samples within ``width / 2`` of it (fewer at the ends).
-
-    :param series: time series with ``t`` (s) and ``field``.
-    :param field: the quantity to smooth.
-    :param width: s, > 0.
-    """
+    """``series`` with ``field`` replaced by its centred moving average over ``width`` s."""
     t, x = series['t'], np.asarray(series[field], dtype=float)
     c = np.concatenate([[0.0], np.cumsum(x)])
     lo = np.searchsorted(t, t - 0.5 * width - 1e-12, side='left')
@@ -238,16 +162,7 @@ def moving_average(series: dict[str, np.ndarray], field: str, width: float
 
 def first_within(series: dict[str, np.ndarray], field: str, t_step: float, target: float,
                  band: float) -> float:
-    """
-    Time from ``t_step`` until ``series[field]`` is first within ``band`` of ``target``.
-
-    :param series: time series with ``t`` (s) and ``field``.
-    :param field: the quantity (SI units).
-    :param t_step: s.
-    :param target: the value to reach (the field's units).
-    :param band: half-width of the band (the field's units).
-    :returns: s (NaN if never).
-    """
+    """s from ``t_step`` until ``series[field]`` is within ``band`` of ``target`` (NaN: never)."""
     t = series['t']
     inside = (t >= t_step - 1e-12) & (np.abs(series[field] - target) <= band)
     if not np.any(inside):
@@ -258,15 +173,8 @@ def first_within(series: dict[str, np.ndarray], field: str, t_step: float, targe
 def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_end: float,
                   target: float, band: float) -> float:
     """
-    Time from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target``.
-
-    :param series: time series with ``t`` (s) and ``field``.
-    :param field: the quantity.
-    :param t_step: time of the disturbance, s.
-    :param t_end: end of the judged window, s (> t_step).
-    :param target: the value held (the field's units).
-    :param band: half-width of the band.
-    :returns: s; 0 if it never leaves the band; NaN if it is outside at ``t_end``.
+    Time from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target`` up to
+    ``t_end``, s; 0 if it never leaves the band, NaN if it is outside at ``t_end``.
     """
     w = _window(series, t_step, t_end)
     t, x = series['t'][w], series[field][w]
@@ -283,17 +191,7 @@ def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_en
 
 def rise_time(series: dict[str, np.ndarray], field: str, t_step: float, start: float,
               final: float, fraction: float = 0.9) -> float:
-    """
-    Time from ``t_step`` until ``series[field]`` has covered ``fraction`` of ``start -> final``.
-
-    :param series: time series with ``t`` (s) and ``field``.
-    :param field: the quantity.
-    :param t_step: s.
-    :param start: the value before the step.
-    :param final: the value after it (!= start).
-    :param fraction: of the step, in (0, 1].
-    :returns: s (NaN if never).
-    """
+    """s from ``t_step`` until ``series[field]`` covers ``fraction`` of the step (NaN: never)."""
     t = series['t']
     level = start + fraction * (final - start)
     sign = 1.0 if final > start else -1.0
@@ -305,11 +203,7 @@ def rise_time(series: dict[str, np.ndarray], field: str, t_step: float, start: f
 
 def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
                  ) -> dict[str, float]:
-    """
-    Mean, standard deviation and peak-to-peak of ``series[field]`` in ``[t0, t1]``.
-
-    :raises ValueError: no sample in the window.
-    """
+    """``mean``, ``std``, ``p2p`` of ``series[field]`` in ``[t0, t1]`` (ValueError: no sample)."""
     w = _window(series, t0, t1)
     if not np.any(w):
         msg = f'no {field} samples in [{t0:g}, {t1:g}] s'
@@ -322,13 +216,8 @@ def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
 def converter_switching_frequency(run: StackRun, t0: float, t1: float,
                                   threshold: float = 2.0e-9) -> float:
     """
-    Changes per second of the converter's activity read from the true charge, Hz.
-
-    :param run: the run.
-    :param t0: window start, s.
-    :param t1: window end, s (> t0).
-    :param threshold: charge moved per truth interval above which the converter counts as
-        on, C (a packet: 50-100 nC per 50 us sample; the leakage: 25 pC).
+    Changes per second of the converter's activity read from the true charge in ``[t0, t1]``, Hz:
+    charging, discharging or idle per truth interval by ``threshold`` C.
     """
     w = _window(run.truth, t0, t1)
     dq = np.diff(run.truth['charge'][w])
@@ -348,12 +237,9 @@ def _on_truth_times(run: StackRun, field: str) -> tuple[np.ndarray, np.ndarray]:
 
 def estimation_errors(run: StackRun, t0: float, t1: float) -> dict[str, float]:
     """
-    Strain and load-force errors of the estimate against laser and load cell in ``[t0, t1]``.
-
-    :returns: ``strain`` and ``strain_estimate`` (means, %), ``strain_error`` (mean |error|
-        relative to the mean strain, %), ``force`` and ``force_estimate`` (means, N) and
-        ``force_error`` (mean |error| relative to the mean |force|, %, NaN when the load is
-        below 0.1 N).
+    Strain and load errors of the estimate against laser and load cell in ``[t0, t1]``: ``strain``
+    and ``strain_estimate`` (means, %), ``strain_error`` (mean |error| / mean strain, %), ``force``
+    and ``force_estimate`` (N), ``force_error`` (mean |error| / mean |force|, %; NaN below 0.1 N).
     """
     w = _window(run.truth, t0, t1)
     eps_hat, ok = _on_truth_times(run, 'strain')
@@ -379,10 +265,7 @@ def estimation_errors(run: StackRun, t0: float, t1: float) -> dict[str, float]:
 def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
                     amplitude: float) -> float:
     """
-    Gain of the true energy at ``frequency`` relative to the setpoint amplitude, dB (Fig. 9).
-
-    :param frequency: Hz.
-    :param amplitude: setpoint amplitude, J.
+    Gain of the true energy at ``frequency`` Hz over the setpoint ``amplitude`` J, dB (Fig. 9).
     """
     w = _window(run.truth, t0, t1)
     t, u = run.truth['t'][w], run.truth['energy'][w]
@@ -394,10 +277,8 @@ def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
 
 def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
     """
-    Phase in cycles of a geometric sweep from ``f0`` to ``f1`` over ``duration`` (t in s).
-
-    The integral of ``f0 (f1 / f0)^(t / duration)``; the waveform node's ``sweep`` with
-    ``sweep_method: logarithmic`` is ``offset + amplitude sin(2 pi cycles)``.
+    Phase in cycles of a geometric sweep ``f0 (f1 / f0)^(t / duration)``, its integral: the
+    waveform node's logarithmic ``sweep`` is ``offset + amplitude sin(2 pi cycles)``.
     """
     k = math.log(f1 / f0)
     tau = np.clip(t, 0.0, duration)
@@ -417,22 +298,10 @@ def sweep_bode(run: StackRun, *, start: float, f0: float, f1: float, duration: f
                amplitude: float, settle: float = 0.0, bins: int = 24, width: float = 0.08
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
-    Frequency response of the true energy to a logarithmic setpoint sweep (Fig. 9).
-
-    For log-spaced centre frequencies, the true energy over the time in which the sweep's
-    instantaneous frequency is within ``1 +- width`` of the centre is fitted by least squares
-    with ``a sin(phi) + b cos(phi) + c`` (phi the sweep's phase); the gain is
-    ``hypot(a, b) / amplitude`` and the phase ``atan2(b, a)`` (the energy leads the setpoint's
-    ``sin(phi)`` by it; unwrapped over the bins).
-
-    :param start: sim time at which the sweep starts, s.
-    :param f0: start frequency, Hz.
-    :param f1: end frequency, Hz.
-    :param duration: sweep duration, s.
-    :param amplitude: setpoint amplitude, J.
-    :param settle: time after ``start`` left out (the initial charge-up), s; bins without
-        enough samples after it are NaN.
-    :returns: (centre frequencies in Hz, gains in dB, phases in degrees).
+    Frequency response of the true energy to a logarithmic setpoint sweep (Fig. 9): per log-spaced
+    centre, ``a sin(phi) + b cos(phi) + c`` fitted over the time the sweep is within ``1 +- width``
+    of it; gain ``hypot(a, b) / amplitude``, phase ``atan2(b, a)`` (unwrapped); ``settle`` s after
+    ``start`` left out. :returns: (centres Hz, gains dB, phases deg; NaN bins).
     """
     t = run.truth['t'] - start
     u = run.truth['energy']
@@ -457,9 +326,7 @@ def sweep_bode(run: StackRun, *, start: float, f0: float, f1: float, duration: f
 
 def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) -> float:
     """
-    First frequency at which the gain falls below ``level`` dB (log-interpolated), Hz.
-
-    :returns: NaN if it never does.
+    First frequency, Hz, at which the gain is below ``level`` dB (log-interpolated; NaN: never).
     """
     ok = np.isfinite(gains)
     f, g = freqs[ok], gains[ok]

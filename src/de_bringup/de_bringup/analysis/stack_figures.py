@@ -18,10 +18,7 @@ from de_bringup.analysis.stack import StackRun
 
 
 def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
-    """
-    Fig. 8 / 10-14 layout: energy (true, estimate, setpoint), power state and peak current,
-    strain (laser, estimate). Written to ``path`` (PNG).
-    """
+    """Fig. 8 layout (PNG): energy with its setpoint, power state and peak current, strain."""
     plt = pyplot()
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.0))
     ms = 1e3
@@ -55,11 +52,8 @@ def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
 def plot_feedforward(run: StackRun, path: Path, title: str,
                      panels: tuple[str, ...]) -> Path:
     """
-    Fig. 10-14 layout: the panels named in ``panels`` over time, then the power state.
-
-    Panels: ``voltage`` (v_p true, v* when the setpoint is a voltage), ``strain`` (laser,
-    estimate, eps* for a strain setpoint), ``force`` (load cell, EKF load force, F* for a
-    force setpoint), ``energy`` (true, estimate). Written to ``path`` (PNG).
+    Fig. 10-14 layout (PNG): the ``panels`` over time (``voltage``, ``strain``, ``force``,
+    ``energy``: truth, estimate, the setpoint of that quantity), then the power state.
     """
     plt = pyplot()
     fig, axes = plt.subplots(len(panels) + 1, 1, sharex=True,
@@ -98,10 +92,7 @@ def plot_feedforward(run: StackRun, path: Path, title: str,
 
 
 def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
-    """
-    Fig. 6 / 7 layout: charge and energy (left), strain and load force, laser / load cell
-    against the EKF (right). Written to ``path`` (PNG).
-    """
+    """Fig. 6-7 layout (PNG): charge, energy, strain and load force, truth against the EKF."""
     plt = pyplot()
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(9.0, 5.5))
     tr, es = run.truth, run.estimate
@@ -128,12 +119,7 @@ def plot_estimation(run: StackRun, path: Path, title: str) -> Path:
 
 def plot_bandwidth(freqs: np.ndarray, gains: np.ndarray, path: Path, title: str, *,
                    phases: np.ndarray | None = None, paper_cutoff: float | None = None) -> Path:
-    """
-    Fig. 9 layout: Bode plot of the energy loop, gain in dB (and phase) over log frequency.
-
-    The -3 dB line, our -3 dB point (:func:`cutoff_frequency`) and the paper's cut-off are
-    marked.
-    """
+    """Fig. 9 layout (PNG): gain and phase over log f, -3 dB, ours and the paper's cut-off."""
     plt = pyplot()
     rows = 2 if phases is not None else 1
     fig, axes = plt.subplots(rows, 1, figsize=(6.0, 2.2 + 1.8 * rows), sharex=True,

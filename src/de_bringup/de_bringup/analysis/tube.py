@@ -1,21 +1,13 @@
 """
 The tube paper's numbers from a bag (no rclpy here): error tables, calibration fit, figures.
 
-Paper: 000_5ecb031110125d4a.txt. A run's per-block series are aligned by ``last_index``
-(the bench's ``truth`` and the estimator's ``strain`` answer the same block):
-
-- Table II (open loop, self-sensing accuracy): ``RMS(z_laser - z_self) / ptp(z_laser)``;
-- Table III and the tube Eq. 12 run (closed loop, tracking): ``RMS(r - z_laser) / ptp(r)``, with
-  ``r`` the setpoint in force at each block's last sample (the newest one stamped not later);
-
-both in percent and over the blocks after ``skip`` seconds (the first period: the paper's
-plots start from rest, the error tables describe the periodic regime). The laser's own noise
-(3 um RMS in the bench) is part of both, as it was in the paper's measurement.
-
-Calibration (Sec. III-C, Fig. 6): the cubic z = f(C) is fitted to the self-sensed ``capacitance``
-and the laser displacement of the same block; the static feed-forward V(z) for the PI
-controller is fitted to the command in force during each block (the one answering the
-previous block) against the laser displacement at its end.
+A run's per-block series are aligned by ``last_index`` (``truth`` and ``strain`` answer the
+same block). Table II (open loop): ``RMS(z_laser - z_self) / ptp(z_laser)``; Table III and
+tube Eq. 12 (closed loop): ``RMS(r - z_laser) / ptp(r)``, ``r`` the setpoint in force at each
+block's last sample; both in %, over the blocks after ``skip`` s (the first period), the
+laser's 3 um noise included as in the paper's measurement. Calibration (Sec. III-C, Fig. 6):
+the cubic z = f(C) fitted to the self-sensed capacitance and the laser of the same block, the
+static feed-forward V(z) to the command in force during each block against the laser at its end.
 """
 
 from __future__ import annotations
@@ -40,16 +32,10 @@ from de_self_sensing.sensing_model import CubicSensingModel
 @dataclasses.dataclass(frozen=True)
 class TubeRun:
     """
-    Per-block series of one run, aligned by the block's last sample.
-
-    :param t: time of each block's last sample, s.
-    :param index: the block's last stream index.
-    :param laser: laser displacement (truth), m.
-    :param true_capacitance: model capacitance at the block end, F.
-    :param self_sensed: self-sensed displacement (``strain``), m; NaN where none was published.
-    :param capacitance: self-sensed capacitance of the window ending there, F (NaN: none).
-    :param reference: setpoint in force, setpoint unit (NaN before the first).
-    :param command: command answering this block (applied during the next one), V.
+    Per-block series of one run, aligned by the block's last sample: ``t`` (s), ``index`` (its last
+    stream index), ``laser`` (m), ``true_capacitance`` (F), ``self_sensed`` (m, NaN: none),
+    ``capacitance`` (self-sensed, F), ``reference`` (the setpoint in force, its unit; NaN before
+    the first), ``command`` (answering this block, applied during the next one, V).
     """
 
     t: np.ndarray
@@ -89,22 +75,12 @@ TUBE_TOPICS = {  # topic: fields of a tube run
 
 
 def load_tube_run(path: Path | str) -> TubeRun:
-    """
-    Read a tube run's bag (one pass over it).
-
-    :raises BagError: no ``truth`` in the bag (not a bench run).
-    """
+    """A tube run's bag in one pass (BagError: no ``truth``: not a bench run)."""
     return tube_run(read_topics(path, TUBE_TOPICS, optional=TUBE_TOPICS, as_run=True), path)
 
 
 def tube_run(read: dict[str, dict[str, np.ndarray]], path: Path | str) -> TubeRun:
-    """
-    The run from the series of ``TUBE_TOPICS`` (a topic the bag lacks: empty), read with
-    others in one pass (``read_topics(bag, {**TUBE_TOPICS, **SAMPLE_TOPICS}, optional=...)``).
-
-    :param path: the bag, for the error message.
-    :raises BagError: no ``truth`` messages (not a bench run).
-    """
+    """The run from ``TUBE_TOPICS`` series read with others (BagError: no ``truth``)."""
     truth = read['/truth']
     if truth['t'].size == 0:
         raise BagError(f'{path}: no truth messages: not a bench run')
@@ -139,12 +115,8 @@ def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
 
 def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
     """
-    The paper's sentence read literally: |RMS(laser) - RMS(other)| / RMS(laser) x 100.
-
-    The tube paper does not print its error formula. Under this reading all ten of its
-    numbers (Tables II and III, tube Eq. 12) are mutually consistent, but it ignores lag and
-    sign (a delayed copy has the same RMS), so it is reported beside
-    :func:`error_percent`, the engineering number, never instead of it.
+    The paper's sentence read literally, %: |RMS(laser) - RMS(other)| / RMS(laser) x 100; blind to
+    lag and sign, so shown beside :func:`error_percent`, never instead (docs/SCENARIOS.md).
     """
     ok = np.isfinite(laser) & np.isfinite(other)
     if ok.sum() < 2:
@@ -158,13 +130,9 @@ def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
 
 def readings(run: TubeRun, skip: float, *, closed_loop: bool) -> dict[str, float]:
     """
-    Every error reading of a tube run after ``skip`` s, %.
-
-    ``error_percent``: the primary number (open loop: laser vs self-sensed over the laser's
-    range; closed loop: reference vs laser over the reference's range);
-    ``paper_reading_percent``: the literal reading of the paper (:func:`paper_reading_percent`;
-    open loop against the self-sensed, closed loop against the reference);
-    ``self_sensing_error_percent`` (closed loop): laser vs self-sensed on its own.
+    Every error reading after ``skip`` s, %: ``error_percent`` (open loop laser vs self-sensed,
+    closed loop reference vs laser, over their range), ``paper_reading_percent`` and, closed loop,
+    ``self_sensing_error_percent``.
     """
     m = run.after(skip)
     if not closed_loop:
@@ -190,13 +158,10 @@ def tracking_error(run: TubeRun, skip: float) -> float:
 @dataclasses.dataclass(frozen=True)
 class Calibration:
     """
-    What a calibration run gives: the sensing model and the static feed-forward.
-
-    :param model: z = f(C), tube Eq. 10 (cubic), or the rate-aware model (dynamic).
-    :param feed_forward: V(z) coefficients, ascending powers of z in m, V.
-    :param fit_error: RMS(z_laser - model) / ptp(z_laser) over the fitted blocks, %.
-    :param n_points: blocks used.
-    :param scan: dynamic model only: (time constants s, residual m) of the grid, best first.
+    A calibration's result: ``model`` z = f(C) (cubic, tube Eq. 10, or rate-aware),
+    ``feed_forward`` V(z) coefficients (V, ascending powers of z in m), ``fit_error`` (RMS(z_laser
+    - model) / ptp(z_laser), %), ``n_points`` blocks, ``scan`` (dynamic: time constants s and
+    residual m of the grid, best first).
     """
 
     model: CubicSensingModel | DynamicSensingModel
@@ -233,13 +198,9 @@ def fit_calibration(run: TubeRun, skip: float, degree: int = 3,
                     length: float = 0.110, *, model: str = 'cubic',
                     sample_rate: float = 1024.0) -> Calibration:
     """
-    Fit z = f(C) (and V(z)) to a calibration run after ``skip`` s (Sec. III-C).
-
-    :param model: 'cubic' (the paper's tube Eq. 10) or 'dynamic' (the rate-aware model; its
-        low-passes run over every valid estimate of the run, the fit uses those after
-        ``skip``; time constants chosen by the fit residual).
-    :param sample_rate: of the run, Hz: an estimate's time is its last index / sample_rate.
-    :raises BagError: too few blocks with a capacitance estimate, or an unknown model.
+    Fit z = f(C) and V(z) to a calibration run after ``skip`` s (Sec. III-C): ``model`` 'cubic'
+    (tube Eq. 10) or 'dynamic' (its low-passes over every estimate, time constants by the
+    residual); ``sample_rate`` Hz. :raises BagError: too few estimates, or an unknown model.
     """
     if model not in ('cubic', 'dynamic'):
         raise BagError(f"sensing model must be 'cubic' or 'dynamic', got {model!r}")
@@ -284,9 +245,7 @@ SAMPLE_TOPICS = {'/voltage': ['index', 'data'], '/current': ['data']}  # topic: 
 
 def terminal_samples(read: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     """
-    Measured terminal voltage and current per sample from the series of ``SAMPLE_TOPICS``:
-    ``t`` (s), ``index`` (stream index), ``voltage`` (V), ``current`` (A), as many samples
-    as both hold.
+    Terminal samples from ``SAMPLE_TOPICS``: ``t`` s, ``index``, ``voltage`` V, ``current`` A.
     """
     v, i = read['/voltage'], read['/current']
     n = min(v['t'].size, i['t'].size)
@@ -309,11 +268,8 @@ def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.n
 def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
               zoom: float = 0.25) -> None:
     """
-    A per-sample signal as its per-block envelope (min-max band) and mean, with an inset.
-
-    The terminal samples carry the 32 Hz probe on the slow actuation signal: drawn as a line
-    over minutes they are a solid band. The band shows the probe's reach, the mean line the
-    actuation, the inset ``zoom`` seconds of the raw samples in the middle of the run.
+    A per-sample signal as its per-block min-max band and mean (the 32 Hz probe on the slow
+    actuation), with an inset of ``zoom`` s of the raw samples mid-run.
     """
     n = 32
     k = (values.size // n) * n
@@ -336,10 +292,8 @@ def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
 def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
                   samples: dict[str, np.ndarray] | None = None) -> Path:
     """
-    Voltage, current, capacitance, displacement and error against time (Figs. 5, 7, 9), PNG.
-
-    :param samples: measured terminal samples (:func:`load_samples`); without them the
-        voltage row shows the command and there is no current row.
+    Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG; without
+    ``samples`` the voltage row shows the command and there is no current row.
     """
     import textwrap
 

@@ -1,38 +1,13 @@
 """
 The stack EKF's model fitted to the tube (cross pairing ``cross_tube_ekf_open_0.05``; no rclpy).
 
-The stack EKF (Hoffstadt & Maas 2019, ``papers/001_ecc4d4a109eb0710.txt``, stack Eq. 7, 10-13)
-needs no probe: it integrates the charge from the current (stack Eq. 10), reads the capacitance
-from ``v_p / q`` and the mechanics from its model. To run it on the tube of
-``papers/000_5ecb031110125d4a.txt`` its :class:`StackParameters` are fitted here to a tube
-calibration run (voltage, current and the laser's displacement and true capacitance per
-block), with ``scipy.optimize``.
-
-Mapping of the tube onto the stack's terms (the choice of this module):
-
-* strain ``eps = z / L`` with ``z`` the tube's elongation and ``L`` = 110 mm its free length
-  (the bench's ``truth.strain``). The stack's strain is a compression, the tube's an
-  elongation; both are the actuated direction, in which C grows, so the sign is kept: eps > 0
-  when the tube lengthens. ``z_0 = L``, so the EKF's ``displacement = eps z_0`` is the
-  elongation in metres, the quantity the laser measures.
-* ``C_p(eps) = C_p,0 / (1 - eps)^kappa``, stack Eq. (7), fitted to the true capacitance against the
-  laser (linear least squares on ``ln C = ln C_p,0 - kappa ln(1 - eps)``): the tube's C rises
-  by ~3.7 % over 0.64 mm, so kappa is ~6, not the stack's 1.85.
-* mechanics, stack Eq. (3), (6), (13): Y, eta_E, E_1, eta_1 fitted (log-scaled, ``least_squares``)
-  so that the model driven by the measured ``v_p = v - R_s i`` reproduces the laser after the
-  first period. V is fixed to the tube's electroded wall volume ``2 pi R H h`` (0.96 cm^3):
-  V and the moduli enter only as ``Y V``, ``eta_E V``, ... (stack Eq. 4, 13: ``gamma_1`` times a
-  tension), so one of them must be fixed. The tube's inertia is negligible (its truth model
-  has none); ``m_B`` is set so that the inertial pole ``gamma_1 eta_E`` sits at
-  ``INERTIAL_POLE`` = 0.5 f_s rad/s: above the tube's mechanics (low-pass below 8 Hz) and
-  inside the stability of the EKF's explicit Euler step at f_s (``|1 + s T| < 1``).
-* sigma_load = 0: the 20 g weight is part of the rest state (eps = 0 at 0 V).
-* ``tau_p = C_p,0 R_l`` (stack Eq. 9) with the leakage conductance fitted to the current
-  (``i - v_p dC/dt = G v``, least squares), ``R_s = 2 R_e`` given (the tube's electrode
-  resistances; the EKF subtracts ``R_s i``, stack Eq. 12).
-
-The tube is not a stack: it has two creep time scales and a hoop mode, the EKF one Maxwell
-element; the fit leaves a residual that the filter's measurement update has to correct.
+The EKF needs no probe: it integrates the charge from the current (stack Eq. 10) and reads the
+mechanics from its model. Its :class:`StackParameters` are fitted here to a tube calibration
+run with ``scipy.optimize``: strain eps = z / L (L = 110 mm, ``z_0 = L``), ``C_p(eps) = C_p,0 /
+(1 - eps)^kappa`` (stack Eq. 7) to the true capacitance, the mechanics Y, eta_E, E_1, eta_1
+(stack Eq. 3, 6, 13) to the laser with V fixed to the tube's wall volume, ``m_B`` placing the
+inertial pole at :data:`INERTIAL_POLE` f_s, sigma_load = 0, and ``tau_p = C_p,0 R_l`` (stack
+Eq. 9) from the leakage. Why each choice: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -65,13 +40,9 @@ class TubeFitError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class TubeEkfFit:
     """
-    The fitted model and how well it fits.
-
-    :param params: the EKF's stack parameters for the tube.
-    :param capacitance_error: RMS relative residual of the C(eps) fit, 1.
-    :param model_error_percent: RMS(laser - open-loop model) / ptp(laser) after ``skip``, %.
-    :param leakage_conductance: fitted G = 1 / R_l, S.
-    :param n_samples: samples used by the mechanics fit.
+    The fitted model: ``params`` (the EKF's StackParameters), ``capacitance_error`` (RMS relative
+    residual of C(eps)), ``model_error_percent`` (RMS(laser - model) / ptp(laser), %),
+    ``leakage_conductance`` (S), ``n_samples``.
     """
 
     params: StackParameters
@@ -88,13 +59,8 @@ class TubeEkfFit:
 def fit_capacitance_law(displacement: ArrayLike, capacitance: ArrayLike,
                         length: float = TUBE_LENGTH) -> tuple[float, float, float]:
     """
-    C_p,0 and kappa of stack Eq. (7) from paired elongation and capacitance samples.
-
-    :param displacement: elongation z, m.
-    :param capacitance: capacitance at the same instants, F, > 0.
-    :param length: L, m: eps = z / L.
-    :returns: (C_p,0 in F, kappa, RMS relative residual).
-    :raises TubeFitError: fewer than 3 finite pairs, or no spread in z.
+    C_p,0 (F), kappa and the RMS relative residual of stack Eq. 7 from elongation ``z`` (m) and
+    capacitance (F) pairs, eps = z / ``length``. :raises TubeFitError: < 3 pairs, no spread.
     """
     z = np.asarray(displacement, dtype=float)
     c = np.asarray(capacitance, dtype=float)
@@ -109,12 +75,7 @@ def fit_capacitance_law(displacement: ArrayLike, capacitance: ArrayLike,
 
 
 def inertial_mass(params: StackParameters, sample_rate: float) -> float:
-    """
-    m_B that puts the inertial pole gamma_1 eta_E at INERTIAL_POLE f_s, kg (stack Eq. 13).
-
-    :param params: the parameters (V, z_0, eta_E used).
-    :param sample_rate: f_s, Hz.
-    """
+    """m_B, kg, putting the inertial pole gamma_1 eta_E at INERTIAL_POLE f_s (stack Eq. 13)."""
     pole = INERTIAL_POLE * sample_rate
     eta = max(params.eta_e, 1.0)
     return params.volume * eta / (pole * params.z0 * params.z0)  # gamma_1 = V / (m z_0^2)
@@ -123,15 +84,9 @@ def inertial_mass(params: StackParameters, sample_rate: float) -> float:
 def simulate_strain(voltage_p: ArrayLike, sample_rate: float,
                     params: StackParameters) -> NDArray[np.float64]:
     """
-    Strain of the EKF's model (stack Eq. 13, sigma_load = 0) driven by v_p, explicit Euler at f_s.
-
-    The charge is ``q = C_p(eps) v_p`` (stack Eq. 7, 12), the step the EKF predicts with (stack
-    Eq. 17).
-
-    :param voltage_p: voltage across C_p at each sample, V.
-    :param sample_rate: f_s, Hz.
-    :param params: the model.
-    :returns: eps at each sample (before the sample's voltage acts), 1; inf if it diverges.
+    Strain of the EKF's model (stack Eq. 13, sigma_load = 0, q = C_p(eps) v_p) driven by v_p,
+    V per sample, explicit Euler at f_s (the EKF's prediction, stack Eq. 17); eps before each
+    sample's voltage acts, 1; inf from where it diverges.
     """
     v = np.asarray(voltage_p, dtype=float).tolist()
     t = 1.0 / sample_rate
@@ -164,15 +119,10 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
                   base: StackParameters, *, skip: float = 0.0,
                   start: ArrayLike = START, decimate: int = 1) -> tuple[StackParameters, float]:
     """
-    Y, eta_E, E_1, eta_1 (and m_B from them) that make the model follow the displacement.
+    Y, eta_E, E_1, eta_1 (and m_B from them) that make the model driven by v_p (V per sample)
+    follow the elongation (m, NaN where none) after ``skip`` s, from ``start``, on every
+    ``decimate``-th sample; ``base`` holds the other parameters.
 
-    :param voltage_p: v_p at each sample, V.
-    :param displacement: measured elongation at each sample, m (NaN where none).
-    :param sample_rate: f_s, Hz.
-    :param base: the other parameters (C_p,0, kappa, V, z_0 = L, ...).
-    :param skip: seconds at the start left out of the residual (the first period).
-    :param start: initial guess of (Y, eta_E, E_1, eta_1).
-    :param decimate: use every n-th finite displacement sample in the residual.
     :returns: (the fitted parameters, RMS(z - model) / ptp(z) after skip in %).
     :raises TubeFitError: lengths differ or too few usable samples.
     """
@@ -204,12 +154,7 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
 
 def fit_leakage(voltage_p: ArrayLike, current: ArrayLike, capacitance_rate: ArrayLike) -> float:
     """
-    Leakage conductance G = 1 / R_l from ``i - v_p dC/dt = G v_p`` (least squares), S.
-
-    :param voltage_p: v_p at each sample, V.
-    :param current: measured current, A.
-    :param capacitance_rate: dC/dt at each sample, F/s.
-    :raises TubeFitError: no voltage.
+    G = 1 / R_l, S, from ``i - v_p dC/dt = G v_p`` by least squares (TubeFitError: no voltage).
     """
     v = np.asarray(voltage_p, dtype=float)
     rest = np.asarray(current, dtype=float) - v * np.asarray(capacitance_rate, dtype=float)
@@ -225,18 +170,9 @@ def fit_tube_ekf(voltage: ArrayLike, current: ArrayLike, displacement: ArrayLike
                  length: float = TUBE_LENGTH, series_resistance: float = TUBE_SERIES_RESISTANCE,
                  volume: float = TUBE_VOLUME, decimate: int = 1) -> TubeEkfFit:
     """
-    The whole fit from per-sample arrays (NaN where a truth value is missing).
-
-    :param voltage: measured terminal voltage, V.
-    :param current: measured terminal current, A.
-    :param displacement: laser elongation, m.
-    :param capacitance: true capacitance, F.
-    :param sample_rate: f_s, Hz.
-    :param skip: seconds left out of the mechanics residual.
-    :param length: L = z_0, m.
-    :param series_resistance: R_s, ohm.
-    :param volume: V, m^3 (fixed, see the module docstring).
-    :param decimate: residual decimation of the mechanics fit.
+    The whole fit from per-sample arrays: terminal voltage (V) and current (A), the laser's
+    elongation (m) and the true capacitance (F), NaN where a truth value is missing; ``length``
+    L = z_0 (m), ``series_resistance`` R_s (ohm), ``volume`` V (m^3, fixed).
     """
     v = np.asarray(voltage, dtype=float)
     i = np.asarray(current, dtype=float)
@@ -258,14 +194,7 @@ def fit_tube_ekf(voltage: ArrayLike, current: ArrayLike, displacement: ArrayLike
 
 
 def fit_from_bag(bag: Path | str, *, skip: float) -> TubeEkfFit:
-    """
-    The fit from a tube bench bag (``voltage``, ``current``, ``truth``).
-
-    The truth of each block (laser, true C) is placed at the block's last sample.
-
-    :param bag: the bag directory.
-    :param skip: seconds left out of the mechanics residual.
-    """
+    """The fit from a tube bag, each block's truth at its last sample, after ``skip`` s."""
     from de_bringup.analysis.tube import SAMPLE_TOPICS
     from de_bringup.analysis.tube import terminal_samples
     from de_bringup.analysis.tube import TUBE_TOPICS
@@ -289,14 +218,7 @@ def fit_from_bag(bag: Path | str, *, skip: float) -> TubeEkfFit:
 
 def write_parameter_file(fit: TubeEkfFit, path: Path, *, source: str,
                          extra: dict | None = None) -> Path:
-    """
-    Write the fit as a ROS 2 parameter file with an ``ekf_estimator`` section.
-
-    :param fit: the fit.
-    :param path: the file.
-    :param source: where the data came from (a comment).
-    :param extra: more ``ekf_estimator`` parameters (filter tuning).
-    """
+    """The fit as a ROS 2 parameter file, an ``ekf_estimator`` section (+ ``extra``)."""
     params = {**fit.parameters(), **(extra or {})}
     doc = {'/**/ekf_estimator': {'ros__parameters': params}}
     header = (f'# The stack EKF\'s model fitted to the tube (de_bringup.analysis.tube_ekf_fit) '

@@ -73,12 +73,8 @@ def _fmt(value: float, unit: str = 'V') -> str:
 def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,
                    user_limit: float | None) -> tuple[float, str]:
     """
-    The time within which the terminal must reach the safe level after the last command, s,
-    and where that limit comes from.
-
-    :param params: the bench node's parameters (``command_timeout``, ``lockstep_timeout``,
-        ``safe_after_timeouts``) where it has them, else None.
-    :param user_limit: ``--watchdog-limit``, which wins.
+    The time (s) within which the terminal must reach the safe level after the last command, and
+    where it comes from: ``user_limit`` (``--watchdog-limit``), else the bench's ``params``.
     """
     if user_limit is not None:
         return user_limit, '--watchdog-limit'
@@ -198,10 +194,9 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
     """
-    Real time: blocks per wall second within 5 % of sample_rate / block size. Measured on
-    the lower envelope of the arrival times: a block can come late (a stalled host, a
-    catch-up burst after it) but not early, so the earliest arrival in the first and in the
-    last third of the run, against the block count between them, give the bench's period.
+    Real time: blocks per wall second within 5 % of sample_rate / block size, on the lower envelope
+    of the arrivals (a block comes late, never early): the earliest in the first and the last third
+    against the blocks between them.
     """
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',
@@ -327,8 +322,8 @@ def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: flo
 
 def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
     """
-    Amplitude of the sine at ``frequency`` in the contiguous samples of ``blocks`` (least
-    squares on offset, trend, sine and cosine); None for under two periods of samples.
+    Amplitude of the sine at ``frequency`` in the longest contiguous run of ``blocks`` (None: < 2
+    periods).
     """
     runs: list[list[Block]] = []
     for block in blocks:

@@ -37,12 +37,7 @@ TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'ene
 
 @dataclasses.dataclass(frozen=True)
 class Block:
-    """
-    One received ``SampleBlock``.
-
-    :param stamp_ns: its header stamp, ns (the time of ``data[0]``).
-    :param received: when the probe received it, s (a monotonic clock).
-    """
+    """One received ``SampleBlock``: ``stamp_ns`` of ``data[0]``, ``received`` s (monotonic)."""
 
     first_index: int
     stamp_ns: int
@@ -84,12 +79,8 @@ class ProbeSine:
 @dataclasses.dataclass
 class Phase:
     """
-    One phase of the script.
-
-    :param voltage: conform's command during it, V.
-    :param first_index: the first stream index its first command can reach (the answered
-        block's last index + 1).
-    :param start, end: its span on the probe's monotonic clock, s.
+    One phase of the script: conform's ``voltage`` (V), the first stream index its first command
+    can reach, its ``start`` and ``end`` on the probe's monotonic clock (s).
     """
 
     name: str
@@ -143,9 +134,7 @@ def block_length(blocks: Sequence[Block]) -> int:
 
 
 def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> int:
-    """
-    Samples a level is the mean of: the block, or the whole probe periods that cover it.
-    """
+    """Samples a level is the mean of: the block, or the whole probe periods that cover it."""
     if probe is None or probe.frequency <= 0.0 or probe.amplitude <= 0.0:
         return length
     period = sample_rate / probe.frequency

@@ -1,23 +1,13 @@
 """
 The conformance probe: the ``conform`` node that drives a running bench through the script of
-docs/DRIVER.md and records what it sees, for :mod:`de_bringup.conformance.obligations`.
+docs/DRIVER.md and records what it sees (:mod:`de_bringup.conformance.observation`).
 
-The probe answers every ``voltage`` block with a VOLTAGE command whose ``last_index`` is that
-block's last sample, so a lockstep bench advances and a real-time one has a command per block.
-The script, each phase a fixed number of blocks (``--duration-per-phase`` of samples):
-
-1. ``baseline``: 20 % of the rated voltage;
-2. ``step``: 50 %: the first block after the answered one must show it (command latency);
-3. ``clip``: 150 % (only with a rated voltage): the terminal stays at the rating;
-4. ``commander``: conform commands 35 % while a second node, ``conform_intruder``, publishes
-   10 % every 10 ms answering the newest block (in lockstep conform answers 20 ms late, so a
-   bench that takes anyone's command would step on the intruder's);
-5. ``silence``: no command: the terminal must reach the safe level within the watchdog limit;
-6. with a stop command, ``resume`` at 30 %, then ``shutdown``: the command is run while
-   conform keeps commanding, and the last blocks must be at the safe level.
-
-The bench's ratings and timeouts come from the parameter services of a node named ``bench`` in
-the namespace where it has them; everything else goes over topics.
+Every ``voltage`` block is answered with a VOLTAGE command whose ``last_index`` is the block's
+last sample. The phases, each a fixed number of blocks, in fractions of the rated voltage:
+``baseline`` 20 %, ``step`` 50 % (command latency), ``clip`` 150 % (with a rating only),
+``commander`` 35 % while ``conform_intruder`` publishes 10 % every 10 ms, ``silence`` (no
+command: the watchdog), and with a stop command ``resume`` 30 % and ``shutdown``. The bench's
+ratings and timeouts come from the parameters of a node named ``bench`` in the namespace.
 """
 
 from __future__ import annotations

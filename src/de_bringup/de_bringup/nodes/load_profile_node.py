@@ -1,10 +1,9 @@
 """
-The ``load_profile`` node: a stepwise external load force on ``load``, timed by ``/clock``.
+The ``load_profile`` node: a stepwise external load force on ``load``, N, timed by ``/clock``.
 
-The stack paper's voice-coil drive (001_ecc4d4a109eb0710.txt, stack Fig. 5) in its
-force-controlled use, for load-step scenarios (stack Fig. 7, Fig. 12): the bench applies the
-newest ``load`` from its next block on. The steps are a
-:class:`de_controllers.waveforms.StepList`, the step list ``setpoint_waveform`` uses too.
+The stack paper's voice-coil drive in its force-controlled use (stack Fig. 5; load steps of
+Fig. 7, 12): the bench applies the newest ``load`` from its next block on. The steps are a
+:class:`de_controllers.waveforms.StepList`, as ``setpoint_waveform``'s.
 """
 
 from __future__ import annotations
@@ -31,12 +30,8 @@ _CLOCK_TOLERANCE = 1e-12
 
 class LoadProfileNode(Node):
     """
-    Publishes a stepwise ``load`` force (N, tension positive) against ``/clock``.
-
-    The paper's voice-coil drive (stack Fig. 5) in its force-controlled use: the force of
-    ``step_values[k]`` from ``step_times[k]`` on (``initial`` before the first step). It
-    publishes when the value changes, on the ``/clock`` tick at or after the step time; the
-    bench applies the newest load from its next block on (one block of latency).
+    Publishes a stepwise ``load`` force (N, tension positive): ``step_values[k]`` from
+    ``step_times[k]`` on (``initial`` before), on the ``/clock`` tick at or after the step time.
     """
 
     def __init__(self, **kwargs) -> None:

@@ -1,25 +1,13 @@
 """
 The ``sample_stream`` node: the terminal voltage and current as one stamped scalar per sample.
 
-Plot tools that draw a message field over time (Foxglove's Plot panel, PlotJuggler) show a
-``voltage`` block as ``data[0]`` .. ``data[31]``, 32 lines of one point per block. This node
-republishes every sample of ``voltage`` and ``current`` on its own, on ``voltage_samples`` and
-``current_samples``: plot ``/voltage_samples.data[0]`` (Foxglove's message path; PlotJuggler
-``/voltage_samples/data[0]`` with "use header.stamp") and the terminal voltage is one line.
-
-The message is the contract's own ``de_interfaces/msg/SampleBlock`` holding one sample
-(``data[0]``; the PyPI Jazzy wheels have no ``geometry_msgs``, and ``std_msgs`` scalars carry
-no stamp): ``header.stamp`` is the sample's time, the block's stamp + k / ``sample_rate`` for
-its k-th sample; ``first_index`` its index in the bench's stream; ``sample_rate`` the
-stream's rate (unchanged by decimation, so index and stamp keep their meaning). With
-``decimation`` n only the samples whose stream index is a multiple of n are published, so
-the choice does not depend on the block size (a 20 kHz stack run at ``decimation:=20`` gives
-1 kHz per topic).
-
-It subscribes to the bench's data topics like an estimator (reliable, depth 10), so in
-lockstep it costs the loop its callback time; it publishes as a recorder subscribes (reliable,
-depth 1000: ``de_node_common.qos.RECORD_QOS``), which Foxglove's bridge and PlotJuggler match
-whether they ask for reliable or best effort.
+For plot tools that draw one field over time (Foxglove, PlotJuggler): every sample of
+``voltage`` and ``current`` republished alone on ``voltage_samples`` and ``current_samples``
+(plot ``/voltage_samples.data[0]``), as a ``SampleBlock`` of one sample: ``header.stamp`` the
+block's stamp + k / ``sample_rate``, ``first_index`` its stream index, ``sample_rate`` the
+stream's. With ``decimation`` n only the samples whose index is a multiple of n (independent of
+the block size). Subscribes like an estimator (reliable, depth 10: in lockstep the loop waits
+for its callback), publishes with ``RECORD_QOS`` (reliable, depth 1000).
 """
 
 from __future__ import annotations
@@ -46,13 +34,8 @@ MAX_INDEX = 2**64 - 1  # SampleBlock.first_index is a uint64
 def per_sample(first_index: int, first_ns: int, sample_rate: float, n: int,
                decimation: int) -> list[tuple[int, int, int]]:
     """
-    The samples of a block to publish, each as (position in the block, stream index, stamp ns).
-
-    :param first_index: stream index of the block's first sample.
-    :param first_ns: stamp of the block's first sample, ns.
-    :param sample_rate: Hz, > 0.
-    :param n: samples in the block.
-    :param decimation: publish the samples whose stream index is a multiple of it, >= 1.
+    The samples of a block to publish, each (position in the block, stream index, stamp ns): the
+    stream indices that are multiples of ``decimation``, from the block's first index and stamp.
     """
     start = (-first_index) % decimation
     return [(k, first_index + k, first_ns + round(k * 1e9 / sample_rate))

@@ -24,10 +24,7 @@ class Interrupted(Exception):
 
 
 def expected_walls(page: Path) -> dict[str, float]:
-    """
-    Wall s of each scenario on a results page (its ``Run: X s wall`` line), or {} when there
-    is no page: how long each run took last time, to start the longest first.
-    """
+    """Wall s of each scenario on a results page (its ``Run: X s wall`` lines); {} without one."""
     if not page.is_file():
         return {}
     walls, name = {}, None
@@ -43,10 +40,8 @@ def expected_walls(page: Path) -> dict[str, float]:
 
 def start_order(names: list[str], walls: dict[str, float]) -> list[str]:
     """
-    The order in which ``--jobs N`` starts the runs: the calibrations first (the tube runs wait
-    for them), then the longest first by ``walls`` (longest-processing-time scheduling: no long
-    run left alone at the end); runs ``walls`` does not know, new ones, before the known ones,
-    longest sim time first.
+    The order ``--jobs N`` starts the runs: the calibrations first, then runs ``walls`` (s) does
+    not know by sim time, then the known ones longest first (no long run left alone at the end).
     """
     calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
     return sorted(names, key=lambda n: (n not in calibrations, n in walls,
@@ -68,10 +63,7 @@ def _run_in_process(name: str, bag: Path, calibration: Path | None) -> tuple[dic
 
 
 def _worker_start(domains) -> None:
-    """
-    A worker process of ``--jobs N``: its own DDS domain (taken from ``domains``) for every run
-    it makes; Ctrl-C between runs is the parent's to handle (a run ends itself on it).
-    """
+    """A ``--jobs`` worker: its own DDS domain from ``domains``; Ctrl-C is the parent's."""
     os.environ['ROS_DOMAIN_ID'] = str(domains.get())
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -113,14 +105,10 @@ def _domains(jobs: int) -> list[int]:
 
 def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Path]):
     """
-    Yield (name, result document, wall s) of each run as it ends; ``calibrations`` gets the
-    parameter file of each calibration run as it ends, before the runs that use it start.
-
-    ``jobs`` 1: one after the other in this process, in ``names``' order. More: ``jobs``
-    worker processes, each started once (the interpreter, the imports) and on a DDS domain of
-    its own, run one scenario after another (a scenario's bag and result are as in this
-    process: each run has its own rclpy context), in :func:`start_order`; a tube run starts
-    when its calibration has ended.
+    Yield (name, result document, wall s) of each run as it ends; ``calibrations`` gets each
+    calibration's parameter file before the runs that use it start. ``jobs`` 1: in this process, in
+    order; more: ``jobs`` worker processes, each on a DDS domain of its own, in
+    :func:`start_order`.
     """
     def record(name: str) -> None:
         if (bags / name / 'calibration.yaml').is_file():

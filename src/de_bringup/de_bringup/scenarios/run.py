@@ -1,22 +1,14 @@
 """
 ``de_scenario``: run a named scenario, record its bag, evaluate it, print its table.
 
-Each run writes ``bags/<scenario>_<date>_<time>/`` (or ``--bag``): the rosbag2 files and,
-beside them, ``result.json`` = ``{"scenario", "metrics", "paper", "checks"}`` (DESIGN.md), and
-for a run in real time ``"realtime_health"``: the loop's blocks, late blocks, watchdog trips,
-blocks at the safe command and lost blocks (:mod:`de_bringup.graph.health`; null: unknown).
-The exit status is 0 when every check of the scenario passes, 1 otherwise.
-
-Real time (``--realtime``): the scenario's nodes with the bench paced by the wall clock, on
-our bench or, with ``--external-bench --namespace NS``, on a bench that runs already (a lab's
-driver: the scenario's own bench node is left out, and its parameters are listed so that the
-lab can set its bench alike). A scenario runs in real time only where its bench's block is at
-least :data:`REALTIME_MIN_BLOCK` long (the host's real-time envelope, docs/RUNNING.md): the
-tube's 31.25 ms blocks do, the stack's 50 us blocks do not (refused with that reason). The bag
-is in system time; the analyses read it from the bench's sample 0 on
-(:func:`de_bringup.bag.reader.read_topics`, ``as_run``), so the same evaluation gives the same
-table. A real-time run whose loop fell back to the safe command exits 3 (as ``de_run``)
-unless ``--tolerate-fallbacks``.
+Writes ``bags/<scenario>_<date>_<time>/`` (or ``--bag``): the bag and ``result.json`` =
+``{"scenario", "metrics", "paper", "checks"}``, in real time also ``"realtime_health"``
+(:mod:`de_bringup.graph.health`). ``--realtime`` paces the bench by the wall clock (or, with
+``--external-bench --namespace NS``, runs on a bench already running), only where its block is
+at least :data:`REALTIME_MIN_BLOCK` long (the tube's, not the stack's); the analyses read the
+system-time bag from its first block, so the table is the same. Exit 0 when every check
+passes, 1 otherwise, 3 when a real-time loop fell back to the safe command (unless
+``--tolerate-fallbacks``). docs/SCENARIOS.md, "Running a scenario".
 """
 
 from __future__ import annotations
@@ -115,13 +107,8 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
                  scheduling: str = 'none') -> tuple[RunResult, dict]:
     """
     Run, evaluate and write ``result.json``; returns the run and the result document.
-
-    :param calibration: parameter file for a calibrated scenario; None runs the scenario's
-        calibration first, into ``<bag>_calibration``.
-    :param realtime: the bench paced by the wall clock (module docstring).
-    :param external_bench: run against the bench that runs in ``namespace``, leaving the
-        scenario's bench node out.
-    :param scheduling: real time: the process's scheduling (``de_run --scheduling``).
+    ``calibration``: a parameter file, or None to run the scenario's calibration first into
+    ``<bag>_calibration``; ``external_bench``: on the bench running in ``namespace``.
     """
     if realtime:
         problem = realtime_problem(scenario)

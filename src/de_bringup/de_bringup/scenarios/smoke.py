@@ -1,6 +1,4 @@
-"""
-The smoke run (no paper): the lockstep graph on the bench's series-RC load.
-"""
+"""The smoke run (no paper): the lockstep graph on the bench's series-RC load."""
 
 from __future__ import annotations
 

@@ -1,6 +1,4 @@
-"""
-What a named scenario is: its nodes, its duration, how its bag is judged (no rclpy here).
-"""
+"""What a named scenario is: its nodes, its duration, how its bag is judged (no rclpy here)."""
 
 from __future__ import annotations
 
@@ -36,13 +34,9 @@ class Check:
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """
-    A named run: the nodes, how long, and how to judge the bag.
-
-    :param evaluate: bag path -> metrics.
-    :param paper: the paper's numbers under the same metric names (empty for the smoke run).
-    :param calibrated: nodes that take parameters from a calibration (a ROS 2 parameter file
-        written by the ``calibration`` scenario beside its bag as ``calibration.yaml``).
-    :param calibration: the scenario that produces that file.
+    A named run: its nodes, ``duration`` (s of sim time), ``evaluate`` (bag -> metrics), the
+    ``checks``, the ``paper``'s numbers by metric name, the nodes ``calibrated`` from the
+    ``calibration.yaml`` that the ``calibration`` scenario writes beside its bag.
     """
 
     name: str

@@ -44,16 +44,9 @@ def fig8_energy_steps(controller: str, feedback: str, duration: float = 0.06,
                       energies: tuple[float, ...] = FIG8_ENERGIES,
                       mechanics: str = 'blocked') -> Scenario:
     """
-    The Fig. 8 scenario: energy steps under sliding-mode control; the energy's spread over
-    ``window`` is judged against Section 5.3.
-
-    :param controller: a key of ``CONTROLLERS`` (``2pc8``, ``2pc4``, ``3pc``).
-    :param feedback: ``sensor`` (the paper's sensor-based comparison) or ``ekf``.
-    :param duration: sim time, s.
-    :param window: where the spread is evaluated, s.
-    :param steps: times of the energy steps, s.
-    :param energies: the energy setpoints, J.
-    :param mechanics: ``blocked`` (the paper's rig) or ``free``.
+    Fig. 8: energy steps ``energies`` (J) at ``steps`` (s) under the sliding-mode ``controller`` (a
+    key of ``CONTROLLERS``) on ``feedback`` ``sensor`` or ``ekf``, ``mechanics`` ``blocked`` (the
+    paper's rig) or ``free``; the true energy's spread over ``window`` (s) against Section 5.3.
     """
     block = 1
     rig = BLOCKED if mechanics == 'blocked' else {}
@@ -102,15 +95,8 @@ FIG9_PAPER_CUTOFF = {'2pc8': 400.0, '3pc': 400.0, '2pc4': 200.0}  # Hz, Section 
 def fig9_energy_sweep(controller: str, feedback: str, f0: float = 100.0, f1: float = 1500.0,
                       sweep: float = 0.2, settle: float = 0.015) -> Scenario:
     """
-    The Fig. 9 scenario: a logarithmic sweep of the energy setpoint, 12 +- 2 mJ; the -3 dB
-    frequency is judged against Section 5.3.
-
-    :param controller: a key of ``CONTROLLERS``.
-    :param feedback: ``sensor`` or ``ekf``.
-    :param f0: sweep start, Hz.
-    :param f1: sweep end, Hz.
-    :param sweep: sweep duration (the run's sim time), s.
-    :param settle: the first part, the charge-up, not evaluated, s.
+    Fig. 9: a logarithmic sweep of the energy setpoint, 12 +- 2 mJ, ``f0`` to ``f1`` Hz in
+    ``sweep`` s, the first ``settle`` s not evaluated; the -3 dB frequency against Section 5.3.
     """
     block = 1
     est = {'feedback': 'sensor'} if feedback == 'sensor' else {}
@@ -165,15 +151,9 @@ def fig10_voltage_feedforward(variant: str, feedback: str = 'ekf', duration: flo
                               steps: tuple[float, ...] = FIG10_STEPS,
                               voltages: tuple[float, ...] = FIG10_VOLTAGES) -> Scenario:
     """
-    The Fig. 10 scenario: voltage steps then a long hold, blocked, by the converter's
-    hysteresis voltage control or by the 3PC with voltage feed-forward (stack Eq. 22).
-
-    :param variant: ``hysteresis`` or ``3pc``.
-    :param feedback: ``sensor`` or ``ekf`` (3PC only).
-    :param duration: sim time, s.
-    :param window: where the held voltage is evaluated, s.
-    :param steps: times of the voltage steps, s.
-    :param voltages: the voltage setpoints, V.
+    Fig. 10: voltage steps ``voltages`` (V) at ``steps`` (s), then a hold to ``duration``, blocked,
+    by the converter's hysteresis control (``variant`` ``hysteresis``) or the 3PC with voltage
+    feed-forward (``3pc``, stack Eq. 22, on ``feedback``); the held voltage over ``window``.
     """
     block = 1
     if variant == 'hysteresis':

@@ -31,11 +31,8 @@ FIG6_VOLTAGES = (1500.0, 2500.0, 2000.0)
 def fig6_voltage_steps(duration: float = 0.9,
                        steps: tuple[float, ...] = FIG6_STEPS) -> Scenario:
     """
-    The Fig. 6 scenario: the converter's hysteresis control steps the voltage, no load; the
-    EKF's strain is judged against the laser.
-
-    :param duration: sim time, s.
-    :param steps: times of the 1.5 / 2.5 / 2 kV steps, s.
+    Fig. 6: the converter's hysteresis control steps the voltage at ``steps`` (s) to 1.5 / 2.5 / 2
+    kV, no load; the EKF's strain against the laser; ``duration`` s of sim time.
     """
     block = 20
 
@@ -78,29 +75,10 @@ def fig7_load_step(duration: float = 0.9, load_on: float = 0.3, load_off: float 
                    voltage: float = 2200.0, zeta_high: float = 1.0,
                    feedback: str = 'ekf', variant: str = 'paper') -> Scenario:
     """
-    The Fig. 7 scenario: a 2 N tensile load step at constant voltage; the estimated strain and
-    load are judged against the laser and the load cell.
-
-    The paper's numbers under the load belong to the sensor-based filter (stack paper line
-    372: "The sensor-based filter estimates the strain as well as the load force with errors
-    less than |err_eps| <= 1 % and |err_F| <= 4 %"); of the self-sensing one it says that
-    zeta = 1e-3 estimates strain and force "with errors below |err_eps| <= 1 % before the load
-    is applied and after it is released" but too slowly under the load, and that zeta = 1
-    follows the load but its "noise suppression ... is not sufficient": no number for the
-    self-sensing error under the load. Our checks keep <= 1 % there (issue 15's target).
-    The sensor-based run's strain is the laser's, so its strain errors are 0 by construction:
-    they are shown beside the paper's number, not checked.
-
-    :param duration: sim time, s.
-    :param load_on: when the load is applied, s.
-    :param load_off: when it is released, s.
-    :param voltage: the held voltage, V.
-    :param zeta_high: the EKF's zeta above the charge threshold (1e-3: the low variant).
-    :param feedback: ``ekf`` (self-sensing) or ``sensor`` (the paper's sensor-based filter:
-        strain from the laser, load from stack Eq. 19; ``zeta_high`` and ``variant`` unused).
-    :param variant: the self-sensing EKF, the node's ``estimator_variant``: ``paper`` (the
-        charge integrated from the current) or ``charge_state`` (the charge a fifth state,
-        :class:`de_self_sensing.charge_state_ekf.ChargeStateEkf`).
+    Fig. 7: a 2 N tensile load from ``load_on`` to ``load_off`` (s) at ``voltage`` V; the strain
+    and load of ``feedback`` ``ekf`` (the self-sensing EKF, ``zeta_high`` above the charge
+    threshold, ``variant`` ``paper`` or ``charge_state``) or ``sensor`` (the paper's sensor-based
+    filter) against the laser and the load cell (docs/SCENARIOS.md: which paper numbers apply).
     """
     block = 20
 

@@ -44,14 +44,8 @@ def fig11_strain_steps(feedback: str, duration: float = 0.09,
                        strains: tuple[float, ...] = FIG11_STRAINS,
                        precharge: float = PRECHARGE) -> Scenario:
     """
-    The Fig. 11 scenario: strain setpoint steps (3PC with strain feed-forward, stack Eq. 20), free,
-    no load, from rest pre-charged.
-
-    :param feedback: ``sensor`` or ``ekf``.
-    :param duration: sim time, s.
-    :param steps: times of the strain steps, s.
-    :param strains: the strain setpoints, 1.
-    :param precharge: the stack's voltage at rest, V.
+    Fig. 11: strain setpoints ``strains`` (1) at ``steps`` (s), 3PC with strain feed-forward (stack
+    Eq. 20), free, no load, from rest at ``precharge`` V, on ``feedback``.
     """
     block = 1
 
@@ -103,14 +97,8 @@ def fig12_strain_under_load(feedback: str, duration: float = 0.13, strain: float
                             load: tuple[float, float, float] = FIG12_LOAD,
                             precharge: float = PRECHARGE) -> Scenario:
     """
-    The Fig. 12 scenario: a strain setpoint held (stack Eq. 20 with the estimated load) while a
-    tensile load is applied and released, free, 3PC.
-
-    :param feedback: ``sensor`` or ``ekf``.
-    :param duration: sim time, s.
-    :param strain: the strain setpoint, 1.
-    :param load: on (s), off (s), force (N).
-    :param precharge: the stack's voltage at rest, V.
+    Fig. 12: ``strain`` held (stack Eq. 20 with the estimated load) while ``load`` (on s, off s,
+    force N) is applied, free, 3PC, from rest at ``precharge`` V, on ``feedback``.
     """
     block = 1
     t_on, t_off, force = load
@@ -174,15 +162,8 @@ def fig13_force_steps(controller: str, feedback: str, duration: float = 0.06,
                       steps: tuple[float, ...] = FIG13_STEPS,
                       forces: tuple[float, ...] = FIG13_FORCES) -> Scenario:
     """
-    The Fig. 13 scenario: force setpoint steps (force feed-forward, stack Eq. 21) on the blocked
-    stack.
-
-    :param controller: a key of ``CONTROLLERS``.
-    :param feedback: ``sensor`` or ``ekf``.
-    :param duration: sim time, s.
-    :param window: where the held force is evaluated, s.
-    :param steps: times of the force steps, s.
-    :param forces: the force setpoints, N.
+    Fig. 13: force setpoints ``forces`` (N) at ``steps`` (s), force feed-forward (stack Eq. 21),
+    blocked, ``controller`` on ``feedback``; the held force over ``window`` (s).
     """
     block = 1
 
@@ -226,14 +207,8 @@ def fig14_force_under_strain_step(feedback: str, duration: float = 0.09,
                                   step: tuple[float, float] = FIG14_STEP,
                                   time_constant: float = 1.0e-3) -> Scenario:
     """
-    The Fig. 14 scenario: a force setpoint held (stack Eq. 21, 3PC) while the position drive steps
-    the stack's strain.
-
-    :param feedback: ``sensor`` or ``ekf``.
-    :param duration: sim time, s.
-    :param force: the force setpoint, N.
-    :param step: the drive's step: time (s), strain (1).
-    :param time_constant: the drive's time constant tau_d, s.
+    Fig. 14: ``force`` (N) held (stack Eq. 21, 3PC) while the position drive steps the strain
+    (``step``: time s, strain 1; ``time_constant`` tau_d s), on ``feedback``.
     """
     block = 1
     t_step, strain = step

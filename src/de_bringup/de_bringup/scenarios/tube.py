@@ -60,12 +60,8 @@ EQ12 = 1.19
 def open_loop_nodes(shape: str, frequency: float,
                     bench: dict = BENCH) -> tuple[NodeSpec, ...]:
     """
-    The nodes of an open-loop tube run (Table II): the bench driven by a 0-2 kV voltage
-    waveform through ``pi_controller`` with ``feedback: none``, the fft_estimator sensing.
-
-    :param shape: the waveform's shape (``sine``, ``sawtooth``, ``square``, ...).
-    :param frequency: its frequency, Hz.
-    :param bench: the bench's parameters.
+    An open-loop tube run (Table II): a 0-2 kV voltage ``shape`` at ``frequency`` Hz through
+    ``pi_controller`` (``feedback: none``) into ``bench``, ``fft_estimator`` sensing.
     """
     waveform = {'shape': shape, 'minimum': 0.0, 'maximum': 2000.0, 'frequency': frequency}
     return _voltage_driven_nodes(waveform, bench)
@@ -82,12 +78,8 @@ def _voltage_driven_nodes(waveform: dict, bench: dict = BENCH) -> tuple[NodeSpec
 def closed_loop_nodes(waveform: dict, feedback: str,
                       pi: dict = PI_GAINS) -> tuple[NodeSpec, ...]:
     """
-    The nodes of a closed-loop tube run (Table III, tube Eq. 12): ``pi_controller`` tracks a
-    displacement waveform on the self-sensed displacement or on the laser.
-
-    :param waveform: the ``setpoint_waveform`` parameters of the displacement reference, m.
-    :param feedback: ``estimate`` (self-sensing) or ``sensor`` (the laser).
-    :param pi: the PI's parameters (gains, preview).
+    A closed-loop tube run (Table III, tube Eq. 12): ``pi_controller`` (``pi``: gains, preview)
+    tracks the displacement ``waveform`` (m) on ``feedback`` ``estimate`` or ``sensor``.
     """
     return (NodeSpec('bench', BENCH), NodeSpec('fft_estimator', {}),
             NodeSpec('pi_controller', {'feedback': feedback, 'quantity': 'displacement',

@@ -23,25 +23,14 @@ def fail(prog: str, error: object) -> int:
 
 
 def refuse_existing(paths: Iterable[Path | None], force: bool) -> None:
-    """
-    Refuse to overwrite: the first of ``paths`` that exists, unless ``force``.
-
-    :param paths: the outputs (None: not asked for).
-    :raises FileExistsError: with ``PATH exists (use --force to overwrite)``.
-    """
+    """FileExistsError for the first of ``paths`` that exists, unless ``force``."""
     for path in paths:
         if path is not None and path.exists() and not force:
             raise FileExistsError(f'{path} exists (use --force to overwrite)')
 
 
 def check_writable(path: Path | None) -> None:
-    """
-    Refuse an output that cannot be written, before the work that makes it (a benchmark ran
-    for minutes, then traced back on a read-only ``--json``).
-
-    :param path: the output file (None: not asked for).
-    :raises OSError: ``PATH: a directory`` or ``PATH: cannot write into DIR (...)``.
-    """
+    """OSError, before the work, for an output ``path`` that cannot be written."""
     if path is None:
         return
     if path.is_dir():

@@ -1,17 +1,12 @@
 """
 ``de_calibrate``: fit the tube's sensing model z = f(C) from a calibration bag.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. III-C and Fig. 6: an open-loop 0.05 Hz sine of
-0-2 kV, the self-sensed capacitance against the laser displacement, a cubic fit
-(``--model cubic``). ``--model dynamic`` fits the rate-aware model instead
-(:mod:`de_self_sensing.dynamic_sensing_model`, beyond the paper), best on a calibration run
-that spans several rates (the ``tube_calibration_multisine`` scenario). The bag must
-hold ``capacitance`` (an ``fft_estimator``) and ``truth`` (the bench's laser); ``command``
-adds the static feed-forward V(z) for the PI controller.
-
-Output: a ROS 2 parameter file (``ros2 run ... --params-file``, ``de_run --params-file
-NODE:FILE``) with a section for ``fft_estimator`` (``model_*``) and one for ``pi_controller``
-(``feed_forward``), and optionally the Fig. 6 plot.
+Tube paper Sec. III-C, Fig. 6: the self-sensed capacitance of an open-loop 0.05 Hz, 0-2 kV sine
+against the laser, a cubic fit (``--model cubic``); ``--model dynamic`` fits the rate-aware
+model (:mod:`de_self_sensing.dynamic_sensing_model`, beyond the paper). The bag holds
+``capacitance`` and ``truth``; ``command`` adds the static feed-forward V(z). Output: a ROS 2
+parameter file with an ``fft_estimator`` (``model_*``) and a ``pi_controller``
+(``feed_forward``) section, and optionally the Fig. 6 plot.
 """
 
 from __future__ import annotations

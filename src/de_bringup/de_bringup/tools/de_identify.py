@@ -71,7 +71,7 @@ def format_identification(result: Identification) -> str:
 
 
 def write_parameter_file(result: Identification, path: Path, *, command: str) -> Path:
-    """The identified values as the bench's ``tube_*`` parameters (a ROS 2 parameter file)."""
+    """The fit as a ROS 2 parameter file, an ``ekf_estimator`` section (+ ``extra``)."""
     params = {f'tube_{name}': float(value) for name, value in result.parameters.items()}
     header = (f'# Tube bench parameters identified from Table II of 000_5ecb031110125d4a.txt by\n'
               f'# `{command}`: cost {result.cost_before:.4f} -> {result.cost_after:.4f}.\n')
@@ -94,12 +94,7 @@ def _converter(turns_ratio: float) -> FlybackConfig:
 
 
 def fig9_rows(turns_ratio: float, feedback: str) -> dict[str, dict[str, float]]:
-    """
-    The three Fig. 9 runs on the replica at this turns ratio: cut-off (Hz) and gain peak (dB).
-
-    :param turns_ratio: n of the bench's converter, 1.
-    :param feedback: ``sensor`` or ``ekf``.
-    """
+    """The three Fig. 9 runs on the replica at ``turns_ratio``: cut-off Hz, gain peak dB."""
     out = {}
     for row in CONVERTER_ROWS:
         scenario = fig9_energy_sweep(row, feedback)
@@ -134,10 +129,7 @@ def converter_objective(cutoffs: dict[str, float]) -> float:
 def golden_section(cost: Callable[[float], float], low: float, high: float,
                    tolerance: float) -> float:
     """
-    The minimiser of ``cost`` in ``[low, high]`` by golden-section search, to ``tolerance``.
-
-    :raises IdentifyError: ``cost`` at an end of the bracket is not above its value inside
-        (the minimum is not bracketed).
+    The minimiser of ``cost`` in ``[low, high]`` to ``tolerance`` (IdentifyError: not bracketed).
     """
     ratio = (math.sqrt(5.0) - 1.0) / 2.0
     a, b = low, high
@@ -163,19 +155,11 @@ def golden_section(cost: Callable[[float], float], low: float, high: float,
 @dataclasses.dataclass(frozen=True)
 class ConverterIdentification:
     """
-    The result of :func:`identify_converter`.
-
-    :param turns_ratio: the identified n, rounded to ``step`` (the value to set), 1.
-    :param optimum: the search's minimiser before rounding, 1.
-    :param start: today's n (:class:`de_hw_sim.flyback.FlybackConfig`), 1.
-    :param evaluations: (n, cost, the three sensor-based cut-offs in Hz) per evaluation.
-    :param before: the sensor-based Fig. 9 rows at ``start`` (:func:`fig9_rows`).
-    :param after: the sensor-based Fig. 9 rows at ``turns_ratio``.
-    :param cost_before: :func:`converter_objective` at ``start``.
-    :param cost_after: :func:`converter_objective` at ``turns_ratio``.
-    :param held_out_before: self-sensing Fig. 9 rows (``fig9_<row>_ekf``, Hz and dB) and Fig. 8
-        spreads (``fig8_<row>_<feedback>``, mJ) at ``start``.
-    :param held_out_after: the same at ``turns_ratio``.
+    The result of :func:`identify_converter`: ``turns_ratio`` (n rounded to ``step``, the value to
+    set), ``optimum`` (before rounding), ``start`` (today's n), ``evaluations`` (n, cost, the three
+    cut-offs in Hz), the sensor-based Fig. 9 rows and :func:`converter_objective` ``before`` (at
+    ``start``) and ``after`` (at ``turns_ratio``), and the held-out rows at both (self-sensing Fig.
+    9: Hz and dB; Fig. 8 spreads: mJ).
     """
 
     turns_ratio: float
@@ -209,19 +193,10 @@ def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
                        log: Callable[[str], None] = lambda line: None
                        ) -> ConverterIdentification:
     """
-    Fit the converter's turns ratio to the paper's Fig. 9 cut-offs (module docstring).
-
-    :param bracket: (low, high) n of the search, 1; the cost at both ends must exceed the
-        inside's.
-    :param tolerance: width of the final bracket in log n (0.01: 1 % of n; the cut-offs
-        scatter by up to about 1 % between turns ratios 0.1 % apart, so a finer search
-        follows that scatter, not the cost).
-    :param step: the identified n is the optimum rounded to a multiple of this, 1.
-    :param validate: also run the held-out rows at today's and at the identified n.
-    :param rows: n -> the sensor-based Fig. 9 rows (default: :func:`fig9_rows` on the
-        replica; a test gives a model of its own).
-    :param log: progress lines.
-    :raises IdentifyError: a bad bracket, tolerance or step, or a bracket without the minimum.
+    Fit the turns ratio to the paper's Fig. 9 cut-offs: golden-section search of ``bracket`` (n) to
+    ``tolerance`` in log n (the cut-offs scatter by about 1 % between ratios 0.1 % apart), the
+    optimum rounded to ``step``; ``rows``: n -> the Fig. 9 rows (default the replica's);
+    ``validate``: the held-out rows too. :raises IdentifyError: a bad bracket, tolerance or step.
     """
     low, high = bracket
     if not (0.0 < low < high and math.isfinite(high)):

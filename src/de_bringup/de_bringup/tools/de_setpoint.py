@@ -84,13 +84,9 @@ STATUS_WAIT = 0.5
 @dataclasses.dataclass(frozen=True)
 class Subscriber:
     """
-    One subscription of the topic as the graph shows it.
-
-    :param node: the subscribing node's fully qualified name.
-    :param gid: the subscription's endpoint GID (a node may subscribe twice).
-    :param reliable: it acknowledges what it receives.
-    :param durable: transient-local: it gets the publisher's history when it matches late.
-    :param compatible: its QoS matches the publisher's (else it never connects).
+    One subscription of the topic as the graph shows it: the node's full name, the endpoint's GID,
+    reliable (it acknowledges), durable (transient-local: it gets the history when it matches
+    late), compatible (its QoS matches the publisher's).
     """
 
     node: str
@@ -106,11 +102,7 @@ def full_node_name(namespace: str, name: str) -> str:
 
 
 def resolve_node(name: str, namespace: str) -> str:
-    """
-    The fully qualified name of ``--wait-for NAME``: relative names are in ``namespace``.
-
-    :raises ValueError: not a valid node name (or namespace).
-    """
+    """The full name of ``--wait-for NAME`` (relative: in ``namespace``; ValueError: invalid)."""
     if name.startswith('/'):
         ns, _, base = name.rpartition('/')
         ns = ns or '/'
@@ -147,10 +139,7 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
 
 
 def all_named(subs: list[Subscriber]) -> bool:
-    """
-    True when the graph names the node of every subscriber: a subscription can be discovered
-    before its node's name is (rmw's ``_NODE_NAME_UNKNOWN_``), and the report names nodes.
-    """
+    """True when the graph names the node of every subscriber (not ``_NODE_NAME_UNKNOWN_``)."""
     return not any(UNKNOWN_NODE in s.node for s in subs)
 
 
@@ -178,12 +167,8 @@ class Delivery:
     def judge(self, subs: list[Subscriber], sent_to: set[bytes], matched: bool,
               acked: bool) -> None:
         """
-        Add what one look at the graph after the send says.
-
-        :param subs: the subscribers seen now.
-        :param sent_to: GIDs of the subscribers matched when the message went out.
-        :param matched: every compatible subscriber in ``subs`` is matched.
-        :param acked: ``wait_for_all_acked`` returned True just now.
+        Add one look after the send: ``subs`` seen now, ``sent_to`` the GIDs matched at the send,
+        ``matched`` all compatible ones matched, ``acked`` all acknowledged.
         """
         for s in subs:
             why = None
@@ -245,11 +230,8 @@ def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParse
 
 
 def namespace_problem(namespace: str) -> str:
-    """
-    Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it. Not
-    imported from the runner: its imports (the recorder, the bag storage) took 0.18 s of
-    every send.
-    """
+    """Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it."""
+    # not imported from the runner: its imports (the recorder, the bag storage) slow every send
     if not namespace:
         return ''
     try:

@@ -1,18 +1,12 @@
 """
-``de_stack_diagnostics``: the stack measurements docs/STACK.md quotes for issue 15.
+``de_stack_diagnostics``: the stack measurements docs/STACK.md quotes.
 
-* ``fig8 BAGS``: from the bags of the Fig. 8 energy-step scenarios (``BAGS/stack_fig8_*``, as
-  ``./de scenario NAME --bag BAGS/NAME`` or ``de_reproduce`` write them), per run over the
-  paper's 50-60 ms window: the spread of the true energy, the error of the energy the loop
-  is fed (the sensor-based reconstruction or the EKF, against the truth), the energy one
-  50 us decision moves (:func:`de_bringup.analysis.stack.energy_per_sample`) against the
-  flyback's packet ``Delta U_max = L_m I_m,max^2 / 2`` (stack Eq. 5), the switching frequency
-  and the three-point control's hysteresis ``delta_S = 4 Delta U_max`` (stack Eq. 39) that the
-  feedback's noise would have to cross to make it switch.
-* ``fig7``: the loaded strain-error budget of Fig. 7 on the ROS-free replica of ``stack_fig7``
-  (:mod:`de_bringup.replica.stack_budget`), with Table 1's static loaded strain; with
-  ``--seeds N``, the paper's filter and the estimator variants over seeds 0..N-1: mean
-  and max of the loaded, unloaded and Fig. 6 strain errors and the loaded force error.
+* ``fig8 BAGS``: per Fig. 8 bag (``BAGS/stack_fig8_*``), over the paper's 50-60 ms window: the
+  true energy's spread, the error of the energy fed back, the energy one 50 us decision moves
+  against the packet ``Delta U_max = L_m I_m,max^2 / 2`` (stack Eq. 5), the switching
+  frequency and the three-point hysteresis ``delta_S = 4 Delta U_max`` (stack Eq. 39).
+* ``fig7``: the loaded strain-error budget of Fig. 7 on the ROS-free replica
+  (:mod:`de_bringup.replica.stack_budget`); ``--seeds N``: the filter variants over N seeds.
 """
 
 from __future__ import annotations

@@ -1,16 +1,11 @@
 """
-``de_tube_diagnostics``: the three tube measurements that docs/TUBE.md's "where and why we
-miss" quotes.
+``de_tube_diagnostics``: the tube measurements docs/TUBE.md's "where and why we miss" quotes.
 
-On the ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`, the graph's
-numbers to every digit), each in a few seconds:
-
-1. the estimate-age floor of Table II at 0.1 Hz: the laser against itself one block (31 ms)
-   earlier, as error % of its range, the least any model of C up to the block end can reach;
-2. a third, short time constant in the rate-aware model, fitted on the improved chain's
-   0.01 + 0.05 Hz calibration: its Table II errors at 0.02 and 0.1 Hz (it overfits);
-3. the step response of a bench: the time a 1.5 kV step takes to 63 % of its final
-   elongation, on today's tube and on the one in ``docs/tube_identification.json``.
+On the ROS-free replica of the lockstep loop (:mod:`de_bringup.replica.tube_loop`): (1) the
+estimate-age floor of Table II at 0.1 Hz (the laser against itself one block earlier, error %
+of its range); (2) a third time constant in the rate-aware model, its Table II errors at 0.02
+and 0.1 Hz; (3) a bench's step response: the time a 1.5 kV step takes to 63 % of its final
+elongation, today's tube and the identified one (``docs/tube_identification.json``).
 """
 
 from __future__ import annotations
@@ -93,11 +88,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def identified_parameters(path: Path, default: Path) -> dict | None:
     """
-    The tube parameters of a ``de_identify --json`` file; None when the default file is
-    absent (a checkout without one).
-
-    :raises ValueError: one line: a path given that is missing, not a regular file, larger
-        than 1 MiB, not JSON, or without a ``parameters`` mapping of TubeConfig's fields.
+    The tube parameters of a ``de_identify --json`` file (None: the default file is absent).
+    :raises ValueError: a missing, irregular, over 1 MiB or malformed file, in one line.
     """
     if not path.exists() and path == default:
         return None

@@ -111,12 +111,7 @@ def cache_dirs(kernels: dict[str, object]) -> list[str]:
 
 
 def warm(log: Callable[[str], None]) -> dict[str, str]:
-    """
-    Run every warm-up; returns each kernel's fate: ``'compiled'`` or ``'cache'``.
-
-    :raises NoNumba: numba is not installed.
-    :raises RuntimeError: numba can cache the kernels nowhere.
-    """
+    """Run every warm-up; each kernel's fate, ``compiled`` or ``cache`` (NoNumba, RuntimeError)."""
     from de_node_common import jit
 
     if not jit.AVAILABLE:

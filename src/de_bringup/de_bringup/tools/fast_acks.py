@@ -1,18 +1,13 @@
 """
 A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
-A reliable reader acknowledges what it holds when the writer's heartbeat asks, and Fast DDS's
-writers send one every 3 s: a tool that publishes once and waits for the acknowledgements
-(``wait_for_all_acked``) waited up to 3 s for them (to a running tube rig, measured 3.0 s in
-half of the sends, 5-70 ms in the others, when the message itself arrived at once). With a
-heartbeat every 50 ms the acknowledgements come within about 0.1 s.
-
-The profile applies to this process only: :func:`use_fast_heartbeats` writes the user's
-profiles file (``FASTDDS_DEFAULT_PROFILES_FILE`` or ``FASTRTPS_DEFAULT_PROFILES_FILE``, when
-one is set) with a default ``data_writer`` profile added into a temporary file and points both
-variables at it, before ``rclpy.init``; the user's transports, discovery and profiles are kept,
-and a default data-writer profile of theirs is left as it is. Nothing is done for another RMW
-or for a profiles file that does not parse (Fast DDS reports that itself). No rclpy here.
+A reliable reader acknowledges when the writer's heartbeat asks, and Fast DDS's default is one
+every 3 s: a tool that publishes once and waits in ``wait_for_all_acked`` waited up to 3 s.
+:func:`use_fast_heartbeats` copies the user's profiles file (``FASTDDS_DEFAULT_PROFILES_FILE``
+or ``FASTRTPS_DEFAULT_PROFILES_FILE``, if set) into a temporary one with a default
+``data_writer`` profile added and points both variables at it, before ``rclpy.init``: this
+process only; the user's transports, discovery and own default writer profile are kept, and
+nothing is done for another RMW or a file that does not parse. No rclpy here.
 """
 
 from __future__ import annotations

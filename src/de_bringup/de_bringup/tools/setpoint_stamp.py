@@ -1,21 +1,13 @@
 """
 When a setpoint sent by hand applies: its stamp in the receivers' time base (no rclpy here).
 
-A controller applies the newest setpoint whose stamp is not later than the estimate it
-answers, and an estimate carries the time of its samples: sim time in lockstep, where the
-bench publishes ``/clock`` once per block, and system time in real time, where nothing is
-published on ``/clock`` (a real-time bench keeps a silent ``/clock`` publisher). "Now" is
-therefore the newest ``/clock`` heard or, when none is heard, the system time.
-:func:`time_base` decides which from what a tool hears while it waits for its subscribers:
-:class:`ClockProbe` listens to ``/clock``, :class:`DataProbe` to the rig's ``voltage`` blocks,
-whose stamps are the receivers' time (a block stamped in system time says "real time" at
-once, without waiting out the silence of a ``/clock`` publisher); :func:`setpoint_stamp`
-gives the stamp for now, for ``--at T`` (an absolute time in that base) or for ``--in S`` (S
-after now).
-
-A stamp of 0 is how setpoints used to say "from the next estimate on": it still applies at
-once, but a real-time bag then shows it 1.8e9 s before the data. A stamp holds int32 seconds:
-2^31 s and beyond would wrap to a negative stamp, which applies at once, so they are refused.
+A controller applies the newest setpoint not later than the estimate it answers, and an
+estimate carries its samples' time: sim time in lockstep (``/clock``, once per block), system
+time in real time (nothing on ``/clock``). :func:`time_base` decides which from what a tool
+hears while it waits (:class:`ClockProbe` on ``/clock``, :class:`DataProbe` on the rig's
+``voltage`` stamps); :func:`setpoint_stamp` gives the stamp for now, ``--at T`` or ``--in S``.
+A stamp holds int32 seconds: 2^31 s and beyond would wrap negative and apply at once, so they
+are refused.
 """
 
 from __future__ import annotations
@@ -47,14 +39,9 @@ NO_PUBLISHER = 'no publisher'
 @dataclasses.dataclass
 class ClockProbe:
     """
-    The receivers' time base, from what is heard on ``/clock``.
-
-    Feed it with :meth:`heard` (every ``/clock`` message) and :meth:`publishers` (how many
-    ``/clock`` publishers are matched, at each look); :meth:`base` says ``'sim'`` once a
-    ``/clock`` was heard, ``'system'`` when a publisher has been silent for ``silence`` s,
-    :data:`NO_PUBLISHER` while none is matched, and None while it cannot tell yet.
-
-    :param silence: s a matched publisher may stay silent before the base is system time.
+    The receivers' time base from one ``/clock`` topic: fed every message (:meth:`heard`) and
+    the matched publisher count (:meth:`publishers`); ``silence``: s a matched publisher may
+    stay silent before the base is system time.
     """
 
     silence: float = CLOCK_SILENCE
@@ -71,10 +58,7 @@ class ClockProbe:
             self._matched_since = now
 
     def base(self, now: float) -> str | None:
-        """
-        ``'sim'`` (heard), ``'system'`` (a publisher silent for ``silence``), ``NO_PUBLISHER``,
-        or None: listen on.
-        """
+        """``'sim'`` (heard), ``'system'`` (silent for ``silence``), ``NO_PUBLISHER`` or None."""
         if self.newest_ns is not None:
             return SIM
         if self._matched_since is None:
@@ -97,12 +81,8 @@ class DataProbe:
 
 def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
     """
-    The stamp of a setpoint, ns in the receivers' time base.
-
-    :param now_ns: now in that base: the newest ``/clock``, or the system time.
-    :param at: ``--at``: the absolute time from which it applies, s (None: not given).
-    :param after: ``--in``: s after now from which it applies (None: not given).
-    :raises ValueError: the stamp is not a time a ROS stamp holds (before 0, from 2^31 s on).
+    A setpoint's stamp, ns in the receivers' base: ``now_ns``, ``at`` (s, absolute) or ``now_ns`` +
+    ``after`` (s). :raises ValueError: not a time a ROS stamp holds (before 0, from 2^31 s on).
     """
     if at is not None:
         stamp = round(at * 1e9)
@@ -136,10 +116,7 @@ def describe(stamp_ns: int, base: str) -> str:
 
 
 def past_note(stamp_ns: int, now_ns: int, base: str) -> str | None:
-    """
-    A note when ``--at`` lies more than a second before now: it applies at once (a sim time
-    given to a real-time rig is 1.8e9 s in the past).
-    """
+    """A note when ``--at`` lies more than a second before now: it applies at once."""
     if now_ns - stamp_ns <= 1_000_000_000:
         return None
     return (f'--at {stamp_ns * 1e-9:g} s is {(now_ns - stamp_ns) * 1e-9:.6g} s before now '
@@ -150,16 +127,12 @@ def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = Non
               since: float | None = None,
               silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
     """
-    The receivers' time base from what was heard; (None, None): listen on.
+    The receivers' time base and its clock from what was heard; (None, None): listen on.
 
-    System time at once when the rig's own samples are stamped in it. Else over the ``/clock``
-    topics in order of precedence (a rig's own ``NS/clock``, then ``/clock``): sim time from
-    the first that is heard, as long as no topic before it has a publisher that may still
-    speak (another rig's ``/clock`` is never taken while the rig's own may come); system time
-    when a matched publisher stayed silent for its ``silence`` (a real-time bench). With no
-    ``/clock`` publisher and no sample at all, system time only ``silence`` s after ``since``
-    (when the subscribers were matched): a rig's publishers may be discovered a round after
-    its subscribers.
+    System time when the rig's samples are stamped in it; else sim time from the first
+    ``/clock`` heard in order of precedence (``NS/clock``, then ``/clock``) with no earlier
+    topic's publisher still to speak; system time when a matched publisher stayed silent, or
+    with nothing heard ``silence`` s after ``since`` (the subscribers matched).
     """
     if data is not None and data.in_system_time:
         return SYSTEM, None
