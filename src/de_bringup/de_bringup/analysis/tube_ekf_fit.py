@@ -119,11 +119,8 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
                   base: StackParameters, *, skip: float = 0.0,
                   start: ArrayLike = START, decimate: int = 1) -> tuple[StackParameters, float]:
     """
-    Y, eta_E, E_1, eta_1 (and m_B from them) that make the model driven by v_p (V per sample)
-    follow the elongation (m, NaN where none) after ``skip`` s, from ``start``, on every
-    ``decimate``-th sample; ``base`` holds the other parameters.
-
-    :returns: (the fitted parameters, RMS(z - model) / ptp(z) after skip in %).
+    Y, eta_E, E_1, eta_1 (and m_B) that make the model driven by v_p (V) follow the elongation (m)
+    after ``skip`` s, on every ``decimate``-th sample: (parameters, RMS(z - model) / ptp(z) %).
     :raises TubeFitError: lengths differ or too few usable samples.
     """
     v = np.asarray(voltage_p, dtype=float)

@@ -143,9 +143,8 @@ def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> in
 
 def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
     """
-    The level of each block (module docstring): its mean, or with a probe the mean of the
-    contiguous stream's last whole probe periods up to its last sample (the block's own mean
-    where the stream before it is missing).
+    Each block's level: its mean, or with a probe the mean of the contiguous stream's last whole
+    probe periods to its last sample (the block's own mean after a gap).
     """
     out = []
     tail = np.empty(0)

@@ -155,11 +155,9 @@ def golden_section(cost: Callable[[float], float], low: float, high: float,
 @dataclasses.dataclass(frozen=True)
 class ConverterIdentification:
     """
-    The result of :func:`identify_converter`: ``turns_ratio`` (n rounded to ``step``, the value to
-    set), ``optimum`` (before rounding), ``start`` (today's n), ``evaluations`` (n, cost, the three
-    cut-offs in Hz), the sensor-based Fig. 9 rows and :func:`converter_objective` ``before`` (at
-    ``start``) and ``after`` (at ``turns_ratio``), and the held-out rows at both (self-sensing Fig.
-    9: Hz and dB; Fig. 8 spreads: mJ).
+    :func:`identify_converter`'s result: ``turns_ratio`` (rounded to ``step``), ``optimum``,
+    ``start`` (today's n), ``evaluations`` (n, cost, cut-offs Hz), the Fig. 9 rows and cost
+    ``before`` and ``after``, the held-out rows at both (Fig. 9 Hz, dB; Fig. 8 mJ).
     """
 
     turns_ratio: float
@@ -193,10 +191,9 @@ def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
                        log: Callable[[str], None] = lambda line: None
                        ) -> ConverterIdentification:
     """
-    Fit the turns ratio to the paper's Fig. 9 cut-offs: golden-section search of ``bracket`` (n) to
-    ``tolerance`` in log n (the cut-offs scatter by about 1 % between ratios 0.1 % apart), the
-    optimum rounded to ``step``; ``rows``: n -> the Fig. 9 rows (default the replica's);
-    ``validate``: the held-out rows too. :raises IdentifyError: a bad bracket, tolerance or step.
+    The turns ratio fitted to Fig. 9's cut-offs: golden section over ``bracket`` to ``tolerance``
+    in log n, rounded to ``step``; ``rows``: n -> the rows (default the replica's), ``validate``:
+    the held-out rows too. :raises IdentifyError: a bad bracket, tolerance or step.
     """
     low, high = bracket
     if not (0.0 < low < high and math.isfinite(high)):

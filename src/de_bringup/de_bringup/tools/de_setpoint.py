@@ -198,10 +198,7 @@ class Delivery:
 
 
 class Refusals:
-    """
-    The :data:`REFUSED` counts in the receivers' ``~/status`` before the send, and the nodes
-    whose count rose after it, with the reason their status gives.
-    """
+    """The receivers' :data:`REFUSED` counts before the send; who refused it since, and why."""
 
     def __init__(self) -> None:
         self.sent = False

@@ -46,10 +46,8 @@ def fig8_row(bag: Path) -> dict[str, float]:
 
 def switching_function_noise(bag: Path) -> dict[str, float]:
     """
-    The switching function the SMC decided on in the Fig. 8 window (stack Eq. 27, from the
-    recorded estimate: energy, strain and strain rate, as ``smc_controller`` feeds it) against
-    the one of the truth (true energy, the blocked rig's strain rate 0), uJ: ``s_max``
-    (max |S|), ``s_mean`` (mean S), and ``s_noise_std`` / ``s_noise_p2p`` of the difference.
+    The SMC's switching function (stack Eq. 27) in the Fig. 8 window from the recorded estimate
+    against the truth's, uJ: ``s_max``, ``s_mean``, ``s_noise_std`` and ``s_noise_p2p``.
     """
     run = sa.read_run(bag)
     rate = read_topics(bag, {'/strain': ['strain_rate']})['/strain']

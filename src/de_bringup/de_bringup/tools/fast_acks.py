@@ -29,9 +29,8 @@ def _local(tag: str) -> str:
 
 def profiles_with_fast_heartbeats(text: str | None) -> str | None:
     """
-    The profiles XML ``text`` (None: no file) with a default ``data_writer`` profile whose
-    heartbeat period is :data:`HEARTBEAT_NS`; None when it is to stay as it is (it has a
-    default data-writer profile) or does not parse.
+    The profiles XML ``text`` (None: none) with a default ``data_writer`` heartbeat of
+    :data:`HEARTBEAT_NS`; None to leave it (it has its own default writer, or does not parse).
     """
     if text is None:
         root = ET.Element(f'{{{NAMESPACE}}}dds')
@@ -65,9 +64,8 @@ def profiles_with_fast_heartbeats(text: str | None) -> str | None:
 
 def use_fast_heartbeats(environ=os.environ) -> Path | None:
     """
-    Point this process's Fast DDS at a profiles file with fast writer heartbeats (module
-    docstring); returns the file written (removed at exit), or None when nothing changed.
-    Call before ``rclpy.init``.
+    Point this process's Fast DDS at fast writer heartbeats, before ``rclpy.init``: the file
+    written (removed at exit), or None when nothing changed.
     """
     rmw = environ.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):

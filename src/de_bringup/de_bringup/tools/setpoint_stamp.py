@@ -39,9 +39,8 @@ NO_PUBLISHER = 'no publisher'
 @dataclasses.dataclass
 class ClockProbe:
     """
-    The receivers' time base from one ``/clock`` topic: fed every message (:meth:`heard`) and
-    the matched publisher count (:meth:`publishers`); ``silence``: s a matched publisher may
-    stay silent before the base is system time.
+    The time base from one ``/clock`` topic, fed every message (:meth:`heard`) and the matched
+    publisher count (:meth:`publishers`); after ``silence`` s of a silent publisher: system time.
     """
 
     silence: float = CLOCK_SILENCE
@@ -127,12 +126,9 @@ def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = Non
               since: float | None = None,
               silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
     """
-    The receivers' time base and its clock from what was heard; (None, None): listen on.
-
-    System time when the rig's samples are stamped in it; else sim time from the first
-    ``/clock`` heard in order of precedence (``NS/clock``, then ``/clock``) with no earlier
-    topic's publisher still to speak; system time when a matched publisher stayed silent, or
-    with nothing heard ``silence`` s after ``since`` (the subscribers matched).
+    The receivers' time base and its clock, (None, None) to listen on: system time when the rig's
+    samples are stamped in it; sim time from the first ``/clock`` heard (``NS/clock`` before
+    ``/clock``); system time after a matched publisher's silence, or ``silence`` s after ``since``.
     """
     if data is not None and data.in_system_time:
         return SYSTEM, None
