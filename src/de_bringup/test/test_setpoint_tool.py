@@ -41,8 +41,8 @@ def test_at_and_in_together_are_refused():
 def test_a_subscriber_that_left_before_confirming_is_named_not_lost():
     # The run ended while the tool waited: the graph is empty at the end. The recorder had
     # acknowledged before it left (received); the controller left first (named, with why).
-    from de_bringup.tools.de_setpoint import Delivery
-    from de_bringup.tools.de_setpoint import Subscriber
+    from de_bringup.tools.setpoint_delivery import Delivery
+    from de_bringup.tools.setpoint_delivery import Subscriber
 
     recorder = Subscriber('/recorder', b'r', reliable=True, durable=True, compatible=True)
     controller = Subscriber('/pi_controller', b'c', reliable=True, durable=True,
@@ -55,7 +55,7 @@ def test_a_subscriber_that_left_before_confirming_is_named_not_lost():
 
 
 def test_a_subscriber_the_graph_has_not_named_yet_is_counted_not_printed_raw():
-    from de_bringup.tools.de_setpoint import listing
+    from de_bringup.tools.setpoint_delivery import listing
 
     names = {'/a/recorder', '/_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_#01',
              '/_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_#02', '/a/pi_controller'}

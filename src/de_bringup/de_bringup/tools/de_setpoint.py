@@ -5,9 +5,9 @@ The setpoint is published transient-local, stamped with the time from which it a
 receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`): the newest ``/clock`` in
 lockstep, the system time in real time; ``--at T`` absolute, ``--in S`` after now. It is sent
 once every subscriber seen has matched (and every ``--wait-for`` node subscribes), the
-publisher lingers for subscribers discovered late, and the reliable subscribers'
-acknowledgements say who has it; a controller that refused it (its ``~/status`` counts
-``setpoint_refused``, with the reason) is named. Exit 0 when at least one node (and every
+publisher lingers for subscribers discovered late, and the acknowledgements and the receivers'
+``~/status`` say who has it and which controller refused it, and why
+(:mod:`de_bringup.tools.setpoint_delivery`). Exit 0 when at least one node (and every
 ``--wait-for`` node) received it and none refused it, else 1; a value that is not finite or a
 stamp a ROS stamp cannot hold is refused before sending. Timings and the discovery limits:
 docs/RUNNING.md, "Setpoints".
@@ -16,8 +16,6 @@ docs/RUNNING.md, "Setpoints".
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import math
 import sys
 import time
@@ -41,6 +39,15 @@ from std_msgs.msg import String
 
 
 from de_bringup.tools.fast_acks import use_fast_heartbeats
+from de_bringup.tools.setpoint_delivery import ACK_TIMEOUT
+from de_bringup.tools.setpoint_delivery import all_matched
+from de_bringup.tools.setpoint_delivery import all_named
+from de_bringup.tools.setpoint_delivery import Delivery
+from de_bringup.tools.setpoint_delivery import full_node_name
+from de_bringup.tools.setpoint_delivery import listing
+from de_bringup.tools.setpoint_delivery import Refusals
+from de_bringup.tools.setpoint_delivery import Subscriber
+from de_bringup.tools.setpoint_delivery import UNKNOWN_NODE
 from de_bringup.tools.setpoint_stamp import check_times
 from de_bringup.tools.setpoint_stamp import ClockProbe
 from de_bringup.tools.setpoint_stamp import DataProbe
@@ -57,23 +64,16 @@ from de_node_common.stamps import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
-UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
 UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'energy': 'J'}
-# s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
-# this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
-# 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
-ACK_TIMEOUT = 3.5
 # s, the publisher stays this long after the send with --wait-for, for a subscriber
 # discovered just after it (it gets the transient-local history).
 LINGER = 0.1
 # s after the tool's start until which the publisher stays without --wait-for: the endpoints
-# of every running process came within 3.8 s here (module docstring).
+# of every running process came within 3.8 s (docs/RUNNING.md, "Setpoints").
 DISCOVERY_HORIZON = 4.0
 # The /clock and voltage subscriptions: only the newest time matters, and a best-effort
 # reader adds nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-# The counter a controller's ``~/status`` counts a refused setpoint in (de_controllers).
-REFUSED = 'setpoint_refused'
 # s after the send within which a refusal shows: a node publishes its status at most once per
 # second (de_node_common.status), plus a margin.
 REFUSAL_WAIT = 1.2
@@ -81,24 +81,6 @@ REFUSAL_WAIT = 1.2
 STATUS_WAIT = 0.5
 
 
-@dataclasses.dataclass(frozen=True)
-class Subscriber:
-    """
-    One subscription of the topic as the graph shows it: the node's full name, the endpoint's GID,
-    reliable (it acknowledges), durable (transient-local: it gets the history when it matches
-    late), compatible (its QoS matches the publisher's).
-    """
-
-    node: str
-    gid: bytes
-    reliable: bool
-    durable: bool
-    compatible: bool
-
-
-def full_node_name(namespace: str, name: str) -> str:
-    """``/ns/name`` from a namespace (``/`` for the root) and a node name."""
-    return f'{namespace.rstrip("/")}/{name}'
 
 
 def resolve_node(name: str, namespace: str) -> str:
@@ -138,86 +120,6 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
     return found
 
 
-def all_named(subs: list[Subscriber]) -> bool:
-    """True when the graph names the node of every subscriber (not ``_NODE_NAME_UNKNOWN_``)."""
-    return not any(UNKNOWN_NODE in s.node for s in subs)
-
-
-def listing(names) -> str:
-    """Node names, sorted, and how many subscribers the graph has not named yet."""
-    named = sorted(n for n in names if UNKNOWN_NODE not in n)
-    unnamed = sum(UNKNOWN_NODE in n for n in names)
-    return ', '.join(named + ([f'{unnamed} node(s) not named in the graph yet'] if unnamed
-                              else []))
-
-
-def all_matched(subs: list[Subscriber], matched: int) -> bool:
-    """True when every compatible subscriber seen is matched (and there is one)."""
-    wanted = sum(s.compatible for s in subs)
-    return wanted > 0 and matched >= wanted
-
-
-@dataclasses.dataclass
-class Delivery:
-    """What became of one setpoint: node names by outcome."""
-
-    received: set[str] = dataclasses.field(default_factory=set)
-    unconfirmed: dict[str, str] = dataclasses.field(default_factory=dict)  # node -> why
-
-    def judge(self, subs: list[Subscriber], sent_to: set[bytes], matched: bool,
-              acked: bool) -> None:
-        """
-        Add one look after the send: ``subs`` seen now, ``sent_to`` the GIDs matched at the send,
-        ``matched`` all compatible ones matched, ``acked`` all acknowledged.
-        """
-        for s in subs:
-            why = None
-            if not s.compatible:
-                why = 'incompatible QoS, never connects'
-            elif not s.reliable:
-                why = 'best effort, cannot acknowledge'
-            elif s.gid not in sent_to and not s.durable:
-                why = 'volatile, joined after the send: not delivered'
-            elif not matched:
-                why = 'seen but not matched'
-            elif not acked:
-                why = f'no acknowledgement within {ACK_TIMEOUT:g} s'
-            if why is None:
-                self.received.add(s.node)
-            else:
-                self.unconfirmed.setdefault(s.node, why)
-        for name in self.received:
-            self.unconfirmed.pop(name, None)
-
-    def left(self, seen: dict[bytes, Subscriber], now: list[Subscriber]) -> None:
-        """Subscribers seen after the send that left the graph before confirming it."""
-        present = {s.gid for s in now}
-        for gid, s in seen.items():
-            if gid not in present and s.node not in self.received:
-                self.unconfirmed[s.node] = 'left the graph before it acknowledged'
-
-
-class Refusals:
-    """The receivers' :data:`REFUSED` counts before the send; who refused it since, and why."""
-
-    def __init__(self) -> None:
-        self.sent = False
-        self.before: dict[str, int] = {}
-        self.refused: dict[str, str] = {}  # node -> reason
-
-    def heard(self, text: str) -> None:
-        """One ``~/status`` message (JSON: node, counts, last)."""
-        try:
-            status = json.loads(text)
-            node, count = str(status['node']), int(status['counts'].get(REFUSED, 0))
-        except (ValueError, KeyError, TypeError, AttributeError):
-            return
-        if not self.sent:
-            self.before[node] = count
-        elif count > self.before.get(node, 0):
-            last = str(status.get('last', ''))
-            self.refused[node] = (last.removeprefix(f'{REFUSED}: ') if last.startswith(REFUSED)
-                                  else f'{REFUSED} {count}: see its ~/status')
 
 
 def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:

@@ -1,0 +1,120 @@
+"""
+Who has a setpoint ``de_setpoint`` sent (no rclpy here): the subscribers the graph shows, what
+their acknowledgements say (:class:`Delivery`), and which controllers refused it
+(:class:`Refusals`, from the :data:`REFUSED` count of their ``~/status``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
+# s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
+# this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
+# 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
+ACK_TIMEOUT = 3.5
+# The counter a controller's ``~/status`` counts a refused setpoint in (de_controllers).
+REFUSED = 'setpoint_refused'
+
+
+@dataclasses.dataclass(frozen=True)
+class Subscriber:
+    """
+    One subscription of the topic as the graph shows it: the node's full name, the endpoint's GID,
+    reliable (it acknowledges), durable (transient-local: it gets the history when it matches
+    late), compatible (its QoS matches the publisher's).
+    """
+
+    node: str
+    gid: bytes
+    reliable: bool
+    durable: bool
+    compatible: bool
+
+
+def full_node_name(namespace: str, name: str) -> str:
+    """``/ns/name`` from a namespace (``/`` for the root) and a node name."""
+    return f'{namespace.rstrip("/")}/{name}'
+
+
+def all_named(subs: list[Subscriber]) -> bool:
+    """True when the graph names the node of every subscriber (not ``_NODE_NAME_UNKNOWN_``)."""
+    return not any(UNKNOWN_NODE in s.node for s in subs)
+
+
+def listing(names) -> str:
+    """Node names, sorted, and how many subscribers the graph has not named yet."""
+    named = sorted(n for n in names if UNKNOWN_NODE not in n)
+    unnamed = sum(UNKNOWN_NODE in n for n in names)
+    return ', '.join(named + ([f'{unnamed} node(s) not named in the graph yet'] if unnamed
+                              else []))
+
+
+def all_matched(subs: list[Subscriber], matched: int) -> bool:
+    """True when every compatible subscriber seen is matched (and there is one)."""
+    wanted = sum(s.compatible for s in subs)
+    return wanted > 0 and matched >= wanted
+
+
+@dataclasses.dataclass
+class Delivery:
+    """What became of one setpoint: node names by outcome."""
+
+    received: set[str] = dataclasses.field(default_factory=set)
+    unconfirmed: dict[str, str] = dataclasses.field(default_factory=dict)  # node -> why
+
+    def judge(self, subs: list[Subscriber], sent_to: set[bytes], matched: bool,
+              acked: bool) -> None:
+        """
+        Add one look after the send: ``subs`` seen now, ``sent_to`` the GIDs matched at the send,
+        ``matched`` all compatible ones matched, ``acked`` all acknowledged.
+        """
+        for s in subs:
+            why = None
+            if not s.compatible:
+                why = 'incompatible QoS, never connects'
+            elif not s.reliable:
+                why = 'best effort, cannot acknowledge'
+            elif s.gid not in sent_to and not s.durable:
+                why = 'volatile, joined after the send: not delivered'
+            elif not matched:
+                why = 'seen but not matched'
+            elif not acked:
+                why = f'no acknowledgement within {ACK_TIMEOUT:g} s'
+            if why is None:
+                self.received.add(s.node)
+            else:
+                self.unconfirmed.setdefault(s.node, why)
+        for name in self.received:
+            self.unconfirmed.pop(name, None)
+
+    def left(self, seen: dict[bytes, Subscriber], now: list[Subscriber]) -> None:
+        """Subscribers seen after the send that left the graph before confirming it."""
+        present = {s.gid for s in now}
+        for gid, s in seen.items():
+            if gid not in present and s.node not in self.received:
+                self.unconfirmed[s.node] = 'left the graph before it acknowledged'
+
+
+class Refusals:
+    """The receivers' :data:`REFUSED` counts before the send; who refused it since, and why."""
+
+    def __init__(self) -> None:
+        self.sent = False
+        self.before: dict[str, int] = {}
+        self.refused: dict[str, str] = {}  # node -> reason
+
+    def heard(self, text: str) -> None:
+        """One ``~/status`` message (JSON: node, counts, last)."""
+        try:
+            status = json.loads(text)
+            node, count = str(status['node']), int(status['counts'].get(REFUSED, 0))
+        except (ValueError, KeyError, TypeError, AttributeError):
+            return
+        if not self.sent:
+            self.before[node] = count
+        elif count > self.before.get(node, 0):
+            last = str(status.get('last', ''))
+            self.refused[node] = (last.removeprefix(f'{REFUSED}: ') if last.startswith(REFUSED)
+                                  else f'{REFUSED} {count}: see its ~/status')
