@@ -16,9 +16,10 @@ from benchmarks.report import row
 from benchmarks.report import Row
 from benchmarks.session import BenchmarkSession
 from de_bringup.graph.spec import RunError
-from de_bringup.scenarios.reproduce import expected_walls
-from de_bringup.scenarios.reproduce import PAGE
+from de_bringup.scenarios.batch import expected_walls
+from de_bringup.scenarios.results_page import PAGE
 from de_bringup.scenarios.reproduce import select
+from de_bringup.scenarios.results_page import PAGE
 
 # Tube runs (with both calibrations, which de_reproduce adds) and stack runs in about equal
 # parts, as in the whole reproduction; the longest stack run (Fig. 10, 1.5 s sim at 20 kHz)

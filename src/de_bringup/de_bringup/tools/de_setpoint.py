@@ -1,61 +1,21 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The message is published transient-local (as ``setpoint_waveform`` does) and stamped with the
-time from which it applies, in the receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`):
-now, i.e. the newest ``/clock`` heard in lockstep (the rig's ``NS/clock`` first, then
-``/clock``) or the system time in real time, where no ``/clock`` is published; ``--at T`` is an
-absolute time in that base, ``--in S`` S after now. A controller applies it with the first
-estimate not older than the stamp: in real time within about one block of the send. Values that
-no controller could accept (not finite) and stamps a ROS stamp cannot hold are refused here,
-before sending.
-
-Delivery (a setpoint published as soon as the first of two subscribers had matched reached the
-recorder and never the controller, or the controller and never the bag):
-
-1. wait (up to ``--wait`` s) until every subscriber of ``setpoint`` seen in the graph has
-   matched the publisher (``get_subscription_count()`` against
-   ``get_subscriptions_info_by_topic()``), and, with ``--wait-for NODE...``, until each named
-   node subscribes; a named node that never does: nothing is sent, exit 1. Meanwhile the time
-   base is found: a ``/clock`` heard is sim time; a ``voltage`` block stamped in system
-   time, a matched ``/clock`` publisher silent for 2 s, or nothing heard 4 s after the
-   subscribers matched is system time;
-2. publish, and keep the publisher alive so that a subscriber discovered after the send
-   still gets the message from the transient-local history: without ``--wait-for`` until
-   4 s after the tool started (a process of the rig not discovered yet, below), with it
-   0.1 s after the send (the nodes that must have it are known); ``--linger S``: S s after
-   the send;
-3. ``wait_for_all_acked``: a reliable subscriber that acknowledged has the message. This
-   process's writers heartbeat every 50 ms (:mod:`de_bringup.tools.fast_acks`; Fast DDS's
-   3 s heartbeat made a send take 3 s more in half of the cases), so the acknowledgements
-   come within about 0.1 s. The tool prints the nodes that received it; those it cannot vouch
-   for (best effort, a volatile one that joined after the send, one that never matched or
-   acknowledged, one that left the graph before it acknowledged) are named on stderr. Exit 0
-   when at least one node (and every ``--wait-for`` node) received it, else 1.
-
-A subscriber in a process the tool has not discovered yet is not seen: Fast DDS sends a
-participant's endpoints to a new participant at once or only with its next 1 s discovery
-heartbeats (the later of a controller's and a recorder's processes was seen up to 3.8 s after
-the tool started), and nothing tells the tool such a process exists before that. With a
-0.1 s linger, 6 of 10 sends to a rig of one process per node (``de_run
---separate-processes``) reached only one of the controller and the recorder. So without
-``--wait-for`` the publisher stays until 4 s after the start (counted from the start, so a
-send that waited long for its own discovery lingers less); with ``--wait-for pi_controller
-recorder`` the tool waits for exactly those and returns 0.1 s after their acknowledgements.
-
-Where a send's time goes (a running real-time tube rig, 2-core host; docs/RUNNING.md): the
-Python start and imports 0.2 s (not the runner's: its imports took 0.18 s more); discovery of
-the rig, 5 ms when the rig's participant answers the new one at once, else its next discovery
-round, 1-3 s more (the rig's, not in this tool's hands); the first ``voltage`` block of a
-real-time bench, within a block; the acknowledgements, within 0.1 s; the linger (with
-``--wait-for``), 0.1 s;
-shutdown and exit, 0.2 s.
+The setpoint is published transient-local, stamped with the time from which it applies in the
+receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`): the newest ``/clock`` in
+lockstep, the system time in real time; ``--at T`` absolute, ``--in S`` after now. It is sent
+once every subscriber seen has matched (and every ``--wait-for`` node subscribes), the
+publisher lingers for subscribers discovered late, and the acknowledgements and the receivers'
+``~/status`` say who has it and which controller refused it, and why
+(:mod:`de_bringup.tools.setpoint_delivery`). Exit 0 when at least one node (and every
+``--wait-for`` node) received it and none refused it, else 1; a value that is not finite or a
+stamp a ROS stamp cannot hold is refused before sending. Timings and the discovery limits:
+docs/RUNNING.md, "Setpoints".
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 import time
@@ -75,9 +35,19 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
 
 from de_bringup.tools.fast_acks import use_fast_heartbeats
+from de_bringup.tools.setpoint_delivery import ACK_TIMEOUT
+from de_bringup.tools.setpoint_delivery import all_matched
+from de_bringup.tools.setpoint_delivery import all_named
+from de_bringup.tools.setpoint_delivery import Delivery
+from de_bringup.tools.setpoint_delivery import full_node_name
+from de_bringup.tools.setpoint_delivery import listing
+from de_bringup.tools.setpoint_delivery import Refusals
+from de_bringup.tools.setpoint_delivery import Subscriber
+from de_bringup.tools.setpoint_delivery import UNKNOWN_NODE
 from de_bringup.tools.setpoint_stamp import check_times
 from de_bringup.tools.setpoint_stamp import ClockProbe
 from de_bringup.tools.setpoint_stamp import DataProbe
@@ -88,58 +58,33 @@ from de_bringup.tools.setpoint_stamp import SIM
 from de_bringup.tools.setpoint_stamp import time_base
 from de_node_common.node_main import one_line_error
 from de_node_common.qos import SETPOINT_QOS
+from de_node_common.qos import STATUS_QOS
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
-UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
 UNITS = {'displacement': 'm', 'strain': '1', 'voltage': 'V', 'force': 'N', 'energy': 'J'}
-# s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
-# this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
-# 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
-ACK_TIMEOUT = 3.5
 # s, the publisher stays this long after the send with --wait-for, for a subscriber
 # discovered just after it (it gets the transient-local history).
 LINGER = 0.1
 # s after the tool's start until which the publisher stays without --wait-for: the endpoints
-# of every running process came within 3.8 s here (module docstring).
+# of every running process came within 3.8 s (docs/RUNNING.md, "Setpoints").
 DISCOVERY_HORIZON = 4.0
 # The /clock and voltage subscriptions: only the newest time matters, and a best-effort
 # reader adds nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+# s after the send within which a refusal shows: a node publishes its status at most once per
+# second (de_node_common.status), plus a margin.
+REFUSAL_WAIT = 1.2
+# s before the send for the receivers' latched status (their counts so far) to arrive.
+STATUS_WAIT = 0.5
 
 
-@dataclasses.dataclass(frozen=True)
-class Subscriber:
-    """
-    One subscription of the topic as the graph shows it.
-
-    :param node: the subscribing node's fully qualified name.
-    :param gid: the subscription's endpoint GID (a node may subscribe twice).
-    :param reliable: it acknowledges what it receives.
-    :param durable: transient-local: it gets the publisher's history when it matches late.
-    :param compatible: its QoS matches the publisher's (else it never connects).
-    """
-
-    node: str
-    gid: bytes
-    reliable: bool
-    durable: bool
-    compatible: bool
-
-
-def full_node_name(namespace: str, name: str) -> str:
-    """``/ns/name`` from a namespace (``/`` for the root) and a node name."""
-    return f'{namespace.rstrip("/")}/{name}'
 
 
 def resolve_node(name: str, namespace: str) -> str:
-    """
-    The fully qualified name of ``--wait-for NAME``: relative names are in ``namespace``.
-
-    :raises ValueError: not a valid node name (or namespace).
-    """
+    """The full name of ``--wait-for NAME`` (relative: in ``namespace``; ValueError: invalid)."""
     if name.startswith('/'):
         ns, _, base = name.rpartition('/')
         ns = ns or '/'
@@ -175,70 +120,6 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
     return found
 
 
-def all_named(subs: list[Subscriber]) -> bool:
-    """
-    True when the graph names the node of every subscriber: a subscription can be discovered
-    before its node's name is (rmw's ``_NODE_NAME_UNKNOWN_``), and the report names nodes.
-    """
-    return not any(UNKNOWN_NODE in s.node for s in subs)
-
-
-def listing(names) -> str:
-    """Node names, sorted, and how many subscribers the graph has not named yet."""
-    named = sorted(n for n in names if UNKNOWN_NODE not in n)
-    unnamed = sum(UNKNOWN_NODE in n for n in names)
-    return ', '.join(named + ([f'{unnamed} node(s) not named in the graph yet'] if unnamed
-                              else []))
-
-
-def all_matched(subs: list[Subscriber], matched: int) -> bool:
-    """True when every compatible subscriber seen is matched (and there is one)."""
-    wanted = sum(s.compatible for s in subs)
-    return wanted > 0 and matched >= wanted
-
-
-@dataclasses.dataclass
-class Delivery:
-    """What became of one setpoint: node names by outcome."""
-
-    received: set[str] = dataclasses.field(default_factory=set)
-    unconfirmed: dict[str, str] = dataclasses.field(default_factory=dict)  # node -> why
-
-    def judge(self, subs: list[Subscriber], sent_to: set[bytes], matched: bool,
-              acked: bool) -> None:
-        """
-        Add what one look at the graph after the send says.
-
-        :param subs: the subscribers seen now.
-        :param sent_to: GIDs of the subscribers matched when the message went out.
-        :param matched: every compatible subscriber in ``subs`` is matched.
-        :param acked: ``wait_for_all_acked`` returned True just now.
-        """
-        for s in subs:
-            why = None
-            if not s.compatible:
-                why = 'incompatible QoS, never connects'
-            elif not s.reliable:
-                why = 'best effort, cannot acknowledge'
-            elif s.gid not in sent_to and not s.durable:
-                why = 'volatile, joined after the send: not delivered'
-            elif not matched:
-                why = 'seen but not matched'
-            elif not acked:
-                why = f'no acknowledgement within {ACK_TIMEOUT:g} s'
-            if why is None:
-                self.received.add(s.node)
-            else:
-                self.unconfirmed.setdefault(s.node, why)
-        for name in self.received:
-            self.unconfirmed.pop(name, None)
-
-    def left(self, seen: dict[bytes, Subscriber], now: list[Subscriber]) -> None:
-        """Subscribers seen after the send that left the graph before confirming it."""
-        present = {s.gid for s in now}
-        for gid, s in seen.items():
-            if gid not in present and s.node not in self.received:
-                self.unconfirmed[s.node] = 'left the graph before it acknowledged'
 
 
 def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
@@ -248,11 +129,8 @@ def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParse
 
 
 def namespace_problem(namespace: str) -> str:
-    """
-    Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it. Not
-    imported from the runner: its imports (the recorder, the bag storage) took 0.18 s of
-    every send.
-    """
+    """Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it."""
+    # not imported from the runner: its imports (the recorder, the bag storage) slow every send
     if not namespace:
         return ''
     try:
@@ -269,7 +147,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
                        "receivers' time base: now (the newest /clock heard in lockstep, the "
                        'system time in real time, where no /clock is published) unless --at '
                        'or --in says otherwise. Print the nodes that received (acknowledged) '
-                       'it; exit 1 when none did, or a --wait-for node did not. It sends to '
+                       'it; exit 1 when none did, a --wait-for node did not, or a controller '
+                       'refused it (out of its range, a quantity it does not track). It sends to '
                        'the subscribers it sees: a node in another process that is not '
                        'discovered yet (a rig of several processes) cannot be seen; name the '
                        'nodes that must have it with --wait-for.',
@@ -367,6 +246,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     node.create_subscription(  # the rig's sample stamps: system time in real time
         SampleBlock, 'voltage',
         lambda msg: data.heard(stamp_ns(msg.header.stamp), time.time_ns()), CLOCK_LISTEN_QOS)
+    refusals = Refusals()
+    statuses: dict[str, object] = {}  # node -> the subscription of its ~/status
     deadline = time.monotonic() + args.wait
     base = clock = ready_since = None
     while True:  # every subscriber seen is matched, every --wait-for node subscribes
@@ -375,6 +256,7 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         for _, probe, sub in clocks:
             probe.publishers(sub.get_publisher_count(), now)
         subs = subscribers(node, topic)
+        _watch_statuses(node, subs, statuses, refusals)
         missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
         ready = (not missing and all_named(subs)
                  and all_matched(subs, pub.get_subscription_count()))
@@ -401,9 +283,14 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     except ValueError as err:
         return _error(f'{err}: not sent')
     sent_to = {s.gid for s in subs if s.compatible}
+    _spin_until(node, STATUS_WAIT, lambda: all(sub.get_publisher_count() for sub in
+                                               statuses.values()))
+    _spin_until(node, 0.05, lambda: False)  # their latched status, once matched
     msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
     msg.header.stamp = time_from_ns(stamp)
+    refusals.sent = True
     pub.publish(msg)
+    sent_at = time.monotonic()
     if args.linger is not None:
         linger = args.linger
     elif targets:
@@ -411,6 +298,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     else:
         linger = max(LINGER, DISCOVERY_HORIZON - (time.monotonic() - started))
     delivery = _confirm(node, pub, topic, sent_to, linger)
+    if any(sub.get_publisher_count() for sub in statuses.values()):
+        _spin_until(node, sent_at + REFUSAL_WAIT - time.monotonic(), lambda: False)
     clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
     when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
     what = f'{args.quantity} {args.value:g} {UNITS[args.quantity]} from {when} to {topic}'
@@ -422,6 +311,9 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         if delivery.received:
             print(f'de_setpoint: warning: {listing([name])} may not have it ({why})',
                   file=sys.stderr)
+    if refusals.refused:
+        return _error(f'sent {what}, but ' + '; '.join(
+            f'{name} refused it ({why})' for name, why in sorted(refusals.refused.items())))
     lacking = [t for t in targets if t not in delivery.received]
     if not delivery.received or lacking:
         why = '; '.join(f'{listing([name])}: '
@@ -432,6 +324,22 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         return _error(f'sent {what}, but {verdict}' + (f' ({why})' if why else ''))
     print(f'de_setpoint: sent {what}; received by {listing(delivery.received)}')
     return 0
+
+
+def _watch_statuses(node: Node, subs: list[Subscriber], statuses: dict[str, object],
+                    refusals: Refusals) -> None:
+    """Subscribe to the ``~/status`` of every subscriber the graph names, once each."""
+    for s in subs:
+        if s.compatible and UNKNOWN_NODE not in s.node and s.node not in statuses:
+            statuses[s.node] = node.create_subscription(
+                String, f'{s.node}/status', lambda msg: refusals.heard(msg.data), STATUS_QOS)
+
+
+def _spin_until(node: Node, seconds: float, done) -> None:
+    """Spin ``node`` until ``done()`` or ``seconds`` have passed."""
+    end = time.monotonic() + seconds
+    while not done() and time.monotonic() < end:
+        rclpy.spin_once(node, timeout_sec=0.005)
 
 
 def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:

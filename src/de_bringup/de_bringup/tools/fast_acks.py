@@ -1,18 +1,13 @@
 """
 A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
-A reliable reader acknowledges what it holds when the writer's heartbeat asks, and Fast DDS's
-writers send one every 3 s: a tool that publishes once and waits for the acknowledgements
-(``wait_for_all_acked``) waited up to 3 s for them (to a running tube rig, measured 3.0 s in
-half of the sends, 5-70 ms in the others, when the message itself arrived at once). With a
-heartbeat every 50 ms the acknowledgements come within about 0.1 s.
-
-The profile applies to this process only: :func:`use_fast_heartbeats` writes the user's
-profiles file (``FASTDDS_DEFAULT_PROFILES_FILE`` or ``FASTRTPS_DEFAULT_PROFILES_FILE``, when
-one is set) with a default ``data_writer`` profile added into a temporary file and points both
-variables at it, before ``rclpy.init``; the user's transports, discovery and profiles are kept,
-and a default data-writer profile of theirs is left as it is. Nothing is done for another RMW
-or for a profiles file that does not parse (Fast DDS reports that itself). No rclpy here.
+A reliable reader acknowledges when the writer's heartbeat asks, and Fast DDS's default is one
+every 3 s: a tool that publishes once and waits in ``wait_for_all_acked`` waited up to 3 s.
+:func:`use_fast_heartbeats` copies the user's profiles file (``FASTDDS_DEFAULT_PROFILES_FILE``
+or ``FASTRTPS_DEFAULT_PROFILES_FILE``, if set) into a temporary one with a default
+``data_writer`` profile added and points both variables at it, before ``rclpy.init``: this
+process only; the user's transports, discovery and own default writer profile are kept, and
+nothing is done for another RMW or a file that does not parse. No rclpy here.
 """
 
 from __future__ import annotations
@@ -34,9 +29,8 @@ def _local(tag: str) -> str:
 
 def profiles_with_fast_heartbeats(text: str | None) -> str | None:
     """
-    The profiles XML ``text`` (None: no file) with a default ``data_writer`` profile whose
-    heartbeat period is :data:`HEARTBEAT_NS`; None when it is to stay as it is (it has a
-    default data-writer profile) or does not parse.
+    The profiles XML ``text`` (None: none) with a default ``data_writer`` heartbeat of
+    :data:`HEARTBEAT_NS`; None to leave it (it has its own default writer, or does not parse).
     """
     if text is None:
         root = ET.Element(f'{{{NAMESPACE}}}dds')
@@ -70,9 +64,8 @@ def profiles_with_fast_heartbeats(text: str | None) -> str | None:
 
 def use_fast_heartbeats(environ=os.environ) -> Path | None:
     """
-    Point this process's Fast DDS at a profiles file with fast writer heartbeats (module
-    docstring); returns the file written (removed at exit), or None when nothing changed.
-    Call before ``rclpy.init``.
+    Point this process's Fast DDS at fast writer heartbeats, before ``rclpy.init``: the file
+    written (removed at exit), or None when nothing changed.
     """
     rmw = environ.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):
