@@ -209,6 +209,19 @@ def test_de_run_names_the_controller_it_composed_as_the_commander():
     assert 'commander' not in node_parameters(alone, alone.nodes[0])
 
 
+def test_de_run_names_the_estimator_it_composed_as_the_controllers_source():
+    # a strain publisher already on the domain (a replayed bag) must not feed the loop
+    from de_bringup.graph.parameters import node_parameters
+
+    for estimator, controller in (('fft_estimator', 'pi_controller'),
+                                  ('ekf_estimator', 'smc_controller')):
+        spec = RunSpec(nodes=(NodeSpec('bench'), NodeSpec(estimator), NodeSpec(controller)),
+                       duration=1.0)
+        assert node_parameters(spec, spec.nodes[2])['estimator'] == estimator
+    by_hand = RunSpec(nodes=(NodeSpec('bench'), NodeSpec('pi_controller')), duration=1.0)
+    assert 'estimator' not in node_parameters(by_hand, by_hand.nodes[1])
+
+
 def test_a_command_publisher_already_there_does_not_take_a_de_run_rig(namespace, tmp_path):
     rogue = subprocess.Popen(
         [executable('de_controllers', 'constant_command'), '--ros-args', '-r',

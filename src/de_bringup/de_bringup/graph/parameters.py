@@ -16,6 +16,8 @@ from rclpy.parameter import parameter_dict_from_yaml_file
 import yaml
 
 from de_bringup.graph.spec import COMMANDING
+from de_bringup.graph.spec import ESTIMATING
+from de_bringup.graph.spec import ESTIMATORS
 from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.spec import RunError
 from de_bringup.graph.spec import RunSpec
@@ -65,8 +67,10 @@ def converting(cls: type) -> type:
 
 def node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
     """
-    A node's parameters; the bench's get the run's duration, lockstep or real time, the start
-    gate and, unless given, the composed controller as its commander; in real time a ``setpoint_waveform`` runs on the system clock unless told.
+    A node's parameters: the bench's get the run's duration, lockstep or real time, the start
+    gate and, unless given, the composed controller as its commander; a controller, unless
+    given, the composed estimator as the one whose ``strain`` it takes; in real time a
+    ``setpoint_waveform`` runs on the system clock unless told.
     """
     params = dict(node.parameters)
     if node.executable == 'bench':
@@ -74,6 +78,10 @@ def node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
         controllers = [n.executable for n in spec.nodes if n.executable in COMMANDING]
         if len(controllers) == 1:  # the composed controller, not whoever is heard first
             params.setdefault('commander', controllers[0])
+    if node.executable in ESTIMATING:
+        estimators = [n.executable for n in spec.nodes if n.executable in ESTIMATORS]
+        if len(estimators) == 1:  # the composed estimator, not whoever publishes strain first
+            params.setdefault('estimator', estimators[0])
     if node.executable == 'setpoint_waveform' and not spec.lockstep:
         params.setdefault('clock', 'system')
     return params

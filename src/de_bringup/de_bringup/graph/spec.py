@@ -192,6 +192,10 @@ def node_class(executable: str) -> type:
 # ``commander``: else a command publisher already on the domain, heard first, would become
 # the commander and every command of the composed controller be ignored.
 COMMANDING = frozenset({'pi_controller', 'smc_controller', 'constant_command'})
+# The nodes that publish ``strain``, and those that take it from one claimed publisher: the
+# runner names the composed estimator as the controller's ``estimator``.
+ESTIMATORS = frozenset({'fft_estimator', 'ekf_estimator'})
+ESTIMATING = frozenset({'pi_controller', 'smc_controller'})
 
 
 def namespace_problem(namespace: str) -> str:
