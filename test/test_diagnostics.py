@@ -4,18 +4,15 @@ of the rig's namespace (level, message, counters) and exits 1 in one line when n
 """
 
 import os
-from pathlib import Path
 import subprocess
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
 
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 def de_diag(*args):
@@ -31,13 +28,16 @@ def test_a_running_rig_reports_one_row_per_node(namespace, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=os.environ.copy())
     try:
         deadline, rows = time.monotonic() + 60, {}
-        while time.monotonic() < deadline and not {'bench', 'recorder'} <= rows.keys():
+        def reported():  # both nodes, the bench with its block counters (after its start)
+            return {'bench', 'recorder'} <= rows.keys() and any(
+                field.startswith('watchdog_trips=') for field in rows['bench'])
+
+        while time.monotonic() < deadline and not reported():
             done = de_diag('--namespace', namespace, '--wait', '2')
             rows = {line.split()[0].rsplit('/', 1)[-1]: line.split()
                     for line in done.stdout.splitlines()[1:]}
-        assert {'bench', 'recorder'} <= rows.keys(), done.stdout + done.stderr
-        assert rows['bench'][1] == 'OK'
-        assert any(field.startswith('watchdog_trips=') for field in rows['bench'])
+        assert reported(), done.stdout + done.stderr
+        assert rows['bench'][1] == 'OK' and rows['recorder'][1] == 'OK', done.stdout
         assert done.stdout.splitlines()[0].split() == ['node', 'level', 'message', 'counters']
     finally:
         rig.terminate()

@@ -15,9 +15,10 @@ import subprocess
 import threading
 import time
 
-from ament_index_python.packages import get_package_prefix
 from mcap.reader import make_reader
 import pytest
+
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
 
@@ -25,9 +26,6 @@ pytestmark = pytest.mark.ros
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']
 MESSAGE_DATA = 0x01  # server binary opcode: uint32 subscription id, uint64 log time, payload
 
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 def start_live(namespace, *args):

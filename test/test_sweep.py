@@ -15,17 +15,15 @@ import subprocess
 import sys
 import time
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import executable
 
 pytestmark = pytest.mark.ros
 
 SWEEP = ('smoke', '--set', 'constant_command:voltage=50,100', '--seeds', '0')
 WALL_CLOCK = {'real_time_factor'}  # the only metric that depends on the machine's speed
 
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 def dask_cli(*args, log):

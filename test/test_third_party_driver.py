@@ -12,17 +12,15 @@ import signal
 import subprocess
 import sys
 
-from ament_index_python.packages import get_package_prefix
 import pytest
+
+from support.processes import executable
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 DRIVER = Path(__file__).resolve().parent / 'drivers' / 'contract_driver.py'
 TUBE = ('--probe', '32:100', '--plant', 'tube', '--rated', '2000', '--watchdog', '0.1')
 
-
-def executable(package, name):
-    return str(Path(get_package_prefix(package)) / 'lib' / package / name)
 
 
 def start_driver(namespace, log):
