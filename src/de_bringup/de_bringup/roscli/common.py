@@ -16,7 +16,6 @@ import sys
 import time
 from typing import Callable
 
-import numpy
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -146,15 +145,15 @@ def wait_until(node: Node, seconds: float, done: Callable[[], object]) -> object
 
 def settle_graph(node: Node, seconds: float, quiet: float = 1.5, least: float = 2.5) -> None:
     """
-    Spin until the graph (nodes and topics) has not changed for ``quiet`` s and ``least`` s
-    have passed, at most ``seconds``. Discovery of a running rig comes in rounds: a process's
+    Spin until the graph (topics, and nodes but hidden ones such as other CLIs) has not
+    changed for ``quiet`` s and ``least`` s have passed, at most ``seconds``. Discovery of a running rig comes in rounds: a process's
     nodes appeared 0.02 to 2.2 s after this node's start (5 tries on a 2-process rig).
     """
     start = time.monotonic()
     end = start + seconds
     last, still_since = None, start
     while time.monotonic() < end:
-        now = (sorted(node.get_node_names_and_namespaces()),
+        now = (sorted(n for n in node.get_node_names_and_namespaces() if not is_hidden(n[0])),
                sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()))
         if now != last:
             last, still_since = now, time.monotonic()
@@ -212,8 +211,7 @@ def to_plain(value, truncate: int | None = DEFAULT_TRUNCATE, no_arr: bool = Fals
     if _is_message(value):
         return {name: to_plain(getattr(value, name), truncate, no_arr, no_str)
                 for name in value.get_fields_and_field_types()}
-    if isinstance(value, (list, tuple, array.array, numpy.ndarray, bytes)) and not isinstance(
-            value, str):
+    if isinstance(value, (list, tuple, array.array, bytes)) or _is_ndarray(value):
         if no_arr:
             kind = _element_type(value)
             return f'<sequence type: {kind}, length: {len(value)}>'
@@ -227,9 +225,13 @@ def to_plain(value, truncate: int | None = DEFAULT_TRUNCATE, no_arr: bool = Fals
         if truncate is not None and len(value) > truncate:
             return value[:truncate] + '...'
         return value
-    if isinstance(value, numpy.generic):
+    if type(value).__module__ == 'numpy':  # a scalar of a fixed-size array
         return value.item()
     return value
+
+
+def _is_ndarray(value) -> bool:
+    return type(value).__name__ == 'ndarray' and type(value).__module__ == 'numpy'
 
 
 def _element_type(value) -> str:
@@ -237,7 +239,7 @@ def _element_type(value) -> str:
         return {'d': 'double', 'f': 'float', 'b': 'int8', 'B': 'uint8', 'h': 'int16',
                 'H': 'uint16', 'i': 'int32', 'I': 'uint32', 'l': 'int64', 'L': 'uint64',
                 'q': 'int64', 'Q': 'uint64'}.get(value.typecode, value.typecode)
-    if isinstance(value, numpy.ndarray):
+    if _is_ndarray(value):
         return {'float64': 'double', 'float32': 'float'}.get(str(value.dtype), str(value.dtype))
     if isinstance(value, bytes):
         return 'uint8'

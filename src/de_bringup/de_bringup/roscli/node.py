@@ -50,9 +50,12 @@ def cmd_info(node: Node, args) -> int:
     full = resolve_node_name(node, args.node_name)
     if not wait_until(node, args.spin_time, lambda: full in node_names(node, True)):
         raise CliError(f'node {full} not found (waited {args.spin_time:g} s)')
-    settle_graph(node, min(args.spin_time, 1.5), quiet=0.5, least=0.0)
     namespace, _, base = full.rpartition('/')
     namespace = namespace or '/'
+    # its endpoints come after the node itself: at least /rosout, then the graph settles
+    wait_until(node, args.spin_time,
+               lambda: node.get_publisher_names_and_types_by_node(base, namespace))
+    settle_graph(node, args.spin_time, quiet=1.0, least=0.0)
     print(full)
     _section('Subscribers', node.get_subscriber_names_and_types_by_node(base, namespace),
              args.include_hidden)

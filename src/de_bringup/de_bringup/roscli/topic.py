@@ -98,7 +98,7 @@ def cmd_info(node: Node, args) -> int:
     types = topic_types(node, topic, args.spin_time)
     if not types:
         raise CliError(f'unknown topic {topic}')
-    settle_graph(node, min(args.spin_time, 1.5), quiet=0.5, least=0.0)
+    settle_graph(node, args.spin_time, quiet=1.0, least=0.0)
     pubs = node.get_publishers_info_by_topic(topic)
     subs = node.get_subscriptions_info_by_topic(topic)
     gap = '\n' if args.verbose else ''  # ros2 topic info's blank lines with --verbose
