@@ -1,9 +1,11 @@
 """
-What the ``de_topic``, ``de_param`` and ``de_node`` commands share: the hidden CLI node and its
-``--ros-args`` (namespace ``-r __ns:=/act1``, remaps, as ``ros2 run`` takes them), discovery
-waits, ros2cli's ``--qos-*`` flags, message types by name and messages to and from YAML (the
-formats of ``rosidl_runtime_py``, which the PyPI wheels do not carry). A user error is a
-:class:`CliError`: :func:`run` prints it as one line and exits 1.
+What ``de_topic``, ``de_param`` and ``de_node`` share.
+
+The hidden CLI node and its ``--ros-args`` (namespace ``-r __ns:=/act1``, remaps, as
+``ros2 run`` takes them), discovery waits, ros2cli's ``--qos-*`` flags, message types by name,
+and messages to and from YAML in the formats of ``rosidl_runtime_py`` (which the PyPI wheels
+do not carry). A user error is a :class:`CliError`: :func:`run` prints it as one line and
+exits 1.
 """
 
 from __future__ import annotations
@@ -122,6 +124,9 @@ def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
         return 1
     except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, SIGTERM
         return 130
+    except BrokenPipeError:  # the reader left (| head): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     finally:
         rclpy.try_shutdown()
 
@@ -143,18 +148,21 @@ def wait_until(node: Node, seconds: float, done: Callable[[], object]) -> object
     return value
 
 
-def settle_graph(node: Node, seconds: float, quiet: float = 1.5, least: float = 2.5) -> None:
+def settle_graph(node: Node, seconds: float, quiet: float = 1.5, least: float = 2.5,
+                 probe: Callable[[], object] | None = None) -> None:
     """
-    Spin until the graph (topics, and nodes but hidden ones such as other CLIs) has not
-    changed for ``quiet`` s and ``least`` s have passed, at most ``seconds``. Discovery of a running rig comes in rounds: a process's
-    nodes appeared 0.02 to 2.2 s after this node's start (5 tries on a 2-process rig).
+    Spin until the graph (topics, and nodes but hidden ones such as other CLIs; or what
+    ``probe()`` returns) has not changed for ``quiet`` s and ``least`` s have passed, at most
+    ``seconds``. Discovery of a running rig comes in rounds: a process's nodes appeared 0.02
+    to 2.2 s after this node's start (5 tries on a 2-process rig), their endpoints later.
     """
     start = time.monotonic()
     end = start + seconds
     last, still_since = None, start
     while time.monotonic() < end:
-        now = (sorted(n for n in node.get_node_names_and_namespaces() if not is_hidden(n[0])),
-               sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()))
+        now = probe() if probe else (
+            sorted(n for n in node.get_node_names_and_namespaces() if not is_hidden(n[0])),
+            sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()))
         if now != last:
             last, still_since = now, time.monotonic()
         elif time.monotonic() - still_since >= quiet and time.monotonic() - start >= least:

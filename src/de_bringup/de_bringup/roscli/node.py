@@ -55,7 +55,10 @@ def cmd_info(node: Node, args) -> int:
     # its endpoints come after the node itself: at least /rosout, then the graph settles
     wait_until(node, args.spin_time,
                lambda: node.get_publisher_names_and_types_by_node(base, namespace))
-    settle_graph(node, args.spin_time, quiet=1.0, least=0.0)
+    settle_graph(node, args.spin_time, probe=lambda: (
+        node.get_subscriber_names_and_types_by_node(base, namespace),
+        node.get_publisher_names_and_types_by_node(base, namespace),
+        node.get_service_names_and_types_by_node(base, namespace)))
     print(full)
     _section('Subscribers', node.get_subscriber_names_and_types_by_node(base, namespace),
              args.include_hidden)

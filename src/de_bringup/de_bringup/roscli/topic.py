@@ -18,6 +18,9 @@ import time
 
 import rclpy
 from rclpy.node import Node
+from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.qos import DurabilityPolicy
+from rclpy.qos import ReliabilityPolicy
 import yaml
 
 from de_bringup.roscli.common import add_qos_arguments
@@ -25,6 +28,7 @@ from de_bringup.roscli.common import add_ros_args_help
 from de_bringup.roscli.common import add_spin_time
 from de_bringup.roscli.common import CliError
 from de_bringup.roscli.common import field_of
+from de_bringup.roscli.common import full_name
 from de_bringup.roscli.common import is_hidden
 from de_bringup.roscli.common import message_class
 from de_bringup.roscli.common import qos_from_args
@@ -98,7 +102,11 @@ def cmd_info(node: Node, args) -> int:
     types = topic_types(node, topic, args.spin_time)
     if not types:
         raise CliError(f'unknown topic {topic}')
-    settle_graph(node, args.spin_time, quiet=1.0, least=0.0)
+    def endpoints():
+        return (sorted(bytes(i.endpoint_gid) for i in node.get_publishers_info_by_topic(topic)),
+                sorted(bytes(i.endpoint_gid) for i in node.get_subscriptions_info_by_topic(topic)))
+
+    settle_graph(node, args.spin_time, probe=endpoints)
     pubs = node.get_publishers_info_by_topic(topic)
     subs = node.get_subscriptions_info_by_topic(topic)
     gap = '\n' if args.verbose else ''  # ros2 topic info's blank lines with --verbose
@@ -210,6 +218,20 @@ def cmd_bw(node: Node, args) -> int:
     return _report_loop(node, args, report, lambda: len(seen) > 1)
 
 
+def _incompatible(node: Node, topic: str, qos) -> str:
+    """Why subscribers of ``topic`` do not match a publisher of ``qos`` (or '')."""
+    why = []
+    for sub in node.get_subscriptions_info_by_topic(topic):
+        name = full_name(sub.node_namespace, sub.node_name)
+        if (sub.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and qos.durability != DurabilityPolicy.TRANSIENT_LOCAL):
+            why.append(f'{name} is transient_local (--qos-durability transient_local)')
+        if (sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+                and qos.reliability != ReliabilityPolicy.RELIABLE):
+            why.append(f'{name} is reliable (--qos-reliability reliable)')
+    return ('; incompatible QoS: ' + ', '.join(why)) if why else ''
+
+
 def cmd_pub(node: Node, args) -> int:
     cls = message_class(args.message_type)
     message = cls()
@@ -220,7 +242,9 @@ def cmd_pub(node: Node, args) -> int:
     set_fields(message, values or {}, lambda: node.get_clock().now().to_msg())
     topic = node.resolve_topic_name(args.topic_name)
     qos = qos_from_args(args, 'default')
-    publisher = node.create_publisher(cls, topic, qos)
+    # an incompatible subscriber is said once, in the error below, not by rcl's warning
+    publisher = node.create_publisher(cls, topic, qos, event_callbacks=PublisherEventCallbacks(
+        incompatible_qos=lambda _: None))
     times = 1 if args.once else args.times
     wait = args.wait_matching_subscriptions
     if wait is None:
@@ -228,7 +252,8 @@ def cmd_pub(node: Node, args) -> int:
     if wait and not wait_until(node, args.max_wait_time_secs,
                                lambda: publisher.get_subscription_count() >= wait):
         raise CliError(f'{topic}: {publisher.get_subscription_count()} of {wait} matching '
-                       f'subscription(s) within {args.max_wait_time_secs:g} s')
+                       f'subscription(s) within {args.max_wait_time_secs:g} s'
+                       + _incompatible(node, topic, qos))
     print('publisher: beginning loop')
     count, period = 0, 1.0 / args.rate if args.rate > 0 else math.inf
     next_at = time.monotonic()
@@ -242,7 +267,7 @@ def cmd_pub(node: Node, args) -> int:
             break
         next_at += period
         spin_for(node, max(0.0, next_at - time.monotonic()))
-    if qos.reliability == rclpy.qos.ReliabilityPolicy.RELIABLE:
+    if qos.reliability == ReliabilityPolicy.RELIABLE:
         publisher.wait_for_all_acked(rclpy.duration.Duration(seconds=args.keep_alive + 2.0))
     spin_for(node, args.keep_alive)
     return 0
