@@ -275,3 +275,42 @@ def test_bad_input_is_one_line_and_exit_1(seen, rig):
     assert 'not found' in one_error_line(seen['unknown node'], 'param')
     assert "no field 'volts'" in one_error_line(seen['bad field'], 'topic')
     assert 'Nothing' in one_error_line(seen['bad type'], 'topic')
+
+
+def test_yaml_values_fill_a_message_and_print_back():
+    """pub's YAML -> message -> echo's YAML, without a rig (rosidl_runtime_py's formats)."""
+    from builtin_interfaces.msg import Time
+    from de_interfaces.msg import SampleBlock
+
+    from de_bringup.roscli.common import CliError
+    from de_bringup.roscli.common import set_fields
+    from de_bringup.roscli.common import to_plain
+
+    block = SampleBlock()
+    set_fields(block, {'header': 'auto', 'first_index': 64, 'sample_rate': 1024,
+                       'data': [1, 2.5]}, lambda: Time(sec=7, nanosec=8))
+    assert to_plain(block) == {'header': {'stamp': {'sec': 7, 'nanosec': 8}, 'frame_id': ''},
+                               'first_index': 64, 'sample_rate': 1024.0, 'data': [1.0, 2.5]}
+    assert to_plain(block, truncate=1)['data'] == [1.0, '...']
+    assert to_plain(block, no_arr=True)['data'] == '<sequence type: double, length: 2>'
+    for bad in ({'first_index': 1.5}, {'data': 3.0}, {'rate': 1.0}):
+        with pytest.raises(CliError):
+            set_fields(SampleBlock(), bad, Time)
+
+
+def test_params_file_entries_nest_and_flatten(tmp_path):
+    from de_bringup.roscli.param import file_parameters
+    from de_bringup.roscli.param import flat
+    from de_bringup.roscli.param import nested
+    from de_bringup.roscli.param import parameter_value
+
+    names = {'kp': 1.0, 'qos_overrides./voltage.depth': 5}
+    assert nested(names) == {'kp': 1.0, 'qos_overrides': {'/voltage': {'depth': 5}}}
+    assert flat(nested(names)) == names
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**:\n  ros__parameters: {kp: 1.0, ki: 2.0}\n'
+                    'ns/pi:\n  ros__parameters: {kp: 3.0}\n')
+    assert file_parameters(path, '/ns/pi', True) == {'kp': 3.0, 'ki': 2.0}
+    assert file_parameters(path, '/ns/pi', False) == {'kp': 3.0}
+    assert parameter_value('2.5e6').double_value == 2.5e6  # YAML 1.1 reads a string
+    assert parameter_value('sensor').string_value == 'sensor'

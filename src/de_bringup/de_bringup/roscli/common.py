@@ -27,6 +27,9 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import ReliabilityPolicy
 import yaml
 
+from de_node_common.node_main import init_quietly
+from de_node_common.node_main import one_line_error
+
 PROFILES = ('system_default', 'sensor_data', 'services_default', 'parameters',
             'parameter_events', 'action_status_default', 'default')
 DEFAULT_TRUNCATE = 128  # elements of an array or characters of a string, as ros2 topic echo
@@ -100,29 +103,36 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
     return argv, []
 
 
-def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None,
-        body: Callable[[Node, argparse.Namespace], int]) -> int:
+def add_verb(verbs, name: str, text: str, func: Callable) -> argparse.ArgumentParser:
+    """A verb's parser: its help, the ``--ros-args`` note, ``func(node, args)`` to run it."""
+    parser = verbs.add_parser(name, help=text)
+    add_ros_args_help(parser)
+    parser.set_defaults(func=func)
+    return parser
+
+
+def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     """
-    Parse ``argv``, start the hidden node ``_PROG_PID`` with the ROS arguments, run ``body``.
-    A :class:`CliError` or a refused ROS argument is one line ``PROG: error: ...`` and exit
-    1; Ctrl-C is exit 130 without a traceback.
+    Parse ``argv``, start the hidden node ``_PROG_PID`` with the ROS arguments, run the verb's
+    ``func(node, args)``. A :class:`CliError` or a refused ROS argument is one line
+    ``PROG: error: ...`` and exit 1; Ctrl-C is exit 130 without a traceback.
     """
     own, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(own)
     try:
         try:
-            rclpy.init(args=['de_cli', *ros_args])
+            init_quietly(['de_cli', *ros_args])
         except Exception as err:  # rcl refuses the ROS arguments
-            raise CliError(f'the ROS arguments were refused: {" ".join(str(err).split())}')
+            raise CliError(f'the ROS arguments were refused: {one_line_error(err)}') from None
         node = rclpy.create_node(f'_{prog}_{os.getpid()}', start_parameter_services=False)
         try:
-            return body(node, args)
+            return args.func(node, args)
         finally:
             node.destroy_node()
     except CliError as err:
         print(f'{prog}: error: {err}', file=sys.stderr)
         return 1
-    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C, SIGTERM
+    except (KeyboardInterrupt, ExternalShutdownException):  # Ctrl-C
         return 130
     except BrokenPipeError:  # the reader left (| head): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

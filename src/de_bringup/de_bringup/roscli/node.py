@@ -12,8 +12,8 @@ import sys
 
 from rclpy.node import Node
 
-from de_bringup.roscli.common import add_ros_args_help
 from de_bringup.roscli.common import add_spin_time
+from de_bringup.roscli.common import add_verb
 from de_bringup.roscli.common import CliError
 from de_bringup.roscli.common import full_name
 from de_bringup.roscli.common import is_hidden
@@ -77,23 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description=(
         "A running rig's nodes, as ros2 node lists and describes them."))
     verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
-    p = verbs.add_parser('list', help='the nodes of the graph')
+    p = add_verb(verbs, 'list', 'the nodes of the graph', cmd_list)
     p.add_argument('-a', '--all', action='store_true', help='hidden nodes too')
     p.add_argument('-c', '--count-nodes', action='store_true', help='only their number')
     add_spin_time(p)
-    add_ros_args_help(p)
-    p.set_defaults(func=cmd_list)
-    p = verbs.add_parser('info', help="a node's subscribers, publishers and services")
+    p = add_verb(verbs, 'info', "a node's subscribers, publishers and services", cmd_info)
     p.add_argument('node_name', help='the node (relative: in the --ros-args namespace)')
     p.add_argument('--include-hidden', action='store_true', help='hidden topics and services')
     add_spin_time(p)
-    add_ros_args_help(p)
-    p.set_defaults(func=cmd_info)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(PROG, build_parser(), argv, lambda node, args: args.func(node, args))
+    return run(PROG, build_parser(), argv)
 
 
 if __name__ == '__main__':

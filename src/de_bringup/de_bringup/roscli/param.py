@@ -23,8 +23,8 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
 import yaml
 
-from de_bringup.roscli.common import add_ros_args_help
 from de_bringup.roscli.common import add_spin_time
+from de_bringup.roscli.common import add_verb
 from de_bringup.roscli.common import CliError
 from de_bringup.roscli.common import resolve_node_name
 from de_bringup.roscli.common import run
@@ -282,13 +282,11 @@ def build_parser() -> argparse.ArgumentParser:
     verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
 
     def verb(name, text, func, node_optional=False):
-        p = verbs.add_parser(name, help=text)
+        p = add_verb(verbs, name, text, func)
         p.add_argument('node_name', nargs='?' if node_optional else None,
                        help='the node (relative: in the --ros-args namespace)')
         p.add_argument('--timeout', type=float, default=5.0, metavar='S',
                        help='longest wait for the node and each answer, s (default 5)')
-        add_ros_args_help(p)
-        p.set_defaults(func=func)
         return p
 
     p = verb('list', 'the names of the parameters (of every node without NODE)', cmd_list,
@@ -320,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(PROG, build_parser(), argv, lambda node, args: args.func(node, args))
+    return run(PROG, build_parser(), argv)
 
 
 if __name__ == '__main__':

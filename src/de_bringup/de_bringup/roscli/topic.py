@@ -24,8 +24,8 @@ from rclpy.qos import ReliabilityPolicy
 import yaml
 
 from de_bringup.roscli.common import add_qos_arguments
-from de_bringup.roscli.common import add_ros_args_help
 from de_bringup.roscli.common import add_spin_time
+from de_bringup.roscli.common import add_verb
 from de_bringup.roscli.common import CliError
 from de_bringup.roscli.common import field_of
 from de_bringup.roscli.common import full_name
@@ -278,29 +278,27 @@ def build_parser() -> argparse.ArgumentParser:
         "A running rig's topics, as ros2 topic shows them (without a system ROS)."))
     verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
 
-    p = verbs.add_parser('list', help='the topics of the graph')
+    p = add_verb(verbs, 'list', 'the topics of the graph', cmd_list)
     p.add_argument('-t', '--show-types', action='store_true', help='each with its type')
     p.add_argument('-c', '--count-topics', action='store_true', help='only their number')
     p.add_argument('--include-hidden-topics', action='store_true')
     add_spin_time(p)
-    p.set_defaults(func=cmd_list)
 
-    p = verbs.add_parser('info', help="a topic's type and its publisher and subscription counts")
+    p = add_verb(verbs, 'info', "a topic's type and its publisher and subscription counts",
+                 cmd_info)
     p.add_argument('topic_name')
     p.add_argument('-v', '--verbose', action='store_true', help='each endpoint with its QoS')
     add_spin_time(p)
-    p.set_defaults(func=cmd_info)
 
-    def topic_reader(name, text, qos_default):
-        p = verbs.add_parser(name, help=text)
+    def topic_reader(name, text, func):
+        p = add_verb(verbs, name, text, func)
         p.add_argument('topic_name', help='the topic (relative: in the --ros-args namespace)')
         p.add_argument('message_type', nargs='?', help='pkg/msg/Type (default: the graph\'s)')
-        add_qos_arguments(p, 'subscribe', f'{qos_default}, adapted to the publishers')
+        add_qos_arguments(p, 'subscribe', 'sensor_data, adapted to the publishers')
         add_spin_time(p, 5.0)
-        add_ros_args_help(p)
         return p
 
-    p = topic_reader('echo', 'print the messages of a topic as YAML', 'sensor_data')
+    p = topic_reader('echo', 'print the messages of a topic as YAML', cmd_echo)
     p.add_argument('--once', action='store_true', help='one message, then exit')
     p.add_argument('--times', type=int, metavar='N', help='N messages, then exit')
     p.add_argument('--timeout', type=float, metavar='S',
@@ -313,22 +311,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help='arrays and strings longer than N are cut (default 128)')
     p.add_argument('--csv', action='store_true', help='one comma-separated line per message')
     p.add_argument('--flow-style', action='store_true', help='YAML flow style')
-    p.set_defaults(func=cmd_echo)
 
-    p = topic_reader('hz', 'the rate of arrival of the messages, Hz', 'sensor_data')
+    p = topic_reader('hz', 'the rate of arrival of the messages, Hz', cmd_hz)
     p.add_argument('-w', '--window', type=int, default=10000, metavar='N',
                    help='over the last N messages (default 10000)')
     p.add_argument('--times', type=int, metavar='N', help='N reports (one a second), then exit')
-    p.set_defaults(func=cmd_hz)
 
-    p = topic_reader('bw', 'the bandwidth of a topic (serialized bytes per second)',
-                     'sensor_data')
+    p = topic_reader('bw', 'the bandwidth of a topic (serialized bytes per second)', cmd_bw)
     p.add_argument('-w', '--window', type=int, default=100, metavar='N',
                    help='over the last N messages (default 100)')
     p.add_argument('--times', type=int, metavar='N', help='N reports (one a second), then exit')
-    p.set_defaults(func=cmd_bw)
 
-    p = verbs.add_parser('pub', help='publish a message given as YAML')
+    p = add_verb(verbs, 'pub', 'publish a message given as YAML', cmd_pub)
     p.add_argument('topic_name')
     p.add_argument('message_type', help='pkg/msg/Type, e.g. de_interfaces/msg/Setpoint')
     p.add_argument('values', nargs='?', default='{}',
@@ -348,15 +342,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('-p', '--print', type=int, default=1, metavar='N',
                    help='print every Nth message (0: none; default 1)')
     add_qos_arguments(p, 'publish', 'default')
-    add_ros_args_help(p)
-    p.set_defaults(func=cmd_pub)
-    for sub in (verbs.choices['list'], verbs.choices['info']):
-        add_ros_args_help(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run(PROG, build_parser(), argv, lambda node, args: args.func(node, args))
+    return run(PROG, build_parser(), argv)
 
 
 if __name__ == '__main__':
