@@ -103,6 +103,12 @@ def split_ros_args(argv: list[str]) -> tuple[list[str], list[str]]:
     return argv, []
 
 
+def verb_parser(prog: str, description: str):
+    """A command's parser and its verbs (``de_topic VERB ...``), one of them required."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    return parser, parser.add_subparsers(dest='verb', required=True, metavar='VERB')
+
+
 def add_verb(verbs, name: str, text: str, func: Callable) -> argparse.ArgumentParser:
     """A verb's parser: its help, the ``--ros-args`` note, ``func(node, args)`` to run it."""
     parser = verbs.add_parser(name, help=text)

@@ -20,6 +20,7 @@ from de_bringup.roscli.common import is_hidden
 from de_bringup.roscli.common import resolve_node_name
 from de_bringup.roscli.common import run
 from de_bringup.roscli.common import settle_graph
+from de_bringup.roscli.common import verb_parser
 from de_bringup.roscli.common import wait_until
 
 PROG = 'de_node'
@@ -74,9 +75,8 @@ def cmd_info(node: Node, args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=(
-        "A running rig's nodes, as ros2 node lists and describes them."))
-    verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
+    parser, verbs = verb_parser(
+        PROG, "A running rig's nodes, as ros2 node lists and describes them.")
     p = add_verb(verbs, 'list', 'the nodes of the graph', cmd_list)
     p.add_argument('-a', '--all', action='store_true', help='hidden nodes too')
     p.add_argument('-c', '--count-nodes', action='store_true', help='only their number')

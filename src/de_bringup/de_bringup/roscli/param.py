@@ -29,6 +29,7 @@ from de_bringup.roscli.common import CliError
 from de_bringup.roscli.common import resolve_node_name
 from de_bringup.roscli.common import run
 from de_bringup.roscli.common import settle_graph
+from de_bringup.roscli.common import verb_parser
 from de_bringup.roscli.common import wait_until
 from de_bringup.roscli.node import node_names
 
@@ -277,9 +278,8 @@ def cmd_load(node: Node, args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=(
-        "A running node's parameters, as ros2 param reads and sets them."))
-    verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
+    parser, verbs = verb_parser(
+        PROG, "A running node's parameters, as ros2 param reads and sets them.")
 
     def verb(name, text, func, node_optional=False):
         p = add_verb(verbs, name, text, func)

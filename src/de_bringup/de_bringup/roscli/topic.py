@@ -35,6 +35,7 @@ from de_bringup.roscli.common import qos_from_args
 from de_bringup.roscli.common import run
 from de_bringup.roscli.common import set_fields
 from de_bringup.roscli.common import settle_graph
+from de_bringup.roscli.common import verb_parser
 from de_bringup.roscli.common import spin_for
 from de_bringup.roscli.common import to_plain
 from de_bringup.roscli.common import to_yaml
@@ -144,7 +145,9 @@ def cmd_echo(node: Node, args) -> int:
         sys.stdout.flush()
         seen[0] += 1
 
-    _subscribe(node, args, show)
+    _, cls, _ = _subscribe(node, args, show)
+    if args.field:
+        field_of(cls(), args.field)  # a field the type does not have: said before waiting
     limit = 1 if args.once else args.times
     start = time.monotonic()
     while limit is None or seen[0] < limit:
@@ -274,9 +277,8 @@ def cmd_pub(node: Node, args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog=PROG, description=(
-        "A running rig's topics, as ros2 topic shows them (without a system ROS)."))
-    verbs = parser.add_subparsers(dest='verb', required=True, metavar='VERB')
+    parser, verbs = verb_parser(
+        PROG, "A running rig's topics, as ros2 topic shows them (without a system ROS).")
 
     p = add_verb(verbs, 'list', 'the topics of the graph', cmd_list)
     p.add_argument('-t', '--show-types', action='store_true', help='each with its type')
