@@ -1,25 +1,14 @@
 """
 numba as an optional accelerator of the per-sample kernels (no rclpy here).
 
-``njit`` and ``register_jitable`` are numba's where it is installed; elsewhere they are
-stand-ins that leave a function plain Python (with itself as its ``py_func``), so every kernel
-has one source that runs compiled or as its pure-Python original. ``AVAILABLE`` says which,
-``IMPORT_ERROR`` why not.
+``njit`` and ``register_jitable`` are numba's where it is installed; elsewhere stand-ins that
+leave a function plain Python (its own ``py_func``), so every kernel has one source, compiled
+or not. ``AVAILABLE`` says which, ``IMPORT_ERROR`` why not.
 
-Start-up: numba imports two packages our kernels never use, in every process that loads one:
-
-* ``coverage``, at import (``numba.misc.coverage_support``, to report compiled lines to a
-  running measurement), about 50 ms of numba's 0.3 s;
-* ``scipy.linalg``, when the first kernel is loaded (``numba.np.arraymath`` checks whether a
-  BLAS is there for the inner product of ``np.correlate`` and ``np.convolve``), about 0.2 s.
-
-Both are held unimportable while numba and ``numba.np.arraymath`` are imported here (a ``None``
-entry in ``sys.modules`` makes an ``import`` raise ``ImportError``, which numba takes as the
-package missing) and released afterwards, so a later ``import`` of either works as usual. A
-package already imported is not held: under ``coverage run`` or pytest-cov numba keeps its
-coverage support. What numba loses: ``np.correlate`` and ``np.convolve`` in a kernel sum with
-a loop instead of the BLAS; ``np.dot``, ``@`` and ``np.linalg`` still import ``scipy.linalg``
-when a kernel using them is compiled. Our kernels use none of them.
+While numba is imported, ``coverage`` and ``scipy.linalg`` (not yet imported) are held
+unimportable (a ``None`` in ``sys.modules``) to save start-up time, then released. Invariant:
+no kernel uses ``np.correlate``, ``np.convolve``, ``np.dot``, ``@`` or ``np.linalg``, whose
+numba versions want the BLAS check. Details: docs/RUNNING.md, "Node processes".
 """
 
 import sys
@@ -64,10 +53,8 @@ CACHE_PROBLEMS: list[str] = []
 if AVAILABLE:
     def njit(*args, **kwargs):
         """
-        numba's ``njit``; with ``cache=True`` a cache entry that cannot be read (a truncated
-        or corrupt file: numba raises from its unpickler, and the process stopped at its
-        first call) is compiled anew and saved over, and said in one line on stderr
-        and in :data:`CACHE_PROBLEMS`.
+        numba's ``njit``; with ``cache=True`` an unreadable cache entry is compiled anew and saved
+        over, and said in one line on stderr and in :data:`CACHE_PROBLEMS`.
         """
         if len(args) == 1 and callable(args[0]) and not kwargs:
             return _numba_njit(args[0])
@@ -101,13 +88,11 @@ def _guard_cache_reads(dispatcher) -> None:
 
 def typed_entry(dispatcher, *example_args):
     """
-    The machine code of the numba ``dispatcher`` for the types of ``example_args`` (read from
-    the cache or compiled now), as a function called without numba's dispatch: the dispatcher
-    works out the type of every argument at every call, about 0.35 us of a 10-argument call,
-    an eighth of a 1-sample stack bench block. Without numba: ``dispatcher`` itself.
+    The machine code of ``dispatcher`` for the types of ``example_args``, called without numba's
+    per-call type dispatch (without numba: ``dispatcher`` itself).
 
-    The caller must pass exactly the example's types at every call: the returned function
-    converts its arguments by the compiled signature and checks no array's dtype or layout.
+    The caller must pass exactly the example's types at every call: arguments are converted by
+    the compiled signature and no array's dtype or layout is checked.
     """
     if not AVAILABLE:
         return dispatcher

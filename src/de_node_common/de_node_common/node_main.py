@@ -1,48 +1,14 @@
 """
 The ``main()`` of a node executable: init, build, spin, shut down, exit code.
 
-A node whose parameters are refused at construction logs why and exits with status 2,
-without a traceback; SIGINT and SIGTERM end the spin and exit 0 (ros2/demos talker
-behaviour). The signals only set a flag that the spin loop reads: rclpy's own handlers, or a
-Python ``KeyboardInterrupt``, can land inside a pybind11 call (``take_message``) and surface as
-a ``RuntimeError`` instead of a clean shutdown.
-
-One module for every node package (bench, estimators, controllers, bringup): the node
-runtime sits between them and ``de_interfaces`` (DESIGN.md), so the bench need not import an
-estimator package to share it.
-
-Executor: rclpy's ``EventsExecutor`` (``rclpy.experimental``, in this Jazzy build) by default.
-The ``SingleThreadedExecutor`` rebuilds its wait set over every entity of every node each time
-it runs out of ready work, which was ~65 % of the wall time of a lockstep run; the events
-executor dispatches from middleware callbacks instead: the tube closed loop (bench, estimator,
-controller, setpoint source and recorder in one process) went from a real-time factor of 12
-to 34 on the same machine in the same run. ``DE_EXECUTOR=single`` selects the classic one.
-
-Discovery: unless ``ROS_AUTOMATIC_DISCOVERY_RANGE`` is set, a node process (and the runner)
-sets it to ``LOCALHOST`` before ``rclpy.init``, so a node that drives high voltage is not
-reachable from the rest of the network by default; one log line at start says which range is
-in force. A rig spread over hosts sets ``SUBNET`` (or ``ROS_STATIC_PEERS``) itself.
-
-Bad command lines: an argument rcl cannot parse (``-p x`` without ``:=``, a missing, garbage
-or binary ``--params-file``) is reported in one line with exit status 2, as a refused
-parameter is; an override for a parameter the node does not declare (rclpy ignores it
-silently) is a warning naming the nearest declared name.
-
-``--help`` / ``-h`` (among the arguments before ``--ros-args``): the node is built with its
-defaults in a private context (no ROS arguments, no parameter services, no rosout, in a
-temporary working directory, its log lines held back) and never spun; its declared parameters
-are printed from their descriptors (type, default, range, read-only, the description with
-the unit) and the process exits 0 (:func:`parameter_help`).
-
-A node may end its own process: when its ``exit_requested`` attribute turns true (the bench
-once its ``duration`` is simulated and delivered), the spin ends and the process exits 0.
-
-Stopping a controller: when SIGINT or SIGTERM ends the spin, or an error a callback did not
-handle (re-raised after, with its traceback), a node that has a ``command_safe_output``
-method (the controllers) is asked to command its safe output (0 V) before it is destroyed,
-and waits up to 0.5 s for the bench's acknowledgement: a bench that keeps running (a real
-driver) sees 0 V at once instead of the last command held until its own watchdog acts
-(:mod:`de_node_common.safe_output`).
+Exit status: 2 for a refused command line or parameter (one line, no traceback); 0 on SIGINT,
+SIGTERM or the node's ``exit_requested`` turning true. Signals only set a flag the spin reads.
+Executor: rclpy's ``EventsExecutor`` by default, ``DE_EXECUTOR=single`` for the classic one.
+Discovery: ``ROS_AUTOMATIC_DISCOVERY_RANGE`` defaults to ``LOCALHOST`` unless set.
+``--help``: the node is built with its defaults in a private context, never spun, and its
+declared parameters are printed (:func:`parameter_help`). On a signal or an unhandled error a
+node with ``command_safe_output`` (the controllers) commands 0 V before it is destroyed
+(:mod:`de_node_common.safe_output`). Rationale: docs/RUNNING.md, "Node processes".
 """
 
 from __future__ import annotations
@@ -116,12 +82,6 @@ def init_quietly(args: list[str] | None, context: Context | None = None) -> None
     """
     ``rclpy.init`` without rcl's own log lines when it refuses the command line.
 
-    rcl logs ``Failed to parse global arguments`` (and more) on stderr before it raises; the
-    caller says why in one line instead. Whatever rcl writes during a successful init is
-    passed on unchanged.
-
-    :param context: the context to initialise (None: rclpy's default one).
-
     :raises RCLError: the command line was refused.
     """
     try:
@@ -146,8 +106,7 @@ def init_quietly(args: list[str] | None, context: Context | None = None) -> None
 
 def unknown_parameter_warnings(node: Node) -> list[str]:
     """
-    One line per parameter override ``node`` received but did not declare (rclpy ignores
-    those silently), with the nearest declared name when one is close.
+    One line per override ``node`` received but did not declare, with the nearest declared name.
     """
     overrides = getattr(node, '_parameter_overrides', None) or {}
     declared = list(node.list_parameters([], 0).names)
@@ -201,10 +160,8 @@ def range_text(descriptor) -> str:
 
 def parameter_help(node: Node, program: str) -> str:
     """
-    The ``--help`` text of a node: usage, what it is, and every parameter it declares.
-
-    :param node: the node, built and not spun.
-    :param program: the executable's name.
+    The ``--help`` text of a node (built, not spun): usage, its class docstring's first
+    paragraph, and every parameter it declares.
     """
     usage = (f'usage: {program} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE] '
              '[-r FROM:=TO]...]')
@@ -238,11 +195,10 @@ def parameter_help(node: Node, program: str) -> str:
 
 def print_help(make_node: Callable[..., Node], program: str) -> int:
     """
-    Build the node with its defaults in a private context, print :func:`parameter_help`.
+    Build the node with its defaults in a private context and print :func:`parameter_help`.
 
-    Nothing runs: no spin, no parameter services, no rosout; relative paths it creates while
-    it is built (a recorder's bag) land in a temporary directory that is removed; its log
-    lines are held back. :returns: the exit status (2 when the node cannot be built).
+    Nothing runs; files it creates land in a removed temporary directory; its log lines are held
+    back. :returns: the exit status (2 when the node cannot be built).
     """
     context = Context()
     init_quietly([program], context=context)
@@ -280,7 +236,7 @@ def print_help(make_node: Callable[..., Node], program: str) -> int:
 
 
 def make_executor(context=None):
-    """The executor of every node process and of the runner (see the module docstring)."""
+    """The executor of every node process and of the runner (``DE_EXECUTOR``: events, single)."""
     kind = os.environ.get('DE_EXECUTOR', 'events')
     if kind == 'single':
         return SingleThreadedExecutor(context=context)
@@ -324,8 +280,7 @@ class StopSignals:
 
 def command_safe_output(node: Node, reason: str) -> bool | None:
     """
-    Call the node's ``command_safe_output(reason)`` if it has one (the controllers: 0 V and
-    no command after it, :mod:`de_node_common.safe_output`), while its context is valid.
+    Call the node's ``command_safe_output(reason)`` if it has one, while its context is valid.
 
     :returns: its answer (acknowledged or not), None for a node without one or a context
         already shut down.
@@ -338,13 +293,11 @@ def command_safe_output(node: Node, reason: str) -> bool | None:
 
 def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> int:
     """
-    Run one node until SIGINT, SIGTERM or shutdown; on a signal or an unhandled error a
-    controller first commands its safe output (:func:`command_safe_output`).
+    Run one node until SIGINT, SIGTERM, shutdown or ``exit_requested``; returns the exit status.
 
     :param make_node: builds the node (after ``rclpy.init``); ``--help`` calls it with
         ``context=``, ``enable_rosout=`` and ``start_parameter_services=`` keywords.
     :param args: command-line arguments, ``sys.argv`` when None.
-    :returns: the process exit status.
     """
     discovery = default_discovery()
     if wants_help(args):

@@ -1,43 +1,14 @@
 """
 A controller's ``command`` output, and the safe command it leaves in force when it stops.
 
-A bench holds the newest command until another one comes (zero-order hold), and a real
-amplifier driver may keep holding it until its own watchdog acts, if it has one: a driver
-written from docs/CONTRACT.md held 1416 V for about four minutes after its controller was
-stopped with Ctrl-C, because the controller sent nothing on its way out. So a controller that
-stops commands the safe output first (:meth:`CommandOutput.command_safe_output`), and sends
-nothing after it.
-
+A bench holds the newest command (zero-order hold), so a controller that stops commands the
+safe output first (:meth:`CommandOutput.command_safe_output`) and sends nothing after it.
 The safe command is ``ActuatorCommand`` mode VOLTAGE, 0 V, whatever mode the controller ran
-in. On the tube's HVA and the RC reference's ideal source that is 0 V at the terminal (the
-HVA slews there within its current limit, 2 kV in about 1.2 ms); on the stack's flyback,
-VOLTAGE is the converter's hysteresis voltage control, which discharges C_p to 0 V, as the
-bench's own watchdog does (docs/SAFETY.md). A POWER discharge would do on the flyback only
-(the tube's model refuses POWER block after block); VOLTAGE 0 V is a command every bench
-takes.
-
-Its ``last_index`` is :data:`SAFE_LAST_INDEX`, 2^63 - 1, because of how a bench reads
-``last_index`` (``bench_node.py``, docs/SAFETY.md):
-
-- the ``last_index`` the controller answered last names a block that is answered already: the
-  bench drops such a command as a duplicate, so the 0 V would never apply;
-- the last index of the next block would, in lockstep, answer a block the controller has not
-  computed, and advance the bench on it;
-- an index that ends no block needs the block size, which a controller that reads estimates
-  does not know, and with one-sample blocks (a stack run of the benchmark) every index ends
-  one.
-
-An index beyond every block the bench has published answers no block: the bench takes it
-at once, as it takes any such command, in lockstep and in real time, and neither counts it
-as an answer nor steps the lockstep on it. A stream reaches 2^63 - 1 after 1.5e7 years at
-20 kHz, so no published block ends there; it is the largest ``int64`` rather than the largest
-``uint64`` so that a bag holding it still reads into the int64 index arrays of the analyses
-(2^64 - 1 overflows them). The stamp is that of the last input the controller accepted (the
-stream's time, as the watchdogs' commands), or 0 before any.
-
-A controller that has published no command has nothing to make safe and publishes nothing:
-a bench started alone takes the first node it hears as its commander, and a controller that
-only says 0 V on its way out must not become that.
+in (0 V at the HVA's terminal; the flyback's hysteresis control discharges C_p to 0 V), with
+``last_index`` :data:`SAFE_LAST_INDEX` = 2^63 - 1: beyond every published block, so a bench
+takes it at once and neither counts it as an answer nor steps the lockstep on it. Its stamp
+is that of the last accepted input (0 before any). A controller that has published no
+command publishes nothing. Rationale: docs/RUNNING.md, "Node processes".
 """
 
 from __future__ import annotations
@@ -66,11 +37,7 @@ def safe_command(stamp_ns: int | None = None) -> ActuatorCommand:
 
 
 class CommandOutput:
-    """
-    The ``command`` publisher of a controller node, which sends nothing once it has stopped.
-
-    :param node: the controller.
-    """
+    """The ``command`` publisher of a controller node, which sends nothing once it has stopped."""
 
     def __init__(self, node: Node) -> None:
         self._node = node
@@ -89,22 +56,15 @@ class CommandOutput:
     def command_safe_output(self, reason: str, stamp_ns: int | None = None,
                             ack_timeout: float = ACK_TIMEOUT) -> bool:
         """
-        Send the safe command (module docstring) once and stop this output.
+        Send the safe command (module docstring) once and stop this output; idempotent.
 
-        Waits up to ``ack_timeout`` for every matched subscriber (the bench) to acknowledge
-        it and logs one INFO line, a WARNING when nothing subscribes. Idempotent: a second
-        call sends nothing and returns the first answer.
-
-        The command goes out at once and a bench in another process applies it from its next
-        block; the acknowledgement is slower: Fast DDS acknowledges a lone sample when its
-        writer's periodic heartbeat (3 s) asks for it, so across processes 0.5 s confirms it
-        about one time in six. False is "not confirmed yet", not "lost".
+        Waits up to ``ack_timeout`` s for every matched subscriber to acknowledge it. False
+        means "not confirmed yet", not "lost" (DDS acknowledges with its periodic heartbeat).
 
         :param reason: why the controller stops (``SIGINT``, ``the end of the run``), logged.
         :param stamp_ns: the stamp of the last accepted input, ns (None: 0).
-        :returns: True when every subscriber acknowledged the 0 V, or when this output never
-            sent a command (nothing to make safe); False when nobody or not everybody
-            acknowledged it within ``ack_timeout``.
+        :returns: True when every subscriber acknowledged, or when this output never sent a
+            command; False otherwise.
         """
         if self.stopped:
             return bool(self.acknowledged)
