@@ -2,15 +2,12 @@
 Bidirectional flyback converter feeding a DE transducer: energy packets at sub-sample resolution.
 
 Hoffstadt & Maas (2019), stack Eq. (5), Sections 2, 4.2, 5.3-5.4. Each packet is a BCM cycle
-(:func:`de_models.flyback.bcm_packet`), simulated packet by packet inside each sample and
-completed across a sample boundary; the current is the sample average. POWER mode runs the
-commanded direction at ``peak_current``; VOLTAGE mode is the converter's hysteresis control
-(Section 5.4). Charging stops at the cut-off (``max_energy``, ``max_voltage`` at the present
-C_p) and at the rated envelope ``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)``; beyond the
-cut-off the over-voltage protection discharges, whatever the command. Derivations, the
-identified parameters and the protection's measurements: docs/STACK.md, "The flyback
-converter". :class:`FlybackConverter` runs :func:`de_models.flyback.converter_sample`, the
-packet loop the bench kernel (:mod:`de_hw_sim.stack_kernel`) compiles, one sample per call.
+(:func:`de_models.flyback.bcm_packet`), completed across a sample boundary; the current is the
+sample average. POWER runs the commanded direction at ``peak_current``; VOLTAGE is the hysteresis
+control (Section 5.4). Charging stops at the cut-off (``max_energy``, ``max_voltage``) and at
+``q_safe = min(sqrt(2 U_max C_p0), v_max C_p0)``; beyond the cut-off the protection discharges,
+whatever the command. :class:`FlybackConverter` runs :func:`de_models.flyback.converter_sample` one
+sample per call. Details: docs/STACK.md, "The flyback converter".
 """
 
 from __future__ import annotations
@@ -32,16 +29,13 @@ class FlybackError(BenchModelError):
 
 @dataclasses.dataclass(frozen=True)
 class FlybackConfig:
-    """Parameters of the bidirectional flyback converter (effective BCM values, see module doc).
-    ``magnetizing_inductance``: L_m, primary side, H (stack Eq. 5); ``input_voltage``: primary
-    (low-voltage side) supply V_in, V; ``turns_ratio``: n = N_s / N_p, 1; ``max_energy``: cut-off
-    U_c,diel,max, J (Fig. 4); default 1/2 6 nF (3 kV)^2; ``max_voltage``: cut-off voltage across
-    C_p, V (3 kV: U_c,diel,max at C_p0 = 6 nF); ``protection_band``: the over-voltage protection
-    discharges until v_p is this far below the cut-off voltage, V; ``protection_peak_current``:
-    I_m,max of the protection's discharge packets, A (the converter's largest,
-    ``max_peak_current``, by default); ``hysteresis_band``: voltage-mode threshold Delta v, V
-    (Section 5.4); ``voltage_mode_peak_current``: I_m,max in VOLTAGE mode when the command gives 0,
-    A; ``max_peak_current``: largest accepted I_m,max, A."""
+    """Parameters of the bidirectional flyback converter (effective BCM values).
+    ``magnetizing_inductance``: L_m, H (stack Eq. 5); ``input_voltage``: V_in, V; ``turns_ratio``:
+    n = N_s / N_p; ``max_energy``: cut-off U_c,diel,max, J (Fig. 4; 1/2 6 nF (3 kV)^2);
+    ``max_voltage``: cut-off v_p, V; ``protection_band``: the protection discharges to this far
+    below the cut-off, V; ``protection_peak_current``: A (default ``max_peak_current``);
+    ``hysteresis_band``: Delta v, V (Section 5.4); ``voltage_mode_peak_current``: A, when the
+    command gives 0; ``max_peak_current``: largest accepted I_m,max, A."""
 
     magnetizing_inductance: float = 6.0e-6
     input_voltage: float = 24.0
@@ -85,11 +79,9 @@ def packet(
     voltage_p: float, peak_current: float, direction: int, config: FlybackConfig,
     series_resistance: float,
 ) -> tuple[float, float]:
-    """Average current and period of one BCM packet at the capacitor voltage ``voltage_p``.
-    ``voltage_p``: v_p, V (clamped at 0); ``peak_current``: I_m,max, A, > 0; ``direction``: +1
-    charge, -1 discharge; ``series_resistance``: R_s, ohm; returns (i, T_S): average current into
-    the C_p node over the period, A (signed), and T_S, s (``math.inf`` in the discharge stall
-    regime, see module doc)."""
+    """(i, T_S) of one BCM packet at ``voltage_p`` (V, clamped at 0): the average current into the
+    C_p node (A, signed) and the period (s, ``math.inf`` when a discharge stalls). ``direction``:
+    +1 charge, -1 discharge."""
     return bcm.bcm_packet(voltage_p, peak_current, direction, series_resistance,
                           config.input_voltage, config.turns_ratio,
                           config.magnetizing_inductance)
@@ -97,14 +89,10 @@ def packet(
 
 class FlybackConverter:
     """The converter with its packet state, the voltage-mode hysteresis and energy counters.
-    Counters (since construction or :meth:`reset`): ``packets`` completed, ``winding_energy`` (J,
-    delivered by the winding to the terminal, negative when discharging), ``loss_energy`` (J,
-    dissipated in R_s), ``capacitor_energy`` (J, delivered into C_p, i.e. integral of v_p i dt,
-    before leakage); ``protection_events`` (over-voltage protection trips, module doc) and
-    ``protection_energy`` (J taken out of C_p by them).
-    ``series_resistance``: the transducer's R_s, ohm (Table 1: 135 kOhm); ``rest_capacitance``: the
-    transducer's C_p0, F (Table 1: 6 nF): the rated envelope (module doc) is
-    ``config.rated_charge(rest_capacitance)``."""
+    Counters since construction or :meth:`reset`: ``packets``, ``winding_energy`` (J into the
+    terminal, negative discharging), ``loss_energy`` (J in R_s), ``capacitor_energy`` (J into C_p),
+    ``protection_events``, ``protection_energy`` (J). ``series_resistance``: R_s, ohm;
+    ``rest_capacitance``: C_p0, F, for ``config.rated_charge``."""
 
     def __init__(self, config: FlybackConfig, series_resistance: float,
                  rest_capacitance: float) -> None:
@@ -150,9 +138,8 @@ class FlybackConverter:
         return self._protecting
 
     def average_power(self, voltage_p: float, peak_current: float, direction: int) -> float:
-        """Power p' into C_p when running continuously at ``voltage_p``, W (stack Eq. 5 less p_Re).
-        ``voltage_p``: v_p, V; ``peak_current``: I_m,max, A; ``direction``: +1 charge, -1
-        discharge."""
+        """Power p' into C_p when running continuously at ``voltage_p`` (V), W (stack Eq. 5 less
+        p_Re)."""
         i, _ = packet(voltage_p, peak_current, direction, self.config, self.series_resistance)
         return voltage_p * i
 
@@ -160,15 +147,11 @@ class FlybackConverter:
         self, dt: float, charge: float, capacitance: float, mode: int, power: int,
         voltage: float, peak_current: float,
     ) -> float:
-        """Run the converter over one sample of length ``dt`` and return the charge it moves.
-        ``C_p`` is taken as constant over the sample (the strain moves little in 50 us); the
-        leakage through R_p is the stack model's business. Beyond the cut-off the over-voltage
-        protection discharges, whatever the command (module doc).
-        ``dt``: sample period, s; ``charge``: q_p at the start of the sample, C; ``capacitance``:
-        C_p over the sample, F; ``mode``: ``MODE_POWER`` or ``MODE_VOLTAGE``; ``power``: +1 / 0 /
-        -1 (mode POWER); ``voltage``: commanded v*, V (mode VOLTAGE); ``peak_current``: I_m,max, A
-        (0 in VOLTAGE mode: the configured default); returns charge moved into the C_p node during
-        the sample, C (sample-average current times ``dt``)."""
+        """Run the converter over one sample of ``dt`` (s); returns the charge moved into the C_p
+        node, C.
+        ``charge``: q_p at the start, C; ``capacitance``: C_p, F, constant over the sample (leakage
+        is the stack model's); ``mode``: ``MODE_POWER`` (``power`` +1 / 0 / -1) or ``MODE_VOLTAGE``
+        (``voltage`` v*, V); ``peak_current``: I_m,max, A (0: the configured default)."""
         cfg = self.config
         if mode == MODE_VOLTAGE:
             if peak_current <= 0.0:

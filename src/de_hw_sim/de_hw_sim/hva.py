@@ -1,12 +1,11 @@
 """
 High-voltage amplifier, probing signal and ADC monitors of the tubular-actuator bench.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. II, III.B (5HVA24-BP1-F, dSPACE DS1104 at 1024 Hz).
-At the sample instants: the held actuation command (settled), the probe ``A sin(2 pi f_p t)``
-through the first-order small-signal response ``1 / (1 + j f / f_c)`` (with its quadrature),
-the per-sample slew and current limits (``dv/dt <= I_max / C``) and the output range; the
-monitors add white noise, a uniform quantiser and clipping. Parameter choices:
-docs/TUBE.md, "The high-voltage amplifier and the monitors".
+Paper: 000_5ecb031110125d4a.txt, Sec. II, III.B (5HVA24-BP1-F, DS1104 at 1024 Hz). At the sample
+instants: the held command, the probe ``A sin(2 pi f_p t)`` through ``1 / (1 + j f / f_c)`` (with
+its quadrature), the slew and current limits (``dv/dt <= I_max / C``) and the output range; the
+monitors add white noise, a uniform quantiser and clipping. Choices: docs/TUBE.md, "The
+high-voltage amplifier and the monitors".
 """
 
 from __future__ import annotations
@@ -24,11 +23,8 @@ from de_hw_sim.checks import require_positive
 
 @dataclasses.dataclass(frozen=True)
 class HvaConfig:
-    """Parameters of the high-voltage amplifier.
-    ``bandwidth``: small-signal -3 dB bandwidth f_c of the first-order response, Hz;
-    ``voltage_min``: lowest output voltage, V; ``voltage_max``: highest output voltage, V;
-    ``slew_rate``: largest output rate of change, V/s; ``current_limit``: largest output current,
-    A."""
+    """Parameters of the high-voltage amplifier: ``bandwidth``: -3 dB f_c, Hz; ``voltage_min``,
+    ``voltage_max``: output range, V; ``slew_rate``: V/s; ``current_limit``: A."""
 
     bandwidth: float = 2.0e3
     voltage_min: float = -5.0e3
@@ -55,13 +51,9 @@ class HvaConfig:
 def probe_phase(
     first_index: int, n_samples: int, sample_rate: float, frequency: float
 ) -> NDArray[np.float64]:
-    """Phase of the probe at samples ``first_index .. first_index + n_samples - 1``, rad.
-    The phase is computed from the stream index, never accumulated, so it is continuous across
-    blocks of any size: ``2 pi ((f_p k) mod f_s) / f_s`` keeps full precision for any index below
-    2**53 / f_p.
-    ``first_index``: stream index of the first sample, >= 0; ``n_samples``: number of samples, >=
-    0; ``sample_rate``: f_s, Hz; ``frequency``: f_p, Hz; returns phases in [0, 2 pi), shape
-    (n_samples,)."""
+    """Phase of the probe at samples ``first_index ..`` (``n_samples`` of them), rad, in [0, 2 pi).
+    ``2 pi ((f_p k) mod f_s) / f_s`` from the stream index, never accumulated: continuous across
+    blocks of any size, exact for any index below 2**53 / f_p."""
     k = np.arange(first_index, first_index + n_samples, dtype=np.float64)
     return (2.0 * math.pi / sample_rate) * np.mod(frequency * k, sample_rate)
 
@@ -69,13 +61,10 @@ def probe_phase(
 @dataclasses.dataclass(frozen=True)
 class HvaOutput:
     """The amplifier output at the sample instants of one block, split for the port model.
-    ``voltage``: terminal voltage, V, shape (n,); ``actuation``: the slowly varying part (held
-    command, or the whole output where a limit acts), V; ``probe``: the probe part ``|H| A sin(phi
-    + arg H)``, V (0 where a limit acts); ``probe_quadrature``: ``|H| A cos(phi + arg H)``, i.e.
-    d(probe)/dt / omega, V; ``slope``: dv/dt of the actuation part, V/s (0 while settled, the ramp
-    where a slew or current limit acts); ``limited``: True where the slew/current limit or the
-    output range acts. In a block where no limit acts, ``slope`` and ``limited`` are read-only
-    arrays that the amplifier shares between its blocks of that length."""
+    ``voltage``: terminal voltage, V; ``actuation``: the slowly varying part, V; ``probe``: ``|H| A
+    sin(phi + arg H)``, V (0 where a limit acts); ``probe_quadrature``: ``|H| A cos(phi + arg H)``,
+    V; ``slope``: d(actuation)/dt, V/s; ``limited``: where a limit or the range acts. Without a
+    limit ``slope`` and ``limited`` are read-only arrays shared between blocks of that length."""
 
     voltage: NDArray[np.float64]
     actuation: NDArray[np.float64]
@@ -86,9 +75,8 @@ class HvaOutput:
 
 
 class HighVoltageAmplifier:
-    """A voltage amplifier with first-order small-signal response, range, slew and current limits.
-    ``config``: amplifier parameters; ``sample_rate``: sample rate of the bench, Hz;
-    ``initial_voltage``: output voltage before the first sample, V."""
+    """A voltage amplifier with first-order small-signal response, range, slew and current limits;
+    ``sample_rate`` in Hz, ``initial_voltage`` in V."""
 
     def __init__(
         self, config: HvaConfig, sample_rate: float, initial_voltage: float = 0.0
@@ -129,12 +117,9 @@ class HighVoltageAmplifier:
         probe_frequency: float,
         load_capacitance: float,
     ) -> HvaOutput:
-        """Output voltage for one block: held command plus probe, through the amplifier.
-        ``command``: actuation voltage command, V, held over the block; ``probe_amplitude``: probe
-        amplitude at the amplifier input, V; ``phase``: probe phase at each sample, rad, shape (n,)
-        (see :func:`probe_phase`); ``probe_frequency``: probe frequency, Hz; ``load_capacitance``:
-        load capacitance at the block start, F (current limit); returns the sampled output, split
-        into actuation and probe parts."""
+        """Output voltage for one block: held ``command`` (V) plus the probe (amplitude V at the
+        input, ``phase`` per sample from :func:`probe_phase`, ``probe_frequency`` Hz), limited by
+        ``load_capacitance`` (F, at the block start)."""
         cfg = self.config
         if probe_frequency != self._probe_frequency:
             h = self.response(probe_frequency)
@@ -210,10 +195,9 @@ class HighVoltageAmplifier:
 
 @dataclasses.dataclass(frozen=True)
 class MonitorConfig:
-    """An analog monitor sampled by an ADC: noise, quantisation and full scale.
-    ``noise_rms``: white Gaussian noise, RMS, in the measured unit (V or A); ``full_scale``: the
-    ADC reads ``[-full_scale, full_scale]``, in the measured unit; ``bits``: ADC resolution; 0
-    means no quantisation (tests only)."""
+    """An analog monitor sampled by an ADC: ``noise_rms`` (white, in the measured unit),
+    ``full_scale`` (reads ``[-full_scale, full_scale]``), ``bits`` (0: no quantisation, tests
+    only)."""
 
     noise_rms: float
     full_scale: float
@@ -256,9 +240,8 @@ class Monitor:
     def measure(
         self, values: NDArray[np.float64], rng: np.random.Generator
     ) -> NDArray[np.float64]:
-        """Measured samples of ``values``.
-        ``values``: true values, shape (n,); ``rng``: the bench's random generator (one draw per
-        sample when noisy); returns noisy, clipped, quantised samples, shape (n,)."""
+        """Noisy, clipped, quantised samples of ``values`` (one ``rng`` draw per sample when
+        noisy)."""
         cfg = self.config
         out = np.asarray(values, dtype=np.float64)
         if cfg.noise_rms > 0.0:

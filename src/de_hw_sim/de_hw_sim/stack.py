@@ -2,12 +2,10 @@
 The DE stack's readable integrators (Hoffstadt & Maas 2019), sample by sample, and its drive.
 
 :class:`StackIntegrator` advances the free stack (RK4 of stack Eq. 2-4, 6, 10, 13, 21),
-:class:`HeldStackIntegrator` the stack whose strain the position-controlled drive of Fig. 5
-holds (blocked or stepped; :class:`DriveConfig`). State ``[eps, eps_dot, eps_1, q_p]`` in 1,
-1/s, 1, C; the current ``i_p`` (A) into the C_p || R_p node is held over each sample. The
-equations are those of :mod:`de_models.stack_sample`, the parameters Table 1's
-(:class:`de_models.stack.StackParameters`). The bench runs the same helpers compiled
-(:mod:`de_hw_sim.stack_kernel`); these classes are its plain-Python reference.
+    :class:`HeldStackIntegrator` the stack held by the drive of Fig. 5 (:class:`DriveConfig`).
+    State ``[eps, eps_dot, eps_1, q_p]`` in 1, 1/s, 1, C; ``i_p`` (A) is held over each sample.
+    Equations: :mod:`de_models.stack_sample`; the plain-Python reference of
+    :mod:`de_hw_sim.stack_kernel`.
 """
 
 from __future__ import annotations
@@ -107,12 +105,9 @@ class StackIntegrator(_SampledStack):
 @dataclasses.dataclass(frozen=True)
 class DriveConfig:
     """The test rig's voice-coil drive in position control (Fig. 5), holding the stack's strain.
-    The strain reference is ``step_strains[k]`` from ``step_times[k]`` on; the first step is at 0 s
-    and gives the initial strain (the stack starts at rest there). A reference change takes effect
-    at the first sample at or after its time.
-    ``step_times``: s, the first 0, strictly increasing; ``step_strains``: compression strain
-    references, 1, each in (-0.5, 0.9); ``time_constant``: tau_d of the drive's critically damped
-    step response, s (> 0); the 10-90 % rise of a step is 3.36 tau_d."""
+    The reference is ``step_strains[k]`` (1, each in (-0.5, 0.9)) from ``step_times[k]`` (s, the
+    first 0, strictly increasing) on, from the first sample at or after it; ``time_constant``:
+    tau_d of the critically damped step response, s, > 0 (10-90 % rise 3.36 tau_d)."""
 
     step_times: tuple[float, ...] = (0.0,)
     step_strains: tuple[float, ...] = (0.0,)
@@ -149,13 +144,9 @@ class DriveConfig:
 
 class HeldStackIntegrator(_SampledStack):
     """The stack with its strain held by the position-controlled drive (blocked or stepped).
-    Same sample interface as :class:`StackIntegrator` (``eps``, ``eps_dot``, ``eps_1``, ``q``,
-    :meth:`step`, :attr:`state`, :meth:`capacitance`) plus :meth:`load_force`, the load cell's
-    force. The ``load_force`` argument of :meth:`step` is ignored: the drive, not an applied force,
-    sets the strain.
-    ``drive``: the drive's strain reference and dynamics; ``sample_time``: sample period T, s (>
-    0); ``substeps``: steps per sample, >= 1; ``charge``: q_p at t = 0, C (the stack at rest at the
-    first reference strain)."""
+    The interface of :class:`StackIntegrator` plus :meth:`load_force`, the load cell's force;
+    :meth:`step` ignores its ``load_force``. ``sample_time``: T, s, > 0; ``substeps``: >= 1;
+    ``charge``: q_p at t = 0, C."""
 
     def __init__(
         self, config: StackParameters, drive: DriveConfig, sample_time: float, *,

@@ -1,15 +1,13 @@
 """
 The stack bench: DE stack transducer on the bidirectional flyback converter, with sensors.
 
-Hoffstadt & Maas (2019), Section 5.1 and Table 1; a :class:`de_hw_sim.bench_model.BenchModel`.
-Per sample the converter moves a charge ``dq`` at the sample's charge and C_p, then the stack
-advances one sample with ``i = dq / T`` held (:mod:`de_hw_sim.stack_kernel`). ``mechanics``:
-``free`` (the ``load`` input acts), ``blocked`` or ``position`` (the drive holds the strain;
-``truth.force`` is the load cell's). Measured: ``v_DE = v_p + R_s i_DE`` (stack Eq. 12) and
-``i_DE``, sample averages plus white noise; truth at the block's last sample (laser, load
-cell, true C_p, q_p, U, v_p). Noise from two generators spawned from ``seed`` (signals per
-sample, sensors per block). Load range -1000 .. +50 N (free). The sensors, the rates, the load
-range and the protection: docs/STACK.md, "The stack bench: sensors, mechanics, rates and load".
+Hoffstadt & Maas (2019), Section 5.1 and Table 1; a :class:`de_hw_sim.bench_model.BenchModel`. Per
+sample the converter moves a charge ``dq``, then the stack advances one sample with ``i = dq / T``
+held (:mod:`de_hw_sim.stack_kernel`). ``mechanics``: ``free`` (the ``load`` input acts, -1000 ..
++50 N), ``blocked`` or ``position`` (the drive holds the strain; ``truth.force`` is the load
+cell's). Measured: ``v_DE = v_p + R_s i_DE`` (stack Eq. 12) and ``i_DE``, sample averages plus
+noise; truth at the block's last sample. Details: docs/STACK.md, "The stack bench: sensors,
+mechanics, rates and load".
 """
 
 from __future__ import annotations
@@ -50,17 +48,12 @@ LOAD_RANGE = (-1000.0, 50.0)
 @dataclasses.dataclass(frozen=True)
 class StackFlybackBenchConfig:
     """Parameters of the stack bench.
-    ``stack``: the transducer (Table 1); ``flyback``: the power stage; ``sample_rate``: sample
-    rate, Hz (f_DSP = 20 kHz, Section 5.1); ``substeps``: RK4 steps per sample, >= 1 (2: strain
-    error 3e-5 of its peak); more where ``max_step`` asks for them; ``max_step``: longest RK4 step,
-    s (module doc: 25 us, the step at 20 kHz); ``voltage_noise``: RMS noise of the measured
-    terminal voltage, V; ``current_noise``: RMS noise of the measured terminal current, A;
-    ``displacement_noise``: RMS noise of the laser displacement, m; ``force_noise``: RMS noise of
-    the load cell, N; ``seed``: seed of the noise generators, int >= 0; ``initial_voltage``: v_p at
-    t = 0, V; the stack starts at rest at its static strain for it (no load), or at the drive's
-    first strain in the held modes; ``mechanics``: ``free`` (the load input acts), ``blocked``
-    (strain held at the drive's single reference) or ``position`` (the drive's stepwise strain
-    reference); ``drive``: the drive of the held modes (``blocked``: exactly one step)."""
+    ``sample_rate``: Hz (f_DSP = 20 kHz, Section 5.1); ``substeps``: RK4 steps per sample, >= 1,
+    more where ``max_step`` (s) asks for them; ``voltage_noise`` (V), ``current_noise`` (A),
+    ``displacement_noise`` (m), ``force_noise`` (N): RMS sensor noise; ``seed``: int >= 0;
+    ``initial_voltage``: v_p at t = 0, V, the stack at rest at its static strain (free) or at the
+    drive's first strain (held); ``mechanics``: ``free``, ``blocked`` (``drive`` has exactly one
+    step) or ``position``."""
 
     stack: StackParameters = dataclasses.field(default_factory=StackParameters)
     flyback: FlybackConfig = dataclasses.field(default_factory=FlybackConfig)
@@ -110,10 +103,8 @@ class StackFlybackBenchConfig:
 
 class StackFlybackBench:
     """DE stack transducer + bidirectional flyback converter + sensors, block by block.
-    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block` (the converter, stack and
-    drive of :mod:`de_models`), compiled by numba where it is installed (:attr:`kernel` says which
-    runs). ``compiled``: run the numba-compiled kernel (True), its pure-Python original (False) or
-    the compiled one where numba is installed (None)."""
+    The per-sample loop is :func:`de_hw_sim.stack_kernel.run_block`; ``compiled``: numba (True),
+    its Python original (False), numba where installed (None); :attr:`kernel` says which runs."""
 
     def __init__(
         self, config: StackFlybackBenchConfig | None = None, *, compiled: bool | None = None,
@@ -169,11 +160,9 @@ class StackFlybackBench:
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
     ) -> BlockOutput:
-        """Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held.
-        In the held mechanics ``load_force`` is checked but has no effect (the drive holds the
-        strain) and the truth's force is the load cell's reaction.
-        returns measured ``v_DE`` (V) and ``i_DE`` (A) per sample, and the truth at the block's
-        last sample."""
+        """Advance ``n_samples`` samples under ``command`` with ``load_force`` (N, tension +) held
+        (checked, without effect in the held mechanics); returns measured ``v_DE`` (V), ``i_DE``
+        (A) per sample and the truth at the last sample."""
         if n_samples.__class__ is not int or n_samples < 1:
             check_block_inputs('stack', n_samples, load_force, self._load_range)
             n_samples = int(n_samples)  # an integer type of numpy's

@@ -1,15 +1,12 @@
 """
 The stack bench's per-sample loop, one function that runs compiled by numba or as plain Python.
 
-:func:`run_block` advances the bench of :mod:`de_hw_sim.stack_bench` over one block: per
-sample the flyback's packets (stack Eq. 5, BCM, hysteresis voltage control, cut-off, rated
-envelope, over-voltage protection), then the stack (:mod:`de_models.stack_sample`: RK4 of
-stack Eq. 2-4, 6, 10, 13, 21, or the held drive), the measured terminal signals (stack Eq. 12
-plus noise) and the truth at the block's last sample; no ``fastmath``, so compiled and
-``run_block.py_func`` give the same bits as the readable models. The workspace ``w``
-(:func:`workspace`: parameters ``P_*``, state ``S_*``, noise cursors ``C_*``, drive
-``W_DRIVE*``) is updated in place; what can fail comes back as a status. Cached on disk
-(``cache=True``). Why one call of few arguments: docs/STACK.md, "The stack bench's compiled loop".
+:func:`run_block`: per sample the flyback's packets (stack Eq. 5), then the stack
+    (:mod:`de_models.stack_sample`), the measured terminal signals (stack Eq. 12 plus noise) and
+    the truth at the block's last sample. No ``fastmath``: compiled and ``run_block.py_func`` give
+    the same bits. The workspace ``w`` (:func:`workspace`: ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``)
+    is updated in place; failures come back as a status. Why one call of few arguments:
+    docs/STACK.md, "The stack bench's compiled loop".
 """
 
 from __future__ import annotations
@@ -77,20 +74,14 @@ _STRAIN_MAX = 0.9  # de_hw_sim.stack.STRAIN_MAX
 @njit(cache=True, error_model='numpy')
 def run_block(n, mode, power, v_set, peak_current, force, w, normals,  # noqa: C901
               v_out, i_out):
-    """Advance the bench ``n`` samples under one command, in place on the workspace ``w``.
-    ``n``: samples (>= 1, else ``BAD_BLOCK``); ``mode``: ``MODE_VOLTAGE`` or ``MODE_POWER``;
-    ``power``: +1 / 0 / -1 (POWER); ``v_set``: commanded v*, V (VOLTAGE); ``peak_current``:
-    I_m,max, A (0 in VOLTAGE: the configured default); ``force``: external load force, N, tension
-    positive (free mechanics); finite and within ``[w[P_LOAD_LOW], w[P_LOAD_HIGH]]``, else
-    ``BAD_BLOCK``; ``w``: the workspace (:func:`workspace`): parameters, state (updated), noise
-    cursors (advanced) and drive; ``normals``: standard normals, flat: the signal stream's pairs
-    (voltage, current), one per sample, and the sensor stream's pairs (displacement, force), one
-    per block, each between its cursors in ``w``; ``v_out``: measured terminal voltage per sample,
-    V, n values written; ``i_out``: measured terminal current per sample, A, n values written;
-    returns (status, (displacement (m), strain (1), force (N), C_p (F), q_p (C), U (J), v_p (V)))
-    with the truth at the last sample; on an error status the values named beside it (module
-    constants) instead. Every status but ``OK``, ``STRAIN_OUT_OF_RANGE`` and ``HELD_NOT_FINITE``
-    leaves ``w`` as it was."""
+    """Advance the bench ``n`` samples (>= 1) under one command, in place on the workspace ``w``.
+    ``mode``/``power``/``v_set`` (V)/``peak_current`` (A, 0: default) as in
+    :meth:`FlybackConverter.sample`; ``force``: load, N, tension +, finite and within
+    ``[w[P_LOAD_LOW], w[P_LOAD_HIGH]]``; ``normals``: standard normals, the signal pairs (one per
+    sample) and sensor pairs (one per block) between the cursors in ``w``; ``v_out`` (V), ``i_out``
+    (A): n values written. Returns (status, (displacement m, strain 1, force N, C_p F, q_p C, U J,
+    v_p V)) at the last sample. A bad argument is ``BAD_BLOCK``; every status but ``OK``,
+    ``STRAIN_OUT_OF_RANGE`` and ``HELD_NOT_FINITE`` leaves ``w`` as it was."""
     nan = math.nan
     if n < 1 or not (math.isfinite(force) and w[P_LOAD_LOW] <= force <= w[P_LOAD_HIGH]):
         return BAD_BLOCK, (nan, nan, nan, nan, nan, nan, nan)
@@ -232,15 +223,10 @@ def workspace(
     charge: float,
 ) -> list[float]:
     """The workspace ``w`` of :func:`run_block`: the stack at rest, the converter idle, counters
-    and noise cursors zero (module doc, indices ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``).
-    ``stack``: the transducer; ``flyback``: the power stage; ``drive``: the drive of the held
-    mechanics (its steps; tau_d); ``sample_time``: sample period T, s; ``substeps``: steps per
-    sample, >= 1; ``held``: the drive holds the strain (mechanics blocked or position);
-    ``load_range``: the external load forces taken, N (lowest, highest); ``voltage_noise``: RMS
-    noise of the measured terminal voltage, V; ``current_noise``: RMS noise of the measured
-    terminal current, A; ``displacement_noise``: RMS noise of the laser, m; ``force_noise``: RMS
-    noise of the load cell, N; ``eps``: compression strain at t = 0, 1 (also the drive's first
-    reference, held); ``charge``: q_p at t = 0, C."""
+    and cursors zero.
+    ``sample_time``: T, s; ``held``: the drive holds the strain; ``load_range``: (lowest, highest)
+    load, N; noises RMS in V, A, m, N; ``eps``: strain at t = 0 (the drive's first reference when
+    held); ``charge``: q_p at t = 0, C."""
     steps = len(drive.step_times)
     w = [0.0] * (W_DRIVE + 2 * steps)
     w[:stack_sample.N_COEFFICIENTS] = stack_sample.coefficients(stack)

@@ -1,14 +1,12 @@
 """
 Tubular dielectric-elastomer actuator (truth model): capacitance, mechanics, electrical port.
 
-Paper: 000_5ecb031110125d4a.txt. A pre-stretched VHB tube with a 20 g load; state
-``[l1, l2, xi]`` (axial, hoop stretch, creep branch; 1), nominal stresses in Pa. The stress
-balance is :func:`de_models.tube.net_stresses` (dashpots ``eta_1``, ``eta_2``, creep
-``tau_c``); the capacitance is the cylindrical capacitor of tube Eq. (6)-(7); the port is
-2 R_e in series with C and R_l across it (Fig. 1 (a), tube Eq. (1)-(5)). Integration:
-exponential Euler with the Jacobian frozen at rest, one step per sample, compiled by numba
-where installed (:mod:`de_hw_sim.tube_kernel`, the same bits). Geometry, the readings of the
-paper, the parameter choices and the port's values: docs/TUBE.md, "The tube model".
+Paper: 000_5ecb031110125d4a.txt. A pre-stretched VHB tube with a 20 g load; state ``[l1, l2, xi]``
+(axial, hoop stretch, creep branch; 1), nominal stresses in Pa, balanced by
+:func:`de_models.tube.net_stresses`; the capacitance of tube Eq. (6)-(7); the port 2 R_e in series
+with C and R_l across it (Fig. 1 (a), tube Eq. (1)-(5)). Exponential Euler with the Jacobian frozen
+at rest, one step per sample (:mod:`de_hw_sim.tube_kernel`, the same bits). Details: docs/TUBE.md,
+"The tube model".
 """
 
 from __future__ import annotations
@@ -36,18 +34,15 @@ CREEP = 2  # xi, internal stretch of the axial creep branch (1)
 
 @dataclasses.dataclass(frozen=True)
 class TubeConfig:
-    """Parameters of the tubular actuator (defaults: the paper's values or the choices above).
-    ``mean_radius``: mean wall radius at rest, m (Table I: 7.5 mm); ``thickness``: wall thickness
-    at rest, m (Table I: 0.254 mm); ``active_height``: electroded height at rest, m (Table I: 80
-    mm); ``tube_length``: free tube length at rest, m (Sec. III.A: 110 mm); strain = z / it;
-    ``prestretch``: axial stretch of the rest state, 1 (Sec. III.A: 37.5 % -> 1.375);
-    ``relative_permittivity``: eps_r, 1 (Table I: 2-10; 4.7 for VHB); ``load_mass``: the hanging
-    load, kg (Sec. III.A: 20 g); ``electrode_resistance``: R_e of each electrode, ohm (Fig. 1, tube
-    Eq. (1)); ``leakage_resistance``: R_l across C, ohm (Fig. 1, tube Eq. (1)); ``set_modulus``:
-    mu_set of the network relaxed in the rest state, Pa; ``creep_modulus``: k_c of the axial creep
-    branch, Pa; ``creep_time``: tau_c of the axial creep branch, s; ``axial_viscosity``: eta_1 of
-    the axial mode, Pa s; ``hoop_viscosity``: eta_2 of the hoop mode, Pa s; ``gravity``: g, m/s^2.
-    """
+    """Parameters of the tubular actuator (defaults: the paper's values or docs/TUBE.md's choices).
+    ``mean_radius``: m (Table I: 7.5 mm); ``thickness``: m (Table I: 0.254 mm); ``active_height``:
+    electroded height, m (Table I: 80 mm); ``tube_length``: free length, m (Sec. III.A: 110 mm),
+    strain = z / it; ``prestretch``: axial stretch at rest (Sec. III.A: 1.375);
+    ``relative_permittivity``: eps_r (4.7 for VHB); ``load_mass``: kg (20 g);
+    ``electrode_resistance``: R_e of each electrode, ohm, and ``leakage_resistance``: R_l, ohm
+    (tube Eq. (1)); ``set_modulus``: mu_set, Pa; ``creep_modulus``: k_c, Pa; ``creep_time``: tau_c,
+    s; ``axial_viscosity``: eta_1, Pa s; ``hoop_viscosity``: eta_2, Pa s; ``gravity``: m/s^2. All
+    at rest."""
 
     mean_radius: float = 7.5e-3
     thickness: float = 0.254e-3
@@ -104,9 +99,8 @@ class TubeConfig:
 
 @dataclasses.dataclass(frozen=True)
 class MechanicsTrace:
-    """The tube over one block, at the sample instants (state before each step).
-    ``capacitance``: C at each sample, F; ``capacitance_rate``: dC/dt at each sample, F/s;
-    ``displacement``: elongation z of the active region from rest, m."""
+    """The tube over one block at the sample instants (state before each step): ``capacitance``
+    (F), ``capacitance_rate`` (F/s), ``displacement`` (z from rest, m)."""
 
     capacitance: NDArray[np.float64]
     capacitance_rate: NDArray[np.float64]
@@ -115,10 +109,8 @@ class MechanicsTrace:
 
 class TubeModel:
     """The tube's mechanics and capacitance (state-space form) and its per-sample integrator.
-    ``config``: the tube's parameters; ``sample_rate``: integration rate (one step per sample), Hz;
-    ``compiled``: run the per-sample loop compiled by numba (True, :mod:`de_hw_sim.tube_kernel`) or
-    as Python (False); None (default): compiled where numba is installed. Both give the same bits.
-    """
+    ``sample_rate``: Hz (one step per sample); ``compiled``: :mod:`de_hw_sim.tube_kernel` (True),
+    Python (False), numba where installed (None); the same bits."""
 
     def __init__(self, config: TubeConfig, sample_rate: float,
                  compiled: bool | None = None) -> None:
@@ -178,10 +170,8 @@ class TubeModel:
     def derivatives(
         self, state: NDArray[np.float64], voltage: float, load_force: float
     ) -> NDArray[np.float64]:
-        """dx/dt of the mechanics.
-        ``state``: [l1, l2, xi], 1; ``voltage``: voltage across the elastomer v_p, V;
-        ``load_force``: external axial force on top of the weight, N (tension positive); returns
-        [dl1/dt, dl2/dt, dxi/dt], 1/s."""
+        """dx/dt = [dl1/dt, dl2/dt, dxi/dt] (1/s) at ``state`` under v_p ``voltage`` (V) and
+        ``load_force`` (N on top of the weight, tension +)."""
         c = self.config
         l1, l2, xi = (float(s) for s in state)
         n1, n2, creep = net_stresses(
@@ -191,9 +181,8 @@ class TubeModel:
         return np.array([n1 / c.axial_viscosity, n2 / c.hoop_viscosity, creep / c.creep_time])
 
     def static_state(self, voltage: float, load_force: float = 0.0) -> NDArray[np.float64]:
-        """Equilibrium under a held voltage and load, after all creep has relaxed.
-        ``voltage``: v_p, V; ``load_force``: external axial force, N; returns [l1, l2, xi] with xi
-        = l1."""
+        """Equilibrium [l1, l2, xi] (xi = l1) under a held ``voltage`` (V) and ``load_force`` (N),
+        creep relaxed."""
         def residual(y: NDArray[np.float64]) -> list[float]:
             d = self.derivatives(np.array([y[0], y[1], y[0]]), voltage, load_force)
             return [d[0] * self.config.axial_viscosity, d[1] * self.config.hoop_viscosity]
@@ -278,9 +267,8 @@ class TubeModel:
     def step(
         self, state: NDArray[np.float64], voltage: float, load_force: float
     ) -> NDArray[np.float64]:
-        """One sample-period step (exponential Euler), the reference for :meth:`advance`.
-        ``state``: [l1, l2, xi] at t_k; ``voltage``: v_p held over the step, V; ``load_force``:
-        external axial force, N; returns the state at t_{k+1}."""
+        """One exponential-Euler step of a sample period, the reference for :meth:`advance`: the
+        state at t_{k+1} with ``voltage`` (V) and ``load_force`` (N) held."""
         return state + self._phi @ self.derivatives(state, voltage, load_force)
 
     def axial_stress(self, load_force: float) -> float:
@@ -299,10 +287,8 @@ class TubeModel:
     def advance(
         self, voltage: NDArray[np.float64], load_force: float
     ) -> MechanicsTrace:
-        """Integrate one block sample by sample from the held state; update the state.
-        ``voltage``: v_p at each sample, V, held over its sample period, shape (n,);
-        ``load_force``: external axial force over the block, N (tension positive); returns C, dC/dt
-        and z at each sample instant (before its step)."""
+        """Integrate one block from the held state (updated); ``voltage``: v_p per sample, V, shape
+        (n,); ``load_force``: N, tension +. Returns C, dC/dt and z before each step."""
         s_ext = self.axial_stress(load_force)
         w = self._maxwell * voltage * voltage  # eps v^2 / H0^2 of each sample, Pa
         run, k = self._kernel
@@ -367,10 +353,9 @@ class TubePort:
         capacitance_rate: NDArray[np.float64],
     ) -> NDArray[np.float64]:
         """Terminal current at the sample instants, A.
-        ``actuation``: slowly varying part of the terminal voltage, V; ``slope``: its rate of
-        change, V/s; ``probe``: probe part ``P sin(theta)``, V; ``probe_quadrature``: ``P
-        cos(theta)``, V; ``probe_frequency``: f_p, Hz; ``capacitance``: C at each sample, F;
-        ``capacitance_rate``: dC/dt at each sample, F/s."""
+        ``actuation`` (V) and its ``slope`` (V/s); ``probe`` = P sin(theta) and
+        ``probe_quadrature`` = P cos(theta), V; ``probe_frequency``: Hz; ``capacitance`` (F) and
+        ``capacitance_rate`` (F/s) per sample."""
         y = self.admittance(probe_frequency, capacitance)
         # Probe in steady state: i = Im{Y P e^{j theta}} = Re(Y) P sin + Im(Y) P cos.
         i_probe = y.real * probe + y.imag * probe_quadrature

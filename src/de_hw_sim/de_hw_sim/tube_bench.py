@@ -1,14 +1,11 @@
 """
 The tubular-actuator bench: HVA + probe + tube + monitors + laser sensor (a BenchModel).
 
-Paper: 000_5ecb031110125d4a.txt, Sec. III. Per block: the probe phase from the stream index,
-the HVA's terminal voltage (:mod:`de_hw_sim.hva`), the tube's mechanics driven by the DC
-divider of tube Eq. (1), the port current and ``v_p = v - 2 R_e i``, then the monitors' noise
-and quantisation and the laser's noise. Truth at the last sample: displacement (laser, m),
-strain = displacement / 110 mm, force NaN (no load cell), C, q = C v_p, U = C v_p^2 / 2, v_p.
-``current_sampling``: ``instantaneous`` (the monitor at the sample instants) or ``mean``
-(charge-conserving). Load range ``(-m g, max_load_force)``. The choices: docs/TUBE.md,
-"The tube bench".
+Paper: 000_5ecb031110125d4a.txt, Sec. III. Per block: the probe phase from the stream index, the
+HVA's terminal voltage (:mod:`de_hw_sim.hva`), the tube driven by the DC divider of tube Eq. (1),
+the port current and ``v_p = v - 2 R_e i``, the monitors and the laser. Truth at the last sample
+(force NaN: no load cell). Load range ``(-m g, max_load_force)``. Details: docs/TUBE.md, "The tube
+bench".
 """
 
 from __future__ import annotations
@@ -43,15 +40,11 @@ from de_hw_sim.tube import TubePort
 @dataclasses.dataclass(frozen=True)
 class TubeHvaBenchConfig:
     """Parameters of the tube bench.
-    ``sample_rate``: f_s, Hz (paper: 1024 Hz); ``probe_frequency``: f_p, Hz (paper: 32 Hz); must be
-    below f_s / 2; ``probe_amplitude``: probe amplitude at the HVA input, V (paper: 100 V), >= 0;
-    ``seed``: seed of the bench's random generator; ``tube``: the transducer; ``hva``: the
-    amplifier; ``voltage_monitor``: HVA voltage monitor channel; ``current_monitor``: HVA current
-    monitor channel; ``laser_noise``: laser displacement sensor noise, m RMS, >= 0; ``noise``:
-    False switches every noise source and quantiser off (tests that compare sample streams only;
-    never for results); ``current_sampling``: ``instantaneous`` or ``mean`` (module docstring);
-    ``rated_voltage``: the tube's rated actuation command magnitude, V (paper: 0-2 kV);
-    ``max_load_force``: largest external load taken, N (tension; module docstring)."""
+    ``sample_rate``: f_s, Hz (paper: 1024); ``probe_frequency``: f_p < f_s / 2, Hz (paper: 32);
+    ``probe_amplitude``: at the HVA input, V, >= 0 (paper: 100); ``laser_noise``: m RMS, >= 0;
+    ``noise``: False switches every noise source and quantiser off (tests only);
+    ``current_sampling``: ``instantaneous`` or ``mean`` (charge-conserving); ``rated_voltage``: V
+    (paper: 0-2 kV); ``max_load_force``: N, tension."""
 
     sample_rate: float = 1024.0
     probe_frequency: float = 32.0
@@ -101,9 +94,8 @@ _NOISE_OFF = MonitorConfig(noise_rms=0.0, full_scale=1.0e300, bits=0)
 
 class TubeHvaBench:
     """The paper's tube bench as a :class:`de_hw_sim.bench_model.BenchModel` (VOLTAGE only).
-    ``compiled``: run the block after the amplifier (mechanics, port current) compiled by numba
-    (True, :func:`de_hw_sim.tube_kernel.bench_block`) or with the readable models (False); None
-    (default): compiled where numba is installed."""
+    ``compiled``: :func:`de_hw_sim.tube_kernel.bench_block` (True), the readable models (False),
+    numba where installed (None)."""
 
     def __init__(self, config: TubeHvaBenchConfig | None = None,
                  compiled: bool | None = None) -> None:
@@ -151,11 +143,9 @@ class TubeHvaBench:
     def simulate_block(
         self, command: Command, n_samples: int, load_force: float
     ) -> BlockOutput:
-        """Advance ``n_samples`` samples with ``command.voltage`` held (plus the probe).
-        ``command``: a VOLTAGE command (a POWER command raises BenchModelError); ``n_samples``:
-        block length, >= 1; ``load_force``: external axial force on top of the 20 g weight, N
-        (tension +); returns measured voltage and current samples and the truth at the last sample.
-        """
+        """Advance ``n_samples`` (>= 1) with ``command.voltage`` held (plus the probe);
+        ``load_force``: N on top of the weight, tension +. Raises BenchModelError for a POWER
+        command."""
         if command.mode != MODE_VOLTAGE:
             msg = (
                 'the tube bench is driven by a high-voltage amplifier: '

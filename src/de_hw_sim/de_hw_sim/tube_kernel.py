@@ -1,13 +1,11 @@
 """
 The tube bench's per-sample loops, compiled by numba (or run as Python), on plain floats.
 
-Paper: 000_5ecb031110125d4a.txt, Sec. II. :func:`advance_block` is the mechanics loop of
-:meth:`de_hw_sim.tube.TubeModel.advance` (exponential Euler ``x_{k+1} = x_k + Phi f(x_k,
-v_k)``, the rates from :func:`de_models.tube.net_stresses`); :func:`bench_block` the whole
-block after the amplifier: mechanics, C and dC/dt (tube Eq. 6-7), the port current (Smith's
-complex division as numpy's, ``artanh`` from the C library). No ``fastmath``; the exponent 2
-arrives as data (``k[K_TWO]``) so the compiled loop calls ``pow`` as CPython does. Cached on
-disk. Why and how exact: docs/TUBE.md, "The tube bench's compiled loops".
+:func:`advance_block`: exponential Euler ``x_{k+1} = x_k + Phi f(x_k, v_k)`` with the rates of
+    :func:`de_models.tube.net_stresses`; :func:`bench_block`: the block after the amplifier
+    (mechanics, C and dC/dt of tube Eq. 6-7, the port current). Same bits as the readable models:
+    no ``fastmath``, numpy's complex division, the C library's ``artanh``, the exponent 2 as data
+    (``k[K_TWO]``). Cached on disk. Details: docs/TUBE.md, "The tube bench's compiled loops".
 """
 
 from __future__ import annotations
@@ -61,11 +59,8 @@ def _step(l1, l2, xi, f0, f1, f2, k):
 @njit(cache=True)
 def advance_block(w, k, s_ext, state, axial, hoop, axial_rate, hoop_rate):  # pragma: no cover
     """Advance the tube over one block; the state ``[l1, l2, xi]`` is updated in place.
-    ``w``: eps v_p^2 / H0^2 of each sample, Pa, shape (n,); ``k``: the constants
-    (:func:`constants`); ``s_ext``: the axial nominal stress of weight and load over the block, Pa;
-    ``state``: [l1, l2, xi], updated to the state after the block; ``axial``: out, l1 at each
-    sample (before its step); ``hoop``: out, l2 at each sample; ``axial_rate``: out, dl1/dt at each
-    sample, 1/s; ``hoop_rate``: out, dl2/dt at each sample, 1/s."""
+    ``w``: eps v_p^2 / H0^2 per sample, Pa; ``s_ext``: axial nominal stress of weight and load, Pa;
+    out: ``axial``, ``hoop`` (l1, l2 before each step, 1), ``axial_rate``, ``hoop_rate`` (1/s)."""
     l1, l2, xi = state[0], state[1], state[2]
     for j in range(len(w)):
         f0, f1, f2 = _rates(l1, l2, xi, w[j], s_ext, k)
@@ -116,17 +111,11 @@ def bench_block(voltage, actuation, slope, probe, quadrature, limited, k, e, s_e
                 last_actuation, mean_current, capacitance, displacement,
                 current):  # pragma: no cover
     """The tube bench's block after the amplifier: mechanics, C and dC/dt, the port current.
-    The arithmetic of ``TubeModel.advance`` (with ``v_p`` = the divider times the terminal
-    voltage), ``TubeModel._capacitance_and_rate``, ``TubeModel.displacement`` and
-    ``TubePort.current`` (the probe admittance as numpy divides complex numbers), and
-    ``TubeHvaBench``'s ``mean`` current sampling, sample by sample in their operation order.
-    ``voltage``: terminal voltage, V; ``actuation``, ``slope``, ``probe``, ``quadrature``,
-    ``limited``: the amplifier's output split (de_hw_sim.hva.HvaOutput), shape (n,); ``k``: the
-    mechanics constants (:func:`constants`); ``e``: :func:`bench_constants`; ``s_ext``: the axial
-    nominal stress of weight and load, Pa; ``state``: [l1, l2, xi], updated in place;
-    ``last_actuation``: the actuation voltage of the previous block's last sample, V;
-    ``mean_current``: True for ``current_sampling='mean'``; ``capacitance``: out, C at each sample,
-    F; ``displacement``: out, z, m; ``current``: out, the true terminal current, A."""
+    The arithmetic of ``TubeModel.advance``, ``TubePort.current`` and ``TubeHvaBench``'s ``mean``
+    sampling in their operation order. Inputs: the amplifier's output split
+    (:class:`de_hw_sim.hva.HvaOutput`), ``s_ext`` (Pa), ``last_actuation`` (V, previous block's
+    last sample); ``state`` updated in place; out: ``capacitance`` (F), ``displacement`` (m),
+    ``current`` (A, true)."""
     maxwell, divider = e[E_MAXWELL], e[E_DIVIDER]
     h0, two_r0, cap_scale = e[E_H0], e[E_TWO_R0], e[E_CAP_SCALE]
     l0, rest_axial = e[E_L0], e[E_REST_AXIAL]

@@ -1,14 +1,11 @@
 """
 The stack paper's Table 1 and material law: stack Eq. 2-4, 7-13, 19-22 (no ROS, no numba).
 
-Hoffstadt & Maas (2019), Section 2 (``papers/001_ecc4d4a109eb0710.txt``). Strain ``eps`` =
-Delta z / z_0 is the thickness compression (positive when actuated); ``sigma_load`` and a load
-force ``F = A(eps) sigma_load`` are positive in tension. :class:`StackParameters` is the one
-dataclass of Table 1: the bench, the estimators and the controllers each take an instance, so a
-model mismatch is two instances, never two copies of an equation. SI units throughout; the
-functions take floats or arrays and return inf/nan beyond eps >= 1 (they do not clip). The
-equations as the paper prints them and the readings of its gaps: docs/STACK.md, "The stack
-model: equations and readings".
+Hoffstadt & Maas (2019), Section 2. Strain ``eps`` = Delta z / z_0 is the thickness compression
+(positive when actuated); ``sigma_load`` and a load force ``F = A(eps) sigma_load`` are positive
+in tension. :class:`StackParameters` is the one dataclass of Table 1. SI units throughout; the
+functions take floats or arrays and return inf/nan beyond eps >= 1 (they do not clip).
+Readings of the paper's gaps: docs/STACK.md, "The stack model: equations and readings".
 """
 
 from __future__ import annotations
@@ -220,12 +217,11 @@ def static_load_tension(energy: ArrayLike, eps: ArrayLike,
 
 
 def static_strain(energy: float, params: StackParameters, sigma_load: float = 0.0) -> float:
-    """Static strain at a given field energy and load tension, solving stack Eq. (19) for eps.
-    The energy is held fixed (not the voltage), so the strain dependence of C_p does not enter:
-    stack Eq. (4) gives the electrostatic tension from U alone.
-    ``energy``: field energy U_c,diel, J, >= 0; ``sigma_load``: tensile load tension, Pa; returns
-    the strain, 1 (negative under a load larger than the electrostatic tension); raises
-    MaterialError if the energy is negative or not finite, or no strain below 1 holds the tension.
+    """Static strain at a field energy and load tension: stack Eq. (19) solved for eps, 1.
+
+    The energy is held fixed, so C_p(eps) does not enter (stack Eq. 4). ``energy``: U_c,diel, J,
+    >= 0; ``sigma_load``: tensile load tension, Pa. Raises MaterialError if the energy is
+    negative or not finite, or no strain below 1 holds the tension.
     """
     if not (math.isfinite(energy) and energy >= 0.0):
         msg = f'energy must be finite and >= 0 J, got {energy}'
@@ -276,13 +272,11 @@ def static_strain_at_voltage(voltage: float, load_force: float = 0.0,
 
 def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
                 strain: float = 0.0, sigma_load: float = 0.0) -> float:
-    """Static strain when the field energy itself depends on the strain (stack Eq. 19).
-    At a held voltage the energy is ``C_p(eps) v_p^2 / 2`` (stack Eq. 22), at a charge measured
-    through a voltage it is ``q(eps)^2 / (2 C_p(eps))`` (stack Eq. 11): either way the strain is
-    the fixed point of ``eps = static_strain(energy_at(eps))``, reached by iteration from
-    ``strain`` (C_p moves by a few percent, so it converges in a handful of steps; at most 50).
-    ``energy_at``: the field energy U_c,diel at a strain, J; ``strain``: the starting strain, 1;
-    ``sigma_load``: tensile load tension held, Pa; returns the strain, 1."""
+    """Static strain when the field energy depends on the strain (stack Eq. 19), 1.
+
+    The fixed point of ``eps = static_strain(energy_at(eps))`` by iteration from ``strain`` (at
+    most 50 steps). ``energy_at``: U_c,diel at a strain, J; ``sigma_load``: tensile load, Pa.
+    """
     eps = float(strain)
     for _ in range(50):
         new = static_strain(energy_at(eps), params, sigma_load)
@@ -293,13 +287,12 @@ def rest_strain(energy_at: Callable[[float], float], params: StackParameters, *,
 
 
 def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
-    """Strain and charge of the unloaded stack at rest at ``voltage`` across C_p.
-    stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22), solved by
-    :func:`rest_strain`; the charge is q_p = C_p(eps) v_p (stack Eq. 7, 12).
-    The solve imports scipy.optimize (about 0.4 s of CPU, paid at every EKF node start), so its
-    result is kept on disk (:func:`rest_state_memo`) and a later process with the same inputs reads
-    the same two floats back instead, bit for bit.
-    ``voltage``: v_p, V, >= 0; returns (strain, 1; charge, C)."""
+    """Strain (1) and charge (C) of the unloaded stack at rest at ``voltage`` (V, >= 0) across C_p.
+
+    Stack Eq. (19) with sigma_load = 0 and U = C_p(eps) v_p^2 / 2 (stack Eq. 22); q_p = C_p(eps)
+    v_p (stack Eq. 7, 12). The result is kept on disk (:func:`rest_state_memo`): a later process
+    with the same inputs reads the same bits back.
+    """
     memo = rest_state_memo(voltage, params)
     try:
         eps_hex, charge_hex = memo.read_text().split()
@@ -321,11 +314,10 @@ def rest_state(voltage: float, params: StackParameters) -> tuple[float, float]:
 
 
 def rest_state_memo(voltage: float, params: StackParameters) -> Path:
-    """The file that keeps :func:`rest_state` of ``voltage`` and ``params``.
-    It lies where numba keeps the compiled kernels (``NUMBA_CACHE_DIR``, else this package's
-    ``__pycache__``), named by a hash of everything the solve's floats depend on: the inputs (their
-    ``repr``, exact for floats), this module's source, the Python, numpy and scipy versions
-    (scipy's ``brentq`` solves) and the machine and its C library (``pow``)."""
+    """The file that keeps :func:`rest_state` of ``voltage`` and ``params``: in ``NUMBA_CACHE_DIR``
+    (else ``__pycache__``), named by a hash of the inputs, this module's source, the Python,
+    numpy and scipy versions and the machine and its C library.
+    """
     import scipy  # its version only (numba imports scipy anyway), not scipy.optimize
 
     try:
