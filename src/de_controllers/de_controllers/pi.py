@@ -7,9 +7,8 @@ Tube paper Sec. IV, tube Fig. 8 (gains not printed; the actuator takes 0-2 kV). 
     u   = rate_limit(clip(u_c, min, max))      # the applied output, V
     I  += ki (r - y) dt + kaw (u - u_c) dt     # back-calculation (or clamping, or none)
 
-Invariants: u within the limits and the slew; the integrator is forward Euler on the applied
-output; a non-finite input or dt <= 0 changes nothing (:class:`PiInputError`). Default gains
-and the other choices where the paper is silent: docs/TUBE.md.
+Invariants: u within the limits and the slew; a non-finite input or dt <= 0 changes nothing
+(:class:`PiInputError`). Choices: docs/TUBE.md.
 """
 
 from __future__ import annotations

@@ -1,17 +1,16 @@
 """
 Sliding-mode energy controller for a DE stack transducer on a flyback converter (no ROS).
 
-Stack paper Section 4, Table 1. State x_U = [d(eps)/dt, eps_E1, U_c,diel], setpoint
-[0, 0, U*] (Eq. 23-24); switching function (Eq. 26-27, c = [omega_g^2, 2 D omega_g, 1] of
-Eq. 30, omega_g and D of Eq. 34: 2463 rad/s and 3.04 for Table 1)::
+Stack paper Section 4, Table 1. State x_U = [d(eps)/dt, eps_E1, U_c,diel], setpoint [0, 0, U*] (Eq.
+23-24); switching function (Eq. 26-27, c = [omega_g^2, 2 D omega_g, 1] of Eq. 30, omega_g and D of
+Eq. 34)::
 
     S = (U - U*) + k (t31 - c2) d(eps)/dt + k (t32 - c1 + c2 E_1 / eta_1) eps_E1,
     k = -(V / 2) (1 - eps) / gamma_1
 
-Laws (+1 charge, 0 off, -1 discharge): two-point Eq. 35, ``-sgn(S)``; three-point Eq. 39,
-threshold delta_S = 4 Delta U_max(I), Delta U_max = L_m I_m,max^2 / 2 (Eq. 5). Invariants:
-never charges at or above ``energy_max``, nor past the released-safe charge
-sqrt(2 C_p0 energy_max). The choices where the paper is silent: docs/STACK.md.
+Laws (+1 charge, 0 off, -1 discharge): two-point Eq. 35, ``-sgn(S)``; three-point Eq. 39, threshold
+delta_S = 4 Delta U_max(I) (Eq. 5). Invariants: never charges at or above ``energy_max``, nor past
+sqrt(2 C_p0 energy_max). Choices: docs/STACK.md.
 """
 
 from __future__ import annotations

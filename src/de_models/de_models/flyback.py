@@ -1,15 +1,12 @@
 """
 The bidirectional flyback converter's energy packet in boundary-conduction mode (stack Eq. 5).
 
-Hoffstadt & Maas (2019), stack Eq. (5) and Sections 2, 4.2: one packet moves ``Delta U_max =
-L_m I_m,max^2 / 2`` (J) per switching period ``T_S = L_m I_m,max (1 / V_in + n / v_DE)`` (s),
-and the winding's average current ``i`` (A) follows from ``v_DE i = Delta U_max / T_S`` with
-``v_DE = v_p + R_s i`` (stack Eq. 12). :func:`converter_sample` is the converter's packet loop
-over one sample (POWER, hysteresis voltage control, cut-off, rated envelope, protection).
-Numba-compilable (``register_jitable``): the bench kernel and the readable converter call the
-same text. The derivation, the stall below
-``v_stall = R_s I_m,max / (2 n)`` and the identified parameters: docs/STACK.md, "The flyback
-converter".
+Hoffstadt & Maas (2019), Sections 2, 4.2: one packet moves ``Delta U_max = L_m I_m,max^2 / 2`` (J)
+per period ``T_S = L_m I_m,max (1 / V_in + n / v_DE)`` (s); the average current ``i`` (A) follows
+from ``v_DE i = Delta U_max / T_S``, ``v_DE = v_p + R_s i`` (stack Eq. 12).
+:func:`converter_sample`: the packet loop over one sample, ``register_jitable`` (the bench kernel
+and the readable converter call the same text). Derivation and the stall below ``v_stall = R_s
+I_m,max / (2 n)``: docs/STACK.md, "The flyback converter".
 """
 
 from __future__ import annotations

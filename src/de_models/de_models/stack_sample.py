@@ -1,13 +1,10 @@
 """
 The DE stack over one sample, in scalars: the free stack's RK4 and the held stack's drive.
 
-Stack Eq. 2-4, 6, 10, 13, 21 (free) and the position-controlled drive of Fig. 5 (held), each
-written once: :mod:`de_hw_sim.stack_kernel` compiles these helpers inline (numba,
-``register_jitable``), :mod:`de_hw_sim.stack` runs them as Python, in the same operation order
-(no ``fastmath``), so both give the same bits. ``p`` is the coefficient vector of
-:func:`coefficients` (indices ``P_*``), a list or a float64 array; the bench kernel's workspace
-begins with it. The schemes and their accuracy: docs/STACK.md, "The stack model: equations
-and readings".
+Stack Eq. 2-4, 6, 10, 13, 21 (free) and the drive of Fig. 5 (held), written once:
+:mod:`de_hw_sim.stack_kernel` compiles them inline, :mod:`de_hw_sim.stack` runs them as Python,
+same operation order, same bits. ``p``: the vector of :func:`coefficients` (``P_*``).
+docs/STACK.md, "The stack model: equations and readings".
 """
 
 from __future__ import annotations

@@ -1,15 +1,11 @@
 """
-Real-time scheduling of a rig's process: what the OS offers so that other programs do not delay it.
+Real-time scheduling of a rig's process, so that other programs do not delay it.
 
-On a 2-core host, a Python process starting (imports: 100 ms of a core) delays an unprotected
-real-time loop by tens of milliseconds, and the bench's watchdog then commands 0 V. Linux offers
-two remedies: the ``SCHED_FIFO`` policy (the loop's threads run before every normal thread;
-needs root or an ``RLIMIT_RTPRIO``), and a lower niceness (a larger share of the CPU against
-normal threads; a negative niceness needs root or ``RLIMIT_NICE``). :func:`raise_priority`
-applies the strongest one permitted to every thread of the process, and threads started later
-inherit it (the middleware's, a runner's children). The kernel keeps 5 % of each second for
-normal threads (``/proc/sys/kernel/sched_rt_runtime_us``), so a ``SCHED_FIFO`` loop that falls
-behind cannot lock the host up.
+:func:`raise_priority` applies the strongest policy permitted (``SCHED_FIFO``: root or
+    ``RLIMIT_RTPRIO``; else a negative niceness: root or ``RLIMIT_NICE``) to every thread of the
+    process; threads started later inherit it. The kernel keeps 5 % of each second for normal
+    threads, so a ``SCHED_FIFO`` loop cannot lock the host up. Why: docs/RUNNING.md, "Node
+    processes".
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
 """
 Pairing of two block streams that describe the same samples, by stream index (no ROS here).
 
-The estimator nodes receive the ``voltage`` and ``current`` blocks of one set of samples on
-two topics, in either order; the EKF's sensor-based mode pairs the ``current`` block with the
-bench's ``truth`` of the same samples. A :class:`BlockPairer` holds a block until its partner
-with the same key (the ``first_index``, or the last index for ``truth``) arrives and then
-hands both over. A block whose partner never comes (lost, or a stream that restarted) waits
-among at most ``max_unpaired`` blocks of its side; one more, and the oldest arrival of that
-side is dropped, so orphans age out and never grow without bound. Two partners of different
-lengths are handed over with the reason they cannot be used together (the node decides what
-to answer).
+A :class:`BlockPairer` holds a block (``voltage``/``current`` by ``first_index``, ``truth`` by its
+last index) until its partner arrives, then hands both over, with the reason when their lengths
+differ. Invariant: at most ``max_unpaired`` blocks wait per side; one more drops that side's
+oldest, so orphans age out.
 """
 
 from __future__ import annotations

@@ -1,14 +1,13 @@
 """
 Rate-aware sensing model of the tubular actuator: the cubic z = f(C) plus low-passed terms.
 
-Tube Eq. (10) extended (beyond the paper; why: the tube's creep, docs/TUBE.md)::
+Tube Eq. (10) extended (beyond the paper; why: docs/TUBE.md)::
 
     x     = (C - C_ref) / C_scale                              (as in tube Eq. (10))
     x_j  <- x_j + (1 - exp(-dt / tau_j)) (x - x_j)             (one update per estimate)
     z     = sum_k a_k x^k + sum_j g_j (x_j - x)                 (m)
 
-In steady state it is the cubic. Each low-pass starts at the first estimate's x; ``dt`` is
-the time between valid estimates from their stream indices.
+In steady state the cubic; each x_j starts at the first estimate's x.
 """
 
 from __future__ import annotations

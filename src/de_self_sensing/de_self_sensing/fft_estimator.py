@@ -1,14 +1,11 @@
 """
 Windowed impedance estimation at the probing frequency (the tube paper's FFT self-sensing).
 
-Tube paper, Sec. III-B: the probe (100 V at 32 Hz on the 0-2 kV actuation) sees the DE as a
-series RC, so the probe phasors of voltage and current give ``Z = V / I = R + 1 / (j omega
-C)`` (tube Eq. 2-4, :mod:`de_self_sensing.impedance`). Windows of N samples every ``hop``
-(the paper: 64 every 32 at 1024 Hz, the probe on bin 2, tube Eq. 11); the phasor is a joint
-least-squares fit of probe and polynomial trend (``method='fit'``, exactly the paper's FFT
-bin on a bin centre without trend) or the textbook detrend + DFT (``'dft'``). A window gives
-an :class:`ImpedanceEstimate` or a :class:`NoEstimate` with its reason, never NaN. The
-choices where the paper is silent: docs/TUBE.md, "The estimators".
+Tube paper Sec. III-B: ``Z = V / I = R + 1 / (j omega C)`` from the probe phasors (tube Eq. 2-4,
+:mod:`de_self_sensing.impedance`), windows of N samples every ``hop`` (paper: 64 every 32 at 1024
+Hz, tube Eq. 11). ``method='fit'``: joint least squares of probe and trend (the FFT bin on a bin
+centre without trend); ``'dft'``: detrend + DFT. A window gives an :class:`ImpedanceEstimate` or a
+:class:`NoEstimate` with its reason, never NaN. docs/TUBE.md, "The estimators".
 """
 
 from __future__ import annotations

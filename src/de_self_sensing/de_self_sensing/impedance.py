@@ -1,13 +1,10 @@
 """
 Impedance at the probe frequency: what the windowed and the sliding estimators share.
 
-Paper: 000_5ecb031110125d4a.txt (the tube paper), Sec. III-B. At the probing frequency the
-DE is a series RC (Fig. 1 b, leakage neglected), so from the probe phasors of terminal
-voltage and current ``Z = V / I = R + 1 / (j omega C)`` (tube Eq. 2-3), ``R = Re Z`` and
-``C = -1 / (omega Im Z)`` (tube Eq. 4). Here: that relation (:func:`impedance`), the verdict
-on a window's phasors (:func:`judge`: an :class:`ImpedanceEstimate` or a :class:`NoEstimate`
-with its reason, never NaN), the probe settings both estimators validate
-(:func:`check_probe_settings`) and the check of a paired block (:func:`paired_block`).
+Tube paper Sec. III-B: a series RC at the probe (Fig. 1 b, leakage neglected), ``Z = V / I = R + 1
+/ (j omega C)`` (tube Eq. 2-3), ``R = Re Z``, ``C = -1 / (omega Im Z)`` (tube Eq. 4):
+:func:`impedance`; the verdict on a window (:func:`judge`, never NaN), the probe settings
+(:func:`check_probe_settings`), a paired block (:func:`paired_block`).
 """
 
 from __future__ import annotations

@@ -1,16 +1,13 @@
 """
 Did a run stay inside the hardware limits, with every number finite? Checked from its bag alone.
 
-A bench run is a ``voltage`` SampleBlock topic, at the root or in a rig's namespace (each rig
-of a bag is judged alike). The bench and its ratings are the recorder's ``custom_data: bench``
-(:data:`de_bringup.nodes.recorder_node.BENCH_INFO`), else guessed: 20 kHz is the stack, a
-truth without mechanics the RC load, anything else the tube. Limits: tube/HVA, commands within
-0 .. ``rated_voltage`` (2 kV) and samples within the amplifier's +-5 kV (+0.1 %); stack/flyback,
-the true field energy at most ``rated_energy`` (27 mJ) and v_p at most ``rated_voltage`` (3 kV),
-each plus one energy packet at the largest peak current (L_m I_m,max^2 / 2 = 0.3 mJ, stack Eq. 5),
-and the terminal current within I_m,max / n = 4.02 mA. Finite: every sample, the command field
-its mode uses, every truth field the bench measures, an estimate's always-estimated fields, and
-with a covariance all of them. Why these bounds: docs/RUNNING.md, "The hardware-limit check".
+Each bench (a ``voltage`` topic, per rig namespace) is judged by the recorder's ``custom_data:
+bench`` (:data:`de_bringup.nodes.recorder_node.BENCH_INFO`), else guessed from its rate and truth.
+Tube/HVA: commands within 0 .. ``rated_voltage``, samples within +-5 kV (+0.1 %). Stack/flyback:
+true U <= ``rated_energy`` and v_p <= ``rated_voltage``, each plus one packet L_m I_m,max^2 / 2
+(stack Eq. 5), terminal current within I_m,max / n. Finite: every sample, the command's used field,
+every measured truth field, the estimates' (all of them with a covariance). docs/RUNNING.md, "The
+hardware-limit check".
 """
 
 from __future__ import annotations

@@ -1,11 +1,8 @@
 """
 Metrics of the stack-transducer runs (001_ecc4d4a109eb0710.txt) from a bag (no rclpy here).
 
-A bag is read in one pass (:mod:`de_rosbag.reader`) into a :class:`StackRun` of time
-series in SI units; the metrics are plain numpy: energy spread, switching frequencies, strain
-and load errors, settling, recovery and rise times, the frequency response of a sweep. What
-each means where the paper leaves it open: docs/STACK.md, "What a stack metric means". The
-figures: :mod:`de_bringup.analysis.stack_figures`.
+A bag is read in one pass into a :class:`StackRun` of SI time series; the metrics are plain numpy.
+What each means where the paper leaves it open: docs/STACK.md, "What a stack metric means".
 """
 
 from __future__ import annotations
@@ -72,8 +69,8 @@ def setpoint_at(run: StackRun, t: np.ndarray) -> np.ndarray:
 
 def energy_spread(run: StackRun, t0: float, t1: float) -> dict[str, float]:
     """
-    The field energy in ``[t0, t1]`` s, mJ: ``energy_std`` (true), ``energy_std_estimate`` and
-    ``energy_mean_error`` (true minus the energy setpoint in force).
+    Field energy in ``[t0, t1]`` s, mJ: ``energy_std`` (true), ``energy_std_estimate``,
+    ``energy_mean_error`` (true minus the setpoint in force).
     """
     w = _window(run.truth, t0, t1)
     if not np.any(w):
@@ -100,10 +97,7 @@ def switching_frequency(run: StackRun, t0: float, t1: float) -> float:
 
 
 def switching_reduction(two_point: float, three_point: float) -> float:
-    """
-    How much less the three-point control switches than the two-point one, %: ``100 (1 - f_3PC /
-    f_2PC)`` (Section 5.3); NaN without a two-point frequency > 0.
-    """
+    """``100 (1 - f_3PC / f_2PC)``, % (Section 5.3); NaN without a two-point frequency > 0."""
     if not (math.isfinite(two_point) and two_point > 0.0 and math.isfinite(three_point)):
         return math.nan
     return (1.0 - three_point / two_point) * 100.0
@@ -128,8 +122,7 @@ def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
 def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.0e-6
                       ) -> float:
     """
-    The mean |dU| of the truth intervals in ``[t0, t1]`` with |dU| > ``threshold``, J: the energy
-    one 50 us decision moves while the converter moves energy (NaN if it never did).
+    Mean |dU| (J) of the truth intervals in ``[t0, t1]`` with |dU| > ``threshold`` (NaN: none).
     """
     w = _window(run.truth, t0, t1)
     du = np.abs(np.diff(run.truth['energy'][w]))
@@ -173,8 +166,8 @@ def first_within(series: dict[str, np.ndarray], field: str, t_step: float, targe
 def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_end: float,
                   target: float, band: float) -> float:
     """
-    Time from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target`` up to
-    ``t_end``, s; 0 if it never leaves the band, NaN if it is outside at ``t_end``.
+    s from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target`` to
+    ``t_end`` (0: never left, NaN: outside at ``t_end``).
     """
     w = _window(series, t_step, t_end)
     t, x = series['t'][w], series[field][w]
@@ -216,8 +209,8 @@ def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
 def converter_switching_frequency(run: StackRun, t0: float, t1: float,
                                   threshold: float = 2.0e-9) -> float:
     """
-    Changes per second of the converter's activity read from the true charge in ``[t0, t1]``, Hz:
-    charging, discharging or idle per truth interval by ``threshold`` C.
+    Changes per second (Hz) of the converter's activity (charging, discharging, idle per truth
+    interval by ``threshold`` C) in ``[t0, t1]``.
     """
     w = _window(run.truth, t0, t1)
     dq = np.diff(run.truth['charge'][w])
@@ -277,8 +270,8 @@ def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
 
 def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
     """
-    Phase in cycles of a geometric sweep ``f0 (f1 / f0)^(t / duration)``, its integral: the
-    waveform node's logarithmic ``sweep`` is ``offset + amplitude sin(2 pi cycles)``.
+    Cycles of the geometric sweep ``f0 (f1 / f0)^(t / duration)`` (its phase integral, as the
+    waveform node's).
     """
     k = math.log(f1 / f0)
     tau = np.clip(t, 0.0, duration)
@@ -325,9 +318,7 @@ def sweep_bode(run: StackRun, *, start: float, f0: float, f1: float, duration: f
 
 
 def cutoff_frequency(freqs: np.ndarray, gains: np.ndarray, level: float = -3.0) -> float:
-    """
-    First frequency, Hz, at which the gain is below ``level`` dB (log-interpolated; NaN: never).
-    """
+    """First frequency, Hz, with the gain below ``level`` dB (log-interpolated; NaN: never)."""
     ok = np.isfinite(gains)
     f, g = freqs[ok], gains[ok]
     below = np.nonzero(g < level)[0]

@@ -1,13 +1,10 @@
 """
 The tube paper's numbers from a bag (no rclpy here): error tables, calibration fit, figures.
 
-A run's per-block series are aligned by ``last_index`` (``truth`` and ``strain`` answer the
-same block). Table II (open loop): ``RMS(z_laser - z_self) / ptp(z_laser)``; Table III and
-tube Eq. 12 (closed loop): ``RMS(r - z_laser) / ptp(r)``, ``r`` the setpoint in force at each
-block's last sample; both in %, over the blocks after ``skip`` s (the first period), the
-laser's 3 um noise included as in the paper's measurement. Calibration (Sec. III-C, Fig. 6):
-the cubic z = f(C) fitted to the self-sensed capacitance and the laser of the same block, the
-static feed-forward V(z) to the command in force during each block against the laser at its end.
+Series aligned by ``last_index``. Table II (open loop): ``RMS(z_laser - z_self) / ptp(z_laser)``;
+Table III, tube Eq. 12 (closed loop): ``RMS(r - z_laser) / ptp(r)``, ``r`` the setpoint in force at
+each block's last sample; in %, after ``skip`` s, the laser's noise included. Calibration (Sec.
+III-C, Fig. 6): the cubic z = f(C) and the static feed-forward V(z).
 """
 
 from __future__ import annotations
@@ -116,7 +113,7 @@ def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
 def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
     """
     The paper's sentence read literally, %: |RMS(laser) - RMS(other)| / RMS(laser) x 100; blind to
-    lag and sign, so shown beside :func:`error_percent`, never instead (docs/SCENARIOS.md).
+    lag and sign, so only beside :func:`error_percent`.
     """
     ok = np.isfinite(laser) & np.isfinite(other)
     if ok.sum() < 2:
@@ -268,8 +265,8 @@ def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.n
 def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
               zoom: float = 0.25) -> None:
     """
-    A per-sample signal as its per-block min-max band and mean (the 32 Hz probe on the slow
-    actuation), with an inset of ``zoom`` s of the raw samples mid-run.
+    A per-sample signal as its per-block min-max band and mean, with an inset of ``zoom`` s of raw
+    samples mid-run.
     """
     n = 32
     k = (values.size // n) * n
@@ -292,8 +289,8 @@ def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
 def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
                   samples: dict[str, np.ndarray] | None = None) -> Path:
     """
-    Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG; without
-    ``samples`` the voltage row shows the command and there is no current row.
+    Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG; no
+    current row without ``samples``.
     """
     import textwrap
 

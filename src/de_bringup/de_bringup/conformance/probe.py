@@ -1,13 +1,11 @@
 """
-The conformance probe: the ``conform`` node that drives a running bench through the script of
-docs/DRIVER.md and records what it sees (:mod:`de_bringup.conformance.observation`).
+The ``conform`` node: drives a running bench through the script of docs/DRIVER.md and records what
+it sees (:mod:`de_bringup.conformance.observation`).
 
-Every ``voltage`` block is answered with a VOLTAGE command whose ``last_index`` is the block's
-last sample. The phases, each a fixed number of blocks, in fractions of the rated voltage:
-``baseline`` 20 %, ``step`` 50 % (command latency), ``clip`` 150 % (with a rating only),
-``commander`` 35 % while ``conform_intruder`` publishes 10 % every 10 ms, ``silence`` (no
-command: the watchdog), and with a stop command ``resume`` 30 % and ``shutdown``. The bench's
-ratings and timeouts come from the parameters of a node named ``bench`` in the namespace.
+Every ``voltage`` block is answered with a VOLTAGE command ending at its last sample. Phases (fixed
+block counts, fractions of the rating): ``baseline`` 20 %, ``step`` 50 %, ``clip`` 150 %,
+``commander`` 35 % against an intruder at 10 %, ``silence``, and with a stop command ``resume`` 30
+% and ``shutdown``. Ratings and timeouts: the parameters of the namespace's ``bench``.
 """
 
 from __future__ import annotations

@@ -1,13 +1,11 @@
 """
 The run loop: compose a run's nodes, release the bench, run to the end, record.
 
-The nodes run in one process on one executor (``de_node_common.node_main.make_executor``) or
-one process each; the recorder and a monitor live in the runner's process. The bench is held
-(``hold_start``) until the recorder hears every publisher and the graph check passes, then
-released; a lockstep run ends when ``/clock`` reaches the bench's ``duration``, a real-time
-one at the end of the newest ``voltage`` block, after the recorder has drained. At the end
-every composed node with ``command_safe_output`` commands the safe output before any node is
-destroyed; the bag is closed in every case (docs/RUNNING.md, "The runner").
+Nodes run in one process on one executor or one process each; the recorder and a monitor in the
+runner's. The bench is held (``hold_start``) until the recorder hears every publisher and the graph
+check passes. A lockstep run ends when ``/clock`` reaches ``duration``, a real-time one at the end
+of the newest ``voltage`` block. Invariants: every controller commands its safe output before any
+node is destroyed; the bag is closed in every case (docs/RUNNING.md, "The runner").
 """
 
 from __future__ import annotations

@@ -1,13 +1,10 @@
 """
 The ``sample_stream`` node: the terminal voltage and current as one stamped scalar per sample.
 
-For plot tools that draw one field over time (Foxglove, PlotJuggler): every sample of
-``voltage`` and ``current`` republished alone on ``voltage_samples`` and ``current_samples``
-(plot ``/voltage_samples.data[0]``), as a ``SampleBlock`` of one sample: ``header.stamp`` the
-block's stamp + k / ``sample_rate``, ``first_index`` its stream index, ``sample_rate`` the
-stream's. With ``decimation`` n only the samples whose index is a multiple of n (independent of
-the block size). Subscribes like an estimator (reliable, depth 10: in lockstep the loop waits
-for its callback), publishes with ``RECORD_QOS`` (reliable, depth 1000).
+Every sample (every ``decimation``-th by index) of ``voltage`` and ``current`` republished on
+``voltage_samples`` / ``current_samples`` as a one-sample ``SampleBlock`` stamped block stamp + k /
+``sample_rate``, for plot tools (Foxglove, PlotJuggler). Subscribes like an estimator (reliable,
+depth 10), publishes with ``RECORD_QOS``.
 """
 
 from __future__ import annotations

@@ -2,13 +2,11 @@
 ``de_scenario``: run a named scenario, record its bag, evaluate it, print its table.
 
 Writes ``bags/<scenario>_<date>_<time>/`` (or ``--bag``): the bag and ``result.json`` =
-``{"scenario", "metrics", "paper", "checks"}``, in real time also ``"realtime_health"``
-(:mod:`de_bringup.graph.health`). ``--realtime`` paces the bench by the wall clock (or, with
-``--external-bench --namespace NS``, runs on a bench already running), only where its block is
-at least :data:`REALTIME_MIN_BLOCK` long (the tube's, not the stack's); the analyses read the
-system-time bag from its first block, so the table is the same. Exit 0 when every check
-passes, 1 otherwise, 3 when a real-time loop fell back to the safe command (unless
-``--tolerate-fallbacks``). docs/SCENARIOS.md, "Running a scenario".
+``{"scenario", "metrics", "paper", "checks"}`` (real time: also ``"realtime_health"``).
+``--realtime`` paces the bench by the wall clock, only where its block is at least
+:data:`REALTIME_MIN_BLOCK` long. Exit 0 when every check passes, 1 otherwise, 3 when a real-time
+loop fell back to the safe command (unless ``--tolerate-fallbacks``). docs/SCENARIOS.md, "Running a
+scenario".
 """
 
 from __future__ import annotations

@@ -2,12 +2,10 @@
 Scenarios of 000_5ecb031110125d4a.txt: the tubular DEA on the HVA, FFT self-sensing, PI control.
 
 ``bench`` (tube/hva, 1024 Hz, 32-sample blocks) -> ``fft_estimator`` -> ``pi_controller`` <-
-``setpoint_waveform``: open loop (calibration, Table II) a VOLTAGE waveform through the PI with
-``feedback: none``, closed loop (Table III, tube Eq. 12) a displacement waveform on the
-self-sensed displacement or the laser. Every run but a calibration uses its calibration's
-sensing model (``calibrated``) and is judged after its first period by the readings of
-:func:`de_bringup.analysis.tube.readings` (``error_percent`` the checked one). Two chains, the
-paper's method and the improved one (``tube_improved_*``): docs/SCENARIOS.md.
+``setpoint_waveform``: open loop (calibration, Table II) a VOLTAGE waveform with ``feedback:
+none``; closed loop (Table III, tube Eq. 12) on the self-sensed displacement or the laser. Runs use
+their calibration's model and are judged after the first period
+(:func:`de_bringup.analysis.tube.readings`). docs/SCENARIOS.md.
 """
 
 from __future__ import annotations

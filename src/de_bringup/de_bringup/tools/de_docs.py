@@ -1,13 +1,9 @@
 """
 ``de_docs``: write ``docs/NODES.md``, every node's parameters from the descriptors it declares.
 
-Each node class of every package is built with its defaults in a private context (never
-spun, no parameter services, no rosout, in a temporary working directory) and its declared
-parameters are read back: name, type, default, range, read-only and the description with the
-unit, the facts ``EXE --help`` prints (:func:`de_node_common.node_main.parameter_help`). The
-bench is built once per model pair, because its ratings depend on the pair. Nothing is typed
-in by hand, so the page cannot drift from the code: ``test/test_nodes_doc.py`` regenerates it
-in memory and fails when the file differs.
+Each node class is built with its defaults in a private context (as ``EXE --help``,
+:func:`de_node_common.node_main.parameter_help`) and its parameters read back; the bench once per
+model pair. ``test/test_nodes_doc.py`` fails when the file differs.
 """
 
 from __future__ import annotations

@@ -1,16 +1,12 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The setpoint is published transient-local, stamped with the time from which it applies in the
-receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`): the newest ``/clock`` in
-lockstep, the system time in real time; ``--at T`` absolute, ``--in S`` after now. It is sent
-once every subscriber seen has matched (and every ``--wait-for`` node subscribes), the
-publisher lingers for subscribers discovered late, and the acknowledgements and the receivers'
-``~/status`` say who has it and which controller refused it, and why
+Published transient-local, stamped in the receivers' time base
+(:mod:`de_bringup.tools.setpoint_stamp`; ``--at T``, ``--in S``), once every subscriber seen has
+matched; the acknowledgements and the receivers' ``~/status`` say who has it and who refused it
 (:mod:`de_bringup.tools.setpoint_delivery`). Exit 0 when at least one node (and every
-``--wait-for`` node) received it and none refused it, else 1; a value that is not finite or a
-stamp a ROS stamp cannot hold is refused before sending. Timings and the discovery limits:
-docs/RUNNING.md, "Setpoints".
+``--wait-for`` node) received it and none refused it, else 1; a non-finite value or an
+unrepresentable stamp is refused before sending. docs/RUNNING.md, "Setpoints".
 """
 
 from __future__ import annotations

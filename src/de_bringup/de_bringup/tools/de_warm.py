@@ -1,13 +1,9 @@
 """
 ``de_warm``: compile the per-sample kernels into numba's on-disk cache, before the first run.
 
-The nodes that run a compiled kernel (the stack and tube benches, the EKF estimator) read it
-from numba's cache: ``NUMBA_CACHE_DIR``, else each package's ``__pycache__``. Each kernel is
-warmed ROS-free through the class the node drives it with, so it is compiled for the argument
-types the node passes; the EKF's rest state at 0 V (``de_models.stack.rest_state``) is solved
-and kept beside the kernels. One line per kernel: compiled or read from the cache. A
-``NUMBA_CACHE_DIR`` numba cannot use (not a directory, not writable) is said in one line with
-the directories used instead; exit 1 when numba can cache nowhere. Without numba: exit 0.
+Each kernel (stack and tube benches, EKF) is warmed ROS-free through the class its node drives it
+with, for the node's argument types; the EKF's rest state at 0 V is kept beside them. One line per
+kernel. Exit 1 when numba can cache nowhere; without numba, 0.
 """
 
 from __future__ import annotations

@@ -1,13 +1,10 @@
 """
 A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
-A reliable reader acknowledges when the writer's heartbeat asks, and Fast DDS's default is one
-every 3 s: a tool that publishes once and waits in ``wait_for_all_acked`` waited up to 3 s.
-:func:`use_fast_heartbeats` copies the user's profiles file (``FASTDDS_DEFAULT_PROFILES_FILE``
-or ``FASTRTPS_DEFAULT_PROFILES_FILE``, if set) into a temporary one with a default
-``data_writer`` profile added and points both variables at it, before ``rclpy.init``: this
-process only; the user's transports, discovery and own default writer profile are kept, and
-nothing is done for another RMW or a file that does not parse. No rclpy here.
+:func:`use_fast_heartbeats`, before ``rclpy.init``, copies the user's profiles file
+    (``FASTDDS_DEFAULT_PROFILES_FILE`` / ``FASTRTPS_DEFAULT_PROFILES_FILE``) with a default
+    ``data_writer`` profile added into a temporary one and points both variables at it (this
+    process only; nothing for another RMW or a file that does not parse). No rclpy here.
 """
 
 from __future__ import annotations

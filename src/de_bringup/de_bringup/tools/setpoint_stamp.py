@@ -1,13 +1,10 @@
 """
 When a setpoint sent by hand applies: its stamp in the receivers' time base (no rclpy here).
 
-A controller applies the newest setpoint not later than the estimate it answers, and an
-estimate carries its samples' time: sim time in lockstep (``/clock``, once per block), system
-time in real time (nothing on ``/clock``). :func:`time_base` decides which from what a tool
-hears while it waits (:class:`ClockProbe` on ``/clock``, :class:`DataProbe` on the rig's
-``voltage`` stamps); :func:`setpoint_stamp` gives the stamp for now, ``--at T`` or ``--in S``.
-A stamp holds int32 seconds: 2^31 s and beyond would wrap negative and apply at once, so they
-are refused.
+The estimates carry sim time in lockstep (``/clock``) and system time in real time;
+:func:`time_base` decides which from what a tool hears (:class:`ClockProbe`, :class:`DataProbe`),
+:func:`setpoint_stamp` gives the stamp for now, ``--at T`` or ``--in S``. Invariant: int32 seconds;
+2^31 s and beyond are refused.
 """
 
 from __future__ import annotations
