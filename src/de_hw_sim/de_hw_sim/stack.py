@@ -2,10 +2,9 @@
 The DE stack's readable integrators (Hoffstadt & Maas 2019), sample by sample, and its drive.
 
 :class:`StackIntegrator` advances the free stack (RK4 of stack Eq. 2-4, 6, 10, 13, 21),
-    :class:`HeldStackIntegrator` the stack held by the drive of Fig. 5 (:class:`DriveConfig`).
-    State ``[eps, eps_dot, eps_1, q_p]`` in 1, 1/s, 1, C; ``i_p`` (A) is held over each sample.
-    Equations: :mod:`de_models.stack_sample`; the plain-Python reference of
-    :mod:`de_hw_sim.stack_kernel`.
+:class:`HeldStackIntegrator` the stack held by the drive of Fig. 5 (:class:`DriveConfig`). State
+``[eps, eps_dot, eps_1, q_p]`` in 1, 1/s, 1, C; ``i_p`` (A) is held over each sample. Equations:
+:mod:`de_models.stack_sample`; the plain-Python reference of :mod:`de_hw_sim.stack_kernel`.
 """
 
 from __future__ import annotations

@@ -2,11 +2,11 @@
 The stack bench's per-sample loop, one function that runs compiled by numba or as plain Python.
 
 :func:`run_block`: per sample the flyback's packets (stack Eq. 5), then the stack
-    (:mod:`de_models.stack_sample`), the measured terminal signals (stack Eq. 12 plus noise) and
-    the truth at the block's last sample. No ``fastmath``: compiled and ``run_block.py_func`` give
-    the same bits. The workspace ``w`` (:func:`workspace`: ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``)
-    is updated in place; failures come back as a status. Why one call of few arguments:
-    docs/STACK.md, "The stack bench's compiled loop".
+(:mod:`de_models.stack_sample`), the measured terminal signals (stack Eq. 12 plus noise) and the
+truth at the block's last sample. No ``fastmath``: compiled and ``run_block.py_func`` give the same
+bits. The workspace ``w`` (:func:`workspace`: ``P_*``, ``S_*``, ``C_*``, ``W_DRIVE*``) is updated
+in place; failures come back as a status. Why one call of few arguments: docs/STACK.md, "The stack
+bench's compiled loop".
 """
 
 from __future__ import annotations

@@ -2,10 +2,10 @@
 The tube bench's per-sample loops, compiled by numba (or run as Python), on plain floats.
 
 :func:`advance_block`: exponential Euler ``x_{k+1} = x_k + Phi f(x_k, v_k)`` with the rates of
-    :func:`de_models.tube.net_stresses`; :func:`bench_block`: the block after the amplifier
-    (mechanics, C and dC/dt of tube Eq. 6-7, the port current). Same bits as the readable models:
-    no ``fastmath``, numpy's complex division, the C library's ``artanh``, the exponent 2 as data
-    (``k[K_TWO]``). Cached on disk. Details: docs/TUBE.md, "The tube bench's compiled loops".
+:func:`de_models.tube.net_stresses`; :func:`bench_block`: the block after the amplifier (mechanics,
+C and dC/dt of tube Eq. 6-7, the port current). Same bits as the readable models: no ``fastmath``,
+numpy's complex division, the C library's ``artanh``, the exponent 2 as data (``k[K_TWO]``). Cached
+on disk. Details: docs/TUBE.md, "The tube bench's compiled loops".
 """
 
 from __future__ import annotations

@@ -2,10 +2,9 @@
 Real-time scheduling of a rig's process, so that other programs do not delay it.
 
 :func:`raise_priority` applies the strongest policy permitted (``SCHED_FIFO``: root or
-    ``RLIMIT_RTPRIO``; else a negative niceness: root or ``RLIMIT_NICE``) to every thread of the
-    process; threads started later inherit it. The kernel keeps 5 % of each second for normal
-    threads, so a ``SCHED_FIFO`` loop cannot lock the host up. Why: docs/RUNNING.md, "Node
-    processes".
+``RLIMIT_RTPRIO``; else a negative niceness: root or ``RLIMIT_NICE``) to every thread of the
+process; threads started later inherit it. The kernel keeps 5 % of each second for normal threads,
+so a ``SCHED_FIFO`` loop cannot lock the host up. Why: docs/RUNNING.md, "Node processes".
 """
 
 from __future__ import annotations

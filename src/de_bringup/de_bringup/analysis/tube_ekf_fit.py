@@ -2,10 +2,9 @@
 The stack EKF's model fitted to the tube (cross pairing ``cross_tube_ekf_open_0.05``; no rclpy).
 
 :class:`StackParameters` fitted to a tube calibration run: eps = z / L (L = z_0 = 110 mm),
-    ``C_p(eps) = C_p,0 / (1 - eps)^kappa`` (stack Eq. 7) to the true capacitance, Y, eta_E, E_1,
-    eta_1 (stack Eq. 3, 6, 13) to the laser with V the tube's wall volume, ``m_B`` at
-    :data:`INERTIAL_POLE` f_s, sigma_load = 0, ``tau_p = C_p,0 R_l`` (stack Eq. 9). Why:
-    docs/TUBE.md.
+``C_p(eps) = C_p,0 / (1 - eps)^kappa`` (stack Eq. 7) to the true capacitance, Y, eta_E, E_1, eta_1
+(stack Eq. 3, 6, 13) to the laser with V the tube's wall volume, ``m_B`` at :data:`INERTIAL_POLE`
+f_s, sigma_load = 0, ``tau_p = C_p,0 R_l`` (stack Eq. 9). Why: docs/TUBE.md.
 """
 
 from __future__ import annotations

@@ -2,9 +2,9 @@
 A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
 :func:`use_fast_heartbeats`, before ``rclpy.init``, copies the user's profiles file
-    (``FASTDDS_DEFAULT_PROFILES_FILE`` / ``FASTRTPS_DEFAULT_PROFILES_FILE``) with a default
-    ``data_writer`` profile added into a temporary one and points both variables at it (this
-    process only; nothing for another RMW or a file that does not parse). No rclpy here.
+(``FASTDDS_DEFAULT_PROFILES_FILE`` / ``FASTRTPS_DEFAULT_PROFILES_FILE``) with a default
+``data_writer`` profile added into a temporary one and points both variables at it (this process
+only; nothing for another RMW or a file that does not parse). No rclpy here.
 """
 
 from __future__ import annotations
