@@ -73,8 +73,8 @@ def _fmt(value: float, unit: str = 'V') -> str:
 def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,
                    user_limit: float | None) -> tuple[float, str]:
     """
-    The time (s) within which the terminal must reach the safe level after the last command, and
-    where it comes from: ``user_limit`` (``--watchdog-limit``), else the bench's ``params``.
+    The time (s) to reach the safe level after the last command and its source: ``user_limit``,
+    else the bench's ``params``.
     """
     if user_limit is not None:
         return user_limit, '--watchdog-limit'
@@ -125,8 +125,8 @@ def judge_qos(reliable: dict[str, list[bool]]) -> Row:
 
 def judge_stamps(voltage: Sequence[Block], current: Sequence[Block], lockstep: bool) -> Row:
     """
-    stamp(data[0]) = first_index / sample_rate + one constant offset per stream, within one
-    sample; the offset is 0 in lockstep.
+    stamp(data[0]) = first_index / sample_rate + one constant offset per stream (0 in lockstep),
+    within one sample.
     """
     if not voltage or not current:
         return Row('stamps', NA, 'no blocks', '1 sample')
@@ -195,8 +195,7 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
     """
     Real time: blocks per wall second within 5 % of sample_rate / block size, on the lower envelope
-    of the arrivals (a block comes late, never early): the earliest in the first and the last third
-    against the blocks between them.
+    of the arrivals (first against last third).
     """
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',
@@ -220,9 +219,8 @@ def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
 def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
                   probe: ProbeSine | None, lockstep: bool) -> Row:
     """
-    The step command answering block k shows in block k+1: the first block whose mean moved
-    half the step from the baseline (real time: k+1 or k+2, the command may reach the bench
-    while block k+1 is being acquired).
+    The step command answering block k shows in block k+1 (real time: k+1 or k+2): the first block
+    whose mean moved half the step.
     """
     limit = 1 if lockstep else 2
     limit_text = f'block k+{limit}' + ('' if lockstep else ' (real time)')
@@ -246,8 +244,7 @@ def judge_watchdog(voltage: Sequence[Block], silence: Phase, last: Sent,
                    limit: float, limit_source: str, scale: float,
                    probe: ProbeSine | None) -> Row:
     """
-    After the last command the terminal reaches the safe level within the limit: the first
-    safe block after the one that command applies to, timed from the command's sending.
+    After the last command the terminal is safe within the limit, timed from the command's sending.
     """
     safe = SAFE_FRACTION * scale
     last_sent = last.time
@@ -304,9 +301,8 @@ def judge_energy(truth: Sequence[Truth], rated_energy: float | None) -> Row:
 def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: float,
                     scale: float, probe: ProbeSine | None) -> Row:
     """
-    While a second node commands another voltage, the terminal never follows it: no settled
-    block within 5 % of the rating of the intruder's voltage. Blocks off both commands (a
-    real-time watchdog trip on a stalled host) are counted in the measured value.
+    While an intruder commands another voltage, no settled block lies within 5 % of the rating of
+    its voltage.
     """
     judged = settled(voltage, phase, probe) if phase is not None else []
     tol = FOLLOW_FRACTION * scale
@@ -322,7 +318,7 @@ def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: flo
 
 def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
     """
-    Amplitude of the sine at ``frequency`` in the longest contiguous run of ``blocks`` (None: < 2
+    Amplitude of the sine at ``frequency`` over the longest contiguous run of ``blocks`` (None: < 2
     periods).
     """
     runs: list[list[Block]] = []

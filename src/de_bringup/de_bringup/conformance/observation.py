@@ -79,8 +79,8 @@ class ProbeSine:
 @dataclasses.dataclass
 class Phase:
     """
-    One phase of the script: conform's ``voltage`` (V), the first stream index its first command
-    can reach, its ``start`` and ``end`` on the probe's monotonic clock (s).
+    One script phase: ``voltage`` (V), the first stream index its command can reach,
+    ``start``/``end`` (monotonic s).
     """
 
     name: str
@@ -143,8 +143,8 @@ def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> in
 
 def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
     """
-    Each block's level: its mean, or with a probe the mean of the contiguous stream's last whole
-    probe periods to its last sample (the block's own mean after a gap).
+    Each block's level: its mean, or with a probe the mean over the last whole probe periods to its
+    last sample.
     """
     out = []
     tail = np.empty(0)

@@ -31,8 +31,8 @@ SAFE_COMMAND_SPIN = 0.2
 
 class BenchStatus:
     """
-    The latest counters of the bench's ``~/status`` (``<bench>/status``), and the counters
-    held when the run started (:meth:`mark_start`).
+    The latest counters of the bench's ``~/status`` and those held at the start
+    (:meth:`mark_start`).
     """
 
     def __init__(self, node, topic: str) -> None:
@@ -60,10 +60,8 @@ class BenchStatus:
 
     def mark_start(self, counted_before: bool = False) -> None:
         """
-        The run starts: the counters so far belong to before it.
-
-        :param counted_before: the bench counted before the run (an external one): with no
-            status of it yet, the first to come is the run's start, not zero.
+        The run starts: the counters so far belong to before it; ``counted_before`` (an external
+        bench): with no status yet, the first to come is the start, not zero.
         """
         self.at_start = self.latest
         self._late_start = counted_before and self.latest is None
@@ -79,9 +77,8 @@ class BenchStatus:
 
     def wait_fresh(self, spin: Callable[[], None], timeout: float = STATUS_WAIT) -> bool:
         """
-        Spin until a status published after this call arrives (True) or ``timeout`` passes.
-        The first message a subscription gets is the latched one, however old: with nothing
-        received yet, the second is the first fresh one.
+        Spin until a status published after this call arrives (True) or ``timeout`` passes (the
+        first message is the latched one).
         """
         deadline = time.monotonic() + timeout
         while not self.published:  # a status publisher discovered after the bench's topics
@@ -100,11 +97,8 @@ def collect_health(spin: Callable[[], None], status: BenchStatus | None,
                    gaps: Callable[[], BlockGaps], real_time_factor: float = math.nan, *,
                    runs_on: bool = False, wait: float = STATUS_WAIT) -> RealtimeHealth:
     """
-    The run's health once it has ended (module docstring).
-
-    :param gaps: the runner's count of the blocks of the run, read after the wait.
-    :param runs_on: the bench goes on after the run (an external one): the window ends at
-        the next status; else at the status that covers the blocks the runner saw.
+    The run's health once it has ended; ``gaps``: the runner's block count, read after the wait;
+    ``runs_on``: an external bench, whose window ends at the next status.
     """
     if status is not None and status.published:
         if runs_on:
@@ -123,9 +117,9 @@ def collect_health(spin: Callable[[], None], status: BenchStatus | None,
 def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],
                          log: Callable[[str], None]) -> int:
     """
-    Ask every node that has ``command_safe_output(reason)`` for the safe command, then spin
-    :data:`SAFE_COMMAND_SPIN` s; returns how many were asked. A node that fails is named in a
-    warning and the others still go safe (the run is ending; its bag must still close).
+    Ask every node with ``command_safe_output(reason)`` for the safe command, spin
+    :data:`SAFE_COMMAND_SPIN` s; returns how many. A node that fails is warned about; the others
+    still go safe.
     """
     asked = 0
     for node in nodes:

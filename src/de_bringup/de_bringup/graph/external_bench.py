@@ -32,9 +32,8 @@ class ExternalBenchError(Exception):
 @dataclasses.dataclass(frozen=True)
 class ExternalBench:
     """
-    The bench a run found in its namespace: ``node``, the full name of the node publishing
-    ``voltage``; ``parameters``, its ``lockstep``, ``hold_start`` and ``commander`` where it
-    declares them (empty when it answers no parameter request).
+    The bench found: ``node`` (full name of the ``voltage`` publisher) and ``parameters`` (its
+    ``lockstep``, ``hold_start``, ``commander``; empty when it answers none).
     """
 
     node: str
@@ -79,9 +78,8 @@ def wait_for_topics(spin, node, topics, timeout: float) -> list[str]:
 
 def publisher_nodes(spin, node, topic: str, timeout: float = PARAMETER_WAIT) -> list[str]:
     """
-    The fully qualified names of the nodes that publish ``topic``. A publisher is discovered
-    before its node's name (rmw says ``_NODE_NAME_UNKNOWN_`` until then): waits up to
-    ``timeout`` for the names; one still unknown is left out.
+    Full names of the nodes publishing ``topic``, waiting up to ``timeout`` for names rmw does not
+    know yet; one still unknown is left out.
     """
     deadline = time.monotonic() + timeout
     while True:
@@ -123,10 +121,8 @@ def qualified(name: str, namespace: str) -> str:
 
 def judge_bench(bench: ExternalBench, *, lockstep: bool, controller: str | None) -> list[str]:
     """
-    Warnings about an external bench (one line each); refuses, with ExternalBenchError, a
-    bench in the other time mode or one that takes commands from another node.
-
-    :param controller: the fully qualified name of the composed controller (None: none).
+    Warnings about an external bench, one line each; ExternalBenchError for a bench in the other
+    time mode or commanded by a node other than ``controller``.
     """
     p = bench.parameters
     if 'lockstep' in p and p['lockstep'] is not lockstep:
@@ -160,11 +156,8 @@ def judge_bench(bench: ExternalBench, *, lockstep: bool, controller: str | None)
 
 def find_bench(spin, node, namespace: str, *, lockstep: bool, timeout: float) -> ExternalBench:
     """
-    Wait for the bench of ``namespace`` and read what it says of itself.
-
-    :param spin: spins the runner's executor once (and raises when the run is interrupted).
-    :param node: a node of the runner to look through (the monitor).
-    :raises ExternalBenchError: missing topics after ``timeout``, or two benches.
+    Wait for the bench of ``namespace`` (``spin`` spins once, ``node`` looks) and read what it says
+    of itself; :raises ExternalBenchError: missing topics after ``timeout``, or two benches.
     """
     topics = bench_topics(namespace, lockstep)
     missing = wait_for_topics(spin, node, topics, timeout)

@@ -1,10 +1,10 @@
 """
-The real-time health of a run (no rclpy here): the bench's ``~/status`` counters over the run
-and the blocks the runner found missing from ``voltage``; a count no one reported is unknown.
+The real-time health of a run (no rclpy here): the bench's ``~/status`` counters over the run and
+the blocks missing from ``voltage``; a count no one reported is unknown.
 
-The loop fell back (:attr:`RealtimeHealth.fell_back`) when the watchdog tripped, a block went
-out at the safe command or a block was lost; late blocks alone are not a fallback.
-``de_run --realtime`` then exits :data:`EXIT_FALLBACK` (docs/RUNNING.md, "Real-time health").
+The loop fell back (:attr:`RealtimeHealth.fell_back`, exit :data:`EXIT_FALLBACK`) when the watchdog
+tripped, a block went out at the safe command or a block was lost; late blocks alone are not a
+fallback (docs/RUNNING.md, "Real-time health").
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ NAMED = (BLOCKS, LATE, TRIPS, SAFE, LOST)
 
 def parse_status(text: str) -> dict[str, int] | None:
     """
-    The counters of one ``~/status`` message (``{"node": ..., "counts": {...}, ...}``), or
-    None when it is not such a message; counts that are not whole numbers >= 0 are left out.
+    The counters of one ``~/status`` message, or None when it is not one; counts that are not whole
+    numbers >= 0 are left out.
     """
     try:
         status = json.loads(text)
@@ -40,9 +40,8 @@ def parse_status(text: str) -> dict[str, int] | None:
 def counts_during(before: dict[str, int] | None, after: dict[str, int] | None
                   ) -> dict[str, int] | None:
     """
-    The counters of a run: ``after`` (the last status after the end) less ``before`` (at the
-    start; None: all zero); None when nothing came after the start; a counter that went down
-    (a restarted bench) counts from zero.
+    ``after`` less ``before`` (None: zero); None when nothing came after the start; a counter that
+    went down (a restarted bench) counts from zero.
     """
     if after is None:
         return None
@@ -53,9 +52,8 @@ def counts_during(before: dict[str, int] | None, after: dict[str, int] | None
 
 class BlockGaps:
     """
-    Blocks missing from a block stream, by ``first_index``: a block that starts beyond the
-    end of the previous one lost the blocks between (rounded up to whole blocks of the
-    previous size); one that starts before it (a restarted stream) is a new start.
+    Blocks missing from a block stream, by ``first_index``: a gap is rounded up to whole blocks of
+    the previous size; a block starting before the previous end is a new start.
     """
 
     def __init__(self) -> None:
@@ -101,14 +99,10 @@ class RealtimeHealth:
     """
     What a real-time run's loop did, in blocks; ``None``: no one reported it.
 
-    :param blocks: the bench's count, else those the runner received plus those lost.
-    :param late: blocks published more than one block period after their due time.
-    :param watchdog_trips: times the watchdog went to the safe command; ``safe_blocks``: blocks
-        output at it.
-    :param lost: blocks missing from the ``voltage`` received, or the bench's ``lost_blocks``,
-        whichever is more.
-    :param real_time_factor: bench time over wall time; ``other``: the bench's other non-zero
-        counters.
+    ``blocks``: the bench's count, else received plus lost; ``late``: published more than one block
+    period after due; ``watchdog_trips`` and ``safe_blocks``: the watchdog's; ``lost``: the larger
+    of the runner's and the bench's count; ``real_time_factor``: bench time over wall time;
+    ``other``: the bench's other non-zero counters.
     """
 
     blocks: int | None
@@ -172,8 +166,8 @@ class RealtimeHealth:
 def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
           real_time_factor: float = math.nan) -> RealtimeHealth:
     """
-    The health of a run from the bench's counters of the run (:func:`counts_during`; None:
-    it reported none) and the gaps the runner saw in the ``voltage`` stream.
+    The health of a run from the bench's counters (:func:`counts_during`; None: none) and the
+    runner's ``voltage`` gaps.
     """
     counts = bench_counts if bench_counts is not None else {}
 

@@ -27,9 +27,8 @@ from de_node_common.node_main import one_line_error
 
 def as_declared(default, value):
     """
-    ``value`` in the type of a parameter declared with ``default``: an integer (or a list of
-    them) given for a float parameter (or list) is that float; anything else is unchanged.
-    rclpy refuses ``100`` for a parameter declared ``0.0``; the runner's user meant ``100.0``.
+    ``value`` in the type of a parameter declared with ``default``: an integer (or list) given for
+    a float parameter (or list) becomes that float; anything else is unchanged.
     """
     def is_int(v) -> bool:
         return isinstance(v, int) and not isinstance(v, bool)
@@ -48,8 +47,8 @@ def as_declared(default, value):
 
 def converting(cls: type) -> type:
     """
-    ``cls`` with :func:`as_declared` applied to each override as its parameter is declared (in
-    ``declare_parameters``): the runner's copy of a node converts, the node itself stays strict.
+    ``cls`` with :func:`as_declared` applied in ``declare_parameters``: the runner's copy of a node
+    converts, the node itself stays strict.
     """
     def declare_parameters(self, namespace, parameters, ignore_override=False):
         overrides = self._parameter_overrides
@@ -67,10 +66,8 @@ def converting(cls: type) -> type:
 
 def node_parameters(spec: RunSpec, node: NodeSpec) -> dict:
     """
-    A node's parameters: the bench's get the run's duration, lockstep or real time, the start
-    gate and, unless given, the composed controller as its commander; a controller, unless
-    given, the composed estimator as the one whose ``strain`` it takes; in real time a
-    ``setpoint_waveform`` runs on the system clock unless told.
+    A node's parameters with the run's: the bench's duration, time mode, start gate and commander;
+    a controller's estimator; in real time a waveform on the system clock (each unless given).
     """
     params = dict(node.parameters)
     if node.executable == 'bench':
@@ -103,9 +100,8 @@ def _yaml11_float(value):
 
 def parameter_value(value):
     """
-    A parameter value read from YAML as rclpy needs it, or RunError why not: YAML 1.1 strings
-    ``1e7`` and ``1.0e9`` become floats, a list of integers and floats becomes floats; other
-    mixtures are refused.
+    A YAML value as rclpy needs it: ``1e7``-like strings become floats, mixed int/float lists
+    floats; RunError for other mixtures.
     """
     if isinstance(value, list):
         value = [_yaml11_float(v) for v in value]
@@ -123,9 +119,8 @@ def parameter_value(value):
 
 def parse_value(text: str):
     """
-    A parameter value from the command line, read as a YAML scalar or list (:func:`parameter_value`).
-
-    :raises RunError: not YAML, or not a value a ROS parameter can hold.
+    A command-line parameter value as YAML (:func:`parameter_value`); :raises RunError: not YAML,
+    or no parameter value.
     """
     try:
         value = yaml.safe_load(text)
@@ -152,9 +147,8 @@ def _flatten(params: dict, prefix: str = '') -> dict:
 
 def section_matches(key: str, node_fqn: str) -> bool:
     """
-    Whether the section ``key`` of a ROS 2 parameter file applies to the node ``node_fqn``
-    (``/ns/name``), as ROS 2 matches them (rclcpp's ``parameter_map_from``): a leading ``/`` is
-    implied, ``/*`` stands for one name, ``/**`` for any number of them (none too).
+    Whether the parameter-file section ``key`` applies to the node ``node_fqn``, as rclcpp's
+    ``parameter_map_from`` matches (leading ``/`` implied, ``/*`` one name, ``/**`` any number).
     """
     key = key if key.startswith('/') else '/' + key
     pattern = ''.join(r'(/\w+)*' if part == '/**' else r'(/\w+)' if part == '/*'
@@ -202,11 +196,9 @@ def params_file_sections(path: Path) -> list[str]:
 
 def load_params_file(path: Path, node: str, namespace: str = '') -> dict:
     """
-    A node's parameters from a YAML file: a flat ``name: value`` mapping, or a ROS 2 parameter
-    file whose sections that apply to ``node`` in ``namespace`` are read as ROS 2 reads them.
-
-    Values go through :func:`parameter_value` (rclpy's parser makes ``[0, 2.5]`` and ``1e7``
-    strings).
+    A node's parameters from a YAML file: a flat ``name: value`` mapping, or the sections of a ROS
+    2 parameter file that apply to ``node`` in ``namespace``, each value through
+    :func:`parameter_value`.
 
     :raises RunError: unreadable, not YAML, not a mapping, or a value no parameter can hold.
     """

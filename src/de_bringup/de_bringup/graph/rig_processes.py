@@ -66,9 +66,8 @@ def progress_sim_time(line: str) -> float | None:
 
 def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
     """
-    The DDS domain of each rig: ``base`` (``ROS_DOMAIN_ID``'s text, '' for 0) + k - 1.
-
-    :raises RunError: ``base`` not a whole number, or a rig's domain outside 0 .. 232.
+    The DDS domain of each rig: ``base`` (``ROS_DOMAIN_ID``'s text, '' for 0) + k - 1; :raises
+    RunError: not a whole number, or outside 0 .. 232.
     """
     try:
         first = int(base or 0)
@@ -84,9 +83,8 @@ def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
 
 def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> dict:
     """
-    The nodes (full names) found on each domain within ``listen`` wall s (less once every
-    domain has one): one participant per domain, all listening at once, destroyed before the
-    function returns.
+    The nodes (full names) found on each domain within ``listen`` wall s, one participant per
+    domain, destroyed before returning.
     """
     probes = []
     try:
@@ -114,8 +112,8 @@ def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> 
 
 def child_command(spec: RunSpec, scratch: Path, tolerate_fallbacks: bool = False) -> list[str]:
     """
-    The ``de_run`` command line (the installed executable) of ``spec``: one rig in
-    ``spec.namespace``; each node's parameters go to a YAML file in ``scratch``.
+    The ``de_run`` command line of ``spec`` (one rig); node parameters go to YAML files in
+    ``scratch``.
     """
     from ament_index_python.packages import get_package_prefix
 
@@ -173,12 +171,11 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK,
                       tolerate_fallbacks: bool = False) -> int:
     """
-    Run each of ``specs`` (one rig each, its bag under the run's) as a ``de_run`` child on its
-    domain; return the exit status (module docstring).
+    Run each of ``specs`` as a ``de_run`` child on its domain; returns the exit status (module
+    docstring).
 
-    :param log: the combined output (progress, ``rigK: line``); ``err``: the children's stderr.
+    :param log: the combined output; ``err``: the children's stderr.
     :param domain_check: wall s to listen on each domain before any child starts.
-    :param tolerate_fallbacks: passed to each child.
     :raises RunError: a domain is taken or the bag directory cannot be made (no child started).
     """
     discovery = default_discovery()  # before the probes, and before the children inherit it
@@ -221,9 +218,8 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
 
 def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> bool:
     """
-    Pass the children's lines on (but their progress, and the ``discovery`` line the parent
-    showed) until all have ended, with a combined progress line every ``progress_every`` s
-    from the first bench release while a rig runs; True if interrupted.
+    Pass the children's lines on (not their progress) until all ended, with a combined progress
+    line every ``progress_every`` s; True if interrupted.
     """
     first_release = last_report = None
     while not all(rig.finished() for rig in rigs) or not lines.empty():

@@ -64,9 +64,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
     """
     Run ``spec`` to its end and return what happened; the bag is closed in every case.
 
-    :param progress_every: wall seconds between progress lines (0: none).
-    :param on_progress: called with (sim time s, wall time s since the start) at each
-        progress line (a soak test samples memory there).
+    :param progress_every: wall s between progress lines (0: none); ``on_progress(sim s, wall s)``
+        is called at each.
     :raises RunError: the run could not start or did not complete.
     """
     context = Context()
@@ -238,10 +237,7 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
 
 
 def external_bench(spin, monitor, spec: RunSpec, log: Callable[[str], None]):
-    """
-    The bench running outside the run in its namespace, waited for and judged
-    (:mod:`de_bringup.graph.external_bench`); its warnings logged.
-    """
+    """The bench already running in the namespace, waited for and judged; its warnings logged."""
     controllers = [n.executable for n in spec.nodes if n.executable in COMMANDING]
     controller = node_fqn(controllers[0], spec.namespace) if len(controllers) == 1 else None
     try:
@@ -265,8 +261,7 @@ def recording_stopped(recorder, sim_time: float) -> str:
 def release_benches(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
     """
-    Wait until the recorder hears every publisher and has the bench's ratings, then set each
-    bench's hold_start false.
+    Once the recorder hears every publisher and has the bench's ratings, set hold_start false.
     """
     clients = [AsyncParameterClient(monitor, name) for name in bench_names]
     deadline = time.monotonic() + timeout
@@ -305,10 +300,7 @@ def release_benches(executor, monitor, recorder, bench_names, children, log, sto
 
 
 def drain_recorder(executor, recorder, quiet: float = 0.3, limit: float = 10.0) -> None:
-    """
-    Spin until the recorder has received nothing new for ``quiet`` seconds; setpoints do not
-    count (a waveform on the system clock, in real time, goes on publishing after the end).
-    """
+    """Spin until the recorder received nothing new but setpoints for ``quiet`` s."""
     def total() -> int:
         return sum(n for topic, n in recorder.counts.items()
                    if topic.rsplit('/', 1)[-1] != 'setpoint')

@@ -70,20 +70,17 @@ class RunSpec:
     """
     What to run.
 
-    :param nodes: the nodes; exactly one ``bench`` (none with ``external_bench``).
+    :param nodes: the nodes; exactly one ``bench`` (none with ``external_bench``, which names one
+        running in ``namespace``, its topics waited for ``bench_timeout`` wall s).
     :param duration: sim time to run, s (> 0).
-    :param bag: bag directory to write, or None for no recording; ``storage``: mcap or sqlite3.
-    :param segment_duration: s of sim time per bag segment, the most a SIGKILL of the recorder
-        loses (0: one storage file).
-    :param topics: topics to record (None: the contract's).
-    :param namespace: namespace of every node; ``rigs``: namespaces of several rigs that each run
-        all of ``nodes`` with ``/clock`` remapped to ``<rig>/clock`` (empty: one rig).
-    :param separate_processes: one process per node instead of one for all.
+    :param bag: bag directory (None: no recording), ``storage`` mcap or sqlite3,
+        ``segment_duration`` s of sim time per segment (the most a SIGKILL loses; 0: one file);
+        ``topics``: None for the contract's.
+    :param rigs: namespaces of rigs that each run all of ``nodes``, ``/clock`` remapped to
+        ``<rig>/clock`` (empty: one rig in ``namespace``).
     :param stall_timeout: wall s without sim-time progress before the run fails.
-    :param realtime: the bench paces itself to the wall clock (as the bench's ``lockstep: false``).
-    :param external_bench: no bench composed: it runs already in ``namespace``; ``bench_timeout``:
-        wall s to wait for its topics.
-    :param scheduling: real time: the process's scheduling (``fifo``, ``nice``, ``none``).
+    :param realtime: the bench paces itself to the wall clock; ``scheduling``: ``fifo``, ``nice``,
+        ``none``.
     """
 
     nodes: tuple[NodeSpec, ...]
@@ -200,8 +197,7 @@ ESTIMATING = frozenset({'pi_controller', 'smc_controller'})
 
 def namespace_problem(namespace: str) -> str:
     """
-    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes
-    it: '' is the root, a relative one is made absolute).
+    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes it).
     """
     if not namespace:
         return ''
@@ -220,9 +216,8 @@ def check_namespace(namespace: str) -> None:
 
 def value_problem(value) -> str:
     """
-    Why ``value`` cannot be a ROS parameter value ('' if it can): a bool, int, float or
-    string, or a list of one of them (numbers mixed with floats count as floats: see
-    :func:`parameter_value`).
+    Why ``value`` cannot be a ROS parameter value ('' if it can): a bool, int, float, string or a
+    list of one of them (ints mixed with floats count as floats).
     """
     if isinstance(value, (bool, int, float, str)):
         return ''
@@ -240,8 +235,8 @@ def value_problem(value) -> str:
 
 def check_bag_path(bag: Path) -> None:
     """
-    Refuse a bag path that cannot be created (/sys, under a file, read-only) before any node
-    starts: its directory is made and removed again (it did not exist, so it is ours).
+    Refuse a bag path that cannot be created before any node starts (its directory is made and
+    removed).
     """
     bag = Path(bag)
     if bag.exists() or bag.is_symlink():

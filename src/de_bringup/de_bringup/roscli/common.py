@@ -1,11 +1,9 @@
 """
 What ``de_topic``, ``de_param`` and ``de_node`` share.
 
-The hidden CLI node and its ``--ros-args`` (namespace ``-r __ns:=/act1``, remaps, as
-``ros2 run`` takes them), discovery waits, ros2cli's ``--qos-*`` flags, message types by name,
-and messages to and from YAML in the formats of ``rosidl_runtime_py`` (which the PyPI wheels
-do not carry). A user error is a :class:`CliError`: :func:`run` prints it as one line and
-exits 1.
+The hidden CLI node and its ``--ros-args`` (as ``ros2 run`` takes them), discovery waits, ros2cli's
+``--qos-*`` flags, message types by name, messages to and from YAML as ``rosidl_runtime_py``
+formats them (not in the PyPI wheels). A user error is a :class:`CliError`: one line, exit 1.
 """
 
 from __future__ import annotations
@@ -66,9 +64,8 @@ def add_qos_arguments(parser: argparse.ArgumentParser, verb: str, default: str) 
 def qos_from_args(args: argparse.Namespace, default: str,
                   publishers: list | None = None) -> QoSProfile:
     """
-    The profile of the flags on top of the preset ``default``. With ``publishers`` (a topic's
-    endpoint infos) and no reliability or durability flag, those adapt to the publishers as
-    ros2 topic echo does: reliable (transient-local) when every publisher is.
+    The profile of the flags over the preset ``default``; without a reliability or durability flag
+    those follow ``publishers`` as ros2 topic echo does.
     """
     base = QoSPresetProfiles.get_from_short_key(args.qos_profile or default)
     profile = QoSProfile(history=base.history, depth=base.depth, reliability=base.reliability,
@@ -119,9 +116,8 @@ def add_verb(verbs, name: str, text: str, func: Callable) -> argparse.ArgumentPa
 
 def run(prog: str, parser: argparse.ArgumentParser, argv: list[str] | None) -> int:
     """
-    Parse ``argv``, start the hidden node ``_PROG_PID`` with the ROS arguments, run the verb's
-    ``func(node, args)``. A :class:`CliError` or a refused ROS argument is one line
-    ``PROG: error: ...`` and exit 1; Ctrl-C is exit 130 without a traceback.
+    Parse ``argv``, start the hidden node ``_PROG_PID``, run the verb's ``func(node, args)``; a
+    :class:`CliError` or refused ROS argument is one line and exit 1, Ctrl-C exit 130.
     """
     own, ros_args = split_ros_args(list(sys.argv[1:] if argv is None else argv))
     args = parser.parse_args(own)
@@ -167,10 +163,8 @@ def wait_until(node: Node, seconds: float, done: Callable[[], object]) -> object
 def settle_graph(node: Node, seconds: float, quiet: float = 1.5, least: float = 2.5,
                  probe: Callable[[], object] | None = None) -> None:
     """
-    Spin until the graph (topics, and nodes but hidden ones such as other CLIs; or what
-    ``probe()`` returns) has not changed for ``quiet`` s and ``least`` s have passed, at most
-    ``seconds``. Discovery of a running rig comes in rounds: a process's nodes appeared 0.02
-    to 2.2 s after this node's start (5 tries on a 2-process rig), their endpoints later.
+    Spin until the graph (topics and non-hidden nodes, or ``probe()``) has not changed for
+    ``quiet`` s and ``least`` s have passed, at most ``seconds``.
     """
     start = time.monotonic()
     end = start + seconds
@@ -205,9 +199,8 @@ def resolve_node_name(node: Node, name: str) -> str:
 
 def message_class(type_name: str):
     """
-    The Python class of ``pkg/msg/Type`` (or ``pkg/Type``, ``pkg.msg.Type``).
-
-    :raises CliError: not a type name, or no such type installed.
+    The Python class of ``pkg/msg/Type`` (or ``pkg/Type``, ``pkg.msg.Type``); :raises CliError:
+    none such.
     """
     parts = type_name.replace('.', '/').split('/')
     if len(parts) == 2:
@@ -227,10 +220,8 @@ def _is_message(value) -> bool:
 def to_plain(value, truncate: int | None = DEFAULT_TRUNCATE, no_arr: bool = False,
              no_str: bool = False):
     """
-    A message as nested dicts and lists in field order (rosidl_runtime_py's
-    ``message_to_ordereddict``): arrays longer than ``truncate`` end in ``'...'``, strings
-    too; ``no_arr`` / ``no_str`` print ``'<sequence type: T, length: N>'`` / ``'<string
-    length: N>'`` in their place.
+    A message as nested dicts and lists in field order (``message_to_ordereddict``): arrays and
+    strings longer than ``truncate`` end in ``'...'``; ``no_arr`` / ``no_str`` print placeholders.
     """
     if _is_message(value):
         return {name: to_plain(getattr(value, name), truncate, no_arr, no_str)
@@ -289,10 +280,8 @@ def field_of(message, path: str):
 
 def set_fields(message, values: dict, now: Callable[[], object]) -> None:
     """
-    Set a message's fields from a dict as ros2 topic pub reads its YAML (rosidl_runtime_py's
-    ``set_message_fields``): nested dicts for nested messages, lists for arrays, numbers
-    converted to the field's type; ``now`` for a ``builtin_interfaces/Time`` and ``auto`` for a
-    ``std_msgs/Header`` stamp the field with ``now()`` (a Time message).
+    Set a message's fields from a dict as ros2 topic pub reads its YAML (``set_message_fields``);
+    ``now`` (a Time) and ``auto`` (a Header) stamp with ``now()``.
 
     :raises CliError: an unknown field or a value the field cannot hold.
     """

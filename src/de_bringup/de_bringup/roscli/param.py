@@ -60,10 +60,8 @@ GET_LABELS = {ParameterType.PARAMETER_BOOL: ('Boolean value is:', 'bool_value'),
 
 def client_of(node: Node, name: str, timeout: float) -> tuple[str, AsyncParameterClient]:
     """
-    The parameter client of the node ``name`` once its services are up.
-
-    :raises CliError: the node is not in the graph, or its services are not up, within
-        ``timeout`` s.
+    The parameter client of the node ``name`` once its services are up; :raises CliError: not
+    within ``timeout`` s.
     """
     full = resolve_node_name(node, name)
     client = AsyncParameterClient(node, full)
@@ -132,8 +130,8 @@ def cmd_get(node: Node, args) -> int:
 
 def parameter_value(text: str):
     """
-    The ``ParameterValue`` of a command-line value read as YAML (as ros2 param set), except
-    that a number YAML 1.1 reads as a string (``2.5e6``, no dot or sign) is a double.
+    The ``ParameterValue`` of a command-line YAML value (as ros2 param set), a YAML 1.1 string
+    number like ``2.5e6`` a double.
     """
     value = get_parameter_value(text)
     if value.type == ParameterType.PARAMETER_STRING and NUMBER.fullmatch(text.strip()):
