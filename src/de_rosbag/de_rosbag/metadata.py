@@ -39,9 +39,8 @@ def _nanoseconds(where: str, entry, key: str) -> None:
 
 def check_metadata(info) -> None:
     """
-    The fields of ``rosbag2_bagfile_information`` the tools read have the types rosbag2
-    writes (counts and times integers, file paths strings), else :class:`ValueError` naming
-    the first field that has not: rosbags would pass ``message_count: lots`` on as it is.
+    ValueError naming the first field of ``rosbag2_bagfile_information`` the tools read whose type
+    is not rosbag2's (counts and times integers, paths strings).
     """
     if not isinstance(info, dict):
         raise ValueError('rosbag2_bagfile_information is not a mapping')
@@ -69,8 +68,7 @@ def check_metadata(info) -> None:
 
 def load_metadata(path: Path) -> dict:
     """
-    The ``rosbag2_bagfile_information`` of a ``metadata.yaml``, its counts, times and file
-    names checked (:func:`check_metadata`).
+    The ``rosbag2_bagfile_information`` of a ``metadata.yaml``, checked (:func:`check_metadata`).
     """
     try:
         info = yaml.load(path.read_text(), Loader=_YAML_LOADER)['rosbag2_bagfile_information']
@@ -97,8 +95,8 @@ def write_metadata(bag: Path, info: dict) -> None:
 
 def merge_metadata(total: dict | None, segment: dict) -> dict:
     """
-    The metadata of a split bag (``total``, None: no segment yet) after ``segment``'s one-file
-    bag is appended: a new dict, files, topics and counts summed, start and duration over all.
+    A new dict: the split bag's ``total`` (None: none yet) with ``segment``'s one-file bag
+    appended.
     """
     if total is None:
         merged = copy.deepcopy(segment)
@@ -132,9 +130,8 @@ def merge_metadata(total: dict | None, segment: dict) -> dict:
 
 def fold_segment(bag: Path, segment_dir: Path, total: dict | None = None) -> dict:
     """
-    Move the storage file of the closed one-file bag ``segment_dir`` into ``bag`` and index it;
-    safe to repeat after an interruption. ``total``: the bag's metadata as last written (None:
-    read it). Returns the metadata afterwards.
+    Move the closed one-file bag ``segment_dir``'s storage file into ``bag`` and index it
+    (repeatable); returns the new metadata (``total`` None: read it).
     """
     segment = load_metadata(segment_dir / 'metadata.yaml')
     top = bag / 'metadata.yaml'

@@ -53,9 +53,8 @@ class BagSegment(NamedTuple):
 
 def _stray_segments(bag: Path, listed: set[str]) -> list[BagSegment]:
     """
-    Segments a killed recorder left beside the indexed files ``listed``: a directory with a
-    storage file (``unindexed`` with its own metadata.yaml, else ``incomplete``), or the single
-    file of an unsegmented bag without metadata.yaml.
+    Segments a killed recorder left beside ``listed``: a directory with a storage file
+    (``unindexed`` or ``incomplete``), or an unsegmented bag's single file.
     """
     found = []
     claimed: set[str] = set()
@@ -90,9 +89,8 @@ def segment_order(name: str) -> tuple:
 
 def bag_segments(path: Path | str) -> list[BagSegment]:
     """
-    The storage files of a bag in order: the closed ones, then what a killed recorder left.
-
-    :raises BagError: no such bag.
+    The storage files of a bag in order: the closed ones, then what a killed recorder left; :raises
+    BagError: no such bag.
     """
     path = bag_directory(path)
     listed: list[BagSegment] = []
@@ -128,9 +126,8 @@ def _is_ros1_bag(path: Path) -> bool:
 
 def ros1_bag_error(path: Path | str) -> BagError | None:
     """
-    The one-line error for a ROS 1 bag given as a bag (the file, or a folder holding such
-    files and no rosbag2 metadata), else None: a ROS 1 bag is neither broken nor a killed
-    recording, it needs converting.
+    The one-line error for a ROS 1 bag (a file, or a folder of them without rosbag2 metadata): it
+    needs converting; else None.
     """
     path = Path(path)
     if path.is_dir():
@@ -149,8 +146,8 @@ def ros1_bag_error(path: Path | str) -> BagError | None:
 
 def bag_directory(path: Path | str) -> Path:
     """
-    ``path`` as a bag directory to read: a missing path or a file is refused in one line (a file
-    is never read as its folder's bag), a ROS 1 bag named as one (:func:`ros1_bag_error`).
+    ``path`` as a bag directory to read; a missing path, a file or a ROS 1 bag is refused in one
+    line.
     """
     path = Path(path)
     if not path.exists():
@@ -190,8 +187,8 @@ def _stray_messages(entry: Path) -> int:
 
 def open_bag(path: Path | str) -> AnyReader:
     """
-    Open a bag for reading (close it, or use :func:`closing_bag`): a segmented one as one bag,
-    a segment a killed recorder left skipped with one warning.
+    Open a bag for reading (close it, or :func:`closing_bag`), segments as one bag, a killed
+    recorder's segment skipped with a warning.
 
     :raises BagError: the bag is missing, empty, truncated or not a rosbag2 recording.
     """

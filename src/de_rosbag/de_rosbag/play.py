@@ -55,10 +55,9 @@ _INFINITE_NS = 2 ** 63 - 1
 @dataclasses.dataclass(frozen=True)
 class PlayOptions:
     """
-    What to replay and how: ``bag``; ``topics`` as recorded (None: all); timing pacing at
-    ``rate`` (> 0) with ``/clock`` if ``clock``, or ``lockstep`` by a topic of
-    :data:`ANSWER_TOPICS` waiting ``timeout`` s per answer; ``namespace`` prefixed to every topic;
-    ``wait`` s for subscribers before the first message.
+    What to replay and how: ``topics`` (None: all), ``rate`` (> 0) with ``/clock`` if ``clock``, or
+    ``lockstep`` by an :data:`ANSWER_TOPICS` topic (``timeout`` s per answer); ``namespace``
+    prefix; ``wait`` s for subscribers.
     """
 
     bag: Path
@@ -95,8 +94,8 @@ class PlayOptions:
 
 def qos_profile(recorded) -> QoSProfile:
     """
-    The rclpy profile to offer for a replayed topic from its :func:`de_rosbag.qos.replay_qos`
-    (None: reliable, volatile, keep last :data:`PLAY_DEPTH`).
+    The rclpy profile for a replayed topic from its :func:`de_rosbag.qos.replay_qos` (None:
+    reliable, volatile, depth :data:`PLAY_DEPTH`).
     """
     if recorded is None:
         return QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
@@ -191,9 +190,8 @@ def _spin_until(executor, predicate: Callable[[], bool], deadline: float, stop) 
 
 def play(options: PlayOptions, *, out=sys.stdout, err=sys.stderr) -> int:
     """
-    Replay ``options.bag``; returns the exit status (0 done, 130 stopped by a signal).
-
-    :raises BagError: the bag cannot be read, a topic is not in it or its type not installed.
+    Replay ``options.bag``; returns 0 (done) or 130 (a signal); :raises BagError: unreadable bag,
+    missing topic or type.
     """
     with closing_bag(options.bag) as reader:
         recorded = sorted({c.topic for c in reader.connections})

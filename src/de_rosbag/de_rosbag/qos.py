@@ -22,8 +22,8 @@ def _duration(value) -> QosTime:
 
 def offered_qos(profile) -> Qos:
     """
-    One offered QoS profile as a bag keeps it, from an rclpy ``QoSProfile``-like object (as
-    ``TopicEndpointInfo.qos_profile``: policies as enums or rmw values, durations or ns).
+    One offered QoS profile as a bag keeps it, from a ``QoSProfile``-like object (enums or rmw
+    values, durations or ns).
     """
     def policy(enum, value):
         try:
@@ -41,12 +41,11 @@ def offered_qos(profile) -> Qos:
 
 def replay_qos(profiles, default_depth: int) -> Qos | None:
     """
-    The QoS to offer when a topic is replayed, as ``ros2 bag play`` chooses it from the recorded
-    offers (rosbag2's ``adapt_offer_to_recorded_offers``).
+    The QoS to offer when replaying a topic, as rosbag2's ``adapt_offer_to_recorded_offers``
+    chooses it.
 
-    :param default_depth: the keep-last depth where the recorded history is unknown (depth 0).
-    :returns: the profile every publisher offered (reliability, durability, deadline, liveliness
-        and lease equal), or None (reliable, volatile) when none was recorded or they differed.
+    :returns: the profile every publisher offered, or None (reliable, volatile) when none was
+        recorded or they differed; depth ``default_depth`` where unknown.
     """
     profiles = list(profiles)
     if not profiles:

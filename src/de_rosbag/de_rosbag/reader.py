@@ -33,11 +33,7 @@ def _short(msgtype: str) -> str:
 
 
 def _field(msg, dotted: str, msgtype: str = ''):
-    """
-    The number at ``dotted`` in ``msg``; a time (``header.stamp``) in seconds.
-
-    :param msgtype: the type name for error messages (``de_interfaces/msg/BenchTruth``).
-    """
+    """The number at ``dotted`` in ``msg`` (a time in s); ``msgtype`` names it in errors."""
     value = msg
     name = msgtype or _short(type(msg).__name__)
     for part in dotted.split('.'):
@@ -70,9 +66,8 @@ def _stamp(msg, bag_time_ns: int) -> float:
 
 def messages(path, reader, conns) -> Iterator[tuple[object, int, object]]:
     """
-    (connection, receive time in ns, message) of ``conns`` in the bag's order.
-
-    :raises BagError: a broken file or a message that does not decode.
+    (connection, receive time ns, message) of ``conns`` in the bag's order; :raises BagError:
+    broken or undecodable.
     """
     try:
         for conn, bag_time, raw in reader.messages(connections=conns):
@@ -137,8 +132,8 @@ def _absolute(topic: str) -> str:
 
 def run_origin(path: Path | str) -> float:
     """
-    Where a bag stamped in system time starts, s: the stamp of its first ``voltage`` block, the
-    first sample recorded (0 for a bag in sim time or one without ``voltage``).
+    Where a system-time bag starts, s: the stamp of its first ``voltage`` block (0 in sim time or
+    without one).
     """
     if bag_custom_data(path).get('time_base') != 'system':
         return 0.0
@@ -152,9 +147,8 @@ def run_origin(path: Path | str) -> float:
 
 def run_end(path: Path | str, prefix: str = '') -> float | None:
     """
-    Where the run of a bag ends, s, as stamped: the first command with ``last_index``
-    :data:`~de_node_common.codes.SAFE_LAST_INDEX` (a controller's stop); None when none stopped
-    inside the recording.
+    Where the run ends, s: the first command with ``last_index``
+    :data:`~de_node_common.codes.SAFE_LAST_INDEX`; None if none.
     """
     with closing_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic == prefix + '/command']
@@ -166,8 +160,8 @@ def run_end(path: Path | str, prefix: str = '') -> float | None:
 
 def rig_namespace(known: Collection[str], wanted: Collection[str]) -> str:
     """
-    The namespace of the one rig a bag holds, when the topics asked for are not at the root
-    but under exactly one namespace (``/act1`` for ``/act1/voltage``); '' otherwise.
+    The namespace of the one rig a bag holds when the topics asked for are under exactly one
+    (``/act1``); '' otherwise.
     """
     if any(t in known for t in wanted):
         return ''
@@ -183,13 +177,11 @@ def read_topics(path: Path | str, wanted: Mapping[str, Sequence[str]], *,
     """
     Read ``fields`` of every message on each topic of ``wanted``, in one pass over the bag.
 
-    :param wanted: topic (a name without ``/`` is made absolute) -> fields (dotted for nested);
-        ``data`` of a SampleBlock is expanded per sample, ``index`` is each sample's stream index.
-    :param optional: topics the bag may lack: their series are empty.
+    :param wanted: topic (made absolute) -> dotted fields; a SampleBlock's ``data`` per sample,
+        with ``index``.
+    :param optional: topics the bag may lack (empty series).
     :param setpoints_in_force: a ``Setpoint``'s ``t`` is the later of its stamp and its arrival.
-    :param as_run: times from the first recorded sample (:func:`run_origin`) and a one-rig
-        namespaced bag read under the root names (:func:`rig_namespace`).
-    :returns: absolute topic -> its series.
+    :param as_run: times from :func:`run_origin`, a one-rig bag under the root names.
     :raises BagError: missing bag, a missing topic not in ``optional``, no or an unknown field.
     """
     wanted = {_absolute(t): list(f) for t, f in wanted.items()}

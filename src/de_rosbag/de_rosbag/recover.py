@@ -95,10 +95,8 @@ def _bag_like(path: Path) -> bool:
 
 def _recovery_sources(bag: Path) -> tuple[dict | None, str, list[tuple[Path, str, int]]]:
     """
-    Check that ``bag`` is one bag directory and list its storage files, reading nothing else.
-
-    Storage files directly inside, and at most one segment directory a killed recorder left
-    (``NAME_K/NAME_K.mcap``); a sub-directory that is a bag itself makes ``bag`` a folder of bags.
+    List the storage files of one bag directory (and at most one segment a killed recorder left),
+    reading nothing else.
 
     :returns: (metadata or None, a note on unreadable metadata, [(file, state, listed count)]).
     :raises BagError: ``bag`` is missing, a file, not a bag directory or holds other bags.
@@ -267,14 +265,12 @@ def recover_bag(path: Path | str, output: Path | str | None = None,
     """
     Write every readable message of one bag into a new, complete bag; never change the bag.
 
-    The storage files are read in order, listed ones first; a torn MCAP up to the tear, an SQLite3
-    file's committed messages. A bag whose files are whole and hold what metadata.yaml says is
-    healthy: nothing is written. Else the messages go into one storage file (MCAP; SQLite3 if
-    every file read is one) of a new bag at ``output`` (default ``NAME_recovered`` beside it).
+    A torn MCAP is read up to the tear, an SQLite3 file's committed messages; a healthy bag writes
+    nothing. The new bag (MCAP; SQLite3 if every file is) goes to ``output`` (default
+    ``NAME_recovered``); ``force`` replaces an output bag.
 
-    :param force: replace ``output`` if it is a bag (metadata.yaml and storage files only).
-    :raises BagError: not one bag directory, nothing readable, an output inside the bag, existing
-        (without ``force``) or not a bag, or the new bag cannot be written.
+    :raises BagError: not one bag directory, nothing readable, a bad ``output``, or the new bag
+        cannot be written.
     """
     bag = Path(path)
     info, note, sources = _recovery_sources(bag)

@@ -45,9 +45,8 @@ def _stream(body) -> ReadDataStream:
 
 class _McapScan:
     """
-    Read the records of an MCAP file one by one, tolerating a torn end and damaged chunks.
-
-    :param sink: called with (channel, log time, data) for every message (None: count only).
+    Read an MCAP file's records one by one, tolerating a torn end and damaged chunks;
+    ``sink(channel, log time, data)`` (None: count only).
     """
 
     def __init__(self, sink) -> None:
@@ -129,8 +128,8 @@ class _McapScan:
 
 def scan_mcap(path: Path, sink) -> tuple[int, int, str]:
     """
-    Every readable message of an MCAP file, in file order, given to ``sink`` (channel, log time,
-    data; None: count only). Returns (messages, bytes unreadable, '' or why not all were read).
+    Every readable message of an MCAP file to ``sink``, in file order: (messages, bytes unreadable,
+    '' or why not all).
     """
     scan = _McapScan(sink)
     with open(path, 'rb') as handle:

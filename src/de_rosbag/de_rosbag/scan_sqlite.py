@@ -22,8 +22,8 @@ SQLITE_MAGIC = b'SQLite format 3\x00'
 
 def _sqlite_rows(conn: sqlite3.Connection, notes: list[str]) -> Iterator[tuple]:
     """
-    (topic id, timestamp, data) of every readable message, by id: one scan, and where it breaks
-    the ids from there on in blocks (a failing block id by id) until 64 blocks give nothing.
+    (topic id, timestamp, data) of every readable message by id; past a break, blocks of ids (a
+    failing one id by id) until 64 give nothing.
     """
     last = 0
     try:
@@ -62,12 +62,10 @@ def _sqlite_rows(conn: sqlite3.Connection, notes: list[str]) -> Iterator[tuple]:
 
 def scan_sqlite(path: Path, sink) -> tuple[int, int, str]:
     """
-    Every message of an SQLite3 storage file that can be read, in the order written.
+    Every readable message of an SQLite3 storage file, in the order written (opened ``immutable``,
+    or a rolled-back, padded copy).
 
-    Opened ``immutable``; with a killed writer's journal beside it or cut short, a copy is opened
-    (rolled back there, padded with zeros to its size).
-
-    :returns: (messages, bytes unreadable (-1: an unknown part), '' or why not all were read).
+    :returns: (messages, bytes unreadable (-1: unknown), '' or why not all were read).
     """
     size = path.stat().st_size
     if not size:

@@ -39,9 +39,8 @@ def is_unit(text: str) -> bool:
 
 def unit_of_comment(comment: str) -> str | tuple[str, ...] | None:
     """
-    The unit a field comment (the text after ``#``) states: the first comma-separated part that
-    is one unit expression (parenthesised remarks dropped), a tuple for ``a, b, ... or z`` (one
-    per enumeration value), or None.
+    The unit a field comment states: its first comma-separated part that is a unit expression, a
+    tuple for ``a, b, ... or z`` (one per enumeration value), or None.
     """
     text = re.sub(r'\([^)]*\)', ' ', comment).strip()
     alternatives = _ALTERNATIVES.match(text)
@@ -57,12 +56,9 @@ def unit_of_comment(comment: str) -> str | tuple[str, ...] | None:
 @dataclass(frozen=True)
 class MessageUnits:
     """
-    The units of one message type's fields, as its ``.msg`` file states them.
-
-    :param units: field name -> unit, or a tuple with one unit per enumeration value.
-    :param types: field name -> declared type (``std_msgs/Header``, ``float64[]``).
-    :param enum_field: the field the per-enumeration units are chosen by (``quantity``).
-    :param enum_values: the enumeration's constant values, in declaration order.
+    The units of one message type's fields, as its ``.msg`` file states them: ``units`` (a unit or
+    a tuple per enumeration value), ``types``, ``enum_field`` and ``enum_values`` (in declaration
+    order).
     """
 
     units: dict[str, str | tuple[str, ...] | None] = field(default_factory=dict)
@@ -72,11 +68,7 @@ class MessageUnits:
 
 
 def parse_msg(text: str) -> MessageUnits:
-    """
-    The field units of one ``.msg`` definition (its first section, before any ``===``).
-
-    :param text: the ``.msg`` text, comments included.
-    """
+    """The field units of one ``.msg`` text (its first section, before any ``===``)."""
     units: dict[str, str | tuple[str, ...] | None] = {}
     types: dict[str, str] = {}
     constants: list[tuple[str, int]] = []
@@ -115,8 +107,8 @@ def load_units(msg_dir: Path | str, package: str = 'de_interfaces') -> dict[str,
 def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
                topic: str = '') -> str | tuple[str, ...] | None:
     """
-    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None if none is known); a tuple
-    (one per enumeration value) is resolved per message by :func:`resolve_unit`.
+    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None: unknown; a tuple:
+    :func:`resolve_unit`).
     """
     head, _, rest = dotted.partition('.')
     info = table.get(msgtype)
@@ -132,9 +124,8 @@ def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
 
 def resolve_unit(table: dict[str, MessageUnits], msgtype: str, unit, selectors) -> str | None:
     """
-    One unit for a series whose unit (a tuple from :func:`field_unit`) depends on the enumeration
-    values ``selectors``: the one they all select, else the units joined by ``' or '``; None
-    without values; a str or None is returned unchanged.
+    One unit for a series selected by the enumeration ``selectors``: the one they all select, else
+    joined by ``' or '``.
     """
     if not isinstance(unit, tuple):
         return unit

@@ -42,8 +42,8 @@ _MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
 
 class LeanMcapStorage(DurableMcapStorage):
     """
-    rosbags' MCAP storage with :meth:`write` packing a message record in one ``struct`` call:
-    the same bytes, chunk, index entry and statistics as rosbags' ``McapWriter.write``.
+    rosbags' MCAP storage, :meth:`write` packing a record in one ``struct`` call: the same bytes as
+    rosbags'.
     """
 
     def write(self, connection, timestamp: int, data: bytes) -> None:
@@ -67,8 +67,8 @@ class LeanMcapStorage(DurableMcapStorage):
 
 class LeanWriter(DurableWriter):
     """
-    rosbags' rosbag2 writer (metadata.yaml, connections), MCAP by :class:`LeanMcapStorage`,
-    SQLite3 committed at a bounded interval (:mod:`de_rosbag.durable`).
+    rosbags' rosbag2 writer, MCAP by :class:`LeanMcapStorage`, SQLite3 committed at a bounded
+    interval.
     """
 
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage,
@@ -81,14 +81,13 @@ class BagWriter:
 
     :param path: the bag directory to create; it must not exist.
     :param storage: ``mcap`` or ``sqlite3``; ``typestore``: knows every type to be written.
-    :param segment_duration: s of receive time per segment (0: one storage file); a segment ends
-        at the first message stamped ``segment_duration`` or more after its start (a grid from
-        the first message; an earlier stamp restarts it).
+    :param segment_duration: s of receive time per segment (0: one file), on a grid from the first
+        message (an earlier stamp restarts it).
 
-    A topic's connection is written with its first message (or at close), so that its offered QoS
-    goes with it. A write failing for the storage (:data:`WRITE_FAILURES`) stops the recording at
-    the last commit: ``counts`` are what the bag holds, ``stopped`` says why, ``stop_note`` what is
-    unfinished ('' when metadata.yaml was written); later writes return False (``not_written``).
+    A topic's connection is written with its first message (or at close), with its offered QoS. A
+    failing write (:data:`WRITE_FAILURES`) stops the recording at the last commit: ``counts`` are
+    what the bag holds, ``stopped`` says why, ``stop_note`` what is unfinished; later writes return
+    False.
     """
 
     def __init__(self, path: Path | str, storage: str, typestore: Typestore,
@@ -243,8 +242,7 @@ class BagWriter:
 
     def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
         """
-        Register ``topic`` with its type (``pkg/msg/Name``) before writing to it, with what its
-        publishers offer if known (else :meth:`set_offered_qos` later).
+        Register ``topic`` with its type (``pkg/msg/Name``) and, if known, its publishers' QoS.
         """
         if topic in self._topics:
             return
@@ -260,8 +258,7 @@ class BagWriter:
 
     def set_offered_qos(self, topic: str, profiles) -> None:
         """
-        The QoS each publisher of ``topic`` offers (:func:`offered_qos`), kept as rosbag2 keeps it;
-        given before the topic's first message.
+        The QoS each publisher of ``topic`` offers, before its first message.
 
         :raises BagError: ``topic`` is not registered or has messages written already.
         """
@@ -278,11 +275,7 @@ class BagWriter:
             self._writer.set_custom_data(key, value)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
-        """
-        Write one serialized message; a failure is counted, not raised.
-
-        :returns: True if the message was written.
-        """
+        """Write one serialized message; True if written (a failure is counted, not raised)."""
         if self.closed:
             self.not_written += bool(self.stopped)
             return False
