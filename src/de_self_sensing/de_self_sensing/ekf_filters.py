@@ -68,9 +68,9 @@ class _EkfBase:
     def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
                          tolerance: float) -> GapResume:
         """
-        Before the first block after ``missing`` lost samples (0: a check only): keep the
-        charge integral (stack Eq. 10) within ``tolerance`` of ``q_p = C_p v_p`` at rest
-        under the estimated load (stack Eq. 12, 19), else re-anchor there (docs/STACK.md).
+        Before the first block after ``missing`` lost samples (0: a check only): re-anchor the
+        charge integral (stack Eq. 10) at ``q_p = C_p v_p`` at rest under the estimated load (stack
+        Eq. 12, 19) unless within ``tolerance``.
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
@@ -199,8 +199,8 @@ class FilterpyEkf(_EkfBase):
 
 class UnrolledEkf(_EkfBase):
     """
-    The EKF of :class:`FilterpyEkf` unrolled: :func:`de_self_sensing.ekf_kernel.run_block` as
-    plain Python on floats (its ``py_func``), the text :class:`CompiledEkf` runs compiled.
+    :func:`de_self_sensing.ekf_kernel.run_block` as plain Python on floats, the text
+    :class:`CompiledEkf` runs compiled.
     """
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
@@ -242,9 +242,8 @@ _P_IN_WORKSPACE = ekf_kernel.W_P + np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 
 
 class CompiledEkf(UnrolledEkf):
     """
-    :class:`UnrolledEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`):
-    state, covariance and charge live in the kernel's workspace between blocks, the constants
-    are rebuilt only when the configuration or the parameters are replaced.
+    :class:`UnrolledEkf`'s recursion compiled by numba; state, covariance and charge live in the
+    kernel's workspace between blocks.
     """
 
     def __init__(self, config: EkfConfig | None = None,

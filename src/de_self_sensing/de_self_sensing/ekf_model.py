@@ -131,15 +131,12 @@ class ChargeIntegrator:
 
 def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
                         params: StackParameters, sample_rate: float) -> float:
-    """Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12).
-    Each sample k gives ``q_k = C_p(eps) v_p,k`` (stack Eq. 10) with ``v_p = v_DE - R_s i_DE``
-    (stack Eq. 12); the current of the block, integrated as in :class:`ChargeIntegrator`, says how
-    ``q_k = a^k q_0 + dq_k`` moved from the first sample, so every sample is one measurement of
-    ``q_0`` and their least-squares combination is returned (2 V noise on 20 samples of a 2 kV
-    stack: 0.02 % of q_0).
-    ``voltage``: measured terminal voltage v_DE,m, V, shape (n,); ``current``: measured terminal
-    current i_DE,m, A, shape (n,), same samples; ``strain``: the strain C_p is taken at, 1, < 1
-    (held over the block); ``sample_rate``: Hz; returns q_p at the block's first sample, C."""
+    """Charge on C_p at a block's first sample from its measured voltage, stack Eq. (10) and (12),
+    C.
+    Each sample gives ``q_k = C_p(eps) v_p,k`` with ``v_p = v_DE - R_s i_DE``, and the block's
+    integrated current ``q_k = a^k q_0 + dq_k``; the least-squares ``q_0`` is returned. ``voltage``
+    (V), ``current`` (A): the block's samples; ``strain``: held over the block, 1, < 1;
+    ``sample_rate``: Hz."""
     v, i = check_block(voltage, current)
     integ = ChargeIntegrator(params.tau_p, sample_rate, 0.0)
     moved = integ.integrate(i)  # dq_k: the charge the block's own current added by sample k
@@ -151,17 +148,11 @@ def charge_from_voltage(voltage: ArrayLike, current: ArrayLike, strain: float,
 def rest_charge_and_strain(voltage: ArrayLike, current: ArrayLike, params: StackParameters,
                            sample_rate: float, *, strain: float,
                            load_tension: float) -> tuple[float, float]:
-    """Charge and strain of the stack at rest under ``load_tension`` that give the measured
-    voltage.
-    One voltage measurement cannot tell the charge from the strain (``v_p = q_p / C_p(eps)``, stack
-    Eq. 10): the static force balance of stack Eq. (19) at the field energy of that charge closes
-    the pair: ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` = the static strain at
-    ``U = q^2 / (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain``
-    (:func:`de_models.stack.rest_strain`).
-    ``voltage``: measured terminal voltage, V, shape (n,); ``current``: measured terminal current,
-    A, same samples; ``sample_rate``: Hz; ``strain``: the starting strain, 1; ``load_tension``: the
-    load tension held, Pa (tension positive); returns (q_p at the block's first sample, C; strain,
-    1)."""
+    """Charge (C, at the first sample) and strain (1) of the stack at rest under ``load_tension``
+    (Pa, tension +) that give the measured voltage.
+    ``q = C_p(eps) v_p`` (:func:`charge_from_voltage`) and ``eps`` the static strain at ``U = q^2 /
+    (2 C_p)`` (stack Eq. 11, 19), iterated from ``strain`` (:func:`de_models.stack.rest_strain`).
+    """
     eps = mat.rest_strain(
         lambda e: float(mat.energy_from_charge(
             charge_from_voltage(voltage, current, e, params, sample_rate), e, params)),

@@ -28,9 +28,7 @@ def grid(ax) -> None:
 
 
 def save(fig, path: Path | str, *, dpi: int) -> Path:
-    """
-    Lay ``fig`` out, write it to ``path`` (its suffix the format) at ``dpi``, close it; ``path``.
-    """
+    """Lay ``fig`` out, write it to ``path`` (suffix: format) at ``dpi``, close it; ``path``."""
     try:
         fig.tight_layout()
         fig.savefig(path, dpi=dpi)

@@ -34,10 +34,7 @@ def topic_summary(path: Path | str) -> list[tuple[str, str, int]]:
 
 def read_series(path: Path | str, topic: str, fields: list[str], *,
                 setpoints_in_force: bool = False) -> dict[str, np.ndarray]:
-    """
-    ``fields`` of every message on ``topic`` (as recorded; made absolute), as
-    :func:`~de_rosbag.reader.read_topics` reads them (BagError: no bag, topic or field).
-    """
+    """``fields`` of every message on ``topic``, by :func:`~de_rosbag.reader.read_topics`."""
     (series,) = read_topics(path, {topic: fields},
                             setpoints_in_force=setpoints_in_force).values()
     return series
@@ -63,10 +60,7 @@ class TopicInfo:
 
 @dataclass(frozen=True)
 class BagInfo:
-    """
-    What ``ros2 bag info`` tells of a bag and every topic's rate: the metadata's files in order,
-    their total size (bytes), the first and last receive times (ns; None in an empty bag).
-    """
+    """``ros2 bag info`` of a bag: files, size (bytes), first/last receive ns, topic rates."""
 
     storage: str
     files: list[str]
@@ -87,9 +81,7 @@ class BagInfo:
 
 
 def bag_info(path: Path | str) -> BagInfo:
-    """
-    Files, size, storage, start, end and per-topic counts and rates (BagError: no or a broken bag).
-    """
+    """Files, size, storage, start, end, per-topic counts and rates (BagError: no bag)."""
     with closing_bag(path) as reader:
         meta = yaml.safe_load((Path(path) / 'metadata.yaml').read_text())
         meta = meta['rosbag2_bagfile_information']
@@ -120,9 +112,7 @@ def bag_info(path: Path | str) -> BagInfo:
 
 
 def parse_series_specs(items: list[str]) -> list[tuple[str, str]]:
-    """
-    ``(topic, field)`` pairs of ``TOPIC:FIELD ...`` or ``TOPIC FIELD ...`` (BagError: neither).
-    """
+    """``(topic, field)`` pairs of ``TOPIC:FIELD ...`` or ``TOPIC FIELD ...`` (else BagError)."""
     with_colon = [':' in item for item in items]
     if items and all(with_colon):
         pairs = [tuple(item.split(':', 1)) for item in items]
@@ -160,10 +150,7 @@ class PlotSeries:
 
 @dataclass(frozen=True)
 class PlotData:
-    """
-    Series on one time axis: ``zero`` (s) the bag's start when ``bag_time``, else the first plotted
-    stamp (stamps in another base than the receive times); ``end`` s from ``zero``.
-    """
+    """Series on one time axis from ``zero`` (s: bag start or first stamp) to ``end`` s."""
 
     series: list[PlotSeries]
     zero: float
@@ -172,10 +159,7 @@ class PlotData:
 
 
 def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
-    """
-    ``(topic, field)`` series with the units of the ``.msg`` comments, timed from the bag's start:
-    a SampleBlock's ``data`` per sample, a setpoint at the later of its stamp and its arrival
-    (BagError: no bag, topic or field).
+    """``(topic, field)`` series with their ``.msg`` units from the bag's start (BagError: none).
     """
     table = load_units(interface_msg_dir())
     with closing_bag(path) as reader:

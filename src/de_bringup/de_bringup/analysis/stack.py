@@ -68,10 +68,7 @@ def setpoint_at(run: StackRun, t: np.ndarray) -> np.ndarray:
 
 
 def energy_spread(run: StackRun, t0: float, t1: float) -> dict[str, float]:
-    """
-    Field energy in ``[t0, t1]`` s, mJ: ``energy_std`` (true), ``energy_std_estimate``,
-    ``energy_mean_error`` (true minus the setpoint in force).
-    """
+    """Field energy std (true, estimate) and mean error to the setpoint in ``[t0, t1]``, mJ."""
     w = _window(run.truth, t0, t1)
     if not np.any(w):
         msg = f'no truth samples in [{t0:g}, {t1:g}] s'
@@ -105,10 +102,7 @@ def switching_reduction(two_point: float, three_point: float) -> float:
 
 def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
                          ) -> dict[str, float]:
-    """
-    The estimate's ``field`` minus the truth's at the truth's times in ``[t0, t1]`` s (the field's
-    unit): ``mean``, ``std``, ``p2p``. :raises ValueError: no matched pair in the window.
-    """
+    """``mean``, ``std``, ``p2p`` of estimate minus truth of ``field`` in ``[t0, t1]`` s."""
     est, ok = _on_truth_times(run, field)
     w = _window(run.truth, t0, t1) & ok
     if not np.any(w):
@@ -121,9 +115,7 @@ def estimate_error_stats(run: StackRun, field: str, t0: float, t1: float
 
 def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.0e-6
                       ) -> float:
-    """
-    Mean |dU| (J) of the truth intervals in ``[t0, t1]`` with |dU| > ``threshold`` (NaN: none).
-    """
+    """Mean |dU| (J) of truth intervals in ``[t0, t1]`` with |dU| > ``threshold`` (NaN: none)."""
     w = _window(run.truth, t0, t1)
     du = np.abs(np.diff(run.truth['energy'][w]))
     moved = du[du > threshold]
@@ -131,8 +123,7 @@ def energy_per_sample(run: StackRun, t0: float, t1: float, threshold: float = 5.
 
 
 def settling_time(run: StackRun, t_step: float, band: float) -> float:
-    """
-    s from ``t_step`` until the true energy is within ``band`` J of the new setpoint (NaN: never).
+    """s from ``t_step`` until the true energy is within ``band`` J of the setpoint (NaN: never).
     """
     t = run.truth['t']
     after = t >= t_step
@@ -165,10 +156,7 @@ def first_within(series: dict[str, np.ndarray], field: str, t_step: float, targe
 
 def recovery_time(series: dict[str, np.ndarray], field: str, t_step: float, t_end: float,
                   target: float, band: float) -> float:
-    """
-    s from ``t_step`` after which ``series[field]`` stays within ``band`` of ``target`` to
-    ``t_end`` (0: never left, NaN: outside at ``t_end``).
-    """
+    """s after ``t_step`` from which ``series[field]`` stays in ``target +- band`` (NaN: never)."""
     w = _window(series, t_step, t_end)
     t, x = series['t'][w], series[field][w]
     if t.size == 0:
@@ -208,10 +196,7 @@ def window_stats(series: dict[str, np.ndarray], field: str, t0: float, t1: float
 
 def converter_switching_frequency(run: StackRun, t0: float, t1: float,
                                   threshold: float = 2.0e-9) -> float:
-    """
-    Changes per second (Hz) of the converter's activity (charging, discharging, idle per truth
-    interval by ``threshold`` C) in ``[t0, t1]``.
-    """
+    """Changes of the converter's activity per second in ``[t0, t1]``, Hz."""
     w = _window(run.truth, t0, t1)
     dq = np.diff(run.truth['charge'][w])
     if dq.size < 2:
@@ -257,9 +242,7 @@ def estimation_errors(run: StackRun, t0: float, t1: float) -> dict[str, float]:
 
 def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
                     amplitude: float) -> float:
-    """
-    Gain of the true energy at ``frequency`` Hz over the setpoint ``amplitude`` J, dB (Fig. 9).
-    """
+    """Gain of the true energy at ``frequency`` Hz over ``amplitude`` J, dB (Fig. 9)."""
     w = _window(run.truth, t0, t1)
     t, u = run.truth['t'][w], run.truth['energy'][w]
     basis = np.column_stack([np.cos(2 * np.pi * frequency * t),
@@ -269,10 +252,7 @@ def amplitude_ratio(run: StackRun, t0: float, t1: float, frequency: float,
 
 
 def log_sweep_cycles(t: np.ndarray, f0: float, f1: float, duration: float) -> np.ndarray:
-    """
-    Cycles of the geometric sweep ``f0 (f1 / f0)^(t / duration)`` (its phase integral, as the
-    waveform node's).
-    """
+    """Cycles of the sweep ``f0 (f1 / f0)^(t / duration)``, as the waveform node's."""
     k = math.log(f1 / f0)
     tau = np.clip(t, 0.0, duration)
     return f0 * duration / k * (np.exp(k * tau / duration) - 1.0)

@@ -111,10 +111,7 @@ def error_percent(reference: np.ndarray, actual: np.ndarray) -> float:
 
 
 def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
-    """
-    The paper's sentence read literally, %: |RMS(laser) - RMS(other)| / RMS(laser) x 100; blind to
-    lag and sign, so only beside :func:`error_percent`.
-    """
+    """|RMS(laser) - RMS(other)| / RMS(laser) x 100, %: the paper's sentence read literally."""
     ok = np.isfinite(laser) & np.isfinite(other)
     if ok.sum() < 2:
         return math.nan
@@ -241,9 +238,7 @@ SAMPLE_TOPICS = {'/voltage': ['index', 'data'], '/current': ['data']}  # topic: 
 
 
 def terminal_samples(read: dict[str, dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
-    """
-    Terminal samples from ``SAMPLE_TOPICS``: ``t`` s, ``index``, ``voltage`` V, ``current`` A.
-    """
+    """Terminal samples: ``t`` s, ``index``, ``voltage`` V, ``current`` A."""
     v, i = read['/voltage'], read['/current']
     n = min(v['t'].size, i['t'].size)
     return {'t': v['t'][:n], 'index': v['index'][:n], 'voltage': v['data'][:n],
@@ -264,10 +259,7 @@ def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.n
 
 def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
               zoom: float = 0.25) -> None:
-    """
-    A per-sample signal as its per-block min-max band and mean, with an inset of ``zoom`` s of raw
-    samples mid-run.
-    """
+    """A per-sample signal as per-block min-max band and mean, with a ``zoom`` s inset."""
     n = 32
     k = (values.size // n) * n
     if k == 0:
@@ -288,10 +280,7 @@ def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
 
 def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
                   samples: dict[str, np.ndarray] | None = None) -> Path:
-    """
-    Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG; no
-    current row without ``samples``.
-    """
+    """Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG."""
     import textwrap
 
     plt = pyplot()

@@ -147,9 +147,7 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
 
 
 def fit_leakage(voltage_p: ArrayLike, current: ArrayLike, capacitance_rate: ArrayLike) -> float:
-    """
-    G = 1 / R_l, S, from ``i - v_p dC/dt = G v_p`` by least squares (TubeFitError: no voltage).
-    """
+    """G = 1 / R_l, S, from ``i - v_p dC/dt = G v_p`` by least squares."""
     v = np.asarray(voltage_p, dtype=float)
     rest = np.asarray(current, dtype=float) - v * np.asarray(capacitance_rate, dtype=float)
     ok = np.isfinite(v) & np.isfinite(rest)

@@ -72,10 +72,7 @@ def _fmt(value: float, unit: str = 'V') -> str:
 
 def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,
                    user_limit: float | None) -> tuple[float, str]:
-    """
-    The time (s) to reach the safe level after the last command and its source: ``user_limit``,
-    else the bench's ``params``.
-    """
+    """The watchdog limit (s) and its source: ``user_limit``, else the bench's ``params``."""
     if user_limit is not None:
         return user_limit, '--watchdog-limit'
     if params and lockstep and {'lockstep_timeout', 'safe_after_timeouts'} <= params.keys():
@@ -124,10 +121,7 @@ def judge_qos(reliable: dict[str, list[bool]]) -> Row:
 
 
 def judge_stamps(voltage: Sequence[Block], current: Sequence[Block], lockstep: bool) -> Row:
-    """
-    stamp(data[0]) = first_index / sample_rate + one constant offset per stream (0 in lockstep),
-    within one sample.
-    """
+    """stamp(data[0]) = first_index / sample_rate + a constant offset, within one sample."""
     if not voltage or not current:
         return Row('stamps', NA, 'no blocks', '1 sample')
     worst = 0.0
@@ -218,10 +212,7 @@ def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
 
 def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
                   probe: ProbeSine | None, lockstep: bool) -> Row:
-    """
-    The step command answering block k shows in block k+1 (real time: k+1 or k+2): the first block
-    whose mean moved half the step.
-    """
+    """The step command answering block k shows in block k+1 (real time: or k+2)."""
     limit = 1 if lockstep else 2
     limit_text = f'block k+{limit}' + ('' if lockstep else ' (real time)')
     base = [lv for _, lv in settled(voltage, baseline, probe)]
@@ -243,9 +234,7 @@ def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
 def judge_watchdog(voltage: Sequence[Block], silence: Phase, last: Sent,
                    limit: float, limit_source: str, scale: float,
                    probe: ProbeSine | None) -> Row:
-    """
-    After the last command the terminal is safe within the limit, timed from the command's sending.
-    """
+    """After the last command the terminal is safe within the limit."""
     safe = SAFE_FRACTION * scale
     last_sent = last.time
     applied_to = last.last_index + block_length(voltage)
@@ -300,10 +289,7 @@ def judge_energy(truth: Sequence[Truth], rated_energy: float | None) -> Row:
 
 def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: float,
                     scale: float, probe: ProbeSine | None) -> Row:
-    """
-    While an intruder commands another voltage, no settled block lies within 5 % of the rating of
-    its voltage.
-    """
+    """While an intruder commands, no settled block lies within 5 % of its voltage."""
     judged = settled(voltage, phase, probe) if phase is not None else []
     tol = FOLLOW_FRACTION * scale
     limit = f'0 blocks within {tol:.3g} V of the intruder\'s {intruder:.4g} V'
@@ -317,10 +303,7 @@ def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: flo
 
 
 def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
-    """
-    Amplitude of the sine at ``frequency`` over the longest contiguous run of ``blocks`` (None: < 2
-    periods).
-    """
+    """Sine amplitude at ``frequency`` over the longest run of ``blocks`` (None: < 2 periods)."""
     runs: list[list[Block]] = []
     for block in blocks:
         if runs and runs[-1][-1].last_index + 1 == block.first_index:

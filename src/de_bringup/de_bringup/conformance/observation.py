@@ -78,10 +78,7 @@ class ProbeSine:
 
 @dataclasses.dataclass
 class Phase:
-    """
-    One script phase: ``voltage`` (V), the first stream index its command can reach,
-    ``start``/``end`` (monotonic s).
-    """
+    """One script phase: ``voltage`` (V), its first reachable index, ``start``/``end`` (s)."""
 
     name: str
     voltage: float
@@ -142,10 +139,7 @@ def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> in
 
 
 def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
-    """
-    Each block's level: its mean, or with a probe the mean over the last whole probe periods to its
-    last sample.
-    """
+    """Each block's mean, or with a probe the mean over whole probe periods to its end."""
     out = []
     tail = np.empty(0)
     expected = None

@@ -30,10 +30,7 @@ SAFE_COMMAND_SPIN = 0.2
 
 
 class BenchStatus:
-    """
-    The latest counters of the bench's ``~/status`` and those held at the start
-    (:meth:`mark_start`).
-    """
+    """The bench's latest ``~/status`` counters and those at :meth:`mark_start`."""
 
     def __init__(self, node, topic: str) -> None:
         self.topic = topic
@@ -76,10 +73,7 @@ class BenchStatus:
         return counts is not None and counts.get(BLOCKS, -1) >= blocks
 
     def wait_fresh(self, spin: Callable[[], None], timeout: float = STATUS_WAIT) -> bool:
-        """
-        Spin until a status published after this call arrives (True) or ``timeout`` passes (the
-        first message is the latched one).
-        """
+        """Spin until a status newer than this call arrives (True) or ``timeout``."""
         deadline = time.monotonic() + timeout
         while not self.published:  # a status publisher discovered after the bench's topics
             if time.monotonic() > deadline:

@@ -23,10 +23,7 @@ NAMED = (BLOCKS, LATE, TRIPS, SAFE, LOST)
 
 
 def parse_status(text: str) -> dict[str, int] | None:
-    """
-    The counters of one ``~/status`` message, or None when it is not one; counts that are not whole
-    numbers >= 0 are left out.
-    """
+    """The counters (whole numbers >= 0) of one ``~/status`` message, or None."""
     try:
         status = json.loads(text)
     except (ValueError, TypeError):
@@ -165,10 +162,7 @@ class RealtimeHealth:
 
 def judge(bench_counts: dict[str, int] | None, gaps: BlockGaps,
           real_time_factor: float = math.nan) -> RealtimeHealth:
-    """
-    The health of a run from the bench's counters (:func:`counts_during`; None: none) and the
-    runner's ``voltage`` gaps.
-    """
+    """The health of a run from :func:`counts_during` and the runner's ``voltage`` gaps."""
     counts = bench_counts if bench_counts is not None else {}
 
     def reported(name: str) -> int | None:

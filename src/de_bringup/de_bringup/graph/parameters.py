@@ -46,10 +46,7 @@ def as_declared(default, value):
 
 
 def converting(cls: type) -> type:
-    """
-    ``cls`` with :func:`as_declared` applied in ``declare_parameters``: the runner's copy of a node
-    converts, the node itself stays strict.
-    """
+    """``cls`` applying :func:`as_declared` in ``declare_parameters`` (the runner's copy)."""
     def declare_parameters(self, namespace, parameters, ignore_override=False):
         overrides = self._parameter_overrides
         for item in parameters:
@@ -118,10 +115,7 @@ def parameter_value(value):
 
 
 def parse_value(text: str):
-    """
-    A command-line parameter value as YAML (:func:`parameter_value`); :raises RunError: not YAML,
-    or no parameter value.
-    """
+    """A command-line value as YAML (:func:`parameter_value`); RunError if none."""
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError as err:

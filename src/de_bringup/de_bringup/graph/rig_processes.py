@@ -82,10 +82,7 @@ def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
 
 
 def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> dict:
-    """
-    The nodes (full names) found on each domain within ``listen`` wall s, one participant per
-    domain, destroyed before returning.
-    """
+    """Full names of the nodes found on each domain within ``listen`` wall s."""
     probes = []
     try:
         for domain in domains:
@@ -111,10 +108,7 @@ def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> 
 
 
 def child_command(spec: RunSpec, scratch: Path, tolerate_fallbacks: bool = False) -> list[str]:
-    """
-    The ``de_run`` command line of ``spec`` (one rig); node parameters go to YAML files in
-    ``scratch``.
-    """
+    """The ``de_run`` command line of the one rig ``spec`` (parameters in ``scratch``)."""
     from ament_index_python.packages import get_package_prefix
 
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'

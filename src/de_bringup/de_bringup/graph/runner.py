@@ -260,9 +260,7 @@ def recording_stopped(recorder, sim_time: float) -> str:
 
 def release_benches(executor, monitor, recorder, bench_names, children, log, stop,
                    timeout: float = 20.0) -> None:
-    """
-    Once the recorder hears every publisher and has the bench's ratings, set hold_start false.
-    """
+    """Once the recorder hears every publisher and the ratings, set hold_start false."""
     clients = [AsyncParameterClient(monitor, name) for name in bench_names]
     deadline = time.monotonic() + timeout
     while True:

@@ -196,9 +196,7 @@ ESTIMATING = frozenset({'pi_controller', 'smc_controller'})
 
 
 def namespace_problem(namespace: str) -> str:
-    """
-    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes it).
-    """
+    """Why rclpy would refuse ``namespace`` as a node's namespace ('' if it takes it)."""
     if not namespace:
         return ''
     try:
@@ -234,10 +232,7 @@ def value_problem(value) -> str:
 
 
 def check_bag_path(bag: Path) -> None:
-    """
-    Refuse a bag path that cannot be created before any node starts (its directory is made and
-    removed).
-    """
+    """Refuse a bag path that cannot be created (made and removed) before any node starts."""
     bag = Path(bag)
     if bag.exists() or bag.is_symlink():
         raise RunError(f'bag {bag} exists already: choose another bag name or remove it')
