@@ -188,8 +188,7 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
     """
-    Real time: blocks per wall second within 5 % of sample_rate / block size, on the lower envelope
-    of the arrivals (first against last third).
+    Real time: blocks per wall second within 5 % of the nominal, on the arrivals' lower envelope.
     """
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',

@@ -90,10 +90,7 @@ class BenchStatus:
 def collect_health(spin: Callable[[], None], status: BenchStatus | None,
                    gaps: Callable[[], BlockGaps], real_time_factor: float = math.nan, *,
                    runs_on: bool = False, wait: float = STATUS_WAIT) -> RealtimeHealth:
-    """
-    The run's health once it has ended; ``gaps``: the runner's block count, read after the wait;
-    ``runs_on``: an external bench, whose window ends at the next status.
-    """
+    """The run's health once it has ended, from the bench's status window and ``gaps``."""
     if status is not None and status.published:
         if runs_on:
             status.wait_fresh(spin, wait)

@@ -77,10 +77,7 @@ def wait_for_topics(spin, node, topics, timeout: float) -> list[str]:
 
 
 def publisher_nodes(spin, node, topic: str, timeout: float = PARAMETER_WAIT) -> list[str]:
-    """
-    Full names of the nodes publishing ``topic``, waiting up to ``timeout`` for names rmw does not
-    know yet; one still unknown is left out.
-    """
+    """Full names of ``topic``'s publishers, waiting up to ``timeout`` for unknown names."""
     deadline = time.monotonic() + timeout
     while True:
         infos = node.get_publishers_info_by_topic(topic)

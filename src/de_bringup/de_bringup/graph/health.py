@@ -36,10 +36,7 @@ def parse_status(text: str) -> dict[str, int] | None:
 
 def counts_during(before: dict[str, int] | None, after: dict[str, int] | None
                   ) -> dict[str, int] | None:
-    """
-    ``after`` less ``before`` (None: zero); None when nothing came after the start; a counter that
-    went down (a restarted bench) counts from zero.
-    """
+    """``after`` less ``before`` (None: zero), a counter that went down counted from zero."""
     if after is None:
         return None
     before = before or {}

@@ -96,10 +96,7 @@ def _yaml11_float(value):
 
 
 def parameter_value(value):
-    """
-    A YAML value as rclpy needs it: ``1e7``-like strings become floats, mixed int/float lists
-    floats; RunError for other mixtures.
-    """
+    """A YAML value as rclpy needs it (``1e7`` and mixed int/float lists floats), else RunError."""
     if isinstance(value, list):
         value = [_yaml11_float(v) for v in value]
         if (any(isinstance(v, float) for v in value)

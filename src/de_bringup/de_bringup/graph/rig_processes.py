@@ -65,10 +65,7 @@ def progress_sim_time(line: str) -> float | None:
 
 
 def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
-    """
-    The DDS domain of each rig: ``base`` (``ROS_DOMAIN_ID``'s text, '' for 0) + k - 1; :raises
-    RunError: not a whole number, or outside 0 .. 232.
-    """
+    """Each rig's DDS domain, ``ROS_DOMAIN_ID`` + k - 1; RunError if not in 0 .. 232."""
     try:
         first = int(base or 0)
     except ValueError:
@@ -212,8 +209,7 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
 
 def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> bool:
     """
-    Pass the children's lines on (not their progress) until all ended, with a combined progress
-    line every ``progress_every`` s; True if interrupted.
+    Pass the children's lines on until all ended, with combined progress; True if interrupted.
     """
     first_release = last_report = None
     while not all(rig.finished() for rig in rigs) or not lines.empty():

@@ -213,10 +213,7 @@ def check_namespace(namespace: str) -> None:
 
 
 def value_problem(value) -> str:
-    """
-    Why ``value`` cannot be a ROS parameter value ('' if it can): a bool, int, float, string or a
-    list of one of them (ints mixed with floats count as floats).
-    """
+    """Why ``value`` cannot be a ROS parameter value ('' if it can)."""
     if isinstance(value, (bool, int, float, str)):
         return ''
     if isinstance(value, (list, tuple)):

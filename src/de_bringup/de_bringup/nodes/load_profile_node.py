@@ -54,11 +54,7 @@ class LoadProfileNode(Node):
         self.create_subscription(ClockMsg, topics.CLOCK, self._on_clock, CLOCK_QOS)
 
     def force_at(self, t: float) -> float:
-        """
-        The load force in force at sim time ``t``, N.
-
-        :param t: s.
-        """
+        """The load force in force at sim time ``t`` (s), N."""
         return float(self._steps.value(t + _CLOCK_TOLERANCE))
 
     def _on_clock(self, msg: ClockMsg) -> None:

@@ -80,9 +80,7 @@ _SMC = {'law': 'law', 'adaptive': 'adaptive_current', 'peak_current': 'peak_curr
 
 def spec_from_nodes(nodes, duration: float, *,
                     flyback: FlybackConfig | None = None) -> StackLoopSpec:
-    """
-    The spec of a scenario's four nodes; ReplicaError for anything the replica does not model.
-    """
+    """The spec of a scenario's four nodes; ReplicaError for what the replica does not model."""
     by_name = {node.executable: dict(node.parameters) for node in nodes}
     if set(by_name) != {'bench', 'setpoint_waveform', 'ekf_estimator', 'smc_controller'}:
         msg = (f'the replica runs bench + setpoint_waveform + ekf_estimator + smc_controller, '

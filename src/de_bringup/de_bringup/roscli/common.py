@@ -63,10 +63,7 @@ def add_qos_arguments(parser: argparse.ArgumentParser, verb: str, default: str) 
 
 def qos_from_args(args: argparse.Namespace, default: str,
                   publishers: list | None = None) -> QoSProfile:
-    """
-    The profile of the flags over the preset ``default``; without a reliability or durability flag
-    those follow ``publishers`` as ros2 topic echo does.
-    """
+    """The flags' profile over ``default``, reliability/durability following ``publishers``."""
     base = QoSPresetProfiles.get_from_short_key(args.qos_profile or default)
     profile = QoSProfile(history=base.history, depth=base.depth, reliability=base.reliability,
                          durability=base.durability)
@@ -198,10 +195,7 @@ def resolve_node_name(node: Node, name: str) -> str:
 
 
 def message_class(type_name: str):
-    """
-    The Python class of ``pkg/msg/Type`` (or ``pkg/Type``, ``pkg.msg.Type``); :raises CliError:
-    none such.
-    """
+    """The Python class of ``pkg/msg/Type`` (``pkg/Type``, ``pkg.msg.Type``); else CliError."""
     parts = type_name.replace('.', '/').split('/')
     if len(parts) == 2:
         parts = [parts[0], 'msg', parts[1]]

@@ -60,8 +60,7 @@ GET_LABELS = {ParameterType.PARAMETER_BOOL: ('Boolean value is:', 'bool_value'),
 
 def client_of(node: Node, name: str, timeout: float) -> tuple[str, AsyncParameterClient]:
     """
-    The parameter client of the node ``name`` once its services are up; :raises CliError: not
-    within ``timeout`` s.
+    The parameter client of node ``name`` once its services are up (CliError after ``timeout``).
     """
     full = resolve_node_name(node, name)
     client = AsyncParameterClient(node, full)
@@ -129,10 +128,7 @@ def cmd_get(node: Node, args) -> int:
 
 
 def parameter_value(text: str):
-    """
-    The ``ParameterValue`` of a command-line YAML value (as ros2 param set), a YAML 1.1 string
-    number like ``2.5e6`` a double.
-    """
+    """The ``ParameterValue`` of a YAML value (as ros2 param set; ``2.5e6`` is a double)."""
     value = get_parameter_value(text)
     if value.type == ParameterType.PARAMETER_STRING and NUMBER.fullmatch(text.strip()):
         return get_parameter_value(repr(float(text)))

@@ -191,10 +191,7 @@ def _check_args(args: argparse.Namespace) -> str | None:
 
 
 def _listen_to_clocks(node: Node, namespace: str) -> list[tuple[str, ClockProbe, object]]:
-    """
-    ``(topic, probe, subscription)`` for the rig's own ``NS/clock`` (several rigs in one graph
-    each have one) and for ``/clock``, in that order.
-    """
+    """``(topic, probe, subscription)`` for the rig's ``NS/clock``, then for ``/clock``."""
     names = ([f'{namespace.rstrip("/")}/clock'] if namespace != '/' else []) + ['/clock']
     clocks = []
     for name in names:

@@ -61,8 +61,7 @@ def profiles_with_fast_heartbeats(text: str | None) -> str | None:
 
 def use_fast_heartbeats(environ=os.environ) -> Path | None:
     """
-    Point this process's Fast DDS at fast writer heartbeats, before ``rclpy.init``: the file
-    written (removed at exit), or None when nothing changed.
+    Fast writer heartbeats for this process, before ``rclpy.init``: the file written, or None.
     """
     rmw = environ.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):
