@@ -69,10 +69,7 @@ class Truth:
 
 
 class BlockOutput:
-    """
-    One simulated block: measured terminal ``voltage`` (V) and ``current`` (A), shape (n,),
-    and the ``truth`` at its last sample (a :class:`Truth`, or its values in field order).
-    """
+    """One block: measured ``voltage`` (V), ``current`` (A), shape (n,); ``truth`` at its end."""
 
     __slots__ = ('voltage', 'current', '_truth')
 

@@ -36,8 +36,7 @@ def command_publishers(node, topic: str) -> dict[bytes, str | None]:
 
 class CommandInbox:
     """
-    The commands of one bench, taken from ``reader`` (a ``PublisherTaggedReader``; None: none
-    here) and handed on as ``deliver(msg, sender, gid)`` under ``lock``.
+    One bench's commands from ``reader`` (None: none), handed on as ``deliver(msg, sender, gid)``.
     """
 
     def __init__(self, node, reader, arbiter: CommandArbiter,

@@ -85,10 +85,7 @@ def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> li
 
 
 def clip_to_rating(command: Command, rated_voltage: float) -> tuple[Command, bool]:
-    """
-    The command with a VOLTAGE clipped to +-``rated_voltage`` V, and True if it was clipped
-    (POWER commands pass: the power stage's cut-off bounds them).
-    """
+    """(command, clipped): a VOLTAGE clipped to +-``rated_voltage`` V; POWER passes (cut-off)."""
     if command.mode != MODE_VOLTAGE or abs(command.voltage) <= rated_voltage:
         return command, False
     clipped = math.copysign(rated_voltage, command.voltage)

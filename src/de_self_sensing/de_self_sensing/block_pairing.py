@@ -18,10 +18,7 @@ MAX_UNPAIRED = 64  # blocks of one side kept while they wait for their partner
 
 
 class Block(NamedTuple):
-    """
-    One ``SampleBlock`` as the estimators' steps see it: the stream index of its first sample,
-    its samples (V or A), its sample rate (Hz) and the stamp of its first sample (ns).
-    """
+    """One ``SampleBlock``: first stream index, samples (V or A), rate (Hz), first stamp (ns)."""
 
     first_index: int
     data: Sequence[float]

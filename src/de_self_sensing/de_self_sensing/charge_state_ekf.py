@@ -148,8 +148,7 @@ class ChargeStateEkf:
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
         """
-        Test the block of v_DE,m (V) and i_DE,m (A) for a load change, then predict and
-        correct once per sample; the estimate at its end (covariance: the 4x4 mechanics).
+        Test v_DE,m (V), i_DE,m (A) for a load change, then filter per sample; the end estimate.
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params

@@ -121,10 +121,7 @@ class SensingModelTracker:
         self.displacement = math.nan
 
     def update(self, time: float, capacitance: float) -> float:
-        """
-        One valid estimate at ``time`` (s; not later than the last: the low-passes hold) of
-        C (F): z, m, also kept in ``displacement``.
-        """
+        """z (m) at one valid estimate of C (F) at ``time`` (s); kept in ``displacement``."""
         if not (math.isfinite(time) and math.isfinite(capacitance)):
             msg = f'sensing model input must be finite, got t {time} s, C {capacitance} F'
             raise SensingModelError(msg)
@@ -149,10 +146,7 @@ class SensingModelTracker:
 
 def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
                    time_constants: tuple[float, ...]) -> list[NDArray[np.float64]]:
-    """
-    First-order low-passes of ``x`` sampled at ``time``, each from x[0], the recursion of
-    :class:`SensingModelTracker` (exact for a zero-order hold looking back).
-    """
+    """The low-passes of ``x`` at ``time`` from x[0], as :class:`SensingModelTracker` runs them."""
     if time.shape != x.shape:
         msg = f'time and x must have the same shape, got {time.shape} and {x.shape}'
         raise SensingModelError(msg)

@@ -198,10 +198,7 @@ class FilterpyEkf(_EkfBase):
 
 
 class UnrolledEkf(_EkfBase):
-    """
-    :func:`de_self_sensing.ekf_kernel.run_block` as plain Python on floats, the text
-    :class:`CompiledEkf` runs compiled.
-    """
+    """:func:`~de_self_sensing.ekf_kernel.run_block` run as Python on floats (its ``py_func``)."""
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
         self._x = [float(v) for v in x]
@@ -241,10 +238,7 @@ _P_IN_WORKSPACE = ekf_kernel.W_P + np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 
 
 
 class CompiledEkf(UnrolledEkf):
-    """
-    :class:`UnrolledEkf`'s recursion compiled by numba; state, covariance and charge live in the
-    kernel's workspace between blocks.
-    """
+    """:class:`UnrolledEkf` compiled by numba; its state lives in the kernel's workspace."""
 
     def __init__(self, config: EkfConfig | None = None,
                  params: StackParameters | None = None) -> None:
@@ -326,8 +320,7 @@ def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = N
              implementation: Implementation = 'unrolled'
              ) -> UnrolledEkf | FilterpyEkf:
     """
-    The EKF on ``config`` (default: the paper's) and ``params`` (Table 1): ``'compiled'``,
-    ``'unrolled'``, ``'filterpy'`` or ``'auto'``; :raises EkfError: unknown, or no numba.
+    The EKF (``'compiled'``, ``'unrolled'``, ``'filterpy'``, ``'auto'``); EkfError if unusable.
     """
     if implementation == 'auto':
         implementation = 'compiled' if compiled_available() else 'unrolled'

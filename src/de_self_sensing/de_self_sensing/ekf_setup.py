@@ -103,10 +103,7 @@ def implementation_name(filt) -> str:
 
 
 def rest_state(voltage: float, params: StackParameters, log) -> tuple[float, float]:
-    """
-    :func:`~de_models.stack.rest_state` with its cache file checked: one that
-    gives no finite strain and charge is named, removed and solved again (:raises ValueError:).
-    """
+    """:func:`~de_models.stack.rest_state`, a cache file giving no finite result solved again."""
     eps0, q0 = mat.rest_state(voltage, params)
     if math.isfinite(eps0) and math.isfinite(q0):
         return eps0, q0

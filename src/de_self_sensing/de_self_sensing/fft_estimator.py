@@ -176,10 +176,7 @@ def estimate_window(
 
 
 class FftImpedanceEstimator:
-    """
-    Streaming windowed estimator: one result per completed hop, windows ending at ``start +
-    window - 1 + k hop`` from the first sample after construction, :meth:`reset` or a gap.
-    """
+    """Streaming windowed estimator: one result per hop, windows aligned to its first sample."""
     # one preallocated sample buffer and work arrays: no array allocated per block
 
     def __init__(self, config: FftEstimatorConfig | None = None) -> None:

@@ -28,10 +28,7 @@ class SensingModelError(ValueError):
 
 
 def horner(coefficients: tuple[float, ...], x: float) -> float:
-    """
-    sum_k a_k x^k (tube Eq. 10; ``coefficients`` ascending) for one float x, operation for
-    operation as ``numpy.polynomial.Polynomial(coefficients)(x)``: the same bits.
-    """
+    """sum_k a_k x^k (tube Eq. 10) for one float, the same bits as numpy's ``Polynomial``."""
     x = 0.0 + 1.0 * x
     z = coefficients[-1] + x * 0
     for a in coefficients[-2::-1]:

@@ -153,8 +153,7 @@ class SlidingDftEstimator:
 
     def update(self, voltage: ArrayLike, current: ArrayLike, first_index: int) -> SlidingDftResult:
         """
-        One block of voltage (V) and current (A) from stream index ``first_index``: an
-        estimate at each sample with a full, valid window (:raises EstimatorInputError:).
+        An estimate per sample of a block with a full, valid window (else EstimatorInputError).
         """
         v, i, first_index = paired_block(voltage, current, first_index)
         discontinuity = None
