@@ -43,9 +43,7 @@ class EnergyFeedForward:
         return 0.5 * float(mat.capacitance(strain, self.params)) * voltage * voltage
 
     def from_strain(self, strain_setpoint: float, load_tension: float = 0.0) -> float:
-        """
-        U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), clipped at 0; sigma in Pa.
-        """
+        """U* = V / 2 (sigma_elast(eps*) + sigma_load), J (stack Eq. 20), >= 0; sigma in Pa."""
         sigma = float(mat.elastic_tension(strain_setpoint, self.params)) + load_tension
         return max(0.5 * self.params.volume * sigma, 0.0)  # stack Eq. 20
 
@@ -139,9 +137,7 @@ class InputLowPass:
         self._time_constant = value
 
     def update(self, value: float, dt: float) -> float:
-        """
-        Filter one input (1 or N) after dt > 0 s; raises FeedForwardError on a non-finite input.
-        """
+        """Filter one input (1 or N) after dt > 0 s; FeedForwardError if it is not finite."""
         if not (math.isfinite(value) and math.isfinite(dt) and dt > 0.0):
             msg = f'low-pass input must be finite and dt > 0 s, got {value!r}, dt={dt!r}'
             raise FeedForwardError(msg)

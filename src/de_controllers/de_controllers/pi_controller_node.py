@@ -233,9 +233,7 @@ class PiControllerNode(Node):
         self.answered += answer
 
     def command_safe_output(self, reason: str) -> bool:
-        """
-        Command 0 V, then nothing; idempotent. Returns whether every subscriber acknowledged it.
-        """
+        """Command 0 V, then nothing (idempotent); whether every subscriber acknowledged."""
         return self._output.command_safe_output(reason, self.loop.gate.last_stamp)
 
     def destroy_node(self) -> None:

@@ -72,7 +72,7 @@ class PiLoop:
     def on_measurement(self, last_index: int, stamp_ns: int, measurement: float,
                        now_ns: int = 0) -> PiStep:
         """
-        Answer y (m or 1; NaN open loop) of ``last_index`` at ``stamp_ns``, arriving at ``now_ns``.
+        Answer y (m or 1; NaN open loop) of ``last_index`` stamped ``stamp_ns`` at ``now_ns``.
         """
         verdict = self.gate.admit(stamp_ns, last_index, now_ns)
         if not verdict.accepted:
@@ -101,9 +101,7 @@ class PiLoop:
 
 
 def config_from_parameters(p: dict, closed_loop: bool) -> PiConfig:
-    """
-    The PiConfig of the node's parameters (rate_limit 0: none; kaw < 0: ki / kp); PiConfigError.
-    """
+    """The PiConfig of the node's parameters (rate_limit 0: none; kaw < 0: ki / kp)."""
     config = PiConfig(
         kp=p['kp'], ki=p['ki'], output_min=p['output_min'], output_max=p['output_max'],
         rate_limit=p['rate_limit'] if p['rate_limit'] > 0.0 else math.inf,

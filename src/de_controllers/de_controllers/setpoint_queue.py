@@ -41,9 +41,7 @@ class SetpointQueue:
         self.current: Target | None = None
 
     def push(self, quantity: int, value: float, stamp_ns: int) -> str | None:
-        """
-        Offer a setpoint; returns None when it is accepted, else why it was refused.
-        """
+        """Offer a setpoint; None when accepted, else why it was refused."""
         reason = self._check(quantity, value)
         if (reason is None and self._now_ns is not None
                 and stamp_ns - self._now_ns > self.max_lead_ns):

@@ -154,9 +154,7 @@ class SlidingModeController:
         return 0.5 * self.config.magnetizing_inductance * peak_current * peak_current
 
     def released_energy(self, energy: float, strain: float) -> float:
-        """
-        The energy the same charge holds released: q^2 / (2 C_p0) = U / (1 - eps)^kappa, J (Eq. 7).
-        """
+        """q^2 / (2 C_p0) = U / (1 - eps)^kappa, J (Eq. 7): the same charge's energy released."""
         return energy / (1.0 - strain) ** self.params.kappa
 
     def switching_function(self, energy_error: float, strain: float = 0.0,

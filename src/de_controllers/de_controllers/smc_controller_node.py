@@ -251,9 +251,7 @@ class SmcControllerNode(Node):
         self._output.publish(cmd)
 
     def command_safe_output(self, reason: str) -> bool:
-        """
-        VOLTAGE 0 V (the flyback discharges C_p), then nothing; whether every subscriber acked.
-        """
+        """VOLTAGE 0 V (C_p discharged), then nothing; whether every subscriber acked."""
         return self._output.command_safe_output(reason, self.loop.gate.last_stamp)
 
     def destroy_node(self) -> None:

@@ -78,9 +78,7 @@ class SmcStep:
 
 
 class SmcLoop:
-    """
-    One SMC loop's state: law, feed-forward, its low-passes (s), setpoints, the estimate gate.
-    """
+    """One SMC loop: law, feed-forward, its low-passes (s), setpoints, the estimate gate."""
 
     def __init__(self, config: SmcConfig, params, limits: SetpointLimits,
                  gate: MeasurementGate, *, queue_size: int = 1000,
@@ -109,9 +107,7 @@ class SmcLoop:
 
     def on_estimate(self, last_index: int, stamp_ns: int, energy: float, strain: float,
                     strain_rate: float, load_force: float, now_ns: int = 0) -> SmcStep:
-        """
-        Answer one estimate (J, 1, 1/s, N; stamped ``stamp_ns``, arriving at steady ``now_ns``).
-        """
+        """Answer one estimate (J, 1, 1/s, N) stamped ``stamp_ns``, arriving at ``now_ns``."""
         verdict = self.gate.admit(stamp_ns, last_index, now_ns)
         cfg = self.smc.config
         if not verdict.accepted:

@@ -98,9 +98,7 @@ class PeriodicWaveform:
 
 @dataclasses.dataclass(frozen=True)
 class MultiSine:
-    """
-    r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k); the defaults are tube Eq. 12 in metres.
-    """
+    """r(t) = offset + sum_k a_k sin(2 pi f_k t + phi_k); defaults: tube Eq. 12, m."""
 
     amplitudes: tuple[float, ...] = (0.05e-3, 0.05e-3)  # a_k; (0.05e-3, 0.05e-3) m.
     # f_k, Hz; (0.05, 0.01) (0.1 pi and 0.02 pi rad/s).
@@ -237,9 +235,7 @@ SHAPES = ('sine', 'sawtooth', 'square', 'triangle', 'multisine', 'sweep', 'steps
 
 
 def make_waveform(shape: str, s: dict) -> Waveform:
-    """
-    The waveform ``shape`` (of :data:`SHAPES`) from the node's parameters ``s`` (WaveformError).
-    """
+    """The waveform ``shape`` (:data:`SHAPES`) from the node's parameters ``s``."""
     if shape in ('sine', 'sawtooth', 'square', 'triangle'):
         return PeriodicWaveform(shape=shape, minimum=s['minimum'], maximum=s['maximum'],
                                 frequency=s['frequency'], phase=s['phase'])

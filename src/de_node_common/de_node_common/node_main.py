@@ -79,11 +79,7 @@ def one_line_error(err: BaseException) -> str:
 
 
 def init_quietly(args: list[str] | None, context: Context | None = None) -> None:
-    """
-    ``rclpy.init`` without rcl's own log lines when it refuses the command line.
-
-    :raises RCLError: the command line was refused.
-    """
+    """``rclpy.init`` without rcl's log lines when it refuses the command line (RCLError)."""
     try:
         sys.stderr.flush()
         saved = os.dup(2)
@@ -105,9 +101,7 @@ def init_quietly(args: list[str] | None, context: Context | None = None) -> None
 
 
 def unknown_parameter_warnings(node: Node) -> list[str]:
-    """
-    One line per override ``node`` received but did not declare, with the nearest declared name.
-    """
+    """One line per override ``node`` got but does not declare, naming the nearest name."""
     overrides = getattr(node, '_parameter_overrides', None) or {}
     declared = list(node.list_parameters([], 0).names)
     lines = []
@@ -159,10 +153,7 @@ def range_text(descriptor) -> str:
 
 
 def parameter_help(node: Node, program: str) -> str:
-    """
-    The ``--help`` text of a node (built, not spun): usage, its class docstring's first
-    paragraph, and every parameter it declares.
-    """
+    """The ``--help`` text of a built node: usage, its class summary, its parameters."""
     usage = (f'usage: {program} [-h] [--ros-args [-p NAME:=VALUE]... [--params-file FILE] '
              '[-r FROM:=TO]...]')
     lines = textwrap.wrap(usage, HELP_WIDTH, subsequent_indent=' ' * (len(program) + 8),

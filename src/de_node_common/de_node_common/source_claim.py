@@ -9,9 +9,7 @@ from __future__ import annotations
 
 
 class SourceClaim:
-    """
-    The claimed publisher of stream ``what`` (a fully qualified name, or None: the first heard).
-    """
+    """The claimed publisher of stream ``what`` (a full name, or None: the first heard)."""
 
     def __init__(self, what: str, claimed: str | None, parameter: str) -> None:
         self.what = what
