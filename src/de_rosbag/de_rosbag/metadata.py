@@ -67,9 +67,7 @@ def check_metadata(info) -> None:
 
 
 def load_metadata(path: Path) -> dict:
-    """
-    The ``rosbag2_bagfile_information`` of a ``metadata.yaml``, checked (:func:`check_metadata`).
-    """
+    """A ``metadata.yaml``'s ``rosbag2_bagfile_information``, checked (:func:`check_metadata`)."""
     try:
         info = yaml.load(path.read_text(), Loader=_YAML_LOADER)['rosbag2_bagfile_information']
     except Exception as err:  # noqa: BLE001 - YAML and key errors alike
@@ -94,10 +92,7 @@ def write_metadata(bag: Path, info: dict) -> None:
 
 
 def merge_metadata(total: dict | None, segment: dict) -> dict:
-    """
-    A new dict: the split bag's ``total`` (None: none yet) with ``segment``'s one-file bag
-    appended.
-    """
+    """A new dict: the split bag's ``total`` (None: none) with ``segment``'s bag appended."""
     if total is None:
         merged = copy.deepcopy(segment)
     else:  # shallow: the file entries of total are shared, never changed

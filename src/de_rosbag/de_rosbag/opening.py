@@ -89,8 +89,7 @@ def segment_order(name: str) -> tuple:
 
 def bag_segments(path: Path | str) -> list[BagSegment]:
     """
-    The storage files of a bag in order: the closed ones, then what a killed recorder left; :raises
-    BagError: no such bag.
+    A bag's storage files in order: the closed ones, then a killed recorder's (else BagError).
     """
     path = bag_directory(path)
     listed: list[BagSegment] = []
@@ -145,10 +144,7 @@ def ros1_bag_error(path: Path | str) -> BagError | None:
 
 
 def bag_directory(path: Path | str) -> Path:
-    """
-    ``path`` as a bag directory to read; a missing path, a file or a ROS 1 bag is refused in one
-    line.
-    """
+    """``path`` as a bag directory; a missing path, a file or a ROS 1 bag refused in one line."""
     path = Path(path)
     if not path.exists():
         raise BagError(f'{path}: no such bag')

@@ -189,10 +189,7 @@ def _spin_until(executor, predicate: Callable[[], bool], deadline: float, stop) 
 
 
 def play(options: PlayOptions, *, out=sys.stdout, err=sys.stderr) -> int:
-    """
-    Replay ``options.bag``; returns 0 (done) or 130 (a signal); :raises BagError: unreadable bag,
-    missing topic or type.
-    """
+    """Replay ``options.bag``; 0 done, 130 on a signal; BagError for an unreadable bag or topic."""
     with closing_bag(options.bag) as reader:
         recorded = sorted({c.topic for c in reader.connections})
         # by default every topic that has messages (and not /clock when --clock makes it)

@@ -21,10 +21,7 @@ def _duration(value) -> QosTime:
 
 
 def offered_qos(profile) -> Qos:
-    """
-    One offered QoS profile as a bag keeps it, from a ``QoSProfile``-like object (enums or rmw
-    values, durations or ns).
-    """
+    """One offered QoS profile as a bag keeps it, from a ``QoSProfile``-like object."""
     def policy(enum, value):
         try:
             return enum(int(value))

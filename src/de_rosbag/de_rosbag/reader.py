@@ -65,10 +65,7 @@ def _stamp(msg, bag_time_ns: int) -> float:
 
 
 def messages(path, reader, conns) -> Iterator[tuple[object, int, object]]:
-    """
-    (connection, receive time ns, message) of ``conns`` in the bag's order; :raises BagError:
-    broken or undecodable.
-    """
+    """(connection, receive ns, message) of ``conns`` in bag order; BagError if undecodable."""
     try:
         for conn, bag_time, raw in reader.messages(connections=conns):
             try:
@@ -131,10 +128,7 @@ def _absolute(topic: str) -> str:
 
 
 def run_origin(path: Path | str) -> float:
-    """
-    Where a system-time bag starts, s: the stamp of its first ``voltage`` block (0 in sim time or
-    without one).
-    """
+    """Start of a system-time bag, s: its first ``voltage`` stamp (0 in sim time or without)."""
     if bag_custom_data(path).get('time_base') != 'system':
         return 0.0
     with closing_bag(path) as reader:
@@ -146,10 +140,7 @@ def run_origin(path: Path | str) -> float:
 
 
 def run_end(path: Path | str, prefix: str = '') -> float | None:
-    """
-    Where the run ends, s: the first command with ``last_index``
-    :data:`~de_node_common.codes.SAFE_LAST_INDEX`; None if none.
-    """
+    """Run end, s: the first command with ``last_index`` ``SAFE_LAST_INDEX`` (None: none)."""
     with closing_bag(path) as reader:
         conns = [c for c in reader.connections if c.topic == prefix + '/command']
         for _, bag_time, msg in messages(path, reader, conns):
@@ -159,10 +150,7 @@ def run_end(path: Path | str, prefix: str = '') -> float | None:
 
 
 def rig_namespace(known: Collection[str], wanted: Collection[str]) -> str:
-    """
-    The namespace of the one rig a bag holds when the topics asked for are under exactly one
-    (``/act1``); '' otherwise.
-    """
+    """The one namespace (``/act1``) all asked topics are under, or ''."""
     if any(t in known for t in wanted):
         return ''
     prefixes = {k[:-len(t)] for t in wanted for k in known

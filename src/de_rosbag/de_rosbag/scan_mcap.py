@@ -127,10 +127,7 @@ class _McapScan:
 
 
 def scan_mcap(path: Path, sink) -> tuple[int, int, str]:
-    """
-    Every readable message of an MCAP file to ``sink``, in file order: (messages, bytes unreadable,
-    '' or why not all).
-    """
+    """Every readable MCAP message to ``sink``: (messages, bytes unreadable, '' or why not all)."""
     scan = _McapScan(sink)
     with open(path, 'rb') as handle:
         size = os.fstat(handle.fileno()).st_size

@@ -106,10 +106,7 @@ def load_units(msg_dir: Path | str, package: str = 'de_interfaces') -> dict[str,
 
 def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
                topic: str = '') -> str | tuple[str, ...] | None:
-    """
-    The unit of field ``dotted`` of ``msgtype`` on ``topic`` (None: unknown; a tuple:
-    :func:`resolve_unit`).
-    """
+    """The unit of ``dotted`` of ``msgtype`` on ``topic`` (None; a tuple: :func:`resolve_unit`)."""
     head, _, rest = dotted.partition('.')
     info = table.get(msgtype)
     if head == 'header' and rest in ('stamp', 'stamp.sec', 'stamp.nanosec'):
@@ -123,10 +120,7 @@ def field_unit(table: dict[str, MessageUnits], msgtype: str, dotted: str,
 
 
 def resolve_unit(table: dict[str, MessageUnits], msgtype: str, unit, selectors) -> str | None:
-    """
-    One unit for a series selected by the enumeration ``selectors``: the one they all select, else
-    joined by ``' or '``.
-    """
+    """The unit the enumeration ``selectors`` all select, else those joined by ``' or '``."""
     if not isinstance(unit, tuple):
         return unit
     by_value = dict(zip(table[msgtype].enum_values, unit))

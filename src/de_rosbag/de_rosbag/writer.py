@@ -41,10 +41,7 @@ _MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
 
 
 class LeanMcapStorage(DurableMcapStorage):
-    """
-    rosbags' MCAP storage, :meth:`write` packing a record in one ``struct`` call: the same bytes as
-    rosbags'.
-    """
+    """rosbags' MCAP storage, a record packed in one ``struct`` call: the same bytes."""
 
     def write(self, connection, timestamp: int, data: bytes) -> None:
         """Append one serialised message (``timestamp`` ns) to the open chunk."""
@@ -66,10 +63,7 @@ class LeanMcapStorage(DurableMcapStorage):
 
 
 class LeanWriter(DurableWriter):
-    """
-    rosbags' rosbag2 writer, MCAP by :class:`LeanMcapStorage`, SQLite3 committed at a bounded
-    interval.
-    """
+    """rosbags' rosbag2 writer: MCAP by :class:`LeanMcapStorage`, SQLite3 durable."""
 
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage,
                        StoragePlugin.SQLITE3: DurableSqlite3Storage}
@@ -241,9 +235,7 @@ class BagWriter:
             self.stop_note = f'segment {self.segments} {self.stop_note}'
 
     def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
-        """
-        Register ``topic`` with its type (``pkg/msg/Name``) and, if known, its publishers' QoS.
-        """
+        """Register ``topic`` with its type (``pkg/msg/Name``) and, if known, its QoS."""
         if topic in self._topics:
             return
         if msgtype not in self._typestore.types:
