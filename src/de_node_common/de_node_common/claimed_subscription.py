@@ -30,10 +30,8 @@ RETRY_PERIOD = 0.0005  # s: the tagged reader can lag the doorbell (two readers,
 
 class ClaimedSubscription:
     """
-    ``topic`` from the ``claimed`` node only ('': the first heard): ``callback`` gets its messages.
-
-    ``qos``: the doorbell's; ``status`` counts ``<topic>_ignored`` and ``<topic>_unidentified``;
-    NodeParameterError for a bad name.
+    ``topic`` from the ``claimed`` node only ('': the first heard) to ``callback``; ``status``
+    counts ``<topic>_ignored`` and ``<topic>_unidentified``; NodeParameterError for a bad name.
     """
 
     def __init__(self, node: Node, msg_type, topic: str, callback: Callable, qos, *,

@@ -54,13 +54,9 @@ def check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
 
 def declare_stamp_guard(node, max_step: float, what: str, blocks: str) -> None:
     """
-    Declare ``max_stamp_step`` and ``stamp_resync_count``, the settings of a
-    :class:`de_node_common.stamp_guard.StampGuard` (or ``BlockGuard``) of an input stream.
-
-    :param node: the node declaring them.
-    :param max_step: default largest accepted advance, s.
-    :param what: the input in words (``'measurement'``, ``'estimate'``, ``'block end'``).
-    :param blocks: the block periods expected, for the description (``'tube: 31.25 ms'``).
+    Declare the :class:`~de_node_common.stamp_guard.StampGuard` settings ``max_stamp_step``
+    (default ``max_step`` s) and ``stamp_resync_count`` of the input ``what``; ``blocks``: the
+    expected block periods, for the description.
     """
     node.declare_parameter('max_stamp_step', max_step, float_param(
         f'largest advance of a {what} stamp over the last accepted one, s; further ahead, '

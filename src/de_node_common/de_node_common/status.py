@@ -47,10 +47,8 @@ def level_of(risen: set[str], counted: set[str]) -> bytes:
 
 class NodeStatus:
     """
-    Counters by name, the last reason, and their publication (module docstring).
-
-    :param node: the node that owns them.
-    :param period: shortest wall time between two reports of the same level, s.
+    Counters by name, the last reason, and their publication, at most once per ``period`` s per
+    level.
     """
 
     def __init__(self, node: Node, period: float = 1.0) -> None:

@@ -84,10 +84,8 @@ def _dependencies(typestore: Typestore, msgtype: str) -> list[str]:
 
 def message_definition(typestore: Typestore, msgtype: str) -> str:
     """
-    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (module docstring); a type
-    whose ``.msg`` file is not installed gets rosbags' text, without comments.
-
-    :raises KeyError: ``msgtype`` is not in ``typestore``.
+    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (without comments if its
+    ``.msg`` is not installed); KeyError if not in ``typestore``.
     """
     generated: dict[str, str] = {}
 

@@ -157,10 +157,8 @@ def judge_window(config: Any, last_index: int, p_v: complex, p_i: complex, amp_v
                  amp_i: float, res_v: float, res_i: float,
                  margin: float = 0.0) -> ImpedanceEstimate | None:
     """
-    One finite window's estimate as :func:`judge` gives it, bit for bit, in floats (the same
-    operations in the same order: numpy's scaled Smith division for tube Eq. 3, then tube
-    Eq. 4); None where judge would give a :class:`NoEstimate`, or a residual ratio lies
-    within ``margin`` (relative) of the limit: ask judge then.
+    :func:`judge` of one finite window bit for bit in floats; None where judge gives a
+    :class:`NoEstimate` or a residual ratio is within ``margin`` of the limit.
     """
     if not (amp_v >= config.min_probe_voltage and amp_i >= config.min_probe_current):
         return None

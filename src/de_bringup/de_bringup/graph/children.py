@@ -31,8 +31,8 @@ PR_SET_PDEATHSIG = 1
 
 def parent_death_preexec() -> Callable[[], None] | None:
     """
-    A ``preexec_fn`` that gives a child SIGTERM when the runner dies, even by SIGKILL (the child
-    leaves at once if the runner is gone already); None where there is no prctl.
+    A ``preexec_fn`` giving a child SIGTERM when the runner dies, even by SIGKILL; None without
+    prctl.
     """
     if not sys.platform.startswith('linux'):
         return None

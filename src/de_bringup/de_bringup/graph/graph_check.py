@@ -94,8 +94,8 @@ def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):
 
 def check_graph(executor, monitor, spec, built, children, stop, timeout: float = 20.0) -> None:
     """
-    Refuse, in one line, a graph that cannot run (:func:`graph_problems`) while the bench is
-    still held; a missing publisher may come from outside the run within ``GRAPH_WAIT``.
+    Refuse in one line a graph that cannot run (:func:`graph_problems`) while the bench is held; a
+    missing publisher may appear within ``GRAPH_WAIT``.
     """
     deadline = time.monotonic() + timeout
     patience = None

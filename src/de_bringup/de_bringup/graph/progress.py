@@ -54,11 +54,8 @@ def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = 
 
 class Monitor(Node):
     """
-    Follows the bench's time: ``/clock`` in lockstep; in real time the end of the newest
-    ``voltage`` block (``first_index`` + its samples over ``sample_rate``), counting the blocks
-    missing from it (``gaps``).
-
-    :param topics: one per rig; ``sim_time`` is the slowest rig's. ``blocks``: SampleBlock topics.
+    The bench's time per rig (``topics``; ``sim_time`` the slowest): ``/clock`` in lockstep, the
+    end of the newest ``voltage`` block in real time, with the blocks missing (``gaps``).
     """
 
     def __init__(self, topics: tuple[str, ...] = (CLOCK,), *, blocks: bool = False,

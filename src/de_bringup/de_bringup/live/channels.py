@@ -31,9 +31,8 @@ class PublisherQos:
 
 def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
     """
-    (reliable, transient_local) of a subscription that matches every publisher: reliable and
-    transient-local only where all publishers offer it (a reliable reader does not match a
-    best-effort writer, a transient-local one not a volatile writer).
+    (reliable, transient_local) of a subscription matching every publisher: each only where all
+    publishers offer it.
     """
     if not offers:
         return True, False
@@ -43,8 +42,7 @@ def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
 def sample_messages(first_index: int, first_ns: int, sample_rate: float, data,
                     decimation: int) -> list[tuple[int, dict]]:
     """
-    The per-sample messages of one block: (time ns, {'value', 'index'}) for the samples whose
-    stream index is a multiple of ``decimation``; the k-th sample's time is the block's stamp
+    (time ns, {'value', 'index'}) of a block's samples whose index ``decimation`` divides, at stamp
     + k / ``sample_rate``.
     """
     start = (-first_index) % decimation

@@ -40,8 +40,8 @@ def expected_walls(page: Path) -> dict[str, float]:
 
 def start_order(names: list[str], walls: dict[str, float]) -> list[str]:
     """
-    The order ``--jobs N`` starts the runs: the calibrations first, then runs ``walls`` (s) does
-    not know by sim time, then the known ones longest first (no long run left alone at the end).
+    The order ``--jobs N`` starts runs: calibrations, runs without a known wall time, then the
+    known ones longest first.
     """
     calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
     return sorted(names, key=lambda n: (n not in calibrations, n in walls,
@@ -105,10 +105,8 @@ def _domains(jobs: int) -> list[int]:
 
 def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Path]):
     """
-    Yield (name, result document, wall s) of each run as it ends; ``calibrations`` gets each
-    calibration's parameter file before the runs that use it start. ``jobs`` 1: in this process, in
-    order; more: ``jobs`` worker processes, each on a DDS domain of its own, in
-    :func:`start_order`.
+    Yield (name, result, wall s) of each run as it ends, calibrations first (``calibrations`` gets
+    their files); ``jobs`` > 1: worker processes on their own DDS domains, in :func:`start_order`.
     """
     def record(name: str) -> None:
         if (bags / name / 'calibration.yaml').is_file():

@@ -65,9 +65,8 @@ def _missed(rows: list[list[str]]) -> list[str]:
 
 def readme_summary(page: str) -> str:
     """
-    The README's short results block, from the summary block of a results page: the tube's
-    closed loops (Table III, tube Eq. 12), the main stack rows (README_STACK_ROWS) and how many
-    checks the page's summary met.
+    The README's short results block from a results page's summary: the tube's closed loops (Table
+    III, tube Eq. 12), :data:`README_STACK_ROWS` and the checks met.
     """
     block = page.split(BEGIN, 1)[1].split(END, 1)[0] if BEGIN in page else ''
     rows = _table_rows(block)

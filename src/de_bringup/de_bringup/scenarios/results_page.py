@@ -150,9 +150,8 @@ def _tube_closed_table(results: dict[str, dict]) -> list[str]:
 
 def _switching_table(results: dict[str, dict]) -> list[str]:
     """
-    The three-point control's switching reduction (Fig. 8, 13) beside the paper's: against
-    the two-point control at 4 A (the 3PC's steady-state current) and at 8 A, from the runs'
-    ``switching_frequency`` over the same window.
+    The 3PC's switching reduction (Fig. 8, 13) beside the paper's, against the two-point control at
+    4 A and 8 A over the same window.
     """
     rows, freqs = [], []
     for fig in SWITCHING_FIGURES:
@@ -188,9 +187,8 @@ FIG7_METRICS = ('strain_error_unloaded', 'strain_error_loaded', 'strain_error_re
 
 def _fig7_table(results: dict[str, dict]) -> list[str]:
     """
-    Fig. 7's estimation errors of every filter beside the paper's numbers where the paper gives
-    one (it gives its <= 1 % / <= 4 % under the load for the sensor-based filter only) and the
-    checks (the issue's <= 1 % on the self-sensing loaded strain has no paper number).
+    Fig. 7's estimation errors of every filter beside the paper's numbers where it gives one (the
+    sensor-based filter's only), and the checks.
     """
     rows = []
     for name in sorted(n for n in results if n.startswith('stack_fig7')):

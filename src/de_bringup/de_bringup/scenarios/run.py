@@ -104,9 +104,9 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
                  external_bench: bool = False, namespace: str = '',
                  scheduling: str = 'none') -> tuple[RunResult, dict]:
     """
-    Run, evaluate and write ``result.json``; returns the run and the result document.
-    ``calibration``: a parameter file, or None to run the scenario's calibration first into
-    ``<bag>_calibration``; ``external_bench``: on the bench running in ``namespace``.
+    Run, evaluate and write ``result.json``; returns (run, result document). ``calibration``: a
+    parameter file (None: run the calibration into ``<bag>_calibration``); ``external_bench``: the
+    bench running in ``namespace``.
     """
     if realtime:
         problem = realtime_problem(scenario)

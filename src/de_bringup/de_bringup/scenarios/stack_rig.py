@@ -69,8 +69,8 @@ def kind(feedback: str) -> str:
 def feedforward_result(bag: Path, name: str, run: sa.StackRun, metrics: dict[str, float],
                        title: str, panels: tuple[str, ...]) -> dict[str, float]:
     """
-    The end of a Fig. 10-14 evaluation: ``metrics`` plus the blocks the controller left
-    unanswered (the last metric), after the figure in the feed-forward layout is written.
+    ``metrics`` plus the blocks the controller left unanswered, after the Fig. 10-14 figure is
+    written.
     """
     metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
     figure(bag, name, sf.plot_feedforward, run, title, panels)

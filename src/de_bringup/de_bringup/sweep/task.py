@@ -42,12 +42,9 @@ def worker_domain() -> int:
 
 def run_task(spec: dict) -> dict:
     """
-    Run one task (on a Dask worker) and return its row: ``key``, ``status`` (``ok`` or
-    ``failed``), ``reason``, ``metrics``, ``checks``, ``attempts`` (how often it started: a
-    worker lost mid-task makes it run again elsewhere), ``worker``, ``seconds``.
-
-    :param spec: ``key``, ``scenario``, ``overrides`` (node -> parameters), ``seed``,
-        ``directory`` (the sweep's), ``calibration`` (a path or None), ``keep_bag``.
+    One task's row on a Dask worker: ``key``, ``status`` (``ok``, ``failed``), ``reason``,
+    ``metrics``, ``checks``, ``attempts``, ``worker``, ``seconds``; ``spec``: ``key``,
+    ``scenario``, ``overrides``, ``seed``, ``directory``, ``calibration``, ``keep_bag``.
     """
     from de_bringup.graph.children import parent_death_preexec
 

@@ -337,8 +337,8 @@ def _spin_until(node: Node, seconds: float, done) -> None:
 
 def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:
     """
-    Linger, then wait for the acknowledgements; judge the subscribers at every look, so that
-    whoever acknowledged and then left is counted, and whoever left before is named.
+    Linger, then wait for acknowledgements, judging the subscribers at every look (who acknowledged
+    and left counts; who left before is named).
     """
     delivery = Delivery()
     seen: dict[bytes, Subscriber] = {}

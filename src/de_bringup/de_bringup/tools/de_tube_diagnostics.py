@@ -88,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def identified_parameters(path: Path, default: Path) -> dict | None:
     """
-    The tube parameters of a ``de_identify --json`` file (None: the default file is absent).
-    :raises ValueError: a missing, irregular, over 1 MiB or malformed file, in one line.
+    The tube parameters of a ``de_identify --json`` file (None: default file absent); ValueError
+    for a bad file.
     """
     if not path.exists() and path == default:
         return None

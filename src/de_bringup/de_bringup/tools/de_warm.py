@@ -84,10 +84,7 @@ class NoNumba(RuntimeError):
 
 
 def refused_cache_dir() -> str:
-    """
-    Why numba refuses ``NUMBA_CACHE_DIR`` ('' when it is unset or usable): numba's own test,
-    the directory created and a file written in it, else the next cache location is used.
-    """
+    """Why numba refuses ``NUMBA_CACHE_DIR`` ('' when unset or usable, by numba's own test)."""
     path = os.environ.get('NUMBA_CACHE_DIR', '')
     if not path:
         return ''

@@ -26,8 +26,8 @@ def _local(tag: str) -> str:
 
 def profiles_with_fast_heartbeats(text: str | None) -> str | None:
     """
-    The profiles XML ``text`` (None: none) with a default ``data_writer`` heartbeat of
-    :data:`HEARTBEAT_NS`; None to leave it (it has its own default writer, or does not parse).
+    ``text`` (None: none) with a default ``data_writer`` heartbeat of :data:`HEARTBEAT_NS`; None to
+    leave it as it is.
     """
     if text is None:
         root = ET.Element(f'{{{NAMESPACE}}}dds')

@@ -21,9 +21,8 @@ REFUSED = 'setpoint_refused'
 @dataclasses.dataclass(frozen=True)
 class Subscriber:
     """
-    One subscription of the topic as the graph shows it: the node's full name, the endpoint's GID,
-    reliable (it acknowledges), durable (transient-local: it gets the history when it matches
-    late), compatible (its QoS matches the publisher's).
+    One subscription as the graph shows it: node, GID, ``reliable`` (acknowledges), ``durable``
+    (transient-local), ``compatible`` (QoS matches the publisher's).
     """
 
     node: str

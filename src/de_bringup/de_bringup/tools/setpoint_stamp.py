@@ -36,8 +36,8 @@ NO_PUBLISHER = 'no publisher'
 @dataclasses.dataclass
 class ClockProbe:
     """
-    The time base from one ``/clock`` topic, fed every message (:meth:`heard`) and the matched
-    publisher count (:meth:`publishers`); after ``silence`` s of a silent publisher: system time.
+    The time base from one ``/clock`` topic (:meth:`heard`, :meth:`publishers`): system time after
+    ``silence`` s of a silent publisher.
     """
 
     silence: float = CLOCK_SILENCE
@@ -77,8 +77,8 @@ class DataProbe:
 
 def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
     """
-    A setpoint's stamp, ns in the receivers' base: ``now_ns``, ``at`` (s, absolute) or ``now_ns`` +
-    ``after`` (s). :raises ValueError: not a time a ROS stamp holds (before 0, from 2^31 s on).
+    A setpoint's stamp, ns: ``now_ns``, ``at`` s, or ``now_ns`` + ``after`` s; ValueError before 0
+    or from 2^31 s.
     """
     if at is not None:
         stamp = round(at * 1e9)
@@ -123,9 +123,9 @@ def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = Non
               since: float | None = None,
               silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
     """
-    The receivers' time base and its clock, (None, None) to listen on: system time when the rig's
-    samples are stamped in it; sim time from the first ``/clock`` heard (``NS/clock`` before
-    ``/clock``); system time after a matched publisher's silence, or ``silence`` s after ``since``.
+    The receivers' (time base, clock), (None, None) while undecided: system time when samples are
+    stamped in it; sim time from the first ``/clock`` (``NS/clock`` first); system time after a
+    publisher's silence or ``silence`` s after ``since``.
     """
     if data is not None and data.in_system_time:
         return SYSTEM, None
