@@ -46,10 +46,7 @@ def level_of(risen: set[str], counted: set[str]) -> bytes:
 
 
 class NodeStatus:
-    """
-    Counters by name, the last reason, and their publication, at most once per ``period`` s per
-    level.
-    """
+    """Counters by name and the last reason, published at most once per ``period`` s per level."""
 
     def __init__(self, node: Node, period: float = 1.0) -> None:
         self._node = node

@@ -124,10 +124,7 @@ def _is_ros1_bag(path: Path) -> bool:
 
 
 def ros1_bag_error(path: Path | str) -> BagError | None:
-    """
-    The one-line error for a ROS 1 bag (a file, or a folder of them without rosbag2 metadata): it
-    needs converting; else None.
-    """
+    """The one-line error for a ROS 1 bag (it needs converting), else None."""
     path = Path(path)
     if path.is_dir():
         if (path / 'metadata.yaml').exists():

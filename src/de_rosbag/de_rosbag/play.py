@@ -93,10 +93,7 @@ class PlayOptions:
 
 
 def qos_profile(recorded) -> QoSProfile:
-    """
-    The rclpy profile for a replayed topic from its :func:`de_rosbag.qos.replay_qos` (None:
-    reliable, volatile, depth :data:`PLAY_DEPTH`).
-    """
+    """The profile of a replayed topic from :func:`~de_rosbag.qos.replay_qos` (None: reliable)."""
     if recorded is None:
         return QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
     keep_all = recorded.history.name == 'KEEP_ALL'

@@ -44,10 +44,7 @@ def _stream(body) -> ReadDataStream:
 
 
 class _McapScan:
-    """
-    Read an MCAP file's records one by one, tolerating a torn end and damaged chunks;
-    ``sink(channel, log time, data)`` (None: count only).
-    """
+    """An MCAP file's records one by one, past a torn end and damaged chunks, to ``sink``."""
 
     def __init__(self, sink) -> None:
         self.sink = sink

@@ -30,10 +30,7 @@ PR_SET_PDEATHSIG = 1
 
 
 def parent_death_preexec() -> Callable[[], None] | None:
-    """
-    A ``preexec_fn`` giving a child SIGTERM when the runner dies, even by SIGKILL; None without
-    prctl.
-    """
+    """A ``preexec_fn``: SIGTERM to the child when the runner dies (None without prctl)."""
     if not sys.platform.startswith('linux'):
         return None
     try:

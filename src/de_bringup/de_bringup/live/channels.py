@@ -30,10 +30,7 @@ class PublisherQos:
 
 
 def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
-    """
-    (reliable, transient_local) of a subscription matching every publisher: each only where all
-    publishers offer it.
-    """
+    """(reliable, transient_local) that match every publisher: each where all offer it."""
     if not offers:
         return True, False
     return all(o.reliable for o in offers), all(o.transient_local for o in offers)

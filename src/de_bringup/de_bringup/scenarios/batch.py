@@ -39,10 +39,7 @@ def expected_walls(page: Path) -> dict[str, float]:
 
 
 def start_order(names: list[str], walls: dict[str, float]) -> list[str]:
-    """
-    The order ``--jobs N`` starts runs: calibrations, runs without a known wall time, then the
-    known ones longest first.
-    """
+    """``--jobs N``'s start order: calibrations, unknown wall times, then longest first."""
     calibrations = {get_scenario(n).calibration for n in names if get_scenario(n).calibrated}
     return sorted(names, key=lambda n: (n not in calibrations, n in walls,
                                         -walls.get(n, get_scenario(n).duration)))

@@ -68,10 +68,7 @@ def kind(feedback: str) -> str:
 
 def feedforward_result(bag: Path, name: str, run: sa.StackRun, metrics: dict[str, float],
                        title: str, panels: tuple[str, ...]) -> dict[str, float]:
-    """
-    ``metrics`` plus the blocks the controller left unanswered, after the Fig. 10-14 figure is
-    written.
-    """
+    """``metrics`` plus the unanswered blocks, after the Fig. 10-14 figure is written."""
     metrics['blocks_unanswered'] = sa.blocks_unanswered(run)
     figure(bag, name, sf.plot_feedforward, run, title, panels)
     return metrics

@@ -87,10 +87,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def identified_parameters(path: Path, default: Path) -> dict | None:
-    """
-    The tube parameters of a ``de_identify --json`` file (None: default file absent); ValueError
-    for a bad file.
-    """
+    """A ``de_identify --json`` file's tube parameters (None: absent); ValueError if bad."""
     if not path.exists() and path == default:
         return None
     if not path.is_file():
