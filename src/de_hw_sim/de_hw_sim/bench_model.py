@@ -1,11 +1,10 @@
 """
 The interface between the bench node and the models it simulates (no ROS here).
 
-A bench model (a transducer, its power stage, the lab's sensors) simulates one block per call
-under the command that holds for it (zero-order hold). Sampling convention: sample ``i`` is
-taken at ``t_i = i / sample_rate``; a block of ``n`` samples from index ``k`` covers
-``[t_k, t_{k+n})``, its command applied at ``t_k`` and already seen by the sample at ``t_k``;
-the state advances to ``t_{k+n}``, and ``truth`` is the state at ``t_{k+n-1}``.
+One block per call under the command that holds for it (zero-order hold). Sample ``i`` is at ``t_i
+= i / sample_rate``; a block of ``n`` samples from index ``k`` covers ``[t_k, t_{k+n})``, its
+command seen from the sample at ``t_k``; the state advances to ``t_{k+n}``; ``truth`` is at
+``t_{k+n-1}``.
 """
 
 from __future__ import annotations

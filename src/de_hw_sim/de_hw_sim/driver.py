@@ -1,11 +1,10 @@
 """
 The driver kit: what a bench's hardware (or model) must do, without ROS (docs/DRIVER.md).
 
-One class with the methods of :class:`Driver`, named in the bench's ``driver`` parameter
-(``package.module:Class`` or ``path/to/file.py:Class``), does the I/O; the node keeps every
-safety rule and the contract (:mod:`de_hw_sim.bench_step`, the same step our models take as
-:class:`ModelDriver`). A paced driver's ``read_block`` waits for the hardware's clock (real
-time only); an unpaced one computes the block at once. :mod:`de_hw_sim.driver_template` is one.
+A class with the methods of :class:`Driver`, named in the bench's ``driver`` parameter
+(``package.module:Class`` or ``file.py:Class``), does the I/O; the node keeps every safety rule
+(:mod:`de_hw_sim.bench_step`; our models as :class:`ModelDriver`). A paced driver's ``read_block``
+waits for the hardware's clock (real time only). Example: :mod:`de_hw_sim.driver_template`.
 """
 
 from __future__ import annotations

@@ -1,12 +1,11 @@
 """
 Which bench model a (transducer, power_stage) pair means, and how to build it (no ROS here).
 
-``rc``/``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench` (the reference load); ``tube``/``hva``:
-:class:`~de_hw_sim.tube_bench.TubeHvaBench` (tube paper); ``stack``/``flyback``:
-:class:`~de_hw_sim.stack_bench.StackFlybackBench` (stack paper), its mechanics ``free``,
-``blocked`` (Fig. 8, 13) or ``position`` (Fig. 14). Ratings (:func:`rated_limits`): tube 2 kV
-(Sec. III-B/C), stack 3 kV and 27 mJ (the converter's cut-off, Fig. 4), rc 5 kV (nominal); a
-bench may lower them, never raise them (docs/SAFETY.md).
+``rc``/``ideal``: :class:`~de_hw_sim.rc_load.RcLoadBench`; ``tube``/``hva``:
+:class:`~de_hw_sim.tube_bench.TubeHvaBench`; ``stack``/``flyback``:
+:class:`~de_hw_sim.stack_bench.StackFlybackBench` (mechanics ``free``, ``blocked`` or
+``position``). Ratings (:func:`rated_limits`): tube 2 kV, stack 3 kV and 27 mJ (Fig. 4), rc 5 kV; a
+bench may lower them, never raise them.
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 Series-RC load on an ideal voltage source: the bench frame's reference model.
 
-A DE transducer is, electrically, a capacitor C behind its electrode resistance R (Fig. 1 of
-000_5ecb031110125d4a.txt without leakage); this load checks the lockstep frame, the recorder
-and the analysis against a closed form. With the source voltage ``u`` held over a block:
-``v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))``, ``i(t) = (u - v_c(t)) / R``, solved
-exactly per sample; the terminal voltage is ``u``, and there is no measurement noise.
+A capacitor C behind its electrode resistance R (tube Fig. 1 without leakage), against a closed
+form: with ``u`` held over a block ``v_c(t) = u + (v_c(t_0) - u) exp(-(t - t_0) / (R C))``, ``i =
+(u - v_c) / R``, exact per sample; terminal voltage ``u``, no measurement noise.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
 """
 A node's counters of refused and repaired input, published as standard diagnostics.
 
-Every second (and at once when the level changes) the node publishes one
-``diagnostic_msgs/DiagnosticStatus`` on ``/diagnostics`` (name: the node's full name; level:
-ERROR when a fall-back counter rose since the last report, WARN when another refusal did, else
-OK; message: the last reason; values: every counter), so any diagnostics tool reads it; and the
-same counters as one JSON object on ``~/status`` (``{"node", "counts", "last"}``) for the
-runner's health line. Every refusal is also one (throttled) log line.
+Every second (at once on a level change) one ``diagnostic_msgs/DiagnosticStatus`` on
+``/diagnostics`` (ERROR when a fall-back counter rose, WARN for another refusal, else OK; the last
+reason; every counter), and the same counters as JSON on ``~/status`` (``{"node", "counts",
+"last"}``). Every refusal is also one throttled log line.
 """
 
 from __future__ import annotations

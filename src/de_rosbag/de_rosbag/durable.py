@@ -1,11 +1,10 @@
 """
 Storage that survives a failed write (a full disk): what was committed before stays readable.
 
-:class:`DurableSqlite3Storage` commits every :data:`COMMIT_BYTES` or :data:`COMMIT_SECONDS`
-and rolls a failed transaction back; :class:`DurableMcapStorage` writes each chunk whole or
-not at all (a failed write truncates to the last whole chunk). :class:`DurableWriter` closes
-the file and ``metadata.yaml`` at the last commit after a failure. Every byte written is the
-one rosbags writes (docs/BAGS.md, "A full disk").
+:class:`DurableSqlite3Storage` commits every :data:`COMMIT_BYTES` or :data:`COMMIT_SECONDS` and
+rolls a failed transaction back; :class:`DurableMcapStorage` writes each chunk whole or not at all;
+:class:`DurableWriter` closes file and ``metadata.yaml`` at the last commit. The bytes are rosbags'
+(docs/BAGS.md, "A full disk").
 """
 
 from __future__ import annotations

@@ -1,11 +1,11 @@
 """
-``de_bag play``'s player: a bag's topics replayed into a live graph with their recorded QoS and timing.
+``de_bag play``'s player: a bag's topics replayed into a live graph with their recorded QoS and
+timing.
 
-Each replayed topic gets one publisher offering what its recorded publishers offered
-(:func:`de_rosbag.qos.replay_qos`); the messages are the recorded CDR bytes. Pacing: the
-recorded receive times ``--rate`` times as fast (``--clock``: ``/clock`` with the bag time),
-or lockstep with an answer topic (``--lockstep TOPIC``: the next block once ``TOPIC`` has
-answered the last one). SIGINT and SIGTERM stop it (exit 130). docs/BAGS.md, "Replay".
+One publisher per topic offering the recorded QoS (:func:`de_rosbag.qos.replay_qos`), the recorded
+CDR bytes, paced by receive time ``--rate`` times as fast (``--clock``: ``/clock`` too) or
+``--lockstep TOPIC`` (the next block once ``TOPIC`` answered). SIGINT, SIGTERM: exit 130.
+docs/BAGS.md, "Replay".
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 Units of message fields, read from the comments of the ``.msg`` files (no rclpy here).
 
-A field's unit is the first word of its comment that is an SI unit expression (``# m, laser
-sensor`` -> ``m``; ``# 1``: dimensionless); a comment with one unit per value of the message's
-enumeration (``Setpoint.value``: ``# m, 1, V, N or J``) gives a unit per message. Fields
-without one take the design's topic units (``voltage`` V, ``current`` A, ``load`` N); a
-``builtin_interfaces/Time`` is in s.
+A field's unit is the first word of its comment that is an SI unit expression (``# m, laser`` ->
+``m``; ``# 1``: dimensionless), one per enumeration value where the comment lists them (``# m, 1,
+V, N or J``); else the topic's (``voltage`` V, ``current`` A, ``load`` N); a ``Time`` is in s.
 """
 
 from __future__ import annotations

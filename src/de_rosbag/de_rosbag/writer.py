@@ -1,12 +1,10 @@
 """
 One rosbag2 recording written message by message, in one storage file or in segments.
 
-A segmented bag (``segment_duration`` > 0) is closed and reopened every ``segment_duration`` s
-of receive time and laid out as ``ros2 bag record --max-bag-duration`` lays out a split bag:
-``BAG/metadata.yaml`` (every closed segment), ``BAG/BAG_K.mcap`` (closed segments, complete
-files) and ``BAG/BAG_N/BAG_N.mcap`` (the segment being written, a bag of its own until it is
-folded in). A SIGKILL loses at most the segment being written. MCAP records are packed by
-:class:`LeanMcapStorage`, byte for byte rosbags' own (docs/BAGS.md).
+A segmented bag (``segment_duration`` > 0 s of receive time) is laid out as ``ros2 bag record
+--max-bag-duration`` does: ``BAG/metadata.yaml``, closed ``BAG/BAG_K.mcap`` and the open
+``BAG/BAG_N/BAG_N.mcap`` (a bag of its own until folded in), so a SIGKILL loses at most the open
+segment. MCAP records byte for byte rosbags' (docs/BAGS.md).
 """
 
 from __future__ import annotations

@@ -1,12 +1,11 @@
 """
 The stack EKF with the charge as a fifth state, corrected from the voltage while the load holds.
 
-Stack paper, Section 3 and 5.2, beyond it: the state ``[eps, d(eps)/dt, eps_E1, sigma_load,
-q_p]``, the charge predicted by stack Eq. (10) with the current's noise as process noise, the
-output (stack Eq. 12, 13) at mid-sample, and the charge corrected only while zeta (restarted
-at ``zeta_high`` by a block's output misfit, decaying with ``settle`` to ``zeta_steady``) is
-at most ``charge_zeta``. Kept from the paper's filter: the model, Q_40, R, q_p,min, the
-initial state. Why and what stays: docs/STACK.md, "The charge-state variant".
+Beyond stack paper Sections 3, 5.2: state ``[eps, d(eps)/dt, eps_E1, sigma_load, q_p]``, the charge
+predicted by stack Eq. (10) with the current's noise as process noise, the output (stack Eq. 12,
+13) at mid-sample, the charge corrected only while zeta (restarted at ``zeta_high`` by an output
+misfit, decaying with ``settle`` to ``zeta_steady``) is at most ``charge_zeta``. Why:
+docs/STACK.md, "The charge-state variant".
 """
 
 from __future__ import annotations

@@ -1,11 +1,10 @@
 """
 The charge-state EKF's per-sample recursion in scalars and loops, compiled by numba (no ROS).
 
-Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (10), (12)-(18). :func:`run_block` is
-:meth:`de_self_sensing.charge_state_ekf.ChargeStateEkf`'s predict / correct (the readable
-numpy form, its reference, tested against it to 1e-12) with stack Eq. (2), (3), (7), (11) and
-the Jacobians of stack Eq. (16), (18) inlined. Compiled where numba is available
-(:mod:`de_node_common.jit`, cached on disk), else run as the same Python.
+Stack Eq. (10), (12)-(18): :func:`run_block` is
+:meth:`de_self_sensing.charge_state_ekf.ChargeStateEkf`'s predict / correct (its numpy reference,
+within 1e-12) with Eq. (2), (3), (7), (11) and the Jacobians (16), (18) inlined; compiled where
+numba is available (cached on disk), else the same Python.
 """
 
 from __future__ import annotations

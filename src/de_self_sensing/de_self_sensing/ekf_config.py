@@ -1,11 +1,10 @@
 """
 The stack EKF's settings and its estimate, shared by every filter (no ROS here).
 
-Stack paper, Section 5.2 and Table 1: the noise ``R = 4 V^2``, ``Q = zeta Q_40`` (stack Eq.
-40, used as printed though it is not positive semidefinite; :func:`nearest_psd` projects it),
-zeta switched by the charge, ``q_p,min`` of stack Eq. (15), the initial state and covariance
-(the paper gives none: docs/STACK.md, "The EKF estimator"); the estimate at a state (stack
-Eq. 7, 11, 13, 21), a gap's resume and the divergence check.
+Stack paper Section 5.2, Table 1: ``R = 4 V^2``, ``Q = zeta Q_40`` (stack Eq. 40 as printed, not
+positive semidefinite; :func:`nearest_psd` projects it), zeta switched by the charge, ``q_p,min``
+(Eq. 15), the initial state and covariance (docs/STACK.md, "The EKF estimator"); the estimate at a
+state (Eq. 7, 11, 13, 21), a gap's resume, the divergence check.
 """
 
 from __future__ import annotations

@@ -1,13 +1,10 @@
 """
 The EKF self-sensing estimator of the DE stack transducer: the filters (no ROS here).
 
-Stack paper, Section 3 and 5.2, on the model of :mod:`de_self_sensing.ekf_model` (stack Eq.
-10-18) with the settings of :mod:`de_self_sensing.ekf_config`. Below ``|q_p| < q_p,min`` a
-sample is predicted, not corrected (stack Eq. 15: ``det Q_B`` ~ ``q_p^4``). Three
-implementations give the same numbers: :class:`FilterpyEkf` (filterpy's
-``ExtendedKalmanFilter``, the readable reference), :class:`UnrolledEkf` (the scalar recursion
-of :func:`de_self_sensing.ekf_kernel.run_block` as Python, within 1e-12 of filterpy) and
-:class:`CompiledEkf` (the same compiled by numba, bit for bit the unrolled one).
+Stack paper Sections 3, 5.2 (stack Eq. 10-18). Below ``|q_p| < q_p,min`` a sample is predicted, not
+corrected (Eq. 15). Three implementations, the same numbers: :class:`FilterpyEkf` (the readable
+reference), :class:`UnrolledEkf` (within 1e-12 of it) and :class:`CompiledEkf` (bit for bit the
+unrolled one).
 """
 
 from __future__ import annotations

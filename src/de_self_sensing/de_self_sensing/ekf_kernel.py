@@ -1,12 +1,10 @@
 """
 The unrolled EKF recursion, one function that runs compiled by numba or as plain Python (no ROS).
 
-Paper: 001_ecc4d4a109eb0710.txt, stack Eq. (13)-(18). :func:`run_block` is the per-sample
-predict/correct in scalars (the sparsity of ``Phi`` and ``c^T``, Joseph form); the compiled
-filter runs it inside :func:`step_block`, the unrolled one runs ``run_block.py_func`` on lists.
-No ``fastmath``: the two agree bit for bit, and with filterpy to 1e-12. Stack Eq. (3) is
-:func:`de_models.stack.neo_hookean_tension`; Eq. (2), (11) are written out in the kernel's
-operation order. Cached on disk; without numba ``implementation: auto`` runs the Python one.
+Stack Eq. (13)-(18): :func:`run_block` is the per-sample predict/correct in scalars (sparse ``Phi``
+and ``c^T``, Joseph form), run compiled inside :func:`step_block` or as ``run_block.py_func`` on
+lists. No ``fastmath``: the two agree bit for bit, and with filterpy to 1e-12. Stack Eq. (3) is
+:func:`de_models.stack.neo_hookean_tension`. Cached on disk.
 """
 
 from __future__ import annotations

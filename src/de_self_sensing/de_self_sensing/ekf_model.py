@@ -1,13 +1,10 @@
 """
 The stack model the EKF runs on: state-space form, Jacobians, charge from the current (no ROS).
 
-Hoffstadt & Maas (2019), Section 3; the material law is :mod:`de_models.stack`. State
-``x = [eps, eps_dot, eps_E1, sigma_load]`` (1, 1/s, 1, Pa), input the charge ``q_p`` from
-stack Eq. (10) (exact under zero-order hold: ``q[k+1] = a q[k] + tau_p (1 - a) i[k]``), model
-``f`` of stack Eq. (13), output ``g = (1 - eps)^kappa q / C_p,0 = v_p`` measured as
-``v_DE - R_s i_DE`` (stack Eq. 12); Jacobians stack Eq. (16), (18); ``Phi = I + A T`` (stack
-Eq. 17) with the matching Euler prediction. Its readings: docs/STACK.md, "The EKF's model and
-its unrolled recursion".
+Hoffstadt & Maas (2019), Section 3. ``x = [eps, eps_dot, eps_E1, sigma_load]`` (1, 1/s, 1, Pa);
+input ``q_p`` by stack Eq. (10), exact under zero-order hold (``q[k+1] = a q[k] + tau_p (1 - a)
+i[k]``); ``f`` of stack Eq. (13); output ``g = (1 - eps)^kappa q / C_p,0 = v_p``, measured as
+``v_DE - R_s i_DE`` (Eq. 12); Jacobians Eq. (16), (18); ``Phi = I + A T`` (Eq. 17). docs/STACK.md.
 """
 
 from __future__ import annotations

@@ -1,11 +1,10 @@
 """
 The paper's stack EKF with zeta switched by the innovation instead of the charge alone (no ROS).
 
-Stack paper, Section 5.2, beyond it: the filter of :mod:`de_self_sensing.ekf_filters` runs
-unchanged, block by block, with ``zeta_high`` for ``hold`` seconds after a block whose output
-misfits the estimate (the block mean of ``y_m - g(x, q)``, stack Eq. 12, 13, beyond
-``threshold`` times ``sqrt(R / n)``) and ``zeta_steady`` otherwise; below the switch charge
-the filter's ``zeta_low`` applies. Why: docs/STACK.md, "zeta scheduled by the innovation".
+Beyond stack paper Section 5.2: the filter runs unchanged, with ``zeta_high`` for ``hold`` s after
+a block whose mean output misfit (``y_m - g(x, q)``, Eq. 12, 13) exceeds ``threshold`` sqrt(R / n),
+``zeta_steady`` otherwise, ``zeta_low`` below the switch charge. Why: docs/STACK.md, "zeta
+scheduled by the innovation".
 """
 
 from __future__ import annotations

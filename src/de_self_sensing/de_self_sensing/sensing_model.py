@@ -1,12 +1,10 @@
 """
 Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
 
-Tube paper, Eq. (6)-(10) and Fig. 6: the capacitance follows the membrane's thickness, so the
-displacement is a function of C, a cubic fitted to (C, z) pairs of a 0.05 Hz, 0-2 kV sine. In
-the normalised x = (C - capacitance_ref) / capacitance_scale (mid-point and half-width of the
-calibration range), coefficients ascending, in metres; no default coefficients (the paper
-prints none); strain refers to ``length`` (0.110 m, Sec. III-A); the inverse is solved on the
-calibrated range, where the model must be strictly monotonic (docs/TUBE.md).
+Tube paper Eq. (6)-(10), Fig. 6: a cubic in x = (C - capacitance_ref) / capacitance_scale
+(mid-point and half-width of the calibration range), coefficients ascending, m; none by default
+(the paper prints none). Strain refers to ``length`` (0.110 m); the inverse is solved on the
+calibrated range, where the model must be strictly monotonic.
 """
 
 from __future__ import annotations

@@ -1,12 +1,10 @@
 """
 Sliding single-bin impedance estimator: the windowed fit of :mod:`fft_estimator`, every sample.
 
-Same physics and output as :class:`~de_self_sensing.fft_estimator.FftImpedanceEstimator`
-(tube Eq. 2-4), but the N-sample window slides by one sample: a sliding DFT in its stable,
-modulated form (the input modulated, the sums resynchronised exactly every
-``resync_interval`` samples), then the fit's normal equations; at the windowed estimator's
-window ends the numbers agree to rounding. Rectangular taper and fit only; no estimate
-before the first N samples. The recursion: docs/TUBE.md, "The sliding estimator".
+Same physics and output as :class:`~de_self_sensing.fft_estimator.FftImpedanceEstimator` (tube Eq.
+2-4), the window sliding by one sample: a modulated sliding DFT resynchronised exactly every
+``resync_interval`` samples, then the fit's normal equations; equal to rounding at the windowed
+estimator's window ends. No estimate before N samples. docs/TUBE.md, "The sliding estimator".
 """
 
 from __future__ import annotations

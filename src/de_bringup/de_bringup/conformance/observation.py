@@ -1,12 +1,10 @@
 """
 What a conformance run saw, and the terminal levels read from it (no ROS).
 
-The probe (:mod:`de_bringup.conformance.probe`) fills an :class:`Observation`: the ``voltage``
-and ``current`` blocks with their receive times, the ``truth`` messages, the commands it sent,
-the script's phases, the graph's topic types and QoS. A block's level is its mean, or where a
-probing sine rides on the command the mean over the whole probe periods ending at its last
-sample. A phase's settled blocks start :data:`SETTLE_BLOCKS` blocks plus :data:`SETTLE_S` of
-samples after the first block its first command can reach.
+An :class:`Observation`: the blocks with their receive times, ``truth``, the commands sent, the
+phases, the graph's types and QoS. A block's level is its mean, or with a probing sine the mean
+over whole probe periods to its last sample; a phase's settled blocks start :data:`SETTLE_BLOCKS`
+blocks plus :data:`SETTLE_S` after its first reachable block.
 """
 
 from __future__ import annotations

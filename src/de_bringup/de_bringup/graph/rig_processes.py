@@ -1,11 +1,10 @@
 """
-Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run``
-child in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
+Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run`` child
+in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
 
-Each domain must be valid (0 .. 232) and free (listened on for ``--domain-check`` s before
-any child starts). One combined progress line; a failed rig is named, the others run to their
-end; exit 1 then, 130 after SIGINT/SIGTERM, 3 when a real-time rig fell back, else 0
-(docs/RUNNING.md, "Rigs in processes").
+Each domain valid (0 .. 232) and free (listened on ``--domain-check`` s first). One combined
+progress line; exit 1 when a rig failed (named), 130 after a signal, 3 when a real-time rig fell
+back, else 0 (docs/RUNNING.md, "Rigs in processes").
 """
 
 from __future__ import annotations

@@ -1,12 +1,11 @@
 """
-The ``live_view`` node: every topic of a rig (its namespace) served to Foxglove clients over
-the Foxglove WebSocket protocol, as the CDR bytes the rig publishes with their ``ros2msg``
-schemas, plus each ``SampleBlock`` topic as a per-sample series (``<topic>/samples``, JSON
-``{value, index}`` at each sample's time) that the app's Plot panel draws as one line.
+The ``live_view`` node: every topic of a rig (its namespace) served to Foxglove clients over the
+Foxglove WebSocket protocol, as the CDR bytes the rig publishes with their ``ros2msg`` schemas,
+plus each ``SampleBlock`` topic as a per-sample series (``<topic>/samples``, JSON ``{value,
+index}`` at each sample's time) that the app's Plot panel draws as one line.
 
-Topics are found in the ROS graph once a second; each subscription matches its publishers'
-QoS (:func:`de_bringup.live.channels.subscription_qos`) and takes raw bytes, so serving costs
-the rig one more reader per topic and no deserialisation but of the sample blocks.
+Topics are found in the graph once a second; each subscription matches its publishers' QoS and
+takes raw bytes (only sample blocks are deserialised).
 """
 
 from __future__ import annotations

@@ -1,11 +1,9 @@
 """
 ``de_param list|get|set|describe|dump|load``: ros2 param's verbs, flags and output on rclpy.
 
-Each verb calls the node's parameter services (rcl_interfaces ListParameters, GetParameters,
-SetParameters, DescribeParameters) through :class:`rclpy.parameter_client.AsyncParameterClient`.
-``dump`` writes the ``--params-file`` format (``/ns/node: ros__parameters: {...}``, dotted names
-nested); ``load`` reads it, ``/**`` included. A node not in the graph, one that does not answer
-within ``--timeout``, and a refused value are one line and exit 1.
+Through the node's parameter services (:class:`rclpy.parameter_client.AsyncParameterClient`);
+``dump`` writes and ``load`` reads the ``--params-file`` format (``/**`` included). A missing or
+silent node (``--timeout``) or a refused value is one line, exit 1.
 """
 
 from __future__ import annotations

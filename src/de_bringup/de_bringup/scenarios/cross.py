@@ -1,12 +1,11 @@
 """
-Pairings neither paper ran, which the design allows: estimators, controllers and benches
-swapped by parameters only.
+Pairings neither paper ran, which the design allows: estimators, controllers and benches swapped by
+parameters only.
 
-``cross_tube_sliding_open_0.05`` (the sliding DFT on Table II's 0.05 Hz open loop, 8-sample
-blocks), ``cross_stack_pi_strain`` (the tube paper's PI on the stack EKF's strain, the flyback
-in VOLTAGE mode), ``cross_tube_ekf_calibration`` and ``cross_tube_ekf_open_0.05`` (the stack
-EKF, its model fitted to the tube, on Table II's 0.05 Hz sine without probe, an integrating
-current monitor). Why each is set up as it is, and what it shows: docs/SCENARIOS.md.
+``cross_tube_sliding_open_0.05`` (the sliding DFT on Table II's open loop),
+``cross_stack_pi_strain`` (the tube's PI on the stack EKF's strain, the flyback in VOLTAGE mode),
+``cross_tube_ekf_calibration`` and ``cross_tube_ekf_open_0.05`` (the stack EKF fitted to the tube,
+no probe). Why each: docs/SCENARIOS.md.
 """
 
 from __future__ import annotations

@@ -2,11 +2,9 @@
 ``de_calibrate``: fit the tube's sensing model z = f(C) from a calibration bag.
 
 Tube paper Sec. III-C, Fig. 6: the self-sensed capacitance of an open-loop 0.05 Hz, 0-2 kV sine
-against the laser, a cubic fit (``--model cubic``); ``--model dynamic`` fits the rate-aware
-model (:mod:`de_self_sensing.dynamic_sensing_model`, beyond the paper). The bag holds
-``capacitance`` and ``truth``; ``command`` adds the static feed-forward V(z). Output: a ROS 2
-parameter file with an ``fft_estimator`` (``model_*``) and a ``pi_controller``
-(``feed_forward``) section, and optionally the Fig. 6 plot.
+against the laser, ``--model cubic`` or ``dynamic`` (:mod:`de_self_sensing.dynamic_sensing_model`);
+with ``command`` also the static feed-forward V(z). Output: a parameter file with ``fft_estimator``
+and ``pi_controller`` sections, optionally the Fig. 6 plot.
 """
 
 from __future__ import annotations
