@@ -72,7 +72,7 @@ class PiLoop:
     def on_measurement(self, last_index: int, stamp_ns: int, measurement: float,
                        now_ns: int = 0) -> PiStep:
         """
-        Answer y (m or 1; NaN open loop) of ``last_index`` stamped ``stamp_ns`` at ``now_ns``.
+        Answer y (m or 1; NaN open loop) of ``last_index`` at ``stamp_ns``, heard at ``now_ns``.
         """
         verdict = self.gate.admit(stamp_ns, last_index, now_ns)
         if not verdict.accepted:

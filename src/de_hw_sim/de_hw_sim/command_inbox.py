@@ -35,9 +35,7 @@ def command_publishers(node, topic: str) -> dict[bytes, str | None]:
 
 
 class CommandInbox:
-    """
-    One bench's commands from ``reader`` (None: none), handed on as ``deliver(msg, sender, gid)``.
-    """
+    """A bench's commands from ``reader`` (None: none) to ``deliver(msg, sender, gid)``."""
 
     def __init__(self, node, reader, arbiter: CommandArbiter,
                  deliver: Callable, lock: threading.Lock, lockstep: bool) -> None:

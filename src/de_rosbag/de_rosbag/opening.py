@@ -88,9 +88,7 @@ def segment_order(name: str) -> tuple:
 
 
 def bag_segments(path: Path | str) -> list[BagSegment]:
-    """
-    A bag's storage files in order: the closed ones, then a killed recorder's (else BagError).
-    """
+    """A bag's storage files in order, closed ones first, then a killed recorder's (BagError)."""
     path = bag_directory(path)
     listed: list[BagSegment] = []
     if (path / 'metadata.yaml').is_file():

@@ -146,9 +146,7 @@ class ChargeStateEkf:
         return True
 
     def step_block(self, voltage: ArrayLike, current: ArrayLike) -> EkfEstimate:
-        """
-        Test v_DE,m (V), i_DE,m (A) for a load change, then filter per sample; the end estimate.
-        """
+        """Test v_DE,m (V), i_DE,m (A) for a load change, filter per sample; the end estimate."""
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
         integ = ChargeIntegrator(prm.tau_p, cfg.sample_rate, float(self.x[4]))

@@ -316,9 +316,7 @@ def compiled_available() -> bool:
 def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = None, *,
              implementation: Implementation = 'unrolled'
              ) -> UnrolledEkf | FilterpyEkf:
-    """
-    The EKF (``'compiled'``, ``'unrolled'``, ``'filterpy'``, ``'auto'``); EkfError if unusable.
-    """
+    """The EKF: ``'compiled'``, ``'unrolled'``, ``'filterpy'`` or ``'auto'`` (else EkfError)."""
     if implementation == 'auto':
         implementation = 'compiled' if compiled_available() else 'unrolled'
     if implementation == 'compiled':

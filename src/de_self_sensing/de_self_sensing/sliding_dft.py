@@ -150,9 +150,7 @@ class SlidingDftEstimator:
         return np.exp(-2j * np.pi * cycles)
 
     def update(self, voltage: ArrayLike, current: ArrayLike, first_index: int) -> SlidingDftResult:
-        """
-        An estimate per sample of a block with a full, valid window (else EstimatorInputError).
-        """
+        """An estimate per sample with a full, valid window (else EstimatorInputError)."""
         v, i, first_index = paired_block(voltage, current, first_index)
         discontinuity = None
         if self._next is not None and first_index != self._next:

@@ -131,9 +131,7 @@ def parse_series_specs(items: list[str]) -> list[tuple[str, str]]:
 
 @dataclass(frozen=True)
 class PlotSeries:
-    """
-    One ``topic:field`` series to plot: ``t`` in s from :attr:`PlotData.zero`, its unit (or None).
-    """
+    """One ``topic:field`` series: ``t`` in s from :attr:`PlotData.zero`, its unit (or None)."""
 
     topic: str
     field: str

@@ -187,9 +187,7 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
-    """
-    Real time: blocks per wall second within 5 % of the nominal, on the arrivals' lower envelope.
-    """
+    """Real time: blocks per wall second within 5 % of nominal, on the arrivals' lower envelope."""
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',
                    'a lockstep bench goes as fast as it is answered')

@@ -208,7 +208,7 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
 
 def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> bool:
     """
-    Pass the children's lines on until all ended, with combined progress; True if interrupted.
+    Pass the children's lines on until all ended, with one progress line; True if interrupted.
     """
     first_release = last_report = None
     while not all(rig.finished() for rig in rigs) or not lines.empty():

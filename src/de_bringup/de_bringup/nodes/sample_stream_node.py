@@ -30,9 +30,7 @@ MAX_INDEX = 2**64 - 1  # SampleBlock.first_index is a uint64
 
 def per_sample(first_index: int, first_ns: int, sample_rate: float, n: int,
                decimation: int) -> list[tuple[int, int, int]]:
-    """
-    (position, stream index, stamp ns) of a block's samples whose index ``decimation`` divides.
-    """
+    """(position, index, stamp ns) of a block's samples whose index ``decimation`` divides."""
     start = (-first_index) % decimation
     return [(k, first_index + k, first_ns + round(k * 1e9 / sample_rate))
             for k in range(start, n, decimation)]

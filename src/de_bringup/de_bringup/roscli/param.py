@@ -57,9 +57,7 @@ GET_LABELS = {ParameterType.PARAMETER_BOOL: ('Boolean value is:', 'bool_value'),
 
 
 def client_of(node: Node, name: str, timeout: float) -> tuple[str, AsyncParameterClient]:
-    """
-    The parameter client of node ``name`` once its services are up (CliError after ``timeout``).
-    """
+    """The parameter client of node ``name`` once its services are up (else CliError)."""
     full = resolve_node_name(node, name)
     client = AsyncParameterClient(node, full)
     if not wait_until(node, timeout, client.services_are_ready):

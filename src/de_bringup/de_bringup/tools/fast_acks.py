@@ -60,9 +60,7 @@ def profiles_with_fast_heartbeats(text: str | None) -> str | None:
 
 
 def use_fast_heartbeats(environ=os.environ) -> Path | None:
-    """
-    Fast writer heartbeats for this process, before ``rclpy.init``: the file written, or None.
-    """
+    """Fast writer heartbeats for this process (before ``rclpy.init``): the file, or None."""
     rmw = environ.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):
         return None

@@ -77,7 +77,7 @@ class DataProbe:
 
 def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
     """
-    A stamp, ns: ``now_ns``, ``at`` s or ``now_ns`` + ``after`` s; ValueError outside 0 .. 2^31 s.
+    A stamp, ns: ``now_ns``, ``at`` s or ``now_ns`` + ``after`` s; ValueError outside 0..2^31 s.
     """
     if at is not None:
         stamp = round(at * 1e9)
