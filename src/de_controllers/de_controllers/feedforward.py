@@ -56,9 +56,8 @@ class EnergyFeedForward:
     def energy_setpoint(self, quantity: int, value: float, *, strain: float = 0.0,
                         load_force: float = 0.0) -> float:
         """
-        U* (J, >= 0) for a setpoint (m, 1, V, N or J) at eps_hat < 1 and load F_hat (N).
-
-        FeedForwardError on an unknown quantity or a non-finite or out-of-range input.
+        U* (J, >= 0) for a setpoint (m, 1, V, N or J) at eps_hat < 1 and load F_hat (N);
+        FeedForwardError for a bad quantity or input.
         """
         try:
             q = SetpointQuantity(quantity)

@@ -44,9 +44,7 @@ class PiStep:
 
 class PiLoop:
     """
-    One PI loop's state: the controller, its setpoints and its measurement gate.
-
-    ``feed_forward``: u_ff(r), V, or None; ``preview``: s; ``sample_time``: the first dt, s.
+    One PI loop: controller, setpoints, gate; ``feed_forward`` u_ff(r) (V) or None; times in s.
     """
 
     def __init__(self, config: PiConfig, setpoints: SetpointQueue, gate: MeasurementGate, *,

@@ -24,9 +24,8 @@ class Target:
 
 class SetpointQueue:
     """
-    Pending and current setpoints: ``ranges`` quantity -> (low, high), ``max_lead`` s.
-
-    Beyond ``max_pending`` future setpoints the oldest future one is dropped and counted.
+    Pending and current setpoints (``ranges`` quantity -> (low, high), ``max_lead`` s); past
+    ``max_pending`` the oldest future one is dropped.
     """
 
     def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,

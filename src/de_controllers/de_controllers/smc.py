@@ -183,9 +183,8 @@ class SlidingModeController:
                strain: float = 0.0, strain_rate: float = 0.0,
                maxwell_strain: float = 0.0) -> SmcCommand:
         """
-        One law step: (power in {-1, 0, +1}, I_m,max in A) for U* (J, clipped to [0, energy_max]).
-
-        U in J, dt > 0 s, strain < 1 (sets T), its rate 1/s; SmcError on a non-finite input.
+        One law step: (power -1/0/+1, I_m,max A) for U* (J, clipped to [0, energy_max]), U (J), dt
+        > 0 s, strain < 1, its rate 1/s; SmcError.
         """
         values = (energy_setpoint, energy, dt, strain, strain_rate, maxwell_strain)
         if not all(math.isfinite(v) for v in values):

@@ -50,11 +50,7 @@ ROS_PARAMETERS = {
 
 
 def default_discovery() -> str:
-    """
-    Discovery on this host only unless the user chose otherwise; returns the line to log.
-
-    Call before ``rclpy.init``: rcl reads the variable when it initialises a context.
-    """
+    """Discovery on this host unless chosen otherwise (before ``rclpy.init``); the line to log."""
     chosen = os.environ.get(DISCOVERY_VARIABLE)
     peers = os.environ.get('ROS_STATIC_PEERS', '')
     tail = f'; static peers {peers}' if peers else ''

@@ -83,10 +83,7 @@ def _dependencies(typestore: Typestore, msgtype: str) -> list[str]:
 
 
 def message_definition(typestore: Typestore, msgtype: str) -> str:
-    """
-    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (without comments if its
-    ``.msg`` is not installed); KeyError if not in ``typestore``.
-    """
+    """The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (KeyError if unknown)."""
     generated: dict[str, str] = {}
 
     def text(name: str) -> str:

@@ -124,9 +124,8 @@ def paper_reading_percent(laser: np.ndarray, other: np.ndarray) -> float:
 
 def readings(run: TubeRun, skip: float, *, closed_loop: bool) -> dict[str, float]:
     """
-    Every error reading after ``skip`` s, %: ``error_percent`` (open loop laser vs self-sensed,
-    closed loop reference vs laser, over their range), ``paper_reading_percent`` and, closed loop,
-    ``self_sensing_error_percent``.
+    Every error reading after ``skip`` s, %: ``error_percent`` (over the range),
+    ``paper_reading_percent`` and, closed loop, ``self_sensing_error_percent``.
     """
     m = run.after(skip)
     if not closed_loop:

@@ -37,9 +37,9 @@ class TubeFitError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class TubeEkfFit:
     """
-    The fitted model: ``params`` (the EKF's StackParameters), ``capacitance_error`` (RMS relative
-    residual of C(eps)), ``model_error_percent`` (RMS(laser - model) / ptp(laser), %),
-    ``leakage_conductance`` (S), ``n_samples``.
+    The fitted model: ``params``, ``capacitance_error`` (RMS relative of C(eps)),
+    ``model_error_percent`` (RMS(laser - model) / ptp(laser)), ``leakage_conductance`` (S),
+    ``n_samples``.
     """
 
     params: StackParameters

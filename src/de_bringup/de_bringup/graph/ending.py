@@ -107,11 +107,7 @@ def collect_health(spin: Callable[[], None], status: BenchStatus | None,
 
 def command_safe_outputs(nodes, reason: str, spin: Callable[[], None],
                          log: Callable[[str], None]) -> int:
-    """
-    Ask every node with ``command_safe_output(reason)`` for the safe command, spin
-    :data:`SAFE_COMMAND_SPIN` s; returns how many. A node that fails is warned about; the others
-    still go safe.
-    """
+    """Ask each node with ``command_safe_output`` for it (a failure warned), spin; how many."""
     asked = 0
     for node in nodes:
         method = getattr(node, 'command_safe_output', None)

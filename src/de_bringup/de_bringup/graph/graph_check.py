@@ -46,9 +46,8 @@ def why_unpublished(spec: RunSpec, subscriber: str, topic: str) -> str:
 
 def graph_problems(spec: RunSpec, subscriptions, publishers, published_outside) -> list[str]:
     """
-    What keeps the composed graph from running, one sentence each (empty: nothing), from the
-    run's ``(node, topic)`` ``subscriptions``, its ``publishers`` and ``published_outside``
-    (``topic -> bool``).
+    What keeps the graph from running, one sentence each, from the run's ``(node, topic)``
+    ``subscriptions``, ``publishers`` and ``published_outside``.
     """
     problems = []
     for node, topic in dict.fromkeys(subscriptions):
@@ -66,9 +65,8 @@ def graph_problems(spec: RunSpec, subscriptions, publishers, published_outside) 
 
 def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):
     """
-    ``(subscriptions, publishers)`` of the run's nodes (:func:`graph_problems`): from the
-    nodes themselves in one process, from the ROS graph for children (None until every child
-    node has been discovered).
+    ``(subscriptions, publishers)`` of the run's nodes, from the nodes (one process) or the ROS
+    graph (children; None until all are discovered).
     """
     subscriptions, publishers = [], set()
     if built:
@@ -93,10 +91,7 @@ def _run_endpoints(monitor: Monitor, spec: RunSpec, built: list[Node]):
 
 
 def check_graph(executor, monitor, spec, built, children, stop, timeout: float = 20.0) -> None:
-    """
-    Refuse in one line a graph that cannot run (:func:`graph_problems`) while the bench is held; a
-    missing publisher may appear within ``GRAPH_WAIT``.
-    """
+    """Refuse a graph that cannot run (:func:`graph_problems`) while the bench is held."""
     deadline = time.monotonic() + timeout
     patience = None
     while True:

@@ -38,9 +38,8 @@ def wall_text(seconds: float) -> str:
 
 def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = True) -> str:
     """
-    One progress line: lockstep, the sim time, real-time factor and wall time left at it; real
-    time, the wall clock, where the bench is against it and the time left (``sim``, ``duration``,
-    ``wall`` since the release: s).
+    One progress line: lockstep, sim time, real-time factor, wall time left; real time, the bench
+    against the wall clock and the time left (all s).
     """
     left = max(duration - sim, 0.0)
     if not lockstep:

@@ -38,10 +38,7 @@ def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
 
 def sample_messages(first_index: int, first_ns: int, sample_rate: float, data,
                     decimation: int) -> list[tuple[int, dict]]:
-    """
-    (time ns, {'value', 'index'}) of a block's samples whose index ``decimation`` divides, at stamp
-    + k / ``sample_rate``.
-    """
+    """(time ns, {'value', 'index'}) of a block's samples whose index ``decimation`` divides."""
     start = (-first_index) % decimation
     return [(first_ns + round(k * 1e9 / sample_rate),
              {'value': float(data[k]), 'index': first_index + k})

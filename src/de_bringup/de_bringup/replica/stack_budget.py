@@ -93,9 +93,8 @@ def run_fig7(case: Fig7Case, *, seed: int = 0, duration: float = 0.9, voltage: f
              load: tuple[float, float, float] = (0.3, 0.6, 2.0),
              voltage_steps: tuple[tuple[float, float], ...] = ()) -> sa.StackRun:
     """
-    The Fig. 7 loop: ``voltage`` held (or ``voltage_steps`` (s, V)), ``load`` (on s, off s, N).
-
-    Returns the truth and the estimate at each block's last sample.
+    The Fig. 7 loop (``voltage`` or ``voltage_steps`` (s, V), ``load`` (on s, off s, N)): truth and
+    estimate at each block's end.
     """
     bench = StackFlybackBench(StackFlybackBenchConfig(
         voltage_noise=case.voltage_noise, current_noise=case.current_noise,

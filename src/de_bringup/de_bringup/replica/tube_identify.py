@@ -110,11 +110,7 @@ class Identification:
 def identify(names: tuple[str, ...] = tuple(PARAMETERS), *, base: TubeConfig | None = None,
              max_evaluations: int = 120, validate: bool = True,
              log: Callable[[str], None] = lambda line: None) -> Identification:
-    """
-    Fit ``names`` (at most four of :data:`PARAMETERS`) to Table II, from ``base``.
-
-    ``validate``: also :func:`held_out` on both benches; IdentifyError for a bad name or budget.
-    """
+    """Fit ``names`` (<= 4 of :data:`PARAMETERS`) to Table II from ``base`` (IdentifyError)."""
     unknown = [n for n in names if n not in PARAMETERS]
     if unknown or not names or len(set(names)) != len(names):
         raise IdentifyError(f'parameters must be distinct names from {sorted(PARAMETERS)}, '

@@ -150,8 +150,7 @@ def _tube_closed_table(results: dict[str, dict]) -> list[str]:
 
 def _switching_table(results: dict[str, dict]) -> list[str]:
     """
-    The 3PC's switching reduction (Fig. 8, 13) beside the paper's, against the two-point control at
-    4 A and 8 A over the same window.
+    The 3PC's switching reduction (Fig. 8, 13) against the 2PC at 4 A and 8 A, beside the paper's.
     """
     rows, freqs = [], []
     for fig in SWITCHING_FIGURES:
@@ -187,8 +186,7 @@ FIG7_METRICS = ('strain_error_unloaded', 'strain_error_loaded', 'strain_error_re
 
 def _fig7_table(results: dict[str, dict]) -> list[str]:
     """
-    Fig. 7's estimation errors of every filter beside the paper's numbers where it gives one (the
-    sensor-based filter's only), and the checks.
+    Fig. 7's errors of every filter beside the paper's numbers (sensor-based only), the checks.
     """
     rows = []
     for name in sorted(n for n in results if n.startswith('stack_fig7')):

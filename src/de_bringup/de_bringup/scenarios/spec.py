@@ -34,9 +34,8 @@ class Check:
 @dataclasses.dataclass(frozen=True)
 class Scenario:
     """
-    A named run: its nodes, ``duration`` (s of sim time), ``evaluate`` (bag -> metrics), the
-    ``checks``, the ``paper``'s numbers by metric name, the nodes ``calibrated`` from the
-    ``calibration.yaml`` that the ``calibration`` scenario writes beside its bag.
+    A named run: nodes, ``duration`` (s sim time), ``evaluate`` (bag -> metrics), ``checks``, the
+    ``paper``'s numbers, the nodes ``calibrated`` from ``calibration.yaml``.
     """
 
     name: str

@@ -42,9 +42,8 @@ def worker_domain() -> int:
 
 def run_task(spec: dict) -> dict:
     """
-    One task's row on a Dask worker: ``key``, ``status`` (``ok``, ``failed``), ``reason``,
-    ``metrics``, ``checks``, ``attempts``, ``worker``, ``seconds``; ``spec``: ``key``,
-    ``scenario``, ``overrides``, ``seed``, ``directory``, ``calibration``, ``keep_bag``.
+    One task's row on a Dask worker (``key``, ``status``, ``reason``, ``metrics``, ``checks``,
+    ``attempts``, ``worker``, ``seconds``) from ``spec``.
     """
     from de_bringup.graph.children import parent_death_preexec
 

@@ -26,8 +26,7 @@ def _local(tag: str) -> str:
 
 def profiles_with_fast_heartbeats(text: str | None) -> str | None:
     """
-    ``text`` (None: none) with a default ``data_writer`` heartbeat of :data:`HEARTBEAT_NS`; None to
-    leave it as it is.
+    ``text`` with a default ``data_writer`` heartbeat (:data:`HEARTBEAT_NS`), or None: leave it.
     """
     if text is None:
         root = ET.Element(f'{{{NAMESPACE}}}dds')
