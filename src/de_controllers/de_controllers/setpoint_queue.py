@@ -24,9 +24,8 @@ class Target:
 
 class SetpointQueue:
     """
-    Pending and current setpoints: ``ranges`` quantity -> (low, high), ``max_lead`` s.
-
-    Beyond ``max_pending`` future setpoints the oldest future one is dropped and counted.
+    Pending and current setpoints (``ranges`` quantity -> (low, high), ``max_lead`` s); past
+    ``max_pending`` the oldest future one is dropped.
     """
 
     def __init__(self, ranges: dict[int, tuple[float, float]], max_pending: int = 10_000,
@@ -41,9 +40,7 @@ class SetpointQueue:
         self.current: Target | None = None
 
     def push(self, quantity: int, value: float, stamp_ns: int) -> str | None:
-        """
-        Offer a setpoint; returns None when it is accepted, else why it was refused.
-        """
+        """Offer a setpoint; None when accepted, else why it was refused."""
         reason = self._check(quantity, value)
         if (reason is None and self._now_ns is not None
                 and stamp_ns - self._now_ns > self.max_lead_ns):

@@ -1,12 +1,10 @@
 """
 A node's counters of refused and repaired input, published as standard diagnostics.
 
-Every second (and at once when the level changes) the node publishes one
-``diagnostic_msgs/DiagnosticStatus`` on ``/diagnostics`` (name: the node's full name; level:
-ERROR when a fall-back counter rose since the last report, WARN when another refusal did, else
-OK; message: the last reason; values: every counter), so any diagnostics tool reads it; and the
-same counters as one JSON object on ``~/status`` (``{"node", "counts", "last"}``) for the
-runner's health line. Every refusal is also one (throttled) log line.
+Every second (at once on a level change) one ``diagnostic_msgs/DiagnosticStatus`` on
+``/diagnostics`` (ERROR when a fall-back counter rose, WARN for another refusal, else OK; the last
+reason; every counter), and the same counters as JSON on ``~/status`` (``{"node", "counts",
+"last"}``). Every refusal is also one throttled log line.
 """
 
 from __future__ import annotations
@@ -46,12 +44,7 @@ def level_of(risen: set[str], counted: set[str]) -> bytes:
 
 
 class NodeStatus:
-    """
-    Counters by name, the last reason, and their publication (module docstring).
-
-    :param node: the node that owns them.
-    :param period: shortest wall time between two reports of the same level, s.
-    """
+    """Counters by name and the last reason, published at most once per ``period`` s per level."""
 
     def __init__(self, node: Node, period: float = 1.0) -> None:
         self._node = node

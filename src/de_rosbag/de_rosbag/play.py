@@ -1,11 +1,11 @@
 """
-``de_bag play``'s player: a bag's topics replayed into a live graph with their recorded QoS and timing.
+``de_bag play``'s player: a bag's topics replayed into a live graph with their recorded QoS and
+timing.
 
-Each replayed topic gets one publisher offering what its recorded publishers offered
-(:func:`de_rosbag.qos.replay_qos`); the messages are the recorded CDR bytes. Pacing: the
-recorded receive times ``--rate`` times as fast (``--clock``: ``/clock`` with the bag time),
-or lockstep with an answer topic (``--lockstep TOPIC``: the next block once ``TOPIC`` has
-answered the last one). SIGINT and SIGTERM stop it (exit 130). docs/BAGS.md, "Replay".
+One publisher per topic offering the recorded QoS (:func:`de_rosbag.qos.replay_qos`), the recorded
+CDR bytes, paced by receive time ``--rate`` times as fast (``--clock``: ``/clock`` too) or
+``--lockstep TOPIC`` (the next block once ``TOPIC`` answered). SIGINT, SIGTERM: exit 130.
+docs/BAGS.md, "Replay".
 """
 
 from __future__ import annotations
@@ -55,10 +55,9 @@ _INFINITE_NS = 2 ** 63 - 1
 @dataclasses.dataclass(frozen=True)
 class PlayOptions:
     """
-    What to replay and how: ``bag``; ``topics`` as recorded (None: all); timing pacing at
-    ``rate`` (> 0) with ``/clock`` if ``clock``, or ``lockstep`` by a topic of
-    :data:`ANSWER_TOPICS` waiting ``timeout`` s per answer; ``namespace`` prefixed to every topic;
-    ``wait`` s for subscribers before the first message.
+    What to replay and how: ``topics`` (None: all), ``rate`` (> 0) with ``/clock`` if ``clock``, or
+    ``lockstep`` by an :data:`ANSWER_TOPICS` topic (``timeout`` s per answer); ``namespace``
+    prefix; ``wait`` s for subscribers.
     """
 
     bag: Path
@@ -94,10 +93,7 @@ class PlayOptions:
 
 
 def qos_profile(recorded) -> QoSProfile:
-    """
-    The rclpy profile to offer for a replayed topic from its :func:`de_rosbag.qos.replay_qos`
-    (None: reliable, volatile, keep last :data:`PLAY_DEPTH`).
-    """
+    """The profile of a replayed topic from :func:`~de_rosbag.qos.replay_qos` (None: reliable)."""
     if recorded is None:
         return QoSProfile(depth=PLAY_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
     keep_all = recorded.history.name == 'KEEP_ALL'
@@ -190,11 +186,7 @@ def _spin_until(executor, predicate: Callable[[], bool], deadline: float, stop) 
 
 
 def play(options: PlayOptions, *, out=sys.stdout, err=sys.stderr) -> int:
-    """
-    Replay ``options.bag``; returns the exit status (0 done, 130 stopped by a signal).
-
-    :raises BagError: the bag cannot be read, a topic is not in it or its type not installed.
-    """
+    """Replay ``options.bag``; 0 done, 130 on a signal; BagError for an unreadable bag or topic."""
     with closing_bag(options.bag) as reader:
         recorded = sorted({c.topic for c in reader.connections})
         # by default every topic that has messages (and not /clock when --clock makes it)

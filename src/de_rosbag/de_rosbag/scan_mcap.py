@@ -44,11 +44,7 @@ def _stream(body) -> ReadDataStream:
 
 
 class _McapScan:
-    """
-    Read the records of an MCAP file one by one, tolerating a torn end and damaged chunks.
-
-    :param sink: called with (channel, log time, data) for every message (None: count only).
-    """
+    """An MCAP file's records one by one, past a torn end and damaged chunks, to ``sink``."""
 
     def __init__(self, sink) -> None:
         self.sink = sink
@@ -128,10 +124,7 @@ class _McapScan:
 
 
 def scan_mcap(path: Path, sink) -> tuple[int, int, str]:
-    """
-    Every readable message of an MCAP file, in file order, given to ``sink`` (channel, log time,
-    data; None: count only). Returns (messages, bytes unreadable, '' or why not all were read).
-    """
+    """Every readable MCAP message to ``sink``: (messages, bytes unreadable, '' or why not all)."""
     scan = _McapScan(sink)
     with open(path, 'rb') as handle:
         size = os.fstat(handle.fileno()).st_size

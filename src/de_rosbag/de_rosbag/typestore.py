@@ -83,12 +83,7 @@ def _dependencies(typestore: Typestore, msgtype: str) -> list[str]:
 
 
 def message_definition(typestore: Typestore, msgtype: str) -> str:
-    """
-    The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (module docstring); a type
-    whose ``.msg`` file is not installed gets rosbags' text, without comments.
-
-    :raises KeyError: ``msgtype`` is not in ``typestore``.
-    """
+    """The ``ros2msg`` definition of ``msgtype`` as rosbag2 writes it (KeyError if unknown)."""
     generated: dict[str, str] = {}
 
     def text(name: str) -> str:

@@ -1,12 +1,10 @@
 """
 One rosbag2 recording written message by message, in one storage file or in segments.
 
-A segmented bag (``segment_duration`` > 0) is closed and reopened every ``segment_duration`` s
-of receive time and laid out as ``ros2 bag record --max-bag-duration`` lays out a split bag:
-``BAG/metadata.yaml`` (every closed segment), ``BAG/BAG_K.mcap`` (closed segments, complete
-files) and ``BAG/BAG_N/BAG_N.mcap`` (the segment being written, a bag of its own until it is
-folded in). A SIGKILL loses at most the segment being written. MCAP records are packed by
-:class:`LeanMcapStorage`, byte for byte rosbags' own (docs/BAGS.md).
+A segmented bag (``segment_duration`` > 0 s of receive time) is laid out as ``ros2 bag record
+--max-bag-duration`` does: ``BAG/metadata.yaml``, closed ``BAG/BAG_K.mcap`` and the open
+``BAG/BAG_N/BAG_N.mcap`` (a bag of its own until folded in), so a SIGKILL loses at most the open
+segment. MCAP records byte for byte rosbags' (docs/BAGS.md).
 """
 
 from __future__ import annotations
@@ -41,10 +39,7 @@ _MCAP_CHUNK_BYTES = 2**20  # rosbags closes a chunk once it holds more than this
 
 
 class LeanMcapStorage(DurableMcapStorage):
-    """
-    rosbags' MCAP storage with :meth:`write` packing a message record in one ``struct`` call:
-    the same bytes, chunk, index entry and statistics as rosbags' ``McapWriter.write``.
-    """
+    """rosbags' MCAP storage, a record packed in one ``struct`` call: the same bytes."""
 
     def write(self, connection, timestamp: int, data: bytes) -> None:
         """Append one serialised message (``timestamp`` ns) to the open chunk."""
@@ -66,10 +61,7 @@ class LeanMcapStorage(DurableMcapStorage):
 
 
 class LeanWriter(DurableWriter):
-    """
-    rosbags' rosbag2 writer (metadata.yaml, connections), MCAP by :class:`LeanMcapStorage`,
-    SQLite3 committed at a bounded interval (:mod:`de_rosbag.durable`).
-    """
+    """rosbags' rosbag2 writer: MCAP by :class:`LeanMcapStorage`, SQLite3 durable."""
 
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: LeanMcapStorage,
                        StoragePlugin.SQLITE3: DurableSqlite3Storage}
@@ -81,14 +73,13 @@ class BagWriter:
 
     :param path: the bag directory to create; it must not exist.
     :param storage: ``mcap`` or ``sqlite3``; ``typestore``: knows every type to be written.
-    :param segment_duration: s of receive time per segment (0: one storage file); a segment ends
-        at the first message stamped ``segment_duration`` or more after its start (a grid from
-        the first message; an earlier stamp restarts it).
+    :param segment_duration: s of receive time per segment (0: one file), on a grid from the first
+        message (an earlier stamp restarts it).
 
-    A topic's connection is written with its first message (or at close), so that its offered QoS
-    goes with it. A write failing for the storage (:data:`WRITE_FAILURES`) stops the recording at
-    the last commit: ``counts`` are what the bag holds, ``stopped`` says why, ``stop_note`` what is
-    unfinished ('' when metadata.yaml was written); later writes return False (``not_written``).
+    A topic's connection is written with its first message (or at close), with its offered QoS. A
+    failing write (:data:`WRITE_FAILURES`) stops the recording at the last commit: ``counts`` are
+    what the bag holds, ``stopped`` says why, ``stop_note`` what is unfinished; later writes return
+    False.
     """
 
     def __init__(self, path: Path | str, storage: str, typestore: Typestore,
@@ -242,10 +233,7 @@ class BagWriter:
             self.stop_note = f'segment {self.segments} {self.stop_note}'
 
     def add_topic(self, topic: str, msgtype: str, offered_qos_profiles=()) -> None:
-        """
-        Register ``topic`` with its type (``pkg/msg/Name``) before writing to it, with what its
-        publishers offer if known (else :meth:`set_offered_qos` later).
-        """
+        """Register ``topic`` with its type (``pkg/msg/Name``) and, if known, its QoS."""
         if topic in self._topics:
             return
         if msgtype not in self._typestore.types:
@@ -260,8 +248,7 @@ class BagWriter:
 
     def set_offered_qos(self, topic: str, profiles) -> None:
         """
-        The QoS each publisher of ``topic`` offers (:func:`offered_qos`), kept as rosbag2 keeps it;
-        given before the topic's first message.
+        The QoS each publisher of ``topic`` offers, before its first message.
 
         :raises BagError: ``topic`` is not registered or has messages written already.
         """
@@ -278,11 +265,7 @@ class BagWriter:
             self._writer.set_custom_data(key, value)
 
     def write(self, topic: str, timestamp_ns: int, data: bytes) -> bool:
-        """
-        Write one serialized message; a failure is counted, not raised.
-
-        :returns: True if the message was written.
-        """
+        """Write one serialized message; True if written (a failure is counted, not raised)."""
         if self.closed:
             self.not_written += bool(self.stopped)
             return False

@@ -1,14 +1,13 @@
 """
 Rate-aware sensing model of the tubular actuator: the cubic z = f(C) plus low-passed terms.
 
-Tube Eq. (10) extended (beyond the paper; why: the tube's creep, docs/TUBE.md)::
+Tube Eq. (10) extended (beyond the paper; why: docs/TUBE.md)::
 
     x     = (C - C_ref) / C_scale                              (as in tube Eq. (10))
     x_j  <- x_j + (1 - exp(-dt / tau_j)) (x - x_j)             (one update per estimate)
     z     = sum_k a_k x^k + sum_j g_j (x_j - x)                 (m)
 
-In steady state it is the cubic. Each low-pass starts at the first estimate's x; ``dt`` is
-the time between valid estimates from their stream indices.
+In steady state the cubic; each x_j starts at the first estimate's x.
 """
 
 from __future__ import annotations
@@ -122,10 +121,7 @@ class SensingModelTracker:
         self.displacement = math.nan
 
     def update(self, time: float, capacitance: float) -> float:
-        """
-        One valid estimate at ``time`` (s; not later than the last: the low-passes hold) of
-        C (F): z, m, also kept in ``displacement``.
-        """
+        """z (m) at one valid estimate of C (F) at ``time`` (s); kept in ``displacement``."""
         if not (math.isfinite(time) and math.isfinite(capacitance)):
             msg = f'sensing model input must be finite, got t {time} s, C {capacitance} F'
             raise SensingModelError(msg)
@@ -150,10 +146,7 @@ class SensingModelTracker:
 
 def lowpass_series(time: NDArray[np.float64], x: NDArray[np.float64],
                    time_constants: tuple[float, ...]) -> list[NDArray[np.float64]]:
-    """
-    First-order low-passes of ``x`` sampled at ``time``, each from x[0], the recursion of
-    :class:`SensingModelTracker` (exact for a zero-order hold looking back).
-    """
+    """The low-passes of ``x`` at ``time`` from x[0], as :class:`SensingModelTracker` runs them."""
     if time.shape != x.shape:
         msg = f'time and x must have the same shape, got {time.shape} and {x.shape}'
         raise SensingModelError(msg)

@@ -1,13 +1,10 @@
 """
 The EKF self-sensing estimator of the DE stack transducer: the filters (no ROS here).
 
-Stack paper, Section 3 and 5.2, on the model of :mod:`de_self_sensing.ekf_model` (stack Eq.
-10-18) with the settings of :mod:`de_self_sensing.ekf_config`. Below ``|q_p| < q_p,min`` a
-sample is predicted, not corrected (stack Eq. 15: ``det Q_B`` ~ ``q_p^4``). Three
-implementations give the same numbers: :class:`FilterpyEkf` (filterpy's
-``ExtendedKalmanFilter``, the readable reference), :class:`UnrolledEkf` (the scalar recursion
-of :func:`de_self_sensing.ekf_kernel.run_block` as Python, within 1e-12 of filterpy) and
-:class:`CompiledEkf` (the same compiled by numba, bit for bit the unrolled one).
+Stack paper Sections 3, 5.2 (stack Eq. 10-18). Below ``|q_p| < q_p,min`` a sample is predicted, not
+corrected (Eq. 15). Three implementations, the same numbers: :class:`FilterpyEkf` (the readable
+reference), :class:`UnrolledEkf` (within 1e-12 of it) and :class:`CompiledEkf` (bit for bit the
+unrolled one).
 """
 
 from __future__ import annotations
@@ -68,9 +65,9 @@ class _EkfBase:
     def resume_after_gap(self, voltage: ArrayLike, current: ArrayLike, missing: int,
                          tolerance: float) -> GapResume:
         """
-        Before the first block after ``missing`` lost samples (0: a check only): keep the
-        charge integral (stack Eq. 10) within ``tolerance`` of ``q_p = C_p v_p`` at rest
-        under the estimated load (stack Eq. 12, 19), else re-anchor there (docs/STACK.md).
+        Before the first block after ``missing`` lost samples (0: a check only): re-anchor the
+        charge integral (stack Eq. 10) at ``q_p = C_p v_p`` at rest under the estimated load (stack
+        Eq. 12, 19) unless within ``tolerance``.
         """
         v, i = check_block(voltage, current)
         cfg, prm = self.config, self.params
@@ -198,10 +195,7 @@ class FilterpyEkf(_EkfBase):
 
 
 class UnrolledEkf(_EkfBase):
-    """
-    The EKF of :class:`FilterpyEkf` unrolled: :func:`de_self_sensing.ekf_kernel.run_block` as
-    plain Python on floats (its ``py_func``), the text :class:`CompiledEkf` runs compiled.
-    """
+    """:func:`~de_self_sensing.ekf_kernel.run_block` run as Python on floats (its ``py_func``)."""
 
     def _set_state(self, x: NDArray[np.float64], p: NDArray[np.float64]) -> None:
         self._x = [float(v) for v in x]
@@ -241,11 +235,7 @@ _P_IN_WORKSPACE = ekf_kernel.W_P + np.array([[0, 1, 2, 3], [1, 4, 5, 6], [2, 5, 
 
 
 class CompiledEkf(UnrolledEkf):
-    """
-    :class:`UnrolledEkf`'s recursion compiled by numba (:mod:`de_self_sensing.ekf_kernel`):
-    state, covariance and charge live in the kernel's workspace between blocks, the constants
-    are rebuilt only when the configuration or the parameters are replaced.
-    """
+    """:class:`UnrolledEkf` compiled by numba; its state lives in the kernel's workspace."""
 
     def __init__(self, config: EkfConfig | None = None,
                  params: StackParameters | None = None) -> None:
@@ -326,10 +316,7 @@ def compiled_available() -> bool:
 def make_ekf(config: EkfConfig | None = None, params: StackParameters | None = None, *,
              implementation: Implementation = 'unrolled'
              ) -> UnrolledEkf | FilterpyEkf:
-    """
-    The EKF on ``config`` (default: the paper's) and ``params`` (Table 1): ``'compiled'``,
-    ``'unrolled'``, ``'filterpy'`` or ``'auto'``; :raises EkfError: unknown, or no numba.
-    """
+    """The EKF: ``'compiled'``, ``'unrolled'``, ``'filterpy'`` or ``'auto'`` (else EkfError)."""
     if implementation == 'auto':
         implementation = 'compiled' if compiled_available() else 'unrolled'
     if implementation == 'compiled':

@@ -1,12 +1,10 @@
 """
 Polynomial self-sensing model of the tubular actuator: displacement z = f(C).
 
-Tube paper, Eq. (6)-(10) and Fig. 6: the capacitance follows the membrane's thickness, so the
-displacement is a function of C, a cubic fitted to (C, z) pairs of a 0.05 Hz, 0-2 kV sine. In
-the normalised x = (C - capacitance_ref) / capacitance_scale (mid-point and half-width of the
-calibration range), coefficients ascending, in metres; no default coefficients (the paper
-prints none); strain refers to ``length`` (0.110 m, Sec. III-A); the inverse is solved on the
-calibrated range, where the model must be strictly monotonic (docs/TUBE.md).
+Tube paper Eq. (6)-(10), Fig. 6: a cubic in x = (C - capacitance_ref) / capacitance_scale
+(mid-point and half-width of the calibration range), coefficients ascending, m; none by default
+(the paper prints none). Strain refers to ``length`` (0.110 m); the inverse is solved on the
+calibrated range, where the model must be strictly monotonic.
 """
 
 from __future__ import annotations
@@ -28,10 +26,7 @@ class SensingModelError(ValueError):
 
 
 def horner(coefficients: tuple[float, ...], x: float) -> float:
-    """
-    sum_k a_k x^k (tube Eq. 10; ``coefficients`` ascending) for one float x, operation for
-    operation as ``numpy.polynomial.Polynomial(coefficients)(x)``: the same bits.
-    """
+    """sum_k a_k x^k (tube Eq. 10) for one float, the same bits as numpy's ``Polynomial``."""
     x = 0.0 + 1.0 * x
     z = coefficients[-1] + x * 0
     for a in coefficients[-2::-1]:

@@ -1,13 +1,10 @@
 """
 The stack EKF's model fitted to the tube (cross pairing ``cross_tube_ekf_open_0.05``; no rclpy).
 
-The EKF needs no probe: it integrates the charge from the current (stack Eq. 10) and reads the
-mechanics from its model. Its :class:`StackParameters` are fitted here to a tube calibration
-run with ``scipy.optimize``: strain eps = z / L (L = 110 mm, ``z_0 = L``), ``C_p(eps) = C_p,0 /
-(1 - eps)^kappa`` (stack Eq. 7) to the true capacitance, the mechanics Y, eta_E, E_1, eta_1
-(stack Eq. 3, 6, 13) to the laser with V fixed to the tube's wall volume, ``m_B`` placing the
-inertial pole at :data:`INERTIAL_POLE` f_s, sigma_load = 0, and ``tau_p = C_p,0 R_l`` (stack
-Eq. 9) from the leakage. Why each choice: docs/TUBE.md.
+:class:`StackParameters` fitted to a tube calibration run: eps = z / L (L = z_0 = 110 mm),
+``C_p(eps) = C_p,0 / (1 - eps)^kappa`` (stack Eq. 7) to the true capacitance, Y, eta_E, E_1, eta_1
+(stack Eq. 3, 6, 13) to the laser with V the tube's wall volume, ``m_B`` at :data:`INERTIAL_POLE`
+f_s, sigma_load = 0, ``tau_p = C_p,0 R_l`` (stack Eq. 9). Why: docs/TUBE.md.
 """
 
 from __future__ import annotations
@@ -40,9 +37,9 @@ class TubeFitError(ValueError):
 @dataclasses.dataclass(frozen=True)
 class TubeEkfFit:
     """
-    The fitted model: ``params`` (the EKF's StackParameters), ``capacitance_error`` (RMS relative
-    residual of C(eps)), ``model_error_percent`` (RMS(laser - model) / ptp(laser), %),
-    ``leakage_conductance`` (S), ``n_samples``.
+    The fitted model: ``params``, ``capacitance_error`` (RMS relative of C(eps)),
+    ``model_error_percent`` (RMS(laser - model) / ptp(laser)), ``leakage_conductance`` (S),
+    ``n_samples``.
     """
 
     params: StackParameters
@@ -150,9 +147,7 @@ def fit_mechanics(voltage_p: ArrayLike, displacement: ArrayLike, sample_rate: fl
 
 
 def fit_leakage(voltage_p: ArrayLike, current: ArrayLike, capacitance_rate: ArrayLike) -> float:
-    """
-    G = 1 / R_l, S, from ``i - v_p dC/dt = G v_p`` by least squares (TubeFitError: no voltage).
-    """
+    """G = 1 / R_l, S, from ``i - v_p dC/dt = G v_p`` by least squares."""
     v = np.asarray(voltage_p, dtype=float)
     rest = np.asarray(current, dtype=float) - v * np.asarray(capacitance_rate, dtype=float)
     ok = np.isfinite(v) & np.isfinite(rest)

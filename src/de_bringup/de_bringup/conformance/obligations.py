@@ -72,10 +72,7 @@ def _fmt(value: float, unit: str = 'V') -> str:
 
 def watchdog_limit(lockstep: bool, block_period: float, params: dict | None,
                    user_limit: float | None) -> tuple[float, str]:
-    """
-    The time (s) within which the terminal must reach the safe level after the last command, and
-    where it comes from: ``user_limit`` (``--watchdog-limit``), else the bench's ``params``.
-    """
+    """The watchdog limit (s) and its source: ``user_limit``, else the bench's ``params``."""
     if user_limit is not None:
         return user_limit, '--watchdog-limit'
     if params and lockstep and {'lockstep_timeout', 'safe_after_timeouts'} <= params.keys():
@@ -124,10 +121,7 @@ def judge_qos(reliable: dict[str, list[bool]]) -> Row:
 
 
 def judge_stamps(voltage: Sequence[Block], current: Sequence[Block], lockstep: bool) -> Row:
-    """
-    stamp(data[0]) = first_index / sample_rate + one constant offset per stream, within one
-    sample; the offset is 0 in lockstep.
-    """
+    """stamp(data[0]) = first_index / sample_rate + a constant offset, within one sample."""
     if not voltage or not current:
         return Row('stamps', NA, 'no blocks', '1 sample')
     worst = 0.0
@@ -193,11 +187,7 @@ def judge_sample_rate(voltage: Sequence[Block], current: Sequence[Block]) -> Row
 
 
 def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
-    """
-    Real time: blocks per wall second within 5 % of sample_rate / block size, on the lower envelope
-    of the arrivals (a block comes late, never early): the earliest in the first and the last third
-    against the blocks between them.
-    """
+    """Real time: blocks per wall second within 5 % of nominal, on the arrivals' lower envelope."""
     if lockstep:
         return Row('cadence', NA, 'lockstep', '',
                    'a lockstep bench goes as fast as it is answered')
@@ -219,11 +209,7 @@ def judge_cadence(voltage: Sequence[Block], lockstep: bool) -> Row:
 
 def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
                   probe: ProbeSine | None, lockstep: bool) -> Row:
-    """
-    The step command answering block k shows in block k+1: the first block whose mean moved
-    half the step from the baseline (real time: k+1 or k+2, the command may reach the bench
-    while block k+1 is being acquired).
-    """
+    """The step command answering block k shows in block k+1 (real time: or k+2)."""
     limit = 1 if lockstep else 2
     limit_text = f'block k+{limit}' + ('' if lockstep else ' (real time)')
     base = [lv for _, lv in settled(voltage, baseline, probe)]
@@ -245,10 +231,7 @@ def judge_latency(voltage: Sequence[Block], baseline: Phase, step: Phase,
 def judge_watchdog(voltage: Sequence[Block], silence: Phase, last: Sent,
                    limit: float, limit_source: str, scale: float,
                    probe: ProbeSine | None) -> Row:
-    """
-    After the last command the terminal reaches the safe level within the limit: the first
-    safe block after the one that command applies to, timed from the command's sending.
-    """
+    """After the last command the terminal is safe within the limit."""
     safe = SAFE_FRACTION * scale
     last_sent = last.time
     applied_to = last.last_index + block_length(voltage)
@@ -303,11 +286,7 @@ def judge_energy(truth: Sequence[Truth], rated_energy: float | None) -> Row:
 
 def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: float,
                     scale: float, probe: ProbeSine | None) -> Row:
-    """
-    While a second node commands another voltage, the terminal never follows it: no settled
-    block within 5 % of the rating of the intruder's voltage. Blocks off both commands (a
-    real-time watchdog trip on a stalled host) are counted in the measured value.
-    """
+    """While an intruder commands, no settled block lies within 5 % of its voltage."""
     judged = settled(voltage, phase, probe) if phase is not None else []
     tol = FOLLOW_FRACTION * scale
     limit = f'0 blocks within {tol:.3g} V of the intruder\'s {intruder:.4g} V'
@@ -321,10 +300,7 @@ def judge_commander(voltage: Sequence[Block], phase: Phase | None, intruder: flo
 
 
 def fit_sine(blocks: Sequence[Block], frequency: float) -> float | None:
-    """
-    Amplitude of the sine at ``frequency`` in the longest contiguous run of ``blocks`` (None: < 2
-    periods).
-    """
+    """Sine amplitude at ``frequency`` over the longest run of ``blocks`` (None: < 2 periods)."""
     runs: list[list[Block]] = []
     for block in blocks:
         if runs and runs[-1][-1].last_index + 1 == block.first_index:

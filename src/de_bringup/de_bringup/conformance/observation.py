@@ -1,12 +1,10 @@
 """
 What a conformance run saw, and the terminal levels read from it (no ROS).
 
-The probe (:mod:`de_bringup.conformance.probe`) fills an :class:`Observation`: the ``voltage``
-and ``current`` blocks with their receive times, the ``truth`` messages, the commands it sent,
-the script's phases, the graph's topic types and QoS. A block's level is its mean, or where a
-probing sine rides on the command the mean over the whole probe periods ending at its last
-sample. A phase's settled blocks start :data:`SETTLE_BLOCKS` blocks plus :data:`SETTLE_S` of
-samples after the first block its first command can reach.
+An :class:`Observation`: the blocks with their receive times, ``truth``, the commands sent, the
+phases, the graph's types and QoS. A block's level is its mean, or with a probing sine the mean
+over whole probe periods to its last sample; a phase's settled blocks start :data:`SETTLE_BLOCKS`
+blocks plus :data:`SETTLE_S` after its first reachable block.
 """
 
 from __future__ import annotations
@@ -78,10 +76,7 @@ class ProbeSine:
 
 @dataclasses.dataclass
 class Phase:
-    """
-    One phase of the script: conform's ``voltage`` (V), the first stream index its first command
-    can reach, its ``start`` and ``end`` on the probe's monotonic clock (s).
-    """
+    """One script phase: ``voltage`` (V), its first reachable index, ``start``/``end`` (s)."""
 
     name: str
     voltage: float
@@ -142,10 +137,7 @@ def level_window(sample_rate: float, length: int, probe: ProbeSine | None) -> in
 
 
 def levels(blocks: Sequence[Block], probe: ProbeSine | None) -> list[float]:
-    """
-    Each block's level: its mean, or with a probe the mean of the contiguous stream's last whole
-    probe periods to its last sample (the block's own mean after a gap).
-    """
+    """Each block's mean, or with a probe the mean over whole probe periods to its end."""
     out = []
     tail = np.empty(0)
     expected = None

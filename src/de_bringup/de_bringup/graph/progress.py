@@ -38,9 +38,8 @@ def wall_text(seconds: float) -> str:
 
 def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = True) -> str:
     """
-    One progress line: lockstep, the sim time, real-time factor and wall time left at it; real
-    time, the wall clock, where the bench is against it and the time left (``sim``, ``duration``,
-    ``wall`` since the release: s).
+    One progress line: lockstep, sim time, real-time factor, wall time left; real time, the bench
+    against the wall clock and the time left (all s).
     """
     left = max(duration - sim, 0.0)
     if not lockstep:
@@ -54,11 +53,8 @@ def progress_line(sim: float, duration: float, wall: float, *, lockstep: bool = 
 
 class Monitor(Node):
     """
-    Follows the bench's time: ``/clock`` in lockstep; in real time the end of the newest
-    ``voltage`` block (``first_index`` + its samples over ``sample_rate``), counting the blocks
-    missing from it (``gaps``).
-
-    :param topics: one per rig; ``sim_time`` is the slowest rig's. ``blocks``: SampleBlock topics.
+    The bench's time per rig (``topics``; ``sim_time`` the slowest): ``/clock`` in lockstep, the
+    end of the newest ``voltage`` block in real time, with the blocks missing (``gaps``).
     """
 
     def __init__(self, topics: tuple[str, ...] = (CLOCK,), *, blocks: bool = False,

@@ -1,11 +1,10 @@
 """
-Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run``
-child in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
+Rigs in processes of their own (``de_run --rigs N --rig-processes``): rig ``k`` a ``de_run`` child
+in ``<namespace>/rig<k>`` on domain ``ROS_DOMAIN_ID + k - 1``, recording ``<bag>/rig<k>``.
 
-Each domain must be valid (0 .. 232) and free (listened on for ``--domain-check`` s before
-any child starts). One combined progress line; a failed rig is named, the others run to their
-end; exit 1 then, 130 after SIGINT/SIGTERM, 3 when a real-time rig fell back, else 0
-(docs/RUNNING.md, "Rigs in processes").
+Each domain valid (0 .. 232) and free (listened on ``--domain-check`` s first). One combined
+progress line; exit 1 when a rig failed (named), 130 after a signal, 3 when a real-time rig fell
+back, else 0 (docs/RUNNING.md, "Rigs in processes").
 """
 
 from __future__ import annotations
@@ -65,11 +64,7 @@ def progress_sim_time(line: str) -> float | None:
 
 
 def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
-    """
-    The DDS domain of each rig: ``base`` (``ROS_DOMAIN_ID``'s text, '' for 0) + k - 1.
-
-    :raises RunError: ``base`` not a whole number, or a rig's domain outside 0 .. 232.
-    """
+    """Each rig's DDS domain, ``ROS_DOMAIN_ID`` + k - 1; RunError if not in 0 .. 232."""
     try:
         first = int(base or 0)
     except ValueError:
@@ -83,11 +78,7 @@ def rig_domains(base: str, rigs: int) -> tuple[int, ...]:
 
 
 def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> dict:
-    """
-    The nodes (full names) found on each domain within ``listen`` wall s (less once every
-    domain has one): one participant per domain, all listening at once, destroyed before the
-    function returns.
-    """
+    """Full names of the nodes found on each domain within ``listen`` wall s."""
     probes = []
     try:
         for domain in domains:
@@ -113,10 +104,7 @@ def nodes_on_domains(domains: tuple[int, ...], listen: float = DOMAIN_CHECK) -> 
 
 
 def child_command(spec: RunSpec, scratch: Path, tolerate_fallbacks: bool = False) -> list[str]:
-    """
-    The ``de_run`` command line (the installed executable) of ``spec``: one rig in
-    ``spec.namespace``; each node's parameters go to a YAML file in ``scratch``.
-    """
+    """The ``de_run`` command line of the one rig ``spec`` (parameters in ``scratch``)."""
     from ament_index_python.packages import get_package_prefix
 
     exe = Path(get_package_prefix('de_bringup')) / 'lib' / 'de_bringup' / 'de_run'
@@ -173,12 +161,11 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
                       progress_every: float = 2.0, domain_check: float = DOMAIN_CHECK,
                       tolerate_fallbacks: bool = False) -> int:
     """
-    Run each of ``specs`` (one rig each, its bag under the run's) as a ``de_run`` child on its
-    domain; return the exit status (module docstring).
+    Run each of ``specs`` as a ``de_run`` child on its domain; returns the exit status (module
+    docstring).
 
-    :param log: the combined output (progress, ``rigK: line``); ``err``: the children's stderr.
+    :param log: the combined output; ``err``: the children's stderr.
     :param domain_check: wall s to listen on each domain before any child starts.
-    :param tolerate_fallbacks: passed to each child.
     :raises RunError: a domain is taken or the bag directory cannot be made (no child started).
     """
     discovery = default_discovery()  # before the probes, and before the children inherit it
@@ -221,9 +208,7 @@ def run_rig_processes(specs: tuple[RunSpec, ...], domains: tuple[int, ...], *,
 
 def _follow(rigs, spec, lines, stop, log, err, progress_every, discovery) -> bool:
     """
-    Pass the children's lines on (but their progress, and the ``discovery`` line the parent
-    showed) until all have ended, with a combined progress line every ``progress_every`` s
-    from the first bench release while a rig runs; True if interrupted.
+    Pass the children's lines on until all ended, with one progress line; True if interrupted.
     """
     first_release = last_report = None
     while not all(rig.finished() for rig in rigs) or not lines.empty():

@@ -30,11 +30,7 @@ class PublisherQos:
 
 
 def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
-    """
-    (reliable, transient_local) of a subscription that matches every publisher: reliable and
-    transient-local only where all publishers offer it (a reliable reader does not match a
-    best-effort writer, a transient-local one not a volatile writer).
-    """
+    """(reliable, transient_local) that match every publisher: each where all offer it."""
     if not offers:
         return True, False
     return all(o.reliable for o in offers), all(o.transient_local for o in offers)
@@ -42,11 +38,7 @@ def subscription_qos(offers: list[PublisherQos]) -> tuple[bool, bool]:
 
 def sample_messages(first_index: int, first_ns: int, sample_rate: float, data,
                     decimation: int) -> list[tuple[int, dict]]:
-    """
-    The per-sample messages of one block: (time ns, {'value', 'index'}) for the samples whose
-    stream index is a multiple of ``decimation``; the k-th sample's time is the block's stamp
-    + k / ``sample_rate``.
-    """
+    """(time ns, {'value', 'index'}) of a block's samples whose index ``decimation`` divides."""
     start = (-first_index) % decimation
     return [(first_ns + round(k * 1e9 / sample_rate),
              {'value': float(data[k]), 'index': first_index + k})

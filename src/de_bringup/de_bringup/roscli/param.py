@@ -1,11 +1,9 @@
 """
 ``de_param list|get|set|describe|dump|load``: ros2 param's verbs, flags and output on rclpy.
 
-Each verb calls the node's parameter services (rcl_interfaces ListParameters, GetParameters,
-SetParameters, DescribeParameters) through :class:`rclpy.parameter_client.AsyncParameterClient`.
-``dump`` writes the ``--params-file`` format (``/ns/node: ros__parameters: {...}``, dotted names
-nested); ``load`` reads it, ``/**`` included. A node not in the graph, one that does not answer
-within ``--timeout``, and a refused value are one line and exit 1.
+Through the node's parameter services (:class:`rclpy.parameter_client.AsyncParameterClient`);
+``dump`` writes and ``load`` reads the ``--params-file`` format (``/**`` included). A missing or
+silent node (``--timeout``) or a refused value is one line, exit 1.
 """
 
 from __future__ import annotations
@@ -59,12 +57,7 @@ GET_LABELS = {ParameterType.PARAMETER_BOOL: ('Boolean value is:', 'bool_value'),
 
 
 def client_of(node: Node, name: str, timeout: float) -> tuple[str, AsyncParameterClient]:
-    """
-    The parameter client of the node ``name`` once its services are up.
-
-    :raises CliError: the node is not in the graph, or its services are not up, within
-        ``timeout`` s.
-    """
+    """The parameter client of node ``name`` once its services are up (else CliError)."""
     full = resolve_node_name(node, name)
     client = AsyncParameterClient(node, full)
     if not wait_until(node, timeout, client.services_are_ready):
@@ -131,10 +124,7 @@ def cmd_get(node: Node, args) -> int:
 
 
 def parameter_value(text: str):
-    """
-    The ``ParameterValue`` of a command-line value read as YAML (as ros2 param set), except
-    that a number YAML 1.1 reads as a string (``2.5e6``, no dot or sign) is a double.
-    """
+    """The ``ParameterValue`` of a YAML value (as ros2 param set; ``2.5e6`` is a double)."""
     value = get_parameter_value(text)
     if value.type == ParameterType.PARAMETER_STRING and NUMBER.fullmatch(text.strip()):
         return get_parameter_value(repr(float(text)))

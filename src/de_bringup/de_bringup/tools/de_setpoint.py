@@ -1,16 +1,12 @@
 """
 ``de_setpoint``: send one setpoint to a running rig, and say who received it.
 
-The setpoint is published transient-local, stamped with the time from which it applies in the
-receivers' time base (:mod:`de_bringup.tools.setpoint_stamp`): the newest ``/clock`` in
-lockstep, the system time in real time; ``--at T`` absolute, ``--in S`` after now. It is sent
-once every subscriber seen has matched (and every ``--wait-for`` node subscribes), the
-publisher lingers for subscribers discovered late, and the acknowledgements and the receivers'
-``~/status`` say who has it and which controller refused it, and why
+Published transient-local, stamped in the receivers' time base
+(:mod:`de_bringup.tools.setpoint_stamp`; ``--at T``, ``--in S``), once every subscriber seen has
+matched; the acknowledgements and the receivers' ``~/status`` say who has it and who refused it
 (:mod:`de_bringup.tools.setpoint_delivery`). Exit 0 when at least one node (and every
-``--wait-for`` node) received it and none refused it, else 1; a value that is not finite or a
-stamp a ROS stamp cannot hold is refused before sending. Timings and the discovery limits:
-docs/RUNNING.md, "Setpoints".
+``--wait-for`` node) received it and none refused it, else 1; a non-finite value or an
+unrepresentable stamp is refused before sending. docs/RUNNING.md, "Setpoints".
 """
 
 from __future__ import annotations
@@ -195,10 +191,7 @@ def _check_args(args: argparse.Namespace) -> str | None:
 
 
 def _listen_to_clocks(node: Node, namespace: str) -> list[tuple[str, ClockProbe, object]]:
-    """
-    ``(topic, probe, subscription)`` for the rig's own ``NS/clock`` (several rigs in one graph
-    each have one) and for ``/clock``, in that order.
-    """
+    """``(topic, probe, subscription)`` for the rig's ``NS/clock``, then for ``/clock``."""
     names = ([f'{namespace.rstrip("/")}/clock'] if namespace != '/' else []) + ['/clock']
     clocks = []
     for name in names:
@@ -344,8 +337,8 @@ def _spin_until(node: Node, seconds: float, done) -> None:
 
 def _confirm(node: Node, pub, topic: str, sent_to: set[bytes], linger: float) -> Delivery:
     """
-    Linger, then wait for the acknowledgements; judge the subscribers at every look, so that
-    whoever acknowledged and then left is counted, and whoever left before is named.
+    Linger, then wait for acknowledgements, judging the subscribers at every look (who acknowledged
+    and left counts; who left before is named).
     """
     delivery = Delivery()
     seen: dict[bytes, Subscriber] = {}

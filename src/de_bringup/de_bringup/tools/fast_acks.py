@@ -1,13 +1,10 @@
 """
 A Fast DDS profile for a short-lived tool: heartbeats every 50 ms, so a send is confirmed at once.
 
-A reliable reader acknowledges when the writer's heartbeat asks, and Fast DDS's default is one
-every 3 s: a tool that publishes once and waits in ``wait_for_all_acked`` waited up to 3 s.
-:func:`use_fast_heartbeats` copies the user's profiles file (``FASTDDS_DEFAULT_PROFILES_FILE``
-or ``FASTRTPS_DEFAULT_PROFILES_FILE``, if set) into a temporary one with a default
-``data_writer`` profile added and points both variables at it, before ``rclpy.init``: this
-process only; the user's transports, discovery and own default writer profile are kept, and
-nothing is done for another RMW or a file that does not parse. No rclpy here.
+:func:`use_fast_heartbeats`, before ``rclpy.init``, copies the user's profiles file
+(``FASTDDS_DEFAULT_PROFILES_FILE`` / ``FASTRTPS_DEFAULT_PROFILES_FILE``) with a default
+``data_writer`` profile added into a temporary one and points both variables at it (this process
+only; nothing for another RMW or a file that does not parse). No rclpy here.
 """
 
 from __future__ import annotations
@@ -29,8 +26,7 @@ def _local(tag: str) -> str:
 
 def profiles_with_fast_heartbeats(text: str | None) -> str | None:
     """
-    The profiles XML ``text`` (None: none) with a default ``data_writer`` heartbeat of
-    :data:`HEARTBEAT_NS`; None to leave it (it has its own default writer, or does not parse).
+    ``text`` with a default ``data_writer`` heartbeat (:data:`HEARTBEAT_NS`), or None: leave it.
     """
     if text is None:
         root = ET.Element(f'{{{NAMESPACE}}}dds')
@@ -63,10 +59,7 @@ def profiles_with_fast_heartbeats(text: str | None) -> str | None:
 
 
 def use_fast_heartbeats(environ=os.environ) -> Path | None:
-    """
-    Point this process's Fast DDS at fast writer heartbeats, before ``rclpy.init``: the file
-    written (removed at exit), or None when nothing changed.
-    """
+    """Fast writer heartbeats for this process (before ``rclpy.init``): the file, or None."""
     rmw = environ.get('RMW_IMPLEMENTATION', '')
     if rmw and not rmw.startswith('rmw_fastrtps'):
         return None

@@ -1,13 +1,10 @@
 """
 When a setpoint sent by hand applies: its stamp in the receivers' time base (no rclpy here).
 
-A controller applies the newest setpoint not later than the estimate it answers, and an
-estimate carries its samples' time: sim time in lockstep (``/clock``, once per block), system
-time in real time (nothing on ``/clock``). :func:`time_base` decides which from what a tool
-hears while it waits (:class:`ClockProbe` on ``/clock``, :class:`DataProbe` on the rig's
-``voltage`` stamps); :func:`setpoint_stamp` gives the stamp for now, ``--at T`` or ``--in S``.
-A stamp holds int32 seconds: 2^31 s and beyond would wrap negative and apply at once, so they
-are refused.
+The estimates carry sim time in lockstep (``/clock``) and system time in real time;
+:func:`time_base` decides which from what a tool hears (:class:`ClockProbe`, :class:`DataProbe`),
+:func:`setpoint_stamp` gives the stamp for now, ``--at T`` or ``--in S``. Invariant: int32 seconds;
+2^31 s and beyond are refused.
 """
 
 from __future__ import annotations
@@ -39,8 +36,8 @@ NO_PUBLISHER = 'no publisher'
 @dataclasses.dataclass
 class ClockProbe:
     """
-    The time base from one ``/clock`` topic, fed every message (:meth:`heard`) and the matched
-    publisher count (:meth:`publishers`); after ``silence`` s of a silent publisher: system time.
+    The time base from one ``/clock`` topic (:meth:`heard`, :meth:`publishers`): system time after
+    ``silence`` s of a silent publisher.
     """
 
     silence: float = CLOCK_SILENCE
@@ -80,8 +77,7 @@ class DataProbe:
 
 def setpoint_stamp(now_ns: int, at: float | None = None, after: float | None = None) -> int:
     """
-    A setpoint's stamp, ns in the receivers' base: ``now_ns``, ``at`` (s, absolute) or ``now_ns`` +
-    ``after`` (s). :raises ValueError: not a time a ROS stamp holds (before 0, from 2^31 s on).
+    A stamp, ns: ``now_ns``, ``at`` s or ``now_ns`` + ``after`` s; ValueError outside 0..2^31 s.
     """
     if at is not None:
         stamp = round(at * 1e9)
@@ -126,9 +122,9 @@ def time_base(probes: list[ClockProbe], now: float, data: DataProbe | None = Non
               since: float | None = None,
               silence: float = NOTHING_HEARD_WAIT) -> tuple[str | None, ClockProbe | None]:
     """
-    The receivers' time base and its clock, (None, None) to listen on: system time when the rig's
-    samples are stamped in it; sim time from the first ``/clock`` heard (``NS/clock`` before
-    ``/clock``); system time after a matched publisher's silence, or ``silence`` s after ``since``.
+    The receivers' (time base, clock), (None, None) while undecided: system time when samples are
+    stamped in it; sim time from the first ``/clock`` (``NS/clock`` first); system time after a
+    publisher's silence or ``silence`` s after ``since``.
     """
     if data is not None and data.in_system_time:
         return SYSTEM, None
