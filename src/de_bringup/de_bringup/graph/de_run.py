@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 from pathlib import Path
 import sys
@@ -29,13 +28,9 @@ from de_bringup.graph.spec import NODE_REGISTRY
 from de_bringup.graph.spec import NodeSpec
 from de_bringup.graph.spec import RunError
 from de_bringup.graph.spec import RunSpec
+from de_bringup.tools.cli import command_parser
+from de_bringup.tools.cli import number
 from de_node_common.scheduling import POLICIES
-
-
-def command_parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
-    """The argument parser of a command-line tool: its name, what it does, one example."""
-    return argparse.ArgumentParser(prog=prog, description=description,
-                                   epilog=f'example: {example}')
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
@@ -104,10 +99,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def domain_check_seconds(text: str) -> float:
     """``--domain-check``: wall s in (0, 60] (argparse's ``type``)."""
-    try:
-        seconds = float(text)
-    except ValueError:
-        seconds = math.nan
+    seconds = number(text)
     if not 0.0 < seconds <= 60.0:
         msg = f'expected wall seconds in (0, 60], got {text!r}'
         raise argparse.ArgumentTypeError(msg)

@@ -14,10 +14,10 @@ import math
 from pathlib import Path
 
 from rclpy.exceptions import NameValidationException
-from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_topic_name import validate_topic_name
 
 from de_bringup.graph.health import RealtimeHealth
+from de_bringup.tools.cli import namespace_problem
 from de_node_common.node_main import one_line_error
 from de_node_common.topics import CLOCK
 
@@ -196,20 +196,6 @@ COMMANDING = frozenset({'pi_controller', 'smc_controller', 'constant_command'})
 # runner names the composed estimator as the controller's ``estimator``.
 ESTIMATORS = frozenset({'fft_estimator', 'ekf_estimator'})
 ESTIMATING = frozenset({'pi_controller', 'smc_controller'})
-
-
-def namespace_problem(namespace: str) -> str:
-    """
-    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes
-    it: '' is the root, a relative one is made absolute).
-    """
-    if not namespace:
-        return ''
-    try:
-        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
-    except NameValidationException as err:
-        return one_line_error(err)
-    return ''
 
 
 def check_namespace(namespace: str) -> None:

@@ -39,15 +39,12 @@ PARAMETERS = {
 
 def check_request(stamps: str, storage: str, wanted: list[str]) -> list[str]:
     """The topics to record, or a ValueError for unknown stamps or storage or no topic."""
-    if stamps not in STAMPS:
-        msg = f"stamps must be auto, sim or system, got {stamps!r}"
-        raise ValueError(msg)
-    if storage not in STORAGES:
-        msg = f'storage must be one of {sorted(STORAGES)}, got {storage!r}'
-        raise ValueError(msg)
-    if not wanted:
-        msg = 'topics is empty: nothing to record'
-        raise ValueError(msg)
+    problem = (f'stamps must be auto, sim or system, got {stamps!r}' if stamps not in STAMPS
+               else f'storage must be one of {sorted(STORAGES)}, got {storage!r}'
+               if storage not in STORAGES
+               else 'topics is empty: nothing to record' if not wanted else '')
+    if problem:
+        raise ValueError(problem)
     return wanted
 
 

@@ -1,19 +1,63 @@
 """
-What the command-line tools share: the one-line failure, outputs not overwritten without
-``--force`` and checked writable before the work, progress lines, the command as run, and the
-JSON they write.
+What the command-line tools share: their parser and its ``--namespace`` check, the one-line
+failure, outputs not overwritten without ``--force`` and checked writable before the work,
+progress lines, the command as run, the JSON they write, and a number option's parse.
 """
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Iterable
 import errno
 import json
+import math
 import os
 from pathlib import Path
 import sys
 import tempfile
 from typing import Callable
+
+
+def command_parser(prog: str, description: str, example: str = '') -> argparse.ArgumentParser:
+    """The argument parser of a command-line tool: its name, what it does, one example."""
+    return argparse.ArgumentParser(prog=prog, description=description,
+                                   epilog=f'example: {example}' if example else None)
+
+
+def namespace_problem(namespace: str) -> str:
+    """
+    Why rclpy would refuse ``namespace`` as a node's namespace, in one line ('' if it takes
+    it: '' is the root, a relative one is made absolute).
+    """
+    if not namespace:
+        return ''
+    # Imported here: the tools that take no namespace start without rclpy.
+    from rclpy.exceptions import NameValidationException
+    from rclpy.validate_namespace import validate_namespace
+
+    from de_node_common.node_main import one_line_error
+    try:
+        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
+    except NameValidationException as err:
+        return one_line_error(err)
+    return ''
+
+
+def parse_args(parser: argparse.ArgumentParser, argv: list[str] | None) -> argparse.Namespace:
+    """``argv`` parsed; a ``--namespace`` rclpy refuses is a usage error (exit status 2)."""
+    args = parser.parse_args(argv)
+    problem = namespace_problem(args.namespace)
+    if problem:
+        parser.error(f'--namespace: {problem}')
+    return args
+
+
+def number(text: str) -> float:
+    """``text`` as a float; NaN when it is not a number (a range check then refuses it)."""
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
 
 
 def fail(prog: str, error: object) -> int:

@@ -25,9 +25,10 @@ from de_bringup.conformance import observation as seen
 from de_bringup.conformance.probe import ConformanceError
 from de_bringup.conformance.probe import Session
 from de_bringup.conformance.probe import Settings
-from de_bringup.graph.de_run import command_parser
-from de_bringup.graph.spec import namespace_problem
 from de_bringup.tools.cli import check_writable
+from de_bringup.tools.cli import command_parser
+from de_bringup.tools.cli import number
+from de_bringup.tools.cli import parse_args
 from de_bringup.tools.cli import progress
 from de_bringup.tools.cli import write_json
 
@@ -49,10 +50,7 @@ def _probe(text: str) -> seen.ProbeSine:
 
 
 def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
+    value = number(text)
     if not (math.isfinite(value) and value > 0):
         raise argparse.ArgumentTypeError(f'{text!r}: give a number > 0')
     return value
@@ -94,10 +92,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_arg_parser()
-    args = parser.parse_args(argv)
-    problem = namespace_problem(args.namespace)
-    if problem:
-        parser.error(f'--namespace: {problem}')
+    args = parse_args(parser, argv)
     try:
         check_writable(args.json)
     except OSError as err:

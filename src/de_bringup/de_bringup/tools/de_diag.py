@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 import rclpy
 from rclpy.node import Node
 
-from de_bringup.graph.spec import namespace_problem
+from de_bringup.tools.cli import parse_args
 from de_node_common.node_main import init_quietly
 from de_node_common.qos import DIAGNOSTICS_QOS
 from de_node_common.status import DIAGNOSTICS_TOPIC
@@ -55,10 +55,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_arg_parser()
-    args = parser.parse_args(argv)
-    problem = namespace_problem(args.namespace)
-    if problem:
-        parser.error(f'--namespace: {problem}')
+    args = parse_args(parser, argv)
     if not 0.0 < args.wait <= 3600.0:
         parser.error(f'--wait {args.wait:g}: must be in (0, 3600] s')
     prefix = ('/' + args.namespace.strip('/') + '/') if args.namespace.strip('/') else '/'

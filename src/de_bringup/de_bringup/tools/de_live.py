@@ -17,8 +17,8 @@ import sys
 
 import rclpy
 
-from de_bringup.graph.spec import namespace_problem
 from de_bringup.live.bridge import LiveViewNode
+from de_bringup.tools.cli import parse_args
 from de_node_common.node_main import init_quietly
 from de_node_common.node_main import make_executor
 
@@ -50,10 +50,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_arg_parser()
-    args = parser.parse_args(argv)
-    problem = namespace_problem(args.namespace)
-    if problem:
-        parser.error(f'--namespace: {problem}')
+    args = parse_args(parser, argv)
     if not 0 <= args.port <= 65535:
         parser.error(f'--port {args.port}: not a TCP port (0-65535)')
     if args.decimation < 1:

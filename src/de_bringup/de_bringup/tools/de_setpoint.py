@@ -38,6 +38,8 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 
+from de_bringup.tools.cli import command_parser
+from de_bringup.tools.cli import namespace_problem
 from de_bringup.tools.fast_acks import use_fast_heartbeats
 from de_bringup.tools.setpoint_delivery import ACK_TIMEOUT
 from de_bringup.tools.setpoint_delivery import all_matched
@@ -122,26 +124,8 @@ def subscribers(node: Node, topic: str) -> list[Subscriber]:
 
 
 
-def _parser(prog: str, description: str, example: str) -> argparse.ArgumentParser:
-    """The parser of the tool, as ``de_run``'s ``command_parser`` makes them."""
-    return argparse.ArgumentParser(prog=prog, description=description,
-                                   epilog=f'example: {example}')
-
-
-def namespace_problem(namespace: str) -> str:
-    """Why rclpy would refuse ``namespace`` ('' if it takes it), as ``de_run`` says it."""
-    # not imported from the runner: its imports (the recorder, the bag storage) slow every send
-    if not namespace:
-        return ''
-    try:
-        validate_namespace(namespace if namespace.startswith('/') else '/' + namespace)
-    except InvalidNamespaceException as err:
-        return one_line_error(err)
-    return ''
-
-
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = _parser(
+    parser = command_parser(
         'de_setpoint', 'Send one setpoint (de_interfaces/Setpoint, transient-local) to a '
                        'running rig, stamped with the time from which it applies in the '
                        "receivers' time base: now (the newest /clock heard in lockstep, the "
