@@ -30,6 +30,7 @@ from de_bringup.scenarios.results_page import PAPERS
 from de_bringup.scenarios.results_page import results_page
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import SCENARIOS
+from de_bringup.tools.cli import command_parser
 
 
 def select(papers: list[str], only: list[str] | None) -> list[str]:
@@ -57,12 +58,12 @@ def _figures(bag: Path, name: str, figures: Path) -> list[str]:
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_reproduce',
-        description='Run every scenario of both papers (or a subset) and write docs/RESULTS.md '
-                    'with our numbers beside the papers\', the figures and the parameters. '
-                    'Exit status: 0 when every check passed, 1 when one failed (the page is '
-                    'written either way), as for de_scenario.')
+    parser = command_parser(
+        'de_reproduce',
+        'Run every scenario of both papers (or a subset) and write docs/RESULTS.md '
+        'with our numbers beside the papers\', the figures and the parameters. '
+        'Exit status: 0 when every check passed, 1 when one failed (the page is '
+        'written either way), as for de_scenario.')
     parser.add_argument('--paper', choices=[*PAPERS, 'all'], default='all',
                         help='one paper (or the cross pairings), or all')
     parser.add_argument('--only', nargs='+', metavar='NAME', help='these scenarios only')

@@ -40,6 +40,7 @@ from de_bringup.replica.tube_identify import IdentifyError
 from de_bringup.replica.tube_identify import PARAMETERS
 from de_bringup.replica.tube_identify import TABLE_II
 from de_bringup.tools.cli import command_line
+from de_bringup.tools.cli import command_parser
 from de_bringup.tools.cli import fail
 from de_bringup.tools.cli import progress
 from de_bringup.tools.cli import refuse_existing
@@ -288,14 +289,14 @@ def converter_main(args: argparse.Namespace, prog: str) -> int:
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_identify',
-        description='Fit the tube bench\'s creep modulus and dashpots (and optionally the set '
-                    'modulus) to the five Table II errors of the paper under its own method; '
-                    'write a bench parameter file and print the before/after table. With the '
-                    'subcommand converter: the stack bench\'s flyback turns ratio from the '
-                    'Fig. 9 cut-offs instead (de_identify converter --help).',
-        epilog='example: de_identify --out bags/tube_identified.yaml --json bags/ident.json')
+    parser = command_parser(
+        'de_identify',
+        'Fit the tube bench\'s creep modulus and dashpots (and optionally the set '
+        'modulus) to the five Table II errors of the paper under its own method; '
+        'write a bench parameter file and print the before/after table. With the '
+        'subcommand converter: the stack bench\'s flyback turns ratio from the '
+        'Fig. 9 cut-offs instead (de_identify converter --help).',
+        'de_identify --out bags/tube_identified.yaml --json bags/ident.json')
     parser.add_argument('--parameters', default='creep_modulus,axial_viscosity,hoop_viscosity',
                         help='comma-separated names to fit, from: ' + ', '.join(PARAMETERS)
                         + ' (default: the creep modulus and both dashpots; the set modulus '

@@ -133,11 +133,11 @@ def fig7_seeds(seeds: int) -> int:
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_stack_diagnostics',
-        description='The stack measurements of docs/STACK.md: the Fig. 8 feedback noise '
-                    'against the packet and the hysteresis (from bags), the Fig. 7 loaded '
-                    'strain-error budget (ROS-free replica, a few seconds).')
+    parser = command_parser(
+        'de_stack_diagnostics',
+        'The stack measurements of docs/STACK.md: the Fig. 8 feedback noise '
+        'against the packet and the hysteresis (from bags), the Fig. 7 loaded '
+        'strain-error budget (ROS-free replica, a few seconds).')
     sub = parser.add_subparsers(dest='what', required=True)
     p8 = sub.add_parser('fig8', help='the Fig. 8 window of the stack_fig8_* bags in BAGS')
     p8.add_argument('bags', type=Path, help='directory holding the bags, one per scenario '

@@ -15,6 +15,7 @@ from de_bringup.replica.tube_tune import format_sweep
 from de_bringup.replica.tube_tune import KI_GRID
 from de_bringup.replica.tube_tune import KP_GRID
 from de_bringup.replica.tube_tune import sweep
+from de_bringup.tools.cli import command_parser
 from de_bringup.tools.cli import progress
 
 
@@ -29,11 +30,11 @@ def _floats(text: str) -> tuple[float, ...]:
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog='de_tune',
-        description='Sweep the PI gains of the improved tube chain (rate-aware model, '
-                    'feed-forward, one-block preview) on a tuning reference (0.4 mm +- 0.08 mm '
-                    'at 0.03 Hz +- 0.04 mm at 0.08 Hz) and print the error table, %.')
+    parser = command_parser(
+        'de_tune',
+        'Sweep the PI gains of the improved tube chain (rate-aware model, '
+        'feed-forward, one-block preview) on a tuning reference (0.4 mm +- 0.08 mm '
+        'at 0.03 Hz +- 0.04 mm at 0.08 Hz) and print the error table, %.')
     parser.add_argument('--kp', type=_floats, default=KP_GRID,
                         help='kp values, V/m, comma-separated (default: %(default)s)')
     parser.add_argument('--ki', type=_floats, default=KI_GRID,
