@@ -43,3 +43,11 @@ def spin_while_running(proc, executor, timeout=60.0):
     if proc.poll() is None:
         proc.kill()
     return proc.communicate(timeout=10)
+
+
+def assert_refused(node_class, ros_context, namespace, overrides, match):
+    """``node_class`` with the parameter ``overrides`` refuses to start, saying ``match``."""
+    from de_node_common.params import NodeParameterError
+
+    with pytest.raises(NodeParameterError, match=match):
+        node_class(context=ros_context, namespace=namespace, parameter_overrides=overrides)

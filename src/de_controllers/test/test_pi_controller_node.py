@@ -13,9 +13,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from de_controllers.pi_controller_node import PiControllerNode
-from de_node_common.params import NodeParameterError
 from de_node_common.qos import DATA_QOS
 from de_node_common.qos import SETPOINT_QOS
+from support.rigs import assert_refused
 from support.rigs import ProbeRig
 from support.rigs import rig_factory
 
@@ -48,6 +48,12 @@ class Rig(ProbeRig):
         pub = self.pub_v if feed == 'voltage' else self.pub_strain
         assert spin_until(self.executor, lambda: pub.get_subscription_count() > 0
                           and self.pub_sp.get_subscription_count() > 0)
+
+    def start(self, spin_until, value, quantity=Setpoint.DISPLACEMENT, feed='strain'):
+        """Connect, publish the setpoint ``value`` from t = 0 and let it arrive."""
+        self.connect(spin_until, feed)
+        self.setpoint(0, value, quantity)
+        self.settle(spin_until)
 
     def settle(self, spin_until, seconds=0.1):
         """Spin for ``seconds``: the setpoints published so far arrive."""
@@ -111,9 +117,7 @@ def test_the_integrator_advances_by_the_stamp_step_of_the_stream(rig, spin_until
     # accepted stamps: one block period (31.25 ms), then two when the stream skips a block
     r = rig([Parameter('kp', value=1e6), Parameter('ki', value=4e6),
              Parameter('sample_time', value=0.01)])
-    r.connect(spin_until)
-    r.setpoint(0, 0.3e-3)
-    r.settle(spin_until)
+    r.start(spin_until, 0.3e-3)
     blocks = (0, 1, 2, 4, 6)
     for k in blocks:
         r.answer(spin_until, k, 0.1e-3)
@@ -140,9 +144,7 @@ def test_bad_setpoints_are_refused_and_the_last_valid_kept(rig, spin_until, bad)
 
 def test_a_nan_measurement_holds_the_output(rig, spin_until):
     r = rig()
-    r.connect(spin_until)
-    r.setpoint(0, 0.3e-3)
-    r.settle(spin_until)
+    r.start(spin_until, 0.3e-3)
     r.answer(spin_until, 0, 0.1e-3)
     r.answer(spin_until, 1, math.nan)
     assert r.commands[1].voltage == r.commands[0].voltage and r.node.held == 1
@@ -150,9 +152,7 @@ def test_a_nan_measurement_holds_the_output(rig, spin_until):
 
 def test_integrator_stays_bounded_at_saturation(rig, spin_until):
     r = rig([Parameter('output_max', value=500.0)])
-    r.connect(spin_until)
-    r.setpoint(0, 1e-3)
-    r.settle(spin_until)
+    r.start(spin_until, 1e-3)
     for k in range(200):  # 6 s against an unreachable setpoint
         r.answer(spin_until, k, 0.0)
     assert max(m.voltage for m in r.commands) == 500.0
@@ -162,9 +162,7 @@ def test_integrator_stays_bounded_at_saturation(rig, spin_until):
 
 def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_until):
     r = rig([Parameter('feedback', value='none'), Parameter('rate_limit', value=1000.0)])
-    r.connect(spin_until, feed='voltage')
-    r.setpoint(0, 100.0, quantity=Setpoint.VOLTAGE)
-    r.settle(spin_until)
+    r.start(spin_until, 100.0, quantity=Setpoint.VOLTAGE, feed='voltage')
     for k in range(2):
         r.block(spin_until, 32 * k)
     # 1000 V/s over the first dt (31.25 ms) allows 31.25 V, then up to 62.5 V
@@ -188,9 +186,7 @@ def test_open_loop_answers_voltage_blocks_with_the_voltage_setpoint(rig, spin_un
     ([Parameter('kp', value=0.0), Parameter('ki', value=0.0)], 'nothing is fed back'),
 ])
 def test_bad_parameters_are_refused_with_the_reason(ros_context, namespace, overrides, match):
-    with pytest.raises(NodeParameterError, match=match):
-        PiControllerNode(context=ros_context, namespace=namespace,
-                         parameter_overrides=overrides)
+    assert_refused(PiControllerNode, ros_context, namespace, overrides, match)
 
 
 def test_live_gain_change_is_checked(rig):
@@ -224,9 +220,7 @@ def test_open_loop_takes_a_bipolar_range(rig):
 
 def test_watchdog_commands_zero_volts_when_measurements_stop(rig, spin_until):
     r = rig([Parameter('measurement_timeout', value=0.2)])
-    r.connect(spin_until)
-    r.setpoint(0, 0.3e-3)
-    r.settle(spin_until)
+    r.start(spin_until, 0.3e-3)
     r.answer(spin_until, 0, 0.1e-3)
     assert r.commands[0].voltage > 100.0
     # the estimator "dies": within the timeout (+ one watchdog tick) 0 V goes out, once
@@ -272,9 +266,7 @@ def test_an_estimate_stamped_far_ahead_is_refused_and_control_goes_on(rig, spin_
 
 def test_open_loop_refuses_a_huge_block_whose_end_lies_ahead(rig, spin_until):
     r = rig([Parameter('feedback', value='none'), Parameter('rate_limit', value=1000.0)])
-    r.connect(spin_until, feed='voltage')
-    r.setpoint(0, 1000.0, quantity=Setpoint.VOLTAGE)
-    r.settle(spin_until)
+    r.start(spin_until, 1000.0, quantity=Setpoint.VOLTAGE, feed='voltage')
     for first, n in [(0, 32), (32, 32), (64, 100 * 1024), (64, 32), (96, 32)]:
         r.block(spin_until, first, n)  # the third: 100 s of samples, its end 100 s ahead
     volts = [m.voltage for m in r.commands]
@@ -286,9 +278,7 @@ def test_open_loop_refuses_a_huge_block_whose_end_lies_ahead(rig, spin_until):
 def test_watchdog_fires_while_only_refused_stamps_arrive(rig, spin_until):
     timeout = 0.3
     r = rig([Parameter('measurement_timeout', value=timeout)])
-    r.connect(spin_until)
-    r.setpoint(0, 5e-3)  # far above: the output saturates
-    r.settle(spin_until)
+    r.start(spin_until, 5e-3)  # far above: the output saturates
     r.answer(spin_until, 0, 0.0)
     r.answer(spin_until, 1, 0.0)
     assert r.commands[-1].voltage == 2000.0
@@ -319,9 +309,7 @@ def test_stopping_commands_0_v_once_and_nothing_after(rig, spin_until):
     from de_node_common.safe_output import SAFE_LAST_INDEX
 
     r = rig()
-    r.connect(spin_until)
-    r.setpoint(0, 0.3e-3)
-    r.settle(spin_until)
+    r.start(spin_until, 0.3e-3)
     r.answer(spin_until, 0, 0.1e-3)
     r.answer(spin_until, 1, 0.1e-3)
     assert r.commands[-1].voltage > 100.0

@@ -11,8 +11,8 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 from de_controllers.setpoint_waveform_node import SetpointWaveformNode
-from de_node_common.params import NodeParameterError
 from de_node_common.qos import SETPOINT_QOS
+from support.rigs import assert_refused
 
 pytestmark = pytest.mark.ros
 
@@ -77,9 +77,7 @@ def test_steps_publish_their_changes_only(ros_context, namespace):
     ([Parameter('minimum', value=1.0), Parameter('maximum', value=0.0)], 'maximum must be >='),
 ])
 def test_bad_parameters_are_refused(ros_context, namespace, overrides, match):
-    with pytest.raises(NodeParameterError, match=match):
-        SetpointWaveformNode(context=ros_context, namespace=namespace,
-                             parameter_overrides=overrides)
+    assert_refused(SetpointWaveformNode, ros_context, namespace, overrides, match)
 
 
 def test_a_setpoint_grid_faster_than_any_bench_is_refused(ros_context, namespace):

@@ -27,20 +27,22 @@ def test_estimator_node_import_leaves_out_filterpy_and_scipy_signal():
     assert not {'filterpy', 'scipy.stats', 'scipy.signal'} & loaded
 
 
-def test_compiled_filter_runs_a_block_without_filterpy():
-    loaded = _modules_after(
+def _modules_after_a_block(implementation: str, samples: int) -> set[str]:
+    """The modules loaded once a ``make_ekf(implementation)`` filter ran one block."""
+    return _modules_after(
         'import numpy as np\n'
         'from de_self_sensing.ekf_filters import make_ekf\n'
-        "make_ekf(implementation='auto').step_block(np.full(20, 100.0), np.zeros(20))")
+        f'make_ekf(implementation={implementation!r})'
+        f'.step_block(np.full({samples}, 100.0), np.zeros({samples}))')
+
+
+def test_compiled_filter_runs_a_block_without_filterpy():
+    loaded = _modules_after_a_block('auto', 20)
     assert not {'filterpy', 'scipy.stats', 'scipy.signal'} & loaded
 
 
 def test_the_reference_filter_still_loads_filterpy():
-    loaded = _modules_after(
-        'import numpy as np\n'
-        'from de_self_sensing.ekf_filters import make_ekf\n'
-        "make_ekf(implementation='filterpy').step_block(np.full(3, 100.0), np.zeros(3))")
-    assert 'filterpy' in loaded
+    assert 'filterpy' in _modules_after_a_block('filterpy', 3)
 
 
 @pytest.mark.parametrize('module', ['de_controllers.smc_controller_node',
