@@ -23,6 +23,7 @@ import numpy as np
 from de_bringup.analysis import stack as sa
 from de_rosbag.reader import read_topics
 from de_bringup.replica import stack_budget as sb
+from de_bringup.tools.cli import command_parser
 
 FIG8_WINDOW = (0.05, 0.06)  # s, Section 5.3
 FIG8_RUNS = tuple(f'stack_fig8_{c}_{f}' for f in ('sensor', 'ekf') for c in ('2pc8', '2pc4', '3pc'))
