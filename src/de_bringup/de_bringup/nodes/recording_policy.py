@@ -60,11 +60,8 @@ def default_bag_path() -> str:
 
 
 def bench_node(publishers: list[tuple[str, str]]) -> str | None:
-    """
-    The full name of the bench among the (namespace, name) of the nodes publishing
-    ``voltage`` (the bench, or a driver node of any name): one named ``bench``, else the first
-    by name; None when there is none.
-    """
+    """Of the (namespace, name) publishing ``voltage``: the full name of one named ``bench``,
+    else of the first by name (a driver node); None when there is none."""
     names = sorted({(name != 'bench', namespace.rstrip('/') + '/' + name)
                     for namespace, name in publishers})
     return names[0][1] if names else None
@@ -157,8 +154,7 @@ class TimeBase:
 
 
 def bench_info(answers: list[list]) -> dict:
-    """The bench's ``BENCH_INFO`` from one answer (its values) per name; a name not declared
-    (no value, or None) is left out."""
+    """``BENCH_INFO`` from the values answered per name; an undeclared one is left out."""
     return {name: values[0] for name, values in zip(BENCH_INFO, answers)
             if values and values[0] is not None}
 
