@@ -29,4 +29,6 @@ def test_tube_loop_soak_without_memory_growth(tmp_path, tube_calibration_file):
     # 300 s of sim is 9600 blocks: a leak of even 2 kB per block would add ~19 MiB.
     assert rss_end - rss_start < 10.0, samples
     # every block of every topic recorded throughout (load has no publisher in this run)
-    assert all(n >= 9600 for topic, n in result.counts.items() if topic != '/load')
+    # /load has no publisher here; /diagnostics comes once a wall second, not once a block
+    assert all(n >= 9600 for topic, n in result.counts.items()
+               if topic not in ('/load', '/diagnostics'))
