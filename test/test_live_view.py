@@ -109,9 +109,10 @@ def test_a_client_decodes_what_the_bag_holds(namespace, tmp_path):
     from rclpy.serialization import deserialize_message
     live, port, lines = start_live(namespace)
     voltage = f'{namespace}/voltage'
-    client = Client(port, {voltage, voltage + '/samples'})
     bag = tmp_path / 'run'
+    client = None
     try:
+        client = Client(port, {voltage, voltage + '/samples'})
         run = subprocess.run(
             [executable('de_bringup', 'de_run'), 'bench', 'constant_command', '--realtime',
              '--duration', '6', '--namespace', namespace, '--bag', str(bag),
@@ -119,10 +120,15 @@ def test_a_client_decodes_what_the_bag_holds(namespace, tmp_path):
              '-p', 'constant_command:voltage=100.0'],
             capture_output=True, text=True, timeout=120)
         assert run.returncode == 0, run.stdout + run.stderr
-    finally:
-        client.close()
+    finally:  # de_live stopped whatever failed: a server left running holds the test's domain
+        if client is not None:
+            client.close()
         live.terminate()
-        live.wait(timeout=20)
+        try:
+            live.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            live.kill()
+            live.wait()
     channel = client.channels[voltage]
     assert channel['encoding'] == 'cdr' and channel['schemaEncoding'] == 'ros2msg'
     assert channel['schemaName'] == 'de_interfaces/msg/SampleBlock'

@@ -1,13 +1,13 @@
 """
 A stand-alone amplifier driver written from docs/CONTRACT.md and docs/DRIVER.md, not from our
 bench, paced to the wall clock, publishing voltage, current and truth blocks. Its plant is an
-ideal source behind a first-order lag (tau 2 ms) into a 1 nF / 100 Mohm load, or with ``--plant
-tube`` a stand-in tubular actuator that is none of our models, on a 2 kHz amplifier: its
-displacement lags k V^2 (tau 0.2 s, 0.64 mm at 2 kV), its capacitance grows with it (600 pF + 6 %
-per mm plus a quadratic term), its "laser" reports the displacement. Rated 1500 V (``--rated``); a 50 ms
-watchdog to 0 V (``--watchdog``); the first node heard is the commander; a probing sine with
-``--probe HZ:VOLTS``; one block at 0 V on SIGINT / SIGTERM. ``--break NAME`` breaks one
-obligation, for de_conform's tests.
+ideal source behind a first-order lag (tau 0.5 ms) into a 1 nF / 100 Mohm load, or with
+``--plant tube`` a stand-in tubular actuator that is none of our models, on a 2 kHz amplifier:
+its displacement lags k V^2 (tau 0.2 s, 0.64 mm at 2 kV), its capacitance grows with it (600 pF
++ 6 % per mm plus a quadratic term), its "laser" reports the displacement. Rated 1500 V
+(``--rated``); a 50 ms watchdog to 0 V (``--watchdog``); the first node heard is the commander;
+a probing sine with ``--probe HZ:VOLTS``; one block at 0 V on SIGINT / SIGTERM. ``--break NAME``
+breaks one obligation, for de_conform's tests.
 
     python3 contract_driver.py --namespace /drv1 --probe 32:100 [--break no_watchdog]
     python3 contract_driver.py --namespace /drv2 --probe 32:100 --plant tube --rated 2000
@@ -30,7 +30,7 @@ from rclpy.signals import SignalHandlerOptions
 
 BREAKS = ('no_watchdog', 'index_gaps', 'unpaired_stamps', 'no_clip', 'any_commander', 'no_probe')
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-FS, N, TAU, C, R = 1024.0, 32, 2e-3, 1e-9, 1e8
+FS, N, TAU, C, R = 1024.0, 32, 0.5e-3, 1e-9, 1e8
 # The stand-in tube: z' = (K V^2 - z) / TAU_Z; C(z) = C0 (1 + A z + B z^2); laser noise 1 um.
 K, TAU_Z, C0, A, B, LENGTH, BANDWIDTH = 1.6e-10, 0.2, 600e-12, 60.0, 2.0e4, 0.110, 2e3
 

@@ -2,8 +2,8 @@
 The tasks of a sweep: every combination of the swept parameters' values, for each seed.
 
 A parameter is ``NODE:NAME=V1,V2,...`` (``32`` an int, ``0.5`` or ``1e9`` a float, other
-values YAML scalars: ``estimate`` a string, ``true`` a bool); seeds are ``0-9`` or ``0,3,7``. A task's key names its values
-and seed, so a rerun finds the tasks already done.
+values YAML scalars: ``estimate`` a string, ``true`` a bool); seeds are ``0-9`` or ``0,3,7``.
+A task's key names its values and seed, so a rerun finds the tasks already done.
 """
 
 from __future__ import annotations
