@@ -116,7 +116,7 @@ def measure_cores(session: BenchmarkSession) -> list[Row]:
     i20 = np.concatenate([o.current for o in stack_out])
     from de_self_sensing.ekf_filters import compiled_available
     # the fast implementation (compiled, or unrolled where numba is missing) carries the
-    # target in 20-sample blocks (issue 14 sets the core's 50 x, not a block size; the
+    # target in 20-sample blocks (the target is the core's 50 x, not a block size; the
     # 1-sample row is the per-call cost around the kernel, shown without a target); the others
     # (unrolled as the fallback, filterpy the readable reference) are shown without one
     fast = 'compiled' if compiled_available() else 'unrolled'

@@ -57,8 +57,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
         prog='de_benchmark',
         description='Measure real-time factors, core throughput, real-time latency, the '
                     'recorder, start-up and multi-rig and multi-job scaling, each beside a '
-                    'baseline measured in the same run, and print the table (targets of '
-                    'issue 14).',
+                    'baseline measured in the same run, and print the table (targets: '
+                    'docs/BENCHMARK.md).',
         epilog=f'measurements: {", ".join(MEASUREMENTS)}. Set ROS_DOMAIN_ID so that other '
                'runs on the host do not cross-talk.')
     parser.add_argument('--quick', action='store_true',

@@ -27,7 +27,7 @@ from de_bringup.graph.spec import RunSpec
 
 SCALE_RIGS = (1, 2, 4, 8)
 PROCESS_RIGS = 4  # rigs of the separate-process measurement
-AGGREGATE_TARGET = 1.6  # issue 14: 4 rig processes on 2 cores, x one rig
+AGGREGATE_TARGET = 1.6  # the target: 4 rig processes on 2 cores, x one rig
 CLOCK_TICKS = os.sysconf('SC_CLK_TCK')  # /proc CPU times are in these, per s
 
 

@@ -297,7 +297,7 @@ def test_other_bad_input_is_refused(started, case):
         assert spin_blocks(loop, 4)
         assert loop.pi.held == held + 1
     elif case == 'measurement-stamp-far-future':
-        # one estimate stamped 1e5 s ahead must not freeze the PI (issue 11)
+        # one estimate stamped 1e5 s ahead must not freeze the PI
         accepted = loop.pi.loop.gate.stamps.accepted
         last = loop.strain[-1]
         msg = StrainEstimate(last_index=INJECTED + last.last_index,

@@ -1,7 +1,7 @@
 """
 One bag, one time base: the recorder's ``stamps: auto`` never mixes wall and sim time.
 
-Issue 12: with hand-started nodes, a setpoint that reached the recorder before the first
+With hand-started nodes, a setpoint that reached the recorder before the first
 ``/clock`` was stamped with wall time and the rest of the run with sim time; the bag spanned
 31 ms to 57 years. Here the nodes are started as a user starts them (recorder first, a
 setpoint sent with ``de_setpoint``, then the rig), and the bag must be in one time base and

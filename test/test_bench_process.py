@@ -1,5 +1,5 @@
 """
-The ``bench`` started as its own process (issue 12, item 7): with a ``duration`` it exits 0
+The ``bench`` started as its own process: with a ``duration`` it exits 0
 once that run is complete and its blocks are delivered, unless ``exit_when_done`` is false;
 a bench whose start a runner gates (``hold_start``) stays up for the runner to stop.
 """

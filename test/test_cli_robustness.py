@@ -1,5 +1,5 @@
 """
-Hostile command lines and a killed runner (issue 11): one line and a non-zero exit, a warning,
+Hostile command lines and a killed runner: one line and a non-zero exit, a warning,
 or nothing left running, never a traceback.
 
 Every executable is run as a user runs it, from its installed path, in its own process.

@@ -1,5 +1,5 @@
 """
-Who commands the bench (issue 11): one node only, a rogue on the domain changes nothing, two
+Who commands the bench: one node only, a rogue on the domain changes nothing, two
 controllers of one name get one answer per block, ``de_run`` refuses a node given twice.
 
 Real middleware, both executors: the bench attributes each command to its publisher by the

@@ -1,5 +1,5 @@
 """
-``EXE --help`` of every node executable (issue 12, item 7): it prints the node's parameters
+``EXE --help`` of every node executable: it prints the node's parameters
 with their types, defaults, units and ranges and exits 0, without starting the node.
 
 Each executable is run from its installed path, as ``ros2 run`` runs it; the processes run side

@@ -1,5 +1,5 @@
 """
-``de_run --rigs N`` (issue 14): N copies of a rig, in one graph or each in a process and DDS
+``de_run --rigs N``: N copies of a rig, in one graph or each in a process and DDS
 domain of its own (``--rig-processes``) with a bag each. Real ``de_run`` processes, short
 lockstep runs, on domains 74 .. 77: the rigs record what one rig alone records, a rig that
 fails is named while the others' bags are complete, a taken domain and a bad N are refused,

@@ -1,5 +1,5 @@
 """
-``de_run`` in real time and on a slow lockstep graph (issue 12, items 2 and 3, #7's progress).
+``de_run`` in real time and on a slow lockstep graph.
 
 Real time: ``-p bench:lockstep=false`` was overridden by the runner (a 40 s run finished in
 1.8 s); it is honoured now, and ``--realtime`` says the same. The bag is stamped in system time

@@ -3,7 +3,7 @@
 
 A live tube loop (bench tube/hva in lockstep, ``fft_estimator`` with a sensing model,
 ``pi_controller``) and a ``recorder`` run in this process; ``de_setpoint`` runs as the user runs
-it, a process of its own, while the loop goes on. Issue 12 saw a setpoint reach the recorder
+it, a process of its own, while the loop goes on. A setpoint was seen to reach the recorder
 and never the controller, and three of seven reach the controller and not the bag: the tool
 published when the first subscriber had matched and exited at once. Here each send must reach
 both (the controller tracks it, the bag holds it) and the tool must name both; a node that

@@ -86,13 +86,13 @@ def test_fig7_load_step_estimated_as_in_the_paper(tmp_path):
 
 
 def test_fig7_charge_state_estimates_the_loaded_strain_within_1_percent(tmp_path):
-    # The node's estimator_variant charge_state (issue 15), the full 0.9 s run: its error floor
+    # The node's estimator_variant charge_state, the full 0.9 s run: its error floor
     # is the current's random walk gathered while the load is found, so the 0.3 s run above
     # (judged 33 ms after the step) is not the claim (2.9 % there).
     bag, m = _run(SCENARIOS['stack_fig7_charge_state'](), tmp_path)
     assert bag.name == 'stack_fig7_charge_state'
     assert abs(m['strain_loaded'] - 0.68) <= 0.1  # the same bench as above
-    # issue 15's target under the load (the paper's filter: 4.56 % on this seed); the ROS-free
+    # the target under the load (the paper's filter: 4.56 % on this seed); the ROS-free
     # replica of this run gives 0.62 % (de_stack_diagnostics fig7, seed 0)
     assert m['strain_error_loaded'] <= 1.0
     assert m['strain_error_unloaded'] <= 1.0

@@ -1,5 +1,5 @@
 """
-Bag paths and metadata the tools must not take at face value (issue 11): a file given for a
+Bag paths and metadata the tools must not take at face value: a file given for a
 bag, counts that are no numbers, bag and output paths that cannot be created.
 """
 

@@ -63,7 +63,7 @@ def assert_one_line_error(out, *parts):
 
 
 def test_a_folder_of_bags_is_refused_and_nothing_in_it_changes(tmp_path):
-    # the issue 11 report: two bags and a user's file in a sub-folder, recover on the parent
+    # a reported case: two bags and a user's file in a sub-folder, recover on the parent
     parent = tmp_path / 'field_day'
     write_bag(parent / 'morning', 'mcap', segment=0.05)
     write_bag(parent / 'afternoon', 'sqlite3')

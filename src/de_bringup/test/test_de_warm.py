@@ -1,6 +1,6 @@
 """
 ``de_warm``: the kernels the nodes run end up in numba's cache, so a later process compiles
-nothing (the start-up target of issue 14 holds from the first run after ``./de bootstrap``).
+nothing (the start-up target holds from the first run after ``./de bootstrap``).
 """
 
 import os

@@ -1,5 +1,5 @@
 """
-``de_run`` checks the composed graph before it releases the bench (issue 12, item 3).
+``de_run`` checks the composed graph before it releases the bench.
 
 ``bench fft_estimator pi_controller setpoint_waveform`` without a calibration crawled at 0.03x
 real time (the PI waited for a displacement the estimator, with no sensing model, never

@@ -317,7 +317,7 @@ def test_a_load_released_over_20_ms_stays_within_the_limits(tmp_path):
 
 @pytest.mark.ros
 def test_a_step_release_stays_within_the_limits(scratch):
-    # Issue 11's case: -50 N released at once. Before the rated envelope it
+    # A reported case: -50 N released at once. Before the rated envelope it
     # overshot from the cut-off (33.4 mJ / 3.09 kV at the block ends) and the check said so;
     # now the released stack holds at most the rated charge on C_p0.
     bag = scratch / 'release_step'

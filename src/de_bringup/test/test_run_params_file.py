@@ -1,5 +1,5 @@
 """
-``de_run --params-file`` reads a ROS 2 parameter file as ROS 2 does (issue 12, item 5).
+``de_run --params-file`` reads a ROS 2 parameter file as ROS 2 does.
 
 A ``/nowhere/constant_command`` section was applied to a root-namespace node: the runner had
 its own key matching. The sections that apply are now those rcl applies to a node started with

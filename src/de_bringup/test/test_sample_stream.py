@@ -1,5 +1,5 @@
 """
-The ``sample_stream`` node (issue 12): the bench's voltage and current blocks as one stamped
+The ``sample_stream`` node: the bench's voltage and current blocks as one stamped
 scalar per sample, for plot tools that draw a field over message time (Foxglove,
 PlotJuggler), every ``decimation``-th sample of the stream.
 """

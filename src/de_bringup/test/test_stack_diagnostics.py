@@ -1,4 +1,4 @@
-"""The stack diagnostics of issue 15: switching reduction, feedback error, Fig. 7 budget."""
+"""The stack diagnostics: switching reduction, feedback error, Fig. 7 budget."""
 
 import math
 

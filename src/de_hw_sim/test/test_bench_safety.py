@@ -1,5 +1,5 @@
 """
-The bench's own safety rules (issue 11): loads and rates the models take, rated command
+The bench's own safety rules: loads and rates the models take, rated command
 limits, 0 V after lockstep timeouts, never a non-finite sample, commands from one node only.
 
 Model tests need no ROS; node tests run the bench on a private context with stand-in nodes.

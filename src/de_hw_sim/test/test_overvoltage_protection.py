@@ -1,5 +1,5 @@
 """
-The flyback's over-voltage protection (issue 11): beyond the cut-off it discharges, whatever
+The flyback's over-voltage protection: beyond the cut-off it discharges, whatever
 the command.
 
 Releasing a compressive load lets the stack relax: C_p falls and, at constant charge, v_p and

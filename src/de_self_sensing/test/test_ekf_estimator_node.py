@@ -337,7 +337,7 @@ def test_a_restarted_stream_is_followed_after_three_blocks(rig, spin_until):
     assert r.node.status.counts['stamp_resync'] == 1
 
 
-# -- estimator_variant charge_state (issue 15): the charge as a fifth state ---------------------
+# -- estimator_variant charge_state: the charge as a fifth state ---------------------
 
 CHARGE_STATE = {'charge_state.current_noise': 4.0e-6, 'charge_state.misfit_threshold': 8.0}
 

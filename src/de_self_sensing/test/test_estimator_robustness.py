@@ -1,7 +1,7 @@
 """
 Both estimator nodes against extreme indices, huge blocks, lost samples and bad start-up values.
 
-Issue 11, items 4-6 and the start-up refusals: a ``first_index`` near 2^64 or far ahead of the
+Stream indices and the start-up refusals: a ``first_index`` near 2^64 or far ahead of the
 live stream, a block of 1e6 samples, a gap in the samples while the stack's charge moves, and
 parameters that used to be accepted at start (or crashed the node) though the node cannot run
 with them.

@@ -1,4 +1,4 @@
-"""The estimator nodes' start lines name the node once (issue 12, item 7)."""
+"""The estimator nodes' start lines name the node once."""
 
 import pytest
 

@@ -1,5 +1,5 @@
 """
-Start-up cost: what a node process imports before its first block (issue 14, start-up <= 2 s).
+Start-up cost: what a node process imports before its first block (start-up <= 2 s).
 
 filterpy (through scipy.stats, about 0.4 s) is only the reference EKF's; scipy.signal only the
 Python filters'; scipy.optimize only the rest-state solve's, once per input (then the state is

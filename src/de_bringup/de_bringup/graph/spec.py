@@ -118,7 +118,7 @@ class RunSpec:
             msg = 'realtime and bench:lockstep=true contradict each other: give one of them'
             raise RunError(msg)
         # Every node of an executable has that executable's name: twice is two nodes of one
-        # name in one namespace, e.g. two controllers answering each block (issue 11).
+        # name in one namespace, e.g. two controllers answering each block.
         twice = sorted({n.executable for n in self.nodes
                         if sum(m.executable == n.executable for m in self.nodes) > 1})
         if twice:
