@@ -171,6 +171,8 @@ class RecorderNode(Node):
         is_clock = msgtype == 'rosgraph_msgs/msg/Clock'
 
         def on_message(data: bytes) -> None:
+            if self._writer.stopped:  # the recording ended (a full disk): nothing more is kept
+                return
             if topic not in self._offers:  # learned once, when the first message arrives
                 self._learn_offered_qos(topic)
             self._apply(self._time.receive(
