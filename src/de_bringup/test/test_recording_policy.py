@@ -35,6 +35,19 @@ def test_auto_holds_until_the_first_clock_and_stamps_what_came_before_with_it():
     assert time.receive('/act1/voltage', b'd').writes == [('/act1/voltage', 7_000, b'd')]
 
 
+def test_the_nodes_reports_before_the_bench_runs_do_not_start_clock_wait():
+    # nodes up before a hand-started bench report on /diagnostics once a second: a bag of
+    # such a rig was in system time although its /clock came (clock_wait ran out on reports)
+    clocks = Clocks()
+    time = clocks.time_base('auto', clock_wait=1.0)
+    for _ in range(5):
+        assert time.receive('/diagnostics', b'r').writes == []
+        clocks.steady += 1_000_000_000
+    assert time.base is None
+    step = time.receive('/clock', b'c', clock=3_000)
+    assert step.settled == 'sim' and step.writes[0] == ('/diagnostics', 3_000, b'r')
+
+
 def test_auto_without_a_clock_within_clock_wait_is_system_time_and_warns_of_a_late_clock():
     clocks = Clocks()
     time = clocks.time_base('auto', clock_wait=1.0)

@@ -16,8 +16,9 @@ from dataclasses import field
 from de_node_common import topics
 from de_rosbag.writer import STORAGES
 
-# Topics a user sends by hand before a rig runs: they do not start stamps: auto's clock_wait.
-RIG_INPUTS = (topics.SETPOINT, topics.LOAD)
+# Topics a user sends by hand before a rig runs, and the nodes' once-a-second reports: they do
+# not start stamps: auto's clock_wait (a node up before the bench reports on /diagnostics).
+RIG_INPUTS = (topics.SETPOINT, topics.LOAD, 'diagnostics')
 STAMPS = ('auto', 'sim', 'system')
 # The bench parameters a bag keeps (custom_data ``bench``, JSON): what it is and its ratings.
 BENCH_INFO = ('transducer', 'power_stage', 'sample_rate', 'rated_voltage', 'rated_energy')
