@@ -182,7 +182,12 @@ def test_lockstep_tube_loop_across_the_link_gives_the_one_host_numbers(
     stop(near)
     far_result = json.loads((tmp_path / 'far_host.json').read_text())
     assert far_result['sim_time'] >= LOCKSTEP_DURATION - 1e-9
-    assert far_result['counts'] == one.counts  # every message of every topic, as on one host
+    # every message of every data topic, as on one host; /diagnostics is each node's report
+    # once a second of wall time, as many as the run's wall time holds, on each host its own
+    status = '/diagnostics'
+    assert ({k: v for k, v in far_result['counts'].items() if k != status}
+            == {k: v for k, v in one.counts.items() if k != status})
+    assert far_result['counts'][status] >= 1 and one.counts[status] >= 1
 
     ref, split = load_tube_run(one_host), load_tube_run(far_bag)
     # the same blocks, commands and laser readings, hence the same error readings

@@ -216,7 +216,7 @@ class PiControllerNode(Node):
         if step.gate.stamp.reason or step.gate.resumed:
             self.loop.gate.report(step.gate, 'measurement', last_index,
                                   f'output held at {step.command.voltage:g} V', self.status,
-                                  self.get_logger(), 1.0)
+                                  self.get_logger(), 1.0, 'control resumes from 0 V')
         if step.held:
             self.held += 1
             self.status.count('output_held', step.held)

@@ -62,8 +62,12 @@ class MeasurementGate:
         return GateVerdict(verdict, resumed)
 
     def report(self, verdict: GateVerdict, what: str, last_index: int, kept: str, status,
-               logger, throttle: float) -> None:
-        """Count (``stamp_refused``, ``stamp_resync``) and log a verdict on ``what``."""
+               logger, throttle: float, resumes: str = 'control resumes') -> None:
+        """
+        Count (``stamp_refused``, ``stamp_resync``) and log a verdict on ``what``.
+
+        ``resumes`` says how control starts again after the watchdog (the PI: from 0 V).
+        """
         if verdict.refused:
             status.count('stamp_refused', f'index {last_index}: {verdict.refused}')
             logger.warning(f'{what} at index {last_index} refused ({self.stamps.refused} so far): '
@@ -72,7 +76,7 @@ class MeasurementGate:
             status.count('stamp_resync', verdict.resync)
             logger.warning(f'{what} at index {last_index}: {verdict.resync}')
         if verdict.resumed:
-            logger.info(f'{what}s are back: control resumes')
+            logger.info(f'{what}s are back: {resumes}')
 
     def expire(self, now_ns: int) -> bool:
         """True once when ``timeout`` has passed since the last accepted one (then timed out)."""
