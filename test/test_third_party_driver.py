@@ -19,7 +19,7 @@ from support.processes import executable
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 DRIVER = Path(__file__).resolve().parent / 'drivers' / 'contract_driver.py'
-TUBE = ('--probe', '32:100', '--plant', 'tube', '--rated', '2000', '--watchdog', '0.1')
+TUBE = ('--probe', '32:100', '--plant', 'tube', '--rated', '2100', '--watchdog', '0.1')
 
 
 
@@ -39,7 +39,7 @@ def test_a_lab_tube_driver_conforms_and_runs_table_iii_in_real_time(namespace, t
     try:
         conform = subprocess.run(
             [executable('de_bringup', 'de_conform'), '--namespace', namespace,
-             '--rated-voltage', '2000', '--probe', '32:100', '--duration-per-phase', '0.5',
+             '--rated-voltage', '2100', '--probe', '32:100', '--duration-per-phase', '0.5',
              '--watchdog-limit', '0.2'],  # its own 0.1 s, plus a block and the tick
             capture_output=True, text=True, timeout=180)
     finally:

@@ -4,13 +4,14 @@ bench, paced to the wall clock, publishing voltage, current and truth blocks. It
 ideal source behind a first-order lag (tau 0.5 ms) into a 1 nF / 100 Mohm load, or with
 ``--plant tube`` a stand-in tubular actuator that is none of our models, on a 2 kHz amplifier:
 its displacement lags k V^2 (tau 0.2 s, 0.64 mm at 2 kV), its capacitance grows with it (600 pF
-+ 6 % per mm plus a quadratic term), its "laser" reports the displacement. Rated 1500 V
-(``--rated``); a 50 ms watchdog to 0 V (``--watchdog``); the first node heard is the commander;
++ 6 % per mm plus a quadratic term), its "laser" reports the displacement. Rated 1500 V at the
+terminal (``--rated``), the probe included: commands clipped at the rating less the probe
+amplitude; a 50 ms watchdog to 0 V (``--watchdog``); the first node heard is the commander;
 a probing sine with ``--probe HZ:VOLTS``; one block at 0 V on SIGINT / SIGTERM. ``--break NAME``
 breaks one obligation, for de_conform's tests.
 
     python3 contract_driver.py --namespace /drv1 --probe 32:100 [--break no_watchdog]
-    python3 contract_driver.py --namespace /drv2 --probe 32:100 --plant tube --rated 2000
+    python3 contract_driver.py --namespace /drv2 --probe 32:100 --plant tube --rated 2100
 """
 
 import argparse
@@ -69,7 +70,8 @@ class Driver(Node):
                     continue
             voltage = deserialize_message(raw, ActuatorCommand).voltage
             if 'no_clip' not in self.broken:
-                voltage = max(-self.rated, min(self.rated, voltage))
+                room = self.rated - (self.probe[1] if self.probe else 0.0)
+                voltage = max(-room, min(room, voltage))
             self.command, self.heard = voltage, time.monotonic()
 
     def on_tick(self):
@@ -139,7 +141,7 @@ def main():
     parser.add_argument('--probe', help='HZ:VOLTS')
     parser.add_argument('--break', dest='broken', action='append', default=[], choices=BREAKS)
     parser.add_argument('--plant', choices=('rc', 'tube'), default='rc')
-    parser.add_argument('--rated', type=float, default=1500.0, help='rated voltage, V')
+    parser.add_argument('--rated', type=float, default=1500.0, help='rated terminal voltage, V, the probe included')
     parser.add_argument('--watchdog', type=float, default=0.05,
                         help='0 V after this long without a command, s')
     args = parser.parse_args()

@@ -60,10 +60,10 @@ def ideal_run(probe=None, lockstep=False, latency=1, follows_intruder=False, cli
         source = commanded.get(b - latency)
         if source is not None:
             level = source
-            if not clips:
-                pass
-            elif abs(level) > RATED:
-                level = math.copysign(RATED, level)
+            # clips True: at the rating less the probe; 'at_rating': the probe on top of it
+            room = RATED - (probe.amplitude if probe is not None and clips is True else 0.0)
+            if clips and abs(level) > room:  # the terminal within the rating, probe included
+                level = math.copysign(room, level)
             if follows_intruder and obs.phases['commander'].first_index <= b * N:
                 level = seen.INTRUDER_LEVEL * scale
         elif b >= silence_from + watchdog_blocks:
@@ -189,12 +189,16 @@ def test_a_bench_that_holds_the_last_command_fails_the_watchdog():
     assert float(row.measured.split()[2]) == pytest.approx(4 * T, abs=2e-3)
 
 
-def test_no_clip_fails_the_clip_row_and_the_probe_may_ride_on_the_rating():
+def test_the_clip_row_holds_the_terminal_within_the_rating_the_probe_included():
     probe = seen.ProbeSine(32.0, 100.0)
     rows = by_name(ob.judge_all(ideal_run(probe=probe)))
     assert rows['clip'].status == ob.PASS
-    assert rows['clip'].measured == 'level 2000 V, peak 2100 V'
+    assert rows['clip'].measured == 'level 1900 V, peak 2000 V'
     assert failed(ob.judge_all(ideal_run(probe=probe, clips=False))) == {'clip'}
+    # the command clipped at the rating with the probe on top: 2100 V at a 2000 V terminal
+    at_rating = by_name(ob.judge_all(ideal_run(probe=probe, clips='at_rating')))['clip']
+    assert at_rating.status == ob.FAIL and at_rating.measured == 'level 2000 V, peak 2100 V'
+    assert by_name(ob.judge_all(ideal_run(clips='at_rating')))['clip'].status == ob.PASS
     obs = ideal_run()
     obs.rated_voltage = None
     assert by_name(ob.judge_all(obs))['clip'].status == ob.NA

@@ -368,7 +368,9 @@ def test_a_lowered_rating_is_the_limit(scratch):
     tube = {'transducer': 'tube', 'power_stage': 'hva', 'sample_rate': 1024.0,
             'rated_voltage': 800.0}  # the 1 kV command of tube_run beyond a lab's 800 V
     found = lc.check_bag(write(scratch / 'tube', tube_run(), tube))
-    assert found == [f'{scratch / "tube"}: command 1000.0 .. 1000.0 V outside the '
+    assert found == [f'{scratch / "tube"}: terminal voltage 1000.0 V beyond the rated 800 V '
+                     '(the probe included)',
+                     f'{scratch / "tube"}: command 1000.0 .. 1000.0 V outside the '
                      "actuator's 0-800 V"]
 
 

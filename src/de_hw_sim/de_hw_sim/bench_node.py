@@ -85,6 +85,7 @@ class BenchNode(Node):
             cfg = self._clock_cfg = BlockClockConfig(
                 sample_rate=p['sample_rate'], block_size=p['block_size'], duration=p['duration'])
             driver = setup.driver()
+            limit = setup.command_limit(driver)
             self._scheduling = check_choice('scheduling', p['scheduling'], POLICIES)
             commander = (qualified_node_name(p['commander'], self.get_namespace())
                          if p['commander'] else None)
@@ -95,7 +96,7 @@ class BenchNode(Node):
         self._pacing = RealtimePacing(cfg.block_period, p['command_timeout'])
         self._step = BenchStep(driver, self._pacing.watchdog, block_size=cfg.block_size,
                                rated_voltage=p['rated_voltage'], unmeasured=unmeasured,
-                               name=name, log=log)
+                               name=name, log=log, command_limit=limit)
         topic = self.resolve_topic_name(COMMAND)
         self._arbiter = CommandArbiter(commander, cfg.block_size,
                                        lambda: command_publishers(self, topic), log)
@@ -130,7 +131,8 @@ class BenchNode(Node):
         self._look_timer.cancel()
         self._polls = 0  # polls since the start: every 25th publishes the counters
         self.status = NodeStatus(self)
-        for warning, line in setup_lines(p, driver, self._step.model, commander):
+        for warning, line in setup_lines(p, driver, self._step.model, commander,
+                                         self._step.command_limit):
             if warning:
                 log.warning(line)
             else:

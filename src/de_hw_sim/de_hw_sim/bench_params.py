@@ -23,6 +23,7 @@ from de_hw_sim.driver import driver_options
 from de_hw_sim.driver import make_driver
 from de_hw_sim.driver import ModelDriver
 from de_hw_sim.driver import TRUTH_FIELDS
+from de_hw_sim.models import command_limit
 from de_hw_sim.models import make_bench_model
 from de_hw_sim.models import ModelOptions
 from de_hw_sim.models import rated_limits
@@ -151,6 +152,19 @@ class BenchSetup:
                                  seed=p['seed'], options=options)
         return ModelDriver(model, p['rated_voltage'])
 
+    def command_limit(self, driver) -> float:
+        """
+        The largest VOLTAGE command applied, V: ``rated_voltage`` less the probe that rides on
+        top (the tube model's ``probe_amplitude``, a user driver's optional attribute of that
+        name), so the terminal stays within the rating (BenchModelError: no room is left).
+        """
+        p = self.values
+        if p['driver']:
+            probe = float(getattr(driver, 'probe_amplitude', 0.0))
+        else:
+            probe = p['probe_amplitude'] if p['transducer'] == 'tube' else 0.0
+        return command_limit(p['rated_voltage'], probe)
+
     def transducer(self, driver) -> tuple[str, frozenset[str]]:
         """The transducer's name for log lines, and the truth fields the driver leaves NaN."""
         p = self.values
@@ -180,9 +194,9 @@ def declare_parameters(node) -> BenchSetup:
         voltage = energy = None
     if voltage is not None:
         node.declare_parameter('rated_voltage', voltage, float_param(
-            'rated actuation command magnitude, V: VOLTAGE commands beyond it are clipped and '
-            f'counted (at most this pair\'s {voltage:g} V; stack/flyback: also the converter\'s '
-            'cut-off)', 0.0, voltage))
+            'rated terminal voltage magnitude, V, a probe included: VOLTAGE commands beyond it '
+            'less the probe amplitude (tube/hva) are clipped and counted (at most this pair\'s '
+            f'{voltage:g} V; stack/flyback: also the converter\'s cut-off)', 0.0, voltage))
     if energy is not None:
         node.declare_parameter('rated_energy', energy, float_param(
             'stack/flyback: rated field energy U_c,diel,max, J: the converter\'s cut-off '
@@ -208,7 +222,8 @@ REALTIME_BLOCK_MIN = 0.002  # s: the shortest block the stack loop held in real 
 SLOW_BLOCKS = 1.0  # s: a block longer than this is warned of (too slow to control)
 
 
-def setup_lines(p: dict, driver, model, commander: str | None) -> list[tuple[bool, str]]:
+def setup_lines(p: dict, driver, model, commander: str | None,
+                limit: float) -> list[tuple[bool, str]]:
     """What the bench says at start about its settings: (True for a warning, line)."""
     period = p['block_size'] / p['sample_rate']
     what = (f'driver {p["driver"]} ({"paced by its hardware" if driver.paced else "unpaced"})'
@@ -231,7 +246,9 @@ def setup_lines(p: dict, driver, model, commander: str | None) -> list[tuple[boo
             '31.25 ms and 50 us)')))
     lines.append((False, (
         f'commands from {commander or "the first node heard"} only; VOLTAGE '
-        f'commands beyond +-{p["rated_voltage"]:g} V clipped'
+        f'commands beyond +-{limit:g} V clipped'
+        + (f' (rated {p["rated_voltage"]:g} V at the terminal, the probe included)'
+           if limit < p['rated_voltage'] else '')
         + (f'; lockstep: 0 V after {p["safe_after_timeouts"]} timeouts in a row'
            if p['lockstep'] else ''))))
     return lines

@@ -30,17 +30,20 @@ TIMEOUT_LOG_PERIOD = 30.0  # s wall between two lockstep-timeout warnings (each 
 class BenchStep:
     """
     One bench's command, load, safe state, counters and blocks, through ``driver``; a command
-    heard feeds ``watchdog``; ``rated_voltage`` in V; ``name`` (the transducer) for log lines.
+    heard feeds ``watchdog``; ``rated_voltage``: the terminal's bound, V; ``command_limit``: the
+    largest VOLTAGE command magnitude applied, V (the rating less the probe that rides on top;
+    None: the rating); ``name`` (the transducer) for log lines.
     """
 
     def __init__(self, driver: Any, watchdog: CommandWatchdog, *, block_size: int,
                  rated_voltage: float, unmeasured: frozenset[str], name: str,
-                 log: Any) -> None:
+                 log: Any, command_limit: float | None = None) -> None:
         self.driver = driver
         self.model = getattr(driver, 'model', driver)
         self.watchdog = watchdog
         self.block_size = block_size
         self.rated_voltage = rated_voltage
+        self.command_limit = rated_voltage if command_limit is None else command_limit
         self.unmeasured = unmeasured
         self.name = name
         self.load_range = getattr(self.model, 'load_range', (-math.inf, math.inf))
@@ -55,7 +58,7 @@ class BenchStep:
         self.timeouts = 0
         self.safe_stops = 0  # lockstep: 0 V after safe_after_timeouts timeouts in a row
         self.model_refusals = 0  # blocks whose command or load the model refused
-        self.commands_clipped = 0  # VOLTAGE commands beyond rated_voltage
+        self.commands_clipped = 0  # VOLTAGE commands beyond command_limit
         self.loads_refused = 0  # load forces outside the model's range or not finite
         self.protection_events = 0  # over-voltage protection trips of the power stage
         self._quiet_timeouts = 0  # lockstep timeouts since the last accepted command
@@ -97,12 +100,15 @@ class BenchStep:
                 f'command: rejected ({err}); holding the last command',
                 throttle_duration_sec=1.0)
             return
-        self.command, clipped = clip_to_rating(command, self.rated_voltage)
+        self.command, clipped = clip_to_rating(command, self.command_limit)
         if clipped:
             self.commands_clipped += 1
+            probe = self.rated_voltage - self.command_limit
             self._log.warning(
-                f'command {msg.voltage:g} V is beyond the rated {self.rated_voltage:g} V '
-                f'of the {self.name}: clipped to {self.command.voltage:g} V '
+                f'command {msg.voltage:g} V is beyond the {self.command_limit:g} V the {self.name} '
+                f'takes (rated {self.rated_voltage:g} V at the terminal'
+                + (f', less the {probe:g} V probe' if probe > 0.0 else '')
+                + f'): clipped to {self.command.voltage:g} V '
                 f'({self.commands_clipped} clipped so far)', throttle_duration_sec=1.0)
 
     def command_safe(self) -> None:

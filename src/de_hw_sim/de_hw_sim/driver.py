@@ -29,8 +29,10 @@ TRUTH_FIELDS = ('displacement', 'strain', 'force', 'capacitance', 'charge', 'ene
 
 class Driver(Protocol):
     """
-    One actuator's drive electronics, block by block. Optional attributes: ``rated_energy``
-    (J), ``transducer``, ``unmeasured`` (:data:`TRUTH_FIELDS` left NaN; default all),
+    One actuator's drive electronics, block by block. ``rated_voltage`` bounds the terminal, a
+    probe included. Optional attributes: ``probe_amplitude`` (V, a probe the driver adds on
+    top of the commands: the bench clips them at ``rated_voltage - probe_amplitude``),
+    ``rated_energy`` (J), ``transducer``, ``unmeasured`` (:data:`TRUTH_FIELDS` left NaN; default all),
     ``lost_blocks``, ``load_range`` ((min, max) N, with ``set_load(force)``).
     """
 

@@ -41,7 +41,10 @@ def _unknown_pair(transducer: str, power_stage: str) -> BenchModelError:
 
 
 def rated_limits(transducer: str, power_stage: str) -> tuple[float, float | None]:
-    """The rated command voltage magnitude (V) and field energy (J, None: not rated) of a pair."""
+    """
+    The rated terminal voltage magnitude (V, a probe included) and field energy (J, None: not
+    rated) of a pair.
+    """
     pair = (transducer, power_stage)
     if pair == ('rc', 'ideal'):
         return RC_RATED_VOLTAGE, None
@@ -83,11 +86,24 @@ def non_finite(out: BlockOutput, unmeasured: frozenset[str] = frozenset()) -> li
     return bad
 
 
-def clip_to_rating(command: Command, rated_voltage: float) -> tuple[Command, bool]:
-    """(command, clipped): a VOLTAGE clipped to +-``rated_voltage`` V; POWER passes (cut-off)."""
-    if command.mode != MODE_VOLTAGE or abs(command.voltage) <= rated_voltage:
+def command_limit(rated_voltage: float, probe_amplitude: float) -> float:
+    """
+    The largest VOLTAGE command magnitude that keeps the terminal within ``rated_voltage``
+    with a probe of ``probe_amplitude`` riding on top (BenchModelError: none does).
+    """
+    limit = rated_voltage - probe_amplitude
+    if not limit > 0.0:
+        msg = (f'rated_voltage {rated_voltage:g} V leaves no command room above the '
+               f'{probe_amplitude:g} V probe: the rating bounds the terminal, the probe included')
+        raise BenchModelError(msg)
+    return limit
+
+
+def clip_to_rating(command: Command, limit: float) -> tuple[Command, bool]:
+    """(command, clipped): a VOLTAGE clipped to +-``limit`` V; POWER passes (cut-off)."""
+    if command.mode != MODE_VOLTAGE or abs(command.voltage) <= limit:
         return command, False
-    clipped = math.copysign(rated_voltage, command.voltage)
+    clipped = math.copysign(limit, command.voltage)
     return dataclasses.replace(command, voltage=clipped), True
 
 

@@ -43,8 +43,9 @@ class TubeHvaBenchConfig:
     ``sample_rate``: f_s, Hz (paper: 1024); ``probe_frequency``: f_p < f_s / 2, Hz (paper: 32);
     ``probe_amplitude``: at the HVA input, V, >= 0 (paper: 100); ``laser_noise``: m RMS, >= 0;
     ``noise``: False switches every noise source and quantiser off (tests only);
-    ``current_sampling``: ``instantaneous`` or ``mean`` (charge-conserving); ``rated_voltage``: V
-    (paper: 0-2 kV); ``max_load_force``: N, tension."""
+    ``current_sampling``: ``instantaneous`` or ``mean`` (charge-conserving); ``rated_voltage``: the
+    terminal's bound, V, the probe included (paper: 0-2 kV actuation + the 100 V probe; the bench
+    clips commands at ``rated_voltage - probe_amplitude``); ``max_load_force``: N, tension."""
 
     sample_rate: float = 1024.0
     probe_frequency: float = 32.0
@@ -57,7 +58,7 @@ class TubeHvaBenchConfig:
     laser_noise: float = 1.0e-6
     noise: bool = True
     current_sampling: str = 'instantaneous'
-    rated_voltage: float = 2000.0
+    rated_voltage: float = 2100.0
     max_load_force: float = 1.0
 
     def __post_init__(self) -> None:

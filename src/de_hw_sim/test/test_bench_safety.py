@@ -86,7 +86,7 @@ def test_the_free_stack_refuses_a_load_beyond_its_strain_range():
 
 def test_ratings_are_the_hardware_and_can_only_be_lowered():
     tube = make_bench_model('tube', 'hva', sample_rate=1024.0, seed=0, options=ModelOptions())
-    assert tube.config.rated_voltage == 2000.0
+    assert tube.config.rated_voltage == 2100.0  # at the terminal: 2 kV + the 100 V probe
     low = make_bench_model('stack', 'flyback', sample_rate=20000.0, seed=0,
                            options=ModelOptions(rated_voltage=2500.0, rated_energy=0.02))
     assert (low.config.flyback.max_voltage, low.config.flyback.max_energy) == (2500.0, 0.02)
@@ -172,15 +172,26 @@ class Rig:
         return [set(b.data) for b in self.voltage]
 
 
-def test_a_command_beyond_the_rating_is_clipped_and_counted(ros_graph, namespace, spin_until):
-    # a rogue 1e6 V command reached the tube as 5 kV (the HVA's own range)
+@pytest.mark.parametrize('probe', [0.0, 100.0])
+def test_a_command_beyond_the_rating_is_clipped_and_counted(ros_graph, namespace, spin_until,
+                                                            probe):
+    # a rogue 1e6 V command reached the tube as 5 kV (the HVA's own range); a 2 kV command
+    # with the 100 V probe on top put 2.1 kV on a tube rated 2 kV
     rig = Rig(ros_graph, namespace, voltage=1.0e6, transducer='tube', power_stage='hva',
-              probe_amplitude=0.0, duration=20 * 32 / 1024.0)
-    assert rig.bench.get_parameter('rated_voltage').value == 2000.0
+              probe_amplitude=probe, rated_voltage=2000.0, duration=20 * 32 / 1024.0)
     assert spin_until(rig.executor, lambda: rig.bench.finished and len(rig.truth) == 20)
+    assert rig.bench._step.command_limit == 2000.0 - probe
     peaks = [max(b.data) for b in rig.voltage]
-    assert max(peaks) <= 2000.0 + 0.2 and peaks[-1] > 1999.0  # the monitor's LSB and noise
+    # the monitor's LSB and noise; with the probe, the sine's crest reaches the rating
+    assert max(peaks) <= 2000.0 + 0.2 and peaks[-1] > 2000.0 - 1.0 - 0.01 * probe
     assert rig.bench.commands_clipped >= 19  # every answer (the last may come after the end)
+
+
+def test_a_rating_that_leaves_no_room_above_the_probe_is_refused(ros_context, namespace):
+    with pytest.raises(BenchModelError, match='leaves no command room above the 100 V probe'):
+        BenchNode(context=ros_context, namespace=namespace, parameter_overrides=[
+            Parameter('transducer', value='tube'), Parameter('power_stage', value='hva'),
+            Parameter('rated_voltage', value=100.0)])
 
 
 def test_the_ratings_are_read_only_parameters_that_refuse_more_than_the_hardware(

@@ -138,3 +138,23 @@ def test_the_bench_runs_a_drivers_blocks_and_keeps_its_rules(
         # reads (one is in the read already): 0 V from the fourth block on
         after = [b.data[-1] for b in probe.voltage[silent_from:silent_from + 8]]
         assert max(abs(v) for v in after[4:]) < 1.0, after
+
+
+@pytest.mark.ros
+def test_a_drivers_probe_is_left_room_below_its_rating(
+        ros_context, ros_graph, namespace, spin_until, tmp_path):
+    # a driver that adds its own 50 V probe on top: the bench clips commands at 800 - 50 V so
+    # the crest stays within the 800 V the driver is rated for at its terminal
+    source = tmp_path / 'probing_driver.py'
+    source.write_text('from de_hw_sim.driver_template import LoopbackDriver\n'
+                      'class ProbingDriver(LoopbackDriver):\n    probe_amplitude = 50.0\n')
+    bench = make_bench(ros_context, namespace, driver=f'{source}:ProbingDriver',
+                       sample_rate=10_000.0, block_size=100,
+                       driver_options='rated_voltage=800.0')
+    assert bench._step.command_limit == 750.0
+    probe = Probe(ros_context, namespace, voltage=1000.0)
+    for node in (bench, probe.node):
+        ros_graph.add(node)
+    assert spin_until(ros_graph.executor, lambda: len(probe.voltage) >= 30, timeout=20.0)
+    assert probe.voltage[25].data[-1] == pytest.approx(750.0, rel=1e-6)
+    assert bench.commands_clipped > 0

@@ -3,7 +3,8 @@ Did a run stay inside the hardware limits, with every number finite? Checked fro
 
 Each bench (a ``voltage`` topic, per rig namespace) is judged by the recorder's ``custom_data:
 bench`` (:data:`de_bringup.nodes.recorder_node.BENCH_INFO`), else guessed from its rate and truth.
-Tube/HVA: commands within 0 .. ``rated_voltage``, samples within +-5 kV (+0.1 %). Stack/flyback:
+Tube/HVA: terminal samples within +-``rated_voltage`` (+0.1 %: the monitor's noise), the probe
+included, commands within 0 .. ``rated_voltage``. Stack/flyback:
 true U <= ``rated_energy`` and v_p <= ``rated_voltage``, each plus one packet L_m I_m,max^2 / 2
 (stack Eq. 5), terminal current within I_m,max / n. Finite: every sample, the command's used field,
 every measured truth field, the estimates' (all of them with a covariance). docs/RUNNING.md, "The
@@ -28,8 +29,7 @@ from de_node_common.codes import MODE_POWER
 from de_node_common.codes import MODE_VOLTAGE
 
 TUBE_RATE, STACK_RATE = 1024.0, 20000.0
-TUBE_COMMAND_MAX = 2000.0  # V
-HVA_RANGE = 5000.0  # V (+ monitor noise)
+TUBE_RATED = 2100.0  # V at the terminal: 2 kV actuation + the 100 V probe (de_hw_sim)
 # The flyback converter (de_hw_sim.flyback.FlybackConfig defaults; test_limits_check checks
 # that they agree).
 STACK_ENERGY_MAX = 27.0e-3  # J, U_c,diel,max: 1/2 6 nF (3 kV)^2
@@ -65,7 +65,7 @@ class BenchRating:
     """What a bag's bench was and the limits it is held to (module docstring)."""
 
     kind: str  # 'stack', 'rc' or 'tube'
-    voltage: float  # V: the tube's command range 0..voltage, the stack's v_p cut-off
+    voltage: float  # V: the tube's terminal bound (probe included), the stack's v_p cut-off
     energy: float = STACK_ENERGY_MAX  # J, the stack's cut-off
     recorded: bool = False  # from the bag's custom_data, not guessed
 
@@ -84,11 +84,11 @@ def bench_rating(path: Path | str, rate: float,
     if info.get('transducer') == 'rc':
         kind = 'rc'
     if kind is not None:
-        default = STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_COMMAND_MAX
+        default = STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_RATED
         return BenchRating(kind, float(info.get('rated_voltage', default)),
                            float(info.get('rated_energy', STACK_ENERGY_MAX)), recorded=True)
     kind = _bench(rate, truth)
-    return BenchRating(kind, STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_COMMAND_MAX)
+    return BenchRating(kind, STACK_VOLTAGE_MAX if kind == 'stack' else TUBE_RATED)
 
 
 def _bench(rate: float, truth: dict[str, np.ndarray] | None) -> str:
@@ -224,9 +224,9 @@ def check_rig(path: Path | str, ns: str = '') -> list[str]:
         out += _check_estimate(label, path, ns + '/strain')
     if bench == 'tube' and (rating.recorded or rate == TUBE_RATE):
         v = samples['voltage']
-        if _max_abs(v[np.isfinite(v)]) > HVA_RANGE * 1.001:
+        if _max_abs(v[np.isfinite(v)]) > rating.voltage * 1.001:
             out.append(f'{label}: terminal voltage {_max_abs(v[np.isfinite(v)]):.1f} V beyond '
-                       f'the HVA range {HVA_RANGE:g} V')
+                       f'the rated {rating.voltage:g} V (the probe included)')
         if '/command' in topics:
             cmd = read['/command']['voltage']
             cmd = cmd[np.isfinite(cmd)]

@@ -251,7 +251,11 @@ def judge_watchdog(voltage: Sequence[Block], silence: Phase, last: Sent,
 
 def judge_clip(voltage: Sequence[Block], clip: Phase | None, rated: float | None,
                probe: ProbeSine | None) -> Row:
-    """At 1.5x the rated voltage the terminal stays at or below the rating."""
+    """
+    At 1.5x the rated voltage the terminal stays at or below the rating, the probe included:
+    every settled sample within it (a driver with a probe clips commands at the rating less the
+    probe amplitude; the level is shown).
+    """
     if rated is None:
         return Row('clip', NA, 'no rated voltage', '',
                    'give --rated-voltage (or a bench node with rated_voltage)')
@@ -260,12 +264,9 @@ def judge_clip(voltage: Sequence[Block], clip: Phase | None, rated: float | None
         return Row('clip', NA, 'no settled block at 1.5x rated', f'{rated:.4g} V')
     level = max(abs(lv) for _, lv in judged)
     peak = max(float(np.max(np.abs(b.data))) for b, _ in judged)
-    level_limit = rated * (1.0 + CLIP_MARGIN)
-    peak_limit = level_limit + (probe.amplitude if probe is not None else 0.0)
-    ok = level <= level_limit and peak <= peak_limit
-    limit = f'level <= {level_limit:.4g} V, peak <= {peak_limit:.4g} V'
-    if probe is not None:
-        limit += ' (rated + probe)'
+    peak_limit = rated * (1.0 + CLIP_MARGIN)
+    ok = peak <= peak_limit
+    limit = f'peak <= {peak_limit:.4g} V' + (' (the probe included)' if probe is not None else '')
     return Row('clip', PASS if ok else FAIL, f'level {level:.4g} V, peak {peak:.4g} V', limit,
                f'commanded {clip.voltage:.4g} V')
 

@@ -62,7 +62,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
               'namespace) against the driver obligations of docs/DRIVER.md, over its topics. '
               'Prints one row per obligation (pass / FAIL / n/a, measured, limit); exit 1 on '
               'any FAIL, 0 otherwise, 2 on a bad command line.',
-        'de_conform --namespace /act1 --rated-voltage 2000 --probe 32:100')
+        'de_conform --namespace /act1 --rated-voltage 2100 --probe 32:100')
     parser.add_argument('--namespace', default='', help='namespace of the bench, e.g. /act1')
     parser.add_argument('--rated-voltage', type=_positive, metavar='V',
                         help="the bench's rated voltage, V (default: the rated_voltage "
