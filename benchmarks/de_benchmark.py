@@ -2,7 +2,7 @@
 ``de_benchmark``: how fast the graph and its cores run, each number beside a same-run baseline.
 
 Each measurement is a module of this folder (``graph_rtf`` with ``deliveries``, ``cores``,
-``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``, ``soak``; the table:
+``startup``, ``scaling``, ``jobs``, ``realtime``, ``recorder``, ``live``, ``soak``; the table:
 ``report``); ``--only`` takes their names. What each measures, its baseline and target, and
 how to read the table: docs/BENCHMARK.md. Exit status: 0 when the measurements ran (whether
 or not the targets are met), 1 when a run failed, 2 on bad arguments.
@@ -22,6 +22,7 @@ from benchmarks.cores import measure_cores
 from benchmarks.graph_rtf import measure_stack_rtf
 from benchmarks.graph_rtf import measure_tube_rtf
 from benchmarks.jobs import measure_jobs
+from benchmarks.live import measure_live
 from benchmarks.realtime import measure_realtime
 from benchmarks.recorder import measure_recorder
 from benchmarks.report import format_table
@@ -47,6 +48,7 @@ MEASUREMENTS: dict[str, Callable[[BenchmarkSession], list[Row]]] = {
     'jobs': measure_jobs,
     'realtime': measure_realtime,
     'recorder': measure_recorder,
+    'live': measure_live,
     'scale': measure_scale,
     'soak': measure_soak,
 }

@@ -177,3 +177,17 @@ def test_an_output_that_cannot_be_written_is_refused_before_measuring(tmp_path, 
     assert status == 1
     assert out.err.startswith('de_benchmark: error: --json ') and match in out.err
     assert '(1/1) cores' not in out.out  # nothing was measured
+
+
+def test_the_live_view_row_measures_a_served_rig(tmp_path, tube_calibration_file):
+    out = tmp_path / 'bench.json'
+    assert benchmark.main(['--quick', '--only', 'live', '--calibration',
+                           str(tube_calibration_file), '--json', str(out)]) == 0
+    rows = {r['name']: r for r in json.loads(out.read_text())['rows']}
+    assert set(rows) == {'live_rtf', 'live_server_cpu', 'live_frames_served'}
+    # the rig ran with and without the view; the server worked and its client got frames of
+    # the rig's own topics (served from the first block: the discovery run came first)
+    assert rows['live_rtf']['value'] > 0.0 and rows['live_rtf']['baseline'] > 0.0
+    assert rows['live_rtf']['target'] == 'ratio >= 0.5'
+    assert rows['live_server_cpu']['value'] > 0.0
+    assert rows['live_frames_served']['value'] > 0.5 * rows['live_frames_served']['baseline']
