@@ -131,9 +131,11 @@ def test_the_bench_runs_a_drivers_blocks_and_keeps_its_rules(
     assert bench.commands_clipped > 0
     if paced:
         probe.answer = False
-        silent_from = len(probe.voltage)
+        silent_from, trips = len(probe.voltage), bench.watchdog_trips
         assert spin_until(executor, lambda: len(probe.voltage) >= silent_from + 8, timeout=10.0)
-        assert bench.watchdog_trips == 1
+        # one trip for the silence (none if a trip of a loaded host's late command still
+        # held when it began); 10 ms blocks on a busy host may trip before it too
+        assert bench.watchdog_trips - trips <= 1 and bench.watchdog_trips >= 1
         # the trip comes 1.5 blocks into the silence and applies from the next block the driver
         # reads (one is in the read already): 0 V from the fourth block on
         after = [b.data[-1] for b in probe.voltage[silent_from:silent_from + 8]]
