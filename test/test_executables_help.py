@@ -88,13 +88,15 @@ def declared(name, context):
 
 
 @pytest.mark.parametrize('name', sorted(EXECUTABLES))
-def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context, helps):
+def test_help_prints_every_parameter_with_its_unit_and_exits_0(name, ros_context, helps,
+                                                              tmp_path, monkeypatch):
     out, cwd = helps[name]
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.startswith(f'usage: {name} '), out.stdout[:500]
     assert 'Traceback' not in out.stderr, out.stderr
     found = entries(out.stdout)
     # every parameter the node declares, and nothing else
+    monkeypatch.chdir(tmp_path)  # a recorder built to list its parameters opens a bag in cwd
     assert set(found) == declared(name, ros_context), out.stdout
     for entry in found.values():
         assert len(entry) > len(entry.split(')')[0]) + 3, f'no description: {entry}'
