@@ -178,23 +178,53 @@ def test_plot_puts_one_unit_on_one_axis_with_named_series(bag, cli):
                                 'setpoint:value'])
     fig = draw_plot(plot_data(bag, specs), 'rig')
     legends = [[t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes]
+    # each axis in the prefix of its data: setpoints up to 0.3 mm, 1.0-1.1 kV, 80 ms of bag
     assert legends == [
-        ['/truth:displacement [m]', '/strain:displacement [m]', '/setpoint:value [m]'],
-        ['/voltage:data [V]']]
-    assert [ax.get_ylabel() for ax in fig.axes] == ['[m]', 'voltage [V]']
-    assert fig.axes[1].get_xlabel() == 'time since the bag start (s)'
+        ['/truth:displacement [mm]', '/strain:displacement [mm]', '/setpoint:value [mm]'],
+        ['/voltage:data [kV]']]
+    assert [ax.get_ylabel() for ax in fig.axes] == ['[mm]', 'voltage [kV]']
+    assert fig.axes[1].get_xlabel() == 'time since the bag start (ms)'
     assert fig.axes[0].get_shared_x_axes().joined(fig.axes[0], fig.axes[1])
     steps = fig.axes[0].get_lines()[2]
     assert steps.get_drawstyle() == 'steps-post'  # a setpoint holds until the bag's end
-    assert steps.get_xdata()[-1] == pytest.approx(BLOCKS * BLOCK / FS + 1e-6, abs=1e-5)
+    assert steps.get_xdata()[-1] == pytest.approx(BLOCKS * BLOCK / FS * 1e3, abs=1e-2)
+    assert steps.get_ydata()[-1] == pytest.approx(0.3)  # 3e-4 m drawn as 0.3 mm
+    volts = fig.axes[1].get_lines()[0].get_ydata()
+    assert volts.min() == pytest.approx(1.0) and volts.max() == pytest.approx(1.079)
 
     out, folder = cli['plot'], cli['out']
     assert out.returncode == 0, out.stderr
-    assert out.stdout == f'{folder / "rig.png"}: 4 series on 3 axes (m, V, N), 101 points\n'
+    # without the setpoint, truth's and strain's 90-99 um set the axis: um
+    assert out.stdout == (f'{folder / "rig.png"}: 4 series on 3 axes (\u00b5m, kV, mN), '
+                          '101 points\n')
     assert (folder / 'rig.png').read_bytes()[:4] == b'\x89PNG'
-    # the one-topic form of before still works
+    # the one-topic form of before still works: truth's displacement up to 90 um, strain 1
     out = cli['plot one topic']
-    assert out.returncode == 0 and '2 series on 2 axes (m, 1)' in out.stdout
+    assert out.returncode == 0 and '2 series on 2 axes (\u00b5m, 1)' in out.stdout
+
+
+@pytest.mark.parametrize('unit, values, largest, shown, factor', [
+    ('m', [3e-4, 1e-4], 9, 'mm', 1e3),          # the tube's stroke: mm, not 0.0003 m
+    ('m', [-4.2e-4], 9, 'mm', 1e3),              # a magnitude, whatever its sign
+    ('m', [9e-5], 9, '\u00b5m', 1e6),
+    ('V', [1500.0, 0.0], 9, 'kV', 1e-3),
+    ('V', [150.0], 9, 'V', 1.0),
+    ('A', [1.25e-5, -1.2e-5, np.nan], 9, '\u00b5A', 1e6),  # NaN is no magnitude
+    ('F', [6.3e-10], 9, 'nF', 1e9),
+    ('J', [0.019], 9, 'mJ', 1e3),
+    ('s', [0.06], 0, 'ms', 1e3),                 # a 60 ms run on a ms axis
+    ('s', [120.0], 0, 's', 1.0),                 # a time axis never in ks
+    ('1', [0.02], 9, '1', 1.0),                  # no prefix to a strain
+    ('m or V', [3e-4], 9, 'm or V', 1.0),
+    (None, [3e-4], 9, None, 1.0),
+    ('m', [np.nan, 0.0], 9, 'm', 1.0),           # nothing to scale by
+])
+def test_an_axis_takes_the_si_prefix_of_its_largest_value(unit, values, largest, shown,
+                                                          factor):
+    from de_bringup.analysis.plotting import si_prefix
+
+    got, scale = si_prefix(unit, [np.array(values)], largest=largest)
+    assert got == shown and scale == pytest.approx(factor, rel=1e-12)
 
 
 @pytest.mark.parametrize('k', range(len(BAD_SERIES)),
@@ -282,3 +312,60 @@ def test_a_saved_figure_is_written_and_closed(tmp_path):
     with pytest.raises(ValueError):  # a format matplotlib cannot write: closed all the same
         save(fig, tmp_path / 'line.nope', dpi=50)
     assert fig.number not in plt.get_fignums()
+
+
+@pytest.fixture(scope='module')
+def two_rigs(tmp_path_factory):
+    """A bag of two rigs side by side, /act1 and /act2: truth per block, act1's setpoint."""
+    path = tmp_path_factory.mktemp('bags') / 'two_rigs'
+    writer = BagWriter(path, 'mcap', make_typestore())
+    for ns in ('/act1', '/act2'):
+        writer.add_topic(f'{ns}/truth', 'de_interfaces/msg/BenchTruth')
+    writer.add_topic('/act1/setpoint', 'de_interfaces/msg/Setpoint')
+    sp = Setpoint(quantity=Setpoint.DISPLACEMENT, value=4e-4)
+    _stamp(sp, START_NS)
+    writer.write('/act1/setpoint', START_NS, serialize_message(sp))
+    period_ns = int(BLOCK / FS * 1e9)
+    for b in range(BLOCKS):
+        at = START_NS + (b + 1) * period_ns
+        for ns, scale in (('/act1', 4e-5), ('/act2', 1.0)):  # act2's numbers are no stroke
+            truth = BenchTruth(last_index=(b + 1) * BLOCK - 1, displacement=scale * b)
+            _stamp(truth, at)
+            writer.write(f'{ns}/truth', at, serialize_message(truth))
+    writer.close()
+    return path
+
+
+def test_namespace_plots_that_rigs_topics(two_rigs, tmp_path):
+    runs = {ns: launch('de_bag', 'plot', two_rigs, 'truth:displacement', 'setpoint:value',
+                       '--namespace', ns, '-o', tmp_path / f'{k}.png')
+            for k, ns in enumerate(('act1', '/act1/'))}
+    runs['none'] = launch('de_bag', 'plot', two_rigs, 'truth:displacement', '-o',
+                          tmp_path / 'none.png')
+    runs['bad'] = launch('de_bag', 'plot', two_rigs, 'truth:displacement', '--namespace',
+                         'act 1', '-o', tmp_path / 'bad.png')
+    done = {key: finish(proc) for key, proc in runs.items()}
+    for k, ns in enumerate(('act1', '/act1/')):  # either spelling is the rig /act1
+        out = done[ns]
+        assert out.returncode == 0, out.stderr
+        assert out.stdout == f'{tmp_path / f"{k}.png"}: 2 series on 1 axes (mm), 11 points\n'
+        assert (tmp_path / f'{k}.png').read_bytes()[:4] == b'\x89PNG'
+    # without it: which namespaces have the topic, in one line, no figure
+    out = done['none']
+    assert out.returncode == 1 and not (tmp_path / 'none.png').exists()
+    assert out.stderr.strip().endswith('no topic /truth; the bag has it under /act1, /act2 '
+                                       '(give --namespace /act1)')
+    assert len(out.stderr.strip().splitlines()) == 1
+    out = done['bad']  # a namespace ROS refuses is refused before the bag is read
+    assert out.returncode == 1 and '--namespace' in out.stderr
+    assert not (tmp_path / 'bad.png').exists()
+
+    from de_bringup.analysis.series import plot_data
+    from de_bringup.tools.de_bag import draw_plot
+
+    data = plot_data(two_rigs, [('truth', 'displacement'), ('setpoint', 'value')], 'act1')
+    assert [s.topic for s in data.series] == ['/act1/truth', '/act1/setpoint']
+    fig = draw_plot(data, 'two rigs')
+    # act1's stroke (up to 0.4 mm) on a mm axis: act2's numbers in the bag do not set it
+    assert fig.axes[0].get_ylabel() == '[mm]'
+    assert max(fig.axes[0].get_lines()[0].get_ydata()) == pytest.approx(0.36)

@@ -156,14 +156,29 @@ class PlotData:
     bag_time: bool
 
 
-def plot_data(path: Path | str, specs: list[tuple[str, str]]) -> PlotData:
-    """``(topic, field)`` series with their ``.msg`` units from the bag's start (BagError: none).
+def resolve_topic(topic: str, namespace: str = '') -> str:
+    """A topic as ROS resolves it in ``namespace``: ``truth`` in ``act1`` is ``/act1/truth``."""
+    if topic.startswith('/'):
+        return topic
+    namespace = namespace.strip('/')
+    return f'/{namespace}/{topic}' if namespace else f'/{topic}'
+
+
+def plot_data(path: Path | str, specs: list[tuple[str, str]], namespace: str = '') -> PlotData:
+    """
+    ``(topic, field)`` series with their ``.msg`` units from the bag's start, a relative topic
+    under ``namespace`` (a rig's: ``truth`` in ``/act1`` is ``/act1/truth``); BagError: none.
     """
     table = load_units(interface_msg_dir())
     with closing_bag(path) as reader:
         start, end = reader.start_time * 1e-9, (reader.end_time - 1) * 1e-9
         types = {c.topic: c.msgtype for c in reader.connections}
-    specs = [(t if t.startswith('/') else '/' + t, f) for t, f in specs]
+    specs = [(resolve_topic(t, namespace), f) for t, f in specs]
+    for name, _ in specs:
+        under = sorted({t[:-len(name)] for t in types if t.endswith(name) and t != name})
+        if name not in types and under:  # a rig's topic asked for without its namespace
+            raise BagError(f'{path}: no topic {name}; the bag has it under '
+                           + ', '.join(under) + f' (give --namespace {under[0]})')
     by_topic: dict[str, list[str]] = {}
     for name, field in specs:
         by_topic.setdefault(name, [])

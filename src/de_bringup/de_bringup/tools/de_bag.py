@@ -20,6 +20,7 @@ import numpy as np
 from de_bringup.analysis.plotting import grid
 from de_bringup.analysis.plotting import pyplot
 from de_bringup.analysis.plotting import save
+from de_bringup.analysis.plotting import si_prefix
 from de_bringup.analysis.series import bag_info
 from de_bringup.analysis.series import parse_series_specs
 from de_bringup.analysis.series import plot_data
@@ -29,6 +30,7 @@ from de_rosbag.opening import bag_segments
 from de_rosbag.typestore import BagError
 from de_rosbag.recover import recover_bag
 from de_bringup.tools.cli import fail
+from de_bringup.tools.cli import namespace_problem
 
 
 def _fresh(path: Path, force: bool, source: Path | None = None) -> Path:
@@ -185,7 +187,8 @@ def cmd_csv(args: argparse.Namespace) -> int:
 def draw_plot(data: PlotData, title: str):
     """
     A figure of ``data``: one axis per unit (a series without a known unit gets its own), on a
-    shared time axis, legends ``topic:field [unit]``; a setpoint drawn as a step to the bag's end.
+    shared time axis, each axis in the SI prefix its data need (mm, kV, \u00b5A; ms for a short
+    run), legends ``topic:field [unit]``; a setpoint drawn as a step to the bag's end.
     """
     plt = pyplot()
     groups: dict[object, list] = {}
@@ -193,7 +196,11 @@ def draw_plot(data: PlotData, title: str):
         groups.setdefault(s.unit if s.unit is not None else ('no unit', k), []).append(s)
     fig, axes = plt.subplots(len(groups), 1, sharex=True, squeeze=False,
                              figsize=(8, 2.2 * len(groups) + 0.8))
+    time_unit, time_factor = si_prefix('s', [[data.end], *(s.t for s in data.series)],
+                                       largest=0)
     for ax, (unit, members) in zip(axes[:, 0], groups.items()):
+        shown, factor = si_prefix(unit if isinstance(unit, str) else None,
+                                  [s.y for s in members])
         for s in members:
             t, y = s.t, s.y
             style = {}
@@ -202,20 +209,30 @@ def draw_plot(data: PlotData, title: str):
             if s.msgtype.endswith('/Setpoint') and len(t):  # a setpoint holds until the next
                 t, y = np.append(t, max(data.end, t[-1])), np.append(y, y[-1])
                 style['drawstyle'] = 'steps-post'
-            ax.plot(t, y, lw=0.8, label=s.label, **style)
+            label = f'{s.topic}:{s.field}' + (f' [{shown}]' if s.unit else '')
+            ax.plot(t * time_factor, y * factor, lw=0.8, label=label, **style)
         fields = {s.topic.rsplit('/', 1)[-1] if s.field == 'data' else s.field for s in members}
         name = fields.pop() if len(fields) == 1 else ''
-        ax.set_ylabel(f'{name} [{unit}]'.strip() if isinstance(unit, str) else name)
+        ax.set_ylabel(f'{name} [{shown}]'.strip() if isinstance(unit, str) else name)
         grid(ax)
         ax.legend(loc='best', fontsize='small')
-    axes[-1, 0].set_xlabel('time since the bag start (s)' if data.bag_time
-                           else 'time since the first plotted message (s)')
+    axes[-1, 0].set_xlabel(f'time since the bag start ({time_unit})' if data.bag_time
+                           else f'time since the first plotted message ({time_unit})')
     axes[0, 0].set_title(title, fontsize='medium')
     return fig
 
 
+def axis_units(fig) -> list[str]:
+    """The unit of each axis of a :func:`draw_plot` figure, as its label gives it ('-': none)."""
+    return [ax.get_ylabel().rpartition('[')[2].rstrip(']') if ax.get_ylabel().endswith(']')
+            else '-' for ax in fig.axes]
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
-    data = plot_data(args.bag, parse_series_specs(args.series))
+    problem = namespace_problem(args.namespace.rstrip('/'))  # /act1/ is /act1, as de_bag play
+    if problem:
+        raise BagError(f'--namespace: {problem}')
+    data = plot_data(args.bag, parse_series_specs(args.series), args.namespace)
     if not any(len(s.t) for s in data.series):  # no empty figure, no exit 0
         raise BagError(f'{args.bag}: no message on ' + ', '.join(
             dict.fromkeys(s.topic for s in data.series)) + ': nothing to plot')
@@ -223,14 +240,17 @@ def cmd_plot(args: argparse.Namespace) -> int:
         print(f'de_bag: note: {args.bag}: the stamps are not in the time base of the bag\'s '
               'receive times: time is counted from the first plotted message', file=sys.stderr)
     out = _fresh(args.output, args.force, args.bag)
-    fig = draw_plot(data, Path(args.bag).resolve().name)
+    title = Path(args.bag).resolve().name
+    if args.namespace.strip('/'):
+        title += f', rig /{args.namespace.strip("/")}'
+    fig = draw_plot(data, title)
+    units = ', '.join(axis_units(fig))
     try:
         save(fig, out, dpi=120)
     except OSError as err:
         raise _cannot_write(out, err) from None
     except ValueError as err:  # a suffix matplotlib has no writer for
         raise BagError(f'{out}: {err}') from None
-    units = ', '.join(dict.fromkeys(s.unit or '-' for s in data.series))
     print(f'{out}: {len(data.series)} series on {len(fig.axes)} axes ({units}), '
           f'{sum(len(s.t) for s in data.series)} points')
     return 0
@@ -243,10 +263,13 @@ Each SERIES is TOPIC:FIELD (truth:displacement strain:displacement voltage:data)
 TOPIC and its FIELDs (truth displacement capacitance). Fields are dotted for nested ones
 (header.stamp); the data of a SampleBlock (voltage, current) gives one point per sample, at
 its own sample time. Series of the same unit share an axis, each other unit has its own
-axis below; the units come from the comments of the de_interfaces .msg files (load: N). Time
-runs from the bag's start (its first message). A setpoint is drawn as a step from the time it
-came into force: its stamp, or its arrival (receive time) when it was stamped earlier (a stamp
-0, "from the next estimate on", of an older de_setpoint).
+axis below; the units come from the comments of the de_interfaces .msg files (load: N), each
+axis in the SI prefix its data need (displacement in mm, voltage in kV, current in uA; time in
+ms for a run shorter than a second). Time runs from the bag's start (its first message). A
+setpoint is drawn as a step from the time it came into force: its stamp, or its arrival
+(receive time) when it was stamped earlier (a stamp 0, "from the next estimate on", of an
+older de_setpoint). With --namespace NS a relative TOPIC is the rig's in NS (truth is
+NS/truth, as ROS resolves it); /clock and other absolute topics stay as given.
 """
 
 
@@ -365,6 +388,8 @@ def build_arg_parser() -> argparse.ArgumentParser:
                    help='TOPIC:FIELD ..., or TOPIC FIELD ...')
     p.add_argument('-o', '--output', type=Path, required=True, help='output file (.png)')
     p.add_argument('--force', action='store_true', help='overwrite an existing output')
+    p.add_argument('--namespace', default='', metavar='NS',
+                   help="the rig's namespace: truth is NS/truth (default: none, /truth)")
     p.set_defaults(func=cmd_plot)
     return parser
 
