@@ -57,9 +57,13 @@ def grid(ax) -> None:
 
 
 def save(fig, path: Path | str, *, dpi: int) -> Path:
-    """Lay ``fig`` out, write it to ``path`` (suffix: format) at ``dpi``, close it; ``path``."""
+    """
+    Lay ``fig`` out (tight, unless it has a layout of its own), write it to ``path`` (suffix:
+    format) at ``dpi``, close it; ``path``.
+    """
     try:
-        fig.tight_layout()
+        if fig.get_layout_engine() is None:
+            fig.tight_layout()
         fig.savefig(path, dpi=dpi)
     finally:
         pyplot().close(fig)

@@ -13,14 +13,31 @@ import numpy as np
 from de_bringup.analysis.plotting import pyplot
 from de_bringup.analysis.plotting import save
 from de_bringup.analysis.stack import cutoff_frequency
+from de_bringup.analysis.stack import energy_spread
 from de_bringup.analysis.stack import setpoint_at
 from de_bringup.analysis.stack import StackRun
 
 
-def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
-    """Fig. 8 layout (PNG): energy with its setpoint, power state and peak current, strain."""
+def plot_energy_control(run: StackRun, path: Path, title: str,
+                        window: tuple[float, float] = (0.05, 0.06),
+                        paper_std: float | None = None) -> Path:
+    """Fig. 8 as :func:`draw_energy_control` draws it, written to ``path`` (PNG)."""
+    return save(draw_energy_control(run, title, window, paper_std), path, dpi=120)
+
+
+def draw_energy_control(run: StackRun, title: str, window: tuple[float, float] = (0.05, 0.06),
+                        paper_std: float | None = None):
+    """
+    Fig. 8 layout: energy with its setpoint, power state and peak current, strain, the spread
+    ``window`` (s) shaded; below, U - U* over the window with our std and the paper's
+    ``paper_std`` (mJ, Section 5.3; None: the paper gives none) about its mean. The figure.
+    """
     plt = pyplot()
-    fig, axes = plt.subplots(3, 1, sharex=True, figsize=(7.0, 7.0))
+    fig = plt.figure(figsize=(7.0, 8.5), layout='constrained')
+    outer = fig.add_gridspec(2, 1, height_ratios=(2.8, 1.0))
+    run_rows = outer[0].subgridspec(3, 1, height_ratios=(1.0, 1.0, 0.8))
+    axes = [fig.add_subplot(run_rows[0])]
+    axes += [fig.add_subplot(run_rows[k], sharex=axes[0]) for k in (1, 2)]
     ms = 1e3
     tr, es, cm = run.truth, run.estimate, run.command
     ax = axes[0]
@@ -28,25 +45,76 @@ def plot_energy_control(run: StackRun, path: Path, title: str) -> Path:
     if es['t'].size:
         ax.plot(es['t'] * ms, es['energy'] * ms, label='estimate fed back', lw=0.8, alpha=0.8)
     target = setpoint_at(run, tr['t'])
-    if run.setpoint['t'].size and np.all(run.setpoint['quantity'] == 4):
+    energy_setpoint = run.setpoint['t'].size and np.all(run.setpoint['quantity'] == 4)
+    if energy_setpoint:
         ax.step(tr['t'] * ms, target * ms, where='post', label='setpoint U*', color='k', lw=0.8)
     ax.set_ylabel('U_c,diel / mJ')
+    t0, t1 = window[0] * ms, window[1] * ms
+    for a in axes:
+        a.axvspan(t0, t1, color='0.85', lw=0, zorder=0)
+    ax.plot([], [], color='0.85', lw=6, label=f'spread window {t0:g}-{t1:g} ms')
     ax.legend(fontsize=7, loc='lower right')
     ax = axes[1]
-    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6, label='power state')
+    power = ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6,
+                    label='power state p / p_max (left)')
     ax.set_ylabel('p / p_max')
+    ax.set_ylim(-1.2, 2.2)  # room above +1 for the peak current and the legend
+    ax.set_yticks([-1, 0, 1])
     ax2 = ax.twinx()
-    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
+    current = ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=1.0,
+                       label='peak current I_m,max (right)')
+    top = float(np.nanmax(cm['peak_current'])) if cm['t'].size else math.nan
+    ax2.set_ylim(0.0, top / 0.75 if top > 0 else 1.0)  # its largest above p = +1
     ax2.set_ylabel('I_m,max / A', color='tab:red')
+    ax.legend(handles=power + current, fontsize=7, loc='upper center', ncol=2)
     ax = axes[2]
     ax.plot(tr['t'] * ms, tr['strain'] * 100, label='laser', lw=1.0)
     if es['t'].size:
         ax.plot(es['t'] * ms, es['strain'] * 100, label='estimate', lw=0.8, alpha=0.8)
     ax.set_ylabel('strain / %')
     ax.set_xlabel('t / ms')
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc='lower right')
+    for a in axes[:2]:
+        a.tick_params(labelbottom=False)
+    _spread_panel(fig.add_subplot(outer[1]), run, window, paper_std,
+                  target if energy_setpoint else None)
     fig.suptitle(title, fontsize=9)
-    return save(fig, path, dpi=120)
+    return fig
+
+
+def _spread_panel(ax, run: StackRun, window: tuple[float, float], paper_std: float | None,
+                  target: np.ndarray | None) -> None:
+    """U - U* (U - its mean without an energy setpoint) over ``window``, mean +- std bands."""
+    ms = 1e3
+    tr = run.truth
+    w = (tr['t'] >= window[0] - 1e-12) & (tr['t'] <= window[1] + 1e-12)
+    if not np.any(w):
+        ax.set_axis_off()
+        return
+    spread = energy_spread(run, *window)
+    ours, mean = spread['energy_std'], spread['energy_mean_error']
+    reference = target[w] if target is not None else np.full(int(w.sum()), np.mean(
+        tr['energy'][w]))
+    if target is None:
+        mean = 0.0
+    ax.plot(tr['t'][w] * ms, (tr['energy'][w] - reference) * ms, lw=1.0, label='true')
+    ax.axhspan(mean - ours, mean + ours, color='C0', alpha=0.15, lw=0,
+               label=f'mean \u00b1 std, ours: {ours:.3g} mJ')
+    if paper_std is not None:
+        for sign in (-1.0, 1.0):
+            ax.axhline(mean + sign * paper_std, color='C2', lw=1.2, ls='--',
+                       label=f'mean \u00b1 std, paper: {paper_std:g} mJ' if sign > 0 else None)
+    ax.axhline(mean, color='k', lw=0.5)
+    what = 'U - U*' if target is not None else 'U - mean'
+    paper = (f'paper {paper_std:g} mJ (Section 5.3)' if paper_std is not None
+             else 'the paper gives no value for this controller')
+    ax.set_title(f'{what} over {window[0] * ms:g}-{window[1] * ms:g} ms: std ours '
+                 f'{ours:.3g} mJ, {paper}', fontsize=8)
+    ax.set_ylabel(f'{what} / mJ')
+    ax.set_xlabel('t / ms')
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + 0.4 * (hi - lo))  # the legend above the data
+    ax.legend(fontsize=7, loc='upper center', ncol=3)
 
 
 def plot_feedforward(run: StackRun, path: Path, title: str,

@@ -63,7 +63,8 @@ def fig8_energy_steps(controller: str, feedback: str, duration: float = 0.06,
         metrics['strain_max'] = float(np.max(np.abs(run.truth['strain']))) * 100.0
         figure(bag, f'fig8_{controller}_{feedback}', sf.plot_energy_control, run,
                 f'Fig. 8: energy steps, {controller.upper()}, '
-                f'{"sensor-based" if feedback == "sensor" else "self-sensing"}, {mechanics}')
+                f'{"sensor-based" if feedback == "sensor" else "self-sensing"}, {mechanics}',
+                window, FIG8_PAPER_STD.get((controller, feedback)))
         return metrics
 
     paper = {}
