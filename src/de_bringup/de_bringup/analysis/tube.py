@@ -256,9 +256,8 @@ def load_tube_run_and_samples(path: Path | str) -> tuple[TubeRun, dict[str, np.n
     return tube_run(read, path), terminal_samples(read)
 
 
-def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
-              zoom: float = 0.25) -> None:
-    """A per-sample signal as per-block min-max band and mean, with a ``zoom`` s inset."""
+def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str) -> None:
+    """A per-sample signal as per-block min-max band and mean."""
     n = 32
     k = (values.size // n) * n
     if k == 0:
@@ -268,63 +267,152 @@ def _envelope(ax, t: np.ndarray, values: np.ndarray, scale: float, label: str,
     ax.fill_between(tb, blocks.min(axis=1), blocks.max(axis=1), color='C0', alpha=0.3,
                     lw=0, label=f'{label}: min-max per block')
     ax.plot(tb, blocks.mean(axis=1), color='C0', lw=0.8, label=f'{label}: block mean')
-    mid = t[0] + 0.5 * (t[k - 1] - t[0])
-    inside = (t >= mid) & (t <= mid + zoom)
-    if inside.sum() > 2:
-        inset = ax.inset_axes([0.72, 0.08, 0.26, 0.38])
-        inset.plot(t[inside], values[inside] * scale, lw=0.6, color='C0')
-        inset.set_title(f'{zoom:g} s of samples', fontsize=6)
-        inset.tick_params(labelsize=5)
+
+
+def _zoom_window(t: np.ndarray, zoom: float) -> np.ndarray:
+    """The samples of ``zoom`` s from the middle of the run (mask)."""
+    if t.size < 3:
+        return np.zeros(t.shape, dtype=bool)
+    mid = t[0] + 0.5 * (t[-1] - t[0])
+    return (t >= mid) & (t <= mid + zoom)
+
+
+def _legend_above(ax) -> None:
+    """The panel's legend in one row above it, clear of the data."""
+    handles, labels = ax.get_legend_handles_labels()
+    if handles:
+        ax.legend(handles, labels, loc='lower left', bbox_to_anchor=(0.0, 1.0), ncol=4,
+                  fontsize=7, frameon=False, borderaxespad=0.1, handlelength=1.6)
+
+
+def _error_axis(err, shown: list[np.ndarray], late: np.ndarray) -> None:
+    """
+    Linear within the run's usual error (1.3 x the 99.5th percentile after its first tenth)
+    and, when the start from rest is more than 3 times that, logarithmic beyond it: the start
+    in view without dwarfing the rest.
+    """
+    finite = [np.abs(e[np.isfinite(e)]) for e in shown]
+    settled = np.concatenate([np.abs(e[late & np.isfinite(e)]) for e in shown])
+    if not settled.size:
+        return
+    usual = 1.3 * float(np.percentile(settled, 99.5))
+    peak = max(float(e.max()) for e in finite if e.size)
+    if usual <= 0.0:
+        return
+    if peak <= 3.0 * usual:
+        top = max(usual, 1.1 * peak)
+        err.set_ylim(-top, top)
+        return
+    from matplotlib.ticker import FixedLocator
+    from matplotlib.ticker import FormatStrFormatter
+    from matplotlib.ticker import MaxNLocator
+    from matplotlib.ticker import NullLocator
+
+    err.set_yscale('symlog', linthresh=usual, linscale=3.0)
+    err.set_ylim(-1.2 * peak, 1.2 * peak)
+    linear = [v for v in MaxNLocator(4, steps=[1, 2, 5, 10]).tick_values(-usual, usual)
+              if abs(v) <= usual]
+    decades = [10.0 ** k for k in range(math.ceil(math.log10(usual * 1.5)),
+                                        math.floor(math.log10(1.2 * peak)) + 1)]
+    err.yaxis.set_major_locator(FixedLocator(sorted(linear + decades + [-d for d in decades])))
+    err.yaxis.set_major_formatter(FormatStrFormatter('%g'))
+    err.yaxis.set_minor_locator(NullLocator())
+    err.set_ylabel(f'error / \u00b5m\n(linear within \u00b1{usual:.3g})')
 
 
 def plot_tube_run(run: TubeRun, path: Path, title: str, *, closed_loop: bool,
-                  samples: dict[str, np.ndarray] | None = None) -> Path:
-    """Voltage, current, capacitance, displacement and error over time (Figs. 5, 7, 9), PNG."""
+                  samples: dict[str, np.ndarray] | None = None,
+                  skip: float | None = None) -> Path:
+    """The figure :func:`draw_tube_run` draws, written to ``path`` (PNG)."""
+    return save(draw_tube_run(run, title, closed_loop=closed_loop, samples=samples, skip=skip),
+                path, dpi=110)
+
+
+def draw_tube_run(run: TubeRun, title: str, *, closed_loop: bool,
+                  samples: dict[str, np.ndarray] | None = None, skip: float | None = None,
+                  zoom: float = 0.25):
+    """
+    Voltage, current (``samples``: per-block band, and ``zoom`` s of samples in a row below),
+    capacitance, displacement with the reference on top, and the errors over time (Figs. 5, 7,
+    9); a series with no value and a panel with no series are left out; the first ``skip`` s
+    (not evaluated) shaded. The figure.
+    """
     import textwrap
 
     plt = pyplot()
-    rows = 5 if samples is not None else 4
-    fig, axes = plt.subplots(rows, 1, figsize=(9, 2.2 * rows + 1), sharex=True)
+    errors = ([('reference - laser (tracking)', run.reference - run.laser, 'C3')] if closed_loop
+              else []) + [('laser - self-sensed (self-sensing)', run.laser - run.self_sensed,
+                           'C1')]
+    errors = [error for error in errors if np.isfinite(error[1]).any()]
+    rows = ['voltage', 'current'] if samples is not None else ['voltage']
+    rows += ['capacitance', 'displacement'] + (['error'] if errors else [])
+    zoomed = samples is not None and _zoom_window(samples['t'], zoom).sum() > 2
+    fig = plt.figure(figsize=(9, 2.0 * len(rows) + (1.9 if zoomed else 0.6)),
+                     layout='constrained')
+    outer = fig.add_gridspec(2 if zoomed else 1, 1,
+                             height_ratios=(2.0 * len(rows), 1.6) if zoomed else None)
+    over_time = outer[0].subgridspec(len(rows), 1)
+    axes = {}
+    for k, name in enumerate(rows):
+        axes[name] = fig.add_subplot(over_time[k], sharex=axes.get('voltage'))
+    ax = axes['voltage']
     if samples is not None:
-        _envelope(axes[0], samples['t'], samples['voltage'], 1e-3, 'terminal (monitor)')
-    axes[0].plot(run.t, run.command * 1e-3, lw=0.8, color='C1', label='command')
-    axes[0].set_ylabel('voltage / kV')
-    k = 1
-    if samples is not None:
-        _envelope(axes[1], samples['t'], samples['current'], 1e6, 'monitor')
-        axes[1].set_ylabel('current / \u00b5A')
-        k = 2
-    axes[k].plot(run.t, run.true_capacitance * 1e12, lw=0.8, label='true')
-    axes[k].plot(run.t, run.capacitance * 1e12, lw=0.6, label='self-sensed')
-    axes[k].set_ylabel('capacitance / pF')
-    axes[k + 1].plot(run.t, run.laser * 1e3, lw=0.8, label='laser')
-    axes[k + 1].plot(run.t, run.self_sensed * 1e3, lw=0.6, label='self-sensed')
-    if closed_loop:
-        axes[k + 1].plot(run.t, run.reference * 1e3, lw=0.8, ls='--', label='reference')
-    axes[k + 1].set_ylabel('displacement / mm')
-    err = axes[k + 2]
-    if closed_loop:
-        err.plot(run.t, (run.reference - run.laser) * 1e6, lw=0.6,
-                 label='reference - laser (tracking)')
-    err.plot(run.t, (run.laser - run.self_sensed) * 1e6, lw=0.6,
-             label='laser - self-sensed (self-sensing)')
-    err.axhline(0.0, color='k', lw=0.5)
-    # scaled to the run after its first tenth (the start from rest would dwarf the rest)
-    late = run.t > run.t[0] + 0.1 * (run.t[-1] - run.t[0]) if run.t.size else run.t
-    shown = np.concatenate([(run.laser - run.self_sensed)[late]]
-                           + ([(run.reference - run.laser)[late]] if closed_loop else []))
-    shown = np.abs(shown[np.isfinite(shown)]) * 1e6
-    if shown.size:
-        top = 1.3 * float(np.percentile(shown, 99.5))
-        err.set_ylim(-top, top)
-    err.set_ylabel('error / \u00b5m')
-    err.set_xlabel('time / s')
-    for ax in axes:
+        _envelope(ax, samples['t'], samples['voltage'], 1e-3, 'terminal (monitor)')
+        _envelope(axes['current'], samples['t'], samples['current'], 1e6, 'monitor')
+        axes['current'].set_ylabel('current / \u00b5A')
+    ax.plot(run.t, run.command * 1e-3, lw=0.8, color='C1', label='command')
+    ax.set_ylabel('voltage / kV')
+    ax = axes['capacitance']
+    ax.plot(run.t, run.true_capacitance * 1e12, lw=0.8, color='C0', label='true')
+    if np.isfinite(run.capacitance).any():
+        ax.plot(run.t, run.capacitance * 1e12, lw=0.6, color='C1', label='self-sensed')
+    ax.set_ylabel('capacitance / pF')
+    ax = axes['displacement']  # the self-sensed noise below, the reference on top
+    if np.isfinite(run.self_sensed).any():
+        ax.plot(run.t, run.self_sensed * 1e3, lw=0.6, color='C1', alpha=0.8,
+                label='self-sensed', zorder=2)
+    ax.plot(run.t, run.laser * 1e3, lw=0.9, color='C0', label='laser', zorder=2.5)
+    if closed_loop and np.isfinite(run.reference).any():
+        ax.plot(run.t, run.reference * 1e3, lw=1.1, color='k', ls=(0, (4, 2)),
+                label='reference', zorder=3)
+    ax.set_ylabel('displacement / mm')
+    if errors:
+        err = axes['error']
+        for label, e, color in errors:  # the tracking error, the closed loop's, on top
+            err.plot(run.t, e * 1e6, lw=0.6, color=color, label=label,
+                     zorder=2.5 if color == 'C3' else 2)
+        err.axhline(0.0, color='k', lw=0.5)
+        err.set_ylabel('error / \u00b5m')
+        late = (run.t > run.t[0] + 0.1 * (run.t[-1] - run.t[0]) if run.t.size
+                else np.zeros(0, dtype=bool))
+        _error_axis(err, [e * 1e6 for _, e, _ in errors], late)
+    if skip is not None and skip > 0 and run.t.size:
+        for name, ax in axes.items():
+            ax.axvspan(run.t[0], run.t[0] + skip, color='0.9', lw=0, zorder=0,
+                       label=f'left out of the numbers (first {skip:g} s)'
+                       if name == rows[-1] else None)
+    if zoomed:
+        window = _zoom_window(samples['t'], zoom)
+        t_zoom = samples['t'][window]
+        row = outer[1].subgridspec(1, 2)
+        for k, (key, scale, label) in enumerate((('voltage', 1e-3, 'voltage / kV'),
+                                                 ('current', 1e6, 'current / \u00b5A'))):
+            z = fig.add_subplot(row[k])
+            z.plot(t_zoom, samples[key][window] * scale, lw=0.7, color='C0')
+            z.set_ylabel(label)
+            z.set_xlabel('time / s')
+            z.set_title(f'{key}: {zoom:g} s of samples from {t_zoom[0]:.4g} s', fontsize=8)
+            grid(z)
+            axes[key].axvspan(t_zoom[0], t_zoom[-1], color='C1', alpha=0.5, lw=0,
+                              label=f'the {zoom:g} s below' if key == 'voltage' else None)
+    axes[rows[-1]].set_xlabel('time / s')
+    for name, ax in axes.items():
         grid(ax)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc='upper left', fontsize=7)
-    axes[0].set_title('\n'.join(textwrap.wrap(title, 100)), fontsize=9)
-    return save(fig, path, dpi=110)
+        _legend_above(ax)
+        if name != rows[-1]:
+            ax.tick_params(labelbottom=False)
+    fig.suptitle('\n'.join(textwrap.wrap(title, 100)), fontsize=9)
+    return fig
 
 
 def plot_calibration(run: TubeRun, calibration: Calibration, skip: float, path: Path) -> Path:

@@ -51,7 +51,7 @@ def _sliding_open() -> Scenario:
     def evaluate(bag: Path) -> dict[str, float]:
         run, samples = load_tube_run_and_samples(bag)
         plot_tube_run(run, bag / 'signals.png', 'open loop 0.05 Hz, sliding single-bin DFT',
-                      closed_loop=False, samples=samples)
+                      closed_loop=False, samples=samples, skip=skip)
         return {'error_percent': self_sensing_error(run, skip)}
 
     period = block / TUBE_BENCH['sample_rate']
@@ -169,7 +169,7 @@ def _tube_ekf_open() -> Scenario:
         run, samples = load_tube_run_and_samples(bag)
         plot_tube_run(run, bag / 'signals.png',
                       'open loop 0.05 Hz, no probe, stack EKF with the tube-fitted model',
-                      closed_loop=False, samples=samples)
+                      closed_loop=False, samples=samples, skip=skip)
         m = run.after(skip)
         finite = np.isfinite(run.self_sensed[m])
         return {'error_percent': self_sensing_error(run, skip),

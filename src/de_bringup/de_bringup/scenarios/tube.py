@@ -108,7 +108,7 @@ def _calibration(name: str = CALIBRATION, model: str = 'cubic') -> Callable[[], 
                             plot=bag / 'fig6_calibration.png', model=model)
             run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'calibration.png', title, closed_loop=False,
-                          samples=samples)
+                          samples=samples, skip=skip)
             lo, hi = cal.model.capacitance_range
             metrics = {'fit_error_percent': cal.fit_error,
                        'blocks_fitted': float(cal.n_points),
@@ -137,7 +137,7 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
             run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'signals.png',
                           f'open loop {shape} {frequency:g} Hz, 0-2 kV (Table II), {chain}',
-                          closed_loop=False, samples=samples)
+                          closed_loop=False, samples=samples, skip=skip)
             return readings(run, skip, closed_loop=False)
 
         checks = () if limit is None else (Check('error_percent', high=limit),)
@@ -161,7 +161,7 @@ def _closed_loop(name: str, description: str, waveform: dict, duration: float, s
         def evaluate(bag: Path) -> dict[str, float]:
             run, samples = load_tube_run_and_samples(bag)
             plot_tube_run(run, bag / 'signals.png', description, closed_loop=True,
-                          samples=samples)
+                          samples=samples, skip=skip)
             return readings(run, skip, closed_loop=True)
 
         checks = () if limit is None else (Check('error_percent', high=limit),)
