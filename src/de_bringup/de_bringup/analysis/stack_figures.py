@@ -54,19 +54,7 @@ def draw_energy_control(run: StackRun, title: str, window: tuple[float, float] =
         a.axvspan(t0, t1, color='0.85', lw=0, zorder=0)
     ax.plot([], [], color='0.85', lw=6, label=f'spread window {t0:g}-{t1:g} ms')
     ax.legend(fontsize=7, loc='lower right')
-    ax = axes[1]
-    power = ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6,
-                    label='power state p / p_max (left)')
-    ax.set_ylabel('p / p_max')
-    ax.set_ylim(-1.2, 2.2)  # room above +1 for the peak current and the legend
-    ax.set_yticks([-1, 0, 1])
-    ax2 = ax.twinx()
-    current = ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=1.0,
-                       label='peak current I_m,max (right)')
-    top = float(np.nanmax(cm['peak_current'])) if cm['t'].size else math.nan
-    ax2.set_ylim(0.0, top / 0.75 if top > 0 else 1.0)  # its largest above p = +1
-    ax2.set_ylabel('I_m,max / A', color='tab:red')
-    ax.legend(handles=power + current, fontsize=7, loc='upper center', ncol=2)
+    _power_panel(axes[1], cm)
     ax = axes[2]
     ax.plot(tr['t'] * ms, tr['strain'] * 100, label='laser', lw=1.0)
     if es['t'].size:
@@ -80,6 +68,23 @@ def draw_energy_control(run: StackRun, title: str, window: tuple[float, float] =
                   target if energy_setpoint else None)
     fig.suptitle(title, fontsize=9)
     return fig
+
+
+def _power_panel(ax, cm: dict[str, np.ndarray]) -> None:
+    """The commanded power state and, on a twin axis, the peak current, with their legend."""
+    ms = 1e3
+    power = ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6,
+                    label='power state p / p_max (left)')
+    ax.set_ylabel('p / p_max')
+    ax.set_ylim(-1.2, 2.2)  # room above +1 for the peak current and the legend
+    ax.set_yticks([-1, 0, 1])
+    ax2 = ax.twinx()
+    current = ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=1.0,
+                       label='peak current I_m,max (right)')
+    top = float(np.nanmax(cm['peak_current'])) if cm['t'].size else math.nan
+    ax2.set_ylim(0.0, top / 0.75 if top > 0 else 1.0)  # its largest above p = +1
+    ax2.set_ylabel('I_m,max / A', color='tab:red')
+    ax.legend(handles=power + current, fontsize=7, loc='upper center', ncol=2)
 
 
 def _spread_panel(ax, run: StackRun, window: tuple[float, float], paper_std: float | None,
@@ -149,11 +154,7 @@ def plot_feedforward(run: StackRun, path: Path, title: str,
         ax.set_ylabel(label)
         ax.legend(fontsize=7, loc='lower right')
     ax = axes[-1]
-    ax.step(cm['t'] * ms, cm['power'], where='post', lw=0.6)
-    ax.set_ylabel('p / p_max')
-    ax2 = ax.twinx()
-    ax2.step(cm['t'] * ms, cm['peak_current'], where='post', color='tab:red', lw=0.8)
-    ax2.set_ylabel('I_m,max / A', color='tab:red')
+    _power_panel(ax, cm)
     ax.set_xlabel('t / ms')
     fig.suptitle(title, fontsize=9)
     return save(fig, path, dpi=120)
