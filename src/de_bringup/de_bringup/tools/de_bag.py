@@ -264,12 +264,13 @@ TOPIC and its FIELDs (truth displacement capacitance). Fields are dotted for nes
 (header.stamp); the data of a SampleBlock (voltage, current) gives one point per sample, at
 its own sample time. Series of the same unit share an axis, each other unit has its own
 axis below; the units come from the comments of the de_interfaces .msg files (load: N), each
-axis in the SI prefix its data need (displacement in mm, voltage in kV, current in uA; time in
-ms for a run shorter than a second). Time runs from the bag's start (its first message). A
-setpoint is drawn as a step from the time it came into force: its stamp, or its arrival
-(receive time) when it was stamped earlier (a stamp 0, "from the next estimate on", of an
-older de_setpoint). With --namespace NS a relative TOPIC is the rig's in NS (truth is
-NS/truth, as ROS resolves it); /clock and other absolute topics stay as given.
+axis in the SI prefix that puts its largest value in [0.3, 300) (displacement in mm, voltage
+in kV, current in uA; time in ms for a bag shorter than 0.3 s, never in ks). Time runs from
+the bag's start (its first message). A setpoint is drawn as a step from the time it came
+into force: its stamp, or its arrival (receive time) when it was stamped earlier (a stamp 0,
+"from the next estimate on", of an older de_setpoint). With --namespace NS a relative TOPIC
+is the rig's in NS (truth is NS/truth, as ROS resolves it); /clock and other absolute topics
+stay as given.
 """
 
 
