@@ -16,9 +16,7 @@ runs it.
 """
 
 import json
-import os
 from pathlib import Path
-import shutil
 import subprocess
 import sys
 import time
@@ -37,104 +35,32 @@ from de_bringup.scenarios.tube import BENCH
 from de_bringup.scenarios.tube import closed_loop_nodes
 from de_bringup.scenarios.tube import PI_GAINS
 from de_bringup.scenarios.tube import SETPOINT_GRID
+from support.netns import hosts  # noqa: F401 - the fixture
+from support.netns import require_netns
+from support.netns import TwoHosts
 from support.processes import stop
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 DRIVER = Path(__file__).with_name('two_hosts.py')
-ADDRESSES = ('10.231.64.1/24', '10.231.64.2/24')  # only inside the two namespaces
-MULTICAST = '224.0.0.0/4'
 BLOCK = BENCH['block_size'] / BENCH['sample_rate']  # s, 31.25 ms
 
 
-def _require_netns() -> None:
-    if shutil.which('ip') is None:
-        pytest.skip('needs the ip tool (iproute2) to create network namespaces')
-    if os.geteuid() != 0:
-        pytest.skip('needs root to create network namespaces (ip netns add)')
-
-
-class TwoHosts:
-    """
-    Two network namespaces joined by a veth pair: ``0`` the bench's host, ``1`` the other.
-
-    :param tag: makes the namespace and interface names unique to this test run.
-    """
-
-    def __init__(self, tag: str) -> None:
-        self.ns = (f'de{tag}a', f'de{tag}b')
-        self.dev = (f'dv{tag}a', f'dv{tag}b')
-        self._procs: list[subprocess.Popen] = []
-        # not the session's loopback-only profile (root conftest.py): the link is the point
-        self.env = {**{k: v for k, v in os.environ.items()
-                       if k != 'FASTRTPS_DEFAULT_PROFILES_FILE'},
-                    'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
-
-    @staticmethod
-    def _ip(*args: str) -> None:
-        subprocess.run(['ip', *args], check=True, capture_output=True, text=True, timeout=10)
-
-    def open(self) -> None:
-        for ns in self.ns:
-            self._ip('netns', 'add', ns)
-        self._ip('link', 'add', self.dev[0], 'type', 'veth', 'peer', 'name', self.dev[1])
-        for ns, dev, address in zip(self.ns, self.dev, ADDRESSES):
-            self._ip('link', 'set', dev, 'netns', ns)
-            self._ip('-n', ns, 'addr', 'add', address, 'dev', dev)
-            self._ip('-n', ns, 'link', 'set', 'lo', 'up')
-        self.restore()
-
-    def cut(self) -> None:
-        """Take the link down at both ends (the kernel drops the routes over it)."""
-        for ns, dev in zip(self.ns, self.dev):
-            self._ip('-n', ns, 'link', 'set', dev, 'down')
-
-    def restore(self) -> None:
-        """Bring the link up with its multicast route, as a host's network setup would."""
-        for ns, dev in zip(self.ns, self.dev):
-            self._ip('-n', ns, 'link', 'set', dev, 'up')
-            self._ip('-n', ns, 'route', 'replace', MULTICAST, 'dev', dev)
-
-    def start(self, host: int, spec: dict, folder: Path, name: str) -> subprocess.Popen:
-        """Run one side (``two_hosts.py``) in host ``host``; its log goes to folder/name.log."""
-        spec = {**spec, 'ready': str(folder / f'{name}.ready'),
-                'result': str(folder / f'{name}.json')}
-        (folder / f'{name}.spec.json').write_text(json.dumps(spec))
-        with open(folder / f'{name}.log', 'w') as log:
-            proc = subprocess.Popen(
-                ['ip', 'netns', 'exec', self.ns[host], sys.executable, str(DRIVER),
-                 str(folder / f'{name}.spec.json')], env=self.env, stdout=log,
-                stderr=subprocess.STDOUT)
-        self._procs.append(proc)
-        return proc
-
-    def close(self) -> None:
-        for proc in self._procs:
-            stop(proc)  # SIGINT: the side closes its bag and writes its result
-        for ns in self.ns:  # removing a namespace removes its end of the pair, and the pair
-            subprocess.run(['ip', 'netns', 'del', ns], capture_output=True, timeout=10)
-
-
-@pytest.fixture
-def hosts():
-    _require_netns()
-    two = TwoHosts(str(os.getpid() % 100000))
-    try:
-        two.open()
-    except subprocess.CalledProcessError as err:
-        two.close()
-        pytest.skip(f'cannot set up network namespaces: {" ".join(err.cmd)}: '
-                    f'{err.stderr.strip()}')
-    try:
-        yield two
-    finally:
-        two.close()
+def start_side(hosts: TwoHosts, host: int, spec: dict, folder: Path,
+               name: str) -> subprocess.Popen:
+    """Run one side (``two_hosts.py``) in host ``host``; its log goes to folder/name.log."""
+    spec = {**spec, 'ready': str(folder / f'{name}.ready'),
+            'result': str(folder / f'{name}.json')}
+    (folder / f'{name}.spec.json').write_text(json.dumps(spec))
+    with open(folder / f'{name}.log', 'w') as log:
+        return hosts.exec(host, [sys.executable, str(DRIVER), str(folder / f'{name}.spec.json')],
+                          log)
 
 
 @pytest.fixture(scope='module')
 def calibration(tube_calibration_file):
     """The fft_estimator's sensing model from the session's tube calibration run (one host)."""
-    _require_netns()
+    require_netns()
     return load_params_file(tube_calibration_file, 'fft_estimator')
 
 
@@ -174,10 +100,11 @@ def test_lockstep_tube_loop_across_the_link_gives_the_one_host_numbers(
     bench = [(e, {**p, 'duration': LOCKSTEP_DURATION, 'hold_start': True, 'lockstep': True})
              for e, p in nodes if e == 'bench']
     far_bag = tmp_path / 'two_hosts'
-    near = hosts.start(0, {'nodes': bench, 'release': False}, tmp_path, 'bench_host')
-    far = hosts.start(1, {'nodes': [n for n in nodes if n[0] != 'bench'], 'release': True,
-                          'recorder': {'bag': str(far_bag), 'stamps': 'sim'},
-                          'duration': LOCKSTEP_DURATION}, tmp_path, 'far_host')
+    near = start_side(hosts, 0, {'nodes': bench, 'release': False}, tmp_path, 'bench_host')
+    far = start_side(hosts, 1, {'nodes': [n for n in nodes if n[0] != 'bench'],
+                                'release': True,
+                                'recorder': {'bag': str(far_bag), 'stamps': 'sim'},
+                                'duration': LOCKSTEP_DURATION}, tmp_path, 'far_host')
     assert far.wait(timeout=120.0) == 0, (tmp_path / 'far_host.log').read_text()[-2000:]
     stop(near)
     far_result = json.loads((tmp_path / 'far_host.json').read_text())
@@ -224,12 +151,12 @@ def test_a_cut_link_leaves_the_bench_at_zero_volts_and_the_loop_resumes_by_itsel
         ('setpoint_waveform', {'quantity': 0, 'shape': 'constant', 'value': SETPOINT,
                                'clock': 'system', **SETPOINT_GRID})]
     near_bag, far_bag = tmp_path / 'bench_side', tmp_path / 'far_side'
-    near = hosts.start(0, {'nodes': [('bench', bench)], 'release': False,
-                           'recorder': {'bag': str(near_bag), 'stamps': 'system'}},
-                       tmp_path, 'bench_host')
-    far = hosts.start(1, {'nodes': far_nodes, 'release': True,
-                          'recorder': {'bag': str(far_bag), 'stamps': 'system'}},
-                      tmp_path, 'far_host')
+    near = start_side(hosts, 0, {'nodes': [('bench', bench)], 'release': False,
+                                 'recorder': {'bag': str(near_bag), 'stamps': 'system'}},
+                      tmp_path, 'bench_host')
+    far = start_side(hosts, 1, {'nodes': far_nodes, 'release': True,
+                                'recorder': {'bag': str(far_bag), 'stamps': 'system'}},
+                     tmp_path, 'far_host')
     _wait_for(tmp_path / 'far_host.ready', far, timeout=60.0)
     time.sleep(SETTLE)
     t_cut = time.time_ns()  # system time, as the recorders' stamps
