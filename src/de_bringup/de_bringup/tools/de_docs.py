@@ -150,7 +150,7 @@ def nodes_page() -> str:
         'type, default, the range rclpy enforces, whether it is read-only (set at start only) '
         'and the description with the unit. Set them with `--ros-args -p NAME:=VALUE` or '
         '`--params-file FILE` (with `de_run`: `-p NODE:NAME=VALUE`, `--params-file '
-        'NODE:FILE`); those not read-only also while the node runs (`ros2 param set`). A '
+        'NODE:FILE`); those not read-only also while the node runs (`./de param set`, as `ros2 param set`). A '
         'value out of range or an inconsistent combination is refused at start with a '
         'message that names the parameter (exit status 2 for a node process, 1 and one line '
         'for `de_run`), and on a live change with the reason. `./de docs` rewrites this page; '
