@@ -94,9 +94,9 @@ def test_a_run_against_a_running_real_time_bench_records_it_and_says_its_health(
     health = [line for line in out.stdout.splitlines() if line.startswith('real-time health:')]
     assert len(health) == 1, out.stdout
     assert ', 0 lost block(s)' in health[0], health  # the runner's own count
-    assert 'unknown' not in health[0], health  # the bench's status came
-    # from a status of the bench at the start to its first after the 2 s (32 blocks per s),
-    # which comes within its period (2 s measured, 1 s meant)
+    assert 'unknown' not in health[0], health  # the bench's report came
+    # from a report of the bench at the start to its first after the 2 s (32 blocks per s),
+    # which comes within its period of 1 s
     blocks = int(health[0].split('real-time health: ')[1].split(' blocks')[0])
     assert 60 <= blocks <= 64 + 2 * 32 + 4, health
     voltage = bag_messages(bag, f'{namespace}/voltage')
@@ -194,21 +194,22 @@ def test_no_bench_is_one_line_and_exit_1_within_the_timeout(namespace):
 
 
 # A driver that is not ours: voltage, current and truth blocks paced by the wall clock, one
-# block in 16 never sent, and a status of its own in the bench's format (no watchdog).
+# block in 16 never sent, and a report of its own on /diagnostics as the contract asks: named by
+# its full name, counters as whole-number strings (no watchdog), beside a value that is no count.
 GAPPY_DRIVER = r'''
-import json, sys, time
+import sys, time
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from std_msgs.msg import String
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from de_interfaces.msg import BenchTruth, SampleBlock
-from de_node_common.qos import DATA_QOS, STATUS_QOS
+from de_node_common.qos import DATA_QOS
 
 rclpy.init()
 node = Node('gappy_driver', namespace=sys.argv[1])
 pubs = [node.create_publisher(SampleBlock, t, DATA_QOS) for t in ('voltage', 'current')]
 truth = node.create_publisher(BenchTruth, 'truth', DATA_QOS)
-status = node.create_publisher(String, '~/status', STATUS_QOS)
+status = node.create_publisher(DiagnosticArray, '/diagnostics', 10)
 fs, n, start, sent = 1024.0, 32, time.monotonic(), [0, 0]
 
 def tick():
@@ -222,8 +223,10 @@ def tick():
         pub.publish(msg)
     truth.publish(BenchTruth(last_index=k * n + n - 1))
     if sent[1] % 32 == 0:
-        status.publish(String(data=json.dumps({'node': node.get_fully_qualified_name(),
-                                               'counts': {'blocks': sent[1]}, 'last': ''})))
+        status.publish(DiagnosticArray(status=[DiagnosticStatus(
+            name=node.get_fully_qualified_name(), message='ok', values=[
+                KeyValue(key='blocks', value=str(sent[1])),
+                KeyValue(key='temperature', value='41.5')])]))
 
 node.create_timer(n / fs, tick)
 print('driver up', flush=True)
@@ -251,8 +254,9 @@ def test_a_real_time_loop_that_lost_blocks_exits_3_unless_tolerated(tmp_path, na
         assert len(health) == 1, out.stdout + out.stderr
         lost = int(health[0].split(' lost block(s)')[0].rsplit(' ', 1)[-1])
         assert lost >= 3, health  # 2 s at 32 blocks/s, one in 16 lost
-        # the driver's status counts blocks but no watchdog: zero trips, not unknown
+        # the driver's report counts blocks but no watchdog: zero trips, not unknown
         assert '0 watchdog trip(s)' in health[0], health
+        assert 'temperature' not in health[0], health  # 41.5 is no count
         # a driver without our parameters: the runner cannot see its commander
         assert 'warning: the external bench' in out.stdout, out.stdout
         assert 'commander:=constant_command' in out.stdout

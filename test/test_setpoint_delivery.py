@@ -182,7 +182,7 @@ def test_a_send_nobody_acknowledged_exits_1(ros_graph, namespace, spin_until):
 
 def test_a_setpoint_the_controller_refused_is_named_and_exits_1(ros_graph, namespace):
     # 5 cm is outside the PI's accepted 0 .. 1 cm: it acknowledges the message, refuses the
-    # setpoint and counts it in its ~/status; the tool says so instead of "received".
+    # setpoint and counts it in its diagnostics; the tool says so instead of "received".
     controller = ros_graph.add(PiControllerNode(context=ros_graph.context, namespace=namespace))
     code, out, err = finish(launch('de_setpoint', '0.05', '--namespace', namespace, '--wait',
                                    '20', '--wait-for', 'pi_controller'), ros_graph)

@@ -1,20 +1,26 @@
 """
-The real-time health of a run, judged without ROS: the bench's ``~/status`` JSON, the blocks
-missing from the ``voltage`` stream, the health line and the fallback verdict (de_run exit 3).
+The real-time health of a run, judged without ROS: the bench's counters on ``/diagnostics``,
+the blocks missing from the ``voltage`` stream, the health line and the fallback verdict (de_run
+exit 3).
 """
 
-import json
+from diagnostic_msgs.msg import KeyValue
 
 from de_bringup.graph.health import BlockGaps
 from de_bringup.graph.health import counts_during
 from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.health import judge
-from de_bringup.graph.health import parse_status
+from de_bringup.graph.health import parse_counters
+
+
+def values(**pairs):
+    """A DiagnosticStatus's values as NodeStatus or a driver publishes them: strings."""
+    return [KeyValue(key=k, value=str(v)) for k, v in pairs.items()]
 
 
 def status(**counts):
-    """A bench status message as NodeStatus publishes it."""
-    return json.dumps({'node': '/extA/bench', 'counts': counts, 'last': ''}, sort_keys=True)
+    """The counters of a bench's report as the runner reads them."""
+    return parse_counters(values(**counts))
 
 
 def stream(*first_indices, size=32):
@@ -24,15 +30,14 @@ def stream(*first_indices, size=32):
     return gaps
 
 
-def test_the_status_counters_are_read_and_anything_else_is_not_a_status():
-    assert parse_status(status(blocks=320, watchdog_trips=2)) == {'blocks': 320,
-                                                                  'watchdog_trips': 2}
-    for text in ('', 'not json', '[1, 2]', json.dumps({'node': '/b'}),
-                 json.dumps({'counts': [1]})):
-        assert parse_status(text) is None, text
-    # a count that is no whole number >= 0 is left out, the others kept
-    assert parse_status(json.dumps({'counts': {'blocks': 3, 'late': -1, 'x': 1.5,
-                                               'y': True, 'z': 'many'}})) == {'blocks': 3}
+def test_the_counters_are_the_whole_numbers_of_a_report():
+    assert parse_counters(values(blocks=320, watchdog_trips=2)) == {'blocks': 320,
+                                                                    'watchdog_trips': 2}
+    assert parse_counters([]) == {}
+    # a value that is no whole number >= 0 is no count: left out, the others kept
+    assert parse_counters(values(blocks=3, late=-1, x=1.5, y=True, z='many', t='1e3',
+                                 u='', v='٣')) == {'blocks': 3}
+    assert parse_counters(values(blocks=' 7 ')) == {'blocks': 7}
 
 
 def test_a_run_counts_what_the_bench_counted_after_its_start():
@@ -64,7 +69,7 @@ def test_lost_blocks_are_gaps_in_first_index():
 
 
 def test_a_clean_real_time_run_is_healthy_and_says_so_in_one_line():
-    health = judge(counts_during(None, parse_status(status(blocks=320))), stream(0, 32))
+    health = judge(counts_during(None, status(blocks=320)), stream(0, 32))
     assert not health.fell_back and health.reasons() == []
     assert health.line() == ('real-time health: 320 blocks, 0 late, 0 watchdog trip(s), '
                              '0 block(s) at the safe command (0 % of the time), '
@@ -77,15 +82,15 @@ def test_watchdog_trips_safe_blocks_or_lost_blocks_are_a_fallback():
         'trips': (status(blocks=1000, watchdog_trips=3, safe_blocks=40), stream(0, 32)),
         'lost': (status(blocks=1000), stream(0, 32, 96)),
     }
-    trips = judge(parse_status(cases['trips'][0]), cases['trips'][1])
+    trips = judge(cases['trips'][0], cases['trips'][1])
     assert trips.fell_back
     assert trips.reasons() == ['3 watchdog trip(s)', '40 block(s) at the safe command']
     assert '40 block(s) at the safe command (4 % of the time)' in trips.line()
     assert abs(trips.safe_fraction - 0.04) < 1e-12
-    lost = judge(parse_status(cases['lost'][0]), cases['lost'][1])
+    lost = judge(cases['lost'][0], cases['lost'][1])
     assert lost.fell_back and lost.reasons() == ['1 lost block(s)']
     # late blocks alone: the loop kept its commands, no fallback
-    late = judge(parse_status(status(blocks=1000, blocks_late=12)), stream(0, 32))
+    late = judge(status(blocks=1000, blocks_late=12), stream(0, 32))
     assert not late.fell_back and ', 12 late,' in late.line()
     assert EXIT_FALLBACK == 3
 

@@ -61,3 +61,23 @@ def test_a_subscriber_the_graph_has_not_named_yet_is_counted_not_printed_raw():
              '/_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_#02', '/a/pi_controller'}
     assert listing(names) == ('/a/pi_controller, /a/recorder, '
                               '2 node(s) not named in the graph yet')
+
+
+def test_a_refusal_is_judged_from_the_receivers_reports():
+    from de_bringup.tools.setpoint_delivery import REFUSED
+    from de_bringup.tools.setpoint_delivery import Refusals
+
+    refusals = Refusals()
+    # before the send: each receiver's count so far (an earlier setpoint it refused included)
+    refusals.heard('/a/pi_controller', {REFUSED: 2}, f'{REFUSED}: an earlier one')
+    refusals.heard('/a/recorder', {}, 'ok')
+    refusals.sent = True
+    refusals.heard('/a/pi_controller', {REFUSED: 2}, 'ok')  # not this one
+    refusals.heard('/a/recorder', {'write_stopped': 0}, 'ok')
+    assert refusals.refused == {}
+    refusals.heard('/a/pi_controller', {REFUSED: 3}, f'{REFUSED}: 0.05 m is outside the range')
+    # first heard after the send: its message says whether it refused since its last report
+    refusals.heard('/a/late_one', {REFUSED: 4}, 'ok')
+    refusals.heard('/a/late_two', {REFUSED: 1}, f'{REFUSED}: not a quantity it tracks')
+    assert refusals.refused == {'/a/pi_controller': '0.05 m is outside the range',
+                                '/a/late_two': 'not a quantity it tracks'}

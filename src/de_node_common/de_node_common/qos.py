@@ -1,6 +1,6 @@
 """
-QoS profiles by role. Lockstep needs every data hop reliable; setpoints and a node's status
-are latched (transient-local) for late joiners; recording and streaming keep deep queues.
+QoS profiles by role. Lockstep needs every data hop reliable; setpoints are latched
+(transient-local) for late joiners; recording and streaming keep deep queues.
 """
 
 from __future__ import annotations
@@ -32,9 +32,8 @@ RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 SETPOINT_RECORD_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                                  durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
-# ~/status: the last counters, for a late reader too.
-STATUS_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-# /diagnostics: as diagnostic_updater publishes it (reliable, volatile): every reader matches.
+# /diagnostics: as diagnostic_updater publishes it (reliable, volatile): every reader matches,
+# and a reader matches every writer (a lab's driver's too). Nothing is latched: a late joiner
+# hears each node at its next report, within the report period (1 s: every node reports every
+# period, changed or not), so whatever it hears is fresh.
 DIAGNOSTICS_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -2,14 +2,13 @@
 A node's counters of refused and repaired input, published as standard diagnostics.
 
 Every second (at once on a level change) one ``diagnostic_msgs/DiagnosticStatus`` on
-``/diagnostics`` (ERROR when a fall-back counter rose, WARN for another refusal, else OK; the last
-reason; every counter), and the same counters as JSON on ``~/status`` (``{"node", "counts",
-"last"}``). Every refusal is also one throttled log line.
+``/diagnostics``, named by the node's fully qualified name: ERROR when a fall-back counter rose,
+WARN for another refusal, else OK; the message is the last reason (or the counters that rose);
+every counter a key with a whole-number value. Every refusal is also one throttled log line.
 """
 
 from __future__ import annotations
 
-import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -18,18 +17,17 @@ from diagnostic_msgs.msg import KeyValue
 from rclpy.clock import Clock
 from rclpy.clock import ClockType
 from rclpy.node import Node
-from std_msgs.msg import String
 
 from de_node_common.qos import DIAGNOSTICS_QOS
-from de_node_common.qos import STATUS_QOS
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 # Counters whose rise means the loop fell back or lost data: ERROR.
 ERROR_COUNTS = frozenset({'watchdog_trips', 'safe_blocks', 'lost_blocks', 'write_stopped',
                           'divergence', 'measurement_timeout', 'estimate_timeout'})
-# Levels set with :meth:`NodeStatus.set` that are progress, not problems: their rise is OK.
-PROGRESS = frozenset({'blocks'})
+# Levels set with :meth:`NodeStatus.set` that are progress, not problems: their rise is OK
+# (``stopped_blocks``: a bench's blocks at 0 V after a clean stop, de_hw_sim.bench_loop).
+PROGRESS = frozenset({'blocks', 'stopped_blocks'})
 
 
 def level_of(risen: set[str], counted: set[str]) -> bytes:
@@ -56,7 +54,6 @@ class NodeStatus:
         self._published_at = -1e9
         self._reported: dict[str, int] = {}
         self._counted: set[str] = set()
-        self._pub = node.create_publisher(String, '~/status', STATUS_QOS)
         self._diagnostics = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                   DIAGNOSTICS_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -78,9 +75,23 @@ class NodeStatus:
             self.counts[name] = value
             self._dirty = True
 
+    def _risen(self) -> set[str]:
+        return {k for k, v in self.counts.items() if v > self._reported.get(k, 0)}
+
     def _current_level(self) -> bytes:
-        risen = {k for k, v in self.counts.items() if v > self._reported.get(k, 0)}
-        return level_of(risen, self._counted)
+        return level_of(self._risen(), self._counted)
+
+    def _message(self) -> str:
+        """
+        ``ok``, or why not: the last reason given since the last report, and each other
+        problem counter that rose (a level set with :meth:`set`, such as ``watchdog_trips``).
+        """
+        if self.level == OK:
+            return 'ok'
+        parts = [self.last] if self._counted and self.last else []
+        parts += [f'{k} rose to {self.counts[k]}'
+                  for k in sorted(self._risen() - PROGRESS - self._counted)]
+        return '; '.join(parts) or 'ok'
 
     def _on_timer(self) -> None:
         # a tick can come a little early: half a period since the last publication will do
@@ -96,20 +107,16 @@ class NodeStatus:
             self.publish()
 
     def publish(self) -> None:
-        """Publish now: the diagnostics, and ``~/status`` if something changed."""
+        """Publish the diagnostics now."""
         self._published_at = time.monotonic()
         self.level = self._current_level()
         name = self._node.get_fully_qualified_name()
         status = DiagnosticStatus(
-            level=self.level, name=name, hardware_id=name,
-            message=self.last if self.level != OK and self.last else 'ok',
+            level=self.level, name=name, hardware_id=name, message=self._message(),
             values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())])
         array = DiagnosticArray(status=[status])
         array.header.stamp = self._node.get_clock().now().to_msg()
         self._diagnostics.publish(array)
         self._reported = dict(self.counts)
         self._counted.clear()
-        if self._dirty:
-            self._dirty = False
-            self._pub.publish(String(data=json.dumps(
-                {'node': name, 'counts': self.counts, 'last': self.last}, sort_keys=True)))
+        self._dirty = False

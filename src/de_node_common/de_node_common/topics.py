@@ -12,6 +12,5 @@ COMMAND = 'command'  # ActuatorCommand: controller -> bench
 TRUTH = 'truth'  # BenchTruth: bench -> recorder, analysis, sensor-based baselines
 LOAD = 'load'  # std_msgs/Float64, N: anyone -> bench
 CLOCK = '/clock'  # rosgraph_msgs/Clock: the lockstep bench -> all
-STATUS = '~/status'  # std_msgs/String (JSON counters): every node
 
 CONTRACT = (VOLTAGE, CURRENT, CAPACITANCE, STRAIN, SETPOINT, COMMAND, TRUTH, LOAD, CLOCK)

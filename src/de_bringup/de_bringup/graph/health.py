@@ -1,6 +1,6 @@
 """
-The real-time health of a run (no rclpy here): the bench's ``~/status`` counters over the run and
-the blocks missing from ``voltage``; a count no one reported is unknown.
+The real-time health of a run (no rclpy here): the bench's counters on ``/diagnostics`` over the
+run and the blocks missing from ``voltage``; a count no one reported is unknown.
 
 The loop fell back (:attr:`RealtimeHealth.fell_back`, exit :data:`EXIT_FALLBACK`) when the watchdog
 tripped, a block went out at the safe command or a block was lost; late blocks alone are not a
@@ -10,7 +10,6 @@ fallback (docs/RUNNING.md, "Real-time health").
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 
 # de_run's exit status for a real-time run whose loop fell back to the safe command.
@@ -22,16 +21,19 @@ LOST = 'lost_blocks'  # blocks the bench's own source (a paced driver) failed to
 NAMED = (BLOCKS, LATE, TRIPS, SAFE, LOST)
 
 
-def parse_status(text: str) -> dict[str, int] | None:
-    """The counters (whole numbers >= 0) of one ``~/status`` message, or None."""
-    try:
-        status = json.loads(text)
-    except (ValueError, TypeError):
-        return None
-    if not isinstance(status, dict) or not isinstance(status.get('counts'), dict):
-        return None
-    return {str(name): value for name, value in status['counts'].items()
-            if isinstance(value, int) and not isinstance(value, bool) and value >= 0}
+def parse_counters(values) -> dict[str, int]:
+    """
+    The counters of one ``diagnostic_msgs/DiagnosticStatus``: its ``values`` (``key``, ``value``
+    strings) whose value is a whole number >= 0 in decimal digits. Any other value is not a count
+    (a driver's temperature ``41.5``, a state ``armed``, a negative offset): left out, so that it
+    is neither added up over the run nor judged a fall-back.
+    """
+    counts = {}
+    for pair in values:
+        text = str(pair.value).strip()
+        if text.isascii() and text.isdigit():
+            counts[str(pair.key)] = int(text)
+    return counts
 
 
 def counts_during(before: dict[str, int] | None, after: dict[str, int] | None

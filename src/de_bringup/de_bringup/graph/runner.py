@@ -136,8 +136,8 @@ def run(spec: RunSpec, *, log: Callable[[str], None] = print,
             bench = external_bench(spin, monitor, spec, log)
             bench_names = [bench.node] if bench.held else []
         if not spec.lockstep and not spec.rigs:  # the bench's health, for one rig
-            status = BenchStatus(monitor, (bench.node if spec.external_bench
-                                           else bench_names[0]) + '/status')
+            status = BenchStatus(monitor, bench.node if spec.external_bench
+                                 else bench_names[0])
         check_graph(executor, monitor, spec, built, children, stop)  # before the bag exists
         if spec.bag is not None:
             # In real time the bench publishes no /clock: receive stamps are system time.

@@ -3,7 +3,7 @@
 
 Published transient-local, stamped in the receivers' time base
 (:mod:`de_bringup.tools.setpoint_stamp`; ``--at T``, ``--in S``), once every subscriber seen has
-matched; the acknowledgements and the receivers' ``~/status`` say who has it and who refused it
+matched; the acknowledgements and the receivers' ``/diagnostics`` say who has it and who refused it
 (:mod:`de_bringup.tools.setpoint_delivery`). Exit 0 when at least one node (and every
 ``--wait-for`` node) received it and none refused it, else 1; a non-finite value or an
 unrepresentable stamp is refused before sending. docs/RUNNING.md, "Setpoints".
@@ -18,6 +18,7 @@ import time
 
 from de_interfaces.msg import SampleBlock
 from de_interfaces.msg import Setpoint
+from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.duration import Duration
 from rclpy.exceptions import InvalidNamespaceException
@@ -31,9 +32,9 @@ from rclpy.qos import ReliabilityPolicy
 from rclpy.validate_namespace import validate_namespace
 from rclpy.validate_node_name import validate_node_name
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import String
 
 
+from de_bringup.graph.health import parse_counters
 from de_bringup.tools.cli import command_parser
 from de_bringup.tools.cli import namespace_problem
 from de_bringup.tools.fast_acks import use_fast_heartbeats
@@ -55,10 +56,11 @@ from de_bringup.tools.setpoint_stamp import setpoint_stamp
 from de_bringup.tools.setpoint_stamp import SIM
 from de_bringup.tools.setpoint_stamp import time_base
 from de_node_common.node_main import one_line_error
+from de_node_common.qos import DIAGNOSTICS_QOS
 from de_node_common.qos import SETPOINT_QOS
-from de_node_common.qos import STATUS_QOS
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
+from de_node_common.status import DIAGNOSTICS_TOPIC
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
@@ -72,11 +74,12 @@ DISCOVERY_HORIZON = 4.0
 # The /clock and voltage subscriptions: only the newest time matters, and a best-effort
 # reader adds nothing to the bench's reliable writer's work.
 CLOCK_LISTEN_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
-# s after the send within which a refusal shows: a node publishes its status at most once per
-# second (de_node_common.status), plus a margin.
+# s after the send within which a refusal shows: a node reports at once when its level changes,
+# else within its period of 1 s (de_node_common.status), plus a margin.
 REFUSAL_WAIT = 1.2
-# s before the send for the receivers' latched status (their counts so far) to arrive.
-STATUS_WAIT = 0.5
+# s before the send for each receiver's report (its counts so far): /diagnostics is not latched,
+# the next report comes within the 1 s period, plus a margin.
+REPORT_WAIT = 1.5
 
 
 
@@ -224,7 +227,14 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         SampleBlock, 'voltage',
         lambda msg: data.heard(stamp_ns(msg.header.stamp), time.time_ns()), CLOCK_LISTEN_QOS)
     refusals = Refusals()
-    statuses: dict[str, object] = {}  # node -> the subscription of its ~/status
+    receivers: set[str] = set()  # the subscribers the graph names: whose reports count
+
+    def on_diagnostics(array: DiagnosticArray) -> None:
+        for status in array.status:
+            if status.name in receivers:
+                refusals.heard(status.name, parse_counters(status.values), status.message)
+
+    node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, DIAGNOSTICS_QOS)
     deadline = time.monotonic() + args.wait
     base = clock = ready_since = None
     while True:  # every subscriber seen is matched, every --wait-for node subscribes
@@ -233,7 +243,7 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         for _, probe, sub in clocks:
             probe.publishers(sub.get_publisher_count(), now)
         subs = subscribers(node, topic)
-        _watch_statuses(node, subs, statuses, refusals)
+        receivers.update(s.node for s in subs if s.compatible and UNKNOWN_NODE not in s.node)
         missing = [t for t in targets if t not in {s.node for s in subs if s.compatible}]
         ready = (not missing and all_named(subs)
                  and all_matched(subs, pub.get_subscription_count()))
@@ -260,9 +270,7 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     except ValueError as err:
         return _error(f'{err}: not sent')
     sent_to = {s.gid for s in subs if s.compatible}
-    _spin_until(node, STATUS_WAIT, lambda: all(sub.get_publisher_count() for sub in
-                                               statuses.values()))
-    _spin_until(node, 0.05, lambda: False)  # their latched status, once matched
+    _spin_until(node, REPORT_WAIT, lambda: reporting(node, receivers) <= refusals.before.keys())
     msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
     msg.header.stamp = time_from_ns(stamp)
     refusals.sent = True
@@ -275,7 +283,7 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     else:
         linger = max(LINGER, DISCOVERY_HORIZON - (time.monotonic() - started))
     delivery = _confirm(node, pub, topic, sent_to, linger)
-    if any(sub.get_publisher_count() for sub in statuses.values()):
+    if reporting(node, receivers):
         _spin_until(node, sent_at + REFUSAL_WAIT - time.monotonic(), lambda: False)
     clock_name = next(name for name, probe, _ in clocks if probe is clock) if clock else ''
     when = describe(stamp, base) + (f' of {clock_name}' if base == SIM else '')
@@ -303,13 +311,10 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     return 0
 
 
-def _watch_statuses(node: Node, subs: list[Subscriber], statuses: dict[str, object],
-                    refusals: Refusals) -> None:
-    """Subscribe to the ``~/status`` of every subscriber the graph names, once each."""
-    for s in subs:
-        if s.compatible and UNKNOWN_NODE not in s.node and s.node not in statuses:
-            statuses[s.node] = node.create_subscription(
-                String, f'{s.node}/status', lambda msg: refusals.heard(msg.data), STATUS_QOS)
+def reporting(node: Node, names: set[str]) -> set[str]:
+    """Those of the nodes ``names`` that publish ``/diagnostics``, as the graph shows it."""
+    return names & {full_node_name(info.node_namespace, info.node_name)
+                    for info in node.get_publishers_info_by_topic(DIAGNOSTICS_TOPIC)}
 
 
 def _spin_until(node: Node, seconds: float, done) -> None:

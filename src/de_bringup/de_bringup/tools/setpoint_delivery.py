@@ -1,20 +1,19 @@
 """
 Who has a setpoint ``de_setpoint`` sent (no rclpy here): the subscribers the graph shows, what
 their acknowledgements say (:class:`Delivery`), and which controllers refused it
-(:class:`Refusals`, from the :data:`REFUSED` count of their ``~/status``).
+(:class:`Refusals`, from the :data:`REFUSED` count of their reports on ``/diagnostics``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # rmw's name of a node not discovered yet
 # s, the longest wait for the reliable subscribers' acknowledgements after the linger: with
 # this process's 50 ms heartbeat they come within about 0.1 s; 3.5 s covers Fast DDS's default
 # 3 s heartbeat too, where the tool's profile cannot apply (another profile of the user's).
 ACK_TIMEOUT = 3.5
-# The counter a controller's ``~/status`` counts a refused setpoint in (de_controllers).
+# The counter a controller's diagnostics count a refused setpoint in (de_controllers).
 REFUSED = 'setpoint_refused'
 
 
@@ -97,23 +96,28 @@ class Delivery:
 
 
 class Refusals:
-    """The receivers' :data:`REFUSED` counts before the send; who refused it since, and why."""
+    """
+    The receivers' :data:`REFUSED` counts before the send; who refused it since, and why. A node
+    first heard after the send has no count before it: its report names a refusal only by its
+    message, which leads with the reason counted since its last report.
+    """
 
     def __init__(self) -> None:
         self.sent = False
         self.before: dict[str, int] = {}
         self.refused: dict[str, str] = {}  # node -> reason
 
-    def heard(self, text: str) -> None:
-        """One ``~/status`` message (JSON: node, counts, last)."""
-        try:
-            status = json.loads(text)
-            node, count = str(status['node']), int(status['counts'].get(REFUSED, 0))
-        except (ValueError, KeyError, TypeError, AttributeError):
-            return
+    def heard(self, node: str, counts: dict[str, int], message: str) -> None:
+        """One report of ``node`` on ``/diagnostics``: its counters and its message."""
+        count = counts.get(REFUSED, 0)
         if not self.sent:
             self.before[node] = count
-        elif count > self.before.get(node, 0):
-            last = str(status.get('last', ''))
-            self.refused[node] = (last.removeprefix(f'{REFUSED}: ') if last.startswith(REFUSED)
-                                  else f'{REFUSED} {count}: see its ~/status')
+            return
+        prefix = f'{REFUSED}: '
+        if node not in self.before:
+            self.before[node] = count
+            if message.startswith(prefix):
+                self.refused[node] = message.removeprefix(prefix)
+        elif count > self.before[node]:
+            self.refused[node] = (message.removeprefix(prefix) if message.startswith(prefix)
+                                  else f'{REFUSED} {count}: see its /diagnostics (de_diag)')
