@@ -14,6 +14,7 @@ from typing import Any
 from typing import Callable
 
 from de_node_common.codes import MODE_VOLTAGE
+from de_node_common.codes import SAFE_LAST_INDEX
 
 from de_hw_sim.bench_model import BlockOutput
 from de_hw_sim.bench_step import BenchStep
@@ -34,6 +35,48 @@ SAFE_LEVEL = 0.05  # of rated_voltage: the block mean at which the output counts
 RUN_COMPLETE_COUNTS = ('commands_ignored', 'model_refusals', 'commands_unidentified',
                        'duplicate_answers', 'commands_clipped', 'loads_refused', 'safe_stops',
                        'watchdog_trips', 'safe_blocks', 'blocks_late')
+# The reported counters that are a fall-back mid-run but the stop itself after a clean stop.
+STOP_COUNTS = ('watchdog_trips', 'safe_blocks', 'safe_stops', 'lockstep_timeouts')
+
+
+class CleanStops:
+    """
+    The reported fall-back counters less what came during a clean stop: from the commander's
+    safe command (``last_index`` ``SAFE_LAST_INDEX``: 0 V and nothing after it) or the bench's
+    own stop (:meth:`BenchLoop.to_safe_output`) until the next command, the watchdog's trip and
+    the blocks at 0 V are the stop that was asked for, not a fall-back: ``stopped_blocks``.
+    A trip while commands still come (mid-run) is counted as ever.
+    """
+
+    def __init__(self) -> None:
+        self.since: dict[str, int] | None = None  # the raw counters when this stop began
+        self.excused = dict.fromkeys(STOP_COUNTS, 0)  # what earlier stops counted
+        self.stopped_blocks = 0  # blocks published during earlier stops
+
+    def begin(self, raw: dict[str, int]) -> None:
+        """A clean stop begins (a second begin during one changes nothing)."""
+        if self.since is None:
+            self.since = {name: raw[name] for name in (*STOP_COUNTS, 'blocks')}
+
+    def end(self, raw: dict[str, int]) -> None:
+        """A command after a stop: what follows counts again."""
+        if self.since is not None:
+            for name in STOP_COUNTS:
+                self.excused[name] += raw[name] - self.since[name]
+            self.stopped_blocks += raw['blocks'] - self.since['blocks']
+            self.since = None
+
+    def report(self, raw: dict[str, int]) -> dict[str, int]:
+        """``raw`` with the stops' counts taken out of :data:`STOP_COUNTS` (``stopped_blocks``)."""
+        now = {name: 0 for name in (*STOP_COUNTS, 'blocks')} if self.since is None else {
+            name: raw[name] - since for name, since in self.since.items()}
+        out = dict(raw)
+        for name in STOP_COUNTS:
+            out[name] = raw[name] - self.excused[name] - now[name]
+        stopped = self.stopped_blocks + now['blocks']
+        if stopped:
+            out['stopped_blocks'] = stopped
+        return out
 
 
 class BenchLoop:
@@ -58,6 +101,7 @@ class BenchLoop:
         self.lost_blocks = 0  # blocks a paced source failed to deliver (0 for a model)
         self.timing: BlockTiming | None = None  # diagnostic, see BlockTiming
         self.paced_stop = threading.Event()
+        self.stops = CleanStops()
 
     @property
     def finished(self) -> bool:
@@ -78,7 +122,13 @@ class BenchLoop:
                 'protection_events': step.protection_events}
 
     def health(self) -> dict[str, int]:
-        """The counters ``~/status`` carries: blocks, lateness, fall-backs, refusals."""
+        """
+        The counters reported on ``/diagnostics``: blocks, lateness, fall-backs (less those of
+        a clean stop, :class:`CleanStops`), refusals.
+        """
+        return self.stops.report(self._raw_health())
+
+    def _raw_health(self) -> dict[str, int]:
         c = self.counts()
         counts = {'blocks': self.blocks.block, 'blocks_late': c['blocks_late'],
                   'watchdog_trips': c['watchdog_trips'], 'safe_blocks': c['safe_blocks'],
@@ -95,6 +145,10 @@ class BenchLoop:
         """A command (an ``ActuatorCommand``'s fields) from ``sender`` (None: unknown)."""
         if self.arbiter.judge(msg.last_index, sender, gid, self.blocks.first_index) != ACCEPTED:
             return
+        if msg.last_index == SAFE_LAST_INDEX:
+            self.stops.begin(self._raw_health())
+        elif self.stops.since is not None:
+            self.stops.end(self._raw_health())
         now = time.monotonic()
         if self.timing is not None:
             self.timing.answered.setdefault(msg.last_index, now)
@@ -221,6 +275,7 @@ class BenchLoop:
         The safe command; before the end, its blocks until the terminal is within ``SAFE_LEVEL``
         of the rating from 0 V (at most ``SHUTDOWN_BLOCKS_MAX``): (blocks, that level in V).
         """
+        self.stops.begin(self._raw_health())
         self.step.to_safe_output()
         level = SAFE_LEVEL * self.step.rated_voltage
         published = 0

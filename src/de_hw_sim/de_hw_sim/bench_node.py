@@ -214,7 +214,7 @@ class BenchNode(Node):
         return (True, '') if self._reader is None else self._arbiter.ready()
 
     def health(self) -> dict[str, int]:
-        """The counters ``~/status`` carries: blocks, lateness, fall-backs, refusals."""
+        """The counters reported on ``/diagnostics``: blocks, lateness, fall-backs, refusals."""
         return self._loop.health()
 
     def _update_status(self) -> None:
@@ -264,7 +264,7 @@ class BenchNode(Node):
             self._look_timer.cancel()
 
     def publish_status(self) -> None:
-        """``~/status`` now, with every counter (the block loop's sink calls it)."""
+        """Report on ``/diagnostics`` now, every counter (the block loop's sink calls it)."""
         self._update_status()
         self.status.publish()
 

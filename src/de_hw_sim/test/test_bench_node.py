@@ -209,29 +209,68 @@ def test_power_commands_to_the_tube_are_refused_and_said_once_a_second(
     assert all(line.endswith('block(s) so far)') for line in said)
 
 
-def test_real_time_health_is_published_on_status(ros_context, ros_graph, namespace, spin_until):
-    # the bench's fall-backs reach a runner or monitor over a topic: blocks, late blocks,
-    # watchdog trips and the blocks run at the safe command
-    import json
+class Reports:
+    """The bench's reports on /diagnostics, as a monitor reads them: (level, message, counters)."""
 
-    from de_node_common.qos import STATUS_QOS
-    from std_msgs.msg import String
+    def __init__(self, node, bench):
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from de_node_common.qos import DIAGNOSTICS_QOS
+
+        self.seen = []
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda array: self.seen.extend(
+            (s.level, s.message, {v.key: int(v.value) for v in s.values})
+            for s in array.status if s.name == bench), DIAGNOSTICS_QOS)
+
+    def last(self, name):
+        return self.seen[-1][2].get(name, 0) if self.seen else 0
+
+
+def test_real_time_health_is_published_on_diagnostics(ros_context, ros_graph, namespace,
+                                                      spin_until):
+    # the bench's fall-backs reach a runner or monitor over /diagnostics: blocks, late blocks,
+    # watchdog trips and the blocks run at the safe command, under the bench's full name
+    from de_node_common.status import ERROR
 
     bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
     probe = Probe(ros_context, namespace, voltage=100.0)
-    status = []
-    probe.node.create_subscription(String, 'bench/status',
-                                   lambda m: status.append(json.loads(m.data)), STATUS_QOS)
+    reports = Reports(probe.node, f'{namespace}/bench')
     for node in (bench, probe.node):
         ros_graph.add(node)
     executor = ros_graph.executor
     assert spin_until(executor, lambda: len(probe.voltage) >= 5)
     probe.answer = False  # the controller falls silent: the watchdog commands 0 V
-    assert spin_until(executor, lambda: status and status[-1]['counts'].get('safe_blocks', 0) >= 3,
-                      timeout=10.0)
-    counts = status[-1]['counts']
+    assert spin_until(executor, lambda: reports.last('safe_blocks') >= 3, timeout=10.0)
+    level, message, counts = reports.seen[-1]
     assert counts['watchdog_trips'] == 1 and counts['blocks'] >= counts['safe_blocks'] + 5
-    assert status[-1]['node'] == f'{namespace}/bench'
+    assert ERROR in {lvl for lvl, _, _ in reports.seen}
+    assert any('watchdog_trips rose to 1' in msg for _, msg, _ in reports.seen), reports.seen
+    assert probe.voltage[-1].data[-1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_a_clean_stop_is_no_fallback_on_diagnostics(ros_context, ros_graph, namespace,
+                                                    spin_until):
+    # the controller stops cleanly (the safe command, nothing after it): the watchdog's 0 V
+    # after it is the stop asked for, reported OK as stopped blocks, not ERROR safe blocks
+    from de_node_common.safe_output import safe_command
+    from de_node_common.status import ERROR
+
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
+    probe = Probe(ros_context, namespace, voltage=100.0)
+    reports = Reports(probe.node, f'{namespace}/bench')
+    for node in (bench, probe.node):
+        ros_graph.add(node)
+    executor = ros_graph.executor
+    assert spin_until(executor, lambda: len(probe.voltage) >= 5)
+    probe.answer = False
+    before = bench.health()  # (a trip before the stop, on a loaded host, stays counted)
+    probe.pub.publish(safe_command())
+    assert spin_until(executor, lambda: reports.last('stopped_blocks') >= 40, timeout=10.0)
+    assert bench._loop.counts()['watchdog_trips'] > before['watchdog_trips']  # it did trip
+    after = [r for r in reports.seen if r[2].get('stopped_blocks')]
+    assert all(level != ERROR for level, _, _ in after), after
+    for name in ('watchdog_trips', 'safe_blocks'):
+        assert after[-1][2][name] == before[name], (name, after[-1], before)
     assert probe.voltage[-1].data[-1] == pytest.approx(0.0, abs=1e-9)
 
 

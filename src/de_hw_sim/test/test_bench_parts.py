@@ -219,3 +219,38 @@ def test_the_health_carries_the_refusals_only_once_there_are_some():
     assert loop.health()['commands_ignored'] == 1
     assert set(loop.health()) - {'commands_ignored'} == {'blocks', 'blocks_late', 'watchdog_trips', 'safe_blocks',
                                   'lost_blocks', 'lockstep_timeouts', 'safe_stops'}
+
+
+def test_a_clean_stop_takes_its_trip_and_safe_blocks_out_of_the_fallbacks():
+    from de_hw_sim.bench_loop import CleanStops
+
+    stops = CleanStops()
+    raw = {'blocks': 100, 'watchdog_trips': 1, 'safe_blocks': 4, 'safe_stops': 0,
+           'lockstep_timeouts': 0, 'blocks_late': 2}
+    assert stops.report(raw) == raw  # no stop yet: as counted
+    stops.begin(raw)  # the commander's safe command: the trip before it stays counted
+    during = {**raw, 'blocks': 160, 'watchdog_trips': 2, 'safe_blocks': 58, 'blocks_late': 3}
+    assert stops.report(during) == {**raw, 'blocks': 160, 'blocks_late': 3,
+                                    'stopped_blocks': 60}
+    stops.begin(during)  # the bench's own stop during it changes nothing
+    stops.end(during)  # a command again: a trip after it is a fall-back
+    later = {**during, 'blocks': 200, 'watchdog_trips': 3, 'safe_blocks': 70}
+    assert stops.report(later) == {**later, 'watchdog_trips': 2, 'safe_blocks': 16,
+                                   'stopped_blocks': 60}
+
+
+def test_the_benchs_own_stop_reports_its_zero_volt_blocks_as_stopped():
+    s = step()
+    judge, _ = arbiter('/ctl')
+    loop = BenchLoop(s, judge, RealtimePacing(N / 1024.0, 0.0),
+                     BlockClockConfig(sample_rate=1024.0, block_size=N, duration=1.0),
+                     Sink(), Log(), publish_status=lambda: None, lockstep=False,
+                     timeout=1.0, safe_after=3)
+    loop.started = True
+    loop.on_command(command(N - 1, voltage=800.0), '/ctl', b'c')
+    for _ in range(3):
+        loop.next_block()
+    blocks, _ = loop.to_safe_output('SIGINT')
+    health = loop.health()
+    assert blocks >= 1 and s.safe_blocks == blocks  # the step counts them under 0 V ...
+    assert health['safe_blocks'] == 0 and health['stopped_blocks'] == blocks  # ... not a fall-back
