@@ -6,7 +6,7 @@ runs in this process; a probe node injects, between blocks, each bad input of th
 the loop's own topics or as a live parameter change. After each one: the refusal is visible
 (the counter named for the case, and no other refusal counter, moved; or the parameter
 service's reason), the loop has answered further blocks, and no NaN has reached ``strain`` or
-``command``. The counters are the nodes' ``~/status`` counts and the bench's refused loads.
+``command``. The counters are the nodes' counts on ``/diagnostics`` and the bench's refused loads.
 The constructor-time refusals (bad windows, probe frequencies, shapes, ...) are in the node
 tests; the tools' in their CLI tests.
 """
@@ -69,7 +69,7 @@ BLOCKS = {
     'block-stamp-far-future': {'estimator.stamp_refused': 1},  # a plausible index
     'block-orphan-voltage': {'estimator.block_dropped': ORPHANS - 64},  # at least
 }
-# Why each block case is refused, as the estimator's ~/status says last.
+# Why each block case is refused, as the estimator's diagnostics say last.
 BLOCK_REASONS = {'block-empty': 'empty block', 'block-wrong-rate': 'sample rate',
                  'block-length-mismatch': 'differ in length', 'block-index-far-ahead': 'ahead',
                  'block-index-repeated': 'behind', 'block-stamp-far-future': 'ahead',
@@ -156,7 +156,7 @@ def now_ns(loop):
 
 
 def counters(loop):
-    """Every refusal counter of the loop: the nodes' ~/status counts, the bench's refused loads."""
+    """Every refusal counter of the loop: the nodes' reported counts, the bench's refused loads."""
     out = {f'{key}.{name}': n for key in ('pi', 'estimator')
            for name, n in loop.nodes(key).status.counts.items()}
     out['bench.loads_refused'] = loop.bench.loads_refused

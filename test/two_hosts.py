@@ -13,7 +13,8 @@ One side of a rig split over two hosts, all its nodes in one process: run inside
   null: run until SIGINT/SIGTERM (a real-time bench never falls quiet to drain);
 - ``ready``: a file created once the nodes are up (and the bench released);
 - ``result``: where the result goes at the end, JSON: ``counts`` (recorder, per topic),
-  ``status`` (each node's ``~/status`` counters), ``watchdog_trips`` (bench), ``sim_time``.
+  ``status`` (each node's counters, as on ``/diagnostics``), ``watchdog_trips`` (bench),
+  ``sim_time``.
 
 Exit status 0, or 1 with one line on stderr when the graph did not come up.
 """

@@ -3,7 +3,7 @@
 <package format="3">
   <name>de_node_common</name>
   <version>0.1.0</version>
-  <description>The node runtime shared by every DEA node package: main() and signal handling, parameter descriptors, ~/status, QoS by role, topic names, stamps and stamp guards.</description>
+  <description>The node runtime shared by every DEA node package: main() and signal handling, parameter descriptors, diagnostics on /diagnostics, QoS by role, topic names, stamps and stamp guards.</description>
   <!-- no maintainer address exists yet: the .invalid domain says so rather than invent one -->
   <maintainer email="maintainers@de-self-sensing.invalid">Dielectric Elastomer Self-Sensing Maintainers</maintainer>
   <license>Apache-2.0</license>

@@ -4,7 +4,7 @@ The ``pi_controller`` node: PI displacement (or strain) control of a voltage-dri
 Tube paper Sec. IV (Fig. 8). A shell over :class:`de_controllers.pi_loop.PiLoop`. ``feedback``:
 ``estimate`` (``strain`` of the claimed ``estimator``), ``sensor`` (``truth``) or ``none``
 (each ``voltage`` block answered with the VOLTAGE setpoint in force). One VOLTAGE command per
-measurement; refusals on ``~/status``; at stop 0 V, then nothing. Notes: docs/TUBE.md.
+measurement; refusals on ``/diagnostics``; at stop 0 V, then nothing. Notes: docs/TUBE.md.
 """
 
 from __future__ import annotations

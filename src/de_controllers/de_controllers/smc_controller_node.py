@@ -3,7 +3,7 @@ The ``smc_controller`` node: sliding-mode energy control with feed-forward, on t
 
 Stack paper Section 4. A shell over :class:`de_controllers.smc_loop.SmcLoop`: one POWER
 command (power +1 / 0 / -1, I_m,max) per ``strain`` estimate of the claimed ``estimator``;
-refusals on ``~/status``; at stop VOLTAGE 0 V (the flyback discharges C_p), then nothing.
+refusals on ``/diagnostics``; at stop VOLTAGE 0 V (the flyback discharges C_p), then nothing.
 Notes: docs/STACK.md.
 """
 

@@ -201,7 +201,7 @@ class RecorderNode(Node):
             self.get_logger().info(step.info)
 
     def _report_stop(self) -> None:
-        """The storage failed: say so once (log, ``~/status``, :attr:`stopped`)."""
+        """The storage failed: say so once (log, ``/diagnostics``, :attr:`stopped`)."""
         if not self.stopped:
             self.stopped = policy.stop_report(self._writer)
             self.get_logger().error(f'recording stopped, the storage failed: {self.stopped}')
