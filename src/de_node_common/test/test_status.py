@@ -57,6 +57,9 @@ def test_a_node_reports_on_diagnostics_and_recovers(ros_context):
         status.set('watchdog_trips', 1)
         status.maybe_publish()
         assert wait_for(lambda: seen[-1].level == ERROR)
+        assert seen[-1].message == 'watchdog_trips rose to 1'  # no reason given: what rose
+        # the diagnostics are the only report: no JSON topic of its own beside them
+        assert not any(name.endswith('/status') for name, _ in node.get_topic_names_and_types())
     finally:
         executor.shutdown()
         node.destroy_node()
