@@ -264,13 +264,14 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
         print(f'de_setpoint: warning: no /clock and no sample from the rig within '
               f'{args.wait:g} s: stamped in system time (--at gives another time)',
               file=sys.stderr)
+    # each receiver's count so far, before the stamp is taken (the wait is not the setpoint's)
+    _spin_until(node, REPORT_WAIT, lambda: reporting(node, receivers) <= refusals.before.keys())
     now_ns = clock.newest_ns if base == SIM else time.time_ns()
     try:
         stamp = setpoint_stamp(now_ns, args.at, args.after)
     except ValueError as err:
         return _error(f'{err}: not sent')
     sent_to = {s.gid for s in subs if s.compatible}
-    _spin_until(node, REPORT_WAIT, lambda: reporting(node, receivers) <= refusals.before.keys())
     msg = Setpoint(quantity=QUANTITIES[args.quantity], value=args.value)
     msg.header.stamp = time_from_ns(stamp)
     refusals.sent = True
