@@ -226,21 +226,27 @@ class Reports:
         return self.seen[-1][2].get(name, 0) if self.seen else 0
 
 
+def answered_real_time_bench(ros_context, ros_graph, namespace, spin_until):
+    """A real-time bench answered at 100 V for 5 blocks: (bench, probe, its reports)."""
+    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
+    probe = Probe(ros_context, namespace, voltage=100.0)
+    reports = Reports(probe.node, f'{namespace}/bench')
+    for node in (bench, probe.node):
+        ros_graph.add(node)
+    assert spin_until(ros_graph.executor, lambda: len(probe.voltage) >= 5)
+    return bench, probe, reports
+
+
 def test_real_time_health_is_published_on_diagnostics(ros_context, ros_graph, namespace,
                                                       spin_until):
     # the bench's fall-backs reach a runner or monitor over /diagnostics: blocks, late blocks,
     # watchdog trips and the blocks run at the safe command, under the bench's full name
     from de_node_common.status import ERROR
 
-    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
-    probe = Probe(ros_context, namespace, voltage=100.0)
-    reports = Reports(probe.node, f'{namespace}/bench')
-    for node in (bench, probe.node):
-        ros_graph.add(node)
-    executor = ros_graph.executor
-    assert spin_until(executor, lambda: len(probe.voltage) >= 5)
+    _, probe, reports = answered_real_time_bench(ros_context, ros_graph, namespace, spin_until)
     probe.answer = False  # the controller falls silent: the watchdog commands 0 V
-    assert spin_until(executor, lambda: reports.last('safe_blocks') >= 3, timeout=10.0)
+    assert spin_until(ros_graph.executor, lambda: reports.last('safe_blocks') >= 3,
+                      timeout=10.0)
     level, message, counts = reports.seen[-1]
     assert counts['watchdog_trips'] == 1 and counts['blocks'] >= counts['safe_blocks'] + 5
     assert ERROR in {lvl for lvl, _, _ in reports.seen}
@@ -255,17 +261,13 @@ def test_a_clean_stop_is_no_fallback_on_diagnostics(ros_context, ros_graph, name
     from de_node_common.safe_output import safe_command
     from de_node_common.status import ERROR
 
-    bench = make_bench(ros_context, namespace, block_size=32, lockstep=False)
-    probe = Probe(ros_context, namespace, voltage=100.0)
-    reports = Reports(probe.node, f'{namespace}/bench')
-    for node in (bench, probe.node):
-        ros_graph.add(node)
-    executor = ros_graph.executor
-    assert spin_until(executor, lambda: len(probe.voltage) >= 5)
+    bench, probe, reports = answered_real_time_bench(ros_context, ros_graph, namespace,
+                                                     spin_until)
     probe.answer = False
     before = bench.health()  # (a trip before the stop, on a loaded host, stays counted)
     probe.pub.publish(safe_command())
-    assert spin_until(executor, lambda: reports.last('stopped_blocks') >= 40, timeout=10.0)
+    assert spin_until(ros_graph.executor, lambda: reports.last('stopped_blocks') >= 40,
+                      timeout=10.0)
     assert bench._loop.counts()['watchdog_trips'] > before['watchdog_trips']  # it did trip
     after = [r for r in reports.seen if r[2].get('stopped_blocks')]
     assert all(level != ERROR for level, _, _ in after), after
