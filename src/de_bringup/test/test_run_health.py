@@ -124,3 +124,51 @@ def test_blocks_the_benchs_source_lost_count_as_lost_without_counting_twice():
     health = judge({'blocks': 100, 'lost_blocks': 2}, stream(0, 96))
     assert health.lost == 2 and health.fell_back and 'lost_blocks' not in health.other
     assert judge({'blocks': 100, 'lost_blocks': 3}, stream(0, 32)).lost == 3
+
+
+class Graph:
+    """A stand-in for the runner's monitor node: one /diagnostics subscription, the bench seen."""
+
+    def __init__(self):
+        from types import SimpleNamespace
+
+        self.deliver = None
+        self.writers = [SimpleNamespace(node_namespace='/extA', node_name='bench')]
+
+    def create_subscription(self, msg_type, topic, callback, qos):
+        assert topic == '/diagnostics'
+        self.deliver = callback
+
+    def get_publishers_info_by_topic(self, topic):
+        return self.writers
+
+    def report(self, name, **counts):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        self.deliver(DiagnosticArray(status=[DiagnosticStatus(name=name, values=values(**counts))]))
+
+
+def test_the_runner_reads_the_benchs_own_report_and_waits_for_a_fresh_one():
+    from de_bringup.graph.ending import BenchStatus
+
+    graph = Graph()
+    status = BenchStatus(graph, '/extA/bench')
+    assert status.published
+    graph.report('/extA/pi_controller', blocks=7)  # another node's report: not the bench's
+    graph.report('/extA/bench')  # the bench before its start counts nothing
+    assert status.latest is None and status.received == 1
+    graph.report('/extA/bench', blocks=320, watchdog_trips=1, temperature='41.5')
+    assert status.latest == {'blocks': 320, 'watchdog_trips': 1}
+    # nothing is latched: the first report after the call is a fresh one, and it is waited for
+    spins = []
+    assert status.wait_fresh(lambda: spins.append(1) or (
+        len(spins) == 3 and graph.report('/extA/bench', blocks=352)), timeout=5.0)
+    assert len(spins) == 3 and status.latest['blocks'] == 352
+    assert not status.wait_fresh(lambda: None, timeout=0.05)  # none came
+    # a runner that joins late: its first report is already fresh, no second is needed
+    late = BenchStatus(graph, '/extA/bench')
+    assert late.wait_fresh(lambda: graph.report('/extA/bench', blocks=384), timeout=0.5)
+    assert late.received == 1 and late.latest == {'blocks': 384}
+    graph.writers = []
+    assert not status.published  # the bench publishes no /diagnostics: not waited for
