@@ -1,20 +1,26 @@
 """
-The real-time health of a run, judged without ROS: the bench's ``~/status`` JSON, the blocks
-missing from the ``voltage`` stream, the health line and the fallback verdict (de_run exit 3).
+The real-time health of a run, judged without ROS: the bench's counters on ``/diagnostics``,
+the blocks missing from the ``voltage`` stream, the health line and the fallback verdict (de_run
+exit 3).
 """
 
-import json
+from diagnostic_msgs.msg import KeyValue
 
 from de_bringup.graph.health import BlockGaps
 from de_bringup.graph.health import counts_during
 from de_bringup.graph.health import EXIT_FALLBACK
 from de_bringup.graph.health import judge
-from de_bringup.graph.health import parse_status
+from de_bringup.graph.health import parse_counters
+
+
+def values(**pairs):
+    """A DiagnosticStatus's values as NodeStatus or a driver publishes them: strings."""
+    return [KeyValue(key=k, value=str(v)) for k, v in pairs.items()]
 
 
 def status(**counts):
-    """A bench status message as NodeStatus publishes it."""
-    return json.dumps({'node': '/extA/bench', 'counts': counts, 'last': ''}, sort_keys=True)
+    """The counters of a bench's report as the runner reads them."""
+    return parse_counters(values(**counts))
 
 
 def stream(*first_indices, size=32):
@@ -24,15 +30,14 @@ def stream(*first_indices, size=32):
     return gaps
 
 
-def test_the_status_counters_are_read_and_anything_else_is_not_a_status():
-    assert parse_status(status(blocks=320, watchdog_trips=2)) == {'blocks': 320,
-                                                                  'watchdog_trips': 2}
-    for text in ('', 'not json', '[1, 2]', json.dumps({'node': '/b'}),
-                 json.dumps({'counts': [1]})):
-        assert parse_status(text) is None, text
-    # a count that is no whole number >= 0 is left out, the others kept
-    assert parse_status(json.dumps({'counts': {'blocks': 3, 'late': -1, 'x': 1.5,
-                                               'y': True, 'z': 'many'}})) == {'blocks': 3}
+def test_the_counters_are_the_whole_numbers_of_a_report():
+    assert parse_counters(values(blocks=320, watchdog_trips=2)) == {'blocks': 320,
+                                                                    'watchdog_trips': 2}
+    assert parse_counters([]) == {}
+    # a value that is no whole number >= 0 is no count: left out, the others kept
+    assert parse_counters(values(blocks=3, late=-1, x=1.5, y=True, z='many', t='1e3',
+                                 u='', v='٣')) == {'blocks': 3}
+    assert parse_counters(values(blocks=' 7 ')) == {'blocks': 7}
 
 
 def test_a_run_counts_what_the_bench_counted_after_its_start():
@@ -64,7 +69,7 @@ def test_lost_blocks_are_gaps_in_first_index():
 
 
 def test_a_clean_real_time_run_is_healthy_and_says_so_in_one_line():
-    health = judge(counts_during(None, parse_status(status(blocks=320))), stream(0, 32))
+    health = judge(counts_during(None, status(blocks=320)), stream(0, 32))
     assert not health.fell_back and health.reasons() == []
     assert health.line() == ('real-time health: 320 blocks, 0 late, 0 watchdog trip(s), '
                              '0 block(s) at the safe command (0 % of the time), '
@@ -77,15 +82,15 @@ def test_watchdog_trips_safe_blocks_or_lost_blocks_are_a_fallback():
         'trips': (status(blocks=1000, watchdog_trips=3, safe_blocks=40), stream(0, 32)),
         'lost': (status(blocks=1000), stream(0, 32, 96)),
     }
-    trips = judge(parse_status(cases['trips'][0]), cases['trips'][1])
+    trips = judge(cases['trips'][0], cases['trips'][1])
     assert trips.fell_back
     assert trips.reasons() == ['3 watchdog trip(s)', '40 block(s) at the safe command']
     assert '40 block(s) at the safe command (4 % of the time)' in trips.line()
     assert abs(trips.safe_fraction - 0.04) < 1e-12
-    lost = judge(parse_status(cases['lost'][0]), cases['lost'][1])
+    lost = judge(cases['lost'][0], cases['lost'][1])
     assert lost.fell_back and lost.reasons() == ['1 lost block(s)']
     # late blocks alone: the loop kept its commands, no fallback
-    late = judge(parse_status(status(blocks=1000, blocks_late=12)), stream(0, 32))
+    late = judge(status(blocks=1000, blocks_late=12), stream(0, 32))
     assert not late.fell_back and ', 12 late,' in late.line()
     assert EXIT_FALLBACK == 3
 
@@ -119,3 +124,51 @@ def test_blocks_the_benchs_source_lost_count_as_lost_without_counting_twice():
     health = judge({'blocks': 100, 'lost_blocks': 2}, stream(0, 96))
     assert health.lost == 2 and health.fell_back and 'lost_blocks' not in health.other
     assert judge({'blocks': 100, 'lost_blocks': 3}, stream(0, 32)).lost == 3
+
+
+class Graph:
+    """A stand-in for the runner's monitor node: one /diagnostics subscription, the bench seen."""
+
+    def __init__(self):
+        from types import SimpleNamespace
+
+        self.deliver = None
+        self.writers = [SimpleNamespace(node_namespace='/extA', node_name='bench')]
+
+    def create_subscription(self, msg_type, topic, callback, qos):
+        assert topic == '/diagnostics'
+        self.deliver = callback
+
+    def get_publishers_info_by_topic(self, topic):
+        return self.writers
+
+    def report(self, name, **counts):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from diagnostic_msgs.msg import DiagnosticStatus
+
+        self.deliver(DiagnosticArray(status=[DiagnosticStatus(name=name, values=values(**counts))]))
+
+
+def test_the_runner_reads_the_benchs_own_report_and_waits_for_a_fresh_one():
+    from de_bringup.graph.ending import BenchStatus
+
+    graph = Graph()
+    status = BenchStatus(graph, '/extA/bench')
+    assert status.published
+    graph.report('/extA/pi_controller', blocks=7)  # another node's report: not the bench's
+    graph.report('/extA/bench')  # the bench before its start counts nothing
+    assert status.latest is None and status.received == 1
+    graph.report('/extA/bench', blocks=320, watchdog_trips=1, temperature='41.5')
+    assert status.latest == {'blocks': 320, 'watchdog_trips': 1}
+    # nothing is latched: the first report after the call is a fresh one, and it is waited for
+    spins = []
+    assert status.wait_fresh(lambda: spins.append(1) or (
+        len(spins) == 3 and graph.report('/extA/bench', blocks=352)), timeout=5.0)
+    assert len(spins) == 3 and status.latest['blocks'] == 352
+    assert not status.wait_fresh(lambda: None, timeout=0.05)  # none came
+    # a runner that joins late: its first report is already fresh, no second is needed
+    late = BenchStatus(graph, '/extA/bench')
+    assert late.wait_fresh(lambda: graph.report('/extA/bench', blocks=384), timeout=0.5)
+    assert late.received == 1 and late.latest == {'blocks': 384}
+    graph.writers = []
+    assert not status.published  # the bench publishes no /diagnostics: not waited for
