@@ -161,20 +161,40 @@ def settle_graph(node: Node, seconds: float, quiet: float = 1.5, least: float = 
                  probe: Callable[[], object] | None = None) -> None:
     """
     Spin until the graph (topics and non-hidden nodes, or ``probe()``) has not changed for
-    ``quiet`` s and ``least`` s have passed, at most ``seconds``.
+    ``quiet`` s and ``least`` s have passed, at most ``seconds``. A node heard of whose
+    endpoints have not arrived yet (none known: every rclpy node publishes ``/rosout``) keeps
+    the graph unsettled: on a busy host a node's endpoints can follow it by seconds.
     """
     start = time.monotonic()
     end = start + seconds
     last, still_since = None, start
     while time.monotonic() < end:
-        now = probe() if probe else (
-            sorted(n for n in node.get_node_names_and_namespaces() if not is_hidden(n[0])),
-            sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()))
-        if now != last:
+        now = probe() if probe else _graph(node)
+        if now != last or (probe is None and not _endpoints_known(node, now[0])):
             last, still_since = now, time.monotonic()
         elif time.monotonic() - still_since >= quiet and time.monotonic() - start >= least:
             return
         rclpy.spin_once(node, timeout_sec=0.05)
+
+
+def _graph(node: Node) -> tuple[list, list]:
+    """The non-hidden nodes (name, namespace) and the topics with their types."""
+    return (sorted(n for n in node.get_node_names_and_namespaces() if not is_hidden(n[0])),
+            sorted((n, tuple(t)) for n, t in node.get_topic_names_and_types()))
+
+
+def _endpoints_known(node: Node, nodes: list) -> bool:
+    """True when every node of ``nodes`` (other than ``node``) has a publisher known."""
+    me = (node.get_name(), node.get_namespace())
+    for name, namespace in nodes:
+        if (name, namespace) == me:
+            continue
+        try:
+            if not node.get_publisher_names_and_types_by_node(name, namespace):
+                return False
+        except Exception:  # noqa: BLE001 - it left between the two calls: nothing to wait for
+            continue
+    return True
 
 
 def full_name(namespace: str, name: str) -> str:
