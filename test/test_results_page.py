@@ -9,6 +9,7 @@ from de_bringup.scenarios.readme_block import readme_block
 from de_bringup.scenarios.readme_block import readme_summary
 from de_bringup.scenarios.results_page import BEGIN
 from de_bringup.scenarios.results_page import END
+from de_bringup.scenarios.results_page import NOTES_LEAD
 from de_bringup.scenarios.results_page import summary_block
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,7 +22,7 @@ def test_readme_results_block_is_the_generated_one():
     short = readme_summary(page)
     assert readme_block(ROOT / 'README.md') == short, 'run ./de reproduce --readme README.md'
     assert '| eq12 |' in short and '`stack_fig8_2pc8_ekf`' in short  # both papers are in it
-    assert len(short.splitlines()) <= 30  # a summary, the page has the rest
+    assert len(short.splitlines()) <= 40  # a summary, the page has the rest
 
 
 def test_readme_summary_keeps_the_main_rows_and_counts_the_misses():
@@ -41,8 +42,13 @@ def test_readme_summary_keeps_the_main_rows_and_counts_the_misses():
     short = readme_summary('# Results\n\n' + summary_block(results) + '\n\nmore text\n')
     assert short.startswith(BEGIN) and short.endswith(END)
     # brackets (paper reading; self-sensing error) left to the page
-    assert '| eq12 | 2.5 | 0.8 | - | 1.19 | <= 2.975 yes; <= 1 yes |' in short
-    assert '| `stack_fig8_2pc8_ekf` | energy_std | 0.2 | 0.3 | <= 1.5 yes |' in short
+    # the checks looser than twice the paper's number marked, their notes numbered anew
+    assert '| eq12 | 2.5 | 0.8 | - | 1.19 | <= 2.975 yes [1]; <= 1 yes |' in short
+    assert '| `stack_fig8_2pc8_ekf` | energy_std | mJ | 0.2 | 0.3 | <= 1.5 yes [2] |' in short
+    notes = short.split(NOTES_LEAD)[1]
+    assert notes.index("- [1] the check is 2.5 x the paper's number: on this bench") < \
+        notes.index("- [2] the check is 5 x the paper's number: the two-point spread")
+    assert '[3]' not in short  # the page's note of tube_closed_square's target is not here
     assert 'sine_0.02' not in short and 'sensor' not in short.split('checks')[0].replace(
         'sensor-based', '')
     assert '4 of 5 checks of the summary met; missed: tube_closed_square.' in short
@@ -91,15 +97,15 @@ def test_summary_shows_the_switching_reduction_beside_the_papers():
                'stack_fig13_2pc4_ekf': doc(6300.0), 'stack_fig13_3pc_ekf': doc(0.0)}
     block = summary_block(results)
     # 1 - 1000 / 5000 against 2PC 4 A, 1 - 1000 / 4000 against 2PC 8 A
-    assert '| `stack_fig8_3pc_sensor` | switching_reduction | 80 | 80 | 0 |  |' in block
-    assert '| `stack_fig8_3pc_sensor` | switching_reduction_2pc8 | 75 | 80 | -5 |  |' in block
-    assert '| `stack_fig8_3pc_ekf` | switching_reduction | 25 | 30 | -5 |  |' in block
-    assert '| `stack_fig13_3pc_ekf` | switching_reduction | 100 | 30 | 70 |  |' in block
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction | % | 80 | 80 | 0 |  |' in block
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction_2pc8 | % | 75 | 80 | -5 |  |' in block
+    assert '| `stack_fig8_3pc_ekf` | switching_reduction | % | 25 | 30 | -5 |  |' in block
+    assert '| `stack_fig13_3pc_ekf` | switching_reduction | % | 100 | 30 | 70 |  |' in block
     assert 'switching_reduction_2pc8 | ' not in block.split('stack_fig13_3pc_ekf')[1]  # no 8 A
     assert 'stack_fig13_3pc_sensor' not in block  # no runs, no row
     assert 'Fig. 8 sensor-based 4000 / 5000 / 1000' in block
     short = readme_summary('# Results\n\n' + block + '\n')
-    assert '| `stack_fig8_3pc_sensor` | switching_reduction | 80 | 80 |  |' in short
-    assert '| `stack_fig8_3pc_ekf` | switching_reduction | 25 | 30 |  |' in short
+    assert '| `stack_fig8_3pc_sensor` | switching_reduction | % | 80 | 80 |  |' in short
+    assert '| `stack_fig8_3pc_ekf` | switching_reduction | % | 25 | 30 |  |' in short
     assert 'unless the scenario ends in `_sensor`' in short
     assert 'stack_fig13' not in short and '2pc8 |' not in short  # the page has those

@@ -27,6 +27,7 @@ from de_bringup.scenarios.spec import Scenario
 from de_bringup.scenarios.tube import BENCH as TUBE_BENCH
 from de_bringup.scenarios.tube import CALIBRATION
 from de_bringup.scenarios.tube import CALIBRATION_BENCH as TUBE_CALIBRATION_BENCH
+from de_bringup.scenarios.tube import TABLE_II_SINE_WHY
 
 STACK_FS = 20000.0
 STRAIN_STEPS = (0.0, 0.1, 0.2)
@@ -65,7 +66,8 @@ def _sliding_open() -> Scenario:
                NodeSpec('setpoint_waveform', {'quantity': 2, 'shape': 'sine', 'minimum': 0.0,
                                               'maximum': 2000.0, 'frequency': frequency,
                                               'period': period, 'lead': 0.125})),
-        duration=4 / frequency, evaluate=evaluate, checks=(Check('error_percent', high=2.0),),
+        duration=4 / frequency, evaluate=evaluate,
+        checks=(Check('error_percent', high=2.0, why=TABLE_II_SINE_WHY),),
         paper={'error_percent': 0.96}, calibrated=('fft_estimator',), calibration=CALIBRATION)
 
 

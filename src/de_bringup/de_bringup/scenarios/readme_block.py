@@ -14,6 +14,7 @@ import re
 from de_bringup.graph.spec import RunError
 from de_bringup.scenarios.results_page import BEGIN
 from de_bringup.scenarios.results_page import END
+from de_bringup.scenarios.results_page import NOTES_LEAD
 from de_bringup.scenarios.results_page import TABLE_II_KEYS
 from de_bringup.scenarios.results_page import TUBE_SHAPES
 
@@ -63,6 +64,27 @@ def _missed(rows: list[list[str]]) -> list[str]:
     return missed
 
 
+def _renumbered_notes(lines: list[str], block: str) -> list[str]:
+    """
+    ``lines`` with the page's note marks ``[n]`` numbered anew from 1 in their order, and those
+    notes listed after them as the page lists them (:data:`NOTES_LEAD`).
+    """
+    page_notes = dict(re.findall(r'^- \[(\d+)\] (.*)$', block, flags=re.MULTILINE))
+    order: list[str] = []
+
+    def renumber(match: re.Match) -> str:
+        if match.group(1) not in order:
+            order.append(match.group(1))
+        return f'[{order.index(match.group(1)) + 1}]'
+
+    lines = [re.sub(r'\[(\d+)\]', renumber, line) if line.startswith('| ') else line
+             for line in lines]
+    if not order:
+        return lines
+    return [*lines, NOTES_LEAD, '',
+            *(f'- [{k}] {page_notes.get(n, "")}' for k, n in enumerate(order, start=1)), '']
+
+
 def readme_summary(page: str) -> str:
     """
     The README's short results block from a results page's summary: the tube's closed loops (Table
@@ -89,10 +111,12 @@ def readme_summary(page: str) -> str:
         sensor = any(c[0].endswith('_sensor`') for c in shown)
         lines += ['Stack paper, self-sensing (EKF) runs'
                   + (' unless the scenario ends in `_sensor`:' if sensor else ':'), '',
-                  '| scenario | metric | ours | paper | check |',
-                  '| --- | --- | --- | --- | --- |']
-        lines += [f'| {c[0]} | {c[1]} | {c[2]} | {c[3]} | {c[5]} |' for c in shown]
+                  '| scenario | metric | unit | ours | paper | check |',
+                  '| --- | --- | --- | --- | --- | --- |']
+        # the page's cells: scenario, metric, unit, ours, paper, difference, check
+        lines += [f'| {c[0]} | {c[1]} | {c[2]} | {c[3]} | {c[4]} | {c[6]} |' for c in shown]
         lines.append('')
+    lines = _renumbered_notes(lines, block)
     checks = sum(len(re.findall(r'\byes\b|\*\*no\*\*', cells[-1])) for cells in rows)
     missed = _missed(rows)
     if checks:

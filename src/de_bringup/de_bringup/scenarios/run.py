@@ -32,7 +32,10 @@ from de_bringup.scenarios import cross as scenarios_cross
 from de_bringup.scenarios import smoke as scenarios_smoke
 from de_bringup.scenarios import stack as scenarios_stack
 from de_bringup.scenarios import tube as scenarios_tube
+from de_bringup.scenarios.spec import Notes
+from de_bringup.scenarios.spec import number_order
 from de_bringup.scenarios.spec import Scenario
+from de_bringup.scenarios.spec import unit_of
 from de_node_common.scheduling import POLICIES
 
 # s: the shortest block a scenario runs with in real time (the envelope, docs/RUNNING.md: the
@@ -161,20 +164,50 @@ def run_scenario(scenario: Scenario, *, bag: Path, storage: str = 'mcap',
 
 
 def format_table(scenario: Scenario, document: dict) -> str:
+    """
+    The scenario's table: per metric its unit, ours, the paper's ('-': none), the check and
+    whether it passed; a loose check (:meth:`Check.note`) marked and its reason under the table.
+    """
     rules = {c.metric: c for c in scenario.checks}
     names = list(document['metrics'])
-    width = max(len(n) for n in names) + 2
+    width = max(len(n) for n in [*names, 'metric']) + 2
+    unit_width = max(len(unit_of(n)) for n in [*names, 'unit']) + 2
+    notes = Notes()
     lines = [f'{scenario.name}: {scenario.description}',
-             f'{"metric":<{width}}{"ours":>14}  {"paper":>10}  {"check":<16}ok']
+             f'{"metric":<{width}}{"unit":<{unit_width}}{"ours":>12}  {"paper":>10}  '
+             f'{"check":<16}ok']
     for name in names:
         value = document['metrics'][name]
         paper = document['paper'].get(name)
         rule = rules.get(name)
         ok = '' if rule is None else ('yes' if document['checks'][name] else 'NO')
-        lines.append(f'{name:<{width}}{value:>14.6g}  '
-                     f'{"" if paper is None else f"{paper:.4g}":>10}  '
-                     f'{"" if rule is None else rule.describe():<16}{ok}')
+        mark = '' if rule is None else notes.mark(rule.note(paper))
+        lines.append(f'{name:<{width}}{unit_of(name):<{unit_width}}{value:>12.6g}  '
+                     f'{"-" if paper is None else f"{paper:.4g}":>10}  '
+                     f'{"" if rule is None else rule.describe():<16}{ok}{mark}'.rstrip())
+    lines += notes.lines()
+    if scenario.paper_note:
+        lines.append(f'paper: {scenario.paper_note}')
     return '\n'.join(lines)
+
+
+def checks_line(documents: list[dict]) -> str:
+    """``N of M checks passed`` over the documents, the failed ones named."""
+    results = [(d['scenario'], metric, ok) for d in documents
+               for metric, ok in d['checks'].items()]
+    failed = [f'{name} {metric}' for name, metric, ok in results if not ok]
+    return (f'{len(results) - len(failed)} of {len(results)} checks passed'
+            + (f'; failed: {", ".join(failed)}' if failed else ''))
+
+
+def list_lines() -> list[str]:
+    """``--list``: a name column and a description column (figures in number order), suites last."""
+    rows = [('scenario', 'what it runs')]
+    rows += [(name, SCENARIOS[name]().description) for name in sorted(SCENARIOS,
+                                                                     key=number_order)]
+    rows += [(suite, 'suite: ' + ' + '.join(names)) for suite, names in sorted(SUITES.items())]
+    width = max(len(name) for name, _ in rows) + 2
+    return [f'{name:<{width}}{text}' for name, text in rows]
 
 
 def build_arg_parser() -> argparse.ArgumentParser:
@@ -214,10 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_arg_parser()
     args = parser.parse_args(argv)
     if args.list:
-        for name in sorted(SCENARIOS):
-            print(f'{name:<28}{SCENARIOS[name]().description}')
-        for suite, names in sorted(SUITES.items()):
-            print(f'{suite:<28}= {" + ".join(names)}')
+        print('\n'.join(list_lines()))
         return 0
     if not args.name:
         parser.error('a scenario name is needed (or --list)')
@@ -228,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--bag names one bag; {args.name} runs {len(names)} scenarios')
     stamp = datetime.datetime.now().strftime('%Y%m%d_%H%M%S')
     status = 0
+    documents = []
     for name in names:
         try:
             scenario = get_scenario(name)
@@ -250,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         print(format_table(scenario, document))
         print(f'bag, result.json and plots: {bag}')
+        documents.append(document)
         if not all(document['checks'].values()):
             status = 1
         elif (result.health is not None and result.health.fell_back
@@ -257,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f'de_scenario: {scenario.name}: the loop fell back to the safe command '
                   f'(exit {EXIT_FALLBACK}; --tolerate-fallbacks accepts it)', file=sys.stderr)
             status = EXIT_FALLBACK
+    print(checks_line(documents))
     return status
 
 if __name__ == '__main__':

@@ -36,6 +36,15 @@ FIG8_ENERGIES = (6.75e-3, 18.75e-3, 12.0e-3)  # J: 1.5, 2.5, 2 kV on 6 nF
 # Section 5.3: std of the energy over 50-60 ms, mJ (3PC: not given).
 FIG8_PAPER_STD = {('2pc8', 'sensor'): 0.05, ('2pc4', 'sensor'): 0.03,
                   ('2pc8', 'ekf'): 0.3, ('2pc4', 'ekf'): 0.1}
+FIG8_STD_WHY = (
+    'the two-point spread is the limit cycle on the energy one 50 us decision moves (83 uJ at '
+    "4 A, 168 uJ at 8 A) whichever the feedback; the paper's sensor-based 0.03 / 0.05 mJ would "
+    'need 3.3-4.5 x less per decision, which its Fig. 9 bandwidths do not allow, so the check '
+    'asks for the same order (docs/STACK.md, "Fig. 8 sensor-based baseline")')
+# Section 5.3 gives the three-point control's switching, not its spread.
+FIG8_3PC_NOTE = ("the paper gives no spread for the 3PC; its claim is the switching: \"more "
+                 'than 80 %" (sensor-based) and "30 %" (self-sensing) less than the two-point '
+                 'control, against the 2PC runs of docs/RESULTS.md')
 
 
 def fig8_energy_steps(controller: str, feedback: str, duration: float = 0.06,
@@ -81,9 +90,10 @@ def fig8_energy_steps(controller: str, feedback: str, duration: float = 0.06,
                NodeSpec('smc_controller', CONTROLLERS[controller])),
         duration=duration, evaluate=evaluate,
         # The paper's spread within a factor 5 (same order), the steps settled within 10 ms.
-        checks=tuple([Check('energy_std', high=5 * paper['energy_std'])] if paper else [])
+        checks=tuple([Check('energy_std', high=5 * paper['energy_std'], why=FIG8_STD_WHY)]
+                     if paper else [])
         + (Check(f'settling_time_{len(steps)}', high=10.0), Check('blocks_unanswered', 0, 0)),
-        paper=paper)
+        paper=paper, paper_note=FIG8_3PC_NOTE if controller == '3pc' else '')
 
 
 # -- Fig. 9: small-signal bandwidth, 12 mJ +- 2 mJ, logarithmic sweep ------------------------

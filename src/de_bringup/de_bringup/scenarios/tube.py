@@ -128,7 +128,8 @@ def _calibration(name: str = CALIBRATION, model: str = 'cubic') -> Callable[[], 
 
 
 def _open_loop(key: str, shape: str, frequency: float, periods: int,
-               limit: float | None, improved: bool = False) -> Callable[[], Scenario]:
+               limit: float | None, improved: bool = False,
+               why: str = '') -> Callable[[], Scenario]:
     skip = 1.0 / frequency
     chain = 'rate-aware model (multi-sine calibration)' if improved else 'static cubic'
 
@@ -140,7 +141,7 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
                           closed_loop=False, samples=samples)
             return readings(run, skip, closed_loop=False)
 
-        checks = () if limit is None else (Check('error_percent', high=limit),)
+        checks = () if limit is None else (Check('error_percent', high=limit, why=why),)
         return Scenario(
             name=f'tube_improved_open_{key}' if improved else f'tube_open_{key}',
             description=('beyond the paper: ' if improved else '')
@@ -156,7 +157,7 @@ def _open_loop(key: str, shape: str, frequency: float, periods: int,
 
 def _closed_loop(name: str, description: str, waveform: dict, duration: float, skip: float,
                  paper: float, limit: float | None, feedback: str,
-                 improved: bool = False) -> Callable[[], Scenario]:
+                 improved: bool = False, why: str = '') -> Callable[[], Scenario]:
     def build() -> Scenario:
         def evaluate(bag: Path) -> dict[str, float]:
             run, samples = load_tube_run_and_samples(bag)
@@ -164,7 +165,7 @@ def _closed_loop(name: str, description: str, waveform: dict, duration: float, s
                           samples=samples)
             return readings(run, skip, closed_loop=True)
 
-        checks = () if limit is None else (Check('error_percent', high=limit),)
+        checks = () if limit is None else (Check('error_percent', high=limit, why=why),)
         return Scenario(
             name=name, description=description,
             nodes=closed_loop_nodes(waveform, feedback, IMPROVED_PI if improved else PI_GAINS),
@@ -204,6 +205,10 @@ def _table_iii_improved(shape: str) -> Callable[[], Scenario]:
 # creep bias, see RESULTS.md); its stated tolerance is 2.5 x the paper, as in the tests. The
 # sensor-based baseline has no such bias and keeps the 1.5 % target.
 EQ12_PAPER_METHOD_LIMIT = 2.5 * EQ12
+EQ12_PAPER_METHOD_WHY = (
+    "on this bench the paper's static cubic is biased by the tube's creep at the closed "
+    "loop's 1.1-1.6 kV, off its 0.05 Hz calibration curve (the sensor-based loop gets 0.96 %, "
+    'the improved chain is checked at <= 1 %; docs/TUBE.md, "Where and why we miss")')
 EQ12_SENSOR_LIMIT = 1.5
 EQ12_IMPROVED_LIMIT = 1.0
 
@@ -223,16 +228,26 @@ def _eq12(feedback: str, improved: bool = False) -> Callable[[], Scenario]:
         "paper's method); RMS(ref - laser) / range", {'shape': 'multisine'}, duration=120.0,
         skip=20.0, paper=EQ12,
         limit=EQ12_PAPER_METHOD_LIMIT if feedback == 'estimate' else EQ12_SENSOR_LIMIT,
-        feedback=feedback)
+        feedback=feedback, why=EQ12_PAPER_METHOD_WHY if feedback == 'estimate' else '')
 
+
+# Table II's targets are absolute, % of the range, not multiples of the paper's numbers.
+TABLE_II_SINE_WHY = ("an absolute target, 2 % of the range (the calibration fit's), not a "
+                     "multiple of the paper's")
+TABLE_II_SQUARE_WHY = (
+    "an absolute target, 2.5 % of the range as the sawtooth's; the error sits in the 0.3 s "
+    'after each step, where the estimate (a 62.5 ms window, 31 ms old at its end) lags a tube '
+    'moving at ~5 mm/s (docs/TUBE.md, "Open-loop square")')
 
 SCENARIOS: dict[str, Callable[[], Scenario]] = {
     CALIBRATION: _calibration(),
     'tube_open_sine_0.02': _open_loop('sine_0.02', 'sine', 0.02, 3, None),
-    'tube_open_sine_0.05': _open_loop('sine_0.05', 'sine', 0.05, 4, 2.0),
+    'tube_open_sine_0.05': _open_loop('sine_0.05', 'sine', 0.05, 4, 2.0,
+                                      why=TABLE_II_SINE_WHY),
     'tube_open_sine_0.1': _open_loop('sine_0.1', 'sine', 0.1, 6, None),
     'tube_open_sawtooth_0.05': _open_loop('sawtooth_0.05', 'sawtooth', 0.05, 4, 2.5),
-    'tube_open_square_0.05': _open_loop('square_0.05', 'square', 0.05, 4, 2.5),
+    'tube_open_square_0.05': _open_loop('square_0.05', 'square', 0.05, 4, 2.5,
+                                        why=TABLE_II_SQUARE_WHY),
     **{f'tube_closed_{s}': _table_iii(s, 'estimate')
        for s in ('sine', 'sawtooth', 'square', 'triangle')},
     **{f'tube_sensor_{s}': _table_iii(s, 'sensor')
