@@ -38,7 +38,7 @@ PAPERS = {'tube': 'The tube paper: "Self-sensing of Dielectric Tubular Actuator 
           'stack': 'The stack paper: Hoffstadt T., Maas J. (2019), "Self-Sensing Control for '
                    'Soft-Material Actuators Based on Dielectric Elastomers", Front. Robot. AI '
                    '6:133, doi:10.3389/frobt.2019.00133',
-          'cross': 'Pairings neither paper ran (de_bringup/scenarios/cross.py)'}
+          'cross': 'Pairings neither paper ran'}
 PAPER_SCOPES = {'tube': 'A tubular DEA on a high-voltage amplifier, FFT self-sensing, PI control.',
                 'stack': 'A DE stack on a bidirectional flyback converter, EKF, sliding-mode '
                          'energy control.'}
