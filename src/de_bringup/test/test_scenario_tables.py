@@ -110,6 +110,7 @@ def test_the_checks_line_counts_every_check_and_names_the_failed():
     assert checks_line([ok]) == '2 of 2 checks passed'
     assert checks_line([ok, bad]) == '2 of 3 checks passed; failed: b x'
     assert checks_line([]) == '0 of 0 checks passed'
+    assert checks_line([ok, bad], name_failed=False) == '2 of 3 checks passed'
 
 
 def test_the_list_is_two_columns_figures_in_number_order():

@@ -28,8 +28,10 @@ from de_bringup.scenarios.results_page import PAGE
 from de_bringup.scenarios.results_page import paper_of
 from de_bringup.scenarios.results_page import PAPERS
 from de_bringup.scenarios.results_page import results_page
+from de_bringup.scenarios.run import checks_line
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import SCENARIOS
+from de_bringup.scenarios.spec import unit_of
 from de_bringup.tools.cli import command_parser
 
 
@@ -117,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
             shown = {m: v for m, v in document['metrics'].items() if m in document['paper']}
             failed = [c for c, ok in document['checks'].items() if not ok]
             print(f'[{done}/{len(names)}] {name}: {wall:.1f} s wall; '
-                  + (', '.join(f'{m} {fmt(v)} (paper {fmt(document["paper"][m])})'
+                  + (', '.join(f'{m} {fmt(v)} {unit_of(m)} (paper {fmt(document["paper"][m])})'
                                for m, v in shown.items()) or 'no paper numbers')
                   + (f'; checks failed: {", ".join(failed)}' if failed else ''),
                   file=sys.stderr, flush=True)
@@ -139,6 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(list(results.values()), indent=2, sort_keys=True))
     print(f'de_reproduce: {len(results)} scenarios; wrote {args.out}'
           + (f' and the results block of {args.readme}' if args.readme else ''))
+    print(f'de_reproduce: {checks_line(list(results.values()), name_failed=False)}')
     failed = failed_checks(results)
     if failed:
         # one rule for de_scenario, main and de_reproduce: a failed check exits 1

@@ -191,13 +191,13 @@ def format_table(scenario: Scenario, document: dict) -> str:
     return '\n'.join(lines)
 
 
-def checks_line(documents: list[dict]) -> str:
-    """``N of M checks passed`` over the documents, the failed ones named."""
+def checks_line(documents: list[dict], name_failed: bool = True) -> str:
+    """``N of M checks passed`` over the documents, the failed ones named (``name_failed``)."""
     results = [(d['scenario'], metric, ok) for d in documents
                for metric, ok in d['checks'].items()]
     failed = [f'{name} {metric}' for name, metric, ok in results if not ok]
     return (f'{len(results) - len(failed)} of {len(results)} checks passed'
-            + (f'; failed: {", ".join(failed)}' if failed else ''))
+            + (f'; failed: {", ".join(failed)}' if failed and name_failed else ''))
 
 
 def list_lines() -> list[str]:
