@@ -1,6 +1,6 @@
 """
-The live view's cost on the rig: the tube loop in lockstep with ``de_live`` serving it to a
-Foxglove WebSocket client subscribed to every channel, against the same loop without them;
+The live view's cost on the rig: the tube loop in lockstep, recorded, with ``de_live`` serving
+it to a Foxglove WebSocket client subscribed to every channel, against the same loop without them;
 the server's CPU per sim second and the messages the client received of those recorded.
 """
 
@@ -24,7 +24,7 @@ from de_bringup.graph.spec import RunError
 from de_bringup.graph.spec import RunSpec
 
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']  # the SDK's name, its older one
-LIVE_TARGET = 0.5  # of the loop's real-time factor without the live view
+LIVE_CORE_SHARE = 0.1  # of one core: what the view may take beside a real-time rig
 
 
 def _live_executable() -> Path:
@@ -124,7 +124,9 @@ def measure_live(session: BenchmarkSession) -> list[Row]:
     """The loop's real-time factor with the live view against without, its CPU, its deliveries."""
     duration = 5.0 if session.quick else 60.0
     loop = session.tube_loop()
-    bare = session.run('live_off', RunSpec(nodes=loop, duration=duration))
+    # both recorded: the recorder's own cost (benchmarks/recorder.py) is not the view's
+    bare = session.run('live_off', RunSpec(nodes=loop, duration=duration,
+                                           bag=session.bag('live_off')))
     with live_view(session) as (proc, client):
         # a short run first: de_live discovers the rig's topics once a second and keeps its
         # subscriptions, so the measured run is served from its first block
@@ -141,13 +143,14 @@ def measure_live(session: BenchmarkSession) -> list[Row]:
     recorded = sum(served.counts.values())
     return [
         row('live_rtf', served.real_time_factor, 'x real time', bare.real_time_factor,
-            'the same loop without the live view', low=LIVE_TARGET, on='ratio',
-            note=f'tube loop in lockstep, one process, {duration:g} s sim; de_live in a process '
-                 'of its own serving a client subscribed to all its channels'),
-        row('live_server_cpu', cpu / served.sim_time * 1e3, 'ms CPU per sim s',
-            served.wall_time / served.sim_time * 1e3, 'wall ms per sim s of the run',
-            note='de_live process CPU (/proc, all threads) during the run; ratio = the cores '
-                 'it kept busy'),
+            'the same loop without the live view',
+            note=f'tube loop in lockstep, one process, {duration:g} s sim; de_live and its client '
+                 'in processes of their own: in lockstep all three share the cores, so the ratio '
+                 'is their contention, not a real-time rig\'s loss'),
+        row('live_server_cpu', cpu / served.sim_time * 1e3, 'ms CPU per sim s', 1e3,
+            'one core for a sim s in real time', high=LIVE_CORE_SHARE, on='ratio',
+            note='de_live process CPU (/proc, all threads) during the run; ratio = the share of '
+                 'one core it takes beside a rig in real time'),
         row('live_frames_served', frames, 'frames', recorded,
             'messages the recorder wrote on the rig topics',
             note=f'{client.channels} channels advertised; the per-sample series add one '

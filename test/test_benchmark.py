@@ -188,6 +188,6 @@ def test_the_live_view_row_measures_a_served_rig(tmp_path, tube_calibration_file
     # the rig ran with and without the view; the server worked and its client got frames of
     # the rig's own topics (served from the first block: the discovery run came first)
     assert rows['live_rtf']['value'] > 0.0 and rows['live_rtf']['baseline'] > 0.0
-    assert rows['live_rtf']['target'] == 'ratio >= 0.5'
+    assert rows['live_server_cpu']['target'] == 'ratio <= 0.1'
     assert rows['live_server_cpu']['value'] > 0.0
     assert rows['live_frames_served']['value'] > 0.5 * rows['live_frames_served']['baseline']
