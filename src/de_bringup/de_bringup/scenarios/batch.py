@@ -1,16 +1,13 @@
 """
-Running a list of scenarios for ``de_reproduce``: one after another in this process, or in
-``--jobs N`` worker processes, each on a DDS domain of its own, calibrations first and then the
-longest first.
+Running a list of scenarios for ``de_reproduce``: one after another in this process, or with
+``--jobs N`` on the Dask engine of the sweeps (:mod:`de_bringup.sweep.engine`), each run a
+process on a DDS domain of its own, calibrations first and then the longest first.
 """
 
 from __future__ import annotations
 
-import contextlib
-import os
 from pathlib import Path
 import re
-import signal
 import sys
 import time
 
@@ -59,100 +56,100 @@ def _run_in_process(name: str, bag: Path, calibration: Path | None) -> tuple[dic
     return document, time.monotonic() - t0
 
 
-def _worker_start(domains) -> None:
-    """A ``--jobs`` worker: its own DDS domain from ``domains``; Ctrl-C is the parent's."""
-    os.environ['ROS_DOMAIN_ID'] = str(domains.get())
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-@contextlib.contextmanager
-def _output_to(log: Path):
-    """This process's file descriptors 1 and 2 (the nodes' rcutils logging too) into ``log``."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    saved = (os.dup(1), os.dup(2))
-    try:
-        with log.open('w') as out:
-            os.dup2(out.fileno(), 1)
-            os.dup2(out.fileno(), 2)
-            try:
-                yield
-            finally:
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os.dup2(saved[0], 1)
-                os.dup2(saved[1], 2)
-    finally:
-        for fd in saved:
-            os.close(fd)
-
-
-def _run_in_worker(name: str, bag: Path, calibration: Path | None) -> tuple[dict, float]:
-    """One run in a worker process, its output into ``<bags>/<name>.log``."""
-    with _output_to(bag.parent / f'{name}.log'):
-        return _run_in_process(name, bag, calibration)
-
-
-def _domains(jobs: int) -> list[int]:
-    """One DDS domain per worker, none equal to this process's."""
-    base = int(os.environ.get('ROS_DOMAIN_ID', '0') or 0)
-    free = [d for d in range(1, 101) if d != base]
-    return [free[(base + k) % len(free)] for k in range(jobs)]
+def _task(name: str, bags: Path, calibration: Path | None) -> dict:
+    """The engine's task of one run: its bag ``<bags>/<name>``, its output ``<name>.log``."""
+    return {'key': name, 'scenario': name, 'directory': str(bags.resolve()),
+            'bag': str((bags / name).resolve()), 'log': str((bags / f'{name}.log').resolve()),
+            'overrides': {}, 'seed': None, 'keep_bag': True,
+            'calibration': str(calibration.resolve()) if calibration else None}
 
 
 def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Path]):
     """
     Yield (name, result, wall s) of each run as it ends, calibrations first (``calibrations`` gets
-    their files); ``jobs`` > 1: worker processes on their own DDS domains, in :func:`start_order`.
+    their files); ``jobs`` > 1: on a local Dask cluster of that many workers
+    (:mod:`de_bringup.sweep.engine`), each run a process on its worker's DDS domain, at most
+    ``jobs`` at once in :func:`start_order`. A run that fails does not stop the others (nor
+    does a worker lost mid-run: Dask reruns its run); the runs that need a failed calibration
+    are not started; at the end a :class:`RunError` names every failed run.
     """
+    failed: dict[str, str] = {}
+
     def record(name: str) -> None:
         if (bags / name / 'calibration.yaml').is_file():
             calibrations[name] = bags / name / 'calibration.yaml'
 
+    def blocked(name: str) -> str:
+        scenario = get_scenario(name)
+        if scenario.calibrated and scenario.calibration in failed:
+            return f'not run: its calibration {scenario.calibration} failed'
+        return ''
+
     if jobs == 1:
         for name in names:
+            failed[name] = blocked(name)
+            if failed[name]:
+                continue
             print(f'{name}: {get_scenario(name).duration:g} s sim ...', file=sys.stderr,
                   flush=True)
-            document, wall = _run_in_process(name, bags / name,
-                                             _calibration_for(name, calibrations))
+            try:
+                document, wall = _run_in_process(name, bags / name,
+                                                 _calibration_for(name, calibrations))
+            except RunError as err:
+                failed[name] = str(err)
+                continue
+            del failed[name]
             record(name)
             yield name, document, wall
+        _raise_failed(failed, bags, logs=False)
         return
-    import concurrent.futures
-    import multiprocessing
+    from distributed import wait
+
+    from de_bringup.sweep.engine import dask_client
+    from de_bringup.sweep.engine import row_of
+    from de_bringup.sweep.engine import submit
 
     pending = start_order(names, expected_walls(PAGE))
+    running: dict[object, str] = {}
 
     def ready(name: str) -> bool:
         scenario = get_scenario(name)
         return not scenario.calibrated or (scenario.calibration not in pending
                                            and scenario.calibration not in running.values())
 
-    context = multiprocessing.get_context('spawn')  # no forked rclpy or DDS state
-    domains = context.SimpleQueue()
-    for domain in _domains(jobs):
-        domains.put(domain)
-    running: dict[concurrent.futures.Future, str] = {}
-    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context,
-                                                initializer=_worker_start,
-                                                initargs=(domains,)) as pool:
+    with dask_client(None, jobs) as client:
+        print(f'de_reproduce: {len(names)} runs on Dask, {jobs} workers; dashboard: '
+              f'{getattr(client, "dashboard_link", "") or "none"}', file=sys.stderr, flush=True)
         try:
             while pending or running:
                 while len(running) < jobs and any(map(ready, pending)):
                     name = next(filter(ready, pending))
                     pending.remove(name)
-                    running[pool.submit(_run_in_worker, name, bags / name,
-                                        _calibration_for(name, calibrations))] = name
-                finished, _ = concurrent.futures.wait(
-                    running, return_when=concurrent.futures.FIRST_COMPLETED)
+                    failed[name] = blocked(name)
+                    if not failed[name]:
+                        del failed[name]
+                        spec = _task(name, bags, _calibration_for(name, calibrations))
+                        running[submit(client, spec, prefix='de-reproduce')] = name
+                if not running:
+                    continue
+                finished = wait(list(running), return_when='FIRST_COMPLETED').done
                 for future in finished:
                     name = running.pop(future)
-                    try:
-                        document, wall = future.result()
-                    except concurrent.futures.process.BrokenProcessPool:
-                        raise RunError(f'{name}: its worker process died (log: '
-                                       f'{bags / name}.log)') from None
+                    row = row_of(future, {'key': name})
+                    if row['status'] != 'ok':
+                        failed[name] = row['reason'] or 'failed'
+                        continue
                     record(name)
-                    yield name, document, wall
-        finally:
-            pool.shutdown(wait=False, cancel_futures=True)
+                    yield name, row['document'], row['seconds']
+        except BaseException:
+            client.cancel(list(running))
+            raise
+    _raise_failed(failed, bags, logs=True)
+
+
+def _raise_failed(failed: dict[str, str], bags: Path, *, logs: bool) -> None:
+    """A :class:`RunError` naming each failed run and why (and its log), if one failed."""
+    if failed:
+        raise RunError(f'{len(failed)} run(s) failed: ' + '; '.join(
+            f'{name}: {reason}' + (f' (log: {bags / name}.log)' if logs else '')
+            for name, reason in failed.items()))

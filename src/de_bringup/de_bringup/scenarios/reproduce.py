@@ -2,7 +2,7 @@
 ``de_reproduce``: run every scenario of both papers and write ``docs/RESULTS.md``.
 
 The tube runs share one calibration run, made first (:func:`select`); the runs go one after
-another or in worker processes (:mod:`de_bringup.scenarios.batch`); the page
+another or on Dask workers (:mod:`de_bringup.scenarios.batch`); the page
 (:mod:`de_bringup.scenarios.results_page`) and, with ``--readme``, the README's results block
 (:mod:`de_bringup.scenarios.readme_block`) are written from their result documents. Exit 0
 when every check passed, 1 when one failed (the page is written either way), 130 on Ctrl-C.
@@ -75,11 +75,11 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--json', action='store_true', help='print the collected result.json '
                                                             'documents')
     parser.add_argument('--jobs', type=_jobs, default=1,
-                        help='scenarios run at once: N worker processes, each on a DDS domain '
-                             'of its own, run one scenario after another, the calibrations '
-                             'first, then the longest first (by the wall times of '
-                             'docs/RESULTS.md); each run\'s output goes to <bags>/NAME.log '
-                             '(default: 1, one after the other in this process)')
+                        help='scenarios run at once: a local Dask cluster of N workers (the '
+                             'engine of de_sweep), each run a process on a DDS domain of its '
+                             'own, the calibrations first, then the longest first (by the wall '
+                             'times of docs/RESULTS.md); each run\'s output goes to '
+                             '<bags>/NAME.log (default: 1, one after the other in this process)')
     return parser
 
 

@@ -1,8 +1,9 @@
 """
-The parallel engine of a sweep: Dask (``dask.distributed``). A local cluster of one worker
-process per core by default, or the cluster of a scheduler given by address; each task is
-submitted once and Dask reruns it on another worker when its worker dies (a row's
-``attempts`` says so). ``serial`` runs the same tasks one after the other in this process.
+The one parallel engine of the project: Dask (``dask.distributed``), for sweeps, ``de_reproduce
+--jobs`` and the replica evaluations of ``de_identify`` / ``de_tune``. A local cluster of one
+worker process per core by default, or the cluster of a scheduler given by address. A scenario
+task (:func:`submit`) is submitted once and Dask reruns it on another worker when its worker
+dies (a row's ``attempts`` says so); :func:`parallel_map` maps a ROS-free function.
 """
 
 from __future__ import annotations
@@ -44,19 +45,27 @@ def failed_row(spec: dict, reason: str) -> dict:
             'checks': {}, 'attempts': 0, 'worker': ''}
 
 
+def submit(client, spec: dict, prefix: str = 'de-sweep'):
+    """One scenario task (:func:`de_bringup.sweep.task.run_task`) on the cluster: its future."""
+    return client.submit(run_task, spec, key=f'{prefix}-{spec["key"]}', pure=False)
+
+
+def row_of(future, spec: dict) -> dict:
+    """The row of a finished task's future; a task that raised is a failed row."""
+    try:
+        return future.result()
+    except Exception as err:  # noqa: BLE001 - a task's failure is its row, not the end
+        return failed_row(spec, f'{type(err).__name__}: {err}')
+
+
 def run_on_dask(client, specs: list[dict], on_row: Callable[[dict], None]) -> None:
     """Submit every task; ``on_row`` gets each row as its task finishes."""
     from distributed import as_completed
 
-    futures = {client.submit(run_task, spec, key=f'de-sweep-{spec["key"]}', pure=False): spec
-               for spec in specs}
+    futures = {submit(client, spec): spec for spec in specs}
     try:
         for future in as_completed(futures):
-            spec = futures[future]
-            try:
-                on_row(future.result())
-            except Exception as err:  # noqa: BLE001 - a task's failure is its row, not the end
-                on_row(failed_row(spec, f'{type(err).__name__}: {err}'))
+            on_row(row_of(future, futures[future]))
     except KeyboardInterrupt:
         client.cancel(list(futures))
         raise
@@ -69,3 +78,40 @@ def run_serially(specs: list[dict], on_row: Callable[[dict], None]) -> None:
             on_row(run_task(spec))
         except Exception as err:  # noqa: BLE001 - as on Dask
             on_row(failed_row(spec, f'{type(err).__name__}: {err}'))
+
+
+@contextmanager
+def parallel_map(jobs: int, scheduler: str | None = None) -> Iterator[Callable]:
+    """
+    ``pmap(function, items, on_result=None)``: the results in the items' order, computed on a
+    local cluster of ``jobs`` workers or on ``scheduler``'s, or here one after the other when
+    ``jobs`` is 1 and no scheduler is given; ``on_result(index, result)`` as each ends. A
+    function that raises raises here; Ctrl-C cancels what has not ended.
+    """
+    if scheduler is None and jobs == 1:
+        def here(function, items, on_result=None):
+            out = []
+            for index, item in enumerate(items):
+                out.append(function(item))
+                if on_result is not None:
+                    on_result(index, out[-1])
+            return out
+        yield here
+        return
+    from distributed import as_completed
+
+    with dask_client(scheduler, jobs) as client:
+        def on_dask(function, items, on_result=None):
+            futures = client.map(function, list(items), pure=False)
+            index = {future.key: k for k, future in enumerate(futures)}
+            out: list = [None] * len(futures)
+            try:
+                for future, result in as_completed(futures, with_results=True):
+                    out[index[future.key]] = result
+                    if on_result is not None:
+                        on_result(index[future.key], result)
+            except BaseException:
+                client.cancel(futures)
+                raise
+            return out
+        yield on_dask

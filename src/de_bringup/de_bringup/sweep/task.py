@@ -43,7 +43,9 @@ def worker_domain() -> int:
 def run_task(spec: dict) -> dict:
     """
     One task's row on a Dask worker (``key``, ``status``, ``reason``, ``metrics``, ``checks``,
-    ``attempts``, ``worker``, ``seconds``) from ``spec``.
+    ``attempts``, ``worker``, ``seconds`` of the run itself, the whole ``document``) from
+    ``spec``; its bag and log are ``spec['bag']`` and ``spec['log']`` where given, else in
+    ``<directory>/tasks/<key>/``.
     """
     from de_bringup.graph.children import parent_death_preexec
 
@@ -52,11 +54,15 @@ def run_task(spec: dict) -> dict:
     with open(task_dir / 'attempts', 'a') as f:
         f.write(f'{socket.gethostname()} {os.getpid()} {time.time():.3f}\n')
     attempts = len((task_dir / 'attempts').read_text().splitlines())
-    bag = task_dir / 'bag'
+    bag = Path(spec.get('bag') or task_dir / 'bag')
+    log_path = Path(spec.get('log') or task_dir / 'run.log')
+    timing = task_dir / 'seconds'
+    timing.unlink(missing_ok=True)  # an earlier attempt's
     if bag.exists():
         shutil.rmtree(bag)  # an earlier attempt's, cut short
     cmd = [sys.executable, '-m', 'de_bringup.sweep.task', '--scenario', spec['scenario'],
-           '--bag', str(bag), '--overrides', json.dumps(spec['overrides'])]
+           '--bag', str(bag), '--overrides', json.dumps(spec['overrides']),
+           '--seconds', str(timing)]
     if spec['seed'] is not None:
         cmd += ['--seed', str(spec['seed'])]
     if spec.get('calibration'):
@@ -65,22 +71,24 @@ def run_task(spec: dict) -> dict:
     started = time.monotonic()
     row = {'key': spec['key'], 'attempts': attempts, 'worker': f'{socket.gethostname()}:'
            f'{os.getpid()}', 'metrics': {}, 'checks': {}, 'status': 'failed', 'reason': ''}
-    with open(task_dir / 'run.log', 'w') as log:
+    with open(log_path, 'w') as log:
         try:
             done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
                                   timeout=TASK_TIMEOUT, preexec_fn=parent_death_preexec())
         except subprocess.TimeoutExpired:
             row['reason'] = f'no result within {TASK_TIMEOUT:g} s'
             return row
-    row['seconds'] = time.monotonic() - started
+    row['seconds'] = (float(timing.read_text()) if timing.is_file()
+                      else time.monotonic() - started)
     result = bag / 'result.json'
     if done.returncode != 0 or not result.is_file():
-        lines = (task_dir / 'run.log').read_text(errors='replace').strip().splitlines()
+        lines = log_path.read_text(errors='replace').strip().splitlines()
         errors = [line for line in lines if 'error' in line.lower()]
         row['reason'] = (errors or lines or [f'exit {done.returncode}'])[-1].strip()[:300]
         return row
     document = json.loads(result.read_text())
-    row.update(status='ok', metrics=document['metrics'], checks=document['checks'])
+    row.update(status='ok', metrics=document['metrics'], checks=document['checks'],
+               document=document)
     (task_dir / 'row.json').write_text(json.dumps(row))
     if not spec.get('keep_bag'):
         shutil.rmtree(bag, ignore_errors=True)
@@ -115,15 +123,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--overrides', default='{}', help='JSON: node -> {parameter: value}')
     parser.add_argument('--seed', type=int)
     parser.add_argument('--calibration', type=Path)
+    parser.add_argument('--seconds', type=Path, help='write the run\'s wall time, s, here')
     args = parser.parse_args(argv)
     try:
         scenario = get_scenario(args.scenario)
         if args.seed is not None:
             scenario = with_seed(scenario, args.seed)
         scenario = _with_overrides(scenario, json.loads(args.overrides))
+        started = time.monotonic()
         result, _ = run_scenario(scenario, bag=args.bag, calibration=args.calibration)
+        if args.seconds is not None:
+            args.seconds.write_text(f'{time.monotonic() - started!r}\n')
     except RunError as err:
-        print(f'de_sweep: error: {err}', file=sys.stderr)
+        print(f'error: {err}', file=sys.stderr)
         return 1
     return 130 if result.interrupted else 0
 
