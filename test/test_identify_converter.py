@@ -3,7 +3,8 @@
 
 The search is held to an analytic optimum (cut-offs ~ 1 / n, the BCM packet power's law at
 v_DE >> n V_in), the refusals to their messages, and the command line to a short real fit on
-the replica whose fitted 2PC cut-offs land near the paper's.
+the replica whose fitted 2PC cut-offs land near the paper's; the rows of one step on two Dask
+workers equal those run here.
 """
 
 import json
@@ -12,6 +13,7 @@ import math
 import pytest
 
 from de_bringup.scenarios.stack_energy import FIG9_PAPER_CUTOFF
+from de_bringup.sweep.engine import parallel_map
 from de_bringup.tools import de_identify as di
 
 # A model converter: each cut-off inversely proportional to n, with today's ratios between rows
@@ -66,3 +68,11 @@ def test_a_short_fit_on_the_replica(tmp_path, capsys):
     assert 'exists' in capsys.readouterr().err
     assert di.main(['--quiet', 'converter']) == 1  # tube options before the subcommand
     assert 'belong to the tube fit' in capsys.readouterr().err
+
+
+def test_the_rows_of_one_step_on_two_workers_equal_those_run_here():
+    here = di.fig9_rows(2500.0, 'sensor'), di.fig8_rows(2500.0)
+    with parallel_map(2) as pmap:
+        on_dask = di.fig9_rows(2500.0, 'sensor', pmap), di.fig8_rows(2500.0, pmap)
+    assert on_dask == here  # to the last bit: the same code on the same machine
+    assert list(on_dask[0]) == list(di.CONVERTER_ROWS)

@@ -1,14 +1,16 @@
 """
-``de_reproduce``: a serial run writes the page; ``--jobs N``: worker processes that each run
-many scenarios give the serial numbers; the runs start calibrations first, then the longest
-first.
+``de_reproduce``: a serial run writes the page; ``--jobs N``: Dask workers that each run many
+scenarios give the serial numbers; the runs start calibrations first, then the longest first;
+a run that fails, serially or on Dask, is named at the end and does not stop the others.
 """
 
 import json
 
 import pytest
 
+from de_bringup.graph.spec import RunError
 from de_bringup.scenarios.batch import expected_walls
+from de_bringup.scenarios.batch import run_all
 from de_bringup.scenarios.batch import start_order
 from de_bringup.scenarios.reproduce import main as reproduce_main
 from de_bringup.scenarios.reproduce import select
@@ -78,3 +80,19 @@ def test_a_serial_run_writes_the_page_and_workers_give_its_numbers(tmp_path, cap
         assert theirs == ours, name  # to the last bit: the same code on the same machine
     for name in docs[2]:
         assert (parallel / 'bags' / f'{name}.log').is_file()  # each run's output is kept
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('jobs', [1, 2])
+def test_a_failed_run_is_named_at_the_end_and_the_others_run(tmp_path, jobs):
+    bags = tmp_path / 'bags'
+    bags.mkdir()
+    # what makes smoke fail: serially its bag exists already; on Dask its log cannot be opened
+    (bags / ('smoke' if jobs == 1 else 'smoke.log')).mkdir()
+    ran = []
+    with pytest.raises(RunError, match=r'1 run\(s\) failed: smoke: ') as failed:
+        for name, document, wall in run_all(['smoke', 'cross_stack_pi_strain'], bags, jobs, {}):
+            ran.append(name)
+            assert document['scenario'] == name and wall > 0.0
+    assert ran == ['cross_stack_pi_strain']
+    assert ('exists already' if jobs == 1 else 'IsADirectoryError') in str(failed.value)

@@ -30,6 +30,7 @@ from de_bringup.scenarios.results_page import PAPERS
 from de_bringup.scenarios.results_page import results_page
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import SCENARIOS
+from de_bringup.sweep.engine import jobs
 from de_bringup.tools.cli import command_parser
 
 
@@ -74,23 +75,13 @@ def build_arg_parser() -> argparse.ArgumentParser:
                                                     'README')
     parser.add_argument('--json', action='store_true', help='print the collected result.json '
                                                             'documents')
-    parser.add_argument('--jobs', type=_jobs, default=1,
+    parser.add_argument('--jobs', type=jobs, default=1,
                         help='scenarios run at once: a local Dask cluster of N workers (the '
                              'engine of de_sweep), each run a process on a DDS domain of its '
                              'own, the calibrations first, then the longest first (by the wall '
                              'times of docs/RESULTS.md); each run\'s output goes to '
                              '<bags>/NAME.log (default: 1, one after the other in this process)')
     return parser
-
-
-def _jobs(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
-    if not 1 <= value <= 64:
-        raise argparse.ArgumentTypeError(f'--jobs must be in 1 .. 64, got {value}')
-    return value
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -8,8 +8,11 @@ dies (a row's ``attempts`` says so); :func:`parallel_map` maps a ROS-free functi
 
 from __future__ import annotations
 
+import argparse
 from contextlib import contextmanager
 import os
+import signal
+import threading
 from typing import Callable, Iterator
 
 from de_bringup.sweep.task import run_task
@@ -30,14 +33,48 @@ def dask_client(scheduler: str | None, workers: int | None) -> Iterator[object]:
         finally:
             client.close()
         return
-    cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
-                           processes=True, dashboard_address=':0')
+    with _sigint_ignored():  # Ctrl-C is this process's: the workers it starts ignore it
+        cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
+                               processes=True, dashboard_address=':0')
     client = Client(cluster)
     try:
         yield client
     finally:
         client.close()
         cluster.close()
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored here meanwhile, so that the processes started inherit that."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def jobs_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--jobs N`` and ``--scheduler`` of a command whose ``what`` may run on Dask."""
+    parser.add_argument('--jobs', type=jobs, default=1, metavar='N',
+                        help=f'{what} on a local Dask cluster of N workers (default: 1, one '
+                             'after the other in this process)')
+    parser.add_argument('--scheduler', metavar='tcp://HOST:PORT',
+                        help='an existing Dask scheduler: its workers run them')
+
+
+def jobs(text: str) -> int:
+    """``--jobs``: an integer in 1 .. 64."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer, got {text!r}') from None
+    if not 1 <= value <= 64:
+        raise argparse.ArgumentTypeError(f'--jobs must be in 1 .. 64, got {value}')
+    return value
 
 
 def failed_row(spec: dict, reason: str) -> dict:

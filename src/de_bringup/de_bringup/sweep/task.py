@@ -14,6 +14,7 @@ import json
 import os
 from pathlib import Path
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -125,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--calibration', type=Path)
     parser.add_argument('--seconds', type=Path, help='write the run\'s wall time, s, here')
     args = parser.parse_args(argv)
+    # Ctrl-C stops the run as in de_scenario, although the worker that started it ignores it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         scenario = get_scenario(args.scenario)
         if args.seed is not None:

@@ -10,6 +10,10 @@
   sum of ``log(ours / paper)^2`` over the three sensor-based ``stack_fig9_*_sensor`` rows; the
   self-sensing Fig. 9 and the Fig. 8 rows held out. Why Fig. 9 identifies ``n``:
   docs/STACK.md, "The converter identified from Fig. 9".
+
+``--jobs N`` (or ``--scheduler``) runs on Dask (:func:`de_bringup.sweep.engine.parallel_map`)
+what needs no result of another: the tube fit's held-out rows of both benches, the
+converter's rows of one evaluation and its held-out rows; the searches stay sequential.
 """
 
 from __future__ import annotations
@@ -33,12 +37,15 @@ from de_bringup.scenarios.stack_energy import FIG9_PAPER_CUTOFF
 from de_bringup.scenarios.stack_energy import fig9_energy_sweep
 from de_bringup.scenarios.stack_rig import CONTROLLERS
 
+from de_bringup.replica.tube_identify import held_out
 from de_bringup.replica.tube_identify import HELD_OUT
 from de_bringup.replica.tube_identify import Identification
 from de_bringup.replica.tube_identify import identify
 from de_bringup.replica.tube_identify import IdentifyError
 from de_bringup.replica.tube_identify import PARAMETERS
 from de_bringup.replica.tube_identify import TABLE_II
+from de_bringup.sweep.engine import jobs_arguments
+from de_bringup.sweep.engine import parallel_map
 from de_bringup.tools.cli import command_line
 from de_bringup.tools.cli import command_parser
 from de_bringup.tools.cli import fail
@@ -46,6 +53,7 @@ from de_bringup.tools.cli import progress
 from de_bringup.tools.cli import refuse_existing
 from de_bringup.tools.cli import write_json
 from de_hw_sim.flyback import FlybackConfig
+from de_hw_sim.tube import TubeConfig
 
 
 def format_identification(result: Identification) -> str:
@@ -94,31 +102,42 @@ def _converter(turns_ratio: float) -> FlybackConfig:
     return dataclasses.replace(FlybackConfig(), turns_ratio=float(turns_ratio))
 
 
-def fig9_rows(turns_ratio: float, feedback: str) -> dict[str, dict[str, float]]:
-    """The three Fig. 9 runs on the replica at ``turns_ratio``: cut-off Hz, gain peak dB."""
-    out = {}
-    for row in CONVERTER_ROWS:
-        scenario = fig9_energy_sweep(row, feedback)
-        spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
-                                          flyback=_converter(turns_ratio))
-        run = stack_loop.run_loop(spec)
-        freqs, gains, _ = stack_loop.fig9_bode(run, spec.waveform)
-        finite = gains[np.isfinite(gains)]
-        out[row] = {'cutoff_frequency': cutoff_frequency(freqs, gains),
-                    'gain_peak': float(np.max(finite)) if finite.size else math.nan}
-    return out
+def fig9_row(run: tuple[str, str, float]) -> dict[str, float]:
+    """One Fig. 9 run (row, feedback, turns ratio) on the replica: cut-off Hz, gain peak dB."""
+    row, feedback, turns_ratio = run
+    scenario = fig9_energy_sweep(row, feedback)
+    spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
+                                      flyback=_converter(turns_ratio))
+    freqs, gains, _ = stack_loop.fig9_bode(stack_loop.run_loop(spec), spec.waveform)
+    finite = gains[np.isfinite(gains)]
+    return {'cutoff_frequency': cutoff_frequency(freqs, gains),
+            'gain_peak': float(np.max(finite)) if finite.size else math.nan}
 
 
-def fig8_rows(turns_ratio: float) -> dict[str, float]:
+def fig9_rows(turns_ratio: float, feedback: str, pmap=None) -> dict[str, dict[str, float]]:
+    """The three Fig. 9 runs at ``turns_ratio`` (``pmap``: a :func:`parallel_map`'s map)."""
+    runs = [(row, feedback, turns_ratio) for row in CONVERTER_ROWS]
+    return dict(zip(CONVERTER_ROWS, (pmap or _here)(fig9_row, runs)))
+
+
+def fig8_row(run: tuple[str, str, float]) -> float:
+    """One Fig. 8 energy spread (row, feedback, turns ratio; stack_fig8_*, blocked), mJ."""
+    row, feedback, turns_ratio = run
+    scenario = fig8_energy_steps(row, feedback)
+    spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
+                                      flyback=_converter(turns_ratio))
+    return stack_loop.fig8_energy_std(stack_loop.run_loop(spec))
+
+
+def fig8_rows(turns_ratio: float, pmap=None) -> dict[str, float]:
     """The six Fig. 8 energy spreads (stack_fig8_<row>_<feedback>, blocked) at n, mJ."""
-    out = {}
-    for row in CONTROLLERS:
-        for feedback in ('sensor', 'ekf'):
-            scenario = fig8_energy_steps(row, feedback)
-            spec = stack_loop.spec_from_nodes(scenario.nodes, scenario.duration,
-                                              flyback=_converter(turns_ratio))
-            out[f'{row}_{feedback}'] = stack_loop.fig8_energy_std(stack_loop.run_loop(spec))
-    return out
+    runs = [(row, feedback, turns_ratio) for row in CONTROLLERS for feedback in ('sensor', 'ekf')]
+    return {f'{row}_{feedback}': value
+            for (row, feedback, _), value in zip(runs, (pmap or _here)(fig8_row, runs))}
+
+
+def _here(function, items) -> list:
+    return [function(item) for item in items]
 
 
 def converter_objective(cutoffs: dict[str, float]) -> float:
@@ -179,29 +198,31 @@ def _cutoffs(rows: dict[str, dict[str, float]]) -> dict[str, float]:
     return {row: rows[row]['cutoff_frequency'] for row in CONVERTER_ROWS}
 
 
-def _held_out(turns_ratio: float) -> dict[str, dict[str, float] | float]:
+def _held_out(turns_ratio: float, pmap=None) -> dict[str, dict[str, float] | float]:
     out: dict[str, dict[str, float] | float] = {
-        f'fig9_{row}_ekf': values for row, values in fig9_rows(turns_ratio, 'ekf').items()}
-    out.update({f'fig8_{key}': value for key, value in fig8_rows(turns_ratio).items()})
+        f'fig9_{row}_ekf': values
+        for row, values in fig9_rows(turns_ratio, 'ekf', pmap).items()}
+    out.update({f'fig8_{key}': value for key, value in fig8_rows(turns_ratio, pmap).items()})
     return out
 
 
 def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
                        tolerance: float = 0.01, step: float = 10.0, validate: bool = True,
                        rows: Callable[[float], dict[str, dict[str, float]]] | None = None,
-                       log: Callable[[str], None] = lambda line: None
+                       log: Callable[[str], None] = lambda line: None, pmap=None
                        ) -> ConverterIdentification:
     """
     The turns ratio fitted to Fig. 9's cut-offs: golden section over ``bracket`` to ``tolerance``
     in log n, rounded to ``step``; ``rows``: n -> the rows (default the replica's), ``validate``:
-    the held-out rows too. :raises IdentifyError: a bad bracket, tolerance or step.
+    the held-out rows too; ``pmap``: the replica runs of one step on Dask (:func:`parallel_map`).
+    :raises IdentifyError: a bad bracket, tolerance or step.
     """
     low, high = bracket
     if not (0.0 < low < high and math.isfinite(high)):
         raise IdentifyError(f'bracket must be 0 < low < high, got {bracket!r}')
     if not (tolerance > 0.0 and step > 0.0):
         raise IdentifyError(f'tolerance and step must be > 0, got {tolerance!r}, {step!r}')
-    rows = rows if rows is not None else (lambda n: fig9_rows(n, 'sensor'))
+    rows = rows if rows is not None else (lambda n: fig9_rows(n, 'sensor', pmap))
     start = FlybackConfig().turns_ratio
     cache: dict[float, tuple[float, dict[str, dict[str, float]]]] = {}
 
@@ -226,8 +247,8 @@ def identify_converter(bracket: tuple[float, float] = CONVERTER_BRACKET, *,
         return result
     log(f'held out (never in the fit): self-sensing Fig. 9 and Fig. 8 at n {start:g} and '
         f'{identified:g}')
-    return dataclasses.replace(result, held_out_before=_held_out(start),
-                               held_out_after=_held_out(identified))
+    return dataclasses.replace(result, held_out_before=_held_out(start, pmap),
+                               held_out_after=_held_out(identified, pmap))
 
 
 def format_converter(result: ConverterIdentification) -> str:
@@ -272,9 +293,10 @@ def converter_main(args: argparse.Namespace, prog: str) -> int:
         return fail(prog, err)
     start = time.monotonic()
     try:
-        result = identify_converter(tuple(args.bracket), tolerance=args.tolerance,
-                                    step=args.step, validate=not args.no_validate,
-                                    log=progress(args.quiet))
+        with parallel_map(args.jobs, args.scheduler) as pmap:
+            result = identify_converter(tuple(args.bracket), tolerance=args.tolerance,
+                                        step=args.step, validate=not args.no_validate,
+                                        log=progress(args.quiet), pmap=pmap)
     except IdentifyError as err:
         return fail(prog, err)
     if args.json is not None:
@@ -311,6 +333,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
     parser.add_argument('--no-validate', action='store_true',
                         help='skip the held-out rows (Table III, tube Eq. 12) on both benches')
     parser.add_argument('--quiet', action='store_true', help='no line per evaluation')
+    jobs_arguments(parser, 'the held-out rows of both benches run at once')
     fits = parser.add_subparsers(dest='fit', metavar='converter', title='subcommand')
     converter = fits.add_parser(
         'converter', help='the stack converter\'s turns ratio from Fig. 9 (see its --help)',
@@ -335,7 +358,23 @@ def build_arg_parser() -> argparse.ArgumentParser:
     converter.add_argument('--no-validate', action='store_true',
                            help='skip the held-out rows (self-sensing Fig. 9, Fig. 8)')
     converter.add_argument('--quiet', action='store_true', help='no line per evaluation')
+    jobs_arguments(converter, 'the replica runs of one step (3 per evaluation, 9 per held-out '
+                              'bench) run at once')
     return parser
+
+
+def identify_tube(names: tuple[str, ...], args: argparse.Namespace) -> Identification:
+    """The tube fit; with ``--jobs`` / ``--scheduler`` its held-out rows of both benches on Dask."""
+    log = progress(args.quiet)
+    if args.no_validate or (args.jobs == 1 and args.scheduler is None):
+        return identify(names, max_evaluations=args.max_evaluations,
+                        validate=not args.no_validate, log=log)
+    result = identify(names, max_evaluations=args.max_evaluations, validate=False, log=log)
+    log('held-out validation (Table III, tube Eq. 12; never in the fit): start and identified '
+        'bench, on Dask')
+    with parallel_map(args.jobs, args.scheduler) as pmap:
+        before, after = pmap(held_out, [TubeConfig(), result.tube()])
+    return dataclasses.replace(result, held_out_before=before, held_out_after=after)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -353,8 +392,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail('de_identify', err)
     start = time.monotonic()
     try:
-        result = identify(names, max_evaluations=args.max_evaluations,
-                          validate=not args.no_validate, log=progress(args.quiet))
+        result = identify_tube(names, args)
     except IdentifyError as err:
         return fail('de_identify', err)
     try:
