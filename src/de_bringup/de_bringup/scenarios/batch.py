@@ -87,8 +87,8 @@ def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Pat
 
     if jobs == 1:
         for name in names:
-            failed[name] = blocked(name)
-            if failed[name]:
+            if blocked(name):
+                failed[name] = blocked(name)
                 continue
             print(f'{name}: {get_scenario(name).duration:g} s sim ...', file=sys.stderr,
                   flush=True)
@@ -98,7 +98,6 @@ def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Pat
             except RunError as err:
                 failed[name] = str(err)
                 continue
-            del failed[name]
             record(name)
             yield name, document, wall
         _raise_failed(failed, bags, logs=False)
@@ -125,11 +124,11 @@ def run_all(names: list[str], bags: Path, jobs: int, calibrations: dict[str, Pat
                 while len(running) < jobs and any(map(ready, pending)):
                     name = next(filter(ready, pending))
                     pending.remove(name)
-                    failed[name] = blocked(name)
-                    if not failed[name]:
-                        del failed[name]
-                        spec = _task(name, bags, _calibration_for(name, calibrations))
-                        running[submit(client, spec, prefix='de-reproduce')] = name
+                    if blocked(name):
+                        failed[name] = blocked(name)
+                        continue
+                    spec = _task(name, bags, _calibration_for(name, calibrations))
+                    running[submit(client, spec, prefix='de-reproduce')] = name
                 if not running:
                     continue
                 finished = wait(list(running), return_when='FIRST_COMPLETED').done
