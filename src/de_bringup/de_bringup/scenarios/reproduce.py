@@ -20,6 +20,7 @@ import sys
 from de_bringup.graph.spec import RunError
 from de_bringup.scenarios.batch import Interrupted
 from de_bringup.scenarios.batch import run_all
+from de_bringup.sweep.engine import jobs
 from de_bringup.scenarios.readme_block import readme_summary
 from de_bringup.scenarios.readme_block import update_readme
 from de_bringup.scenarios.results_page import fmt
@@ -30,7 +31,6 @@ from de_bringup.scenarios.results_page import PAPERS
 from de_bringup.scenarios.results_page import results_page
 from de_bringup.scenarios.run import get_scenario
 from de_bringup.scenarios.run import SCENARIOS
-from de_bringup.sweep.engine import jobs
 from de_bringup.tools.cli import command_parser
 
 
