@@ -57,10 +57,13 @@ def _run_in_process(name: str, bag: Path, calibration: Path | None) -> tuple[dic
 
 
 def _task(name: str, bags: Path, calibration: Path | None) -> dict:
-    """The engine's task of one run: its bag ``<bags>/<name>``, its output ``<name>.log``."""
+    """
+    The engine's task of one run: its bag ``<bags>/<name>``, its output ``<name>.log``, in its
+    worker's warm runner (the runs need no isolation from each other, as in the serial page).
+    """
     return {'key': name, 'scenario': name, 'directory': str(bags.resolve()),
             'bag': str((bags / name).resolve()), 'log': str((bags / f'{name}.log').resolve()),
-            'overrides': {}, 'seed': None, 'keep_bag': True,
+            'overrides': {}, 'seed': None, 'keep_bag': True, 'warm': True,
             'calibration': str(calibration.resolve()) if calibration else None}
 
 

@@ -2,33 +2,44 @@
 One task of a sweep, run in isolation: a child process (``python -m de_bringup.sweep.task``)
 that runs the scenario with the task's parameter values and seed into its own bag directory,
 on a DDS domain that its Dask worker holds for itself (:func:`worker_domain`), and whose
-``result.json`` gives the task's metrics. :func:`run_task` is what a worker executes.
+``result.json`` gives the task's metrics. :func:`run_task` is what a worker executes. A task
+marked ``warm`` runs in its worker's one long-lived child instead (``--serve``: one run after
+another, as ``de_reproduce``'s runs need no isolation from each other), which saves a start
+and the first run's imports per task.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import fcntl
 import json
 import os
 from pathlib import Path
+import select
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 
-DOMAINS = range(120, 230)  # DDS domains a sweep's workers take, one each per host
+DOMAINS = range(120, 230)  # DDS domains a sweep's worker threads take, one each per host
 TASK_TIMEOUT = 3600.0  # s of wall time one task may take
-_held: dict[str, object] = {}  # the domain lock this process holds, kept open for its life
+# per thread running tasks: the domain lock it holds (kept open for its life), its warm runner
+_held: dict[int, dict] = {}
 
 
 def worker_domain() -> int:
-    """A DDS domain no other worker on this host holds: a lock file held while this lives."""
-    if 'domain' in _held:
-        return _held['domain']
+    """
+    A DDS domain no other worker thread on this host holds (a worker may run a task per
+    thread): a lock file held while this thread lives.
+    """
+    held = _held.setdefault(threading.get_ident(), {})
+    if 'domain' in held:
+        return held['domain']
     for domain in DOMAINS:
         handle = open(f'/tmp/de_sweep_domain_{domain}.lock', 'w')
         try:
@@ -36,7 +47,7 @@ def worker_domain() -> int:
         except OSError:
             handle.close()
             continue
-        _held.update(domain=domain, handle=handle)
+        held.update(domain=domain, handle=handle)
         return domain
     raise RuntimeError(f'every DDS domain {DOMAINS.start}-{DOMAINS.stop - 1} is held')
 
@@ -61,31 +72,38 @@ def run_task(spec: dict) -> dict:
     timing.unlink(missing_ok=True)  # an earlier attempt's
     if bag.exists():
         shutil.rmtree(bag)  # an earlier attempt's, cut short
-    cmd = [sys.executable, '-m', 'de_bringup.sweep.task', '--scenario', spec['scenario'],
-           '--bag', str(bag), '--overrides', json.dumps(spec['overrides']),
-           '--seconds', str(timing)]
+    args = ['--scenario', spec['scenario'], '--bag', str(bag), '--overrides',
+            json.dumps(spec['overrides']), '--seconds', str(timing)]
     if spec['seed'] is not None:
-        cmd += ['--seed', str(spec['seed'])]
+        args += ['--seed', str(spec['seed'])]
     if spec.get('calibration'):
-        cmd += ['--calibration', str(spec['calibration'])]
+        args += ['--calibration', str(spec['calibration'])]
     env = {**os.environ, 'ROS_DOMAIN_ID': str(worker_domain())}
     started = time.monotonic()
     row = {'key': spec['key'], 'attempts': attempts, 'worker': f'{socket.gethostname()}:'
            f'{os.getpid()}', 'metrics': {}, 'checks': {}, 'status': 'failed', 'reason': ''}
-    with open(log_path, 'w') as log:
-        try:
-            done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env,
-                                  timeout=TASK_TIMEOUT, preexec_fn=parent_death_preexec())
-        except subprocess.TimeoutExpired:
-            row['reason'] = f'no result within {TASK_TIMEOUT:g} s'
-            return row
+    if spec.get('warm'):
+        log_path.write_text('')  # (one that cannot be written fails here, as below)
+        returncode = _run_warm(args, log_path, env)
+    else:
+        with open(log_path, 'w') as log:
+            try:
+                returncode = subprocess.run(
+                    [sys.executable, '-m', 'de_bringup.sweep.task', *args], stdout=log,
+                    stderr=subprocess.STDOUT, env=env, timeout=TASK_TIMEOUT,
+                    preexec_fn=parent_death_preexec()).returncode
+            except subprocess.TimeoutExpired:
+                returncode = None
+    if returncode is None:
+        row['reason'] = f'no result within {TASK_TIMEOUT:g} s'
+        return row
     row['seconds'] = (float(timing.read_text()) if timing.is_file()
                       else time.monotonic() - started)
     result = bag / 'result.json'
-    if done.returncode != 0 or not result.is_file():
+    if returncode != 0 or not result.is_file():
         lines = log_path.read_text(errors='replace').strip().splitlines()
         errors = [line for line in lines if 'error' in line.lower()]
-        row['reason'] = (errors or lines or [f'exit {done.returncode}'])[-1].strip()[:300]
+        row['reason'] = (errors or lines or [f'exit {returncode}'])[-1].strip()[:300]
         return row
     document = json.loads(result.read_text())
     row.update(status='ok', metrics=document['metrics'], checks=document['checks'],
@@ -94,6 +112,76 @@ def run_task(spec: dict) -> dict:
     if not spec.get('keep_bag'):
         shutil.rmtree(bag, ignore_errors=True)
     return row
+
+
+def _run_warm(args: list[str], log: Path, env: dict) -> int | None:
+    """One run in this worker's warm runner (started on first use, again if it died)."""
+    from de_bringup.graph.children import parent_death_preexec
+
+    held = _held.setdefault(threading.get_ident(), {})
+    runner = held.get('runner')
+    if runner is None or runner.poll() is not None:
+        runner = held['runner'] = subprocess.Popen(
+            [sys.executable, '-m', 'de_bringup.sweep.task', '--serve'], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env,
+            preexec_fn=parent_death_preexec())
+    try:
+        runner.stdin.write(json.dumps({'args': args, 'log': str(log)}) + '\n')
+        runner.stdin.flush()
+    except BrokenPipeError:
+        return runner.wait()
+    if not select.select([runner.stdout], [], [], TASK_TIMEOUT)[0]:
+        runner.kill()
+        return None
+    line = runner.stdout.readline()
+    if not line:  # the runner died mid-run: its exit status is the run's
+        with open(log, 'a') as f:
+            f.write(f'error: the runner process ended mid-run (exit {runner.wait()})\n')
+        return runner.returncode
+    return json.loads(line)['returncode']
+
+
+@contextlib.contextmanager
+def _output_to(log: Path):
+    """This process's file descriptors 1 and 2 (the nodes' rcutils logging too) into ``log``."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = (os.dup(1), os.dup(2))
+    try:
+        with log.open('w') as out:
+            os.dup2(out.fileno(), 1)
+            os.dup2(out.fileno(), 2)
+            try:
+                yield
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+    finally:
+        for fd in saved:
+            os.close(fd)
+
+
+def serve() -> int:
+    """The warm runner: one JSON request a line on stdin, its exit status a line on stdout."""
+    import traceback
+
+    replies = os.fdopen(os.dup(1), 'w')
+    for line in sys.stdin:
+        request = json.loads(line)
+        try:
+            with _output_to(Path(request['log'])):
+                try:
+                    returncode = main(request['args'])
+                except BaseException:  # noqa: BLE001 - the run's failure, not the runner's
+                    traceback.print_exc()
+                    returncode = 1
+        except OSError:  # its log cannot be written (run_task says so)
+            returncode = 1
+        replies.write(json.dumps({'returncode': returncode}) + '\n')
+        replies.flush()
+    return 0
 
 
 def _with_overrides(scenario, overrides: dict):
@@ -144,4 +232,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(serve() if sys.argv[1:] == ['--serve'] else main())
