@@ -68,10 +68,11 @@ def test_fig8_names_its_panels_marks_the_window_and_gives_the_papers_spread(pape
 
 
 def test_fig8_is_written(tmp_path):
+    before = set(pyplot().get_fignums())  # another test's figures may still be open
     out = sf.plot_energy_control(_stack_run(), tmp_path / 'fig8.png', 'Fig. 8', (0.05, 0.06),
                                  0.05)
     assert out.read_bytes()[:4] == b'\x89PNG'
-    assert not pyplot().get_fignums()
+    assert set(pyplot().get_fignums()) <= before  # it closed its own
 
 
 def _tube_run(closed_loop=True, self_sensing=True, blocks=1600, rate=32.0):
@@ -182,6 +183,7 @@ def test_a_calibration_run_has_no_empty_panel(tmp_path):
         assert _legend(panels[3]) == ['laser', 'left out of the numbers (first 20 s)']
     finally:
         pyplot().close(fig)
+    before = set(pyplot().get_fignums())  # another test's figures may still be open
     out = plot_tube_run(run, tmp_path / 'calibration.png', 'calibration', closed_loop=False,
                         samples=samples, skip=20.0)
-    assert out.read_bytes()[:4] == b'\x89PNG' and not pyplot().get_fignums()
+    assert out.read_bytes()[:4] == b'\x89PNG' and set(pyplot().get_fignums()) <= before

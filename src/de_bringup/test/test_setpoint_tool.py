@@ -81,3 +81,18 @@ def test_a_refusal_is_judged_from_the_receivers_reports():
     refusals.heard('/a/late_two', {REFUSED: 1}, f'{REFUSED}: not a quantity it tracks')
     assert refusals.refused == {'/a/pi_controller': '0.05 m is outside the range',
                                 '/a/late_two': 'not a quantity it tracks'}
+
+
+def test_a_refusal_whose_own_report_was_missed_is_named_by_the_last_reason():
+    from de_bringup.tools.setpoint_delivery import REFUSED
+    from de_bringup.tools.setpoint_delivery import Refusals
+
+    refusals = Refusals()
+    refusals.heard('/a/pi_controller', {REFUSED: 0}, 'ok')
+    refusals.sent = True
+    # the WARN report of the refusal went by before this reader's subscription matched; the
+    # next, OK, report still carries the count and the reason
+    refusals.heard('/a/pi_controller', {REFUSED: 1}, 'ok',
+                   f'{REFUSED}: value 0.05 is outside the accepted range [0, 0.01]')
+    assert refusals.refused == {
+        '/a/pi_controller': 'value 0.05 is outside the accepted range [0, 0.01]'}

@@ -21,6 +21,10 @@ from rclpy.node import Node
 from de_node_common.qos import DIAGNOSTICS_QOS
 
 DIAGNOSTICS_TOPIC = '/diagnostics'
+# The key of the last refusal's reason ('counter: reason'), in every report once there is one:
+# a reader that missed the report of the refusal itself (its subscription matched a moment
+# late) still reads why. Not a whole number, so no counter reader takes it for a count.
+LAST_REASON = 'last_reason'
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 # Counters whose rise means the loop fell back or lost data: ERROR.
 ERROR_COUNTS = frozenset({'watchdog_trips', 'safe_blocks', 'lost_blocks', 'write_stopped',
@@ -113,7 +117,8 @@ class NodeStatus:
         name = self._node.get_fully_qualified_name()
         status = DiagnosticStatus(
             level=self.level, name=name, hardware_id=name, message=self._message(),
-            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())])
+            values=[KeyValue(key=k, value=str(v)) for k, v in sorted(self.counts.items())]
+            + ([KeyValue(key=LAST_REASON, value=self.last)] if self.last else []))
         array = DiagnosticArray(status=[status])
         array.header.stamp = self._node.get_clock().now().to_msg()
         self._diagnostics.publish(array)

@@ -52,8 +52,12 @@ def test_a_node_reports_on_diagnostics_and_recovers(ros_context):
         status.count('setpoint_refused', 'NaN value')
         assert wait_for(lambda: seen[-1].level == WARN)
         assert seen[-1].message == 'setpoint_refused: NaN value'
-        assert {(v.key, v.value) for v in seen[-1].values} == {('setpoint_refused', '1')}
+        assert {(v.key, v.value) for v in seen[-1].values} == {
+            ('setpoint_refused', '1'), ('last_reason', 'setpoint_refused: NaN value')}
         assert wait_for(lambda: seen[-1].level == OK)  # nothing new in the next report
+        # the reason stays in every report, for a reader that missed the refusal's own
+        assert ('last_reason', 'setpoint_refused: NaN value') in {
+            (v.key, v.value) for v in seen[-1].values}
         status.set('watchdog_trips', 1)
         status.maybe_publish()
         assert wait_for(lambda: seen[-1].level == ERROR)

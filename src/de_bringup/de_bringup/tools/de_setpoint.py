@@ -61,6 +61,7 @@ from de_node_common.qos import SETPOINT_QOS
 from de_node_common.stamps import stamp_ns
 from de_node_common.stamps import time_from_ns
 from de_node_common.status import DIAGNOSTICS_TOPIC
+from de_node_common.status import LAST_REASON
 
 QUANTITIES = {'displacement': Setpoint.DISPLACEMENT, 'strain': Setpoint.STRAIN,
               'voltage': Setpoint.VOLTAGE, 'force': Setpoint.FORCE, 'energy': Setpoint.ENERGY}
@@ -232,7 +233,8 @@ def _send(node: Node, args: argparse.Namespace, targets: list[str], started: flo
     def on_diagnostics(array: DiagnosticArray) -> None:
         for status in array.status:
             if status.name in receivers:
-                refusals.heard(status.name, parse_counters(status.values), status.message)
+                last = next((v.value for v in status.values if v.key == LAST_REASON), '')
+                refusals.heard(status.name, parse_counters(status.values), status.message, last)
 
     node.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, DIAGNOSTICS_QOS)
     deadline = time.monotonic() + args.wait

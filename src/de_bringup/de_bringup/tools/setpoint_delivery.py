@@ -107,8 +107,12 @@ class Refusals:
         self.before: dict[str, int] = {}
         self.refused: dict[str, str] = {}  # node -> reason
 
-    def heard(self, node: str, counts: dict[str, int], message: str) -> None:
-        """One report of ``node`` on ``/diagnostics``: its counters and its message."""
+    def heard(self, node: str, counts: dict[str, int], message: str, last: str = '') -> None:
+        """
+        One report of ``node`` on ``/diagnostics``: its counters, its message and the last
+        refusal's reason it carries (``last_reason``), which names a refusal whose own report
+        this reader missed.
+        """
         count = counts.get(REFUSED, 0)
         if not self.sent:
             self.before[node] = count
@@ -119,5 +123,6 @@ class Refusals:
             if message.startswith(prefix):
                 self.refused[node] = message.removeprefix(prefix)
         elif count > self.before[node]:
-            self.refused[node] = (message.removeprefix(prefix) if message.startswith(prefix)
+            said = message if message.startswith(prefix) else last
+            self.refused[node] = (said.removeprefix(prefix) if said.startswith(prefix)
                                   else f'{REFUSED} {count}: see its /diagnostics (de_diag)')
