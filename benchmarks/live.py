@@ -25,6 +25,8 @@ from de_bringup.graph.spec import RunSpec
 
 SUBPROTOCOLS = ['foxglove.sdk.v1', 'foxglove.websocket.v1']  # the SDK's name, its older one
 LIVE_CORE_SHARE = 0.1  # of one core: what the view may take beside a real-time rig
+DISCOVERED = 8  # channels: the tube loop's data topics (voltage, current, ..., their samples)
+DISCOVERY_WAIT = 60.0  # s
 
 
 def _live_executable() -> Path:
@@ -128,9 +130,16 @@ def measure_live(session: BenchmarkSession) -> list[Row]:
     bare = session.run('live_off', RunSpec(nodes=loop, duration=duration,
                                            bag=session.bag('live_off')))
     with live_view(session) as (proc, client):
-        # a short run first: de_live discovers the rig's topics once a second and keeps its
-        # subscriptions, so the measured run is served from its first block
-        session.run('live_discovery', RunSpec(nodes=loop, duration=2.0))
+        # short runs first, until de_live has advertised the rig's topics: it looks once a
+        # second and keeps its subscriptions, so the measured run is served from its first
+        # block (one lockstep run can end within the second on a quiet host)
+        deadline = time.monotonic() + DISCOVERY_WAIT
+        while client.channels < DISCOVERED and time.monotonic() < deadline:
+            session.run('live_discovery', RunSpec(nodes=loop, duration=2.0))
+            time.sleep(1.0)
+        if client.channels < DISCOVERED:
+            raise RunError(f'live: de_live advertised {client.channels} channel(s) of the rig in '
+                           f'{DISCOVERY_WAIT:g} s (expected at least {DISCOVERED})')
         stat = Path(f'/proc/{proc.pid}/stat')
         session.log(f'live: de_live serving {client.channels} channels to a client '
                     'subscribed to all')
